@@ -1,0 +1,638 @@
+"""Stability analysis of the event-triggered leader-follower law (pure math).
+
+Everything here is a function of matrices and numbers; nothing holds simulation state.
+
+Notation (paper, section III): ``H = L + alpha*M`` is the pinned Laplacian of the followers
+(``L`` the in-degree Laplacian, ``M = diag(m)`` the leader access), and the closed loop of the
+disagreement ``delta`` is ``delta' = A delta + forcing`` with ``A = -(H kron I_2)``.
+
+The paper bounds ``||exp(A t)||_2 <= exp(mu_2(A) t)`` and needs ``mu_2(A) < 0``. Two gaps
+(see ``DESIGN.md``) are handled here:
+
+1. ``mu_2(A) < 0`` does not follow from "rooted DAG"; :func:`certificate` falls back to a
+   diagonally weighted norm in which the log norm is negative for every nonsingular M-matrix
+   ``H`` and converts back to the 2-norm with ``sqrt(cond(D))``.
+2. The printed bound (eq. ``disagreementNorm``) keeps ``g(t)`` outside the convolution
+   integral; :func:`paper_bound` reproduces it, :func:`valid_bound` gives the bound that holds
+   for a decreasing exponential threshold checked every ``dt`` seconds.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, Literal
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+if TYPE_CHECKING:  # pragma: no cover - typing only, avoids a runtime dependency
+    from etc_envs.topology import Topology
+
+__all__ = [
+    "NormName",
+    "Certificate",
+    "ExponentialThreshold",
+    "StabilityReport",
+    "analyze",
+    "certificate",
+    "convergence_radius",
+    "gain_K",
+    "is_nonsingular_m_matrix",
+    "log_norm",
+    "norm_A",
+    "paper_bound",
+    "reference_speed_bound",
+    "settling_constant",
+    "system_matrix",
+    "valid_bound",
+    "weighted_log_norm",
+]
+
+NormName = Literal["1", "2", "inf"]
+
+
+def _square(M: ArrayLike, name: str = "matrix") -> np.ndarray:
+    """Return ``M`` as a finite square float array or raise ``ValueError``."""
+    arr = np.asarray(M, dtype=float)
+    if arr.ndim != 2 or arr.shape[0] != arr.shape[1]:
+        raise ValueError(f"{name} must be a square 2-D matrix, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must have finite entries")
+    return arr
+
+
+def _negative_mu(mu: float) -> float:
+    """Return ``|mu|`` after checking that ``mu`` is a finite negative number."""
+    mu = float(mu)
+    if not math.isfinite(mu) or mu >= 0.0:
+        raise ValueError(
+            f"mu must be a finite negative log norm (got {mu}); mu >= 0 gives no bound"
+        )
+    return -mu
+
+
+def system_matrix(H: ArrayLike, dim: int = 2) -> np.ndarray:
+    """Closed-loop matrix ``A = -(H kron I_dim)``.
+
+    Args:
+        H: Pinned Laplacian ``L + alpha*M``, shape ``(n, n)``.
+        dim: Dimension of each robot's state (2 for planar robots).
+
+    Returns:
+        The ``(n*dim, n*dim)`` matrix ``A``.
+
+    """
+    if int(dim) != dim or dim < 1:
+        raise ValueError(f"dim must be a positive integer, got {dim}")
+    return -np.kron(_square(H, "H"), np.eye(int(dim)))
+
+
+def _norm_kind(norm: NormName | int | float) -> str:
+    """Normalise a norm specifier to ``"1"``, ``"2"`` or ``"inf"``."""
+    if isinstance(norm, str):
+        if norm in ("1", "2", "inf"):
+            return norm
+    elif not isinstance(norm, bool) and isinstance(norm, (int, float, np.integer, np.floating)):
+        if norm == 1:
+            return "1"
+        if norm == 2:
+            return "2"
+        if norm == np.inf:
+            return "inf"
+    raise ValueError(f"norm must be one of '1', '2', 'inf', 1, 2, np.inf; got {norm!r}")
+
+
+def log_norm(A: ArrayLike, norm: NormName | int | float = "2") -> float:
+    """Logarithmic norm (matrix measure) ``mu(A)`` induced by a vector norm.
+
+    ``mu_1(A) = max_j (a_jj + sum_{i != j} |a_ij|)`` (columns),
+    ``mu_2(A) = lambda_max((A + A^T)/2)``,
+    ``mu_inf(A) = max_i (a_ii + sum_{j != i} |a_ij|)`` (rows).
+    In each norm ``||exp(A t)|| <= exp(mu(A) t)`` for ``t >= 0``.
+
+    Args:
+        A: Square matrix.
+        norm: ``"1"``, ``"2"``, ``"inf"`` or the numbers ``1``, ``2``, ``np.inf``.
+
+    Returns:
+        The log norm as a float.
+
+    Raises:
+        ValueError: On an unknown norm or a non-square matrix.
+
+    """
+    kind = _norm_kind(norm)
+    a = _square(A, "A")
+    if kind == "2":
+        return float(np.linalg.eigvalsh(0.5 * (a + a.T))[-1])
+    diag = np.diag(a)
+    off = np.abs(a) - np.diag(np.abs(diag))
+    if kind == "1":
+        return float(np.max(diag + off.sum(axis=0)))
+    return float(np.max(diag + off.sum(axis=1)))
+
+
+def _lift_weights(d: ArrayLike, size: int) -> np.ndarray:
+    """Return positive weights of length ``size``, lifting per-robot weights if needed."""
+    w = np.asarray(d, dtype=float).ravel()
+    if w.size == 0 or not np.all(np.isfinite(w)) or np.any(w <= 0):
+        raise ValueError("weights d must be finite and strictly positive")
+    if w.size == size:
+        return w
+    if size % w.size == 0:
+        return np.kron(w, np.ones(size // w.size))
+    raise ValueError(f"weights of length {w.size} do not fit a matrix of size {size}")
+
+
+def weighted_log_norm(A: ArrayLike, d: ArrayLike) -> float:
+    """Log norm of ``A`` for the weighted norm ``||x||_D = sqrt(x^T D x)``, ``D = diag(d)``.
+
+    Equal to ``lambda_max(sym(D^{1/2} A D^{-1/2}))``.
+
+    Args:
+        A: Square matrix of size ``N``.
+        d: Positive weights of length ``N``, or of length ``N/dim`` (per robot), in which case
+            they are lifted with ``kron(d, ones(dim))``.
+
+    Returns:
+        The weighted log norm.
+
+    """
+    a = _square(A, "A")
+    w = _lift_weights(d, a.shape[0])
+    s = np.sqrt(w)
+    return log_norm(s[:, None] * a / s[None, :], "2")
+
+
+def is_nonsingular_m_matrix(H: ArrayLike, tol: float = 1e-12) -> bool:
+    """Whether ``H`` is a nonsingular M-matrix.
+
+    That is, a Z-matrix (off-diagonal entries ``<= 0``) whose eigenvalues all have positive
+    real part. ``L + alpha*M`` is one exactly when the leader reaches every robot.
+
+    Args:
+        H: Square matrix.
+        tol: Relative tolerance (scaled by ``max(1, max|H|)``).
+
+    Returns:
+        ``True`` if ``H`` is a nonsingular M-matrix, ``False`` otherwise (including non-square
+        or non-finite input).
+
+    """
+    h = np.asarray(H, dtype=float)
+    if h.ndim != 2 or h.shape[0] != h.shape[1] or h.size == 0 or not np.all(np.isfinite(h)):
+        return False
+    scale = max(1.0, float(np.max(np.abs(h))))
+    off = h - np.diag(np.diag(h))
+    if np.any(off > tol * scale):
+        return False
+    return bool(np.min(np.linalg.eigvals(h).real) > tol * scale)
+
+
+@dataclass(frozen=True)
+class Certificate:
+    """A norm in which ``mu(A) < 0``, hence ``||exp(A t)||_2 <= factor * exp(mu t)``.
+
+    Attributes:
+        norm: ``"2"`` when ``mu_2(A) < 0``, else ``"diagonal"`` (``||x||_D``, ``D = diag(d)``).
+        mu: The (negative) log norm of ``A`` in that norm.
+        factor: Conversion to the 2-norm: ``1.0`` for ``"2"``, ``sqrt(max d / min d)`` else.
+        weights: The per-robot diagonal ``d`` (ones for ``"2"``), length ``n``, ``min d = 1``.
+
+    """
+
+    norm: str
+    mu: float
+    factor: float
+    weights: np.ndarray = field(compare=False)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict with keys ``norm``, ``mu``, ``factor``, ``weights``."""
+        return {
+            "norm": str(self.norm),
+            "mu": float(self.mu),
+            "factor": float(self.factor),
+            "weights": [float(v) for v in np.asarray(self.weights).ravel()],
+        }
+
+
+def certificate(H: ArrayLike) -> Certificate:
+    """Certify exponential stability of ``A = -(H kron I)`` in the 2-norm or a diagonal norm.
+
+    If ``mu_2(-H) < 0`` the 2-norm is used. Otherwise, for a nonsingular M-matrix ``H``, solve
+    ``H x = 1`` and ``H^T y = 1`` (both positive) and take ``d = y / x`` scaled to
+    ``min d = 1``: then ``D H + H^T D`` is a symmetric nonsingular M-matrix (it maps ``x`` to
+    ``y/x + 1 > 0``), so positive definite, and ``mu_D(-H) < 0`` (DESIGN.md gap 1). The
+    log norm of ``-(H kron I)`` with lifted weights equals that of ``-H``.
+
+    Args:
+        H: Pinned Laplacian ``L + alpha*M``.
+
+    Returns:
+        The certificate.
+
+    Raises:
+        ValueError: If ``mu_2(-H) >= 0`` and ``H`` is not a nonsingular M-matrix (e.g. a robot
+            the leader cannot reach).
+
+    """
+    h = _square(H, "H")
+    n = h.shape[0]
+    mu2 = log_norm(-h, "2")
+    if mu2 < 0.0:
+        return Certificate("2", mu2, 1.0, _readonly(np.ones(n)))
+    if not is_nonsingular_m_matrix(h):
+        raise ValueError(
+            "H is not a nonsingular M-matrix (is every robot reachable from the leader?); "
+            "no stability certificate exists"
+        )
+    ones = np.ones(n)
+    x = np.linalg.solve(h, ones)
+    y = np.linalg.solve(h.T, ones)
+    if np.any(x <= 0) or np.any(y <= 0):  # pragma: no cover - numerically ill-conditioned H
+        raise ValueError("H is not a nonsingular M-matrix to working precision")
+    d = y / x
+    d = d / np.min(d)
+    mu = weighted_log_norm(-h, d)
+    if not mu < 0.0:  # pragma: no cover - guaranteed by the theory up to rounding
+        raise ValueError(f"diagonal certificate failed numerically (mu = {mu})")
+    factor = math.sqrt(float(np.max(d) / np.min(d)))
+    return Certificate("diagonal", mu, factor, _readonly(d))
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a = np.array(a, dtype=float)
+    a.setflags(write=False)
+    return a
+
+
+def norm_A(H: ArrayLike) -> float:
+    """Spectral norm ``||A||_2 = ||H||_2`` (the Kronecker factor ``I`` does not change it)."""
+    return float(np.linalg.norm(_square(H, "H"), 2))
+
+
+def gain_K(H: ArrayLike, leader_access: ArrayLike, alpha: float) -> float:
+    """Gain ``K = sqrt(n) ||A||_2 + alpha ||M 1||_2`` multiplying ``g`` in the bound.
+
+    Args:
+        H: Pinned Laplacian, shape ``(n, n)``.
+        leader_access: 0/1 vector ``m`` of length ``n``.
+        alpha: Leader gain.
+
+    Returns:
+        ``K``; ``||M 1||_2`` is ``sqrt(#robots hearing the leader)``.
+
+    """
+    h = _square(H, "H")
+    n = h.shape[0]
+    m = np.asarray(leader_access, dtype=float).ravel()
+    if m.size != n:
+        raise ValueError(f"leader_access must have length {n}, got {m.size}")
+    return float(math.sqrt(n) * norm_A(h) + float(alpha) * np.linalg.norm(m))
+
+
+@dataclass(frozen=True)
+class ExponentialThreshold:
+    """Trigger threshold ``g(t) = c0 + c1 * exp(-rate * t)`` (the paper uses rate = -mu(A)).
+
+    Attributes:
+        c0: Asymptotic level, ``>= 0``.
+        c1: Transient amplitude, ``>= 0``.
+        rate: Decay rate, ``>= 0``.
+
+    ``g`` must be bounded below by a positive number: ``c0 + c1 > 0`` and ``c0 > 0`` unless
+    ``rate == 0`` (or ``c1 == 0``).
+
+    """
+
+    c0: float
+    c1: float
+    rate: float
+
+    def __post_init__(self) -> None:
+        for name in ("c0", "c1", "rate"):
+            value = getattr(self, name)
+            try:
+                value = float(value)
+            except (TypeError, ValueError):
+                raise ValueError(f"{name} must be a real number, got {value!r}") from None
+            if not math.isfinite(value):
+                raise ValueError(f"{name} must be finite, got {value}")
+            if value < 0.0:
+                raise ValueError(f"{name} must be >= 0, got {value}")
+            object.__setattr__(self, name, value)
+        if self.c0 + self.c1 <= 0.0:
+            raise ValueError("c0 + c1 must be > 0 (the threshold g must be positive)")
+        if self.c0 <= 0.0 and self.rate > 0.0:
+            raise ValueError(
+                "c0 must be > 0 when rate > 0 (g must stay bounded below by a positive number)"
+            )
+
+    def __call__(self, t: ArrayLike) -> np.ndarray | float:
+        """Evaluate ``g`` (vectorised; a scalar in gives a float out)."""
+        tt = np.asarray(t, dtype=float)
+        g = self.c0 + self.c1 * np.exp(-self.rate * tt)
+        if g.ndim == 0:
+            return float(g)
+        return g
+
+    @property
+    def sup(self) -> float:
+        """``sup_{t >= 0} g(t) = c0 + c1``."""
+        return self.c0 + self.c1
+
+    @property
+    def limit(self) -> float:
+        """``lim_{t -> inf} g(t)``: ``c0`` if ``rate > 0``, else ``c0 + c1``."""
+        return self.c0 if self.rate > 0.0 else self.c0 + self.c1
+
+
+def reference_speed_bound(
+    velocity: Callable[[np.ndarray], np.ndarray],
+    horizon: float,
+    num_samples: int = 200_001,
+) -> float:
+    """Estimate ``c_r = sup_{[0, horizon]} ||x_L'(t)||`` on a dense grid.
+
+    Args:
+        velocity: Analytic derivative of the reference, mapping times ``(T,)`` to ``(T, p)``.
+        horizon: End of the time interval, ``>= 0``.
+        num_samples: Number of grid points (``>= 2``).
+
+    Returns:
+        The maximum speed over the grid.
+
+    """
+    horizon = float(horizon)
+    if not math.isfinite(horizon) or horizon < 0.0:
+        raise ValueError(f"horizon must be finite and >= 0, got {horizon}")
+    if int(num_samples) < 2:
+        raise ValueError(f"num_samples must be >= 2, got {num_samples}")
+    t = np.linspace(0.0, horizon, int(num_samples))
+    v = np.asarray(velocity(t), dtype=float)
+    if v.ndim == 1:
+        v = v[:, None]
+    if v.shape[0] != t.size:
+        raise ValueError(f"velocity(t) must have shape (T, p) with T = {t.size}, got {v.shape}")
+    return float(np.max(np.linalg.norm(v, axis=-1)))
+
+
+def convergence_radius(
+    mu: float, K: float, g: float, n: int, c_r: float, factor: float = 1.0
+) -> float:
+    """Convergence radius ``eps = factor * (K g + sqrt(n) c_r) / |mu|`` (eq. convergenceRadius).
+
+    Raises:
+        ValueError: If ``mu >= 0``.
+
+    """
+    lam = _negative_mu(mu)
+    return float(factor) * (float(K) * float(g) + math.sqrt(n) * float(c_r)) / lam
+
+
+def settling_constant(mu: float) -> float:
+    """Settling time constant ``tau = 1 / |mu|`` (Remark 1).
+
+    Raises:
+        ValueError: If ``mu >= 0``.
+
+    """
+    return 1.0 / _negative_mu(mu)
+
+
+def paper_bound(
+    t: ArrayLike,
+    delta0: float,
+    mu: float,
+    K: float,
+    threshold: Callable[[np.ndarray], Any],
+    n: int,
+    c_r: float,
+) -> np.ndarray:
+    """Evaluate the printed bound eq. (disagreementNorm), with ``g(t)`` outside the integral.
+
+    ``||delta0|| e^{-|mu| t} + (K g(t) + sqrt(n) c_r) (1 - e^{-|mu| t}) / |mu|``.
+    For a decreasing ``g`` this is *not* a valid bound in general (DESIGN.md gap 2); see
+    :func:`valid_bound`.
+
+    Args:
+        t: Times (array or scalar).
+        delta0: ``||delta(0)||``.
+        mu: Log norm (negative).
+        K: Gain from :func:`gain_K`.
+        threshold: ``g``, vectorised over ``t``.
+        n: Number of followers.
+        c_r: Reference speed bound.
+
+    Returns:
+        The bound at ``t`` (array of ``t``'s shape).
+
+    """
+    lam = _negative_mu(mu)
+    tt = np.asarray(t, dtype=float)
+    g = np.asarray(threshold(tt), dtype=float)
+    decay = np.exp(-lam * tt)
+    return float(delta0) * decay + (float(K) * g + math.sqrt(n) * float(c_r)) * (
+        -np.expm1(-lam * tt) / lam
+    )
+
+
+def _exp_conv(lam: float, a: float, t: np.ndarray) -> np.ndarray:
+    """``int_0^t e^{-lam (t-s)} e^{-a s} ds``, stable for ``lam ~ a`` and large ``t``.
+
+    With ``m = min(lam, a)`` and ``x = |lam - a| t`` this is ``t e^{-m t} (1 - e^{-x}) / x``,
+    and ``(1 - e^{-x}) / x -> 1`` as ``x -> 0`` (the paper's choice ``a = lam`` gives
+    ``t e^{-lam t}``).
+    """
+    m = min(lam, a)
+    x = abs(lam - a) * t
+    safe = np.where(x > 0.0, x, 1.0)
+    phi = np.where(x > 0.0, -np.expm1(-safe) / safe, 1.0)
+    return t * np.exp(-m * t) * phi
+
+
+def valid_bound(
+    t: ArrayLike,
+    delta0: float,
+    mu: float,
+    K: float,
+    threshold: ExponentialThreshold,
+    n: int,
+    c_r: float,
+    *,
+    factor: float = 1.0,
+    overshoot: float = 0.0,
+    dt: float = 0.0,
+) -> np.ndarray:
+    """Bound ``||delta(t)||_2`` validly for the simulated (sampled) trigger.
+
+    The trigger is checked every ``dt``, so ``||e_i(t)|| <= g(t_k) + overshoot`` with
+    ``t_k >= t - dt``; for ``g = c0 + c1 e^{-a t}``, ``g(t - dt) <= c0 + c1 e^{a dt} e^{-a t}``.
+    With ``c0' = c0 + overshoot``, ``c1' = c1 e^{a dt}``, ``lam = |mu|`` the convolution is
+    solved exactly (DESIGN.md gap 2)::
+
+        factor * ( ||delta0|| e^{mu t} + (K c0' + sqrt(n) c_r)(1 - e^{mu t}) / lam
+                   + K c1' (e^{-a t} - e^{-lam t}) / (lam - a) )
+
+    where the last fraction is ``t e^{-lam t}`` at ``a = lam``.
+
+    Args:
+        t: Times (array or scalar, ``>= 0``).
+        delta0: ``||delta(0)||_2``.
+        mu: Certificate log norm (2-norm or diagonal), negative.
+        K: Gain from :func:`gain_K`.
+        threshold: The exponential threshold.
+        n: Number of followers.
+        c_r: Reference speed bound.
+        factor: Certificate factor converting the weighted norm to the 2-norm.
+        overshoot: Maximal overshoot of ``||e_i||`` past ``g`` between checks (``v_max dt``).
+        dt: Trigger check period.
+
+    Returns:
+        The bound at ``t``.
+
+    Raises:
+        ValueError: If ``mu >= 0`` or ``overshoot``/``dt``/``factor`` are invalid.
+
+    """
+    lam = _negative_mu(mu)
+    if not (math.isfinite(overshoot) and overshoot >= 0.0):
+        raise ValueError(f"overshoot must be finite and >= 0, got {overshoot}")
+    if not (math.isfinite(dt) and dt >= 0.0):
+        raise ValueError(f"dt must be finite and >= 0, got {dt}")
+    if not (math.isfinite(factor) and factor > 0.0):
+        raise ValueError(f"factor must be finite and > 0, got {factor}")
+    tt = np.asarray(t, dtype=float)
+    a = threshold.rate
+    c0 = threshold.c0 + float(overshoot)
+    c1 = threshold.c1 * math.exp(a * float(dt))
+    k = float(K)
+    decay = np.exp(-lam * tt)
+    value = (
+        float(delta0) * decay
+        + (k * c0 + math.sqrt(n) * float(c_r)) * (-np.expm1(-lam * tt) / lam)
+        + k * c1 * _exp_conv(lam, a, tt)
+    )
+    return float(factor) * value
+
+
+@dataclass(frozen=True)
+class StabilityReport:
+    """Everything :func:`analyze` computes for one topology, threshold and reference.
+
+    Attributes:
+        n_followers: Number of follower robots ``n``.
+        alpha: Leader gain.
+        mu: ``mu_2(A)`` (the paper's log norm; may be ``>= 0``).
+        mu_1: ``mu_1(A)``.
+        mu_inf: ``mu_inf(A)``.
+        norm_A: ``||A||_2``.
+        K: ``sqrt(n) ||A||_2 + alpha ||M 1||``.
+        c_r: Reference speed bound.
+        epsilon: Paper's radius with ``sup g`` and ``mu_2`` (NaN if ``mu_2 >= 0``).
+        epsilon_limit: Radius with ``lim g`` and ``mu_2`` (NaN if ``mu_2 >= 0``).
+        epsilon_certified: Radius from the certificate (its ``mu`` and ``factor``), ``sup g``.
+        tau: ``1 / |mu_2|`` (NaN if ``mu_2 >= 0``).
+        tau_certified: ``1 / |certificate.mu|``.
+        certificate: The stability certificate.
+
+    """
+
+    n_followers: int
+    alpha: float
+    mu: float
+    mu_1: float
+    mu_inf: float
+    norm_A: float
+    K: float
+    c_r: float
+    epsilon: float
+    epsilon_limit: float
+    epsilon_certified: float
+    tau: float
+    tau_certified: float
+    certificate: Certificate
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict (plain Python numbers; NaN becomes ``None``)."""
+
+        def clean(v: float) -> float | None:
+            v = float(v)
+            return v if math.isfinite(v) else None
+
+        return {
+            "n_followers": int(self.n_followers),
+            "alpha": clean(self.alpha),
+            "mu": clean(self.mu),
+            "mu_1": clean(self.mu_1),
+            "mu_inf": clean(self.mu_inf),
+            "norm_A": clean(self.norm_A),
+            "K": clean(self.K),
+            "c_r": clean(self.c_r),
+            "epsilon": clean(self.epsilon),
+            "epsilon_limit": clean(self.epsilon_limit),
+            "epsilon_certified": clean(self.epsilon_certified),
+            "tau": clean(self.tau),
+            "tau_certified": clean(self.tau_certified),
+            "certificate": self.certificate.to_dict(),
+        }
+
+
+def analyze(
+    topology: Topology | Any, threshold: ExponentialThreshold, c_r: float
+) -> StabilityReport:
+    """Compute log norms, gains, radii and settling constants for a topology.
+
+    Args:
+        topology: Any object with ``.n``, ``.alpha``, ``.leader_access`` (``(n,)`` 0/1) and
+            ``.pinned_laplacian`` (``(n, n)`` ``H = L + alpha*M``; a zero-argument method is
+            also accepted).
+        threshold: Trigger threshold ``g``.
+        c_r: Reference speed bound.
+
+    Returns:
+        The stability report.
+
+    Raises:
+        ValueError: If no certificate exists (a robot the leader cannot reach).
+
+    """
+    H = topology.pinned_laplacian
+    if callable(H):
+        H = H()
+    h = _square(H, "pinned_laplacian")
+    n = int(topology.n)
+    if h.shape[0] != n:
+        raise ValueError(f"pinned_laplacian has shape {h.shape}, expected ({n}, {n})")
+    alpha = float(topology.alpha)
+    A = system_matrix(h)
+    mu2 = log_norm(A, "2")
+    nA = norm_A(h)
+    K = gain_K(h, topology.leader_access, alpha)
+    cert = certificate(h)
+    c_r = float(c_r)
+    nan = float("nan")
+    if mu2 < 0.0:
+        eps = convergence_radius(mu2, K, threshold.sup, n, c_r)
+        eps_lim = convergence_radius(mu2, K, threshold.limit, n, c_r)
+        tau = settling_constant(mu2)
+    else:
+        eps = eps_lim = tau = nan
+    return StabilityReport(
+        n_followers=n,
+        alpha=alpha,
+        mu=mu2,
+        mu_1=log_norm(A, "1"),
+        mu_inf=log_norm(A, "inf"),
+        norm_A=nA,
+        K=K,
+        c_r=c_r,
+        epsilon=eps,
+        epsilon_limit=eps_lim,
+        tau=tau,
+        epsilon_certified=convergence_radius(cert.mu, K, threshold.sup, n, c_r, cert.factor),
+        tau_certified=settling_constant(cert.mu),
+        certificate=cert,
+    )

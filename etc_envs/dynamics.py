@@ -1,0 +1,114 @@
+"""Robot dynamics that turn a commanded point velocity into motion, batched ``(B, n, 2)``.
+
+The paper's team model is a single integrator ``ẋ_i = u_i`` (eq. dynamic). Real robots are
+unicycles; each drives a point at look-ahead distance ``a`` in front of its wheel axle with
+``[v, ω]ᵀ = (1/a)·[[a cosθ, a sinθ], [−sinθ, cosθ]]·u`` (eq. roboteq3), which makes that point
+an exact single integrator until ``v`` or ``ω`` saturate.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["Dynamics", "SingleIntegrator", "Unicycle", "make_dynamics"]
+
+
+class Dynamics:
+    """Base class: advances points under a piecewise-constant commanded velocity."""
+
+    #: Headings ``θ`` of the robots, ``(B, n)`` (``None`` for point robots).
+    headings: np.ndarray | None = None
+
+    def reset(self, num_envs: int, n: int, rng: np.random.Generator,
+              indices: np.ndarray | None = None) -> None:
+        """Initialise internal state (for all environments when ``indices`` is ``None``)."""
+
+    def advance(self, points: np.ndarray, velocity: np.ndarray, dt: float) -> None:
+        """Move ``points`` (``(B, n, 2)``, updated in place) for ``dt`` seconds."""
+        raise NotImplementedError
+
+
+class SingleIntegrator(Dynamics):
+    """``ẋ_i = u_i``: exact for a velocity held constant over the step."""
+
+    def advance(self, points: np.ndarray, velocity: np.ndarray, dt: float) -> None:  # noqa: D102
+        points += dt * velocity
+
+
+class Unicycle(Dynamics):
+    """Differential-drive robots steering their look-ahead point (eq. roboteq3).
+
+    Args:
+        lookahead: distance ``a`` from the axle centre to the controlled point (scenario units).
+        v_max: linear speed limit (units/s), ``None`` for no limit.
+        omega_max: angular speed limit (rad/s), ``None`` for no limit.
+        substeps: integration sub-steps per control step. Without saturation the point
+            update is exact; with saturation the heading is integrated with explicit Euler.
+    """
+
+    def __init__(self, lookahead: float = 0.1, v_max: float | None = None,
+                 omega_max: float | None = None, substeps: int = 4) -> None:
+        if not (np.isfinite(lookahead) and lookahead > 0):
+            raise ValueError(f"lookahead must be positive and finite, got {lookahead}")
+        for name, lim in (("v_max", v_max), ("omega_max", omega_max)):
+            if lim is not None and not (np.isfinite(lim) and lim > 0):
+                raise ValueError(f"{name} must be positive and finite or None, got {lim}")
+        if int(substeps) < 1:
+            raise ValueError(f"substeps must be >= 1, got {substeps}")
+        self.lookahead = float(lookahead)
+        self.v_max = v_max
+        self.omega_max = omega_max
+        self.substeps = int(substeps)
+        self.headings = np.zeros((0, 0))
+
+    def reset(self, num_envs: int, n: int, rng: np.random.Generator,
+              indices: np.ndarray | None = None) -> None:
+        """Draw uniform random headings."""
+        if self.headings is None or self.headings.shape != (num_envs, n):
+            self.headings = np.zeros((num_envs, n))
+            indices = None
+        idx = slice(None) if indices is None else indices
+        shape = self.headings[idx].shape
+        self.headings[idx] = rng.uniform(-np.pi, np.pi, size=shape)
+
+    def wheel_commands(self, velocity: np.ndarray, headings: np.ndarray
+                       ) -> tuple[np.ndarray, np.ndarray]:
+        """Linear and angular speed ``(v, ω)`` for a desired point velocity (eq. roboteq3)."""
+        c, s = np.cos(headings), np.sin(headings)
+        v = c * velocity[..., 0] + s * velocity[..., 1]
+        omega = (-s * velocity[..., 0] + c * velocity[..., 1]) / self.lookahead
+        if self.v_max is not None:
+            np.clip(v, -self.v_max, self.v_max, out=v)
+        if self.omega_max is not None:
+            np.clip(omega, -self.omega_max, self.omega_max, out=omega)
+        return v, omega
+
+    def advance(self, points: np.ndarray, velocity: np.ndarray, dt: float) -> None:  # noqa: D102
+        h = dt / self.substeps
+        theta = self.headings
+        a = self.lookahead
+        for _ in range(self.substeps):
+            v, omega = self.wheel_commands(velocity, theta)
+            c, s = np.cos(theta), np.sin(theta)
+            # point velocity ṗ = v[cosθ, sinθ] + aω[−sinθ, cosθ]; equals u when unsaturated
+            points[..., 0] += h * (v * c - a * omega * s)
+            points[..., 1] += h * (v * s + a * omega * c)
+            theta += h * omega
+        np.remainder(theta + np.pi, 2 * np.pi, out=theta)
+        theta -= np.pi
+
+
+def make_dynamics(name: str, **kwargs: object) -> Dynamics:
+    """Build dynamics by name: ``single_integrator`` or ``unicycle`` (with its keywords).
+
+    Raises:
+        ValueError: unknown name or keyword.
+    """
+    table: dict[str, type[Dynamics]] = {"single_integrator": SingleIntegrator,
+                                        "unicycle": Unicycle}
+    if name not in table:
+        raise ValueError(f"unknown dynamics {name!r}; choose one of {sorted(table)}")
+    try:
+        return table[name](**kwargs)  # type: ignore[arg-type]
+    except TypeError as exc:
+        raise ValueError(f"bad arguments for dynamics {name!r}: {exc}") from None

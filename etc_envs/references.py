@@ -1,0 +1,271 @@
+"""Leader (reference robot) trajectories with analytic derivatives.
+
+Every reference maps times to planar positions and velocities, vectorised: ``position(t)``
+and ``velocity(t)`` accept an array of any shape and return that shape plus a trailing
+axis of length 2. Batched references (one trajectory per environment, such as
+:class:`RandomSmoothReference`) take times whose *leading* axis is the batch axis.
+
+Units are those of the scenario: metres and seconds for the simulation scenarios,
+centimetres and seconds for the paper's experiment (as printed in the paper).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+__all__ = [
+    "Reference",
+    "PaperSimulationReference",
+    "ExperimentSinusoid",
+    "Circle",
+    "Lemniscate",
+    "Line",
+    "RandomSmoothReference",
+    "make_reference",
+]
+
+
+class Reference:
+    """Base class: a leader trajectory ``x_L(t)`` with its analytic derivative."""
+
+    #: Number of independent trajectories (``None`` for a single shared trajectory).
+    batch_size: int | None = None
+
+    def position(self, t: ArrayLike) -> np.ndarray:
+        """Leader position ``x_L(t)``, shape ``t.shape + (2,)``."""
+        raise NotImplementedError
+
+    def velocity(self, t: ArrayLike) -> np.ndarray:
+        """Analytic leader velocity ``dx_L/dt``, shape ``t.shape + (2,)``."""
+        raise NotImplementedError
+
+    def resample(self, rng: np.random.Generator, indices: np.ndarray | None = None) -> None:
+        """Draw new random parameters for the given batch rows (no-op for fixed references)."""
+
+
+@dataclass
+class PaperSimulationReference(Reference):
+    """The paper's simulation reference (section IV), metres and seconds.
+
+    ``x = (sin(0.2t)e^{0.007t} + 5e^{-0.001t} + 0.7 sin(0.04t) + 0.07t)·e^{0.005t}``,
+    ``y = (sin(0.2t)e^{0.007t} + 10e^{-0.001t} + 0.7 sin(0.04t))·e^{-0.005t}``.
+    The paper states ``‖ẋ_L‖ ≤ 0.43``; that holds on ``t ∈ [0, ≈29.9 s]`` and the speed grows
+    past it later (the exponentials), so scenarios estimate ``c_r`` over their own horizon.
+    """
+
+    def _parts(self, t: np.ndarray) -> tuple[np.ndarray, ...]:
+        s = np.sin(0.2 * t) * np.exp(0.007 * t)
+        ds = (0.2 * np.cos(0.2 * t) + 0.007 * np.sin(0.2 * t)) * np.exp(0.007 * t)
+        w = 0.7 * np.sin(0.04 * t)
+        dw = 0.028 * np.cos(0.04 * t)
+        ex = np.exp(-0.001 * t)
+        return s, ds, w, dw, ex
+
+    def position(self, t: ArrayLike) -> np.ndarray:  # noqa: D102
+        t = np.asarray(t, dtype=float)
+        s, _, w, _, ex = self._parts(t)
+        x = (s + 5 * ex + w + 0.07 * t) * np.exp(0.005 * t)
+        y = (s + 10 * ex + w) * np.exp(-0.005 * t)
+        return np.stack([x, y], axis=-1)
+
+    def velocity(self, t: ArrayLike) -> np.ndarray:  # noqa: D102
+        t = np.asarray(t, dtype=float)
+        s, ds, w, dw, ex = self._parts(t)
+        fx = s + 5 * ex + w + 0.07 * t
+        dfx = ds - 0.005 * ex + dw + 0.07
+        fy = s + 10 * ex + w
+        dfy = ds - 0.01 * ex + dw
+        vx = (dfx + 0.005 * fx) * np.exp(0.005 * t)
+        vy = (dfy - 0.005 * fy) * np.exp(-0.005 * t)
+        return np.stack([vx, vy], axis=-1)
+
+
+@dataclass
+class ExperimentSinusoid(Reference):
+    """The paper's experiment reference, centimetres and seconds, as printed.
+
+    ``x = 20 cos(0.018 t) + 10``, ``y = 0.14 t`` for ``0 ≤ t ≤ 49 s``. The paper says the
+    top speed was ``c_r = 20 cm/s``; the printed formula gives at most
+    about 0.31 cm/s on that interval (``c_r`` at ``t = 49 s``; the sine term alone peaks at 0.36 cm/s later). We keep the formula as printed
+    (``time_scale = 1``) and compute ``c_r`` from it; ``time_scale`` lets a user speed the
+    trajectory up (``x(t) = f(time_scale·t)``) to explore what the authors may have meant.
+    """
+
+    amplitude: float = 20.0  # cm
+    frequency: float = 0.018  # rad/s
+    offset: float = 10.0  # cm
+    climb: float = 0.14  # cm/s
+    time_scale: float = 1.0
+
+    def position(self, t: ArrayLike) -> np.ndarray:  # noqa: D102
+        s = self.time_scale * np.asarray(t, dtype=float)
+        x = self.amplitude * np.cos(self.frequency * s) + self.offset
+        return np.stack([x, self.climb * s], axis=-1)
+
+    def velocity(self, t: ArrayLike) -> np.ndarray:  # noqa: D102
+        s = self.time_scale * np.asarray(t, dtype=float)
+        vx = -self.amplitude * self.frequency * np.sin(self.frequency * s) * self.time_scale
+        vy = np.full_like(s, self.climb * self.time_scale)
+        return np.stack([vx, vy], axis=-1)
+
+
+@dataclass
+class Circle(Reference):
+    """Uniform circular motion: speed ``radius·|angular_speed|``."""
+
+    radius: float = 2.0
+    angular_speed: float = 0.2  # rad/s
+    center: tuple[float, float] = (0.0, 0.0)
+
+    def position(self, t: ArrayLike) -> np.ndarray:  # noqa: D102
+        phase = self.angular_speed * np.asarray(t, dtype=float)
+        return np.stack(
+            [self.center[0] + self.radius * np.cos(phase),
+             self.center[1] + self.radius * np.sin(phase)], axis=-1)
+
+    def velocity(self, t: ArrayLike) -> np.ndarray:  # noqa: D102
+        phase = self.angular_speed * np.asarray(t, dtype=float)
+        k = self.radius * self.angular_speed
+        return np.stack([-k * np.sin(phase), k * np.cos(phase)], axis=-1)
+
+
+@dataclass
+class Lemniscate(Reference):
+    """Lemniscate of Gerono ``(scale·sin(ωt), scale·sin(ωt)cos(ωt))``."""
+
+    scale: float = 2.0
+    angular_speed: float = 0.15  # rad/s
+
+    def position(self, t: ArrayLike) -> np.ndarray:  # noqa: D102
+        phase = self.angular_speed * np.asarray(t, dtype=float)
+        return np.stack([self.scale * np.sin(phase),
+                         self.scale * np.sin(phase) * np.cos(phase)], axis=-1)
+
+    def velocity(self, t: ArrayLike) -> np.ndarray:  # noqa: D102
+        phase = self.angular_speed * np.asarray(t, dtype=float)
+        k = self.scale * self.angular_speed
+        return np.stack([k * np.cos(phase), k * np.cos(2 * phase)], axis=-1)
+
+
+@dataclass
+class Line(Reference):
+    """Straight line at constant velocity."""
+
+    start: tuple[float, float] = (0.0, 0.0)
+    direction: tuple[float, float] = (0.3, 0.1)  # velocity, units/s
+
+    def position(self, t: ArrayLike) -> np.ndarray:  # noqa: D102
+        t = np.asarray(t, dtype=float)[..., None]
+        return np.asarray(self.start) + t * np.asarray(self.direction)
+
+    def velocity(self, t: ArrayLike) -> np.ndarray:  # noqa: D102
+        t = np.asarray(t, dtype=float)
+        return np.broadcast_to(np.asarray(self.direction, float), t.shape + (2,)).copy()
+
+
+@dataclass
+class RandomSmoothReference(Reference):
+    """Seeded random smooth trajectories, one per batch row, with a guaranteed speed bound.
+
+    Each axis is a sum of ``num_components`` sinusoids ``A_k sin(ω_k t + φ_k)`` plus a drift.
+    The amplitudes are rescaled so that ``Σ_k |A_k ω_k| + |drift|`` per axis is at most
+    ``max_speed / sqrt(2)``, hence ``‖ẋ_L(t)‖ ≤ max_speed`` for all ``t`` (analytically).
+
+    Args:
+        batch_size: number of independent trajectories.
+        max_speed: speed bound ``c_r`` (units/s).
+        num_components: sinusoids per axis.
+        max_frequency: largest angular frequency (rad/s).
+        seed: seed for the first draw (``resample`` takes the caller's generator).
+    """
+
+    batch_size: int = 1  # type: ignore[assignment]
+    max_speed: float = 0.4
+    num_components: int = 3
+    max_frequency: float = 0.5
+    seed: int | None = None
+    _amp: np.ndarray = field(init=False, repr=False)
+    _freq: np.ndarray = field(init=False, repr=False)
+    _phase: np.ndarray = field(init=False, repr=False)
+    _drift: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        if int(self.batch_size) < 1:
+            raise ValueError(f"batch_size must be >= 1, got {self.batch_size}")
+        if not (np.isfinite(self.max_speed) and self.max_speed > 0):
+            raise ValueError(f"max_speed must be positive and finite, got {self.max_speed}")
+        if int(self.num_components) < 1:
+            raise ValueError(f"num_components must be >= 1, got {self.num_components}")
+        if not (np.isfinite(self.max_frequency) and self.max_frequency > 0):
+            raise ValueError(f"max_frequency must be positive and finite, got {self.max_frequency}")
+        b, k = int(self.batch_size), int(self.num_components)
+        self._amp = np.zeros((b, 2, k))
+        self._freq = np.ones((b, 2, k))
+        self._phase = np.zeros((b, 2, k))
+        self._drift = np.zeros((b, 2))
+        self.resample(np.random.default_rng(self.seed))
+
+    def resample(self, rng: np.random.Generator, indices: np.ndarray | None = None) -> None:
+        """Draw new trajectories for ``indices`` (all rows when ``None``)."""
+        idx = np.arange(self.batch_size) if indices is None else np.asarray(indices)
+        m, k = len(idx), int(self.num_components)
+        freq = rng.uniform(0.05, self.max_frequency, size=(m, 2, k))
+        amp = rng.uniform(0.2, 1.0, size=(m, 2, k)) * rng.choice([-1.0, 1.0], size=(m, 2, k))
+        drift = rng.uniform(-0.3, 0.3, size=(m, 2))
+        budget = self.max_speed / np.sqrt(2.0)
+        used = np.abs(amp * freq).sum(axis=-1) + np.abs(drift)  # (m, 2)
+        scale = budget / used
+        self._amp[idx] = amp * scale[..., None]
+        self._drift[idx] = drift * scale
+        self._freq[idx] = freq
+        self._phase[idx] = rng.uniform(0.0, 2 * np.pi, size=(m, 2, k))
+
+    def _params(self, t: np.ndarray) -> tuple[np.ndarray, ...]:
+        if t.ndim == 0 or t.shape[0] != self.batch_size:
+            raise ValueError(
+                f"batched reference expects times with leading axis {self.batch_size}, "
+                f"got shape {t.shape}")
+        extra = (1,) * (t.ndim - 1)
+        shape = (self.batch_size,) + extra + (2, int(self.num_components))
+        return (self._amp.reshape(shape), self._freq.reshape(shape),
+                self._phase.reshape(shape), self._drift.reshape(shape[:-1]))
+
+    def position(self, t: ArrayLike) -> np.ndarray:  # noqa: D102
+        t = np.asarray(t, dtype=float)
+        amp, freq, phase, drift = self._params(t)
+        tt = t[..., None, None]
+        return (amp * np.sin(freq * tt + phase)).sum(-1) + drift * t[..., None]
+
+    def velocity(self, t: ArrayLike) -> np.ndarray:  # noqa: D102
+        t = np.asarray(t, dtype=float)
+        amp, freq, phase, drift = self._params(t)
+        tt = t[..., None, None]
+        return (amp * freq * np.cos(freq * tt + phase)).sum(-1) + drift
+
+
+_REFERENCES: dict[str, type[Reference]] = {
+    "paper-sim": PaperSimulationReference,
+    "experiment": ExperimentSinusoid,
+    "circle": Circle,
+    "lemniscate": Lemniscate,
+    "line": Line,
+    "random": RandomSmoothReference,
+}
+
+
+def make_reference(name: str, **kwargs: object) -> Reference:
+    """Build a reference by name (``paper-sim``, ``experiment``, ``circle``, ``lemniscate``,
+    ``line``, ``random``) with its keyword arguments.
+
+    Raises:
+        ValueError: unknown name or keyword.
+    """
+    if name not in _REFERENCES:
+        raise ValueError(f"unknown reference {name!r}; choose one of {sorted(_REFERENCES)}")
+    try:
+        return _REFERENCES[name](**kwargs)  # type: ignore[arg-type]
+    except TypeError as exc:
+        raise ValueError(f"bad arguments for reference {name!r}: {exc}") from None

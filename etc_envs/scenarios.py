@@ -1,0 +1,246 @@
+"""Named scenarios: topology + reference + trigger threshold + dynamics + timing.
+
+=====================  ========  =====  ======  ====================================
+name                   robots    α      T (s)   what
+=====================  ========  =====  ======  ====================================
+``paper-sim-all``      10        2.5    30      paper sec. IV, every robot hears the leader
+``paper-sim-partial``  10        5.0    30      paper sec. IV, robots 1, 2, 5, 9 hear it
+``paper-experiment``   4         3.5    49      paper's 5-robot experiment (cm), unicycles
+``random-dag``         4–12      2.0    20      seeded random rooted DAG + random reference
+=====================  ========  =====  ======  ====================================
+
+The paper's trigger is ``g(t) = c0 + c1·exp(μ(A)·t)``. The scenarios compute ``μ`` from the
+graph (``μ₂`` when negative, else the diagonal certificate's μ), so ``g`` decays at the rate
+the graph really has: the simulation graph gives ``μ₂ = −1.0245`` and ``−0.1092`` where the
+paper printed ``−1.97`` and ``−0.25`` (see README, "Reproducing the paper").
+
+**Choice of dt.** The trigger is only checked every ``dt``, so ``‖e_i‖`` can overshoot
+``g`` by up to ``‖ẋ_i‖·dt``. With ``g → c0 = 0.01 m`` and speeds near ``c_r ≈ 0.43 m/s`` the
+paper trigger's inter-event time is about 23 ms; ``dt = 5 ms`` resolves it to ~20 % of
+``c0``. The valid bound (:func:`etc_envs.analysis.valid_bound`) includes that overshoot.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from etc_envs import analysis
+from etc_envs.analysis import ExponentialThreshold, StabilityReport
+from etc_envs.core import Simulator
+from etc_envs.dynamics import Dynamics, SingleIntegrator, Unicycle
+from etc_envs.references import (
+    ExperimentSinusoid,
+    PaperSimulationReference,
+    RandomSmoothReference,
+    Reference,
+)
+from etc_envs.topology import Topology, paper_experiment, paper_simulation, random_dag
+
+__all__ = ["Scenario", "SCENARIO_NAMES", "make_scenario", "paper_threshold"]
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A reproducible experiment setting; :meth:`make_simulator` builds the batched core.
+
+    Attributes:
+        name: registry name.
+        description: one line for tables and ``info``.
+        topology: follower digraph, leader links and α.
+        reference_factory: ``num_envs -> Reference`` (fresh object per simulator).
+        c0: constant part of the paper threshold ``g``.
+        c1: decaying part of ``g``.
+        dt: trigger-check and control period (s).
+        horizon: episode length (s).
+        init_spread: initial followers lie in a disc of this radius around ``x_L(0)``.
+        dynamics_factory: ``() -> Dynamics``.
+        offsets: formation offsets ``(n, 2)`` or ``None``.
+        length_scale: unit of the disagreement term of the reward.
+        units: length unit, for labels.
+        speed_bound: ``c_r`` when known analytically (else estimated over the horizon).
+    """
+
+    name: str
+    description: str
+    topology: Topology
+    reference_factory: Callable[[int], Reference]
+    c0: float
+    c1: float
+    dt: float
+    horizon: float
+    init_spread: float
+    dynamics_factory: Callable[[], Dynamics] = SingleIntegrator
+    offsets: np.ndarray | None = None
+    length_scale: float = 1.0
+    units: str = "m"
+    speed_bound: float | None = None
+    _cache: dict = field(default_factory=dict, repr=False, compare=False)
+
+    # ---------------------------------------------------------- derived math
+    @property
+    def certificate(self) -> analysis.Certificate:
+        """Stability certificate of the scenario's graph (2-norm or diagonal)."""
+        if "certificate" not in self._cache:
+            self._cache["certificate"] = analysis.certificate(self.topology.pinned_laplacian)
+        return self._cache["certificate"]
+
+    @property
+    def threshold(self) -> ExponentialThreshold:
+        """The paper trigger ``g(t) = c0 + c1·exp(μ t)`` with μ from the certificate."""
+        return paper_threshold(self.c0, self.c1, self.certificate.mu)
+
+    @property
+    def c_r(self) -> float:
+        """Speed bound ``c_r ≥ sup ‖ẋ_L‖`` on ``[0, horizon]``."""
+        if self.speed_bound is not None:
+            return float(self.speed_bound)
+        if "c_r" not in self._cache:
+            ref = self.reference_factory(1)
+            self._cache["c_r"] = analysis.reference_speed_bound(ref.velocity, self.horizon)
+        return self._cache["c_r"]
+
+    def analysis(self) -> StabilityReport:
+        """μ, ‖A‖, K, c_r, ε, τ and the certificate for this scenario."""
+        return analysis.analyze(self.topology, self.threshold, self.c_r)
+
+    def bounds(self, t: np.ndarray, delta0: float, overshoot: float = 0.0
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """The paper's printed bound and the valid bound on ``‖δ(t)‖`` under the paper trigger.
+
+        Args:
+            t: times (s).
+            delta0: ``‖δ(0)‖``.
+            overshoot: largest distance an agent moves in one ``dt`` (adds to ``g``).
+
+        Returns:
+            ``(paper, valid)``; ``paper`` is NaN where ``μ₂ ≥ 0`` (no 2-norm bound).
+        """
+        rep = self.analysis()
+        n, thr = self.topology.n, self.threshold
+        if rep.mu < 0:
+            paper = analysis.paper_bound(t, delta0, rep.mu, rep.K, thr, n, self.c_r)
+        else:
+            paper = np.full(np.shape(t), np.nan)
+        cert = rep.certificate
+        valid = analysis.valid_bound(t, delta0, cert.mu, rep.K, thr, n, self.c_r,
+                                     factor=cert.factor, overshoot=overshoot, dt=self.dt)
+        return np.asarray(paper), np.asarray(valid)
+
+    # -------------------------------------------------------------- builders
+    def with_topology(self, topology: Topology) -> Scenario:
+        """The same scenario on another graph (α and leader links come with the graph)."""
+        if topology.n != self.topology.n and self.offsets is not None:
+            raise ValueError(f"scenario {self.name!r} has formation offsets for "
+                             f"{self.topology.n} robots; the topology has {topology.n}")
+        return replace(self, topology=topology, _cache={})
+
+    def with_horizon(self, horizon: float) -> Scenario:
+        """The same scenario with another episode length (s)."""
+        if not (np.isfinite(horizon) and horizon >= self.dt):
+            raise ValueError(f"horizon must be finite and at least dt={self.dt}, got {horizon}")
+        return replace(self, horizon=float(horizon), _cache={})
+
+    def make_simulator(self, num_envs: int = 1, seed: int | None = None,
+                       safety_threshold: float | None = None) -> Simulator:
+        """Build the batched simulator of this scenario.
+
+        Args:
+            num_envs: batch size ``B``.
+            seed: seed of the simulator's generator.
+            safety_threshold: force a broadcast when ``‖e_i‖`` reaches this cap.
+        """
+        return Simulator(
+            self.topology, self.reference_factory(num_envs), self.threshold,
+            dt=self.dt, horizon=self.horizon, num_envs=num_envs,
+            dynamics=self.dynamics_factory(), init_spread=self.init_spread,
+            offsets=self.offsets, length_scale=self.length_scale,
+            safety_threshold=safety_threshold, seed=seed)
+
+
+def paper_threshold(c0: float, c1: float, mu: float) -> ExponentialThreshold:
+    """``g(t) = c0 + c1·exp(μ t)`` as an :class:`ExponentialThreshold` (needs ``μ < 0``)."""
+    if not mu < 0:
+        raise ValueError(f"the paper trigger needs a negative log norm, got mu={mu}")
+    return ExponentialThreshold(c0=c0, c1=c1, rate=-mu)
+
+
+def _paper_sim(access: str) -> Scenario:
+    topo = paper_simulation(leader_links=access)
+    return Scenario(
+        name=f"paper-sim-{access}",
+        description=("paper simulation graph, "
+                     + ("all robots hear the leader, α=2.5" if access == "all"
+                        else "robots 1, 2, 5, 9 hear the leader, α=5")),
+        topology=topo,
+        reference_factory=lambda b: PaperSimulationReference(),
+        c0=0.01, c1=0.01, dt=0.005, horizon=30.0, init_spread=1.0)
+
+
+def _paper_experiment() -> Scenario:
+    topo = paper_experiment()
+    # the robots' frames were spaced 60 cm apart on the horizontal axis
+    offsets = np.stack([60.0 * np.arange(1, topo.n + 1), np.zeros(topo.n)], axis=-1)
+    return Scenario(
+        name="paper-experiment",
+        description="paper experiment: 4 followers + leader r0, sinusoid (cm), unicycles",
+        topology=topo,
+        reference_factory=lambda b: ExperimentSinusoid(),
+        c0=0.1, c1=25.0, dt=0.01, horizon=49.0, init_spread=10.0,
+        dynamics_factory=lambda: Unicycle(lookahead=5.0),
+        offsets=offsets, length_scale=10.0, units="cm")
+
+
+def _random_dag(n: int = 6, topology_seed: int = 0, alpha: float = 2.0,
+                max_speed: float = 0.4, edge_prob: float = 0.3,
+                leader_prob: float = 0.3) -> Scenario:
+    if not 1 <= int(n) <= 64:
+        raise ValueError(f"random-dag needs 1 <= n <= 64 robots, got {n}")
+    topo = random_dag(int(n), seed=int(topology_seed), alpha=alpha, edge_prob=edge_prob,
+                      leader_prob=leader_prob)
+    return Scenario(
+        name="random-dag",
+        description=f"random rooted DAG (n={n}, seed={topology_seed}), random smooth reference",
+        topology=topo,
+        reference_factory=lambda b: RandomSmoothReference(batch_size=b, max_speed=max_speed),
+        c0=0.01, c1=0.01, dt=0.01, horizon=20.0, init_spread=1.0,
+        speed_bound=max_speed)
+
+
+_FACTORIES: dict[str, Callable[..., Scenario]] = {
+    "paper-sim-all": lambda: _paper_sim("all"),
+    "paper-sim-partial": lambda: _paper_sim("partial"),
+    "paper-experiment": _paper_experiment,
+    "random-dag": _random_dag,
+}
+#: Names accepted by :func:`make_scenario`.
+SCENARIO_NAMES: tuple[str, ...] = tuple(_FACTORIES)
+
+
+def make_scenario(name: str, topology: Topology | None = None, horizon: float | None = None,
+                  **kwargs: object) -> Scenario:
+    """Build a scenario by name.
+
+    Args:
+        name: one of :data:`SCENARIO_NAMES`.
+        topology: replaces the scenario's graph, α and leader links.
+        horizon: replaces the episode length (s).
+        **kwargs: scenario parameters (``random-dag``: ``n``, ``topology_seed``, ``alpha``,
+            ``max_speed``, ``edge_prob``, ``leader_prob``).
+
+    Raises:
+        ValueError: unknown name or parameter.
+    """
+    if name not in _FACTORIES:
+        raise ValueError(f"unknown scenario {name!r}; choose one of {', '.join(SCENARIO_NAMES)}")
+    try:
+        scenario = _FACTORIES[name](**kwargs)
+    except TypeError as exc:
+        raise ValueError(f"bad parameters for scenario {name!r}: {exc}") from None
+    if topology is not None:
+        scenario = scenario.with_topology(topology)
+    if horizon is not None:
+        scenario = scenario.with_horizon(horizon)
+    return scenario

@@ -1,0 +1,444 @@
+"""Tests for etc_envs.analysis (pure math; independent of etc_envs.topology)."""
+
+from __future__ import annotations
+
+import json
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.integrate import quad
+from scipy.linalg import expm
+
+from etc_envs.analysis import (
+    Certificate,
+    ExponentialThreshold,
+    analyze,
+    certificate,
+    convergence_radius,
+    gain_K,
+    is_nonsingular_m_matrix,
+    log_norm,
+    norm_A,
+    paper_bound,
+    reference_speed_bound,
+    settling_constant,
+    system_matrix,
+    valid_bound,
+    weighted_log_norm,
+)
+
+# --------------------------------------------------------------------------- helpers
+
+# The paper's graphs, written out here: [from, to, w] means robot `to` listens to `from`.
+SIM_EDGES = [
+    [1, 2, 4.95],
+    [2, 3, 2.10],
+    [2, 10, 3],
+    [1, 8, 2.25],
+    [8, 6, 1.5],
+    [8, 7, 1.5],
+    [7, 4, 3.15],
+    [4, 9, 4.5],
+    [9, 5, 3],
+]
+EXP_EDGES = [[1, 2, 3], [2, 3, 3], [2, 4, 3]]
+
+
+def pinned(n: int, edges, links, alpha: float) -> tuple[np.ndarray, np.ndarray]:
+    """H = L + alpha*M from 1-based edges and leader links, and m."""
+    L = np.zeros((n, n))
+    for f, t, w in edges:
+        L[t - 1, f - 1] -= w
+        L[t - 1, t - 1] += w
+    m = np.zeros(n)
+    m[[i - 1 for i in links]] = 1.0
+    return L + alpha * np.diag(m), m
+
+
+def random_rooted_dag(seed: int) -> np.ndarray:
+    """Random DAG (edges only from earlier to later robots), every robot reached by the leader."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 9))
+    alpha = float(rng.uniform(0.1, 5.0))
+    edges = []
+    links = {1}  # robot 1 is a root: it hears the leader
+    for i in range(2, n + 1):
+        parents = [j for j in range(1, i) if rng.random() < 0.4]
+        if not parents or rng.random() < 0.2:
+            if rng.random() < 0.5 or not parents:
+                parents = parents or [int(rng.integers(1, i))]
+            if rng.random() < 0.3:
+                links.add(i)
+        edges += [[j, i, float(rng.uniform(0.1, 5.0))] for j in parents]
+    return pinned(n, edges, sorted(links), alpha)[0]
+
+
+def random_rooted_digraph(seed: int) -> np.ndarray:
+    """Random digraph (cycles allowed) containing a spanning tree rooted at the leader."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 9))
+    alpha = float(rng.uniform(0.1, 5.0))
+    order = rng.permutation(n) + 1
+    links = {int(order[0])}
+    edges = []
+    for k in range(1, n):  # tree: each robot's parent is the leader or an earlier robot
+        if rng.random() < 0.25:
+            links.add(int(order[k]))
+        else:
+            edges.append([int(order[rng.integers(0, k)]), int(order[k]), rng.uniform(0.1, 5.0)])
+    for _ in range(int(rng.integers(0, 2 * n + 1))):  # extra edges, any direction
+        f, t = (int(v) for v in rng.integers(1, n + 1, size=2))
+        if f != t:
+            edges.append([f, t, rng.uniform(0.1, 5.0)])
+    return pinned(n, edges, sorted(links), alpha)[0]
+
+
+def check_certificate(H: np.ndarray) -> Certificate:
+    cert = certificate(H)
+    assert cert.mu < 0
+    assert cert.factor >= 1.0
+    assert cert.weights.shape == (H.shape[0],)
+    assert np.min(cert.weights) == pytest.approx(1.0)
+    rng = np.random.default_rng(0)
+    for t in (0.0, 0.1, 0.5, 1.0, 3.0):
+        E = expm(-H * t)
+        for _ in range(3):
+            x = rng.standard_normal(H.shape[0])
+            lhs = np.linalg.norm(E @ x)
+            assert lhs <= cert.factor * math.exp(cert.mu * t) * np.linalg.norm(x) * (1 + 1e-9)
+        # also the induced norm (worst x)
+        assert np.linalg.norm(E, 2) <= cert.factor * math.exp(cert.mu * t) * (1 + 1e-9)
+    return cert
+
+
+# --------------------------------------------------------------------------- paper numbers
+
+
+def test_simulation_graph_all_access():
+    H, m = pinned(10, SIM_EDGES, range(1, 11), 2.5)
+    A = system_matrix(H)
+    assert A.shape == (20, 20)
+    assert log_norm(A) == pytest.approx(-1.0245, abs=1e-3)
+    assert norm_A(H) == pytest.approx(9.851, abs=1e-3)
+    assert np.linalg.norm(A, 2) == pytest.approx(norm_A(H), abs=1e-9)
+    assert gain_K(H, m, 2.5) == pytest.approx(39.058, abs=1e-3)
+
+
+def test_simulation_graph_partial_access():
+    H, m = pinned(10, SIM_EDGES, [1, 2, 5, 9], 5.0)
+    assert log_norm(system_matrix(H), "2") == pytest.approx(-0.1092, abs=1e-3)
+    assert gain_K(H, m, 5.0) == pytest.approx(47.58, abs=1e-2)
+
+
+def test_experiment_graph():
+    H, _ = pinned(4, EXP_EDGES, [1, 3], 3.5)
+    assert log_norm(system_matrix(H)) == pytest.approx(-0.7723, abs=1e-3)
+
+
+def test_paper_epsilon_from_printed_mu():
+    H1, m1 = pinned(10, SIM_EDGES, range(1, 11), 2.5)
+    H2, m2 = pinned(10, SIM_EDGES, [1, 2, 5, 9], 5.0)
+    g = ExponentialThreshold(0.01, 0.01, 1.97).sup
+    assert g == pytest.approx(0.02)
+    eps1 = convergence_radius(-1.97, gain_K(H1, m1, 2.5), g, 10, 0.43)
+    eps2 = convergence_radius(-0.25, gain_K(H2, m2, 5.0), g, 10, 0.43)
+    assert eps1 == pytest.approx(1.0868, abs=1e-3)
+    assert eps2 == pytest.approx(9.2455, abs=1e-3)
+    assert round(eps1, 1) == 1.1 and round(eps2, 1) == 9.2
+
+
+def test_analyze_duck_typed_topology():
+    H, m = pinned(10, SIM_EDGES, [1, 2, 5, 9], 5.0)
+    topo = SimpleNamespace(n=10, alpha=5.0, leader_access=m, pinned_laplacian=H)
+    thr = ExponentialThreshold(0.01, 0.01, 0.1092)
+    rep = analyze(topo, thr, 0.43)
+    assert rep.mu == pytest.approx(-0.1092, abs=1e-3)
+    assert rep.K == pytest.approx(47.58, abs=1e-2)
+    assert rep.epsilon == pytest.approx(convergence_radius(rep.mu, rep.K, 0.02, 10, 0.43))
+    assert rep.epsilon_limit == pytest.approx(convergence_radius(rep.mu, rep.K, 0.01, 10, 0.43))
+    assert rep.tau == pytest.approx(1 / 0.1092, abs=1e-1)
+    assert rep.certificate.norm == "2"
+    assert rep.epsilon_certified == pytest.approx(rep.epsilon)
+    assert rep.mu_1 >= rep.mu - 1e-12 or rep.mu_inf >= rep.mu - 1e-12
+    d = json.loads(json.dumps(rep.to_dict()))
+    for key in (
+        "n_followers alpha mu mu_1 mu_inf norm_A K c_r epsilon epsilon_limit "
+        "epsilon_certified tau tau_certified certificate"
+    ).split():
+        assert key in d
+    assert set(d["certificate"]) >= {"norm", "mu", "factor", "weights"}
+
+
+def test_analyze_when_mu2_nonnegative_gives_nan_and_certified_radius():
+    H = np.array([[1.0, 0.0], [-10.0, 10.0]])
+    topo = SimpleNamespace(n=2, alpha=1.0, leader_access=np.array([1.0, 0.0]), pinned_laplacian=H)
+    rep = analyze(topo, ExponentialThreshold(0.05, 0.0, 0.0), 0.1)
+    assert rep.mu >= 0
+    assert math.isnan(rep.epsilon) and math.isnan(rep.epsilon_limit) and math.isnan(rep.tau)
+    assert math.isfinite(rep.epsilon_certified) and rep.epsilon_certified > 0
+    assert math.isfinite(rep.tau_certified)
+    d = rep.to_dict()
+    assert d["epsilon"] is None and d["tau"] is None and d["epsilon_limit"] is None
+    assert d["certificate"]["norm"] == "diagonal"
+    json.dumps(d, allow_nan=False)
+
+
+# --------------------------------------------------------------------------- log norms
+
+
+def test_log_norms_by_hand():
+    A = np.array([[-3.0, 1.0, -2.0], [0.5, -1.0, 0.0], [1.0, -4.0, -6.0]])
+    # columns: -3+0.5+1 = -1.5, -1+1+4 = 4, -6+2+0 = -4
+    assert log_norm(A, "1") == pytest.approx(4.0)
+    assert log_norm(A, 1) == pytest.approx(4.0)
+    # rows: -3+1+2 = 0, -1+0.5 = -0.5, -6+1+4 = -1
+    assert log_norm(A, "inf") == pytest.approx(0.0)
+    assert log_norm(A, np.inf) == pytest.approx(0.0)
+    S = 0.5 * (A + A.T)
+    assert log_norm(A, 2) == pytest.approx(np.max(np.linalg.eigvalsh(S)))
+    B = np.array([[-1.0, 2.0], [0.0, -1.0]])
+    assert log_norm(B, "2") == pytest.approx(0.0)  # sym = [[-1, 1], [1, -1]]
+    assert log_norm(B, "1") == pytest.approx(1.0)
+    assert log_norm(B, "inf") == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("bad", ["fro", 3, 0, True, None, "Inf"])
+def test_log_norm_rejects_unknown_norm(bad):
+    with pytest.raises(ValueError):
+        log_norm(np.eye(2), bad)
+
+
+def test_log_norm_rejects_nonsquare():
+    with pytest.raises(ValueError):
+        log_norm(np.ones((2, 3)))
+
+
+@pytest.mark.parametrize("which", [1, 2, np.inf])
+def test_expm_bounded_by_log_norm(which):
+    rng = np.random.default_rng(42)
+    for _ in range(20):
+        n = int(rng.integers(1, 7))
+        A = rng.standard_normal((n, n)) * rng.uniform(0.2, 3.0)
+        mu = log_norm(A, which)
+        for t in (0.0, 0.05, 0.3, 1.0, 2.5):
+            assert np.linalg.norm(expm(A * t), which) <= math.exp(mu * t) * (1 + 1e-9) + 1e-12
+
+
+def test_weighted_log_norm():
+    rng = np.random.default_rng(1)
+    A = rng.standard_normal((6, 6))
+    assert weighted_log_norm(A, np.ones(6)) == pytest.approx(log_norm(A, "2"))
+    H = rng.uniform(0, 1, (3, 3))
+    d = np.array([1.0, 2.0, 5.0])
+    lifted = weighted_log_norm(system_matrix(H), d)
+    assert lifted == pytest.approx(weighted_log_norm(system_matrix(H), np.kron(d, np.ones(2))))
+    assert lifted == pytest.approx(weighted_log_norm(-H, d))
+    # ||exp(At)||_D <= exp(mu_D t)
+    s = np.sqrt(d)
+    mu = weighted_log_norm(-H, d)
+    for t in (0.1, 1.0, 2.0):
+        Et = expm(-H * t)
+        assert np.linalg.norm(s[:, None] * Et / s[None, :], 2) <= math.exp(mu * t) * (1 + 1e-9)
+    with pytest.raises(ValueError):
+        weighted_log_norm(A, [1.0, -1.0, 1.0])
+    with pytest.raises(ValueError):
+        weighted_log_norm(A, np.ones(4))
+
+
+# --------------------------------------------------------------------------- certificates
+
+
+def test_m_matrix_detection():
+    H, _ = pinned(4, EXP_EDGES, [1, 3], 3.5)
+    assert is_nonsingular_m_matrix(H)
+    L, _ = pinned(4, EXP_EDGES, [], 3.5)  # no leader: singular Laplacian
+    assert not is_nonsingular_m_matrix(L)
+    assert not is_nonsingular_m_matrix(np.array([[1.0, 0.5], [0.0, 1.0]]))  # not a Z-matrix
+    assert not is_nonsingular_m_matrix(np.ones((2, 3)))
+
+
+def test_certificate_two_norm_for_paper_graph():
+    H, _ = pinned(10, SIM_EDGES, range(1, 11), 2.5)
+    cert = check_certificate(H)
+    assert cert.norm == "2" and cert.factor == 1.0
+    assert cert.mu == pytest.approx(-1.0245, abs=1e-3)
+    assert np.all(cert.weights == 1.0)
+    d = cert.to_dict()
+    assert d["norm"] == "2" and isinstance(d["mu"], float) and d["weights"] == [1.0] * 10
+
+
+def test_handmade_rooted_dag_with_nonnegative_mu2():
+    # robot 1 hears the leader (alpha = 1), robot 2 listens to robot 1 with weight 10
+    H, _ = pinned(2, [[1, 2, 10.0]], [1], 1.0)
+    assert np.allclose(H, [[1.0, 0.0], [-10.0, 10.0]])
+    assert is_nonsingular_m_matrix(H)
+    assert log_norm(system_matrix(H), "2") >= 0  # the paper's 2-norm theorem says nothing
+    cert = check_certificate(H)
+    assert cert.norm == "diagonal"
+    assert cert.factor == pytest.approx(math.sqrt(np.max(cert.weights)))
+
+
+def test_random_rooted_dags_with_nonnegative_mu2_exist():
+    found = [s for s in range(200) if log_norm(system_matrix(random_rooted_dag(s)), "2") >= 0]
+    assert found, "expected some rooted DAGs with mu_2(A) >= 0"
+    for s in found[:10]:
+        assert check_certificate(random_rooted_dag(s)).norm == "diagonal"
+
+
+def test_certificate_rejects_unreachable_robot():
+    H, _ = pinned(3, [[1, 2, 1.0]], [1], 2.0)  # robot 3 is isolated from the leader
+    with pytest.raises(ValueError, match="not a nonsingular M-matrix"):
+        certificate(H)
+    L, _ = pinned(4, EXP_EDGES, [], 3.5)
+    with pytest.raises(ValueError, match="not a nonsingular M-matrix"):
+        certificate(L)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_certificate_random_rooted_dag(seed):
+    check_certificate(random_rooted_dag(seed))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_certificate_random_rooted_digraph(seed):
+    check_certificate(random_rooted_digraph(seed))
+
+
+# --------------------------------------------------------------------------- thresholds
+
+
+def test_threshold_eval_and_properties():
+    g = ExponentialThreshold(0.01, 0.01, 1.97)
+    assert isinstance(g(0.0), float) and g(0.0) == pytest.approx(0.02)
+    t = np.linspace(0, 5, 11)
+    assert np.allclose(g(t), 0.01 + 0.01 * np.exp(-1.97 * t))
+    assert g.sup == pytest.approx(0.02) and g.limit == pytest.approx(0.01)
+    const = ExponentialThreshold(0.0, 0.05, 0.0)
+    assert const.limit == pytest.approx(0.05) and const(3.0) == pytest.approx(0.05)
+
+
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        ({"c0": -0.1, "c1": 0.1, "rate": 1.0}, "c0"),
+        ({"c0": 0.1, "c1": -0.1, "rate": 1.0}, "c1"),
+        ({"c0": 0.1, "c1": 0.1, "rate": -1.0}, "rate"),
+        ({"c0": float("nan"), "c1": 0.1, "rate": 1.0}, "c0"),
+        ({"c0": 0.1, "c1": float("inf"), "rate": 1.0}, "c1"),
+        ({"c0": 0.0, "c1": 0.0, "rate": 0.0}, "c0 \\+ c1"),
+        ({"c0": 0.0, "c1": 0.1, "rate": 1.0}, "c0"),
+    ],
+)
+def test_threshold_validation(kwargs, field):
+    with pytest.raises(ValueError, match=field):
+        ExponentialThreshold(**kwargs)
+
+
+def test_reference_speed_bound():
+    def vel(t):
+        return np.stack([-0.36 * np.sin(0.018 * t), np.full_like(t, 0.14)], axis=-1)
+
+    c_r = reference_speed_bound(vel, 49.0, num_samples=10_001)
+    assert c_r == pytest.approx(math.hypot(0.36 * math.sin(0.018 * 49.0), 0.14), rel=1e-9)
+
+
+def test_radius_and_settling_require_negative_mu():
+    for bad in (0.0, 0.3):
+        with pytest.raises(ValueError):
+            convergence_radius(bad, 1.0, 0.1, 3, 0.2)
+        with pytest.raises(ValueError):
+            settling_constant(bad)
+        with pytest.raises(ValueError):
+            valid_bound(1.0, 1.0, bad, 1.0, ExponentialThreshold(0.1, 0.0, 0.0), 3, 0.2)
+    assert settling_constant(-0.5) == pytest.approx(2.0)
+    assert convergence_radius(-2.0, 3.0, 0.1, 4, 0.5, factor=2.0) == pytest.approx(
+        2.0 * (0.3 + 1.0) / 2.0
+    )
+
+
+# --------------------------------------------------------------------------- bounds
+
+
+def _conv_quad(lam, a, t):
+    return quad(lambda s: math.exp(-lam * (t - s)) * math.exp(-a * s), 0.0, t)[0]
+
+
+def test_valid_bound_at_rate_zero_matches_closed_form():
+    thr = ExponentialThreshold(0.01, 0.01, 0.0)
+    t = np.linspace(0, 20, 101)
+    mu, K, n, c_r, d0 = -0.8, 12.0, 4, 0.3, 2.0
+    vb = valid_bound(t, d0, mu, K, thr, n, c_r)
+    pb = paper_bound(t, d0, mu, K, thr, n, c_r)
+    closed = d0 * np.exp(mu * t) + (K * 0.02 + 2 * c_r) * (1 - np.exp(mu * t)) / 0.8
+    assert np.allclose(vb, closed, rtol=1e-12)
+    assert np.allclose(pb, closed, rtol=1e-12)
+    assert np.allclose(valid_bound(t, d0, mu, K, thr, n, c_r, factor=3.0), 3.0 * closed)
+
+
+@pytest.mark.parametrize(
+    "lam, a, t",
+    [
+        (1.0, 0.3, 2.0),
+        (0.5, 2.0, 4.0),
+        (1.97, 1.97, 1.5),
+        (0.1092, 0.1092, 30.0),
+        (3.0, 1e-3, 0.7),
+        (1.0, 1.0 + 1e-7, 5.0),
+    ],
+)
+def test_convolution_matches_quadrature(lam, a, t):
+    thr = ExponentialThreshold(1.0, 1.0, a)
+    # with delta0 = 0, c_r = 0, K = 1: bound = c0 (1 - e^{-lam t})/lam + conv(t)
+    vb = float(valid_bound(t, 0.0, -lam, 1.0, thr, 1, 0.0))
+    expected = -math.expm1(-lam * t) / lam + _conv_quad(lam, a, t)
+    assert vb == pytest.approx(expected, rel=1e-9)
+
+
+def test_valid_bound_continuous_across_lambda_equals_rate():
+    lam = 0.7
+    t = np.array([0.0, 0.01, 0.5, 2.0, 10.0, 100.0, 1e4])
+    ref = valid_bound(t, 1.0, -lam, 5.0, ExponentialThreshold(0.01, 0.5, lam), 3, 0.2)
+    assert np.all(np.isfinite(ref))
+    for a in (lam * (1 - 1e-9), lam * (1 + 1e-9)):
+        near = valid_bound(t, 1.0, -lam, 5.0, ExponentialThreshold(0.01, 0.5, a), 3, 0.2)
+        assert np.allclose(near, ref, rtol=1e-6, atol=0)
+    # far from lam and at large t: no overflow
+    big = valid_bound(1e5, 1.0, -50.0, 5.0, ExponentialThreshold(0.01, 0.5, 0.0), 3, 0.2)
+    assert np.isfinite(big)
+
+
+def test_valid_bound_dominates_paper_bound_for_decreasing_threshold():
+    t = np.linspace(0, 30, 301)
+    for lam, a in [(1.0245, 1.0245), (0.1092, 0.1092), (1.0, 3.0), (2.0, 0.5)]:
+        thr = ExponentialThreshold(0.01, 0.5, a)
+        vb = valid_bound(t, 1.5, -lam, 39.0, thr, 10, 0.43)
+        pb = paper_bound(t, 1.5, -lam, 39.0, thr, 10, 0.43)
+        assert np.all(vb >= pb - 1e-12)
+        assert np.any(vb > pb + 1e-6)  # strictly larger somewhere: the paper's gap 2
+        more = valid_bound(t, 1.5, -lam, 39.0, thr, 10, 0.43, overshoot=0.01, dt=0.05)
+        assert np.all(more >= vb)
+
+
+def test_valid_bound_holds_for_linear_system_with_worst_errors():
+    """Simulate delta' = A delta + A e + ... with |e_i| = g(t - dt) + overshoot exactly."""
+    H, m = pinned(4, EXP_EDGES, [1, 3], 3.5)
+    cert = certificate(H)
+    K = gain_K(H, m, 3.5)
+    thr = ExponentialThreshold(0.01, 0.2, -cert.mu)
+    A = -H  # one coordinate suffices for this check
+    dt = 1e-3
+    x = np.array([1.0, -0.5, 0.3, 0.8])
+    d0 = float(np.linalg.norm(x))
+    ok = True
+    for t in np.arange(0, 4, dt):
+        bound = float(valid_bound(t, d0, cert.mu, K, thr, 4, 0.0, factor=cert.factor))
+        ok &= np.linalg.norm(x) <= bound + 1e-9
+        e = np.full(4, thr(t) / 2.0)  # |e_i| <= g(t)
+        x = x + dt * (A @ x + A @ e + 3.5 * m * thr(t) / 2.0)
+    assert ok
