@@ -43,7 +43,7 @@ OBSERVATION_FEATURES: tuple[str, ...] = (
     "error_y_over_threshold",      # e_i,y / g(t)
     "threshold_decay",             # g(t) / g(0)
     "steps_since_broadcast",       # (steps since last broadcast) / 100
-    "velocity_x_step",             # v_x·dt / g(t): own commanded velocity (leader: reference velocity)
+    "velocity_x_step",             # v_x·dt / g(t): own velocity (leader: ẋ_L)
     "velocity_y_step",             # v_y·dt / g(t)
     "speed_step",                  # ‖v‖·dt / g(t): fraction of the threshold covered per step
     "hears_leader",                # m_i (1 for the leader itself)

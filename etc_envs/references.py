@@ -88,10 +88,10 @@ class ExperimentSinusoid(Reference):
     """The paper's experiment reference, centimetres and seconds, as printed.
 
     ``x = 20 cos(0.018 t) + 10``, ``y = 0.14 t`` for ``0 ≤ t ≤ 49 s``. The paper says the
-    top speed was ``c_r = 20 cm/s``; the printed formula gives at most
-    about 0.31 cm/s on that interval (``c_r`` at ``t = 49 s``; the sine term alone peaks at 0.36 cm/s later). We keep the formula as printed
-    (``time_scale = 1``) and compute ``c_r`` from it; ``time_scale`` lets a user speed the
-    trajectory up (``x(t) = f(time_scale·t)``) to explore what the authors may have meant.
+    top speed was ``c_r = 20 cm/s``; the printed formula gives about 0.31 cm/s on that
+    interval (reached at ``t = 49 s``). We keep the formula as printed (``time_scale = 1``) and
+    compute ``c_r`` from it; ``time_scale`` lets a user speed the trajectory up
+    (``x(t) = f(time_scale·t)``) to explore what the authors may have meant.
     """
 
     amplitude: float = 20.0  # cm
@@ -257,8 +257,9 @@ _REFERENCES: dict[str, type[Reference]] = {
 
 
 def make_reference(name: str, **kwargs: object) -> Reference:
-    """Build a reference by name (``paper-sim``, ``experiment``, ``circle``, ``lemniscate``,
-    ``line``, ``random``) with its keyword arguments.
+    """Build a reference by name with its keyword arguments.
+
+    Names: ``paper-sim``, ``experiment``, ``circle``, ``lemniscate``, ``line``, ``random``.
 
     Raises:
         ValueError: unknown name or keyword.
