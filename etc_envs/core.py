@@ -16,7 +16,7 @@ One step of period ``dt`` at time ``t`` (paper sec. III):
    disagreementMatrix) and event statistics are accumulated.
 
 At reset every agent's ``x̂`` is its initial state (the initial broadcast at ``t = 0``, not
-counted as an event). There is no Python loop over robots or environments in :meth:`step`.
+counted as an event, and not the start of an inter-event time). There is no Python loop over robots or environments in :meth:`step`.
 """
 
 from __future__ import annotations
@@ -136,6 +136,7 @@ class Simulator:
         self.leader_hat = np.zeros((b, 2))     # last broadcast leader state x̂_L
         self.u = np.zeros((b, n, 2))           # control held over the current step
         self.last_event = np.zeros((b, n + 1))
+        self._has_event = np.zeros((b, n + 1), dtype=bool)
         self.events = np.zeros((b, n + 1), dtype=np.int64)
         self.forced_events = np.zeros((b, n + 1), dtype=np.int64)
         self.min_inter_event = np.full((b, n + 1), np.inf)
@@ -175,6 +176,7 @@ class Simulator:
         self.x_hat[idx] = start
         self.leader_hat[idx] = x_l0
         self.last_event[idx] = 0.0
+        self._has_event[idx] = False
         self.events[idx] = 0
         self.forced_events[idx] = 0
         self.min_inter_event[idx] = np.inf
@@ -253,7 +255,9 @@ class Simulator:
         np.copyto(self.leader_hat, x_l, where=send[:, :1])
         np.copyto(self.x_hat, self.x, where=send[:, 1:, None])
         t_now = self.t[:, None]
-        gaps = np.where(send, t_now - self.last_event, np.inf)
+        # inter-event times count between broadcasts made in steps (not the reset broadcast)
+        gaps = np.where(send & self._has_event, t_now - self.last_event, np.inf)
+        self._has_event |= send
         np.minimum(self.min_inter_event, gaps, out=self.min_inter_event)
         np.copyto(self.last_event, np.broadcast_to(t_now, send.shape), where=send)
         self.events += send

@@ -1,0 +1,218 @@
+"""Rollouts of a trigger policy on the batched core, and the figures computed from them.
+
+:func:`rollout` runs ``B`` episodes at once and records ``‖δ(t)‖``, the send masks and
+(optionally) positions; :func:`summarize` turns a rollout into the JSON of
+``python -m etc_envs evaluate`` (keys fixed by DESIGN.md); :func:`evaluate` does both.
+:func:`pareto_mask` and :func:`interpolate_rate` read Pareto fronts.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from etc_envs.core import Simulator
+from etc_envs.scenarios import Scenario
+
+__all__ = ["Rollout", "rollout", "summarize", "evaluate", "inter_event_times",
+           "pareto_mask", "interpolate_rate"]
+
+Policy = Callable[[Simulator], np.ndarray]
+
+
+@dataclass
+class Rollout:
+    """One batched rollout of ``B`` episodes of ``T`` steps.
+
+    Attributes:
+        t: sample times ``(T+1,)`` from 0 to the horizon.
+        disagreement: ``‖δ(t)‖_F``, ``(B, T+1)``.
+        sent: send masks per step, ``(B, T, n+1)`` (column 0: leader; forced included).
+        forced: broadcasts forced by the safety cap, ``(B, T, n+1)``.
+        returns: team return per episode with the rollout's price, ``(B,)``.
+        positions: physical follower points ``(B, T+1, n, 2)`` or ``None``.
+        leader: leader positions ``(B, T+1, 2)`` or ``None``.
+        initial_disagreement: ``‖δ(0)‖`` per episode, ``(B,)``.
+        max_follower_speed: largest commanded follower speed per episode, ``(B,)``.
+        min_inter_event: shortest inter-event time per episode and agent, ``(B, n+1)``.
+        dt: step (s). price: λ used for ``returns``.
+    """
+
+    t: np.ndarray
+    disagreement: np.ndarray
+    sent: np.ndarray
+    forced: np.ndarray
+    returns: np.ndarray
+    positions: np.ndarray | None
+    leader: np.ndarray | None
+    initial_disagreement: np.ndarray
+    max_follower_speed: np.ndarray
+    min_inter_event: np.ndarray
+    dt: float
+    price: float
+
+    @property
+    def horizon(self) -> float:
+        """Episode length (s)."""
+        return float(self.t[-1])
+
+
+def rollout(sim: Simulator, policy: Policy, *, price: float = 0.01,
+            record_positions: bool = False, progress: bool = False) -> Rollout:
+    """Run the simulator's ``B`` episodes from their current (freshly reset) state to the horizon.
+
+    Args:
+        sim: a reset simulator.
+        policy: ``policy(sim) -> (B, n+1)`` send mask; its ``reset(sim)`` is called if present.
+        price: λ for the recorded team return.
+        record_positions: also record follower and leader positions (for trajectory plots).
+        progress: show a tqdm progress bar.
+    """
+    steps, b, n1 = sim.num_steps, sim.num_envs, sim.n + 1
+    dis = np.empty((b, steps + 1))
+    sent = np.zeros((b, steps, n1), dtype=bool)
+    forced = np.zeros((b, steps, n1), dtype=bool)
+    returns = np.zeros(b)
+    pos = np.empty((b, steps + 1, sim.n, 2)) if record_positions else None
+    lead = np.empty((b, steps + 1, 2)) if record_positions else None
+    dis[:, 0] = sim.disagreement()
+    if pos is not None and lead is not None:
+        pos[:, 0], lead[:, 0] = sim.positions(), sim.leader_position()
+    if hasattr(policy, "reset"):
+        policy.reset(sim)
+    iterator = range(steps)
+    if progress:
+        from tqdm.auto import tqdm
+
+        iterator = tqdm(iterator, desc="simulating", unit="step", leave=False)
+    for k in iterator:
+        result = sim.step(policy(sim))
+        dis[:, k + 1] = result.disagreement
+        sent[:, k], forced[:, k] = result.sent, result.forced
+        returns += sim.rewards(result, price, "team")[:, 0]
+        if pos is not None and lead is not None:
+            pos[:, k + 1], lead[:, k + 1] = sim.positions(), sim.leader_position()
+    t = np.arange(steps + 1) * sim.dt
+    return Rollout(t=t, disagreement=dis, sent=sent, forced=forced, returns=returns,
+                   positions=pos, leader=lead,
+                   initial_disagreement=sim.initial_disagreement.copy(),
+                   max_follower_speed=sim.max_follower_speed.copy(),
+                   min_inter_event=sim.min_inter_event.copy(), dt=sim.dt, price=price)
+
+
+def inter_event_times(sent: np.ndarray, dt: float) -> list[np.ndarray]:
+    """Inter-event times per agent from one episode's send masks ``(T, n+1)``.
+
+    Times between consecutive broadcasts made in steps (the reset broadcast is not counted),
+    as the core's ``min_inter_event`` does.
+    """
+    return [np.diff(np.flatnonzero(col)) * dt for col in np.asarray(sent, dtype=bool).T]
+
+
+def valid_bound_curves(scenario: Scenario, ro: Rollout) -> tuple[np.ndarray, np.ndarray]:
+    """Paper and valid bounds ``(B, T+1)`` for each episode of a rollout.
+
+    The valid bound adds the overshoot of a trigger checked every ``dt``: the largest
+    distance any agent moved in one step (followers: recorded command speed; leader:
+    ``c_r``).
+    """
+    paper, valid = [], []
+    for d0, vmax in zip(ro.initial_disagreement, ro.max_follower_speed, strict=True):
+        overshoot = max(float(vmax), scenario.c_r) * ro.dt
+        p, v = scenario.bounds(ro.t, float(d0), overshoot=overshoot)
+        paper.append(p)
+        valid.append(v)
+    return np.asarray(paper), np.asarray(valid)
+
+
+def summarize(scenario: Scenario, ro: Rollout) -> dict[str, Any]:
+    """The ``evaluate`` JSON for a rollout (keys fixed by DESIGN.md, plus extras).
+
+    ``mean_disagreement`` is the time average of ``‖δ(t)‖_F`` averaged over episodes;
+    ``events_per_agent_per_s`` counts all broadcasts, leader included, over ``(n+1)·T`` per
+    episode; ``bound_violations`` counts samples where ``‖δ‖`` exceeds the valid bound of the
+    scenario's paper trigger (the guarantee holds only for that trigger, or tighter ones).
+    """
+    b, steps, n1 = ro.sent.shape
+    horizon = ro.horizon
+    # time average with the trapezoid rule over the recorded samples
+    mean_dis = np.trapezoid(ro.disagreement, ro.t, axis=1) / horizon
+    events = ro.sent.sum(axis=(0, 1))
+    min_iet = float(ro.min_inter_event.min())
+    _, valid = valid_bound_curves(scenario, ro)
+    violations = int((ro.disagreement > valid * (1 + 1e-9)).sum())
+    finite = np.isfinite(ro.disagreement).all()
+    return {
+        "scenario": scenario.name,
+        "episodes": int(b),
+        "horizon": horizon,
+        "dt": ro.dt,
+        "units": scenario.units,
+        "n_followers": int(n1 - 1),
+        "mean_disagreement": float(mean_dis.mean()),
+        "final_disagreement": float(ro.disagreement[:, -1].mean()),
+        "events_total": int(events.sum()),
+        "events_per_agent_per_s": float(events.sum() / (n1 * horizon * b)),
+        "events_per_agent": [int(e) for e in events],
+        "forced_events": int(ro.forced.sum()),
+        "min_inter_event_time": min_iet if np.isfinite(min_iet) else None,
+        "bound_violations": violations,
+        "return": float(ro.returns.mean()),
+        "price": ro.price,
+        "finite": bool(finite),
+    }
+
+
+def evaluate(scenario: Scenario, policy: Policy, *, episodes: int = 10, seed: int = 0,
+             price: float = 0.01, safety_threshold: float | None = None,
+             progress: bool = False) -> dict[str, Any]:
+    """Evaluate a trigger policy on ``episodes`` seeded episodes, all run as one batch.
+
+    Args:
+        scenario: the scenario.
+        policy: ``policy(sim) -> (B, n+1)`` send mask.
+        episodes: number of episodes (the batch size).
+        seed: seed of the simulator's generator (initial states, random references).
+        price: λ for the reported ``return``.
+        safety_threshold: broadcast cap forced by the core.
+        progress: show a progress bar.
+    """
+    if int(episodes) < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    sim = scenario.make_simulator(num_envs=int(episodes), seed=seed,
+                                  safety_threshold=safety_threshold)
+    result = summarize(scenario, rollout(sim, policy, price=price, progress=progress))
+    result["seed"] = int(seed)
+    result["policy"] = getattr(policy, "spec", repr(policy))
+    return result
+
+
+def pareto_mask(rate: np.ndarray, disagreement: np.ndarray) -> np.ndarray:
+    """Non-dominated points when both the event rate and the disagreement are to be minimised."""
+    rate, dis = np.asarray(rate, float), np.asarray(disagreement, float)
+    keep = np.ones(rate.shape, dtype=bool)
+    for i in range(rate.size):
+        dominated = (rate <= rate[i]) & (dis <= dis[i]) & ((rate < rate[i]) | (dis < dis[i]))
+        keep[i] = not dominated.any()
+    return keep
+
+
+def interpolate_rate(rate: np.ndarray, disagreement: np.ndarray, target: float) -> float:
+    """Event rate a family needs to reach ``target`` disagreement, read off its Pareto front.
+
+    Interpolates linearly in log-log coordinates between the front's points; returns NaN when
+    ``target`` lies outside the front's disagreement range.
+    """
+    mask = pareto_mask(rate, disagreement) & (np.asarray(rate) > 0)
+    r, d = np.asarray(rate, float)[mask], np.asarray(disagreement, float)[mask]
+    if r.size == 0:
+        return float("nan")
+    order = np.argsort(d)
+    ld, lr = np.log(d[order]), np.log(r[order])
+    lt = np.log(target)
+    if lt < ld[0] - 1e-12 or lt > ld[-1] + 1e-12:
+        return float("nan")
+    return float(np.exp(np.interp(lt, ld, lr)))
