@@ -16,7 +16,8 @@ One step of period ``dt`` at time ``t`` (paper sec. III):
    disagreementMatrix) and event statistics are accumulated.
 
 At reset every agent's ``x̂`` is its initial state (the initial broadcast at ``t = 0``, not
-counted as an event, and not the start of an inter-event time). There is no Python loop over robots or environments in :meth:`step`.
+counted as an event, and not the start of an inter-event time). There is no Python loop
+over robots or environments in :meth:`step`.
 """
 
 from __future__ import annotations
