@@ -144,6 +144,7 @@ class Simulator:
         self.disagreement_integral = np.zeros(b)
         self.initial_disagreement = np.zeros(b)
         self.max_follower_speed = np.zeros(b)
+        self.max_hold_ratio = np.zeros(b)      # max ‖e_i‖/g(t) over agents that held
         self.reset()
 
     # ------------------------------------------------------------------ reset
@@ -183,6 +184,7 @@ class Simulator:
         self.min_inter_event[idx] = np.inf
         self.disagreement_integral[idx] = 0.0
         self.max_follower_speed[idx] = 0.0
+        self.max_hold_ratio[idx] = 0.0
         self.initial_disagreement[idx] = np.linalg.norm(
             (start - x_l0[:, None, :]).reshape(m, -1), axis=1)
         self.u[idx] = self._control()[idx]
@@ -246,12 +248,15 @@ class Simulator:
             raise ValueError(f"send mask has shape {send.shape}, expected {expected}")
         send = send.astype(bool)
         x_l = self.leader_position()
+        err = np.sqrt(np.einsum("bij,bij->bi", *(2 * (self.sampling_error(),))))
         if self.safety_threshold is not None:
-            err = np.linalg.norm(self.sampling_error(), axis=-1)
             forced = (err >= self.safety_threshold) & ~send
             send = send | forced
         else:
             forced = np.zeros_like(send)
+        # the theorem needs ‖e_i‖ < g(t) for every agent that holds: record the worst ratio
+        held_ratio = np.where(send, 0.0, err / self.threshold_value()[:, None]).max(axis=1)
+        np.maximum(self.max_hold_ratio, held_ratio, out=self.max_hold_ratio)
         # broadcasts: x̂ ← x(t) for the agents that send
         np.copyto(self.leader_hat, x_l, where=send[:, :1])
         np.copyto(self.x_hat, self.x, where=send[:, 1:, None])

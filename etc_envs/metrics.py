@@ -38,6 +38,7 @@ class Rollout:
         initial_disagreement: ``‖δ(0)‖`` per episode, ``(B,)``.
         max_follower_speed: largest commanded follower speed per episode, ``(B,)``.
         min_inter_event: shortest inter-event time per episode and agent, ``(B, n+1)``.
+        max_hold_ratio: largest ``‖e_i‖/g(t)`` of an agent that held, per episode, ``(B,)``.
         dt: step (s). price: λ used for ``returns``.
     """
 
@@ -51,6 +52,7 @@ class Rollout:
     initial_disagreement: np.ndarray
     max_follower_speed: np.ndarray
     min_inter_event: np.ndarray
+    max_hold_ratio: np.ndarray
     dt: float
     price: float
 
@@ -100,7 +102,8 @@ def rollout(sim: Simulator, policy: Policy, *, price: float = 0.01,
                    positions=pos, leader=lead,
                    initial_disagreement=sim.initial_disagreement.copy(),
                    max_follower_speed=sim.max_follower_speed.copy(),
-                   min_inter_event=sim.min_inter_event.copy(), dt=sim.dt, price=price)
+                   min_inter_event=sim.min_inter_event.copy(),
+                   max_hold_ratio=sim.max_hold_ratio.copy(), dt=sim.dt, price=price)
 
 
 def inter_event_times(sent: np.ndarray, dt: float) -> list[np.ndarray]:
@@ -134,7 +137,11 @@ def summarize(scenario: Scenario, ro: Rollout) -> dict[str, Any]:
     ``mean_disagreement`` is the time average of ``‖δ(t)‖_F`` averaged over episodes;
     ``events_per_agent_per_s`` counts all broadcasts, leader included, over ``(n+1)·T`` per
     episode; ``bound_violations`` counts samples where ``‖δ‖`` exceeds the valid bound of the
-    scenario's paper trigger (the guarantee holds only for that trigger, or tighter ones).
+    scenario's paper trigger. That bound is a theorem only when every agent that held had
+    ``‖e_i‖ < g(t)`` (``threshold_respected``: true for the paper trigger and stricter ones);
+    its overshoot term uses the run's own largest speed, so for a run that diverges it grows
+    with the run and ``bound_violations`` cannot flag the divergence: look at ``finite`` and
+    ``final_disagreement``.
     """
     b, steps, n1 = ro.sent.shape
     horizon = ro.horizon
@@ -162,6 +169,7 @@ def summarize(scenario: Scenario, ro: Rollout) -> dict[str, Any]:
         "bound_violations": violations,
         "return": float(ro.returns.mean()),
         "price": ro.price,
+        "threshold_respected": bool((ro.max_hold_ratio < 1.0).all()),
         "finite": bool(finite),
     }
 

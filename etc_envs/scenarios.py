@@ -15,9 +15,13 @@ the graph really has: the simulation graph gives ``μ₂ = −1.0245`` and ``−
 paper printed ``−1.97`` and ``−0.25`` (see README, "Reproducing the paper").
 
 **Choice of dt.** The trigger is only checked every ``dt``, so ``‖e_i‖`` can overshoot
-``g`` by up to ``‖ẋ_i‖·dt``. With ``g → c0 = 0.01 m`` and speeds near ``c_r ≈ 0.43 m/s`` the
-paper trigger's inter-event time is about 23 ms; ``dt = 5 ms`` resolves it to ~20 % of
-``c0``. The valid bound (:func:`etc_envs.analysis.valid_bound`) includes that overshoot.
+``g`` by up to ``‖ẋ_i‖·dt``, and a coarse ``dt`` merges events. With ``g → c0 = 0.01 m`` and
+speeds near ``c_r ≈ 0.43 m/s`` the paper trigger's inter-event time is about 23 ms. Measured
+on ``paper-sim-all`` (4 episodes, seed 1), the paper trigger's events per agent per second
+are 18.4, 20.3, 21.7, 22.4, 22.9 for ``dt`` = 20, 10, 5, 2.5, 1 ms with the mean disagreement
+unchanged (0.305–0.306 m); ``dt = 5 ms`` is within 6 % of the 1 ms rate, so the simulation
+scenarios use it. The valid bound (:func:`etc_envs.analysis.valid_bound`) includes the
+overshoot of checking every ``dt``.
 """
 
 from __future__ import annotations

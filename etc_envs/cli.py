@@ -1,0 +1,306 @@
+"""Command line interface: ``python -m etc_envs {info, evaluate, simulate}``.
+
+Subcommands (JSON keys fixed by DESIGN.md, "Contracts"):
+
+* ``info --scenario NAME [--topology FILE] [--horizon S] [--json]``: the stability analysis
+  of a scenario (μ, ‖A‖, K, c_r, ε, τ, certificate, threshold, graph).
+* ``evaluate --scenario NAME --policy SPEC --episodes N --seed S [--json]``: the metrics of
+  :func:`etc_envs.metrics.evaluate`.
+* ``simulate --scenario NAME [--policy SPEC] [--seed S] [--plot FILE.png] [--json]``: one
+  episode, optionally plotted.
+
+Every user error (bad scenario, policy spec, topology file, number, path, flag) prints one
+line ``etc_envs: error: <message>`` on stderr and exits with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Sequence
+from typing import Any, NoReturn
+
+from etc_envs.scenarios import SCENARIO_NAMES, Scenario, make_scenario
+from etc_envs.topology import Topology
+
+__all__ = ["main", "build_parser", "CLIError", "info_dict"]
+
+PROG = "etc_envs"
+EXIT_USAGE = 2
+
+
+class CLIError(Exception):
+    """A user error: reported as one line on stderr with exit status 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """ArgumentParser whose errors are one line (``etc_envs: error: ...``), exit status 2."""
+
+    def error(self, message: str) -> NoReturn:  # noqa: D102
+        raise CLIError(" ".join(str(message).split()))
+
+
+# ------------------------------------------------------------------ argument types
+def _finite_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    value = _finite_float(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return value
+
+
+def _nonnegative_float(text: str) -> float:
+    value = _finite_float(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a non-negative number, got {text!r}")
+    return value
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
+    return value
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer seed, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a non-negative seed, got {text!r}")
+    return value
+
+
+def _param(text: str) -> tuple[str, int | float]:
+    key, eq, raw = text.partition("=")
+    key = key.strip()
+    if not eq or not key:
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
+    try:
+        value: int | float = int(raw)
+    except ValueError:
+        try:
+            value = _finite_float(raw)
+        except argparse.ArgumentTypeError:
+            raise argparse.ArgumentTypeError(
+                f"value of {key!r} must be a number, got {raw!r}") from None
+    return key, value
+
+
+# ------------------------------------------------------------------ parser
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``python -m etc_envs`` (errors raise :class:`CLIError`)."""
+    parser = _Parser(prog=PROG, description="Event-triggered leader-follower environments.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+
+    def scenario_args(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--scenario", required=True, metavar="NAME",
+                       help=f"one of {', '.join(SCENARIO_NAMES)}")
+        p.add_argument("--topology", metavar="FILE",
+                       help="topology JSON replacing the scenario's graph, alpha, leader links")
+        p.add_argument("--horizon", type=_finite_float, metavar="S",
+                       help="episode length in seconds (at least the scenario's dt)")
+        p.add_argument("--param", type=_param, action="append", default=[],
+                       metavar="KEY=VALUE",
+                       help="scenario parameter, repeatable (random-dag: n, topology_seed, "
+                            "alpha, max_speed, edge_prob, leader_prob)")
+        p.add_argument("--json", action="store_true", help="print one JSON object")
+
+    def run_args(p: argparse.ArgumentParser, default_seed: int = 0) -> None:
+        from baselines.spec import POLICY_SPEC_HELP
+
+        p.add_argument("--policy", default="etc", metavar="SPEC",
+                       help=f"trigger policy: {POLICY_SPEC_HELP} (default: etc)")
+        p.add_argument("--seed", type=_seed, default=default_seed, metavar="S",
+                       help="seed of the simulator (default: 0)")
+        p.add_argument("--price", type=_nonnegative_float, default=0.01, metavar="LAMBDA",
+                       help="price per broadcast in the reported return (default: 0.01)")
+        p.add_argument("--safety-threshold", type=_positive_float, default=None, metavar="X",
+                       help="force a broadcast when the sampling error reaches X")
+        p.add_argument("--progress", action="store_true", help="show a progress bar")
+
+    p_info = sub.add_parser("info", help="stability analysis of a scenario")
+    scenario_args(p_info)
+
+    p_eval = sub.add_parser("evaluate", help="evaluate a trigger policy over seeded episodes")
+    scenario_args(p_eval)
+    run_args(p_eval)
+    p_eval.add_argument("--episodes", type=_positive_int, default=10, metavar="N",
+                        help="number of episodes (default: 10)")
+
+    p_sim = sub.add_parser("simulate", help="simulate one episode, optionally plot it")
+    scenario_args(p_sim)
+    run_args(p_sim)
+    p_sim.add_argument("--plot", metavar="FILE.png", help="write a figure of the episode")
+    return parser
+
+
+# ------------------------------------------------------------------ helpers
+def _clean(value: Any) -> Any:
+    """Recursively turn numpy scalars into Python numbers and non-finite floats into None."""
+    if isinstance(value, dict):
+        return {str(k): _clean(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_clean(v) for v in value]
+    if hasattr(value, "item") and callable(value.item) and getattr(value, "ndim", 1) == 0:
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def _dumps(obj: dict[str, Any]) -> str:
+    return json.dumps(_clean(obj), allow_nan=False)
+
+
+def _scenario(args: argparse.Namespace) -> Scenario:
+    topology = Topology.load(args.topology) if args.topology else None
+    params = dict(args.param)
+    return make_scenario(args.scenario, topology=topology, horizon=args.horizon, **params)
+
+
+def info_dict(scenario: Scenario) -> dict[str, Any]:
+    """The ``info --json`` object of a scenario (contract keys plus scenario data)."""
+    out: dict[str, Any] = {"scenario": scenario.name, "description": scenario.description}
+    out.update(scenario.analysis().to_dict())
+    thr = scenario.threshold
+    topo = scenario.topology
+    out.update({
+        "dt": scenario.dt,
+        "horizon": scenario.horizon,
+        "units": scenario.units,
+        "threshold": {"c0": thr.c0, "c1": thr.c1, "rate": thr.rate},
+        "topology": topo.name,
+        "leader_links": topo.leader_links,
+        "edges": len(topo.edges),
+    })
+    return _clean(out)
+
+
+def _fmt(value: Any) -> str:
+    if value is None:
+        return "n/a"
+    if isinstance(value, float):
+        return f"{value:.6g}"
+    if isinstance(value, dict):
+        return ", ".join(f"{k}={_fmt(v)}" for k, v in value.items() if k != "weights")
+    if isinstance(value, list):
+        return "[" + ", ".join(_fmt(v) for v in value) + "]"
+    return str(value)
+
+
+def _print_table(title: str, rows: dict[str, Any]) -> None:
+    """Print ``rows`` as a two-column table (``rich`` when installed, else plain text)."""
+    try:
+        from rich.console import Console
+        from rich.table import Table
+    except ImportError:
+        width = max(len(k) for k in rows)
+        print(title)
+        print("-" * len(title))
+        for key, value in rows.items():
+            print(f"{key:<{width}}  {_fmt(value)}")
+        return
+    table = Table(title=title, show_header=False)
+    table.add_column("key", style="bold")
+    table.add_column("value")
+    for key, value in rows.items():
+        table.add_row(key, _fmt(value))
+    Console().print(table)
+
+
+def _policy(spec: str) -> Any:
+    from baselines.spec import parse_policy
+
+    return parse_policy(spec)
+
+
+# ------------------------------------------------------------------ commands
+def _cmd_info(args: argparse.Namespace) -> int:
+    data = info_dict(_scenario(args))
+    if args.json:
+        print(_dumps(data))
+    else:
+        _print_table(f"scenario {data['scenario']}", data)
+    return 0
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from etc_envs.metrics import evaluate
+
+    scenario = _scenario(args)
+    policy = _policy(args.policy)
+    result = evaluate(scenario, policy, episodes=args.episodes, seed=args.seed,
+                      price=args.price, safety_threshold=args.safety_threshold,
+                      progress=args.progress)
+    if args.json:
+        print(_dumps(result))
+    else:
+        _print_table(f"evaluate {result['policy']} on {scenario.name}", _clean(result))
+    return 0
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from etc_envs.metrics import rollout, summarize
+
+    scenario = _scenario(args)
+    policy = _policy(args.policy)
+    if args.plot:
+        from etc_envs.plots import check_figure_path
+
+        check_figure_path(args.plot)
+    sim = scenario.make_simulator(num_envs=1, seed=args.seed,
+                                  safety_threshold=args.safety_threshold)
+    ro = rollout(sim, policy, price=args.price, record_positions=bool(args.plot),
+                 progress=args.progress)
+    result = summarize(scenario, ro)
+    result["seed"] = args.seed
+    result["policy"] = getattr(policy, "spec", args.policy)
+    if args.plot:
+        from etc_envs.plots import save_figure, simulation_figure
+
+        save_figure(simulation_figure(scenario, ro, result["policy"]), args.plot)
+        result["plot"] = str(args.plot)
+    if args.json:
+        print(_dumps(result))
+    else:
+        _print_table(f"simulate {result['policy']} on {scenario.name}", _clean(result))
+    return 0
+
+
+_COMMANDS = {"info": _cmd_info, "evaluate": _cmd_evaluate, "simulate": _cmd_simulate}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line interface.
+
+    Args:
+        argv: arguments without the program name (``sys.argv[1:]`` when ``None``).
+
+    Returns:
+        0 on success, 2 on a user error (one line ``etc_envs: error: ...`` on stderr).
+    """
+    try:
+        args = build_parser().parse_args(None if argv is None else list(argv))
+        return _COMMANDS[args.command](args)
+    except (CLIError, ValueError, OSError) as exc:
+        message = " ".join(str(exc).split()) or type(exc).__name__
+        print(f"{PROG}: error: {message}", file=sys.stderr)
+        return EXIT_USAGE

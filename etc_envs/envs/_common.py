@@ -1,0 +1,122 @@
+"""What the PettingZoo, Gymnasium and vector adapters share: building the core and its spaces."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+
+from etc_envs.core import OBS_CLIP, OBS_DIM, Simulator, StepResult
+from etc_envs.render import Renderer
+from etc_envs.scenarios import Scenario, make_scenario
+from etc_envs.topology import Topology
+
+RENDER_MODES = ["human", "rgb_array"]
+RENDER_FPS = 30
+
+
+def build_scenario(scenario: str | Scenario, topology: Topology | None,
+                   horizon: float | None, scenario_kwargs: Mapping[str, Any] | None
+                   ) -> Scenario:
+    """The scenario an env runs: a name (with parameters) or a :class:`Scenario`, overridden.
+
+    Raises:
+        ValueError: unknown scenario name or parameter, or parameters for a built scenario.
+    """
+    if isinstance(scenario, Scenario):
+        if scenario_kwargs:
+            raise ValueError("scenario_kwargs only apply to a scenario given by name, "
+                             f"got {dict(scenario_kwargs)} with Scenario {scenario.name!r}")
+        if topology is not None:
+            scenario = scenario.with_topology(topology)
+        return scenario if horizon is None else scenario.with_horizon(horizon)
+    if not isinstance(scenario, str):
+        raise ValueError(f"scenario must be a name or a Scenario, got {type(scenario).__name__}")
+    return make_scenario(scenario, topology=topology, horizon=horizon,
+                         **dict(scenario_kwargs or {}))
+
+
+def check_price(price: float) -> float:
+    """λ as a float; raises ``ValueError`` unless it is finite and ``≥ 0``."""
+    price = float(price)
+    if not (np.isfinite(price) and price >= 0):
+        raise ValueError(f"price must be finite and >= 0, got {price}")
+    return price
+
+
+def check_render_mode(render_mode: str | None) -> str | None:
+    """``render_mode`` unchanged; raises ``ValueError`` unless ``None`` or in RENDER_MODES."""
+    if render_mode is not None and render_mode not in RENDER_MODES:
+        raise ValueError(f"render_mode must be None or one of {RENDER_MODES}, got {render_mode!r}")
+    return render_mode
+
+
+def agent_observation_space() -> spaces.Box:
+    """One agent's observation: the core's ``OBS_DIM`` local features, clipped to ±OBS_CLIP."""
+    return spaces.Box(-OBS_CLIP, OBS_CLIP, (OBS_DIM,), np.float32)
+
+
+def team_observation_space(n_agents: int) -> spaces.Box:
+    """Every agent's observation stacked, ``(n_agents, OBS_DIM)``."""
+    return spaces.Box(-OBS_CLIP, OBS_CLIP, (n_agents, OBS_DIM), np.float32)
+
+
+def step_info(sim: Simulator, result: StepResult | None) -> dict[str, np.ndarray]:
+    """Batched step statistics for infos (after a reset, ``result=None``: nobody has sent).
+
+    Returns:
+        ``sent``, ``forced``, ``events`` ``(B, n+1)`` and ``disagreement``, ``t`` ``(B,)``.
+    """
+    if result is None:
+        none = np.zeros((sim.num_envs, sim.n + 1), dtype=bool)
+        sent, forced, dis = none, none.copy(), sim.disagreement()
+    else:
+        sent, forced, dis = result.sent, result.forced, result.disagreement
+    return {"sent": sent.copy(), "forced": forced.copy(), "events": sim.events.copy(),
+            "disagreement": np.asarray(dis, dtype=float).copy(), "t": sim.t.copy()}
+
+
+class CoreAdapter:
+    """What every adapter holds: the scenario, its batched core, λ and a renderer.
+
+    Subclasses call :meth:`_init_core` from their constructor and set ``_last_sent`` (the
+    step's send mask, drawn as a flash) after each step.
+    """
+
+    scenario: Scenario
+    sim: Simulator
+    price: float
+    render_mode: str | None
+
+    def _init_core(self, num_envs: int, *, scenario: str | Scenario,
+                   topology: Topology | None, horizon: float | None, price: float,
+                   safety_threshold: float | None, render_mode: str | None,
+                   scenario_kwargs: Mapping[str, Any] | None) -> None:
+        self.scenario = build_scenario(scenario, topology, horizon, scenario_kwargs)
+        self.price = check_price(price)
+        self.render_mode = check_render_mode(render_mode)
+        self.sim = self.scenario.make_simulator(int(num_envs), safety_threshold=safety_threshold)
+        self._last_sent: np.ndarray | None = None
+        self._renderer: Renderer | None = None
+
+    def render(self) -> np.ndarray | None:
+        """Environment 0's frame in ``rgb_array`` mode (``(H, W, 3)`` uint8), else ``None``.
+
+        ``human`` mode shows the frame in a matplotlib window (headless: warns once).
+        """
+        if self.render_mode is None:
+            return None
+        if self._renderer is None:
+            self._renderer = Renderer(fps=RENDER_FPS)
+        frame = self._renderer.render(self.sim, flash=self._last_sent)
+        if self.render_mode == "human":
+            self._renderer.show(frame)
+            return None
+        return frame
+
+    def _close_renderer(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None

@@ -1,0 +1,256 @@
+"""PettingZoo parallel env: every robot and the leader decide when to broadcast (``B = 1`` core)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+from pettingzoo.utils import conversions, wrappers
+
+from etc_envs.core import OBS_CLIP, OBS_DIM, RewardMode, StepResult
+from etc_envs.envs._common import (
+    RENDER_FPS,
+    RENDER_MODES,
+    CoreAdapter,
+    agent_observation_space,
+    step_info,
+)
+from etc_envs.scenarios import Scenario
+from etc_envs.topology import Topology
+
+__all__ = ["LeaderFollowerParallelEnv", "parallel_env", "raw_env", "env"]
+
+ObsDict = dict[str, np.ndarray]
+InfoDict = dict[str, dict[str, Any]]
+
+
+class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
+    """Leader-follower team over a weighted digraph; each agent learns *when to broadcast*.
+
+    ## Description
+
+    ``n`` follower robots track a leader (reference robot) over a weight-unbalanced digraph
+    (paper sec. III): ``w_ij > 0`` means robot *i* listens to robot *j*, and robots with leader
+    access ``m_i = 1`` also listen to the leader. Each follower applies
+    ``u_i = −Σ_j w_ij (x̂_i − x̂_j) − α m_i (x̂_i − x̂_L)`` on the *last broadcast* values
+    ``x̂``, so a robot that stays silent lets its sampling error ``e_i = x̂_i − x_i`` grow and
+    its neighbours steer on stale data. Every step of ``dt`` seconds each agent (the leader
+    included) decides whether to broadcast its current state. The paper's event trigger
+    (``‖e_i‖ ≥ g(t)``, :class:`baselines.PaperETC`) is the analytic baseline. This env is the
+    ``B = 1`` view of :class:`etc_envs.core.Simulator`, exposed as :attr:`sim`.
+
+    Agents are ``["leader", "robot_1", ..., "robot_n"]`` (agent index 0 of the core is the
+    leader).
+
+    ## Action Space
+
+    ``Discrete(2)`` per agent:
+
+    | Num | Action                                   |
+    |-----|------------------------------------------|
+    | 0   | hold: keep the last broadcast value       |
+    | 1   | broadcast: ``x̂_i ← x_i(t)`` this step    |
+
+    With ``safety_threshold`` set, a broadcast is forced when ``‖e_i‖`` reaches it
+    (reported as ``forced`` in the infos).
+
+    ## Observation Space
+
+    ``Box(-10, 10, (12,), float32)`` per agent, only what that agent knows locally
+    (``etc_envs.core.OBSERVATION_FEATURES``; ``g(t)`` is the scenario's trigger threshold,
+    values are clipped to ±10):
+
+    | Num | Observation                                                  | Min | Max |
+    |-----|--------------------------------------------------------------|-----|-----|
+    | 0   | error_norm_over_threshold ``‖e_i‖ / g(t)`` (paper fires at 1) | 0   | 10  |
+    | 1   | error_x_over_threshold ``e_i,x / g(t)``                      | -10 | 10  |
+    | 2   | error_y_over_threshold ``e_i,y / g(t)``                      | -10 | 10  |
+    | 3   | threshold_decay ``g(t) / g(0)``                              | 0   | 1   |
+    | 4   | steps_since_broadcast (steps since last broadcast / 100)      | 0   | 10  |
+    | 5   | velocity_x_step ``v_x·dt / g(t)`` (leader: ``ẋ_L``)          | -10 | 10  |
+    | 6   | velocity_y_step ``v_y·dt / g(t)``                            | -10 | 10  |
+    | 7   | speed_step ``‖v‖·dt / g(t)``                                 | 0   | 10  |
+    | 8   | hears_leader ``m_i`` (1 for the leader)                      | 0   | 1   |
+    | 9   | is_leader (1 for the leader)                                 | 0   | 1   |
+    | 10  | time_fraction ``t / horizon``                                | 0   | 1   |
+    | 11  | in_weight ``(Σ_j w_ij + α m_i) / 10``                        | 0   | 10  |
+
+    ## Rewards
+
+    ``reward="team"`` (default): every agent gets ``−(‖δ‖_F/ℓ)·dt − λ·(broadcasts this
+    step)/(n+1)`` with ``δ = X − 1 ⊗ x_L`` after the step and ``ℓ`` the scenario's length
+    scale, so ``return / T = −mean_disagreement/ℓ − λ·events_per_agent_per_s``.
+    ``reward="local"``: follower *i* gets ``−(‖x_i − x_L‖/ℓ)·dt − λ·send_i``; the leader gets
+    the mean disagreement of the robots that hear it in place of its own.
+
+    ## Starting State
+
+    The leader starts at ``x_L(0)`` of the scenario's reference (random references are
+    redrawn); followers start uniformly in a disc of the scenario's ``init_spread`` around it
+    (unicycles with uniform random headings). Every ``x̂`` starts at the initial state (the
+    broadcast at ``t = 0`` is not counted as an event).
+
+    ## Episode End
+
+    No termination. Every agent is truncated when ``t`` reaches the scenario's horizon
+    (``horizon / dt`` steps) and is then removed from :attr:`agents`.
+
+    ## Arguments
+
+    - ``scenario``: a name from :data:`etc_envs.SCENARIO_NAMES` or a :class:`Scenario`
+      (default ``"paper-sim-partial"``).
+    - ``topology``: a :class:`Topology` that replaces the scenario's graph, α and leader links.
+    - ``horizon``: episode length in seconds (default: the scenario's).
+    - ``price``: λ ≥ 0, the price of one broadcast (default ``0.01``).
+    - ``reward``: ``"team"`` or ``"local"``.
+    - ``safety_threshold``: force a broadcast when ``‖e_i‖`` reaches this cap (``None``: off).
+    - ``render_mode``: ``None``, ``"human"`` or ``"rgb_array"``.
+    - ``scenario_kwargs``: parameters of a named scenario (``random-dag``: ``n``,
+      ``topology_seed``, ...).
+
+    ## Version History
+
+    - v0: initial version.
+
+    ## Example
+
+    >>> from etc_envs.envs import parallel_env
+    >>> env = parallel_env(scenario="paper-experiment", horizon=0.05)
+    >>> obs, infos = env.reset(seed=0)
+    >>> env.agents
+    ['leader', 'robot_1', 'robot_2', 'robot_3', 'robot_4']
+    >>> while env.agents:
+    ...     actions = {agent: int(obs[agent][0] >= 1.0) for agent in env.agents}
+    ...     obs, rewards, terminations, truncations, infos = env.step(actions)
+    >>> truncations["leader"], round(infos["leader"]["t"], 2)
+    (True, 0.05)
+    """
+
+    metadata = {"name": "leader_follower_v0", "render_modes": RENDER_MODES,
+                "render_fps": RENDER_FPS, "is_parallelizable": True}
+
+    def __init__(self, *, scenario: str | Scenario = "paper-sim-partial",
+                 topology: Topology | None = None, horizon: float | None = None,
+                 price: float = 0.01, reward: RewardMode = "team",
+                 safety_threshold: float | None = None, render_mode: str | None = None,
+                 scenario_kwargs: Mapping[str, Any] | None = None) -> None:
+        if reward not in ("team", "local"):
+            raise ValueError(f"reward must be 'team' or 'local', got {reward!r}")
+        self._init_core(1, scenario=scenario, topology=topology, horizon=horizon, price=price,
+                        safety_threshold=safety_threshold, render_mode=render_mode,
+                        scenario_kwargs=scenario_kwargs)
+        self.reward_mode: RewardMode = reward
+        n = self.sim.n
+        self.possible_agents = ["leader"] + [f"robot_{i}" for i in range(1, n + 1)]
+        self.agents: list[str] = []
+        self.observation_spaces = {a: agent_observation_space() for a in self.possible_agents}
+        self.action_spaces = {a: spaces.Discrete(2) for a in self.possible_agents}
+        #: Global state for centralised critics: every agent's observation, flattened.
+        self.state_space = spaces.Box(-OBS_CLIP, OBS_CLIP, ((n + 1) * OBS_DIM,), np.float32)
+
+    def observation_space(self, agent: str) -> spaces.Box:
+        """The observation space of ``agent`` (the same object on every call)."""
+        return self.observation_spaces[agent]
+
+    def action_space(self, agent: str) -> spaces.Discrete:
+        """The action space of ``agent`` (the same object on every call)."""
+        return self.action_spaces[agent]
+
+    def reset(self, seed: int | None = None, options: dict | None = None
+              ) -> tuple[ObsDict, InfoDict]:
+        """Start an episode; a ``seed`` re-seeds the core (and the action spaces).
+
+        Args:
+            seed: re-seeds the simulator's generator; ``None`` continues it.
+            options: unused.
+
+        Returns:
+            Observations and infos, one entry per agent.
+        """
+        if seed is not None:
+            for i, agent in enumerate(self.possible_agents):
+                self.action_spaces[agent].seed(int(seed) + i)
+        self.sim.reset(seed=seed)
+        self.agents = self.possible_agents[:]
+        self._last_sent = None
+        if self.render_mode == "human":
+            self.render()
+        return self._observations(), self._infos(None)
+
+    def step(self, actions: Mapping[str, Any]
+             ) -> tuple[ObsDict, dict[str, float], dict[str, bool], dict[str, bool], InfoDict]:
+        """Apply every live agent's broadcast decision and advance the core by ``dt``.
+
+        Args:
+            actions: ``{agent: 0 or 1}`` for every live agent.
+
+        Returns:
+            Observations, rewards, terminations, truncations and infos, one entry per agent
+            that was live before the step.
+
+        Raises:
+            ValueError: an action is missing, unknown, or not 0/1.
+            RuntimeError: the episode is over (call :meth:`reset`).
+        """
+        if not self.agents:
+            raise RuntimeError("the episode is over: call reset() before step()")
+        missing = [a for a in self.agents if a not in actions]
+        unknown = [a for a in actions if a not in self.agents]
+        if missing or unknown:
+            raise ValueError(f"actions must cover exactly the live agents: missing {missing}, "
+                             f"unknown {unknown}")
+        send = np.array([[actions[a] for a in self.possible_agents]])
+        if not np.isin(send, (0, 1)).all():
+            raise ValueError(f"actions must be 0 (hold) or 1 (broadcast), got {dict(actions)}")
+        result = self.sim.step(send.astype(bool))
+        self._last_sent = result.sent[0]
+        rewards = self.sim.rewards(result, self.price, self.reward_mode)[0]
+        done = bool(result.truncated[0])
+        agents = self.agents
+        obs, infos = self._observations(), self._infos(result)
+        reward_dict = {a: float(r) for a, r in zip(agents, rewards, strict=True)}
+        terminations = dict.fromkeys(agents, False)
+        truncations = dict.fromkeys(agents, done)
+        if done:
+            self.agents = []
+        if self.render_mode == "human":
+            self.render()
+        return obs, reward_dict, terminations, truncations, infos
+
+    def _observations(self) -> ObsDict:
+        rows = self.sim.observe()[0]
+        return {a: rows[i] for i, a in enumerate(self.possible_agents)}
+
+    def _infos(self, result: StepResult | None) -> InfoDict:
+        info = step_info(self.sim, result)
+        dis, t = float(info["disagreement"][0]), float(info["t"][0])
+        return {a: {"sent": bool(info["sent"][0, i]), "forced": bool(info["forced"][0, i]),
+                    "events": int(info["events"][0, i]), "disagreement": dis, "t": t}
+                for i, a in enumerate(self.possible_agents)}
+
+    def state(self) -> np.ndarray:
+        """Every agent's observation, flattened: ``((n+1)·OBS_DIM,)`` float32."""
+        return self.sim.observe()[0].ravel()
+
+    def close(self) -> None:
+        """Close the render window, if any."""
+        self._close_renderer()
+
+
+def parallel_env(**kwargs: Any) -> LeaderFollowerParallelEnv:
+    """The parallel env (see :class:`LeaderFollowerParallelEnv` for the arguments)."""
+    return LeaderFollowerParallelEnv(**kwargs)
+
+
+def raw_env(**kwargs: Any) -> conversions.parallel_to_aec_wrapper:
+    """The AEC form of the parallel env, unwrapped."""
+    return conversions.parallel_to_aec(parallel_env(**kwargs))
+
+
+def env(**kwargs: Any) -> wrappers.OrderEnforcingWrapper:
+    """The AEC env with PettingZoo's usual checks (action bounds, call order)."""
+    aec = wrappers.AssertOutOfBoundsWrapper(raw_env(**kwargs))
+    return wrappers.OrderEnforcingWrapper(aec)

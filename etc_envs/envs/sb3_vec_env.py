@@ -1,0 +1,151 @@
+"""Stable-Baselines3 ``VecEnv`` over the batched core: one sub-env per (team, agent) pair.
+
+A shared policy then learns from every robot at once and runs decentralised: each sub-env's
+observation is one agent's local observation (:meth:`etc_envs.core.Simulator.observe`, whose
+``is_leader`` feature tells the leader apart). Several scenarios (for example random DAGs of
+different sizes) can be mixed; each keeps its own batched simulator and the sub-envs are
+their concatenation, team-major then agent.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.vec_env.base_vec_env import (
+    VecEnv,
+    VecEnvIndices,
+    VecEnvObs,
+    VecEnvStepReturn,
+)
+
+from etc_envs.core import OBS_CLIP, OBS_DIM, RewardMode, Simulator
+from etc_envs.scenarios import Scenario, make_scenario
+
+__all__ = ["TriggerVecEnv"]
+
+
+class TriggerVecEnv(VecEnv):
+    """SB3 ``VecEnv``: every (team, agent) pair of one or more batched simulators is a sub-env.
+
+    It follows ``DummyVecEnv``'s contract: automatic reset of finished teams, the final
+    observation in ``infos[i]["terminal_observation"]``, ``infos[i]["TimeLimit.truncated"]``
+    (episodes end only at the horizon), and seeds from :meth:`seed` applied at the next
+    :meth:`reset`. There is no Python loop over teams or agents in :meth:`step_wait`
+    (only over the few scenarios).
+
+    Args:
+        scenarios: a scenario, a scenario name, or a sequence of them.
+        teams: teams (batch size ``B``) per scenario.
+        price: λ, the price of one broadcast in the reward.
+        reward: ``"team"`` or ``"local"`` (see :meth:`etc_envs.core.Simulator.rewards`).
+        safety_threshold: force a broadcast when ``‖e_i‖`` reaches this cap.
+        seed: seed of the first reset (scenario ``k`` gets ``seed + first sub-env of k``).
+    """
+
+    def __init__(self, scenarios: Scenario | str | Sequence[Scenario | str], *, teams: int = 8,
+                 price: float = 0.01, reward: RewardMode = "team",
+                 safety_threshold: float | None = None, seed: int | None = None) -> None:
+        if isinstance(scenarios, (Scenario, str)):
+            scenarios = [scenarios]
+        self.scenarios = [make_scenario(s) if isinstance(s, str) else s for s in scenarios]
+        if not self.scenarios:
+            raise ValueError("TriggerVecEnv needs at least one scenario")
+        if int(teams) < 1:
+            raise ValueError(f"teams must be >= 1, got {teams}")
+        if not (np.isfinite(price) and price >= 0):
+            raise ValueError(f"price must be a non-negative number, got {price}")
+        if reward not in ("team", "local"):
+            raise ValueError(f"reward must be 'team' or 'local', got {reward!r}")
+        self.price = float(price)
+        self.reward_mode: RewardMode = reward
+        self.render_mode = None
+        self.sims: list[Simulator] = [
+            s.make_simulator(num_envs=int(teams), seed=seed, safety_threshold=safety_threshold)
+            for s in self.scenarios]
+        sizes = [sim.num_envs * (sim.n + 1) for sim in self.sims]
+        self._bounds = np.concatenate([[0], np.cumsum(sizes)])
+        observation_space = gym.spaces.Box(-OBS_CLIP, OBS_CLIP, (OBS_DIM,), np.float32)
+        super().__init__(int(self._bounds[-1]), observation_space, gym.spaces.Discrete(2))
+        if seed is not None:
+            self.seed(seed)
+        self._actions = np.zeros(self.num_envs, dtype=np.int64)
+
+    # ------------------------------------------------------------- VecEnv API
+    def reset(self) -> VecEnvObs:
+        """Reset every team (applying pending seeds) and return all observations."""
+        for k, sim in enumerate(self.sims):
+            seed = self._seeds[int(self._bounds[k])]
+            sim.reset(seed=seed)
+        self._reset_seeds()
+        self._reset_options()
+        return self._observe()
+
+    def step_async(self, actions: np.ndarray) -> None:  # noqa: D102
+        actions = np.asarray(actions).reshape(-1)
+        if actions.shape != (self.num_envs,):
+            raise ValueError(f"actions have shape {actions.shape}, expected ({self.num_envs},)")
+        self._actions = actions
+
+    def step_wait(self) -> VecEnvStepReturn:  # noqa: D102
+        obs = np.empty((self.num_envs, OBS_DIM), dtype=np.float32)
+        rewards = np.empty(self.num_envs, dtype=np.float32)
+        dones = np.zeros(self.num_envs, dtype=bool)
+        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        for k, sim in enumerate(self.sims):
+            lo, hi = int(self._bounds[k]), int(self._bounds[k + 1])
+            n1 = sim.n + 1
+            result = sim.step(self._actions[lo:hi].reshape(sim.num_envs, n1).astype(bool))
+            rewards[lo:hi] = sim.rewards(result, self.price, self.reward_mode).ravel()
+            block = sim.observe().reshape(-1, OBS_DIM)
+            finished = np.flatnonzero(result.truncated)
+            if finished.size:
+                rows = (finished[:, None] * n1 + np.arange(n1)).ravel()
+                dones[lo + rows] = True
+                for r in rows:
+                    infos[lo + r]["terminal_observation"] = block[r].copy()
+                    infos[lo + r]["TimeLimit.truncated"] = True
+                sim.reset(indices=finished)
+                block = sim.observe().reshape(-1, OBS_DIM)
+            obs[lo:hi] = block
+            forced = np.flatnonzero(result.forced.ravel())
+            for r in forced:
+                infos[lo + r]["forced"] = True
+        return obs, rewards, dones, infos
+
+    def close(self) -> None:  # noqa: D102
+        pass
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        """Attributes are shared by all sub-envs: the same value for each index."""
+        return [getattr(self, attr_name) for _ in self._get_indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        """Set a shared attribute (it applies to every sub-env)."""
+        setattr(self, attr_name, value)
+
+    def env_method(self, method_name: str, *method_args: Any, indices: VecEnvIndices = None,
+                   **method_kwargs: Any) -> list[Any]:
+        """Call a method of this vec env once per requested index."""
+        method = getattr(self, method_name)
+        return [method(*method_args, **method_kwargs) for _ in self._get_indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper],
+                       indices: VecEnvIndices = None) -> list[bool]:
+        """Sub-envs are views of the core, never Gymnasium-wrapped."""
+        return [False for _ in self._get_indices(indices)]
+
+    # --------------------------------------------------------------- helpers
+    def _observe(self) -> np.ndarray:
+        return np.concatenate([sim.observe().reshape(-1, OBS_DIM) for sim in self.sims])
+
+    def simulator_of(self, index: int) -> tuple[Simulator, int, int]:
+        """``(simulator, team, agent)`` of a sub-env index."""
+        k = int(np.searchsorted(self._bounds, index, side="right")) - 1
+        if not 0 <= k < len(self.sims):
+            raise IndexError(f"sub-env index {index} out of range 0..{self.num_envs - 1}")
+        sim = self.sims[k]
+        team, agent = divmod(int(index - self._bounds[k]), sim.n + 1)
+        return sim, team, agent

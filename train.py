@@ -1,0 +1,252 @@
+"""Train learned triggering policies with PPO and compare them with the analytic triggers.
+
+The main job of etc-envs: ``python train.py`` trains one shared policy that decides, for
+every robot and the leader, when to broadcast; then it evaluates it on held-out seeds with
+the paper's event trigger (swept over its thresholds), periodic, relative and random-skip
+baselines, and writes ``runs/<run-name>/`` with ``config.json``, the model zips,
+``metrics.json``, ``pareto.csv``, ``pareto.png`` and ``report.md``.
+
+Examples:
+    python train.py                                  # default budget (< 20 min on 2 cores)
+    python train.py --total-timesteps 4096 --out /tmp/runs --eval-episodes 2 --quick-eval
+    python train.py --lambdas 0.003 0.01 0.03         # a sweep of the communication price
+    python train.py --distribution random-dag        # train on random DAGs, paper held out
+    python train.py --resume runs/<run-name> --total-timesteps 2000000
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import dataclasses
+import inspect
+import json
+import random
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+#: Evaluation seeds start here; training seeds are ``seed + k`` far below it.
+EVAL_SEED = 1_000_000
+
+
+@dataclass
+class Config:
+    """Training configuration (every field is a ``--flag``)."""
+
+    exp_name: str = "ppo_trigger"
+    """name of the experiment, part of the run name"""
+    seed: int = 1
+    """seed of the training run (Python, NumPy, torch and the simulators)"""
+    scenarios: tuple[str, ...] = ("paper-sim-all", "paper-sim-partial")
+    """scenarios trained on (their episodes use training seeds; evaluation uses held-out seeds)"""
+    distribution: str | None = None
+    """'random-dag': train on random rooted DAGs of 4-12 robots with random references instead"""
+    eval_scenarios: tuple[str, ...] = ("paper-sim-all", "paper-sim-partial")
+    """scenarios of the held-out evaluation and Pareto report"""
+    total_timesteps: int = 1_500_000
+    """agent-steps of training per communication price"""
+    lambdas: tuple[float, ...] = (0.01,)
+    """communication prices λ (one policy per value)"""
+    reward: str = "team"
+    """reward form: 'team' (shared) or 'local' (own disagreement and own broadcasts)"""
+    teams: int = 4
+    """parallel teams per training scenario (each robot of each team is one SB3 sub-env)"""
+    horizon: float | None = None
+    """training episode length in seconds (None: the scenario's horizon)"""
+    safety_threshold: float | None = None
+    """force a broadcast when ‖e_i‖ reaches this cap (the theorem then bounds the policy)"""
+    n_steps: int = 64
+    """PPO rollout length per sub-env"""
+    n_minibatches: int = 4
+    """PPO minibatches per epoch (minibatch size = n_steps * sub-envs / n_minibatches)"""
+    n_epochs: int = 5
+    """PPO epochs per update"""
+    learning_rate: float = 3e-4
+    """Adam learning rate"""
+    gamma: float = 0.99
+    """discount factor"""
+    gae_lambda: float = 0.95
+    """GAE λ"""
+    ent_coef: float = 0.0
+    """entropy bonus"""
+    eval_episodes: int = 8
+    """held-out episodes per evaluated policy"""
+    quick_eval: bool = False
+    """evaluate short baseline sweeps only (for smoke tests)"""
+    out: str = "runs"
+    """output directory; the run writes OUT/<run-name>/"""
+    resume: str | None = None
+    """continue the run in this directory (its config; models continue training)"""
+    checkpoint_freq: int = 200_000
+    """agent-steps between checkpoints"""
+    progress: bool = True
+    """show progress bars"""
+
+
+def _field_docs(cls: type) -> dict[str, str]:
+    """The docstring line under each dataclass field (cleanrl/tyro style)."""
+    tree = ast.parse(inspect.getsource(cls))
+    body = tree.body[0].body  # type: ignore[attr-defined]
+    docs = {}
+    for node, nxt in zip(body, body[1:], strict=False):
+        if (isinstance(node, ast.AnnAssign) and isinstance(nxt, ast.Expr)
+                and isinstance(nxt.value, ast.Constant) and isinstance(nxt.value.value, str)):
+            docs[node.target.id] = nxt.value.value  # type: ignore[union-attr]
+    return docs
+
+
+def parse_args(argv: list[str] | None = None) -> Config:
+    """Build a :class:`Config` from the command line (``--help`` lists every field)."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    docs = _field_docs(Config)
+    for f in dataclasses.fields(Config):
+        flag = "--" + f.name.replace("_", "-")
+        default = f.default
+        kind = str(f.type)
+        if kind == "bool":
+            parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=default,
+                                help=docs.get(f.name, ""))
+        elif kind.startswith("tuple"):
+            item = float if "float" in kind else str
+            parser.add_argument(flag, nargs="+", type=item, default=default,
+                                help=docs.get(f.name, ""))
+        else:
+            base = int if kind.startswith("int") else float if kind.startswith("float") else str
+            conv = base
+            if "None" in kind:
+                def conv(text: str, base: type = base) -> object:
+                    return None if text.lower() == "none" else base(text)
+            parser.add_argument(flag, type=conv, default=default, help=docs.get(f.name, ""))
+    args = vars(parser.parse_args(argv))
+    cfg = Config(**{k: tuple(v) if isinstance(v, list) else v for k, v in args.items()})
+    if cfg.total_timesteps < 1:
+        parser.error("--total-timesteps must be >= 1")
+    if cfg.reward not in ("team", "local"):
+        parser.error("--reward must be 'team' or 'local'")
+    if any(lam < 0 for lam in cfg.lambdas):
+        parser.error("--lambdas must be non-negative")
+    if cfg.distribution not in (None, "random-dag"):
+        parser.error("--distribution must be 'random-dag' (or omitted)")
+    return cfg
+
+
+def training_scenarios(cfg: Config) -> list:
+    """The scenarios the policy trains on (a random-DAG family or named scenarios)."""
+    from etc_envs.scenarios import make_scenario
+
+    horizon = cfg.horizon
+    if cfg.distribution == "random-dag":
+        rng = np.random.default_rng(cfg.seed)
+        sizes = rng.integers(4, 13, size=6)
+        return [make_scenario("random-dag", n=int(n), topology_seed=int(rng.integers(1 << 30)),
+                              horizon=horizon) for n in sizes]
+    return [make_scenario(name, horizon=horizon) for name in cfg.scenarios]
+
+
+def train_one(cfg: Config, price: float, run_dir: Path) -> Path:
+    """Train (or continue) the policy for one communication price; returns its zip."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import CheckpointCallback
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    from etc_envs.envs.sb3_vec_env import TriggerVecEnv
+
+    tag = f"lambda{price:g}"
+    model_path = run_dir / f"model_{tag}.zip"
+    env = VecMonitor(TriggerVecEnv(training_scenarios(cfg), teams=cfg.teams, price=price,
+                                   reward=cfg.reward,  # type: ignore[arg-type]
+                                   safety_threshold=cfg.safety_threshold, seed=cfg.seed))
+    ckpt_dir = run_dir / "checkpoints" / tag
+    checkpoints = sorted(ckpt_dir.glob("*.zip"), key=lambda p: p.stat().st_mtime)
+    start = model_path if model_path.exists() else (checkpoints[-1] if checkpoints else None)
+    if cfg.resume and start is not None:
+        model = PPO.load(start, env=env, device="cpu")
+        print(f"resuming {tag} from {start} at {model.num_timesteps} agent-steps")
+    else:
+        batch_size = max(1, cfg.n_steps * env.num_envs // cfg.n_minibatches)
+        model = PPO("MlpPolicy", env, n_steps=cfg.n_steps, batch_size=batch_size,
+                    n_epochs=cfg.n_epochs, learning_rate=cfg.learning_rate, gamma=cfg.gamma,
+                    gae_lambda=cfg.gae_lambda, ent_coef=cfg.ent_coef, seed=cfg.seed,
+                    policy_kwargs={"net_arch": [64, 64]},
+                    tensorboard_log=str(run_dir / "tb"), device="cpu", verbose=0)
+    remaining = cfg.total_timesteps - model.num_timesteps
+    if remaining > 0:
+        every = max(1, cfg.checkpoint_freq // env.num_envs)
+        callback = CheckpointCallback(every, str(ckpt_dir), name_prefix=tag)
+        model.learn(remaining, callback=callback, tb_log_name=tag,
+                    reset_num_timesteps=False, progress_bar=cfg.progress)
+    model.save(model_path)
+    env.close()
+    return model_path
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Train, evaluate on held-out seeds, write the report; returns an exit code."""
+    cfg = parse_args(argv)
+    if cfg.resume:
+        run_dir = Path(cfg.resume)
+        saved = run_dir / "config.json"
+        if not saved.is_file():
+            print(f"train.py: error: no config.json in {run_dir}", file=sys.stderr)
+            return 2
+        old = json.loads(saved.read_text())
+        keep = {"total_timesteps": cfg.total_timesteps, "resume": cfg.resume,
+                "progress": cfg.progress}
+        cfg = Config(**{**{k: tuple(v) if isinstance(v, list) else v for k, v in old.items()},
+                        **keep})
+    else:
+        tag = cfg.distribution or "+".join(cfg.scenarios)
+        run_name = f"{tag}__{cfg.exp_name}__{cfg.seed}__{int(time.time())}"
+        run_dir = Path(cfg.out) / run_name
+        run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2))
+    print(f"run directory: {run_dir}")
+
+    # --- seeding: one block, everything else draws from seeded generators
+    import torch
+
+    random.seed(cfg.seed)
+    np.random.seed(cfg.seed)
+    torch.manual_seed(cfg.seed)
+    torch.set_num_threads(1)
+
+    from etc_envs.pareto import baseline_points, evaluate_point, write_report
+    from etc_envs.scenarios import make_scenario
+
+    t0 = time.time()
+    models = {price: train_one(cfg, price, run_dir) for price in cfg.lambdas}
+    train_s = time.time() - t0
+
+    points = []
+    for name in cfg.eval_scenarios:
+        scenario = make_scenario(name)
+        points += baseline_points(scenario, episodes=cfg.eval_episodes, seed=EVAL_SEED,
+                                  quick=cfg.quick_eval, progress=cfg.progress)
+        for price, path in models.items():
+            points.append(evaluate_point(scenario, "learned", str(path),
+                                         episodes=cfg.eval_episodes, seed=EVAL_SEED,
+                                         label=f"learned λ={price:g}",
+                                         safety_threshold=cfg.safety_threshold))
+    wall = time.time() - t0
+    notes = [f"Run `{run_dir.name}`: PPO, {cfg.total_timesteps} agent-steps per λ, trained on "
+             f"{cfg.distribution or ', '.join(cfg.scenarios)} (seeds from {cfg.seed}); "
+             f"evaluated on {cfg.eval_episodes} held-out episodes (seed {EVAL_SEED}).",
+             f"Training took {train_s:.0f} s; training and evaluation {wall:.0f} s."]
+    if cfg.safety_threshold is not None:
+        notes.append(f"Safety cap ‖e_i‖ ≤ {cfg.safety_threshold:g}: forced broadcasts are "
+                     "counted in the `forced` column.")
+    report = write_report(points, run_dir, notes=notes)
+    (run_dir / "metrics.json").write_text(json.dumps(
+        {"points": points, "train_seconds": train_s, "wall_seconds": wall,
+         "models": {f"{k:g}": str(v) for k, v in models.items()}}, indent=2))
+    print(f"report: {report}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
