@@ -49,7 +49,7 @@ class Config:
     """scenarios of the held-out evaluation and Pareto report"""
     total_timesteps: int = 1_500_000
     """agent-steps of training per communication price"""
-    lambdas: tuple[float, ...] = (0.01,)
+    lambdas: tuple[float, ...] = (0.0003, 0.001, 0.003)
     """communication prices λ (one policy per value)"""
     reward: str = "team"
     """reward form: 'team' (shared) or 'local' (own disagreement and own broadcasts)"""
@@ -57,8 +57,8 @@ class Config:
     """parallel teams per training scenario (each robot of each team is one SB3 sub-env)"""
     horizon: float | None = None
     """training episode length in seconds (None: the scenario's horizon)"""
-    safety_threshold: float | None = None
-    """force a broadcast when ‖e_i‖ reaches this cap (the theorem then bounds the policy)"""
+    safety_threshold: float | None = 0.05
+    """force a broadcast when ‖e_i‖ reaches this cap, scenario units (theorem with g = cap)"""
     n_steps: int = 64
     """PPO rollout length per sub-env"""
     n_minibatches: int = 4

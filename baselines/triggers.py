@@ -15,6 +15,11 @@ from etc_envs.core import Simulator
 __all__ = ["TriggerPolicy", "PaperETC", "Periodic", "Always", "RelativeThreshold", "RandomSkip"]
 
 
+def _num(value: float) -> str:
+    """Shortest text that parses back to the same float (so a spec rebuilds its policy)."""
+    return repr(float(value))
+
+
 class TriggerPolicy:
     """Base class of batched trigger policies: ``policy(sim) -> (B, n+1) bool``."""
 
@@ -47,7 +52,10 @@ class PaperETC(TriggerPolicy):
     def __init__(self, c0: float | None = None, c1: float | None = None,
                  rate: float | None = None) -> None:
         self.params = {"c0": c0, "c1": c1, "rate": rate}
-        given = ",".join(f"{k}={v:g}" for k, v in self.params.items() if v is not None)
+        for key, value in self.params.items():
+            if value is not None and not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"etc parameter {key} must be a non-negative number, got {value}")
+        given = ",".join(f"{k}={_num(v)}" for k, v in self.params.items() if v is not None)
         self.spec = f"etc:{given}" if given else "etc"
         self._cache: tuple[ExponentialThreshold, ExponentialThreshold] | None = None
         if c0 is not None and c1 is not None and rate is not None:
@@ -74,7 +82,7 @@ class Periodic(TriggerPolicy):
         if not (np.isfinite(period) and period > 0):
             raise ValueError(f"period must be a positive number of seconds, got {period}")
         self.period = float(period)
-        self.spec = f"periodic:{period:g}"
+        self.spec = f"periodic:{_num(period)}"
 
     def __call__(self, sim: Simulator) -> np.ndarray:  # noqa: D102
         every = max(1, int(round(self.period / sim.dt)))
@@ -103,7 +111,7 @@ class RelativeThreshold(TriggerPolicy):
         if not (np.isfinite(sigma) and sigma > 0):
             raise ValueError(f"sigma must be a positive number, got {sigma}")
         self.sigma = float(sigma)
-        self.spec = f"relative:{sigma:g}"
+        self.spec = f"relative:{_num(sigma)}"
 
     def __call__(self, sim: Simulator) -> np.ndarray:  # noqa: D102
         err = np.linalg.norm(sim.sampling_error(), axis=-1)
@@ -121,7 +129,7 @@ class RandomSkip(TriggerPolicy):
         if not (np.isfinite(p) and 0 <= p < 1):
             raise ValueError(f"skip probability must lie in [0, 1), got {p}")
         self.p = float(p)
-        self.spec = f"random:{p:g}"
+        self.spec = f"random:{_num(p)}"
 
     def __call__(self, sim: Simulator) -> np.ndarray:  # noqa: D102
         return sim.rng.uniform(size=(sim.num_envs, sim.n + 1)) >= self.p

@@ -47,8 +47,6 @@ def test_parse_policy_good_specs(spec, cls, attrs):
     assert parse_policy(f"  {spec} ").spec == policy.spec  # surrounding blanks are ignored
 
 
-@pytest.mark.xfail(strict=True, reason="PaperETC/Periodic/... format .spec with '{:g}' (6 "
-                   "significant digits), so the spec does not rebuild the same policy")
 def test_spec_rebuilds_the_same_parameters_exactly():
     for policy, attr in ((Periodic(0.123456789), "period"),
                          (RelativeThreshold(0.3333333333), "sigma"),
@@ -85,8 +83,6 @@ def test_parse_policy_bad_specs(spec):
         parse_policy(spec)
 
 
-@pytest.mark.xfail(strict=True, reason="parse_policy accepts a negative etc parameter when "
-                   "not all of c0, c1, rate are given; it only fails at the first step")
 @pytest.mark.parametrize("spec", ["etc:c0=-1", "etc:c1=-0.5", "etc:rate=-2"])
 def test_parse_policy_rejects_negative_etc_parameters_at_parse_time(spec):
     with pytest.raises(ValueError):
