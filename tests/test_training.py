@@ -1,0 +1,174 @@
+"""Learned triggers: SB3 VecEnv contract, train.py end to end, the pretrained policy."""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from baselines.learned import LearnedTrigger
+from etc_envs import make_scenario
+from etc_envs.core import OBS_DIM
+from etc_envs.envs import leader_follower_v0
+from etc_envs.envs.sb3_vec_env import TriggerVecEnv
+from etc_envs.metrics import evaluate
+
+ROOT = Path(__file__).resolve().parents[1]
+PRETRAINED = ROOT / "baselines" / "pretrained" / "ppo_trigger.zip"
+
+
+def _train_module():
+    spec = importlib.util.spec_from_file_location("train", ROOT / "train.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["train"] = module  # dataclasses resolve annotations through sys.modules
+    spec.loader.exec_module(module)
+    return module
+
+
+def _short(name: str, horizon: float = 0.05):
+    return make_scenario(name, horizon=horizon)
+
+
+# ------------------------------------------------------------------ VecEnv contract
+def test_vecenv_spaces_shapes_and_autoreset():
+    scenarios = [_short("paper-sim-all"), _short("random-dag", horizon=0.1)]
+    env = TriggerVecEnv(scenarios, teams=3, seed=0)
+    n_sub = 3 * (10 + 1) + 3 * (scenarios[1].topology.n + 1)
+    assert env.num_envs == n_sub
+    obs = env.reset()
+    assert obs.shape == (n_sub, OBS_DIM) and obs.dtype == np.float32
+    assert all(env.observation_space.contains(o) for o in obs)
+    steps_all = scenarios[0].make_simulator().num_steps
+    rng = np.random.default_rng(0)
+    for k in range(steps_all):
+        obs, rewards, dones, infos = env.step(rng.integers(0, 2, size=n_sub))
+        assert obs.shape == (n_sub, OBS_DIM) and rewards.shape == (n_sub,)
+        assert len(infos) == n_sub
+        if k < steps_all - 1:
+            assert not dones[:33].any()
+    # the paper-sim-all block finishes exactly at its horizon, with terminal observations
+    assert dones[:33].all()
+    for info in infos[:33]:
+        assert info["TimeLimit.truncated"] is True
+        assert info["terminal_observation"].shape == (OBS_DIM,)
+    # after the autoreset, the time feature (index 10) is back to 0 for those sub-envs
+    np.testing.assert_array_equal(obs[:33, 10], 0.0)
+    with pytest.raises(ValueError, match="expected"):
+        env.step(np.zeros(n_sub + 1, dtype=int))
+
+
+def test_vecenv_seed_applies_at_next_reset():
+    env = TriggerVecEnv([_short("paper-sim-partial")], teams=2)
+    env.seed(7)
+    a = env.reset()
+    env.seed(7)
+    b = env.reset()
+    env.seed(8)
+    c = env.reset()
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, c)
+
+
+def test_vecenv_matches_pettingzoo_step_for_step():
+    scenario = _short("paper-sim-partial", horizon=0.2)
+    vec = TriggerVecEnv([scenario], teams=1, price=0.02, reward="local")
+    pz = leader_follower_v0.parallel_env(scenario=scenario, price=0.02, reward="local")
+    vec.seed(11)
+    obs_v = vec.reset()
+    obs_p, _ = pz.reset(seed=11)
+    agents = pz.possible_agents
+    rng = np.random.default_rng(3)
+    for _ in range(scenario.make_simulator().num_steps):
+        np.testing.assert_array_equal(obs_v, np.stack([obs_p[a] for a in agents]))
+        act = rng.integers(0, 2, size=len(agents))
+        obs_v, rew_v, done_v, infos_v = vec.step(act)
+        obs_p, rew_p, _, trunc_p, _ = pz.step(dict(zip(agents, act.tolist(), strict=True)))
+        np.testing.assert_allclose(rew_v, [rew_p[a] for a in agents], rtol=1e-6)
+        assert done_v.tolist() == [trunc_p[a] for a in agents]
+    # the last step truncated: the PettingZoo obs is the terminal observation of the VecEnv
+    np.testing.assert_array_equal(np.stack([i["terminal_observation"] for i in infos_v]),
+                                  np.stack([obs_p[a] for a in agents]))
+
+
+def test_ppo_with_seed_runs_on_the_vecenv():
+    from stable_baselines3 import PPO
+
+    env = TriggerVecEnv([_short("paper-sim-all", horizon=0.5)], teams=2, seed=0)
+    model = PPO("MlpPolicy", env, n_steps=16, batch_size=176, n_epochs=1, seed=3,
+                device="cpu")
+    model.learn(2 * 16 * env.num_envs)
+    assert model.num_timesteps >= 2 * 16 * env.num_envs
+
+
+# ------------------------------------------------------------------ train.py
+def test_train_help_lists_every_config_field(capsys):
+    train = _train_module()
+    with pytest.raises(SystemExit):
+        train.parse_args(["--help"])
+    out = capsys.readouterr().out
+    import dataclasses
+
+    for f in dataclasses.fields(train.Config):
+        assert "--" + f.name.replace("_", "-") in out
+
+
+def test_train_tiny_budget_end_to_end_and_resume(tmp_path):
+    train = _train_module()
+    args = ["--total-timesteps", "4096", "--out", str(tmp_path), "--eval-episodes", "1",
+            "--quick-eval", "--no-progress", "--lambdas", "0.01", "--horizon", "2",
+            "--eval-scenarios", "paper-sim-all", "--checkpoint-freq", "2048"]
+    assert train.main(args) == 0
+    (run,) = tmp_path.iterdir()
+    for name in ("report.md", "pareto.csv", "pareto.png", "config.json", "metrics.json",
+                 "model_lambda0.01.zip"):
+        assert (run / name).is_file(), name
+    assert (run / "pareto.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    rows = list(csv.DictReader(open(run / "pareto.csv")))
+    families = {r["family"] for r in rows}
+    assert {"etc", "periodic", "relative", "random", "learned"} <= families
+    assert "learned λ=0.01" in (run / "report.md").read_text()
+    # --resume continues the same run to a larger budget
+    assert train.main(["--resume", str(run), "--total-timesteps", "8192", "--no-progress"]) == 0
+    from stable_baselines3 import PPO
+
+    model = PPO.load(run / "model_lambda0.01.zip", device="cpu")
+    assert model.num_timesteps >= 8192
+    assert json.loads((run / "config.json").read_text())["total_timesteps"] == 8192
+
+
+def test_evaluate_cli_accepts_a_model_path(tmp_path):
+    from stable_baselines3 import PPO
+
+    from etc_envs.cli import main
+
+    env = TriggerVecEnv([_short("paper-sim-all")], teams=1, seed=0)
+    model = PPO("MlpPolicy", env, n_steps=8, batch_size=88, seed=0, device="cpu")
+    path = tmp_path / "m.zip"
+    model.save(path)
+    assert main(["evaluate", "--scenario", "paper-sim-all", "--policy", str(path),
+                 "--episodes", "1", "--horizon", "0.1", "--json"]) == 0
+
+
+# ------------------------------------------------------------------ pretrained policy
+@pytest.mark.skipif(not PRETRAINED.is_file(), reason="no pretrained policy shipped yet")
+def test_pretrained_policy_runs_in_pettingzoo_with_local_observations():
+    policy = LearnedTrigger(PRETRAINED)
+    env = leader_follower_v0.parallel_env(scenario="paper-sim-partial", horizon=0.5,
+                                          safety_threshold=0.05)
+    obs, _ = env.reset(seed=123)
+    sent = 0
+    while env.agents:
+        # each robot decides from its own observation only
+        actions = {a: int(policy.model.predict(obs[a], deterministic=True)[0])
+                   for a in env.agents}
+        obs, _, _, _, infos = env.step(actions)
+        sent += sum(info["sent"] for info in infos.values())
+    assert sent > 0
+    res = evaluate(make_scenario("paper-sim-partial", horizon=2.0), policy, episodes=2, seed=5,
+                   safety_threshold=0.05)
+    assert res["finite"] and res["events_total"] > 0
