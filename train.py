@@ -51,7 +51,7 @@ class Config:
     """agent-steps of training per communication price"""
     lambdas: tuple[float, ...] = (0.0003, 0.001, 0.003)
     """communication prices λ (one policy per value)"""
-    reward: str = "team"
+    reward: str = "local"
     """reward form: 'team' (shared) or 'local' (own disagreement and own broadcasts)"""
     teams: int = 4
     """parallel teams per training scenario (each robot of each team is one SB3 sub-env)"""
