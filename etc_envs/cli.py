@@ -1,4 +1,4 @@
-"""Command line interface: ``python -m etc_envs {info, evaluate, simulate}``.
+"""Command line interface: ``python -m etc_envs {info, evaluate, simulate, plot}``.
 
 Subcommands (JSON keys fixed by DESIGN.md, "Contracts"):
 
@@ -6,8 +6,13 @@ Subcommands (JSON keys fixed by DESIGN.md, "Contracts"):
   of a scenario (μ, ‖A‖, K, c_r, ε, τ, certificate, threshold, graph).
 * ``evaluate --scenario NAME --policy SPEC --episodes N --seed S [--json]``: the metrics of
   :func:`etc_envs.metrics.evaluate`.
-* ``simulate --scenario NAME [--policy SPEC] [--seed S] [--plot FILE.png] [--json]``: one
-  episode, optionally plotted.
+* ``simulate --scenario NAME [--policy SPEC] [--seed S] [--plot FILE.png]
+  [--animation FILE.gif] [--json]``: one episode, optionally plotted and animated.
+* ``plot paper --out DIR [--seed S] [--horizon-scale X] [--json]``: the paper's figures
+  (:func:`etc_envs.figures.paper_figures`), printing the files written.
+* ``plot episode --scenario NAME [--policy SPEC] [--seed S] --out FILE.gif [--fps N]
+  [--max-frames N]``: an animation of one episode
+  (:func:`etc_envs.figures.save_episode_animation`).
 
 Every user error (bad scenario, policy spec, topology file, number, path, flag) prints one
 line ``etc_envs: error: <message>`` on stderr and exits with status 2.
@@ -149,6 +154,37 @@ def build_parser() -> argparse.ArgumentParser:
     scenario_args(p_sim)
     run_args(p_sim)
     p_sim.add_argument("--plot", metavar="FILE.png", help="write a figure of the episode")
+    p_sim.add_argument("--animation", metavar="FILE.gif",
+                       help="write an animation of the episode (.gif; .mp4 with "
+                            "imageio-ffmpeg)")
+
+    p_plot = sub.add_parser("plot", help="write figures (paper figures, episode animations)")
+    plot_sub = p_plot.add_subparsers(dest="plot_command", metavar="FIGURE",
+                                     parser_class=_Parser)
+    plot_sub.required = True
+    p_paper = plot_sub.add_parser("paper", help="the paper's figures as PNGs")
+    p_paper.add_argument("--out", required=True, metavar="DIR",
+                         help="folder for the PNGs (created if missing)")
+    p_paper.add_argument("--seed", type=_seed, default=0, metavar="S",
+                         help="seed of the simulators (default: 0)")
+    p_paper.add_argument("--horizon-scale", type=_positive_float, default=1.0, metavar="X",
+                         help="multiply every scenario's horizon by X (default: 1)")
+    p_paper.add_argument("--json", action="store_true", help="print one JSON object")
+
+    p_episode = plot_sub.add_parser("episode", help="an animation of one episode")
+    scenario_args(p_episode)
+    from baselines.spec import POLICY_SPEC_HELP
+
+    p_episode.add_argument("--policy", default="etc", metavar="SPEC",
+                           help=f"trigger policy: {POLICY_SPEC_HELP} (default: etc)")
+    p_episode.add_argument("--seed", type=_seed, default=0, metavar="S",
+                           help="seed of the simulator (default: 0)")
+    p_episode.add_argument("--out", required=True, metavar="FILE.gif",
+                           help="animation file (.gif; .mp4 with imageio-ffmpeg)")
+    p_episode.add_argument("--fps", type=_positive_int, default=20, metavar="N",
+                           help="frames per second (default: 20)")
+    p_episode.add_argument("--max-frames", type=_positive_int, default=200, metavar="N",
+                           help="largest number of frames (default: 200)")
     return parser
 
 
@@ -266,6 +302,10 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         from etc_envs.plots import check_figure_path
 
         check_figure_path(args.plot)
+    if args.animation:
+        from etc_envs.figures import check_animation_path
+
+        check_animation_path(args.animation)
     sim = scenario.make_simulator(num_envs=1, seed=args.seed,
                                   safety_threshold=args.safety_threshold)
     ro = rollout(sim, policy, price=args.price, record_positions=bool(args.plot),
@@ -278,6 +318,12 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
         save_figure(simulation_figure(scenario, ro, result["policy"]), args.plot)
         result["plot"] = str(args.plot)
+    if args.animation:
+        from etc_envs.figures import save_episode_animation
+
+        save_episode_animation(scenario, _policy(args.policy), args.animation,
+                               seed=args.seed, safety_threshold=args.safety_threshold)
+        result["animation"] = str(args.animation)
     if args.json:
         print(_dumps(result))
     else:
@@ -285,7 +331,30 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-_COMMANDS = {"info": _cmd_info, "evaluate": _cmd_evaluate, "simulate": _cmd_simulate}
+def _cmd_plot(args: argparse.Namespace) -> int:
+    from etc_envs import figures
+
+    if args.plot_command == "paper":
+        files = [str(p) for p in figures.paper_figures(args.out, seed=args.seed,
+                                                       horizon_scale=args.horizon_scale)]
+        if args.json:
+            print(_dumps({"files": files}))
+        else:
+            print("\n".join(files))
+        return 0
+    scenario = _scenario(args)
+    path = figures.save_episode_animation(scenario, _policy(args.policy), args.out,
+                                          seed=args.seed, fps=args.fps,
+                                          max_frames=args.max_frames)
+    if args.json:
+        print(_dumps({"scenario": scenario.name, "animation": str(path)}))
+    else:
+        print(path)
+    return 0
+
+
+_COMMANDS = {"info": _cmd_info, "evaluate": _cmd_evaluate, "simulate": _cmd_simulate,
+             "plot": _cmd_plot}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

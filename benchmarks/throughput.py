@@ -1,0 +1,302 @@
+"""Throughput benchmarks for etc-envs (a script, not a test).
+
+Usage::
+
+    python benchmarks/throughput.py            # readable table, >= 2 s per measurement
+    python benchmarks/throughput.py --quick    # >= 0.5 s per measurement, under a minute
+    python benchmarks/throughput.py --json     # one JSON object on stdout
+
+See benchmarks/README.md for what each number means and the project's targets.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import resource
+import sys
+import time
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))  # run from a checkout without an install
+
+from baselines.triggers import PaperETC  # noqa: E402
+from etc_envs.scenarios import make_scenario  # noqa: E402
+
+N = 10
+BATCH_SIZES = (1, 64, 1024, 4096)
+
+
+def timed_rate(fn: Callable[[], int], budget: float, warmup: int) -> float:
+    """Call ``fn`` ``warmup`` times, then until ``budget`` seconds pass; units per second.
+
+    ``fn`` returns how many units (agent-steps, env steps, ...) one call did.
+    """
+    for _ in range(warmup):
+        fn()
+    units = 0
+    start = time.perf_counter()
+    while True:
+        units += fn()
+        elapsed = time.perf_counter() - start
+        if elapsed >= budget:
+            return units / elapsed
+
+
+def scenario():
+    return make_scenario("random-dag", n=N, topology_seed=0)
+
+
+# ---------------------------------------------------------------- core and roofline
+def bench_core(batch: int, budget: float) -> float:
+    """Agent-steps/s of ``Simulator.step`` with the paper trigger decided every step."""
+    sim = scenario().make_simulator(num_envs=batch, seed=0)
+    trigger = PaperETC()
+    per_step = batch * (sim.n + 1)
+
+    def step() -> int:
+        sim.step(trigger(sim))
+        return per_step
+
+    return timed_rate(step, budget, warmup=20)
+
+
+def bench_roofline(batch: int, budget: float) -> float:
+    """Agent-steps/s of a bare in-place ``X += dt * (-H @ X)`` on ``(B, n, 2)`` arrays."""
+    sc = scenario()
+    neg_h = -np.ascontiguousarray(sc.topology.pinned_laplacian)
+    dt = sc.dt
+    rng = np.random.default_rng(0)
+    x = rng.standard_normal((batch, N, 2))
+    tmp = np.empty_like(x)
+    per_step = batch * N
+
+    def step() -> int:
+        np.matmul(neg_h, x, out=tmp)
+        np.multiply(tmp, dt, out=tmp)
+        np.add(x, tmp, out=x)
+        return per_step
+
+    return timed_rate(step, budget, warmup=20)
+
+
+# ---------------------------------------------------------------- wrappers
+def bench_parallel_env(budget: float) -> float:
+    """PettingZoo parallel env steps/s with random actions, auto-reset at episode end."""
+    from etc_envs.envs.leader_follower_v0 import parallel_env
+
+    env = parallel_env(scenario=scenario())
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    agents = env.possible_agents
+
+    def step() -> int:
+        if not env.agents:
+            env.reset()
+        bits = rng.integers(0, 2, len(agents))
+        env.step({a: int(b) for a, b in zip(agents, bits, strict=True)})
+        return 1
+
+    return timed_rate(step, budget, warmup=50)
+
+
+def bench_vecenv(budget: float, teams: int) -> float:
+    """``TriggerVecEnv`` sub-env steps/s (steps x num_envs) with random actions."""
+    from etc_envs.envs.sb3_vec_env import TriggerVecEnv
+
+    venv = TriggerVecEnv(scenario(), teams=teams, seed=0)
+    venv.reset()
+    rng = np.random.default_rng(0)
+
+    def step() -> int:
+        venv.step(rng.integers(0, 2, venv.num_envs))
+        return venv.num_envs
+
+    return timed_rate(step, budget, warmup=10)
+
+
+def bench_ppo(budget: float, teams: int, n_steps: int) -> tuple[float, float]:
+    """PPO agent-steps/s of ``learn`` on ``TriggerVecEnv`` and the env's share of wall time."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecEnvWrapper
+
+    from etc_envs.envs.sb3_vec_env import TriggerVecEnv
+
+    class EnvTimer(VecEnvWrapper):
+        """Accumulates the seconds spent in the wrapped env's ``reset`` and ``step_wait``."""
+
+        def __init__(self, venv):
+            super().__init__(venv)
+            self.env_time = 0.0
+
+        def reset(self):
+            start = time.perf_counter()
+            obs = self.venv.reset()
+            self.env_time += time.perf_counter() - start
+            return obs
+
+        def step_async(self, actions):
+            self.venv.step_async(actions)
+
+        def step_wait(self):
+            start = time.perf_counter()
+            out = self.venv.step_wait()
+            self.env_time += time.perf_counter() - start
+            return out
+
+    venv = EnvTimer(TriggerVecEnv(scenario(), teams=teams, seed=0))
+    rollout = n_steps * venv.num_envs
+    model = PPO("MlpPolicy", venv, n_steps=n_steps, batch_size=min(rollout, 1024),
+                n_epochs=2, device="cpu", seed=0, verbose=0)
+    model.learn(total_timesteps=rollout)  # warm-up: one rollout and update
+    venv.env_time = 0.0
+    start_steps = model.num_timesteps
+    start = time.perf_counter()
+    while True:
+        model.learn(total_timesteps=rollout, reset_num_timesteps=False)
+        elapsed = time.perf_counter() - start
+        if elapsed >= budget:
+            break
+    steps = model.num_timesteps - start_steps
+    return steps / elapsed, venv.env_time / elapsed
+
+
+# ---------------------------------------------------------------- other suites
+def bench_mpe2(budget: float) -> float:
+    """mpe2 ``simple_spread_v3`` parallel env with 10 agents, steps/s, random actions."""
+    from mpe2 import simple_spread_v3
+
+    env = simple_spread_v3.parallel_env(N=10, continuous_actions=False)
+    env.reset(seed=0)
+
+    def step() -> int:
+        if not env.agents:
+            env.reset()
+        env.step({a: env.action_space(a).sample() for a in env.agents})
+        return 1
+
+    return timed_rate(step, budget, warmup=20)
+
+
+def bench_vmas(budget: float, num_envs: int = 64) -> float:
+    """VMAS ``simple_spread`` with 10 agents on cpu: agent-steps/s (num_envs x agents)."""
+    import torch
+    import vmas
+
+    env = vmas.make_env("simple_spread", num_envs=num_envs, device="cpu", n_agents=10,
+                        continuous_actions=True, seed=0)
+    env.reset()
+
+    def step() -> int:
+        env.step([torch.rand(num_envs, 2) * 2 - 1 for _ in env.agents])
+        return num_envs * len(env.agents)
+
+    return timed_rate(step, budget, warmup=5)
+
+
+def importable(name: str) -> bool:
+    try:
+        __import__(name)
+    except Exception:
+        return False
+    return True
+
+
+# ---------------------------------------------------------------- main
+def run(quick: bool) -> dict:
+    budget = 0.5 if quick else 2.0
+    teams = 16 if quick else 64
+    notes = [
+        "core: Simulator.step with the paper trigger PaperETC()(sim) computed every step "
+        "(trigger decision included); agent-steps = B*(n+1) per step; no resets "
+        "(episodes run past the horizon).",
+        "roofline: bare in-place numpy X += dt*(-H @ X) on (B, n, 2), H = L + alpha*M of the "
+        "same random-dag graph; agent-steps = B*n per step.",
+        "parallel_env: PettingZoo parallel env, random dict actions, auto-reset when "
+        "agents is empty.",
+        f"sb3_vecenv: TriggerVecEnv teams={teams} ({teams * (N + 1)} sub-envs), "
+        "random actions; counts steps x num_envs.",
+        f"ppo: SB3 PPO MlpPolicy device=cpu on TriggerVecEnv teams={teams}, n_steps=32, "
+        "n_epochs=2; env fraction = time in reset/step_wait / learn wall time.",
+    ]
+    out: dict = {"core": {}, "roofline": {}}
+    for b in BATCH_SIZES:
+        out["core"][str(b)] = bench_core(b, budget)
+        out["roofline"][str(b)] = bench_roofline(b, budget)
+    out["parallel_env_steps_per_s"] = bench_parallel_env(budget)
+    out["sb3_vecenv_agent_steps_per_s"] = bench_vecenv(budget, teams)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ppo_rate, ppo_frac = bench_ppo(budget, teams, n_steps=32)
+    out["ppo_agent_steps_per_s"] = ppo_rate
+    out["ppo_env_time_fraction"] = ppo_frac
+    if importable("mpe2"):
+        out["mpe2_simple_spread_steps_per_s"] = bench_mpe2(budget)
+        notes.append("mpe2: simple_spread_v3 parallel env, N=10, random actions, steps/s.")
+    else:
+        notes.append("mpe2 not importable: mpe2 measurement omitted.")
+    if importable("vmas"):
+        out["vmas_simple_spread_agent_steps_per_s"] = bench_vmas(budget)
+        notes.append("vmas: simple_spread, 10 agents, 64 envs on cpu, agent-steps/s.")
+    else:
+        notes.append("vmas not installed: vmas measurement omitted.")
+    out["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    out["machine"] = {"cpu_count": os.cpu_count(), "numpy": np.__version__,
+                      "python": platform.python_version()}
+    out["quick"] = quick
+    out["n"] = N
+    out["notes"] = " ".join(notes)
+    return out
+
+
+def fmt(x: float) -> str:
+    return f"{x:.3g}" if math.isfinite(x) else str(x)
+
+
+def print_table(res: dict) -> None:
+    print(f"etc-envs throughput (n={res['n']} followers, quick={res['quick']})")
+    print(f"{'B':>6} {'core agent-steps/s':>20} {'roofline':>14} {'core/roofline':>14}")
+    for b in res["core"]:
+        c, r = res["core"][b], res["roofline"][b]
+        print(f"{b:>6} {fmt(c):>20} {fmt(r):>14} {c / r:>14.3f}")
+    rows = [
+        ("PettingZoo parallel env steps/s", res["parallel_env_steps_per_s"]),
+        ("TriggerVecEnv agent-steps/s", res["sb3_vecenv_agent_steps_per_s"]),
+        ("PPO learn agent-steps/s", res["ppo_agent_steps_per_s"]),
+        ("PPO env time fraction", res["ppo_env_time_fraction"]),
+    ]
+    for key in ("mpe2_simple_spread_steps_per_s", "vmas_simple_spread_agent_steps_per_s"):
+        if key in res:
+            rows.append((key, res[key]))
+    rows.append(("peak RSS (MB)", res["peak_rss_mb"]))
+    for name, value in rows:
+        print(f"{name:<36} {fmt(value):>12}")
+    m = res["machine"]
+    print(f"machine: {m['cpu_count']} cpus, numpy {m['numpy']}, python {m['python']}")
+    print(f"notes: {res['notes']}")
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true",
+                        help=">= 0.5 s per measurement (default >= 2 s); under a minute")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    args = parser.parse_args(argv)
+    res = run(args.quick)
+    if args.json:
+        print(json.dumps(res))
+    else:
+        print_table(res)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,46 @@
+"""Smoke test of benchmarks/throughput.py: keys present, numbers positive and finite."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / "benchmarks" / "throughput.py"
+
+BATCH_KEYS = ("1", "64", "1024", "4096")
+SCALAR_KEYS = ("parallel_env_steps_per_s", "sb3_vecenv_agent_steps_per_s",
+               "ppo_agent_steps_per_s", "ppo_env_time_fraction", "peak_rss_mb")
+
+
+def _positive_finite(x: object) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x > 0
+
+
+def test_throughput_quick_json():
+    proc = subprocess.run([sys.executable, str(SCRIPT), "--quick", "--json"], cwd=ROOT,
+                          capture_output=True, text=True, timeout=120, check=False)
+    assert proc.returncode == 0, proc.stderr
+    lines = [line for line in proc.stdout.splitlines() if line.strip()]
+    assert len(lines) == 1, proc.stdout
+    res = json.loads(lines[0])
+    for table in ("core", "roofline"):
+        assert set(res[table]) == set(BATCH_KEYS), res[table]
+        for b in BATCH_KEYS:
+            assert _positive_finite(res[table][b]), (table, b, res[table][b])
+    for key in SCALAR_KEYS:
+        assert _positive_finite(res[key]), (key, res.get(key))
+    assert res["ppo_env_time_fraction"] <= 1.0
+    machine = res["machine"]
+    assert _positive_finite(machine["cpu_count"])
+    assert isinstance(machine["numpy"], str) and machine["numpy"]
+    assert isinstance(machine["python"], str) and machine["python"]
+    assert res["quick"] is True
+    assert res["n"] == 10
+    assert isinstance(res["notes"], str) and res["notes"]
+    for key in ("mpe2_simple_spread_steps_per_s", "vmas_simple_spread_agent_steps_per_s"):
+        if key in res:
+            assert _positive_finite(res[key]), (key, res[key])
