@@ -31,16 +31,18 @@ CSV_FIELDS = ("scenario", "family", "spec", "label", "events_per_agent_per_s",
 def baseline_specs(scenario: Scenario, quick: bool = False) -> dict[str, list[str]]:
     """Policy specs of each baseline family's sweep for a scenario.
 
-    ETC scales both ``c0`` and ``c1`` of the scenario's paper threshold; periodic sweeps
+    ``always`` is the common limit of every family. ETC scales both ``c0`` and ``c1`` of the
+    scenario's paper threshold; periodic sweeps
     periods from one step to the longest that stays stable on the simulation graphs; relative
     sweeps σ; random-skip sweeps the skip probability.
     """
     c0, c1 = scenario.c0, scenario.c1
     scales = [0.5, 1, 4, 16] if quick else [0.25, 0.5, 1, 2, 4, 8, 16, 32, 64]
-    periods_steps = [1, 4, 16] if quick else [1, 2, 4, 8, 16, 24, 32]
+    periods_steps = [2, 4, 16] if quick else [2, 4, 8, 16, 24, 32]
     sigmas = [0.01, 0.1] if quick else [0.003, 0.01, 0.03, 0.1, 0.2]
     skips = [0.5, 0.9] if quick else [0.5, 0.8, 0.9, 0.95, 0.98]
     return {
+        "always": ["always"],
         "etc": [f"etc:c0={c0 * s:g},c1={c1 * s:g}" for s in scales],
         "periodic": [f"periodic:{k * scenario.dt:g}" for k in periods_steps],
         "relative": [f"relative:{s:g}" for s in sigmas],
@@ -83,24 +85,36 @@ def compare(points: Sequence[dict[str, Any]], learned_family: str = "learned"
             ) -> list[dict[str, Any]]:
     """For each learned point, each baseline family's rate at the same disagreement.
 
+    Every baseline family tends to ``always`` (broadcast at every check) in its limit (ETC
+    and relative thresholds → 0, skip probability → 0, period → dt), so the ``always`` point
+    closes each family's front. A learned point with less disagreement than ``always`` is
+    out of every family's reach: its rate there is ``inf`` and the ratio 0. A point with more
+    disagreement than a family's sparsest sweep point gets NaN (outside the sweep).
+
     Returns rows with ``scenario``, ``label``, the learned ``rate`` and ``disagreement``, and
-    per family ``<family>_rate`` (NaN when the disagreement lies outside that front) and
-    ``<family>_ratio`` = learned rate / family rate.
+    per family ``<family>_rate`` and ``<family>_ratio`` = learned rate / family rate.
     """
     rows = []
+    skip = {learned_family, "always"}
+    families = sorted({q["family"] for q in points} - skip)
     for p in points:
         if p["family"] != learned_family:
             continue
         row: dict[str, Any] = {"scenario": p["scenario"], "label": p["label"],
                                "rate": p["events_per_agent_per_s"],
                                "disagreement": p["mean_disagreement"]}
-        families = sorted({q["family"] for q in points if q["family"] != learned_family})
+        same = [q for q in points if q["scenario"] == p["scenario"] and _finite(q)]
+        limit = [q for q in same if q["family"] == "always"]
         for fam in families:
-            front = [q for q in points if q["family"] == fam and q["scenario"] == p["scenario"]
-                     and _finite(q)]
-            rate = interpolate_rate(np.array([q["events_per_agent_per_s"] for q in front]),
-                                    np.array([q["mean_disagreement"] for q in front]),
-                                    p["mean_disagreement"]) if front else float("nan")
+            front = [q for q in same if q["family"] == fam] + limit
+            rates = np.array([q["events_per_agent_per_s"] for q in front])
+            dis = np.array([q["mean_disagreement"] for q in front])
+            if not front:
+                rate = math.nan
+            elif limit and p["mean_disagreement"] < min(q["mean_disagreement"] for q in limit):
+                rate = math.inf
+            else:
+                rate = interpolate_rate(rates, dis, p["mean_disagreement"])
             row[f"{fam}_rate"] = rate
             row[f"{fam}_ratio"] = p["events_per_agent_per_s"] / rate if rate > 0 else math.nan
         rows.append(row)
@@ -109,7 +123,9 @@ def compare(points: Sequence[dict[str, Any]], learned_family: str = "learned"
 
 def _fmt(x: Any) -> str:
     if isinstance(x, float):
-        return "n/a" if not math.isfinite(x) else f"{x:.4g}"
+        if math.isinf(x):
+            return "unreachable"
+        return "n/a" if math.isnan(x) else f"{x:.4g}"
     return str(x)
 
 
@@ -142,7 +158,9 @@ def write_report(points: Sequence[dict[str, Any]], out_dir: str | Path, *,
              "Held-out evaluation: events per agent per second (leader included) against the "
              "time-averaged ‖δ(t)‖_F. For each learned point, the rate each baseline family "
              "needs for the same mean disagreement, interpolated log-log on its Pareto front "
-             "(n/a: outside that front's range), and the ratio learned / baseline.", ""]
+             "(n/a: more disagreement than the family's sparsest point; unreachable: less than "
+             "broadcasting at every check, the common limit of every family), and the ratio "
+             "learned / baseline.", ""]
     if rows:
         fams = [k[:-5] for k in rows[0] if k.endswith("_rate") and k != "rate"]
         head = ["scenario", "policy", "rate", "mean disagreement"]
