@@ -73,6 +73,10 @@ class Config:
     """GAE λ"""
     ent_coef: float = 0.0
     """entropy bonus"""
+    warm_start: str = "etc"
+    """behaviour-clone this trigger before PPO: 'etc' (the paper trigger, ‖e‖/g ≥ 1) or 'none'"""
+    warm_start_steps: int = 2000
+    """environment steps (of every sub-env) collected under the warm-start trigger"""
     eval_episodes: int = 8
     """held-out episodes per evaluated policy"""
     quick_eval: bool = False
@@ -130,6 +134,8 @@ def parse_args(argv: list[str] | None = None) -> Config:
         parser.error("--reward must be 'team' or 'local'")
     if any(lam < 0 for lam in cfg.lambdas):
         parser.error("--lambdas must be non-negative")
+    if cfg.warm_start not in ("etc", "none"):
+        parser.error("--warm-start must be 'etc' or 'none'")
     if cfg.distribution not in (None, "random-dag"):
         parser.error("--distribution must be 'random-dag' (or omitted)")
     return cfg
@@ -146,6 +152,36 @@ def training_scenarios(cfg: Config) -> list:
         return [make_scenario("random-dag", n=int(n), topology_seed=int(rng.integers(1 << 30)),
                               horizon=horizon) for n in sizes]
     return [make_scenario(name, horizon=horizon) for name in cfg.scenarios]
+
+
+def warm_start(model, env, steps: int, epochs: int = 20, batch: int = 4096) -> float:  # noqa: ANN001
+    """Behaviour-clone the paper trigger into ``model``'s policy; returns its accuracy.
+
+    The paper trigger is a function of the local observation (feature 0 is ``‖e_i‖/g(t)``,
+    it fires at 1), so a shared policy can represent it exactly. Starting PPO there, instead
+    of from a coin flip per step, lets it look for improvements on the analytic trigger.
+    """
+    import torch
+
+    obs = env.reset()
+    data = []
+    for _ in range(steps):
+        data.append(obs)
+        obs, _, _, _ = env.step((obs[:, 0] >= 1.0).astype(np.int64))
+    x = torch.as_tensor(np.concatenate(data))
+    y = (x[:, 0] >= 1.0).long()
+    policy = model.policy
+    optim = torch.optim.Adam(policy.parameters(), lr=1e-3)
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(epochs):
+        for idx in torch.randperm(len(x), generator=gen).split(batch):
+            loss = -policy.get_distribution(x[idx]).log_prob(y[idx]).mean()
+            optim.zero_grad()
+            loss.backward()
+            optim.step()
+    with torch.no_grad():
+        pred = policy.get_distribution(x).distribution.probs.argmax(-1)
+    return float((pred == y).float().mean())
 
 
 def train_one(cfg: Config, price: float, run_dir: Path) -> Path:
@@ -174,6 +210,9 @@ def train_one(cfg: Config, price: float, run_dir: Path) -> Path:
                     gae_lambda=cfg.gae_lambda, ent_coef=cfg.ent_coef, seed=cfg.seed,
                     policy_kwargs={"net_arch": [64, 64]},
                     tensorboard_log=str(run_dir / "tb"), device="cpu", verbose=0)
+        if cfg.warm_start == "etc":
+            acc = warm_start(model, env, cfg.warm_start_steps)
+            print(f"{tag}: warm start from the paper trigger, accuracy {acc:.4f}")
     remaining = cfg.total_timesteps - model.num_timesteps
     if remaining > 0:
         every = max(1, cfg.checkpoint_freq // env.num_envs)

@@ -1,0 +1,65 @@
+"""sweep.py: λ × seed × scenario grids as Ray Tune trials, merged into one Pareto report."""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+
+import pytest
+
+import sweep
+
+FLAGS = ["--lambdas", "--seeds", "--scenarios", "--total-timesteps", "--eval-episodes",
+         "--quick-eval", "--out", "--address", "--num-cpus", "--cpus-per-trial",
+         "--eval-horizon"]
+
+
+def test_help_lists_every_flag(capsys):
+    with pytest.raises(SystemExit) as exc:
+        sweep.parse_args(["--help"])
+    assert exc.value.code == 0
+    out = capsys.readouterr().out
+    for flag in FLAGS:
+        assert flag in out
+
+
+def test_bad_scenario_is_a_usage_error():
+    with pytest.raises(SystemExit) as exc:
+        sweep.parse_args(["--scenarios", "no-such-scenario"])
+    assert exc.value.code == 2
+
+
+def test_without_ray_prints_install_hint_and_exits_2(monkeypatch, tmp_path, capsys):
+    monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` raises ImportError
+    assert sweep.main(["--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and 'pip install ".[ray]"' in err[0]
+
+
+def test_tiny_sweep_local_merges_learned_and_baselines(tmp_path):
+    pytest.importorskip("ray")
+    pytest.importorskip("ray.tune")
+    lambdas = [0.001, 0.01]
+    args = ["--lambdas", *map(str, lambdas), "--seeds", "1", "--scenarios", "paper-sim-all",
+            "--total-timesteps", "2048", "--eval-episodes", "1", "--quick-eval",
+            "--eval-horizon", "2", "--num-cpus", "2", "--cpus-per-trial", "1",
+            "--out", str(tmp_path), "--name", "tiny"]
+    assert sweep.main(args) == 0
+    out = tmp_path / "tiny"
+    summary = json.loads((out / "sweep.json").read_text())
+    assert summary["wall_seconds"] < 120
+    assert summary["grid"] == {"lambdas": lambdas, "seeds": [1], "scenarios": ["paper-sim-all"]}
+    assert len(summary["trials"]) == 2
+    for trial in summary["trials"]:
+        assert trial["status"] == "ok" and trial["wall_seconds"] > 0
+    with open(out / "pareto.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    learned = sorted(r["label"] for r in rows if r["family"] == "learned")
+    assert learned == ["learned λ=0.001 seed=1", "learned λ=0.01 seed=1"]
+    families = {r["family"] for r in rows}
+    assert {"etc", "periodic", "relative", "random"} <= families
+    assert all(r["scenario"] == "paper-sim-all" for r in rows)
+    report = (out / "report.md").read_text()
+    assert "learned λ=0.001 seed=1" in report and "learned λ=0.01 seed=1" in report
+    assert (out / "pareto.png").stat().st_size > 0
