@@ -18,6 +18,13 @@ One step of period ``dt`` at time ``t`` (paper sec. III):
 At reset every agent's ``x̂`` is its initial state (the initial broadcast at ``t = 0``, not
 counted as an event, and not the start of an inter-event time). There is no Python loop
 over robots or environments in :meth:`step`.
+
+**Links.** By default links are ideal (the paper): every broadcast reaches every listener at
+once and step 2 uses ``x̂``. With packet ``loss``, a ``delay`` or first-order ``hold``
+(:mod:`etc_envs.links`), each receiver ``i`` holds its own copy ``x̂_j^(i)`` of every agent it
+listens to, and step 2 becomes ``u_i = −Σ_j w_ij (x̂_i − x̂_j^(i)) − α m_i (x̂_i − x̂_L^(i))``
+with the robot's own ``x̂_i``. Events are counted at the sender; :class:`StepResult` and the
+cumulative ``messages_*`` counters count one message per (broadcast, listening edge).
 """
 
 from __future__ import annotations
@@ -30,6 +37,7 @@ import numpy as np
 
 from etc_envs.analysis import ExponentialThreshold
 from etc_envs.dynamics import Dynamics, SingleIntegrator
+from etc_envs.links import DelayMode, HoldMode, LinkConfig, Links
 from etc_envs.references import Reference
 from etc_envs.topology import Topology
 
@@ -65,6 +73,9 @@ class StepResult:
     forced: np.ndarray        # (B, n+1) bool: broadcasts forced by the safety cap
     disagreement: np.ndarray  # (B,) ‖δ(t + dt)‖_F after the step
     truncated: np.ndarray     # (B,) bool: horizon reached
+    messages_sent: np.ndarray       # (B,) int: one per (broadcast, listening edge)
+    messages_dropped: np.ndarray    # (B,) int: lost on the link
+    messages_delivered: np.ndarray  # (B,) int: arrived this step (late ones included)
 
 
 class Simulator:
@@ -84,13 +95,26 @@ class Simulator:
         length_scale: unit of disagreement in the reward (scenario units).
         safety_threshold: force a broadcast when ``‖e_i‖`` reaches this cap (``None``: off).
         seed: seed of the simulator's single ``numpy.random.Generator``.
+        loss: probability that one message (broadcast × listening edge) is lost, in ``[0, 1)``.
+        delay: message delay in steps (``delay_mode="random"``: the largest delay).
+        delay_mode: ``"fixed"`` or ``"random"`` (uniform in ``0..delay`` per message).
+        hold: ``"zero"`` (paper) or ``"first_order"`` (extension: receivers extrapolate with
+            the sent velocity; see :mod:`etc_envs.links`).
+
+    Attributes:
+        links: the :class:`~etc_envs.links.Links` model (receiver copies, messages in flight).
+        messages_sent: cumulative messages per environment since its reset, ``(B,)``.
+        messages_dropped: cumulative lost messages, ``(B,)``.
+        messages_delivered: cumulative delivered messages, ``(B,)``.
     """
 
     def __init__(self, topology: Topology, reference: Reference, threshold: ExponentialThreshold,
                  *, dt: float, horizon: float, num_envs: int = 1,
                  dynamics: Dynamics | None = None, init_spread: float = 1.0,
                  offsets: np.ndarray | None = None, length_scale: float = 1.0,
-                 safety_threshold: float | None = None, seed: int | None = None) -> None:
+                 safety_threshold: float | None = None, seed: int | None = None,
+                 loss: float = 0.0, delay: int = 0, delay_mode: DelayMode = "fixed",
+                 hold: HoldMode = "zero") -> None:
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be positive and finite, got {dt}")
         if not (np.isfinite(horizon) and horizon >= dt):
@@ -128,6 +152,10 @@ class Simulator:
         self._H = np.ascontiguousarray(topology.pinned_laplacian)
         self._leader_gain = (topology.alpha * topology.leader_access)[None, :, None]
         self._static_obs = self._static_features()
+        self.links = Links(LinkConfig(loss=loss, delay=delay, delay_mode=delay_mode, hold=hold),
+                           topology, self.num_envs)
+        self._first_order = hold == "first_order"
+        self._own_gain = self.links.gains.sum(axis=1)[None, :, None]  # Σ_j w_ij + α m_i
         self.rng = np.random.default_rng(seed)
         b, n = self.num_envs, self.n
         self.t = np.zeros(b)
@@ -145,6 +173,10 @@ class Simulator:
         self.initial_disagreement = np.zeros(b)
         self.max_follower_speed = np.zeros(b)
         self.max_hold_ratio = np.zeros(b)      # max ‖e_i‖/g(t) over agents that held
+        self.broadcast_velocity = np.zeros((b, n + 1, 2))  # sent velocities (first-order hold)
+        self.messages_sent = np.zeros(b, dtype=np.int64)
+        self.messages_dropped = np.zeros(b, dtype=np.int64)
+        self.messages_delivered = np.zeros(b, dtype=np.int64)
         self.reset()
 
     # ------------------------------------------------------------------ reset
@@ -187,6 +219,14 @@ class Simulator:
         self.max_hold_ratio[idx] = 0.0
         self.initial_disagreement[idx] = np.linalg.norm(
             (start - x_l0[:, None, :]).reshape(m, -1), axis=1)
+        self.messages_sent[idx] = 0
+        self.messages_dropped[idx] = 0
+        self.messages_delivered[idx] = 0
+        # the reset broadcast: followers at rest, the leader with its reference velocity
+        self.broadcast_velocity[idx] = 0.0
+        self.broadcast_velocity[idx, 0] = self.reference.velocity(self.t)[idx]
+        self.links.reset(idx, np.concatenate([x_l0[:, None], start], axis=1),
+                         self.broadcast_velocity[idx])
         self.u[idx] = self._control()[idx]
 
     # --------------------------------------------------------------- queries
@@ -199,11 +239,22 @@ class Simulator:
         return self.reference.velocity(self.t)
 
     def sampling_error(self) -> np.ndarray:
-        """``e = x̂ − x(t)`` per agent, ``(B, n+1, 2)``; column 0 is the leader's ``e_L``."""
+        """``e = x̂ − x(t)`` per agent, ``(B, n+1, 2)``; column 0 is the leader's ``e_L``.
+
+        With first-order hold ``x̂`` is the extrapolation ``x̂ + v̂·(t − t_last)`` that the
+        agent's receivers use.
+        """
         e = np.empty((self.num_envs, self.n + 1, 2))
         e[:, 0] = self.leader_hat - self.leader_position()
         np.subtract(self.x_hat, self.x, out=e[:, 1:])
+        if self._first_order:
+            e += self._extrapolation()
         return e
+
+    def _extrapolation(self) -> np.ndarray:
+        """First-order hold: ``v̂·(t − t_last)`` per agent, ``(B, n+1, 2)``."""
+        age = self.t[:, None] - self.last_event
+        return self.broadcast_velocity * age[..., None]
 
     def threshold_value(self) -> np.ndarray:
         """The scenario's trigger threshold ``g(t)``, ``(B,)``."""
@@ -227,9 +278,18 @@ class Simulator:
         return self.x + self.offsets
 
     def _control(self) -> np.ndarray:
-        # eq. controlLaw on broadcast values: u = −H x̂ + α m x̂_L
-        u = -np.matmul(self._H, self.x_hat)
-        u += self._leader_gain * self.leader_hat[:, None, :]
+        if not self.links.active:
+            # eq. controlLaw on broadcast values: u = −H x̂ + α m x̂_L
+            u = -np.matmul(self._H, self.x_hat)
+            u += self._leader_gain * self.leader_hat[:, None, :]
+            return u
+        # on each receiver's own copies:
+        # u_i = −(Σ_j w_ij + α m_i) x̂_i + Σ_j w_ij x̂_j^(i) + α m_i x̂_L^(i)
+        own = self.x_hat
+        if self._first_order:
+            own = own + self._extrapolation()[:, 1:]
+        u = np.einsum("ij,bijk->bik", self.links.gains, self.links.received(self.t))
+        u -= self._own_gain * own
         return u
 
     # ------------------------------------------------------------------ step
@@ -268,6 +328,20 @@ class Simulator:
         np.copyto(self.last_event, np.broadcast_to(t_now, send.shape), where=send)
         self.events += send
         self.forced_events += forced
+        if self.links.active:
+            if self._first_order:
+                vel = np.concatenate([self.leader_velocity()[:, None], self.u], axis=1)
+                np.copyto(self.broadcast_velocity, vel, where=send[..., None])
+            values = np.concatenate([self.leader_hat[:, None], self.x_hat], axis=1)
+            n_sent, n_dropped, n_delivered = self.links.transmit(
+                send, values, self.broadcast_velocity, self.steps, self.t, self.rng)
+        else:
+            n_sent = send @ self.links.listeners
+            n_dropped = np.zeros(self.num_envs, dtype=np.int64)
+            n_delivered = n_sent
+        self.messages_sent += n_sent
+        self.messages_dropped += n_dropped
+        self.messages_delivered += n_delivered
         # control from last-broadcast values, held over the step
         self.u = self._control()
         speed = np.sqrt(np.einsum("bij,bij->bi", self.u, self.u)).max(axis=1)
@@ -278,7 +352,9 @@ class Simulator:
         dis = self.disagreement()
         self.disagreement_integral += dis * self.dt
         truncated = self.steps >= self.num_steps
-        return StepResult(sent=send, forced=forced, disagreement=dis, truncated=truncated)
+        return StepResult(sent=send, forced=forced, disagreement=dis, truncated=truncated,
+                          messages_sent=n_sent, messages_dropped=n_dropped,
+                          messages_delivered=n_delivered)
 
     # ----------------------------------------------------------- observation
     def _static_features(self) -> np.ndarray:
