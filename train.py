@@ -74,7 +74,7 @@ class Config:
     ent_coef: float = 0.0
     """entropy bonus"""
     warm_start: str = "etc"
-    """behaviour-clone this trigger before PPO: 'etc' (the paper trigger, ‖e‖/g ≥ 1) or 'none'"""
+    """behaviour-clone this trigger SPEC before PPO (e.g. 'etc', 'relative:0.1'), or 'none'"""
     warm_start_steps: int = 2000
     """environment steps (of every sub-env) collected under the warm-start trigger"""
     eval_episodes: int = 8
@@ -134,8 +134,13 @@ def parse_args(argv: list[str] | None = None) -> Config:
         parser.error("--reward must be 'team' or 'local'")
     if any(lam < 0 for lam in cfg.lambdas):
         parser.error("--lambdas must be non-negative")
-    if cfg.warm_start not in ("etc", "none"):
-        parser.error("--warm-start must be 'etc' or 'none'")
+    if cfg.warm_start != "none":
+        from baselines.spec import parse_policy
+
+        try:
+            parse_policy(cfg.warm_start)
+        except ValueError as exc:
+            parser.error(f"--warm-start: {exc}")
     if cfg.distribution not in (None, "random-dag"):
         parser.error("--distribution must be 'random-dag' (or omitted)")
     return cfg
@@ -154,22 +159,31 @@ def training_scenarios(cfg: Config) -> list:
     return [make_scenario(name, horizon=horizon) for name in cfg.scenarios]
 
 
-def warm_start(model, env, steps: int, epochs: int = 20, batch: int = 4096) -> float:  # noqa: ANN001
-    """Behaviour-clone the paper trigger into ``model``'s policy; returns its accuracy.
+def warm_start(model, env, spec: str, steps: int, epochs: int = 20,  # noqa: ANN001
+               batch: int = 4096) -> float:
+    """Behaviour-clone an analytic trigger into ``model``'s policy; returns its accuracy.
 
-    The paper trigger is a function of the local observation (feature 0 is ``‖e_i‖/g(t)``,
-    it fires at 1), so a shared policy can represent it exactly. Starting PPO there, instead
-    of from a coin flip per step, lets it look for improvements on the analytic trigger.
+    The trigger (a policy SPEC such as ``etc`` or ``relative:0.1``) runs on the training
+    simulators for ``steps`` steps; the shared policy is fitted to its decisions on every
+    agent's local observation. The paper trigger is a function of that observation
+    (feature 0 is ``‖e_i‖/g(t)``; it fires at 1), so the policy can represent it. Starting PPO
+    there, instead of from a coin flip per step, lets it look for improvements on it.
     """
     import torch
 
+    from baselines.spec import parse_policy
+
+    policies = [parse_policy(spec) for _ in env.sims]
     obs = env.reset()
-    data = []
+    xs, ys = [], []
     for _ in range(steps):
-        data.append(obs)
-        obs, _, _, _ = env.step((obs[:, 0] >= 1.0).astype(np.int64))
-    x = torch.as_tensor(np.concatenate(data))
-    y = (x[:, 0] >= 1.0).long()
+        actions = np.concatenate([pol(sim).ravel() for pol, sim in zip(policies, env.sims,
+                                                                        strict=True)])
+        xs.append(obs)
+        ys.append(actions)
+        obs, _, _, _ = env.step(actions.astype(np.int64))
+    x = torch.as_tensor(np.concatenate(xs))
+    y = torch.as_tensor(np.concatenate(ys)).long()
     policy = model.policy
     optim = torch.optim.Adam(policy.parameters(), lr=1e-3)
     gen = torch.Generator().manual_seed(0)
@@ -210,9 +224,9 @@ def train_one(cfg: Config, price: float, run_dir: Path) -> Path:
                     gae_lambda=cfg.gae_lambda, ent_coef=cfg.ent_coef, seed=cfg.seed,
                     policy_kwargs={"net_arch": [64, 64]},
                     tensorboard_log=str(run_dir / "tb"), device="cpu", verbose=0)
-        if cfg.warm_start == "etc":
-            acc = warm_start(model, env, cfg.warm_start_steps)
-            print(f"{tag}: warm start from the paper trigger, accuracy {acc:.4f}")
+        if cfg.warm_start != "none":
+            acc = warm_start(model, env.venv, cfg.warm_start, cfg.warm_start_steps)
+            print(f"{tag}: warm start from {cfg.warm_start}, accuracy {acc:.4f}")
     remaining = cfg.total_timesteps - model.num_timesteps
     if remaining > 0:
         every = max(1, cfg.checkpoint_freq // env.num_envs)

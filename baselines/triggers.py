@@ -58,8 +58,10 @@ class PaperETC(TriggerPolicy):
         given = ",".join(f"{k}={_num(v)}" for k, v in self.params.items() if v is not None)
         self.spec = f"etc:{given}" if given else "etc"
         self._cache: tuple[ExponentialThreshold, ExponentialThreshold] | None = None
-        if c0 is not None and c1 is not None and rate is not None:
-            ExponentialThreshold(c0=c0, c1=c1, rate=rate)  # validate now
+        # validate now; a parameter left to the scenario is probed with 1 (scenario rates are
+        # always > 0, so c0 = 0 with the scenario's rate is rejected here as it would be later)
+        probe = {k: 1.0 if v is None else v for k, v in self.params.items()}
+        ExponentialThreshold(**probe)
 
     def threshold_for(self, sim: Simulator) -> ExponentialThreshold:
         """The threshold this trigger uses on ``sim``'s scenario."""
@@ -85,7 +87,8 @@ class Periodic(TriggerPolicy):
         self.spec = f"periodic:{_num(period)}"
 
     def __call__(self, sim: Simulator) -> np.ndarray:  # noqa: D102
-        every = max(1, int(round(self.period / sim.dt)))
+        steps = self.period / sim.dt  # may be inf for a huge period: then never due
+        every = max(1, int(round(steps))) if steps < 2.0**62 else 2**62
         since = np.rint((sim.t[:, None] - sim.last_event) / sim.dt)
         return since >= every
 
@@ -118,7 +121,8 @@ class RelativeThreshold(TriggerPolicy):
         z = np.linalg.norm(sim.local_disagreement(), axis=-1)
         send = np.empty_like(err, dtype=bool)
         send[:, 0] = err[:, 0] >= sim.threshold_value()
-        send[:, 1:] = err[:, 1:] > self.sigma * z
+        with np.errstate(over="ignore"):  # a huge σ: σ‖z‖ = inf, never sends
+            send[:, 1:] = err[:, 1:] > self.sigma * z
         return send
 
 

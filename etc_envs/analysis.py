@@ -325,6 +325,8 @@ class ExponentialThreshold:
             object.__setattr__(self, name, value)
         if self.c0 + self.c1 <= 0.0:
             raise ValueError("c0 + c1 must be > 0 (the threshold g must be positive)")
+        if not math.isfinite(self.c0 + self.c1):
+            raise ValueError(f"c0 + c1 must be finite, got {self.c0} + {self.c1}")
         if self.c0 <= 0.0 and self.rate > 0.0:
             raise ValueError(
                 "c0 must be > 0 when rate > 0 (g must stay bounded below by a positive number)"
@@ -333,7 +335,8 @@ class ExponentialThreshold:
     def __call__(self, t: ArrayLike) -> np.ndarray | float:
         """Evaluate ``g`` (vectorised; a scalar in gives a float out)."""
         tt = np.asarray(t, dtype=float)
-        g = self.c0 + self.c1 * np.exp(-self.rate * tt)
+        with np.errstate(over="ignore"):  # rate·t beyond the float range: exp(-inf) = 0
+            g = self.c0 + self.c1 * np.exp(-self.rate * tt)
         if g.ndim == 0:
             return float(g)
         return g
@@ -371,12 +374,19 @@ def reference_speed_bound(
     if int(num_samples) < 2:
         raise ValueError(f"num_samples must be >= 2, got {num_samples}")
     t = np.linspace(0.0, horizon, int(num_samples))
-    v = np.asarray(velocity(t), dtype=float)
-    if v.ndim == 1:
-        v = v[:, None]
-    if v.shape[0] != t.size:
-        raise ValueError(f"velocity(t) must have shape (T, p) with T = {t.size}, got {v.shape}")
-    return float(np.max(np.linalg.norm(v, axis=-1)))
+    with np.errstate(over="ignore", invalid="ignore"):
+        v = np.asarray(velocity(t), dtype=float)
+        if v.ndim == 1:
+            v = v[:, None]
+        if v.shape[0] != t.size:
+            raise ValueError(
+                f"velocity(t) must have shape (T, p) with T = {t.size}, got {v.shape}")
+        speed = np.linalg.norm(v, axis=-1)
+    if not np.isfinite(speed).all():
+        first = float(t[np.argmax(~np.isfinite(speed))])
+        raise ValueError(f"the reference speed overflows (is not finite) from t = {first:.6g} s "
+                         f"on; use a horizon shorter than that (got {horizon:g} s)")
+    return float(np.max(speed))
 
 
 def convergence_radius(

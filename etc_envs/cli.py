@@ -4,8 +4,10 @@ Subcommands (JSON keys fixed by DESIGN.md, "Contracts"):
 
 * ``info --scenario NAME [--topology FILE] [--horizon S] [--json]``: the stability analysis
   of a scenario (μ, ‖A‖, K, c_r, ε, τ, certificate, threshold, graph).
-* ``evaluate --scenario NAME --policy SPEC --episodes N --seed S [--json]``: the metrics of
-  :func:`etc_envs.metrics.evaluate`.
+* ``evaluate --scenario NAME --policy SPEC --episodes N --seed S [--loss P] [--delay K]
+  [--delay-mode fixed|random] [--hold zero|first_order] [--json]``: the metrics of
+  :func:`etc_envs.metrics.evaluate` (links: :mod:`etc_envs.links`; ``simulate`` takes the
+  same link flags).
 * ``simulate --scenario NAME [--policy SPEC] [--seed S] [--plot FILE.png]
   [--animation FILE.gif] [--json]``: one episode, optionally plotted and animated.
 * ``plot paper --out DIR [--seed S] [--horizon-scale X] [--json]``: the paper's figures
@@ -82,6 +84,16 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _nonnegative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
+    return value
+
+
 def _seed(text: str) -> int:
     try:
         value = int(text)
@@ -140,6 +152,15 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--safety-threshold", type=_positive_float, default=None, metavar="X",
                        help="force a broadcast when the sampling error reaches X")
         p.add_argument("--progress", action="store_true", help="show a progress bar")
+        p.add_argument("--loss", type=_finite_float, default=None, metavar="P",
+                       help="packet loss probability per message, in [0, 1) (default: 0)")
+        p.add_argument("--delay", type=_nonnegative_int, default=None, metavar="K",
+                       help="message delay in steps (random mode: the largest) (default: 0)")
+        p.add_argument("--delay-mode", choices=("fixed", "random"), default=None,
+                       help="fixed delay, or uniform in 0..K per message (default: fixed)")
+        p.add_argument("--hold", choices=("zero", "first_order"), default=None,
+                       help="receivers hold the last value (zero, the paper) or extrapolate "
+                            "with the sent velocity (first_order, an extension)")
 
     p_info = sub.add_parser("info", help="stability analysis of a scenario")
     scenario_args(p_info)
@@ -207,9 +228,20 @@ def _dumps(obj: dict[str, Any]) -> str:
 
 
 def _scenario(args: argparse.Namespace) -> Scenario:
-    topology = Topology.load(args.topology) if args.topology else None
+    topology = Topology.load(args.topology) if args.topology is not None else None
     params = dict(args.param)
     return make_scenario(args.scenario, topology=topology, horizon=args.horizon, **params)
+
+
+def _with_links(scenario: Scenario, args: argparse.Namespace) -> Scenario:
+    """The scenario with the link flags of ``evaluate`` / ``simulate`` applied."""
+    steps = int(round(scenario.horizon / scenario.dt))
+    if args.delay is not None and args.delay > steps:
+        # no message would ever arrive, and the delay buffer would be sized by it
+        raise CLIError(f"argument --delay: {args.delay} steps is longer than the episode "
+                       f"({steps} steps of {scenario.dt:g} s)")
+    return scenario.with_links(loss=args.loss, delay=args.delay, delay_mode=args.delay_mode,
+                               hold=args.hold)
 
 
 def info_dict(scenario: Scenario) -> dict[str, Any]:
@@ -281,7 +313,7 @@ def _cmd_info(args: argparse.Namespace) -> int:
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from etc_envs.metrics import evaluate
 
-    scenario = _scenario(args)
+    scenario = _with_links(_scenario(args), args)
     policy = _policy(args.policy)
     result = evaluate(scenario, policy, episodes=args.episodes, seed=args.seed,
                       price=args.price, safety_threshold=args.safety_threshold,
@@ -296,7 +328,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from etc_envs.metrics import rollout, summarize
 
-    scenario = _scenario(args)
+    scenario = _with_links(_scenario(args), args)
     policy = _policy(args.policy)
     if args.plot:
         from etc_envs.plots import check_figure_path
@@ -371,5 +403,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _COMMANDS[args.command](args)
     except (CLIError, ValueError, OSError) as exc:
         message = " ".join(str(exc).split()) or type(exc).__name__
+        print(f"{PROG}: error: {message}", file=sys.stderr)
+        return EXIT_USAGE
+    except MemoryError as exc:  # an input sized far beyond this machine (a safety net)
+        message = " ".join(f"out of memory: {exc}".split())
         print(f"{PROG}: error: {message}", file=sys.stderr)
         return EXIT_USAGE

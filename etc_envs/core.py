@@ -25,11 +25,21 @@ once and step 2 uses ``x̂``. With packet ``loss``, a ``delay`` or first-order `
 listens to, and step 2 becomes ``u_i = −Σ_j w_ij (x̂_i − x̂_j^(i)) − α m_i (x̂_i − x̂_L^(i))``
 with the robot's own ``x̂_i``. Events are counted at the sender; :class:`StepResult` and the
 cumulative ``messages_*`` counters count one message per (broadcast, listening edge).
+
+**Position noise.** With ``position_noise = σ > 0`` each follower measures its own position
+as ``x̃_i = x_i + N(0, σ² I)``, drawn afresh after every step; its sampling error is
+``x̂_i − x̃_i`` and a broadcast sends ``x̃_i``. Disagreement metrics use the true ``x``.
+
+**Randomization.** ``randomize`` draws per environment at each of its resets, from uniform
+ranges: ``"weights"`` (every edge weight of the same graph, so ``H = L + αM`` becomes a
+per-environment ``(B, n, n)``; the threshold ``g`` stays the scenario's), ``"loss"`` and
+``"noise"`` (``position_noise``). Batched random references are redrawn at every reset anyway.
 """
 
 from __future__ import annotations
 
 import copy
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Literal
 
@@ -41,7 +51,40 @@ from etc_envs.links import DelayMode, HoldMode, LinkConfig, Links
 from etc_envs.references import Reference
 from etc_envs.topology import Topology
 
-__all__ = ["Simulator", "StepResult", "OBS_DIM", "OBSERVATION_FEATURES", "RewardMode"]
+__all__ = ["Simulator", "StepResult", "OBS_DIM", "OBSERVATION_FEATURES", "RewardMode",
+           "RANDOMIZE_KEYS", "check_randomize"]
+
+#: Parameters :class:`Simulator` can draw per episode, with their allowed ranges.
+RANDOMIZE_KEYS: dict[str, tuple[float, float]] = {
+    "weights": (0.0, np.inf),   # edge weights w_ij > 0 (same graph)
+    "loss": (0.0, 1.0),         # packet loss probability, in [0, 1)
+    "noise": (0.0, np.inf),     # position noise σ >= 0 (scenario units)
+}
+
+
+def check_randomize(randomize: Mapping[str, tuple[float, float]] | None
+                    ) -> dict[str, tuple[float, float]]:
+    """Validated ``{key: (low, high)}`` ranges of per-episode randomization.
+
+    Raises:
+        ValueError: unknown key, or a range that is not ``low <= high`` inside the allowed one.
+    """
+    out: dict[str, tuple[float, float]] = {}
+    for key, bounds in dict(randomize or {}).items():
+        if key not in RANDOMIZE_KEYS:
+            raise ValueError(f"unknown randomize key {key!r}; choose from {sorted(RANDOMIZE_KEYS)}")
+        try:
+            lo, hi = (float(v) for v in bounds)
+        except (TypeError, ValueError):
+            raise ValueError(f"randomize[{key!r}] must be (low, high), got {bounds!r}") from None
+        floor, ceil = RANDOMIZE_KEYS[key]
+        ok = np.isfinite(lo) and np.isfinite(hi) and floor <= lo <= hi
+        ok = ok and (hi < ceil) and not (key == "weights" and lo <= 0)
+        if not ok:
+            raise ValueError(f"randomize[{key!r}] must satisfy {floor} <= low <= high < {ceil}"
+                             f"{' and low > 0' if key == 'weights' else ''}, got {bounds!r}")
+        out[key] = (lo, hi)
+    return out
 
 RewardMode = Literal["team", "local"]
 
@@ -100,12 +143,18 @@ class Simulator:
         delay_mode: ``"fixed"`` or ``"random"`` (uniform in ``0..delay`` per message).
         hold: ``"zero"`` (paper) or ``"first_order"`` (extension: receivers extrapolate with
             the sent velocity; see :mod:`etc_envs.links`).
+        position_noise: standard deviation σ of each follower's own position measurement
+            (scenario units; 0: exact).
+        randomize: ``{"weights" | "loss" | "noise": (low, high)}`` drawn per episode.
 
     Attributes:
         links: the :class:`~etc_envs.links.Links` model (receiver copies, messages in flight).
         messages_sent: cumulative messages per environment since its reset, ``(B,)``.
         messages_dropped: cumulative lost messages, ``(B,)``.
         messages_delivered: cumulative delivered messages, ``(B,)``.
+        position_noise: per-environment σ of the position measurement, ``(B,)``.
+        x_measured: the followers' measured positions ``x̃``, ``(B, n, 2)`` (``x`` itself
+            while every σ is 0).
     """
 
     def __init__(self, topology: Topology, reference: Reference, threshold: ExponentialThreshold,
@@ -114,7 +163,8 @@ class Simulator:
                  offsets: np.ndarray | None = None, length_scale: float = 1.0,
                  safety_threshold: float | None = None, seed: int | None = None,
                  loss: float = 0.0, delay: int = 0, delay_mode: DelayMode = "fixed",
-                 hold: HoldMode = "zero") -> None:
+                 hold: HoldMode = "zero", position_noise: float = 0.0,
+                 randomize: Mapping[str, tuple[float, float]] | None = None) -> None:
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be positive and finite, got {dt}")
         if not (np.isfinite(horizon) and horizon >= dt):
@@ -129,6 +179,9 @@ class Simulator:
                 np.isfinite(safety_threshold) and safety_threshold > 0):
             raise ValueError(
                 f"safety_threshold must be positive and finite or None, got {safety_threshold}")
+        if not (np.isfinite(position_noise) and position_noise >= 0):
+            raise ValueError(
+                f"position_noise must be non-negative and finite, got {position_noise}")
         batch = getattr(reference, "batch_size", None)
         if batch is not None and batch != num_envs:
             raise ValueError(f"batched reference has batch_size {batch}, expected {num_envs}")
@@ -155,7 +208,16 @@ class Simulator:
         self.links = Links(LinkConfig(loss=loss, delay=delay, delay_mode=delay_mode, hold=hold),
                            topology, self.num_envs)
         self._first_order = hold == "first_order"
-        self._own_gain = self.links.gains.sum(axis=1)[None, :, None]  # Σ_j w_ij + α m_i
+        self.randomize = check_randomize(randomize)
+        self._gains = self.links.gains
+        self._own_gain = self._gains.sum(axis=1)[None, :, None]  # Σ_j w_ij + α m_i
+        if "weights" in self.randomize:
+            # per-environment weights on the same graph: H, gains and in-weights get axis B
+            b1 = self.num_envs
+            self._H = np.repeat(self._H[None], b1, axis=0)
+            self._gains = np.repeat(self._gains[None], b1, axis=0)
+            self._own_gain = np.repeat(self._own_gain, b1, axis=0)
+            self._static_obs = np.repeat(self._static_obs[None], b1, axis=0)
         self.rng = np.random.default_rng(seed)
         b, n = self.num_envs, self.n
         self.t = np.zeros(b)
@@ -177,6 +239,8 @@ class Simulator:
         self.messages_sent = np.zeros(b, dtype=np.int64)
         self.messages_dropped = np.zeros(b, dtype=np.int64)
         self.messages_delivered = np.zeros(b, dtype=np.int64)
+        self.position_noise = np.full(b, float(position_noise))
+        self.x_measured = self.x
         self.reset()
 
     # ------------------------------------------------------------------ reset
@@ -227,7 +291,28 @@ class Simulator:
         self.broadcast_velocity[idx, 0] = self.reference.velocity(self.t)[idx]
         self.links.reset(idx, np.concatenate([x_l0[:, None], start], axis=1),
                          self.broadcast_velocity[idx])
+        self._draw_randomized(idx)
+        self._measure(None if indices is None else idx)
         self.u[idx] = self._control()[idx]
+
+    def _draw_randomized(self, idx: np.ndarray) -> None:
+        """Draw the randomized parameters of environments ``idx`` (see ``randomize``)."""
+        m, n = len(idx), self.n
+        if "weights" in self.randomize:
+            lo, hi = self.randomize["weights"]
+            w = self.rng.uniform(lo, hi, size=(m, n, n)) * (self.links.gains[:, 1:] > 0)
+            lead = self.topology.alpha * self.topology.leader_access
+            h = -w
+            diag = w.sum(axis=2) + lead
+            h[:, np.arange(n), np.arange(n)] = diag
+            self._H[idx] = h
+            self._gains[idx, :, 1:] = w
+            self._own_gain[idx, :, 0] = diag
+            self._static_obs[idx, 1:, 2] = diag / 10.0
+        if "loss" in self.randomize:
+            self.links.set_loss(idx, self.rng.uniform(*self.randomize["loss"], size=m))
+        if "noise" in self.randomize:
+            self.position_noise[idx] = self.rng.uniform(*self.randomize["noise"], size=m)
 
     # --------------------------------------------------------------- queries
     def leader_position(self) -> np.ndarray:
@@ -246,10 +331,22 @@ class Simulator:
         """
         e = np.empty((self.num_envs, self.n + 1, 2))
         e[:, 0] = self.leader_hat - self.leader_position()
-        np.subtract(self.x_hat, self.x, out=e[:, 1:])
+        np.subtract(self.x_hat, self.x_measured, out=e[:, 1:])
         if self._first_order:
             e += self._extrapolation()
         return e
+
+    def _measure(self, indices: np.ndarray | None = None) -> None:
+        """Draw position measurements ``x̃ = x + N(0, σ²)`` for ``indices`` (all: ``None``)."""
+        if not self.position_noise.any():
+            self.x_measured = self.x
+            return
+        if self.x_measured is self.x:
+            self.x_measured = self.x.copy()
+        rows = slice(None) if indices is None else indices
+        x = self.x[rows]
+        sigma = self.position_noise[rows, None, None]
+        self.x_measured[rows] = x + self.rng.standard_normal(x.shape) * sigma
 
     def _extrapolation(self) -> np.ndarray:
         """First-order hold: ``v̂·(t − t_last)`` per agent, ``(B, n+1, 2)``."""
@@ -288,7 +385,8 @@ class Simulator:
         own = self.x_hat
         if self._first_order:
             own = own + self._extrapolation()[:, 1:]
-        u = np.einsum("ij,bijk->bik", self.links.gains, self.links.received(self.t))
+        subscripts = "bij,bijk->bik" if self._gains.ndim == 3 else "ij,bijk->bik"
+        u = np.einsum(subscripts, self._gains, self.links.received(self.t))
         u -= self._own_gain * own
         return u
 
@@ -319,7 +417,7 @@ class Simulator:
         np.maximum(self.max_hold_ratio, held_ratio, out=self.max_hold_ratio)
         # broadcasts: x̂ ← x(t) for the agents that send
         np.copyto(self.leader_hat, x_l, where=send[:, :1])
-        np.copyto(self.x_hat, self.x, where=send[:, 1:, None])
+        np.copyto(self.x_hat, self.x_measured, where=send[:, 1:, None])
         t_now = self.t[:, None]
         # inter-event times count between broadcasts made in steps (not the reset broadcast)
         gaps = np.where(send & self._has_event, t_now - self.last_event, np.inf)
@@ -347,6 +445,7 @@ class Simulator:
         speed = np.sqrt(np.einsum("bij,bij->bi", self.u, self.u)).max(axis=1)
         np.maximum(self.max_follower_speed, speed, out=self.max_follower_speed)
         self.dynamics.advance(self.x, self.u, self.dt)
+        self._measure()
         self.t += self.dt
         self.steps += 1
         dis = self.disagreement()
@@ -396,9 +495,9 @@ class Simulator:
         vel *= self.dt / g[..., None]
         obs[..., 5:7] = vel
         obs[..., 7] = np.sqrt(np.einsum("bij,bij->bi", vel, vel))
-        obs[..., 8:10] = self._static_obs[None, :, :2]
+        obs[..., 8:10] = self._static_obs[..., :2]
         obs[..., 10] = (self.t / self.horizon)[:, None]
-        obs[..., 11] = self._static_obs[None, :, 2]
+        obs[..., 11] = self._static_obs[..., 2]
         np.clip(obs, -OBS_CLIP, OBS_CLIP, out=obs)
         return obs.astype(np.float32)
 

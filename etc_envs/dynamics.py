@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["Dynamics", "SingleIntegrator", "Unicycle", "make_dynamics"]
+__all__ = ["Dynamics", "SingleIntegrator", "Unicycle", "DifferentialDrive", "make_dynamics"]
 
 
 class Dynamics:
@@ -98,14 +98,75 @@ class Unicycle(Dynamics):
         theta -= np.pi
 
 
+class DifferentialDrive(Unicycle):
+    """A differential-drive robot run by a digital controller (the "realistic robot").
+
+    Unlike :class:`Unicycle`, which re-solves eq. roboteq3 continuously, the wheel commands
+    ``(v, ω)`` are computed **once per control step** from the commanded point velocity and
+    the heading at that instant and held over the step (zero-order hold, as a robot's
+    periodic control loop does); ``v`` and ``ω`` are saturated, and an optional first-order
+    actuator lag ``τ·d/dt [v, ω] = [v, ω]_cmd − [v, ω]`` (motor and wheel inertia) delays
+    them. The unicycle is integrated with ``substeps`` explicit Euler sub-steps per control
+    step (the lag exactly).
+
+    Args:
+        lookahead: look-ahead distance ``a`` (scenario units).
+        v_max: linear speed limit (units/s), ``None`` for no limit.
+        omega_max: angular speed limit (rad/s), ``None`` for no limit.
+        lag: actuator time constant ``τ`` (s); 0 applies commands at once.
+        substeps: integration sub-steps per control step.
+
+    Attributes:
+        speeds: the actual ``(v, ω)`` of every robot, ``(B, n, 2)``.
+    """
+
+    def __init__(self, lookahead: float = 0.05, v_max: float | None = 0.2,
+                 omega_max: float | None = 2.0, lag: float = 0.0, substeps: int = 10) -> None:
+        super().__init__(lookahead=lookahead, v_max=v_max, omega_max=omega_max,
+                         substeps=substeps)
+        if not (np.isfinite(lag) and lag >= 0):
+            raise ValueError(f"lag must be non-negative and finite, got {lag}")
+        self.lag = float(lag)
+        self.speeds = np.zeros((0, 0, 2))
+
+    def reset(self, num_envs: int, n: int, rng: np.random.Generator,
+              indices: np.ndarray | None = None) -> None:
+        """Draw uniform random headings; robots start at rest."""
+        super().reset(num_envs, n, rng, indices)
+        if self.speeds.shape != (num_envs, n, 2):
+            self.speeds = np.zeros((num_envs, n, 2))
+        self.speeds[slice(None) if indices is None else indices] = 0.0
+
+    def advance(self, points: np.ndarray, velocity: np.ndarray, dt: float) -> None:  # noqa: D102
+        h = dt / self.substeps
+        theta = self.headings
+        a = self.lookahead
+        # zero-order hold: the wheel commands of this control step, from the heading now
+        command = np.stack(self.wheel_commands(velocity, theta), axis=-1)
+        blend = -np.expm1(-h / self.lag) if self.lag > 0 else 1.0
+        for _ in range(self.substeps):
+            if self.lag == 0:
+                self.speeds[...] = command
+            else:
+                self.speeds += blend * (command - self.speeds)
+            v, omega = self.speeds[..., 0], self.speeds[..., 1]
+            c, s = np.cos(theta), np.sin(theta)
+            points[..., 0] += h * (v * c - a * omega * s)
+            points[..., 1] += h * (v * s + a * omega * c)
+            theta += h * omega
+        np.remainder(theta + np.pi, 2 * np.pi, out=theta)
+        theta -= np.pi
+
+
 def make_dynamics(name: str, **kwargs: object) -> Dynamics:
-    """Build dynamics by name: ``single_integrator`` or ``unicycle`` (with its keywords).
+    """Build dynamics by name: ``single_integrator``, ``unicycle`` or ``differential_drive``.
 
     Raises:
         ValueError: unknown name or keyword.
     """
     table: dict[str, type[Dynamics]] = {"single_integrator": SingleIntegrator,
-                                        "unicycle": Unicycle}
+                                        "unicycle": Unicycle,
+                                        "differential_drive": DifferentialDrive}
     if name not in table:
         raise ValueError(f"unknown dynamics {name!r}; choose one of {sorted(table)}")
     try:

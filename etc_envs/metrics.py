@@ -21,6 +21,8 @@ __all__ = ["Rollout", "rollout", "summarize", "evaluate", "inter_event_times",
            "pareto_mask", "interpolate_rate"]
 
 Policy = Callable[[Simulator], np.ndarray]
+#: Message counters of the core (one message per broadcast and listening edge).
+MESSAGE_KEYS = ("messages_sent", "messages_dropped", "messages_delivered")
 
 
 @dataclass
@@ -40,6 +42,8 @@ class Rollout:
         min_inter_event: shortest inter-event time per episode and agent, ``(B, n+1)``.
         max_hold_ratio: largest ``‖e_i‖/g(t)`` of an agent that held, per episode, ``(B,)``.
         dt: step (s). price: λ used for ``returns``.
+        messages: total ``messages_sent``/``_dropped``/``_delivered`` over the episodes
+            (one message per broadcast and listening edge), or ``None``.
     """
 
     t: np.ndarray
@@ -55,6 +59,7 @@ class Rollout:
     max_hold_ratio: np.ndarray
     dt: float
     price: float
+    messages: dict[str, int] | None = None
 
     @property
     def horizon(self) -> float:
@@ -103,7 +108,8 @@ def rollout(sim: Simulator, policy: Policy, *, price: float = 0.01,
                    initial_disagreement=sim.initial_disagreement.copy(),
                    max_follower_speed=sim.max_follower_speed.copy(),
                    min_inter_event=sim.min_inter_event.copy(),
-                   max_hold_ratio=sim.max_hold_ratio.copy(), dt=sim.dt, price=price)
+                   max_hold_ratio=sim.max_hold_ratio.copy(), dt=sim.dt, price=price,
+                   messages={key: int(getattr(sim, key).sum()) for key in MESSAGE_KEYS})
 
 
 def inter_event_times(sent: np.ndarray, dt: float) -> list[np.ndarray]:
@@ -141,7 +147,9 @@ def summarize(scenario: Scenario, ro: Rollout) -> dict[str, Any]:
     ``‖e_i‖ < g(t)`` (``threshold_respected``: true for the paper trigger and stricter ones);
     its overshoot term uses the run's own largest speed, so for a run that diverges it grows
     with the run and ``bound_violations`` cannot flag the divergence: look at ``finite`` and
-    ``final_disagreement``.
+    ``final_disagreement``. ``messages_sent``/``_dropped``/``_delivered`` total the radio
+    messages over all episodes (``None`` for a rollout that did not record them); the bound
+    assumes ideal links, so it is not a theorem with loss or delay (``loss``, ``delay``).
     """
     b, steps, n1 = ro.sent.shape
     horizon = ro.horizon
@@ -171,6 +179,11 @@ def summarize(scenario: Scenario, ro: Rollout) -> dict[str, Any]:
         "price": ro.price,
         "threshold_respected": bool((ro.max_hold_ratio < 1.0).all()),
         "finite": bool(finite),
+        **{key: (None if ro.messages is None else ro.messages[key]) for key in MESSAGE_KEYS},
+        "loss": scenario.loss,
+        "delay": scenario.delay,
+        "delay_mode": scenario.delay_mode,
+        "hold": scenario.hold,
     }
 
 

@@ -26,15 +26,17 @@ overshoot of checking every ``dt``.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
+from functools import partial
 
 import numpy as np
 
 from etc_envs import analysis
 from etc_envs.analysis import ExponentialThreshold, StabilityReport
-from etc_envs.core import Simulator
-from etc_envs.dynamics import Dynamics, SingleIntegrator, Unicycle
+from etc_envs.core import Simulator, check_randomize
+from etc_envs.dynamics import DifferentialDrive, Dynamics, SingleIntegrator, Unicycle
+from etc_envs.links import DelayMode, HoldMode, LinkConfig
 from etc_envs.references import (
     ExperimentSinusoid,
     PaperSimulationReference,
@@ -43,7 +45,12 @@ from etc_envs.references import (
 )
 from etc_envs.topology import Topology, paper_experiment, paper_simulation, random_dag
 
-__all__ = ["Scenario", "SCENARIO_NAMES", "make_scenario", "paper_threshold"]
+__all__ = ["Scenario", "SCENARIO_NAMES", "ROBOT_DEFAULTS", "make_scenario", "paper_threshold"]
+
+#: Realistic-robot defaults of :meth:`Scenario.with_robot`, in metres, seconds and radians.
+ROBOT_DEFAULTS: dict[str, float] = {"v_max": 0.2, "omega_max": 2.0, "lookahead": 0.05}
+#: Scenario units per metre.
+_UNIT_SCALE: dict[str, float] = {"m": 1.0, "cm": 100.0}
 
 
 @dataclass(frozen=True)
@@ -65,6 +72,13 @@ class Scenario:
         length_scale: unit of the disagreement term of the reward.
         units: length unit, for labels.
         speed_bound: ``c_r`` when known analytically (else estimated over the horizon).
+        loss: packet loss probability per message (:mod:`etc_envs.links`; 0: ideal).
+        delay: message delay in steps (``delay_mode="random"``: the largest delay).
+        delay_mode: ``"fixed"`` or ``"random"``.
+        hold: ``"zero"`` (paper) or ``"first_order"`` (extension beyond the paper).
+        position_noise: σ of each follower's own position measurement (units; 0: exact).
+        randomize: per-episode ranges ``{"weights" | "loss" | "noise": (low, high)}``
+            (:class:`~etc_envs.core.Simulator`), or ``None``.
     """
 
     name: str
@@ -81,6 +95,12 @@ class Scenario:
     length_scale: float = 1.0
     units: str = "m"
     speed_bound: float | None = None
+    loss: float = 0.0
+    delay: int = 0
+    delay_mode: DelayMode = "fixed"
+    hold: HoldMode = "zero"
+    position_noise: float = 0.0
+    randomize: Mapping[str, tuple[float, float]] | None = None
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     # ---------------------------------------------------------- derived math
@@ -147,6 +167,85 @@ class Scenario:
             raise ValueError(f"horizon must be finite and at least dt={self.dt}, got {horizon}")
         return replace(self, horizon=float(horizon), _cache={})
 
+    @property
+    def link_config(self) -> LinkConfig:
+        """The scenario's link parameters (validated)."""
+        return LinkConfig(loss=self.loss, delay=self.delay, delay_mode=self.delay_mode,
+                          hold=self.hold)
+
+    def with_links(self, loss: float | None = None, delay: int | None = None,
+                   delay_mode: DelayMode | None = None, hold: HoldMode | None = None
+                   ) -> Scenario:
+        """The same scenario with other link parameters (``None`` keeps the current value).
+
+        Args:
+            loss: packet loss probability per message, in ``[0, 1)``.
+            delay: delay in steps, an int ``≥ 0``.
+            delay_mode: ``"fixed"`` or ``"random"`` (uniform in ``0..delay``).
+            hold: ``"zero"`` or ``"first_order"`` (extension beyond the paper).
+
+        Raises:
+            ValueError: a parameter out of range.
+        """
+        cur = self.link_config
+        cfg = LinkConfig(loss=cur.loss if loss is None else loss,
+                         delay=cur.delay if delay is None else delay,
+                         delay_mode=cur.delay_mode if delay_mode is None else delay_mode,
+                         hold=cur.hold if hold is None else hold)
+        return replace(self, loss=cfg.loss, delay=cfg.delay, delay_mode=cfg.delay_mode,
+                       hold=cfg.hold, _cache={})
+
+    def with_robot(self, control_period: float = 0.1, *, v_max: float | None = None,
+                   omega_max: float | None = None, lookahead: float | None = None,
+                   lag: float = 0.0, position_noise: float = 0.0, substeps: int = 10
+                   ) -> Scenario:
+        """The same scenario on realistic differential-drive robots (off for paper scenarios).
+
+        The robot runs one loop every ``control_period`` seconds: it measures its position,
+        checks its trigger, broadcasts and computes ``(v, ω)`` (eq. roboteq3) once, and holds
+        them until the next loop (zero-order hold). So the scenario's ``dt`` becomes the
+        control period (trigger checks and link delays are then counted in 100 ms steps)
+        and the unicycle is integrated with ``substeps`` sub-steps
+        (:class:`~etc_envs.dynamics.DifferentialDrive`).
+
+        Defaults, for a small differential-drive robot, given in metres and converted to the
+        scenario's units (``cm``: ×100): ``v_max = 0.2 m/s`` (TurtleBot3 Burger: 0.22 m/s,
+        e-puck: 0.13 m/s; the paper's experiment reference reaches ``c_r = 20 cm/s``, so its
+        robots drove at least that fast), ``ω_max = 2 rad/s`` (Burger: 2.84 rad/s), look-ahead
+        ``a = 0.05 m`` (about half such a robot's wheel base: small ``a`` lets the point turn
+        sharply but asks for ``ω ≈ ‖u‖/a``, so ``ω_max`` binds first). The experiment's
+        100 ms loop is the default ``control_period``.
+
+        Args:
+            control_period: the robot's loop period (s); the new ``dt``.
+            v_max: linear speed limit (units/s).
+            omega_max: angular speed limit (rad/s).
+            lookahead: look-ahead distance ``a`` (units).
+            lag: first-order actuator time constant (s), 0 for none (e.g. 0.1).
+            position_noise: σ of the robot's own position measurement (units), e.g.
+                0.005 m of odometry or camera tracking noise.
+            substeps: integration sub-steps per control period.
+
+        Raises:
+            ValueError: a parameter out of range.
+        """
+        if not (np.isfinite(control_period) and 0 < control_period <= self.horizon):
+            raise ValueError(f"control_period must be positive and at most the horizon "
+                             f"{self.horizon}, got {control_period}")
+        if not (np.isfinite(position_noise) and position_noise >= 0):
+            raise ValueError(f"position_noise must be non-negative and finite, "
+                             f"got {position_noise}")
+        scale = _UNIT_SCALE.get(self.units, 1.0)
+        params = {"lookahead": ROBOT_DEFAULTS["lookahead"] * scale if lookahead is None
+                  else lookahead,
+                  "v_max": ROBOT_DEFAULTS["v_max"] * scale if v_max is None else v_max,
+                  "omega_max": ROBOT_DEFAULTS["omega_max"] if omega_max is None else omega_max,
+                  "lag": lag, "substeps": substeps}
+        DifferentialDrive(**params)  # validate now
+        return replace(self, dt=float(control_period),
+                       dynamics_factory=partial(DifferentialDrive, **params),
+                       position_noise=float(position_noise), _cache={})
+
     def make_simulator(self, num_envs: int = 1, seed: int | None = None,
                        safety_threshold: float | None = None) -> Simulator:
         """Build the batched simulator of this scenario.
@@ -161,7 +260,9 @@ class Scenario:
             dt=self.dt, horizon=self.horizon, num_envs=num_envs,
             dynamics=self.dynamics_factory(), init_spread=self.init_spread,
             offsets=self.offsets, length_scale=self.length_scale,
-            safety_threshold=safety_threshold, seed=seed)
+            safety_threshold=safety_threshold, seed=seed, loss=self.loss, delay=self.delay,
+            delay_mode=self.delay_mode, hold=self.hold, position_noise=self.position_noise,
+            randomize=self.randomize)
 
 
 def paper_threshold(c0: float, c1: float, mu: float) -> ExponentialThreshold:
@@ -224,6 +325,7 @@ SCENARIO_NAMES: tuple[str, ...] = tuple(_FACTORIES)
 
 
 def make_scenario(name: str, topology: Topology | None = None, horizon: float | None = None,
+                  randomize: Mapping[str, tuple[float, float]] | None = None,
                   **kwargs: object) -> Scenario:
     """Build a scenario by name.
 
@@ -231,6 +333,8 @@ def make_scenario(name: str, topology: Topology | None = None, horizon: float | 
         name: one of :data:`SCENARIO_NAMES`.
         topology: replaces the scenario's graph, α and leader links.
         horizon: replaces the episode length (s).
+        randomize: per-episode ranges for training, e.g. ``{"weights": (0.5, 5.0),
+            "loss": (0.0, 0.3), "noise": (0.0, 0.01)}`` (drawn at each reset, seeded).
         **kwargs: scenario parameters (``random-dag``: ``n``, ``topology_seed``, ``alpha``,
             ``max_speed``, ``edge_prob``, ``leader_prob``).
 
@@ -247,4 +351,6 @@ def make_scenario(name: str, topology: Topology | None = None, horizon: float | 
         scenario = scenario.with_topology(topology)
     if horizon is not None:
         scenario = scenario.with_horizon(horizon)
+    if randomize:
+        scenario = replace(scenario, randomize=check_randomize(randomize))
     return scenario

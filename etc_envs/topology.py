@@ -36,6 +36,13 @@ __all__ = [
 ]
 
 _JSON_KEYS = ("robots", "edges", "alpha", "leader_links")
+
+#: Largest follower count a topology may have (its dense (n, n) weight matrix takes 128 MiB).
+MAX_ROBOTS = 4096
+#: Largest edge weight and leader gain alpha. Gains beyond this are numerically meaningless
+#: (the control law is integrated with a step dt >= 1e-6 s) and keep every derived quantity
+#: (L + alpha M, its symmetric part, norms, K, epsilon) far from floating-point overflow.
+MAX_GAIN = 1e12
 _JSON_OPTIONAL_KEYS = ("name",)
 
 PAPER_SIMULATION_EDGES: tuple[tuple[int, int, float], ...] = (
@@ -85,16 +92,28 @@ def _fmt(x: float) -> str:
     return str(x)
 
 
+def _to_float(x: Any) -> float:
+    """``float(x)`` for a real number, with integers too large for a float giving ``inf``."""
+    try:
+        return float(x)
+    except OverflowError:
+        return math.inf if x > 0 else -math.inf
+
+
 def _check_alpha(alpha: Any) -> float:
     """Validate the leader gain and return it as a float.
 
     Raises:
-        ValueError: If ``alpha`` is not a positive finite real number.
+        ValueError: If ``alpha`` is not a positive finite real number at most ``MAX_GAIN``.
 
     """
-    if not _is_real(alpha) or not math.isfinite(float(alpha)) or float(alpha) <= 0.0:
+    if not _is_real(alpha) or not math.isfinite(_to_float(alpha)) or _to_float(alpha) <= 0.0:
         shown = _fmt(alpha) if _is_real(alpha) else repr(alpha)
+        if len(shown) > 40:
+            shown = f"{shown[:37]}..."
         raise ValueError(f"alpha must be a positive finite number, got {shown}")
+    if float(alpha) > MAX_GAIN:
+        raise ValueError(f"alpha must be at most {MAX_GAIN:g}, got {_fmt(float(alpha))}")
     return float(alpha)
 
 
@@ -154,13 +173,16 @@ def _edges_to_weights(edges: Iterable[Any], n: int) -> np.ndarray:
             raise ValueError(f"self-loop on robot {src}")
         if not _is_real(raw_w):
             raise ValueError(f"{label} has non-numeric weight {raw_w!r}")
-        w = float(raw_w)
+        w = _to_float(raw_w)
         if not math.isfinite(w):
             raise ValueError(f"{label} has non-finite weight {w}")
         if w < 0:
             raise ValueError(f"{label} has negative weight {_fmt(w)}")
         if w == 0:
             raise ValueError(f"{label} has weight 0; list only positive weights")
+        if w > MAX_GAIN:
+            raise ValueError(f"{label} has weight {_fmt(w)} above the largest allowed "
+                             f"{MAX_GAIN:g}")
         if (src, dst) in seen:
             raise ValueError(f"duplicate {label}")
         seen.add((src, dst))
@@ -256,6 +278,11 @@ class Topology:
         diag = np.flatnonzero(np.diag(w) != 0)
         if diag.size:
             raise ValueError(f"self-loop on robot {diag[0] + 1}")
+        big = w > MAX_GAIN
+        if big.any():
+            i, j = np.argwhere(big)[0]
+            raise ValueError(f"edge {j + 1}->{i + 1} has weight {_fmt(float(w[i, j]))} above "
+                             f"the largest allowed {MAX_GAIN:g}")
 
         try:
             m = np.array(leader_access, dtype=np.float64)
@@ -433,6 +460,8 @@ class Topology:
             raise ValueError("topology has no robots (robots is 0)")
         if n < 0:
             raise ValueError(f"topology JSON key 'robots' must be positive, got {n}")
+        if n > MAX_ROBOTS:
+            raise ValueError(f"topology JSON key 'robots' must be at most {MAX_ROBOTS}, got {n}")
         edges = d["edges"]
         if not isinstance(edges, list | tuple):
             raise ValueError(f"topology JSON key 'edges' must be a list, got {edges!r}")
@@ -477,6 +506,8 @@ class Topology:
             data = json.loads(text)
         except (json.JSONDecodeError, TypeError) as exc:
             raise ValueError(f"invalid topology JSON: {exc}") from None
+        except RecursionError:
+            raise ValueError("invalid topology JSON: nested too deeply") from None
         return cls.from_dict(data)
 
     def save(self, path: str | os.PathLike[str]) -> None:
@@ -738,6 +769,8 @@ def _check_n(n: Any) -> int:
     """Validate a robot count."""
     if not _is_int(n) or int(n) < 1:
         raise ValueError(f"n must be an integer >= 1, got {n!r}")
+    if int(n) > MAX_ROBOTS:
+        raise ValueError(f"n must be at most {MAX_ROBOTS}, got {n!r}")
     return int(n)
 
 

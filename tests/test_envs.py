@@ -80,7 +80,8 @@ def test_parallel_agents_spaces_and_infos():
     assert pz_env.agents == pz_env.possible_agents
     assert infos["robot_1"] == {"sent": False, "forced": False, "events": 0,
                                 "disagreement": pytest.approx(float(pz_env.sim.disagreement()[0])),
-                                "t": 0.0}
+                                "t": 0.0, "messages_sent": 0, "messages_dropped": 0,
+                                "messages_delivered": 0}
     assert pz_env.state() in pz_env.state_space
     steps = 0
     while pz_env.agents:
@@ -239,7 +240,8 @@ def test_gym_env_step_contents():
     assert gym_env.action_space == gym.spaces.MultiBinary(n1)
     assert gym_env.observation_space.shape == (n1, OBS_DIM)
     obs, info = gym_env.reset(seed=0)
-    assert set(info) == {"events", "disagreement", "sent", "forced", "t"}
+    assert set(info) == {"events", "disagreement", "sent", "forced", "t", "messages_sent",
+                         "messages_dropped", "messages_delivered"}
     action = np.zeros(n1, dtype=np.int8)
     action[0] = 1
     for k in range(3):

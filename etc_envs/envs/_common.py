@@ -15,6 +15,8 @@ from etc_envs.topology import Topology
 
 RENDER_MODES = ["human", "rgb_array"]
 RENDER_FPS = 30
+#: Per-step message counts of :class:`~etc_envs.core.StepResult` copied into infos.
+MESSAGE_INFO_KEYS = ("messages_sent", "messages_dropped", "messages_delivered")
 
 
 def build_scenario(scenario: str | Scenario, topology: Topology | None,
@@ -25,6 +27,14 @@ def build_scenario(scenario: str | Scenario, topology: Topology | None,
     Raises:
         ValueError: unknown scenario name or parameter, or parameters for a built scenario.
     """
+    if topology is not None and not isinstance(topology, Topology):
+        raise TypeError(f"topology must be a Topology or None, got {type(topology).__name__}")
+    horizon = _optional_real(horizon, "horizon")
+    if scenario_kwargs is not None and (
+            not isinstance(scenario_kwargs, Mapping)
+            or not all(isinstance(k, str) for k in scenario_kwargs)):
+        raise TypeError("scenario_kwargs must be a mapping of parameter names to values, "
+                        f"got {scenario_kwargs!r}")
     if isinstance(scenario, Scenario):
         if scenario_kwargs:
             raise ValueError("scenario_kwargs only apply to a scenario given by name, "
@@ -38,9 +48,27 @@ def build_scenario(scenario: str | Scenario, topology: Topology | None,
                          **dict(scenario_kwargs or {}))
 
 
+def _optional_real(value: Any, name: str) -> float | None:
+    """``value`` as a float (``None`` stays ``None``); ``TypeError`` naming ``name`` otherwise.
+
+    Integers too large for a float become ``inf`` (rejected by the range checks after).
+    """
+    if value is None:
+        return None
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.number)) \
+            or isinstance(value, np.complexfloating):
+        raise TypeError(f"{name} must be a real number, got {value!r}")
+    try:
+        return float(value)
+    except OverflowError:
+        return float("inf") if value > 0 else float("-inf")
+
+
 def check_price(price: float) -> float:
-    """λ as a float; raises ``ValueError`` unless it is finite and ``≥ 0``."""
-    price = float(price)
+    """λ as a float; ``ValueError`` unless finite and ``≥ 0``, ``TypeError`` for a non-number."""
+    if price is None:
+        raise TypeError("price must be a real number, got None")
+    price = _optional_real(price, "price")
     if not (np.isfinite(price) and price >= 0):
         raise ValueError(f"price must be finite and >= 0, got {price}")
     return price
@@ -67,15 +95,22 @@ def step_info(sim: Simulator, result: StepResult | None) -> dict[str, np.ndarray
     """Batched step statistics for infos (after a reset, ``result=None``: nobody has sent).
 
     Returns:
-        ``sent``, ``forced``, ``events`` ``(B, n+1)`` and ``disagreement``, ``t`` ``(B,)``.
+        ``sent``, ``forced``, ``events`` ``(B, n+1)`` and ``disagreement``, ``t`` and this
+        step's radio message counts ``messages_sent``, ``messages_dropped``,
+        ``messages_delivered`` ``(B,)`` (one message per broadcast and listening edge).
     """
     if result is None:
         none = np.zeros((sim.num_envs, sim.n + 1), dtype=bool)
         sent, forced, dis = none, none.copy(), sim.disagreement()
+        zero = np.zeros(sim.num_envs, dtype=np.int64)
+        messages = dict.fromkeys(MESSAGE_INFO_KEYS, zero)
     else:
         sent, forced, dis = result.sent, result.forced, result.disagreement
-    return {"sent": sent.copy(), "forced": forced.copy(), "events": sim.events.copy(),
+        messages = {key: getattr(result, key) for key in MESSAGE_INFO_KEYS}
+    info = {"sent": sent.copy(), "forced": forced.copy(), "events": sim.events.copy(),
             "disagreement": np.asarray(dis, dtype=float).copy(), "t": sim.t.copy()}
+    info.update({key: np.array(value, dtype=np.int64) for key, value in messages.items()})
+    return info
 
 
 class CoreAdapter:
@@ -97,6 +132,7 @@ class CoreAdapter:
         self.scenario = build_scenario(scenario, topology, horizon, scenario_kwargs)
         self.price = check_price(price)
         self.render_mode = check_render_mode(render_mode)
+        safety_threshold = _optional_real(safety_threshold, "safety_threshold")
         self.sim = self.scenario.make_simulator(int(num_envs), safety_threshold=safety_threshold)
         self._last_sent: np.ndarray | None = None
         self._renderer: Renderer | None = None

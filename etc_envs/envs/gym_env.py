@@ -12,6 +12,7 @@ from gymnasium.vector.utils import batch_space
 
 from etc_envs.core import StepResult
 from etc_envs.envs._common import (
+    MESSAGE_INFO_KEYS,
     RENDER_FPS,
     RENDER_MODES,
     CoreAdapter,
@@ -148,7 +149,8 @@ class LeaderFollowerEnv(CoreAdapter, gymnasium.Env):
     def _info(self, result: StepResult | None) -> dict[str, Any]:
         info = step_info(self.sim, result)
         return {"events": info["events"][0], "disagreement": float(info["disagreement"][0]),
-                "sent": info["sent"][0], "forced": info["forced"][0], "t": float(info["t"][0])}
+                "sent": info["sent"][0], "forced": info["forced"][0], "t": float(info["t"][0]),
+                **{key: int(info[key][0]) for key in MESSAGE_INFO_KEYS}}
 
     def close(self) -> None:
         """Close the render window, if any."""

@@ -12,6 +12,7 @@ from pettingzoo.utils import conversions, wrappers
 
 from etc_envs.core import OBS_CLIP, OBS_DIM, RewardMode, StepResult
 from etc_envs.envs._common import (
+    MESSAGE_INFO_KEYS,
     RENDER_FPS,
     RENDER_MODES,
     CoreAdapter,
@@ -227,8 +228,10 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
     def _infos(self, result: StepResult | None) -> InfoDict:
         info = step_info(self.sim, result)
         dis, t = float(info["disagreement"][0]), float(info["t"][0])
+        messages = {key: int(info[key][0]) for key in MESSAGE_INFO_KEYS}
         return {a: {"sent": bool(info["sent"][0, i]), "forced": bool(info["forced"][0, i]),
-                    "events": int(info["events"][0, i]), "disagreement": dis, "t": t}
+                    "events": int(info["events"][0, i]), "disagreement": dis, "t": t,
+                    **messages}
                 for i, a in enumerate(self.possible_agents)}
 
     def state(self) -> np.ndarray:

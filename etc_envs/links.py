@@ -1,0 +1,237 @@
+"""Radio links between agents: packet loss, delay and what each receiver holds.
+
+The paper assumes ideal links: a broadcast reaches every robot that listens to the sender at
+the instant it is made. A :class:`Links` model replaces that with one radio message per
+*(broadcast, listening edge)*: robot ``i`` listens to robot ``j`` when ``w_ij > 0`` and to the
+leader when ``m_i = 1``. Each message is
+
+* **dropped** independently with probability ``loss``;
+* otherwise **delayed** by ``delay`` steps (``delay_mode="fixed"``) or by a delay drawn
+  uniformly from ``0..delay`` steps per message (``delay_mode="random"``). A message sent in
+  step ``k`` arrives in step ``k + d`` before that step's control is computed, so with
+  ``d = 0`` it is used at once (the paper's model) and with ``d = k`` it is first used ``k``
+  steps later.
+
+Every receiver ``i`` keeps its own copy ``x̂_j^(i)`` of each sender ``j`` it listens to (and
+of the leader): the last value it got. A message older than the copy it holds (random delays
+can reorder messages) is ignored. Events are counted at the sender; per link the counts
+satisfy ``sent = dropped + delivered + in flight``, ``delivered`` counted on arrival
+(ignored late messages included).
+
+**First-order hold (an extension beyond the paper).** With ``hold="first_order"`` a message
+carries the sender's state *and* velocity ``v_j`` at the broadcast time ``t_j``; a receiver
+uses ``x̂_j + v_j·(t − t_j)`` in place of ``x̂_j``, and the sender's own sampling error is
+measured against the same extrapolation, so a robot moving at constant speed need not
+broadcast. The paper's analysis covers only ``hold="zero"``.
+
+All randomness comes from the generator passed to :meth:`Links.transmit` (the simulator's
+single generator).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from etc_envs.topology import Topology
+
+__all__ = ["LinkConfig", "Links", "HoldMode", "DelayMode", "listening_edges", "edge_gains"]
+
+HoldMode = Literal["zero", "first_order"]
+DelayMode = Literal["fixed", "random"]
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    """Link parameters shared by every link of a team.
+
+    Attributes:
+        loss: probability that one message (one broadcast on one listening edge) is lost,
+            in ``[0, 1)``.
+        delay: delay in steps (``fixed``) or the largest delay (``random``), an int ``≥ 0``.
+        delay_mode: ``"fixed"`` or ``"random"`` (uniform in ``0..delay`` per message).
+        hold: ``"zero"`` (the paper: receivers hold the last value) or ``"first_order"``
+            (extension: receivers extrapolate with the sent velocity).
+    """
+
+    loss: float = 0.0
+    delay: int = 0
+    delay_mode: DelayMode = "fixed"
+    hold: HoldMode = "zero"
+
+    def __post_init__(self) -> None:
+        try:
+            loss = float(self.loss)
+        except (TypeError, ValueError):
+            raise ValueError(f"loss must be a number in [0, 1), got {self.loss!r}") from None
+        if not (np.isfinite(loss) and 0.0 <= loss < 1.0):
+            raise ValueError(f"loss must lie in [0, 1), got {self.loss!r}")
+        whole = isinstance(self.delay, (int, np.integer)) or (
+            isinstance(self.delay, (float, np.floating)) and float(self.delay).is_integer())
+        if isinstance(self.delay, bool) or not whole:
+            raise ValueError(f"delay must be an integer number of steps, got {self.delay!r}")
+        delay = int(self.delay)
+        if delay < 0:
+            raise ValueError(f"delay must be >= 0 steps, got {self.delay!r}")
+        if self.delay_mode not in ("fixed", "random"):
+            raise ValueError(f"delay_mode must be 'fixed' or 'random', got {self.delay_mode!r}")
+        if self.hold not in ("zero", "first_order"):
+            raise ValueError(f"hold must be 'zero' or 'first_order', got {self.hold!r}")
+        object.__setattr__(self, "loss", loss)
+        object.__setattr__(self, "delay", delay)
+
+    @property
+    def ideal(self) -> bool:
+        """True for the paper's links: no loss, no delay, zero-order hold."""
+        return self.loss == 0.0 and self.delay == 0 and self.hold == "zero"
+
+
+def listening_edges(topology: Topology) -> np.ndarray:
+    """``(n, n+1)`` bool: entry ``[i, j]`` is True when follower ``i+1`` listens to agent ``j``.
+
+    Agent 0 is the leader (``m_i = 1``); agent ``j ≥ 1`` is follower ``j`` (``w_ij > 0``).
+    """
+    return edge_gains(topology) > 0
+
+
+def edge_gains(topology: Topology) -> np.ndarray:
+    """``(n, n+1)`` control-law gains: ``[i, 0] = α m_i``, ``[i, j] = w_ij`` (no self loops)."""
+    w = np.array(topology.weights, dtype=float)
+    np.fill_diagonal(w, 0.0)
+    lead = topology.alpha * np.asarray(topology.leader_access, dtype=float)
+    return np.concatenate([lead[:, None], w], axis=1)
+
+
+class Links:
+    """Batched lossy, delayed links of ``B`` teams and every receiver's copies.
+
+    Args:
+        config: the link parameters.
+        topology: who listens to whom.
+        num_envs: batch size ``B``.
+
+    Attributes:
+        loss: per-environment loss probability ``(B,)`` (randomization may change rows).
+        value: receiver copies ``x̂_j^(i)``, ``(B, n, n+1, 2)`` (only listening edges matter).
+        velocity: sent velocities ``v_j`` of those copies (first-order hold), same shape.
+        sent_time: broadcast times ``t_j`` of those copies, ``(B, n, n+1)``.
+        stamp: step index at which each copy was broadcast (``-1``: the reset broadcast).
+        ignored: cumulative messages that arrived older than the copy held, ``(B,)``.
+    """
+
+    def __init__(self, config: LinkConfig, topology: Topology, num_envs: int) -> None:
+        self.config = config
+        self.gains = edge_gains(topology)
+        self.edges = self.gains > 0
+        #: listening edges per sender ``(n+1,)``: messages one broadcast of agent j costs.
+        self.listeners = self.edges.sum(axis=0).astype(np.int64)
+        b, n = int(num_envs), topology.n
+        slots = config.delay + 1
+        self.loss = np.full(b, config.loss)
+        self.value = np.zeros((b, n, n + 1, 2))
+        self.velocity = np.zeros((b, n, n + 1, 2))
+        self.sent_time = np.zeros((b, n, n + 1))
+        self.stamp = np.full((b, n, n + 1), -1, dtype=np.int64)
+        self.ignored = np.zeros(b, dtype=np.int64)
+        # ring buffer of messages in flight, slot = arrival step mod (delay + 1); at most one
+        # (the newest) message per slot and edge is kept, ``_count`` keeps the tally
+        self._value = np.zeros((b, slots, n, n + 1, 2))
+        self._velocity = np.zeros((b, slots, n, n + 1, 2))
+        self._time = np.zeros((b, slots, n, n + 1))
+        self._stamp = np.full((b, slots, n, n + 1), -1, dtype=np.int64)
+        self._count = np.zeros((b, slots, n, n + 1), dtype=np.int64)
+
+    @property
+    def active(self) -> bool:
+        """False when every environment has the paper's ideal links (the core's fast path)."""
+        return not (self.config.ideal and not self.loss.any())
+
+    def set_loss(self, indices: np.ndarray, loss: np.ndarray) -> None:
+        """Set the loss probability of environments ``indices`` (each in ``[0, 1)``)."""
+        loss = np.asarray(loss, dtype=float)
+        if not np.all((loss >= 0.0) & (loss < 1.0)):
+            raise ValueError(f"loss must lie in [0, 1), got {loss}")
+        self.loss[indices] = loss
+
+    def reset(self, indices: np.ndarray, values: np.ndarray, velocities: np.ndarray) -> None:
+        """The reset broadcast at ``t = 0``: every receiver holds ``values``, nothing in flight.
+
+        Args:
+            indices: environments to reset, ``(m,)``.
+            values: every agent's state ``(m, n+1, 2)`` (column 0: the leader).
+            velocities: every agent's velocity ``(m, n+1, 2)`` (first-order hold).
+        """
+        self.value[indices] = values[:, None]
+        self.velocity[indices] = velocities[:, None]
+        self.sent_time[indices] = 0.0
+        self.stamp[indices] = -1
+        self.ignored[indices] = 0
+        self._stamp[indices] = -1
+        self._count[indices] = 0
+
+    def transmit(self, send: np.ndarray, values: np.ndarray, velocities: np.ndarray,
+                 steps: np.ndarray, t: np.ndarray, rng: np.random.Generator
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Send this step's broadcasts and deliver the messages due now.
+
+        Args:
+            send: ``(B, n+1)`` agents that broadcast.
+            values: broadcast states ``(B, n+1, 2)`` (read for senders only).
+            velocities: broadcast velocities ``(B, n+1, 2)`` (first-order hold).
+            steps: each environment's step index ``(B,)`` (the message stamp).
+            t: each environment's time ``(B,)``.
+            rng: the simulator's generator (loss and random delays).
+
+        Returns:
+            ``(sent, dropped, delivered)`` message counts of this step, each ``(B,)``.
+        """
+        cfg = self.config
+        b = send.shape[0]
+        out = send[:, None, :] & self.edges  # (B, n, n+1): one message per listening edge
+        sent = out.sum(axis=(1, 2))
+        if self.loss.any():
+            lost = out & (rng.random(out.shape) < self.loss[:, None, None])
+            out &= ~lost
+            dropped = lost.sum(axis=(1, 2))
+        else:
+            dropped = np.zeros(b, dtype=np.int64)
+        slots = cfg.delay + 1
+        bi, ii, jj = np.nonzero(out)
+        delay: np.ndarray | int = cfg.delay
+        if cfg.delay_mode == "random" and cfg.delay > 0:
+            delay = rng.integers(0, cfg.delay + 1, size=out.shape)[bi, ii, jj]
+        slot = (steps[bi] + delay) % slots
+        where = (bi, slot, ii, jj)
+        self._value[where] = values[bi, jj]
+        if cfg.hold == "first_order":
+            self._velocity[where] = velocities[bi, jj]
+        self._time[where] = t[bi]
+        self._stamp[where] = steps[bi]
+        self._count[where] += 1
+        # deliver the slot due this step; keep a message only if newer than the held copy
+        rows = np.arange(b)
+        due = steps % slots
+        count = self._count[rows, due]
+        delivered = count.sum(axis=(1, 2))
+        fresh = self._stamp[rows, due] > self.stamp
+        self.ignored += delivered - fresh.sum(axis=(1, 2))
+        np.copyto(self.value, self._value[rows, due], where=fresh[..., None])
+        if cfg.hold == "first_order":
+            np.copyto(self.velocity, self._velocity[rows, due], where=fresh[..., None])
+        np.copyto(self.sent_time, self._time[rows, due], where=fresh)
+        np.copyto(self.stamp, self._stamp[rows, due], where=fresh)
+        self._count[rows, due] = 0
+        self._stamp[rows, due] = -1
+        return sent, dropped, delivered
+
+    def received(self, t: np.ndarray) -> np.ndarray:
+        """What each receiver uses for each sender now, ``(B, n, n+1, 2)``.
+
+        Zero-order hold: the held copy. First-order hold: ``x̂_j + v_j·(t − t_j)``.
+        """
+        if self.config.hold == "zero":
+            return self.value
+        age = t[:, None, None] - self.sent_time
+        return self.value + self.velocity * age[..., None]
