@@ -9,7 +9,7 @@ import numpy as np
 from baselines.triggers import TriggerPolicy
 from etc_envs.core import OBS_DIM, Simulator
 
-__all__ = ["LearnedTrigger", "load_model"]
+__all__ = ["LearnedTrigger", "load_model", "PRETRAINED", "pretrained_config"]
 
 _ALGORITHMS = ("PPO", "A2C", "DQN")
 
@@ -55,3 +55,15 @@ class LearnedTrigger(TriggerPolicy):
         obs = sim.observe().reshape(-1, OBS_DIM)
         action, _ = self.model.predict(obs, deterministic=self.deterministic)
         return np.asarray(action).reshape(sim.num_envs, sim.n + 1).astype(bool)
+
+
+#: The policy shipped with the package (see ``baselines/pretrained/README.md``).
+PRETRAINED = Path(__file__).resolve().parent / "pretrained" / "ppo_trigger.zip"
+
+
+def pretrained_config() -> dict:
+    """The training config saved beside the pretrained policy (``{}`` when absent)."""
+    import json
+
+    path = PRETRAINED.with_name("config.json")
+    return json.loads(path.read_text()) if path.is_file() else {}

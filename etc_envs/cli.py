@@ -206,6 +206,17 @@ def build_parser() -> argparse.ArgumentParser:
                            help="frames per second (default: 20)")
     p_episode.add_argument("--max-frames", type=_positive_int, default=200, metavar="N",
                            help="largest number of frames (default: 200)")
+    p_rob = sub.add_parser("robustness", help="triggers under packet loss and delay")
+    p_rob.add_argument("--out", required=True, metavar="DIR", help="folder for the report")
+    p_rob.add_argument("--scenario", action="append", default=None, metavar="NAME",
+                       help="scenario, repeatable (default: the three paper scenarios)")
+    p_rob.add_argument("--episodes", type=_positive_int, default=4, metavar="N",
+                       help="episodes per cell (default: 4)")
+    p_rob.add_argument("--seed", type=_seed, default=0, metavar="S", help="seed (default: 0)")
+    p_rob.add_argument("--horizon", type=_positive_float, default=None, metavar="S",
+                       help="episode length in seconds (default: each scenario's)")
+    p_rob.add_argument("--progress", action="store_true", help="show a progress bar")
+    p_rob.add_argument("--json", action="store_true", help="print one JSON object")
     return parser
 
 
@@ -385,8 +396,26 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_robustness(args: argparse.Namespace) -> int:
+    from etc_envs.robustness import default_policies, robustness_rows, write_robustness
+
+    names = args.scenario or ["paper-sim-all", "paper-sim-partial", "paper-experiment"]
+    for name in names:
+        if name not in SCENARIO_NAMES:
+            raise CLIError(f"unknown scenario {name!r}; choose one of "
+                           f"{', '.join(SCENARIO_NAMES)}")
+    rows = robustness_rows(names, default_policies(), episodes=args.episodes, seed=args.seed,
+                           horizon=args.horizon, progress=args.progress)
+    path = write_robustness(rows, args.out)
+    if args.json:
+        print(_dumps({"report": str(path), "rows": rows}))
+    else:
+        print(path.read_text())
+    return 0
+
+
 _COMMANDS = {"info": _cmd_info, "evaluate": _cmd_evaluate, "simulate": _cmd_simulate,
-             "plot": _cmd_plot}
+             "plot": _cmd_plot, "robustness": _cmd_robustness}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
