@@ -44,8 +44,15 @@ def build_scenario(scenario: str | Scenario, topology: Topology | None,
         return scenario if horizon is None else scenario.with_horizon(horizon)
     if not isinstance(scenario, str):
         raise ValueError(f"scenario must be a name or a Scenario, got {type(scenario).__name__}")
-    return make_scenario(scenario, topology=topology, horizon=horizon,
-                         **dict(scenario_kwargs or {}))
+    try:
+        return make_scenario(scenario, topology=topology, horizon=horizon,
+                             **dict(scenario_kwargs or {}))
+    except (TypeError, ValueError) as exc:
+        if not scenario_kwargs or "scenario_kwargs" in str(exc):
+            raise
+        # the factories' own messages need not name the parameter (e.g. int('x'))
+        raise type(exc)(f"scenario_kwargs {dict(scenario_kwargs)!r} of scenario "
+                        f"{scenario!r}: {exc}") from None
 
 
 def _optional_real(value: Any, name: str) -> float | None:
@@ -130,12 +137,34 @@ class CoreAdapter:
                    safety_threshold: float | None, render_mode: str | None,
                    scenario_kwargs: Mapping[str, Any] | None) -> None:
         self.scenario = build_scenario(scenario, topology, horizon, scenario_kwargs)
+        # how to rebuild a named scenario: the registry's factories hold lambdas, which do not
+        # pickle, so a pickled env stores this recipe in place of the Scenario object
+        self._scenario_recipe: tuple[Any, ...] | None = None
+        if isinstance(scenario, str):
+            self._scenario_recipe = (scenario, topology, horizon,
+                                     dict(scenario_kwargs or {}))
         self.price = check_price(price)
         self.render_mode = check_render_mode(render_mode)
         safety_threshold = _optional_real(safety_threshold, "safety_threshold")
         self.sim = self.scenario.make_simulator(int(num_envs), safety_threshold=safety_threshold)
         self._last_sent: np.ndarray | None = None
         self._renderer: Renderer | None = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickle / deepcopy state: the core as is, a named scenario as its recipe.
+
+        The render window is not copied (a copy opens its own on the next ``render()``).
+        """
+        state = self.__dict__.copy()
+        state["_renderer"] = None
+        if state.get("_scenario_recipe") is not None:
+            state["scenario"] = None
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:  # noqa: D105
+        self.__dict__.update(state)
+        if self.scenario is None and self._scenario_recipe is not None:
+            self.scenario = build_scenario(*self._scenario_recipe)
 
     def render(self) -> np.ndarray | None:
         """Environment 0's frame in ``rgb_array`` mode (``(H, W, 3)`` uint8), else ``None``.

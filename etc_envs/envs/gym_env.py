@@ -250,6 +250,8 @@ class LeaderFollowerVectorEnv(CoreAdapter, gymnasium.vector.VectorEnv):
             self.sim.reset(indices=done)
             result.sent[done] = False
             result.forced[done] = False
+            for key in MESSAGE_INFO_KEYS:  # the discarded step's radio traffic
+                getattr(result, key)[done] = 0
             result.disagreement[done] = self.sim.disagreement()[done]
             rewards[done] = 0.0
             truncated[done] = False
