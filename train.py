@@ -47,17 +47,17 @@ class Config:
     """'random-dag': train on random rooted DAGs of 4-12 robots with random references instead"""
     eval_scenarios: tuple[str, ...] = ("paper-sim-all", "paper-sim-partial")
     """scenarios of the held-out evaluation and Pareto report"""
-    total_timesteps: int = 1_500_000
+    total_timesteps: int = 6_000_000
     """agent-steps of training per communication price"""
-    lambdas: tuple[float, ...] = (0.0003, 0.001, 0.003)
+    lambdas: tuple[float, ...] = (0.001, 0.003)
     """communication prices λ (one policy per value)"""
-    reward: str = "local"
+    reward: str = "team"
     """reward form: 'team' (shared) or 'local' (own disagreement and own broadcasts)"""
     teams: int = 4
     """parallel teams per training scenario (each robot of each team is one SB3 sub-env)"""
     horizon: float | None = None
     """training episode length in seconds (None: the scenario's horizon)"""
-    safety_threshold: float | None = 0.05
+    safety_threshold: float | None = None
     """force a broadcast when ‖e_i‖ reaches this cap, scenario units (theorem with g = cap)"""
     n_steps: int = 64
     """PPO rollout length per sub-env"""
@@ -65,9 +65,9 @@ class Config:
     """PPO minibatches per epoch (minibatch size = n_steps * sub-envs / n_minibatches)"""
     n_epochs: int = 5
     """PPO epochs per update"""
-    learning_rate: float = 3e-4
+    learning_rate: float = 1e-4
     """Adam learning rate"""
-    gamma: float = 0.99
+    gamma: float = 0.995
     """discount factor"""
     gae_lambda: float = 0.95
     """GAE λ"""

@@ -272,6 +272,20 @@ def paper_threshold(c0: float, c1: float, mu: float) -> ExponentialThreshold:
     return ExponentialThreshold(c0=c0, c1=c1, rate=-mu)
 
 
+class _Fixed:
+    """A picklable ``num_envs -> Reference`` factory for a reference shared by the batch."""
+
+    def __init__(self, cls: type[Reference]) -> None:
+        self.cls = cls
+
+    def __call__(self, num_envs: int) -> Reference:
+        return self.cls()
+
+
+def _random_reference(num_envs: int, max_speed: float) -> Reference:
+    return RandomSmoothReference(batch_size=num_envs, max_speed=max_speed)
+
+
 def _paper_sim(access: str) -> Scenario:
     topo = paper_simulation(leader_links=access)
     return Scenario(
@@ -280,7 +294,7 @@ def _paper_sim(access: str) -> Scenario:
                      + ("all robots hear the leader, α=2.5" if access == "all"
                         else "robots 1, 2, 5, 9 hear the leader, α=5")),
         topology=topo,
-        reference_factory=lambda b: PaperSimulationReference(),
+        reference_factory=_Fixed(PaperSimulationReference),
         c0=0.01, c1=0.01, dt=0.005, horizon=30.0, init_spread=1.0)
 
 
@@ -292,9 +306,9 @@ def _paper_experiment() -> Scenario:
         name="paper-experiment",
         description="paper experiment: 4 followers + leader r0, sinusoid (cm), unicycles",
         topology=topo,
-        reference_factory=lambda b: ExperimentSinusoid(),
+        reference_factory=_Fixed(ExperimentSinusoid),
         c0=0.1, c1=25.0, dt=0.01, horizon=49.0, init_spread=10.0,
-        dynamics_factory=lambda: Unicycle(lookahead=5.0),
+        dynamics_factory=partial(Unicycle, lookahead=5.0),
         offsets=offsets, length_scale=10.0, units="cm")
 
 
@@ -309,7 +323,7 @@ def _random_dag(n: int = 6, topology_seed: int = 0, alpha: float = 2.0,
         name="random-dag",
         description=f"random rooted DAG (n={n}, seed={topology_seed}), random smooth reference",
         topology=topo,
-        reference_factory=lambda b: RandomSmoothReference(batch_size=b, max_speed=max_speed),
+        reference_factory=partial(_random_reference, max_speed=max_speed),
         c0=0.01, c1=0.01, dt=0.01, horizon=20.0, init_spread=1.0,
         speed_bound=max_speed)
 

@@ -137,12 +137,6 @@ class CoreAdapter:
                    safety_threshold: float | None, render_mode: str | None,
                    scenario_kwargs: Mapping[str, Any] | None) -> None:
         self.scenario = build_scenario(scenario, topology, horizon, scenario_kwargs)
-        # how to rebuild a named scenario: the registry's factories hold lambdas, which do not
-        # pickle, so a pickled env stores this recipe in place of the Scenario object
-        self._scenario_recipe: tuple[Any, ...] | None = None
-        if isinstance(scenario, str):
-            self._scenario_recipe = (scenario, topology, horizon,
-                                     dict(scenario_kwargs or {}))
         self.price = check_price(price)
         self.render_mode = check_render_mode(render_mode)
         safety_threshold = _optional_real(safety_threshold, "safety_threshold")
@@ -151,20 +145,10 @@ class CoreAdapter:
         self._renderer: Renderer | None = None
 
     def __getstate__(self) -> dict[str, Any]:
-        """Pickle / deepcopy state: the core as is, a named scenario as its recipe.
-
-        The render window is not copied (a copy opens its own on the next ``render()``).
-        """
+        """Pickle / deepcopy state; the render window is not copied (a copy opens its own)."""
         state = self.__dict__.copy()
         state["_renderer"] = None
-        if state.get("_scenario_recipe") is not None:
-            state["scenario"] = None
         return state
-
-    def __setstate__(self, state: dict[str, Any]) -> None:  # noqa: D105
-        self.__dict__.update(state)
-        if self.scenario is None and self._scenario_recipe is not None:
-            self.scenario = build_scenario(*self._scenario_recipe)
 
     def render(self) -> np.ndarray | None:
         """Environment 0's frame in ``rgb_array`` mode (``(H, W, 3)`` uint8), else ``None``.

@@ -1,0 +1,233 @@
+"""Reliability (issue 4, item 6): copies and pickles continue identically, ``--horizon``
+overrides the scenario's, and 10x the paper's horizons stay finite.
+
+The paper's simulation reference grows like ``e^{0.012 t}`` (``x`` carries
+``e^{0.007 t}·e^{0.005 t}``): it is kept as printed. At 300 s (10x) ``‖x_L‖`` peaks near
+134 m and ``‖ẋ_L‖`` reaches about 6.2 m/s, so ``c_r`` (estimated over the horizon) and
+``‖δ‖`` grow with it, but every number stays finite; float64 overflows only past
+``t ≈ 59 000 s``, where :func:`etc_envs.analysis.reference_speed_bound` (hence ``info`` /
+``evaluate``) reports a clean error.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import io
+import json
+import pickle
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import etc_envs  # noqa: F401 - registers the Gymnasium ids
+from baselines.spec import parse_policy
+from baselines.triggers import RandomSkip
+from etc_envs import analysis
+from etc_envs.cli import main
+from etc_envs.envs import parallel_env
+from etc_envs.references import PaperSimulationReference
+from etc_envs.scenarios import make_scenario
+
+COPIERS = {"deepcopy": copy.deepcopy, "pickle": lambda obj: pickle.loads(pickle.dumps(obj))}
+
+
+@contextlib.contextmanager
+def strict_floats():
+    """Overflow, invalid values and division by zero raise (underflow to 0 is fine)."""
+    with warnings.catch_warnings(), np.errstate(over="raise", invalid="raise", divide="raise"):
+        warnings.simplefilter("error", RuntimeWarning)
+        yield
+
+
+def _run_cli(argv):
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        rc = main(argv)
+    return rc, out.getvalue(), err.getvalue()
+
+
+# ------------------------------------------------------------------ copies continue identically
+def _assert_same(a, b):
+    if isinstance(a, dict):
+        assert a.keys() == b.keys()
+        for key in a:
+            _assert_same(a[key], b[key])
+    elif isinstance(a, tuple | list):
+        assert len(a) == len(b)
+        for x, y in zip(a, b, strict=True):
+            _assert_same(x, y)
+    else:
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+@pytest.mark.parametrize("how", list(COPIERS))
+@pytest.mark.parametrize("scenario", ["paper-experiment", "random-dag"])
+def test_parallel_env_copy_continues_identically(scenario, how):
+    # 30-step episodes: copy at step 10, continue 25 steps (through truncation and a seedless
+    # reset, which redraws the start and, for random-dag, the reference from the generator)
+    env = parallel_env(scenario=scenario, horizon=30 * make_scenario(scenario).dt)
+    env.reset(seed=3)
+    policy = RandomSkip(0.5)  # decisions drawn from the copied env's own sim.rng
+
+    def act(e):
+        send = policy(e.sim)[0]
+        return {a: int(send[i]) for i, a in enumerate(e.possible_agents)}
+
+    for _ in range(10):
+        env.step(act(env))
+    twin = COPIERS[how](env)
+    assert twin.sim is not env.sim and twin.sim.rng is not env.sim.rng
+    for _ in range(25):
+        if not env.agents:
+            _assert_same(env.reset(), twin.reset())
+            continue
+        _assert_same(env.step(act(env)), twin.step(act(twin)))
+    assert twin.state().tolist() == env.state().tolist()
+
+
+@pytest.mark.parametrize("how", list(COPIERS))
+def test_gym_env_copy_continues_identically(how):
+    env = gym.make("etc_envs/LeaderFollower-v0", scenario="paper-sim-partial", horizon=0.15)
+    env.reset(seed=5)
+    core = env.unwrapped.sim
+
+    def act(e):
+        return RandomSkip(0.5)(e.unwrapped.sim)[0].astype(np.int8)
+
+    for _ in range(12):
+        env.step(act(env))
+    twin = COPIERS[how](env)
+    assert twin.unwrapped.sim is not core
+    for _ in range(25):
+        a, b = act(env), act(twin)
+        np.testing.assert_array_equal(a, b)
+        ra, rb = env.step(a), twin.step(b)
+        _assert_same(ra[:4], rb[:4])
+        _assert_same(ra[4], rb[4])
+        if ra[3]:
+            _assert_same(env.reset()[0], twin.reset()[0])
+    np.testing.assert_array_equal(env.unwrapped.np_random.random(3),
+                                  twin.unwrapped.np_random.random(3))
+
+
+@pytest.mark.parametrize("how", list(COPIERS))
+def test_simulator_copy_continues_identically(how):
+    # every per-step use of the generator at once: loss, random delays, position noise and
+    # per-episode randomization, on a batch of 3
+    scenario = make_scenario("paper-sim-partial", horizon=1.0,
+                             randomize={"weights": (0.5, 3.0), "loss": (0.0, 0.3),
+                                        "noise": (0.0, 0.01)})
+    scenario = scenario.with_links(loss=0.2, delay=2, delay_mode="random")
+    sim = scenario.make_simulator(num_envs=3, seed=11)
+    policy = parse_policy("random:0.5")
+    for _ in range(20):
+        sim.step(policy(sim))
+    twin = COPIERS[how](sim)
+    for k in range(30):
+        ra, rb = sim.step(policy(sim)), twin.step(policy(twin))
+        for field in ("sent", "forced", "disagreement", "truncated", "messages_sent",
+                      "messages_dropped", "messages_delivered"):
+            np.testing.assert_array_equal(getattr(ra, field), getattr(rb, field))
+        np.testing.assert_array_equal(sim.observe(), twin.observe())
+        if k == 10:
+            sim.reset(indices=[1])
+            twin.reset(indices=[1])
+    np.testing.assert_array_equal(sim.x, twin.x)
+    np.testing.assert_array_equal(sim.events, twin.events)
+    assert sim.rng.random() == twin.rng.random()
+
+
+def test_scenario_objects_pickle():
+    for name in ("paper-sim-all", "paper-experiment", "random-dag"):
+        sc = make_scenario(name)
+        clone = pickle.loads(pickle.dumps(sc))
+        assert clone.topology == sc.topology and clone.horizon == sc.horizon
+
+
+# ------------------------------------------------------------------ --horizon
+@pytest.mark.parametrize("command", ["evaluate", "simulate", "info"])
+def test_cli_horizon_overrides_scenario(command):
+    extra = ["--episodes", "2"] if command == "evaluate" else []
+    rc, out, err = _run_cli([command, "--scenario", "paper-experiment", "--horizon", "0.37",
+                             "--json", *extra])
+    assert rc == 0, err
+    data = json.loads(out)
+    assert data["horizon"] == pytest.approx(0.37)
+    assert make_scenario("paper-experiment").horizon == 49.0  # the registry is unchanged
+    if command != "info":
+        # 37 steps of 10 ms; every agent can broadcast at most once a step
+        assert data["events_total"] <= 37 * 5 * data.get("episodes", 1)
+        assert np.isfinite(data["mean_disagreement"])
+
+
+@pytest.mark.parametrize("bad", ["0", "-1", "nan", "inf", "0.001", "x"])
+def test_cli_bad_horizon_is_a_usage_error(bad):
+    rc, out, err = _run_cli(["evaluate", "--scenario", "paper-experiment", "--horizon", bad])
+    assert rc == 2 and out == ""
+    assert err.count("\n") == 1 and err.startswith("etc_envs: error: ")
+
+
+def test_reference_overflow_is_a_clean_error():
+    # float64 holds the paper's reference until t ≈ 59 000 s; past that, a clean ValueError
+    with strict_floats():
+        assert np.isfinite(analysis.reference_speed_bound(
+            PaperSimulationReference().velocity, 3000.0))
+        with pytest.raises(ValueError, match="overflows"):
+            analysis.reference_speed_bound(PaperSimulationReference().velocity, 1e5)
+    rc, _, err = _run_cli(["info", "--scenario", "paper-sim-all", "--horizon", "1e300"])
+    assert rc == 2 and "overflows" in err and err.count("\n") == 1
+
+
+# ------------------------------------------------------------------ 10x horizons stay finite
+def test_cli_ten_times_paper_horizon_is_finite():
+    # the exponentially growing simulation reference over 300 s (10x), through the CLI
+    with strict_floats():
+        rc, out, err = _run_cli(["evaluate", "--scenario", "paper-sim-all", "--horizon", "300",
+                                 "--policy", "periodic:0.05", "--episodes", "1", "--json"])
+    assert rc == 0, err
+    data = json.loads(out)
+    assert data["horizon"] == pytest.approx(300.0)
+    assert data["finite"] is True
+    for key in ("mean_disagreement", "final_disagreement", "events_per_agent_per_s", "return"):
+        assert np.isfinite(data[key]), key
+    assert data["events_per_agent_per_s"] == pytest.approx(20.0, rel=0.01)
+    # tracking lags the ever faster reference: ‖δ‖ grows to ~8 m at 300 s but stays bounded
+    assert 1.0 < data["final_disagreement"] < 20.0
+
+
+def _long_run(name: str, spec: str, scale: float = 10.0) -> dict[str, float]:
+    scenario = make_scenario(name)
+    horizon = scale * scenario.horizon
+    scenario = scenario.with_horizon(horizon)
+    sim = scenario.make_simulator(seed=0)
+    policy = parse_policy(spec)
+    xl = delta = 0.0
+    with strict_floats():
+        for _ in range(sim.num_steps):
+            result = sim.step(policy(sim))
+            xl = max(xl, float(np.linalg.norm(sim.leader_position()[0])))
+            delta = max(delta, float(result.disagreement[0]))
+            assert np.isfinite(sim.x).all()
+        assert np.isfinite(sim.observe()).all()
+        assert np.isfinite(scenario.analysis().epsilon)
+    return {"xl": xl, "delta": delta, "final": float(result.disagreement[0]),
+            "rate": float(sim.events.sum() / ((sim.n + 1) * horizon)), "dt": sim.dt}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name, xl_max, delta_max", [
+    ("paper-sim-all", 140.0, 12.0),
+    ("paper-sim-partial", 140.0, 25.0),
+    ("paper-experiment", 75.0, 20.0),
+])
+def test_paper_trigger_ten_times_horizon_is_finite(name, xl_max, delta_max):
+    # measured (seed 0): ‖x_L‖ ≤ 133.9 m, ‖δ‖ ≤ 8.6 / 19.3 m, 83 / 82 events per agent per s
+    # for paper-sim-all / -partial over 300 s; paper-experiment over 490 s: ‖x_L‖ ≤ 68.9 cm,
+    # ‖δ‖ ≤ 16.9 cm (the start), 2.9 events per agent per s
+    stats = _long_run(name, "etc")
+    assert stats["xl"] < xl_max
+    assert stats["delta"] < delta_max
+    assert 0.0 < stats["rate"] <= 1.0 / stats["dt"]
