@@ -85,7 +85,7 @@ class Config:
     """output directory; the run writes OUT/<run-name>/"""
     resume: str | None = None
     """continue the run in this directory (its config; models continue training)"""
-    checkpoint_freq: int = 200_000
+    checkpoint_freq: int = 1_000_000
     """agent-steps between checkpoints"""
     progress: bool = True
     """show progress bars"""

@@ -15,6 +15,17 @@ from etc_envs.core import Simulator
 __all__ = ["TriggerPolicy", "PaperETC", "Periodic", "Always", "RelativeThreshold", "RandomSkip"]
 
 
+def _error_norm(sim: Simulator) -> np.ndarray:
+    """``‖e_i‖`` per agent ``(B, n+1)``, from the simulator's per-step cache if it has one.
+
+    The same numbers as ``np.linalg.norm(sim.sampling_error(), axis=-1)``.
+    """
+    cached = getattr(sim, "sampling_error_norm", None)
+    if cached is not None:
+        return cached()
+    return np.linalg.norm(sim.sampling_error(), axis=-1)
+
+
 def _num(value: float) -> str:
     """Shortest text that parses back to the same float (so a spec rebuilds its policy)."""
     return repr(float(value))
@@ -73,8 +84,7 @@ class PaperETC(TriggerPolicy):
 
     def __call__(self, sim: Simulator) -> np.ndarray:  # noqa: D102
         g = self.threshold_for(sim)(sim.t)
-        err = np.linalg.norm(sim.sampling_error(), axis=-1)
-        return err >= np.asarray(g)[:, None]
+        return _error_norm(sim) >= np.asarray(g)[:, None]
 
 
 class Periodic(TriggerPolicy):
@@ -117,7 +127,7 @@ class RelativeThreshold(TriggerPolicy):
         self.spec = f"relative:{_num(sigma)}"
 
     def __call__(self, sim: Simulator) -> np.ndarray:  # noqa: D102
-        err = np.linalg.norm(sim.sampling_error(), axis=-1)
+        err = _error_norm(sim)
         z = np.linalg.norm(sim.local_disagreement(), axis=-1)
         send = np.empty_like(err, dtype=bool)
         send[:, 0] = err[:, 0] >= sim.threshold_value()

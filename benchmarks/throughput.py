@@ -89,6 +89,60 @@ def bench_roofline(batch: int, budget: float) -> float:
     return timed_rate(step, budget, warmup=20)
 
 
+def bench_roofline_flat(batch: int, budget: float) -> float:
+    """Agent-steps/s of the same update on the agent-major ``(n, 2B)`` layout.
+
+    That is the layout the core uses: one ``(n, n) @ (n, 2B)`` product per step instead of
+    B tiny ones.
+    """
+    sc = scenario()
+    neg_h = -np.ascontiguousarray(sc.topology.pinned_laplacian)
+    dt = sc.dt
+    rng = np.random.default_rng(0)
+    x = rng.standard_normal((N, 2 * batch))
+    tmp = np.empty_like(x)
+    per_step = batch * N
+
+    def step() -> int:
+        np.matmul(neg_h, x, out=tmp)
+        np.multiply(tmp, dt, out=tmp)
+        np.add(x, tmp, out=x)
+        return per_step
+
+    return timed_rate(step, budget, warmup=20)
+
+
+PEAK_RSS_SCRIPT = """
+import resource, sys
+sys.path.insert(0, sys.argv[1])
+from baselines.triggers import PaperETC
+from etc_envs.scenarios import make_scenario
+sim = make_scenario("random-dag", n={n}, topology_seed=0).make_simulator(num_envs={b}, seed=0)
+trigger = PaperETC()
+for _ in range({steps}):
+    sim.step(trigger(sim))
+try:  # VmHWM: this process's own peak (ru_maxrss can carry the parent's over fork/exec)
+    with open("/proc/self/status") as fh:
+        kb = next(int(line.split()[1]) for line in fh if line.startswith("VmHWM:"))
+except (OSError, StopIteration):
+    kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+print(kb / 1024)
+"""
+
+
+def peak_rss_core(batch: int = 4096, steps: int = 200) -> float:
+    """Peak RSS (MB) of a fresh process running a B = ``batch`` core with the paper trigger.
+
+    Imports included; torch / SB3 are not loaded.
+    """
+    import subprocess
+
+    code = PEAK_RSS_SCRIPT.format(n=N, b=batch, steps=steps)
+    out = subprocess.run([sys.executable, "-c", code, str(ROOT)], check=True,
+                         capture_output=True, text=True)
+    return float(out.stdout.strip().splitlines()[-1])
+
+
 # ---------------------------------------------------------------- wrappers
 def bench_parallel_env(budget: float) -> float:
     """PettingZoo parallel env steps/s with random actions, auto-reset at episode end."""
@@ -221,6 +275,10 @@ def run(quick: bool) -> dict:
         "(episodes run past the horizon).",
         "roofline: bare in-place numpy X += dt*(-H @ X) on (B, n, 2), H = L + alpha*M of the "
         "same random-dag graph; agent-steps = B*n per step.",
+        "roofline_flat: the same update on the agent-major (n, 2B) layout the core uses "
+        "(one GEMM per step).",
+        "peak_rss_mb: VmHWM of a fresh subprocess running a B=4096 core with PaperETC "
+        "for 200 steps; process_peak_rss_mb: this benchmark process (torch/SB3 included).",
         "parallel_env: PettingZoo parallel env, random dict actions, auto-reset when "
         "agents is empty.",
         f"sb3_vecenv: TriggerVecEnv teams={teams} ({teams * (N + 1)} sub-envs), "
@@ -228,10 +286,11 @@ def run(quick: bool) -> dict:
         f"ppo: SB3 PPO MlpPolicy device=cpu on TriggerVecEnv teams={teams}, n_steps=32, "
         "n_epochs=2; env fraction = time in reset/step_wait / learn wall time.",
     ]
-    out: dict = {"core": {}, "roofline": {}}
+    out: dict = {"core": {}, "roofline": {}, "roofline_flat": {}}
     for b in BATCH_SIZES:
         out["core"][str(b)] = bench_core(b, budget)
         out["roofline"][str(b)] = bench_roofline(b, budget)
+        out["roofline_flat"][str(b)] = bench_roofline_flat(b, budget)
     out["parallel_env_steps_per_s"] = bench_parallel_env(budget)
     out["sb3_vecenv_agent_steps_per_s"] = bench_vecenv(budget, teams)
     with warnings.catch_warnings():
@@ -249,7 +308,8 @@ def run(quick: bool) -> dict:
         notes.append("vmas: simple_spread, 10 agents, 64 envs on cpu, agent-steps/s.")
     else:
         notes.append("vmas not installed: vmas measurement omitted.")
-    out["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    out["peak_rss_mb"] = peak_rss_core(4096)
+    out["process_peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     out["machine"] = {"cpu_count": os.cpu_count(), "numpy": np.__version__,
                       "python": platform.python_version()}
     out["quick"] = quick
@@ -264,10 +324,11 @@ def fmt(x: float) -> str:
 
 def print_table(res: dict) -> None:
     print(f"etc-envs throughput (n={res['n']} followers, quick={res['quick']})")
-    print(f"{'B':>6} {'core agent-steps/s':>20} {'roofline':>14} {'core/roofline':>14}")
+    print(f"{'B':>6} {'core agent-steps/s':>20} {'roofline':>14} {'core/roofline':>14}"
+          f" {'roofline_flat':>14}")
     for b in res["core"]:
-        c, r = res["core"][b], res["roofline"][b]
-        print(f"{b:>6} {fmt(c):>20} {fmt(r):>14} {c / r:>14.3f}")
+        c, r, f = res["core"][b], res["roofline"][b], res["roofline_flat"][b]
+        print(f"{b:>6} {fmt(c):>20} {fmt(r):>14} {c / r:>14.3f} {fmt(f):>14}")
     rows = [
         ("PettingZoo parallel env steps/s", res["parallel_env_steps_per_s"]),
         ("TriggerVecEnv agent-steps/s", res["sb3_vecenv_agent_steps_per_s"]),
@@ -277,7 +338,8 @@ def print_table(res: dict) -> None:
     for key in ("mpe2_simple_spread_steps_per_s", "vmas_simple_spread_agent_steps_per_s"):
         if key in res:
             rows.append((key, res[key]))
-    rows.append(("peak RSS (MB)", res["peak_rss_mb"]))
+    rows.append(("peak RSS, B=4096 core (MB)", res["peak_rss_mb"]))
+    rows.append(("peak RSS, this process (MB)", res["process_peak_rss_mb"]))
     for name, value in rows:
         print(f"{name:<36} {fmt(value):>12}")
     m = res["machine"]

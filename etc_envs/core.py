@@ -222,10 +222,34 @@ class Simulator:
         b, n = self.num_envs, self.n
         self.t = np.zeros(b)
         self.steps = np.zeros(b, dtype=np.int64)
-        self.x = np.zeros((b, n, 2))           # agreement states X (physical point minus offset)
-        self.x_hat = np.zeros((b, n, 2))       # last broadcast follower states
-        self.leader_hat = np.zeros((b, 2))     # last broadcast leader state x̂_L
-        self.u = np.zeros((b, n, 2))           # control held over the current step
+        # Internal layout is agent-major, (n+1, B, 2): row 0 is the leader, rows 1..n the
+        # followers, so the control law's H x̂ is ONE (n, n) @ (n, 2B) product instead of B
+        # tiny ones, and the sampling error of every agent is one subtraction. The public
+        # attributes ``x``, ``x_hat``, ``leader_hat``, ``u`` (and ``x_measured``) are
+        # (B, n, 2) / (B, 2) *views* onto that memory: reading and writing them in place
+        # (``sim.x_hat[...] = ...``) reads and writes the simulator's state.
+        self._pos = np.zeros((n + 1, b, 2))   # row 0: x_L(t) (cached, see _leader_now); 1..n: x
+        self._xh = np.zeros((n + 1, b, 2))    # row 0: x̂_L; rows 1..n: x̂
+        self._u = np.zeros((n, b, 2))         # control held over the current step
+        self._meas = self._pos                # measured positions (a copy only with noise)
+        self._neg_H = -self._H if self._H.ndim == 2 else None
+        self._lead = (topology.alpha * topology.leader_access)[:, None, None]  # (n, 1, 1)
+        self._lead_rows = np.flatnonzero(topology.leader_access)
+        self._listeners = self.links.listeners.astype(float)  # messages per broadcast
+        self._single_integrator = type(self.dynamics).advance is SingleIntegrator.advance
+        # preallocated workspaces of the step
+        self._work = np.empty((n + 1, b, 2))
+        self._sq = np.empty((n + 1, b))
+        self._dis_buf = np.empty((b, n, 2))
+        # per-step caches, keyed on a copy of ``t`` (compared with np.array_equal, so
+        # in-place writes to ``sim.t`` are noticed) and invalidated by reset()
+        self._xl_t = np.full(b, np.nan)       # key of x_L(t) held in _pos[0]
+        self._vl = np.zeros((b, 2))
+        self._vl_t = np.full(b, np.nan)       # key of ẋ_L(t) held in _vl
+        self._err = np.zeros((b, n + 1))      # ‖e_i‖ per agent, (B, n+1)
+        self._err_t = np.full(b, np.nan)      # key of _err: t, and the state version
+        self._err_version = -1
+        self._version = 0                     # bumped by step() and reset()
         self.last_event = np.zeros((b, n + 1))
         self._has_event = np.zeros((b, n + 1), dtype=bool)
         self.events = np.zeros((b, n + 1), dtype=np.int64)
@@ -240,8 +264,83 @@ class Simulator:
         self.messages_dropped = np.zeros(b, dtype=np.int64)
         self.messages_delivered = np.zeros(b, dtype=np.int64)
         self.position_noise = np.full(b, float(position_noise))
-        self.x_measured = self.x
+        self._make_views()
         self.reset()
+
+    #: attributes that are views onto other buffers: rebuilt, not copied, by copy / pickle
+    _VIEWS = ("_x_view", "_xh_view", "_u_view", "_meas_view", "_xh_flat", "_work_n")
+
+    def _make_views(self) -> None:
+        n, b = self.n, self.num_envs
+        self._x_view = self._pos[1:].transpose(1, 0, 2)
+        self._xh_view = self._xh[1:].transpose(1, 0, 2)
+        self._u_view = self._u.transpose(1, 0, 2)
+        self._meas_view = (self._x_view if self._meas is self._pos
+                           else self._meas[1:].transpose(1, 0, 2))
+        self._xh_flat = self._xh[1:].reshape(n, 2 * b)  # (n, 2B) views for the product
+        self._work_n = self._work[1:]
+
+    def __getstate__(self) -> dict:
+        return {k: v for k, v in self.__dict__.items() if k not in self._VIEWS}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._make_views()
+
+    # ------------------------------------------------------------ state views
+    # (B, n, 2) views onto the agent-major buffers; assigning writes in place.
+    @property
+    def x(self) -> np.ndarray:
+        """Agreement states ``X`` (physical point minus offset), ``(B, n, 2)`` (a view)."""
+        return self._x_view
+
+    @x.setter
+    def x(self, value: np.ndarray) -> None:
+        self._x_view[...] = value
+
+    @property
+    def x_hat(self) -> np.ndarray:
+        """Last broadcast follower states ``x̂``, ``(B, n, 2)`` (a view)."""
+        return self._xh_view
+
+    @x_hat.setter
+    def x_hat(self, value: np.ndarray) -> None:
+        self._xh_view[...] = value
+
+    @property
+    def leader_hat(self) -> np.ndarray:
+        """Last broadcast leader state ``x̂_L``, ``(B, 2)`` (a view)."""
+        return self._xh[0]
+
+    @leader_hat.setter
+    def leader_hat(self, value: np.ndarray) -> None:
+        self._xh[0] = value
+
+    @property
+    def u(self) -> np.ndarray:
+        """Control held over the current step, ``(B, n, 2)`` (a view)."""
+        return self._u_view
+
+    @u.setter
+    def u(self, value: np.ndarray) -> None:
+        self._u_view[...] = value
+
+    @property
+    def x_measured(self) -> np.ndarray:
+        """Measured follower positions ``x̃``, ``(B, n, 2)``: ``x`` itself while every σ is 0."""
+        return self._meas_view
+
+    def invalidate_cache(self) -> None:
+        """Forget the per-step caches (``x_L(t)``, ``ẋ_L(t)``, ``‖e_i‖``).
+
+        The caches notice writes to ``t`` and every step and reset; call this after writing
+        other state (``x``, ``x_hat``, ``leader_hat``) in place between a trigger's
+        :meth:`sampling_error_norm` and :meth:`step`, or after changing the reference.
+        """
+        self._xl_t[...] = np.nan
+        self._vl_t[...] = np.nan
+        self._err_version = -1
+        self._version += 1
 
     # ------------------------------------------------------------------ reset
     def reset(self, indices: np.ndarray | int | None = None, seed: int | None = None) -> None:
@@ -263,9 +362,10 @@ class Simulator:
         self.reference.resample(self.rng, idx if indices is not None else None)
         self.dynamics.reset(self.num_envs, self.n, self.rng,
                             None if indices is None else idx)
+        self.invalidate_cache()
         self.t[idx] = 0.0
         self.steps[idx] = 0
-        x_l0 = self.reference.position(self.t)[idx]  # (m, 2)
+        x_l0 = self._leader_now()[idx]  # (m, 2)
         radius = self.init_spread * np.sqrt(self.rng.uniform(size=(m, self.n)))
         angle = self.rng.uniform(0.0, 2 * np.pi, size=(m, self.n))
         start = x_l0[:, None, :] + np.stack(
@@ -288,12 +388,17 @@ class Simulator:
         self.messages_delivered[idx] = 0
         # the reset broadcast: followers at rest, the leader with its reference velocity
         self.broadcast_velocity[idx] = 0.0
-        self.broadcast_velocity[idx, 0] = self.reference.velocity(self.t)[idx]
+        self.broadcast_velocity[idx, 0] = self._leader_velocity_now()[idx]
         self.links.reset(idx, np.concatenate([x_l0[:, None], start], axis=1),
                          self.broadcast_velocity[idx])
         self._draw_randomized(idx)
         self._measure(None if indices is None else idx)
-        self.u[idx] = self._control()[idx]
+        if indices is None:
+            self._control_into(self._u)
+        else:
+            u = np.empty_like(self._u)
+            self._control_into(u)
+            self._u[:, idx] = u[:, idx]
 
     def _draw_randomized(self, idx: np.ndarray) -> None:
         """Draw the randomized parameters of environments ``idx`` (see ``randomize``)."""
@@ -314,14 +419,41 @@ class Simulator:
         if "noise" in self.randomize:
             self.position_noise[idx] = self.rng.uniform(*self.randomize["noise"], size=m)
 
+    # ---------------------------------------------------------------- caches
+    def _reference_at(self, fn, t: np.ndarray) -> np.ndarray:
+        """``fn(t)`` for a reference method (``position`` / ``velocity``).
+
+        A shared reference at one common time is evaluated once and broadcast (it is
+        elementwise, so the numbers are the same).
+        """
+        if self.reference.batch_size is None and t.size > 1 and t[0] == t.min() == t.max():
+            return fn(t[:1])
+        return fn(t)
+
+    def _leader_now(self) -> np.ndarray:
+        """``x_L(t)``, ``(B, 2)``, evaluated once per distinct ``t`` (held in ``_pos[0]``)."""
+        if not np.array_equal(self._xl_t, self.t):
+            self._pos[0] = self._reference_at(self.reference.position, self.t)
+            if self._meas is not self._pos:
+                self._meas[0] = self._pos[0]
+            self._xl_t[...] = self.t
+        return self._pos[0]
+
+    def _leader_velocity_now(self) -> np.ndarray:
+        """``ẋ_L(t)``, ``(B, 2)``, evaluated once per distinct ``t``."""
+        if not np.array_equal(self._vl_t, self.t):
+            self._vl[...] = self._reference_at(self.reference.velocity, self.t)
+            self._vl_t[...] = self.t
+        return self._vl
+
     # --------------------------------------------------------------- queries
     def leader_position(self) -> np.ndarray:
-        """``x_L(t)`` for every environment, ``(B, 2)``."""
-        return self.reference.position(self.t)
+        """``x_L(t)`` for every environment, ``(B, 2)`` (a fresh array)."""
+        return self._leader_now().copy()
 
     def leader_velocity(self) -> np.ndarray:
-        """``ẋ_L(t)`` for every environment, ``(B, 2)``."""
-        return self.reference.velocity(self.t)
+        """``ẋ_L(t)`` for every environment, ``(B, 2)`` (a fresh array)."""
+        return self._leader_velocity_now().copy()
 
     def sampling_error(self) -> np.ndarray:
         """``e = x̂ − x(t)`` per agent, ``(B, n+1, 2)``; column 0 is the leader's ``e_L``.
@@ -330,23 +462,47 @@ class Simulator:
         agent's receivers use.
         """
         e = np.empty((self.num_envs, self.n + 1, 2))
-        e[:, 0] = self.leader_hat - self.leader_position()
-        np.subtract(self.x_hat, self.x_measured, out=e[:, 1:])
+        np.subtract(self._xh.transpose(1, 0, 2), self._meas.transpose(1, 0, 2), out=e)
+        e[:, 0] = self.leader_hat - self._leader_now()
         if self._first_order:
             e += self._extrapolation()
         return e
 
+    def sampling_error_norm(self) -> np.ndarray:
+        """``‖e_i‖`` per agent, ``(B, n+1)`` (column 0: the leader), computed once per step.
+
+        The same numbers as ``np.linalg.norm(sim.sampling_error(), axis=-1)``. The result is
+        cached until the next :meth:`step` / :meth:`reset` or a write to ``t`` (so a trigger
+        and the step share one computation); treat it as read-only.
+        """
+        if self._err_version == self._version and np.array_equal(self._err_t, self.t):
+            return self._err
+        self._leader_now()  # row 0 of _pos / _meas holds x_L(t): e_L = x̂_L − x_L(t)
+        e = self._work
+        np.subtract(self._xh, self._meas, out=e)
+        if self._first_order:
+            e += self._extrapolation().transpose(1, 0, 2)
+        np.multiply(e, e, out=e)
+        np.add(e[..., 0], e[..., 1], out=self._sq)
+        np.sqrt(self._sq, out=self._sq)
+        self._err[...] = self._sq.T
+        self._err_t[...] = self.t
+        self._err_version = self._version
+        return self._err
+
     def _measure(self, indices: np.ndarray | None = None) -> None:
         """Draw position measurements ``x̃ = x + N(0, σ²)`` for ``indices`` (all: ``None``)."""
         if not self.position_noise.any():
-            self.x_measured = self.x
+            self._meas = self._pos
+            self._meas_view = self._x_view
             return
-        if self.x_measured is self.x:
-            self.x_measured = self.x.copy()
+        if self._meas is self._pos:
+            self._meas = self._pos.copy()
+            self._meas_view = self._meas[1:].transpose(1, 0, 2)
         rows = slice(None) if indices is None else indices
         x = self.x[rows]
         sigma = self.position_noise[rows, None, None]
-        self.x_measured[rows] = x + self.rng.standard_normal(x.shape) * sigma
+        self._meas_view[rows] = x + self.rng.standard_normal(x.shape) * sigma
 
     def _extrapolation(self) -> np.ndarray:
         """First-order hold: ``v̂·(t − t_last)`` per agent, ``(B, n+1, 2)``."""
@@ -359,27 +515,45 @@ class Simulator:
 
     def local_disagreement(self) -> np.ndarray:
         """``z_i = Σ_j w_ij (x̂_i − x̂_j) + α m_i (x̂_i − x̂_L)`` (``= −u_i``), ``(B, n, 2)``."""
-        return -self.u
+        return np.negative(self.u, order="C")
 
     def disagreement(self) -> np.ndarray:
         """``‖δ(t)‖_F`` with ``δ = X − 1 ⊗ x_L`` (eq. disagreementMatrix), ``(B,)``."""
-        d = self.x - self.leader_position()[:, None, :]
+        d = self._dis_buf
+        # δ in the agent-major layout, then transposed to (B, n, 2) as complex pairs (fast)
+        np.subtract(self._pos[1:], self._leader_now(), out=self._work_n)
+        d.view(np.complex128)[..., 0] = self._work_n.view(np.complex128)[..., 0].T
         return np.sqrt(np.einsum("bij,bij->b", d, d))
 
     def follower_disagreement(self) -> np.ndarray:
         """Per-robot ``‖x_i − x_L‖``, ``(B, n)``."""
-        return np.linalg.norm(self.x - self.leader_position()[:, None, :], axis=-1)
+        d = np.subtract(self.x, self._leader_now()[:, None, :], out=self._dis_buf)
+        return np.linalg.norm(d, axis=-1)
 
     def positions(self) -> np.ndarray:
         """Physical points ``x_i + o_i`` (formation offsets applied), ``(B, n, 2)``."""
-        return self.x + self.offsets
+        return np.add(self.x, self.offsets, order="C")
 
-    def _control(self) -> np.ndarray:
+    def _control_into(self, out: np.ndarray) -> None:
+        """The control law on last-broadcast values, written to ``out`` ``(n, B, 2)``."""
         if not self.links.active:
             # eq. controlLaw on broadcast values: u = −H x̂ + α m x̂_L
-            u = -np.matmul(self._H, self.x_hat)
-            u += self._leader_gain * self.leader_hat[:, None, :]
-            return u
+            if self._neg_H is not None:
+                # one (n, n) @ (n, 2B) product
+                np.matmul(self._neg_H, self._xh_flat, out=out.reshape(self.n, -1))
+            else:
+                # per-environment H (randomized weights): B products
+                out.transpose(1, 0, 2)[...] = -np.matmul(self._H, self.x_hat)
+            rows = self._lead_rows
+            if 2 * len(rows) <= self.n:   # few robots hear the leader: only their rows
+                lead = self._dis_buf[:, 0]
+                for i in rows:
+                    np.multiply(self._lead[i], self._xh[0], out=lead)
+                    np.add(out[i], lead, out=out[i])
+            elif len(rows):
+                lead = np.multiply(self._lead, self._xh[0], out=self._work_n)
+                np.add(out, lead, out=out)
+            return
         # on each receiver's own copies:
         # u_i = −(Σ_j w_ij + α m_i) x̂_i + Σ_j w_ij x̂_j^(i) + α m_i x̂_L^(i)
         own = self.x_hat
@@ -388,7 +562,13 @@ class Simulator:
         subscripts = "bij,bijk->bik" if self._gains.ndim == 3 else "ij,bijk->bik"
         u = np.einsum(subscripts, self._gains, self.links.received(self.t))
         u -= self._own_gain * own
-        return u
+        out.transpose(1, 0, 2)[...] = u
+
+    def _control(self) -> np.ndarray:
+        """The control law as a fresh ``(B, n, 2)`` array (see :meth:`_control_into`)."""
+        out = np.empty((self.n, self.num_envs, 2))
+        self._control_into(out)
+        return out.transpose(1, 0, 2)
 
     # ------------------------------------------------------------------ step
     def step(self, send: np.ndarray) -> StepResult:
@@ -404,47 +584,77 @@ class Simulator:
         expected = (self.num_envs, self.n + 1)
         if send.shape != expected:
             raise ValueError(f"send mask has shape {send.shape}, expected {expected}")
-        send = send.astype(bool)
-        x_l = self.leader_position()
-        err = np.sqrt(np.einsum("bij,bij->bi", *(2 * (self.sampling_error(),))))
+        send = send.astype(bool)  # our own copy (returned in the StepResult)
+        err = self.sampling_error_norm()  # (B, n+1), shared with a trigger that asked for it
+        self._leader_now()                # x_L(t) in row 0 of _pos (and _meas)
         if self.safety_threshold is not None:
             forced = (err >= self.safety_threshold) & ~send
-            send = send | forced
+            send |= forced
         else:
             forced = np.zeros_like(send)
+        # who sends, as flat indices: env-major (b·(n+1) + j) and agent-major (j·B + b);
+        # scatter / gather on these beats masked updates (np.copyto(where=...)) by far
+        n1, b = self.n + 1, self.num_envs
+        flat = np.flatnonzero(send)
+        env, agent = np.divmod(flat, n1)
+        major = agent * b + env
         # the theorem needs ‖e_i‖ < g(t) for every agent that holds: record the worst ratio
-        held_ratio = np.where(send, 0.0, err / self.threshold_value()[:, None]).max(axis=1)
+        # (max_i ‖e_i‖/g = (max_i ‖e_i‖)/g exactly: rounding is monotonic)
+        held = self._sq
+        held[...] = err.T
+        held.reshape(-1)[major] = 0.0
+        held_ratio = held.max(axis=0)
+        held_ratio /= self.threshold_value()
         np.maximum(self.max_hold_ratio, held_ratio, out=self.max_hold_ratio)
-        # broadcasts: x̂ ← x(t) for the agents that send
-        np.copyto(self.leader_hat, x_l, where=send[:, :1])
-        np.copyto(self.x_hat, self.x_measured, where=send[:, 1:, None])
-        t_now = self.t[:, None]
+        # broadcasts: x̂ ← x(t) (x̃ with noise) and x̂_L ← x_L(t) for the agents that send
+        # (each (x, y) pair moved as one complex128, bit for bit)
+        xh = self._xh.view(np.complex128).reshape(-1)
+        xh[major] = self._meas.view(np.complex128).reshape(-1)[major]
         # inter-event times count between broadcasts made in steps (not the reset broadcast)
-        gaps = np.where(send & self._has_event, t_now - self.last_event, np.inf)
-        self._has_event |= send
-        np.minimum(self.min_inter_event, gaps, out=self.min_inter_event)
-        np.copyto(self.last_event, np.broadcast_to(t_now, send.shape), where=send)
+        t_sent = self.t[env]
+        last = self.last_event.reshape(-1)
+        has = self._has_event.reshape(-1)
+        again = has[flat]
+        k = flat[again]
+        gaps = self.min_inter_event.reshape(-1)
+        gaps[k] = np.minimum(gaps[k], t_sent[again] - last[k])
+        has[flat] = True
+        last[flat] = t_sent
         self.events += send
-        self.forced_events += forced
+        if self.safety_threshold is not None:
+            self.forced_events += forced
         if self.links.active:
             if self._first_order:
-                vel = np.concatenate([self.leader_velocity()[:, None], self.u], axis=1)
+                vel = np.concatenate([self._leader_velocity_now()[:, None], self.u], axis=1)
                 np.copyto(self.broadcast_velocity, vel, where=send[..., None])
             values = np.concatenate([self.leader_hat[:, None], self.x_hat], axis=1)
             n_sent, n_dropped, n_delivered = self.links.transmit(
                 send, values, self.broadcast_velocity, self.steps, self.t, self.rng)
+            self.messages_dropped += n_dropped
         else:
-            n_sent = send @ self.links.listeners
+            n_sent = np.bincount(env, weights=self._listeners[agent], minlength=b).astype(
+                np.int64)
             n_dropped = np.zeros(self.num_envs, dtype=np.int64)
             n_delivered = n_sent
         self.messages_sent += n_sent
-        self.messages_dropped += n_dropped
         self.messages_delivered += n_delivered
         # control from last-broadcast values, held over the step
-        self.u = self._control()
-        speed = np.sqrt(np.einsum("bij,bij->bi", self.u, self.u)).max(axis=1)
+        self._control_into(self._u)
+        # max_i ‖u_i‖ = sqrt(max_i ‖u_i‖²) exactly (sqrt is monotonic)
+        work = self._work_n
+        np.multiply(self._u, self._u, out=work)
+        sq = self._sq[1:]
+        np.add(work[..., 0], work[..., 1], out=sq)
+        speed = sq.max(axis=0)
+        np.sqrt(speed, out=speed)
         np.maximum(self.max_follower_speed, speed, out=self.max_follower_speed)
-        self.dynamics.advance(self.x, self.u, self.dt)
+        if self._single_integrator:
+            # ẋ = u held over dt (SingleIntegrator.advance, in place on the agent-major state)
+            np.multiply(self._u, self.dt, out=work)
+            np.add(self._pos[1:], work, out=self._pos[1:])
+        else:
+            self.dynamics.advance(self.x, self.u, self.dt)
+        self._version += 1
         self._measure()
         self.t += self.dt
         self.steps += 1

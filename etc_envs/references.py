@@ -237,6 +237,22 @@ class RandomSmoothReference(Reference):
         t = np.asarray(t, dtype=float)
         amp, freq, phase, drift = self._params(t)
         tt = t[..., None, None]
+        k = int(self.num_components)
+        if t.ndim == 1 and k < 8:
+            # the simulator's call, one time per row: flat 1-d loops (the broadcasts above
+            # run as many length-k inner loops), and the sum over components added left to
+            # right as numpy's reduction does for fewer than 8 terms: the same numbers
+            b = t.shape[0]
+            work = np.multiply(self._freq.reshape(-1), np.repeat(t, 2 * k))
+            np.add(work, self._phase.reshape(-1), out=work)
+            np.sin(work, out=work)
+            np.multiply(self._amp.reshape(-1), work, out=work)
+            work = work.reshape(2 * b, k)
+            out = work[:, 0].copy()
+            for j in range(1, k):
+                out += work[:, j]
+            out += self._drift.reshape(-1) * np.repeat(t, 2)
+            return out.reshape(b, 2)
         return (amp * np.sin(freq * tt + phase)).sum(-1) + drift * t[..., None]
 
     def velocity(self, t: ArrayLike) -> np.ndarray:  # noqa: D102
