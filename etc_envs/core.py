@@ -52,7 +52,7 @@ from etc_envs.references import Reference
 from etc_envs.topology import Topology
 
 __all__ = ["Simulator", "StepResult", "OBS_DIM", "OBSERVATION_FEATURES", "RewardMode",
-           "RANDOMIZE_KEYS", "check_randomize"]
+           "RANDOMIZE_KEYS", "check_randomize", "check_price", "MAX_PRICE"]
 
 #: Parameters :class:`Simulator` can draw per episode, with their allowed ranges.
 RANDOMIZE_KEYS: dict[str, tuple[float, float]] = {
@@ -106,6 +106,24 @@ OBSERVATION_FEATURES: tuple[str, ...] = (
 OBS_DIM = len(OBSERVATION_FEATURES)
 #: Observations are clipped to ``[-OBS_CLIP, OBS_CLIP]``.
 OBS_CLIP = 10.0
+
+#: Largest accepted broadcast price λ (beyond it returns overflow float64 over long episodes).
+MAX_PRICE = 1e6
+
+
+def check_price(price: float) -> float:
+    """λ as a float; ``ValueError`` unless finite and in ``[0, MAX_PRICE]``.
+
+    Raises:
+        TypeError: ``price`` is not a real number.
+        ValueError: ``price`` is negative, not finite or above :data:`MAX_PRICE`.
+    """
+    if isinstance(price, bool) or not isinstance(price, (int, float, np.integer, np.floating)):
+        raise TypeError(f"price must be a real number, got {price!r}")
+    price = float(price)
+    if not (np.isfinite(price) and 0 <= price <= MAX_PRICE):
+        raise ValueError(f"price must be finite and in [0, {MAX_PRICE:g}], got {price}")
+    return price
 
 
 @dataclass

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from etc_envs.core import Simulator
+from etc_envs.core import Simulator, check_price
 from etc_envs.scenarios import Scenario
 
 __all__ = ["Rollout", "rollout", "summarize", "evaluate", "inter_event_times",
@@ -78,6 +78,7 @@ def rollout(sim: Simulator, policy: Policy, *, price: float = 0.01,
         record_positions: also record follower and leader positions (for trajectory plots).
         progress: show a tqdm progress bar.
     """
+    price = check_price(price)
     steps, b, n1 = sim.num_steps, sim.num_envs, sim.n + 1
     dis = np.empty((b, steps + 1))
     sent = np.zeros((b, steps, n1), dtype=bool)

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from etc_envs.core import OBS_CLIP, OBS_DIM, Simulator, StepResult
+from etc_envs.core import OBS_CLIP, OBS_DIM, Simulator, StepResult, check_price
 from etc_envs.render import Renderer
 from etc_envs.scenarios import Scenario, make_scenario
 from etc_envs.topology import Topology
@@ -69,16 +69,6 @@ def _optional_real(value: Any, name: str) -> float | None:
         return float(value)
     except OverflowError:
         return float("inf") if value > 0 else float("-inf")
-
-
-def check_price(price: float) -> float:
-    """λ as a float; ``ValueError`` unless finite and ``≥ 0``, ``TypeError`` for a non-number."""
-    if price is None:
-        raise TypeError("price must be a real number, got None")
-    price = _optional_real(price, "price")
-    if not (np.isfinite(price) and price >= 0):
-        raise ValueError(f"price must be finite and >= 0, got {price}")
-    return price
 
 
 def check_render_mode(render_mode: str | None) -> str | None:

@@ -21,7 +21,7 @@ from stable_baselines3.common.vec_env.base_vec_env import (
     VecEnvStepReturn,
 )
 
-from etc_envs.core import OBS_CLIP, OBS_DIM, RewardMode, Simulator
+from etc_envs.core import OBS_CLIP, OBS_DIM, RewardMode, Simulator, check_price
 from etc_envs.scenarios import Scenario, make_scenario
 
 __all__ = ["TriggerVecEnv"]
@@ -55,11 +55,9 @@ class TriggerVecEnv(VecEnv):
             raise ValueError("TriggerVecEnv needs at least one scenario")
         if int(teams) < 1:
             raise ValueError(f"teams must be >= 1, got {teams}")
-        if not (np.isfinite(price) and price >= 0):
-            raise ValueError(f"price must be a non-negative number, got {price}")
         if reward not in ("team", "local"):
             raise ValueError(f"reward must be 'team' or 'local', got {reward!r}")
-        self.price = float(price)
+        self.price = check_price(price)
         self.reward_mode: RewardMode = reward
         self.render_mode = None
         self.sims: list[Simulator] = [
