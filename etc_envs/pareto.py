@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from baselines.spec import parse_policy
-from etc_envs.metrics import evaluate, interpolate_rate
+from etc_envs.metrics import evaluate, interpolate_rate, pareto_mask
 from etc_envs.scenarios import Scenario
 
 __all__ = ["baseline_specs", "baseline_points", "evaluate_point", "compare", "write_report",
@@ -87,12 +87,15 @@ def compare(points: Sequence[dict[str, Any]], learned_family: str = "learned"
 
     Every baseline family tends to ``always`` (broadcast at every check) in its limit (ETC
     and relative thresholds → 0, skip probability → 0, period → dt), so the ``always`` point
-    closes each family's front. A learned point with less disagreement than ``always`` is
-    out of every family's reach: its rate there is ``inf`` and the ratio 0. A point with more
-    disagreement than a family's sparsest sweep point gets NaN (outside the sweep).
+    closes each family's front. A learned point with less disagreement than every point of a
+    family's front (``always`` included) is out of that family's reach: its rate there is
+    ``inf`` and the ratio 0. A point with more disagreement than a family's sparsest front
+    point is dominated by it: the family needs at most that point's rate (``<family>_bound``
+    is ``"≤"``, and the ratio is then a lower bound).
 
     Returns rows with ``scenario``, ``label``, the learned ``rate`` and ``disagreement``, and
-    per family ``<family>_rate`` and ``<family>_ratio`` = learned rate / family rate.
+    per family ``<family>_rate``, ``<family>_ratio`` = learned rate / family rate and
+    ``<family>_bound`` (``""`` or ``"≤"``).
     """
     rows = []
     skip = {learned_family, "always"}
@@ -109,14 +112,20 @@ def compare(points: Sequence[dict[str, Any]], learned_family: str = "learned"
             front = [q for q in same if q["family"] == fam] + limit
             rates = np.array([q["events_per_agent_per_s"] for q in front])
             dis = np.array([q["mean_disagreement"] for q in front])
+            bound = ""
             if not front:
                 rate = math.nan
-            elif limit and p["mean_disagreement"] < min(q["mean_disagreement"] for q in limit):
+            elif p["mean_disagreement"] < dis.min():
                 rate = math.inf
+            elif p["mean_disagreement"] > dis[pareto_mask(rates, dis)].max():
+                # the family's sparsest front point already does better: it needs at most that
+                bound = "≤"
+                rate = float(rates[pareto_mask(rates, dis)].min())
             else:
                 rate = interpolate_rate(rates, dis, p["mean_disagreement"])
             row[f"{fam}_rate"] = rate
             row[f"{fam}_ratio"] = p["events_per_agent_per_s"] / rate if rate > 0 else math.nan
+            row[f"{fam}_bound"] = bound
         rows.append(row)
     return rows
 
@@ -158,18 +167,20 @@ def write_report(points: Sequence[dict[str, Any]], out_dir: str | Path, *,
              "Held-out evaluation: events per agent per second (leader included) against the "
              "time-averaged ‖δ(t)‖_F. For each learned point, the rate each baseline family "
              "needs for the same mean disagreement, interpolated log-log on its Pareto front "
-             "(n/a: more disagreement than the family's sparsest point; unreachable: less than "
-             "broadcasting at every check, the common limit of every family), and the ratio "
-             "learned / baseline.", ""]
+             "(unreachable: less than any point of the family reaches, broadcasting at every check "
+             "included, the common limit of every family; ≤: more than the family's sparsest "
+             "point, which then does better with that many events), and the ratio learned / "
+             "baseline.", ""]
     if rows:
         fams = [k[:-5] for k in rows[0] if k.endswith("_rate") and k != "rate"]
         head = ["scenario", "policy", "rate", "mean disagreement"]
         head += [f"{f} rate" for f in fams] + [f"ratio vs {f}" for f in fams]
         lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         for r in rows:
-            cells = [r["scenario"], r["label"], r["rate"], r["disagreement"]]
-            cells += [r[f"{f}_rate"] for f in fams] + [r[f"{f}_ratio"] for f in fams]
-            lines.append("| " + " | ".join(_fmt(c) for c in cells) + " |")
+            cells = [_fmt(c) for c in (r["scenario"], r["label"], r["rate"], r["disagreement"])]
+            cells += [r[f"{f}_bound"] + _fmt(r[f"{f}_rate"]) for f in fams]
+            cells += [("≥" if r[f"{f}_bound"] else "") + _fmt(r[f"{f}_ratio"]) for f in fams]
+            lines.append("| " + " | ".join(cells) + " |")
     lines += ["", "## All points", "", "| scenario | family | policy | rate | mean disagreement "
               "| forced | bound violations |", "|---|---|---|---|---|---|---|"]
     for p in points:

@@ -21,9 +21,10 @@ POINTS = [
     _pt("always", 200.0, 1.0),
     _pt("etc", 20.0, 1.1), _pt("etc", 5.0, 1.2), _pt("etc", 2.0, 1.6),
     _pt("periodic", 100.0, 1.05), _pt("periodic", 25.0, 1.3),
+    _pt("relative", 6.0, 0.8), _pt("relative", 3.0, 3.0),   # a front that beats always
     _pt("learned", 4.0, 1.1, "a"),      # ETC needs 20 there -> ratio 0.2
     _pt("learned", 3.0, 0.9, "b"),      # better than always: unreachable for every family
-    _pt("learned", 1.0, 2.0, "c"),      # sparser than every sweep point: n/a
+    _pt("learned", 1.0, 2.0, "c"),      # more disagreement than every sweep point
 ]
 
 
@@ -36,7 +37,12 @@ def test_compare_interpolates_on_each_front():
     expected = math.exp(math.log(100) + t * (math.log(25) - math.log(100)))
     assert rows["a"]["periodic_rate"] == pytest.approx(expected)
     assert math.isinf(rows["b"]["etc_rate"]) and rows["b"]["etc_ratio"] == 0.0
-    assert math.isnan(rows["c"]["etc_rate"]) and math.isnan(rows["c"]["etc_ratio"])
+    # relative reaches less disagreement than always: b is interpolated on its own front
+    t = (math.log(0.9) - math.log(0.8)) / (math.log(3.0) - math.log(0.8))
+    assert rows["b"]["relative_rate"] == pytest.approx(math.exp(math.log(6) + t * math.log(0.5)))
+    # c is dominated by ETC's sparsest point (2.0, 1.6): ETC needs at most 2 events
+    assert rows["c"]["etc_rate"] == 2.0 and rows["c"]["etc_bound"] == "≤"
+    assert rows["c"]["etc_ratio"] == pytest.approx(0.5) and rows["a"]["etc_bound"] == ""
     assert "always_rate" not in rows["a"]
 
 
@@ -50,5 +56,6 @@ def test_write_report(tmp_path):
     path = write_report(POINTS, tmp_path, notes=["note line"])
     text = path.read_text()
     assert "note line" in text and "unreachable" in text and "| s | a |" in text
+    assert "≤2" in text and "≥0.5" in text
     assert (tmp_path / "pareto.png").stat().st_size > 0
     assert (tmp_path / "pareto.csv").read_text().count("\n") == len(POINTS) + 1
