@@ -72,21 +72,7 @@ def bench_core(batch: int, budget: float) -> float:
 
 def bench_roofline(batch: int, budget: float) -> float:
     """Agent-steps/s of a bare in-place ``X += dt * (-H @ X)`` on ``(B, n, 2)`` arrays."""
-    sc = scenario()
-    neg_h = -np.ascontiguousarray(sc.topology.pinned_laplacian)
-    dt = sc.dt
-    rng = np.random.default_rng(0)
-    x = rng.standard_normal((batch, N, 2))
-    tmp = np.empty_like(x)
-    per_step = batch * N
-
-    def step() -> int:
-        np.matmul(neg_h, x, out=tmp)
-        np.multiply(tmp, dt, out=tmp)
-        np.add(x, tmp, out=x)
-        return per_step
-
-    return timed_rate(step, budget, warmup=20)
+    return _bare_update_rate((batch, N, 2), budget)
 
 
 def bench_roofline_flat(batch: int, budget: float) -> float:
@@ -95,13 +81,17 @@ def bench_roofline_flat(batch: int, budget: float) -> float:
     That is the layout the core uses: one ``(n, n) @ (n, 2B)`` product per step instead of
     B tiny ones.
     """
+    return _bare_update_rate((N, 2 * batch), budget)
+
+
+def _bare_update_rate(shape: tuple[int, ...], budget: float) -> float:
+    """Agent-steps/s of ``X += dt·(−H @ X)`` in place on an array of ``shape`` (B·n per step)."""
     sc = scenario()
     neg_h = -np.ascontiguousarray(sc.topology.pinned_laplacian)
     dt = sc.dt
-    rng = np.random.default_rng(0)
-    x = rng.standard_normal((N, 2 * batch))
+    x = np.random.default_rng(0).standard_normal(shape)
     tmp = np.empty_like(x)
-    per_step = batch * N
+    per_step = x.size // 2
 
     def step() -> int:
         np.matmul(neg_h, x, out=tmp)

@@ -13,6 +13,25 @@ import numpy as np
 __all__ = ["Dynamics", "SingleIntegrator", "Unicycle", "DifferentialDrive", "make_dynamics"]
 
 
+def _drive(points: np.ndarray, theta: np.ndarray, v: np.ndarray, omega: np.ndarray,
+           lookahead: float, h: float) -> None:
+    """One sub-step of unicycles at speeds ``(v, ω)``: look-ahead points and headings, in place.
+
+    The point moves with ``ṗ = v[cosθ, sinθ] + aω[−sinθ, cosθ]``, which equals the commanded
+    ``u`` when eq. roboteq3 is not saturated; the heading is integrated with explicit Euler.
+    """
+    c, s = np.cos(theta), np.sin(theta)
+    points[..., 0] += h * (v * c - lookahead * omega * s)
+    points[..., 1] += h * (v * s + lookahead * omega * c)
+    theta += h * omega
+
+
+def _wrap(theta: np.ndarray) -> None:
+    """Wrap headings into ``[−π, π)`` in place."""
+    np.remainder(theta + np.pi, 2 * np.pi, out=theta)
+    theta -= np.pi
+
+
 class Dynamics:
     """Base class: advances points under a piecewise-constant commanded velocity."""
 
@@ -89,13 +108,8 @@ class Unicycle(Dynamics):
         a = self.lookahead
         for _ in range(self.substeps):
             v, omega = self.wheel_commands(velocity, theta)
-            c, s = np.cos(theta), np.sin(theta)
-            # point velocity ṗ = v[cosθ, sinθ] + aω[−sinθ, cosθ]; equals u when unsaturated
-            points[..., 0] += h * (v * c - a * omega * s)
-            points[..., 1] += h * (v * s + a * omega * c)
-            theta += h * omega
-        np.remainder(theta + np.pi, 2 * np.pi, out=theta)
-        theta -= np.pi
+            _drive(points, theta, v, omega, a, h)
+        _wrap(theta)
 
 
 class DifferentialDrive(Unicycle):
@@ -150,12 +164,8 @@ class DifferentialDrive(Unicycle):
             else:
                 self.speeds += blend * (command - self.speeds)
             v, omega = self.speeds[..., 0], self.speeds[..., 1]
-            c, s = np.cos(theta), np.sin(theta)
-            points[..., 0] += h * (v * c - a * omega * s)
-            points[..., 1] += h * (v * s + a * omega * c)
-            theta += h * omega
-        np.remainder(theta + np.pi, 2 * np.pi, out=theta)
-        theta -= np.pi
+            _drive(points, theta, v, omega, a, h)
+        _wrap(theta)
 
 
 def make_dynamics(name: str, **kwargs: object) -> Dynamics:

@@ -25,8 +25,8 @@ from etc_envs.plots import (
     new_figure,
     plot_disagreement,
     plot_event_raster,
-    plot_formation_trajectories,
     plot_inter_event_histogram,
+    plot_trajectories,
     save_figure,
 )
 from etc_envs.scenarios import Scenario, make_scenario
@@ -167,7 +167,7 @@ def paper_figures(out_dir: str | os.PathLike[str], seed: int = 0,
     assert ro.positions is not None and ro.leader is not None  # record_positions=True
     fig = new_figure(figsize=(7.5, 6.5), layout="constrained")
     ax = fig.add_subplot(1, 1, 1)
-    plot_formation_trajectories(ax, ro.positions[0], ro.leader[0], exp.offsets, exp.units)
+    plot_trajectories(ax, ro.positions[0], ro.leader[0], exp.units, offsets=exp.offsets)
     ax.set_title("Trajectories on the sinusoidal reference (60 cm formation; dashed: "
                  "references)", fontsize="small")
     save(fig, "experiment_trajectories.png")

@@ -30,7 +30,6 @@ if TYPE_CHECKING:  # pragma: no cover - typing only
 __all__ = [
     "plot_disagreement",
     "plot_trajectories",
-    "plot_formation_trajectories",
     "plot_event_raster",
     "plot_inter_event_histogram",
     "plot_pareto",
@@ -88,53 +87,18 @@ def plot_disagreement(ax: Axes, t: np.ndarray, disagreement: np.ndarray,
 
 
 def plot_trajectories(ax: Axes, positions: np.ndarray, leader: np.ndarray | None = None,
-                      units: str = "m") -> Axes:
+                      units: str = "m", offsets: np.ndarray | None = None) -> Axes:
     """Draw follower paths (solid) and the leader's reference path (dashed).
+
+    With formation ``offsets``, robot ``i``'s own reference ``x_L(t) + o_i`` is drawn dashed
+    in its colour too, as in the paper's experiment figure.
 
     Args:
         ax: axes to draw on.
         positions: physical follower points ``(T+1, n, 2)`` (formation offsets applied).
         leader: leader positions ``(T+1, 2)`` or ``None``.
         units: length unit for the axis labels.
-
-    Returns:
-        ``ax``.
-    """
-    pos = np.asarray(positions, dtype=float)
-    if pos.ndim != 3 or pos.shape[-1] != 2:
-        raise ValueError(f"positions must have shape (T+1, n, 2), got {pos.shape}")
-    if leader is not None:
-        lead = np.asarray(leader, dtype=float)
-        ax.plot(lead[:, 0], lead[:, 1], "k--", lw=1.5, label="reference (leader)")
-        ax.plot(lead[0, 0], lead[0, 1], "ko", ms=5)
-    for i in range(pos.shape[1]):
-        color = f"C{i % 10}"
-        ax.plot(pos[:, i, 0], pos[:, i, 1], "-", color=color, lw=1.0,
-                label=f"robot {i + 1}" if pos.shape[1] <= 10 else None)
-        ax.plot(pos[0, i, 0], pos[0, i, 1], "o", color=color, ms=3, mfc="none")
-        ax.plot(pos[-1, i, 0], pos[-1, i, 1], "o", color=color, ms=4)
-    ax.set_xlabel(f"x ({units})")
-    ax.set_ylabel(f"y ({units})")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="best", fontsize="x-small", ncol=2)
-    return ax
-
-
-def plot_formation_trajectories(ax: Axes, positions: np.ndarray, leader: np.ndarray,
-                                offsets: np.ndarray | None = None,
-                                units: str = "m") -> Axes:
-    """Draw each robot's path (solid) and its reference, the leader's path shifted (dashed).
-
-    Robot ``i``'s desired path is ``x_L(t) + o_i`` with ``o_i`` its formation offset, as the
-    dashed lines of the paper's experiment figure.
-
-    Args:
-        ax: axes to draw on.
-        positions: physical follower points ``(T+1, n, 2)`` (formation offsets applied).
-        leader: leader positions ``(T+1, 2)``.
-        offsets: formation offsets ``(n, 2)``; ``None`` means all zero.
-        units: length unit for the axis labels.
+        offsets: formation offsets ``(n, 2)`` (needs ``leader``), or ``None``.
 
     Returns:
         ``ax``.
@@ -143,21 +107,25 @@ def plot_formation_trajectories(ax: Axes, positions: np.ndarray, leader: np.ndar
         ValueError: the shapes do not match.
     """
     pos = np.asarray(positions, dtype=float)
-    lead = np.asarray(leader, dtype=float)
     if pos.ndim != 3 or pos.shape[-1] != 2:
         raise ValueError(f"positions must have shape (T+1, n, 2), got {pos.shape}")
-    if lead.shape != (pos.shape[0], 2):
-        raise ValueError(f"leader must have shape ({pos.shape[0]}, 2), got {lead.shape}")
     n = pos.shape[1]
-    off = np.zeros((n, 2)) if offsets is None else np.asarray(offsets, dtype=float)
-    if off.shape != (n, 2):
-        raise ValueError(f"offsets must have shape ({n}, 2), got {off.shape}")
-    ax.plot(lead[:, 0], lead[:, 1], "k--", lw=1.2, label="leader $r_0$")
+    lead = None if leader is None else np.asarray(leader, dtype=float)
+    if lead is not None:
+        if lead.shape != (pos.shape[0], 2):
+            raise ValueError(f"leader must have shape ({pos.shape[0]}, 2), got {lead.shape}")
+        ax.plot(lead[:, 0], lead[:, 1], "k--", lw=1.5, label="reference (leader)")
+        ax.plot(lead[0, 0], lead[0, 1], "ko", ms=5)
+    if offsets is not None:
+        off = np.asarray(offsets, dtype=float)
+        if lead is None or off.shape != (n, 2):
+            raise ValueError(f"offsets need a leader path and shape ({n}, 2), got {off.shape}")
     for i in range(n):
         color = f"C{i % 10}"
-        ref = lead + off[i]
-        ax.plot(ref[:, 0], ref[:, 1], "--", color=color, lw=1.0, alpha=0.6)
-        ax.plot(pos[:, i, 0], pos[:, i, 1], "-", color=color, lw=1.3,
+        if offsets is not None:
+            ref = lead + off[i]
+            ax.plot(ref[:, 0], ref[:, 1], "--", color=color, lw=1.0, alpha=0.6)
+        ax.plot(pos[:, i, 0], pos[:, i, 1], "-", color=color, lw=1.0,
                 label=f"robot {i + 1}" if n <= 10 else None)
         ax.plot(pos[0, i, 0], pos[0, i, 1], "o", color=color, ms=3, mfc="none")
         ax.plot(pos[-1, i, 0], pos[-1, i, 1], "o", color=color, ms=4)
