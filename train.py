@@ -130,8 +130,12 @@ def parse_args(argv: list[str] | None = None) -> Config:
     cfg = Config(**{k: tuple(v) if isinstance(v, list) else v for k, v in args.items()})
     if cfg.total_timesteps < 1:
         parser.error("--total-timesteps must be >= 1")
-    if cfg.reward not in ("team", "local"):
-        parser.error("--reward must be 'team' or 'local'")
+    from etc_envs.core import check_reward_mode
+
+    try:
+        check_reward_mode(cfg.reward)
+    except ValueError as exc:
+        parser.error(f"--{exc}")
     if any(lam < 0 for lam in cfg.lambdas):
         parser.error("--lambdas must be non-negative")
     if cfg.warm_start != "none":

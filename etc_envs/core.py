@@ -52,7 +52,8 @@ from etc_envs.references import Reference
 from etc_envs.topology import Topology
 
 __all__ = ["Simulator", "StepResult", "OBS_DIM", "OBSERVATION_FEATURES", "RewardMode",
-           "RANDOMIZE_KEYS", "check_randomize", "check_price", "MAX_PRICE"]
+           "RANDOMIZE_KEYS", "check_randomize", "check_price", "MAX_PRICE", "MESSAGE_KEYS",
+           "check_reward_mode"]
 
 #: Parameters :class:`Simulator` can draw per episode, with their allowed ranges.
 RANDOMIZE_KEYS: dict[str, tuple[float, float]] = {
@@ -107,8 +108,20 @@ OBS_DIM = len(OBSERVATION_FEATURES)
 #: Observations are clipped to ``[-OBS_CLIP, OBS_CLIP]``.
 OBS_CLIP = 10.0
 
-#: Largest accepted broadcast price λ (beyond it returns overflow float64 over long episodes).
+#: Largest accepted broadcast price λ: a bound on the reward scale, so returns of long
+#: episodes stay in a range where float32 buffers (SB3) and summaries keep their precision.
 MAX_PRICE = 1e6
+
+
+#: Per-step and cumulative radio message counts, fields of :class:`StepResult` and the core.
+MESSAGE_KEYS = ("messages_sent", "messages_dropped", "messages_delivered")
+
+
+def check_reward_mode(mode: str) -> RewardMode:
+    """``mode`` unchanged if it is ``"team"`` or ``"local"``, else ``ValueError``."""
+    if mode not in ("team", "local"):
+        raise ValueError(f"reward must be 'team' or 'local', got {mode!r}")
+    return mode  # type: ignore[return-value]
 
 
 def check_price(price: float) -> float:

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from etc_envs.core import Simulator, check_price
+from etc_envs.core import MESSAGE_KEYS, Simulator, check_price
 from etc_envs.scenarios import Scenario
 
 __all__ = ["Rollout", "rollout", "summarize", "evaluate", "inter_event_times",
@@ -22,7 +22,6 @@ __all__ = ["Rollout", "rollout", "summarize", "evaluate", "inter_event_times",
 
 Policy = Callable[[Simulator], np.ndarray]
 #: Message counters of the core (one message per broadcast and listening edge).
-MESSAGE_KEYS = ("messages_sent", "messages_dropped", "messages_delivered")
 
 
 @dataclass

@@ -32,9 +32,9 @@ def baseline_specs(scenario: Scenario, quick: bool = False) -> dict[str, list[st
     """Policy specs of each baseline family's sweep for a scenario.
 
     ``always`` is the common limit of every family. ETC scales both ``c0`` and ``c1`` of the
-    scenario's paper threshold; periodic sweeps
-    periods from one step to the longest that stays stable on the simulation graphs; relative
-    sweeps σ; random-skip sweeps the skip probability.
+    scenario's paper threshold; periodic sweeps periods from two steps (one step is ``always``)
+    to the longest that stays stable on the simulation graphs; relative sweeps σ; random-skip
+    sweeps the skip probability.
     """
     c0, c1 = scenario.c0, scenario.c1
     scales = [0.5, 1, 4, 16] if quick else [0.25, 0.5, 1, 2, 4, 8, 16, 32, 64]
@@ -109,11 +109,12 @@ def compare(points: Sequence[dict[str, Any]], learned_family: str = "learned"
         same = [q for q in points if q["scenario"] == p["scenario"] and _finite(q)]
         limit = [q for q in same if q["family"] == "always"]
         for fam in families:
-            front = [q for q in same if q["family"] == fam] + limit
+            own = [q for q in same if q["family"] == fam]
+            front = own + limit
             rates = np.array([q["events_per_agent_per_s"] for q in front])
             dis = np.array([q["mean_disagreement"] for q in front])
             bound = ""
-            if not front:
+            if not own:
                 rate = math.nan
             elif p["mean_disagreement"] < dis.min():
                 rate = math.inf

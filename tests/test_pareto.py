@@ -46,6 +46,12 @@ def test_compare_interpolates_on_each_front():
     assert "always_rate" not in rows["a"]
 
 
+def test_family_without_points_in_a_scenario_is_not_compared():
+    rows = compare([_pt("always", 200.0, 1.0, scenario="B"), _pt("etc", 5.0, 1.2),
+                    _pt("learned", 4.0, 1.1, "x", scenario="B")])
+    assert math.isnan(rows[0]["etc_rate"]) and math.isnan(rows[0]["etc_ratio"])
+
+
 def test_pareto_mask_and_interpolation():
     keep = pareto_mask([1, 2, 3, 2.5], [3, 2, 1, 2.5])
     assert keep.tolist() == [True, True, True, False]

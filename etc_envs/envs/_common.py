@@ -8,7 +8,14 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from etc_envs.core import OBS_CLIP, OBS_DIM, Simulator, StepResult, check_price
+from etc_envs.core import (
+    MESSAGE_KEYS,
+    OBS_CLIP,
+    OBS_DIM,
+    Simulator,
+    StepResult,
+    check_price,
+)
 from etc_envs.render import Renderer
 from etc_envs.scenarios import Scenario, make_scenario
 from etc_envs.topology import Topology
@@ -16,7 +23,6 @@ from etc_envs.topology import Topology
 RENDER_MODES = ["human", "rgb_array"]
 RENDER_FPS = 30
 #: Per-step message counts of :class:`~etc_envs.core.StepResult` copied into infos.
-MESSAGE_INFO_KEYS = ("messages_sent", "messages_dropped", "messages_delivered")
 
 
 def build_scenario(scenario: str | Scenario, topology: Topology | None,
@@ -71,6 +77,16 @@ def _optional_real(value: Any, name: str) -> float | None:
         return float("inf") if value > 0 else float("-inf")
 
 
+def binary_actions(actions: Any, shape: tuple[int, ...]) -> np.ndarray:
+    """Send mask from 0/1 actions of ``shape``; ``ValueError`` for another shape or value."""
+    send = np.asarray(actions)
+    if send.shape != shape:
+        raise ValueError(f"actions have shape {send.shape}, expected {shape}")
+    if not np.isin(send, (0, 1)).all():
+        raise ValueError("actions must be 0 (hold) or 1 (broadcast)")
+    return send.astype(bool)
+
+
 def check_render_mode(render_mode: str | None) -> str | None:
     """``render_mode`` unchanged; raises ``ValueError`` unless ``None`` or in RENDER_MODES."""
     if render_mode is not None and render_mode not in RENDER_MODES:
@@ -100,10 +116,10 @@ def step_info(sim: Simulator, result: StepResult | None) -> dict[str, np.ndarray
         none = np.zeros((sim.num_envs, sim.n + 1), dtype=bool)
         sent, forced, dis = none, none.copy(), sim.disagreement()
         zero = np.zeros(sim.num_envs, dtype=np.int64)
-        messages = dict.fromkeys(MESSAGE_INFO_KEYS, zero)
+        messages = dict.fromkeys(MESSAGE_KEYS, zero)
     else:
         sent, forced, dis = result.sent, result.forced, result.disagreement
-        messages = {key: getattr(result, key) for key in MESSAGE_INFO_KEYS}
+        messages = {key: getattr(result, key) for key in MESSAGE_KEYS}
     info = {"sent": sent.copy(), "forced": forced.copy(), "events": sim.events.copy(),
             "disagreement": np.asarray(dis, dtype=float).copy(), "t": sim.t.copy()}
     info.update({key: np.array(value, dtype=np.int64) for key, value in messages.items()})

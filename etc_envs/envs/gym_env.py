@@ -10,12 +10,12 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.vector.utils import batch_space
 
-from etc_envs.core import StepResult
+from etc_envs.core import MESSAGE_KEYS, StepResult
 from etc_envs.envs._common import (
-    MESSAGE_INFO_KEYS,
     RENDER_FPS,
     RENDER_MODES,
     CoreAdapter,
+    binary_actions,
     step_info,
     team_observation_space,
 )
@@ -135,10 +135,8 @@ class LeaderFollowerEnv(CoreAdapter, gymnasium.Env):
         Returns:
             observation, reward, terminated (always ``False``), truncated, info.
         """
-        send = np.asarray(action)
-        if send.shape != self.action_space.shape:
-            raise ValueError(f"action has shape {send.shape}, expected {self.action_space.shape}")
-        result = self.sim.step(send.astype(bool)[None])
+        send = binary_actions(action, self.action_space.shape)
+        result = self.sim.step(send[None])
         self._last_sent = result.sent[0]
         reward = float(self.sim.rewards(result, self.price, "team")[0, 0])
         if self.render_mode == "human":
@@ -150,7 +148,7 @@ class LeaderFollowerEnv(CoreAdapter, gymnasium.Env):
         info = step_info(self.sim, result)
         return {"events": info["events"][0], "disagreement": float(info["disagreement"][0]),
                 "sent": info["sent"][0], "forced": info["forced"][0], "t": float(info["t"][0]),
-                **{key: int(info[key][0]) for key in MESSAGE_INFO_KEYS}}
+                **{key: int(info[key][0]) for key in MESSAGE_KEYS}}
 
     def close(self) -> None:
         """Close the render window, if any."""
@@ -235,13 +233,10 @@ class LeaderFollowerVectorEnv(CoreAdapter, gymnasium.vector.VectorEnv):
         Returns:
             observations, rewards, terminations, truncations, infos (all batched).
         """
-        send = np.asarray(actions)
-        if send.shape != self.action_space.shape:
-            raise ValueError(f"actions have shape {send.shape}, "
-                             f"expected {self.action_space.shape}")
-        send = send.astype(bool) & ~self._autoreset[:, None]
+        send = binary_actions(actions, self.action_space.shape) & ~self._autoreset[:, None]
         # the core steps the whole batch; environments due for autoreset are stepped past
-        # their horizon and then reset, which discards that step (it draws no randomness)
+        # their horizon and then reset, which discards that step (its random draws for
+        # position noise or packet loss are spent all the same)
         result = self.sim.step(send)
         rewards = self.sim.rewards(result, self.price, "team")[:, 0]
         truncated = result.truncated.copy()
@@ -250,7 +245,7 @@ class LeaderFollowerVectorEnv(CoreAdapter, gymnasium.vector.VectorEnv):
             self.sim.reset(indices=done)
             result.sent[done] = False
             result.forced[done] = False
-            for key in MESSAGE_INFO_KEYS:  # the discarded step's radio traffic
+            for key in MESSAGE_KEYS:  # the discarded step's radio traffic
                 getattr(result, key)[done] = 0
             result.disagreement[done] = self.sim.disagreement()[done]
             rewards[done] = 0.0

@@ -10,13 +10,20 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 from pettingzoo.utils import conversions, wrappers
 
-from etc_envs.core import OBS_CLIP, OBS_DIM, RewardMode, StepResult
+from etc_envs.core import (
+    MESSAGE_KEYS,
+    OBS_CLIP,
+    OBS_DIM,
+    RewardMode,
+    StepResult,
+    check_reward_mode,
+)
 from etc_envs.envs._common import (
-    MESSAGE_INFO_KEYS,
     RENDER_FPS,
     RENDER_MODES,
     CoreAdapter,
     agent_observation_space,
+    binary_actions,
     step_info,
 )
 from etc_envs.scenarios import Scenario
@@ -138,8 +145,7 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
                  price: float = 0.01, reward: RewardMode = "team",
                  safety_threshold: float | None = None, render_mode: str | None = None,
                  scenario_kwargs: Mapping[str, Any] | None = None) -> None:
-        if reward not in ("team", "local"):
-            raise ValueError(f"reward must be 'team' or 'local', got {reward!r}")
+        check_reward_mode(reward)
         self._init_core(1, scenario=scenario, topology=topology, horizon=horizon, price=price,
                         safety_threshold=safety_threshold, render_mode=render_mode,
                         scenario_kwargs=scenario_kwargs)
@@ -203,10 +209,9 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
         if missing or unknown:
             raise ValueError(f"actions must cover exactly the live agents: missing {missing}, "
                              f"unknown {unknown}")
-        send = np.array([[actions[a] for a in self.possible_agents]])
-        if not np.isin(send, (0, 1)).all():
-            raise ValueError(f"actions must be 0 (hold) or 1 (broadcast), got {dict(actions)}")
-        result = self.sim.step(send.astype(bool))
+        send = binary_actions([[actions[a] for a in self.possible_agents]],
+                              (1, len(self.possible_agents)))
+        result = self.sim.step(send)
         self._last_sent = result.sent[0]
         rewards = self.sim.rewards(result, self.price, self.reward_mode)[0]
         done = bool(result.truncated[0])
@@ -228,7 +233,7 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
     def _infos(self, result: StepResult | None) -> InfoDict:
         info = step_info(self.sim, result)
         dis, t = float(info["disagreement"][0]), float(info["t"][0])
-        messages = {key: int(info[key][0]) for key in MESSAGE_INFO_KEYS}
+        messages = {key: int(info[key][0]) for key in MESSAGE_KEYS}
         return {a: {"sent": bool(info["sent"][0, i]), "forced": bool(info["forced"][0, i]),
                     "events": int(info["events"][0, i]), "disagreement": dis, "t": t,
                     **messages}

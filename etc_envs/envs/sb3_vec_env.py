@@ -21,7 +21,8 @@ from stable_baselines3.common.vec_env.base_vec_env import (
     VecEnvStepReturn,
 )
 
-from etc_envs.core import OBS_CLIP, OBS_DIM, RewardMode, Simulator, check_price
+from etc_envs.core import OBS_DIM, RewardMode, Simulator, check_price, check_reward_mode
+from etc_envs.envs._common import _optional_real, agent_observation_space, binary_actions
 from etc_envs.scenarios import Scenario, make_scenario
 
 __all__ = ["TriggerVecEnv"]
@@ -33,8 +34,8 @@ class TriggerVecEnv(VecEnv):
     It follows ``DummyVecEnv``'s contract: automatic reset of finished teams, the final
     observation in ``infos[i]["terminal_observation"]``, ``infos[i]["TimeLimit.truncated"]``
     (episodes end only at the horizon), and seeds from :meth:`seed` applied at the next
-    :meth:`reset`. There is no Python loop over teams or agents in :meth:`step_wait`
-    (only over the few scenarios).
+    :meth:`reset`. The simulation step is vectorised (a Python loop runs only over the few
+    scenarios); the infos list is built per sub-env, as SB3 requires.
 
     Args:
         scenarios: a scenario, a scenario name, or a sequence of them.
@@ -53,23 +54,21 @@ class TriggerVecEnv(VecEnv):
         self.scenarios = [make_scenario(s) if isinstance(s, str) else s for s in scenarios]
         if not self.scenarios:
             raise ValueError("TriggerVecEnv needs at least one scenario")
-        if int(teams) < 1:
-            raise ValueError(f"teams must be >= 1, got {teams}")
-        if reward not in ("team", "local"):
-            raise ValueError(f"reward must be 'team' or 'local', got {reward!r}")
+        if isinstance(teams, bool) or not isinstance(teams, (int, np.integer)) or teams < 1:
+            raise ValueError(f"teams must be an integer >= 1, got {teams!r}")
         self.price = check_price(price)
-        self.reward_mode: RewardMode = reward
+        self.reward_mode: RewardMode = check_reward_mode(reward)
+        safety_threshold = _optional_real(safety_threshold, "safety_threshold")
         self.render_mode = None
         self.sims: list[Simulator] = [
             s.make_simulator(num_envs=int(teams), seed=seed, safety_threshold=safety_threshold)
             for s in self.scenarios]
         sizes = [sim.num_envs * (sim.n + 1) for sim in self.sims]
         self._bounds = np.concatenate([[0], np.cumsum(sizes)])
-        observation_space = gym.spaces.Box(-OBS_CLIP, OBS_CLIP, (OBS_DIM,), np.float32)
-        super().__init__(int(self._bounds[-1]), observation_space, gym.spaces.Discrete(2))
+        super().__init__(int(self._bounds[-1]), agent_observation_space(), gym.spaces.Discrete(2))
         if seed is not None:
             self.seed(seed)
-        self._actions = np.zeros(self.num_envs, dtype=np.int64)
+        self._actions = np.zeros(self.num_envs, dtype=bool)
 
     # ------------------------------------------------------------- VecEnv API
     def reset(self) -> VecEnvObs:
@@ -82,10 +81,7 @@ class TriggerVecEnv(VecEnv):
         return self._observe()
 
     def step_async(self, actions: np.ndarray) -> None:  # noqa: D102
-        actions = np.asarray(actions).reshape(-1)
-        if actions.shape != (self.num_envs,):
-            raise ValueError(f"actions have shape {actions.shape}, expected ({self.num_envs},)")
-        self._actions = actions
+        self._actions = binary_actions(np.asarray(actions).reshape(-1), (self.num_envs,))
 
     def step_wait(self) -> VecEnvStepReturn:  # noqa: D102
         obs = np.empty((self.num_envs, OBS_DIM), dtype=np.float32)
@@ -95,7 +91,7 @@ class TriggerVecEnv(VecEnv):
         for k, sim in enumerate(self.sims):
             lo, hi = int(self._bounds[k]), int(self._bounds[k + 1])
             n1 = sim.n + 1
-            result = sim.step(self._actions[lo:hi].reshape(sim.num_envs, n1).astype(bool))
+            result = sim.step(self._actions[lo:hi].reshape(sim.num_envs, n1))
             rewards[lo:hi] = sim.rewards(result, self.price, self.reward_mode).ravel()
             block = sim.observe().reshape(-1, OBS_DIM)
             finished = np.flatnonzero(result.truncated)
