@@ -30,7 +30,6 @@ import argparse
 import json
 import math
 import os
-import random
 import sys
 import time
 from pathlib import Path
@@ -150,9 +149,7 @@ def run_trial(config: dict[str, Any]) -> dict[str, Any]:
     """
     t0 = time.time()
     import numpy as np
-    import torch
 
-    torch.set_num_threads(1)
     train = _train_module()
     from etc_envs.pareto import evaluate_point
     from etc_envs.scenarios import make_scenario
@@ -163,9 +160,7 @@ def run_trial(config: dict[str, Any]) -> dict[str, Any]:
                        total_timesteps=int(config["total_timesteps"]),
                        teams=int(config["teams"]), horizon=config["train_horizon"],
                        eval_episodes=int(config["eval_episodes"]), progress=False)
-    random.seed(seed)
-    np.random.seed(seed)
-    torch.manual_seed(seed)
+    train.seed_everything(seed)
     run_dir = Path(config["trials_dir"]) / f"{scenario}__lambda{lam:g}__seed{seed}"
     run_dir.mkdir(parents=True, exist_ok=True)
     model = train.train_one(cfg, lam, run_dir)

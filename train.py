@@ -31,6 +31,8 @@ import numpy as np
 
 #: Evaluation seeds start here; training seeds are ``seed + k`` far below it.
 EVAL_SEED = 1_000_000
+#: Config fields a ``--resume`` may change (the budget to reach, output verbosity).
+RESUME_OVERRIDES = frozenset({"total_timesteps", "progress", "resume"})
 
 
 @dataclass
@@ -128,8 +130,19 @@ def parse_args(argv: list[str] | None = None) -> Config:
             parser.add_argument(flag, type=conv, default=default, help=docs.get(f.name, ""))
     args = vars(parser.parse_args(argv))
     cfg = Config(**{k: tuple(v) if isinstance(v, list) else v for k, v in args.items()})
-    if cfg.total_timesteps < 1:
-        parser.error("--total-timesteps must be >= 1")
+    for name in ("total_timesteps", "teams", "n_steps", "n_minibatches", "n_epochs",
+                 "eval_episodes", "checkpoint_freq", "warm_start_steps"):
+        if getattr(cfg, name) < 1:
+            parser.error(f"--{name.replace('_', '-')} must be >= 1")
+    for name in ("horizon", "safety_threshold"):
+        value = getattr(cfg, name)
+        if value is not None and not (np.isfinite(value) and value > 0):
+            parser.error(f"--{name.replace('_', '-')} must be positive (or None)")
+    from etc_envs.scenarios import SCENARIO_NAMES
+
+    for name in cfg.scenarios + cfg.eval_scenarios:
+        if name not in SCENARIO_NAMES:
+            parser.error(f"unknown scenario {name!r}; choose from {', '.join(SCENARIO_NAMES)}")
     from etc_envs.core import check_reward_mode
 
     try:
@@ -150,6 +163,29 @@ def parse_args(argv: list[str] | None = None) -> Config:
     return cfg
 
 
+def explicit_fields(argv: list[str] | None) -> set[str]:
+    """Config fields given on the command line (``--no-progress`` counts as ``progress``)."""
+    names = {f.name for f in dataclasses.fields(Config)}
+    given = set()
+    for token in sys.argv[1:] if argv is None else argv:
+        if token.startswith("--"):
+            name = token[2:].split("=", 1)[0].replace("-", "_")
+            name = name[3:] if name.startswith("no_") and name[3:] in names else name
+            if name in names:
+                given.add(name)
+    return given
+
+
+def seed_everything(seed: int) -> None:
+    """The one seeding block: Python, NumPy's legacy global state and torch (one thread)."""
+    import torch
+
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+    torch.set_num_threads(1)
+
+
 def training_scenarios(cfg: Config) -> list:
     """The scenarios the policy trains on (a random-DAG family or named scenarios)."""
     from etc_envs.scenarios import make_scenario
@@ -163,7 +199,7 @@ def training_scenarios(cfg: Config) -> list:
     return [make_scenario(name, horizon=horizon) for name in cfg.scenarios]
 
 
-def warm_start(model, env, spec: str, steps: int, epochs: int = 20,  # noqa: ANN001
+def warm_start(model, env, spec: str, steps: int, seed: int, epochs: int = 20,  # noqa: ANN001
                batch: int = 4096) -> float:
     """Behaviour-clone an analytic trigger into ``model``'s policy; returns its accuracy.
 
@@ -190,7 +226,7 @@ def warm_start(model, env, spec: str, steps: int, epochs: int = 20,  # noqa: ANN
     y = torch.as_tensor(np.concatenate(ys)).long()
     policy = model.policy
     optim = torch.optim.Adam(policy.parameters(), lr=1e-3)
-    gen = torch.Generator().manual_seed(0)
+    gen = torch.Generator().manual_seed(seed)
     for _ in range(epochs):
         for idx in torch.randperm(len(x), generator=gen).split(batch):
             loss = -policy.get_distribution(x[idx]).log_prob(y[idx]).mean()
@@ -212,14 +248,19 @@ def train_one(cfg: Config, price: float, run_dir: Path) -> Path:
 
     tag = f"lambda{price:g}"
     model_path = run_dir / f"model_{tag}.zip"
-    env = VecMonitor(TriggerVecEnv(training_scenarios(cfg), teams=cfg.teams, price=price,
-                                   reward=cfg.reward,  # type: ignore[arg-type]
-                                   safety_threshold=cfg.safety_threshold, seed=cfg.seed))
     ckpt_dir = run_dir / "checkpoints" / tag
     checkpoints = sorted(ckpt_dir.glob("*.zip"), key=lambda p: p.stat().st_mtime)
     start = model_path if model_path.exists() else (checkpoints[-1] if checkpoints else None)
-    if cfg.resume and start is not None:
-        model = PPO.load(start, env=env, device="cpu")
+    resumed = PPO.load(start, device="cpu") if cfg.resume and start is not None else None
+    done = 0 if resumed is None else resumed.num_timesteps
+    # a resumed run's environments continue from fresh seeds, not the first episodes again
+    env = VecMonitor(TriggerVecEnv(training_scenarios(cfg), teams=cfg.teams, price=price,
+                                   reward=cfg.reward,  # type: ignore[arg-type]
+                                   safety_threshold=cfg.safety_threshold,
+                                   seed=cfg.seed + done))
+    if resumed is not None:
+        model = resumed
+        model.set_env(env)
         print(f"resuming {tag} from {start} at {model.num_timesteps} agent-steps")
     else:
         batch_size = max(1, cfg.n_steps * env.num_envs // cfg.n_minibatches)
@@ -229,7 +270,7 @@ def train_one(cfg: Config, price: float, run_dir: Path) -> Path:
                     policy_kwargs={"net_arch": [64, 64]},
                     tensorboard_log=str(run_dir / "tb"), device="cpu", verbose=0)
         if cfg.warm_start != "none":
-            acc = warm_start(model, env.venv, cfg.warm_start, cfg.warm_start_steps)
+            acc = warm_start(model, env.venv, cfg.warm_start, cfg.warm_start_steps, cfg.seed)
             print(f"{tag}: warm start from {cfg.warm_start}, accuracy {acc:.4f}")
     remaining = cfg.total_timesteps - model.num_timesteps
     if remaining > 0:
@@ -252,10 +293,15 @@ def main(argv: list[str] | None = None) -> int:
             print(f"train.py: error: no config.json in {run_dir}", file=sys.stderr)
             return 2
         old = json.loads(saved.read_text())
-        keep = {"total_timesteps": cfg.total_timesteps, "resume": cfg.resume,
-                "progress": cfg.progress}
+        given = explicit_fields(argv)
+        changed = sorted(given - RESUME_OVERRIDES)
+        if changed:
+            print("train.py: error: --resume continues the saved config; it cannot change "
+                  + ", ".join("--" + c.replace("_", "-") for c in changed), file=sys.stderr)
+            return 2
+        keep = {k: getattr(cfg, k) for k in given & RESUME_OVERRIDES}
         cfg = Config(**{**{k: tuple(v) if isinstance(v, list) else v for k, v in old.items()},
-                        **keep})
+                        **keep, "resume": cfg.resume})
     else:
         tag = cfg.distribution or "+".join(cfg.scenarios)
         run_name = f"{tag}__{cfg.exp_name}__{cfg.seed}__{int(time.time())}"
@@ -265,12 +311,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"run directory: {run_dir}")
 
     # --- seeding: one block, everything else draws from seeded generators
-    import torch
-
-    random.seed(cfg.seed)
-    np.random.seed(cfg.seed)
-    torch.manual_seed(cfg.seed)
-    torch.set_num_threads(1)
+    seed_everything(cfg.seed)
 
     from etc_envs.pareto import baseline_points, evaluate_point, write_report
     from etc_envs.scenarios import make_scenario

@@ -117,7 +117,9 @@ def test_train_help_lists_every_config_field(capsys):
         assert "--" + f.name.replace("_", "-") in out
 
 
-def test_train_tiny_budget_end_to_end_and_resume(tmp_path):
+def test_train_tiny_budget_end_to_end_and_resume(tmp_path, capsys):
+    from stable_baselines3 import PPO
+
     train = _train_module()
     args = ["--total-timesteps", "4096", "--out", str(tmp_path), "--eval-episodes", "1",
             "--quick-eval", "--no-progress", "--lambdas", "0.01", "--horizon", "2",
@@ -132,13 +134,42 @@ def test_train_tiny_budget_end_to_end_and_resume(tmp_path):
     families = {r["family"] for r in rows}
     assert {"etc", "periodic", "relative", "random", "learned"} <= families
     assert "learned λ=0.01" in (run / "report.md").read_text()
-    # --resume continues the same run to a larger budget
+    first = PPO.load(run / "model_lambda0.01.zip", device="cpu").num_timesteps
+    assert first >= 4096
+    capsys.readouterr()
+    # --resume continues the saved model (not a new one) to a larger budget
     assert train.main(["--resume", str(run), "--total-timesteps", "8192", "--no-progress"]) == 0
-    from stable_baselines3 import PPO
-
-    model = PPO.load(run / "model_lambda0.01.zip", device="cpu")
-    assert model.num_timesteps >= 8192
+    assert f"at {first} agent-steps" in capsys.readouterr().out
+    resumed = PPO.load(run / "model_lambda0.01.zip", device="cpu").num_timesteps
+    assert resumed >= 8192 and resumed > first
     assert json.loads((run / "config.json").read_text())["total_timesteps"] == 8192
+    # an interrupted run (no final zip) resumes from its latest checkpoint
+    (run / "model_lambda0.01.zip").unlink()
+    ckpts = sorted((run / "checkpoints" / "lambda0.01").glob("*.zip"),
+                   key=lambda p: p.stat().st_mtime)
+    assert ckpts
+    latest = PPO.load(ckpts[-1], device="cpu").num_timesteps
+    assert train.main(["--resume", str(run), "--no-progress"]) == 0
+    assert f"at {latest} agent-steps" in capsys.readouterr().out
+    # without --total-timesteps the saved budget stays; other flags cannot change on resume
+    assert json.loads((run / "config.json").read_text())["total_timesteps"] == 8192
+    assert train.main(["--resume", str(run), "--lambdas", "0.1"]) == 2
+    assert "cannot change --lambdas" in capsys.readouterr().err
+
+
+def test_train_rejects_bad_config():
+    train = _train_module()
+    for argv in (["--eval-scenarios", "nope"], ["--teams", "0"], ["--n-minibatches", "0"],
+                 ["--horizon", "-1"], ["--safety-threshold", "-3"], ["--reward", "x"]):
+        with pytest.raises(SystemExit):
+            train.parse_args(argv)
+
+
+def test_progress_bar_dependencies_are_installed():
+    # python train.py shows SB3's progress bar by default; it needs tqdm and rich
+    from stable_baselines3.common.callbacks import ProgressBarCallback
+
+    ProgressBarCallback()
 
 
 def test_evaluate_cli_accepts_a_model_path(tmp_path):
@@ -155,8 +186,8 @@ def test_evaluate_cli_accepts_a_model_path(tmp_path):
 
 
 # ------------------------------------------------------------------ pretrained policy
-@pytest.mark.skipif(not PRETRAINED.is_file(), reason="no pretrained policy shipped yet")
 def test_pretrained_policy_runs_in_pettingzoo_with_local_observations():
+    assert PRETRAINED.is_file() and PRETRAINED.read_bytes()[:2] == b"PK"  # a zip, not a pointer
     policy = LearnedTrigger(PRETRAINED)
     env = leader_follower_v0.parallel_env(scenario="paper-sim-partial", horizon=0.5,
                                           safety_threshold=0.05)
