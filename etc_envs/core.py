@@ -234,12 +234,11 @@ class Simulator:
         self.offsets = offsets
         # H = L + αM and the leader input gain α·m: u = −H x̂ + α m x̂_L
         self._H = np.ascontiguousarray(topology.pinned_laplacian)
-        self._leader_gain = (topology.alpha * topology.leader_access)[None, :, None]
         self._static_obs = self._static_features()
-        self.links = Links(LinkConfig(loss=loss, delay=delay, delay_mode=delay_mode, hold=hold),
-                           topology, self.num_envs)
-        self._first_order = hold == "first_order"
         self.randomize = check_randomize(randomize)
+        self.links = Links(LinkConfig(loss=loss, delay=delay, delay_mode=delay_mode, hold=hold),
+                           topology, self.num_envs, lossy="loss" in self.randomize)
+        self._first_order = hold == "first_order"
         self._gains = self.links.gains
         self._own_gain = self._gains.sum(axis=1)[None, :, None]  # Σ_j w_ij + α m_i
         if "weights" in self.randomize:

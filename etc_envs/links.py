@@ -111,6 +111,8 @@ class Links:
         config: the link parameters.
         topology: who listens to whom.
         num_envs: batch size ``B``.
+        lossy: the loss may be set above 0 later (per-episode randomization), so the links
+            must keep every receiver's copies from the start.
 
     Attributes:
         loss: per-environment loss probability ``(B,)`` (randomization may change rows).
@@ -121,8 +123,11 @@ class Links:
         ignored: cumulative messages that arrived older than the copy held, ``(B,)``.
     """
 
-    def __init__(self, config: LinkConfig, topology: Topology, num_envs: int) -> None:
+    def __init__(self, config: LinkConfig, topology: Topology, num_envs: int,
+                 lossy: bool = False) -> None:
         self.config = config
+        # fixed for the simulator's life: receiver copies are only kept up to date while active
+        self.active = not config.ideal or lossy
         self.gains = edge_gains(topology)
         self.edges = self.gains > 0
         #: listening edges per sender ``(n+1,)``: messages one broadcast of agent j costs.
@@ -143,16 +148,18 @@ class Links:
         self._stamp = np.full((b, slots, n, n + 1), -1, dtype=np.int64)
         self._count = np.zeros((b, slots, n, n + 1), dtype=np.int64)
 
-    @property
-    def active(self) -> bool:
-        """False when every environment has the paper's ideal links (the core's fast path)."""
-        return not (self.config.ideal and not self.loss.any())
-
     def set_loss(self, indices: np.ndarray, loss: np.ndarray) -> None:
-        """Set the loss probability of environments ``indices`` (each in ``[0, 1)``)."""
+        """Set the loss probability of environments ``indices`` (each in ``[0, 1)``).
+
+        Raises:
+            ValueError: a loss outside ``[0, 1)``, or a positive loss on links built ideal
+                (without ``lossy=True`` their receiver copies are not kept).
+        """
         loss = np.asarray(loss, dtype=float)
         if not np.all((loss >= 0.0) & (loss < 1.0)):
             raise ValueError(f"loss must lie in [0, 1), got {loss}")
+        if not self.active and loss.any():
+            raise ValueError("these links were built ideal; build them with lossy=True")
         self.loss[indices] = loss
 
     def reset(self, indices: np.ndarray, values: np.ndarray, velocities: np.ndarray) -> None:

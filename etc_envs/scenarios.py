@@ -6,7 +6,7 @@ name                   robots    α      T (s)   what
 ``paper-sim-all``      10        2.5    30      paper sec. IV, every robot hears the leader
 ``paper-sim-partial``  10        5.0    30      paper sec. IV, robots 1, 2, 5, 9 hear it
 ``paper-experiment``   4         3.5    49      paper's 5-robot experiment (cm), unicycles
-``random-dag``         4–12      2.0    20      seeded random rooted DAG + random reference
+``random-dag``         1–64 (6)  2.0    20      seeded random rooted DAG + random reference
 =====================  ========  =====  ======  ====================================
 
 The paper's trigger is ``g(t) = c0 + c1·exp(μ(A)·t)``. The scenarios compute ``μ`` from the
@@ -27,8 +27,8 @@ overshoot of checking every ``dt``.
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field, replace
-from functools import partial
+from dataclasses import dataclass, replace
+from functools import cached_property, partial
 
 import numpy as np
 
@@ -101,30 +101,29 @@ class Scenario:
     hold: HoldMode = "zero"
     position_noise: float = 0.0
     randomize: Mapping[str, tuple[float, float]] | None = None
-    _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     # ---------------------------------------------------------- derived math
-    @property
+    # cached per object; dataclasses.replace builds a new object, so nothing goes stale
+    @cached_property
     def certificate(self) -> analysis.Certificate:
         """Stability certificate of the scenario's graph (2-norm or diagonal)."""
-        if "certificate" not in self._cache:
-            self._cache["certificate"] = analysis.certificate(self.topology.pinned_laplacian)
-        return self._cache["certificate"]
+        return analysis.certificate(self.topology.pinned_laplacian)
 
     @property
     def threshold(self) -> ExponentialThreshold:
         """The paper trigger ``g(t) = c0 + c1·exp(μ t)`` with μ from the certificate."""
         return paper_threshold(self.c0, self.c1, self.certificate.mu)
 
-    @property
+    @cached_property
     def c_r(self) -> float:
-        """Speed bound ``c_r ≥ sup ‖ẋ_L‖`` on ``[0, horizon]``."""
+        """Reference speed ``c_r``: the known bound, else a dense-grid estimate of ``sup ‖ẋ_L‖``.
+
+        The estimate takes the analytic velocity at 200,001 points of ``[0, horizon]``.
+        """
         if self.speed_bound is not None:
             return float(self.speed_bound)
-        if "c_r" not in self._cache:
-            ref = self.reference_factory(1)
-            self._cache["c_r"] = analysis.reference_speed_bound(ref.velocity, self.horizon)
-        return self._cache["c_r"]
+        ref = self.reference_factory(1)
+        return analysis.reference_speed_bound(ref.velocity, self.horizon)
 
     def analysis(self) -> StabilityReport:
         """μ, ‖A‖, K, c_r, ε, τ and the certificate for this scenario."""
@@ -159,13 +158,13 @@ class Scenario:
         if topology.n != self.topology.n and self.offsets is not None:
             raise ValueError(f"scenario {self.name!r} has formation offsets for "
                              f"{self.topology.n} robots; the topology has {topology.n}")
-        return replace(self, topology=topology, _cache={})
+        return replace(self, topology=topology)
 
     def with_horizon(self, horizon: float) -> Scenario:
         """The same scenario with another episode length (s)."""
         if not (np.isfinite(horizon) and horizon >= self.dt):
             raise ValueError(f"horizon must be finite and at least dt={self.dt}, got {horizon}")
-        return replace(self, horizon=float(horizon), _cache={})
+        return replace(self, horizon=float(horizon))
 
     @property
     def link_config(self) -> LinkConfig:
@@ -193,13 +192,13 @@ class Scenario:
                          delay_mode=cur.delay_mode if delay_mode is None else delay_mode,
                          hold=cur.hold if hold is None else hold)
         return replace(self, loss=cfg.loss, delay=cfg.delay, delay_mode=cfg.delay_mode,
-                       hold=cfg.hold, _cache={})
+                       hold=cfg.hold)
 
     def with_robot(self, control_period: float = 0.1, *, v_max: float | None = None,
                    omega_max: float | None = None, lookahead: float | None = None,
                    lag: float = 0.0, position_noise: float = 0.0, substeps: int = 10
                    ) -> Scenario:
-        """The same scenario on realistic differential-drive robots (off for paper scenarios).
+        """The same scenario on realistic differential-drive robots (not used by default).
 
         The robot runs one loop every ``control_period`` seconds: it measures its position,
         checks its trigger, broadcasts and computes ``(v, ω)`` (eq. roboteq3) once, and holds
@@ -210,10 +209,10 @@ class Scenario:
 
         Defaults, for a small differential-drive robot, given in metres and converted to the
         scenario's units (``cm``: ×100): ``v_max = 0.2 m/s`` (TurtleBot3 Burger: 0.22 m/s,
-        e-puck: 0.13 m/s; the paper's experiment reference reaches ``c_r = 20 cm/s``, so its
-        robots drove at least that fast), ``ω_max = 2 rad/s`` (Burger: 2.84 rad/s), look-ahead
-        ``a = 0.05 m`` (about half such a robot's wheel base: small ``a`` lets the point turn
-        sharply but asks for ``ω ≈ ‖u‖/a``, so ``ω_max`` binds first). The experiment's
+        e-puck: 0.13 m/s; the paper says its experiment's reference reached ``c_r = 20 cm/s``,
+        though its printed formula gives 0.31 cm/s), ``ω_max = 2 rad/s`` (Burger: 2.84 rad/s),
+        look-ahead ``a = 0.05 m`` (about half such a robot's wheel base: small ``a`` lets the
+        point turn sharply but asks for ``ω ≈ ‖u‖/a``, so ``ω_max`` binds first). The experiment's
         100 ms loop is the default ``control_period``.
 
         Args:
@@ -244,7 +243,7 @@ class Scenario:
         DifferentialDrive(**params)  # validate now
         return replace(self, dt=float(control_period),
                        dynamics_factory=partial(DifferentialDrive, **params),
-                       position_noise=float(position_noise), _cache={})
+                       position_noise=float(position_noise))
 
     def make_simulator(self, num_envs: int = 1, seed: int | None = None,
                        safety_threshold: float | None = None) -> Simulator:

@@ -144,6 +144,35 @@ def _links_to_access(links: Iterable[Any], n: int) -> np.ndarray:
     return access
 
 
+def _acyclic(weights: np.ndarray) -> bool:
+    """True if the digraph of ``weights`` (``w_ij > 0``: edge j -> i) has no directed cycle."""
+    g = nx.DiGraph()
+    g.add_nodes_from(range(len(weights)))
+    rows, cols = np.nonzero(weights)
+    g.add_edges_from((int(j), int(i)) for i, j in zip(rows, cols, strict=True))
+    return nx.is_directed_acyclic_graph(g)
+
+
+def _listed_weight(raw: Any, label: str) -> float:
+    """A listed edge's weight as a float: real, finite, positive and at most ``MAX_GAIN``.
+
+    Raises:
+        ValueError: naming the edge (``label``) and what is wrong with its weight.
+    """
+    if not _is_real(raw):
+        raise ValueError(f"{label} has non-numeric weight {raw!r}")
+    w = _to_float(raw)
+    if not math.isfinite(w):
+        raise ValueError(f"{label} has non-finite weight {w}")
+    if w < 0:
+        raise ValueError(f"{label} has negative weight {_fmt(w)}")
+    if w == 0:
+        raise ValueError(f"{label} has weight 0; list only positive weights")
+    if w > MAX_GAIN:
+        raise ValueError(f"{label} has weight {_fmt(w)} above the largest allowed {MAX_GAIN:g}")
+    return w
+
+
 def _edges_to_weights(edges: Iterable[Any], n: int) -> np.ndarray:
     """Build an (n, n) weight matrix from ``[from, to, w]`` triples (1-based).
 
@@ -171,18 +200,7 @@ def _edges_to_weights(edges: Iterable[Any], n: int) -> np.ndarray:
                 raise ValueError(f"{label} names robot {robot}, but robots are numbered 1..{n}")
         if src == dst:
             raise ValueError(f"self-loop on robot {src}")
-        if not _is_real(raw_w):
-            raise ValueError(f"{label} has non-numeric weight {raw_w!r}")
-        w = _to_float(raw_w)
-        if not math.isfinite(w):
-            raise ValueError(f"{label} has non-finite weight {w}")
-        if w < 0:
-            raise ValueError(f"{label} has negative weight {_fmt(w)}")
-        if w == 0:
-            raise ValueError(f"{label} has weight 0; list only positive weights")
-        if w > MAX_GAIN:
-            raise ValueError(f"{label} has weight {_fmt(w)} above the largest allowed "
-                             f"{MAX_GAIN:g}")
+        w = _listed_weight(raw_w, label)
         if (src, dst) in seen:
             raise ValueError(f"duplicate {label}")
         seen.add((src, dst))
@@ -375,11 +393,7 @@ class Topology:
 
     def is_acyclic(self) -> bool:
         """Return True if the follower digraph has no directed cycle."""
-        g = nx.DiGraph()
-        g.add_nodes_from(range(self.n))
-        rows, cols = np.nonzero(self._weights)
-        g.add_edges_from((int(j), int(i)) for i, j in zip(rows, cols, strict=True))
-        return nx.is_directed_acyclic_graph(g)
+        return _acyclic(self._weights)
 
     # ----------------------------------------------------------------- variants
 
@@ -610,18 +624,7 @@ class Topology:
             )
 
         def edge_weight(u: int, v: int, data: Mapping[str, Any]) -> float:
-            raw = data.get("weight", 1.0)
-            label = f"edge {u}->{v}"
-            if not _is_real(raw):
-                raise ValueError(f"{label} has non-numeric weight {raw!r}")
-            w = float(raw)
-            if not math.isfinite(w):
-                raise ValueError(f"{label} has non-finite weight {w}")
-            if w < 0:
-                raise ValueError(f"{label} has negative weight {_fmt(w)}")
-            if w == 0:
-                raise ValueError(f"{label} has weight 0; list only positive weights")
-            return w
+            return _listed_weight(data.get("weight", 1.0), f"edge {u}->{v}")
 
         weights = np.zeros((n, n), dtype=float)
         leader_weights: dict[int, float] = {}
@@ -1019,8 +1022,7 @@ def random_digraph(
         if b.rng.random() < leader_prob:
             b.access[order[k]] = 1.0
     if n >= 2:
-        g = nx.DiGraph(list(zip(*np.nonzero(b.weights.T), strict=True)))
-        if nx.is_directed_acyclic_graph(g):
+        if _acyclic(b.weights):
             src, dst = tree_edges[int(b.rng.integers(len(tree_edges)))]
             b.add(dst, src)
     return b.build(alpha, f"random-digraph-{n}")
