@@ -1,4 +1,4 @@
-"""Command line interface: ``python -m etc_envs {info, evaluate, simulate, plot}``.
+"""Command line interface: ``python -m etc_envs {info, evaluate, simulate, plot, robustness}``.
 
 Subcommands (JSON keys fixed by DESIGN.md, "Contracts"):
 
@@ -15,6 +15,9 @@ Subcommands (JSON keys fixed by DESIGN.md, "Contracts"):
 * ``plot episode --scenario NAME [--policy SPEC] [--seed S] --out FILE.gif [--fps N]
   [--max-frames N]``: an animation of one episode
   (:func:`etc_envs.figures.save_episode_animation`).
+* ``robustness --out DIR [--scenario NAME ...] [--episodes N] [--seed S] [--horizon S]``:
+  the paper trigger, periodic and the pretrained policy over packet loss × delay
+  (:mod:`etc_envs.robustness`).
 
 Every user error (bad scenario, policy spec, topology file, number, path, flag) prints one
 line ``etc_envs: error: <message>`` on stderr and exits with status 2.

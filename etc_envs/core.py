@@ -96,7 +96,7 @@ OBSERVATION_FEATURES: tuple[str, ...] = (
     "error_y_over_threshold",      # e_i,y / g(t)
     "threshold_decay",             # g(t) / g(0)
     "steps_since_broadcast",       # (steps since last broadcast) / 100
-    "velocity_x_step",             # v_x·dt / g(t): own velocity (leader: ẋ_L)
+    "velocity_x_step",             # u_x·dt / g(t): own commanded velocity (leader: ẋ_L)
     "velocity_y_step",             # v_y·dt / g(t)
     "speed_step",                  # ‖v‖·dt / g(t): fraction of the threshold covered per step
     "hears_leader",                # m_i (1 for the leader itself)
@@ -714,7 +714,7 @@ class Simulator:
         | 1, 2  | error_x/y_over_threshold    | ``e_i / g(t)``                                  |
         | 3     | threshold_decay             | ``g(t) / g(0)``                                 |
         | 4     | steps_since_broadcast       | steps since its last broadcast / 100            |
-        | 5, 6  | velocity_x/y_step           | own velocity ``·dt / g(t)`` (leader: ``ẋ_L``)   |
+        | 5, 6  | velocity_x/y_step           | commanded ``u_i·dt / g(t)`` (leader: ``ẋ_L``)   |
         | 7     | speed_step                  | ``‖v‖·dt / g(t)``                               |
         | 8     | hears_leader                | ``m_i`` (1 for the leader)                      |
         | 9     | is_leader                   | 1 for the leader                                |

@@ -93,9 +93,9 @@ def write_robustness(rows: Sequence[dict[str, Any]], out_dir: str | Path) -> Pat
                 lines.append(f"| {label} | {loss:g} | " + " | ".join(
                     f"{cells[d]['mean_disagreement']:.4g} / "
                     f"{cells[d]['events_per_agent_per_s']:.3g}" for d in delays) + " |")
-            worst = [r for r in sub if r["policy"] == label]
-            ax.plot([f"{r['loss']:g}/{r['delay']}" for r in worst],
-                    [r["mean_disagreement"] for r in worst], marker="o", label=label)
+            mine = [r for r in sub if r["policy"] == label]
+            ax.plot([f"{r['loss']:g}/{r['delay']}" for r in mine],
+                    [r["mean_disagreement"] for r in mine], marker="o", label=label)
         lines.append("")
         ax.set_yscale("log")
         ax.set_xlabel("loss / delay (steps)")

@@ -314,8 +314,13 @@ def _paper_experiment() -> Scenario:
 def _random_dag(n: int = 6, topology_seed: int = 0, alpha: float = 2.0,
                 max_speed: float = 0.4, edge_prob: float = 0.3,
                 leader_prob: float = 0.3) -> Scenario:
-    if not 1 <= int(n) <= 64:
+    for name, value in (("n", n), ("topology_seed", topology_seed)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+            raise ValueError(f"random-dag parameter {name} must be an integer, got {value!r}")
+    if not 1 <= n <= 64:
         raise ValueError(f"random-dag needs 1 <= n <= 64 robots, got {n}")
+    if topology_seed < 0:
+        raise ValueError(f"random-dag parameter topology_seed must be >= 0, got {topology_seed}")
     topo = random_dag(int(n), seed=int(topology_seed), alpha=alpha, edge_prob=edge_prob,
                       leader_prob=leader_prob)
     return Scenario(

@@ -352,3 +352,20 @@ def test_vector_autoreset_next_step():
     assert infos["events"][0].tolist() == [1] * 7
     obs, rewards, _, truncs, _ = venv.step(ones)
     assert rewards[0] < 0 and rewards[1] == rewards[2] == 0.0 and not truncs.any()
+
+
+def test_vector_env_accepts_a_seed_list_and_rejects_non_binary_actions():
+    venv = LeaderFollowerVectorEnv(2, scenario="paper-sim-all", horizon=0.1)
+    a, _ = venv.reset(seed=[3, 4])
+    b, _ = venv.reset(seed=[3, 4])
+    c, _ = venv.reset(seed=[3, 5])
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, c)
+    with pytest.raises(ValueError, match="seed list"):
+        venv.reset(seed=[1])
+    with pytest.raises(ValueError, match="0 \\(hold\\) or 1"):
+        venv.step(np.full((2, 11), 0.4))
+    env = LeaderFollowerEnv(scenario="paper-sim-all", horizon=0.1)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="0 \\(hold\\) or 1"):
+        env.step(np.full(11, -3))

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -63,14 +61,15 @@ def test_render_validation():
         Renderer(width=8)
 
 
-def test_renderer_is_fast():
+def test_renderer_reuses_one_figure():
+    # speed is a benchmark matter; what a test can check is that frames reuse one figure
     sim = stepped_sim()
     renderer = Renderer()
-    renderer.render(sim)
-    start = time.perf_counter()
-    for _ in range(10):
-        renderer.render(sim)
-    assert (time.perf_counter() - start) / 10 < 0.2  # ~10 ms here; loose for slow CI
+    first = renderer.render(sim)
+    fig = renderer.figure
+    sim.step(np.ones((sim.num_envs, sim.n + 1), dtype=bool))
+    second = renderer.render(sim)
+    assert renderer.figure is fig and first.shape == second.shape
 
 
 def test_env_rgb_array_modes():
@@ -92,7 +91,9 @@ def test_env_rgb_array_modes():
                                    render_mode="rgb_array")
     venv.reset(seed=0)
     venv.step(np.ones((2, 11), dtype=np.int8))
-    assert_frame(venv.render())
+    frames = venv.render()  # VectorEnv convention: a tuple of frames
+    assert isinstance(frames, tuple) and len(frames) == 1
+    assert_frame(frames[0])
     venv.close()
 
     assert LeaderFollowerEnv(horizon=0.1).render() is None

@@ -118,6 +118,10 @@ class LeaderFollowerEnv(CoreAdapter, gymnasium.Env):
         Returns:
             The observation ``(n+1, OBS_DIM)`` and the info.
         """
+        if isinstance(seed, (list, tuple)):
+            if len(seed) != self.num_envs:
+                raise ValueError(f"seed list has {len(seed)} entries, expected {self.num_envs}")
+            seed = int(np.random.SeedSequence([int(s) for s in seed]).generate_state(1)[0])
         super().reset(seed=seed)
         core_seed = None if seed is None else int(self.np_random.integers(_SEED_BOUND))
         self.sim.reset(seed=core_seed)
@@ -205,17 +209,24 @@ class LeaderFollowerVectorEnv(CoreAdapter, gymnasium.vector.VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self._autoreset = np.zeros(self.num_envs, dtype=bool)
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
-              ) -> tuple[np.ndarray, dict[str, Any]]:
+    def reset(self, *, seed: int | list[int] | None = None,
+              options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         """Reset every environment; a ``seed`` seeds the core from ``np_random``.
 
+        The batch shares one core generator, so a list of per-environment seeds (Gymnasium's
+        ``VectorEnv`` convention) is combined into one with ``numpy.random.SeedSequence``.
+
         Args:
-            seed: seed of ``np_random`` (one int for the whole batch).
+            seed: seed of ``np_random``: an int, or one int per environment.
             options: unused.
 
         Returns:
             Observations ``(num_envs, n+1, OBS_DIM)`` and infos.
         """
+        if isinstance(seed, (list, tuple)):
+            if len(seed) != self.num_envs:
+                raise ValueError(f"seed list has {len(seed)} entries, expected {self.num_envs}")
+            seed = int(np.random.SeedSequence([int(s) for s in seed]).generate_state(1)[0])
         super().reset(seed=seed)
         core_seed = None if seed is None else int(self.np_random.integers(_SEED_BOUND))
         self.sim.reset(seed=core_seed)
@@ -259,6 +270,11 @@ class LeaderFollowerVectorEnv(CoreAdapter, gymnasium.vector.VectorEnv):
         info: dict[str, Any] = step_info(self.sim, result)
         info.update({f"_{key}": np.ones(self.num_envs, dtype=bool) for key in list(info)})
         return info
+
+    def render(self) -> tuple[np.ndarray, ...] | None:
+        """Environment 0's frame as a one-frame tuple (Gymnasium's ``VectorEnv`` convention)."""
+        frame = super().render()
+        return None if frame is None else (frame,)
 
     def close_extras(self, **kwargs: Any) -> None:
         """Close the render window, if any."""

@@ -78,9 +78,9 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
     | 2   | error_y_over_threshold ``e_i,y / g(t)``                      | -10 | 10  |
     | 3   | threshold_decay ``g(t) / g(0)``                              | 0   | 1   |
     | 4   | steps_since_broadcast (steps since last broadcast / 100)      | 0   | 10  |
-    | 5   | velocity_x_step ``v_x·dt / g(t)`` (leader: ``ẋ_L``)          | -10 | 10  |
-    | 6   | velocity_y_step ``v_y·dt / g(t)``                            | -10 | 10  |
-    | 7   | speed_step ``‖v‖·dt / g(t)``                                 | 0   | 10  |
+    | 5   | velocity_x_step ``u_x·dt / g(t)`` commanded (leader: ``ẋ_L``) | -10 | 10  |
+    | 6   | velocity_y_step ``u_y·dt / g(t)``                            | -10 | 10  |
+    | 7   | speed_step ``‖u‖·dt / g(t)``                                 | 0   | 10  |
     | 8   | hears_leader ``m_i`` (1 for the leader)                      | 0   | 1   |
     | 9   | is_leader (1 for the leader)                                 | 0   | 1   |
     | 10  | time_fraction ``t / horizon``                                | 0   | 1   |
