@@ -139,15 +139,27 @@ def test_experiment_graph():
     assert log_norm(system_matrix(H)) == pytest.approx(-0.7723, abs=1e-3)
 
 
+def _independent_K(H, m, alpha):
+    # K = sqrt(n)·‖A‖₂ + α‖M·1‖ with ‖A‖₂ = ‖kron(H, I2)‖₂ taken from the singular values
+    n = len(m)
+    big = np.kron(H, np.eye(2))
+    return np.sqrt(n) * np.linalg.svd(big, compute_uv=False).max() + alpha * np.sqrt(np.sum(m))
+
+
 def test_paper_epsilon_from_printed_mu():
     H1, m1 = pinned(10, SIM_EDGES, range(1, 11), 2.5)
     H2, m2 = pinned(10, SIM_EDGES, [1, 2, 5, 9], 5.0)
     g = ExponentialThreshold(0.01, 0.01, 1.97).sup
     assert g == pytest.approx(0.02)
+    K1, K2 = _independent_K(H1, m1, 2.5), _independent_K(H2, m2, 5.0)
+    assert gain_K(H1, m1, 2.5) == pytest.approx(K1, rel=1e-12)
+    assert gain_K(H2, m2, 5.0) == pytest.approx(K2, rel=1e-12)
     eps1 = convergence_radius(-1.97, gain_K(H1, m1, 2.5), g, 10, 0.43)
     eps2 = convergence_radius(-0.25, gain_K(H2, m2, 5.0), g, 10, 0.43)
-    assert eps1 == pytest.approx(1.0868, abs=1e-3)
-    assert eps2 == pytest.approx(9.2455, abs=1e-3)
+    # eq. convergenceRadius written out: (K·g + sqrt(n)·c_r) / |μ|
+    assert eps1 == pytest.approx((K1 * 0.02 + np.sqrt(10) * 0.43) / 1.97, rel=1e-12)
+    assert eps2 == pytest.approx((K2 * 0.02 + np.sqrt(10) * 0.43) / 0.25, rel=1e-12)
+    # and the paper's printed values 1.1 and 9.2
     assert round(eps1, 1) == 1.1 and round(eps2, 1) == 9.2
 
 
