@@ -137,7 +137,13 @@ class RelativeThreshold(TriggerPolicy):
 
 
 class RandomSkip(TriggerPolicy):
-    """Broadcast every step but skip each broadcast with probability ``p`` (``sim.rng``)."""
+    """Broadcast every step but skip each broadcast with probability ``p``.
+
+    The draws come from the simulator's one generator (``sim.rng``), so a rollout stays
+    reproducible from its seed; the same generator also draws packet loss, random delays,
+    position noise and reset states, so with those enabled, ``random:P`` sees other draws of
+    them than a deterministic trigger does on the same seed.
+    """
 
     def __init__(self, p: float) -> None:
         if not (np.isfinite(p) and 0 <= p < 1):
