@@ -150,6 +150,16 @@ class CoreAdapter:
         self._last_sent: np.ndarray | None = None
         self._renderer: Renderer | None = None
 
+    def _reset_core(self, seed: int | None) -> None:
+        """Reset every team of the core after ``gymnasium``'s ``reset(seed=...)``.
+
+        A seed re-seeds the core from ``self.np_random`` (then the core's own generator is the
+        only randomness); without one the core's generator continues.
+        """
+        core_seed = None if seed is None else int(self.np_random.integers(2**63))
+        self.sim.reset(seed=core_seed)
+        self._last_sent = None
+
     def __getstate__(self) -> dict[str, Any]:
         """Pickle / deepcopy state; the render window is not copied (a copy opens its own)."""
         state = self.__dict__.copy()

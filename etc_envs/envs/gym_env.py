@@ -24,10 +24,6 @@ from etc_envs.topology import Topology
 
 __all__ = ["LeaderFollowerEnv", "LeaderFollowerVectorEnv"]
 
-#: Seeds for the core are drawn from ``np_random`` below this bound.
-_SEED_BOUND = 2**63
-
-
 class LeaderFollowerEnv(CoreAdapter, gymnasium.Env):
     """Leader-follower team over a weighted digraph; one agent decides *who broadcasts when*.
 
@@ -118,14 +114,8 @@ class LeaderFollowerEnv(CoreAdapter, gymnasium.Env):
         Returns:
             The observation ``(n+1, OBS_DIM)`` and the info.
         """
-        if isinstance(seed, (list, tuple)):
-            if len(seed) != self.num_envs:
-                raise ValueError(f"seed list has {len(seed)} entries, expected {self.num_envs}")
-            seed = int(np.random.SeedSequence([int(s) for s in seed]).generate_state(1)[0])
         super().reset(seed=seed)
-        core_seed = None if seed is None else int(self.np_random.integers(_SEED_BOUND))
-        self.sim.reset(seed=core_seed)
-        self._last_sent = None
+        self._reset_core(seed)
         if self.render_mode == "human":
             self.render()
         return self.sim.observe()[0], self._info(None)
@@ -228,10 +218,8 @@ class LeaderFollowerVectorEnv(CoreAdapter, gymnasium.vector.VectorEnv):
                 raise ValueError(f"seed list has {len(seed)} entries, expected {self.num_envs}")
             seed = int(np.random.SeedSequence([int(s) for s in seed]).generate_state(1)[0])
         super().reset(seed=seed)
-        core_seed = None if seed is None else int(self.np_random.integers(_SEED_BOUND))
-        self.sim.reset(seed=core_seed)
+        self._reset_core(seed)
         self._autoreset[:] = False
-        self._last_sent = None
         return self.sim.observe(), self._infos(None)
 
     def step(self, actions: np.ndarray
