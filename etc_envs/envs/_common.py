@@ -82,7 +82,7 @@ def binary_actions(actions: Any, shape: tuple[int, ...]) -> np.ndarray:
     send = np.asarray(actions)
     if send.shape != shape:
         raise ValueError(f"actions have shape {send.shape}, expected {shape}")
-    if not np.isin(send, (0, 1)).all():
+    if not ((send == 0) | (send == 1)).all():  # np.isin costs ~50 µs on 11 entries
         raise ValueError("actions must be 0 (hold) or 1 (broadcast)")
     return send.astype(bool)
 
