@@ -747,8 +747,10 @@ class Simulator:
         """Per-agent rewards ``(B, n+1)`` for a step: disagreement cost plus broadcast price.
 
         ``team``: every agent gets ``−(‖δ‖_F/ℓ)·dt − λ·(broadcasts this step)/(n+1)``, so an
-        episode's return divided by its length is ``−mean_disagreement/ℓ −
-        λ·events_per_agent_per_s``: λ is the slope of the trade-off on the Pareto plot.
+        episode's return divided by its length is ``≈ −mean_disagreement/ℓ −
+        λ·events_per_agent_per_s`` (the reward sums right-endpoint samples of ``‖δ‖``, the
+        ``evaluate`` mean uses the trapezoid rule): λ is the slope of the trade-off on the
+        Pareto plot.
         ``local``: follower i gets ``−(‖x_i − x_L‖/ℓ)·dt − λ·send_i``; the leader gets the mean
         disagreement of the robots that hear it in place of its own.
 

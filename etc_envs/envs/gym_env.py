@@ -54,7 +54,8 @@ class LeaderFollowerEnv(CoreAdapter, gymnasium.Env):
 
     The team reward: ``−(‖δ‖_F/ℓ)·dt − λ·(broadcasts this step)/(n+1)`` with
     ``δ = X − 1 ⊗ x_L`` after the step and ``ℓ`` the scenario's length scale, so
-    ``return / T = −mean_disagreement/ℓ − λ·events_per_agent_per_s``.
+    ``return / T ≈ −mean_disagreement/ℓ − λ·events_per_agent_per_s`` (right-endpoint sum
+    against the trapezoid rule of ``evaluate``).
 
     ## Starting State
 

@@ -90,7 +90,8 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
 
     ``reward="team"`` (default): every agent gets ``−(‖δ‖_F/ℓ)·dt − λ·(broadcasts this
     step)/(n+1)`` with ``δ = X − 1 ⊗ x_L`` after the step and ``ℓ`` the scenario's length
-    scale, so ``return / T = −mean_disagreement/ℓ − λ·events_per_agent_per_s``.
+    scale, so ``return / T ≈ −mean_disagreement/ℓ − λ·events_per_agent_per_s`` (right-endpoint
+    sum against the trapezoid rule of ``evaluate``).
     ``reward="local"``: follower *i* gets ``−(‖x_i − x_L‖/ℓ)·dt − λ·send_i``; the leader gets
     the mean disagreement of the robots that hear it in place of its own.
 
