@@ -134,12 +134,3 @@ class TriggerVecEnv(VecEnv):
     # --------------------------------------------------------------- helpers
     def _observe(self) -> np.ndarray:
         return np.concatenate([sim.observe().reshape(-1, OBS_DIM) for sim in self.sims])
-
-    def simulator_of(self, index: int) -> tuple[Simulator, int, int]:
-        """``(simulator, team, agent)`` of a sub-env index."""
-        k = int(np.searchsorted(self._bounds, index, side="right")) - 1
-        if not 0 <= k < len(self.sims):
-            raise IndexError(f"sub-env index {index} out of range 0..{self.num_envs - 1}")
-        sim = self.sims[k]
-        team, agent = divmod(int(index - self._bounds[k]), sim.n + 1)
-        return sim, team, agent
