@@ -55,6 +55,8 @@ class Config:
     """communication prices λ (one policy per value)"""
     reward: str = "team"
     """reward form: 'team' (shared) or 'local' (own disagreement and own broadcasts)"""
+    objective: str = "tracking"
+    """reward's error term: 'tracking' ‖δ‖, 'excess' ‖δ‖−‖δ_ideal‖ or 'fidelity' ‖X−X_ideal‖"""
     teams: int = 4
     """parallel teams per training scenario (each robot of each team is one SB3 sub-env)"""
     horizon: float | None = None
@@ -143,10 +145,11 @@ def parse_args(argv: list[str] | None = None) -> Config:
     for name in cfg.scenarios + cfg.eval_scenarios:
         if name not in SCENARIO_NAMES:
             parser.error(f"unknown scenario {name!r}; choose from {', '.join(SCENARIO_NAMES)}")
-    from etc_envs.core import check_reward_mode
+    from etc_envs.core import check_objective, check_reward_mode
 
     try:
         check_reward_mode(cfg.reward)
+        check_objective(cfg.objective)
     except ValueError as exc:
         parser.error(f"--{exc}")
     if any(lam < 0 for lam in cfg.lambdas):
@@ -257,7 +260,8 @@ def train_one(cfg: Config, price: float, run_dir: Path) -> Path:
     env = VecMonitor(TriggerVecEnv(training_scenarios(cfg), teams=cfg.teams, price=price,
                                    reward=cfg.reward,  # type: ignore[arg-type]
                                    safety_threshold=cfg.safety_threshold,
-                                   seed=cfg.seed + done))
+                                   seed=cfg.seed + done,
+                                   objective=cfg.objective))  # type: ignore[arg-type]
     if resumed is not None:
         model = resumed
         model.set_env(env)

@@ -30,6 +30,33 @@ cumulative ``messages_*`` counters count one message per (broadcast, listening e
 as ``x̃_i = x_i + N(0, σ² I)``, drawn afresh after every step; its sampling error is
 ``x̂_i − x̃_i`` and a broadcast sends ``x̃_i``. Disagreement metrics use the true ``x``.
 
+**Motion disturbances.** With ``motion_noise = σ_w > 0`` every follower's motion is
+perturbed by a Wiener process, ``x ← x + σ_w·√dt·ξ`` after each step (``ξ ~ N(0, I)``),
+drawn from a generator of its own (spawned from the simulator's), so a trigger that draws
+random numbers does not change the disturbances other triggers see.
+
+**Leader-velocity feed-forward** (``feedforward=True``, an extension beyond the paper):
+each follower adds an estimate ``v̂_i`` of the leader's velocity to its control law,
+``u_i = −z_i + v̂_i``. A robot that hears the leader uses ``ẋ_L(t)`` (exact); any other
+robot uses the in-weighted mean ``Σ_j w_ij v̂_j^b / Σ_j w_ij`` of the estimates its
+neighbours sent with their last broadcasts (``v̂_j^b``: a broadcast carries the sender's
+current estimate). On a DAG rooted at the leader the estimates reach ``ẋ_L`` whenever the
+leader's velocity is constant and the robots broadcast. The reset broadcast carries
+``ẋ_L(0)``. Needs ideal links.
+
+**Ideal-communication twin** (``twin=True``): the same teams run in lockstep with every
+agent broadcasting at every check over ideal links, from the same initial states, with the
+same reference, robot model, randomized parameters, position-noise and motion-disturbance
+draws (the twin draws no random numbers of its own, so the main run's draws are those it has
+without the twin). Each step reports ``‖X − X_ideal‖_F`` (``comm_error``) and the twin's
+``‖δ_ideal‖_F``; both are 0 / equal to the main run's for the ``always`` trigger on ideal
+links. The twin costs one more control product and dynamics update per step; it is off by
+default.
+
+**Divergence.** An environment whose ``‖δ‖_F`` (or its twin's) is not finite or exceeds
+``DIVERGENCE_LIMIT · length_scale`` is flagged in :attr:`Simulator.diverged` (sticky until
+its reset).
+
 **Randomization.** ``randomize`` draws per environment at each of its resets, from uniform
 ranges: ``"weights"`` (every edge weight of the same graph, so ``H = L + αM`` becomes a
 per-environment ``(B, n, n)``; the threshold ``g`` stays the scenario's), ``"loss"`` and
@@ -53,7 +80,8 @@ from etc_envs.topology import Topology
 
 __all__ = ["Simulator", "StepResult", "OBS_DIM", "OBSERVATION_FEATURES", "RewardMode",
            "RANDOMIZE_KEYS", "check_randomize", "check_price", "MAX_PRICE", "MESSAGE_KEYS",
-           "check_reward_mode"]
+           "check_reward_mode", "Objective", "OBJECTIVES", "check_objective",
+           "DIVERGENCE_LIMIT"]
 
 #: Parameters :class:`Simulator` can draw per episode, with their allowed ranges.
 RANDOMIZE_KEYS: dict[str, tuple[float, float]] = {
@@ -88,6 +116,11 @@ def check_randomize(randomize: Mapping[str, tuple[float, float]] | None
     return out
 
 RewardMode = Literal["team", "local"]
+#: What the disagreement term of the reward measures (see :meth:`Simulator.rewards`).
+Objective = Literal["tracking", "excess", "fidelity"]
+OBJECTIVES: tuple[str, ...] = ("tracking", "excess", "fidelity")
+#: ``‖δ‖_F`` above this many length scales marks an environment as diverged.
+DIVERGENCE_LIMIT = 1e6
 
 #: Names of the per-agent observation features, in order (see :meth:`Simulator.observe`).
 OBSERVATION_FEATURES: tuple[str, ...] = (
@@ -124,6 +157,13 @@ def check_reward_mode(mode: str) -> RewardMode:
     return mode  # type: ignore[return-value]
 
 
+def check_objective(objective: str) -> Objective:
+    """``objective`` unchanged if it is one of :data:`OBJECTIVES`, else ``ValueError``."""
+    if objective not in OBJECTIVES:
+        raise ValueError(f"objective must be one of {', '.join(OBJECTIVES)}, got {objective!r}")
+    return objective  # type: ignore[return-value]
+
+
 def check_price(price: float) -> float:
     """λ as a float; ``ValueError`` unless finite and in ``[0, MAX_PRICE]``.
 
@@ -150,6 +190,9 @@ class StepResult:
     messages_sent: np.ndarray       # (B,) int: one per (broadcast, listening edge)
     messages_dropped: np.ndarray    # (B,) int: lost on the link
     messages_delivered: np.ndarray  # (B,) int: arrived this step (late ones included)
+    diverged: np.ndarray | None = None           # (B,) bool: flagged as diverged (sticky)
+    ideal_disagreement: np.ndarray | None = None  # (B,) the twin's ‖δ_ideal‖_F (twin only)
+    comm_error: np.ndarray | None = None          # (B,) ‖X − X_ideal‖_F (twin only)
 
 
 class Simulator:
@@ -177,6 +220,10 @@ class Simulator:
         position_noise: standard deviation σ of each follower's own position measurement
             (scenario units; 0: exact).
         randomize: ``{"weights" | "loss" | "noise": (low, high)}`` drawn per episode.
+        motion_noise: σ_w of the Wiener disturbance on every follower's motion
+            (units/√s; 0: none).
+        feedforward: add the leader-velocity estimate ``v̂_i`` to the control law.
+        twin: run the ideal-communication twin in lockstep (``comm_error``).
 
     Attributes:
         links: the :class:`~etc_envs.links.Links` model (receiver copies, messages in flight).
@@ -186,6 +233,10 @@ class Simulator:
         position_noise: per-environment σ of the position measurement, ``(B,)``.
         x_measured: the followers' measured positions ``x̃``, ``(B, n, 2)`` (``x`` itself
             while every σ is 0).
+        diverged: environments flagged as diverged since their reset, ``(B,)`` bool.
+        x_ideal: the twin's follower states, ``(B, n, 2)`` (``None`` without the twin).
+        comm_error_integral: ``∫‖X − X_ideal‖_F dt`` since reset, ``(B,)`` (twin only).
+        ideal_disagreement_integral: ``∫‖δ_ideal‖_F dt`` since reset, ``(B,)`` (twin only).
     """
 
     def __init__(self, topology: Topology, reference: Reference, threshold: ExponentialThreshold,
@@ -195,7 +246,9 @@ class Simulator:
                  safety_threshold: float | None = None, seed: int | None = None,
                  loss: float = 0.0, delay: int = 0, delay_mode: DelayMode = "fixed",
                  hold: HoldMode = "zero", position_noise: float = 0.0,
-                 randomize: Mapping[str, tuple[float, float]] | None = None) -> None:
+                 randomize: Mapping[str, tuple[float, float]] | None = None,
+                 motion_noise: float = 0.0, feedforward: bool = False,
+                 twin: bool = False) -> None:
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be positive and finite, got {dt}")
         if not (np.isfinite(horizon) and horizon >= dt):
@@ -213,6 +266,8 @@ class Simulator:
         if not (np.isfinite(position_noise) and position_noise >= 0):
             raise ValueError(
                 f"position_noise must be non-negative and finite, got {position_noise}")
+        if not (np.isfinite(motion_noise) and motion_noise >= 0):
+            raise ValueError(f"motion_noise must be non-negative and finite, got {motion_noise}")
         batch = getattr(reference, "batch_size", None)
         if batch is not None and batch != num_envs:
             raise ValueError(f"batched reference has batch_size {batch}, expected {num_envs}")
@@ -239,6 +294,12 @@ class Simulator:
         self.links = Links(LinkConfig(loss=loss, delay=delay, delay_mode=delay_mode, hold=hold),
                            topology, self.num_envs, lossy="loss" in self.randomize)
         self._first_order = hold == "first_order"
+        if feedforward and self.links.active:
+            raise ValueError("feedforward needs ideal links (no loss, delay or first-order "
+                             "hold)")
+        self.feedforward = bool(feedforward)
+        self.motion_noise = float(motion_noise)
+        self.twin = bool(twin)
         self._gains = self.links.gains
         self._own_gain = self._gains.sum(axis=1)[None, :, None]  # Σ_j w_ij + α m_i
         if "weights" in self.randomize:
@@ -248,7 +309,7 @@ class Simulator:
             self._gains = np.repeat(self._gains[None], b1, axis=0)
             self._own_gain = np.repeat(self._own_gain, b1, axis=0)
             self._static_obs = np.repeat(self._static_obs[None], b1, axis=0)
-        self.rng = np.random.default_rng(seed)
+        self._seed_generators(seed)
         b, n = self.num_envs, self.n
         self.t = np.zeros(b)
         self.steps = np.zeros(b, dtype=np.int64)
@@ -294,11 +355,47 @@ class Simulator:
         self.messages_dropped = np.zeros(b, dtype=np.int64)
         self.messages_delivered = np.zeros(b, dtype=np.int64)
         self.position_noise = np.full(b, float(position_noise))
+        self.diverged = np.zeros(b, dtype=bool)
+        self._noise = np.zeros((b, n, 2))     # this step's position-noise draws (σ included)
+        if self.feedforward:
+            self._ff_est = np.zeros((n, b, 2))      # v̂_i held since the last control update
+            self._ff_sent = np.zeros((n, b, 2))     # v̂_j^b carried by j's last broadcast
+            self._ff_mean = self._ff_weights()
+        # the ideal-communication twin: its own follower states, row 0 mirrors x_L(t)
+        self._tpos = self._tmeas = self._tu = self._twin_dynamics = None
+        self.comm_error_integral = np.zeros(b)
+        self.ideal_disagreement_integral = np.zeros(b)
+        if self.twin:
+            self._tpos = np.zeros((n + 1, b, 2))
+            self._tmeas = self._tpos
+            self._tu = np.zeros((n, b, 2))
+            self._twin_dynamics = copy.deepcopy(self.dynamics)
+            if self.feedforward:
+                self._tff_est = np.zeros((n, b, 2))
         self._make_views()
         self.reset()
 
+    def _seed_generators(self, seed: int | None) -> None:
+        """The simulator's generator and the disturbance generator spawned from it."""
+        self.rng = np.random.default_rng(seed)
+        # spawning does not draw from ``rng``: its stream is what it was without disturbances
+        self.disturbance_rng = self.rng.spawn(1)[0]
+
+    def _ff_weights(self) -> np.ndarray:
+        """Feed-forward averaging weights ``w_ij / Σ_j w_ij`` (0 on leader-hearing rows).
+
+        ``(n, n)``, or ``(B, n, n)`` with randomized weights.
+        """
+        w = self._gains[..., 1:]
+        total = w.sum(axis=-1, keepdims=True)
+        hears = self.topology.leader_access[:, None] > 0
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out = np.where(hears | (total == 0), 0.0, w / total)
+        return np.ascontiguousarray(out)
+
     #: attributes that are views onto other buffers: rebuilt, not copied, by copy / pickle
-    _VIEWS = ("_x_view", "_xh_view", "_u_view", "_meas_view", "_xh_flat", "_work_n")
+    _VIEWS = ("_x_view", "_xh_view", "_u_view", "_meas_view", "_xh_flat", "_work_n",
+              "_tx_view", "_tmeas_view")
 
     def _make_views(self) -> None:
         n, b = self.n, self.num_envs
@@ -309,6 +406,11 @@ class Simulator:
                            else self._meas[1:].transpose(1, 0, 2))
         self._xh_flat = self._xh[1:].reshape(n, 2 * b)  # (n, 2B) views for the product
         self._work_n = self._work[1:]
+        self._tx_view = self._tmeas_view = None
+        if self._tpos is not None:
+            self._tx_view = self._tpos[1:].transpose(1, 0, 2)
+            self._tmeas_view = (self._tx_view if self._tmeas is self._tpos
+                                else self._tmeas[1:].transpose(1, 0, 2))
 
     def __getstate__(self) -> dict:
         return {k: v for k, v in self.__dict__.items() if k not in self._VIEWS}
@@ -360,6 +462,11 @@ class Simulator:
         """Measured follower positions ``x̃``, ``(B, n, 2)``: ``x`` itself while every σ is 0."""
         return self._meas_view
 
+    @property
+    def x_ideal(self) -> np.ndarray | None:
+        """The twin's follower states ``(B, n, 2)`` (a view; ``None`` without the twin)."""
+        return self._tx_view
+
     def invalidate_cache(self) -> None:
         """Forget the per-step caches (``x_L(t)``, ``ẋ_L(t)``, ``‖e_i‖``).
 
@@ -381,7 +488,7 @@ class Simulator:
             seed: when given, re-seed the simulator's generator first.
         """
         if seed is not None:
-            self.rng = np.random.default_rng(seed)
+            self._seed_generators(seed)
         if indices is None:
             idx = np.arange(self.num_envs)
         else:
@@ -416,6 +523,11 @@ class Simulator:
         self.messages_sent[idx] = 0
         self.messages_dropped[idx] = 0
         self.messages_delivered[idx] = 0
+        self.diverged[idx] = False
+        self.comm_error_integral[idx] = 0.0
+        self.ideal_disagreement_integral[idx] = 0.0
+        if self.feedforward:  # the reset broadcast carries ẋ_L(0) to every robot
+            self._ff_sent[:, idx] = self._leader_velocity_now()[idx]
         # the reset broadcast: followers at rest, the leader with its reference velocity
         self.broadcast_velocity[idx] = 0.0
         self.broadcast_velocity[idx, 0] = self._leader_velocity_now()[idx]
@@ -429,6 +541,22 @@ class Simulator:
             u = np.empty_like(self._u)
             self._control_into(u)
             self._u[:, idx] = u[:, idx]
+        if self.twin:
+            self._reset_twin(idx)
+
+    def _reset_twin(self, idx: np.ndarray) -> None:
+        """Start the twin of environments ``idx`` from the main run's state."""
+        self._tpos[:, idx] = self._pos[:, idx]
+        if self._meas is self._pos:
+            self._tmeas = self._tpos
+        else:
+            if self._tmeas is self._tpos:
+                self._tmeas = self._tpos.copy()
+            self._tmeas[:, idx] = self._meas[:, idx]
+        self._make_views()
+        self._twin_dynamics.copy_state(self.dynamics, idx)
+        if self.feedforward:
+            self._tff_est[:, idx] = self._ff_est[:, idx]
 
     def _draw_randomized(self, idx: np.ndarray) -> None:
         """Draw the randomized parameters of environments ``idx`` (see ``randomize``)."""
@@ -444,6 +572,8 @@ class Simulator:
             self._gains[idx, :, 1:] = w
             self._own_gain[idx, :, 0] = diag
             self._static_obs[idx, 1:, 2] = diag / 10.0
+            if self.feedforward:
+                self._ff_mean = self._ff_weights()
         if "loss" in self.randomize:
             self.links.set_loss(idx, self.rng.uniform(*self.randomize["loss"], size=m))
         if "noise" in self.randomize:
@@ -525,6 +655,9 @@ class Simulator:
         if not self.position_noise.any():
             self._meas = self._pos
             self._meas_view = self._x_view
+            if self._tpos is not None and self._tmeas is not self._tpos:
+                self._tmeas = self._tpos
+                self._make_views()
             return
         if self._meas is self._pos:
             self._meas = self._pos.copy()
@@ -532,7 +665,14 @@ class Simulator:
         rows = slice(None) if indices is None else indices
         x = self.x[rows]
         sigma = self.position_noise[rows, None, None]
-        self._meas_view[rows] = x + self.rng.standard_normal(x.shape) * sigma
+        noise = self.rng.standard_normal(x.shape) * sigma
+        self._meas_view[rows] = x + noise
+        if self._tpos is not None:
+            # the twin measures with the same noise draws
+            if self._tmeas is self._tpos:
+                self._tmeas = self._tpos.copy()
+                self._make_views()
+            self._tmeas_view[rows] = self._tx_view[rows] + noise
 
     def _extrapolation(self) -> np.ndarray:
         """First-order hold: ``v̂·(t − t_last)`` per agent, ``(B, n+1, 2)``."""
@@ -544,16 +684,49 @@ class Simulator:
         return np.asarray(self.threshold(self.t), dtype=float)
 
     def local_disagreement(self) -> np.ndarray:
-        """``z_i = Σ_j w_ij (x̂_i − x̂_j) + α m_i (x̂_i − x̂_L)`` (``= −u_i``), ``(B, n, 2)``."""
+        """``z_i = Σ_j w_ij (x̂_i − x̂_j) + α m_i (x̂_i − x̂_L)``, ``(B, n, 2)``.
+
+        ``z_i = −u_i``; with feed-forward ``z_i = v̂_i − u_i``.
+        """
+        if self.feedforward:
+            return np.subtract(self._ff_est, self._u).transpose(1, 0, 2).copy()
         return np.negative(self.u, order="C")
 
     def disagreement(self) -> np.ndarray:
         """``‖δ(t)‖_F`` with ``δ = X − 1 ⊗ x_L`` (eq. disagreementMatrix), ``(B,)``."""
+        return self._disagreement_of(self._pos)
+
+    def _disagreement_of(self, pos: np.ndarray) -> np.ndarray:
+        """``‖X − 1 ⊗ x_L‖_F`` for the followers of an agent-major ``pos``, ``(B,)``."""
         d = self._dis_buf
         # δ in the agent-major layout, then transposed to (B, n, 2) as complex pairs (fast)
-        np.subtract(self._pos[1:], self._leader_now(), out=self._work_n)
+        np.subtract(pos[1:], self._leader_now(), out=self._work_n)
         d.view(np.complex128)[..., 0] = self._work_n.view(np.complex128)[..., 0].T
         return np.sqrt(np.einsum("bij,bij->b", d, d))
+
+    def ideal_disagreement(self) -> np.ndarray:
+        """The twin's ``‖δ_ideal(t)‖_F``, ``(B,)``.
+
+        Raises:
+            RuntimeError: the simulator runs without the twin.
+        """
+        self._need_twin("ideal_disagreement")
+        return self._disagreement_of(self._tpos)
+
+    def comm_error(self) -> np.ndarray:
+        """``‖X(t) − X_ideal(t)‖_F`` over the followers, ``(B,)``.
+
+        Raises:
+            RuntimeError: the simulator runs without the twin.
+        """
+        self._need_twin("comm_error")
+        d = np.subtract(self._pos[1:], self._tpos[1:], out=self._work_n)
+        return np.sqrt(np.einsum("ibk,ibk->b", d, d))
+
+    def _need_twin(self, what: str) -> None:
+        if not self.twin:
+            raise RuntimeError(f"{what} needs the ideal-communication twin: build the "
+                               "simulator with twin=True")
 
     def follower_disagreement(self) -> np.ndarray:
         """Per-robot ``‖x_i − x_L‖``, ``(B, n)``."""
@@ -564,25 +737,44 @@ class Simulator:
         """Physical points ``x_i + o_i`` (formation offsets applied), ``(B, n, 2)``."""
         return np.add(self.x, self.offsets, order="C")
 
+    def _ideal_control_into(self, xh: np.ndarray, out: np.ndarray) -> None:
+        """Eq. controlLaw on ideal links, ``u = −H x̂ + α m x̂_L``, into ``out`` ``(n, B, 2)``.
+
+        ``xh`` is an agent-major ``(n+1, B, 2)`` buffer of broadcast values (row 0: x̂_L).
+        """
+        if self._neg_H is not None:
+            # one (n, n) @ (n, 2B) product
+            np.matmul(self._neg_H, xh[1:].reshape(self.n, -1), out=out.reshape(self.n, -1))
+        else:
+            # per-environment H (randomized weights): B products
+            out.transpose(1, 0, 2)[...] = -np.matmul(self._H, xh[1:].transpose(1, 0, 2))
+        rows = self._lead_rows
+        if 2 * len(rows) <= self.n:   # few robots hear the leader: only their rows
+            lead = self._dis_buf[:, 0]
+            for i in rows:
+                np.multiply(self._lead[i], xh[0], out=lead)
+                np.add(out[i], lead, out=out[i])
+        elif len(rows):
+            lead = np.multiply(self._lead, xh[0], out=self._work_n)
+            np.add(out, lead, out=out)
+
+    def _feedforward(self, sent: np.ndarray) -> np.ndarray:
+        """Leader-velocity estimates ``v̂_i`` ``(n, B, 2)`` from the broadcast ones ``sent``."""
+        if self._ff_mean.ndim == 2:
+            est = np.matmul(self._ff_mean, sent.reshape(self.n, -1)).reshape(sent.shape)
+        else:
+            est = np.matmul(self._ff_mean, sent.transpose(1, 0, 2)).transpose(1, 0, 2)
+            est = np.ascontiguousarray(est)
+        est[self._lead_rows] = self._leader_velocity_now()
+        return est
+
     def _control_into(self, out: np.ndarray) -> None:
         """The control law on last-broadcast values, written to ``out`` ``(n, B, 2)``."""
         if not self.links.active:
-            # eq. controlLaw on broadcast values: u = −H x̂ + α m x̂_L
-            if self._neg_H is not None:
-                # one (n, n) @ (n, 2B) product
-                np.matmul(self._neg_H, self._xh_flat, out=out.reshape(self.n, -1))
-            else:
-                # per-environment H (randomized weights): B products
-                out.transpose(1, 0, 2)[...] = -np.matmul(self._H, self.x_hat)
-            rows = self._lead_rows
-            if 2 * len(rows) <= self.n:   # few robots hear the leader: only their rows
-                lead = self._dis_buf[:, 0]
-                for i in rows:
-                    np.multiply(self._lead[i], self._xh[0], out=lead)
-                    np.add(out[i], lead, out=out[i])
-            elif len(rows):
-                lead = np.multiply(self._lead, self._xh[0], out=self._work_n)
-                np.add(out, lead, out=out)
+            self._ideal_control_into(self._xh, out)
+            if self.feedforward:
+                self._ff_est = self._feedforward(self._ff_sent)
+                np.add(out, self._ff_est, out=out)
             return
         # on each receiver's own copies:
         # u_i = −(Σ_j w_ij + α m_i) x̂_i + Σ_j w_ij x̂_j^(i) + α m_i x̂_L^(i)
@@ -593,6 +785,29 @@ class Simulator:
         u = np.einsum(subscripts, self._gains, self.links.received(self.t))
         u -= self._own_gain * own
         out.transpose(1, 0, 2)[...] = u
+
+    def _advance(self, pos: np.ndarray, u: np.ndarray, dynamics: Dynamics) -> None:
+        """Move the followers of an agent-major ``pos`` under the held control ``u``."""
+        if self._single_integrator:
+            # ẋ = u held over dt (SingleIntegrator.advance, in place on the agent-major state)
+            work = self._work_n
+            np.multiply(u, self.dt, out=work)
+            np.add(pos[1:], work, out=pos[1:])
+        else:
+            dynamics.advance(pos[1:].transpose(1, 0, 2), u.transpose(1, 0, 2), self.dt)
+
+    def _twin_step(self) -> None:
+        """The twin broadcasts at every check over ideal links: its control, then its motion."""
+        x_l = self._leader_now()
+        self._tpos[0] = x_l
+        if self._tmeas is not self._tpos:
+            self._tmeas[0] = x_l
+        self._ideal_control_into(self._tmeas, self._tu)
+        if self.feedforward:
+            # every twin robot re-broadcasts its estimate at every check
+            self._tff_est = self._feedforward(self._tff_est)
+            np.add(self._tu, self._tff_est, out=self._tu)
+        self._advance(self._tpos, self._tu, self._twin_dynamics)
 
     def _control(self) -> np.ndarray:
         """The control law as a fresh ``(B, n, 2)`` array (see :meth:`_control_into`)."""
@@ -653,6 +868,9 @@ class Simulator:
         self.events += send
         if self.safety_threshold is not None:
             self.forced_events += forced
+        if self.feedforward:   # a broadcast carries the sender's leader-velocity estimate
+            rows = major[agent > 0] - b   # followers' flat indices into (n, B)
+            self._ff_sent.reshape(-1, 2)[rows] = self._ff_est.reshape(-1, 2)[rows]
         if self.links.active:
             if self._first_order:
                 vel = np.concatenate([self._leader_velocity_now()[:, None], self.u], axis=1)
@@ -678,22 +896,37 @@ class Simulator:
         speed = sq.max(axis=0)
         np.sqrt(speed, out=speed)
         np.maximum(self.max_follower_speed, speed, out=self.max_follower_speed)
-        if self._single_integrator:
-            # ẋ = u held over dt (SingleIntegrator.advance, in place on the agent-major state)
-            np.multiply(self._u, self.dt, out=work)
-            np.add(self._pos[1:], work, out=self._pos[1:])
-        else:
-            self.dynamics.advance(self.x, self.u, self.dt)
+        if self.twin:
+            self._twin_step()
+        self._advance(self._pos, self._u, self.dynamics)
+        if self.motion_noise > 0:
+            kick = self.disturbance_rng.standard_normal((self.n, b, 2))
+            kick *= self.motion_noise * np.sqrt(self.dt)
+            self._pos[1:] += kick
+            if self.twin:
+                self._tpos[1:] += kick
         self._version += 1
         self._measure()
         self.t += self.dt
         self.steps += 1
         dis = self.disagreement()
         self.disagreement_integral += dis * self.dt
+        limit = DIVERGENCE_LIMIT * self.length_scale
+        with np.errstate(invalid="ignore"):
+            self.diverged |= ~(dis <= limit)   # NaN compares False: flagged too
+        ideal = comm = None
+        if self.twin:
+            ideal = self.ideal_disagreement()
+            comm = self.comm_error()
+            self.ideal_disagreement_integral += ideal * self.dt
+            self.comm_error_integral += comm * self.dt
+            with np.errstate(invalid="ignore"):
+                self.diverged |= ~(ideal <= limit)
         truncated = self.steps >= self.num_steps
         return StepResult(sent=send, forced=forced, disagreement=dis, truncated=truncated,
                           messages_sent=n_sent, messages_dropped=n_dropped,
-                          messages_delivered=n_delivered)
+                          messages_delivered=n_delivered, diverged=self.diverged.copy(),
+                          ideal_disagreement=ideal, comm_error=comm)
 
     # ----------------------------------------------------------- observation
     def _static_features(self) -> np.ndarray:
@@ -742,30 +975,60 @@ class Simulator:
         return obs.astype(np.float32)
 
     # ---------------------------------------------------------------- reward
-    def rewards(self, result: StepResult, price: float, mode: RewardMode = "team"
-                ) -> np.ndarray:
-        """Per-agent rewards ``(B, n+1)`` for a step: disagreement cost plus broadcast price.
+    def rewards(self, result: StepResult, price: float, mode: RewardMode = "team",
+                objective: Objective = "tracking") -> np.ndarray:
+        """Per-agent rewards ``(B, n+1)`` for a step: an error cost plus the broadcast price.
 
-        ``team``: every agent gets ``−(‖δ‖_F/ℓ)·dt − λ·(broadcasts this step)/(n+1)``, so an
-        episode's return divided by its length is ``≈ −mean_disagreement/ℓ −
-        λ·events_per_agent_per_s`` (the reward sums right-endpoint samples of ``‖δ‖``, the
-        ``evaluate`` mean uses the trapezoid rule): λ is the slope of the trade-off on the
-        Pareto plot.
-        ``local``: follower i gets ``−(‖x_i − x_L‖/ℓ)·dt − λ·send_i``; the leader gets the mean
-        disagreement of the robots that hear it in place of its own.
+        The error ``E`` after the step depends on ``objective``:
+
+        * ``"tracking"``: ``‖δ‖_F``, the paper's disagreement ``δ = X − 1 ⊗ x_L``;
+        * ``"excess"``: ``‖δ‖_F − ‖δ_ideal‖_F``, the part of it the twin does not have (same
+          optimum as ``tracking``, far less variance: the control law's lag cancels);
+        * ``"fidelity"``: ``‖X − X_ideal‖_F``, the deviation from the ideal-communication
+          twin (the benchmark's ``comm_error``).
+
+        ``excess`` and ``fidelity`` need the twin (``twin=True``).
+
+        ``team``: every agent gets ``−(E/ℓ)·dt − λ·(broadcasts this step)/(n+1)``, so an
+        episode's return divided by its length is ``≈ −mean(E)/ℓ − λ·events_per_agent_per_s``
+        (the reward sums right-endpoint samples of ``E``, the ``evaluate`` means use the
+        trapezoid rule): λ is the slope of the trade-off on the Pareto plot.
+        ``local``: follower i gets ``−(E_i/ℓ)·dt − λ·send_i`` with its own share
+        (``‖x_i − x_L‖``, ``‖x_i − x_L‖ − ‖x_i^ideal − x_L‖`` or ``‖x_i − x_i^ideal‖``); the
+        leader gets the mean of the robots that hear it in place of its own.
 
         Args:
             result: the step's :class:`StepResult`.
             price: λ ≥ 0, the price of one broadcast.
             mode: ``"team"`` or ``"local"``.
+            objective: ``"tracking"``, ``"excess"`` or ``"fidelity"``.
         """
+        check_objective(objective)
+        if objective != "tracking":
+            self._need_twin(f"objective {objective!r}")
         sent = result.sent.astype(float)
+        scale = self.dt / self.length_scale
         if mode == "team":
-            cost = result.disagreement * (self.dt / self.length_scale)
-            r = -(cost + price * sent.mean(axis=1))
+            if objective == "tracking":
+                err = result.disagreement
+            elif objective == "excess":
+                err = result.disagreement - result.ideal_disagreement
+            else:
+                err = result.comm_error
+            r = -(err * scale + price * sent.mean(axis=1))
             return np.repeat(r[:, None], self.n + 1, axis=1)
         if mode == "local":
-            per = self.follower_disagreement() * (self.dt / self.length_scale)
+            if objective == "tracking":
+                per = self.follower_disagreement()
+            else:
+                ideal = self.x_ideal
+                if objective == "excess":
+                    lead = self._leader_now()[:, None, :]
+                    per = (self.follower_disagreement()
+                           - np.linalg.norm(ideal - lead, axis=-1))
+                else:
+                    per = np.linalg.norm(self.x - ideal, axis=-1)
+            per = per * scale
             access = self.topology.leader_access
             leader = (per * access).sum(axis=1) / access.sum()
             return -(np.concatenate([leader[:, None], per], axis=1) + price * sent)

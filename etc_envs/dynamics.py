@@ -37,6 +37,22 @@ class Dynamics:
 
     #: Headings ``θ`` of the robots, ``(B, n)`` (``None`` for point robots).
     headings: np.ndarray | None = None
+    #: Names of the per-robot state arrays (leading axis ``B``) that :meth:`copy_state`
+    #: copies; a subclass with state of its own lists it here.
+    state_attributes: tuple[str, ...] = ()
+
+    def copy_state(self, other: Dynamics, indices: np.ndarray) -> None:
+        """Copy ``other``'s state of environments ``indices`` into this object.
+
+        The ideal-communication twin of :class:`~etc_envs.core.Simulator` keeps its own
+        dynamics object and starts each episode from the main run's state this way.
+        """
+        for name in self.state_attributes:
+            src, dst = getattr(other, name), getattr(self, name)
+            if dst is None or dst.shape != src.shape:
+                setattr(self, name, np.array(src))
+            else:
+                dst[indices] = src[indices]
 
     def reset(self, num_envs: int, n: int, rng: np.random.Generator,
               indices: np.ndarray | None = None) -> None:
@@ -64,6 +80,8 @@ class Unicycle(Dynamics):
         substeps: integration sub-steps per control step. Without saturation the point
             update is exact; with saturation the heading is integrated with explicit Euler.
     """
+
+    state_attributes = ("headings",)
 
     def __init__(self, lookahead: float = 0.1, v_max: float | None = None,
                  omega_max: float | None = None, substeps: int = 4) -> None:
@@ -133,6 +151,8 @@ class DifferentialDrive(Unicycle):
     Attributes:
         speeds: the actual ``(v, ω)`` of every robot, ``(B, n, 2)``.
     """
+
+    state_attributes = ("headings", "speeds")
 
     def __init__(self, lookahead: float = 0.05, v_max: float | None = 0.2,
                  omega_max: float | None = 2.0, lag: float = 0.0, substeps: int = 10) -> None:

@@ -16,12 +16,12 @@ import numpy as np
 
 from etc_envs.core import MESSAGE_KEYS, Simulator, check_price
 from etc_envs.scenarios import Scenario
+from etc_envs.stats import bootstrap_ci
 
 __all__ = ["Rollout", "rollout", "summarize", "evaluate", "inter_event_times",
-           "pareto_mask", "interpolate_rate"]
+           "pareto_mask", "interpolate_rate", "per_episode", "CI_KEYS"]
 
 Policy = Callable[[Simulator], np.ndarray]
-#: Message counters of the core (one message per broadcast and listening edge).
 
 
 @dataclass
@@ -43,6 +43,10 @@ class Rollout:
         dt: step (s). price: λ used for ``returns``.
         messages: total ``messages_sent``/``_dropped``/``_delivered`` over the episodes
             (one message per broadcast and listening edge), or ``None``.
+        comm_error: ``‖X(t) − X_ideal(t)‖_F`` against the ideal-communication twin,
+            ``(B, T+1)``, or ``None`` for a simulator without the twin.
+        ideal_disagreement: the twin's ``‖δ_ideal(t)‖_F``, ``(B, T+1)``, or ``None``.
+        diverged: episodes the core flagged as diverged, ``(B,)`` bool, or ``None``.
     """
 
     t: np.ndarray
@@ -59,6 +63,9 @@ class Rollout:
     dt: float
     price: float
     messages: dict[str, int] | None = None
+    comm_error: np.ndarray | None = None
+    ideal_disagreement: np.ndarray | None = None
+    diverged: np.ndarray | None = None
 
     @property
     def horizon(self) -> float:
@@ -86,6 +93,10 @@ def rollout(sim: Simulator, policy: Policy, *, price: float = 0.01,
     pos = np.empty((b, steps + 1, sim.n, 2)) if record_positions else None
     lead = np.empty((b, steps + 1, 2)) if record_positions else None
     dis[:, 0] = sim.disagreement()
+    comm = ideal = None
+    if sim.twin:
+        comm, ideal = np.empty((b, steps + 1)), np.empty((b, steps + 1))
+        comm[:, 0], ideal[:, 0] = sim.comm_error(), sim.ideal_disagreement()
     if pos is not None and lead is not None:
         pos[:, 0], lead[:, 0] = sim.positions(), sim.leader_position()
     if hasattr(policy, "reset"):
@@ -100,6 +111,8 @@ def rollout(sim: Simulator, policy: Policy, *, price: float = 0.01,
         dis[:, k + 1] = result.disagreement
         sent[:, k], forced[:, k] = result.sent, result.forced
         returns += sim.rewards(result, price, "team")[:, 0]
+        if comm is not None and ideal is not None:
+            comm[:, k + 1], ideal[:, k + 1] = result.comm_error, result.ideal_disagreement
         if pos is not None and lead is not None:
             pos[:, k + 1], lead[:, k + 1] = sim.positions(), sim.leader_position()
     t = np.arange(steps + 1) * sim.dt
@@ -109,7 +122,8 @@ def rollout(sim: Simulator, policy: Policy, *, price: float = 0.01,
                    max_follower_speed=sim.max_follower_speed.copy(),
                    min_inter_event=sim.min_inter_event.copy(),
                    max_hold_ratio=sim.max_hold_ratio.copy(), dt=sim.dt, price=price,
-                   messages={key: int(getattr(sim, key).sum()) for key in MESSAGE_KEYS})
+                   messages={key: int(getattr(sim, key).sum()) for key in MESSAGE_KEYS},
+                   comm_error=comm, ideal_disagreement=ideal, diverged=sim.diverged.copy())
 
 
 def inter_event_times(sent: np.ndarray, dt: float) -> list[np.ndarray]:
@@ -150,16 +164,31 @@ def summarize(scenario: Scenario, ro: Rollout) -> dict[str, Any]:
     ``final_disagreement``. ``messages_sent``/``_dropped``/``_delivered`` total the radio
     messages over all episodes (``None`` for a rollout that did not record them); the bound
     assumes ideal links, so it is not a theorem with loss or delay (``loss``, ``delay``).
+
+    With the ideal-communication twin (``evaluate`` always runs it): ``comm_error`` is the
+    time average of ``‖X(t) − X_ideal(t)‖_F`` (0 for ``always`` on ideal links; the metric
+    the benchmark compares triggers on), ``ideal_disagreement`` the twin's mean ``‖δ‖`` and
+    ``excess_disagreement`` the paired difference ``mean_disagreement −
+    ideal_disagreement``, each averaged over episodes. ``diverged_episodes`` counts episodes
+    the core flagged (non-finite or ``‖δ‖ > DIVERGENCE_LIMIT``·ℓ). ``ci95`` holds 95 %
+    bootstrap intervals over episodes of ``mean_disagreement``, ``comm_error`` and
+    ``events_per_agent_per_s`` (``None`` for one episode; an entry is ``None`` when an
+    episode is not finite), and ``per_episode`` the per-episode values they come from.
     """
     b, steps, n1 = ro.sent.shape
     horizon = ro.horizon
-    # time average with the trapezoid rule over the recorded samples
-    mean_dis = np.trapezoid(ro.disagreement, ro.t, axis=1) / horizon
+    per = per_episode(ro)
+    mean_dis = per["mean_disagreement"]
     events = ro.sent.sum(axis=(0, 1))
     min_iet = float(ro.min_inter_event.min())
     _, valid = valid_bound_curves(scenario, ro)
     violations = int((ro.disagreement > valid * (1 + 1e-9)).sum())
     finite = np.isfinite(ro.disagreement).all()
+    twin = {}
+    if "comm_error" in per:
+        twin = {key: float(per[key].mean()) for key in
+                ("comm_error", "excess_disagreement", "ideal_disagreement")}
+    ci95 = {key: bootstrap_ci(per[key]) for key in CI_KEYS if key in per} if b >= 2 else None
     return {
         "scenario": scenario.name,
         "episodes": int(b),
@@ -184,7 +213,34 @@ def summarize(scenario: Scenario, ro: Rollout) -> dict[str, Any]:
         "delay": scenario.delay,
         "delay_mode": scenario.delay_mode,
         "hold": scenario.hold,
+        **twin,
+        "diverged_episodes": None if ro.diverged is None else int(ro.diverged.sum()),
+        "ci95": ci95,
+        "per_episode": {key: [float(v) for v in values] for key, values in per.items()},
     }
+
+
+#: Keys of the evaluate JSON's ``ci95`` object (95 % bootstrap intervals over episodes).
+CI_KEYS = ("mean_disagreement", "comm_error", "events_per_agent_per_s")
+
+
+def per_episode(ro: Rollout) -> dict[str, np.ndarray]:
+    """Per-episode figures of a rollout, each ``(B,)``.
+
+    ``mean_disagreement`` and (with the twin) ``comm_error`` and ``ideal_disagreement`` are
+    time averages with the trapezoid rule over the recorded samples; ``excess_disagreement``
+    is ``mean_disagreement − ideal_disagreement`` (paired: the same episode);
+    ``events_per_agent_per_s`` counts every broadcast, leader included, over ``(n+1)·T``.
+    """
+    horizon = ro.horizon
+    b, _, n1 = ro.sent.shape
+    out = {"mean_disagreement": np.trapezoid(ro.disagreement, ro.t, axis=1) / horizon,
+           "events_per_agent_per_s": ro.sent.sum(axis=(1, 2)) / (n1 * horizon)}
+    if ro.comm_error is not None and ro.ideal_disagreement is not None:
+        out["comm_error"] = np.trapezoid(ro.comm_error, ro.t, axis=1) / horizon
+        out["ideal_disagreement"] = np.trapezoid(ro.ideal_disagreement, ro.t, axis=1) / horizon
+        out["excess_disagreement"] = out["mean_disagreement"] - out["ideal_disagreement"]
+    return out
 
 
 def evaluate(scenario: Scenario, policy: Policy, *, episodes: int = 10, seed: int = 0,
@@ -204,7 +260,7 @@ def evaluate(scenario: Scenario, policy: Policy, *, episodes: int = 10, seed: in
     if int(episodes) < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     sim = scenario.make_simulator(num_envs=int(episodes), seed=seed,
-                                  safety_threshold=safety_threshold)
+                                  safety_threshold=safety_threshold, twin=True)
     result = summarize(scenario, rollout(sim, policy, price=price, progress=progress))
     result["seed"] = int(seed)
     result["policy"] = getattr(policy, "spec", repr(policy))

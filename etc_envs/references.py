@@ -24,6 +24,7 @@ __all__ = [
     "Lemniscate",
     "Line",
     "RandomSmoothReference",
+    "StopAndGo",
     "make_reference",
 ]
 
@@ -262,6 +263,104 @@ class RandomSmoothReference(Reference):
         return (amp * freq * np.cos(freq * tt + phase)).sum(-1) + drift
 
 
+@dataclass
+class StopAndGo(Reference):
+    """Seeded stop-and-go leaders, one per batch row: piecewise-constant velocity.
+
+    Each trajectory is a cycle of ``num_segments`` segments, each lasting a uniform
+    ``[min_duration, max_duration]`` seconds; a segment is a stop with probability
+    ``stop_prob``, else a straight run at a uniform speed in ``[0.25, 1]·max_speed`` in a
+    uniform direction. After the last segment the cycle repeats from where the leader is, so
+    the trajectory is defined for every ``t ≥ 0``. ``‖ẋ_L‖ ≤ max_speed`` everywhere; the
+    velocity jumps at segment ends, so a follower that knows only the leader's last broadcast
+    position cannot anticipate it. Starts at the origin.
+
+    Args:
+        batch_size: number of independent trajectories.
+        max_speed: speed bound ``c_r`` (units/s).
+        num_segments: segments per cycle.
+        min_duration: shortest segment (s).
+        max_duration: longest segment (s).
+        stop_prob: probability that a segment is a stop.
+        seed: seed for the first draw (``resample`` takes the caller's generator).
+    """
+
+    batch_size: int = 1  # type: ignore[assignment]
+    max_speed: float = 0.4
+    num_segments: int = 32
+    min_duration: float = 1.0
+    max_duration: float = 3.0
+    stop_prob: float = 0.4
+    seed: int | None = None
+    _start: np.ndarray = field(init=False, repr=False)
+    _vel: np.ndarray = field(init=False, repr=False)
+    _pos: np.ndarray = field(init=False, repr=False)
+    _period: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        if int(self.batch_size) < 1:
+            raise ValueError(f"batch_size must be >= 1, got {self.batch_size}")
+        if not (np.isfinite(self.max_speed) and self.max_speed > 0):
+            raise ValueError(f"max_speed must be positive and finite, got {self.max_speed}")
+        if int(self.num_segments) < 1:
+            raise ValueError(f"num_segments must be >= 1, got {self.num_segments}")
+        if not (np.isfinite(self.min_duration) and np.isfinite(self.max_duration)
+                and 0 < self.min_duration <= self.max_duration):
+            raise ValueError("durations must satisfy 0 < min_duration <= max_duration, got "
+                             f"{self.min_duration}, {self.max_duration}")
+        if not 0 <= self.stop_prob <= 1:
+            raise ValueError(f"stop_prob must lie in [0, 1], got {self.stop_prob}")
+        b, k = int(self.batch_size), int(self.num_segments)
+        self._start = np.zeros((b, k + 1))   # segment start times; last: the period
+        self._vel = np.zeros((b, k, 2))
+        self._pos = np.zeros((b, k + 1, 2))  # positions at segment starts; last: one cycle
+        self._period = np.ones(b)
+        self.resample(np.random.default_rng(self.seed))
+
+    def resample(self, rng: np.random.Generator, indices: np.ndarray | None = None) -> None:
+        """Draw new trajectories for ``indices`` (all rows when ``None``)."""
+        idx = np.arange(self.batch_size) if indices is None else np.asarray(indices)
+        m, k = len(idx), int(self.num_segments)
+        dur = rng.uniform(self.min_duration, self.max_duration, size=(m, k))
+        moving = rng.uniform(size=(m, k)) >= self.stop_prob
+        speed = rng.uniform(0.25, 1.0, size=(m, k)) * self.max_speed * moving
+        heading = rng.uniform(0.0, 2 * np.pi, size=(m, k))
+        vel = np.stack([speed * np.cos(heading), speed * np.sin(heading)], axis=-1)
+        start = np.concatenate([np.zeros((m, 1)), np.cumsum(dur, axis=1)], axis=1)
+        pos = np.concatenate([np.zeros((m, 1, 2)),
+                              np.cumsum(vel * dur[..., None], axis=1)], axis=1)
+        self._start[idx], self._vel[idx], self._pos[idx] = start, vel, pos
+        self._period[idx] = start[:, -1]
+
+    def _locate(self, t: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Row index, cycle count, segment index and time into it for every ``t``."""
+        if t.ndim == 0 or t.shape[0] != self.batch_size:
+            raise ValueError(
+                f"batched reference expects times with leading axis {self.batch_size}, "
+                f"got shape {t.shape}")
+        rows = np.broadcast_to(
+            np.arange(self.batch_size).reshape((-1,) + (1,) * (t.ndim - 1)), t.shape)
+        period = self._period[rows]
+        cycles = np.floor(t / period)
+        local = t - cycles * period
+        start = self._start[rows]            # t.shape + (k+1,)
+        seg = (local[..., None] >= start[..., 1:]).sum(-1)
+        seg = np.minimum(seg, int(self.num_segments) - 1)
+        into = local - np.take_along_axis(start, seg[..., None], -1)[..., 0]
+        return rows, cycles, seg, into
+
+    def position(self, t: ArrayLike) -> np.ndarray:  # noqa: D102
+        t = np.asarray(t, dtype=float)
+        rows, cycles, seg, into = self._locate(t)
+        lap = self._pos[rows, -1] * cycles[..., None]
+        return lap + self._pos[rows, seg] + self._vel[rows, seg] * into[..., None]
+
+    def velocity(self, t: ArrayLike) -> np.ndarray:  # noqa: D102
+        t = np.asarray(t, dtype=float)
+        rows, _, seg, _ = self._locate(t)
+        return self._vel[rows, seg].copy()
+
+
 _REFERENCES: dict[str, type[Reference]] = {
     "paper-sim": PaperSimulationReference,
     "experiment": ExperimentSinusoid,
@@ -269,13 +368,15 @@ _REFERENCES: dict[str, type[Reference]] = {
     "lemniscate": Lemniscate,
     "line": Line,
     "random": RandomSmoothReference,
+    "stop-and-go": StopAndGo,
 }
 
 
 def make_reference(name: str, **kwargs: object) -> Reference:
     """Build a reference by name with its keyword arguments.
 
-    Names: ``paper-sim``, ``experiment``, ``circle``, ``lemniscate``, ``line``, ``random``.
+    Names: ``paper-sim``, ``experiment``, ``circle``, ``lemniscate``, ``line``, ``random``,
+    ``stop-and-go``.
 
     Raises:
         ValueError: unknown name or keyword.

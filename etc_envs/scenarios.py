@@ -7,7 +7,30 @@ name                   robots    α      T (s)   what
 ``paper-sim-partial``  10        5.0    30      paper sec. IV, robots 1, 2, 5, 9 hear it
 ``paper-experiment``   4         3.5    49      paper's 5-robot experiment (cm), unicycles
 ``random-dag``         1–64 (6)  2.0    20      seeded random rooted DAG + random reference
+``paper-sim-all-ff``   10        2.5    30      paper-sim-all + leader-velocity feed-forward
+``stop-and-go``        10        2.5    30      paper-sim-all graph, stop-and-go leader
+``noisy-team``         10        2.5    30      paper-sim-all + Wiener motion disturbances
+``large-dag``          100       2.0    20      seeded sparse random rooted DAG, deep
 =====================  ========  =====  ======  ====================================
+
+**Scenarios where communication matters.** On the paper's own scenarios about 98 % of
+the mean ``‖δ‖`` is the control law's lag behind a moving leader (it has no velocity
+feed-forward), whatever the trigger. The last four scenarios are built so that the
+deviation from ideal communication (``comm_error``, see :mod:`etc_envs.metrics`) is large
+and depends strongly on the trigger:
+
+* ``paper-sim-all-ff``: the paper's graph and reference; every broadcast also carries the
+  sender's leader-velocity estimate and followers add it to the control law (exact for the
+  robots that hear the leader, here all of them; the distributed estimate for the others is
+  documented in :mod:`etc_envs.core`). ``always`` then tracks to about 0.02 m.
+* ``stop-and-go``: the paper-sim-all graph; the leader drives straight runs of 1–3 s at up
+  to 0.4 m/s in random directions, with stops in between (:class:`StopAndGo`), and the
+  followers do not know its velocity.
+* ``noisy-team``: paper-sim-all with Wiener disturbances of σ_w = 0.05 m/√s on every
+  follower's motion (``x ← x + σ_w √dt ξ`` per step, from a generator of their own): the
+  sampling errors grow without the robots' own commands, and so does the need to broadcast.
+* ``large-dag``: a seeded sparse random rooted DAG of ``n`` robots (default 100, in-degree
+  about 2, 5 % hear the leader), random smooth reference at up to 0.4 m/s, dt = 10 ms.
 
 The paper's trigger is ``g(t) = c0 + c1·exp(μ(A)·t)``. The scenarios compute ``μ`` from the
 graph (``μ₂`` when negative, else the diagonal certificate's μ), so ``g`` decays at the rate
@@ -42,10 +65,12 @@ from etc_envs.references import (
     PaperSimulationReference,
     RandomSmoothReference,
     Reference,
+    StopAndGo,
 )
 from etc_envs.topology import Topology, paper_experiment, paper_simulation, random_dag
 
-__all__ = ["Scenario", "SCENARIO_NAMES", "ROBOT_DEFAULTS", "make_scenario", "paper_threshold"]
+__all__ = ["Scenario", "SCENARIO_NAMES", "ROBOT_DEFAULTS", "make_scenario", "paper_threshold",
+           "COMMUNICATION_SCENARIOS", "NOISY_TEAM_SIGMA"]
 
 #: Realistic-robot defaults of :meth:`Scenario.with_robot`, in metres, seconds and radians.
 ROBOT_DEFAULTS: dict[str, float] = {"v_max": 0.2, "omega_max": 2.0, "lookahead": 0.05}
@@ -79,6 +104,8 @@ class Scenario:
         position_noise: σ of each follower's own position measurement (units; 0: exact).
         randomize: per-episode ranges ``{"weights" | "loss" | "noise": (low, high)}``
             (:class:`~etc_envs.core.Simulator`), or ``None``.
+        motion_noise: σ_w of the Wiener disturbance on the followers' motion (units/√s).
+        feedforward: followers add a leader-velocity estimate to the control law.
     """
 
     name: str
@@ -101,6 +128,8 @@ class Scenario:
     hold: HoldMode = "zero"
     position_noise: float = 0.0
     randomize: Mapping[str, tuple[float, float]] | None = None
+    motion_noise: float = 0.0
+    feedforward: bool = False
 
     # ---------------------------------------------------------- derived math
     # cached per object; dataclasses.replace builds a new object, so nothing goes stale
@@ -191,6 +220,9 @@ class Scenario:
                          delay=cur.delay if delay is None else delay,
                          delay_mode=cur.delay_mode if delay_mode is None else delay_mode,
                          hold=cur.hold if hold is None else hold)
+        if self.feedforward and not cfg.ideal:
+            raise ValueError(f"scenario {self.name!r} feeds the leader velocity forward, "
+                             "which needs ideal links (no loss, delay or first-order hold)")
         return replace(self, loss=cfg.loss, delay=cfg.delay, delay_mode=cfg.delay_mode,
                        hold=cfg.hold)
 
@@ -246,13 +278,15 @@ class Scenario:
                        position_noise=float(position_noise))
 
     def make_simulator(self, num_envs: int = 1, seed: int | None = None,
-                       safety_threshold: float | None = None) -> Simulator:
+                       safety_threshold: float | None = None, twin: bool = False
+                       ) -> Simulator:
         """Build the batched simulator of this scenario.
 
         Args:
             num_envs: batch size ``B``.
             seed: seed of the simulator's generator.
             safety_threshold: force a broadcast when ``‖e_i‖`` reaches this cap.
+            twin: also run the ideal-communication twin (``comm_error``).
         """
         return Simulator(
             self.topology, self.reference_factory(num_envs), self.threshold,
@@ -261,7 +295,8 @@ class Scenario:
             offsets=self.offsets, length_scale=self.length_scale,
             safety_threshold=safety_threshold, seed=seed, loss=self.loss, delay=self.delay,
             delay_mode=self.delay_mode, hold=self.hold, position_noise=self.position_noise,
-            randomize=self.randomize)
+            randomize=self.randomize, motion_noise=self.motion_noise,
+            feedforward=self.feedforward, twin=twin)
 
 
 def paper_threshold(c0: float, c1: float, mu: float) -> ExponentialThreshold:
@@ -332,12 +367,70 @@ def _random_dag(n: int = 6, topology_seed: int = 0, alpha: float = 2.0,
         speed_bound=max_speed)
 
 
+def _paper_sim_ff() -> Scenario:
+    return replace(_paper_sim("all"), name="paper-sim-all-ff", feedforward=True,
+                   description="paper-sim-all with leader-velocity feed-forward")
+
+
+def _stop_and_go_reference(num_envs: int, max_speed: float) -> Reference:
+    return StopAndGo(batch_size=num_envs, max_speed=max_speed)
+
+
+def _stop_and_go(max_speed: float = 0.4) -> Scenario:
+    return replace(_paper_sim("all"), name="stop-and-go",
+                   description="paper-sim-all graph, stop-and-go leader (straight runs, "
+                               "stops), velocity unknown to the followers",
+                   reference_factory=partial(_stop_and_go_reference, max_speed=max_speed),
+                   speed_bound=max_speed)
+
+
+#: σ_w of the ``noisy-team`` scenario's Wiener disturbances (m/√s).
+NOISY_TEAM_SIGMA = 0.05
+
+
+def _noisy_team(sigma: float = NOISY_TEAM_SIGMA) -> Scenario:
+    return replace(_paper_sim("all"), name="noisy-team", motion_noise=float(sigma),
+                   description=f"paper-sim-all with Wiener motion disturbances, "
+                               f"σ_w={sigma:g} m/√s")
+
+
+def _large_dag(n: int = 100, topology_seed: int = 0, alpha: float = 2.0,
+               max_speed: float = 0.4, edge_prob: float | None = None,
+               leader_prob: float = 0.05) -> Scenario:
+    for name, value in (("n", n), ("topology_seed", topology_seed)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+            raise ValueError(f"large-dag parameter {name} must be an integer, got {value!r}")
+    if not 2 <= n <= 1000:
+        raise ValueError(f"large-dag needs 2 <= n <= 1000 robots, got {n}")
+    if topology_seed < 0:
+        raise ValueError(f"large-dag parameter topology_seed must be >= 0, got {topology_seed}")
+    # about one extra in-edge per robot on average beyond its tree parent
+    edge_prob = 2.0 / n if edge_prob is None else edge_prob
+    topo = random_dag(int(n), seed=int(topology_seed), alpha=alpha, edge_prob=edge_prob,
+                      leader_prob=leader_prob)
+    return Scenario(
+        name="large-dag",
+        description=f"sparse random rooted DAG (n={n}, seed={topology_seed}), random smooth "
+                    "reference",
+        topology=topo,
+        reference_factory=partial(_random_reference, max_speed=max_speed),
+        c0=0.01, c1=0.01, dt=0.01, horizon=20.0, init_spread=1.0,
+        speed_bound=max_speed)
+
+
 _FACTORIES: dict[str, Callable[..., Scenario]] = {
     "paper-sim-all": lambda: _paper_sim("all"),
     "paper-sim-partial": lambda: _paper_sim("partial"),
     "paper-experiment": _paper_experiment,
     "random-dag": _random_dag,
+    "paper-sim-all-ff": _paper_sim_ff,
+    "stop-and-go": _stop_and_go,
+    "noisy-team": _noisy_team,
+    "large-dag": _large_dag,
 }
+#: The scenarios built so that communication, not the control law's lag, dominates.
+COMMUNICATION_SCENARIOS: tuple[str, ...] = ("paper-sim-all-ff", "stop-and-go", "noisy-team",
+                                            "large-dag")
 #: Names accepted by :func:`make_scenario`.
 SCENARIO_NAMES: tuple[str, ...] = tuple(_FACTORIES)
 
@@ -353,8 +446,9 @@ def make_scenario(name: str, topology: Topology | None = None, horizon: float | 
         horizon: replaces the episode length (s).
         randomize: per-episode ranges for training, e.g. ``{"weights": (0.5, 5.0),
             "loss": (0.0, 0.3), "noise": (0.0, 0.01)}`` (drawn at each reset, seeded).
-        **kwargs: scenario parameters (``random-dag``: ``n``, ``topology_seed``, ``alpha``,
-            ``max_speed``, ``edge_prob``, ``leader_prob``).
+        **kwargs: scenario parameters (``random-dag`` and ``large-dag``: ``n``,
+            ``topology_seed``, ``alpha``, ``max_speed``, ``edge_prob``, ``leader_prob``;
+            ``stop-and-go``: ``max_speed``; ``noisy-team``: ``sigma``).
 
     Raises:
         ValueError: unknown name or parameter.

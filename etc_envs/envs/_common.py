@@ -12,8 +12,10 @@ from etc_envs.core import (
     MESSAGE_KEYS,
     OBS_CLIP,
     OBS_DIM,
+    Objective,
     Simulator,
     StepResult,
+    check_objective,
     check_price,
 )
 from etc_envs.render import Renderer
@@ -110,7 +112,8 @@ def step_info(sim: Simulator, result: StepResult | None) -> dict[str, np.ndarray
     Returns:
         ``sent``, ``forced``, ``events`` ``(B, n+1)`` and ``disagreement``, ``t`` and this
         step's radio message counts ``messages_sent``, ``messages_dropped``,
-        ``messages_delivered`` ``(B,)`` (one message per broadcast and listening edge).
+        ``messages_delivered`` ``(B,)`` (one message per broadcast and listening edge); with
+        the ideal-communication twin also ``comm_error`` and ``ideal_disagreement`` ``(B,)``.
     """
     if result is None:
         none = np.zeros((sim.num_envs, sim.n + 1), dtype=bool)
@@ -123,7 +126,18 @@ def step_info(sim: Simulator, result: StepResult | None) -> dict[str, np.ndarray
     info = {"sent": sent.copy(), "forced": forced.copy(), "events": sim.events.copy(),
             "disagreement": np.asarray(dis, dtype=float).copy(), "t": sim.t.copy()}
     info.update({key: np.array(value, dtype=np.int64) for key, value in messages.items()})
+    if sim.twin:
+        info["comm_error"] = sim.comm_error().copy()
+        info["ideal_disagreement"] = sim.ideal_disagreement().copy()
     return info
+
+
+def scalar_extras(info: Mapping[str, np.ndarray], row: int) -> dict[str, int | float]:
+    """One environment's message counts (and twin figures, when present) from batched infos."""
+    extra: dict[str, int | float] = {key: int(info[key][row]) for key in MESSAGE_KEYS}
+    extra.update({key: float(info[key][row]) for key in ("comm_error", "ideal_disagreement")
+                  if key in info})
+    return extra
 
 
 class CoreAdapter:
@@ -141,12 +155,15 @@ class CoreAdapter:
     def _init_core(self, num_envs: int, *, scenario: str | Scenario,
                    topology: Topology | None, horizon: float | None, price: float,
                    safety_threshold: float | None, render_mode: str | None,
-                   scenario_kwargs: Mapping[str, Any] | None) -> None:
+                   scenario_kwargs: Mapping[str, Any] | None,
+                   objective: Objective = "tracking") -> None:
         self.scenario = build_scenario(scenario, topology, horizon, scenario_kwargs)
         self.price = check_price(price)
+        self.objective: Objective = check_objective(objective)
         self.render_mode = check_render_mode(render_mode)
         safety_threshold = _optional_real(safety_threshold, "safety_threshold")
-        self.sim = self.scenario.make_simulator(int(num_envs), safety_threshold=safety_threshold)
+        self.sim = self.scenario.make_simulator(int(num_envs), safety_threshold=safety_threshold,
+                                                twin=self.objective != "tracking")
         self._last_sent: np.ndarray | None = None
         self._renderer: Renderer | None = None
 

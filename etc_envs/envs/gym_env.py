@@ -10,12 +10,13 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.vector.utils import batch_space
 
-from etc_envs.core import MESSAGE_KEYS, StepResult
+from etc_envs.core import MESSAGE_KEYS, Objective, StepResult
 from etc_envs.envs._common import (
     RENDER_FPS,
     RENDER_MODES,
     CoreAdapter,
     binary_actions,
+    scalar_extras,
     step_info,
     team_observation_space,
 )
@@ -55,7 +56,9 @@ class LeaderFollowerEnv(CoreAdapter, gymnasium.Env):
     The team reward: ``−(‖δ‖_F/ℓ)·dt − λ·(broadcasts this step)/(n+1)`` with
     ``δ = X − 1 ⊗ x_L`` after the step and ``ℓ`` the scenario's length scale, so
     ``return / T ≈ −mean_disagreement/ℓ − λ·events_per_agent_per_s`` (right-endpoint sum
-    against the trapezoid rule of ``evaluate``).
+    against the trapezoid rule of ``evaluate``). ``objective="excess"`` or ``"fidelity"``
+    measures ``‖δ‖ − ‖δ_ideal‖`` or ``‖X − X_ideal‖`` against the ideal-communication twin
+    in place of ``‖δ‖`` (:meth:`etc_envs.core.Simulator.rewards`).
 
     ## Starting State
 
@@ -71,8 +74,9 @@ class LeaderFollowerEnv(CoreAdapter, gymnasium.Env):
 
     ## Arguments
 
-    ``scenario``, ``topology``, ``horizon``, ``price``, ``safety_threshold``, ``render_mode``
-    and ``scenario_kwargs`` as in :class:`~etc_envs.envs.LeaderFollowerParallelEnv`.
+    ``scenario``, ``topology``, ``horizon``, ``price``, ``safety_threshold``, ``render_mode``,
+    ``scenario_kwargs`` and ``objective`` as in
+    :class:`~etc_envs.envs.LeaderFollowerParallelEnv`.
 
     ## Version History
 
@@ -97,10 +101,11 @@ class LeaderFollowerEnv(CoreAdapter, gymnasium.Env):
                  topology: Topology | None = None, horizon: float | None = None,
                  price: float = 0.01, safety_threshold: float | None = None,
                  render_mode: str | None = None,
-                 scenario_kwargs: Mapping[str, Any] | None = None) -> None:
+                 scenario_kwargs: Mapping[str, Any] | None = None,
+                 objective: Objective = "tracking") -> None:
         self._init_core(1, scenario=scenario, topology=topology, horizon=horizon, price=price,
                         safety_threshold=safety_threshold, render_mode=render_mode,
-                        scenario_kwargs=scenario_kwargs)
+                        scenario_kwargs=scenario_kwargs, objective=objective)
         self.action_space = spaces.MultiBinary(self.sim.n + 1)
         self.observation_space = team_observation_space(self.sim.n + 1)
 
@@ -133,7 +138,7 @@ class LeaderFollowerEnv(CoreAdapter, gymnasium.Env):
         send = binary_actions(action, self.action_space.shape)
         result = self.sim.step(send[None])
         self._last_sent = result.sent[0]
-        reward = float(self.sim.rewards(result, self.price, "team")[0, 0])
+        reward = float(self.sim.rewards(result, self.price, "team", self.objective)[0, 0])
         if self.render_mode == "human":
             self.render()
         return (self.sim.observe()[0], reward, False, bool(result.truncated[0]),
@@ -143,7 +148,7 @@ class LeaderFollowerEnv(CoreAdapter, gymnasium.Env):
         info = step_info(self.sim, result)
         return {"events": info["events"][0], "disagreement": float(info["disagreement"][0]),
                 "sent": info["sent"][0], "forced": info["forced"][0], "t": float(info["t"][0]),
-                **{key: int(info[key][0]) for key in MESSAGE_KEYS}}
+                **scalar_extras(info, 0)}
 
     def close(self) -> None:
         """Close the render window, if any."""
@@ -171,6 +176,7 @@ class LeaderFollowerVectorEnv(CoreAdapter, gymnasium.vector.VectorEnv):
         safety_threshold: force a broadcast when ``‖e_i‖`` reaches this cap.
         render_mode: ``None``, ``"human"`` or ``"rgb_array"`` (renders environment 0).
         scenario_kwargs: parameters of a named scenario.
+        objective: ``"tracking"``, ``"excess"`` or ``"fidelity"``.
 
     Example:
         >>> import gymnasium as gym
@@ -189,10 +195,12 @@ class LeaderFollowerVectorEnv(CoreAdapter, gymnasium.vector.VectorEnv):
                  topology: Topology | None = None, horizon: float | None = None,
                  price: float = 0.01, safety_threshold: float | None = None,
                  render_mode: str | None = None,
-                 scenario_kwargs: Mapping[str, Any] | None = None) -> None:
+                 scenario_kwargs: Mapping[str, Any] | None = None,
+                 objective: Objective = "tracking") -> None:
         self._init_core(num_envs, scenario=scenario, topology=topology, horizon=horizon,
                         price=price, safety_threshold=safety_threshold,
-                        render_mode=render_mode, scenario_kwargs=scenario_kwargs)
+                        render_mode=render_mode, scenario_kwargs=scenario_kwargs,
+                        objective=objective)
         self.num_envs = self.sim.num_envs
         self.single_action_space = spaces.MultiBinary(self.sim.n + 1)
         self.single_observation_space = team_observation_space(self.sim.n + 1)
@@ -238,7 +246,7 @@ class LeaderFollowerVectorEnv(CoreAdapter, gymnasium.vector.VectorEnv):
         # their horizon and then reset, which discards that step (its random draws for
         # position noise or packet loss are spent all the same)
         result = self.sim.step(send)
-        rewards = self.sim.rewards(result, self.price, "team")[:, 0]
+        rewards = self.sim.rewards(result, self.price, "team", self.objective)[:, 0]
         truncated = result.truncated.copy()
         done = np.flatnonzero(self._autoreset)
         if done.size:

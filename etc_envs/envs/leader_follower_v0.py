@@ -11,9 +11,9 @@ from pettingzoo import ParallelEnv
 from pettingzoo.utils import conversions, wrappers
 
 from etc_envs.core import (
-    MESSAGE_KEYS,
     OBS_CLIP,
     OBS_DIM,
+    Objective,
     RewardMode,
     StepResult,
     check_reward_mode,
@@ -24,6 +24,7 @@ from etc_envs.envs._common import (
     CoreAdapter,
     agent_observation_space,
     binary_actions,
+    scalar_extras,
     step_info,
 )
 from etc_envs.scenarios import Scenario
@@ -94,6 +95,11 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
     sum against the trapezoid rule of ``evaluate``).
     ``reward="local"``: follower *i* gets ``−(‖x_i − x_L‖/ℓ)·dt − λ·send_i``; the leader gets
     the mean disagreement of the robots that hear it in place of its own.
+    ``objective`` replaces ``‖δ‖`` (``"tracking"``, the default) by ``‖δ‖ − ‖δ_ideal‖``
+    (``"excess"``) or ``‖X − X_ideal‖`` (``"fidelity"``), measured against the
+    ideal-communication twin that then runs beside the team
+    (:meth:`etc_envs.core.Simulator.rewards`); infos then also carry ``comm_error`` and
+    ``ideal_disagreement``.
 
     ## Starting State
 
@@ -115,6 +121,7 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
     - ``horizon``: episode length in seconds (default: the scenario's).
     - ``price``: λ ≥ 0, the price of one broadcast (default ``0.01``).
     - ``reward``: ``"team"`` or ``"local"``.
+    - ``objective``: ``"tracking"``, ``"excess"`` or ``"fidelity"``.
     - ``safety_threshold``: force a broadcast when ``‖e_i‖`` reaches this cap (``None``: off).
     - ``render_mode``: ``None``, ``"human"`` or ``"rgb_array"``.
     - ``scenario_kwargs``: parameters of a named scenario (``random-dag``: ``n``,
@@ -145,11 +152,12 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
                  topology: Topology | None = None, horizon: float | None = None,
                  price: float = 0.01, reward: RewardMode = "team",
                  safety_threshold: float | None = None, render_mode: str | None = None,
-                 scenario_kwargs: Mapping[str, Any] | None = None) -> None:
+                 scenario_kwargs: Mapping[str, Any] | None = None,
+                 objective: Objective = "tracking") -> None:
         check_reward_mode(reward)
         self._init_core(1, scenario=scenario, topology=topology, horizon=horizon, price=price,
                         safety_threshold=safety_threshold, render_mode=render_mode,
-                        scenario_kwargs=scenario_kwargs)
+                        scenario_kwargs=scenario_kwargs, objective=objective)
         self.reward_mode: RewardMode = reward
         n = self.sim.n
         self.possible_agents = ["leader"] + [f"robot_{i}" for i in range(1, n + 1)]
@@ -214,7 +222,7 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
                               (1, len(self.possible_agents)))
         result = self.sim.step(send)
         self._last_sent = result.sent[0]
-        rewards = self.sim.rewards(result, self.price, self.reward_mode)[0]
+        rewards = self.sim.rewards(result, self.price, self.reward_mode, self.objective)[0]
         done = bool(result.truncated[0])
         agents = self.agents
         obs, infos = self._observations(), self._infos(result)
@@ -234,10 +242,10 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
     def _infos(self, result: StepResult | None) -> InfoDict:
         info = step_info(self.sim, result)
         dis, t = float(info["disagreement"][0]), float(info["t"][0])
-        messages = {key: int(info[key][0]) for key in MESSAGE_KEYS}
+        extra = scalar_extras(info, 0)
         return {a: {"sent": bool(info["sent"][0, i]), "forced": bool(info["forced"][0, i]),
                     "events": int(info["events"][0, i]), "disagreement": dis, "t": t,
-                    **messages}
+                    **extra}
                 for i, a in enumerate(self.possible_agents)}
 
     def state(self) -> np.ndarray:

@@ -21,7 +21,15 @@ from stable_baselines3.common.vec_env.base_vec_env import (
     VecEnvStepReturn,
 )
 
-from etc_envs.core import OBS_DIM, RewardMode, Simulator, check_price, check_reward_mode
+from etc_envs.core import (
+    OBS_DIM,
+    Objective,
+    RewardMode,
+    Simulator,
+    check_objective,
+    check_price,
+    check_reward_mode,
+)
 from etc_envs.envs._common import _optional_real, agent_observation_space, binary_actions
 from etc_envs.scenarios import Scenario, make_scenario
 
@@ -44,11 +52,14 @@ class TriggerVecEnv(VecEnv):
         reward: ``"team"`` or ``"local"`` (see :meth:`etc_envs.core.Simulator.rewards`).
         safety_threshold: force a broadcast when ``‖e_i‖`` reaches this cap.
         seed: seed of the first reset (scenario ``k`` gets ``seed + first sub-env of k``).
+        objective: ``"tracking"``, ``"excess"`` or ``"fidelity"`` (the last two run the
+            ideal-communication twin beside every team).
     """
 
     def __init__(self, scenarios: Scenario | str | Sequence[Scenario | str], *, teams: int = 8,
                  price: float = 0.01, reward: RewardMode = "team",
-                 safety_threshold: float | None = None, seed: int | None = None) -> None:
+                 safety_threshold: float | None = None, seed: int | None = None,
+                 objective: Objective = "tracking") -> None:
         if isinstance(scenarios, (Scenario, str)):
             scenarios = [scenarios]
         self.scenarios = [make_scenario(s) if isinstance(s, str) else s for s in scenarios]
@@ -58,10 +69,12 @@ class TriggerVecEnv(VecEnv):
             raise ValueError(f"teams must be an integer >= 1, got {teams!r}")
         self.price = check_price(price)
         self.reward_mode: RewardMode = check_reward_mode(reward)
+        self.objective: Objective = check_objective(objective)
         safety_threshold = _optional_real(safety_threshold, "safety_threshold")
         self.render_mode = None
         self.sims: list[Simulator] = [
-            s.make_simulator(num_envs=int(teams), seed=seed, safety_threshold=safety_threshold)
+            s.make_simulator(num_envs=int(teams), seed=seed, safety_threshold=safety_threshold,
+                             twin=self.objective != "tracking")
             for s in self.scenarios]
         sizes = [sim.num_envs * (sim.n + 1) for sim in self.sims]
         self._bounds = np.concatenate([[0], np.cumsum(sizes)])
@@ -92,7 +105,8 @@ class TriggerVecEnv(VecEnv):
             lo, hi = int(self._bounds[k]), int(self._bounds[k + 1])
             n1 = sim.n + 1
             result = sim.step(self._actions[lo:hi].reshape(sim.num_envs, n1))
-            rewards[lo:hi] = sim.rewards(result, self.price, self.reward_mode).ravel()
+            rewards[lo:hi] = sim.rewards(result, self.price, self.reward_mode,
+                                         self.objective).ravel()
             block = sim.observe().reshape(-1, OBS_DIM)
             finished = np.flatnonzero(result.truncated)
             if finished.size:
