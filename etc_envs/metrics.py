@@ -172,8 +172,8 @@ def summarize(scenario: Scenario, ro: Rollout) -> dict[str, Any]:
     ideal_disagreement``, each averaged over episodes. ``diverged_episodes`` counts episodes
     the core flagged (non-finite or ``‖δ‖ > DIVERGENCE_LIMIT``·ℓ). ``ci95`` holds 95 %
     bootstrap intervals over episodes of ``mean_disagreement``, ``comm_error`` and
-    ``events_per_agent_per_s`` (``None`` for one episode; an entry is ``None`` when an
-    episode is not finite), and ``per_episode`` the per-episode values they come from.
+    ``events_per_agent_per_s`` (``None`` for one episode; every entry is ``None`` when an
+    episode diverged), and ``per_episode`` the per-episode values they come from.
     """
     b, steps, n1 = ro.sent.shape
     horizon = ro.horizon
@@ -188,7 +188,9 @@ def summarize(scenario: Scenario, ro: Rollout) -> dict[str, Any]:
     if "comm_error" in per:
         twin = {key: float(per[key].mean()) for key in
                 ("comm_error", "excess_disagreement", "ideal_disagreement")}
-    ci95 = {key: bootstrap_ci(per[key]) for key in CI_KEYS if key in per} if b >= 2 else None
+    diverged = ro.diverged is not None and bool(ro.diverged.any())
+    ci95 = None if b < 2 else {key: None if diverged else bootstrap_ci(per[key])
+                               for key in CI_KEYS if key in per}
     return {
         "scenario": scenario.name,
         "episodes": int(b),
