@@ -1,19 +1,23 @@
 """Trigger policies for etc-envs: the paper's ETC and simple baselines, one batched interface.
 
 Build one from a SPEC string with :func:`parse_policy`: ``etc``, ``etc:c0=..,c1=..[,rate=..]``,
-``periodic:PERIOD_S``, ``always``, ``relative:SIGMA``, ``random:P``, or a path to a saved SB3
-model (``.zip``).
+``periodic:PERIOD_S``, ``always``, ``relative:SIGMA[,leader=C]``, ``random:P``,
+``mixed:SIGMA,C0``, ``dynamic:SIGMA,BETA,THETA[,leader=C]``, ``predictive:DELTA``, or a path
+to a saved SB3 model (``.zip``). The rules' sources are cited in :mod:`baselines.triggers`.
 """
 
 from baselines.spec import parse_policy
 from baselines.triggers import (
     Always,
+    DynamicTrigger,
+    MixedThreshold,
     PaperETC,
     Periodic,
+    Predictive,
     RandomSkip,
     RelativeThreshold,
     TriggerPolicy,
 )
 
 __all__ = ["parse_policy", "TriggerPolicy", "PaperETC", "Periodic", "Always",
-           "RelativeThreshold", "RandomSkip"]
+           "RelativeThreshold", "RandomSkip", "MixedThreshold", "DynamicTrigger", "Predictive"]

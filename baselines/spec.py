@@ -7,8 +7,11 @@ from pathlib import Path
 
 from baselines.triggers import (
     Always,
+    DynamicTrigger,
+    MixedThreshold,
     PaperETC,
     Periodic,
+    Predictive,
     RandomSkip,
     RelativeThreshold,
     TriggerPolicy,
@@ -17,7 +20,19 @@ from baselines.triggers import (
 __all__ = ["parse_policy", "POLICY_SPEC_HELP"]
 
 POLICY_SPEC_HELP = ("etc | etc:c0=..,c1=..[,rate=..] | periodic:PERIOD_S | always | "
-                    "relative:SIGMA | random:P | PATH.zip (a saved SB3 model)")
+                    "relative:SIGMA[,leader=C] | random:P | mixed:SIGMA,C0 | "
+                    "dynamic:SIGMA,BETA,THETA[,leader=C] | predictive:DELTA | "
+                    "PATH.zip (a saved SB3 model)")
+
+#: Positional parameters of the comma-separated families, and whether ``leader=C`` is allowed.
+_POSITIONAL: dict[str, tuple[type[TriggerPolicy], tuple[str, ...], bool]] = {
+    "periodic": (Periodic, ("period (s)",), False),
+    "relative": (RelativeThreshold, ("sigma",), True),
+    "random": (RandomSkip, ("skip probability",), False),
+    "mixed": (MixedThreshold, ("sigma", "c0"), False),
+    "dynamic": (DynamicTrigger, ("sigma", "beta", "theta"), True),
+    "predictive": (Predictive, ("delta",), False),
+}
 
 
 def _number(text: str, what: str) -> float:
@@ -35,7 +50,9 @@ def parse_policy(spec: str) -> TriggerPolicy:
 
     Args:
         spec: ``etc``, ``etc:c0=..,c1=..[,rate=..]``, ``periodic:PERIOD_S``, ``always``,
-            ``relative:SIGMA``, ``random:P``, or a path to a saved SB3 model (``.zip``).
+            ``relative:SIGMA[,leader=C]``, ``random:P``, ``mixed:SIGMA,C0``,
+            ``dynamic:SIGMA,BETA,THETA[,leader=C]``, ``predictive:DELTA``, or a path to a
+            saved SB3 model (``.zip``).
 
     Raises:
         ValueError: the spec is malformed; the message says which part and why.
@@ -62,11 +79,19 @@ def parse_policy(spec: str) -> TriggerPolicy:
         if arg:
             raise ValueError(f"'always' takes no argument, got {spec!r}")
         return Always()
-    table = {"periodic": (Periodic, "period (s)"), "relative": (RelativeThreshold, "sigma"),
-             "random": (RandomSkip, "skip probability")}
-    if kind in table:
-        cls, what = table[kind]
+    if kind in _POSITIONAL:
+        cls, names, leader_ok = _POSITIONAL[kind]
+        usage = f"{kind}:" + ",".join(f"<{n}>" for n in names) + (
+            "[,leader=C]" if leader_ok else "")
         if not arg:
-            raise ValueError(f"{kind!r} needs an argument: {kind}:<{what}>")
-        return cls(_number(arg, f"{kind} {what}"))
+            raise ValueError(f"{kind!r} needs an argument: {usage}")
+        items = [a.strip() for a in arg.split(",")]
+        keyword = {}
+        if leader_ok and items and items[-1].startswith("leader="):
+            keyword["leader"] = _number(items.pop()[len("leader="):], f"{kind} leader")
+        if len(items) != len(names) or not all(items):
+            raise ValueError(f"{kind!r} takes {len(names)} parameter"
+                             f"{'s' if len(names) > 1 else ''}: {usage}, got {spec!r}")
+        values = [_number(v, f"{kind} {n}") for v, n in zip(items, names, strict=True)]
+        return cls(*values, **keyword)
     raise ValueError(f"unknown policy {spec!r}; expected {POLICY_SPEC_HELP}")

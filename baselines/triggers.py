@@ -3,6 +3,30 @@
 A trigger policy maps the simulator's current state to a send mask ``(B, n+1)`` (column 0:
 the leader). Every rule below uses only what each agent knows locally (its own sampling
 error, its own broadcast clock, the broadcasts it receives), so they run decentralised.
+
+Sources of the rules (``z_i`` is robot i's local disagreement of broadcast values,
+:meth:`etc_envs.core.Simulator.local_disagreement`):
+
+* :class:`PaperETC`: ``‖e_i‖ ≥ c0 + c1·e^{−rate·t}``, the paper's trigger and the
+  time-dependent threshold of Seyboth, Dimarogonas and Johansson, "Event-based broadcasting
+  for multi-agent average consensus", Automatica 49(1), 2013.
+* :class:`RelativeThreshold`: ``‖e_i‖ > σ‖z_i‖``, Dimarogonas, Frazzoli and Johansson,
+  "Distributed event-triggered control for multi-agent systems", IEEE TAC 57(5), 2012.
+* :class:`MixedThreshold`: ``‖e_i‖ ≥ σ‖z_i‖ + c0``, the mixed relative/absolute rule of
+  Donkers and Heemels, "Output-based event-triggered control with guaranteed L∞-gain and
+  improved and decentralized event-triggering", IEEE TAC 57(6), 2012 (in consensus:
+  Nowzari, Garcia and Cortés, "Event-triggered communication and control of networked
+  systems for multi-agent consensus", Automatica 105, 2019).
+* :class:`DynamicTrigger`: Girard, "Dynamic triggering mechanisms for event-triggered
+  control", IEEE TAC 60(7), 2015; for multi-agent systems Yi, Liu, Dimarogonas and
+  Johansson, "Dynamic event-triggered and self-triggered control for multi-agent systems",
+  IEEE TAC 64(8), 2019.
+* :class:`Predictive`: send-on-delta with a linear predictor, Suh, "Send-on-delta sensor data
+  transmission with a linear predictor", Sensors 7(4), 2007 (send-on-delta: Miśkowicz,
+  Sensors 6(1), 2006).
+* :class:`Periodic` (time-triggered) and :class:`Always` are the classical references; in
+  consensus, periodic sampling can beat level-triggered ETC (Meister et al., Nonlinear
+  Analysis: Hybrid Systems, 2024; Antunes and Hespanha, 2023).
 """
 
 from __future__ import annotations
@@ -12,7 +36,8 @@ import numpy as np
 from etc_envs.analysis import ExponentialThreshold
 from etc_envs.core import Simulator
 
-__all__ = ["TriggerPolicy", "PaperETC", "Periodic", "Always", "RelativeThreshold", "RandomSkip"]
+__all__ = ["TriggerPolicy", "PaperETC", "Periodic", "Always", "RelativeThreshold", "RandomSkip",
+           "MixedThreshold", "DynamicTrigger", "Predictive"]
 
 
 def _error_norm(sim: Simulator) -> np.ndarray:
@@ -36,6 +61,9 @@ class TriggerPolicy:
 
     #: A short spec string that rebuilds the policy (see :func:`baselines.parse_policy`).
     spec: str = ""
+    #: The link hold the rule is designed for (``None``: whatever the scenario has);
+    #: :func:`etc_envs.metrics.evaluate` switches the scenario's links to it.
+    hold: str | None = None
 
     def reset(self, sim: Simulator, indices: np.ndarray | None = None) -> None:
         """Called after the simulator resets ``indices`` (all when ``None``)."""
@@ -112,28 +140,164 @@ class Always(TriggerPolicy):
         return np.ones((sim.num_envs, sim.n + 1), dtype=bool)
 
 
+def _leader_sends(sim: Simulator, err: np.ndarray, leader: float | None) -> np.ndarray:
+    """The leader's rule of the relative-type triggers: ``‖e_L‖ ≥ leader`` (``None``: g(t))."""
+    g = sim.threshold_value() if leader is None else leader
+    return err[:, 0] >= g
+
+
+def _check_leader(leader: float | None) -> float | None:
+    if leader is None:
+        return None
+    if not (np.isfinite(leader) and leader > 0):
+        raise ValueError(f"leader threshold must be a positive number, got {leader}")
+    return float(leader)
+
+
+def _leader_spec(leader: float | None) -> str:
+    return "" if leader is None else f",leader={_num(leader)}"
+
+
 class RelativeThreshold(TriggerPolicy):
     """Relative trigger: follower i broadcasts when ``‖e_i‖ > σ‖z_i‖``.
 
     ``z_i = Σ_j w_ij (x̂_i − x̂_j) + α m_i (x̂_i − x̂_L)`` is the robot's local disagreement of
-    broadcast values (``= −u_i``). The leader has no neighbours to compare with, so it uses the
-    scenario's paper threshold ``‖e_L‖ ≥ g(t)``.
+    broadcast values (``= −u_i``). The leader has no neighbours to compare with, so it uses
+    ``‖e_L‖ ≥ leader`` (default: the scenario's paper threshold ``g(t)``).
+
+    Args:
+        sigma: σ > 0.
+        leader: the leader's constant threshold (``None``: ``g(t)``).
     """
 
-    def __init__(self, sigma: float) -> None:
+    def __init__(self, sigma: float, leader: float | None = None) -> None:
         if not (np.isfinite(sigma) and sigma > 0):
             raise ValueError(f"sigma must be a positive number, got {sigma}")
         self.sigma = float(sigma)
-        self.spec = f"relative:{_num(sigma)}"
+        self.leader = _check_leader(leader)
+        self.spec = f"relative:{_num(sigma)}{_leader_spec(self.leader)}"
 
     def __call__(self, sim: Simulator) -> np.ndarray:  # noqa: D102
         err = _error_norm(sim)
         z = np.linalg.norm(sim.local_disagreement(), axis=-1)
         send = np.empty_like(err, dtype=bool)
-        send[:, 0] = err[:, 0] >= sim.threshold_value()
+        send[:, 0] = _leader_sends(sim, err, self.leader)
         with np.errstate(over="ignore"):  # a huge σ: σ‖z‖ = inf, never sends
             send[:, 1:] = err[:, 1:] > self.sigma * z
         return send
+
+
+class MixedThreshold(TriggerPolicy):
+    """Mixed relative/absolute trigger: agent i broadcasts when ``‖e_i‖ ≥ σ‖z_i‖ + c0``.
+
+    The absolute part ``c0 > 0`` keeps inter-event times away from zero near consensus, where
+    a purely relative rule fires ever more often. The leader has ``z_L = 0``: it broadcasts
+    when ``‖e_L‖ ≥ c0``.
+
+    Args:
+        sigma: σ ≥ 0.
+        c0: absolute part (scenario units), > 0.
+    """
+
+    def __init__(self, sigma: float, c0: float) -> None:
+        if not (np.isfinite(sigma) and sigma >= 0):
+            raise ValueError(f"mixed sigma must be a non-negative number, got {sigma}")
+        if not (np.isfinite(c0) and c0 > 0):
+            raise ValueError(f"mixed c0 must be a positive number, got {c0}")
+        self.sigma, self.c0 = float(sigma), float(c0)
+        self.spec = f"mixed:{_num(sigma)},{_num(c0)}"
+
+    def __call__(self, sim: Simulator) -> np.ndarray:  # noqa: D102
+        err = _error_norm(sim)
+        z = np.linalg.norm(sim.local_disagreement(), axis=-1)
+        send = np.empty_like(err, dtype=bool)
+        send[:, 0] = err[:, 0] >= self.c0
+        with np.errstate(over="ignore"):
+            send[:, 1:] = err[:, 1:] >= self.sigma * z + self.c0
+        return send
+
+
+class DynamicTrigger(TriggerPolicy):
+    """Girard's dynamic trigger with an internal variable ``η_i ≥ 0`` per follower.
+
+    ``η̇_i = −β η_i + σ‖z_i‖² − ‖e_i‖²`` (integrated with forward Euler every ``dt``, from
+    ``η_i(0) = 0``, after the step's broadcasts reset ``e_i``), and robot i broadcasts when
+    ``θ (‖e_i‖² − σ‖z_i‖²) ≥ η_i``. σ multiplies *squared* norms: with ``θ → ∞`` the rule is
+    the static ``‖e_i‖ ≥ √σ‖z_i‖``, the relative trigger with ``√σ``; a finite θ lets
+    ``η_i`` bank the slack of the static rule so robots wait longer. The leader has no
+    ``z``: it uses ``‖e_L‖ ≥ leader`` (default: the scenario's ``g(t)``). ``η`` restarts for
+    every environment whose step count is 0 (a fresh episode, auto-resets included).
+
+    Args:
+        sigma: σ > 0.
+        beta: decay β > 0 (1/s).
+        theta: θ > 0.
+        leader: the leader's constant threshold (``None``: ``g(t)``).
+    """
+
+    def __init__(self, sigma: float, beta: float, theta: float,
+                 leader: float | None = None) -> None:
+        for name, value in (("sigma", sigma), ("beta", beta), ("theta", theta)):
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"dynamic {name} must be a positive number, got {value}")
+        self.sigma, self.beta, self.theta = float(sigma), float(beta), float(theta)
+        self.leader = _check_leader(leader)
+        self.spec = (f"dynamic:{_num(sigma)},{_num(beta)},{_num(theta)}"
+                     f"{_leader_spec(self.leader)}")
+        self.eta: np.ndarray | None = None
+
+    def reset(self, sim: Simulator, indices: np.ndarray | None = None) -> None:  # noqa: D102
+        if self.eta is None or self.eta.shape != (sim.num_envs, sim.n):
+            self.eta = np.zeros((sim.num_envs, sim.n))
+        self.eta[slice(None) if indices is None else indices] = 0.0
+
+    def __call__(self, sim: Simulator) -> np.ndarray:  # noqa: D102
+        if self.eta is None or self.eta.shape != (sim.num_envs, sim.n):
+            self.reset(sim)
+        eta = self.eta
+        eta[sim.steps == 0] = 0.0
+        err = _error_norm(sim)
+        z = sim.local_disagreement()
+        z2 = np.einsum("bij,bij->bi", z, z)
+        e2 = err[:, 1:] ** 2
+        send = np.empty_like(err, dtype=bool)
+        send[:, 0] = _leader_sends(sim, err, self.leader)
+        with np.errstate(over="ignore", invalid="ignore"):
+            slack = self.sigma * z2
+            send[:, 1:] = self.theta * (e2 - slack) >= eta
+            e2[send[:, 1:]] = 0.0          # a broadcast resets the sampling error
+            eta += sim.dt * (-self.beta * eta + slack - e2)
+        np.maximum(eta, 0.0, out=eta)      # η ≥ 0 (it is, up to the Euler step)
+        return send
+
+
+class Predictive(TriggerPolicy):
+    """Predictive send-on-delta: broadcast when the receivers' prediction is off by ``Δ``.
+
+    Every broadcast carries the sender's state and velocity; receivers extrapolate
+    ``x̂_j + v_j·(t − t_j)`` (the first-order hold of :mod:`etc_envs.links`), and agent i
+    broadcasts when ``‖x̂_i + v_i·(t − t_i) − x_i(t)‖ ≥ Δ``, which is ``‖e_i‖ ≥ Δ`` under that
+    hold. The rule needs the first-order hold (:attr:`hold`): :func:`etc_envs.metrics.evaluate`
+    switches the scenario's links to it. A message then carries a velocity as well (the
+    event counts do not weigh message size).
+
+    Args:
+        delta: Δ > 0 (scenario units).
+    """
+
+    hold = "first_order"
+
+    def __init__(self, delta: float) -> None:
+        if not (np.isfinite(delta) and delta > 0):
+            raise ValueError(f"predictive delta must be a positive number, got {delta}")
+        self.delta = float(delta)
+        self.spec = f"predictive:{_num(delta)}"
+
+    def __call__(self, sim: Simulator) -> np.ndarray:  # noqa: D102
+        if sim.links.config.hold != "first_order":
+            raise ValueError("predictive send-on-delta needs the first-order hold: evaluate it "
+                             "on scenario.with_links(hold='first_order')")
+        return _error_norm(sim) >= self.delta
 
 
 class RandomSkip(TriggerPolicy):

@@ -57,9 +57,13 @@ def scenario():
 
 
 # ---------------------------------------------------------------- core and roofline
-def bench_core(batch: int, budget: float) -> float:
-    """Agent-steps/s of ``Simulator.step`` with the paper trigger decided every step."""
-    sim = scenario().make_simulator(num_envs=batch, seed=0)
+def bench_core(batch: int, budget: float, twin: bool = False) -> float:
+    """Agent-steps/s of ``Simulator.step`` with the paper trigger decided every step.
+
+    ``twin=True`` also runs the ideal-communication twin (what ``evaluate`` and the
+    ``excess`` / ``fidelity`` objectives use).
+    """
+    sim = scenario().make_simulator(num_envs=batch, seed=0, twin=twin)
     trigger = PaperETC()
     per_step = batch * (sim.n + 1)
 
@@ -276,9 +280,14 @@ def run(quick: bool) -> dict:
         f"ppo: SB3 PPO MlpPolicy device=cpu on TriggerVecEnv teams={teams}, n_steps=32, "
         "n_epochs=2; env fraction = time in reset/step_wait / learn wall time.",
     ]
-    out: dict = {"core": {}, "roofline": {}, "roofline_flat": {}}
+    notes.append("core_twin: the same with the ideal-communication twin on (twin=True); "
+                 "twin_ratio = core_twin / core, measured back to back.")
+    out: dict = {"core": {}, "core_twin": {}, "twin_ratio": {}, "roofline": {},
+                 "roofline_flat": {}}
     for b in BATCH_SIZES:
         out["core"][str(b)] = bench_core(b, budget)
+        out["core_twin"][str(b)] = bench_core(b, budget, twin=True)
+        out["twin_ratio"][str(b)] = out["core_twin"][str(b)] / out["core"][str(b)]
         out["roofline"][str(b)] = bench_roofline(b, budget)
         out["roofline_flat"][str(b)] = bench_roofline_flat(b, budget)
     out["parallel_env_steps_per_s"] = bench_parallel_env(budget)
@@ -315,10 +324,11 @@ def fmt(x: float) -> str:
 def print_table(res: dict) -> None:
     print(f"etc-envs throughput (n={res['n']} followers, quick={res['quick']})")
     print(f"{'B':>6} {'core agent-steps/s':>20} {'roofline':>14} {'core/roofline':>14}"
-          f" {'roofline_flat':>14}")
+          f" {'roofline_flat':>14} {'core+twin':>12} {'twin ratio':>11}")
     for b in res["core"]:
         c, r, f = res["core"][b], res["roofline"][b], res["roofline_flat"][b]
-        print(f"{b:>6} {fmt(c):>20} {fmt(r):>14} {c / r:>14.3f} {fmt(f):>14}")
+        print(f"{b:>6} {fmt(c):>20} {fmt(r):>14} {c / r:>14.3f} {fmt(f):>14}"
+              f" {fmt(res['core_twin'][b]):>12} {res['twin_ratio'][b]:>11.3f}")
     rows = [
         ("PettingZoo parallel env steps/s", res["parallel_env_steps_per_s"]),
         ("TriggerVecEnv agent-steps/s", res["sb3_vecenv_agent_steps_per_s"]),

@@ -42,7 +42,8 @@ robot uses the in-weighted mean ``Σ_j w_ij v̂_j^b / Σ_j w_ij`` of the estimat
 neighbours sent with their last broadcasts (``v̂_j^b``: a broadcast carries the sender's
 current estimate). On a DAG rooted at the leader the estimates reach ``ẋ_L`` whenever the
 leader's velocity is constant and the robots broadcast. The reset broadcast carries
-``ẋ_L(0)``. Needs ideal links.
+``ẋ_L(0)``. Over lossy or delayed links each receiver averages its own copies of the
+estimates (they travel with the broadcasts).
 
 **Ideal-communication twin** (``twin=True``): the same teams run in lockstep with every
 agent broadcasting at every check over ideal links, from the same initial states, with the
@@ -292,11 +293,9 @@ class Simulator:
         self._static_obs = self._static_features()
         self.randomize = check_randomize(randomize)
         self.links = Links(LinkConfig(loss=loss, delay=delay, delay_mode=delay_mode, hold=hold),
-                           topology, self.num_envs, lossy="loss" in self.randomize)
+                           topology, self.num_envs, lossy="loss" in self.randomize,
+                           estimates=bool(feedforward))
         self._first_order = hold == "first_order"
-        if feedforward and self.links.active:
-            raise ValueError("feedforward needs ideal links (no loss, delay or first-order "
-                             "hold)")
         self.feedforward = bool(feedforward)
         self.motion_noise = float(motion_noise)
         self.twin = bool(twin)
@@ -532,7 +531,8 @@ class Simulator:
         self.broadcast_velocity[idx] = 0.0
         self.broadcast_velocity[idx, 0] = self._leader_velocity_now()[idx]
         self.links.reset(idx, np.concatenate([x_l0[:, None], start], axis=1),
-                         self.broadcast_velocity[idx])
+                         self.broadcast_velocity[idx],
+                         self._sent_estimates()[idx] if self.feedforward else None)
         self._draw_randomized(idx)
         self._measure(None if indices is None else idx)
         if indices is None:
@@ -758,6 +758,17 @@ class Simulator:
             lead = np.multiply(self._lead, xh[0], out=self._work_n)
             np.add(out, lead, out=out)
 
+    def _sent_estimates(self) -> np.ndarray:
+        """Every agent's last broadcast leader-velocity estimate, ``(B, n+1, 2)``.
+
+        Column 0 (the leader) carries ``ẋ_L(t)``; receivers that hear the leader use the
+        exact velocity anyway.
+        """
+        out = np.empty((self.num_envs, self.n + 1, 2))
+        out[:, 0] = self._leader_velocity_now()
+        out[:, 1:] = self._ff_sent.transpose(1, 0, 2)
+        return out
+
     def _feedforward(self, sent: np.ndarray) -> np.ndarray:
         """Leader-velocity estimates ``v̂_i`` ``(n, B, 2)`` from the broadcast ones ``sent``."""
         if self._ff_mean.ndim == 2:
@@ -785,6 +796,14 @@ class Simulator:
         u = np.einsum(subscripts, self._gains, self.links.received(self.t))
         u -= self._own_gain * own
         out.transpose(1, 0, 2)[...] = u
+        if self.feedforward:
+            # each receiver averages its own copies of its neighbours' estimates
+            sub = "bij,bijk->bik" if self._ff_mean.ndim == 3 else "ij,bijk->bik"
+            est = np.einsum(sub, self._ff_mean, self.links.estimate[:, :, 1:])
+            est = np.ascontiguousarray(est.transpose(1, 0, 2))
+            est[self._lead_rows] = self._leader_velocity_now()
+            self._ff_est = est
+            np.add(out, est, out=out)
 
     def _advance(self, pos: np.ndarray, u: np.ndarray, dynamics: Dynamics) -> None:
         """Move the followers of an agent-major ``pos`` under the held control ``u``."""
@@ -877,7 +896,8 @@ class Simulator:
                 np.copyto(self.broadcast_velocity, vel, where=send[..., None])
             values = np.concatenate([self.leader_hat[:, None], self.x_hat], axis=1)
             n_sent, n_dropped, n_delivered = self.links.transmit(
-                send, values, self.broadcast_velocity, self.steps, self.t, self.rng)
+                send, values, self.broadcast_velocity, self.steps, self.t, self.rng,
+                self._sent_estimates() if self.feedforward else None)
             self.messages_dropped += n_dropped
         else:
             n_sent = np.bincount(env, weights=self._listeners[agent], minlength=b).astype(

@@ -113,6 +113,8 @@ class Links:
         num_envs: batch size ``B``.
         lossy: the loss may be set above 0 later (per-episode randomization), so the links
             must keep every receiver's copies from the start.
+        estimates: messages also carry the sender's leader-velocity estimate (feed-forward,
+            see :mod:`etc_envs.core`); receivers keep a copy of it beside the state.
 
     Attributes:
         loss: per-environment loss probability ``(B,)`` (randomization may change rows).
@@ -121,10 +123,12 @@ class Links:
         sent_time: broadcast times ``t_j`` of those copies, ``(B, n, n+1)``.
         stamp: step index at which each copy was broadcast (``-1``: the reset broadcast).
         ignored: cumulative messages that arrived older than the copy held, ``(B,)``.
+        estimate: the senders' leader-velocity estimates of those copies, same shape as
+            ``value`` (``None`` unless ``estimates``).
     """
 
     def __init__(self, config: LinkConfig, topology: Topology, num_envs: int,
-                 lossy: bool = False) -> None:
+                 lossy: bool = False, estimates: bool = False) -> None:
         self.config = config
         # fixed for the simulator's life: receiver copies are only kept up to date while active
         self.active = not config.ideal or lossy
@@ -147,6 +151,8 @@ class Links:
         self._time = np.zeros((b, slots, n, n + 1))
         self._stamp = np.full((b, slots, n, n + 1), -1, dtype=np.int64)
         self._count = np.zeros((b, slots, n, n + 1), dtype=np.int64)
+        self.estimate = np.zeros((b, n, n + 1, 2)) if estimates else None
+        self._estimate = np.zeros((b, slots, n, n + 1, 2)) if estimates else None
 
     def set_loss(self, indices: np.ndarray, loss: np.ndarray) -> None:
         """Set the loss probability of environments ``indices`` (each in ``[0, 1)``).
@@ -162,14 +168,19 @@ class Links:
             raise ValueError("these links were built ideal; build them with lossy=True")
         self.loss[indices] = loss
 
-    def reset(self, indices: np.ndarray, values: np.ndarray, velocities: np.ndarray) -> None:
+    def reset(self, indices: np.ndarray, values: np.ndarray, velocities: np.ndarray,
+              estimates: np.ndarray | None = None) -> None:
         """The reset broadcast at ``t = 0``: every receiver holds ``values``, nothing in flight.
 
         Args:
             indices: environments to reset, ``(m,)``.
             values: every agent's state ``(m, n+1, 2)`` (column 0: the leader).
             velocities: every agent's velocity ``(m, n+1, 2)`` (first-order hold).
+            estimates: every agent's leader-velocity estimate ``(m, n+1, 2)`` (when the
+                links carry estimates).
         """
+        if self.estimate is not None and estimates is not None:
+            self.estimate[indices] = estimates[:, None]
         self.value[indices] = values[:, None]
         self.velocity[indices] = velocities[:, None]
         self.sent_time[indices] = 0.0
@@ -179,7 +190,8 @@ class Links:
         self._count[indices] = 0
 
     def transmit(self, send: np.ndarray, values: np.ndarray, velocities: np.ndarray,
-                 steps: np.ndarray, t: np.ndarray, rng: np.random.Generator
+                 steps: np.ndarray, t: np.ndarray, rng: np.random.Generator,
+                 estimates: np.ndarray | None = None
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Send this step's broadcasts and deliver the messages due now.
 
@@ -190,6 +202,8 @@ class Links:
             steps: each environment's step index ``(B,)`` (the message stamp).
             t: each environment's time ``(B,)``.
             rng: the simulator's generator (loss and random delays).
+            estimates: broadcast leader-velocity estimates ``(B, n+1, 2)`` (when the links
+                carry estimates).
 
         Returns:
             ``(sent, dropped, delivered)`` message counts of this step, each ``(B,)``.
@@ -215,6 +229,8 @@ class Links:
         if cfg.hold == "first_order":
             self._velocity[where] = velocities[bi, jj]
         self._time[where] = t[bi]
+        if self._estimate is not None and estimates is not None:
+            self._estimate[where] = estimates[bi, jj]
         self._stamp[where] = steps[bi]
         self._count[where] += 1
         # deliver the slot due this step; keep a message only if newer than the held copy
@@ -228,6 +244,8 @@ class Links:
         if cfg.hold == "first_order":
             np.copyto(self.velocity, self._velocity[rows, due], where=fresh[..., None])
         np.copyto(self.sent_time, self._time[rows, due], where=fresh)
+        if self.estimate is not None:
+            np.copyto(self.estimate, self._estimate[rows, due], where=fresh[..., None])
         np.copyto(self.stamp, self._stamp[rows, due], where=fresh)
         self._count[rows, due] = 0
         self._stamp[rows, due] = -1

@@ -252,7 +252,8 @@ def evaluate(scenario: Scenario, policy: Policy, *, episodes: int = 10, seed: in
 
     Args:
         scenario: the scenario.
-        policy: ``policy(sim) -> (B, n+1)`` send mask.
+        policy: ``policy(sim) -> (B, n+1)`` send mask; a policy with a ``hold`` attribute
+            (:class:`baselines.Predictive`) runs on the scenario's links with that hold.
         episodes: number of episodes (the batch size).
         seed: seed of the simulator's generator (initial states, random references).
         price: λ for the reported ``return``.
@@ -261,6 +262,9 @@ def evaluate(scenario: Scenario, policy: Policy, *, episodes: int = 10, seed: in
     """
     if int(episodes) < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
+    hold = getattr(policy, "hold", None)
+    if hold is not None and scenario.hold != hold:
+        scenario = scenario.with_links(hold=hold)  # the rule's protocol (predictive: velocity)
     sim = scenario.make_simulator(num_envs=int(episodes), seed=seed,
                                   safety_threshold=safety_threshold, twin=True)
     result = summarize(scenario, rollout(sim, policy, price=price, progress=progress))

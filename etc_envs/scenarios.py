@@ -220,9 +220,6 @@ class Scenario:
                          delay=cur.delay if delay is None else delay,
                          delay_mode=cur.delay_mode if delay_mode is None else delay_mode,
                          hold=cur.hold if hold is None else hold)
-        if self.feedforward and not cfg.ideal:
-            raise ValueError(f"scenario {self.name!r} feeds the leader velocity forward, "
-                             "which needs ideal links (no loss, delay or first-order hold)")
         return replace(self, loss=cfg.loss, delay=cfg.delay, delay_mode=cfg.delay_mode,
                        hold=cfg.hold)
 

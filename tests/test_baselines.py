@@ -9,8 +9,11 @@ import pytest
 
 from baselines import (
     Always,
+    DynamicTrigger,
+    MixedThreshold,
     PaperETC,
     Periodic,
+    Predictive,
     RandomSkip,
     RelativeThreshold,
     parse_policy,
@@ -31,6 +34,13 @@ GOOD_SPECS = [
     ("relative:0.3", RelativeThreshold, {"sigma": 0.3}),
     ("random:0.2", RandomSkip, {"p": 0.2}),
     ("random:0", RandomSkip, {"p": 0.0}),
+    ("relative:0.3,leader=0.05", RelativeThreshold, {"sigma": 0.3, "leader": 0.05}),
+    ("mixed:0.1,0.02", MixedThreshold, {"sigma": 0.1, "c0": 0.02}),
+    ("mixed:0,0.02", MixedThreshold, {"sigma": 0.0, "c0": 0.02}),
+    ("dynamic:0.01,1,10", DynamicTrigger, {"sigma": 0.01, "beta": 1.0, "theta": 10.0,
+                                           "leader": None}),
+    ("dynamic:0.01,1,10,leader=0.03", DynamicTrigger, {"leader": 0.03}),
+    ("predictive:0.02", Predictive, {"delta": 0.02, "hold": "first_order"}),
 ]
 
 
@@ -74,6 +84,23 @@ BAD_SPECS = {
     "etc:c0=nan": "finite",
     "periodic:inf": "finite",
     "etc:c0=x": "must be a number",
+    "mixed:0.1": "takes 2 parameters",
+    "mixed:": "needs an argument",
+    "mixed:0.1,0": "c0 must be a positive",
+    "mixed:-0.1,0.1": "sigma must be a non-negative",
+    "mixed:0.1,0.1,leader=1": "takes 2 parameters",
+    "mixed:0.1,": "takes 2 parameters",
+    "dynamic:1,2": "takes 3 parameters",
+    "dynamic:0,1,1": "sigma must be a positive",
+    "dynamic:1,0,1": "beta must be a positive",
+    "dynamic:1,1,-1": "theta must be a positive",
+    "dynamic:1,1,1,leader=0": "leader threshold",
+    "dynamic:1,1,1,lead=1": "takes 3 parameters",
+    "predictive:0": "delta must be a positive",
+    "predictive:nan": "finite",
+    "predictive:1,2": "takes 1 parameter",
+    "relative:0.1,leader=inf": "finite",
+    "relative:0.1,0.2": "takes 1 parameter",
 }
 
 
@@ -207,3 +234,75 @@ def test_paper_trigger_beats_random_at_equal_budget(paper_sim_5s):
     # same budget (within sampling noise: 3·1000·11 draws give σ ≈ 0.002)
     assert rnd["events_per_agent_per_s"] * sc.dt == pytest.approx(per_step, abs=0.01)
     assert etc["mean_disagreement"] <= rnd["mean_disagreement"]
+
+
+# --------------------------------------------------------------------------- tuned families
+
+
+def test_mixed_threshold_rule():
+    sc, sim = _etc_sim()
+    rng = np.random.default_rng(3)
+    sim.x_hat[...] += rng.normal(scale=0.05, size=sim.x_hat.shape)
+    sim.invalidate_cache()
+    policy = MixedThreshold(0.2, 0.03)
+    send = policy(sim)
+    err = np.linalg.norm(sim.sampling_error(), axis=-1)
+    z = np.linalg.norm(sim.local_disagreement(), axis=-1)
+    np.testing.assert_array_equal(send[:, 1:], err[:, 1:] >= 0.2 * z + 0.03)
+    np.testing.assert_array_equal(send[:, 0], err[:, 0] >= 0.03)
+
+
+def test_dynamic_trigger_is_relative_with_sqrt_sigma_as_theta_grows():
+    sc = make_scenario("paper-sim-all", horizon=3.0)
+    dyn = metrics.evaluate(sc, parse_policy("dynamic:0.0004,1,1e15,leader=0.02"), episodes=2,
+                           seed=0)
+    rel = metrics.evaluate(sc, parse_policy("relative:0.02,leader=0.02"), episodes=2, seed=0)
+    assert dyn["events_per_agent"] == rel["events_per_agent"]
+
+
+def test_dynamic_trigger_integrates_eta_and_waits_longer():
+    sc, sim = _etc_sim()
+    policy = DynamicTrigger(0.01, beta=2.0, theta=5.0)
+    policy.reset(sim)
+    for _ in range(20):
+        before = policy.eta.copy()
+        err = np.linalg.norm(sim.sampling_error(), axis=-1)[:, 1:]
+        z = np.linalg.norm(sim.local_disagreement(), axis=-1)
+        send = policy(sim)
+        np.testing.assert_array_equal(send[:, 1:], 5.0 * (err**2 - 0.01 * z**2) >= before)
+        e2 = np.where(send[:, 1:], 0.0, err**2)
+        want = np.maximum(before + sim.dt * (-2.0 * before + 0.01 * z**2 - e2), 0.0)
+        np.testing.assert_allclose(policy.eta, want, rtol=1e-12, atol=1e-15)
+        sim.step(send)
+    assert policy.eta.max() > 0
+    # a fresh episode (step count 0) restarts η, also without reset() (auto-resets)
+    sim.reset()
+    policy.eta[...] = 1e3
+    err = np.linalg.norm(sim.sampling_error(), axis=-1)[:, 1:]
+    z = np.linalg.norm(sim.local_disagreement(), axis=-1)
+    send = policy(sim)
+    e2 = np.where(send[:, 1:], 0.0, err**2)
+    np.testing.assert_allclose(policy.eta, np.maximum(sim.dt * (0.01 * z**2 - e2), 0.0),
+                               rtol=1e-12, atol=1e-15)
+    # the banked slack makes robots wait: fewer events than the static rule it relaxes
+    scenario = make_scenario("paper-sim-all", horizon=5.0)
+    dyn = metrics.evaluate(scenario, parse_policy("dynamic:0.0001,1,1,leader=0.02"),
+                           episodes=2, seed=0)
+    rel = metrics.evaluate(scenario, parse_policy("relative:0.01,leader=0.02"), episodes=2,
+                           seed=0)
+    assert dyn["events_total"] < rel["events_total"]
+
+
+def test_predictive_runs_on_the_first_order_hold():
+    sc = make_scenario("paper-sim-all", horizon=2.0)
+    res = metrics.evaluate(sc, parse_policy("predictive:0.02"), episodes=2, seed=0)
+    assert res["hold"] == "first_order"
+    fo = metrics.evaluate(sc.with_links(hold="first_order"), parse_policy("etc:c0=0.02,c1=0"),
+                          episodes=2, seed=0)
+    # on that hold, send-on-delta is a constant-threshold trigger on the extrapolation error
+    assert res["events_per_agent"] == fo["events_per_agent"]
+    zero = metrics.evaluate(sc, parse_policy("etc:c0=0.02,c1=0"), episodes=2, seed=0)
+    assert res["events_total"] < zero["events_total"]  # the prediction saves broadcasts
+    sim = sc.make_simulator(1, seed=0)
+    with pytest.raises(ValueError, match="first-order hold"):
+        Predictive(0.02)(sim)

@@ -184,8 +184,14 @@ def test_feedforward_removes_the_lag():
     est = sim._ff_est[:, 0]
     np.testing.assert_allclose(est, np.broadcast_to([0.3, 0.1], est.shape), atol=1e-6)
     assert sim.disagreement()[0] < 1e-3
-    with pytest.raises(ValueError, match="ideal links"):
-        ff.with_links(loss=0.1)
+    # over lossy, delayed links the estimates travel with the broadcasts and still converge
+    lossy = partial.with_links(loss=0.3, delay=2).make_simulator(1, seed=0)
+    _run(lossy, "always")
+    np.testing.assert_allclose(lossy._ff_est[:, 0], est, atol=1e-4)
+    # a first-order hold with every robot broadcasting is (numerically) the ideal links
+    fo = ff.with_horizon(3.0).with_links(hold="first_order")
+    res = evaluate(fo, parse_policy("always"), episodes=2, seed=0)
+    assert res["comm_error"] < 1e-9
 
 
 def test_stop_and_go_reference():
