@@ -151,7 +151,7 @@ def run_trial(config: dict[str, Any]) -> dict[str, Any]:
     import numpy as np
 
     train = _train_module()
-    from etc_envs.pareto import evaluate_point
+    from etc_envs.benchmark import evaluate_policy_row
     from etc_envs.scenarios import make_scenario
 
     lam, seed, scenario = float(config["lam"]), int(config["seed"]), str(config["scenario"])
@@ -168,9 +168,10 @@ def run_trial(config: dict[str, Any]) -> dict[str, Any]:
     label = trial_label(lam, seed, scenario, bool(config["multi_scenario"]))
     points = []
     for name in cfg.eval_scenarios:
-        point = evaluate_point(make_scenario(name, horizon=config["eval_horizon"]), "learned",
-                               str(model), episodes=cfg.eval_episodes, seed=train.EVAL_SEED,
-                               label=label, safety_threshold=cfg.safety_threshold)
+        point = evaluate_policy_row(make_scenario(name, horizon=config["eval_horizon"]),
+                                    str(model), label=label, episodes=cfg.eval_episodes,
+                                    seed=train.EVAL_SEED, price=lam,
+                                    safety_threshold=cfg.safety_threshold)
         points.append({**point, "lambda": lam, "train_seed": seed, "train_scenario": scenario})
     return {"points_json": json.dumps(points),
             "mean_disagreement": float(np.mean([p["mean_disagreement"] for p in points])),
@@ -301,16 +302,10 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     torch.set_num_threads(1)
-    from etc_envs.pareto import baseline_points, write_report
+    from etc_envs.benchmark import run_benchmark
     from etc_envs.scenarios import make_scenario
 
     train = _train_module()
-    points: list[dict[str, Any]] = []
-    for name in args.eval_scenarios:
-        scenario = make_scenario(name, horizon=args.eval_horizon)
-        points += baseline_points(scenario, episodes=args.eval_episodes, seed=train.EVAL_SEED,
-                                  quick=args.quick_eval)
-        points += [p for p in learned if p["scenario"] == name]
     wall = time.time() - t0
     ok = [t for t in trials if t["status"] == "ok"]
     where = f"the Ray cluster at {args.address}" if args.address else "a local Ray instance"
@@ -322,10 +317,12 @@ def main(argv: list[str] | None = None) -> int:
              "per trial.",
              f"Evaluated on {args.eval_episodes} held-out episodes (seed {train.EVAL_SEED})"
              + (f", horizon {args.eval_horizon:g} s" if args.eval_horizon else "") + ".",
-             f"Trials took {sweep_s:.0f} s (Ray start included); trials, baselines and report "
-             f"{wall:.0f} s."]
-    report = write_report(points, out_dir, title=f"etc-envs sweep report: {args.name}",
-                          notes=notes)
+             f"Trials took {sweep_s:.0f} s (Ray start included)."]
+    _, report = run_benchmark([make_scenario(name, horizon=args.eval_horizon)
+                               for name in args.eval_scenarios], out_dir,
+                              eval_episodes=args.eval_episodes, eval_seed=train.EVAL_SEED,
+                              quick=args.quick_eval, extra_points=learned,
+                              title=f"etc-envs sweep report: {args.name}", notes=notes)
     wall = time.time() - t0
     summary = {
         "name": args.name, "ray_version": ray.__version__, "address": args.address,

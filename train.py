@@ -29,7 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-#: Evaluation seeds start here; training seeds are ``seed + k`` far below it.
+#: Evaluation seeds start here; training seeds are ``seed + k`` far below it (the same value
+#: as ``etc_envs.tuning.EVAL_SEED``; the families are tuned on ``tuning.TUNE_SEED``).
 EVAL_SEED = 1_000_000
 #: Config fields a ``--resume`` may change (the budget to reach, output verbosity).
 RESUME_OVERRIDES = frozenset({"total_timesteps", "progress", "resume"})
@@ -81,10 +82,12 @@ class Config:
     """behaviour-clone this trigger SPEC before PPO (e.g. 'etc', 'relative:0.1'), or 'none'"""
     warm_start_steps: int = 2000
     """environment steps (of every sub-env) collected under the warm-start trigger"""
-    eval_episodes: int = 8
-    """held-out episodes per evaluated policy"""
+    eval_episodes: int = 32
+    """held-out episodes per evaluated policy (paired: every policy sees the same ones)"""
+    tune_episodes: int = 8
+    """episodes per grid point when the analytic families are tuned (tuning seeds)"""
     quick_eval: bool = False
-    """evaluate short baseline sweeps only (for smoke tests)"""
+    """tune short baseline grids only (for smoke tests)"""
     out: str = "runs"
     """output directory; the run writes OUT/<run-name>/"""
     resume: str | None = None
@@ -133,7 +136,7 @@ def parse_args(argv: list[str] | None = None) -> Config:
     args = vars(parser.parse_args(argv))
     cfg = Config(**{k: tuple(v) if isinstance(v, list) else v for k, v in args.items()})
     for name in ("total_timesteps", "teams", "n_steps", "n_minibatches", "n_epochs",
-                 "eval_episodes", "checkpoint_freq", "warm_start_steps"):
+                 "eval_episodes", "tune_episodes", "checkpoint_freq", "warm_start_steps"):
         if getattr(cfg, name) < 1:
             parser.error(f"--{name.replace('_', '-')} must be >= 1")
     for name in ("horizon", "safety_threshold"):
@@ -316,36 +319,31 @@ def main(argv: list[str] | None = None) -> int:
 
     # --- seeding: one block, everything else draws from seeded generators
     seed_everything(cfg.seed)
-
-    from etc_envs.pareto import baseline_points, evaluate_point, write_report
+    from etc_envs.benchmark import run_benchmark
     from etc_envs.scenarios import make_scenario
 
     t0 = time.time()
     models = {price: train_one(cfg, price, run_dir) for price in cfg.lambdas}
     train_s = time.time() - t0
 
-    points = []
-    for name in cfg.eval_scenarios:
-        scenario = make_scenario(name)
-        points += baseline_points(scenario, episodes=cfg.eval_episodes, seed=EVAL_SEED,
-                                  quick=cfg.quick_eval, progress=cfg.progress)
-        for price, path in models.items():
-            points.append(evaluate_point(scenario, "learned", str(path),
-                                         episodes=cfg.eval_episodes, seed=EVAL_SEED,
-                                         label=f"learned λ={price:g}",
-                                         safety_threshold=cfg.safety_threshold))
-    wall = time.time() - t0
-    notes = [f"Run `{run_dir.name}`: PPO, {cfg.total_timesteps} agent-steps per λ, trained on "
-             f"{cfg.distribution or ', '.join(cfg.scenarios)} (seeds from {cfg.seed}); "
-             f"evaluated on {cfg.eval_episodes} held-out episodes (seed {EVAL_SEED}).",
-             f"Training took {train_s:.0f} s; training and evaluation {wall:.0f} s."]
+    labels = {f"learned λ={price:g}": str(path) for price, path in models.items()}
+    notes = [f"Run `{run_dir.name}`: PPO, {cfg.total_timesteps} agent-steps per λ, objective "
+             f"`{cfg.objective}`, trained on {cfg.distribution or ', '.join(cfg.scenarios)} "
+             f"(seeds from {cfg.seed}); training took {train_s:.0f} s."]
     if cfg.safety_threshold is not None:
-        notes.append(f"Safety cap ‖e_i‖ ≤ {cfg.safety_threshold:g}: forced broadcasts are "
-                     "counted in the `forced` column.")
-    report = write_report(points, run_dir, notes=notes)
+        notes.append(f"Safety cap ‖e_i‖ ≤ {cfg.safety_threshold:g} on the learned policies: "
+                     "forced broadcasts are counted in their rows (`forced_events`).")
+    points, report = run_benchmark(
+        [make_scenario(name) for name in cfg.eval_scenarios], run_dir, policies=labels,
+        prices={label: price for label, price in zip(labels, models, strict=True)},
+        tune_episodes=cfg.tune_episodes, eval_episodes=cfg.eval_episodes,
+        quick=cfg.quick_eval, safety_threshold=cfg.safety_threshold,
+        title=f"etc-envs training report: {run_dir.name}", notes=notes,
+        progress=cfg.progress)
+    wall = time.time() - t0
     (run_dir / "metrics.json").write_text(json.dumps(
         {"points": points, "train_seconds": train_s, "wall_seconds": wall,
-         "models": {f"{k:g}": str(v) for k, v in models.items()}}, indent=2))
+         "models": {f"{k:g}": str(v) for k, v in models.items()}}, indent=1))
     print(f"report: {report}")
     return 0
 

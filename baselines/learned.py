@@ -43,6 +43,8 @@ class LearnedTrigger(TriggerPolicy):
         deterministic: take the policy's most likely action.
     """
 
+    stackable = False
+
     def __init__(self, path: str | Path, deterministic: bool = True) -> None:
         self.model = load_model(path)
         shape = getattr(self.model.observation_space, "shape", None)

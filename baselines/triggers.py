@@ -31,13 +31,16 @@ Sources of the rules (``z_i`` is robot i's local disagreement of broadcast value
 
 from __future__ import annotations
 
+import copy
+from collections.abc import Sequence
+
 import numpy as np
 
 from etc_envs.analysis import ExponentialThreshold
 from etc_envs.core import Simulator
 
 __all__ = ["TriggerPolicy", "PaperETC", "Periodic", "Always", "RelativeThreshold", "RandomSkip",
-           "MixedThreshold", "DynamicTrigger", "Predictive"]
+           "MixedThreshold", "DynamicTrigger", "Predictive", "stack_policies"]
 
 
 def _error_norm(sim: Simulator) -> np.ndarray:
@@ -49,6 +52,11 @@ def _error_norm(sim: Simulator) -> np.ndarray:
     if cached is not None:
         return cached()
     return np.linalg.norm(sim.sampling_error(), axis=-1)
+
+
+def _col(value: float | np.ndarray) -> float | np.ndarray:
+    """A parameter to broadcast against ``(B, k)``: a scalar as is, ``(B,)`` as ``(B, 1)``."""
+    return value[:, None] if isinstance(value, np.ndarray) else value
 
 
 def _num(value: float) -> str:
@@ -74,6 +82,51 @@ class TriggerPolicy:
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.spec!r})"
+
+    #: Numeric parameters that :func:`stack_policies` turns into per-environment arrays.
+    _array_params: tuple[str, ...] = ()
+    #: Whether :func:`stack_policies` can batch policies of this class.
+    stackable: bool = True
+
+    @classmethod
+    def _stack(cls, policies: Sequence[TriggerPolicy], repeats: int) -> TriggerPolicy:
+        """One policy of this class applying ``policies[k]`` to rows ``k·repeats …``."""
+        if not cls.stackable:
+            raise TypeError(f"{cls.__name__} policies cannot be stacked")
+        new = copy.copy(policies[0])
+        for name in cls._array_params:
+            values = [getattr(p, name) for p in policies]
+            if all(v is None for v in values):
+                continue
+            if any(v is None for v in values):
+                raise ValueError(f"cannot stack {cls.__name__} policies where only some "
+                                 f"leave {name} to the scenario")
+            setattr(new, name, np.repeat(np.asarray(values, dtype=float), repeats))
+        new.spec = "stack[" + "; ".join(p.spec for p in policies) + "]"
+        return new
+
+
+def stack_policies(policies: Sequence[TriggerPolicy], repeats: int) -> TriggerPolicy:
+    """One batched policy for a simulator of ``len(policies)·repeats`` environments.
+
+    Environments ``k·repeats … (k+1)·repeats − 1`` follow ``policies[k]``: the parameters
+    become per-environment arrays, so a whole sweep of one family runs as one batch (with
+    ``Simulator(repeats=len(policies))`` every block sees the same episodes). Row for row the
+    decisions are those of the separate policies.
+
+    Raises:
+        ValueError: the policies are not all of one class, or the class cannot be stacked
+            (learned policies).
+    """
+    if not policies:
+        raise ValueError("nothing to stack")
+    cls = type(policies[0])
+    if any(type(p) is not cls for p in policies):
+        raise ValueError("stack_policies needs policies of one class")
+    try:
+        return cls._stack(policies, int(repeats))
+    except TypeError as exc:
+        raise ValueError(str(exc)) from None
 
 
 class PaperETC(TriggerPolicy):
@@ -110,7 +163,38 @@ class PaperETC(TriggerPolicy):
             self._cache = (base, ExponentialThreshold(**fields))
         return self._cache[1]
 
+    _stacked: list[dict[str, float | None]] | None = None
+    _repeats: int = 1
+
+    @classmethod
+    def _stack(cls, policies: Sequence[TriggerPolicy], repeats: int) -> TriggerPolicy:
+        new = copy.copy(policies[0])
+        new._stacked = [dict(p.params) for p in policies]  # type: ignore[attr-defined]
+        new._repeats = repeats
+        new._cache = None
+        new.spec = "stack[" + "; ".join(p.spec for p in policies) + "]"
+        return new
+
+    def _stacked_threshold(self, sim: Simulator) -> np.ndarray:
+        """``g(t)`` per environment of a stacked policy (parameters left ``None``: scenario)."""
+        base = sim.threshold
+        if self._cache is None or self._cache[0] is not base:
+            arrays = []
+            for key in ("c0", "c1", "rate"):
+                vals = [getattr(base, key) if p[key] is None else p[key]
+                        for p in self._stacked or []]
+                arrays.append(np.repeat(np.asarray(vals, dtype=float), self._repeats))
+            for fields in self._stacked or []:  # each set must be a valid threshold
+                ExponentialThreshold(**{k: getattr(base, k) if v is None else v
+                                        for k, v in fields.items()})
+            self._cache = (base, tuple(arrays))  # type: ignore[assignment]
+        c0, c1, rate = self._cache[1]  # type: ignore[misc]
+        with np.errstate(over="ignore"):
+            return c0 + c1 * np.exp(-rate * sim.t)
+
     def __call__(self, sim: Simulator) -> np.ndarray:  # noqa: D102
+        if self._stacked is not None:
+            return _error_norm(sim) >= self._stacked_threshold(sim)[:, None]
         g = self.threshold_for(sim)(sim.t)
         return _error_norm(sim) >= np.asarray(g)[:, None]
 
@@ -124,11 +208,17 @@ class Periodic(TriggerPolicy):
         self.period = float(period)
         self.spec = f"periodic:{_num(period)}"
 
+    _array_params = ("period",)
+
     def __call__(self, sim: Simulator) -> np.ndarray:  # noqa: D102
         steps = self.period / sim.dt  # may be inf for a huge period: then never due
-        every = max(1, int(round(steps))) if steps < 2.0**62 else 2**62
+        if isinstance(steps, np.ndarray):
+            every: float | np.ndarray = np.where(steps < 2.0**62,
+                                                 np.maximum(1.0, np.rint(steps)), 2.0**62)
+        else:
+            every = max(1, int(round(steps))) if steps < 2.0**62 else 2**62
         since = np.rint((sim.t[:, None] - sim.last_event) / sim.dt)
-        return since >= every
+        return since >= _col(every)
 
 
 class Always(TriggerPolicy):
@@ -183,8 +273,10 @@ class RelativeThreshold(TriggerPolicy):
         send = np.empty_like(err, dtype=bool)
         send[:, 0] = _leader_sends(sim, err, self.leader)
         with np.errstate(over="ignore"):  # a huge σ: σ‖z‖ = inf, never sends
-            send[:, 1:] = err[:, 1:] > self.sigma * z
+            send[:, 1:] = err[:, 1:] > _col(self.sigma) * z
         return send
+
+    _array_params = ("sigma", "leader")
 
 
 class MixedThreshold(TriggerPolicy):
@@ -213,8 +305,10 @@ class MixedThreshold(TriggerPolicy):
         send = np.empty_like(err, dtype=bool)
         send[:, 0] = err[:, 0] >= self.c0
         with np.errstate(over="ignore"):
-            send[:, 1:] = err[:, 1:] >= self.sigma * z + self.c0
+            send[:, 1:] = err[:, 1:] >= _col(self.sigma) * z + _col(self.c0)
         return send
+
+    _array_params = ("sigma", "c0")
 
 
 class DynamicTrigger(TriggerPolicy):
@@ -246,6 +340,12 @@ class DynamicTrigger(TriggerPolicy):
                      f"{_leader_spec(self.leader)}")
         self.eta: np.ndarray | None = None
 
+    @classmethod
+    def _stack(cls, policies: Sequence[TriggerPolicy], repeats: int) -> TriggerPolicy:
+        new = super()._stack(policies, repeats)
+        new.eta = None  # type: ignore[attr-defined]
+        return new
+
     def reset(self, sim: Simulator, indices: np.ndarray | None = None) -> None:  # noqa: D102
         if self.eta is None or self.eta.shape != (sim.num_envs, sim.n):
             self.eta = np.zeros((sim.num_envs, sim.n))
@@ -263,12 +363,14 @@ class DynamicTrigger(TriggerPolicy):
         send = np.empty_like(err, dtype=bool)
         send[:, 0] = _leader_sends(sim, err, self.leader)
         with np.errstate(over="ignore", invalid="ignore"):
-            slack = self.sigma * z2
-            send[:, 1:] = self.theta * (e2 - slack) >= eta
+            slack = _col(self.sigma) * z2
+            send[:, 1:] = _col(self.theta) * (e2 - slack) >= eta
             e2[send[:, 1:]] = 0.0          # a broadcast resets the sampling error
-            eta += sim.dt * (-self.beta * eta + slack - e2)
+            eta += sim.dt * (-_col(self.beta) * eta + slack - e2)
         np.maximum(eta, 0.0, out=eta)      # η ≥ 0 (it is, up to the Euler step)
         return send
+
+    _array_params = ("sigma", "beta", "theta", "leader")
 
 
 class Predictive(TriggerPolicy):
@@ -297,7 +399,9 @@ class Predictive(TriggerPolicy):
         if sim.links.config.hold != "first_order":
             raise ValueError("predictive send-on-delta needs the first-order hold: evaluate it "
                              "on scenario.with_links(hold='first_order')")
-        return _error_norm(sim) >= self.delta
+        return _error_norm(sim) >= _col(self.delta)
+
+    _array_params = ("delta",)
 
 
 class RandomSkip(TriggerPolicy):
@@ -316,4 +420,6 @@ class RandomSkip(TriggerPolicy):
         self.spec = f"random:{_num(p)}"
 
     def __call__(self, sim: Simulator) -> np.ndarray:  # noqa: D102
-        return sim.rng.uniform(size=(sim.num_envs, sim.n + 1)) >= self.p
+        return sim.rng.uniform(size=(sim.num_envs, sim.n + 1)) >= _col(self.p)
+
+    _array_params = ("p",)

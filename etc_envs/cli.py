@@ -1,4 +1,4 @@
-"""Command line interface: ``python -m etc_envs {info, evaluate, simulate, plot, robustness}``.
+"""Command line interface: ``python -m etc_envs COMMAND`` (six commands, below).
 
 Subcommands (JSON keys fixed by DESIGN.md, "Contracts"):
 
@@ -18,6 +18,10 @@ Subcommands (JSON keys fixed by DESIGN.md, "Contracts"):
 * ``robustness --out DIR [--scenario NAME ...] [--episodes N] [--seed S] [--horizon S]``:
   the paper trigger, periodic and the pretrained policy over packet loss × delay
   (:mod:`etc_envs.robustness`).
+* ``benchmark --out DIR [--scenario NAME ...] [--policy [LABEL=]SPEC ...] [--episodes N]
+  [--tune-episodes N] [--family NAME ...] [--quick]``: every trigger family tuned on
+  training seeds, the policies compared with them on ``comm_error`` held out
+  (:mod:`etc_envs.benchmark`).
 
 Every user error (bad scenario, policy spec, topology file, number, path, flag) prints one
 line ``etc_envs: error: <message>`` on stderr and exits with status 2.
@@ -201,6 +205,29 @@ def build_parser() -> argparse.ArgumentParser:
                            help="frames per second (default: 20)")
     p_episode.add_argument("--max-frames", type=_positive_int, default=200, metavar="N",
                            help="largest number of frames (default: 200)")
+    p_bench = sub.add_parser(
+        "benchmark", help="tune every trigger family and compare policies on comm_error")
+    p_bench.add_argument("--out", required=True, metavar="DIR",
+                         help="folder for report.md, pareto.csv, pareto.png, points.json")
+    p_bench.add_argument("--scenario", action="append", default=None, metavar="NAME",
+                         help="scenario, repeatable (default: paper-sim-all, "
+                              "paper-sim-partial and the four communication scenarios)")
+    p_bench.add_argument("--policy", action="append", default=[], metavar="[LABEL=]SPEC",
+                         help="a policy to compare (repeatable), e.g. "
+                              "pretrained=baselines/pretrained/ppo_trigger.zip")
+    p_bench.add_argument("--episodes", type=_positive_int, default=32, metavar="N",
+                         help="held-out episodes, paired across every policy (default: 32)")
+    p_bench.add_argument("--tune-episodes", type=_positive_int, default=8, metavar="N",
+                         help="episodes per grid point on the tuning seeds (default: 8)")
+    p_bench.add_argument("--family", action="append", default=None, metavar="NAME",
+                         help="trigger family to tune, repeatable (default: all of etc, "
+                              "periodic, mixed, dynamic, predictive, relative, random)")
+    p_bench.add_argument("--horizon", type=_positive_float, default=None, metavar="S",
+                         help="episode length in seconds (default: each scenario's)")
+    p_bench.add_argument("--quick", action="store_true", help="short grids (smoke tests)")
+    p_bench.add_argument("--progress", action="store_true", help="show progress")
+    p_bench.add_argument("--json", action="store_true",
+                         help="print one JSON object (the report path and the summary)")
     p_rob = sub.add_parser("robustness", help="triggers under packet loss and delay")
     p_rob.add_argument("--out", required=True, metavar="DIR", help="folder for the report")
     p_rob.add_argument("--scenario", action="append", default=None, metavar="NAME",
@@ -409,8 +436,50 @@ def _cmd_robustness(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_benchmark(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from baselines.spec import parse_policy
+    from etc_envs.benchmark import run_benchmark
+    from etc_envs.scenarios import COMMUNICATION_SCENARIOS
+    from etc_envs.tuning import FAMILIES
+
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise CLIError(f"argument --out: {out} exists and is not a folder")
+    names = args.scenario or ["paper-sim-all", "paper-sim-partial", *COMMUNICATION_SCENARIOS]
+    for name in names:
+        if name not in SCENARIO_NAMES:
+            raise CLIError(f"unknown scenario {name!r}; choose one of "
+                           f"{', '.join(SCENARIO_NAMES)}")
+    families = args.family or list(FAMILIES)
+    for fam in families:
+        if fam not in FAMILIES:
+            raise CLIError(f"unknown family {fam!r}; choose from {', '.join(FAMILIES)}")
+    policies = {}
+    for item in args.policy:
+        label, eq, spec = item.partition("=")
+        if not eq or label.startswith(("etc:", "mixed:")) or "," in label or ":" in label:
+            label, spec = item, item
+        if label in policies:
+            raise CLIError(f"argument --policy: label {label!r} given twice")
+        policies[label] = parse_policy(spec)  # validated before any work
+    scenarios = [make_scenario(name, horizon=args.horizon) for name in names]
+    out.mkdir(parents=True, exist_ok=True)
+    points, report = run_benchmark(scenarios, out, policies=policies, families=families,
+                                   tune_episodes=args.tune_episodes,
+                                   eval_episodes=args.episodes, quick=args.quick,
+                                   progress=args.progress)
+    if args.json:
+        summary = json.loads((out / "comparison.json").read_text())
+        print(_dumps({"report": str(report), "summary": summary}))
+    else:
+        print(report)
+    return 0
+
+
 _COMMANDS = {"info": _cmd_info, "evaluate": _cmd_evaluate, "simulate": _cmd_simulate,
-             "plot": _cmd_plot, "robustness": _cmd_robustness}
+             "plot": _cmd_plot, "robustness": _cmd_robustness, "benchmark": _cmd_benchmark}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -196,6 +196,49 @@ class StepResult:
     comm_error: np.ndarray | None = None          # (B,) ‖X − X_ideal‖_F (twin only)
 
 
+class RepeatedGenerator:
+    """A ``numpy.random.Generator`` for a batch made of ``repeats`` copies of the same episodes.
+
+    Every draw whose leading axis is the batch size ``B = repeats·E`` is made for ``E``
+    environments and tiled, so environment ``k·E + e`` receives exactly what environment
+    ``e`` of a batch of ``E`` seeded alike receives: copy ``k`` of episode ``e`` is the same
+    episode (initial state, reference, noise, losses) for every ``k``. Draws of another
+    shape are refused (they would break the pairing).
+    """
+
+    def __init__(self, generator: np.random.Generator, repeats: int, batch: int) -> None:
+        if batch % repeats:
+            raise ValueError(f"a batch of {batch} is not {repeats} equal copies")
+        self.generator, self.repeats, self.batch = generator, int(repeats), int(batch)
+
+    def _tiled(self, draw, size, *args, **kwargs) -> np.ndarray:  # noqa: ANN001
+        shape = (size,) if isinstance(size, (int, np.integer)) else tuple(size)
+        if not shape or shape[0] != self.batch:
+            raise ValueError(f"a repeated batch draws with leading axis {self.batch}, got "
+                             f"size {shape} (partial resets are not paired)")
+        one = draw(*args, size=(self.batch // self.repeats,) + shape[1:], **kwargs)
+        return np.tile(one, (self.repeats,) + (1,) * (len(shape) - 1))
+
+    def uniform(self, low=0.0, high=1.0, size=None) -> np.ndarray:  # noqa: ANN001, D102
+        return self._tiled(self.generator.uniform, size, low, high)
+
+    def random(self, size=None) -> np.ndarray:  # noqa: ANN001, D102
+        return self._tiled(self.generator.random, size)
+
+    def standard_normal(self, size=None) -> np.ndarray:  # noqa: ANN001, D102
+        return self._tiled(self.generator.standard_normal, size)
+
+    def integers(self, low, high=None, size=None) -> np.ndarray:  # noqa: ANN001, D102
+        return self._tiled(self.generator.integers, size, low, high)
+
+    def choice(self, a, size=None) -> np.ndarray:  # noqa: ANN001, D102
+        return self._tiled(self.generator.choice, size, a)
+
+    def spawn(self, n: int) -> list[RepeatedGenerator]:  # noqa: D102
+        return [RepeatedGenerator(g, self.repeats, self.batch)
+                for g in self.generator.spawn(n)]
+
+
 class Simulator:
     """Batched simulator of ``B`` leader-follower teams sharing one topology.
 
@@ -225,6 +268,10 @@ class Simulator:
             (units/√s; 0: none).
         feedforward: add the leader-velocity estimate ``v̂_i`` to the control law.
         twin: run the ideal-communication twin in lockstep (``comm_error``).
+        repeats: the batch is ``repeats`` copies of ``num_envs / repeats`` episodes: every
+            random draw is made for one copy and repeated (:class:`RepeatedGenerator`), so
+            several triggers evaluated on the copies see the same episodes (paired). Such a
+            batch resets as a whole.
 
     Attributes:
         links: the :class:`~etc_envs.links.Links` model (receiver copies, messages in flight).
@@ -249,13 +296,17 @@ class Simulator:
                  hold: HoldMode = "zero", position_noise: float = 0.0,
                  randomize: Mapping[str, tuple[float, float]] | None = None,
                  motion_noise: float = 0.0, feedforward: bool = False,
-                 twin: bool = False) -> None:
+                 twin: bool = False, repeats: int = 1) -> None:
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be positive and finite, got {dt}")
         if not (np.isfinite(horizon) and horizon >= dt):
             raise ValueError(f"horizon must be finite and at least dt={dt}, got {horizon}")
         if int(num_envs) < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        if int(repeats) < 1 or int(num_envs) % int(repeats):
+            raise ValueError(f"repeats must be >= 1 and divide num_envs={num_envs}, "
+                             f"got {repeats}")
+        self.repeats = int(repeats)
         if not (np.isfinite(init_spread) and init_spread >= 0):
             raise ValueError(f"init_spread must be non-negative and finite, got {init_spread}")
         if not (np.isfinite(length_scale) and length_scale > 0):
@@ -377,6 +428,8 @@ class Simulator:
     def _seed_generators(self, seed: int | None) -> None:
         """The simulator's generator and the disturbance generator spawned from it."""
         self.rng = np.random.default_rng(seed)
+        if self.repeats > 1:
+            self.rng = RepeatedGenerator(self.rng, self.repeats, self.num_envs)
         # spawning does not draw from ``rng``: its stream is what it was without disturbances
         self.disturbance_rng = self.rng.spawn(1)[0]
 
@@ -781,8 +834,11 @@ class Simulator:
 
     def _control_into(self, out: np.ndarray) -> None:
         """The control law on last-broadcast values, written to ``out`` ``(n, B, 2)``."""
-        if not self.links.active:
-            self._ideal_control_into(self._xh, out)
+        if not self.links.copies:
+            xh = self._xh
+            if self._first_order:  # every receiver extrapolates the same broadcast
+                xh = xh + self._extrapolation().transpose(1, 0, 2)
+            self._ideal_control_into(xh, out)
             if self.feedforward:
                 self._ff_est = self._feedforward(self._ff_sent)
                 np.add(out, self._ff_est, out=out)
@@ -890,10 +946,10 @@ class Simulator:
         if self.feedforward:   # a broadcast carries the sender's leader-velocity estimate
             rows = major[agent > 0] - b   # followers' flat indices into (n, B)
             self._ff_sent.reshape(-1, 2)[rows] = self._ff_est.reshape(-1, 2)[rows]
-        if self.links.active:
-            if self._first_order:
-                vel = np.concatenate([self._leader_velocity_now()[:, None], self.u], axis=1)
-                np.copyto(self.broadcast_velocity, vel, where=send[..., None])
+        if self._first_order:
+            vel = np.concatenate([self._leader_velocity_now()[:, None], self.u], axis=1)
+            np.copyto(self.broadcast_velocity, vel, where=send[..., None])
+        if self.links.copies:
             values = np.concatenate([self.leader_hat[:, None], self.x_hat], axis=1)
             n_sent, n_dropped, n_delivered = self.links.transmit(
                 send, values, self.broadcast_velocity, self.steps, self.t, self.rng,
@@ -920,7 +976,7 @@ class Simulator:
             self._twin_step()
         self._advance(self._pos, self._u, self.dynamics)
         if self.motion_noise > 0:
-            kick = self.disturbance_rng.standard_normal((self.n, b, 2))
+            kick = self.disturbance_rng.standard_normal((b, self.n, 2)).transpose(1, 0, 2)
             kick *= self.motion_noise * np.sqrt(self.dt)
             self._pos[1:] += kick
             if self.twin:

@@ -25,7 +25,8 @@ measured against the same extrapolation, so a robot moving at constant speed nee
 broadcast. The paper's analysis covers only ``hold="zero"``.
 
 All randomness comes from the generator passed to :meth:`Links.transmit` (the simulator's
-single generator).
+single generator). Per-receiver copies are kept only when receivers can disagree (loss or
+delay, :attr:`Links.copies`); otherwise every receiver holds the sender's broadcast itself.
 """
 
 from __future__ import annotations
@@ -130,8 +131,13 @@ class Links:
     def __init__(self, config: LinkConfig, topology: Topology, num_envs: int,
                  lossy: bool = False, estimates: bool = False) -> None:
         self.config = config
-        # fixed for the simulator's life: receiver copies are only kept up to date while active
+        # fixed for the simulator's life
         self.active = not config.ideal or lossy
+        #: receivers can hold different copies of a sender (loss or delay): only then does
+        #: the simulator keep per-receiver copies up to date (``transmit``). A first-order
+        #: hold on links that deliver every message at once is the same for every receiver,
+        #: and the simulator extrapolates the shared broadcast values instead.
+        self.copies = config.loss > 0 or config.delay > 0 or lossy
         self.gains = edge_gains(topology)
         self.edges = self.gains > 0
         #: listening edges per sender ``(n+1,)``: messages one broadcast of agent j costs.
@@ -164,7 +170,7 @@ class Links:
         loss = np.asarray(loss, dtype=float)
         if not np.all((loss >= 0.0) & (loss < 1.0)):
             raise ValueError(f"loss must lie in [0, 1), got {loss}")
-        if not self.active and loss.any():
+        if not self.copies and loss.any():
             raise ValueError("these links were built ideal; build them with lossy=True")
         self.loss[indices] = loss
 

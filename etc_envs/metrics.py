@@ -19,7 +19,8 @@ from etc_envs.scenarios import Scenario
 from etc_envs.stats import bootstrap_ci
 
 __all__ = ["Rollout", "rollout", "summarize", "evaluate", "inter_event_times",
-           "pareto_mask", "interpolate_rate", "per_episode", "CI_KEYS"]
+           "pareto_mask", "interpolate_rate", "per_episode", "CI_KEYS", "rollout_stats",
+           "evaluate_many"]
 
 Policy = Callable[[Simulator], np.ndarray]
 
@@ -191,6 +192,7 @@ def summarize(scenario: Scenario, ro: Rollout) -> dict[str, Any]:
     diverged = ro.diverged is not None and bool(ro.diverged.any())
     ci95 = None if b < 2 else {key: None if diverged else bootstrap_ci(per[key])
                                for key in CI_KEYS if key in per}
+    per_json = {key: [float(v) for v in values] for key, values in per.items()}
     return {
         "scenario": scenario.name,
         "episodes": int(b),
@@ -218,7 +220,7 @@ def summarize(scenario: Scenario, ro: Rollout) -> dict[str, Any]:
         **twin,
         "diverged_episodes": None if ro.diverged is None else int(ro.diverged.sum()),
         "ci95": ci95,
-        "per_episode": {key: [float(v) for v in values] for key, values in per.items()},
+        "per_episode": per_json,
     }
 
 
@@ -232,7 +234,9 @@ def per_episode(ro: Rollout) -> dict[str, np.ndarray]:
     ``mean_disagreement`` and (with the twin) ``comm_error`` and ``ideal_disagreement`` are
     time averages with the trapezoid rule over the recorded samples; ``excess_disagreement``
     is ``mean_disagreement − ideal_disagreement`` (paired: the same episode);
-    ``events_per_agent_per_s`` counts every broadcast, leader included, over ``(n+1)·T``.
+    ``events_per_agent_per_s`` counts every broadcast, leader included, over ``(n+1)·T``;
+    ``forced_events`` counts the broadcasts the safety cap forced and ``diverged`` is 1 for
+    an episode the core flagged (when the rollout recorded it).
     """
     horizon = ro.horizon
     b, _, n1 = ro.sent.shape
@@ -242,6 +246,9 @@ def per_episode(ro: Rollout) -> dict[str, np.ndarray]:
         out["comm_error"] = np.trapezoid(ro.comm_error, ro.t, axis=1) / horizon
         out["ideal_disagreement"] = np.trapezoid(ro.ideal_disagreement, ro.t, axis=1) / horizon
         out["excess_disagreement"] = out["mean_disagreement"] - out["ideal_disagreement"]
+    out["forced_events"] = ro.forced.sum(axis=(1, 2))
+    if ro.diverged is not None:
+        out["diverged"] = ro.diverged.astype(float)
     return out
 
 
@@ -271,6 +278,102 @@ def evaluate(scenario: Scenario, policy: Policy, *, episodes: int = 10, seed: in
     result["seed"] = int(seed)
     result["policy"] = getattr(policy, "spec", repr(policy))
     return result
+
+
+def rollout_stats(sim: Simulator, policy: Policy, *, progress: bool = False
+                  ) -> dict[str, np.ndarray]:
+    """Run a reset simulator to the horizon keeping only per-episode figures, each ``(B,)``.
+
+    The same figures as :func:`per_episode` of a :func:`rollout` (trapezoid time averages,
+    so equal to them up to the order of the floating-point sums), plus ``forced`` events and
+    ``diverged``, in memory that does not grow with the horizon.
+    """
+    steps, b, n1 = sim.num_steps, sim.num_envs, sim.n + 1
+    dt, horizon = sim.dt, sim.num_steps * sim.dt
+    acc = {"mean_disagreement": np.zeros(b)}
+    last = {"mean_disagreement": sim.disagreement()}
+    if sim.twin:
+        acc["comm_error"], acc["ideal_disagreement"] = np.zeros(b), np.zeros(b)
+        last["comm_error"], last["ideal_disagreement"] = (sim.comm_error(),
+                                                          sim.ideal_disagreement())
+    events = np.zeros(b, dtype=np.int64)
+    forced = np.zeros(b, dtype=np.int64)
+    if hasattr(policy, "reset"):
+        policy.reset(sim)
+    iterator = range(steps)
+    if progress:
+        from tqdm.auto import tqdm
+
+        iterator = tqdm(iterator, desc="simulating", unit="step", leave=False)
+    for _ in iterator:
+        result = sim.step(policy(sim))
+        events += result.sent.sum(axis=1)
+        forced += result.forced.sum(axis=1)
+        now = {"mean_disagreement": result.disagreement}
+        if sim.twin:
+            now["comm_error"] = result.comm_error
+            now["ideal_disagreement"] = result.ideal_disagreement
+        for key, value in now.items():
+            acc[key] += 0.5 * (last[key] + value) * dt
+            last[key] = value.copy()
+    out = {key: value / horizon for key, value in acc.items()}
+    out["events_per_agent_per_s"] = events / (n1 * horizon)
+    if sim.twin:
+        out["excess_disagreement"] = out["mean_disagreement"] - out["ideal_disagreement"]
+    out["forced_events"] = forced
+    out["diverged"] = sim.diverged.copy()
+    return out
+
+
+def evaluate_many(scenario: Scenario, policies: list, *, episodes: int, seed: int,
+                  safety_threshold: float | None = None, max_batch: int = 2048,
+                  progress: bool = False) -> list[dict[str, np.ndarray]]:
+    """Per-episode figures of many trigger policies on the same seeded episodes (paired).
+
+    Policies of one stackable class (every analytic family, :func:`baselines.triggers.
+    stack_policies`) run together as one batch of ``len(group)·episodes`` environments
+    made of repeated episodes (``Simulator(repeats=...)``), in chunks of at most
+    ``max_batch`` environments; any other policy (a learned one) runs alone. Episode ``e``
+    is the same for every policy and is the episode ``e`` of ``evaluate(scenario, policy,
+    episodes=episodes, seed=seed)``. The ideal-communication twin runs throughout.
+
+    Returns:
+        One :func:`rollout_stats` dict per policy, in the order given.
+    """
+    from baselines.triggers import stack_policies
+
+    episodes = int(episodes)
+    out: list[dict[str, np.ndarray] | None] = [None] * len(policies)
+    groups: dict[tuple, list[int]] = {}
+    for k, pol in enumerate(policies):
+        stackable = getattr(pol, "stackable", False)
+        key = (type(pol), getattr(pol, "hold", None)) if stackable else ("single", k)
+        groups.setdefault(key, []).append(k)
+    per_chunk = max(1, max_batch // episodes)
+    jobs = []
+    for key, members in groups.items():
+        for start in range(0, len(members), per_chunk):
+            jobs.append((key, members[start:start + per_chunk]))
+    if progress:
+        from tqdm.auto import tqdm
+
+        jobs = tqdm(jobs, desc=f"policies on {scenario.name}", unit="batch", leave=False)
+    for key, chunk in jobs:
+        pols = [policies[k] for k in chunk]
+        hold = getattr(pols[0], "hold", None)
+        sc = scenario.with_links(hold=hold) if hold and scenario.hold != hold else scenario
+        if key[0] == "single":
+            policy, repeats = pols[0], 1
+        else:
+            policy, repeats = stack_policies(pols, episodes), len(pols)
+        sim = sc.make_simulator(num_envs=repeats * episodes, seed=seed,
+                                safety_threshold=safety_threshold, twin=True,
+                                repeats=repeats)
+        stats = rollout_stats(sim, policy)
+        for j, k in enumerate(chunk):
+            rows = slice(j * episodes, (j + 1) * episodes)
+            out[k] = {name: values[rows] for name, values in stats.items()}
+    return out  # type: ignore[return-value]
 
 
 def pareto_mask(rate: np.ndarray, disagreement: np.ndarray) -> np.ndarray:

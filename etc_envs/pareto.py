@@ -1,14 +1,37 @@
-"""Pareto fronts of trigger families (events per agent per second vs mean disagreement).
+"""Comparisons of triggers on fronts of (events per agent per second, comm_error).
 
-:func:`baseline_points` sweeps the analytic families on held-out seeds; :func:`compare`
-reads, for each learned point, the rate each baseline family needs for the same mean
-disagreement (interpolated on its front); :func:`write_report` writes ``pareto.csv``,
-``pareto.png`` and ``report.md``.
+The benchmark's metric is ``comm_error``: the time-averaged deviation ``‖X − X_ideal‖_F`` of
+the followers from the ideal-communication twin (0 for ``always``, see
+:mod:`etc_envs.metrics`). Fronts of rate against it are well conditioned (log-log slopes
+about −1.2 to −1.5), unlike fronts against the paper's ``‖δ‖``, which on the paper's
+scenarios is ~98 % the control law's lag.
+
+Points are the rows of :func:`etc_envs.tuning.tune_families` (tuned analytic families,
+held out) plus any other evaluated policy (``family="learned"``, :func:`policy_row`), all on
+the same held-out episodes, so every interval below is a **paired** bootstrap over episodes
+(:mod:`etc_envs.stats`): each resample draws the same episode indices for every point.
+
+For a policy point ``P = (r_P, e_P)`` and a family front ``F`` (its non-dominated held-out
+points, interpolated linearly in log-log):
+
+* ``events_ratio`` = ``r_P / r_F(e_P)``: the policy's events over the family's at equal
+  ``comm_error`` (< 1: the policy needs fewer);
+* ``error_ratio`` = ``e_P / e_F(r_P)``: the policy's ``comm_error`` over the family's at
+  equal rate (< 1: the policy deviates less);
+* ``J_λ = comm_error/ℓ + λ·rate`` of the policy and of the family's point tuned for that λ.
+
+A point outside a front's range is **beyond the sweep** (denser than the family's densest
+point or sparser than its sparsest): reported as such, never as a number, and never
+counted as meeting a target. ``best`` is the pooled front of
+:data:`~etc_envs.tuning.TUNED_FAMILIES`: at every error level the best tuned analytic rule.
+Each front's **hypervolume** is the share of a fixed log-log box, ``rate ∈ [0.5, 1/dt]``,
+``comm_error ∈ [1e-4·ℓ, ℓ]``, that it dominates (larger is better).
 """
 
 from __future__ import annotations
 
 import csv
+import json
 import math
 from collections.abc import Iterable, Sequence
 from pathlib import Path
@@ -16,132 +39,314 @@ from typing import Any
 
 import numpy as np
 
-from baselines.spec import parse_policy
-from etc_envs.metrics import evaluate, interpolate_rate, pareto_mask
+from etc_envs.metrics import pareto_mask
 from etc_envs.scenarios import Scenario
+from etc_envs.stats import paired_resamples, percentile_interval
+from etc_envs.tuning import TUNED_FAMILIES, point_row
 
-__all__ = ["baseline_specs", "baseline_points", "evaluate_point", "compare", "write_report",
-           "CSV_FIELDS"]
+__all__ = ["Front", "hypervolume", "hv_box", "policy_row", "compare_policy", "family_table",
+           "j_table", "write_report", "CSV_FIELDS", "REPORT_RATES", "BEYOND"]
 
+#: Columns of ``pareto.csv``.
 CSV_FIELDS = ("scenario", "family", "spec", "label", "events_per_agent_per_s",
-              "mean_disagreement", "final_disagreement", "forced_events", "bound_violations",
-              "episodes", "seed")
+              "events_lo", "events_hi", "comm_error", "comm_error_lo", "comm_error_hi",
+              "mean_disagreement", "excess_disagreement", "ideal_disagreement",
+              "forced_events", "diverged_episodes", "episodes", "seed", "tuned_for",
+              "tune_rate", "tune_error")
+#: Rates (events per agent per second) at which the families' errors are compared.
+REPORT_RATES: tuple[float, ...] = (5.0, 20.0)
+#: How a value beyond a front's swept range is reported.
+BEYOND = "beyond the sweep"
 
 
-def baseline_specs(scenario: Scenario, quick: bool = False) -> dict[str, list[str]]:
-    """Policy specs of each baseline family's sweep for a scenario.
+class Front:
+    """A family's front: its non-dominated points with positive, finite rate and error.
 
-    ``always`` is the common limit of every family. ETC scales both ``c0`` and ``c1`` of the
-    scenario's paper threshold; periodic sweeps periods from two steps (one step is ``always``)
-    to the longest that stays stable on the simulation graphs; relative sweeps σ; random-skip
-    sweeps the skip probability.
+    Args:
+        rates: events per agent per second of the family's points.
+        errors: their ``comm_error``.
     """
-    c0, c1 = scenario.c0, scenario.c1
-    scales = [0.5, 1, 4, 16] if quick else [0.25, 0.5, 1, 2, 4, 8, 16, 32, 64]
-    periods_steps = [2, 4, 16] if quick else [2, 4, 8, 16, 24, 32]
-    sigmas = [0.01, 0.1] if quick else [0.003, 0.01, 0.03, 0.1, 0.2]
-    skips = [0.5, 0.9] if quick else [0.5, 0.8, 0.9, 0.95, 0.98]
-    return {
-        "always": ["always"],
-        "etc": [f"etc:c0={c0 * s:g},c1={c1 * s:g}" for s in scales],
-        "periodic": [f"periodic:{k * scenario.dt:g}" for k in periods_steps],
-        "relative": [f"relative:{s:g}" for s in sigmas],
-        "random": [f"random:{p:g}" for p in skips],
-    }
+
+    def __init__(self, rates: Sequence[float] | np.ndarray,
+                 errors: Sequence[float] | np.ndarray) -> None:
+        r, e = np.asarray(rates, float), np.asarray(errors, float)
+        ok = np.isfinite(r) & np.isfinite(e) & (r > 0) & (e > 0)
+        r, e = r[ok], e[ok]
+        keep = pareto_mask(r, e) if r.size else np.zeros(0, bool)
+        order = np.argsort(r[keep])
+        self.rates, self.errors = r[keep][order], e[keep][order]  # rate up, error down
+
+    def __len__(self) -> int:
+        return int(self.rates.size)
+
+    def rate_at(self, error: float) -> float:
+        """Events the family needs for ``comm_error = error`` (NaN beyond the sweep)."""
+        if len(self) == 0 or not (error > 0):
+            return math.nan
+        le, lr = np.log(self.errors[::-1]), np.log(self.rates[::-1])  # error ascending
+        x = math.log(error)
+        if x < le[0] - 1e-12 or x > le[-1] + 1e-12:
+            return math.nan
+        return float(np.exp(np.interp(x, le, lr)))
+
+    def error_at(self, rate: float) -> float:
+        """The family's ``comm_error`` at ``rate`` events per agent per s (NaN beyond)."""
+        if len(self) == 0 or not (rate > 0):
+            return math.nan
+        lr, le = np.log(self.rates), np.log(self.errors)
+        x = math.log(rate)
+        if x < lr[0] - 1e-12 or x > lr[-1] + 1e-12:
+            return math.nan
+        return float(np.exp(np.interp(x, lr, le)))
+
+    def where(self, *, error: float | None = None, rate: float | None = None) -> str:
+        """``""`` inside the swept range, else why not (for reports)."""
+        if len(self) == 0:
+            return "no points"
+        if error is not None:
+            if error < self.errors.min():
+                return f"{BEYOND}: needs > {self.rates.max():.3g}"
+            if error > self.errors.max():
+                return f"{BEYOND}: needs < {self.rates.min():.3g}"
+        if rate is not None:
+            if rate > self.rates.max():
+                return f"{BEYOND}: error < {self.errors.min():.3g}"
+            if rate < self.rates.min():
+                return f"{BEYOND}: error > {self.errors.max():.3g}"
+        return ""
 
 
-def evaluate_point(scenario: Scenario, family: str, spec: str, *, episodes: int, seed: int,
-                   label: str | None = None, safety_threshold: float | None = None
-                   ) -> dict[str, Any]:
-    """Evaluate one policy spec and return its CSV row."""
-    res = evaluate(scenario, parse_policy(spec), episodes=episodes, seed=seed,
-                   safety_threshold=safety_threshold)
-    return {"scenario": scenario.name, "family": family, "spec": spec,
-            "label": label or spec, "events_per_agent_per_s": res["events_per_agent_per_s"],
-            "mean_disagreement": res["mean_disagreement"],
-            "final_disagreement": res["final_disagreement"],
-            "forced_events": res["forced_events"], "bound_violations": res["bound_violations"],
-            "episodes": episodes, "seed": seed}
+def hv_box(scenario_dt: float, length_scale: float) -> tuple[float, float, float, float]:
+    """The fixed hypervolume box ``(rate_lo, rate_hi, error_lo, error_hi)`` of a scenario."""
+    return (0.5, 1.0 / scenario_dt, 1e-4 * length_scale, 1.0 * length_scale)
 
 
-def baseline_points(scenario: Scenario, *, episodes: int, seed: int, quick: bool = False,
-                    progress: bool = False) -> list[dict[str, Any]]:
-    """Evaluate every baseline family's sweep on ``episodes`` held-out episodes."""
-    jobs = [(fam, spec) for fam, specs in baseline_specs(scenario, quick).items()
-            for spec in specs]
-    if progress:
-        from tqdm.auto import tqdm
+def hypervolume(front: Front, box: tuple[float, float, float, float]) -> float:
+    """Share of the log-log ``box`` dominated by ``front`` (0: nothing, 1: all of it)."""
+    r_lo, r_hi, e_lo, e_hi = (math.log(v) for v in box)
+    if len(front) == 0:
+        return 0.0
+    x = np.log(np.clip(front.rates, math.exp(r_lo), None))
+    y = np.log(np.clip(front.errors, math.exp(e_lo), None))
+    inside = (x < r_hi) & (y < e_hi)
+    x, y = x[inside], y[inside]
+    if x.size == 0:
+        return 0.0
+    xs = np.append(x, r_hi)          # rate ascending: each point rules until the next
+    area = float(np.sum(np.diff(xs) * (e_hi - y)))
+    return area / ((r_hi - r_lo) * (e_hi - e_lo))
 
-        jobs = tqdm(jobs, desc=f"baselines on {scenario.name}", unit="policy")
-    return [evaluate_point(scenario, fam, spec, episodes=episodes, seed=seed)
-            for fam, spec in jobs]
+
+def policy_row(scenario: Scenario, stats: dict[str, np.ndarray], *, label: str, spec: str,
+               seed: int, family: str = "learned", **extra: Any) -> dict[str, Any]:
+    """A point row for any evaluated policy (per-episode figures from ``evaluate_many``)."""
+    return point_row(scenario, family, spec, stats, seed=seed, label=label, **extra)
 
 
-def _finite(row: dict[str, Any]) -> bool:
-    return math.isfinite(row["mean_disagreement"]) and row["mean_disagreement"] < 1e6
+# ------------------------------------------------------------------ resampling
+class _Paired:
+    """Means of every point of one scenario under paired bootstrap resamples of episodes."""
+
+    def __init__(self, points: Sequence[dict[str, Any]], seed: int = 0) -> None:
+        sizes = {len(p["per_episode"]["comm_error"]) for p in points}
+        if len(sizes) != 1:
+            raise ValueError(f"points of one scenario must share their episodes, got {sizes}")
+        self.idx = paired_resamples(sizes.pop(), seed=seed)
+
+    def means(self, point: dict[str, Any], key: str) -> np.ndarray:
+        values = np.asarray(point["per_episode"][key], dtype=float)
+        return values[self.idx].mean(axis=1)
 
 
-def compare(points: Sequence[dict[str, Any]], learned_family: str = "learned"
-            ) -> list[dict[str, Any]]:
-    """For each learned point, each baseline family's rate at the same disagreement.
+def _fronts_by_resample(paired: _Paired, points: Sequence[dict[str, Any]]
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    rates = np.array([paired.means(p, "events_per_agent_per_s") for p in points])
+    errors = np.array([paired.means(p, "comm_error") for p in points])
+    return rates, errors   # (points, resamples)
 
-    Every baseline family tends to ``always`` (broadcast at every check) in its limit (ETC
-    and relative thresholds → 0, skip probability → 0, period → dt), so the ``always`` point
-    closes each family's front. A learned point with less disagreement than every point of a
-    family's front (``always`` included) is out of that family's reach: its rate there is
-    ``inf`` and the ratio 0. A point with more disagreement than a family's sparsest front
-    point is dominated by it: the family needs at most that point's rate (``<family>_bound``
-    is ``"≤"``, and the ratio is then a lower bound).
 
-    Returns rows with ``scenario``, ``label``, the learned ``rate`` and ``disagreement``, and
-    per family ``<family>_rate``, ``<family>_ratio`` = learned rate / family rate and
-    ``<family>_bound`` (``""`` or ``"≤"``).
-    """
-    rows = []
-    skip = {learned_family, "always"}
-    families = sorted({q["family"] for q in points} - skip)
+def _families(points: Sequence[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
+    out: dict[str, list[dict[str, Any]]] = {}
     for p in points:
-        if p["family"] != learned_family:
-            continue
-        row: dict[str, Any] = {"scenario": p["scenario"], "label": p["label"],
-                               "rate": p["events_per_agent_per_s"],
-                               "disagreement": p["mean_disagreement"]}
-        same = [q for q in points if q["scenario"] == p["scenario"] and _finite(q)]
-        limit = [q for q in same if q["family"] == "always"]
-        for fam in families:
-            own = [q for q in same if q["family"] == fam]
-            front = own + limit
-            rates = np.array([q["events_per_agent_per_s"] for q in front])
-            dis = np.array([q["mean_disagreement"] for q in front])
-            bound = ""
-            if not own:
-                rate = math.nan
-            elif p["mean_disagreement"] < dis.min():
-                rate = math.inf
-            elif p["mean_disagreement"] > dis[pareto_mask(rates, dis)].max():
-                # the family's sparsest front point already does better: it needs at most that
-                bound = "≤"
-                rate = float(rates[pareto_mask(rates, dis)].min())
-            else:
-                rate = interpolate_rate(rates, dis, p["mean_disagreement"])
-            row[f"{fam}_rate"] = rate
-            row[f"{fam}_ratio"] = p["events_per_agent_per_s"] / rate if rate > 0 else math.nan
-            row[f"{fam}_bound"] = bound
+        if p["family"] not in ("always", "learned") and not p.get("diverged_episodes"):
+            out.setdefault(p["family"], []).append(p)
+    pooled = [p for fam in TUNED_FAMILIES for p in out.get(fam, [])]
+    if pooled:
+        out["best"] = pooled
+    return out
+
+
+def _front(points: Sequence[dict[str, Any]]) -> Front:
+    return Front([p["events_per_agent_per_s"] for p in points],
+                 [p["comm_error"] for p in points])
+
+
+def compare_policy(point: dict[str, Any], points: Sequence[dict[str, Any]], *,
+                   seed: int = 0) -> list[dict[str, Any]]:
+    """One row per family (and ``best``): the policy's ratios with 95 % paired intervals.
+
+    Args:
+        point: the policy's row (same scenario and held-out episodes as ``points``).
+        points: the scenario's family rows.
+        seed: seed of the bootstrap.
+
+    Returns:
+        Rows with ``family``, ``family_rate`` (its events at the policy's error, NaN beyond
+        the sweep), ``events_ratio`` and ``events_ratio_ci``, ``family_error`` (at the
+        policy's rate), ``error_ratio`` and ``error_ratio_ci``, and ``events_where`` /
+        ``error_where`` (``""`` or why the value is beyond the sweep).
+    """
+    fams = _families(points)
+    paired = _Paired([point] + [p for ps in fams.values() for p in ps], seed=seed)
+    r_p = paired.means(point, "events_per_agent_per_s")
+    e_p = paired.means(point, "comm_error")
+    rows = []
+    for fam, members in fams.items():
+        front = _front(members)
+        rates, errors = _fronts_by_resample(paired, members)
+        f_rate = front.rate_at(point["comm_error"])
+        f_err = front.error_at(point["events_per_agent_per_s"])
+        ev, er = np.empty(r_p.size), np.empty(r_p.size)
+        for k in range(r_p.size):
+            fr = Front(rates[:, k], errors[:, k])
+            ev[k] = r_p[k] / fr.rate_at(e_p[k])
+            er[k] = e_p[k] / fr.error_at(r_p[k])
+        rows.append({
+            "scenario": point["scenario"], "label": point["label"], "family": fam,
+            "family_rate": f_rate, "events_ratio": point["events_per_agent_per_s"] / f_rate,
+            "events_ratio_ci": percentile_interval(ev) if math.isfinite(f_rate) else None,
+            "events_where": front.where(error=point["comm_error"]),
+            "family_error": f_err, "error_ratio": point["comm_error"] / f_err,
+            "error_ratio_ci": percentile_interval(er) if math.isfinite(f_err) else None,
+            "error_where": front.where(rate=point["events_per_agent_per_s"]),
+        })
+    return rows
+
+
+def family_table(points: Sequence[dict[str, Any]], box: tuple[float, float, float, float], *,
+                 rates: Sequence[float] = REPORT_RATES, seed: int = 0) -> list[dict[str, Any]]:
+    """Per family: hypervolume and ``comm_error`` at each of ``rates``, with 95 % intervals.
+
+    Returns:
+        Rows with ``family``, ``hypervolume``, ``hypervolume_ci`` and for each rate ``r``
+        ``error_at_<r>``, ``error_at_<r>_ci`` and ``where_<r>``.
+    """
+    fams = _families(points)
+    if not fams:
+        return []
+    paired = _Paired([p for ps in fams.values() for p in ps], seed=seed)
+    rows = []
+    for fam, members in fams.items():
+        front = _front(members)
+        rs, es = _fronts_by_resample(paired, members)
+        boot = [Front(rs[:, k], es[:, k]) for k in range(rs.shape[1])]
+        row: dict[str, Any] = {"family": fam, "hypervolume": hypervolume(front, box),
+                               "hypervolume_ci": percentile_interval(
+                                   np.array([hypervolume(f, box) for f in boot]))}
+        for r in rates:
+            key = f"error_at_{r:g}"
+            row[key] = front.error_at(r)
+            row[key + "_ci"] = (percentile_interval(np.array([f.error_at(r) for f in boot]))
+                                if math.isfinite(row[key]) else None)
+            row[f"where_{r:g}"] = front.where(rate=r)
         rows.append(row)
     return rows
 
 
-def _fmt(x: Any) -> str:
+def winners(table: Sequence[dict[str, Any]], rates: Sequence[float] = REPORT_RATES,
+            families: Sequence[str] = TUNED_FAMILIES + ("relative", "random")
+            ) -> dict[str, str]:
+    """The family with the lowest ``comm_error`` at each rate (``"none"`` if none reaches)."""
+    out = {}
+    for r in rates:
+        key = f"error_at_{r:g}"
+        cands = [(row[key], row["family"]) for row in table
+                 if row["family"] in families and math.isfinite(row[key])]
+        out[f"{r:g}"] = min(cands)[1] if cands else "none"
+    return out
+
+
+def j_table(point: dict[str, Any], points: Sequence[dict[str, Any]], price: float,
+            length_scale: float, dt: float, *, seed: int = 0) -> list[dict[str, Any]]:
+    """``J_λ`` of the policy and of each family's point tuned for ``price``, paired.
+
+    A family whose tuning found nothing better than ``always`` for this λ is represented by
+    ``always`` (``J = λ/dt``). Rows are sorted by ``J`` (rank 1 is best) and carry the
+    difference ``J − J_policy`` with its 95 % interval (> 0: the policy is better).
+    """
+    fams = {f: ps for f, ps in _families(points).items() if f != "best"}
+    always = [p for p in points if p["family"] == "always"]
+    chosen = {}
+    for fam, members in fams.items():
+        tuned = [p for p in members if any(math.isclose(price, q) for q in p["tuned_for"])]
+        chosen[fam] = tuned[0] if tuned else (always[0] if always else None)
+    entries = {"policy": point, **{f: p for f, p in chosen.items() if p is not None}}
+    paired = _Paired(list(entries.values()), seed=seed)
+
+    def j_boot(p: dict[str, Any]) -> np.ndarray:
+        return (paired.means(p, "comm_error") / length_scale
+                + price * paired.means(p, "events_per_agent_per_s"))
+
+    base = j_boot(point)
+    rows = []
+    for name, p in entries.items():
+        j = p["comm_error"] / length_scale + price * p["events_per_agent_per_s"]
+        rows.append({"who": name, "spec": p["spec"], "J": j,
+                     "rate": p["events_per_agent_per_s"], "comm_error": p["comm_error"],
+                     "minus_policy": j - (point["comm_error"] / length_scale
+                                          + price * point["events_per_agent_per_s"]),
+                     "minus_policy_ci": None if name == "policy" else
+                     percentile_interval(j_boot(p) - base)})
+    rows.sort(key=lambda row: row["J"])
+    for k, row in enumerate(rows, start=1):
+        row["rank"] = k
+    return rows
+
+
+# ------------------------------------------------------------------ report
+def _fmt(x: Any, digits: int = 4) -> str:
+    if x is None:
+        return "n/a"
     if isinstance(x, float):
-        if math.isinf(x):
-            return "unreachable"
-        return "n/a" if math.isnan(x) else f"{x:.4g}"
+        return "n/a" if math.isnan(x) else f"{x:.{digits}g}"
     return str(x)
 
 
-def write_report(points: Sequence[dict[str, Any]], out_dir: str | Path, *,
-                 title: str = "etc-envs Pareto report", notes: Iterable[str] = ()) -> Path:
-    """Write ``pareto.csv``, ``pareto.png`` (one panel per scenario) and ``report.md``.
+def _ci(value: float, ci: Sequence[float] | None, where: str = "") -> str:
+    if where:
+        return where
+    if not math.isfinite(value):
+        return "n/a"
+    if ci is None:
+        return f"{value:.3g}"
+    return f"{value:.3g} [{ci[0]:.3g}, {ci[1]:.3g}]"
+
+
+def _csv_row(p: dict[str, Any]) -> dict[str, Any]:
+    ci = p.get("ci95") or {}
+    ev, ce = ci.get("events_per_agent_per_s"), ci.get("comm_error")
+    return {**{k: p.get(k) for k in CSV_FIELDS},
+            "events_lo": ev[0] if ev else None, "events_hi": ev[1] if ev else None,
+            "comm_error_lo": ce[0] if ce else None, "comm_error_hi": ce[1] if ce else None,
+            "tuned_for": " ".join(f"{q:g}" for q in p.get("tuned_for") or [])}
+
+
+def write_report(points: Sequence[dict[str, Any]], out_dir: str | Path,
+                 scenarios: dict[str, Scenario], *, title: str = "etc-envs benchmark report",
+                 notes: Iterable[str] = (), prices: Sequence[float] = (),
+                 rates: Sequence[float] = REPORT_RATES) -> Path:
+    """Write ``pareto.csv``, ``pareto.png``, ``comparison.json`` and ``report.md``.
+
+    Args:
+        points: family rows (:func:`etc_envs.tuning.tune_families`) and policy rows
+            (``family="learned"``) of one or more scenarios.
+        out_dir: folder (created).
+        scenarios: the scenarios by name (their ``dt`` and length scale set the boxes).
+        title: report title.
+        notes: lines written under the title.
+        prices: λ values for the J_λ tables of policy rows (a policy row's own ``price``
+            is used when it has one).
+        rates: rates of the per-family error table.
 
     Returns:
         The path of ``report.md``.
@@ -155,40 +360,114 @@ def write_report(points: Sequence[dict[str, Any]], out_dir: str | Path, *,
     with open(out / "pareto.csv", "w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=CSV_FIELDS, extrasaction="ignore")
         writer.writeheader()
-        writer.writerows(points)
-    scenarios = list(dict.fromkeys(p["scenario"] for p in points))
-    fig = Figure(figsize=(5.5 * len(scenarios), 4.5), constrained_layout=True)
-    axes = fig.subplots(1, len(scenarios), squeeze=False)[0]
-    for ax, name in zip(axes, scenarios, strict=True):
-        plot_pareto(ax, [p for p in points if p["scenario"] == name and _finite(p)])
+        writer.writerows(_csv_row(p) for p in points)
+    names = list(dict.fromkeys(p["scenario"] for p in points))
+    fig = Figure(figsize=(5.5 * len(names), 4.6), constrained_layout=True)
+    axes = fig.subplots(1, len(names), squeeze=False)[0]
+    for ax, name in zip(axes, names, strict=True):
+        shown = [p for p in points if p["scenario"] == name and p["family"] != "always"
+                 and not p.get("diverged_episodes")]
+        plot_pareto(ax, shown, y_key="comm_error", units=scenarios[name].units)
         ax.set_title(name)
     save_figure(fig, out / "pareto.png")
-    rows = compare(points)
+
     lines = [f"# {title}", "", *notes, "",
-             "Held-out evaluation: events per agent per second (leader included) against the "
-             "time-averaged ‖δ(t)‖_F. For each learned point, the rate each baseline family "
-             "needs for the same mean disagreement, interpolated log-log on its Pareto front "
-             "(unreachable: less than any point of the family reaches, broadcasting at every check "
-             "included, the common limit of every family; ≤: more than the family's sparsest "
-             "point, which then does better with that many events), and the ratio learned / "
-             "baseline.", ""]
-    if rows:
-        fams = [k[:-5] for k in rows[0] if k.endswith("_rate") and k != "rate"]
-        head = ["scenario", "policy", "rate", "mean disagreement"]
-        head += [f"{f} rate" for f in fams] + [f"ratio vs {f}" for f in fams]
-        lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-        for r in rows:
-            cells = [_fmt(c) for c in (r["scenario"], r["label"], r["rate"], r["disagreement"])]
-            cells += [r[f"{f}_bound"] + _fmt(r[f"{f}_rate"]) for f in fams]
-            cells += [("≥" if r[f"{f}_bound"] else "") + _fmt(r[f"{f}_ratio"]) for f in fams]
+             "Metric: `comm_error`, the time-averaged ‖X − X_ideal‖_F of the followers from "
+             "the same team broadcasting at every check over ideal links (0 for `always`), "
+             "against events per agent per second (leader included). Every family is tuned: "
+             "its grid runs on tuning seeds, the points of its tuning front (and its J_λ-best "
+             "points) are evaluated on the held-out episodes every policy shares. Intervals: "
+             "95 % paired bootstrap over held-out episodes. 'beyond the sweep' marks a value "
+             "outside a family's swept range: it is never a number and never meets a "
+             "target. `best` is the pooled front of the tuned families "
+             f"({', '.join(TUNED_FAMILIES)}).", ""]
+    summary: dict[str, Any] = {}
+    for name in names:
+        sc = scenarios[name]
+        pts = [p for p in points if p["scenario"] == name]
+        fam_points = [p for p in pts if p["family"] != "learned"]
+        box = hv_box(sc.dt, sc.length_scale)
+        table = family_table(fam_points, box, rates=rates)
+        win = winners(table, rates)
+        always = next((p for p in pts if p["family"] == "always"), None)
+        diverged = sum(p.get("diverged_episodes", 0) for p in pts)
+        grid_div = {p["family"]: p.get("grid_diverged", 0) for p in fam_points}
+        lines += [f"## {name}", "",
+                  f"{pts[0]['episodes']} held-out episodes (seed {pts[0]['seed']}); "
+                  f"`always`: mean ‖δ‖ {_fmt(always['mean_disagreement']) if always else 'n/a'}"
+                  f" {sc.units}; diverged held-out episodes: {diverged}; diverged grid points "
+                  f"on the tuning seeds (never chosen): "
+                  + ", ".join(f"{f} {n}" for f, n in grid_div.items() if f != "always") + ".",
+                  "", f"Hypervolume box: rate [{box[0]:g}, {box[1]:g}] /s, comm_error "
+                  f"[{box[2]:g}, {box[3]:g}] {sc.units} (log-log, share dominated).", "",
+                  "| family | hypervolume | " + " | ".join(
+                      f"comm_error at {r:g}/s" for r in rates) + " |",
+                  "|---|---|" + "---|" * len(rates)]
+        for row in table:
+            cells = [row["family"], _ci(row["hypervolume"], row["hypervolume_ci"])]
+            cells += [_ci(row[f"error_at_{r:g}"], row[f"error_at_{r:g}_ci"],
+                          row[f"where_{r:g}"]) for r in rates]
             lines.append("| " + " | ".join(cells) + " |")
-    lines += ["", "## All points", "", "| scenario | family | policy | rate | mean disagreement "
-              "| forced | bound violations |", "|---|---|---|---|---|---|---|"]
+        lines += ["", "Lowest comm_error: " + ", ".join(
+            f"at {r}/s **{f}**" for r, f in win.items()) + ".", ""]
+        summary[name] = {"families": table, "winners": win,
+                         "always_mean_disagreement": always and always["mean_disagreement"],
+                         "policies": {}}
+        for p in (q for q in pts if q["family"] == "learned"):
+            comp = compare_policy(p, fam_points)
+            lines += [f"### {p['label']}: {p['events_per_agent_per_s']:.3g} events/agent/s, "
+                      f"comm_error {p['comm_error']:.3g} {sc.units}"
+                      + (f", {p['diverged_episodes']} diverged episodes"
+                         if p.get("diverged_episodes") else ""), "",
+                      "| family | its events at this comm_error | events ratio | its "
+                      "comm_error at this rate | comm_error ratio |", "|---|---|---|---|---|"]
+            for c in comp:
+                lines.append("| " + " | ".join([
+                    c["family"], _fmt(c["family_rate"]) if not c["events_where"]
+                    else c["events_where"],
+                    _ci(c["events_ratio"], c["events_ratio_ci"], c["events_where"]),
+                    _fmt(c["family_error"]) if not c["error_where"] else c["error_where"],
+                    _ci(c["error_ratio"], c["error_ratio_ci"], c["error_where"])]) + " |")
+            own = [p["price"]] if p.get("price") is not None else list(prices)
+            js = {}
+            for price in own:
+                jt = j_table(p, fam_points, price, sc.length_scale, sc.dt)
+                js[f"{price:g}"] = jt
+                rank = next(r["rank"] for r in jt if r["who"] == "policy")
+                lines += ["", f"J_λ = comm_error/ℓ + λ·rate at λ = {price:g}: the policy ranks "
+                          f"{rank} of {len(jt)}.", "",
+                          "| rank | who | spec | J | J − J_policy |", "|---|---|---|---|---|"]
+                for r in jt:
+                    lines.append(f"| {r['rank']} | {r['who']} | {r['spec']} | {r['J']:.4g} | "
+                                 + ("—" if r["who"] == "policy" else
+                                    _ci(r["minus_policy"], r["minus_policy_ci"])) + " |")
+            lines.append("")
+            summary[name]["policies"][p["label"]] = {"compare": comp, "J": js}
+    lines += ["## All points", "",
+              "| scenario | family | policy | events/agent/s | comm_error | mean ‖δ‖ | "
+              "diverged | tuned for λ |", "|---|---|---|---|---|---|---|---|"]
     for p in points:
-        lines.append("| " + " | ".join(_fmt(p[k]) for k in (
-            "scenario", "family", "label", "events_per_agent_per_s", "mean_disagreement",
-            "forced_events", "bound_violations")) + " |")
-    lines += ["", "![Pareto fronts](pareto.png)", ""]
+        ci = p.get("ci95") or {}
+        lines.append("| " + " | ".join([
+            p["scenario"], p["family"], p["label"],
+            _ci(p["events_per_agent_per_s"], ci.get("events_per_agent_per_s")),
+            _ci(p["comm_error"], ci.get("comm_error")), _fmt(p["mean_disagreement"]),
+            str(p.get("diverged_episodes", 0)),
+            " ".join(f"{q:g}" for q in p.get("tuned_for") or [])]) + " |")
+    lines += ["", "![fronts](pareto.png)", ""]
+    (out / "comparison.json").write_text(json.dumps(_jsonable(summary), indent=1))
     path = out / "report.md"
     path.write_text("\n".join(lines))
     return path
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, np.generic):
+        return _jsonable(value.item())
+    return value

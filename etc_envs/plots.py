@@ -203,14 +203,17 @@ def plot_pareto(ax: Axes, points: Sequence[Mapping[str, Any]], *,
                 x_key: str = "events_per_agent_per_s", y_key: str = "mean_disagreement",
                 family_key: str = "family", units: str | None = None,
                 connect: bool = True) -> Axes:
-    """Scatter event rate against disagreement, one marker per family, fronts connected.
+    """Scatter event rate against an error, one marker per family, fronts connected.
+
+    Points with 95 % intervals (``ci95[x_key]`` / ``ci95[y_key]``, as the ``evaluate`` JSON
+    and the benchmark rows carry them) get error bars. ``learned`` points are drawn as large
+    stars, labelled by their ``label``.
 
     Args:
         ax: axes to draw on.
-        points: dicts with at least ``family``, ``events_per_agent_per_s`` and
-            ``mean_disagreement`` (the ``evaluate`` JSON plus a family name).
+        points: dicts with at least ``family``, ``x_key`` and ``y_key``.
         x_key: key of the x value (event rate).
-        y_key: key of the y value (disagreement).
+        y_key: key of the y value (``mean_disagreement`` or ``comm_error``).
         family_key: key of the family name.
         units: length unit for the y label.
         connect: join each family's Pareto-optimal points with a line.
@@ -218,31 +221,56 @@ def plot_pareto(ax: Axes, points: Sequence[Mapping[str, Any]], *,
     Returns:
         ``ax``.
     """
-    families: dict[str, list[tuple[float, float]]] = {}
+    families: dict[str, list[Mapping[str, Any]]] = {}
     for p in points:
         try:
             x, y = float(p[x_key]), float(p[y_key])
         except (KeyError, TypeError, ValueError) as exc:
             raise ValueError(f"Pareto point {dict(p)!r} lacks a numeric {exc}") from None
         if np.isfinite(x) and np.isfinite(y) and x > 0 and y > 0:
-            families.setdefault(str(p.get(family_key, "?")), []).append((x, y))
-    for k, (family, xy) in enumerate(families.items()):
-        arr = np.asarray(xy)
+            families.setdefault(str(p.get(family_key, "?")), []).append(p)
+    for k, (family, members) in enumerate(families.items()):
+        arr = np.array([(float(p[x_key]), float(p[y_key])) for p in members])
         color, marker = f"C{k % 10}", _MARKERS[k % len(_MARKERS)]
-        ax.scatter(arr[:, 0], arr[:, 1], color=color, marker=marker, s=28, label=family,
-                   zorder=3)
-        if connect and len(arr) > 1:
+        learned = family == "learned"
+        xerr, yerr = _interval_bars(members, x_key, arr[:, 0]), _interval_bars(
+            members, y_key, arr[:, 1])
+        if xerr is not None or yerr is not None:
+            ax.errorbar(arr[:, 0], arr[:, 1], xerr=xerr, yerr=yerr, fmt="none",
+                        ecolor=color, elinewidth=0.8, alpha=0.7, zorder=2)
+        ax.scatter(arr[:, 0], arr[:, 1], color=color, marker="*" if learned else marker,
+                   s=120 if learned else 28, label=family, zorder=3,
+                   edgecolors="k" if learned else "none", linewidths=0.5)
+        if learned:
+            for p, (x, y) in zip(members, arr, strict=True):
+                ax.annotate(str(p.get("label", "")), (x, y), fontsize="x-small",
+                            xytext=(4, 4), textcoords="offset points")
+        elif connect and len(arr) > 1:
             front = arr[pareto_mask(arr[:, 0], arr[:, 1])]
             front = front[np.argsort(front[:, 0])]
             ax.plot(front[:, 0], front[:, 1], "-", color=color, lw=1.0, alpha=0.8)
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("events per agent per second (1/s)")
-    ax.set_ylabel("mean disagreement" + (f" ({units})" if units else ""))
+    label = y_key.replace("_", " ")
+    ax.set_ylabel(label + (f" ({units})" if units else ""))
     ax.grid(True, which="both", alpha=0.3)
     if families:
         ax.legend(loc="best", fontsize="small")
     return ax
+
+
+def _interval_bars(points: Sequence[Mapping[str, Any]], key: str, values: np.ndarray
+                   ) -> np.ndarray | None:
+    """``(2, k)`` error-bar lengths from each point's ``ci95[key]`` (None if none has one)."""
+    bars = np.zeros((2, len(points)))
+    found = False
+    for j, p in enumerate(points):
+        ci = (p.get("ci95") or {}).get(key)
+        if ci is not None:
+            bars[:, j] = (max(values[j] - ci[0], 0.0), max(ci[1] - values[j], 0.0))
+            found = True
+    return bars if found else None
 
 
 def simulation_figure(scenario: Scenario, rollout: Rollout, policy_name: str,

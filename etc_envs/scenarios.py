@@ -275,8 +275,8 @@ class Scenario:
                        position_noise=float(position_noise))
 
     def make_simulator(self, num_envs: int = 1, seed: int | None = None,
-                       safety_threshold: float | None = None, twin: bool = False
-                       ) -> Simulator:
+                       safety_threshold: float | None = None, twin: bool = False,
+                       repeats: int = 1) -> Simulator:
         """Build the batched simulator of this scenario.
 
         Args:
@@ -284,6 +284,8 @@ class Scenario:
             seed: seed of the simulator's generator.
             safety_threshold: force a broadcast when ``‖e_i‖`` reaches this cap.
             twin: also run the ideal-communication twin (``comm_error``).
+            repeats: the batch is this many copies of the same ``B / repeats`` episodes
+                (paired evaluation of several triggers in one run).
         """
         return Simulator(
             self.topology, self.reference_factory(num_envs), self.threshold,
@@ -293,7 +295,7 @@ class Scenario:
             safety_threshold=safety_threshold, seed=seed, loss=self.loss, delay=self.delay,
             delay_mode=self.delay_mode, hold=self.hold, position_noise=self.position_noise,
             randomize=self.randomize, motion_noise=self.motion_noise,
-            feedforward=self.feedforward, twin=twin)
+            feedforward=self.feedforward, twin=twin, repeats=repeats)
 
 
 def paper_threshold(c0: float, c1: float, mu: float) -> ExponentialThreshold:

@@ -1,67 +1,173 @@
-"""Pareto comparison at equal disagreement (etc_envs.pareto.compare) and the report."""
+"""The benchmark's comparisons: fronts, beyond-the-sweep, hypervolume, paired intervals, J_λ."""
 
 from __future__ import annotations
 
+import json
 import math
 
+import numpy as np
 import pytest
 
-from etc_envs.metrics import interpolate_rate, pareto_mask
-from etc_envs.pareto import compare, write_report
+from etc_envs.benchmark import run_benchmark
+from etc_envs.pareto import (
+    BEYOND,
+    Front,
+    compare_policy,
+    family_table,
+    hypervolume,
+    j_table,
+    winners,
+    write_report,
+)
+from etc_envs.scenarios import make_scenario
+from etc_envs.tuning import FAMILIES, family_grid, tune_families
+
+EPISODES = 6
 
 
-def _pt(family, rate, dis, label=None, scenario="s"):
-    return {"scenario": scenario, "family": family, "spec": label or family,
+def _pt(family, rate, err, label=None, noise=0.0, seed=0, tuned_for=(), scenario="s"):
+    """A point whose per-episode values scatter around (rate, err) by ``noise`` (relative)."""
+    rng = np.random.default_rng(seed)
+    r = rate * (1 + noise * rng.standard_normal(EPISODES))
+    e = err * (1 + noise * rng.standard_normal(EPISODES))
+    r = r * rate / r.mean()   # exact means
+    e = e * err / e.mean() if err else np.zeros(EPISODES)
+    return {"scenario": scenario, "family": family, "spec": label or f"{family}@{rate}",
             "label": label or f"{family}@{rate}", "events_per_agent_per_s": rate,
-            "mean_disagreement": dis, "final_disagreement": dis, "forced_events": 0,
-            "bound_violations": 0, "episodes": 1, "seed": 0}
+            "comm_error": err, "mean_disagreement": 1.0, "diverged_episodes": 0,
+            "episodes": EPISODES, "seed": 0, "tuned_for": list(tuned_for),
+            "per_episode": {"events_per_agent_per_s": list(r), "comm_error": list(e),
+                            "mean_disagreement": [1.0] * EPISODES}}
 
 
+# etc: e = 0.1/r (slope -1); periodic: e = 0.2/r; each with two points tuned for prices
 POINTS = [
-    _pt("always", 200.0, 1.0),
-    _pt("etc", 20.0, 1.1), _pt("etc", 5.0, 1.2), _pt("etc", 2.0, 1.6),
-    _pt("periodic", 100.0, 1.05), _pt("periodic", 25.0, 1.3),
-    _pt("relative", 6.0, 0.8), _pt("relative", 3.0, 3.0),   # a front that beats always
-    _pt("learned", 4.0, 1.1, "a"),      # ETC needs 20 there -> ratio 0.2
-    _pt("learned", 3.0, 0.9, "b"),      # better than always: unreachable for every family
-    _pt("learned", 1.0, 2.0, "c"),      # more disagreement than every sweep point
+    _pt("always", 200.0, 0.0, label="always", tuned_for=[1.0]),
+    _pt("etc", 40.0, 0.0025, seed=1, tuned_for=[1e-5]), _pt("etc", 10.0, 0.01, seed=2),
+    _pt("etc", 2.5, 0.04, seed=3, tuned_for=[1e-3]),
+    _pt("periodic", 40.0, 0.005, seed=4), _pt("periodic", 10.0, 0.02, seed=5,
+                                              tuned_for=[1e-3]),
+    _pt("periodic", 2.5, 0.08, seed=6),
 ]
 
 
-def test_compare_interpolates_on_each_front():
-    rows = {r["label"]: r for r in compare(POINTS)}
-    assert rows["a"]["etc_rate"] == pytest.approx(20.0)
-    assert rows["a"]["etc_ratio"] == pytest.approx(0.2)
-    # periodic between (100, 1.05) and (25, 1.3), log-log interpolation at 1.1
-    t = (math.log(1.1) - math.log(1.05)) / (math.log(1.3) - math.log(1.05))
-    expected = math.exp(math.log(100) + t * (math.log(25) - math.log(100)))
-    assert rows["a"]["periodic_rate"] == pytest.approx(expected)
-    assert math.isinf(rows["b"]["etc_rate"]) and rows["b"]["etc_ratio"] == 0.0
-    # relative reaches less disagreement than always: b is interpolated on its own front
-    t = (math.log(0.9) - math.log(0.8)) / (math.log(3.0) - math.log(0.8))
-    assert rows["b"]["relative_rate"] == pytest.approx(math.exp(math.log(6) + t * math.log(0.5)))
-    # c is dominated by ETC's sparsest point (2.0, 1.6): ETC needs at most 2 events
-    assert rows["c"]["etc_rate"] == 2.0 and rows["c"]["etc_bound"] == "≤"
-    assert rows["c"]["etc_ratio"] == pytest.approx(0.5) and rows["a"]["etc_bound"] == ""
-    assert "always_rate" not in rows["a"]
+def test_front_interpolates_log_log_and_flags_beyond_the_sweep():
+    front = Front([40, 10, 2.5, 12], [0.0025, 0.01, 0.04, 0.05])   # (12, 0.05) is dominated
+    assert len(front) == 3
+    assert front.rate_at(0.005) == pytest.approx(20.0)
+    assert front.error_at(20.0) == pytest.approx(0.005)
+    assert math.isnan(front.rate_at(0.001)) and math.isnan(front.rate_at(0.1))
+    assert front.where(error=0.001).startswith(BEYOND) and "> 40" in front.where(error=0.001)
+    assert "< 2.5" in front.where(error=0.1)
+    assert front.where(error=0.005) == ""
+    assert math.isnan(front.error_at(100.0)) and front.where(rate=100.0).startswith(BEYOND)
+    assert len(Front([1.0, 2.0], [0.0, math.nan])) == 0   # zero or undefined errors skipped
 
 
-def test_family_without_points_in_a_scenario_is_not_compared():
-    rows = compare([_pt("always", 200.0, 1.0, scenario="B"), _pt("etc", 5.0, 1.2),
-                    _pt("learned", 4.0, 1.1, "x", scenario="B")])
-    assert math.isnan(rows[0]["etc_rate"]) and math.isnan(rows[0]["etc_ratio"])
+def test_hypervolume_of_a_staircase():
+    box = (1.0, 100.0, 1e-3, 1.0)   # 2 decades x 3 decades
+    one = Front([10.0], [1e-2])
+    # dominated: rate in [10, 100] (1 decade) x error in [1e-2, 1] (2 decades) = 2 of 6
+    assert hypervolume(one, box) == pytest.approx(2 / 6)
+    two = Front([10.0, 1.0], [1e-2, 1e-1])
+    assert hypervolume(two, box) == pytest.approx((1 * 1 + 1 * 2) / 6)
+    assert hypervolume(Front([], []), box) == 0.0
+    assert hypervolume(Front([1000.0], [1e-5]), box) == 0.0   # outside the box
+    assert hypervolume(Front([1e-3], [1e-9]), box) == pytest.approx(1.0)
 
 
-def test_pareto_mask_and_interpolation():
-    keep = pareto_mask([1, 2, 3, 2.5], [3, 2, 1, 2.5])
-    assert keep.tolist() == [True, True, True, False]
-    assert math.isnan(interpolate_rate([1, 2], [2, 1], 5.0))
+def test_compare_policy_ratios_with_paired_intervals():
+    policy = _pt("learned", 10.0, 0.005, label="p", noise=0.05, seed=9)
+    rows = {r["family"]: r for r in compare_policy(policy, POINTS + [
+        _pt("etc", 5.0, 0.02, seed=7)])}
+    # etc needs 20 events for 0.005; the policy has 10 -> ratio 0.5; at 10 events etc has 0.01
+    assert rows["etc"]["family_rate"] == pytest.approx(20.0)
+    assert rows["etc"]["events_ratio"] == pytest.approx(0.5)
+    assert rows["etc"]["error_ratio"] == pytest.approx(0.5)
+    lo, hi = rows["etc"]["events_ratio_ci"]
+    assert lo < 0.5 < hi and hi < 1.0
+    # periodic (0.2/r) needs 40 events for 0.005
+    assert rows["periodic"]["events_ratio"] == pytest.approx(0.25)
+    # the pooled best front is etc's here
+    assert rows["best"]["events_ratio"] == pytest.approx(0.5)
+    assert "always" not in rows and "learned" not in rows
+    # a policy below every family's densest point is beyond the sweep, never a number
+    far = _pt("learned", 30.0, 0.0001, label="far")
+    rows = {r["family"]: r for r in compare_policy(far, POINTS)}
+    assert rows["etc"]["events_where"].startswith(BEYOND)
+    assert math.isnan(rows["etc"]["family_rate"]) and rows["etc"]["events_ratio_ci"] is None
 
 
-def test_write_report(tmp_path):
-    path = write_report(POINTS, tmp_path, notes=["note line"])
+def test_family_table_and_winners():
+    box = (0.5, 200.0, 1e-4, 1.0)
+    table = {r["family"]: r for r in family_table(POINTS, box, rates=(5.0, 20.0))}
+    assert table["etc"]["hypervolume"] > table["periodic"]["hypervolume"] > 0
+    assert table["etc"]["error_at_20"] == pytest.approx(0.005)
+    assert table["periodic"]["error_at_5"] == pytest.approx(0.04)
+    lo, hi = table["etc"]["hypervolume_ci"]
+    assert lo <= table["etc"]["hypervolume"] <= hi
+    assert winners(list(table.values()), (5.0, 20.0)) == {"5": "etc", "20": "etc"}
+
+
+def test_j_table_ranks_the_policy_against_each_family_tuned_for_lambda():
+    policy = _pt("learned", 5.0, 0.01, label="p", noise=0.02, seed=3)
+    rows = j_table(policy, POINTS, 1e-3, length_scale=1.0, dt=0.005)
+    by = {r["who"]: r for r in rows}
+    # etc's point tuned for 1e-3: J = 0.04 + 1e-3*2.5; periodic's: 0.02 + 0.01; policy: 0.015
+    assert by["etc"]["J"] == pytest.approx(0.0425)
+    assert by["periodic"]["J"] == pytest.approx(0.03)
+    assert by["policy"]["J"] == pytest.approx(0.015) and by["policy"]["rank"] == 1
+    assert by["etc"]["minus_policy"] == pytest.approx(0.0275)
+    assert by["etc"]["minus_policy_ci"][0] > 0
+    # a price no family point was tuned for: the family is represented by always
+    rows = {r["who"]: r for r in j_table(policy, POINTS, 0.5, 1.0, 0.005)}
+    assert rows["etc"]["spec"] == "always"
+
+
+def test_write_report_files(tmp_path):
+    sc = make_scenario("paper-sim-all")
+    points = [dict(p, scenario=sc.name) for p in POINTS]
+    points.append(dict(_pt("learned", 10.0, 0.005, label="mine", noise=0.05), scenario=sc.name,
+                       price=1e-3))
+    path = write_report(points, tmp_path, {sc.name: sc}, notes=["note line"])
     text = path.read_text()
-    assert "note line" in text and "unreachable" in text and "| s | a |" in text
-    assert "≤2" in text and "≥0.5" in text
-    assert (tmp_path / "pareto.png").stat().st_size > 0
-    assert (tmp_path / "pareto.csv").read_text().count("\n") == len(POINTS) + 1
+    assert "note line" in text and "### mine" in text and "λ = 0.001" in text
+    assert "| etc |" in text and "hypervolume" in text.lower()
+    assert (tmp_path / "pareto.png").read_bytes()[:4] == b"\x89PNG"
+    assert (tmp_path / "pareto.csv").read_text().count("\n") == len(points) + 1
+    summary = json.loads((tmp_path / "comparison.json").read_text())
+    assert summary[sc.name]["winners"]["5"] in FAMILIES
+
+
+def test_every_family_grid_parses_and_tuning_selects_held_out_points():
+    from baselines.spec import parse_policy
+
+    sc = make_scenario("paper-sim-all", horizon=2.0)
+    for fam in FAMILIES:
+        for spec in family_grid(sc, fam):
+            parse_policy(spec)
+    with pytest.raises(ValueError, match="unknown family"):
+        family_grid(sc, "nope")
+    rows = tune_families(sc, ("etc", "predictive"), tune_episodes=2, eval_episodes=3,
+                         quick=True)
+    fams = {r["family"] for r in rows}
+    assert fams == {"always", "etc", "predictive"}
+    for r in rows:
+        assert r["episodes"] == 3 and r["seed"] == 1_000_000
+        assert len(r["per_episode"]["comm_error"]) == 3
+    etc = [r for r in rows if r["family"] == "etc"]
+    assert all(r["on_tuning_front"] or r["tuned_for"] for r in etc)
+    assert all(spec in family_grid(sc, "etc", quick=True) for spec in (r["spec"] for r in etc))
+
+
+def test_run_benchmark_end_to_end(tmp_path):
+    sc = make_scenario("paper-sim-all", horizon=2.0)
+    points, report = run_benchmark([sc], tmp_path, policies={"paper": "etc"},
+                                   families=("etc", "periodic"), tune_episodes=2,
+                                   eval_episodes=3, quick=True)
+    text = report.read_text()
+    assert "### paper" in text and "| best |" in text
+    paper = next(p for p in points if p["label"] == "paper")
+    assert paper["bound_violations"] == 0 and paper["threshold_respected"]
+    saved = json.loads((tmp_path / "points.json").read_text())
+    assert len(saved) == len(points)
