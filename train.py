@@ -183,13 +183,37 @@ def explicit_fields(argv: list[str] | None) -> set[str]:
 
 
 def seed_everything(seed: int) -> None:
-    """The one seeding block: Python, NumPy's legacy global state and torch (one thread)."""
+    """The one seeding block: Python, NumPy's legacy global state and torch.
+
+    Torch runs on one thread with deterministic algorithms, so a run's parameters depend on
+    its seed and configuration only, never on the machine's load (nothing in training reads
+    a clock). Across machines, floating-point differences of the CPU and the BLAS build can
+    still change the trained parameters.
+    """
     import torch
 
     random.seed(seed)
     np.random.seed(seed)
     torch.manual_seed(seed)
     torch.set_num_threads(1)
+    torch.use_deterministic_algorithms(True)
+
+
+def unique_run_dir(out: Path, name: str) -> Path:
+    """Create and return ``out/name``, or ``out/name-2``, ``-3``, ... if that exists.
+
+    ``mkdir`` without ``exist_ok`` is atomic, so two runs started in the same second (the
+    run name holds the time in seconds) never share a folder.
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    for k in range(1, 10_000):
+        path = out / (name if k == 1 else f"{name}-{k}")
+        try:
+            path.mkdir()
+        except FileExistsError:
+            continue
+        return path
+    raise RuntimeError(f"could not create a run folder for {name} in {out}")
 
 
 def training_scenarios(cfg: Config) -> list:
@@ -312,8 +336,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         tag = cfg.distribution or "+".join(cfg.scenarios)
         run_name = f"{tag}__{cfg.exp_name}__{cfg.seed}__{int(time.time())}"
-        run_dir = Path(cfg.out) / run_name
-        run_dir.mkdir(parents=True, exist_ok=True)
+        run_dir = unique_run_dir(Path(cfg.out), run_name)
     (run_dir / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2))
     print(f"run directory: {run_dir}")
 

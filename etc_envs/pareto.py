@@ -22,8 +22,9 @@ points, interpolated linearly in log-log):
 
 A point outside a front's range is **beyond the sweep** (denser than the family's densest
 point or sparser than its sparsest): reported as such, never as a number, and never
-counted as meeting a target. ``best`` is the pooled front of
-:data:`~etc_envs.tuning.TUNED_FAMILIES`: at every error level the best tuned analytic rule.
+counted as meeting a target. ``best`` is, at every error level (or rate), the best of the
+:data:`~etc_envs.tuning.TUNED_FAMILIES` on its own front (no number when a family beyond
+its sweep could be better still).
 Each front's **hypervolume** is the share of a fixed log-log box, ``rate ∈ [0.5, 1/dt]``,
 ``comm_error ∈ [1e-4·ℓ, ℓ]``, that it dominates (larger is better).
 """
@@ -170,15 +171,50 @@ def _families(points: Sequence[dict[str, Any]]) -> dict[str, list[dict[str, Any]
     for p in points:
         if p["family"] not in ("always", "learned") and not p.get("diverged_episodes"):
             out.setdefault(p["family"], []).append(p)
-    pooled = [p for fam in TUNED_FAMILIES for p in out.get(fam, [])]
-    if pooled:
-        out["best"] = pooled
     return out
 
 
 def _front(points: Sequence[dict[str, Any]]) -> Front:
     return Front([p["events_per_agent_per_s"] for p in points],
                  [p["comm_error"] for p in points])
+
+
+def _best(fronts: dict[str, Front], *, error: float | None = None,
+          rate: float | None = None) -> tuple[float, str]:
+    """The best tuned family's value at ``error`` (its rate) or at ``rate`` (its error).
+
+    The minimum over :data:`~etc_envs.tuning.TUNED_FAMILIES` of each family's own
+    interpolated value (families are not interpolated with each other: between two
+    families' points no rule exists). A family beyond its sweep bounds its value from one
+    side: if a bound could undercut the minimum, the best is not a number (``where`` says
+    which family and why); if no family has a value, neither has the best.
+    """
+    values, notes = [], []
+    for fam in TUNED_FAMILIES:
+        front = fronts.get(fam)
+        if front is None or len(front) == 0:
+            continue
+        v = front.rate_at(error) if error is not None else front.error_at(rate)  # type: ignore[arg-type]
+        if math.isfinite(v):
+            values.append(v)
+            continue
+        # beyond the sweep: the family's value is below its least swept value, or above the
+        # largest; only "below" can undercut the others
+        if error is not None:
+            below = error > front.errors.max()      # needs fewer events than its sparsest
+            bound = front.rates.min()
+        else:
+            below = rate > front.rates.max()        # less error than its densest point
+            bound = front.errors.min()
+        if below:
+            notes.append((bound, f"{fam} {front.where(error=error, rate=rate)}"))
+    best = min(values) if values else math.nan
+    undercut = [text for bound, text in notes if not bound >= best]
+    if undercut:
+        return math.nan, "; ".join(undercut)
+    if not values:
+        return math.nan, f"{BEYOND} for every tuned family"
+    return best, ""
 
 
 def compare_policy(point: dict[str, Any], points: Sequence[dict[str, Any]], *,
@@ -200,25 +236,38 @@ def compare_policy(point: dict[str, Any], points: Sequence[dict[str, Any]], *,
     paired = _Paired([point] + [p for ps in fams.values() for p in ps], seed=seed)
     r_p = paired.means(point, "events_per_agent_per_s")
     e_p = paired.means(point, "comm_error")
-    rows = []
+    n = r_p.size
+    fronts = {fam: _front(members) for fam, members in fams.items()}
+    boot = {}
     for fam, members in fams.items():
-        front = _front(members)
         rates, errors = _fronts_by_resample(paired, members)
-        f_rate = front.rate_at(point["comm_error"])
-        f_err = front.error_at(point["events_per_agent_per_s"])
-        ev, er = np.empty(r_p.size), np.empty(r_p.size)
-        for k in range(r_p.size):
-            fr = Front(rates[:, k], errors[:, k])
-            ev[k] = r_p[k] / fr.rate_at(e_p[k])
-            er[k] = e_p[k] / fr.error_at(r_p[k])
+        boot[fam] = [Front(rates[:, k], errors[:, k]) for k in range(n)]
+    rate_p, err_p = point["events_per_agent_per_s"], point["comm_error"]
+    rows = []
+    for fam in [*fams, "best"]:
+        if fam == "best":
+            if not any(f in fams for f in TUNED_FAMILIES):
+                continue
+            f_rate, ev_where = _best(fronts, error=err_p)
+            f_err, er_where = _best(fronts, rate=rate_p)
+            ev = np.array([r_p[k] / _best({f: b[k] for f, b in boot.items()},
+                                          error=e_p[k])[0] for k in range(n)])
+            er = np.array([e_p[k] / _best({f: b[k] for f, b in boot.items()},
+                                          rate=r_p[k])[0] for k in range(n)])
+        else:
+            front = fronts[fam]
+            f_rate, ev_where = front.rate_at(err_p), front.where(error=err_p)
+            f_err, er_where = front.error_at(rate_p), front.where(rate=rate_p)
+            ev = np.array([r_p[k] / boot[fam][k].rate_at(e_p[k]) for k in range(n)])
+            er = np.array([e_p[k] / boot[fam][k].error_at(r_p[k]) for k in range(n)])
         rows.append({
             "scenario": point["scenario"], "label": point["label"], "family": fam,
-            "family_rate": f_rate, "events_ratio": point["events_per_agent_per_s"] / f_rate,
+            "family_rate": f_rate, "events_ratio": rate_p / f_rate,
             "events_ratio_ci": percentile_interval(ev) if math.isfinite(f_rate) else None,
-            "events_where": front.where(error=point["comm_error"]),
-            "family_error": f_err, "error_ratio": point["comm_error"] / f_err,
+            "events_where": ev_where,
+            "family_error": f_err, "error_ratio": err_p / f_err,
             "error_ratio_ci": percentile_interval(er) if math.isfinite(f_err) else None,
-            "error_where": front.where(rate=point["events_per_agent_per_s"]),
+            "error_where": er_where,
         })
     return rows
 
@@ -235,20 +284,33 @@ def family_table(points: Sequence[dict[str, Any]], box: tuple[float, float, floa
     if not fams:
         return []
     paired = _Paired([p for ps in fams.values() for p in ps], seed=seed)
-    rows = []
+    fronts = {fam: _front(members) for fam, members in fams.items()}
+    boot = {}
     for fam, members in fams.items():
-        front = _front(members)
         rs, es = _fronts_by_resample(paired, members)
-        boot = [Front(rs[:, k], es[:, k]) for k in range(rs.shape[1])]
+        boot[fam] = [Front(rs[:, k], es[:, k]) for k in range(rs.shape[1])]
+    rows = []
+    for fam, front in fronts.items():
         row: dict[str, Any] = {"family": fam, "hypervolume": hypervolume(front, box),
                                "hypervolume_ci": percentile_interval(
-                                   np.array([hypervolume(f, box) for f in boot]))}
+                                   np.array([hypervolume(f, box) for f in boot[fam]]))}
         for r in rates:
             key = f"error_at_{r:g}"
             row[key] = front.error_at(r)
-            row[key + "_ci"] = (percentile_interval(np.array([f.error_at(r) for f in boot]))
+            row[key + "_ci"] = (percentile_interval(np.array([f.error_at(r)
+                                                              for f in boot[fam]]))
                                 if math.isfinite(row[key]) else None)
             row[f"where_{r:g}"] = front.where(rate=r)
+        rows.append(row)
+    if any(f in fronts for f in TUNED_FAMILIES):
+        n = len(next(iter(boot.values())))
+        row = {"family": "best", "hypervolume": math.nan, "hypervolume_ci": None}
+        for r in rates:
+            key = f"error_at_{r:g}"
+            row[key], row[f"where_{r:g}"] = _best(fronts, rate=r)
+            row[key + "_ci"] = (percentile_interval(np.array(
+                [_best({f: b[k] for f, b in boot.items()}, rate=r)[0] for k in range(n)]))
+                if math.isfinite(row[key]) else None)
         rows.append(row)
     return rows
 
@@ -379,8 +441,9 @@ def write_report(points: Sequence[dict[str, Any]], out_dir: str | Path,
              "points) are evaluated on the held-out episodes every policy shares. Intervals: "
              "95 % paired bootstrap over held-out episodes. 'beyond the sweep' marks a value "
              "outside a family's swept range: it is never a number and never meets a "
-             "target. `best` is the pooled front of the tuned families "
-             f"({', '.join(TUNED_FAMILIES)}).", ""]
+             "target. `best` is, at each level, the best of the tuned families "
+             f"({', '.join(TUNED_FAMILIES)}), each on its own front; it is not a number "
+             "when a family beyond its sweep could be better still.", ""]
     summary: dict[str, Any] = {}
     for name in names:
         sc = scenarios[name]

@@ -65,7 +65,7 @@ def family_grid(scenario: Scenario, family: str, quick: bool = False) -> list[st
     c0, c1, rate = scenario.c0, scenario.c1, scenario.threshold.rate
     a = c0 + c1
     if family == "etc":
-        scales = [0.5, 2, 8] if quick else [0.25, 0.5, 1, 2, 4, 8, 16]
+        scales = [0.5, 2, 8] if quick else [0.125, 0.25, 0.5, 1, 2, 4, 8, 16]
         mixes = [0, 1] if quick else [0, 1, 4]
         rates = [1.0] if quick else [0.5, 1.0, 2.0]
         specs = []
@@ -79,20 +79,20 @@ def family_grid(scenario: Scenario, family: str, quick: bool = False) -> list[st
         return [f"periodic:{_g(k * scenario.dt)}" for k in steps]
     if family == "mixed":
         sigmas = [0, 0.03] if quick else [0, 0.01, 0.03, 0.1, 0.3]
-        levels = [0.25, 1, 4] if quick else [0.125, 0.25, 0.5, 1, 2, 4, 8]
+        levels = [0.25, 1, 4] if quick else [0.0625, 0.125, 0.25, 0.5, 1, 2, 4, 8]
         return [f"mixed:{_g(s)},{_g(k * a)}" for s in sigmas for k in levels]
     if family == "dynamic":
-        sigmas = [1e-3] if quick else [1e-4, 1e-3, 1e-2]
+        sigmas = [1e-3] if quick else [1e-5, 1e-4, 1e-3, 1e-2]
         betas = [1.0] if quick else [1.0, 10.0]
         thetas = [1.0, 10.0]
         leaders = [1.0] if quick else [0.5, 2, 8]
         return [f"dynamic:{_g(s)},{_g(b)},{_g(t)},leader={_g(k * a)}"
                 for s in sigmas for b in betas for t in thetas for k in leaders]
     if family == "predictive":
-        levels = [0.25, 1, 4] if quick else [0.125, 0.25, 0.5, 1, 2, 4, 8, 16]
+        levels = [0.25, 1, 4] if quick else [2.0**k for k in range(-6, 5)]
         return [f"predictive:{_g(k * a)}" for k in levels]
     if family == "relative":
-        sigmas = [0.01, 0.1] if quick else [0.003, 0.01, 0.03, 0.1, 0.2]
+        sigmas = [0.01, 0.1] if quick else [0.001, 0.003, 0.01, 0.03, 0.1, 0.2]
         leaders = [1.0] if quick else [0.5, 2, 8]
         return [f"relative:{_g(s)},leader={_g(k * a)}" for s in sigmas for k in leaders]
     if family == "random":
@@ -171,10 +171,15 @@ def tune_families(scenario: Scenario, families: Iterable[str] = FAMILIES, *,
                           tuned_for=[float(p) for p in prices], on_tuning_front=True,
                           tune_rate=1.0 / scenario.dt, tune_error=0.0, grid_size=1,
                           grid_diverged=0))
-    for family in families:
+    iterator: Iterable[str] = families
+    if progress:
+        from tqdm.auto import tqdm
+
+        iterator = tqdm(families, desc=f"tuning on {scenario.name}", unit="family",
+                        leave=False)
+    for family in iterator:
         grid = family_grid(scenario, family, quick)
-        tuned = evaluate_specs(scenario, grid, episodes=tune_episodes, seed=tune_seed,
-                               progress=progress)
+        tuned = evaluate_specs(scenario, grid, episodes=tune_episodes, seed=tune_seed)
         ok = [k for k, st in enumerate(tuned) if not st["diverged"].any()
               and math.isfinite(_mean(st, "comm_error"))]
         if not ok:
@@ -192,7 +197,7 @@ def tune_families(scenario: Scenario, families: Iterable[str] = FAMILIES, *,
                 best_for.setdefault(k, []).append(float(price))
         chosen = sorted(front | set(best_for))
         held = evaluate_specs(scenario, [grid[k] for k in chosen], episodes=eval_episodes,
-                              seed=eval_seed, progress=progress)
+                              seed=eval_seed)
         for k, stats in zip(chosen, held, strict=True):
             rows.append(point_row(
                 scenario, family, grid[k], stats, seed=eval_seed,

@@ -98,6 +98,29 @@ def test_compare_policy_ratios_with_paired_intervals():
     assert math.isnan(rows["etc"]["family_rate"]) and rows["etc"]["events_ratio_ci"] is None
 
 
+def test_best_is_the_best_family_on_its_own_front():
+    from etc_envs.pareto import _best
+
+    fronts = {"etc": Front([40, 10, 2.5], [0.0025, 0.01, 0.04]),      # e = 0.1 / r
+              "periodic": Front([40, 10, 2.5], [0.005, 0.02, 0.08]),  # e = 0.2 / r
+              "predictive": Front([6.0, 6.5], [0.004, 0.001])}
+    # at 0.005 etc needs 20, periodic 40; predictive reaches it with at most 6 events but its
+    # value there is beyond its sweep (fewer than its sparsest 6): the best is not a number
+    value, where = _best(fronts, error=0.005)
+    assert math.isnan(value) and where.startswith("predictive") and "< 6" in where
+    # at 0.002 predictive interpolates between its two points
+    value, where = _best(fronts, error=0.002)
+    assert where == "" and 6.0 < value < 6.5
+    # without predictive: the better family, never a mix of two families' points
+    two = {k: fronts[k] for k in ("etc", "periodic")}
+    assert _best(two, error=0.005) == (pytest.approx(20.0), "")
+    assert _best(two, rate=20.0) == (pytest.approx(0.005), "")
+    # a family that is beyond its sweep on the side where it can only be worse is ignored
+    dense = {**two, "mixed": Front([100, 80], [0.0004, 0.0006])}
+    assert _best(dense, error=0.005) == (pytest.approx(20.0), "")
+    assert math.isnan(_best(two, error=1e-5)[0])
+
+
 def test_family_table_and_winners():
     box = (0.5, 200.0, 1e-4, 1.0)
     table = {r["family"]: r for r in family_table(POINTS, box, rates=(5.0, 20.0))}

@@ -157,6 +157,43 @@ def test_train_tiny_budget_end_to_end_and_resume(tmp_path, capsys):
     assert "cannot change --lambdas" in capsys.readouterr().err
 
 
+def _policy_parameters(zip_path):
+    import io
+    import zipfile
+
+    import torch
+
+    with zipfile.ZipFile(zip_path) as zf:
+        return torch.load(io.BytesIO(zf.read("policy.pth")), weights_only=True)
+
+
+def test_same_seed_runs_started_together_are_identical(tmp_path):
+    """Two runs of one config launched at the same moment: own folders, identical weights."""
+    import subprocess
+
+    cmd = [sys.executable, str(ROOT / "train.py"), "--total-timesteps", "4096",
+           "--eval-episodes", "2", "--quick-eval", "--no-progress", "--lambdas", "0.01",
+           "--horizon", "1", "--warm-start-steps", "100", "--eval-scenarios", "paper-sim-all",
+           "--tune-episodes", "1", "--out", str(tmp_path)]
+    procs = [subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+             for _ in range(2)]
+    for proc in procs:
+        _, err = proc.communicate(timeout=600)
+        assert proc.returncode == 0, err.decode()[-2000:]
+    runs = sorted(p for p in tmp_path.iterdir() if p.is_dir())
+    assert len(runs) == 2   # never the same folder, even within one second
+    a, b = (_policy_parameters(run / "model_lambda0.01.zip") for run in runs)
+    assert a.keys() == b.keys()
+    for key in a:
+        assert torch_equal(a[key], b[key]), key
+
+
+def torch_equal(x, y) -> bool:
+    import torch
+
+    return bool(torch.equal(x, y))
+
+
 def test_train_rejects_bad_config():
     train = _train_module()
     for argv in (["--eval-scenarios", "nope"], ["--teams", "0"], ["--n-minibatches", "0"],
