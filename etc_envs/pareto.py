@@ -293,7 +293,8 @@ def family_table(points: Sequence[dict[str, Any]], box: tuple[float, float, floa
     for fam, front in fronts.items():
         row: dict[str, Any] = {"family": fam, "hypervolume": hypervolume(front, box),
                                "hypervolume_ci": percentile_interval(
-                                   np.array([hypervolume(f, box) for f in boot[fam]]))}
+                                   np.array([hypervolume(f, box) for f in boot[fam]])),
+                               "_front": front}
         for r in rates:
             key = f"error_at_{r:g}"
             row[key] = front.error_at(r)
@@ -302,9 +303,19 @@ def family_table(points: Sequence[dict[str, Any]], box: tuple[float, float, floa
                                 if math.isfinite(row[key]) else None)
             row[f"where_{r:g}"] = front.where(rate=r)
         rows.append(row)
-    if any(f in fronts for f in TUNED_FAMILIES):
+    tuned = [f for f in TUNED_FAMILIES if f in fronts]
+    if tuned:
         n = len(next(iter(boot.values())))
-        row = {"family": "best", "hypervolume": math.nan, "hypervolume_ci": None}
+
+        def pooled(fs: dict[str, Front]) -> Front:
+            # the union of the fronts: what dominates a region is a real rule's point
+            return Front(np.concatenate([fs[f].rates for f in tuned]),
+                         np.concatenate([fs[f].errors for f in tuned]))
+
+        row = {"family": "best", "hypervolume": hypervolume(pooled(fronts), box),
+               "hypervolume_ci": percentile_interval(np.array(
+                   [hypervolume(pooled({f: boot[f][k] for f in tuned}), box)
+                    for k in range(n)])), "_front": None}
         for r in rates:
             key = f"error_at_{r:g}"
             row[key], row[f"where_{r:g}"] = _best(fronts, rate=r)
@@ -318,12 +329,25 @@ def family_table(points: Sequence[dict[str, Any]], box: tuple[float, float, floa
 def winners(table: Sequence[dict[str, Any]], rates: Sequence[float] = REPORT_RATES,
             families: Sequence[str] = TUNED_FAMILIES + ("relative", "random")
             ) -> dict[str, str]:
-    """The family with the lowest ``comm_error`` at each rate (``"none"`` if none reaches)."""
+    """The family with the lowest ``comm_error`` at each rate (``"none"`` if none reaches).
+
+    A family whose densest point already has fewer events than the rate is at most its
+    least error there (``error < X``, beyond its sweep): it wins if ``X`` is below every
+    other family's value, and is then named with that bound.
+    """
     out = {}
     for r in rates:
         key = f"error_at_{r:g}"
-        cands = [(row[key], row["family"]) for row in table
-                 if row["family"] in families and math.isfinite(row[key])]
+        cands = []
+        for row in table:
+            if row["family"] not in families:
+                continue
+            if math.isfinite(row[key]):
+                cands.append((row[key], row["family"]))
+            elif row.get("_front") is not None and r > row["_front"].rates.max():
+                bound = float(row["_front"].errors.min())
+                cands.append((bound, f"{row['family']} (error < {bound:.3g}, beyond its "
+                                     "sweep)"))
         out[f"{r:g}"] = min(cands)[1] if cands else "none"
     return out
 
@@ -472,8 +496,11 @@ def write_report(points: Sequence[dict[str, Any]], out_dir: str | Path,
                           row[f"where_{r:g}"]) for r in rates]
             lines.append("| " + " | ".join(cells) + " |")
         lines += ["", "Lowest comm_error: " + ", ".join(
-            f"at {r}/s **{f}**" for r, f in win.items()) + ".", ""]
-        summary[name] = {"families": table, "winners": win,
+            f"at {r}/s **{f}**" for r, f in win.items()) + ". Hypervolumes are of the "
+            "fronts' staircases (no interpolation); `best`'s is that of the tuned families' "
+            "points pooled.", ""]
+        table_json = [{k: v for k, v in row.items() if k != "_front"} for row in table]
+        summary[name] = {"families": table_json, "winners": win,
                          "always_mean_disagreement": always and always["mean_disagreement"],
                          "policies": {}}
         for p in (q for q in pts if q["family"] == "learned"):

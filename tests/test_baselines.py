@@ -236,6 +236,15 @@ def test_paper_trigger_beats_random_at_equal_budget(paper_sim_5s):
     assert etc["mean_disagreement"] <= rnd["mean_disagreement"]
 
 
+def test_paper_trigger_beats_random_at_equal_budget_on_comm_error(paper_sim_5s):
+    """What the xfail above misses: measured against ideal communication, ETC wins clearly."""
+    sc, etc = paper_sim_5s
+    per_step = etc["events_per_agent_per_s"] * sc.dt
+    rnd = metrics.evaluate(sc, RandomSkip(1.0 - per_step), episodes=3, seed=0)
+    assert rnd["events_per_agent_per_s"] * sc.dt == pytest.approx(per_step, abs=0.01)
+    assert 3 * etc["comm_error"] < rnd["comm_error"]
+
+
 # --------------------------------------------------------------------------- tuned families
 
 

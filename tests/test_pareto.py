@@ -130,6 +130,14 @@ def test_family_table_and_winners():
     lo, hi = table["etc"]["hypervolume_ci"]
     assert lo <= table["etc"]["hypervolume"] <= hi
     assert winners(list(table.values()), (5.0, 20.0)) == {"5": "etc", "20": "etc"}
+    assert table["best"]["hypervolume"] == pytest.approx(table["etc"]["hypervolume"])
+    # a family whose densest point is sparser than the rate, with less error than all others
+    sparse = POINTS + [_pt("predictive", 6.0, 1e-4, seed=8), _pt("predictive", 5.5, 1e-3,
+                                                                    seed=9)]
+    table = family_table(sparse, box, rates=(5.0, 20.0))
+    win = winners(table, (5.0, 20.0))
+    assert win["20"].startswith("predictive (error < 0.0001")
+    assert win["5"] == "etc"
 
 
 def test_j_table_ranks_the_policy_against_each_family_tuned_for_lambda():
