@@ -790,14 +790,18 @@ class Simulator:
         """Physical points ``x_i + o_i`` (formation offsets applied), ``(B, n, 2)``."""
         return np.add(self.x, self.offsets, order="C")
 
-    def _ideal_control_into(self, xh: np.ndarray, out: np.ndarray) -> None:
+    def _ideal_control_into(self, xh: np.ndarray, out: np.ndarray,
+                            flat: np.ndarray | None = None) -> None:
         """Eq. controlLaw on ideal links, ``u = −H x̂ + α m x̂_L``, into ``out`` ``(n, B, 2)``.
 
-        ``xh`` is an agent-major ``(n+1, B, 2)`` buffer of broadcast values (row 0: x̂_L).
+        ``xh`` is an agent-major ``(n+1, B, 2)`` buffer of broadcast values (row 0: x̂_L);
+        ``flat`` its rows 1..n as ``(n, 2B)`` when the caller has that view already.
         """
         if self._neg_H is not None:
             # one (n, n) @ (n, 2B) product
-            np.matmul(self._neg_H, xh[1:].reshape(self.n, -1), out=out.reshape(self.n, -1))
+            if flat is None:
+                flat = xh[1:].reshape(self.n, -1)
+            np.matmul(self._neg_H, flat, out=out.reshape(self.n, -1))
         else:
             # per-environment H (randomized weights): B products
             out.transpose(1, 0, 2)[...] = -np.matmul(self._H, xh[1:].transpose(1, 0, 2))
@@ -835,10 +839,11 @@ class Simulator:
     def _control_into(self, out: np.ndarray) -> None:
         """The control law on last-broadcast values, written to ``out`` ``(n, B, 2)``."""
         if not self.links.copies:
-            xh = self._xh
             if self._first_order:  # every receiver extrapolates the same broadcast
-                xh = xh + self._extrapolation().transpose(1, 0, 2)
-            self._ideal_control_into(xh, out)
+                self._ideal_control_into(self._xh + self._extrapolation().transpose(1, 0, 2),
+                                         out)
+            else:
+                self._ideal_control_into(self._xh, out, self._xh_flat)
             if self.feedforward:
                 self._ff_est = self._feedforward(self._ff_sent)
                 np.add(out, self._ff_est, out=out)
@@ -862,7 +867,11 @@ class Simulator:
             np.add(out, est, out=out)
 
     def _advance(self, pos: np.ndarray, u: np.ndarray, dynamics: Dynamics) -> None:
-        """Move the followers of an agent-major ``pos`` under the held control ``u``."""
+        """Move the followers of an agent-major ``pos`` under the held control ``u``.
+
+        The twin's motion; :meth:`step` inlines the same for the main run (the B = 1 path is
+        call-overhead bound).
+        """
         if self._single_integrator:
             # ẋ = u held over dt (SingleIntegrator.advance, in place on the agent-major state)
             work = self._work_n
@@ -870,6 +879,12 @@ class Simulator:
             np.add(pos[1:], work, out=pos[1:])
         else:
             dynamics.advance(pos[1:].transpose(1, 0, 2), u.transpose(1, 0, 2), self.dt)
+
+    def _flag_divergence(self, dis: np.ndarray) -> None:
+        """Flag environments whose ``dis`` is not finite or above the divergence limit."""
+        ok = dis <= DIVERGENCE_LIMIT * self.length_scale   # NaN compares False: flagged too
+        if np.count_nonzero(ok) != ok.size:   # (cheaper than ok.all() on small batches)
+            self.diverged |= ~ok
 
     def _twin_step(self) -> None:
         """The twin broadcasts at every check over ideal links: its control, then its motion."""
@@ -974,7 +989,12 @@ class Simulator:
         np.maximum(self.max_follower_speed, speed, out=self.max_follower_speed)
         if self.twin:
             self._twin_step()
-        self._advance(self._pos, self._u, self.dynamics)
+        if self._single_integrator:
+            # ẋ = u held over dt (SingleIntegrator.advance, in place on the agent-major state)
+            np.multiply(self._u, self.dt, out=work)
+            np.add(self._pos[1:], work, out=self._pos[1:])
+        else:
+            self.dynamics.advance(self.x, self.u, self.dt)
         if self.motion_noise > 0:
             kick = self.disturbance_rng.standard_normal((b, self.n, 2)).transpose(1, 0, 2)
             kick *= self.motion_noise * np.sqrt(self.dt)
@@ -985,19 +1005,16 @@ class Simulator:
         self._measure()
         self.t += self.dt
         self.steps += 1
-        dis = self.disagreement()
+        dis = self._disagreement_of(self._pos)
         self.disagreement_integral += dis * self.dt
-        limit = DIVERGENCE_LIMIT * self.length_scale
-        with np.errstate(invalid="ignore"):
-            self.diverged |= ~(dis <= limit)   # NaN compares False: flagged too
+        self._flag_divergence(dis)
         ideal = comm = None
         if self.twin:
             ideal = self.ideal_disagreement()
             comm = self.comm_error()
             self.ideal_disagreement_integral += ideal * self.dt
             self.comm_error_integral += comm * self.dt
-            with np.errstate(invalid="ignore"):
-                self.diverged |= ~(ideal <= limit)
+            self._flag_divergence(ideal)
         truncated = self.steps >= self.num_steps
         return StepResult(sent=send, forced=forced, disagreement=dis, truncated=truncated,
                           messages_sent=n_sent, messages_dropped=n_dropped,

@@ -448,13 +448,21 @@ def write_report(points: Sequence[dict[str, Any]], out_dir: str | Path,
         writer.writeheader()
         writer.writerows(_csv_row(p) for p in points)
     names = list(dict.fromkeys(p["scenario"] for p in points))
-    fig = Figure(figsize=(5.5 * len(names), 4.6), constrained_layout=True)
-    axes = fig.subplots(1, len(names), squeeze=False)[0]
-    for ax, name in zip(axes, names, strict=True):
+    cols = min(3, len(names))
+    rows_n = math.ceil(len(names) / cols)
+    fig = Figure(figsize=(5.8 * cols, 4.6 * rows_n), constrained_layout=True)
+    axes = fig.subplots(rows_n, cols, squeeze=False).ravel()
+    for ax in axes[len(names):]:
+        ax.set_visible(False)
+    for ax, name in zip(axes, names, strict=False):
+        sc = scenarios[name]
+        box = hv_box(sc.dt, sc.length_scale)
         shown = [p for p in points if p["scenario"] == name and p["family"] != "always"
                  and not p.get("diverged_episodes")]
-        plot_pareto(ax, shown, y_key="comm_error", units=scenarios[name].units)
-        ax.set_title(name)
+        plot_pareto(ax, shown, y_key="comm_error", units=sc.units)
+        low = min([p["comm_error"] for p in shown if p["comm_error"] > 0] or [box[2]])
+        ax.set_ylim(0.5 * min(low, box[2]), box[3])   # points above ℓ are off the plot
+        ax.set_title(f"{name} (points above {box[3]:g} {sc.units} not shown)", fontsize=9)
     save_figure(fig, out / "pareto.png")
 
     lines = [f"# {title}", "", *notes, "",

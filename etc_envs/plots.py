@@ -20,6 +20,7 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.ticker import NullFormatter
 
 from etc_envs.metrics import inter_event_times, pareto_mask, valid_bound_curves
 
@@ -251,6 +252,7 @@ def plot_pareto(ax: Axes, points: Sequence[Mapping[str, Any]], *,
             ax.plot(front[:, 0], front[:, 1], "-", color=color, lw=1.0, alpha=0.8)
     ax.set_xscale("log")
     ax.set_yscale("log")
+    ax.xaxis.set_minor_formatter(NullFormatter())   # no crowded minor labels on short spans
     ax.set_xlabel("events per agent per second (1/s)")
     label = y_key.replace("_", " ")
     ax.set_ylabel(label + (f" ({units})" if units else ""))
