@@ -63,7 +63,9 @@ def test_info_plain_text(capsys: pytest.CaptureFixture[str]) -> None:
 
 
 @pytest.mark.parametrize("spec", ["etc", "always", "periodic:0.5", "relative:0.1",
-                                  "random:0.5", "etc:c0=0.02,c1=0.01"])
+                                  "random:0.5", "etc:c0=0.02,c1=0.01", "mixed:0.1,0.02",
+                                  "dynamic:0.001,1,10,leader=0.02", "predictive:0.01",
+                                  "relative:0.05,leader=0.04"])
 def test_evaluate_json_contract(capsys: pytest.CaptureFixture[str], spec: str) -> None:
     data = run_json(capsys, "evaluate", "--scenario", "paper-sim-all", "--policy", spec,
                     "--episodes", "2", "--horizon", "1", "--seed", "3", "--json")
@@ -71,6 +73,22 @@ def test_evaluate_json_contract(capsys: pytest.CaptureFixture[str], spec: str) -
     assert data["episodes"] == 2 and data["horizon"] == pytest.approx(1.0)
     if spec == "always":
         assert data["events_per_agent_per_s"] == pytest.approx(1 / data["dt"])
+        assert data["comm_error"] == 0.0
+    for key in ("comm_error", "excess_disagreement", "ideal_disagreement",
+                "diverged_episodes", "ci95"):
+        assert key in data
+    assert set(data["ci95"]) == {"mean_disagreement", "comm_error", "events_per_agent_per_s"}
+    assert data["hold"] == ("first_order" if spec.startswith("predictive") else "zero")
+
+
+def test_benchmark_command(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    data = run_json(capsys, "benchmark", "--out", str(tmp_path), "--scenario", "paper-sim-all",
+                    "--horizon", "1", "--episodes", "3", "--tune-episodes", "2", "--quick",
+                    "--family", "etc", "--family", "mixed", "--policy", "paper=etc", "--json")
+    assert data["report"].endswith("report.md")
+    assert set(data["summary"]["paper-sim-all"]["policies"]) == {"paper"}
+    for name in ("report.md", "pareto.csv", "pareto.png", "points.json", "comparison.json"):
+        assert (tmp_path / name).is_file()
 
 
 def test_evaluate_seeds(capsys: pytest.CaptureFixture[str]) -> None:
@@ -152,6 +170,21 @@ BAD_ARGS = {
     "bad-param": ["info", "--scenario", "random-dag", "--param", "wings=3"],
     "plot-format": ["simulate", "--scenario", "paper-experiment", "--horizon", "0.1",
                     "--plot", "out.nosuchformat"],
+    "mixed-one-arg": [*EVAL, "--policy", "mixed:0.1"],
+    "mixed-c0-zero": [*EVAL, "--policy", "mixed:0.1,0"],
+    "dynamic-two-args": [*EVAL, "--policy", "dynamic:0.1,1"],
+    "dynamic-theta-negative": [*EVAL, "--policy", "dynamic:0.1,1,-2"],
+    "predictive-zero": [*EVAL, "--policy", "predictive:0"],
+    "predictive-nan": [*EVAL, "--policy", "predictive:nan"],
+    "relative-leader-bad": [*EVAL, "--policy", "relative:0.1,leader=x"],
+    "benchmark-no-out": ["benchmark"],
+    "benchmark-bad-family": ["benchmark", "--out", "/tmp/etc_envs_bench_bad", "--family",
+                             "nope"],
+    "benchmark-bad-policy": ["benchmark", "--out", "/tmp/etc_envs_bench_bad", "--policy",
+                             "x=mixed:0.1"],
+    "benchmark-bad-scenario": ["benchmark", "--out", "/tmp/etc_envs_bench_bad", "--scenario",
+                               "nope"],
+    "benchmark-out-is-file": ["benchmark", "--out", __file__],
 }
 
 
