@@ -8,13 +8,13 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from etc_envs.core import MESSAGE_KEYS, Simulator, check_price
+from etc_envs.core import MESSAGE_KEYS, Simulator, StepResult, check_price
 from etc_envs.scenarios import Scenario
 from etc_envs.stats import bootstrap_ci
 
@@ -74,6 +74,19 @@ class Rollout:
         return float(self.t[-1])
 
 
+def _steps(sim: Simulator, policy: Policy, progress: bool) -> Iterator[StepResult]:
+    """Reset the policy, then step the simulator to its horizon under it, yielding results."""
+    if hasattr(policy, "reset"):
+        policy.reset(sim)
+    iterator: Iterable[int] = range(sim.num_steps)
+    if progress:
+        from tqdm.auto import tqdm
+
+        iterator = tqdm(iterator, desc="simulating", unit="step", leave=False)
+    for _ in iterator:
+        yield sim.step(policy(sim))
+
+
 def rollout(sim: Simulator, policy: Policy, *, price: float = 0.01,
             record_positions: bool = False, progress: bool = False) -> Rollout:
     """Run the simulator's ``B`` episodes from their current (freshly reset) state to the horizon.
@@ -100,15 +113,7 @@ def rollout(sim: Simulator, policy: Policy, *, price: float = 0.01,
         comm[:, 0], ideal[:, 0] = sim.comm_error(), sim.ideal_disagreement()
     if pos is not None and lead is not None:
         pos[:, 0], lead[:, 0] = sim.positions(), sim.leader_position()
-    if hasattr(policy, "reset"):
-        policy.reset(sim)
-    iterator = range(steps)
-    if progress:
-        from tqdm.auto import tqdm
-
-        iterator = tqdm(iterator, desc="simulating", unit="step", leave=False)
-    for k in iterator:
-        result = sim.step(policy(sim))
+    for k, result in enumerate(_steps(sim, policy, progress)):
         dis[:, k + 1] = result.disagreement
         sent[:, k], forced[:, k] = result.sent, result.forced
         returns += sim.rewards(result, price, "team")[:, 0]
@@ -288,7 +293,7 @@ def rollout_stats(sim: Simulator, policy: Policy, *, progress: bool = False
     so equal to them up to the order of the floating-point sums), plus ``forced`` events and
     ``diverged``, in memory that does not grow with the horizon.
     """
-    steps, b, n1 = sim.num_steps, sim.num_envs, sim.n + 1
+    b, n1 = sim.num_envs, sim.n + 1
     dt, horizon = sim.dt, sim.num_steps * sim.dt
     acc = {"mean_disagreement": np.zeros(b)}
     last = {"mean_disagreement": sim.disagreement()}
@@ -298,15 +303,7 @@ def rollout_stats(sim: Simulator, policy: Policy, *, progress: bool = False
                                                           sim.ideal_disagreement())
     events = np.zeros(b, dtype=np.int64)
     forced = np.zeros(b, dtype=np.int64)
-    if hasattr(policy, "reset"):
-        policy.reset(sim)
-    iterator = range(steps)
-    if progress:
-        from tqdm.auto import tqdm
-
-        iterator = tqdm(iterator, desc="simulating", unit="step", leave=False)
-    for _ in iterator:
-        result = sim.step(policy(sim))
+    for result in _steps(sim, policy, progress):
         events += result.sent.sum(axis=1)
         forced += result.forced.sum(axis=1)
         now = {"mean_disagreement": result.disagreement}

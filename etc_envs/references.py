@@ -167,6 +167,14 @@ class Line(Reference):
         return np.broadcast_to(np.asarray(self.direction, float), t.shape + (2,)).copy()
 
 
+def _check_batch_and_speed(batch_size: int, max_speed: float) -> None:
+    """The checks every seeded batched reference shares."""
+    if int(batch_size) < 1:
+        raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+    if not (np.isfinite(max_speed) and max_speed > 0):
+        raise ValueError(f"max_speed must be positive and finite, got {max_speed}")
+
+
 @dataclass
 class RandomSmoothReference(Reference):
     """Seeded random smooth trajectories, one per batch row, with a guaranteed speed bound.
@@ -194,10 +202,7 @@ class RandomSmoothReference(Reference):
     _drift: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        if int(self.batch_size) < 1:
-            raise ValueError(f"batch_size must be >= 1, got {self.batch_size}")
-        if not (np.isfinite(self.max_speed) and self.max_speed > 0):
-            raise ValueError(f"max_speed must be positive and finite, got {self.max_speed}")
+        _check_batch_and_speed(self.batch_size, self.max_speed)
         if int(self.num_components) < 1:
             raise ValueError(f"num_components must be >= 1, got {self.num_components}")
         if not (np.isfinite(self.max_frequency) and self.max_frequency > 0):
@@ -298,10 +303,7 @@ class StopAndGo(Reference):
     _period: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        if int(self.batch_size) < 1:
-            raise ValueError(f"batch_size must be >= 1, got {self.batch_size}")
-        if not (np.isfinite(self.max_speed) and self.max_speed > 0):
-            raise ValueError(f"max_speed must be positive and finite, got {self.max_speed}")
+        _check_batch_and_speed(self.batch_size, self.max_speed)
         if int(self.num_segments) < 1:
             raise ValueError(f"num_segments must be >= 1, got {self.num_segments}")
         if not (np.isfinite(self.min_duration) and np.isfinite(self.max_duration)

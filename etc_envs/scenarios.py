@@ -345,16 +345,22 @@ def _paper_experiment() -> Scenario:
         offsets=offsets, length_scale=10.0, units="cm")
 
 
+def _check_dag_parameters(scenario: str, n: object, topology_seed: object, low: int,
+                          high: int) -> None:
+    """``n`` and ``topology_seed`` of a random-DAG scenario: integers, ``low <= n <= high``."""
+    for name, value in (("n", n), ("topology_seed", topology_seed)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+            raise ValueError(f"{scenario} parameter {name} must be an integer, got {value!r}")
+    if not low <= n <= high:  # type: ignore[operator]
+        raise ValueError(f"{scenario} needs {low} <= n <= {high} robots, got {n}")
+    if topology_seed < 0:  # type: ignore[operator]
+        raise ValueError(f"{scenario} parameter topology_seed must be >= 0, got {topology_seed}")
+
+
 def _random_dag(n: int = 6, topology_seed: int = 0, alpha: float = 2.0,
                 max_speed: float = 0.4, edge_prob: float = 0.3,
                 leader_prob: float = 0.3) -> Scenario:
-    for name, value in (("n", n), ("topology_seed", topology_seed)):
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-            raise ValueError(f"random-dag parameter {name} must be an integer, got {value!r}")
-    if not 1 <= n <= 64:
-        raise ValueError(f"random-dag needs 1 <= n <= 64 robots, got {n}")
-    if topology_seed < 0:
-        raise ValueError(f"random-dag parameter topology_seed must be >= 0, got {topology_seed}")
+    _check_dag_parameters("random-dag", n, topology_seed, 1, 64)
     topo = random_dag(int(n), seed=int(topology_seed), alpha=alpha, edge_prob=edge_prob,
                       leader_prob=leader_prob)
     return Scenario(
@@ -396,13 +402,7 @@ def _noisy_team(sigma: float = NOISY_TEAM_SIGMA) -> Scenario:
 def _large_dag(n: int = 100, topology_seed: int = 0, alpha: float = 2.0,
                max_speed: float = 0.4, edge_prob: float | None = None,
                leader_prob: float = 0.05) -> Scenario:
-    for name, value in (("n", n), ("topology_seed", topology_seed)):
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-            raise ValueError(f"large-dag parameter {name} must be an integer, got {value!r}")
-    if not 2 <= n <= 1000:
-        raise ValueError(f"large-dag needs 2 <= n <= 1000 robots, got {n}")
-    if topology_seed < 0:
-        raise ValueError(f"large-dag parameter topology_seed must be >= 0, got {topology_seed}")
+    _check_dag_parameters("large-dag", n, topology_seed, 2, 1000)
     # about one extra in-edge per robot on average beyond its tree parent
     edge_prob = 2.0 / n if edge_prob is None else edge_prob
     topo = random_dag(int(n), seed=int(topology_seed), alpha=alpha, edge_prob=edge_prob,
