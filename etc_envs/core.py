@@ -79,7 +79,8 @@ from etc_envs.links import DelayMode, HoldMode, LinkConfig, Links
 from etc_envs.references import Reference
 from etc_envs.topology import Topology
 
-__all__ = ["Simulator", "StepResult", "OBS_DIM", "OBSERVATION_FEATURES", "RewardMode",
+__all__ = ["Simulator", "StepResult", "PerEnvGenerator", "RepeatedGenerator", "OBS_DIM",
+           "OBSERVATION_FEATURES", "RewardMode",
            "RANDOMIZE_KEYS", "check_randomize", "check_price", "MAX_PRICE", "MESSAGE_KEYS",
            "check_reward_mode", "Objective", "OBJECTIVES", "check_objective",
            "DIVERGENCE_LIMIT"]
@@ -155,6 +156,12 @@ def check_reward_mode(mode: str) -> RewardMode:
     """``mode`` unchanged if it is ``"team"`` or ``"local"``, else ``ValueError``."""
     if mode not in ("team", "local"):
         raise ValueError(f"reward must be 'team' or 'local', got {mode!r}")
+
+    def _capped(self, err: np.ndarray) -> np.ndarray:
+        """Error terms of diverged environments capped at ``±DIVERGENCE_LIMIT·ℓ`` (finite)."""
+        limit = DIVERGENCE_LIMIT * self.length_scale
+        return np.clip(np.nan_to_num(err, nan=limit, posinf=limit, neginf=-limit),
+                       -limit, limit)
     return mode  # type: ignore[return-value]
 
 
@@ -237,6 +244,52 @@ class RepeatedGenerator:
     def spawn(self, n: int) -> list[RepeatedGenerator]:  # noqa: D102
         return [RepeatedGenerator(g, self.repeats, self.batch)
                 for g in self.generator.spawn(n)]
+
+
+class PerEnvGenerator:
+    """One ``numpy.random.Generator`` per environment of a batch, drawn as one.
+
+    A draw of shape ``(B, ...)`` is ``B`` draws of shape ``(1, ...)``, one from each
+    environment's generator, stacked: environment ``i`` receives exactly what a simulator of
+    one environment seeded like generator ``i`` receives. This is what Gymnasium's vector
+    seeding convention needs (sub-env ``i`` of ``reset(seed=s)`` is ``reset(seed=s + i)`` of
+    one env); it costs one call per environment and draw, so it is meant for the small batches
+    of a ``VectorEnv``, not the core's large ones.
+    """
+
+    def __init__(self, generators: list[np.random.Generator]) -> None:
+        self.generators = list(generators)
+
+    def for_rows(self, rows: np.ndarray) -> PerEnvGenerator:
+        """The generators of environments ``rows`` (the same objects: their streams advance)."""
+        return PerEnvGenerator([self.generators[int(i)] for i in rows])
+
+    def _draw(self, method: str, size, *args) -> np.ndarray:  # noqa: ANN001
+        shape = (size,) if isinstance(size, (int, np.integer)) else tuple(size)
+        if not shape or shape[0] != len(self.generators):
+            raise ValueError(f"per-environment draws need leading axis "
+                             f"{len(self.generators)}, got size {shape}")
+        return np.concatenate([getattr(g, method)(*args, size=(1,) + shape[1:])
+                               for g in self.generators], axis=0)
+
+    def uniform(self, low=0.0, high=1.0, size=None) -> np.ndarray:  # noqa: ANN001, D102
+        return self._draw("uniform", size, low, high)
+
+    def random(self, size=None) -> np.ndarray:  # noqa: ANN001, D102
+        return self._draw("random", size)
+
+    def standard_normal(self, size=None) -> np.ndarray:  # noqa: ANN001, D102
+        return self._draw("standard_normal", size)
+
+    def integers(self, low, high=None, size=None) -> np.ndarray:  # noqa: ANN001, D102
+        return self._draw("integers", size, low, high)
+
+    def choice(self, a, size=None) -> np.ndarray:  # noqa: ANN001, D102
+        return self._draw("choice", size, a)
+
+    def spawn(self, n: int) -> list[PerEnvGenerator]:  # noqa: D102
+        children = [g.spawn(n) for g in self.generators]
+        return [PerEnvGenerator([c[k] for c in children]) for k in range(n)]
 
 
 class Simulator:
@@ -425,13 +478,42 @@ class Simulator:
         self._make_views()
         self.reset()
 
-    def _seed_generators(self, seed: int | None) -> None:
-        """The simulator's generator and the disturbance generator spawned from it."""
+    def _seed_generators(self, seed: int | list[int] | None) -> None:
+        """The simulator's generator and the disturbance generator spawned from it.
+
+        A list of ``num_envs`` seeds gives every environment its own generator
+        (:class:`PerEnvGenerator`).
+        """
+        if isinstance(seed, (list, tuple)):
+            if len(seed) != self.num_envs:
+                raise ValueError(f"a list of seeds needs one per environment "
+                                 f"({self.num_envs}), got {len(seed)}")
+            if self.repeats > 1:
+                raise ValueError("a repeated batch takes one seed, not one per environment")
+            self.rng = PerEnvGenerator([np.random.default_rng(s) for s in seed])
+            self.disturbance_rng = self.rng.spawn(1)[0]
+            return
         self.rng = np.random.default_rng(seed)
         if self.repeats > 1:
             self.rng = RepeatedGenerator(self.rng, self.repeats, self.num_envs)
         # spawning does not draw from ``rng``: its stream is what it was without disturbances
         self.disturbance_rng = self.rng.spawn(1)[0]
+
+    def reseed(self, index: int, seed: int) -> None:
+        """Give environment ``index`` a fresh generator seeded ``seed``.
+
+        Its next reset draws from it, as a one-environment simulator seeded ``seed`` would.
+
+        Raises:
+            ValueError: the simulator does not keep one generator per environment (seed it
+                with a list first, ``reset(seed=[...])``).
+        """
+        if not isinstance(self.rng, PerEnvGenerator):
+            raise ValueError("reseed needs per-environment generators: reset(seed=[...]) "
+                             "first")
+        gen = np.random.default_rng(seed)
+        self.rng.generators[index] = gen
+        self.disturbance_rng.generators[index] = gen.spawn(1)[0]
 
     def _ff_weights(self) -> np.ndarray:
         """Feed-forward averaging weights ``w_ij / Σ_j w_ij`` (0 on leader-hearing rows).
@@ -532,12 +614,15 @@ class Simulator:
         self._version += 1
 
     # ------------------------------------------------------------------ reset
-    def reset(self, indices: np.ndarray | int | None = None, seed: int | None = None) -> None:
+    def reset(self, indices: np.ndarray | int | None = None,
+              seed: int | list[int] | None = None) -> None:
         """Reset all environments (``indices=None``), one (an int) or several (an array).
 
         Args:
             indices: which environments to reset.
-            seed: when given, re-seed the simulator's generator first.
+            seed: when given, re-seed the simulator's generator first; a list of
+                ``num_envs`` seeds gives each environment a generator of its own (each then
+                draws what a one-environment simulator with that seed draws).
         """
         if seed is not None:
             self._seed_generators(seed)
@@ -548,15 +633,18 @@ class Simulator:
             if idx.size and (idx.min() < 0 or idx.max() >= self.num_envs):
                 raise ValueError(f"env indices must lie in 0..{self.num_envs - 1}, got {idx}")
         m = len(idx)
-        self.reference.resample(self.rng, idx if indices is not None else None)
-        self.dynamics.reset(self.num_envs, self.n, self.rng,
+        # the draws of a partial reset come from the reset environments' own generators
+        rng = self.rng.for_rows(idx) if (indices is not None and isinstance(
+            self.rng, PerEnvGenerator)) else self.rng
+        self.reference.resample(rng, idx if indices is not None else None)
+        self.dynamics.reset(self.num_envs, self.n, rng,
                             None if indices is None else idx)
         self.invalidate_cache()
         self.t[idx] = 0.0
         self.steps[idx] = 0
         x_l0 = self._leader_now()[idx]  # (m, 2)
-        radius = self.init_spread * np.sqrt(self.rng.uniform(size=(m, self.n)))
-        angle = self.rng.uniform(0.0, 2 * np.pi, size=(m, self.n))
+        radius = self.init_spread * np.sqrt(rng.uniform(size=(m, self.n)))
+        angle = rng.uniform(0.0, 2 * np.pi, size=(m, self.n))
         start = x_l0[:, None, :] + np.stack(
             [radius * np.cos(angle), radius * np.sin(angle)], axis=-1)
         self.x[idx] = start
@@ -586,8 +674,8 @@ class Simulator:
         self.links.reset(idx, np.concatenate([x_l0[:, None], start], axis=1),
                          self.broadcast_velocity[idx],
                          self._sent_estimates()[idx] if self.feedforward else None)
-        self._draw_randomized(idx)
-        self._measure(None if indices is None else idx)
+        self._draw_randomized(idx, rng)
+        self._measure(None if indices is None else idx, rng)
         if indices is None:
             self._control_into(self._u)
         else:
@@ -611,12 +699,12 @@ class Simulator:
         if self.feedforward:
             self._tff_est[:, idx] = self._ff_est[:, idx]
 
-    def _draw_randomized(self, idx: np.ndarray) -> None:
-        """Draw the randomized parameters of environments ``idx`` (see ``randomize``)."""
+    def _draw_randomized(self, idx: np.ndarray, rng) -> None:  # noqa: ANN001
+        """Draw the randomized parameters of environments ``idx`` from ``rng``."""
         m, n = len(idx), self.n
         if "weights" in self.randomize:
             lo, hi = self.randomize["weights"]
-            w = self.rng.uniform(lo, hi, size=(m, n, n)) * (self.links.gains[:, 1:] > 0)
+            w = rng.uniform(lo, hi, size=(m, n, n)) * (self.links.gains[:, 1:] > 0)
             lead = self.topology.alpha * self.topology.leader_access
             h = -w
             diag = w.sum(axis=2) + lead
@@ -628,9 +716,9 @@ class Simulator:
             if self.feedforward:
                 self._ff_mean = self._ff_weights()
         if "loss" in self.randomize:
-            self.links.set_loss(idx, self.rng.uniform(*self.randomize["loss"], size=m))
+            self.links.set_loss(idx, rng.uniform(*self.randomize["loss"], size=m))
         if "noise" in self.randomize:
-            self.position_noise[idx] = self.rng.uniform(*self.randomize["noise"], size=m)
+            self.position_noise[idx] = rng.uniform(*self.randomize["noise"], size=m)
 
     # ---------------------------------------------------------------- caches
     def _reference_at(self, fn, t: np.ndarray) -> np.ndarray:
@@ -703,8 +791,11 @@ class Simulator:
         self._err_version = self._version
         return self._err
 
-    def _measure(self, indices: np.ndarray | None = None) -> None:
-        """Draw position measurements ``x̃ = x + N(0, σ²)`` for ``indices`` (all: ``None``)."""
+    def _measure(self, indices: np.ndarray | None = None, rng=None) -> None:  # noqa: ANN001
+        """Draw position measurements ``x̃ = x + N(0, σ²)`` for ``indices`` (all: ``None``).
+
+        ``rng`` draws them (default: the simulator's generator).
+        """
         if not self.position_noise.any():
             self._meas = self._pos
             self._meas_view = self._x_view
@@ -718,7 +809,7 @@ class Simulator:
         rows = slice(None) if indices is None else indices
         x = self.x[rows]
         sigma = self.position_noise[rows, None, None]
-        noise = self.rng.standard_normal(x.shape) * sigma
+        noise = (self.rng if rng is None else rng).standard_normal(x.shape) * sigma
         self._meas_view[rows] = x + noise
         if self._tpos is not None:
             # the twin measures with the same noise draws
@@ -910,15 +1001,28 @@ class Simulator:
         """Advance every environment by ``dt``.
 
         Args:
-            send: ``(B, n+1)`` boolean send mask (column 0: the leader).
+            send: ``(B, n+1)`` send mask (column 0: the leader): bool, or integers 0/1.
 
         Returns:
             A :class:`StepResult`.
+
+        Raises:
+            ValueError: a mask of another shape, another dtype (float, complex) or other
+                values.
         """
         send = np.asarray(send)
         expected = (self.num_envs, self.n + 1)
         if send.shape != expected:
             raise ValueError(f"send mask has shape {send.shape}, expected {expected}")
+        kind = send.dtype.kind
+        if kind != "b":
+            # only 0/1 integers are a mask: 2, -1, 0.5, NaN or complex are not broadcasts
+            if kind not in "iu":
+                raise ValueError(f"send mask must be bool or 0/1 integers, got dtype "
+                                 f"{send.dtype}")
+            if send.size and (send.min() < 0 or send.max() > 1):
+                raise ValueError("send mask entries must be 0 (hold) or 1 (broadcast), got "
+                                 f"values in [{send.min()}, {send.max()}]")
         send = send.astype(bool)  # our own copy (returned in the StepResult)
         err = self.sampling_error_norm()  # (B, n+1), shared with a trigger that asked for it
         self._leader_now()                # x_L(t) in row 0 of _pos (and _meas)
@@ -1064,6 +1168,8 @@ class Simulator:
         obs[..., 8:10] = self._static_obs[..., :2]
         obs[..., 10] = (self.t / self.horizon)[:, None]
         obs[..., 11] = self._static_obs[..., 2]
+        if self.diverged.any():   # a diverged team still gets finite observations
+            np.nan_to_num(obs, copy=False, nan=0.0, posinf=OBS_CLIP, neginf=-OBS_CLIP)
         np.clip(obs, -OBS_CLIP, OBS_CLIP, out=obs)
         return obs.astype(np.float32)
 
@@ -1079,6 +1185,9 @@ class Simulator:
           optimum as ``tracking``, far less variance: the control law's lag cancels);
         * ``"fidelity"``: ``‖X − X_ideal‖_F``, the deviation from the ideal-communication
           twin (the benchmark's ``comm_error``).
+
+        In a diverged environment the error is capped at ``DIVERGENCE_LIMIT·ℓ`` (NaN counts
+        as the cap), so rewards stay finite.
 
         ``excess`` and ``fidelity`` need the twin (``twin=True``).
 
@@ -1108,6 +1217,8 @@ class Simulator:
                 err = result.disagreement - result.ideal_disagreement
             else:
                 err = result.comm_error
+            if self.diverged.any():
+                err = self._capped(err)
             r = -(err * scale + price * sent.mean(axis=1))
             return np.repeat(r[:, None], self.n + 1, axis=1)
         if mode == "local":
@@ -1121,8 +1232,16 @@ class Simulator:
                            - np.linalg.norm(ideal - lead, axis=-1))
                 else:
                     per = np.linalg.norm(self.x - ideal, axis=-1)
+            if self.diverged.any():
+                per = self._capped(per)
             per = per * scale
             access = self.topology.leader_access
             leader = (per * access).sum(axis=1) / access.sum()
             return -(np.concatenate([leader[:, None], per], axis=1) + price * sent)
         raise ValueError(f"reward must be 'team' or 'local', got {mode!r}")
+
+    def _capped(self, err: np.ndarray) -> np.ndarray:
+        """Error terms of diverged environments capped at ``±DIVERGENCE_LIMIT·ℓ`` (finite)."""
+        limit = DIVERGENCE_LIMIT * self.length_scale
+        return np.clip(np.nan_to_num(err, nan=limit, posinf=limit, neginf=-limit),
+                       -limit, limit)

@@ -75,7 +75,11 @@ class Rollout:
 
 
 def _steps(sim: Simulator, policy: Policy, progress: bool) -> Iterator[StepResult]:
-    """Reset the policy, then step the simulator to its horizon under it, yielding results."""
+    """Reset the policy, then step the simulator to its horizon under it, yielding results.
+
+    Floating-point warnings are off while it steps: a diverging episode overflows (the
+    core flags it, ``diverged``) and must not flood stderr.
+    """
     if hasattr(policy, "reset"):
         policy.reset(sim)
     iterator: Iterable[int] = range(sim.num_steps)
@@ -84,7 +88,9 @@ def _steps(sim: Simulator, policy: Policy, progress: bool) -> Iterator[StepResul
 
         iterator = tqdm(iterator, desc="simulating", unit="step", leave=False)
     for _ in iterator:
-        yield sim.step(policy(sim))
+        with np.errstate(all="ignore"):
+            result = sim.step(policy(sim))
+        yield result
 
 
 def rollout(sim: Simulator, policy: Policy, *, price: float = 0.01,
@@ -146,11 +152,20 @@ def valid_bound_curves(scenario: Scenario, ro: Rollout) -> tuple[np.ndarray, np.
 
     The valid bound adds the overshoot of a trigger checked every ``dt``: the largest
     distance any agent moved in one step (followers: recorded command speed; leader:
-    ``c_r``).
+    ``c_r``). A diverged episode's curves are NaN.
     """
     paper, valid = [], []
-    for d0, vmax in zip(ro.initial_disagreement, ro.max_follower_speed, strict=True):
+    diverged = ro.diverged if ro.diverged is not None else np.zeros(len(ro.t), bool)
+    for d0, vmax, gone in zip(ro.initial_disagreement, ro.max_follower_speed, diverged,
+                              strict=False):
         overshoot = max(float(vmax), scenario.c_r) * ro.dt
+        if gone or not (np.isfinite(overshoot) and np.isfinite(d0)):
+            # a diverged episode has no bound (its speeds are not finite); NaN never counts
+            # as a violation, and diverged_episodes reports it
+            nan = np.full(ro.t.shape, np.nan)
+            paper.append(nan)
+            valid.append(nan)
+            continue
         p, v = scenario.bounds(ro.t, float(d0), overshoot=overshoot)
         paper.append(p)
         valid.append(v)
@@ -183,6 +198,12 @@ def summarize(scenario: Scenario, ro: Rollout) -> dict[str, Any]:
     """
     b, steps, n1 = ro.sent.shape
     horizon = ro.horizon
+    with np.errstate(all="ignore"):   # diverged episodes: inf and NaN are expected here
+        return _summarize(scenario, ro, b, n1, horizon)
+
+
+def _summarize(scenario: Scenario, ro: Rollout, b: int, n1: int, horizon: float
+               ) -> dict[str, Any]:
     per = per_episode(ro)
     mean_dis = per["mean_disagreement"]
     events = ro.sent.sum(axis=(0, 1))

@@ -60,28 +60,28 @@ def test_parallel_api(name):
     parallel_api_test(parallel_env(scenario=name, horizon=HORIZON), num_cycles=100)
 
 
-@pytest.mark.filterwarnings("ignore:We recommend agents to be named")  # "leader" has no number
+@pytest.mark.filterwarnings("error:We recommend agents to be named")  # names are name_number
 def test_aec_api():
     api_test(env(scenario="paper-experiment", horizon=HORIZON), num_cycles=100)
     aec = raw_env(scenario="random-dag", horizon=HORIZON, scenario_kwargs={"n": 3})
     aec.reset(seed=0)
-    assert aec.possible_agents == ["leader", "robot_1", "robot_2", "robot_3"]
+    assert aec.possible_agents == ["leader_0", "robot_1", "robot_2", "robot_3"]
 
 
 def test_parallel_agents_spaces_and_infos():
     pz_env = parallel_env(scenario="paper-sim-partial", horizon=0.02)
-    assert pz_env.possible_agents == ["leader"] + [f"robot_{i}" for i in range(1, 11)]
+    assert pz_env.possible_agents == ["leader_0"] + [f"robot_{i}" for i in range(1, 11)]
     assert pz_env.metadata["name"] == "leader_follower_v0"
     assert pz_env.metadata["is_parallelizable"] is True
     assert pz_env.observation_space("robot_3").shape == (OBS_DIM,)
     assert pz_env.observation_space("robot_3").dtype == np.float32
-    assert pz_env.action_space("leader") == gym.spaces.Discrete(2)
+    assert pz_env.action_space("leader_0") == gym.spaces.Discrete(2)
     obs, infos = pz_env.reset(seed=1)
     assert pz_env.agents == pz_env.possible_agents
     assert infos["robot_1"] == {"sent": False, "forced": False, "events": 0,
                                 "disagreement": pytest.approx(float(pz_env.sim.disagreement()[0])),
                                 "t": 0.0, "messages_sent": 0, "messages_dropped": 0,
-                                "messages_delivered": 0}
+                                "messages_delivered": 0, "diverged": False}
     assert pz_env.state() in pz_env.state_space
     steps = 0
     while pz_env.agents:
@@ -93,9 +93,9 @@ def test_parallel_agents_spaces_and_infos():
     assert steps == pz_env.sim.num_steps == 4
     assert all(truncs.values()) and pz_env.agents == []
     assert infos["robot_2"]["sent"] and infos["robot_2"]["events"] == 4
-    assert infos["robot_1"]["events"] == 0 and not infos["leader"]["sent"]
-    assert infos["leader"]["t"] == pytest.approx(0.02)
-    assert infos["leader"]["disagreement"] == pytest.approx(float(pz_env.sim.disagreement()[0]))
+    assert infos["robot_1"]["events"] == 0 and not infos["leader_0"]["sent"]
+    assert infos["leader_0"]["t"] == pytest.approx(0.02)
+    assert infos["leader_0"]["disagreement"] == pytest.approx(float(pz_env.sim.disagreement()[0]))
     with pytest.raises(RuntimeError, match="reset"):
         pz_env.step({})
 
@@ -104,7 +104,7 @@ def test_parallel_action_validation():
     pz_env = parallel_env(scenario="paper-experiment", horizon=HORIZON)
     pz_env.reset(seed=0)
     with pytest.raises(ValueError, match="robot_3"):
-        pz_env.step(dict.fromkeys(["leader", "robot_1", "robot_2", "robot_4"], 0))
+        pz_env.step(dict.fromkeys(["leader_0", "robot_1", "robot_2", "robot_4"], 0))
     with pytest.raises(ValueError, match="robot_9"):
         pz_env.step(dict.fromkeys(pz_env.agents + ["robot_9"], 0))
     with pytest.raises(ValueError, match="0 .hold. or 1"):
@@ -141,7 +141,7 @@ def test_rewards_team_and_local():
     # the team reward is −‖δ‖dt/ℓ − λ·(broadcasts)/(n+1)
     sim = team.sim
     expected = -(float(sim.disagreement()[0]) * sim.dt / sim.length_scale + 0.01 / 11)
-    assert r_team["leader"] == pytest.approx(expected)
+    assert r_team["leader_0"] == pytest.approx(expected)
 
 
 @pytest.mark.parametrize("factory", [parallel_env, LeaderFollowerEnv, LeaderFollowerVectorEnv])
@@ -241,7 +241,7 @@ def test_gym_env_step_contents():
     assert gym_env.observation_space.shape == (n1, OBS_DIM)
     obs, info = gym_env.reset(seed=0)
     assert set(info) == {"events", "disagreement", "sent", "forced", "t", "messages_sent",
-                         "messages_dropped", "messages_delivered"}
+                         "messages_dropped", "messages_delivered", "diverged"}
     action = np.zeros(n1, dtype=np.int8)
     action[0] = 1
     for k in range(3):

@@ -282,7 +282,7 @@ def test_infos_carry_the_steps_message_counts() -> None:
     scenario = make_scenario("paper-sim-partial", horizon=0.2).with_links(loss=0.3)
     env = parallel_env(scenario=scenario)
     obs, infos = env.reset(seed=0)
-    assert infos["leader"]["messages_sent"] == 0
+    assert infos["leader_0"]["messages_sent"] == 0
     sent = dropped = 0
     while env.agents:
         obs, _, _, _, infos = env.step(dict.fromkeys(env.agents, 1))

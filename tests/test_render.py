@@ -91,9 +91,11 @@ def test_env_rgb_array_modes():
                                    render_mode="rgb_array")
     venv.reset(seed=0)
     venv.step(np.ones((2, 11), dtype=np.int8))
-    frames = venv.render()  # VectorEnv convention: a tuple of frames
-    assert isinstance(frames, tuple) and len(frames) == 1
-    assert_frame(frames[0])
+    frames = venv.render()  # VectorEnv convention: a tuple of frames, one per sub-env
+    assert isinstance(frames, tuple) and len(frames) == 2
+    for frame in frames:
+        assert_frame(frame)
+    assert not np.array_equal(frames[0], frames[1])  # each sub-env its own team
     venv.close()
 
     assert LeaderFollowerEnv(horizon=0.1).render() is None

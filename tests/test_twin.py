@@ -161,7 +161,7 @@ def test_adapters_take_the_objective():
         _, rewards, _, _, infos = env.step(dict.fromkeys(env.agents, 1))
         # always broadcasting: no deviation from the twin, only the price
         assert all(r == pytest.approx(-0.5) for r in rewards.values())
-        assert infos["leader"]["comm_error"] == 0.0
+        assert infos["leader_0"]["comm_error"] == 0.0
     venv = TriggerVecEnv(["paper-sim-all"], teams=2, price=0.0, objective="excess", seed=0)
     venv.reset()
     _, rewards, _, _ = venv.step(np.zeros(venv.num_envs, dtype=np.int64))

@@ -79,6 +79,21 @@ def _optional_real(value: Any, name: str) -> float | None:
         return float("inf") if value > 0 else float("-inf")
 
 
+def check_seed(seed: Any) -> int | None:
+    """``seed`` as an int (``None`` stays ``None``); ``ValueError`` for a bool, float, str...
+
+    Gymnasium accepts ``seed=True`` (a bool is an int); here it is an error, like every other
+    silent coercion.
+    """
+    if seed is None:
+        return None
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
+        raise ValueError(f"seed must be an integer or None, got {seed!r}")
+    if seed < 0:
+        raise ValueError(f"seed must be >= 0, got {seed}")
+    return int(seed)
+
+
 def binary_actions(actions: Any, shape: tuple[int, ...]) -> np.ndarray:
     """Send mask from 0/1 actions of ``shape``; ``ValueError`` for another shape or value."""
     send = np.asarray(actions)
@@ -110,7 +125,8 @@ def step_info(sim: Simulator, result: StepResult | None) -> dict[str, np.ndarray
     """Batched step statistics for infos (after a reset, ``result=None``: nobody has sent).
 
     Returns:
-        ``sent``, ``forced``, ``events`` ``(B, n+1)`` and ``disagreement``, ``t`` and this
+        ``sent``, ``forced``, ``events`` ``(B, n+1)`` and ``disagreement``, ``t``,
+        ``diverged`` and this
         step's radio message counts ``messages_sent``, ``messages_dropped``,
         ``messages_delivered`` ``(B,)`` (one message per broadcast and listening edge); with
         the ideal-communication twin also ``comm_error`` and ``ideal_disagreement`` ``(B,)``.
@@ -124,7 +140,9 @@ def step_info(sim: Simulator, result: StepResult | None) -> dict[str, np.ndarray
         sent, forced, dis = result.sent, result.forced, result.disagreement
         messages = {key: getattr(result, key) for key in MESSAGE_KEYS}
     info = {"sent": sent.copy(), "forced": forced.copy(), "events": sim.events.copy(),
-            "disagreement": np.asarray(dis, dtype=float).copy(), "t": sim.t.copy()}
+            "disagreement": np.asarray(dis, dtype=float).copy(),
+            "t": sim.steps * sim.dt,   # from the step count, not an accumulated sum
+            "diverged": sim.diverged.copy()}
     info.update({key: np.array(value, dtype=np.int64) for key, value in messages.items()})
     if sim.twin:
         info["comm_error"] = sim.comm_error().copy()
@@ -173,6 +191,7 @@ class CoreAdapter:
         A seed re-seeds the core from ``self.np_random`` (then the core's own generator is the
         only randomness); without one the core's generator continues.
         """
+        check_seed(seed)
         core_seed = None if seed is None else int(self.np_random.integers(2**63))
         self.sim.reset(seed=core_seed)
         self._last_sent = None

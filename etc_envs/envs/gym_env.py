@@ -2,20 +2,24 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import dataclasses
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import gymnasium
 import numpy as np
 from gymnasium import spaces
+from gymnasium.envs.registration import EnvSpec
+from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
-from etc_envs.core import MESSAGE_KEYS, Objective, StepResult
+from etc_envs.core import Objective, StepResult
 from etc_envs.envs._common import (
     RENDER_FPS,
     RENDER_MODES,
     CoreAdapter,
     binary_actions,
+    check_seed,
     scalar_extras,
     step_info,
     team_observation_space,
@@ -69,8 +73,12 @@ class LeaderFollowerEnv(CoreAdapter, gymnasium.Env):
 
     ## Episode End
 
-    ``terminated`` is always ``False``; ``truncated`` is ``True`` when ``t`` reaches the
-    scenario's horizon (the env truncates itself; no ``TimeLimit`` is needed).
+    ``truncated`` is ``True`` when ``t`` reaches the scenario's horizon (the env truncates
+    itself; ``env.spec.max_episode_steps`` is the horizon in steps, so wrappers such as
+    ``TimeAwareObservation`` know it). ``terminated`` is ``True`` when the team diverges
+    (``info["diverged"]``: ``‖δ‖`` not finite or above ``DIVERGENCE_LIMIT`` length scales;
+    the observation stays finite and the reward's error term is capped). Stepping after
+    either without ``reset`` raises ``RuntimeError``.
 
     ## Arguments
 
@@ -108,6 +116,18 @@ class LeaderFollowerEnv(CoreAdapter, gymnasium.Env):
                         scenario_kwargs=scenario_kwargs, objective=objective)
         self.action_space = spaces.MultiBinary(self.sim.n + 1)
         self.observation_space = team_observation_space(self.sim.n + 1)
+        self._over = True
+
+    @property
+    def spec(self) -> EnvSpec | None:
+        """The env's spec; ``max_episode_steps`` is this instance's horizon in steps."""
+        return self.__dict__.get("_spec")
+
+    @spec.setter
+    def spec(self, value: EnvSpec | None) -> None:
+        if value is not None and value.max_episode_steps is None:
+            value = dataclasses.replace(value, max_episode_steps=self.sim.num_steps)
+        self._spec = value
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[np.ndarray, dict[str, Any]]:
@@ -122,6 +142,7 @@ class LeaderFollowerEnv(CoreAdapter, gymnasium.Env):
         """
         super().reset(seed=seed)
         self._reset_core(seed)
+        self._over = False
         if self.render_mode == "human":
             self.render()
         return self.sim.observe()[0], self._info(None)
@@ -133,22 +154,29 @@ class LeaderFollowerEnv(CoreAdapter, gymnasium.Env):
             action: ``(n+1,)`` of 0/1 (column 0: the leader).
 
         Returns:
-            observation, reward, terminated (always ``False``), truncated, info.
+            observation, reward, terminated (the team diverged), truncated (horizon), info.
+
+        Raises:
+            RuntimeError: the episode is over (or was never started): call :meth:`reset`.
         """
         send = binary_actions(action, self.action_space.shape)
+        if self._over:
+            raise RuntimeError("the episode is over: call reset() before step()")
         result = self.sim.step(send[None])
         self._last_sent = result.sent[0]
         reward = float(self.sim.rewards(result, self.price, "team", self.objective)[0, 0])
+        terminated = bool(result.diverged[0])
+        truncated = bool(result.truncated[0]) and not terminated
+        self._over = terminated or truncated
         if self.render_mode == "human":
             self.render()
-        return (self.sim.observe()[0], reward, False, bool(result.truncated[0]),
-                self._info(result))
+        return self.sim.observe()[0], reward, terminated, truncated, self._info(result)
 
     def _info(self, result: StepResult | None) -> dict[str, Any]:
         info = step_info(self.sim, result)
         return {"events": info["events"][0], "disagreement": float(info["disagreement"][0]),
                 "sent": info["sent"][0], "forced": info["forced"][0], "t": float(info["t"][0]),
-                **scalar_extras(info, 0)}
+                "diverged": bool(info["diverged"][0]), **scalar_extras(info, 0)}
 
     def close(self) -> None:
         """Close the render window, if any."""
@@ -161,22 +189,39 @@ class LeaderFollowerVectorEnv(CoreAdapter, gymnasium.vector.VectorEnv):
     Spaces, rewards and episodes are those of :class:`LeaderFollowerEnv`, with a leading
     batch axis: observations ``(num_envs, n+1, 12)``, actions ``MultiBinary((num_envs, n+1))``,
     rewards ``(num_envs,)`` and infos of arrays (``events``/``sent``/``forced``
-    ``(num_envs, n+1)``, ``disagreement``/``t`` ``(num_envs,)``, each with its ``_key`` mask).
+    ``(num_envs, n+1)``, ``disagreement``/``t``/``diverged`` ``(num_envs,)``, each with its
+    ``_key`` mask). ``terminated`` marks a diverged team, ``truncated`` the horizon.
 
-    Autoreset is ``NEXT_STEP``: the step after an environment truncates ignores its action,
-    resets it and returns its reset observation with reward 0, ``terminated = truncated =
-    False`` and its reset info. ``reset(seed=s)`` seeds the one core from ``np_random``.
+    **Autoreset** (``autoreset_mode``, also in ``metadata``), as Gymnasium's vector envs:
+
+    * ``NEXT_STEP`` (default): the step after an environment ends ignores its action, resets
+      it and returns its reset observation with reward 0, ``terminated = truncated = False``
+      and its reset info;
+    * ``SAME_STEP``: an environment that ends is reset in the same step; its last observation
+      and info are in ``infos["final_obs"]`` / ``infos["final_info"]`` (masks
+      ``_final_obs`` / ``_final_info``), the returned observation is the reset one;
+    * ``DISABLED``: nothing is reset; reset ended environments with
+      ``reset(options={"reset_mask": mask})`` before stepping them again.
+
+    **Seeding** follows Gymnasium's convention: ``reset(seed=s)`` gives sub-env ``i`` the
+    episode of ``gym.make(...).reset(seed=s + i)`` (the same as the ``sync`` and ``async``
+    vector modes); a list gives sub-env ``i`` the seed ``seed[i]``. Every sub-env has its own
+    generator (:class:`etc_envs.core.PerEnvGenerator`), so a sub-env's episode does not depend
+    on the others'.
 
     Args:
-        num_envs: batch size.
+        num_envs: batch size (an integer ≥ 1).
         scenario: as in :class:`LeaderFollowerEnv`; so are the other keyword arguments.
         topology: replaces the scenario's graph.
         horizon: episode length (s).
         price: λ ≥ 0, the price of one broadcast.
         safety_threshold: force a broadcast when ``‖e_i‖`` reaches this cap.
-        render_mode: ``None``, ``"human"`` or ``"rgb_array"`` (renders environment 0).
+        render_mode: ``None``, ``"human"`` (shows environment 0) or ``"rgb_array"``
+            (``render()`` returns one frame per sub-env).
         scenario_kwargs: parameters of a named scenario.
         objective: ``"tracking"``, ``"excess"`` or ``"fidelity"``.
+        autoreset_mode: a ``gymnasium.vector.AutoresetMode`` or its value (``"NextStep"``,
+            ``"SameStep"``, ``"Disabled"``).
 
     Example:
         >>> import gymnasium as gym
@@ -189,15 +234,26 @@ class LeaderFollowerVectorEnv(CoreAdapter, gymnasium.vector.VectorEnv):
     """
 
     metadata = {"render_modes": RENDER_MODES, "render_fps": RENDER_FPS,
-                "autoreset_mode": gymnasium.vector.AutoresetMode.NEXT_STEP}
+                "autoreset_mode": AutoresetMode.NEXT_STEP}
 
     def __init__(self, num_envs: int = 1, *, scenario: str | Scenario = "paper-sim-partial",
                  topology: Topology | None = None, horizon: float | None = None,
                  price: float = 0.01, safety_threshold: float | None = None,
                  render_mode: str | None = None,
                  scenario_kwargs: Mapping[str, Any] | None = None,
-                 objective: Objective = "tracking") -> None:
-        self._init_core(num_envs, scenario=scenario, topology=topology, horizon=horizon,
+                 objective: Objective = "tracking",
+                 autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP) -> None:
+        if isinstance(num_envs, (bool, np.bool_)) or not isinstance(num_envs, (int, np.integer)) \
+                or num_envs < 1:
+            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        try:
+            self.autoreset_mode = AutoresetMode(autoreset_mode)
+        except ValueError:
+            choices = ", ".join(repr(m.value) for m in AutoresetMode)
+            raise ValueError(f"autoreset_mode must be one of {choices}, got "
+                             f"{autoreset_mode!r}") from None
+        self.metadata = {**type(self).metadata, "autoreset_mode": self.autoreset_mode}
+        self._init_core(int(num_envs), scenario=scenario, topology=topology, horizon=horizon,
                         price=price, safety_threshold=safety_threshold,
                         render_mode=render_mode, scenario_kwargs=scenario_kwargs,
                         objective=objective)
@@ -206,62 +262,131 @@ class LeaderFollowerVectorEnv(CoreAdapter, gymnasium.vector.VectorEnv):
         self.single_observation_space = team_observation_space(self.sim.n + 1)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
-        self._autoreset = np.zeros(self.num_envs, dtype=bool)
+        self._ended = np.zeros(self.num_envs, dtype=bool)  # ended at the last step
+        self._per_env_seeded = False
 
-    def reset(self, *, seed: int | list[int] | None = None,
+    def reset(self, *, seed: int | Sequence[int | None] | None = None,
               options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
-        """Reset every environment; a ``seed`` seeds the core from ``np_random``.
-
-        The batch shares one core generator, so a list of per-environment seeds (Gymnasium's
-        ``VectorEnv`` convention) is combined into one with ``numpy.random.SeedSequence``.
+        """Reset every environment (or those of ``options["reset_mask"]``).
 
         Args:
-            seed: seed of ``np_random``: an int, or one int per environment.
-            options: unused.
+            seed: an int ``s`` (sub-env ``i`` gets ``s + i``), one int or ``None`` per
+                sub-env, or ``None`` (each sub-env's generator continues).
+            options: ``{"reset_mask": bool array (num_envs,)}`` resets only those sub-envs
+                (with ``DISABLED`` autoreset, the way to restart ended ones).
 
         Returns:
             Observations ``(num_envs, n+1, OBS_DIM)`` and infos.
         """
+        seeds = self._seed_list(seed)
+        mask = self._reset_mask(options)
+        if seed is not None and not isinstance(seed, (list, tuple)):
+            super().reset(seed=int(seed))   # the vector env's own np_random
+        rows = np.flatnonzero(mask)
+        if not self._per_env_seeded:
+            # the first reset gives every sub-env its own generator (fresh entropy if unseeded)
+            self.sim.reset(seed=[self._core_seed(s) for s in seeds])
+            self._per_env_seeded = True
+            rows = np.arange(self.num_envs)
+        else:
+            for i in rows:
+                if seeds[i] is not None:
+                    self.sim.reseed(int(i), self._core_seed(seeds[i]))
+            self.sim.reset(indices=None if rows.size == self.num_envs else rows)
+        self._ended[rows] = False
+        self._last_sent = None
+        return self.sim.observe(), self._infos(None)
+
+    @staticmethod
+    def _core_seed(seed: int | None) -> int:
+        """The core seed :class:`LeaderFollowerEnv` derives from ``reset(seed=seed)``."""
+        if seed is None:
+            return int(np.random.SeedSequence().generate_state(1, np.uint64)[0] >> np.uint64(1))
+        return int(np.random.default_rng(seed).integers(2**63))
+
+    def _seed_list(self, seed: int | Sequence[int | None] | None) -> list[int | None]:
+        if seed is None:
+            return [None] * self.num_envs
         if isinstance(seed, (list, tuple)):
             if len(seed) != self.num_envs:
                 raise ValueError(f"seed list has {len(seed)} entries, expected {self.num_envs}")
-            seed = int(np.random.SeedSequence([int(s) for s in seed]).generate_state(1)[0])
-        super().reset(seed=seed)
-        self._reset_core(seed)
-        self._autoreset[:] = False
-        return self.sim.observe(), self._infos(None)
+            for s in seed:
+                check_seed(s)
+            return [None if s is None else int(s) for s in seed]
+        check_seed(seed)
+        return [int(seed) + i for i in range(self.num_envs)]
+
+    def _reset_mask(self, options: dict[str, Any] | None) -> np.ndarray:
+        options = dict(options or {})
+        mask = options.pop("reset_mask", None)
+        if options:
+            raise ValueError(f"unknown reset options {sorted(options)}; only 'reset_mask'")
+        if mask is None:
+            return np.ones(self.num_envs, dtype=bool)
+        if not isinstance(mask, np.ndarray) or mask.dtype != np.bool_ \
+                or mask.shape != (self.num_envs,):
+            raise ValueError(f"options['reset_mask'] must be a bool array of shape "
+                             f"({self.num_envs},), got {mask!r}")
+        if not mask.any():
+            raise ValueError("options['reset_mask'] must select at least one environment")
+        return mask
 
     def step(self, actions: np.ndarray
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
-        """Step every environment; those that truncated last step are reset instead.
+        """Step every environment, resetting ended ones as ``autoreset_mode`` says.
 
         Args:
             actions: ``(num_envs, n+1)`` of 0/1.
 
         Returns:
-            observations, rewards, terminations, truncations, infos (all batched).
+            observations, rewards, terminations (diverged), truncations (horizon), infos.
+
+        Raises:
+            RuntimeError: with ``DISABLED`` autoreset, an ended environment was not reset.
         """
-        send = binary_actions(actions, self.action_space.shape) & ~self._autoreset[:, None]
+        send = binary_actions(actions, self.action_space.shape)
+        mode = self.autoreset_mode
+        pending = np.flatnonzero(self._ended)
+        if mode == AutoresetMode.DISABLED and pending.size:
+            raise RuntimeError(f"environments {pending.tolist()} ended; reset them with "
+                               "reset(options={'reset_mask': mask}) before stepping them")
+        if mode == AutoresetMode.NEXT_STEP:
+            send = send & ~self._ended[:, None]
         # the core steps the whole batch; environments due for autoreset are stepped past
-        # their horizon and then reset, which discards that step (its random draws for
-        # position noise or packet loss are spent all the same)
+        # their end and then reset, which discards that step (its random draws for position
+        # noise or packet loss are spent all the same)
         result = self.sim.step(send)
         rewards = self.sim.rewards(result, self.price, "team", self.objective)[:, 0]
-        truncated = result.truncated.copy()
-        done = np.flatnonzero(self._autoreset)
-        if done.size:
+        terminated = result.diverged.copy()
+        truncated = result.truncated & ~terminated
+        infos = self._infos(result)
+        obs = None
+        if mode == AutoresetMode.NEXT_STEP and pending.size:
+            self.sim.reset(indices=pending)
+            rewards[pending] = 0.0
+            terminated[pending] = truncated[pending] = False
+            _copy_rows(infos, self._infos(None), pending)
+        ended = terminated | truncated
+        if mode == AutoresetMode.SAME_STEP and ended.any():
+            done = np.flatnonzero(ended)
+            final_obs = np.empty(self.num_envs, dtype=object)
+            stepped = self.sim.observe()
+            for i in done:
+                final_obs[i] = stepped[i]
+            final_info = {k: v for k, v in infos.items() if not k.startswith("_")}
+            final_info = {**{k: v.copy() for k, v in final_info.items()},
+                          **{f"_{k}": ended.copy() for k in final_info}}
             self.sim.reset(indices=done)
-            result.sent[done] = False
-            result.forced[done] = False
-            for key in MESSAGE_KEYS:  # the discarded step's radio traffic
-                getattr(result, key)[done] = 0
-            result.disagreement[done] = self.sim.disagreement()[done]
-            rewards[done] = 0.0
-            truncated[done] = False
-        self._autoreset = truncated
+            _copy_rows(infos, self._infos(None), done)
+            infos.update({"final_obs": final_obs, "_final_obs": ended.copy(),
+                          "final_info": final_info, "_final_info": ended.copy()})
+            obs = self.sim.observe()
+            self._ended[:] = False
+        else:
+            self._ended = ended
         self._last_sent = result.sent
-        return (self.sim.observe(), rewards, np.zeros(self.num_envs, dtype=bool), truncated,
-                self._infos(result))
+        return (self.sim.observe() if obs is None else obs, rewards, terminated, truncated,
+                infos)
 
     def _infos(self, result: StepResult | None) -> dict[str, Any]:
         info: dict[str, Any] = step_info(self.sim, result)
@@ -269,10 +394,27 @@ class LeaderFollowerVectorEnv(CoreAdapter, gymnasium.vector.VectorEnv):
         return info
 
     def render(self) -> tuple[np.ndarray, ...] | None:
-        """Environment 0's frame as a one-frame tuple (Gymnasium's ``VectorEnv`` convention)."""
-        frame = super().render()
-        return None if frame is None else (frame,)
+        """One frame per sub-env in ``rgb_array`` mode (Gymnasium's ``VectorEnv`` convention).
+
+        ``human`` mode shows environment 0 and returns ``None``.
+        """
+        if self.render_mode != "rgb_array":
+            super().render()
+            return None
+        if self._renderer is None:
+            from etc_envs.render import Renderer
+
+            self._renderer = Renderer(fps=RENDER_FPS)
+        return tuple(self._renderer.render(self.sim, i, flash=self._last_sent)
+                     for i in range(self.num_envs))
 
     def close_extras(self, **kwargs: Any) -> None:
         """Close the render window, if any."""
         self._close_renderer()
+
+
+def _copy_rows(target: dict[str, Any], source: dict[str, Any], rows: np.ndarray) -> None:
+    """Overwrite rows of the batched infos ``target`` with those of ``source``."""
+    for key, value in source.items():
+        if not key.startswith("_"):
+            target[key][rows] = value[rows]

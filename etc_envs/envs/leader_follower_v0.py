@@ -24,13 +24,17 @@ from etc_envs.envs._common import (
     CoreAdapter,
     agent_observation_space,
     binary_actions,
+    check_seed,
     scalar_extras,
     step_info,
 )
 from etc_envs.scenarios import Scenario
 from etc_envs.topology import Topology
 
-__all__ = ["LeaderFollowerParallelEnv", "parallel_env", "raw_env", "env"]
+__all__ = ["LeaderFollowerParallelEnv", "parallel_env", "raw_env", "env", "LEGACY_AGENT_NAMES"]
+
+#: Agent names of earlier versions and the names that replaced them.
+LEGACY_AGENT_NAMES: dict[str, str] = {"leader": "leader_0"}
 
 ObsDict = dict[str, np.ndarray]
 InfoDict = dict[str, dict[str, Any]]
@@ -51,8 +55,9 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
     (``‖e_i‖ ≥ g(t)``, :class:`baselines.PaperETC`) is the analytic baseline. This env is the
     ``B = 1`` view of :class:`etc_envs.core.Simulator`, exposed as :attr:`sim`.
 
-    Agents are ``["leader", "robot_1", ..., "robot_n"]`` (agent index 0 of the core is the
-    leader).
+    Agents are ``["leader_0", "robot_1", ..., "robot_n"]`` (agent index 0 of the core is the
+    leader), PettingZoo's ``<descriptor>_<number>`` form; before version 0.2 the leader was
+    named ``"leader"`` (:data:`LEGACY_AGENT_NAMES` maps the old name to the new one).
 
     ## Action Space
 
@@ -110,8 +115,11 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
 
     ## Episode End
 
-    No termination. Every agent is truncated when ``t`` reaches the scenario's horizon
-    (``horizon / dt`` steps) and is then removed from :attr:`agents`.
+    Every agent is truncated when ``t`` reaches the scenario's horizon (``horizon / dt``
+    steps) or after ``max_cycles`` steps, whichever comes first, and is then removed from
+    :attr:`agents`. Every agent is *terminated* when the team diverges (``‖δ‖`` not finite or
+    above ``DIVERGENCE_LIMIT`` length scales; ``infos[a]["diverged"]`` is then ``True``, the
+    observations stay finite and the rewards' error term is capped).
 
     ## Arguments
 
@@ -126,6 +134,7 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
     - ``render_mode``: ``None``, ``"human"`` or ``"rgb_array"``.
     - ``scenario_kwargs``: parameters of a named scenario (``random-dag``: ``n``,
       ``topology_seed``, ...).
+    - ``max_cycles``: truncate after this many steps (``None``: the scenario's horizon).
 
     ## Version History
 
@@ -137,11 +146,11 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
     >>> env = parallel_env(scenario="paper-experiment", horizon=0.05)
     >>> obs, infos = env.reset(seed=0)
     >>> env.agents
-    ['leader', 'robot_1', 'robot_2', 'robot_3', 'robot_4']
+    ['leader_0', 'robot_1', 'robot_2', 'robot_3', 'robot_4']
     >>> while env.agents:
     ...     actions = {agent: int(obs[agent][0] >= 1.0) for agent in env.agents}
     ...     obs, rewards, terminations, truncations, infos = env.step(actions)
-    >>> truncations["leader"], round(infos["leader"]["t"], 2)
+    >>> truncations["leader_0"], round(infos["leader_0"]["t"], 2)
     (True, 0.05)
     """
 
@@ -153,14 +162,19 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
                  price: float = 0.01, reward: RewardMode = "team",
                  safety_threshold: float | None = None, render_mode: str | None = None,
                  scenario_kwargs: Mapping[str, Any] | None = None,
-                 objective: Objective = "tracking") -> None:
+                 objective: Objective = "tracking", max_cycles: int | None = None) -> None:
         check_reward_mode(reward)
+        if max_cycles is not None and (isinstance(max_cycles, (bool, np.bool_)) or not
+                                       isinstance(max_cycles, (int, np.integer))
+                                       or max_cycles < 1):
+            raise ValueError(f"max_cycles must be an integer >= 1 or None, got {max_cycles!r}")
         self._init_core(1, scenario=scenario, topology=topology, horizon=horizon, price=price,
                         safety_threshold=safety_threshold, render_mode=render_mode,
                         scenario_kwargs=scenario_kwargs, objective=objective)
         self.reward_mode: RewardMode = reward
+        self.max_cycles = None if max_cycles is None else int(max_cycles)
         n = self.sim.n
-        self.possible_agents = ["leader"] + [f"robot_{i}" for i in range(1, n + 1)]
+        self.possible_agents = ["leader_0"] + [f"robot_{i}" for i in range(1, n + 1)]
         self.agents: list[str] = []
         self.observation_spaces = {a: agent_observation_space() for a in self.possible_agents}
         self.action_spaces = {a: spaces.Discrete(2) for a in self.possible_agents}
@@ -186,6 +200,7 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
         Returns:
             Observations and infos, one entry per agent.
         """
+        seed = check_seed(seed)
         if seed is not None:
             for i, agent in enumerate(self.possible_agents):
                 self.action_spaces[agent].seed(int(seed) + i)
@@ -223,13 +238,15 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
         result = self.sim.step(send)
         self._last_sent = result.sent[0]
         rewards = self.sim.rewards(result, self.price, self.reward_mode, self.objective)[0]
-        done = bool(result.truncated[0])
+        diverged = bool(result.diverged[0])
+        done = bool(result.truncated[0]) or (
+            self.max_cycles is not None and int(self.sim.steps[0]) >= self.max_cycles)
         agents = self.agents
         obs, infos = self._observations(), self._infos(result)
         reward_dict = {a: float(r) for a, r in zip(agents, rewards, strict=True)}
-        terminations = dict.fromkeys(agents, False)
-        truncations = dict.fromkeys(agents, done)
-        if done:
+        terminations = dict.fromkeys(agents, diverged)
+        truncations = dict.fromkeys(agents, done and not diverged)
+        if done or diverged:
             self.agents = []
         if self.render_mode == "human":
             self.render()
@@ -243,9 +260,10 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
         info = step_info(self.sim, result)
         dis, t = float(info["disagreement"][0]), float(info["t"][0])
         extra = scalar_extras(info, 0)
+        diverged = bool(info["diverged"][0])
         return {a: {"sent": bool(info["sent"][0, i]), "forced": bool(info["forced"][0, i]),
                     "events": int(info["events"][0, i]), "disagreement": dis, "t": t,
-                    **extra}
+                    "diverged": diverged, **extra}
                 for i, a in enumerate(self.possible_agents)}
 
     def state(self) -> np.ndarray:

@@ -30,7 +30,12 @@ from etc_envs.core import (
     check_price,
     check_reward_mode,
 )
-from etc_envs.envs._common import _optional_real, agent_observation_space, binary_actions
+from etc_envs.envs._common import (
+    _optional_real,
+    agent_observation_space,
+    binary_actions,
+    check_seed,
+)
 from etc_envs.scenarios import Scenario, make_scenario
 
 __all__ = ["TriggerVecEnv"]
@@ -41,9 +46,12 @@ class TriggerVecEnv(VecEnv):
 
     It follows ``DummyVecEnv``'s contract: automatic reset of finished teams, the final
     observation in ``infos[i]["terminal_observation"]``, ``infos[i]["TimeLimit.truncated"]``
-    (episodes end only at the horizon), and seeds from :meth:`seed` applied at the next
-    :meth:`reset`. The simulation step is vectorised (a Python loop runs only over the few
-    scenarios); the infos list is built per sub-env, as SB3 requires.
+    (``True`` at the horizon; a team that diverges ends with ``infos[i]["diverged"] = True``
+    and ``TimeLimit.truncated = False``, a termination), and seeds from :meth:`seed` applied
+    at the next :meth:`reset`. The simulation step is vectorised (a Python loop runs only over
+    the few scenarios); the infos list is built per sub-env, as SB3 requires. With
+    ``render_mode="rgb_array"``, :meth:`render` returns a frame of team 0 of the first
+    scenario (what SB3's ``VecVideoRecorder`` records).
 
     Args:
         scenarios: a scenario, a scenario name, or a sequence of them.
@@ -54,12 +62,13 @@ class TriggerVecEnv(VecEnv):
         seed: seed of the first reset (scenario ``k`` gets ``seed + first sub-env of k``).
         objective: ``"tracking"``, ``"excess"`` or ``"fidelity"`` (the last two run the
             ideal-communication twin beside every team).
+        render_mode: ``None`` or ``"rgb_array"``.
     """
 
     def __init__(self, scenarios: Scenario | str | Sequence[Scenario | str], *, teams: int = 8,
                  price: float = 0.01, reward: RewardMode = "team",
                  safety_threshold: float | None = None, seed: int | None = None,
-                 objective: Objective = "tracking") -> None:
+                 objective: Objective = "tracking", render_mode: str | None = None) -> None:
         if isinstance(scenarios, (Scenario, str)):
             scenarios = [scenarios]
         self.scenarios = [make_scenario(s) if isinstance(s, str) else s for s in scenarios]
@@ -71,7 +80,11 @@ class TriggerVecEnv(VecEnv):
         self.reward_mode: RewardMode = check_reward_mode(reward)
         self.objective: Objective = check_objective(objective)
         safety_threshold = _optional_real(safety_threshold, "safety_threshold")
-        self.render_mode = None
+        seed = check_seed(seed)
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.render_mode = render_mode
+        self._renderer = None
         self.sims: list[Simulator] = [
             s.make_simulator(num_envs=int(teams), seed=seed, safety_threshold=safety_threshold,
                              twin=self.objective != "tracking")
@@ -108,13 +121,17 @@ class TriggerVecEnv(VecEnv):
             rewards[lo:hi] = sim.rewards(result, self.price, self.reward_mode,
                                          self.objective).ravel()
             block = sim.observe().reshape(-1, OBS_DIM)
-            finished = np.flatnonzero(result.truncated)
+            finished = np.flatnonzero(result.truncated | result.diverged)
             if finished.size:
                 rows = (finished[:, None] * n1 + np.arange(n1)).ravel()
                 dones[lo + rows] = True
                 for r in rows:
+                    team = r // n1
+                    diverged = bool(result.diverged[team])
                     infos[lo + r]["terminal_observation"] = block[r].copy()
-                    infos[lo + r]["TimeLimit.truncated"] = True
+                    infos[lo + r]["TimeLimit.truncated"] = not diverged
+                    if diverged:
+                        infos[lo + r]["diverged"] = True
                 sim.reset(indices=finished)
                 block = sim.observe().reshape(-1, OBS_DIM)
             obs[lo:hi] = block
@@ -123,8 +140,29 @@ class TriggerVecEnv(VecEnv):
                 infos[lo + r]["forced"] = True
         return obs, rewards, dones, infos
 
-    def close(self) -> None:  # noqa: D102
-        pass
+    def close(self) -> None:
+        """Close the renderer, if any."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    def render(self, mode: str | None = None) -> np.ndarray | None:
+        """A frame of team 0 of the first scenario (``rgb_array`` mode), else ``None``."""
+        if (mode or self.render_mode) != "rgb_array":
+            return None
+        if self._renderer is None:
+            from etc_envs.render import Renderer
+
+            self._renderer = Renderer()
+        return self._renderer.render(self.sims[0], 0)
+
+    def get_images(self) -> list[np.ndarray]:
+        """One frame per team of the first scenario (SB3's ``VecEnv.get_images``)."""
+        if self.render_mode != "rgb_array":
+            return []
+        frame = self.render()
+        assert frame is not None
+        return [self._renderer.render(self.sims[0], k) for k in range(self.sims[0].num_envs)]
 
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
         """Attributes are shared by all sub-envs: the same value for each index."""
