@@ -429,19 +429,23 @@ class Simulator:
         self._neg_H = -self._H if self._H.ndim == 2 else None
         self._lead = (topology.alpha * topology.leader_access)[:, None, None]  # (n, 1, 1)
         self._lead_rows = np.flatnonzero(topology.leader_access)
-        self._listeners = self.links.listeners.astype(float)  # messages per broadcast
+        self._listener_count = self.links.listeners.astype(np.int64)  # messages per broadcast
         self._single_integrator = type(self.dynamics).advance is SingleIntegrator.advance
         # preallocated workspaces of the step
         self._work = np.empty((n + 1, b, 2))
         self._sq = np.empty((n + 1, b))
         self._dis_buf = np.empty((b, n, 2))
-        # per-step caches, keyed on a copy of ``t`` (compared with np.array_equal, so
-        # in-place writes to ``sim.t`` are noticed) and invalidated by reset()
-        self._xl_t = np.full(b, np.nan)       # key of x_L(t) held in _pos[0]
+        # per-step caches, keyed on the bytes of ``t`` (so in-place writes to ``sim.t`` are
+        # noticed; a bytes comparison is 5-10x cheaper than np.array_equal on small batches)
+        # and invalidated by reset()
+        self._xl_t = b""                      # key of x_L(t) held in _pos[0]
         self._vl = np.zeros((b, 2))
-        self._vl_t = np.full(b, np.nan)       # key of ẋ_L(t) held in _vl
+        self._vl_t = b""                      # key of ẋ_L(t) held in _vl
+        self._g = np.zeros(b)                 # g(t)
+        self._g_t = b""
         self._err = np.zeros((b, n + 1))      # ‖e_i‖ per agent, (B, n+1)
-        self._err_t = np.full(b, np.nan)      # key of _err: t, and the state version
+        self._e = np.zeros((n + 1, b, 2))     # e_i itself, agent-major
+        self._err_t = b""                     # key of _err and _e: t, and the state version
         self._err_version = -1
         self._version = 0                     # bumped by step() and reset()
         self.last_event = np.zeros((b, n + 1))
@@ -459,6 +463,9 @@ class Simulator:
         self.messages_delivered = np.zeros(b, dtype=np.int64)
         self.position_noise = np.full(b, float(position_noise))
         self.diverged = np.zeros(b, dtype=bool)
+        self._any_diverged = False
+        self._obs = np.empty((b, n + 1, OBS_DIM))
+        self._vel_buf = np.empty((b, n + 1, 2))
         self._noise = np.zeros((b, n, 2))     # this step's position-noise draws (σ included)
         if self.feedforward:
             self._ff_est = np.zeros((n, b, 2))      # v̂_i held since the last control update
@@ -608,8 +615,7 @@ class Simulator:
         other state (``x``, ``x_hat``, ``leader_hat``) in place between a trigger's
         :meth:`sampling_error_norm` and :meth:`step`, or after changing the reference.
         """
-        self._xl_t[...] = np.nan
-        self._vl_t[...] = np.nan
+        self._xl_t = self._vl_t = self._g_t = b""
         self._err_version = -1
         self._version += 1
 
@@ -664,6 +670,7 @@ class Simulator:
         self.messages_dropped[idx] = 0
         self.messages_delivered[idx] = 0
         self.diverged[idx] = False
+        self._any_diverged = bool(self.diverged.any())
         self.comm_error_integral[idx] = 0.0
         self.ideal_disagreement_integral[idx] = 0.0
         if self.feedforward:  # the reset broadcast carries ẋ_L(0) to every robot
@@ -733,18 +740,20 @@ class Simulator:
 
     def _leader_now(self) -> np.ndarray:
         """``x_L(t)``, ``(B, 2)``, evaluated once per distinct ``t`` (held in ``_pos[0]``)."""
-        if not np.array_equal(self._xl_t, self.t):
+        key = self.t.tobytes()
+        if key != self._xl_t:
             self._pos[0] = self._reference_at(self.reference.position, self.t)
             if self._meas is not self._pos:
                 self._meas[0] = self._pos[0]
-            self._xl_t[...] = self.t
+            self._xl_t = key
         return self._pos[0]
 
     def _leader_velocity_now(self) -> np.ndarray:
         """``ẋ_L(t)``, ``(B, 2)``, evaluated once per distinct ``t``."""
-        if not np.array_equal(self._vl_t, self.t):
+        key = self.t.tobytes()
+        if key != self._vl_t:
             self._vl[...] = self._reference_at(self.reference.velocity, self.t)
-            self._vl_t[...] = self.t
+            self._vl_t = key
         return self._vl
 
     # --------------------------------------------------------------- queries
@@ -762,12 +771,8 @@ class Simulator:
         With first-order hold ``x̂`` is the extrapolation ``x̂ + v̂·(t − t_last)`` that the
         agent's receivers use.
         """
-        e = np.empty((self.num_envs, self.n + 1, 2))
-        np.subtract(self._xh.transpose(1, 0, 2), self._meas.transpose(1, 0, 2), out=e)
-        e[:, 0] = self.leader_hat - self._leader_now()
-        if self._first_order:
-            e += self._extrapolation()
-        return e
+        self.sampling_error_norm()   # computes e once per step (agent-major, cached)
+        return self._e.transpose(1, 0, 2).copy()
 
     def sampling_error_norm(self) -> np.ndarray:
         """``‖e_i‖`` per agent, ``(B, n+1)`` (column 0: the leader), computed once per step.
@@ -776,18 +781,19 @@ class Simulator:
         cached until the next :meth:`step` / :meth:`reset` or a write to ``t`` (so a trigger
         and the step share one computation); treat it as read-only.
         """
-        if self._err_version == self._version and np.array_equal(self._err_t, self.t):
+        key = self.t.tobytes()
+        if self._err_version == self._version and key == self._err_t:
             return self._err
         self._leader_now()  # row 0 of _pos / _meas holds x_L(t): e_L = x̂_L − x_L(t)
-        e = self._work
+        e = self._e
         np.subtract(self._xh, self._meas, out=e)
         if self._first_order:
             e += self._extrapolation().transpose(1, 0, 2)
-        np.multiply(e, e, out=e)
-        np.add(e[..., 0], e[..., 1], out=self._sq)
+        sq = np.multiply(e, e, out=self._work)
+        np.add(sq[..., 0], sq[..., 1], out=self._sq)
         np.sqrt(self._sq, out=self._sq)
         self._err[...] = self._sq.T
-        self._err_t[...] = self.t
+        self._err_t = key
         self._err_version = self._version
         return self._err
 
@@ -824,8 +830,13 @@ class Simulator:
         return self.broadcast_velocity * age[..., None]
 
     def threshold_value(self) -> np.ndarray:
-        """The scenario's trigger threshold ``g(t)``, ``(B,)``."""
-        return np.asarray(self.threshold(self.t), dtype=float)
+        """The scenario's trigger threshold ``g(t)``, ``(B,)`` (cached per ``t``; read-only)."""
+        key = self.t.tobytes()
+        if key != self._g_t:
+            self._g = np.array(self.threshold(self.t), dtype=float)
+            self._g.flags.writeable = False
+            self._g_t = key
+        return self._g
 
     def local_disagreement(self) -> np.ndarray:
         """``z_i = Σ_j w_ij (x̂_i − x̂_j) + α m_i (x̂_i − x̂_L)``, ``(B, n, 2)``.
@@ -976,6 +987,7 @@ class Simulator:
         ok = dis <= DIVERGENCE_LIMIT * self.length_scale   # NaN compares False: flagged too
         if np.count_nonzero(ok) != ok.size:   # (cheaper than ok.all() on small batches)
             self.diverged |= ~ok
+            self._any_diverged = True
 
     def _twin_step(self) -> None:
         """The twin broadcasts at every check over ideal links: its control, then its motion."""
@@ -1030,7 +1042,7 @@ class Simulator:
             forced = (err >= self.safety_threshold) & ~send
             send |= forced
         else:
-            forced = np.zeros_like(send)
+            forced = np.zeros(send.shape, dtype=bool)
         # who sends, as flat indices: env-major (b·(n+1) + j) and agent-major (j·B + b);
         # scatter / gather on these beats masked updates (np.copyto(where=...)) by far
         n1, b = self.n + 1, self.num_envs
@@ -1075,8 +1087,7 @@ class Simulator:
                 self._sent_estimates() if self.feedforward else None)
             self.messages_dropped += n_dropped
         else:
-            n_sent = np.bincount(env, weights=self._listeners[agent], minlength=b).astype(
-                np.int64)
+            n_sent = np.matmul(send, self._listener_count)   # messages: listeners of senders
             n_dropped = np.zeros(self.num_envs, dtype=np.int64)
             n_delivered = n_sent
         self.messages_sent += n_sent
@@ -1151,16 +1162,16 @@ class Simulator:
         | 10    | time_fraction               | ``t / horizon``                                 |
         | 11    | in_weight                   | ``(Σ_j w_ij + α m_i) / 10``                     |
         """
-        b, n1 = self.num_envs, self.n + 1
         g = self.threshold_value()[:, None]
-        obs = np.empty((b, n1, OBS_DIM))
-        e = self.sampling_error() / g[..., None]
+        obs = self._obs   # float64 work buffer; the float32 result is a fresh array
+        self.sampling_error_norm()   # the step's cached e (agent-major)
+        e = self._e.transpose(1, 0, 2) / g[..., None]
         obs[..., 1:3] = e
         obs[..., 0] = np.sqrt(np.einsum("bij,bij->bi", e, e))
         obs[..., 3] = g / self.threshold.sup
         obs[..., 4] = (self.t[:, None] - self.last_event) / (100.0 * self.dt)
-        vel = np.empty((b, n1, 2))
-        vel[:, 0] = self.leader_velocity()
+        vel = self._vel_buf
+        vel[:, 0] = self._leader_velocity_now()
         vel[:, 1:] = self.u
         vel *= self.dt / g[..., None]
         obs[..., 5:7] = vel
@@ -1168,10 +1179,11 @@ class Simulator:
         obs[..., 8:10] = self._static_obs[..., :2]
         obs[..., 10] = (self.t / self.horizon)[:, None]
         obs[..., 11] = self._static_obs[..., 2]
-        if self.diverged.any():   # a diverged team still gets finite observations
+        if self._any_diverged:   # a diverged team still gets finite observations
             np.nan_to_num(obs, copy=False, nan=0.0, posinf=OBS_CLIP, neginf=-OBS_CLIP)
-        np.clip(obs, -OBS_CLIP, OBS_CLIP, out=obs)
-        return obs.astype(np.float32)
+        out = np.empty(obs.shape, dtype=np.float32)
+        np.clip(obs, -OBS_CLIP, OBS_CLIP, out=out, casting="same_kind")
+        return out
 
     # ---------------------------------------------------------------- reward
     def rewards(self, result: StepResult, price: float, mode: RewardMode = "team",
@@ -1217,9 +1229,10 @@ class Simulator:
                 err = result.disagreement - result.ideal_disagreement
             else:
                 err = result.comm_error
-            if self.diverged.any():
+            if self._any_diverged:
                 err = self._capped(err)
-            r = -(err * scale + price * sent.mean(axis=1))
+            # the agents' mean as np.mean computes it (sum, then divide), without its overhead
+            r = -(err * scale + price * (np.add.reduce(sent, axis=1) / (self.n + 1)))
             return np.repeat(r[:, None], self.n + 1, axis=1)
         if mode == "local":
             if objective == "tracking":
@@ -1232,7 +1245,7 @@ class Simulator:
                            - np.linalg.norm(ideal - lead, axis=-1))
                 else:
                     per = np.linalg.norm(self.x - ideal, axis=-1)
-            if self.diverged.any():
+            if self._any_diverged:
                 per = self._capped(per)
             per = per * scale
             access = self.topology.leader_access

@@ -11,6 +11,7 @@ from pettingzoo import ParallelEnv
 from pettingzoo.utils import conversions, wrappers
 
 from etc_envs.core import (
+    MESSAGE_KEYS,
     OBS_CLIP,
     OBS_DIM,
     Objective,
@@ -25,8 +26,6 @@ from etc_envs.envs._common import (
     agent_observation_space,
     binary_actions,
     check_seed,
-    scalar_extras,
-    step_info,
 )
 from etc_envs.scenarios import Scenario
 from etc_envs.topology import Topology
@@ -228,13 +227,21 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
         """
         if not self.agents:
             raise RuntimeError("the episode is over: call reset() before step()")
-        missing = [a for a in self.agents if a not in actions]
-        unknown = [a for a in actions if a not in self.agents]
-        if missing or unknown:
+        if len(actions) != len(self.agents) or not all(a in actions for a in self.agents):
+            missing = [a for a in self.agents if a not in actions]
+            unknown = [a for a in actions if a not in self.agents]
             raise ValueError(f"actions must cover exactly the live agents: missing {missing}, "
                              f"unknown {unknown}")
-        send = binary_actions([[actions[a] for a in self.possible_agents]],
-                              (1, len(self.possible_agents)))
+        values = [actions[a] for a in self.possible_agents]
+        try:   # the common case, plain 0/1 scalars, without numpy's per-call overhead
+            ok = all(v == 0 or v == 1 for v in values) and not any(
+                isinstance(v, (str, bytes, np.ndarray)) for v in values)
+        except (TypeError, ValueError):
+            ok = False
+        if ok:
+            send = np.array([values], dtype=bool)
+        else:   # checks shapes and values and says what is wrong
+            send = binary_actions([values], (1, len(self.possible_agents)))
         result = self.sim.step(send)
         self._last_sent = result.sent[0]
         rewards = self.sim.rewards(result, self.price, self.reward_mode, self.objective)[0]
@@ -243,7 +250,7 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
             self.max_cycles is not None and int(self.sim.steps[0]) >= self.max_cycles)
         agents = self.agents
         obs, infos = self._observations(), self._infos(result)
-        reward_dict = {a: float(r) for a, r in zip(agents, rewards, strict=True)}
+        reward_dict = dict(zip(agents, rewards.tolist(), strict=True))
         terminations = dict.fromkeys(agents, diverged)
         truncations = dict.fromkeys(agents, done and not diverged)
         if done or diverged:
@@ -253,18 +260,28 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
         return obs, reward_dict, terminations, truncations, infos
 
     def _observations(self) -> ObsDict:
-        rows = self.sim.observe()[0]
-        return {a: rows[i] for i, a in enumerate(self.possible_agents)}
+        return dict(zip(self.possible_agents, self.sim.observe()[0], strict=True))
 
     def _infos(self, result: StepResult | None) -> InfoDict:
-        info = step_info(self.sim, result)
-        dis, t = float(info["disagreement"][0]), float(info["t"][0])
-        extra = scalar_extras(info, 0)
-        diverged = bool(info["diverged"][0])
-        return {a: {"sent": bool(info["sent"][0, i]), "forced": bool(info["forced"][0, i]),
-                    "events": int(info["events"][0, i]), "disagreement": dis, "t": t,
-                    "diverged": diverged, **extra}
-                for i, a in enumerate(self.possible_agents)}
+        sim = self.sim
+        n1 = sim.n + 1
+        if result is None:
+            sent = forced = [False] * n1
+            dis = float(sim.disagreement()[0])
+            messages = dict.fromkeys(MESSAGE_KEYS, 0)
+        else:
+            sent, forced = result.sent[0].tolist(), result.forced[0].tolist()
+            dis = float(result.disagreement[0])
+            messages = {key: int(getattr(result, key)[0]) for key in MESSAGE_KEYS}
+        # the same content as step_info (for B = 1), as Python scalars built in one go
+        common = {"disagreement": dis, "t": int(sim.steps[0]) * sim.dt,
+                  "diverged": bool(sim.diverged[0]), **messages}
+        if sim.twin:
+            common["comm_error"] = float(sim.comm_error()[0])
+            common["ideal_disagreement"] = float(sim.ideal_disagreement()[0])
+        per = zip(sent, forced, sim.events[0].tolist(), strict=True)
+        return {a: {"sent": s, "forced": f, "events": e, **common}
+                for a, (s, f, e) in zip(self.possible_agents, per, strict=True)}
 
     def state(self) -> np.ndarray:
         """Every agent's observation, flattened: ``((n+1)·OBS_DIM,)`` float32."""
