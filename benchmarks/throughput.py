@@ -34,6 +34,9 @@ from etc_envs.scenarios import make_scenario  # noqa: E402
 
 N = 10
 BATCH_SIZES = (1, 64, 1024, 4096)
+#: Team sizes and batch of the large-team measurements.
+LARGE_N = (100, 200)
+LARGE_BATCH = 256
 
 
 def timed_rate(fn: Callable[[], int], budget: float, warmup: int) -> float:
@@ -57,13 +60,15 @@ def scenario():
 
 
 # ---------------------------------------------------------------- core and roofline
-def bench_core(batch: int, budget: float, twin: bool = False) -> float:
+def bench_core(batch: int, budget: float, twin: bool = False, n: int = N) -> float:
     """Agent-steps/s of ``Simulator.step`` with the paper trigger decided every step.
 
     ``twin=True`` also runs the ideal-communication twin (what ``evaluate`` and the
-    ``excess`` / ``fidelity`` objectives use).
+    ``excess`` / ``fidelity`` objectives use); ``n`` followers (a ``large-dag`` graph when
+    ``n`` is not the default 10).
     """
-    sim = scenario().make_simulator(num_envs=batch, seed=0, twin=twin)
+    sc = scenario() if n == N else make_scenario("large-dag", n=n, topology_seed=0)
+    sim = sc.make_simulator(num_envs=batch, seed=0, twin=twin)
     trigger = PaperETC()
     per_step = batch * (sim.n + 1)
 
@@ -290,6 +295,9 @@ def run(quick: bool) -> dict:
         out["twin_ratio"][str(b)] = out["core_twin"][str(b)] / out["core"][str(b)]
         out["roofline"][str(b)] = bench_roofline(b, budget)
         out["roofline_flat"][str(b)] = bench_roofline_flat(b, budget)
+    out["core_large"] = {str(n): bench_core(LARGE_BATCH, budget, n=n) for n in LARGE_N}
+    notes.append(f"core_large: the core at B={LARGE_BATCH} on large-dag graphs of n "
+                 f"followers, n in {list(LARGE_N)} (agent-steps/s, paper trigger).")
     out["parallel_env_steps_per_s"] = bench_parallel_env(budget)
     out["sb3_vecenv_agent_steps_per_s"] = bench_vecenv(budget, teams)
     with warnings.catch_warnings():
@@ -329,8 +337,9 @@ def print_table(res: dict) -> None:
         c, r, f = res["core"][b], res["roofline"][b], res["roofline_flat"][b]
         print(f"{b:>6} {fmt(c):>20} {fmt(r):>14} {c / r:>14.3f} {fmt(f):>14}"
               f" {fmt(res['core_twin'][b]):>12} {res['twin_ratio'][b]:>11.3f}")
-    rows = [
-        ("PettingZoo parallel env steps/s", res["parallel_env_steps_per_s"]),
+    rows = [*((f"core at B={LARGE_BATCH}, n={n} (agent-steps/s)", v)
+              for n, v in res["core_large"].items()),
+            ("PettingZoo parallel env steps/s", res["parallel_env_steps_per_s"]),
         ("TriggerVecEnv agent-steps/s", res["sb3_vecenv_agent_steps_per_s"]),
         ("PPO learn agent-steps/s", res["ppo_agent_steps_per_s"]),
         ("PPO env time fraction", res["ppo_env_time_fraction"]),

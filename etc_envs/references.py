@@ -264,6 +264,21 @@ class RandomSmoothReference(Reference):
     def velocity(self, t: ArrayLike) -> np.ndarray:  # noqa: D102
         t = np.asarray(t, dtype=float)
         amp, freq, phase, drift = self._params(t)
+        k = int(self.num_components)
+        if t.ndim == 1 and k < 8:
+            # the simulator's call, as in position(): flat loops, the same numbers
+            b = t.shape[0]
+            work = np.multiply(self._freq.reshape(-1), np.repeat(t, 2 * k))
+            np.add(work, self._phase.reshape(-1), out=work)
+            np.cos(work, out=work)
+            gain = np.multiply(self._amp.reshape(-1), self._freq.reshape(-1))
+            np.multiply(gain, work, out=work)
+            work = work.reshape(2 * b, k)
+            out = work[:, 0].copy()
+            for j in range(1, k):
+                out += work[:, j]
+            out += self._drift.reshape(-1)
+            return out.reshape(b, 2)
         tt = t[..., None, None]
         return (amp * freq * np.cos(freq * tt + phase)).sum(-1) + drift
 

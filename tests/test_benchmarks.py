@@ -27,13 +27,15 @@ def test_throughput_quick_json():
     lines = [line for line in proc.stdout.splitlines() if line.strip()]
     assert len(lines) == 1, proc.stdout
     res = json.loads(lines[0])
-    for table in ("core", "roofline"):
+    for table in ("core", "roofline", "core_twin", "twin_ratio"):
         assert set(res[table]) == set(BATCH_KEYS), res[table]
         for b in BATCH_KEYS:
             assert _positive_finite(res[table][b]), (table, b, res[table][b])
     for key in SCALAR_KEYS:
         assert _positive_finite(res[key]), (key, res.get(key))
     assert res["ppo_env_time_fraction"] <= 1.0
+    assert set(res["core_large"]) == {"100", "200"}
+    assert all(_positive_finite(v) for v in res["core_large"].values())
     machine = res["machine"]
     assert _positive_finite(machine["cpu_count"])
     assert isinstance(machine["numpy"], str) and machine["numpy"]
