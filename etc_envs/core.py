@@ -123,6 +123,8 @@ Objective = Literal["tracking", "excess", "fidelity"]
 OBJECTIVES: tuple[str, ...] = ("tracking", "excess", "fidelity")
 #: ``‖δ‖_F`` above this many length scales marks an environment as diverged.
 DIVERGENCE_LIMIT = 1e6
+#: Largest ``B·(steps + 1)`` for which the reference is tabulated on the time grid.
+REFERENCE_TABLE_LIMIT = 2**18
 
 #: Names of the per-agent observation features, in order (see :meth:`Simulator.observe`).
 OBSERVATION_FEATURES: tuple[str, ...] = (
@@ -439,6 +441,9 @@ class Simulator:
         # noticed; a bytes comparison is 5-10x cheaper than np.array_equal on small batches)
         # and invalidated by reset()
         self._xl_t = b""                      # key of x_L(t) held in _pos[0]
+        self._t_grid: np.ndarray | None = None  # the times t reaches (reference tables)
+        self._tables: tuple[np.ndarray, np.ndarray] | None = None
+        self._env_range = np.arange(b)
         self._vl = np.zeros((b, 2))
         self._vl_t = b""                      # key of ẋ_L(t) held in _vl
         self._g = np.zeros(b)                 # g(t)
@@ -618,6 +623,7 @@ class Simulator:
         self._xl_t = self._vl_t = self._g_t = b""
         self._err_version = -1
         self._version += 1
+        self._tables = None   # rebuilt at the next reset (the reference may have changed)
 
     # ------------------------------------------------------------------ reset
     def reset(self, indices: np.ndarray | int | None = None,
@@ -646,6 +652,7 @@ class Simulator:
         self.dynamics.reset(self.num_envs, self.n, rng,
                             None if indices is None else idx)
         self.invalidate_cache()
+        self._build_reference_tables()
         self.t[idx] = 0.0
         self.steps[idx] = 0
         x_l0 = self._leader_now()[idx]  # (m, 2)
@@ -728,6 +735,42 @@ class Simulator:
             self.position_noise[idx] = rng.uniform(*self.randomize["noise"], size=m)
 
     # ---------------------------------------------------------------- caches
+    def _build_reference_tables(self) -> None:
+        """Tabulate ``x_L`` and ``ẋ_L`` on the episode's time grid (small batches only).
+
+        The grid is the times the simulator reaches, ``0, dt, dt + dt, ...`` accumulated as
+        ``t += dt`` does, so a table entry is the value the reference returns at that ``t``
+        (references are elementwise in time). Looking a value up costs ~1 µs where evaluating
+        the reference costs ~10 µs, which dominates a small batch's step. Large batches (more
+        than ``REFERENCE_TABLE_LIMIT`` entries) evaluate the reference every step.
+        """
+        steps, b = self.num_steps, self.num_envs
+        if b * (steps + 1) > REFERENCE_TABLE_LIMIT:
+            self._tables = None
+            return
+        if self._t_grid is None:
+            grid = np.full(steps + 1, self.dt)
+            grid[0] = 0.0
+            self._t_grid = np.add.accumulate(grid)   # sequential sums, as t += dt
+        ref = self.reference
+        if ref.batch_size is None:
+            pos = np.broadcast_to(ref.position(self._t_grid)[:, None], (steps + 1, b, 2))
+            vel = np.broadcast_to(ref.velocity(self._t_grid)[:, None], (steps + 1, b, 2))
+        else:
+            times = np.broadcast_to(self._t_grid, (b, steps + 1))
+            pos = ref.position(times).transpose(1, 0, 2)
+            vel = ref.velocity(times).transpose(1, 0, 2)
+        self._tables = (np.ascontiguousarray(pos), np.ascontiguousarray(vel))
+
+    def _table_rows(self) -> np.ndarray | None:
+        """Row of every environment in the reference tables, or ``None`` if ``t`` is off-grid."""
+        if self._tables is None:
+            return None
+        steps = self.steps
+        if steps.max() > self.num_steps or self._t_grid[steps].tobytes() != self.t.tobytes():
+            return None
+        return steps
+
     def _reference_at(self, fn, t: np.ndarray) -> np.ndarray:
         """``fn(t)`` for a reference method (``position`` / ``velocity``).
 
@@ -742,7 +785,11 @@ class Simulator:
         """``x_L(t)``, ``(B, 2)``, evaluated once per distinct ``t`` (held in ``_pos[0]``)."""
         key = self.t.tobytes()
         if key != self._xl_t:
-            self._pos[0] = self._reference_at(self.reference.position, self.t)
+            rows = self._table_rows()
+            if rows is None:
+                self._pos[0] = self._reference_at(self.reference.position, self.t)
+            else:
+                self._pos[0] = self._tables[0][rows, self._env_range]
             if self._meas is not self._pos:
                 self._meas[0] = self._pos[0]
             self._xl_t = key
@@ -752,7 +799,11 @@ class Simulator:
         """``ẋ_L(t)``, ``(B, 2)``, evaluated once per distinct ``t``."""
         key = self.t.tobytes()
         if key != self._vl_t:
-            self._vl[...] = self._reference_at(self.reference.velocity, self.t)
+            rows = self._table_rows()
+            if rows is None:
+                self._vl[...] = self._reference_at(self.reference.velocity, self.t)
+            else:
+                self._vl[...] = self._tables[1][rows, self._env_range]
             self._vl_t = key
         return self._vl
 
