@@ -1,30 +1,336 @@
-"""A trigger policy backed by a saved Stable-Baselines3 model (decentralised execution)."""
+"""A trigger policy backed by a saved Stable-Baselines3 model (decentralised execution).
+
+Trust model: an SB3 zip stores most of its settings as cloudpickle payloads, and SB3's own
+loader unpickles every one of them, which runs whatever code the file's author put there. By
+default :func:`load_model` unpickles nothing: it reads the zip's ``data`` entry as JSON,
+refuses entries SB3's PPO, A2C and DQN do not write, checks the spaces from the readable
+fields SB3 stores beside each pickle, hands SB3 the spaces, policy class and schedules from
+this module (``custom_objects``), and reads the weights with ``torch.load(weights_only=True)``.
+A file that cannot be loaded that way raises ``ValueError`` naming the opt-in
+(``--trust-policy-file`` on the command line, ``trust=True`` in Python), which uses SB3's
+pickle loader: only for files from someone you trust.
+"""
 
 from __future__ import annotations
 
+import io
+import json
+import math
+import pickle
+import re
+import zipfile
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from baselines.triggers import TriggerPolicy
 from etc_envs.core import OBS_DIM, Simulator
 
-__all__ = ["LearnedTrigger", "load_model", "PRETRAINED", "pretrained_config"]
+__all__ = ["LearnedTrigger", "load_model", "read_model_data", "PRETRAINED",
+           "pretrained_config", "TRUST_HINT"]
 
 _ALGORITHMS = ("PPO", "A2C", "DQN")
 
+#: How the opt-in is named in errors about files that cannot be loaded without unpickling.
+TRUST_HINT = ("if you trust the file, load it with --trust-policy-file (trust=True in Python), "
+              "which unpickles it and runs any code stored in it")
 
-def load_model(path: str | Path):  # noqa: ANN201 - an SB3 BaseAlgorithm
-    """Load an SB3 model zip, trying PPO, A2C and DQN in turn.
+#: The files SB3 writes into a model zip.
+_ZIP_MEMBERS = frozenset({"data", "policy.pth", "policy.optimizer.pth", "pytorch_variables.pth",
+                          "_stable_baselines3_version", "system_info.txt"})
+
+# The ``data`` keys SB3 2.x writes, per algorithm (checked against SB3 2.9's PPO, A2C, DQN).
+_BASE_KEYS = frozenset({
+    "policy_class", "verbose", "policy_kwargs", "num_timesteps", "_total_timesteps",
+    "_num_timesteps_at_start", "seed", "action_noise", "start_time", "learning_rate",
+    "tensorboard_log", "_last_obs", "_last_episode_starts", "_last_original_obs",
+    "_episode_num", "use_sde", "sde_sample_freq", "_current_progress_remaining",
+    "_stats_window_size", "ep_info_buffer", "ep_success_buffer", "_n_updates",
+    "observation_space", "action_space", "n_envs", "lr_schedule"})
+_ON_POLICY_KEYS = _BASE_KEYS | {"n_steps", "gamma", "gae_lambda", "ent_coef", "vf_coef",
+                                "max_grad_norm", "rollout_buffer_class",
+                                "rollout_buffer_kwargs", "normalize_advantage"}
+_DATA_KEYS = {
+    "A2C": _ON_POLICY_KEYS,
+    "PPO": _ON_POLICY_KEYS | {"batch_size", "n_epochs", "clip_range", "clip_range_vf",
+                              "target_kl"},
+    "DQN": _BASE_KEYS | {"n_steps", "gamma", "max_grad_norm", "buffer_size", "learning_starts",
+                         "batch_size", "tau", "train_freq", "gradient_steps",
+                         "replay_buffer_class", "replay_buffer_kwargs",
+                         "optimize_memory_usage", "use_sde_at_warmup", "_n_calls",
+                         "exploration_initial_eps", "exploration_final_eps",
+                         "exploration_fraction", "target_update_interval",
+                         "exploration_rate", "exploration_schedule", "batch_norm_stats",
+                         "batch_norm_stats_target"},
+}
+#: The policy class each algorithm may name (module, class).
+_POLICY_CLASSES = {
+    "A2C": ("stable_baselines3.common.policies", "ActorCriticPolicy"),
+    "PPO": ("stable_baselines3.common.policies", "ActorCriticPolicy"),
+    "DQN": ("stable_baselines3.dqn.policies", "DQNPolicy"),
+}
+#: Pickled entries that only hold run-time state: SB3 rebuilds them (or needs none to predict).
+_STATE_KEYS = frozenset({"_last_obs", "_last_episode_starts", "_last_original_obs",
+                         "ep_info_buffer", "ep_success_buffer", "exploration_schedule",
+                         "lr_schedule"})
+#: Policy keyword arguments accepted from a file (plain JSON values, or a class below).
+_POLICY_KWARGS = frozenset({
+    "net_arch", "activation_fn", "ortho_init", "log_std_init", "full_std", "use_expln",
+    "squash_output", "share_features_extractor", "normalize_images", "optimizer_class",
+    "optimizer_kwargs", "features_extractor_class", "features_extractor_kwargs"})
+_SCHEDULE_DEFAULTS = {"learning_rate": 3e-4, "clip_range": 0.2, "clip_range_vf": None}
+
+
+class _Unsafe(ValueError):
+    """The file needs SB3's pickle loader (the message names the opt-in)."""
+
+
+def _known_classes() -> dict[str, type]:
+    """Classes a policy's keyword arguments may name, by the ``str(cls)`` SB3 stores."""
+    import torch
+    from stable_baselines3.common.torch_layers import FlattenExtractor
+
+    classes: list[type] = [torch.nn.ReLU, torch.nn.Tanh, torch.nn.ELU, torch.nn.LeakyReLU,
+                           torch.nn.SiLU, torch.nn.GELU, torch.nn.Sigmoid, torch.nn.Identity,
+                           torch.optim.Adam, torch.optim.AdamW, torch.optim.RMSprop,
+                           torch.optim.SGD, FlattenExtractor]
+    try:
+        from stable_baselines3.common.sb2_compat.rmsprop_tf_like import RMSpropTFLike
+
+        classes.append(RMSpropTFLike)
+    except ImportError:  # pragma: no cover - present in every SB3 2.x
+        pass
+    return {str(cls): cls for cls in classes}
+
+
+def _is_pickled(value: object) -> bool:
+    return isinstance(value, dict) and ":serialized:" in value
+
+
+def _class_name(entry: dict) -> tuple[object, object]:
+    """``(module, name)`` of a pickled class from the readable fields SB3 stores beside it."""
+    match = re.match(r"<function (\w+)\.__init__ at ", str(entry.get("__init__", "")))
+    return entry.get("__module__"), match.group(1) if match else None
+
+
+def _int_field(value: object) -> int | None:
+    """An integer stored as JSON or as its ``str`` (NumPy scalars are stored that way)."""
+    if isinstance(value, bool):
+        return None
+    if isinstance(value, int):
+        return value
+    if isinstance(value, str) and re.fullmatch(r"-?\d+", value.strip()):
+        return int(value)
+    return None
+
+
+def _space_name(entry: object) -> str:
+    """A short description of a stored space for error messages."""
+    if not isinstance(entry, dict):
+        return repr(entry)[:60]
+    kind = re.sub(r"^<class '(?:[\w.]*\.)?(\w+)'>$", r"\1", str(entry.get(":type:", "?")))
+    if kind == "Discrete":
+        return f"Discrete({entry.get('n')})"
+    shape = entry.get("_shape")
+    return f"{kind} of shape {tuple(shape)}" if isinstance(shape, list) else kind
+
+
+def _check_spaces(data: dict, where: str) -> None:
+    """Observation ``Box`` of shape ``(OBS_DIM,)`` and action ``Discrete(2)``, or ValueError."""
+    obs, act = data.get("observation_space"), data.get("action_space")
+    if not (isinstance(obs, dict) and isinstance(act, dict)):
+        raise ValueError(f"{where}: the model stores no readable observation and action spaces")
+    if (obs.get(":type:") != "<class 'gymnasium.spaces.box.Box'>"
+            or obs.get("_shape") != [OBS_DIM]):
+        raise ValueError(f"{where}: model observation space is {_space_name(obs)}, expected a "
+                         f"Box of shape ({OBS_DIM},) (the agents' local observations)")
+    start = act.get("start", 0)
+    if (act.get(":type:") != "<class 'gymnasium.spaces.discrete.Discrete'>"
+            or _int_field(act.get("n")) != 2 or _int_field(start) != 0):
+        raise ValueError(f"{where}: model action space is {_space_name(act)}, expected "
+                         "Discrete(2) (hold / broadcast)")
+
+
+def read_model_data(path: str | Path) -> dict[str, Any]:
+    """The JSON ``data`` entry of an SB3 model zip, parsed without unpickling anything.
+
+    Pickled entries stay as SB3 stored them (dicts with ``":serialized:"``); plain entries such
+    as ``num_timesteps`` are ordinary JSON values.
 
     Raises:
-        ValueError: the file is missing or is not a loadable SB3 model.
+        ValueError: the file is missing, is not a zip archive or has no JSON ``data`` entry.
     """
-    import stable_baselines3 as sb3
-
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"policy file not found: {path}")
+    return _read_data(path.read_bytes(), str(path))[1]
+
+
+def _read_data(raw: bytes, where: str) -> tuple[list[str], dict[str, Any]]:
+    """The member names and the parsed ``data`` entry of a model zip held in memory."""
+    try:
+        with zipfile.ZipFile(io.BytesIO(raw)) as archive:
+            names = archive.namelist()
+            if "data" not in names:
+                raise ValueError(f"{where}: not an SB3 model (the zip has no 'data' entry)")
+            text = archive.read("data")
+    except (zipfile.BadZipFile, zipfile.LargeZipFile, EOFError, OSError) as exc:
+        raise ValueError(f"{where}: not a readable zip archive ({exc}); the file is damaged "
+                         "or not an SB3 model") from None
+    try:
+        data = json.loads(text)
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{where}: the model's 'data' entry is not JSON ({exc})") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{where}: the model's 'data' entry is not a JSON object")
+    return names, data
+
+
+def _schedule(entry: object, default: float | None) -> float | None:
+    """A constant schedule's value from a plain number or a pickle's readable fields."""
+    if isinstance(entry, (int, float)) and not isinstance(entry, bool):
+        return float(entry)
+    if entry is None:
+        return None
+    if isinstance(entry, dict):
+        if isinstance(entry.get("val"), (int, float)):
+            return float(entry["val"])
+        match = re.fullmatch(r"ConstantSchedule\(val=([^)]+)\)",
+                             str(entry.get("value_schedule", "")))
+        if match:
+            try:
+                value = float(match.group(1))
+            except ValueError:
+                return default
+            return value if math.isfinite(value) else default
+    return default
+
+
+def _policy_kwargs(entry: object, where: str) -> dict[str, Any]:
+    """The policy's keyword arguments from plain JSON or a pickle's readable fields."""
+    if entry is None:
+        return {}
+    if not isinstance(entry, dict):
+        raise _Unsafe(f"{where}: unreadable policy_kwargs {entry!r}")
+    items = {k: v for k, v in entry.items() if not k.startswith(":")}
+    unknown = sorted(set(items) - _POLICY_KWARGS)
+    if unknown:
+        raise _Unsafe(f"{where}: policy_kwargs has entries this loader does not know "
+                      f"({', '.join(unknown)})")
+    classes = _known_classes()
+    kwargs: dict[str, Any] = {}
+    for key, value in items.items():
+        if key in ("activation_fn", "optimizer_class", "features_extractor_class"):
+            if value not in classes:
+                raise _Unsafe(f"{where}: policy_kwargs {key} is {value!r}, not a class this "
+                              "loader knows")
+            kwargs[key] = classes[value]
+        elif key in ("optimizer_kwargs", "features_extractor_kwargs"):
+            if not isinstance(value, dict):
+                raise _Unsafe(f"{where}: policy_kwargs {key} is {value!r}, not plain JSON")
+            kwargs[key] = value
+        else:
+            kwargs[key] = value
+    return kwargs
+
+
+def _custom_objects(algo: str, data: dict, where: str) -> dict[str, Any]:
+    """Stand-ins from this module for every pickled entry of ``data`` (or ``_Unsafe``)."""
+    import gymnasium as gym
+
+    from etc_envs.envs._common import agent_observation_space
+
+    objects: dict[str, Any] = {
+        "observation_space": agent_observation_space(),
+        "action_space": gym.spaces.Discrete(2),
+    }
+    entry = data.get("policy_class")
+    module, name = _class_name(entry) if _is_pickled(entry) else (None, entry)
+    if (module, name) == _POLICY_CLASSES[algo] or entry == "MlpPolicy":
+        if algo == "DQN":
+            from stable_baselines3.dqn.policies import DQNPolicy as policy_class
+        else:
+            from stable_baselines3.common.policies import ActorCriticPolicy as policy_class
+        objects["policy_class"] = policy_class
+    else:
+        raise _Unsafe(f"{where}: policy class {module}.{name} is not SB3's "
+                      f"{'.'.join(_POLICY_CLASSES[algo])}")
+    objects["policy_kwargs"] = _policy_kwargs(data.get("policy_kwargs"), where)
+    for key, default in _SCHEDULE_DEFAULTS.items():
+        if _is_pickled(data.get(key)):
+            objects[key] = _schedule(data[key], None)
+            if objects[key] is None and key == "learning_rate":
+                objects[key] = _schedule(data.get("lr_schedule"), None)
+            if objects[key] is None:
+                objects[key] = default
+    for key in ("rollout_buffer_class", "replay_buffer_class"):
+        entry = data.get(key)
+        if _is_pickled(entry):
+            expected = ("stable_baselines3.common.buffers",
+                        "RolloutBuffer" if key.startswith("rollout") else "ReplayBuffer")
+            if _class_name(entry) != expected:
+                raise _Unsafe(f"{where}: {key} is not SB3's {'.'.join(expected)}")
+            objects[key] = None  # SB3 then builds its default buffer, that class
+    if _is_pickled(data.get("train_freq")):
+        objects["train_freq"] = (4, "step")  # DQN's default; only training reads it
+    for key in _STATE_KEYS:
+        if key in data:
+            objects[key] = None
+    unsafe = sorted(k for k, v in data.items() if _is_pickled(v) and k not in objects)
+    if unsafe:
+        raise _Unsafe(f"{where}: entries {', '.join(unsafe)} are stored only as pickles")
+    return objects
+
+
+def _algorithm(data: dict, where: str) -> str:
+    """The algorithm whose ``data`` keys cover the file's (the smallest set first)."""
+    keys = set(data)
+    unknown = sorted(keys - set().union(*_DATA_KEYS.values()))
+    if unknown:
+        raise _Unsafe(f"{where}: the model's data has entries SB3's PPO, A2C and DQN do not "
+                      f"write ({', '.join(unknown)})")
+    for algo in ("A2C", "PPO", "DQN"):
+        if keys <= _DATA_KEYS[algo]:
+            missing = {"policy_class", "observation_space", "action_space"} - keys
+            if missing:
+                raise ValueError(f"{where}: not an SB3 model (no {', '.join(sorted(missing))})")
+            return algo
+    raise _Unsafe(f"{where}: the model's data mixes entries of different SB3 algorithms")
+
+
+def _load_safely(path: Path):  # noqa: ANN202 - an SB3 BaseAlgorithm
+    """Load without unpickling (see the module docstring)."""
+    import stable_baselines3 as sb3
+
+    raw = path.read_bytes()
+    where = str(path)
+    names, data = _read_data(raw, where)
+    extra = sorted(set(names) - _ZIP_MEMBERS)
+    if extra:
+        raise _Unsafe(f"{where}: the zip holds files SB3 does not write ({', '.join(extra)})")
+    algo = _algorithm(data, where)
+    _check_spaces(data, where)
+    objects = _custom_objects(algo, data, where)
+    # every pickled entry has a stand-in, so SB3's json_to_data unpickles nothing (checked
+    # again here); the .pth entries are read with torch.load(weights_only=True)
+    if any(_is_pickled(value) and key not in objects for key, value in data.items()):
+        raise _Unsafe(f"{where}: an entry is stored only as a pickle")
+    try:
+        return getattr(sb3, algo).load(io.BytesIO(raw), device="cpu", custom_objects=objects)
+    except pickle.UnpicklingError as exc:
+        first = " ".join(str(exc).split())[:160]
+        raise _Unsafe(f"{where}: the weights hold objects other than tensors ({first})") from None
+    except Exception as exc:  # noqa: BLE001 - SB3 and torch raise many kinds on a bad file
+        message = " ".join(str(exc).split())[:200]
+        raise ValueError(f"{where}: not a loadable SB3 {algo} model "
+                         f"({type(exc).__name__}: {message})") from None
+
+
+def _load_trusted(path: Path):  # noqa: ANN202 - an SB3 BaseAlgorithm
+    """SB3's own loader (unpickles the file), trying PPO, A2C and DQN in turn."""
+    import stable_baselines3 as sb3
+
     errors = []
     for name in _ALGORITHMS:
         try:
@@ -34,6 +340,52 @@ def load_model(path: str | Path):  # noqa: ANN201 - an SB3 BaseAlgorithm
     raise ValueError(f"{path} is not a loadable SB3 model ({'; '.join(errors)})")
 
 
+def load_model(path: str | Path, *, trust: bool = False):  # noqa: ANN201 - SB3 BaseAlgorithm
+    """Load an SB3 PPO, A2C or DQN model zip trained on the agents' local observations.
+
+    Without ``trust`` nothing in the file is unpickled (see the module docstring): the model
+    is rebuilt for prediction from the readable settings, SB3's policy class and this
+    package's spaces; training-only settings stored only as pickles (schedules other than
+    constants, DQN's ``train_freq``) get SB3's defaults. ``trust=True`` uses SB3's own loader,
+    which runs any code stored in the file.
+
+    Args:
+        path: the model zip.
+        trust: load with SB3's pickle loader (only for files from someone you trust).
+
+    Returns:
+        The SB3 model, on the CPU.
+
+    Raises:
+        ValueError: the file is missing or not a loadable SB3 model, its observation space is
+            not a Box of shape ``(OBS_DIM,)`` or its action space not ``Discrete(2)``, or
+            (without ``trust``) it cannot be loaded without unpickling; that message names
+            the opt-in.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"policy file not found: {path}")
+    if not trust:
+        try:
+            model = _load_safely(path)
+        except _Unsafe as exc:
+            raise ValueError(f"{exc}; {TRUST_HINT}") from None
+    else:
+        model = _load_trusted(path)
+    import gymnasium as gym
+
+    shape = getattr(model.observation_space, "shape", None)
+    if not isinstance(model.observation_space, gym.spaces.Box) or shape != (OBS_DIM,):
+        raise ValueError(f"{path}: model observation space is {model.observation_space}, "
+                         f"expected a Box of shape ({OBS_DIM},)")
+    action = model.action_space
+    if not (isinstance(action, gym.spaces.Discrete) and int(action.n) == 2
+            and int(action.start) == 0):
+        raise ValueError(f"{path}: model action space is {action}, expected Discrete(2) "
+                         "(hold / broadcast)")
+    return model
+
+
 class LearnedTrigger(TriggerPolicy):
     """Each agent feeds its own local observation to the shared policy and acts on it.
 
@@ -41,15 +393,17 @@ class LearnedTrigger(TriggerPolicy):
         path: a model zip trained on :class:`etc_envs.envs.sb3_vec_env.TriggerVecEnv`
             (observation ``(OBS_DIM,)``, action ``Discrete(2)``).
         deterministic: take the policy's most likely action.
+        trust: load the zip with SB3's pickle loader (see :func:`load_model`).
+
+    Raises:
+        ValueError: see :func:`load_model`.
     """
 
     stackable = False
 
-    def __init__(self, path: str | Path, deterministic: bool = True) -> None:
-        self.model = load_model(path)
-        shape = getattr(self.model.observation_space, "shape", None)
-        if shape != (OBS_DIM,):
-            raise ValueError(f"{path}: model observation shape {shape}, expected ({OBS_DIM},)")
+    def __init__(self, path: str | Path, deterministic: bool = True, *,
+                 trust: bool = False) -> None:
+        self.model = load_model(path, trust=trust)
         self.deterministic = deterministic
         self.spec = str(path)
 
@@ -65,7 +419,5 @@ PRETRAINED = Path(__file__).resolve().parent / "pretrained" / "ppo_trigger.zip"
 
 def pretrained_config() -> dict:
     """The training config saved beside the pretrained policy (``{}`` when absent)."""
-    import json
-
     path = PRETRAINED.with_name("config.json")
     return json.loads(path.read_text()) if path.is_file() else {}

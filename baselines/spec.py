@@ -45,7 +45,7 @@ def _number(text: str, what: str) -> float:
     return value
 
 
-def parse_policy(spec: str) -> TriggerPolicy:
+def parse_policy(spec: str, *, trust: bool = False) -> TriggerPolicy:
     """Build a trigger policy from its SPEC string.
 
     Args:
@@ -53,9 +53,13 @@ def parse_policy(spec: str) -> TriggerPolicy:
             ``relative:SIGMA[,leader=C]``, ``random:P``, ``mixed:SIGMA,C0``,
             ``dynamic:SIGMA,BETA,THETA[,leader=C]``, ``predictive:DELTA``, or a path to a
             saved SB3 model (``.zip``).
+        trust: load a model zip with SB3's pickle loader, which runs any code stored in the
+            file (see :func:`baselines.learned.load_model`); without it nothing is unpickled.
 
     Raises:
-        ValueError: the spec is malformed; the message says which part and why.
+        ValueError: the spec is malformed, or the model zip cannot be loaded (without
+            ``trust``: cannot be loaded without unpickling; the message names the opt-in);
+            the message says which part and why.
     """
     if not isinstance(spec, str) or not spec.strip():
         raise ValueError(f"empty policy spec; expected {POLICY_SPEC_HELP}")
@@ -63,7 +67,7 @@ def parse_policy(spec: str) -> TriggerPolicy:
     if spec.endswith(".zip") or Path(spec).suffix == ".zip":
         from baselines.learned import LearnedTrigger
 
-        return LearnedTrigger(spec)
+        return LearnedTrigger(spec, trust=trust)
     kind, _, arg = spec.partition(":")
     if kind == "etc":
         params: dict[str, float] = {}
