@@ -61,9 +61,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         The parsed flags.
     """
     train = _train_module()
-    defaults = train.Config()
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    defaults = train.Config
+    parser = train.OneLineArgumentParser(
+        prog="sweep.py", description=__doc__.split("\n\n")[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     grid = parser.add_argument_group("grid (one Tune trial per combination)")
     grid.add_argument("--lambdas", nargs="+", type=float, default=list(defaults.lambdas),
                       help="communication prices λ")
@@ -100,22 +101,87 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ray_args.add_argument("--cpus-per-trial", type=float, default=1.0,
                           help="CPUs Tune reserves for each trial")
     args = parser.parse_args(argv)
-    if args.total_timesteps < 1:
-        parser.error("--total-timesteps must be >= 1")
-    if args.eval_episodes < 1:
-        parser.error("--eval-episodes must be >= 1")
-    if any(lam < 0 for lam in args.lambdas):
-        parser.error("--lambdas must be non-negative")
-    if args.cpus_per_trial <= 0:
-        parser.error("--cpus-per-trial must be positive")
+    args.eval_scenarios = args.eval_scenarios or list(args.scenarios)
+    args.name = args.name or f"sweep__{int(time.time())}"
+    try:
+        check_args(args)
+    except ValueError as exc:
+        parser.error(str(exc))
+    return args
+
+
+def check_args(args: argparse.Namespace) -> None:
+    """Check every flag before any work starts (each trial's config included).
+
+    Args:
+        args: the parsed flags.
+
+    Raises:
+        ValueError: one line naming the flag and what is wrong with it.
+    """
+    train = _train_module()
     from etc_envs.scenarios import SCENARIO_NAMES
 
-    args.eval_scenarios = args.eval_scenarios or list(args.scenarios)
-    for name in [*args.scenarios, *args.eval_scenarios]:
-        if name not in SCENARIO_NAMES:
-            parser.error(f"unknown scenario {name!r}; choose from {', '.join(SCENARIO_NAMES)}")
-    args.name = args.name or f"sweep__{int(time.time())}"
-    return args
+    args.lambdas = list(train.check_prices(args.lambdas, "--lambdas"))
+    for flag, names in (("--scenarios", args.scenarios),
+                        ("--eval-scenarios", args.eval_scenarios)):
+        for name in names:
+            if name not in SCENARIO_NAMES:
+                raise ValueError(f"{flag}: unknown scenario {name!r}; choose from "
+                                 f"{', '.join(SCENARIO_NAMES)}")
+        if len(set(names)) != len(names):
+            raise ValueError(f"{flag} names a scenario twice")
+    for seed in args.seeds:
+        if not 0 <= seed <= train.MAX_SEED:
+            raise ValueError(f"--seeds must be in [0, {train.MAX_SEED}], got {seed}")
+    if len(set(args.seeds)) != len(args.seeds):
+        raise ValueError("--seeds has a value twice")
+    for flag in ("total_timesteps", "teams", "eval_episodes"):
+        if getattr(args, flag) < 1:
+            raise ValueError(f"--{flag.replace('_', '-')} must be >= 1, "
+                             f"got {getattr(args, flag)}")
+    if args.num_cpus is not None and args.num_cpus < 1:
+        raise ValueError(f"--num-cpus must be >= 1, got {args.num_cpus}")
+    if not (math.isfinite(args.cpus_per_trial) and args.cpus_per_trial > 0):
+        raise ValueError(f"--cpus-per-trial must be positive and finite, "
+                         f"got {args.cpus_per_trial}")
+    train.check_horizon(args.train_horizon, list(args.scenarios), "--train-horizon")
+    train.check_horizon(args.eval_horizon, list(args.eval_scenarios), "--eval-horizon")
+    train.check_name(args.name, "--name")
+    train.check_output_dir(args.out, "--out")
+    if args.storage is not None and "://" not in args.storage:
+        train.check_output_dir(args.storage, "--storage")
+    out_dir = Path(args.out) / args.name
+    for lam in args.lambdas:
+        for seed in args.seeds:
+            for scenario in args.scenarios:
+                trial_config(train, lam=lam, seed=seed, scenario=scenario,
+                             eval_scenarios=args.eval_scenarios,
+                             total_timesteps=args.total_timesteps, teams=args.teams,
+                             train_horizon=args.train_horizon,
+                             eval_episodes=args.eval_episodes,
+                             trials_dir=str(out_dir / "trials"))
+
+
+def trial_config(train: Any, **config: Any) -> Any:
+    """The :class:`train.Config` of one trial (its ``__post_init__`` checks it).
+
+    Args:
+        train: the ``train`` module.
+        **config: the trial's ``lam``, ``seed``, ``scenario``, ``eval_scenarios``,
+            ``total_timesteps``, ``teams``, ``train_horizon``, ``eval_episodes`` and
+            ``trials_dir`` (further keys are ignored).
+
+    Returns:
+        The configuration; its ``out`` is the trials folder, where the trial writes.
+    """
+    return train.Config(seed=int(config["seed"]), scenarios=(str(config["scenario"]),),
+                        lambdas=(float(config["lam"]),),
+                        eval_scenarios=tuple(config["eval_scenarios"]),
+                        total_timesteps=int(config["total_timesteps"]),
+                        teams=int(config["teams"]), horizon=config["train_horizon"],
+                        eval_episodes=int(config["eval_episodes"]), progress=False,
+                        out=str(config["trials_dir"]))
 
 
 def trial_label(lam: float, seed: int, scenario: str, multi_scenario: bool) -> str:
@@ -155,11 +221,7 @@ def run_trial(config: dict[str, Any]) -> dict[str, Any]:
     from etc_envs.scenarios import make_scenario
 
     lam, seed, scenario = float(config["lam"]), int(config["seed"]), str(config["scenario"])
-    cfg = train.Config(seed=seed, scenarios=(scenario,), lambdas=(lam,),
-                       eval_scenarios=tuple(config["eval_scenarios"]),
-                       total_timesteps=int(config["total_timesteps"]),
-                       teams=int(config["teams"]), horizon=config["train_horizon"],
-                       eval_episodes=int(config["eval_episodes"]), progress=False)
+    cfg = trial_config(train, **config)
     train.seed_everything(seed)
     run_dir = Path(config["trials_dir"]) / f"{scenario}__lambda{lam:g}__seed{seed}"
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -277,7 +339,10 @@ def main(argv: list[str] | None = None) -> int:
     Returns:
         0 on success, 1 when a trial failed (the report holds the others), 2 without Ray.
     """
-    args = parse_args(argv)
+    try:
+        args = parse_args(argv)
+    except SystemExit as exc:  # --help (0) or a one-line usage error (2), already printed
+        return exc.code if isinstance(exc.code, int) else 2
     try:
         import ray
         from ray import tune  # noqa: F401
@@ -287,7 +352,15 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.time()
     _quiet_ray_env()
     out_dir = Path(args.out) / args.name
-    out_dir.mkdir(parents=True, exist_ok=True)
+    folders = [out_dir] if args.storage is None or "://" in args.storage else [
+        Path(args.storage), out_dir]
+    for folder in folders:
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            print(f"sweep.py: error: cannot create {folder}: {exc} (see --help)",
+                  file=sys.stderr)
+            return 2
     owns_ray = not ray.is_initialized()
     if owns_ray:
         _init_ray(args)
@@ -335,24 +408,13 @@ def main(argv: list[str] | None = None) -> int:
         "eval_seed": train.EVAL_SEED, "quick_eval": args.quick_eval,
         "trials": trials, "sweep_seconds": sweep_s, "wall_seconds": wall,
     }
-    (out_dir / "sweep.json").write_text(json.dumps(summary, indent=2, default=_json_default))
+    train.write_json(out_dir / "sweep.json", summary, sanitise=True)
     print(f"report: {report} ({len(ok)}/{len(trials)} trials, {wall:.1f} s)")
     failed = [t for t in trials if t["status"] != "ok"]
     for t in failed:
         print(f"trial failed: λ={t['lambda']} seed={t['seed']} {t['scenario']}: {t['error']}",
               file=sys.stderr)
     return 1 if failed else 0
-
-
-def _json_default(obj: object) -> object:
-    """JSON fallback for NumPy scalars and paths."""
-    if isinstance(obj, Path):
-        return str(obj)
-    try:
-        value = float(obj)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
-        return str(obj)
-    return value if math.isfinite(value) else None
 
 
 if __name__ == "__main__":

@@ -146,7 +146,7 @@ def check_prices(prices: object, flag: str) -> tuple[float, ...]:
 
 
 def _sanitise_json(obj: Any) -> Any:
-    """``obj`` with NumPy scalars as Python numbers, paths as strings, non-finite as null."""
+    """``obj`` as strict JSON: NumPy scalars as numbers, non-finite as null, others as text."""
     if isinstance(obj, dict):
         return {str(k): _sanitise_json(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
@@ -159,7 +159,7 @@ def _sanitise_json(obj: Any) -> Any:
         return int(obj)
     if isinstance(obj, (float, np.floating)):
         return float(obj) if math.isfinite(obj) else None
-    return obj
+    return obj if obj is None or isinstance(obj, str) else str(obj)
 
 
 def write_atomic(path: Path, data: bytes) -> None:
