@@ -143,6 +143,8 @@ def test_train_tiny_budget_end_to_end_and_resume(tmp_path, capsys):
     resumed = PPO.load(run / "model_lambda0.01.zip", device="cpu").num_timesteps
     assert resumed >= 8192 and resumed > first
     assert json.loads((run / "config.json").read_text())["total_timesteps"] == 8192
+    for name in ("config.json", "metrics.json"):  # strict JSON: no NaN or Infinity
+        json.loads((run / name).read_text(), parse_constant=lambda c: pytest.fail(c))
     # an interrupted run (no final zip) resumes from its latest checkpoint
     (run / "model_lambda0.01.zip").unlink()
     ckpts = sorted((run / "checkpoints" / "lambda0.01").glob("*.zip"),
