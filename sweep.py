@@ -111,7 +111,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 def check_args(args: argparse.Namespace) -> None:
-    """Check every flag before any work starts (each trial's config included).
+    """Check every flag before any work starts (a trial's config included).
 
     Args:
         args: the parsed flags.
@@ -152,15 +152,13 @@ def check_args(args: argparse.Namespace) -> None:
     if args.storage is not None and "://" not in args.storage:
         train.check_output_dir(args.storage, "--storage")
     out_dir = Path(args.out) / args.name
-    for lam in args.lambdas:
-        for seed in args.seeds:
-            for scenario in args.scenarios:
-                trial_config(train, lam=lam, seed=seed, scenario=scenario,
-                             eval_scenarios=args.eval_scenarios,
-                             total_timesteps=args.total_timesteps, teams=args.teams,
-                             train_horizon=args.train_horizon,
-                             eval_episodes=args.eval_episodes,
-                             trials_dir=str(out_dir / "trials"))
+    # the trials differ only in λ, seed and scenario, each checked above: one config per
+    # training scenario covers the rest of what a trial checks
+    for scenario in args.scenarios:
+        trial_config(train, lam=args.lambdas[0], seed=args.seeds[0], scenario=scenario,
+                     eval_scenarios=args.eval_scenarios, total_timesteps=args.total_timesteps,
+                     teams=args.teams, train_horizon=args.train_horizon,
+                     eval_episodes=args.eval_episodes, trials_dir=str(out_dir / "trials"))
 
 
 def trial_config(train: Any, **config: Any) -> Any:

@@ -23,6 +23,7 @@ import inspect
 import io
 import json
 import math
+import numbers
 import os
 import random
 import re
@@ -347,9 +348,10 @@ def _typed(value: object, kind: str, flag: str) -> Any:
     if kind == "bool":
         ok = isinstance(value, bool)
     elif kind == "int":
-        ok = isinstance(value, int) and not isinstance(value, bool)
+        ok = isinstance(value, numbers.Integral) and not isinstance(value, (bool, np.bool_))
+        value = int(value) if ok else value  # type: ignore[call-overload]
     elif kind == "float":
-        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        ok = isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
         value = float(value) if ok else value  # type: ignore[arg-type]
     else:
         ok = isinstance(value, str)
@@ -447,7 +449,8 @@ def unique_run_dir(out: Path, name: str) -> Path:
         ValueError: ``name`` is not a plain folder name (it would leave ``out``).
         OSError: the folder cannot be created.
     """
-    check_name(name, "run name")
+    if not (re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._+-]*", name) and len(name) <= 240):
+        raise ValueError(f"run name {name!r} is not a plain folder name")
     out.mkdir(parents=True, exist_ok=True)
     for k in range(1, 10_000):
         path = out / (name if k == 1 else f"{name}-{k}")

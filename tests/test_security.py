@@ -454,6 +454,15 @@ def test_config_checks_itself():
         with pytest.raises(ValueError):
             train.Config(**kwargs)
     assert train.Config(lambdas=[0.01]).lambdas == (0.01,)   # JSON lists are tuples
+    assert train.Config(seed=np.int64(3), gamma=np.float32(0.5)).seed == 3  # NumPy numbers
+
+
+def test_run_folders_stay_inside_out(tmp_path):
+    train = _train_module()
+    for name in ("../x", "a/b", "..", ".", "", "/abs"):
+        with pytest.raises(ValueError, match="plain folder name"):
+            train.unique_run_dir(tmp_path / "out", name)
+    assert train.unique_run_dir(tmp_path / "out", "ok").parent == tmp_path / "out"
 
 
 def _config_text(train, tmp_path, **changes) -> str:
