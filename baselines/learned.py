@@ -129,7 +129,8 @@ def _space_name(entry: object) -> str:
     """A short description of a stored space for error messages."""
     if not isinstance(entry, dict):
         return repr(entry)[:60]
-    kind = re.sub(r"^<class '(?:[\w.]*\.)?(\w+)'>$", r"\1", str(entry.get(":type:", "?")))
+    kind = re.sub(r"^<class '(?:gymnasium\.spaces\.\w+\.)?([\w.]+)'>$", r"\1",
+                  str(entry.get(":type:", "?")))
     if kind == "Discrete":
         return f"Discrete({entry.get('n')})"
     shape = entry.get("_shape")
