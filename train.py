@@ -130,7 +130,7 @@ def check_prices(prices: object, flag: str) -> tuple[float, ...]:
     Raises:
         ValueError: a price is not a number, is out of range, or two print the same.
     """
-    from etc_envs.core import check_price
+    from etc_envs.reward import check_price
 
     if not isinstance(prices, (list, tuple)) or not prices:
         raise ValueError(f"{flag} needs at least one value, got {prices!r}")
@@ -272,7 +272,7 @@ class Config:
         check_name(self.exp_name, "--exp-name")
         if not 0 <= self.seed <= MAX_SEED:
             raise ValueError(f"--seed must be in [0, {MAX_SEED}], got {self.seed}")
-        from etc_envs.core import check_objective, check_reward_mode
+        from etc_envs.reward import check_objective, check_reward_mode
         from etc_envs.scenarios import SCENARIO_NAMES
 
         for name in ("scenarios", "eval_scenarios"):

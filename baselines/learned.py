@@ -25,7 +25,8 @@ from typing import Any
 import numpy as np
 
 from baselines.triggers import TriggerPolicy
-from etc_envs.core import OBS_DIM, Simulator
+from etc_envs.core import Simulator
+from etc_envs.observation import OBS_DIM, observe
 
 __all__ = ["LearnedTrigger", "load_model", "read_model_data", "PRETRAINED",
            "pretrained_config", "TRUST_HINT"]
@@ -409,7 +410,7 @@ class LearnedTrigger(TriggerPolicy):
         self.spec = str(path)
 
     def __call__(self, sim: Simulator) -> np.ndarray:  # noqa: D102
-        obs = sim.observe().reshape(-1, OBS_DIM)
+        obs = observe(sim).reshape(-1, OBS_DIM)
         action, _ = self.model.predict(obs, deterministic=self.deterministic)
         return np.asarray(action).reshape(sim.num_envs, sim.n + 1).astype(bool)
 

@@ -69,124 +69,26 @@ from __future__ import annotations
 import copy
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 
 from etc_envs.analysis import ExponentialThreshold
 from etc_envs.dynamics import Dynamics, SingleIntegrator
 from etc_envs.links import DelayMode, HoldMode, LinkConfig, Links
+from etc_envs.randomization import check_randomize, draw
 from etc_envs.references import Reference
+from etc_envs.rng import PerEnvGenerator, RepeatedGenerator
 from etc_envs.topology import Topology
 
-__all__ = ["Simulator", "StepResult", "PerEnvGenerator", "RepeatedGenerator", "OBS_DIM",
-           "OBSERVATION_FEATURES", "RewardMode",
-           "RANDOMIZE_KEYS", "check_randomize", "check_price", "MAX_PRICE", "MESSAGE_KEYS",
-           "check_reward_mode", "Objective", "OBJECTIVES", "check_objective",
-           "DIVERGENCE_LIMIT"]
+__all__ = ["Simulator", "StepResult", "MESSAGE_KEYS", "DIVERGENCE_LIMIT",
+           "REFERENCE_TABLE_LIMIT"]
 
-#: Parameters :class:`Simulator` can draw per episode, with their allowed ranges.
-RANDOMIZE_KEYS: dict[str, tuple[float, float]] = {
-    "weights": (0.0, np.inf),   # edge weights w_ij > 0 (same graph)
-    "loss": (0.0, 1.0),         # packet loss probability, in [0, 1)
-    "noise": (0.0, np.inf),     # position noise σ >= 0 (scenario units)
-}
-
-
-def check_randomize(randomize: Mapping[str, tuple[float, float]] | None
-                    ) -> dict[str, tuple[float, float]]:
-    """Validated ``{key: (low, high)}`` ranges of per-episode randomization.
-
-    Raises:
-        ValueError: unknown key, or a range that is not ``low <= high`` inside the allowed one.
-    """
-    out: dict[str, tuple[float, float]] = {}
-    for key, bounds in dict(randomize or {}).items():
-        if key not in RANDOMIZE_KEYS:
-            raise ValueError(f"unknown randomize key {key!r}; choose from {sorted(RANDOMIZE_KEYS)}")
-        try:
-            lo, hi = (float(v) for v in bounds)
-        except (TypeError, ValueError):
-            raise ValueError(f"randomize[{key!r}] must be (low, high), got {bounds!r}") from None
-        floor, ceil = RANDOMIZE_KEYS[key]
-        ok = np.isfinite(lo) and np.isfinite(hi) and floor <= lo <= hi
-        ok = ok and (hi < ceil) and not (key == "weights" and lo <= 0)
-        if not ok:
-            raise ValueError(f"randomize[{key!r}] must satisfy {floor} <= low <= high < {ceil}"
-                             f"{' and low > 0' if key == 'weights' else ''}, got {bounds!r}")
-        out[key] = (lo, hi)
-    return out
-
-RewardMode = Literal["team", "local"]
-#: What the disagreement term of the reward measures (see :meth:`Simulator.rewards`).
-Objective = Literal["tracking", "excess", "fidelity"]
-OBJECTIVES: tuple[str, ...] = ("tracking", "excess", "fidelity")
 #: ``‖δ‖_F`` above this many length scales marks an environment as diverged.
 DIVERGENCE_LIMIT = 1e6
 #: Largest ``B·(steps + 1)`` for which the reference is tabulated on the time grid.
 REFERENCE_TABLE_LIMIT = 2**18
-
-#: Names of the per-agent observation features, in order (see :meth:`Simulator.observe`).
-OBSERVATION_FEATURES: tuple[str, ...] = (
-    "error_norm_over_threshold",   # ‖e_i‖ / g(t)
-    "error_x_over_threshold",      # e_i,x / g(t)
-    "error_y_over_threshold",      # e_i,y / g(t)
-    "threshold_decay",             # g(t) / g(0)
-    "steps_since_broadcast",       # (steps since last broadcast) / 100
-    "velocity_x_step",             # u_x·dt / g(t): own commanded velocity (leader: ẋ_L)
-    "velocity_y_step",             # v_y·dt / g(t)
-    "speed_step",                  # ‖v‖·dt / g(t): fraction of the threshold covered per step
-    "hears_leader",                # m_i (1 for the leader itself)
-    "is_leader",                   # 1 for the leader, 0 for followers
-    "time_fraction",               # t / horizon
-    "in_weight",                   # (Σ_j w_ij + α m_i) / 10: how strongly the robot is pulled
-)
-OBS_DIM = len(OBSERVATION_FEATURES)
-#: Observations are clipped to ``[-OBS_CLIP, OBS_CLIP]``.
-OBS_CLIP = 10.0
-
-#: Largest accepted broadcast price λ: a bound on the reward scale, so returns of long
-#: episodes stay in a range where float32 buffers (SB3) and summaries keep their precision.
-MAX_PRICE = 1e6
-
-
 #: Per-step and cumulative radio message counts, fields of :class:`StepResult` and the core.
 MESSAGE_KEYS = ("messages_sent", "messages_dropped", "messages_delivered")
-
-
-def check_reward_mode(mode: str) -> RewardMode:
-    """``mode`` unchanged if it is ``"team"`` or ``"local"``, else ``ValueError``."""
-    if mode not in ("team", "local"):
-        raise ValueError(f"reward must be 'team' or 'local', got {mode!r}")
-
-    def _capped(self, err: np.ndarray) -> np.ndarray:
-        """Error terms of diverged environments capped at ``±DIVERGENCE_LIMIT·ℓ`` (finite)."""
-        limit = DIVERGENCE_LIMIT * self.length_scale
-        return np.clip(np.nan_to_num(err, nan=limit, posinf=limit, neginf=-limit),
-                       -limit, limit)
-    return mode  # type: ignore[return-value]
-
-
-def check_objective(objective: str) -> Objective:
-    """``objective`` unchanged if it is one of :data:`OBJECTIVES`, else ``ValueError``."""
-    if objective not in OBJECTIVES:
-        raise ValueError(f"objective must be one of {', '.join(OBJECTIVES)}, got {objective!r}")
-    return objective  # type: ignore[return-value]
-
-
-def check_price(price: float) -> float:
-    """λ as a float; ``ValueError`` unless finite and in ``[0, MAX_PRICE]``.
-
-    Raises:
-        TypeError: ``price`` is not a real number.
-        ValueError: ``price`` is negative, not finite or above :data:`MAX_PRICE`.
-    """
-    if isinstance(price, bool) or not isinstance(price, (int, float, np.integer, np.floating)):
-        raise TypeError(f"price must be a real number, got {price!r}")
-    price = float(price)
-    if not (np.isfinite(price) and 0 <= price <= MAX_PRICE):
-        raise ValueError(f"price must be finite and in [0, {MAX_PRICE:g}], got {price}")
-    return price
 
 
 @dataclass
@@ -203,95 +105,6 @@ class StepResult:
     diverged: np.ndarray | None = None           # (B,) bool: flagged as diverged (sticky)
     ideal_disagreement: np.ndarray | None = None  # (B,) the twin's ‖δ_ideal‖_F (twin only)
     comm_error: np.ndarray | None = None          # (B,) ‖X − X_ideal‖_F (twin only)
-
-
-class RepeatedGenerator:
-    """A ``numpy.random.Generator`` for a batch made of ``repeats`` copies of the same episodes.
-
-    Every draw whose leading axis is the batch size ``B = repeats·E`` is made for ``E``
-    environments and tiled, so environment ``k·E + e`` receives exactly what environment
-    ``e`` of a batch of ``E`` seeded alike receives: copy ``k`` of episode ``e`` is the same
-    episode (initial state, reference, noise, losses) for every ``k``. Draws of another
-    shape are refused (they would break the pairing).
-    """
-
-    def __init__(self, generator: np.random.Generator, repeats: int, batch: int) -> None:
-        if batch % repeats:
-            raise ValueError(f"a batch of {batch} is not {repeats} equal copies")
-        self.generator, self.repeats, self.batch = generator, int(repeats), int(batch)
-
-    def _tiled(self, draw, size, *args, **kwargs) -> np.ndarray:  # noqa: ANN001
-        shape = (size,) if isinstance(size, (int, np.integer)) else tuple(size)
-        if not shape or shape[0] != self.batch:
-            raise ValueError(f"a repeated batch draws with leading axis {self.batch}, got "
-                             f"size {shape} (partial resets are not paired)")
-        one = draw(*args, size=(self.batch // self.repeats,) + shape[1:], **kwargs)
-        return np.tile(one, (self.repeats,) + (1,) * (len(shape) - 1))
-
-    def uniform(self, low=0.0, high=1.0, size=None) -> np.ndarray:  # noqa: ANN001, D102
-        return self._tiled(self.generator.uniform, size, low, high)
-
-    def random(self, size=None) -> np.ndarray:  # noqa: ANN001, D102
-        return self._tiled(self.generator.random, size)
-
-    def standard_normal(self, size=None) -> np.ndarray:  # noqa: ANN001, D102
-        return self._tiled(self.generator.standard_normal, size)
-
-    def integers(self, low, high=None, size=None) -> np.ndarray:  # noqa: ANN001, D102
-        return self._tiled(self.generator.integers, size, low, high)
-
-    def choice(self, a, size=None) -> np.ndarray:  # noqa: ANN001, D102
-        return self._tiled(self.generator.choice, size, a)
-
-    def spawn(self, n: int) -> list[RepeatedGenerator]:  # noqa: D102
-        return [RepeatedGenerator(g, self.repeats, self.batch)
-                for g in self.generator.spawn(n)]
-
-
-class PerEnvGenerator:
-    """One ``numpy.random.Generator`` per environment of a batch, drawn as one.
-
-    A draw of shape ``(B, ...)`` is ``B`` draws of shape ``(1, ...)``, one from each
-    environment's generator, stacked: environment ``i`` receives exactly what a simulator of
-    one environment seeded like generator ``i`` receives. This is what Gymnasium's vector
-    seeding convention needs (sub-env ``i`` of ``reset(seed=s)`` is ``reset(seed=s + i)`` of
-    one env); it costs one call per environment and draw, so it is meant for the small batches
-    of a ``VectorEnv``, not the core's large ones.
-    """
-
-    def __init__(self, generators: list[np.random.Generator]) -> None:
-        self.generators = list(generators)
-
-    def for_rows(self, rows: np.ndarray) -> PerEnvGenerator:
-        """The generators of environments ``rows`` (the same objects: their streams advance)."""
-        return PerEnvGenerator([self.generators[int(i)] for i in rows])
-
-    def _draw(self, method: str, size, *args) -> np.ndarray:  # noqa: ANN001
-        shape = (size,) if isinstance(size, (int, np.integer)) else tuple(size)
-        if not shape or shape[0] != len(self.generators):
-            raise ValueError(f"per-environment draws need leading axis "
-                             f"{len(self.generators)}, got size {shape}")
-        return np.concatenate([getattr(g, method)(*args, size=(1,) + shape[1:])
-                               for g in self.generators], axis=0)
-
-    def uniform(self, low=0.0, high=1.0, size=None) -> np.ndarray:  # noqa: ANN001, D102
-        return self._draw("uniform", size, low, high)
-
-    def random(self, size=None) -> np.ndarray:  # noqa: ANN001, D102
-        return self._draw("random", size)
-
-    def standard_normal(self, size=None) -> np.ndarray:  # noqa: ANN001, D102
-        return self._draw("standard_normal", size)
-
-    def integers(self, low, high=None, size=None) -> np.ndarray:  # noqa: ANN001, D102
-        return self._draw("integers", size, low, high)
-
-    def choice(self, a, size=None) -> np.ndarray:  # noqa: ANN001, D102
-        return self._draw("choice", size, a)
-
-    def spawn(self, n: int) -> list[PerEnvGenerator]:  # noqa: D102
-        children = [g.spawn(n) for g in self.generators]
-        return [PerEnvGenerator([c[k] for c in children]) for k in range(n)]
 
 
 class Simulator:
@@ -396,7 +209,7 @@ class Simulator:
         self.offsets = offsets
         # H = L + αM and the leader input gain α·m: u = −H x̂ + α m x̂_L
         self._H = np.ascontiguousarray(topology.pinned_laplacian)
-        self._static_obs = self._static_features()
+        self._in_weight = np.diag(topology.pinned_laplacian).copy()  # Σ_j w_ij + α m_i
         self.randomize = check_randomize(randomize)
         self.links = Links(LinkConfig(loss=loss, delay=delay, delay_mode=delay_mode, hold=hold),
                            topology, self.num_envs, lossy="loss" in self.randomize,
@@ -413,7 +226,7 @@ class Simulator:
             self._H = np.repeat(self._H[None], b1, axis=0)
             self._gains = np.repeat(self._gains[None], b1, axis=0)
             self._own_gain = np.repeat(self._own_gain, b1, axis=0)
-            self._static_obs = np.repeat(self._static_obs[None], b1, axis=0)
+            self._in_weight = np.repeat(self._in_weight[None], b1, axis=0)
         self._seed_generators(seed)
         b, n = self.num_envs, self.n
         self.t = np.zeros(b)
@@ -469,8 +282,6 @@ class Simulator:
         self.position_noise = np.full(b, float(position_noise))
         self.diverged = np.zeros(b, dtype=bool)
         self._any_diverged = False
-        self._obs = np.empty((b, n + 1, OBS_DIM))
-        self._vel_buf = np.empty((b, n + 1, 2))
         self._noise = np.zeros((b, n, 2))     # this step's position-noise draws (σ included)
         if self.feedforward:
             self._ff_est = np.zeros((n, b, 2))      # v̂_i held since the last control update
@@ -714,11 +525,13 @@ class Simulator:
             self._tff_est[:, idx] = self._ff_est[:, idx]
 
     def _draw_randomized(self, idx: np.ndarray, rng) -> None:  # noqa: ANN001
-        """Draw the randomized parameters of environments ``idx`` from ``rng``."""
-        m, n = len(idx), self.n
-        if "weights" in self.randomize:
-            lo, hi = self.randomize["weights"]
-            w = rng.uniform(lo, hi, size=(m, n, n)) * (self.links.gains[:, 1:] > 0)
+        """Draw and apply the randomized parameters of environments ``idx`` from ``rng``."""
+        if not self.randomize:
+            return
+        n = self.n
+        drawn = draw(self.randomize, self.links.gains[:, 1:] > 0, len(idx), rng)
+        if drawn.weights is not None:
+            w = drawn.weights
             lead = self.topology.alpha * self.topology.leader_access
             h = -w
             diag = w.sum(axis=2) + lead
@@ -726,13 +539,13 @@ class Simulator:
             self._H[idx] = h
             self._gains[idx, :, 1:] = w
             self._own_gain[idx, :, 0] = diag
-            self._static_obs[idx, 1:, 2] = diag / 10.0
+            self._in_weight[idx] = diag
             if self.feedforward:
                 self._ff_mean = self._ff_weights()
-        if "loss" in self.randomize:
-            self.links.set_loss(idx, rng.uniform(*self.randomize["loss"], size=m))
-        if "noise" in self.randomize:
-            self.position_noise[idx] = rng.uniform(*self.randomize["noise"], size=m)
+        if drawn.loss is not None:
+            self.links.set_loss(idx, drawn.loss)
+        if drawn.noise is not None:
+            self.position_noise[idx] = drawn.noise
 
     # ---------------------------------------------------------------- caches
     def _build_reference_tables(self) -> None:
@@ -812,18 +625,30 @@ class Simulator:
         """``x_L(t)`` for every environment, ``(B, 2)`` (a fresh array)."""
         return self._leader_now().copy()
 
-    def leader_velocity(self) -> np.ndarray:
-        """``ẋ_L(t)`` for every environment, ``(B, 2)`` (a fresh array)."""
-        return self._leader_velocity_now().copy()
+    def leader_velocity(self, copy: bool = True) -> np.ndarray:
+        """``ẋ_L(t)`` for every environment, ``(B, 2)`` (``copy=False``: the cached array)."""
+        v = self._leader_velocity_now()
+        return v.copy() if copy else v
 
-    def sampling_error(self) -> np.ndarray:
+    def sampling_error(self, copy: bool = True) -> np.ndarray:
         """``e = x̂ − x(t)`` per agent, ``(B, n+1, 2)``; column 0 is the leader's ``e_L``.
 
         With first-order hold ``x̂`` is the extrapolation ``x̂ + v̂·(t − t_last)`` that the
-        agent's receivers use.
+        agent's receivers use. ``copy=False`` returns a read-only view of the per-step cache.
         """
         self.sampling_error_norm()   # computes e once per step (agent-major, cached)
-        return self._e.transpose(1, 0, 2).copy()
+        view = self._e.transpose(1, 0, 2)
+        return view.copy() if copy else view
+
+    @property
+    def in_weights(self) -> np.ndarray:
+        """Each follower's in-weight ``Σ_j w_ij + α m_i``, ``(n,)`` (``(B, n)`` randomized)."""
+        return self._in_weight
+
+    @property
+    def any_diverged(self) -> bool:
+        """Whether any environment is flagged as diverged."""
+        return self._any_diverged
 
     def sampling_error_norm(self) -> np.ndarray:
         """``‖e_i‖`` per agent, ``(B, n+1)`` (column 0: the leader), computed once per step.
@@ -1186,126 +1011,3 @@ class Simulator:
                           messages_sent=n_sent, messages_dropped=n_dropped,
                           messages_delivered=n_delivered, diverged=self.diverged.copy(),
                           ideal_disagreement=ideal, comm_error=comm)
-
-    # ----------------------------------------------------------- observation
-    def _static_features(self) -> np.ndarray:
-        hears = np.concatenate([[1.0], self.topology.leader_access])
-        is_leader = np.zeros(self.n + 1)
-        is_leader[0] = 1.0
-        pull = np.concatenate([[0.0], np.diag(self.topology.pinned_laplacian)]) / 10.0
-        return np.stack([hears, is_leader, pull], axis=-1)
-
-    def observe(self) -> np.ndarray:
-        """Per-agent local observations, ``(B, n+1, OBS_DIM)`` float32, clipped to ±10.
-
-        Each row holds only what that agent knows locally:
-
-        | Index | Feature                     | Meaning                                        |
-        |-------|-----------------------------|------------------------------------------------|
-        | 0     | error_norm_over_threshold   | ``‖e_i‖ / g(t)`` (the paper trigger fires at 1) |
-        | 1, 2  | error_x/y_over_threshold    | ``e_i / g(t)``                                  |
-        | 3     | threshold_decay             | ``g(t) / g(0)``                                 |
-        | 4     | steps_since_broadcast       | steps since its last broadcast / 100            |
-        | 5, 6  | velocity_x/y_step           | commanded ``u_i·dt / g(t)`` (leader: ``ẋ_L``)   |
-        | 7     | speed_step                  | ``‖v‖·dt / g(t)``                               |
-        | 8     | hears_leader                | ``m_i`` (1 for the leader)                      |
-        | 9     | is_leader                   | 1 for the leader                                |
-        | 10    | time_fraction               | ``t / horizon``                                 |
-        | 11    | in_weight                   | ``(Σ_j w_ij + α m_i) / 10``                     |
-        """
-        g = self.threshold_value()[:, None]
-        obs = self._obs   # float64 work buffer; the float32 result is a fresh array
-        self.sampling_error_norm()   # the step's cached e (agent-major)
-        e = self._e.transpose(1, 0, 2) / g[..., None]
-        obs[..., 1:3] = e
-        obs[..., 0] = np.sqrt(np.einsum("bij,bij->bi", e, e))
-        obs[..., 3] = g / self.threshold.sup
-        obs[..., 4] = (self.t[:, None] - self.last_event) / (100.0 * self.dt)
-        vel = self._vel_buf
-        vel[:, 0] = self._leader_velocity_now()
-        vel[:, 1:] = self.u
-        vel *= self.dt / g[..., None]
-        obs[..., 5:7] = vel
-        obs[..., 7] = np.sqrt(np.einsum("bij,bij->bi", vel, vel))
-        obs[..., 8:10] = self._static_obs[..., :2]
-        obs[..., 10] = (self.t / self.horizon)[:, None]
-        obs[..., 11] = self._static_obs[..., 2]
-        if self._any_diverged:   # a diverged team still gets finite observations
-            np.nan_to_num(obs, copy=False, nan=0.0, posinf=OBS_CLIP, neginf=-OBS_CLIP)
-        out = np.empty(obs.shape, dtype=np.float32)
-        np.clip(obs, -OBS_CLIP, OBS_CLIP, out=out, casting="same_kind")
-        return out
-
-    # ---------------------------------------------------------------- reward
-    def rewards(self, result: StepResult, price: float, mode: RewardMode = "team",
-                objective: Objective = "tracking") -> np.ndarray:
-        """Per-agent rewards ``(B, n+1)`` for a step: an error cost plus the broadcast price.
-
-        The error ``E`` after the step depends on ``objective``:
-
-        * ``"tracking"``: ``‖δ‖_F``, the paper's disagreement ``δ = X − 1 ⊗ x_L``;
-        * ``"excess"``: ``‖δ‖_F − ‖δ_ideal‖_F``, the part of it the twin does not have (same
-          optimum as ``tracking``, far less variance: the control law's lag cancels);
-        * ``"fidelity"``: ``‖X − X_ideal‖_F``, the deviation from the ideal-communication
-          twin (the benchmark's ``comm_error``).
-
-        In a diverged environment the error is capped at ``DIVERGENCE_LIMIT·ℓ`` (NaN counts
-        as the cap), so rewards stay finite.
-
-        ``excess`` and ``fidelity`` need the twin (``twin=True``).
-
-        ``team``: every agent gets ``−(E/ℓ)·dt − λ·(broadcasts this step)/(n+1)``, so an
-        episode's return divided by its length is ``≈ −mean(E)/ℓ − λ·events_per_agent_per_s``
-        (the reward sums right-endpoint samples of ``E``, the ``evaluate`` means use the
-        trapezoid rule): λ is the slope of the trade-off on the Pareto plot.
-        ``local``: follower i gets ``−(E_i/ℓ)·dt − λ·send_i`` with its own share
-        (``‖x_i − x_L‖``, ``‖x_i − x_L‖ − ‖x_i^ideal − x_L‖`` or ``‖x_i − x_i^ideal‖``); the
-        leader gets the mean of the robots that hear it in place of its own.
-
-        Args:
-            result: the step's :class:`StepResult`.
-            price: λ ≥ 0, the price of one broadcast.
-            mode: ``"team"`` or ``"local"``.
-            objective: ``"tracking"``, ``"excess"`` or ``"fidelity"``.
-        """
-        check_objective(objective)
-        if objective != "tracking":
-            self._need_twin(f"objective {objective!r}")
-        sent = result.sent.astype(float)
-        scale = self.dt / self.length_scale
-        if mode == "team":
-            if objective == "tracking":
-                err = result.disagreement
-            elif objective == "excess":
-                err = result.disagreement - result.ideal_disagreement
-            else:
-                err = result.comm_error
-            if self._any_diverged:
-                err = self._capped(err)
-            # the agents' mean as np.mean computes it (sum, then divide), without its overhead
-            r = -(err * scale + price * (np.add.reduce(sent, axis=1) / (self.n + 1)))
-            return np.repeat(r[:, None], self.n + 1, axis=1)
-        if mode == "local":
-            if objective == "tracking":
-                per = self.follower_disagreement()
-            else:
-                ideal = self.x_ideal
-                if objective == "excess":
-                    lead = self._leader_now()[:, None, :]
-                    per = (self.follower_disagreement()
-                           - np.linalg.norm(ideal - lead, axis=-1))
-                else:
-                    per = np.linalg.norm(self.x - ideal, axis=-1)
-            if self._any_diverged:
-                per = self._capped(per)
-            per = per * scale
-            access = self.topology.leader_access
-            leader = (per * access).sum(axis=1) / access.sum()
-            return -(np.concatenate([leader[:, None], per], axis=1) + price * sent)
-        raise ValueError(f"reward must be 'team' or 'local', got {mode!r}")
-
-    def _capped(self, err: np.ndarray) -> np.ndarray:
-        """Error terms of diverged environments capped at ``±DIVERGENCE_LIMIT·ℓ`` (finite)."""
-        limit = DIVERGENCE_LIMIT * self.length_scale
-        return np.clip(np.nan_to_num(err, nan=limit, posinf=limit, neginf=-limit),
-                       -limit, limit)

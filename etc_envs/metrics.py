@@ -14,7 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from etc_envs.core import MESSAGE_KEYS, Simulator, StepResult, check_price
+from etc_envs.core import MESSAGE_KEYS, Simulator, StepResult
+from etc_envs.reward import Reward
 from etc_envs.scenarios import Scenario
 from etc_envs.stats import bootstrap_ci
 
@@ -104,7 +105,7 @@ def rollout(sim: Simulator, policy: Policy, *, price: float = 0.01,
         record_positions: also record follower and leader positions (for trajectory plots).
         progress: show a tqdm progress bar.
     """
-    price = check_price(price)
+    reward = Reward(price=price)   # validates λ
     steps, b, n1 = sim.num_steps, sim.num_envs, sim.n + 1
     dis = np.empty((b, steps + 1))
     sent = np.zeros((b, steps, n1), dtype=bool)
@@ -122,7 +123,7 @@ def rollout(sim: Simulator, policy: Policy, *, price: float = 0.01,
     for k, result in enumerate(_steps(sim, policy, progress)):
         dis[:, k + 1] = result.disagreement
         sent[:, k], forced[:, k] = result.sent, result.forced
-        returns += sim.rewards(result, price, "team")[:, 0]
+        returns += reward.compute(sim, result)[:, 0]
         if comm is not None and ideal is not None:
             comm[:, k + 1], ideal[:, k + 1] = result.comm_error, result.ideal_disagreement
         if pos is not None and lead is not None:
@@ -133,7 +134,7 @@ def rollout(sim: Simulator, policy: Policy, *, price: float = 0.01,
                    initial_disagreement=sim.initial_disagreement.copy(),
                    max_follower_speed=sim.max_follower_speed.copy(),
                    min_inter_event=sim.min_inter_event.copy(),
-                   max_hold_ratio=sim.max_hold_ratio.copy(), dt=sim.dt, price=price,
+                   max_hold_ratio=sim.max_hold_ratio.copy(), dt=sim.dt, price=reward.price,
                    messages={key: int(getattr(sim, key).sum()) for key in MESSAGE_KEYS},
                    comm_error=comm, ideal_disagreement=ideal, diverged=sim.diverged.copy())
 

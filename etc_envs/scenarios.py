@@ -57,9 +57,10 @@ import numpy as np
 
 from etc_envs import analysis
 from etc_envs.analysis import ExponentialThreshold, StabilityReport
-from etc_envs.core import Simulator, check_randomize
+from etc_envs.core import Simulator
 from etc_envs.dynamics import DifferentialDrive, Dynamics, SingleIntegrator, Unicycle
 from etc_envs.links import DelayMode, HoldMode, LinkConfig
+from etc_envs.randomization import check_randomize
 from etc_envs.references import (
     ExperimentSinusoid,
     PaperSimulationReference,

@@ -10,8 +10,10 @@ import pytest
 from baselines import Always, PaperETC, Periodic, RandomSkip
 from etc_envs import metrics
 from etc_envs.analysis import ExponentialThreshold
-from etc_envs.core import OBS_CLIP, OBS_DIM, OBSERVATION_FEATURES, Simulator
+from etc_envs.core import Simulator
+from etc_envs.observation import OBS_CLIP, OBS_DIM, OBSERVATION_FEATURES, observe
 from etc_envs.references import Circle
+from etc_envs.reward import Reward
 from etc_envs.scenarios import make_scenario
 from etc_envs.topology import Topology, random_digraph
 
@@ -59,7 +61,7 @@ def test_observe_shape_dtype_and_values():
         sim.step(rng.uniform(size=(3, 6)) < 0.3)
     # big errors on some agents so that the clip is exercised
     sim.x_hat[0, 2] += 5.0
-    obs = sim.observe()
+    obs = observe(sim)
     assert obs.shape == (3, 6, OBS_DIM) and obs.dtype == np.float32
     assert np.all(np.abs(obs) <= OBS_CLIP)
     g = 0.02 + 0.05 * np.exp(-0.8 * sim.t)  # (B,)
@@ -345,11 +347,11 @@ def test_team_reward_is_shared_and_local_reward_values():
         sim.step(rng.uniform(size=(3, 6)) < 0.5)
     mask = rng.uniform(size=(3, 6)) < 0.5
     res = sim.step(mask)
-    team = sim.rewards(res, 0.2, "team")
+    team = Reward(0.2, mode="team").compute(sim, res)
     assert team.shape == (3, 6)
     expected_team = -(res.disagreement * sim.dt / 2.0 + 0.2 * mask.sum(axis=1) / 6)
     np.testing.assert_allclose(team, np.repeat(expected_team[:, None], 6, axis=1), rtol=1e-12)
-    local = sim.rewards(res, 0.2, "local")
+    local = Reward(0.2, mode="local").compute(sim, res)
     assert local.shape == (3, 6)
     xl = sim.leader_position()
     per = np.array([[np.hypot(*(sim.x[b, i] - xl[b])) for i in range(5)] for b in range(3)])
@@ -359,4 +361,4 @@ def test_team_reward_is_shared_and_local_reward_values():
     np.testing.assert_allclose(local[:, 0], -(per[:, hears].mean(axis=1) + 0.2 * mask[:, 0]),
                                rtol=1e-12)
     with pytest.raises(ValueError, match="team"):
-        sim.rewards(res, 0.2, "global")
+        Reward(0.2, mode="global").compute(sim, res)

@@ -16,7 +16,6 @@ from pettingzoo.test import api_test, parallel_api_test
 
 import etc_envs
 from baselines import PaperETC
-from etc_envs.core import OBS_DIM, OBSERVATION_FEATURES
 from etc_envs.envs import (
     LeaderFollowerEnv,
     LeaderFollowerParallelEnv,
@@ -25,7 +24,9 @@ from etc_envs.envs import (
     parallel_env,
     raw_env,
 )
+from etc_envs.observation import OBS_DIM, OBSERVATION_FEATURES
 from etc_envs.scenarios import SCENARIO_NAMES, make_scenario
+from etc_envs.task import core_seed
 
 REPO = Path(__file__).resolve().parents[1]
 GYM_IDS = sorted(i for i in gym.registry if i.startswith("etc_envs/"))
@@ -178,7 +179,8 @@ def test_parallel_env_reproduces_core_with_paper_etc(name):
         mask = policy(pz_env.sim)[0]
         actions = {a: int(s) for a, s in zip(pz_env.agents, mask, strict=True)}
         _, _, _, _, infos = pz_env.step(actions)
-    sim = make_scenario(name, horizon=horizon).make_simulator(1, seed=seed)
+    # one seeding rule for every adapter: the core gets core_seed(seed)
+    sim = make_scenario(name, horizon=horizon).make_simulator(1, seed=core_seed(seed))
     for _ in range(sim.num_steps):
         sim.step(policy(sim))
     np.testing.assert_array_equal(pz_env.sim.events, sim.events)

@@ -28,6 +28,7 @@ from etc_envs.cli import main
 from etc_envs.core import Simulator
 from etc_envs.dynamics import make_dynamics
 from etc_envs.envs import LeaderFollowerVectorEnv, env, parallel_env, raw_env
+from etc_envs.observation import observe
 from etc_envs.references import make_reference
 from etc_envs.scenarios import SCENARIO_NAMES, make_scenario
 from etc_envs.topology import Topology, paper_experiment
@@ -154,7 +155,7 @@ def test_policy_specs_parse_or_value_error(spec):
             assert send.shape == (1, sim.n + 1) and send.dtype == bool
             result = sim.step(send)
             assert np.isfinite(result.disagreement).all()
-            assert np.isfinite(sim.observe()).all()
+            assert np.isfinite(observe(sim)).all()
             assert np.isfinite(sim.x).all()
 
 

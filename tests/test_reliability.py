@@ -28,6 +28,7 @@ from baselines.triggers import RandomSkip
 from etc_envs import analysis
 from etc_envs.cli import main
 from etc_envs.envs import parallel_env
+from etc_envs.observation import observe
 from etc_envs.references import PaperSimulationReference
 from etc_envs.scenarios import make_scenario
 
@@ -131,7 +132,7 @@ def test_simulator_copy_continues_identically(how):
         for field in ("sent", "forced", "disagreement", "truncated", "messages_sent",
                       "messages_dropped", "messages_delivered"):
             np.testing.assert_array_equal(getattr(ra, field), getattr(rb, field))
-        np.testing.assert_array_equal(sim.observe(), twin.observe())
+        np.testing.assert_array_equal(observe(sim), observe(twin))
         if k == 10:
             sim.reset(indices=[1])
             twin.reset(indices=[1])
@@ -211,7 +212,7 @@ def _long_run(name: str, spec: str, scale: float = 10.0) -> dict[str, float]:
             xl = max(xl, float(np.linalg.norm(sim.leader_position()[0])))
             delta = max(delta, float(result.disagreement[0]))
             assert np.isfinite(sim.x).all()
-        assert np.isfinite(sim.observe()).all()
+        assert np.isfinite(observe(sim)).all()
         assert np.isfinite(scenario.analysis().epsilon)
     return {"xl": xl, "delta": delta, "final": float(result.disagreement[0]),
             "rate": float(sim.events.sum() / ((sim.n + 1) * horizon)), "dt": sim.dt}

@@ -7,6 +7,7 @@ import pytest
 
 from baselines import Always, PaperETC
 from etc_envs.dynamics import DifferentialDrive, SingleIntegrator, Unicycle, make_dynamics
+from etc_envs.observation import observe
 from etc_envs.scenarios import ROBOT_DEFAULTS, SCENARIO_NAMES, make_scenario
 
 
@@ -154,7 +155,7 @@ def test_randomized_weights_drive_the_control_law() -> None:
     lead = (sim.topology.alpha * sim.topology.leader_access)[None, :, None]
     expected = -np.einsum("bij,bjk->bik", sim._H, sim.x_hat) + lead * sim.leader_hat[:, None]
     np.testing.assert_allclose(sim.u, expected)
-    obs = sim.observe()
+    obs = observe(sim)
     np.testing.assert_allclose(obs[:, 1:, 11], np.diagonal(sim._H, axis1=1, axis2=2) / 10,
                                rtol=1e-6)
     # with loss randomized too the per-receiver path uses the same per-env weights

@@ -18,8 +18,8 @@ import sweep
 from baselines.learned import PRETRAINED, LearnedTrigger, load_model
 from baselines.spec import parse_policy
 from etc_envs import make_scenario
-from etc_envs.core import OBS_DIM
 from etc_envs.envs.sb3_vec_env import TriggerVecEnv
+from etc_envs.observation import OBS_DIM
 
 OPT_IN = "--trust-policy-file"
 ROOT = Path(__file__).resolve().parents[1]

@@ -13,6 +13,7 @@ from etc_envs.envs.leader_follower_v0 import parallel_env
 from etc_envs.envs.sb3_vec_env import TriggerVecEnv
 from etc_envs.metrics import evaluate
 from etc_envs.references import Line, StopAndGo
+from etc_envs.reward import Reward
 from etc_envs.scenarios import COMMUNICATION_SCENARIOS, make_scenario
 
 
@@ -131,9 +132,9 @@ def test_objective_rewards():
     for _ in range(50):
         result = sim.step(policy(sim))
         price = result.sent.mean(axis=1)[:, None] * 0.1
-        tracking = sim.rewards(result, 0.1, "team", "tracking")
-        excess = sim.rewards(result, 0.1, "team", "excess")
-        fidelity = sim.rewards(result, 0.1, "team", "fidelity")
+        tracking = Reward(0.1, "tracking", "team").compute(sim, result)
+        excess = Reward(0.1, "excess", "team").compute(sim, result)
+        fidelity = Reward(0.1, "fidelity", "team").compute(sim, result)
         shape = tracking.shape
         np.testing.assert_allclose(tracking, np.broadcast_to(
             -(result.disagreement[:, None] * scale + price), shape))
@@ -141,7 +142,7 @@ def test_objective_rewards():
             excess, tracking + result.ideal_disagreement[:, None] * scale)
         np.testing.assert_allclose(fidelity, np.broadcast_to(
             -(result.comm_error[:, None] * scale + price), shape))
-        local = sim.rewards(result, 0.0, "local", "fidelity")
+        local = Reward(0.0, "fidelity", "local").compute(sim, result)
         per = np.linalg.norm(sim.x - sim.x_ideal, axis=-1) * scale
         np.testing.assert_allclose(local[:, 1:], -per)
         # the Frobenius norm is at least every robot's own share
@@ -149,9 +150,9 @@ def test_objective_rewards():
     plain = scenario.make_simulator(1, seed=0)
     result = plain.step(np.ones((1, plain.n + 1), dtype=bool))
     with pytest.raises(RuntimeError, match="twin"):
-        plain.rewards(result, 0.0, "team", "fidelity")
+        Reward(0.0, "fidelity", "team").compute(plain, result)
     with pytest.raises(ValueError, match="objective"):
-        sim.rewards(result, 0.0, "team", "comm")
+        Reward(0.0, "comm", "team").compute(sim, result)
 
 
 def test_adapters_take_the_objective():

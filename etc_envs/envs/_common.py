@@ -8,90 +8,15 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from etc_envs.core import (
-    MESSAGE_KEYS,
-    OBS_CLIP,
-    OBS_DIM,
-    Objective,
-    Simulator,
-    StepResult,
-    check_objective,
-    check_price,
-)
+from etc_envs.core import MESSAGE_KEYS, Simulator, StepResult
+from etc_envs.observation import OBS_CLIP, OBS_DIM
 from etc_envs.render import Renderer
-from etc_envs.scenarios import Scenario, make_scenario
-from etc_envs.topology import Topology
+from etc_envs.scenarios import Scenario
+from etc_envs.task import TaskSpec, core_seed, spec_from
 
 RENDER_MODES = ["human", "rgb_array"]
 RENDER_FPS = 30
 #: Per-step message counts of :class:`~etc_envs.core.StepResult` copied into infos.
-
-
-def build_scenario(scenario: str | Scenario, topology: Topology | None,
-                   horizon: float | None, scenario_kwargs: Mapping[str, Any] | None
-                   ) -> Scenario:
-    """The scenario an env runs: a name (with parameters) or a :class:`Scenario`, overridden.
-
-    Raises:
-        ValueError: unknown scenario name or parameter, or parameters for a built scenario.
-    """
-    if topology is not None and not isinstance(topology, Topology):
-        raise TypeError(f"topology must be a Topology or None, got {type(topology).__name__}")
-    horizon = _optional_real(horizon, "horizon")
-    if scenario_kwargs is not None and (
-            not isinstance(scenario_kwargs, Mapping)
-            or not all(isinstance(k, str) for k in scenario_kwargs)):
-        raise TypeError("scenario_kwargs must be a mapping of parameter names to values, "
-                        f"got {scenario_kwargs!r}")
-    if isinstance(scenario, Scenario):
-        if scenario_kwargs:
-            raise ValueError("scenario_kwargs only apply to a scenario given by name, "
-                             f"got {dict(scenario_kwargs)} with Scenario {scenario.name!r}")
-        if topology is not None:
-            scenario = scenario.with_topology(topology)
-        return scenario if horizon is None else scenario.with_horizon(horizon)
-    if not isinstance(scenario, str):
-        raise ValueError(f"scenario must be a name or a Scenario, got {type(scenario).__name__}")
-    try:
-        return make_scenario(scenario, topology=topology, horizon=horizon,
-                             **dict(scenario_kwargs or {}))
-    except (TypeError, ValueError) as exc:
-        if not scenario_kwargs or "scenario_kwargs" in str(exc):
-            raise
-        # the factories' own messages need not name the parameter (e.g. int('x'))
-        raise type(exc)(f"scenario_kwargs {dict(scenario_kwargs)!r} of scenario "
-                        f"{scenario!r}: {exc}") from None
-
-
-def _optional_real(value: Any, name: str) -> float | None:
-    """``value`` as a float (``None`` stays ``None``); ``TypeError`` naming ``name`` otherwise.
-
-    Integers too large for a float become ``inf`` (rejected by the range checks after).
-    """
-    if value is None:
-        return None
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.number)) \
-            or isinstance(value, np.complexfloating):
-        raise TypeError(f"{name} must be a real number, got {value!r}")
-    try:
-        return float(value)
-    except OverflowError:
-        return float("inf") if value > 0 else float("-inf")
-
-
-def check_seed(seed: Any) -> int | None:
-    """``seed`` as an int (``None`` stays ``None``); ``ValueError`` for a bool, float, str...
-
-    Gymnasium accepts ``seed=True`` (a bool is an int); here it is an error, like every other
-    silent coercion.
-    """
-    if seed is None:
-        return None
-    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
-        raise ValueError(f"seed must be an integer or None, got {seed!r}")
-    if seed < 0:
-        raise ValueError(f"seed must be >= 0, got {seed}")
-    return int(seed)
 
 
 def binary_actions(actions: Any, shape: tuple[int, ...]) -> np.ndarray:
@@ -159,41 +84,47 @@ def scalar_extras(info: Mapping[str, np.ndarray], row: int) -> dict[str, int | f
 
 
 class CoreAdapter:
-    """What every adapter holds: the scenario, its batched core, λ and a renderer.
+    """What every adapter holds: its task, the task's batched core and a renderer.
 
     Subclasses call :meth:`_init_core` from their constructor and set ``_last_sent`` (the
     step's send mask, drawn as a flash) after each step.
     """
 
-    scenario: Scenario
+    task: TaskSpec
     sim: Simulator
-    price: float
     render_mode: str | None
 
-    def _init_core(self, num_envs: int, *, scenario: str | Scenario,
-                   topology: Topology | None, horizon: float | None, price: float,
-                   safety_threshold: float | None, render_mode: str | None,
-                   scenario_kwargs: Mapping[str, Any] | None,
-                   objective: Objective = "tracking") -> None:
-        self.scenario = build_scenario(scenario, topology, horizon, scenario_kwargs)
-        self.price = check_price(price)
-        self.objective: Objective = check_objective(objective)
+    def _init_core(self, num_envs: int, task: TaskSpec | None, task_kwargs: Mapping[str, Any],
+                   render_mode: str | None) -> None:
+        self.task = spec_from(task, task_kwargs)
         self.render_mode = check_render_mode(render_mode)
-        safety_threshold = _optional_real(safety_threshold, "safety_threshold")
-        self.sim = self.scenario.make_simulator(int(num_envs), safety_threshold=safety_threshold,
-                                                twin=self.objective != "tracking")
+        self.sim = self.task.make_simulator(int(num_envs))
         self._last_sent: np.ndarray | None = None
         self._renderer: Renderer | None = None
 
-    def _reset_core(self, seed: int | None) -> None:
-        """Reset every team of the core after ``gymnasium``'s ``reset(seed=...)``.
+    @property
+    def scenario(self) -> Scenario:
+        """The task's scenario."""
+        return self.task.scenario
 
-        A seed re-seeds the core from ``self.np_random`` (then the core's own generator is the
-        only randomness); without one the core's generator continues.
-        """
-        check_seed(seed)
-        core_seed = None if seed is None else int(self.np_random.integers(2**63))
-        self.sim.reset(seed=core_seed)
+    @property
+    def price(self) -> float:
+        """λ, the price of one broadcast."""
+        return self.task.reward.price
+
+    @property
+    def objective(self) -> str:
+        """What the reward's error term measures."""
+        return self.task.reward.objective
+
+    @property
+    def reward_mode(self) -> str:
+        """``"team"`` or ``"local"``."""
+        return self.task.reward.mode
+
+    def _reset_core(self, seed: int | None) -> None:
+        """Reset every team of the core: ``seed`` through :func:`etc_envs.task.core_seed`."""
+        self.sim.reset(seed=core_seed(seed))
         self._last_sent = None
 
     def __getstate__(self) -> dict[str, Any]:

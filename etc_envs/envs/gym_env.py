@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import gymnasium
@@ -13,19 +13,19 @@ from gymnasium.envs.registration import EnvSpec
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
-from etc_envs.core import Objective, StepResult
+from etc_envs.checks import integer
+from etc_envs.core import StepResult
 from etc_envs.envs._common import (
     RENDER_FPS,
     RENDER_MODES,
     CoreAdapter,
     binary_actions,
-    check_seed,
     scalar_extras,
     step_info,
     team_observation_space,
 )
-from etc_envs.scenarios import Scenario
-from etc_envs.topology import Topology
+from etc_envs.observation import observe
+from etc_envs.task import TaskSpec, check_seed, core_seed
 
 __all__ = ["LeaderFollowerEnv", "LeaderFollowerVectorEnv"]
 
@@ -105,15 +105,11 @@ class LeaderFollowerEnv(CoreAdapter, gymnasium.Env):
 
     metadata = {"render_modes": RENDER_MODES, "render_fps": RENDER_FPS}
 
-    def __init__(self, *, scenario: str | Scenario = "paper-sim-partial",
-                 topology: Topology | None = None, horizon: float | None = None,
-                 price: float = 0.01, safety_threshold: float | None = None,
-                 render_mode: str | None = None,
-                 scenario_kwargs: Mapping[str, Any] | None = None,
-                 objective: Objective = "tracking") -> None:
-        self._init_core(1, scenario=scenario, topology=topology, horizon=horizon, price=price,
-                        safety_threshold=safety_threshold, render_mode=render_mode,
-                        scenario_kwargs=scenario_kwargs, objective=objective)
+    def __init__(self, task: TaskSpec | None = None, *, render_mode: str | None = None,
+                 **task_kwargs: Any) -> None:
+        self._init_core(1, task, task_kwargs, render_mode)
+        if self.task.reward.mode != "team":
+            raise ValueError("the Gymnasium env has one agent: its reward mode is 'team'")
         self.action_space = spaces.MultiBinary(self.sim.n + 1)
         self.observation_space = team_observation_space(self.sim.n + 1)
         self._over = True
@@ -145,7 +141,7 @@ class LeaderFollowerEnv(CoreAdapter, gymnasium.Env):
         self._over = False
         if self.render_mode == "human":
             self.render()
-        return self.sim.observe()[0], self._info(None)
+        return observe(self.sim)[0], self._info(None)
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Broadcast for the agents whose entry of ``action`` is 1, advance by ``dt``.
@@ -164,13 +160,13 @@ class LeaderFollowerEnv(CoreAdapter, gymnasium.Env):
             raise RuntimeError("the episode is over: call reset() before step()")
         result = self.sim.step(send[None])
         self._last_sent = result.sent[0]
-        reward = float(self.sim.rewards(result, self.price, "team", self.objective)[0, 0])
+        reward = float(self.task.reward.compute(self.sim, result)[0, 0])
         terminated = bool(result.diverged[0])
         truncated = bool(result.truncated[0]) and not terminated
         self._over = terminated or truncated
         if self.render_mode == "human":
             self.render()
-        return self.sim.observe()[0], reward, terminated, truncated, self._info(result)
+        return observe(self.sim)[0], reward, terminated, truncated, self._info(result)
 
     def _info(self, result: StepResult | None) -> dict[str, Any]:
         info = step_info(self.sim, result)
@@ -236,16 +232,14 @@ class LeaderFollowerVectorEnv(CoreAdapter, gymnasium.vector.VectorEnv):
     metadata = {"render_modes": RENDER_MODES, "render_fps": RENDER_FPS,
                 "autoreset_mode": AutoresetMode.NEXT_STEP}
 
-    def __init__(self, num_envs: int = 1, *, scenario: str | Scenario = "paper-sim-partial",
-                 topology: Topology | None = None, horizon: float | None = None,
-                 price: float = 0.01, safety_threshold: float | None = None,
+    def __init__(self, num_envs: int = 1, task: TaskSpec | None = None, *,
                  render_mode: str | None = None,
-                 scenario_kwargs: Mapping[str, Any] | None = None,
-                 objective: Objective = "tracking",
-                 autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP) -> None:
-        if isinstance(num_envs, (bool, np.bool_)) or not isinstance(num_envs, (int, np.integer)) \
-                or num_envs < 1:
-            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+                 autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+                 **task_kwargs: Any) -> None:
+        try:
+            num_envs = integer(num_envs, "num_envs", minimum=1)
+        except TypeError as exc:
+            raise ValueError(str(exc)) from None
         try:
             self.autoreset_mode = AutoresetMode(autoreset_mode)
         except ValueError:
@@ -253,10 +247,10 @@ class LeaderFollowerVectorEnv(CoreAdapter, gymnasium.vector.VectorEnv):
             raise ValueError(f"autoreset_mode must be one of {choices}, got "
                              f"{autoreset_mode!r}") from None
         self.metadata = {**type(self).metadata, "autoreset_mode": self.autoreset_mode}
-        self._init_core(int(num_envs), scenario=scenario, topology=topology, horizon=horizon,
-                        price=price, safety_threshold=safety_threshold,
-                        render_mode=render_mode, scenario_kwargs=scenario_kwargs,
-                        objective=objective)
+        self._init_core(num_envs, task, task_kwargs, render_mode)
+        if self.task.reward.mode != "team":
+            raise ValueError("the Gymnasium env has one agent per team: its reward mode is "
+                             "'team'")
         self.num_envs = self.sim.num_envs
         self.single_action_space = spaces.MultiBinary(self.sim.n + 1)
         self.single_observation_space = team_observation_space(self.sim.n + 1)
@@ -295,14 +289,14 @@ class LeaderFollowerVectorEnv(CoreAdapter, gymnasium.vector.VectorEnv):
             self.sim.reset(indices=None if rows.size == self.num_envs else rows)
         self._ended[rows] = False
         self._last_sent = None
-        return self.sim.observe(), self._infos(None)
+        return observe(self.sim), self._infos(None)
 
     @staticmethod
     def _core_seed(seed: int | None) -> int:
-        """The core seed :class:`LeaderFollowerEnv` derives from ``reset(seed=seed)``."""
+        """The core seed of a sub-env reset with ``seed`` (fresh entropy for ``None``)."""
         if seed is None:
             return int(np.random.SeedSequence().generate_state(1, np.uint64)[0] >> np.uint64(1))
-        return int(np.random.default_rng(seed).integers(2**63))
+        return int(core_seed(seed))
 
     def _seed_list(self, seed: int | Sequence[int | None] | None) -> list[int | None]:
         if seed is None:
@@ -356,7 +350,7 @@ class LeaderFollowerVectorEnv(CoreAdapter, gymnasium.vector.VectorEnv):
         # their end and then reset, which discards that step (its random draws for position
         # noise or packet loss are spent all the same)
         result = self.sim.step(send)
-        rewards = self.sim.rewards(result, self.price, "team", self.objective)[:, 0]
+        rewards = self.task.reward.compute(self.sim, result)[:, 0]
         terminated = result.diverged.copy()
         truncated = result.truncated & ~terminated
         infos = self._infos(result)
@@ -370,7 +364,7 @@ class LeaderFollowerVectorEnv(CoreAdapter, gymnasium.vector.VectorEnv):
         if mode == AutoresetMode.SAME_STEP and ended.any():
             done = np.flatnonzero(ended)
             final_obs = np.empty(self.num_envs, dtype=object)
-            stepped = self.sim.observe()
+            stepped = observe(self.sim)
             for i in done:
                 final_obs[i] = stepped[i]
             final_info = {k: v for k, v in infos.items() if not k.startswith("_")}
@@ -380,12 +374,12 @@ class LeaderFollowerVectorEnv(CoreAdapter, gymnasium.vector.VectorEnv):
             _copy_rows(infos, self._infos(None), done)
             infos.update({"final_obs": final_obs, "_final_obs": ended.copy(),
                           "final_info": final_info, "_final_info": ended.copy()})
-            obs = self.sim.observe()
+            obs = observe(self.sim)
             self._ended[:] = False
         else:
             self._ended = ended
         self._last_sent = result.sent
-        return (self.sim.observe() if obs is None else obs, rewards, terminated, truncated,
+        return (observe(self.sim) if obs is None else obs, rewards, terminated, truncated,
                 infos)
 
     def _infos(self, result: StepResult | None) -> dict[str, Any]:

@@ -10,25 +10,17 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 from pettingzoo.utils import conversions, wrappers
 
-from etc_envs.core import (
-    MESSAGE_KEYS,
-    OBS_CLIP,
-    OBS_DIM,
-    Objective,
-    RewardMode,
-    StepResult,
-    check_reward_mode,
-)
+from etc_envs.checks import integer, optional
+from etc_envs.core import MESSAGE_KEYS, StepResult
 from etc_envs.envs._common import (
     RENDER_FPS,
     RENDER_MODES,
     CoreAdapter,
     agent_observation_space,
     binary_actions,
-    check_seed,
 )
-from etc_envs.scenarios import Scenario
-from etc_envs.topology import Topology
+from etc_envs.observation import OBS_CLIP, OBS_DIM, observe
+from etc_envs.task import TaskSpec, check_seed
 
 __all__ = ["LeaderFollowerParallelEnv", "parallel_env", "raw_env", "env", "LEGACY_AGENT_NAMES"]
 
@@ -53,6 +45,9 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
     included) decides whether to broadcast its current state. The paper's event trigger
     (``‖e_i‖ ≥ g(t)``, :class:`baselines.PaperETC`) is the analytic baseline. This env is the
     ``B = 1`` view of :class:`etc_envs.core.Simulator`, exposed as :attr:`sim`.
+
+    The task (scenario, reward, safety cap) is one :class:`etc_envs.task.TaskSpec`, given as
+    ``task=`` or built from the keyword arguments below (``TaskSpec.from_kwargs``).
 
     Agents are ``["leader_0", "robot_1", ..., "robot_n"]`` (agent index 0 of the core is the
     leader), PettingZoo's ``<descriptor>_<number>`` form; before version 0.2 the leader was
@@ -122,6 +117,7 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
 
     ## Arguments
 
+    - ``task``: a :class:`etc_envs.task.TaskSpec` (then none of the task arguments below).
     - ``scenario``: a name from :data:`etc_envs.SCENARIO_NAMES` or a :class:`Scenario`
       (default ``"paper-sim-partial"``).
     - ``topology``: a :class:`Topology` that replaces the scenario's graph, α and leader links.
@@ -156,22 +152,10 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
     metadata = {"name": "leader_follower_v0", "render_modes": RENDER_MODES,
                 "render_fps": RENDER_FPS, "is_parallelizable": True}
 
-    def __init__(self, *, scenario: str | Scenario = "paper-sim-partial",
-                 topology: Topology | None = None, horizon: float | None = None,
-                 price: float = 0.01, reward: RewardMode = "team",
-                 safety_threshold: float | None = None, render_mode: str | None = None,
-                 scenario_kwargs: Mapping[str, Any] | None = None,
-                 objective: Objective = "tracking", max_cycles: int | None = None) -> None:
-        check_reward_mode(reward)
-        if max_cycles is not None and (isinstance(max_cycles, (bool, np.bool_)) or not
-                                       isinstance(max_cycles, (int, np.integer))
-                                       or max_cycles < 1):
-            raise ValueError(f"max_cycles must be an integer >= 1 or None, got {max_cycles!r}")
-        self._init_core(1, scenario=scenario, topology=topology, horizon=horizon, price=price,
-                        safety_threshold=safety_threshold, render_mode=render_mode,
-                        scenario_kwargs=scenario_kwargs, objective=objective)
-        self.reward_mode: RewardMode = reward
-        self.max_cycles = None if max_cycles is None else int(max_cycles)
+    def __init__(self, task: TaskSpec | None = None, *, render_mode: str | None = None,
+                 max_cycles: int | None = None, **task_kwargs: Any) -> None:
+        self.max_cycles = optional(integer, max_cycles, "max_cycles", minimum=1)
+        self._init_core(1, task, task_kwargs, render_mode)
         n = self.sim.n
         self.possible_agents = ["leader_0"] + [f"robot_{i}" for i in range(1, n + 1)]
         self.agents: list[str] = []
@@ -203,7 +187,7 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
         if seed is not None:
             for i, agent in enumerate(self.possible_agents):
                 self.action_spaces[agent].seed(int(seed) + i)
-        self.sim.reset(seed=seed)
+        self._reset_core(seed)
         self.agents = self.possible_agents[:]
         self._last_sent = None
         if self.render_mode == "human":
@@ -244,7 +228,7 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
             send = binary_actions([values], (1, len(self.possible_agents)))
         result = self.sim.step(send)
         self._last_sent = result.sent[0]
-        rewards = self.sim.rewards(result, self.price, self.reward_mode, self.objective)[0]
+        rewards = self.task.reward.compute(self.sim, result)[0]
         diverged = bool(result.diverged[0])
         done = bool(result.truncated[0]) or (
             self.max_cycles is not None and int(self.sim.steps[0]) >= self.max_cycles)
@@ -260,7 +244,7 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
         return obs, reward_dict, terminations, truncations, infos
 
     def _observations(self) -> ObsDict:
-        return dict(zip(self.possible_agents, self.sim.observe()[0], strict=True))
+        return dict(zip(self.possible_agents, observe(self.sim)[0], strict=True))
 
     def _infos(self, result: StepResult | None) -> InfoDict:
         sim = self.sim
@@ -285,7 +269,7 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
 
     def state(self) -> np.ndarray:
         """Every agent's observation, flattened: ``((n+1)·OBS_DIM,)`` float32."""
-        return self.sim.observe()[0].ravel()
+        return observe(self.sim)[0].ravel()
 
     def close(self) -> None:
         """Close the render window, if any."""

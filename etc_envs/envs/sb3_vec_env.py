@@ -1,8 +1,8 @@
 """Stable-Baselines3 ``VecEnv`` over the batched core: one sub-env per (team, agent) pair.
 
 A shared policy then learns from every robot at once and runs decentralised: each sub-env's
-observation is one agent's local observation (:meth:`etc_envs.core.Simulator.observe`, whose
-``is_leader`` feature tells the leader apart). Several scenarios (for example random DAGs of
+observation is one agent's local observation (:func:`etc_envs.observation.observe`, whose
+``is_leader`` feature tells the leader apart). Several tasks (for example random DAGs of
 different sizes) can be mixed; each keeps its own batched simulator and the sub-envs are
 their concatenation, team-major then agent.
 """
@@ -10,6 +10,7 @@ their concatenation, team-major then agent.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
@@ -21,24 +22,32 @@ from stable_baselines3.common.vec_env.base_vec_env import (
     VecEnvStepReturn,
 )
 
-from etc_envs.core import (
-    OBS_DIM,
-    Objective,
-    RewardMode,
-    Simulator,
-    check_objective,
-    check_price,
-    check_reward_mode,
-)
-from etc_envs.envs._common import (
-    _optional_real,
-    agent_observation_space,
-    binary_actions,
-    check_seed,
-)
-from etc_envs.scenarios import Scenario, make_scenario
+from etc_envs.checks import integer
+from etc_envs.core import Simulator
+from etc_envs.envs._common import agent_observation_space, binary_actions
+from etc_envs.observation import OBS_DIM, observe
+from etc_envs.scenarios import Scenario
+from etc_envs.task import TaskSpec, check_seed, core_seed, spec_from
 
-__all__ = ["TriggerVecEnv"]
+__all__ = ["TriggerVecEnv", "SubEnv"]
+
+
+@dataclass(frozen=True)
+class SubEnv:
+    """What one sub-env of a :class:`TriggerVecEnv` is: one agent of one team of a task.
+
+    ``get_attr`` reads these fields (``task``, ``scenario``, ``team``, ``agent``; anything
+    else falls back to the vec env's shared attributes).
+    """
+
+    task: TaskSpec
+    team: int
+    agent: int
+
+    @property
+    def scenario(self) -> Scenario:
+        """The sub-env's scenario."""
+        return self.task.scenario
 
 
 class TriggerVecEnv(VecEnv):
@@ -48,60 +57,85 @@ class TriggerVecEnv(VecEnv):
     observation in ``infos[i]["terminal_observation"]``, ``infos[i]["TimeLimit.truncated"]``
     (``True`` at the horizon; a team that diverges ends with ``infos[i]["diverged"] = True``
     and ``TimeLimit.truncated = False``, a termination), and seeds from :meth:`seed` applied
-    at the next :meth:`reset`. The simulation step is vectorised (a Python loop runs only over
-    the few scenarios); the infos list is built per sub-env, as SB3 requires. With
-    ``render_mode="rgb_array"``, :meth:`render` returns a frame of team 0 of the first
-    scenario (what SB3's ``VecVideoRecorder`` records).
+    at the next :meth:`reset` (the simulator of task ``k`` gets ``core_seed(seed + first
+    sub-env of k)``, :func:`etc_envs.task.core_seed`). The simulation step is vectorised (a
+    Python loop runs only over the few tasks); the infos list is built per sub-env, as SB3
+    requires. ``get_attr`` / ``env_method`` act on sub-envs (:class:`SubEnv`; ``"reset"``
+    resets the teams of the given sub-envs). With ``render_mode="rgb_array"``,
+    :meth:`render` returns a frame of team 0 of the first task (what SB3's
+    ``VecVideoRecorder`` records).
 
     Args:
-        scenarios: a scenario, a scenario name, or a sequence of them.
-        teams: teams (batch size ``B``) per scenario.
-        price: λ, the price of one broadcast in the reward.
-        reward: ``"team"`` or ``"local"`` (see :meth:`etc_envs.core.Simulator.rewards`).
-        safety_threshold: force a broadcast when ``‖e_i‖`` reaches this cap.
-        seed: seed of the first reset (scenario ``k`` gets ``seed + first sub-env of k``).
-        objective: ``"tracking"``, ``"excess"`` or ``"fidelity"`` (the last two run the
-            ideal-communication twin beside every team).
+        tasks: a :class:`~etc_envs.task.TaskSpec`, a scenario, a scenario name, or a sequence
+            of them; scenarios and names are made tasks with ``task_kwargs``.
+        teams: teams (batch size ``B``) per task.
+        seed: seed of the first reset.
         render_mode: ``None`` or ``"rgb_array"``.
+        **task_kwargs: :meth:`TaskSpec.from_kwargs` arguments for tasks given as scenarios:
+            ``price``, ``reward`` (``"team"`` / ``"local"``), ``objective``,
+            ``safety_threshold``, ``horizon``...
     """
 
-    def __init__(self, scenarios: Scenario | str | Sequence[Scenario | str], *, teams: int = 8,
-                 price: float = 0.01, reward: RewardMode = "team",
-                 safety_threshold: float | None = None, seed: int | None = None,
-                 objective: Objective = "tracking", render_mode: str | None = None) -> None:
-        if isinstance(scenarios, (Scenario, str)):
-            scenarios = [scenarios]
-        self.scenarios = [make_scenario(s) if isinstance(s, str) else s for s in scenarios]
-        if not self.scenarios:
-            raise ValueError("TriggerVecEnv needs at least one scenario")
-        if isinstance(teams, bool) or not isinstance(teams, (int, np.integer)) or teams < 1:
-            raise ValueError(f"teams must be an integer >= 1, got {teams!r}")
-        self.price = check_price(price)
-        self.reward_mode: RewardMode = check_reward_mode(reward)
-        self.objective: Objective = check_objective(objective)
-        safety_threshold = _optional_real(safety_threshold, "safety_threshold")
+    def __init__(self, tasks: TaskSpec | Scenario | str | Sequence[TaskSpec | Scenario | str],
+                 *, teams: int = 8, seed: int | None = None, render_mode: str | None = None,
+                 **task_kwargs: Any) -> None:
+        if isinstance(tasks, (TaskSpec, Scenario, str)):
+            tasks = [tasks]
+        self.tasks: list[TaskSpec] = []
+        for t in tasks:
+            if isinstance(t, TaskSpec) and task_kwargs:
+                raise TypeError("task keyword arguments apply to scenarios, not to TaskSpecs: "
+                                f"{sorted(task_kwargs)}")
+            self.tasks.append(t if isinstance(t, TaskSpec)
+                              else spec_from(None, {"scenario": t, **task_kwargs}))
+        if not self.tasks:
+            raise ValueError("TriggerVecEnv needs at least one task")
+        rewards = {t.reward for t in self.tasks}
+        if len(rewards) > 1:
+            raise ValueError(f"every task of one TriggerVecEnv shares its reward, got {rewards}")
+        try:
+            teams = integer(teams, "teams", minimum=1)
+        except TypeError as exc:
+            raise ValueError(str(exc)) from None
         seed = check_seed(seed)
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.render_mode = render_mode
+        self.reward = self.tasks[0].reward
         self._renderer = None
-        self.sims: list[Simulator] = [
-            s.make_simulator(num_envs=int(teams), seed=seed, safety_threshold=safety_threshold,
-                             twin=self.objective != "tracking")
-            for s in self.scenarios]
+        self.sims: list[Simulator] = [t.make_simulator(num_envs=teams) for t in self.tasks]
         sizes = [sim.num_envs * (sim.n + 1) for sim in self.sims]
         self._bounds = np.concatenate([[0], np.cumsum(sizes)])
         super().__init__(int(self._bounds[-1]), agent_observation_space(), gym.spaces.Discrete(2))
-        if seed is not None:
+        if seed is not None:   # (SB3's seed(None) would draw from NumPy's global generator)
             self.seed(seed)
         self._actions = np.zeros(self.num_envs, dtype=bool)
+
+    @property
+    def scenarios(self) -> list[Scenario]:
+        """The tasks' scenarios, in order."""
+        return [t.scenario for t in self.tasks]
+
+    @property
+    def price(self) -> float:
+        """λ, the price of one broadcast."""
+        return self.reward.price
+
+    @property
+    def objective(self) -> str:
+        """What the reward's error term measures."""
+        return self.reward.objective
+
+    @property
+    def reward_mode(self) -> str:
+        """``"team"`` or ``"local"``."""
+        return self.reward.mode
 
     # ------------------------------------------------------------- VecEnv API
     def reset(self) -> VecEnvObs:
         """Reset every team (applying pending seeds) and return all observations."""
         for k, sim in enumerate(self.sims):
-            seed = self._seeds[int(self._bounds[k])]
-            sim.reset(seed=seed)
+            sim.reset(seed=core_seed(self._seeds[int(self._bounds[k])]))
         self._reset_seeds()
         self._reset_options()
         return self._observe()
@@ -118,9 +152,8 @@ class TriggerVecEnv(VecEnv):
             lo, hi = int(self._bounds[k]), int(self._bounds[k + 1])
             n1 = sim.n + 1
             result = sim.step(self._actions[lo:hi].reshape(sim.num_envs, n1))
-            rewards[lo:hi] = sim.rewards(result, self.price, self.reward_mode,
-                                         self.objective).ravel()
-            block = sim.observe().reshape(-1, OBS_DIM)
+            rewards[lo:hi] = self.reward.compute(sim, result).ravel()
+            block = observe(sim).reshape(-1, OBS_DIM)
             finished = np.flatnonzero(result.truncated | result.diverged)
             if finished.size:
                 rows = (finished[:, None] * n1 + np.arange(n1)).ravel()
@@ -133,7 +166,7 @@ class TriggerVecEnv(VecEnv):
                     if diverged:
                         infos[lo + r]["diverged"] = True
                 sim.reset(indices=finished)
-                block = sim.observe().reshape(-1, OBS_DIM)
+                block = observe(sim).reshape(-1, OBS_DIM)
             obs[lo:hi] = block
             forced = np.flatnonzero(result.forced.ravel())
             for r in forced:
@@ -147,36 +180,62 @@ class TriggerVecEnv(VecEnv):
             self._renderer = None
 
     def render(self, mode: str | None = None) -> np.ndarray | None:
-        """A frame of team 0 of the first scenario (``rgb_array`` mode), else ``None``."""
+        """A frame of team 0 of the first task (``rgb_array`` mode), else ``None``."""
         if (mode or self.render_mode) != "rgb_array":
             return None
-        if self._renderer is None:
-            from etc_envs.render import Renderer
-
-            self._renderer = Renderer()
-        return self._renderer.render(self.sims[0], 0)
+        return self._team_frame(0, 0)
 
     def get_images(self) -> list[np.ndarray]:
-        """One frame per team of the first scenario (SB3's ``VecEnv.get_images``)."""
+        """One frame per team of the first task (SB3's ``VecEnv.get_images``)."""
         if self.render_mode != "rgb_array":
             return []
-        frame = self.render()
-        assert frame is not None
-        return [self._renderer.render(self.sims[0], k) for k in range(self.sims[0].num_envs)]
+        return [self._team_frame(0, k) for k in range(self.sims[0].num_envs)]
 
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
-        """Attributes are shared by all sub-envs: the same value for each index."""
-        return [getattr(self, attr_name) for _ in self._get_indices(indices)]
+        """The attribute of each requested sub-env (:class:`SubEnv`, else the shared one)."""
+        out = []
+        for i in self._get_indices(indices):
+            sub = self.sub_env(i)
+            out.append(getattr(sub, attr_name) if hasattr(sub, attr_name)
+                       else getattr(self, attr_name))
+        return out
 
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
-        """Set a shared attribute (it applies to every sub-env)."""
+        """Set a shared attribute; it applies to every sub-env, so ``indices`` must be all.
+
+        Raises:
+            ValueError: a subset of sub-envs (their attributes are shared), or a field of
+                :class:`SubEnv`.
+        """
+        if sorted(self._get_indices(indices)) != list(range(self.num_envs)):
+            raise ValueError("TriggerVecEnv's attributes are shared by all sub-envs: set them "
+                             "for every index")
+        if attr_name in ("task", "team", "agent", "scenario"):
+            raise ValueError(f"{attr_name!r} is fixed per sub-env")
         setattr(self, attr_name, value)
 
     def env_method(self, method_name: str, *method_args: Any, indices: VecEnvIndices = None,
                    **method_kwargs: Any) -> list[Any]:
-        """Call a method of this vec env once per requested index."""
-        method = getattr(self, method_name)
-        return [method(*method_args, **method_kwargs) for _ in self._get_indices(indices)]
+        """Call a method on each requested sub-env.
+
+        ``"reset"`` resets the team of each sub-env (each team once) and returns each
+        sub-env's new observation; ``"render"`` returns its team's frame. Any other name is
+        a method of :class:`SubEnv`.
+        """
+        idx = list(self._get_indices(indices))
+        if method_name == "reset":
+            teams: dict[int, set[int]] = {}
+            for i in idx:
+                k, team, _ = self._locate(i)
+                teams.setdefault(k, set()).add(team)
+            for k, rows in teams.items():
+                self.sims[k].reset(indices=np.array(sorted(rows)))
+            obs = self._observe()
+            return [obs[i] for i in idx]
+        if method_name == "render":
+            return [self._team_frame(*self._locate(i)[:2]) for i in idx]
+        return [getattr(self.sub_env(i), method_name)(*method_args, **method_kwargs)
+                for i in idx]
 
     def env_is_wrapped(self, wrapper_class: type[gym.Wrapper],
                        indices: VecEnvIndices = None) -> list[bool]:
@@ -184,5 +243,25 @@ class TriggerVecEnv(VecEnv):
         return [False for _ in self._get_indices(indices)]
 
     # --------------------------------------------------------------- helpers
+    def _locate(self, index: int) -> tuple[int, int, int]:
+        """``(task, team, agent)`` of sub-env ``index``."""
+        if not 0 <= index < self.num_envs:
+            raise IndexError(f"sub-env index {index} outside 0..{self.num_envs - 1}")
+        k = int(np.searchsorted(self._bounds, index, side="right") - 1)
+        team, agent = divmod(index - int(self._bounds[k]), self.sims[k].n + 1)
+        return k, team, agent
+
+    def sub_env(self, index: int) -> SubEnv:
+        """What sub-env ``index`` is (its task, team and agent)."""
+        k, team, agent = self._locate(index)
+        return SubEnv(self.tasks[k], team, agent)
+
+    def _team_frame(self, k: int, team: int) -> np.ndarray:
+        if self._renderer is None:
+            from etc_envs.render import Renderer
+
+            self._renderer = Renderer()
+        return self._renderer.render(self.sims[k], team)
+
     def _observe(self) -> np.ndarray:
-        return np.concatenate([sim.observe().reshape(-1, OBS_DIM) for sim in self.sims])
+        return np.concatenate([observe(sim).reshape(-1, OBS_DIM) for sim in self.sims])

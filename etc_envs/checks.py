@@ -1,0 +1,97 @@
+"""Argument checks shared by every layer: real numbers, integers, probabilities, optionals.
+
+Each check returns the value converted (``float`` / ``int``) or raises: ``TypeError`` when
+the value is not of the kind asked for (``bool`` is never a number here, and a float is
+never an integer), ``ValueError`` when it is out of range. Messages name the argument and
+show the value (shortened).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+import numpy as np
+
+__all__ = ["real", "integer", "probability", "optional", "short"]
+
+T = TypeVar("T")
+
+
+def short(value: Any, limit: int = 80) -> str:
+    """``repr(value)`` cut to ``limit`` characters (error messages echo user input)."""
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+def _interval(minimum: float | None, maximum: float | None, open_min: bool,
+              open_max: bool) -> str:
+    lo = "(-inf" if minimum is None else f"{'(' if open_min else '['}{minimum:g}"
+    hi = "inf)" if maximum is None else f"{maximum:g}{')' if open_max else ']'}"
+    return f"{lo}, {hi}"
+
+
+def real(value: Any, name: str, *, minimum: float | None = None,
+         maximum: float | None = None, open_min: bool = False, open_max: bool = False,
+         finite: bool = True) -> float:
+    """``value`` as a float, checked against an interval.
+
+    Args:
+        value: an int, float or NumPy real (not a bool, not a string).
+        name: the argument's name, for messages.
+        minimum: lower end of the interval (``None``: unbounded).
+        maximum: upper end (``None``: unbounded).
+        open_min: exclude ``minimum`` itself.
+        open_max: exclude ``maximum`` itself.
+        finite: refuse NaN and ±inf.
+
+    Raises:
+        TypeError: not a real number.
+        ValueError: not finite (when ``finite``) or outside the interval.
+    """
+    if isinstance(value, (bool, np.bool_)) or not isinstance(
+            value, (int, float, np.integer, np.floating)):
+        raise TypeError(f"{name} must be a real number, got {short(value)}")
+    try:
+        x = float(value)
+    except OverflowError:   # an int beyond the float range
+        x = math.inf if value > 0 else -math.inf
+    bounded = minimum is not None or maximum is not None
+    where = f" in {_interval(minimum, maximum, open_min, open_max)}" if bounded else ""
+    if finite and not math.isfinite(x):
+        raise ValueError(f"{name} must be finite{where}, got {short(value)}")
+    if math.isnan(x) or (minimum is not None and (x < minimum or (open_min and x == minimum))) \
+            or (maximum is not None and (x > maximum or (open_max and x == maximum))):
+        raise ValueError(f"{name} must be finite and{where}, got {short(value)}"
+                         if finite else f"{name} must lie{where}, got {short(value)}")
+    return x
+
+
+def integer(value: Any, name: str, *, minimum: int | None = None,
+            maximum: int | None = None) -> int:
+    """``value`` as an int (an int or NumPy integer, not a bool or a float), in range.
+
+    Raises:
+        TypeError: not an integer.
+        ValueError: outside ``[minimum, maximum]``.
+    """
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        raise TypeError(f"{name} must be an integer, got {short(value)}")
+    k = int(value)
+    if (minimum is not None and k < minimum) or (maximum is not None and k > maximum):
+        lo = "" if minimum is None else f">= {minimum}"
+        hi = "" if maximum is None else f"<= {maximum}"
+        raise ValueError(f"{name} must be an integer {' and '.join(p for p in (lo, hi) if p)}, "
+                         f"got {k}")
+    return k
+
+
+def probability(value: Any, name: str, *, open_max: bool = True) -> float:
+    """A probability in ``[0, 1)`` (``open_max=False``: ``[0, 1]``)."""
+    return real(value, name, minimum=0.0, maximum=1.0, open_max=open_max)
+
+
+def optional(check: Callable[..., T], value: Any, name: str, **kwargs: Any) -> T | None:
+    """``None`` stays ``None``; anything else goes through ``check(value, name, **kwargs)``."""
+    return None if value is None else check(value, name, **kwargs)

@@ -1,0 +1,85 @@
+"""Per-episode randomization: what the simulator may draw at each reset, and the draws.
+
+``randomize = {"weights" | "loss" | "noise": (low, high)}`` draws, per environment and at
+each of its resets, from uniform ranges: ``"weights"`` (every edge weight of the same graph,
+so ``H = L + αM`` becomes per environment; the threshold ``g`` stays the scenario's),
+``"loss"`` (packet loss probability) and ``"noise"`` (the position-measurement σ). Batched
+random references are redrawn at every reset anyway. :func:`check_randomize` validates the
+ranges; :func:`draw` makes one reset's draws in a fixed order (weights, loss, noise) from the
+simulator's generator, and the simulator applies them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from etc_envs.checks import short
+
+__all__ = ["RANDOMIZE_KEYS", "check_randomize", "Draws", "draw"]
+
+#: Parameters that can be drawn per episode, with their allowed ranges.
+RANDOMIZE_KEYS: dict[str, tuple[float, float]] = {
+    "weights": (0.0, np.inf),   # edge weights w_ij > 0 (same graph)
+    "loss": (0.0, 1.0),         # packet loss probability, in [0, 1)
+    "noise": (0.0, np.inf),     # position noise σ >= 0 (scenario units)
+}
+
+
+def check_randomize(randomize: Mapping[str, tuple[float, float]] | None
+                    ) -> dict[str, tuple[float, float]]:
+    """Validated ``{key: (low, high)}`` ranges of per-episode randomization.
+
+    Raises:
+        ValueError: unknown key, or a range that is not ``low <= high`` inside the allowed one.
+    """
+    out: dict[str, tuple[float, float]] = {}
+    for key, bounds in dict(randomize or {}).items():
+        if key not in RANDOMIZE_KEYS:
+            raise ValueError(f"unknown randomize key {short(key)}; choose from "
+                             f"{sorted(RANDOMIZE_KEYS)}")
+        try:
+            lo, hi = (float(v) for v in bounds)
+        except (TypeError, ValueError):
+            raise ValueError(f"randomize[{key!r}] must be (low, high), got {short(bounds)}"
+                             ) from None
+        floor, ceil = RANDOMIZE_KEYS[key]
+        ok = np.isfinite(lo) and np.isfinite(hi) and floor <= lo <= hi
+        ok = ok and (hi < ceil) and not (key == "weights" and lo <= 0)
+        if not ok:
+            raise ValueError(f"randomize[{key!r}] must satisfy {floor} <= low <= high < {ceil}"
+                             f"{' and low > 0' if key == 'weights' else ''}, got {short(bounds)}")
+        out[key] = (lo, hi)
+    return out
+
+
+@dataclass
+class Draws:
+    """One reset's draws for ``m`` environments (``None``: not randomized).
+
+    Attributes:
+        weights: edge weights ``(m, n, n)`` (0 where the graph has no edge).
+        loss: packet loss probabilities ``(m,)``.
+        noise: position-noise σ ``(m,)``.
+    """
+
+    weights: np.ndarray | None = None
+    loss: np.ndarray | None = None
+    noise: np.ndarray | None = None
+
+
+def draw(randomize: Mapping[str, tuple[float, float]], edges: np.ndarray, m: int,
+         rng) -> Draws:  # noqa: ANN001 - a Generator or one of etc_envs.rng's
+    """Draw the randomized parameters of ``m`` environments (``edges``: ``(n, n)`` bool)."""
+    out = Draws()
+    n = edges.shape[0]
+    if "weights" in randomize:
+        lo, hi = randomize["weights"]
+        out.weights = rng.uniform(lo, hi, size=(m, n, n)) * edges
+    if "loss" in randomize:
+        out.loss = rng.uniform(*randomize["loss"], size=m)
+    if "noise" in randomize:
+        out.noise = rng.uniform(*randomize["noise"], size=m)
+    return out

@@ -1,0 +1,107 @@
+"""Random-number generators for batches whose environments must draw alike or apart.
+
+* :class:`RepeatedGenerator`: a batch of ``repeats`` copies of the same ``E`` episodes
+  (paired evaluation of several triggers in one run): every draw is made for ``E``
+  environments and tiled.
+* :class:`PerEnvGenerator`: one generator per environment (Gymnasium's vector seeding
+  convention): a draw for ``B`` environments is ``B`` one-environment draws, stacked.
+
+Both offer the subset of ``numpy.random.Generator`` the simulator, the references, the
+dynamics and the triggers use (``uniform``, ``random``, ``standard_normal``, ``integers``,
+``choice``, ``spawn``), for draws whose leading axis is the batch.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["RepeatedGenerator", "PerEnvGenerator"]
+
+
+class RepeatedGenerator:
+    """A ``numpy.random.Generator`` for a batch made of ``repeats`` copies of the same episodes.
+
+    Every draw whose leading axis is the batch size ``B = repeats·E`` is made for ``E``
+    environments and tiled, so environment ``k·E + e`` receives exactly what environment
+    ``e`` of a batch of ``E`` seeded alike receives: copy ``k`` of episode ``e`` is the same
+    episode (initial state, reference, noise, losses) for every ``k``. Draws of another
+    shape are refused (they would break the pairing).
+    """
+
+    def __init__(self, generator: np.random.Generator, repeats: int, batch: int) -> None:
+        if batch % repeats:
+            raise ValueError(f"a batch of {batch} is not {repeats} equal copies")
+        self.generator, self.repeats, self.batch = generator, int(repeats), int(batch)
+
+    def _tiled(self, draw, size, *args, **kwargs) -> np.ndarray:  # noqa: ANN001
+        shape = (size,) if isinstance(size, (int, np.integer)) else tuple(size)
+        if not shape or shape[0] != self.batch:
+            raise ValueError(f"a repeated batch draws with leading axis {self.batch}, got "
+                             f"size {shape} (partial resets are not paired)")
+        one = draw(*args, size=(self.batch // self.repeats,) + shape[1:], **kwargs)
+        return np.tile(one, (self.repeats,) + (1,) * (len(shape) - 1))
+
+    def uniform(self, low=0.0, high=1.0, size=None) -> np.ndarray:  # noqa: ANN001, D102
+        return self._tiled(self.generator.uniform, size, low, high)
+
+    def random(self, size=None) -> np.ndarray:  # noqa: ANN001, D102
+        return self._tiled(self.generator.random, size)
+
+    def standard_normal(self, size=None) -> np.ndarray:  # noqa: ANN001, D102
+        return self._tiled(self.generator.standard_normal, size)
+
+    def integers(self, low, high=None, size=None) -> np.ndarray:  # noqa: ANN001, D102
+        return self._tiled(self.generator.integers, size, low, high)
+
+    def choice(self, a, size=None) -> np.ndarray:  # noqa: ANN001, D102
+        return self._tiled(self.generator.choice, size, a)
+
+    def spawn(self, n: int) -> list[RepeatedGenerator]:  # noqa: D102
+        return [RepeatedGenerator(g, self.repeats, self.batch)
+                for g in self.generator.spawn(n)]
+
+
+class PerEnvGenerator:
+    """One ``numpy.random.Generator`` per environment of a batch, drawn as one.
+
+    A draw of shape ``(B, ...)`` is ``B`` draws of shape ``(1, ...)``, one from each
+    environment's generator, stacked: environment ``i`` receives exactly what a simulator of
+    one environment seeded like generator ``i`` receives. This is what Gymnasium's vector
+    seeding convention needs (sub-env ``i`` of ``reset(seed=s)`` is ``reset(seed=s + i)`` of
+    one env); it costs one call per environment and draw, so it is meant for the small batches
+    of a ``VectorEnv``, not the core's large ones.
+    """
+
+    def __init__(self, generators: list[np.random.Generator]) -> None:
+        self.generators = list(generators)
+
+    def for_rows(self, rows: np.ndarray) -> PerEnvGenerator:
+        """The generators of environments ``rows`` (the same objects: their streams advance)."""
+        return PerEnvGenerator([self.generators[int(i)] for i in rows])
+
+    def _draw(self, method: str, size, *args) -> np.ndarray:  # noqa: ANN001
+        shape = (size,) if isinstance(size, (int, np.integer)) else tuple(size)
+        if not shape or shape[0] != len(self.generators):
+            raise ValueError(f"per-environment draws need leading axis "
+                             f"{len(self.generators)}, got size {shape}")
+        return np.concatenate([getattr(g, method)(*args, size=(1,) + shape[1:])
+                               for g in self.generators], axis=0)
+
+    def uniform(self, low=0.0, high=1.0, size=None) -> np.ndarray:  # noqa: ANN001, D102
+        return self._draw("uniform", size, low, high)
+
+    def random(self, size=None) -> np.ndarray:  # noqa: ANN001, D102
+        return self._draw("random", size)
+
+    def standard_normal(self, size=None) -> np.ndarray:  # noqa: ANN001, D102
+        return self._draw("standard_normal", size)
+
+    def integers(self, low, high=None, size=None) -> np.ndarray:  # noqa: ANN001, D102
+        return self._draw("integers", size, low, high)
+
+    def choice(self, a, size=None) -> np.ndarray:  # noqa: ANN001, D102
+        return self._draw("choice", size, a)
+
+    def spawn(self, n: int) -> list[PerEnvGenerator]:  # noqa: D102
+        children = [g.spawn(n) for g in self.generators]
+        return [PerEnvGenerator([c[k] for c in children]) for k in range(n)]

@@ -1,0 +1,160 @@
+"""The RL task every adapter runs: a scenario, a reward, a safety cap, one seeding rule.
+
+:class:`TaskSpec` is frozen and validated once. The four adapters (PettingZoo parallel env,
+Gymnasium env and VectorEnv, SB3 ``TriggerVecEnv``) take one (or, for ``TriggerVecEnv``,
+several sharing a reward) plus only their own arguments (``num_envs``, ``render_mode``,
+``teams``, ...); :meth:`TaskSpec.from_kwargs` builds one from the keyword arguments the
+adapters accept for convenience (``scenario=``, ``price=``, ``objective=``, ...).
+
+**Seeding** (one rule, :func:`core_seed`): an adapter's ``reset(seed=s)`` seeds its core with
+``core_seed(s)``, the first 63-bit draw of ``numpy.random.default_rng(s)`` (the number a
+Gymnasium env draws from its ``np_random`` seeded ``s``); a vector env gives sub-env ``i``
+``core_seed(s + i)``; ``seed=None`` continues the core's generators.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from etc_envs.checks import optional, real, short
+from etc_envs.core import Simulator
+from etc_envs.reward import Objective, Reward, RewardMode
+from etc_envs.scenarios import Scenario, make_scenario
+from etc_envs.topology import Topology
+
+__all__ = ["TaskSpec", "core_seed", "check_seed", "build_scenario"]
+
+
+def check_seed(seed: Any) -> int | None:
+    """``seed`` as an int (``None`` stays ``None``); ``ValueError`` for a bool, float, str...
+
+    Gymnasium accepts ``seed=True`` (a bool is an int); here it is an error, like every other
+    silent coercion.
+    """
+    if seed is None:
+        return None
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
+        raise ValueError(f"seed must be an integer or None, got {short(seed)}")
+    if seed < 0:
+        raise ValueError(f"seed must be >= 0, got {seed}")
+    return int(seed)
+
+
+def core_seed(seed: int | None) -> int | None:
+    """The core seed of an adapter reset with ``seed`` (the module's one seeding rule)."""
+    seed = check_seed(seed)
+    return None if seed is None else int(np.random.default_rng(seed).integers(2**63))
+
+
+def build_scenario(scenario: str | Scenario, topology: Topology | None = None,
+                   horizon: float | None = None,
+                   scenario_kwargs: Mapping[str, Any] | None = None) -> Scenario:
+    """A scenario from a name (with parameters) or a :class:`Scenario`, overridden.
+
+    Raises:
+        TypeError: ``topology`` or ``scenario_kwargs`` of the wrong kind.
+        ValueError: unknown scenario name or parameter, or parameters for a built scenario.
+    """
+    if topology is not None and not isinstance(topology, Topology):
+        raise TypeError(f"topology must be a Topology or None, got {type(topology).__name__}")
+    horizon = optional(real, horizon, "horizon")
+    if scenario_kwargs is not None and (
+            not isinstance(scenario_kwargs, Mapping)
+            or not all(isinstance(k, str) for k in scenario_kwargs)):
+        raise TypeError("scenario_kwargs must be a mapping of parameter names to values, "
+                        f"got {short(scenario_kwargs)}")
+    if isinstance(scenario, Scenario):
+        if scenario_kwargs:
+            raise ValueError("scenario_kwargs only apply to a scenario given by name, "
+                             f"got {short(dict(scenario_kwargs))} with Scenario "
+                             f"{scenario.name!r}")
+        if topology is not None:
+            scenario = scenario.with_topology(topology)
+        return scenario if horizon is None else scenario.with_horizon(horizon)
+    if not isinstance(scenario, str):
+        raise ValueError(f"scenario must be a name or a Scenario, got {type(scenario).__name__}")
+    try:
+        return make_scenario(scenario, topology=topology, horizon=horizon,
+                             **dict(scenario_kwargs or {}))
+    except (TypeError, ValueError) as exc:
+        if not scenario_kwargs or "scenario_kwargs" in str(exc):
+            raise
+        # the factories' own messages need not name the parameter (e.g. int('x'))
+        raise type(exc)(f"scenario_kwargs {short(dict(scenario_kwargs))} of scenario "
+                        f"{scenario!r}: {exc}") from None
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """A scenario, the reward and the safety cap: what an adapter runs.
+
+    Attributes:
+        scenario: the scenario.
+        reward: the reward (price λ, objective, team/local mode).
+        safety_threshold: force a broadcast when ``‖e_i‖`` reaches this cap (``None``: off).
+    """
+
+    scenario: Scenario
+    reward: Reward = field(default_factory=Reward)
+    safety_threshold: float | None = None
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.scenario, Scenario):
+            raise TypeError(f"scenario must be a Scenario, got {type(self.scenario).__name__}")
+        if not isinstance(self.reward, Reward):
+            raise TypeError(f"reward must be a Reward, got {type(self.reward).__name__}")
+        object.__setattr__(self, "safety_threshold",
+                           optional(real, self.safety_threshold, "safety_threshold",
+                                    minimum=0.0, open_min=True))
+
+    @classmethod
+    def from_kwargs(cls, scenario: str | Scenario = "paper-sim-partial", *,
+                    topology: Topology | None = None, horizon: float | None = None,
+                    scenario_kwargs: Mapping[str, Any] | None = None, price: float = 0.01,
+                    reward: RewardMode = "team", objective: Objective = "tracking",
+                    safety_threshold: float | None = None) -> TaskSpec:
+        """A spec from the adapters' keyword arguments (``reward`` is the mode).
+
+        Args:
+            scenario: a name from :data:`etc_envs.SCENARIO_NAMES` or a :class:`Scenario`.
+            topology: replaces the scenario's graph, α and leader links.
+            horizon: episode length in seconds.
+            scenario_kwargs: parameters of a named scenario.
+            price: λ ≥ 0, the price of one broadcast.
+            reward: ``"team"`` or ``"local"``.
+            objective: ``"tracking"``, ``"excess"`` or ``"fidelity"``.
+            safety_threshold: the broadcast cap.
+        """
+        return cls(build_scenario(scenario, topology, horizon, scenario_kwargs),
+                   Reward(price=price, objective=objective, mode=reward), safety_threshold)
+
+    def make_simulator(self, num_envs: int = 1, seed: int | None = None) -> Simulator:
+        """The batched core of this task (with the twin when the reward needs it)."""
+        return self.scenario.make_simulator(num_envs, seed=seed,
+                                            safety_threshold=self.safety_threshold,
+                                            twin=self.reward.needs_twin)
+
+
+def spec_from(spec: TaskSpec | None, kwargs: Mapping[str, Any]) -> TaskSpec:
+    """The adapters' one entry: a given spec, or one built from keyword arguments.
+
+    Raises:
+        TypeError: both a spec and task keyword arguments, or an unknown keyword.
+    """
+    if spec is not None:
+        if kwargs:
+            raise TypeError(f"give either spec or task keyword arguments, not both: "
+                            f"{sorted(kwargs)}")
+        if not isinstance(spec, TaskSpec):
+            raise TypeError(f"spec must be a TaskSpec, got {type(spec).__name__}")
+        return spec
+    try:
+        return TaskSpec.from_kwargs(**kwargs)
+    except TypeError as exc:
+        if "unexpected keyword argument" in str(exc):
+            raise TypeError(f"unknown argument: {exc}") from None
+        raise
