@@ -15,6 +15,19 @@ The paper bounds ``||exp(A t)||_2 <= exp(mu_2(A) t)`` and needs ``mu_2(A) < 0``.
 2. The printed bound (eq. ``disagreementNorm``) keeps ``g(t)`` outside the convolution
    integral; :func:`paper_bound` reproduces it, :func:`valid_bound` gives the bound that holds
    for a decreasing exponential threshold checked every ``dt`` seconds.
+
+Every certificate is about the continuous-time loop. The simulator integrates it with forward
+Euler steps of ``dt``; :func:`euler_stability` says whether the always-broadcasting discrete
+loop ``x+ = (I - dt H) x`` is stable at that ``dt`` (for large weights it is not).
+
+**Cost on large graphs.** Matrices of up to :data:`DENSE_MAX` robots use dense LAPACK. Larger
+ones use the structure: the extreme eigenvalues of symmetric matrices and the largest singular
+value come from ARPACK (Lanczos, to machine precision, with a deterministic start vector and
+a dense fallback), linear solves from a sparse LU, and the spectrum of ``H`` from its
+strongly connected components (``H`` is block triangular in their order, so a DAG's
+eigenvalues are its diagonal). A 4096-robot chain is analysed in well under a second; a
+single strongly connected component of thousands of robots still needs a dense
+eigen-decomposition of that block.
 """
 
 from __future__ import annotations
@@ -38,6 +51,10 @@ __all__ = [
     "analyze",
     "certificate",
     "convergence_radius",
+    "DENSE_MAX",
+    "EulerStability",
+    "euler_stability",
+    "spectrum",
     "gain_K",
     "is_nonsingular_m_matrix",
     "log_norm",
@@ -71,6 +88,202 @@ def _negative_mu(mu: float) -> float:
             f"mu must be a finite negative log norm (got {mu}); mu >= 0 gives no bound"
         )
     return -mu
+
+
+#: Largest matrix size handled with dense LAPACK (larger ones use sparse / iterative methods).
+DENSE_MAX = 512
+#: Sparse storage is used above this size when at most this fraction of entries is nonzero.
+_SPARSE_DENSITY = 0.25
+
+
+def _operator(a: np.ndarray) -> Any:
+    """``a`` as a CSR matrix when it is sparse enough to gain from it, else ``a`` itself."""
+    import scipy.sparse as sp
+
+    nnz = int(np.count_nonzero(a))
+    return sp.csr_matrix(a) if nnz <= _SPARSE_DENSITY * a.size else a
+
+
+def _start_vector(n: int) -> np.ndarray:
+    """A fixed, generic ARPACK start vector (results do not depend on a random start)."""
+    return np.random.default_rng(0).uniform(0.5, 1.5, n)
+
+
+#: Symmetric matrices whose bandwidth (after reverse Cuthill-McKee) is at most this use
+#: LAPACK's banded eigen-solver (exact, ``O(n b^2)``-ish; a chain's matrices have ``b <= 2``).
+_BAND_MAX = 32
+
+
+def _banded_extreme(op: Any, largest: bool) -> float | None:
+    """The extreme eigenvalue of the sparse symmetric ``op`` if its bandwidth is small."""
+    import scipy.linalg as sl
+    from scipy.sparse.csgraph import reverse_cuthill_mckee
+
+    csr = op.tocsr()
+    perm = reverse_cuthill_mckee(csr, symmetric_mode=True)
+    band = csr[perm][:, perm].tocoo()
+    width = int(np.max(np.abs(band.row - band.col))) if band.nnz else 0
+    if width > _BAND_MAX:
+        return None
+    n = csr.shape[0]
+    upper = band.row <= band.col
+    ab = np.zeros((width + 1, n))  # LAPACK upper band storage: ab[w + i - j, j] = a[i, j]
+    ab[width + band.row[upper] - band.col[upper], band.col[upper]] = band.data[upper]
+    k = n - 1 if largest else 0
+    return float(sl.eigvals_banded(ab, lower=False, select="i", select_range=(k, k))[0])
+
+
+def _sym_extreme(s: Any, largest: bool = True) -> float:
+    """The largest (or smallest) eigenvalue of the symmetric matrix ``s`` (dense or sparse).
+
+    Dense ``eigvalsh`` up to :data:`DENSE_MAX`. Above: LAPACK's banded solver when the
+    matrix has a small bandwidth after reordering, else ARPACK's Lanczos iteration to machine
+    precision (a deterministic start vector), with the dense routine as a fallback.
+    """
+    import scipy.sparse as sp
+
+    n = s.shape[0]
+    if n > DENSE_MAX:
+        from scipy.sparse.linalg import ArpackError, ArpackNoConvergence, eigsh
+
+        op = _operator(s) if isinstance(s, np.ndarray) else s
+        if sp.issparse(op):
+            value = _banded_extreme(op, largest)
+            if value is not None:
+                return value
+        try:
+            found = eigsh(op, k=1, which="LA" if largest else "SA", tol=0.0,
+                          v0=_start_vector(n), ncv=min(n - 1, 64), maxiter=50 * n,
+                          return_eigenvectors=False)
+            return float(found[0])
+        except (ArpackNoConvergence, ArpackError):  # pragma: no cover - dense fallback
+            pass
+    dense = s.toarray() if sp.issparse(s) else np.asarray(s)
+    w = np.linalg.eigvalsh(dense)
+    return float(w[-1] if largest else w[0])
+
+
+def _largest_singular_value(a: np.ndarray) -> float:
+    """``||a||_2``: dense SVD up to :data:`DENSE_MAX`; above, ``sqrt(lambda_max(a^T a))``."""
+    import scipy.sparse as sp
+
+    n = a.shape[0]
+    if n > DENSE_MAX:
+        op = _operator(a)
+        if sp.issparse(op):
+            gram = (op.T @ op).tocsr()
+        else:
+            gram = op.T @ op
+        return math.sqrt(max(_sym_extreme(gram, largest=True), 0.0))
+    return float(np.linalg.norm(a, 2))
+
+
+def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a^{-1} b``: dense LAPACK up to :data:`DENSE_MAX`, a sparse LU above when sparse."""
+    op = _operator(a) if a.shape[0] > DENSE_MAX else a
+    if isinstance(op, np.ndarray):
+        return np.linalg.solve(a, b)
+    from scipy.sparse.linalg import splu
+
+    return np.asarray(splu(op.tocsc()).solve(np.asarray(b, dtype=float)), dtype=float)
+
+
+def spectrum(H: ArrayLike) -> np.ndarray:
+    """All eigenvalues of ``H`` (complex), from its strongly connected components.
+
+    Ordered by a topological order of the components of its digraph (an edge ``j -> i``
+    wherever ``H[i, j] != 0``), ``H`` is block triangular, so its eigenvalues are those of
+    the diagonal blocks: a one-robot component contributes its diagonal entry (exactly,
+    without the rounding a dense eigen-solver has on a non-normal triangular matrix), a
+    larger one the eigenvalues of its block.
+
+    Args:
+        H: Square matrix (any entries; typically the pinned Laplacian ``L + alpha*M``).
+
+    Returns:
+        The ``n`` eigenvalues as a complex array (in no particular order).
+
+    """
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    h = _square(H, "H")
+    off = h != 0.0
+    np.fill_diagonal(off, False)
+    count, labels = connected_components(csr_matrix(off), directed=True, connection="strong")
+    sizes = np.bincount(labels, minlength=count)
+    single = sizes[labels] == 1
+    parts = [np.diag(h)[single].astype(complex)]
+    order = np.argsort(labels, kind="stable")
+    bounds = np.cumsum(sizes)
+    start = 0
+    for comp, stop in enumerate(bounds):
+        if sizes[comp] > 1:
+            idx = order[start:stop]
+            parts.append(np.linalg.eigvals(h[np.ix_(idx, idx)]).astype(complex))
+        start = stop
+    return np.concatenate(parts)
+
+
+@dataclass(frozen=True)
+class EulerStability:
+    """Forward-Euler stability of the always-broadcasting loop ``x+ = (I - dt H) x``.
+
+    Attributes:
+        dt: The step (s).
+        dt_max: The largest stable step: ``min_i 2 Re(l_i) / |l_i|^2`` over the eigenvalues
+            ``l_i`` of ``H`` (``0.0`` if some ``Re(l_i) <= 0``); steps ``dt >= dt_max`` are
+            unstable.
+        radius: ``max_i |1 - dt l_i|``, the spectral radius of ``I - dt H``.
+        stable: ``radius < 1``: the discrete loop converges; otherwise it diverges (or, at
+            ``radius == 1``, does not converge) even when every robot broadcasts at every step.
+
+    """
+
+    dt: float
+    dt_max: float
+    radius: float
+    stable: bool
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict with keys ``dt``, ``dt_max``, ``radius``, ``stable``."""
+        return {"dt": float(self.dt), "dt_max": float(self.dt_max),
+                "radius": float(self.radius), "stable": bool(self.stable)}
+
+
+def euler_stability(H: ArrayLike, dt: float) -> EulerStability:
+    """Whether forward Euler with step ``dt`` keeps the loop ``x' = -H x`` stable.
+
+    The simulator updates ``x+ = x + dt u`` with ``u = -H x`` (plus the leader's forcing)
+    when every robot broadcasts at every step, i.e. ``x+ = (I - dt H) x``: stable iff every
+    eigenvalue ``l`` of ``H`` has ``|1 - dt l| < 1`` (``H`` may have complex eigenvalues on a
+    general digraph). For ``Re(l) > 0`` that is ``dt < 2 Re(l) / |l|^2``; for a real
+    spectrum, ``dt * lambda_max < 2``. The stability certificate is a statement about the
+    continuous-time loop; beyond ``dt_max`` it says nothing about what is simulated.
+
+    Args:
+        H: Pinned Laplacian ``L + alpha*M`` (square).
+        dt: Step in seconds, positive and finite.
+
+    Returns:
+        The :class:`EulerStability`.
+
+    Raises:
+        ValueError: If ``dt`` is not positive and finite, or ``H`` is not square and finite.
+
+    """
+    dt = float(dt)
+    if not (math.isfinite(dt) and dt > 0.0):
+        raise ValueError(f"dt must be positive and finite, got {dt}")
+    lam = spectrum(H)
+    re = lam.real
+    mod2 = re * re + lam.imag * lam.imag
+    if lam.size == 0 or np.any(re <= 0.0):
+        dt_max = 0.0
+    else:
+        dt_max = float(np.min(2.0 * re / mod2))
+    radius = float(np.max(np.abs(1.0 - dt * lam))) if lam.size else 0.0
+    return EulerStability(dt=dt, dt_max=dt_max, radius=radius, stable=bool(radius < 1.0))
 
 
 def system_matrix(H: ArrayLike, dim: int = 2) -> np.ndarray:
@@ -126,7 +339,11 @@ def log_norm(A: ArrayLike, norm: NormName | int | float = "2") -> float:
     kind = _norm_kind(norm)
     a = _square(A, "A")
     if kind == "2":
-        return float(np.linalg.eigvalsh(0.5 * (a + a.T))[-1])
+        if a.shape[0] > DENSE_MAX:
+            op = _operator(a)
+            if not isinstance(op, np.ndarray):  # sparse: the symmetric part stays sparse
+                return _sym_extreme(((op + op.T) * 0.5).tocsr(), largest=True)
+        return _sym_extreme(0.5 * (a + a.T), largest=True)
     diag = np.diag(a)
     off = np.abs(a) - np.diag(np.abs(diag))
     if kind == "1":
@@ -163,6 +380,15 @@ def weighted_log_norm(A: ArrayLike, d: ArrayLike) -> float:
     a = _square(A, "A")
     w = _lift_weights(d, a.shape[0])
     s = np.sqrt(w)
+    if a.shape[0] > DENSE_MAX:
+        import scipy.sparse as sp
+
+        op = _operator(a)
+        if sp.issparse(op):  # scale the nonzeros only, keep it sparse
+            coo = op.tocoo()
+            scaled = sp.csr_matrix((coo.data * s[coo.row] / s[coo.col], (coo.row, coo.col)),
+                                   shape=a.shape)
+            return _sym_extreme(((scaled + scaled.T) * 0.5).tocsr(), largest=True)
     return log_norm(s[:, None] * a / s[None, :], "2")
 
 
@@ -184,11 +410,13 @@ def is_nonsingular_m_matrix(H: ArrayLike, tol: float = 1e-12) -> bool:
     h = np.asarray(H, dtype=float)
     if h.ndim != 2 or h.shape[0] != h.shape[1] or h.size == 0 or not np.all(np.isfinite(h)):
         return False
-    scale = max(1.0, float(np.max(np.abs(h))))
-    off = h - np.diag(np.diag(h))
-    if np.any(off > tol * scale):
+    scale = max(1.0, float(np.max(h)), float(-np.min(h)))  # max(1, max|H|), no temporaries
+    positive = h > tol * scale
+    np.fill_diagonal(positive, False)
+    if positive.any():  # a positive off-diagonal entry: not a Z-matrix
         return False
-    return bool(np.min(np.linalg.eigvals(h).real) > tol * scale)
+    eigenvalues = spectrum(h) if h.shape[0] > DENSE_MAX else np.linalg.eigvals(h)
+    return bool(np.min(eigenvalues.real) > tol * scale)
 
 
 @dataclass(frozen=True)
@@ -218,7 +446,7 @@ class Certificate:
         }
 
 
-def certificate(H: ArrayLike) -> Certificate:
+def certificate(H: ArrayLike, *, reachable: bool | None = None) -> Certificate:
     """Certify exponential stability of ``A = -(H kron I)`` in the 2-norm or a diagonal norm.
 
     If ``mu_2(-H) < 0`` the 2-norm is used. Otherwise, for a nonsingular M-matrix ``H``, solve
@@ -229,13 +457,17 @@ def certificate(H: ArrayLike) -> Certificate:
 
     Args:
         H: Pinned Laplacian ``L + alpha*M``.
+        reachable: ``True`` when the caller knows that the leader reaches every robot (a
+            :class:`~etc_envs.topology.Topology` guarantees it): a failure is then reported
+            as numerical (``alpha`` or some weights negligible next to the others), not as a
+            question about reachability.
 
     Returns:
         The certificate.
 
     Raises:
         ValueError: If ``mu_2(-H) >= 0`` and ``H`` is not a nonsingular M-matrix (e.g. a robot
-            the leader cannot reach).
+            the leader cannot reach, or to working precision).
 
     """
     h = _square(H, "H")
@@ -244,13 +476,20 @@ def certificate(H: ArrayLike) -> Certificate:
     if mu2 < 0.0:
         return Certificate("2", mu2, 1.0, _readonly(np.ones(n)))
     if not is_nonsingular_m_matrix(h):
+        if reachable:
+            raise ValueError(
+                "H = L + alpha*M is not a nonsingular M-matrix to working precision although "
+                "the leader reaches every robot: alpha or some edge weights are negligible next "
+                "to the others (relative size below about 1e-12); no stability certificate "
+                "exists at this precision"
+            )
         raise ValueError(
             "H is not a nonsingular M-matrix (is every robot reachable from the leader?); "
             "no stability certificate exists"
         )
     ones = np.ones(n)
-    x = np.linalg.solve(h, ones)
-    y = np.linalg.solve(h.T, ones)
+    x = _solve(h, ones)
+    y = _solve(h.T, ones)
     if np.any(x <= 0) or np.any(y <= 0):  # pragma: no cover - numerically ill-conditioned H
         raise ValueError("H is not a nonsingular M-matrix to working precision")
     d = y / x
@@ -270,7 +509,7 @@ def _readonly(a: np.ndarray) -> np.ndarray:
 
 def norm_A(H: ArrayLike) -> float:
     """Spectral norm ``||A||_2 = ||H||_2`` (the Kronecker factor ``I`` does not change it)."""
-    return float(np.linalg.norm(_square(H, "H"), 2))
+    return _largest_singular_value(_square(H, "H"))
 
 
 def gain_K(H: ArrayLike, leader_access: ArrayLike, alpha: float) -> float:
@@ -290,7 +529,12 @@ def gain_K(H: ArrayLike, leader_access: ArrayLike, alpha: float) -> float:
     m = np.asarray(leader_access, dtype=float).ravel()
     if m.size != n:
         raise ValueError(f"leader_access must have length {n}, got {m.size}")
-    return float(math.sqrt(n) * norm_A(h) + float(alpha) * np.linalg.norm(m))
+    return _gain(n, norm_A(h), m, alpha)
+
+
+def _gain(n: int, norm: float, m: np.ndarray, alpha: float) -> float:
+    """``K = sqrt(n) ||A||_2 + alpha ||M 1||_2`` from ``||A||_2`` (see :func:`gain_K`)."""
+    return float(math.sqrt(n) * norm + float(alpha) * np.linalg.norm(m))
 
 
 @dataclass(frozen=True)
@@ -383,10 +627,34 @@ def reference_speed_bound(
                 f"velocity(t) must have shape (T, p) with T = {t.size}, got {v.shape}")
         speed = np.linalg.norm(v, axis=-1)
     if not np.isfinite(speed).all():
-        first = float(t[np.argmax(~np.isfinite(speed))])
+        k = int(np.argmax(~np.isfinite(speed)))
+        first = _first_overflow(velocity, float(t[k - 1]) if k else 0.0, float(t[k]))
         raise ValueError(f"the reference speed overflows (is not finite) from t = {first:.6g} s "
                          f"on; use a horizon shorter than that (got {horizon:g} s)")
     return float(np.max(speed))
+
+
+def _first_overflow(velocity: Callable[[np.ndarray], np.ndarray], lo: float, hi: float
+                    ) -> float:
+    """Refine where ``||velocity||`` stops being finite, between a finite ``lo`` and ``hi``.
+
+    Bisection (to about 0.01 s), so the time reported does not depend on the sampling grid
+    of the horizon asked for.
+    """
+    def finite(x: float) -> bool:
+        with np.errstate(over="ignore", invalid="ignore"):
+            v = np.asarray(velocity(np.array([x])), dtype=float).reshape(-1)
+            return bool(np.isfinite(np.linalg.norm(v)))
+
+    for _ in range(64):
+        if hi - lo <= 0.01:
+            break
+        mid = 0.5 * (lo + hi)
+        if finite(mid):
+            lo = mid
+        else:
+            hi = mid
+    return hi
 
 
 def convergence_radius(
@@ -591,9 +859,16 @@ class StabilityReport:
 
 
 def analyze(
-    topology: Topology | Any, threshold: ExponentialThreshold, c_r: float
+    topology: Topology | Any,
+    threshold: ExponentialThreshold,
+    c_r: float,
+    *,
+    cert: Certificate | None = None,
 ) -> StabilityReport:
     """Compute log norms, gains, radii and settling constants for a topology.
+
+    The log norms of ``A = -(H kron I_2)`` are those of ``-H`` (the Kronecker factor changes
+    none of the 1-, 2- or inf-norm measures), so ``A`` itself is never built.
 
     Args:
         topology: Any object with ``.n``, ``.alpha``, ``.leader_access`` (``(n,)`` 0/1) and
@@ -601,6 +876,7 @@ def analyze(
             also accepted).
         threshold: Trigger threshold ``g``.
         c_r: Reference speed bound.
+        cert: The certificate of ``H`` when the caller already has it (else computed).
 
     Returns:
         The stability report.
@@ -617,11 +893,15 @@ def analyze(
     if h.shape[0] != n:
         raise ValueError(f"pinned_laplacian has shape {h.shape}, expected ({n}, {n})")
     alpha = float(topology.alpha)
-    A = system_matrix(h)
-    mu2 = log_norm(A, "2")
+    m = np.asarray(topology.leader_access, dtype=float).ravel()
+    if m.size != n:
+        raise ValueError(f"leader_access must have length {n}, got {m.size}")
+    neg_h = -h  # the log norms of A = -(H kron I_2) are those of -H
+    mu2 = cert.mu if cert is not None and cert.norm == "2" else log_norm(neg_h, "2")
     nA = norm_A(h)
-    K = gain_K(h, topology.leader_access, alpha)
-    cert = certificate(h)
+    K = _gain(n, nA, m, alpha)
+    if cert is None:
+        cert = certificate(h, reachable=_all_reachable(topology))
     c_r = float(c_r)
     nan = float("nan")
     if mu2 < 0.0:
@@ -634,8 +914,8 @@ def analyze(
         n_followers=n,
         alpha=alpha,
         mu=mu2,
-        mu_1=log_norm(A, "1"),
-        mu_inf=log_norm(A, "inf"),
+        mu_1=log_norm(neg_h, "1"),
+        mu_inf=log_norm(neg_h, "inf"),
         norm_A=nA,
         K=K,
         c_r=c_r,
@@ -646,3 +926,17 @@ def analyze(
         tau_certified=settling_constant(cert.mu),
         certificate=cert,
     )
+
+
+def _all_reachable(topology: Any) -> bool | None:
+    """Whether the leader reaches every robot of ``topology`` (``None`` if it cannot say)."""
+    weights = getattr(topology, "weights", None)
+    access = getattr(topology, "leader_access", None)
+    if weights is None or access is None:
+        return None
+    from etc_envs.topology import reachable_from_leader
+
+    try:
+        return bool(np.all(reachable_from_leader(weights, access)))
+    except (TypeError, ValueError):  # pragma: no cover - a malformed duck-typed topology
+        return None

@@ -70,7 +70,7 @@ from etc_envs.references import (
 from etc_envs.topology import Topology, paper_experiment, paper_simulation, random_dag
 
 __all__ = ["Scenario", "SCENARIO_NAMES", "ROBOT_DEFAULTS", "make_scenario", "paper_threshold",
-           "COMMUNICATION_SCENARIOS", "NOISY_TEAM_SIGMA"]
+           "COMMUNICATION_SCENARIOS", "NOISY_TEAM_SIGMA", "MAX_STEPS"]
 
 #: Realistic-robot defaults of :meth:`Scenario.with_robot`, in metres, seconds and radians.
 ROBOT_DEFAULTS: dict[str, float] = {"v_max": 0.2, "omega_max": 2.0, "lookahead": 0.05}
@@ -136,7 +136,8 @@ class Scenario:
     @cached_property
     def certificate(self) -> analysis.Certificate:
         """Stability certificate of the scenario's graph (2-norm or diagonal)."""
-        return analysis.certificate(self.topology.pinned_laplacian)
+        # a Topology is validated: the leader reaches every robot
+        return analysis.certificate(self.topology.pinned_laplacian, reachable=True)
 
     @property
     def threshold(self) -> ExponentialThreshold:
@@ -156,7 +157,11 @@ class Scenario:
 
     def analysis(self) -> StabilityReport:
         """μ, ‖A‖, K, c_r, ε, τ and the certificate for this scenario."""
-        return analysis.analyze(self.topology, self.threshold, self.c_r)
+        return analysis.analyze(self.topology, self.threshold, self.c_r, cert=self.certificate)
+
+    def euler_stability(self) -> analysis.EulerStability:
+        """Forward-Euler stability of the always-broadcasting loop at this scenario's ``dt``."""
+        return analysis.euler_stability(self.topology.pinned_laplacian, self.dt)
 
     def bounds(self, t: np.ndarray, delta0: float, overshoot: float = 0.0
                ) -> tuple[np.ndarray, np.ndarray]:
@@ -190,10 +195,23 @@ class Scenario:
         return replace(self, topology=topology)
 
     def with_horizon(self, horizon: float) -> Scenario:
-        """The same scenario with another episode length (s)."""
+        """The same scenario with another episode length (s).
+
+        The one horizon limit of every command, checked here, before any simulation: at
+        least ``dt``, at most :data:`MAX_STEPS` steps of ``dt``, and (for a reference whose
+        speed is not known analytically) no later than the time from which the reference's
+        speed overflows float64 (the paper's simulation reference: t ≈ 29,718 s).
+
+        Raises:
+            ValueError: the horizon is outside these limits.
+        """
         if not (np.isfinite(horizon) and horizon >= self.dt):
             raise ValueError(f"horizon must be finite and at least dt={self.dt}, got {horizon}")
-        return replace(self, horizon=float(horizon))
+        scenario = replace(self, horizon=float(horizon))
+        if scenario.speed_bound is None:
+            scenario.c_r  # noqa: B018 - estimated (and cached) now: raises past an overflow
+        _check_steps(scenario.horizon, scenario.dt)
+        return scenario
 
     @property
     def link_config(self) -> LinkConfig:
@@ -263,6 +281,7 @@ class Scenario:
         if not (np.isfinite(position_noise) and position_noise >= 0):
             raise ValueError(f"position_noise must be non-negative and finite, "
                              f"got {position_noise}")
+        _check_steps(self.horizon, float(control_period))
         scale = _UNIT_SCALE.get(self.units, 1.0)
         params = {"lookahead": ROBOT_DEFAULTS["lookahead"] * scale if lookahead is None
                   else lookahead,
@@ -296,6 +315,18 @@ class Scenario:
             delay_mode=self.delay_mode, hold=self.hold, position_noise=self.position_noise,
             randomize=self.randomize, motion_noise=self.motion_noise,
             feedforward=self.feedforward, twin=twin, repeats=repeats)
+
+
+#: Largest number of steps (``horizon / dt``) of an episode: 50,000 s at the paper's 5 ms.
+MAX_STEPS = 10_000_000
+
+
+def _check_steps(horizon: float, dt: float) -> None:
+    """Refuse episodes of more than :data:`MAX_STEPS` steps (before anything is allocated)."""
+    steps = horizon / dt
+    if steps > MAX_STEPS + 0.5:
+        raise ValueError(f"horizon {horizon:g} s is {steps:.4g} steps of dt={dt:g} s; at most "
+                         f"{MAX_STEPS:,} steps ({MAX_STEPS * dt:g} s) are allowed")
 
 
 def paper_threshold(c0: float, c1: float, mu: float) -> ExponentialThreshold:

@@ -226,13 +226,20 @@ def reachable_from_leader(weights: Any, leader_access: Any) -> np.ndarray:
     m = np.asarray(leader_access, dtype=float).reshape(-1)
     n = m.shape[0]
     reached = m != 0
+    # listeners of each robot j, from one scan of the matrix (not one column scan per robot)
+    listeners, speakers = np.nonzero(w > 0)
+    order = np.argsort(speakers, kind="stable")
+    listeners = listeners[order].tolist()
+    starts = np.searchsorted(speakers[order], np.arange(n + 1)).tolist()
     queue = deque(int(i) for i in np.flatnonzero(reached))
     while queue:
         j = queue.popleft()
-        for i in np.flatnonzero(w[:, j] > 0):
-            if not reached[i]:
+        if j >= n:  # a column beyond the access vector (a malformed call): nothing listens
+            continue
+        for i in listeners[starts[j]:starts[j + 1]]:
+            if i < n and not reached[i]:
                 reached[i] = True
-                queue.append(int(i))
+                queue.append(i)
     return reached[:n]
 
 
@@ -325,7 +332,8 @@ class Topology:
             noun = "robot" if (~reached).sum() == 1 else "robots"
             raise ValueError(f"{noun} {missing} cannot be reached from the leader")
 
-        self._weights = _readonly(w)
+        w.setflags(write=False)  # ``w`` is this object's own copy (np.array copies)
+        self._weights = w
         self._leader_access = _readonly(m)
         self._alpha = a
         self._name = name
@@ -372,7 +380,11 @@ class Topology:
     @property
     def pinned_laplacian(self) -> np.ndarray:
         """Pinned Laplacian ``H = L + alpha M`` (the paper's ``L_1(D)``)."""
-        return self.laplacian + self._alpha * self.leader_matrix
+        # one (n, n) allocation; bit-identical to ``laplacian + alpha * leader_matrix``
+        # (off-diagonal 0.0 - w_ij, +0.0 where there is no edge; diagonal sum_j w_ij + alpha m_i)
+        h = np.subtract(0.0, self._weights)
+        np.fill_diagonal(h, self._weights.sum(axis=1) + self._alpha * self._leader_access)
+        return h
 
     # ----------------------------------------------------------------- structure
 
