@@ -24,16 +24,37 @@ Subcommands (JSON keys fixed by DESIGN.md, "Contracts"):
   (:mod:`etc_envs.benchmark`).
 
 Every user error (bad scenario, policy spec, topology file, number, path, flag) prints one
-line ``etc_envs: error: <message>`` on stderr and exits with status 2.
+line ``etc_envs: error: <message>`` on stderr and exits with status 2. Every input is checked
+before any work starts: the scenario, its horizon (one limit for every command,
+:meth:`etc_envs.scenarios.Scenario.with_horizon`), the policy and the output paths
+(``--out``, ``--plot``, ``--animation``). Messages longer than :data:`MAX_MESSAGE` characters
+are shortened (the input they echo is cut in the middle).
+
+**User error or internal error.** The rule: a user error is a :class:`CLIError` (argparse and
+the checks here), an ``OSError`` (a file that cannot be read or written), or a ``ValueError``
+raised by a ``raise`` statement in the code of ``etc_envs`` or ``baselines`` (their
+validation). Any other exception, among them a ``ValueError`` raised inside numpy, scipy or
+another library, or by a builtin our code called without checking its input first, is an
+internal error: one line ``etc_envs: internal error: <type>: <message> ...`` and exit status
+1 (``ETC_ENVS_TRACEBACK=1`` prints the traceback too). Ctrl-C prints ``etc_envs: interrupted``
+and exits with status 130.
+
+Commands that load a policy (``evaluate``, ``simulate``, ``plot episode``, ``benchmark``,
+``robustness``) take ``--trust-policy-file``: it is passed on as
+``parse_policy(spec, trust=True)``, for model files from a source you trust.
 """
 
 from __future__ import annotations
 
 import argparse
+import dis
 import json
 import math
+import os
 import sys
 from collections.abc import Callable, Sequence
+from pathlib import Path
+from types import CodeType
 from typing import Any, NoReturn
 
 from etc_envs.scenarios import SCENARIO_NAMES, Scenario, make_scenario
@@ -43,6 +64,12 @@ __all__ = ["main", "build_parser", "CLIError", "info_dict"]
 
 PROG = "etc_envs"
 EXIT_USAGE = 2
+EXIT_INTERNAL = 1
+EXIT_INTERRUPTED = 130
+#: Longest error message printed; longer ones are cut in the middle.
+MAX_MESSAGE = 400
+#: Longest echo of one input value inside a message.
+_MAX_ECHO = 60
 
 
 class CLIError(Exception):
@@ -56,28 +83,45 @@ class _Parser(argparse.ArgumentParser):
         raise CLIError(" ".join(str(message).split()))
 
 
+def _q(text: str) -> str:
+    """``repr(text)`` for a message, cut to about :data:`_MAX_ECHO` characters."""
+    text = str(text)
+    if len(text) <= _MAX_ECHO:
+        return repr(text)
+    return f"{text[:_MAX_ECHO - 20]!r}...({len(text):,} characters)"
+
+
+def _shorten(message: str, limit: int = MAX_MESSAGE) -> str:
+    """One line, at most about ``limit`` characters: the start and end around what is cut."""
+    message = " ".join(message.split())
+    if len(message) <= limit:
+        return message
+    cut = len(message) - (limit - 60)
+    return f"{message[:limit - 120]} ...[{cut:,} characters left out]... {message[-60:]}"
+
+
 # ------------------------------------------------------------------ argument types
 def _finite_float(text: str) -> float:
     try:
         value = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"expected a number, got {_q(text)}") from None
     if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {_q(text)}")
     return value
 
 
 def _positive_float(text: str) -> float:
     value = _finite_float(text)
     if value <= 0:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {_q(text)}")
     return value
 
 
 def _nonnegative_float(text: str) -> float:
     value = _finite_float(text)
     if value < 0:
-        raise argparse.ArgumentTypeError(f"expected a non-negative number, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected a non-negative number, got {_q(text)}")
     return value
 
 
@@ -90,9 +134,9 @@ def _int_at_least(minimum: int, noun: str = "an integer",
         try:
             value = int(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"expected {noun}, got {text!r}") from None
+            raise argparse.ArgumentTypeError(f"expected {noun}, got {_q(text)}") from None
         if value < minimum:
-            raise argparse.ArgumentTypeError(f"expected {bound}, got {text!r}")
+            raise argparse.ArgumentTypeError(f"expected {bound}, got {_q(text)}")
         return value
 
     return parse
@@ -107,7 +151,7 @@ def _param(text: str) -> tuple[str, int | float]:
     key, eq, raw = text.partition("=")
     key = key.strip()
     if not eq or not key:
-        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {_q(text)}")
     try:
         value: int | float = int(raw)
     except ValueError:
@@ -115,7 +159,7 @@ def _param(text: str) -> tuple[str, int | float]:
             value = _finite_float(raw)
         except argparse.ArgumentTypeError:
             raise argparse.ArgumentTypeError(
-                f"value of {key!r} must be a number, got {raw!r}") from None
+                f"value of {_q(key)} must be a number, got {_q(raw)}") from None
     return key, value
 
 
@@ -139,11 +183,17 @@ def build_parser() -> argparse.ArgumentParser:
                             "alpha, max_speed, edge_prob, leader_prob)")
         p.add_argument("--json", action="store_true", help="print one JSON object")
 
+    def trust_arg(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--trust-policy-file", action="store_true",
+                       help="trust the policy model files given (passed on to parse_policy "
+                            "as trust=True); only for files from a source you trust")
+
     def run_args(p: argparse.ArgumentParser, default_seed: int = 0) -> None:
         from baselines.spec import POLICY_SPEC_HELP
 
         p.add_argument("--policy", default="etc", metavar="SPEC",
                        help=f"trigger policy: {POLICY_SPEC_HELP} (default: etc)")
+        trust_arg(p)
         p.add_argument("--seed", type=_seed, default=default_seed, metavar="S",
                        help="seed of the simulator (default: 0)")
         p.add_argument("--price", type=_nonnegative_float, default=0.01, metavar="LAMBDA",
@@ -205,6 +255,7 @@ def build_parser() -> argparse.ArgumentParser:
                            help="frames per second (default: 20)")
     p_episode.add_argument("--max-frames", type=_positive_int, default=200, metavar="N",
                            help="largest number of frames (default: 200)")
+    trust_arg(p_episode)
     p_bench = sub.add_parser(
         "benchmark", help="tune every trigger family and compare policies on comm_error")
     p_bench.add_argument("--out", required=True, metavar="DIR",
@@ -228,6 +279,7 @@ def build_parser() -> argparse.ArgumentParser:
     p_bench.add_argument("--progress", action="store_true", help="show progress")
     p_bench.add_argument("--json", action="store_true",
                          help="print one JSON object (the report path and the summary)")
+    trust_arg(p_bench)
     p_rob = sub.add_parser("robustness", help="triggers under packet loss and delay")
     p_rob.add_argument("--out", required=True, metavar="DIR", help="folder for the report")
     p_rob.add_argument("--scenario", action="append", default=None, metavar="NAME",
@@ -239,6 +291,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="episode length in seconds (default: each scenario's)")
     p_rob.add_argument("--progress", action="store_true", help="show a progress bar")
     p_rob.add_argument("--json", action="store_true", help="print one JSON object")
+    trust_arg(p_rob)
     return parser
 
 
@@ -261,9 +314,23 @@ def _dumps(obj: dict[str, Any]) -> str:
 
 
 def _scenario(args: argparse.Namespace) -> Scenario:
+    params: dict[str, int | float] = {}
+    for key, value in args.param:
+        if key in params:
+            raise CLIError(f"argument --param: {_q(key)} given twice")
+        params[key] = value
+    if args.scenario not in SCENARIO_NAMES:  # before reading any topology file
+        raise CLIError(f"unknown scenario {_q(args.scenario)}; choose one of "
+                       f"{', '.join(SCENARIO_NAMES)}")
     topology = Topology.load(args.topology) if args.topology is not None else None
-    params = dict(args.param)
     return make_scenario(args.scenario, topology=topology, horizon=args.horizon, **params)
+
+
+def _check_names(names: Sequence[str]) -> None:
+    for name in names:
+        if name not in SCENARIO_NAMES:
+            raise CLIError(f"unknown scenario {_q(name)}; choose one of "
+                           f"{', '.join(SCENARIO_NAMES)}")
 
 
 def _with_links(scenario: Scenario, args: argparse.Namespace) -> Scenario:
@@ -278,13 +345,24 @@ def _with_links(scenario: Scenario, args: argparse.Namespace) -> Scenario:
 
 
 def info_dict(scenario: Scenario) -> dict[str, Any]:
-    """The ``info --json`` object of a scenario (contract keys plus scenario data)."""
+    """The ``info --json`` object of a scenario (contract keys plus scenario data).
+
+    ``dt_stable`` says whether forward Euler at the scenario's ``dt`` keeps the
+    always-broadcasting loop ``x+ = (I - dt H) x`` stable, ``dt_max`` is the largest stable
+    step and ``euler_radius`` the spectral radius of ``I - dt H``
+    (:func:`etc_envs.analysis.euler_stability`). When ``dt_stable`` is false the certificate
+    is about the continuous-time loop, not about what is simulated.
+    """
     out: dict[str, Any] = {"scenario": scenario.name, "description": scenario.description}
     out.update(scenario.analysis().to_dict())
     thr = scenario.threshold
     topo = scenario.topology
+    euler = scenario.euler_stability()
     out.update({
         "dt": scenario.dt,
+        "dt_stable": euler.stable,
+        "dt_max": euler.dt_max,
+        "euler_radius": euler.radius,
         "horizon": scenario.horizon,
         "units": scenario.units,
         "threshold": {"c0": thr.c0, "c1": thr.c1, "rate": thr.rate},
@@ -293,6 +371,17 @@ def info_dict(scenario: Scenario) -> dict[str, Any]:
         "edges": len(topo.edges),
     })
     return _clean(out)
+
+
+def _dt_warning(data: dict[str, Any]) -> str | None:
+    """The plain-text warning of ``info`` when ``dt`` is beyond the forward-Euler limit."""
+    if data["dt_stable"]:
+        return None
+    return (f"warning: dt = {data['dt']:g} s is beyond the forward-Euler stability limit "
+            f"dt_max = {data['dt_max']:.6g} s of L + alpha*M (spectral radius of I - dt*H: "
+            f"{data['euler_radius']:.6g} >= 1): the simulated loop diverges even when every "
+            "robot broadcasts at every step, so the certificate above is about the "
+            "continuous-time loop, not about what is simulated")
 
 
 def _fmt(value: Any) -> str:
@@ -327,10 +416,29 @@ def _print_table(title: str, rows: dict[str, Any]) -> None:
     Console().print(table)
 
 
-def _policy(spec: str) -> Any:
+def _policy(spec: str, trust: bool = False) -> Any:
     from baselines.spec import parse_policy
 
-    return parse_policy(spec)
+    # trust= only when asked: works with parse_policy before and after it has the keyword
+    return parse_policy(spec, trust=True) if trust else parse_policy(spec)
+
+
+def _check_figure(path: str) -> None:
+    from etc_envs.plots import check_figure_path
+
+    check_figure_path(path)
+
+
+def _check_animation(path: str) -> None:
+    from etc_envs.figures import check_animation_path
+
+    check_animation_path(path)
+
+
+def _check_dir(path: str, what: str) -> Path:
+    from etc_envs.plots import check_output_dir
+
+    return check_output_dir(path, what)
 
 
 # ------------------------------------------------------------------ commands
@@ -340,6 +448,9 @@ def _cmd_info(args: argparse.Namespace) -> int:
         print(_dumps(data))
     else:
         _print_table(f"scenario {data['scenario']}", data)
+        warning = _dt_warning(data)
+        if warning:
+            print(warning)
     return 0
 
 
@@ -347,7 +458,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     from etc_envs.metrics import evaluate
 
     scenario = _with_links(_scenario(args), args)
-    policy = _policy(args.policy)
+    policy = _policy(args.policy, args.trust_policy_file)
     result = evaluate(scenario, policy, episodes=args.episodes, seed=args.seed,
                       price=args.price, safety_threshold=args.safety_threshold,
                       progress=args.progress)
@@ -361,16 +472,12 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from etc_envs.metrics import rollout, summarize
 
-    scenario = _with_links(_scenario(args), args)
-    policy = _policy(args.policy)
     if args.plot:
-        from etc_envs.plots import check_figure_path
-
-        check_figure_path(args.plot)
+        _check_figure(args.plot)
     if args.animation:
-        from etc_envs.figures import check_animation_path
-
-        check_animation_path(args.animation)
+        _check_animation(args.animation)
+    scenario = _with_links(_scenario(args), args)
+    policy = _policy(args.policy, args.trust_policy_file)
     sim = scenario.make_simulator(num_envs=1, seed=args.seed,
                                   safety_threshold=args.safety_threshold)
     ro = rollout(sim, policy, price=args.price, record_positions=bool(args.plot),
@@ -386,7 +493,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     if args.animation:
         from etc_envs.figures import save_episode_animation
 
-        save_episode_animation(scenario, _policy(args.policy), args.animation,
+        save_episode_animation(scenario, _policy(args.policy, args.trust_policy_file),
+                               args.animation,
                                seed=args.seed, safety_threshold=args.safety_threshold)
         result["animation"] = str(args.animation)
     if args.json:
@@ -407,10 +515,11 @@ def _cmd_plot(args: argparse.Namespace) -> int:
         else:
             print("\n".join(files))
         return 0
+    _check_animation(args.out)
     scenario = _scenario(args)
-    path = figures.save_episode_animation(scenario, _policy(args.policy), args.out,
-                                          seed=args.seed, fps=args.fps,
-                                          max_frames=args.max_frames)
+    policy = _policy(args.policy, args.trust_policy_file)
+    path = figures.save_episode_animation(scenario, policy, args.out, seed=args.seed,
+                                          fps=args.fps, max_frames=args.max_frames)
     if args.json:
         print(_dumps({"scenario": scenario.name, "animation": str(path)}))
     else:
@@ -421,13 +530,14 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 def _cmd_robustness(args: argparse.Namespace) -> int:
     from etc_envs.robustness import default_policies, robustness_rows, write_robustness
 
+    _check_dir(args.out, "the robustness report")
     names = args.scenario or ["paper-sim-all", "paper-sim-partial", "paper-experiment"]
-    for name in names:
-        if name not in SCENARIO_NAMES:
-            raise CLIError(f"unknown scenario {name!r}; choose one of "
-                           f"{', '.join(SCENARIO_NAMES)}")
+    _check_names(names)
+    for name in names:  # the horizon limit, before any simulation
+        make_scenario(name, horizon=args.horizon)
     rows = robustness_rows(names, default_policies(), episodes=args.episodes, seed=args.seed,
-                           horizon=args.horizon, progress=args.progress)
+                           horizon=args.horizon, progress=args.progress,
+                           trust_policy_file=args.trust_policy_file)
     path = write_robustness(rows, args.out)
     if args.json:
         print(_dumps({"report": str(path), "rows": rows}))
@@ -437,9 +547,6 @@ def _cmd_robustness(args: argparse.Namespace) -> int:
 
 
 def _cmd_benchmark(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
-    from baselines.spec import parse_policy
     from etc_envs.benchmark import run_benchmark
     from etc_envs.scenarios import COMMUNICATION_SCENARIOS
     from etc_envs.tuning import FAMILIES
@@ -447,23 +554,21 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise CLIError(f"argument --out: {out} exists and is not a folder")
+    _check_dir(args.out, "the benchmark")
     names = args.scenario or ["paper-sim-all", "paper-sim-partial", *COMMUNICATION_SCENARIOS]
-    for name in names:
-        if name not in SCENARIO_NAMES:
-            raise CLIError(f"unknown scenario {name!r}; choose one of "
-                           f"{', '.join(SCENARIO_NAMES)}")
+    _check_names(names)
     families = args.family or list(FAMILIES)
     for fam in families:
         if fam not in FAMILIES:
-            raise CLIError(f"unknown family {fam!r}; choose from {', '.join(FAMILIES)}")
+            raise CLIError(f"unknown family {_q(fam)}; choose from {', '.join(FAMILIES)}")
     policies = {}
     for item in args.policy:
         label, eq, spec = item.partition("=")
         if not eq or label.startswith(("etc:", "mixed:")) or "," in label or ":" in label:
             label, spec = item, item
         if label in policies:
-            raise CLIError(f"argument --policy: label {label!r} given twice")
-        policies[label] = parse_policy(spec)  # validated before any work
+            raise CLIError(f"argument --policy: label {_q(label)} given twice")
+        policies[label] = _policy(spec, args.trust_policy_file)  # validated before any work
     scenarios = [make_scenario(name, horizon=args.horizon) for name in names]
     out.mkdir(parents=True, exist_ok=True)
     points, report = run_benchmark(scenarios, out, policies=policies, families=families,
@@ -482,6 +587,44 @@ _COMMANDS = {"info": _cmd_info, "evaluate": _cmd_evaluate, "simulate": _cmd_simu
              "plot": _cmd_plot, "robustness": _cmd_robustness, "benchmark": _cmd_benchmark}
 
 
+_PACKAGES = (Path(__file__).resolve().parent, Path(__file__).resolve().parent.parent / "baselines")
+_RAISE_OPS = frozenset({"RAISE_VARARGS"})
+
+
+def _raised_by_statement(code: CodeType, offset: int) -> bool:
+    """Whether the instruction at ``offset`` of ``code`` is a ``raise`` statement."""
+    for ins in dis.get_instructions(code):
+        if ins.offset == offset:
+            return ins.opname in _RAISE_OPS
+    return False
+
+
+def is_user_error(exc: BaseException) -> bool:
+    """The CLI's rule for a user error (see the module docstring).
+
+    A :class:`CLIError` or ``OSError``, or a ``ValueError`` whose innermost traceback frame
+    is in ``etc_envs`` or ``baselines`` and stopped at a ``raise`` statement there (so not
+    one raised inside numpy, scipy or a builtin that code called).
+    """
+    if isinstance(exc, (CLIError, OSError)):
+        return True
+    if not isinstance(exc, ValueError):
+        return False
+    tb = exc.__traceback__
+    if tb is None:
+        return False
+    while tb.tb_next is not None:
+        tb = tb.tb_next
+    code = tb.tb_frame.f_code
+    try:
+        path = Path(code.co_filename).resolve()
+    except (OSError, ValueError):  # pragma: no cover - an odd file name
+        return False
+    if not any(path.is_relative_to(pkg) for pkg in _PACKAGES):
+        return False
+    return _raised_by_statement(code, tb.tb_lasti)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line interface.
 
@@ -489,16 +632,41 @@ def main(argv: Sequence[str] | None = None) -> int:
         argv: arguments without the program name (``sys.argv[1:]`` when ``None``).
 
     Returns:
-        0 on success, 2 on a user error (one line ``etc_envs: error: ...`` on stderr).
+        0 on success, 2 on a user error (one line ``etc_envs: error: ...`` on stderr), 1 on
+        an internal error (one line ``etc_envs: internal error: ...``), 130 on Ctrl-C.
     """
     try:
         args = build_parser().parse_args(None if argv is None else list(argv))
         return _COMMANDS[args.command](args)
-    except (CLIError, ValueError, OSError) as exc:
-        message = " ".join(str(exc).split()) or type(exc).__name__
-        print(f"{PROG}: error: {message}", file=sys.stderr)
-        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
     except MemoryError as exc:  # an input sized far beyond this machine (a safety net)
-        message = " ".join(f"out of memory: {exc}".split())
-        print(f"{PROG}: error: {message}", file=sys.stderr)
+        print(f"{PROG}: error: {_shorten(f'out of memory: {exc}')}", file=sys.stderr)
         return EXIT_USAGE
+    except Exception as exc:  # noqa: BLE001 - sorted into user and internal errors below
+        if is_user_error(exc):
+            print(f"{PROG}: error: {_shorten(str(exc)) or type(exc).__name__}", file=sys.stderr)
+            return EXIT_USAGE
+        if os.environ.get("ETC_ENVS_TRACEBACK"):
+            import traceback
+
+            traceback.print_exc()
+        where = _origin(exc)
+        print(f"{PROG}: internal error: {type(exc).__name__}: {_shorten(str(exc), 300)} "
+              f"(in {where}; a bug, please report it; ETC_ENVS_TRACEBACK=1 shows the "
+              "traceback)", file=sys.stderr)
+        return EXIT_INTERNAL
+
+
+def _origin(exc: BaseException) -> str:
+    """``file:line`` of the innermost frame of ``exc``'s traceback (``?`` without one)."""
+    tb = exc.__traceback__
+    if tb is None:
+        return "?"
+    while tb.tb_next is not None:
+        tb = tb.tb_next
+    name = Path(tb.tb_frame.f_code.co_filename)
+    parts = name.parts
+    short = "/".join(parts[-2:]) if len(parts) >= 2 else name.name
+    return f"{short}:{tb.tb_lineno}"

@@ -22,6 +22,7 @@ import numpy as np
 
 from etc_envs.metrics import Rollout, rollout, valid_bound_curves
 from etc_envs.plots import (
+    check_parent_dir,
     new_figure,
     plot_disagreement,
     plot_event_raster,
@@ -191,7 +192,8 @@ def check_animation_path(path: str | os.PathLike[str]) -> tuple[Path, str]:
     """Fail early when ``path`` cannot take an animation; returns ``(path, format)``.
 
     Raises:
-        ValueError: unknown suffix, MP4 without ``imageio-ffmpeg``, or a directory.
+        ValueError: unknown suffix, MP4 without ``imageio-ffmpeg``, a directory, or a folder
+            that is not writable or cannot be created (below a file).
     """
     p = Path(path)
     fmt = p.suffix.lstrip(".").lower()
@@ -207,6 +209,7 @@ def check_animation_path(path: str | os.PathLike[str]) -> tuple[Path, str]:
                              "or write a .gif") from None
     if p.is_dir():
         raise ValueError(f"cannot write animation {os.fspath(path)}: it is a directory")
+    check_parent_dir(p, f"cannot write animation {os.fspath(path)}")
     return p, fmt
 
 

@@ -37,6 +37,8 @@ __all__ = [
     "simulation_figure",
     "new_figure",
     "check_figure_path",
+    "check_output_dir",
+    "check_parent_dir",
     "save_figure",
 ]
 
@@ -326,15 +328,55 @@ def check_figure_path(path: str | os.PathLike[str]) -> None:
                          f"{fmt or '(none)'!r}; use one of {', '.join(sorted(supported))}")
     if p.is_dir():
         raise ValueError(f"cannot write figure {os.fspath(path)}: it is a directory")
-    for parent in p.absolute().parents:
+    check_parent_dir(p, f"cannot write figure {os.fspath(path)}")
+
+
+def check_parent_dir(path: str | os.PathLike[str], prefix: str) -> None:
+    """Fail early unless the folder of ``path`` exists writable or can be created.
+
+    The nearest existing ancestor of ``path`` (its folder, or the folder above a missing one)
+    must be a writable directory; nothing is created.
+
+    Args:
+        path: a file or folder to be written.
+        prefix: the start of the error message (``"cannot write figure X"``).
+
+    Raises:
+        ValueError: ``"{prefix}: {ancestor} is not a directory"`` or ``"... is not writable"``.
+    """
+    for parent in Path(path).absolute().parents:
         if parent.exists():
             if not parent.is_dir():
-                raise ValueError(f"cannot write figure {os.fspath(path)}: "
-                                 f"{parent} is not a directory")
-            if not os.access(parent, os.W_OK):
-                raise ValueError(f"cannot write figure {os.fspath(path)}: "
-                                 f"{parent} is not writable")
-            break
+                raise ValueError(f"{prefix}: {parent} is not a directory")
+            if not os.access(parent, os.W_OK | os.X_OK):
+                raise ValueError(f"{prefix}: {parent} is not writable")
+            return
+
+
+def check_output_dir(path: str | os.PathLike[str], what: str = "output") -> Path:
+    """Fail early unless ``path`` is, or can be created as, a writable folder (nothing created).
+
+    Args:
+        path: the folder.
+        what: what goes there, for the message (``"cannot write {what} to PATH: ..."``).
+
+    Returns:
+        ``path`` as a :class:`~pathlib.Path`.
+
+    Raises:
+        ValueError: ``path`` exists and is not a folder, is not writable, or sits below a file
+            or an unwritable folder.
+    """
+    p = Path(path)
+    prefix = f"cannot write {what} to {os.fspath(path)}"
+    if p.exists():
+        if not p.is_dir():
+            raise ValueError(f"{prefix}: it exists and is not a folder")
+        if not os.access(p, os.W_OK | os.X_OK):
+            raise ValueError(f"{prefix}: not writable")
+        return p
+    check_parent_dir(p, prefix)
+    return p
 
 
 def save_figure(fig: Figure, path: str | os.PathLike[str], dpi: int = 120) -> Path:

@@ -42,9 +42,13 @@ def default_policies(periodic: float = 0.05) -> dict[str, tuple[str, float | Non
 def robustness_rows(scenarios: Sequence[str], policies: dict[str, tuple[str, float | None]],
                     losses: Sequence[float] = (0.0, 0.1, 0.3),
                     delays: Sequence[int] = (0, 1, 3), *, episodes: int = 4, seed: int = 0,
-                    horizon: float | None = None, progress: bool = False
-                    ) -> list[dict[str, Any]]:
-    """Evaluate every (scenario, policy, loss, delay) combination on the same seeds."""
+                    horizon: float | None = None, progress: bool = False,
+                    trust_policy_file: bool = False) -> list[dict[str, Any]]:
+    """Evaluate every (scenario, policy, loss, delay) combination on the same seeds.
+
+    ``trust_policy_file`` is passed on to :func:`baselines.spec.parse_policy` as
+    ``trust=True`` (only when set) for the policies given as model files.
+    """
     jobs = [(s, label, loss, delay) for s in scenarios for label in policies
             for loss in losses for delay in delays]
     if progress:
@@ -55,8 +59,8 @@ def robustness_rows(scenarios: Sequence[str], policies: dict[str, tuple[str, flo
     for name, label, loss, delay in jobs:
         spec, cap = policies[label]
         scenario = make_scenario(name, horizon=horizon).with_links(loss=loss, delay=delay)
-        res = evaluate(scenario, parse_policy(spec), episodes=episodes, seed=seed,
-                       safety_threshold=cap)
+        policy = parse_policy(spec, trust=True) if trust_policy_file else parse_policy(spec)
+        res = evaluate(scenario, policy, episodes=episodes, seed=seed, safety_threshold=cap)
         rows.append({"scenario": name, "policy": label, "loss": loss, "delay": delay,
                      **{k: res[k] for k in FIELDS[4:]}})
     return rows

@@ -16,6 +16,7 @@ import json
 import math
 import numbers
 import os
+import reprlib
 from collections import deque
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
@@ -44,6 +45,23 @@ MAX_ROBOTS = 4096
 #: (L + alpha M, its symmetric part, norms, K, epsilon) far from floating-point overflow.
 MAX_GAIN = 1e12
 _JSON_OPTIONAL_KEYS = ("name",)
+#: Largest topology file :meth:`Topology.load` reads. 64 MiB holds about 2.5 million edges,
+#: some 600 per robot at :data:`MAX_ROBOTS`; parsing more in Python is not worth waiting for.
+MAX_FILE_BYTES = 64 * 2**20
+
+
+class _DuplicateKey(Exception):
+    """A JSON object names one key twice (raised by :func:`_unique_keys`)."""
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    """``object_pairs_hook`` of the topology parser: a key given twice is an error."""
+    out: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in out:
+            raise _DuplicateKey(key)
+        out[key] = value
+    return out
 
 PAPER_SIMULATION_EDGES: tuple[tuple[int, int, float], ...] = (
     (1, 2, 4.95),
@@ -85,10 +103,34 @@ def _is_real(x: Any) -> bool:
     return isinstance(x, numbers.Real) and not isinstance(x, (bool, np.bool_))
 
 
+_REPR = reprlib.Repr()
+_REPR.maxstring = _REPR.maxother = 60
+_REPR.maxlong = 40
+_REPR.maxlist = _REPR.maxtuple = _REPR.maxdict = _REPR.maxset = 8
+_REPR.maxlevel = 3
+
+
+def _short(x: Any) -> str:
+    """``repr(x)`` shortened for an error message (long strings, numbers, lists cut with ...).
+
+    Never builds the full repr of a large value, so a 5 MB field costs nothing to report.
+    """
+    return _REPR.repr(x)
+
+
+def _cut(text: str, limit: int = 120) -> str:
+    """``text`` itself when short, else its start and end around ``...``."""
+    if len(text) <= limit:
+        return text
+    return f"{text[:limit - 40]}...{text[-30:]}"
+
+
 def _fmt(x: float) -> str:
     """Format a number for an error message (``-1`` stays ``-1``, ``nan`` stays ``nan``)."""
     if isinstance(x, float) and x.is_integer():
         return repr(x)
+    if isinstance(x, numbers.Integral) and not -(10**40) < x < 10**40:
+        return _short(x)
     return str(x)
 
 
@@ -120,7 +162,7 @@ def _check_alpha(alpha: Any) -> float:
 def _robot_id(x: Any, what: str) -> int:
     """Return ``x`` as an int robot id, or raise naming ``what`` if it is not an integer."""
     if not _is_int(x):
-        raise ValueError(f"{what}: robot ids must be integers, got {x!r}")
+        raise ValueError(f"{what}: robot ids must be integers, got {_short(x)}")
     return int(x)
 
 
@@ -132,10 +174,10 @@ def _links_to_access(links: Iterable[Any], n: int) -> np.ndarray:
 
     """
     if isinstance(links, (str, bytes)) or not isinstance(links, Iterable):
-        raise ValueError(f"leader links must be a list of robot ids, got {links!r}")
+        raise ValueError(f"leader links must be a list of robot ids, got {_short(links)}")
     access = np.zeros(n, dtype=float)
     for raw in links:
-        i = _robot_id(raw, f"leader link {raw!r}")
+        i = _robot_id(raw, f"leader link {_short(raw)}")
         if not 1 <= i <= n:
             raise ValueError(f"leader link {i} names robot {i}, but robots are numbered 1..{n}")
         if access[i - 1]:
@@ -160,7 +202,7 @@ def _listed_weight(raw: Any, label: str) -> float:
         ValueError: naming the edge (``label``) and what is wrong with its weight.
     """
     if not _is_real(raw):
-        raise ValueError(f"{label} has non-numeric weight {raw!r}")
+        raise ValueError(f"{label} has non-numeric weight {_short(raw)}")
     w = _to_float(raw)
     if not math.isfinite(w):
         raise ValueError(f"{label} has non-finite weight {w}")
@@ -181,19 +223,21 @@ def _edges_to_weights(edges: Iterable[Any], n: int) -> np.ndarray:
 
     """
     if isinstance(edges, (str, bytes, Mapping)) or not isinstance(edges, Iterable):
-        raise ValueError(f"edges must be a list of [from, to, weight] triples, got {edges!r}")
+        raise ValueError(
+            f"edges must be a list of [from, to, weight] triples, got {_short(edges)}")
     weights = np.zeros((n, n), dtype=float)
     seen: set[tuple[int, int]] = set()
     for edge in edges:
         if isinstance(edge, (str, bytes, Mapping)) or not isinstance(edge, Sequence):
-            raise ValueError(f"edge {edge!r} must be a [from, to, weight] triple")
+            raise ValueError(f"edge {_short(edge)} must be a [from, to, weight] triple")
         if len(edge) != 3:
             raise ValueError(
-                f"edge {list(edge)!r} must be a [from, to, weight] triple, got {len(edge)} items"
+                f"edge {_short(list(edge))} must be a [from, to, weight] triple, "
+                f"got {len(edge)} items"
             )
         raw_from, raw_to, raw_w = edge
-        src = _robot_id(raw_from, f"edge {list(edge)!r}")
-        dst = _robot_id(raw_to, f"edge {list(edge)!r}")
+        src = _robot_id(raw_from, f"edge {_short(list(edge))}")
+        dst = _robot_id(raw_to, f"edge {_short(list(edge))}")
         label = f"edge {src}->{dst}"
         for robot in (src, dst):
             if not 1 <= robot <= n:
@@ -322,7 +366,7 @@ class Topology:
 
         a = _check_alpha(alpha)
         if not isinstance(name, str):
-            raise ValueError(f"name must be a string, got {name!r}")
+            raise ValueError(f"name must be a string, got {_short(name)}")
 
         if not m.any():
             raise ValueError("no robot hears the leader; at least one leader link is required")
@@ -473,14 +517,16 @@ class Topology:
             raise ValueError(f"topology JSON must be an object, got {type(d).__name__}")
         for key in _JSON_KEYS:
             if key not in d:
-                raise ValueError(f"topology JSON is missing key {key!r}")
+                raise ValueError(f"topology JSON is missing key {_short(key)}")
         unknown = [k for k in d if k not in _JSON_KEYS + _JSON_OPTIONAL_KEYS]
         if unknown:
-            names = ", ".join(repr(k) for k in unknown)
-            raise ValueError(f"topology JSON has unknown key(s) {names}")
+            names = ", ".join(_short(k) for k in unknown[:5])
+            more = f" and {len(unknown) - 5} more" if len(unknown) > 5 else ""
+            raise ValueError(f"topology JSON has unknown key(s) {names}{more}")
         robots = d["robots"]
         if not _is_int(robots):
-            raise ValueError(f"topology JSON key 'robots' must be an integer, got {robots!r}")
+            raise ValueError(
+                f"topology JSON key 'robots' must be an integer, got {_short(robots)}")
         n = int(robots)
         if n == 0:
             raise ValueError("topology has no robots (robots is 0)")
@@ -490,13 +536,14 @@ class Topology:
             raise ValueError(f"topology JSON key 'robots' must be at most {MAX_ROBOTS}, got {n}")
         edges = d["edges"]
         if not isinstance(edges, list | tuple):
-            raise ValueError(f"topology JSON key 'edges' must be a list, got {edges!r}")
+            raise ValueError(f"topology JSON key 'edges' must be a list, got {_short(edges)}")
         links = d["leader_links"]
         if not isinstance(links, list | tuple):
-            raise ValueError(f"topology JSON key 'leader_links' must be a list, got {links!r}")
+            raise ValueError(
+                f"topology JSON key 'leader_links' must be a list, got {_short(links)}")
         name = d.get("name", "custom")
         if not isinstance(name, str):
-            raise ValueError(f"topology JSON key 'name' must be a string, got {name!r}")
+            raise ValueError(f"topology JSON key 'name' must be a string, got {_short(name)}")
         weights = _edges_to_weights(edges, n)
         access = _links_to_access(links, n)
         alpha = _check_alpha(d["alpha"])
@@ -529,8 +576,11 @@ class Topology:
 
         """
         try:
-            data = json.loads(text)
-        except (json.JSONDecodeError, TypeError) as exc:
+            data = json.loads(text, object_pairs_hook=_unique_keys)
+        except _DuplicateKey as exc:
+            raise ValueError(f"invalid topology JSON: key {_short(exc.args[0])} given twice "
+                             "in one object") from None
+        except (ValueError, TypeError) as exc:  # JSONDecodeError, int digits limit, bad type
             raise ValueError(f"invalid topology JSON: {exc}") from None
         except RecursionError:
             raise ValueError("invalid topology JSON: nested too deeply") from None
@@ -557,22 +607,34 @@ class Topology:
         Returns:
             The validated Topology.
 
+        At most :data:`MAX_FILE_BYTES` are read: a larger file (or an endless stream such as
+        ``/dev/urandom``) is refused without being read whole.
+
         Raises:
-            ValueError: If the file does not exist or cannot be read, or its content is
-                invalid (the message starts with the path).
+            ValueError: If the file does not exist, cannot be read or is too large, or its
+                content is invalid (the message starts with the path).
 
         """
+        shown = _cut(os.fspath(path))
         try:
-            with open(path, encoding="utf-8") as fh:
-                text = fh.read()
+            with open(path, "rb") as fh:
+                raw = fh.read(MAX_FILE_BYTES + 1)
         except FileNotFoundError:
-            raise ValueError(f"topology file not found: {os.fspath(path)}") from None
-        except (OSError, UnicodeDecodeError) as exc:
-            raise ValueError(f"cannot read topology file {os.fspath(path)}: {exc}") from None
+            raise ValueError(f"topology file not found: {shown}") from None
+        except OSError as exc:
+            raise ValueError(f"cannot read topology file {shown}: {exc.strerror or exc}") from None
+        if len(raw) > MAX_FILE_BYTES:
+            raise ValueError(f"topology file {shown} is larger than {MAX_FILE_BYTES // 2**20} MiB, "
+                             "the limit on topology files")
+        try:
+            text = raw.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise ValueError(f"cannot read topology file {shown}: not UTF-8 text ({exc.reason} "
+                             f"at byte {exc.start})") from None
         try:
             return cls.from_json(text)
         except ValueError as exc:
-            raise ValueError(f"{os.fspath(path)}: {exc}") from None
+            raise ValueError(f"{shown}: {exc}") from None
 
     # ----------------------------------------------------------------- networkx
 
@@ -624,7 +686,7 @@ class Topology:
             raise ValueError(f"graph must be a networkx DiGraph, got {type(G).__name__}")
         for node in G.nodes:
             if not _is_int(node):
-                raise ValueError(f"node {node!r}: robot ids must be integers")
+                raise ValueError(f"node {_short(node)}: robot ids must be integers")
         followers = sorted(int(v) for v in G.nodes if int(v) != 0)
         n = len(followers)
         if n == 0:
@@ -746,7 +808,7 @@ def paper_simulation(
         else:
             raise ValueError(
                 f"leader_links must be 'all', 'partial' or a list of robot ids, "
-                f"got {leader_links!r}"
+                f"got {_short(leader_links)}"
             )
     else:
         links = leader_links
@@ -776,23 +838,23 @@ def _rng(seed: int | np.random.Generator | None) -> np.random.Generator:
     if isinstance(seed, np.random.Generator):
         return seed
     if seed is not None and not _is_int(seed):
-        raise ValueError(f"seed must be an int, a numpy Generator or None, got {seed!r}")
+        raise ValueError(f"seed must be an int, a numpy Generator or None, got {_short(seed)}")
     return np.random.default_rng(seed)
 
 
 def _check_n(n: Any) -> int:
     """Validate a robot count."""
     if not _is_int(n) or int(n) < 1:
-        raise ValueError(f"n must be an integer >= 1, got {n!r}")
+        raise ValueError(f"n must be an integer >= 1, got {_short(n)}")
     if int(n) > MAX_ROBOTS:
-        raise ValueError(f"n must be at most {MAX_ROBOTS}, got {n!r}")
+        raise ValueError(f"n must be at most {MAX_ROBOTS}, got {_short(n)}")
     return int(n)
 
 
 def _check_prob(p: Any, what: str) -> float:
     """Validate a probability in [0, 1]."""
     if not _is_real(p) or not 0.0 <= float(p) <= 1.0:
-        raise ValueError(f"{what} must be a probability in [0, 1], got {p!r}")
+        raise ValueError(f"{what} must be a probability in [0, 1], got {_short(p)}")
     return float(p)
 
 
@@ -801,12 +863,14 @@ def _check_weight_range(weight_range: Any) -> tuple[float, float]:
     try:
         lo, hi = weight_range
     except (TypeError, ValueError):
-        raise ValueError(f"weight_range must be a (low, high) pair, got {weight_range!r}") from None
+        raise ValueError(
+            f"weight_range must be a (low, high) pair, got {_short(weight_range)}") from None
     if not (_is_real(lo) and _is_real(hi)):
-        raise ValueError(f"weight_range must hold two numbers, got {weight_range!r}")
+        raise ValueError(f"weight_range must hold two numbers, got {_short(weight_range)}")
     lo, hi = float(lo), float(hi)
     if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo <= hi):
-        raise ValueError(f"weight_range must satisfy 0 < low <= high < inf, got {weight_range!r}")
+        raise ValueError(
+            f"weight_range must satisfy 0 < low <= high < inf, got {_short(weight_range)}")
     return lo, hi
 
 
