@@ -627,30 +627,40 @@ def reference_speed_bound(
                 f"velocity(t) must have shape (T, p) with T = {t.size}, got {v.shape}")
         speed = np.linalg.norm(v, axis=-1)
     if not np.isfinite(speed).all():
-        k = int(np.argmax(~np.isfinite(speed)))
-        first = _first_overflow(velocity, float(t[k - 1]) if k else 0.0, float(t[k]))
+        first = _first_overflow(velocity, horizon, int(num_samples))
         raise ValueError(f"the reference speed overflows (is not finite) from t = {first:.6g} s "
                          f"on; use a horizon shorter than that (got {horizon:g} s)")
     return float(np.max(speed))
 
 
-def _first_overflow(velocity: Callable[[np.ndarray], np.ndarray], lo: float, hi: float
-                    ) -> float:
-    """Refine where ``||velocity||`` stops being finite, between a finite ``lo`` and ``hi``.
+def _speed_finite(velocity: Callable[[np.ndarray], np.ndarray], t: np.ndarray) -> np.ndarray:
+    """Whether ``||velocity(t)||`` is finite at each of the times ``t``."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        v = np.asarray(velocity(t), dtype=float).reshape(t.size, -1)
+        return np.isfinite(np.linalg.norm(v, axis=-1))
 
-    Bisection (to about 0.01 s), so the time reported does not depend on the sampling grid
-    of the horizon asked for.
+
+def _first_overflow(velocity: Callable[[np.ndarray], np.ndarray], horizon: float,
+                    num_samples: int) -> float:
+    """The time from which ``||velocity||`` stops being finite, whatever the horizon asked.
+
+    Grids of ``num_samples`` points on ``[0, 1], [0, 2], [0, 4], ...`` (up to ``horizon``)
+    find the first interval with a non-finite speed, and bisection (to 0.01 s) refines it;
+    so the time reported depends on the reference only, not on the horizon's own grid.
     """
-    def finite(x: float) -> bool:
-        with np.errstate(over="ignore", invalid="ignore"):
-            v = np.asarray(velocity(np.array([x])), dtype=float).reshape(-1)
-            return bool(np.isfinite(np.linalg.norm(v)))
-
-    for _ in range(64):
-        if hi - lo <= 0.01:
+    end = 1.0
+    while True:
+        end = min(end, horizon)
+        t = np.linspace(0.0, end, num_samples)
+        finite = _speed_finite(velocity, t)
+        if not finite.all() or end >= horizon:
             break
+        end *= 2.0
+    k = int(np.argmax(~finite))
+    lo, hi = (float(t[k - 1]), float(t[k])) if k else (0.0, 0.0)
+    while hi - lo > 0.01:
         mid = 0.5 * (lo + hi)
-        if finite(mid):
+        if _speed_finite(velocity, np.array([mid]))[0]:
             lo = mid
         else:
             hi = mid

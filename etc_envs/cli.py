@@ -3,7 +3,9 @@
 Subcommands (JSON keys fixed by DESIGN.md, "Contracts"):
 
 * ``info --scenario NAME [--topology FILE] [--horizon S] [--json]``: the stability analysis
-  of a scenario (μ, ‖A‖, K, c_r, ε, τ, certificate, threshold, graph).
+  of a scenario (μ, ‖A‖, K, c_r, ε, τ, certificate, threshold, graph) and whether its ``dt``
+  is within the forward-Euler stability limit of ``L + αM`` (``dt_stable``, ``dt_max``,
+  ``euler_radius``; the plain text says so in words when it is not).
 * ``evaluate --scenario NAME --policy SPEC --episodes N --seed S [--loss P] [--delay K]
   [--delay-mode fixed|random] [--hold zero|first_order] [--json]``: the metrics of
   :func:`etc_envs.metrics.evaluate` (links: :mod:`etc_envs.links`; ``simulate`` takes the

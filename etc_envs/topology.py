@@ -179,7 +179,8 @@ def _links_to_access(links: Iterable[Any], n: int) -> np.ndarray:
     for raw in links:
         i = _robot_id(raw, f"leader link {_short(raw)}")
         if not 1 <= i <= n:
-            raise ValueError(f"leader link {i} names robot {i}, but robots are numbered 1..{n}")
+            raise ValueError(f"leader link {_fmt(i)} names robot {_fmt(i)}, but robots are "
+                             f"numbered 1..{n}")
         if access[i - 1]:
             raise ValueError(f"duplicate leader link {i}")
         access[i - 1] = 1.0
@@ -238,10 +239,11 @@ def _edges_to_weights(edges: Iterable[Any], n: int) -> np.ndarray:
         raw_from, raw_to, raw_w = edge
         src = _robot_id(raw_from, f"edge {_short(list(edge))}")
         dst = _robot_id(raw_to, f"edge {_short(list(edge))}")
-        label = f"edge {src}->{dst}"
+        label = f"edge {_fmt(src)}->{_fmt(dst)}"
         for robot in (src, dst):
             if not 1 <= robot <= n:
-                raise ValueError(f"{label} names robot {robot}, but robots are numbered 1..{n}")
+                raise ValueError(f"{label} names robot {_fmt(robot)}, but robots are numbered "
+                                 f"1..{n}")
         if src == dst:
             raise ValueError(f"self-loop on robot {src}")
         w = _listed_weight(raw_w, label)
@@ -531,9 +533,10 @@ class Topology:
         if n == 0:
             raise ValueError("topology has no robots (robots is 0)")
         if n < 0:
-            raise ValueError(f"topology JSON key 'robots' must be positive, got {n}")
+            raise ValueError(f"topology JSON key 'robots' must be positive, got {_fmt(n)}")
         if n > MAX_ROBOTS:
-            raise ValueError(f"topology JSON key 'robots' must be at most {MAX_ROBOTS}, got {n}")
+            raise ValueError(
+                f"topology JSON key 'robots' must be at most {MAX_ROBOTS}, got {_fmt(n)}")
         edges = d["edges"]
         if not isinstance(edges, list | tuple):
             raise ValueError(f"topology JSON key 'edges' must be a list, got {_short(edges)}")

@@ -13,12 +13,14 @@ from hypothesis import strategies as st
 from scipy.integrate import quad
 from scipy.linalg import expm
 
+from etc_envs import analysis
 from etc_envs.analysis import (
     Certificate,
     ExponentialThreshold,
     analyze,
     certificate,
     convergence_radius,
+    euler_stability,
     gain_K,
     is_nonsingular_m_matrix,
     log_norm,
@@ -26,6 +28,7 @@ from etc_envs.analysis import (
     paper_bound,
     reference_speed_bound,
     settling_constant,
+    spectrum,
     system_matrix,
     valid_bound,
     weighted_log_norm,
@@ -454,3 +457,141 @@ def test_valid_bound_holds_for_linear_system_with_worst_errors():
         e = np.full(4, thr(t) / 2.0)  # |e_i| <= g(t)
         x = x + dt * (A @ x + A @ e + 3.5 * m * thr(t) / 2.0)
     assert ok
+
+
+# --------------------------------------------------------------------------- forward Euler
+
+
+def _euler_brute(H: np.ndarray, dt: float) -> float:
+    return float(np.max(np.abs(np.linalg.eigvals(np.eye(len(H)) - dt * H))))
+
+
+def test_euler_triangular_limit_is_two_over_the_largest_diagonal():
+    # weights of 1000 on a chain: H is lower triangular with diagonal 1000
+    H, _ = pinned(3, [[1, 2, 1000.0], [2, 3, 1000.0]], [1], 1000.0)
+    e = euler_stability(H, 0.005)
+    assert e.dt_max == 2.0 / 1000.0 and not e.stable
+    assert e.radius == pytest.approx(4.0, rel=1e-12)
+    assert euler_stability(H, 0.0019).stable and not euler_stability(H, 0.002).stable
+    assert e.to_dict() == {"dt": 0.005, "dt_max": 0.002, "radius": e.radius, "stable": False}
+
+
+def test_euler_complex_eigenvalues():
+    a, b = 1.0, 3.0  # eigenvalues 1 ± 3i: stable iff dt < 2a / (a^2 + b^2) = 0.2
+    H = np.array([[a, -b], [b, a]])
+    assert euler_stability(H, 0.1).dt_max == pytest.approx(0.2)
+    for dt in (0.05, 0.19, 0.21, 0.5):
+        e = euler_stability(H, dt)
+        assert e.radius == pytest.approx(_euler_brute(H, dt), rel=1e-12)
+        assert e.stable == (dt < 0.2)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.floats(1e-3, 2.0))
+def test_euler_matches_brute_force(seed, dt):
+    H = random_rooted_digraph(seed)
+    e = euler_stability(H, dt)
+    brute = _euler_brute(H, dt)
+    assert e.radius == pytest.approx(brute, rel=1e-9, abs=1e-12)
+    if abs(brute - 1.0) > 1e-9:
+        assert e.stable == (brute < 1.0)
+        assert e.stable == (dt < e.dt_max)
+    assert np.sort_complex(spectrum(H)) == pytest.approx(
+        np.sort_complex(np.linalg.eigvals(H)), abs=1e-8)
+
+
+def test_euler_rejects_bad_dt_and_flags_nonpositive_spectrum():
+    for bad in (0.0, -1.0, math.nan, math.inf):
+        with pytest.raises(ValueError, match="dt must be positive"):
+            euler_stability(np.eye(2), bad)
+    L, _ = pinned(3, [[1, 2, 1.0], [2, 3, 1.0]], [], 1.0)  # no leader: eigenvalue 0
+    e = euler_stability(L, 0.01)
+    assert e.dt_max == 0.0 and not e.stable
+
+
+def test_spectrum_of_a_dag_is_its_diagonal_exactly():
+    H = random_rooted_dag(7)
+    assert sorted(spectrum(H).real) == sorted(np.diag(H))
+    assert np.all(spectrum(H).imag == 0.0)
+
+
+# --------------------------------------------------------------------------- large graphs
+
+
+def _chain(n: int, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    edges = [[k, k + 1, float(w)] for k, w in zip(range(1, n), rng.uniform(0.5, 5.0, n - 1),
+                                                  strict=True)]
+    return pinned(n, edges, [1], 1.0)[0]
+
+
+def _sparse_digraph(n: int, seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    edges = {(int(rng.integers(1, k)), k) for k in range(2, n + 1)}  # a tree rooted at 1
+    while len(edges) < 3 * n:  # plus cycles
+        f, t = (int(v) for v in rng.integers(1, n + 1, size=2))
+        if f != t:
+            edges.add((f, t))
+    return pinned(n, [[f, t, float(rng.uniform(0.5, 5))] for f, t in sorted(edges)],
+                  [1, 2], 2.0)[0]
+
+
+@pytest.mark.parametrize("make", [lambda: _chain(40), lambda: _sparse_digraph(40, 1),
+                                  lambda: random_rooted_digraph(3), lambda: _chain(40) * 1e3])
+def test_large_graph_path_agrees_with_dense(monkeypatch, make):
+    H = make()
+    dense = (log_norm(-H), norm_A(H), is_nonsingular_m_matrix(H), certificate(H),
+             log_norm(-H, "1"), log_norm(-H, "inf"))
+    monkeypatch.setattr(analysis, "DENSE_MAX", 2)  # every matrix takes the large-graph path
+    large = (log_norm(-H), norm_A(H), is_nonsingular_m_matrix(H), certificate(H),
+             log_norm(-H, "1"), log_norm(-H, "inf"))
+    scale = max(1.0, float(np.max(np.abs(H))))
+    for a, b in zip(dense[:2] + dense[4:], large[:2] + large[4:], strict=True):
+        assert b == pytest.approx(a, abs=1e-12 * scale)
+    assert dense[2] == large[2]
+    cd, cl = dense[3], large[3]
+    assert cl.norm == cd.norm and cl.mu == pytest.approx(cd.mu, rel=1e-9, abs=1e-12 * scale)
+    assert cl.factor == pytest.approx(cd.factor, rel=1e-9)
+    np.testing.assert_allclose(cl.weights, cd.weights, rtol=1e-9)
+
+
+def test_large_chain_analysis_is_fast_and_matches_dense():
+    import time
+
+    H = _chain(1200, seed=3)  # above DENSE_MAX; dense is still affordable for the check
+    start = time.perf_counter()
+    cert = certificate(H)
+    mu2, nA = log_norm(-H), norm_A(H)
+    elapsed = time.perf_counter() - start
+    assert mu2 == pytest.approx(float(np.linalg.eigvalsh(-(H + H.T) / 2)[-1]), abs=1e-12)
+    assert nA == pytest.approx(float(np.linalg.norm(H, 2)), rel=1e-12)
+    s = np.sqrt(cert.weights)
+    dense_mu = float(np.linalg.eigvalsh(-(s[:, None] * H / s[None, :] + (s[:, None] * H
+                                                                          / s[None, :]).T) / 2)[-1])
+    assert cert.norm == "diagonal" and cert.mu == pytest.approx(dense_mu, rel=1e-9)
+    assert elapsed < 20.0, elapsed
+
+
+def test_certificate_names_a_numerical_failure_when_every_robot_is_reachable():
+    H, m = pinned(3, [[1, 2, 1.0], [2, 3, 2.0]], [1], 1e-300)
+    with pytest.raises(ValueError, match="reachable from the leader\\?"):
+        certificate(H)  # from H alone it cannot tell
+    with pytest.raises(ValueError, match="although the leader reaches every robot") as info:
+        certificate(H, reachable=True)
+    assert "reachable?" not in str(info.value)
+    W = np.array([[0, 0, 0], [1.0, 0, 0], [0, 2.0, 0]])
+    topo = SimpleNamespace(n=3, alpha=1e-300, leader_access=m, pinned_laplacian=H, weights=W)
+    with pytest.raises(ValueError, match="although the leader reaches every robot"):
+        analyze(topo, ExponentialThreshold(0.01, 0.01, 0.1), 0.4)
+
+
+def test_reference_overflow_time_does_not_depend_on_the_horizon():
+    from etc_envs.references import PaperSimulationReference
+
+    messages = set()
+    for horizon in (29_800.0, 40_000.0, 1e5, 1e300):
+        with pytest.raises(ValueError, match="overflows") as info:
+            reference_speed_bound(PaperSimulationReference().velocity, horizon)
+        messages.add(str(info.value).split("(got")[0])
+    assert messages == {"the reference speed overflows (is not finite) from t = 29717.5 s on; "
+                        "use a horizon shorter than that "}

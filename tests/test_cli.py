@@ -15,7 +15,7 @@ from etc_envs.scenarios import SCENARIO_NAMES
 
 INFO_KEYS = {"n_followers", "alpha", "mu", "norm_A", "K", "c_r", "epsilon", "tau",
              "certificate", "scenario", "dt", "horizon", "units", "threshold",
-             "leader_links", "edges"}
+             "leader_links", "edges", "dt_stable", "dt_max", "euler_radius"}
 EVAL_KEYS = {"mean_disagreement", "final_disagreement", "events_total",
              "events_per_agent_per_s", "min_inter_event_time", "bound_violations", "return"}
 PAPER_MU = {"paper-sim-all": -1.0245, "paper-sim-partial": -0.1092, "paper-experiment": -0.7723}
@@ -50,6 +50,9 @@ def test_info_json_contract(capsys: pytest.CaptureFixture[str], name: str) -> No
     if name in PAPER_MU:
         assert data["mu"] == pytest.approx(PAPER_MU[name], abs=1e-3)
         assert cert["norm"] == "2"
+    # every shipped scenario's dt is within the forward-Euler limit of its graph
+    assert data["dt_stable"] is True and data["dt"] < data["dt_max"]
+    assert data["euler_radius"] < 1.0
     if data["mu"] >= 0:  # no 2-norm bound: NaN radii come out as JSON null
         assert data["epsilon"] is None and data["tau"] is None
     else:
@@ -60,6 +63,31 @@ def test_info_plain_text(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["info", "--scenario", "paper-experiment"]) == 0
     out = capsys.readouterr().out
     assert "mu" in out and "epsilon" in out and "paper-experiment" in out
+    assert "dt_max" in out and "beyond" not in out
+
+
+HEAVY = {"robots": 3, "edges": [[1, 2, 1000.0], [2, 3, 1000.0]], "alpha": 1000.0,
+         "leader_links": [1]}
+
+
+def test_info_says_when_dt_is_beyond_the_euler_limit(capsys: pytest.CaptureFixture[str],
+                                                     tmp_path: Path) -> None:
+    # weights of 1000: H is triangular with diagonal 1000, so dt_max = 2/1000 < 5 ms
+    path = write(tmp_path, json.dumps(HEAVY))
+    data = run_json(capsys, "info", "--scenario", "paper-sim-all", "--topology", path, "--json")
+    assert INFO_KEYS <= set(data)
+    assert data["dt"] == 0.005 and data["dt_stable"] is False
+    assert data["dt_max"] == pytest.approx(0.002, rel=1e-12)
+    assert data["euler_radius"] == pytest.approx(4.0, rel=1e-12)  # |1 - 0.005 * 1000|
+    assert data["certificate"]["mu"] < 0  # the continuous-time certificate still holds
+    assert main(["info", "--scenario", "paper-sim-all", "--topology", path]) == 0
+    out = capsys.readouterr().out
+    assert "beyond the forward-Euler stability limit" in out
+    assert "not about what is simulated" in out
+    # and it is what the simulator does: broadcasting at every step, the team diverges
+    ev = run_json(capsys, "evaluate", "--scenario", "paper-sim-all", "--topology", path,
+                  "--policy", "always", "--horizon", "0.2", "--episodes", "1", "--json")
+    assert ev["final_disagreement"] > 1e6
 
 
 @pytest.mark.parametrize("spec", ["etc", "always", "periodic:0.5", "relative:0.1",
@@ -147,6 +175,24 @@ BAD_TOPOLOGIES = {
     "alpha-zero": json.dumps({**SMALL, "alpha": 0}),
     "alpha-negative": json.dumps({**SMALL, "alpha": -2.0}),
     "missing-key": json.dumps({"robots": 3, "edges": []}),
+    # issue 9: a duplicate key is an error, not "the last one wins"
+    "duplicate-alpha": '{"robots": 3, "edges": [[1, 2, 1.0], [2, 3, 2.0]], "alpha": 1.5, '
+                       '"alpha": 2.5, "leader_links": [1]}',
+    "duplicate-robots": '{"robots": 3, "robots": 2, "edges": [], "alpha": 1, '
+                        '"leader_links": [1, 2]}',
+    "duplicate-key-nested": '{"robots": 2, "edges": [{"a": 1, "a": 2}], "alpha": 1, '
+                            '"leader_links": [1]}',
+    # numbers beyond Python's int-string limit (json raises a ValueError of its own)
+    "robots-5000-digits": '{"robots": 1' + "0" * 5000 + ', "edges": [], "alpha": 1, '
+                          '"leader_links": [1]}',
+    # a 5 MB field is not echoed whole
+    "huge-robots-field": json.dumps({**SMALL, "robots": "r" * 5_000_000}),
+    "huge-name-field": json.dumps({**SMALL, "name": ["n" * 5_000_000]}),
+    "huge-edges-field": json.dumps({**SMALL, "edges": "e" * 5_000_000}),
+    "huge-unknown-key": json.dumps({**SMALL, "k" * 5_000_000: 1}),
+    "huge-edge": json.dumps({**SMALL, "edges": [[1, 2, 1.0], ["w" * 5_000_000, 3, 2.0]]}),
+    "huge-leader-link": json.dumps({**SMALL, "leader_links": [10**3000]}),
+    "alpha-negligible": json.dumps({**SMALL, "alpha": 1e-300}),
 }
 EVAL = ["evaluate", "--scenario", "paper-sim-all", "--horizon", "1", "--episodes", "1"]
 BAD_ARGS = {
@@ -185,15 +231,55 @@ BAD_ARGS = {
     "benchmark-bad-scenario": ["benchmark", "--out", "/tmp/etc_envs_bench_bad", "--scenario",
                                "nope"],
     "benchmark-out-is-file": ["benchmark", "--out", __file__],
+    # issue 9: one horizon limit for every command, checked before any simulation
+    "evaluate-horizon-past-reference-overflow": ["evaluate", "--scenario", "paper-sim-all",
+                                                 "--horizon", "60000"],
+    "info-horizon-past-reference-overflow": ["info", "--scenario", "paper-sim-all",
+                                             "--horizon", "40000"],
+    "simulate-horizon-too-many-steps": ["simulate", "--scenario", "random-dag",
+                                        "--horizon", "1e12"],
+    "plot-episode-horizon-too-many-steps": ["plot", "episode", "--scenario", "stop-and-go",
+                                            "--horizon", "1e9", "--out", "/tmp/x.gif"],
+    "robustness-horizon-past-overflow": ["robustness", "--out", "/tmp/etc_envs_rob_bad",
+                                         "--scenario", "paper-sim-all", "--horizon", "40000"],
+    "benchmark-horizon-too-many-steps": ["benchmark", "--out", "/tmp/etc_envs_bench_bad",
+                                         "--scenario", "large-dag", "--horizon", "1e6"],
+    # output paths, before any work
+    "robustness-out-is-file": ["robustness", "--out", __file__, "--scenario", "paper-sim-all"],
+    "robustness-out-below-file": ["robustness", "--out", f"{__file__}/sub"],
+    "benchmark-out-below-file": ["benchmark", "--out", f"{__file__}/sub"],
+    "animation-below-file": ["simulate", "--scenario", "paper-experiment", "--horizon", "0.1",
+                             "--animation", f"{__file__}/x.gif"],
+    "plot-below-file": ["simulate", "--scenario", "paper-experiment", "--horizon", "0.1",
+                        "--plot", f"{__file__}/x.png"],
+    "plot-episode-out-below-file": ["plot", "episode", "--scenario", "paper-experiment",
+                                    "--horizon", "0.1", "--out", f"{__file__}/x.gif"],
+    "plot-episode-out-format": ["plot", "episode", "--scenario", "paper-experiment",
+                                "--horizon", "0.1", "--out", "/tmp/x.txt"],
+    # repeated --param, huge inputs echoed, a negligible alpha
+    "param-twice": ["info", "--scenario", "random-dag", "--param", "n=3", "--param", "n=4"],
+    "param-twice-alpha": ["evaluate", "--scenario", "random-dag", "--param", "alpha=1",
+                          "--param", "alpha=2", "--horizon", "0.1"],
+    "huge-scenario-name": ["info", "--scenario", "x" * 5_000_000],
+    "huge-policy-spec": [*EVAL, "--policy", "periodic:" + "1" * 5_000_000],
+    "huge-param-key": ["info", "--scenario", "random-dag", "--param", "y" * 5_000_000 + "=1"],
+    "huge-param-value": ["info", "--scenario", "random-dag", "--param", "n=" + "z" * 5_000_000],
+    "huge-horizon-text": ["info", "--scenario", "paper-sim-all", "--horizon", "9" * 5_000_000],
+    "huge-topology-path": ["info", "--scenario", "paper-sim-all", "--topology",
+                           "/nonexistent/" + "p" * 5_000_000],
+    "robustness-huge-scenario": ["robustness", "--out", "/tmp/etc_envs_rob_bad", "--scenario",
+                                 "s" * 5_000_000],
+    "alpha-negligible": ["info", "--scenario", "random-dag", "--param", "alpha=1e-300"],
 }
 
 
 def assert_one_line_error(rc: int, err: str) -> None:
     assert rc == 2
     lines = err.strip().splitlines()
-    assert len(lines) == 1, err
+    assert len(lines) == 1, err[:2000]
     assert lines[0].startswith("etc_envs: error:")
     assert "Traceback" not in err
+    assert len(lines[0]) <= 600, f"{len(lines[0])} characters: {lines[0][:300]}"
 
 
 @pytest.mark.parametrize("case", sorted(BAD_ARGS))
@@ -253,3 +339,215 @@ def test_subprocess_info_and_simulate(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr
     assert out.read_bytes()[:4] == b"\x89PNG"
     assert json.loads(proc.stdout)["plot"] == str(out)
+
+
+# ------------------------------------------------------------------ issue 9
+def test_alpha_negligible_is_not_called_unreachable(capsys: pytest.CaptureFixture[str]) -> None:
+    rc = main(["info", "--scenario", "random-dag", "--param", "alpha=1e-300"])
+    err = capsys.readouterr().err
+    assert_one_line_error(rc, err)
+    assert "reachable?" not in err and "leader reaches every robot" in err
+    assert "alpha" in err
+
+
+def test_huge_inputs_give_short_messages(capsys: pytest.CaptureFixture[str],
+                                         tmp_path: Path) -> None:
+    for argv in (BAD_ARGS["huge-scenario-name"], BAD_ARGS["huge-param-key"]):
+        rc = main(argv)
+        err = capsys.readouterr().err
+        assert_one_line_error(rc, err)
+        assert len(err) < 600 and "characters" in err
+    path = write(tmp_path, BAD_TOPOLOGIES["huge-robots-field"])
+    rc = main(["info", "--scenario", "paper-sim-all", "--topology", path])
+    err = capsys.readouterr().err
+    assert_one_line_error(rc, err)
+    assert len(err) < 400 and "'robots' must be an integer" in err
+
+
+def test_topology_file_size_is_capped(capsys: pytest.CaptureFixture[str], tmp_path: Path,
+                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    from etc_envs import topology
+
+    # an endless stream: refused after MAX_FILE_BYTES + 1 bytes, not read without end
+    rc = main(["info", "--scenario", "paper-sim-all", "--topology", "/dev/urandom"])
+    err = capsys.readouterr().err
+    assert_one_line_error(rc, err)
+    assert "larger than 64 MiB" in err
+    # a regular file one byte over the cap (the cap made small, so the test stays fast)
+    monkeypatch.setattr(topology, "MAX_FILE_BYTES", 1024)
+    text = json.dumps(SMALL)
+    path = write(tmp_path, text + " " * (1025 - len(text)))
+    rc = main(["info", "--scenario", "paper-sim-all", "--topology", path])
+    err = capsys.readouterr().err
+    assert_one_line_error(rc, err)
+    assert "larger than" in err and path in err
+    path = write(tmp_path, text + " " * (1024 - len(text)), "exact.json")
+    assert main(["info", "--scenario", "paper-sim-all", "--topology", path, "--json"]) == 0
+
+
+def _no_simulation(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Make any simulation fail loudly: the checks must all come before it."""
+    from etc_envs import core
+
+    def refuse(*args: object, **kwargs: object) -> None:
+        raise AssertionError("a simulation started before the inputs were checked")
+
+    monkeypatch.setattr(core.Simulator, "__init__", refuse)
+
+
+@pytest.mark.parametrize("case", [
+    "evaluate-horizon-past-reference-overflow", "simulate-horizon-too-many-steps",
+    "plot-episode-horizon-too-many-steps", "robustness-horizon-past-overflow",
+    "benchmark-horizon-too-many-steps", "robustness-out-is-file", "robustness-out-below-file",
+    "benchmark-out-below-file", "animation-below-file", "plot-below-file",
+    "plot-episode-out-below-file"])
+def test_checked_before_any_simulation(capsys: pytest.CaptureFixture[str],
+                                       monkeypatch: pytest.MonkeyPatch, case: str) -> None:
+    _no_simulation(monkeypatch)
+    rc = main(BAD_ARGS[case])
+    assert_one_line_error(rc, capsys.readouterr().err)
+
+
+@pytest.mark.parametrize("command", [
+    ["info"], ["evaluate", "--episodes", "1"], ["simulate"],
+    ["plot", "episode", "--out", "/tmp/etc_envs_never.gif"]])
+def test_one_horizon_limit_for_every_command(capsys: pytest.CaptureFixture[str],
+                                             monkeypatch: pytest.MonkeyPatch,
+                                             command: list[str]) -> None:
+    _no_simulation(monkeypatch)
+    messages = set()
+    for horizon in ("30000", "40000", "60000"):  # the reference overflows from t ≈ 29,718 s
+        rc = main([*command, "--scenario", "paper-sim-all", "--horizon", horizon])
+        err = capsys.readouterr().err
+        assert_one_line_error(rc, err)
+        assert "overflows" in err and "29717" in err
+        messages.add(err.split("(got")[0])
+    assert len(messages) == 1  # the same limit, whatever the horizon asked for
+    # past 1e7 steps, for a reference that never overflows
+    rc = main([*command, "--scenario", "random-dag", "--horizon", "200000"])
+    err = capsys.readouterr().err
+    assert_one_line_error(rc, err)
+    assert "10,000,000 steps" in err
+
+
+def _internal_error(monkeypatch: pytest.MonkeyPatch, how: str) -> None:
+    import functools
+
+    import numpy as np
+
+    from etc_envs import scenarios
+
+    if how == "numpy-python":  # raised by a raise statement inside numpy
+        def broken(self: object) -> object:
+            return np.linalg.solve(np.zeros((2, 2)), np.ones(2))
+
+        monkeypatch.setattr(scenarios.Scenario, "euler_stability", broken)
+    elif how == "numpy-c":  # raised in C by numpy, called straight from etc_envs code
+        class CFunction:
+            def __get__(self, obj: object, cls: object) -> object:
+                return functools.partial(np.zeros, -1)
+
+        monkeypatch.setattr(scenarios.Scenario, "euler_stability", CFunction())
+    else:  # a plain bug
+        def buggy(self: object) -> object:
+            return {}["missing"]
+
+        monkeypatch.setattr(scenarios.Scenario, "euler_stability", buggy)
+
+
+@pytest.mark.parametrize("how", ["numpy-python", "numpy-c", "key-error"])
+def test_internal_error_says_so(capsys: pytest.CaptureFixture[str],
+                                monkeypatch: pytest.MonkeyPatch, how: str) -> None:
+    _internal_error(monkeypatch, how)
+    rc = main(["info", "--scenario", "paper-sim-all", "--json"])
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert rc == 1 and captured.out == ""
+    assert len(lines) == 1 and lines[0].startswith("etc_envs: internal error: ")
+    assert "Traceback" not in captured.err and "please report" in captured.err
+
+
+def test_validated_errors_are_user_errors() -> None:
+    from etc_envs.cli import is_user_error
+    from etc_envs.scenarios import make_scenario
+
+    with pytest.raises(ValueError) as info:
+        make_scenario("nope")
+    assert is_user_error(info.value)
+    with pytest.raises(ValueError) as info:
+        int("x")  # a builtin's ValueError, not raised by a validation in etc_envs
+    assert not is_user_error(info.value)
+
+
+def test_ctrl_c_is_one_line(capsys: pytest.CaptureFixture[str],
+                            monkeypatch: pytest.MonkeyPatch) -> None:
+    from etc_envs import scenarios
+
+    def interrupted(self: object) -> object:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(scenarios.Scenario, "euler_stability", interrupted)
+    rc = main(["info", "--scenario", "paper-sim-all"])
+    captured = capsys.readouterr()
+    assert rc == 130 and captured.err == "etc_envs: interrupted\n"
+
+
+def test_ctrl_c_in_a_real_run() -> None:
+    import signal
+    import time
+
+    proc = subprocess.Popen(  # SIGINT back to its default, whatever this process inherited
+        [sys.executable, "-m", "etc_envs", "evaluate", "--scenario", "paper-sim-all",
+         "--horizon", "29000", "--episodes", "1"], cwd=ROOT, stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    time.sleep(4.0)  # past the imports, inside the simulation
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert (proc.returncode, err, out) == (130, "etc_envs: interrupted\n", "")
+
+
+@pytest.mark.parametrize("argv", [
+    ["evaluate", "--scenario", "paper-sim-all"], ["simulate", "--scenario", "paper-sim-all"],
+    ["plot", "episode", "--scenario", "paper-sim-all", "--out", "x.gif"],
+    ["benchmark", "--out", "x"], ["robustness", "--out", "x"]])
+def test_trust_policy_file_flag_parses(argv: list[str]) -> None:
+    from etc_envs.cli import build_parser
+
+    assert build_parser().parse_args(argv).trust_policy_file is False
+    assert build_parser().parse_args([*argv, "--trust-policy-file"]).trust_policy_file is True
+
+
+def test_trust_policy_file_is_passed_on(capsys: pytest.CaptureFixture[str],
+                                        monkeypatch: pytest.MonkeyPatch) -> None:
+    import baselines.spec
+
+    real = baselines.spec.parse_policy
+    calls: list[dict] = []
+
+    def recording(spec: str, **kwargs: object) -> object:
+        calls.append(kwargs)
+        return real(spec)
+
+    monkeypatch.setattr(baselines.spec, "parse_policy", recording)
+    argv = ["evaluate", "--scenario", "paper-experiment", "--horizon", "0.1", "--episodes", "1",
+            "--policy", "etc", "--json"]
+    run_json(capsys, *argv)
+    run_json(capsys, *argv, "--trust-policy-file")
+    assert calls == [{}, {"trust": True}]  # without the flag, parse_policy(spec) as before
+
+
+def test_info_large_chain_is_fast(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    import time
+
+    from etc_envs.topology import MAX_ROBOTS, chain
+
+    path = tmp_path / "chain.json"
+    chain(MAX_ROBOTS, seed=0).save(path)
+    start = time.perf_counter()
+    data = run_json(capsys, "info", "--scenario", "paper-sim-all", "--topology", str(path),
+                    "--json")
+    elapsed = time.perf_counter() - start
+    assert data["n_followers"] == MAX_ROBOTS and data["edges"] == MAX_ROBOTS - 1
+    assert data["certificate"]["mu"] < 0 and data["dt_stable"] is True
+    assert elapsed < 60, elapsed  # took more than 300 s with dense O(n^3) linear algebra

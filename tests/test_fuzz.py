@@ -161,7 +161,11 @@ def test_policy_specs_parse_or_value_error(spec):
 # ------------------------------------------------------------------ (c) CLI arguments
 GOOD_TOPOLOGY = paper_experiment().to_json()
 TOPOLOGY_FILES = {"good.json": GOOD_TOPOLOGY, "bad.json": '{"robots": 2, "edges": [[1, 9, 1]]}',
-                  "junk.json": "\x00\xffnot json"}
+                  "junk.json": "\x00\xffnot json",
+                  "dup.json": '{"robots": 2, "edges": [[1, 2, 1]], "alpha": 1, "alpha": 2, '
+                              '"leader_links": [1]}',
+                  "digits.json": '{"robots": 1' + "0" * 5000 + ', "edges": [], "alpha": 1, '
+                                 '"leader_links": [1]}'}
 
 
 # flag: (valid values, invalid values); None as a value means a flag without a value
@@ -169,11 +173,15 @@ SCENARIO_FLAGS = {
     "--scenario": (list(SCENARIO_NAMES), ["nope", "", "PAPER-SIM-ALL"]),
     # a valid run always has a tiny horizon (the default one is drawn first, below)
     # (no huge finite horizon: that is a valid, endless run; see test_reliability.py)
-    "--horizon": (["0.02", "0.05"], ["0", "-1", "nan", "inf", "1e-9", "x", "1e999", ""]),
-    "--topology": (["good.json"], ["bad.json", "junk.json", "missing.json", "", "."]),
+    # 1e9 s and 1e300 s: beyond the one horizon limit of every scenario (1e7 steps)
+    "--horizon": (["0.02", "0.05"], ["0", "-1", "nan", "inf", "1e-9", "x", "1e999", "",
+                                     "1e9", "1e300"]),
+    "--topology": (["good.json"], ["bad.json", "junk.json", "missing.json", "", ".",
+                                   "dup.json", "digits.json", "good.json/x.json"]),
     "--param": (["n=3", "n=2", "alpha=1.5", "max_speed=0.2", "edge_prob=0.5"],
                 ["n=0", "n=x", "alpha=1e308", "alpha=-1", "bogus=1", "=", "topology_seed=-1",
-                 "max_speed=1e308", "edge_prob=2", "n=1e999", "n=99999999999999999999"]),
+                 "max_speed=1e308", "edge_prob=2", "n=1e999", "n=99999999999999999999",
+                 "alpha=1e-300"]),
     "--json": ([None], []),
 }
 RUN_FLAGS = {
@@ -193,9 +201,10 @@ COMMANDS = {
     "evaluate": {**SCENARIO_FLAGS, **RUN_FLAGS,
                  "--episodes": (["1", "2"], ["0", "-3", "x"])},
     "simulate": {**SCENARIO_FLAGS, **RUN_FLAGS,
-                 "--plot": (["out.png"], ["out.txt", "missing_dir/sub/x.png", "."]),
-                 "--animation": ([], ["out.txt", "."])},
-    "plot episode": {**SCENARIO_FLAGS, "--out": (["ep.gif"], ["ep.txt", "."]),
+                 "--plot": (["out.png"], ["out.txt", "missing_dir/sub/x.png", ".",
+                                          "good.json/x.png"]),
+                 "--animation": ([], ["out.txt", ".", "good.json/x.gif"])},
+    "plot episode": {**SCENARIO_FLAGS, "--out": (["ep.gif"], ["ep.txt", ".", "good.json/x.gif"]),
                      "--fps": (["5"], ["0", "x"]),
                      "--max-frames": (["2"], ["0", "-1"])},
     # plot paper runs the paper scenarios in full: only its errors are fuzzed here

@@ -391,7 +391,15 @@ def test_from_dict_validation(data, match):
         Topology.from_json(json.dumps(data))
 
 
-@pytest.mark.parametrize("text", ["{", "", "not json", '{"robots": 3,}'])
+@pytest.mark.parametrize("text", [
+    "{", "", "not json", '{"robots": 3,}',
+    # issue 9: a duplicate key is an error, at any depth; digits beyond the int-string limit
+    '{"robots": 2, "robots": 2, "edges": [[1, 2, 1]], "alpha": 1, "leader_links": [1]}',
+    '{"robots": 2, "edges": [[1, 2, 1]], "alpha": 1, "leader_links": [1], "name": "a", '
+    '"name": "b"}',
+    '{"robots": 2, "edges": [{"x": 1, "x": 1}], "alpha": 1, "leader_links": [1]}',
+    '{"robots": 1' + "0" * 5000 + ', "edges": [], "alpha": 1, "leader_links": [1]}',
+])
 def test_from_json_malformed(text):
     with pytest.raises(ValueError, match="invalid topology JSON: "):
         Topology.from_json(text)
@@ -411,6 +419,56 @@ def test_load_errors(tmp_path):
         Topology.load(incomplete)
     with pytest.raises(ValueError, match="cannot read topology file"):
         Topology.load(tmp_path)  # a directory
+    latin = tmp_path / "latin.json"
+    latin.write_bytes(b'{"name": "\xe9"}')
+    with pytest.raises(ValueError, match="latin.json: not UTF-8 text"):
+        Topology.load(latin)
+
+
+def test_duplicate_key_is_named():
+    text = '{"robots": 2, "edges": [[1, 2, 1]], "alpha": 1, "alpha": 2, "leader_links": [1]}'
+    with pytest.raises(ValueError, match="key 'alpha' given twice"):
+        Topology.from_json(text)
+
+
+def test_load_size_cap(tmp_path, monkeypatch):
+    import etc_envs.topology as topology
+
+    assert topology.MAX_FILE_BYTES == 64 * 2**20
+    with pytest.raises(ValueError, match="larger than 64 MiB"):
+        Topology.load("/dev/zero")  # endless: refused without reading it whole
+    monkeypatch.setattr(topology, "MAX_FILE_BYTES", 2**20)
+    text = paper_experiment().to_json()
+    path = tmp_path / "padded.json"
+    path.write_text(text + " " * (2**20 - len(text)))
+    assert Topology.load(path) == paper_experiment()  # exactly at the cap
+    path.write_text(text + " " * (2**20 + 1 - len(text)))
+    with pytest.raises(ValueError, match="padded.json is larger than 1 MiB"):
+        Topology.load(path)
+
+
+def test_messages_do_not_echo_huge_values():
+    big = "x" * 5_000_000
+    cases = [{"robots": big}, {"robots": 2, "edges": big, "alpha": 1, "leader_links": [1]},
+             {"robots": 2, "edges": [[big, 2, 1]], "alpha": 1, "leader_links": [1]},
+             {"robots": 2, "edges": [], "alpha": 1, "leader_links": [10**3000]},
+             {"robots": 10**3000, "edges": [], "alpha": 1, "leader_links": [1]},
+             {"robots": 2, "edges": [], "alpha": 1, "leader_links": [1], big: 1}]
+    for data in cases:
+        data = {"edges": [], "alpha": 1, "leader_links": [1], **data}
+        with pytest.raises(ValueError) as info:
+            Topology.from_dict(data)
+        assert 0 < len(str(info.value)) < 300, str(info.value)[:300]
+
+
+@pytest.mark.parametrize("topo", [paper_simulation("all"), paper_simulation("partial"),
+                                  paper_experiment(), random_digraph(12, seed=3),
+                                  random_dag(15, seed=4)])
+def test_pinned_laplacian_is_bit_identical_to_its_definition(topo):
+    h = topo.pinned_laplacian
+    ref = topo.laplacian + topo.alpha * topo.leader_matrix
+    assert np.array_equal(h, ref) and np.array_equal(np.signbit(h), np.signbit(ref))
+    assert h.flags.writeable  # a fresh array, as before
 
 
 def _graph(edges, **graph_attrs):
