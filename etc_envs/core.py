@@ -86,7 +86,7 @@ __all__ = ["Simulator", "StepResult", "MESSAGE_KEYS", "DIVERGENCE_LIMIT",
 #: ``‖δ‖_F`` above this many length scales marks an environment as diverged.
 DIVERGENCE_LIMIT = 1e6
 #: Largest ``B·(steps + 1)`` for which the reference is tabulated on the time grid.
-REFERENCE_TABLE_LIMIT = 2**18
+REFERENCE_TABLE_LIMIT = 2**16
 #: Per-step and cumulative radio message counts, fields of :class:`StepResult` and the core.
 MESSAGE_KEYS = ("messages_sent", "messages_dropped", "messages_delivered")
 
@@ -256,6 +256,7 @@ class Simulator:
         self._xl_t = b""                      # key of x_L(t) held in _pos[0]
         self._t_grid: np.ndarray | None = None  # the times t reaches (reference tables)
         self._tables: tuple[np.ndarray, np.ndarray] | None = None
+        self._table_arrays: tuple[np.ndarray, np.ndarray] | None = None
         self._env_range = np.arange(b)
         self._vl = np.zeros((b, 2))
         self._vl_t = b""                      # key of ẋ_L(t) held in _vl
@@ -555,7 +556,8 @@ class Simulator:
         ``t += dt`` does, so a table entry is the value the reference returns at that ``t``
         (references are elementwise in time). Looking a value up costs ~1 µs where evaluating
         the reference costs ~10 µs, which dominates a small batch's step. Large batches (more
-        than ``REFERENCE_TABLE_LIMIT`` entries) evaluate the reference every step.
+        than ``REFERENCE_TABLE_LIMIT`` entries) evaluate the reference every step. The tables
+        are filled in place, in chunks of time, so resets allocate nothing that stays.
         """
         steps, b = self.num_steps, self.num_envs
         if b * (steps + 1) > REFERENCE_TABLE_LIMIT:
@@ -565,15 +567,20 @@ class Simulator:
             grid = np.full(steps + 1, self.dt)
             grid[0] = 0.0
             self._t_grid = np.add.accumulate(grid)   # sequential sums, as t += dt
+        if self._table_arrays is None:
+            self._table_arrays = (np.empty((steps + 1, b, 2)), np.empty((steps + 1, b, 2)))
+        pos, vel = self._table_arrays
         ref = self.reference
-        if ref.batch_size is None:
-            pos = np.broadcast_to(ref.position(self._t_grid)[:, None], (steps + 1, b, 2))
-            vel = np.broadcast_to(ref.velocity(self._t_grid)[:, None], (steps + 1, b, 2))
-        else:
-            times = np.broadcast_to(self._t_grid, (b, steps + 1))
-            pos = ref.position(times).transpose(1, 0, 2)
-            vel = ref.velocity(times).transpose(1, 0, 2)
-        self._tables = (np.ascontiguousarray(pos), np.ascontiguousarray(vel))
+        for lo in range(0, steps + 1, 512):
+            times = self._t_grid[lo:lo + 512]
+            if ref.batch_size is None:
+                pos[lo:lo + 512] = ref.position(times)[:, None]
+                vel[lo:lo + 512] = ref.velocity(times)[:, None]
+            else:
+                grid = np.broadcast_to(times, (b, times.size))
+                pos[lo:lo + 512] = ref.position(grid).transpose(1, 0, 2)
+                vel[lo:lo + 512] = ref.velocity(grid).transpose(1, 0, 2)
+        self._tables = self._table_arrays
 
     def _table_rows(self) -> np.ndarray | None:
         """Row of every environment in the reference tables, or ``None`` if ``t`` is off-grid."""
