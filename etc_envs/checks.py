@@ -95,3 +95,11 @@ def probability(value: Any, name: str, *, open_max: bool = True) -> float:
 def optional(check: Callable[..., T], value: Any, name: str, **kwargs: Any) -> T | None:
     """``None`` stays ``None``; anything else goes through ``check(value, name, **kwargs)``."""
     return None if value is None else check(value, name, **kwargs)
+
+
+def indices(value: Any, size: int, name: str = "env indices") -> np.ndarray:
+    """``value`` (an int or an array of ints) as a 1-D int64 array of indices into ``size``."""
+    idx = np.atleast_1d(np.asarray(value, dtype=np.int64))
+    if idx.size and (idx.min() < 0 or idx.max() >= size):
+        raise ValueError(f"{name} must lie in 0..{size - 1}, got {short(idx)}")
+    return idx

@@ -195,6 +195,14 @@ class Links:
         self._stamp[indices] = -1
         self._count[indices] = 0
 
+    def ideal_counts(self, send: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(sent, dropped, delivered)`` of broadcasts ``send`` ``(B, n+1)`` on ideal links.
+
+        One message per listener of each sender, none dropped, all delivered at once.
+        """
+        sent = np.matmul(send, self.listeners)
+        return sent, np.zeros(send.shape[0], dtype=np.int64), sent
+
     def transmit(self, send: np.ndarray, values: np.ndarray, velocities: np.ndarray,
                  steps: np.ndarray, t: np.ndarray, rng: np.random.Generator,
                  estimates: np.ndarray | None = None

@@ -18,7 +18,7 @@ import numpy as np
 
 from etc_envs.checks import short
 
-__all__ = ["RANDOMIZE_KEYS", "check_randomize", "Draws", "draw"]
+__all__ = ["initial_states", "RANDOMIZE_KEYS", "check_randomize", "Draws", "draw"]
 
 #: Parameters that can be drawn per episode, with their allowed ranges.
 RANDOMIZE_KEYS: dict[str, tuple[float, float]] = {
@@ -83,3 +83,16 @@ def draw(randomize: Mapping[str, tuple[float, float]], edges: np.ndarray, m: int
     if "noise" in randomize:
         out.noise = rng.uniform(*randomize["noise"], size=m)
     return out
+
+
+def initial_states(centers: np.ndarray, n: int, spread: float, rng) -> np.ndarray:  # noqa: ANN001
+    """``n`` points uniform in the disc of radius ``spread`` around each of ``centers`` ``(m, 2)``.
+
+    Returns:
+        ``(m, n, 2)``; the radius is drawn before the angle (one ``(m, n)`` draw each).
+    """
+    m = centers.shape[0]
+    radius = spread * np.sqrt(rng.uniform(size=(m, n)))
+    angle = rng.uniform(0.0, 2 * np.pi, size=(m, n))
+    return centers[:, None, :] + np.stack([radius * np.cos(angle), radius * np.sin(angle)],
+                                          axis=-1)

@@ -25,6 +25,9 @@ __all__ = [
     "Line",
     "RandomSmoothReference",
     "StopAndGo",
+    "ReferenceTable",
+    "LeaderSignal",
+    "REFERENCE_TABLE_LIMIT",
     "make_reference",
 ]
 
@@ -404,3 +407,91 @@ def make_reference(name: str, **kwargs: object) -> Reference:
         return _REFERENCES[name](**kwargs)  # type: ignore[arg-type]
     except TypeError as exc:
         raise ValueError(f"bad arguments for reference {name!r}: {exc}") from None
+
+
+class ReferenceTable:
+    """``x_L`` and ``ẋ_L`` of a batch tabulated on an episode's time grid.
+
+    The grid is the times a simulator reaches, ``0, dt, dt + dt, ...`` accumulated as
+    ``t += dt`` does, so an entry is exactly what the reference returns at that ``t``
+    (references are elementwise in time). Looking a value up costs ~1 µs where evaluating a
+    reference costs ~10 µs, which dominates a small batch's step. The arrays are filled in
+    place, in chunks of time, so refilling after a reset allocates nothing that stays.
+
+    Args:
+        dt: the time step.
+        steps: steps per episode (the grid has ``steps + 1`` times).
+        num_envs: batch size ``B``.
+    """
+
+    CHUNK = 512
+
+    def __init__(self, dt: float, steps: int, num_envs: int) -> None:
+        grid = np.full(steps + 1, float(dt))
+        grid[0] = 0.0
+        self.times = np.add.accumulate(grid)   # sequential sums, as t += dt
+        self.position = np.empty((steps + 1, num_envs, 2))
+        self.velocity = np.empty((steps + 1, num_envs, 2))
+        self.steps = int(steps)
+
+    def fill(self, reference: Reference) -> None:
+        """Tabulate ``reference`` (all rows; a batched one has ``batch_size == B``)."""
+        b = self.position.shape[1]
+        for lo in range(0, self.steps + 1, self.CHUNK):
+            times = self.times[lo:lo + self.CHUNK]
+            if reference.batch_size is None:
+                self.position[lo:lo + self.CHUNK] = reference.position(times)[:, None]
+                self.velocity[lo:lo + self.CHUNK] = reference.velocity(times)[:, None]
+            else:
+                grid = np.broadcast_to(times, (b, times.size))
+                self.position[lo:lo + self.CHUNK] = reference.position(grid).transpose(1, 0, 2)
+                self.velocity[lo:lo + self.CHUNK] = reference.velocity(grid).transpose(1, 0, 2)
+
+    def rows(self, t: np.ndarray, steps: np.ndarray) -> np.ndarray | None:
+        """The table row of every environment, or ``None`` when some ``t`` is off the grid."""
+        if steps.max() > self.steps or self.times[steps].tobytes() != t.tobytes():
+            return None
+        return steps
+
+
+
+#: Largest ``B·(steps + 1)`` for which :class:`LeaderSignal` tabulates the reference.
+REFERENCE_TABLE_LIMIT = 2**16
+
+
+class LeaderSignal:
+    """A batch's ``x_L(t)`` and ``ẋ_L(t)``, tabulated where that pays.
+
+    From a :class:`ReferenceTable` where the batch is on the time grid and small enough
+    (``B·(steps + 1) ≤`` :data:`REFERENCE_TABLE_LIMIT`), else from the reference itself.
+
+    Args:
+        reference: the leader trajectory.
+        dt: the time step.
+        steps: steps per episode.
+        num_envs: batch size ``B``.
+    """
+
+    def __init__(self, reference: Reference, dt: float, steps: int, num_envs: int) -> None:
+        self.reference = reference
+        self.table = (ReferenceTable(dt, steps, num_envs)
+                      if num_envs * (steps + 1) <= REFERENCE_TABLE_LIMIT else None)
+        self.table_ok = False
+        self._env_range = np.arange(num_envs)
+
+    def refill(self) -> None:
+        """Tabulate the reference again (after a reset resampled it)."""
+        if self.table is not None:
+            self.table.fill(self.reference)
+            self.table_ok = True
+
+    def at(self, kind: int, t: np.ndarray, steps: np.ndarray) -> np.ndarray:
+        """``x_L(t)`` (``kind`` 0) or ``ẋ_L(t)`` (1), ``(B, 2)``, at step ``steps``, time ``t``."""
+        rows = self.table.rows(t, steps) if self.table_ok else None
+        if rows is not None:
+            table = self.table.position if kind == 0 else self.table.velocity
+            return table[rows, self._env_range]
+        fn = self.reference.position if kind == 0 else self.reference.velocity
+        if self.reference.batch_size is None and t.size > 1 and t[0] == t.min() == t.max():
+            return fn(t[:1])   # a shared reference at one time: evaluated once (elementwise)
+        return fn(t)

@@ -13,9 +13,11 @@ dynamics and the triggers use (``uniform``, ``random``, ``standard_normal``, ``i
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
-__all__ = ["RepeatedGenerator", "PerEnvGenerator"]
+__all__ = ["RepeatedGenerator", "PerEnvGenerator", "Generators"]
 
 
 class RepeatedGenerator:
@@ -105,3 +107,51 @@ class PerEnvGenerator:
     def spawn(self, n: int) -> list[PerEnvGenerator]:  # noqa: D102
         children = [g.spawn(n) for g in self.generators]
         return [PerEnvGenerator([c[k] for c in children]) for k in range(n)]
+
+
+class Generators:
+    """A simulator's generator and the motion-disturbance generator spawned from it.
+
+    Args:
+        seed: an int (or ``None``) seeds one generator for the batch; a list gives every
+            environment a generator of its own (:class:`PerEnvGenerator`).
+        num_envs: batch size ``B``.
+        repeats: the batch is ``repeats`` copies of the same episodes
+            (:class:`RepeatedGenerator`); a list of seeds needs ``repeats == 1``.
+
+    Attributes:
+        main: draws for resets, noise, losses and random triggers.
+        disturbance: draws for motion disturbances; spawning does not draw from ``main``, so
+            its stream is what it would be without disturbances.
+    """
+
+    def __init__(self, seed: int | list[int] | None, num_envs: int, repeats: int = 1) -> None:
+        if isinstance(seed, (list, tuple)):
+            if len(seed) != num_envs or repeats > 1:
+                raise ValueError(f"a list of seeds needs one per environment "
+                                 f"({num_envs}) of an unrepeated batch, got {len(seed)}")
+            self.main: Any = PerEnvGenerator([np.random.default_rng(s) for s in seed])
+        else:
+            self.main = np.random.default_rng(seed)
+            if repeats > 1:
+                self.main = RepeatedGenerator(self.main, repeats, num_envs)
+        self.disturbance = self.main.spawn(1)[0]
+
+    def for_rows(self, rows: np.ndarray | None) -> Any:
+        """The generator a reset of environments ``rows`` draws from (``None``: all)."""
+        if rows is not None and isinstance(self.main, PerEnvGenerator):
+            return self.main.for_rows(rows)   # a partial reset draws from its own generators
+        return self.main
+
+    def reseed(self, index: int, seed: int) -> None:
+        """Give environment ``index`` a fresh generator seeded ``seed``.
+
+        Raises:
+            ValueError: the generators are not per environment (seed with a list first).
+        """
+        if not isinstance(self.main, PerEnvGenerator):
+            raise ValueError("reseed needs per-environment generators: reset(seed=[...]) "
+                             "first")
+        gen = np.random.default_rng(seed)
+        self.main.generators[index] = gen
+        self.disturbance.generators[index] = gen.spawn(1)[0]

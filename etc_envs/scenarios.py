@@ -52,15 +52,17 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
 from functools import cached_property, partial
+from typing import Any
 
 import numpy as np
 
 from etc_envs import analysis
 from etc_envs.analysis import ExponentialThreshold, StabilityReport
+from etc_envs.checks import real
 from etc_envs.core import Simulator
-from etc_envs.dynamics import DifferentialDrive, Dynamics, SingleIntegrator, Unicycle
-from etc_envs.links import DelayMode, HoldMode, LinkConfig
-from etc_envs.randomization import check_randomize
+from etc_envs.dynamics import DifferentialDrive, Unicycle
+from etc_envs.links import DelayMode, HoldMode
+from etc_envs.params import MAX_STEPS, SimParams
 from etc_envs.references import (
     ExperimentSinusoid,
     PaperSimulationReference,
@@ -90,23 +92,13 @@ class Scenario:
         reference_factory: ``num_envs -> Reference`` (fresh object per simulator).
         c0: constant part of the paper threshold ``g``.
         c1: decaying part of ``g``.
-        dt: trigger-check and control period (s).
-        horizon: episode length (s).
-        init_spread: initial followers lie in a disc of this radius around ``x_L(0)``.
-        dynamics_factory: ``() -> Dynamics``.
-        offsets: formation offsets ``(n, 2)`` or ``None``.
-        length_scale: unit of the disagreement term of the reward.
+        params: the simulation settings (:class:`~etc_envs.params.SimParams`: dt, horizon,
+            initial spread, offsets, length scale, links, noise, randomization, robot model,
+            feed-forward); each is also readable under its old name (``scenario.dt``,
+            ``scenario.loss``, ``scenario.dynamics_factory``, ...) and changed with
+            :meth:`with_params` or the ``with_*`` helpers.
         units: length unit, for labels.
         speed_bound: ``c_r`` when known analytically (else estimated over the horizon).
-        loss: packet loss probability per message (:mod:`etc_envs.links`; 0: ideal).
-        delay: message delay in steps (``delay_mode="random"``: the largest delay).
-        delay_mode: ``"fixed"`` or ``"random"``.
-        hold: ``"zero"`` (paper) or ``"first_order"`` (extension beyond the paper).
-        position_noise: σ of each follower's own position measurement (units; 0: exact).
-        randomize: per-episode ranges ``{"weights" | "loss" | "noise": (low, high)}``
-            (:class:`~etc_envs.core.Simulator`), or ``None``.
-        motion_noise: σ_w of the Wiener disturbance on the followers' motion (units/√s).
-        feedforward: followers add a leader-velocity estimate to the control law.
     """
 
     name: str
@@ -115,22 +107,46 @@ class Scenario:
     reference_factory: Callable[[int], Reference]
     c0: float
     c1: float
-    dt: float
-    horizon: float
-    init_spread: float
-    dynamics_factory: Callable[[], Dynamics] = SingleIntegrator
-    offsets: np.ndarray | None = None
-    length_scale: float = 1.0
+    params: SimParams
     units: str = "m"
     speed_bound: float | None = None
-    loss: float = 0.0
-    delay: int = 0
-    delay_mode: DelayMode = "fixed"
-    hold: HoldMode = "zero"
-    position_noise: float = 0.0
-    randomize: Mapping[str, tuple[float, float]] | None = None
-    motion_noise: float = 0.0
-    feedforward: bool = False
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.params, SimParams):
+            raise TypeError(f"params must be SimParams, got {type(self.params).__name__}")
+        offsets = self.params.offsets
+        if offsets is not None and offsets.shape != (self.topology.n, 2):
+            raise ValueError(f"offsets must have shape ({self.topology.n}, 2), got "
+                             f"{offsets.shape}")
+
+    # ------------------------------------------------ the settings, by their old names
+    dt = property(lambda self: self.params.dt, doc="Trigger-check and control period (s).")
+    horizon = property(lambda self: self.params.horizon, doc="Episode length (s).")
+    init_spread = property(lambda self: self.params.init_spread,
+                           doc="Radius of the disc the followers start in.")
+    offsets = property(lambda self: self.params.offsets, doc="Formation offsets or None.")
+    length_scale = property(lambda self: self.params.length_scale,
+                            doc="Unit of the reward's error term.")
+    dynamics_factory = property(lambda self: self.params.dynamics,
+                                doc="``() -> Dynamics``.")
+    position_noise = property(lambda self: self.params.position_noise,
+                              doc="σ of the position measurement.")
+    motion_noise = property(lambda self: self.params.motion_noise,
+                            doc="σ_w of the motion disturbances.")
+    feedforward = property(lambda self: self.params.feedforward,
+                           doc="Leader-velocity feed-forward on or off.")
+    randomize = property(lambda self: self.params.randomize,
+                         doc="Per-episode randomization ranges or None.")
+    link_config = property(lambda self: self.params.links, doc="The link parameters.")
+    loss = property(lambda self: self.params.links.loss, doc="Packet loss probability.")
+    delay = property(lambda self: self.params.links.delay, doc="Message delay (steps).")
+    delay_mode = property(lambda self: self.params.links.delay_mode,
+                          doc="``fixed`` or ``random``.")
+    hold = property(lambda self: self.params.links.hold, doc="``zero`` or ``first_order``.")
+
+    def with_params(self, **changes: Any) -> Scenario:
+        """The same scenario with some :class:`~etc_envs.params.SimParams` changed."""
+        return replace(self, params=self.params.replace(**changes))
 
     # ---------------------------------------------------------- derived math
     # cached per object; dataclasses.replace builds a new object, so nothing goes stale
@@ -190,7 +206,7 @@ class Scenario:
     # -------------------------------------------------------------- builders
     def with_topology(self, topology: Topology) -> Scenario:
         """The same scenario on another graph (α and leader links come with the graph)."""
-        if topology.n != self.topology.n and self.offsets is not None:
+        if topology.n != self.topology.n and self.params.offsets is not None:
             raise ValueError(f"scenario {self.name!r} has formation offsets for "
                              f"{self.topology.n} robots; the topology has {topology.n}")
         return replace(self, topology=topology)
@@ -206,19 +222,11 @@ class Scenario:
         Raises:
             ValueError: the horizon is outside these limits.
         """
-        if not (np.isfinite(horizon) and horizon >= self.dt):
-            raise ValueError(f"horizon must be finite and at least dt={self.dt}, got {horizon}")
-        scenario = replace(self, horizon=float(horizon))
-        if scenario.speed_bound is None:
-            scenario.c_r  # noqa: B018 - estimated (and cached) now: raises past an overflow
-        _check_steps(scenario.horizon, scenario.dt)
-        return scenario
-
-    @property
-    def link_config(self) -> LinkConfig:
-        """The scenario's link parameters (validated)."""
-        return LinkConfig(loss=self.loss, delay=self.delay, delay_mode=self.delay_mode,
-                          hold=self.hold)
+        horizon = real(horizon, "horizon", minimum=0.0, open_min=True)
+        if self.speed_bound is None:   # the overflow is the user's limit: found first
+            ref = self.reference_factory(1)
+            analysis.reference_speed_bound(ref.velocity, horizon)   # raises past an overflow
+        return self.with_params(horizon=horizon)   # SimParams checks dt and MAX_STEPS
 
     def with_links(self, loss: float | None = None, delay: int | None = None,
                    delay_mode: DelayMode | None = None, hold: HoldMode | None = None
@@ -234,13 +242,10 @@ class Scenario:
         Raises:
             ValueError: a parameter out of range.
         """
-        cur = self.link_config
-        cfg = LinkConfig(loss=cur.loss if loss is None else loss,
-                         delay=cur.delay if delay is None else delay,
-                         delay_mode=cur.delay_mode if delay_mode is None else delay_mode,
-                         hold=cur.hold if hold is None else hold)
-        return replace(self, loss=cfg.loss, delay=cfg.delay, delay_mode=cfg.delay_mode,
-                       hold=cfg.hold)
+        changes = {"loss": loss, "delay": delay, "delay_mode": delay_mode, "hold": hold}
+        links = replace(self.params.links,
+                        **{k: v for k, v in changes.items() if v is not None})
+        return self.with_params(links=links)
 
     def with_robot(self, control_period: float = 0.1, *, v_max: float | None = None,
                    omega_max: float | None = None, lookahead: float | None = None,
@@ -276,13 +281,8 @@ class Scenario:
         Raises:
             ValueError: a parameter out of range.
         """
-        if not (np.isfinite(control_period) and 0 < control_period <= self.horizon):
-            raise ValueError(f"control_period must be positive and at most the horizon "
-                             f"{self.horizon}, got {control_period}")
-        if not (np.isfinite(position_noise) and position_noise >= 0):
-            raise ValueError(f"position_noise must be non-negative and finite, "
-                             f"got {position_noise}")
-        _check_steps(self.horizon, float(control_period))
+        control_period = real(control_period, "control_period", minimum=0.0, open_min=True,
+                              maximum=self.horizon)
         scale = _UNIT_SCALE.get(self.units, 1.0)
         params = {"lookahead": ROBOT_DEFAULTS["lookahead"] * scale if lookahead is None
                   else lookahead,
@@ -290,9 +290,8 @@ class Scenario:
                   "omega_max": ROBOT_DEFAULTS["omega_max"] if omega_max is None else omega_max,
                   "lag": lag, "substeps": substeps}
         DifferentialDrive(**params)  # validate now
-        return replace(self, dt=float(control_period),
-                       dynamics_factory=partial(DifferentialDrive, **params),
-                       position_noise=float(position_noise))
+        return self.with_params(dt=control_period, position_noise=position_noise,
+                                dynamics=partial(DifferentialDrive, **params))
 
     def make_simulator(self, num_envs: int = 1, seed: int | None = None,
                        safety_threshold: float | None = None, twin: bool = False,
@@ -307,27 +306,10 @@ class Scenario:
             repeats: the batch is this many copies of the same ``B / repeats`` episodes
                 (paired evaluation of several triggers in one run).
         """
-        return Simulator(
-            self.topology, self.reference_factory(num_envs), self.threshold,
-            dt=self.dt, horizon=self.horizon, num_envs=num_envs,
-            dynamics=self.dynamics_factory(), init_spread=self.init_spread,
-            offsets=self.offsets, length_scale=self.length_scale,
-            safety_threshold=safety_threshold, seed=seed, loss=self.loss, delay=self.delay,
-            delay_mode=self.delay_mode, hold=self.hold, position_noise=self.position_noise,
-            randomize=self.randomize, motion_noise=self.motion_noise,
-            feedforward=self.feedforward, twin=twin, repeats=repeats)
-
-
-#: Largest number of steps (``horizon / dt``) of an episode: 50,000 s at the paper's 5 ms.
-MAX_STEPS = 10_000_000
-
-
-def _check_steps(horizon: float, dt: float) -> None:
-    """Refuse episodes of more than :data:`MAX_STEPS` steps (before anything is allocated)."""
-    steps = horizon / dt
-    if steps > MAX_STEPS + 0.5:
-        raise ValueError(f"horizon {horizon:g} s is {steps:.4g} steps of dt={dt:g} s; at most "
-                         f"{MAX_STEPS:,} steps ({MAX_STEPS * dt:g} s) are allowed")
+        params = self.params.replace(twin=True) if twin else self.params
+        return Simulator(self.topology, self.reference_factory(num_envs), self.threshold,
+                         params, num_envs=num_envs, seed=seed,
+                         safety_threshold=safety_threshold, repeats=repeats)
 
 
 def paper_threshold(c0: float, c1: float, mu: float) -> ExponentialThreshold:
@@ -360,7 +342,7 @@ def _paper_sim(access: str) -> Scenario:
                         else "robots 1, 2, 5, 9 hear the leader, α=5")),
         topology=topo,
         reference_factory=_Fixed(PaperSimulationReference),
-        c0=0.01, c1=0.01, dt=0.005, horizon=30.0, init_spread=1.0)
+        c0=0.01, c1=0.01, params=SimParams(dt=0.005, horizon=30.0, init_spread=1.0))
 
 
 def _paper_experiment() -> Scenario:
@@ -372,9 +354,9 @@ def _paper_experiment() -> Scenario:
         description="paper experiment: 4 followers + leader r0, sinusoid (cm), unicycles",
         topology=topo,
         reference_factory=_Fixed(ExperimentSinusoid),
-        c0=0.1, c1=25.0, dt=0.01, horizon=49.0, init_spread=10.0,
-        dynamics_factory=partial(Unicycle, lookahead=5.0),
-        offsets=offsets, length_scale=10.0, units="cm")
+        c0=0.1, c1=25.0, units="cm",
+        params=SimParams(dt=0.01, horizon=49.0, init_spread=10.0, offsets=offsets,
+                         length_scale=10.0, dynamics=partial(Unicycle, lookahead=5.0)))
 
 
 def _check_dag_parameters(scenario: str, n: object, topology_seed: object, low: int,
@@ -400,12 +382,12 @@ def _random_dag(n: int = 6, topology_seed: int = 0, alpha: float = 2.0,
         description=f"random rooted DAG (n={n}, seed={topology_seed}), random smooth reference",
         topology=topo,
         reference_factory=partial(_random_reference, max_speed=max_speed),
-        c0=0.01, c1=0.01, dt=0.01, horizon=20.0, init_spread=1.0,
+        c0=0.01, c1=0.01, params=SimParams(dt=0.01, horizon=20.0, init_spread=1.0),
         speed_bound=max_speed)
 
 
 def _paper_sim_ff() -> Scenario:
-    return replace(_paper_sim("all"), name="paper-sim-all-ff", feedforward=True,
+    return replace(_paper_sim("all").with_params(feedforward=True), name="paper-sim-all-ff",
                    description="paper-sim-all with leader-velocity feed-forward")
 
 
@@ -426,7 +408,7 @@ NOISY_TEAM_SIGMA = 0.05
 
 
 def _noisy_team(sigma: float = NOISY_TEAM_SIGMA) -> Scenario:
-    return replace(_paper_sim("all"), name="noisy-team", motion_noise=float(sigma),
+    return replace(_paper_sim("all").with_params(motion_noise=sigma), name="noisy-team",
                    description=f"paper-sim-all with Wiener motion disturbances, "
                                f"σ_w={sigma:g} m/√s")
 
@@ -445,7 +427,7 @@ def _large_dag(n: int = 100, topology_seed: int = 0, alpha: float = 2.0,
                     "reference",
         topology=topo,
         reference_factory=partial(_random_reference, max_speed=max_speed),
-        c0=0.01, c1=0.01, dt=0.01, horizon=20.0, init_spread=1.0,
+        c0=0.01, c1=0.01, params=SimParams(dt=0.01, horizon=20.0, init_spread=1.0),
         speed_bound=max_speed)
 
 
@@ -495,5 +477,5 @@ def make_scenario(name: str, topology: Topology | None = None, horizon: float | 
     if horizon is not None:
         scenario = scenario.with_horizon(horizon)
     if randomize:
-        scenario = replace(scenario, randomize=check_randomize(randomize))
+        scenario = scenario.with_params(randomize=randomize)
     return scenario

@@ -11,7 +11,9 @@ from baselines import Always, PaperETC, Periodic, RandomSkip
 from etc_envs import metrics
 from etc_envs.analysis import ExponentialThreshold
 from etc_envs.core import Simulator
+from etc_envs.links import LinkConfig
 from etc_envs.observation import OBS_CLIP, OBS_DIM, OBSERVATION_FEATURES, observe
+from etc_envs.params import SimParams
 from etc_envs.references import Circle
 from etc_envs.reward import Reward
 from etc_envs.scenarios import make_scenario
@@ -36,11 +38,11 @@ def pinned_laplacian_from_edges(topo: Topology) -> np.ndarray:
     return h
 
 
-def small_sim(num_envs=3, seed=0, **kwargs):
+def small_sim(num_envs=3, seed=0, **settings):
     topo = random_digraph(5, seed=4, alpha=1.7, edge_prob=0.4)
     thr = ExponentialThreshold(c0=0.02, c1=0.05, rate=0.8)
-    return Simulator(topo, Circle(radius=1.0, angular_speed=0.5), thr, dt=0.01, horizon=1.0,
-                     num_envs=num_envs, seed=seed, **kwargs)
+    return Simulator(topo, Circle(radius=1.0, angular_speed=0.5), thr,
+                     SimParams(dt=0.01, horizon=1.0, **settings), num_envs=num_envs, seed=seed)
 
 
 def state(sim):
@@ -91,12 +93,32 @@ def test_step_rejects_wrong_mask_shape():
 def test_constructor_rejects_bad_args():
     topo = random_digraph(3, seed=0)
     thr = ExponentialThreshold(0.01, 0.01, 1.0)
-    for kwargs in ({"dt": 0.0, "horizon": 1.0}, {"dt": 0.1, "horizon": 0.05},
-                   {"dt": 0.1, "horizon": 1.0, "num_envs": 0},
-                   {"dt": 0.1, "horizon": 1.0, "safety_threshold": -1.0},
-                   {"dt": 0.1, "horizon": 1.0, "offsets": np.zeros((2, 2))}):
+    for settings in ({"dt": 0.0, "horizon": 1.0}, {"dt": 0.1, "horizon": 0.05}):
         with pytest.raises(ValueError):
-            Simulator(topo, Circle(), thr, **kwargs)
+            SimParams(**settings)
+    params = SimParams(dt=0.1, horizon=1.0)
+    for kwargs in ({"num_envs": 0}, {"safety_threshold": -1.0}, {"repeats": 2, "num_envs": 3}):
+        with pytest.raises(ValueError):
+            Simulator(topo, Circle(), thr, params, **kwargs)
+    with pytest.raises(ValueError, match=re.escape("(3, 2)")):
+        Simulator(topo, Circle(), thr, params.replace(offsets=np.zeros((2, 2))))
+    with pytest.raises(TypeError, match="SimParams"):
+        Simulator(topo, Circle(), thr, {"dt": 0.1, "horizon": 1.0})
+
+
+def test_keyword_settings_are_deprecated_and_build_the_same_simulator():
+    topo = random_digraph(3, seed=0)
+    thr = ExponentialThreshold(0.01, 0.01, 1.0)
+    with pytest.warns(DeprecationWarning, match="SimParams"):
+        old = Simulator(topo, Circle(), thr, dt=0.1, horizon=1.0, loss=0.2, seed=3)
+    new = Simulator(topo, Circle(), thr, SimParams(dt=0.1, horizon=1.0,
+                                                   links=LinkConfig(loss=0.2)), seed=3)
+    assert repr(old.params) == repr(new.params)   # (SimParams compares by identity)
+    for _ in range(10):
+        send = np.ones((1, 4), dtype=bool)
+        np.testing.assert_array_equal(old.step(send).disagreement, new.step(send).disagreement)
+    with pytest.raises(TypeError, match="not both"):
+        Simulator(topo, Circle(), thr, SimParams(dt=0.1, horizon=1.0), dt=0.1)
 
 
 # --------------------------------------------------------------------------- control law

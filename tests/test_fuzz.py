@@ -347,7 +347,7 @@ def test_env_kwargs(kw, use_gym):
 # ------------------------------------------------------------------ unknown kwargs
 def _sim_args():
     sc = make_scenario("paper-experiment", horizon=0.05)
-    return (sc.topology, sc.reference_factory(1), sc.threshold), {"dt": sc.dt, "horizon": 0.05}
+    return (sc.topology, sc.reference_factory(1), sc.threshold), {"params": sc.params}
 
 
 @pytest.mark.parametrize("build", [

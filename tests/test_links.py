@@ -15,6 +15,7 @@ from etc_envs.core import Simulator
 from etc_envs.envs import parallel_env
 from etc_envs.envs.gym_env import LeaderFollowerVectorEnv
 from etc_envs.links import LinkConfig, listening_edges
+from etc_envs.params import SimParams
 from etc_envs.references import Circle, Line
 from etc_envs.scenarios import make_scenario
 from etc_envs.topology import random_digraph
@@ -24,12 +25,12 @@ STATE_KEYS = ("t", "steps", "x", "x_hat", "leader_hat", "u", "last_event", "even
               "messages_sent", "messages_dropped", "messages_delivered")
 
 
-def small_sim(num_envs: int = 3, seed: int = 0, reference=None, **kwargs) -> Simulator:
+def small_sim(num_envs: int = 3, seed: int = 0, reference=None, **links) -> Simulator:
     topo = random_digraph(5, seed=4, alpha=1.7, edge_prob=0.4)
     thr = ExponentialThreshold(c0=0.02, c1=0.05, rate=0.8)
     ref = Circle(radius=1.0, angular_speed=0.5) if reference is None else reference
-    return Simulator(topo, ref, thr, dt=0.01, horizon=1.0, num_envs=num_envs, seed=seed,
-                     **kwargs)
+    params = SimParams(dt=0.01, horizon=1.0, links=LinkConfig(**links))
+    return Simulator(topo, ref, thr, params, num_envs=num_envs, seed=seed)
 
 
 def run(sim: Simulator, policy, steps: int | None = None) -> list:

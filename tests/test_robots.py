@@ -114,12 +114,13 @@ RANDOMIZE = {"weights": (0.5, 5.0), "loss": (0.0, 0.3), "noise": (0.0, 0.01)}
 
 
 def draws(sim) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    return sim._H.copy(), sim.links.loss.copy(), sim.position_noise.copy()
+    return sim.pinned_laplacian.copy(), sim.links.loss.copy(), sim.position_noise.copy()
 
 
 def test_randomized_draws_differ_per_env_and_episode_and_follow_the_seed() -> None:
     sc = make_scenario("random-dag", randomize=RANDOMIZE)
-    assert make_scenario("random-dag").make_simulator()._H.ndim == 2  # shared-H fast path
+    shared = make_scenario("random-dag").make_simulator()
+    assert shared.pinned_laplacian.ndim == 2  # shared-H fast path
     sim = sc.make_simulator(num_envs=4, seed=5)
     h, loss, noise = draws(sim)
     assert h.shape == (4, sim.n, sim.n)
@@ -153,19 +154,18 @@ def test_randomized_weights_drive_the_control_law() -> None:
     for _ in range(5):
         sim.step(Always()(sim))
     lead = (sim.topology.alpha * sim.topology.leader_access)[None, :, None]
-    expected = -np.einsum("bij,bjk->bik", sim._H, sim.x_hat) + lead * sim.leader_hat[:, None]
+    h = sim.pinned_laplacian
+    expected = -np.einsum("bij,bjk->bik", h, sim.x_hat) + lead * sim.leader_hat[:, None]
     np.testing.assert_allclose(sim.u, expected)
     obs = observe(sim)
-    np.testing.assert_allclose(obs[:, 1:, 11], np.diagonal(sim._H, axis1=1, axis2=2) / 10,
-                               rtol=1e-6)
+    np.testing.assert_allclose(obs[:, 1:, 11], np.diagonal(h, axis1=1, axis2=2) / 10, rtol=1e-6)
     # with loss randomized too the per-receiver path uses the same per-env weights
     lossy = make_scenario("random-dag", randomize={"weights": (0.5, 5.0), "loss": (0.0, 1e-300)})
     a = sc.make_simulator(num_envs=3, seed=0)
     b = lossy.make_simulator(num_envs=3, seed=0)
-    b._H[:] = a._H
-    b._gains[:, :, 1:] = -a._H * (sim.topology.weights > 0)
-    b._own_gain[:] = np.diagonal(a._H, axis1=1, axis2=2)[..., None]
-    b.u[:] = b._control()
+    b.law.set_weights(np.arange(3), -a.pinned_laplacian * (sim.topology.weights > 0))
+    np.testing.assert_array_equal(b.pinned_laplacian, a.pinned_laplacian)
+    b.u[:] = b.control()
     assert b.links.active
     for _ in range(5):
         a.step(Always()(a))

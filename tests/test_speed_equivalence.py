@@ -32,17 +32,18 @@ class PlainCore:
         self.links = copy.deepcopy(sim.links)
         self.rng = copy.deepcopy(sim.rng)
         self.threshold, self.safety = sim.threshold, sim.safety_threshold
-        self.H = np.array(sim._H)
+        self.H = np.array(sim.pinned_laplacian)
         self.leader_gain = (sim.topology.alpha * sim.topology.leader_access)[None, :, None]
-        self.gains, self.own_gain = np.array(sim._gains), np.array(sim._own_gain)
-        self.first_order = sim._first_order
+        self.gains = np.array(sim.gains)
+        self.own_gain = np.array(sim.in_weights)[..., None]  # Σ_j w_ij + α m_i
+        self.first_order = sim.first_order
         self.noise = sim.position_noise.copy()
         for key in ("t", "steps", "x", "x_hat", "leader_hat", "u", "last_event", "events",
                     "forced_events", "min_inter_event", "disagreement_integral",
                     "max_follower_speed", "max_hold_ratio", "broadcast_velocity",
                     "messages_sent", "messages_dropped", "messages_delivered", "x_measured"):
             setattr(self, key, np.array(getattr(sim, key)))
-        self.has_event = np.array(sim._has_event)
+        self.has_event = np.array(sim.has_broadcast)
 
     def leader_position(self):
         return self.reference.position(self.t)
@@ -202,10 +203,10 @@ def test_public_state_arrays_are_writable_views() -> None:
     np.testing.assert_array_equal(err, np.linalg.norm(sim.sampling_error(), axis=-1))
     assert etc(sim).all(axis=1).sum() == 0 and etc(sim)[:, 1:].all()
     sim.x = np.zeros((3, 5, 2))  # assignment writes in place, too
-    assert not sim.x.any() and np.shares_memory(sim.x, sim._pos)
+    assert not sim.x.any() and np.shares_memory(sim.x, sim.agent_major_positions)
     sim.step(np.zeros((3, 6), dtype=bool))  # nobody sends: u from the x̂ written above
     lead = (sc.topology.alpha * sc.topology.leader_access)[None, :, None]
-    expected = -np.matmul(sim._H, sim.x_hat) + lead * sim.leader_hat[:, None, :]
+    expected = -np.matmul(sim.pinned_laplacian, sim.x_hat) + lead * sim.leader_hat[:, None, :]
     np.testing.assert_allclose(sim.u, expected, rtol=1e-12)
 
 
@@ -236,8 +237,9 @@ def test_copies_and_pickles_keep_the_views_on_their_own_buffers() -> None:
         num_envs=2, seed=0)
     for how in (copy.deepcopy, lambda s: pickle.loads(pickle.dumps(s))):
         twin = how(sim)
-        assert np.shares_memory(twin.x, twin._pos) and not np.shares_memory(twin.x, sim._pos)
-        assert np.shares_memory(twin.x_measured, twin._meas)
+        assert np.shares_memory(twin.x, twin.agent_major_positions)
+        assert not np.shares_memory(twin.x, sim.agent_major_positions)
+        assert not np.shares_memory(twin.x_measured, sim.x_measured)
         for _ in range(5):
             send = np.ones((2, 6), dtype=bool)
             np.testing.assert_array_equal(sim.step(send).disagreement,

@@ -178,17 +178,17 @@ def test_feedforward_removes_the_lag():
     fed = evaluate(ff, parse_policy("always"), episodes=2, seed=0)["mean_disagreement"]
     assert fed < 0.15 * lag
     # robots that do not hear the leader learn its velocity through the graph
-    partial = replace(make_scenario("paper-sim-partial", horizon=20.0), feedforward=True,
-                      reference_factory=lambda b: Line(direction=(0.3, 0.1)))
+    partial = replace(make_scenario("paper-sim-partial", horizon=20.0).with_params(
+        feedforward=True), reference_factory=lambda b: Line(direction=(0.3, 0.1)))
     sim = partial.make_simulator(1, seed=0)
     _run(sim, "always")
-    est = sim._ff_est[:, 0]
+    est = sim.feedforward_estimates[0]
     np.testing.assert_allclose(est, np.broadcast_to([0.3, 0.1], est.shape), atol=1e-6)
     assert sim.disagreement()[0] < 1e-3
     # over lossy, delayed links the estimates travel with the broadcasts and still converge
     lossy = partial.with_links(loss=0.3, delay=2).make_simulator(1, seed=0)
     _run(lossy, "always")
-    np.testing.assert_allclose(lossy._ff_est[:, 0], est, atol=1e-4)
+    np.testing.assert_allclose(lossy.feedforward_estimates[0], est, atol=1e-4)
     # a first-order hold with every robot broadcasting is (numerically) the ideal links
     fo = ff.with_horizon(3.0).with_links(hold="first_order")
     res = evaluate(fo, parse_policy("always"), episodes=2, seed=0)

@@ -1,0 +1,124 @@
+"""The agents' last broadcasts (paper sec. III): ``x̂``, when they were sent, what they carried.
+
+A robot's control law uses only last-broadcast values; its sampling error is
+``e_i = x̂_i − x_i(t)``. :class:`Broadcasts` holds those values for a batch in the core's
+agent-major layout, the time of each agent's last broadcast, and (first-order hold, an
+extension) the velocity each broadcast carried. :meth:`Broadcasts.send` applies one step's
+send mask: it overwrites ``x̂`` of the senders, records the events in the episode statistics,
+hands the feed-forward estimates on (:mod:`etc_envs.feedforward`) and puts the messages on
+the links (:mod:`etc_envs.links`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from etc_envs.episode import EpisodeStats
+from etc_envs.feedforward import LeaderVelocityEstimates
+from etc_envs.links import Links
+
+__all__ = ["Broadcasts"]
+
+
+class Broadcasts:
+    """Last broadcast values, times and velocities of ``B`` teams of ``n`` followers.
+
+    Args:
+        n: followers per team.
+        num_envs: batch size ``B``.
+        links: the batch's links (messages and, over lossy or delayed links, the receivers'
+            copies).
+        ff: the leader-velocity estimates a broadcast carries, or ``None``.
+        first_order: broadcasts carry the sender's velocity (first-order hold).
+
+    Attributes:
+        values: ``x̂`` agent-major, ``(n+1, B, 2)``; row 0 is the leader's ``x̂_L``.
+        last_event: time of each agent's last broadcast, ``(B, n+1)`` (0 at reset).
+        has_event: whether the agent broadcast since reset, ``(B, n+1)``.
+        velocity: velocity each agent's last broadcast carried, ``(B, n+1, 2)``.
+    """
+
+    def __init__(self, n: int, num_envs: int, links: Links,
+                 ff: LeaderVelocityEstimates | None, first_order: bool) -> None:
+        self.n, self.links, self.ff, self.first_order = n, links, ff, first_order
+        self.values = np.zeros((n + 1, num_envs, 2))
+        self.last_event = np.zeros((num_envs, n + 1))
+        self.has_event = np.zeros((num_envs, n + 1), dtype=bool)
+        self.velocity = np.zeros((num_envs, n + 1, 2))
+
+    def reset(self, rows: np.ndarray, leader: np.ndarray, followers: np.ndarray,
+              leader_velocity: np.ndarray) -> None:
+        """The reset broadcast at ``t = 0`` of environments ``rows`` (not counted as an event).
+
+        Args:
+            rows: the environments, ``(m,)``.
+            leader: their ``x_L(0)``, ``(m, 2)``.
+            followers: their initial follower states, ``(m, n, 2)``.
+            leader_velocity: ``ẋ_L(0)`` of every environment, ``(B, 2)``; the followers
+                send zero velocity.
+        """
+        self.values[1:].transpose(1, 0, 2)[rows] = followers
+        self.values[0][rows] = leader
+        self.last_event[rows] = 0.0
+        self.has_event[rows] = False
+        if self.ff is not None:  # the reset broadcast carries ẋ_L(0) to every robot
+            self.ff.reset(rows, leader_velocity)
+        self.velocity[rows] = 0.0
+        self.velocity[rows, 0] = leader_velocity[rows]
+        carried = None if self.ff is None else self.ff.carried(leader_velocity)[rows]
+        self.links.reset(rows, np.concatenate([leader[:, None], followers], axis=1),
+                         self.velocity[rows], carried)
+
+    def extrapolation(self, t: np.ndarray) -> np.ndarray:
+        """First-order hold: ``v̂·(t − t_last)`` per agent, ``(B, n+1, 2)``."""
+        age = t[:, None] - self.last_event
+        return self.velocity * age[..., None]
+
+    def send(self, send: np.ndarray, forced: np.ndarray | None, measured: np.ndarray,
+             t: np.ndarray, steps: np.ndarray, u: np.ndarray,
+             leader_velocity: Callable[[], np.ndarray], rng: Any, stats: EpisodeStats
+             ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """Broadcast for the agents of ``send``: ``x̂ ← x̃(t)``, ``x̂_L ← x_L(t)``.
+
+        Args:
+            send: ``(B, n+1)`` who broadcasts (forced included).
+            forced: ``(B, n+1)`` broadcasts the safety cap forced, or ``None`` without one.
+            measured: agent-major positions ``(n+1, B, 2)`` (row 0: ``x_L(t)``).
+            t: each environment's time.
+            steps: each environment's step index (the message stamp).
+            u: the followers' control of the step that ends now, ``(B, n, 2)`` (the velocity a
+                first-order-hold broadcast carries).
+            leader_velocity: ``ẋ_L(t)`` on demand.
+            rng: the simulator's generator (loss and random delays).
+            stats: the episode statistics (events and messages are recorded).
+
+        Returns:
+            The senders' flat indices into the agent-major ``(n+1, B)`` and the step's
+            ``(sent, dropped, delivered)`` message counts.
+        """
+        # who sends, as flat indices: env-major (b·(n+1) + j) and agent-major (j·B + b);
+        # scatter / gather on these beats masked updates (np.copyto(where=...)) by far
+        b = send.shape[0]
+        flat = np.flatnonzero(send)
+        env, agent = np.divmod(flat, self.n + 1)
+        major = agent * b + env
+        # each (x, y) pair moved as one complex128, bit for bit
+        xh = self.values.view(np.complex128).reshape(-1)
+        xh[major] = measured.view(np.complex128).reshape(-1)[major]
+        stats.record_broadcasts(send, forced, flat, t[env], self.last_event, self.has_event)
+        if self.ff is not None:   # a broadcast carries the sender's leader-velocity estimate
+            self.ff.on_broadcast(major[agent > 0] - b)
+        if self.first_order:
+            vel = np.concatenate([leader_velocity()[:, None], u], axis=1)
+            np.copyto(self.velocity, vel, where=send[..., None])
+        if not self.links.copies:
+            counts = self.links.ideal_counts(send)
+        else:   # values: [x̂_L, x̂] env-major, a view
+            carried = None if self.ff is None else self.ff.carried(leader_velocity())
+            counts = self.links.transmit(send, self.values.transpose(1, 0, 2), self.velocity,
+                                         steps, t, rng, carried)
+        stats.record_messages(*counts)
+        return major, counts
