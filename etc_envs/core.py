@@ -61,7 +61,7 @@ from etc_envs.dynamics import Dynamics, SingleIntegrator
 from etc_envs.episode import EpisodeStats
 from etc_envs.links import LinkConfig, Links
 from etc_envs.params import SimParams
-from etc_envs.randomization import draw, initial_states
+from etc_envs.randomization import apply_draws, initial_states
 from etc_envs.references import REFERENCE_TABLE_LIMIT, LeaderSignal, Reference
 from etc_envs.rng import Generators
 from etc_envs.topology import Topology
@@ -78,6 +78,12 @@ _STATS = frozenset(f.name for f in fields(EpisodeStats))
 #: Settings of :class:`SimParams` also read as simulator attributes (``sim.horizon``, ...).
 _SETTINGS = frozenset({"horizon", "init_spread", "length_scale", "motion_noise",
                        "feedforward", "twin"})
+
+
+def _state(buffer: str, doc: str, key: Any = Ellipsis) -> property:
+    """A read/write property onto ``buffer[key]`` (writes go into the buffer in place)."""
+    return property(lambda self: getattr(self, buffer)[key],
+                    lambda self, v: getattr(self, buffer).__setitem__(key, v), doc=doc)
 
 
 @dataclass
@@ -111,11 +117,9 @@ class Simulator:
         repeats: the batch is ``repeats`` copies of ``num_envs / repeats`` episodes (paired
             evaluation, :class:`~etc_envs.rng.RepeatedGenerator`); it resets as a whole.
 
-    The settings of ``params`` are also read as attributes (``sim.dt``, ``sim.horizon``, ...);
-    the episode statistics (:class:`~etc_envs.episode.EpisodeStats`) are ``sim.stats`` and
-    readable as ``sim.events``, ``sim.diverged``, ... Earlier versions took the settings as
-    keyword arguments (``dt=..., horizon=..., loss=...``); that still works, with a
-    ``DeprecationWarning``, for one release.
+    Settings read as attributes too (``sim.dt``, ``sim.horizon``), and the episode statistics
+    ``sim.stats`` (:class:`~etc_envs.episode.EpisodeStats`) too (``sim.events``). The old
+    keyword settings (``dt=..., loss=...``) work for one release with a ``DeprecationWarning``.
     """
 
     def __init__(self, topology: Topology, reference: Reference, threshold: ExponentialThreshold,
@@ -215,14 +219,10 @@ class Simulator:
         self._make_views()
 
     # ------------------------------------------------------------ state views
-    x = property(lambda self: self._x_view, lambda self, v: self._x_view.__setitem__(
-        Ellipsis, v), doc="Agreement states ``X`` (physical point minus offset), (B, n, 2).")
-    x_hat = property(lambda self: self._xh_view, lambda self, v: self._xh_view.__setitem__(
-        Ellipsis, v), doc="Last broadcast follower states ``x̂``, (B, n, 2).")
-    leader_hat = property(lambda self: self._xh[0], lambda self, v: self._xh.__setitem__(
-        0, v), doc="Last broadcast leader state ``x̂_L``, (B, 2).")
-    u = property(lambda self: self._u_view, lambda self, v: self._u_view.__setitem__(
-        Ellipsis, v), doc="Control held over the current step, (B, n, 2).")
+    x = _state("_x_view", "Agreement states ``X`` (physical point minus offset), (B, n, 2).")
+    x_hat = _state("_xh_view", "Last broadcast follower states ``x̂``, (B, n, 2).")
+    leader_hat = _state("_xh", "Last broadcast leader state ``x̂_L``, (B, 2).", 0)
+    u = _state("_u_view", "Control held over the current step, (B, n, 2).")
     x_measured = property(lambda self: self._meas_view,
                           doc="Measured positions ``x̃`` (``x`` itself while σ = 0), (B, n, 2).")
     x_ideal = property(lambda self: None if self._twin is None else self._twin.x,
@@ -287,7 +287,8 @@ class Simulator:
         self.stats.initial_disagreement[idx] = np.linalg.norm(
             (start - x_l0[:, None, :]).reshape(len(idx), -1), axis=1)
         self._any_diverged = bool(self.stats.diverged.any())
-        self._apply_draws(idx, rng)
+        if self.randomize:
+            apply_draws(self.randomize, idx, rng, self.law, self.links, self.position_noise)
         self._measure(None if indices is None else idx, rng)
         if indices is None:
             self._control_into(self._u)
@@ -297,18 +298,6 @@ class Simulator:
             self._u[:, idx] = u[:, idx]
         if self._twin is not None:
             self._twin.reset(self, idx)
-
-    def _apply_draws(self, idx: np.ndarray, rng: Any) -> None:
-        """Draw and apply the randomized parameters of environments ``idx`` from ``rng``."""
-        if not self.randomize:
-            return
-        drawn = draw(self.randomize, self.links.gains[:, 1:] > 0, len(idx), rng)
-        if drawn.weights is not None:
-            self.law.set_weights(idx, drawn.weights)
-        if drawn.loss is not None:
-            self.links.set_loss(idx, drawn.loss)
-        if drawn.noise is not None:
-            self.position_noise[idx] = drawn.noise
 
     # ---------------------------------------------------------------- caches
     def _leader_now(self) -> np.ndarray:
@@ -500,9 +489,7 @@ class Simulator:
         ideal = comm = None
         if self._twin is not None:
             ideal, comm = self.ideal_disagreement(), self.comm_error()
-            stats.ideal_disagreement_integral += ideal * self.dt
-            stats.comm_error_integral += comm * self.dt
-            self._any_diverged |= stats.flag_divergence(ideal, limit)
+            self._any_diverged |= stats.record_twin(ideal, comm, self.dt, limit)
         if forced is None:
             forced = np.zeros(send.shape, dtype=bool)
         return StepResult(sent=send, forced=forced, disagreement=dis,

@@ -144,3 +144,13 @@ class EpisodeStats:
             return False
         self.diverged |= ~ok
         return True
+
+    def record_twin(self, ideal: np.ndarray, comm: np.ndarray, dt: float, limit: float) -> bool:
+        """Integrate the twin's ``‖δ_ideal‖`` and ``comm_error`` over a step; flag divergence.
+
+        Returns:
+            Whether any environment's twin diverged now.
+        """
+        self.ideal_disagreement_integral += ideal * dt
+        self.comm_error_integral += comm * dt
+        return self.flag_divergence(ideal, limit)

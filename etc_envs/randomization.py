@@ -6,7 +6,7 @@ so ``H = L + αM`` becomes per environment; the threshold ``g`` stays the scenar
 ``"loss"`` (packet loss probability) and ``"noise"`` (the position-measurement σ). Batched
 random references are redrawn at every reset anyway. :func:`check_randomize` validates the
 ranges; :func:`draw` makes one reset's draws in a fixed order (weights, loss, noise) from the
-simulator's generator, and the simulator applies them.
+simulator's generator and :func:`apply_draws` applies them.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import numpy as np
 
 from etc_envs.checks import short
 
-__all__ = ["initial_states", "RANDOMIZE_KEYS", "check_randomize", "Draws", "draw"]
+__all__ = ["initial_states", "RANDOMIZE_KEYS", "check_randomize", "Draws", "draw", "apply_draws"]
 
 #: Parameters that can be drawn per episode, with their allowed ranges.
 RANDOMIZE_KEYS: dict[str, tuple[float, float]] = {
@@ -96,3 +96,24 @@ def initial_states(centers: np.ndarray, n: int, spread: float, rng) -> np.ndarra
     angle = rng.uniform(0.0, 2 * np.pi, size=(m, n))
     return centers[:, None, :] + np.stack([radius * np.cos(angle), radius * np.sin(angle)],
                                           axis=-1)
+
+
+def apply_draws(randomize: Mapping[str, tuple[float, float]], idx: np.ndarray, rng,  # noqa: ANN001
+                law, links, position_noise: np.ndarray) -> None:  # noqa: ANN001
+    """Draw the parameters of environments ``idx`` from ``rng`` and apply them.
+
+    Args:
+        randomize: the validated ranges (:func:`check_randomize`).
+        idx: the environments being reset.
+        rng: their generator.
+        law: the simulator's :class:`~etc_envs.control.ControlLaw` (gets the weights).
+        links: the simulator's :class:`~etc_envs.links.Links` (gets the loss).
+        position_noise: the per-environment σ, ``(B,)``, written in place.
+    """
+    drawn = draw(randomize, links.gains[:, 1:] > 0, len(idx), rng)
+    if drawn.weights is not None:
+        law.set_weights(idx, drawn.weights)
+    if drawn.loss is not None:
+        links.set_loss(idx, drawn.loss)
+    if drawn.noise is not None:
+        position_noise[idx] = drawn.noise
