@@ -80,8 +80,11 @@ _SETTINGS = frozenset({"horizon", "init_spread", "length_scale", "motion_noise",
                        "feedforward", "twin"})
 
 
-def _state(buffer: str, doc: str, key: Any = Ellipsis) -> property:
-    """A read/write property onto ``buffer[key]`` (writes go into the buffer in place)."""
+def _state(buffer: str, doc: str, key: Any = None) -> property:
+    """A read/write property onto ``buffer`` (or ``buffer[key]``); writes go in place."""
+    if key is None:
+        return property(lambda self: getattr(self, buffer), lambda self, v: getattr(
+            self, buffer).__setitem__(Ellipsis, v), doc=doc)
     return property(lambda self: getattr(self, buffer)[key],
                     lambda self, v: getattr(self, buffer).__setitem__(key, v), doc=doc)
 

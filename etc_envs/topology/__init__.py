@@ -1,0 +1,44 @@
+"""Weighted leader-follower communication digraphs (paper sec. III).
+
+Three modules: :mod:`~etc_envs.topology.graph` (the :class:`Topology` value class and its
+matrices), :mod:`~etc_envs.topology.io` (dict, JSON, files, networkx) and
+:mod:`~etc_envs.topology.presets` (the paper's graphs and seeded generators). Everything is
+importable from here, as before the split (``from etc_envs.topology import Topology, chain``).
+This package is pure data plus validation: it imports only numpy, networkx and the standard
+library.
+"""
+
+from etc_envs.topology.graph import MAX_GAIN, MAX_ROBOTS, Topology, reachable_from_leader
+from etc_envs.topology.io import MAX_FILE_BYTES
+from etc_envs.topology.presets import (
+    PAPER_EXPERIMENT_EDGES,
+    PAPER_EXPERIMENT_LINKS,
+    PAPER_SIMULATION_EDGES,
+    PAPER_SIMULATION_PARTIAL_LINKS,
+    chain,
+    paper_experiment,
+    paper_simulation,
+    random_dag,
+    random_digraph,
+    star,
+    tree,
+)
+
+__all__ = [
+    "Topology",
+    "reachable_from_leader",
+    "paper_simulation",
+    "paper_experiment",
+    "chain",
+    "star",
+    "tree",
+    "random_dag",
+    "random_digraph",
+    "MAX_ROBOTS",
+    "MAX_GAIN",
+    "MAX_FILE_BYTES",
+    "PAPER_SIMULATION_EDGES",
+    "PAPER_SIMULATION_PARTIAL_LINKS",
+    "PAPER_EXPERIMENT_EDGES",
+    "PAPER_EXPERIMENT_LINKS",
+]
