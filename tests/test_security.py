@@ -17,7 +17,7 @@ import pytest
 import sweep
 from baselines.learned import PRETRAINED, LearnedTrigger, load_model
 from baselines.spec import parse_policy
-from etc_envs import make_scenario
+from etc_envs import make_scenario, runs
 from etc_envs.envs.sb3_vec_env import TriggerVecEnv
 from etc_envs.observation import OBS_DIM
 
@@ -347,7 +347,6 @@ def test_resume_never_runs_code_in_a_checkpoint(tmp_path, capsys):
 
 
 def test_saves_are_atomic(tmp_path):
-    train = _train_module()
     path = tmp_path / "model.zip"
     path.write_bytes(b"the previous good file")
 
@@ -357,7 +356,7 @@ def test_saves_are_atomic(tmp_path):
             raise OSError("No space left on device")
 
     with pytest.raises(OSError, match="No space"):
-        train.save_model_atomic(Crashing(), path)
+        runs.save_model_atomic(Crashing(), path)
     assert path.read_bytes() == b"the previous good file"
 
     class Writer:
@@ -372,21 +371,20 @@ def test_saves_are_atomic(tmp_path):
     os.replace = crash_on_rename
     try:
         with pytest.raises(OSError, match="disk full"):
-            train.save_model_atomic(Writer(), path)
+            runs.save_model_atomic(Writer(), path)
     finally:
         os.replace = real_replace
     assert path.read_bytes() == b"the previous good file"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["model.zip"]  # no temp file left
-    train.save_model_atomic(Writer(), path)
+    runs.save_model_atomic(Writer(), path)
     assert path.read_bytes() == b"new"
 
 
 def test_json_is_written_strictly(tmp_path):
-    train = _train_module()
     with pytest.raises(ValueError):
-        train.write_json(tmp_path / "a.json", {"x": math.nan})
+        runs.write_json(tmp_path / "a.json", {"x": math.nan})
     assert not (tmp_path / "a.json").exists()
-    train.write_json(tmp_path / "b.json", {"x": math.nan, "y": np.float64(np.inf),
+    runs.write_json(tmp_path / "b.json", {"x": math.nan, "y": np.float64(np.inf),
                                            "z": [np.int64(3)]}, sanitise=True)
     text = (tmp_path / "b.json").read_text()
     assert json.loads(text) == {"x": None, "y": None, "z": [3]} and "NaN" not in text
@@ -458,11 +456,10 @@ def test_config_checks_itself():
 
 
 def test_run_folders_stay_inside_out(tmp_path):
-    train = _train_module()
     for name in ("../x", "a/b", "..", ".", "", "/abs"):
         with pytest.raises(ValueError, match="plain folder name"):
-            train.unique_run_dir(tmp_path / "out", name)
-    assert train.unique_run_dir(tmp_path / "out", "ok").parent == tmp_path / "out"
+            runs.unique_run_dir(tmp_path / "out", name)
+    assert runs.unique_run_dir(tmp_path / "out", "ok").parent == tmp_path / "out"
 
 
 def _config_text(train, tmp_path, **changes) -> str:
@@ -517,7 +514,7 @@ def test_train_bad_resume_folder_is_one_line_exit_2(tmp_path, capsys, case):
 
 # ------------------------------------------------------------------ sweep.py inputs
 BAD_SWEEP = [
-    ["--eval-horizon", "nan"], ["--eval-horizon", "1e-9"], ["--train-horizon", "inf"],
+    ["--eval-horizon", "nan"], ["--eval-horizon", "1e-9"], ["--horizon", "inf"],
     ["--lambdas", "nan"], ["--lambdas", "1e7"], ["--lambdas", "-1"], ["--lambdas", "1", "1"],
     ["--teams", "0"], ["--total-timesteps", "0"], ["--eval-episodes", "0"], ["--seeds", "-1"],
     ["--seeds", "1", "1"], ["--num-cpus", "0"], ["--cpus-per-trial", "nan"],

@@ -1,0 +1,225 @@
+"""Run folders and the files a training run writes: atomic writes, checkpoints, resume points.
+
+Everything here is file plumbing shared by ``train.py``, ``sweep.py`` and
+:mod:`etc_envs.training`: a folder per run that never escapes ``--out``, JSON and model zips
+written atomically (a temporary name, then a rename), and resume points read from saved zips
+without unpickling anything.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import os
+import re
+import sys
+import zipfile
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+
+__all__ = ["check_output_dir", "write_atomic", "write_json", "save_model_atomic",
+           "unique_run_dir", "ResumePoint", "read_checkpoint", "find_resume_point",
+           "AtomicCheckpoint"]
+
+
+def check_output_dir(path: object, flag: str, *, must_exist: bool = False) -> Path:
+    """A folder that exists or can be created, and that this process may write in.
+
+    Nothing is created; the nearest existing ancestor of a missing folder must be a writable
+    directory.
+
+    Raises:
+        ValueError: the path is empty, is (or lies below) a file, is missing while
+            ``must_exist``, or is not writable.
+    """
+    if not isinstance(path, str) or not path.strip():
+        raise ValueError(f"{flag} must be a folder path, got {path!r}")
+    target = Path(path).absolute()
+    if target.exists():
+        if not target.is_dir():
+            raise ValueError(f"{flag} {path} is not a directory")
+    elif must_exist:
+        raise ValueError(f"{flag} {path}: no such directory")
+    else:
+        target = next(p for p in target.parents if p.exists())
+        if not target.is_dir():
+            raise ValueError(f"{flag} {path} cannot be created: {target} is not a directory")
+    if not os.access(target, os.W_OK | os.X_OK):
+        raise ValueError(f"{flag} {path}: {target} is not writable")
+    return Path(path)
+
+
+def _sanitise_json(obj: Any) -> Any:
+    """``obj`` as strict JSON: NumPy scalars as numbers, non-finite as null, others as text."""
+    if isinstance(obj, dict):
+        return {str(k): _sanitise_json(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_sanitise_json(v) for v in obj]
+    if isinstance(obj, Path):
+        return str(obj)
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
+    if isinstance(obj, (int, np.integer)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if math.isfinite(obj) else None
+    return obj if obj is None or isinstance(obj, str) else str(obj)
+
+
+def write_atomic(path: Path, data: bytes) -> None:
+    """Write ``path`` through a temporary file in its folder and a rename (never half-written).
+
+    Raises:
+        OSError: the folder is not writable (the temporary file is removed).
+    """
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def write_json(path: Path, obj: Any, *, sanitise: bool = False, indent: int = 2) -> None:
+    """Write strict JSON atomically (``allow_nan=False``; ``sanitise``: non-finite as null).
+
+    Raises:
+        ValueError: ``obj`` holds a non-finite number and ``sanitise`` is off.
+    """
+    text = json.dumps(_sanitise_json(obj) if sanitise else obj, indent=indent,
+                      allow_nan=False)
+    write_atomic(path, text.encode())
+
+
+def save_model_atomic(model: Any, path: Path) -> None:
+    """``model.save`` to a temporary file in ``path``'s folder, then rename onto ``path``."""
+    buffer = io.BytesIO()
+    model.save(buffer)
+    write_atomic(path, buffer.getvalue())
+
+
+def unique_run_dir(out: Path, name: str) -> Path:
+    """Create and return ``out/name``, or ``out/name-2``, ``-3``, ... if that exists.
+
+    ``mkdir`` without ``exist_ok`` is atomic, so two runs started in the same second (the
+    run name holds the time in seconds) never share a folder.
+
+    Raises:
+        ValueError: ``name`` is not a plain folder name (it would leave ``out``).
+        OSError: the folder cannot be created.
+    """
+    if not (re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._+-]*", name) and len(name) <= 240):
+        raise ValueError(f"run name {name!r} is not a plain folder name")
+    out.mkdir(parents=True, exist_ok=True)
+    for k in range(1, 10_000):
+        path = out / (name if k == 1 else f"{name}-{k}")
+        try:
+            path.mkdir()
+        except FileExistsError:
+            continue
+        return path
+    raise RuntimeError(f"could not create a run folder for {name} in {out}")
+
+
+
+
+class ResumePoint(NamedTuple):
+    """A saved model a run continues from (read without unpickling anything)."""
+
+    path: Path
+    num_timesteps: int
+    n_updates: int
+    params: dict
+
+
+def read_checkpoint(path: Path) -> ResumePoint:
+    """Read a model zip of this run without unpickling: its JSON ``data`` and its weights.
+
+    The step counters come from the zip's plain JSON ``data``; the policy and optimizer
+    state from its ``.pth`` entries, read with ``torch.load(weights_only=True)``.
+
+    Raises:
+        ValueError: the file is damaged (cut short, not a zip, bad JSON, missing entries,
+            weights that are not plain tensors).
+    """
+    import torch
+
+    from baselines.learned import read_model_data
+
+    data = read_model_data(path)
+    steps = data.get("num_timesteps")
+    updates = data.get("_n_updates", 0)
+    for name, value in (("num_timesteps", steps), ("_n_updates", updates)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+            raise ValueError(f"{path}: {name} is {value!r}, not a count")
+    params = {}
+    try:
+        with zipfile.ZipFile(path) as archive:
+            for name in ("policy", "policy.optimizer"):
+                with archive.open(f"{name}.pth") as fh:
+                    params[name] = torch.load(io.BytesIO(fh.read()), map_location="cpu",
+                                              weights_only=True)
+    except KeyError as exc:
+        raise ValueError(f"{path}: incomplete model zip ({exc})") from None
+    except Exception as exc:  # noqa: BLE001 - zipfile, zlib and torch raise many kinds
+        message = " ".join(str(exc).split())[:160]
+        raise ValueError(f"{path}: unreadable weights ({type(exc).__name__}: {message})") \
+            from None
+    return ResumePoint(path, steps, updates, params)
+
+
+def find_resume_point(run_dir: Path, tag: str) -> ResumePoint | None:
+    """The most-trained zip of ``tag`` in ``run_dir`` that loads: the final model or a checkpoint.
+
+    Damaged files (a save cut short by Ctrl-C or a full disk) are skipped with a warning on
+    stderr naming each; the message of the run says which file it continues from.
+
+    Returns:
+        ``None`` when the run has no model or checkpoint for ``tag`` yet.
+
+    Raises:
+        ValueError: there are saved zips for ``tag`` but none of them loads.
+    """
+    candidates = [run_dir / f"model_{tag}.zip"]
+    candidates += sorted((run_dir / "checkpoints" / tag).glob("*.zip"))
+    candidates = [c for c in candidates if c.is_file()]
+    good, bad = [], []
+    for path in candidates:
+        try:
+            good.append(read_checkpoint(path))
+        except ValueError as exc:
+            bad.append(path)
+            print(f"train.py: warning: skipping {path}: {exc}", file=sys.stderr)
+    if not good:
+        if bad:
+            raise ValueError(f"--resume: none of the {len(bad)} saved models of {tag} in "
+                             f"{run_dir} loads (see the warnings above)")
+        return None
+    # most agent-steps first; among equals the final model, then the newest file
+    return max(good, key=lambda r: (r.num_timesteps, r.path.parent == run_dir,
+                                    r.path.stat().st_mtime))
+
+
+class AtomicCheckpoint:
+    """SB3 callback factory: a checkpoint every ``every`` calls, written atomically."""
+
+    @staticmethod
+    def make(every: int, directory: Path, prefix: str):  # noqa: ANN205 - an SB3 BaseCallback
+        """A callback saving ``directory/{prefix}_{steps}_steps.zip`` every ``every`` calls."""
+        from stable_baselines3.common.callbacks import BaseCallback
+
+        class _Callback(BaseCallback):
+            def _on_step(self) -> bool:
+                if self.n_calls % every == 0:
+                    directory.mkdir(parents=True, exist_ok=True)
+                    save_model_atomic(self.model,
+                                      directory / f"{prefix}_{self.num_timesteps}_steps.zip")
+                return True
+
+        return _Callback()

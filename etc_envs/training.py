@@ -1,0 +1,537 @@
+"""Training learned triggers as a library: the configuration, one λ's PPO run, warm start.
+
+``train.py`` (one run: train every λ, then the benchmark report) and ``sweep.py`` (a λ × seed
+× scenario grid as Ray Tune trials) are thin entry points on this module:
+
+- :class:`Config` is every setting of a run, validated once in ``__post_init__``; its fields
+  are the command line of both scripts (:func:`parse_cli`, on tyro).
+- :func:`train_one` trains (or resumes) the shared PPO policy for one price λ, after an
+  optional behaviour-cloning :func:`warm_start` from an analytic trigger.
+- :func:`seed_everything` is the one seeding block; held-out evaluation uses
+  :data:`EVAL_SEED` (the benchmark's).
+
+Run folders, atomic writes and resume points are :mod:`etc_envs.runs`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import io
+import json
+import math
+import numbers
+import random
+import re
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, TypeVar
+
+import numpy as np
+
+from etc_envs.runs import (
+    AtomicCheckpoint,
+    ResumePoint,
+    check_output_dir,
+    find_resume_point,
+    save_model_atomic,
+)
+from etc_envs.tuning import EVAL_SEED
+
+__all__ = ["Config", "EVAL_SEED", "MAX_SEED", "parse_cli", "explicit_fields",
+           "seed_everything", "training_scenarios", "warm_start", "build_model", "train_one",
+           "resume_config", "check_name", "check_horizon", "check_prices"]
+
+T = TypeVar("T")
+
+#: Config fields a ``--resume`` may change (the budget to reach, output verbosity; the trust
+#: opt-in always comes from the command line, never from a saved config).
+RESUME_OVERRIDES = frozenset({"total_timesteps", "progress", "resume", "trust_policy_file"})
+#: Config fields a saved ``config.json`` may lack (added after runs were saved without them).
+RESUME_OPTIONAL = frozenset({"trust_policy_file"})
+#: Largest seed (NumPy's legacy seeding takes 32 bits).
+MAX_SEED = 2**32 - 1
+#: Run and sweep names: a letter or digit, then letters, digits, ``.``, ``_``, ``+``, ``-``.
+NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+-]{0,119}")
+
+
+def check_name(name: object, flag: str) -> str:
+    """A run or sweep name usable as one folder name (no separators, no leading dot).
+
+    Raises:
+        ValueError: the name could leave its output folder or is not a plain folder name.
+    """
+    if not isinstance(name, str) or not NAME_PATTERN.fullmatch(name):
+        raise ValueError(f"{flag} must be 1-120 letters, digits, '.', '_', '+' or '-', starting "
+                         f"with a letter or digit (it names a folder), got {name!r}")
+    return name
+
+
+
+def check_horizon(horizon: float | None, scenarios: list, flag: str) -> None:
+    """``None``, or a finite horizon that every scenario accepts (``>= dt``, no overflow).
+
+    Args:
+        horizon: the episode length (s), or ``None`` for each scenario's own.
+        scenarios: scenario names or :class:`etc_envs.scenarios.Scenario` objects.
+        flag: the option named in the error.
+
+    Raises:
+        ValueError: the horizon is not a positive finite number, is shorter than a
+            scenario's time step or longer than its reference allows.
+    """
+    if horizon is None:
+        return
+    if not (math.isfinite(horizon) and horizon > 0):
+        raise ValueError(f"{flag} must be a positive finite number of seconds, got {horizon}")
+    from etc_envs.scenarios import make_scenario
+
+    for scenario in scenarios:
+        name = scenario if isinstance(scenario, str) else scenario.name
+        try:
+            sc = (make_scenario(scenario) if isinstance(scenario, str)
+                  else scenario).with_horizon(horizon)
+            sc.c_r  # noqa: B018 - the reference's speed bound; raises where it overflows
+        except ValueError as exc:
+            raise ValueError(f"{flag} {horizon:g} does not fit scenario {name}: {exc}") from None
+
+
+def check_prices(prices: object, flag: str) -> tuple[float, ...]:
+    """Communication prices: finite, in ``[0, MAX_PRICE]``, distinct at ``%g`` precision.
+
+    Raises:
+        ValueError: a price is not a number, is out of range, or two print the same.
+    """
+    from etc_envs.reward import check_price
+
+    if not isinstance(prices, (list, tuple)) or not prices:
+        raise ValueError(f"{flag} needs at least one value, got {prices!r}")
+    out = []
+    for price in prices:
+        try:
+            out.append(check_price(price))
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{flag}: {exc}") from None
+    tags = [f"{p:g}" for p in out]
+    if len(set(tags)) != len(tags):
+        raise ValueError(f"{flag} has a value twice (as printed with %g: {', '.join(tags)})")
+    return tuple(out)
+
+
+
+@dataclass
+class Config:
+    """Train learned triggers with PPO; evaluate them against the tuned analytic triggers.
+
+    Every field is a ``--flag`` of ``train.py`` and ``sweep.py``, checked in ``__post_init__``.
+    """
+
+    exp_name: str = "ppo_trigger"
+    """name of the experiment, part of the run name"""
+    seed: int = 1
+    """seed of the training run (Python, NumPy, torch and the simulators)"""
+    scenarios: tuple[str, ...] = ("paper-sim-all", "paper-sim-partial")
+    """scenarios trained on (their episodes use training seeds; evaluation uses held-out seeds)"""
+    distribution: str | None = None
+    """'random-dag': train on random rooted DAGs of 4-12 robots with random references instead"""
+    eval_scenarios: tuple[str, ...] = ("paper-sim-all", "paper-sim-partial")
+    """scenarios of the held-out evaluation and Pareto report"""
+    total_timesteps: int = 6_000_000
+    """agent-steps of training per communication price"""
+    lambdas: tuple[float, ...] = (0.001, 0.003)
+    """communication prices λ (one policy per value)"""
+    reward: str = "team"
+    """reward form: 'team' (shared) or 'local' (own disagreement and own broadcasts)"""
+    objective: str = "tracking"
+    """reward's error term: 'tracking' ‖δ‖, 'excess' ‖δ‖−‖δ_ideal‖ or 'fidelity' ‖X−X_ideal‖"""
+    teams: int = 4
+    """parallel teams per training scenario (each robot of each team is one SB3 sub-env)"""
+    horizon: float | None = None
+    """training episode length in seconds (None: the scenario's horizon)"""
+    safety_threshold: float | None = None
+    """force a broadcast when ‖e_i‖ reaches this cap, scenario units (theorem with g = cap)"""
+    n_steps: int = 64
+    """PPO rollout length per sub-env"""
+    n_minibatches: int = 4
+    """PPO minibatches per epoch (minibatch size = n_steps * sub-envs / n_minibatches)"""
+    n_epochs: int = 5
+    """PPO epochs per update"""
+    learning_rate: float = 1e-4
+    """Adam learning rate"""
+    gamma: float = 0.995
+    """discount factor"""
+    gae_lambda: float = 0.95
+    """GAE λ"""
+    ent_coef: float = 0.0
+    """entropy bonus"""
+    warm_start: str = "etc"
+    """behaviour-clone this trigger SPEC before PPO (e.g. 'etc', 'relative:0.1'), or 'none'"""
+    warm_start_steps: int = 2000
+    """environment steps (of every sub-env) collected under the warm-start trigger"""
+    eval_episodes: int = 32
+    """held-out episodes per evaluated policy (paired: every policy sees the same ones)"""
+    tune_episodes: int = 8
+    """episodes per grid point when the analytic families are tuned (tuning seeds)"""
+    quick_eval: bool = False
+    """tune short baseline grids only (for smoke tests)"""
+    out: str = "runs"
+    """output directory; the run writes OUT/<run-name>/"""
+    resume: str | None = None
+    """continue the run in this directory (its config; models continue training)"""
+    checkpoint_freq: int = 1_000_000
+    """agent-steps between checkpoints"""
+    progress: bool = True
+    """show progress bars"""
+    trust_policy_file: bool = False
+    """load a --warm-start PATH.zip with SB3's pickle loader, which runs code stored in the file
+    (only for files you trust; never taken from a saved config on --resume)"""
+
+    def __post_init__(self) -> None:
+        """Check every field: types, ranges, finiteness, names and paths.
+
+        Raises:
+            ValueError: one line naming the ``--flag`` and what is wrong with it.
+        """
+        self._check_types()
+        check_name(self.exp_name, "--exp-name")
+        if not 0 <= self.seed <= MAX_SEED:
+            raise ValueError(f"--seed must be in [0, {MAX_SEED}], got {self.seed}")
+        from etc_envs.reward import check_objective, check_reward_mode
+        from etc_envs.scenarios import SCENARIO_NAMES
+
+        for name in ("scenarios", "eval_scenarios"):
+            flag = "--" + name.replace("_", "-")
+            values = getattr(self, name)
+            if not values:
+                raise ValueError(f"{flag} needs at least one scenario")
+            for value in values:
+                if value not in SCENARIO_NAMES:
+                    raise ValueError(f"{flag}: unknown scenario {value!r}; choose from "
+                                     f"{', '.join(SCENARIO_NAMES)}")
+            if len(set(values)) != len(values):
+                raise ValueError(f"{flag} names a scenario twice")
+        if self.distribution not in (None, "random-dag"):
+            raise ValueError("--distribution must be 'random-dag' (or omitted), "
+                             f"got {self.distribution!r}")
+        self.lambdas = check_prices(self.lambdas, "--lambdas")
+        for name, check in (("reward", check_reward_mode), ("objective", check_objective)):
+            try:
+                check(getattr(self, name))
+            except ValueError as exc:
+                raise ValueError(f"--{name}: {exc}") from None
+        for name in ("total_timesteps", "teams", "n_steps", "n_minibatches", "n_epochs",
+                     "warm_start_steps", "eval_episodes", "tune_episodes", "checkpoint_freq"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"--{name.replace('_', '-')} must be >= 1, "
+                                 f"got {getattr(self, name)}")
+        if not (math.isfinite(self.learning_rate) and self.learning_rate > 0):
+            raise ValueError(f"--learning-rate must be positive and finite, "
+                             f"got {self.learning_rate}")
+        for name in ("gamma", "gae_lambda"):
+            value = getattr(self, name)
+            if not 0 < value <= 1:  # NaN fails too
+                raise ValueError(f"--{name.replace('_', '-')} must be in (0, 1], got {value}")
+        if not (math.isfinite(self.ent_coef) and self.ent_coef >= 0):
+            raise ValueError(f"--ent-coef must be finite and >= 0, got {self.ent_coef}")
+        if self.safety_threshold is not None and not (
+                math.isfinite(self.safety_threshold) and self.safety_threshold > 0):
+            raise ValueError("--safety-threshold must be positive and finite (or None), "
+                             f"got {self.safety_threshold}")
+        check_horizon(self.horizon, training_scenarios(self, horizon=None), "--horizon")
+        if self.warm_start != "none":
+            from baselines.spec import parse_policy
+
+            try:
+                parse_policy(self.warm_start, trust=self.trust_policy_file)
+            except ValueError as exc:
+                raise ValueError(f"--warm-start: {exc}") from None
+        if self.resume is not None:
+            check_output_dir(self.resume, "--resume", must_exist=True)
+        else:  # a resumed run writes into its own folder; its saved --out is not used
+            check_output_dir(self.out, "--out")
+
+    def _check_types(self) -> None:
+        """Each field has its annotated type (JSON lists become tuples, ints floats)."""
+        for f in dataclasses.fields(self):
+            value, kind = getattr(self, f.name), str(f.type)
+            flag = "--" + f.name.replace("_", "-")
+            if value is None and "None" in kind:
+                continue
+            if kind.startswith("tuple"):
+                if not isinstance(value, (tuple, list)):
+                    raise ValueError(f"{flag} must be a list, got {value!r}")
+                item = "float" if "float" in kind else "str"
+                value = tuple(_typed(v, item, flag) for v in value)
+            else:
+                value = _typed(value, kind.split(" | ")[0], flag)
+            setattr(self, f.name, value)
+
+
+def _typed(value: object, kind: str, flag: str) -> Any:
+    """``value`` as the type named ``kind`` (bool, int, float, str), or ValueError."""
+    if kind == "bool":
+        ok = isinstance(value, bool)
+    elif kind == "int":
+        ok = isinstance(value, numbers.Integral) and not isinstance(value, (bool, np.bool_))
+        value = int(value) if ok else value  # type: ignore[call-overload]
+    elif kind == "float":
+        ok = isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+        value = float(value) if ok else value  # type: ignore[arg-type]
+    else:
+        ok = isinstance(value, str)
+    if not ok:
+        what = {"bool": "true or false", "int": "an integer", "float": "a number"}
+        raise ValueError(f"{flag} must be {what.get(kind, 'a string')}, got {value!r}")
+    return value
+
+
+
+
+def parse_cli(cls: type[T], argv: list[str] | None, prog: str) -> T:
+    """Build ``cls`` (a dataclass such as :class:`Config`) from the command line with tyro.
+
+    ``--help`` lists every field with its docstring; a bad flag or value (tyro's parse errors
+    and the dataclass's own ``__post_init__`` checks) is ONE line on stderr,
+    ``PROG: error: MESSAGE (see --help)``, instead of tyro's panel.
+
+    Raises:
+        SystemExit: 0 after ``--help``; 2 after a one-line error.
+    """
+    import tyro
+
+    buf = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(buf), contextlib.redirect_stdout(buf):
+            return tyro.cli(cls, args=argv, prog=prog, description=_summary(cls))
+    except SystemExit as exc:
+        if exc.code in (0, None):
+            sys.stdout.write(buf.getvalue())
+            raise
+        message = _tyro_message(buf.getvalue(), cls)
+    except ValueError as exc:   # a nested dataclass's own check (tyro passes those through)
+        message = " ".join(str(exc).split())
+    print(f"{prog}: error: {message} (see --help)", file=sys.stderr)
+    raise SystemExit(2)
+
+
+def _summary(cls: type) -> str:
+    doc = (cls.__doc__ or "").strip()
+    return doc.split("\n\n")[0]
+
+
+def _tyro_message(text: str, cls: type) -> str:
+    """The message of a tyro error panel (printed as plain text when not on a terminal)."""
+    lines = [line.strip().strip("│╭╮╰╯").strip() for line in text.splitlines()]
+    rules = [k for k, line in enumerate(lines) if line and set(line) <= set("-─")]
+    if rules:
+        end = next((k for k in rules if k > rules[0]), len(lines))
+        lines = lines[rules[0] + 1:end]
+    message = " ".join(line for line in lines if line)
+    message = re.sub(rf"^Error parsing {cls.__name__}: ", "", message)
+    return " ".join(message.split())[:600] or "invalid arguments"
+
+
+def explicit_fields(argv: list[str] | None) -> set[str]:
+    """Config fields given on the command line (``--no-progress`` counts as ``progress``)."""
+    names = {f.name for f in dataclasses.fields(Config)}
+    given = set()
+    for token in sys.argv[1:] if argv is None else argv:
+        if token.startswith("--"):
+            name = token[2:].split("=", 1)[0].replace("-", "_")
+            name = name[3:] if name.startswith("no_") and name[3:] in names else name
+            if name in names:
+                given.add(name)
+    return given
+
+
+def seed_everything(seed: int) -> None:
+    """The one seeding block: Python, NumPy's legacy global state and torch.
+
+    Torch runs on one thread with deterministic algorithms, so a run's parameters depend on
+    its seed and configuration only, never on the machine's load (nothing in training reads
+    a clock). Across machines, floating-point differences of the CPU and the BLAS build can
+    still change the trained parameters.
+    """
+    import torch
+
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+    torch.set_num_threads(1)
+    torch.use_deterministic_algorithms(True)
+
+
+_KEEP = object()
+
+
+def training_scenarios(cfg: Config, horizon: float | None | object = _KEEP) -> list:
+    """The scenarios the policy trains on (a random-DAG family or named scenarios).
+
+    Args:
+        cfg: the configuration.
+        horizon: the episode length to give them (default: ``cfg.horizon``).
+    """
+    from etc_envs.scenarios import make_scenario
+
+    horizon = cfg.horizon if horizon is _KEEP else horizon
+    if cfg.distribution == "random-dag":
+        rng = np.random.default_rng(cfg.seed)
+        sizes = rng.integers(4, 13, size=6)
+        return [make_scenario("random-dag", n=int(n), topology_seed=int(rng.integers(1 << 30)),
+                              horizon=horizon) for n in sizes]
+    return [make_scenario(name, horizon=horizon) for name in cfg.scenarios]
+
+
+def warm_start(model, env, spec: str, steps: int, seed: int, epochs: int = 20,  # noqa: ANN001
+               batch: int = 4096, *, trust: bool = False) -> float:
+    """Behaviour-clone an analytic trigger into ``model``'s policy; returns its accuracy.
+
+    The trigger (a policy SPEC such as ``etc`` or ``relative:0.1``) runs on the training
+    simulators for ``steps`` steps; the shared policy is fitted to its decisions on every
+    agent's local observation. The paper trigger is a function of that observation
+    (feature 0 is ``‖e_i‖/g(t)``; it fires at 1), so the policy can represent it. Starting PPO
+    there, instead of from a coin flip per step, lets it look for improvements on it.
+    ``trust`` is passed to :func:`baselines.spec.parse_policy` (a model zip as the teacher).
+    """
+    import torch
+
+    from baselines.spec import parse_policy
+
+    policies = [parse_policy(spec, trust=trust) for _ in env.sims]
+    obs = env.reset()
+    xs, ys = [], []
+    for _ in range(steps):
+        actions = np.concatenate([pol(sim).ravel() for pol, sim in zip(policies, env.sims,
+                                                                        strict=True)])
+        xs.append(obs)
+        ys.append(actions)
+        obs, _, _, _ = env.step(actions.astype(np.int64))
+    x = torch.as_tensor(np.concatenate(xs))
+    y = torch.as_tensor(np.concatenate(ys)).long()
+    policy = model.policy
+    optim = torch.optim.Adam(policy.parameters(), lr=1e-3)
+    gen = torch.Generator().manual_seed(seed)
+    for _ in range(epochs):
+        for idx in torch.randperm(len(x), generator=gen).split(batch):
+            loss = -policy.get_distribution(x[idx]).log_prob(y[idx]).mean()
+            optim.zero_grad()
+            loss.backward()
+            optim.step()
+    with torch.no_grad():
+        pred = policy.get_distribution(x).distribution.probs.argmax(-1)
+    return float((pred == y).float().mean())
+
+
+def build_model(cfg: Config, env, run_dir: Path):  # noqa: ANN001, ANN201 - SB3 objects
+    """A fresh PPO model with the configuration's hyperparameters (also the base of a resume)."""
+    from stable_baselines3 import PPO
+
+    batch_size = max(1, cfg.n_steps * env.num_envs // cfg.n_minibatches)
+    return PPO("MlpPolicy", env, n_steps=cfg.n_steps, batch_size=batch_size,
+               n_epochs=cfg.n_epochs, learning_rate=cfg.learning_rate, gamma=cfg.gamma,
+               gae_lambda=cfg.gae_lambda, ent_coef=cfg.ent_coef, seed=cfg.seed,
+               policy_kwargs={"net_arch": [64, 64]},
+               tensorboard_log=str(run_dir / "tb"), device="cpu", verbose=0)
+
+
+def train_one(cfg: Config, price: float, run_dir: Path,
+              start: ResumePoint | None | object = _KEEP) -> Path:
+    """Train (or continue) the policy for one communication price; returns its zip.
+
+    A resumed model is rebuilt from the configuration (the same hyperparameters as a fresh
+    run) and takes the saved weights, optimizer state and step counters; nothing in the saved
+    zips is unpickled.
+
+    Args:
+        cfg: the configuration.
+        price: the communication price λ.
+        run_dir: the run folder (models, checkpoints and logs go there).
+        start: where to continue from (default: :func:`find_resume_point` when
+            ``cfg.resume``, else a fresh model); ``None``: a fresh model.
+
+    Raises:
+        ValueError: the resume point does not fit this configuration's policy.
+    """
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    from etc_envs.envs.sb3_vec_env import TriggerVecEnv
+
+    tag = f"lambda{price:g}"
+    model_path = run_dir / f"model_{tag}.zip"
+    ckpt_dir = run_dir / "checkpoints" / tag
+    if start is _KEEP:
+        start = find_resume_point(run_dir, tag) if cfg.resume else None
+    assert start is None or isinstance(start, ResumePoint)
+    done = 0 if start is None else start.num_timesteps
+    # a resumed run's environments continue from fresh seeds, not the first episodes again
+    env = VecMonitor(TriggerVecEnv(training_scenarios(cfg), teams=cfg.teams, price=price,
+                                   reward=cfg.reward,  # type: ignore[arg-type]
+                                   safety_threshold=cfg.safety_threshold,
+                                   seed=cfg.seed + done,
+                                   objective=cfg.objective))  # type: ignore[arg-type]
+    model = build_model(cfg, env, run_dir)
+    if start is not None:
+        try:
+            model.set_parameters(start.params, exact_match=True, device="cpu")
+        except (RuntimeError, ValueError, KeyError) as exc:
+            message = " ".join(str(exc).split())[:200]
+            raise ValueError(f"{start.path} does not fit this run's policy ({message})") \
+                from None
+        model.num_timesteps = start.num_timesteps
+        model._n_updates = start.n_updates
+        print(f"resuming {tag} from {start.path} at {model.num_timesteps} agent-steps")
+    elif cfg.warm_start != "none":
+        acc = warm_start(model, env.venv, cfg.warm_start, cfg.warm_start_steps, cfg.seed,
+                         trust=cfg.trust_policy_file)
+        print(f"{tag}: warm start from {cfg.warm_start}, accuracy {acc:.4f}")
+    remaining = cfg.total_timesteps - model.num_timesteps
+    if remaining > 0:
+        every = max(1, cfg.checkpoint_freq // env.num_envs)
+        callback = AtomicCheckpoint.make(every, ckpt_dir, tag)
+        model.learn(remaining, callback=callback, tb_log_name=tag,
+                    reset_num_timesteps=False, progress_bar=cfg.progress)
+    save_model_atomic(model, model_path)
+    env.close()
+    return model_path
+
+
+def resume_config(cli: Config, given: set[str]) -> Config:
+    """The saved configuration of ``cli.resume`` with the fields a resume may change.
+
+    Args:
+        cli: the configuration from the command line (``resume`` set).
+        given: the fields given on the command line (:func:`explicit_fields`).
+
+    Raises:
+        ValueError: a field that a resume cannot change was given, or the folder's
+            ``config.json`` is missing, not JSON, incomplete, or invalid (one line).
+    """
+    run_dir = Path(str(cli.resume))
+    saved = run_dir / "config.json"
+    if not saved.is_file():
+        raise ValueError(f"--resume: no config.json in {run_dir}")
+    changed = sorted(given - RESUME_OVERRIDES)
+    if changed:
+        raise ValueError("--resume continues the saved config; it cannot change "
+                         + ", ".join("--" + c.replace("_", "-") for c in changed))
+    try:
+        old = json.loads(saved.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"--resume: {saved} is not readable JSON ({exc})") from None
+    if not isinstance(old, dict):
+        raise ValueError(f"--resume: {saved} is not a JSON object")
+    names = {f.name for f in dataclasses.fields(Config)}
+    unknown, missing = sorted(set(old) - names), sorted(names - set(old) - RESUME_OPTIONAL)
+    if unknown:
+        raise ValueError(f"--resume: {saved} has unknown fields: {', '.join(unknown)}")
+    if missing:
+        raise ValueError(f"--resume: {saved} is incomplete, it lacks {', '.join(missing)}")
+    keep = {k: getattr(cli, k) for k in given & RESUME_OVERRIDES}
+    keep["trust_policy_file"] = cli.trust_policy_file  # never from the saved file
+    try:
+        return Config(**{**old, **keep, "resume": cli.resume})
+    except ValueError as exc:
+        raise ValueError(f"--resume: {saved} is invalid: {exc}") from None
+
+
