@@ -8,7 +8,8 @@ baselines, and writes ``runs/<run-name>/`` with ``config.json``, the model zips,
 
 A thin entry point in the style of cleanrl: the command line is
 :class:`etc_envs.training.Config` (``tyro.cli``), the training is
-:func:`etc_envs.training.train_one`, the report :func:`etc_envs.benchmark.run_benchmark`.
+:func:`etc_envs.training.train_one`, the report
+:func:`etc_envs.experiments.benchmark.run_benchmark`.
 
 Examples:
     python train.py                                  # default budget (< 20 min on 2 cores)
@@ -82,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
 
     # --- seeding: one block, everything else draws from seeded generators
     seed_everything(cfg.seed)
-    from etc_envs.benchmark import run_benchmark
+    from etc_envs.experiments.benchmark import run_benchmark
     from etc_envs.scenarios import make_scenario
 
     t0 = time.time()

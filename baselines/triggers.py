@@ -70,7 +70,7 @@ class TriggerPolicy:
     #: A short spec string that rebuilds the policy (see :func:`baselines.parse_policy`).
     spec: str = ""
     #: The link hold the rule is designed for (``None``: whatever the scenario has);
-    #: :func:`etc_envs.metrics.evaluate` switches the scenario's links to it.
+    #: :func:`etc_envs.experiments.metrics.evaluate` switches the scenario's links to it.
     hold: str | None = None
 
     def reset(self, sim: Simulator, indices: np.ndarray | None = None) -> None:
@@ -379,9 +379,9 @@ class Predictive(TriggerPolicy):
     Every broadcast carries the sender's state and velocity; receivers extrapolate
     ``x̂_j + v_j·(t − t_j)`` (the first-order hold of :mod:`etc_envs.links`), and agent i
     broadcasts when ``‖x̂_i + v_i·(t − t_i) − x_i(t)‖ ≥ Δ``, which is ``‖e_i‖ ≥ Δ`` under that
-    hold. The rule needs the first-order hold (:attr:`hold`): :func:`etc_envs.metrics.evaluate`
-    switches the scenario's links to it. A message then carries a velocity as well (the
-    event counts do not weigh message size).
+    hold. The rule needs the first-order hold (:attr:`hold`):
+    :func:`etc_envs.experiments.metrics.evaluate` switches the scenario's links to it. A message
+    then carries a velocity as well (the event counts do not weigh message size).
 
     Args:
         delta: Δ > 0 (scenario units).

@@ -8,22 +8,22 @@ Subcommands (JSON keys fixed by DESIGN.md, "Contracts"):
   ``euler_radius``; the plain text says so in words when it is not).
 * ``evaluate --scenario NAME --policy SPEC --episodes N --seed S [--loss P] [--delay K]
   [--delay-mode fixed|random] [--hold zero|first_order] [--json]``: the metrics of
-  :func:`etc_envs.metrics.evaluate` (links: :mod:`etc_envs.links`; ``simulate`` takes the
-  same link flags).
+  :func:`etc_envs.experiments.metrics.evaluate` (links: :mod:`etc_envs.links`;
+  ``simulate`` takes the same link flags).
 * ``simulate --scenario NAME [--policy SPEC] [--seed S] [--plot FILE.png]
   [--animation FILE.gif] [--json]``: one episode, optionally plotted and animated.
 * ``plot paper --out DIR [--seed S] [--horizon-scale X] [--json]``: the paper's figures
-  (:func:`etc_envs.figures.paper_figures`), printing the files written.
+  (:func:`etc_envs.experiments.figures.paper_figures`), printing the files written.
 * ``plot episode --scenario NAME [--policy SPEC] [--seed S] --out FILE.gif [--fps N]
   [--max-frames N]``: an animation of one episode
-  (:func:`etc_envs.figures.save_episode_animation`).
+  (:func:`etc_envs.experiments.figures.save_episode_animation`).
 * ``robustness --out DIR [--scenario NAME ...] [--episodes N] [--seed S] [--horizon S]``:
   the paper trigger, periodic and the pretrained policy over packet loss × delay
-  (:mod:`etc_envs.robustness`).
+  (:mod:`etc_envs.experiments.robustness`).
 * ``benchmark --out DIR [--scenario NAME ...] [--policy [LABEL=]SPEC ...] [--episodes N]
   [--tune-episodes N] [--family NAME ...] [--quick]``: every trigger family tuned on
   training seeds, the policies compared with them on ``comm_error`` held out
-  (:mod:`etc_envs.benchmark`).
+  (:mod:`etc_envs.experiments.benchmark`).
 
 Every user error (bad scenario, policy spec, topology file, number, path, flag) prints one
 line ``etc_envs: error: <message>`` on stderr and exits with status 2. Every input is checked
@@ -426,19 +426,19 @@ def _policy(spec: str, trust: bool = False) -> Any:
 
 
 def _check_figure(path: str) -> None:
-    from etc_envs.plots import check_figure_path
+    from etc_envs.experiments.plots import check_figure_path
 
     check_figure_path(path)
 
 
 def _check_animation(path: str) -> None:
-    from etc_envs.figures import check_animation_path
+    from etc_envs.experiments.figures import check_animation_path
 
     check_animation_path(path)
 
 
 def _check_dir(path: str, what: str) -> Path:
-    from etc_envs.plots import check_output_dir
+    from etc_envs.experiments.plots import check_output_dir
 
     return check_output_dir(path, what)
 
@@ -457,7 +457,7 @@ def _cmd_info(args: argparse.Namespace) -> int:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
-    from etc_envs.metrics import evaluate
+    from etc_envs.experiments.metrics import evaluate
 
     scenario = _with_links(_scenario(args), args)
     policy = _policy(args.policy, args.trust_policy_file)
@@ -472,7 +472,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    from etc_envs.metrics import rollout, summarize
+    from etc_envs.experiments.metrics import rollout, summarize
 
     if args.plot:
         _check_figure(args.plot)
@@ -488,12 +488,12 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     result["seed"] = args.seed
     result["policy"] = getattr(policy, "spec", args.policy)
     if args.plot:
-        from etc_envs.plots import save_figure, simulation_figure
+        from etc_envs.experiments.plots import save_figure, simulation_figure
 
         save_figure(simulation_figure(scenario, ro, result["policy"]), args.plot)
         result["plot"] = str(args.plot)
     if args.animation:
-        from etc_envs.figures import save_episode_animation
+        from etc_envs.experiments.figures import save_episode_animation
 
         save_episode_animation(scenario, _policy(args.policy, args.trust_policy_file),
                                args.animation,
@@ -507,7 +507,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _cmd_plot(args: argparse.Namespace) -> int:
-    from etc_envs import figures
+    from etc_envs.experiments import figures
 
     if args.plot_command == "paper":
         files = [str(p) for p in figures.paper_figures(args.out, seed=args.seed,
@@ -530,7 +530,7 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 
 
 def _cmd_robustness(args: argparse.Namespace) -> int:
-    from etc_envs.robustness import default_policies, robustness_rows, write_robustness
+    from etc_envs.experiments.robustness import default_policies, robustness_rows, write_robustness
 
     _check_dir(args.out, "the robustness report")
     names = args.scenario or ["paper-sim-all", "paper-sim-partial", "paper-experiment"]
@@ -549,9 +549,9 @@ def _cmd_robustness(args: argparse.Namespace) -> int:
 
 
 def _cmd_benchmark(args: argparse.Namespace) -> int:
-    from etc_envs.benchmark import run_benchmark
+    from etc_envs.experiments.benchmark import run_benchmark
+    from etc_envs.experiments.tuning import FAMILIES
     from etc_envs.scenarios import COMMUNICATION_SCENARIOS
-    from etc_envs.tuning import FAMILIES
 
     out = Path(args.out)
     if out.exists() and not out.is_dir():

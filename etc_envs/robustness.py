@@ -1,113 +1,16 @@
-"""Robustness of triggers to lossy, delayed links: a loss × delay grid per scenario.
+"""Deprecated alias of :mod:`etc_envs.experiments.robustness` (removed in the next release)."""
 
-``python -m etc_envs robustness --out DIR`` evaluates the paper trigger, periodic
-broadcasting and (when shipped) the pretrained learned policy on every combination of packet
-loss and message delay, and writes ``robustness.csv``, ``robustness.md`` and
-``robustness.png``.
-"""
+import warnings
 
-from __future__ import annotations
+from etc_envs.experiments import robustness as _moved
 
-import csv
-from collections.abc import Sequence
-from pathlib import Path
-from typing import Any
-
-from baselines.spec import parse_policy
-from etc_envs.metrics import evaluate
-from etc_envs.scenarios import make_scenario
-
-__all__ = ["default_policies", "robustness_rows", "write_robustness"]
-
-FIELDS = ("scenario", "policy", "loss", "delay", "mean_disagreement", "final_disagreement",
-          "events_per_agent_per_s", "messages_sent", "messages_dropped", "bound_violations")
+warnings.warn(f"{__name__} moved to {_moved.__name__}; the old name goes in the next "
+              "release", DeprecationWarning, stacklevel=2)
 
 
-def default_policies(periodic: float = 0.05) -> dict[str, tuple[str, float | None]]:
-    """Label → (policy spec, safety cap): ``etc``, ``periodic`` and the pretrained policy.
-
-    The periodic period defaults to 50 ms: longer periods make the sampled loop unstable on
-    the paper's simulation graphs even without faults (README, "Reproducing the paper").
-    """
-    from baselines.learned import PRETRAINED, pretrained_config
-
-    policies: dict[str, tuple[str, float | None]] = {
-        "etc": ("etc", None), f"periodic:{periodic:g}": (f"periodic:{periodic:g}", None)}
-    if PRETRAINED.is_file():
-        policies["learned (pretrained)"] = (str(PRETRAINED),
-                                            pretrained_config().get("safety_threshold"))
-    return policies
+def __getattr__(name: str) -> object:
+    return getattr(_moved, name)
 
 
-def robustness_rows(scenarios: Sequence[str], policies: dict[str, tuple[str, float | None]],
-                    losses: Sequence[float] = (0.0, 0.1, 0.3),
-                    delays: Sequence[int] = (0, 1, 3), *, episodes: int = 4, seed: int = 0,
-                    horizon: float | None = None, progress: bool = False,
-                    trust_policy_file: bool = False) -> list[dict[str, Any]]:
-    """Evaluate every (scenario, policy, loss, delay) combination on the same seeds.
-
-    ``trust_policy_file`` is passed on to :func:`baselines.spec.parse_policy` as
-    ``trust=True`` (only when set) for the policies given as model files.
-    """
-    jobs = [(s, label, loss, delay) for s in scenarios for label in policies
-            for loss in losses for delay in delays]
-    if progress:
-        from tqdm.auto import tqdm
-
-        jobs = tqdm(jobs, desc="robustness", unit="run")
-    rows = []
-    for name, label, loss, delay in jobs:
-        spec, cap = policies[label]
-        scenario = make_scenario(name, horizon=horizon).with_links(loss=loss, delay=delay)
-        policy = parse_policy(spec, trust=True) if trust_policy_file else parse_policy(spec)
-        res = evaluate(scenario, policy, episodes=episodes, seed=seed, safety_threshold=cap)
-        rows.append({"scenario": name, "policy": label, "loss": loss, "delay": delay,
-                     **{k: res[k] for k in FIELDS[4:]}})
-    return rows
-
-
-def write_robustness(rows: Sequence[dict[str, Any]], out_dir: str | Path) -> Path:
-    """Write ``robustness.csv``, ``robustness.md`` (one table per scenario) and a plot."""
-    from matplotlib.figure import Figure
-
-    from etc_envs.plots import save_figure
-
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    with open(out / "robustness.csv", "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=FIELDS)
-        writer.writeheader()
-        writer.writerows(rows)
-    scenarios = list(dict.fromkeys(r["scenario"] for r in rows))
-    lines = ["# Robustness to packet loss and delay", "",
-             "Mean disagreement ‖δ‖ (time average) / events per agent per second, same seeds "
-             "for every cell. Delay is in steps of the scenario's dt. The valid bound assumes "
-             "ideal links, so bound violations under faults are expected.", ""]
-    fig = Figure(figsize=(5.5 * len(scenarios), 4.2), constrained_layout=True)
-    axes = fig.subplots(1, len(scenarios), squeeze=False)[0]
-    for ax, name in zip(axes, scenarios, strict=True):
-        sub = [r for r in rows if r["scenario"] == name]
-        delays = sorted({r["delay"] for r in sub})
-        lines += [f"## {name}", "", "| policy | loss | " + " | ".join(
-            f"delay {d}" for d in delays) + " |", "|---|---|" + "---|" * len(delays)]
-        for label in dict.fromkeys(r["policy"] for r in sub):
-            for loss in sorted({r["loss"] for r in sub}):
-                cells = {r["delay"]: r for r in sub if r["policy"] == label
-                         and r["loss"] == loss}
-                lines.append(f"| {label} | {loss:g} | " + " | ".join(
-                    f"{cells[d]['mean_disagreement']:.4g} / "
-                    f"{cells[d]['events_per_agent_per_s']:.3g}" for d in delays) + " |")
-            mine = [r for r in sub if r["policy"] == label]
-            ax.plot([f"{r['loss']:g}/{r['delay']}" for r in mine],
-                    [r["mean_disagreement"] for r in mine], marker="o", label=label)
-        lines.append("")
-        ax.set_yscale("log")
-        ax.set_xlabel("loss / delay (steps)")
-        ax.set_ylabel("mean disagreement")
-        ax.set_title(name)
-        ax.tick_params(axis="x", rotation=60)
-        ax.legend()
-    save_figure(fig, out / "robustness.png")
-    path = out / "robustness.md"
-    path.write_text("\n".join(lines))
-    return path
+def __dir__() -> list[str]:
+    return dir(_moved)

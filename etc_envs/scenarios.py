@@ -16,8 +16,8 @@ name                   robots    α      T (s)   what
 **Scenarios where communication matters.** On the paper's own scenarios about 98 % of
 the mean ``‖δ‖`` is the control law's lag behind a moving leader (it has no velocity
 feed-forward), whatever the trigger. The last four scenarios are built so that the
-deviation from ideal communication (``comm_error``, see :mod:`etc_envs.metrics`) is large
-and depends strongly on the trigger:
+deviation from ideal communication (``comm_error``, see
+:mod:`etc_envs.experiments.metrics`) is large and depends strongly on the trigger:
 
 * ``paper-sim-all-ff``: the paper's graph and reference; every broadcast also carries the
   sender's leader-velocity estimate and followers add it to the control law (exact for the

@@ -168,7 +168,7 @@ def run_trial(config: dict[str, Any]) -> dict[str, Any]:
     t0 = time.time()
     import numpy as np
 
-    from etc_envs.benchmark import evaluate_policy_row
+    from etc_envs.experiments.benchmark import evaluate_policy_row
     from etc_envs.scenarios import make_scenario
 
     lam, seed, scenario = float(config["lam"]), int(config["seed"]), str(config["scenario"])
@@ -322,7 +322,7 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     torch.set_num_threads(1)
-    from etc_envs.benchmark import run_benchmark
+    from etc_envs.experiments.benchmark import run_benchmark
     from etc_envs.scenarios import make_scenario
 
     ok = [t for t in trials if t["status"] == "ok"]

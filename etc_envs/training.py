@@ -30,6 +30,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
+from etc_envs.experiments.tuning import EVAL_SEED
 from etc_envs.runs import (
     AtomicCheckpoint,
     ResumePoint,
@@ -37,7 +38,6 @@ from etc_envs.runs import (
     find_resume_point,
     save_model_atomic,
 )
-from etc_envs.tuning import EVAL_SEED
 
 __all__ = ["Config", "EVAL_SEED", "MAX_SEED", "parse_cli", "explicit_fields",
            "seed_everything", "training_scenarios", "warm_start", "build_model", "train_one",

@@ -18,7 +18,7 @@ from baselines import (
     RelativeThreshold,
     parse_policy,
 )
-from etc_envs import metrics
+from etc_envs.experiments import metrics
 from etc_envs.scenarios import make_scenario
 
 # --------------------------------------------------------------------------- specs

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from baselines import Always, PaperETC, Periodic, RandomSkip
-from etc_envs import metrics
 from etc_envs.analysis import ExponentialThreshold
 from etc_envs.core import Simulator
+from etc_envs.experiments import metrics
 from etc_envs.links import LinkConfig
 from etc_envs.observation import OBS_CLIP, OBS_DIM, OBSERVATION_FEATURES, observe
 from etc_envs.params import SimParams
@@ -384,3 +384,18 @@ def test_team_reward_is_shared_and_local_reward_values():
                                rtol=1e-12)
     with pytest.raises(ValueError, match="team"):
         Reward(0.2, mode="global").compute(sim, res)
+
+
+@pytest.mark.parametrize("name", ["metrics", "pareto", "robustness", "figures", "tuning",
+                                  "benchmark", "stats", "plots"])
+def test_moved_experiment_modules_keep_their_old_path_with_a_warning(name):
+    import importlib
+    import sys
+
+    sys.modules.pop(f"etc_envs.{name}", None)
+    with pytest.warns(DeprecationWarning, match=f"etc_envs.experiments.{name}"):
+        old = importlib.import_module(f"etc_envs.{name}")
+    new = importlib.import_module(f"etc_envs.experiments.{name}")
+    public = [n for n in dir(new) if not n.startswith("_") and not isinstance(
+        getattr(new, n), type(sys))]
+    assert public and all(getattr(old, n) is getattr(new, n) for n in public)

@@ -17,7 +17,7 @@ from etc_envs.cli import main
 from etc_envs.envs.gym_env import LeaderFollowerEnv, LeaderFollowerVectorEnv
 from etc_envs.envs.leader_follower_v0 import parallel_env
 from etc_envs.envs.sb3_vec_env import TriggerVecEnv
-from etc_envs.metrics import evaluate
+from etc_envs.experiments.metrics import evaluate
 from etc_envs.scenarios import make_scenario
 from etc_envs.topology import Topology
 

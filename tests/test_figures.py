@@ -11,7 +11,7 @@ from PIL import Image
 
 from baselines import PaperETC
 from etc_envs.cli import main
-from etc_envs.figures import PAPER_FIGURES, save_episode_animation
+from etc_envs.experiments.figures import PAPER_FIGURES, save_episode_animation
 from etc_envs.scenarios import make_scenario
 
 

@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 from baselines import Always, PaperETC
-from etc_envs import metrics
 from etc_envs.analysis import ExponentialThreshold
 from etc_envs.cli import main
 from etc_envs.core import Simulator
 from etc_envs.envs import parallel_env
 from etc_envs.envs.gym_env import LeaderFollowerVectorEnv
+from etc_envs.experiments import metrics
 from etc_envs.links import LinkConfig, listening_edges
 from etc_envs.params import SimParams
 from etc_envs.references import Circle, Line

@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from etc_envs.benchmark import run_benchmark
-from etc_envs.pareto import (
+from etc_envs.experiments.benchmark import run_benchmark
+from etc_envs.experiments.pareto import (
     BEYOND,
     Front,
     compare_policy,
@@ -19,8 +19,8 @@ from etc_envs.pareto import (
     winners,
     write_report,
 )
+from etc_envs.experiments.tuning import FAMILIES, family_grid, tune_families
 from etc_envs.scenarios import make_scenario
-from etc_envs.tuning import FAMILIES, family_grid, tune_families
 
 EPISODES = 6
 
@@ -99,7 +99,7 @@ def test_compare_policy_ratios_with_paired_intervals():
 
 
 def test_best_is_the_best_family_on_its_own_front():
-    from etc_envs.pareto import _best
+    from etc_envs.experiments.pareto import _best
 
     fronts = {"etc": Front([40, 10, 2.5], [0.0025, 0.01, 0.04]),      # e = 0.1 / r
               "periodic": Front([40, 10, 2.5], [0.005, 0.02, 0.08]),  # e = 0.2 / r

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from baselines.spec import parse_policy
-from etc_envs.metrics import evaluate
+from etc_envs.experiments.metrics import evaluate
 from etc_envs.scenarios import make_scenario
 
 DATA = Path(__file__).with_name("data") / "pinned_evaluate.json"

@@ -1,4 +1,4 @@
-"""Tests of the headless figures in :mod:`etc_envs.plots`."""
+"""Tests of the headless figures in :mod:`etc_envs.experiments.plots`."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from baselines import parse_policy
-from etc_envs import plots
-from etc_envs.metrics import rollout
+from etc_envs.experiments import plots
+from etc_envs.experiments.metrics import rollout
 from etc_envs.scenarios import make_scenario
 
 
@@ -22,7 +22,7 @@ def recorded():
 
 def test_plot_disagreement(recorded) -> None:
     scenario, ro = recorded
-    from etc_envs.metrics import valid_bound_curves
+    from etc_envs.experiments.metrics import valid_bound_curves
 
     paper, valid = valid_bound_curves(scenario, ro)
     ax = plots.new_figure().add_subplot()

@@ -9,7 +9,8 @@ from hypothesis import strategies as st
 from scipy.linalg import expm
 
 from baselines import PaperETC
-from etc_envs import analysis, metrics
+from etc_envs import analysis
+from etc_envs.experiments import metrics
 from etc_envs.scenarios import make_scenario
 from etc_envs.topology import random_dag, random_digraph
 

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from etc_envs.cli import main
-from etc_envs.robustness import default_policies, robustness_rows, write_robustness
+from etc_envs.experiments.robustness import default_policies, robustness_rows, write_robustness
 
 
 def test_robustness_grid_and_report(tmp_path):

@@ -15,7 +15,7 @@ from baselines.learned import LearnedTrigger
 from etc_envs import make_scenario
 from etc_envs.envs import leader_follower_v0
 from etc_envs.envs.sb3_vec_env import TriggerVecEnv
-from etc_envs.metrics import evaluate
+from etc_envs.experiments.metrics import evaluate
 from etc_envs.observation import OBS_DIM
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -1,0 +1,130 @@
+"""The benchmark: tuned analytic families and any policies, compared on comm_error, reported.
+
+``python -m etc_envs benchmark --out DIR [--scenario NAME ...] [--policy LABEL=SPEC ...]``
+runs :func:`run_benchmark`: for every scenario it tunes every trigger family
+(:func:`etc_envs.experiments.tuning.tune_families`), evaluates the given policies on the
+same held-out episodes (with :func:`etc_envs.experiments.metrics.evaluate`, so bound
+violations and forced broadcasts are counted as well), and writes the report of
+:func:`etc_envs.experiments.pareto.write_report` (``report.md``, ``pareto.csv``,
+``pareto.png``, ``comparison.json``) plus ``points.json`` (every row with its per-episode
+values, enough to recompute any interval).
+``train.py`` and ``sweep.py`` call the same function with their learned policies.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from etc_envs.experiments.metrics import evaluate
+from etc_envs.experiments.pareto import policy_row, write_report
+from etc_envs.experiments.tuning import (
+    DEFAULT_PRICES,
+    EVAL_SEED,
+    FAMILIES,
+    TUNE_SEED,
+    tune_families,
+)
+from etc_envs.scenarios import Scenario
+
+__all__ = ["run_benchmark", "evaluate_policy_row"]
+
+
+def evaluate_policy_row(scenario: Scenario, policy: Any, *, label: str, episodes: int,
+                        seed: int = EVAL_SEED, safety_threshold: float | None = None,
+                        price: float | None = None, family: str = "learned",
+                        progress: bool = False) -> dict[str, Any]:
+    """Evaluate one policy (an object or a SPEC) on the held-out episodes: its benchmark row.
+
+    The row carries the :func:`etc_envs.experiments.metrics.evaluate` figures the comparison needs
+    (per-episode rate, ``comm_error``, ``‖δ‖``) plus ``bound_violations``,
+    ``threshold_respected`` and ``forced_events`` (the safety cap's broadcasts).
+    """
+    if isinstance(policy, str):
+        from baselines.spec import parse_policy
+
+        policy = parse_policy(policy)
+    res = evaluate(scenario, policy, episodes=episodes, seed=seed, price=price or 0.0,
+                   safety_threshold=safety_threshold, progress=progress)
+    per = {key: np.asarray(values, dtype=float) for key, values in res["per_episode"].items()}
+    stats = {**per, "diverged": per["diverged"].astype(bool),
+             "forced_events": per["forced_events"].astype(np.int64)}
+    return policy_row(scenario, stats, label=label, spec=str(res["policy"]), seed=seed,
+                      family=family, price=price,
+                      bound_violations=res["bound_violations"],
+                      threshold_respected=res["threshold_respected"],
+                      safety_threshold=safety_threshold)
+
+
+def run_benchmark(scenarios: Sequence[Scenario], out_dir: str | Path, *,
+                  policies: Mapping[str, Any] | None = None,
+                  prices: Mapping[str, float] | None = None,
+                  families: Sequence[str] = FAMILIES, tune_episodes: int = 8,
+                  eval_episodes: int = 32, tune_seed: int = TUNE_SEED,
+                  eval_seed: int = EVAL_SEED, quick: bool = False,
+                  safety_threshold: float | None = None, title: str = "etc-envs benchmark",
+                  notes: Sequence[str] = (), extra_points: Sequence[dict[str, Any]] = (),
+                  progress: bool = False) -> tuple[list[dict[str, Any]], Path]:
+    """Tune the families, evaluate the policies held out, write the report.
+
+    Args:
+        scenarios: scenarios to benchmark on.
+        out_dir: output folder.
+        policies: ``{label: policy}`` (an object or a SPEC string) to compare.
+        prices: λ per policy label (its J_λ table); policies without one get the
+            default prices' tables.
+        families: trigger families to tune.
+        tune_episodes: episodes per grid point on the tuning seeds.
+        eval_episodes: held-out episodes (paired across every point).
+        tune_seed: seed of the tuning episodes.
+        eval_seed: seed of the held-out episodes.
+        quick: short grids.
+        safety_threshold: the cap applied to the policies (not to the families).
+        title: report title.
+        notes: lines under the title.
+        extra_points: policy rows evaluated elsewhere (:func:`evaluate_policy_row` with the
+            same held-out episodes), added to their scenario's comparison.
+        progress: progress bars.
+
+    Returns:
+        ``(points, path of report.md)``.
+    """
+    from baselines.spec import parse_policy
+
+    policies = dict(policies or {})
+    prices = dict(prices or {})
+    points: list[dict[str, Any]] = []
+    start = time.time()
+    for scenario in scenarios:
+        t0 = time.time()
+        points += tune_families(scenario, families, tune_episodes=tune_episodes,
+                                eval_episodes=eval_episodes, tune_seed=tune_seed,
+                                eval_seed=eval_seed, quick=quick, progress=progress)
+        for label, policy in policies.items():
+            pol = parse_policy(policy) if isinstance(policy, str) else policy
+            points.append(evaluate_policy_row(
+                scenario, pol, label=label, episodes=eval_episodes, seed=eval_seed,
+                safety_threshold=safety_threshold, price=prices.get(label)))
+        points += [p for p in extra_points if p["scenario"] == scenario.name]
+        if progress:
+            print(f"benchmark: {scenario.name} done in {time.time() - t0:.0f} s", flush=True)
+    lines = [f"Tuning: {tune_episodes} episodes per grid point (seed {tune_seed}); held out: "
+             f"{eval_episodes} episodes (seed {eval_seed}); "
+             f"{'quick' if quick else 'full'} grids; {time.time() - start:.0f} s.", *notes]
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    report = write_report(points, out, {s.name: s for s in scenarios}, title=title,
+                          notes=lines, prices=DEFAULT_PRICES)
+    (out / "points.json").write_text(json.dumps(points, indent=0, default=_default))
+    return points, report
+
+
+def _default(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(f"not JSON serializable: {type(value).__name__}")

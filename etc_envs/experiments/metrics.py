@@ -1,0 +1,423 @@
+"""Rollouts of a trigger policy on the batched core, and the figures computed from them.
+
+:func:`rollout` runs ``B`` episodes at once and records ``‖δ(t)‖``, the send masks and
+(optionally) positions; :func:`summarize` turns a rollout into the JSON of
+``python -m etc_envs evaluate`` (keys fixed by DESIGN.md); :func:`evaluate` does both.
+:func:`pareto_mask` and :func:`interpolate_rate` read Pareto fronts.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from etc_envs.core import MESSAGE_KEYS, Simulator, StepResult
+from etc_envs.experiments.stats import bootstrap_ci
+from etc_envs.reward import Reward
+from etc_envs.scenarios import Scenario
+
+__all__ = ["Rollout", "rollout", "summarize", "evaluate", "inter_event_times",
+           "pareto_mask", "interpolate_rate", "per_episode", "CI_KEYS", "rollout_stats",
+           "evaluate_many"]
+
+Policy = Callable[[Simulator], np.ndarray]
+
+
+@dataclass
+class Rollout:
+    """One batched rollout of ``B`` episodes of ``T`` steps.
+
+    Attributes:
+        t: sample times ``(T+1,)`` from 0 to the horizon.
+        disagreement: ``‖δ(t)‖_F``, ``(B, T+1)``.
+        sent: send masks per step, ``(B, T, n+1)`` (column 0: leader; forced included).
+        forced: broadcasts forced by the safety cap, ``(B, T, n+1)``.
+        returns: team return per episode with the rollout's price, ``(B,)``.
+        positions: physical follower points ``(B, T+1, n, 2)`` or ``None``.
+        leader: leader positions ``(B, T+1, 2)`` or ``None``.
+        initial_disagreement: ``‖δ(0)‖`` per episode, ``(B,)``.
+        max_follower_speed: largest commanded follower speed per episode, ``(B,)``.
+        min_inter_event: shortest inter-event time per episode and agent, ``(B, n+1)``.
+        max_hold_ratio: largest ``‖e_i‖/g(t)`` of an agent that held, per episode, ``(B,)``.
+        dt: step (s). price: λ used for ``returns``.
+        messages: total ``messages_sent``/``_dropped``/``_delivered`` over the episodes
+            (one message per broadcast and listening edge), or ``None``.
+        comm_error: ``‖X(t) − X_ideal(t)‖_F`` against the ideal-communication twin,
+            ``(B, T+1)``, or ``None`` for a simulator without the twin.
+        ideal_disagreement: the twin's ``‖δ_ideal(t)‖_F``, ``(B, T+1)``, or ``None``.
+        diverged: episodes the core flagged as diverged, ``(B,)`` bool, or ``None``.
+    """
+
+    t: np.ndarray
+    disagreement: np.ndarray
+    sent: np.ndarray
+    forced: np.ndarray
+    returns: np.ndarray
+    positions: np.ndarray | None
+    leader: np.ndarray | None
+    initial_disagreement: np.ndarray
+    max_follower_speed: np.ndarray
+    min_inter_event: np.ndarray
+    max_hold_ratio: np.ndarray
+    dt: float
+    price: float
+    messages: dict[str, int] | None = None
+    comm_error: np.ndarray | None = None
+    ideal_disagreement: np.ndarray | None = None
+    diverged: np.ndarray | None = None
+
+    @property
+    def horizon(self) -> float:
+        """Episode length (s)."""
+        return float(self.t[-1])
+
+
+def _steps(sim: Simulator, policy: Policy, progress: bool) -> Iterator[StepResult]:
+    """Reset the policy, then step the simulator to its horizon under it, yielding results.
+
+    Floating-point warnings are off while it steps: a diverging episode overflows (the
+    core flags it, ``diverged``) and must not flood stderr.
+    """
+    if hasattr(policy, "reset"):
+        policy.reset(sim)
+    iterator: Iterable[int] = range(sim.num_steps)
+    if progress:
+        from tqdm.auto import tqdm
+
+        iterator = tqdm(iterator, desc="simulating", unit="step", leave=False)
+    for _ in iterator:
+        with np.errstate(all="ignore"):
+            result = sim.step(policy(sim))
+        yield result
+
+
+def rollout(sim: Simulator, policy: Policy, *, price: float = 0.01,
+            record_positions: bool = False, progress: bool = False) -> Rollout:
+    """Run the simulator's ``B`` episodes from their current (freshly reset) state to the horizon.
+
+    Args:
+        sim: a reset simulator.
+        policy: ``policy(sim) -> (B, n+1)`` send mask; its ``reset(sim)`` is called if present.
+        price: λ for the recorded team return.
+        record_positions: also record follower and leader positions (for trajectory plots).
+        progress: show a tqdm progress bar.
+    """
+    reward = Reward(price=price)   # validates λ
+    steps, b, n1 = sim.num_steps, sim.num_envs, sim.n + 1
+    dis = np.empty((b, steps + 1))
+    sent = np.zeros((b, steps, n1), dtype=bool)
+    forced = np.zeros((b, steps, n1), dtype=bool)
+    returns = np.zeros(b)
+    pos = np.empty((b, steps + 1, sim.n, 2)) if record_positions else None
+    lead = np.empty((b, steps + 1, 2)) if record_positions else None
+    dis[:, 0] = sim.disagreement()
+    comm = ideal = None
+    if sim.twin:
+        comm, ideal = np.empty((b, steps + 1)), np.empty((b, steps + 1))
+        comm[:, 0], ideal[:, 0] = sim.comm_error(), sim.ideal_disagreement()
+    if pos is not None and lead is not None:
+        pos[:, 0], lead[:, 0] = sim.positions(), sim.leader_position()
+    for k, result in enumerate(_steps(sim, policy, progress)):
+        dis[:, k + 1] = result.disagreement
+        sent[:, k], forced[:, k] = result.sent, result.forced
+        returns += reward.compute(sim, result)[:, 0]
+        if comm is not None and ideal is not None:
+            comm[:, k + 1], ideal[:, k + 1] = result.comm_error, result.ideal_disagreement
+        if pos is not None and lead is not None:
+            pos[:, k + 1], lead[:, k + 1] = sim.positions(), sim.leader_position()
+    t = np.arange(steps + 1) * sim.dt
+    return Rollout(t=t, disagreement=dis, sent=sent, forced=forced, returns=returns,
+                   positions=pos, leader=lead,
+                   initial_disagreement=sim.initial_disagreement.copy(),
+                   max_follower_speed=sim.max_follower_speed.copy(),
+                   min_inter_event=sim.min_inter_event.copy(),
+                   max_hold_ratio=sim.max_hold_ratio.copy(), dt=sim.dt, price=reward.price,
+                   messages={key: int(getattr(sim, key).sum()) for key in MESSAGE_KEYS},
+                   comm_error=comm, ideal_disagreement=ideal, diverged=sim.diverged.copy())
+
+
+def inter_event_times(sent: np.ndarray, dt: float) -> list[np.ndarray]:
+    """Inter-event times per agent from one episode's send masks ``(T, n+1)``.
+
+    Times between consecutive broadcasts made in steps (the reset broadcast is not counted),
+    as the core's ``min_inter_event`` does.
+    """
+    return [np.diff(np.flatnonzero(col)) * dt for col in np.asarray(sent, dtype=bool).T]
+
+
+def valid_bound_curves(scenario: Scenario, ro: Rollout) -> tuple[np.ndarray, np.ndarray]:
+    """Paper and valid bounds ``(B, T+1)`` for each episode of a rollout.
+
+    The valid bound adds the overshoot of a trigger checked every ``dt``: the largest
+    distance any agent moved in one step (followers: recorded command speed; leader:
+    ``c_r``). A diverged episode's curves are NaN.
+    """
+    paper, valid = [], []
+    diverged = ro.diverged if ro.diverged is not None else np.zeros(len(ro.t), bool)
+    for d0, vmax, gone in zip(ro.initial_disagreement, ro.max_follower_speed, diverged,
+                              strict=False):
+        overshoot = max(float(vmax), scenario.c_r) * ro.dt
+        if gone or not (np.isfinite(overshoot) and np.isfinite(d0)):
+            # a diverged episode has no bound (its speeds are not finite); NaN never counts
+            # as a violation, and diverged_episodes reports it
+            nan = np.full(ro.t.shape, np.nan)
+            paper.append(nan)
+            valid.append(nan)
+            continue
+        p, v = scenario.bounds(ro.t, float(d0), overshoot=overshoot)
+        paper.append(p)
+        valid.append(v)
+    return np.asarray(paper), np.asarray(valid)
+
+
+def summarize(scenario: Scenario, ro: Rollout) -> dict[str, Any]:
+    """The ``evaluate`` JSON for a rollout (keys fixed by DESIGN.md, plus extras).
+
+    ``mean_disagreement`` is the time average of ``‖δ(t)‖_F`` averaged over episodes;
+    ``events_per_agent_per_s`` counts all broadcasts, leader included, over ``(n+1)·T`` per
+    episode; ``bound_violations`` counts samples where ``‖δ‖`` exceeds the valid bound of the
+    scenario's paper trigger. That bound is a theorem only when every agent that held had
+    ``‖e_i‖ < g(t)`` (``threshold_respected``: true for the paper trigger and stricter ones);
+    its overshoot term uses the run's own largest speed, so for a run that diverges it grows
+    with the run and ``bound_violations`` cannot flag the divergence: look at ``finite`` and
+    ``final_disagreement``. ``messages_sent``/``_dropped``/``_delivered`` total the radio
+    messages over all episodes (``None`` for a rollout that did not record them); the bound
+    assumes ideal links, so it is not a theorem with loss or delay (``loss``, ``delay``).
+
+    With the ideal-communication twin (``evaluate`` always runs it): ``comm_error`` is the
+    time average of ``‖X(t) − X_ideal(t)‖_F`` (0 for ``always`` on ideal links; the metric
+    the benchmark compares triggers on), ``ideal_disagreement`` the twin's mean ``‖δ‖`` and
+    ``excess_disagreement`` the paired difference ``mean_disagreement −
+    ideal_disagreement``, each averaged over episodes. ``diverged_episodes`` counts episodes
+    the core flagged (non-finite or ``‖δ‖ > DIVERGENCE_LIMIT``·ℓ). ``ci95`` holds 95 %
+    bootstrap intervals over episodes of ``mean_disagreement``, ``comm_error`` and
+    ``events_per_agent_per_s`` (``None`` for one episode; every entry is ``None`` when an
+    episode diverged), and ``per_episode`` the per-episode values they come from.
+    """
+    b, steps, n1 = ro.sent.shape
+    horizon = ro.horizon
+    with np.errstate(all="ignore"):   # diverged episodes: inf and NaN are expected here
+        return _summarize(scenario, ro, b, n1, horizon)
+
+
+def _summarize(scenario: Scenario, ro: Rollout, b: int, n1: int, horizon: float
+               ) -> dict[str, Any]:
+    per = per_episode(ro)
+    mean_dis = per["mean_disagreement"]
+    events = ro.sent.sum(axis=(0, 1))
+    min_iet = float(ro.min_inter_event.min())
+    _, valid = valid_bound_curves(scenario, ro)
+    violations = int((ro.disagreement > valid * (1 + 1e-9)).sum())
+    finite = np.isfinite(ro.disagreement).all()
+    twin = {}
+    if "comm_error" in per:
+        twin = {key: float(per[key].mean()) for key in
+                ("comm_error", "excess_disagreement", "ideal_disagreement")}
+    diverged = ro.diverged is not None and bool(ro.diverged.any())
+    ci95 = None if b < 2 else {key: None if diverged else bootstrap_ci(per[key])
+                               for key in CI_KEYS if key in per}
+    per_json = {key: [float(v) for v in values] for key, values in per.items()}
+    return {
+        "scenario": scenario.name,
+        "episodes": int(b),
+        "horizon": horizon,
+        "dt": ro.dt,
+        "units": scenario.units,
+        "n_followers": int(n1 - 1),
+        "mean_disagreement": float(mean_dis.mean()),
+        "final_disagreement": float(ro.disagreement[:, -1].mean()),
+        "events_total": int(events.sum()),
+        "events_per_agent_per_s": float(events.sum() / (n1 * horizon * b)),
+        "events_per_agent": [int(e) for e in events],
+        "forced_events": int(ro.forced.sum()),
+        "min_inter_event_time": min_iet if np.isfinite(min_iet) else None,
+        "bound_violations": violations,
+        "return": float(ro.returns.mean()),
+        "price": ro.price,
+        "threshold_respected": bool((ro.max_hold_ratio < 1.0).all()),
+        "finite": bool(finite),
+        **{key: (None if ro.messages is None else ro.messages[key]) for key in MESSAGE_KEYS},
+        "loss": scenario.loss,
+        "delay": scenario.delay,
+        "delay_mode": scenario.delay_mode,
+        "hold": scenario.hold,
+        **twin,
+        "diverged_episodes": None if ro.diverged is None else int(ro.diverged.sum()),
+        "ci95": ci95,
+        "per_episode": per_json,
+    }
+
+
+#: Keys of the evaluate JSON's ``ci95`` object (95 % bootstrap intervals over episodes).
+CI_KEYS = ("mean_disagreement", "comm_error", "events_per_agent_per_s")
+
+
+def per_episode(ro: Rollout) -> dict[str, np.ndarray]:
+    """Per-episode figures of a rollout, each ``(B,)``.
+
+    ``mean_disagreement`` and (with the twin) ``comm_error`` and ``ideal_disagreement`` are
+    time averages with the trapezoid rule over the recorded samples; ``excess_disagreement``
+    is ``mean_disagreement − ideal_disagreement`` (paired: the same episode);
+    ``events_per_agent_per_s`` counts every broadcast, leader included, over ``(n+1)·T``;
+    ``forced_events`` counts the broadcasts the safety cap forced and ``diverged`` is 1 for
+    an episode the core flagged (when the rollout recorded it).
+    """
+    horizon = ro.horizon
+    b, _, n1 = ro.sent.shape
+    out = {"mean_disagreement": np.trapezoid(ro.disagreement, ro.t, axis=1) / horizon,
+           "events_per_agent_per_s": ro.sent.sum(axis=(1, 2)) / (n1 * horizon)}
+    if ro.comm_error is not None and ro.ideal_disagreement is not None:
+        out["comm_error"] = np.trapezoid(ro.comm_error, ro.t, axis=1) / horizon
+        out["ideal_disagreement"] = np.trapezoid(ro.ideal_disagreement, ro.t, axis=1) / horizon
+        out["excess_disagreement"] = out["mean_disagreement"] - out["ideal_disagreement"]
+    out["forced_events"] = ro.forced.sum(axis=(1, 2))
+    if ro.diverged is not None:
+        out["diverged"] = ro.diverged.astype(float)
+    return out
+
+
+def evaluate(scenario: Scenario, policy: Policy, *, episodes: int = 10, seed: int = 0,
+             price: float = 0.01, safety_threshold: float | None = None,
+             progress: bool = False) -> dict[str, Any]:
+    """Evaluate a trigger policy on ``episodes`` seeded episodes, all run as one batch.
+
+    Args:
+        scenario: the scenario.
+        policy: ``policy(sim) -> (B, n+1)`` send mask; a policy with a ``hold`` attribute
+            (:class:`baselines.Predictive`) runs on the scenario's links with that hold.
+        episodes: number of episodes (the batch size).
+        seed: seed of the simulator's generator (initial states, random references).
+        price: λ for the reported ``return``.
+        safety_threshold: broadcast cap forced by the core.
+        progress: show a progress bar.
+    """
+    if int(episodes) < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    hold = getattr(policy, "hold", None)
+    if hold is not None and scenario.hold != hold:
+        scenario = scenario.with_links(hold=hold)  # the rule's protocol (predictive: velocity)
+    sim = scenario.make_simulator(num_envs=int(episodes), seed=seed,
+                                  safety_threshold=safety_threshold, twin=True)
+    result = summarize(scenario, rollout(sim, policy, price=price, progress=progress))
+    result["seed"] = int(seed)
+    result["policy"] = getattr(policy, "spec", repr(policy))
+    return result
+
+
+def rollout_stats(sim: Simulator, policy: Policy, *, progress: bool = False
+                  ) -> dict[str, np.ndarray]:
+    """Run a reset simulator to the horizon keeping only per-episode figures, each ``(B,)``.
+
+    The same figures as :func:`per_episode` of a :func:`rollout` (trapezoid time averages,
+    so equal to them up to the order of the floating-point sums), plus ``forced`` events and
+    ``diverged``, in memory that does not grow with the horizon.
+    """
+    b, n1 = sim.num_envs, sim.n + 1
+    dt, horizon = sim.dt, sim.num_steps * sim.dt
+    acc = {"mean_disagreement": np.zeros(b)}
+    last = {"mean_disagreement": sim.disagreement()}
+    if sim.twin:
+        acc["comm_error"], acc["ideal_disagreement"] = np.zeros(b), np.zeros(b)
+        last["comm_error"], last["ideal_disagreement"] = (sim.comm_error(),
+                                                          sim.ideal_disagreement())
+    events = np.zeros(b, dtype=np.int64)
+    forced = np.zeros(b, dtype=np.int64)
+    for result in _steps(sim, policy, progress):
+        events += result.sent.sum(axis=1)
+        forced += result.forced.sum(axis=1)
+        now = {"mean_disagreement": result.disagreement}
+        if sim.twin:
+            now["comm_error"] = result.comm_error
+            now["ideal_disagreement"] = result.ideal_disagreement
+        for key, value in now.items():
+            acc[key] += 0.5 * (last[key] + value) * dt
+            last[key] = value.copy()
+    out = {key: value / horizon for key, value in acc.items()}
+    out["events_per_agent_per_s"] = events / (n1 * horizon)
+    if sim.twin:
+        out["excess_disagreement"] = out["mean_disagreement"] - out["ideal_disagreement"]
+    out["forced_events"] = forced
+    out["diverged"] = sim.diverged.copy()
+    return out
+
+
+def evaluate_many(scenario: Scenario, policies: list, *, episodes: int, seed: int,
+                  safety_threshold: float | None = None, max_batch: int = 2048,
+                  progress: bool = False) -> list[dict[str, np.ndarray]]:
+    """Per-episode figures of many trigger policies on the same seeded episodes (paired).
+
+    Policies of one stackable class (every analytic family, :func:`baselines.triggers.
+    stack_policies`) run together as one batch of ``len(group)·episodes`` environments
+    made of repeated episodes (``Simulator(repeats=...)``), in chunks of at most
+    ``max_batch`` environments; any other policy (a learned one) runs alone. Episode ``e``
+    is the same for every policy and is the episode ``e`` of ``evaluate(scenario, policy,
+    episodes=episodes, seed=seed)``. The ideal-communication twin runs throughout.
+
+    Returns:
+        One :func:`rollout_stats` dict per policy, in the order given.
+    """
+    from baselines.triggers import stack_policies
+
+    episodes = int(episodes)
+    out: list[dict[str, np.ndarray] | None] = [None] * len(policies)
+    groups: dict[tuple, list[int]] = {}
+    for k, pol in enumerate(policies):
+        stackable = getattr(pol, "stackable", False)
+        key = (type(pol), getattr(pol, "hold", None)) if stackable else ("single", k)
+        groups.setdefault(key, []).append(k)
+    per_chunk = max(1, max_batch // episodes)
+    jobs = []
+    for key, members in groups.items():
+        for start in range(0, len(members), per_chunk):
+            jobs.append((key, members[start:start + per_chunk]))
+    if progress:
+        from tqdm.auto import tqdm
+
+        jobs = tqdm(jobs, desc=f"policies on {scenario.name}", unit="batch", leave=False)
+    for key, chunk in jobs:
+        pols = [policies[k] for k in chunk]
+        hold = getattr(pols[0], "hold", None)
+        sc = scenario.with_links(hold=hold) if hold and scenario.hold != hold else scenario
+        if key[0] == "single":
+            policy, repeats = pols[0], 1
+        else:
+            policy, repeats = stack_policies(pols, episodes), len(pols)
+        sim = sc.make_simulator(num_envs=repeats * episodes, seed=seed,
+                                safety_threshold=safety_threshold, twin=True,
+                                repeats=repeats)
+        stats = rollout_stats(sim, policy)
+        for j, k in enumerate(chunk):
+            rows = slice(j * episodes, (j + 1) * episodes)
+            out[k] = {name: values[rows] for name, values in stats.items()}
+    return out  # type: ignore[return-value]
+
+
+def pareto_mask(rate: np.ndarray, disagreement: np.ndarray) -> np.ndarray:
+    """Non-dominated points when both the event rate and the disagreement are to be minimised."""
+    rate, dis = np.asarray(rate, float), np.asarray(disagreement, float)
+    keep = np.ones(rate.shape, dtype=bool)
+    for i in range(rate.size):
+        dominated = (rate <= rate[i]) & (dis <= dis[i]) & ((rate < rate[i]) | (dis < dis[i]))
+        keep[i] = not dominated.any()
+    return keep
+
+
+def interpolate_rate(rate: np.ndarray, disagreement: np.ndarray, target: float) -> float:
+    """Event rate a family needs to reach ``target`` disagreement, read off its Pareto front.
+
+    Interpolates linearly in log-log coordinates between the front's points; returns NaN when
+    ``target`` lies outside the front's disagreement range.
+    """
+    mask = pareto_mask(rate, disagreement) & (np.asarray(rate) > 0)
+    r, d = np.asarray(rate, float)[mask], np.asarray(disagreement, float)[mask]
+    if r.size == 0:
+        return float("nan")
+    order = np.argsort(d)
+    ld, lr = np.log(d[order]), np.log(r[order])
+    lt = np.log(target)
+    if lt < ld[0] - 1e-12 or lt > ld[-1] + 1e-12:
+        return float("nan")
+    return float(np.exp(np.interp(lt, ld, lr)))

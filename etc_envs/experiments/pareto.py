@@ -1,0 +1,571 @@
+"""Comparisons of triggers on fronts of (events per agent per second, comm_error).
+
+The benchmark's metric is ``comm_error``: the time-averaged deviation ``‖X − X_ideal‖_F`` of
+the followers from the ideal-communication twin (0 for ``always``, see
+:mod:`etc_envs.experiments.metrics`). Fronts of rate against it are well conditioned (log-log slopes
+about −1.2 to −1.5), unlike fronts against the paper's ``‖δ‖``, which on the paper's
+scenarios is ~98 % the control law's lag.
+
+Points are the rows of :func:`etc_envs.experiments.tuning.tune_families` (tuned analytic families,
+held out) plus any other evaluated policy (``family="learned"``, :func:`policy_row`), all on
+the same held-out episodes, so every interval below is a **paired** bootstrap over episodes
+(:mod:`etc_envs.experiments.stats`): each resample draws the same episode indices for every point.
+
+For a policy point ``P = (r_P, e_P)`` and a family front ``F`` (its non-dominated held-out
+points, interpolated linearly in log-log):
+
+* ``events_ratio`` = ``r_P / r_F(e_P)``: the policy's events over the family's at equal
+  ``comm_error`` (< 1: the policy needs fewer);
+* ``error_ratio`` = ``e_P / e_F(r_P)``: the policy's ``comm_error`` over the family's at
+  equal rate (< 1: the policy deviates less);
+* ``J_λ = comm_error/ℓ + λ·rate`` of the policy and of the family's point tuned for that λ.
+
+A point outside a front's range is **beyond the sweep** (denser than the family's densest
+point or sparser than its sparsest): reported as such, never as a number, and never
+counted as meeting a target. ``best`` is, at every error level (or rate), the best of the
+:data:`~etc_envs.experiments.tuning.TUNED_FAMILIES` on its own front (no number when a family beyond
+its sweep could be better still).
+Each front's **hypervolume** is the share of a fixed log-log box, ``rate ∈ [0.5, 1/dt]``,
+``comm_error ∈ [1e-4·ℓ, ℓ]``, that it dominates (larger is better).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from etc_envs.experiments.metrics import pareto_mask
+from etc_envs.experiments.stats import paired_resamples, percentile_interval
+from etc_envs.experiments.tuning import TUNED_FAMILIES, point_row
+from etc_envs.scenarios import Scenario
+
+__all__ = ["Front", "hypervolume", "hv_box", "policy_row", "compare_policy", "family_table",
+           "j_table", "write_report", "CSV_FIELDS", "REPORT_RATES", "BEYOND"]
+
+#: Columns of ``pareto.csv``.
+CSV_FIELDS = ("scenario", "family", "spec", "label", "events_per_agent_per_s",
+              "events_lo", "events_hi", "comm_error", "comm_error_lo", "comm_error_hi",
+              "mean_disagreement", "excess_disagreement", "ideal_disagreement",
+              "forced_events", "diverged_episodes", "episodes", "seed", "tuned_for",
+              "tune_rate", "tune_error")
+#: Rates (events per agent per second) at which the families' errors are compared.
+REPORT_RATES: tuple[float, ...] = (5.0, 20.0)
+#: How a value beyond a front's swept range is reported.
+BEYOND = "beyond the sweep"
+
+
+class Front:
+    """A family's front: its non-dominated points with positive, finite rate and error.
+
+    Args:
+        rates: events per agent per second of the family's points.
+        errors: their ``comm_error``.
+    """
+
+    def __init__(self, rates: Sequence[float] | np.ndarray,
+                 errors: Sequence[float] | np.ndarray) -> None:
+        r, e = np.asarray(rates, float), np.asarray(errors, float)
+        ok = np.isfinite(r) & np.isfinite(e) & (r > 0) & (e > 0)
+        r, e = r[ok], e[ok]
+        keep = pareto_mask(r, e) if r.size else np.zeros(0, bool)
+        order = np.argsort(r[keep])
+        self.rates, self.errors = r[keep][order], e[keep][order]  # rate up, error down
+
+    def __len__(self) -> int:
+        return int(self.rates.size)
+
+    def rate_at(self, error: float) -> float:
+        """Events the family needs for ``comm_error = error`` (NaN beyond the sweep)."""
+        if len(self) == 0 or not (error > 0):
+            return math.nan
+        le, lr = np.log(self.errors[::-1]), np.log(self.rates[::-1])  # error ascending
+        x = math.log(error)
+        if x < le[0] - 1e-12 or x > le[-1] + 1e-12:
+            return math.nan
+        return float(np.exp(np.interp(x, le, lr)))
+
+    def error_at(self, rate: float) -> float:
+        """The family's ``comm_error`` at ``rate`` events per agent per s (NaN beyond)."""
+        if len(self) == 0 or not (rate > 0):
+            return math.nan
+        lr, le = np.log(self.rates), np.log(self.errors)
+        x = math.log(rate)
+        if x < lr[0] - 1e-12 or x > lr[-1] + 1e-12:
+            return math.nan
+        return float(np.exp(np.interp(x, lr, le)))
+
+    def where(self, *, error: float | None = None, rate: float | None = None) -> str:
+        """``""`` inside the swept range, else why not (for reports)."""
+        if len(self) == 0:
+            return "no points"
+        if error is not None:
+            if error < self.errors.min():
+                return f"{BEYOND}: needs > {self.rates.max():.3g}"
+            if error > self.errors.max():
+                return f"{BEYOND}: needs < {self.rates.min():.3g}"
+        if rate is not None:
+            if rate > self.rates.max():
+                return f"{BEYOND}: error < {self.errors.min():.3g}"
+            if rate < self.rates.min():
+                return f"{BEYOND}: error > {self.errors.max():.3g}"
+        return ""
+
+
+def hv_box(scenario_dt: float, length_scale: float) -> tuple[float, float, float, float]:
+    """The fixed hypervolume box ``(rate_lo, rate_hi, error_lo, error_hi)`` of a scenario."""
+    return (0.5, 1.0 / scenario_dt, 1e-4 * length_scale, 1.0 * length_scale)
+
+
+def hypervolume(front: Front, box: tuple[float, float, float, float]) -> float:
+    """Share of the log-log ``box`` dominated by ``front`` (0: nothing, 1: all of it)."""
+    r_lo, r_hi, e_lo, e_hi = (math.log(v) for v in box)
+    if len(front) == 0:
+        return 0.0
+    x = np.log(np.clip(front.rates, math.exp(r_lo), None))
+    y = np.log(np.clip(front.errors, math.exp(e_lo), None))
+    inside = (x < r_hi) & (y < e_hi)
+    x, y = x[inside], y[inside]
+    if x.size == 0:
+        return 0.0
+    xs = np.append(x, r_hi)          # rate ascending: each point rules until the next
+    area = float(np.sum(np.diff(xs) * (e_hi - y)))
+    return area / ((r_hi - r_lo) * (e_hi - e_lo))
+
+
+def policy_row(scenario: Scenario, stats: dict[str, np.ndarray], *, label: str, spec: str,
+               seed: int, family: str = "learned", **extra: Any) -> dict[str, Any]:
+    """A point row for any evaluated policy (per-episode figures from ``evaluate_many``)."""
+    return point_row(scenario, family, spec, stats, seed=seed, label=label, **extra)
+
+
+# ------------------------------------------------------------------ resampling
+class _Paired:
+    """Means of every point of one scenario under paired bootstrap resamples of episodes."""
+
+    def __init__(self, points: Sequence[dict[str, Any]], seed: int = 0) -> None:
+        sizes = {len(p["per_episode"]["comm_error"]) for p in points}
+        if len(sizes) != 1:
+            raise ValueError(f"points of one scenario must share their episodes, got {sizes}")
+        self.idx = paired_resamples(sizes.pop(), seed=seed)
+
+    def means(self, point: dict[str, Any], key: str) -> np.ndarray:
+        values = np.asarray(point["per_episode"][key], dtype=float)
+        return values[self.idx].mean(axis=1)
+
+
+def _fronts_by_resample(paired: _Paired, points: Sequence[dict[str, Any]]
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    rates = np.array([paired.means(p, "events_per_agent_per_s") for p in points])
+    errors = np.array([paired.means(p, "comm_error") for p in points])
+    return rates, errors   # (points, resamples)
+
+
+def _families(points: Sequence[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
+    out: dict[str, list[dict[str, Any]]] = {}
+    for p in points:
+        if p["family"] not in ("always", "learned") and not p.get("diverged_episodes"):
+            out.setdefault(p["family"], []).append(p)
+    return out
+
+
+def _front(points: Sequence[dict[str, Any]]) -> Front:
+    return Front([p["events_per_agent_per_s"] for p in points],
+                 [p["comm_error"] for p in points])
+
+
+def _best(fronts: dict[str, Front], *, error: float | None = None,
+          rate: float | None = None) -> tuple[float, str]:
+    """The best tuned family's value at ``error`` (its rate) or at ``rate`` (its error).
+
+    The minimum over :data:`~etc_envs.experiments.tuning.TUNED_FAMILIES` of each family's own
+    interpolated value (families are not interpolated with each other: between two
+    families' points no rule exists). A family beyond its sweep bounds its value from one
+    side: if a bound could undercut the minimum, the best is not a number (``where`` says
+    which family and why); if no family has a value, neither has the best.
+    """
+    values, notes = [], []
+    for fam in TUNED_FAMILIES:
+        front = fronts.get(fam)
+        if front is None or len(front) == 0:
+            continue
+        v = front.rate_at(error) if error is not None else front.error_at(rate)  # type: ignore[arg-type]
+        if math.isfinite(v):
+            values.append(v)
+            continue
+        # beyond the sweep: the family's value is below its least swept value, or above the
+        # largest; only "below" can undercut the others
+        if error is not None:
+            below = error > front.errors.max()      # needs fewer events than its sparsest
+            bound = front.rates.min()
+        else:
+            below = rate > front.rates.max()        # less error than its densest point
+            bound = front.errors.min()
+        if below:
+            notes.append((bound, f"{fam} {front.where(error=error, rate=rate)}"))
+    best = min(values) if values else math.nan
+    undercut = [text for bound, text in notes if not bound >= best]
+    if undercut:
+        return math.nan, "; ".join(undercut)
+    if not values:
+        return math.nan, f"{BEYOND} for every tuned family"
+    return best, ""
+
+
+def compare_policy(point: dict[str, Any], points: Sequence[dict[str, Any]], *,
+                   seed: int = 0) -> list[dict[str, Any]]:
+    """One row per family (and ``best``): the policy's ratios with 95 % paired intervals.
+
+    Args:
+        point: the policy's row (same scenario and held-out episodes as ``points``).
+        points: the scenario's family rows.
+        seed: seed of the bootstrap.
+
+    Returns:
+        Rows with ``family``, ``family_rate`` (its events at the policy's error, NaN beyond
+        the sweep), ``events_ratio`` and ``events_ratio_ci``, ``family_error`` (at the
+        policy's rate), ``error_ratio`` and ``error_ratio_ci``, and ``events_where`` /
+        ``error_where`` (``""`` or why the value is beyond the sweep).
+    """
+    fams = _families(points)
+    paired = _Paired([point] + [p for ps in fams.values() for p in ps], seed=seed)
+    r_p = paired.means(point, "events_per_agent_per_s")
+    e_p = paired.means(point, "comm_error")
+    n = r_p.size
+    fronts = {fam: _front(members) for fam, members in fams.items()}
+    boot = {}
+    for fam, members in fams.items():
+        rates, errors = _fronts_by_resample(paired, members)
+        boot[fam] = [Front(rates[:, k], errors[:, k]) for k in range(n)]
+    rate_p, err_p = point["events_per_agent_per_s"], point["comm_error"]
+    rows = []
+    for fam in [*fams, "best"]:
+        if fam == "best":
+            if not any(f in fams for f in TUNED_FAMILIES):
+                continue
+            f_rate, ev_where = _best(fronts, error=err_p)
+            f_err, er_where = _best(fronts, rate=rate_p)
+            ev = np.array([r_p[k] / _best({f: b[k] for f, b in boot.items()},
+                                          error=e_p[k])[0] for k in range(n)])
+            er = np.array([e_p[k] / _best({f: b[k] for f, b in boot.items()},
+                                          rate=r_p[k])[0] for k in range(n)])
+        else:
+            front = fronts[fam]
+            f_rate, ev_where = front.rate_at(err_p), front.where(error=err_p)
+            f_err, er_where = front.error_at(rate_p), front.where(rate=rate_p)
+            ev = np.array([r_p[k] / boot[fam][k].rate_at(e_p[k]) for k in range(n)])
+            er = np.array([e_p[k] / boot[fam][k].error_at(r_p[k]) for k in range(n)])
+        rows.append({
+            "scenario": point["scenario"], "label": point["label"], "family": fam,
+            "family_rate": f_rate, "events_ratio": rate_p / f_rate,
+            "events_ratio_ci": percentile_interval(ev) if math.isfinite(f_rate) else None,
+            "events_where": ev_where,
+            "family_error": f_err, "error_ratio": err_p / f_err,
+            "error_ratio_ci": percentile_interval(er) if math.isfinite(f_err) else None,
+            "error_where": er_where,
+        })
+    return rows
+
+
+def family_table(points: Sequence[dict[str, Any]], box: tuple[float, float, float, float], *,
+                 rates: Sequence[float] = REPORT_RATES, seed: int = 0) -> list[dict[str, Any]]:
+    """Per family: hypervolume and ``comm_error`` at each of ``rates``, with 95 % intervals.
+
+    Returns:
+        Rows with ``family``, ``hypervolume``, ``hypervolume_ci`` and for each rate ``r``
+        ``error_at_<r>``, ``error_at_<r>_ci`` and ``where_<r>``.
+    """
+    fams = _families(points)
+    if not fams:
+        return []
+    paired = _Paired([p for ps in fams.values() for p in ps], seed=seed)
+    fronts = {fam: _front(members) for fam, members in fams.items()}
+    boot = {}
+    for fam, members in fams.items():
+        rs, es = _fronts_by_resample(paired, members)
+        boot[fam] = [Front(rs[:, k], es[:, k]) for k in range(rs.shape[1])]
+    rows = []
+    for fam, front in fronts.items():
+        row: dict[str, Any] = {"family": fam, "hypervolume": hypervolume(front, box),
+                               "hypervolume_ci": percentile_interval(
+                                   np.array([hypervolume(f, box) for f in boot[fam]])),
+                               "_front": front}
+        for r in rates:
+            key = f"error_at_{r:g}"
+            row[key] = front.error_at(r)
+            row[key + "_ci"] = (percentile_interval(np.array([f.error_at(r)
+                                                              for f in boot[fam]]))
+                                if math.isfinite(row[key]) else None)
+            row[f"where_{r:g}"] = front.where(rate=r)
+        rows.append(row)
+    tuned = [f for f in TUNED_FAMILIES if f in fronts]
+    if tuned:
+        n = len(next(iter(boot.values())))
+
+        def pooled(fs: dict[str, Front]) -> Front:
+            # the union of the fronts: what dominates a region is a real rule's point
+            return Front(np.concatenate([fs[f].rates for f in tuned]),
+                         np.concatenate([fs[f].errors for f in tuned]))
+
+        row = {"family": "best", "hypervolume": hypervolume(pooled(fronts), box),
+               "hypervolume_ci": percentile_interval(np.array(
+                   [hypervolume(pooled({f: boot[f][k] for f in tuned}), box)
+                    for k in range(n)])), "_front": None}
+        for r in rates:
+            key = f"error_at_{r:g}"
+            row[key], row[f"where_{r:g}"] = _best(fronts, rate=r)
+            row[key + "_ci"] = (percentile_interval(np.array(
+                [_best({f: b[k] for f, b in boot.items()}, rate=r)[0] for k in range(n)]))
+                if math.isfinite(row[key]) else None)
+        rows.append(row)
+    return rows
+
+
+def winners(table: Sequence[dict[str, Any]], rates: Sequence[float] = REPORT_RATES,
+            families: Sequence[str] = TUNED_FAMILIES + ("relative", "random")
+            ) -> dict[str, str]:
+    """The family with the lowest ``comm_error`` at each rate (``"none"`` if none reaches).
+
+    A family whose densest point already has fewer events than the rate is at most its
+    least error there (``error < X``, beyond its sweep): it wins if ``X`` is below every
+    other family's value, and is then named with that bound.
+    """
+    out = {}
+    for r in rates:
+        key = f"error_at_{r:g}"
+        cands = []
+        for row in table:
+            if row["family"] not in families:
+                continue
+            if math.isfinite(row[key]):
+                cands.append((row[key], row["family"]))
+            elif row.get("_front") is not None and r > row["_front"].rates.max():
+                bound = float(row["_front"].errors.min())
+                cands.append((bound, f"{row['family']} (error < {bound:.3g}, beyond its "
+                                     "sweep)"))
+        out[f"{r:g}"] = min(cands)[1] if cands else "none"
+    return out
+
+
+def j_table(point: dict[str, Any], points: Sequence[dict[str, Any]], price: float,
+            length_scale: float, dt: float, *, seed: int = 0) -> list[dict[str, Any]]:
+    """``J_λ`` of the policy and of each family's point tuned for ``price``, paired.
+
+    A family whose tuning found nothing better than ``always`` for this λ is represented by
+    ``always`` (``J = λ/dt``). Rows are sorted by ``J`` (rank 1 is best) and carry the
+    difference ``J − J_policy`` with its 95 % interval (> 0: the policy is better).
+    """
+    fams = {f: ps for f, ps in _families(points).items() if f != "best"}
+    always = [p for p in points if p["family"] == "always"]
+    chosen = {}
+    for fam, members in fams.items():
+        tuned = [p for p in members if any(math.isclose(price, q) for q in p["tuned_for"])]
+        chosen[fam] = tuned[0] if tuned else (always[0] if always else None)
+    entries = {"policy": point, **{f: p for f, p in chosen.items() if p is not None}}
+    paired = _Paired(list(entries.values()), seed=seed)
+
+    def j_boot(p: dict[str, Any]) -> np.ndarray:
+        return (paired.means(p, "comm_error") / length_scale
+                + price * paired.means(p, "events_per_agent_per_s"))
+
+    base = j_boot(point)
+    rows = []
+    for name, p in entries.items():
+        j = p["comm_error"] / length_scale + price * p["events_per_agent_per_s"]
+        rows.append({"who": name, "spec": p["spec"], "J": j,
+                     "rate": p["events_per_agent_per_s"], "comm_error": p["comm_error"],
+                     "minus_policy": j - (point["comm_error"] / length_scale
+                                          + price * point["events_per_agent_per_s"]),
+                     "minus_policy_ci": None if name == "policy" else
+                     percentile_interval(j_boot(p) - base)})
+    rows.sort(key=lambda row: row["J"])
+    for k, row in enumerate(rows, start=1):
+        row["rank"] = k
+    return rows
+
+
+# ------------------------------------------------------------------ report
+def _fmt(x: Any, digits: int = 4) -> str:
+    if x is None:
+        return "n/a"
+    if isinstance(x, float):
+        return "n/a" if math.isnan(x) else f"{x:.{digits}g}"
+    return str(x)
+
+
+def _ci(value: float, ci: Sequence[float] | None, where: str = "") -> str:
+    if where:
+        return where
+    if not math.isfinite(value):
+        return "n/a"
+    if ci is None:
+        return f"{value:.3g}"
+    return f"{value:.3g} [{ci[0]:.3g}, {ci[1]:.3g}]"
+
+
+def _csv_row(p: dict[str, Any]) -> dict[str, Any]:
+    ci = p.get("ci95") or {}
+    ev, ce = ci.get("events_per_agent_per_s"), ci.get("comm_error")
+    return {**{k: p.get(k) for k in CSV_FIELDS},
+            "events_lo": ev[0] if ev else None, "events_hi": ev[1] if ev else None,
+            "comm_error_lo": ce[0] if ce else None, "comm_error_hi": ce[1] if ce else None,
+            "tuned_for": " ".join(f"{q:g}" for q in p.get("tuned_for") or [])}
+
+
+def write_report(points: Sequence[dict[str, Any]], out_dir: str | Path,
+                 scenarios: dict[str, Scenario], *, title: str = "etc-envs benchmark report",
+                 notes: Iterable[str] = (), prices: Sequence[float] = (),
+                 rates: Sequence[float] = REPORT_RATES) -> Path:
+    """Write ``pareto.csv``, ``pareto.png``, ``comparison.json`` and ``report.md``.
+
+    Args:
+        points: family rows (:func:`etc_envs.experiments.tuning.tune_families`) and policy rows
+            (``family="learned"``) of one or more scenarios.
+        out_dir: folder (created).
+        scenarios: the scenarios by name (their ``dt`` and length scale set the boxes).
+        title: report title.
+        notes: lines written under the title.
+        prices: λ values for the J_λ tables of policy rows (a policy row's own ``price``
+            is used when it has one).
+        rates: rates of the per-family error table.
+
+    Returns:
+        The path of ``report.md``.
+    """
+    from matplotlib.figure import Figure
+
+    from etc_envs.experiments.plots import plot_pareto, save_figure
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / "pareto.csv", "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=CSV_FIELDS, extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(_csv_row(p) for p in points)
+    names = list(dict.fromkeys(p["scenario"] for p in points))
+    cols = min(3, len(names))
+    rows_n = math.ceil(len(names) / cols)
+    fig = Figure(figsize=(5.8 * cols, 4.6 * rows_n), constrained_layout=True)
+    axes = fig.subplots(rows_n, cols, squeeze=False).ravel()
+    for ax in axes[len(names):]:
+        ax.set_visible(False)
+    for ax, name in zip(axes, names, strict=False):
+        sc = scenarios[name]
+        box = hv_box(sc.dt, sc.length_scale)
+        shown = [p for p in points if p["scenario"] == name and p["family"] != "always"
+                 and not p.get("diverged_episodes")]
+        plot_pareto(ax, shown, y_key="comm_error", units=sc.units)
+        low = min([p["comm_error"] for p in shown if p["comm_error"] > 0] or [box[2]])
+        ax.set_ylim(0.5 * min(low, box[2]), box[3])   # points above ℓ are off the plot
+        ax.set_title(f"{name} (points above {box[3]:g} {sc.units} not shown)", fontsize=9)
+    save_figure(fig, out / "pareto.png")
+
+    lines = [f"# {title}", "", *notes, "",
+             "Metric: `comm_error`, the time-averaged ‖X − X_ideal‖_F of the followers from "
+             "the same team broadcasting at every check over ideal links (0 for `always`), "
+             "against events per agent per second (leader included). Every family is tuned: "
+             "its grid runs on tuning seeds, the points of its tuning front (and its J_λ-best "
+             "points) are evaluated on the held-out episodes every policy shares. Intervals: "
+             "95 % paired bootstrap over held-out episodes. 'beyond the sweep' marks a value "
+             "outside a family's swept range: it is never a number and never meets a "
+             "target. `best` is, at each level, the best of the tuned families "
+             f"({', '.join(TUNED_FAMILIES)}), each on its own front; it is not a number "
+             "when a family beyond its sweep could be better still.", ""]
+    summary: dict[str, Any] = {}
+    for name in names:
+        sc = scenarios[name]
+        pts = [p for p in points if p["scenario"] == name]
+        fam_points = [p for p in pts if p["family"] != "learned"]
+        box = hv_box(sc.dt, sc.length_scale)
+        table = family_table(fam_points, box, rates=rates)
+        win = winners(table, rates)
+        always = next((p for p in pts if p["family"] == "always"), None)
+        diverged = sum(p.get("diverged_episodes", 0) for p in pts)
+        grid_div = {p["family"]: p.get("grid_diverged", 0) for p in fam_points}
+        lines += [f"## {name}", "",
+                  f"{pts[0]['episodes']} held-out episodes (seed {pts[0]['seed']}); "
+                  f"`always`: mean ‖δ‖ {_fmt(always['mean_disagreement']) if always else 'n/a'}"
+                  f" {sc.units}; diverged held-out episodes: {diverged}; diverged grid points "
+                  f"on the tuning seeds (never chosen): "
+                  + ", ".join(f"{f} {n}" for f, n in grid_div.items() if f != "always") + ".",
+                  "", f"Hypervolume box: rate [{box[0]:g}, {box[1]:g}] /s, comm_error "
+                  f"[{box[2]:g}, {box[3]:g}] {sc.units} (log-log, share dominated).", "",
+                  "| family | hypervolume | " + " | ".join(
+                      f"comm_error at {r:g}/s" for r in rates) + " |",
+                  "|---|---|" + "---|" * len(rates)]
+        for row in table:
+            cells = [row["family"], _ci(row["hypervolume"], row["hypervolume_ci"])]
+            cells += [_ci(row[f"error_at_{r:g}"], row[f"error_at_{r:g}_ci"],
+                          row[f"where_{r:g}"]) for r in rates]
+            lines.append("| " + " | ".join(cells) + " |")
+        lines += ["", "Lowest comm_error: " + ", ".join(
+            f"at {r}/s **{f}**" for r, f in win.items()) + ". Hypervolumes are of the "
+            "fronts' staircases (no interpolation); `best`'s is that of the tuned families' "
+            "points pooled.", ""]
+        table_json = [{k: v for k, v in row.items() if k != "_front"} for row in table]
+        summary[name] = {"families": table_json, "winners": win,
+                         "always_mean_disagreement": always and always["mean_disagreement"],
+                         "policies": {}}
+        for p in (q for q in pts if q["family"] == "learned"):
+            comp = compare_policy(p, fam_points)
+            lines += [f"### {p['label']}: {p['events_per_agent_per_s']:.3g} events/agent/s, "
+                      f"comm_error {p['comm_error']:.3g} {sc.units}"
+                      + (f", {p['diverged_episodes']} diverged episodes"
+                         if p.get("diverged_episodes") else ""), "",
+                      "| family | its events at this comm_error | events ratio | its "
+                      "comm_error at this rate | comm_error ratio |", "|---|---|---|---|---|"]
+            for c in comp:
+                lines.append("| " + " | ".join([
+                    c["family"], _fmt(c["family_rate"]) if not c["events_where"]
+                    else c["events_where"],
+                    _ci(c["events_ratio"], c["events_ratio_ci"], c["events_where"]),
+                    _fmt(c["family_error"]) if not c["error_where"] else c["error_where"],
+                    _ci(c["error_ratio"], c["error_ratio_ci"], c["error_where"])]) + " |")
+            own = [p["price"]] if p.get("price") is not None else list(prices)
+            js = {}
+            for price in own:
+                jt = j_table(p, fam_points, price, sc.length_scale, sc.dt)
+                js[f"{price:g}"] = jt
+                rank = next(r["rank"] for r in jt if r["who"] == "policy")
+                lines += ["", f"J_λ = comm_error/ℓ + λ·rate at λ = {price:g}: the policy ranks "
+                          f"{rank} of {len(jt)}.", "",
+                          "| rank | who | spec | J | J − J_policy |", "|---|---|---|---|---|"]
+                for r in jt:
+                    lines.append(f"| {r['rank']} | {r['who']} | {r['spec']} | {r['J']:.4g} | "
+                                 + ("—" if r["who"] == "policy" else
+                                    _ci(r["minus_policy"], r["minus_policy_ci"])) + " |")
+            lines.append("")
+            summary[name]["policies"][p["label"]] = {"compare": comp, "J": js}
+    lines += ["## All points", "",
+              "| scenario | family | policy | events/agent/s | comm_error | mean ‖δ‖ | "
+              "diverged | tuned for λ |", "|---|---|---|---|---|---|---|---|"]
+    for p in points:
+        ci = p.get("ci95") or {}
+        lines.append("| " + " | ".join([
+            p["scenario"], p["family"], p["label"],
+            _ci(p["events_per_agent_per_s"], ci.get("events_per_agent_per_s")),
+            _ci(p["comm_error"], ci.get("comm_error")), _fmt(p["mean_disagreement"]),
+            str(p.get("diverged_episodes", 0)),
+            " ".join(f"{q:g}" for q in p.get("tuned_for") or [])]) + " |")
+    lines += ["", "![fronts](pareto.png)", ""]
+    (out / "comparison.json").write_text(json.dumps(_jsonable(summary), indent=1))
+    path = out / "report.md"
+    path.write_text("\n".join(lines))
+    return path
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, np.generic):
+        return _jsonable(value.item())
+    return value
