@@ -482,8 +482,13 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     policy = _policy(args.policy, args.trust_policy_file)
     sim = scenario.make_simulator(num_envs=1, seed=args.seed,
                                   safety_threshold=args.safety_threshold)
+    recorder = None
+    if args.animation:   # the frames of the episode reported, not of a second run
+        from etc_envs.experiments.figures import FrameRecorder
+
+        recorder = FrameRecorder(sim.num_steps)
     ro = rollout(sim, policy, price=args.price, record_positions=bool(args.plot),
-                 progress=args.progress)
+                 progress=args.progress, on_step=recorder)
     result = summarize(scenario, ro)
     result["seed"] = args.seed
     result["policy"] = getattr(policy, "spec", args.policy)
@@ -492,12 +497,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
         save_figure(simulation_figure(scenario, ro, result["policy"]), args.plot)
         result["plot"] = str(args.plot)
-    if args.animation:
-        from etc_envs.experiments.figures import save_episode_animation
-
-        save_episode_animation(scenario, _policy(args.policy, args.trust_policy_file),
-                               args.animation,
-                               seed=args.seed, safety_threshold=args.safety_threshold)
+    if recorder is not None:
+        recorder.save(args.animation)
         result["animation"] = str(args.animation)
     if args.json:
         print(_dumps(result))

@@ -82,3 +82,28 @@ def test_plot_errors_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str],
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("etc_envs: error: ")
     assert not list(tmp_path.glob("d/*.png"))
+
+
+def test_simulate_animation_runs_the_reported_episode_once(tmp_path, monkeypatch, capsys):
+    import json
+
+    from PIL import Image
+
+    from etc_envs.cli import main
+    from etc_envs.core import Simulator
+
+    calls = []
+    real_step = Simulator.step
+
+    def counting_step(self, send):
+        calls.append(1)
+        return real_step(self, send)
+
+    monkeypatch.setattr(Simulator, "step", counting_step)
+    path = tmp_path / "episode.gif"
+    assert main(["simulate", "--scenario", "paper-sim-all", "--horizon", "0.5", "--seed", "3",
+                 "--animation", str(path), "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert len(calls) == 100 and result["animation"] == str(path)   # 0.5 s at 5 ms: one run
+    with Image.open(path) as gif:
+        assert gif.n_frames == 101   # reset + every step (<= 200 frames)

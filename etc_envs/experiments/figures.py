@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from etc_envs.core import Simulator, StepResult
 from etc_envs.experiments.metrics import Rollout, rollout, valid_bound_curves
 from etc_envs.experiments.plots import (
     check_parent_dir,
@@ -33,7 +34,7 @@ from etc_envs.experiments.plots import (
 from etc_envs.scenarios import Scenario, make_scenario
 
 __all__ = ["PAPER_SCENARIOS", "PAPER_FIGURES", "ANIMATION_FORMATS", "paper_figures",
-           "save_episode_animation", "check_animation_path"]
+           "save_episode_animation", "check_animation_path", "FrameRecorder"]
 
 #: The scenarios of the paper's figures.
 PAPER_SCENARIOS: tuple[str, ...] = ("paper-sim-all", "paper-sim-partial", "paper-experiment")
@@ -213,14 +214,79 @@ def check_animation_path(path: str | os.PathLike[str]) -> tuple[Path, str]:
     return p, fmt
 
 
+class FrameRecorder:
+    """Collects the frames of an episode as it runs (a ``rollout(..., on_step=...)`` hook).
+
+    Called with ``(sim, k, result)`` after reset (``k = 0``, ``result = None``) and after
+    every step ``k``; it renders environment 0 at no more than ``max_frames`` evenly spaced
+    steps (broadcasting agents ringed red, :class:`etc_envs.render.Renderer`).
+
+    Args:
+        num_steps: the episode's steps.
+        fps: frames per second of the animation.
+        max_frames: largest number of frames.
+        width: frame width in pixels.
+        height: frame height in pixels.
+    """
+
+    def __init__(self, num_steps: int, fps: int = 20, max_frames: int = 200, *,
+                 width: int = 400, height: int = 400) -> None:
+        from etc_envs.render import Renderer
+
+        if int(fps) < 1 or int(max_frames) < 1:
+            raise ValueError(f"fps and max_frames must be >= 1, got {fps} and {max_frames}")
+        self.fps = int(fps)
+        self.renderer = Renderer(width, height, fps=self.fps)
+        self.keep = set(_frame_steps(int(num_steps), int(max_frames)).tolist())
+        self.frames: list[np.ndarray] = []
+
+    def __call__(self, sim: Simulator, k: int, result: StepResult | None) -> None:
+        """Render step ``k`` of ``sim`` if it is one of the kept steps."""
+        if k in self.keep:
+            flash = None if result is None else result.sent
+            self.frames.append(self.renderer.render(sim, flash=flash))
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write the frames as a GIF (Pillow) or MP4 (``imageio-ffmpeg``); returns the path.
+
+        Raises:
+            ValueError: bad format or path; MP4 without ``imageio-ffmpeg``; nothing recorded.
+        """
+        p, fmt = check_animation_path(path)
+        if not self.frames:
+            raise ValueError("no frames recorded: run an episode with this recorder first")
+        try:
+            p.parent.mkdir(parents=True, exist_ok=True)
+            if fmt == "gif":
+                from PIL import Image
+
+                images = [Image.fromarray(f) for f in self.frames]
+                images[0].save(p, save_all=True, append_images=images[1:],
+                               duration=max(1, round(1000 / self.fps)), loop=0)
+            else:
+                import imageio_ffmpeg
+
+                size = (self.renderer.width, self.renderer.height)
+                writer = imageio_ffmpeg.write_frames(os.fspath(p), size, fps=self.fps,
+                                                     macro_block_size=1)
+                writer.send(None)
+                for f in self.frames:
+                    writer.send(np.ascontiguousarray(f).tobytes())
+                writer.close()
+        except OSError as exc:
+            raise ValueError(f"cannot write animation {os.fspath(path)}: {exc}") from None
+        return p
+
+
 def save_episode_animation(scenario: Scenario, policy: Policy, path: str | os.PathLike[str],
                            seed: int = 0, fps: int = 20, max_frames: int = 200, *,
                            width: int = 400, height: int = 400,
                            safety_threshold: float | None = None) -> Path:
     """Run one episode of ``policy`` on ``scenario`` and save it as a GIF or MP4.
 
-    Frames come from :class:`etc_envs.render.Renderer` (broadcasting agents ringed red);
-    the episode's steps are sub-sampled evenly to at most ``max_frames`` frames.
+    The episode runs once, through :func:`etc_envs.experiments.metrics.rollout` with a
+    :class:`FrameRecorder` (``simulate --animation`` records the frames of the episode it
+    reports the same way).
 
     Args:
         scenario: the scenario.
@@ -239,41 +305,8 @@ def save_episode_animation(scenario: Scenario, policy: Policy, path: str | os.Pa
     Raises:
         ValueError: bad format, numbers or path; MP4 without ``imageio-ffmpeg``.
     """
-    from etc_envs.render import Renderer
-
-    p, fmt = check_animation_path(path)
-    if int(fps) < 1 or int(max_frames) < 1:
-        raise ValueError(f"fps and max_frames must be >= 1, got {fps} and {max_frames}")
+    check_animation_path(path)
     sim = scenario.make_simulator(num_envs=1, seed=seed, safety_threshold=safety_threshold)
-    if hasattr(policy, "reset"):
-        policy.reset(sim)
-    renderer = Renderer(width, height, fps=fps)
-    keep = set(_frame_steps(sim.num_steps, int(max_frames)).tolist())
-    frames: list[np.ndarray] = []
-    if 0 in keep:
-        frames.append(renderer.render(sim))
-    for k in range(1, sim.num_steps + 1):
-        result = sim.step(policy(sim))
-        if k in keep:
-            frames.append(renderer.render(sim, flash=result.sent))
-    try:
-        p.parent.mkdir(parents=True, exist_ok=True)
-        if fmt == "gif":
-            from PIL import Image
-
-            images = [Image.fromarray(f) for f in frames]
-            images[0].save(p, save_all=True, append_images=images[1:],
-                           duration=max(1, round(1000 / int(fps))), loop=0)
-        else:
-            import imageio_ffmpeg
-
-            writer = imageio_ffmpeg.write_frames(os.fspath(p), (renderer.width,
-                                                                renderer.height),
-                                                 fps=int(fps), macro_block_size=1)
-            writer.send(None)
-            for f in frames:
-                writer.send(np.ascontiguousarray(f).tobytes())
-            writer.close()
-    except OSError as exc:
-        raise ValueError(f"cannot write animation {os.fspath(path)}: {exc}") from None
-    return p
+    recorder = FrameRecorder(sim.num_steps, fps, max_frames, width=width, height=height)
+    rollout(sim, policy, on_step=recorder)
+    return recorder.save(path)

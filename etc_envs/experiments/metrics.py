@@ -95,7 +95,9 @@ def _steps(sim: Simulator, policy: Policy, progress: bool) -> Iterator[StepResul
 
 
 def rollout(sim: Simulator, policy: Policy, *, price: float = 0.01,
-            record_positions: bool = False, progress: bool = False) -> Rollout:
+            record_positions: bool = False, progress: bool = False,
+            on_step: Callable[[Simulator, int, StepResult | None], None] | None = None
+            ) -> Rollout:
     """Run the simulator's ``B`` episodes from their current (freshly reset) state to the horizon.
 
     Args:
@@ -104,6 +106,9 @@ def rollout(sim: Simulator, policy: Policy, *, price: float = 0.01,
         price: λ for the recorded team return.
         record_positions: also record follower and leader positions (for trajectory plots).
         progress: show a tqdm progress bar.
+        on_step: called as ``on_step(sim, k, result)`` after reset (``k = 0``,
+            ``result=None``) and after each step ``k`` (e.g. a
+            :class:`~etc_envs.experiments.figures.FrameRecorder`).
     """
     reward = Reward(price=price)   # validates λ
     steps, b, n1 = sim.num_steps, sim.num_envs, sim.n + 1
@@ -120,7 +125,11 @@ def rollout(sim: Simulator, policy: Policy, *, price: float = 0.01,
         comm[:, 0], ideal[:, 0] = sim.comm_error(), sim.ideal_disagreement()
     if pos is not None and lead is not None:
         pos[:, 0], lead[:, 0] = sim.positions(), sim.leader_position()
+    if on_step is not None:
+        on_step(sim, 0, None)
     for k, result in enumerate(_steps(sim, policy, progress)):
+        if on_step is not None:
+            on_step(sim, k + 1, result)
         dis[:, k + 1] = result.disagreement
         sent[:, k], forced[:, k] = result.sent, result.forced
         returns += reward.compute(sim, result)[:, 0]
