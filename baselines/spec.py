@@ -1,4 +1,4 @@
-"""Parse policy SPEC strings (DESIGN.md contract) into trigger policies."""
+"""Parse policy SPEC strings (a public contract, :data:`POLICY_SPEC_HELP`) into trigger policies."""
 
 from __future__ import annotations
 

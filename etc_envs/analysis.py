@@ -7,7 +7,7 @@ Notation (paper, section III): ``H = L + alpha*M`` is the pinned Laplacian of th
 disagreement ``delta`` is ``delta' = A delta + forcing`` with ``A = -(H kron I_2)``.
 
 The paper bounds ``||exp(A t)||_2 <= exp(mu_2(A) t)`` and needs ``mu_2(A) < 0``. Two gaps
-(see ``DESIGN.md``) are handled here:
+(README, "Reproducing the paper") are handled here:
 
 1. ``mu_2(A) < 0`` does not follow from "rooted DAG"; :func:`certificate` falls back to a
    diagonally weighted norm in which the log norm is negative for every nonsingular M-matrix
@@ -452,7 +452,7 @@ def certificate(H: ArrayLike, *, reachable: bool | None = None) -> Certificate:
     If ``mu_2(-H) < 0`` the 2-norm is used. Otherwise, for a nonsingular M-matrix ``H``, solve
     ``H x = 1`` and ``H^T y = 1`` (both positive) and take ``d = y / x`` scaled to
     ``min d = 1``: then ``D H + H^T D`` is a symmetric nonsingular M-matrix (it maps ``x`` to
-    ``y/x + 1 > 0``), so positive definite, and ``mu_D(-H) < 0`` (DESIGN.md gap 1). The
+    ``y/x + 1 > 0``), so positive definite, and ``mu_D(-H) < 0`` (gap 1 above). The
     log norm of ``-(H kron I)`` with lifted weights equals that of ``-H``.
 
     Args:
@@ -702,7 +702,7 @@ def paper_bound(
     """Evaluate the printed bound eq. (disagreementNorm), with ``g(t)`` outside the integral.
 
     ``||delta0|| e^{-|mu| t} + (K g(t) + sqrt(n) c_r) (1 - e^{-|mu| t}) / |mu|``.
-    For a decreasing ``g`` this is *not* a valid bound in general (DESIGN.md gap 2); see
+    For a decreasing ``g`` this is *not* a valid bound in general (gap 2 above); see
     :func:`valid_bound`.
 
     Args:
@@ -759,7 +759,7 @@ def valid_bound(
     The trigger is checked every ``dt``, so ``||e_i(t)|| <= g(t_k) + overshoot`` with
     ``t_k >= t - dt``; for ``g = c0 + c1 e^{-a t}``, ``g(t - dt) <= c0 + c1 e^{a dt} e^{-a t}``.
     With ``c0' = c0 + overshoot``, ``c1' = c1 e^{a dt}``, ``lam = |mu|`` the convolution is
-    solved exactly (DESIGN.md gap 2)::
+    solved exactly (gap 2 above)::
 
         factor * ( ||delta0|| e^{mu t} + (K c0' + sqrt(n) c_r)(1 - e^{mu t}) / lam
                    + K c1' (e^{-a t} - e^{-lam t}) / (lam - a) )

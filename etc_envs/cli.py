@@ -1,6 +1,6 @@
 """Command line interface: ``python -m etc_envs COMMAND`` (six commands, below).
 
-Subcommands (JSON keys fixed by DESIGN.md, "Contracts"):
+Subcommands (JSON keys are a public contract: ARCHITECTURE.md, "Public contracts"):
 
 * ``info --scenario NAME [--topology FILE] [--horizon S] [--json]``: the stability analysis
   of a scenario (μ, ‖A‖, K, c_r, ε, τ, certificate, threshold, graph) and whether its ``dt``

@@ -4,8 +4,8 @@ overrides the scenario's, and 10x the paper's horizons stay finite.
 The paper's simulation reference grows like ``e^{0.012 t}`` (``x`` carries
 ``e^{0.007 t}·e^{0.005 t}``): it is kept as printed. At 300 s (10x) ``‖x_L‖`` peaks near
 134 m and ``‖ẋ_L‖`` reaches about 6.2 m/s, so ``c_r`` (estimated over the horizon) and
-``‖δ‖`` grow with it, but every number stays finite; float64 overflows only past
-``t ≈ 59 000 s``, where :func:`etc_envs.analysis.reference_speed_bound` (hence ``info`` /
+``‖δ‖`` grow with it, but every number stays finite; the speed bound overflows float64
+from ``t = 29 717.5 s``, where :func:`etc_envs.analysis.reference_speed_bound` (hence ``info`` /
 ``evaluate``) reports a clean error.
 """
 
@@ -172,7 +172,7 @@ def test_cli_bad_horizon_is_a_usage_error(bad):
 
 
 def test_reference_overflow_is_a_clean_error():
-    # float64 holds the paper's reference until t ≈ 59 000 s; past that, a clean ValueError
+    # float64 holds the paper's reference speed until t = 29 717.5 s; past that, a clean error
     with strict_floats():
         assert np.isfinite(analysis.reference_speed_bound(
             PaperSimulationReference().velocity, 3000.0))

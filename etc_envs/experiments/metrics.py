@@ -2,7 +2,7 @@
 
 :func:`rollout` runs ``B`` episodes at once and records ``‖δ(t)‖``, the send masks and
 (optionally) positions; :func:`summarize` turns a rollout into the JSON of
-``python -m etc_envs evaluate`` (keys fixed by DESIGN.md); :func:`evaluate` does both.
+``python -m etc_envs evaluate`` (its keys are a public contract); :func:`evaluate` does both.
 :func:`pareto_mask` and :func:`interpolate_rate` read Pareto fronts.
 """
 
@@ -183,7 +183,7 @@ def valid_bound_curves(scenario: Scenario, ro: Rollout) -> tuple[np.ndarray, np.
 
 
 def summarize(scenario: Scenario, ro: Rollout) -> dict[str, Any]:
-    """The ``evaluate`` JSON for a rollout (keys fixed by DESIGN.md, plus extras).
+    """The ``evaluate`` JSON for a rollout (the contract keys, plus extras).
 
     ``mean_disagreement`` is the time average of ``‖δ(t)‖_F`` averaged over episodes;
     ``events_per_agent_per_s`` counts all broadcasts, leader included, over ``(n+1)·T`` per
