@@ -31,6 +31,7 @@ from etc_envs.training import (
     EVAL_SEED,
     Config,
     explicit_fields,
+    model_tag,
     parse_cli,
     resume_config,
     seed_everything,
@@ -65,13 +66,15 @@ def main(argv: list[str] | None = None) -> int:
         cfg = parse_args(argv)
     except SystemExit as exc:  # --help (0) or a one-line usage error (2), already printed
         return exc.code if isinstance(exc.code, int) else 2
-    starts: dict[float, ResumePoint | None] = {}
+    runs = [dataclasses.replace(cfg, seed=cfg.seed + k) for k in range(cfg.train_seeds)]
+    starts: dict[tuple[int, float], ResumePoint | None] = {}
     try:
         if cfg.resume:
             cfg = resume_config(cfg, explicit_fields(argv))
+            runs = [dataclasses.replace(cfg, seed=cfg.seed + k) for k in range(cfg.train_seeds)]
             run_dir = Path(cfg.resume)
-            starts = {price: find_resume_point(run_dir, f"lambda{price:g}")
-                      for price in cfg.lambdas}
+            starts = {(run.seed, price): find_resume_point(run_dir, model_tag(run, price))
+                      for run in runs for price in cfg.lambdas}
         else:
             tag = cfg.distribution or "+".join(cfg.scenarios)
             run_name = f"{tag}__{cfg.exp_name}__{cfg.seed}__{int(time.time())}"
@@ -80,27 +83,34 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, OSError) as exc:
         return _error(str(exc))
     print(f"run directory: {run_dir}")
-
-    # --- seeding: one block, everything else draws from seeded generators
-    seed_everything(cfg.seed)
     from etc_envs.experiments.benchmark import run_benchmark
     from etc_envs.scenarios import make_scenario
 
     t0 = time.time()
-    models = {price: train_one(cfg, price, run_dir, starts.get(price) if cfg.resume else None)
-              for price in cfg.lambdas}
+    models: dict[tuple[int, float], Path] = {}
+    for run in runs:   # every (seed, λ) from the one seeding block, then seeded generators
+        for price in cfg.lambdas:
+            seed_everything(run.seed)
+            models[run.seed, price] = train_one(run, price, run_dir,
+                                                starts.get((run.seed, price)))
     train_s = time.time() - t0
 
-    labels = {f"learned λ={price:g}": str(path) for price, path in models.items()}
-    notes = [f"Run `{run_dir.name}`: PPO, {cfg.total_timesteps} agent-steps per λ, objective "
-             f"`{cfg.objective}`, trained on {cfg.distribution or ', '.join(cfg.scenarios)} "
-             f"(seeds from {cfg.seed}); training took {train_s:.0f} s."]
+    def label(seed: int, price: float) -> str:
+        return f"learned λ={price:g}" + (f" seed={seed}" if cfg.train_seeds > 1 else "")
+
+    labels = {label(*key): str(path) for key, path in models.items()}
+    fields = {label(*key): {"lambda": key[1], "train_seed": key[0]} for key in models}
+    seeds = ", ".join(str(run.seed) for run in runs)
+    notes = [f"Run `{run_dir.name}`: PPO, {cfg.total_timesteps} agent-steps per λ and seed "
+             f"(seeds {seeds}), objective `{cfg.objective}`, warm start `{cfg.warm_start}` "
+             f"({cfg.warm_start_rounds} behaviour-cloning rounds), trained on "
+             f"{cfg.distribution or ', '.join(cfg.scenarios)}; training took {train_s:.0f} s."]
     if cfg.safety_threshold is not None:
         notes.append(f"Safety cap ‖e_i‖ ≤ {cfg.safety_threshold:g} on the learned policies: "
                      "forced broadcasts are counted in their rows (`forced_events`).")
     points, report = run_benchmark(
         [make_scenario(name) for name in cfg.eval_scenarios], run_dir, policies=labels,
-        prices={label: price for label, price in zip(labels, models, strict=True)},
+        prices={label(*key): key[1] for key in models}, policy_fields=fields,
         tune_episodes=cfg.tune_episodes, eval_episodes=cfg.eval_episodes,
         quick=cfg.quick_eval, safety_threshold=cfg.safety_threshold,
         title=f"etc-envs training report: {run_dir.name}", notes=notes,
@@ -108,9 +118,9 @@ def main(argv: list[str] | None = None) -> int:
     wall = time.time() - t0
     write_json(run_dir / "metrics.json",
                {"points": points, "train_seconds": train_s, "wall_seconds": wall,
-                "models": {f"{k:g}": str(v) for k, v in models.items()}},
+                "models": {label(*key): str(v) for key, v in models.items()}},
                sanitise=True, indent=1)
-    print(f"report: {report}")
+    print(f"report: {report} ({wall:.0f} s)")
     return 0
 
 

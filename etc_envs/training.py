@@ -40,7 +40,8 @@ from etc_envs.runs import (
 )
 
 __all__ = ["Config", "EVAL_SEED", "MAX_SEED", "parse_cli", "explicit_fields",
-           "seed_everything", "training_scenarios", "warm_start", "build_model", "train_one",
+           "seed_everything", "training_scenarios", "warm_start", "best_teacher",
+           "TEACHER_FAMILIES", "build_model", "model_tag", "train_one",
            "resume_config", "check_name", "check_horizon", "check_prices"]
 
 T = TypeVar("T")
@@ -49,7 +50,7 @@ T = TypeVar("T")
 #: opt-in always comes from the command line, never from a saved config).
 RESUME_OVERRIDES = frozenset({"total_timesteps", "progress", "resume", "trust_policy_file"})
 #: Config fields a saved ``config.json`` may lack (added after runs were saved without them).
-RESUME_OPTIONAL = frozenset({"trust_policy_file"})
+RESUME_OPTIONAL = frozenset({"trust_policy_file", "train_seeds", "warm_start_rounds"})
 #: Largest seed (NumPy's legacy seeding takes 32 bits).
 MAX_SEED = 2**32 - 1
 #: Run and sweep names: a letter or digit, then letters, digits, ``.``, ``_``, ``+``, ``-``.
@@ -137,13 +138,15 @@ class Config:
     """'random-dag': train on random rooted DAGs of 4-12 robots with random references instead"""
     eval_scenarios: tuple[str, ...] = ("paper-sim-all", "paper-sim-partial")
     """scenarios of the held-out evaluation and Pareto report"""
-    total_timesteps: int = 6_000_000
+    total_timesteps: int = 3_000_000
     """agent-steps of training per communication price"""
-    lambdas: tuple[float, ...] = (0.001, 0.003)
-    """communication prices λ (one policy per value)"""
+    lambdas: tuple[float, ...] = (0.0003, 0.001, 0.003)
+    """communication prices λ (one policy per value and training seed)"""
+    train_seeds: int = 3
+    """training seeds per λ: seed, seed+1, ... (the report gives IQMs over them)"""
     reward: str = "team"
     """reward form: 'team' (shared) or 'local' (own disagreement and own broadcasts)"""
-    objective: str = "tracking"
+    objective: str = "fidelity"
     """reward's error term: 'tracking' ‖δ‖, 'excess' ‖δ‖−‖δ_ideal‖ or 'fidelity' ‖X−X_ideal‖"""
     teams: int = 4
     """parallel teams per training scenario (each robot of each team is one SB3 sub-env)"""
@@ -165,10 +168,14 @@ class Config:
     """GAE λ"""
     ent_coef: float = 0.0
     """entropy bonus"""
-    warm_start: str = "etc"
-    """behaviour-clone this trigger SPEC before PPO (e.g. 'etc', 'relative:0.1'), or 'none'"""
+    warm_start: str = "best"
+    """behaviour-clone a trigger before PPO: 'best' (the best tuned zero-order-hold family at
+    each λ, chosen on tuning seeds), a SPEC (e.g. 'etc', 'relative:0.1'), or 'none'"""
     warm_start_steps: int = 2000
-    """environment steps (of every sub-env) collected under the warm-start trigger"""
+    """environment steps (of every sub-env) collected per behaviour-cloning round"""
+    warm_start_rounds: int = 2
+    """behaviour-cloning rounds: round 1 follows the teacher, later rounds the student with
+    the teacher's labels (DAgger), every round refits on all data"""
     eval_episodes: int = 32
     """held-out episodes per evaluated policy (paired: every policy sees the same ones)"""
     tune_episodes: int = 8
@@ -197,6 +204,8 @@ class Config:
         check_name(self.exp_name, "--exp-name")
         if not 0 <= self.seed <= MAX_SEED:
             raise ValueError(f"--seed must be in [0, {MAX_SEED}], got {self.seed}")
+        if self.train_seeds > 1 and self.seed + self.train_seeds - 1 > MAX_SEED:
+            raise ValueError(f"--seed + --train-seeds - 1 must be at most {MAX_SEED}")
         from etc_envs.reward import check_objective, check_reward_mode
         from etc_envs.scenarios import SCENARIO_NAMES
 
@@ -221,7 +230,8 @@ class Config:
             except ValueError as exc:
                 raise ValueError(f"--{name}: {exc}") from None
         for name in ("total_timesteps", "teams", "n_steps", "n_minibatches", "n_epochs",
-                     "warm_start_steps", "eval_episodes", "tune_episodes", "checkpoint_freq"):
+                     "warm_start_steps", "warm_start_rounds", "eval_episodes", "tune_episodes",
+                     "checkpoint_freq", "train_seeds"):
             if getattr(self, name) < 1:
                 raise ValueError(f"--{name.replace('_', '-')} must be >= 1, "
                                  f"got {getattr(self, name)}")
@@ -239,7 +249,7 @@ class Config:
             raise ValueError("--safety-threshold must be positive and finite (or None), "
                              f"got {self.safety_threshold}")
         check_horizon(self.horizon, training_scenarios(self, horizon=None), "--horizon")
-        if self.warm_start != "none":
+        if self.warm_start not in ("none", "best"):
             from baselines.spec import parse_policy
 
             try:
@@ -383,44 +393,96 @@ def training_scenarios(cfg: Config, horizon: float | None | object = _KEEP) -> l
     return [make_scenario(name, horizon=horizon) for name in cfg.scenarios]
 
 
-def warm_start(model, env, spec: str, steps: int, seed: int, epochs: int = 20,  # noqa: ANN001
-               batch: int = 4096, *, trust: bool = False) -> float:
-    """Behaviour-clone an analytic trigger into ``model``'s policy; returns its accuracy.
+def warm_start(model, env, spec: str | list[str], steps: int, seed: int,  # noqa: ANN001
+               epochs: int = 20, batch: int = 4096, *, rounds: int = 1,
+               trust: bool = False) -> dict[str, float]:
+    """Behaviour-clone an analytic trigger into ``model``'s policy (DAgger after round 1).
 
-    The trigger (a policy SPEC such as ``etc`` or ``relative:0.1``) runs on the training
-    simulators for ``steps`` steps; the shared policy is fitted to its decisions on every
-    agent's local observation. The paper trigger is a function of that observation
-    (feature 0 is ``‖e_i‖/g(t)``; it fires at 1), so the policy can represent it. Starting PPO
-    there, instead of from a coin flip per step, lets it look for improvements on it.
-    ``trust`` is passed to :func:`baselines.spec.parse_policy` (a model zip as the teacher).
+    Round 1 runs the teacher (a policy SPEC such as ``etc`` or ``mixed:0.01,0.02``, or one
+    SPEC per training simulator) on the training simulators for ``steps`` steps and fits the
+    shared policy to its decisions on every agent's local observation. Each later round runs
+    the *student* (the policy's most likely action) for ``steps`` steps, labels every state
+    with the teacher's decision there, and refits on all data so far (DAgger, Ross et al.
+    2011): a student that misses a broadcast sees where that leads and what the teacher does
+    there. The paper trigger is a function of the observation (feature 0 is ``‖e_i‖/g(t)``;
+    it fires at 1), so the policy can represent it; the other rules are close to functions of
+    it. ``trust`` is passed to :func:`baselines.spec.parse_policy` (a model zip as teacher).
+
+    Returns:
+        ``accuracy`` (on all data), ``send_fraction`` (the teacher's) and
+        ``predicted_send_fraction`` (the student's, on the same states).
     """
     import torch
 
     from baselines.spec import parse_policy
 
-    policies = [parse_policy(spec, trust=trust) for _ in env.sims]
-    obs = env.reset()
-    xs, ys = [], []
-    for _ in range(steps):
-        actions = np.concatenate([pol(sim).ravel() for pol, sim in zip(policies, env.sims,
-                                                                        strict=True)])
-        xs.append(obs)
-        ys.append(actions)
-        obs, _, _, _ = env.step(actions.astype(np.int64))
-    x = torch.as_tensor(np.concatenate(xs))
-    y = torch.as_tensor(np.concatenate(ys)).long()
+    specs = [spec] * len(env.sims) if isinstance(spec, str) else list(spec)
+    teachers = [parse_policy(s, trust=trust) for s in specs]
     policy = model.policy
     optim = torch.optim.Adam(policy.parameters(), lr=1e-3)
     gen = torch.Generator().manual_seed(seed)
-    for _ in range(epochs):
-        for idx in torch.randperm(len(x), generator=gen).split(batch):
-            loss = -policy.get_distribution(x[idx]).log_prob(y[idx]).mean()
-            optim.zero_grad()
-            loss.backward()
-            optim.step()
+    xs: list[np.ndarray] = []
+    ys: list[np.ndarray] = []
+    for round_ in range(max(1, int(rounds))):
+        obs = env.reset()
+        for pol, sim in zip(teachers, env.sims, strict=True):
+            if hasattr(pol, "reset"):
+                pol.reset(sim)
+        for _ in range(steps):
+            labels = np.concatenate([pol(sim).ravel() for pol, sim in zip(teachers, env.sims,
+                                                                          strict=True)])
+            xs.append(obs)
+            ys.append(labels)
+            if round_ == 0:
+                act = labels
+            else:
+                with torch.no_grad():
+                    act = policy.get_distribution(torch.as_tensor(obs)).distribution.probs
+                    act = act.argmax(-1).numpy()
+            obs, _, _, _ = env.step(np.asarray(act).astype(np.int64))
+        x = torch.as_tensor(np.concatenate(xs))
+        y = torch.as_tensor(np.concatenate(ys)).long()
+        for _ in range(epochs):
+            for idx in torch.randperm(len(x), generator=gen).split(batch):
+                loss = -policy.get_distribution(x[idx]).log_prob(y[idx]).mean()
+                optim.zero_grad()
+                loss.backward()
+                optim.step()
     with torch.no_grad():
         pred = policy.get_distribution(x).distribution.probs.argmax(-1)
-    return float((pred == y).float().mean())
+    return {"accuracy": float((pred == y).float().mean()),
+            "send_fraction": float(y.float().mean()),
+            "predicted_send_fraction": float(pred.float().mean())}
+
+
+#: Families a ``--warm-start best`` teacher comes from: the zero-order-hold rules (the
+#: learned policy broadcasts positions only; ``predictive`` needs the first-order hold).
+TEACHER_FAMILIES: tuple[str, ...] = ("etc", "periodic", "mixed", "dynamic")
+_TEACHERS: dict[tuple[str, float, int, bool], str] = {}
+
+
+def best_teacher(scenario: Any, price: float, *, episodes: int = 8,
+                 quick: bool = False) -> str:
+    """The SPEC of the best tuned zero-order-hold rule at ``price`` on ``scenario``.
+
+    Each family of :data:`TEACHER_FAMILIES` is tuned on the tuning seeds
+    (:func:`etc_envs.experiments.tuning.tune_families`); the teacher is the point tuned for λ
+    with the least ``J_λ = comm_error/ℓ + λ·rate`` *on the tuning seeds*. The held-out seeds
+    are never used (the point is re-evaluated on tuning seeds only). Cached per scenario.
+    """
+    from etc_envs.experiments.tuning import TUNE_SEED, tune_families
+
+    key = (scenario.name, float(price), int(episodes), bool(quick))
+    if key not in _TEACHERS:
+        rows = tune_families(scenario, TEACHER_FAMILIES, tune_episodes=episodes,
+                             eval_episodes=2, eval_seed=TUNE_SEED, prices=(price,),
+                             quick=quick)
+        ell = scenario.length_scale
+        tuned = [r for r in rows if r["family"] in TEACHER_FAMILIES
+                 and any(math.isclose(price, q) for q in r["tuned_for"])]
+        best = min(tuned, key=lambda r: r["tune_error"] / ell + price * r["tune_rate"])
+        _TEACHERS[key] = str(best["spec"])
+    return _TEACHERS[key]
 
 
 def build_model(cfg: Config, env, run_dir: Path):  # noqa: ANN001, ANN201 - SB3 objects
@@ -433,6 +495,15 @@ def build_model(cfg: Config, env, run_dir: Path):  # noqa: ANN001, ANN201 - SB3 
                gae_lambda=cfg.gae_lambda, ent_coef=cfg.ent_coef, seed=cfg.seed,
                policy_kwargs={"net_arch": [64, 64]},
                tensorboard_log=str(run_dir / "tb"), device="cpu", verbose=0)
+
+
+def model_tag(cfg: Config, price: float) -> str:
+    """The name of a run's model for ``price`` and ``cfg.seed``.
+
+    ``lambda0.001`` with one training seed, ``lambda0.001_seed2`` with several; the model's
+    zip is ``model_<tag>.zip`` and its checkpoints are in ``checkpoints/<tag>/``.
+    """
+    return f"lambda{price:g}" if cfg.train_seeds == 1 else f"lambda{price:g}_seed{cfg.seed}"
 
 
 def train_one(cfg: Config, price: float, run_dir: Path,
@@ -457,7 +528,7 @@ def train_one(cfg: Config, price: float, run_dir: Path,
 
     from etc_envs.envs.sb3_vec_env import TriggerVecEnv
 
-    tag = f"lambda{price:g}"
+    tag = model_tag(cfg, price)
     model_path = run_dir / f"model_{tag}.zip"
     ckpt_dir = run_dir / "checkpoints" / tag
     if start is _KEEP:
@@ -482,9 +553,16 @@ def train_one(cfg: Config, price: float, run_dir: Path,
         model._n_updates = start.n_updates
         print(f"resuming {tag} from {start.path} at {model.num_timesteps} agent-steps")
     elif cfg.warm_start != "none":
-        acc = warm_start(model, env.venv, cfg.warm_start, cfg.warm_start_steps, cfg.seed,
-                         trust=cfg.trust_policy_file)
-        print(f"{tag}: warm start from {cfg.warm_start}, accuracy {acc:.4f}")
+        specs: str | list[str] = cfg.warm_start
+        if cfg.warm_start == "best":
+            specs = [best_teacher(sc, price, episodes=cfg.tune_episodes, quick=cfg.quick_eval)
+                     for sc in training_scenarios(cfg)]   # one simulator per scenario
+        fit = warm_start(model, env.venv, specs, cfg.warm_start_steps, cfg.seed,
+                         rounds=cfg.warm_start_rounds, trust=cfg.trust_policy_file)
+        teacher = ", ".join(dict.fromkeys([specs] if isinstance(specs, str) else specs))
+        print(f"{tag}: warm start from {teacher} ({cfg.warm_start_rounds} rounds), accuracy "
+              f"{fit['accuracy']:.4f}, sends {fit['predicted_send_fraction']:.4f} "
+              f"(teacher {fit['send_fraction']:.4f})")
     remaining = cfg.total_timesteps - model.num_timesteps
     if remaining > 0:
         every = max(1, cfg.checkpoint_freq // env.num_envs)

@@ -122,6 +122,7 @@ def test_train_tiny_budget_end_to_end_and_resume(tmp_path, capsys):
 
     train = _train_module()
     args = ["--total-timesteps", "4096", "--out", str(tmp_path), "--eval-episodes", "1",
+            "--train-seeds", "1",
             "--quick-eval", "--no-progress", "--lambdas", "0.01", "--horizon", "2",
             "--eval-scenarios", "paper-sim-all", "--checkpoint-freq", "2048"]
     assert train.main(args) == 0
@@ -176,7 +177,7 @@ def test_same_seed_runs_started_together_are_identical(tmp_path):
     cmd = [sys.executable, str(ROOT / "train.py"), "--total-timesteps", "4096",
            "--eval-episodes", "2", "--quick-eval", "--no-progress", "--lambdas", "0.01",
            "--horizon", "1", "--warm-start-steps", "100", "--eval-scenarios", "paper-sim-all",
-           "--tune-episodes", "1", "--out", str(tmp_path)]
+           "--tune-episodes", "1", "--train-seeds", "1", "--out", str(tmp_path)]
     procs = [subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
              for _ in range(2)]
     for proc in procs:
@@ -188,6 +189,28 @@ def test_same_seed_runs_started_together_are_identical(tmp_path):
     assert a.keys() == b.keys()
     for key in a:
         assert torch_equal(a[key], b[key]), key
+
+
+def test_train_several_seeds_report_iqm_over_seeds(tmp_path, capsys):
+    train = _train_module()
+    args = ["--total-timesteps", "2048", "--out", str(tmp_path), "--eval-episodes", "2",
+            "--train-seeds", "2", "--seed", "5", "--quick-eval", "--no-progress",
+            "--lambdas", "0.001", "--horizon", "1", "--warm-start-steps", "50",
+            "--tune-episodes", "1", "--eval-scenarios", "paper-sim-all"]
+    assert train.main(args) == 0
+    out = capsys.readouterr().out
+    assert "warm start from " in out   # the best tuned zero-order-hold rule at λ
+    (run,) = tmp_path.iterdir()
+    for seed in (5, 6):
+        assert (run / f"model_lambda0.001_seed{seed}.zip").is_file()
+    summary = json.loads((run / "comparison.json").read_text())
+    (row,) = summary["seed_table"]
+    assert row["seeds"] == [5, 6] and row["lambda"] == 0.001
+    assert len(row["per_seed_ratio"]) == 2 and len(row["j_ranks"]) == 2
+    ratios = [r for r in row["per_seed_ratio"] if r is not None]
+    if len(ratios) == 2:   # IQM of two values is their mean
+        assert row["events_ratio_vs_best"] == pytest.approx(sum(ratios) / 2)
+    assert "## Learned front over training seeds" in (run / "report.md").read_text()
 
 
 def torch_equal(x, y) -> bool:

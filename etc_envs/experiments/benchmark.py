@@ -69,6 +69,7 @@ def run_benchmark(scenarios: Sequence[Scenario], out_dir: str | Path, *,
                   eval_seed: int = EVAL_SEED, quick: bool = False,
                   safety_threshold: float | None = None, title: str = "etc-envs benchmark",
                   notes: Sequence[str] = (), extra_points: Sequence[dict[str, Any]] = (),
+                  policy_fields: Mapping[str, Mapping[str, Any]] | None = None,
                   progress: bool = False) -> tuple[list[dict[str, Any]], Path]:
     """Tune the families, evaluate the policies held out, write the report.
 
@@ -89,6 +90,8 @@ def run_benchmark(scenarios: Sequence[Scenario], out_dir: str | Path, *,
         notes: lines under the title.
         extra_points: policy rows evaluated elsewhere (:func:`evaluate_policy_row` with the
             same held-out episodes), added to their scenario's comparison.
+        policy_fields: extra fields of each policy label's rows (``lambda`` and
+            ``train_seed`` put a policy in the report's table over training seeds).
         progress: progress bars.
 
     Returns:
@@ -98,18 +101,24 @@ def run_benchmark(scenarios: Sequence[Scenario], out_dir: str | Path, *,
 
     policies = dict(policies or {})
     prices = dict(prices or {})
+    fields = dict(policy_fields or {})
+    # the families are also tuned for every policy's own λ (its J_λ table)
+    tune_prices = tuple(sorted({*DEFAULT_PRICES, *prices.values(),
+                                *(p["price"] for p in extra_points if p.get("price"))}))
     points: list[dict[str, Any]] = []
     start = time.time()
     for scenario in scenarios:
         t0 = time.time()
         points += tune_families(scenario, families, tune_episodes=tune_episodes,
                                 eval_episodes=eval_episodes, tune_seed=tune_seed,
-                                eval_seed=eval_seed, quick=quick, progress=progress)
+                                eval_seed=eval_seed, prices=tune_prices, quick=quick,
+                                progress=progress)
         for label, policy in policies.items():
             pol = parse_policy(policy) if isinstance(policy, str) else policy
-            points.append(evaluate_policy_row(
+            points.append({**evaluate_policy_row(
                 scenario, pol, label=label, episodes=eval_episodes, seed=eval_seed,
-                safety_threshold=safety_threshold, price=prices.get(label)))
+                safety_threshold=safety_threshold, price=prices.get(label)),
+                **fields.get(label, {})})
         points += [p for p in extra_points if p["scenario"] == scenario.name]
         if progress:
             print(f"benchmark: {scenario.name} done in {time.time() - t0:.0f} s", flush=True)
@@ -119,7 +128,7 @@ def run_benchmark(scenarios: Sequence[Scenario], out_dir: str | Path, *,
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     report = write_report(points, out, {s.name: s for s in scenarios}, title=title,
-                          notes=lines, prices=DEFAULT_PRICES)
+                          notes=lines, prices=tune_prices)
     (out / "points.json").write_text(json.dumps(points, indent=0, default=_default))
     return points, report
 

@@ -46,7 +46,7 @@ from etc_envs.experiments.tuning import TUNED_FAMILIES, point_row
 from etc_envs.scenarios import Scenario
 
 __all__ = ["Front", "hypervolume", "hv_box", "policy_row", "compare_policy", "family_table",
-           "j_table", "write_report", "CSV_FIELDS", "REPORT_RATES", "BEYOND"]
+           "j_table", "seed_table", "write_report", "CSV_FIELDS", "REPORT_RATES", "BEYOND"]
 
 #: Columns of ``pareto.csv``.
 CSV_FIELDS = ("scenario", "family", "spec", "label", "events_per_agent_per_s",
@@ -218,13 +218,15 @@ def _best(fronts: dict[str, Front], *, error: float | None = None,
 
 
 def compare_policy(point: dict[str, Any], points: Sequence[dict[str, Any]], *,
-                   seed: int = 0) -> list[dict[str, Any]]:
+                   seed: int = 0, samples: bool = False) -> list[dict[str, Any]]:
     """One row per family (and ``best``): the policy's ratios with 95 % paired intervals.
 
     Args:
         point: the policy's row (same scenario and held-out episodes as ``points``).
         points: the scenario's family rows.
         seed: seed of the bootstrap.
+        samples: also return each row's bootstrap samples of the events ratio
+            (``events_ratio_samples``, one per paired resample of the episodes).
 
     Returns:
         Rows with ``family``, ``family_rate`` (its events at the policy's error, NaN beyond
@@ -268,7 +270,70 @@ def compare_policy(point: dict[str, Any], points: Sequence[dict[str, Any]], *,
             "family_error": f_err, "error_ratio": err_p / f_err,
             "error_ratio_ci": percentile_interval(er) if math.isfinite(f_err) else None,
             "error_where": er_where,
+            **({"events_ratio_samples": ev} if samples else {}),
         })
+    return rows
+
+
+def seed_table(points: Sequence[dict[str, Any]], scenarios: dict[str, Scenario], *,
+               seed: int = 0) -> list[dict[str, Any]]:
+    """The learned front over training seeds: one row per scenario, λ and training set.
+
+    Policy rows with ``lambda`` and ``train_seed`` are grouped (``train_scenario`` too, when
+    a sweep trains on several). Per group: the IQM over seeds of each seed's events ratio to
+    the best tuned family at the seed's own ``comm_error``, with a 95 % stratified bootstrap
+    interval (each resample draws the seeds with replacement and the held-out episodes, paired
+    with the families'); the IQM of rate and ``comm_error`` (:func:`stratified_iqm_ci`); each
+    seed's ``J_λ`` rank among the families tuned for λ; diverged episodes. A seed whose ratio is
+    not a number (beyond a family's sweep) makes the group's ratio not a number, with the
+    reason in ``where``.
+    """
+    from etc_envs.experiments.stats import N_RESAMPLES, iqm, stratified_iqm_ci
+
+    groups: dict[tuple[str, float, str], list[dict[str, Any]]] = {}
+    for p in points:
+        if p["family"] == "learned" and p.get("lambda") is not None \
+                and p.get("train_seed") is not None:
+            key = (p["scenario"], float(p["lambda"]), str(p.get("train_scenario") or ""))
+            groups.setdefault(key, []).append(p)
+    rows = []
+    for (name, lam, trained_on), members in sorted(groups.items()):
+        members = sorted(members, key=lambda p: p["train_seed"])
+        sc = scenarios[name]
+        fam_points = [q for q in points if q["scenario"] == name and q["family"] != "learned"]
+        ratios, boots, wheres, ranks = [], [], [], []
+        for p in members:
+            comp = compare_policy(p, fam_points, seed=seed, samples=True)
+            best = next((c for c in comp if c["family"] == "best"), None)
+            ratios.append(math.nan if best is None else best["events_ratio"])
+            boots.append(np.full(N_RESAMPLES, math.nan) if best is None
+                         else best["events_ratio_samples"])
+            wheres.append("no tuned family" if best is None else best["events_where"])
+            jt = j_table(p, fam_points, lam, sc.length_scale, sc.dt, seed=seed)
+            ranks.append(next(r["rank"] for r in jt if r["who"] == "policy"))
+        ok = all(math.isfinite(r) for r in ratios)
+        ratio, ci = (iqm(ratios), None) if ok else (math.nan, None)
+        if ok and len(members) > 1:
+            rng = np.random.default_rng(seed)
+            picks = rng.integers(0, len(members), size=(N_RESAMPLES, len(members)))
+            stacked = np.stack(boots)   # (seeds, resamples)
+            ci = percentile_interval(np.array([iqm(stacked[pick, r])
+                                               for r, pick in enumerate(picks)]))
+        rate, rate_ci = stratified_iqm_ci(
+            [np.asarray(p["per_episode"]["events_per_agent_per_s"]) for p in members],
+            seed=seed)
+        err, err_ci = stratified_iqm_ci(
+            [np.asarray(p["per_episode"]["comm_error"]) for p in members], seed=seed)
+        rows.append({"scenario": name, "lambda": lam, "train_scenario": trained_on,
+                     "seeds": [p["train_seed"] for p in members],
+                     "events_ratio_vs_best": ratio, "events_ratio_vs_best_ci": ci,
+                     "per_seed_ratio": ratios,
+                     "where": "; ".join(dict.fromkeys(w for w in wheres if w)),
+                     "rate_iqm": rate, "rate_iqm_ci": rate_ci,
+                     "comm_error_iqm": err, "comm_error_iqm_ci": err_ci,
+                     "j_ranks": ranks, "j_entries": len(jt),
+                     "diverged_episodes": sum(int(p.get("diverged_episodes") or 0)
+                                              for p in members)})
     return rows
 
 
@@ -541,6 +606,33 @@ def write_report(points: Sequence[dict[str, Any]], out_dir: str | Path,
                                     _ci(r["minus_policy"], r["minus_policy_ci"])) + " |")
             lines.append("")
             summary[name]["policies"][p["label"]] = {"compare": comp, "J": js}
+    seeds = seed_table(points, scenarios)
+    if seeds:
+        lines += ["## Learned front over training seeds", "",
+                  "Per scenario and λ: the interquartile mean (IQM) over training seeds of each "
+                  "seed's events ratio to the best tuned family at that seed's comm_error "
+                  "(< 1: fewer events than the best analytic rule for the same deviation), "
+                  "with a 95 % stratified bootstrap interval over seeds and held-out episodes; "
+                  "IQM rate and comm_error; each seed's J_λ rank among the families tuned for "
+                  "λ (1: best).", "",
+                  "| scenario | λ | seeds | IQM events/agent/s | IQM comm_error | events ratio "
+                  "vs best (IQM) | per seed | J_λ ranks | diverged |",
+                  "|---|---|---|---|---|---|---|---|---|"]
+        for r in seeds:
+            where = f" ({r['where']})" if r["where"] else ""
+            lines.append("| " + " | ".join([
+                r["scenario"] + (f" (trained on {r['train_scenario']})"
+                                 if r["train_scenario"] else ""),
+                f"{r['lambda']:g}", str(len(r["seeds"])),
+                _ci(r["rate_iqm"], r["rate_iqm_ci"]), _ci(r["comm_error_iqm"],
+                                                          r["comm_error_iqm_ci"]),
+                _ci(r["events_ratio_vs_best"], r["events_ratio_vs_best_ci"],
+                    "" if math.isfinite(r["events_ratio_vs_best"]) else "not a number"),
+                ", ".join(_fmt(x, 3) for x in r["per_seed_ratio"]) + where,
+                ", ".join(f"{k}/{r['j_entries']}" for k in r["j_ranks"]),
+                str(r["diverged_episodes"])]) + " |")
+        lines.append("")
+        summary["seed_table"] = [{k: v for k, v in r.items()} for r in seeds]
     lines += ["## All points", "",
               "| scenario | family | policy | events/agent/s | comm_error | mean ‖δ‖ | "
               "diverged | tuned for λ |", "|---|---|---|---|---|---|---|---|"]
