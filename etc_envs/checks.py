@@ -9,14 +9,25 @@ show the value (shortened).
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Callable
 from typing import Any, TypeVar
 
 import numpy as np
 
-__all__ = ["real", "integer", "probability", "optional", "short"]
+__all__ = ["real", "integer", "probability", "optional", "short", "is_real", "is_integer"]
 
 T = TypeVar("T")
+
+
+def is_real(value: Any) -> bool:
+    """True for real numbers (Python and NumPy), False for bools and everything else."""
+    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+
+
+def is_integer(value: Any) -> bool:
+    """True for integers (Python and NumPy), False for bools and everything else."""
+    return isinstance(value, numbers.Integral) and not isinstance(value, (bool, np.bool_))
 
 
 def short(value: Any, limit: int = 80) -> str:

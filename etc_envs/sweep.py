@@ -43,9 +43,12 @@ from etc_envs.training import (
     EVAL_SEED,
     MAX_SEED,
     Config,
+    best_teacher,
     check_horizon,
     check_name,
+    known_teachers,
     parse_cli,
+    remember_teachers,
     seed_everything,
     train_one,
 )
@@ -73,6 +76,9 @@ class SweepConfig:
     """every trial's configuration (its --lambdas and --scenarios are grid axes)"""
     seeds: tuple[int, ...] = (1, 2, 3)
     """training seeds, a grid axis (each trial's --seed)"""
+    mix: bool = False
+    """train every trial on all --scenarios together (one policy for all of them) instead of
+    one trial per training scenario"""
     eval_horizon: float | None = None
     """evaluation episode length in s (default: the scenario's)"""
     name: str | None = None
@@ -110,9 +116,14 @@ class SweepConfig:
         self.name = check_name(self.name or f"sweep__{int(time.time())}", "--name")
         if self.storage is not None and "://" not in self.storage:
             check_output_dir(self.storage, "--storage")
-        for scenario in self.base.scenarios:   # the rest of what a trial checks
+        for scenario in self.train_sets:   # the rest of what a trial checks
             trial_config(self.base, self.base.lambdas[0], self.seeds[0], scenario,
                          str(self.out_dir / "trials"))
+
+    @property
+    def train_sets(self) -> list[str]:
+        """The scenario axis: each training scenario, or all of them joined by ``+``."""
+        return ["+".join(self.base.scenarios)] if self.mix else list(self.base.scenarios)
 
     @property
     def out_dir(self) -> Path:
@@ -135,8 +146,8 @@ def trial_config(base: Config, lam: float, seed: int, scenario: str, trials_dir:
     Its ``__post_init__`` checks it again.
     """
     return dataclasses.replace(base, seed=int(seed), lambdas=(float(lam),),
-                               scenarios=(str(scenario),), distribution=None, progress=False,
-                               out=str(trials_dir), resume=None)
+                               scenarios=tuple(str(scenario).split("+")), distribution=None,
+                               progress=False, out=str(trials_dir), resume=None, train_seeds=1)
 
 
 def trial_label(lam: float, seed: int, scenario: str, multi_scenario: bool) -> str:
@@ -173,6 +184,7 @@ def run_trial(config: dict[str, Any]) -> dict[str, Any]:
 
     lam, seed, scenario = float(config["lam"]), int(config["seed"]), str(config["scenario"])
     cfg = trial_config(Config(**config["base"]), lam, seed, scenario, config["trials_dir"])
+    remember_teachers(config.get("teachers") or {})
     seed_everything(seed)
     run_dir = Path(config["trials_dir"]) / f"{scenario}__lambda{lam:g}__seed{seed}"
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -191,6 +203,19 @@ def run_trial(config: dict[str, Any]) -> dict[str, Any]:
             "events_per_agent_per_s": float(np.mean([p["events_per_agent_per_s"]
                                                      for p in points])),
             "train_seconds": train_s, "wall_seconds": time.time() - t0, "model": str(model)}
+
+
+def _teachers(cfg: SweepConfig) -> dict[str, str]:
+    """With ``--warm-start best``: every training scenario's teacher at every λ, chosen once."""
+    if cfg.base.warm_start != "best":
+        return {}
+    from etc_envs.scenarios import make_scenario
+
+    for scenario in cfg.base.scenarios:
+        sc = make_scenario(scenario, horizon=cfg.base.horizon)
+        for lam in cfg.base.lambdas:
+            best_teacher(sc, lam, episodes=cfg.base.tune_episodes, quick=cfg.base.quick_eval)
+    return known_teachers()
 
 
 def _tune_trial(config: dict[str, Any]) -> None:
@@ -245,9 +270,10 @@ def run_sweep(cfg: SweepConfig) -> tuple[list[dict[str, Any]], list[dict[str, An
     param_space = {
         "lam": tune.grid_search(list(base.lambdas)),
         "seed": tune.grid_search(list(cfg.seeds)),
-        "scenario": tune.grid_search(list(base.scenarios)),
+        "scenario": tune.grid_search(cfg.train_sets),
         "base": dataclasses.asdict(base), "eval_horizon": cfg.eval_horizon,
-        "multi_scenario": len(base.scenarios) > 1, "trials_dir": str(out_dir / "trials"),
+        "multi_scenario": len(cfg.train_sets) > 1, "trials_dir": str(out_dir / "trials"),
+        "teachers": _teachers(cfg),
     }
     tuner = tune.Tuner(
         tune.with_resources(_tune_trial, {"cpu": cfg.cpus_per_trial}),

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from etc_envs.checks import optional, real, short
+from etc_envs.checks import is_integer, optional, real, short
 from etc_envs.core import Simulator
 from etc_envs.reward import Objective, Reward, RewardMode
 from etc_envs.scenarios import Scenario, make_scenario
@@ -37,7 +37,7 @@ def check_seed(seed: Any) -> int | None:
     """
     if seed is None:
         return None
-    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
+    if not is_integer(seed):
         raise ValueError(f"seed must be an integer or None, got {short(seed)}")
     if seed < 0:
         raise ValueError(f"seed must be >= 0, got {seed}")

@@ -20,16 +20,17 @@ import dataclasses
 import io
 import json
 import math
-import numbers
 import random
 import re
 import sys
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
 import numpy as np
 
+from etc_envs.checks import is_integer, is_real
 from etc_envs.experiments.tuning import EVAL_SEED
 from etc_envs.runs import (
     AtomicCheckpoint,
@@ -41,7 +42,8 @@ from etc_envs.runs import (
 
 __all__ = ["Config", "EVAL_SEED", "MAX_SEED", "parse_cli", "explicit_fields",
            "seed_everything", "training_scenarios", "warm_start", "best_teacher",
-           "TEACHER_FAMILIES", "build_model", "model_tag", "train_one",
+           "TEACHER_FAMILIES", "remember_teachers", "known_teachers", "build_model",
+           "model_tag", "train_one",
            "resume_config", "check_name", "check_horizon", "check_prices"]
 
 T = TypeVar("T")
@@ -283,10 +285,10 @@ def _typed(value: object, kind: str, flag: str) -> Any:
     if kind == "bool":
         ok = isinstance(value, bool)
     elif kind == "int":
-        ok = isinstance(value, numbers.Integral) and not isinstance(value, (bool, np.bool_))
+        ok = is_integer(value)
         value = int(value) if ok else value  # type: ignore[call-overload]
     elif kind == "float":
-        ok = isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+        ok = is_real(value)
         value = float(value) if ok else value  # type: ignore[arg-type]
     else:
         ok = isinstance(value, str)
@@ -459,6 +461,22 @@ def warm_start(model, env, spec: str | list[str], steps: int, seed: int,  # noqa
 #: learned policy broadcasts positions only; ``predictive`` needs the first-order hold).
 TEACHER_FAMILIES: tuple[str, ...] = ("etc", "periodic", "mixed", "dynamic")
 _TEACHERS: dict[tuple[str, float, int, bool], str] = {}
+
+
+def remember_teachers(teachers: Mapping[str, str]) -> None:
+    """Take teachers chosen elsewhere (``{key: spec}`` from :func:`known_teachers`).
+
+    A sweep chooses them once in the driver and gives them to every trial, so that no trial
+    tunes the families again.
+    """
+    for key, spec in teachers.items():
+        name, price, episodes, quick = json.loads(key)
+        _TEACHERS[(str(name), float(price), int(episodes), bool(quick))] = str(spec)
+
+
+def known_teachers() -> dict[str, str]:
+    """The teachers chosen so far in this process, as JSON-able ``{key: spec}``."""
+    return {json.dumps(list(key)): spec for key, spec in _TEACHERS.items()}
 
 
 def best_teacher(scenario: Any, price: float, *, episodes: int = 8,

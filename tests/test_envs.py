@@ -371,3 +371,20 @@ def test_vector_env_accepts_a_seed_list_and_rejects_non_binary_actions():
     env.reset(seed=0)
     with pytest.raises(ValueError, match="0 \\(hold\\) or 1"):
         env.step(np.full(11, -3))
+
+
+def test_gymnasium_env_raises_when_stepped_past_its_horizon():
+    import gymnasium as gym
+
+    import etc_envs  # noqa: F401 - registers the ids
+
+    env = gym.make("etc_envs/LeaderFollower-v0", scenario="paper-sim-all", horizon=0.02)
+    env.reset(seed=0)
+    truncated, steps = False, 0
+    while not truncated:
+        _, _, terminated, truncated, _ = env.step(env.action_space.sample())
+        steps += 1
+        assert not terminated
+    assert steps == 4   # 0.02 s at 5 ms
+    with pytest.raises(RuntimeError, match="episode is over"):
+        env.unwrapped.step(env.action_space.sample())

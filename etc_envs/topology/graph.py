@@ -22,6 +22,8 @@ from typing import Any
 import networkx as nx
 import numpy as np
 
+from etc_envs.checks import is_integer, is_real
+
 __all__ = ["Topology", "reachable_from_leader", "MAX_ROBOTS", "MAX_GAIN"]
 
 #: Largest follower count a topology may have (its dense (n, n) weight matrix takes 128 MiB).
@@ -34,14 +36,8 @@ MAX_GAIN = 1e12
 
 # --------------------------------------------------------------------------- helpers
 
-def _is_int(x: Any) -> bool:
-    """Return True for integers (numpy included), False for bools and everything else."""
-    return isinstance(x, numbers.Integral) and not isinstance(x, (bool, np.bool_))
-
-
-def _is_real(x: Any) -> bool:
-    """Return True for real numbers (numpy included), False for bools and everything else."""
-    return isinstance(x, numbers.Real) and not isinstance(x, (bool, np.bool_))
+_is_int = is_integer   # (the shared checks of etc_envs.checks)
+_is_real = is_real
 
 
 _REPR = reprlib.Repr()
