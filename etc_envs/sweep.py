@@ -214,7 +214,8 @@ def _teachers(cfg: SweepConfig) -> dict[str, str]:
     for scenario in cfg.base.scenarios:
         sc = make_scenario(scenario, horizon=cfg.base.horizon)
         for lam in cfg.base.lambdas:
-            best_teacher(sc, lam, episodes=cfg.base.tune_episodes, quick=cfg.base.quick_eval)
+            best_teacher(sc, lam, episodes=cfg.base.tune_episodes, quick=cfg.base.quick_eval,
+                         prices=cfg.base.lambdas)
     return known_teachers()
 
 

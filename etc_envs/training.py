@@ -23,7 +23,7 @@ import math
 import random
 import re
 import sys
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
@@ -479,27 +479,30 @@ def known_teachers() -> dict[str, str]:
     return {json.dumps(list(key)): spec for key, spec in _TEACHERS.items()}
 
 
-def best_teacher(scenario: Any, price: float, *, episodes: int = 8,
-                 quick: bool = False) -> str:
+def best_teacher(scenario: Any, price: float, *, episodes: int = 8, quick: bool = False,
+                 prices: Sequence[float] = ()) -> str:
     """The SPEC of the best tuned zero-order-hold rule at ``price`` on ``scenario``.
 
     Each family of :data:`TEACHER_FAMILIES` is tuned on the tuning seeds
     (:func:`etc_envs.experiments.tuning.tune_families`); the teacher is the point tuned for λ
     with the least ``J_λ = comm_error/ℓ + λ·rate`` *on the tuning seeds*. The held-out seeds
-    are never used (the point is re-evaluated on tuning seeds only). Cached per scenario.
+    are never used (the chosen points are re-evaluated on tuning seeds only). One tuning
+    serves ``price`` and every λ in ``prices`` (each λ's choice does not depend on the
+    others); the teachers are cached per scenario.
     """
     from etc_envs.experiments.tuning import TUNE_SEED, tune_families
 
     key = (scenario.name, float(price), int(episodes), bool(quick))
     if key not in _TEACHERS:
+        wanted = sorted({float(price), *(float(q) for q in prices)})
         rows = tune_families(scenario, TEACHER_FAMILIES, tune_episodes=episodes,
-                             eval_episodes=2, eval_seed=TUNE_SEED, prices=(price,),
-                             quick=quick)
+                             eval_episodes=2, eval_seed=TUNE_SEED, prices=wanted, quick=quick)
         ell = scenario.length_scale
-        tuned = [r for r in rows if r["family"] in TEACHER_FAMILIES
-                 and any(math.isclose(price, q) for q in r["tuned_for"])]
-        best = min(tuned, key=lambda r: r["tune_error"] / ell + price * r["tune_rate"])
-        _TEACHERS[key] = str(best["spec"])
+        for lam in wanted:
+            tuned = [r for r in rows if r["family"] in TEACHER_FAMILIES
+                     and any(math.isclose(lam, q) for q in r["tuned_for"])]
+            best = min(tuned, key=lambda r, lam=lam: r["tune_error"] / ell + lam * r["tune_rate"])
+            _TEACHERS[(scenario.name, lam, int(episodes), bool(quick))] = str(best["spec"])
     return _TEACHERS[key]
 
 
@@ -573,7 +576,8 @@ def train_one(cfg: Config, price: float, run_dir: Path,
     elif cfg.warm_start != "none":
         specs: str | list[str] = cfg.warm_start
         if cfg.warm_start == "best":
-            specs = [best_teacher(sc, price, episodes=cfg.tune_episodes, quick=cfg.quick_eval)
+            specs = [best_teacher(sc, price, episodes=cfg.tune_episodes, quick=cfg.quick_eval,
+                                  prices=cfg.lambdas)
                      for sc in training_scenarios(cfg)]   # one simulator per scenario
         fit = warm_start(model, env.venv, specs, cfg.warm_start_steps, cfg.seed,
                          rounds=cfg.warm_start_rounds, trust=cfg.trust_policy_file)
