@@ -140,7 +140,7 @@ class Config:
     """'random-dag': train on random rooted DAGs of 4-12 robots with random references instead"""
     eval_scenarios: tuple[str, ...] = ("paper-sim-all", "paper-sim-partial")
     """scenarios of the held-out evaluation and Pareto report"""
-    total_timesteps: int = 3_000_000
+    total_timesteps: int = 1_500_000
     """agent-steps of training per communication price"""
     lambdas: tuple[float, ...] = (0.0003, 0.001, 0.003)
     """communication prices λ (one policy per value and training seed)"""
