@@ -51,9 +51,10 @@ class LeaderFollowerEnv(CoreAdapter, gymnasium.Env):
 
     ``Box(-10, 10, (n+1, 12), float32)``: row ``i`` is agent ``i``'s local observation, so
     column ``Num`` of the ``| Num | Observation | Min | Max |`` table of
-    :class:`~etc_envs.envs.LeaderFollowerParallelEnv` (``etc_envs.core.OBSERVATION_FEATURES``:
-    sampling error over ``g(t)``, threshold decay, steps since broadcast, own velocity per step
-    over ``g(t)``, leader access, leader flag, time fraction, in-weight).
+    :class:`~etc_envs.envs.LeaderFollowerParallelEnv`
+    (``etc_envs.observation.OBSERVATION_FEATURES``: sampling error over ``g(t)``, threshold
+    decay, steps since broadcast, own velocity per step over ``g(t)``, leader access, leader
+    flag, time fraction, in-weight).
 
     ## Rewards
 

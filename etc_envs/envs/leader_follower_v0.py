@@ -68,7 +68,7 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
     ## Observation Space
 
     ``Box(-10, 10, (12,), float32)`` per agent, only what that agent knows locally
-    (``etc_envs.core.OBSERVATION_FEATURES``; ``g(t)`` is the scenario's trigger threshold,
+    (``etc_envs.observation.OBSERVATION_FEATURES``; ``g(t)`` is the scenario's trigger threshold,
     values are clipped to ±10):
 
     | Num | Observation                                                  | Min | Max |
