@@ -63,3 +63,37 @@ def test_tiny_sweep_local_merges_learned_and_baselines(tmp_path):
     report = (out / "report.md").read_text()
     assert "learned λ=0.001 seed=1" in report and "learned λ=0.01 seed=1" in report
     assert (out / "pareto.png").stat().st_size > 0
+
+
+def test_mix_trains_one_policy_on_every_scenario(tmp_path):
+    cfg = sweep.parse_args(["--scenarios", "paper-sim-all", "stop-and-go", "--mix",
+                            "--seeds", "4", "--out", str(tmp_path), "--name", "m"])
+    assert cfg.train_sets == ["paper-sim-all+stop-and-go"]
+    from etc_envs.sweep import trial_config
+
+    trial = trial_config(cfg.base, 0.003, 4, cfg.train_sets[0], str(tmp_path / "t"))
+    assert trial.scenarios == ("paper-sim-all", "stop-and-go") and trial.seed == 4
+    assert trial.lambdas == (0.003,) and trial.train_seeds == 1 and not trial.progress
+    plain = sweep.parse_args(["--scenarios", "paper-sim-all", "stop-and-go", "--out",
+                              str(tmp_path)])
+    assert plain.train_sets == ["paper-sim-all", "stop-and-go"]
+
+
+def test_teachers_chosen_once_reach_the_trials():
+    from etc_envs import training
+
+    saved = dict(training._TEACHERS)
+    try:
+        training._TEACHERS.clear()
+        training.remember_teachers({'["paper-sim-all", 0.001, 8, false]': "mixed:0.01,0.02"})
+        assert training.known_teachers() == {'["paper-sim-all", 0.001, 8, false]':
+                                             "mixed:0.01,0.02"}
+
+        class Named:
+            name = "paper-sim-all"
+
+        # a remembered teacher is used as is: no tuning runs (it would need a real scenario)
+        assert training.best_teacher(Named(), 0.001) == "mixed:0.01,0.02"
+    finally:
+        training._TEACHERS.clear()
+        training._TEACHERS.update(saved)
