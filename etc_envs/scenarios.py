@@ -180,7 +180,8 @@ class Scenario:
         """Forward-Euler stability of the always-broadcasting loop at this scenario's ``dt``."""
         return analysis.euler_stability(self.topology.pinned_laplacian, self.dt)
 
-    def bounds(self, t: np.ndarray, delta0: float, overshoot: float = 0.0
+    def bounds(self, t: np.ndarray, delta0: float, overshoot: float = 0.0,
+               threshold: ExponentialThreshold | None = None
                ) -> tuple[np.ndarray, np.ndarray]:
         """The paper's printed bound and the valid bound on ``‖δ(t)‖`` under the paper trigger.
 
@@ -188,12 +189,14 @@ class Scenario:
             t: times (s).
             delta0: ``‖δ(0)‖``.
             overshoot: largest distance an agent moves in one ``dt`` (adds to ``g``).
+            threshold: the ``g`` of the theorem (default: the scenario's trigger threshold;
+                a safety cap ``X`` is ``ExponentialThreshold(X, 0, 0)``).
 
         Returns:
             ``(paper, valid)``; ``paper`` is NaN where ``μ₂ ≥ 0`` (no 2-norm bound).
         """
         rep = self.analysis()
-        n, thr = self.topology.n, self.threshold
+        n, thr = self.topology.n, threshold or self.threshold
         if rep.mu < 0:
             paper = analysis.paper_bound(t, delta0, rep.mu, rep.K, thr, n, self.c_r)
         else:

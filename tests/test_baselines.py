@@ -315,3 +315,20 @@ def test_predictive_runs_on_the_first_order_hold():
     sim = sc.make_simulator(1, seed=0)
     with pytest.raises(ValueError, match="first-order hold"):
         Predictive(0.02)(sim)
+
+
+def test_safety_cap_keeps_the_theorem_bound_with_g_equal_to_the_cap():
+    from etc_envs.analysis import ExponentialThreshold
+    from etc_envs.experiments.metrics import evaluate, rollout, valid_bound_curves
+
+    sc = make_scenario("paper-sim-all", horizon=3.0)
+    lazy = parse_policy("random:0.999")   # almost never broadcasts
+    capped = evaluate(sc, lazy, episodes=4, seed=3, safety_threshold=0.02)
+    assert capped["safety_threshold"] == 0.02 and capped["forced_events"] > 0
+    assert capped["safety_bound_violations"] == 0
+    assert "safety_bound_violations" not in evaluate(sc, lazy, episodes=2, seed=3)
+    # the same check fails without the cap: the bound with g = 0.02 is then no theorem
+    sim = sc.make_simulator(num_envs=4, seed=3, twin=True)
+    ro = rollout(sim, parse_policy("random:0.999"))
+    _, valid = valid_bound_curves(sc, ro, threshold=ExponentialThreshold(0.02, 0.0, 0.0))
+    assert (ro.disagreement > valid).sum() > 0

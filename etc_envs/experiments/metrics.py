@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from etc_envs.analysis import ExponentialThreshold
 from etc_envs.core import MESSAGE_KEYS, Simulator, StepResult
 from etc_envs.experiments.stats import bootstrap_ci
 from etc_envs.reward import Reward
@@ -157,12 +158,15 @@ def inter_event_times(sent: np.ndarray, dt: float) -> list[np.ndarray]:
     return [np.diff(np.flatnonzero(col)) * dt for col in np.asarray(sent, dtype=bool).T]
 
 
-def valid_bound_curves(scenario: Scenario, ro: Rollout) -> tuple[np.ndarray, np.ndarray]:
+def valid_bound_curves(scenario: Scenario, ro: Rollout,
+                       threshold: ExponentialThreshold | None = None
+                       ) -> tuple[np.ndarray, np.ndarray]:
     """Paper and valid bounds ``(B, T+1)`` for each episode of a rollout.
 
     The valid bound adds the overshoot of a trigger checked every ``dt``: the largest
     distance any agent moved in one step (followers: recorded command speed; leader:
-    ``c_r``). A diverged episode's curves are NaN.
+    ``c_r``). A diverged episode's curves are NaN. ``threshold`` is the theorem's ``g``
+    (default: the scenario's).
     """
     paper, valid = [], []
     diverged = ro.diverged if ro.diverged is not None else np.zeros(len(ro.t), bool)
@@ -176,7 +180,7 @@ def valid_bound_curves(scenario: Scenario, ro: Rollout) -> tuple[np.ndarray, np.
             paper.append(nan)
             valid.append(nan)
             continue
-        p, v = scenario.bounds(ro.t, float(d0), overshoot=overshoot)
+        p, v = scenario.bounds(ro.t, float(d0), overshoot=overshoot, threshold=threshold)
         paper.append(p)
         valid.append(v)
     return np.asarray(paper), np.asarray(valid)
@@ -300,7 +304,10 @@ def evaluate(scenario: Scenario, policy: Policy, *, episodes: int = 10, seed: in
         episodes: number of episodes (the batch size).
         seed: seed of the simulator's generator (initial states, random references).
         price: λ for the reported ``return``.
-        safety_threshold: broadcast cap forced by the core.
+        safety_threshold: broadcast cap forced by the core; the result then also has
+            ``safety_bound_violations``, the samples where ``‖δ‖`` exceeds the valid bound of
+            the paper's theorem with ``g ≡ safety_threshold`` (a theorem for every policy
+            under the cap, on ideal links), and ``safety_threshold``.
         progress: show a progress bar.
     """
     if int(episodes) < 1:
@@ -310,7 +317,17 @@ def evaluate(scenario: Scenario, policy: Policy, *, episodes: int = 10, seed: in
         scenario = scenario.with_links(hold=hold)  # the rule's protocol (predictive: velocity)
     sim = scenario.make_simulator(num_envs=int(episodes), seed=seed,
                                   safety_threshold=safety_threshold, twin=True)
-    result = summarize(scenario, rollout(sim, policy, price=price, progress=progress))
+    ro = rollout(sim, policy, price=price, progress=progress)
+    result = summarize(scenario, ro)
+    if safety_threshold is not None:
+        # the cap makes the theorem's hypothesis hold with g ≡ X for ANY policy: at every check
+        # an agent with ‖e_i‖ ≥ X broadcasts; the valid bound's overshoot covers a step
+        cap = ExponentialThreshold(float(safety_threshold), 0.0, 0.0)
+        with np.errstate(all="ignore"):
+            _, valid = valid_bound_curves(scenario, ro, threshold=cap)
+            result["safety_bound_violations"] = int(
+                (ro.disagreement > valid * (1 + 1e-9)).sum())
+        result["safety_threshold"] = float(safety_threshold)
     result["seed"] = int(seed)
     result["policy"] = getattr(policy, "spec", repr(policy))
     return result
