@@ -71,7 +71,6 @@ def check_name(name: object, flag: str) -> str:
     return name
 
 
-
 def check_horizon(horizon: float | None, scenarios: list, flag: str) -> None:
     """``None``, or a finite horizon that every scenario accepts (``>= dt``, no overflow).
 
@@ -120,7 +119,6 @@ def check_prices(prices: object, flag: str) -> tuple[float, ...]:
     if len(set(tags)) != len(tags):
         raise ValueError(f"{flag} has a value twice (as printed with %g: {', '.join(tags)})")
     return tuple(out)
-
 
 
 @dataclass
@@ -296,8 +294,6 @@ def _typed(value: object, kind: str, flag: str) -> Any:
         what = {"bool": "true or false", "int": "an integer", "float": "a number"}
         raise ValueError(f"{flag} must be {what.get(kind, 'a string')}, got {value!r}")
     return value
-
-
 
 
 def parse_cli(cls: type[T], argv: list[str] | None, prog: str) -> T:
@@ -557,7 +553,8 @@ def train_one(cfg: Config, price: float, run_dir: Path,
     assert start is None or isinstance(start, ResumePoint)
     done = 0 if start is None else start.num_timesteps
     # a resumed run's environments continue from fresh seeds, not the first episodes again
-    env = VecMonitor(TriggerVecEnv(training_scenarios(cfg), teams=cfg.teams, price=price,
+    scenarios = training_scenarios(cfg)
+    env = VecMonitor(TriggerVecEnv(scenarios, teams=cfg.teams, price=price,
                                    reward=cfg.reward,  # type: ignore[arg-type]
                                    safety_threshold=cfg.safety_threshold,
                                    seed=cfg.seed + done,
@@ -578,7 +575,7 @@ def train_one(cfg: Config, price: float, run_dir: Path,
         if cfg.warm_start == "best":
             specs = [best_teacher(sc, price, episodes=cfg.tune_episodes, quick=cfg.quick_eval,
                                   prices=cfg.lambdas)
-                     for sc in training_scenarios(cfg)]   # one simulator per scenario
+                     for sc in scenarios]   # one simulator per scenario
         fit = warm_start(model, env.venv, specs, cfg.warm_start_steps, cfg.seed,
                          rounds=cfg.warm_start_rounds, trust=cfg.trust_policy_file)
         teacher = ", ".join(dict.fromkeys([specs] if isinstance(specs, str) else specs))
