@@ -275,8 +275,40 @@ def compare_policy(point: dict[str, Any], points: Sequence[dict[str, Any]], *,
     return rows
 
 
+class _PolicyTables:
+    """Each policy row's :func:`compare_policy` (with samples) and :func:`j_table`, once.
+
+    One report's per-policy sections and its :func:`seed_table` share them.
+    """
+
+    def __init__(self, points: Sequence[dict[str, Any]], scenarios: dict[str, Scenario],
+                 seed: int = 0) -> None:
+        self.scenarios, self.seed = scenarios, seed
+        self.families: dict[str, list[dict[str, Any]]] = {}
+        for p in points:
+            if p["family"] != "learned":
+                self.families.setdefault(p["scenario"], []).append(p)
+        self._compare: dict[tuple[str, str], list[dict[str, Any]]] = {}
+        self._j: dict[tuple[str, str, float], list[dict[str, Any]]] = {}
+
+    def compare(self, point: dict[str, Any]) -> list[dict[str, Any]]:
+        key = (point["scenario"], point["label"])
+        if key not in self._compare:
+            self._compare[key] = compare_policy(point, self.families[point["scenario"]],
+                                                seed=self.seed, samples=True)
+        return self._compare[key]
+
+    def j(self, point: dict[str, Any], price: float) -> list[dict[str, Any]]:
+        key = (point["scenario"], point["label"], float(price))
+        if key not in self._j:
+            sc = self.scenarios[point["scenario"]]
+            self._j[key] = j_table(point, self.families[point["scenario"]], price,
+                                   sc.length_scale, sc.dt, seed=self.seed)
+        return self._j[key]
+
+
 def seed_table(points: Sequence[dict[str, Any]], scenarios: dict[str, Scenario], *,
-               seed: int = 0) -> list[dict[str, Any]]:
+               seed: int = 0, tables: _PolicyTables | None = None) -> list[dict[str, Any]]:
     """The learned front over training seeds: one row per scenario, λ and training set.
 
     Policy rows with ``lambda`` and ``train_seed`` are grouped (``train_scenario`` too, when
@@ -286,9 +318,11 @@ def seed_table(points: Sequence[dict[str, Any]], scenarios: dict[str, Scenario],
     with the families'); the IQM of rate and ``comm_error`` (:func:`stratified_iqm_ci`); each
     seed's ``J_λ`` rank among the families tuned for λ; diverged episodes. A seed whose ratio is
     not a number (beyond a family's sweep) makes the group's ratio not a number, with the
-    reason in ``where``.
+    reason in ``where``. ``tables``: the report's shared comparisons (built here if ``None``).
     """
     from etc_envs.experiments.stats import N_RESAMPLES, iqm, stratified_iqm_ci
+
+    tables = tables or _PolicyTables(points, scenarios, seed)
 
     groups: dict[tuple[str, float, str], list[dict[str, Any]]] = {}
     for p in points:
@@ -299,17 +333,15 @@ def seed_table(points: Sequence[dict[str, Any]], scenarios: dict[str, Scenario],
     rows = []
     for (name, lam, trained_on), members in sorted(groups.items()):
         members = sorted(members, key=lambda p: p["train_seed"])
-        sc = scenarios[name]
-        fam_points = [q for q in points if q["scenario"] == name and q["family"] != "learned"]
         ratios, boots, wheres, ranks = [], [], [], []
         for p in members:
-            comp = compare_policy(p, fam_points, seed=seed, samples=True)
+            comp = tables.compare(p)
             best = next((c for c in comp if c["family"] == "best"), None)
             ratios.append(math.nan if best is None else best["events_ratio"])
             boots.append(np.full(N_RESAMPLES, math.nan) if best is None
                          else best["events_ratio_samples"])
             wheres.append("no tuned family" if best is None else best["events_where"])
-            jt = j_table(p, fam_points, lam, sc.length_scale, sc.dt, seed=seed)
+            jt = tables.j(p, lam)
             ranks.append(next(r["rank"] for r in jt if r["who"] == "policy"))
         ok = all(math.isfinite(r) for r in ratios)
         ratio, ci = (iqm(ratios), None) if ok else (math.nan, None)
@@ -542,6 +574,7 @@ def write_report(points: Sequence[dict[str, Any]], out_dir: str | Path,
              f"({', '.join(TUNED_FAMILIES)}), each on its own front; it is not a number "
              "when a family beyond its sweep could be better still.", ""]
     summary: dict[str, Any] = {}
+    tables = _PolicyTables(points, scenarios)   # each policy compared once
     for name in names:
         sc = scenarios[name]
         pts = [p for p in points if p["scenario"] == name]
@@ -577,7 +610,8 @@ def write_report(points: Sequence[dict[str, Any]], out_dir: str | Path,
                          "always_mean_disagreement": always and always["mean_disagreement"],
                          "policies": {}}
         for p in (q for q in pts if q["family"] == "learned"):
-            comp = compare_policy(p, fam_points)
+            comp = [{k: v for k, v in c.items() if k != "events_ratio_samples"}
+                    for c in tables.compare(p)]
             lines += [f"### {p['label']}: {p['events_per_agent_per_s']:.3g} events/agent/s, "
                       f"comm_error {p['comm_error']:.3g} {sc.units}"
                       + (f", {p['diverged_episodes']} diverged episodes"
@@ -594,7 +628,7 @@ def write_report(points: Sequence[dict[str, Any]], out_dir: str | Path,
             own = [p["price"]] if p.get("price") is not None else list(prices)
             js = {}
             for price in own:
-                jt = j_table(p, fam_points, price, sc.length_scale, sc.dt)
+                jt = tables.j(p, price)
                 js[f"{price:g}"] = jt
                 rank = next(r["rank"] for r in jt if r["who"] == "policy")
                 lines += ["", f"J_λ = comm_error/ℓ + λ·rate at λ = {price:g}: the policy ranks "
@@ -606,7 +640,7 @@ def write_report(points: Sequence[dict[str, Any]], out_dir: str | Path,
                                     _ci(r["minus_policy"], r["minus_policy_ci"])) + " |")
             lines.append("")
             summary[name]["policies"][p["label"]] = {"compare": comp, "J": js}
-    seeds = seed_table(points, scenarios)
+    seeds = seed_table(points, scenarios, tables=tables)
     if seeds:
         lines += ["## Learned front over training seeds", "",
                   "Per scenario and λ: the interquartile mean (IQM) over training seeds of each "
