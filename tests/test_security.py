@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 import sweep
+import train
 from baselines.learned import PRETRAINED, LearnedTrigger, load_model
 from baselines.spec import parse_policy
 from etc_envs import make_scenario, runs
@@ -25,15 +26,6 @@ OPT_IN = "--trust-policy-file"
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _train_module():
-    import importlib.util
-    import sys
-
-    spec = importlib.util.spec_from_file_location("train", ROOT / "train.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["train"] = module  # dataclasses resolve annotations through sys.modules
-    spec.loader.exec_module(module)
-    return module
 
 
 # ------------------------------------------------------------------ helpers
@@ -172,7 +164,6 @@ def test_evil_zip_is_refused_and_its_code_never_runs(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and OPT_IN in err[0]
     # train.py --warm-start validates the spec through parse_policy: rejected, nothing ran
-    train = _train_module()
     assert train.main(["--warm-start", str(evil), "--out", str(tmp_path / "runs")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("train.py: error: --warm-start") and OPT_IN in err[0]
@@ -296,7 +287,6 @@ def _weights(path):
 
 def test_resume_falls_back_past_a_damaged_checkpoint_without_unpickling(
         tmp_path, capsys, no_unpickling):
-    train = _train_module()
     run = tmp_path / "run"
     run.mkdir()
     train.train_one(_tiny_cfg(train, tmp_path), 0.01, run)
@@ -328,7 +318,6 @@ def test_resume_falls_back_past_a_damaged_checkpoint_without_unpickling(
 
 
 def test_resume_never_runs_code_in_a_checkpoint(tmp_path, capsys):
-    train = _train_module()
     run = tmp_path / "run"
     run.mkdir()
     cfg = _tiny_cfg(train, tmp_path, total_timesteps=88, checkpoint_freq=10**6)
@@ -411,18 +400,20 @@ BAD_TRAIN = [
 
 @pytest.mark.parametrize("argv", BAD_TRAIN, ids=" ".join)
 def test_train_bad_input_is_one_line_exit_2_before_any_work(tmp_path, capsys, argv):
-    train = _train_module()
-    out = tmp_path / "runs"
-    assert train.main([*argv, "--out", str(out)]) == 2
+    _assert_refused_before_any_work(train.main, "train.py", argv, tmp_path / "runs", capsys)
+
+
+def _assert_refused_before_any_work(main, prog, argv, out, capsys):
+    """``main`` exits 2 with one ``PROG: error: ... (see --help)`` line and writes nothing."""
+    assert main([*argv, "--out", str(out)]) == 2
     captured = capsys.readouterr()
     err = captured.err.strip().splitlines()
     assert len(err) == 1, captured.err
-    assert err[0].startswith("train.py: error: ") and err[0].endswith("(see --help)")
+    assert err[0].startswith(f"{prog}: error: ") and err[0].endswith("(see --help)")
     assert captured.out == "" and not out.exists()
 
 
 def test_train_out_must_be_a_writable_folder(tmp_path, capsys):
-    train = _train_module()
     afile = tmp_path / "file"
     afile.write_text("x")
     for out in (afile, afile / "below"):
@@ -435,7 +426,6 @@ def test_train_out_must_be_a_writable_folder(tmp_path, capsys):
 @pytest.mark.skipif(hasattr(os, "geteuid") and os.geteuid() == 0,
                     reason="root writes into read-only folders, so chmod cannot make one")
 def test_train_out_read_only_folder(tmp_path, capsys):
-    train = _train_module()
     ro = tmp_path / "ro"
     ro.mkdir()
     ro.chmod(0o555)
@@ -447,7 +437,6 @@ def test_train_out_read_only_folder(tmp_path, capsys):
 
 
 def test_config_checks_itself():
-    train = _train_module()
     for kwargs in ({"gamma": 2.0}, {"lambdas": (math.nan,)}, {"teams": 0}, {"seed": 1.5},
                    {"lambdas": ("x",)}, {"progress": "yes"}, {"exp_name": "../x"}):
         with pytest.raises(ValueError):
@@ -475,7 +464,6 @@ def _config_text(train, tmp_path, **changes) -> str:
                                   "incomplete", "unknown_field", "nan_lambda", "gamma_2",
                                   "bad_type", "escaping_name", "trust_from_file"])
 def test_train_bad_resume_folder_is_one_line_exit_2(tmp_path, capsys, case):
-    train = _train_module()
     run = tmp_path / "run"
     run.mkdir()
     config = run / "config.json"
@@ -526,13 +514,7 @@ BAD_SWEEP = [
 
 @pytest.mark.parametrize("argv", BAD_SWEEP, ids=" ".join)
 def test_sweep_bad_input_is_one_line_exit_2_before_any_work(tmp_path, capsys, argv):
-    out = tmp_path / "sweeps"
-    assert sweep.main([*argv, "--out", str(out)]) == 2
-    captured = capsys.readouterr()
-    err = captured.err.strip().splitlines()
-    assert len(err) == 1, captured.err
-    assert err[0].startswith("sweep.py: error: ") and err[0].endswith("(see --help)")
-    assert not out.exists()
+    _assert_refused_before_any_work(sweep.main, "sweep.py", argv, tmp_path / "sweeps", capsys)
 
 
 def test_sweep_out_must_be_a_folder(tmp_path, capsys):

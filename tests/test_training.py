@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-import importlib.util
 import json
 import sys
 from pathlib import Path
@@ -11,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import train
 from baselines.learned import LearnedTrigger
 from etc_envs import make_scenario
 from etc_envs.envs import leader_follower_v0
@@ -22,12 +22,6 @@ ROOT = Path(__file__).resolve().parents[1]
 PRETRAINED = ROOT / "baselines" / "pretrained" / "ppo_trigger.zip"
 
 
-def _train_module():
-    spec = importlib.util.spec_from_file_location("train", ROOT / "train.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["train"] = module  # dataclasses resolve annotations through sys.modules
-    spec.loader.exec_module(module)
-    return module
 
 
 def _short(name: str, horizon: float = 0.05):
@@ -107,7 +101,6 @@ def test_ppo_with_seed_runs_on_the_vecenv():
 
 # ------------------------------------------------------------------ train.py
 def test_train_help_lists_every_config_field(capsys):
-    train = _train_module()
     with pytest.raises(SystemExit):
         train.parse_args(["--help"])
     out = capsys.readouterr().out
@@ -120,7 +113,6 @@ def test_train_help_lists_every_config_field(capsys):
 def test_train_tiny_budget_end_to_end_and_resume(tmp_path, capsys):
     from stable_baselines3 import PPO
 
-    train = _train_module()
     args = ["--total-timesteps", "4096", "--out", str(tmp_path), "--eval-episodes", "1",
             "--train-seeds", "1",
             "--quick-eval", "--no-progress", "--lambdas", "0.01", "--horizon", "2",
@@ -192,7 +184,6 @@ def test_same_seed_runs_started_together_are_identical(tmp_path):
 
 
 def test_train_several_seeds_report_iqm_over_seeds(tmp_path, capsys):
-    train = _train_module()
     args = ["--total-timesteps", "2048", "--out", str(tmp_path), "--eval-episodes", "2",
             "--train-seeds", "2", "--seed", "5", "--quick-eval", "--no-progress",
             "--lambdas", "0.001", "--horizon", "1", "--warm-start-steps", "50",
@@ -220,7 +211,6 @@ def torch_equal(x, y) -> bool:
 
 
 def test_train_rejects_bad_config():
-    train = _train_module()
     for argv in (["--eval-scenarios", "nope"], ["--teams", "0"], ["--n-minibatches", "0"],
                  ["--horizon", "-1"], ["--safety-threshold", "-3"], ["--reward", "x"]):
         with pytest.raises(SystemExit):
