@@ -242,6 +242,11 @@ class RandomSmoothReference(Reference):
         return (self._amp.reshape(shape), self._freq.reshape(shape),
                 self._phase.reshape(shape), self._drift.reshape(shape[:-1]))
 
+    def _flat_phase(self, t: np.ndarray, k: int) -> np.ndarray:
+        """``freq·t + phase`` of every (row, axis, component), flat, for one time per row."""
+        work = np.multiply(self._freq.reshape(-1), np.repeat(t, 2 * k))
+        return np.add(work, self._phase.reshape(-1), out=work)
+
     def position(self, t: ArrayLike) -> np.ndarray:  # noqa: D102
         t = np.asarray(t, dtype=float)
         amp, freq, phase, drift = self._params(t)
@@ -252,14 +257,10 @@ class RandomSmoothReference(Reference):
             # run as many length-k inner loops), and the sum over components added left to
             # right as numpy's reduction does for fewer than 8 terms: the same numbers
             b = t.shape[0]
-            work = np.multiply(self._freq.reshape(-1), np.repeat(t, 2 * k))
-            np.add(work, self._phase.reshape(-1), out=work)
+            work = self._flat_phase(t, k)
             np.sin(work, out=work)
             np.multiply(self._amp.reshape(-1), work, out=work)
-            work = work.reshape(2 * b, k)
-            out = work[:, 0].copy()
-            for j in range(1, k):
-                out += work[:, j]
+            out = _sum_components(work, b, k)
             out += self._drift.reshape(-1) * np.repeat(t, 2)
             return out.reshape(b, 2)
         return (amp * np.sin(freq * tt + phase)).sum(-1) + drift * t[..., None]
@@ -271,19 +272,28 @@ class RandomSmoothReference(Reference):
         if t.ndim == 1 and k < 8:
             # the simulator's call, as in position(): flat loops, the same numbers
             b = t.shape[0]
-            work = np.multiply(self._freq.reshape(-1), np.repeat(t, 2 * k))
-            np.add(work, self._phase.reshape(-1), out=work)
+            work = self._flat_phase(t, k)
             np.cos(work, out=work)
             gain = np.multiply(self._amp.reshape(-1), self._freq.reshape(-1))
             np.multiply(gain, work, out=work)
-            work = work.reshape(2 * b, k)
-            out = work[:, 0].copy()
-            for j in range(1, k):
-                out += work[:, j]
+            out = _sum_components(work, b, k)
             out += self._drift.reshape(-1)
             return out.reshape(b, 2)
         tt = t[..., None, None]
         return (amp * freq * np.cos(freq * tt + phase)).sum(-1) + drift
+
+
+def _sum_components(work: np.ndarray, b: int, k: int) -> np.ndarray:
+    """The ``k`` components of each of ``2b`` rows summed left to right.
+
+    That is numpy's order for fewer than 8 terms, so the flat path gives the same numbers as
+    ``.sum(-1)``.
+    """
+    work = work.reshape(2 * b, k)
+    out = work[:, 0].copy()
+    for j in range(1, k):
+        out += work[:, j]
+    return out
 
 
 @dataclass
