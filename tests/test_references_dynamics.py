@@ -89,6 +89,7 @@ def test_random_reference_batched_velocity_matches_finite_difference():
                                atol=1e-7)
     # rows are independent trajectories: row k at time s equals row k of a (B,) query
     np.testing.assert_array_equal(ref.position(t2)[:, 7], ref.position(t2[:, 7]))
+    np.testing.assert_array_equal(ref.velocity(t2)[:, 7], ref.velocity(t2[:, 7]))
 
 
 def test_random_reference_rejects_unbatched_times():
