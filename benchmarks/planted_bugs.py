@@ -1,0 +1,127 @@
+"""Plant each of the known bugs of the metrics layer once and check that the tests catch it.
+
+Each bug is one textual change to a fresh copy of the checkout (``git ls-files``, so only
+tracked files); the copy's tests then run against the copy's code (``tests/conftest.py``
+puts the copy first on ``sys.path``). A bug is *caught* when the tests fail. Prints one line
+per bug and a summary; exits 1 if any bug survives.
+
+    python benchmarks/planted_bugs.py            # every bug, tests/test_oracles.py
+    python benchmarks/planted_bugs.py --list
+    python benchmarks/planted_bugs.py --only comm-x2 --tests tests/test_twin.py
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: name -> (file, original text, planted text); the original must occur exactly once.
+BUGS: dict[str, tuple[str, str, str]] = {
+    "comm-x2": (
+        "etc_envs/twin.py",
+        'return np.sqrt(np.einsum("ibk,ibk->b", d, d))',
+        'return 2 * np.sqrt(np.einsum("ibk,ibk->b", d, d))'),
+    "comm-sum-of-norms": (
+        "etc_envs/twin.py",
+        'return np.sqrt(np.einsum("ibk,ibk->b", d, d))',
+        'return np.sqrt(np.einsum("ibk,ibk->ib", d, d)).sum(axis=0)'),
+    "bound-violations-0": (
+        "etc_envs/experiments/metrics.py",
+        "violations = int((ro.disagreement > valid * (1 + 1e-9)).sum())",
+        "violations = 0"),
+    "safety-violations-0": (
+        "etc_envs/experiments/metrics.py",
+        'result["safety_bound_violations"] = int(\n'
+        "                (ro.disagreement > valid * (1 + 1e-9)).sum())",
+        'result["safety_bound_violations"] = 0'),
+    "disturbances-zeroed": (
+        "etc_envs/core.py",
+        "kick *= self.params.motion_noise * np.sqrt(self.dt)",
+        "kick *= 0.0 * self.params.motion_noise * np.sqrt(self.dt)"),
+    "stack-wrong-order": (
+        "baselines/triggers.py",
+        "values = [getattr(p, name) for p in policies]",
+        "values = [getattr(p, name) for p in policies][::-1]"),
+    "stack-rows-tiled": (
+        "baselines/triggers.py",
+        "setattr(new, name, np.repeat(np.asarray(values, dtype=float), repeats))",
+        "setattr(new, name, np.tile(np.asarray(values, dtype=float), repeats))"),
+    "stack-etc-strict": (
+        "baselines/triggers.py",
+        "return _error_norm(sim) >= self._stacked_threshold(sim)[:, None]",
+        "return _error_norm(sim) > self._stacked_threshold(sim)[:, None]"),
+    "stack-etc-wrong-order": (
+        "baselines/triggers.py",
+        "new._stacked = [dict(p.params) for p in policies]",
+        "new._stacked = [dict(p.params) for p in policies][::-1]"),
+    "evaluate-many-rows": (
+        "etc_envs/experiments/metrics.py",
+        "out[k] = {name: values[rows] for name, values in stats.items()}",
+        "out[k] = {name: values[rows][::-1] for name, values in stats.items()}"),
+}
+
+
+def _copy_checkout(dest: Path) -> None:
+    files = subprocess.run(["git", "ls-files", "-z"], cwd=ROOT, check=True,
+                           capture_output=True).stdout.decode().split("\0")
+    for name in filter(None, files):
+        src = ROOT / name
+        if src.is_file():
+            target = dest / name
+            target.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, target)
+
+
+def plant(name: str, tests: list[str], timeout: float) -> tuple[bool, float, str]:
+    """Run ``tests`` on a copy with bug ``name`` planted: (caught, seconds, last line)."""
+    path, old, new = BUGS[name]
+    with tempfile.TemporaryDirectory(prefix=f"planted-{name}-") as tmp:
+        copy = Path(tmp)
+        _copy_checkout(copy)
+        source = (copy / path).read_text()
+        if source.count(old) != 1:
+            raise SystemExit(f"{name}: the original text occurs {source.count(old)} times in "
+                             f"{path}; update BUGS")
+        (copy / path).write_text(source.replace(old, new))
+        start = time.perf_counter()
+        proc = subprocess.run(
+            [sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", *tests],
+            cwd=copy, capture_output=True, text=True, timeout=timeout)
+        lines = [ln for ln in proc.stdout.splitlines() if ln.strip()]
+        return proc.returncode != 0, time.perf_counter() - start, lines[-1] if lines else ""
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--only", nargs="*", choices=sorted(BUGS), help="bugs to plant")
+    parser.add_argument("--tests", nargs="*", default=["tests/test_oracles.py"],
+                        help="test files or node ids to run (default: tests/test_oracles.py)")
+    parser.add_argument("--timeout", type=float, default=1800.0, help="per bug (s)")
+    parser.add_argument("--list", action="store_true", help="list the bugs and exit")
+    args = parser.parse_args(argv)
+    if args.list:
+        for name, (path, _, new) in BUGS.items():
+            print(f"{name:24s} {path}: {new.splitlines()[0].strip()}")
+        return 0
+    survived = []
+    for name in args.only or list(BUGS):
+        caught, seconds, last = plant(name, args.tests, args.timeout)
+        print(f"{name:24s} {'caught' if caught else 'SURVIVED':9s} {seconds:6.1f} s  {last}",
+              flush=True)
+        if not caught:
+            survived.append(name)
+    total = len(args.only or BUGS)
+    print(f"{total - len(survived)} of {total} planted bugs caught"
+          + (f"; survived: {', '.join(survived)}" if survived else ""))
+    return 1 if survived else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,252 @@
+"""Independent oracles for the numbers `evaluate` reports.
+
+Each reported figure is recomputed here from plain trajectories of *separate* simulators,
+with its own arithmetic (no call to the metrics layer, the twin or the episode statistics):
+
+* ``comm_error``, ``ideal_disagreement``, ``excess_disagreement`` and ``mean_disagreement``
+  per episode from a run of the policy and a separate ``always`` run on ideal links from the
+  same seed, on every kind of scenario (ideal, lossy, delayed, feed-forward, motion noise,
+  position noise with a robot model, randomized weights);
+* the violation counters through ``evaluate`` on cases where the bound must fail;
+* the stacked evaluation (``evaluate_many``) against separate ``evaluate`` runs, episode by
+  episode, for every analytic family, the paper trigger exactly at its threshold included;
+* the noisy-team disturbances against the Wiener variance ``σ_w²·t``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from baselines.spec import parse_policy
+from etc_envs.experiments import metrics
+from etc_envs.scenarios import NOISY_TEAM_SIGMA, make_scenario
+
+HORIZON = 1.5
+
+
+def _variants():
+    """One scenario of each kind that changes what the twin has to mirror."""
+    sim_all = make_scenario("paper-sim-all", horizon=HORIZON)
+    return {
+        "ideal": sim_all,
+        "lossy": sim_all.with_links(loss=0.3),
+        "delayed": sim_all.with_links(delay=3),
+        "random-delay": sim_all.with_links(delay=4, delay_mode="random"),
+        "first-order-lossy": sim_all.with_links(loss=0.2, hold="first_order"),
+        "feedforward": make_scenario("paper-sim-all-ff", horizon=HORIZON),
+        "feedforward-lossy": make_scenario("paper-sim-all-ff", horizon=HORIZON).with_links(
+            loss=0.3, delay=2),
+        "motion-noise": make_scenario("noisy-team", horizon=HORIZON),
+        "robot-position-noise": make_scenario("paper-experiment", horizon=3.0).with_robot(
+            lag=0.1, position_noise=0.5),
+        "randomized": make_scenario("random-dag", n=6, topology_seed=2, horizon=HORIZON,
+                                    randomize={"weights": (0.5, 5.0), "noise": (0.0, 0.01)}),
+    }
+
+
+def _trajectory(scenario, spec, episodes, seed):
+    """Follower states ``(E, T+1, n, 2)`` and leader ``(E, T+1, 2)`` of a plain run (no twin)."""
+    policy = parse_policy(spec)
+    sim = scenario.make_simulator(num_envs=episodes, seed=seed)
+    if hasattr(policy, "reset"):
+        policy.reset(sim)
+    xs, leader = [sim.x.copy()], [sim.leader_position().copy()]
+    for _ in range(sim.num_steps):
+        sim.step(policy(sim))
+        xs.append(sim.x.copy())
+        leader.append(sim.leader_position().copy())
+    return np.stack(xs, axis=1), np.stack(leader, axis=1), sim.dt
+
+
+def _time_mean(values, dt):
+    """Trapezoid time average of ``(E, T+1)`` samples spaced ``dt`` apart (written out)."""
+    steps = values.shape[1] - 1
+    total = values.sum(axis=1) - 0.5 * (values[:, 0] + values[:, -1])
+    return total * dt / (steps * dt)
+
+
+def _frobenius(a):
+    """``‖·‖_F`` over the last two axes (robots × plane), written out."""
+    return np.sqrt((a * a).sum(axis=(-1, -2)))
+
+
+def _oracle(scenario, spec, episodes, seed):
+    """Per-episode figures of ``spec`` from two separate simulators."""
+    policy = parse_policy(spec)
+    hold = getattr(policy, "hold", None)
+    run_on = scenario.with_links(hold=hold) if hold else scenario
+    x, lead, dt = _trajectory(run_on, spec, episodes, seed)
+    ideal_links = scenario.with_links(loss=0.0, delay=0, delay_mode="fixed", hold="zero")
+    x_ideal, lead_ideal, _ = _trajectory(ideal_links, "always", episodes, seed)
+    np.testing.assert_array_equal(lead, lead_ideal)   # the same leader in both runs
+    own = _frobenius(x - lead[:, :, None, :])
+    ideal = _frobenius(x_ideal - lead[:, :, None, :])
+    comm = _frobenius(x - x_ideal)
+    return {"mean_disagreement": _time_mean(own, dt),
+            "ideal_disagreement": _time_mean(ideal, dt),
+            "excess_disagreement": _time_mean(own, dt) - _time_mean(ideal, dt),
+            "comm_error": _time_mean(comm, dt)}
+
+
+ORACLE_KEYS = ("mean_disagreement", "ideal_disagreement", "excess_disagreement", "comm_error")
+
+
+@pytest.mark.parametrize("name", list(_variants()))
+@pytest.mark.parametrize("spec", ["etc", "predictive:0.02"])
+def test_reported_errors_equal_two_separate_simulators(name, spec):
+    scenario = _variants()[name]
+    res = metrics.evaluate(scenario, parse_policy(spec), episodes=3, seed=7)
+    want = _oracle(scenario, spec, episodes=3, seed=7)
+    assert want["comm_error"].min() > 0   # a case where the figure can be wrong
+    for key in ORACLE_KEYS:
+        np.testing.assert_allclose(res["per_episode"][key], want[key], rtol=1e-9, atol=1e-13,
+                                   err_msg=f"{key} on {name}")
+        assert res[key] == pytest.approx(float(want[key].mean()), rel=1e-9, abs=1e-13)
+
+
+def test_always_on_lossy_links_is_measured_against_the_ideal_links():
+    scenario = _variants()["lossy"]
+    res = metrics.evaluate(scenario, parse_policy("always"), episodes=2, seed=3)
+    want = _oracle(scenario, "always", episodes=2, seed=3)
+    assert want["comm_error"].min() > 1e-4
+    np.testing.assert_allclose(res["per_episode"]["comm_error"], want["comm_error"],
+                               rtol=1e-9)
+
+
+# ------------------------------------------------------------------ violation counters
+def test_bound_violations_count_through_evaluate_when_the_bound_is_broken():
+    """A lazy trigger breaks the theorem's hypothesis: its samples over the bound are counted."""
+    sc = make_scenario("paper-sim-all", horizon=3.0)
+    lazy = metrics.evaluate(sc, parse_policy("random:0.999"), episodes=4, seed=3)
+    assert not lazy["threshold_respected"]
+    # the count, by hand: samples of ‖δ‖ above the valid bound of each episode
+    sim = sc.make_simulator(num_envs=4, seed=3)
+    policy = parse_policy("random:0.999")
+    dis, speed = [sim.disagreement().copy()], np.zeros(4)
+    for _ in range(sim.num_steps):
+        sim.step(policy(sim))   # sim.u: the control held over that step
+        speed = np.maximum(speed, np.linalg.norm(sim.u, axis=-1).max(axis=1))
+        dis.append(sim.disagreement().copy())
+    dis = np.stack(dis, axis=1)
+    t = np.arange(sim.num_steps + 1) * sim.dt
+    count = 0
+    for e in range(4):
+        overshoot = max(float(speed[e]), sc.c_r) * sim.dt
+        _, valid = sc.bounds(t, float(dis[e, 0]), overshoot=overshoot)
+        count += int((dis[e] > valid * (1 + 1e-9)).sum())
+    assert count > 0
+    assert lazy["bound_violations"] == count
+    # the paper trigger keeps its own bound
+    assert metrics.evaluate(sc, parse_policy("etc"), episodes=4, seed=3)["bound_violations"] == 0
+
+
+def test_safety_bound_violations_count_through_evaluate_without_the_cap(monkeypatch):
+    """With the cap removed from the simulator, the g ≡ cap bound must fail and be counted."""
+    from etc_envs.scenarios import Scenario
+
+    sc = make_scenario("paper-sim-all", horizon=3.0)
+    lazy = parse_policy("random:0.999")
+    capped = metrics.evaluate(sc, lazy, episodes=4, seed=3, safety_threshold=0.02)
+    assert capped["forced_events"] > 0 and capped["safety_bound_violations"] == 0
+    real = Scenario.make_simulator
+
+    def uncapped(self, *args, safety_threshold=None, **kwargs):
+        return real(self, *args, safety_threshold=None, **kwargs)
+
+    monkeypatch.setattr(Scenario, "make_simulator", uncapped)
+    broken = metrics.evaluate(sc, lazy, episodes=4, seed=3, safety_threshold=0.02)
+    assert broken["forced_events"] == 0
+    assert broken["safety_bound_violations"] > 100
+    # a cap far below anything the lazy rule lets the errors reach: still violated
+    assert metrics.evaluate(sc, lazy, episodes=4, seed=3, safety_threshold=1e-4)[
+        "safety_bound_violations"] > 0
+
+
+# ------------------------------------------------------------------ stacked evaluation
+STACK_FAMILIES = {
+    "etc": ["etc", "etc:c0=0.05,c1=0.01", "etc:c0=0.002,c1=0.04,rate=3"],
+    "periodic": ["periodic:0.05", "periodic:0.2", "periodic:0.03"],
+    "mixed": ["mixed:0.1,0.01", "mixed:0.5,0.05", "mixed:0,0.02"],
+    "relative": ["relative:0.2,leader=0.01", "relative:0.9,leader=0.05",
+                 "relative:0.05,leader=0.002"],
+    "dynamic": ["dynamic:0.01,1,1,leader=0.02", "dynamic:0.05,2,0.5,leader=0.01",
+                "dynamic:0.001,0.5,5,leader=0.05"],
+    "predictive": ["predictive:0.01", "predictive:0.08", "predictive:0.003"],
+    "random": ["random:0.5", "random:0.9", "random:0.1"],
+}
+STACK_KEYS = ("mean_disagreement", "comm_error", "ideal_disagreement", "excess_disagreement",
+              "events_per_agent_per_s", "forced_events", "diverged")
+
+
+def _check_stacked(scenario, specs, episodes, seed, max_batch, safety_threshold=None):
+    policies = [parse_policy(s) for s in specs]
+    stacked = metrics.evaluate_many(scenario, policies, episodes=episodes, seed=seed,
+                                    max_batch=max_batch, safety_threshold=safety_threshold)
+    for spec, got in zip(specs, stacked, strict=True):
+        alone = metrics.evaluate(scenario, parse_policy(spec), episodes=episodes, seed=seed,
+                                 safety_threshold=safety_threshold)
+        per = alone["per_episode"]
+        for key in STACK_KEYS:
+            np.testing.assert_allclose(got[key], per[key], rtol=1e-12, atol=1e-15,
+                                       err_msg=f"{key} of {spec}")
+    return stacked
+
+
+@pytest.mark.parametrize("family", list(STACK_FAMILIES))
+def test_stacked_evaluation_equals_separate_evaluate_runs(family):
+    scenario = make_scenario("paper-sim-all", horizon=2.0)
+    # max_batch 8 with 4 episodes: chunks of two policies, then one
+    stacked = _check_stacked(scenario, STACK_FAMILIES[family], episodes=4, seed=11,
+                             max_batch=8)
+    rates = [float(s["events_per_agent_per_s"].mean()) for s in stacked]
+    assert len(set(rates)) == len(rates), rates   # the policies differ: a swap shows
+
+
+def test_stacked_evaluation_on_lossy_noisy_links_with_a_cap():
+    scenario = make_scenario("noisy-team", horizon=2.0).with_links(loss=0.2, delay=2)
+    _check_stacked(scenario, ["etc:c0=0.05,c1=0.0", "etc:c0=0.2,c1=0.0"], episodes=3, seed=5,
+                   max_batch=64, safety_threshold=0.1)
+
+
+def test_stacked_paper_trigger_fires_exactly_at_its_threshold():
+    """A constant threshold equal to an error the team reaches: ``≥`` fires, ``>`` would not."""
+    scenario = make_scenario("paper-sim-all", horizon=1.0)
+    sim = scenario.make_simulator(num_envs=2, seed=4)
+    quiet = np.zeros((2, sim.n + 1), dtype=bool)
+    errors = []
+    for _ in range(30):   # nobody broadcasts: the errors grow
+        sim.step(quiet)
+        errors.append(np.linalg.norm(sim.sampling_error(), axis=-1))
+    errors = np.asarray(errors)   # errors[k]: what the trigger checks before step k + 1
+    k = 20
+    level = float(errors[k].max())   # reached exactly then, never before
+    assert np.all(errors[:k] < level)
+    spec = f"etc:c0={level!r},c1=0.0"
+    # alone, the rule first fires at that check (‖e‖ = g exactly), by one agent
+    sim = scenario.make_simulator(num_envs=2, seed=4, twin=True)
+    ro = metrics.rollout(sim, parse_policy(spec))
+    fired = np.flatnonzero(ro.sent.any(axis=(0, 2)))
+    assert fired[0] == k + 1 and ro.sent[:, k + 1].sum() == 1
+    _check_stacked(scenario, [spec, "etc:c0=0.5,c1=0.0"], episodes=2, seed=4, max_batch=64)
+
+
+# ------------------------------------------------------------------ motion disturbances
+def test_noisy_team_disturbances_move_the_team_by_sigma_sqrt_t():
+    """A silent team: the control is the same with and without the disturbances, so the gap
+    between the two runs is ``σ_w·W(t)``: ``E‖ΔX(t)‖²_F = 2 n σ_w² t``."""
+    episodes, horizon = 200, 1.0
+    noisy = make_scenario("noisy-team", horizon=horizon)
+    calm = noisy.with_params(motion_noise=0.0)
+    a = noisy.make_simulator(num_envs=episodes, seed=1)
+    b = calm.make_simulator(num_envs=episodes, seed=1)
+    quiet = np.zeros((episodes, a.n + 1), dtype=bool)
+    gaps = {}
+    for k in range(1, a.num_steps + 1):
+        a.step(quiet)
+        b.step(quiet)
+        if k in (25, a.num_steps):
+            gaps[k * a.dt] = ((a.x - b.x) ** 2).sum(axis=(1, 2))
+    for t, sq in gaps.items():
+        estimate = sq.mean() / (2 * a.n * t)   # σ_w², chi-square with 2·n·episodes dof
+        assert estimate == pytest.approx(NOISY_TEAM_SIGMA**2, rel=0.1), (t, estimate)
