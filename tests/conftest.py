@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -9,3 +10,14 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     # `pytest` from a checkout (no `pip install -e .`) still finds etc_envs and baselines
     sys.path.insert(0, str(ROOT))
+
+# Hypothesis profiles: "ci" (the default, what the README's test command runs) and "deep" (a
+# developer's longer search: HYPOTHESIS_PROFILE=deep python -m pytest tests/test_properties.py).
+# The property tests set no max_examples of their own, so the profile decides.
+from hypothesis import HealthCheck, settings  # noqa: E402
+
+settings.register_profile("ci", max_examples=25, deadline=None, derandomize=False,
+                          suppress_health_check=[HealthCheck.too_slow])
+settings.register_profile("deep", max_examples=400, deadline=None,
+                          suppress_health_check=[HealthCheck.too_slow])
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))

@@ -555,21 +555,17 @@ def test_large_graph_path_agrees_with_dense(monkeypatch, make):
     np.testing.assert_allclose(cl.weights, cd.weights, rtol=1e-9)
 
 
-def test_large_chain_analysis_is_fast_and_matches_dense():
-    import time
-
+def test_large_chain_analysis_matches_dense():
+    # its time is measured by benchmarks/large_graphs.py (a script, not an assertion)
     H = _chain(1200, seed=3)  # above DENSE_MAX; dense is still affordable for the check
-    start = time.perf_counter()
     cert = certificate(H)
     mu2, nA = log_norm(-H), norm_A(H)
-    elapsed = time.perf_counter() - start
     assert mu2 == pytest.approx(float(np.linalg.eigvalsh(-(H + H.T) / 2)[-1]), abs=1e-12)
     assert nA == pytest.approx(float(np.linalg.norm(H, 2)), rel=1e-12)
     s = np.sqrt(cert.weights)
     dense_mu = float(np.linalg.eigvalsh(-(s[:, None] * H / s[None, :] + (s[:, None] * H
                                                                           / s[None, :]).T) / 2)[-1])
     assert cert.norm == "diagonal" and cert.mu == pytest.approx(dense_mu, rel=1e-9)
-    assert elapsed < 20.0, elapsed
 
 
 def test_certificate_names_a_numerical_failure_when_every_robot_is_reachable():

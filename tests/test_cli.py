@@ -492,18 +492,47 @@ def test_ctrl_c_is_one_line(capsys: pytest.CaptureFixture[str],
     assert rc == 130 and captured.err == "etc_envs: interrupted\n"
 
 
-def test_ctrl_c_in_a_real_run() -> None:
-    import signal
-    import time
+#: The CLI as ``python -m etc_envs`` runs it, but the first simulated step writes "ready" to
+#: the file descriptor given as argv[1] (a readiness line, on its own pipe so that the CLI's
+#: stdout and stderr stay the CLI's).
+_READY_WRAPPER = """
+import os, sys
+from etc_envs import cli, core
+fd = int(sys.argv.pop(1))
+step = core.Simulator.step
+def first_step(self, send):
+    core.Simulator.step = step
+    out = step(self, send)
+    os.write(fd, b"ready\\n")
+    return out
+core.Simulator.step = first_step
+sys.exit(cli.main(sys.argv[1:]))
+"""
 
+
+def test_ctrl_c_in_a_real_run() -> None:
+    import os
+    import select
+    import signal
+
+    read_fd, write_fd = os.pipe()
     proc = subprocess.Popen(  # SIGINT back to its default, whatever this process inherited
-        [sys.executable, "-m", "etc_envs", "evaluate", "--scenario", "paper-sim-all",
-         "--horizon", "29000", "--episodes", "1"], cwd=ROOT, stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE, text=True,
+        [sys.executable, "-c", _READY_WRAPPER, str(write_fd), "evaluate", "--scenario",
+         "paper-sim-all", "--horizon", "29000", "--episodes", "1"], cwd=ROOT,
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, pass_fds=(write_fd,),
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-    time.sleep(4.0)  # past the imports, inside the simulation
-    proc.send_signal(signal.SIGINT)
-    out, err = proc.communicate(timeout=60)
+    os.close(write_fd)
+    try:
+        # wait for the readiness line (inside the simulation), however loaded the machine
+        ready, _, _ = select.select([read_fd], [], [], 300)
+        assert ready and os.read(read_fd, 64) == b"ready\n", "the child never started"
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        os.close(read_fd)
+        if proc.poll() is None:   # never leave the child running
+            proc.kill()
+            proc.communicate()
     assert (proc.returncode, err, out) == (130, "etc_envs: interrupted\n", "")
 
 
@@ -537,17 +566,14 @@ def test_trust_policy_file_is_passed_on(capsys: pytest.CaptureFixture[str],
     assert calls == [{}, {"trust": True}]  # without the flag, parse_policy(spec) as before
 
 
-def test_info_large_chain_is_fast(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
-    import time
-
+def test_info_on_the_largest_chain(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
     from etc_envs.topology import MAX_ROBOTS, chain
 
     path = tmp_path / "chain.json"
     chain(MAX_ROBOTS, seed=0).save(path)
-    start = time.perf_counter()
     data = run_json(capsys, "info", "--scenario", "paper-sim-all", "--topology", str(path),
                     "--json")
-    elapsed = time.perf_counter() - start
     assert data["n_followers"] == MAX_ROBOTS and data["edges"] == MAX_ROBOTS - 1
     assert data["certificate"]["mu"] < 0 and data["dt_stable"] is True
-    assert elapsed < 60, elapsed  # took more than 300 s with dense O(n^3) linear algebra
+    # its time (it took more than 300 s with dense O(n^3) linear algebra) is measured by
+    # benchmarks/large_graphs.py, not asserted here: a loaded machine is no failure

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import doctest
 import os
 import re
 import subprocess
@@ -193,7 +194,43 @@ def test_docstring_spec(cls):
     for heading in ("Description", "Action Space", "Observation Space", "Rewards",
                     "Starting State", "Episode End", "Arguments", "Version History"):
         assert f"## {heading}" in cls.__doc__
-    assert ">>>" in cls.__doc__
+    # the docstring's example runs and prints what it says
+    finder, runner = doctest.DocTestFinder(recurse=False), doctest.DocTestRunner(
+        optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
+    (test,) = finder.find(cls, globs={})
+    assert len(test.examples) >= 4
+    result = runner.run(test, out=lambda text: None)
+    assert result.failed == 0 and result.attempted == len(test.examples), result
+
+
+#: the command-line entry (importing it runs the CLI) and the deprecated aliases of
+#: ``etc_envs.experiments.*`` (the same objects, doctested there)
+_NOT_DOCTESTED = {"etc_envs.__main__"} | {
+    f"etc_envs.{name}" for name in ("benchmark", "figures", "metrics", "pareto", "plots",
+                                    "robustness", "stats", "tuning")}
+
+
+def test_every_docstring_example_in_the_package_runs():
+    import importlib
+    import pkgutil
+
+    import baselines
+    import etc_envs
+
+    finder = doctest.DocTestFinder()
+    runner = doctest.DocTestRunner(optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
+    attempted = 0
+    for pkg in (etc_envs, baselines):
+        for info in pkgutil.walk_packages(pkg.__path__, pkg.__name__ + "."):
+            if info.name in _NOT_DOCTESTED:
+                continue
+            module = importlib.import_module(info.name)
+            for test in finder.find(module, info.name):
+                if test.examples:
+                    res = runner.run(test, out=lambda text: None)
+                    assert res.failed == 0, f"{test.name}: {res}"
+                    attempted += res.attempted
+    assert attempted >= 15, attempted
 
 
 def test_observation_table_matches_core_features():

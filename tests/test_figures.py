@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
+import sys
 from pathlib import Path
 
 import pytest
@@ -55,9 +55,12 @@ def test_cli_episode_and_simulate_animation(tmp_path: Path,
         assert im.n_frames > 1
 
 
-@pytest.mark.skipif(importlib.util.find_spec("imageio_ffmpeg") is not None,
-                    reason="imageio-ffmpeg is installed")
-def test_mp4_without_ffmpeg_is_value_error(tmp_path: Path) -> None:
+def test_mp4_without_ffmpeg_is_value_error(tmp_path: Path,
+                                          monkeypatch: pytest.MonkeyPatch) -> None:
+    # imageio-ffmpeg missing, whether or not it is installed here: its import fails
+    monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)
+    with pytest.raises(ImportError):
+        import imageio_ffmpeg  # noqa: F401
     scenario = make_scenario("paper-sim-all", horizon=0.05)
     with pytest.raises(ValueError, match="imageio-ffmpeg"):
         save_episode_animation(scenario, PaperETC(), tmp_path / "ep.mp4")

@@ -161,13 +161,20 @@ def test_random_delays_never_replace_a_copy_with_an_older_message() -> None:
     edges = listening_edges(sim.topology)
     history = []  # value broadcast by every agent at each step (all broadcast every step)
     previous = sim.links.stamp.copy()
+    sent_per_step = []
     for _ in range(60):
         res = sim.step(np.ones((sim.num_envs, sim.n + 1), dtype=bool))
         history.append(np.concatenate([sim.leader_hat[:, None], sim.x_hat], axis=1).copy())
         stamp = sim.links.stamp
         assert np.all(stamp >= previous)
         previous = stamp.copy()
-        assert res.messages_delivered.sum() <= res.messages_sent.sum() + 1000
+        # a message sent at step s arrives at s + d, d uniform in 0..5: what arrives now was
+        # sent in the last 6 steps, and nothing arrives twice
+        sent_per_step.append(res.messages_sent.copy())
+        window = np.sum(sent_per_step[-6:], axis=0)
+        assert np.all(res.messages_delivered <= window)
+        assert np.all(sim.messages_delivered + sim.messages_dropped <= sim.messages_sent)
+    assert np.all(sim.messages_delivered > 0)
     # late messages arrived and were ignored; every copy is the broadcast of its stamp step
     assert sim.links.ignored.sum() > 0
     hist = np.asarray(history)  # (T, B, n+1, 2)

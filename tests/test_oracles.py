@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from oracles import ORACLE_KEYS, oracle
 
 from baselines.spec import parse_policy
 from etc_envs.experiments import metrics
@@ -45,59 +46,12 @@ def _variants():
     }
 
 
-def _trajectory(scenario, spec, episodes, seed):
-    """Follower states ``(E, T+1, n, 2)`` and leader ``(E, T+1, 2)`` of a plain run (no twin)."""
-    policy = parse_policy(spec)
-    sim = scenario.make_simulator(num_envs=episodes, seed=seed)
-    if hasattr(policy, "reset"):
-        policy.reset(sim)
-    xs, leader = [sim.x.copy()], [sim.leader_position().copy()]
-    for _ in range(sim.num_steps):
-        sim.step(policy(sim))
-        xs.append(sim.x.copy())
-        leader.append(sim.leader_position().copy())
-    return np.stack(xs, axis=1), np.stack(leader, axis=1), sim.dt
-
-
-def _time_mean(values, dt):
-    """Trapezoid time average of ``(E, T+1)`` samples spaced ``dt`` apart (written out)."""
-    steps = values.shape[1] - 1
-    total = values.sum(axis=1) - 0.5 * (values[:, 0] + values[:, -1])
-    return total * dt / (steps * dt)
-
-
-def _frobenius(a):
-    """``‖·‖_F`` over the last two axes (robots × plane), written out."""
-    return np.sqrt((a * a).sum(axis=(-1, -2)))
-
-
-def _oracle(scenario, spec, episodes, seed):
-    """Per-episode figures of ``spec`` from two separate simulators."""
-    policy = parse_policy(spec)
-    hold = getattr(policy, "hold", None)
-    run_on = scenario.with_links(hold=hold) if hold else scenario
-    x, lead, dt = _trajectory(run_on, spec, episodes, seed)
-    ideal_links = scenario.with_links(loss=0.0, delay=0, delay_mode="fixed", hold="zero")
-    x_ideal, lead_ideal, _ = _trajectory(ideal_links, "always", episodes, seed)
-    np.testing.assert_array_equal(lead, lead_ideal)   # the same leader in both runs
-    own = _frobenius(x - lead[:, :, None, :])
-    ideal = _frobenius(x_ideal - lead[:, :, None, :])
-    comm = _frobenius(x - x_ideal)
-    return {"mean_disagreement": _time_mean(own, dt),
-            "ideal_disagreement": _time_mean(ideal, dt),
-            "excess_disagreement": _time_mean(own, dt) - _time_mean(ideal, dt),
-            "comm_error": _time_mean(comm, dt)}
-
-
-ORACLE_KEYS = ("mean_disagreement", "ideal_disagreement", "excess_disagreement", "comm_error")
-
-
 @pytest.mark.parametrize("name", list(_variants()))
 @pytest.mark.parametrize("spec", ["etc", "predictive:0.02"])
 def test_reported_errors_equal_two_separate_simulators(name, spec):
     scenario = _variants()[name]
     res = metrics.evaluate(scenario, parse_policy(spec), episodes=3, seed=7)
-    want = _oracle(scenario, spec, episodes=3, seed=7)
+    want = oracle(scenario, spec, episodes=3, seed=7)
     assert want["comm_error"].min() > 0   # a case where the figure can be wrong
     for key in ORACLE_KEYS:
         np.testing.assert_allclose(res["per_episode"][key], want[key], rtol=1e-9, atol=1e-13,
@@ -108,7 +62,7 @@ def test_reported_errors_equal_two_separate_simulators(name, spec):
 def test_always_on_lossy_links_is_measured_against_the_ideal_links():
     scenario = _variants()["lossy"]
     res = metrics.evaluate(scenario, parse_policy("always"), episodes=2, seed=3)
-    want = _oracle(scenario, "always", episodes=2, seed=3)
+    want = oracle(scenario, "always", episodes=2, seed=3)
     assert want["comm_error"].min() > 1e-4
     np.testing.assert_allclose(res["per_episode"]["comm_error"], want["comm_error"],
                                rtol=1e-9)

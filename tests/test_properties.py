@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, note, settings
 from hypothesis import strategies as st
+from oracles import ORACLE_KEYS, oracle
 from scipy.linalg import expm
 
 from baselines import PaperETC
@@ -16,14 +17,14 @@ from etc_envs.topology import random_dag, random_digraph
 
 GENERATORS = {"dag": random_dag, "digraph": random_digraph}
 HORIZON = 3.0
-SETTINGS = settings(max_examples=25, deadline=None,
-                    suppress_health_check=[HealthCheck.too_slow])
+#: how many examples: the Hypothesis profile (tests/conftest.py: "ci" by default, "deep")
+SETTINGS = settings(deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 
 @st.composite
-def topologies(draw):
+def topologies(draw, max_n=8):
     kind = draw(st.sampled_from(sorted(GENERATORS)))
-    n = draw(st.integers(2, 8))
+    n = draw(st.integers(2, max_n))
     seed = draw(st.integers(0, 2**16))
     alpha = draw(st.floats(0.5, 5.0))
     edge_prob = draw(st.sampled_from([0.1, 0.3, 0.6]))
@@ -134,3 +135,60 @@ def test_valid_bound_dominates_the_printed_bound(topo, delta0):
         assert np.all(np.isnan(paper))
         assert rep.certificate.norm == "diagonal"
     assert np.all(np.isfinite(valid)) and np.all(valid[1:] > 0)
+
+
+# ------------------------------------------------------------- lossy and delayed links
+LINKS = st.fixed_dictionaries({
+    "loss": st.sampled_from([0.0, 0.1, 0.4]),
+    "delay": st.integers(0, 4),
+    "delay_mode": st.sampled_from(["fixed", "random"]),
+    "hold": st.sampled_from(["zero", "first_order"]),
+})
+LINK_HORIZON = 1.0
+
+
+@SETTINGS
+@given(topo=topologies(max_n=30), links=LINKS, seed=st.integers(0, 2**16))
+def test_reported_errors_equal_separate_simulators_over_any_links(topo, links, seed):
+    """comm_error and the disagreements against a separate ``always`` run on ideal links."""
+    sc = scenario_for(topo).with_horizon(LINK_HORIZON).with_links(**links)
+    res = metrics.evaluate(sc, PaperETC(), episodes=2, seed=seed)
+    want = oracle(sc, "etc", episodes=2, seed=seed)
+    for key in ORACLE_KEYS:
+        np.testing.assert_allclose(res["per_episode"][key], want[key], rtol=1e-9, atol=1e-12,
+                                   err_msg=key)
+
+
+@SETTINGS
+@given(topo=topologies(max_n=30), links=LINKS, seed=st.integers(0, 2**16))
+def test_message_accounting_over_any_links(topo, links, seed):
+    """Each broadcast is one message per listener; lost, delivered and in flight add up."""
+    sc = scenario_for(topo).with_horizon(LINK_HORIZON).with_links(**links)
+    sim = sc.make_simulator(num_envs=2, seed=seed)
+    n = topo.n
+    w = np.array(topo.weights, dtype=float)
+    listeners = np.concatenate([[int(np.sum(topo.leader_access))],
+                                [int(np.sum((w[:, j] > 0) & (np.arange(n) != j)))
+                                 for j in range(n)]])
+    policy = PaperETC()
+    sent_steps, events = [], np.zeros((2, n + 1), dtype=np.int64)
+    for _ in range(sim.num_steps):
+        res = sim.step(policy(sim))
+        events += res.sent
+        np.testing.assert_array_equal(res.messages_sent, res.sent.astype(int) @ listeners)
+        assert np.all(res.messages_dropped <= res.messages_sent)
+        sent_steps.append(res.messages_sent.copy())
+        in_flight = sim.messages_sent - sim.messages_dropped - sim.messages_delivered
+        assert np.all(in_flight >= 0)
+        # a message waits `delay` steps at most: in flight, it was sent in the last `delay`
+        recent = np.sum(sent_steps[max(0, len(sent_steps) - links["delay"]):], axis=0) \
+            if links["delay"] else np.zeros(2, dtype=np.int64)
+        assert np.all(in_flight <= recent), (in_flight, recent)
+    np.testing.assert_array_equal(sim.events, events)
+    if links["loss"] == 0.0:
+        assert np.all(sim.messages_dropped == 0)
+    elif sim.messages_sent.sum() > 200:
+        # about `loss` of the messages are lost (binomial; 6 standard deviations)
+        total = sim.messages_sent.sum()
+        sd = np.sqrt(total * links["loss"] * (1 - links["loss"]))
+        assert abs(sim.messages_dropped.sum() - links["loss"] * total) <= 6 * sd + 1

@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import base64
+import contextlib
 import io
 import json
 import math
 import os
+import shutil
+import subprocess
 import zipfile
 from pathlib import Path
 
@@ -423,17 +426,35 @@ def test_train_out_must_be_a_writable_folder(tmp_path, capsys):
         train.Config(out=str(afile))   # the library checks the same
 
 
-@pytest.mark.skipif(hasattr(os, "geteuid") and os.geteuid() == 0,
-                    reason="root writes into read-only folders, so chmod cannot make one")
-def test_train_out_read_only_folder(tmp_path, capsys):
-    ro = tmp_path / "ro"
-    ro.mkdir()
-    ro.chmod(0o555)
+@contextlib.contextmanager
+def read_only_folder(path):
+    """A folder nobody may write in: ``chmod 555``, or for root (who ignores modes) the
+    immutable attribute (``chattr +i``), which binds root too."""
+    path.mkdir()
+    if not (hasattr(os, "geteuid") and os.geteuid() == 0):
+        path.chmod(0o555)
+        try:
+            yield path
+        finally:
+            path.chmod(0o755)
+        return
+    chattr = shutil.which("chattr")
+    if chattr is None or subprocess.run([chattr, "+i", str(path)],
+                                        capture_output=True).returncode != 0:
+        pytest.skip("running as root on a filesystem without chattr +i: no read-only folder")
     try:
+        yield path
+    finally:
+        subprocess.run([chattr, "-i", str(path)], check=True)
+
+
+def test_train_out_read_only_folder(tmp_path, capsys):
+    with read_only_folder(tmp_path / "ro") as ro:
+        with pytest.raises(OSError):   # it really is read-only for this process
+            (ro / "probe").mkdir()
         assert train.main(["--out", str(ro / "runs")]) == 2
         assert "is not writable" in capsys.readouterr().err
-    finally:
-        ro.chmod(0o755)
+        assert not (ro / "runs").exists()
 
 
 def test_config_checks_itself():

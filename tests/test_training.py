@@ -172,9 +172,15 @@ def test_same_seed_runs_started_together_are_identical(tmp_path):
            "--tune-episodes", "1", "--train-seeds", "1", "--out", str(tmp_path)]
     procs = [subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
              for _ in range(2)]
-    for proc in procs:
-        _, err = proc.communicate(timeout=600)
-        assert proc.returncode == 0, err.decode()[-2000:]
+    try:
+        for proc in procs:
+            _, err = proc.communicate(timeout=600)
+            assert proc.returncode == 0, err.decode()[-2000:]
+    finally:
+        for proc in procs:   # never leave a child running past a failure or time-out
+            if proc.poll() is None:
+                proc.kill()
+                proc.communicate()
     runs = sorted(p for p in tmp_path.iterdir() if p.is_dir())
     assert len(runs) == 2   # never the same folder, even within one second
     a, b = (_policy_parameters(run / "model_lambda0.01.zip") for run in runs)
@@ -201,6 +207,8 @@ def test_train_several_seeds_report_iqm_over_seeds(tmp_path, capsys):
     ratios = [r for r in row["per_seed_ratio"] if r is not None]
     if len(ratios) == 2:   # IQM of two values is their mean
         assert row["events_ratio_vs_best"] == pytest.approx(sum(ratios) / 2)
+    else:   # a seed beyond the best family's sweep: the group's ratio is not a number
+        assert row["events_ratio_vs_best"] is None and row["where"], row
     assert "## Learned front over training seeds" in (run / "report.md").read_text()
 
 
