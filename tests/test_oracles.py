@@ -204,3 +204,65 @@ def test_noisy_team_disturbances_move_the_team_by_sigma_sqrt_t():
     for t, sq in gaps.items():
         estimate = sq.mean() / (2 * a.n * t)   # σ_w², chi-square with 2·n·episodes dof
         assert estimate == pytest.approx(NOISY_TEAM_SIGMA**2, rel=0.1), (t, estimate)
+
+
+def _sim_with_threshold(c0, c1, rate, num_envs=4):
+    from etc_envs.analysis import ExponentialThreshold
+    from etc_envs.core import Simulator
+    from etc_envs.params import SimParams
+    from etc_envs.references import Circle
+    from etc_envs.topology import random_digraph
+
+    topo = random_digraph(5, seed=4, alpha=1.7, edge_prob=0.4)
+    return Simulator(topo, Circle(radius=1.0, angular_speed=0.5),
+                     ExponentialThreshold(c0=c0, c1=c1, rate=rate),
+                     SimParams(dt=0.01, horizon=0.5), num_envs=num_envs, seed=0)
+
+
+def test_stack_policies_contract():
+    from baselines.triggers import TriggerPolicy, stack_policies
+
+    specs = ["etc", "etc:c0=0.05,c1=0.01"]
+    stacked = stack_policies([parse_policy(s) for s in specs], 2)
+    assert stacked.spec == "stack[etc; etc:c0=0.05,c1=0.01]"
+    assert stack_policies([parse_policy("periodic:0.1"), parse_policy("periodic:0.2")],
+                          3).spec == "stack[periodic:0.1; periodic:0.2]"
+    with pytest.raises(ValueError, match="nothing to stack"):
+        stack_policies([], 2)
+    with pytest.raises(ValueError, match="one class"):
+        stack_policies([parse_policy("etc"), parse_policy("periodic:0.1")], 2)
+
+    class Learned(TriggerPolicy):
+        stackable = False
+
+    with pytest.raises(ValueError, match="Learned policies cannot be stacked"):
+        stack_policies([Learned(), Learned()], 2)
+    with pytest.raises(ValueError, match="only some leave leader to the scenario"):
+        stack_policies([parse_policy("relative:0.1"), parse_policy("relative:0.1,leader=0.1")],
+                       2)
+
+
+def test_stacked_paper_trigger_follows_the_simulator_it_is_given():
+    """Parameters left to the scenario are read from each simulator's threshold, not cached."""
+    from baselines.triggers import stack_policies
+
+    specs = ["etc", "etc:c1=0.0"]
+    stacked = stack_policies([parse_policy(s) for s in specs], 2)
+    for thr in ((0.02, 0.05, 0.8), (0.3, 0.1, 2.0)):
+        sim = _sim_with_threshold(*thr)
+        for _ in range(20):
+            send = stacked(sim)
+            alone = np.concatenate([parse_policy(s)(sim)[2 * k:2 * k + 2]
+                                    for k, s in enumerate(specs)])
+            np.testing.assert_array_equal(send, alone)
+            sim.step(send)
+        assert send.shape == (4, sim.n + 1)
+    # a scenario with c0 = 0: "etc:c1=0" has no threshold left there, stacked or alone
+    sim = _sim_with_threshold(0.0, 0.05, 0.0)
+    with pytest.raises(ValueError, match="c0 \\+ c1"):
+        parse_policy("etc:c1=0.0")(sim)
+    with pytest.raises(ValueError, match="c0 \\+ c1"):
+        stack_policies([parse_policy(s) for s in specs], 2)(sim)
+    # a user's own c0 makes it valid again, in both
+    ok = stack_policies([parse_policy("etc"), parse_policy("etc:c0=0.01,c1=0.0")], 2)(sim)
+    assert ok.shape == (4, sim.n + 1)

@@ -1,0 +1,118 @@
+"""Mutation testing of the metrics layer with mutmut (a script, not part of every CI run).
+
+The layer that turns runs into the numbers the README reports: ``etc_envs/episode.py``,
+``etc_envs/twin.py``, ``etc_envs/reward.py``, ``etc_envs/experiments/metrics.py`` and the
+stacking in ``baselines/triggers.py`` (``[tool.mutmut]`` in ``pyproject.toml`` says which
+files are mutated and which tests run; mutmut runs, for each mutant, only the tests that reach
+the mutated function). Then it prints the score per module: killed / (mutants − equivalent),
+where a mutant with no test reaching it counts as a survivor, and lists the survivors.
+
+    pip install -e ".[test,mutation]"
+    python benchmarks/mutation.py                      # run (resumes), then report
+    python benchmarks/mutation.py --report-only        # report what has been run
+    python benchmarks/mutation.py "etc_envs.twin*"     # only these mutants (mutmut globs)
+
+It takes long (about a mutant a second on 2 cores, ~1,700 mutants); mutmut keeps its results
+in ``mutants/``, so a stopped run resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import fnmatch
+import subprocess
+import sys
+from collections import Counter, defaultdict
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: The mutants the score is about, as mutmut globs over mutant names. triggers.py: only the
+#: stacking (stack_policies, the classes' _stack, the stacked paper threshold, _col).
+SCOPE = (
+    "etc_envs.episode.*",
+    "etc_envs.twin.*",
+    "etc_envs.reward.*",
+    "etc_envs.experiments.metrics.*",
+    "baselines.triggers.x_stack_policies__*",
+    "baselines.triggers.x_col__*",
+    "baselines.triggers.x_num__*",
+    "baselines.triggers.xǁTriggerPolicyǁ_stack__*",
+    "baselines.triggers.xǁPaperETCǁ_stack__*",
+    "baselines.triggers.xǁPaperETCǁ_stacked_threshold__*",
+    "baselines.triggers.xǁDynamicTriggerǁ_stack__*",
+)
+
+#: Survivors read and found equivalent (no input can tell them from the original), with why.
+EQUIVALENT: dict[str, str] = {}
+
+
+def _results() -> dict[str, str]:
+    proc = subprocess.run(["mutmut", "results", "--all", "true"], cwd=ROOT,
+                          capture_output=True, text=True, check=True)
+    out = {}
+    for line in proc.stdout.splitlines():
+        name, sep, status = line.strip().rpartition(": ")
+        if sep:
+            out[name] = status
+    return out
+
+
+def _module(name: str) -> str:
+    return name.split(".x", 1)[0]
+
+
+def report(results: dict[str, str], show: int) -> int:
+    """Print the score per module; return the number of unexplained survivors."""
+    scoped = {k: v for k, v in results.items() if any(fnmatch.fnmatchcase(k, p) for p in SCOPE)}
+    by_module: dict[str, Counter] = defaultdict(Counter)
+    survivors = []
+    for name, status in sorted(scoped.items()):
+        if name in EQUIVALENT and status != "killed":
+            status = "equivalent"
+        by_module[_module(name)][status] += 1
+        if status in ("survived", "no tests", "timeout", "suspicious"):
+            survivors.append((name, status))
+    total = Counter()
+    print(f"{'module':34s} {'mutants':>7s} {'killed':>7s} {'survived':>8s} {'no test':>7s} "
+          f"{'equiv':>5s} {'unrun':>5s} {'score':>6s}")
+    for module, counts in sorted(by_module.items()):
+        total.update(counts)
+        print(_row(module, counts))
+    print(_row("all", total))
+    for name, status in survivors[:show]:
+        print(f"  {status:9s} {name}")
+    if len(survivors) > show:
+        print(f"  ... {len(survivors) - show} more (--show N)")
+    return len(survivors)
+
+
+def _row(label: str, c: Counter) -> str:
+    run = sum(c.values()) - c["not checked"]
+    judged = run - c["equivalent"]
+    score = f"{100 * c['killed'] / judged:5.1f}%" if judged else "   n/a"
+    return (f"{label:34s} {sum(c.values()):7d} {c['killed']:7d} {c['survived']:8d} "
+            f"{c['no tests']:7d} {c['equivalent']:5d} {c['not checked']:5d} {score:>6s}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("patterns", nargs="*", help="mutant name globs (default: the scope)")
+    parser.add_argument("--report-only", action="store_true", help="do not run mutmut")
+    parser.add_argument("--max-children", type=int, default=2, help="parallel mutants")
+    parser.add_argument("--show", type=int, default=200, help="survivors to list")
+    args = parser.parse_args(argv)
+    if not args.report_only:
+        cmd = ["mutmut", "run", "--max-children", str(args.max_children),
+               *(args.patterns or SCOPE)]
+        print("$", " ".join(cmd), flush=True)
+        rc = subprocess.run(cmd, cwd=ROOT, check=False).returncode
+        if rc not in (0, 1):
+            print(f"mutmut run exited {rc}", file=sys.stderr)
+            return rc
+    report(_results(), args.show)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
