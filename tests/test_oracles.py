@@ -266,3 +266,64 @@ def test_stacked_paper_trigger_follows_the_simulator_it_is_given():
     # a user's own c0 makes it valid again, in both
     ok = stack_policies([parse_policy("etc"), parse_policy("etc:c0=0.01,c1=0.0")], 2)(sim)
     assert ok.shape == (4, sim.n + 1)
+
+
+# ------------------------------------------------------------------ rewards
+def test_local_rewards_equal_their_formulas_written_out():
+    from etc_envs.reward import Reward
+
+    scenario = make_scenario("paper-sim-partial", horizon=1.0)
+    sim = scenario.make_simulator(3, seed=2, twin=True)
+    policy = parse_policy("etc:c0=0.05,c1=0.05")
+    access = np.asarray(sim.topology.leader_access, dtype=bool)
+    scale = sim.dt / sim.length_scale
+    for _ in range(40):
+        result = sim.step(policy(sim))
+        lead = sim.leader_position()[:, None, :]
+        own = np.sqrt(((sim.x - lead) ** 2).sum(axis=-1))
+        ideal = np.sqrt(((sim.x_ideal - lead) ** 2).sum(axis=-1))
+        gap = np.sqrt(((sim.x - sim.x_ideal) ** 2).sum(axis=-1))
+        for objective, per in (("tracking", own), ("excess", own - ideal), ("fidelity", gap)):
+            got = Reward(0.3, objective, "local").compute(sim, result)
+            want_f = -(per * scale + 0.3 * result.sent[:, 1:])
+            want_l = -(per[:, access].mean(axis=1) * scale + 0.3 * result.sent[:, 0])
+            np.testing.assert_allclose(got[:, 1:], want_f, rtol=1e-12, atol=1e-15,
+                                       err_msg=objective)
+            np.testing.assert_allclose(got[:, 0], want_l, rtol=1e-12, atol=1e-15,
+                                       err_msg=objective)
+    assert np.abs(own - ideal).max() > 1e-4   # excess and tracking differ here
+
+
+def test_diverged_error_terms_are_capped_at_the_limit():
+    from etc_envs.core import DIVERGENCE_LIMIT
+    from etc_envs.reward import Reward, _capped
+
+    cap = DIVERGENCE_LIMIT * 2.0
+    err = np.array([np.nan, np.inf, -np.inf, 3 * cap, -3 * cap, 1.5, -0.5])
+    np.testing.assert_array_equal(_capped(err, 2.0), [cap, cap, -cap, cap, -cap, 1.5, -0.5])
+    # through compute: a team pushed past the limit gets the capped, finite reward
+    sim = make_scenario("paper-sim-all", horizon=1.0).make_simulator(2, seed=0, twin=True)
+    sim.x[0] = DIVERGENCE_LIMIT * 10
+    sim.invalidate_cache()
+    result = sim.step(np.zeros((2, sim.n + 1), dtype=bool))
+    assert result.diverged[0] and not result.diverged[1]
+    scale = sim.dt / sim.length_scale
+    limit = DIVERGENCE_LIMIT * sim.length_scale
+    for objective in ("tracking", "fidelity"):
+        team = Reward(0.0, objective, "team").compute(sim, result)
+        np.testing.assert_allclose(team[0], -limit * scale)
+        local = Reward(0.0, objective, "local").compute(sim, result)
+        np.testing.assert_allclose(local[0, 1:], -limit * scale)
+        assert np.all(np.isfinite(team)) and np.all(np.isfinite(local))
+        assert np.all(np.abs(team[1]) < 1.0)   # the other team is untouched
+
+
+def test_objective_without_the_twin_names_the_fix():
+    from etc_envs.reward import Reward
+
+    plain = make_scenario("paper-sim-all", horizon=1.0).make_simulator(1, seed=0)
+    result = plain.step(np.ones((1, plain.n + 1), dtype=bool))
+    for objective in ("excess", "fidelity"):
+        with pytest.raises(RuntimeError, match=f"^objective '{objective}' needs the "
+                           "ideal-communication twin: build the simulator with twin=True$"):
+            Reward(0.0, objective, "team").compute(plain, result)

@@ -29,8 +29,10 @@ CLI = [line for lang, code in BLOCKS if lang == "bash" for line in code.splitlin
 
 #: Python snippet (by its first distinctive text) -> replacements that cut its budget.
 PYTHON_BUDGETS = {
-    "model.learn(10_000)": [("model.learn(10_000)", "model.learn(256)"),
-                            ("teams=4", "teams=1")],
+    "model.learn(10_000)": [("model.learn(10_000)", "model.learn(64)"),
+                            ("teams=4", "teams=1"),
+                            ('objective="fidelity"), seed=0)',
+                             'objective="fidelity"), seed=0, n_steps=32, batch_size=32)')],
     'parse_policy("etc"), episodes=10': [('episodes=10', 'episodes=2')],
 }
 #: CLI subcommand -> extra arguments that cut its budget.
