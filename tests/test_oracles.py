@@ -327,3 +327,62 @@ def test_objective_without_the_twin_names_the_fix():
         with pytest.raises(RuntimeError, match=f"^objective '{objective}' needs the "
                            "ideal-communication twin: build the simulator with twin=True$"):
             Reward(0.0, objective, "team").compute(plain, result)
+
+
+# ------------------------------------------------------------------ partial resets
+PARTIAL_RESET_VARIANTS = {
+    "robot-position-noise": lambda: make_scenario("paper-experiment", horizon=3.0).with_robot(
+        lag=0.1, position_noise=0.5),
+    "feedforward-lossy": lambda: make_scenario("paper-sim-all-ff", horizon=1.0).with_links(
+        loss=0.3, delay=2),
+    "motion-noise": lambda: make_scenario("noisy-team", horizon=1.0),
+    "randomized": lambda: make_scenario("random-dag", n=6, topology_seed=2, horizon=1.0,
+                                        randomize={"weights": (0.5, 5.0),
+                                                   "noise": (0.0, 0.01)}),
+}
+
+
+def _run_rows(sim, policy, steps):
+    """Step ``steps`` times; per step: comm_error, ideal disagreement, x, x_ideal (copies)."""
+    out = []
+    for _ in range(steps):
+        r = sim.step(policy(sim))
+        out.append((r.comm_error.copy(), r.ideal_disagreement.copy(), sim.x.copy(),
+                    sim.x_ideal.copy()))
+    return out
+
+
+@pytest.mark.parametrize("name", list(PARTIAL_RESET_VARIANTS))
+def test_a_partially_reset_environment_and_its_twin_restart_as_a_fresh_episode(name):
+    """Reset one environment mid-episode (as a vector env's autoreset does): it and its twin
+    then run exactly as a fresh one-environment simulator with the same seed, while the other
+    environment runs on untouched; the episode integrals are the right-endpoint sums."""
+    scenario = PARTIAL_RESET_VARIANTS[name]()
+    policy = parse_policy("etc")
+    steps = scenario.params.num_steps // 2
+    sim = scenario.make_simulator(num_envs=2, twin=True)
+    sim.reset(seed=[10, 11])
+    before = _run_rows(sim, policy, 7)
+    sim.reseed(1, 99)
+    sim.reset(indices=np.array([1]))
+    assert sim.comm_error()[1] == 0.0 and sim.comm_error_integral[1] == 0.0
+    after = _run_rows(sim, policy, steps)
+    fresh = scenario.make_simulator(num_envs=1, twin=True)
+    fresh.reset(seed=[99])
+    alone = _run_rows(fresh, policy, steps)
+    untouched = scenario.make_simulator(num_envs=1, twin=True)
+    untouched.reset(seed=[10])
+    whole = _run_rows(untouched, policy, 7 + steps)
+    for k, (got, want) in enumerate(zip(after, alone, strict=True)):
+        for a, b in zip(got, want, strict=True):
+            np.testing.assert_allclose(a[1], b[0], rtol=1e-12, atol=1e-14, err_msg=f"step {k}")
+    for k, (got, want) in enumerate(zip(before + after, whole, strict=True)):
+        for a, b in zip(got, want, strict=True):
+            np.testing.assert_allclose(a[0], b[0], rtol=1e-12, atol=1e-14, err_msg=f"step {k}")
+    comm = np.array([c for c, *_ in alone])[:, 0]
+    assert comm.max() > 0
+    dt = scenario.dt
+    np.testing.assert_allclose(sim.comm_error_integral[1], comm.sum() * dt, rtol=1e-12)
+    ideal = np.array([d for _, d, *_ in alone])[:, 0]
+    np.testing.assert_allclose(sim.ideal_disagreement_integral[1], ideal.sum() * dt,
+                               rtol=1e-12)
