@@ -202,3 +202,18 @@ def test_run_benchmark_end_to_end(tmp_path):
     assert paper["bound_violations"] == 0 and paper["threshold_respected"]
     saved = json.loads((tmp_path / "points.json").read_text())
     assert len(saved) == len(points)
+
+
+def test_interpolate_rate_reads_the_front_in_log_log():
+    from etc_envs.experiments.metrics import interpolate_rate
+
+    rate = np.array([1.0, 10.0, 100.0, 20.0, 0.0])
+    error = np.array([0.1, 0.01, 0.001, 0.05, 0.5])   # (20, 0.05) is dominated; rate 0 dropped
+    # halfway in log error between the first two points is halfway in log rate
+    assert interpolate_rate(rate, error, 10 ** -1.5) == pytest.approx(10 ** 0.5, rel=1e-12)
+    assert interpolate_rate(rate, error, 10 ** -2.25) == pytest.approx(10 ** 1.25, rel=1e-12)
+    assert interpolate_rate(rate, error, 0.01) == pytest.approx(10.0, rel=1e-12)
+    assert interpolate_rate(rate, error, 0.1 * (1 + 1e-13)) == pytest.approx(1.0, rel=1e-12)
+    for outside in (0.2, 0.0005):   # beyond the front: not a number, never an extrapolation
+        assert np.isnan(interpolate_rate(rate, error, outside))
+    assert np.isnan(interpolate_rate(np.zeros(2), np.array([0.1, 0.2]), 0.1))
