@@ -386,3 +386,34 @@ def test_a_partially_reset_environment_and_its_twin_restart_as_a_fresh_episode(n
     ideal = np.array([d for _, d, *_ in alone])[:, 0]
     np.testing.assert_allclose(sim.ideal_disagreement_integral[1], ideal.sum() * dt,
                                rtol=1e-12)
+
+
+def test_evaluate_many_mixes_families_and_runs_other_policies_alone():
+    """Several families and a plain callable (no ``stackable``: it must run alone) in one call,
+    each equal to its own ``evaluate`` run."""
+    from baselines.triggers import PaperETC
+
+    etc = PaperETC(c0=0.03, c1=0.0)
+
+    def plain(sim):   # a policy that is just a function, as a user might pass
+        return etc(sim)
+
+    scenario = make_scenario("paper-sim-all", horizon=1.0)
+    policies = [parse_policy("etc"), parse_policy("periodic:0.1"), plain,
+                parse_policy("predictive:0.02"), parse_policy("etc:c0=0.05,c1=0.0"),
+                parse_policy("periodic:0.3")]
+    got = metrics.evaluate_many(scenario, policies, episodes=3, seed=2)
+    for policy, stats in zip(policies, got, strict=True):
+        per = metrics.evaluate(scenario, policy, episodes=3, seed=2)["per_episode"]
+        for key in STACK_KEYS:
+            np.testing.assert_allclose(stats[key], per[key], rtol=1e-12, atol=1e-15,
+                                       err_msg=f"{key} of {policy!r}")
+
+
+def test_pareto_mask_keeps_only_non_dominated_points():
+    rate = np.array([1.0, 2.0, 2.0, 3.0, 0.5])
+    error = np.array([0.1, 0.1, 0.05, 0.05, 0.2])
+    # (2, 0.1) is dominated by (1, 0.1): equal error, lower rate; (3, 0.05) by (2, 0.05)
+    np.testing.assert_array_equal(metrics.pareto_mask(rate, error),
+                                  [True, False, True, False, True])
+    np.testing.assert_array_equal(metrics.pareto_mask(np.ones(2), np.ones(2)), [True, True])
