@@ -47,7 +47,7 @@ from __future__ import annotations
 
 import copy
 import warnings
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -67,7 +67,7 @@ from etc_envs.rng import Generators
 from etc_envs.topology import Topology
 from etc_envs.twin import IdealTwin
 
-__all__ = ["Simulator", "StepResult", "MESSAGE_KEYS", "DIVERGENCE_LIMIT",
+__all__ = ["Simulator", "Snapshot", "StepResult", "MESSAGE_KEYS", "DIVERGENCE_LIMIT",
            "REFERENCE_TABLE_LIMIT"]
 
 #: ``‖δ‖_F`` above this many length scales marks an environment as diverged.
@@ -87,6 +87,16 @@ def _state(buffer: str, doc: str, key: Any = None) -> property:
             self, buffer).__setitem__(Ellipsis, v), doc=doc)
     return property(lambda self: getattr(self, buffer)[key],
                     lambda self, v: getattr(self, buffer).__setitem__(key, v), doc=doc)
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """The state of a :class:`Simulator` at one moment (:meth:`Simulator.snapshot`).
+
+    Opaque: pass it to :meth:`Simulator.restore`; it shares no memory with the simulator.
+    """
+
+    state: dict = field(repr=False)
 
 
 @dataclass
@@ -220,6 +230,33 @@ class Simulator:
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
         self._make_views()
+
+    def snapshot(self) -> Snapshot:
+        """The whole state of every environment, for :meth:`restore`.
+
+        A deep copy of everything the simulator holds: positions and robot-model states, the
+        broadcasts and what each receiver holds, the link queues with their pending delays,
+        the twin, feed-forward estimates, episode statistics, the reference, the caches and
+        every random generator. After ``restore(snap)`` the simulator steps on exactly as it
+        did after ``snapshot()`` (bit for bit), however often it is restored.
+        """
+        return Snapshot(copy.deepcopy(self.__getstate__()))
+
+    def restore(self, snapshot: Snapshot) -> None:
+        """Return to the state of ``snapshot`` (taken from this simulator or a copy of it).
+
+        Raises:
+            TypeError: ``snapshot`` is not a :class:`Snapshot`.
+            ValueError: it was taken from a simulator of another shape.
+        """
+        if not isinstance(snapshot, Snapshot):
+            raise TypeError(f"restore needs a Snapshot from Simulator.snapshot(), got "
+                            f"{type(snapshot).__name__}")
+        shape = (snapshot.state["num_envs"], snapshot.state["n"])
+        if shape != (self.num_envs, self.n):
+            raise ValueError(f"snapshot of {shape[0]} environments of {shape[1]} robots, "
+                             f"but this simulator has {self.num_envs} of {self.n}")
+        self.__setstate__(copy.deepcopy(snapshot.state))
 
     # ------------------------------------------------------------ state views
     x = _state("_x_view", "Agreement states ``X`` (physical point minus offset), (B, n, 2).")

@@ -232,3 +232,56 @@ def test_paper_trigger_ten_times_horizon_is_finite(name, xl_max, delta_max):
     assert stats["xl"] < xl_max
     assert stats["delta"] < delta_max
     assert 0.0 < stats["rate"] <= 1.0 / stats["dt"]
+
+
+# ------------------------------------------------------------------ snapshot / restore
+SNAPSHOT_SCENARIOS = {
+    "lossy-random-delay-noise": lambda: make_scenario("noisy-team", horizon=2.0).with_links(
+        loss=0.3, delay=3, delay_mode="random", hold="first_order"),
+    "robot-feedforward": lambda: make_scenario("paper-sim-all-ff", horizon=2.0).with_robot(
+        lag=0.1, position_noise=0.02).with_links(loss=0.2, delay=2),
+    "randomized": lambda: make_scenario("random-dag", n=6, topology_seed=2, horizon=2.0,
+                                        randomize={"weights": (0.5, 5.0),
+                                                   "noise": (0.0, 0.01)}).with_links(loss=0.1),
+}
+
+
+def _record(sim, policy, steps):
+    out = []
+    for _ in range(steps):
+        r = sim.step(policy(sim))
+        out.append([r.sent, r.forced, r.disagreement, r.messages_sent, r.messages_dropped,
+                    r.messages_delivered, r.comm_error, r.ideal_disagreement, sim.x.copy(),
+                    sim.x_hat.copy(), sim.x_ideal.copy(), sim.events.copy(),
+                    sim.comm_error_integral.copy(), sim.t.copy()])
+    return out
+
+
+@pytest.mark.parametrize("name", list(SNAPSHOT_SCENARIOS))
+def test_restore_continues_bit_for_bit(name):
+    sim = SNAPSHOT_SCENARIOS[name]().make_simulator(num_envs=3, seed=5, twin=True,
+                                                    safety_threshold=0.2)
+    policy = RandomSkip(0.6)   # draws from sim.rng every step: the generators are restored
+    _record(sim, policy, 15)
+    snap = sim.snapshot()
+    first = _record(sim, policy, 40)
+    for _ in range(2):   # restoring twice: the snapshot shares nothing with the simulator
+        sim.restore(snap)
+        _assert_same(_record(sim, policy, 40), first)
+    assert sum(int(np.sum(step[4])) for step in first) > 0   # messages were lost
+    # a partial reset after restore draws what it drew after the snapshot
+    sim.restore(snap)
+    sim.reset(indices=np.array([1]))
+    x_a = sim.x.copy()
+    sim.restore(snap)
+    sim.reset(indices=np.array([1]))
+    np.testing.assert_array_equal(sim.x, x_a)
+
+
+def test_restore_rejects_what_is_not_its_snapshot():
+    sim = make_scenario("paper-sim-all", horizon=1.0).make_simulator(num_envs=2, seed=0)
+    with pytest.raises(TypeError, match="Snapshot"):
+        sim.restore({"t": 0})
+    other = make_scenario("paper-sim-all", horizon=1.0).make_simulator(num_envs=3, seed=0)
+    with pytest.raises(ValueError, match="3 environments"):
+        sim.restore(other.snapshot())
