@@ -145,3 +145,22 @@ def test_spec_max_episode_steps_is_the_horizon():
     wrapped = gym.wrappers.TimeAwareObservation(env)
     obs, _ = wrapped.reset(seed=0)
     assert obs.shape == (5 * 12 + 1,)
+
+
+def test_flag_divergence_is_sticky_and_says_whether_it_flagged():
+    from etc_envs.episode import EpisodeStats
+
+    stats = EpisodeStats.zeros(5, 3)
+    limit = 10.0
+    fine = np.array([0.0, 1.0, limit, 9.9, 5.0])   # at the limit is not beyond it
+    assert stats.flag_divergence(fine, limit) is False
+    assert not stats.diverged.any()
+    assert stats.flag_divergence(np.array([0.0, np.nextafter(limit, np.inf), np.nan, np.inf,
+                                           1.0]), limit) is True
+    np.testing.assert_array_equal(stats.diverged, [False, True, True, True, False])
+    # sticky: a later finite value does not clear the flag; only reset does
+    assert stats.flag_divergence(fine, limit) is False
+    np.testing.assert_array_equal(stats.diverged, [False, True, True, True, False])
+    stats.reset(np.array([1, 2]))
+    np.testing.assert_array_equal(stats.diverged, [False, False, False, True, False])
+    assert stats.events.dtype == np.int64 and stats.forced_events.dtype == np.int64
