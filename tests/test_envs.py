@@ -194,13 +194,9 @@ def test_docstring_spec(cls):
     for heading in ("Description", "Action Space", "Observation Space", "Rewards",
                     "Starting State", "Episode End", "Arguments", "Version History"):
         assert f"## {heading}" in cls.__doc__
-    # the docstring's example runs and prints what it says
-    finder, runner = doctest.DocTestFinder(recurse=False), doctest.DocTestRunner(
-        optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
-    (test,) = finder.find(cls, globs={})
+    # it has an example (test_every_docstring_example_in_the_package_runs runs it)
+    (test,) = doctest.DocTestFinder(recurse=False).find(cls, globs={})
     assert len(test.examples) >= 4
-    result = runner.run(test, out=lambda text: None)
-    assert result.failed == 0 and result.attempted == len(test.examples), result
 
 
 #: the command-line entry (importing it runs the CLI) and the deprecated aliases of
