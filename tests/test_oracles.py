@@ -130,7 +130,7 @@ STACK_FAMILIES = {
     "random": ["random:0.5", "random:0.9", "random:0.1"],
 }
 STACK_KEYS = ("mean_disagreement", "comm_error", "ideal_disagreement", "excess_disagreement",
-              "events_per_agent_per_s", "forced_events", "diverged")
+              "events_per_agent_per_s", "payload_per_agent_per_s", "forced_events", "diverged")
 
 
 def _check_stacked(scenario, specs, episodes, seed, max_batch, safety_threshold=None):
@@ -417,3 +417,22 @@ def test_pareto_mask_keeps_only_non_dominated_points():
     np.testing.assert_array_equal(metrics.pareto_mask(rate, error),
                                   [True, False, True, False, True])
     np.testing.assert_array_equal(metrics.pareto_mask(np.ones(2), np.ones(2)), [True, True])
+
+
+# ------------------------------------------------------------------ payload axis
+@pytest.mark.parametrize(("name", "spec", "floats"), [
+    ("paper-sim-all", "etc", 2),              # a position
+    ("paper-sim-all", "predictive:0.02", 4),  # and the velocity receivers extrapolate with
+    ("paper-sim-all-ff", "etc", 4),           # and the leader-velocity estimate
+    ("paper-sim-all-ff", "predictive:0.02", 6),
+])
+def test_payload_counts_the_numbers_each_broadcast_carries(name, spec, floats):
+    scenario = make_scenario(name, horizon=1.0)
+    res = metrics.evaluate(scenario, parse_policy(spec), episodes=2, seed=0)
+    n1, horizon = res["n_followers"] + 1, res["horizon"]
+    assert res["events_total"] > 0 and res["floats_per_broadcast"] == floats
+    assert res["payload_per_agent_per_s"] == pytest.approx(
+        res["events_total"] * floats / (n1 * horizon * 2), rel=1e-12)
+    np.testing.assert_allclose(res["per_episode"]["payload_per_agent_per_s"],
+                               np.asarray(res["per_episode"]["events_per_agent_per_s"]) * floats,
+                               rtol=1e-12)

@@ -21,6 +21,7 @@ from etc_envs.reward import Reward
 from etc_envs.scenarios import Scenario
 
 __all__ = ["Rollout", "rollout", "summarize", "evaluate", "inter_event_times",
+           "floats_per_broadcast",
            "pareto_mask", "interpolate_rate", "per_episode", "CI_KEYS", "rollout_stats",
            "evaluate_many"]
 
@@ -50,6 +51,8 @@ class Rollout:
             ``(B, T+1)``, or ``None`` for a simulator without the twin.
         ideal_disagreement: the twin's ``‖δ_ideal(t)‖_F``, ``(B, T+1)``, or ``None``.
         diverged: episodes the core flagged as diverged, ``(B,)`` bool, or ``None``.
+        floats_per_broadcast: the numbers one broadcast carries
+            (:func:`floats_per_broadcast`).
     """
 
     t: np.ndarray
@@ -69,11 +72,22 @@ class Rollout:
     comm_error: np.ndarray | None = None
     ideal_disagreement: np.ndarray | None = None
     diverged: np.ndarray | None = None
+    floats_per_broadcast: int = 2
 
     @property
     def horizon(self) -> float:
         """Episode length (s)."""
         return float(self.t[-1])
+
+
+def floats_per_broadcast(sim: Simulator) -> int:
+    """How many numbers one broadcast carries on ``sim``: the payload of a message.
+
+    A position (2); with the first-order hold also the velocity receivers extrapolate with
+    (2 more); with leader-velocity feed-forward also the sender's leader-velocity estimate
+    (2 more; the leader sends its own velocity).
+    """
+    return 2 + 2 * bool(sim.first_order) + 2 * bool(sim.feedforward)
 
 
 def _steps(sim: Simulator, policy: Policy, progress: bool) -> Iterator[StepResult]:
@@ -146,7 +160,8 @@ def rollout(sim: Simulator, policy: Policy, *, price: float = 0.01,
                    min_inter_event=sim.min_inter_event.copy(),
                    max_hold_ratio=sim.max_hold_ratio.copy(), dt=sim.dt, price=reward.price,
                    messages={key: int(getattr(sim, key).sum()) for key in MESSAGE_KEYS},
-                   comm_error=comm, ideal_disagreement=ideal, diverged=sim.diverged.copy())
+                   comm_error=comm, ideal_disagreement=ideal, diverged=sim.diverged.copy(),
+                   floats_per_broadcast=floats_per_broadcast(sim))
 
 
 def inter_event_times(sent: np.ndarray, dt: float) -> list[np.ndarray]:
@@ -191,14 +206,17 @@ def summarize(scenario: Scenario, ro: Rollout) -> dict[str, Any]:
 
     ``mean_disagreement`` is the time average of ``‖δ(t)‖_F`` averaged over episodes;
     ``events_per_agent_per_s`` counts all broadcasts, leader included, over ``(n+1)·T`` per
-    episode; ``bound_violations`` counts samples where ``‖δ‖`` exceeds the valid bound of the
-    scenario's paper trigger. That bound is a theorem only when every agent that held had
-    ``‖e_i‖ < g(t)`` (``threshold_respected``: true for the paper trigger and stricter ones);
-    its overshoot term uses the run's own largest speed, so for a run that diverges it grows
-    with the run and ``bound_violations`` cannot flag the divergence: look at ``finite`` and
-    ``final_disagreement``. ``messages_sent``/``_dropped``/``_delivered`` total the radio
-    messages over all episodes (``None`` for a rollout that did not record them); the bound
-    assumes ideal links, so it is not a theorem with loss or delay (``loss``, ``delay``).
+    episode, and ``payload_per_agent_per_s`` the numbers they carried (each broadcast
+    ``floats_per_broadcast`` of them: 2 for a position, 4 with the first-order hold's velocity,
+    2 more with a feed-forward estimate); ``bound_violations`` counts samples where ``‖δ‖``
+    exceeds the valid bound of the scenario's paper trigger. That bound is a theorem only when
+    every agent that held had ``‖e_i‖ < g(t)`` (``threshold_respected``: true for the paper
+    trigger and stricter ones); its overshoot term uses the run's own largest speed, so for a
+    run that diverges it grows with the run and ``bound_violations`` cannot flag the divergence:
+    look at ``finite`` and ``final_disagreement``. ``messages_sent``/``_dropped``/``_delivered``
+    total the radio messages over all episodes (``None`` for a rollout that did not record
+    them); the bound assumes ideal links, so it is not a theorem with loss or delay (``loss``,
+    ``delay``).
 
     With the ideal-communication twin (``evaluate`` always runs it): ``comm_error`` is the
     time average of ``‖X(t) − X_ideal(t)‖_F`` (0 for ``always`` on ideal links; the metric
@@ -244,6 +262,8 @@ def _summarize(scenario: Scenario, ro: Rollout, b: int, n1: int, horizon: float
         "final_disagreement": float(ro.disagreement[:, -1].mean()),
         "events_total": int(events.sum()),
         "events_per_agent_per_s": float(events.sum() / (n1 * horizon * b)),
+        "payload_per_agent_per_s": float(per["payload_per_agent_per_s"].mean()),
+        "floats_per_broadcast": ro.floats_per_broadcast,
         "events_per_agent": [int(e) for e in events],
         "forced_events": int(ro.forced.sum()),
         "min_inter_event_time": min_iet if np.isfinite(min_iet) else None,
@@ -274,7 +294,8 @@ def per_episode(ro: Rollout) -> dict[str, np.ndarray]:
     ``mean_disagreement`` and (with the twin) ``comm_error`` and ``ideal_disagreement`` are
     time averages with the trapezoid rule over the recorded samples; ``excess_disagreement``
     is ``mean_disagreement − ideal_disagreement`` (paired: the same episode);
-    ``events_per_agent_per_s`` counts every broadcast, leader included, over ``(n+1)·T``;
+    ``events_per_agent_per_s`` counts every broadcast, leader included, over ``(n+1)·T``, and
+    ``payload_per_agent_per_s`` the numbers they carried (:func:`floats_per_broadcast`);
     ``forced_events`` counts the broadcasts the safety cap forced and ``diverged`` is 1 for
     an episode the core flagged (when the rollout recorded it).
     """
@@ -282,6 +303,7 @@ def per_episode(ro: Rollout) -> dict[str, np.ndarray]:
     b, _, n1 = ro.sent.shape
     out = {"mean_disagreement": np.trapezoid(ro.disagreement, ro.t, axis=1) / horizon,
            "events_per_agent_per_s": ro.sent.sum(axis=(1, 2)) / (n1 * horizon)}
+    out["payload_per_agent_per_s"] = out["events_per_agent_per_s"] * ro.floats_per_broadcast
     if ro.comm_error is not None and ro.ideal_disagreement is not None:
         out["comm_error"] = np.trapezoid(ro.comm_error, ro.t, axis=1) / horizon
         out["ideal_disagreement"] = np.trapezoid(ro.ideal_disagreement, ro.t, axis=1) / horizon
@@ -363,6 +385,7 @@ def rollout_stats(sim: Simulator, policy: Policy, *, progress: bool = False
             last[key] = value.copy()
     out = {key: value / horizon for key, value in acc.items()}
     out["events_per_agent_per_s"] = events / (n1 * horizon)
+    out["payload_per_agent_per_s"] = out["events_per_agent_per_s"] * floats_per_broadcast(sim)
     if sim.twin:
         out["excess_disagreement"] = out["mean_disagreement"] - out["ideal_disagreement"]
     out["forced_events"] = forced
