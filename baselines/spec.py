@@ -19,19 +19,20 @@ from baselines.triggers import (
 
 __all__ = ["parse_policy", "POLICY_SPEC_HELP"]
 
-POLICY_SPEC_HELP = ("etc | etc:c0=..,c1=..[,rate=..] | periodic:PERIOD_S | always | "
-                    "relative:SIGMA[,leader=C] | random:P | mixed:SIGMA,C0 | "
-                    "dynamic:SIGMA,BETA,THETA[,leader=C] | predictive:DELTA | "
+POLICY_SPEC_HELP = ("etc | etc:c0=..,c1=..[,rate=..][,leader=C] | "
+                    "periodic:PERIOD_S[,leader=P] | always | relative:SIGMA[,leader=C] | "
+                    "random:P | mixed:SIGMA,C0[,leader=C] | "
+                    "dynamic:SIGMA,BETA,THETA[,leader=C] | predictive:DELTA[,leader=C] | "
                     "PATH.zip (a saved SB3 model)")
 
 #: Positional parameters of the comma-separated families, and whether ``leader=C`` is allowed.
 _POSITIONAL: dict[str, tuple[type[TriggerPolicy], tuple[str, ...], bool]] = {
-    "periodic": (Periodic, ("period (s)",), False),
+    "periodic": (Periodic, ("period (s)",), True),
     "relative": (RelativeThreshold, ("sigma",), True),
     "random": (RandomSkip, ("skip probability",), False),
-    "mixed": (MixedThreshold, ("sigma", "c0"), False),
+    "mixed": (MixedThreshold, ("sigma", "c0"), True),
     "dynamic": (DynamicTrigger, ("sigma", "beta", "theta"), True),
-    "predictive": (Predictive, ("delta",), False),
+    "predictive": (Predictive, ("delta",), True),
 }
 
 
@@ -49,10 +50,12 @@ def parse_policy(spec: str, *, trust: bool = False) -> TriggerPolicy:
     """Build a trigger policy from its SPEC string.
 
     Args:
-        spec: ``etc``, ``etc:c0=..,c1=..[,rate=..]``, ``periodic:PERIOD_S``, ``always``,
-            ``relative:SIGMA[,leader=C]``, ``random:P``, ``mixed:SIGMA,C0``,
-            ``dynamic:SIGMA,BETA,THETA[,leader=C]``, ``predictive:DELTA``, or a path to a
-            saved SB3 model (``.zip``).
+        spec: ``etc``, ``etc:c0=..,c1=..[,rate=..][,leader=C]``,
+            ``periodic:PERIOD_S[,leader=P]``, ``always``, ``relative:SIGMA[,leader=C]``,
+            ``random:P``, ``mixed:SIGMA,C0[,leader=C]``,
+            ``dynamic:SIGMA,BETA,THETA[,leader=C]``, ``predictive:DELTA[,leader=C]``
+            (``leader``: the leader's own threshold, or period), or a path to a saved SB3
+            model (``.zip``).
         trust: load a model zip with SB3's pickle loader, which runs any code stored in the
             file (see :func:`baselines.learned.load_model`); without it nothing is unpickled.
 
@@ -73,8 +76,9 @@ def parse_policy(spec: str, *, trust: bool = False) -> TriggerPolicy:
         params: dict[str, float] = {}
         for item in filter(None, (s.strip() for s in arg.split(","))):
             key, eq, value = item.partition("=")
-            if not eq or key not in ("c0", "c1", "rate"):
-                raise ValueError(f"bad etc parameter {item!r}; expected c0=.., c1=.. or rate=..")
+            if not eq or key not in ("c0", "c1", "rate", "leader"):
+                raise ValueError(f"bad etc parameter {item!r}; expected c0=.., c1=.., rate=.. "
+                                 "or leader=..")
             if key in params:
                 raise ValueError(f"etc parameter {key!r} given twice")
             params[key] = _number(value, f"etc parameter {key}")

@@ -133,21 +133,27 @@ class PaperETC(TriggerPolicy):
     """The paper's event trigger: agent i broadcasts when ``‖e_i(t)‖ ≥ g(t)``, leader included.
 
     ``g(t) = c0 + c1·exp(−rate·t)``; each parameter left ``None`` takes the scenario's value
-    (``sim.threshold``, whose rate is ``−μ(A)`` of the scenario's graph).
+    (``sim.threshold``, whose rate is ``−μ(A)`` of the scenario's graph). With ``leader=C``
+    the leader broadcasts when ``‖e_L‖ ≥ C`` instead (its own constant threshold: a leader
+    error moves every follower, so it may pay to keep it smaller).
 
     Args:
         c0: constant part of ``g``.
         c1: decaying part of ``g``.
         rate: decay rate of ``g`` (1/s).
+        leader: the leader's constant threshold (``None``: ``g(t)`` like the followers).
     """
 
     def __init__(self, c0: float | None = None, c1: float | None = None,
-                 rate: float | None = None) -> None:
+                 rate: float | None = None, leader: float | None = None) -> None:
         self.params = {"c0": c0, "c1": c1, "rate": rate}
         for key, value in self.params.items():
             if value is not None and not (np.isfinite(value) and value >= 0):
                 raise ValueError(f"etc parameter {key} must be a non-negative number, got {value}")
+        self.leader = _check_leader(leader)
         given = ",".join(f"{k}={_num(v)}" for k, v in self.params.items() if v is not None)
+        if self.leader is not None:
+            given = ",".join(filter(None, [given, f"leader={_num(self.leader)}"]))
         self.spec = f"etc:{given}" if given else "etc"
         self._cache: tuple[ExponentialThreshold, ExponentialThreshold] | None = None
         # validate now; a parameter left to the scenario is probed with 1 (scenario rates are
@@ -165,6 +171,8 @@ class PaperETC(TriggerPolicy):
 
     _stacked: list[dict[str, float | None]] | None = None
     _repeats: int = 1
+    #: per-environment leader thresholds of a stacked policy (NaN: g(t)), or None
+    _stacked_leader: np.ndarray | None = None
 
     @classmethod
     def _stack(cls, policies: Sequence[TriggerPolicy], repeats: int) -> TriggerPolicy:
@@ -172,6 +180,9 @@ class PaperETC(TriggerPolicy):
         new._stacked = [dict(p.params) for p in policies]  # type: ignore[attr-defined]
         new._repeats = repeats
         new._cache = None
+        leaders = [p.leader for p in policies]  # type: ignore[attr-defined]
+        new._stacked_leader = None if all(v is None for v in leaders) else np.repeat(
+            np.array([np.nan if v is None else v for v in leaders], dtype=float), repeats)
         new.spec = "stack[" + "; ".join(p.spec for p in policies) + "]"
         return new
 
@@ -193,32 +204,50 @@ class PaperETC(TriggerPolicy):
             return c0 + c1 * np.exp(-rate * sim.t)
 
     def __call__(self, sim: Simulator) -> np.ndarray:  # noqa: D102
+        err = _error_norm(sim)
         if self._stacked is not None:
-            return _error_norm(sim) >= self._stacked_threshold(sim)[:, None]
-        g = self.threshold_for(sim)(sim.t)
-        return _error_norm(sim) >= np.asarray(g)[:, None]
+            send = err >= self._stacked_threshold(sim)[:, None]
+            if self._stacked_leader is not None:
+                own = ~np.isnan(self._stacked_leader)
+                send[own, 0] = err[own, 0] >= self._stacked_leader[own]
+            return send
+        send = err >= np.asarray(self.threshold_for(sim)(sim.t))[:, None]
+        if self.leader is not None:
+            send[:, 0] = err[:, 0] >= self.leader
+        return send
 
 
 class Periodic(TriggerPolicy):
-    """Every agent broadcasts once every ``period`` seconds (rounded to whole steps)."""
+    """Every agent broadcasts once every ``period`` seconds (rounded to whole steps).
 
-    def __init__(self, period: float) -> None:
+    Args:
+        period: the followers' period (s).
+        leader: the leader's own period (s; ``None``: ``period``).
+    """
+
+    def __init__(self, period: float, leader: float | None = None) -> None:
         if not (np.isfinite(period) and period > 0):
             raise ValueError(f"period must be a positive number of seconds, got {period}")
         self.period = float(period)
-        self.spec = f"periodic:{_num(period)}"
+        self.leader = _check_leader(leader, "leader period")
+        self.leader_period = self.period if self.leader is None else self.leader
+        self.spec = f"periodic:{_num(period)}{_leader_spec(self.leader)}"
 
-    _array_params = ("period",)
+    _array_params = ("period", "leader_period")
+
+    @staticmethod
+    def _every(period: float | np.ndarray, dt: float) -> float | np.ndarray:
+        """Whole steps between broadcasts (at least 1; a huge period: never due)."""
+        steps = period / dt  # may be inf for a huge period
+        if isinstance(steps, np.ndarray):
+            return np.where(steps < 2.0**62, np.maximum(1.0, np.rint(steps)), 2.0**62)
+        return max(1, int(round(steps))) if steps < 2.0**62 else 2**62
 
     def __call__(self, sim: Simulator) -> np.ndarray:  # noqa: D102
-        steps = self.period / sim.dt  # may be inf for a huge period: then never due
-        if isinstance(steps, np.ndarray):
-            every: float | np.ndarray = np.where(steps < 2.0**62,
-                                                 np.maximum(1.0, np.rint(steps)), 2.0**62)
-        else:
-            every = max(1, int(round(steps))) if steps < 2.0**62 else 2**62
         since = np.rint((sim.t[:, None] - sim.last_event) / sim.dt)
-        return since >= _col(every)
+        send = since >= _col(self._every(self.period, sim.dt))
+        send[:, 0] = since[:, 0] >= self._every(self.leader_period, sim.dt)
+        return send
 
 
 class Always(TriggerPolicy):
@@ -236,11 +265,11 @@ def _leader_sends(sim: Simulator, err: np.ndarray, leader: float | None) -> np.n
     return err[:, 0] >= g
 
 
-def _check_leader(leader: float | None) -> float | None:
+def _check_leader(leader: float | None, what: str = "leader threshold") -> float | None:
     if leader is None:
         return None
     if not (np.isfinite(leader) and leader > 0):
-        raise ValueError(f"leader threshold must be a positive number, got {leader}")
+        raise ValueError(f"{what} must be a positive number, got {leader}")
     return float(leader)
 
 
@@ -284,31 +313,34 @@ class MixedThreshold(TriggerPolicy):
 
     The absolute part ``c0 > 0`` keeps inter-event times away from zero near consensus, where
     a purely relative rule fires ever more often. The leader has ``z_L = 0``: it broadcasts
-    when ``‖e_L‖ ≥ c0``.
+    when ``‖e_L‖ ≥ leader`` (default ``c0``).
 
     Args:
         sigma: σ ≥ 0.
         c0: absolute part (scenario units), > 0.
+        leader: the leader's constant threshold (``None``: ``c0``).
     """
 
-    def __init__(self, sigma: float, c0: float) -> None:
+    def __init__(self, sigma: float, c0: float, leader: float | None = None) -> None:
         if not (np.isfinite(sigma) and sigma >= 0):
             raise ValueError(f"mixed sigma must be a non-negative number, got {sigma}")
         if not (np.isfinite(c0) and c0 > 0):
             raise ValueError(f"mixed c0 must be a positive number, got {c0}")
         self.sigma, self.c0 = float(sigma), float(c0)
-        self.spec = f"mixed:{_num(sigma)},{_num(c0)}"
+        self.leader = _check_leader(leader)
+        self.leader_c0 = self.c0 if self.leader is None else self.leader
+        self.spec = f"mixed:{_num(sigma)},{_num(c0)}{_leader_spec(self.leader)}"
 
     def __call__(self, sim: Simulator) -> np.ndarray:  # noqa: D102
         err = _error_norm(sim)
         z = np.linalg.norm(sim.local_disagreement(), axis=-1)
         send = np.empty_like(err, dtype=bool)
-        send[:, 0] = err[:, 0] >= self.c0
+        send[:, 0] = err[:, 0] >= self.leader_c0
         with np.errstate(over="ignore"):
             send[:, 1:] = err[:, 1:] >= _col(self.sigma) * z + _col(self.c0)
         return send
 
-    _array_params = ("sigma", "c0")
+    _array_params = ("sigma", "c0", "leader_c0")
 
 
 class DynamicTrigger(TriggerPolicy):
@@ -385,23 +417,29 @@ class Predictive(TriggerPolicy):
 
     Args:
         delta: Δ > 0 (scenario units).
+        leader: the leader's own Δ (``None``: ``delta``).
     """
 
     hold = "first_order"
 
-    def __init__(self, delta: float) -> None:
+    def __init__(self, delta: float, leader: float | None = None) -> None:
         if not (np.isfinite(delta) and delta > 0):
             raise ValueError(f"predictive delta must be a positive number, got {delta}")
         self.delta = float(delta)
-        self.spec = f"predictive:{_num(delta)}"
+        self.leader = _check_leader(leader)
+        self.leader_delta = self.delta if self.leader is None else self.leader
+        self.spec = f"predictive:{_num(delta)}{_leader_spec(self.leader)}"
 
     def __call__(self, sim: Simulator) -> np.ndarray:  # noqa: D102
         if sim.links.config.hold != "first_order":
             raise ValueError("predictive send-on-delta needs the first-order hold: evaluate it "
                              "on scenario.with_links(hold='first_order')")
-        return _error_norm(sim) >= _col(self.delta)
+        err = _error_norm(sim)
+        send = err >= _col(self.delta)
+        send[:, 0] = err[:, 0] >= self.leader_delta
+        return send
 
-    _array_params = ("delta",)
+    _array_params = ("delta", "leader_delta")
 
 
 class RandomSkip(TriggerPolicy):

@@ -41,6 +41,13 @@ GOOD_SPECS = [
                                            "leader": None}),
     ("dynamic:0.01,1,10,leader=0.03", DynamicTrigger, {"leader": 0.03}),
     ("predictive:0.02", Predictive, {"delta": 0.02, "hold": "first_order"}),
+    ("predictive:0.02,leader=0.002", Predictive, {"delta": 0.02, "leader_delta": 0.002}),
+    ("mixed:0.1,0.02,leader=0.005", MixedThreshold, {"c0": 0.02, "leader_c0": 0.005}),
+    ("mixed:0.1,0.02", MixedThreshold, {"leader": None, "leader_c0": 0.02}),
+    ("periodic:0.5,leader=0.1", Periodic, {"period": 0.5, "leader_period": 0.1}),
+    ("etc:c0=0.02,leader=0.001", PaperETC, {"leader": 0.001}),
+    ("etc:leader=0.001", PaperETC, {"leader": 0.001,
+                                    "params": {"c0": None, "c1": None, "rate": None}}),
 ]
 
 
@@ -88,7 +95,13 @@ BAD_SPECS = {
     "mixed:": "needs an argument",
     "mixed:0.1,0": "c0 must be a positive",
     "mixed:-0.1,0.1": "sigma must be a non-negative",
-    "mixed:0.1,0.1,leader=1": "takes 2 parameters",
+    "random:0.1,leader=1": "takes 1 parameter",
+    "mixed:0.1,0.1,leader=0": "leader threshold",
+    "mixed:0.1,0.1,leader=1,leader=2": "takes 2 parameters",
+    "periodic:0.1,leader=-1": "leader period",
+    "predictive:0.1,leader=nan": "finite",
+    "etc:leader=0": "leader threshold",
+    "etc:leader=1,leader=2": "given twice",
     "mixed:0.1,": "takes 2 parameters",
     "dynamic:1,2": "takes 3 parameters",
     "dynamic:0,1,1": "sigma must be a positive",

@@ -120,8 +120,13 @@ def test_safety_bound_violations_count_through_evaluate_without_the_cap(monkeypa
 # ------------------------------------------------------------------ stacked evaluation
 STACK_FAMILIES = {
     "etc": ["etc", "etc:c0=0.05,c1=0.01", "etc:c0=0.002,c1=0.04,rate=3"],
+    "etc-leader": ["etc:leader=0.002", "etc:c0=0.05,c1=0.01", "etc:c0=0.01,leader=0.05"],
     "periodic": ["periodic:0.05", "periodic:0.2", "periodic:0.03"],
+    "periodic-leader": ["periodic:0.05,leader=0.01", "periodic:0.2", "periodic:0.1,leader=0.5"],
     "mixed": ["mixed:0.1,0.01", "mixed:0.5,0.05", "mixed:0,0.02"],
+    "mixed-leader": ["mixed:0.1,0.01,leader=0.001", "mixed:0.5,0.05", "mixed:0,0.02,leader=0.1"],
+    "predictive-leader": ["predictive:0.01,leader=0.001", "predictive:0.08",
+                          "predictive:0.003,leader=0.03"],
     "relative": ["relative:0.2,leader=0.01", "relative:0.9,leader=0.05",
                  "relative:0.05,leader=0.002"],
     "dynamic": ["dynamic:0.01,1,1,leader=0.02", "dynamic:0.05,2,0.5,leader=0.01",
@@ -436,3 +441,32 @@ def test_payload_counts_the_numbers_each_broadcast_carries(name, spec, floats):
     np.testing.assert_allclose(res["per_episode"]["payload_per_agent_per_s"],
                                np.asarray(res["per_episode"]["events_per_agent_per_s"]) * floats,
                                rtol=1e-12)
+
+
+# ------------------------------------------------------------------ the leader's own rule
+@pytest.mark.parametrize(("base", "leader_rule"), [
+    ("etc:c0=0.03,c1=0.0", "error"), ("mixed:0.2,0.03", "error"),
+    ("predictive:0.03", "error"), ("periodic:0.1", "period"),
+])
+def test_leader_parameter_sets_the_leaders_rule_only(base, leader_rule):
+    """With ``leader=C`` the leader column follows its own rule; the followers' do not change."""
+    scenario = make_scenario("paper-sim-all", horizon=1.0)
+    policy = parse_policy(base)
+    scenario = scenario.with_links(hold=policy.hold) if policy.hold else scenario
+    sim = scenario.make_simulator(3, seed=1)
+    # small enough for the leader to fire (its first-order extrapolation error stays tiny)
+    c = {"error": 0.005, "period": 0.03}[leader_rule] / (50 if policy.hold else 1)
+    led = parse_policy(f"{base},leader={c}")
+    fired = 0
+    for _ in range(sim.num_steps):
+        plain, own = policy(sim), led(sim)
+        np.testing.assert_array_equal(own[:, 1:], plain[:, 1:])
+        if leader_rule == "error":
+            err = np.linalg.norm(sim.sampling_error(), axis=-1)[:, 0]
+            np.testing.assert_array_equal(own[:, 0], err >= c)
+        else:   # due when a whole period (in steps) has passed since its last broadcast
+            since = np.rint((sim.t - sim.last_event[:, 0]) / sim.dt)
+            np.testing.assert_array_equal(own[:, 0], since >= round(c / sim.dt))
+        fired += int(own[:, 0].sum())
+        sim.step(own)
+    assert fired > 3   # the leader's rule was exercised
