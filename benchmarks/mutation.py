@@ -43,8 +43,23 @@ SCOPE = (
     "baselines.triggers.xǁDynamicTriggerǁ_stack__*",
 )
 
-#: Survivors read and found equivalent (no input can tell them from the original), with why.
-EQUIVALENT: dict[str, str] = {}
+#: Survivors read and found equivalent, with why: no input changes a returned number or a
+#: raised error (a progress bar, a dtype of exact integer counts or a cache miss can differ).
+_FLOATS = "the values are Python floats already (the constructors store float(...))"
+EQUIVALENT: dict[str, str] = {
+    "baselines.triggers.xǁTriggerPolicyǁ_stack__mutmut_13":
+        "continue -> break: the only parameter that may be None (leader of relative, dynamic) "
+        "is the last of every class's _array_params",
+    "baselines.triggers.xǁTriggerPolicyǁ_stack__mutmut_28": "dtype=float -> None: " + _FLOATS,
+    "baselines.triggers.xǁTriggerPolicyǁ_stack__mutmut_30": "dtype dropped: " + _FLOATS,
+    "baselines.triggers.xǁPaperETCǁ_stacked_threshold__mutmut_4":
+        "cache key _cache[0] -> _cache[1]: never a hit, so recomputed each call (same values)",
+    "baselines.triggers.xǁPaperETCǁ_stacked_threshold__mutmut_28":
+        "dtype=float -> None: " + _FLOATS,
+    "baselines.triggers.xǁPaperETCǁ_stacked_threshold__mutmut_30": "dtype dropped: " + _FLOATS,
+    "baselines.triggers.xǁPaperETCǁ_stacked_threshold__mutmut_43":
+        "errstate(over=None): exp(-rate*t) <= 1 for rate, t >= 0 cannot overflow",
+}
 
 
 def _results() -> dict[str, str]:

@@ -232,17 +232,18 @@ def test_stack_policies_contract():
     assert stacked.spec == "stack[etc; etc:c0=0.05,c1=0.01]"
     assert stack_policies([parse_policy("periodic:0.1"), parse_policy("periodic:0.2")],
                           3).spec == "stack[periodic:0.1; periodic:0.2]"
-    with pytest.raises(ValueError, match="nothing to stack"):
+    with pytest.raises(ValueError, match="^nothing to stack$"):
         stack_policies([], 2)
-    with pytest.raises(ValueError, match="one class"):
+    with pytest.raises(ValueError, match="^stack_policies needs policies of one class$"):
         stack_policies([parse_policy("etc"), parse_policy("periodic:0.1")], 2)
 
     class Learned(TriggerPolicy):
         stackable = False
 
-    with pytest.raises(ValueError, match="Learned policies cannot be stacked"):
+    with pytest.raises(ValueError, match="^Learned policies cannot be stacked$"):
         stack_policies([Learned(), Learned()], 2)
-    with pytest.raises(ValueError, match="only some leave leader to the scenario"):
+    with pytest.raises(ValueError, match="^cannot stack RelativeThreshold policies where only "
+                       "some leave leader to the scenario$"):
         stack_policies([parse_policy("relative:0.1"), parse_policy("relative:0.1,leader=0.1")],
                        2)
 
