@@ -471,3 +471,18 @@ def test_leader_parameter_sets_the_leaders_rule_only(base, leader_rule):
         fired += int(own[:, 0].sum())
         sim.step(own)
     assert fired > 3   # the leader's rule was exercised
+
+
+def test_reward_settings_are_checked_with_messages_that_name_them():
+    from etc_envs.reward import MAX_PRICE, Reward
+
+    assert type(Reward(price=1).price) is float and Reward(price=1).price == 1.0
+    assert Reward(price=MAX_PRICE).price == MAX_PRICE
+    for bad in (-1e-9, np.nextafter(MAX_PRICE, np.inf), float("nan")):
+        with pytest.raises(ValueError, match="^price must be"):
+            Reward(price=bad)
+    with pytest.raises(ValueError,
+                       match="^objective must be one of tracking, excess, fidelity, got 'x'$"):
+        Reward(objective="x")
+    with pytest.raises(ValueError, match="^reward must be 'team' or 'local', got 'x'$"):
+        Reward(mode="x")
