@@ -333,9 +333,16 @@ class Simulator:
         if indices is None:
             self._control_into(self._u)
         else:
+            # the control law is computed for the whole batch; only the reset environments
+            # may take its results (their u, and their feed-forward estimates: the others'
+            # would move to the leader's velocity one step early)
             u = np.empty_like(self._u)
+            held = None if self._ff is None else self._ff.est
             self._control_into(u)
             self._u[:, idx] = u[:, idx]
+            if held is not None:
+                fresh, self._ff.est = self._ff.est, held.copy()
+                self._ff.est[:, idx] = fresh[:, idx]
         if self._twin is not None:
             self._twin.reset(self, idx)
 

@@ -158,9 +158,12 @@ def test_flag_divergence_is_sticky_and_says_whether_it_flagged():
     assert stats.flag_divergence(np.array([0.0, np.nextafter(limit, np.inf), np.nan, np.inf,
                                            1.0]), limit) is True
     np.testing.assert_array_equal(stats.diverged, [False, True, True, True, False])
-    # sticky: a later finite value does not clear the flag; only reset does
+    # sticky: a later finite value does not clear the flag, nor does another one's; only
+    # reset does
     assert stats.flag_divergence(fine, limit) is False
     np.testing.assert_array_equal(stats.diverged, [False, True, True, True, False])
+    assert stats.flag_divergence(np.array([0.0, 1.0, 1.0, 1.0, np.inf]), limit) is True
+    np.testing.assert_array_equal(stats.diverged, [False, True, True, True, True])
     stats.reset(np.array([1, 2]))
-    np.testing.assert_array_equal(stats.diverged, [False, False, False, True, False])
+    np.testing.assert_array_equal(stats.diverged, [False, False, False, True, True])
     assert stats.events.dtype == np.int64 and stats.forced_events.dtype == np.int64

@@ -341,6 +341,9 @@ PARTIAL_RESET_VARIANTS = {
         lag=0.1, position_noise=0.5),
     "feedforward-lossy": lambda: make_scenario("paper-sim-all-ff", horizon=1.0).with_links(
         loss=0.3, delay=2),
+    # robots without leader access: their estimates come from their neighbours'
+    "feedforward-partial-access": lambda: make_scenario(
+        "paper-sim-partial", horizon=1.0).with_params(feedforward=True),
     "motion-noise": lambda: make_scenario("noisy-team", horizon=1.0),
     "randomized": lambda: make_scenario("random-dag", n=6, topology_seed=2, horizon=1.0,
                                         randomize={"weights": (0.5, 5.0),
