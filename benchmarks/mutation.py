@@ -46,6 +46,8 @@ SCOPE = (
 #: Survivors read and found equivalent, with why: no input changes a returned number or a
 #: raised error (a progress bar, a dtype of exact integer counts or a cache miss can differ).
 _FLOATS = "the values are Python floats already (the constructors store float(...))"
+_NEG = "reshape(-1) -> reshape(-2): NumPy takes any negative size as the inferred one"
+_INF = "nan_to_num's default for ±inf is ±max float, which the clip to ±limit then caps"
 EQUIVALENT: dict[str, str] = {
     "baselines.triggers.xǁTriggerPolicyǁ_stack__mutmut_13":
         "continue -> break: the only parameter that may be None (leader of relative, dynamic) "
@@ -59,6 +61,32 @@ EQUIVALENT: dict[str, str] = {
     "baselines.triggers.xǁPaperETCǁ_stacked_threshold__mutmut_30": "dtype dropped: " + _FLOATS,
     "baselines.triggers.xǁPaperETCǁ_stacked_threshold__mutmut_43":
         "errstate(over=None): exp(-rate*t) <= 1 for rate, t >= 0 cannot overflow",
+    "baselines.triggers.xǁPaperETCǁ_stack__mutmut_10":
+        "an all-NaN leader array where all leaders are None: no row takes the leader rule",
+    "baselines.triggers.xǁPaperETCǁ_stack__mutmut_19": "dtype=float -> None: floats and NaN",
+    "baselines.triggers.xǁPaperETCǁ_stack__mutmut_21": "dtype dropped: floats and NaN",
+    "baselines.triggers.xǁPaperETCǁ_stack__mutmut_22":
+        "None kept instead of NaN: np.array([None, ...], dtype=float) stores NaN anyway",
+    "etc_envs.episode.xǁEpisodeStatsǁrecord_broadcasts__mutmut_4": _NEG,
+    "etc_envs.episode.xǁEpisodeStatsǁrecord_broadcasts__mutmut_8": _NEG,
+    "etc_envs.episode.xǁEpisodeStatsǁrecord_broadcasts__mutmut_14": _NEG,
+    "etc_envs.episode.xǁEpisodeStatsǁrecord_hold__mutmut_5": _NEG,
+    "etc_envs.reward.x__capped__mutmut_11": _INF,
+    "etc_envs.reward.x__capped__mutmut_12": _INF,
+    "etc_envs.reward.x__capped__mutmut_15": _INF,
+    "etc_envs.reward.x__capped__mutmut_16": _INF,
+    "etc_envs.reward.xǁRewardǁcompute__mutmut_8": "astype(None) is astype(float64)",
+    "etc_envs.twin.xǁIdealTwinǁ__init____mutmut_13":
+        "copy instead of deepcopy: the dynamics hold no state arrays before the first reset, "
+        "and copy_state gives the twin arrays of its own then",
+    "etc_envs.twin.xǁIdealTwinǁcomm_error__mutmut_4": "out=None: a fresh array, same values",
+    "etc_envs.twin.xǁIdealTwinǁcomm_error__mutmut_7": "out dropped: a fresh array, same values",
+    "etc_envs.twin.xǁIdealTwinǁcomm_error__mutmut_18": "einsum subscripts in upper case",
+    "etc_envs.twin.xǁIdealTwinǁmeasure__mutmut_6":
+        "rows None kept: a[None] = v writes every row, as a[:] = v does",
+    "etc_envs.twin.xǁIdealTwinǁreset__mutmut_5":
+        "unreachable: Simulator.reset measures (and so gives the twin its own measurement "
+        "buffer) before it resets the twin",
 }
 
 
