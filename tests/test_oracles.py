@@ -489,3 +489,71 @@ def test_reward_settings_are_checked_with_messages_that_name_them():
         Reward(objective="x")
     with pytest.raises(ValueError, match="^reward must be 'team' or 'local', got 'x'$"):
         Reward(mode="x")
+
+
+# ------------------------------------------------------------------ evaluate's other keys
+def test_evaluate_defaults_and_what_it_says_it_ran():
+    scenario = make_scenario("paper-experiment", horizon=0.2)
+    res = metrics.evaluate(scenario, parse_policy("etc:c0=0.3,c1=0.0"))
+    assert (res["episodes"], res["seed"], res["price"]) == (10, 0, 0.01)
+    assert res["policy"] == "etc:c0=0.3,c1=0.0"
+    again = metrics.evaluate(scenario, parse_policy("etc:c0=0.3,c1=0.0"), episodes=10, seed=0)
+    assert res["per_episode"] == again["per_episode"]
+    assert metrics.evaluate(scenario, parse_policy("always"), episodes=2, seed=7)["seed"] == 7
+
+    def plain(sim):
+        return np.ones((sim.num_envs, sim.n + 1), dtype=bool)
+
+    assert metrics.evaluate(scenario, plain, episodes=1)["policy"] == repr(plain)
+    with pytest.raises(ValueError, match="^episodes must be >= 1, got 0$"):
+        metrics.evaluate(scenario, plain, episodes=0)
+
+
+def test_return_is_the_team_reward_summed_over_the_episode():
+    """``return``: −Σ_k (‖δ(t_k)‖/ℓ·dt + λ·broadcasts_k/(n+1)), right-endpoint sums."""
+    scenario = make_scenario("paper-sim-partial", horizon=1.0)
+    res = metrics.evaluate(scenario, parse_policy("etc"), episodes=3, seed=4, price=0.5)
+    sim = scenario.make_simulator(num_envs=3, seed=4)
+    policy = parse_policy("etc")
+    total = np.zeros(3)
+    for _ in range(sim.num_steps):
+        send = policy(sim)
+        sim.step(send)
+        lead = sim.leader_position()[:, None, :]
+        dis = np.sqrt(((sim.x - lead) ** 2).sum(axis=(1, 2)))
+        total -= dis / sim.length_scale * sim.dt + 0.5 * send.sum(axis=1) / (sim.n + 1)
+    assert res["price"] == 0.5
+    assert res["return"] == pytest.approx(float(total.mean()), rel=1e-12)
+
+
+def test_safety_bound_violations_equal_a_count_by_hand():
+    """On the uncapped lazy run: samples of ‖δ‖ above the theorem's bound with g ≡ cap."""
+    from etc_envs.analysis import ExponentialThreshold
+    from etc_envs.scenarios import Scenario
+
+    sc = make_scenario("paper-sim-all", horizon=3.0)
+    real = Scenario.make_simulator
+    cap = 0.02
+    sim = real(sc, num_envs=4, seed=3)
+    policy = parse_policy("random:0.999")
+    dis, speed = [sim.disagreement().copy()], np.zeros(4)
+    for _ in range(sim.num_steps):
+        sim.step(policy(sim))
+        speed = np.maximum(speed, np.linalg.norm(sim.u, axis=-1).max(axis=1))
+        dis.append(sim.disagreement().copy())
+    dis = np.stack(dis, axis=1)
+    t = np.arange(sim.num_steps + 1) * sim.dt
+    g = ExponentialThreshold(cap, 0.0, 0.0)
+    count = sum(int((dis[e] > sc.bounds(t, float(dis[e, 0]), overshoot=max(
+        float(speed[e]), sc.c_r) * sim.dt, threshold=g)[1] * (1 + 1e-9)).sum())
+        for e in range(4))
+    assert count > 100
+    import unittest.mock
+
+    def uncapped(self, *args, safety_threshold=None, **kwargs):
+        return real(self, *args, safety_threshold=None, **kwargs)
+
+    with unittest.mock.patch.object(Scenario, "make_simulator", uncapped):
+        res = metrics.evaluate(sc, parse_policy("random:0.999"), episodes=4, seed=3,
+                               safety_threshold=cap)
+    assert res["safety_bound_violations"] == count and res["safety_threshold"] == cap

@@ -214,6 +214,9 @@ def test_interpolate_rate_reads_the_front_in_log_log():
     assert interpolate_rate(rate, error, 10 ** -2.25) == pytest.approx(10 ** 1.25, rel=1e-12)
     assert interpolate_rate(rate, error, 0.01) == pytest.approx(10.0, rel=1e-12)
     assert interpolate_rate(rate, error, 0.1 * (1 + 1e-13)) == pytest.approx(1.0, rel=1e-12)
+    # the front's own end points are on it
+    assert interpolate_rate(rate, error, 0.001) == pytest.approx(100.0, rel=1e-12)
+    assert interpolate_rate(rate, error, 0.1) == pytest.approx(1.0, rel=1e-12)
     for outside in (0.2, 0.0005):   # beyond the front: not a number, never an extrapolation
         assert np.isnan(interpolate_rate(rate, error, outside))
     assert np.isnan(interpolate_rate(np.zeros(2), np.array([0.1, 0.2]), 0.1))
