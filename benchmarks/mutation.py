@@ -43,11 +43,15 @@ SCOPE = (
     "baselines.triggers.xǁDynamicTriggerǁ_stack__*",
 )
 
-#: Survivors read and found equivalent, with why: no input changes a returned number or a
-#: raised error (a progress bar, a dtype of exact integer counts or a cache miss can differ).
+#: Survivors read and found equivalent (names or mutmut globs), with why: no input changes
+#: a returned number or a raised error (a progress bar, a dtype of exact integer counts or a
+#: cache miss can differ).
 _FLOATS = "the values are Python floats already (the constructors store float(...))"
 _NEG = "reshape(-1) -> reshape(-2): NumPy takes any negative size as the inferred one"
 _INF = "nan_to_num's default for ±inf is ±max float, which the clip to ±limit then caps"
+_BAR = "a progress bar only"
+_ALONE = "every policy runs alone instead of stacked: slower, the same per-episode numbers"
+_HOLD = "with_links(hold=None) keeps the scenario's hold"
 EQUIVALENT: dict[str, str] = {
     "baselines.triggers.xǁTriggerPolicyǁ_stack__mutmut_13":
         "continue -> break: the only parameter that may be None (leader of relative, dynamic) "
@@ -87,6 +91,44 @@ EQUIVALENT: dict[str, str] = {
     "etc_envs.twin.xǁIdealTwinǁreset__mutmut_5":
         "unreachable: Simulator.reset measures (and so gives the twin its own measurement "
         "buffer) before it resets the twin",
+    # metrics: progress bars, warnings, batching and dtypes of exact counts
+    "etc_envs.experiments.metrics.x_evaluate__mutmut_4": _BAR,
+    "etc_envs.experiments.metrics.x_evaluate__mutmut_37": _BAR,
+    "etc_envs.experiments.metrics.x_evaluate__mutmut_41": _BAR,
+    "etc_envs.experiments.metrics.x_evaluate__mutmut_17":
+        "'and' -> 'or': with_links(hold=None) keeps the scenario's hold",
+    "etc_envs.experiments.metrics.x_evaluate__mutmut_58": "errstate(all=None): warnings only",
+    "etc_envs.experiments.metrics.x_evaluate_many__mutmut_2": _BAR,
+    "etc_envs.experiments.metrics.x_evaluate_many__mutmut_5[4-9]": _BAR,
+    "etc_envs.experiments.metrics.x_evaluate_many__mutmut_6[0-5]": _BAR,
+    "etc_envs.experiments.metrics.x_evaluate_many__mutmut_1": "max_batch 2049: chunk sizes only",
+    "etc_envs.experiments.metrics.x_evaluate_many__mutmut_42":
+        "at least 2 policies a chunk: a larger batch, the same episodes",
+    "etc_envs.experiments.metrics.x_evaluate_many__mutmut_50":
+        "chunks start at every index: policies rerun, the last run of each is kept (same)",
+    "etc_envs.experiments.metrics.x_evaluate_many__mutmut_9": _ALONE,
+    "etc_envs.experiments.metrics.x_evaluate_many__mutmut_10": _ALONE,
+    "etc_envs.experiments.metrics.x_evaluate_many__mutmut_12": _ALONE,
+    "etc_envs.experiments.metrics.x_evaluate_many__mutmut_16": _ALONE,
+    "etc_envs.experiments.metrics.x_evaluate_many__mutmut_17": _ALONE,
+    "etc_envs.experiments.metrics.x_evaluate_many__mutmut_20": _ALONE,
+    "etc_envs.experiments.metrics.x_evaluate_many__mutmut_2[3789]":
+        "the grouping key's hold: every policy of a class has the class's hold",
+    "etc_envs.experiments.metrics.x_evaluate_many__mutmut_78": _HOLD,
+    "etc_envs.experiments.metrics.x_evaluate_many__mutmut_80": _HOLD,
+    "etc_envs.experiments.metrics.x_evaluate_many__mutmut_88":
+        "a policy that runs alone on 2 repeated copies: rows of the first copy are the same",
+    "etc_envs.experiments.metrics.x_inter_event_times__mutmut_[57]":
+        "masks are bool (or 0/1), flatnonzero finds the same entries",
+    "etc_envs.experiments.metrics.x_interpolate_rate__mutmut_1[2468]":
+        "dtype float -> default: the fronts are float arrays",
+    "etc_envs.experiments.metrics.x_interpolate_rate__mutmut_[24]3": "float('NAN') is NaN",
+    "etc_envs.experiments.metrics.x_pareto_mask__mutmut_[3579]":
+        "dtype float -> default: the fronts are float arrays",
+    "etc_envs.experiments.metrics.x_rollout_stats__mutmut_1": _BAR,
+    "etc_envs.experiments.metrics.x_rollout_stats__mutmut_38": _BAR,
+    "etc_envs.experiments.metrics.x_rollout_stats__mutmut_[23][0358]":
+        "float instead of int64 event counts: sums of 0/1 are exact in float64",
 }
 
 
@@ -111,7 +153,7 @@ def report(results: dict[str, str], show: int) -> int:
     by_module: dict[str, Counter] = defaultdict(Counter)
     survivors = []
     for name, status in sorted(scoped.items()):
-        if name in EQUIVALENT and status != "killed":
+        if status != "killed" and any(fnmatch.fnmatchcase(name, p) for p in EQUIVALENT):
             status = "equivalent"
         by_module[_module(name)][status] += 1
         if status in ("survived", "no tests", "timeout", "suspicious"):
