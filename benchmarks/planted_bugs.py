@@ -55,8 +55,8 @@ BUGS: dict[str, tuple[str, str, str]] = {
         "setattr(new, name, np.tile(np.asarray(values, dtype=float), repeats))"),
     "stack-etc-strict": (
         "baselines/triggers.py",
-        "return _error_norm(sim) >= self._stacked_threshold(sim)[:, None]",
-        "return _error_norm(sim) > self._stacked_threshold(sim)[:, None]"),
+        "send = err >= self._stacked_threshold(sim)[:, None]",
+        "send = err > self._stacked_threshold(sim)[:, None]"),
     "stack-etc-wrong-order": (
         "baselines/triggers.py",
         "new._stacked = [dict(p.params) for p in policies]",
