@@ -98,6 +98,8 @@ EQUIVALENT: dict[str, str] = {
     "etc_envs.experiments.metrics.x_evaluate__mutmut_17":
         "'and' -> 'or': with_links(hold=None) keeps the scenario's hold",
     "etc_envs.experiments.metrics.x_evaluate__mutmut_58": "errstate(all=None): warnings only",
+    "etc_envs.experiments.metrics.x_evaluate__mutmut_57":
+        "the cap's rate 0 -> 1: with c1 = 0 the rate does not enter g",
     "etc_envs.experiments.metrics.x_evaluate_many__mutmut_2": _BAR,
     "etc_envs.experiments.metrics.x_evaluate_many__mutmut_5[4-9]": _BAR,
     "etc_envs.experiments.metrics.x_evaluate_many__mutmut_6[0-5]": _BAR,
