@@ -337,12 +337,12 @@ class Simulator:
             # may take its results (their u, and their feed-forward estimates: the others'
             # would move to the leader's velocity one step early)
             u = np.empty_like(self._u)
-            held = None if self._ff is None else self._ff.est
+            held = None if self._ff is None else self._ff.est.copy()
             self._control_into(u)
             self._u[:, idx] = u[:, idx]
             if held is not None:
-                fresh, self._ff.est = self._ff.est, held.copy()
-                self._ff.est[:, idx] = fresh[:, idx]
+                held[:, idx] = self._ff.est[:, idx]
+                self._ff.est = held
         if self._twin is not None:
             self._twin.reset(self, idx)
 
