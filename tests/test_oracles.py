@@ -69,15 +69,11 @@ def test_always_on_lossy_links_is_measured_against_the_ideal_links():
 
 
 # ------------------------------------------------------------------ violation counters
-def test_bound_violations_count_through_evaluate_when_the_bound_is_broken():
-    """A lazy trigger breaks the theorem's hypothesis: its samples over the bound are counted."""
-    sc = make_scenario("paper-sim-all", horizon=3.0)
-    lazy = metrics.evaluate(sc, parse_policy("random:0.999"), episodes=4, seed=3)
-    assert not lazy["threshold_respected"]
-    # the count, by hand: samples of ‖δ‖ above the valid bound of each episode
-    sim = sc.make_simulator(num_envs=4, seed=3)
-    policy = parse_policy("random:0.999")
-    dis, speed = [sim.disagreement().copy()], np.zeros(4)
+def _violations_by_hand(scenario, policy, episodes, seed, threshold=None):
+    """Samples of ‖δ‖ above each episode's valid bound (``threshold``: the theorem's g,
+    default the scenario's), from a plain run: the overshoot from the largest speed held."""
+    sim = scenario.make_simulator(num_envs=episodes, seed=seed)
+    dis, speed = [sim.disagreement().copy()], np.zeros(episodes)
     for _ in range(sim.num_steps):
         sim.step(policy(sim))   # sim.u: the control held over that step
         speed = np.maximum(speed, np.linalg.norm(sim.u, axis=-1).max(axis=1))
@@ -85,10 +81,20 @@ def test_bound_violations_count_through_evaluate_when_the_bound_is_broken():
     dis = np.stack(dis, axis=1)
     t = np.arange(sim.num_steps + 1) * sim.dt
     count = 0
-    for e in range(4):
-        overshoot = max(float(speed[e]), sc.c_r) * sim.dt
-        _, valid = sc.bounds(t, float(dis[e, 0]), overshoot=overshoot)
+    for e in range(episodes):
+        overshoot = max(float(speed[e]), scenario.c_r) * sim.dt
+        _, valid = scenario.bounds(t, float(dis[e, 0]), overshoot=overshoot,
+                                   threshold=threshold)
         count += int((dis[e] > valid * (1 + 1e-9)).sum())
+    return count
+
+
+def test_bound_violations_count_through_evaluate_when_the_bound_is_broken():
+    """A lazy trigger breaks the theorem's hypothesis: its samples over the bound are counted."""
+    sc = make_scenario("paper-sim-all", horizon=3.0)
+    lazy = metrics.evaluate(sc, parse_policy("random:0.999"), episodes=4, seed=3)
+    assert not lazy["threshold_respected"]
+    count = _violations_by_hand(sc, parse_policy("random:0.999"), episodes=4, seed=3)
     assert count > 0
     assert lazy["bound_violations"] == count
     # the paper trigger keeps its own bound
@@ -97,6 +103,7 @@ def test_bound_violations_count_through_evaluate_when_the_bound_is_broken():
 
 def test_safety_bound_violations_count_through_evaluate_without_the_cap(monkeypatch):
     """With the cap removed from the simulator, the g ≡ cap bound must fail and be counted."""
+    from etc_envs.analysis import ExponentialThreshold
     from etc_envs.scenarios import Scenario
 
     sc = make_scenario("paper-sim-all", horizon=3.0)
@@ -110,8 +117,11 @@ def test_safety_bound_violations_count_through_evaluate_without_the_cap(monkeypa
 
     monkeypatch.setattr(Scenario, "make_simulator", uncapped)
     broken = metrics.evaluate(sc, lazy, episodes=4, seed=3, safety_threshold=0.02)
-    assert broken["forced_events"] == 0
-    assert broken["safety_bound_violations"] > 100
+    assert broken["forced_events"] == 0 and broken["safety_threshold"] == 0.02
+    # the count, by hand: the theorem's bound with g ≡ 0.02 on the same (uncapped) episodes
+    count = _violations_by_hand(sc, lazy, episodes=4, seed=3,
+                                threshold=ExponentialThreshold(0.02, 0.0, 0.0))
+    assert count > 100 and broken["safety_bound_violations"] == count
     # a cap far below anything the lazy rule lets the errors reach: still violated
     assert metrics.evaluate(sc, lazy, episodes=4, seed=3, safety_threshold=1e-4)[
         "safety_bound_violations"] > 0
@@ -524,36 +534,3 @@ def test_return_is_the_team_reward_summed_over_the_episode():
         total -= dis / sim.length_scale * sim.dt + 0.5 * send.sum(axis=1) / (sim.n + 1)
     assert res["price"] == 0.5
     assert res["return"] == pytest.approx(float(total.mean()), rel=1e-12)
-
-
-def test_safety_bound_violations_equal_a_count_by_hand():
-    """On the uncapped lazy run: samples of ‖δ‖ above the theorem's bound with g ≡ cap."""
-    from etc_envs.analysis import ExponentialThreshold
-    from etc_envs.scenarios import Scenario
-
-    sc = make_scenario("paper-sim-all", horizon=3.0)
-    real = Scenario.make_simulator
-    cap = 0.02
-    sim = real(sc, num_envs=4, seed=3)
-    policy = parse_policy("random:0.999")
-    dis, speed = [sim.disagreement().copy()], np.zeros(4)
-    for _ in range(sim.num_steps):
-        sim.step(policy(sim))
-        speed = np.maximum(speed, np.linalg.norm(sim.u, axis=-1).max(axis=1))
-        dis.append(sim.disagreement().copy())
-    dis = np.stack(dis, axis=1)
-    t = np.arange(sim.num_steps + 1) * sim.dt
-    g = ExponentialThreshold(cap, 0.0, 0.0)
-    count = sum(int((dis[e] > sc.bounds(t, float(dis[e, 0]), overshoot=max(
-        float(speed[e]), sc.c_r) * sim.dt, threshold=g)[1] * (1 + 1e-9)).sum())
-        for e in range(4))
-    assert count > 100
-    import unittest.mock
-
-    def uncapped(self, *args, safety_threshold=None, **kwargs):
-        return real(self, *args, safety_threshold=None, **kwargs)
-
-    with unittest.mock.patch.object(Scenario, "make_simulator", uncapped):
-        res = metrics.evaluate(sc, parse_policy("random:0.999"), episodes=4, seed=3,
-                               safety_threshold=cap)
-    assert res["safety_bound_violations"] == count and res["safety_threshold"] == cap
