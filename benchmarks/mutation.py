@@ -12,8 +12,10 @@ where a mutant with no test reaching it counts as a survivor, and lists the surv
     python benchmarks/mutation.py --report-only        # report what has been run
     python benchmarks/mutation.py "etc_envs.twin*"     # only these mutants (mutmut globs)
 
-It takes long (about a mutant a second on 2 cores, ~1,700 mutants); mutmut keeps its results
-in ``mutants/``, so a stopped run resumes where it stopped.
+It takes long: a killed mutant costs seconds, a surviving one its function's every covering
+test (about 54 s for the rollout's ~80 tests), ~1,400 mutants in scope. mutmut keeps its
+results in ``mutants/``; run without names, the script gives mutmut only the mutants that
+have no result yet, so a stopped run resumes where it stopped (named mutants are re-tested).
 """
 
 from __future__ import annotations
@@ -145,13 +147,24 @@ def _results() -> dict[str, str]:
     return out
 
 
+def _in_scope(name: str) -> bool:
+    return any(fnmatch.fnmatchcase(name, p) for p in SCOPE)
+
+
+def _unchecked() -> list[str]:
+    """The scope's mutants without a result ([] before mutmut has generated any)."""
+    if not (ROOT / "mutants").is_dir():
+        return []
+    return [k for k, v in _results().items() if v == "not checked" and _in_scope(k)]
+
+
 def _module(name: str) -> str:
     return name.split(".x", 1)[0]
 
 
 def report(results: dict[str, str], show: int) -> int:
     """Print the score per module; return the number of unexplained survivors."""
-    scoped = {k: v for k, v in results.items() if any(fnmatch.fnmatchcase(k, p) for p in SCOPE)}
+    scoped = {k: v for k, v in results.items() if _in_scope(k)}
     by_module: dict[str, Counter] = defaultdict(Counter)
     survivors = []
     for name, status in sorted(scoped.items()):
@@ -190,9 +203,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--show", type=int, default=200, help="survivors to list")
     args = parser.parse_args(argv)
     if not args.report_only:
-        cmd = ["mutmut", "run", "--max-children", str(args.max_children),
-               *(args.patterns or SCOPE)]
-        print("$", " ".join(cmd), flush=True)
+        # mutmut re-tests every mutant it is given by name or glob; to resume, give it only
+        # the scope's mutants that have no result yet (all of them on a first run)
+        names = args.patterns or _unchecked() or list(SCOPE)
+        cmd = ["mutmut", "run", "--max-children", str(args.max_children), *names]
+        print(f"$ mutmut run --max-children {args.max_children} ({len(names)} names)",
+              flush=True)
         rc = subprocess.run(cmd, cwd=ROOT, check=False).returncode
         if rc not in (0, 1):
             print(f"mutmut run exited {rc}", file=sys.stderr)
