@@ -10,7 +10,9 @@ with its own arithmetic (no call to the metrics layer, the twin or the episode s
 * the violation counters through ``evaluate`` on cases where the bound must fail;
 * the stacked evaluation (``evaluate_many``) against separate ``evaluate`` runs, episode by
   episode, for every analytic family, the paper trigger exactly at its threshold included;
-* the noisy-team disturbances against the Wiener variance ``σ_w²·t``.
+* the noisy-team disturbances against the Wiener variance ``σ_w²·t``;
+* partial resets against fresh one-environment episodes, the rewards against their formulas,
+  the payload against the event counts, and the leader's own rule of every family.
 """
 
 from __future__ import annotations
