@@ -536,3 +536,19 @@ def test_return_is_the_team_reward_summed_over_the_episode():
         total -= dis / sim.length_scale * sim.dt + 0.5 * send.sum(axis=1) / (sim.n + 1)
     assert res["price"] == 0.5
     assert res["return"] == pytest.approx(float(total.mean()), rel=1e-12)
+
+
+def test_valid_bounds_of_a_rollout_without_divergence_flags_cover_every_episode():
+    """A Rollout built without ``diverged`` (it is optional): one bound per episode, even when
+    there are more episodes than time samples."""
+    from dataclasses import replace
+
+    scenario = make_scenario("paper-sim-all", horizon=0.02)   # a few steps
+    sim = scenario.make_simulator(num_envs=12, seed=0)
+    ro = metrics.rollout(sim, parse_policy("etc"))
+    assert len(ro.t) < 12
+    paper, valid = metrics.valid_bound_curves(scenario, replace(ro, diverged=None))
+    want_paper, want_valid = metrics.valid_bound_curves(scenario, ro)
+    assert valid.shape == (12, len(ro.t))
+    np.testing.assert_array_equal(valid, want_valid)
+    np.testing.assert_array_equal(paper, want_paper)

@@ -184,9 +184,10 @@ def valid_bound_curves(scenario: Scenario, ro: Rollout,
     (default: the scenario's).
     """
     paper, valid = [], []
-    diverged = ro.diverged if ro.diverged is not None else np.zeros(len(ro.t), bool)
+    diverged = (ro.diverged if ro.diverged is not None
+                else np.zeros(ro.initial_disagreement.shape, bool))   # one flag per episode
     for d0, vmax, gone in zip(ro.initial_disagreement, ro.max_follower_speed, diverged,
-                              strict=False):
+                              strict=True):
         overshoot = max(float(vmax), scenario.c_r) * ro.dt
         if gone or not (np.isfinite(overshoot) and np.isfinite(d0)):
             # a diverged episode has no bound (its speeds are not finite); NaN never counts
