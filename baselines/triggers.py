@@ -408,12 +408,22 @@ class DynamicTrigger(TriggerPolicy):
 class Predictive(TriggerPolicy):
     """Predictive send-on-delta: broadcast when the receivers' prediction is off by ``Δ``.
 
-    Every broadcast carries the sender's state and velocity; receivers extrapolate
-    ``x̂_j + v_j·(t − t_j)`` (the first-order hold of :mod:`etc_envs.links`), and agent i
-    broadcasts when ``‖x̂_i + v_i·(t − t_i) − x_i(t)‖ ≥ Δ``, which is ``‖e_i‖ ≥ Δ`` under that
-    hold. The rule needs the first-order hold (:attr:`hold`):
+    Every broadcast carries the sender's state and the velocity it applies from then on;
+    receivers extrapolate ``x̂_j + v_j·(t − t_j)`` (the first-order hold of
+    :mod:`etc_envs.links`), and agent i broadcasts when ``‖x̂_i + v_i·(t − t_i) − x_i(t)‖ ≥ Δ``,
+    which is ``‖e_i‖ ≥ Δ`` under that hold. The rule needs the first-order hold (:attr:`hold`):
     :func:`etc_envs.experiments.metrics.evaluate` switches the scenario's links to it. A message
-    then carries a velocity as well (the event counts do not weigh message size).
+    then carries 4 numbers, not 2 (``payload_per_agent_per_s`` weighs them).
+
+    Changed (issue 15): the message used to carry the control of the step that had just ended,
+    stale at once, so a robot whose control changed when it broadcast was off by
+    ``Δu·dt`` one step later and broadcast again: a rate floor Δ did not control (~6.2
+    events/agent/s on ``paper-sim-all`` at any Δ ≥ 0.04 m). It now carries the control
+    computed right after the broadcast (:meth:`etc_envs.broadcasts.Broadcasts.carry_velocity`),
+    and the rate falls with Δ (below 2.5 /s at Δ = 0.32 m). The old protocol was a defect, not
+    a design, so it is not kept. At large Δ the rate still levels off: the closed loop is
+    linear, so with a leader that moves little against Δ the team's motion scales with Δ and
+    so does the time to drift by Δ.
 
     Args:
         delta: Δ > 0 (scenario units).

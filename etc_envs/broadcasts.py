@@ -58,7 +58,8 @@ class Broadcasts:
             leader: their ``x_L(0)``, ``(m, 2)``.
             followers: their initial follower states, ``(m, n, 2)``.
             leader_velocity: ``ẋ_L(0)`` of every environment, ``(B, 2)``; the followers
-                send zero velocity.
+                send zero velocity until the simulator knows their control
+                (:meth:`carry_reset_velocity`).
         """
         self.values[1:].transpose(1, 0, 2)[rows] = followers
         self.values[0][rows] = leader
@@ -72,13 +73,50 @@ class Broadcasts:
         self.links.reset(rows, np.concatenate([leader[:, None], followers], axis=1),
                          self.velocity[rows], carried)
 
+    def carry_velocity(self, send: np.ndarray, u: np.ndarray, leader_velocity: np.ndarray,
+                       steps: np.ndarray) -> None:
+        """First-order hold: this step's broadcasts carry the velocity applied from now on.
+
+        A receiver extrapolates ``x̂_j + v_j·(t − t_j)``; the sender's best ``v_j`` is the
+        velocity it applies from ``t_j`` on: the follower's control computed right after the
+        step's broadcasts and deliveries (``u``), the leader's ``ẋ_L(t_j)``. The control at
+        ``t_j`` does not depend on it (a fresh message is extrapolated over zero time), so it
+        is written into the step's messages after the control is known. (Before issue 15 a message
+        carried the control of the step that had just ended, stale at once: the predictive
+        trigger then fired one step after every broadcast whose control changed, a rate floor
+        its Δ did not control.)
+
+        Args:
+            send: ``(B, n+1)`` who broadcast this step (forced included; every agent at a
+                reset).
+            u: the followers' control from now on, ``(B, n, 2)``.
+            leader_velocity: ``ẋ_L(t)``, ``(B, 2)``.
+            steps: each environment's step index (the stamp of this step's messages).
+        """
+        vel = np.concatenate([leader_velocity[:, None], u], axis=1)
+        np.copyto(self.velocity, vel, where=send[..., None])
+        if self.links.copies:
+            self.links.revise_velocity(vel, steps)
+
+    def carry_reset_velocity(self, rows: np.ndarray, u: np.ndarray,
+                             leader_velocity: np.ndarray) -> None:
+        """First-order hold: the reset broadcast of ``rows`` carries the velocity from t = 0.
+
+        The followers' control at reset ``u`` ``(B, n, 2)`` and the leader's ``ẋ_L(0)``
+        ``(B, 2)``, as :meth:`carry_velocity` does for a step's broadcasts.
+        """
+        self.velocity[rows, 0] = leader_velocity[rows]
+        self.velocity[rows, 1:] = u[rows]
+        if self.links.copies and self.links.config.hold == "first_order":
+            self.links.velocity[rows] = self.velocity[rows][:, None]
+
     def extrapolation(self, t: np.ndarray) -> np.ndarray:
         """First-order hold: ``v̂·(t − t_last)`` per agent, ``(B, n+1, 2)``."""
         age = t[:, None] - self.last_event
         return self.velocity * age[..., None]
 
     def send(self, send: np.ndarray, forced: np.ndarray | None, measured: np.ndarray,
-             t: np.ndarray, steps: np.ndarray, u: np.ndarray,
+             t: np.ndarray, steps: np.ndarray,
              leader_velocity: Callable[[], np.ndarray], rng: Any, stats: EpisodeStats
              ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """Broadcast for the agents of ``send``: ``x̂ ← x̃(t)``, ``x̂_L ← x_L(t)``.
@@ -89,8 +127,6 @@ class Broadcasts:
             measured: agent-major positions ``(n+1, B, 2)`` (row 0: ``x_L(t)``).
             t: each environment's time.
             steps: each environment's step index (the message stamp).
-            u: the followers' control of the step that ends now, ``(B, n, 2)`` (the velocity a
-                first-order-hold broadcast carries).
             leader_velocity: ``ẋ_L(t)`` on demand.
             rng: the simulator's generator (loss and random delays).
             stats: the episode statistics (events and messages are recorded).
@@ -98,6 +134,10 @@ class Broadcasts:
         Returns:
             The senders' flat indices into the agent-major ``(n+1, B)`` and the step's
             ``(sent, dropped, delivered)`` message counts.
+
+        With the first-order hold the messages leave with the velocity of the sender's last
+        broadcast; :meth:`carry_velocity` then writes the velocity the sender applies from now
+        on (its control computed after this step's deliveries) into them.
         """
         # who sends, as flat indices: env-major (b·(n+1) + j) and agent-major (j·B + b);
         # scatter / gather on these beats masked updates (np.copyto(where=...)) by far
@@ -111,9 +151,6 @@ class Broadcasts:
         stats.record_broadcasts(send, forced, flat, t[env], self.last_event, self.has_event)
         if self.ff is not None:   # a broadcast carries the sender's leader-velocity estimate
             self.ff.on_broadcast(major[agent > 0] - b)
-        if self.first_order:
-            vel = np.concatenate([leader_velocity()[:, None], u], axis=1)
-            np.copyto(self.velocity, vel, where=send[..., None])
         if not self.links.copies:
             counts = self.links.ideal_counts(send)
         else:   # values: [x̂_L, x̂] env-major, a view

@@ -343,6 +343,8 @@ class Simulator:
             if held is not None:
                 held[:, idx] = self._ff.est[:, idx]
                 self._ff.est = held
+        if self.first_order:   # the reset broadcast carries the velocity applied from t = 0
+            self.broadcasts.carry_reset_velocity(idx, self.u, self._leader_velocity_now())
         if self._twin is not None:
             self._twin.reset(self, idx)
 
@@ -507,10 +509,13 @@ class Simulator:
             send |= forced
         # x̂ ← x̃(t) (x(t) without noise) and x̂_L ← x_L(t) for the senders; events, messages
         major, counts = self.broadcasts.send(send, forced, self._meas, self.t, self.steps,
-                                             self.u, self._leader_velocity_now, self.rng, stats)
+                                             self._leader_velocity_now, self.rng, stats)
         # the theorem needs ‖e_i‖ < g(t) for every agent that holds: record the worst ratio
         stats.record_hold(err, major, self.threshold_value(), self._sq)
         self._control_into(self._u)   # control from last-broadcast values, held over the step
+        if self.first_order:          # the messages carry the velocity applied from now on
+            self.broadcasts.carry_velocity(send, self.u, self._leader_velocity_now(),
+                                           self.steps)
         stats.record_speed(self._u, self._work_n, self._sq[1:])
         if self._twin is not None:
             self._twin.step(self)

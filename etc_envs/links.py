@@ -19,7 +19,8 @@ satisfy ``sent = dropped + delivered + in flight``, ``delivered`` counted on arr
 (ignored late messages included).
 
 **First-order hold (an extension beyond the paper).** With ``hold="first_order"`` a message
-carries the sender's state *and* velocity ``v_j`` at the broadcast time ``t_j``; a receiver
+carries the sender's state *and* the velocity ``v_j`` it applies from the broadcast time
+``t_j`` on (a follower's control computed at ``t_j``, the leader's ``ẋ_L(t_j)``); a receiver
 uses ``x̂_j + v_j·(t − t_j)`` in place of ``x̂_j``, and the sender's own sampling error is
 measured against the same extrapolation, so a robot moving at constant speed need not
 broadcast. The paper's analysis covers only ``hold="zero"``.
@@ -194,6 +195,19 @@ class Links:
         self.ignored[indices] = 0
         self._stamp[indices] = -1
         self._count[indices] = 0
+
+    def revise_velocity(self, velocities: np.ndarray, steps: np.ndarray) -> None:
+        """First-order hold: set the velocity of the messages stamped ``steps`` (sent now).
+
+        Both the copies in flight and the ones delivered this step (no delay) take the
+        sender's ``velocities[b, j]``, ``(B, n+1, 2)``; older messages keep theirs.
+        """
+        if self.config.hold != "first_order":
+            return
+        now = self.stamp == steps[:, None, None]                      # delivered at once
+        np.copyto(self.velocity, velocities[:, None], where=now[..., None])
+        queued = self._stamp == steps[:, None, None, None]            # still in flight
+        np.copyto(self._velocity, velocities[:, None, None], where=queued[..., None])
 
     def ideal_counts(self, send: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(sent, dropped, delivered)`` of broadcasts ``send`` ``(B, n+1)`` on ideal links.

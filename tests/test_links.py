@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from baselines import Always, PaperETC
+from baselines import Always, PaperETC, Predictive
 from etc_envs.analysis import ExponentialThreshold
 from etc_envs.cli import main
 from etc_envs.core import Simulator
@@ -217,6 +217,42 @@ def test_first_order_hold_extrapolates_a_constant_velocity_leader() -> None:
     leader_copy = foh.links.received(foh.t)[0, foh.topology.leader_access > 0, 0]
     np.testing.assert_allclose(leader_copy, np.broadcast_to(foh.leader_position()[0],
                                                             leader_copy.shape), atol=1e-12)
+
+
+@pytest.mark.parametrize("links", [{}, {"loss": 0.3}, {"delay": 2},
+                                   {"delay": 3, "delay_mode": "random", "loss": 0.2}])
+def test_first_order_messages_carry_the_velocity_applied_from_now_on(links: dict) -> None:
+    """A broadcast's velocity is the control computed after it, not the last step's."""
+    sc = make_scenario("paper-sim-all", horizon=1.0).with_links(hold="first_order", **links)
+    sim = sc.make_simulator(num_envs=3, seed=4)
+    # at reset: every follower's copy extrapolates with its control at t = 0
+    np.testing.assert_array_equal(sim.broadcasts.velocity[:, 1:], sim.u)
+    rng = np.random.default_rng(0)
+    carried, checked = [], 0   # every agent's broadcast velocity after each step
+    for _ in range(40):
+        send = rng.random((3, sim.n + 1)) < 0.3
+        sim.step(send)
+        np.testing.assert_array_equal(sim.broadcasts.velocity[:, 1:][send[:, 1:]],
+                                      sim.u[send[:, 1:]])
+        carried.append(sim.broadcasts.velocity.copy())
+        if sim.links.copies:   # every copy holds its sender's velocity at its sending step
+            b, i, j = np.nonzero(sim.links.stamp >= 0)
+            checked += b.size
+            sent = np.stack(carried)[sim.links.stamp[b, i, j], b, j]
+            np.testing.assert_array_equal(sim.links.velocity[b, i, j], sent)
+    assert checked > 0 or not sim.links.copies
+    # a single integrator moves by u·dt: one step after broadcasting, its own error is 0
+    sim.step(np.ones((3, sim.n + 1), dtype=bool))
+    np.testing.assert_allclose(sim.sampling_error_norm()[:, 1:], 0.0, atol=1e-12)
+
+
+def test_predictive_delta_controls_its_rate() -> None:
+    """The predictive trigger's rate falls with Δ (no floor from stale velocities)."""
+    sc = make_scenario("paper-sim-all", horizon=10.0)
+    rates = [metrics.evaluate(sc, Predictive(delta), episodes=2, seed=0)[
+        "events_per_agent_per_s"] for delta in (0.0025, 0.02, 0.32)]
+    assert rates[0] > rates[1] > rates[2]
+    assert rates[2] < 3.0   # was 6.2 with last step's velocity in the message
 
 
 # --------------------------------------------------------------------------- validation
