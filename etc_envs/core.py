@@ -47,6 +47,7 @@ from __future__ import annotations
 
 import copy
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
 from typing import Any
 
@@ -125,7 +126,9 @@ class Simulator:
             observations use it).
         params: the simulation settings (:class:`~etc_envs.params.SimParams`).
         num_envs: batch size ``B``.
-        seed: seed of the simulator's generator (a list: one generator per environment).
+        seed: seed of the simulator's generator; a list (ints or ``SeedSequence``s,
+            :func:`~etc_envs.rng.episode_seeds`) gives each episode a generator of its own
+            (one per environment, or per episode of a repeated batch).
         safety_threshold: force a broadcast when ``‖e_i‖`` reaches this cap (``None``: off).
         repeats: the batch is ``repeats`` copies of ``num_envs / repeats`` episodes (paired
             evaluation, :class:`~etc_envs.rng.RepeatedGenerator`); it resets as a whole.
@@ -137,7 +140,7 @@ class Simulator:
 
     def __init__(self, topology: Topology, reference: Reference, threshold: ExponentialThreshold,
                  params: SimParams | None = None, *, num_envs: int = 1,
-                 seed: int | list[int] | None = None, safety_threshold: float | None = None,
+                 seed: int | Sequence[Any] | None = None, safety_threshold: float | None = None,
                  repeats: int = 1, **legacy: Any) -> None:
         params = _legacy_params(params, legacy)
         b, self.repeats, self.safety_threshold = _check_batch(
@@ -300,7 +303,7 @@ class Simulator:
 
     # ------------------------------------------------------------------ reset
     def reset(self, indices: np.ndarray | int | None = None,
-              seed: int | list[int] | None = None) -> None:
+              seed: int | Sequence[Any] | None = None) -> None:
         """Reset all environments (``indices=None``), one (an int) or several (an array).
 
         Args:

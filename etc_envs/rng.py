@@ -17,7 +17,24 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["RepeatedGenerator", "PerEnvGenerator", "Generators"]
+__all__ = ["RepeatedGenerator", "PerEnvGenerator", "Generators", "episode_seeds"]
+
+
+def episode_seeds(seed: int, episodes: int) -> list[np.random.SeedSequence]:
+    """One seed per episode, spawned by index from ``SeedSequence(seed)``: nested sets.
+
+    Episode ``k`` of ``seed`` is the same whatever the number of episodes (or the batch it
+    runs in): ``episode_seeds(s, 8)`` is the start of ``episode_seeds(s, 32)``. Pass the list
+    as a simulator's ``seed`` (one generator per episode).
+
+    Raises:
+        ValueError: a negative seed or fewer than one episode.
+    """
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    if int(episodes) < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    return np.random.SeedSequence(int(seed)).spawn(int(episodes))
 
 
 class RepeatedGenerator:
@@ -109,15 +126,25 @@ class PerEnvGenerator:
         return [PerEnvGenerator([c[k] for c in children]) for k in range(n)]
 
 
+def _fresh(seed: Any) -> Any:
+    """A ``SeedSequence`` as new (spawning from a generator advances its sequence's count)."""
+    if isinstance(seed, np.random.SeedSequence):
+        return np.random.SeedSequence(seed.entropy, spawn_key=seed.spawn_key,
+                                      pool_size=seed.pool_size)
+    return seed
+
+
 class Generators:
     """A simulator's generator and the motion-disturbance generator spawned from it.
 
     Args:
-        seed: an int (or ``None``) seeds one generator for the batch; a list gives every
-            environment a generator of its own (:class:`PerEnvGenerator`).
+        seed: an int (or ``None``) seeds one generator for the batch; a list (ints or
+            ``SeedSequence``s, :func:`episode_seeds`) gives every episode a generator of its
+            own (:class:`PerEnvGenerator`).
         num_envs: batch size ``B``.
         repeats: the batch is ``repeats`` copies of the same episodes
-            (:class:`RepeatedGenerator`); a list of seeds needs ``repeats == 1``.
+            (:class:`RepeatedGenerator`); a list then holds one seed per episode
+            (``num_envs / repeats``).
 
     Attributes:
         main: draws for resets, noise, losses and random triggers.
@@ -125,16 +152,16 @@ class Generators:
             its stream is what it would be without disturbances.
     """
 
-    def __init__(self, seed: int | list[int] | None, num_envs: int, repeats: int = 1) -> None:
+    def __init__(self, seed: Any, num_envs: int, repeats: int = 1) -> None:
         if isinstance(seed, (list, tuple)):
-            if len(seed) != num_envs or repeats > 1:
-                raise ValueError(f"a list of seeds needs one per environment "
-                                 f"({num_envs}) of an unrepeated batch, got {len(seed)}")
-            self.main: Any = PerEnvGenerator([np.random.default_rng(s) for s in seed])
+            if len(seed) * repeats != num_envs:
+                raise ValueError(f"a list of seeds needs one per episode "
+                                 f"({num_envs // repeats}), got {len(seed)}")
+            self.main: Any = PerEnvGenerator([np.random.default_rng(_fresh(s)) for s in seed])
         else:
             self.main = np.random.default_rng(seed)
-            if repeats > 1:
-                self.main = RepeatedGenerator(self.main, repeats, num_envs)
+        if repeats > 1:
+            self.main = RepeatedGenerator(self.main, repeats, num_envs)
         self.disturbance = self.main.spawn(1)[0]
 
     def for_rows(self, rows: np.ndarray | None) -> Any:

@@ -49,7 +49,7 @@ overshoot of checking every ``dt``.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from functools import cached_property, partial
 from typing import Any
@@ -296,14 +296,15 @@ class Scenario:
         return self.with_params(dt=control_period, position_noise=position_noise,
                                 dynamics=partial(DifferentialDrive, **params))
 
-    def make_simulator(self, num_envs: int = 1, seed: int | None = None,
+    def make_simulator(self, num_envs: int = 1, seed: int | Sequence[Any] | None = None,
                        safety_threshold: float | None = None, twin: bool = False,
                        repeats: int = 1) -> Simulator:
         """Build the batched simulator of this scenario.
 
         Args:
             num_envs: batch size ``B``.
-            seed: seed of the simulator's generator.
+            seed: seed of the simulator's generator (a list: one per episode,
+                :func:`~etc_envs.rng.episode_seeds`).
             safety_threshold: force a broadcast when ``‖e_i‖`` reaches this cap.
             twin: also run the ideal-communication twin (``comm_error``).
             repeats: the batch is this many copies of the same ``B / repeats`` episodes

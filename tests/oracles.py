@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from baselines.spec import parse_policy
+from etc_envs.rng import episode_seeds
 
 ORACLE_KEYS = ("mean_disagreement", "ideal_disagreement", "excess_disagreement", "comm_error")
 
@@ -17,7 +18,7 @@ ORACLE_KEYS = ("mean_disagreement", "ideal_disagreement", "excess_disagreement",
 def trajectory(scenario, spec, episodes, seed):
     """Follower states ``(E, T+1, n, 2)`` and leader ``(E, T+1, 2)`` of a plain run (no twin)."""
     policy = parse_policy(spec)
-    sim = scenario.make_simulator(num_envs=episodes, seed=seed)
+    sim = scenario.make_simulator(num_envs=episodes, seed=episode_seeds(seed, episodes))
     if hasattr(policy, "reset"):
         policy.reset(sim)
     xs, leader = [sim.x.copy()], [sim.leader_position().copy()]

@@ -23,6 +23,7 @@ from oracles import ORACLE_KEYS, oracle
 
 from baselines.spec import parse_policy
 from etc_envs.experiments import metrics
+from etc_envs.rng import episode_seeds
 from etc_envs.scenarios import NOISY_TEAM_SIGMA, make_scenario
 
 HORIZON = 1.5
@@ -74,7 +75,7 @@ def test_always_on_lossy_links_is_measured_against_the_ideal_links():
 def _violations_by_hand(scenario, policy, episodes, seed, threshold=None):
     """Samples of ‖δ‖ above each episode's valid bound (``threshold``: the theorem's g,
     default the scenario's), from a plain run: the overshoot from the largest speed held."""
-    sim = scenario.make_simulator(num_envs=episodes, seed=seed)
+    sim = scenario.make_simulator(num_envs=episodes, seed=episode_seeds(seed, episodes))
     dis, speed = [sim.disagreement().copy()], np.zeros(episodes)
     for _ in range(sim.num_steps):
         sim.step(policy(sim))   # sim.u: the control held over that step
@@ -525,7 +526,7 @@ def test_return_is_the_team_reward_summed_over_the_episode():
     """``return``: −Σ_k (‖δ(t_k)‖/ℓ·dt + λ·broadcasts_k/(n+1)), right-endpoint sums."""
     scenario = make_scenario("paper-sim-partial", horizon=1.0)
     res = metrics.evaluate(scenario, parse_policy("etc"), episodes=3, seed=4, price=0.5)
-    sim = scenario.make_simulator(num_envs=3, seed=4)
+    sim = scenario.make_simulator(num_envs=3, seed=episode_seeds(4, 3))
     policy = parse_policy("etc")
     total = np.zeros(3)
     for _ in range(sim.num_steps):

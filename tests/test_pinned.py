@@ -1,8 +1,11 @@
 """Fixed-seed ``evaluate`` results pinned across scenarios, links, noise and policies.
 
 The numbers in ``tests/data/pinned_evaluate.json`` were produced by this module's
-``generate()`` on main at 227a3d2, before the benchmark and refactoring work. Every later
-change must leave them unchanged (to 1e-9 relative: the same machine gives them bit for bit,
+``generate()``: first on main at 227a3d2, before the benchmark and refactoring work; re-pinned
+once for issue 15, whose two intended changes move them: ``evaluate`` seeds every episode
+from its own ``SeedSequence`` child (nested held-out sets), and a first-order-hold message
+carries the velocity applied from the broadcast on. Every later change must leave them
+unchanged (to 1e-9 relative: the same machine gives them bit for bit,
 another CPU may round the last bits differently). Regenerate them only for a change that is
 *meant* to change behaviour, and say so in the commit:
 ``python -m tests.test_pinned --regenerate``.

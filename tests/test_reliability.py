@@ -285,3 +285,31 @@ def test_restore_rejects_what_is_not_its_snapshot():
     other = make_scenario("paper-sim-all", horizon=1.0).make_simulator(num_envs=3, seed=0)
     with pytest.raises(ValueError, match="3 environments"):
         sim.restore(other.snapshot())
+
+
+@pytest.mark.parametrize("name", ["paper-sim-partial", "noisy-team", "lossy-delayed"])
+def test_held_out_sets_are_nested(name):
+    """Episode k of a seed is the same with 8 or 32 episodes, alone or stacked (CLI too)."""
+    from etc_envs.experiments.metrics import evaluate, evaluate_many
+
+    sc = (make_scenario("paper-sim-partial", horizon=1.0).with_links(
+        loss=0.3, delay=2, delay_mode="random") if name == "lossy-delayed"
+        else make_scenario(name, horizon=1.0))
+    small = evaluate(sc, parse_policy("random:0.5"), episodes=8, seed=42)["per_episode"]
+    large = evaluate(sc, parse_policy("random:0.5"), episodes=32, seed=42)["per_episode"]
+    for key in ("comm_error", "mean_disagreement", "events_per_agent_per_s"):
+        np.testing.assert_array_equal(small[key], large[key][:8], err_msg=key)
+    assert len(set(large["comm_error"])) == 32      # the episodes differ from each other
+    stacked = evaluate_many(sc, [parse_policy("etc"), parse_policy("random:0.5")],
+                            episodes=3, seed=42)[1]
+    np.testing.assert_allclose(stacked["comm_error"], small["comm_error"][:3], rtol=1e-12)
+
+
+def test_cli_evaluations_with_8_and_32_episodes_share_their_first_8(capsys):
+    runs = []
+    for episodes in (8, 32):
+        assert main(["evaluate", "--scenario", "paper-sim-all", "--policy", "etc",
+                     "--episodes", str(episodes), "--horizon", "1", "--seed", "5",
+                     "--json"]) == 0
+        runs.append(json.loads(capsys.readouterr().out)["per_episode"]["comm_error"])
+    assert runs[0] == runs[1][:8]

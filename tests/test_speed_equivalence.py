@@ -92,9 +92,6 @@ class PlainCore:
         self.events += send
         self.forced_events += forced
         if self.links.active:
-            if self.first_order:
-                vel = np.concatenate([self.reference.velocity(self.t)[:, None], self.u], axis=1)
-                np.copyto(self.broadcast_velocity, vel, where=send[..., None])
             values = np.concatenate([self.leader_hat[:, None], self.x_hat], axis=1)
             n_sent, n_dropped, n_delivered = self.links.transmit(
                 send, values, self.broadcast_velocity, self.steps, self.t, self.rng)
@@ -106,6 +103,11 @@ class PlainCore:
         self.messages_dropped += n_dropped
         self.messages_delivered += n_delivered
         self.u = self.control()
+        if self.first_order:   # a message carries the velocity applied from now on
+            vel = np.concatenate([self.reference.velocity(self.t)[:, None], self.u], axis=1)
+            np.copyto(self.broadcast_velocity, vel, where=send[..., None])
+            if self.links.active:
+                self.links.revise_velocity(vel, self.steps)
         speed = np.linalg.norm(self.u, axis=-1).max(axis=1)
         np.maximum(self.max_follower_speed, speed, out=self.max_follower_speed)
         self.dynamics.advance(self.x, self.u, self.sim_dt)

@@ -18,6 +18,7 @@ from etc_envs.analysis import ExponentialThreshold
 from etc_envs.core import MESSAGE_KEYS, Simulator, StepResult
 from etc_envs.experiments.stats import bootstrap_ci
 from etc_envs.reward import Reward
+from etc_envs.rng import episode_seeds
 from etc_envs.scenarios import Scenario
 
 __all__ = ["Rollout", "rollout", "summarize", "evaluate", "inter_event_times",
@@ -325,7 +326,10 @@ def evaluate(scenario: Scenario, policy: Policy, *, episodes: int = 10, seed: in
         policy: ``policy(sim) -> (B, n+1)`` send mask; a policy with a ``hold`` attribute
             (:class:`baselines.Predictive`) runs on the scenario's links with that hold.
         episodes: number of episodes (the batch size).
-        seed: seed of the simulator's generator (initial states, random references).
+        seed: seed of the episodes (initial states, random references, noise, losses):
+            episode ``k`` has its own generator, spawned by index from ``SeedSequence(seed)``
+            (:func:`~etc_envs.rng.episode_seeds`), so it is the same episode whatever
+            ``episodes`` is (nested held-out sets).
         price: λ for the reported ``return``.
         safety_threshold: broadcast cap forced by the core; the result then also has
             ``safety_bound_violations``, the samples where ``‖δ‖`` exceeds the valid bound of
@@ -338,7 +342,7 @@ def evaluate(scenario: Scenario, policy: Policy, *, episodes: int = 10, seed: in
     hold = getattr(policy, "hold", None)
     if hold is not None and scenario.hold != hold:
         scenario = scenario.with_links(hold=hold)  # the rule's protocol (predictive: velocity)
-    sim = scenario.make_simulator(num_envs=int(episodes), seed=seed,
+    sim = scenario.make_simulator(num_envs=int(episodes), seed=episode_seeds(seed, episodes),
                                   safety_threshold=safety_threshold, twin=True)
     ro = rollout(sim, policy, price=price, progress=progress)
     result = summarize(scenario, ro)
@@ -418,6 +422,7 @@ def evaluate_many(scenario: Scenario, policies: list, *, episodes: int, seed: in
         stackable = getattr(pol, "stackable", False)
         key = (type(pol), getattr(pol, "hold", None)) if stackable else ("single", k)
         groups.setdefault(key, []).append(k)
+    seeds = episode_seeds(seed, episodes)
     per_chunk = max(1, max_batch // episodes)
     jobs = []
     for key, members in groups.items():
@@ -435,7 +440,7 @@ def evaluate_many(scenario: Scenario, policies: list, *, episodes: int, seed: in
             policy, repeats = pols[0], 1
         else:
             policy, repeats = stack_policies(pols, episodes), len(pols)
-        sim = sc.make_simulator(num_envs=repeats * episodes, seed=seed,
+        sim = sc.make_simulator(num_envs=repeats * episodes, seed=seeds,
                                 safety_threshold=safety_threshold, twin=True,
                                 repeats=repeats)
         stats = rollout_stats(sim, policy)
