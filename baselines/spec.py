@@ -23,7 +23,7 @@ POLICY_SPEC_HELP = ("etc | etc:c0=..,c1=..[,rate=..][,leader=C] | "
                     "periodic:PERIOD_S[,leader=P] | always | relative:SIGMA[,leader=C] | "
                     "random:P | mixed:SIGMA,C0[,leader=C] | "
                     "dynamic:SIGMA,BETA,THETA[,leader=C] | predictive:DELTA[,leader=C] | "
-                    "PATH.zip (a saved SB3 model)")
+                    "lookahead:H[,price=L]:BASE | PATH.zip (a saved SB3 model)")
 
 #: Positional parameters of the comma-separated families, and whether ``leader=C`` is allowed.
 _POSITIONAL: dict[str, tuple[type[TriggerPolicy], tuple[str, ...], bool]] = {
@@ -54,8 +54,9 @@ def parse_policy(spec: str, *, trust: bool = False) -> TriggerPolicy:
             ``periodic:PERIOD_S[,leader=P]``, ``always``, ``relative:SIGMA[,leader=C]``,
             ``random:P``, ``mixed:SIGMA,C0[,leader=C]``,
             ``dynamic:SIGMA,BETA,THETA[,leader=C]``, ``predictive:DELTA[,leader=C]``
-            (``leader``: the leader's own threshold, or period), or a path to a saved SB3
-            model (``.zip``).
+            (``leader``: the leader's own threshold, or period),
+            ``lookahead:H[,price=L]:BASE`` (the centralised limit, :class:`baselines.limit.
+            Lookahead`, over an analytic BASE), or a path to a saved SB3 model (``.zip``).
         trust: load a model zip with SB3's pickle loader, which runs any code stored in the
             file (see :func:`baselines.learned.load_model`); without it nothing is unpickled.
 
@@ -67,6 +68,8 @@ def parse_policy(spec: str, *, trust: bool = False) -> TriggerPolicy:
     if not isinstance(spec, str) or not spec.strip():
         raise ValueError(f"empty policy spec; expected {POLICY_SPEC_HELP}")
     spec = spec.strip()
+    if spec == "lookahead" or spec.startswith("lookahead:"):
+        return _lookahead(spec.partition(":")[2], spec)
     if spec.endswith(".zip") or Path(spec).suffix == ".zip":
         from baselines.learned import LearnedTrigger
 
@@ -103,3 +106,24 @@ def parse_policy(spec: str, *, trust: bool = False) -> TriggerPolicy:
         values = [_number(v, f"{kind} {n}") for v, n in zip(items, names, strict=True)]
         return cls(*values, **keyword)
     raise ValueError(f"unknown policy {spec!r}; expected {POLICY_SPEC_HELP}")
+
+
+def _lookahead(arg: str, spec: str) -> TriggerPolicy:
+    """``lookahead:H[,price=L]:BASE`` (``arg`` is what follows ``lookahead:``)."""
+    from baselines.limit import DEFAULT_LIMIT_PRICE, Lookahead
+
+    usage = "lookahead:H[,price=L]:BASE, e.g. lookahead:0.3:predictive:0.0025"
+    head, colon, base = arg.partition(":")
+    if not colon or not head.strip() or not base.strip():
+        raise ValueError(f"{usage}; got {spec!r}")
+    items = [a.strip() for a in head.split(",")]
+    horizon = _number(items[0], "lookahead horizon H")
+    price = DEFAULT_LIMIT_PRICE
+    for item in items[1:]:
+        key, eq, value = item.partition("=")
+        if not eq or key != "price":
+            raise ValueError(f"bad lookahead parameter {item!r}; {usage}")
+        price = _number(value, "lookahead price")
+    if base.strip().endswith(".zip") or base.strip().startswith("lookahead"):
+        raise ValueError(f"lookahead's BASE must be an analytic rule, got {base!r}")
+    return Lookahead(horizon, parse_policy(base), price=price)  # type: ignore[return-value]

@@ -21,6 +21,7 @@ Subcommands (JSON keys are a public contract: ARCHITECTURE.md, "Public contracts
   the paper trigger, periodic and the pretrained policy over packet loss × delay
   (:mod:`etc_envs.experiments.robustness`).
 * ``benchmark --out DIR [--scenario NAME ...] [--policy [LABEL=]SPEC ...] [--episodes N]
+  [--limit auto|on|off] [--limit-episodes N] [--limit-horizon S] [--limit-lookahead S]
   [--tune-episodes N] [--family NAME ...] [--quick]``: every trigger family tuned on
   training seeds, the policies compared with them on ``comm_error`` held out
   (:mod:`etc_envs.experiments.benchmark`).
@@ -277,7 +278,17 @@ def build_parser() -> argparse.ArgumentParser:
                               "periodic, mixed, dynamic, predictive, relative, random)")
     p_bench.add_argument("--horizon", type=_positive_float, default=None, metavar="S",
                          help="episode length in seconds (default: each scenario's)")
-    p_bench.add_argument("--quick", action="store_true", help="short grids (smoke tests)")
+    p_bench.add_argument("--quick", action="store_true",
+                         help="short grids and two refinement rounds (smoke tests)")
+    p_bench.add_argument("--limit", choices=("auto", "on", "off"), default="auto",
+                         help="run the limit, lookahead:H:BEST (auto: on teams of at most 21 "
+                              "agents)")
+    p_bench.add_argument("--limit-episodes", type=_positive_int, default=4, metavar="N",
+                         help="held-out episodes the limit runs on (default: 4)")
+    p_bench.add_argument("--limit-horizon", type=_positive_float, default=5.0, metavar="S",
+                         help="their length in seconds (default: 5)")
+    p_bench.add_argument("--limit-lookahead", type=_positive_float, default=0.1, metavar="S",
+                         help="the limit's lookahead H in seconds (default: 0.1)")
     p_bench.add_argument("--progress", action="store_true", help="show progress")
     p_bench.add_argument("--json", action="store_true",
                          help="print one JSON object (the report path and the summary)")
@@ -577,6 +588,10 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
     points, report = run_benchmark(scenarios, out, policies=policies, families=families,
                                    tune_episodes=args.tune_episodes,
                                    eval_episodes=args.episodes, quick=args.quick,
+                                   limit={"auto": None, "on": True, "off": False}[args.limit],
+                                   limit_episodes=args.limit_episodes,
+                                   limit_horizon=args.limit_horizon,
+                                   limit_lookahead=args.limit_lookahead,
                                    progress=args.progress)
     if args.json:
         summary = json.loads((out / "comparison.json").read_text())

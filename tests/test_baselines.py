@@ -10,6 +10,7 @@ import pytest
 from baselines import (
     Always,
     DynamicTrigger,
+    Lookahead,
     MixedThreshold,
     PaperETC,
     Periodic,
@@ -48,6 +49,10 @@ GOOD_SPECS = [
     ("etc:c0=0.02,leader=0.001", PaperETC, {"leader": 0.001}),
     ("etc:leader=0.001", PaperETC, {"leader": 0.001,
                                     "params": {"c0": None, "c1": None, "rate": None}}),
+    ("lookahead:0.3:predictive:0.0025", Lookahead, {"horizon": 0.3, "price": 1e-3,
+                                                    "hold": "first_order"}),
+    ("lookahead:0.2,price=0.01:mixed:0.1,0.02,leader=0.005", Lookahead,
+     {"horizon": 0.2, "price": 0.01, "hold": None}),
 ]
 
 
@@ -114,6 +119,19 @@ BAD_SPECS = {
     "predictive:1,2": "takes 1 parameter",
     "relative:0.1,leader=inf": "finite",
     "relative:0.1,0.2": "takes 1 parameter",
+    "lookahead": "lookahead:H",
+    "lookahead:0.3": "lookahead:H",
+    "lookahead:0.3:": "lookahead:H",
+    "lookahead::etc": "lookahead:H",
+    "lookahead:x:etc": "must be a number",
+    "lookahead:-1:etc": "positive number of seconds",
+    "lookahead:0:etc": "positive number of seconds",
+    "lookahead:0.3,price=-1:etc": "non-negative",
+    "lookahead:0.3,price=nan:etc": "finite",
+    "lookahead:0.3,lambda=1:etc": "bad lookahead parameter",
+    "lookahead:0.3:lookahead:0.1:etc": "analytic rule",
+    "lookahead:0.3:model.zip": "analytic rule",
+    "lookahead:0.3:foo": "unknown policy",
 }
 
 
@@ -345,3 +363,36 @@ def test_safety_cap_keeps_the_theorem_bound_with_g_equal_to_the_cap():
     ro = rollout(sim, parse_policy("random:0.999"))
     _, valid = valid_bound_curves(sc, ro, threshold=ExponentialThreshold(0.02, 0.0, 0.0))
     assert (ro.disagreement > valid).sum() > 0
+
+
+# --------------------------------------------------------------------------- the limit
+
+
+def test_lookahead_leaves_the_simulator_as_it_found_it():
+    sc = make_scenario("paper-sim-partial", horizon=0.5).with_links(loss=0.2, delay=2)
+    sims = [sc.make_simulator(num_envs=2, seed=3, twin=True) for _ in range(2)]
+    la = parse_policy("lookahead:0.05:etc")
+    la.reset(sims[0])
+    for _ in range(20):
+        send = la(sims[0])                 # rolls out and restores
+        a, b = sims[0].step(send), sims[1].step(send)
+        np.testing.assert_array_equal(a.comm_error, b.comm_error)
+        np.testing.assert_array_equal(sims[0].rng.random(3), sims[1].rng.random(3))
+    assert la.rollouts == 20 * (sims[0].n + 2)
+
+
+def test_lookahead_trades_broadcasts_against_error_by_its_price():
+    sc = make_scenario("paper-sim-all", horizon=1.0)
+    base = metrics.evaluate(sc, parse_policy("predictive:0.005"), episodes=2, seed=0)
+    free = metrics.evaluate(sc, parse_policy("lookahead:0.05,price=0:predictive:0.005"),
+                            episodes=2, seed=0)
+    dear = metrics.evaluate(sc, parse_policy("lookahead:0.05,price=10:predictive:0.005"),
+                            episodes=2, seed=0)
+    # free broadcasts: it sends wherever that lowers the error; dear ones: it saves what it
+    # can (the base still owes its broadcasts after the window: the terminal cost)
+    assert free["events_per_agent_per_s"] > base["events_per_agent_per_s"]
+    assert free["comm_error"] < base["comm_error"]
+    assert dear["events_per_agent_per_s"] < 0.75 * base["events_per_agent_per_s"]
+    assert dear["comm_error"] > base["comm_error"]
+    with pytest.raises(ValueError, match="twin"):
+        parse_policy("lookahead:0.05:etc")(sc.make_simulator(num_envs=1, seed=0))

@@ -19,7 +19,15 @@ from etc_envs.experiments.pareto import (
     winners,
     write_report,
 )
-from etc_envs.experiments.tuning import FAMILIES, family_grid, tune_families
+from etc_envs.experiments.tuning import (
+    FAMILIES,
+    TUNE_SEED,
+    family_grid,
+    family_space,
+    front_shift,
+    search_family,
+    tune_families,
+)
 from etc_envs.scenarios import make_scenario
 
 EPISODES = 6
@@ -188,7 +196,67 @@ def test_every_family_grid_parses_and_tuning_selects_held_out_points():
         assert len(r["per_episode"]["comm_error"]) == 3
     etc = [r for r in rows if r["family"] == "etc"]
     assert all(r["on_tuning_front"] or r["tuned_for"] for r in etc)
-    assert all(spec in family_grid(sc, "etc", quick=True) for spec in (r["spec"] for r in etc))
+    search = search_family(sc, "etc", episodes=2, seed=TUNE_SEED, quick=True)
+    assert set(family_grid(sc, "etc", quick=True)) <= set(search.specs)   # grid, then more
+    assert len(search.specs) > len(family_grid(sc, "etc", quick=True))
+    assert {r["spec"] for r in etc} <= set(search.specs)
+    assert all(r["search"]["evaluations"] == len(search.specs) for r in etc)
+    # the tuner's pick on the tuning seeds is its best there: no evaluated point dominates it
+    figures = [(st["events_per_agent_per_s"].mean(), st["comm_error"].mean())
+               for st in search.stats]
+    for r in etc:
+        if r["on_tuning_front"]:
+            assert not any(a < r["tune_rate"] and b < r["tune_error"] for a, b in figures)
+
+
+def test_every_family_but_random_searches_the_leader_threshold():
+    from baselines.spec import parse_policy
+
+    sc = make_scenario("paper-sim-all")
+    for fam in FAMILIES:
+        space = family_space(sc, fam)
+        names = [p.name for p in space.params]
+        assert ("leader" in names) == (fam != "random"), fam
+        for spec in family_grid(sc, fam):
+            pol = parse_policy(spec)
+            if fam != "random":
+                assert "leader=" in spec and pol.leader is not None, spec
+    # the leader's threshold is its own: the same followers' level, leaders 16× apart
+    levels = {spec.split(",leader=")[0] for spec in family_grid(sc, "predictive")}
+    assert len(levels) * 3 == len(family_grid(sc, "predictive"))
+
+
+def test_front_shift_reads_each_front_in_its_well_conditioned_direction():
+    def curve(rate, err):
+        return np.log(np.array(rate, float)), np.log(np.array(err, float))
+
+    old = curve([2, 20], [0.1, 0.001])
+    assert front_shift(old, old) == 0.0
+    # 10 % less error everywhere (a parallel front of log-log slope -2): the rate at the
+    # same error falls by 1 - 0.9**0.5 = 5.1 %, the smaller move
+    assert front_shift(old, curve([2, 20], [0.09, 0.0009])) == pytest.approx(
+        1 - 0.9 ** 0.5, rel=1e-9)
+    # slope -1/2: the rate falls by 1 - 0.9**2 = 19 %, the error by 10 %: 10 %
+    flat = curve([2, 200], [0.1, 0.01])
+    assert front_shift(flat, curve([2, 200], [0.09, 0.009]), window=(1, 1000)) == (
+        pytest.approx(0.1, rel=1e-9))
+    # a nearly vertical front: rate moves 5 % at once; error at the same rate moves a lot,
+    # the rate at the same error only 5 %: the move is 5 %
+    steep = curve([2.0, 2.2], [1.0, 0.001])
+    moved = front_shift(steep, curve([1.9, 2.09], [1.0, 0.001]))
+    assert moved == pytest.approx(0.05, rel=1e-6)
+    # outside the rate window nothing counts
+    assert front_shift(curve([100, 200], [0.1, 0.01]), curve([100, 200], [0.01, 0.001])) == 0.0
+
+
+def test_search_converges_only_when_a_finer_round_stops_moving_the_front():
+    sc = make_scenario("paper-sim-all", horizon=1.0)
+    loose = search_family(sc, "predictive", episodes=1, seed=0, tolerance=10.0, max_rounds=5)
+    assert loose.converged and loose.rounds == 2 and len(loose.shifts) == 2
+    strict = search_family(sc, "predictive", episodes=1, seed=0, tolerance=-1.0, max_rounds=3)
+    assert not strict.converged and strict.rounds == 3
+    assert strict.summary(-1.0)["converged"] is False
+    assert len(strict.shifts) == 3 and len(set(strict.specs)) == len(strict.specs)
 
 
 def test_run_benchmark_end_to_end(tmp_path):

@@ -6,8 +6,9 @@ runs :func:`run_benchmark`: for every scenario it tunes every trigger family
 same held-out episodes (with :func:`etc_envs.experiments.metrics.evaluate`, so bound
 violations and forced broadcasts are counted as well), and writes the report of
 :func:`etc_envs.experiments.pareto.write_report` (``report.md``, ``pareto.csv``,
-``pareto.png``, ``comparison.json``) plus ``points.json`` (every row with its per-episode
-values, enough to recompute any interval).
+``pareto.png``, ``pareto_payload.png``, ``limit.png``, ``comparison.json``) plus
+``points.json`` (every row with its per-episode values, enough to recompute any interval)
+and ``limit.json`` (the limit's points and the families re-evaluated on its episodes).
 ``train.py`` and ``sweep.py`` call the same function with their learned policies.
 """
 
@@ -21,6 +22,14 @@ from typing import Any
 
 import numpy as np
 
+from etc_envs.experiments.limit import (
+    LIMIT_EPISODES,
+    LIMIT_HORIZON,
+    LIMIT_LOOKAHEAD,
+    LIMIT_MAX_AGENTS,
+    LIMIT_PRICES,
+    limit_rows,
+)
 from etc_envs.experiments.metrics import evaluate
 from etc_envs.experiments.pareto import policy_row, write_report
 from etc_envs.experiments.tuning import (
@@ -70,6 +79,9 @@ def run_benchmark(scenarios: Sequence[Scenario], out_dir: str | Path, *,
                   safety_threshold: float | None = None, title: str = "etc-envs benchmark",
                   notes: Sequence[str] = (), extra_points: Sequence[dict[str, Any]] = (),
                   policy_fields: Mapping[str, Mapping[str, Any]] | None = None,
+                  limit: bool | None = None, limit_prices: Sequence[float] = LIMIT_PRICES,
+                  limit_episodes: int = LIMIT_EPISODES, limit_horizon: float = LIMIT_HORIZON,
+                  limit_lookahead: float = LIMIT_LOOKAHEAD,
                   progress: bool = False) -> tuple[list[dict[str, Any]], Path]:
     """Tune the families, evaluate the policies held out, write the report.
 
@@ -92,6 +104,13 @@ def run_benchmark(scenarios: Sequence[Scenario], out_dir: str | Path, *,
             same held-out episodes), added to their scenario's comparison.
         policy_fields: extra fields of each policy label's rows (``lambda`` and
             ``train_seed`` put a policy in the report's table over training seeds).
+        limit: run the limit (:mod:`etc_envs.experiments.limit`) on every scenario
+            (``None``: on teams of at most ``LIMIT_MAX_AGENTS`` agents; the report says
+            where it was skipped and why).
+        limit_prices: λ of the limit's points.
+        limit_episodes: held-out episodes the limit runs on (the first ones).
+        limit_horizon: their length (s).
+        limit_lookahead: the limit's lookahead ``H`` (s).
         progress: progress bars.
 
     Returns:
@@ -106,13 +125,28 @@ def run_benchmark(scenarios: Sequence[Scenario], out_dir: str | Path, *,
     tune_prices = tuple(sorted({*DEFAULT_PRICES, *prices.values(),
                                 *(p["price"] for p in extra_points if p.get("price"))}))
     points: list[dict[str, Any]] = []
+    limits: dict[str, dict[str, Any]] = {}
+    timing: dict[str, dict[str, float]] = {}
     start = time.time()
     for scenario in scenarios:
-        t0 = time.time()
-        points += tune_families(scenario, families, tune_episodes=tune_episodes,
-                                eval_episodes=eval_episodes, tune_seed=tune_seed,
-                                eval_seed=eval_seed, prices=tune_prices, quick=quick,
-                                progress=progress)
+        t0, c0 = time.time(), time.process_time()
+        tuned = tune_families(scenario, families, tune_episodes=tune_episodes,
+                              eval_episodes=eval_episodes, tune_seed=tune_seed,
+                              eval_seed=eval_seed, prices=tune_prices, quick=quick,
+                              progress=progress)
+        points += tuned
+        timing[scenario.name] = {"tuning_wall_s": round(time.time() - t0, 1),
+                                 "tuning_cpu_s": round(time.process_time() - c0, 1)}
+        agents = scenario.topology.n + 1
+        if limit or (limit is None and agents <= LIMIT_MAX_AGENTS):
+            limits[scenario.name] = limit_rows(
+                scenario, tuned, prices=limit_prices, episodes=limit_episodes,
+                horizon=limit_horizon, lookahead=limit_lookahead, seed=eval_seed,
+                progress=progress)
+        else:
+            limits[scenario.name] = {"scenario": scenario.name, "skipped": (
+                f"not run: {agents} agents (the limit costs (n+2)·H/dt steps per step; "
+                f"it runs on teams of at most {LIMIT_MAX_AGENTS} unless asked)")}
         for label, policy in policies.items():
             pol = parse_policy(policy) if isinstance(policy, str) else policy
             points.append({**evaluate_policy_row(
@@ -122,14 +156,17 @@ def run_benchmark(scenarios: Sequence[Scenario], out_dir: str | Path, *,
         points += [p for p in extra_points if p["scenario"] == scenario.name]
         if progress:
             print(f"benchmark: {scenario.name} done in {time.time() - t0:.0f} s", flush=True)
-    lines = [f"Tuning: {tune_episodes} episodes per grid point (seed {tune_seed}); held out: "
-             f"{eval_episodes} episodes (seed {eval_seed}); "
-             f"{'quick' if quick else 'full'} grids; {time.time() - start:.0f} s.", *notes]
+        timing[scenario.name]["total_wall_s"] = round(time.time() - t0, 1)
+    lines = [f"Tuning: {tune_episodes} episodes per evaluated point (seed {tune_seed}); held "
+             f"out: {eval_episodes} episodes (seed {eval_seed}); "
+             f"{'quick' if quick else 'full'} search; {time.time() - start:.0f} s in all.",
+             *notes]
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     report = write_report(points, out, {s.name: s for s in scenarios}, title=title,
-                          notes=lines, prices=tune_prices)
+                          notes=lines, prices=tune_prices, limits=limits, timing=timing)
     (out / "points.json").write_text(json.dumps(points, indent=0, default=_default))
+    (out / "limit.json").write_text(json.dumps(limits, indent=0, default=_default))
     return points, report
 
 

@@ -46,7 +46,8 @@ from etc_envs.experiments.tuning import TUNED_FAMILIES, point_row
 from etc_envs.scenarios import Scenario
 
 __all__ = ["Front", "hypervolume", "hv_box", "policy_row", "compare_policy", "family_table",
-           "j_table", "seed_table", "write_report", "CSV_FIELDS", "REPORT_RATES", "BEYOND"]
+           "j_table", "seed_table", "write_report", "CSV_FIELDS", "REPORT_RATES",
+           "PAYLOAD_RATES", "BEYOND"]
 
 #: Columns of ``pareto.csv``.
 CSV_FIELDS = ("scenario", "family", "spec", "label", "events_per_agent_per_s",
@@ -55,7 +56,11 @@ CSV_FIELDS = ("scenario", "family", "spec", "label", "events_per_agent_per_s",
               "forced_events", "diverged_episodes", "episodes", "seed", "tuned_for",
               "tune_rate", "tune_error")
 #: Rates (events per agent per second) at which the families' errors are compared.
-REPORT_RATES: tuple[float, ...] = (5.0, 20.0)
+REPORT_RATES: tuple[float, ...] = (5.0, 10.0, 20.0)
+#: Payloads (numbers sent per agent per second) at which they are compared on that axis.
+PAYLOAD_RATES: tuple[float, ...] = (10.0, 20.0, 40.0)
+#: The two axes a front is read on.
+EVENTS, PAYLOAD = "events_per_agent_per_s", "payload_per_agent_per_s"
 #: How a value beyond a front's swept range is reported.
 BEYOND = "beyond the sweep"
 
@@ -159,9 +164,9 @@ class _Paired:
         return values[self.idx].mean(axis=1)
 
 
-def _fronts_by_resample(paired: _Paired, points: Sequence[dict[str, Any]]
+def _fronts_by_resample(paired: _Paired, points: Sequence[dict[str, Any]], x: str = EVENTS
                         ) -> tuple[np.ndarray, np.ndarray]:
-    rates = np.array([paired.means(p, "events_per_agent_per_s") for p in points])
+    rates = np.array([paired.means(p, x) for p in points])
     errors = np.array([paired.means(p, "comm_error") for p in points])
     return rates, errors   # (points, resamples)
 
@@ -169,14 +174,13 @@ def _fronts_by_resample(paired: _Paired, points: Sequence[dict[str, Any]]
 def _families(points: Sequence[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
     out: dict[str, list[dict[str, Any]]] = {}
     for p in points:
-        if p["family"] not in ("always", "learned") and not p.get("diverged_episodes"):
+        if p["family"] not in ("always", "learned", "limit") and not p.get("diverged_episodes"):
             out.setdefault(p["family"], []).append(p)
     return out
 
 
-def _front(points: Sequence[dict[str, Any]]) -> Front:
-    return Front([p["events_per_agent_per_s"] for p in points],
-                 [p["comm_error"] for p in points])
+def _front(points: Sequence[dict[str, Any]], x: str = EVENTS) -> Front:
+    return Front([p[x] for p in points], [p["comm_error"] for p in points])
 
 
 def _best(fronts: dict[str, Front], *, error: float | None = None,
@@ -370,8 +374,12 @@ def seed_table(points: Sequence[dict[str, Any]], scenarios: dict[str, Scenario],
 
 
 def family_table(points: Sequence[dict[str, Any]], box: tuple[float, float, float, float], *,
-                 rates: Sequence[float] = REPORT_RATES, seed: int = 0) -> list[dict[str, Any]]:
+                 rates: Sequence[float] = REPORT_RATES, seed: int = 0, x: str = EVENTS
+                 ) -> list[dict[str, Any]]:
     """Per family: hypervolume and ``comm_error`` at each of ``rates``, with 95 % intervals.
+
+    ``x`` is the axis the fronts are read on: events (default) or payload
+    (``payload_per_agent_per_s``; ``rates`` are then numbers sent per agent per second).
 
     Returns:
         Rows with ``family``, ``hypervolume``, ``hypervolume_ci`` and for each rate ``r``
@@ -381,10 +389,10 @@ def family_table(points: Sequence[dict[str, Any]], box: tuple[float, float, floa
     if not fams:
         return []
     paired = _Paired([p for ps in fams.values() for p in ps], seed=seed)
-    fronts = {fam: _front(members) for fam, members in fams.items()}
+    fronts = {fam: _front(members, x) for fam, members in fams.items()}
     boot = {}
     for fam, members in fams.items():
-        rs, es = _fronts_by_resample(paired, members)
+        rs, es = _fronts_by_resample(paired, members, x)
         boot[fam] = [Front(rs[:, k], es[:, k]) for k in range(rs.shape[1])]
     rows = []
     for fam, front in fronts.items():
@@ -514,11 +522,92 @@ def _csv_row(p: dict[str, Any]) -> dict[str, Any]:
             "tuned_for": " ".join(f"{q:g}" for q in p.get("tuned_for") or [])}
 
 
+def _plot_fronts(points: Sequence[dict[str, Any]], scenarios: dict[str, Scenario],
+                 names: Sequence[str], path: Path, x: str, limits: dict[str, Any]) -> None:
+    """One panel per scenario: the fronts against ``x`` (events or payload).
+
+    With ``x = "limit"`` it draws each scenario's limit points over the families' fronts
+    re-evaluated on the limit's own episodes.
+    """
+    from matplotlib.figure import Figure
+
+    from etc_envs.experiments.plots import plot_pareto, save_figure
+
+    cols = min(3, len(names))
+    rows_n = math.ceil(len(names) / cols)
+    fig = Figure(figsize=(5.8 * cols, 4.6 * rows_n), constrained_layout=True)
+    axes = fig.subplots(rows_n, cols, squeeze=False).ravel()
+    for ax in axes[len(names):]:
+        ax.set_visible(False)
+    for ax, name in zip(axes, names, strict=False):
+        sc = scenarios[name]
+        box = hv_box(sc.dt, sc.length_scale)
+        if x == "limit":
+            lim = limits.get(name) or {}
+            shown = [*lim.get("reference", []),
+                     *({**p, "family": "limit (centralised)"} for p in lim.get("points", []))]
+            key = EVENTS
+        else:
+            shown = [p for p in points if p["scenario"] == name and p["family"] != "always"
+                     and not p.get("diverged_episodes") and x in p]
+            key = x
+        if not shown:
+            ax.set_title(f"{name}: {(limits.get(name) or {}).get('skipped', 'no points')}",
+                         fontsize=8)
+            continue
+        plot_pareto(ax, shown, x_key=key, y_key="comm_error", units=sc.units)
+        if x == PAYLOAD:
+            ax.set_xlabel("numbers sent per agent per second (1/s)")
+        low = min([p["comm_error"] for p in shown if p["comm_error"] > 0] or [box[2]])
+        ax.set_ylim(0.5 * min(low, box[2]), box[3])   # points above ℓ are off the plot
+        what = (f"limit on {lim.get('episodes')} episodes of {lim.get('horizon'):g} s"
+                if x == "limit" else f"points above {box[3]:g} {sc.units} not shown")
+        ax.set_title(f"{name} ({what})", fontsize=9)
+    save_figure(fig, path)
+
+
+def _verdict(name: str, table: Sequence[dict[str, Any]], rates: Sequence[float],
+             limit: dict[str, Any] | None, policies: Sequence[tuple[str, str]]) -> str:
+    """One row of the verdict table (markdown)."""
+    by_family = {row["family"]: row for row in table}
+    best = by_family.get("best")
+    cells = [name]
+    for r in rates:
+        key = f"error_at_{r:g}"
+        if best is None:
+            cells.append("n/a")
+            continue
+        who = [f for f in TUNED_FAMILIES if f in by_family
+               and math.isclose(by_family[f][key], best[key], rel_tol=1e-12)]
+        value = _ci(best[key], best[key + "_ci"], best[f"where_{r:g}"])
+        cells.append(f"{who[0]} {value}" if who and not best[f"where_{r:g}"] else value)
+    if limit is None:
+        cells.append("n/a")
+    elif limit.get("skipped"):
+        cells.append(limit["skipped"].split(" (")[0])
+    else:
+        cells.append("; ".join(
+            f"λ={p['price']:g}: " + _ci(p.get("events_ratio", math.nan),
+                                        p.get("events_ratio_ci"), p.get("events_where", ""))
+            for p in limit["points"]) or "n/a")
+    cells.append("; ".join(f"{label}: {ratio}" for label, ratio in policies) or "—")
+    return "| " + " | ".join(cells) + " |"
+
+
 def write_report(points: Sequence[dict[str, Any]], out_dir: str | Path,
                  scenarios: dict[str, Scenario], *, title: str = "etc-envs benchmark report",
                  notes: Iterable[str] = (), prices: Sequence[float] = (),
-                 rates: Sequence[float] = REPORT_RATES) -> Path:
-    """Write ``pareto.csv``, ``pareto.png``, ``comparison.json`` and ``report.md``.
+                 rates: Sequence[float] = REPORT_RATES,
+                 limits: dict[str, dict[str, Any]] | None = None,
+                 timing: dict[str, dict[str, float]] | None = None) -> Path:
+    """Write ``pareto.csv``, the figures, ``comparison.json`` and ``report.md``.
+
+    ``report.md`` opens with its verdict: one table, per scenario, of the best tuned family
+    at each of ``rates`` (its comm_error and interval), the limit's events ratio to it and
+    each policy's events ratio to it (per λ over training seeds for a sweep). Per-scenario
+    sections follow (fronts against events and against payload, the tuner's search and
+    time, the limit, each policy); every row with its per-episode values is in
+    ``pareto.csv`` / the benchmark's ``points.json``.
 
     Args:
         points: family rows (:func:`etc_envs.experiments.tuning.tune_families`) and policy rows
@@ -530,14 +619,14 @@ def write_report(points: Sequence[dict[str, Any]], out_dir: str | Path,
         prices: λ values for the J_λ tables of policy rows (a policy row's own ``price``
             is used when it has one).
         rates: rates of the per-family error table.
+        limits: per scenario, :func:`etc_envs.experiments.limit.limit_rows` (or a dict with
+            ``skipped``: why not).
+        timing: per scenario, ``tuning_wall_s``, ``tuning_cpu_s`` and ``total_wall_s``.
 
     Returns:
         The path of ``report.md``.
     """
-    from matplotlib.figure import Figure
-
-    from etc_envs.experiments.plots import plot_pareto, save_figure
-
+    limits, timing = dict(limits or {}), dict(timing or {})
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     with open(out / "pareto.csv", "w", newline="") as fh:
@@ -545,144 +634,227 @@ def write_report(points: Sequence[dict[str, Any]], out_dir: str | Path,
         writer.writeheader()
         writer.writerows(_csv_row(p) for p in points)
     names = list(dict.fromkeys(p["scenario"] for p in points))
-    cols = min(3, len(names))
-    rows_n = math.ceil(len(names) / cols)
-    fig = Figure(figsize=(5.8 * cols, 4.6 * rows_n), constrained_layout=True)
-    axes = fig.subplots(rows_n, cols, squeeze=False).ravel()
-    for ax in axes[len(names):]:
-        ax.set_visible(False)
-    for ax, name in zip(axes, names, strict=False):
-        sc = scenarios[name]
-        box = hv_box(sc.dt, sc.length_scale)
-        shown = [p for p in points if p["scenario"] == name and p["family"] != "always"
-                 and not p.get("diverged_episodes")]
-        plot_pareto(ax, shown, y_key="comm_error", units=sc.units)
-        low = min([p["comm_error"] for p in shown if p["comm_error"] > 0] or [box[2]])
-        ax.set_ylim(0.5 * min(low, box[2]), box[3])   # points above ℓ are off the plot
-        ax.set_title(f"{name} (points above {box[3]:g} {sc.units} not shown)", fontsize=9)
-    save_figure(fig, out / "pareto.png")
+    _plot_fronts(points, scenarios, names, out / "pareto.png", EVENTS, limits)
+    _plot_fronts(points, scenarios, names, out / "pareto_payload.png", PAYLOAD, limits)
+    if any(lim.get("points") for lim in limits.values()):
+        _plot_fronts(points, scenarios, names, out / "limit.png", "limit", limits)
 
-    lines = [f"# {title}", "", *notes, "",
-             "Metric: `comm_error`, the time-averaged ‖X − X_ideal‖_F of the followers from "
-             "the same team broadcasting at every check over ideal links (0 for `always`), "
-             "against events per agent per second (leader included). Every family is tuned: "
-             "its grid runs on tuning seeds, the points of its tuning front (and its J_λ-best "
-             "points) are evaluated on the held-out episodes every policy shares. Intervals: "
-             "95 % paired bootstrap over held-out episodes. 'beyond the sweep' marks a value "
-             "outside a family's swept range: it is never a number and never meets a "
-             "target. `best` is, at each level, the best of the tuned families "
-             f"({', '.join(TUNED_FAMILIES)}), each on its own front; it is not a number "
-             "when a family beyond its sweep could be better still.", ""]
     summary: dict[str, Any] = {}
     tables = _PolicyTables(points, scenarios)   # each policy compared once
+    seeds = seed_table(points, scenarios, tables=tables)
+    verdict, sections = [], []
     for name in names:
         sc = scenarios[name]
         pts = [p for p in points if p["scenario"] == name]
-        fam_points = [p for p in pts if p["family"] != "learned"]
+        fam_points = [p for p in pts if p["family"] not in ("learned", "limit")]
         box = hv_box(sc.dt, sc.length_scale)
         table = family_table(fam_points, box, rates=rates)
+        with_payload = [p for p in fam_points if PAYLOAD in p]
+        payload_table = family_table(with_payload, (1.0, 6.0 / sc.dt, box[2], box[3]),
+                                     rates=PAYLOAD_RATES, x=PAYLOAD) if with_payload else []
         win = winners(table, rates)
-        always = next((p for p in pts if p["family"] == "always"), None)
-        diverged = sum(p.get("diverged_episodes", 0) for p in pts)
-        grid_div = {p["family"]: p.get("grid_diverged", 0) for p in fam_points}
-        lines += [f"## {name}", "",
-                  f"{pts[0]['episodes']} held-out episodes (seed {pts[0]['seed']}); "
-                  f"`always`: mean ‖δ‖ {_fmt(always['mean_disagreement']) if always else 'n/a'}"
-                  f" {sc.units}; diverged held-out episodes: {diverged}; diverged grid points "
-                  f"on the tuning seeds (never chosen): "
-                  + ", ".join(f"{f} {n}" for f, n in grid_div.items() if f != "always") + ".",
-                  "", f"Hypervolume box: rate [{box[0]:g}, {box[1]:g}] /s, comm_error "
-                  f"[{box[2]:g}, {box[3]:g}] {sc.units} (log-log, share dominated).", "",
-                  "| family | hypervolume | " + " | ".join(
-                      f"comm_error at {r:g}/s" for r in rates) + " |",
-                  "|---|---|" + "---|" * len(rates)]
-        for row in table:
-            cells = [row["family"], _ci(row["hypervolume"], row["hypervolume_ci"])]
-            cells += [_ci(row[f"error_at_{r:g}"], row[f"error_at_{r:g}_ci"],
-                          row[f"where_{r:g}"]) for r in rates]
-            lines.append("| " + " | ".join(cells) + " |")
-        lines += ["", "Lowest comm_error: " + ", ".join(
-            f"at {r}/s **{f}**" for r, f in win.items()) + ". Hypervolumes are of the "
-            "fronts' staircases (no interpolation); `best`'s is that of the tuned families' "
-            "points pooled.", ""]
-        table_json = [{k: v for k, v in row.items() if k != "_front"} for row in table]
-        summary[name] = {"families": table_json, "winners": win,
-                         "always_mean_disagreement": always and always["mean_disagreement"],
-                         "policies": {}}
-        for p in (q for q in pts if q["family"] == "learned"):
-            comp = [{k: v for k, v in c.items() if k != "events_ratio_samples"}
-                    for c in tables.compare(p)]
-            lines += [f"### {p['label']}: {p['events_per_agent_per_s']:.3g} events/agent/s, "
-                      f"comm_error {p['comm_error']:.3g} {sc.units}"
-                      + (f", {p['diverged_episodes']} diverged episodes"
-                         if p.get("diverged_episodes") else ""), "",
-                      "| family | its events at this comm_error | events ratio | its "
-                      "comm_error at this rate | comm_error ratio |", "|---|---|---|---|---|"]
-            for c in comp:
-                lines.append("| " + " | ".join([
-                    c["family"], _fmt(c["family_rate"]) if not c["events_where"]
-                    else c["events_where"],
-                    _ci(c["events_ratio"], c["events_ratio_ci"], c["events_where"]),
-                    _fmt(c["family_error"]) if not c["error_where"] else c["error_where"],
-                    _ci(c["error_ratio"], c["error_ratio_ci"], c["error_where"])]) + " |")
-            own = [p["price"]] if p.get("price") is not None else list(prices)
-            js = {}
-            for price in own:
-                jt = tables.j(p, price)
-                js[f"{price:g}"] = jt
-                rank = next(r["rank"] for r in jt if r["who"] == "policy")
-                lines += ["", f"J_λ = comm_error/ℓ + λ·rate at λ = {price:g}: the policy ranks "
-                          f"{rank} of {len(jt)}.", "",
-                          "| rank | who | spec | J | J − J_policy |", "|---|---|---|---|---|"]
-                for r in jt:
-                    lines.append(f"| {r['rank']} | {r['who']} | {r['spec']} | {r['J']:.4g} | "
-                                 + ("—" if r["who"] == "policy" else
-                                    _ci(r["minus_policy"], r["minus_policy_ci"])) + " |")
-            lines.append("")
-            summary[name]["policies"][p["label"]] = {"compare": comp, "J": js}
-    seeds = seed_table(points, scenarios, tables=tables)
+        policy_cells = []
+        scenario_seeds = [r for r in seeds if r["scenario"] == name]
+        if scenario_seeds:   # a sweep: per λ over training seeds
+            for r in scenario_seeds:
+                policy_cells.append((f"learned λ={r['lambda']:g} (IQM of {len(r['seeds'])})",
+                                     _ci(r["events_ratio_vs_best"], r["events_ratio_vs_best_ci"],
+                                         "" if math.isfinite(r["events_ratio_vs_best"])
+                                         else "not a number")))
+        else:
+            for p in (q for q in pts if q["family"] == "learned"):
+                best = next((c for c in tables.compare(p) if c["family"] == "best"), None)
+                policy_cells.append((p["label"], "n/a" if best is None else _ci(
+                    best["events_ratio"], best["events_ratio_ci"], best["events_where"])))
+        verdict.append(_verdict(name, table, rates, limits.get(name), policy_cells))
+        sections += _scenario_section(name, sc, pts, fam_points, table, payload_table, win,
+                                      box, rates, limits.get(name), timing.get(name), tables,
+                                      prices, summary)
+    lines = [f"# {title}", "",
+             "**Verdict.** Per scenario: the best tuned family at each rate (comm_error in "
+             "the scenario's units, 95 % paired bootstrap interval over held-out episodes), "
+             "the limit's events ratio to the best (centralised and clairvoyant: a reference, "
+             "never a competitor; < 1 is the room left below the best rule, on the limit's "
+             "own episodes), and each policy's events ratio to the best at its own "
+             "comm_error (< 1: fewer events than the best analytic rule). Axis: events per "
+             "agent per second.", "",
+             "| scenario | " + " | ".join(f"best at {r:g} /s" for r in rates)
+             + " | limit: events ratio to best | policies: events ratio to best |",
+             "|---|" + "---|" * len(rates) + "---|---|", *verdict, "", *notes, "",
+             "Metric: `comm_error`, the time-averaged ‖X − X_ideal‖_F of the followers from "
+             "the same team broadcasting at every check over ideal links (0 for `always`), "
+             "against events per agent per second (leader included) and, in a second table, "
+             "against the payload (numbers sent per agent per second: 2 per position, 4 with "
+             "the first-order hold's velocity). Every family is tuned: its search (a grid, "
+             "then rounds of refinement around its front until a round 2× finer moves the "
+             "front by at most the tolerance) runs on tuning seeds, the points of its tuning "
+             "front (and its J_λ-best points) are evaluated on the held-out episodes every "
+             "policy shares. Intervals: 95 % paired bootstrap over held-out episodes. "
+             "'beyond the sweep' marks a value outside a family's swept range: it is never a "
+             "number and never meets a target. `best` is, at each level, the best of the "
+             f"tuned families ({', '.join(TUNED_FAMILIES)}), each on its own front; it is "
+             "not a number when a family beyond its sweep could be better still. Every row "
+             "with its per-episode values is in `pareto.csv` and `points.json`.", "",
+             *sections]
     if seeds:
-        lines += ["## Learned front over training seeds", "",
-                  "Per scenario and λ: the interquartile mean (IQM) over training seeds of each "
-                  "seed's events ratio to the best tuned family at that seed's comm_error "
-                  "(< 1: fewer events than the best analytic rule for the same deviation), "
-                  "with a 95 % stratified bootstrap interval over seeds and held-out episodes; "
-                  "IQM rate and comm_error; each seed's J_λ rank among the families tuned for "
-                  "λ (1: best).", "",
-                  "| scenario | λ | seeds | IQM events/agent/s | IQM comm_error | events ratio "
-                  "vs best (IQM) | per seed | J_λ ranks | diverged |",
-                  "|---|---|---|---|---|---|---|---|---|"]
-        for r in seeds:
-            where = f" ({r['where']})" if r["where"] else ""
-            lines.append("| " + " | ".join([
-                r["scenario"] + (f" (trained on {r['train_scenario']})"
-                                 if r["train_scenario"] else ""),
-                f"{r['lambda']:g}", str(len(r["seeds"])),
-                _ci(r["rate_iqm"], r["rate_iqm_ci"]), _ci(r["comm_error_iqm"],
-                                                          r["comm_error_iqm_ci"]),
-                _ci(r["events_ratio_vs_best"], r["events_ratio_vs_best_ci"],
-                    "" if math.isfinite(r["events_ratio_vs_best"]) else "not a number"),
-                ", ".join(_fmt(x, 3) for x in r["per_seed_ratio"]) + where,
-                ", ".join(f"{k}/{r['j_entries']}" for k in r["j_ranks"]),
-                str(r["diverged_episodes"])]) + " |")
-        lines.append("")
-        summary["seed_table"] = [{k: v for k, v in r.items()} for r in seeds]
-    lines += ["## All points", "",
-              "| scenario | family | policy | events/agent/s | comm_error | mean ‖δ‖ | "
-              "diverged | tuned for λ |", "|---|---|---|---|---|---|---|---|"]
-    for p in points:
-        ci = p.get("ci95") or {}
-        lines.append("| " + " | ".join([
-            p["scenario"], p["family"], p["label"],
-            _ci(p["events_per_agent_per_s"], ci.get("events_per_agent_per_s")),
-            _ci(p["comm_error"], ci.get("comm_error")), _fmt(p["mean_disagreement"]),
-            str(p.get("diverged_episodes", 0)),
-            " ".join(f"{q:g}" for q in p.get("tuned_for") or [])]) + " |")
-    lines += ["", "![fronts](pareto.png)", ""]
+        lines += _seed_section(seeds)
+        summary["seed_table"] = [dict(r) for r in seeds]
+    lines += ["![fronts against events](pareto.png)", "",
+              "![fronts against payload](pareto_payload.png)", ""]
+    if (out / "limit.png").exists() and any(lim.get("points") for lim in limits.values()):
+        lines += ["![the limit on its episodes](limit.png)", ""]
     (out / "comparison.json").write_text(json.dumps(_jsonable(summary), indent=1))
     path = out / "report.md"
     path.write_text("\n".join(lines))
     return path
+
+
+def _scenario_section(name: str, sc: Scenario, pts: Sequence[dict[str, Any]],
+                      fam_points: Sequence[dict[str, Any]], table: Sequence[dict[str, Any]],
+                      payload_table: Sequence[dict[str, Any]], win: dict[str, str],
+                      box: tuple[float, float, float, float], rates: Sequence[float],
+                      limit: dict[str, Any] | None, timing: dict[str, float] | None,
+                      tables: _PolicyTables, prices: Sequence[float],
+                      summary: dict[str, Any]) -> list[str]:
+    """The report's section of one scenario (and its entry in ``summary``)."""
+    always = next((p for p in pts if p["family"] == "always"), None)
+    diverged = sum(p.get("diverged_episodes", 0) for p in pts)
+    grid_div = {p["family"]: p.get("grid_diverged", 0) for p in fam_points}
+    lines = [f"## {name}", "",
+             f"{pts[0]['episodes']} held-out episodes (seed {pts[0]['seed']}); "
+             f"`always`: mean ‖δ‖ {_fmt(always['mean_disagreement']) if always else 'n/a'}"
+             f" {sc.units}; diverged held-out episodes: {diverged}; diverged points on the "
+             "tuning seeds (never chosen): "
+             + ", ".join(f"{f} {n}" for f, n in grid_div.items() if f != "always") + ".",
+             "", f"Hypervolume box: rate [{box[0]:g}, {box[1]:g}] /s, comm_error "
+             f"[{box[2]:g}, {box[3]:g}] {sc.units} (log-log, share dominated).", "",
+             "Axis: events per agent per second.", "",
+             "| family | hypervolume | " + " | ".join(
+                 f"comm_error at {r:g}/s" for r in rates) + " |",
+             "|---|---|" + "---|" * len(rates)]
+    for row in table:
+        cells = [row["family"], _ci(row["hypervolume"], row["hypervolume_ci"])]
+        cells += [_ci(row[f"error_at_{r:g}"], row[f"error_at_{r:g}_ci"],
+                      row[f"where_{r:g}"]) for r in rates]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", "Lowest comm_error: " + ", ".join(
+        f"at {r}/s **{f}**" for r, f in win.items()) + ". Hypervolumes are of the "
+        "fronts' staircases (no interpolation); `best`'s is that of the tuned families' "
+        "points pooled.", ""]
+    if payload_table:
+        lines += ["Axis: payload, numbers sent per agent per second.", "",
+                  "| family | " + " | ".join(f"comm_error at {r:g} numbers/s"
+                                            for r in PAYLOAD_RATES) + " |",
+                  "|---|" + "---|" * len(PAYLOAD_RATES)]
+        for row in payload_table:
+            lines.append("| " + " | ".join([row["family"], *(
+                _ci(row[f"error_at_{r:g}"], row[f"error_at_{r:g}_ci"], row[f"where_{r:g}"])
+                for r in PAYLOAD_RATES)]) + " |")
+        lines.append("")
+    searches = {p["family"]: p["search"] for p in fam_points if p.get("search")}
+    if searches:
+        lines += ["Tuner: points evaluated on the tuning seeds, refinement rounds, the "
+                  "front's move in each round (in its well-conditioned direction), and "
+                  "whether the last round, 2× finer than the one before, moved it by at most "
+                  "the tolerance.", "",
+                  "| family | points | rounds | moves (%) | converged | seconds |",
+                  "|---|---|---|---|---|---|"]
+        for fam, srch in searches.items():
+            lines.append(f"| {fam} | {srch['evaluations']} | {srch['rounds']} | "
+                         + ", ".join(f"{100 * m:.1f}" for m in srch["shifts"])
+                         + f" | {'yes' if srch['converged'] else 'NO'} "
+                         f"(≤ {100 * srch['tolerance']:g} %) | {srch['seconds']:.0f} |")
+        lines.append("")
+    if timing:
+        lines += [f"Time on this scenario: tuning {timing.get('tuning_wall_s', 0):.0f} s wall "
+                  f"({timing.get('tuning_cpu_s', 0):.0f} s CPU); with the limit and the "
+                  f"policies {timing.get('total_wall_s', 0):.0f} s wall.", ""]
+    if limit and limit.get("skipped"):
+        lines += [f"Limit: {limit['skipped']}.", ""]
+    elif limit:
+        lines += [f"Limit (centralised, clairvoyant; `lookahead:{limit['lookahead']:g}` over "
+                  f"the best family's J_λ-best point) on the first {limit['episodes']} "
+                  f"held-out episodes, {limit['horizon']:g} s long, against every tuned "
+                  "family's front re-evaluated on those episodes; a reference, never `best`. "
+                  f"{limit['seconds']:.0f} s wall.", "",
+                  "| λ | base | events/agent/s | comm_error | events ratio to best | "
+                  "base's ratio to best | CPU s |", "|---|---|---|---|---|---|---|"]
+        for p in limit["points"]:
+            lines.append(f"| {p['price']:g} | {p['base']['spec']} | "
+                         f"{p['events_per_agent_per_s']:.3g} | {p['comm_error']:.3g} | "
+                         + _ci(p.get("events_ratio", math.nan), p.get("events_ratio_ci"),
+                               p.get("events_where", "")) + " | "
+                         + _fmt(p.get("base_events_ratio"), 3) + f" | {p['cpu_seconds']:.0f} |")
+        lines.append("")
+    table_json = [{k: v for k, v in row.items() if k != "_front"} for row in table]
+    payload_json = [{k: v for k, v in row.items() if k != "_front"} for row in payload_table]
+    summary[name] = {"families": table_json, "families_by_payload": payload_json,
+                     "winners": win, "search": searches, "timing": timing,
+                     "limit": None if limit is None else {
+                         k: v for k, v in limit.items() if k != "reference"},
+                     "always_mean_disagreement": always and always["mean_disagreement"],
+                     "policies": {}}
+    for p in (q for q in pts if q["family"] == "learned"):
+        comp = [{k: v for k, v in c.items() if k != "events_ratio_samples"}
+                for c in tables.compare(p)]
+        lines += [f"### {p['label']}: {p['events_per_agent_per_s']:.3g} events/agent/s, "
+                  f"comm_error {p['comm_error']:.3g} {sc.units}"
+                  + (f", {p['diverged_episodes']} diverged episodes"
+                     if p.get("diverged_episodes") else ""), "",
+                  "Axis: events per agent per second.", "",
+                  "| family | its events at this comm_error | events ratio | its "
+                  "comm_error at this rate | comm_error ratio |", "|---|---|---|---|---|"]
+        for c in comp:
+            lines.append("| " + " | ".join([
+                c["family"], _fmt(c["family_rate"]) if not c["events_where"]
+                else c["events_where"],
+                _ci(c["events_ratio"], c["events_ratio_ci"], c["events_where"]),
+                _fmt(c["family_error"]) if not c["error_where"] else c["error_where"],
+                _ci(c["error_ratio"], c["error_ratio_ci"], c["error_where"])]) + " |")
+        own = [p["price"]] if p.get("price") is not None else list(prices)
+        js = {}
+        for price in own:
+            jt = tables.j(p, price)
+            js[f"{price:g}"] = jt
+            rank = next(r["rank"] for r in jt if r["who"] == "policy")
+            lines += ["", f"J_λ = comm_error/ℓ + λ·rate at λ = {price:g}: the policy ranks "
+                      f"{rank} of {len(jt)}.", "",
+                      "| rank | who | spec | J | J − J_policy |", "|---|---|---|---|---|"]
+            for r in jt:
+                lines.append(f"| {r['rank']} | {r['who']} | {r['spec']} | {r['J']:.4g} | "
+                             + ("—" if r["who"] == "policy" else
+                                _ci(r["minus_policy"], r["minus_policy_ci"])) + " |")
+        lines.append("")
+        summary[name]["policies"][p["label"]] = {"compare": comp, "J": js}
+    return lines
+
+
+def _seed_section(seeds: Sequence[dict[str, Any]]) -> list[str]:
+    """The report's table of the learned front over training seeds."""
+    lines = ["## Learned front over training seeds", "",
+             "Per scenario and λ: the interquartile mean (IQM) over training seeds of each "
+             "seed's events ratio to the best tuned family at that seed's comm_error "
+             "(< 1: fewer events than the best analytic rule for the same deviation), "
+             "with a 95 % stratified bootstrap interval over seeds and held-out episodes; "
+             "IQM rate and comm_error; each seed's J_λ rank among the families tuned for "
+             "λ (1: best). Axis: events per agent per second.", "",
+             "| scenario | λ | seeds | IQM events/agent/s | IQM comm_error | events ratio "
+             "vs best (IQM) | per seed | J_λ ranks | diverged |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in seeds:
+        where = f" ({r['where']})" if r["where"] else ""
+        lines.append("| " + " | ".join([
+            r["scenario"] + (f" (trained on {r['train_scenario']})"
+                             if r["train_scenario"] else ""),
+            f"{r['lambda']:g}", str(len(r["seeds"])),
+            _ci(r["rate_iqm"], r["rate_iqm_ci"]), _ci(r["comm_error_iqm"],
+                                                      r["comm_error_iqm_ci"]),
+            _ci(r["events_ratio_vs_best"], r["events_ratio_vs_best_ci"],
+                "" if math.isfinite(r["events_ratio_vs_best"]) else "not a number"),
+            ", ".join(_fmt(x, 3) for x in r["per_seed_ratio"]) + where,
+            ", ".join(f"{k}/{r['j_entries']}" for k in r["j_ranks"]),
+            str(r["diverged_episodes"])]) + " |")
+    return [*lines, ""]
 
 
 def _jsonable(value: Any) -> Any:

@@ -24,8 +24,12 @@ every family's limit.
 
 from __future__ import annotations
 
+import dataclasses
+import itertools
 import math
-from collections.abc import Iterable, Sequence
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -35,7 +39,8 @@ from etc_envs.experiments.metrics import evaluate_many, pareto_mask
 from etc_envs.experiments.stats import bootstrap_ci
 from etc_envs.scenarios import Scenario
 
-__all__ = ["FAMILIES", "TUNED_FAMILIES", "family_grid", "tune_families", "point_row",
+__all__ = ["FAMILIES", "TUNED_FAMILIES", "family_grid", "family_space", "Param", "Space",
+           "Search", "search_family", "front_shift", "tune_families", "point_row",
            "evaluate_specs", "TUNE_SEED", "EVAL_SEED", "DEFAULT_PRICES"]
 
 #: Every swept family, in report order.
@@ -55,54 +60,136 @@ def _g(value: float) -> str:
     return f"{value:.6g}"
 
 
-def family_grid(scenario: Scenario, family: str, quick: bool = False) -> list[str]:
-    """The policy specs a family is tuned over on ``scenario``.
+@dataclass(frozen=True)
+class Param:
+    """One tuned parameter of a family, searched in log2 coordinates.
 
-    Absolute parameters are scaled by the scenario's threshold ``a = c0 + c1`` (0.02 m on
-    the simulation scenarios); periods are whole numbers of checks ``dt``.
+    Attributes:
+        name: its name (a key of :meth:`Space.spec`'s values).
+        lo, hi: its bounds (positive; in the scale the family's spec builder multiplies).
+        start: the values of the initial grid.
+        integer: round to whole numbers (periods in checks ``dt``).
+    """
+
+    name: str
+    lo: float
+    hi: float
+    start: tuple[float, ...]
+    integer: bool = False
+
+    def clip(self, log2: float) -> float:
+        """The value at ``log2`` coordinates, clipped to the bounds (and rounded)."""
+        value = float(np.clip(2.0 ** log2, self.lo, self.hi))
+        return float(max(1, round(value))) if self.integer else value
+
+    @property
+    def step(self) -> float:
+        """The initial grid's spacing in log2 (the refinement starts at half of it)."""
+        logs = np.log2(sorted(self.start))
+        return float(np.min(np.diff(logs))) if len(logs) > 1 else 2.0
+
+
+@dataclass(frozen=True)
+class Space:
+    """A family's search space: its parameters and the spec of a point.
+
+    Attributes:
+        family: the family.
+        params: its tuned parameters (the leader's own threshold among them).
+        build: ``build(values) -> spec`` for a ``{name: value}`` point.
+        refine: whether the tuner refines the initial grid (``random`` is a reference only).
+    """
+
+    family: str
+    params: tuple[Param, ...]
+    build: Callable[[dict[str, float]], str]
+    refine: bool = True
+
+    def grid(self) -> list[dict[str, float]]:
+        """Every point of the initial grid (the product of the ``start`` values)."""
+        return [dict(zip([p.name for p in self.params], values, strict=True))
+                for values in itertools.product(*(p.start for p in self.params))]
+
+    def neighbours(self, point: dict[str, float], scale: float) -> list[dict[str, float]]:
+        """The points ``scale`` of each axis's initial step away from ``point``, in bounds."""
+        out = []
+        for p in self.params:
+            for sign in (-1.0, 1.0):
+                value = p.clip(math.log2(point[p.name]) + sign * scale * p.step)
+                if value != point[p.name]:
+                    out.append({**point, p.name: value})
+        return out
+
+
+def family_space(scenario: Scenario, family: str) -> Space:
+    """The search space of ``family`` on ``scenario``.
+
+    Absolute parameters are scaled by the scenario's threshold: levels (``etc``'s c0, the mixed
+    rule's c0, predictive's Δ) are multiples of ``c0`` or ``a = c0 + c1`` (0.02 m on the
+    simulation scenarios); periods are whole numbers of checks ``dt``. The leader's own
+    threshold (``leader=C``) is a multiple of the followers' level (for ``periodic``: of
+    their period), searched jointly with the rest.
 
     Raises:
         ValueError: unknown family.
     """
     c0, c1, rate = scenario.c0, scenario.c1, scenario.threshold.rate
-    a = c0 + c1
+    a, dt = c0 + c1, scenario.dt
+    leader = Param("leader", 2.0 ** -8, 4.0, (1 / 16, 1 / 4, 1.0))
     if family == "etc":
-        scales = [0.5, 2, 8] if quick else [0.125, 0.25, 0.5, 1, 2, 4, 8, 16]
-        mixes = [0, 1] if quick else [0, 1, 4]
-        rates = [1.0] if quick else [0.5, 1.0, 2.0]
-        specs = []
-        for s in scales:
-            for k in mixes:
-                for r in ([1.0] if k == 0 else rates):
-                    specs.append(f"etc:c0={_g(s * c0)},c1={_g(k * s * c1)},rate={_g(r * rate)}")
-        return specs
+        return Space(family, (Param("level", 2.0 ** -6, 2.0 ** 6, (1 / 8, 1 / 2, 2, 8)),
+                              Param("mix", 2.0 ** -6, 2.0 ** 4, (2.0 ** -6, 1 / 4, 1, 4)),
+                              Param("rate", 1 / 16, 16.0, (1 / 4, 1, 4)), leader),
+                     lambda v: (f"etc:c0={_g(v['level'] * c0)},"
+                                f"c1={_g(v['level'] * v['mix'] * c1)},"
+                                f"rate={_g(v['rate'] * rate)},"
+                                f"leader={_g(v['leader'] * v['level'] * c0)}"))
     if family == "periodic":
-        steps = [2, 4, 16] if quick else [2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64]
-        return [f"periodic:{_g(k * scenario.dt)}" for k in steps]
+        return Space(family, (Param("steps", 1, 512, (2, 4, 8, 16, 32, 64), integer=True),
+                              Param("leader", 2.0 ** -6, 1.0, (1 / 8, 1 / 2, 1.0))),
+                     lambda v: (f"periodic:{_g(v['steps'] * dt)},"
+                                f"leader={_g(max(1, round(v['leader'] * v['steps'])) * dt)}"))
     if family == "mixed":
-        sigmas = [0, 0.03] if quick else [0, 0.01, 0.03, 0.1, 0.3]
-        levels = [0.25, 1, 4] if quick else [0.0625, 0.125, 0.25, 0.5, 1, 2, 4, 8]
-        return [f"mixed:{_g(s)},{_g(k * a)}" for s in sigmas for k in levels]
+        return Space(family, (Param("sigma", 1e-4, 1.0, (1e-3, 0.01, 0.1)),
+                              Param("level", 2.0 ** -8, 2.0 ** 4, (1 / 16, 1 / 4, 1, 4)),
+                              leader),
+                     lambda v: (f"mixed:{_g(v['sigma'])},{_g(v['level'] * a)},"
+                                f"leader={_g(v['leader'] * v['level'] * a)}"))
     if family == "dynamic":
-        sigmas = [1e-3] if quick else [1e-5, 1e-4, 1e-3, 1e-2]
-        betas = [1.0] if quick else [1.0, 10.0]
-        thetas = [1.0, 10.0]
-        leaders = [1.0] if quick else [0.5, 2, 8]
-        return [f"dynamic:{_g(s)},{_g(b)},{_g(t)},leader={_g(k * a)}"
-                for s in sigmas for b in betas for t in thetas for k in leaders]
+        return Space(family, (Param("sigma", 1e-6, 0.1, (1e-4, 1e-2)),
+                              Param("beta", 0.1, 100.0, (1.0, 10.0)),
+                              Param("theta", 0.1, 100.0, (1.0, 10.0)),
+                              Param("leader", 2.0 ** -6, 2.0 ** 5, (1 / 2, 2, 8))),
+                     lambda v: (f"dynamic:{_g(v['sigma'])},{_g(v['beta'])},{_g(v['theta'])},"
+                                f"leader={_g(v['leader'] * a)}"))
     if family == "predictive":
-        levels = [0.25, 1, 4] if quick else [2.0**k for k in range(-6, 5)]
-        return [f"predictive:{_g(k * a)}" for k in levels]
+        return Space(family, (Param("level", 2.0 ** -14, 2.0 ** 6,
+                                    tuple(2.0 ** k for k in range(-12, 5, 2))), leader),
+                     lambda v: (f"predictive:{_g(v['level'] * a)},"
+                                f"leader={_g(v['leader'] * v['level'] * a)}"))
     if family == "relative":
-        sigmas = [0.01, 0.1] if quick else [0.001, 0.003, 0.01, 0.03, 0.1, 0.2]
-        leaders = [1.0] if quick else [0.5, 2, 8]
-        return [f"relative:{_g(s)},leader={_g(k * a)}" for s in sigmas for k in leaders]
+        return Space(family, (Param("sigma", 1e-4, 1.0, (0.001, 0.01, 0.1)),
+                              Param("leader", 2.0 ** -6, 2.0 ** 5, (1 / 2, 2, 8))),
+                     lambda v: f"relative:{_g(v['sigma'])},leader={_g(v['leader'] * a)}")
     if family == "random":
-        return [f"random:{_g(p)}" for p in ([0.5, 0.9] if quick else
-                                             [0.5, 0.8, 0.9, 0.95, 0.98])]
+        return Space(family, (Param("p", 0.5, 0.98, (0.5, 0.8, 0.9, 0.95, 0.98)),),
+                     lambda v: f"random:{_g(v['p'])}", refine=False)
     if family == "always":
-        return ["always"]
+        return Space(family, (), lambda v: "always", refine=False)
     raise ValueError(f"unknown family {family!r}; choose from {', '.join(FAMILIES)}")
+
+
+def family_grid(scenario: Scenario, family: str, quick: bool = False) -> list[str]:
+    """The specs of a family's initial grid on ``scenario`` (``quick``: every other value).
+
+    Raises:
+        ValueError: unknown family.
+    """
+    space = family_space(scenario, family)
+    if quick:
+        space = Space(space.family, tuple(dataclasses.replace(p, start=p.start[::2])
+                                          for p in space.params), space.build, space.refine)
+    return list(dict.fromkeys(space.build(v) for v in space.grid()))
 
 
 def evaluate_specs(scenario: Scenario, specs: Sequence[str], *, episodes: int, seed: int,
@@ -125,8 +212,8 @@ def j_value(stats: dict[str, np.ndarray], price: float, length_scale: float) -> 
 def point_row(scenario: Scenario, family: str, spec: str, stats: dict[str, np.ndarray], *,
               seed: int, label: str | None = None, **extra: Any) -> dict[str, Any]:
     """One held-out point: means, 95 % intervals and per-episode values (JSON-ready)."""
-    keys = ("events_per_agent_per_s", "comm_error", "mean_disagreement",
-            "excess_disagreement", "ideal_disagreement")
+    keys = ("events_per_agent_per_s", "payload_per_agent_per_s", "comm_error",
+            "mean_disagreement", "excess_disagreement", "ideal_disagreement")
     diverged = int(np.sum(stats["diverged"]))
     row: dict[str, Any] = {"scenario": scenario.name, "family": family, "spec": spec,
                            "label": label or spec, "episodes": int(len(stats["diverged"])),
@@ -136,34 +223,196 @@ def point_row(scenario: Scenario, family: str, spec: str, stats: dict[str, np.nd
     row["ci95"] = {key: None if diverged else bootstrap_ci(stats[key])
                    for key in ("events_per_agent_per_s", "comm_error", "mean_disagreement")}
     row["per_episode"] = {key: [float(v) for v in stats[key]]
-                          for key in ("events_per_agent_per_s", "comm_error",
-                                      "mean_disagreement")}
+                          for key in ("events_per_agent_per_s", "payload_per_agent_per_s",
+                                      "comm_error", "mean_disagreement")}
     row.update(extra)
     return row
+
+
+def _curve(rate: np.ndarray, err: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A tuning front as ``(log rate, log comm_error)``, sorted by rate (positive points)."""
+    ok = (rate > 0) & (err > 0)
+    rate, err = rate[ok], err[ok]
+    keep = pareto_mask(rate, err)
+    order = np.argsort(rate[keep])
+    return np.log(rate[keep][order]), np.log(err[keep][order])
+
+
+def front_shift(old: tuple[np.ndarray, np.ndarray], new: tuple[np.ndarray, np.ndarray],
+                window: tuple[float, float] = (1.0, 50.0), checks: int = 32) -> float:
+    """How far a front moved, read in its well-conditioned direction.
+
+    Both fronts (``(log rate, log comm_error)``, :func:`_curve`) are read at ``checks`` rates
+    spread over their common rate range inside ``window`` (events/agent/s). At each, the
+    move is the relative fall of comm_error at the same rate, or the relative fall of the
+    rate at the same comm_error, whichever is smaller: where a front is nearly vertical
+    (rate ~ constant over a decade of error) the first is ill-conditioned, where it is flat
+    the second. The result is the largest move (0 when the fronts share no range).
+    """
+    (lr0, le0), (lr1, le1) = old, new
+    if lr0.size < 2 or lr1.size < 2:
+        return 0.0 if lr0.size == lr1.size else 1.0
+    lo = max(lr0[0], lr1[0], math.log(window[0]))
+    hi = min(lr0[-1], lr1[-1], math.log(window[1]))
+    if hi <= lo:
+        return 0.0
+    grid = np.linspace(lo, hi, checks)
+    e0, e1 = np.interp(grid, lr0, le0), np.interp(grid, lr1, le1)
+    by_error = 1.0 - np.exp(np.minimum(e1 - e0, 0.0))
+    # the new front's rate at the old front's error (error falls with rate along a front)
+    order = np.argsort(le1)
+    r1 = np.interp(e0, le1[order], lr1[order])
+    by_rate = 1.0 - np.exp(np.minimum(r1 - grid, 0.0))
+    return float(np.max(np.minimum(by_error, by_rate)))
+
+
+def _spread(indices: Sequence[int], rate: np.ndarray, most: int) -> list[int]:
+    """At most ``most`` of ``indices`` (front points), spread evenly in log rate."""
+    if len(indices) <= most:
+        return list(indices)
+    order = sorted(indices, key=lambda k: rate[k])
+    picks = np.unique(np.round(np.linspace(0, len(order) - 1, most)).astype(int))
+    return [order[i] for i in picks]
+
+
+@dataclass
+class Search:
+    """What the tuner evaluated for one family on the tuning seeds, and how it converged.
+
+    Attributes:
+        specs: every evaluated spec, in evaluation order.
+        stats: their per-episode figures (:func:`etc_envs.experiments.metrics.evaluate_many`).
+        rounds: refinement rounds run after the initial grid.
+        shifts: the front's move (:func:`front_shift`) in each round.
+        converged: the last round (2× finer than the one before) moved it by at most the
+            tolerance.
+        seconds: wall time of the search.
+    """
+
+    specs: list[str]
+    stats: list[dict[str, np.ndarray]]
+    rounds: int = 0
+    shifts: list[float] = field(default_factory=list)
+    converged: bool = False
+    seconds: float = 0.0
+
+    def summary(self, tolerance: float) -> dict[str, Any]:
+        """The JSON of the search (every held-out row of the family carries it)."""
+        return {"evaluations": len(self.specs), "rounds": self.rounds,
+                "shifts": [round(x, 5) for x in self.shifts], "converged": self.converged,
+                "tolerance": tolerance, "seconds": round(self.seconds, 2)}
+
+
+def search_family(scenario: Scenario, family: str, *, episodes: int, seed: int,
+                  prices: Sequence[float] = DEFAULT_PRICES, quick: bool = False,
+                  max_rounds: int = 8, tolerance: float = 0.03, refine_points: int = 12,
+                  progress: bool = False) -> Search:
+    """Tune one family on the tuning seeds by successive grid refinement until it stops paying.
+
+    The initial grid (:func:`family_grid`) runs first. Each round then evaluates the
+    neighbours, one step along every axis, of up to ``refine_points`` points of the current
+    tuning front (spread in rate) and of each price's J_λ-best point. The first step is the
+    initial grid's spacing (so the front's ends can extend past the grid). While a round moves
+    the front by more than ``tolerance`` (:func:`front_shift`: the largest fall of comm_error
+    at the same rate) the next round searches on at the same step; otherwise the step halves.
+    **Converged**: a round 2× finer than the one before moved the front by at most
+    ``tolerance``. Otherwise it stops after ``max_rounds`` (``quick``: 2) and says so.
+    Points with a diverged episode never count.
+    """
+    t0 = time.time()
+    space = family_space(scenario, family)
+    if quick:
+        space = Space(space.family, tuple(dataclasses.replace(p, start=p.start[::2])
+                                          for p in space.params), space.build, space.refine)
+        max_rounds = min(max_rounds, 2)
+    points: dict[str, dict[str, float]] = {}
+    for values in space.grid():
+        points.setdefault(space.build(values), values)
+    search = Search(list(points), evaluate_specs(scenario, list(points), episodes=episodes,
+                                                 seed=seed))
+    ell = scenario.length_scale
+    if not space.refine:
+        search.converged, search.seconds = True, time.time() - t0
+        return search
+    scale, finer = 1.0, False   # the step (a fraction of the initial grid's) and whether
+    for rnd in range(1, max_rounds + 1):   # this round is 2× finer than the one before
+        rate, err, ok = _figures(search.stats)
+        before = _curve(rate[ok], err[ok])
+        front = [int(k) for k in np.flatnonzero(ok)[pareto_mask(rate[ok], err[ok])]]
+        centres = set(_spread(front, rate, refine_points))
+        for price in prices:
+            if ok.any():
+                js = [j_value(search.stats[k], price, ell) if ok[k] else math.inf
+                      for k in range(len(search.specs))]
+                centres.add(int(np.argmin(js)))
+        new: dict[str, dict[str, float]] = {}
+        for k in sorted(centres):
+            for values in space.neighbours(points[search.specs[k]], scale):
+                spec = space.build(values)
+                if spec not in points and spec not in new:
+                    new[spec] = values
+        search.rounds = rnd
+        if not new:   # nothing new at this step: the front cannot move here; refine
+            search.shifts.append(0.0)
+            scale, finer = scale / 2, True
+            continue
+        else:
+            points.update(new)
+            search.specs += list(new)
+            search.stats += evaluate_specs(scenario, list(new), episodes=episodes, seed=seed)
+            rate, err, ok = _figures(search.stats)
+            search.shifts.append(front_shift(before, _curve(rate[ok], err[ok])))
+        if progress:
+            print(f"  {scenario.name}/{family}: round {rnd} (step ×{scale:g}), "
+                  f"{len(search.specs)} points, front moved {100 * search.shifts[-1]:.1f} %",
+                  flush=True)
+        if search.shifts[-1] <= tolerance:
+            if finer:   # a search 2× finer moved the front by at most the tolerance
+                search.converged = True
+                break
+            scale, finer = scale / 2, True
+        else:           # still moving at this step: search on from the new front
+            finer = False
+    search.seconds = time.time() - t0
+    return search
+
+
+def _figures(stats: Sequence[dict[str, np.ndarray]]
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mean rate, mean comm_error and usability (no diverged episode, finite) per point."""
+    rate = np.array([_mean(st, "events_per_agent_per_s") for st in stats])
+    err = np.array([_mean(st, "comm_error") for st in stats])
+    ok = np.array([not st["diverged"].any() for st in stats]) & np.isfinite(err)
+    return rate, err, ok
 
 
 def tune_families(scenario: Scenario, families: Iterable[str] = FAMILIES, *,
                   tune_episodes: int = 8, eval_episodes: int = 32, tune_seed: int = TUNE_SEED,
                   eval_seed: int = EVAL_SEED, prices: Sequence[float] = DEFAULT_PRICES,
-                  quick: bool = False, progress: bool = False) -> list[dict[str, Any]]:
+                  quick: bool = False, max_rounds: int = 8, tolerance: float = 0.03,
+                  held_out_points: int = 16, progress: bool = False) -> list[dict[str, Any]]:
     """Tune every family on training seeds and evaluate its chosen points held out.
 
     Args:
         scenario: the scenario.
         families: families to tune (``always`` is always added: every family's limit).
-        tune_episodes: episodes per grid point on the tuning seeds.
+        tune_episodes: episodes per evaluated point on the tuning seeds.
         eval_episodes: held-out episodes per chosen point (paired).
         tune_seed: seed of the tuning episodes.
         eval_seed: seed of the held-out episodes.
         prices: λ values whose J_λ-optimal point of each family is also kept.
-        quick: short grids (smoke tests).
-        progress: progress bars.
+        quick: short grids and one refinement round (smoke tests).
+        max_rounds: refinement rounds at most (:func:`search_family`).
+        tolerance: the convergence rule: a round 2× finer moved the front by at most this.
+        held_out_points: tuning-front points evaluated held out, at most (spread in rate).
+        progress: progress output.
 
     Returns:
         Held-out point rows (:func:`point_row`), each with ``tuned_for`` (the λ values it is
-        J-optimal for on the tuning seeds), ``on_tuning_front``, ``tune_rate`` and
-        ``tune_error``. Points with a diverged tuning episode are never chosen; the count of
-        grid points dropped that way is in ``grid_diverged`` of the family's rows.
+        J-optimal for on the tuning seeds), ``on_tuning_front``, ``tune_rate``,
+        ``tune_error``, ``grid_size`` (points evaluated), ``grid_diverged`` (of those, the
+        ones dropped for a diverged tuning episode) and ``search``
+        (:meth:`Search.summary`: rounds, the front's move per round, converged, seconds).
     """
     families = [f for f in dict.fromkeys(families) if f != "always"]
     ell = scenario.length_scale
@@ -180,15 +429,16 @@ def tune_families(scenario: Scenario, families: Iterable[str] = FAMILIES, *,
         iterator = tqdm(families, desc=f"tuning on {scenario.name}", unit="family",
                         leave=False)
     for family in iterator:
-        grid = family_grid(scenario, family, quick)
-        tuned = evaluate_specs(scenario, grid, episodes=tune_episodes, seed=tune_seed)
-        ok = [k for k, st in enumerate(tuned) if not st["diverged"].any()
-              and math.isfinite(_mean(st, "comm_error"))]
+        search = search_family(scenario, family, episodes=tune_episodes, seed=tune_seed,
+                               prices=prices, quick=quick, max_rounds=max_rounds,
+                               tolerance=tolerance, progress=progress)
+        grid, tuned = search.specs, search.stats
+        rate, err, okm = _figures(tuned)
+        ok = [int(k) for k in np.flatnonzero(okm)]
         if not ok:
             continue
-        rate = np.array([_mean(tuned[k], "events_per_agent_per_s") for k in ok])
-        err = np.array([_mean(tuned[k], "comm_error") for k in ok])
-        front = {ok[i] for i in np.flatnonzero(pareto_mask(rate, err))}
+        front_all = [ok[i] for i in np.flatnonzero(pareto_mask(rate[ok], err[ok]))]
+        front = set(_spread(front_all, rate, held_out_points))
         best_for: dict[int, list[float]] = {}
         for price in prices:
             # the family's limit, always (rate 1/dt, error 0), competes too
@@ -200,11 +450,12 @@ def tune_families(scenario: Scenario, families: Iterable[str] = FAMILIES, *,
         chosen = sorted(front | set(best_for))
         held = evaluate_specs(scenario, [grid[k] for k in chosen], episodes=eval_episodes,
                               seed=eval_seed)
+        summary = search.summary(tolerance)
         for k, stats in zip(chosen, held, strict=True):
             rows.append(point_row(
                 scenario, family, grid[k], stats, seed=eval_seed,
                 tuned_for=best_for.get(k, []), on_tuning_front=k in front,
                 tune_rate=_mean(tuned[k], "events_per_agent_per_s"),
                 tune_error=_mean(tuned[k], "comm_error"), grid_size=len(grid),
-                grid_diverged=len(grid) - len(ok)))
+                grid_diverged=len(grid) - len(ok), search=summary))
     return rows

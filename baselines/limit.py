@@ -1,0 +1,143 @@
+"""The limit: a centralised, clairvoyant trigger that no decentralised rule can beat by much.
+
+``lookahead:H:BASE`` (:class:`Lookahead`) is Bertsekas' *multiagent rollout* (one agent at
+a time) of a base trigger on an exact copy of the simulator. At every check it starts from
+the base rule's decisions and, for agent 0 (the leader), 1, …, n in turn, compares the cost
+of the next ``H`` seconds with this agent's decision flipped against the cost with it kept
+(the agents decided before it keep their new decisions, the base rule decides every later
+check), and keeps whichever is cheaper, episode by episode. The cost is the benchmark's
+``J_λ`` summed over the window::
+
+    J = Σ_k comm_error(t_k)·dt / ℓ  +  λ · broadcasts / (n+1)
+
+plus, at the window's end, the part of a broadcast each agent owes:
+``λ/(n+1)·Σ_i min(1, ‖e_i‖ / ē_i)`` with ``ē_i`` the mean sampling error at which agent i
+broadcast so far in the episode (0 before its first broadcast). Without this terminal cost
+a truncated window makes an early broadcast free whenever the base would broadcast inside
+the window anyway, and the rollout floods the links (measured on ``paper-sim-all``: 2.3×
+the base's events, a worse J). So a flip that saves a broadcast is kept when the
+comm_error it costs over ``H`` is worth less than λ. The rollouts run on the simulator
+itself (:meth:`~etc_envs.core.Simulator.snapshot` before,
+:meth:`~etc_envs.core.Simulator.restore` after each), so they see the episode's future
+exactly: its reference, noise and losses (every generator is restored). The rollout's
+cost-improvement property holds for the windowed cost only; over the episode the result is
+an empirical reference (measured on ``paper-sim-all``, 4 episodes of 5 s, H = 0.1 s:
+J 5 % below its base's at λ = 1e-3 and 1e-4, 0.93× the events of the base family's front at
+equal comm_error).
+
+It is a *reference*, not a competitor: it needs every agent's state at every check (it is
+centralised) and the future (clairvoyant), and it costs ``(n+2)·H/dt`` simulated steps per
+step. The benchmark draws its front as "limit (centralised)" and never calls it ``best``.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from typing import Any
+
+import numpy as np
+
+from etc_envs.core import Simulator
+
+__all__ = ["Lookahead", "DEFAULT_LIMIT_PRICE"]
+
+#: λ of ``lookahead:H:BASE`` without ``price=``.
+DEFAULT_LIMIT_PRICE = 1e-3
+
+
+def _num(value: float) -> str:
+    return f"{value:.6g}"
+
+
+class Lookahead:
+    """``lookahead:H[,price=λ]:BASE``: one-agent-at-a-time rollout of ``BASE`` over ``H`` s.
+
+    Args:
+        horizon: the lookahead ``H`` (s), at least one check.
+        base: the base trigger (an analytic policy; its ``hold`` is the rollout's too).
+        price: λ of the cost ``J`` (≥ 0).
+
+    Raises:
+        ValueError: a non-positive or non-finite ``H``, a negative λ, or a base that is
+            itself a lookahead.
+    """
+
+    stackable = False
+
+    def __init__(self, horizon: float, base: Any, price: float = DEFAULT_LIMIT_PRICE) -> None:
+        if not (isinstance(horizon, (int, float)) and math.isfinite(horizon) and horizon > 0):
+            raise ValueError(f"lookahead horizon must be a positive number of seconds, "
+                             f"got {horizon!r}")
+        if not (isinstance(price, (int, float)) and math.isfinite(price) and price >= 0):
+            raise ValueError(f"lookahead price must be a non-negative number, got {price!r}")
+        if isinstance(base, Lookahead):
+            raise ValueError("lookahead's base must be a decentralised rule, not a lookahead")
+        self.horizon, self.base, self.price = float(horizon), base, float(price)
+        self.hold = getattr(base, "hold", None)
+        price_spec = "" if self.price == DEFAULT_LIMIT_PRICE else f",price={_num(self.price)}"
+        self.spec = f"lookahead:{_num(self.horizon)}{price_spec}:{getattr(base, 'spec', base)}"
+        self.rollouts = 0
+
+    def __repr__(self) -> str:
+        return f"Lookahead({self.spec!r})"
+
+    def reset(self, sim: Simulator) -> None:
+        """Reset the base rule (``reset(sim)`` when it has one) and the error records."""
+        if hasattr(self.base, "reset"):
+            self.base.reset(sim)
+        self._at_send = np.zeros((sim.num_envs, sim.n + 1))
+        self._sends = np.zeros((sim.num_envs, sim.n + 1))
+
+    def __call__(self, sim: Simulator) -> np.ndarray:
+        """The send mask ``(B, n+1)`` of this check; ``sim`` is left as it was."""
+        if not getattr(sim, "twin", False):
+            raise ValueError("lookahead needs the ideal-communication twin (comm_error): build "
+                             "the simulator with twin=True (evaluate does)")
+        if getattr(self, "_sends", None) is None or self._sends.shape != (sim.num_envs,
+                                                                           sim.n + 1):
+            self.reset(sim)
+        steps = max(1, round(self.horizon / sim.dt))
+        err = np.array(sim.sampling_error_norm())
+        decided = np.array(self.base(sim), dtype=bool)
+        # the error at which each agent broadcasts, on average so far (the terminal cost's
+        # scale); 0 (no terminal cost) for an agent that has not broadcast yet
+        level = np.where(self._sends > 0, self._at_send / np.maximum(self._sends, 1), np.inf)
+        snap, base_now = sim.snapshot(), copy.deepcopy(self.base)
+        try:
+            cost = self._cost(sim, snap, base_now, decided, steps, level)
+            for agent in range(sim.n + 1):
+                trial = decided.copy()
+                trial[:, agent] = ~trial[:, agent]
+                other = self._cost(sim, snap, base_now, trial, steps, level)
+                better = other < cost
+                decided[better, agent] = trial[better, agent]
+                cost = np.where(better, other, cost)
+        finally:
+            sim.restore(snap)
+        self._at_send += np.where(decided, err, 0.0)
+        self._sends += decided
+        return decided
+
+    def _cost(self, sim: Simulator, snap: Any, base: Any, first: np.ndarray,
+              steps: int, level: np.ndarray) -> np.ndarray:
+        """``J`` per episode of ``steps`` checks from ``snap``: ``first`` now, base after."""
+        sim.restore(snap)
+        base = copy.deepcopy(base)
+        cost = np.zeros(sim.num_envs)
+        scale = sim.dt / sim.length_scale
+        weight = self.price / (sim.n + 1)
+        send = first
+        with np.errstate(all="ignore"):
+            for k in range(steps):
+                res = sim.step(send)
+                cost += res.comm_error * scale + weight * res.sent.sum(axis=1)
+                if k + 1 < steps:
+                    send = base(sim)
+            # the broadcast each agent owes at the window's end: its error over the error it
+            # broadcasts at (without it, an early broadcast is free whenever the base would
+            # broadcast inside the window anyway, and the rollout floods the links)
+            owed = np.array(sim.sampling_error_norm()) / level
+            cost += weight * np.minimum(owed, 1.0).sum(axis=1)
+        self.rollouts += 1
+        return np.where(np.isfinite(cost), cost, np.inf)

@@ -1,0 +1,125 @@
+"""The limit beside the best tuned rule: how much room a centralised, clairvoyant trigger finds.
+
+For each price λ, :func:`limit_rows` takes the best tuned family's J_λ-best point (chosen on
+the tuning seeds, as every tuned point is) as the base of ``lookahead:H,price=λ:BASE``
+(:class:`baselines.limit.Lookahead`) and runs it on the first ``episodes`` held-out
+episodes, cut to ``horizon`` seconds (the limit costs ``(n+2)·H/dt`` simulated steps per
+step, so it runs on fewer and shorter episodes than the families). On exactly those
+episodes it re-evaluates every tuned family's held-out front points (cheap, stacked), and
+reads the limit's events ratio to the best of those fronts at the limit's comm_error, with
+a 95 % paired bootstrap interval (:func:`etc_envs.experiments.pareto.compare_policy`). The
+result is a reference, never a competitor: the report draws it as "limit (centralised)" and
+never counts it as ``best``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from typing import Any
+
+from etc_envs.experiments.tuning import EVAL_SEED, TUNED_FAMILIES, evaluate_specs, point_row
+from etc_envs.scenarios import Scenario
+
+__all__ = ["limit_rows", "LIMIT_PRICES", "LIMIT_EPISODES", "LIMIT_HORIZON", "LIMIT_LOOKAHEAD",
+           "LIMIT_MAX_AGENTS"]
+
+#: Prices λ at which the limit runs by default.
+LIMIT_PRICES: tuple[float, ...] = (1e-4, 1e-3)
+#: Held-out episodes the limit runs on (the first ones: the held-out sets are nested).
+LIMIT_EPISODES = 4
+#: Their length (s).
+LIMIT_HORIZON = 5.0
+#: The lookahead ``H`` (s).
+LIMIT_LOOKAHEAD = 0.1
+#: Teams larger than this (leader included) are skipped by default: the cost grows as n².
+LIMIT_MAX_AGENTS = 21
+
+
+def _base_for(rows: Sequence[dict[str, Any]], price: float, length_scale: float
+              ) -> dict[str, Any] | None:
+    """The tuned families' J_λ-best point for ``price``, judged on the tuning seeds."""
+    tuned = [r for r in rows if r["family"] in TUNED_FAMILIES and not r.get("diverged_episodes")
+             and any(math.isclose(price, q) for q in r.get("tuned_for") or [])]
+    if not tuned:
+        return None
+    return min(tuned, key=lambda r: r["tune_error"] / length_scale + price * r["tune_rate"])
+
+
+def limit_rows(scenario: Scenario, family_rows: Sequence[dict[str, Any]], *,
+               prices: Sequence[float] = LIMIT_PRICES, episodes: int = LIMIT_EPISODES,
+               horizon: float = LIMIT_HORIZON, lookahead: float = LIMIT_LOOKAHEAD,
+               seed: int = EVAL_SEED, progress: bool = False) -> dict[str, Any]:
+    """Run the limit on ``scenario`` and compare it with the best tuned family, paired.
+
+    Args:
+        scenario: the scenario (its horizon is cut to ``horizon``).
+        family_rows: the scenario's tuned rows (:func:`etc_envs.experiments.tuning.
+            tune_families`), whose specs are re-evaluated on the limit's episodes.
+        prices: λ of each limit point (its base is the best family's point tuned for λ).
+        episodes: the first held-out episodes it runs on.
+        horizon: their length (s).
+        lookahead: ``H`` (s).
+        seed: the held-out seed.
+        progress: print a line per point.
+
+    Returns:
+        ``{"scenario", "episodes", "horizon", "lookahead", "reference", "points",
+        "seconds"}``: ``reference`` holds the families' rows on the limit's episodes
+        (``family`` as tuned), ``points`` one row per λ (``family="limit"``) with
+        ``base`` (the base spec and family), ``cpu_seconds``, ``events_ratio`` to the best
+        reference front at its comm_error with ``events_ratio_ci`` and ``events_where``, and
+        the same for the base rule itself (``base_events_ratio``, 1 when the base is on the
+        best front).
+    """
+    from baselines.limit import Lookahead
+    from baselines.spec import parse_policy
+    from etc_envs.experiments.pareto import compare_policy
+
+    t0 = time.time()
+    short = scenario.with_horizon(min(float(horizon), scenario.horizon))
+    ell = scenario.length_scale
+    front = [r for r in family_rows if r["family"] in TUNED_FAMILIES
+             and r.get("on_tuning_front") and not r.get("diverged_episodes")]
+    specs = list(dict.fromkeys(r["spec"] for r in front))
+    family_of = {r["spec"]: r["family"] for r in front}
+    stats = evaluate_specs(short, specs, episodes=episodes, seed=seed)
+    reference = [point_row(short, family_of[s], s, st, seed=seed)
+                 for s, st in zip(specs, stats, strict=True)]
+    by_spec = {r["spec"]: r for r in reference}
+    points = []
+    for price in prices:
+        base = _base_for(family_rows, price, ell)
+        if base is None:
+            continue
+        policy = Lookahead(lookahead, parse_policy(base["spec"]), price=price)
+        c0 = time.process_time()
+        st = evaluate_specs(short, [policy.spec], episodes=episodes, seed=seed)[0]
+        cpu = time.process_time() - c0
+        row = point_row(short, "limit", policy.spec, st, seed=seed,
+                        label=f"limit (centralised) λ={price:g}", price=float(price),
+                        base={"spec": base["spec"], "family": base["family"]},
+                        cpu_seconds=round(cpu, 1))
+        best = next((c for c in compare_policy(row, reference) if c["family"] == "best"),
+                    None)
+        if best is not None:
+            row.update(events_ratio=best["events_ratio"], events_ratio_ci=best[
+                "events_ratio_ci"], events_where=best["events_where"])
+        base_row = by_spec.get(base["spec"])
+        if base_row is None:   # a λ-best point off the tuning front: evaluate it too
+            base_row = point_row(short, base["family"], base["spec"], evaluate_specs(
+                short, [base["spec"]], episodes=episodes, seed=seed)[0], seed=seed)
+        base_best = next((c for c in compare_policy(base_row, reference)
+                          if c["family"] == "best"), None)
+        if base_best is not None:
+            row["base_events_ratio"] = base_best["events_ratio"]
+        points.append(row)
+        if progress:
+            print(f"  limit on {scenario.name} at λ={price:g}: "
+                  f"{row['events_per_agent_per_s']:.3g} events/agent/s, comm_error "
+                  f"{row['comm_error']:.3g}, events ratio to best "
+                  f"{row.get('events_ratio', math.nan):.3g} ({cpu:.0f} s CPU)", flush=True)
+    return {"scenario": scenario.name, "episodes": int(episodes), "horizon": short.horizon,
+            "lookahead": float(lookahead), "reference": reference, "points": points,
+            "seconds": round(time.time() - t0, 1)}
