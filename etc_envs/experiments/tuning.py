@@ -110,6 +110,10 @@ class Space:
         return [dict(zip([p.name for p in self.params], values, strict=True))
                 for values in itertools.product(*(p.start for p in self.params))]
 
+    def midpoint(self, a: dict[str, float], b: dict[str, float]) -> dict[str, float]:
+        """The point halfway between ``a`` and ``b`` in log2 coordinates."""
+        return _midpoint(self, a, b)
+
     def neighbours(self, point: dict[str, float], scale: float) -> list[dict[str, float]]:
         """The points ``scale`` of each axis's initial step away from ``point``, in bounds."""
         out = []
@@ -119,6 +123,11 @@ class Space:
                 if value != point[p.name]:
                     out.append({**point, p.name: value})
         return out
+
+
+def _midpoint(space: Space, a: dict[str, float], b: dict[str, float]) -> dict[str, float]:
+    return {p.name: p.clip(0.5 * (math.log2(a[p.name]) + math.log2(b[p.name])))
+            for p in space.params}
 
 
 def family_space(scenario: Scenario, family: str) -> Space:
@@ -267,12 +276,23 @@ def front_shift(old: tuple[np.ndarray, np.ndarray], new: tuple[np.ndarray, np.nd
 
 
 def _spread(indices: Sequence[int], rate: np.ndarray, most: int) -> list[int]:
-    """At most ``most`` of ``indices`` (front points), spread evenly in log rate."""
-    if len(indices) <= most:
-        return list(indices)
-    order = sorted(indices, key=lambda k: rate[k])
-    picks = np.unique(np.round(np.linspace(0, len(order) - 1, most)).astype(int))
-    return [order[i] for i in picks]
+    """At most ``most`` of ``indices`` (front points), spread evenly in log rate.
+
+    The ends of the front's widest gaps in log rate come first (a front read across a gap
+    is interpolated, so that is where a search pays), then the points nearest to rates
+    spaced evenly in log rate.
+    """
+    order = sorted(set(indices), key=lambda k: rate[k])
+    if len(order) <= most:
+        return order
+    logs = np.log(np.maximum(rate[order], 1e-300))
+    picks: list[int] = [0, len(order) - 1]
+    for gap in np.argsort(np.diff(logs))[::-1][: most // 4]:
+        picks += [int(gap), int(gap) + 1]
+    for target in np.linspace(logs[0], logs[-1], most):
+        picks.append(int(np.argmin(np.abs(logs - target))))
+    chosen = list(dict.fromkeys(picks))[:most]
+    return [order[i] for i in sorted(chosen)]
 
 
 @dataclass
@@ -305,13 +325,15 @@ class Search:
 
 def search_family(scenario: Scenario, family: str, *, episodes: int, seed: int,
                   prices: Sequence[float] = DEFAULT_PRICES, quick: bool = False,
-                  max_rounds: int = 8, tolerance: float = 0.03, refine_points: int = 12,
+                  max_rounds: int = 12, tolerance: float = 0.03, refine_points: int = 12,
                   progress: bool = False) -> Search:
     """Tune one family on the tuning seeds by successive grid refinement until it stops paying.
 
     The initial grid (:func:`family_grid`) runs first. Each round then evaluates the
     neighbours, one step along every axis, of up to ``refine_points`` points of the current
-    tuning front (spread in rate) and of each price's J_λ-best point. The first step is the
+    tuning front (spread in rate) and of each price's J_λ-best point, and the midpoints (in
+    log parameters) of the ``refine_points`` widest gaps in rate between neighbouring front
+    points. The first step is the
     initial grid's spacing (so the front's ends can extend past the grid). While a round moves
     the front by more than ``tolerance`` (:func:`front_shift`: the largest fall of comm_error
     at the same rate) the next round searches on at the same step; otherwise the step halves.
@@ -345,12 +367,20 @@ def search_family(scenario: Scenario, family: str, *, episodes: int, seed: int,
                 js = [j_value(search.stats[k], price, ell) if ok[k] else math.inf
                       for k in range(len(search.specs))]
                 centres.add(int(np.argmin(js)))
+        candidates = [values for k in sorted(centres)
+                      for values in space.neighbours(points[search.specs[k]], scale)]
+        # and the midpoints (in log parameters) of the front's widest gaps in rate: a front
+        # read across a gap is interpolated, so that is where a search pays
+        front.sort(key=lambda k: rate[k])
+        gaps = np.diff(np.log(np.maximum(rate[front], 1e-300))) if len(front) > 1 else []
+        for g in np.argsort(gaps)[::-1][:refine_points]:
+            a, b = points[search.specs[front[g]]], points[search.specs[front[g + 1]]]
+            candidates.append(space.midpoint(a, b))
         new: dict[str, dict[str, float]] = {}
-        for k in sorted(centres):
-            for values in space.neighbours(points[search.specs[k]], scale):
-                spec = space.build(values)
-                if spec not in points and spec not in new:
-                    new[spec] = values
+        for values in candidates:
+            spec = space.build(values)
+            if spec not in points and spec not in new:
+                new[spec] = values
         search.rounds = rnd
         if not new:   # nothing new at this step: the front cannot move here; refine
             search.shifts.append(0.0)
@@ -389,7 +419,7 @@ def _figures(stats: Sequence[dict[str, np.ndarray]]
 def tune_families(scenario: Scenario, families: Iterable[str] = FAMILIES, *,
                   tune_episodes: int = 8, eval_episodes: int = 32, tune_seed: int = TUNE_SEED,
                   eval_seed: int = EVAL_SEED, prices: Sequence[float] = DEFAULT_PRICES,
-                  quick: bool = False, max_rounds: int = 8, tolerance: float = 0.03,
+                  quick: bool = False, max_rounds: int = 12, tolerance: float = 0.03,
                   held_out_points: int = 16, progress: bool = False) -> list[dict[str, Any]]:
     """Tune every family on training seeds and evaluate its chosen points held out.
 
