@@ -176,6 +176,31 @@ def test_write_report_files(tmp_path):
     assert (tmp_path / "pareto.csv").read_text().count("\n") == len(points) + 1
     summary = json.loads((tmp_path / "comparison.json").read_text())
     assert summary[sc.name]["winners"]["5"] in FAMILIES
+    # the report opens with its verdict: the first table, one row per scenario
+    head = text.split("\n## ")[0]
+    assert head.index("**Verdict.**") < head.index("note line")
+    first_table = [ln for ln in head.splitlines() if ln.startswith("|")]
+    assert first_table[0].startswith("| scenario | best at 5 /s | best at 10 /s")
+    row = first_table[2]
+    assert row.startswith(f"| {sc.name} | etc ")          # etc is the best family here
+    compare = {c["family"]: c for c in summary[sc.name]["policies"]["mine"]["compare"]}
+    assert f"mine: {compare['best']['events_ratio']:.3g} [" in row
+
+
+def test_a_report_over_training_seeds_keeps_per_policy_tables_in_json(tmp_path):
+    sc = make_scenario("paper-sim-all")
+    points = [dict(p, scenario=sc.name) for p in POINTS]
+    for lam in (1e-4, 1e-3):
+        for seed in range(1, 6):
+            points.append(dict(_pt("learned", 10.0 + seed, 0.005, label=f"l{lam}s{seed}",
+                                   noise=0.05, seed=seed), scenario=sc.name, price=lam,
+                               **{"lambda": lam, "train_seed": seed}))
+    path = write_report(points, tmp_path, {sc.name: sc})
+    text = path.read_text()
+    assert "### l" not in text and "comparison.json" in text
+    assert "learned λ=0.0001 (IQM of 5)" in text and "learned λ=0.001 (IQM of 5)" in text
+    summary = json.loads((tmp_path / "comparison.json").read_text())
+    assert len(summary[sc.name]["policies"]) == 10
 
 
 def test_every_family_grid_parses_and_tuning_selects_held_out_points():

@@ -669,7 +669,7 @@ def write_report(points: Sequence[dict[str, Any]], out_dir: str | Path,
         verdict.append(_verdict(name, table, rates, limits.get(name), policy_cells))
         sections += _scenario_section(name, sc, pts, fam_points, table, payload_table, win,
                                       box, rates, limits.get(name), timing.get(name), tables,
-                                      prices, summary)
+                                      prices, summary, markdown_policies=not seeds)
     lines = [f"# {title}", "",
              "**Verdict.** Per scenario: the best tuned family at each rate (comm_error in "
              "the scenario's units, 95 % paired bootstrap interval over held-out episodes), "
@@ -715,8 +715,12 @@ def _scenario_section(name: str, sc: Scenario, pts: Sequence[dict[str, Any]],
                       box: tuple[float, float, float, float], rates: Sequence[float],
                       limit: dict[str, Any] | None, timing: dict[str, float] | None,
                       tables: _PolicyTables, prices: Sequence[float],
-                      summary: dict[str, Any]) -> list[str]:
-    """The report's section of one scenario (and its entry in ``summary``)."""
+                      summary: dict[str, Any], markdown_policies: bool = True) -> list[str]:
+    """The report's section of one scenario (and its entry in ``summary``).
+
+    With ``markdown_policies=False`` (a run over training seeds: per-λ summaries in the
+    report) each policy's tables go to ``summary`` (``comparison.json``) only.
+    """
     always = next((p for p in pts if p["family"] == "always"), None)
     diverged = sum(p.get("diverged_episodes", 0) for p in pts)
     grid_div = {p["family"]: p.get("grid_diverged", 0) for p in fam_points}
@@ -794,18 +798,24 @@ def _scenario_section(name: str, sc: Scenario, pts: Sequence[dict[str, Any]],
                          k: v for k, v in limit.items() if k != "reference"},
                      "always_mean_disagreement": always and always["mean_disagreement"],
                      "policies": {}}
-    for p in (q for q in pts if q["family"] == "learned"):
+    learned = [q for q in pts if q["family"] == "learned"]
+    if learned and not markdown_policies:
+        lines += [f"{len(learned)} learned policies: per-λ summaries in the verdict and in "
+                  "'Learned front over training seeds'; each policy's tables in "
+                  "`comparison.json`.", ""]
+    for p in learned:
         comp = [{k: v for k, v in c.items() if k != "events_ratio_samples"}
                 for c in tables.compare(p)]
-        lines += [f"### {p['label']}: {p['events_per_agent_per_s']:.3g} events/agent/s, "
-                  f"comm_error {p['comm_error']:.3g} {sc.units}"
-                  + (f", {p['diverged_episodes']} diverged episodes"
-                     if p.get("diverged_episodes") else ""), "",
-                  "Axis: events per agent per second.", "",
-                  "| family | its events at this comm_error | events ratio | its "
-                  "comm_error at this rate | comm_error ratio |", "|---|---|---|---|---|"]
+        policy_lines = [
+            f"### {p['label']}: {p['events_per_agent_per_s']:.3g} events/agent/s, "
+            f"comm_error {p['comm_error']:.3g} {sc.units}"
+            + (f", {p['diverged_episodes']} diverged episodes"
+               if p.get("diverged_episodes") else ""), "",
+            "Axis: events per agent per second.", "",
+            "| family | its events at this comm_error | events ratio | its "
+            "comm_error at this rate | comm_error ratio |", "|---|---|---|---|---|"]
         for c in comp:
-            lines.append("| " + " | ".join([
+            policy_lines.append("| " + " | ".join([
                 c["family"], _fmt(c["family_rate"]) if not c["events_where"]
                 else c["events_where"],
                 _ci(c["events_ratio"], c["events_ratio_ci"], c["events_where"]),
@@ -817,14 +827,18 @@ def _scenario_section(name: str, sc: Scenario, pts: Sequence[dict[str, Any]],
             jt = tables.j(p, price)
             js[f"{price:g}"] = jt
             rank = next(r["rank"] for r in jt if r["who"] == "policy")
-            lines += ["", f"J_λ = comm_error/ℓ + λ·rate at λ = {price:g}: the policy ranks "
-                      f"{rank} of {len(jt)}.", "",
-                      "| rank | who | spec | J | J − J_policy |", "|---|---|---|---|---|"]
+            policy_lines += [
+                "", f"J_λ = comm_error/ℓ + λ·rate at λ = {price:g}: the policy ranks "
+                f"{rank} of {len(jt)}.", "",
+                "| rank | who | spec | J | J − J_policy |", "|---|---|---|---|---|"]
             for r in jt:
-                lines.append(f"| {r['rank']} | {r['who']} | {r['spec']} | {r['J']:.4g} | "
-                             + ("—" if r["who"] == "policy" else
-                                _ci(r["minus_policy"], r["minus_policy_ci"])) + " |")
-        lines.append("")
+                policy_lines.append(
+                    f"| {r['rank']} | {r['who']} | {r['spec']} | {r['J']:.4g} | "
+                    + ("—" if r["who"] == "policy" else
+                       _ci(r["minus_policy"], r["minus_policy_ci"])) + " |")
+        policy_lines.append("")
+        if markdown_policies:
+            lines += policy_lines
         summary[name]["policies"][p["label"]] = {"compare": comp, "J": js}
     return lines
 
