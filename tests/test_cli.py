@@ -270,6 +270,15 @@ BAD_ARGS = {
     "robustness-huge-scenario": ["robustness", "--out", "/tmp/etc_envs_rob_bad", "--scenario",
                                  "s" * 5_000_000],
     "alpha-negligible": ["info", "--scenario", "random-dag", "--param", "alpha=1e-300"],
+    "lookahead-negative": [*EVAL, "--policy", "lookahead:-1:etc"],
+    "lookahead-no-base": [*EVAL, "--policy", "lookahead:0.3"],
+    "lookahead-bad-price": [*EVAL, "--policy", "lookahead:0.3,price=-1:etc"],
+    "lookahead-nested": [*EVAL, "--policy", "lookahead:0.3:lookahead:0.1:etc"],
+    "leader-zero": [*EVAL, "--policy", "periodic:0.05,leader=0"],
+    "benchmark-limit-choice": ["benchmark", "--out", "/tmp/etc_envs_bench_bad", "--limit",
+                               "maybe"],
+    "benchmark-limit-episodes": ["benchmark", "--out", "/tmp/etc_envs_bench_bad",
+                                 "--limit-episodes", "0"],
 }
 
 
@@ -577,3 +586,11 @@ def test_info_on_the_largest_chain(capsys: pytest.CaptureFixture[str], tmp_path:
     assert data["certificate"]["mu"] < 0 and data["dt_stable"] is True
     # its time (it took more than 300 s with dense O(n^3) linear algebra) is measured by
     # benchmarks/large_graphs.py, not asserted here: a loaded machine is no failure
+
+
+def test_evaluate_runs_the_limit(capsys: pytest.CaptureFixture[str]) -> None:
+    rc = main(["evaluate", "--scenario", "paper-sim-all", "--horizon", "0.2", "--episodes", "1",
+               "--policy", "lookahead:0.02,price=0.01:predictive:0.005", "--json"])
+    data = json.loads(capsys.readouterr().out)
+    assert rc == 0 and data["policy"] == "lookahead:0.02,price=0.01:predictive:0.005"
+    assert data["hold"] == "first_order" and data["floats_per_broadcast"] == 4
