@@ -96,7 +96,8 @@ def run_benchmark(scenarios: Sequence[Scenario], out_dir: str | Path, *,
         eval_episodes: held-out episodes (paired across every point).
         tune_seed: seed of the tuning episodes.
         eval_seed: seed of the held-out episodes.
-        quick: short grids.
+        quick: short grids, two refinement rounds, and a small limit (2 episodes of at
+            most 1 s, H at most 0.05 s).
         safety_threshold: the cap applied to the policies (not to the families).
         title: report title.
         notes: lines under the title.
@@ -124,6 +125,9 @@ def run_benchmark(scenarios: Sequence[Scenario], out_dir: str | Path, *,
     # the families are also tuned for every policy's own λ (its J_λ table)
     tune_prices = tuple(sorted({*DEFAULT_PRICES, *prices.values(),
                                 *(p["price"] for p in extra_points if p.get("price"))}))
+    if quick:   # smoke tests: the limit on 2 episodes of at most 1 s, H at most 0.05 s
+        limit_episodes, limit_horizon = min(limit_episodes, 2), min(limit_horizon, 1.0)
+        limit_lookahead = min(limit_lookahead, 0.05)
     points: list[dict[str, Any]] = []
     limits: dict[str, dict[str, Any]] = {}
     timing: dict[str, dict[str, float]] = {}
