@@ -67,6 +67,43 @@ BUGS: dict[str, tuple[str, str, str]] = {
         "out[k] = {name: values[rows][::-1] for name, values in stats.items()}"),
 }
 
+#: name -> (file, original text, planted text, the tests that must catch it): bugs in what
+#: issue 15 added (first-order hold, nested episodes, the tuner's front shift, the limit).
+TARGETED: dict[str, tuple[str, str, str, list[str]]] = {
+    "foh-stale-velocity": (
+        "etc_envs/core.py",
+        "            self.broadcasts.carry_velocity(send, self.u, self._leader_velocity_now(),\n"
+        "                                           self.steps)",
+        "            pass",
+        ["tests/test_links.py"]),
+    "foh-queued-velocity": (
+        "etc_envs/links.py",
+        "np.copyto(self._velocity, velocities[:, None, None], where=queued[..., None])",
+        "pass",
+        ["tests/test_links.py"]),
+    "episodes-not-nested": (
+        "etc_envs/experiments/metrics.py",
+        "seed=episode_seeds(seed, episodes),",
+        "seed=seed,",
+        ["tests/test_reliability.py"]),
+    "seed-sequence-shared": (
+        "etc_envs/rng.py",
+        "np.random.default_rng(_fresh(s))",
+        "np.random.default_rng(s)",
+        ["tests/test_reliability.py"]),
+    "front-shift-error-only": (
+        "etc_envs/experiments/tuning.py",
+        "return float(np.max(np.minimum(by_error, by_rate)))",
+        "return float(np.max(by_error))",
+        ["tests/test_pareto.py"]),
+    "limit-not-restored": (
+        "baselines/limit.py",
+        "        finally:\n            sim.restore(snap)",
+        "        finally:\n            pass",
+        ["tests/test_baselines.py"]),
+}
+BUGS.update({name: bug[:3] for name, bug in TARGETED.items()})
+
 
 def _copy_checkout(dest: Path) -> None:
     files = subprocess.run(["git", "ls-files", "-z"], cwd=ROOT, check=True,
@@ -101,8 +138,9 @@ def plant(name: str, tests: list[str], timeout: float) -> tuple[bool, float, str
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--only", nargs="*", choices=sorted(BUGS), help="bugs to plant")
-    parser.add_argument("--tests", nargs="*", default=["tests/test_oracles.py"],
-                        help="test files or node ids to run (default: tests/test_oracles.py)")
+    parser.add_argument("--tests", nargs="*", default=None,
+                        help="test files or node ids to run (default: tests/test_oracles.py, "
+                             "or the bug's own tests for the targeted ones)")
     parser.add_argument("--timeout", type=float, default=1800.0, help="per bug (s)")
     parser.add_argument("--list", action="store_true", help="list the bugs and exit")
     args = parser.parse_args(argv)
@@ -112,7 +150,9 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     survived = []
     for name in args.only or list(BUGS):
-        caught, seconds, last = plant(name, args.tests, args.timeout)
+        tests = args.tests if args.tests is not None else (
+            TARGETED[name][3] if name in TARGETED else ["tests/test_oracles.py"])
+        caught, seconds, last = plant(name, tests, args.timeout)
         print(f"{name:24s} {'caught' if caught else 'SURVIVED':9s} {seconds:6.1f} s  {last}",
               flush=True)
         if not caught:

@@ -1,4 +1,4 @@
-"""Tuned analytic baselines: every trigger family swept on training seeds, judged held out.
+"""Tuned analytic baselines: every trigger family searched on tuning seeds, judged held out.
 
 The benchmark compares triggers on ``comm_error`` (the deviation from the
 ideal-communication twin, :mod:`etc_envs.experiments.metrics`) against the broadcast rate.
@@ -6,20 +6,23 @@ A family is *tuned* when, for every error level, its best parameters are chosen 
 **tuning seeds** and then evaluated on **held-out seeds** (paired: every policy sees the same
 held-out episodes):
 
-1. :func:`family_grid` lists a family's parameter grid for a scenario;
-2. every grid point runs on ``tune_episodes`` episodes from ``tune_seed``
-   (:func:`etc_envs.experiments.metrics.evaluate_many`, one batch per family);
+1. :func:`family_space` is a family's search space on a scenario (every parameter, the
+   leader's own threshold among them, in log scale); :func:`family_grid` its initial grid;
+2. :func:`search_family` runs the grid on ``tune_episodes`` episodes from ``tune_seed``
+   (:func:`etc_envs.experiments.metrics.evaluate_many`, stacked), then refines around the
+   tuning front (and each price's J_λ-best point) until a round 2× finer than the one
+   before moves the front by at most 3 % (:func:`front_shift`), or says it did not converge;
 3. the points on the family's tuning front (non-dominated in rate and ``comm_error``, no
-   diverged episode) and the family's best point for each price λ (minimum of
-   ``J_λ = comm_error/ℓ + λ·rate`` on the tuning seeds) are evaluated on
-   ``eval_episodes`` episodes from ``eval_seed``.
+   diverged episode; at most ``held_out_points``, spread in rate) and the family's best point
+   for each price λ (minimum of ``J_λ = comm_error/ℓ + λ·rate`` on the tuning seeds) are
+   evaluated on ``eval_episodes`` episodes from ``eval_seed``.
 
-:func:`tune_families` returns those held-out points with their per-episode figures, which
-:mod:`etc_envs.experiments.pareto` turns into fronts, intervals and comparisons. Families
-(and the spec each grid point is): ``etc`` (``c0, c1, rate``), ``periodic`` (period),
-``mixed`` (σ, c0), ``dynamic`` (σ, β, θ, leader threshold), ``predictive`` (Δ, first-order
-hold), ``relative`` (σ, leader threshold), ``random`` (skip probability); ``always`` is
-every family's limit.
+:func:`tune_families` returns those held-out points with their per-episode figures and the
+search's record, which :mod:`etc_envs.experiments.pareto` turns into fronts, intervals and
+comparisons. Families (and their parameters): ``etc`` (c0, c1 as a multiple of c0, rate,
+leader), ``periodic`` (period, leader period), ``mixed`` (σ, c0, leader), ``dynamic`` (σ, β,
+θ, leader), ``predictive`` (Δ, leader; first-order hold), ``relative`` (σ, leader),
+``random`` (skip probability, a fixed grid); ``always`` is every family's limit.
 """
 
 from __future__ import annotations
