@@ -295,6 +295,15 @@ def test_run_benchmark_end_to_end(tmp_path):
     assert paper["bound_violations"] == 0 and paper["threshold_respected"]
     saved = json.loads((tmp_path / "points.json").read_text())
     assert len(saved) == len(points)
+    limit = json.loads((tmp_path / "limit.json").read_text())[sc.name]
+    assert limit["episodes"] == 2 and limit["horizon"] == 1.0 and limit["lookahead"] == 0.05
+    assert [p["price"] for p in limit["points"]] == [1e-4, 1e-3]
+    for p in limit["points"]:
+        assert p["family"] == "limit" and p["spec"].startswith("lookahead:0.05")
+        assert p["base"]["spec"] in {r["spec"] for r in limit["reference"]}
+        assert p["base_events_ratio"] >= 1 - 1e-9   # the base is one of the reference points
+        assert p["events_ratio"] > 0
+    assert "limit: events ratio to best" in text and "| λ | base |" in text
 
 
 def test_interpolate_rate_reads_the_front_in_log_log():

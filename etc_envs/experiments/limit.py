@@ -5,7 +5,7 @@ the tuning seeds, as every tuned point is) as the base of ``lookahead:H,price=λ
 (:class:`baselines.limit.Lookahead`) and runs it on the first ``episodes`` held-out
 episodes, cut to ``horizon`` seconds (the limit costs ``(n+2)·H/dt`` simulated steps per
 step, so it runs on fewer and shorter episodes than the families). On exactly those
-episodes it re-evaluates every tuned family's held-out front points (cheap, stacked), and
+episodes it re-evaluates every tuned family's held-out points (cheap, stacked), and
 reads the limit's events ratio to the best of those fronts at the limit's comm_error, with
 a 95 % paired bootstrap interval (:func:`etc_envs.experiments.pareto.compare_policy`). The
 result is a reference, never a competitor: the report draws it as "limit (centralised)" and
@@ -70,8 +70,8 @@ def limit_rows(scenario: Scenario, family_rows: Sequence[dict[str, Any]], *,
         (``family`` as tuned), ``points`` one row per λ (``family="limit"``) with
         ``base`` (the base spec and family), ``cpu_seconds``, ``events_ratio`` to the best
         reference front at its comm_error with ``events_ratio_ci`` and ``events_where``, and
-        the same for the base rule itself (``base_events_ratio``, 1 when the base is on the
-        best front).
+        the same for the base rule itself (``base_events_ratio``: 1 when the base is on the
+        best front, more when another family's point dominates it on these episodes).
     """
     from baselines.limit import Lookahead
     from baselines.spec import parse_policy
@@ -80,8 +80,10 @@ def limit_rows(scenario: Scenario, family_rows: Sequence[dict[str, Any]], *,
     t0 = time.time()
     short = scenario.with_horizon(min(float(horizon), scenario.horizon))
     ell = scenario.length_scale
+    # every tuned family's held-out points (its front and its λ-best points, the bases
+    # among them): the report's fronts are made of the same rows
     front = [r for r in family_rows if r["family"] in TUNED_FAMILIES
-             and r.get("on_tuning_front") and not r.get("diverged_episodes")]
+             and not r.get("diverged_episodes")]
     specs = list(dict.fromkeys(r["spec"] for r in front))
     family_of = {r["spec"]: r["family"] for r in front}
     stats = evaluate_specs(short, specs, episodes=episodes, seed=seed)
@@ -106,11 +108,7 @@ def limit_rows(scenario: Scenario, family_rows: Sequence[dict[str, Any]], *,
         if best is not None:
             row.update(events_ratio=best["events_ratio"], events_ratio_ci=best[
                 "events_ratio_ci"], events_where=best["events_where"])
-        base_row = by_spec.get(base["spec"])
-        if base_row is None:   # a λ-best point off the tuning front: evaluate it too
-            base_row = point_row(short, base["family"], base["spec"], evaluate_specs(
-                short, [base["spec"]], episodes=episodes, seed=seed)[0], seed=seed)
-        base_best = next((c for c in compare_policy(base_row, reference)
+        base_best = next((c for c in compare_policy(by_spec[base["spec"]], reference)
                           if c["family"] == "best"), None)
         if base_best is not None:
             row["base_events_ratio"] = base_best["events_ratio"]
