@@ -61,7 +61,10 @@ def test_tiny_sweep_local_merges_learned_and_baselines(tmp_path):
     assert {"etc", "periodic", "relative", "random"} <= families
     assert all(r["scenario"] == "paper-sim-all" for r in rows)
     report = (out / "report.md").read_text()
-    assert "learned λ=0.001 seed=1" in report and "learned λ=0.01 seed=1" in report
+    # a sweep's report gives per-λ summaries; each policy's tables are in comparison.json
+    assert "learned λ=0.001 (IQM of 1)" in report and "learned λ=0.01 (IQM of 1)" in report
+    policies = json.loads((out / "comparison.json").read_text())["paper-sim-all"]["policies"]
+    assert sorted(policies) == ["learned λ=0.001 seed=1", "learned λ=0.01 seed=1"]
     assert (out / "pareto.png").stat().st_size > 0
 
 
