@@ -336,10 +336,10 @@ def search_family(scenario: Scenario, family: str, *, episodes: int, seed: int,
     neighbours, one step along every axis, of up to ``refine_points`` points of the current
     tuning front (spread in rate) and of each price's J_λ-best point, and the midpoints (in
     log parameters) of the ``refine_points`` widest gaps in rate between neighbouring front
-    points. The first step is the
-    initial grid's spacing (so the front's ends can extend past the grid). While a round moves
-    the front by more than ``tolerance`` (:func:`front_shift`: the largest fall of comm_error
-    at the same rate) the next round searches on at the same step; otherwise the step halves.
+    points. The first step is the initial grid's spacing (so the front's ends can extend past
+    the grid). While a round moves the front by more than ``tolerance`` (:func:`front_shift`,
+    read in the front's well-conditioned direction) the next round searches on at the same
+    step; otherwise the step halves.
     **Converged**: a round 2× finer than the one before moved the front by at most
     ``tolerance``. Otherwise it stops after ``max_rounds`` (``quick``: 2) and says so.
     Points with a diverged episode never count.
@@ -389,12 +389,11 @@ def search_family(scenario: Scenario, family: str, *, episodes: int, seed: int,
             search.shifts.append(0.0)
             scale, finer = scale / 2, True
             continue
-        else:
-            points.update(new)
-            search.specs += list(new)
-            search.stats += evaluate_specs(scenario, list(new), episodes=episodes, seed=seed)
-            rate, err, ok = _figures(search.stats)
-            search.shifts.append(front_shift(before, _curve(rate[ok], err[ok])))
+        points.update(new)
+        search.specs += list(new)
+        search.stats += evaluate_specs(scenario, list(new), episodes=episodes, seed=seed)
+        rate, err, ok = _figures(search.stats)
+        search.shifts.append(front_shift(before, _curve(rate[ok], err[ok])))
         if progress:
             print(f"  {scenario.name}/{family}: round {rnd} (step ×{scale:g}), "
                   f"{len(search.specs)} points, front moved {100 * search.shifts[-1]:.1f} %",
