@@ -115,7 +115,13 @@ class Space:
 
     def midpoint(self, a: dict[str, float], b: dict[str, float]) -> dict[str, float]:
         """The point halfway between ``a`` and ``b`` in log2 coordinates."""
-        return _midpoint(self, a, b)
+        return {p.name: p.clip(0.5 * (math.log2(a[p.name]) + math.log2(b[p.name])))
+                for p in self.params}
+
+    def quick(self) -> Space:
+        """The same space with every other value of each initial grid (smoke tests)."""
+        return Space(self.family, tuple(dataclasses.replace(p, start=p.start[::2])
+                                        for p in self.params), self.build, self.refine)
 
     def neighbours(self, point: dict[str, float], scale: float) -> list[dict[str, float]]:
         """The points ``scale`` of each axis's initial step away from ``point``, in bounds."""
@@ -126,11 +132,6 @@ class Space:
                 if value != point[p.name]:
                     out.append({**point, p.name: value})
         return out
-
-
-def _midpoint(space: Space, a: dict[str, float], b: dict[str, float]) -> dict[str, float]:
-    return {p.name: p.clip(0.5 * (math.log2(a[p.name]) + math.log2(b[p.name])))
-            for p in space.params}
 
 
 def family_space(scenario: Scenario, family: str) -> Space:
@@ -199,8 +200,7 @@ def family_grid(scenario: Scenario, family: str, quick: bool = False) -> list[st
     """
     space = family_space(scenario, family)
     if quick:
-        space = Space(space.family, tuple(dataclasses.replace(p, start=p.start[::2])
-                                          for p in space.params), space.build, space.refine)
+        space = space.quick()
     return list(dict.fromkeys(space.build(v) for v in space.grid()))
 
 
@@ -347,9 +347,7 @@ def search_family(scenario: Scenario, family: str, *, episodes: int, seed: int,
     t0 = time.time()
     space = family_space(scenario, family)
     if quick:
-        space = Space(space.family, tuple(dataclasses.replace(p, start=p.start[::2])
-                                          for p in space.params), space.build, space.refine)
-        max_rounds = min(max_rounds, 2)
+        space, max_rounds = space.quick(), min(max_rounds, 2)
     points: dict[str, dict[str, float]] = {}
     for values in space.grid():
         points.setdefault(space.build(values), values)
