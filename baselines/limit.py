@@ -78,6 +78,8 @@ class Lookahead:
         price_spec = "" if self.price == DEFAULT_LIMIT_PRICE else f",price={_num(self.price)}"
         self.spec = f"lookahead:{_num(self.horizon)}{price_spec}:{getattr(base, 'spec', base)}"
         self.rollouts = 0
+        self._at_send: np.ndarray | None = None   # per episode and agent, set by reset
+        self._sends: np.ndarray | None = None
 
     def __repr__(self) -> str:
         return f"Lookahead({self.spec!r})"
@@ -94,8 +96,7 @@ class Lookahead:
         if not getattr(sim, "twin", False):
             raise ValueError("lookahead needs the ideal-communication twin (comm_error): build "
                              "the simulator with twin=True (evaluate does)")
-        if getattr(self, "_sends", None) is None or self._sends.shape != (sim.num_envs,
-                                                                           sim.n + 1):
+        if self._sends is None or self._sends.shape != (sim.num_envs, sim.n + 1):
             self.reset(sim)
         steps = max(1, round(self.horizon / sim.dt))
         err = np.array(sim.sampling_error_norm())
