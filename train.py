@@ -13,7 +13,8 @@ A thin entry point in the style of cleanrl: the command line is
 
 Examples:
     python train.py                                  # default budget (< 20 min on 2 cores)
-    python train.py --total-timesteps 4096 --out /tmp/runs --eval-episodes 2 --quick-eval
+    python train.py --smoke --out /tmp/runs           # a smoke run, about a minute
+    python train.py --action binary --hold first-order   # broadcast decisions, not thresholds
     python train.py --lambdas 0.003 0.01 0.03         # a sweep of the communication price
     python train.py --distribution random-dag        # train on random DAGs, paper held out
     python train.py --resume runs/<run-name> --total-timesteps 2000000
@@ -54,6 +55,15 @@ def _error(message: str) -> int:
     """Print ``train.py: error: MESSAGE (see --help)`` on stderr; return exit status 2."""
     print(f"train.py: error: {' '.join(message.split())} (see --help)", file=sys.stderr)
     return 2
+
+
+def _start(cfg: Config) -> str:
+    """How training starts, for the report."""
+    if cfg.action == "threshold" and cfg.warm_start == "best":
+        return "starting at the base rule (action 0)"
+    if cfg.warm_start == "none":
+        return "no warm start"
+    return f"warm start `{cfg.warm_start}` ({cfg.warm_start_rounds} behaviour-cloning rounds)"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -101,9 +111,11 @@ def main(argv: list[str] | None = None) -> int:
     labels = {label(*key): str(path) for key, path in models.items()}
     fields = {label(*key): {"lambda": key[1], "train_seed": key[0]} for key in models}
     seeds = ", ".join(str(run.seed) for run in runs)
+    action = (f"threshold action on base `{cfg.base}` (multiplier in [1/{cfg.action_range:g}, "
+              f"{cfg.action_range:g}])" if cfg.action == "threshold" else "binary action")
     notes = [f"Run `{run_dir.name}`: PPO, {cfg.total_timesteps} agent-steps per λ and seed "
-             f"(seeds {seeds}), objective `{cfg.objective}`, warm start `{cfg.warm_start}` "
-             f"({cfg.warm_start_rounds} behaviour-cloning rounds), trained on "
+             f"(seeds {seeds}), {action}, hold `{cfg.hold or 'auto'}`, objective "
+             f"`{cfg.objective}`, {_start(cfg)}, trained on "
              f"{cfg.distribution or ', '.join(cfg.scenarios)}; training took {train_s:.0f} s."]
     if cfg.safety_threshold is not None:
         notes.append(f"Safety cap ‖e_i‖ ≤ {cfg.safety_threshold:g} on the learned policies: "
@@ -114,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
         tune_episodes=cfg.tune_episodes, eval_episodes=cfg.eval_episodes,
         quick=cfg.quick_eval, safety_threshold=cfg.safety_threshold,
         title=f"etc-envs training report: {run_dir.name}", notes=notes,
-        progress=cfg.progress)
+        limit=False if cfg.smoke else None, progress=cfg.progress)
     wall = time.time() - t0
     write_json(run_dir / "metrics.json",
                {"points": points, "train_seconds": train_s, "wall_seconds": wall,

@@ -13,6 +13,7 @@ pickle loader: only for files from someone you trust.
 
 from __future__ import annotations
 
+import copy
 import io
 import json
 import math
@@ -25,11 +26,12 @@ from typing import Any
 import numpy as np
 
 from baselines.triggers import TriggerPolicy
+from etc_envs.actions import Action, ThresholdRule
 from etc_envs.core import Simulator
-from etc_envs.observation import OBS_DIM, observe
+from etc_envs.observation import OBS_DIM, OBSERVATION_FEATURES, observe
 
-__all__ = ["LearnedTrigger", "load_model", "read_model_data", "PRETRAINED",
-           "pretrained_config", "TRUST_HINT"]
+__all__ = ["LearnedTrigger", "load_model", "read_model_data", "read_policy_meta", "PRETRAINED",
+           "pretrained_config", "TRUST_HINT", "POLICY_META"]
 
 _ALGORITHMS = ("PPO", "A2C", "DQN")
 
@@ -37,9 +39,11 @@ _ALGORITHMS = ("PPO", "A2C", "DQN")
 TRUST_HINT = ("if you trust the file, load it with --trust-policy-file (trust=True in Python), "
               "which unpickles it and runs any code stored in it")
 
-#: The files SB3 writes into a model zip.
+#: The zip member etc-envs adds to a model: what the policy needs besides its weights.
+POLICY_META = "etc_envs.json"
+#: The files SB3 writes into a model zip (and :data:`POLICY_META`).
 _ZIP_MEMBERS = frozenset({"data", "policy.pth", "policy.optimizer.pth", "pytorch_variables.pth",
-                          "_stable_baselines3_version", "system_info.txt"})
+                          "_stable_baselines3_version", "system_info.txt", POLICY_META})
 
 # The ``data`` keys SB3 2.x writes, per algorithm (checked against SB3 2.9's PPO, A2C, DQN).
 _BASE_KEYS = frozenset({
@@ -138,8 +142,8 @@ def _space_name(entry: object) -> str:
     return f"{kind} of shape {tuple(shape)}" if isinstance(shape, list) else kind
 
 
-def _check_spaces(data: dict, where: str) -> None:
-    """Observation ``Box`` of shape ``(OBS_DIM,)`` and action ``Discrete(2)``, or ValueError."""
+def _check_spaces(data: dict, where: str, continuous: bool = False) -> None:
+    """Observation ``Box`` ``(OBS_DIM,)``, action ``Discrete(2)`` or ``Box`` ``(1,)``."""
     obs, act = data.get("observation_space"), data.get("action_space")
     if not (isinstance(obs, dict) and isinstance(act, dict)):
         raise ValueError(f"{where}: the model stores no readable observation and action spaces")
@@ -147,6 +151,11 @@ def _check_spaces(data: dict, where: str) -> None:
             or obs.get("_shape") != [OBS_DIM]):
         raise ValueError(f"{where}: model observation space is {_space_name(obs)}, expected a "
                          f"Box of shape ({OBS_DIM},) (the agents' local observations)")
+    if continuous:
+        if act.get(":type:") != "<class 'gymnasium.spaces.box.Box'>" or act.get("_shape") != [1]:
+            raise ValueError(f"{where}: model action space is {_space_name(act)}, expected a "
+                             "Box of shape (1,) (a threshold action)")
+        return
     start = act.get("start", 0)
     if (act.get(":type:") != "<class 'gymnasium.spaces.discrete.Discrete'>"
             or _int_field(act.get("n")) != 2 or _int_field(start) != 0):
@@ -237,7 +246,8 @@ def _policy_kwargs(entry: object, where: str) -> dict[str, Any]:
     return kwargs
 
 
-def _custom_objects(algo: str, data: dict, where: str) -> dict[str, Any]:
+def _custom_objects(algo: str, data: dict, where: str, continuous: bool = False
+                    ) -> dict[str, Any]:
     """Stand-ins from this module for every pickled entry of ``data`` (or ``_Unsafe``)."""
     import gymnasium as gym
 
@@ -245,7 +255,8 @@ def _custom_objects(algo: str, data: dict, where: str) -> dict[str, Any]:
 
     objects: dict[str, Any] = {
         "observation_space": agent_observation_space(),
-        "action_space": gym.spaces.Discrete(2),
+        "action_space": (gym.spaces.Box(-1.0, 1.0, (1,), np.float32) if continuous
+                         else gym.spaces.Discrete(2)),
     }
     entry = data.get("policy_class")
     module, name = _class_name(entry) if _is_pickled(entry) else (None, entry)
@@ -301,7 +312,7 @@ def _algorithm(data: dict, where: str) -> str:
     raise _Unsafe(f"{where}: the model's data mixes entries of different SB3 algorithms")
 
 
-def _load_safely(path: Path):  # noqa: ANN202 - an SB3 BaseAlgorithm
+def _load_safely(path: Path, continuous: bool):  # noqa: ANN202 - an SB3 BaseAlgorithm
     """Load without unpickling (see the module docstring)."""
     import stable_baselines3 as sb3
 
@@ -312,8 +323,8 @@ def _load_safely(path: Path):  # noqa: ANN202 - an SB3 BaseAlgorithm
     if extra:
         raise _Unsafe(f"{where}: the zip holds files SB3 does not write ({', '.join(extra)})")
     algo = _algorithm(data, where)
-    _check_spaces(data, where)
-    objects = _custom_objects(algo, data, where)
+    _check_spaces(data, where, continuous)
+    objects = _custom_objects(algo, data, where, continuous)
     # every pickled entry has a stand-in, so SB3's json_to_data unpickles nothing (checked
     # again here); the .pth entries are read with torch.load(weights_only=True)
     if any(_is_pickled(value) and key not in objects for key, value in data.items()):
@@ -367,9 +378,10 @@ def load_model(path: str | Path, *, trust: bool = False):  # noqa: ANN201 - SB3 
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"policy file not found: {path}")
+    continuous = read_policy_meta(path).get("action") == "threshold"
     if not trust:
         try:
-            model = _load_safely(path)
+            model = _load_safely(path, continuous)
         except _Unsafe as exc:
             raise ValueError(f"{exc}; {TRUST_HINT}") from None
     else:
@@ -381,21 +393,71 @@ def load_model(path: str | Path, *, trust: bool = False):  # noqa: ANN201 - SB3 
         raise ValueError(f"{path}: model observation space is {model.observation_space}, "
                          f"expected a Box of shape ({OBS_DIM},)")
     action = model.action_space
-    if not (isinstance(action, gym.spaces.Discrete) and int(action.n) == 2
-            and int(action.start) == 0):
+    if continuous:
+        if not (isinstance(action, gym.spaces.Box) and action.shape == (1,)):
+            raise ValueError(f"{path}: model action space is {action}, expected a Box of "
+                             "shape (1,) (a threshold action)")
+    elif not (isinstance(action, gym.spaces.Discrete) and int(action.n) == 2
+              and int(action.start) == 0):
         raise ValueError(f"{path}: model action space is {action}, expected Discrete(2) "
                          "(hold / broadcast)")
     return model
 
 
+def read_policy_meta(path: str | Path) -> dict[str, Any]:
+    """What a policy zip says besides its weights (``{}`` for a plain SB3 zip).
+
+    Keys written by ``train.py``: ``action`` (``"binary"`` / ``"threshold"``),
+    ``action_range``, ``hold`` (``"zero"`` / ``"first_order"``), ``price``, ``base_family``,
+    ``bases`` (``{scenario: SPEC}``: the base rule it was trained on per scenario) and
+    ``features`` (the observation table it saw).
+
+    Raises:
+        ValueError: the file is not a zip, or its :data:`POLICY_META` is not a JSON object.
+    """
+    path = Path(path)
+    try:
+        with zipfile.ZipFile(path) as archive:
+            if POLICY_META not in archive.namelist():
+                return {}
+            text = archive.read(POLICY_META)
+    except (zipfile.BadZipFile, OSError) as exc:
+        raise ValueError(f"{path}: not a readable zip archive ({exc})") from None
+    try:
+        meta = json.loads(text)
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path}: {POLICY_META} is not JSON ({exc})") from None
+    if not isinstance(meta, dict):
+        raise ValueError(f"{path}: {POLICY_META} is not a JSON object")
+    if meta.get("action", "binary") not in ("binary", "threshold"):
+        raise ValueError(f"{path}: unknown action kind {meta.get('action')!r}")
+    if meta.get("hold") not in (None, "zero", "first_order"):
+        raise ValueError(f"{path}: unknown hold {meta.get('hold')!r}")
+    features = meta.get("features")
+    if features is not None and list(features) != list(OBSERVATION_FEATURES):
+        raise ValueError(f"{path}: trained on another observation table ({len(features)} "
+                         f"features; this version has {OBS_DIM})")
+    return meta
+
+
 class LearnedTrigger(TriggerPolicy):
     """Each agent feeds its own local observation to the shared policy and acts on it.
 
+    A binary policy's action is the broadcast decision. A threshold policy's action scales
+    its base rule's threshold (:mod:`etc_envs.actions`); the base rule comes from the zip
+    (the rule it was trained on, per scenario), from ``base=``, or, in the benchmark, from
+    the benchmark's own tuning of the zip's ``base_family`` at its λ (on tuning seeds). The
+    zip also carries the hold the policy was trained on (:attr:`hold`), which
+    :func:`etc_envs.experiments.metrics.evaluate` applies.
+
     Args:
         path: a model zip trained on :class:`etc_envs.envs.sb3_vec_env.TriggerVecEnv`
-            (observation ``(OBS_DIM,)``, action ``Discrete(2)``).
+            (observation ``(OBS_DIM,)``, action ``Discrete(2)`` or ``Box(−1, 1, (1,))``).
         deterministic: take the policy's most likely action.
         trust: load the zip with SB3's pickle loader (see :func:`load_model`).
+        base: the base rule of a threshold policy for every scenario (a
+            :class:`~etc_envs.actions.ThresholdRule`, or a trigger with a ``rule()`` method),
+            instead of the zip's.
 
     Raises:
         ValueError: see :func:`load_model`.
@@ -404,15 +466,75 @@ class LearnedTrigger(TriggerPolicy):
     stackable = False
 
     def __init__(self, path: str | Path, deterministic: bool = True, *,
-                 trust: bool = False) -> None:
+                 trust: bool = False, base: Any = None) -> None:
         self.model = load_model(path, trust=trust)
+        self.meta = read_policy_meta(path)
         self.deterministic = deterministic
         self.spec = str(path)
+        self.hold = self.meta.get("hold")
+        self.price = self.meta.get("price")
+        self.base_family = self.meta.get("base_family")
+        self.bases: dict[str, ThresholdRule] = {}
+        if self.meta.get("action") == "threshold":
+            from baselines.spec import parse_policy
+
+            self.bases = {name: parse_policy(spec).rule()
+                          for name, spec in dict(self.meta.get("bases", {})).items()}
+        self.base = _as_rule(base)
+        self._range = float(self.meta.get("action_range", 4.0))
+
+    @property
+    def continuous(self) -> bool:
+        """Whether the policy's action is a threshold multiplier."""
+        return self.meta.get("action") == "threshold"
+
+    def for_scenario(self, scenario: Any, fallback: Any = None) -> LearnedTrigger:
+        """This policy with its base rule for ``scenario`` bound (a binary one: itself).
+
+        The base is ``base=`` if given, else the zip's rule for the scenario's name, else
+        ``fallback``.
+
+        Raises:
+            ValueError: a threshold policy with no base rule for the scenario.
+        """
+        if not self.continuous or self.base is not None:
+            return self
+        rule = self.bases.get(getattr(scenario, "name", str(scenario))) or _as_rule(fallback)
+        if rule is None:
+            known = ", ".join(sorted(self.bases)) or "none"
+            raise ValueError(
+                f"{self.spec} scales a base rule's threshold and holds none for scenario "
+                f"{getattr(scenario, 'name', scenario)!r} (it holds rules for: {known}); give "
+                f"LearnedTrigger(path, base=...) a {self.base_family or 'predictive'} rule "
+                "tuned for it")
+        bound = copy.copy(self)
+        bound.base = rule
+        bound.hold = rule.hold or self.hold   # the protocol the base rule was tuned on
+        return bound
 
     def __call__(self, sim: Simulator) -> np.ndarray:  # noqa: D102
-        obs = observe(sim).reshape(-1, OBS_DIM)
+        if self.continuous and self.base is None:
+            raise ValueError(f"{self.spec} needs a base rule: call for_scenario(scenario) first")
+        obs = observe(sim, self.base).reshape(-1, OBS_DIM)
         action, _ = self.model.predict(obs, deterministic=self.deterministic)
-        return np.asarray(action).reshape(sim.num_envs, sim.n + 1).astype(bool)
+        action = np.asarray(action).reshape(sim.num_envs, sim.n + 1)
+        if not self.continuous:
+            return action.astype(bool)
+        return Action("threshold", self.base, self._range).send_mask(sim, action)
+
+
+def _as_rule(base: Any) -> ThresholdRule | None:
+    """A :class:`ThresholdRule` from a rule, a trigger with ``rule()`` or a SPEC (or None)."""
+    if base is None or isinstance(base, ThresholdRule):
+        return base
+    if isinstance(base, str):
+        from baselines.spec import parse_policy
+
+        base = parse_policy(base)
+    if not hasattr(base, "rule"):
+        raise ValueError(f"a base rule must be predictive or mixed (a rule with a threshold), "
+                         f"got {getattr(base, 'spec', base)!r}")
+    return base.rule()
 
 
 #: The policy shipped with the package (see ``baselines/pretrained/README.md``).

@@ -36,22 +36,13 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from etc_envs.actions import ThresholdRule
+from etc_envs.actions import error_norm as _error_norm
 from etc_envs.analysis import ExponentialThreshold
 from etc_envs.core import Simulator
 
 __all__ = ["TriggerPolicy", "PaperETC", "Periodic", "Always", "RelativeThreshold", "RandomSkip",
            "MixedThreshold", "DynamicTrigger", "Predictive", "stack_policies"]
-
-
-def _error_norm(sim: Simulator) -> np.ndarray:
-    """``‖e_i‖`` per agent ``(B, n+1)``, from the simulator's per-step cache if it has one.
-
-    The same numbers as ``np.linalg.norm(sim.sampling_error(), axis=-1)``.
-    """
-    cached = getattr(sim, "sampling_error_norm", None)
-    if cached is not None:
-        return cached()
-    return np.linalg.norm(sim.sampling_error(), axis=-1)
 
 
 def _col(value: float | np.ndarray) -> float | np.ndarray:
@@ -331,6 +322,10 @@ class MixedThreshold(TriggerPolicy):
         self.leader_c0 = self.c0 if self.leader is None else self.leader
         self.spec = f"mixed:{_num(sigma)},{_num(c0)}{_leader_spec(self.leader)}"
 
+    def rule(self) -> ThresholdRule:
+        """The rule as the base of a threshold action (:mod:`etc_envs.actions`)."""
+        return ThresholdRule(self.c0, self.leader_c0, self.sigma, self.hold, self.spec)
+
     def __call__(self, sim: Simulator) -> np.ndarray:  # noqa: D102
         err = _error_norm(sim)
         z = np.linalg.norm(sim.local_disagreement(), axis=-1)
@@ -439,6 +434,10 @@ class Predictive(TriggerPolicy):
         self.leader = _check_leader(leader)
         self.leader_delta = self.delta if self.leader is None else self.leader
         self.spec = f"predictive:{_num(delta)}{_leader_spec(self.leader)}"
+
+    def rule(self) -> ThresholdRule:
+        """The rule as the base of a threshold action (:mod:`etc_envs.actions`)."""
+        return ThresholdRule(self.delta, self.leader_delta, 0.0, self.hold, self.spec)
 
     def __call__(self, sim: Simulator) -> np.ndarray:  # noqa: D102
         if sim.links.config.hold != "first_order":

@@ -18,18 +18,34 @@ receivers' extrapolation error).
 | 9     | is_leader                   | 1 for the leader                                | 0, 1    |
 | 10    | time_fraction               | ``t / horizon``                                 | 0…1     |
 | 11    | in_weight                   | ``(Σ_j w_ij + α m_i) / 10``                     | 0…10    |
+| 12    | error_over_base             | ``‖e_i‖ / c_i(t)`` (base rule; none: ``/ g``)   | 0…10    |
+| 13    | out_weight                  | ``Σ_j w_ji / 10`` (leader: ``α Σ_j m_j / 10``)  | 0…10    |
+| 14    | hops_to_leader              | path length from the leader / 10 (none: 10)     | 0…10    |
+| 15    | oldest_message_age          | steps since its most silent in-neighbour sent   | 0…10    |
+| 16    | newest_message_age          | steps since an in-neighbour last sent           | 0…10    |
+| 17    | neighbour_rate              | in-neighbours' broadcasts per step so far       | 0…1     |
+
+Features 12–17 (issue 16) tell an agent where it sits in the network and how fresh what it
+holds is; 0–11 are the first release's. ``c_i(t)`` is the base rule's threshold of a
+threshold action (:mod:`etc_envs.actions`). Ages are in steps / 100 (the leader, which hears
+nobody, gets 0); the rate is a mean over the agent's in-neighbours. The message ages count
+from the senders' last broadcasts (what every receiver holds on ideal links; with loss or
+delay a receiver may hold an older copy).
 
 A diverged team (``sim.diverged``) still gets finite observations (NaN → 0, ±inf → ±10).
 """
 
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 if TYPE_CHECKING:
+    from etc_envs.actions import ThresholdRule
     from etc_envs.core import Simulator
+    from etc_envs.topology import Topology
 
 __all__ = ["OBSERVATION_FEATURES", "OBS_DIM", "OBS_CLIP", "observe"]
 
@@ -47,14 +63,53 @@ OBSERVATION_FEATURES: tuple[str, ...] = (
     "is_leader",                   # 1 for the leader, 0 for followers
     "time_fraction",               # t / horizon
     "in_weight",                   # (Σ_j w_ij + α m_i) / 10: how strongly the robot is pulled
+    "error_over_base",             # ‖e_i‖ / base rule's threshold (no base: / g(t))
+    "out_weight",                  # Σ_j w_ji / 10: how strongly the others follow it
+    "hops_to_leader",              # graph distance from the leader / 10
+    "oldest_message_age",          # steps since its longest-silent in-neighbour sent / 100
+    "newest_message_age",          # steps since its in-neighbours' latest broadcast / 100
+    "neighbour_rate",              # in-neighbours' mean broadcasts per step so far
 )
 OBS_DIM = len(OBSERVATION_FEATURES)
 #: Observations are clipped to ``[-OBS_CLIP, OBS_CLIP]``.
 OBS_CLIP = 10.0
 
 
-def observe(sim: Simulator) -> np.ndarray:
-    """Every agent's local observation, ``(B, n+1, OBS_DIM)`` float32 (the module's table)."""
+@lru_cache(maxsize=64)
+def graph_features(topology: Topology) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What the graph tells each agent: ``(listens, out_weight, hops)``.
+
+    ``listens[i, j]`` is 1 when agent ``i`` receives agent ``j``'s broadcasts (agent 0 the
+    leader; ``(n+1, n+1)`` bool), ``out_weight`` ``(n+1,)`` the weights others give agent
+    ``j`` and ``hops`` ``(n+1,)`` the shortest path from the leader (``inf`` if none).
+    """
+    n = topology.n
+    w = np.asarray(topology.weights, dtype=float)
+    m = np.asarray(topology.leader_access, dtype=float)
+    listens = np.zeros((n + 1, n + 1), dtype=bool)
+    listens[1:, 0] = m > 0
+    listens[1:, 1:] = w > 0
+    out = np.concatenate([[topology.alpha * m.sum()], w.sum(axis=0)])
+    hops = np.full(n + 1, np.inf)
+    hops[0] = 0.0
+    frontier, k = np.zeros(n + 1, dtype=bool), 0
+    frontier[0] = True
+    while frontier.any():
+        k += 1
+        frontier = listens[:, frontier].any(axis=1) & np.isinf(hops)
+        hops[frontier] = k
+    for a in (listens, out, hops):
+        a.setflags(write=False)
+    return listens, out, hops
+
+
+def observe(sim: Simulator, base: ThresholdRule | None = None) -> np.ndarray:
+    """Every agent's local observation, ``(B, n+1, OBS_DIM)`` float32 (the module's table).
+
+    Args:
+        sim: the simulator.
+        base: the base rule of a threshold action (feature 12 divides by its thresholds).
+    """
     b, n1 = sim.num_envs, sim.n + 1
     g = sim.threshold_value()[:, None]
     obs = np.empty((b, n1, OBS_DIM))
@@ -76,8 +131,26 @@ def observe(sim: Simulator) -> np.ndarray:
     obs[..., 10] = (sim.t / sim.horizon)[:, None]
     obs[:, 0, 11] = 0.0
     obs[:, 1:, 11] = sim.in_weights / 10.0
+    if base is None:
+        obs[..., 12] = obs[..., 0]
+    else:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            obs[..., 12] = obs[..., 0] * g / base.thresholds(sim)
+    listens, out_weight, hops = graph_features(topo)
+    obs[..., 13] = out_weight / 10.0
+    obs[..., 14] = np.minimum(hops, 100.0) / 10.0
+    age = obs[..., 4]                                                      # (B, n+1)
+    has = listens.any(axis=1)                                              # (n+1,)
+    oldest = np.where(listens[None], age[:, None, :], -np.inf).max(axis=2)  # (B, i)
+    newest = np.where(listens[None], age[:, None, :], np.inf).min(axis=2)
+    obs[..., 15] = np.where(has, oldest, 0.0)
+    obs[..., 16] = np.where(has, newest, 0.0)
+    rate = sim.events / np.maximum(sim.steps, 1)[:, None]                   # (B, n+1)
+    count = np.maximum(listens.sum(axis=1), 1)
+    obs[..., 17] = (rate @ listens.T) / count
     if sim.any_diverged:
         np.nan_to_num(obs, copy=False, nan=0.0, posinf=OBS_CLIP, neginf=-OBS_CLIP)
     out = np.empty(obs.shape, dtype=np.float32)
     np.clip(obs, -OBS_CLIP, OBS_CLIP, out=out, casting="same_kind")
     return out
+

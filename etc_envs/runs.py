@@ -97,10 +97,22 @@ def write_json(path: Path, obj: Any, *, sanitise: bool = False, indent: int = 2)
     write_atomic(path, text.encode())
 
 
-def save_model_atomic(model: Any, path: Path) -> None:
-    """``model.save`` to a temporary file in ``path``'s folder, then rename onto ``path``."""
+def save_model_atomic(model: Any, path: Path, meta: dict[str, Any] | None = None) -> None:
+    """``model.save`` to a temporary file in ``path``'s folder, then rename onto ``path``.
+
+    Args:
+        model: the SB3 model.
+        path: the zip to write.
+        meta: written into the zip as the JSON member :data:`POLICY_META` (what
+            :class:`baselines.LearnedTrigger` reads: action kind, hold, base rules).
+    """
     buffer = io.BytesIO()
     model.save(buffer)
+    if meta is not None:
+        from baselines.learned import POLICY_META
+
+        with zipfile.ZipFile(buffer, "a", compression=zipfile.ZIP_DEFLATED) as archive:
+            archive.writestr(POLICY_META, json.dumps(meta, indent=1, sort_keys=True))
     write_atomic(path, buffer.getvalue())
 
 

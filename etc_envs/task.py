@@ -1,4 +1,4 @@
-"""The RL task every adapter runs: a scenario, a reward, a safety cap, one seeding rule.
+"""The RL task every adapter runs: a scenario, a reward, a safety cap, an action, one seeding rule.
 
 :class:`TaskSpec` is frozen and validated once. The four adapters (PettingZoo parallel env,
 Gymnasium env and VectorEnv, SB3 ``TriggerVecEnv``) take one (or, for ``TriggerVecEnv``,
@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from etc_envs.actions import Action, ActionKind, ThresholdRule
 from etc_envs.checks import is_integer, optional, real, short
 from etc_envs.core import Simulator
 from etc_envs.reward import Objective, Reward, RewardMode
@@ -90,33 +91,58 @@ def build_scenario(scenario: str | Scenario, topology: Topology | None = None,
 
 @dataclass(frozen=True)
 class TaskSpec:
-    """A scenario, the reward and the safety cap: what an adapter runs.
+    """A scenario, the reward, the safety cap and the action: what an adapter runs.
 
     Attributes:
-        scenario: the scenario.
+        scenario: the scenario (with ``hold`` applied to its links).
         reward: the reward (price λ, objective, team/local mode).
         safety_threshold: force a broadcast when ``‖e_i‖`` reaches this cap (``None``: off).
+        action: what an agent's action means (:mod:`etc_envs.actions`): a broadcast
+            decision (default) or a multiplier on a base rule's threshold.
+        hold: ``"zero"`` or ``"first_order"``: the link hold the task runs on (``None``: the
+            base rule's hold for a threshold action, else the scenario's own).
     """
 
     scenario: Scenario
     reward: Reward = field(default_factory=Reward)
     safety_threshold: float | None = None
+    action: Action = field(default_factory=Action)
+    hold: str | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.scenario, Scenario):
             raise TypeError(f"scenario must be a Scenario, got {type(self.scenario).__name__}")
         if not isinstance(self.reward, Reward):
             raise TypeError(f"reward must be a Reward, got {type(self.reward).__name__}")
+        if not isinstance(self.action, Action):
+            raise TypeError(f"action must be an etc_envs.actions.Action, got "
+                            f"{type(self.action).__name__}")
         object.__setattr__(self, "safety_threshold",
                            optional(real, self.safety_threshold, "safety_threshold",
                                     minimum=0.0, open_min=True))
+        hold = self.hold
+        if hold is None and self.action.base is not None:
+            hold = self.action.base.hold
+        hold = self.scenario.hold if hold is None else hold
+        if hold not in ("zero", "first_order"):
+            raise ValueError(f"hold must be 'zero' or 'first_order', got {short(hold)}")
+        if hold != self.scenario.hold:
+            object.__setattr__(self, "scenario", self.scenario.with_links(hold=hold))
+        object.__setattr__(self, "hold", hold)
+
+    @property
+    def base(self) -> ThresholdRule | None:
+        """The base rule of a threshold action (``None`` for a binary one)."""
+        return self.action.base
 
     @classmethod
     def from_kwargs(cls, scenario: str | Scenario = "paper-sim-partial", *,
                     topology: Topology | None = None, horizon: float | None = None,
                     scenario_kwargs: Mapping[str, Any] | None = None, price: float = 0.01,
                     reward: RewardMode = "team", objective: Objective = "tracking",
-                    safety_threshold: float | None = None) -> TaskSpec:
+                    safety_threshold: float | None = None, action: ActionKind = "binary",
+                    base: ThresholdRule | None = None, action_range: float = 4.0,
+                    hold: str | None = None) -> TaskSpec:
         """A spec from the adapters' keyword arguments (``reward`` is the mode).
 
         Args:
@@ -128,9 +154,14 @@ class TaskSpec:
             reward: ``"team"`` or ``"local"``.
             objective: ``"tracking"``, ``"excess"`` or ``"fidelity"``.
             safety_threshold: the broadcast cap.
+            action: ``"binary"`` or ``"threshold"`` (:class:`etc_envs.actions.Action`).
+            base: the threshold action's base rule.
+            action_range: ``R``: a threshold action's multiplier spans ``[1/R, R]``.
+            hold: ``"zero"`` or ``"first_order"`` (``None``: see :class:`TaskSpec`).
         """
         return cls(build_scenario(scenario, topology, horizon, scenario_kwargs),
-                   Reward(price=price, objective=objective, mode=reward), safety_threshold)
+                   Reward(price=price, objective=objective, mode=reward), safety_threshold,
+                   Action(action, base, action_range), hold)
 
     def make_simulator(self, num_envs: int = 1, seed: int | None = None) -> Simulator:
         """The batched core of this task (with the twin when the reward needs it)."""

@@ -53,6 +53,12 @@ T = TypeVar("T")
 RESUME_OVERRIDES = frozenset({"total_timesteps", "progress", "resume", "trust_policy_file"})
 #: Config fields a saved ``config.json`` may lack (added after runs were saved without them).
 RESUME_OPTIONAL = frozenset({"trust_policy_file", "train_seeds", "warm_start_rounds"})
+#: What a saved ``config.json`` from before a field existed meant by it (issue 16 added the
+#: threshold action; runs saved before it trained binary policies on the zero-order hold).
+RESUME_LEGACY: dict[str, Any] = {"action": "binary", "hold": None, "base": "predictive",
+                                 "action_range": 4.0, "action_std": 0.3, "smoke": False}
+#: ``--hold`` values and the link hold each names.
+HOLDS = {"zero-order": "zero", "first-order": "first_order"}
 #: Largest seed (NumPy's legacy seeding takes 32 bits).
 MAX_SEED = 2**32 - 1
 #: Run and sweep names: a letter or digit, then letters, digits, ``.``, ``_``, ``+``, ``-``.
@@ -168,9 +174,24 @@ class Config:
     """GAE λ"""
     ent_coef: float = 0.0
     """entropy bonus"""
+    action: str = "threshold"
+    """'threshold': each agent's action scales the threshold of the base rule (--base) by
+    R^a, a in [-1, 1] (action 0 is the base rule exactly); 'binary': broadcast or hold"""
+    base: str = "predictive"
+    """the threshold action's base rule at each λ: 'predictive' or 'mixed' (that family,
+    tuned on tuning seeds, leader split included), 'best' (the lower J_λ of the two), or a
+    SPEC used on every scenario"""
+    action_range: float = 4.0
+    """R > 1: a threshold action's multiplier spans [1/R, R]"""
+    action_std: float = 0.3
+    """initial standard deviation of the threshold action's Gaussian head (PPO explores with it)"""
+    hold: str | None = None
+    """link hold the policy runs on: 'zero-order' or 'first-order' (None: the base rule's for a
+    threshold action, zero-order for a binary one); the saved policy carries it"""
     warm_start: str = "best"
-    """behaviour-clone a trigger before PPO: 'best' (the best tuned zero-order-hold family at
-    each λ, chosen on tuning seeds), a SPEC (e.g. 'etc', 'relative:0.1'), or 'none'"""
+    """behaviour-clone a trigger before PPO: 'best' (binary: the best tuned zero-order-hold
+    family at each λ, chosen on tuning seeds; threshold: start at the base rule, action 0),
+    a SPEC (e.g. 'etc', 'lookahead:0.1:predictive:0.05', DAgger from it), or 'none'"""
     warm_start_steps: int = 2000
     """environment steps (of every sub-env) collected per behaviour-cloning round"""
     warm_start_rounds: int = 2
@@ -182,6 +203,9 @@ class Config:
     """episodes per grid point when the analytic families are tuned (tuning seeds)"""
     quick_eval: bool = False
     """tune short baseline grids only (for smoke tests)"""
+    smoke: bool = False
+    """a smoke run (under two minutes): 4096 agent-steps, one λ, one seed, the first training
+    and evaluation scenario only, quick grids, 2 held-out episodes, no limit; overrides those"""
     out: str = "runs"
     """output directory; the run writes OUT/<run-name>/"""
     resume: str | None = None
@@ -220,6 +244,31 @@ class Config:
                                      f"{', '.join(SCENARIO_NAMES)}")
             if len(set(values)) != len(values):
                 raise ValueError(f"{flag} names a scenario twice")
+        if self.smoke:
+            self.total_timesteps, self.lambdas, self.train_seeds = 4096, self.lambdas[:1], 1
+            self.scenarios, self.eval_scenarios = self.scenarios[:1], self.eval_scenarios[:1]
+            self.quick_eval, self.eval_episodes, self.tune_episodes = True, 2, 2
+            self.warm_start_steps, self.warm_start_rounds = min(self.warm_start_steps, 200), 1
+            self.checkpoint_freq = min(self.checkpoint_freq, self.total_timesteps)
+        if self.action not in ("threshold", "binary"):
+            raise ValueError(f"--action must be 'threshold' or 'binary', got {self.action!r}")
+        if self.hold is not None and self.hold not in HOLDS:
+            raise ValueError(f"--hold must be 'zero-order' or 'first-order', got {self.hold!r}")
+        if self.base not in ("predictive", "mixed", "best"):
+            from baselines.spec import parse_policy
+
+            try:
+                rule = getattr(parse_policy(self.base), "rule", None)
+            except ValueError as exc:
+                raise ValueError(f"--base: {exc}") from None
+            if rule is None:
+                raise ValueError("--base must be predictive, mixed, best or a predictive / "
+                                 f"mixed SPEC (a rule with a threshold), got {self.base!r}")
+        if not (math.isfinite(self.action_range) and self.action_range > 1):
+            raise ValueError(f"--action-range must be a finite number > 1, "
+                             f"got {self.action_range}")
+        if not (math.isfinite(self.action_std) and self.action_std > 0):
+            raise ValueError(f"--action-std must be positive and finite, got {self.action_std}")
         if self.distribution not in (None, "random-dag"):
             raise ValueError("--distribution must be 'random-dag' (or omitted), "
                              f"got {self.distribution!r}")
@@ -417,10 +466,30 @@ def warm_start(model, env, spec: str | list[str], steps: int, seed: int,  # noqa
     specs = [spec] * len(env.sims) if isinstance(spec, str) else list(spec)
     teachers = [parse_policy(s, trust=trust) for s in specs]
     policy = model.policy
+    continuous = env.tasks[0].action.continuous
+    if continuous:   # the teacher's decision is send iff a ≤ log(‖e‖/c)/log R
+        from etc_envs.observation import OBSERVATION_FEATURES
+
+        column = OBSERVATION_FEATURES.index("error_over_base")
+        log_range = math.log(env.tasks[0].action.range)
     optim = torch.optim.Adam(policy.parameters(), lr=1e-3)
     gen = torch.Generator().manual_seed(seed)
     xs: list[np.ndarray] = []
     ys: list[np.ndarray] = []
+
+    def send_probability(x: torch.Tensor) -> torch.Tensor:
+        """The student's probability of broadcasting.
+
+        Binary: its softmax. Threshold: the Gaussian mass below the cut where ``R^a·c``
+        meets ``‖e‖`` (the std held fixed, so the fit moves the mean only).
+        """
+        dist = policy.get_distribution(x).distribution
+        if not continuous:
+            return dist.probs[:, 1]
+        cut = torch.log(x[:, column].clamp_min(1e-6)) / log_range
+        z = (cut - dist.mean[:, 0]) / dist.stddev[:, 0].detach()
+        return torch.special.ndtr(z)
+
     for round_ in range(max(1, int(rounds))):
         obs = env.reset()
         for pol, sim in zip(teachers, env.sims, strict=True):
@@ -431,32 +500,35 @@ def warm_start(model, env, spec: str | list[str], steps: int, seed: int,  # noqa
                                                                           strict=True)])
             xs.append(obs)
             ys.append(labels)
-            if round_ == 0:
-                act = labels
-            else:
-                with torch.no_grad():
-                    act = policy.get_distribution(torch.as_tensor(obs)).distribution.probs
-                    act = act.argmax(-1).numpy()
-            obs, _, _, _ = env.step(np.asarray(act).astype(np.int64))
+            if round_ == 0:   # the teacher acts (its own send mask, whatever the action)
+                obs = env.step_masks(labels)[0]
+                continue
+            with torch.no_grad():
+                dist = policy.get_distribution(torch.as_tensor(obs)).distribution
+                act = dist.mean.numpy() if continuous else dist.probs.argmax(-1).numpy()
+            obs, _, _, _ = env.step(act)
         x = torch.as_tensor(np.concatenate(xs))
-        y = torch.as_tensor(np.concatenate(ys)).long()
+        y = torch.as_tensor(np.concatenate(ys)).float()
         for _ in range(epochs):
             for idx in torch.randperm(len(x), generator=gen).split(batch):
-                loss = -policy.get_distribution(x[idx]).log_prob(y[idx]).mean()
+                p_send = send_probability(x[idx]).clamp(1e-6, 1 - 1e-6)
+                loss = torch.nn.functional.binary_cross_entropy(p_send, y[idx])
                 optim.zero_grad()
                 loss.backward()
                 optim.step()
     with torch.no_grad():
-        pred = policy.get_distribution(x).distribution.probs.argmax(-1)
-    return {"accuracy": float((pred == y).float().mean()),
-            "send_fraction": float(y.float().mean()),
+        pred = send_probability(x) >= 0.5
+    return {"accuracy": float((pred == y.bool()).float().mean()),
+            "send_fraction": float(y.mean()),
             "predicted_send_fraction": float(pred.float().mean())}
 
 
 #: Families a ``--warm-start best`` teacher comes from: the zero-order-hold rules (the
 #: learned policy broadcasts positions only; ``predictive`` needs the first-order hold).
 TEACHER_FAMILIES: tuple[str, ...] = ("etc", "periodic", "mixed", "dynamic")
-_TEACHERS: dict[tuple[str, float, int, bool], str] = {}
+#: Families a threshold action's base rule comes from (the rules with a threshold to scale).
+BASE_FAMILIES: tuple[str, ...] = ("predictive", "mixed")
+_TEACHERS: dict[tuple[str, float, int, bool, str], str] = {}
 
 
 def remember_teachers(teachers: Mapping[str, str]) -> None:
@@ -466,8 +538,9 @@ def remember_teachers(teachers: Mapping[str, str]) -> None:
     tunes the families again.
     """
     for key, spec in teachers.items():
-        name, price, episodes, quick = json.loads(key)
-        _TEACHERS[(str(name), float(price), int(episodes), bool(quick))] = str(spec)
+        name, price, episodes, quick, *fams = json.loads(key)
+        fams = fams[0] if fams else ",".join(TEACHER_FAMILIES)
+        _TEACHERS[(str(name), float(price), int(episodes), bool(quick), str(fams))] = str(spec)
 
 
 def known_teachers() -> dict[str, str]:
@@ -476,42 +549,108 @@ def known_teachers() -> dict[str, str]:
 
 
 def best_teacher(scenario: Any, price: float, *, episodes: int = 8, quick: bool = False,
-                 prices: Sequence[float] = ()) -> str:
-    """The SPEC of the best tuned zero-order-hold rule at ``price`` on ``scenario``.
+                 prices: Sequence[float] = (),
+                 families: Sequence[str] = TEACHER_FAMILIES) -> str:
+    """The SPEC of the best tuned rule of ``families`` at ``price`` on ``scenario``.
 
-    Each family of :data:`TEACHER_FAMILIES` is tuned on the tuning seeds
-    (:func:`etc_envs.experiments.tuning.tune_families`); the teacher is the point tuned for λ
-    with the least ``J_λ = comm_error/ℓ + λ·rate`` *on the tuning seeds*. The held-out seeds
-    are never used (the chosen points are re-evaluated on tuning seeds only). One tuning
-    serves ``price`` and every λ in ``prices`` (each λ's choice does not depend on the
-    others); the teachers are cached per scenario.
+    Each family is tuned on the tuning seeds
+    (:func:`etc_envs.experiments.tuning.tune_families`); the choice is the point with the
+    least ``J_λ = comm_error/ℓ + λ·rate`` *on the tuning seeds*
+    (:func:`~etc_envs.experiments.tuning.best_tuned`). The held-out seeds are never used
+    (the chosen points are re-evaluated on tuning seeds only). One tuning serves ``price``
+    and every λ in ``prices`` (each λ's choice does not depend on the others); the choices
+    are cached per scenario and family set. The default families are the zero-order-hold
+    rules (a binary policy's teacher); a threshold action's base comes from
+    :data:`BASE_FAMILIES`.
     """
-    from etc_envs.experiments.tuning import TUNE_SEED, tune_families
+    from etc_envs.experiments.tuning import TUNE_SEED, best_tuned, tune_families
 
-    key = (scenario.name, float(price), int(episodes), bool(quick))
+    fams = ",".join(families)
+    key = (scenario.name, float(price), int(episodes), bool(quick), fams)
     if key not in _TEACHERS:
         wanted = sorted({float(price), *(float(q) for q in prices)})
-        rows = tune_families(scenario, TEACHER_FAMILIES, tune_episodes=episodes,
+        rows = tune_families(scenario, families, tune_episodes=episodes,
                              eval_episodes=2, eval_seed=TUNE_SEED, prices=wanted, quick=quick)
-        ell = scenario.length_scale
         for lam in wanted:
-            tuned = [r for r in rows if r["family"] in TEACHER_FAMILIES
-                     and any(math.isclose(lam, q) for q in r["tuned_for"])]
-            best = min(tuned, key=lambda r, lam=lam: r["tune_error"] / ell + lam * r["tune_rate"])
-            _TEACHERS[(scenario.name, lam, int(episodes), bool(quick))] = str(best["spec"])
+            best = best_tuned(rows, families, lam, scenario.length_scale)
+            _TEACHERS[(scenario.name, lam, int(episodes), bool(quick), fams)] = str(best["spec"])
     return _TEACHERS[key]
 
 
 def build_model(cfg: Config, env, run_dir: Path):  # noqa: ANN001, ANN201 - SB3 objects
-    """A fresh PPO model with the configuration's hyperparameters (also the base of a resume)."""
+    """A fresh PPO model with the configuration's hyperparameters (also the base of a resume).
+
+    A threshold action gets PPO's Gaussian head with its mean's last layer set to zero, so
+    the untrained policy's most likely action is 0 everywhere: the base rule exactly. PPO,
+    not SAC: it trains on the many sub-envs of one batched core without a replay buffer
+    (~10⁵ transitions per update here), and it is what the binary policies use, so the two
+    action kinds differ in the action only.
+    """
     from stable_baselines3 import PPO
 
     batch_size = max(1, cfg.n_steps * env.num_envs // cfg.n_minibatches)
-    return PPO("MlpPolicy", env, n_steps=cfg.n_steps, batch_size=batch_size,
-               n_epochs=cfg.n_epochs, learning_rate=cfg.learning_rate, gamma=cfg.gamma,
-               gae_lambda=cfg.gae_lambda, ent_coef=cfg.ent_coef, seed=cfg.seed,
-               policy_kwargs={"net_arch": [64, 64]},
-               tensorboard_log=str(run_dir / "tb"), device="cpu", verbose=0)
+    kwargs: dict[str, Any] = {"net_arch": [64, 64]}
+    if cfg.action == "threshold":
+        kwargs["log_std_init"] = math.log(cfg.action_std)
+    model = PPO("MlpPolicy", env, n_steps=cfg.n_steps, batch_size=batch_size,
+                n_epochs=cfg.n_epochs, learning_rate=cfg.learning_rate, gamma=cfg.gamma,
+                gae_lambda=cfg.gae_lambda, ent_coef=cfg.ent_coef, seed=cfg.seed,
+                policy_kwargs=kwargs, tensorboard_log=str(run_dir / "tb"), device="cpu",
+                verbose=0)
+    if cfg.action == "threshold":
+        import torch
+
+        with torch.no_grad():
+            model.policy.action_net.weight.zero_()
+            model.policy.action_net.bias.zero_()
+    return model
+
+
+def task_specs(cfg: Config, price: float, scenarios: Sequence[Any]) -> list[Any]:
+    """The training tasks at ``price``: one per scenario, with its base rule and hold.
+
+    A threshold action's base rule on each scenario is ``cfg.base`` (a family tuned on the
+    tuning seeds for ``price``, :func:`best_teacher`, or a SPEC).
+    """
+    from baselines.spec import parse_policy
+    from etc_envs.task import TaskSpec
+
+    hold = HOLDS.get(str(cfg.hold)) if cfg.hold else None
+    out = []
+    for sc in scenarios:
+        base = None
+        if cfg.action == "threshold":
+            base = parse_policy(base_spec(cfg, sc, price)).rule()
+        out.append(TaskSpec.from_kwargs(
+            sc, price=price, reward=cfg.reward,  # type: ignore[arg-type]
+            objective=cfg.objective,  # type: ignore[arg-type]
+            safety_threshold=cfg.safety_threshold, action=cfg.action,  # type: ignore[arg-type]
+            base=base, action_range=cfg.action_range,
+            hold=hold if hold is not None else (None if base else "zero")))
+    return out
+
+
+def base_spec(cfg: Config, scenario: Any, price: float) -> str:
+    """The SPEC of the threshold action's base rule on ``scenario`` at ``price``."""
+    if cfg.base not in ("predictive", "mixed", "best"):
+        return cfg.base
+    families = BASE_FAMILIES if cfg.base == "best" else (cfg.base,)
+    return best_teacher(scenario, price, episodes=cfg.tune_episodes, quick=cfg.quick_eval,
+                        prices=cfg.lambdas, families=families)
+
+
+def policy_meta(cfg: Config, price: float, tasks: Sequence[Any]) -> dict[str, Any]:
+    """What the saved zip carries besides its weights (:func:`baselines.read_policy_meta`)."""
+    from etc_envs.observation import OBSERVATION_FEATURES
+
+    meta: dict[str, Any] = {"action": cfg.action, "hold": tasks[0].hold, "price": price,
+                            "features": list(OBSERVATION_FEATURES),
+                            "trained_on": [t.scenario.name for t in tasks]}
+    if cfg.action == "threshold":
+        meta.update(action_range=cfg.action_range,
+                    bases={t.scenario.name: t.base.spec for t in tasks},
+                    base_family=tasks[0].base.spec.split(":")[0])
+    return meta
 
 
 def model_tag(cfg: Config, price: float) -> str:
@@ -554,11 +693,8 @@ def train_one(cfg: Config, price: float, run_dir: Path,
     done = 0 if start is None else start.num_timesteps
     # a resumed run's environments continue from fresh seeds, not the first episodes again
     scenarios = training_scenarios(cfg)
-    env = VecMonitor(TriggerVecEnv(scenarios, teams=cfg.teams, price=price,
-                                   reward=cfg.reward,  # type: ignore[arg-type]
-                                   safety_threshold=cfg.safety_threshold,
-                                   seed=cfg.seed + done,
-                                   objective=cfg.objective))  # type: ignore[arg-type]
+    tasks = task_specs(cfg, price, scenarios)
+    env = VecMonitor(TriggerVecEnv(tasks, teams=cfg.teams, seed=cfg.seed + done))
     model = build_model(cfg, env, run_dir)
     if start is not None:
         try:
@@ -570,6 +706,9 @@ def train_one(cfg: Config, price: float, run_dir: Path,
         model.num_timesteps = start.num_timesteps
         model._n_updates = start.n_updates
         print(f"resuming {tag} from {start.path} at {model.num_timesteps} agent-steps")
+    elif cfg.action == "threshold" and cfg.warm_start == "best":
+        bases = ", ".join(dict.fromkeys(t.base.spec for t in tasks))
+        print(f"{tag}: starts at its base rule ({bases}): action 0")
     elif cfg.warm_start != "none":
         specs: str | list[str] = cfg.warm_start
         if cfg.warm_start == "best":
@@ -588,7 +727,7 @@ def train_one(cfg: Config, price: float, run_dir: Path,
         callback = AtomicCheckpoint.make(every, ckpt_dir, tag)
         model.learn(remaining, callback=callback, tb_log_name=tag,
                     reset_num_timesteps=False, progress_bar=cfg.progress)
-    save_model_atomic(model, model_path)
+    save_model_atomic(model, model_path, meta=policy_meta(cfg, price, tasks))
     env.close()
     return model_path
 
@@ -619,15 +758,17 @@ def resume_config(cli: Config, given: set[str]) -> Config:
     if not isinstance(old, dict):
         raise ValueError(f"--resume: {saved} is not a JSON object")
     names = {f.name for f in dataclasses.fields(Config)}
-    unknown, missing = sorted(set(old) - names), sorted(names - set(old) - RESUME_OPTIONAL)
+    unknown = sorted(set(old) - names)
+    missing = sorted(names - set(old) - RESUME_OPTIONAL - set(RESUME_LEGACY))
     if unknown:
         raise ValueError(f"--resume: {saved} has unknown fields: {', '.join(unknown)}")
     if missing:
         raise ValueError(f"--resume: {saved} is incomplete, it lacks {', '.join(missing)}")
     keep = {k: getattr(cli, k) for k in given & RESUME_OVERRIDES}
     keep["trust_policy_file"] = cli.trust_policy_file  # never from the saved file
+    legacy = {k: v for k, v in RESUME_LEGACY.items() if k not in old}
     try:
-        return Config(**{**old, **keep, "resume": cli.resume})
+        return Config(**{**legacy, **old, **keep, "resume": cli.resume})
     except ValueError as exc:
         raise ValueError(f"--resume: {saved} is invalid: {exc}") from None
 

@@ -8,8 +8,9 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
+from etc_envs.actions import Action
 from etc_envs.core import MESSAGE_KEYS, Simulator, StepResult
-from etc_envs.observation import OBS_CLIP, OBS_DIM
+from etc_envs.observation import OBS_CLIP, OBS_DIM, observe
 from etc_envs.render import Renderer
 from etc_envs.scenarios import Scenario
 from etc_envs.task import TaskSpec, core_seed, spec_from
@@ -24,9 +25,34 @@ def binary_actions(actions: Any, shape: tuple[int, ...]) -> np.ndarray:
     send = np.asarray(actions)
     if send.shape != shape:
         raise ValueError(f"actions have shape {send.shape}, expected {shape}")
-    if not ((send == 0) | (send == 1)).all():  # np.isin costs ~50 µs on 11 entries
-        raise ValueError("actions must be 0 (hold) or 1 (broadcast)")
-    return send.astype(bool)
+    return Action().send_mask(None, send)  # type: ignore[arg-type] - binary needs no sim
+
+
+def send_mask(task: TaskSpec, sim: Simulator, actions: Any,
+              shape: tuple[int, ...]) -> np.ndarray:
+    """The ``(B, n+1)`` send mask of a task's actions given in ``shape``.
+
+    Raises:
+        ValueError: actions of another shape, or values the task's action does not take.
+    """
+    a = np.asarray(actions)
+    if a.shape != shape:
+        raise ValueError(f"actions have shape {a.shape}, expected {shape}")
+    return task.action.send_mask(sim, a.reshape(sim.num_envs, sim.n + 1))
+
+
+def agent_action_space(action: Action) -> spaces.Space:
+    """One agent's action: ``Discrete(2)``, or a ``Box(−1, 1, (1,))`` threshold action."""
+    if action.continuous:
+        return spaces.Box(-1.0, 1.0, (1,), np.float32)
+    return spaces.Discrete(2)
+
+
+def team_action_space(action: Action, n_agents: int) -> spaces.Space:
+    """Every agent's action: ``MultiBinary(n)``, or ``Box(−1, 1, (n,))`` threshold actions."""
+    if action.continuous:
+        return spaces.Box(-1.0, 1.0, (n_agents,), np.float32)
+    return spaces.MultiBinary(n_agents)
 
 
 def check_render_mode(render_mode: str | None) -> str | None:
@@ -121,6 +147,10 @@ class CoreAdapter:
     def reward_mode(self) -> str:
         """``"team"`` or ``"local"``."""
         return self.task.reward.mode
+
+    def _observe(self) -> np.ndarray:
+        """Every team's observations, ``(B, n+1, OBS_DIM)`` (with the task's base rule)."""
+        return observe(self.sim, self.task.base)
 
     def _reset_core(self, seed: int | None) -> None:
         """Reset every team of the core: ``seed`` through :func:`etc_envs.task.core_seed`."""

@@ -8,7 +8,6 @@ from typing import Any
 
 import gymnasium
 import numpy as np
-from gymnasium import spaces
 from gymnasium.envs.registration import EnvSpec
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
@@ -19,12 +18,12 @@ from etc_envs.envs._common import (
     RENDER_FPS,
     RENDER_MODES,
     CoreAdapter,
-    binary_actions,
     scalar_extras,
+    send_mask,
     step_info,
+    team_action_space,
     team_observation_space,
 )
-from etc_envs.observation import observe
 from etc_envs.task import TaskSpec, check_seed, core_seed
 
 __all__ = ["LeaderFollowerEnv", "LeaderFollowerVectorEnv"]
@@ -111,7 +110,7 @@ class LeaderFollowerEnv(CoreAdapter, gymnasium.Env):
         self._init_core(1, task, task_kwargs, render_mode)
         if self.task.reward.mode != "team":
             raise ValueError("the Gymnasium env has one agent: its reward mode is 'team'")
-        self.action_space = spaces.MultiBinary(self.sim.n + 1)
+        self.action_space = team_action_space(self.task.action, self.sim.n + 1)
         self.observation_space = team_observation_space(self.sim.n + 1)
         self._over = True
 
@@ -142,7 +141,7 @@ class LeaderFollowerEnv(CoreAdapter, gymnasium.Env):
         self._over = False
         if self.render_mode == "human":
             self.render()
-        return observe(self.sim)[0], self._info(None)
+        return self._observe()[0], self._info(None)
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Broadcast for the agents whose entry of ``action`` is 1, advance by ``dt``.
@@ -156,10 +155,10 @@ class LeaderFollowerEnv(CoreAdapter, gymnasium.Env):
         Raises:
             RuntimeError: the episode is over (or was never started): call :meth:`reset`.
         """
-        send = binary_actions(action, self.action_space.shape)
+        send = send_mask(self.task, self.sim, action, self.action_space.shape)
         if self._over:
             raise RuntimeError("the episode is over: call reset() before step()")
-        result = self.sim.step(send[None])
+        result = self.sim.step(send)
         self._last_sent = result.sent[0]
         reward = float(self.task.reward.compute(self.sim, result)[0, 0])
         terminated = bool(result.diverged[0])
@@ -167,7 +166,7 @@ class LeaderFollowerEnv(CoreAdapter, gymnasium.Env):
         self._over = terminated or truncated
         if self.render_mode == "human":
             self.render()
-        return observe(self.sim)[0], reward, terminated, truncated, self._info(result)
+        return self._observe()[0], reward, terminated, truncated, self._info(result)
 
     def _info(self, result: StepResult | None) -> dict[str, Any]:
         info = step_info(self.sim, result)
@@ -253,7 +252,7 @@ class LeaderFollowerVectorEnv(CoreAdapter, gymnasium.vector.VectorEnv):
             raise ValueError("the Gymnasium env has one agent per team: its reward mode is "
                              "'team'")
         self.num_envs = self.sim.num_envs
-        self.single_action_space = spaces.MultiBinary(self.sim.n + 1)
+        self.single_action_space = team_action_space(self.task.action, self.sim.n + 1)
         self.single_observation_space = team_observation_space(self.sim.n + 1)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
@@ -290,7 +289,7 @@ class LeaderFollowerVectorEnv(CoreAdapter, gymnasium.vector.VectorEnv):
             self.sim.reset(indices=None if rows.size == self.num_envs else rows)
         self._ended[rows] = False
         self._last_sent = None
-        return observe(self.sim), self._infos(None)
+        return self._observe(), self._infos(None)
 
     @staticmethod
     def _core_seed(seed: int | None) -> int:
@@ -339,7 +338,7 @@ class LeaderFollowerVectorEnv(CoreAdapter, gymnasium.vector.VectorEnv):
         Raises:
             RuntimeError: with ``DISABLED`` autoreset, an ended environment was not reset.
         """
-        send = binary_actions(actions, self.action_space.shape)
+        send = send_mask(self.task, self.sim, actions, self.action_space.shape)
         mode = self.autoreset_mode
         pending = np.flatnonzero(self._ended)
         if mode == AutoresetMode.DISABLED and pending.size:
@@ -365,7 +364,7 @@ class LeaderFollowerVectorEnv(CoreAdapter, gymnasium.vector.VectorEnv):
         if mode == AutoresetMode.SAME_STEP and ended.any():
             done = np.flatnonzero(ended)
             final_obs = np.empty(self.num_envs, dtype=object)
-            stepped = observe(self.sim)
+            stepped = self._observe()
             for i in done:
                 final_obs[i] = stepped[i]
             final_info = {k: v for k, v in infos.items() if not k.startswith("_")}
@@ -375,12 +374,12 @@ class LeaderFollowerVectorEnv(CoreAdapter, gymnasium.vector.VectorEnv):
             _copy_rows(infos, self._infos(None), done)
             infos.update({"final_obs": final_obs, "_final_obs": ended.copy(),
                           "final_info": final_info, "_final_info": ended.copy()})
-            obs = observe(self.sim)
+            obs = self._observe()
             self._ended[:] = False
         else:
             self._ended = ended
         self._last_sent = result.sent
-        return (observe(self.sim) if obs is None else obs, rewards, terminated, truncated,
+        return (self._observe() if obs is None else obs, rewards, terminated, truncated,
                 infos)
 
     def _infos(self, result: StepResult | None) -> dict[str, Any]:

@@ -16,10 +16,12 @@ from etc_envs.envs._common import (
     RENDER_FPS,
     RENDER_MODES,
     CoreAdapter,
+    agent_action_space,
     agent_observation_space,
     binary_actions,
+    send_mask,
 )
-from etc_envs.observation import OBS_CLIP, OBS_DIM, observe
+from etc_envs.observation import OBS_CLIP, OBS_DIM
 from etc_envs.task import TaskSpec, check_seed
 
 __all__ = ["LeaderFollowerParallelEnv", "parallel_env", "raw_env", "env", "LEGACY_AGENT_NAMES"]
@@ -160,7 +162,8 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
         self.possible_agents = ["leader_0"] + [f"robot_{i}" for i in range(1, n + 1)]
         self.agents: list[str] = []
         self.observation_spaces = {a: agent_observation_space() for a in self.possible_agents}
-        self.action_spaces = {a: spaces.Discrete(2) for a in self.possible_agents}
+        self.action_spaces = {a: agent_action_space(self.task.action)
+                              for a in self.possible_agents}
         #: Global state for centralised critics: every agent's observation, flattened.
         self.state_space = spaces.Box(-OBS_CLIP, OBS_CLIP, ((n + 1) * OBS_DIM,), np.float32)
 
@@ -168,7 +171,7 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
         """The observation space of ``agent`` (the same object on every call)."""
         return self.observation_spaces[agent]
 
-    def action_space(self, agent: str) -> spaces.Discrete:
+    def action_space(self, agent: str) -> spaces.Space:
         """The action space of ``agent`` (the same object on every call)."""
         return self.action_spaces[agent]
 
@@ -199,7 +202,8 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
         """Apply every live agent's broadcast decision and advance the core by ``dt``.
 
         Args:
-            actions: ``{agent: 0 or 1}`` for every live agent.
+            actions: ``{agent: 0 or 1}`` for every live agent (a threshold action: one
+                number in ``[−1, 1]`` each, :mod:`etc_envs.actions`).
 
         Returns:
             Observations, rewards, terminations, truncations and infos, one entry per agent
@@ -217,6 +221,13 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
             raise ValueError(f"actions must cover exactly the live agents: missing {missing}, "
                              f"unknown {unknown}")
         values = [actions[a] for a in self.possible_agents]
+        if self.task.action.continuous:
+            values = [np.asarray(v, dtype=float).reshape(-1) for v in values]
+            if any(v.shape != (1,) for v in values):
+                raise ValueError("threshold actions are one number per agent")
+            send = send_mask(self.task, self.sim, np.concatenate(values)[None],
+                             (1, len(self.possible_agents)))
+            return self._advance(send)
         try:   # the common case, plain 0/1 scalars, without numpy's per-call overhead
             ok = all(v == 0 or v == 1 for v in values) and not any(
                 isinstance(v, (str, bytes, np.ndarray)) for v in values)
@@ -226,6 +237,11 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
             send = np.array([values], dtype=bool)
         else:   # checks shapes and values and says what is wrong
             send = binary_actions([values], (1, len(self.possible_agents)))
+        return self._advance(send)
+
+    def _advance(self, send: np.ndarray
+                 ) -> tuple[ObsDict, dict[str, float], dict[str, bool], dict[str, bool], InfoDict]:
+        """Step the core with the ``(1, n+1)`` send mask; the parallel API's return value."""
         result = self.sim.step(send)
         self._last_sent = result.sent[0]
         rewards = self.task.reward.compute(self.sim, result)[0]
@@ -244,7 +260,7 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
         return obs, reward_dict, terminations, truncations, infos
 
     def _observations(self) -> ObsDict:
-        return dict(zip(self.possible_agents, observe(self.sim)[0], strict=True))
+        return dict(zip(self.possible_agents, self._observe()[0], strict=True))
 
     def _infos(self, result: StepResult | None) -> InfoDict:
         sim = self.sim
@@ -269,7 +285,7 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
 
     def state(self) -> np.ndarray:
         """Every agent's observation, flattened: ``((n+1)·OBS_DIM,)`` float32."""
-        return observe(self.sim)[0].ravel()
+        return self._observe()[0].ravel()
 
     def close(self) -> None:
         """Close the render window, if any."""

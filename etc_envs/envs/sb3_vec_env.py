@@ -24,7 +24,7 @@ from stable_baselines3.common.vec_env.base_vec_env import (
 
 from etc_envs.checks import integer
 from etc_envs.core import Simulator
-from etc_envs.envs._common import agent_observation_space, binary_actions
+from etc_envs.envs._common import agent_action_space, agent_observation_space
 from etc_envs.observation import OBS_DIM, observe
 from etc_envs.scenarios import Scenario
 from etc_envs.task import TaskSpec, check_seed, core_seed, spec_from
@@ -93,6 +93,10 @@ class TriggerVecEnv(VecEnv):
         rewards = {t.reward for t in self.tasks}
         if len(rewards) > 1:
             raise ValueError(f"every task of one TriggerVecEnv shares its reward, got {rewards}")
+        kinds = {(t.action.kind, t.action.range) for t in self.tasks}
+        if len(kinds) > 1:
+            raise ValueError("every task of one TriggerVecEnv shares its action kind and "
+                             f"range, got {sorted(kinds)}")
         try:
             teams = integer(teams, "teams", minimum=1)
         except TypeError as exc:
@@ -106,10 +110,11 @@ class TriggerVecEnv(VecEnv):
         self.sims: list[Simulator] = [t.make_simulator(num_envs=teams) for t in self.tasks]
         sizes = [sim.num_envs * (sim.n + 1) for sim in self.sims]
         self._bounds = np.concatenate([[0], np.cumsum(sizes)])
-        super().__init__(int(self._bounds[-1]), agent_observation_space(), gym.spaces.Discrete(2))
+        super().__init__(int(self._bounds[-1]), agent_observation_space(),
+                         agent_action_space(self.tasks[0].action))
         if seed is not None:   # (SB3's seed(None) would draw from NumPy's global generator)
             self.seed(seed)
-        self._actions = np.zeros(self.num_envs, dtype=bool)
+        self._actions = np.zeros(self.num_envs, dtype=self.action_space.dtype)
 
     @property
     def scenarios(self) -> list[Scenario]:
@@ -141,9 +146,34 @@ class TriggerVecEnv(VecEnv):
         return self._observe()
 
     def step_async(self, actions: np.ndarray) -> None:  # noqa: D102
-        self._actions = binary_actions(np.asarray(actions).reshape(-1), (self.num_envs,))
+        actions = np.asarray(actions)
+        if actions.size != self.num_envs:
+            raise ValueError(f"actions have shape {actions.shape}, expected ({self.num_envs},)")
+        self._actions = actions.reshape(-1)
 
     def step_wait(self) -> VecEnvStepReturn:  # noqa: D102
+        sends = []
+        for k, (sim, task) in enumerate(zip(self.sims, self.tasks, strict=True)):
+            lo, hi = int(self._bounds[k]), int(self._bounds[k + 1])
+            acts = self._actions[lo:hi].reshape(sim.num_envs, sim.n + 1)
+            sends.append(task.action.send_mask(sim, acts))
+        return self._advance(sends)
+
+    def step_masks(self, send: np.ndarray) -> VecEnvStepReturn:
+        """Step with broadcast decisions ``(num_envs,)`` themselves, whatever the action kind.
+
+        What a teacher does on a threshold-action env (:func:`etc_envs.training.warm_start`):
+        its decisions are not a function of one threshold multiplier.
+        """
+        send = np.asarray(send, dtype=bool).reshape(-1)
+        if send.size != self.num_envs:
+            raise ValueError(f"send mask has {send.size} entries, expected {self.num_envs}")
+        return self._advance([send[int(self._bounds[k]):int(self._bounds[k + 1])]
+                              .reshape(sim.num_envs, sim.n + 1)
+                              for k, sim in enumerate(self.sims)])
+
+    def _advance(self, sends: list[np.ndarray]) -> VecEnvStepReturn:
+        """Step every simulator with its ``(B, n+1)`` send mask; SB3's step return."""
         obs = np.empty((self.num_envs, OBS_DIM), dtype=np.float32)
         rewards = np.empty(self.num_envs, dtype=np.float32)
         dones = np.zeros(self.num_envs, dtype=bool)
@@ -151,9 +181,10 @@ class TriggerVecEnv(VecEnv):
         for k, sim in enumerate(self.sims):
             lo, hi = int(self._bounds[k]), int(self._bounds[k + 1])
             n1 = sim.n + 1
-            result = sim.step(self._actions[lo:hi].reshape(sim.num_envs, n1))
+            task = self.tasks[k]
+            result = sim.step(sends[k])
             rewards[lo:hi] = self.reward.compute(sim, result).ravel()
-            block = observe(sim).reshape(-1, OBS_DIM)
+            block = observe(sim, task.base).reshape(-1, OBS_DIM)
             finished = np.flatnonzero(result.truncated | result.diverged)
             if finished.size:
                 rows = (finished[:, None] * n1 + np.arange(n1)).ravel()
@@ -166,7 +197,7 @@ class TriggerVecEnv(VecEnv):
                     if diverged:
                         infos[lo + r]["diverged"] = True
                 sim.reset(indices=finished)
-                block = observe(sim).reshape(-1, OBS_DIM)
+                block = observe(sim, task.base).reshape(-1, OBS_DIM)
             obs[lo:hi] = block
             forced = np.flatnonzero(result.forced.ravel())
             for r in forced:
@@ -264,4 +295,5 @@ class TriggerVecEnv(VecEnv):
         return self._renderer.render(self.sims[k], team)
 
     def _observe(self) -> np.ndarray:
-        return np.concatenate([observe(sim).reshape(-1, OBS_DIM) for sim in self.sims])
+        return np.concatenate([observe(sim, task.base).reshape(-1, OBS_DIM)
+                               for sim, task in zip(self.sims, self.tasks, strict=True)])

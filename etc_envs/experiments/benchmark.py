@@ -37,6 +37,7 @@ from etc_envs.experiments.tuning import (
     EVAL_SEED,
     FAMILIES,
     TUNE_SEED,
+    best_tuned,
     tune_families,
 )
 from etc_envs.scenarios import Scenario
@@ -153,6 +154,9 @@ def run_benchmark(scenarios: Sequence[Scenario], out_dir: str | Path, *,
                 f"it runs on teams of at most {LIMIT_MAX_AGENTS} unless asked)")}
         for label, policy in policies.items():
             pol = parse_policy(policy) if isinstance(policy, str) else policy
+            if getattr(pol, "continuous", False):   # a learned threshold policy's base rule
+                pol = pol.for_scenario(scenario, fallback=_base_fallback(
+                    pol, tuned, prices.get(label), scenario))
             points.append({**evaluate_policy_row(
                 scenario, pol, label=label, episodes=eval_episodes, seed=eval_seed,
                 safety_threshold=safety_threshold, price=prices.get(label)),
@@ -172,6 +176,21 @@ def run_benchmark(scenarios: Sequence[Scenario], out_dir: str | Path, *,
     (out / "points.json").write_text(json.dumps(points, indent=0, default=_default))
     (out / "limit.json").write_text(json.dumps(limits, indent=0, default=_default))
     return points, report
+
+
+def _base_fallback(policy: Any, tuned: Sequence[dict[str, Any]], price: float | None,
+                   scenario: Scenario) -> str | None:
+    """The base rule a threshold policy gets where its zip holds none for ``scenario``.
+
+    The benchmark's own tuning of the policy's base family at its λ: the point with the least
+    ``J_λ`` on the tuning seeds (:func:`~etc_envs.experiments.tuning.best_tuned`), so a
+    policy evaluated on a scenario it never saw scales that scenario's tuned rule.
+    """
+    price = policy.price if price is None else price
+    family = getattr(policy, "base_family", None)
+    if price is None or family is None:
+        return None
+    return str(best_tuned(tuned, [family], float(price), scenario.length_scale)["spec"])
 
 
 def _default(value: Any) -> Any:

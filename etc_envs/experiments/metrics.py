@@ -339,6 +339,7 @@ def evaluate(scenario: Scenario, policy: Policy, *, episodes: int = 10, seed: in
     """
     if int(episodes) < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
+    policy = bind_policy(policy, scenario)
     hold = getattr(policy, "hold", None)
     if hold is not None and scenario.hold != hold:
         scenario = scenario.with_links(hold=hold)  # the rule's protocol (predictive: velocity)
@@ -358,6 +359,15 @@ def evaluate(scenario: Scenario, policy: Policy, *, episodes: int = 10, seed: in
     result["seed"] = int(seed)
     result["policy"] = getattr(policy, "spec", repr(policy))
     return result
+
+
+def bind_policy(policy: Policy, scenario: Scenario) -> Policy:
+    """``policy.for_scenario(scenario)`` where it has one, else ``policy``.
+
+    A learned threshold policy binds its base rule for the scenario that way.
+    """
+    bind = getattr(policy, "for_scenario", None)
+    return policy if bind is None else bind(scenario)
 
 
 def rollout_stats(sim: Simulator, policy: Policy, *, progress: bool = False
@@ -418,6 +428,7 @@ def evaluate_many(scenario: Scenario, policies: list, *, episodes: int, seed: in
     episodes = int(episodes)
     out: list[dict[str, np.ndarray] | None] = [None] * len(policies)
     groups: dict[tuple, list[int]] = {}
+    policies = [bind_policy(pol, scenario) for pol in policies]
     for k, pol in enumerate(policies):
         stackable = getattr(pol, "stackable", False)
         key = (type(pol), getattr(pol, "hold", None)) if stackable else ("single", k)

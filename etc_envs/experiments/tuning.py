@@ -42,8 +42,8 @@ from etc_envs.experiments.metrics import evaluate_many, pareto_mask
 from etc_envs.experiments.stats import bootstrap_ci
 from etc_envs.scenarios import Scenario
 
-__all__ = ["FAMILIES", "TUNED_FAMILIES", "family_grid", "family_space", "Param", "Space",
-           "Search", "search_family", "front_shift", "tune_families", "point_row",
+__all__ = ["best_tuned", "FAMILIES", "TUNED_FAMILIES", "family_grid", "family_space", "Param",
+           "Space", "Search", "search_family", "front_shift", "tune_families", "point_row",
            "evaluate_specs", "TUNE_SEED", "EVAL_SEED", "DEFAULT_PRICES"]
 
 #: Every swept family, in report order.
@@ -414,6 +414,23 @@ def _figures(stats: Sequence[dict[str, np.ndarray]]
     err = np.array([_mean(st, "comm_error") for st in stats])
     ok = np.array([not st["diverged"].any() for st in stats]) & np.isfinite(err)
     return rate, err, ok
+
+
+def best_tuned(rows: Sequence[dict[str, Any]], families: Iterable[str], price: float,
+               length_scale: float) -> dict[str, Any]:
+    """The row of ``families`` with the least ``J_λ`` *on the tuning seeds*.
+
+    ``J_λ = tune_error/ℓ + λ·tune_rate`` over the rows of :func:`tune_families` (its front
+    points and each λ's J-best point), so the choice never reads a held-out figure.
+
+    Raises:
+        ValueError: no row of those families.
+    """
+    families = set(families)
+    rows = [r for r in rows if r["family"] in families and "tune_error" in r]
+    if not rows:
+        raise ValueError(f"no tuned row of {sorted(families)}")
+    return min(rows, key=lambda r: r["tune_error"] / length_scale + price * r["tune_rate"])
 
 
 def tune_families(scenario: Scenario, families: Iterable[str] = FAMILIES, *,

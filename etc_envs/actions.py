@@ -1,0 +1,142 @@
+"""What an agent's action means: a broadcast decision, or a multiplier on a base rule's threshold.
+
+Two action kinds, one per :class:`~etc_envs.task.TaskSpec`:
+
+- ``"binary"`` (the default): ``0`` holds, ``1`` broadcasts.
+- ``"threshold"`` (a residual on a tuned rule): agent ``i``'s action ``a_i ∈ [−1, 1]``
+  scales the base rule's threshold by ``m_i = R^{a_i}`` (``R`` = :attr:`Action.range`), and
+  the agent broadcasts when ``‖e_i‖ ≥ m_i·c_i(t)``. **Action 0 is the base rule exactly**
+  (``m = 1.0`` and ``c·1.0 == c`` in floating point), so a policy starts at the tuned rule and
+  is judged by whether it improves on it; it cannot stop broadcasting, since its threshold is
+  at most ``R`` times the rule's.
+
+The base rule is a :class:`ThresholdRule`: ``‖e_i‖ ≥ σ‖z_i‖ + c`` for followers and
+``‖e_L‖ ≥ c_L`` for the leader, which covers ``predictive:Δ[,leader=C]`` (σ = 0, on the
+first-order hold) and ``mixed:σ,c0[,leader=C]`` (:meth:`baselines.Predictive.rule`,
+:meth:`baselines.MixedThreshold.rule`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Literal
+
+import numpy as np
+
+from etc_envs.checks import real, short
+
+if TYPE_CHECKING:
+    from etc_envs.core import Simulator
+
+__all__ = ["ACTION_KINDS", "ActionKind", "ThresholdRule", "Action", "error_norm"]
+
+ActionKind = Literal["binary", "threshold"]
+#: The action kinds, in the order the command line lists them.
+ACTION_KINDS: tuple[str, ...] = ("binary", "threshold")
+
+
+def error_norm(sim: Simulator) -> np.ndarray:
+    """``‖e_i‖`` per agent ``(B, n+1)``, from the simulator's per-step cache when it has one."""
+    cached = getattr(sim, "sampling_error_norm", None)
+    if cached is not None:
+        return cached()
+    return np.linalg.norm(sim.sampling_error(), axis=-1)
+
+
+@dataclass(frozen=True)
+class ThresholdRule:
+    """A send-on-delta rule: followers at ``‖e_i‖ ≥ σ‖z_i‖ + level``, the leader at its own.
+
+    The leader broadcasts at ``‖e_L‖ ≥ leader``.
+
+    Attributes:
+        level: the followers' absolute threshold (scenario units), > 0.
+        leader: the leader's threshold, > 0.
+        sigma: the followers' relative part σ ≥ 0 (``z_i`` their local disagreement).
+        hold: the link hold the rule was tuned on (``"first_order"`` for ``predictive``).
+        spec: the policy SPEC the rule came from (for reports).
+    """
+
+    level: float
+    leader: float
+    sigma: float = 0.0
+    hold: str | None = None
+    spec: str = ""
+
+    def __post_init__(self) -> None:
+        for name in ("level", "leader"):
+            object.__setattr__(self, name, real(getattr(self, name), name, minimum=0.0,
+                                                open_min=True))
+        object.__setattr__(self, "sigma", real(self.sigma, "sigma", minimum=0.0))
+        if self.hold not in (None, "zero", "first_order"):
+            raise ValueError(f"hold must be None, 'zero' or 'first_order', got {self.hold!r}")
+
+    def thresholds(self, sim: Simulator) -> np.ndarray:
+        """Each agent's threshold now, ``(B, n+1)`` (the leader in column 0)."""
+        out = np.empty((sim.num_envs, sim.n + 1))
+        out[:, 0] = self.leader
+        if self.sigma:
+            z = np.linalg.norm(sim.local_disagreement(), axis=-1)
+            with np.errstate(over="ignore"):
+                out[:, 1:] = self.sigma * z + self.level
+        else:
+            out[:, 1:] = self.level
+        return out
+
+    def send(self, sim: Simulator, multipliers: np.ndarray | float = 1.0) -> np.ndarray:
+        """The rule's send mask with each threshold scaled by ``multipliers`` (``(B, n+1)``)."""
+        return error_norm(sim) >= self.thresholds(sim) * multipliers
+
+
+@dataclass(frozen=True)
+class Action:
+    """The action kind of a task and, for ``"threshold"``, its base rule and range.
+
+    Attributes:
+        kind: ``"binary"`` or ``"threshold"``.
+        base: the :class:`ThresholdRule` a threshold action scales (required for it).
+        range: ``R > 1``: the multiplier ``R^a`` spans ``[1/R, R]``.
+    """
+
+    kind: ActionKind = "binary"
+    base: ThresholdRule | None = None
+    range: float = 4.0
+
+    def __post_init__(self) -> None:
+        if self.kind not in ACTION_KINDS:
+            raise ValueError(f"action kind must be one of {ACTION_KINDS}, got {short(self.kind)}")
+        object.__setattr__(self, "range", real(self.range, "action range", minimum=1.0,
+                                               open_min=True))
+        if self.kind == "threshold" and not isinstance(self.base, ThresholdRule):
+            raise ValueError("a threshold action needs a base rule (a ThresholdRule, e.g. "
+                             "baselines.Predictive(delta).rule()), got "
+                             f"{short(self.base)}")
+        if self.kind == "binary" and self.base is not None:
+            raise ValueError("a binary action takes no base rule")
+
+    @property
+    def continuous(self) -> bool:
+        """Whether actions are real numbers (``"threshold"``)."""
+        return self.kind == "threshold"
+
+    def multipliers(self, actions: np.ndarray) -> np.ndarray:
+        """``R^a`` for actions clipped to ``[−1, 1]`` (NaN counts as 0: the base rule)."""
+        a = np.nan_to_num(np.asarray(actions, dtype=float), nan=0.0)
+        return np.exp(np.clip(a, -1.0, 1.0) * math.log(self.range))
+
+    def send_mask(self, sim: Simulator, actions: Any) -> np.ndarray:
+        """The ``(B, n+1)`` send mask of ``actions`` (already of that shape).
+
+        Raises:
+            ValueError: binary actions other than 0/1, or non-numeric threshold actions.
+        """
+        a = np.asarray(actions)
+        if not self.continuous:
+            if not ((a == 0) | (a == 1)).all():  # np.isin costs ~50 µs on 11 entries
+                raise ValueError("actions must be 0 (hold) or 1 (broadcast)")
+            return a.astype(bool)
+        if a.dtype.kind not in "fiub":
+            raise ValueError(f"threshold actions must be numbers, got dtype {a.dtype}")
+        assert self.base is not None
+        return self.base.send(sim, self.multipliers(a))
