@@ -260,7 +260,7 @@ def test_make_without_import_in_subprocess():
             "e = gym.make('etc_envs:etc_envs/LeaderFollower-v0', scenario='paper-sim-all', "
             "horizon=0.05)\n"
             "obs, info = e.reset(seed=0)\n"
-            "assert obs.shape == (11, 12), obs.shape\n"
+            "assert obs.shape == (11, 18), obs.shape\n"
             "print('ok')\n")
     path = os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])
     out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True,

@@ -15,6 +15,7 @@ import etc_envs  # noqa: F401  (registers the ids)
 from etc_envs.envs import leader_follower_v0
 from etc_envs.envs.gym_env import LeaderFollowerVectorEnv
 from etc_envs.envs.sb3_vec_env import TriggerVecEnv
+from etc_envs.observation import OBS_DIM
 from etc_envs.scenarios import make_scenario
 
 ID = "etc_envs/LeaderFollower-v0"
@@ -66,7 +67,7 @@ def test_same_step_autoreset_returns_final_observations():
         assert not truncs.any() and "final_obs" not in infos
     obs, _, terms, truncs, infos = venv.step(ones)
     assert truncs.all() and not terms.any()
-    assert infos["_final_obs"].all() and infos["final_obs"][0].shape == (5, 12)
+    assert infos["_final_obs"].all() and infos["final_obs"][0].shape == (5, OBS_DIM)
     assert infos["final_info"]["t"] == pytest.approx([0.05, 0.05])
     # the returned observation is the reset one (time feature back at 0), the final one not
     np.testing.assert_array_equal(obs[:, :, 10], 0.0)

@@ -322,3 +322,34 @@ def test_interpolate_rate_reads_the_front_in_log_log():
     for outside in (0.2, 0.0005):   # beyond the front: not a number, never an extrapolation
         assert np.isnan(interpolate_rate(rate, error, outside))
     assert np.isnan(interpolate_rate(np.zeros(2), np.array([0.1, 0.2]), 0.1))
+
+
+def test_a_policy_that_stops_communicating_or_drifts_is_failed(tmp_path):
+    """Issue 16 item 5: such a policy is marked FAILED, never reported as 'diverged 0'."""
+    from etc_envs.experiments.benchmark import evaluate_policy_row
+    from etc_envs.experiments.pareto import failure
+
+    sc = make_scenario("paper-sim-all", horizon=1.0)
+
+    class Never:
+        spec = "never"
+
+        def __call__(self, sim):
+            return np.zeros((sim.num_envs, sim.n + 1), bool)
+
+    never = evaluate_policy_row(sc, Never(), label="never", episodes=2, seed=0)
+    assert never["diverged_episodes"] == 0 and "stops communicating on 2" in never["failed"]
+    assert evaluate_policy_row(sc, "etc", label="etc", episodes=2, seed=0)["failed"] == ""
+    ell = sc.length_scale
+    assert "comm_error" in failure(_pt("learned", 5.0, 2 * ell), sc)
+    assert failure(_pt("learned", 5.0, 0.5 * ell), sc) == ""
+    # in a report over training seeds: the failed seed is named, and so is the count
+    points = [dict(p, scenario=sc.name) for p in POINTS]
+    for seed in range(1, 4):
+        p = dict(_pt("learned", 10.0 + seed, 0.005 if seed != 2 else 3 * ell,
+                     label=f"s{seed}", noise=0.05, seed=seed), scenario=sc.name, price=1e-3,
+                 **{"lambda": 1e-3, "train_seed": seed})
+        p["failed"] = failure(p, sc)
+        points.append(p)
+    text = write_report(points, tmp_path, {sc.name: sc}).read_text()
+    assert "FAILED: 1 of 3 seeds" in text and "**seed 2: comm_error" in text

@@ -193,7 +193,7 @@ def test_train_several_seeds_report_iqm_over_seeds(tmp_path, capsys):
     args = ["--total-timesteps", "2048", "--out", str(tmp_path), "--eval-episodes", "2",
             "--train-seeds", "2", "--seed", "5", "--quick-eval", "--no-progress",
             "--lambdas", "0.001", "--horizon", "1", "--warm-start-steps", "50",
-            "--tune-episodes", "1", "--eval-scenarios", "paper-sim-all"]
+            "--tune-episodes", "1", "--eval-scenarios", "paper-sim-all", "--action", "binary"]
     assert train.main(args) == 0
     out = capsys.readouterr().out
     assert "warm start from " in out   # the best tuned zero-order-hold rule at λ

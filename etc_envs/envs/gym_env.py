@@ -48,7 +48,7 @@ class LeaderFollowerEnv(CoreAdapter, gymnasium.Env):
 
     ## Observation Space
 
-    ``Box(-10, 10, (n+1, 12), float32)``: row ``i`` is agent ``i``'s local observation, so
+    ``Box(-10, 10, (n+1, OBS_DIM), float32)``: row ``i`` is agent ``i``'s local observation, so
     column ``Num`` of the ``| Num | Observation | Min | Max |`` table of
     :class:`~etc_envs.envs.LeaderFollowerParallelEnv`
     (``etc_envs.observation.OBSERVATION_FEATURES``: sampling error over ``g(t)``, threshold
@@ -97,7 +97,7 @@ class LeaderFollowerEnv(CoreAdapter, gymnasium.Env):
     >>> env = gym.make("etc_envs/LeaderFollower-v0", scenario="paper-experiment", horizon=0.05)
     >>> obs, info = env.reset(seed=0)
     >>> obs.shape
-    (5, 12)
+    (5, 18)
     >>> obs, reward, terminated, truncated, info = env.step(obs[:, 0] >= 1.0)
     >>> info["events"].shape, terminated, truncated
     ((5,), False, False)
@@ -183,7 +183,7 @@ class LeaderFollowerVectorEnv(CoreAdapter, gymnasium.vector.VectorEnv):
     """``num_envs`` copies of :class:`LeaderFollowerEnv` stepped as one batched core.
 
     Spaces, rewards and episodes are those of :class:`LeaderFollowerEnv`, with a leading
-    batch axis: observations ``(num_envs, n+1, 12)``, actions ``MultiBinary((num_envs, n+1))``,
+    batch axis: observations ``(num_envs, n+1, OBS_DIM)``, actions ``MultiBinary((num_envs, n+1))``,
     rewards ``(num_envs,)`` and infos of arrays (``events``/``sent``/``forced``
     ``(num_envs, n+1)``, ``disagreement``/``t``/``diverged`` ``(num_envs,)``, each with its
     ``_key`` mask). ``terminated`` marks a diverged team, ``truncated`` the horizon.
@@ -226,7 +226,7 @@ class LeaderFollowerVectorEnv(CoreAdapter, gymnasium.vector.VectorEnv):
         ...                     scenario="paper-experiment", horizon=0.05)
         >>> obs, infos = envs.reset(seed=0)
         >>> obs.shape, envs.action_space.shape
-        ((3, 5, 12), (3, 5))
+        ((3, 5, 18), (3, 5))
     """
 
     metadata = {"render_modes": RENDER_MODES, "render_fps": RENDER_FPS,

@@ -64,12 +64,16 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
     | 0   | hold: keep the last broadcast value       |
     | 1   | broadcast: ``x̂_i ← x_i(t)`` this step    |
 
+    With ``action="threshold"`` (and a ``base`` rule, :mod:`etc_envs.actions`) the action is
+    ``Box(-1, 1, (1,), float32)`` per agent instead: ``a`` scales the base rule's threshold by
+    ``R^a``, and ``a = 0`` is the base rule exactly.
+
     With ``safety_threshold`` set, a broadcast is forced when ``‖e_i‖`` reaches it
     (reported as ``forced`` in the infos).
 
     ## Observation Space
 
-    ``Box(-10, 10, (12,), float32)`` per agent, only what that agent knows locally
+    ``Box(-10, 10, (18,), float32)`` per agent, only what that agent knows locally
     (``etc_envs.observation.OBSERVATION_FEATURES``; ``g(t)`` is the scenario's trigger threshold,
     values are clipped to ±10):
 
@@ -87,6 +91,12 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
     | 9   | is_leader (1 for the leader)                                 | 0   | 1   |
     | 10  | time_fraction ``t / horizon``                                | 0   | 1   |
     | 11  | in_weight ``(Σ_j w_ij + α m_i) / 10``                        | 0   | 10  |
+    | 12  | error_over_base ``‖e_i‖ / c_i(t)`` (base rule; none: ``/ g``) | 0   | 10  |
+    | 13  | out_weight ``Σ_j w_ji / 10`` (leader: ``α Σ_j m_j / 10``)    | 0   | 10  |
+    | 14  | hops_to_leader (path length from the leader / 10)            | 0   | 10  |
+    | 15  | oldest_message_age (steps since its most silent in-neighbour sent / 100) | 0 | 10 |
+    | 16  | newest_message_age (steps since an in-neighbour last sent / 100) | 0 | 10 |
+    | 17  | neighbour_rate (in-neighbours' broadcasts per step so far)   | 0   | 1   |
 
     ## Rewards
 

@@ -145,8 +145,34 @@ def hypervolume(front: Front, box: tuple[float, float, float, float]) -> float:
 
 def policy_row(scenario: Scenario, stats: dict[str, np.ndarray], *, label: str, spec: str,
                seed: int, family: str = "learned", **extra: Any) -> dict[str, Any]:
-    """A point row for any evaluated policy (per-episode figures from ``evaluate_many``)."""
-    return point_row(scenario, family, spec, stats, seed=seed, label=label, **extra)
+    """A point row for any evaluated policy (per-episode figures from ``evaluate_many``).
+
+    The row's ``failed`` is :func:`failure`'s reason (``""``: not failed).
+    """
+    row = point_row(scenario, family, spec, stats, seed=seed, label=label, **extra)
+    row["failed"] = failure(row, scenario)
+    return row
+
+
+def failure(row: dict[str, Any], scenario: Scenario) -> str:
+    """Why a policy's row is a failure (``""`` when it is not).
+
+    A policy has *failed* when it stops communicating (no broadcast on some held-out
+    episode), when its mean ``comm_error`` exceeds the scenario's length scale ``ℓ`` (it
+    lets the team drift as far as the task is wide), or when an episode diverged, whatever
+    the divergence flag of the others says.
+    """
+    ell = scenario.length_scale
+    per = row.get("per_episode", {})
+    rates = np.asarray(per.get("events_per_agent_per_s", [row["events_per_agent_per_s"]]))
+    reasons = []
+    if (rates <= 0).any():
+        reasons.append(f"stops communicating on {int((rates <= 0).sum())} episodes")
+    if not row["comm_error"] <= ell:   # NaN fails too
+        reasons.append(f"comm_error {row['comm_error']:.3g} > ℓ = {ell:g} {scenario.units}")
+    if row.get("diverged_episodes"):
+        reasons.append(f"{row['diverged_episodes']} diverged episodes")
+    return "; ".join(reasons)
 
 
 # ------------------------------------------------------------------ resampling
@@ -368,6 +394,8 @@ def seed_table(points: Sequence[dict[str, Any]], scenarios: dict[str, Scenario],
                      "rate_iqm": rate, "rate_iqm_ci": rate_ci,
                      "comm_error_iqm": err, "comm_error_iqm_ci": err_ci,
                      "j_ranks": ranks, "j_entries": len(jt),
+                     "failed": {str(p["train_seed"]): p["failed"] for p in members
+                                if p.get("failed")},
                      "diverged_episodes": sum(int(p.get("diverged_episodes") or 0)
                                               for p in members)})
     return rows
@@ -657,15 +685,19 @@ def write_report(points: Sequence[dict[str, Any]], out_dir: str | Path,
         scenario_seeds = [r for r in seeds if r["scenario"] == name]
         if scenario_seeds:   # a sweep: per λ over training seeds
             for r in scenario_seeds:
+                failed = (f" **FAILED: {len(r['failed'])} of {len(r['seeds'])} seeds**"
+                          if r["failed"] else "")
                 policy_cells.append((f"learned λ={r['lambda']:g} (IQM of {len(r['seeds'])})",
                                      _ci(r["events_ratio_vs_best"], r["events_ratio_vs_best_ci"],
                                          "" if math.isfinite(r["events_ratio_vs_best"])
-                                         else "not a number")))
+                                         else "not a number") + failed))
         else:
             for p in (q for q in pts if q["family"] == "learned"):
                 best = next((c for c in tables.compare(p) if c["family"] == "best"), None)
-                policy_cells.append((p["label"], "n/a" if best is None else _ci(
-                    best["events_ratio"], best["events_ratio_ci"], best["events_where"])))
+                failed = f" **FAILED** ({p['failed']})" if p.get("failed") else ""
+                policy_cells.append((p["label"], ("n/a" if best is None else _ci(
+                    best["events_ratio"], best["events_ratio_ci"], best["events_where"]))
+                    + failed))
         verdict.append(_verdict(name, table, rates, limits.get(name), policy_cells))
         sections += _scenario_section(name, sc, pts, fam_points, table, payload_table, win,
                                       box, rates, limits.get(name), timing.get(name), tables,
@@ -810,7 +842,8 @@ def _scenario_section(name: str, sc: Scenario, pts: Sequence[dict[str, Any]],
             f"### {p['label']}: {p['events_per_agent_per_s']:.3g} events/agent/s, "
             f"comm_error {p['comm_error']:.3g} {sc.units}"
             + (f", {p['diverged_episodes']} diverged episodes"
-               if p.get("diverged_episodes") else ""), "",
+               if p.get("diverged_episodes") else "")
+            + (f" — **FAILED**: {p['failed']}" if p.get("failed") else ""), "",
             "Axis: events per agent per second.", "",
             "| family | its events at this comm_error | events ratio | its "
             "comm_error at this rate | comm_error ratio |", "|---|---|---|---|---|"]
@@ -851,9 +884,11 @@ def _seed_section(seeds: Sequence[dict[str, Any]]) -> list[str]:
              "(< 1: fewer events than the best analytic rule for the same deviation), "
              "with a 95 % stratified bootstrap interval over seeds and held-out episodes; "
              "IQM rate and comm_error; each seed's J_λ rank among the families tuned for "
-             "λ (1: best). Axis: events per agent per second.", "",
+             "λ (1: best); the seeds whose policy *failed* (stopped communicating, let "
+             "comm_error exceed the scenario's length scale, or diverged). Axis: events per "
+             "agent per second.", "",
              "| scenario | λ | seeds | IQM events/agent/s | IQM comm_error | events ratio "
-             "vs best (IQM) | per seed | J_λ ranks | diverged |",
+             "vs best (IQM) | per seed | J_λ ranks | failed |",
              "|---|---|---|---|---|---|---|---|---|"]
     for r in seeds:
         where = f" ({r['where']})" if r["where"] else ""
@@ -867,7 +902,8 @@ def _seed_section(seeds: Sequence[dict[str, Any]]) -> list[str]:
                 "" if math.isfinite(r["events_ratio_vs_best"]) else "not a number"),
             ", ".join(_fmt(x, 3) for x in r["per_seed_ratio"]) + where,
             ", ".join(f"{k}/{r['j_entries']}" for k in r["j_ranks"]),
-            str(r["diverged_episodes"])]) + " |")
+            "; ".join(f"**seed {seed}: {why}**" for seed, why in r["failed"].items())
+            or "0"]) + " |")
     return [*lines, ""]
 
 
