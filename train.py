@@ -121,7 +121,8 @@ def main(argv: list[str] | None = None) -> int:
         notes.append(f"Safety cap ‖e_i‖ ≤ {cfg.safety_threshold:g} on the learned policies: "
                      "forced broadcasts are counted in their rows (`forced_events`).")
     points, report = run_benchmark(
-        [make_scenario(name) for name in cfg.eval_scenarios], run_dir, policies=labels,
+        [make_scenario(name, horizon=cfg.horizon if cfg.smoke else None)
+         for name in cfg.eval_scenarios], run_dir, policies=labels,
         prices={label(*key): key[1] for key in models}, policy_fields=fields,
         tune_episodes=cfg.tune_episodes, eval_episodes=cfg.eval_episodes,
         quick=cfg.quick_eval, safety_threshold=cfg.safety_threshold,

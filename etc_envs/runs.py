@@ -222,8 +222,12 @@ class AtomicCheckpoint:
     """SB3 callback factory: a checkpoint every ``every`` calls, written atomically."""
 
     @staticmethod
-    def make(every: int, directory: Path, prefix: str):  # noqa: ANN205 - an SB3 BaseCallback
-        """A callback saving ``directory/{prefix}_{steps}_steps.zip`` every ``every`` calls."""
+    def make(every: int, directory: Path, prefix: str,  # noqa: ANN205 - an SB3 BaseCallback
+             meta: dict[str, Any] | None = None):
+        """A callback saving ``directory/{prefix}_{steps}_steps.zip`` every ``every`` calls.
+
+        ``meta`` goes into each zip (:func:`save_model_atomic`).
+        """
         from stable_baselines3.common.callbacks import BaseCallback
 
         class _Callback(BaseCallback):
@@ -231,7 +235,8 @@ class AtomicCheckpoint:
                 if self.n_calls % every == 0:
                     directory.mkdir(parents=True, exist_ok=True)
                     save_model_atomic(self.model,
-                                      directory / f"{prefix}_{self.num_timesteps}_steps.zip")
+                                      directory / f"{prefix}_{self.num_timesteps}_steps.zip",
+                                      meta=meta)
                 return True
 
         return _Callback()

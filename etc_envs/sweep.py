@@ -43,6 +43,7 @@ from etc_envs.training import (
     EVAL_SEED,
     MAX_SEED,
     Config,
+    base_spec,
     best_teacher,
     check_horizon,
     check_name,
@@ -192,9 +193,15 @@ def run_trial(config: dict[str, Any]) -> dict[str, Any]:
     train_s = time.time() - t0
     label = trial_label(lam, seed, scenario, bool(config["multi_scenario"]))
     points = []
+    from baselines.learned import LearnedTrigger
+
+    policy = LearnedTrigger(model)
     for name in cfg.eval_scenarios:
-        point = evaluate_policy_row(make_scenario(name, horizon=config["eval_horizon"]),
-                                    str(model), label=label, episodes=cfg.eval_episodes,
+        sc = make_scenario(name, horizon=config["eval_horizon"])
+        if policy.continuous:   # its base rule there: the one it trained on, else tuned for λ
+            policy = policy.for_scenario(sc, fallback=base_spec(
+                cfg, make_scenario(name, horizon=cfg.horizon), lam))
+        point = evaluate_policy_row(sc, policy, label=label, episodes=cfg.eval_episodes,
                                     seed=EVAL_SEED, price=lam,
                                     safety_threshold=cfg.safety_threshold)
         points.append({**point, "lambda": lam, "train_seed": seed, "train_scenario": scenario})
@@ -206,11 +213,21 @@ def run_trial(config: dict[str, Any]) -> dict[str, Any]:
 
 
 def _teachers(cfg: SweepConfig) -> dict[str, str]:
-    """With ``--warm-start best``: every training scenario's teacher at every λ, chosen once."""
-    if cfg.base.warm_start != "best":
-        return {}
+    """Rules the trials need, chosen once in the driver.
+
+    The teachers of ``--warm-start best`` (binary), or the base rules of a threshold action
+    on every training and evaluation scenario.
+    """
     from etc_envs.scenarios import make_scenario
 
+    if cfg.base.action == "threshold":
+        for scenario in dict.fromkeys((*cfg.base.scenarios, *cfg.base.eval_scenarios)):
+            sc = make_scenario(scenario, horizon=cfg.base.horizon)
+            for lam in cfg.base.lambdas:
+                base_spec(cfg.base, sc, lam)
+        return known_teachers()
+    if cfg.base.warm_start != "best":
+        return {}
     for scenario in cfg.base.scenarios:
         sc = make_scenario(scenario, horizon=cfg.base.horizon)
         for lam in cfg.base.lambdas:

@@ -42,7 +42,8 @@ from etc_envs.runs import (
 
 __all__ = ["Config", "EVAL_SEED", "MAX_SEED", "parse_cli", "explicit_fields",
            "seed_everything", "training_scenarios", "warm_start", "best_teacher",
-           "TEACHER_FAMILIES", "remember_teachers", "known_teachers", "build_model",
+           "TEACHER_FAMILIES", "BASE_FAMILIES", "HOLDS", "remember_teachers", "known_teachers",
+           "build_model", "task_specs", "base_spec", "policy_meta", "select_candidate",
            "model_tag", "train_one",
            "resume_config", "check_name", "check_horizon", "check_prices"]
 
@@ -56,7 +57,8 @@ RESUME_OPTIONAL = frozenset({"trust_policy_file", "train_seeds", "warm_start_rou
 #: What a saved ``config.json`` from before a field existed meant by it (issue 16 added the
 #: threshold action; runs saved before it trained binary policies on the zero-order hold).
 RESUME_LEGACY: dict[str, Any] = {"action": "binary", "hold": None, "base": "predictive",
-                                 "action_range": 4.0, "action_std": 0.3, "smoke": False}
+                                 "action_range": 4.0, "action_std": 0.1, "smoke": False,
+                                 "sde": False, "select": "last", "candidates": 4}
 #: ``--hold`` values and the link hold each names.
 HOLDS = {"zero-order": "zero", "first-order": "first_order"}
 #: Largest seed (NumPy's legacy seeding takes 32 bits).
@@ -144,7 +146,7 @@ class Config:
     """'random-dag': train on random rooted DAGs of 4-12 robots with random references instead"""
     eval_scenarios: tuple[str, ...] = ("paper-sim-all", "paper-sim-partial")
     """scenarios of the held-out evaluation and Pareto report"""
-    total_timesteps: int = 1_500_000
+    total_timesteps: int = 500_000
     """agent-steps of training per communication price"""
     lambdas: tuple[float, ...] = (0.0003, 0.001, 0.003)
     """communication prices λ (one policy per value and training seed)"""
@@ -166,7 +168,7 @@ class Config:
     """PPO minibatches per epoch (minibatch size = n_steps * sub-envs / n_minibatches)"""
     n_epochs: int = 5
     """PPO epochs per update"""
-    learning_rate: float = 1e-4
+    learning_rate: float = 3e-5
     """Adam learning rate"""
     gamma: float = 0.995
     """discount factor"""
@@ -183,8 +185,17 @@ class Config:
     SPEC used on every scenario"""
     action_range: float = 4.0
     """R > 1: a threshold action's multiplier spans [1/R, R]"""
-    action_std: float = 0.3
+    action_std: float = 0.1
     """initial standard deviation of the threshold action's Gaussian head (PPO explores with it)"""
+    select: str = "tuning"
+    """which policy a run keeps: 'tuning' (of the start and --candidates snapshots taken during
+    training, the one with the least J_λ on the tuning seeds; the held-out seeds are never
+    read) or 'last' (the final weights)"""
+    candidates: int = 4
+    """snapshots taken during training for --select tuning (besides the start)"""
+    sde: bool = False
+    """explore with generalized state-dependent noise (SB3's gSDE), drawn once per rollout, so a
+    threshold action's exploration persists over many steps instead of flickering each step"""
     hold: str | None = None
     """link hold the policy runs on: 'zero-order' or 'first-order' (None: the base rule's for a
     threshold action, zero-order for a binary one); the saved policy carries it"""
@@ -205,7 +216,8 @@ class Config:
     """tune short baseline grids only (for smoke tests)"""
     smoke: bool = False
     """a smoke run (under two minutes): 4096 agent-steps, one λ, one seed, the first training
-    and evaluation scenario only, quick grids, 2 held-out episodes, no limit; overrides those"""
+    and evaluation scenario only, 5 s episodes, quick grids, 2 held-out episodes, no limit;
+    overrides those settings"""
     out: str = "runs"
     """output directory; the run writes OUT/<run-name>/"""
     resume: str | None = None
@@ -247,9 +259,12 @@ class Config:
         if self.smoke:
             self.total_timesteps, self.lambdas, self.train_seeds = 4096, self.lambdas[:1], 1
             self.scenarios, self.eval_scenarios = self.scenarios[:1], self.eval_scenarios[:1]
+            self.horizon = 5.0 if self.horizon is None else min(self.horizon, 5.0)
             self.quick_eval, self.eval_episodes, self.tune_episodes = True, 2, 2
             self.warm_start_steps, self.warm_start_rounds = min(self.warm_start_steps, 200), 1
             self.checkpoint_freq = min(self.checkpoint_freq, self.total_timesteps)
+        if self.select not in ("tuning", "last"):
+            raise ValueError(f"--select must be 'tuning' or 'last', got {self.select!r}")
         if self.action not in ("threshold", "binary"):
             raise ValueError(f"--action must be 'threshold' or 'binary', got {self.action!r}")
         if self.hold is not None and self.hold not in HOLDS:
@@ -280,7 +295,7 @@ class Config:
                 raise ValueError(f"--{name}: {exc}") from None
         for name in ("total_timesteps", "teams", "n_steps", "n_minibatches", "n_epochs",
                      "warm_start_steps", "warm_start_rounds", "eval_episodes", "tune_episodes",
-                     "checkpoint_freq", "train_seeds"):
+                     "checkpoint_freq", "train_seeds", "candidates"):
             if getattr(self, name) < 1:
                 raise ValueError(f"--{name.replace('_', '-')} must be >= 1, "
                                  f"got {getattr(self, name)}")
@@ -592,11 +607,12 @@ def build_model(cfg: Config, env, run_dir: Path):  # noqa: ANN001, ANN201 - SB3 
     kwargs: dict[str, Any] = {"net_arch": [64, 64]}
     if cfg.action == "threshold":
         kwargs["log_std_init"] = math.log(cfg.action_std)
+    sde = cfg.sde and cfg.action == "threshold"
     model = PPO("MlpPolicy", env, n_steps=cfg.n_steps, batch_size=batch_size,
                 n_epochs=cfg.n_epochs, learning_rate=cfg.learning_rate, gamma=cfg.gamma,
                 gae_lambda=cfg.gae_lambda, ent_coef=cfg.ent_coef, seed=cfg.seed,
-                policy_kwargs=kwargs, tensorboard_log=str(run_dir / "tb"), device="cpu",
-                verbose=0)
+                use_sde=sde, sde_sample_freq=-1, policy_kwargs=kwargs,
+                tensorboard_log=str(run_dir / "tb"), device="cpu", verbose=0)
     if cfg.action == "threshold":
         import torch
 
@@ -721,15 +737,82 @@ def train_one(cfg: Config, price: float, run_dir: Path,
         print(f"{tag}: warm start from {teacher} ({cfg.warm_start_rounds} rounds), accuracy "
               f"{fit['accuracy']:.4f}, sends {fit['predicted_send_fraction']:.4f} "
               f"(teacher {fit['send_fraction']:.4f})")
+    meta = policy_meta(cfg, price, tasks)
+    cand_dir = run_dir / "candidates" / tag
     remaining = cfg.total_timesteps - model.num_timesteps
+    callbacks = []
+    if cfg.select == "tuning":
+        cand_dir.mkdir(parents=True, exist_ok=True)
+        if model.num_timesteps == 0:   # the start (a threshold action: the base rule) competes
+            save_model_atomic(model, cand_dir / f"{tag}_0_steps.zip", meta=meta)
+        if remaining > 0:
+            calls = max(1, remaining // env.num_envs // cfg.candidates)
+            callbacks.append(AtomicCheckpoint.make(calls, cand_dir, tag, meta=meta))
     if remaining > 0:
         every = max(1, cfg.checkpoint_freq // env.num_envs)
-        callback = AtomicCheckpoint.make(every, ckpt_dir, tag)
-        model.learn(remaining, callback=callback, tb_log_name=tag,
+        callbacks.append(AtomicCheckpoint.make(every, ckpt_dir, tag))
+        model.learn(remaining, callback=callbacks, tb_log_name=tag,
                     reset_num_timesteps=False, progress_bar=cfg.progress)
-    save_model_atomic(model, model_path, meta=policy_meta(cfg, price, tasks))
     env.close()
+    if cfg.select == "last":
+        save_model_atomic(model, model_path, meta=meta)
+        return model_path
+    save_model_atomic(model, cand_dir / f"{tag}_{model.num_timesteps}_steps.zip", meta=meta)
+    chosen, table = select_candidate(cfg, price, sorted(cand_dir.glob(f"{tag}_*_steps.zip")))
+    print(f"{tag}: kept the policy at {chosen['steps']} agent-steps (least J_λ on the tuning "
+          f"seeds: {chosen['J']:.5g}; " + ", ".join(f"{r['steps']}: {r['J']:.5g}"
+                                                     for r in table) + ")")
+    import zipfile
+
+    from baselines.learned import POLICY_META
+
+    raw = io.BytesIO(Path(chosen["path"]).read_bytes())
+    out = io.BytesIO()
+    with zipfile.ZipFile(raw) as src, zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as dst:
+        for item in src.namelist():
+            if item != POLICY_META:
+                dst.writestr(item, src.read(item))
+        dst.writestr(POLICY_META, json.dumps(
+            {**meta, "selected": {"steps": chosen["steps"], "rule": "least J_λ on the tuning "
+                                  "seeds", "candidates": table}}, indent=1, sort_keys=True))
+    from etc_envs.runs import write_atomic
+
+    write_atomic(model_path, out.getvalue())
     return model_path
+
+
+def select_candidate(cfg: Config, price: float, paths: Sequence[Path]
+                     ) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """The snapshot with the least ``J_λ`` on the tuning seeds, over the training scenarios.
+
+    Each snapshot runs ``cfg.tune_episodes`` episodes of the tuning seed on every training
+    scenario; ``J_λ = comm_error/ℓ + λ·rate`` is averaged over the scenarios. A snapshot
+    that fails (no broadcast on an episode, or comm_error beyond ℓ) is never kept unless all
+    do. The held-out seeds are never read.
+
+    Returns:
+        ``(chosen, table)``: rows with ``path``, ``steps``, ``J`` and ``failed``.
+    """
+    from baselines.learned import LearnedTrigger
+    from etc_envs.experiments.metrics import evaluate
+    from etc_envs.experiments.tuning import TUNE_SEED
+
+    table = []
+    for path in paths:
+        policy = LearnedTrigger(path)
+        js, failed = [], False
+        for sc in training_scenarios(cfg):
+            res = evaluate(sc, policy, episodes=cfg.tune_episodes, seed=TUNE_SEED)
+            rates = np.asarray(res["per_episode"]["events_per_agent_per_s"])
+            failed |= bool((rates <= 0).any()) or not res["comm_error"] <= sc.length_scale
+            js.append(res["comm_error"] / sc.length_scale + price * res["events_per_agent_per_s"])
+        steps = int(re.search(r"_(\d+)_steps\.zip$", path.name).group(1))  # type: ignore[union-attr]
+        table.append({"path": str(path), "steps": steps, "J": float(np.mean(js)),
+                      "failed": failed})
+    table.sort(key=lambda r: r["steps"])
+    pool = [r for r in table if not r["failed"]] or table
+    chosen = min(pool, key=lambda r: r["J"])
+    return chosen, [{k: v for k, v in r.items() if k != "path"} for r in table]
 
 
 def resume_config(cli: Config, given: set[str]) -> Config:
