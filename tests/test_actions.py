@@ -244,3 +244,21 @@ def test_threshold_rules_of_the_baselines():
     rule = MixedThreshold(0.1, 0.03, leader=0.02).rule()
     assert (rule.level, rule.leader, rule.sigma, rule.hold) == (0.03, 0.02, 0.1, None)
     assert math.isclose(Action("threshold", rule, 9.0).multipliers(np.array(0.5)), 3.0)
+
+
+def test_a_policy_zip_from_another_observation_table_is_refused(tmp_path):
+    import json
+    import zipfile
+
+    path = _threshold_model(tmp_path)
+    bad = tmp_path / "old.zip"
+    with zipfile.ZipFile(path) as src, zipfile.ZipFile(bad, "w") as dst:
+        for name in src.namelist():
+            raw = src.read(name)
+            if name == "etc_envs.json":
+                meta = json.loads(raw)
+                meta["features"] = meta["features"][:12]
+                raw = json.dumps(meta).encode()
+            dst.writestr(name, raw)
+    with pytest.raises(ValueError, match="another observation table"):
+        LearnedTrigger(bad)

@@ -148,7 +148,9 @@ def test_safe_load_predicts_like_sb3_and_unpickles_nothing(zips, kind, monkeypat
 def test_shipped_policy_loads_safely(no_unpickling):
     policy = LearnedTrigger(PRETRAINED)
     assert policy.model.observation_space.shape == (OBS_DIM,)
-    assert parse_policy(str(PRETRAINED)).model.action_space == gym.spaces.Discrete(2)
+    # a threshold policy: one multiplier exponent per agent (its zip says so)
+    assert parse_policy(str(PRETRAINED)).model.action_space == gym.spaces.Box(-1, 1, (1,),
+                                                                             np.float32)
 
 
 def test_evil_zip_is_refused_and_its_code_never_runs(tmp_path, capsys):
@@ -189,7 +191,7 @@ def test_payload_hidden_in_a_known_entry_is_never_unpickled(tmp_path, no_unpickl
             data[key][":serialized:"] = _payload(marker)
 
     model = load_model(_rewrite(PRETRAINED, tmp_path / "hidden.zip", poison))
-    assert model.action_space == gym.spaces.Discrete(2)
+    assert model.action_space == gym.spaces.Box(-1, 1, (1,), np.float32)
     assert not marker.exists()
 
 

@@ -88,15 +88,22 @@ def test_teachers_chosen_once_reach_the_trials():
     saved = dict(training._TEACHERS)
     try:
         training._TEACHERS.clear()
-        training.remember_teachers({'["paper-sim-all", 0.001, 8, false]': "mixed:0.01,0.02"})
-        assert training.known_teachers() == {'["paper-sim-all", 0.001, 8, false]':
-                                             "mixed:0.01,0.02"}
+        # a key without its family set (saved before issue 16) means the teachers' families
+        training.remember_teachers({'["paper-sim-all", 0.001, 8, false]': "mixed:0.01,0.02",
+                                    '["paper-sim-all", 0.001, 8, false, "predictive"]':
+                                    "predictive:0.05"})
+        assert training.known_teachers() == {
+            '["paper-sim-all", 0.001, 8, false, "etc,periodic,mixed,dynamic"]':
+            "mixed:0.01,0.02",
+            '["paper-sim-all", 0.001, 8, false, "predictive"]': "predictive:0.05"}
 
         class Named:
             name = "paper-sim-all"
 
         # a remembered teacher is used as is: no tuning runs (it would need a real scenario)
         assert training.best_teacher(Named(), 0.001) == "mixed:0.01,0.02"
+        assert training.best_teacher(Named(), 0.001, families=("predictive",)) == \
+            "predictive:0.05"
     finally:
         training._TEACHERS.clear()
         training._TEACHERS.update(saved)

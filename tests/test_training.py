@@ -248,15 +248,19 @@ def test_evaluate_cli_accepts_a_model_path(tmp_path):
 # ------------------------------------------------------------------ pretrained policy
 def test_pretrained_policy_runs_in_pettingzoo_with_local_observations():
     assert PRETRAINED.is_file() and PRETRAINED.read_bytes()[:2] == b"PK"  # a zip, not a pointer
+    from etc_envs.task import TaskSpec
+
     policy = LearnedTrigger(PRETRAINED)
-    env = leader_follower_v0.parallel_env(scenario="paper-sim-partial", horizon=0.5,
-                                          safety_threshold=0.05)
+    assert policy.continuous and policy.hold == "first_order"
+    base = policy.for_scenario(make_scenario("paper-sim-partial")).base   # from the zip
+    task = TaskSpec.from_kwargs("paper-sim-partial", horizon=0.5, safety_threshold=0.05,
+                                action="threshold", base=base)
+    env = leader_follower_v0.parallel_env(task=task)
     obs, _ = env.reset(seed=123)
     sent = 0
     while env.agents:
         # each robot decides from its own observation only
-        actions = {a: int(policy.model.predict(obs[a], deterministic=True)[0])
-                   for a in env.agents}
+        actions = {a: policy.model.predict(obs[a], deterministic=True)[0] for a in env.agents}
         obs, _, _, _, infos = env.step(actions)
         sent += sum(info["sent"] for info in infos.values())
     assert sent > 0
