@@ -495,15 +495,16 @@ def warm_start(model, env, spec: str | list[str], steps: int, seed: int,  # noqa
     def send_probability(x: torch.Tensor) -> torch.Tensor:
         """The student's probability of broadcasting.
 
-        Binary: its softmax. Threshold: the Gaussian mass below the cut where ``R^a·c``
-        meets ``‖e‖`` (the std held fixed, so the fit moves the mean only).
+        Binary: its softmax. Threshold: the mass of a Gaussian around its mean action below
+        the cut where ``R^a·c`` meets ``‖e‖``, with a fixed width of 0.25 (action units) so
+        that states far from the cut still pull the mean (the fit moves the mean only; the
+        policy's own std is left to PPO).
         """
         dist = policy.get_distribution(x).distribution
         if not continuous:
             return dist.probs[:, 1]
         cut = torch.log(x[:, column].clamp_min(1e-6)) / log_range
-        z = (cut - dist.mean[:, 0]) / dist.stddev[:, 0].detach()
-        return torch.special.ndtr(z)
+        return torch.special.ndtr((cut - dist.mean[:, 0]) / 0.25)
 
     for round_ in range(max(1, int(rounds))):
         obs = env.reset()
