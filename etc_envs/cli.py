@@ -197,6 +197,9 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--policy", default="etc", metavar="SPEC",
                        help=f"trigger policy: {POLICY_SPEC_HELP} (default: etc)")
         trust_arg(p)
+        p.add_argument("--base", default=None, metavar="SPEC",
+                       help="the base rule of a learned threshold policy (predictive:D or "
+                            "mixed:S,C; default: the rule its zip holds for the scenario)")
         p.add_argument("--seed", type=_seed, default=default_seed, metavar="S",
                        help="seed of the simulator (default: 0)")
         p.add_argument("--price", type=_nonnegative_float, default=0.01, metavar="LAMBDA",
@@ -436,6 +439,32 @@ def _policy(spec: str, trust: bool = False) -> Any:
     return parse_policy(spec, trust=True) if trust else parse_policy(spec)
 
 
+def _bound(policy: Any, scenario: Any, args: argparse.Namespace) -> tuple[Any, Any]:
+    """The policy with its base rule bound and the scenario on the policy's hold.
+
+    A learned threshold policy takes ``--base``, else its zip's rule for the scenario; any
+    other policy and the scenario come back as they are.
+    """
+    base = getattr(args, "base", None)
+    if base is not None and not getattr(policy, "continuous", False):
+        raise ValueError("--base applies to a learned threshold policy (a PATH.zip trained "
+                         "with --action threshold)")
+    bind = getattr(policy, "for_scenario", None)
+    if bind is None:
+        return policy, scenario
+    if base is not None:
+        from baselines.learned import LearnedTrigger
+
+        policy = LearnedTrigger(policy.spec, policy.deterministic, base=base,
+                                trust=getattr(args, "trust_policy_file", False))
+        bind = policy.for_scenario
+    policy = bind(scenario)
+    hold = getattr(policy, "hold", None)
+    if hold and scenario.hold != hold:
+        scenario = scenario.with_links(hold=hold)
+    return policy, scenario
+
+
 def _check_figure(path: str) -> None:
     from etc_envs.experiments.plots import check_figure_path
 
@@ -471,7 +500,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     from etc_envs.experiments.metrics import evaluate
 
     scenario = _with_links(_scenario(args), args)
-    policy = _policy(args.policy, args.trust_policy_file)
+    policy, scenario = _bound(_policy(args.policy, args.trust_policy_file), scenario, args)
     result = evaluate(scenario, policy, episodes=args.episodes, seed=args.seed,
                       price=args.price, safety_threshold=args.safety_threshold,
                       progress=args.progress)
@@ -490,7 +519,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     if args.animation:
         _check_animation(args.animation)
     scenario = _with_links(_scenario(args), args)
-    policy = _policy(args.policy, args.trust_policy_file)
+    policy, scenario = _bound(_policy(args.policy, args.trust_policy_file), scenario, args)
     sim = scenario.make_simulator(num_envs=1, seed=args.seed,
                                   safety_threshold=args.safety_threshold)
     recorder = None

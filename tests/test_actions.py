@@ -262,3 +262,26 @@ def test_a_policy_zip_from_another_observation_table_is_refused(tmp_path):
             dst.writestr(name, raw)
     with pytest.raises(ValueError, match="another observation table"):
         LearnedTrigger(bad)
+
+
+def test_the_command_line_binds_a_base_rule_and_the_hold(tmp_path, capsys):
+    import json
+
+    from etc_envs.cli import main
+
+    path = str(_threshold_model(tmp_path))
+    args = ["evaluate", "--policy", path, "--episodes", "2", "--horizon", "0.5", "--json"]
+    assert main([*args, "--scenario", "paper-sim-partial"]) == 0
+    got = json.loads(capsys.readouterr().out)
+    want = evaluate(make_scenario("paper-sim-partial", horizon=0.5), BASES[0], episodes=2,
+                    seed=0)
+    assert got["events_total"] == want["events_total"] and got["hold"] == "first_order"
+    assert main([*args, "--scenario", "noisy-team"]) == 2          # no rule for it: says so
+    assert "holds none for scenario 'noisy-team'" in capsys.readouterr().err
+    assert main([*args, "--scenario", "noisy-team", "--base", "predictive:0.02"]) == 0
+    got = json.loads(capsys.readouterr().out)
+    want = evaluate(make_scenario("noisy-team", horizon=0.5), Predictive(0.02), episodes=2,
+                    seed=0)
+    assert got["events_total"] == want["events_total"]
+    assert main(["evaluate", "--policy", "etc", "--base", "predictive:0.1", "--episodes", "1",
+                 "--horizon", "0.1"]) == 2
