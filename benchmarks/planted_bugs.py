@@ -101,6 +101,26 @@ TARGETED: dict[str, tuple[str, str, str, list[str]]] = {
         "        finally:\n            sim.restore(snap)",
         "        finally:\n            pass",
         ["tests/test_baselines.py"]),
+    "threshold-range-ignored": (
+        "etc_envs/actions.py",
+        "return np.exp(np.clip(a, -1.0, 1.0) * math.log(self.range))",
+        "return np.exp(np.clip(a, -1.0, 1.0))",
+        ["tests/test_actions.py"]),
+    "threshold-leader-level": (
+        "etc_envs/actions.py",
+        "        out[:, 0] = self.leader\n",
+        "        out[:, 0] = self.level\n",
+        ["tests/test_actions.py"]),
+    "base-ratio-on-g": (
+        "etc_envs/observation.py",
+        "obs[..., 12] = obs[..., 0] * g / base.thresholds(sim)",
+        "obs[..., 12] = obs[..., 0]",
+        ["tests/test_actions.py"]),
+    "failed-ignores-drift": (
+        "etc_envs/experiments/pareto.py",
+        "    if not row[\"comm_error\"] <= ell:   # NaN fails too",
+        "    if False:",
+        ["tests/test_pareto.py"]),
 }
 BUGS.update({name: bug[:3] for name, bug in TARGETED.items()})
 

@@ -187,7 +187,7 @@ def read_checkpoint(path: Path) -> ResumePoint:
 
 
 def find_resume_point(run_dir: Path, tag: str) -> ResumePoint | None:
-    """The most-trained zip of ``tag`` in ``run_dir`` that loads: the final model or a checkpoint.
+    """The most-trained zip of ``tag`` in ``run_dir`` that loads: model, checkpoint or snapshot.
 
     Damaged files (a save cut short by Ctrl-C or a full disk) are skipped with a warning on
     stderr naming each; the message of the run says which file it continues from.
@@ -200,6 +200,8 @@ def find_resume_point(run_dir: Path, tag: str) -> ResumePoint | None:
     """
     candidates = [run_dir / f"model_{tag}.zip"]
     candidates += sorted((run_dir / "checkpoints" / tag).glob("*.zip"))
+    # the snapshots --select tuning chose among (the kept model may be an early one)
+    candidates += sorted((run_dir / "candidates" / tag).glob("*.zip"))
     candidates = [c for c in candidates if c.is_file()]
     good, bad = [], []
     for path in candidates:

@@ -758,6 +758,11 @@ def train_one(cfg: Config, price: float, run_dir: Path,
     if cfg.select == "last":
         save_model_atomic(model, model_path, meta=meta)
         return model_path
+    rollout = cfg.n_steps * env.num_envs
+    for path in cand_dir.glob(f"{tag}_*_steps.zip"):   # a snapshot at the end is the final
+        steps = _snapshot_steps(path)
+        if steps and model.num_timesteps - steps <= rollout:
+            path.unlink()
     save_model_atomic(model, cand_dir / f"{tag}_{model.num_timesteps}_steps.zip", meta=meta)
     chosen, table = select_candidate(cfg, price, sorted(cand_dir.glob(f"{tag}_*_steps.zip")))
     print(f"{tag}: kept the policy at {chosen['steps']} agent-steps (least J_λ on the tuning "
@@ -780,6 +785,12 @@ def train_one(cfg: Config, price: float, run_dir: Path,
 
     write_atomic(model_path, out.getvalue())
     return model_path
+
+
+def _snapshot_steps(path: Path) -> int:
+    """The agent-steps in a snapshot's name ``<tag>_<steps>_steps.zip``."""
+    match = re.search(r"_(\d+)_steps\.zip$", path.name)
+    return int(match.group(1)) if match else 0
 
 
 def select_candidate(cfg: Config, price: float, paths: Sequence[Path]
@@ -807,7 +818,7 @@ def select_candidate(cfg: Config, price: float, paths: Sequence[Path]
             rates = np.asarray(res["per_episode"]["events_per_agent_per_s"])
             failed |= bool((rates <= 0).any()) or not res["comm_error"] <= sc.length_scale
             js.append(res["comm_error"] / sc.length_scale + price * res["events_per_agent_per_s"])
-        steps = int(re.search(r"_(\d+)_steps\.zip$", path.name).group(1))  # type: ignore[union-attr]
+        steps = _snapshot_steps(path)
         table.append({"path": str(path), "steps": steps, "J": float(np.mean(js)),
                       "failed": failed})
     table.sort(key=lambda r: r["steps"])

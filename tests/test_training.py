@@ -127,23 +127,32 @@ def test_train_tiny_budget_end_to_end_and_resume(tmp_path, capsys):
     families = {r["family"] for r in rows}
     assert {"etc", "periodic", "relative", "random", "learned"} <= families
     assert "learned λ=0.01" in (run / "report.md").read_text()
-    first = PPO.load(run / "model_lambda0.01.zip", device="cpu").num_timesteps
+    from baselines.learned import read_policy_meta
+
+    def trained(path):   # the most-trained snapshot --select tuning chose among
+        return max(r["steps"] for r in read_policy_meta(path)["selected"]["candidates"])
+
+    meta = read_policy_meta(run / "model_lambda0.01.zip")
+    assert meta["action"] == "threshold" and meta["hold"] == "first_order"
+    assert meta["selected"]["steps"] in [r["steps"] for r in meta["selected"]["candidates"]]
+    assert 0 in [r["steps"] for r in meta["selected"]["candidates"]]   # the start competes
+    first = trained(run / "model_lambda0.01.zip")
     assert first >= 4096
     capsys.readouterr()
-    # --resume continues the saved model (not a new one) to a larger budget
+    # --resume continues the most-trained weights (not the kept snapshot) to a larger budget
     assert train.main(["--resume", str(run), "--total-timesteps", "8192", "--no-progress"]) == 0
     assert f"at {first} agent-steps" in capsys.readouterr().out
-    resumed = PPO.load(run / "model_lambda0.01.zip", device="cpu").num_timesteps
+    resumed = trained(run / "model_lambda0.01.zip")
     assert resumed >= 8192 and resumed > first
     assert json.loads((run / "config.json").read_text())["total_timesteps"] == 8192
     for name in ("config.json", "metrics.json"):  # strict JSON: no NaN or Infinity
         json.loads((run / name).read_text(), parse_constant=lambda c: pytest.fail(c))
-    # an interrupted run (no final zip) resumes from its latest checkpoint
+    # an interrupted run (no final zip) resumes from its latest checkpoint or snapshot
     (run / "model_lambda0.01.zip").unlink()
-    ckpts = sorted((run / "checkpoints" / "lambda0.01").glob("*.zip"),
-                   key=lambda p: p.stat().st_mtime)
+    ckpts = [*(run / "checkpoints" / "lambda0.01").glob("*.zip"),
+             *(run / "candidates" / "lambda0.01").glob("*.zip")]
     assert ckpts
-    latest = PPO.load(ckpts[-1], device="cpu").num_timesteps
+    latest = max(PPO.load(c, device="cpu").num_timesteps for c in ckpts)
     assert train.main(["--resume", str(run), "--no-progress"]) == 0
     assert f"at {latest} agent-steps" in capsys.readouterr().out
     # without --total-timesteps the saved budget stays; other flags cannot change on resume
