@@ -58,7 +58,7 @@ RESUME_OPTIONAL = frozenset({"trust_policy_file", "train_seeds", "warm_start_rou
 #: threshold action; runs saved before it trained binary policies on the zero-order hold).
 RESUME_LEGACY: dict[str, Any] = {"action": "binary", "hold": None, "base": "predictive",
                                  "action_range": 4.0, "action_std": 0.1, "smoke": False,
-                                 "sde": False, "select": "last", "candidates": 4}
+                                 "sde": False, "select": "last", "candidates": 2}
 #: ``--hold`` values and the link hold each names.
 HOLDS = {"zero-order": "zero", "first-order": "first_order"}
 #: Largest seed (NumPy's legacy seeding takes 32 bits).
@@ -146,7 +146,7 @@ class Config:
     """'random-dag': train on random rooted DAGs of 4-12 robots with random references instead"""
     eval_scenarios: tuple[str, ...] = ("paper-sim-all", "paper-sim-partial")
     """scenarios of the held-out evaluation and Pareto report"""
-    total_timesteps: int = 500_000
+    total_timesteps: int = 250_000
     """agent-steps of training per communication price"""
     lambdas: tuple[float, ...] = (0.0003, 0.001, 0.003)
     """communication prices λ (one policy per value and training seed)"""
@@ -191,8 +191,9 @@ class Config:
     """which policy a run keeps: 'tuning' (of the start and --candidates snapshots taken during
     training, the one with the least J_λ on the tuning seeds; the held-out seeds are never
     read) or 'last' (the final weights)"""
-    candidates: int = 4
-    """snapshots taken during training for --select tuning (besides the start)"""
+    candidates: int = 2
+    """snapshots taken during training for --select tuning (besides the start; the last is the
+    final weights)"""
     sde: bool = False
     """explore with generalized state-dependent noise (SB3's gSDE), drawn once per rollout, so a
     threshold action's exploration persists over many steps instead of flickering each step"""
