@@ -278,7 +278,7 @@ def _tiny_cfg(train, tmp_path, **kw):
     base = dict(scenarios=("paper-sim-all",), eval_scenarios=("paper-sim-all",),
                 lambdas=(0.01,), teams=1, n_steps=8, n_minibatches=1, n_epochs=1,
                 horizon=1.0, warm_start="none", total_timesteps=352, checkpoint_freq=88,
-                train_seeds=1, action="binary",
+                train_seeds=1, action="binary", select="last",
                 progress=False, out=str(tmp_path))
     return train.Config(**{**base, **kw})
 
