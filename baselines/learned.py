@@ -189,13 +189,18 @@ def _read_data(raw: bytes, where: str) -> tuple[list[str], dict[str, Any]]:
     except (zipfile.BadZipFile, zipfile.LargeZipFile, EOFError, OSError) as exc:
         raise ValueError(f"{where}: not a readable zip archive ({exc}); the file is damaged "
                          "or not an SB3 model") from None
+    return names, _json_object(text, f"{where}: the model's 'data' entry")
+
+
+def _json_object(text: bytes, what: str) -> dict[str, Any]:
+    """``text`` parsed as a JSON object; ``ValueError`` starting with ``what`` otherwise."""
     try:
-        data = json.loads(text)
+        value = json.loads(text)
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ValueError(f"{where}: the model's 'data' entry is not JSON ({exc})") from None
-    if not isinstance(data, dict):
-        raise ValueError(f"{where}: the model's 'data' entry is not a JSON object")
-    return names, data
+        raise ValueError(f"{what} is not JSON ({exc})") from None
+    if not isinstance(value, dict):
+        raise ValueError(f"{what} is not a JSON object")
+    return value
 
 
 def _schedule(entry: object, default: float | None) -> float | None:
@@ -423,12 +428,7 @@ def read_policy_meta(path: str | Path) -> dict[str, Any]:
             text = archive.read(POLICY_META)
     except (zipfile.BadZipFile, OSError) as exc:
         raise ValueError(f"{path}: not a readable zip archive ({exc})") from None
-    try:
-        meta = json.loads(text)
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ValueError(f"{path}: {POLICY_META} is not JSON ({exc})") from None
-    if not isinstance(meta, dict):
-        raise ValueError(f"{path}: {POLICY_META} is not a JSON object")
+    meta = _json_object(text, f"{path}: {POLICY_META}")
     if meta.get("action", "binary") not in ("binary", "threshold"):
         raise ValueError(f"{path}: unknown action kind {meta.get('action')!r}")
     if meta.get("hold") not in (None, "zero", "first_order"):
