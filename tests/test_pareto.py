@@ -353,3 +353,24 @@ def test_a_policy_that_stops_communicating_or_drifts_is_failed(tmp_path):
         points.append(p)
     text = write_report(points, tmp_path, {sc.name: sc}).read_text()
     assert "FAILED: 1 of 3 seeds" in text and "**seed 2: comm_error" in text
+
+
+def test_a_policy_is_compared_on_the_payload_axis_too():
+    """A policy sending 4 numbers per message against families sending 2: at the same events
+    ratio its payload ratio is twice as large (issue 16: the comparison per axis)."""
+    from etc_envs.experiments.pareto import compare_policy
+
+    def with_payload(p, per_message):
+        q = json.loads(json.dumps(p))
+        q["payload_per_agent_per_s"] = per_message * q["events_per_agent_per_s"]
+        q["per_episode"]["payload_per_agent_per_s"] = [
+            per_message * r for r in q["per_episode"]["events_per_agent_per_s"]]
+        return q
+
+    fams = [with_payload(p, 2) for p in POINTS]
+    policy = with_payload(_pt("learned", 10.0, 0.005, label="mine", noise=0.05), 4)
+    events = {c["family"]: c for c in compare_policy(policy, fams)}
+    payload = {c["family"]: c for c in compare_policy(policy, fams,
+                                                     x="payload_per_agent_per_s")}
+    for fam in ("etc", "best"):
+        assert payload[fam]["events_ratio"] == pytest.approx(2 * events[fam]["events_ratio"])

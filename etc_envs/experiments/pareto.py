@@ -248,7 +248,8 @@ def _best(fronts: dict[str, Front], *, error: float | None = None,
 
 
 def compare_policy(point: dict[str, Any], points: Sequence[dict[str, Any]], *,
-                   seed: int = 0, samples: bool = False) -> list[dict[str, Any]]:
+                   seed: int = 0, samples: bool = False, x: str = EVENTS
+                   ) -> list[dict[str, Any]]:
     """One row per family (and ``best``): the policy's ratios with 95 % paired intervals.
 
     Args:
@@ -257,6 +258,8 @@ def compare_policy(point: dict[str, Any], points: Sequence[dict[str, Any]], *,
         seed: seed of the bootstrap.
         samples: also return each row's bootstrap samples of the events ratio
             (``events_ratio_samples``, one per paired resample of the episodes).
+        x: the axis: events (default) or payload (``payload_per_agent_per_s``; the
+            "events" ratios are then ratios of numbers sent).
 
     Returns:
         Rows with ``family``, ``family_rate`` (its events at the policy's error, NaN beyond
@@ -265,16 +268,19 @@ def compare_policy(point: dict[str, Any], points: Sequence[dict[str, Any]], *,
         ``error_where`` (``""`` or why the value is beyond the sweep).
     """
     fams = _families(points)
+    if x != EVENTS:
+        fams = {f: [p for p in ps if x in p] for f, ps in fams.items()}
+        fams = {f: ps for f, ps in fams.items() if ps}
     paired = _Paired([point] + [p for ps in fams.values() for p in ps], seed=seed)
-    r_p = paired.means(point, "events_per_agent_per_s")
+    r_p = paired.means(point, x)
     e_p = paired.means(point, "comm_error")
     n = r_p.size
-    fronts = {fam: _front(members) for fam, members in fams.items()}
+    fronts = {fam: _front(members, x) for fam, members in fams.items()}
     boot = {}
     for fam, members in fams.items():
-        rates, errors = _fronts_by_resample(paired, members)
+        rates, errors = _fronts_by_resample(paired, members, x)
         boot[fam] = [Front(rates[:, k], errors[:, k]) for k in range(n)]
-    rate_p, err_p = point["events_per_agent_per_s"], point["comm_error"]
+    rate_p, err_p = point[x], point["comm_error"]
     rows = []
     for fam in [*fams, "best"]:
         if fam == "best":
@@ -328,6 +334,18 @@ class _PolicyTables:
                                                 seed=self.seed, samples=True)
         return self._compare[key]
 
+    def payload_ratio(self, point: dict[str, Any]) -> tuple[float, str]:
+        """The policy's payload over the best family's at its ``comm_error`` (and where)."""
+        if PAYLOAD not in point:
+            return math.nan, "no payload"
+        key = (point["scenario"], point["label"], PAYLOAD)
+        if key not in self._compare:
+            self._compare[key] = compare_policy(point, self.families[point["scenario"]],
+                                                seed=self.seed, x=PAYLOAD)
+        best = next((c for c in self._compare[key] if c["family"] == "best"), None)
+        return (math.nan, "no tuned family") if best is None else (best["events_ratio"],
+                                                                   best["events_where"])
+
     def j(self, point: dict[str, Any], price: float) -> list[dict[str, Any]]:
         key = (point["scenario"], point["label"], float(price))
         if key not in self._j:
@@ -345,7 +363,8 @@ def seed_table(points: Sequence[dict[str, Any]], scenarios: dict[str, Scenario],
     a sweep trains on several). Per group: the IQM over seeds of each seed's events ratio to
     the best tuned family at the seed's own ``comm_error``, with a 95 % stratified bootstrap
     interval (each resample draws the seeds with replacement and the held-out episodes, paired
-    with the families'); the IQM of rate and ``comm_error`` (:func:`stratified_iqm_ci`); each
+    with the families'); the IQM of the payload ratio (the same on the payload axis, without
+    an interval); the IQM of rate and ``comm_error`` (:func:`stratified_iqm_ci`); each
     seed's ``J_λ`` rank among the families tuned for λ; diverged episodes. A seed whose ratio is
     not a number (beyond a family's sweep) makes the group's ratio not a number, with the
     reason in ``where``. ``tables``: the report's shared comparisons (built here if ``None``).
@@ -363,7 +382,7 @@ def seed_table(points: Sequence[dict[str, Any]], scenarios: dict[str, Scenario],
     rows = []
     for (name, lam, trained_on), members in sorted(groups.items()):
         members = sorted(members, key=lambda p: p["train_seed"])
-        ratios, boots, wheres, ranks = [], [], [], []
+        ratios, boots, wheres, ranks, payload = [], [], [], [], []
         for p in members:
             comp = tables.compare(p)
             best = next((c for c in comp if c["family"] == "best"), None)
@@ -373,6 +392,7 @@ def seed_table(points: Sequence[dict[str, Any]], scenarios: dict[str, Scenario],
             wheres.append("no tuned family" if best is None else best["events_where"])
             jt = tables.j(p, lam)
             ranks.append(next(r["rank"] for r in jt if r["who"] == "policy"))
+            payload.append(tables.payload_ratio(p)[0])
         ok = all(math.isfinite(r) for r in ratios)
         ratio, ci = (iqm(ratios), None) if ok else (math.nan, None)
         if ok and len(members) > 1:
@@ -390,6 +410,9 @@ def seed_table(points: Sequence[dict[str, Any]], scenarios: dict[str, Scenario],
                      "seeds": [p["train_seed"] for p in members],
                      "events_ratio_vs_best": ratio, "events_ratio_vs_best_ci": ci,
                      "per_seed_ratio": ratios,
+                     "payload_ratio_vs_best": (iqm(payload) if all(map(math.isfinite, payload))
+                                               else math.nan),
+                     "per_seed_payload_ratio": payload,
                      "where": "; ".join(dict.fromkeys(w for w in wheres if w)),
                      "rate_iqm": rate, "rate_iqm_ci": rate_ci,
                      "comm_error_iqm": err, "comm_error_iqm_ci": err_ci,
@@ -690,14 +713,17 @@ def write_report(points: Sequence[dict[str, Any]], out_dir: str | Path,
                 policy_cells.append((f"learned λ={r['lambda']:g} (IQM of {len(r['seeds'])})",
                                      _ci(r["events_ratio_vs_best"], r["events_ratio_vs_best_ci"],
                                          "" if math.isfinite(r["events_ratio_vs_best"])
-                                         else "not a number") + failed))
+                                         else "not a number")
+                                     + f" (payload {_fmt(r['payload_ratio_vs_best'], 3)})"
+                                     + failed))
         else:
             for p in (q for q in pts if q["family"] == "learned"):
                 best = next((c for c in tables.compare(p) if c["family"] == "best"), None)
                 failed = f" **FAILED** ({p['failed']})" if p.get("failed") else ""
+                payload = _fmt(tables.payload_ratio(p)[0], 3)
                 policy_cells.append((p["label"], ("n/a" if best is None else _ci(
                     best["events_ratio"], best["events_ratio_ci"], best["events_where"]))
-                    + failed))
+                    + f" (payload {payload})" + failed))
         verdict.append(_verdict(name, table, rates, limits.get(name), policy_cells))
         sections += _scenario_section(name, sc, pts, fam_points, table, payload_table, win,
                                       box, rates, limits.get(name), timing.get(name), tables,
@@ -708,8 +734,8 @@ def write_report(points: Sequence[dict[str, Any]], out_dir: str | Path,
              "the limit's events ratio to the best (centralised and clairvoyant: a reference, "
              "never a competitor; < 1 is the room left below the best rule, on the limit's "
              "own episodes), and each policy's events ratio to the best at its own "
-             "comm_error (< 1: fewer events than the best analytic rule). Axis: events per "
-             "agent per second.", "",
+             "comm_error (< 1: fewer events than the best analytic rule), with its payload "
+             "ratio (numbers sent) beside it. Axis: events per agent per second.", "",
              "| scenario | " + " | ".join(f"best at {r:g} /s" for r in rates)
              + " | limit: events ratio to best | policies: events ratio to best |",
              "|---|" + "---|" * len(rates) + "---|---|", *verdict, "", *notes, "",
@@ -883,13 +909,14 @@ def _seed_section(seeds: Sequence[dict[str, Any]]) -> list[str]:
              "seed's events ratio to the best tuned family at that seed's comm_error "
              "(< 1: fewer events than the best analytic rule for the same deviation), "
              "with a 95 % stratified bootstrap interval over seeds and held-out episodes; "
+             "the same ratio on the payload axis (numbers sent, IQM); "
              "IQM rate and comm_error; each seed's J_λ rank among the families tuned for "
              "λ (1: best); the seeds whose policy *failed* (stopped communicating, let "
              "comm_error exceed the scenario's length scale, or diverged). Axis: events per "
              "agent per second.", "",
              "| scenario | λ | seeds | IQM events/agent/s | IQM comm_error | events ratio "
-             "vs best (IQM) | per seed | J_λ ranks | failed |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "vs best (IQM) | per seed | payload ratio vs best (IQM) | J_λ ranks | failed |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for r in seeds:
         where = f" ({r['where']})" if r["where"] else ""
         lines.append("| " + " | ".join([
@@ -901,6 +928,7 @@ def _seed_section(seeds: Sequence[dict[str, Any]]) -> list[str]:
             _ci(r["events_ratio_vs_best"], r["events_ratio_vs_best_ci"],
                 "" if math.isfinite(r["events_ratio_vs_best"]) else "not a number"),
             ", ".join(_fmt(x, 3) for x in r["per_seed_ratio"]) + where,
+            _fmt(r["payload_ratio_vs_best"], 3),
             ", ".join(f"{k}/{r['j_entries']}" for k in r["j_ranks"]),
             "; ".join(f"**seed {seed}: {why}**" for seed, why in r["failed"].items())
             or "0"]) + " |")
