@@ -57,7 +57,7 @@ def state(sim):
 
 def test_observe_shape_dtype_and_values():
     sim = small_sim()
-    assert OBS_DIM == len(OBSERVATION_FEATURES) == 12
+    assert OBS_DIM == len(OBSERVATION_FEATURES) == 18
     rng = np.random.default_rng(0)
     for _ in range(5):
         sim.step(rng.uniform(size=(3, 6)) < 0.3)

@@ -144,7 +144,7 @@ def test_spec_max_episode_steps_is_the_horizon():
     assert env.spec.max_episode_steps == 5
     wrapped = gym.wrappers.TimeAwareObservation(env)
     obs, _ = wrapped.reset(seed=0)
-    assert obs.shape == (5 * 12 + 1,)
+    assert obs.shape == (5 * 18 + 1,)
 
 
 def test_flag_divergence_is_sticky_and_says_whether_it_flagged():

@@ -160,7 +160,11 @@ def _check_stacked(scenario, specs, episodes, seed, max_batch, safety_threshold=
                                  safety_threshold=safety_threshold)
         per = alone["per_episode"]
         for key in STACK_KEYS:
-            np.testing.assert_allclose(got[key], per[key], rtol=1e-12, atol=1e-15,
+            # excess = mean − ideal cancels: its rounding is that of its terms (~1e-16 of ‖δ‖),
+            # not of itself (seen: 1.2e-15 absolute on a −8e-5 excess, 1.5e-11 relative)
+            atol = (1e-12 * float(np.max(per["mean_disagreement"]))
+                    if key == "excess_disagreement" else 1e-15)
+            np.testing.assert_allclose(got[key], per[key], rtol=1e-12, atol=atol,
                                        err_msg=f"{key} of {spec}")
     return stacked
 

@@ -155,8 +155,9 @@ def run_benchmark(scenarios: Sequence[Scenario], out_dir: str | Path, *,
         for label, policy in policies.items():
             pol = parse_policy(policy) if isinstance(policy, str) else policy
             if getattr(pol, "continuous", False):   # a learned threshold policy's base rule
-                pol = pol.for_scenario(scenario, fallback=_base_fallback(
-                    pol, tuned, prices.get(label), scenario))
+                pol = pol.for_scenario(scenario, fallback=None if scenario.name in pol.bases
+                                       else _base_fallback(pol, tuned, prices.get(label),
+                                                           scenario))
             points.append({**evaluate_policy_row(
                 scenario, pol, label=label, episodes=eval_episodes, seed=eval_seed,
                 safety_threshold=safety_threshold, price=prices.get(label)),
@@ -188,8 +189,8 @@ def _base_fallback(policy: Any, tuned: Sequence[dict[str, Any]], price: float | 
     """
     price = policy.price if price is None else price
     family = getattr(policy, "base_family", None)
-    if price is None or family is None:
-        return None
+    if price is None or family is None or not any(r["family"] == family for r in tuned):
+        return None   # for_scenario then says the policy has no base rule here
     return str(best_tuned(tuned, [family], float(price), scenario.length_scale)["spec"])
 
 
