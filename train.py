@@ -12,7 +12,7 @@ A thin entry point in the style of cleanrl: the command line is
 :func:`etc_envs.experiments.benchmark.run_benchmark`.
 
 Examples:
-    python train.py                                  # default budget (< 20 min on 2 cores)
+    python train.py                                  # default: ~27 CPU-minutes on 2 cores
     python train.py --smoke --out /tmp/runs           # a smoke run, about a minute
     python train.py --action binary --hold first-order   # broadcast decisions, not thresholds
     python train.py --lambdas 0.003 0.01 0.03         # a sweep of the communication price
