@@ -5,8 +5,10 @@
 
 - :class:`Config` is every setting of a run, validated once in ``__post_init__``; its fields
   are the command line of both scripts (:func:`parse_cli`, on tyro).
-- :func:`train_one` trains (or resumes) the shared PPO policy for one price λ, after an
-  optional behaviour-cloning :func:`warm_start` from an analytic trigger.
+- :func:`train_one` trains (or resumes) the shared PPO policy for one price λ (a threshold
+  action on a tuned base rule, :func:`task_specs`, or a binary one after an optional
+  behaviour-cloning :func:`warm_start`), then keeps the snapshot with the least J_λ on the
+  tuning seeds (:func:`select_candidate`).
 - :func:`seed_everything` is the one seeding block; held-out evaluation uses
   :data:`EVAL_SEED` (the benchmark's).
 
@@ -23,6 +25,7 @@ import math
 import random
 import re
 import sys
+import zipfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,6 +41,7 @@ from etc_envs.runs import (
     check_output_dir,
     find_resume_point,
     save_model_atomic,
+    write_atomic,
 )
 
 __all__ = ["Config", "EVAL_SEED", "MAX_SEED", "parse_cli", "explicit_fields",
@@ -684,6 +688,10 @@ def train_one(cfg: Config, price: float, run_dir: Path,
               start: ResumePoint | None | object = _KEEP) -> Path:
     """Train (or continue) the policy for one communication price; returns its zip.
 
+    With ``cfg.select == "tuning"`` the returned zip is the snapshot (the start included)
+    with the least ``J_λ`` on the tuning seeds (:func:`select_candidate`); every snapshot
+    stays in ``run_dir/candidates/<tag>/``.
+
     A resumed model is rebuilt from the configuration (the same hyperparameters as a fresh
     run) and takes the saved weights, optimizer state and step counters; nothing in the saved
     zips is unpickled.
@@ -769,8 +777,6 @@ def train_one(cfg: Config, price: float, run_dir: Path,
     print(f"{tag}: kept the policy at {chosen['steps']} agent-steps (least J_λ on the tuning "
           f"seeds: {chosen['J']:.5g}; " + ", ".join(f"{r['steps']}: {r['J']:.5g}"
                                                      for r in table) + ")")
-    import zipfile
-
     from baselines.learned import POLICY_META
 
     raw = io.BytesIO(Path(chosen["path"]).read_bytes())
@@ -782,8 +788,6 @@ def train_one(cfg: Config, price: float, run_dir: Path,
         dst.writestr(POLICY_META, json.dumps(
             {**meta, "selected": {"steps": chosen["steps"], "rule": "least J_λ on the tuning "
                                   "seeds", "candidates": table}}, indent=1, sort_keys=True))
-    from etc_envs.runs import write_atomic
-
     write_atomic(model_path, out.getvalue())
     return model_path
 
