@@ -488,28 +488,31 @@ class LearnedTrigger(TriggerPolicy):
         """Whether the policy's action is a threshold multiplier."""
         return self.meta.get("action") == "threshold"
 
-    def for_scenario(self, scenario: Any, fallback: Any = None) -> LearnedTrigger:
+    def for_scenario(self, scenario: Any, fallback: Any = None, *,
+                     base: Any = None) -> LearnedTrigger:
         """This policy with its base rule for ``scenario`` bound (a binary one: itself).
 
-        The base is ``base=`` if given, else the zip's rule for the scenario's name, else
-        ``fallback``.
+        The base is ``base`` if given, else the constructor's ``base=``, else the zip's rule
+        for the scenario's name, else ``fallback``; the bound policy runs on that rule's hold
+        (the zip's where the rule names none).
 
         Raises:
             ValueError: a threshold policy with no base rule for the scenario.
         """
-        if not self.continuous or self.base is not None:
+        if not self.continuous:
             return self
-        rule = self.bases.get(getattr(scenario, "name", str(scenario))) or _as_rule(fallback)
+        name = getattr(scenario, "name", str(scenario))
+        rule = (_as_rule(base) or self.base or self.bases.get(name) or _as_rule(fallback))
         if rule is None:
             known = ", ".join(sorted(self.bases)) or "none"
             raise ValueError(
                 f"{self.spec} scales a base rule's threshold and holds none for scenario "
-                f"{getattr(scenario, 'name', scenario)!r} (it holds rules for: {known}); give "
+                f"{name!r} (it holds rules for: {known}); give "
                 f"LearnedTrigger(path, base=...) a {self.base_family or 'predictive'} rule "
                 "tuned for it")
         bound = copy.copy(self)
         bound.base = rule
-        bound.hold = rule.hold or self.hold   # the protocol the base rule was tuned on
+        bound.hold = rule.hold or self.meta.get("hold")   # the protocol the rule was tuned on
         return bound
 
     def __call__(self, sim: Simulator) -> np.ndarray:  # noqa: D102

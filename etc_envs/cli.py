@@ -452,13 +452,7 @@ def _bound(policy: Any, scenario: Any, args: argparse.Namespace) -> tuple[Any, A
     bind = getattr(policy, "for_scenario", None)
     if bind is None:
         return policy, scenario
-    if base is not None:
-        from baselines.learned import LearnedTrigger
-
-        policy = LearnedTrigger(policy.spec, policy.deterministic, base=base,
-                                trust=getattr(args, "trust_policy_file", False))
-        bind = policy.for_scenario
-    policy = bind(scenario)
+    policy = bind(scenario) if base is None else bind(scenario, base=base)
     hold = getattr(policy, "hold", None)
     if hold and scenario.hold != hold:
         scenario = scenario.with_links(hold=hold)
