@@ -24,8 +24,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from etc_envs.baselines.triggers import TriggerPolicy
 
-from baselines.triggers import TriggerPolicy
 from etc_envs.actions import Action, ThresholdRule
 from etc_envs.core import Simulator
 from etc_envs.observation import OBS_DIM, OBSERVATION_FEATURES, observe
@@ -476,7 +476,7 @@ class LearnedTrigger(TriggerPolicy):
         self.base_family = self.meta.get("base_family")
         self.bases: dict[str, ThresholdRule] = {}
         if self.meta.get("action") == "threshold":
-            from baselines.spec import parse_policy
+            from etc_envs.baselines.spec import parse_policy
 
             self.bases = {name: parse_policy(spec).rule()
                           for name, spec in dict(self.meta.get("bases", {})).items()}
@@ -531,7 +531,7 @@ def _as_rule(base: Any) -> ThresholdRule | None:
     if base is None or isinstance(base, ThresholdRule):
         return base
     if isinstance(base, str):
-        from baselines.spec import parse_policy
+        from etc_envs.baselines.spec import parse_policy
 
         base = parse_policy(base)
     if not hasattr(base, "rule"):

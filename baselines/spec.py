@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from baselines.triggers import (
+from etc_envs.baselines.triggers import (
     Always,
     DynamicTrigger,
     MixedThreshold,
@@ -55,10 +55,11 @@ def parse_policy(spec: str, *, trust: bool = False) -> TriggerPolicy:
             ``random:P``, ``mixed:SIGMA,C0[,leader=C]``,
             ``dynamic:SIGMA,BETA,THETA[,leader=C]``, ``predictive:DELTA[,leader=C]``
             (``leader``: the leader's own threshold, or period),
-            ``lookahead:H[,price=L]:BASE`` (the centralised limit, :class:`baselines.limit.
+            ``lookahead:H[,price=L]:BASE`` (the centralised limit, :class:`etc_envs.baselines.limit.
             Lookahead`, over an analytic BASE), or a path to a saved SB3 model (``.zip``).
         trust: load a model zip with SB3's pickle loader, which runs any code stored in the
-            file (see :func:`baselines.learned.load_model`); without it nothing is unpickled.
+            file (see :func:`etc_envs.baselines.learned.load_model`); without it nothing is
+            unpickled.
 
     Raises:
         ValueError: the spec is malformed, or the model zip cannot be loaded (without
@@ -71,7 +72,7 @@ def parse_policy(spec: str, *, trust: bool = False) -> TriggerPolicy:
     if spec == "lookahead" or spec.startswith("lookahead:"):
         return _lookahead(spec.partition(":")[2], spec)
     if spec.endswith(".zip") or Path(spec).suffix == ".zip":
-        from baselines.learned import LearnedTrigger
+        from etc_envs.baselines.learned import LearnedTrigger
 
         return LearnedTrigger(spec, trust=trust)
     kind, _, arg = spec.partition(":")
@@ -110,7 +111,7 @@ def parse_policy(spec: str, *, trust: bool = False) -> TriggerPolicy:
 
 def _lookahead(arg: str, spec: str) -> TriggerPolicy:
     """``lookahead:H[,price=L]:BASE`` (``arg`` is what follows ``lookahead:``)."""
-    from baselines.limit import DEFAULT_LIMIT_PRICE, Lookahead
+    from etc_envs.baselines.limit import DEFAULT_LIMIT_PRICE, Lookahead
 
     usage = "lookahead:H[,price=L]:BASE, e.g. lookahead:0.3:predictive:0.0025"
     head, colon, base = arg.partition(":")

@@ -58,7 +58,7 @@ def _num(value: float) -> str:
 class TriggerPolicy:
     """Base class of batched trigger policies: ``policy(sim) -> (B, n+1) bool``."""
 
-    #: A short spec string that rebuilds the policy (see :func:`baselines.parse_policy`).
+    #: A short spec string that rebuilds the policy (see :func:`etc_envs.baselines.parse_policy`).
     spec: str = ""
     #: The link hold the rule is designed for (``None``: whatever the scenario has);
     #: :func:`etc_envs.experiments.metrics.evaluate` switches the scenario's links to it.

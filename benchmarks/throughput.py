@@ -29,7 +29,8 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))  # run from a checkout without an install
 
-from baselines.triggers import PaperETC  # noqa: E402
+from etc_envs.baselines.triggers import PaperETC  # noqa: E402
+
 from etc_envs.scenarios import make_scenario  # noqa: E402
 
 N = 10
@@ -114,7 +115,7 @@ def _bare_update_rate(shape: tuple[int, ...], budget: float) -> float:
 PEAK_RSS_SCRIPT = """
 import resource, sys
 sys.path.insert(0, sys.argv[1])
-from baselines.triggers import PaperETC
+from etc_envs.baselines.triggers import PaperETC
 from etc_envs.scenarios import make_scenario
 sim = make_scenario("random-dag", n={n}, topology_seed=0).make_simulator(num_envs={b}, seed=0)
 trigger = PaperETC()

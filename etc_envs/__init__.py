@@ -3,7 +3,18 @@
 Importing the package registers the Gymnasium ids in the ``etc_envs/`` namespace, so both
 ``gym.make("etc_envs/LeaderFollower-v0")`` after ``import etc_envs`` and
 ``gym.make("etc_envs:etc_envs/LeaderFollower-v0")`` without it work.
+
+The trigger policies are :mod:`etc_envs.baselines`. A wheel installs them inside the package;
+in a checkout they are the repository's top-level ``baselines/`` folder, which pyproject's
+``package-dir`` maps to that name (and :func:`_map_checkout_baselines` below, for a checkout
+run without an install or an unpacked sdist).
 """
+
+import importlib.abc
+import importlib.machinery
+import importlib.util
+import sys
+from pathlib import Path
 
 import gymnasium
 
@@ -12,6 +23,35 @@ from etc_envs.topology import Topology
 
 __version__ = "0.1.0"
 __all__ = ["Topology", "Scenario", "make_scenario", "SCENARIO_NAMES", "__version__"]
+
+
+
+class _CheckoutBaselines(importlib.abc.MetaPathFinder):
+    """Finds ``etc_envs.baselines`` in a checkout's top-level ``baselines/`` folder."""
+
+    def __init__(self, folder: Path) -> None:
+        self.folder = folder
+
+    def find_spec(self, fullname: str, path: object = None,
+                  target: object = None) -> importlib.machinery.ModuleSpec | None:
+        """The spec of ``etc_envs.baselines`` (its submodules follow its ``__path__``)."""
+        if fullname != "etc_envs.baselines":
+            return None
+        return importlib.util.spec_from_file_location(
+            fullname, self.folder / "__init__.py", submodule_search_locations=[str(self.folder)])
+
+
+def _map_checkout_baselines() -> None:
+    """In a checkout (no ``etc_envs/baselines/``), map the name to ``../baselines/``."""
+    here = Path(__file__).resolve().parent
+    folder = here.parent / "baselines"
+    if (here / "baselines").is_dir() or not (folder / "__init__.py").is_file():
+        return
+    if not any(isinstance(f, _CheckoutBaselines) for f in sys.meta_path):
+        sys.meta_path.append(_CheckoutBaselines(folder))
+
+
+_map_checkout_baselines()
 
 # Gymnasium ids; guarded so a re-import (or importlib.reload) does not register twice. The env
 # truncates itself at the scenario horizon, so no max_episode_steps / TimeLimit is set.

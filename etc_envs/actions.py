@@ -12,8 +12,8 @@ Two action kinds, one per :class:`~etc_envs.task.TaskSpec`:
 
 The base rule is a :class:`ThresholdRule`: ``‖e_i‖ ≥ σ‖z_i‖ + c`` for followers and
 ``‖e_L‖ ≥ c_L`` for the leader, which covers ``predictive:Δ[,leader=C]`` (σ = 0, on the
-first-order hold) and ``mixed:σ,c0[,leader=C]`` (:meth:`baselines.Predictive.rule`,
-:meth:`baselines.MixedThreshold.rule`).
+first-order hold) and ``mixed:σ,c0[,leader=C]`` (:meth:`etc_envs.baselines.Predictive.rule`,
+:meth:`etc_envs.baselines.MixedThreshold.rule`).
 """
 
 from __future__ import annotations

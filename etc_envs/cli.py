@@ -35,7 +35,7 @@ are shortened (the input they echo is cut in the middle).
 
 **User error or internal error.** The rule: a user error is a :class:`CLIError` (argparse and
 the checks here), an ``OSError`` (a file that cannot be read or written), or a ``ValueError``
-raised by a ``raise`` statement in the code of ``etc_envs`` or ``baselines`` (their
+raised by a ``raise`` statement in the code of ``etc_envs`` or ``etc_envs.baselines`` (their
 validation). Any other exception, among them a ``ValueError`` raised inside numpy, scipy or
 another library, or by a builtin our code called without checking its input first, is an
 internal error: one line ``etc_envs: internal error: <type>: <message> ...`` and exit status
@@ -192,7 +192,7 @@ def build_parser() -> argparse.ArgumentParser:
                             "as trust=True); only for files from a source you trust")
 
     def run_args(p: argparse.ArgumentParser, default_seed: int = 0) -> None:
-        from baselines.spec import POLICY_SPEC_HELP
+        from etc_envs.baselines.spec import POLICY_SPEC_HELP
 
         p.add_argument("--policy", default="etc", metavar="SPEC",
                        help=f"trigger policy: {POLICY_SPEC_HELP} (default: etc)")
@@ -249,7 +249,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p_episode = plot_sub.add_parser("episode", help="an animation of one episode")
     scenario_args(p_episode)
-    from baselines.spec import POLICY_SPEC_HELP
+    from etc_envs.baselines.spec import POLICY_SPEC_HELP
 
     p_episode.add_argument("--policy", default="etc", metavar="SPEC",
                            help=f"trigger policy: {POLICY_SPEC_HELP} (default: etc)")
@@ -433,7 +433,7 @@ def _print_table(title: str, rows: dict[str, Any]) -> None:
 
 
 def _policy(spec: str, trust: bool = False) -> Any:
-    from baselines.spec import parse_policy
+    from etc_envs.baselines.spec import parse_policy
 
     # trust= only when asked: works with parse_policy before and after it has the keyword
     return parse_policy(spec, trust=True) if trust else parse_policy(spec)
@@ -628,7 +628,10 @@ _COMMANDS = {"info": _cmd_info, "evaluate": _cmd_evaluate, "simulate": _cmd_simu
              "plot": _cmd_plot, "robustness": _cmd_robustness, "benchmark": _cmd_benchmark}
 
 
-_PACKAGES = (Path(__file__).resolve().parent, Path(__file__).resolve().parent.parent / "baselines")
+# etc_envs, and etc_envs.baselines: inside it in a wheel, the repository's top-level baselines/
+# folder in a checkout (pyproject's package-dir)
+_HERE = Path(__file__).resolve().parent
+_PACKAGES = (_HERE, _HERE.parent / "baselines")
 _RAISE_OPS = frozenset({"RAISE_VARARGS"})
 
 
@@ -644,8 +647,8 @@ def is_user_error(exc: BaseException) -> bool:
     """The CLI's rule for a user error (see the module docstring).
 
     A :class:`CLIError` or ``OSError``, or a ``ValueError`` whose innermost traceback frame
-    is in ``etc_envs`` or ``baselines`` and stopped at a ``raise`` statement there (so not
-    one raised inside numpy, scipy or a builtin that code called).
+    is in ``etc_envs`` (``etc_envs.baselines`` included) and stopped at a ``raise``
+    statement there (so not one raised inside numpy, scipy or a builtin that code called).
     """
     if isinstance(exc, (CLIError, OSError)):
         return True

@@ -104,12 +104,12 @@ def save_model_atomic(model: Any, path: Path, meta: dict[str, Any] | None = None
         model: the SB3 model.
         path: the zip to write.
         meta: written into the zip as the JSON member :data:`POLICY_META` (what
-            :class:`baselines.LearnedTrigger` reads: action kind, hold, base rules).
+            :class:`etc_envs.baselines.LearnedTrigger` reads: action kind, hold, base rules).
     """
     buffer = io.BytesIO()
     model.save(buffer)
     if meta is not None:
-        from baselines.learned import POLICY_META
+        from etc_envs.baselines.learned import POLICY_META
 
         with zipfile.ZipFile(buffer, "a", compression=zipfile.ZIP_DEFLATED) as archive:
             archive.writestr(POLICY_META, json.dumps(meta, indent=1, sort_keys=True))
@@ -162,7 +162,7 @@ def read_checkpoint(path: Path) -> ResumePoint:
     """
     import torch
 
-    from baselines.learned import read_model_data
+    from etc_envs.baselines.learned import read_model_data
 
     data = read_model_data(path)
     steps = data.get("num_timesteps")

@@ -193,7 +193,7 @@ def run_trial(config: dict[str, Any]) -> dict[str, Any]:
     train_s = time.time() - t0
     label = trial_label(lam, seed, scenario, bool(config["multi_scenario"]))
     points = []
-    from baselines.learned import LearnedTrigger
+    from etc_envs.baselines.learned import LearnedTrigger
 
     policy = LearnedTrigger(model)
     for name in cfg.eval_scenarios:

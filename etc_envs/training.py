@@ -275,7 +275,7 @@ class Config:
         if self.hold is not None and self.hold not in HOLDS:
             raise ValueError(f"--hold must be 'zero-order' or 'first-order', got {self.hold!r}")
         if self.base not in ("predictive", "mixed", "best"):
-            from baselines.spec import parse_policy
+            from etc_envs.baselines.spec import parse_policy
 
             try:
                 rule = getattr(parse_policy(self.base), "rule", None)
@@ -319,7 +319,7 @@ class Config:
                              f"got {self.safety_threshold}")
         check_horizon(self.horizon, training_scenarios(self, horizon=None), "--horizon")
         if self.warm_start not in ("none", "best"):
-            from baselines.spec import parse_policy
+            from etc_envs.baselines.spec import parse_policy
 
             try:
                 parse_policy(self.warm_start, trust=self.trust_policy_file)
@@ -473,7 +473,8 @@ def warm_start(model, env, spec: str | list[str], steps: int, seed: int,  # noqa
     2011): a student that misses a broadcast sees where that leads and what the teacher does
     there. The paper trigger is a function of the observation (feature 0 is ``‖e_i‖/g(t)``;
     it fires at 1), so the policy can represent it; the other rules are close to functions of
-    it. ``trust`` is passed to :func:`baselines.spec.parse_policy` (a model zip as teacher).
+    it. ``trust`` is passed to :func:`etc_envs.baselines.spec.parse_policy` (a model zip as
+    teacher).
 
     Returns:
         ``accuracy`` (on all data), ``send_fraction`` (the teacher's) and
@@ -481,7 +482,7 @@ def warm_start(model, env, spec: str | list[str], steps: int, seed: int,  # noqa
     """
     import torch
 
-    from baselines.spec import parse_policy
+    from etc_envs.baselines.spec import parse_policy
 
     specs = [spec] * len(env.sims) if isinstance(spec, str) else list(spec)
     teachers = [parse_policy(s, trust=trust) for s in specs]
@@ -634,7 +635,7 @@ def task_specs(cfg: Config, price: float, scenarios: Sequence[Any]) -> list[Any]
     A threshold action's base rule on each scenario is ``cfg.base`` (a family tuned on the
     tuning seeds for ``price``, :func:`best_teacher`, or a SPEC).
     """
-    from baselines.spec import parse_policy
+    from etc_envs.baselines.spec import parse_policy
     from etc_envs.task import TaskSpec
 
     hold = HOLDS.get(str(cfg.hold)) if cfg.hold else None
@@ -662,7 +663,10 @@ def base_spec(cfg: Config, scenario: Any, price: float) -> str:
 
 
 def policy_meta(cfg: Config, price: float, tasks: Sequence[Any]) -> dict[str, Any]:
-    """What the saved zip carries besides its weights (:func:`baselines.read_policy_meta`)."""
+    """What the saved zip carries besides its weights.
+
+    :func:`etc_envs.baselines.read_policy_meta` reads it back.
+    """
     from etc_envs.observation import OBSERVATION_FEATURES
 
     meta: dict[str, Any] = {"action": cfg.action, "hold": tasks[0].hold, "price": price,
@@ -777,7 +781,7 @@ def train_one(cfg: Config, price: float, run_dir: Path,
     print(f"{tag}: kept the policy at {chosen['steps']} agent-steps (least J_λ on the tuning "
           f"seeds: {chosen['J']:.5g}; " + ", ".join(f"{r['steps']}: {r['J']:.5g}"
                                                      for r in table) + ")")
-    from baselines.learned import POLICY_META
+    from etc_envs.baselines.learned import POLICY_META
 
     raw = io.BytesIO(Path(chosen["path"]).read_bytes())
     out = io.BytesIO()
@@ -810,7 +814,7 @@ def select_candidate(cfg: Config, price: float, paths: Sequence[Path]
     Returns:
         ``(chosen, table)``: rows with ``path``, ``steps``, ``J`` and ``failed``.
     """
-    from baselines.learned import LearnedTrigger
+    from etc_envs.baselines.learned import LearnedTrigger
     from etc_envs.experiments.metrics import evaluate
     from etc_envs.experiments.tuning import TUNE_SEED
 

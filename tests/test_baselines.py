@@ -6,8 +6,7 @@ import math
 
 import numpy as np
 import pytest
-
-from baselines import (
+from etc_envs.baselines import (
     Always,
     DynamicTrigger,
     Lookahead,
@@ -19,6 +18,7 @@ from baselines import (
     RelativeThreshold,
     parse_policy,
 )
+
 from etc_envs.experiments import metrics
 from etc_envs.scenarios import make_scenario
 

@@ -558,16 +558,16 @@ def test_trust_policy_file_flag_parses(argv: list[str]) -> None:
 
 def test_trust_policy_file_is_passed_on(capsys: pytest.CaptureFixture[str],
                                         monkeypatch: pytest.MonkeyPatch) -> None:
-    import baselines.spec
+    import etc_envs.baselines.spec as spec_module
 
-    real = baselines.spec.parse_policy
+    real = spec_module.parse_policy
     calls: list[dict] = []
 
     def recording(spec: str, **kwargs: object) -> object:
         calls.append(kwargs)
         return real(spec)
 
-    monkeypatch.setattr(baselines.spec, "parse_policy", recording)
+    monkeypatch.setattr(spec_module, "parse_policy", recording)
     argv = ["evaluate", "--scenario", "paper-experiment", "--horizon", "0.1", "--episodes", "1",
             "--policy", "etc", "--json"]
     run_json(capsys, *argv)

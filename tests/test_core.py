@@ -6,8 +6,8 @@ import re
 
 import numpy as np
 import pytest
+from etc_envs.baselines import Always, PaperETC, Periodic, RandomSkip
 
-from baselines import Always, PaperETC, Periodic, RandomSkip
 from etc_envs.analysis import ExponentialThreshold
 from etc_envs.core import Simulator
 from etc_envs.experiments import metrics

@@ -12,11 +12,11 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
+from etc_envs.baselines import PaperETC
 from gymnasium.utils.env_checker import check_env, data_equivalence
 from pettingzoo.test import api_test, parallel_api_test
 
 import etc_envs
-from baselines import PaperETC
 from etc_envs.envs import (
     LeaderFollowerEnv,
     LeaderFollowerParallelEnv,
@@ -210,7 +210,8 @@ def test_every_docstring_example_in_the_package_runs():
     import importlib
     import pkgutil
 
-    import baselines
+    import etc_envs.baselines as baselines
+
     import etc_envs
 
     finder = doctest.DocTestFinder()

@@ -6,8 +6,8 @@ import json
 
 import numpy as np
 import pytest
+from etc_envs.baselines import Always, PaperETC, Predictive
 
-from baselines import Always, PaperETC, Predictive
 from etc_envs.analysis import ExponentialThreshold
 from etc_envs.cli import main
 from etc_envs.core import Simulator

@@ -19,9 +19,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from etc_envs.baselines.spec import parse_policy
 from oracles import ORACLE_KEYS, oracle
 
-from baselines.spec import parse_policy
 from etc_envs.experiments import metrics
 from etc_envs.rng import episode_seeds
 from etc_envs.scenarios import NOISY_TEAM_SIGMA, make_scenario
@@ -242,7 +242,7 @@ def _sim_with_threshold(c0, c1, rate, num_envs=4):
 
 
 def test_stack_policies_contract():
-    from baselines.triggers import TriggerPolicy, stack_policies
+    from etc_envs.baselines.triggers import TriggerPolicy, stack_policies
 
     specs = ["etc", "etc:c0=0.05,c1=0.01"]
     stacked = stack_policies([parse_policy(s) for s in specs], 2)
@@ -267,7 +267,7 @@ def test_stack_policies_contract():
 
 def test_stacked_paper_trigger_follows_the_simulator_it_is_given():
     """Parameters left to the scenario are read from each simulator's threshold, not cached."""
-    from baselines.triggers import stack_policies
+    from etc_envs.baselines.triggers import stack_policies
 
     specs = ["etc", "etc:c1=0.0"]
     stacked = stack_policies([parse_policy(s) for s in specs], 2)
@@ -417,7 +417,7 @@ def test_a_partially_reset_environment_and_its_twin_restart_as_a_fresh_episode(n
 def test_evaluate_many_mixes_families_and_runs_other_policies_alone():
     """Several families and a plain callable (no ``stackable``: it must run alone) in one call,
     each equal to its own ``evaluate`` run."""
-    from baselines.triggers import PaperETC
+    from etc_envs.baselines.triggers import PaperETC
 
     etc = PaperETC(c0=0.03, c1=0.0)
 

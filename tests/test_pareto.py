@@ -204,7 +204,7 @@ def test_a_report_over_training_seeds_keeps_per_policy_tables_in_json(tmp_path):
 
 
 def test_every_family_grid_parses_and_tuning_selects_held_out_points():
-    from baselines.spec import parse_policy
+    from etc_envs.baselines.spec import parse_policy
 
     sc = make_scenario("paper-sim-all", horizon=2.0)
     for fam in FAMILIES:
@@ -235,7 +235,7 @@ def test_every_family_grid_parses_and_tuning_selects_held_out_points():
 
 
 def test_every_family_but_random_searches_the_leader_threshold():
-    from baselines.spec import parse_policy
+    from etc_envs.baselines.spec import parse_policy
 
     sc = make_scenario("paper-sim-all")
     for fam in FAMILIES:

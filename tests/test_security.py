@@ -16,11 +16,11 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
+from etc_envs.baselines.learned import PRETRAINED, LearnedTrigger, load_model
+from etc_envs.baselines.spec import parse_policy
 
 import sweep
 import train
-from baselines.learned import PRETRAINED, LearnedTrigger, load_model
-from baselines.spec import parse_policy
 from etc_envs import make_scenario, runs
 from etc_envs.envs.sb3_vec_env import TriggerVecEnv
 from etc_envs.observation import OBS_DIM

@@ -9,9 +9,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from etc_envs.baselines.learned import LearnedTrigger
 
 import train
-from baselines.learned import LearnedTrigger
 from etc_envs import make_scenario
 from etc_envs.envs import leader_follower_v0
 from etc_envs.envs.sb3_vec_env import TriggerVecEnv
@@ -127,7 +127,7 @@ def test_train_tiny_budget_end_to_end_and_resume(tmp_path, capsys):
     families = {r["family"] for r in rows}
     assert {"etc", "periodic", "relative", "random", "learned"} <= families
     assert "learned λ=0.01" in (run / "report.md").read_text()
-    from baselines.learned import read_policy_meta
+    from etc_envs.baselines.learned import read_policy_meta
 
     def trained(path):   # the most-trained snapshot --select tuning chose among
         return max(r["steps"] for r in read_policy_meta(path)["selected"]["candidates"])

@@ -45,8 +45,8 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
     ``x̂``, so a robot that stays silent lets its sampling error ``e_i = x̂_i − x_i`` grow and
     its neighbours steer on stale data. Every step of ``dt`` seconds each agent (the leader
     included) decides whether to broadcast its current state. The paper's event trigger
-    (``‖e_i‖ ≥ g(t)``, :class:`baselines.PaperETC`) is the analytic baseline. This env is the
-    ``B = 1`` view of :class:`etc_envs.core.Simulator`, exposed as :attr:`sim`.
+    (``‖e_i‖ ≥ g(t)``, :class:`etc_envs.baselines.PaperETC`) is the analytic baseline. This env is
+    the ``B = 1`` view of :class:`etc_envs.core.Simulator`, exposed as :attr:`sim`.
 
     The task (scenario, reward, safety cap) is one :class:`etc_envs.task.TaskSpec`, given as
     ``task=`` or built from the keyword arguments below (``TaskSpec.from_kwargs``).

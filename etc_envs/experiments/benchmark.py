@@ -56,7 +56,7 @@ def evaluate_policy_row(scenario: Scenario, policy: Any, *, label: str, episodes
     ``threshold_respected`` and ``forced_events`` (the safety cap's broadcasts).
     """
     if isinstance(policy, str):
-        from baselines.spec import parse_policy
+        from etc_envs.baselines.spec import parse_policy
 
         policy = parse_policy(policy)
     res = evaluate(scenario, policy, episodes=episodes, seed=seed, price=price or 0.0,
@@ -118,7 +118,7 @@ def run_benchmark(scenarios: Sequence[Scenario], out_dir: str | Path, *,
     Returns:
         ``(points, path of report.md)``.
     """
-    from baselines.spec import parse_policy
+    from etc_envs.baselines.spec import parse_policy
 
     policies = dict(policies or {})
     prices = dict(prices or {})

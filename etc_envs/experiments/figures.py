@@ -1,7 +1,7 @@
 """The paper's figures and episode animations, written headless (Figure + Agg, no pyplot).
 
-:func:`paper_figures` runs the paper trigger (:class:`baselines.PaperETC`) for one episode on
-each paper scenario and writes PNGs reproducing the paper's figures ("Disagreement matrix
+:func:`paper_figures` runs the paper trigger (:class:`etc_envs.baselines.PaperETC`) for one
+episode on each paper scenario and writes PNGs reproducing the paper's figures ("Disagreement matrix
 norm" a) and b), the experiment's trajectories and disagreement) plus a broadcast raster and
 inter-event-time histogram per scenario; it is ``python -m etc_envs plot paper``.
 
@@ -133,7 +133,7 @@ def paper_figures(out_dir: str | os.PathLike[str], seed: int = 0,
     Raises:
         ValueError: bad ``seed`` or ``horizon_scale``, or ``out_dir`` cannot take figures.
     """
-    from baselines import PaperETC
+    from etc_envs.baselines import PaperETC
 
     if isinstance(seed, bool) or int(seed) != seed or seed < 0:
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")

@@ -2,7 +2,7 @@
 
 For each price λ, :func:`limit_rows` takes the best tuned family's J_λ-best point (chosen on
 the tuning seeds, as every tuned point is) as the base of ``lookahead:H,price=λ:BASE``
-(:class:`baselines.limit.Lookahead`) and runs it on the first ``episodes`` held-out
+(:class:`etc_envs.baselines.limit.Lookahead`) and runs it on the first ``episodes`` held-out
 episodes, cut to ``horizon`` seconds (the limit costs ``(n+2)·H/dt`` simulated steps per
 step, so it runs on fewer and shorter episodes than the families). On exactly those
 episodes it re-evaluates every tuned family's held-out points (cheap, stacked), and
@@ -73,8 +73,8 @@ def limit_rows(scenario: Scenario, family_rows: Sequence[dict[str, Any]], *,
         the same for the base rule itself (``base_events_ratio``: 1 when the base is on the
         best front, more when another family's point dominates it on these episodes).
     """
-    from baselines.limit import Lookahead
-    from baselines.spec import parse_policy
+    from etc_envs.baselines.limit import Lookahead
+    from etc_envs.baselines.spec import parse_policy
     from etc_envs.experiments.pareto import compare_policy
 
     t0 = time.time()

@@ -324,7 +324,7 @@ def evaluate(scenario: Scenario, policy: Policy, *, episodes: int = 10, seed: in
     Args:
         scenario: the scenario.
         policy: ``policy(sim) -> (B, n+1)`` send mask; a policy with a ``hold`` attribute
-            (:class:`baselines.Predictive`) runs on the scenario's links with that hold.
+            (:class:`etc_envs.baselines.Predictive`) runs on the scenario's links with that hold.
         episodes: number of episodes (the batch size).
         seed: seed of the episodes (initial states, random references, noise, losses):
             episode ``k`` has its own generator, spawned by index from ``SeedSequence(seed)``
@@ -413,7 +413,7 @@ def evaluate_many(scenario: Scenario, policies: list, *, episodes: int, seed: in
                   progress: bool = False) -> list[dict[str, np.ndarray]]:
     """Per-episode figures of many trigger policies on the same seeded episodes (paired).
 
-    Policies of one stackable class (every analytic family, :func:`baselines.triggers.
+    Policies of one stackable class (every analytic family, :func:`etc_envs.baselines.triggers.
     stack_policies`) run together as one batch of ``len(group)·episodes`` environments
     made of repeated episodes (``Simulator(repeats=...)``), in chunks of at most
     ``max_batch`` environments; any other policy (a learned one) runs alone. Episode ``e``
@@ -423,7 +423,7 @@ def evaluate_many(scenario: Scenario, policies: list, *, episodes: int, seed: in
     Returns:
         One :func:`rollout_stats` dict per policy, in the order given.
     """
-    from baselines.triggers import stack_policies
+    from etc_envs.baselines.triggers import stack_policies
 
     episodes = int(episodes)
     out: list[dict[str, np.ndarray] | None] = [None] * len(policies)

@@ -13,7 +13,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from baselines.spec import parse_policy
+from etc_envs.baselines.spec import parse_policy
 from etc_envs.experiments.metrics import evaluate
 from etc_envs.scenarios import make_scenario
 
@@ -29,7 +29,7 @@ def default_policies(periodic: float = 0.05) -> dict[str, tuple[str, float | Non
     The periodic period defaults to 50 ms: longer periods make the sampled loop unstable on
     the paper's simulation graphs even without faults (README, "Reproducing the paper").
     """
-    from baselines.learned import PRETRAINED, pretrained_config
+    from etc_envs.baselines.learned import PRETRAINED, pretrained_config
 
     policies: dict[str, tuple[str, float | None]] = {
         "etc": ("etc", None), f"periodic:{periodic:g}": (f"periodic:{periodic:g}", None)}
@@ -46,7 +46,7 @@ def robustness_rows(scenarios: Sequence[str], policies: dict[str, tuple[str, flo
                     trust_policy_file: bool = False) -> list[dict[str, Any]]:
     """Evaluate every (scenario, policy, loss, delay) combination on the same seeds.
 
-    ``trust_policy_file`` is passed on to :func:`baselines.spec.parse_policy` as
+    ``trust_policy_file`` is passed on to :func:`etc_envs.baselines.spec.parse_policy` as
     ``trust=True`` (only when set) for the policies given as model files.
     """
     jobs = [(s, label, loss, delay) for s in scenarios for label in policies

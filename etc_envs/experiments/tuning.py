@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from baselines.spec import parse_policy
+from etc_envs.baselines.spec import parse_policy
 from etc_envs.experiments.metrics import evaluate_many, pareto_mask
 from etc_envs.experiments.stats import bootstrap_ci
 from etc_envs.scenarios import Scenario
