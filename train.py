@@ -1,15 +1,12 @@
 """Train learned triggering policies with PPO and compare them with the analytic triggers.
 
-The main job of etc-envs: ``python train.py`` trains one shared policy that decides, for
-every robot and the leader, when to broadcast; then it evaluates it on held-out seeds with
-the paper's event trigger (swept over its thresholds), periodic, relative and random-skip
-baselines, and writes ``runs/<run-name>/`` with ``config.json``, the model zips,
-``metrics.json``, ``pareto.csv``, ``pareto.png`` and ``report.md``.
-
-A thin entry point in the style of cleanrl: the command line is
-:class:`etc_envs.training.Config` (``tyro.cli``), the training is
-:func:`etc_envs.training.train_one`, the report
-:func:`etc_envs.experiments.benchmark.run_benchmark`.
+The main job of etc-envs (:mod:`etc_envs.main_job`; ``etc-envs train`` after a wheel install
+runs the same): ``python train.py`` trains one shared policy that decides, for every robot and
+the leader, when to broadcast; then it evaluates it on held-out seeds with the paper's event
+trigger and the other rule families, each tuned, and writes ``runs/<run-name>/`` with
+``config.json``, the model zips, ``metrics.json``, ``pareto.csv``, ``pareto.png`` and
+``report.md``. The command line is :class:`etc_envs.training.Config` (cleanrl's style: one
+typed dataclass, ``tyro``).
 
 Examples:
     python train.py                                  # default: ~27 CPU-minutes on 2 cores
@@ -22,120 +19,9 @@ Examples:
 
 from __future__ import annotations
 
-import dataclasses
-import sys
-import time
-from pathlib import Path
-
-from etc_envs.runs import ResumePoint, find_resume_point, unique_run_dir, write_json
-from etc_envs.training import (
-    EVAL_SEED,
-    Config,
-    explicit_fields,
-    model_tag,
-    parse_cli,
-    resume_config,
-    seed_everything,
-    train_one,
-)
+from etc_envs.main_job import EVAL_SEED, Config, main, parse_args
 
 __all__ = ["Config", "EVAL_SEED", "main", "parse_args"]
-
-
-def parse_args(argv: list[str] | None = None) -> Config:
-    """The :class:`Config` of the command line (``--help`` lists every field).
-
-    Raises:
-        SystemExit: 0 after ``--help``; 2 after a one-line error on stderr.
-    """
-    return parse_cli(Config, argv, "train.py")
-
-
-def _error(message: str) -> int:
-    """Print ``train.py: error: MESSAGE (see --help)`` on stderr; return exit status 2."""
-    print(f"train.py: error: {' '.join(message.split())} (see --help)", file=sys.stderr)
-    return 2
-
-
-def _start(cfg: Config) -> str:
-    """How training starts, for the report."""
-    if cfg.action == "threshold" and cfg.warm_start == "best":
-        return "starting at the base rule (action 0)"
-    if cfg.warm_start == "none":
-        return "no warm start"
-    return f"warm start `{cfg.warm_start}` ({cfg.warm_start_rounds} behaviour-cloning rounds)"
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Train, evaluate on held-out seeds, write the report; returns an exit code.
-
-    Every input is checked before any work starts; a bad one is one line
-    ``train.py: error: ...`` on stderr and exit status 2.
-    """
-    try:
-        cfg = parse_args(argv)
-    except SystemExit as exc:  # --help (0) or a one-line usage error (2), already printed
-        return exc.code if isinstance(exc.code, int) else 2
-    runs = [dataclasses.replace(cfg, seed=cfg.seed + k) for k in range(cfg.train_seeds)]
-    starts: dict[tuple[int, float], ResumePoint | None] = {}
-    try:
-        if cfg.resume:
-            cfg = resume_config(cfg, explicit_fields(argv))
-            runs = [dataclasses.replace(cfg, seed=cfg.seed + k) for k in range(cfg.train_seeds)]
-            run_dir = Path(cfg.resume)
-            starts = {(run.seed, price): find_resume_point(run_dir, model_tag(run, price))
-                      for run in runs for price in cfg.lambdas}
-        else:
-            tag = cfg.distribution or "+".join(cfg.scenarios)
-            run_name = f"{tag}__{cfg.exp_name}__{cfg.seed}__{int(time.time())}"
-            run_dir = unique_run_dir(Path(cfg.out), run_name)
-        write_json(run_dir / "config.json", dataclasses.asdict(cfg))
-    except (ValueError, OSError) as exc:
-        return _error(str(exc))
-    print(f"run directory: {run_dir}")
-    from etc_envs.experiments.benchmark import run_benchmark
-    from etc_envs.scenarios import make_scenario
-
-    t0 = time.time()
-    models: dict[tuple[int, float], Path] = {}
-    for run in runs:   # every (seed, λ) from the one seeding block, then seeded generators
-        for price in cfg.lambdas:
-            seed_everything(run.seed)
-            models[run.seed, price] = train_one(run, price, run_dir,
-                                                starts.get((run.seed, price)))
-    train_s = time.time() - t0
-
-    def label(seed: int, price: float) -> str:
-        return f"learned λ={price:g}" + (f" seed={seed}" if cfg.train_seeds > 1 else "")
-
-    labels = {label(*key): str(path) for key, path in models.items()}
-    fields = {label(*key): {"lambda": key[1], "train_seed": key[0]} for key in models}
-    seeds = ", ".join(str(run.seed) for run in runs)
-    action = (f"threshold action on base `{cfg.base}` (multiplier in [1/{cfg.action_range:g}, "
-              f"{cfg.action_range:g}])" if cfg.action == "threshold" else "binary action")
-    notes = [f"Run `{run_dir.name}`: PPO, {cfg.total_timesteps} agent-steps per λ and seed "
-             f"(seeds {seeds}), {action}, hold `{cfg.hold or 'auto'}`, objective "
-             f"`{cfg.objective}`, {_start(cfg)}, trained on "
-             f"{cfg.distribution or ', '.join(cfg.scenarios)}; training took {train_s:.0f} s."]
-    if cfg.safety_threshold is not None:
-        notes.append(f"Safety cap ‖e_i‖ ≤ {cfg.safety_threshold:g} on the learned policies: "
-                     "forced broadcasts are counted in their rows (`forced_events`).")
-    points, report = run_benchmark(
-        [make_scenario(name, horizon=cfg.horizon if cfg.smoke else None)
-         for name in cfg.eval_scenarios], run_dir, policies=labels,
-        prices={label(*key): key[1] for key in models}, policy_fields=fields,
-        tune_episodes=cfg.tune_episodes, eval_episodes=cfg.eval_episodes,
-        quick=cfg.quick_eval, safety_threshold=cfg.safety_threshold,
-        title=f"etc-envs training report: {run_dir.name}", notes=notes,
-        limit=False if cfg.smoke else None, progress=cfg.progress)
-    wall = time.time() - t0
-    write_json(run_dir / "metrics.json",
-               {"points": points, "train_seconds": train_s, "wall_seconds": wall,
-                "models": {label(*key): str(v) for key, v in models.items()}},
-               sanitise=True, indent=1)
-    print(f"report: {report} ({wall:.0f} s)")
-    return 0
-
 
 if __name__ == "__main__":
     raise SystemExit(main())

@@ -10,12 +10,15 @@ from __future__ import annotations
 
 import math
 import numbers
+import os
+import stat
 from collections.abc import Callable
 from typing import Any, TypeVar
 
 import numpy as np
 
-__all__ = ["real", "integer", "probability", "optional", "short", "is_real", "is_integer"]
+__all__ = ["real", "integer", "probability", "optional", "short", "is_real", "is_integer",
+           "read_regular_file"]
 
 T = TypeVar("T")
 
@@ -114,3 +117,60 @@ def indices(value: Any, size: int, name: str = "env indices") -> np.ndarray:
     if idx.size and (idx.min() < 0 or idx.max() >= size):
         raise ValueError(f"{name} must lie in 0..{size - 1}, got {short(idx)}")
     return idx
+
+
+def _kind_of_file(mode: int) -> str:
+    """What a non-regular file is, in words (for the refusal)."""
+    for test, name in ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a FIFO (named pipe)"),
+                       (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+                       (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return name
+    return "not a regular file"
+
+
+def read_regular_file(path: str | os.PathLike[str], what: str, max_bytes: int) -> bytes:
+    """The bytes of a regular file of at most ``max_bytes``, or a ``ValueError`` at once.
+
+    The file is opened without blocking and checked before anything is read: a FIFO, a
+    device, a socket or a directory is refused (reading a FIFO would wait forever for a
+    writer, a device may never end), and so is a file larger than ``max_bytes``.
+
+    Args:
+        path: the file.
+        what: what the file is, for messages (``"topology file"``, ``"policy file"``).
+        max_bytes: the largest size accepted.
+
+    Raises:
+        ValueError: the file is missing, unreadable, not a regular file or too large; the
+            message starts with ``what`` and the path.
+    """
+    text = os.fspath(path)
+    shown = text if len(text) <= 120 else f"{text[:80]}...{text[-30:]}"
+    try:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+    except FileNotFoundError:
+        raise ValueError(f"{what} not found: {shown}") from None
+    except OSError as exc:
+        raise ValueError(f"cannot read {what} {shown}: {exc.strerror or exc}") from None
+    info = os.fstat(fd)
+    if not stat.S_ISREG(info.st_mode):
+        os.close(fd)
+        raise ValueError(f"{what} {shown} is {_kind_of_file(info.st_mode)}, not a regular file")
+    with os.fdopen(fd, "rb") as fh:
+        if info.st_size > max_bytes:
+            raise ValueError(f"{what} {shown} is larger than {_size(max_bytes)}, the limit on "
+                             f"{what}s")
+        try:
+            raw = fh.read(max_bytes + 1)
+        except OSError as exc:
+            raise ValueError(f"cannot read {what} {shown}: {exc.strerror or exc}") from None
+    if len(raw) > max_bytes:   # grew while being read
+        raise ValueError(f"{what} {shown} is larger than {_size(max_bytes)}, the limit on "
+                         f"{what}s")
+    return raw
+
+
+def _size(n: int) -> str:
+    """``n`` bytes in MiB or KiB (the limits are round numbers of either)."""
+    return f"{n // 2**20} MiB" if n >= 2**20 else f"{n // 2**10} KiB" if n >= 2**10 else f"{n} B"

@@ -1,4 +1,4 @@
-"""Command line interface: ``python -m etc_envs COMMAND`` (six commands, below).
+"""Command line interface: ``etc-envs COMMAND`` or ``python -m etc_envs COMMAND`` (below).
 
 Subcommands (JSON keys are a public contract: ARCHITECTURE.md, "Public contracts"):
 
@@ -25,9 +25,13 @@ Subcommands (JSON keys are a public contract: ARCHITECTURE.md, "Public contracts
   [--tune-episodes N] [--family NAME ...] [--quick]``: every trigger family tuned on
   training seeds, the policies compared with them on ``comm_error`` held out
   (:mod:`etc_envs.experiments.benchmark`).
+* ``train [FLAGS]`` and ``sweep [FLAGS]``: the main job and a Ray Tune sweep, exactly
+  ``python train.py`` and ``python sweep.py`` of a checkout (:mod:`etc_envs.main_job`,
+  :mod:`etc_envs.sweep`; their flags are :class:`etc_envs.training.Config`'s, ``etc-envs
+  train --help`` lists them), so a wheel install reaches them too.
 
 Every user error (bad scenario, policy spec, topology file, number, path, flag) prints one
-line ``etc_envs: error: <message>`` on stderr and exits with status 2. Every input is checked
+line ``etc-envs: error: <message>`` on stderr and exits with status 2. Every input is checked
 before any work starts: the scenario, its horizon (one limit for every command,
 :meth:`etc_envs.scenarios.Scenario.with_horizon`), the policy and the output paths
 (``--out``, ``--plot``, ``--animation``). Messages longer than :data:`MAX_MESSAGE` characters
@@ -38,8 +42,8 @@ the checks here), an ``OSError`` (a file that cannot be read or written), or a `
 raised by a ``raise`` statement in the code of ``etc_envs`` or ``etc_envs.baselines`` (their
 validation). Any other exception, among them a ``ValueError`` raised inside numpy, scipy or
 another library, or by a builtin our code called without checking its input first, is an
-internal error: one line ``etc_envs: internal error: <type>: <message> ...`` and exit status
-1 (``ETC_ENVS_TRACEBACK=1`` prints the traceback too). Ctrl-C prints ``etc_envs: interrupted``
+internal error: one line ``etc-envs: internal error: <type>: <message> ...`` and exit status
+1 (``ETC_ENVS_TRACEBACK=1`` prints the traceback too). Ctrl-C prints ``etc-envs: interrupted``
 and exits with status 130.
 
 Commands that load a policy (``evaluate``, ``simulate``, ``plot episode``, ``benchmark``,
@@ -65,7 +69,7 @@ from etc_envs.topology import Topology
 
 __all__ = ["main", "build_parser", "CLIError", "info_dict"]
 
-PROG = "etc_envs"
+PROG = "etc-envs"
 EXIT_USAGE = 2
 EXIT_INTERNAL = 1
 EXIT_INTERRUPTED = 130
@@ -80,7 +84,7 @@ class CLIError(Exception):
 
 
 class _Parser(argparse.ArgumentParser):
-    """ArgumentParser whose errors are one line (``etc_envs: error: ...``), exit status 2."""
+    """ArgumentParser whose errors are one line (``etc-envs: error: ...``), exit status 2."""
 
     def error(self, message: str) -> NoReturn:  # noqa: D102
         raise CLIError(" ".join(str(message).split()))
@@ -296,6 +300,14 @@ def build_parser() -> argparse.ArgumentParser:
     p_bench.add_argument("--json", action="store_true",
                          help="print one JSON object (the report path and the summary)")
     trust_arg(p_bench)
+    # the main job and the sweep parse their own flags (tyro, one Config): main() hands them
+    # everything after the command; these entries are for --help
+    sub.add_parser("train", add_help=False,
+                   help="the main job: train learned triggers, compare them with the tuned "
+                        "rules (= python train.py; etc-envs train --help)")
+    sub.add_parser("sweep", add_help=False,
+                   help="a Ray Tune sweep of λ × seeds × scenarios (= python sweep.py; "
+                        "etc-envs sweep --help)")
     p_rob = sub.add_parser("robustness", help="triggers under packet loss and delay")
     p_rob.add_argument("--out", required=True, metavar="DIR", help="folder for the report")
     p_rob.add_argument("--scenario", action="append", default=None, metavar="NAME",
@@ -676,11 +688,20 @@ def main(argv: Sequence[str] | None = None) -> int:
         argv: arguments without the program name (``sys.argv[1:]`` when ``None``).
 
     Returns:
-        0 on success, 2 on a user error (one line ``etc_envs: error: ...`` on stderr), 1 on
-        an internal error (one line ``etc_envs: internal error: ...``), 130 on Ctrl-C.
+        0 on success, 2 on a user error (one line ``etc-envs: error: ...`` on stderr), 1 on
+        an internal error (one line ``etc-envs: internal error: ...``), 130 on Ctrl-C.
+        ``train`` and ``sweep`` return what :func:`etc_envs.main_job.main` and
+        :func:`etc_envs.sweep.main` return.
     """
+    args_list = sys.argv[1:] if argv is None else list(argv)
+    if args_list and args_list[0] in ("train", "sweep"):
+        if args_list[0] == "train":
+            from etc_envs.main_job import main as job
+        else:
+            from etc_envs.sweep import main as job
+        return job(args_list[1:], prog=f"{PROG} {args_list[0]}")
     try:
-        args = build_parser().parse_args(None if argv is None else list(argv))
+        args = build_parser().parse_args(args_list)
         return _COMMANDS[args.command](args)
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted", file=sys.stderr)

@@ -132,13 +132,13 @@ class SweepConfig:
         return Path(self.base.out) / str(self.name)
 
 
-def parse_args(argv: list[str] | None = None) -> SweepConfig:
+def parse_args(argv: list[str] | None = None, prog: str = "sweep.py") -> SweepConfig:
     """The :class:`SweepConfig` of the command line (``--help`` lists every flag).
 
     Raises:
         SystemExit: 0 after ``--help``; 2 after a one-line error on stderr.
     """
-    return parse_cli(SweepConfig, argv, "sweep.py")
+    return parse_cli(SweepConfig, argv, prog)
 
 
 def trial_config(base: Config, lam: float, seed: int, scenario: str, trials_dir: str) -> Config:
@@ -320,25 +320,26 @@ def run_sweep(cfg: SweepConfig) -> tuple[list[dict[str, Any]], list[dict[str, An
     return points, trials
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, prog: str = "sweep.py") -> int:
     """Run the sweep, evaluate the baselines, write the merged report.
 
     Args:
         argv: arguments without the program name (``None``: ``sys.argv[1:]``).
+        prog: the program name in messages (``sweep.py``, or ``etc-envs sweep``).
 
     Returns:
         0 on success, 1 when a trial failed (the report holds the others), 2 on a bad
         input or without Ray.
     """
     try:
-        cfg = parse_args(argv)
+        cfg = parse_args(argv, prog)
     except SystemExit as exc:  # --help (0) or a one-line usage error (2), already printed
         return exc.code if isinstance(exc.code, int) else 2
     try:
         import ray
         from ray import tune  # noqa: F401
     except ImportError:
-        print('sweep.py needs Ray Tune: pip install ".[ray]"', file=sys.stderr)
+        print(f'{prog}: error: needs Ray Tune: pip install "etc-envs[ray]"', file=sys.stderr)
         return 2
     t0 = time.time()
     _quiet_ray_env()
@@ -349,7 +350,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             folder.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
-            print(f"sweep.py: error: cannot create {folder}: {exc} (see --help)",
+            print(f"{prog}: error: cannot create {folder}: {exc} (see --help)",
                   file=sys.stderr)
             return 2
     owns_ray = not ray.is_initialized()

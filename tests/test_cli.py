@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import math
 import subprocess
 import sys
@@ -286,7 +287,7 @@ def assert_one_line_error(rc: int, err: str) -> None:
     assert rc == 2
     lines = err.strip().splitlines()
     assert len(lines) == 1, err[:2000]
-    assert lines[0].startswith("etc_envs: error:")
+    assert lines[0].startswith("etc-envs: error:")
     assert "Traceback" not in err
     assert len(lines[0]) <= 600, f"{len(lines[0])} characters: {lines[0][:300]}"
 
@@ -377,11 +378,14 @@ def test_topology_file_size_is_capped(capsys: pytest.CaptureFixture[str], tmp_pa
                                       monkeypatch: pytest.MonkeyPatch) -> None:
     from etc_envs import topology
 
-    # an endless stream: refused after MAX_FILE_BYTES + 1 bytes, not read without end
-    rc = main(["info", "--scenario", "paper-sim-all", "--topology", "/dev/urandom"])
-    err = capsys.readouterr().err
-    assert_one_line_error(rc, err)
-    assert "larger than 64 MiB" in err
+    # an endless stream (a device) or a FIFO: refused before anything is read
+    fifo = tmp_path / "graph.fifo"
+    os.mkfifo(fifo)
+    for path, kind in (("/dev/urandom", "a character device"), (str(fifo), "a FIFO")):
+        rc = main(["info", "--scenario", "paper-sim-all", "--topology", path])
+        err = capsys.readouterr().err
+        assert_one_line_error(rc, err)
+        assert kind in err and "not a regular file" in err
     # a regular file one byte over the cap (the cap made small, so the test stays fast)
     monkeypatch.setattr(topology.io, "MAX_FILE_BYTES", 1024)  # where load() reads it
     text = json.dumps(SMALL)
@@ -472,7 +476,7 @@ def test_internal_error_says_so(capsys: pytest.CaptureFixture[str],
     captured = capsys.readouterr()
     lines = captured.err.strip().splitlines()
     assert rc == 1 and captured.out == ""
-    assert len(lines) == 1 and lines[0].startswith("etc_envs: internal error: ")
+    assert len(lines) == 1 and lines[0].startswith("etc-envs: internal error: ")
     assert "Traceback" not in captured.err and "please report" in captured.err
 
 
@@ -498,7 +502,7 @@ def test_ctrl_c_is_one_line(capsys: pytest.CaptureFixture[str],
     monkeypatch.setattr(scenarios.Scenario, "euler_stability", interrupted)
     rc = main(["info", "--scenario", "paper-sim-all"])
     captured = capsys.readouterr()
-    assert rc == 130 and captured.err == "etc_envs: interrupted\n"
+    assert rc == 130 and captured.err == "etc-envs: interrupted\n"
 
 
 #: The CLI as ``python -m etc_envs`` runs it, but the first simulated step writes "ready" to
@@ -542,7 +546,7 @@ def test_ctrl_c_in_a_real_run() -> None:
         if proc.poll() is None:   # never leave the child running
             proc.kill()
             proc.communicate()
-    assert (proc.returncode, err, out) == (130, "etc_envs: interrupted\n", "")
+    assert (proc.returncode, err, out) == (130, "etc-envs: interrupted\n", "")
 
 
 @pytest.mark.parametrize("argv", [

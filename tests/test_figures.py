@@ -83,7 +83,7 @@ def test_plot_errors_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str],
     argv = [a.replace("FILE", str(afile)).replace("DIR", str(tmp_path / "d")) for a in argv]
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("etc_envs: error: ")
+    assert len(err) == 1 and err[0].startswith("etc-envs: error: ")
     assert not list(tmp_path.glob("d/*.png"))
 
 

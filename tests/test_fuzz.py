@@ -2,7 +2,7 @@
 
 The contract (issue 4, "Reliability"): bad input gives a clean ``ValueError`` (envs: also
 ``TypeError`` naming the argument) or, on the command line, exit status 2 with one line
-``etc_envs: error: ...`` -- never a crash inside numpy, a ``KeyError``/``IndexError``, a
+``etc-envs: error: ...`` -- never a crash inside numpy, a ``KeyError``/``IndexError``, a
 traceback or a ``RuntimeWarning``.
 """
 
@@ -277,8 +277,8 @@ def test_cli_exits_cleanly(cli_dir, argv):
     assert "Traceback" not in err
     if rc == 2:
         lines = err.splitlines()
-        assert len(lines) == 1 and lines[0].startswith("etc_envs: error: "), (argv, err)
-        assert len(lines[0]) > len("etc_envs: error: ")
+        assert len(lines) == 1 and lines[0].startswith("etc-envs: error: "), (argv, err)
+        assert len(lines[0]) > len("etc-envs: error: ")
     elif "--json" in argv:
         assert isinstance(json.loads(out), dict)
 

@@ -319,7 +319,7 @@ def test_evaluate_cli_rejects_bad_link_flags(capsys: pytest.CaptureFixture[str],
     argv = ["evaluate", "--scenario", "paper-sim-all", "--horizon", "0.1", "--json", *flags]
     assert main(argv) == 2
     err = capsys.readouterr().err
-    assert err.startswith("etc_envs: error:") and err.count("\n") == 1
+    assert err.startswith("etc-envs: error:") and err.count("\n") == 1
 
 
 def test_infos_carry_the_steps_message_counts() -> None:

@@ -168,7 +168,7 @@ def test_cli_horizon_overrides_scenario(command):
 def test_cli_bad_horizon_is_a_usage_error(bad):
     rc, out, err = _run_cli(["evaluate", "--scenario", "paper-experiment", "--horizon", bad])
     assert rc == 2 and out == ""
-    assert err.count("\n") == 1 and err.startswith("etc_envs: error: ")
+    assert err.count("\n") == 1 and err.startswith("etc-envs: error: ")
 
 
 def test_reference_overflow_is_a_clean_error():

@@ -27,4 +27,4 @@ def test_robustness_grid_and_report(tmp_path):
 def test_robustness_cli_rejects_unknown_scenario(tmp_path, capsys):
     assert main(["robustness", "--out", str(tmp_path), "--scenario", "nope"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("etc_envs: error:")
+    assert len(err) == 1 and err[0].startswith("etc-envs: error:")

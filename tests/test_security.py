@@ -21,7 +21,7 @@ from etc_envs.baselines.spec import parse_policy
 
 import sweep
 import train
-from etc_envs import make_scenario, runs
+from etc_envs import make_scenario, runs, training
 from etc_envs.envs.sb3_vec_env import TriggerVecEnv
 from etc_envs.observation import OBS_DIM
 
@@ -294,7 +294,7 @@ def test_resume_falls_back_past_a_damaged_checkpoint_without_unpickling(
         tmp_path, capsys, no_unpickling):
     run = tmp_path / "run"
     run.mkdir()
-    train.train_one(_tiny_cfg(train, tmp_path), 0.01, run)
+    training.train_one(_tiny_cfg(train, tmp_path), 0.01, run)
     ckpts = run / "checkpoints" / "lambda0.01"
     names = sorted(p.name for p in ckpts.iterdir())
     assert names == [f"lambda0.01_{k}_steps.zip" for k in (176, 264, 352, 88)]  # no temp files
@@ -305,7 +305,7 @@ def test_resume_falls_back_past_a_damaged_checkpoint_without_unpickling(
     (run / "model_lambda0.01.zip").unlink()
     capsys.readouterr()
     resumed = _tiny_cfg(train, tmp_path, resume=str(run), total_timesteps=264)
-    final = train.train_one(resumed, 0.01, run)
+    final = training.train_one(resumed, 0.01, run)
     out, err = capsys.readouterr()
     assert f"skipping {newest}" in err
     assert f"from {ckpts / 'lambda0.01_264_steps.zip'} at 264 agent-steps" in out
@@ -319,14 +319,14 @@ def test_resume_falls_back_past_a_damaged_checkpoint_without_unpickling(
     for path in [*ckpts.iterdir(), final]:
         path.write_bytes(b"garbage")
     with pytest.raises(ValueError, match="none of the 5 saved models"):
-        train.find_resume_point(run, "lambda0.01")
+        runs.find_resume_point(run, "lambda0.01")
 
 
 def test_resume_never_runs_code_in_a_checkpoint(tmp_path, capsys):
     run = tmp_path / "run"
     run.mkdir()
     cfg = _tiny_cfg(train, tmp_path, total_timesteps=88, checkpoint_freq=10**6)
-    model = train.train_one(cfg, 0.01, run)
+    model = training.train_one(cfg, 0.01, run)
     marker = tmp_path / "marker"
     payload = {":type:": "<class 'int'>", ":serialized:": _payload(marker)}
 
@@ -336,7 +336,7 @@ def test_resume_never_runs_code_in_a_checkpoint(tmp_path, capsys):
 
     poisoned = _rewrite(model, tmp_path / "p.zip", poison)
     os.replace(poisoned, model)
-    train.train_one(_tiny_cfg(train, tmp_path, resume=str(run), total_timesteps=88), 0.01, run)
+    training.train_one(_tiny_cfg(train, tmp_path, resume=str(run), total_timesteps=88), 0.01, run)
     assert "at 88 agent-steps" in capsys.readouterr().out
     assert not marker.exists()
 

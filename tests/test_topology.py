@@ -417,7 +417,7 @@ def test_load_errors(tmp_path):
     incomplete.write_text('{"robots": 2, "alpha": 1, "leader_links": [1]}')
     with pytest.raises(ValueError, match="missing key 'edges'"):
         Topology.load(incomplete)
-    with pytest.raises(ValueError, match="cannot read topology file"):
+    with pytest.raises(ValueError, match="is a directory, not a regular file"):
         Topology.load(tmp_path)  # a directory
     latin = tmp_path / "latin.json"
     latin.write_bytes(b'{"name": "\xe9"}')
@@ -435,8 +435,8 @@ def test_load_size_cap(tmp_path, monkeypatch):
     import etc_envs.topology as topology
 
     assert topology.MAX_FILE_BYTES == 64 * 2**20
-    with pytest.raises(ValueError, match="larger than 64 MiB"):
-        Topology.load("/dev/zero")  # endless: refused without reading it whole
+    with pytest.raises(ValueError, match="a character device, not a regular file"):
+        Topology.load("/dev/zero")  # endless: refused without reading any of it
     monkeypatch.setattr(topology.io, "MAX_FILE_BYTES", 2**20)  # read where load() reads it
     text = paper_experiment().to_json()
     path = tmp_path / "padded.json"

@@ -18,6 +18,7 @@ from typing import Any
 import networkx as nx
 import numpy as np
 
+from etc_envs.checks import read_regular_file
 from etc_envs.topology.graph import (
     MAX_GAIN,
     MAX_ROBOTS,
@@ -249,8 +250,8 @@ def load(path: str | os.PathLike[str], cls: type[Topology] = Topology) -> Topolo
     Returns:
         The validated Topology.
 
-    At most :data:`MAX_FILE_BYTES` are read: a larger file (or an endless stream such as
-    ``/dev/urandom``) is refused without being read whole.
+    Only a regular file of at most :data:`MAX_FILE_BYTES` is read: a larger one is refused
+    without being read, and so is a FIFO or a device (which could block or never end).
 
     Raises:
         ValueError: If the file does not exist, cannot be read or is too large, or its
@@ -258,16 +259,7 @@ def load(path: str | os.PathLike[str], cls: type[Topology] = Topology) -> Topolo
 
     """
     shown = _cut(os.fspath(path))
-    try:
-        with open(path, "rb") as fh:
-            raw = fh.read(MAX_FILE_BYTES + 1)
-    except FileNotFoundError:
-        raise ValueError(f"topology file not found: {shown}") from None
-    except OSError as exc:
-        raise ValueError(f"cannot read topology file {shown}: {exc.strerror or exc}") from None
-    if len(raw) > MAX_FILE_BYTES:
-        raise ValueError(f"topology file {shown} is larger than {MAX_FILE_BYTES // 2**20} MiB, "
-                         "the limit on topology files")
+    raw = read_regular_file(path, "topology file", MAX_FILE_BYTES)
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
