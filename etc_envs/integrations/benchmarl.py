@@ -26,7 +26,8 @@ Every other config entry is a keyword argument of
 ``Box`` and only BenchMARL's continuous-action algorithms apply; otherwise it is
 ``Discrete(2)``.
 
-Needs the ``benchmarl`` extra; ``import etc_envs`` never imports this module. Example (a
+Needs the ``benchmarl`` extra; ``import etc_envs`` never imports this module, and without
+the extra this module still imports (its functions then raise ImportError). Example (a
 tiny CPU run, see :func:`make_experiment`)::
 
     from etc_envs.integrations.benchmarl import make_experiment
@@ -53,22 +54,43 @@ Or with BenchMARL's own configs::
 from __future__ import annotations
 
 import copy
+import enum
 import tempfile
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-import torch
-import yaml
-from benchmarl.algorithms import algorithm_config_registry
-from benchmarl.environments.common import Task, TaskClass
-from benchmarl.environments.pettingzoo.common import PettingZooClass
-from benchmarl.experiment import Experiment, ExperimentConfig
-from benchmarl.models import MlpConfig
 from gymnasium import spaces
-from torchrl.envs import EnvBase, PettingZooWrapper
 
 from etc_envs.envs import leader_follower_v0
+
+try:  # benchmarl first: without the extra nothing else below is imported
+    import benchmarl  # noqa: F401
+except ImportError as error:
+    _MISSING: ImportError | None = error
+else:
+    _MISSING = None
+
+if _MISSING is None:
+    import torch
+    import yaml
+    from benchmarl.algorithms import algorithm_config_registry
+    from benchmarl.environments.common import Task, TaskClass
+    from benchmarl.environments.pettingzoo.common import PettingZooClass
+    from benchmarl.experiment import Experiment, ExperimentConfig
+    from benchmarl.models import MlpConfig
+    from torchrl.envs import EnvBase, PettingZooWrapper
+else:  # the names exist, so the package imports whole (and its docs build), but do not work
+    PettingZooClass = object
+    Task = enum.Enum
+
+
+def _require_benchmarl() -> None:
+    """Raise a helpful ImportError when the ``benchmarl`` extra is not installed."""
+    if _MISSING is not None:
+        raise ImportError("etc_envs.integrations.benchmarl needs the benchmarl extra: "
+                          "pip install -e '.[benchmarl]' (see the README)") from _MISSING
+
 
 __all__ = ["SHARED_GROUP", "GROUP_MAPS", "DEFAULT_CONFIG", "LeaderFollowerClass",
            "LeaderFollowerTask", "leader_follower_task", "make_experiment"]
@@ -111,6 +133,7 @@ class LeaderFollowerClass(PettingZooClass):
     """
 
     def __init__(self, name: str, config: dict[str, Any] | None) -> None:
+        _require_benchmarl()
         super().__init__(name=name, config={**DEFAULT_CONFIG, **(config or {})})
         _split_config(self.config)   # reject a bad group map when the task is made
 
@@ -211,6 +234,7 @@ class LeaderFollowerTask(Task):
         Returns:
             The :class:`LeaderFollowerClass`.
         """
+        _require_benchmarl()
         config: dict[str, Any] = {}
         if path is not None:
             config = yaml.safe_load(Path(path).read_text()) or {}
@@ -229,7 +253,11 @@ def leader_follower_task(group_map: str = "all_in_one", **env_kwargs: Any) -> Le
 
     Returns:
         The :class:`LeaderFollowerClass` task.
+
+    Raises:
+        ImportError: The ``benchmarl`` extra is not installed.
     """
+    _require_benchmarl()
     task = LeaderFollowerTask.LEADER_FOLLOWER.get_task({"group_map": group_map, **env_kwargs})
     assert isinstance(task, LeaderFollowerClass)
     return task
@@ -250,14 +278,12 @@ def make_experiment(algorithm: str = "mappo", *, scenario: str = "paper-experime
     checkpoints, and ``max_frames // frames_per_batch`` iterations. The same numbers serve
     on-policy (MAPPO, IPPO, MAA2C, ...) and off-policy algorithms (QMIX, MASAC, ...).
 
-    Example::
+    Example (not a doctest: the package's doctests run without the extra)::
 
-        >>> exp = make_experiment("ippo", horizon=0.05, max_frames=200, frames_per_batch=100)
-        >>> exp.group_map
-        {'agents': ['leader_0', 'robot_1', 'robot_2', 'robot_3', 'robot_4']}
-        >>> exp.run()
-        >>> exp.n_iters_performed, exp.total_frames
-        (2, 200)
+        exp = make_experiment("ippo", horizon=0.05, max_frames=200, frames_per_batch=100)
+        exp.group_map      # {'agents': ['leader_0', 'robot_1', ..., 'robot_4']}
+        exp.run()
+        exp.n_iters_performed, exp.total_frames      # (2, 200)
 
     Args:
         algorithm: A name in BenchMARL's ``algorithm_config_registry`` (``"mappo"``,
@@ -284,7 +310,9 @@ def make_experiment(algorithm: str = "mappo", *, scenario: str = "paper-experime
 
     Raises:
         ValueError: Unknown algorithm, group map or experiment config field.
+        ImportError: The ``benchmarl`` extra is not installed.
     """
+    _require_benchmarl()
     if algorithm not in algorithm_config_registry:
         raise ValueError(f"algorithm must be one of {sorted(algorithm_config_registry)}, "
                          f"got {algorithm!r}")
