@@ -27,11 +27,14 @@ import numpy as np
 from etc_envs.baselines.triggers import TriggerPolicy
 
 from etc_envs.actions import Action, ThresholdRule
+from etc_envs.checks import read_regular_file
 from etc_envs.core import Simulator
 from etc_envs.observation import OBS_DIM, OBSERVATION_FEATURES, observe
 
 __all__ = ["LearnedTrigger", "load_model", "read_model_data", "read_policy_meta", "PRETRAINED",
-           "pretrained_config", "TRUST_HINT", "POLICY_META"]
+           "pretrained_config", "pretrained_policies", "pretrained_path", "read_policy_zip",
+           "TRUST_HINT", "POLICY_META", "MAX_POLICY_BYTES", "MAX_MEMBER_BYTES",
+           "MAX_UNZIPPED_BYTES"]
 
 _ALGORITHMS = ("PPO", "A2C", "DQN")
 
@@ -85,6 +88,16 @@ _POLICY_KWARGS = frozenset({
     "squash_output", "share_features_extractor", "normalize_images", "optimizer_class",
     "optimizer_kwargs", "features_extractor_class", "features_extractor_kwargs"})
 _SCHEDULE_DEFAULTS = {"learning_rate": 3e-4, "clip_range": 0.2, "clip_range_vf": None}
+
+
+#: Largest policy zip read. This package's models are ~100 KiB; an SB3 MLP of a few million
+#: weights is tens of MiB.
+MAX_POLICY_BYTES = 256 * 2**20
+#: Largest size one member of a policy zip may expand to, and all members together. Checked on
+#: the zip's directory before anything is decompressed, so a zip bomb is refused unread
+#: (Python's zipfile never inflates a member past the size the directory declares).
+MAX_MEMBER_BYTES = 256 * 2**20
+MAX_UNZIPPED_BYTES = 512 * 2**20
 
 
 class _Unsafe(ValueError):
@@ -172,10 +185,44 @@ def read_model_data(path: str | Path) -> dict[str, Any]:
     Raises:
         ValueError: the file is missing, is not a zip archive or has no JSON ``data`` entry.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"policy file not found: {path}")
-    return _read_data(path.read_bytes(), str(path))[1]
+    return _read_data(read_policy_zip(path), str(path))[1]
+
+
+def read_policy_zip(path: str | Path) -> bytes:
+    """The bytes of a policy zip, checked before any member is decompressed.
+
+    The file must be a regular file (a FIFO or a device is refused, not waited on) of at most
+    :data:`MAX_POLICY_BYTES`, a zip archive, and its directory must declare no member larger
+    than :data:`MAX_MEMBER_BYTES` and no more than :data:`MAX_UNZIPPED_BYTES` in all. Every
+    reader of policy zips here (:func:`load_model`, :func:`read_model_data`,
+    :func:`read_policy_meta`) goes through it.
+
+    Raises:
+        ValueError: the file is missing (the message says where the shipped policies are),
+            not a regular file, too large, not a zip, or a member expands past the limits.
+    """
+    try:
+        raw = read_regular_file(path, "policy file", MAX_POLICY_BYTES)
+    except ValueError as exc:
+        if "not found" in str(exc):
+            raise ValueError(f"{exc}; {_SHIPPED_HINT}") from None
+        raise
+    try:
+        with zipfile.ZipFile(io.BytesIO(raw)) as archive:
+            members = archive.infolist()
+    except (zipfile.BadZipFile, zipfile.LargeZipFile, EOFError, OSError) as exc:
+        raise ValueError(f"{path}: not a readable zip archive ({exc}); the file is damaged "
+                         "or not an SB3 model") from None
+    for info in members:
+        if info.file_size > MAX_MEMBER_BYTES:
+            raise ValueError(f"{path}: zip member {info.filename[:60]!r} expands to "
+                             f"{info.file_size / 2**20:.0f} MiB, more than the "
+                             f"{MAX_MEMBER_BYTES // 2**20} MiB a policy member may hold")
+    total = sum(info.file_size for info in members)
+    if total > MAX_UNZIPPED_BYTES:
+        raise ValueError(f"{path}: the zip expands to {total / 2**20:.0f} MiB, more than the "
+                         f"{MAX_UNZIPPED_BYTES // 2**20} MiB a policy zip may hold")
+    return raw
 
 
 def _read_data(raw: bytes, where: str) -> tuple[list[str], dict[str, Any]]:
@@ -317,11 +364,10 @@ def _algorithm(data: dict, where: str) -> str:
     raise _Unsafe(f"{where}: the model's data mixes entries of different SB3 algorithms")
 
 
-def _load_safely(path: Path, continuous: bool):  # noqa: ANN202 - an SB3 BaseAlgorithm
+def _load_safely(path: Path, raw: bytes, continuous: bool):  # noqa: ANN202 - SB3 algorithm
     """Load without unpickling (see the module docstring)."""
     import stable_baselines3 as sb3
 
-    raw = path.read_bytes()
     where = str(path)
     names, data = _read_data(raw, where)
     extra = sorted(set(names) - _ZIP_MEMBERS)
@@ -345,14 +391,14 @@ def _load_safely(path: Path, continuous: bool):  # noqa: ANN202 - an SB3 BaseAlg
                          f"({type(exc).__name__}: {message})") from None
 
 
-def _load_trusted(path: Path):  # noqa: ANN202 - an SB3 BaseAlgorithm
+def _load_trusted(path: Path, raw: bytes):  # noqa: ANN202 - an SB3 BaseAlgorithm
     """SB3's own loader (unpickles the file), trying PPO, A2C and DQN in turn."""
     import stable_baselines3 as sb3
 
     errors = []
     for name in _ALGORITHMS:
         try:
-            return getattr(sb3, name).load(path, device="cpu")
+            return getattr(sb3, name).load(io.BytesIO(raw), device="cpu")
         except Exception as exc:  # noqa: BLE001 - SB3 raises many kinds on a class mismatch
             errors.append(f"{name}: {type(exc).__name__}")
     raise ValueError(f"{path} is not a loadable SB3 model ({'; '.join(errors)})")
@@ -375,23 +421,29 @@ def load_model(path: str | Path, *, trust: bool = False):  # noqa: ANN201 - SB3 
         The SB3 model, on the CPU.
 
     Raises:
-        ValueError: the file is missing or not a loadable SB3 model, its observation space is
-            not a Box of shape ``(OBS_DIM,)`` or its action space not ``Discrete(2)``, or
+        ValueError: the file is missing, not a regular file, too large or a zip bomb
+            (:func:`read_policy_zip`), not a loadable SB3 model or its weights are not all
+            finite, its observation space is not a Box of shape ``(OBS_DIM,)`` or its
+            action space not ``Discrete(2)``, or
             (without ``trust``) it cannot be loaded without unpickling; that message names
             the opt-in.
     """
     path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"policy file not found: {path}")
-    continuous = read_policy_meta(path).get("action") == "threshold"
+    raw = read_policy_zip(path)
+    continuous = _meta(raw, path).get("action") == "threshold"
     if not trust:
         try:
-            model = _load_safely(path, continuous)
+            model = _load_safely(path, raw, continuous)
         except _Unsafe as exc:
             raise ValueError(f"{exc}; {TRUST_HINT}") from None
     else:
-        model = _load_trusted(path)
+        model = _load_trusted(path, raw)
     import gymnasium as gym
+    import torch
+
+    if not all(bool(torch.isfinite(p).all()) for p in model.policy.parameters()):
+        raise ValueError(f"{path}: the policy's weights hold NaN or infinite values (a "
+                         "diverged or damaged model)")
 
     shape = getattr(model.observation_space, "shape", None)
     if not isinstance(model.observation_space, gym.spaces.Box) or shape != (OBS_DIM,):
@@ -418,11 +470,16 @@ def read_policy_meta(path: str | Path) -> dict[str, Any]:
     ``features`` (the observation table it saw).
 
     Raises:
-        ValueError: the file is not a zip, or its :data:`POLICY_META` is not a JSON object.
+        ValueError: the file is not a policy zip (:func:`read_policy_zip`), or its
+            :data:`POLICY_META` is not a JSON object of this version.
     """
-    path = Path(path)
+    return _meta(read_policy_zip(path), Path(path))
+
+
+def _meta(raw: bytes, path: Path) -> dict[str, Any]:
+    """:func:`read_policy_meta` of a zip already read (and checked) into memory."""
     try:
-        with zipfile.ZipFile(path) as archive:
+        with zipfile.ZipFile(io.BytesIO(raw)) as archive:
             if POLICY_META not in archive.namelist():
                 return {}
             text = archive.read(POLICY_META)
@@ -507,9 +564,9 @@ class LearnedTrigger(TriggerPolicy):
             known = ", ".join(sorted(self.bases)) or "none"
             raise ValueError(
                 f"{self.spec} scales a base rule's threshold and holds none for scenario "
-                f"{name!r} (it holds rules for: {known}); give "
-                f"LearnedTrigger(path, base=...) a {self.base_family or 'predictive'} rule "
-                "tuned for it")
+                f"{name!r} (it holds rules for: {known}); give it a "
+                f"{self.base_family or 'predictive'} rule tuned for that scenario: --base SPEC "
+                "on the command line (e.g. --base predictive:0.002), base=SPEC in Python")
         bound = copy.copy(self)
         bound.base = rule
         bound.hold = rule.hold or self.meta.get("hold")   # the protocol the rule was tuned on
@@ -542,6 +599,45 @@ def _as_rule(base: Any) -> ThresholdRule | None:
 
 #: The policy shipped with the package (see ``baselines/pretrained/README.md``).
 PRETRAINED = Path(__file__).resolve().parent / "pretrained" / "ppo_trigger.zip"
+_SHIPPED_HINT = ("the shipped policies load by name from any directory: --policy pretrained, "
+                 "or pretrained:NAME for the front's (python -c 'from etc_envs.baselines."
+                 "learned import pretrained_policies; print(list(pretrained_policies()))' "
+                 f"lists them; they are in {PRETRAINED.parent})")
+
+
+def pretrained_policies() -> dict[str, Path]:
+    """The policies shipped with the package, by name (``--policy pretrained:NAME``).
+
+    ``ppo_trigger`` is the default (``--policy pretrained``); the front's per-λ policies are
+    named by their zip without the ``ppo_trigger_`` prefix (``lambda0.001_seed1``), the
+    generalisation run's as ``generalization_<zip name>``.
+    """
+    folder = PRETRAINED.parent
+    names = {"ppo_trigger": PRETRAINED} if PRETRAINED.is_file() else {}
+    for path in sorted((folder / "front").glob("*.zip")):
+        names[path.stem.removeprefix("ppo_trigger_")] = path
+    for path in sorted((folder / "front" / "generalization").glob("*.zip")):
+        names[f"generalization_{path.stem}"] = path
+    return names
+
+
+def pretrained_path(name: str = "ppo_trigger") -> Path:
+    """The zip of the shipped policy ``name`` (see :func:`pretrained_policies`).
+
+    Raises:
+        ValueError: no shipped policy has that name (the message lists the names).
+    """
+    shipped = pretrained_policies()
+    if name not in shipped:
+        raise ValueError(f"no shipped policy named {name[:60]!r}; the names are: "
+                         f"{', '.join(shipped) or 'none (the package ships no models)'}")
+    shape = read_model_data(shipped[name]).get("observation_space", {}).get("_shape")
+    if isinstance(shape, list) and shape != [OBS_DIM]:
+        raise ValueError(f"shipped policy {name!r} was trained by an earlier release on "
+                         f"{shape[0]} observation features (this version has {OBS_DIM}); it "
+                         "is kept as the record of its report (pretrained/front/README.md) "
+                         "and cannot run here; --policy pretrained runs on this version")
+    return shipped[name]
 
 
 def pretrained_config() -> dict:

@@ -23,7 +23,8 @@ POLICY_SPEC_HELP = ("etc | etc:c0=..,c1=..[,rate=..][,leader=C] | "
                     "periodic:PERIOD_S[,leader=P] | always | relative:SIGMA[,leader=C] | "
                     "random:P | mixed:SIGMA,C0[,leader=C] | "
                     "dynamic:SIGMA,BETA,THETA[,leader=C] | predictive:DELTA[,leader=C] | "
-                    "lookahead:H[,price=L]:BASE | PATH.zip (a saved SB3 model)")
+                    "lookahead:H[,price=L]:BASE | PATH.zip (a saved SB3 model) | "
+                    "pretrained[:NAME] (a shipped model)")
 
 #: Positional parameters of the comma-separated families, and whether ``leader=C`` is allowed.
 _POSITIONAL: dict[str, tuple[type[TriggerPolicy], tuple[str, ...], bool]] = {
@@ -56,7 +57,9 @@ def parse_policy(spec: str, *, trust: bool = False) -> TriggerPolicy:
             ``dynamic:SIGMA,BETA,THETA[,leader=C]``, ``predictive:DELTA[,leader=C]``
             (``leader``: the leader's own threshold, or period),
             ``lookahead:H[,price=L]:BASE`` (the centralised limit, :class:`etc_envs.baselines.limit.
-            Lookahead`, over an analytic BASE), or a path to a saved SB3 model (``.zip``).
+            Lookahead`, over an analytic BASE), a path to a saved SB3 model (``.zip``), or
+            ``pretrained`` / ``pretrained:NAME``, a model shipped with the package
+            (:func:`etc_envs.baselines.learned.pretrained_policies`).
         trust: load a model zip with SB3's pickle loader, which runs any code stored in the
             file (see :func:`etc_envs.baselines.learned.load_model`); without it nothing is
             unpickled.
@@ -71,6 +74,13 @@ def parse_policy(spec: str, *, trust: bool = False) -> TriggerPolicy:
     spec = spec.strip()
     if spec == "lookahead" or spec.startswith("lookahead:"):
         return _lookahead(spec.partition(":")[2], spec)
+    if spec == "pretrained" or spec.startswith("pretrained:"):
+        from etc_envs.baselines.learned import LearnedTrigger, pretrained_path
+
+        name = spec.partition(":")[2].strip() or "ppo_trigger"
+        policy = LearnedTrigger(pretrained_path(name), trust=trust)
+        policy.spec = spec   # rebuilds it from any directory
+        return policy
     if spec.endswith(".zip") or Path(spec).suffix == ".zip":
         from etc_envs.baselines.learned import LearnedTrigger
 

@@ -133,10 +133,13 @@ class Action:
         """
         a = np.asarray(actions)
         if not self.continuous:
+            if a.dtype.kind not in "biuf":   # 1+0j == 1, "1" is not a number
+                raise ValueError(f"actions must be 0 (hold) or 1 (broadcast) as integers, got "
+                                 f"dtype {a.dtype}")
             if not ((a == 0) | (a == 1)).all():  # np.isin costs ~50 µs on 11 entries
                 raise ValueError("actions must be 0 (hold) or 1 (broadcast)")
             return a.astype(bool)
-        if a.dtype.kind not in "fiub":
+        if a.dtype.kind not in "fiu":   # not bool, complex, strings or objects
             raise ValueError(f"threshold actions must be numbers, got dtype {a.dtype}")
         assert self.base is not None
         return self.base.send(sim, self.multipliers(a))

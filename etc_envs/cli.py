@@ -54,12 +54,13 @@ Commands that load a policy (``evaluate``, ``simulate``, ``plot episode``, ``ben
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dis
 import json
 import math
 import os
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from types import CodeType
 from typing import Any, NoReturn
@@ -274,8 +275,8 @@ def build_parser() -> argparse.ArgumentParser:
                          help="scenario, repeatable (default: paper-sim-all, "
                               "paper-sim-partial and the four communication scenarios)")
     p_bench.add_argument("--policy", action="append", default=[], metavar="[LABEL=]SPEC",
-                         help="a policy to compare (repeatable), e.g. "
-                              "pretrained=baselines/pretrained/ppo_trigger.zip")
+                         help="a policy to compare (repeatable), e.g. shipped=pretrained "
+                              "(a model shipped with the package) or mine=model.zip")
     p_bench.add_argument("--episodes", type=_positive_int, default=32, metavar="N",
                          help="held-out episodes, paired across every policy (default: 32)")
     p_bench.add_argument("--tune-episodes", type=_positive_int, default=8, metavar="N",
@@ -489,6 +490,47 @@ def _check_dir(path: str, what: str) -> Path:
     return check_output_dir(path, what)
 
 
+@contextlib.contextmanager
+def _staged(out: Path, what: str) -> Iterator[Path]:
+    """A temporary folder whose files become ``out``'s only when the block succeeds.
+
+    The files are written beside ``out`` (same file system) and moved in at the end, after
+    every target is checked to be replaceable; on an error or Ctrl-C the temporary folder is
+    removed and ``out`` is as it was (not created, if it did not exist).
+    """
+    import shutil
+    import tempfile
+
+    out = Path(out)
+    anchor = out.parent
+    while not anchor.exists():
+        anchor = anchor.parent
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name or 'out'}.", suffix=".tmp", dir=anchor))
+    try:
+        yield tmp
+        files = sorted(p for p in tmp.rglob("*") if p.is_file())
+        for path in files:
+            target = out / path.relative_to(tmp)
+            if target.is_dir() or (target.exists() and not os.access(target, os.W_OK)):
+                raise CLIError(f"cannot write {what} to {out}: {target} exists and cannot be "
+                               "replaced (nothing was written)")
+        out.mkdir(parents=True, exist_ok=True)
+        for path in files:
+            target = out / path.relative_to(tmp)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            os.replace(path, target)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _moved(path: Path, tmp: Path, out: Path) -> Path:
+    """Where a file written under the staging folder ``tmp`` ends up under ``out``."""
+    try:
+        return Path(out) / Path(path).relative_to(tmp)
+    except ValueError:
+        return Path(path)
+
+
 # ------------------------------------------------------------------ commands
 def _cmd_info(args: argparse.Namespace) -> int:
     data = info_dict(_scenario(args))
@@ -557,8 +599,11 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     from etc_envs.experiments import figures
 
     if args.plot_command == "paper":
-        files = [str(p) for p in figures.paper_figures(args.out, seed=args.seed,
-                                                       horizon_scale=args.horizon_scale)]
+        _check_dir(args.out, "the paper's figures")
+        with _staged(Path(args.out), "the paper's figures") as tmp:
+            written = figures.paper_figures(tmp, seed=args.seed,
+                                            horizon_scale=args.horizon_scale)
+        files = [str(_moved(p, tmp, Path(args.out))) for p in written]
         if args.json:
             print(_dumps({"files": files}))
         else:
@@ -587,7 +632,8 @@ def _cmd_robustness(args: argparse.Namespace) -> int:
     rows = robustness_rows(names, default_policies(), episodes=args.episodes, seed=args.seed,
                            horizon=args.horizon, progress=args.progress,
                            trust_policy_file=args.trust_policy_file)
-    path = write_robustness(rows, args.out)
+    with _staged(Path(args.out), "the robustness report") as tmp:
+        path = _moved(write_robustness(rows, tmp), tmp, Path(args.out))
     if args.json:
         print(_dumps({"report": str(path), "rows": rows}))
     else:
@@ -619,15 +665,17 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
             raise CLIError(f"argument --policy: label {_q(label)} given twice")
         policies[label] = _policy(spec, args.trust_policy_file)  # validated before any work
     scenarios = [make_scenario(name, horizon=args.horizon) for name in names]
-    out.mkdir(parents=True, exist_ok=True)
-    points, report = run_benchmark(scenarios, out, policies=policies, families=families,
-                                   tune_episodes=args.tune_episodes,
-                                   eval_episodes=args.episodes, quick=args.quick,
-                                   limit={"auto": None, "on": True, "off": False}[args.limit],
-                                   limit_episodes=args.limit_episodes,
-                                   limit_horizon=args.limit_horizon,
-                                   limit_lookahead=args.limit_lookahead,
-                                   progress=args.progress)
+    with _staged(out, "the benchmark") as tmp:
+        points, report = run_benchmark(scenarios, tmp, policies=policies, families=families,
+                                       tune_episodes=args.tune_episodes,
+                                       eval_episodes=args.episodes, quick=args.quick,
+                                       limit={"auto": None, "on": True,
+                                              "off": False}[args.limit],
+                                       limit_episodes=args.limit_episodes,
+                                       limit_horizon=args.limit_horizon,
+                                       limit_lookahead=args.limit_lookahead,
+                                       progress=args.progress)
+    report = _moved(report, tmp, out)
     if args.json:
         summary = json.loads((out / "comparison.json").read_text())
         print(_dumps({"report": str(report), "summary": summary}))

@@ -49,6 +49,7 @@ overshoot of checking every ``dt``.
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from functools import cached_property, partial
@@ -118,6 +119,9 @@ class Scenario:
         if offsets is not None and offsets.shape != (self.topology.n, 2):
             raise ValueError(f"offsets must have shape ({self.topology.n}, 2), got "
                              f"{offsets.shape}")
+        if self.speed_bound is not None:   # c_r of the analysis: a speed, so positive
+            real(self.speed_bound, f"{self.name} parameter max_speed", minimum=0.0,
+                 open_min=True)
 
     # ------------------------------------------------ the settings, by their old names
     dt = property(lambda self: self.params.dt, doc="Trigger-check and control period (s).")
@@ -472,6 +476,11 @@ def make_scenario(name: str, topology: Topology | None = None, horizon: float | 
     """
     if name not in _FACTORIES:
         raise ValueError(f"unknown scenario {name!r}; choose one of {', '.join(SCENARIO_NAMES)}")
+    known = [k for k in inspect.signature(_FACTORIES[name]).parameters]
+    unknown = sorted(set(kwargs) - set(known))
+    if unknown:
+        takes = f"takes {', '.join(known)}" if known else "takes no parameters"
+        raise ValueError(f"scenario {name!r} {takes}; got {', '.join(unknown)}")
     try:
         scenario = _FACTORIES[name](**kwargs)
     except TypeError as exc:

@@ -12,7 +12,7 @@ from gymnasium.envs.registration import EnvSpec
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
-from etc_envs.checks import integer
+from etc_envs.checks import integer, optional
 from etc_envs.core import StepResult
 from etc_envs.envs._common import (
     RENDER_FPS,
@@ -218,6 +218,9 @@ class LeaderFollowerVectorEnv(CoreAdapter, gymnasium.vector.VectorEnv):
         objective: ``"tracking"``, ``"excess"`` or ``"fidelity"``.
         autoreset_mode: a ``gymnasium.vector.AutoresetMode`` or its value (``"NextStep"``,
             ``"SameStep"``, ``"Disabled"``).
+        max_episode_steps: truncate each episode after this many steps, as the
+            ``TimeLimit`` that ``gym.make_vec(..., max_episode_steps=K)`` puts on every
+            sub-env in the ``sync`` and ``async`` modes (``None``: at the scenario's horizon).
 
     Example:
         >>> import gymnasium as gym
@@ -235,9 +238,11 @@ class LeaderFollowerVectorEnv(CoreAdapter, gymnasium.vector.VectorEnv):
     def __init__(self, num_envs: int = 1, task: TaskSpec | None = None, *,
                  render_mode: str | None = None,
                  autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
-                 **task_kwargs: Any) -> None:
+                 max_episode_steps: int | None = None, **task_kwargs: Any) -> None:
         try:
             num_envs = integer(num_envs, "num_envs", minimum=1)
+            self.max_episode_steps = optional(integer, max_episode_steps, "max_episode_steps",
+                                              minimum=1)
         except TypeError as exc:
             raise ValueError(str(exc)) from None
         try:
@@ -353,6 +358,8 @@ class LeaderFollowerVectorEnv(CoreAdapter, gymnasium.vector.VectorEnv):
         rewards = self.task.reward.compute(self.sim, result)[:, 0]
         terminated = result.diverged.copy()
         truncated = result.truncated & ~terminated
+        if self.max_episode_steps is not None:   # the TimeLimit of the sync/async modes
+            truncated |= (self.sim.steps >= self.max_episode_steps) & ~terminated
         infos = self._infos(result)
         obs = None
         if mode == AutoresetMode.NEXT_STEP and pending.size:

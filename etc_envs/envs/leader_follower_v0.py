@@ -312,7 +312,22 @@ def raw_env(**kwargs: Any) -> conversions.parallel_to_aec_wrapper:
     return conversions.parallel_to_aec(parallel_env(**kwargs))
 
 
+class _EndEnforcingWrapper(wrappers.OrderEnforcingWrapper):
+    """PettingZoo's order checks, and an error (not a warning) on a step after the end."""
+
+    def step(self, action: Any) -> None:
+        """Step the agent to act; ``RuntimeError`` once every agent is done (reset first)."""
+        if self._has_reset and not self.env.agents:
+            raise RuntimeError("the episode is over (every agent is terminated or truncated): "
+                               "call reset() before step()")
+        super().step(action)
+
+
 def env(**kwargs: Any) -> wrappers.OrderEnforcingWrapper:
-    """The AEC env with PettingZoo's usual checks (action bounds, call order)."""
+    """The AEC env with PettingZoo's usual checks (action bounds, call order).
+
+    A step after the episode has ended raises ``RuntimeError``, as the parallel env's does
+    (PettingZoo's own wrapper only logs a warning).
+    """
     aec = wrappers.AssertOutOfBoundsWrapper(raw_env(**kwargs))
-    return wrappers.OrderEnforcingWrapper(aec)
+    return _EndEnforcingWrapper(aec)

@@ -137,6 +137,15 @@ class TriggerVecEnv(VecEnv):
         return self.reward.mode
 
     # ------------------------------------------------------------- VecEnv API
+    def seed(self, seed: int | None = None) -> Sequence[None | int]:
+        """Seed the next :meth:`reset` (SB3's rule: sub-env ``i`` gets ``seed + i``).
+
+        Raises:
+            ValueError: ``seed`` is not a non-negative integer or ``None`` (a bool or a
+                string is refused, not coerced).
+        """
+        return super().seed(check_seed(seed))
+
     def reset(self) -> VecEnvObs:
         """Reset every team (applying pending seeds) and return all observations."""
         for k, sim in enumerate(self.sims):

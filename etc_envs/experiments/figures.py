@@ -140,9 +140,8 @@ def paper_figures(out_dir: str | os.PathLike[str], seed: int = 0,
     scale = float(horizon_scale)
     if not (math.isfinite(scale) and scale > 0):
         raise ValueError(f"horizon scale must be a positive finite number, got {horizon_scale!r}")
-    out = _check_out_dir(out_dir)
-
-    scenarios = {name: _scaled(name, scale) for name in PAPER_SCENARIOS}
+    scenarios = {name: _scaled(name, scale) for name in PAPER_SCENARIOS}   # checks the horizon
+    out = _check_out_dir(out_dir)   # the folder only once every input is known to be good
     rollouts: dict[str, Rollout] = {}
     for name, scenario in scenarios.items():
         sim = scenario.make_simulator(num_envs=1, seed=int(seed))
