@@ -15,6 +15,10 @@ import sys
 
 import pytest
 
+# first: it imports without benchmarl, and with a TorchRL newer than BenchMARL 1.5.2 knows it
+# aliases the collector BenchMARL imports, so `import benchmarl` below then works too
+import etc_envs.integrations.benchmarl  # noqa: F401, I001
+
 if os.environ.get("ETC_ENVS_REQUIRE_BENCHMARL") == "1":
     import benchmarl  # noqa: F401  (ImportError: the run fails, nothing is skipped)
 else:

@@ -64,12 +64,31 @@ from gymnasium import spaces
 
 from etc_envs.envs import leader_follower_v0
 
-try:  # benchmarl first: without the extra nothing else below is imported
-    import benchmarl  # noqa: F401
-except ImportError as error:
-    _MISSING: ImportError | None = error
-else:
-    _MISSING = None
+
+def _import_benchmarl() -> ImportError | None:
+    """Import benchmarl (first: without it nothing else below is); its ImportError, if any.
+
+    BenchMARL 1.5.2 imports ``torchrl.collectors.SyncDataCollector``, which TorchRL 0.13
+    renamed ``Collector``: with a newer TorchRL (the ``interop`` extra's, benchmarl then
+    installed with ``--no-deps``) the old name is bound to the new class and the import
+    retried. The ``benchmarl`` extra's own pins need no such alias.
+    """
+    try:
+        import benchmarl  # noqa: F401
+    except ImportError as error:
+        if "SyncDataCollector" not in str(error):
+            return error
+        import torchrl.collectors as collectors
+
+        collectors.SyncDataCollector = collectors.Collector
+        try:
+            import benchmarl  # noqa: F401
+        except ImportError as again:
+            return again
+    return None
+
+
+_MISSING = _import_benchmarl()
 
 if _MISSING is None:
     import torch
