@@ -18,7 +18,7 @@ from typing import Any, TypeVar
 import numpy as np
 
 __all__ = ["real", "integer", "probability", "optional", "short", "is_real", "is_integer",
-           "read_regular_file"]
+           "read_regular_file", "available_memory", "check_memory", "nbytes"]
 
 T = TypeVar("T")
 
@@ -174,3 +174,68 @@ def read_regular_file(path: str | os.PathLike[str], what: str, max_bytes: int) -
 def _size(n: int) -> str:
     """``n`` bytes in MiB or KiB (the limits are round numbers of either)."""
     return f"{n // 2**20} MiB" if n >= 2**20 else f"{n // 2**10} KiB" if n >= 2**10 else f"{n} B"
+
+
+def available_memory() -> int:
+    """Bytes of memory this process can still allocate (Linux ``MemAvailable``).
+
+    Elsewhere the physical memory (``sysconf``), and 2**62 where neither is known.
+    """
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+    except (AttributeError, OSError, ValueError):
+        return 2**62
+
+
+def check_memory(need: int, what: str) -> None:
+    """Refuse work that needs more memory than is available, before any of it is allocated.
+
+    Args:
+        need: the estimated bytes.
+        what: the work, for the message (``"evaluating 10^9 episodes of paper-sim-all"``).
+
+    Raises:
+        ValueError: ``need`` exceeds :func:`available_memory`.
+    """
+    have = available_memory()
+    if need > have:
+        raise ValueError(f"{what} needs about {_gib(need)} of memory and {_gib(have)} is "
+                         "available; ask for less")
+
+
+def _gib(n: int) -> str:
+    return f"{n / 2**30:.3g} GiB" if n < 2**30 * 1e6 else f"{n / 2**30:.2e} GiB"
+
+
+def nbytes(obj: Any, depth: int = 4) -> int:
+    """Bytes held by the NumPy arrays reachable from ``obj`` (attributes, lists, dicts).
+
+    Each array is counted once; the walk stops ``depth`` levels down. Used to measure what
+    one more environment of a batch costs (:meth:`etc_envs.scenarios.Scenario.batch_bytes`).
+    """
+    seen: set[int] = set()
+
+    def walk(o: Any, level: int) -> int:
+        if id(o) in seen or level > depth:
+            return 0
+        seen.add(id(o))
+        if isinstance(o, np.ndarray):
+            return int(o.nbytes)
+        if isinstance(o, (list, tuple)):
+            items: Any = o
+        elif isinstance(o, dict):
+            items = o.values()
+        elif hasattr(o, "__dict__") and not isinstance(o, type):
+            items = vars(o).values()
+        else:
+            return 0
+        return sum(walk(v, level + 1) for v in items)
+
+    return walk(obj, 0)

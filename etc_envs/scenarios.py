@@ -59,7 +59,7 @@ import numpy as np
 
 from etc_envs import analysis
 from etc_envs.analysis import ExponentialThreshold, StabilityReport
-from etc_envs.checks import real
+from etc_envs.checks import nbytes, real
 from etc_envs.core import Simulator
 from etc_envs.dynamics import DifferentialDrive, Unicycle
 from etc_envs.links import DelayMode, HoldMode
@@ -299,6 +299,18 @@ class Scenario:
         DifferentialDrive(**params)  # validate now
         return self.with_params(dt=control_period, position_noise=position_noise,
                                 dynamics=partial(DifferentialDrive, **params))
+
+    def batch_bytes(self, num_envs: int, *, twin: bool = False) -> int:
+        """The memory a simulator of ``num_envs`` episodes of this scenario holds (estimate).
+
+        Measured, not modelled: the arrays of a 1- and a 2-episode simulator give the fixed
+        part and the part per episode, which is then scaled to ``num_envs`` (the batch's
+        arrays are all ``(B, ...)``). Records a rollout keeps come on top
+        (:func:`etc_envs.experiments.metrics.rollout_bytes`).
+        """
+        one = nbytes(self.make_simulator(1, seed=0, twin=twin))
+        two = nbytes(self.make_simulator(2, seed=0, twin=twin))
+        return one + (two - one) * (int(num_envs) - 1)
 
     def make_simulator(self, num_envs: int = 1, seed: int | Sequence[Any] | None = None,
                        safety_threshold: float | None = None, twin: bool = False,

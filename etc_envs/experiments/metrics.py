@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from etc_envs.analysis import ExponentialThreshold
+from etc_envs.checks import check_memory
 from etc_envs.core import MESSAGE_KEYS, Simulator, StepResult
 from etc_envs.experiments.stats import bootstrap_ci
 from etc_envs.reward import Reward
@@ -163,6 +164,21 @@ def rollout(sim: Simulator, policy: Policy, *, price: float = 0.01,
                    messages={key: int(getattr(sim, key).sum()) for key in MESSAGE_KEYS},
                    comm_error=comm, ideal_disagreement=ideal, diverged=sim.diverged.copy(),
                    floats_per_broadcast=floats_per_broadcast(sim))
+
+
+def rollout_bytes(scenario: Scenario, num_envs: int, *, twin: bool = True,
+                  record_positions: bool = False) -> int:
+    """The memory :func:`rollout` of ``num_envs`` episodes of ``scenario`` needs (estimate).
+
+    The simulator (:meth:`~etc_envs.scenarios.Scenario.batch_bytes`) and the per-step
+    records: ``‖δ‖`` (and the twin's two series), the send and forced masks, and positions
+    when recorded.
+    """
+    b, steps, n1 = int(num_envs), scenario.params.num_steps, scenario.topology.n + 1
+    per_env = (steps + 1) * 8 * (3 if twin else 1) + 2 * steps * n1
+    if record_positions:
+        per_env += (steps + 1) * n1 * 2 * 8   # followers' and leader's (x, y)
+    return scenario.batch_bytes(b, twin=twin) + b * per_env
 
 
 def inter_event_times(sent: np.ndarray, dt: float) -> list[np.ndarray]:
@@ -339,6 +355,8 @@ def evaluate(scenario: Scenario, policy: Policy, *, episodes: int = 10, seed: in
     """
     if int(episodes) < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
+    check_memory(rollout_bytes(scenario, episodes), f"evaluating {int(episodes)} episodes of "
+                 f"{scenario.name} at once")
     policy = bind_policy(policy, scenario)
     hold = getattr(policy, "hold", None)
     if hold is not None and scenario.hold != hold:
@@ -426,6 +444,9 @@ def evaluate_many(scenario: Scenario, policies: list, *, episodes: int, seed: in
     from etc_envs.baselines.triggers import stack_policies
 
     episodes = int(episodes)
+    largest = max(episodes, min(max_batch, len(policies) * episodes))   # envs in one batch
+    check_memory(scenario.batch_bytes(largest, twin=True),
+                 f"evaluating {episodes} episodes of {scenario.name} per policy")
     out: list[dict[str, np.ndarray] | None] = [None] * len(policies)
     groups: dict[tuple, list[int]] = {}
     policies = [bind_policy(pol, scenario) for pol in policies]
