@@ -154,3 +154,18 @@ def test_without_the_extra_the_module_imports_and_explains():
             "    sys.exit(0 if 'benchmarl extra' in str(e) else 2)\n"
             "sys.exit(3)\n")
     assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0
+
+
+def test_threshold_action_trains_a_continuous_policy(tmp_path):
+    from etc_envs.baselines import Predictive
+
+    env_kwargs = {"action": "threshold", "base": Predictive(0.5).rule()}
+    task = leader_follower_task(**KW, **env_kwargs)
+    assert task.supports_continuous_actions() and not task.supports_discrete_actions()
+    exp = make_experiment("mappo", **KW, env_kwargs=env_kwargs, save_folder=tmp_path,
+                          **{**TINY, "max_frames": 100})
+    assert exp.continuous_actions
+    exp.run()
+    assert exp.total_frames == 100
+    action = exp.policy(exp.test_env.reset())[SHARED_GROUP, "action"]
+    assert action.shape == (len(AGENTS), 1) and bool((action.abs() <= 1).all())

@@ -295,7 +295,7 @@ def make_experiment(algorithm: str = "mappo", *, scenario: str = "paper-experime
     BenchMARL's defaults (``base_experiment.yaml`` and the algorithm's YAML) with a small
     MLP (``hidden``), everything on the CPU, no evaluation, rendering, loggers or
     checkpoints, and ``max_frames // frames_per_batch`` iterations. The same numbers serve
-    on-policy (MAPPO, IPPO, MAA2C, ...) and off-policy algorithms (QMIX, MASAC, ...).
+    on-policy (MAPPO, IPPO) and off-policy algorithms (QMIX, IQL, MASAC, ...).
 
     Example (not a doctest: the package's doctests run without the extra)::
 
