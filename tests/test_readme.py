@@ -13,7 +13,6 @@ import json
 import os
 import re
 import shlex
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -29,10 +28,6 @@ CLI = [line for lang, code in BLOCKS if lang == "bash" for line in code.splitlin
 
 #: Python snippet (by its first distinctive text) -> replacements that cut its budget.
 PYTHON_BUDGETS = {
-    "model.learn(10_000)": [("model.learn(10_000)", "model.learn(64)"),
-                            ("teams=4", "teams=1"),
-                            ('objective="fidelity"), seed=0)',
-                             'objective="fidelity"), seed=0, n_steps=32, batch_size=32)')],
     'parse_policy("etc"), episodes=10': [('episodes=10', 'episodes=2')],
 }
 #: CLI subcommand -> extra arguments that cut its budget.
@@ -75,8 +70,14 @@ def test_readme_python_snippet_runs(index, tmp_path):
                 code = code.replace(old, new)
     proc = _run([sys.executable, "-c", code], tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    if "print(evaluate(" in code:   # it prints the evaluate result
-        assert "'comm_error'" in proc.stdout and "'mean_disagreement'" in proc.stdout
+    if "result = evaluate(" in code:   # it prints three figures with their intervals
+        lines = proc.stdout.strip().splitlines()
+        assert [line.split()[0] for line in lines] == [
+            "comm_error", "mean_disagreement", "events_per_agent_per_s"]
+    if "evaluate_teams(" in code:   # (mean, std) of the team returns, finite
+        mean, std = (float(x) for x in proc.stdout.strip().splitlines()[-1].strip("()")
+                     .split(","))
+        assert mean < 0 and std >= 0
 
 
 @pytest.mark.parametrize("line", CLI, ids=[" ".join(c.split()[3:5]) for c in CLI])
@@ -84,13 +85,9 @@ def test_readme_command_line_example_runs(line, tmp_path):
     argv = shlex.split(line)
     command = argv[3]
     argv = [sys.executable, *argv[1:], *CLI_BUDGETS.get(command, [])]
-    if "my_graph.json" in line:   # the README's topology format, written as a user would
-        (tmp_path / "my_graph.json").write_text(json.dumps(
-            {"robots": 3, "edges": [[1, 2, 1.0], [2, 3, 0.5]], "alpha": 2.0,
-             "leader_links": [1]}))
-    if "model.zip" in line:       # a saved SB3 model: the shipped one
-        shutil.copy(ROOT / "baselines" / "pretrained" / "ppo_trigger.zip",
-                    tmp_path / "model.zip")
+    # as written, from the clone's root: its files (the example topology) at the same
+    # relative paths, its outputs in this test's folder
+    (tmp_path / "etc_envs").symlink_to(ROOT / "etc_envs", target_is_directory=True)
     proc = _run(argv, tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
     if "--json" in argv:

@@ -29,7 +29,7 @@ from etc_envs.observation import OBS_DIM, observe
 from etc_envs.scenarios import Scenario
 from etc_envs.task import TaskSpec, check_seed, core_seed, spec_from
 
-__all__ = ["TriggerVecEnv", "SubEnv"]
+__all__ = ["TriggerVecEnv", "SubEnv", "evaluate_teams"]
 
 
 @dataclass(frozen=True)
@@ -306,3 +306,66 @@ class TriggerVecEnv(VecEnv):
     def _observe(self) -> np.ndarray:
         return np.concatenate([observe(sim, task.base).reshape(-1, OBS_DIM)
                                for sim, task in zip(self.sims, self.tasks, strict=True)])
+
+
+def evaluate_teams(model: Any, env: TriggerVecEnv, n_eval_episodes: int = 10,
+                   deterministic: bool = True, return_episode_rewards: bool = False
+                   ) -> tuple[float, float] | tuple[list[float], list[int]]:
+    """SB3's ``evaluate_policy`` for :class:`TriggerVecEnv`, counting each team episode once.
+
+    ``stable_baselines3.common.evaluation.evaluate_policy`` sees every (team, agent) sub-env
+    as an episode of its own: with the team reward, every agent of a team receives the team's
+    reward, so one team episode is counted ``n+1`` times (its mean is right, its count and
+    spread are not). Here a team's return is the sum of its team reward over the episode (the
+    reward of the team's first sub-env; with ``reward="local"``, the sum over its agents),
+    and each team contributes ``n_eval_episodes / teams`` episodes, as ``evaluate_policy``
+    spreads episodes over its envs (so teams that end early, by diverging, do not weigh more).
+
+    Args:
+        model: anything with SB3's ``predict(obs, deterministic=...)``.
+        env: the vec env (it is reset first).
+        n_eval_episodes: team episodes to run.
+        deterministic: the policy's most likely action.
+        return_episode_rewards: return the per-episode returns and lengths (steps) instead.
+
+    Returns:
+        ``(mean, std)`` of the team returns, or ``(returns, lengths)``.
+
+    Raises:
+        ValueError: ``n_eval_episodes`` is not a positive integer.
+    """
+    try:
+        n_eval_episodes = integer(n_eval_episodes, "n_eval_episodes", minimum=1)
+    except TypeError as exc:
+        raise ValueError(str(exc)) from None
+    team_of, first = [], []
+    for k, sim in enumerate(env.sims):
+        base, n1 = int(env._bounds[k]), sim.n + 1
+        offset = len(first)
+        team_of.append(offset + np.arange(sim.num_envs * n1) // n1)
+        first.extend(base + np.arange(sim.num_envs) * n1)
+    team = np.concatenate(team_of)
+    n_teams = len(first)
+    local = env.reward_mode == "local"
+    targets = np.array([(n_eval_episodes + i) // n_teams for i in range(n_teams)])
+    counts = np.zeros(n_teams, dtype=int)
+    current = np.zeros(n_teams)
+    length = np.zeros(n_teams, dtype=int)
+    returns: list[float] = []
+    lengths: list[int] = []
+    obs = env.reset()
+    while (counts < targets).any():
+        actions, _ = model.predict(obs, deterministic=deterministic)
+        obs, rewards, dones, _ = env.step(actions)
+        current += (np.bincount(team, weights=rewards, minlength=n_teams) if local
+                    else rewards[first])
+        length += 1
+        for t in np.flatnonzero(dones[first]):
+            if counts[t] < targets[t]:
+                returns.append(float(current[t]))
+                lengths.append(int(length[t]))
+                counts[t] += 1
+            current[t], length[t] = 0.0, 0
+    if return_episode_rewards:
+        return returns, lengths
+    return float(np.mean(returns)), float(np.std(returns))

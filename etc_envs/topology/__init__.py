@@ -8,6 +8,8 @@ This package is pure data plus validation: it imports only numpy, networkx and t
 library.
 """
 
+from pathlib import Path
+
 from etc_envs.topology.graph import MAX_GAIN, MAX_ROBOTS, Topology, reachable_from_leader
 from etc_envs.topology.io import MAX_FILE_BYTES
 from etc_envs.topology.presets import (
@@ -24,7 +26,13 @@ from etc_envs.topology.presets import (
     tree,
 )
 
+#: A topology file shipped with the package, to copy and edit: 4 robots on a
+#: weight-unbalanced digraph with a cycle, robot 1 hearing the leader
+#: (``etc-envs info --scenario paper-sim-all --topology PATH``).
+EXAMPLE_TOPOLOGY = Path(__file__).resolve().parent.parent / "data" / "example_topology.json"
+
 __all__ = [
+    "EXAMPLE_TOPOLOGY",
     "Topology",
     "reachable_from_leader",
     "paper_simulation",
