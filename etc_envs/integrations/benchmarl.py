@@ -46,9 +46,10 @@ Or with BenchMARL's own configs::
 
     task = LeaderFollowerTask.LEADER_FOLLOWER.get_task(
         {"scenario": "paper-sim-partial", "group_map": "by_prefix"})
+    config = ExperimentConfig.get_from_yaml()   # BenchMARL's defaults: 3M frames, wandb
+    config.loggers, config.max_n_frames, config.evaluation_episodes = ["csv"], 12_000, 1
     Experiment(task=task, algorithm_config=IppoConfig.get_from_yaml(),
-               model_config=MlpConfig.get_from_yaml(), seed=0,
-               config=ExperimentConfig.get_from_yaml()).run()
+               model_config=MlpConfig.get_from_yaml(), seed=0, config=config).run()
 """
 
 from __future__ import annotations
