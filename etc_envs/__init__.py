@@ -47,8 +47,10 @@ def _map_checkout_baselines() -> None:
     folder = here.parent / "baselines"
     if (here / "baselines").is_dir() or not (folder / "__init__.py").is_file():
         return
-    if not any(isinstance(f, _CheckoutBaselines) for f in sys.meta_path):
-        sys.meta_path.append(_CheckoutBaselines(folder))
+    # first: before an editable install's finder, which maps the name to the folder of the
+    # checkout it was installed from, not necessarily the one this etc_envs was loaded from
+    sys.meta_path[:] = [f for f in sys.meta_path if type(f).__name__ != "_CheckoutBaselines"]
+    sys.meta_path.insert(0, _CheckoutBaselines(folder))
 
 
 _map_checkout_baselines()
