@@ -15,18 +15,28 @@ run_benchmark`.
 from __future__ import annotations
 
 import dataclasses
+import shutil
 import sys
 import time
+import warnings
 from pathlib import Path
 
-from etc_envs.runs import ResumePoint, find_resume_point, unique_run_dir, write_json
+from etc_envs.runs import (
+    ResumePoint,
+    find_resume_point,
+    lock_run_dir,
+    unique_run_dir,
+    write_json,
+)
 from etc_envs.training import (
     EVAL_SEED,
     Config,
+    check_resume_point,
     explicit_fields,
     model_tag,
     parse_cli,
     resume_config,
+    run_complete,
     seed_everything,
     train_one,
 )
@@ -62,11 +72,48 @@ def main(argv: list[str] | None = None, prog: str = "train.py") -> int:
     """Train, evaluate on held-out seeds, write the report; returns an exit code.
 
     Every input is checked before any work starts; a bad one is one line
-    ``PROG: error: ...`` on stderr and exit status 2.
+    ``PROG: error: ...`` on stderr and exit status 2 (warnings raised while checking are
+    shown only when the checks pass). Ctrl-C is one line ``PROG: interrupted`` and exit
+    status 130 (every zip and JSON file is written atomically, so the run folder holds
+    only whole files and ``--resume`` continues it). The run folder is locked
+    (:func:`etc_envs.runs.lock_run_dir`) while the run lasts: a second ``--resume`` of it
+    is refused.
 
     Args:
         argv: the arguments (``None``: ``sys.argv[1:]``).
         prog: the program name in messages (``train.py``, or ``etc-envs train``).
+    """
+    try:
+        return _main(argv, prog)
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return 130
+
+
+def _main(argv: list[str] | None, prog: str) -> int:
+    """:func:`main` without its Ctrl-C handling."""
+    with warnings.catch_warnings(record=True) as held:
+        checked = _prepare(argv, prog)
+    if isinstance(checked, int):
+        return checked   # an error (its one line printed; the held warnings dropped) or done
+    for w in held:   # the inputs are good: what was held back is shown now
+        warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+    cfg, runs, run_dir, starts, lock, skipped = checked
+    for line in skipped:
+        print(line, file=sys.stderr)
+    try:
+        return _train_and_report(cfg, runs, run_dir, starts)
+    finally:
+        if lock is not None:
+            lock.close()
+
+
+def _prepare(argv: list[str] | None, prog: str) -> int | tuple:
+    """Every check before work starts; the run folder made (or locked) and its config saved.
+
+    Returns:
+        An exit code (a one-line error printed, or a resumed run already complete), or
+        ``(cfg, runs, run_dir, starts, lock, skipped)``.
     """
     try:
         cfg = parse_args(argv, prog)
@@ -74,20 +121,56 @@ def main(argv: list[str] | None = None, prog: str = "train.py") -> int:
         return exc.code if isinstance(exc.code, int) else 2
     runs = [dataclasses.replace(cfg, seed=cfg.seed + k) for k in range(cfg.train_seeds)]
     starts: dict[tuple[int, float], ResumePoint | None] = {}
+    skipped: list[str] = []
+    lock = None
+    fresh: Path | None = None
     try:
         if cfg.resume:
             cfg = resume_config(cfg, explicit_fields(argv))
             runs = [dataclasses.replace(cfg, seed=cfg.seed + k) for k in range(cfg.train_seeds)]
             run_dir = Path(cfg.resume)
-            starts = {(run.seed, price): find_resume_point(run_dir, model_tag(run, price))
-                      for run in runs for price in cfg.lambdas}
+            lock = lock_run_dir(run_dir)
+            complete = True
+            for run in runs:
+                for price in cfg.lambdas:
+                    tag = model_tag(run, price)
+                    start = find_resume_point(run_dir, tag, skipped=skipped)
+                    if start is not None:
+                        check_resume_point(run, start)
+                    starts[run.seed, price] = start
+                    complete &= start is not None and run_complete(
+                        run, start, run_dir / f"model_{tag}.zip")
+            if complete and (run_dir / "metrics.json").is_file():
+                if lock is not None:
+                    lock.close()
+                print(f"run {run_dir} is complete: every model reached --total-timesteps "
+                      f"{cfg.total_timesteps}; nothing to train, its files are left as they "
+                      "are (a larger --total-timesteps trains further)")
+                return 0
         else:
             tag = cfg.distribution or "+".join(cfg.scenarios)
             run_name = f"{tag}__{cfg.exp_name}__{cfg.seed}__{int(time.time())}"
-            run_dir = unique_run_dir(Path(cfg.out), run_name)
+            run_dir = fresh = unique_run_dir(Path(cfg.out), run_name)
+            lock = lock_run_dir(run_dir)
         write_json(run_dir / "config.json", dataclasses.asdict(cfg))
     except (ValueError, OSError) as exc:
+        if lock is not None:
+            lock.close()
+        if fresh is not None:   # nothing half-made: the new, empty run folder goes again
+            shutil.rmtree(fresh, ignore_errors=True)
         return _error(prog, str(exc))
+    except BaseException:
+        if lock is not None:
+            lock.close()
+        if fresh is not None:
+            shutil.rmtree(fresh, ignore_errors=True)
+        raise
+    return cfg, runs, run_dir, starts, lock, skipped
+
+
+def _train_and_report(cfg: Config, runs: list[Config], run_dir: Path,
+                      starts: dict[tuple[int, float], ResumePoint | None]) -> int:
+    """Train every (seed, λ), evaluate, write the report (the checks have passed)."""
     print(f"run directory: {run_dir}")
     from etc_envs.experiments.benchmark import run_benchmark
     from etc_envs.scenarios import make_scenario

@@ -16,13 +16,16 @@ import re
 import sys
 import zipfile
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import IO, Any, NamedTuple
 
 import numpy as np
 
 __all__ = ["check_output_dir", "write_atomic", "write_json", "save_model_atomic",
-           "unique_run_dir", "ResumePoint", "read_checkpoint", "find_resume_point",
-           "AtomicCheckpoint"]
+           "unique_run_dir", "lock_run_dir", "ResumePoint", "read_checkpoint",
+           "find_resume_point", "AtomicCheckpoint"]
+
+#: The lock file a running ``train.py`` holds in its run folder (:func:`lock_run_dir`).
+LOCK_NAME = ".lock"
 
 
 def check_output_dir(path: object, flag: str, *, must_exist: bool = False) -> Path:
@@ -139,6 +142,33 @@ def unique_run_dir(out: Path, name: str) -> Path:
     raise RuntimeError(f"could not create a run folder for {name} in {out}")
 
 
+def lock_run_dir(run_dir: Path) -> IO[bytes] | None:
+    """Hold an exclusive lock on ``run_dir`` for as long as the returned file stays open.
+
+    The lock is ``fcntl.flock`` on ``run_dir/.lock`` (created if missing, never removed:
+    removing it would let a third process lock a new file while a second still holds the
+    old one), taken without waiting; it ends when the file is closed or the process exits,
+    however it exits. Where ``fcntl`` does not exist (Windows) nothing is locked.
+
+    Returns:
+        The open lock file (keep a reference to it), or ``None`` without ``fcntl``.
+
+    Raises:
+        ValueError: another process holds the lock (one line naming the folder).
+        OSError: the lock file cannot be created.
+    """
+    try:
+        import fcntl
+    except ImportError:   # pragma: no cover - Windows
+        return None
+    handle = open(run_dir / LOCK_NAME, "ab")  # noqa: SIM115 - held open by the caller
+    try:
+        fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        handle.close()
+        raise ValueError(f"{run_dir} is in use by another train.py (it holds "
+                         f"{run_dir / LOCK_NAME}); wait for that run to end") from None
+    return handle
 
 
 class ResumePoint(NamedTuple):
@@ -158,7 +188,7 @@ def read_checkpoint(path: Path) -> ResumePoint:
 
     Raises:
         ValueError: the file is damaged (cut short, not a zip, bad JSON, missing entries,
-            weights that are not plain tensors).
+            weights that are not plain tensors, or a tensor with NaN or infinite values).
     """
     import torch
 
@@ -183,14 +213,41 @@ def read_checkpoint(path: Path) -> ResumePoint:
         message = " ".join(str(exc).split())[:160]
         raise ValueError(f"{path}: unreadable weights ({type(exc).__name__}: {message})") \
             from None
+    bad = _non_finite(params)
+    if bad:
+        raise ValueError(f"{path}: {bad} holds NaN or infinite values (a diverged or damaged "
+                         "model)")
     return ResumePoint(path, steps, updates, params)
 
 
-def find_resume_point(run_dir: Path, tag: str) -> ResumePoint | None:
+def _non_finite(obj: Any, where: str = "") -> str | None:
+    """The name of the first floating-point tensor in ``obj`` with a NaN or infinity."""
+    import torch
+
+    if isinstance(obj, torch.Tensor):
+        if obj.is_floating_point() or obj.is_complex():
+            return None if bool(torch.isfinite(obj).all()) else where or "a tensor"
+        return None
+    if isinstance(obj, dict):
+        items: Any = obj.items()
+    elif isinstance(obj, (list, tuple)):
+        items = enumerate(obj)
+    else:
+        return None
+    for key, value in items:
+        bad = _non_finite(value, f"{where}.{key}" if where else str(key))
+        if bad:
+            return bad
+    return None
+
+
+def find_resume_point(run_dir: Path, tag: str, *,
+                      skipped: list[str] | None = None) -> ResumePoint | None:
     """The most-trained zip of ``tag`` in ``run_dir`` that loads: model, checkpoint or snapshot.
 
     Damaged files (a save cut short by Ctrl-C or a full disk) are skipped with a warning on
-    stderr naming each; the message of the run says which file it continues from.
+    stderr naming each (or, given ``skipped``, a line appended there for the caller to print
+    once its other checks pass); the message of the run says which file it continues from.
 
     Returns:
         ``None`` when the run has no model or checkpoint for ``tag`` yet.
@@ -208,13 +265,18 @@ def find_resume_point(run_dir: Path, tag: str) -> ResumePoint | None:
         try:
             good.append(read_checkpoint(path))
         except ValueError as exc:
-            bad.append(path)
-            print(f"train.py: warning: skipping {path}: {exc}", file=sys.stderr)
+            bad.append((path, exc))
     if not good:
         if bad:
             raise ValueError(f"--resume: none of the {len(bad)} saved models of {tag} in "
-                             f"{run_dir} loads (see the warnings above)")
+                             f"{run_dir} loads; the first: {bad[0][1]}")
         return None
+    for path, exc in bad:   # a usable one remains: the run goes on, the others are named
+        line = f"train.py: warning: skipping {path}: {exc}"
+        if skipped is None:
+            print(line, file=sys.stderr)
+        else:
+            skipped.append(line)
     # most agent-steps first; among equals the final model, then the newest file
     return max(good, key=lambda r: (r.num_timesteps, r.path.parent == run_dir,
                                     r.path.stat().st_mtime))

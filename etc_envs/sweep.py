@@ -26,12 +26,19 @@ can reach (a shared path or a ``s3://`` URI); models stay on the node that train
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import ipaddress
 import json
 import math
 import os
+import re
+import socket
 import sys
+import tempfile
 import time
+import warnings
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any
@@ -54,8 +61,13 @@ from etc_envs.training import (
     train_one,
 )
 
-__all__ = ["SweepConfig", "parse_args", "trial_config", "trial_label", "run_trial",
-           "run_sweep", "main"]
+__all__ = ["SweepConfig", "parse_args", "parse_address", "trial_config", "trial_label",
+           "run_trial", "run_sweep", "main"]
+
+#: Seconds to wait for a TCP connection to ``--address`` before refusing it.
+CONNECT_TIMEOUT_S = 5.0
+#: One label of a host name (RFC 1123): letters, digits and inner hyphens, 1-63 characters.
+_HOST_LABEL = re.compile(r"[A-Za-z0-9](?:[A-Za-z0-9-]{0,61}[A-Za-z0-9])?")
 
 #: Repository paths never shipped to cluster workers.
 _EXCLUDES = [".venv/", ".git/", "runs/", "sweeps/", "**/__pycache__/", "*.egg-info/",
@@ -67,6 +79,58 @@ _ROOT = Path(__file__).resolve().parent.parent
 def _sweep_base() -> Config:
     return Config(out="sweeps", scenarios=("paper-sim-all",), eval_scenarios=("paper-sim-all",),
                   progress=False)
+
+
+def _check_host(host: str) -> None:
+    """A host name or IP address (IPv6 in brackets); ValueError if it is neither."""
+    if host.startswith("[") and host.endswith("]"):
+        ipaddress.IPv6Address(host[1:-1])
+        return
+    if re.fullmatch(r"[0-9.]+", host):   # all digits and dots: it must be an IPv4 address
+        ipaddress.IPv4Address(host)
+        return
+    labels = host.split(".")
+    if not (len(host) <= 253 and all(_HOST_LABEL.fullmatch(label) for label in labels)
+            and not labels[-1].isdigit()):
+        raise ValueError(host)
+
+
+def parse_address(address: str | None) -> tuple[str, str | None, int | None]:
+    """The kind, host and port of ``--address``.
+
+    Accepted: ``None`` (start a private local instance), ``local`` (the same, never joining
+    a running one), ``auto`` (the running cluster Ray finds on this machine),
+    ``ray://HOST:PORT`` (Ray Client) and ``HOST:PORT`` (a cluster's GCS), with HOST a host
+    name, an IPv4 address or a bracketed IPv6 address and PORT in 1-65535.
+
+    Returns:
+        ``(kind, host, port)``: kind ``"local"``, ``"auto"``, ``"client"`` or ``"gcs"``;
+        host and port ``None`` for the first two.
+
+    Raises:
+        ValueError: one line naming ``--address`` and the accepted forms.
+    """
+    if address is None or address == "local":
+        return "local", None, None
+    if address == "auto":
+        return "auto", None, None
+    forms = ("--address must be auto, local, ray://HOST:PORT or HOST:PORT with a valid host "
+             "name or IP address and a port in 1-65535")
+    kind, rest = ("client", address[len("ray://"):]) if address.startswith("ray://") \
+        else ("gcs", address)
+    host, sep, port = rest.rpartition(":")
+    try:
+        if not sep or not host or not port.isdigit() or not 1 <= int(port) <= 65535:
+            raise ValueError(rest)
+        _check_host(host)
+    except ValueError:
+        raise ValueError(f"{forms}, got {address!r}") from None
+    return kind, host.strip("[]"), int(port)
+
+
+def _local_cpus(num_cpus: int | None) -> int:
+    """The CPUs a local Ray instance gets: ``--num-cpus``, or this machine's."""
+    return num_cpus if num_cpus is not None else os.cpu_count() or 1
 
 
 @dataclass
@@ -87,7 +151,8 @@ class SweepConfig:
     storage: str | None = None
     """Tune storage path (default: OUT/<name>/tune)"""
     address: str | None = None
-    """address of a running Ray cluster (default: start one locally)"""
+    """address of a running Ray cluster: auto, ray://HOST:PORT or HOST:PORT (default, or
+    local: start a private instance on this machine)"""
     num_cpus: int | None = None
     """CPUs of the local Ray instance (default: all of this machine)"""
     cpus_per_trial: float = 1.0
@@ -113,6 +178,14 @@ class SweepConfig:
         if not (math.isfinite(self.cpus_per_trial) and self.cpus_per_trial > 0):
             raise ValueError(f"--cpus-per-trial must be positive and finite, "
                              f"got {self.cpus_per_trial}")
+        if self.base.resume is not None:
+            raise ValueError("--resume continues one train.py run; a sweep cannot be resumed "
+                             "(run the sweep again, or resume a trial's folder with train.py)")
+        kind, _, _ = parse_address(self.address)
+        if kind == "local" and self.cpus_per_trial > _local_cpus(self.num_cpus):
+            raise ValueError(f"--cpus-per-trial {self.cpus_per_trial:g} is more than the "
+                             f"{_local_cpus(self.num_cpus)} CPUs of the local Ray instance "
+                             "(--num-cpus, default this machine's): no trial could start")
         check_horizon(self.eval_horizon, list(self.base.eval_scenarios), "--eval-horizon")
         self.name = check_name(self.name or f"sweep__{int(time.time())}", "--name")
         if self.storage is not None and "://" not in self.storage:
@@ -245,9 +318,11 @@ def _tune_trial(config: dict[str, Any]) -> None:
 
 def _quiet_ray_env() -> None:
     """Environment variables that make Ray and Tune start fast and print little."""
+    # Tune's own SIGINT handler stops the trials and returns as if they had failed; without
+    # it Ctrl-C is a KeyboardInterrupt, which main() turns into one line and exit 130
     for key, value in {"RAY_USAGE_STATS_ENABLED": "0", "RAY_AIR_NEW_OUTPUT": "0",
                        "RAY_DEDUP_LOGS": "1", "TUNE_WARN_EXCESSIVE_EXPERIMENT_CHECKPOINT_SYNC"
-                       "_THRESHOLD_S": "1000"}.items():
+                       "_THRESHOLD_S": "1000", "TUNE_DISABLE_SIGINT_HANDLER": "1"}.items():
         os.environ.setdefault(key, value)
 
 
@@ -259,7 +334,7 @@ def _init_ray(cfg: SweepConfig) -> None:
 
     quiet = {"include_dashboard": False, "log_to_driver": False, "configure_logging": False,
              "logging_level": logging.WARNING}
-    if cfg.address:
+    if parse_address(cfg.address)[0] != "local":
         runtime_env = {"working_dir": str(_ROOT), "excludes": _EXCLUDES,
                        "env_vars": {"OMP_NUM_THREADS": "1"}}
         ray.init(address=cfg.address, runtime_env=runtime_env, **quiet)
@@ -267,7 +342,7 @@ def _init_ray(cfg: SweepConfig) -> None:
         # local workers find etc_envs where this process found it (installed or a checkout)
         path = os.pathsep.join(p for p in (str(_ROOT), os.environ.get("PYTHONPATH")) if p)
         runtime_env = {"env_vars": {"PYTHONPATH": path, "OMP_NUM_THREADS": "1"}}
-        ray.init(num_cpus=cfg.num_cpus, runtime_env=runtime_env,
+        ray.init(address=cfg.address, num_cpus=cfg.num_cpus, runtime_env=runtime_env,
                  object_store_memory=200 * 1024 ** 2, **quiet)
 
 
@@ -323,39 +398,163 @@ def run_sweep(cfg: SweepConfig) -> tuple[list[dict[str, Any]], list[dict[str, An
 def main(argv: list[str] | None = None, prog: str = "sweep.py") -> int:
     """Run the sweep, evaluate the baselines, write the merged report.
 
+    Every input is checked before any folder is made: the flags, Ray's presence,
+    ``--address`` (its form, then a TCP connection within :data:`CONNECT_TIMEOUT_S`), Ray's
+    start, and ``--cpus-per-trial`` against the CPUs there are. A bad one is one line
+    ``PROG: error: ... (see --help)`` on stderr (warnings raised while checking are shown
+    only when the checks pass). Ctrl-C is one line ``PROG: interrupted``, exit status 130.
+
     Args:
         argv: arguments without the program name (``None``: ``sys.argv[1:]``).
         prog: the program name in messages (``sweep.py``, or ``etc-envs sweep``).
 
     Returns:
         0 on success, 1 when a trial failed (the report holds the others), 2 on a bad
-        input or without Ray.
+        input or without Ray, 130 after Ctrl-C.
     """
     try:
-        cfg = parse_args(argv, prog)
-    except SystemExit as exc:  # --help (0) or a one-line usage error (2), already printed
-        return exc.code if isinstance(exc.code, int) else 2
-    try:
-        import ray
-        from ray import tune  # noqa: F401
-    except ImportError:
-        print(f'{prog}: error: needs Ray Tune: pip install "etc-envs[ray]"', file=sys.stderr)
-        return 2
-    t0 = time.time()
-    _quiet_ray_env()
-    base, out_dir = cfg.base, cfg.out_dir
-    folders = [out_dir] if cfg.storage is None or "://" in cfg.storage else [
-        Path(cfg.storage), out_dir]
-    for folder in folders:
+        return _main(argv, prog)
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return 130
+
+
+def _error(prog: str, message: str) -> int:
+    """Print ``PROG: error: MESSAGE (see --help)`` on stderr; return exit status 2."""
+    print(f"{prog}: error: {' '.join(message.split())} (see --help)", file=sys.stderr)
+    return 2
+
+
+def _check_reachable(cfg: SweepConfig) -> None:
+    """Refuse an ``--address`` whose cluster does not answer a TCP connection in time.
+
+    ``auto`` is resolved the way Ray resolves it (``RAY_ADDRESS``, then the cluster last
+    started on this machine); a private local instance needs no check.
+
+    Raises:
+        ValueError: no cluster found, or its port refused or did not answer within
+            :data:`CONNECT_TIMEOUT_S` seconds.
+    """
+    kind, host, port = parse_address(cfg.address)
+    if kind == "auto":
         try:
-            folder.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            print(f"{prog}: error: cannot create {folder}: {exc} (see --help)",
-                  file=sys.stderr)
-            return 2
+            from ray._private.services import get_ray_address_from_environment
+
+            found = get_ray_address_from_environment("auto", None)
+        except ConnectionError as exc:
+            raise ValueError(f"--address auto: {exc}") from None
+        except Exception:  # noqa: BLE001 - Ray's internals moved: ray.init reports instead
+            return
+        try:
+            kind, host, port = parse_address(found)
+        except ValueError:
+            return
+    if host is None or port is None:
+        return
+    try:
+        with socket.create_connection((host, port), timeout=CONNECT_TIMEOUT_S):
+            pass
+    except OSError as exc:
+        reason = exc.strerror or str(exc) or type(exc).__name__
+        raise ValueError(f"--address {cfg.address}: no Ray cluster answers at {host}:{port} "
+                         f"within {CONNECT_TIMEOUT_S:g} s ({reason})") from None
+
+
+@contextlib.contextmanager
+def _held_stderr_fd() -> Iterator[None]:
+    """File descriptor 2 held in a temporary file: written back if the block succeeds.
+
+    Ray's C++ client logs every failed try to reach a cluster straight to descriptor 2 (not
+    through ``sys.stderr``); a join that fails ends in one error line instead.
+    """
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as held:
+        os.dup2(held.fileno(), 2)
+        ok = False
+        try:
+            yield
+            ok = True
+        finally:
+            sys.stderr.flush()
+            os.dup2(saved, 2)
+            os.close(saved)
+            if ok:
+                held.seek(0)
+                text = held.read()
+                if text:
+                    os.write(2, text)
+
+
+def _prepare(cfg: SweepConfig, prog: str) -> tuple[int | None, bool]:
+    """Reach Ray, check the CPUs, make the folders.
+
+    Returns:
+        ``(exit code, False)`` after a one-line error (Ray shut down again), else
+        ``(None, owns_ray)``: whether this call started Ray (then the caller shuts it down).
+    """
+    import ray
+
+    _quiet_ray_env()
+    try:
+        _check_reachable(cfg)
+    except ValueError as exc:
+        return _error(prog, str(exc)), False
     owns_ray = not ray.is_initialized()
+    joins = parse_address(cfg.address)[0] != "local"   # a local start spawns Ray's daemons
     if owns_ray:
-        _init_ray(cfg)
+        try:
+            with _held_stderr_fd() if joins else contextlib.nullcontext():
+                _init_ray(cfg)
+        except Exception as exc:  # noqa: BLE001 - Ray raises many kinds on a bad cluster
+            ray.shutdown()
+            where = f"--address {cfg.address}" if cfg.address else "the local Ray instance"
+            message = " ".join(str(exc).split())[:300]
+            return _error(prog, f"{where}: Ray did not start ({type(exc).__name__}: "
+                          f"{message})"), False
+    folders = [cfg.out_dir] if cfg.storage is None or "://" in cfg.storage else [
+        Path(cfg.storage), cfg.out_dir]
+    try:
+        cpus = float(ray.cluster_resources().get("CPU", 0))
+        if cfg.cpus_per_trial > cpus:
+            raise ValueError(f"--cpus-per-trial {cfg.cpus_per_trial:g} is more than the "
+                             f"{cpus:g} CPUs of the Ray cluster: no trial could start")
+        for folder in folders:
+            try:
+                folder.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise ValueError(f"cannot create {folder}: {exc}") from None
+    except ValueError as exc:
+        if owns_ray:
+            ray.shutdown()
+        return _error(prog, str(exc)), False
+    except BaseException:
+        if owns_ray:
+            ray.shutdown()
+        raise
+    return None, owns_ray
+
+
+def _main(argv: list[str] | None, prog: str) -> int:
+    """:func:`main` without its Ctrl-C handling."""
+    with warnings.catch_warnings(record=True) as held:
+        try:
+            cfg = parse_args(argv, prog)
+        except SystemExit as exc:  # --help (0) or a one-line usage error (2), already printed
+            return exc.code if isinstance(exc.code, int) else 2
+        try:
+            import ray
+            from ray import tune  # noqa: F401
+        except ImportError:
+            return _error(prog, 'needs Ray Tune: pip install "etc-envs[ray]" (in a checkout: '
+                      'pip install ".[ray]")')
+        t0 = time.time()
+        code, owns_ray = _prepare(cfg, prog)
+        if code is not None:
+            return code
+    for w in held:   # the inputs are good: what was held back is shown now
+        warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+    base, out_dir = cfg.base, cfg.out_dir
     try:
         learned, trials = run_sweep(cfg)
         resources = ray.cluster_resources()

@@ -22,6 +22,7 @@ import dataclasses
 import io
 import json
 import math
+import os
 import random
 import re
 import sys
@@ -40,6 +41,7 @@ from etc_envs.runs import (
     ResumePoint,
     check_output_dir,
     find_resume_point,
+    read_checkpoint,
     save_model_atomic,
     write_atomic,
 )
@@ -49,7 +51,9 @@ __all__ = ["Config", "EVAL_SEED", "MAX_SEED", "parse_cli", "explicit_fields",
            "TEACHER_FAMILIES", "BASE_FAMILIES", "HOLDS", "remember_teachers", "known_teachers",
            "build_model", "task_specs", "base_spec", "policy_meta", "select_candidate",
            "model_tag", "train_one",
-           "resume_config", "check_name", "check_horizon", "check_prices"]
+           "resume_config", "check_name", "check_horizon", "check_prices", "MAX_TIMESTEPS",
+           "sub_envs", "estimate_memory", "machine_memory", "check_resume_point",
+           "run_complete"]
 
 T = TypeVar("T")
 
@@ -67,6 +71,10 @@ RESUME_LEGACY: dict[str, Any] = {"action": "binary", "hold": None, "base": "pred
 HOLDS = {"zero-order": "zero", "first-order": "first_order"}
 #: Largest seed (NumPy's legacy seeding takes 32 bits).
 MAX_SEED = 2**32 - 1
+#: Largest ``--total-timesteps``: 10^10 agent-steps per λ and seed. The batched core trains
+#: at about 10^4-10^5 agent-steps per CPU-second, so this is already days of one run; a larger
+#: budget cannot finish (and 10^30 would never stop).
+MAX_TIMESTEPS = 10**10
 #: Run and sweep names: a letter or digit, then letters, digits, ``.``, ``_``, ``+``, ``-``.
 NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+-]{0,119}")
 
@@ -304,6 +312,10 @@ class Config:
             if getattr(self, name) < 1:
                 raise ValueError(f"--{name.replace('_', '-')} must be >= 1, "
                                  f"got {getattr(self, name)}")
+        if self.total_timesteps > MAX_TIMESTEPS:
+            raise ValueError(f"--total-timesteps must be at most {MAX_TIMESTEPS} (10^10 "
+                             "agent-steps, days of training; a larger budget cannot finish), "
+                             f"got {self.total_timesteps}")
         if not (math.isfinite(self.learning_rate) and self.learning_rate > 0):
             raise ValueError(f"--learning-rate must be positive and finite, "
                              f"got {self.learning_rate}")
@@ -329,6 +341,7 @@ class Config:
             check_output_dir(self.resume, "--resume", must_exist=True)
         else:  # a resumed run writes into its own folder; its saved --out is not used
             check_output_dir(self.out, "--out")
+        _check_memory(self)
 
     def _check_types(self) -> None:
         """Each field has its annotated type (JSON lists become tuples, ints floats)."""
@@ -345,6 +358,80 @@ class Config:
             else:
                 value = _typed(value, kind.split(" | ")[0], flag)
             setattr(self, f.name, value)
+
+
+#: Bytes of every rollout sample (one sub-env, one step) beyond its observation: SB3's rollout
+#: buffer and its flattened copy, the per-step tensors and infos (measured: 1-3 KiB in all).
+_SAMPLE_BYTES = 1024
+#: Bytes of every minibatch sample during an update: the two MLPs' activations and gradients.
+_MINIBATCH_BYTES = 1536
+#: Bytes of every sub-env's batched simulator state (measured: about 1.6 KiB).
+_SUB_ENV_BYTES = 2048
+#: Bytes of the interpreter, NumPy, torch and SB3 before anything is built.
+_BASE_BYTES = 256 * 1024**2
+
+
+def sub_envs(cfg: Config) -> int:
+    """The SB3 sub-envs of ``cfg``'s training: ``teams`` × (robots + leader) per scenario."""
+    return cfg.teams * sum(sc.topology.n + 1 for sc in training_scenarios(cfg))
+
+
+def estimate_memory(cfg: Config) -> int:
+    """The bytes a training run of ``cfg`` needs at its peak, from the configuration alone.
+
+    Nothing is built; the estimate errs high (measured runs used 0.6-1× of it). With
+    ``S = sub_envs(cfg)`` (teams × agents of every training scenario), ``N = n_steps`` and
+    ``D = OBS_DIM`` it is the sum of:
+
+    - the batched simulators: ``S × 2 KiB`` (their state, observations and SB3's infos);
+    - PPO's rollout: ``N × S`` samples of ``(D + 7) × 4`` bytes (observation, action, reward,
+      return, episode start, value, log-probability, advantage as float32), twice (SB3
+      flattens the buffer into a copy for the update), plus 1 KiB each for the per-step
+      tensors and infos;
+    - one update's minibatch, ``N × S / n_minibatches`` samples of 1.5 KiB (the policy and
+      value networks' activations and gradients);
+    - a behaviour-cloning warm start (a binary action with ``--warm-start`` not ``none``):
+      ``warm_start_steps × warm_start_rounds × S`` observations and labels, three times
+      (the collected arrays, their concatenation, its tensor);
+    - 256 MiB for the interpreter, NumPy, torch and SB3.
+    """
+    from etc_envs.observation import OBS_DIM
+
+    envs = sub_envs(cfg)
+    samples = cfg.n_steps * envs
+    total = _BASE_BYTES + envs * _SUB_ENV_BYTES
+    total += samples * (2 * (OBS_DIM + 7) * 4 + _SAMPLE_BYTES)
+    total += -(-samples // cfg.n_minibatches) * _MINIBATCH_BYTES
+    if cfg.action == "binary" and cfg.warm_start != "none":
+        total += cfg.warm_start_steps * cfg.warm_start_rounds * envs * (OBS_DIM + 1) * 4 * 3
+    return total
+
+
+def machine_memory() -> int | None:
+    """This machine's memory in bytes (or its cgroup's limit when lower); ``None`` if unknown."""
+    try:
+        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, ValueError, OSError):
+        return None
+    try:
+        limit = Path("/sys/fs/cgroup/memory.max").read_text().strip()
+    except OSError:
+        limit = "max"
+    if limit.isdigit() and 0 < int(limit) < total:
+        total = int(limit)
+    return total if total > 0 else None
+
+
+def _check_memory(cfg: Config) -> None:
+    """Refuse a configuration whose :func:`estimate_memory` exceeds the machine's memory."""
+    need, have = estimate_memory(cfg), machine_memory()
+    if have is not None and need > have:
+        gib = 1024**3
+        raise ValueError(
+            f"--teams {cfg.teams} with --n-steps {cfg.n_steps} ({sub_envs(cfg)} sub-envs) "
+            f"needs about {need / gib:.3g} GiB for the rollout buffer and the simulators, more "
+            f"than this machine's {have / gib:.3g} GiB of memory; use fewer --teams or "
+            "--n-steps (or more --n-minibatches)")
 
 
 def _typed(value: object, kind: str, flag: str) -> Any:
@@ -611,14 +698,10 @@ def build_model(cfg: Config, env, run_dir: Path):  # noqa: ANN001, ANN201 - SB3 
     from stable_baselines3 import PPO
 
     batch_size = max(1, cfg.n_steps * env.num_envs // cfg.n_minibatches)
-    kwargs: dict[str, Any] = {"net_arch": [64, 64]}
-    if cfg.action == "threshold":
-        kwargs["log_std_init"] = math.log(cfg.action_std)
-    sde = cfg.sde and cfg.action == "threshold"
     model = PPO("MlpPolicy", env, n_steps=cfg.n_steps, batch_size=batch_size,
                 n_epochs=cfg.n_epochs, learning_rate=cfg.learning_rate, gamma=cfg.gamma,
                 gae_lambda=cfg.gae_lambda, ent_coef=cfg.ent_coef, seed=cfg.seed,
-                use_sde=sde, sde_sample_freq=-1, policy_kwargs=kwargs,
+                use_sde=_uses_sde(cfg), sde_sample_freq=-1, policy_kwargs=_policy_kwargs(cfg),
                 tensorboard_log=str(run_dir / "tb"), device="cpu", verbose=0)
     if cfg.action == "threshold":
         import torch
@@ -627,6 +710,73 @@ def build_model(cfg: Config, env, run_dir: Path):  # noqa: ANN001, ANN201 - SB3 
             model.policy.action_net.weight.zero_()
             model.policy.action_net.bias.zero_()
     return model
+
+
+def _policy_kwargs(cfg: Config) -> dict[str, Any]:
+    """The ``policy_kwargs`` of :func:`build_model` (what a resume point must fit)."""
+    kwargs: dict[str, Any] = {"net_arch": [64, 64]}
+    if cfg.action == "threshold":
+        kwargs["log_std_init"] = math.log(cfg.action_std)
+    return kwargs
+
+
+def _uses_sde(cfg: Config) -> bool:
+    return cfg.sde and cfg.action == "threshold"
+
+
+def _shape(value: Any) -> str:
+    return str(tuple(value.shape)) if hasattr(value, "shape") else type(value).__name__
+
+
+def check_resume_point(cfg: Config, start: ResumePoint) -> None:
+    """Check that a resume point fits ``cfg``'s policy and budget, before any work starts.
+
+    The policy's weights must have :func:`build_model`'s names and shapes, the optimizer's
+    state must fit those weights, and the agent-steps the zip claims must lie within the
+    budget: at most ``--total-timesteps`` plus one rollout (``n_steps`` × :func:`sub_envs`),
+    what PPO overshoots it by. Nothing is unpickled; the policy is rebuilt from the spaces
+    (no simulator, no tuning).
+
+    Raises:
+        ValueError: one line naming the zip and the mismatch.
+    """
+    import gymnasium as gym
+    from stable_baselines3.common.policies import ActorCriticPolicy
+
+    from etc_envs.envs._common import agent_observation_space
+
+    rollout = cfg.n_steps * sub_envs(cfg)
+    if start.num_timesteps > cfg.total_timesteps + rollout:
+        raise ValueError(f"--resume: {start.path} claims {start.num_timesteps} agent-steps, "
+                         f"more than this run's budget can reach (--total-timesteps "
+                         f"{cfg.total_timesteps} plus one rollout of {rollout}); a damaged or "
+                         "edited checkpoint, or a budget lowered below what was trained")
+    action = (gym.spaces.Box(-1.0, 1.0, (1,), np.float32) if cfg.action == "threshold"
+              else gym.spaces.Discrete(2))
+    policy = ActorCriticPolicy(agent_observation_space(), action, lambda _: cfg.learning_rate,
+                               use_sde=_uses_sde(cfg), **_policy_kwargs(cfg))
+    where = f"--resume: {start.path} does not fit this run's policy"
+    weights, expected = start.params.get("policy"), policy.state_dict()
+    if not isinstance(weights, dict):
+        raise ValueError(f"{where}: its policy weights are not a state dict")
+    for name in sorted(set(expected) | set(weights)):
+        if name not in weights:
+            raise ValueError(f"{where}: it lacks the weight {name}")
+        if name not in expected:
+            raise ValueError(f"{where}: it has a weight {name} this policy does not")
+        if _shape(weights[name]) != _shape(expected[name]):
+            raise ValueError(f"{where}: weight {name} has shape {_shape(weights[name])}, this "
+                             f"run's policy {_shape(expected[name])} (another architecture)")
+    try:
+        policy.optimizer.load_state_dict(start.params.get("policy.optimizer"))
+    except Exception as exc:  # noqa: BLE001 - torch raises many kinds on a foreign state
+        message = " ".join(str(exc).split())[:160]
+        raise ValueError(f"{where}: its optimizer state does not ({message})") from None
+    for param, state in policy.optimizer.state.items():
+        for key, value in state.items():
+            if key != "step" and _shape(value) != _shape(param):
+                raise ValueError(f"{where}: optimizer state {key} has shape {_shape(value)} "
+                                 f"for a weight of shape {_shape(param)}")
 
 
 def task_specs(cfg: Config, price: float, scenarios: Sequence[Any]) -> list[Any]:
@@ -720,6 +870,10 @@ def train_one(cfg: Config, price: float, run_dir: Path,
     if start is _KEEP:
         start = find_resume_point(run_dir, tag) if cfg.resume else None
     assert start is None or isinstance(start, ResumePoint)
+    if start is not None and run_complete(cfg, start, model_path):
+        print(f"{tag}: complete at {start.num_timesteps} agent-steps (--total-timesteps "
+              f"{cfg.total_timesteps}); {model_path} left as it is")
+        return model_path
     done = 0 if start is None else start.num_timesteps
     # a resumed run's environments continue from fresh seeds, not the first episodes again
     scenarios = training_scenarios(cfg)
@@ -735,6 +889,7 @@ def train_one(cfg: Config, price: float, run_dir: Path,
                 from None
         model.num_timesteps = start.num_timesteps
         model._n_updates = start.n_updates
+        model._total_timesteps = max(cfg.total_timesteps, start.num_timesteps)  # if not learning
         print(f"resuming {tag} from {start.path} at {model.num_timesteps} agent-steps")
     elif cfg.action == "threshold" and cfg.warm_start == "best":
         bases = ", ".join(dict.fromkeys(t.base.spec for t in tasks))
@@ -794,6 +949,20 @@ def train_one(cfg: Config, price: float, run_dir: Path,
                                   "seeds", "candidates": table}}, indent=1, sort_keys=True))
     write_atomic(model_path, out.getvalue())
     return model_path
+
+
+def run_complete(cfg: Config, start: ResumePoint, model_path: Path) -> bool:
+    """Whether a resumed model needs no more training: its budget reached, its zip saved.
+
+    Then :func:`train_one` leaves ``model_path`` as it is (byte for byte).
+    """
+    if start.num_timesteps < cfg.total_timesteps or not model_path.is_file():
+        return False
+    try:
+        read_checkpoint(model_path)
+    except ValueError:   # a damaged final zip is written again from the resume point
+        return False
+    return True
 
 
 def _snapshot_steps(path: Path) -> int:
