@@ -232,7 +232,11 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
                              f"unknown {unknown}")
         values = [actions[a] for a in self.possible_agents]
         if self.task.action.continuous:
-            values = [np.asarray(v, dtype=float).reshape(-1) for v in values]
+            values = [np.asarray(v).reshape(-1) for v in values]
+            if any(v.dtype.kind not in "fiu" for v in values):
+                raise ValueError("threshold actions must be real numbers, got "
+                                 f"{sorted({str(v.dtype) for v in values})}")
+            values = [v.astype(float) for v in values]
             if any(v.shape != (1,) for v in values):
                 raise ValueError("threshold actions are one number per agent")
             send = send_mask(self.task, self.sim, np.concatenate(values)[None],
@@ -240,7 +244,8 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
             return self._advance(send)
         try:   # the common case, plain 0/1 scalars, without numpy's per-call overhead
             ok = all(v == 0 or v == 1 for v in values) and not any(
-                isinstance(v, (str, bytes, np.ndarray)) for v in values)
+                isinstance(v, (str, bytes, np.ndarray, complex, np.complexfloating))
+                for v in values)   # 1+0j == 1: the slow path refuses it by dtype
         except (TypeError, ValueError):
             ok = False
         if ok:
