@@ -12,6 +12,11 @@ Examples:
         --quick-eval --eval-horizon 2 --num-cpus 2                      # tiny smoke sweep
     python sweep.py --address auto --scenarios paper-sim-all paper-sim-partial \
         --seeds 1 2 3 4 --storage /shared/ray_results                   # on a cluster
+
+``--address`` is ``auto``, ``local``, ``ray://HOST:PORT`` or ``HOST:PORT`` (checked, then
+reached over TCP within 5 s, before any folder is made); ``--cpus-per-trial`` must fit the
+CPUs there. A sweep has no ``--resume`` (that is ``train.py``'s). Exit status: 0; 1 when a
+trial failed; 2 after a bad input (one line); 130 after Ctrl-C (``sweep.py: interrupted``).
 """
 
 from __future__ import annotations

@@ -15,6 +15,12 @@ Examples:
     python train.py --lambdas 0.003 0.01 0.03         # a sweep of the communication price
     python train.py --distribution random-dag        # train on random DAGs, paper held out
     python train.py --resume runs/<run-name> --total-timesteps 2000000
+
+Exit status: 0; 2 after a bad input (one line ``train.py: error: ... (see --help)``, before
+any folder is made: budgets above 10^10 agent-steps, configurations whose estimated memory
+exceeds the machine's, resume points of another policy or past the budget are refused);
+130 after Ctrl-C (one line ``train.py: interrupted``; the run folder resumes). A resumed run
+locks its folder, and one with nothing left to train is left as it is.
 """
 
 from __future__ import annotations
