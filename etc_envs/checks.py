@@ -18,7 +18,7 @@ from typing import Any, TypeVar
 import numpy as np
 
 __all__ = ["real", "integer", "probability", "optional", "short", "is_real", "is_integer",
-           "read_regular_file", "available_memory", "check_memory", "nbytes"]
+           "read_regular_file", "machine_memory", "check_memory", "nbytes"]
 
 T = TypeVar("T")
 
@@ -176,38 +176,40 @@ def _size(n: int) -> str:
     return f"{n // 2**20} MiB" if n >= 2**20 else f"{n // 2**10} KiB" if n >= 2**10 else f"{n} B"
 
 
-def available_memory() -> int:
-    """Bytes of memory this process can still allocate (Linux ``MemAvailable``).
+def machine_memory() -> int | None:
+    """This machine's memory in bytes (or its cgroup's limit when lower); ``None`` if unknown.
 
-    Elsewhere the physical memory (``sysconf``), and 2**62 where neither is known.
+    The ceiling no run can pass, whatever else the machine is doing: checks against it refuse
+    work that can never fit, and never a run that would fit on a quieter machine.
     """
     try:
-        with open("/proc/meminfo") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        pass
+        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, ValueError, OSError):
+        return None
     try:
-        return int(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
-    except (AttributeError, OSError, ValueError):
-        return 2**62
+        with open("/sys/fs/cgroup/memory.max") as fh:
+            limit = fh.read().strip()
+    except OSError:
+        limit = "max"
+    if limit.isdigit() and 0 < int(limit) < total:
+        total = int(limit)
+    return total if total > 0 else None
 
 
 def check_memory(need: int, what: str) -> None:
-    """Refuse work that needs more memory than is available, before any of it is allocated.
+    """Refuse work that needs more memory than the machine has, before any is allocated.
 
     Args:
         need: the estimated bytes.
         what: the work, for the message (``"evaluating 10^9 episodes of paper-sim-all"``).
 
     Raises:
-        ValueError: ``need`` exceeds :func:`available_memory`.
+        ValueError: ``need`` exceeds :func:`machine_memory`.
     """
-    have = available_memory()
-    if need > have:
-        raise ValueError(f"{what} needs about {_gib(need)} of memory and {_gib(have)} is "
-                         "available; ask for less")
+    have = machine_memory()
+    if have is not None and need > have:
+        raise ValueError(f"{what} needs about {_gib(need)} of memory, more than this "
+                         f"machine's {_gib(have)}; ask for less")
 
 
 def _gib(n: int) -> str:

@@ -22,7 +22,6 @@ import dataclasses
 import io
 import json
 import math
-import os
 import random
 import re
 import sys
@@ -34,7 +33,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from etc_envs.checks import is_integer, is_real
+from etc_envs.checks import is_integer, is_real, machine_memory
 from etc_envs.experiments.tuning import EVAL_SEED
 from etc_envs.runs import (
     AtomicCheckpoint,
@@ -405,21 +404,6 @@ def estimate_memory(cfg: Config) -> int:
     if cfg.action == "binary" and cfg.warm_start != "none":
         total += cfg.warm_start_steps * cfg.warm_start_rounds * envs * (OBS_DIM + 1) * 4 * 3
     return total
-
-
-def machine_memory() -> int | None:
-    """This machine's memory in bytes (or its cgroup's limit when lower); ``None`` if unknown."""
-    try:
-        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-    except (AttributeError, ValueError, OSError):
-        return None
-    try:
-        limit = Path("/sys/fs/cgroup/memory.max").read_text().strip()
-    except OSError:
-        limit = "max"
-    if limit.isdigit() and 0 < int(limit) < total:
-        total = int(limit)
-    return total if total > 0 else None
 
 
 def _check_memory(cfg: Config) -> None:

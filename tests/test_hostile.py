@@ -18,11 +18,11 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
-
-import etc_envs  # noqa: F401  (registers the ids)
 from etc_envs.baselines import learned
 from etc_envs.baselines.learned import PRETRAINED, load_model, pretrained_policies
 from etc_envs.baselines.spec import parse_policy
+
+import etc_envs  # noqa: F401  (registers the ids)
 from etc_envs.cli import main
 from etc_envs.envs import leader_follower_v0
 from etc_envs.envs.sb3_vec_env import TriggerVecEnv, evaluate_teams
@@ -155,7 +155,7 @@ def test_absurd_episode_counts_are_refused_by_their_memory(capsys):
     for episodes in ("1" + "0" * 30, "1000000000"):
         rc = main(["evaluate", "--scenario", "paper-experiment", "--episodes", episodes])
         line = _one_line_error(capsys, rc)
-        assert "needs about" in line and "GiB is available" in line
+        assert "needs about" in line and "more than this machine's" in line
 
 
 def test_the_memory_estimate_scales_with_the_batch():
