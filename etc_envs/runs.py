@@ -22,7 +22,7 @@ import numpy as np
 
 __all__ = ["check_output_dir", "write_atomic", "write_json", "save_model_atomic",
            "unique_run_dir", "lock_run_dir", "ResumePoint", "read_checkpoint",
-           "find_resume_point", "AtomicCheckpoint"]
+           "find_resume_point", "AtomicCheckpoint", "rollout_progress_bar"]
 
 #: The lock file a running ``train.py`` holds in its run folder (:func:`lock_run_dir`).
 LOCK_NAME = ".lock"
@@ -280,6 +280,30 @@ def find_resume_point(run_dir: Path, tag: str, *,
     # most agent-steps first; among equals the final model, then the newest file
     return max(good, key=lambda r: (r.num_timesteps, r.path.parent == run_dir,
                                     r.path.stat().st_mtime))
+
+
+def rollout_progress_bar():  # noqa: ANN201 - an SB3 BaseCallback
+    """SB3's progress bar, its total the agent-steps ``learn`` really runs.
+
+    ``learn(N)`` of an on-policy algorithm collects whole rollouts of ``n_steps × n_envs``,
+    so it runs ``N`` rounded up to that; SB3's own bar keeps ``N`` as its total and ends past
+    it (``1,503,744/1,500,000``). This one counts to the rounded number.
+    """
+    import warnings
+
+    from stable_baselines3.common.callbacks import ProgressBarCallback
+    from tqdm import TqdmExperimentalWarning
+    from tqdm.rich import tqdm
+
+    class _Bar(ProgressBarCallback):
+        def _on_training_start(self) -> None:
+            remaining = self.locals["total_timesteps"] - self.model.num_timesteps
+            rollout = getattr(self.model, "n_steps", 1) * self.training_env.num_envs
+            with warnings.catch_warnings():   # "rich is experimental" (SB3 hides it too)
+                warnings.simplefilter("ignore", TqdmExperimentalWarning)
+                self.pbar = tqdm(total=-(-remaining // rollout) * rollout)
+
+    return _Bar()
 
 
 class AtomicCheckpoint:

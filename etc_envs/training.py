@@ -41,6 +41,7 @@ from etc_envs.runs import (
     check_output_dir,
     find_resume_point,
     read_checkpoint,
+    rollout_progress_bar,
     save_model_atomic,
     write_atomic,
 )
@@ -904,8 +905,10 @@ def train_one(cfg: Config, price: float, run_dir: Path,
     if remaining > 0:
         every = max(1, cfg.checkpoint_freq // env.num_envs)
         callbacks.append(AtomicCheckpoint.make(every, ckpt_dir, tag))
+        if cfg.progress:   # its total: the whole rollouts learn() runs
+            callbacks.append(rollout_progress_bar())
         model.learn(remaining, callback=callbacks, tb_log_name=tag,
-                    reset_num_timesteps=False, progress_bar=cfg.progress)
+                    reset_num_timesteps=False)
     env.close()
     if cfg.select == "last":
         save_model_atomic(model, model_path, meta=meta)

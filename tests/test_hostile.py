@@ -294,3 +294,16 @@ def test_import_baselines_from_a_checkout_warns_and_is_the_same_module():
     lines = proc.stdout.splitlines()
     assert "use `import etc_envs.baselines`" in lines[0]
     assert lines[1] == "True True"
+
+
+def test_the_training_progress_bar_ends_at_its_total():
+    from stable_baselines3 import PPO
+
+    from etc_envs.runs import rollout_progress_bar
+
+    env = TriggerVecEnv(["paper-experiment"], teams=1, horizon=0.2, seed=0)   # 5 sub-envs
+    model = PPO("MlpPolicy", env, n_steps=8, batch_size=40, n_epochs=1, seed=0)
+    bar = rollout_progress_bar()
+    model.learn(100, callback=bar)                # SB3 runs 3 rollouts of 8 × 5 = 120
+    assert model.num_timesteps == 120
+    assert (bar.pbar.total, bar.pbar.n) == (120, 120)   # SB3's own bar: 120/100
