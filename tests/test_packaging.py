@@ -78,6 +78,9 @@ def test_the_wheel_installs_one_top_level_name_and_the_documented_files(built):
     text = zipfile.ZipFile(built["wheel"]).read(meta).decode()
     assert "License-Expression: MIT" in text
     assert any(n.endswith("dist-info/licenses/LICENSE") for n in names)
+    extras = {line.split(": ", 1)[1] for line in text.splitlines()
+              if line.startswith("Provides-Extra: ")}
+    assert "bench" not in extras and {"train", "test", "benchmarl"} <= extras
 
 
 def test_the_sdist_carries_the_scripts_and_what_its_tests_need(built):
@@ -146,3 +149,17 @@ def test_the_unpacked_sdist_runs_its_tests(built, tmp_path):
                 "no:cacheprovider", "tests/test_topology.py", "tests/test_baselines.py"],
                src, env).stdout
     assert re.search(r"^\d+ passed", ran.splitlines()[-1]), ran[-500:]   # rc 0: none failed
+
+
+def test_the_paper_is_cited_not_pointed_to():
+    readme = (ROOT / "README.md").read_text()
+    assert "shared/paper" not in readme      # a clone has no such folder
+    first = readme.split("\n\n")[1]        # the opening paragraph names the paper itself
+    assert "Event-Triggered Control for Weight-Unbalanced Directed Robot Networks" in first
+    cff = (ROOT / "CITATION.cff").read_text()
+    assert cff.startswith("cff-version: 1.2.0\n") and "\nlicense: MIT\n" in cff
+    paper = cff.split("preferred-citation:\n", 1)[1]
+    assert 'title: "Event-Triggered Control for Weight-Unbalanced Directed Robot Networks"' \
+        in paper
+    assert [line.split(": ")[1] for line in paper.splitlines() if "family-names" in line] == [
+        "Pabon", "Cardona", "Ospina", "Calderon", "Mojica-Nava"]
