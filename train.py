@@ -9,7 +9,7 @@ trigger and the other rule families, each tuned, and writes ``runs/<run-name>/``
 typed dataclass, ``tyro``).
 
 Examples:
-    python train.py                                  # default: ~27 CPU-minutes on 2 cores
+    python train.py                                  # default: ~25 min on an idle 2-core machine
     python train.py --smoke --out /tmp/runs           # a smoke run, about a minute
     python train.py --action binary --hold first-order   # broadcast decisions, not thresholds
     python train.py --lambdas 0.003 0.01 0.03         # a sweep of the communication price

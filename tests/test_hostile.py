@@ -7,7 +7,6 @@ before any work and with nothing half-written; in Python, a ``ValueError`` (or t
 
 from __future__ import annotations
 
-import io
 import os
 import subprocess
 import sys
@@ -21,6 +20,7 @@ import pytest
 from etc_envs.baselines import learned
 from etc_envs.baselines.learned import PRETRAINED, load_model, pretrained_policies
 from etc_envs.baselines.spec import parse_policy
+from zips import rewrite_zip
 
 import etc_envs  # noqa: F401  (registers the ids)
 from etc_envs.cli import main
@@ -106,19 +106,11 @@ def test_a_policy_that_is_not_a_regular_file_is_refused_without_blocking(
 def _nan_weights(tmp_path: Path) -> Path:
     import torch
 
-    path = tmp_path / "nan.zip"
-    with zipfile.ZipFile(PRETRAINED) as src, zipfile.ZipFile(path, "w") as dst:
-        for info in src.infolist():
-            raw = src.read(info.filename)
-            if info.filename == "policy.pth":
-                state = torch.load(io.BytesIO(raw), weights_only=True)
-                first = next(iter(state))
-                state[first] = torch.full_like(state[first], float("nan"))
-                buf = io.BytesIO()
-                torch.save(state, buf)
-                raw = buf.getvalue()
-            dst.writestr(info, raw)
-    return path
+    def poison(state: dict) -> None:
+        first = next(iter(state))
+        state[first] = torch.full_like(state[first], float("nan"))
+
+    return rewrite_zip(PRETRAINED, tmp_path / "nan.zip", edit_weights=poison)
 
 
 def test_nan_weights_are_one_line(tmp_path, capsys):

@@ -8,8 +8,6 @@ exit status 130; a resume never rewrites a finished run and never shares its fol
 from __future__ import annotations
 
 import dataclasses
-import io
-import json
 import os
 import shutil
 import signal
@@ -17,10 +15,10 @@ import subprocess
 import sys
 import time
 import warnings
-import zipfile
 from pathlib import Path
 
 import pytest
+from zips import rewrite_zip
 
 import sweep
 import train
@@ -96,24 +94,7 @@ def _only_model(run: Path, raw: bytes) -> Path:
 
 def _rewrite(src: Path, edit_data=None, edit_weights=None) -> bytes:
     """An SB3 zip with its JSON ``data`` or its ``policy.pth`` state dict edited."""
-    import torch
-
-    out = io.BytesIO()
-    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(out, "w") as zout:
-        for name in zin.namelist():
-            raw = zin.read(name)
-            if name == "data" and edit_data is not None:
-                data = json.loads(raw)
-                edit_data(data)
-                raw = json.dumps(data).encode()
-            if name == "policy.pth" and edit_weights is not None:
-                state = torch.load(io.BytesIO(raw), weights_only=True)
-                edit_weights(state)
-                buf = io.BytesIO()
-                torch.save(state, buf)
-                raw = buf.getvalue()
-            zout.writestr(name, raw)
-    return out.getvalue()
+    return rewrite_zip(src, edit_data=edit_data, edit_weights=edit_weights)
 
 
 def _tree(folder: Path) -> dict[str, bytes]:

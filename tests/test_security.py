@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 from etc_envs.baselines.learned import PRETRAINED, LearnedTrigger, load_model
 from etc_envs.baselines.spec import parse_policy
+from zips import rewrite_zip
 
 import sweep
 import train
@@ -51,19 +52,7 @@ def _payload(marker: Path) -> str:
 def _rewrite(src: Path, dst: Path, edit_data=None, extra: dict | None = None,
              replace: dict | None = None) -> Path:
     """Copy an SB3 zip, editing its JSON ``data``, adding or replacing members."""
-    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
-        for name in zin.namelist():
-            raw = zin.read(name)
-            if name == "data" and edit_data is not None:
-                data = json.loads(raw)
-                edit_data(data)
-                raw = json.dumps(data).encode()
-            if replace and name in replace:
-                raw = replace[name]
-            zout.writestr(name, raw)
-        for name, raw in (extra or {}).items():
-            zout.writestr(name, raw)
-    return dst
+    return rewrite_zip(src, dst, edit_data=edit_data, extra=extra, replace=replace)
 
 
 def _evil_zip(tmp_path: Path, marker: Path) -> Path:
