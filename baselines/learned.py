@@ -600,7 +600,7 @@ def _as_rule(base: Any) -> ThresholdRule | None:
 #: The policy shipped with the package (see ``baselines/pretrained/README.md``).
 PRETRAINED = Path(__file__).resolve().parent / "pretrained" / "ppo_trigger.zip"
 _SHIPPED_HINT = ("the shipped policies load by name from any directory: --policy pretrained, "
-                 "or pretrained:NAME for the front's (python -c 'from etc_envs.baselines."
+                 "or pretrained:NAME for the others (python -c 'from etc_envs.baselines."
                  "learned import pretrained_policies; print(list(pretrained_policies()))' "
                  f"lists them; they are in {PRETRAINED.parent})")
 
