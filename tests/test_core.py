@@ -388,14 +388,14 @@ def test_team_reward_is_shared_and_local_reward_values():
 
 @pytest.mark.parametrize("name", ["metrics", "pareto", "robustness", "figures", "tuning",
                                   "benchmark", "stats", "plots"])
-def test_moved_experiment_modules_keep_their_old_path_with_a_warning(name):
+def test_the_old_experiment_module_paths_are_gone(name):
+    # deprecated (a DeprecationWarning) for one release, then removed (CHANGELOG.md); the
+    # modules are etc_envs.experiments.*
     import importlib
     import sys
 
     sys.modules.pop(f"etc_envs.{name}", None)
-    with pytest.warns(DeprecationWarning, match=f"etc_envs.experiments.{name}"):
-        old = importlib.import_module(f"etc_envs.{name}")
-    new = importlib.import_module(f"etc_envs.experiments.{name}")
-    public = [n for n in dir(new) if not n.startswith("_") and not isinstance(
-        getattr(new, n), type(sys))]
-    assert public and all(getattr(old, n) is getattr(new, n) for n in public)
+    with pytest.raises(ModuleNotFoundError):
+        importlib.import_module(f"etc_envs.{name}")
+    assert importlib.import_module(f"etc_envs.experiments.{name}").__name__ == \
+        f"etc_envs.experiments.{name}"

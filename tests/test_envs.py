@@ -201,9 +201,7 @@ def test_docstring_spec(cls):
 
 #: the command-line entry (importing it runs the CLI) and the deprecated aliases of
 #: ``etc_envs.experiments.*`` (the same objects, doctested there)
-_NOT_DOCTESTED = {"etc_envs.__main__"} | {
-    f"etc_envs.{name}" for name in ("benchmark", "figures", "metrics", "pareto", "plots",
-                                    "robustness", "stats", "tuning")}
+_NOT_DOCTESTED = {"etc_envs.__main__"}
 
 
 def test_every_docstring_example_in_the_package_runs():

@@ -86,7 +86,7 @@ def test_the_wheel_installs_one_top_level_name_and_the_documented_files(built):
 def test_the_sdist_carries_the_scripts_and_what_its_tests_need(built):
     with tarfile.open(built["sdist"]) as tar:
         names = {name.split("/", 1)[1] for name in tar.getnames() if "/" in name}
-    for name in ("train.py", "sweep.py", "LICENSE", "CITATION.cff", "README.md",
+    for name in ("train.py", "sweep.py", "LICENSE", "CITATION.cff", "CHANGELOG.md", "README.md",
                  "tests/conftest.py", "tests/oracles.py", "tests/data/pinned_evaluate.json",
                  "baselines/pretrained/ppo_trigger.zip", "baselines/pretrained/pareto.png",
                  "benchmarks/planted_bugs.py"):

@@ -1,5 +1,0 @@
-"""Deprecated alias of :mod:`etc_envs.experiments.tuning` (removed in the next release)."""
-
-from etc_envs._moved import moved
-
-__getattr__, __dir__ = moved(__name__, "etc_envs.experiments.tuning")
