@@ -17,6 +17,7 @@ import copy
 import io
 import json
 import math
+import os
 import pickle
 import re
 import zipfile
@@ -201,12 +202,9 @@ def read_policy_zip(path: str | Path) -> bytes:
         ValueError: the file is missing (the message says where the shipped policies are),
             not a regular file, too large, not a zip, or a member expands past the limits.
     """
-    try:
-        raw = read_regular_file(path, "policy file", MAX_POLICY_BYTES)
-    except ValueError as exc:
-        if "not found" in str(exc):
-            raise ValueError(f"{exc}; {_SHIPPED_HINT}") from None
-        raise
+    if not os.path.lexists(path):
+        raise ValueError(f"policy file not found: {path}; {_SHIPPED_HINT}")
+    raw = read_regular_file(path, "policy file", MAX_POLICY_BYTES)
     try:
         with zipfile.ZipFile(io.BytesIO(raw)) as archive:
             members = archive.infolist()
@@ -428,9 +426,15 @@ def load_model(path: str | Path, *, trust: bool = False):  # noqa: ANN201 - SB3 
             (without ``trust``) it cannot be loaded without unpickling; that message names
             the opt-in.
     """
+    return _load_with_meta(path, trust)[0]
+
+
+def _load_with_meta(path: str | Path, trust: bool):  # noqa: ANN202 - (SB3 algorithm, dict)
+    """:func:`load_model` and :func:`read_policy_meta` of one read of the file."""
     path = Path(path)
     raw = read_policy_zip(path)
-    continuous = _meta(raw, path).get("action") == "threshold"
+    meta = _meta(raw, path)
+    continuous = meta.get("action") == "threshold"
     if not trust:
         try:
             model = _load_safely(path, raw, continuous)
@@ -458,7 +462,7 @@ def load_model(path: str | Path, *, trust: bool = False):  # noqa: ANN201 - SB3 
               and int(action.start) == 0):
         raise ValueError(f"{path}: model action space is {action}, expected Discrete(2) "
                          "(hold / broadcast)")
-    return model
+    return model, meta
 
 
 def read_policy_meta(path: str | Path) -> dict[str, Any]:
@@ -524,8 +528,7 @@ class LearnedTrigger(TriggerPolicy):
 
     def __init__(self, path: str | Path, deterministic: bool = True, *,
                  trust: bool = False, base: Any = None) -> None:
-        self.model = load_model(path, trust=trust)
-        self.meta = read_policy_meta(path)
+        self.model, self.meta = _load_with_meta(path, trust)
         self.deterministic = deterministic
         self.spec = str(path)
         self.hold = self.meta.get("hold")

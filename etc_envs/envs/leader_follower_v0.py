@@ -232,11 +232,8 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
                              f"unknown {unknown}")
         values = [actions[a] for a in self.possible_agents]
         if self.task.action.continuous:
+            # not cast to float here: the action's send_mask refuses complex or text dtypes
             values = [np.asarray(v).reshape(-1) for v in values]
-            if any(v.dtype.kind not in "fiu" for v in values):
-                raise ValueError("threshold actions must be real numbers, got "
-                                 f"{sorted({str(v.dtype) for v in values})}")
-            values = [v.astype(float) for v in values]
             if any(v.shape != (1,) for v in values):
                 raise ValueError("threshold actions are one number per agent")
             send = send_mask(self.task, self.sim, np.concatenate(values)[None],
