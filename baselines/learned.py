@@ -29,8 +29,8 @@ from etc_envs.baselines.triggers import TriggerPolicy
 
 from etc_envs.actions import Action, ThresholdRule
 from etc_envs.checks import read_regular_file
-from etc_envs.core import Simulator
 from etc_envs.observation import OBS_DIM, OBSERVATION_FEATURES, observe
+from etc_envs.sim.core import Simulator
 
 __all__ = ["LearnedTrigger", "load_model", "read_model_data", "read_policy_meta", "PRETRAINED",
            "pretrained_config", "pretrained_policies", "pretrained_path", "read_policy_zip",

@@ -17,8 +17,8 @@ a truncated window makes an early broadcast free whenever the base would broadca
 the window anyway, and the rollout floods the links (measured on ``paper-sim-all``: 2.3×
 the base's events, a worse J). So a flip that saves a broadcast is kept when the
 comm_error it costs over ``H`` is worth less than λ. The rollouts run on the simulator
-itself (:meth:`~etc_envs.core.Simulator.snapshot` before,
-:meth:`~etc_envs.core.Simulator.restore` after each), so they see the episode's future
+itself (:meth:`~etc_envs.sim.core.Simulator.snapshot` before,
+:meth:`~etc_envs.sim.core.Simulator.restore` after each), so they see the episode's future
 exactly: its reference, noise and losses (every generator is restored). The rollout's
 cost-improvement property holds for the windowed cost only; over the episode the result is
 an empirical reference (measured on ``paper-sim-all``, 4 episodes of 5 s, H = 0.1 s:
@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from etc_envs.core import Simulator
+from etc_envs.sim.core import Simulator
 
 __all__ = ["Lookahead", "DEFAULT_LIMIT_PRICE"]
 

@@ -5,7 +5,7 @@ the leader). Every rule below uses only what each agent knows locally (its own s
 error, its own broadcast clock, the broadcasts it receives), so they run decentralised.
 
 Sources of the rules (``z_i`` is robot i's local disagreement of broadcast values,
-:meth:`etc_envs.core.Simulator.local_disagreement`):
+:meth:`etc_envs.sim.core.Simulator.local_disagreement`):
 
 * :class:`PaperETC`: ``‖e_i‖ ≥ c0 + c1·e^{−rate·t}``, the paper's trigger and the
   time-dependent threshold of Seyboth, Dimarogonas and Johansson, "Event-based broadcasting
@@ -39,7 +39,7 @@ import numpy as np
 from etc_envs.actions import ThresholdRule
 from etc_envs.actions import error_norm as _error_norm
 from etc_envs.analysis import ExponentialThreshold
-from etc_envs.core import Simulator
+from etc_envs.sim.core import Simulator
 
 __all__ = ["TriggerPolicy", "PaperETC", "Periodic", "Always", "RelativeThreshold", "RandomSkip",
            "MixedThreshold", "DynamicTrigger", "Predictive", "stack_policies"]
@@ -405,7 +405,7 @@ class Predictive(TriggerPolicy):
 
     Every broadcast carries the sender's state and the velocity it applies from then on;
     receivers extrapolate ``x̂_j + v_j·(t − t_j)`` (the first-order hold of
-    :mod:`etc_envs.links`), and agent i broadcasts when ``‖x̂_i + v_i·(t − t_i) − x_i(t)‖ ≥ Δ``,
+    :mod:`etc_envs.sim.links`), and agent i broadcasts when ``‖x̂_i + v_i·(t − t_i) − x_i(t)‖ ≥ Δ``,
     which is ``‖e_i‖ ≥ Δ`` under that hold. The rule needs the first-order hold (:attr:`hold`):
     :func:`etc_envs.experiments.metrics.evaluate` switches the scenario's links to it. A message
     then carries 4 numbers, not 2 (``payload_per_agent_per_s`` weighs them).
@@ -414,7 +414,7 @@ class Predictive(TriggerPolicy):
     stale at once, so a robot whose control changed when it broadcast was off by
     ``Δu·dt`` one step later and broadcast again: a rate floor Δ did not control (~6.2
     events/agent/s on ``paper-sim-all`` at any Δ ≥ 0.04 m). It now carries the control
-    computed right after the broadcast (:meth:`etc_envs.broadcasts.Broadcasts.carry_velocity`),
+    computed right after the broadcast (:meth:`etc_envs.sim.broadcasts.Broadcasts.carry_velocity`),
     and the rate falls with Δ (below 2.5 /s at Δ = 0.32 m). The old protocol was a defect, not
     a design, so it is not kept. At large Δ the rate still levels off: the closed loop is
     linear, so with a leader that moves little against Δ the team's motion scales with Δ and

@@ -1,7 +1,7 @@
 """Mutation testing of the metrics layer with mutmut (a script, not part of every CI run).
 
-The layer that turns runs into the numbers the README reports: ``etc_envs/episode.py``,
-``etc_envs/twin.py``, ``etc_envs/reward.py``, ``etc_envs/experiments/metrics.py`` and the
+The layer that turns runs into the numbers the README reports: ``etc_envs/sim/episode.py``,
+``etc_envs/sim/twin.py``, ``etc_envs/reward.py``, ``etc_envs/experiments/metrics.py`` and the
 stacking in ``baselines/triggers.py`` (``[tool.mutmut]`` in ``pyproject.toml`` says which
 files are mutated and which tests run; mutmut runs, for each mutant, only the tests that reach
 the mutated function). Then it prints the score per module: killed / (mutants − equivalent),
@@ -10,7 +10,7 @@ where a mutant with no test reaching it counts as a survivor, and lists the surv
     pip install -e ".[test,mutation]"
     python benchmarks/mutation.py                      # run (resumes), then report
     python benchmarks/mutation.py --report-only        # report what has been run
-    python benchmarks/mutation.py "etc_envs.twin*"     # only these mutants (mutmut globs)
+    python benchmarks/mutation.py "etc_envs.sim.twin*"     # only these mutants (mutmut globs)
 
 It takes long: a killed mutant costs seconds, a surviving one its function's every covering
 test (about 54 s for the rollout's ~80 tests), ~1,400 mutants in scope. mutmut keeps its
@@ -32,8 +32,8 @@ ROOT = Path(__file__).resolve().parents[1]
 #: The mutants the score is about, as mutmut globs over mutant names. triggers.py: only the
 #: stacking (stack_policies, the classes' _stack, the stacked paper threshold, _col).
 SCOPE = (
-    "etc_envs.episode.*",
-    "etc_envs.twin.*",
+    "etc_envs.sim.episode.*",
+    "etc_envs.sim.twin.*",
     "etc_envs.reward.*",
     "etc_envs.experiments.metrics.*",
     "baselines.triggers.x_stack_policies__*",
@@ -73,24 +73,24 @@ EQUIVALENT: dict[str, str] = {
     "baselines.triggers.xǁPaperETCǁ_stack__mutmut_21": "dtype dropped: floats and NaN",
     "baselines.triggers.xǁPaperETCǁ_stack__mutmut_22":
         "None kept instead of NaN: np.array([None, ...], dtype=float) stores NaN anyway",
-    "etc_envs.episode.xǁEpisodeStatsǁrecord_broadcasts__mutmut_4": _NEG,
-    "etc_envs.episode.xǁEpisodeStatsǁrecord_broadcasts__mutmut_8": _NEG,
-    "etc_envs.episode.xǁEpisodeStatsǁrecord_broadcasts__mutmut_14": _NEG,
-    "etc_envs.episode.xǁEpisodeStatsǁrecord_hold__mutmut_5": _NEG,
+    "etc_envs.sim.episode.xǁEpisodeStatsǁrecord_broadcasts__mutmut_4": _NEG,
+    "etc_envs.sim.episode.xǁEpisodeStatsǁrecord_broadcasts__mutmut_8": _NEG,
+    "etc_envs.sim.episode.xǁEpisodeStatsǁrecord_broadcasts__mutmut_14": _NEG,
+    "etc_envs.sim.episode.xǁEpisodeStatsǁrecord_hold__mutmut_5": _NEG,
     "etc_envs.reward.x__capped__mutmut_11": _INF,
     "etc_envs.reward.x__capped__mutmut_12": _INF,
     "etc_envs.reward.x__capped__mutmut_15": _INF,
     "etc_envs.reward.x__capped__mutmut_16": _INF,
     "etc_envs.reward.xǁRewardǁcompute__mutmut_8": "astype(None) is astype(float64)",
-    "etc_envs.twin.xǁIdealTwinǁ__init____mutmut_13":
+    "etc_envs.sim.twin.xǁIdealTwinǁ__init____mutmut_13":
         "copy instead of deepcopy: the dynamics hold no state arrays before the first reset, "
         "and copy_state gives the twin arrays of its own then",
-    "etc_envs.twin.xǁIdealTwinǁcomm_error__mutmut_4": "out=None: a fresh array, same values",
-    "etc_envs.twin.xǁIdealTwinǁcomm_error__mutmut_7": "out dropped: a fresh array, same values",
-    "etc_envs.twin.xǁIdealTwinǁcomm_error__mutmut_18": "einsum subscripts in upper case",
-    "etc_envs.twin.xǁIdealTwinǁmeasure__mutmut_6":
+    "etc_envs.sim.twin.xǁIdealTwinǁcomm_error__mutmut_4": "out=None: a fresh array, same values",
+    "etc_envs.sim.twin.xǁIdealTwinǁcomm_error__mutmut_7": "out dropped: a fresh array, same values",
+    "etc_envs.sim.twin.xǁIdealTwinǁcomm_error__mutmut_18": "einsum subscripts in upper case",
+    "etc_envs.sim.twin.xǁIdealTwinǁmeasure__mutmut_6":
         "rows None kept: a[None] = v writes every row, as a[:] = v does",
-    "etc_envs.twin.xǁIdealTwinǁreset__mutmut_5":
+    "etc_envs.sim.twin.xǁIdealTwinǁreset__mutmut_5":
         "unreachable: Simulator.reset measures (and so gives the twin its own measurement "
         "buffer) before it resets the twin",
     # metrics: progress bars, warnings, batching and dtypes of exact counts

@@ -25,11 +25,11 @@ ROOT = Path(__file__).resolve().parents[1]
 #: name -> (file, original text, planted text); the original must occur exactly once.
 BUGS: dict[str, tuple[str, str, str]] = {
     "comm-x2": (
-        "etc_envs/twin.py",
+        "etc_envs/sim/twin.py",
         'return np.sqrt(np.einsum("ibk,ibk->b", d, d))',
         'return 2 * np.sqrt(np.einsum("ibk,ibk->b", d, d))'),
     "comm-sum-of-norms": (
-        "etc_envs/twin.py",
+        "etc_envs/sim/twin.py",
         'return np.sqrt(np.einsum("ibk,ibk->b", d, d))',
         'return np.sqrt(np.einsum("ibk,ibk->ib", d, d)).sum(axis=0)'),
     "bound-violations-0": (
@@ -42,7 +42,7 @@ BUGS: dict[str, tuple[str, str, str]] = {
         "                (ro.disagreement > valid * (1 + 1e-9)).sum())",
         'result["safety_bound_violations"] = 0'),
     "disturbances-zeroed": (
-        "etc_envs/core.py",
+        "etc_envs/sim/core.py",
         "kick *= self.params.motion_noise * np.sqrt(self.dt)",
         "kick *= 0.0 * self.params.motion_noise * np.sqrt(self.dt)"),
     "stack-wrong-order": (
@@ -71,13 +71,13 @@ BUGS: dict[str, tuple[str, str, str]] = {
 #: issue 15 added (first-order hold, nested episodes, the tuner's front shift, the limit).
 TARGETED: dict[str, tuple[str, str, str, list[str]]] = {
     "foh-stale-velocity": (
-        "etc_envs/core.py",
+        "etc_envs/sim/core.py",
         "            self.broadcasts.carry_velocity(send, self.u, self._leader_velocity_now(),\n"
         "                                           self.steps)",
         "            pass",
         ["tests/test_links.py"]),
     "foh-queued-velocity": (
-        "etc_envs/links.py",
+        "etc_envs/sim/links.py",
         "np.copyto(self._velocity, velocities[:, None, None], where=queued[..., None])",
         "pass",
         ["tests/test_links.py"]),
@@ -87,7 +87,7 @@ TARGETED: dict[str, tuple[str, str, str, list[str]]] = {
         "seed=seed,",
         ["tests/test_reliability.py"]),
     "seed-sequence-shared": (
-        "etc_envs/rng.py",
+        "etc_envs/sim/rng.py",
         "np.random.default_rng(_fresh(s))",
         "np.random.default_rng(s)",
         ["tests/test_reliability.py"]),

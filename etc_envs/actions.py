@@ -27,7 +27,7 @@ import numpy as np
 from etc_envs.checks import real, short
 
 if TYPE_CHECKING:
-    from etc_envs.core import Simulator
+    from etc_envs.sim.core import Simulator
 
 __all__ = ["ACTION_KINDS", "ActionKind", "ThresholdRule", "Action", "error_norm"]
 

@@ -8,7 +8,7 @@ Subcommands (JSON keys are a public contract: ARCHITECTURE.md, "Public contracts
   ``euler_radius``; the plain text says so in words when it is not).
 * ``evaluate --scenario NAME --policy SPEC --episodes N --seed S [--loss P] [--delay K]
   [--delay-mode fixed|random] [--hold zero|first_order] [--json]``: the metrics of
-  :func:`etc_envs.experiments.metrics.evaluate` (links: :mod:`etc_envs.links`;
+  :func:`etc_envs.experiments.metrics.evaluate` (links: :mod:`etc_envs.sim.links`;
   ``simulate`` takes the same link flags).
 * ``simulate --scenario NAME [--policy SPEC] [--seed S] [--plot FILE.png]
   [--animation FILE.gif] [--json]``: one episode, optionally plotted and animated.

@@ -44,7 +44,7 @@ import numpy as np
 
 if TYPE_CHECKING:
     from etc_envs.actions import ThresholdRule
-    from etc_envs.core import Simulator
+    from etc_envs.sim.core import Simulator
     from etc_envs.topology import Topology
 
 __all__ = ["OBSERVATION_FEATURES", "OBS_DIM", "OBS_CLIP", "observe"]

@@ -1,7 +1,7 @@
-"""RGB frames of one environment of a :class:`~etc_envs.core.Simulator` (matplotlib, no screen).
+"""RGB frames of one environment of a :class:`~etc_envs.sim.core.Simulator` (matplotlib, no screen).
 
 The frame shows the leader's reference path (dashed) and the leader (star), the followers at
-:meth:`~etc_envs.core.Simulator.positions` (with a heading tick for unicycles), the digraph
+:meth:`~etc_envs.sim.core.Simulator.positions` (with a heading tick for unicycles), the digraph
 edges as arrows ``j → i`` for ``w_ij > 0`` (robot *i* listens to robot *j*), the leader links
 (dotted arrows to the robots with ``m_i = 1``), a red ring on every agent that broadcast this
 step, and the time and disagreement ``‖δ‖_F`` as text.
@@ -20,7 +20,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import LineCollection, PolyCollection
 from matplotlib.figure import Figure
 
-from etc_envs.core import Simulator
+from etc_envs.sim.core import Simulator
 
 __all__ = ["Renderer", "render_frame"]
 

@@ -31,10 +31,10 @@ from typing import TYPE_CHECKING, Literal
 import numpy as np
 
 from etc_envs.checks import real
-from etc_envs.core import DIVERGENCE_LIMIT
+from etc_envs.sim.core import DIVERGENCE_LIMIT
 
 if TYPE_CHECKING:
-    from etc_envs.core import Simulator, StepResult
+    from etc_envs.sim.core import Simulator, StepResult
 
 __all__ = ["Reward", "RewardMode", "Objective", "OBJECTIVES", "MAX_PRICE", "check_price",
            "check_objective", "check_reward_mode"]

@@ -22,7 +22,7 @@ deviation from ideal communication (``comm_error``, see
 * ``paper-sim-all-ff``: the paper's graph and reference; every broadcast also carries the
   sender's leader-velocity estimate and followers add it to the control law (exact for the
   robots that hear the leader, here all of them; the distributed estimate for the others is
-  documented in :mod:`etc_envs.core`). ``always`` then tracks to about 0.02 m.
+  documented in :mod:`etc_envs.sim.core`). ``always`` then tracks to about 0.02 m.
 * ``stop-and-go``: the paper-sim-all graph; the leader drives straight runs of 1–3 s at up
   to 0.4 m/s in random directions, with stops in between (:class:`StopAndGo`), and the
   followers do not know its velocity.
@@ -60,11 +60,11 @@ import numpy as np
 from etc_envs import analysis
 from etc_envs.analysis import ExponentialThreshold, StabilityReport
 from etc_envs.checks import nbytes, real
-from etc_envs.core import Simulator
-from etc_envs.dynamics import DifferentialDrive, Unicycle
-from etc_envs.links import DelayMode, HoldMode
-from etc_envs.params import MAX_STEPS, SimParams
-from etc_envs.references import (
+from etc_envs.sim.core import Simulator
+from etc_envs.sim.dynamics import DifferentialDrive, Unicycle
+from etc_envs.sim.links import DelayMode, HoldMode
+from etc_envs.sim.params import MAX_STEPS, SimParams
+from etc_envs.sim.references import (
     ExperimentSinusoid,
     PaperSimulationReference,
     RandomSmoothReference,
@@ -93,7 +93,7 @@ class Scenario:
         reference_factory: ``num_envs -> Reference`` (fresh object per simulator).
         c0: constant part of the paper threshold ``g``.
         c1: decaying part of ``g``.
-        params: the simulation settings (:class:`~etc_envs.params.SimParams`: dt, horizon,
+        params: the simulation settings (:class:`~etc_envs.sim.params.SimParams`: dt, horizon,
             initial spread, offsets, length scale, links, noise, randomization, robot model,
             feed-forward); each is also readable under its old name (``scenario.dt``,
             ``scenario.loss``, ``scenario.dynamics_factory``, ...) and changed with
@@ -149,7 +149,7 @@ class Scenario:
     hold = property(lambda self: self.params.links.hold, doc="``zero`` or ``first_order``.")
 
     def with_params(self, **changes: Any) -> Scenario:
-        """The same scenario with some :class:`~etc_envs.params.SimParams` changed."""
+        """The same scenario with some :class:`~etc_envs.sim.params.SimParams` changed."""
         return replace(self, params=self.params.replace(**changes))
 
     # ---------------------------------------------------------- derived math
@@ -265,7 +265,7 @@ class Scenario:
         them until the next loop (zero-order hold). So the scenario's ``dt`` becomes the
         control period (trigger checks and link delays are then counted in 100 ms steps)
         and the unicycle is integrated with ``substeps`` sub-steps
-        (:class:`~etc_envs.dynamics.DifferentialDrive`).
+        (:class:`~etc_envs.sim.dynamics.DifferentialDrive`).
 
         Defaults, for a small differential-drive robot, given in metres and converted to the
         scenario's units (``cm``: ×100): ``v_max = 0.2 m/s`` (TurtleBot3 Burger: 0.22 m/s,
@@ -320,7 +320,7 @@ class Scenario:
         Args:
             num_envs: batch size ``B``.
             seed: seed of the simulator's generator (a list: one per episode,
-                :func:`~etc_envs.rng.episode_seeds`).
+                :func:`~etc_envs.sim.rng.episode_seeds`).
             safety_threshold: force a broadcast when ``‖e_i‖`` reaches this cap.
             twin: also run the ideal-communication twin (``comm_error``).
             repeats: the batch is this many copies of the same ``B / repeats`` episodes

@@ -22,9 +22,9 @@ import numpy as np
 
 from etc_envs.actions import Action, ActionKind, ThresholdRule
 from etc_envs.checks import is_integer, optional, real, short
-from etc_envs.core import Simulator
 from etc_envs.reward import Objective, Reward, RewardMode
 from etc_envs.scenarios import Scenario, make_scenario
+from etc_envs.sim.core import Simulator
 from etc_envs.topology import Topology
 
 __all__ = ["TaskSpec", "core_seed", "check_seed", "build_scenario"]

@@ -582,7 +582,7 @@ def test_certificate_names_a_numerical_failure_when_every_robot_is_reachable():
 
 
 def test_reference_overflow_time_does_not_depend_on_the_horizon():
-    from etc_envs.references import PaperSimulationReference
+    from etc_envs.sim.references import PaperSimulationReference
 
     messages = set()
     for horizon in (29_800.0, 40_000.0, 1e5, 1e300):

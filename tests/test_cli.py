@@ -400,7 +400,7 @@ def test_topology_file_size_is_capped(capsys: pytest.CaptureFixture[str], tmp_pa
 
 def _no_simulation(monkeypatch: pytest.MonkeyPatch) -> None:
     """Make any simulation fail loudly: the checks must all come before it."""
-    from etc_envs import core
+    from etc_envs.sim import core
 
     def refuse(*args: object, **kwargs: object) -> None:
         raise AssertionError("a simulation started before the inputs were checked")
@@ -510,7 +510,8 @@ def test_ctrl_c_is_one_line(capsys: pytest.CaptureFixture[str],
 #: stdout and stderr stay the CLI's).
 _READY_WRAPPER = """
 import os, sys
-from etc_envs import cli, core
+from etc_envs import cli
+from etc_envs.sim import core
 fd = int(sys.argv.pop(1))
 step = core.Simulator.step
 def first_step(self, send):

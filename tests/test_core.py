@@ -1,4 +1,4 @@
-"""Tests for the batched simulator core (etc_envs.core) against independent computations."""
+"""Tests for the batched simulator core (etc_envs.sim.core) against independent computations."""
 
 from __future__ import annotations
 
@@ -9,14 +9,14 @@ import pytest
 from etc_envs.baselines import Always, PaperETC, Periodic, RandomSkip
 
 from etc_envs.analysis import ExponentialThreshold
-from etc_envs.core import Simulator
 from etc_envs.experiments import metrics
-from etc_envs.links import LinkConfig
 from etc_envs.observation import OBS_CLIP, OBS_DIM, OBSERVATION_FEATURES, observe
-from etc_envs.params import SimParams
-from etc_envs.references import Circle
 from etc_envs.reward import Reward
 from etc_envs.scenarios import make_scenario
+from etc_envs.sim.core import Simulator
+from etc_envs.sim.links import LinkConfig
+from etc_envs.sim.params import SimParams
+from etc_envs.sim.references import Circle
 from etc_envs.topology import Topology, random_digraph
 
 # --------------------------------------------------------------------------- helpers

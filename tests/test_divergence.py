@@ -148,7 +148,7 @@ def test_spec_max_episode_steps_is_the_horizon():
 
 
 def test_flag_divergence_is_sticky_and_says_whether_it_flagged():
-    from etc_envs.episode import EpisodeStats
+    from etc_envs.sim.episode import EpisodeStats
 
     stats = EpisodeStats.zeros(5, 3)
     limit = 10.0

@@ -93,7 +93,7 @@ def test_simulate_animation_runs_the_reported_episode_once(tmp_path, monkeypatch
     from PIL import Image
 
     from etc_envs.cli import main
-    from etc_envs.core import Simulator
+    from etc_envs.sim.core import Simulator
 
     calls = []
     real_step = Simulator.step

@@ -25,12 +25,12 @@ from hypothesis import strategies as st
 import etc_envs  # noqa: F401 - registers the Gymnasium ids
 from etc_envs import analysis
 from etc_envs.cli import main
-from etc_envs.core import Simulator
-from etc_envs.dynamics import make_dynamics
 from etc_envs.envs import LeaderFollowerVectorEnv, env, parallel_env, raw_env
 from etc_envs.observation import observe
-from etc_envs.references import make_reference
 from etc_envs.scenarios import SCENARIO_NAMES, make_scenario
+from etc_envs.sim.core import Simulator
+from etc_envs.sim.dynamics import make_dynamics
+from etc_envs.sim.references import make_reference
 from etc_envs.topology import Topology, paper_experiment
 
 FAST = settings(deadline=None, suppress_health_check=[HealthCheck.too_slow,

@@ -1,4 +1,4 @@
-"""Tests for lossy, delayed links (etc_envs.links) in the core, scenarios, CLI and infos."""
+"""Tests for lossy, delayed links (etc_envs.sim.links) in the core, scenarios, CLI and infos."""
 
 from __future__ import annotations
 
@@ -10,14 +10,14 @@ from etc_envs.baselines import Always, PaperETC, Predictive
 
 from etc_envs.analysis import ExponentialThreshold
 from etc_envs.cli import main
-from etc_envs.core import Simulator
 from etc_envs.envs import parallel_env
 from etc_envs.envs.gym_env import LeaderFollowerVectorEnv
 from etc_envs.experiments import metrics
-from etc_envs.links import LinkConfig, listening_edges
-from etc_envs.params import SimParams
-from etc_envs.references import Circle, Line
 from etc_envs.scenarios import make_scenario
+from etc_envs.sim.core import Simulator
+from etc_envs.sim.links import LinkConfig, listening_edges
+from etc_envs.sim.params import SimParams
+from etc_envs.sim.references import Circle, Line
 from etc_envs.topology import random_digraph
 
 STATE_KEYS = ("t", "steps", "x", "x_hat", "leader_hat", "u", "last_event", "events",

@@ -23,8 +23,8 @@ from etc_envs.baselines.spec import parse_policy
 from oracles import ORACLE_KEYS, oracle
 
 from etc_envs.experiments import metrics
-from etc_envs.rng import episode_seeds
 from etc_envs.scenarios import NOISY_TEAM_SIGMA, make_scenario
+from etc_envs.sim.rng import episode_seeds
 
 HORIZON = 1.5
 
@@ -230,9 +230,9 @@ def test_noisy_team_disturbances_move_the_team_by_sigma_sqrt_t():
 
 def _sim_with_threshold(c0, c1, rate, num_envs=4):
     from etc_envs.analysis import ExponentialThreshold
-    from etc_envs.core import Simulator
-    from etc_envs.params import SimParams
-    from etc_envs.references import Circle
+    from etc_envs.sim.core import Simulator
+    from etc_envs.sim.params import SimParams
+    from etc_envs.sim.references import Circle
     from etc_envs.topology import random_digraph
 
     topo = random_digraph(5, seed=4, alpha=1.7, edge_prob=0.4)
@@ -318,8 +318,8 @@ def test_local_rewards_equal_their_formulas_written_out():
 
 
 def test_diverged_error_terms_are_capped_at_the_limit():
-    from etc_envs.core import DIVERGENCE_LIMIT
     from etc_envs.reward import Reward, _capped
+    from etc_envs.sim.core import DIVERGENCE_LIMIT
 
     cap = DIVERGENCE_LIMIT * 2.0
     err = np.array([np.nan, np.inf, -np.inf, 3 * cap, -3 * cap, 1.5, -0.5])

@@ -1,4 +1,5 @@
-"""Tests for etc_envs.references (analytic derivatives, speed bounds) and etc_envs.dynamics."""
+"""Tests for etc_envs.sim.references (analytic derivatives, speed bounds) and
+etc_envs.sim.dynamics."""
 
 from __future__ import annotations
 
@@ -8,8 +9,9 @@ import numpy as np
 import pytest
 
 from etc_envs.analysis import reference_speed_bound
-from etc_envs.dynamics import SingleIntegrator, Unicycle, make_dynamics
-from etc_envs.references import (
+from etc_envs.scenarios import make_scenario
+from etc_envs.sim.dynamics import SingleIntegrator, Unicycle, make_dynamics
+from etc_envs.sim.references import (
     Circle,
     ExperimentSinusoid,
     Lemniscate,
@@ -18,7 +20,6 @@ from etc_envs.references import (
     RandomSmoothReference,
     make_reference,
 )
-from etc_envs.scenarios import make_scenario
 
 # --------------------------------------------------------------------------- references
 

@@ -29,8 +29,8 @@ from etc_envs import analysis
 from etc_envs.cli import main
 from etc_envs.envs import parallel_env
 from etc_envs.observation import observe
-from etc_envs.references import PaperSimulationReference
 from etc_envs.scenarios import make_scenario
+from etc_envs.sim.references import PaperSimulationReference
 
 COPIERS = {"deepcopy": copy.deepcopy, "pickle": lambda obj: pickle.loads(pickle.dumps(obj))}
 

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from etc_envs.baselines import Always, PaperETC
 
-from etc_envs.dynamics import DifferentialDrive, SingleIntegrator, Unicycle, make_dynamics
 from etc_envs.observation import observe
 from etc_envs.scenarios import ROBOT_DEFAULTS, SCENARIO_NAMES, make_scenario
+from etc_envs.sim.dynamics import DifferentialDrive, SingleIntegrator, Unicycle, make_dynamics
 
 
 def trajectory(scenario, seed: int = 0, steps: int = 60, policy=None) -> np.ndarray:

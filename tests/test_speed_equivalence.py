@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 from etc_envs.baselines.triggers import PaperETC, RelativeThreshold
 
-from etc_envs.references import RandomSmoothReference
 from etc_envs.scenarios import make_scenario
+from etc_envs.sim.references import RandomSmoothReference
 
 RTOL = 1e-12
 

@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 from etc_envs.baselines.spec import parse_policy
 
-from etc_envs.core import DIVERGENCE_LIMIT
 from etc_envs.envs.leader_follower_v0 import parallel_env
 from etc_envs.envs.sb3_vec_env import TriggerVecEnv
 from etc_envs.experiments.metrics import evaluate
-from etc_envs.references import Line, StopAndGo
 from etc_envs.reward import Reward
 from etc_envs.scenarios import COMMUNICATION_SCENARIOS, make_scenario
+from etc_envs.sim.core import DIVERGENCE_LIMIT
+from etc_envs.sim.references import Line, StopAndGo
 
 
 def _variants():

@@ -9,15 +9,15 @@ import numpy as np
 from gymnasium import spaces
 
 from etc_envs.actions import Action
-from etc_envs.core import MESSAGE_KEYS, Simulator, StepResult
 from etc_envs.observation import OBS_CLIP, OBS_DIM, observe
 from etc_envs.render import Renderer
 from etc_envs.scenarios import Scenario
+from etc_envs.sim.core import MESSAGE_KEYS, Simulator, StepResult
 from etc_envs.task import TaskSpec, core_seed, spec_from
 
 RENDER_MODES = ["human", "rgb_array"]
 RENDER_FPS = 30
-#: Per-step message counts of :class:`~etc_envs.core.StepResult` copied into infos.
+#: Per-step message counts of :class:`~etc_envs.sim.core.StepResult` copied into infos.
 
 
 def binary_actions(actions: Any, shape: tuple[int, ...]) -> np.ndarray:

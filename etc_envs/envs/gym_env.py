@@ -13,7 +13,6 @@ from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
 from etc_envs.checks import integer, optional
-from etc_envs.core import StepResult
 from etc_envs.envs._common import (
     RENDER_FPS,
     RENDER_MODES,
@@ -24,6 +23,7 @@ from etc_envs.envs._common import (
     team_action_space,
     team_observation_space,
 )
+from etc_envs.sim.core import StepResult
 from etc_envs.task import TaskSpec, check_seed, core_seed
 
 __all__ = ["LeaderFollowerEnv", "LeaderFollowerVectorEnv"]
@@ -62,7 +62,7 @@ class LeaderFollowerEnv(CoreAdapter, gymnasium.Env):
     ``return / T ≈ −mean_disagreement/ℓ − λ·events_per_agent_per_s`` (right-endpoint sum
     against the trapezoid rule of ``evaluate``). ``objective="excess"`` or ``"fidelity"``
     measures ``‖δ‖ − ‖δ_ideal‖`` or ``‖X − X_ideal‖`` against the ideal-communication twin
-    in place of ``‖δ‖`` (:meth:`etc_envs.core.Simulator.rewards`).
+    in place of ``‖δ‖`` (:meth:`etc_envs.sim.core.Simulator.rewards`).
 
     ## Starting State
 
@@ -202,7 +202,7 @@ class LeaderFollowerVectorEnv(CoreAdapter, gymnasium.vector.VectorEnv):
     **Seeding** follows Gymnasium's convention: ``reset(seed=s)`` gives sub-env ``i`` the
     episode of ``gym.make(...).reset(seed=s + i)`` (the same as the ``sync`` and ``async``
     vector modes); a list gives sub-env ``i`` the seed ``seed[i]``. Every sub-env has its own
-    generator (:class:`etc_envs.core.PerEnvGenerator`), so a sub-env's episode does not depend
+    generator (:class:`etc_envs.sim.core.PerEnvGenerator`), so a sub-env's episode does not depend
     on the others'.
 
     Args:

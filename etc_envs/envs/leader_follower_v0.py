@@ -11,7 +11,6 @@ from pettingzoo import ParallelEnv
 from pettingzoo.utils import conversions, wrappers
 
 from etc_envs.checks import integer, optional
-from etc_envs.core import MESSAGE_KEYS, StepResult
 from etc_envs.envs._common import (
     RENDER_FPS,
     RENDER_MODES,
@@ -22,6 +21,7 @@ from etc_envs.envs._common import (
     send_mask,
 )
 from etc_envs.observation import OBS_CLIP, OBS_DIM
+from etc_envs.sim.core import MESSAGE_KEYS, StepResult
 from etc_envs.task import TaskSpec, check_seed
 
 __all__ = ["LeaderFollowerParallelEnv", "parallel_env", "raw_env", "env", "LEGACY_AGENT_NAMES"]
@@ -46,7 +46,7 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
     its neighbours steer on stale data. Every step of ``dt`` seconds each agent (the leader
     included) decides whether to broadcast its current state. The paper's event trigger
     (``‖e_i‖ ≥ g(t)``, :class:`etc_envs.baselines.PaperETC`) is the analytic baseline. This env is
-    the ``B = 1`` view of :class:`etc_envs.core.Simulator`, exposed as :attr:`sim`.
+    the ``B = 1`` view of :class:`etc_envs.sim.core.Simulator`, exposed as :attr:`sim`.
 
     The task (scenario, reward, safety cap) is one :class:`etc_envs.task.TaskSpec`, given as
     ``task=`` or built from the keyword arguments below (``TaskSpec.from_kwargs``).
@@ -109,7 +109,7 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
     ``objective`` replaces ``‖δ‖`` (``"tracking"``, the default) by ``‖δ‖ − ‖δ_ideal‖``
     (``"excess"``) or ``‖X − X_ideal‖`` (``"fidelity"``), measured against the
     ideal-communication twin that then runs beside the team
-    (:meth:`etc_envs.core.Simulator.rewards`); infos then also carry ``comm_error`` and
+    (:meth:`etc_envs.sim.core.Simulator.rewards`); infos then also carry ``comm_error`` and
     ``ideal_disagreement``.
 
     ## Starting State

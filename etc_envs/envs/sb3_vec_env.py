@@ -23,10 +23,10 @@ from stable_baselines3.common.vec_env.base_vec_env import (
 )
 
 from etc_envs.checks import integer
-from etc_envs.core import Simulator
 from etc_envs.envs._common import agent_action_space, agent_observation_space
 from etc_envs.observation import OBS_DIM, observe
 from etc_envs.scenarios import Scenario
+from etc_envs.sim.core import Simulator
 from etc_envs.task import TaskSpec, check_seed, core_seed, spec_from
 
 __all__ = ["TriggerVecEnv", "SubEnv", "evaluate_teams"]

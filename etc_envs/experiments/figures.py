@@ -20,7 +20,6 @@ from typing import Any
 
 import numpy as np
 
-from etc_envs.core import Simulator, StepResult
 from etc_envs.experiments.metrics import Rollout, rollout, valid_bound_curves
 from etc_envs.experiments.plots import (
     check_parent_dir,
@@ -32,6 +31,7 @@ from etc_envs.experiments.plots import (
     save_figure,
 )
 from etc_envs.scenarios import Scenario, make_scenario
+from etc_envs.sim.core import Simulator, StepResult
 
 __all__ = ["PAPER_SCENARIOS", "PAPER_FIGURES", "ANIMATION_FORMATS", "paper_figures",
            "save_episode_animation", "check_animation_path", "FrameRecorder"]

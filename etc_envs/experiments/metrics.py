@@ -16,11 +16,11 @@ import numpy as np
 
 from etc_envs.analysis import ExponentialThreshold
 from etc_envs.checks import check_memory
-from etc_envs.core import MESSAGE_KEYS, Simulator, StepResult
 from etc_envs.experiments.stats import bootstrap_ci
 from etc_envs.reward import Reward
-from etc_envs.rng import episode_seeds
 from etc_envs.scenarios import Scenario
+from etc_envs.sim.core import MESSAGE_KEYS, Simulator, StepResult
+from etc_envs.sim.rng import episode_seeds
 
 __all__ = ["Rollout", "rollout", "summarize", "evaluate", "inter_event_times",
            "floats_per_broadcast",
@@ -344,7 +344,7 @@ def evaluate(scenario: Scenario, policy: Policy, *, episodes: int = 10, seed: in
         episodes: number of episodes (the batch size).
         seed: seed of the episodes (initial states, random references, noise, losses):
             episode ``k`` has its own generator, spawned by index from ``SeedSequence(seed)``
-            (:func:`~etc_envs.rng.episode_seeds`), so it is the same episode whatever
+            (:func:`~etc_envs.sim.rng.episode_seeds`), so it is the same episode whatever
             ``episodes`` is (nested held-out sets).
         price: λ for the reported ``return``.
         safety_threshold: broadcast cap forced by the core; the result then also has

@@ -4,8 +4,8 @@
 with ``H = L + αM``. :class:`ControlLaw` holds ``H``, the edge gains and the in-weights
 (per environment once weights are randomized) and computes ``u`` for a batch in the
 agent-major layout ``(n, B, 2)``: on ideal links ONE ``(n, n) @ (n, 2B)`` product; over lossy
-or delayed links from each receiver's own copies (:class:`~etc_envs.links.Links`). With
-feed-forward it adds the leader-velocity estimates (:mod:`etc_envs.feedforward`).
+or delayed links from each receiver's own copies (:class:`~etc_envs.sim.links.Links`). With
+feed-forward it adds the leader-velocity estimates (:mod:`etc_envs.sim.feedforward`).
 """
 
 from __future__ import annotations
@@ -14,8 +14,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from etc_envs.feedforward import LeaderVelocityEstimates
-from etc_envs.links import Links
+from etc_envs.sim.feedforward import LeaderVelocityEstimates
+from etc_envs.sim.links import Links
 from etc_envs.topology import Topology
 
 __all__ = ["ControlLaw"]

@@ -116,7 +116,7 @@ class Links:
         lossy: the loss may be set above 0 later (per-episode randomization), so the links
             must keep every receiver's copies from the start.
         estimates: messages also carry the sender's leader-velocity estimate (feed-forward,
-            see :mod:`etc_envs.core`); receivers keep a copy of it beside the state.
+            see :mod:`etc_envs.sim.core`); receivers keep a copy of it beside the state.
 
     Attributes:
         loss: per-environment loss probability ``(B,)`` (randomization may change rows).

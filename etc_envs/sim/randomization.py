@@ -71,7 +71,7 @@ class Draws:
 
 
 def draw(randomize: Mapping[str, tuple[float, float]], edges: np.ndarray, m: int,
-         rng) -> Draws:  # noqa: ANN001 - a Generator or one of etc_envs.rng's
+         rng) -> Draws:  # noqa: ANN001 - a Generator or one of etc_envs.sim.rng's
     """Draw the randomized parameters of ``m`` environments (``edges``: ``(n, n)`` bool)."""
     out = Draws()
     n = edges.shape[0]
@@ -106,8 +106,8 @@ def apply_draws(randomize: Mapping[str, tuple[float, float]], idx: np.ndarray, r
         randomize: the validated ranges (:func:`check_randomize`).
         idx: the environments being reset.
         rng: their generator.
-        law: the simulator's :class:`~etc_envs.control.ControlLaw` (gets the weights).
-        links: the simulator's :class:`~etc_envs.links.Links` (gets the loss).
+        law: the simulator's :class:`~etc_envs.sim.control.ControlLaw` (gets the weights).
+        links: the simulator's :class:`~etc_envs.sim.links.Links` (gets the loss).
         position_noise: the per-environment σ, ``(B,)``, written in place.
     """
     drawn = draw(randomize, links.gains[:, 1:] > 0, len(idx), rng)

@@ -44,7 +44,7 @@ class Dynamics:
     def copy_state(self, other: Dynamics, indices: np.ndarray) -> None:
         """Copy ``other``'s state of environments ``indices`` into this object.
 
-        The ideal-communication twin of :class:`~etc_envs.core.Simulator` keeps its own
+        The ideal-communication twin of :class:`~etc_envs.sim.core.Simulator` keeps its own
         dynamics object and starts each episode from the main run's state this way.
         """
         for name in self.state_attributes:

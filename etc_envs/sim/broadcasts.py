@@ -5,8 +5,8 @@ A robot's control law uses only last-broadcast values; its sampling error is
 agent-major layout, the time of each agent's last broadcast, and (first-order hold, an
 extension) the velocity each broadcast carried. :meth:`Broadcasts.send` applies one step's
 send mask: it overwrites ``x̂`` of the senders, records the events in the episode statistics,
-hands the feed-forward estimates on (:mod:`etc_envs.feedforward`) and puts the messages on
-the links (:mod:`etc_envs.links`).
+hands the feed-forward estimates on (:mod:`etc_envs.sim.feedforward`) and puts the messages on
+the links (:mod:`etc_envs.sim.links`).
 """
 
 from __future__ import annotations
@@ -16,9 +16,9 @@ from typing import Any
 
 import numpy as np
 
-from etc_envs.episode import EpisodeStats
-from etc_envs.feedforward import LeaderVelocityEstimates
-from etc_envs.links import Links
+from etc_envs.sim.episode import EpisodeStats
+from etc_envs.sim.feedforward import LeaderVelocityEstimates
+from etc_envs.sim.links import Links
 
 __all__ = ["Broadcasts"]
 

@@ -13,14 +13,14 @@ One step of period ``dt`` at time ``t`` (paper sec. III):
 2. each follower applies the control law (eq. controlLaw) on last-broadcast values only,
    ``u_i = −Σ_j w_ij (x̂_i − x̂_j) − α m_i (x̂_i − x̂_L) = −(H x̂)_i + α m_i x̂_L``, held for ``dt``.
 3. the dynamics advance, ``t ← t + dt``, and the disagreement ``δ = X − 1 ⊗ x_L`` (eq.
-   disagreementMatrix) and the episode statistics (:mod:`etc_envs.episode`) are updated.
+   disagreementMatrix) and the episode statistics (:mod:`etc_envs.sim.episode`) are updated.
 
 At reset every agent's ``x̂`` is its initial state (the initial broadcast at ``t = 0``, not
 counted as an event, and not the start of an inter-event time). There is no Python loop
 over robots or environments in :meth:`Simulator.step`. The settings come from one
-:class:`~etc_envs.params.SimParams`.
+:class:`~etc_envs.sim.params.SimParams`.
 
-**Links** (:mod:`etc_envs.links`). With packet loss or delay each receiver ``i`` holds its
+**Links** (:mod:`etc_envs.sim.links`). With packet loss or delay each receiver ``i`` holds its
 own copy ``x̂_j^(i)`` of every agent it listens to and the control law uses them; events are
 counted at the sender, messages per (broadcast, listening edge). A first-order hold
 (receivers extrapolate with the sent velocity) on links that deliver every message at once is
@@ -35,9 +35,10 @@ perturbed by a Wiener process, ``x ← x + σ_w·√dt·ξ`` after each step, dr
 of its own (spawned from the simulator's), so a trigger that draws random numbers does not
 change the disturbances other triggers see.
 
-**Also:** leader-velocity feed-forward (:mod:`etc_envs.feedforward`), the
-ideal-communication twin (:mod:`etc_envs.twin`), per-episode randomization
-(:mod:`etc_envs.randomization`), paired and per-environment generators (:mod:`etc_envs.rng`).
+**Also:** leader-velocity feed-forward (:mod:`etc_envs.sim.feedforward`), the
+ideal-communication twin (:mod:`etc_envs.sim.twin`), per-episode randomization
+(:mod:`etc_envs.sim.randomization`), paired and per-environment generators
+(:mod:`etc_envs.sim.rng`).
 
 **Divergence.** An environment whose ``‖δ‖_F`` (or its twin's) is not finite or exceeds
 ``DIVERGENCE_LIMIT · length_scale`` is flagged in ``stats.diverged`` (sticky until reset).
@@ -54,19 +55,19 @@ from typing import Any
 import numpy as np
 
 from etc_envs.analysis import ExponentialThreshold
-from etc_envs.broadcasts import Broadcasts
 from etc_envs.checks import indices as check_indices
 from etc_envs.checks import integer, optional, real
-from etc_envs.control import ControlLaw
-from etc_envs.dynamics import Dynamics, SingleIntegrator
-from etc_envs.episode import EpisodeStats
-from etc_envs.links import LinkConfig, Links
-from etc_envs.params import SimParams
-from etc_envs.randomization import apply_draws, initial_states
-from etc_envs.references import REFERENCE_TABLE_LIMIT, LeaderSignal, Reference
-from etc_envs.rng import Generators
+from etc_envs.sim.broadcasts import Broadcasts
+from etc_envs.sim.control import ControlLaw
+from etc_envs.sim.dynamics import Dynamics, SingleIntegrator
+from etc_envs.sim.episode import EpisodeStats
+from etc_envs.sim.links import LinkConfig, Links
+from etc_envs.sim.params import SimParams
+from etc_envs.sim.randomization import apply_draws, initial_states
+from etc_envs.sim.references import REFERENCE_TABLE_LIMIT, LeaderSignal, Reference
+from etc_envs.sim.rng import Generators
+from etc_envs.sim.twin import IdealTwin
 from etc_envs.topology import Topology
-from etc_envs.twin import IdealTwin
 
 __all__ = ["Simulator", "Snapshot", "StepResult", "MESSAGE_KEYS", "DIVERGENCE_LIMIT",
            "REFERENCE_TABLE_LIMIT"]
@@ -124,17 +125,17 @@ class Simulator:
         reference: leader trajectory; a batched reference must have ``batch_size == num_envs``.
         threshold: the scenario's trigger threshold ``g(t)`` (the paper trigger and the
             observations use it).
-        params: the simulation settings (:class:`~etc_envs.params.SimParams`).
+        params: the simulation settings (:class:`~etc_envs.sim.params.SimParams`).
         num_envs: batch size ``B``.
         seed: seed of the simulator's generator; a list (ints or ``SeedSequence``s,
-            :func:`~etc_envs.rng.episode_seeds`) gives each episode a generator of its own
+            :func:`~etc_envs.sim.rng.episode_seeds`) gives each episode a generator of its own
             (one per environment, or per episode of a repeated batch).
         safety_threshold: force a broadcast when ``‖e_i‖`` reaches this cap (``None``: off).
         repeats: the batch is ``repeats`` copies of ``num_envs / repeats`` episodes (paired
-            evaluation, :class:`~etc_envs.rng.RepeatedGenerator`); it resets as a whole.
+            evaluation, :class:`~etc_envs.sim.rng.RepeatedGenerator`); it resets as a whole.
 
     Settings read as attributes too (``sim.dt``, ``sim.horizon``), and the episode statistics
-    ``sim.stats`` (:class:`~etc_envs.episode.EpisodeStats`) too (``sim.events``). The old
+    ``sim.stats`` (:class:`~etc_envs.sim.episode.EpisodeStats`) too (``sim.events``). The old
     keyword settings (``dt=..., loss=...``) work for one release with a ``DeprecationWarning``.
     """
 
@@ -181,7 +182,8 @@ class Simulator:
         self.position_noise = np.full(b, params.position_noise)
         self.stats = EpisodeStats.zeros(b, n + 1)
         self._any_diverged = False
-        self._twin = IdealTwin(self) if params.twin else None
+        self._twin = (IdealTwin(n, b, self.dynamics, params.feedforward) if params.twin
+                      else None)
         self._make_views()
         self.reset()
 
@@ -349,7 +351,8 @@ class Simulator:
         if self.first_order:   # the reset broadcast carries the velocity applied from t = 0
             self.broadcasts.carry_reset_velocity(idx, self.u, self._leader_velocity_now())
         if self._twin is not None:
-            self._twin.reset(self, idx)
+            self._twin.reset(idx, self._pos, self._meas, self.dynamics,
+                             None if self._ff is None else self._ff.est)
 
     # ---------------------------------------------------------------- caches
     def _leader_now(self) -> np.ndarray:
@@ -521,7 +524,8 @@ class Simulator:
                                            self.steps)
         stats.record_speed(self._u, self._work_n, self._sq[1:])
         if self._twin is not None:
-            self._twin.step(self)
+            self._twin.step(self._leader_now(), self.law, self._leader_velocity_now, self.dt,
+                            self.single_integrator)
         if self.single_integrator:   # ẋ = u held over dt, in place
             np.multiply(self._u, self.dt, out=self._work_n)
             np.add(self._pos[1:], self._work_n, out=self._pos[1:])
@@ -614,7 +618,7 @@ def _legacy_params(params: SimParams | None, legacy: dict[str, Any]) -> SimParam
     if "dt" not in legacy or "horizon" not in legacy:
         raise TypeError("Simulator needs params=SimParams(dt=..., horizon=...)")
     warnings.warn("Simulator(..., dt=..., horizon=..., ...) is deprecated: pass "
-                  "params=etc_envs.params.SimParams(...)", DeprecationWarning, stacklevel=3)
+                  "params=etc_envs.sim.params.SimParams(...)", DeprecationWarning, stacklevel=3)
     kwargs = {k: v for k, v in legacy.items() if k in _LEGACY}
     links = {k: v for k, v in legacy.items() if k in _LEGACY_LINKS}
     if links:

@@ -1,6 +1,6 @@
 """The simulation settings of one team: one frozen, validated object (:class:`SimParams`).
 
-A :class:`~etc_envs.scenarios.Scenario` holds one; :class:`~etc_envs.core.Simulator` takes
+A :class:`~etc_envs.scenarios.Scenario` holds one; :class:`~etc_envs.sim.core.Simulator` takes
 one. A setting lives here and nowhere else: the scenario's ``with_*`` helpers are
 ``dataclasses.replace`` on it, and the simulator reads it.
 """
@@ -14,9 +14,9 @@ from typing import Any
 import numpy as np
 
 from etc_envs.checks import real
-from etc_envs.dynamics import Dynamics, SingleIntegrator
-from etc_envs.links import LinkConfig
-from etc_envs.randomization import check_randomize
+from etc_envs.sim.dynamics import Dynamics, SingleIntegrator
+from etc_envs.sim.links import LinkConfig
+from etc_envs.sim.randomization import check_randomize
 
 __all__ = ["SimParams", "MAX_STEPS"]
 
@@ -35,12 +35,12 @@ class SimParams:
         offsets: formation offsets ``(n, 2)`` (robot i's physical point is ``x_i + o_i``), or
             ``None`` for none.
         length_scale: unit of the disagreement term of the reward (scenario units).
-        links: packet loss, delay and hold (:class:`~etc_envs.links.LinkConfig`).
+        links: packet loss, delay and hold (:class:`~etc_envs.sim.links.LinkConfig`).
         position_noise: σ of each follower's own position measurement (units; 0: exact).
         motion_noise: σ_w of the Wiener disturbance on the followers' motion (units/√s).
         feedforward: followers add a leader-velocity estimate to the control law.
         randomize: per-episode ranges ``{"weights" | "loss" | "noise": (low, high)}``
-            (:mod:`etc_envs.randomization`), or ``None``.
+            (:mod:`etc_envs.sim.randomization`), or ``None``.
         dynamics: ``() -> Dynamics``, the robot model (picklable).
         twin: run the ideal-communication twin beside the team (``comm_error``).
     """

@@ -7,7 +7,7 @@ estimates its neighbours sent with their last broadcasts (``v̂_j^b``: a broadca
 sender's current estimate). On a DAG rooted at the leader the estimates reach ``ẋ_L``
 whenever the leader's velocity is constant and the robots broadcast. The reset broadcast
 carries ``ẋ_L(0)``. Over lossy or delayed links each receiver averages its own copies of
-the estimates (they travel with the broadcasts, :class:`~etc_envs.links.Links`).
+the estimates (they travel with the broadcasts, :class:`~etc_envs.sim.links.Links`).
 """
 
 from __future__ import annotations
