@@ -107,8 +107,7 @@ class Broadcasts:
         """
         self.velocity[rows, 0] = leader_velocity[rows]
         self.velocity[rows, 1:] = u[rows]
-        if self.links.copies and self.links.config.hold == "first_order":
-            self.links.velocity[rows] = self.velocity[rows][:, None]
+        self.links.reset_velocity(rows, self.velocity[rows])
 
     def extrapolation(self, t: np.ndarray) -> np.ndarray:
         """First-order hold: ``v̂·(t − t_last)`` per agent, ``(B, n+1, 2)``."""

@@ -52,6 +52,8 @@ class ControlLaw:
             self._own_gain = np.repeat(self._own_gain, b, axis=0)
             self.in_weight = np.repeat(self.in_weight[None], b, axis=0)
         self._neg_H = -self.H if self.H.ndim == 2 else None
+        #: the pattern randomized weights are drawn on, ``(n, n)`` bool
+        self.weight_edges = links.gains[:, 1:] > 0
         self._lead = (topology.alpha * topology.leader_access)[:, None, None]  # (n, 1, 1)
         self._lead_rows = np.flatnonzero(topology.leader_access)
         self._alpha_m = topology.alpha * topology.leader_access

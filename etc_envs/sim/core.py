@@ -66,6 +66,7 @@ from etc_envs.sim.params import SimParams
 from etc_envs.sim.randomization import apply_draws, initial_states
 from etc_envs.sim.references import REFERENCE_TABLE_LIMIT, LeaderSignal, Reference
 from etc_envs.sim.rng import Generators
+from etc_envs.sim.sparse import EdgeGraph, EdgeLinks, SparseControlLaw, use_sparse
 from etc_envs.sim.twin import IdealTwin
 from etc_envs.topology import Topology
 
@@ -151,11 +152,21 @@ class Simulator:
         self.num_envs, self.n, self.num_steps = b, n, params.num_steps
         self.dynamics = params.dynamics()
         self.offsets = np.zeros((n, 2)) if params.offsets is None else params.offsets
-        self.links = Links(params.links, topology, b, lossy="loss" in self.randomize,
-                           estimates=params.feedforward)
-        # H = L + αM and the gains; per environment when weights are drawn
-        self.law = ControlLaw(topology, self.links, b, per_env="weights" in self.randomize,
-                              feedforward=params.feedforward)
+        lossy, per_env = "loss" in self.randomize, "weights" in self.randomize
+        #: the sparse path (CSR ``H``, per-edge links and weights, :mod:`etc_envs.sim.sparse`)
+        self.sparse = use_sparse(topology, params.matrix)
+        if self.sparse:
+            graph = EdgeGraph(topology)
+            self.links = EdgeLinks(params.links, graph, b, lossy=lossy,
+                                   estimates=params.feedforward)
+            self.law = SparseControlLaw(topology, self.links, b, per_env=per_env,
+                                        feedforward=params.feedforward, graph=graph)
+        else:
+            self.links = Links(params.links, topology, b, lossy=lossy,
+                               estimates=params.feedforward)
+            # H = L + αM and the gains; per environment when weights are drawn
+            self.law = ControlLaw(topology, self.links, b, per_env=per_env,
+                                  feedforward=params.feedforward)
         self._ff = self.law.ff
         self.single_integrator = type(self.dynamics).advance is SingleIntegrator.advance
         self._gens = Generators(seed, b, self.repeats)
@@ -275,10 +286,24 @@ class Simulator:
     in_weights = property(lambda self: self.law.in_weight,
                           doc="Each follower's ``Σ_j w_ij + α m_i``, (n,) or (B, n).")
     any_diverged = property(lambda self: self._any_diverged, doc="Any environment diverged.")
-    pinned_laplacian = property(lambda self: _read_only(self.law.H),
-                                doc="``H = L + αM``, (n, n) or (B, n, n) (read-only).")
+    @property
+    def pinned_laplacian(self) -> Any:
+        """``H = L + αM``: (n, n) or (B, n, n) read-only; on the sparse path its CSR matrix.
+
+        Raises:
+            ValueError: on the sparse path with randomized weights (each environment's gains
+                are per edge: ``sim.law.edge_gains``, ``(E, B)``).
+        """
+        if not self.sparse:
+            return _read_only(self.law.H)
+        if self.law.H is None:
+            raise ValueError("on the sparse path randomized weights are per edge: read "
+                             "sim.law.edge_gains (E, B) with sim.law.graph")
+        return self.law.H.copy()
+
     gains = property(lambda self: _read_only(self.law.gains),
-                     doc="Control-law gains ``[α m_i, w_ij]``, (n, n+1) or (B, n, n+1).")
+                     doc="Control-law gains ``[α m_i, w_ij]``, (n, n+1) or (B, n, n+1); on "
+                         "the sparse path per edge, (E,) or (E, B) (``sim.law.graph``).")
     has_broadcast = property(lambda self: _read_only(self.broadcasts.has_event),
                              doc="Agents that broadcast since reset, (B, n+1) (read-only).")
     last_event = property(lambda self: self.broadcasts.last_event,

@@ -196,6 +196,11 @@ class Links:
         self._stamp[indices] = -1
         self._count[indices] = 0
 
+    def reset_velocity(self, rows: np.ndarray, velocities: np.ndarray) -> None:
+        """First-order hold: every copy of ``rows`` takes its sender's ``velocities[m, j]``."""
+        if self.copies and self.config.hold == "first_order":
+            self.velocity[rows] = velocities[:, None]
+
     def revise_velocity(self, velocities: np.ndarray, steps: np.ndarray) -> None:
         """First-order hold: set the velocity of the messages stamped ``steps`` (sent now).
 

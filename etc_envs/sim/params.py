@@ -43,6 +43,9 @@ class SimParams:
             (:mod:`etc_envs.sim.randomization`), or ``None``.
         dynamics: ``() -> Dynamics``, the robot model (picklable).
         twin: run the ideal-communication twin beside the team (``comm_error``).
+        matrix: the core's layout: ``"dense"`` (``(n, n)`` arrays), ``"sparse"`` (CSR and
+            per-edge arrays, :mod:`etc_envs.sim.sparse`; ``O(B·(n + edges))`` memory) or
+            ``"auto"`` (sparse for large sparse graphs, :func:`~etc_envs.sim.sparse.use_sparse`).
     """
 
     dt: float
@@ -57,6 +60,7 @@ class SimParams:
     randomize: Mapping[str, tuple[float, float]] | None = None
     dynamics: Callable[[], Dynamics] = SingleIntegrator
     twin: bool = False
+    matrix: str = "auto"
 
     def __post_init__(self) -> None:
         dt = real(self.dt, "dt", minimum=0.0, open_min=True)
@@ -84,6 +88,8 @@ class SimParams:
                                  f"{offsets.shape}")
             offsets.flags.writeable = False
             fields["offsets"] = offsets
+        if self.matrix not in ("auto", "dense", "sparse"):
+            raise ValueError(f"matrix must be 'auto', 'dense' or 'sparse', got {self.matrix!r}")
         if not callable(self.dynamics):
             raise TypeError("dynamics must be a factory () -> Dynamics")
         for key, value in fields.items():

@@ -60,7 +60,8 @@ class Draws:
     """One reset's draws for ``m`` environments (``None``: not randomized).
 
     Attributes:
-        weights: edge weights ``(m, n, n)`` (0 where the graph has no edge).
+        weights: edge weights ``(m, n, n)`` (0 where the graph has no edge), or
+            ``(m, nnz)`` per edge on the sparse path.
         loss: packet loss probabilities ``(m,)``.
         noise: position-noise σ ``(m,)``.
     """
@@ -72,12 +73,15 @@ class Draws:
 
 def draw(randomize: Mapping[str, tuple[float, float]], edges: np.ndarray, m: int,
          rng) -> Draws:  # noqa: ANN001 - a Generator or one of etc_envs.sim.rng's
-    """Draw the randomized parameters of ``m`` environments (``edges``: ``(n, n)`` bool)."""
+    """Draw the randomized parameters of ``m`` environments.
+
+    ``edges``: where the weights live, ``(n, n)`` bool on the dense path (weights ``(m, n,
+    n)``), ``(nnz,)`` on the sparse one (weights per edge, ``(m, nnz)``).
+    """
     out = Draws()
-    n = edges.shape[0]
     if "weights" in randomize:
         lo, hi = randomize["weights"]
-        out.weights = rng.uniform(lo, hi, size=(m, n, n)) * edges
+        out.weights = rng.uniform(lo, hi, size=(m,) + edges.shape) * edges
     if "loss" in randomize:
         out.loss = rng.uniform(*randomize["loss"], size=m)
     if "noise" in randomize:
@@ -110,7 +114,7 @@ def apply_draws(randomize: Mapping[str, tuple[float, float]], idx: np.ndarray, r
         links: the simulator's :class:`~etc_envs.sim.links.Links` (gets the loss).
         position_noise: the per-environment σ, ``(B,)``, written in place.
     """
-    drawn = draw(randomize, links.gains[:, 1:] > 0, len(idx), rng)
+    drawn = draw(randomize, law.weight_edges, len(idx), rng)
     if drawn.weights is not None:
         law.set_weights(idx, drawn.weights)
     if drawn.loss is not None:

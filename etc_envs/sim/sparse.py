@@ -1,0 +1,431 @@
+"""The sparse path of the core: the control law, links and feed-forward on per-edge arrays.
+
+The dense path (:mod:`etc_envs.sim.control`, :mod:`etc_envs.sim.links`) holds ``H`` as an
+``(n, n)`` array (``(B, n, n)`` with randomized weights) and, over lossy or delayed links,
+every receiver's copies as ``(B, n, n+1, 2)``. That is the fastest layout for small teams and
+impossible for a swarm: at ``n = 10,000`` one ``(n, n)`` float array is 800 MB. Here the same
+quantities live on the team's *listening edges* (``E = nnz(W) + #leader links``), so memory is
+``O(B·(n + E))``:
+
+* ``H`` is a ``scipy.sparse`` CSR matrix applied to the agent-major ``(n, 2B)`` block;
+* randomized weights are per-edge arrays ``(E, B)``, never ``(B, n, n)``;
+* receivers' copies, the messages in flight and their stamps are per-edge ``(E, B, ...)``.
+
+:class:`~etc_envs.sim.core.Simulator` picks this path from the graph's density
+(``SimParams.matrix = "auto"``, :func:`use_sparse`) or as forced (``"sparse"`` / ``"dense"``).
+Both paths give the same trajectories to rounding (``tests/test_sparse.py`` checks 1e-12) on
+every setting that draws no random numbers per edge. Two settings do: randomized weights and
+packet loss (and random delays) draw one number per *edge* here and one per *matrix entry*
+(``(n, n)`` or ``(n, n+1)``) on the dense path, so with those on the two paths see different
+random streams (each correct; only the draws differ).
+
+Edges are kept in CSR order of ``G = [α m | W]`` ``(n, n+1)``: by receiver, then by sender
+(column 0: the leader), so the follower edges, in order, are ``W``'s CSR order.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from etc_envs.sim.links import LinkConfig
+from etc_envs.topology import Topology
+
+__all__ = ["EdgeGraph", "SparseControlLaw", "EdgeLinks", "SparseLeaderVelocityEstimates",
+           "use_sparse", "SPARSE_MIN_N", "SPARSE_MAX_DENSITY"]
+
+#: ``matrix="auto"`` takes the sparse path from this many followers on ...
+SPARSE_MIN_N = 256
+#: ... when at most this fraction of the ``n²`` follower pairs are edges.
+SPARSE_MAX_DENSITY = 0.05
+
+
+def use_sparse(topology: Topology, matrix: str) -> bool:
+    """Whether a simulator of ``topology`` takes the sparse path (``matrix``: auto/dense/sparse).
+
+    ``"auto"`` picks it for ``n ≥ SPARSE_MIN_N`` followers with a density ``nnz / n²`` of at
+    most ``SPARSE_MAX_DENSITY`` (where the CSR product beats the dense one; see
+    ``benchmarks/README.md``).
+    """
+    if matrix != "auto":
+        return matrix == "sparse"
+    n = topology.n
+    return n >= SPARSE_MIN_N and _weights_csr(topology).nnz <= SPARSE_MAX_DENSITY * n * n
+
+
+def _weights_csr(topology: Topology) -> sp.csr_array:
+    csr = getattr(topology, "weights_csr", None)
+    if csr is None:   # a topology without a sparse form
+        csr = sp.csr_array(np.asarray(topology.weights, dtype=float))
+    csr = sp.csr_array(csr, dtype=float)
+    csr.setdiag(0.0)
+    csr.eliminate_zeros()
+    csr.sort_indices()
+    return csr
+
+
+class EdgeGraph:
+    """The listening edges of a team, in CSR order of ``G = [α m | W]`` ``(n, n+1)``.
+
+    Args:
+        topology: the graph, leader links and α.
+
+    Attributes:
+        n: followers.
+        num_edges: ``E``, listening edges (follower edges and leader links).
+        senders: each edge's sender ``(E,)`` (0: the leader, ``j``: follower ``j``).
+        receivers: each edge's receiver, a follower row ``0..n-1`` ``(E,)``.
+        gains: the control-law gain of each edge, ``α m_i`` or ``w_ij`` ``(E,)``.
+        follower: edges whose sender is a follower ``(E,)`` bool (``W``'s CSR order).
+        listeners: listening edges per sender ``(n+1,)`` (messages one broadcast costs).
+        weights: ``W`` as CSR ``(n, n)``; ``H``: ``L + αM`` as CSR.
+    """
+
+    def __init__(self, topology: Topology) -> None:
+        n = self.n = topology.n
+        w = self.weights = _weights_csr(topology)
+        lead = topology.alpha * np.asarray(topology.leader_access, dtype=float)
+        g = sp.hstack([sp.csr_array(lead[:, None]), w], format="csr")
+        g.eliminate_zeros()
+        g.sort_indices()
+        self.indptr = g.indptr.astype(np.int64)
+        self.senders = g.indices.astype(np.int64)
+        self.gains = np.array(g.data, dtype=float)
+        self.num_edges = e = len(self.senders)
+        self.receivers = np.repeat(np.arange(n), np.diff(self.indptr))
+        self.follower = self.senders > 0
+        self.listeners = np.bincount(self.senders, minlength=n + 1).astype(np.int64)
+        # scatter-add of per-edge values onto their receivers: (n, E) with ones
+        self.scatter_matrix = sp.csr_array((np.ones(e), np.arange(e), self.indptr),
+                                           shape=(n, e))
+        in_weight = np.asarray(w.sum(axis=1)).ravel() + lead
+        self.H = sp.csr_array(sp.diags_array(in_weight) - w)
+        self.H.sort_indices()
+
+    def scatter(self, per_edge: np.ndarray) -> np.ndarray:
+        """``Σ`` of per-edge values ``(E, B, 2)`` over each receiver's edges, ``(n, B, 2)``."""
+        e = per_edge.shape[0]
+        out = self.scatter_matrix @ per_edge.reshape(e, -1)
+        return np.asarray(out).reshape((self.n,) + per_edge.shape[1:])
+
+    def edge_values(self, dense: np.ndarray) -> np.ndarray:
+        """The follower-edge entries of ``(m, n, n)`` weight matrices, ``(m, nnz)``."""
+        rows = self.receivers[self.follower]
+        cols = self.senders[self.follower] - 1
+        return dense[:, rows, cols]
+
+
+class SparseLeaderVelocityEstimates:
+    """Leader-velocity estimates (:mod:`etc_envs.sim.feedforward`) on per-edge weights.
+
+    The same attributes and methods as
+    :class:`~etc_envs.sim.feedforward.LeaderVelocityEstimates`; ``weights`` is the CSR of
+    ``w_ij / Σ_j w_ij`` (0 on leader-hearing rows), or per-edge ``(nnz, B)`` weights once
+    randomized.
+    """
+
+    def __init__(self, graph: EdgeGraph, gains: np.ndarray, leader_access: np.ndarray,
+                 num_envs: int) -> None:
+        n = graph.n
+        self.graph = graph
+        self.leader_rows = np.flatnonzero(leader_access)
+        self._hears = np.asarray(leader_access) > 0
+        self.est = np.zeros((n, num_envs, 2))
+        self.sent = np.zeros((n, num_envs, 2))
+        f = graph.follower
+        self._rows, self._cols = graph.receivers[f], graph.senders[f] - 1
+        self._scatter = sp.csr_array(graph.scatter_matrix[:, np.flatnonzero(f)])
+        self.refresh(gains)
+
+    def refresh(self, gains: np.ndarray) -> None:
+        """Recompute the averaging weights from the edge gains ``(E,)`` or ``(E, B)``."""
+        w = gains[self.graph.follower]
+        total = (self._scatter @ w)[self._rows]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            norm = w / total
+        zero = self._hears[self._rows].reshape((-1,) + (1,) * (w.ndim - 1)) | (total == 0)
+        norm[np.broadcast_to(zero, norm.shape)] = 0.0
+        self._norm = norm
+        n = self.graph.n
+        self.weights = (sp.csr_array((norm, (self._rows, self._cols)), shape=(n, n))
+                        if norm.ndim == 1 else norm)
+
+    def reset(self, rows: np.ndarray, leader_velocity: np.ndarray) -> None:
+        """The reset broadcast carries ``ẋ_L(0)`` to every robot of environments ``rows``."""
+        self.sent[:, rows] = leader_velocity[rows]
+
+    def _average(self, values: np.ndarray) -> np.ndarray:
+        """``Σ_j w̄_ij value_j`` of per-follower-edge ``values`` ``(nnz, B, 2)``, ``(n, B, 2)``."""
+        norm = self._norm if self._norm.ndim == 2 else self._norm[:, None]
+        weighted = values * norm[..., None]
+        e = weighted.shape[0]
+        return np.asarray(self._scatter @ weighted.reshape(e, -1)).reshape(
+            (self.graph.n,) + weighted.shape[1:])
+
+    def estimates(self, sent: np.ndarray, leader_velocity: np.ndarray) -> np.ndarray:
+        """``v̂`` from the broadcast estimates ``sent`` ``(n, B, 2)`` (ideal links)."""
+        if self._norm.ndim == 1:   # one CSR product on the (n, 2B) block
+            n, b, _ = sent.shape
+            est = np.asarray(self.weights @ sent.reshape(n, -1)).reshape(n, b, 2)
+        else:
+            est = self._average(sent[self._cols])
+        est[self.leader_rows] = leader_velocity
+        return est
+
+    def from_copies(self, copies: np.ndarray, leader_velocity: np.ndarray) -> np.ndarray:
+        """``v̂`` from each receiver's own copies, per edge ``(E, B, 2)`` (lossy links)."""
+        est = self._average(copies[self.graph.follower])
+        est[self.leader_rows] = leader_velocity
+        return est
+
+    def on_broadcast(self, rows: np.ndarray) -> None:
+        """Followers at flat indices ``rows`` of ``(n, B)`` broadcast their estimates."""
+        self.sent.reshape(-1, 2)[rows] = self.est.reshape(-1, 2)[rows]
+
+    def carried(self, leader_velocity: np.ndarray) -> np.ndarray:
+        """Every agent's last broadcast estimate, ``(B, n+1, 2)`` (column 0: ``ẋ_L``)."""
+        n, b, _ = self.sent.shape
+        out = np.empty((b, n + 1, 2))
+        out[:, 0] = leader_velocity
+        out[:, 1:] = self.sent.transpose(1, 0, 2)
+        return out
+
+
+class EdgeLinks:
+    """:class:`~etc_envs.sim.links.Links` on per-edge arrays (the sparse path).
+
+    The same behaviour, counts and methods; the receivers' copies are per listening edge:
+
+    Attributes:
+        value: receiver copies ``x̂_j^(i)`` per edge, ``(E, B, 2)``.
+        velocity: their sent velocities (first-order hold), same shape.
+        sent_time: their broadcast times ``(E, B)``; ``stamp``: their step indices
+            (``-1``: the reset broadcast).
+        estimate: the senders' leader-velocity estimates of those copies (feed-forward).
+    """
+
+    def __init__(self, config: LinkConfig, graph: EdgeGraph, num_envs: int,
+                 lossy: bool = False, estimates: bool = False) -> None:
+        self.config, self.graph = config, graph
+        self.active = not config.ideal or lossy
+        self.copies = config.loss > 0 or config.delay > 0 or lossy
+        self.listeners = graph.listeners
+        b = int(num_envs)
+        e = graph.num_edges if self.copies else 0   # ideal links keep no copies
+        slots = config.delay + 1
+        self.loss = np.full(b, config.loss)
+        self.value = np.zeros((e, b, 2))
+        self.velocity = np.zeros((e, b, 2))
+        self.sent_time = np.zeros((e, b))
+        self.stamp = np.full((e, b), -1, dtype=np.int64)
+        self.ignored = np.zeros(b, dtype=np.int64)
+        # messages in flight, slot = arrival step mod (delay + 1), the newest per slot and edge
+        self._value = np.zeros((e, b, slots, 2))
+        self._velocity = np.zeros((e, b, slots, 2))
+        self._time = np.zeros((e, b, slots))
+        self._stamp = np.full((e, b, slots), -1, dtype=np.int64)
+        self._count = np.zeros((e, b, slots), dtype=np.int64)
+        self.estimate = np.zeros((e, b, 2)) if estimates else None
+        self._estimate = np.zeros((e, b, slots, 2)) if estimates else None
+
+    def set_loss(self, indices: np.ndarray, loss: np.ndarray) -> None:
+        """Set the loss probability of environments ``indices`` (see ``Links.set_loss``)."""
+        loss = np.asarray(loss, dtype=float)
+        if not np.all((loss >= 0.0) & (loss < 1.0)):
+            raise ValueError(f"loss must lie in [0, 1), got {loss}")
+        if not self.copies and loss.any():
+            raise ValueError("these links were built ideal; build them with lossy=True")
+        self.loss[indices] = loss
+
+    def _per_edge(self, agents: np.ndarray) -> np.ndarray:
+        """``(m, n+1, 2)`` per-agent values as ``(E, m, 2)`` per-edge (their senders')."""
+        return agents[:, self.graph.senders].transpose(1, 0, 2)
+
+    def reset(self, indices: np.ndarray, values: np.ndarray, velocities: np.ndarray,
+              estimates: np.ndarray | None = None) -> None:
+        """The reset broadcast at ``t = 0`` (see ``Links.reset``)."""
+        if not self.copies:
+            return
+        if self.estimate is not None and estimates is not None:
+            self.estimate[:, indices] = self._per_edge(estimates)
+        self.value[:, indices] = self._per_edge(values)
+        self.velocity[:, indices] = self._per_edge(velocities)
+        self.sent_time[:, indices] = 0.0
+        self.stamp[:, indices] = -1
+        self.ignored[indices] = 0
+        self._stamp[:, indices] = -1
+        self._count[:, indices] = 0
+
+    def reset_velocity(self, rows: np.ndarray, velocities: np.ndarray) -> None:
+        """First-order hold: every copy of ``rows`` takes its sender's ``velocities[m, j]``."""
+        if self.copies and self.config.hold == "first_order":
+            self.velocity[:, rows] = self._per_edge(velocities)
+
+    def revise_velocity(self, velocities: np.ndarray, steps: np.ndarray) -> None:
+        """First-order hold: set the velocity of the messages stamped ``steps`` (sent now)."""
+        if self.config.hold != "first_order":
+            return
+        vel = self._per_edge(velocities)                       # (E, B, 2)
+        now = self.stamp == steps[None, :]
+        np.copyto(self.velocity, vel, where=now[..., None])
+        queued = self._stamp == steps[None, :, None]
+        np.copyto(self._velocity, vel[:, :, None], where=queued[..., None])
+
+    def ideal_counts(self, send: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(sent, dropped, delivered)`` of broadcasts ``send`` ``(B, n+1)`` on ideal links."""
+        sent = np.matmul(send, self.listeners)
+        return sent, np.zeros(send.shape[0], dtype=np.int64), sent
+
+    def transmit(self, send: np.ndarray, values: np.ndarray, velocities: np.ndarray,
+                 steps: np.ndarray, t: np.ndarray, rng: Any,
+                 estimates: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Send this step's broadcasts and deliver the messages due now (``Links.transmit``).
+
+        Loss and random delays draw one number per (environment, edge).
+        """
+        cfg, senders = self.config, self.graph.senders
+        b = send.shape[0]
+        out = send[:, senders].T            # (E, B): one message per listening edge
+        sent = out.sum(axis=0)
+        if self.loss.any():
+            lost = out & (rng.random((b, len(senders))).T < self.loss[None, :])
+            out &= ~lost
+            dropped = lost.sum(axis=0)
+        else:
+            dropped = np.zeros(b, dtype=np.int64)
+        slots = cfg.delay + 1
+        ee, bb = np.nonzero(out)
+        delay: np.ndarray | int = cfg.delay
+        if cfg.delay_mode == "random" and cfg.delay > 0:
+            delay = rng.integers(0, cfg.delay + 1, size=(b, len(senders))).T[ee, bb]
+        slot = (steps[bb] + delay) % slots
+        where = (ee, bb, slot)
+        jj = senders[ee]
+        self._value[where] = values[bb, jj]
+        if cfg.hold == "first_order":
+            self._velocity[where] = velocities[bb, jj]
+        self._time[where] = t[bb]
+        if self._estimate is not None and estimates is not None:
+            self._estimate[where] = estimates[bb, jj]
+        self._stamp[where] = steps[bb]
+        self._count[where] += 1
+        # deliver the slot due this step; keep a message only if newer than the held copy
+        cols, due = np.arange(b), steps % slots
+        delivered = self._count[:, cols, due].sum(axis=0)
+        fresh = self._stamp[:, cols, due] > self.stamp
+        self.ignored += delivered - fresh.sum(axis=0)
+        np.copyto(self.value, self._value[:, cols, due], where=fresh[..., None])
+        if cfg.hold == "first_order":
+            np.copyto(self.velocity, self._velocity[:, cols, due], where=fresh[..., None])
+        np.copyto(self.sent_time, self._time[:, cols, due], where=fresh)
+        if self.estimate is not None:
+            np.copyto(self.estimate, self._estimate[:, cols, due], where=fresh[..., None])
+        np.copyto(self.stamp, self._stamp[:, cols, due], where=fresh)
+        self._count[:, cols, due] = 0
+        self._stamp[:, cols, due] = -1
+        return sent, dropped, delivered
+
+    def received(self, t: np.ndarray) -> np.ndarray:
+        """What each receiver uses for each sender now, per edge ``(E, B, 2)``."""
+        if self.config.hold == "zero":
+            return self.value
+        age = t[None, :] - self.sent_time
+        return self.value + self.velocity * age[..., None]
+
+
+class SparseControlLaw:
+    """:class:`~etc_envs.sim.control.ControlLaw` with ``H`` as CSR and per-edge gains.
+
+    The same methods; ``H`` is the shared CSR ``L + αM``; with randomized weights each
+    environment's gains are per edge, ``edge_gains`` ``(E, B)`` (``H`` is then ``None``).
+
+    Args:
+        topology: the graph, leader links and α.
+        links: the batch's :class:`EdgeLinks`.
+        num_envs: batch size ``B``.
+        per_env: give every environment its own weights (randomized weights).
+        feedforward: add leader-velocity estimates.
+        graph: the team's :class:`EdgeGraph` (the links' own).
+    """
+
+    def __init__(self, topology: Topology, links: EdgeLinks, num_envs: int, per_env: bool,
+                 feedforward: bool, graph: EdgeGraph) -> None:
+        b, n = int(num_envs), topology.n
+        self.n, self.links, self.graph = n, links, graph
+        in_weight = graph.H.diagonal()
+        self.edge_gains: np.ndarray | None = None
+        if per_env:
+            self.H = None
+            self.edge_gains = np.repeat(graph.gains[:, None], b, axis=1)   # (E, B)
+            self.in_weight = np.repeat(in_weight[None], b, axis=0)          # (B, n)
+            self._own_gain = np.ascontiguousarray(self.in_weight.T)[..., None]   # (n, B, 1)
+        else:
+            self.H = graph.H
+            self.in_weight = in_weight
+            self._own_gain = in_weight[:, None, None]
+        self._neg_H = None if self.H is None else sp.csr_array(-graph.H)
+        self.gains = graph.gains if self.edge_gains is None else self.edge_gains
+        self._lead = (topology.alpha * np.asarray(topology.leader_access))[:, None, None]
+        self._lead_rows = np.flatnonzero(topology.leader_access)
+        #: the follower-edge pattern randomized weights are drawn on (one per edge)
+        self.weight_edges = np.ones(int(graph.follower.sum()), dtype=bool)
+        self.ff = (SparseLeaderVelocityEstimates(graph, self.gains, topology.leader_access, b)
+                   if feedforward else None)
+
+    def set_weights(self, rows: np.ndarray, weights: np.ndarray) -> None:
+        """Give environments ``rows`` the follower-edge weights ``(m, nnz)`` (or ``(m, n, n)``)."""
+        weights = np.asarray(weights, dtype=float)
+        if weights.ndim == 3:
+            weights = self.graph.edge_values(weights)
+        assert self.edge_gains is not None, "set_weights needs per-environment weights"
+        g = self.edge_gains
+        g[np.flatnonzero(self.graph.follower)[:, None], rows] = weights.T
+        own = self.graph.scatter_matrix @ g[:, rows]            # (n, m)
+        self._own_gain[:, rows, 0] = own
+        self.in_weight[rows] = own.T
+        if self.ff is not None:
+            self.ff.refresh(g)
+
+    def _from_edges(self, per_edge: np.ndarray, own: np.ndarray, out: np.ndarray) -> None:
+        """``u = Σ_e g_e value_e − own_gain · own`` into ``out`` ``(n, B, 2)``."""
+        g = self.gains if self.gains.ndim == 2 else self.gains[:, None]
+        u = self.graph.scatter(per_edge * g[..., None])
+        u -= self._own_gain * own
+        out[...] = u
+
+    def ideal_into(self, xh: np.ndarray, out: np.ndarray, flat: np.ndarray | None = None
+                   ) -> None:
+        """``u = −H x̂ + α m x̂_L`` on ideal links into ``out`` ``(n, B, 2)``."""
+        if self._neg_H is None:   # per-environment gains: on the edges
+            self._from_edges(xh[self.graph.senders], xh[1:], out)
+            return
+        block = xh[1:].reshape(self.n, -1) if flat is None else flat
+        out.reshape(self.n, -1)[...] = self._neg_H @ block
+        rows = self._lead_rows
+        if len(rows):
+            out[rows] += self._lead[rows] * xh[0]
+
+    def apply(self, out: np.ndarray, xh: np.ndarray, flat: np.ndarray,
+              extrapolation: np.ndarray | None, t: np.ndarray,
+              leader_velocity: Callable[[], np.ndarray]) -> None:
+        """The control law on the last broadcast values (see ``ControlLaw.apply``)."""
+        if not self.links.copies:
+            if extrapolation is not None:
+                self.ideal_into(xh + extrapolation, out)
+            else:
+                self.ideal_into(xh, out, flat)
+            if self.ff is not None:
+                self.ff.est = self.ff.estimates(self.ff.sent, leader_velocity())
+                np.add(out, self.ff.est, out=out)
+            return
+        own = xh[1:]
+        if extrapolation is not None:
+            own = own + extrapolation[1:]
+        self._from_edges(self.links.received(t), own, out)
+        if self.ff is not None:
+            self.ff.est = self.ff.from_copies(self.links.estimate, leader_velocity())
+            np.add(out, self.ff.est, out=out)
