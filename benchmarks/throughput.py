@@ -5,6 +5,7 @@ Usage::
     python benchmarks/throughput.py            # readable table, >= 2 s per measurement
     python benchmarks/throughput.py --quick    # >= 0.5 s per measurement, under a minute
     python benchmarks/throughput.py --json     # one JSON object on stdout
+    python benchmarks/throughput.py --scaling benchmarks/scaling.png   # n = 10 ... 10,000
 
 See benchmarks/README.md for what each number means and the project's targets.
 """
@@ -61,15 +62,17 @@ def scenario():
 
 
 # ---------------------------------------------------------------- core and roofline
-def bench_core(batch: int, budget: float, twin: bool = False, n: int = N) -> float:
+def bench_core(batch: int, budget: float, twin: bool = False, n: int = N,
+               matrix: str = "auto") -> float:
     """Agent-steps/s of ``Simulator.step`` with the paper trigger decided every step.
 
     ``twin=True`` also runs the ideal-communication twin (what ``evaluate`` and the
     ``excess`` / ``fidelity`` objectives use); ``n`` followers (a ``large-dag`` graph when
-    ``n`` is not the default 10).
+    ``n`` is not the default 10); ``matrix``: the core's dense or sparse path (``auto``: the
+    simulator's own choice).
     """
     sc = scenario() if n == N else make_scenario("large-dag", n=n, topology_seed=0)
-    sim = sc.make_simulator(num_envs=batch, seed=0, twin=twin)
+    sim = sc.with_params(matrix=matrix).make_simulator(num_envs=batch, seed=0, twin=twin)
     trigger = PaperETC()
     per_step = batch * (sim.n + 1)
 
@@ -112,22 +115,50 @@ def _bare_update_rate(shape: tuple[int, ...], budget: float) -> float:
     return timed_rate(step, budget, warmup=20)
 
 
-PEAK_RSS_SCRIPT = """
-import resource, sys
+SUBPROCESS_SCRIPT = """
+import json, resource, sys, time
 sys.path.insert(0, sys.argv[1])
 from etc_envs.baselines.triggers import PaperETC
 from etc_envs.scenarios import make_scenario
-sim = make_scenario("random-dag", n={n}, topology_seed=0).make_simulator(num_envs={b}, seed=0)
+start = time.perf_counter()
+name = "random-dag" if {n} == 10 and not {large} else "large-dag"
+sc = make_scenario(name, n={n}, topology_seed=0).with_params(matrix="{matrix}")
+sim = sc.make_simulator(num_envs={b}, seed=0, twin={twin})
 trigger = PaperETC()
-for _ in range({steps}):
+for _ in range(3):
     sim.step(trigger(sim))
+build = time.perf_counter() - start
+steps, start = 0, time.perf_counter()
+while steps < {steps} or time.perf_counter() - start < {budget}:
+    sim.step(trigger(sim))
+    steps += 1
+rate = steps * sim.num_envs * (sim.n + 1) / (time.perf_counter() - start)
 try:  # VmHWM: this process's own peak (ru_maxrss can carry the parent's over fork/exec)
     with open("/proc/self/status") as fh:
         kb = next(int(line.split()[1]) for line in fh if line.startswith("VmHWM:"))
 except (OSError, StopIteration):
     kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-print(kb / 1024)
+print(json.dumps({{"rate": rate, "rss_mb": kb / 1024, "sparse": bool(sim.sparse),
+                  "build_s": build, "steps": steps}}))
 """
+
+
+def core_in_subprocess(n: int, batch: int, matrix: str = "auto", twin: bool = False,
+                       steps: int = 200, budget: float = 0.0, large: bool = False) -> dict:
+    """A fresh process runs a core of ``batch`` teams of ``n`` with the paper trigger.
+
+    Returns ``{"rate": agent-steps/s, "rss_mb": peak RSS (VmHWM, imports included; torch /
+    SB3 not loaded), "sparse": the path taken, "build_s", "steps"}``: at least ``steps``
+    steps and ``budget`` seconds after 3 warm-up steps. ``n = 10`` uses the random-dag graph
+    of the other measurements unless ``large``; other ``n`` the large-dag graph.
+    """
+    import subprocess
+
+    code = SUBPROCESS_SCRIPT.format(n=n, b=batch, matrix=matrix, twin=twin, steps=steps,
+                                    budget=budget, large=large)
+    out = subprocess.run([sys.executable, "-c", code, str(ROOT)], check=True,
+                         capture_output=True, text=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 def peak_rss_core(batch: int = 4096, steps: int = 200) -> float:
@@ -135,12 +166,51 @@ def peak_rss_core(batch: int = 4096, steps: int = 200) -> float:
 
     Imports included; torch / SB3 are not loaded.
     """
-    import subprocess
+    return core_in_subprocess(N, batch, steps=steps)["rss_mb"]
 
-    code = PEAK_RSS_SCRIPT.format(n=N, b=batch, steps=steps)
-    out = subprocess.run([sys.executable, "-c", code, str(ROOT)], check=True,
-                         capture_output=True, text=True)
-    return float(out.stdout.strip().splitlines()[-1])
+
+#: Team sizes of the scaling figure (``--scaling``), at batch SCALING_BATCH, twin on.
+SCALING_N = (10, 30, 100, 300, 1000, 3000, 10000)
+SCALING_BATCH = 8
+
+
+def scaling(budget: float) -> dict:
+    """Agent-steps/s and peak RSS against ``n`` on the dense and the sparse path (large-dag).
+
+    Each point is a fresh process (:func:`core_in_subprocess`, twin on, B = SCALING_BATCH).
+    """
+    out: dict = {"batch": SCALING_BATCH, "n": list(SCALING_N), "dense": {}, "sparse": {}}
+    for n in SCALING_N:
+        for matrix in ("dense", "sparse"):
+            res = core_in_subprocess(n, SCALING_BATCH, matrix, twin=True, steps=5,
+                                     budget=budget, large=True)
+            out[matrix][str(n)] = res
+            print(f"  n={n:>6} {matrix:>6}: {res['rate']:.3g} agent-steps/s, "
+                  f"{res['rss_mb']:.0f} MB peak", file=sys.stderr, flush=True)
+    return out
+
+
+def plot_scaling(res: dict, path: Path) -> None:
+    """The scaling figure: agent-steps/s and peak RSS against ``n``, dense and sparse."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_rate, ax_mem) = plt.subplots(1, 2, figsize=(10, 4))
+    for matrix, style in (("dense", "o-"), ("sparse", "s-")):
+        ns = [int(n) for n in res[matrix]]
+        ax_rate.loglog(ns, [res[matrix][str(n)]["rate"] for n in ns], style, label=matrix)
+        ax_mem.loglog(ns, [res[matrix][str(n)]["rss_mb"] for n in ns], style, label=matrix)
+    ax_rate.set(xlabel="followers n", ylabel="agent-steps/s",
+                title=f"core + twin, paper trigger, B = {res['batch']}")
+    ax_mem.set(xlabel="followers n", ylabel="peak RSS (MB)", title="peak memory (fresh process)")
+    for ax in (ax_rate, ax_mem):
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 # ---------------------------------------------------------------- wrappers
@@ -317,6 +387,13 @@ def run(quick: bool) -> dict:
     else:
         notes.append("vmas not installed: vmas measurement omitted.")
     out["peak_rss_mb"] = peak_rss_core(4096)
+    # swarm targets (issue 18): core + twin, paper trigger every step, large-dag graphs
+    swarm = {"n1000_b64": core_in_subprocess(1000, 64, twin=True, steps=20, budget=budget),
+             "n10000_b8": core_in_subprocess(10000, 8, twin=True, steps=20, budget=budget)}
+    out["swarm"] = swarm
+    notes.append("swarm: fresh processes running the core with the twin on large-dag graphs "
+                 "(n=1000, B=64 and n=10000, B=8; the path the simulator picks, 'auto'); "
+                 "rate in agent-steps/s, rss_mb its VmHWM.")
     out["process_peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     out["machine"] = {"cpu_count": os.cpu_count(), "numpy": np.__version__,
                       "python": platform.python_version()}
@@ -349,6 +426,11 @@ def print_table(res: dict) -> None:
         if key in res:
             rows.append((key, res[key]))
     rows.append(("peak RSS, B=4096 core (MB)", res["peak_rss_mb"]))
+    for key, label in (("n1000_b64", "n=1000, B=64"), ("n10000_b8", "n=10000, B=8")):
+        point = res["swarm"][key]
+        path = "sparse" if point["sparse"] else "dense"
+        rows.append((f"core+twin {label} ({path}) agent-steps/s", point["rate"]))
+        rows.append((f"core+twin {label} peak RSS (MB)", point["rss_mb"]))
     rows.append(("peak RSS, this process (MB)", res["process_peak_rss_mb"]))
     for name, value in rows:
         print(f"{name:<36} {fmt(value):>12}")
@@ -362,7 +444,15 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--quick", action="store_true",
                         help=">= 0.5 s per measurement (default >= 2 s); under a minute")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--scaling", metavar="PNG", type=Path,
+                        help="only the scaling measurement (n = 10 ... 10,000, dense and "
+                             "sparse): write its figure to PNG and print its JSON")
     args = parser.parse_args(argv)
+    if args.scaling:
+        res = scaling(0.5 if args.quick else 2.0)
+        plot_scaling(res, args.scaling)
+        print(json.dumps(res))
+        return
     res = run(args.quick)
     if args.json:
         print(json.dumps(res))
