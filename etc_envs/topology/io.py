@@ -17,6 +17,7 @@ from typing import Any
 
 import networkx as nx
 import numpy as np
+import scipy.sparse as sp
 
 from etc_envs.checks import read_regular_file
 from etc_envs.topology.graph import (
@@ -78,8 +79,8 @@ def _listed_weight(raw: Any, label: str) -> float:
     return w
 
 
-def _edges_to_weights(edges: Iterable[Any], n: int) -> np.ndarray:
-    """Build an (n, n) weight matrix from ``[from, to, w]`` triples (1-based).
+def _edges_to_weights(edges: Iterable[Any], n: int) -> sp.csr_array:
+    """Build the sparse (n, n) weight matrix from ``[from, to, w]`` triples (1-based).
 
     Raises:
         ValueError: On malformed triples, bad ids, self-loops, duplicates or bad weights.
@@ -88,7 +89,9 @@ def _edges_to_weights(edges: Iterable[Any], n: int) -> np.ndarray:
     if isinstance(edges, (str, bytes, Mapping)) or not isinstance(edges, Iterable):
         raise ValueError(
             f"edges must be a list of [from, to, weight] triples, got {_short(edges)}")
-    weights = np.zeros((n, n), dtype=float)
+    rows: list[int] = []
+    cols: list[int] = []
+    values: list[float] = []
     seen: set[tuple[int, int]] = set()
     for edge in edges:
         if isinstance(edge, (str, bytes, Mapping)) or not isinstance(edge, Sequence):
@@ -112,8 +115,17 @@ def _edges_to_weights(edges: Iterable[Any], n: int) -> np.ndarray:
         if (src, dst) in seen:
             raise ValueError(f"duplicate {label}")
         seen.add((src, dst))
-        weights[dst - 1, src - 1] = w
-    return weights
+        rows.append(dst - 1)
+        cols.append(src - 1)
+        values.append(w)
+    return _sparse(rows, cols, values, n)
+
+
+def _sparse(rows: list[int], cols: list[int], values: list[float], n: int) -> sp.csr_array:
+    """The (n, n) CSR matrix with ``values`` at ``(rows, cols)`` (pairs unique)."""
+    return sp.csr_array((np.array(values, dtype=np.float64),
+                         (np.array(rows, dtype=np.int64), np.array(cols, dtype=np.int64))),
+                        shape=(n, n))
 
 
 
@@ -282,10 +294,8 @@ def to_networkx(topology: Topology) -> nx.DiGraph:
     """
     g = nx.DiGraph(alpha=topology.alpha, name=topology.name)
     g.add_nodes_from(range(topology.n + 1))
-    for s, d, w in topology.edges:
-        g.add_edge(s, d, weight=w)
-    for i in topology.leader_links:
-        g.add_edge(0, i, weight=topology.alpha)
+    g.add_weighted_edges_from(topology.edges)
+    g.add_weighted_edges_from((0, i, topology.alpha) for i in topology.leader_links)
     return g
 
 
@@ -334,7 +344,9 @@ def from_networkx(
     def edge_weight(u: int, v: int, data: Mapping[str, Any]) -> float:
         return _listed_weight(data.get("weight", 1.0), f"edge {u}->{v}")
 
-    weights = np.zeros((n, n), dtype=float)
+    rows: list[int] = []
+    cols: list[int] = []
+    values: list[float] = []
     leader_weights: dict[int, float] = {}
     for u, v, data in G.edges(data=True):
         u, v = int(u), int(v)
@@ -346,7 +358,10 @@ def from_networkx(
         if u == 0:
             leader_weights[v] = w
         else:
-            weights[v - 1, u - 1] = w
+            rows.append(v - 1)
+            cols.append(u - 1)
+            values.append(w)
+    weights = _sparse(rows, cols, values, n)
 
     if alpha is None:
         if "alpha" in G.graph:

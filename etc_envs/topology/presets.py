@@ -14,6 +14,7 @@ from collections.abc import Iterable, Sequence
 from typing import Any
 
 import numpy as np
+import scipy.sparse as sp
 
 from etc_envs.topology.graph import (
     MAX_ROBOTS,
@@ -177,7 +178,7 @@ class _Builder:
         self.checked = [_check_prob(p, what) for what, p in probs.items()]
         self.rng = _rng(seed)
         self.lo, self.hi = _check_weight_range(weight_range)
-        self.weights = np.zeros((n, n), dtype=float)
+        self.edges: dict[tuple[int, int], float] = {}  # (dst, src) -> weight
         self.access = np.zeros(n, dtype=float)
 
     def draw(self) -> float:
@@ -186,7 +187,7 @@ class _Builder:
 
     def add(self, src: int, dst: int) -> None:
         """Add edge ``src -> dst`` (dst listens to src) with a random weight."""
-        self.weights[dst, src] = self.draw()
+        self.edges[dst, src] = self.draw()
 
     def hear_leader(self, first: int, others: Sequence[int], prob: float) -> None:
         """``first`` hears the leader; each of ``others`` with probability ``prob``."""
@@ -195,9 +196,17 @@ class _Builder:
             if self.rng.random() < prob:
                 self.access[k] = 1.0
 
+    def matrix(self) -> sp.csr_array:
+        """The sparse (n, n) weight matrix of the edges so far."""
+        keys = list(self.edges)
+        rows = np.array([k[0] for k in keys], dtype=np.int64)
+        cols = np.array([k[1] for k in keys], dtype=np.int64)
+        values = np.array(list(self.edges.values()), dtype=np.float64)
+        return sp.csr_array((values, (rows, cols)), shape=(self.n, self.n))
+
     def build(self, alpha: float, name: str) -> Topology:
         """Return the Topology."""
-        return Topology(self.weights, self.access, alpha, name)
+        return Topology(self.matrix(), self.access, alpha, name)
 
 
 def chain(
@@ -381,11 +390,11 @@ def random_digraph(
         tree_edges.append((src, order[k]))
     for dst in range(n):
         for src in range(n):
-            if src != dst and b.weights[dst, src] == 0 and b.rng.random() < edge_prob:
+            if src != dst and (dst, src) not in b.edges and b.rng.random() < edge_prob:
                 b.add(src, dst)
     b.hear_leader(order[0], order[1:], leader_prob)
     if n >= 2:
-        if _acyclic(b.weights):
+        if _acyclic(b.matrix()):
             src, dst = tree_edges[int(b.rng.integers(len(tree_edges)))]
             b.add(dst, src)
     return b.build(alpha, f"random-digraph-{n}")
