@@ -387,7 +387,7 @@ def test_topology_file_size_is_capped(capsys: pytest.CaptureFixture[str], tmp_pa
         assert_one_line_error(rc, err)
         assert kind in err and "not a regular file" in err
     # a regular file one byte over the cap (the cap made small, so the test stays fast)
-    monkeypatch.setattr(topology.io, "MAX_FILE_BYTES", 1024)  # where load() reads it
+    monkeypatch.setattr(topology._codec, "MAX_FILE_BYTES", 1024)  # where load() reads it
     text = json.dumps(SMALL)
     path = write(tmp_path, text + " " * (1025 - len(text)))
     rc = main(["info", "--scenario", "paper-sim-all", "--topology", path])

@@ -437,7 +437,7 @@ def test_load_size_cap(tmp_path, monkeypatch):
     assert topology.MAX_FILE_BYTES == 64 * 2**20
     with pytest.raises(ValueError, match="a character device, not a regular file"):
         Topology.load("/dev/zero")  # endless: refused without reading any of it
-    monkeypatch.setattr(topology.io, "MAX_FILE_BYTES", 2**20)  # read where load() reads it
+    monkeypatch.setattr(topology._codec, "MAX_FILE_BYTES", 2**20)  # where load() reads it
     text = paper_experiment().to_json()
     path = tmp_path / "padded.json"
     path.write_text(text + " " * (2**20 - len(text)))

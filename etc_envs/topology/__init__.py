@@ -1,11 +1,13 @@
 """Weighted leader-follower communication digraphs (paper sec. III).
 
-Three modules: :mod:`~etc_envs.topology.graph` (the :class:`Topology` value class and its
-matrices), :mod:`~etc_envs.topology.io` (dict, JSON, files, networkx) and
-:mod:`~etc_envs.topology.presets` (the paper's graphs and seeded generators). Everything is
-importable from here, as before the split (``from etc_envs.topology import Topology, chain``).
-This package is pure data plus validation: it imports only numpy, networkx and the standard
-library.
+Three public modules: :mod:`~etc_envs.topology.graph` (the :class:`Topology` value class and
+its matrices, stored sparse), :mod:`~etc_envs.topology.io` (dict, JSON, files, networkx) and
+:mod:`~etc_envs.topology.presets` (the paper's graphs and seeded generators), over two private
+ones, ``_codec`` (the JSON contract and networkx as plain data) and ``_base`` (limits and
+checks); layered ``io | presets`` > ``graph`` > ``_codec`` > ``_base`` with no cycle (a
+lint-imports contract). Everything is importable from here
+(``from etc_envs.topology import Topology, chain``). This package is pure data plus
+validation: it imports only numpy, scipy.sparse, networkx and the standard library.
 """
 
 from pathlib import Path

@@ -18,10 +18,7 @@ O(n + nnz). The dense :attr:`Topology.weights` (and :attr:`~Topology.laplacian`,
 
 from __future__ import annotations
 
-import math
-import numbers
 import os
-import reprlib
 from collections import deque
 from collections.abc import Iterable, Mapping
 from typing import Any
@@ -30,109 +27,17 @@ import networkx as nx
 import numpy as np
 import scipy.sparse as sp
 
-from etc_envs.checks import is_integer, is_real
+from etc_envs.topology import _codec
+from etc_envs.topology._base import (
+    MAX_GAIN,
+    MAX_ROBOTS,
+    _check_alpha,
+    _fmt,
+    _links_to_access,
+    _short,
+)
 
 __all__ = ["Topology", "reachable_from_leader", "MAX_ROBOTS", "MAX_GAIN"]
-
-#: Largest follower count the readers and generators accept. A topology is stored sparse, so
-#: no dense (n, n) matrix is needed (at this size one would take 2 GiB); the limit keeps the
-#: JSON files, the generators and the sparse analyses (:mod:`etc_envs.analysis`) in seconds.
-MAX_ROBOTS = 4096
-#: Largest edge weight and leader gain alpha. Gains beyond this are numerically meaningless
-#: (the control law is integrated with a step dt >= 1e-6 s) and keep every derived quantity
-#: (L + alpha M, its symmetric part, norms, K, epsilon) far from floating-point overflow.
-MAX_GAIN = 1e12
-
-
-# --------------------------------------------------------------------------- helpers
-
-_is_int = is_integer   # (the shared checks of etc_envs.checks)
-_is_real = is_real
-
-
-_REPR = reprlib.Repr()
-_REPR.maxstring = _REPR.maxother = 60
-_REPR.maxlong = 40
-_REPR.maxlist = _REPR.maxtuple = _REPR.maxdict = _REPR.maxset = 8
-_REPR.maxlevel = 3
-
-
-def _short(x: Any) -> str:
-    """``repr(x)`` shortened for an error message (long strings, numbers, lists cut with ...).
-
-    Never builds the full repr of a large value, so a 5 MB field costs nothing to report.
-    """
-    return _REPR.repr(x)
-
-
-def _cut(text: str, limit: int = 120) -> str:
-    """``text`` itself when short, else its start and end around ``...``."""
-    if len(text) <= limit:
-        return text
-    return f"{text[:limit - 40]}...{text[-30:]}"
-
-
-def _fmt(x: float) -> str:
-    """Format a number for an error message (``-1`` stays ``-1``, ``nan`` stays ``nan``)."""
-    if isinstance(x, float) and x.is_integer():
-        return repr(x)
-    if isinstance(x, numbers.Integral) and not -(10**40) < x < 10**40:
-        return _short(x)
-    return str(x)
-
-
-def _to_float(x: Any) -> float:
-    """``float(x)`` for a real number, with integers too large for a float giving ``inf``."""
-    try:
-        return float(x)
-    except OverflowError:
-        return math.inf if x > 0 else -math.inf
-
-
-def _check_alpha(alpha: Any) -> float:
-    """Validate the leader gain and return it as a float.
-
-    Raises:
-        ValueError: If ``alpha`` is not a positive finite real number at most ``MAX_GAIN``.
-
-    """
-    if not _is_real(alpha) or not math.isfinite(_to_float(alpha)) or _to_float(alpha) <= 0.0:
-        shown = _fmt(alpha) if _is_real(alpha) else repr(alpha)
-        if len(shown) > 40:
-            shown = f"{shown[:37]}..."
-        raise ValueError(f"alpha must be a positive finite number, got {shown}")
-    if float(alpha) > MAX_GAIN:
-        raise ValueError(f"alpha must be at most {MAX_GAIN:g}, got {_fmt(float(alpha))}")
-    return float(alpha)
-
-
-def _robot_id(x: Any, what: str) -> int:
-    """Return ``x`` as an int robot id, or raise naming ``what`` if it is not an integer."""
-    if not _is_int(x):
-        raise ValueError(f"{what}: robot ids must be integers, got {_short(x)}")
-    return int(x)
-
-
-def _links_to_access(links: Iterable[Any], n: int) -> np.ndarray:
-    """Convert 1-based leader links to a 0/1 access vector of length ``n``.
-
-    Raises:
-        ValueError: On non-integer, out-of-range or duplicate robot ids.
-
-    """
-    if isinstance(links, (str, bytes)) or not isinstance(links, Iterable):
-        raise ValueError(f"leader links must be a list of robot ids, got {_short(links)}")
-    access = np.zeros(n, dtype=float)
-    for raw in links:
-        i = _robot_id(raw, f"leader link {_short(raw)}")
-        if not 1 <= i <= n:
-            raise ValueError(f"leader link {_fmt(i)} names robot {_fmt(i)}, but robots are "
-                             f"numbered 1..{n}")
-        if access[i - 1]:
-            raise ValueError(f"duplicate leader link {i}")
-        access[i - 1] = 1.0
-    return access
-
 
 def _acyclic(weights: Any) -> bool:
     """True if the digraph of ``weights`` (``w_ij > 0``: edge j -> i) has no directed cycle.
@@ -571,43 +476,45 @@ class Topology:
                                  self._name)
 
     # ----------------------------------------------------------------- I/O (etc_envs.topology.io)
+    # (implemented in etc_envs.topology._codec, below this module, which io wraps too: no
+    # import cycle between graph and io)
 
     def to_dict(self) -> dict[str, Any]:
         """The public JSON-contract dictionary (:func:`etc_envs.topology.io.to_dict`)."""
-        return _io().to_dict(self)
+        return _codec.to_dict(self)
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> Topology:
         """Build a Topology from a JSON-contract dict (:func:`etc_envs.topology.io.from_dict`)."""
-        return _io().from_dict(d, cls)
+        return cls(*_codec.parse_dict(d))
 
     def to_json(self, indent: int | None = 2) -> str:
         """JSON text of :meth:`to_dict` (``indent=None``: one line)."""
-        return _io().to_json(self, indent)
+        return _codec.to_json(self, indent)
 
     @classmethod
     def from_json(cls, text: str) -> Topology:
         """Parse topology JSON text (:func:`etc_envs.topology.io.from_json`)."""
-        return _io().from_json(text, cls)
+        return cls(*_codec.parse_json(text))
 
     def save(self, path: str | os.PathLike[str]) -> None:
         """Write the topology as JSON to ``path``."""
-        _io().save(self, path)
+        _codec.save(self, path)
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> Topology:
         """Read a topology JSON file of at most 64 MiB (:func:`etc_envs.topology.io.load`)."""
-        return _io().load(path, cls)
+        return _codec.load(path, cls)
 
     def to_networkx(self) -> nx.DiGraph:
         """A ``nx.DiGraph``, leader node 0 (:func:`etc_envs.topology.io.to_networkx`)."""
-        return _io().to_networkx(self)
+        return _codec.to_networkx(self)
 
     @classmethod
     def from_networkx(cls, G: nx.DiGraph, alpha: float | None = None,  # noqa: N803
                       leader_links: Iterable[int] | None = None) -> Topology:
         """A Topology from a ``nx.DiGraph`` (:func:`etc_envs.topology.io.from_networkx`)."""
-        return _io().from_networkx(G, alpha, leader_links, cls)
+        return cls(*_codec.parse_networkx(G, alpha, leader_links))
 
     # ----------------------------------------------------------------- dunder
 
@@ -687,9 +594,3 @@ def _pinned_csr(w: sp.csr_array, pin: np.ndarray) -> sp.csr_array:
     indices[diag_pos] = np.arange(n)
     data[diag_pos] = np.bincount(rows, weights=w.data, minlength=n) + pin
     return _csr(n, indptr, indices, data)
-
-
-def _io():  # noqa: ANN202 - the I/O module, imported when first used (it imports this one)
-    from etc_envs.topology import io
-
-    return io

@@ -16,16 +16,9 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from etc_envs.topology.graph import (
-    MAX_ROBOTS,
-    Topology,
-    _acyclic,
-    _is_int,
-    _is_real,
-    _links_to_access,
-    _short,
-)
-from etc_envs.topology.io import _edges_to_weights
+from etc_envs.topology._base import MAX_ROBOTS, _is_int, _is_real, _links_to_access, _short
+from etc_envs.topology._codec import _edges_to_weights
+from etc_envs.topology.graph import Topology, _acyclic
 
 __all__ = ["paper_simulation", "paper_experiment", "chain", "star", "tree", "random_dag",
            "random_digraph", "PAPER_SIMULATION_EDGES", "PAPER_SIMULATION_PARTIAL_LINKS",
