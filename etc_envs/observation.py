@@ -103,6 +103,45 @@ def graph_features(topology: Topology) -> tuple[np.ndarray, np.ndarray, np.ndarr
     return listens, out, hops
 
 
+#: ``_static_features`` per topology, keyed on its ``id`` (hashing a topology costs more
+#: than a whole observation of a small team); the entry holds the topology, so the id is
+#: not reused while the entry lives.
+_STATIC: dict[int, tuple] = {}
+
+
+def _static_features(topology: Topology) -> tuple[np.ndarray, ...]:
+    """What :func:`observe` needs of the graph, computed once per topology.
+
+    Returns ``(template, oldest_fill, newest_fill, newest_cap, listens_t, count)``: an
+    ``(n+1, OBS_DIM)`` row template with the constant features (8, 9, 13, 14) filled;
+    ``0`` / ``∓inf`` ``(n+1, n+1)`` fills that leave an age where agent ``i`` listens to
+    ``j`` and mask it elsewhere (``age + 0.0`` is ``age`` exactly); ``0`` for the agents
+    that hear nobody and ``inf`` for the others (their newest age is capped at it);
+    ``listens.T`` and each agent's in-neighbour count (at least 1).
+    """
+    entry = _STATIC.get(id(topology))
+    if entry is not None and entry[0] is topology:
+        return entry[1]
+    listens, out_weight, hops = graph_features(topology)
+    n1 = topology.n + 1
+    template = np.zeros((n1, OBS_DIM))
+    template[:, 8] = np.concatenate([[1.0], topology.leader_access])
+    template[0, 9] = 1.0
+    template[:, 13] = out_weight / 10.0
+    template[:, 14] = np.minimum(hops, 100.0) / 10.0
+    oldest_fill = np.where(listens, 0.0, -np.inf)
+    newest_fill = np.where(listens, 0.0, np.inf)
+    newest_cap = np.where(listens.any(axis=1), np.inf, 0.0)
+    count = np.maximum(listens.sum(axis=1), 1)
+    out = (template, oldest_fill, newest_fill, newest_cap, listens.T, count)
+    for a in out:
+        a.setflags(write=False)
+    if len(_STATIC) >= 64:
+        _STATIC.clear()
+    _STATIC[id(topology)] = (topology, out)
+    return out
+
+
 def observe(sim: Simulator, base: ThresholdRule | None = None) -> np.ndarray:
     """Every agent's local observation, ``(B, n+1, OBS_DIM)`` float32 (the module's table).
 
@@ -110,47 +149,53 @@ def observe(sim: Simulator, base: ThresholdRule | None = None) -> np.ndarray:
         sim: the simulator.
         base: the base rule of a threshold action (feature 12 divides by its thresholds).
     """
+    # Each feature is computed with the same floating-point operations as the plain
+    # per-column formulas (tests/test_lean_step.py keeps them as the reference), written
+    # into one buffer with ``out=`` and with the graph's constant features from a template:
+    # a small batch's cost is the number of numpy calls.
     b, n1 = sim.num_envs, sim.n + 1
-    g = sim.threshold_value()[:, None]
+    template, oldest_fill, newest_fill, newest_cap, listens_t, count = _static_features(
+        sim.topology)
+    dt, t = sim.dt, sim.t
+    g = sim.threshold_value()
+    gc = g[:, None]
     obs = np.empty((b, n1, OBS_DIM))
-    e = sim.sampling_error(copy=False) / g[..., None]
-    obs[..., 1:3] = e
-    obs[..., 0] = np.sqrt(np.einsum("bij,bij->bi", e, e))
-    obs[..., 3] = g / sim.threshold.sup
-    obs[..., 4] = (sim.t[:, None] - sim.last_event) / (100.0 * sim.dt)
-    vel = np.empty((b, n1, 2))
+    obs[...] = template
+    np.divide(sim.sampling_error(copy=False), gc[..., None], out=obs[..., 1:3])
+    np.divide(gc, sim.threshold.sup, out=obs[..., 3])
+    age = obs[..., 4]
+    np.subtract(t[:, None], sim.broadcasts.last_event, out=age)
+    np.divide(age, 100.0 * dt, out=age)
+    vel = obs[..., 5:7]
     vel[:, 0] = sim.leader_velocity(copy=False)
     vel[:, 1:] = sim.u
-    vel *= sim.dt / g[..., None]
-    obs[..., 5:7] = vel
-    obs[..., 7] = np.sqrt(np.einsum("bij,bij->bi", vel, vel))
-    topo = sim.topology
-    obs[..., 8] = np.concatenate([[1.0], topo.leader_access])
-    obs[..., 9] = 0.0
-    obs[:, 0, 9] = 1.0
-    obs[..., 10] = (sim.t / sim.horizon)[:, None]
-    obs[:, 0, 11] = 0.0
-    obs[:, 1:, 11] = sim.in_weights / 10.0
+    np.multiply(vel, (dt / gc)[..., None], out=vel)
+    # ‖e‖ and ‖v‖ (features 0 and 7) from columns 1, 2 and 5, 6 in one go
+    sq = np.multiply(obs[..., 1:7], obs[..., 1:7])
+    norms = obs[..., 0:8:7]
+    np.add(sq[..., 0:5:4], sq[..., 1:6:4], out=norms)
+    np.sqrt(norms, out=norms)
+    np.divide(t[:, None], sim.params.horizon, out=obs[..., 10])
+    np.divide(sim.in_weights, 10.0, out=obs[:, 1:, 11])
     if base is None:
         obs[..., 12] = obs[..., 0]
     else:
         with np.errstate(divide="ignore", invalid="ignore"):
-            obs[..., 12] = obs[..., 0] * g / base.thresholds(sim)
-    listens, out_weight, hops = graph_features(topo)
-    obs[..., 13] = out_weight / 10.0
-    obs[..., 14] = np.minimum(hops, 100.0) / 10.0
-    age = obs[..., 4]                                                      # (B, n+1)
-    has = listens.any(axis=1)                                              # (n+1,)
-    oldest = np.where(listens[None], age[:, None, :], -np.inf).max(axis=2)  # (B, i)
-    newest = np.where(listens[None], age[:, None, :], np.inf).min(axis=2)
-    obs[..., 15] = np.where(has, oldest, 0.0)
-    obs[..., 16] = np.where(has, newest, 0.0)
-    rate = sim.events / np.maximum(sim.steps, 1)[:, None]                   # (B, n+1)
-    count = np.maximum(listens.sum(axis=1), 1)
-    obs[..., 17] = (rate @ listens.T) / count
+            np.divide(np.multiply(obs[..., 0], gc), base.thresholds(sim), out=obs[..., 12])
+    ages = np.add(age[:, None, :], oldest_fill)                              # (B, i, j)
+    oldest = obs[..., 15]
+    np.maximum.reduce(ages, axis=2, out=oldest)
+    np.maximum(oldest, 0.0, out=oldest)       # ages are >= 0; who hears nobody: 0
+    np.add(age[:, None, :], newest_fill, out=ages)
+    newest = obs[..., 16]
+    np.minimum.reduce(ages, axis=2, out=newest)
+    np.minimum(newest, newest_cap, out=newest)
+    stats = sim.stats
+    rate = stats.events / np.maximum(sim.steps, 1)[:, None]                 # (B, n+1)
+    np.divide(rate @ listens_t, count, out=obs[..., 17])
     if sim.any_diverged:
         np.nan_to_num(obs, copy=False, nan=0.0, posinf=OBS_CLIP, neginf=-OBS_CLIP)
-    out = np.empty(obs.shape, dtype=np.float32)
-    np.clip(obs, -OBS_CLIP, OBS_CLIP, out=out, casting="same_kind")
-    return out
-
+    # np.clip's wrapper costs more than the clipping; NaN stays NaN either way
+    np.maximum(obs, -OBS_CLIP, out=obs)
+    np.minimum(obs, OBS_CLIP, out=obs)
+    return obs.astype(np.float32)

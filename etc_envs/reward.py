@@ -105,8 +105,8 @@ class Reward:
         if self.needs_twin and not sim.twin:
             raise RuntimeError(f"objective {self.objective!r} needs the ideal-communication "
                                "twin: build the simulator with twin=True")
-        sent = result.sent.astype(float)
-        scale = sim.dt / sim.length_scale
+        params = sim.params
+        scale = params.dt / params.length_scale
         price = self.price
         if self.mode == "team":
             if self.objective == "tracking":
@@ -115,11 +115,18 @@ class Reward:
                 err = result.disagreement - result.ideal_disagreement
             else:
                 err = result.comm_error
+            n1 = sim.n + 1
+            # the agents' mean as np.mean computes it (sum, then divide), without its
+            # overhead; the sum of 0/1 floats is the (exact) count of senders
+            count = np.add.reduce(result.sent, axis=1)
             if sim.any_diverged:
-                err = _capped(err, sim.length_scale)
-            # the agents' mean as np.mean computes it (sum, then divide), without its overhead
-            r = -(err * scale + price * (np.add.reduce(sent, axis=1) / (sim.n + 1)))
-            return np.repeat(r[:, None], sim.n + 1, axis=1)
+                err = _capped(err, params.length_scale)
+            elif err.shape[0] == 1:   # one team: the same float64 arithmetic on scalars
+                r0 = -(float(err[0]) * scale + price * (int(count[0]) / n1))
+                return np.full((1, n1), r0)
+            r = -(err * scale + price * (count / n1))
+            return np.repeat(r[:, None], n1, axis=1)
+        sent = result.sent.astype(float)
         if self.objective == "tracking":
             per = sim.follower_disagreement()
         else:
@@ -130,7 +137,7 @@ class Reward:
             else:
                 per = np.linalg.norm(sim.x - ideal, axis=-1)
         if sim.any_diverged:
-            per = _capped(per, sim.length_scale)
+            per = _capped(per, params.length_scale)
         per = per * scale
         access = sim.topology.leader_access
         leader = (per * access).sum(axis=1) / access.sum()

@@ -29,6 +29,10 @@ __all__ = ["LeaderFollowerParallelEnv", "parallel_env", "raw_env", "env", "LEGAC
 #: Agent names of earlier versions and the names that replaced them.
 LEGACY_AGENT_NAMES: dict[str, str] = {"leader": "leader_0"}
 
+#: Action types the fast check of :meth:`LeaderFollowerParallelEnv.step` takes as they are.
+_PLAIN_TYPES = frozenset({int, bool})
+_BITS = frozenset({0, 1})
+
 ObsDict = dict[str, np.ndarray]
 InfoDict = dict[str, dict[str, Any]]
 
@@ -225,12 +229,15 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
         """
         if not self.agents:
             raise RuntimeError("the episode is over: call reset() before step()")
-        if len(actions) != len(self.agents) or not all(a in actions for a in self.agents):
+        try:   # every live agent is every possible agent (they leave all at once)
+            values = [actions[a] for a in self.agents]
+        except (KeyError, TypeError):
+            values = None
+        if values is None or len(actions) != len(values):
             missing = [a for a in self.agents if a not in actions]
             unknown = [a for a in actions if a not in self.agents]
             raise ValueError(f"actions must cover exactly the live agents: missing {missing}, "
                              f"unknown {unknown}")
-        values = [actions[a] for a in self.possible_agents]
         if self.task.action.continuous:
             # not cast to float here: the action's send_mask refuses complex or text dtypes
             values = [np.asarray(v).reshape(-1) for v in values]
@@ -239,7 +246,9 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
             send = send_mask(self.task, self.sim, np.concatenate(values)[None],
                              (1, len(self.possible_agents)))
             return self._advance(send)
-        try:   # the common case, plain 0/1 scalars, without numpy's per-call overhead
+        if _PLAIN_TYPES.issuperset(map(type, values)) and _BITS.issuperset(values):
+            return self._advance(np.array([values], dtype=bool))   # plain ints / bools
+        try:   # other 0/1 scalars, without numpy's per-call overhead
             ok = all(v == 0 or v == 1 for v in values) and not any(
                 isinstance(v, (str, bytes, np.ndarray, complex, np.complexfloating))
                 for v in values)   # 1+0j == 1: the slow path refuses it by dtype
@@ -284,14 +293,22 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
         else:
             sent, forced = result.sent[0].tolist(), result.forced[0].tolist()
             dis = float(result.disagreement[0])
-            messages = {key: int(getattr(result, key)[0]) for key in MESSAGE_KEYS}
+            messages = {"messages_sent": int(result.messages_sent[0]),
+                        "messages_dropped": int(result.messages_dropped[0]),
+                        "messages_delivered": int(result.messages_delivered[0])}
         # the same content as step_info (for B = 1), as Python scalars built in one go
-        common = {"disagreement": dis, "t": int(sim.steps[0]) * sim.dt,
-                  "diverged": bool(sim.diverged[0]), **messages}
+        stats = sim.stats
+        common = {"disagreement": dis, "t": int(sim.steps[0]) * sim.params.dt,
+                  "diverged": bool(stats.diverged[0]), **messages}
         if sim.twin:
-            common["comm_error"] = float(sim.comm_error()[0])
-            common["ideal_disagreement"] = float(sim.ideal_disagreement()[0])
-        per = zip(sent, forced, sim.events[0].tolist(), strict=True)
+            if result is not None and result.comm_error is not None:
+                # the step computed them on the state the infos describe
+                comm, ideal = result.comm_error, result.ideal_disagreement
+            else:
+                comm, ideal = sim.comm_error(), sim.ideal_disagreement()
+            common["comm_error"] = float(comm[0])
+            common["ideal_disagreement"] = float(ideal[0])
+        per = zip(sent, forced, stats.events[0].tolist(), strict=True)
         return {a: {"sent": s, "forced": f, "events": e, **common}
                 for a, (s, f, e) in zip(self.possible_agents, per, strict=True)}
 
