@@ -156,3 +156,33 @@ def test_sparse_shape_errors() -> None:
         Topology(sp.csr_array((0, 0)), [], 1.0)
     with pytest.raises(ValueError, match="2-D"):
         Topology(sp.coo_array(np.ones(3)), [1, 1, 1], 1.0)
+
+
+def _loop_dag(n, edge_prob, leader_prob, seed, lo=0.5, hi=5.0):
+    """The original O(n^2) random_dag loop, written out (the draws fixed seeds pin)."""
+    rng = np.random.default_rng(seed)
+    w = np.zeros((n, n))
+    access = np.zeros(n)
+    order = [int(v) for v in rng.permutation(n)]
+    for k in range(1, n):
+        parent = int(rng.integers(k))
+        for p in range(k):
+            if p == parent or rng.random() < edge_prob:
+                w[order[k], order[p]] = float(rng.uniform(lo, hi))
+    access[order[0]] = 1.0
+    for k in order[1:]:
+        if rng.random() < leader_prob:
+            access[k] = 1.0
+    return w, access, rng.random()
+
+
+@pytest.mark.parametrize("n", [1, 2, 7, 40, 150])
+@pytest.mark.parametrize("edge_prob", [0.0, 0.02, 0.3, 0.97, 1.0])
+def test_random_dag_replays_the_loop_bit_for_bit(n: int, edge_prob: float) -> None:
+    for seed in range(3):
+        w, access, after = _loop_dag(n, edge_prob, 0.3, seed)
+        rng = np.random.default_rng(seed)
+        topo = random_dag(n, edge_prob, 0.3, seed=rng)
+        assert topo.weights.tobytes() == w.tobytes()
+        assert topo.leader_access.tobytes() == access.tobytes()
+        assert rng.random() == after  # the generator left where the loop leaves it

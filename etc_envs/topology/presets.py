@@ -5,6 +5,12 @@ The generators (:func:`chain`, :func:`star`, :func:`tree`, :func:`random_dag`,
 :func:`random_digraph`) share one builder, :class:`_Builder`, that validates their common
 arguments and draws edge weights uniformly from ``weight_range``; every generated graph is
 reached by the leader.
+
+Sparse: the generators build the sparse weight matrix directly (nothing of size (n, n)).
+:func:`random_dag` and :func:`random_digraph` replay their original per-pair loops with
+:func:`_bernoulli_row`, which draws the same random numbers in blocks, so fixed seeds give
+bit-identical graphs; the Python work is per edge, while the generator still produces one
+double per candidate pair (O(n^2) doubles in numpy, about 0.3 s at n = 10,000).
 """
 
 from __future__ import annotations
@@ -155,6 +161,61 @@ def _check_weight_range(weight_range: Any) -> tuple[float, float]:
             f"weight_range must satisfy 0 < low <= high < inf, got {_short(weight_range)}")
     return lo, hi
 
+def _bernoulli_row(rng: np.random.Generator, k: int, prob: float,
+                   forced: int = -1) -> tuple[np.ndarray, np.ndarray]:
+    """Replay, vectorized, the loop that picks edges among ``k`` candidate positions.
+
+    The loop it replays (the generators' original code, whose draws fixed seeds pin)::
+
+        for p in range(k):
+            if p == forced or rng.random() < prob:
+                w = rng.uniform(low, high)  # edge at position p
+
+    A position takes one double (its test) or two (a passed test, then the weight); the
+    forced one takes only its weight. The doubles are drawn in blocks of the fewest the
+    remaining positions can still take, so the generator ends exactly where the loop would;
+    the Python work is per edge, not per position.
+
+    Returns:
+        ``(positions, raw)``: the edge positions in order and the doubles of their weights.
+
+    """
+    hits: list[int] = []
+    raw: list[float] = []
+    p, pending = 0, False  # next position; a passed test still waiting for its weight double
+    while p < k or pending:
+        u = rng.random(k - p + pending)
+        i = 0
+        if pending:
+            raw.append(float(u[0]))
+            i, pending = 1, False
+        cands = np.flatnonzero(u < prob).tolist()
+        ci = 0
+        size = len(u)
+        while i < size:
+            while ci < len(cands) and cands[ci] < i:
+                ci += 1
+            c = cands[ci] if ci < len(cands) else size
+            f = i + (forced - p) if forced >= p else size
+            if f < size and f <= c:  # the forced position comes first: its weight double
+                hits.append(forced)
+                raw.append(float(u[f]))
+                i, p = f + 1, forced + 1
+            elif c < size:  # a passed test at position p + (c - i); its weight is next
+                hits.append(p + (c - i))
+                p += c - i + 1
+                i = c + 1
+                if i < size:
+                    raw.append(float(u[i]))
+                    i += 1
+                else:
+                    pending = True
+            else:  # only failed tests left in this block
+                p += size - i
+                i = size
+    return np.array(hits, dtype=np.int64), np.array(raw, dtype=np.float64)
+
+
 class _Builder:
     """Accumulates random edges (0-based ``src -> dst``) with uniform weights.
 
@@ -185,9 +246,19 @@ class _Builder:
     def hear_leader(self, first: int, others: Sequence[int], prob: float) -> None:
         """``first`` hears the leader; each of ``others`` with probability ``prob``."""
         self.access[first] = 1.0
-        for k in others:
-            if self.rng.random() < prob:
-                self.access[k] = 1.0
+        others = np.asarray(others, dtype=np.int64)
+        # one double per robot, in order: the stream of one ``rng.random()`` call per robot
+        self.access[others[self.rng.random(len(others)) < prob]] = 1.0
+
+    def add_rows(self, dst: int, srcs: np.ndarray, raw: np.ndarray) -> None:
+        """Add edges ``srcs -> dst`` with weights ``low + (high - low) * raw``.
+
+        ``raw`` are doubles of ``rng.random()``: the same numbers ``rng.uniform(low, high)``
+        draws from them (it computes ``low + (high - low) * u``).
+        """
+        for src, w in zip(srcs.tolist(), (self.lo + (self.hi - self.lo) * raw).tolist(),
+                          strict=True):
+            self.edges[dst, src] = w
 
     def matrix(self) -> sp.csr_array:
         """The sparse (n, n) weight matrix of the edges so far."""
@@ -329,14 +400,12 @@ def random_dag(
     """
     b = _Builder(n, seed, weight_range, edge_prob=edge_prob, leader_prob=leader_prob)
     n, (edge_prob, leader_prob) = b.n, b.checked
-    order = [int(v) for v in b.rng.permutation(n)]
+    order = b.rng.permutation(n)
     for k in range(1, n):
-        dst = order[k]
         parent = int(b.rng.integers(k))
-        for p in range(k):
-            if p == parent or b.rng.random() < edge_prob:
-                b.add(order[p], dst)
-    b.hear_leader(order[0], order[1:], leader_prob)
+        hits, raw = _bernoulli_row(b.rng, k, edge_prob, parent)
+        b.add_rows(int(order[k]), order[hits], raw)
+    b.hear_leader(int(order[0]), order[1:], leader_prob)
     return b.build(alpha, f"random-dag-{n}")
 
 
@@ -381,10 +450,16 @@ def random_digraph(
         src = order[int(b.rng.integers(k))]
         b.add(src, order[k])
         tree_edges.append((src, order[k]))
+    tree_srcs: list[list[int]] = [[] for _ in range(n)]
+    for src, dst in tree_edges:
+        tree_srcs[dst].append(src)
     for dst in range(n):
-        for src in range(n):
-            if src != dst and (dst, src) not in b.edges and b.rng.random() < edge_prob:
-                b.add(src, dst)
+        skip = np.zeros(n, dtype=bool)
+        skip[dst] = True
+        skip[tree_srcs[dst]] = True
+        srcs = np.flatnonzero(~skip)  # the pairs that draw a test, in the original order
+        hits, raw = _bernoulli_row(b.rng, len(srcs), edge_prob)
+        b.add_rows(dst, srcs[hits], raw)
     b.hear_leader(order[0], order[1:], leader_prob)
     if n >= 2:
         if _acyclic(b.matrix()):
