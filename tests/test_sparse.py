@@ -176,3 +176,69 @@ def _array_sizes(obj, seen=None):
     elif hasattr(obj, "__dict__") and type(obj).__module__.startswith("etc_envs"):
         yield from _array_sizes(vars(obj), seen)
     yield 0
+
+
+# ------------------------------------------------------------ baselines and adapters
+# σ of the relative rules is not a multiple of dt: on a single integrator a robot whose
+# neighbours hold has ‖e_i‖ = (t − t_i)‖z_i‖, so ‖e_i‖ > σ‖z_i‖ is t − t_i > σ, an exact tie
+# at σ = k·dt that rounding (different on the two paths) breaks either way.
+SPECS = ["etc", "periodic:0.05", "always", "relative:0.2937", "random:0.5",
+         "mixed:0.2937,0.01", "dynamic:0.3,0.5,2.0", "predictive:0.02", "lookahead:2:etc"]
+
+
+@pytest.mark.parametrize("spec", SPECS)
+def test_every_baseline_gives_the_same_evaluation_on_both_paths(spec):
+    from etc_envs.baselines.spec import parse_policy
+
+    from etc_envs.experiments.metrics import evaluate
+
+    # the limit plans by snapshots and trial rollouts every step: a short episode
+    horizon = 0.03 if spec.startswith("lookahead") else 0.4
+    sc = make_scenario("random-dag", n=8, topology_seed=5).with_horizon(horizon)
+    dense, sparse = (evaluate(sc.with_params(matrix=m), parse_policy(spec), episodes=3,
+                              seed=2) for m in ("dense", "sparse"))
+    assert dense.keys() == sparse.keys()
+    for key, value in dense.items():
+        if isinstance(value, float):
+            assert sparse[key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
+        elif isinstance(value, (int, bool, str)):
+            assert sparse[key] == value, key
+
+
+def test_the_adapters_run_on_the_sparse_path():
+    """PettingZoo, Gymnasium and the SB3 VecEnv see the same numbers on either path."""
+    from etc_envs.envs.gym_env import LeaderFollowerEnv
+    from etc_envs.envs.leader_follower_v0 import parallel_env
+    from etc_envs.envs.sb3_vec_env import TriggerVecEnv
+    from etc_envs.task import TaskSpec
+
+    base = make_scenario("random-dag", n=6, topology_seed=4).with_horizon(0.2)
+    tasks = [TaskSpec(scenario=base.with_params(matrix=m)) for m in ("dense", "sparse")]
+    envs = [parallel_env(task=t) for t in tasks]
+    assert envs[1].sim.sparse and not envs[0].sim.sparse
+    obs = [e.reset(seed=3)[0] for e in envs]
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        for a in obs[0]:
+            np.testing.assert_allclose(obs[1][a], obs[0][a], rtol=0, atol=1e-10)
+        act = {a: int(rng.integers(0, 2)) for a in envs[0].agents}
+        out = [e.step(act) for e in envs]
+        obs = [o[0] for o in out]
+        for a in out[0][1]:
+            assert out[1][1][a] == pytest.approx(out[0][1][a], rel=1e-9, abs=1e-12)
+        if not envs[0].agents:
+            break
+    gyms = [LeaderFollowerEnv(task=t) for t in tasks]
+    o = [g.reset(seed=1)[0] for g in gyms]
+    np.testing.assert_allclose(o[1], o[0], rtol=0, atol=1e-10)
+    action = gyms[0].action_space.sample()
+    steps = [g.step(action) for g in gyms]
+    np.testing.assert_allclose(steps[1][0], steps[0][0], rtol=0, atol=1e-10)
+    assert steps[1][1] == pytest.approx(steps[0][1], rel=1e-9, abs=1e-12)
+    venvs = [TriggerVecEnv(t.scenario, teams=2, seed=0) for t in tasks]
+    o = [v.reset() for v in venvs]
+    np.testing.assert_allclose(o[1], o[0], rtol=0, atol=1e-10)
+    acts = rng.integers(0, 2, venvs[0].num_envs)
+    steps = [v.step(acts) for v in venvs]
+    np.testing.assert_allclose(steps[1][1], steps[0][1], rtol=1e-9, atol=1e-12)
+    assert venvs[1].sims[0].sparse and not venvs[0].sims[0].sparse
