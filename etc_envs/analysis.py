@@ -28,6 +28,13 @@ strongly connected components (``H`` is block triangular in their order, so a DA
 eigenvalues are its diagonal). A 4096-robot chain is analysed in well under a second; a
 single strongly connected component of thousands of robots still needs a dense
 eigen-decomposition of that block.
+
+**Sparse input.** Every function taking ``H`` (or ``A``) also takes a ``scipy.sparse`` matrix.
+Up to :data:`DENSE_MAX` robots it is made dense and analysed exactly as a dense one; above, it
+stays sparse throughout (``splu`` solves, Lanczos or banded eigenvalues, the spectrum by
+components), so nothing of size (n, n) is built: :func:`analyze` and the scenarios take a
+:class:`~etc_envs.topology.Topology`'s ``pinned_laplacian_csr`` above ``DENSE_MAX``, and a
+10,000-robot DAG is analysed in seconds.
 """
 
 from __future__ import annotations
@@ -60,6 +67,7 @@ __all__ = [
     "log_norm",
     "norm_A",
     "paper_bound",
+    "pinned_matrix",
     "reference_speed_bound",
     "settling_constant",
     "system_matrix",
@@ -70,8 +78,27 @@ __all__ = [
 NormName = Literal["1", "2", "inf"]
 
 
-def _square(M: ArrayLike, name: str = "matrix") -> np.ndarray:
-    """Return ``M`` as a finite square float array or raise ``ValueError``."""
+def _square(M: ArrayLike, name: str = "matrix") -> Any:
+    """Return ``M`` as a finite square float array or raise ``ValueError``.
+
+    A ``scipy.sparse`` ``M`` is made dense up to :data:`DENSE_MAX` rows and kept sparse (a
+    canonical ``csr_matrix``) above.
+    """
+    import scipy.sparse as sp
+
+    if sp.issparse(M):
+        shape = tuple(M.shape)
+        if len(shape) != 2 or shape[0] != shape[1]:
+            raise ValueError(f"{name} must be a square 2-D matrix, got shape {shape}")
+        if shape[0] <= DENSE_MAX:
+            M = M.toarray()
+        else:
+            csr = sp.csr_matrix(M, dtype=float, copy=True)
+            csr.sum_duplicates()
+            if not np.all(np.isfinite(csr.data)):
+                raise ValueError(f"{name} must have finite entries")
+            csr.eliminate_zeros()
+            return csr
     arr = np.asarray(M, dtype=float)
     if arr.ndim != 2 or arr.shape[0] != arr.shape[1]:
         raise ValueError(f"{name} must be a square 2-D matrix, got shape {arr.shape}")
@@ -100,6 +127,8 @@ def _operator(a: np.ndarray) -> Any:
     """``a`` as a CSR matrix when it is sparse enough to gain from it, else ``a`` itself."""
     import scipy.sparse as sp
 
+    if sp.issparse(a):
+        return sp.csr_matrix(a)
     nnz = int(np.count_nonzero(a))
     return sp.csr_matrix(a) if nnz <= _SPARSE_DENSITY * a.size else a
 
@@ -204,23 +233,33 @@ def spectrum(H: ArrayLike) -> np.ndarray:
         The ``n`` eigenvalues as a complex array (in no particular order).
 
     """
+    import scipy.sparse as sp
     from scipy.sparse import csr_matrix
     from scipy.sparse.csgraph import connected_components
 
     h = _square(H, "H")
-    off = h != 0.0
-    np.fill_diagonal(off, False)
+    if sp.issparse(h):
+        coo = h.tocoo()
+        keep = (coo.row != coo.col) & (coo.data != 0.0)
+        off = csr_matrix((np.ones(int(keep.sum()), dtype=bool), (coo.row[keep], coo.col[keep])),
+                         shape=h.shape)
+        diagonal = h.diagonal()
+    else:
+        off = h != 0.0
+        np.fill_diagonal(off, False)
+        diagonal = np.diag(h)
     count, labels = connected_components(csr_matrix(off), directed=True, connection="strong")
     sizes = np.bincount(labels, minlength=count)
     single = sizes[labels] == 1
-    parts = [np.diag(h)[single].astype(complex)]
+    parts = [diagonal[single].astype(complex)]
     order = np.argsort(labels, kind="stable")
     bounds = np.cumsum(sizes)
     start = 0
     for comp, stop in enumerate(bounds):
         if sizes[comp] > 1:
             idx = order[start:stop]
-            parts.append(np.linalg.eigvals(h[np.ix_(idx, idx)]).astype(complex))
+            block = h[idx][:, idx].toarray() if sp.issparse(h) else h[np.ix_(idx, idx)]
+            parts.append(np.linalg.eigvals(block).astype(complex))
         start = stop
     return np.concatenate(parts)
 
@@ -299,7 +338,12 @@ def system_matrix(H: ArrayLike, dim: int = 2) -> np.ndarray:
     """
     if int(dim) != dim or dim < 1:
         raise ValueError(f"dim must be a positive integer, got {dim}")
-    return -np.kron(_square(H, "H"), np.eye(int(dim)))
+    h = _square(H, "H")
+    if not isinstance(h, np.ndarray):
+        import scipy.sparse as sp
+
+        return -sp.kron(h, sp.eye(int(dim)), format="csr")
+    return -np.kron(h, np.eye(int(dim)))
 
 
 def _norm_kind(norm: NormName | int | float) -> str:
@@ -344,6 +388,13 @@ def log_norm(A: ArrayLike, norm: NormName | int | float = "2") -> float:
             if not isinstance(op, np.ndarray):  # sparse: the symmetric part stays sparse
                 return _sym_extreme(((op + op.T) * 0.5).tocsr(), largest=True)
         return _sym_extreme(0.5 * (a + a.T), largest=True)
+    if not isinstance(a, np.ndarray):  # sparse (above DENSE_MAX): sums over the nonzeros
+        coo = a.tocoo()
+        keep = coo.row != coo.col
+        size = a.shape[0]
+        axis_of = coo.col if kind == "1" else coo.row
+        sums = np.bincount(axis_of[keep], weights=np.abs(coo.data[keep]), minlength=size)
+        return float(np.max(a.diagonal() + sums))
     diag = np.diag(a)
     off = np.abs(a) - np.diag(np.abs(diag))
     if kind == "1":
@@ -407,7 +458,20 @@ def is_nonsingular_m_matrix(H: ArrayLike, tol: float = 1e-12) -> bool:
         or non-finite input).
 
     """
-    h = np.asarray(H, dtype=float)
+    import scipy.sparse as sp
+
+    if sp.issparse(H) and H.ndim == 2 and H.shape[0] == H.shape[1] and H.shape[0] > DENSE_MAX:
+        try:
+            hs = _square(H, "H")
+        except ValueError:
+            return False
+        vals = hs.data
+        scale = max(1.0, float(np.max(vals, initial=0.0)), float(-np.min(vals, initial=0.0)))
+        coo = hs.tocoo()
+        if np.any((coo.row != coo.col) & (coo.data > tol * scale)):
+            return False
+        return bool(np.min(spectrum(hs).real) > tol * scale)
+    h = H.toarray() if sp.issparse(H) else np.asarray(H, dtype=float)
     if h.ndim != 2 or h.shape[0] != h.shape[1] or h.size == 0 or not np.all(np.isfinite(h)):
         return False
     scale = max(1.0, float(np.max(h)), float(-np.min(h)))  # max(1, max|H|), no temporaries
@@ -895,11 +959,11 @@ def analyze(
         ValueError: If no certificate exists (a robot the leader cannot reach).
 
     """
-    H = topology.pinned_laplacian
+    n = int(topology.n)
+    H = pinned_matrix(topology)
     if callable(H):
         H = H()
     h = _square(H, "pinned_laplacian")
-    n = int(topology.n)
     if h.shape[0] != n:
         raise ValueError(f"pinned_laplacian has shape {h.shape}, expected ({n}, {n})")
     alpha = float(topology.alpha)
@@ -938,9 +1002,31 @@ def analyze(
     )
 
 
+def pinned_matrix(topology: Any) -> Any:
+    """The ``H = L + alpha*M`` of ``topology`` to analyse, sparse for large teams.
+
+    Its ``pinned_laplacian_csr`` (a :class:`~etc_envs.topology.Topology` has one) above
+    :data:`DENSE_MAX` robots, else the dense ``pinned_laplacian`` (as always), so small
+    graphs give bit-for-bit the results they gave before.
+
+    Args:
+        topology: A Topology, or any object with ``.n`` and ``.pinned_laplacian``.
+
+    Returns:
+        A ``scipy.sparse`` matrix or a dense array (or the ``pinned_laplacian`` method).
+
+    """
+    sparse = getattr(topology, "pinned_laplacian_csr", None)
+    if sparse is not None and int(topology.n) > DENSE_MAX:
+        return sparse
+    return topology.pinned_laplacian
+
+
 def _all_reachable(topology: Any) -> bool | None:
     """Whether the leader reaches every robot of ``topology`` (``None`` if it cannot say)."""
-    weights = getattr(topology, "weights", None)
+    weights = getattr(topology, "weights_csr", None)
+    if weights is None:
+        weights = getattr(topology, "weights", None)
     access = getattr(topology, "leader_access", None)
     if weights is None or access is None:
         return None

@@ -158,7 +158,7 @@ class Scenario:
     def certificate(self) -> analysis.Certificate:
         """Stability certificate of the scenario's graph (2-norm or diagonal)."""
         # a Topology is validated: the leader reaches every robot
-        return analysis.certificate(self.topology.pinned_laplacian, reachable=True)
+        return analysis.certificate(analysis.pinned_matrix(self.topology), reachable=True)
 
     @property
     def threshold(self) -> ExponentialThreshold:
@@ -182,7 +182,7 @@ class Scenario:
 
     def euler_stability(self) -> analysis.EulerStability:
         """Forward-Euler stability of the always-broadcasting loop at this scenario's ``dt``."""
-        return analysis.euler_stability(self.topology.pinned_laplacian, self.dt)
+        return analysis.euler_stability(analysis.pinned_matrix(self.topology), self.dt)
 
     def bounds(self, t: np.ndarray, delta0: float, overshoot: float = 0.0,
                threshold: ExponentialThreshold | None = None
@@ -436,7 +436,7 @@ def _noisy_team(sigma: float = NOISY_TEAM_SIGMA) -> Scenario:
 def _large_dag(n: int = 100, topology_seed: int = 0, alpha: float = 2.0,
                max_speed: float = 0.4, edge_prob: float | None = None,
                leader_prob: float = 0.05) -> Scenario:
-    _check_dag_parameters("large-dag", n, topology_seed, 2, 1000)
+    _check_dag_parameters("large-dag", n, topology_seed, 2, 10_000)
     # about one extra in-edge per robot on average beyond its tree parent
     edge_prob = 2.0 / n if edge_prob is None else edge_prob
     topo = random_dag(int(n), seed=int(topology_seed), alpha=alpha, edge_prob=edge_prob,

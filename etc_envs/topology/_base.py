@@ -20,7 +20,7 @@ from etc_envs.checks import is_integer, is_real
 #: Largest follower count the readers and generators accept. A topology is stored sparse, so
 #: no dense (n, n) matrix is needed (at this size one would take 2 GiB); the limit keeps the
 #: JSON files, the generators and the sparse analyses (:mod:`etc_envs.analysis`) in seconds.
-MAX_ROBOTS = 4096
+MAX_ROBOTS = 16_384
 #: Largest edge weight and leader gain alpha. Gains beyond this are numerically meaningless
 #: (the control law is integrated with a step dt >= 1e-6 s) and keep every derived quantity
 #: (L + alpha M, its symmetric part, norms, K, epsilon) far from floating-point overflow.
