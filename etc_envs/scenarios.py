@@ -29,8 +29,10 @@ deviation from ideal communication (``comm_error``, see
 * ``noisy-team``: paper-sim-all with Wiener disturbances of σ_w = 0.05 m/√s on every
   follower's motion (``x ← x + σ_w √dt ξ`` per step, from a generator of their own): the
   sampling errors grow without the robots' own commands, and so does the need to broadcast.
-* ``large-dag``: a seeded sparse random rooted DAG of ``n`` robots (default 100, in-degree
-  about 2, 5 % hear the leader), random smooth reference at up to 0.4 m/s, dt = 10 ms.
+* ``large-dag``: a seeded sparse random rooted DAG of ``n`` robots (default 100, 2 to 10,000;
+  in-degree about 2, 5 % hear the leader), random smooth reference at up to 0.4 m/s,
+  dt = 10 ms. The graph is built sparse (no (n, n) matrix; a second at n = 10,000) and its
+  analysis runs on the sparse ``H`` above :data:`etc_envs.analysis.DENSE_MAX` robots.
 
 The paper's trigger is ``g(t) = c0 + c1·exp(μ(A)·t)``. The scenarios compute ``μ`` from the
 graph (``μ₂`` when negative, else the diagonal certificate's μ), so ``g`` decays at the rate
