@@ -246,3 +246,41 @@ def test_observe_matches_the_reference_on_batches_and_after_divergence(b):
     assert sim.any_diverged
     for rule in (None, base):
         _same(observe(sim, rule), reference_observe(sim, rule), "diverged observe")
+
+
+# ----------------------------------------------------------------------- the core at B = 1
+def reference_disagreement(sim, pos):
+    """``Simulator._disagreement_of`` as it was: transposed to (B, n, 2), then summed."""
+    work = np.subtract(pos[1:], sim.leader_position())
+    d = np.empty((sim.num_envs, sim.n, 2))
+    d.view(np.complex128)[..., 0] = work.view(np.complex128)[..., 0].T
+    return np.sqrt(np.einsum("bij,bij->b", d, d))
+
+
+@pytest.mark.parametrize("safety", [None, 0.012])
+def test_one_team_core_matches_the_plain_formulas(safety):
+    """At B = 1 the core's shortcuts (no transposition, no divmod) change no bit."""
+    from test_speed_equivalence import PlainCore
+
+    sc = make_scenario("random-dag", n=10, topology_seed=0)
+    sim = sc.make_simulator(num_envs=1, seed=3, safety_threshold=safety, twin=True)
+    plain = PlainCore(sim)
+    masks = np.random.default_rng(11)
+    for k in range(300):
+        send = masks.uniform(size=(1, sim.n + 1)) >= 0.6
+        res = sim.step(send)
+        sent, forced, dis, msgs = plain.step(send)
+        _same(res.sent, sent, "sent")
+        _same(res.forced, forced, "forced")
+        _same(res.disagreement, reference_disagreement(sim, sim.agent_major_positions),
+              f"step {k} disagreement")
+        _same(res.ideal_disagreement,
+              reference_disagreement(sim, sim._twin.pos), f"step {k} ideal")
+        np.testing.assert_array_equal(res.messages_sent, msgs[0])
+        for key in ("x", "x_hat", "leader_hat", "u", "events", "forced_events", "t",
+                    "min_inter_event", "max_hold_ratio", "max_follower_speed",
+                    "disagreement_integral", "last_event"):
+            # PlainCore's own formulas agree to 1e-12 (in practice bit for bit)
+            np.testing.assert_allclose(getattr(sim, key), getattr(plain, key), rtol=1e-12,
+                                       atol=0.0, err_msg=f"step {k}: {key}")
+    assert sim.events.sum() > 0

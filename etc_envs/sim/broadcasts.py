@@ -142,8 +142,12 @@ class Broadcasts:
         # scatter / gather on these beats masked updates (np.copyto(where=...)) by far
         b = send.shape[0]
         flat = np.flatnonzero(send)
-        env, agent = np.divmod(flat, self.n + 1)
-        major = agent * b + env
+        if b == 1:   # one team: both orders are the agent index
+            env, agent = np.zeros_like(flat), flat
+            major = flat
+        else:
+            env, agent = np.divmod(flat, self.n + 1)
+            major = agent * b + env
         # each (x, y) pair moved as one complex128, bit for bit
         xh = self.values.view(np.complex128).reshape(-1)
         xh[major] = measured.view(np.complex128).reshape(-1)[major]

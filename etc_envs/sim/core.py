@@ -429,7 +429,7 @@ class Simulator:
 
     def _measure(self, indices: np.ndarray | None = None, rng: Any = None) -> None:
         """Draw position measurements ``x̃ = x + N(0, σ²)`` for ``indices`` (all: ``None``)."""
-        if not self.position_noise.any():
+        if not np.count_nonzero(self.position_noise):   # (.any() costs more on one team)
             self._meas, self._meas_view = self._pos, self._x_view
             if self._twin is not None:
                 self._twin.measure(None, None)
@@ -480,7 +480,10 @@ class Simulator:
         d = self._dis_buf
         # δ in the agent-major layout, then transposed to (B, n, 2) as complex pairs (fast)
         np.subtract(pos[1:], self._leader_now(), out=self._work_n)
-        d.view(np.complex128)[..., 0] = self._work_n.view(np.complex128)[..., 0].T
+        if self.num_envs == 1:   # (n, 1, 2) is (1, n, 2) in memory: the same bytes
+            d = self._work_n.reshape(1, self.n, 2)
+        else:
+            d.view(np.complex128)[..., 0] = self._work_n.view(np.complex128)[..., 0].T
         return np.sqrt(np.einsum("bij,bij->b", d, d))
 
     def ideal_disagreement(self) -> np.ndarray:

@@ -111,7 +111,7 @@ class EpisodeStats:
         # max_i ‖e_i‖/g = (max_i ‖e_i‖)/g exactly: rounding is monotonic
         work[...] = err.T
         work.reshape(-1)[senders] = 0.0
-        ratio = work.max(axis=0)
+        ratio = np.maximum.reduce(work, axis=0)   # work.max(axis=0) without its wrapper
         ratio /= g
         np.maximum(self.max_hold_ratio, ratio, out=self.max_hold_ratio)
 
@@ -122,7 +122,7 @@ class EpisodeStats:
         """
         np.multiply(u, u, out=work)
         np.add(work[..., 0], work[..., 1], out=sq)
-        speed = sq.max(axis=0)
+        speed = np.maximum.reduce(sq, axis=0)
         np.sqrt(speed, out=speed)   # max_i ‖u_i‖ = sqrt(max_i ‖u_i‖²) exactly
         np.maximum(self.max_follower_speed, speed, out=self.max_follower_speed)
 
