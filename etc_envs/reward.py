@@ -123,7 +123,9 @@ class Reward:
                 err = _capped(err, params.length_scale)
             elif err.shape[0] == 1:   # one team: the same float64 arithmetic on scalars
                 r0 = -(float(err[0]) * scale + price * (int(count[0]) / n1))
-                return np.full((1, n1), r0)
+                out = np.empty((1, n1))
+                out.fill(r0)
+                return out
             r = -(err * scale + price * (count / n1))
             return np.repeat(r[:, None], n1, axis=1)
         sent = result.sent.astype(float)

@@ -300,7 +300,7 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
         stats = sim.stats
         common = {"disagreement": dis, "t": int(sim.steps[0]) * sim.params.dt,
                   "diverged": bool(stats.diverged[0]), **messages}
-        if sim.twin:
+        if sim.params.twin:
             if result is not None and result.comm_error is not None:
                 # the step computed them on the state the infos describe
                 comm, ideal = result.comm_error, result.ideal_disagreement

@@ -143,7 +143,7 @@ class Broadcasts:
         b = send.shape[0]
         flat = np.flatnonzero(send)
         if b == 1:   # one team: both orders are the agent index
-            env, agent = np.zeros_like(flat), flat
+            env, agent = np.zeros(flat.size, dtype=flat.dtype), flat
             major = flat
         else:
             env, agent = np.divmod(flat, self.n + 1)
