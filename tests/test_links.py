@@ -214,9 +214,11 @@ def test_first_order_hold_extrapolates_a_constant_velocity_leader() -> None:
     # the reset broadcast carries ẋ_L(0): the extrapolation is exact, the leader never sends
     assert foh.events[0, 0] == 0 < zoh.events[0, 0]
     np.testing.assert_allclose(foh.sampling_error()[:, 0], 0.0, atol=1e-12)
-    leader_copy = foh.links.received(foh.t)[0, foh.topology.leader_access > 0, 0]
-    np.testing.assert_allclose(leader_copy, np.broadcast_to(foh.leader_position()[0],
-                                                            leader_copy.shape), atol=1e-12)
+    # links that deliver every message at once keep no per-receiver copies: every receiver
+    # extrapolates the shared broadcast, x̂_L + v_L·(t − t_L)
+    assert not foh.links.copies and foh.links.value.size == 0
+    heard = foh.leader_hat + foh.broadcasts.extrapolation(foh.t)[:, 0]
+    np.testing.assert_allclose(heard, foh.leader_position(), atol=1e-12)
 
 
 @pytest.mark.parametrize("links", [{}, {"loss": 0.3}, {"delay": 2},

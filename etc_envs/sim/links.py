@@ -120,7 +120,8 @@ class Links:
 
     Attributes:
         loss: per-environment loss probability ``(B,)`` (randomization may change rows).
-        value: receiver copies ``x̂_j^(i)``, ``(B, n, n+1, 2)`` (only listening edges matter).
+        value: receiver copies ``x̂_j^(i)``, ``(B, n, n+1, 2)`` (only listening edges matter;
+            empty, ``(B, 0, 0, 2)``, unless :attr:`copies`).
         velocity: sent velocities ``v_j`` of those copies (first-order hold), same shape.
         sent_time: broadcast times ``t_j`` of those copies, ``(B, n, n+1)``.
         stamp: step index at which each copy was broadcast (``-1``: the reset broadcast).
@@ -143,23 +144,26 @@ class Links:
         self.edges = self.gains > 0
         #: listening edges per sender ``(n+1,)``: messages one broadcast of agent j costs.
         self.listeners = self.edges.sum(axis=0).astype(np.int64)
-        b, n = int(num_envs), topology.n
+        b = int(num_envs)
+        # receivers' copies (B, n, n+1, ...) only where receivers can disagree; ideal links
+        # keep empty ones (a 10,000-robot team's would be 1.6 GB per environment)
+        n, m = (topology.n, topology.n + 1) if self.copies else (0, 0)
         slots = config.delay + 1
         self.loss = np.full(b, config.loss)
-        self.value = np.zeros((b, n, n + 1, 2))
-        self.velocity = np.zeros((b, n, n + 1, 2))
-        self.sent_time = np.zeros((b, n, n + 1))
-        self.stamp = np.full((b, n, n + 1), -1, dtype=np.int64)
+        self.value = np.zeros((b, n, m, 2))
+        self.velocity = np.zeros((b, n, m, 2))
+        self.sent_time = np.zeros((b, n, m))
+        self.stamp = np.full((b, n, m), -1, dtype=np.int64)
         self.ignored = np.zeros(b, dtype=np.int64)
         # ring buffer of messages in flight, slot = arrival step mod (delay + 1); at most one
         # (the newest) message per slot and edge is kept, ``_count`` keeps the tally
-        self._value = np.zeros((b, slots, n, n + 1, 2))
-        self._velocity = np.zeros((b, slots, n, n + 1, 2))
-        self._time = np.zeros((b, slots, n, n + 1))
-        self._stamp = np.full((b, slots, n, n + 1), -1, dtype=np.int64)
-        self._count = np.zeros((b, slots, n, n + 1), dtype=np.int64)
-        self.estimate = np.zeros((b, n, n + 1, 2)) if estimates else None
-        self._estimate = np.zeros((b, slots, n, n + 1, 2)) if estimates else None
+        self._value = np.zeros((b, slots, n, m, 2))
+        self._velocity = np.zeros((b, slots, n, m, 2))
+        self._time = np.zeros((b, slots, n, m))
+        self._stamp = np.full((b, slots, n, m), -1, dtype=np.int64)
+        self._count = np.zeros((b, slots, n, m), dtype=np.int64)
+        self.estimate = np.zeros((b, n, m, 2)) if estimates else None
+        self._estimate = np.zeros((b, slots, n, m, 2)) if estimates else None
 
     def set_loss(self, indices: np.ndarray, loss: np.ndarray) -> None:
         """Set the loss probability of environments ``indices`` (each in ``[0, 1)``).
@@ -186,6 +190,8 @@ class Links:
             estimates: every agent's leader-velocity estimate ``(m, n+1, 2)`` (when the
                 links carry estimates).
         """
+        if not self.copies:
+            return
         if self.estimate is not None and estimates is not None:
             self.estimate[indices] = estimates[:, None]
         self.value[indices] = values[:, None]
