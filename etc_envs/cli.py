@@ -22,9 +22,11 @@ Subcommands (JSON keys are a public contract: ARCHITECTURE.md, "Public contracts
   (:mod:`etc_envs.experiments.robustness`).
 * ``benchmark --out DIR [--scenario NAME ...] [--policy [LABEL=]SPEC ...] [--episodes N]
   [--limit auto|on|off] [--limit-episodes N] [--limit-horizon S] [--limit-lookahead S]
-  [--tune-episodes N] [--family NAME ...] [--quick]``: every trigger family tuned on
-  training seeds, the policies compared with them on ``comm_error`` held out
-  (:mod:`etc_envs.experiments.benchmark`).
+  [--tune-episodes N] [--family NAME ...] [--param KEY=VALUE ...] [--quick]
+  [--ray [--address ADDR] [--num-cpus N]]``: every trigger family tuned on training seeds,
+  the policies compared with them on ``comm_error`` held out
+  (:mod:`etc_envs.experiments.benchmark`); ``--ray`` spreads the work over Ray tasks, with
+  the same ``pareto.csv`` (:mod:`etc_envs.experiments.benchmark_tasks`).
 * ``train [FLAGS]`` and ``sweep [FLAGS]``: the main job and a Ray Tune sweep, exactly
   ``python train.py`` and ``python sweep.py`` of a checkout (:mod:`etc_envs.main_job`,
   :mod:`etc_envs.sweep`; their flags are :class:`etc_envs.training.Config`'s, ``etc-envs
@@ -297,6 +299,21 @@ def build_parser() -> argparse.ArgumentParser:
                          help="their length in seconds (default: 5)")
     p_bench.add_argument("--limit-lookahead", type=_positive_float, default=0.1, metavar="S",
                          help="the limit's lookahead H in seconds (default: 0.1)")
+    p_bench.add_argument("--param", type=_param, action="append", default=[],
+                         metavar="KEY=VALUE",
+                         help="scenario parameter of every --scenario, repeatable (random-dag "
+                              "and large-dag: n, topology_seed, alpha, max_speed, edge_prob, "
+                              "leader_prob)")
+    p_bench.add_argument("--ray", action="store_true",
+                         help="spread scenario x family tuning, the limit and the policies "
+                              "over Ray tasks (the ray extra); pareto.csv is the serial run's")
+    p_bench.add_argument("--address", default=None, metavar="ADDR",
+                         help="with --ray: a running Ray cluster, auto, HOST:PORT or "
+                              "ray://HOST:PORT (default: a local instance of this machine's "
+                              "CPUs)")
+    p_bench.add_argument("--num-cpus", type=_positive_int, default=None, metavar="N",
+                         help="with --ray and no --address: CPUs of the local Ray instance "
+                              "(default: this machine's)")
     p_bench.add_argument("--progress", action="store_true", help="show progress")
     p_bench.add_argument("--json", action="store_true",
                          help="print one JSON object (the report path and the summary)")
@@ -650,6 +667,12 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
     if out.exists() and not out.is_dir():
         raise CLIError(f"argument --out: {out} exists and is not a folder")
     _check_dir(args.out, "the benchmark")
+    _check_ray_flags(args)
+    params: dict[str, int | float] = {}
+    for key, value in args.param:
+        if key in params:
+            raise CLIError(f"argument --param: {_q(key)} given twice")
+        params[key] = value
     names = args.scenario or ["paper-sim-all", "paper-sim-partial", *COMMUNICATION_SCENARIOS]
     _check_names(names)
     families = args.family or list(FAMILIES)
@@ -664,8 +687,8 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
         if label in policies:
             raise CLIError(f"argument --policy: label {_q(label)} given twice")
         policies[label] = _policy(spec, args.trust_policy_file)  # validated before any work
-    scenarios = [make_scenario(name, horizon=args.horizon) for name in names]
-    with _staged(out, "the benchmark") as tmp:
+    scenarios = [make_scenario(name, horizon=args.horizon, **params) for name in names]
+    with _ray_session(args), _staged(out, "the benchmark") as tmp:
         points, report = run_benchmark(scenarios, tmp, policies=policies, families=families,
                                        tune_episodes=args.tune_episodes,
                                        eval_episodes=args.episodes, quick=args.quick,
@@ -674,7 +697,7 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
                                        limit_episodes=args.limit_episodes,
                                        limit_horizon=args.limit_horizon,
                                        limit_lookahead=args.limit_lookahead,
-                                       progress=args.progress)
+                                       progress=args.progress, ray=args.ray)
     report = _moved(report, tmp, out)
     if args.json:
         summary = json.loads((out / "comparison.json").read_text())
@@ -682,6 +705,55 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
     else:
         print(report)
     return 0
+
+
+def _check_ray_flags(args: argparse.Namespace) -> None:
+    """``benchmark``'s Ray flags: each needs ``--ray``, a valid address form, Ray installed."""
+    from etc_envs.experiments.cluster import RAY_HINT, parse_address
+
+    if not args.ray:
+        for flag, value in (("--address", args.address), ("--num-cpus", args.num_cpus)):
+            if value is not None:
+                raise CLIError(f"argument {flag}: needs --ray (without it the benchmark runs "
+                               "here, in one process)")
+        return
+    try:
+        kind = parse_address(args.address)[0]
+    except ValueError as exc:
+        raise CLIError(f"argument {exc}") from None
+    if args.num_cpus is not None and kind != "local":
+        raise CLIError("argument --num-cpus: sizes a local Ray instance; the cluster at "
+                       f"--address {args.address} has its own CPUs")
+    try:
+        import ray  # noqa: F401
+    except ImportError:
+        raise CLIError(f"argument --ray: {RAY_HINT}") from None
+
+
+@contextlib.contextmanager
+def _ray_session(args: argparse.Namespace) -> Iterator[None]:
+    """With ``--ray``: Ray started (or joined, ``--address``) for the block, then stopped."""
+    if not args.ray:
+        yield
+        return
+    import ray
+
+    from etc_envs.experiments.cluster import check_reachable, start_ray
+
+    owns = not ray.is_initialized()   # else a caller's own Ray (tests, a notebook), as it is
+    try:
+        check_reachable(args.address)
+        if owns:
+            start_ray(args.address, args.num_cpus)
+    except ValueError as exc:
+        raise CLIError(str(exc)) from None
+    if not owns:
+        yield
+        return
+    try:
+        yield
+    finally:
+        ray.shutdown()
 
 
 _COMMANDS = {"info": _cmd_info, "evaluate": _cmd_evaluate, "simulate": _cmd_simulate,

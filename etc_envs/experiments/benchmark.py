@@ -22,53 +22,29 @@ from typing import Any
 
 import numpy as np
 
+from etc_envs.experiments.benchmark_tasks import (
+    evaluate_policy_row,
+    limit_for,
+    policy_point,
+    run_on_ray,
+)
 from etc_envs.experiments.limit import (
     LIMIT_EPISODES,
     LIMIT_HORIZON,
     LIMIT_LOOKAHEAD,
-    LIMIT_MAX_AGENTS,
     LIMIT_PRICES,
-    limit_rows,
 )
-from etc_envs.experiments.metrics import evaluate
-from etc_envs.experiments.pareto import policy_row, write_report
+from etc_envs.experiments.pareto import write_report
 from etc_envs.experiments.tuning import (
     DEFAULT_PRICES,
     EVAL_SEED,
     FAMILIES,
     TUNE_SEED,
-    best_tuned,
     tune_families,
 )
 from etc_envs.scenarios import Scenario
 
 __all__ = ["run_benchmark", "evaluate_policy_row"]
-
-
-def evaluate_policy_row(scenario: Scenario, policy: Any, *, label: str, episodes: int,
-                        seed: int = EVAL_SEED, safety_threshold: float | None = None,
-                        price: float | None = None, family: str = "learned",
-                        progress: bool = False) -> dict[str, Any]:
-    """Evaluate one policy (an object or a SPEC) on the held-out episodes: its benchmark row.
-
-    The row carries the :func:`etc_envs.experiments.metrics.evaluate` figures the comparison needs
-    (per-episode rate, ``comm_error``, ``‖δ‖``) plus ``bound_violations``,
-    ``threshold_respected`` and ``forced_events`` (the safety cap's broadcasts).
-    """
-    if isinstance(policy, str):
-        from etc_envs.baselines.spec import parse_policy
-
-        policy = parse_policy(policy)
-    res = evaluate(scenario, policy, episodes=episodes, seed=seed, price=price or 0.0,
-                   safety_threshold=safety_threshold, progress=progress)
-    per = {key: np.asarray(values, dtype=float) for key, values in res["per_episode"].items()}
-    stats = {**per, "diverged": per["diverged"].astype(bool),
-             "forced_events": per["forced_events"].astype(np.int64)}
-    return policy_row(scenario, stats, label=label, spec=str(res["policy"]), seed=seed,
-                      family=family, price=price,
-                      bound_violations=res["bound_violations"],
-                      threshold_respected=res["threshold_respected"],
-                      safety_threshold=safety_threshold)
 
 
 def run_benchmark(scenarios: Sequence[Scenario], out_dir: str | Path, *,
@@ -82,9 +58,17 @@ def run_benchmark(scenarios: Sequence[Scenario], out_dir: str | Path, *,
                   policy_fields: Mapping[str, Mapping[str, Any]] | None = None,
                   limit: bool | None = None, limit_prices: Sequence[float] = LIMIT_PRICES,
                   limit_episodes: int = LIMIT_EPISODES, limit_horizon: float = LIMIT_HORIZON,
-                  limit_lookahead: float = LIMIT_LOOKAHEAD,
-                  progress: bool = False) -> tuple[list[dict[str, Any]], Path]:
+                  limit_lookahead: float = LIMIT_LOOKAHEAD, progress: bool = False,
+                  ray: bool = False) -> tuple[list[dict[str, Any]], Path]:
     """Tune the families, evaluate the policies held out, write the report.
+
+    With ``ray=True`` the same work runs as Ray tasks
+    (:func:`etc_envs.experiments.benchmark_tasks.run_on_ray`): one per scenario × family
+    (a family's adaptive search is one task), one per scenario's limit and one per scenario
+    × policy, each with the serial run's seeds, gathered in the serial order, so
+    ``pareto.csv`` is the serial run's byte for byte; only the times in ``report.md``
+    differ (a scenario's are the sums of its tasks'). Ray is the ``ray`` extra; a running
+    instance (``ray.init``) is used, else a private local one is started and stopped.
 
     Args:
         scenarios: scenarios to benchmark on.
@@ -113,13 +97,12 @@ def run_benchmark(scenarios: Sequence[Scenario], out_dir: str | Path, *,
         limit_episodes: held-out episodes the limit runs on (the first ones).
         limit_horizon: their length (s).
         limit_lookahead: the limit's lookahead ``H`` (s).
-        progress: progress bars.
+        progress: progress bars (with ``ray``: a line per finished task and scenario).
+        ray: run on Ray (default: here, in order).
 
     Returns:
         ``(points, path of report.md)``.
     """
-    from etc_envs.baselines.spec import parse_policy
-
     policies = dict(policies or {})
     prices = dict(prices or {})
     fields = dict(policy_fields or {})
@@ -129,39 +112,36 @@ def run_benchmark(scenarios: Sequence[Scenario], out_dir: str | Path, *,
     if quick:   # smoke tests: the limit on 2 episodes of at most 1 s, H at most 0.05 s
         limit_episodes, limit_horizon = min(limit_episodes, 2), min(limit_horizon, 1.0)
         limit_lookahead = min(limit_lookahead, 0.05)
+    tune_kw = {"tune_episodes": tune_episodes, "eval_episodes": eval_episodes,
+               "tune_seed": tune_seed, "eval_seed": eval_seed, "prices": tune_prices,
+               "quick": quick}
+    limit_kw = {"run": limit, "prices": limit_prices, "episodes": limit_episodes,
+                "horizon": limit_horizon, "lookahead": limit_lookahead, "seed": eval_seed}
+    policy_kw = {"episodes": eval_episodes, "seed": eval_seed,
+                 "safety_threshold": safety_threshold}
     points: list[dict[str, Any]] = []
     limits: dict[str, dict[str, Any]] = {}
     timing: dict[str, dict[str, float]] = {}
     start = time.time()
-    for scenario in scenarios:
+    ran_on: list[str] = []
+    if ray:   # the same work as Ray tasks, gathered in the order of the loop below
+        results, limits, timing, where = run_on_ray(
+            scenarios, families=families, policies=policies, prices=prices, fields=fields,
+            tune=tune_kw, limit=limit_kw, policy=policy_kw, progress=progress)
+        for scenario, (tuned, rows) in zip(scenarios, results, strict=True):
+            points += [*tuned, *rows, *(p for p in extra_points
+                                       if p["scenario"] == scenario.name)]
+        ran_on.append(where)
+    for scenario in () if ray else scenarios:
         t0, c0 = time.time(), time.process_time()
-        tuned = tune_families(scenario, families, tune_episodes=tune_episodes,
-                              eval_episodes=eval_episodes, tune_seed=tune_seed,
-                              eval_seed=eval_seed, prices=tune_prices, quick=quick,
-                              progress=progress)
+        tuned = tune_families(scenario, families, **tune_kw, progress=progress)
         points += tuned
         timing[scenario.name] = {"tuning_wall_s": round(time.time() - t0, 1),
                                  "tuning_cpu_s": round(time.process_time() - c0, 1)}
-        agents = scenario.topology.n + 1
-        if limit or (limit is None and agents <= LIMIT_MAX_AGENTS):
-            limits[scenario.name] = limit_rows(
-                scenario, tuned, prices=limit_prices, episodes=limit_episodes,
-                horizon=limit_horizon, lookahead=limit_lookahead, seed=eval_seed,
-                progress=progress)
-        else:
-            limits[scenario.name] = {"scenario": scenario.name, "skipped": (
-                f"not run: {agents} agents (the limit costs (n+2)·H/dt steps per step; "
-                f"it runs on teams of at most {LIMIT_MAX_AGENTS} unless asked)")}
+        limits[scenario.name] = limit_for(scenario, tuned, **limit_kw, progress=progress)
         for label, policy in policies.items():
-            pol = parse_policy(policy) if isinstance(policy, str) else policy
-            if getattr(pol, "continuous", False):   # a learned threshold policy's base rule
-                pol = pol.for_scenario(scenario, fallback=None if scenario.name in pol.bases
-                                       else _base_fallback(pol, tuned, prices.get(label),
-                                                           scenario))
-            points.append({**evaluate_policy_row(
-                scenario, pol, label=label, episodes=eval_episodes, seed=eval_seed,
-                safety_threshold=safety_threshold, price=prices.get(label)),
-                **fields.get(label, {})})
+            points.append(policy_point(scenario, label, policy, tuned, price=prices.get(label),
+                                       fields=fields.get(label, {}), **policy_kw))
         points += [p for p in extra_points if p["scenario"] == scenario.name]
         if progress:
             print(f"benchmark: {scenario.name} done in {time.time() - t0:.0f} s", flush=True)
@@ -169,7 +149,7 @@ def run_benchmark(scenarios: Sequence[Scenario], out_dir: str | Path, *,
     lines = [f"Tuning: {tune_episodes} episodes per evaluated point (seed {tune_seed}); held "
              f"out: {eval_episodes} episodes (seed {eval_seed}); "
              f"{'quick' if quick else 'full'} search; {time.time() - start:.0f} s in all.",
-             *notes]
+             *ran_on, *notes]
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     report = write_report(points, out, {s.name: s for s in scenarios}, title=title,
@@ -177,21 +157,6 @@ def run_benchmark(scenarios: Sequence[Scenario], out_dir: str | Path, *,
     (out / "points.json").write_text(json.dumps(points, indent=0, default=_default))
     (out / "limit.json").write_text(json.dumps(limits, indent=0, default=_default))
     return points, report
-
-
-def _base_fallback(policy: Any, tuned: Sequence[dict[str, Any]], price: float | None,
-                   scenario: Scenario) -> str | None:
-    """The base rule a threshold policy gets where its zip holds none for ``scenario``.
-
-    The benchmark's own tuning of the policy's base family at its λ: the point with the least
-    ``J_λ`` on the tuning seeds (:func:`~etc_envs.experiments.tuning.best_tuned`), so a
-    policy evaluated on a scenario it never saw scales that scenario's tuned rule.
-    """
-    price = policy.price if price is None else price
-    family = getattr(policy, "base_family", None)
-    if price is None or family is None or not any(r["family"] == family for r in tuned):
-        return None   # for_scenario then says the policy has no base rule here
-    return str(best_tuned(tuned, [family], float(price), scenario.length_scale)["spec"])
 
 
 def _default(value: Any) -> Any:
