@@ -158,6 +158,9 @@ def observe(sim: Simulator, base: ThresholdRule | None = None) -> np.ndarray:
         sim.topology)
     dt, t = sim.dt, sim.t
     g = sim.threshold_value()
+    if base is None and getattr(sim, "fast", False):
+        return _observe_fast(sim, g, template, oldest_fill, newest_fill, newest_cap,
+                             listens_t, count)
     gc = g[:, None]
     obs = np.empty((b, n1, OBS_DIM))
     obs[...] = template
@@ -199,3 +202,25 @@ def observe(sim: Simulator, base: ThresholdRule | None = None) -> np.ndarray:
     np.maximum(obs, -OBS_CLIP, out=obs)
     np.minimum(obs, OBS_CLIP, out=obs)
     return obs.astype(np.float32)
+
+
+def _observe_fast(sim: Simulator, g: np.ndarray, template: np.ndarray,
+                  oldest_fill: np.ndarray, newest_fill: np.ndarray, newest_cap: np.ndarray,
+                  listens_t: np.ndarray, count: np.ndarray) -> np.ndarray:
+    """:func:`observe` without a base rule by the kernel of :mod:`etc_envs.sim.fast`.
+
+    The same bits: the in-neighbours' rate product stays numpy's (its summation order).
+    """
+    from etc_envs.sim import fast
+
+    b, n1 = sim.num_envs, sim.n + 1
+    rate = sim.stats.events / np.maximum(sim.steps, 1)[:, None]
+    rate = np.divide(rate @ listens_t, count)
+    sim.sampling_error_norm()
+    out = np.empty((b, n1, OBS_DIM), dtype=np.float32)
+    dt = sim.dt
+    fast.kernels().observe(sim._e, g, sim.threshold.sup, sim.t, sim.broadcasts.last_event,
+                           100.0 * dt, dt, sim.leader_velocity(copy=False), sim._u,
+                           sim.params.horizon, sim.in_weights, rate, template, oldest_fill,
+                           newest_fill, newest_cap, sim.any_diverged, OBS_CLIP, out)
+    return out

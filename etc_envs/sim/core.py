@@ -57,6 +57,7 @@ import numpy as np
 from etc_envs.analysis import ExponentialThreshold
 from etc_envs.checks import indices as check_indices
 from etc_envs.checks import integer, optional, real
+from etc_envs.sim import fast
 from etc_envs.sim.broadcasts import Broadcasts
 from etc_envs.sim.control import ControlLaw
 from etc_envs.sim.dynamics import Dynamics, SingleIntegrator
@@ -195,6 +196,8 @@ class Simulator:
         self._any_diverged = False
         self._twin = (IdealTwin(n, b, self.dynamics, params.feedforward) if params.twin
                       else None)
+        #: the numba kernels run the step (:mod:`etc_envs.sim.fast`; numpy is the reference)
+        self.fast = fast.covers(self)
         self._make_views()
         self.reset()
 
@@ -417,6 +420,10 @@ class Simulator:
             return self._err
         self._leader_now()  # row 0 of _pos / _meas holds x_L(t): e_L = x̂_L − x_L(t)
         e = self._e
+        if self.fast:
+            fast.kernels().error_norm(self._xh, self._meas, e, self._err)
+            self._err_t, self._err_version = key, self._version
+            return self._err
         np.subtract(self._xh, self._meas, out=e)
         if self.first_order:
             e += self.broadcasts.extrapolation(self.t).transpose(1, 0, 2)
@@ -534,6 +541,8 @@ class Simulator:
                 values.
         """
         send = _check_mask(send, (self.num_envs, self.n + 1))
+        if self.fast and self._meas is self._pos and not np.count_nonzero(self.position_noise):
+            return self._fast_step(send)
         stats = self.stats
         err = self.sampling_error_norm()  # (B, n+1), shared with a trigger that asked for it
         self._leader_now()                # x_L(t) in row 0 of _pos (and _meas)
@@ -584,6 +593,72 @@ class Simulator:
                           messages_dropped=counts[1], messages_delivered=counts[2],
                           diverged=stats.diverged.copy(), ideal_disagreement=ideal,
                           comm_error=comm)
+
+    def _fast_step(self, send: np.ndarray) -> StepResult:
+        """:meth:`step` with the kernels of :mod:`etc_envs.sim.fast` (the same bits).
+
+        ``send`` is the checked mask (a copy); forced broadcasts are added to it.
+        """
+        k = fast.kernels()
+        stats, b, n, dt = self.stats, self.num_envs, self.n, self.dt
+        err = self.sampling_error_norm()
+        xl = self._leader_now()
+        forced = np.zeros(send.shape, dtype=bool)
+        cap = self.safety_threshold
+        counts = np.empty(b, dtype=np.int64)
+        k.broadcast(send, forced, cap is not None, 0.0 if cap is None else cap, err,
+                    self._xh, self._meas, self.t, self.broadcasts.last_event,
+                    self.broadcasts.has_event, stats.min_inter_event, stats.events,
+                    stats.forced_events, self.threshold_value(), stats.max_hold_ratio,
+                    self.links.listeners, counts, stats.messages_sent,
+                    stats.messages_delivered)
+        law, twin = self.law, self._twin
+        np.matmul(law._neg_H, self._xh_flat, out=self._u.reshape(n, -1))
+        all_rows = 2 * len(law._lead_rows) > n
+        if twin is not None:
+            twin.pos[0] = xl
+            np.matmul(law._neg_H, twin.pos[1:].reshape(n, -1), out=twin.u.reshape(n, -1))
+            twin_pos, twin_u = twin.pos, twin.u
+        else:
+            twin_pos, twin_u = self._pos, self._u
+        kick = self._work_n
+        if self.params.motion_noise > 0:
+            kick = self.disturbance_rng.standard_normal(self.x.shape).transpose(1, 0, 2)
+            kick *= self.params.motion_noise * np.sqrt(self.dt)
+        d_main, d_twin, d_comm, xl_next = self._fast_buffers()
+        xl_next[...] = self._leader.at(0, self.t + dt, self.steps + 1)  # as _leader_now
+        k.advance(self._u, law._alpha_m, all_rows, self._xh, self._pos,
+                  stats.max_follower_speed, twin is not None, twin_u, twin_pos, dt,
+                  kick is not self._work_n, kick, self.t, self.steps, xl_next, d_main,
+                  d_twin, d_comm)
+        self._xl_t = self.t.tobytes()   # row 0 of _pos holds x_L(t + dt) now
+        self._version += 1
+        dis = np.sqrt(np.einsum("bij,bij->b", d_main, d_main))
+        ideal = comm = None
+        if twin is not None:
+            ideal = np.sqrt(np.einsum("bij,bij->b", d_twin, d_twin))
+            comm = np.sqrt(np.einsum("ibk,ibk->b", d_comm, d_comm))
+        limit = DIVERGENCE_LIMIT * self.params.length_scale
+        if k.settle(dis, twin is not None, dis if ideal is None else ideal,
+                    dis if comm is None else comm, dt, limit, stats.disagreement_integral,
+                    stats.ideal_disagreement_integral, stats.comm_error_integral,
+                    stats.diverged):
+            self._any_diverged = True
+        return StepResult(sent=send, forced=forced, disagreement=dis,
+                          truncated=self.steps >= self.num_steps, messages_sent=counts,
+                          messages_dropped=np.zeros(b, dtype=np.int64),
+                          messages_delivered=counts, diverged=stats.diverged.copy(),
+                          ideal_disagreement=ideal, comm_error=comm)
+
+    def _fast_buffers(self) -> tuple[np.ndarray, ...]:
+        """The kernels' ``δ``, ``δ_ideal`` ``(B, n, 2)``, ``X − X_ideal`` ``(n, B, 2)``, ``x_L``."""
+        bufs = self.__dict__.get("_fast_bufs")
+        if bufs is None:
+            b, n = self.num_envs, self.n
+            bufs = (np.empty((b, n, 2)), np.empty((b, n, 2)), np.empty((n, b, 2)),
+                    np.empty((b, 2)))
+            self._fast_bufs = bufs
+        return bufs
 
 
 def _check_batch(topology: Topology, reference: Reference, params: SimParams, num_envs: Any,
