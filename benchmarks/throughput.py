@@ -174,16 +174,24 @@ SCALING_N = (10, 30, 100, 300, 1000, 3000, 10000)
 SCALING_BATCH = 8
 
 
-def scaling(budget: float) -> dict:
+def scaling(budget: float, repeats: int = 3) -> dict:
     """Agent-steps/s and peak RSS against ``n`` on the dense and the sparse path (large-dag).
 
-    Each point is a fresh process (:func:`core_in_subprocess`, twin on, B = SCALING_BATCH).
+    Each point is the fastest of ``repeats`` fresh processes (:func:`core_in_subprocess`,
+    twin on, B = SCALING_BATCH), the two paths alternating, so a busy moment of a shared
+    machine does not make one path look slow; ``rates`` keeps every run.
     """
-    out: dict = {"batch": SCALING_BATCH, "n": list(SCALING_N), "dense": {}, "sparse": {}}
+    out: dict = {"batch": SCALING_BATCH, "n": list(SCALING_N), "repeats": repeats,
+                 "dense": {}, "sparse": {}}
     for n in SCALING_N:
-        for matrix in ("dense", "sparse"):
-            res = core_in_subprocess(n, SCALING_BATCH, matrix, twin=True, steps=5,
-                                     budget=budget, large=True)
+        runs: dict[str, list[dict]] = {"dense": [], "sparse": []}
+        for _ in range(repeats):
+            for matrix in ("dense", "sparse"):
+                runs[matrix].append(core_in_subprocess(n, SCALING_BATCH, matrix, twin=True,
+                                                       steps=5, budget=budget, large=True))
+        for matrix, results in runs.items():
+            res = dict(max(results, key=lambda r: r["rate"]))
+            res["rates"] = [r["rate"] for r in results]
             out[matrix][str(n)] = res
             print(f"  n={n:>6} {matrix:>6}: {res['rate']:.3g} agent-steps/s, "
                   f"{res['rss_mb']:.0f} MB peak", file=sys.stderr, flush=True)

@@ -119,7 +119,14 @@ class ControlLaw:
                 self.ff.est = self.ff.estimates(self.ff.sent, leader_velocity())
                 np.add(out, self.ff.est, out=out)
             return
-        # on each receiver's own copies:
+        self._on_copies(out, xh, extrapolation, t)
+        if self.ff is not None:   # each receiver averages its own copies of the estimates
+            self.ff.est = self.ff.from_copies(self.links.estimate, leader_velocity())
+            np.add(out, self.ff.est, out=out)
+
+    def _on_copies(self, out: np.ndarray, xh: np.ndarray, extrapolation: np.ndarray | None,
+                   t: np.ndarray) -> None:
+        """The control law on each receiver's own copies (lossy or delayed links)."""
         # u_i = −(Σ_j w_ij + α m_i) x̂_i + Σ_j w_ij x̂_j^(i) + α m_i x̂_L^(i)
         own = xh[1:].transpose(1, 0, 2)
         if extrapolation is not None:
@@ -128,6 +135,3 @@ class ControlLaw:
         u = np.einsum(subscripts, self.gains, self.links.received(t))
         u -= self._own_gain * own
         out.transpose(1, 0, 2)[...] = u
-        if self.ff is not None:   # each receiver averages its own copies of the estimates
-            self.ff.est = self.ff.from_copies(self.links.estimate, leader_velocity())
-            np.add(out, self.ff.est, out=out)

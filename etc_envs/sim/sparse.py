@@ -19,19 +19,23 @@ packet loss (and random delays) draw one number per *edge* here and one per *mat
 (``(n, n)`` or ``(n, n+1)``) on the dense path, so with those on the two paths see different
 random streams (each correct; only the draws differ).
 
+The three classes subclass their dense counterparts for the methods they share, and build
+their own state (their ``__init__`` never calls the dense one, which allocates ``(n, n)``).
+
 Edges are kept in CSR order of ``G = [α m | W]`` ``(n, n+1)``: by receiver, then by sender
 (column 0: the leader), so the follower edges, in order, are ``W``'s CSR order.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
 
-from etc_envs.sim.links import LinkConfig
+from etc_envs.sim.control import ControlLaw
+from etc_envs.sim.feedforward import LeaderVelocityEstimates
+from etc_envs.sim.links import LinkConfig, Links
 from etc_envs.topology import Topology
 
 __all__ = ["EdgeGraph", "SparseControlLaw", "EdgeLinks", "SparseLeaderVelocityEstimates",
@@ -118,11 +122,11 @@ class EdgeGraph:
         return dense[:, rows, cols]
 
 
-class SparseLeaderVelocityEstimates:
+class SparseLeaderVelocityEstimates(LeaderVelocityEstimates):
     """Leader-velocity estimates (:mod:`etc_envs.sim.feedforward`) on per-edge weights.
 
-    The same attributes and methods as
-    :class:`~etc_envs.sim.feedforward.LeaderVelocityEstimates`; ``weights`` is the CSR of
+    The same attributes and methods (``reset``, ``on_broadcast`` and ``carried`` are
+    :class:`~etc_envs.sim.feedforward.LeaderVelocityEstimates`'s); ``weights`` is the CSR of
     ``w_ij / Σ_j w_ij`` (0 on leader-hearing rows), or per-edge ``(nnz, B)`` weights once
     randomized.
     """
@@ -153,10 +157,6 @@ class SparseLeaderVelocityEstimates:
         self.weights = (sp.csr_array((norm, (self._rows, self._cols)), shape=(n, n))
                         if norm.ndim == 1 else norm)
 
-    def reset(self, rows: np.ndarray, leader_velocity: np.ndarray) -> None:
-        """The reset broadcast carries ``ẋ_L(0)`` to every robot of environments ``rows``."""
-        self.sent[:, rows] = leader_velocity[rows]
-
     def _average(self, values: np.ndarray) -> np.ndarray:
         """``Σ_j w̄_ij value_j`` of per-follower-edge ``values`` ``(nnz, B, 2)``, ``(n, B, 2)``."""
         norm = self._norm if self._norm.ndim == 2 else self._norm[:, None]
@@ -181,23 +181,12 @@ class SparseLeaderVelocityEstimates:
         est[self.leader_rows] = leader_velocity
         return est
 
-    def on_broadcast(self, rows: np.ndarray) -> None:
-        """Followers at flat indices ``rows`` of ``(n, B)`` broadcast their estimates."""
-        self.sent.reshape(-1, 2)[rows] = self.est.reshape(-1, 2)[rows]
 
-    def carried(self, leader_velocity: np.ndarray) -> np.ndarray:
-        """Every agent's last broadcast estimate, ``(B, n+1, 2)`` (column 0: ``ẋ_L``)."""
-        n, b, _ = self.sent.shape
-        out = np.empty((b, n + 1, 2))
-        out[:, 0] = leader_velocity
-        out[:, 1:] = self.sent.transpose(1, 0, 2)
-        return out
-
-
-class EdgeLinks:
+class EdgeLinks(Links):
     """:class:`~etc_envs.sim.links.Links` on per-edge arrays (the sparse path).
 
-    The same behaviour, counts and methods; the receivers' copies are per listening edge:
+    The same behaviour, counts and methods (``set_loss`` and ``ideal_counts`` are
+    :class:`~etc_envs.sim.links.Links`'s); the receivers' copies are per listening edge:
 
     Attributes:
         value: receiver copies ``x̂_j^(i)`` per edge, ``(E, B, 2)``.
@@ -230,15 +219,6 @@ class EdgeLinks:
         self._count = np.zeros((e, b, slots), dtype=np.int64)
         self.estimate = np.zeros((e, b, 2)) if estimates else None
         self._estimate = np.zeros((e, b, slots, 2)) if estimates else None
-
-    def set_loss(self, indices: np.ndarray, loss: np.ndarray) -> None:
-        """Set the loss probability of environments ``indices`` (see ``Links.set_loss``)."""
-        loss = np.asarray(loss, dtype=float)
-        if not np.all((loss >= 0.0) & (loss < 1.0)):
-            raise ValueError(f"loss must lie in [0, 1), got {loss}")
-        if not self.copies and loss.any():
-            raise ValueError("these links were built ideal; build them with lossy=True")
-        self.loss[indices] = loss
 
     def _per_edge(self, agents: np.ndarray) -> np.ndarray:
         """``(m, n+1, 2)`` per-agent values as ``(E, m, 2)`` per-edge (their senders')."""
@@ -273,11 +253,6 @@ class EdgeLinks:
         np.copyto(self.velocity, vel, where=now[..., None])
         queued = self._stamp == steps[None, :, None]
         np.copyto(self._velocity, vel[:, :, None], where=queued[..., None])
-
-    def ideal_counts(self, send: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(sent, dropped, delivered)`` of broadcasts ``send`` ``(B, n+1)`` on ideal links."""
-        sent = np.matmul(send, self.listeners)
-        return sent, np.zeros(send.shape[0], dtype=np.int64), sent
 
     def transmit(self, send: np.ndarray, values: np.ndarray, velocities: np.ndarray,
                  steps: np.ndarray, t: np.ndarray, rng: Any,
@@ -337,11 +312,12 @@ class EdgeLinks:
         return self.value + self.velocity * age[..., None]
 
 
-class SparseControlLaw:
+class SparseControlLaw(ControlLaw):
     """:class:`~etc_envs.sim.control.ControlLaw` with ``H`` as CSR and per-edge gains.
 
-    The same methods; ``H`` is the shared CSR ``L + αM``; with randomized weights each
-    environment's gains are per edge, ``edge_gains`` ``(E, B)`` (``H`` is then ``None``).
+    The same :meth:`~ControlLaw.apply`; ``H`` is the shared CSR ``L + αM``; with randomized
+    weights each environment's gains are per edge, ``edge_gains`` ``(E, B)`` (``H`` is then
+    ``None``).
 
     Args:
         topology: the graph, leader links and α.
@@ -409,23 +385,10 @@ class SparseControlLaw:
         if len(rows):
             out[rows] += self._lead[rows] * xh[0]
 
-    def apply(self, out: np.ndarray, xh: np.ndarray, flat: np.ndarray,
-              extrapolation: np.ndarray | None, t: np.ndarray,
-              leader_velocity: Callable[[], np.ndarray]) -> None:
-        """The control law on the last broadcast values (see ``ControlLaw.apply``)."""
-        if not self.links.copies:
-            if extrapolation is not None:
-                self.ideal_into(xh + extrapolation, out)
-            else:
-                self.ideal_into(xh, out, flat)
-            if self.ff is not None:
-                self.ff.est = self.ff.estimates(self.ff.sent, leader_velocity())
-                np.add(out, self.ff.est, out=out)
-            return
+    def _on_copies(self, out: np.ndarray, xh: np.ndarray, extrapolation: np.ndarray | None,
+                   t: np.ndarray) -> None:
+        """The control law on each receiver's own copies, per edge."""
         own = xh[1:]
         if extrapolation is not None:
             own = own + extrapolation[1:]
         self._from_edges(self.links.received(t), own, out)
-        if self.ff is not None:
-            self.ff.est = self.ff.from_copies(self.links.estimate, leader_velocity())
-            np.add(out, self.ff.est, out=out)
