@@ -28,23 +28,26 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import ipaddress
 import json
 import math
 import os
-import re
-import socket
 import sys
-import tempfile
 import time
 import warnings
-from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any
 
 import tyro
 
+from etc_envs.experiments.cluster import (  # the Ray address rules, shared with benchmark
+    _EXCLUDES,
+    _ROOT,
+    CONNECT_TIMEOUT_S,
+    _held_stderr_fd,
+    check_reachable,
+    parse_address,
+)
 from etc_envs.runs import check_output_dir, write_json
 from etc_envs.training import (
     EVAL_SEED,
@@ -61,71 +64,14 @@ from etc_envs.training import (
     train_one,
 )
 
-__all__ = ["SweepConfig", "parse_args", "parse_address", "trial_config", "trial_label",
-           "run_trial", "run_sweep", "main"]
+__all__ = ["SweepConfig", "parse_args", "parse_address", "CONNECT_TIMEOUT_S", "trial_config",
+           "trial_label", "run_trial", "run_sweep", "main"]
 
-#: Seconds to wait for a TCP connection to ``--address`` before refusing it.
-CONNECT_TIMEOUT_S = 5.0
-#: One label of a host name (RFC 1123): letters, digits and inner hyphens, 1-63 characters.
-_HOST_LABEL = re.compile(r"[A-Za-z0-9](?:[A-Za-z0-9-]{0,61}[A-Za-z0-9])?")
-
-#: Repository paths never shipped to cluster workers.
-_EXCLUDES = [".venv/", ".git/", "runs/", "sweeps/", "**/__pycache__/", "*.egg-info/",
-             ".pytest_cache/", ".ruff_cache/", ".hypothesis/"]
-#: The repository (or site-packages) folder that holds ``etc_envs``.
-_ROOT = Path(__file__).resolve().parent.parent
 
 
 def _sweep_base() -> Config:
     return Config(out="sweeps", scenarios=("paper-sim-all",), eval_scenarios=("paper-sim-all",),
                   progress=False)
-
-
-def _check_host(host: str) -> None:
-    """A host name or IP address (IPv6 in brackets); ValueError if it is neither."""
-    if host.startswith("[") and host.endswith("]"):
-        ipaddress.IPv6Address(host[1:-1])
-        return
-    if re.fullmatch(r"[0-9.]+", host):   # all digits and dots: it must be an IPv4 address
-        ipaddress.IPv4Address(host)
-        return
-    labels = host.split(".")
-    if not (len(host) <= 253 and all(_HOST_LABEL.fullmatch(label) for label in labels)
-            and not labels[-1].isdigit()):
-        raise ValueError(host)
-
-
-def parse_address(address: str | None) -> tuple[str, str | None, int | None]:
-    """The kind, host and port of ``--address``.
-
-    Accepted: ``None`` (start a private local instance), ``local`` (the same, never joining
-    a running one), ``auto`` (the running cluster Ray finds on this machine),
-    ``ray://HOST:PORT`` (Ray Client) and ``HOST:PORT`` (a cluster's GCS), with HOST a host
-    name, an IPv4 address or a bracketed IPv6 address and PORT in 1-65535.
-
-    Returns:
-        ``(kind, host, port)``: kind ``"local"``, ``"auto"``, ``"client"`` or ``"gcs"``;
-        host and port ``None`` for the first two.
-
-    Raises:
-        ValueError: one line naming ``--address`` and the accepted forms.
-    """
-    if address is None or address == "local":
-        return "local", None, None
-    if address == "auto":
-        return "auto", None, None
-    forms = ("--address must be auto, local, ray://HOST:PORT or HOST:PORT with a valid host "
-             "name or IP address and a port in 1-65535")
-    kind, rest = ("client", address[len("ray://"):]) if address.startswith("ray://") \
-        else ("gcs", address)
-    host, sep, port = rest.rpartition(":")
-    try:
-        if not sep or not host or not port.isdigit() or not 1 <= int(port) <= 65535:
-            raise ValueError(rest)
-        _check_host(host)
-    except ValueError:
-        raise ValueError(f"{forms}, got {address!r}") from None
-    return kind, host.strip("[]"), int(port)
 
 
 def _local_cpus(num_cpus: int | None) -> int:
@@ -425,67 +371,6 @@ def _error(prog: str, message: str) -> int:
     return 2
 
 
-def _check_reachable(cfg: SweepConfig) -> None:
-    """Refuse an ``--address`` whose cluster does not answer a TCP connection in time.
-
-    ``auto`` is resolved the way Ray resolves it (``RAY_ADDRESS``, then the cluster last
-    started on this machine); a private local instance needs no check.
-
-    Raises:
-        ValueError: no cluster found, or its port refused or did not answer within
-            :data:`CONNECT_TIMEOUT_S` seconds.
-    """
-    kind, host, port = parse_address(cfg.address)
-    if kind == "auto":
-        try:
-            from ray._private.services import get_ray_address_from_environment
-
-            found = get_ray_address_from_environment("auto", None)
-        except ConnectionError as exc:
-            raise ValueError(f"--address auto: {exc}") from None
-        except Exception:  # noqa: BLE001 - Ray's internals moved: ray.init reports instead
-            return
-        try:
-            kind, host, port = parse_address(found)
-        except ValueError:
-            return
-    if host is None or port is None:
-        return
-    try:
-        with socket.create_connection((host, port), timeout=CONNECT_TIMEOUT_S):
-            pass
-    except OSError as exc:
-        reason = exc.strerror or str(exc) or type(exc).__name__
-        raise ValueError(f"--address {cfg.address}: no Ray cluster answers at {host}:{port} "
-                         f"within {CONNECT_TIMEOUT_S:g} s ({reason})") from None
-
-
-@contextlib.contextmanager
-def _held_stderr_fd() -> Iterator[None]:
-    """File descriptor 2 held in a temporary file: written back if the block succeeds.
-
-    Ray's C++ client logs every failed try to reach a cluster straight to descriptor 2 (not
-    through ``sys.stderr``); a join that fails ends in one error line instead.
-    """
-    sys.stderr.flush()
-    saved = os.dup(2)
-    with tempfile.TemporaryFile() as held:
-        os.dup2(held.fileno(), 2)
-        ok = False
-        try:
-            yield
-            ok = True
-        finally:
-            sys.stderr.flush()
-            os.dup2(saved, 2)
-            os.close(saved)
-            if ok:
-                held.seek(0)
-                text = held.read()
-                if text:
-                    os.write(2, text)
-
-
 def _prepare(cfg: SweepConfig, prog: str) -> tuple[int | None, bool]:
     """Reach Ray, check the CPUs, make the folders.
 
@@ -497,7 +382,7 @@ def _prepare(cfg: SweepConfig, prog: str) -> tuple[int | None, bool]:
 
     _quiet_ray_env()
     try:
-        _check_reachable(cfg)
+        check_reachable(cfg.address)
     except ValueError as exc:
         return _error(prog, str(exc)), False
     owns_ray = not ray.is_initialized()

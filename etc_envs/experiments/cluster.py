@@ -1,6 +1,6 @@
 """Reaching Ray for ``benchmark --ray``: the ``--address`` forms, a reachability check, the start.
 
-The same rules as ``sweep.py``'s (:func:`etc_envs.sweep.parse_address`), here so that the
+The one home of these rules: ``sweep.py`` imports them from here, so that the
 benchmark needs only the ``ray`` extra (``sweep.py`` also needs ``tyro``, of the ``train``
 extra) and the experiments layer imports nothing above it. Ray is imported inside the
 functions that use it.
