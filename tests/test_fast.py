@@ -104,8 +104,8 @@ def test_core_equals_the_numpy_path(case):
     """The paper trigger, a safety cap with motion noise, a batch with resets mid-batch."""
     b = 3 if case == "batch-resets" else 1
     sc = make_scenario("random-dag", n=10, topology_seed=1)
-    if case == "safety-motion":
-        sc = sc.with_params(motion_noise=0.05)
+    if case == "safety-motion":   # past its 1 s horizon: x_L off the reference table
+        sc = sc.with_params(motion_noise=0.05, horizon=1.0)
     sim = sc.make_simulator(num_envs=b, seed=5, twin=case != "safety-motion",
                             safety_threshold=0.01 if case == "safety-motion" else None)
     assert sim.fast

@@ -626,11 +626,15 @@ class Simulator:
             kick = self.disturbance_rng.standard_normal(self.x.shape).transpose(1, 0, 2)
             kick *= self.params.motion_noise * np.sqrt(self.dt)
         d_main, d_twin, d_comm, xl_next = self._fast_buffers()
-        xl_next[...] = self._leader.at(0, self.t + dt, self.steps + 1)  # as _leader_now
-        k.advance(self._u, law._alpha_m, all_rows, self._xh, self._pos,
-                  stats.max_follower_speed, twin is not None, twin_u, twin_pos, dt,
-                  kick is not self._work_n, kick, self.t, self.steps, xl_next, d_main,
-                  d_twin, d_comm)
+        args = (self._u, law._alpha_m, all_rows, self._xh, self._pos, stats.max_follower_speed,
+                twin is not None, twin_u, twin_pos, dt, kick is not self._work_n, kick,
+                self.t, self.steps)
+        table = self._leader.table
+        if not (self._leader.table_ok and k.advance(*args, True, table.times, table.position,
+                                                    xl_next, d_main, d_twin, d_comm)):
+            # x_L(t + dt) off the table: from the reference, as _leader_now reads it
+            xl_next[...] = self._leader.at(0, self.t + dt, self.steps + 1)
+            k.advance(*args, False, self.t, self._pos, xl_next, d_main, d_twin, d_comm)
         self._xl_t = self.t.tobytes()   # row 0 of _pos holds x_L(t + dt) now
         self._version += 1
         dis = np.sqrt(np.einsum("bij,bij->b", d_main, d_main))

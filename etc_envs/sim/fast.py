@@ -137,10 +137,24 @@ def _lead_into(u, alpha_m, all_rows, x0):  # pragma: no cover (compiled)
 
 
 def _advance(u, alpha_m, all_rows, xh, pos, max_speed, twin, twin_u, twin_pos, dt,
-            has_kick, kick, t, steps, xl_next, d_main, d_twin, d_comm
-            ):  # pragma: no cover (compiled)
-    """Leader terms, top speed, the twin's and the team's moves, ``t``, ``δ`` buffers."""
+             has_kick, kick, t, steps, use_table, times, table, xl_next, d_main, d_twin,
+             d_comm):  # pragma: no cover (compiled)
+    """Leader terms, top speed, the twin's and the team's moves, ``t``, ``δ`` buffers.
+
+    With ``use_table`` ``x_L(t + dt)`` comes from the reference table (``times``, ``table``)
+    as :meth:`~etc_envs.sim.references.LeaderSignal.at` reads it, else from ``xl_next``;
+    returns ``False``, having changed nothing, when some ``t + dt`` is off the table's grid.
+    """
     n, b = u.shape[0], u.shape[1]
+    if use_table:
+        last = times.shape[0] - 1
+        for k in range(b):
+            row = steps[k] + 1
+            if row > last or times[row] != t[k] + dt:
+                return False
+        for k in range(b):
+            xl_next[k, 0] = table[steps[k] + 1, k, 0]
+            xl_next[k, 1] = table[steps[k] + 1, k, 1]
     _lead_into(u, alpha_m, all_rows, xh[0])
     for k in range(b):
         top = 0.0
@@ -171,6 +185,7 @@ def _advance(u, alpha_m, all_rows, xh, pos, max_speed, twin, twin_u, twin_pos, d
                 if twin:
                     d_twin[k, i, c] = twin_pos[i + 1, k, c] - xl_next[k, c]
                     d_comm[i, k, c] = pos[i + 1, k, c] - twin_pos[i + 1, k, c]
+    return True
 
 
 def _settle(dis, twin, ideal, comm, dt, limit, integral, ideal_integral, comm_integral,
