@@ -36,6 +36,10 @@ def test_throughput_quick_json():
     assert res["ppo_env_time_fraction"] <= 1.0
     assert set(res["core_large"]) == {"100", "200"}
     assert all(_positive_finite(v) for v in res["core_large"].values())
+    assert set(res["swarm"]) == {"n1000_b64", "n10000_b8"}
+    for point in res["swarm"].values():   # both large teams take the sparse path
+        assert point["sparse"] is True and point["steps"] >= 20
+        assert _positive_finite(point["rate"]) and _positive_finite(point["rss_mb"])
     machine = res["machine"]
     assert _positive_finite(machine["cpu_count"])
     assert isinstance(machine["numpy"], str) and machine["numpy"]
