@@ -11,6 +11,11 @@ if str(ROOT) not in sys.path:
     # `pytest` from a checkout (no `pip install -e .`) still finds etc_envs and baselines
     sys.path.insert(0, str(ROOT))
 
+# The numpy path is the reference the tests check (planted bugs included): the optional numba
+# kernels stay off unless a developer asks for them (ETC_ENVS_NUMBA=1 python -m pytest runs
+# the whole suite on them); tests/test_fast.py turns them on and checks them against numpy.
+os.environ.setdefault("ETC_ENVS_NUMBA", "0")
+
 # Hypothesis profiles: "ci" (the default, what the README's test command runs) and "deep" (a
 # developer's longer search: HYPOTHESIS_PROFILE=deep python -m pytest tests/test_properties.py).
 # The property tests set no max_examples of their own, so the profile decides.

@@ -22,6 +22,12 @@ from etc_envs.sim.links import LinkConfig
 pytest.importorskip("numba", reason="numba is not installed (pip install etc-envs[fast])")
 
 
+@pytest.fixture(autouse=True)
+def _kernels_on(monkeypatch):
+    """The suite runs the numpy reference (tests/conftest.py); these tests run the kernels."""
+    monkeypatch.setenv(fast.ENV_VAR, "1")
+
+
 def _same(a, b, what):
     """Bit-identical nested dicts / arrays / scalars (NaN equal to NaN)."""
     if isinstance(a, dict):
