@@ -9,6 +9,9 @@ Everything that *uses* the simulator and the policies to produce numbers, tables
 - :mod:`~etc_envs.experiments.pareto` — fronts, hypervolumes, events at equal ``comm_error``.
 - :mod:`~etc_envs.experiments.benchmark` — the benchmark report (``train.py``, ``sweep.py``
   and ``python -m etc_envs benchmark``).
+- :mod:`~etc_envs.experiments.benchmark_tasks` — the benchmark's units of work, in order
+  or as Ray tasks (``benchmark --ray``); :mod:`~etc_envs.experiments.cluster` — reaching
+  Ray (``--address`` forms and checks, shared with ``sweep.py``).
 - :mod:`~etc_envs.experiments.robustness` — sweeps over loss, delay and noise.
 - :mod:`~etc_envs.experiments.plots`, :mod:`~etc_envs.experiments.figures` — matplotlib
   figures and animations.
