@@ -569,8 +569,7 @@ class Simulator:
         else:
             self.dynamics.advance(self.x, self.u, self.dt)
         if self.params.motion_noise > 0:
-            kick = self.disturbance_rng.standard_normal(self.x.shape).transpose(1, 0, 2)
-            kick *= self.params.motion_noise * np.sqrt(self.dt)
+            kick = self._motion_kick()
             self._pos[1:] += kick
             if self._twin is not None:
                 self._twin.pos[1:] += kick
@@ -593,6 +592,12 @@ class Simulator:
                           messages_dropped=counts[1], messages_delivered=counts[2],
                           diverged=stats.diverged.copy(), ideal_disagreement=ideal,
                           comm_error=comm)
+
+    def _motion_kick(self) -> np.ndarray:
+        """This step's Wiener increments ``σ_w·√dt·ξ`` of the followers, agent-major."""
+        kick = self.disturbance_rng.standard_normal(self.x.shape).transpose(1, 0, 2)
+        kick *= self.params.motion_noise * np.sqrt(self.dt)
+        return kick
 
     def _fast_step(self, send: np.ndarray) -> StepResult:
         """:meth:`step` with the kernels of :mod:`etc_envs.sim.fast` (the same bits).
@@ -623,8 +628,7 @@ class Simulator:
             twin_pos, twin_u = self._pos, self._u
         kick = self._work_n
         if self.params.motion_noise > 0:
-            kick = self.disturbance_rng.standard_normal(self.x.shape).transpose(1, 0, 2)
-            kick *= self.params.motion_noise * np.sqrt(self.dt)
+            kick = self._motion_kick()
         d_main, d_twin, d_comm, xl_next = self._fast_buffers()
         args = (self._u, law._alpha_m, all_rows, self._xh, self._pos, stats.max_follower_speed,
                 twin is not None, twin_u, twin_pos, dt, kick is not self._work_n, kick,
