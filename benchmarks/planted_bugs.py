@@ -113,8 +113,8 @@ TARGETED: dict[str, tuple[str, str, str, list[str]]] = {
         ["tests/test_actions.py"]),
     "base-ratio-on-g": (
         "etc_envs/observation.py",
-        "obs[..., 12] = obs[..., 0] * g / base.thresholds(sim)",
-        "obs[..., 12] = obs[..., 0]",
+        "np.divide(np.multiply(obs[..., 0], gc), base.thresholds(sim), out=obs[..., 12])",
+        "np.copyto(obs[..., 12], obs[..., 0])",
         ["tests/test_actions.py"]),
     "failed-ignores-drift": (
         "etc_envs/experiments/pareto.py",
