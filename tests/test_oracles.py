@@ -241,6 +241,25 @@ def _sim_with_threshold(c0, c1, rate, num_envs=4):
                      SimParams(dt=0.01, horizon=0.5), num_envs=num_envs, seed=0)
 
 
+def test_stacked_paper_trigger_fires_on_a_tie_as_the_rule_says():
+    """``‖e_i‖ ≥ g(t)`` (the paper's rule, not ``>``): at an exact tie the robot broadcasts,
+    stacked or not."""
+    from etc_envs.baselines.triggers import PaperETC, stack_policies
+
+    sim = make_scenario("random-dag", n=4, topology_seed=0).make_simulator(num_envs=2, seed=1)
+    hold = np.zeros((2, 5), dtype=bool)
+    for _ in range(5):
+        sim.step(hold)
+    err = sim.sampling_error_norm()
+    level = float(err[0, 2])   # g(t) = level + 0·e^{-t}: exactly robot 2's error in env 0
+    assert level > 0 and np.count_nonzero(err == level) == 1
+    one = PaperETC(c0=level, c1=0.0, rate=1.0)
+    stacked = stack_policies([PaperETC(c0=level, c1=0.0, rate=1.0)] * 2, 1)
+    for send in (one(sim), stacked(sim)):
+        np.testing.assert_array_equal(send, err >= level)
+        assert send[0, 2]
+
+
 def test_stack_policies_contract():
     from etc_envs.baselines.triggers import TriggerPolicy, stack_policies
 
