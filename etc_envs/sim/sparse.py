@@ -57,18 +57,7 @@ def use_sparse(topology: Topology, matrix: str) -> bool:
     if matrix != "auto":
         return matrix == "sparse"
     n = topology.n
-    return n >= SPARSE_MIN_N and _weights_csr(topology).nnz <= SPARSE_MAX_DENSITY * n * n
-
-
-def _weights_csr(topology: Topology) -> sp.csr_array:
-    csr = getattr(topology, "weights_csr", None)
-    if csr is None:   # a topology without a sparse form
-        csr = sp.csr_array(np.asarray(topology.weights, dtype=float))
-    csr = sp.csr_array(csr, dtype=float)
-    csr.setdiag(0.0)
-    csr.eliminate_zeros()
-    csr.sort_indices()
-    return csr
+    return n >= SPARSE_MIN_N and topology.nnz <= SPARSE_MAX_DENSITY * n * n
 
 
 class EdgeGraph:
@@ -90,7 +79,7 @@ class EdgeGraph:
 
     def __init__(self, topology: Topology) -> None:
         n = self.n = topology.n
-        w = self.weights = _weights_csr(topology)
+        w = self.weights = topology.weights_csr   # canonical: sorted, no diagonal, no zeros
         lead = topology.alpha * np.asarray(topology.leader_access, dtype=float)
         g = sp.hstack([sp.csr_array(lead[:, None]), w], format="csr")
         g.eliminate_zeros()
@@ -105,9 +94,7 @@ class EdgeGraph:
         # scatter-add of per-edge values onto their receivers: (n, E) with ones
         self.scatter_matrix = sp.csr_array((np.ones(e), np.arange(e), self.indptr),
                                            shape=(n, e))
-        in_weight = np.asarray(w.sum(axis=1)).ravel() + lead
-        self.H = sp.csr_array(sp.diags_array(in_weight) - w)
-        self.H.sort_indices()
+        self.H = topology.pinned_laplacian_csr
 
     def scatter(self, per_edge: np.ndarray) -> np.ndarray:
         """``Σ`` of per-edge values ``(E, B, 2)`` over each receiver's edges, ``(n, B, 2)``."""
