@@ -263,32 +263,50 @@ class Links:
         if cfg.delay_mode == "random" and cfg.delay > 0:
             delay = rng.integers(0, cfg.delay + 1, size=out.shape)[bi, ii, jj]
         slot = (steps[bi] + delay) % slots
-        where = (bi, slot, ii, jj)
-        self._value[where] = values[bi, jj]
-        if cfg.hold == "first_order":
-            self._velocity[where] = velocities[bi, jj]
-        self._time[where] = t[bi]
-        if self._estimate is not None and estimates is not None:
-            self._estimate[where] = estimates[bi, jj]
-        self._stamp[where] = steps[bi]
-        self._count[where] += 1
-        # deliver the slot due this step; keep a message only if newer than the held copy
-        rows = np.arange(b)
-        due = steps % slots
-        count = self._count[rows, due]
-        delivered = count.sum(axis=(1, 2))
-        fresh = self._stamp[rows, due] > self.stamp
-        self.ignored += delivered - fresh.sum(axis=(1, 2))
-        np.copyto(self.value, self._value[rows, due], where=fresh[..., None])
-        if cfg.hold == "first_order":
-            np.copyto(self.velocity, self._velocity[rows, due], where=fresh[..., None])
-        np.copyto(self.sent_time, self._time[rows, due], where=fresh)
-        if self.estimate is not None:
-            np.copyto(self.estimate, self._estimate[rows, due], where=fresh[..., None])
-        np.copyto(self.stamp, self._stamp[rows, due], where=fresh)
-        self._count[rows, due] = 0
-        self._stamp[rows, due] = -1
+        self._enqueue((bi, slot, ii, jj), bi, jj, values, velocities, t, steps, estimates)
+        delivered = self._deliver((np.arange(b), steps % slots), axis=(1, 2))
         return sent, dropped, delivered
+
+    def _enqueue(self, where: tuple, env: np.ndarray, sender: np.ndarray, values: np.ndarray,
+                 velocities: np.ndarray, t: np.ndarray, steps: np.ndarray,
+                 estimates: np.ndarray | None) -> None:
+        """Put the messages of environments ``env`` from ``sender`` in flight at ``where``.
+
+        ``where`` indexes the ring buffers (one entry per message); the message carries the
+        sender's value (its velocity with the first-order hold, its estimate with
+        feed-forward), the broadcast time and the step stamp.
+        """
+        self._value[where] = values[env, sender]
+        if self.config.hold == "first_order":
+            self._velocity[where] = velocities[env, sender]
+        self._time[where] = t[env]
+        if self._estimate is not None and estimates is not None:
+            self._estimate[where] = estimates[env, sender]
+        self._stamp[where] = steps[env]
+        self._count[where] += 1
+
+    def _deliver(self, due: tuple, axis: int | tuple[int, ...]) -> np.ndarray:
+        """Deliver the ring-buffer slot ``due`` (each environment's slot of this step).
+
+        A message replaces the held copy only if newer; older ones are counted as ignored.
+        ``axis``: the axes of a slot's counts that are not the environment's.
+
+        Returns:
+            Messages delivered per environment, ``(B,)`` (ignored ones included).
+        """
+        delivered = self._count[due].sum(axis=axis)
+        fresh = self._stamp[due] > self.stamp
+        self.ignored += delivered - fresh.sum(axis=axis)
+        np.copyto(self.value, self._value[due], where=fresh[..., None])
+        if self.config.hold == "first_order":
+            np.copyto(self.velocity, self._velocity[due], where=fresh[..., None])
+        np.copyto(self.sent_time, self._time[due], where=fresh)
+        if self.estimate is not None:
+            np.copyto(self.estimate, self._estimate[due], where=fresh[..., None])
+        np.copyto(self.stamp, self._stamp[due], where=fresh)
+        self._count[due] = 0
+        self._stamp[due] = -1
+        return delivered
 
     def received(self, t: np.ndarray) -> np.ndarray:
         """What each receiver uses for each sender now, ``(B, n, n+1, 2)``.

@@ -265,30 +265,9 @@ class EdgeLinks(Links):
         if cfg.delay_mode == "random" and cfg.delay > 0:
             delay = rng.integers(0, cfg.delay + 1, size=(b, len(senders))).T[ee, bb]
         slot = (steps[bb] + delay) % slots
-        where = (ee, bb, slot)
-        jj = senders[ee]
-        self._value[where] = values[bb, jj]
-        if cfg.hold == "first_order":
-            self._velocity[where] = velocities[bb, jj]
-        self._time[where] = t[bb]
-        if self._estimate is not None and estimates is not None:
-            self._estimate[where] = estimates[bb, jj]
-        self._stamp[where] = steps[bb]
-        self._count[where] += 1
-        # deliver the slot due this step; keep a message only if newer than the held copy
-        cols, due = np.arange(b), steps % slots
-        delivered = self._count[:, cols, due].sum(axis=0)
-        fresh = self._stamp[:, cols, due] > self.stamp
-        self.ignored += delivered - fresh.sum(axis=0)
-        np.copyto(self.value, self._value[:, cols, due], where=fresh[..., None])
-        if cfg.hold == "first_order":
-            np.copyto(self.velocity, self._velocity[:, cols, due], where=fresh[..., None])
-        np.copyto(self.sent_time, self._time[:, cols, due], where=fresh)
-        if self.estimate is not None:
-            np.copyto(self.estimate, self._estimate[:, cols, due], where=fresh[..., None])
-        np.copyto(self.stamp, self._stamp[:, cols, due], where=fresh)
-        self._count[:, cols, due] = 0
-        self._stamp[:, cols, due] = -1
+        self._enqueue((ee, bb, slot), bb, senders[ee], values, velocities, t, steps,
+                      estimates)
+        delivered = self._deliver((slice(None), np.arange(b), steps % slots), axis=0)
         return sent, dropped, delivered
 
     def received(self, t: np.ndarray) -> np.ndarray:
