@@ -63,7 +63,10 @@ class Lookahead:
             itself a lookahead.
     """
 
-    stackable = False
+    #: Lookaheads of one ``H`` over stackable bases of one class run as one batch
+    #: (:meth:`_stack`): the rollouts cost about what one lookahead's cost, since a small
+    #: batch's step is overhead, not arithmetic.
+    stackable = True
 
     def __init__(self, horizon: float, base: Any, price: float = DEFAULT_LIMIT_PRICE) -> None:
         if not (isinstance(horizon, (int, float)) and math.isfinite(horizon) and horizon > 0):
@@ -83,6 +86,34 @@ class Lookahead:
 
     def __repr__(self) -> str:
         return f"Lookahead({self.spec!r})"
+
+    def stack_key(self) -> tuple[Any, ...]:
+        """What lookaheads must share to run as one batch: ``H`` and the base's class."""
+        return (Lookahead, self.hold, self.horizon, type(self.base),
+                getattr(self.base, "stackable", False))
+
+    @classmethod
+    def _stack(cls, policies: Any, repeats: int) -> Lookahead:
+        """One lookahead applying ``policies[k]`` (its base and λ) to rows ``k·repeats …``.
+
+        Raises:
+            TypeError: the lookaheads differ in ``H`` or their bases cannot be stacked.
+        """
+        from etc_envs.baselines.triggers import stack_policies
+
+        keys = {p.stack_key() for p in policies}
+        if len(keys) != 1 or not next(iter(keys))[-1]:
+            raise TypeError("lookaheads stack only with one H over bases of one stackable "
+                            "class")
+        new = copy.copy(policies[0])
+        try:
+            new.base = stack_policies([p.base for p in policies], repeats)
+        except ValueError as exc:
+            raise TypeError(str(exc)) from None
+        new.price = np.repeat(np.array([p.price for p in policies], dtype=float), repeats)
+        new.spec = "stack[" + "; ".join(p.spec for p in policies) + "]"
+        new.rollouts, new._at_send, new._sends = 0, None, None
+        return new
 
     def reset(self, sim: Simulator) -> None:
         """Reset the base rule (``reset(sim)`` when it has one) and the error records."""

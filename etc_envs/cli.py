@@ -27,6 +27,12 @@ Subcommands (JSON keys are a public contract: ARCHITECTURE.md, "Public contracts
   the policies compared with them on ``comm_error`` held out
   (:mod:`etc_envs.experiments.benchmark`); ``--ray`` spreads the work over Ray tasks, with
   the same ``pareto.csv`` (:mod:`etc_envs.experiments.benchmark_tasks`).
+  By default every family whose scenario has a shipped tuned table
+  (:mod:`etc_envs.experiments.tuned`) takes its search from there; ``--retune`` searches
+  now, ``--tables DIR`` reads tables from DIR first.
+* ``tune [--scenario NAME ...] [--param KEY=VALUE ...] [--horizon S] [--family NAME ...]
+  [--tune-episodes N] [--out DIR]``: every family tuned now, written as one tuned table per
+  scenario (default: the package's own folder, ``etc_envs/data/tuned``).
 * ``train [FLAGS]`` and ``sweep [FLAGS]``: the main job and a Ray Tune sweep, exactly
   ``python train.py`` and ``python sweep.py`` of a checkout (:mod:`etc_envs.main_job`,
   :mod:`etc_envs.sweep`; their flags are :class:`etc_envs.training.Config`'s, ``etc-envs
@@ -314,10 +320,34 @@ def build_parser() -> argparse.ArgumentParser:
     p_bench.add_argument("--num-cpus", type=_positive_int, default=None, metavar="N",
                          help="with --ray and no --address: CPUs of the local Ray instance "
                               "(default: this machine's)")
-    p_bench.add_argument("--progress", action="store_true", help="show progress")
+    p_bench.add_argument("--retune", action="store_true",
+                         help="tune every family now, even where a shipped tuned table fits "
+                              "(the tables of etc_envs/data/tuned are reused by default)")
+    p_bench.add_argument("--tables", action="append", default=[], metavar="DIR",
+                         help="a folder of tuned tables (etc-envs tune --out DIR) to reuse "
+                              "before the shipped ones, repeatable")
+    p_bench.add_argument("--progress", action="store_true",
+                         help="show progress (a bar per scenario)")
     p_bench.add_argument("--json", action="store_true",
                          help="print one JSON object (the report path and the summary)")
     trust_arg(p_bench)
+    p_tune = sub.add_parser(
+        "tune", help="tune every trigger family and write the tuned tables others reuse")
+    p_tune.add_argument("--scenario", action="append", default=None, metavar="NAME",
+                        help="scenario, repeatable (default: every registered scenario)")
+    p_tune.add_argument("--param", type=_param, action="append", default=[],
+                        metavar="KEY=VALUE", help="scenario parameter of every --scenario")
+    p_tune.add_argument("--horizon", type=_positive_float, default=None, metavar="S",
+                        help="episode length in seconds (default: each scenario's)")
+    p_tune.add_argument("--family", action="append", default=None, metavar="NAME",
+                        help="trigger family to tune, repeatable (default: every family)")
+    p_tune.add_argument("--tune-episodes", type=_positive_int, default=8, metavar="N",
+                        help="episodes per grid point on the tuning seeds (default: 8)")
+    p_tune.add_argument("--out", default=None, metavar="DIR",
+                        help="folder of the tables (default: the package's own, "
+                             "etc_envs/data/tuned)")
+    p_tune.add_argument("--progress", action="store_true", help="show progress")
+    p_tune.add_argument("--json", action="store_true", help="print one JSON object")
     # the main job and the sweep parse their own flags (tyro, one Config): main() hands them
     # everything after the command; these entries are for --help
     sub.add_parser("train", add_help=False,
@@ -660,7 +690,7 @@ def _cmd_robustness(args: argparse.Namespace) -> int:
 
 def _cmd_benchmark(args: argparse.Namespace) -> int:
     from etc_envs.experiments.benchmark import run_benchmark
-    from etc_envs.experiments.tuning import FAMILIES
+    from etc_envs.experiments.tuned import table_dirs
     from etc_envs.scenarios import COMMUNICATION_SCENARIOS
 
     out = Path(args.out)
@@ -668,17 +698,13 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
         raise CLIError(f"argument --out: {out} exists and is not a folder")
     _check_dir(args.out, "the benchmark")
     _check_ray_flags(args)
-    params: dict[str, int | float] = {}
-    for key, value in args.param:
-        if key in params:
-            raise CLIError(f"argument --param: {_q(key)} given twice")
-        params[key] = value
+    params = _params(args.param)
     names = args.scenario or ["paper-sim-all", "paper-sim-partial", *COMMUNICATION_SCENARIOS]
     _check_names(names)
-    families = args.family or list(FAMILIES)
-    for fam in families:
-        if fam not in FAMILIES:
-            raise CLIError(f"unknown family {_q(fam)}; choose from {', '.join(FAMILIES)}")
+    families = _families(args.family)
+    for folder in args.tables:
+        if not Path(folder).is_dir():
+            raise CLIError(f"argument --tables: {_q(folder)} is not a folder")
     policies = {}
     for item in args.policy:
         label, eq, spec = item.partition("=")
@@ -697,13 +723,62 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
                                        limit_episodes=args.limit_episodes,
                                        limit_horizon=args.limit_horizon,
                                        limit_lookahead=args.limit_lookahead,
-                                       progress=args.progress, ray=args.ray)
+                                       progress=args.progress, ray=args.ray,
+                                       tables=None if args.retune else table_dirs(args.tables))
     report = _moved(report, tmp, out)
     if args.json:
         summary = json.loads((out / "comparison.json").read_text())
         print(_dumps({"report": str(report), "summary": summary}))
     else:
         print(report)
+    return 0
+
+
+def _params(pairs: Sequence[tuple[str, int | float]]) -> dict[str, int | float]:
+    """``--param KEY=VALUE`` pairs as a dict (a key given twice is an error)."""
+    params: dict[str, int | float] = {}
+    for key, value in pairs:
+        if key in params:
+            raise CLIError(f"argument --param: {_q(key)} given twice")
+        params[key] = value
+    return params
+
+
+def _families(names: Sequence[str] | None) -> list[str]:
+    """``--family`` values (default: every family), each checked."""
+    from etc_envs.experiments.tuning import FAMILIES
+
+    for fam in names or ():
+        if fam not in FAMILIES:
+            raise CLIError(f"unknown family {_q(fam)}; choose from {', '.join(FAMILIES)}")
+    return list(names or FAMILIES)
+
+
+def _cmd_tune(args: argparse.Namespace) -> int:
+    from etc_envs.experiments.tuned import SHIPPED_DIR, TunerSettings
+    from etc_envs.experiments.tuning import DEFAULT_PRICES, TUNE_SEED, write_tuned_table
+
+    names = args.scenario or list(SCENARIO_NAMES)
+    _check_names(names)
+    families = _families(args.family)
+    out = Path(args.out) if args.out is not None else SHIPPED_DIR
+    if out.exists() and not out.is_dir():
+        raise CLIError(f"argument --out: {out} exists and is not a folder")
+    _check_dir(str(out), "the tuned tables")
+    params = _params(args.param)
+    scenarios = [make_scenario(name, horizon=args.horizon, **params) for name in names]
+    settings = TunerSettings(tune_episodes=args.tune_episodes, tune_seed=TUNE_SEED,
+                             prices=DEFAULT_PRICES)
+    written = []
+    for scenario in scenarios:
+        path = write_tuned_table(scenario, families, settings=settings, out_dir=out,
+                                 progress=args.progress)
+        written.append({"scenario": scenario.name, "table": str(path),
+                        "fingerprint": scenario.fingerprint})
+        if not args.json:
+            print(f"{scenario.name}: {path}")
+    if args.json:
+        print(_dumps({"tables": written}))
     return 0
 
 
@@ -757,7 +832,8 @@ def _ray_session(args: argparse.Namespace) -> Iterator[None]:
 
 
 _COMMANDS = {"info": _cmd_info, "evaluate": _cmd_evaluate, "simulate": _cmd_simulate,
-             "plot": _cmd_plot, "robustness": _cmd_robustness, "benchmark": _cmd_benchmark}
+             "plot": _cmd_plot, "robustness": _cmd_robustness, "benchmark": _cmd_benchmark,
+             "tune": _cmd_tune}
 
 
 # etc_envs, and etc_envs.baselines: inside it in a wheel, the repository's top-level baselines/

@@ -51,7 +51,10 @@ overshoot of checking every ``dt``.
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import inspect
+import json
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from functools import cached_property, partial
@@ -76,7 +79,7 @@ from etc_envs.sim.references import (
 from etc_envs.topology import Topology, paper_experiment, paper_simulation, random_dag
 
 __all__ = ["Scenario", "SCENARIO_NAMES", "ROBOT_DEFAULTS", "make_scenario", "paper_threshold",
-           "COMMUNICATION_SCENARIOS", "NOISY_TEAM_SIGMA", "MAX_STEPS"]
+           "COMMUNICATION_SCENARIOS", "NOISY_TEAM_SIGMA", "MAX_STEPS", "describe"]
 
 #: Realistic-robot defaults of :meth:`Scenario.with_robot`, in metres, seconds and radians.
 ROBOT_DEFAULTS: dict[str, float] = {"v_max": 0.2, "omega_max": 2.0, "lookahead": 0.05}
@@ -153,6 +156,41 @@ class Scenario:
     def with_params(self, **changes: Any) -> Scenario:
         """The same scenario with some :class:`~etc_envs.sim.params.SimParams` changed."""
         return replace(self, params=self.params.replace(**changes))
+
+    # ------------------------------------------------------------ identity
+    @cached_property
+    def definition(self) -> dict[str, Any] | None:
+        """What the scenario simulates, as canonical JSON-able data (``None``: not describable).
+
+        The topology (weights, leader access, α), the reference factory, ``c0``, ``c1``, every
+        :class:`~etc_envs.sim.params.SimParams` setting that differs from its default (links,
+        dt, horizon, noise, randomization, robot model, matrix path; not ``twin``, which only
+        adds the ideal twin beside the same run), the units and ``c_r``. Not the name or the
+        description: two scenarios with equal definitions run the same episodes. A factory
+        that is not a module-level class or function (or a ``functools.partial`` of one, with
+        describable arguments) cannot be described, and the scenario then has no definition.
+        """
+        try:
+            params = describe(self.params.replace(twin=False))
+            return {"topology": describe(self.topology),
+                    "reference_factory": describe(self.reference_factory),
+                    "c0": describe(self.c0), "c1": describe(self.c1), "params": params,
+                    "units": self.units, "speed_bound": describe(self.speed_bound)}
+        except TypeError:
+            return None
+
+    @cached_property
+    def fingerprint(self) -> str | None:
+        """SHA-256 of :attr:`definition` (hex), or ``None`` when it has none.
+
+        Equal for scenarios that simulate the same thing, in any process; it changes with any
+        setting (another ``--loss``, horizon, graph or reference parameter). Tuned tables
+        (:mod:`etc_envs.experiments.tuned`) are reused only for their own fingerprint.
+        """
+        if self.definition is None:
+            return None
+        text = json.dumps(self.definition, sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()
 
     # ---------------------------------------------------------- derived math
     # cached per object; dataclasses.replace builds a new object, so nothing goes stale
@@ -332,6 +370,69 @@ class Scenario:
         return Simulator(self.topology, self.reference_factory(num_envs), self.threshold,
                          params, num_envs=num_envs, seed=seed,
                          safety_threshold=safety_threshold, repeats=repeats)
+
+
+def describe(value: Any) -> Any:
+    """``value`` as canonical JSON-able data, for :attr:`Scenario.definition`.
+
+    Numbers exactly (``float.hex``), arrays by dtype, shape and SHA-256 of their bytes, a
+    :class:`~etc_envs.topology.Topology` by its weights, leader access and α (not its name),
+    mappings with sorted keys, dataclasses by their fields that differ from the field's
+    default (so that a setting added later, at a default that changes nothing, keeps every
+    fingerprint), ``functools.partial`` by its
+    function and arguments, module-level classes and functions by ``module:qualname``, and an
+    instance of a module-level class whose attributes are all describable (a picklable
+    factory such as ``_Fixed``) by its class and attributes.
+
+    Raises:
+        TypeError: ``value`` (or a part of it) cannot be described (a lambda, a local
+            function, an object of unknown kind).
+    """
+    if value is None or isinstance(value, (bool, str)):
+        return value
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        return {"float": float(value).hex()}
+    if isinstance(value, np.ndarray):
+        data = np.ascontiguousarray(value)
+        return {"array": str(data.dtype), "shape": list(data.shape),
+                "sha256": hashlib.sha256(data.tobytes()).hexdigest()}
+    if isinstance(value, Topology):
+        csr = value.weights_csr
+        return {"n": value.n, "alpha": describe(value.alpha),
+                "leader_access": describe(np.asarray(value.leader_access, dtype=np.int8)),
+                "indptr": describe(np.asarray(csr.indptr, dtype=np.int64)),
+                "indices": describe(np.asarray(csr.indices, dtype=np.int64)),
+                "weights": describe(np.asarray(csr.data, dtype=np.float64))}
+    if isinstance(value, Mapping):
+        return {"mapping": sorted([str(k), describe(v)] for k, v in value.items())}
+    if isinstance(value, (list, tuple)):
+        return [describe(v) for v in value]
+    if isinstance(value, partial):
+        return {"partial": describe(value.func), "args": describe(list(value.args)),
+                "kwargs": describe(dict(value.keywords))}
+    if isinstance(value, type) or inspect.isfunction(value):
+        qualname = getattr(value, "__qualname__", "")
+        if "<" in qualname:   # <lambda>, <locals>: no stable name
+            raise TypeError(f"cannot describe {qualname}")
+        return f"{value.__module__}:{qualname}"
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        fields = {}
+        for f in dataclasses.fields(value):
+            here = describe(getattr(value, f.name))
+            if f.default is not dataclasses.MISSING:
+                default: Any = describe(f.default)
+            elif f.default_factory is not dataclasses.MISSING:
+                default = describe(f.default_factory())
+            else:
+                default = dataclasses.MISSING
+            if here != default:   # a new setting at its default keeps every fingerprint
+                fields[f.name] = here
+        return {"dataclass": describe(type(value)), "fields": fields}
+    if hasattr(value, "__dict__") and not callable(getattr(value, "__self__", None)):
+        return {"object": describe(type(value)), "state": describe(dict(vars(value)))}
+    raise TypeError(f"cannot describe a {type(value).__name__}")
 
 
 def paper_threshold(c0: float, c1: float, mu: float) -> ExponentialThreshold:

@@ -622,6 +622,7 @@ def warm_start(model, env, spec: str | list[str], steps: int, seed: int,  # noqa
 TEACHER_FAMILIES: tuple[str, ...] = ("etc", "periodic", "mixed", "dynamic")
 #: Families a threshold action's base rule comes from (the rules with a threshold to scale).
 BASE_FAMILIES: tuple[str, ...] = ("predictive", "mixed")
+#: Rules chosen so far, by ``(scenario fingerprint, λ, tuning episodes, quick, families)``.
 _TEACHERS: dict[tuple[str, float, int, bool, str], str] = {}
 
 
@@ -629,12 +630,14 @@ def remember_teachers(teachers: Mapping[str, str]) -> None:
     """Take teachers chosen elsewhere (``{key: spec}`` from :func:`known_teachers`).
 
     A sweep chooses them once in the driver and gives them to every trial, so that no trial
-    tunes the families again.
+    tunes the families again. A key names its scenario by fingerprint
+    (:attr:`etc_envs.scenarios.Scenario.fingerprint`), so a teacher is never reused for
+    another scenario of the same name.
     """
     for key, spec in teachers.items():
-        name, price, episodes, quick, *fams = json.loads(key)
-        fams = fams[0] if fams else ",".join(TEACHER_FAMILIES)
-        _TEACHERS[(str(name), float(price), int(episodes), bool(quick), str(fams))] = str(spec)
+        fingerprint, price, episodes, quick, fams = json.loads(key)
+        _TEACHERS[(str(fingerprint), float(price), int(episodes), bool(quick), str(fams))] = \
+            str(spec)
 
 
 def known_teachers() -> dict[str, str]:
@@ -647,27 +650,43 @@ def best_teacher(scenario: Any, price: float, *, episodes: int = 8, quick: bool 
                  families: Sequence[str] = TEACHER_FAMILIES) -> str:
     """The SPEC of the best tuned rule of ``families`` at ``price`` on ``scenario``.
 
-    Each family is tuned on the tuning seeds
-    (:func:`etc_envs.experiments.tuning.tune_families`); the choice is the point with the
-    least ``J_λ = comm_error/ℓ + λ·rate`` *on the tuning seeds*
-    (:func:`~etc_envs.experiments.tuning.best_tuned`). The held-out seeds are never used
-    (the chosen points are re-evaluated on tuning seeds only). One tuning serves ``price``
-    and every λ in ``prices`` (each λ's choice does not depend on the others); the choices
-    are cached per scenario and family set. The default families are the zero-order-hold
-    rules (a binary policy's teacher); a threshold action's base comes from
-    :data:`BASE_FAMILIES`.
+    Each family's search comes from the scenario's shipped tuned table where one fits
+    (:func:`etc_envs.experiments.tuning.tune_records`), else it is tuned now on the tuning
+    seeds; the choice is the point with the least ``J_λ = comm_error/ℓ + λ·rate`` *on the
+    tuning seeds* among each family's chosen points (its tuning front and J_λ-best points,
+    as :func:`~etc_envs.experiments.tuning.best_tuned` reads the benchmark's rows). The
+    held-out seeds are never used. One search serves ``price`` and every λ in ``prices``;
+    the choices are cached per scenario fingerprint and family set. The default families
+    are the zero-order-hold rules (a binary policy's teacher); a threshold action's base
+    comes from :data:`BASE_FAMILIES`.
     """
-    from etc_envs.experiments.tuning import TUNE_SEED, best_tuned, tune_families
+    from etc_envs.experiments.tuned import TunerSettings
+    from etc_envs.experiments.tuning import (
+        DEFAULT_PRICES,
+        TUNE_SEED,
+        chosen_points,
+        j_of_point,
+        tune_records,
+    )
 
     fams = ",".join(families)
-    key = (scenario.name, float(price), int(episodes), bool(quick), fams)
+    scene = scenario.fingerprint or f"unfingerprinted:{id(scenario)}"
+    key = (scene, float(price), int(episodes), bool(quick), fams)
     if key not in _TEACHERS:
         wanted = sorted({float(price), *(float(q) for q in prices)})
-        rows = tune_families(scenario, families, tune_episodes=episodes,
-                             eval_episodes=2, eval_seed=TUNE_SEED, prices=wanted, quick=quick)
+        # the benchmark's settings (its prices): a shipped table then serves; a λ beyond
+        # them is tuned now for the λ asked for
+        tune_prices = DEFAULT_PRICES if set(wanted) <= set(DEFAULT_PRICES) else wanted
+        settings = TunerSettings(tune_episodes=int(episodes), tune_seed=TUNE_SEED,
+                                 prices=tune_prices, quick=bool(quick))
+        records = tune_records(scenario, families, settings)
+        ell = scenario.length_scale
         for lam in wanted:
-            best = best_tuned(rows, families, lam, scenario.length_scale)
-            _TEACHERS[(scenario.name, lam, int(episodes), bool(quick), fams)] = str(best["spec"])
+            points = [p for rec in records for p, _, _ in chosen_points(rec, wanted, 16)]
+            if not points:
+                raise ValueError(f"no tuned point of {fams} on {scenario.name}")
+            best = min(points, key=lambda p, lam=lam: j_of_point(p, lam, ell))
+            _TEACHERS[(scene, lam, int(episodes), bool(quick), fams)] = str(best["spec"])
     return _TEACHERS[key]
 
 

@@ -47,6 +47,7 @@ def _untimed(value: Any) -> Any:
     return value
 
 
+@pytest.mark.system
 def test_ray_benchmark_writes_the_serial_pareto_csv(tmp_path: Path, local_ray: Any,
                                                      capsys: pytest.CaptureFixture[str]) -> None:
     serial, spread = tmp_path / "serial", tmp_path / "ray"

@@ -62,6 +62,7 @@ def _installed_env(built: dict[str, Path], *extra: Path) -> dict[str, str]:
     return env
 
 
+@pytest.mark.system
 def test_the_wheel_installs_one_top_level_name_and_the_documented_files(built):
     names = zipfile.ZipFile(built["wheel"]).namelist()
     top = {name.split("/")[0] for name in names}
@@ -83,6 +84,7 @@ def test_the_wheel_installs_one_top_level_name_and_the_documented_files(built):
     assert "bench" not in extras and {"train", "test", "benchmarl"} <= extras
 
 
+@pytest.mark.system
 def test_the_sdist_carries_the_scripts_and_what_its_tests_need(built):
     with tarfile.open(built["sdist"]) as tar:
         names = {name.split("/", 1)[1] for name in tar.getnames() if "/" in name}
@@ -93,6 +95,7 @@ def test_the_sdist_carries_the_scripts_and_what_its_tests_need(built):
         assert name in names, name
 
 
+@pytest.mark.system
 def test_the_installed_wheel_works_from_any_directory(built):
     env = _installed_env(built)
     cwd = built["cwd"]
@@ -120,6 +123,7 @@ def test_the_installed_wheel_works_from_any_directory(built):
     assert "--policy pretrained" in proc.stderr and str(built["target"]) in proc.stderr
 
 
+@pytest.mark.system
 def test_a_package_named_baselines_beside_ours_changes_nothing(built):
     other = built["base"] / "openai"
     (other / "baselines").mkdir(parents=True)
@@ -131,6 +135,7 @@ def test_a_package_named_baselines_beside_ours_changes_nothing(built):
     assert out == ["openai", "etc"]
 
 
+@pytest.mark.system
 def test_the_unpacked_sdist_runs_its_tests(built, tmp_path):
     with tarfile.open(built["sdist"]) as tar:
         tar.extractall(tmp_path, filter="data")

@@ -37,6 +37,7 @@ def test_without_ray_prints_install_hint_and_exits_2(monkeypatch, tmp_path, caps
     assert len(err) == 1 and 'pip install ".[ray]"' in err[0]
 
 
+@pytest.mark.system
 def test_tiny_sweep_local_merges_learned_and_baselines(tmp_path):
     pytest.importorskip("ray")
     pytest.importorskip("ray.tune")
@@ -88,17 +89,16 @@ def test_teachers_chosen_once_reach_the_trials():
     saved = dict(training._TEACHERS)
     try:
         training._TEACHERS.clear()
-        # a key without its family set (saved before issue 16) means the teachers' families
-        training.remember_teachers({'["paper-sim-all", 0.001, 8, false]': "mixed:0.01,0.02",
-                                    '["paper-sim-all", 0.001, 8, false, "predictive"]':
-                                    "predictive:0.05"})
-        assert training.known_teachers() == {
-            '["paper-sim-all", 0.001, 8, false, "etc,periodic,mixed,dynamic"]':
-            "mixed:0.01,0.02",
-            '["paper-sim-all", 0.001, 8, false, "predictive"]': "predictive:0.05"}
+        # keys name the scenario by its fingerprint, so another graph of the same name
+        # never takes this teacher
+        keys = {'["abc", 0.001, 8, false, "etc,periodic,mixed,dynamic"]': "mixed:0.01,0.02",
+                '["abc", 0.001, 8, false, "predictive"]': "predictive:0.05"}
+        training.remember_teachers(keys)
+        assert training.known_teachers() == keys
 
         class Named:
             name = "paper-sim-all"
+            fingerprint = "abc"
 
         # a remembered teacher is used as is: no tuning runs (it would need a real scenario)
         assert training.best_teacher(Named(), 0.001) == "mixed:0.01,0.02"

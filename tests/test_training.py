@@ -110,6 +110,7 @@ def test_train_help_lists_every_config_field(capsys):
         assert "--" + f.name.replace("_", "-") in out
 
 
+@pytest.mark.system
 def test_train_tiny_budget_end_to_end_and_resume(tmp_path, capsys):
     from stable_baselines3 import PPO
 
@@ -171,6 +172,7 @@ def _policy_parameters(zip_path):
         return torch.load(io.BytesIO(zf.read("policy.pth")), weights_only=True)
 
 
+@pytest.mark.system
 def test_same_seed_runs_started_together_are_identical(tmp_path):
     """Two runs of one config launched at the same moment: own folders, identical weights."""
     import subprocess
@@ -198,6 +200,7 @@ def test_same_seed_runs_started_together_are_identical(tmp_path):
         assert torch_equal(a[key], b[key]), key
 
 
+@pytest.mark.system
 def test_train_several_seeds_report_iqm_over_seeds(tmp_path, capsys):
     args = ["--total-timesteps", "2048", "--out", str(tmp_path), "--eval-episodes", "2",
             "--train-seeds", "2", "--seed", "5", "--quick-eval", "--no-progress",

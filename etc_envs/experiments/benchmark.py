@@ -15,12 +15,14 @@ and ``limit.json`` (the limit's points and the families re-evaluated on its epis
 from __future__ import annotations
 
 import json
+import os
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tqdm.auto import tqdm
 
 from etc_envs.experiments.benchmark_tasks import (
     evaluate_policy_row,
@@ -39,6 +41,7 @@ from etc_envs.experiments.tuning import (
     DEFAULT_PRICES,
     EVAL_SEED,
     FAMILIES,
+    SHIPPED_TABLES,
     TUNE_SEED,
     tune_families,
 )
@@ -59,7 +62,9 @@ def run_benchmark(scenarios: Sequence[Scenario], out_dir: str | Path, *,
                   limit: bool | None = None, limit_prices: Sequence[float] = LIMIT_PRICES,
                   limit_episodes: int = LIMIT_EPISODES, limit_horizon: float = LIMIT_HORIZON,
                   limit_lookahead: float = LIMIT_LOOKAHEAD, progress: bool = False,
-                  ray: bool = False) -> tuple[list[dict[str, Any]], Path]:
+                  ray: bool = False,
+                  tables: Sequence[str | os.PathLike[str]] | None = SHIPPED_TABLES
+                  ) -> tuple[list[dict[str, Any]], Path]:
     """Tune the families, evaluate the policies held out, write the report.
 
     With ``ray=True`` the same work runs as Ray tasks
@@ -97,8 +102,13 @@ def run_benchmark(scenarios: Sequence[Scenario], out_dir: str | Path, *,
         limit_episodes: held-out episodes the limit runs on (the first ones).
         limit_horizon: their length (s).
         limit_lookahead: the limit's lookahead ``H`` (s).
-        progress: progress bars (with ``ray``: a line per finished task and scenario).
+        progress: a progress bar per scenario (with ``ray``: a line per finished task and
+            scenario).
         ray: run on Ray (default: here, in order).
+        tables: folders of tuned tables (:mod:`etc_envs.experiments.tuned`) whose searches
+            are reused where they fit the scenario and the tuner's settings (default: the
+            package's own); ``None``: every family is tuned now. The report says, per
+            family, "shipped" or "tuned now".
 
     Returns:
         ``(points, path of report.md)``.
@@ -114,7 +124,7 @@ def run_benchmark(scenarios: Sequence[Scenario], out_dir: str | Path, *,
         limit_lookahead = min(limit_lookahead, 0.05)
     tune_kw = {"tune_episodes": tune_episodes, "eval_episodes": eval_episodes,
                "tune_seed": tune_seed, "eval_seed": eval_seed, "prices": tune_prices,
-               "quick": quick}
+               "quick": quick, "tables": None if tables is None else tuple(tables)}
     limit_kw = {"run": limit, "prices": limit_prices, "episodes": limit_episodes,
                 "horizon": limit_horizon, "lookahead": limit_lookahead, "seed": eval_seed}
     policy_kw = {"episodes": eval_episodes, "seed": eval_seed,
@@ -132,24 +142,35 @@ def run_benchmark(scenarios: Sequence[Scenario], out_dir: str | Path, *,
             points += [*tuned, *rows, *(p for p in extra_points
                                        if p["scenario"] == scenario.name)]
         ran_on.append(where)
+    fams = [f for f in dict.fromkeys(families) if f != "always"]
     for scenario in () if ray else scenarios:
         t0, c0 = time.time(), time.process_time()
-        tuned = tune_families(scenario, families, **tune_kw, progress=progress)
+        bar = tqdm(total=len(fams) + 1 + len(policies), desc=scenario.name, unit="step",
+                   disable=not progress, leave=True)
+        bar.set_postfix_str("tuned rules")
+        tuned = tune_families(scenario, fams, **tune_kw, progress=progress,
+                              on_family=lambda _, bar=bar: bar.update(1))
         points += tuned
         timing[scenario.name] = {"tuning_wall_s": round(time.time() - t0, 1),
                                  "tuning_cpu_s": round(time.process_time() - c0, 1)}
+        bar.set_postfix_str("limit")
         limits[scenario.name] = limit_for(scenario, tuned, **limit_kw, progress=progress)
+        bar.update(1)
         for label, policy in policies.items():
+            bar.set_postfix_str(label)
             points.append(policy_point(scenario, label, policy, tuned, price=prices.get(label),
                                        fields=fields.get(label, {}), **policy_kw))
+            bar.update(1)
+        bar.close()
         points += [p for p in extra_points if p["scenario"] == scenario.name]
         if progress:
             print(f"benchmark: {scenario.name} done in {time.time() - t0:.0f} s", flush=True)
         timing[scenario.name]["total_wall_s"] = round(time.time() - t0, 1)
+        timing[scenario.name]["total_cpu_s"] = round(time.process_time() - c0, 1)
     lines = [f"Tuning: {tune_episodes} episodes per evaluated point (seed {tune_seed}); held "
              f"out: {eval_episodes} episodes (seed {eval_seed}); "
              f"{'quick' if quick else 'full'} search; {time.time() - start:.0f} s in all.",
-             *ran_on, *notes]
+             _sources(points), *ran_on, *notes]
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     report = write_report(points, out, {s.name: s for s in scenarios}, title=title,
@@ -157,6 +178,24 @@ def run_benchmark(scenarios: Sequence[Scenario], out_dir: str | Path, *,
     (out / "points.json").write_text(json.dumps(points, indent=0, default=_default))
     (out / "limit.json").write_text(json.dumps(limits, indent=0, default=_default))
     return points, report
+
+
+def _sources(points: Sequence[dict[str, Any]]) -> str:
+    """One line: per scenario, which families' searches were shipped and which tuned now."""
+    by: dict[str, dict[str, list[str]]] = {}
+    for p in points:
+        search = p.get("search")
+        if search and p["family"] not in ("always", "learned", "limit"):
+            fams = by.setdefault(p["scenario"], {}).setdefault(
+                search.get("source", "tuned now"), [])
+            if p["family"] not in fams:
+                fams.append(p["family"])
+    parts = [f"{name}: " + "; ".join(f"{source} {', '.join(fams)}"
+                                     for source, fams in sources.items())
+             for name, sources in by.items()]
+    return ("Tuned rules (shipped: the package's tuned tables, "
+            "`python -m etc_envs tune`; tuned now: searched in this run): "
+            + (" | ".join(parts) if parts else "none") + ".")
 
 
 def _default(value: Any) -> Any:

@@ -91,14 +91,15 @@ def limit_rows(scenario: Scenario, family_rows: Sequence[dict[str, Any]], *,
                  for s, st in zip(specs, stats, strict=True)]
     by_spec = {r["spec"]: r for r in reference}
     points = []
-    for price in prices:
-        base = _base_for(family_rows, price, ell)
-        if base is None:
-            continue
-        policy = Lookahead(lookahead, parse_policy(base["spec"]), price=price)
-        c0 = time.process_time()
-        st = evaluate_specs(short, [policy.spec], episodes=episodes, seed=seed)[0]
-        cpu = time.process_time() - c0
+    runs = [(price, base, Lookahead(lookahead, parse_policy(base["spec"]), price=price))
+            for price in prices if (base := _base_for(family_rows, price, ell)) is not None]
+    # every λ's lookahead in one batch where their bases stack (one family): a small batch's
+    # step costs its overhead, so two points cost little more than one
+    c0 = time.process_time()
+    stats = evaluate_specs(short, [policy.spec for _, _, policy in runs], episodes=episodes,
+                           seed=seed) if runs else []
+    cpu = (time.process_time() - c0) / max(1, len(runs))
+    for (price, base, policy), st in zip(runs, stats, strict=True):
         row = point_row(short, "limit", policy.spec, st, seed=seed,
                         label=f"limit (centralised) λ={price:g}", price=float(price),
                         base={"spec": base["spec"], "family": base["family"]},

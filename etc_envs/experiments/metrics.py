@@ -451,8 +451,12 @@ def evaluate_many(scenario: Scenario, policies: list, *, episodes: int, seed: in
     groups: dict[tuple, list[int]] = {}
     policies = [bind_policy(pol, scenario) for pol in policies]
     for k, pol in enumerate(policies):
-        stackable = getattr(pol, "stackable", False)
-        key = (type(pol), getattr(pol, "hold", None)) if stackable else ("single", k)
+        if not getattr(pol, "stackable", False):
+            key: tuple = ("single", k)
+        elif hasattr(pol, "stack_key"):   # a lookahead: one H over bases of one class
+            key = pol.stack_key()
+        else:
+            key = (type(pol), getattr(pol, "hold", None))
         groups.setdefault(key, []).append(k)
     seeds = episode_seeds(seed, episodes)
     per_chunk = max(1, max_batch // episodes)

@@ -815,14 +815,22 @@ def _scenario_section(name: str, sc: Scenario, pts: Sequence[dict[str, Any]],
         lines.append("")
     searches = {p["family"]: p["search"] for p in fam_points if p.get("search")}
     if searches:
-        lines += ["Tuner: points evaluated on the tuning seeds, refinement rounds, the "
-                  "front's move in each round (in its well-conditioned direction), and "
-                  "whether the last round, 2× finer than the one before, moved it by at most "
-                  "the tolerance.", "",
-                  "| family | points | rounds | moves (%) | converged | seconds |",
-                  "|---|---|---|---|---|---|"]
+        lines += ["Tuner: where each family's search comes from (**shipped**: the package's "
+                  "tuned table for this scenario's fingerprint and these settings, its spot "
+                  "check passed; **tuned now**: searched in this run, and why no table "
+                  "served), points evaluated on the tuning seeds, refinement rounds, the "
+                  "front's move in each round (in its well-conditioned direction), whether "
+                  "the last round, 2× finer than the one before, moved it by at most the "
+                  "tolerance, and the search's time (when it ran).", "",
+                  "| family | source | points | rounds | moves (%) | converged | seconds |",
+                  "|---|---|---|---|---|---|---|"]
         for fam, srch in searches.items():
-            lines.append(f"| {fam} | {srch['evaluations']} | {srch['rounds']} | "
+            source = srch.get("source", "tuned now")
+            if source == "shipped":
+                source = f"shipped (`{srch.get('table', '')}`)"
+            elif srch.get("reason"):
+                source = f"tuned now ({srch['reason']})"
+            lines.append(f"| {fam} | {source} | {srch['evaluations']} | {srch['rounds']} | "
                          + ", ".join(f"{100 * m:.1f}" for m in srch["shifts"])
                          + f" | {'yes' if srch['converged'] else 'NO'} "
                          f"(≤ {100 * srch['tolerance']:g} %) | {srch['seconds']:.0f} |")

@@ -30,9 +30,11 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
+import os
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -40,11 +42,20 @@ import numpy as np
 from etc_envs.baselines.spec import parse_policy
 from etc_envs.experiments.metrics import evaluate_many, pareto_mask
 from etc_envs.experiments.stats import bootstrap_ci
+from etc_envs.experiments.tuned import (
+    SHIPPED,
+    SHIPPED_DIR,
+    FamilyRecord,
+    TunerSettings,
+    find_table,
+)
 from etc_envs.scenarios import Scenario
 
 __all__ = ["best_tuned", "FAMILIES", "TUNED_FAMILIES", "family_grid", "family_space", "Param",
            "Space", "Search", "search_family", "front_shift", "tune_families", "point_row",
-           "evaluate_specs", "TUNE_SEED", "EVAL_SEED", "DEFAULT_PRICES"]
+           "evaluate_specs", "TUNE_SEED", "EVAL_SEED", "DEFAULT_PRICES", "family_record",
+           "chosen_points", "tune_records", "SHIPPED_TABLES", "j_of_point",
+           "write_tuned_table"]
 
 #: Every swept family, in report order.
 FAMILIES: tuple[str, ...] = ("etc", "periodic", "mixed", "dynamic", "predictive", "relative",
@@ -416,6 +427,11 @@ def _figures(stats: Sequence[dict[str, np.ndarray]]
     return rate, err, ok
 
 
+def j_of_point(point: dict[str, Any], price: float, length_scale: float) -> float:
+    """``J_λ`` of a tuned point or row from its tuning figures (``tune_error``, ``tune_rate``)."""
+    return point["tune_error"] / length_scale + price * point["tune_rate"]
+
+
 def best_tuned(rows: Sequence[dict[str, Any]], families: Iterable[str], price: float,
                length_scale: float) -> dict[str, Any]:
     """The row of ``families`` with the least ``J_λ`` *on the tuning seeds*.
@@ -430,15 +446,144 @@ def best_tuned(rows: Sequence[dict[str, Any]], families: Iterable[str], price: f
     rows = [r for r in rows if r["family"] in families and "tune_error" in r]
     if not rows:
         raise ValueError(f"no tuned row of {sorted(families)}")
-    return min(rows, key=lambda r: r["tune_error"] / length_scale + price * r["tune_rate"])
+    return min(rows, key=lambda r: j_of_point(r, price, length_scale))
+
+
+#: Where :func:`tune_families` looks for tuned tables by default: the package's own.
+SHIPPED_TABLES: tuple[str, ...] = (SHIPPED,)
+#: Relative tolerance of a shipped table's spot check (its J_λ-best points re-evaluated).
+SPOT_CHECK_RTOL = 1e-6
+
+
+def family_record(scenario: Scenario, family: str, search: Search, *,
+                  prices: Sequence[float], tolerance: float) -> FamilyRecord:
+    """What ``search`` chose: its tuning front and each λ's J_λ-best point (a table's entry).
+
+    A λ's J_λ-best point (least ``J_λ`` on the tuning seeds among the points without a
+    diverged episode) is kept only where it beats ``always`` (rate ``1/dt``, error 0), every
+    family's limit.
+    """
+    grid, tuned = search.specs, search.stats
+    rate, err, okm = _figures(tuned)
+    ok = [int(k) for k in np.flatnonzero(okm)]
+    record = FamilyRecord(family, [], len(grid), len(grid) - len(ok),
+                          {**search.summary(tolerance), "source": "tuned now"})
+    if not ok:
+        return record
+    front = {ok[i] for i in np.flatnonzero(pareto_mask(rate[ok], err[ok]))}
+    best_for: dict[int, list[float]] = {}
+    for price in sorted(float(p) for p in prices):
+        js = [j_value(tuned[k], price, scenario.length_scale) for k in ok]
+        if min(js) <= price / scenario.dt:   # the family's limit, always, competes too
+            best_for.setdefault(ok[int(np.argmin(js))], []).append(price)
+    record.points = [{"k": k, "spec": grid[k], "tune_rate": float(rate[k]),
+                      "tune_error": float(err[k]), "front": k in front,
+                      "best_for": best_for.get(k, [])}
+                     for k in sorted(front | set(best_for))]
+    return record
+
+
+def chosen_points(record: FamilyRecord, prices: Sequence[float], held_out_points: int
+                  ) -> list[tuple[dict[str, Any], list[float], bool]]:
+    """The points of ``record`` evaluated held out, as ``(point, tuned_for, on_front)``.
+
+    At most ``held_out_points`` of its tuning front, spread in rate (:func:`_spread`), and
+    the J_λ-best point of every λ in ``prices``, in search order.
+    """
+    wanted = {float(p) for p in prices}
+    rate = np.full(max(record.grid_size, 1), np.nan)
+    for p in record.points:
+        rate[p["k"]] = p["tune_rate"]
+    front = set(_spread([p["k"] for p in record.points if p["front"]], rate, held_out_points))
+    out = []
+    for p in record.points:
+        tuned_for = [q for q in p["best_for"] if q in wanted]
+        if p["k"] in front or tuned_for:
+            out.append((p, tuned_for, p["k"] in front))
+    return out
+
+
+def _spot_check(scenario: Scenario, record: FamilyRecord, settings: TunerSettings
+                ) -> str | None:
+    """Re-evaluate a shipped record's J_λ-best points on the tuning seeds (``None``: agree)."""
+    points = [p for p in record.points if set(p["best_for"]) & set(settings.prices)]
+    points = points or record.points[:1]
+    if not points:
+        return None
+    stats = evaluate_specs(scenario, [p["spec"] for p in points],
+                           episodes=settings.tune_episodes, seed=settings.tune_seed)
+    for p, st in zip(points, stats, strict=True):
+        for key, figure in (("events_per_agent_per_s", "tune_rate"),
+                            ("comm_error", "tune_error")):
+            now = _mean(st, key)
+            if not math.isclose(now, p[figure], rel_tol=SPOT_CHECK_RTOL, abs_tol=1e-15):
+                return (f"stale: {p['spec']} gives {key} {now:.9g} on the tuning seeds, the "
+                        f"table {p[figure]:.9g} (the code simulates differently now)")
+    return None
+
+
+def tune_records(scenario: Scenario, families: Iterable[str], settings: TunerSettings, *,
+                 tables: Sequence[str | os.PathLike[str]] | None = SHIPPED_TABLES,
+                 progress: bool = False) -> list[FamilyRecord]:
+    """Each family's :class:`FamilyRecord`: from a tuned table where one fits, else searched.
+
+    A table fits when its fingerprint is the scenario's, its settings serve ``settings``
+    (:func:`etc_envs.experiments.tuned.find_table`), it holds the family, and the family's
+    spot check (its J_λ-best points re-evaluated on the tuning seeds) gives the table's
+    figures; the record's ``search`` then says ``source: shipped`` (and ``table``: the file),
+    else ``source: tuned now`` with the ``reason``.
+
+    Args:
+        scenario: the scenario.
+        families: the families.
+        settings: the tuner's settings (:func:`search_family`'s).
+        tables: folders to look for tables in (``None``: tune every family now).
+        progress: a line per family saying where its record came from.
+    """
+    table, why = (None, "asked to tune now") if tables is None else find_table(
+        scenario.fingerprint, settings, tables)
+    records = []
+    for family in families:
+        record, reason = None, why
+        if table is not None:
+            if family not in table.families:
+                reason = f"{table.path.name} has no {family!r}" if table.path else why
+            else:
+                record = table.families[family]
+                reason = _spot_check(scenario, record, settings) or ""
+                if reason:
+                    record = None
+        if record is not None:
+            record = dataclasses.replace(record, search={
+                **record.search, "source": "shipped",
+                "table": str(table.path.name if table and table.path else "")})
+            if progress:
+                print(f"  {scenario.name}/{family}: shipped tuned table "
+                      f"{record.search['table']} (spot check passed)", flush=True)
+        else:
+            search = search_family(scenario, family, episodes=settings.tune_episodes,
+                                   seed=settings.tune_seed, prices=settings.prices,
+                                   quick=settings.quick, max_rounds=settings.max_rounds,
+                                   tolerance=settings.tolerance,
+                                   refine_points=settings.refine_points, progress=progress)
+            record = family_record(scenario, family, search, prices=settings.prices,
+                                   tolerance=settings.tolerance)
+            record.search["reason"] = reason
+            if progress:
+                print(f"  {scenario.name}/{family}: tuned now ({reason})", flush=True)
+        records.append(record)
+    return records
 
 
 def tune_families(scenario: Scenario, families: Iterable[str] = FAMILIES, *,
                   tune_episodes: int = 8, eval_episodes: int = 32, tune_seed: int = TUNE_SEED,
                   eval_seed: int = EVAL_SEED, prices: Sequence[float] = DEFAULT_PRICES,
                   quick: bool = False, max_rounds: int = 12, tolerance: float = 0.03,
-                  held_out_points: int = 16, progress: bool = False) -> list[dict[str, Any]]:
-    """Tune every family on training seeds and evaluate its chosen points held out.
+                  held_out_points: int = 16,
+                  tables: Sequence[str | os.PathLike[str]] | None = SHIPPED_TABLES,
+                  progress: bool = False, on_family: Callable[[str], Any] | None = None
+                  ) -> list[dict[str, Any]]:
+    """Tune every family on tuning seeds (or take its shipped table) and evaluate it held out.
 
     Args:
         scenario: the scenario.
@@ -452,57 +597,87 @@ def tune_families(scenario: Scenario, families: Iterable[str] = FAMILIES, *,
         max_rounds: refinement rounds at most (:func:`search_family`).
         tolerance: the convergence rule: a round 2× finer moved the front by at most this.
         held_out_points: tuning-front points evaluated held out, at most (spread in rate).
-        progress: progress output.
+        tables: folders of tuned tables to reuse where one fits (:func:`tune_records`;
+            default: the package's own); ``None``: tune every family now.
+        progress: progress output (a line per family and per refinement round).
+        on_family: called with each family's name once its rows are done (a progress bar's
+            hook).
 
     Returns:
         Held-out point rows (:func:`point_row`), each with ``tuned_for`` (the λ values it is
         J-optimal for on the tuning seeds), ``on_tuning_front``, ``tune_rate``,
         ``tune_error``, ``grid_size`` (points evaluated), ``grid_diverged`` (of those, the
         ones dropped for a diverged tuning episode) and ``search``
-        (:meth:`Search.summary`: rounds, the front's move per round, converged, seconds).
+        (:meth:`Search.summary`: rounds, the front's move per round, converged, seconds;
+        ``source``: ``shipped`` or ``tuned now``).
     """
     families = [f for f in dict.fromkeys(families) if f != "always"]
-    ell = scenario.length_scale
     rows: list[dict[str, Any]] = []
     always = evaluate_specs(scenario, ["always"], episodes=eval_episodes, seed=eval_seed)[0]
     rows.append(point_row(scenario, "always", "always", always, seed=eval_seed,
                           tuned_for=[float(p) for p in prices], on_tuning_front=True,
                           tune_rate=1.0 / scenario.dt, tune_error=0.0, grid_size=1,
                           grid_diverged=0))
-    iterator: Iterable[str] = families
-    if progress:
-        from tqdm.auto import tqdm
-
-        iterator = tqdm(families, desc=f"tuning on {scenario.name}", unit="family",
-                        leave=False)
-    for family in iterator:
-        search = search_family(scenario, family, episodes=tune_episodes, seed=tune_seed,
-                               prices=prices, quick=quick, max_rounds=max_rounds,
-                               tolerance=tolerance, progress=progress)
-        grid, tuned = search.specs, search.stats
-        rate, err, okm = _figures(tuned)
-        ok = [int(k) for k in np.flatnonzero(okm)]
-        if not ok:
+    settings = TunerSettings(tune_episodes=tune_episodes, tune_seed=tune_seed, prices=prices,
+                             quick=quick, max_rounds=max_rounds, tolerance=tolerance)
+    for family in families:
+        record = tune_records(scenario, [family], settings, tables=tables,
+                              progress=progress)[0]
+        chosen = chosen_points(record, settings.prices, held_out_points)
+        if not chosen:
             continue
-        front_all = [ok[i] for i in np.flatnonzero(pareto_mask(rate[ok], err[ok]))]
-        front = set(_spread(front_all, rate, held_out_points))
-        best_for: dict[int, list[float]] = {}
-        for price in prices:
-            # the family's limit, always (rate 1/dt, error 0), competes too
-            js = [j_value(tuned[k], price, ell) for k in ok]
-            k = ok[int(np.argmin(js))]
-            j_always = price / scenario.dt
-            if min(js) <= j_always:
-                best_for.setdefault(k, []).append(float(price))
-        chosen = sorted(front | set(best_for))
-        held = evaluate_specs(scenario, [grid[k] for k in chosen], episodes=eval_episodes,
-                              seed=eval_seed)
-        summary = search.summary(tolerance)
-        for k, stats in zip(chosen, held, strict=True):
+        held = evaluate_specs(scenario, [p["spec"] for p, _, _ in chosen],
+                              episodes=eval_episodes, seed=eval_seed)
+        for (p, tuned_for, on_front), stats in zip(chosen, held, strict=True):
             rows.append(point_row(
-                scenario, family, grid[k], stats, seed=eval_seed,
-                tuned_for=best_for.get(k, []), on_tuning_front=k in front,
-                tune_rate=_mean(tuned[k], "events_per_agent_per_s"),
-                tune_error=_mean(tuned[k], "comm_error"), grid_size=len(grid),
-                grid_diverged=len(grid) - len(ok), search=summary))
+                scenario, family, p["spec"], stats, seed=eval_seed, tuned_for=tuned_for,
+                on_tuning_front=on_front, tune_rate=p["tune_rate"],
+                tune_error=p["tune_error"], grid_size=record.grid_size,
+                grid_diverged=record.grid_diverged, search=record.search))
+        if on_family is not None:
+            on_family(family)
     return rows
+
+
+def write_tuned_table(scenario: Scenario, families: Iterable[str] = FAMILIES, *,
+                      settings: TunerSettings | None = None,
+                      out_dir: str | os.PathLike[str] = SHIPPED_DIR,
+                      progress: bool = False) -> Path:
+    """Tune every family of ``scenario`` now and write its tuned table to ``out_dir``.
+
+    ``python -m etc_envs tune`` runs this; the package's own tables (``out_dir`` by
+    default) are what the benchmark, ``train.py`` and ``sweep.py`` reuse.
+
+    Args:
+        scenario: the scenario (it must have a fingerprint).
+        families: the families (``always`` needs no tuning and is skipped).
+        settings: the tuner's settings (default: the benchmark's, at the default prices).
+        out_dir: the folder of the table.
+        progress: progress output.
+
+    Raises:
+        ValueError: the scenario has no fingerprint (a factory that cannot be described).
+    """
+    from datetime import datetime, timezone
+
+    from etc_envs import __version__
+    from etc_envs.experiments.tuned import write_table
+    from etc_envs.scenarios import SCENARIO_NAMES, make_scenario
+
+    if scenario.fingerprint is None:
+        raise ValueError(f"scenario {scenario.name!r} cannot be fingerprinted (a reference or "
+                         "robot factory that is not a module-level class or function), so no "
+                         "table can be written for it")
+    settings = settings or TunerSettings(tune_episodes=8, tune_seed=TUNE_SEED,
+                                         prices=DEFAULT_PRICES)
+    fams = [f for f in dict.fromkeys(families) if f != "always"]
+    t0, c0 = time.time(), time.process_time()
+    records = tune_records(scenario, fams, settings, tables=None, progress=progress)
+    default = (scenario.name in SCENARIO_NAMES
+               and make_scenario(scenario.name).fingerprint == scenario.fingerprint)
+    written = {"by": "python -m etc_envs tune", "version": __version__,
+               "date": datetime.now(timezone.utc).strftime("%Y-%m-%d"),
+               "wall_s": round(time.time() - t0, 1),
+               "cpu_s": round(time.process_time() - c0, 1)}
+    return write_table(scenario.name, scenario.fingerprint, settings, records, out_dir,
+                       default=default, written=written)

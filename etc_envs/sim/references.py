@@ -12,6 +12,7 @@ centimetres and seconds for the paper's experiment (as printed in the paper).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -425,8 +426,10 @@ class ReferenceTable:
     The grid is the times a simulator reaches, ``0, dt, dt + dt, ...`` accumulated as
     ``t += dt`` does, so an entry is exactly what the reference returns at that ``t``
     (references are elementwise in time). Looking a value up costs ~1 µs where evaluating a
-    reference costs ~10 µs, which dominates a small batch's step. The arrays are filled in
-    place, in chunks of time, so refilling after a reset allocates nothing that stays.
+    reference costs ~10 µs, which dominates a small batch's step. The arrays are read-only:
+    a refill after a reset builds new ones (in chunks of time), so a copy of the table
+    (:meth:`etc_envs.sim.core.Simulator.snapshot`, once per rollout) shares them instead of
+    copying ``2·B·(steps + 1)`` vectors.
 
     Args:
         dt: the time step.
@@ -440,22 +443,33 @@ class ReferenceTable:
         grid = np.full(steps + 1, float(dt))
         grid[0] = 0.0
         self.times = np.add.accumulate(grid)   # sequential sums, as t += dt
-        self.position = np.empty((steps + 1, num_envs, 2))
-        self.velocity = np.empty((steps + 1, num_envs, 2))
+        self.times.flags.writeable = False
+        self.position = np.zeros((steps + 1, num_envs, 2))
+        self.velocity = np.zeros((steps + 1, num_envs, 2))
+        self.position.flags.writeable = self.velocity.flags.writeable = False
         self.steps = int(steps)
 
     def fill(self, reference: Reference) -> None:
-        """Tabulate ``reference`` (all rows; a batched one has ``batch_size == B``)."""
+        """Tabulate ``reference`` (all rows; a batched one has ``batch_size == B``) afresh."""
         b = self.position.shape[1]
+        position, velocity = np.empty_like(self.position), np.empty_like(self.velocity)
         for lo in range(0, self.steps + 1, self.CHUNK):
             times = self.times[lo:lo + self.CHUNK]
             if reference.batch_size is None:
-                self.position[lo:lo + self.CHUNK] = reference.position(times)[:, None]
-                self.velocity[lo:lo + self.CHUNK] = reference.velocity(times)[:, None]
+                position[lo:lo + self.CHUNK] = reference.position(times)[:, None]
+                velocity[lo:lo + self.CHUNK] = reference.velocity(times)[:, None]
             else:
                 grid = np.broadcast_to(times, (b, times.size))
-                self.position[lo:lo + self.CHUNK] = reference.position(grid).transpose(1, 0, 2)
-                self.velocity[lo:lo + self.CHUNK] = reference.velocity(grid).transpose(1, 0, 2)
+                position[lo:lo + self.CHUNK] = reference.position(grid).transpose(1, 0, 2)
+                velocity[lo:lo + self.CHUNK] = reference.velocity(grid).transpose(1, 0, 2)
+        position.flags.writeable = velocity.flags.writeable = False
+        self.position, self.velocity = position, velocity
+
+    def __deepcopy__(self, memo: dict[int, Any]) -> ReferenceTable:
+        out = ReferenceTable.__new__(ReferenceTable)   # the read-only arrays are shared
+        out.__dict__.update(self.__dict__)
+        memo[id(self)] = out
+        return out
 
     def rows(self, t: np.ndarray, steps: np.ndarray) -> np.ndarray | None:
         """The table row of every environment, or ``None`` when some ``t`` is off the grid."""

@@ -79,6 +79,13 @@ class RepeatedGenerator:
         return [RepeatedGenerator(g, self.repeats, self.batch)
                 for g in self.generator.spawn(n)]
 
+    def __deepcopy__(self, memo: dict[int, Any]) -> RepeatedGenerator:
+        out = RepeatedGenerator.__new__(RepeatedGenerator)
+        memo[id(self)] = out
+        out.generator = _copy_generator(self.generator, memo)
+        out.repeats, out.batch = self.repeats, self.batch
+        return out
+
 
 class PerEnvGenerator:
     """One ``numpy.random.Generator`` per environment of a batch, drawn as one.
@@ -125,6 +132,42 @@ class PerEnvGenerator:
         children = [g.spawn(n) for g in self.generators]
         return [PerEnvGenerator([c[k] for c in children]) for k in range(n)]
 
+    def __deepcopy__(self, memo: dict[int, Any]) -> PerEnvGenerator:
+        out = PerEnvGenerator.__new__(PerEnvGenerator)
+        memo[id(self)] = out
+        out.generators = [_copy_generator(g, memo) for g in self.generators]
+        return out
+
+
+#: A seed sequence to build bit generators from before their state is set: building one
+#: from it costs ~5 µs where pickling a generator (``copy.deepcopy``) costs ~50 µs.
+_CHEAP_SEED = np.random.SeedSequence(0)
+
+
+def _copy_generator(generator: Any, memo: dict[int, Any]) -> Any:
+    """A deep copy of a ``Generator`` (or of our wrappers of them), state for state.
+
+    Snapshots (:meth:`etc_envs.sim.core.Simulator.snapshot`) copy every generator, and a
+    rollout restores one per decision, so this is their hot path: the bit generator's state
+    is set on a new one instead of pickling the old. ``memo`` keeps shared generators shared.
+    """
+    key = id(generator)
+    if key in memo:
+        return memo[key]
+    if isinstance(generator, np.random.Generator):
+        old = generator.bit_generator
+        new_bits = type(old)(_CHEAP_SEED)
+        new_bits.state = old.state
+        out: Any = np.random.Generator(new_bits)
+    elif isinstance(generator, (PerEnvGenerator, RepeatedGenerator)):
+        out = generator.__deepcopy__(memo)
+    else:
+        import copy
+
+        out = copy.deepcopy(generator, memo)
+    memo[key] = out
+    return out
+
 
 def _fresh(seed: Any) -> Any:
     """A ``SeedSequence`` as new (spawning from a generator advances its sequence's count)."""
@@ -163,6 +206,13 @@ class Generators:
         if repeats > 1:
             self.main = RepeatedGenerator(self.main, repeats, num_envs)
         self.disturbance = self.main.spawn(1)[0]
+
+    def __deepcopy__(self, memo: dict[int, Any]) -> Generators:
+        out = Generators.__new__(Generators)
+        memo[id(self)] = out
+        out.main = _copy_generator(self.main, memo)
+        out.disturbance = _copy_generator(self.disturbance, memo)
+        return out
 
     def for_rows(self, rows: np.ndarray | None) -> Any:
         """The generator a reset of environments ``rows`` draws from (``None``: all)."""
