@@ -524,7 +524,9 @@ class LearnedTrigger(TriggerPolicy):
         ValueError: see :func:`load_model`.
     """
 
-    stackable = False
+    #: Learned policies of one hold run as one batch (:meth:`_stack`): the simulator steps
+    #: once for all of them, each network sees its own rows.
+    stackable = True
 
     def __init__(self, path: str | Path, deterministic: bool = True, *,
                  trust: bool = False, base: Any = None) -> None:
@@ -542,11 +544,21 @@ class LearnedTrigger(TriggerPolicy):
                           for name, spec in dict(self.meta.get("bases", {})).items()}
         self.base = _as_rule(base)
         self._range = float(self.meta.get("action_range", 4.0))
+        self._direct: bool | None = None   # act() runs the layers itself (set on first use)
 
     @property
     def continuous(self) -> bool:
         """Whether the policy's action is a threshold multiplier."""
         return self.meta.get("action") == "threshold"
+
+    def stack_key(self) -> tuple[Any, ...]:
+        """What learned policies share to run as one batch: the link hold."""
+        return (LearnedTrigger, self.hold)
+
+    @classmethod
+    def _stack(cls, policies: Any, repeats: int) -> StackedLearned:
+        """One policy applying ``policies[k]`` (bound to the scenario) to rows ``k·repeats …``."""
+        return StackedLearned(policies, repeats)
 
     def for_scenario(self, scenario: Any, fallback: Any = None, *,
                      base: Any = None) -> LearnedTrigger:
@@ -579,11 +591,104 @@ class LearnedTrigger(TriggerPolicy):
         if self.continuous and self.base is None:
             raise ValueError(f"{self.spec} needs a base rule: call for_scenario(scenario) first")
         obs = observe(sim, self.base).reshape(-1, OBS_DIM)
-        action, _ = self.model.predict(obs, deterministic=self.deterministic)
-        action = np.asarray(action).reshape(sim.num_envs, sim.n + 1)
+        action = self.act(obs).reshape(sim.num_envs, sim.n + 1)
         if not self.continuous:
             return action.astype(bool)
         return Action("threshold", self.base, self._range).send_mask(sim, action)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """The policy's actions for a batch of observations ``(N, OBS_DIM)``.
+
+        Exactly ``model.predict(obs, deterministic=self.deterministic)[0]``. For the
+        deterministic action of an actor-critic MLP (PPO's and A2C's ``MlpPolicy``, what
+        ``train.py`` saves) the same layers run directly: SB3's ``predict`` costs ~0.5 ms of
+        bookkeeping per call (switching the modules' training mode, building a distribution
+        object), more than a small team's simulator step, and a policy is asked once per step.
+        """
+        policy = self.model.policy
+        if self._direct is None:
+            from stable_baselines3.common.policies import ActorCriticPolicy
+
+            self._direct = (self.deterministic and type(policy) is ActorCriticPolicy
+                            and not policy.squash_output and not policy.use_sde)
+            policy.set_training_mode(False)
+        if not self._direct:
+            return np.asarray(self.model.predict(obs, deterministic=self.deterministic)[0])
+        import torch
+
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)   # a 64-unit MLP on a few hundred rows: threads cost more
+        try:
+            return self._forward(policy, obs)
+        finally:
+            torch.set_num_threads(threads)
+
+    def _forward(self, policy: Any, obs: np.ndarray) -> np.ndarray:
+        """The actor's deterministic action, layer by layer (see :meth:`act`)."""
+        import torch
+
+        with torch.no_grad():
+            features = policy.extract_features(torch.as_tensor(obs), policy.pi_features_extractor)
+            out = policy.action_net(policy.mlp_extractor.forward_actor(features))
+            if self.continuous:   # the Gaussian's mode is its mean, clipped to the space
+                space = policy.action_space
+                return np.clip(out.numpy(), space.low, space.high)
+            # the categorical's mode: argmax of its probabilities, as SB3 takes it
+            return torch.distributions.Categorical(logits=out, validate_args=False).probs \
+                .argmax(dim=1).numpy()
+
+
+class StackedLearned:
+    """Learned policies of one hold on one batch (``evaluate_many`` builds it).
+
+    Block ``k`` of ``repeats`` episodes follows ``policies[k]``. Each network sees exactly
+    the rows of its own block, as many as it would alone, so its actions are what it gives
+    alone on the same episodes; the observations are computed once per base rule, and the
+    simulator steps once for all.
+
+    Raises:
+        ValueError: the policies differ in their hold, or a threshold policy has no base
+            rule (bind it first, ``for_scenario``).
+    """
+
+    stackable = False
+
+    def __init__(self, policies: Any, repeats: int) -> None:
+        self.members = list(policies)
+        self.repeats = int(repeats)
+        if len({p.hold for p in self.members}) != 1:
+            raise ValueError("stacked learned policies need one hold")
+        if any(p.continuous and p.base is None for p in self.members):
+            raise ValueError("a threshold policy needs its base rule bound before stacking")
+        self.hold = self.members[0].hold
+        self.spec = "stack[" + "; ".join(p.spec for p in self.members) + "]"
+        # blocks that share what their observations and send masks depend on
+        self._groups: dict[tuple[Any, ...], list[int]] = {}
+        for k, p in enumerate(self.members):
+            key = (p.base, p.continuous, p._range if p.continuous else None)   # by value
+            self._groups.setdefault(key, []).append(k)
+
+    def __call__(self, sim: Simulator) -> np.ndarray:  # noqa: D102
+        b, n1 = sim.num_envs, sim.n + 1
+        if b != self.repeats * len(self.members):
+            raise ValueError(f"a stack of {len(self.members)} policies x {self.repeats} "
+                             f"episodes needs {self.repeats * len(self.members)} "
+                             f"environments, got {b}")
+        out = np.zeros((b, n1), dtype=bool)
+        for ks in self._groups.values():
+            first = self.members[ks[0]]
+            obs = observe(sim, first.base)
+            actions = np.zeros((b, n1))
+            for k in ks:
+                rows = slice(k * self.repeats, (k + 1) * self.repeats)
+                act = self.members[k].act(obs[rows].reshape(-1, OBS_DIM))
+                actions[rows] = np.asarray(act).reshape(self.repeats, n1)
+            mask = (Action("threshold", first.base, first._range).send_mask(sim, actions)
+                    if first.continuous else actions.astype(bool))
+            for k in ks:
+                rows = slice(k * self.repeats, (k + 1) * self.repeats)
+                out[rows] = mask[rows]
+        return out
 
 
 def _as_rule(base: Any) -> ThresholdRule | None:

@@ -344,8 +344,8 @@ def importable(name: str) -> bool:
 
 
 # ---------------------------------------------------------------- main
-def run(quick: bool) -> dict:
-    budget = 0.5 if quick else 2.0
+def run(quick: bool, budget: float | None = None) -> dict:
+    budget = (0.5 if quick else 2.0) if budget is None else budget
     teams = 16 if quick else 64
     notes = [
         "core: Simulator.step with the paper trigger PaperETC()(sim) computed every step "
@@ -452,6 +452,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--quick", action="store_true",
                         help=">= 0.5 s per measurement (default >= 2 s); under a minute")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--budget", type=float, default=None, metavar="S",
+                        help="seconds per measurement instead (a smoke run of the script: "
+                             "tests/test_benchmarks.py takes 0.05; its figures are then noise)")
     parser.add_argument("--scaling", metavar="PNG", type=Path,
                         help="only the scaling measurement (n = 10 ... 10,000, dense and "
                              "sparse): write its figure to PNG and print its JSON")
@@ -461,7 +464,7 @@ def main(argv: list[str] | None = None) -> None:
         plot_scaling(res, args.scaling)
         print(json.dumps(res))
         return
-    res = run(args.quick)
+    res = run(args.quick, args.budget)
     if args.json:
         print(json.dumps(res))
     else:

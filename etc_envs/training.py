@@ -990,21 +990,22 @@ def select_candidate(cfg: Config, price: float, paths: Sequence[Path]
         ``(chosen, table)``: rows with ``path``, ``steps``, ``J`` and ``failed``.
     """
     from etc_envs.baselines.learned import LearnedTrigger
-    from etc_envs.experiments.metrics import evaluate
+    from etc_envs.experiments.metrics import evaluate_many
     from etc_envs.experiments.tuning import TUNE_SEED
 
+    policies = [LearnedTrigger(path) for path in paths]
+    js: list[list[float]] = [[] for _ in paths]
+    failed = [False] * len(paths)
+    for sc in training_scenarios(cfg):   # every snapshot on the same episodes, as one batch
+        for k, stats in enumerate(evaluate_many(sc, policies, episodes=cfg.tune_episodes,
+                                                seed=TUNE_SEED)):
+            rate, error = stats["events_per_agent_per_s"], stats["comm_error"]
+            failed[k] |= bool((rate <= 0).any()) or not np.mean(error) <= sc.length_scale
+            js[k].append(float(np.mean(error)) / sc.length_scale + price * float(np.mean(rate)))
     table = []
-    for path in paths:
-        policy = LearnedTrigger(path)
-        js, failed = [], False
-        for sc in training_scenarios(cfg):
-            res = evaluate(sc, policy, episodes=cfg.tune_episodes, seed=TUNE_SEED)
-            rates = np.asarray(res["per_episode"]["events_per_agent_per_s"])
-            failed |= bool((rates <= 0).any()) or not res["comm_error"] <= sc.length_scale
-            js.append(res["comm_error"] / sc.length_scale + price * res["events_per_agent_per_s"])
-        steps = _snapshot_steps(path)
-        table.append({"path": str(path), "steps": steps, "J": float(np.mean(js)),
-                      "failed": failed})
+    for path, j, fail in zip(paths, js, failed, strict=True):
+        table.append({"path": str(path), "steps": _snapshot_steps(path),
+                      "J": float(np.mean(j)), "failed": fail})
     table.sort(key=lambda r: r["steps"])
     pool = [r for r in table if not r["failed"]] or table
     chosen = min(pool, key=lambda r: r["J"])

@@ -11,6 +11,13 @@ if str(ROOT) not in sys.path:
     # `pytest` from a checkout (no `pip install -e .`) still finds etc_envs and baselines
     sys.path.insert(0, str(ROOT))
 
+# One thread per test process: `pytest -n auto` gives every core a worker, and BLAS's or
+# torch's own threads would then fight the other workers for the cores (a tiny torch MLP on
+# two contended threads ran 7x slower). Set before numpy or torch is imported; subprocesses
+# inherit it.
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
 # The numpy path is the reference the tests check (planted bugs included): the optional numba
 # kernels stay off unless a developer asks for them (ETC_ENVS_NUMBA=1 python -m pytest runs
 # the whole suite on them); tests/test_fast.py turns them on and checks them against numpy.

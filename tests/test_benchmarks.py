@@ -8,6 +8,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "benchmarks" / "throughput.py"
 
@@ -20,9 +22,13 @@ def _positive_finite(x: object) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x > 0
 
 
+@pytest.mark.system
 def test_throughput_quick_json():
-    proc = subprocess.run([sys.executable, str(SCRIPT), "--quick", "--json"], cwd=ROOT,
-                          capture_output=True, text=True, timeout=120, check=False)
+    # the script's JSON contract, not its figures (0.05 s a measurement: they are noise);
+    # the timeout only guards against a hang, far beyond what a loaded machine needs
+    proc = subprocess.run([sys.executable, str(SCRIPT), "--quick", "--budget", "0.05",
+                           "--json"], cwd=ROOT, capture_output=True, text=True, timeout=1800,
+                          check=False)
     assert proc.returncode == 0, proc.stderr
     lines = [line for line in proc.stdout.splitlines() if line.strip()]
     assert len(lines) == 1, proc.stdout

@@ -75,6 +75,11 @@ def test_the_wheel_installs_one_top_level_name_and_the_documented_files(built):
     for name in ("etc_envs/data/example_topology.json", "etc_envs/py.typed",
                  "etc_envs/main_job.py", "etc_envs/baselines/learned.py"):
         assert name in names, name
+    # the tuned tables of every registered scenario (experiments/tuned.py reads them)
+    from etc_envs import SCENARIO_NAMES
+
+    for scenario in SCENARIO_NAMES:
+        assert f"etc_envs/data/tuned/{scenario}.json" in names, scenario
     meta = next(n for n in names if n.endswith("dist-info/METADATA"))
     text = zipfile.ZipFile(built["wheel"]).read(meta).decode()
     assert "License-Expression: MIT" in text

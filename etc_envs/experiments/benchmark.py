@@ -27,7 +27,7 @@ from tqdm.auto import tqdm
 from etc_envs.experiments.benchmark_tasks import (
     evaluate_policy_row,
     limit_for,
-    policy_point,
+    policy_points,
     run_on_ray,
 )
 from etc_envs.experiments.limit import (
@@ -69,11 +69,12 @@ def run_benchmark(scenarios: Sequence[Scenario], out_dir: str | Path, *,
 
     With ``ray=True`` the same work runs as Ray tasks
     (:func:`etc_envs.experiments.benchmark_tasks.run_on_ray`): one per scenario × family
-    (a family's adaptive search is one task), one per scenario's limit and one per scenario
-    × policy, each with the serial run's seeds, gathered in the serial order, so
-    ``pareto.csv`` is the serial run's byte for byte; only the times in ``report.md``
-    differ (a scenario's are the sums of its tasks'). Ray is the ``ray`` extra; a running
-    instance (``ray.init``) is used, else a private local one is started and stopped.
+    (a family's adaptive search is one task), one per scenario's limit and one per scenario's
+    policies (one batch, as here), each with the serial run's seeds, gathered in the serial
+    order, so ``pareto.csv`` is the serial run's byte for byte; only the times in
+    ``report.md`` differ (a scenario's are the sums of its tasks'). Ray is the ``ray``
+    extra; a running instance (``ray.init``) is used, else a private local one is started and
+    stopped.
 
     Args:
         scenarios: scenarios to benchmark on.
@@ -145,7 +146,7 @@ def run_benchmark(scenarios: Sequence[Scenario], out_dir: str | Path, *,
     fams = [f for f in dict.fromkeys(families) if f != "always"]
     for scenario in () if ray else scenarios:
         t0, c0 = time.time(), time.process_time()
-        bar = tqdm(total=len(fams) + 1 + len(policies), desc=scenario.name, unit="step",
+        bar = tqdm(total=len(fams) + 1 + bool(policies), desc=scenario.name, unit="step",
                    disable=not progress, leave=True)
         bar.set_postfix_str("tuned rules")
         tuned = tune_families(scenario, fams, **tune_kw, progress=progress,
@@ -156,10 +157,10 @@ def run_benchmark(scenarios: Sequence[Scenario], out_dir: str | Path, *,
         bar.set_postfix_str("limit")
         limits[scenario.name] = limit_for(scenario, tuned, **limit_kw, progress=progress)
         bar.update(1)
-        for label, policy in policies.items():
-            bar.set_postfix_str(label)
-            points.append(policy_point(scenario, label, policy, tuned, price=prices.get(label),
-                                       fields=fields.get(label, {}), **policy_kw))
+        if policies:
+            bar.set_postfix_str(f"{len(policies)} policies")
+            points += policy_points(scenario, policies, tuned, prices=prices, fields=fields,
+                                    **policy_kw)
             bar.update(1)
         bar.close()
         points += [p for p in extra_points if p["scenario"] == scenario.name]

@@ -14,8 +14,9 @@ scenario, and :func:`run_on_ray` runs each piece of each kind as one Ray task:
   held-out episodes, a small fraction of a search); the first family's copy is kept;
 * **the limit** (one task per scenario): :func:`limit_for`, on the scenario's tuned rows,
   so it starts when the scenario's families are tuned;
-* **each policy** (one task per scenario × policy): :func:`policy_point`, on the same
-  tuned rows (a learned threshold policy's base rule may come from them).
+* **the policies** (one task per scenario): :func:`policy_points`, on the same tuned rows (a
+  learned threshold policy's base rule may come from them), all of them as one batch as
+  the serial run evaluates them.
 
 **Same results as the serial run.** Every task calls the serial run's own functions with
 the serial run's arguments, its seeds among them (``tune_seed`` and ``eval_seed`` for every
@@ -42,12 +43,12 @@ import numpy as np
 
 from etc_envs.experiments.cluster import start_ray
 from etc_envs.experiments.limit import LIMIT_MAX_AGENTS, limit_rows
-from etc_envs.experiments.metrics import evaluate
+from etc_envs.experiments.metrics import evaluate, evaluate_each
 from etc_envs.experiments.pareto import policy_row
 from etc_envs.experiments.tuning import EVAL_SEED, best_tuned, tune_families
 from etc_envs.scenarios import Scenario
 
-__all__ = ["evaluate_policy_row", "limit_for", "policy_point", "tuned_rows", "run_on_ray"]
+__all__ = ["evaluate_policy_row", "limit_for", "policy_points", "tuned_rows", "run_on_ray"]
 
 
 def evaluate_policy_row(scenario: Scenario, policy: Any, *, label: str, episodes: int,
@@ -66,6 +67,13 @@ def evaluate_policy_row(scenario: Scenario, policy: Any, *, label: str, episodes
         policy = parse_policy(policy)
     res = evaluate(scenario, policy, episodes=episodes, seed=seed, price=price or 0.0,
                    safety_threshold=safety_threshold, progress=progress)
+    return _row(scenario, res, label=label, seed=seed, family=family, price=price,
+                safety_threshold=safety_threshold)
+
+
+def _row(scenario: Scenario, res: dict[str, Any], *, label: str, seed: int, family: str,
+         price: float | None, safety_threshold: float | None) -> dict[str, Any]:
+    """A policy's benchmark row from its :func:`~etc_envs.experiments.metrics.evaluate` JSON."""
     per = {key: np.asarray(values, dtype=float) for key, values in res["per_episode"].items()}
     stats = {**per, "diverged": per["diverged"].astype(bool),
              "forced_events": per["forced_events"].astype(np.int64)}
@@ -105,24 +113,36 @@ def limit_for(scenario: Scenario, tuned: Sequence[dict[str, Any]], *, run: bool 
         f"it runs on teams of at most {LIMIT_MAX_AGENTS} unless asked)")}
 
 
-def policy_point(scenario: Scenario, label: str, policy: Any, tuned: Sequence[dict[str, Any]],
-                 *, price: float | None, fields: Mapping[str, Any], episodes: int, seed: int,
-                 safety_threshold: float | None) -> dict[str, Any]:
-    """One policy's benchmark row on ``scenario`` (with its label's extra ``fields``).
+def policy_points(scenario: Scenario, policies: Mapping[str, Any],
+                  tuned: Sequence[dict[str, Any]], *, prices: Mapping[str, float | None],
+                  fields: Mapping[str, Mapping[str, Any]], episodes: int, seed: int,
+                  safety_threshold: float | None) -> list[dict[str, Any]]:
+    """Every policy's benchmark row on ``scenario`` (each with its label's extra ``fields``).
 
-    A learned threshold policy without a base rule for ``scenario`` in its zip gets the
-    scenario's tuned rule of its base family at its λ (:func:`_base_fallback`).
+    The policies run on the same held-out episodes, the stackable ones (learned policies of
+    one hold, analytic families) as one batch
+    (:func:`etc_envs.experiments.metrics.evaluate_each`). A learned threshold policy without
+    a base rule for ``scenario`` in its zip gets the scenario's tuned rule of its base family
+    at its λ (:func:`_base_fallback`).
     """
-    if isinstance(policy, str):
-        from etc_envs.baselines.spec import parse_policy
+    from etc_envs.baselines.spec import parse_policy
 
-        policy = parse_policy(policy)
-    if getattr(policy, "continuous", False):   # a learned threshold policy's base rule
-        policy = policy.for_scenario(scenario, fallback=None if scenario.name in policy.bases
-                                     else _base_fallback(policy, tuned, price, scenario))
-    return {**evaluate_policy_row(scenario, policy, label=label, episodes=episodes, seed=seed,
-                                  safety_threshold=safety_threshold, price=price),
-            **fields}
+    labels, bound = list(policies), []
+    for label in labels:
+        policy = policies[label]
+        if isinstance(policy, str):
+            policy = parse_policy(policy)
+        if getattr(policy, "continuous", False):   # a learned threshold policy's base rule
+            policy = policy.for_scenario(
+                scenario, fallback=None if scenario.name in policy.bases
+                else _base_fallback(policy, tuned, prices.get(label), scenario))
+        bound.append(policy)
+    results = evaluate_each(scenario, bound, episodes=episodes, seed=seed,
+                            prices=[prices.get(label) or 0.0 for label in labels],
+                            safety_threshold=safety_threshold)
+    return [{**_row(scenario, res, label=label, seed=seed, family="learned",
+                    price=prices.get(label), safety_threshold=safety_threshold),
+             **fields.get(label, {})} for label, res in zip(labels, results, strict=True)]
 
 
 def _base_fallback(policy: Any, tuned: Sequence[dict[str, Any]], price: float | None,
@@ -160,10 +180,10 @@ def _limit_task(scenario: Scenario, kwargs: dict[str, Any], *parts: tuple[Any, f
     return _timed(limit_for, scenario, tuned_rows([p[0] for p in parts]), **kwargs)
 
 
-def _policy_task(scenario: Scenario, label: str, policy: Any, kwargs: dict[str, Any],
+def _policy_task(scenario: Scenario, policies: Mapping[str, Any], kwargs: dict[str, Any],
                  *parts: tuple[Any, float, float]) -> tuple[Any, float, float]:
-    """One policy on one scenario, from its tuning tasks' results."""
-    return _timed(policy_point, scenario, label, policy, tuned_rows([p[0] for p in parts]),
+    """Every policy on one scenario (one batch, as the serial run), from its tuning tasks."""
+    return _timed(policy_points, scenario, policies, tuned_rows([p[0] for p in parts]),
                   **kwargs)
 
 
@@ -185,7 +205,7 @@ def run_on_ray(scenarios: Sequence[Scenario], *, families: Sequence[str],
         fields: extra fields per policy label.
         tune: keyword arguments of ``tune_families`` (the serial run's).
         limit: keyword arguments of :func:`limit_for` (the serial run's).
-        policy: keyword arguments of :func:`policy_point` but ``price`` and ``fields``.
+        policy: keyword arguments of :func:`policy_points` but ``prices`` and ``fields``.
         progress: a line per finished task and per finished scenario.
 
     Returns:
@@ -219,23 +239,22 @@ def _submit_and_gather(ray: Any, scenarios: Sequence[Scenario], *, families: Seq
     tune_r, limit_r, policy_r = (remote(f) for f in (_tune_task, _limit_task, _policy_task))
     names = [f for f in dict.fromkeys(families) if f != "always"]
     tune_kw, limit_kw = {**tune, "progress": False}, {**limit, "progress": False}
-    policy_refs = {label: ray.put(pol) for label, pol in policies.items()}
+    policy_ref = ray.put(dict(policies))
     plan: list[dict[str, Any]] = []   # per scenario: its task references, by kind
     what: dict[Any, tuple[int, str]] = {}   # reference -> (scenario index, task name)
     for i, scenario in enumerate(scenarios):
         sc = ray.put(scenario)
         tunes = [tune_r.remote(sc, f, tune_kw) for f in (names or [None])]
         lim = limit_r.remote(sc, limit_kw, *tunes)
-        pols = [policy_r.remote(sc, label, policy_refs[label],
-                                {**policy, "price": prices.get(label),
-                                 "fields": dict(fields.get(label, {}))}, *tunes)
-                for label in policies]
+        # a scenario's policies are one task: the serial run evaluates them as one batch
+        pols = [policy_r.remote(sc, policy_ref, {**policy, "prices": dict(prices),
+                                                 "fields": dict(fields)}, *tunes)
+                ] if policies else []
         plan.append({"tune": tunes, "limit": lim, "policies": pols})
         what.update({ref: (i, f"{scenario.name}/{f or 'always'}")
                      for ref, f in zip(tunes, names or [None], strict=True)})
         what[lim] = (i, f"{scenario.name}/limit")
-        what.update({ref: (i, f"{scenario.name}/policy {label}")
-                     for ref, label in zip(pols, policies, strict=True)})
+        what.update({ref: (i, f"{scenario.name}/policies") for ref in pols})
     total, start = len(what), time.time()
     pending, left = list(what), [len(p["tune"]) + 1 + len(p["policies"]) for p in plan]
     try:
@@ -256,7 +275,8 @@ def _submit_and_gather(ray: Any, scenarios: Sequence[Scenario], *, families: Seq
             tunes = ray.get(refs["tune"])
             lim, lim_wall, _ = ray.get(refs["limit"])
             pols = ray.get(refs["policies"])
-            results.append((tuned_rows([t[0] for t in tunes]), [p[0] for p in pols]))
+            results.append((tuned_rows([t[0] for t in tunes]),
+                            [row for p in pols for row in p[0]]))
             limits[scenario.name] = lim
             tuning_wall = sum(t[1] for t in tunes)
             timing[scenario.name] = {

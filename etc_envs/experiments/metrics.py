@@ -8,7 +8,8 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Iterator
+import dataclasses
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -25,7 +26,7 @@ from etc_envs.sim.rng import episode_seeds
 __all__ = ["Rollout", "rollout", "summarize", "evaluate", "inter_event_times",
            "floats_per_broadcast",
            "pareto_mask", "interpolate_rate", "per_episode", "CI_KEYS", "rollout_stats",
-           "evaluate_many"]
+           "evaluate_many", "evaluate_each"]
 
 Policy = Callable[[Simulator], np.ndarray]
 
@@ -75,11 +76,40 @@ class Rollout:
     ideal_disagreement: np.ndarray | None = None
     diverged: np.ndarray | None = None
     floats_per_broadcast: int = 2
+    #: per-episode message counts ``(B,)`` behind ``messages`` (for :meth:`block`)
+    messages_per_episode: dict[str, np.ndarray] | None = None
 
     @property
     def horizon(self) -> float:
         """Episode length (s)."""
         return float(self.t[-1])
+
+    def block(self, k: int, size: int, price: float | None = None) -> Rollout:
+        """Episodes ``k·size … (k+1)·size − 1`` as a rollout of their own.
+
+        A stacked evaluation (:func:`evaluate_each`) runs several policies as blocks of one
+        batch; each block is then the rollout that policy alone would have given.
+        ``price``: the block's λ (its ``returns`` were computed with it).
+        """
+        rows = slice(k * size, (k + 1) * size)
+
+        def cut(a: np.ndarray | None) -> np.ndarray | None:
+            return None if a is None else a[rows]
+
+        per = (None if self.messages_per_episode is None else
+               {key: v[rows] for key, v in self.messages_per_episode.items()})
+        return dataclasses.replace(
+            self, disagreement=self.disagreement[rows], sent=self.sent[rows],
+            forced=self.forced[rows], returns=self.returns[rows],
+            positions=cut(self.positions), leader=cut(self.leader),
+            initial_disagreement=self.initial_disagreement[rows],
+            max_follower_speed=self.max_follower_speed[rows],
+            min_inter_event=self.min_inter_event[rows],
+            max_hold_ratio=self.max_hold_ratio[rows],
+            price=self.price if price is None else float(price),
+            messages=None if per is None else {key: int(v.sum()) for key, v in per.items()},
+            messages_per_episode=per, comm_error=cut(self.comm_error),
+            ideal_disagreement=cut(self.ideal_disagreement), diverged=cut(self.diverged))
 
 
 def floats_per_broadcast(sim: Simulator) -> int:
@@ -113,8 +143,8 @@ def _steps(sim: Simulator, policy: Policy, progress: bool) -> Iterator[StepResul
 
 def rollout(sim: Simulator, policy: Policy, *, price: float = 0.01,
             record_positions: bool = False, progress: bool = False,
-            on_step: Callable[[Simulator, int, StepResult | None], None] | None = None
-            ) -> Rollout:
+            on_step: Callable[[Simulator, int, StepResult | None], None] | None = None,
+            block_prices: Sequence[float] | None = None) -> Rollout:
     """Run the simulator's ``B`` episodes from their current (freshly reset) state to the horizon.
 
     Args:
@@ -126,9 +156,17 @@ def rollout(sim: Simulator, policy: Policy, *, price: float = 0.01,
         on_step: called as ``on_step(sim, k, result)`` after reset (``k = 0``,
             ``result=None``) and after each step ``k`` (e.g. a
             :class:`~etc_envs.experiments.figures.FrameRecorder`).
+        block_prices: the batch is ``len(block_prices)`` equal blocks (a stacked
+            evaluation) and block ``k``'s returns are at λ ``block_prices[k]`` (``price`` is
+            then unused).
     """
-    reward = Reward(price=price)   # validates λ
     steps, b, n1 = sim.num_steps, sim.num_envs, sim.n + 1
+    prices = [float(price)] if block_prices is None else [float(q) for q in block_prices]
+    if not prices or b % len(prices):
+        raise ValueError(f"{b} episodes are not {len(prices)} equal blocks")
+    rewards = {q: Reward(price=q) for q in prices}   # validates λ
+    size = b // len(prices)
+    rows_of = {q: np.repeat(np.array(prices) == q, size) for q in rewards}
     dis = np.empty((b, steps + 1))
     sent = np.zeros((b, steps, n1), dtype=bool)
     forced = np.zeros((b, steps, n1), dtype=bool)
@@ -149,7 +187,12 @@ def rollout(sim: Simulator, policy: Policy, *, price: float = 0.01,
             on_step(sim, k + 1, result)
         dis[:, k + 1] = result.disagreement
         sent[:, k], forced[:, k] = result.sent, result.forced
-        returns += reward.compute(sim, result)[:, 0]
+        if len(rewards) == 1:
+            returns += next(iter(rewards.values())).compute(sim, result)[:, 0]
+        else:
+            for q, reward in rewards.items():
+                rows = rows_of[q]
+                returns[rows] += reward.compute(sim, result)[rows, 0]
         if comm is not None and ideal is not None:
             comm[:, k + 1], ideal[:, k + 1] = result.comm_error, result.ideal_disagreement
         if pos is not None and lead is not None:
@@ -160,10 +203,12 @@ def rollout(sim: Simulator, policy: Policy, *, price: float = 0.01,
                    initial_disagreement=sim.initial_disagreement.copy(),
                    max_follower_speed=sim.max_follower_speed.copy(),
                    min_inter_event=sim.min_inter_event.copy(),
-                   max_hold_ratio=sim.max_hold_ratio.copy(), dt=sim.dt, price=reward.price,
+                   max_hold_ratio=sim.max_hold_ratio.copy(), dt=sim.dt, price=prices[0],
                    messages={key: int(getattr(sim, key).sum()) for key in MESSAGE_KEYS},
                    comm_error=comm, ideal_disagreement=ideal, diverged=sim.diverged.copy(),
-                   floats_per_broadcast=floats_per_broadcast(sim))
+                   floats_per_broadcast=floats_per_broadcast(sim),
+                   messages_per_episode={key: np.array(getattr(sim, key))
+                                         for key in MESSAGE_KEYS})
 
 
 def rollout_bytes(scenario: Scenario, num_envs: int, *, twin: bool = True,
@@ -353,17 +398,70 @@ def evaluate(scenario: Scenario, policy: Policy, *, episodes: int = 10, seed: in
             under the cap, on ideal links), and ``safety_threshold``.
         progress: show a progress bar.
     """
-    if int(episodes) < 1:
+    return evaluate_each(scenario, [policy], episodes=episodes, seed=seed, prices=[price],
+                         safety_threshold=safety_threshold, progress=progress)[0]
+
+
+def evaluate_each(scenario: Scenario, policies: Sequence[Policy], *, episodes: int = 10,
+                  seed: int = 0, prices: Sequence[float] | None = None,
+                  safety_threshold: float | None = None, max_batch: int = 2048,
+                  progress: bool = False) -> list[dict[str, Any]]:
+    """:func:`evaluate` of each policy on the same episodes, the stackable ones as one batch.
+
+    Policies that stack (every analytic family, learned policies of one hold, lookaheads of
+    one ``H``: the groups of :func:`evaluate_many`) run as the blocks of one batch of
+    repeated episodes, in chunks of at most ``max_batch`` environments; each block's
+    rollout (:meth:`Rollout.block`) gives that policy's :func:`evaluate` result (equal to
+    its own run to 1e-12: the batch's arithmetic may differ by rounding). A lone policy runs
+    exactly as :func:`evaluate` runs it.
+
+    Args:
+        scenario: the scenario.
+        policies: the policies.
+        episodes: episodes per policy.
+        seed: seed of the episodes (the same for every policy: paired).
+        prices: λ of each policy's ``return`` (default: 0.01 each).
+        safety_threshold: the broadcast cap of every policy (see :func:`evaluate`).
+        max_batch: most environments in one batch.
+        progress: a progress bar per batch.
+    """
+    if isinstance(episodes, bool) or int(episodes) < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
-    check_memory(rollout_bytes(scenario, episodes), f"evaluating {int(episodes)} episodes of "
-                 f"{scenario.name} at once")
-    policy = bind_policy(policy, scenario)
-    hold = getattr(policy, "hold", None)
-    if hold is not None and scenario.hold != hold:
-        scenario = scenario.with_links(hold=hold)  # the rule's protocol (predictive: velocity)
-    sim = scenario.make_simulator(num_envs=int(episodes), seed=episode_seeds(seed, episodes),
-                                  safety_threshold=safety_threshold, twin=True)
-    ro = rollout(sim, policy, price=price, progress=progress)
+    episodes = int(episodes)
+    prices = [0.01] * len(policies) if prices is None else [float(q) for q in prices]
+    if len(prices) != len(policies):
+        raise ValueError(f"{len(policies)} policies but {len(prices)} prices")
+    bound = [bind_policy(pol, scenario) for pol in policies]
+    out: list[dict[str, Any] | None] = [None] * len(bound)
+    seeds: list[np.random.SeedSequence] | None = None   # drawn once a memory check passed
+    for key, chunk in _stacked_jobs(bound, episodes, max_batch):
+        pols = [bound[k] for k in chunk]
+        hold = getattr(pols[0], "hold", None)
+        sc = scenario.with_links(hold=hold) if hold and scenario.hold != hold else scenario
+        check_memory(rollout_bytes(sc, len(chunk) * episodes),
+                     f"evaluating {episodes} episodes of {scenario.name} at once"
+                     + (f" for each of {len(chunk)} policies" if len(chunk) > 1 else ""))
+        if seeds is None:
+            seeds = episode_seeds(seed, episodes)
+        if key[0] == "single":
+            policy, repeats = pols[0], 1
+        else:
+            from etc_envs.baselines.triggers import stack_policies
+
+            policy, repeats = stack_policies(pols, episodes), len(pols)
+        sim = sc.make_simulator(num_envs=repeats * episodes, seed=seeds,
+                                safety_threshold=safety_threshold, twin=True, repeats=repeats)
+        ro = rollout(sim, policy, price=prices[chunk[0]], progress=progress,
+                     block_prices=[prices[k] for k in chunk] if repeats > 1 else None)
+        for j, k in enumerate(chunk):
+            block = ro if repeats == 1 else ro.block(j, episodes, prices[k])
+            out[k] = _result(sc, block, bound[k], seed, safety_threshold)
+    return out  # type: ignore[return-value]
+
+
+def _result(scenario: Scenario, ro: Rollout, policy: Policy, seed: int,
+            safety_threshold: float | None) -> dict[str, Any]:
+    """The :func:`evaluate` JSON of one policy's rollout."""
     result = summarize(scenario, ro)
     if safety_threshold is not None:
         # the cap makes the theorem's hypothesis hold with g ≡ X for ANY policy: at every check
@@ -377,6 +475,28 @@ def evaluate(scenario: Scenario, policy: Policy, *, episodes: int = 10, seed: in
     result["seed"] = int(seed)
     result["policy"] = getattr(policy, "spec", repr(policy))
     return result
+
+
+def _stacked_jobs(policies: Sequence[Policy], episodes: int, max_batch: int
+                  ) -> list[tuple[tuple[Any, ...], list[int]]]:
+    """The batches of a paired evaluation: ``(group key, policy indices)`` per batch.
+
+    Policies of one stackable group (``stack_key()``, else class and hold) share a batch,
+    at most ``max_batch // episodes`` of them; any other policy runs alone
+    (``("single", k)``).
+    """
+    groups: dict[tuple[Any, ...], list[int]] = {}
+    for k, pol in enumerate(policies):
+        if not getattr(pol, "stackable", False):
+            key: tuple[Any, ...] = ("single", k)
+        elif hasattr(pol, "stack_key"):   # a lookahead or a learned policy
+            key = pol.stack_key()
+        else:
+            key = (type(pol), getattr(pol, "hold", None))
+        groups.setdefault(key, []).append(k)
+    per_chunk = max(1, max_batch // episodes)
+    return [(key, members[start:start + per_chunk]) for key, members in groups.items()
+            for start in range(0, len(members), per_chunk)]
 
 
 def bind_policy(policy: Policy, scenario: Scenario) -> Policy:
@@ -448,22 +568,10 @@ def evaluate_many(scenario: Scenario, policies: list, *, episodes: int, seed: in
     check_memory(scenario.batch_bytes(largest, twin=True),
                  f"evaluating {episodes} episodes of {scenario.name} per policy")
     out: list[dict[str, np.ndarray] | None] = [None] * len(policies)
-    groups: dict[tuple, list[int]] = {}
     policies = [bind_policy(pol, scenario) for pol in policies]
-    for k, pol in enumerate(policies):
-        if not getattr(pol, "stackable", False):
-            key: tuple = ("single", k)
-        elif hasattr(pol, "stack_key"):   # a lookahead: one H over bases of one class
-            key = pol.stack_key()
-        else:
-            key = (type(pol), getattr(pol, "hold", None))
-        groups.setdefault(key, []).append(k)
     seeds = episode_seeds(seed, episodes)
-    per_chunk = max(1, max_batch // episodes)
-    jobs = []
-    for key, members in groups.items():
-        for start in range(0, len(members), per_chunk):
-            jobs.append((key, members[start:start + per_chunk]))
+    jobs: Iterable[tuple[tuple[Any, ...], list[int]]] = _stacked_jobs(policies, episodes,
+                                                                       max_batch)
     if progress:
         from tqdm.auto import tqdm
 
@@ -487,12 +595,19 @@ def evaluate_many(scenario: Scenario, policies: list, *, episodes: int, seed: in
 
 
 def pareto_mask(rate: np.ndarray, disagreement: np.ndarray) -> np.ndarray:
-    """Non-dominated points when both the event rate and the disagreement are to be minimised."""
-    rate, dis = np.asarray(rate, float), np.asarray(disagreement, float)
+    """Non-dominated points when both the event rate and the disagreement are to be minimised.
+
+    Point ``i`` is dominated when some point is no worse in both and better in one (a NaN
+    compares false: it neither dominates nor is dominated). Compared in blocks of rows, all
+    pairs at once: a report's bootstrap builds fronts hundreds of thousands of times.
+    """
+    rate, dis = np.asarray(rate, float).ravel(), np.asarray(disagreement, float).ravel()
     keep = np.ones(rate.shape, dtype=bool)
-    for i in range(rate.size):
-        dominated = (rate <= rate[i]) & (dis <= dis[i]) & ((rate < rate[i]) | (dis < dis[i]))
-        keep[i] = not dominated.any()
+    block = max(1, 2**20 // max(rate.size, 1))   # rows per block: ~1M pairs at a time
+    for lo in range(0, rate.size, block):
+        r, d = rate[lo:lo + block, None], dis[lo:lo + block, None]
+        dominated = (rate <= r) & (dis <= d) & ((rate < r) | (dis < d))
+        keep[lo:lo + block] = ~dominated.any(axis=1)
     return keep
 
 

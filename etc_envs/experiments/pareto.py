@@ -81,6 +81,8 @@ class Front:
         keep = pareto_mask(r, e) if r.size else np.zeros(0, bool)
         order = np.argsort(r[keep])
         self.rates, self.errors = r[keep][order], e[keep][order]  # rate up, error down
+        # log-log coordinates, read by every interpolation (a bootstrap reads a front often)
+        self._log_rates, self._log_errors = np.log(self.rates), np.log(self.errors)
 
     def __len__(self) -> int:
         return int(self.rates.size)
@@ -89,7 +91,7 @@ class Front:
         """Events the family needs for ``comm_error = error`` (NaN beyond the sweep)."""
         if len(self) == 0 or not (error > 0):
             return math.nan
-        le, lr = np.log(self.errors[::-1]), np.log(self.rates[::-1])  # error ascending
+        le, lr = self._log_errors[::-1], self._log_rates[::-1]  # error ascending
         x = math.log(error)
         if x < le[0] - 1e-12 or x > le[-1] + 1e-12:
             return math.nan
@@ -99,7 +101,7 @@ class Front:
         """The family's ``comm_error`` at ``rate`` events per agent per s (NaN beyond)."""
         if len(self) == 0 or not (rate > 0):
             return math.nan
-        lr, le = np.log(self.rates), np.log(self.errors)
+        lr, le = self._log_rates, self._log_errors
         x = math.log(rate)
         if x < lr[0] - 1e-12 or x > lr[-1] + 1e-12:
             return math.nan
@@ -248,7 +250,8 @@ def _best(fronts: dict[str, Front], *, error: float | None = None,
 
 
 def compare_policy(point: dict[str, Any], points: Sequence[dict[str, Any]], *,
-                   seed: int = 0, samples: bool = False, x: str = EVENTS
+                   seed: int = 0, samples: bool = False, x: str = EVENTS,
+                   cache: dict[tuple[Any, ...], list[Front]] | None = None
                    ) -> list[dict[str, Any]]:
     """One row per family (and ``best``): the policy's ratios with 95 % paired intervals.
 
@@ -260,6 +263,9 @@ def compare_policy(point: dict[str, Any], points: Sequence[dict[str, Any]], *,
             (``events_ratio_samples``, one per paired resample of the episodes).
         x: the axis: events (default) or payload (``payload_per_agent_per_s``; the
             "events" ratios are then ratios of numbers sent).
+        cache: where each family's fronts under the resamples are kept between calls (they
+            depend on the family's rows, the axis and the resamples, not on the policy: a
+            report comparing many policies with one scenario's families builds them once).
 
     Returns:
         Rows with ``family``, ``family_rate`` (its events at the policy's error, NaN beyond
@@ -278,8 +284,15 @@ def compare_policy(point: dict[str, Any], points: Sequence[dict[str, Any]], *,
     fronts = {fam: _front(members, x) for fam, members in fams.items()}
     boot = {}
     for fam, members in fams.items():
-        rates, errors = _fronts_by_resample(paired, members, x)
-        boot[fam] = [Front(rates[:, k], errors[:, k]) for k in range(n)]
+        key = (x, seed, n, *(id(p) for p in members))
+        if cache is None or key not in cache:
+            rates, errors = _fronts_by_resample(paired, members, x)
+            fronts_k = [Front(rates[:, k], errors[:, k]) for k in range(n)]
+            if cache is None:
+                boot[fam] = fronts_k
+                continue
+            cache[key] = fronts_k
+        boot[fam] = cache[key]
     rate_p, err_p = point[x], point["comm_error"]
     rows = []
     for fam in [*fams, "best"]:
@@ -326,12 +339,14 @@ class _PolicyTables:
                 self.families.setdefault(p["scenario"], []).append(p)
         self._compare: dict[tuple[str, str], list[dict[str, Any]]] = {}
         self._j: dict[tuple[str, str, float], list[dict[str, Any]]] = {}
+        self._fronts: dict[tuple[Any, ...], list[Front]] = {}   # compare_policy's cache
 
     def compare(self, point: dict[str, Any]) -> list[dict[str, Any]]:
         key = (point["scenario"], point["label"])
         if key not in self._compare:
             self._compare[key] = compare_policy(point, self.families[point["scenario"]],
-                                                seed=self.seed, samples=True)
+                                                seed=self.seed, samples=True,
+                                                cache=self._fronts)
         return self._compare[key]
 
     def payload_ratio(self, point: dict[str, Any]) -> tuple[float, str]:
@@ -341,7 +356,7 @@ class _PolicyTables:
         key = (point["scenario"], point["label"], PAYLOAD)
         if key not in self._compare:
             self._compare[key] = compare_policy(point, self.families[point["scenario"]],
-                                                seed=self.seed, x=PAYLOAD)
+                                                seed=self.seed, x=PAYLOAD, cache=self._fronts)
         best = next((c for c in self._compare[key] if c["family"] == "best"), None)
         return (math.nan, "no tuned family") if best is None else (best["events_ratio"],
                                                                    best["events_where"])

@@ -69,11 +69,19 @@ def percentile_interval(samples: np.ndarray) -> tuple[float, float] | None:
 
 
 def iqm(values: Sequence[float] | np.ndarray) -> float:
-    """Interquartile mean: the mean of the middle 50 % (``scipy.stats.trim_mean(x, 0.25)``)."""
+    """Interquartile mean: the mean of the middle 50 % (``scipy.stats.trim_mean(x, 0.25)``).
+
+    The same numbers as scipy's, computed as scipy computes them (``np.partition`` at the
+    cut points, then the mean of the middle), without scipy's per-call wrapper: a stratified
+    bootstrap calls this tens of thousands of times (0.5 ms each through scipy). NaN in,
+    NaN out (scipy's ``nan_policy="propagate"``).
+    """
     x = np.asarray(values, dtype=float).ravel()
-    if x.size == 0:
+    if x.size == 0 or np.isnan(x).any():
         return float("nan")
-    return float(_stats.trim_mean(x, 0.25))
+    low = int(0.25 * x.size)
+    middle = np.partition(x, (low, x.size - low - 1))[low:x.size - low]
+    return float(np.mean(middle))
 
 
 def stratified_iqm_ci(per_seed: Sequence[np.ndarray],
