@@ -29,7 +29,7 @@ from etc_envs.baselines.triggers import TriggerPolicy
 
 from etc_envs.actions import Action, ThresholdRule
 from etc_envs.checks import read_regular_file
-from etc_envs.observation import OBS_DIM, OBSERVATION_FEATURES, observe
+from etc_envs.observation import OBS_DIM, OBSERVATION_FEATURES, observe, observe_bases
 from etc_envs.sim.core import Simulator
 
 __all__ = ["LearnedTrigger", "load_model", "read_model_data", "read_policy_meta", "PRETRAINED",
@@ -643,7 +643,8 @@ class StackedLearned:
 
     Block ``k`` of ``repeats`` episodes follows ``policies[k]``. Each network sees exactly
     the rows of its own block, as many as it would alone, so its actions are what it gives
-    alone on the same episodes; the observations are computed once per base rule, and the
+    alone on the same episodes; the observations' shared features are computed once and
+    feature 12 once per base rule (:func:`~etc_envs.observation.observe_bases`), and the
     simulator steps once for all.
 
     Raises:
@@ -675,9 +676,10 @@ class StackedLearned:
                              f"episodes needs {self.repeats * len(self.members)} "
                              f"environments, got {b}")
         out = np.zeros((b, n1), dtype=bool)
-        for ks in self._groups.values():
+        groups = list(self._groups.values())
+        observations = observe_bases(sim, [self.members[ks[0]].base for ks in groups])
+        for ks, obs in zip(groups, observations, strict=True):
             first = self.members[ks[0]]
-            obs = observe(sim, first.base)
             actions = np.zeros((b, n1))
             for k in ks:
                 rows = slice(k * self.repeats, (k + 1) * self.repeats)

@@ -1,11 +1,13 @@
 """Mutation testing of the metrics layer with mutmut (a script, not part of every CI run).
 
 The layer that turns runs into the numbers the README reports: ``etc_envs/sim/episode.py``,
-``etc_envs/sim/twin.py``, ``etc_envs/reward.py``, ``etc_envs/experiments/metrics.py`` and the
-stacking in ``baselines/triggers.py`` (``[tool.mutmut]`` in ``pyproject.toml`` says which
-files are mutated and which tests run; mutmut runs, for each mutant, only the tests that reach
-the mutated function). Then it prints the score per module: killed / (mutants − equivalent),
-where a mutant with no test reaching it counts as a survivor, and lists the survivors.
+``etc_envs/sim/twin.py``, ``etc_envs/reward.py``, ``etc_envs/experiments/metrics.py``, the
+stacking in ``baselines/triggers.py``, the statistics (``etc_envs/experiments/stats.py``) and
+the fronts and intervals of ``etc_envs/experiments/pareto.py`` (``[tool.mutmut]`` in
+``pyproject.toml`` says which files are mutated and which tests run; mutmut runs, for each
+mutant, only the tests that reach the mutated function). Then it prints the score per
+module: killed / (mutants − equivalent), where a mutant with no test reaching it counts as a
+survivor, and lists the survivors.
 
     pip install -e ".[test,mutation]"
     python benchmarks/mutation.py                      # run (resumes), then report
@@ -43,6 +45,15 @@ SCOPE = (
     "baselines.triggers.xǁPaperETCǁ_stack__*",
     "baselines.triggers.xǁPaperETCǁ_stacked_threshold__*",
     "baselines.triggers.xǁDynamicTriggerǁ_stack__*",
+    # the statistics layer and pareto.py's front and interval code (issue 26)
+    "etc_envs.experiments.stats.*",
+    "etc_envs.experiments.pareto.xǁFrontǁ*",
+    "etc_envs.experiments.pareto.x_hypervolume__*",
+    "etc_envs.experiments.pareto.xǁ_Pairedǁ*",
+    "etc_envs.experiments.pareto.x__fronts_by_resample__*",
+    "etc_envs.experiments.pareto.x__front__*",
+    "etc_envs.experiments.pareto.x__best__*",
+    "etc_envs.experiments.pareto.x_compare_policy__*",
 )
 
 #: Survivors read and found equivalent (names or mutmut globs), with why: no input changes

@@ -426,10 +426,9 @@ def print_table(res: dict) -> None:
     rows = [*((f"core at B={LARGE_BATCH}, n={n} (agent-steps/s)", v)
               for n, v in res["core_large"].items()),
             ("PettingZoo parallel env steps/s", res["parallel_env_steps_per_s"]),
-        ("TriggerVecEnv agent-steps/s", res["sb3_vecenv_agent_steps_per_s"]),
-        ("PPO learn agent-steps/s", res["ppo_agent_steps_per_s"]),
-        ("PPO env time fraction", res["ppo_env_time_fraction"]),
-    ]
+            ("TriggerVecEnv agent-steps/s", res["sb3_vecenv_agent_steps_per_s"]),
+            ("PPO learn agent-steps/s", res["ppo_agent_steps_per_s"]),
+            ("PPO env time fraction", res["ppo_env_time_fraction"])]
     for key in ("mpe2_simple_spread_steps_per_s", "vmas_simple_spread_agent_steps_per_s"):
         if key in res:
             rows.append((key, res[key]))

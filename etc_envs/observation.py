@@ -37,6 +37,7 @@ A diverged team (``sim.diverged``) still gets finite observations (NaN → 0, ±
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from functools import lru_cache
 from typing import TYPE_CHECKING
 
@@ -47,7 +48,7 @@ if TYPE_CHECKING:
     from etc_envs.sim.core import Simulator
     from etc_envs.topology import Topology
 
-__all__ = ["OBSERVATION_FEATURES", "OBS_DIM", "OBS_CLIP", "observe"]
+__all__ = ["OBSERVATION_FEATURES", "OBS_DIM", "OBS_CLIP", "observe", "observe_bases"]
 
 #: Names of the per-agent observation features, in order (the table above).
 OBSERVATION_FEATURES: tuple[str, ...] = (
@@ -149,6 +150,31 @@ def observe(sim: Simulator, base: ThresholdRule | None = None) -> np.ndarray:
         sim: the simulator.
         base: the base rule of a threshold action (feature 12 divides by its thresholds).
     """
+    if base is None and getattr(sim, "fast", False):
+        template, oldest_fill, newest_fill, newest_cap, listens_t, count = _static_features(
+            sim.topology)
+        return _observe_fast(sim, sim.threshold_value(), template, oldest_fill, newest_fill,
+                             newest_cap, listens_t, count)
+    obs, gc = _features(sim)
+    return _finish(sim, obs, gc, base)
+
+
+def observe_bases(sim: Simulator, bases: Sequence[ThresholdRule | None]) -> list[np.ndarray]:
+    """``[observe(sim, base) for base in bases]``, the features they share computed once.
+
+    Only feature 12 depends on the base rule; the result is bit for bit each
+    :func:`observe` call's (the same operations on the same values), at about one call's
+    cost plus a copy per further base (stacked learned policies on several bases).
+    """
+    if len(bases) == 1:
+        return [observe(sim, bases[0])]
+    obs, gc = _features(sim)
+    return [_finish(sim, obs.copy() if k < len(bases) - 1 else obs, gc, base)
+            for k, base in enumerate(bases)]
+
+
+def _features(sim: Simulator) -> tuple[np.ndarray, np.ndarray]:
+    """The float64 features of :func:`observe` but feature 12 (unclipped), and ``g[:, None]``."""
     # Each feature is computed with the same floating-point operations as the plain
     # per-column formulas (tests/test_lean_step.py keeps them as the reference), written
     # into one buffer with ``out=`` and with the graph's constant features from a template:
@@ -158,9 +184,6 @@ def observe(sim: Simulator, base: ThresholdRule | None = None) -> np.ndarray:
         sim.topology)
     dt, t = sim.dt, sim.t
     g = sim.threshold_value()
-    if base is None and getattr(sim, "fast", False):
-        return _observe_fast(sim, g, template, oldest_fill, newest_fill, newest_cap,
-                             listens_t, count)
     gc = g[:, None]
     obs = np.empty((b, n1, OBS_DIM))
     obs[...] = template
@@ -180,11 +203,6 @@ def observe(sim: Simulator, base: ThresholdRule | None = None) -> np.ndarray:
     np.sqrt(norms, out=norms)
     np.divide(t[:, None], sim.params.horizon, out=obs[..., 10])
     np.divide(sim.in_weights, 10.0, out=obs[:, 1:, 11])
-    if base is None:
-        obs[..., 12] = obs[..., 0]
-    else:
-        with np.errstate(divide="ignore", invalid="ignore"):
-            np.divide(np.multiply(obs[..., 0], gc), base.thresholds(sim), out=obs[..., 12])
     ages = np.add(age[:, None, :], oldest_fill)                              # (B, i, j)
     oldest = obs[..., 15]
     np.maximum.reduce(ages, axis=2, out=oldest)
@@ -196,6 +214,17 @@ def observe(sim: Simulator, base: ThresholdRule | None = None) -> np.ndarray:
     stats = sim.stats
     rate = stats.events / np.maximum(sim.steps, 1)[:, None]                 # (B, n+1)
     np.divide(rate @ listens_t, count, out=obs[..., 17])
+    return obs, gc
+
+
+def _finish(sim: Simulator, obs: np.ndarray, gc: np.ndarray, base: ThresholdRule | None
+            ) -> np.ndarray:
+    """Feature 12 for ``base`` into ``obs`` (in place), then the clip and the float32 cast."""
+    if base is None:
+        obs[..., 12] = obs[..., 0]
+    else:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            np.divide(np.multiply(obs[..., 0], gc), base.thresholds(sim), out=obs[..., 12])
     if sim.any_diverged:
         np.nan_to_num(obs, copy=False, nan=0.0, posinf=OBS_CLIP, neginf=-OBS_CLIP)
     # np.clip's wrapper costs more than the clipping; NaN stays NaN either way

@@ -977,6 +977,28 @@ def _snapshot_steps(path: Path) -> int:
     return int(match.group(1)) if match else 0
 
 
+#: Tuning-seed figures ``(stopped, comm_error, rate)`` of start snapshots already evaluated
+#: in this process (:func:`_start_key`): every training seed of one λ starts at the same rule.
+_STARTS: dict[tuple[Any, ...], tuple[bool, float, float]] = {}
+
+
+def _start_key(policy: Any, scenario: Any, episodes: int, seed: int) -> tuple[Any, ...] | None:
+    """What a threshold policy's run depends on when its mean head is exactly zero, or None.
+
+    A threshold run's start (:func:`build_model` zeroes the Gaussian mean's last layer)
+    acts 0 on every observation whatever its other weights (NaN where an observation is
+    NaN, alike): it sends exactly what its base rule sends, so the start snapshots of
+    several training seeds of one λ, bound to one rule, give the same episodes. The key is
+    that rule, the hold, the action's range and the episodes; ``None`` for any other policy.
+    """
+    head = getattr(getattr(policy.model, "policy", None), "action_net", None)
+    if (not policy.continuous or not policy.deterministic or head is None
+            or head.weight.any() or head.bias.any() or scenario.fingerprint is None):
+        return None
+    return ("start", policy.base, policy.hold, policy._range, scenario.fingerprint,
+            int(episodes), int(seed))
+
+
 def select_candidate(cfg: Config, price: float, paths: Sequence[Path]
                      ) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     """The snapshot with the least ``J_λ`` on the tuning seeds, over the training scenarios.
@@ -997,11 +1019,23 @@ def select_candidate(cfg: Config, price: float, paths: Sequence[Path]
     js: list[list[float]] = [[] for _ in paths]
     failed = [False] * len(paths)
     for sc in training_scenarios(cfg):   # every snapshot on the same episodes, as one batch
-        for k, stats in enumerate(evaluate_many(sc, policies, episodes=cfg.tune_episodes,
-                                                seed=TUNE_SEED)):
+        bound = [p.for_scenario(sc) for p in policies]
+        keys = [_start_key(p, sc, cfg.tune_episodes, TUNE_SEED) for p in bound]
+        first = {key: keys.index(key) for key in keys if key is not None}
+        todo = [k for k, key in enumerate(keys)
+                if key is None or (key not in _STARTS and first[key] == k)]
+        figures: dict[int, tuple[bool, float, float]] = {}
+        for k, stats in zip(todo, evaluate_many(sc, [bound[k] for k in todo],
+                                                episodes=cfg.tune_episodes, seed=TUNE_SEED),
+                            strict=True):
             rate, error = stats["events_per_agent_per_s"], stats["comm_error"]
-            failed[k] |= bool((rate <= 0).any()) or not np.mean(error) <= sc.length_scale
-            js[k].append(float(np.mean(error)) / sc.length_scale + price * float(np.mean(rate)))
+            figures[k] = (bool((rate <= 0).any()), float(np.mean(error)), float(np.mean(rate)))
+            if keys[k] is not None:
+                _STARTS[keys[k]] = figures[k]
+        for k, key in enumerate(keys):
+            stopped, error, rate = figures[k] if key is None else _STARTS[key]
+            failed[k] |= stopped or not error <= sc.length_scale
+            js[k].append(error / sc.length_scale + price * rate)
     table = []
     for path, j, fail in zip(paths, js, failed, strict=True):
         table.append({"path": str(path), "steps": _snapshot_steps(path),

@@ -576,3 +576,56 @@ def test_valid_bounds_of_a_rollout_without_divergence_flags_cover_every_episode(
     assert valid.shape == (12, len(ro.t))
     np.testing.assert_array_equal(valid, want_valid)
     np.testing.assert_array_equal(paper, want_paper)
+
+
+# ------------------------------------------------------------------ learned policies, stacked
+def test_evaluate_each_equals_separate_evaluate_runs_for_learned_policies():
+    """Learned policies on three base rules and an analytic rule, as `evaluate_each` stacks
+    them (one batch for the learned ones, their shared observation features computed once),
+    against each one's own `evaluate` run on the same episodes."""
+    from etc_envs.baselines.learned import PRETRAINED, LearnedTrigger
+
+    scenario = make_scenario("paper-sim-all", horizon=2.0)
+    bases = ["predictive:0.0008,leader=0.0008", "predictive:0.003,leader=0.003", None]
+    learned = [LearnedTrigger(PRETRAINED).for_scenario(scenario, base=b) for b in bases]
+    # the shipped policy is its base rule (action 0 everywhere); a random mean head makes
+    # each network's action depend on its observation, so a wrong row or base shows
+    import torch
+
+    gen = torch.Generator().manual_seed(5)
+    for k, policy in enumerate(learned):
+        head = policy.model.policy.action_net
+        with torch.no_grad():
+            head.weight.copy_(0.3 * torch.randn(head.weight.shape, generator=gen))
+            head.bias.fill_(0.1 * k)
+    policies = [*learned, parse_policy("predictive:0.002,leader=0.002")]
+    both = metrics.evaluate_each(scenario, policies, episodes=3, seed=21,
+                                 prices=[1e-3, 3e-3, 1e-4, 1e-2])
+    rates = []
+    for policy, price, got in zip(policies, [1e-3, 3e-3, 1e-4, 1e-2], both, strict=True):
+        alone = metrics.evaluate(scenario, policy, episodes=3, seed=21, price=price)
+        for key in STACK_KEYS:
+            np.testing.assert_allclose(got["per_episode"][key], alone["per_episode"][key],
+                                       rtol=1e-12, atol=1e-15, err_msg=f"{key} of {policy}")
+        assert got["return"] == pytest.approx(alone["return"], rel=1e-12)
+        for key in ("events_total", "messages_sent", "messages_delivered", "forced_events"):
+            assert got[key] == alone[key], key
+        rates.append(got["events_per_agent_per_s"])
+    assert len(set(rates)) == len(rates), rates   # four different policies: a swap shows
+
+
+def test_observe_bases_is_each_observe_bit_for_bit():
+    from etc_envs.actions import ThresholdRule
+    from etc_envs.observation import observe, observe_bases
+
+    scenario = make_scenario("paper-sim-partial", horizon=1.0)
+    sim = scenario.make_simulator(num_envs=3, seed=2)
+    rng = np.random.default_rng(0)
+    for _ in range(40):
+        sim.step(rng.random((3, sim.n + 1)) < 0.3)
+    bases = [ThresholdRule(level=0.001, leader=0.002), None,
+             ThresholdRule(level=0.02, leader=0.05, sigma=0.3)]
+    for got, base in zip(observe_bases(sim, bases), bases, strict=True):
+        want = observe(sim, base)
+        assert got.dtype == want.dtype and np.array_equal(got, want, equal_nan=True)
+    assert not np.array_equal(observe(sim, bases[0]), observe(sim, bases[2]))

@@ -374,3 +374,82 @@ def test_a_policy_is_compared_on_the_payload_axis_too():
                                                      x="payload_per_agent_per_s")}
     for fam in ("etc", "best"):
         assert payload[fam]["events_ratio"] == pytest.approx(2 * events[fam]["events_ratio"])
+
+
+# ------------------------------------------------------------------ intervals, written out
+def _front_oracle(rates, errors):
+    """Non-dominated points with positive finite rate and error, rate ascending (brute force)."""
+    pts = [(r, e) for r, e in zip(rates, errors, strict=True)
+           if math.isfinite(r) and math.isfinite(e) and r > 0 and e > 0]
+    keep = [(r, e) for r, e in pts
+            if not any(r2 <= r and e2 <= e and (r2 < r or e2 < e) for r2, e2 in pts)]
+    return sorted(keep)
+
+
+def _interp_oracle(x, xs, ys):
+    """Piecewise-linear interpolation of ``ys`` over ascending ``xs`` at ``x`` (NaN outside)."""
+    if not xs or x < xs[0] - 1e-12 or x > xs[-1] + 1e-12:
+        return math.nan
+    for i in range(len(xs) - 1):
+        (x0, y0), (x1, y1) = (xs[i], ys[i]), (xs[i + 1], ys[i + 1])
+        if x0 <= x <= x1:
+            return y0 if x1 == x0 else y0 + (x - x0) / (x1 - x0) * (y1 - y0)
+    return ys[0] if x <= xs[0] else ys[-1]
+
+
+def _rate_at_oracle(front, error):
+    by_error = sorted((math.log(e), math.log(r)) for r, e in front)
+    return math.exp(_interp_oracle(math.log(error), [a for a, _ in by_error],
+                                   [b for _, b in by_error]))
+
+
+def _error_at_oracle(front, rate):
+    return math.exp(_interp_oracle(math.log(rate), [math.log(r) for r, _ in front],
+                                   [math.log(e) for _, e in front]))
+
+
+def _central_95(samples):
+    s = sorted(v for v in samples if math.isfinite(v))
+    if not s or len(s) < 0.5 * len(samples):
+        return None
+
+    def q(p):
+        pos = p * (len(s) - 1)
+        lo = math.floor(pos)
+        return s[lo] + (pos - lo) * (s[min(lo + 1, len(s) - 1)] - s[lo])
+
+    return q(0.025), q(0.975)
+
+
+def test_compare_policy_intervals_equal_a_paired_bootstrap_written_out():
+    # every resample k draws the same episodes (paired_resamples(n, seed)) for the policy
+    # and every family point; the family's front is rebuilt from its resampled means and
+    # read in log-log at the policy's resampled error (events) or rate (error)
+    from etc_envs.experiments.stats import paired_resamples
+
+    fam = [_pt("etc", r, 0.1 / r, noise=0.3, seed=20 + k)
+           for k, r in enumerate((2.5, 5.0, 10.0, 20.0, 40.0))]
+    policy = _pt("learned", 9.0, 0.008, label="p", noise=0.3, seed=31)
+    rows = {r["family"]: r for r in compare_policy(policy, fam, seed=4, samples=True)}
+    idx = paired_resamples(EPISODES, seed=4)
+
+    def means(p, key):
+        return np.asarray(p["per_episode"][key])[idx].mean(axis=1)
+
+    r_p, e_p = means(policy, "events_per_agent_per_s"), means(policy, "comm_error")
+    fr = np.array([means(p, "events_per_agent_per_s") for p in fam])
+    fe = np.array([means(p, "comm_error") for p in fam])
+    ev, er = [], []
+    for k in range(idx.shape[0]):
+        front = _front_oracle(fr[:, k], fe[:, k])
+        ev.append(r_p[k] / _rate_at_oracle(front, e_p[k]))
+        er.append(e_p[k] / _error_at_oracle(front, r_p[k]))
+    for fam_name in ("etc", "best"):   # best: the only tuned family here
+        row = rows[fam_name]
+        assert np.allclose(row["events_ratio_samples"], ev, rtol=1e-9, equal_nan=True)
+        assert row["events_ratio_ci"] == pytest.approx(_central_95(ev), rel=1e-9)
+        assert row["error_ratio_ci"] == pytest.approx(_central_95(er), rel=1e-9)
+    whole = _front_oracle([p["events_per_agent_per_s"] for p in fam],
+                          [p["comm_error"] for p in fam])
+    assert rows["etc"]["events_ratio"] == pytest.approx(9.0 / _rate_at_oracle(whole, 0.008))
+    assert rows["etc"]["error_ratio"] == pytest.approx(0.008 / _error_at_oracle(whole, 9.0))

@@ -279,3 +279,51 @@ def test_pretrained_policy_runs_in_pettingzoo_with_local_observations():
     res = evaluate(make_scenario("paper-sim-partial", horizon=2.0), policy, episodes=2, seed=5,
                    safety_threshold=0.05)
     assert res["finite"] and res["events_total"] > 0
+
+
+def test_start_snapshots_of_one_rule_are_evaluated_once_and_score_as_alone(tmp_path,
+                                                                             monkeypatch):
+    """select_candidate: the start snapshots (zero mean head) of two training seeds bound to
+    one rule are one run of the tuning episodes; a trained snapshot is never served from it;
+    every J equals that snapshot's J selected alone with nothing remembered."""
+    import dataclasses
+
+    import torch
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    from etc_envs import training
+    from etc_envs.envs.sb3_vec_env import TriggerVecEnv
+    from etc_envs.experiments import metrics
+    from etc_envs.runs import save_model_atomic
+
+    cfg = training.Config(scenarios=("paper-sim-all",), horizon=1.0, tune_episodes=2,
+                          base="predictive:0.002,leader=0.002", teams=1)
+    price, paths = 1e-3, []
+    for seed, steps in ((1, 0), (2, 0), (3, 10)):
+        run = dataclasses.replace(cfg, seed=seed)
+        tasks = training.task_specs(run, price, training.training_scenarios(run))
+        model = training.build_model(run, VecMonitor(TriggerVecEnv(tasks, teams=1, seed=seed)),
+                                     tmp_path)
+        if steps:   # a trained snapshot: its mean head moved
+            with torch.no_grad():
+                model.policy.action_net.weight.normal_(0.0, 0.3,
+                                                       generator=torch.Generator().manual_seed(0))
+        path = tmp_path / f"s{seed}_{steps}_steps.zip"
+        save_model_atomic(model, path, meta=training.policy_meta(run, price, tasks))
+        paths.append(path)
+    evaluated = []
+    real = metrics.evaluate_many
+
+    def counting(sc, policies, **kw):
+        evaluated.append(len(policies))
+        return real(sc, policies, **kw)
+
+    monkeypatch.setattr(metrics, "evaluate_many", counting)
+    monkeypatch.setattr(training, "_STARTS", {})
+    _, table = training.select_candidate(cfg, price, paths)
+    assert evaluated == [2]   # one start and the trained snapshot; the other start reused
+    assert table[0]["J"] == table[1]["J"] != table[2]["J"]
+    for path, row in zip(paths, table, strict=True):
+        monkeypatch.setattr(training, "_STARTS", {})
+        (alone,) = training.select_candidate(cfg, price, [path])[1]
+        assert alone["J"] == row["J"] and alone["failed"] == row["failed"]

@@ -503,6 +503,12 @@ def chosen_points(record: FamilyRecord, prices: Sequence[float], held_out_points
     return out
 
 
+#: Spot checks done in this process: ``(fingerprint, settings, points checked) -> verdict``.
+#: The same points of the same scenario give the same figures while the code is the same,
+#: so the main job's training runs and its benchmark check each table entry once.
+_SPOT_CHECKS: dict[tuple[Any, ...], str | None] = {}
+
+
 def _spot_check(scenario: Scenario, record: FamilyRecord, settings: TunerSettings
                 ) -> str | None:
     """Re-evaluate a shipped record's J_λ-best points on the tuning seeds (``None``: agree)."""
@@ -510,6 +516,20 @@ def _spot_check(scenario: Scenario, record: FamilyRecord, settings: TunerSetting
     points = points or record.points[:1]
     if not points:
         return None
+    key = None if scenario.fingerprint is None else (
+        scenario.fingerprint, settings.tune_episodes, settings.tune_seed,
+        tuple((p["spec"], p["tune_rate"], p["tune_error"]) for p in points))
+    if key is not None and key in _SPOT_CHECKS:
+        return _SPOT_CHECKS[key]
+    verdict = _spot_check_now(scenario, points, settings)
+    if key is not None:
+        _SPOT_CHECKS[key] = verdict
+    return verdict
+
+
+def _spot_check_now(scenario: Scenario, points: list[dict[str, Any]], settings: TunerSettings
+                    ) -> str | None:
+    """:func:`_spot_check` of ``points``, evaluated now."""
     stats = evaluate_specs(scenario, [p["spec"] for p in points],
                            episodes=settings.tune_episodes, seed=settings.tune_seed)
     for p, st in zip(points, stats, strict=True):
