@@ -545,6 +545,7 @@ class LearnedTrigger(TriggerPolicy):
         self.base = _as_rule(base)
         self._range = float(self.meta.get("action_range", 4.0))
         self._direct: bool | None = None   # act() runs the layers itself (set on first use)
+        self._layers: list[tuple[Any, Any, Any]] | None = None   # (see _plain_layers)
 
     @property
     def continuous(self) -> bool:
@@ -627,15 +628,58 @@ class LearnedTrigger(TriggerPolicy):
         """The actor's deterministic action, layer by layer (see :meth:`act`)."""
         import torch
 
+        if self._layers is None:
+            self._layers = _plain_layers(policy)
         with torch.no_grad():
-            features = policy.extract_features(torch.as_tensor(obs), policy.pi_features_extractor)
-            out = policy.action_net(policy.mlp_extractor.forward_actor(features))
+            if self._layers:   # the modules' own kernels, without nn.Module's call wrappers
+                x = torch.as_tensor(obs).float().flatten(1)
+                for weight, bias, activation in self._layers:
+                    x = torch.nn.functional.linear(x, weight, bias)
+                    if activation is not None:
+                        x = activation(x)
+                out = x
+            else:
+                features = policy.extract_features(torch.as_tensor(obs),
+                                                   policy.pi_features_extractor)
+                out = policy.action_net(policy.mlp_extractor.forward_actor(features))
             if self.continuous:   # the Gaussian's mode is its mean, clipped to the space
                 space = policy.action_space
                 return np.clip(out.numpy(), space.low, space.high)
             # the categorical's mode: argmax of its probabilities, as SB3 takes it
             return torch.distributions.Categorical(logits=out, validate_args=False).probs \
                 .argmax(dim=1).numpy()
+
+
+def _plain_layers(policy: Any) -> list[tuple[Any, Any, Any]]:
+    """The actor as ``(weight, bias, activation)`` per linear layer, or ``[]`` if it is not plain.
+
+    Plain: a flattening feature extractor on a non-image box, a policy net of ``Linear``
+    layers each followed by at most one ``Tanh`` or ``ReLU``, a ``Linear`` action head (SB3's
+    ``MlpPolicy``). Running ``F.linear`` and the activation on the same tensors is what the
+    modules' ``forward`` does, so the actions are bit for bit those of the modules.
+    """
+    import torch
+    from gymnasium import spaces
+    from stable_baselines3.common.preprocessing import is_image_space
+    from stable_baselines3.common.torch_layers import FlattenExtractor
+
+    nn = torch.nn
+    space = policy.observation_space
+    if (not isinstance(policy.pi_features_extractor, FlattenExtractor)
+            or not isinstance(space, spaces.Box) or is_image_space(space)
+            or not isinstance(policy.action_net, nn.Linear)):
+        return []
+    activations = {nn.Tanh: torch.tanh, nn.ReLU: torch.relu}
+    layers: list[tuple[Any, Any, Any]] = []
+    for module in policy.mlp_extractor.policy_net:
+        if isinstance(module, nn.Linear):
+            layers.append((module.weight, module.bias, None))
+        elif type(module) in activations and layers and layers[-1][2] is None:
+            weight, bias, _ = layers[-1]
+            layers[-1] = (weight, bias, activations[type(module)])
+        else:
+            return []
+    return [*layers, (policy.action_net.weight, policy.action_net.bias, None)]
 
 
 class StackedLearned:

@@ -68,7 +68,8 @@ BUGS: dict[str, tuple[str, str, str]] = {
 }
 
 #: name -> (file, original text, planted text, the tests that must catch it): bugs in what
-#: issue 15 added (first-order hold, nested episodes, the tuner's front shift, the limit).
+#: issue 15 added (first-order hold, nested episodes, the tuner's front shift, the limit)
+#: and, from issue 26, in the statistics layer.
 TARGETED: dict[str, tuple[str, str, str, list[str]]] = {
     "foh-stale-velocity": (
         "etc_envs/sim/core.py",
@@ -83,8 +84,8 @@ TARGETED: dict[str, tuple[str, str, str, list[str]]] = {
         ["tests/test_links.py"]),
     "episodes-not-nested": (
         "etc_envs/experiments/metrics.py",
-        "seed=episode_seeds(seed, episodes),",
-        "seed=seed,",
+        "if seeds is None:\n            seeds = episode_seeds(seed, episodes)",
+        "if seeds is None:\n            seeds = seed",
         ["tests/test_reliability.py"]),
     "seed-sequence-shared": (
         "etc_envs/sim/rng.py",
@@ -121,6 +122,27 @@ TARGETED: dict[str, tuple[str, str, str, list[str]]] = {
         "    if not row[\"comm_error\"] <= ell:   # NaN fails too",
         "    if False:",
         ["tests/test_pareto.py"]),
+    # the statistics layer (issue 26): every reported interval goes through it
+    "interval-at-90": (
+        "etc_envs/experiments/stats.py",
+        "    alpha = (1 - CONFIDENCE) / 2",
+        "    alpha = (1 - 0.90) / 2",
+        ["tests/test_stats.py"]),
+    "iqm-cuts-a-fifth": (
+        "etc_envs/experiments/stats.py",
+        "    low = int(0.25 * x.size)",
+        "    low = int(0.2 * x.size)",
+        ["tests/test_stats.py"]),
+    "stratified-seeds-only": (
+        "etc_envs/experiments/stats.py",
+        "drawn = [arrays[k][rng.integers(0, arrays[k].size, size=arrays[k].size)]",
+        "drawn = [arrays[k][np.arange(arrays[k].size)]",
+        ["tests/test_stats.py"]),
+    "bootstrap-ci-level": (
+        "etc_envs/experiments/stats.py",
+        "confidence_level=CONFIDENCE,",
+        "confidence_level=0.9,",
+        ["tests/test_stats.py"]),
 }
 BUGS.update({name: bug[:3] for name, bug in TARGETED.items()})
 

@@ -535,3 +535,25 @@ def test_sweep_out_must_be_a_folder(tmp_path, capsys):
     for flag in ("--out", "--storage"):
         assert sweep.main([flag, str(afile)]) == 2
         assert "is not a directory" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("kind", ["ppo", "a2c", "dqn", "shipped"])
+def test_a_learned_policy_acts_exactly_as_sb3_predicts(zips, kind):
+    """LearnedTrigger.act runs an MlpPolicy's actor layers itself (no predict() bookkeeping):
+    bit for bit SB3's deterministic predict, for PPO and A2C (binary), DQN (through
+    predict) and the shipped threshold policy with its weights moved off the start."""
+    import torch
+
+    policy = LearnedTrigger(PRETRAINED if kind == "shipped" else zips[kind])
+    if kind == "shipped":   # the shipped head is zero (its base rule): move every layer
+        gen = torch.Generator().manual_seed(3)
+        with torch.no_grad():
+            for module in policy.model.policy.modules():
+                if isinstance(module, torch.nn.Linear):
+                    module.weight.copy_(0.2 * torch.randn(module.weight.shape, generator=gen))
+    obs = np.random.default_rng(2).uniform(-3, 3, (400, OBS_DIM)).astype(np.float32)
+    want = policy.model.predict(obs, deterministic=True)[0]
+    got = policy.act(obs)
+    assert np.array_equal(got, want) and got.dtype == want.dtype
+    assert len(np.unique(got)) > 1   # the actions vary: a constant would prove nothing
+    assert bool(policy._layers) == (kind in ("ppo", "a2c", "shipped"))   # DQN: predict()
