@@ -453,3 +453,33 @@ def test_compare_policy_intervals_equal_a_paired_bootstrap_written_out():
                           [p["comm_error"] for p in fam])
     assert rows["etc"]["events_ratio"] == pytest.approx(9.0 / _rate_at_oracle(whole, 0.008))
     assert rows["etc"]["error_ratio"] == pytest.approx(0.008 / _error_at_oracle(whole, 9.0))
+
+
+def test_front_and_hypervolume_equal_brute_force_on_random_clouds():
+    """Front: the non-dominated points with positive finite figures, by brute force.
+    hypervolume: the share of the log-log box's cells (a 400 × 400 raster) under the
+    front's staircase, each cell counted where some front point is no worse in both."""
+    rng = np.random.default_rng(8)
+    box = (0.5, 100.0, 1e-4, 1.0)
+    lx = np.linspace(math.log(box[0]), math.log(box[1]), 401)
+    ly = np.linspace(math.log(box[2]), math.log(box[3]), 401)
+    cx, cy = (lx[1:] + lx[:-1]) / 2, (ly[1:] + ly[:-1]) / 2   # cell centres
+    for trial in range(6):
+        rates = np.exp(rng.uniform(math.log(0.2), math.log(300.0), 25))
+        errors = np.exp(rng.uniform(math.log(3e-5), math.log(3.0), 25))
+        if trial % 2:   # points outside the clean domain are dropped, never kept
+            rates[:3], errors[3:5] = [0.0, -1.0, math.nan], [math.inf, 0.0]
+        front = Front(rates, errors)
+        want = _front_oracle(rates, errors)
+        assert list(zip(front.rates, front.errors, strict=True)) == want
+        fx, fy = np.log([r for r, _ in want]), np.log([e for _, e in want])
+        covered = ((fx[:, None, None] <= cx[None, :, None])
+                   & (fy[:, None, None] <= cy[None, None, :])).any(axis=0)
+        assert hypervolume(front, box) == pytest.approx(covered.mean(), abs=2 * 2 / 400)
+        # reading the front: log-log interpolation between neighbours, NaN beyond
+        for error in np.exp(rng.uniform(math.log(1e-5), math.log(5.0), 8)):
+            got, ref = front.rate_at(error), _rate_at_oracle(want, error) if want else math.nan
+            assert (math.isnan(got) and math.isnan(ref)) or got == pytest.approx(ref, rel=1e-9)
+        for rate in np.exp(rng.uniform(math.log(0.1), math.log(400.0), 8)):
+            got, ref = front.error_at(rate), _error_at_oracle(want, rate) if want else math.nan
+            assert (math.isnan(got) and math.isnan(ref)) or got == pytest.approx(ref, rel=1e-9)
