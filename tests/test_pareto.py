@@ -11,6 +11,8 @@ import pytest
 from etc_envs.experiments.benchmark import run_benchmark
 from etc_envs.experiments.pareto import (
     BEYOND,
+    EVENTS,
+    PAYLOAD,
     Front,
     compare_policy,
     family_table,
@@ -421,38 +423,58 @@ def _central_95(samples):
     return q(0.025), q(0.975)
 
 
-def test_compare_policy_intervals_equal_a_paired_bootstrap_written_out():
+@pytest.mark.parametrize("axis", [EVENTS, PAYLOAD])
+def test_compare_policy_intervals_equal_a_paired_bootstrap_written_out(axis):
     # every resample k draws the same episodes (paired_resamples(n, seed)) for the policy
-    # and every family point; the family's front is rebuilt from its resampled means and
-    # read in log-log at the policy's resampled error (events) or rate (error)
+    # and every family point; each family's front is rebuilt from its resampled means and
+    # read in log-log at the policy's resampled error (events) or rate (error). On the
+    # payload axis the family sends 2 numbers per message with a per-episode scatter of its
+    # own, the policy 4, so reading events instead of payload anywhere shows; a cache shared
+    # by two families of equal size must give each its own fronts
     from etc_envs.experiments.stats import paired_resamples
 
-    fam = [_pt("etc", r, 0.1 / r, noise=0.3, seed=20 + k)
+    rng = np.random.default_rng(40)
+
+    def with_payload(p, per_message):
+        p["per_episode"][PAYLOAD] = list(np.asarray(p["per_episode"][EVENTS]) * per_message
+                                         * rng.uniform(0.8, 1.2, EPISODES))
+        p[PAYLOAD] = float(np.mean(p["per_episode"][PAYLOAD]))
+        return p
+
+    fam = [with_payload(_pt("etc", r, 0.1 / r, noise=0.3, seed=20 + k), 2)
            for k, r in enumerate((2.5, 5.0, 10.0, 20.0, 40.0))]
-    policy = _pt("learned", 9.0, 0.008, label="p", noise=0.3, seed=31)
-    rows = {r["family"]: r for r in compare_policy(policy, fam, seed=4, samples=True)}
+    other = [with_payload(_pt("periodic", r, 0.3 / r, noise=0.3, seed=50 + k), 2)
+             for k, r in enumerate((2.5, 5.0, 10.0, 20.0, 40.0))]
+    bare = _pt("mixed", 10.0, 0.004, seed=70)   # no payload: dropped on that axis only
+    policy = with_payload(_pt("learned", 9.0, 0.008, label="p", noise=0.3, seed=31), 4)
     idx = paired_resamples(EPISODES, seed=4)
 
     def means(p, key):
         return np.asarray(p["per_episode"][key])[idx].mean(axis=1)
 
-    r_p, e_p = means(policy, "events_per_agent_per_s"), means(policy, "comm_error")
-    fr = np.array([means(p, "events_per_agent_per_s") for p in fam])
-    fe = np.array([means(p, "comm_error") for p in fam])
-    ev, er = [], []
-    for k in range(idx.shape[0]):
-        front = _front_oracle(fr[:, k], fe[:, k])
-        ev.append(r_p[k] / _rate_at_oracle(front, e_p[k]))
-        er.append(e_p[k] / _error_at_oracle(front, r_p[k]))
-    for fam_name in ("etc", "best"):   # best: the only tuned family here
-        row = rows[fam_name]
-        assert np.allclose(row["events_ratio_samples"], ev, rtol=1e-9, equal_nan=True)
-        assert row["events_ratio_ci"] == pytest.approx(_central_95(ev), rel=1e-9)
-        assert row["error_ratio_ci"] == pytest.approx(_central_95(er), rel=1e-9)
-    whole = _front_oracle([p["events_per_agent_per_s"] for p in fam],
-                          [p["comm_error"] for p in fam])
-    assert rows["etc"]["events_ratio"] == pytest.approx(9.0 / _rate_at_oracle(whole, 0.008))
-    assert rows["etc"]["error_ratio"] == pytest.approx(0.008 / _error_at_oracle(whole, 9.0))
+    cache: dict = {}
+    for _ in range(2):   # the second call reads the cache
+        rows = {r["family"]: r for r in compare_policy(policy, fam + other + [bare], seed=4,
+                                                       samples=True, x=axis, cache=cache)}
+        assert ("mixed" in rows) == (axis == EVENTS)
+        r_p, e_p = means(policy, axis), means(policy, "comm_error")
+        for members, name in ((fam, "etc"), (other, "periodic")):
+            fr = np.array([means(p, axis) for p in members])
+            fe = np.array([means(p, "comm_error") for p in members])
+            ev, er = [], []
+            for k in range(idx.shape[0]):
+                front = _front_oracle(fr[:, k], fe[:, k])
+                ev.append(r_p[k] / _rate_at_oracle(front, e_p[k]))
+                er.append(e_p[k] / _error_at_oracle(front, r_p[k]))
+            row = rows[name]
+            assert np.allclose(row["events_ratio_samples"], ev, rtol=1e-9, equal_nan=True)
+            assert row["events_ratio_ci"] == pytest.approx(_central_95(ev), rel=1e-9)
+            assert row["error_ratio_ci"] == pytest.approx(_central_95(er), rel=1e-9)
+            whole = _front_oracle([p[axis] for p in members], [p["comm_error"] for p in members])
+            assert row["events_ratio"] == pytest.approx(
+                policy[axis] / _rate_at_oracle(whole, 0.008))
+            assert row["error_ratio"] == pytest.approx(
+                0.008 / _error_at_oracle(whole, policy[axis]))
 
 
 def test_front_and_hypervolume_equal_brute_force_on_random_clouds():
@@ -483,3 +505,12 @@ def test_front_and_hypervolume_equal_brute_force_on_random_clouds():
         for rate in np.exp(rng.uniform(math.log(0.1), math.log(400.0), 8)):
             got, ref = front.error_at(rate), _error_at_oracle(want, rate) if want else math.nan
             assert (math.isnan(got) and math.isnan(ref)) or got == pytest.approx(ref, rel=1e-9)
+
+
+def test_compare_policy_defaults_seed_zero_and_no_samples():
+    policy = _pt("learned", 10.0, 0.005, label="p", noise=0.2, seed=9)
+    points = POINTS + [_pt("etc", 5.0, 0.02, noise=0.2, seed=7)]
+    rows = compare_policy(policy, points)
+    assert all("events_ratio_samples" not in r for r in rows)
+    assert rows == compare_policy(policy, points, seed=0)
+    assert rows != compare_policy(policy, points, seed=1)   # the seed reaches the intervals

@@ -196,3 +196,31 @@ def test_stratified_iqm_ci_with_a_statistic_and_its_edge_cases():
     with pytest.raises(ValueError, match="at least one training seed"):
         stratified_iqm_ci([])
     assert stratified_iqm_ci([np.ones(4)] * 3) == (1.0, (1.0, 1.0))
+
+
+def test_iqm_of_values_with_a_nan_is_nan_even_where_it_would_be_trimmed():
+    # NumPy sorts NaN last: trimming would drop it and report the middle of the rest
+    assert math.isnan(iqm([1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, math.nan]))
+
+
+def test_stratified_iqm_ci_draws_every_seed_and_gives_two_seeds_an_interval():
+    # seed 0 is the outlier: an interval that never draws it would top out at 1
+    outlier = [np.full(8, 10.0), np.full(8, 1.0), np.full(8, 1.0)]
+    point, (lo, hi) = stratified_iqm_ci(outlier)
+    assert point == pytest.approx(4.0)   # three seeds: nothing trimmed, their mean
+    oracle = stratified_oracle(outlier, lambda xs: iqm_oracle([x.mean() for x in xs]),
+                               resamples=6000)
+    assert (lo, hi) == pytest.approx(oracle, abs=1e-9)   # a discrete law: the same atoms
+    assert hi == pytest.approx(10.0)
+    two = [np.array([1.0, 2.0, 3.0]), np.array([4.0, 5.0, 6.0])]
+    point, ci = stratified_iqm_ci(two)
+    assert point == pytest.approx(3.5) and ci is not None and ci[0] < 3.5 < ci[1]
+
+
+def test_the_default_seeds_are_zero():
+    # a report is reproducible from its data: every interval's default seed is 0
+    per_seed = _seed_arrays()
+    assert stratified_iqm_ci(per_seed) == stratified_iqm_ci(per_seed, seed=0)
+    x = per_seed[0]
+    assert bootstrap_ci(x) == bootstrap_ci(x, seed=0)
+    assert np.array_equal(paired_resamples(4), paired_resamples(4, seed=0))
