@@ -144,6 +144,18 @@ EQUIVALENT: dict[str, str] = {
     "etc_envs.experiments.metrics.x_rollout_stats__mutmut_38": _BAR,
     "etc_envs.experiments.metrics.x_rollout_stats__mutmut_[23][0358]":
         "float instead of int64 event counts: sums of 0/1 are exact in float64",
+    # stats: dtypes of numeric input, NaN spellings, integers(high) == integers(0, high)
+    "etc_envs.experiments.stats.x_iqm__mutmut_[35]":
+        "dtype float -> default: a mean of ints or floats is the same float64",
+    "etc_envs.experiments.stats.x_iqm__mutmut_12": "float('NAN') is NaN",
+    "etc_envs.experiments.stats.x_stratified_iqm_ci__mutmut_[46]":
+        "dtype float -> default: a mean of ints or floats is the same float64",
+    "etc_envs.experiments.stats.x_stratified_iqm_ci__mutmut_9":
+        "the error's text wrapped in XX: it still names the problem (the test matches it)",
+    "etc_envs.experiments.stats.x_stratified_iqm_ci__mutmut_29":
+        "integers(n) is integers(0, n): the same draws from the same stream",
+    "etc_envs.experiments.stats.x_stratified_iqm_ci__mutmut_37":
+        "integers(n) is integers(0, n): the same draws from the same stream",
 }
 
 
