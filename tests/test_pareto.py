@@ -514,3 +514,37 @@ def test_compare_policy_defaults_seed_zero_and_no_samples():
     assert all("events_ratio_samples" not in r for r in rows)
     assert rows == compare_policy(policy, points, seed=0)
     assert rows != compare_policy(policy, points, seed=1)   # the seed reaches the intervals
+
+
+def test_compare_policy_rows_name_their_point_and_mark_every_value_beyond_the_sweep():
+    # each row carries the policy's scenario and label; a value beyond a family's sweep (on
+    # either axis) is NaN with the reason and no interval, even where most resamples fall
+    # inside the sweep; without a tuned family there is no "best" row
+    from etc_envs.experiments.tuning import TUNED_FAMILIES
+
+    etc = [_pt("etc", r, 0.1 / r, scenario="sc") for r in (2.5, 10.0, 40.0)]
+    # the policy's mean error is just below the densest point's (0.0025 at 40 events), its
+    # mean rate just above: beyond on both axes. Its per-episode scatter is left-skewed, so
+    # most paired resamples have a larger error and a smaller rate: inside the sweep
+    d = np.array([0.72, -4.06, 1.2, -0.44, 1.26, 1.3])
+    d = d - d.mean() - 0.01
+    policy = _pt("learned", 40.0 + 0.02, 0.0025 - 2e-6, label="edge", scenario="sc")
+    policy["per_episode"].update(events_per_agent_per_s=list(40.0 - 2.0 * d),
+                                 comm_error=list(0.0025 + 2e-4 * d))
+    rows = compare_policy(policy, etc, seed=2, samples=True)
+    assert [r["family"] for r in rows] == ["etc", "best"]
+    assert all(r["scenario"] == "sc" and r["label"] == "edge" for r in rows)
+    for row in rows:
+        assert math.isnan(row["family_rate"]) and math.isnan(row["events_ratio"])
+        assert BEYOND in row["events_where"] and row["events_ratio_ci"] is None
+        assert math.isnan(row["family_error"]) and math.isnan(row["error_ratio"])
+        assert BEYOND in row["error_where"] and row["error_ratio_ci"] is None
+    # the precondition that makes the interval checks bite: most resamples are inside
+    from etc_envs.experiments.stats import paired_resamples
+
+    idx = paired_resamples(EPISODES, seed=2)
+    assert (d[idx].mean(axis=1) > 0).mean() > 0.5
+    assert np.isfinite(rows[0]["events_ratio_samples"]).mean() > 0.5
+    untuned = [dict(p, family="relative") for p in etc]
+    assert "relative" not in TUNED_FAMILIES
+    assert [r["family"] for r in compare_policy(policy, untuned)] == ["relative"]
