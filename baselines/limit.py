@@ -1,4 +1,4 @@
-"""The limit: a centralised, clairvoyant trigger that no decentralised rule can beat by much.
+"""The limits: centralised triggers that no decentralised rule can beat by much.
 
 ``lookahead:H:BASE`` (:class:`Lookahead`) is Bertsekas' *multiagent rollout* (one agent at
 a time) of a base trigger on an exact copy of the simulator. At every check it starts from
@@ -25,9 +25,22 @@ an empirical reference (measured on ``paper-sim-all``, 4 episodes of 5 s, H = 0.
 J 5 % below its base's at λ = 1e-3 and 1e-4, 0.93× the events of the base family's front at
 equal comm_error).
 
+**Clairvoyant and causal.** Rolled out on the simulator itself, the limit knows more than
+any trigger could: the disturbances, noise and losses of the next ``H`` seconds
+(``futures=0``, the clairvoyant limit; on ``noisy-team`` that foresight is most of its
+room). ``lookahead:H,futures=K:BASE`` is the *causal* limit: every rollout runs instead on
+``K`` sampled futures (:meth:`~etc_envs.sim.core.Simulator.sample_future`: fresh draws of
+every disturbance, noise, loss and delay from the scenario's distributions, never the
+episode's own), the same ``K`` for every candidate decision of the check (common random
+numbers), and a decision is kept when it lowers the windowed ``J`` summed over the ``K``
+futures (their mean). What it still knows that a decentralised trigger does not is the
+whole team's state now, and the leader's planned trajectory (drawn at reset, as the
+episode's reference). It costs ``K`` times the clairvoyant limit.
+
 It is a *reference*, not a competitor: it needs every agent's state at every check (it is
-centralised) and the future (clairvoyant), and it costs ``(n+2)·H/dt`` simulated steps per
-step. The benchmark draws its front as "limit (centralised)" and never calls it ``best``.
+centralised), and it costs ``(n+2)·H/dt`` simulated steps per step (``K`` times that when
+causal). The benchmark draws its fronts as "limit (clairvoyant)" and "limit (causal)" and
+never calls either ``best``.
 """
 
 from __future__ import annotations
@@ -40,10 +53,12 @@ import numpy as np
 
 from etc_envs.sim.core import Simulator
 
-__all__ = ["Lookahead", "DEFAULT_LIMIT_PRICE"]
+__all__ = ["Lookahead", "DEFAULT_LIMIT_PRICE", "MAX_FUTURES"]
 
 #: λ of ``lookahead:H:BASE`` without ``price=``.
 DEFAULT_LIMIT_PRICE = 1e-3
+#: The most sampled futures a causal limit takes (each costs one clairvoyant limit).
+MAX_FUTURES = 64
 
 
 def _num(value: float) -> str:
@@ -51,16 +66,18 @@ def _num(value: float) -> str:
 
 
 class Lookahead:
-    """``lookahead:H[,price=λ]:BASE``: one-agent-at-a-time rollout of ``BASE`` over ``H`` s.
+    """``lookahead:H[,price=λ][,futures=K]:BASE``: one-agent-at-a-time rollout of ``BASE``.
 
     Args:
         horizon: the lookahead ``H`` (s), at least one check.
         base: the base trigger (an analytic policy; its ``hold`` is the rollout's too).
         price: λ of the cost ``J`` (≥ 0).
+        futures: ``0``: roll out on the episode's own future (clairvoyant); ``K ≥ 1``: on
+            ``K`` sampled futures (causal, common random numbers across the candidates).
 
     Raises:
-        ValueError: a non-positive or non-finite ``H``, a negative λ, or a base that is
-            itself a lookahead.
+        ValueError: a non-positive or non-finite ``H``, a negative λ, a negative or
+            non-integer ``futures``, or a base that is itself a lookahead.
     """
 
     #: Lookaheads of one ``H`` over stackable bases of one class run as one batch
@@ -68,18 +85,26 @@ class Lookahead:
     #: batch's step is overhead, not arithmetic.
     stackable = True
 
-    def __init__(self, horizon: float, base: Any, price: float = DEFAULT_LIMIT_PRICE) -> None:
+    def __init__(self, horizon: float, base: Any, price: float = DEFAULT_LIMIT_PRICE,
+                 futures: int = 0) -> None:
         if not (isinstance(horizon, (int, float)) and math.isfinite(horizon) and horizon > 0):
             raise ValueError(f"lookahead horizon must be a positive number of seconds, "
                              f"got {horizon!r}")
         if not (isinstance(price, (int, float)) and math.isfinite(price) and price >= 0):
             raise ValueError(f"lookahead price must be a non-negative number, got {price!r}")
+        if (isinstance(futures, bool) or not isinstance(futures, (int, np.integer))
+                or not 0 <= futures <= MAX_FUTURES):
+            raise ValueError(f"lookahead futures must be an integer from 0 (clairvoyant) to "
+                             f"{MAX_FUTURES}, got {futures!r}")
         if isinstance(base, Lookahead):
             raise ValueError("lookahead's base must be a decentralised rule, not a lookahead")
         self.horizon, self.base, self.price = float(horizon), base, float(price)
+        self.futures = int(futures)
         self.hold = getattr(base, "hold", None)
         price_spec = "" if self.price == DEFAULT_LIMIT_PRICE else f",price={_num(self.price)}"
-        self.spec = f"lookahead:{_num(self.horizon)}{price_spec}:{getattr(base, 'spec', base)}"
+        futures_spec = f",futures={self.futures}" if self.futures else ""
+        self.spec = (f"lookahead:{_num(self.horizon)}{price_spec}{futures_spec}:"
+                     f"{getattr(base, 'spec', base)}")
         self.rollouts = 0
         self._at_send: np.ndarray | None = None   # per episode and agent, set by reset
         self._sends: np.ndarray | None = None
@@ -88,8 +113,8 @@ class Lookahead:
         return f"Lookahead({self.spec!r})"
 
     def stack_key(self) -> tuple[Any, ...]:
-        """What lookaheads must share to run as one batch: ``H`` and the base's class."""
-        return (Lookahead, self.hold, self.horizon, type(self.base),
+        """What lookaheads must share to run as one batch: ``H``, ``K`` and the base's class."""
+        return (Lookahead, self.hold, self.horizon, self.futures, type(self.base),
                 getattr(self.base, "stackable", False))
 
     @classmethod
@@ -153,8 +178,23 @@ class Lookahead:
 
     def _cost(self, sim: Simulator, snap: Any, base: Any, first: np.ndarray,
               steps: int, level: np.ndarray) -> np.ndarray:
-        """``J`` per episode of ``steps`` checks from ``snap``: ``first`` now, base after."""
+        """``J`` per episode from ``snap``, summed over the futures (clairvoyant: the one)."""
+        if not self.futures:
+            return self._window(sim, snap, base, first, steps, level, None)
+        total = np.zeros(sim.num_envs)
+        for k in range(self.futures):
+            total += self._window(sim, snap, base, first, steps, level, k)
+        return total
+
+    def _window(self, sim: Simulator, snap: Any, base: Any, first: np.ndarray,
+                steps: int, level: np.ndarray, future: int | None) -> np.ndarray:
+        """``J`` per episode of ``steps`` checks from ``snap``: ``first`` now, base after.
+
+        On the episode's own future (``future=None``) or on sampled future ``future``.
+        """
         sim.restore(snap)
+        if future is not None:
+            sim.sample_future(future)
         base = copy.deepcopy(base)
         cost = np.zeros(sim.num_envs)
         scale = sim.dt / sim.length_scale

@@ -23,7 +23,7 @@ POLICY_SPEC_HELP = ("etc | etc:c0=..,c1=..[,rate=..][,leader=C] | "
                     "periodic:PERIOD_S[,leader=P] | always | relative:SIGMA[,leader=C] | "
                     "random:P | mixed:SIGMA,C0[,leader=C] | "
                     "dynamic:SIGMA,BETA,THETA[,leader=C] | predictive:DELTA[,leader=C] | "
-                    "lookahead:H[,price=L]:BASE | PATH.zip (a saved SB3 model) | "
+                    "lookahead:H[,price=L][,futures=K]:BASE | PATH.zip (a saved SB3 model) | "
                     "pretrained[:NAME] (a shipped model)")
 
 #: Positional parameters of the comma-separated families, and whether ``leader=C`` is allowed.
@@ -56,8 +56,9 @@ def parse_policy(spec: str, *, trust: bool = False) -> TriggerPolicy:
             ``random:P``, ``mixed:SIGMA,C0[,leader=C]``,
             ``dynamic:SIGMA,BETA,THETA[,leader=C]``, ``predictive:DELTA[,leader=C]``
             (``leader``: the leader's own threshold, or period),
-            ``lookahead:H[,price=L]:BASE`` (the centralised limit, :class:`etc_envs.baselines.limit.
-            Lookahead`, over an analytic BASE), a path to a saved SB3 model (``.zip``), or
+            ``lookahead:H[,price=L][,futures=K]:BASE`` (the centralised limit,
+            :class:`etc_envs.baselines.limit.Lookahead`, over an analytic BASE; clairvoyant,
+            or causal on ``K`` sampled futures), a path to a saved SB3 model (``.zip``), or
             ``pretrained`` / ``pretrained:NAME``, a model shipped with the package
             (:func:`etc_envs.baselines.learned.pretrained_policies`).
         trust: load a model zip with SB3's pickle loader, which runs any code stored in the
@@ -123,18 +124,37 @@ def _lookahead(arg: str, spec: str) -> TriggerPolicy:
     """``lookahead:H[,price=L]:BASE`` (``arg`` is what follows ``lookahead:``)."""
     from etc_envs.baselines.limit import DEFAULT_LIMIT_PRICE, Lookahead
 
-    usage = "lookahead:H[,price=L]:BASE, e.g. lookahead:0.3:predictive:0.0025"
+    usage = ("lookahead:H[,price=L][,futures=K]:BASE, e.g. lookahead:0.3:predictive:0.0025 "
+             "(futures=K: the causal limit on K sampled futures; 0 or 'clairvoyant': the "
+             "episode's own)")
     head, colon, base = arg.partition(":")
     if not colon or not head.strip() or not base.strip():
         raise ValueError(f"{usage}; got {spec!r}")
     items = [a.strip() for a in head.split(",")]
     horizon = _number(items[0], "lookahead horizon H")
-    price = DEFAULT_LIMIT_PRICE
+    price, futures, seen = DEFAULT_LIMIT_PRICE, 0, set()
     for item in items[1:]:
-        key, eq, value = item.partition("=")
-        if not eq or key != "price":
+        if item == "clairvoyant":
+            item = "futures=0"
+        key, eq, value = (a.strip() for a in item.partition("="))
+        if not eq or key not in ("price", "futures"):
             raise ValueError(f"bad lookahead parameter {item!r}; {usage}")
-        price = _number(value, "lookahead price")
+        if key in seen:
+            raise ValueError(f"lookahead parameter {key!r} given twice; {usage}")
+        seen.add(key)
+        if key == "price":
+            price = _number(value, "lookahead price")
+        else:
+            futures = _count(value, "lookahead futures", usage)
     if base.strip().endswith(".zip") or base.strip().startswith("lookahead"):
         raise ValueError(f"lookahead's BASE must be an analytic rule, got {base!r}")
-    return Lookahead(horizon, parse_policy(base), price=price)  # type: ignore[return-value]
+    return Lookahead(horizon, parse_policy(base), price=price,  # type: ignore[return-value]
+                     futures=futures)
+
+
+def _count(value: str, what: str, usage: str) -> int:
+    """A non-negative integer written as digits (``3``, not ``3.0`` or ``1e1``)."""
+    if not value.isdigit() or not value.isascii():
+        raise ValueError(f"{what} must be a whole number (0, 1, 2, ...), got {value!r}; "
+                         f"{usage}")
+    return int(value)

@@ -52,7 +52,13 @@ GOOD_SPECS = [
     ("lookahead:0.3:predictive:0.0025", Lookahead, {"horizon": 0.3, "price": 1e-3,
                                                     "hold": "first_order"}),
     ("lookahead:0.2,price=0.01:mixed:0.1,0.02,leader=0.005", Lookahead,
-     {"horizon": 0.2, "price": 0.01, "hold": None}),
+     {"horizon": 0.2, "price": 0.01, "hold": None, "futures": 0}),
+    ("lookahead:0.1,futures=4:predictive:0.0025", Lookahead,
+     {"futures": 4, "spec": "lookahead:0.1,futures=4:predictive:0.0025"}),
+    ("lookahead:0.1, price=0.01 , futures = 2 :etc", Lookahead,
+     {"futures": 2, "price": 0.01, "spec": "lookahead:0.1,price=0.01,futures=2:etc"}),
+    ("lookahead:0.1,clairvoyant:etc", Lookahead, {"futures": 0, "spec": "lookahead:0.1:etc"}),
+    ("lookahead:0.1,futures=0:etc", Lookahead, {"futures": 0, "spec": "lookahead:0.1:etc"}),
 ]
 
 
@@ -129,6 +135,14 @@ BAD_SPECS = {
     "lookahead:0.3,price=-1:etc": "non-negative",
     "lookahead:0.3,price=nan:etc": "finite",
     "lookahead:0.3,lambda=1:etc": "bad lookahead parameter",
+    "lookahead:0.3,futures=-1:etc": "whole number",
+    "lookahead:0.3,futures=1.5:etc": "whole number",
+    "lookahead:0.3,futures=1e1:etc": "whole number",
+    "lookahead:0.3,futures=:etc": "whole number",
+    "lookahead:0.3,futures=65:etc": "from 0 \\(clairvoyant\\) to 64",
+    "lookahead:0.3,futures=1,futures=2:etc": "given twice",
+    "lookahead:0.3,price=1,price=2:etc": "given twice",
+    "lookahead:0.3,clairvoyant,futures=2:etc": "given twice",
     "lookahead:0.3:lookahead:0.1:etc": "analytic rule",
     "lookahead:0.3:model.zip": "analytic rule",
     "lookahead:0.3:foo": "unknown policy",
@@ -379,6 +393,73 @@ def test_lookahead_leaves_the_simulator_as_it_found_it():
         np.testing.assert_array_equal(a.comm_error, b.comm_error)
         np.testing.assert_array_equal(sims[0].rng.random(3), sims[1].rng.random(3))
     assert la.rollouts == 20 * (sims[0].n + 2)
+
+
+def _decisions(sc, spec, steps, perturb=None, seed=3):
+    """The lookahead's send masks on ``steps`` checks of one run; with ``perturb``, each
+    decision is also taken on a copy of the simulator whose own future draws were replaced
+    (its generators' streams, the episodes' seed sequences kept), and both are returned."""
+    import copy
+
+    from etc_envs.sim.rng import Generators
+
+    sim = sc.with_links(hold="first_order").make_simulator(num_envs=2, seed=seed, twin=True)
+    la = parse_policy(spec)
+    la.reset(sim)
+    own, other = [], []
+    for k in range(steps):
+        if perturb:
+            twin_sim, twin_la = copy.deepcopy(sim), copy.deepcopy(la)
+            keys = twin_sim._gens.keys
+            twin_sim._gens = Generators(1000 + k, sim.num_envs)
+            twin_sim._gens.keys = keys
+            other.append(twin_la(twin_sim))
+        send = la(sim)
+        own.append(send)
+        sim.step(send)
+    return np.array(own), np.array(other)
+
+
+def test_causal_limit_is_the_clairvoyant_one_without_randomness():
+    # paper-sim-all draws nothing after its reset: every sampled future is the episode's own
+    sc = make_scenario("paper-sim-all", horizon=0.4)
+    clair, _ = _decisions(sc, "lookahead:0.05,price=1e-4:predictive:0.003", 30)
+    causal, _ = _decisions(sc, "lookahead:0.05,price=1e-4,futures=2:predictive:0.003", 30)
+    assert clair.sum() > 0
+    np.testing.assert_array_equal(clair, causal)
+
+
+def test_causal_limit_never_sees_the_episodes_own_future():
+    # noisy-team's Wiener disturbances: a decision of the causal limit is the same whatever
+    # the episode's next draws are; the clairvoyant limit's is not (it foresees them)
+    sc = make_scenario("noisy-team", horizon=0.3)
+    spec = "lookahead:0.05,price=1e-4{}:predictive:0.003"
+    own, other = _decisions(sc, spec.format(",futures=2"), 16, perturb=True)
+    np.testing.assert_array_equal(own, other)
+    own, other = _decisions(sc, spec.format(""), 16, perturb=True)
+    assert (own != other).any()
+
+
+def test_sampled_futures_are_fresh_repeatable_and_per_episode():
+    from etc_envs.sim.rng import episode_seeds
+
+    sc = make_scenario("noisy-team", horizon=0.3)
+    seeds = episode_seeds(7, 3)
+    sim = sc.make_simulator(num_envs=3, seed=seeds, twin=True)
+    snap = sim.snapshot()
+    draws = {}
+    for k in (None, 0, 0, 1):
+        sim.restore(snap)
+        if k is not None:
+            sim.sample_future(k)
+        draws.setdefault(k, []).append(sim.disturbance_rng.standard_normal((3, 4)))
+    assert np.array_equal(draws[0][0], draws[0][1])          # the same future twice
+    assert not np.allclose(draws[0][0], draws[None][0])      # never the episode's own
+    assert not np.allclose(draws[0][0], draws[1][0])         # futures differ
+    # episode e's future does not depend on the batch it runs in
+    alone = sc.make_simulator(num_envs=1, seed=seeds[1:2], twin=True)
+    alone.sample_future(0)
+    assert np.array_equal(alone.disturbance_rng.standard_normal((1, 4)), draws[0][0][1:2])
 
 
 def test_lookahead_trades_broadcasts_against_error_by_its_price():

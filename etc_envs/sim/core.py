@@ -231,6 +231,18 @@ class Simulator:
         """
         self._gens.reseed(index, seed)
 
+    def sample_future(self, k: int) -> None:
+        """Draw from here on from sampled future ``k`` instead of the episode's own future.
+
+        Every random draw after this call (disturbances, measurement noise, losses, random
+        delays, a random trigger's) comes from fresh generators that depend on the episodes'
+        seeds, their step counts and ``k`` only (:meth:`~etc_envs.sim.rng.Generators.future`),
+        never on the draws the episodes would make: a causal rollout's futures. Restore a
+        snapshot to return to the episodes' own. What was drawn at reset (the reference, the
+        randomized parameters) stays: it is the episode, not its future.
+        """
+        self._gens = self._gens.future(self.steps, k)
+
     #: attributes that are views onto other buffers: rebuilt, not copied, by copy / pickle
     _VIEWS = ("_x_view", "_xh_view", "_u_view", "_meas_view", "_xh_flat", "_work_n")
 

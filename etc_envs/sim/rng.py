@@ -17,7 +17,11 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["RepeatedGenerator", "PerEnvGenerator", "Generators", "episode_seeds"]
+__all__ = ["RepeatedGenerator", "PerEnvGenerator", "Generators", "episode_seeds", "FUTURE_TAG"]
+
+#: The spawn-key entry that marks a sampled future's streams (:meth:`Generators.future`);
+#: episode seeds are spawned with small indices, so no episode draws from such a stream.
+FUTURE_TAG = 0x66757475   # "futu"
 
 
 def episode_seeds(seed: int, episodes: int) -> list[np.random.SeedSequence]:
@@ -200,11 +204,19 @@ class Generators:
             if len(seed) * repeats != num_envs:
                 raise ValueError(f"a list of seeds needs one per episode "
                                  f"({num_envs // repeats}), got {len(seed)}")
-            self.main: Any = PerEnvGenerator([np.random.default_rng(_fresh(s)) for s in seed])
+            gens = [np.random.default_rng(_fresh(s)) for s in seed]
+            inner: Any = PerEnvGenerator(gens)
+            #: each episode's seed sequence (or the batch's): what :meth:`future` derives from
+            self.keys: Any = [g.bit_generator.seed_seq for g in gens]
         else:
-            self.main = np.random.default_rng(seed)
-        if repeats > 1:
-            self.main = RepeatedGenerator(self.main, repeats, num_envs)
+            inner = np.random.default_rng(seed)
+            self.keys = inner.bit_generator.seed_seq
+        self.num_envs, self.repeats = int(num_envs), int(repeats)
+        self._set_main(inner)
+
+    def _set_main(self, inner: Any) -> None:
+        self.main: Any = (RepeatedGenerator(inner, self.repeats, self.num_envs)
+                          if self.repeats > 1 else inner)
         self.disturbance = self.main.spawn(1)[0]
 
     def __deepcopy__(self, memo: dict[int, Any]) -> Generators:
@@ -212,6 +224,35 @@ class Generators:
         memo[id(self)] = out
         out.main = _copy_generator(self.main, memo)
         out.disturbance = _copy_generator(self.disturbance, memo)
+        out.keys, out.num_envs, out.repeats = self.keys, self.num_envs, self.repeats
+        return out
+
+    def future(self, steps: np.ndarray, k: int) -> Generators:
+        """Generators for sampled future ``k`` at ``steps``: fresh streams, never these ones.
+
+        Each episode's new generator is seeded from its own seed sequence with the spawn key
+        extended by ``(FUTURE_TAG, steps[e], k)``: a stream independent of every stream the
+        episode draws from (its own future included), the same for every call with the same
+        episode, step and ``k`` (so two candidate decisions see the same future: common
+        random numbers) and whatever else the batch holds. A causal rollout
+        (``lookahead:...,futures=K``) steps its copies of the simulator on these.
+
+        Args:
+            steps: the step count of every environment (``Simulator.steps``), (B,).
+            k: which future (0, 1, ...).
+        """
+        def derive(seq: Any, step: int) -> np.random.Generator:
+            key = (*seq.spawn_key, FUTURE_TAG, int(step), int(k))
+            return np.random.default_rng(np.random.SeedSequence(
+                seq.entropy, spawn_key=key, pool_size=seq.pool_size))
+
+        out = Generators.__new__(Generators)
+        out.keys, out.num_envs, out.repeats = self.keys, self.num_envs, self.repeats
+        if isinstance(self.keys, list):
+            out._set_main(PerEnvGenerator([derive(seq, steps[e])
+                                           for e, seq in enumerate(self.keys)]))
+        else:
+            out._set_main(derive(self.keys, steps[0]))
         return out
 
     def for_rows(self, rows: np.ndarray | None) -> Any:
@@ -232,3 +273,5 @@ class Generators:
         gen = np.random.default_rng(seed)
         self.main.generators[index] = gen
         self.disturbance.generators[index] = gen.spawn(1)[0]
+        self.keys = list(self.keys)   # (a copy: snapshots share the old list)
+        self.keys[index] = gen.bit_generator.seed_seq
