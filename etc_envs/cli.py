@@ -22,6 +22,7 @@ Subcommands (JSON keys are a public contract: ARCHITECTURE.md, "Public contracts
   (:mod:`etc_envs.experiments.robustness`).
 * ``benchmark --out DIR [--scenario NAME ...] [--policy [LABEL=]SPEC ...] [--episodes N]
   [--limit auto|on|off] [--limit-episodes N] [--limit-horizon S] [--limit-lookahead S]
+  [--limit-futures K]
   [--tune-episodes N] [--family NAME ...] [--param KEY=VALUE ...] [--quick]
   [--ray [--address ADDR] [--num-cpus N]]``: every trigger family tuned on training seeds,
   the policies compared with them on ``comm_error`` held out
@@ -159,6 +160,16 @@ def _int_at_least(minimum: int, noun: str = "an integer",
 
 
 _positive_int = _int_at_least(1)
+
+
+def _futures(text: str) -> int:
+    from etc_envs.baselines.limit import MAX_FUTURES
+
+    value = _int_at_least(0, "a whole number of futures")(text)
+    if value > MAX_FUTURES:
+        raise argparse.ArgumentTypeError(f"expected at most {MAX_FUTURES} futures (each costs "
+                                         f"one clairvoyant limit), got {_q(text)}")
+    return value
 _nonnegative_int = _int_at_least(0)
 _seed = _int_at_least(0, "an integer seed", "a non-negative seed")
 
@@ -182,6 +193,8 @@ def _param(text: str) -> tuple[str, int | float]:
 # ------------------------------------------------------------------ parser
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``python -m etc_envs`` (errors raise :class:`CLIError`)."""
+    from etc_envs.experiments.limit import LIMIT_FUTURES
+
     parser = _Parser(prog=PROG, description="Event-triggered leader-follower environments.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
@@ -305,6 +318,10 @@ def build_parser() -> argparse.ArgumentParser:
                          help="their length in seconds (default: 5)")
     p_bench.add_argument("--limit-lookahead", type=_positive_float, default=0.1, metavar="S",
                          help="the limit's lookahead H in seconds (default: 0.1)")
+    p_bench.add_argument("--limit-futures", type=_futures, default=LIMIT_FUTURES,
+                         metavar="K",
+                         help=f"sampled futures of the causal limit (default: {LIMIT_FUTURES}; "
+                              "0: the clairvoyant limit only)")
     p_bench.add_argument("--param", type=_param, action="append", default=[],
                          metavar="KEY=VALUE",
                          help="scenario parameter of every --scenario, repeatable (random-dag "
@@ -723,6 +740,7 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
                                        limit_episodes=args.limit_episodes,
                                        limit_horizon=args.limit_horizon,
                                        limit_lookahead=args.limit_lookahead,
+                                       limit_futures=args.limit_futures,
                                        progress=args.progress, ray=args.ray,
                                        tables=None if args.retune else table_dirs(args.tables))
     report = _moved(report, tmp, out)

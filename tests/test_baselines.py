@@ -477,3 +477,26 @@ def test_lookahead_trades_broadcasts_against_error_by_its_price():
     assert dear["comm_error"] > base["comm_error"]
     with pytest.raises(ValueError, match="twin"):
         parse_policy("lookahead:0.05:etc")(sc.make_simulator(num_envs=1, seed=0))
+
+
+@pytest.mark.parametrize("variant", ["plain", "loss", "position_noise", "random_delay",
+                                     "randomize_loss", "randomize_weights"])
+def test_random_after_reset_says_whether_an_episode_draws(variant):
+    # the limit report runs the causal limit only where this is True (elsewhere it is the
+    # clairvoyant one, by the test above): every registered scenario, with each source
+    from etc_envs.scenarios import SCENARIO_NAMES
+
+    for name in SCENARIO_NAMES:
+        sc = make_scenario(name, horizon=0.05)
+        sc = {"plain": sc, "loss": sc.with_links(loss=0.2),
+              "position_noise": sc.with_params(position_noise=0.01),
+              "random_delay": sc.with_links(delay=2, delay_mode="random"),
+              "randomize_loss": sc.with_params(randomize={"loss": (0.0, 0.2)}),
+              "randomize_weights": sc.with_params(randomize={"weights": (0.5, 2.0)}),
+              }[variant]
+        sim = sc.make_simulator(num_envs=2, seed=1)
+        states = (sim.rng.bit_generator.state, sim.disturbance_rng.bit_generator.state)
+        for _ in range(sim.num_steps):
+            sim.step(np.ones((2, sim.n + 1), dtype=bool))
+        drew = states != (sim.rng.bit_generator.state, sim.disturbance_rng.bit_generator.state)
+        assert drew == sc.params.random_after_reset, (name, variant)

@@ -299,13 +299,42 @@ def test_run_benchmark_end_to_end(tmp_path):
     assert len(saved) == len(points)
     limit = json.loads((tmp_path / "limit.json").read_text())[sc.name]
     assert limit["episodes"] == 2 and limit["horizon"] == 1.0 and limit["lookahead"] == 0.05
-    assert [p["price"] for p in limit["points"]] == [1e-4, 1e-3]
+    assert [(p["limit"], p["price"]) for p in limit["points"]] == [
+        ("clairvoyant", 1e-4), ("clairvoyant", 1e-3), ("causal", 1e-4), ("causal", 1e-3)]
     for p in limit["points"]:
         assert p["family"] == "limit" and p["spec"].startswith("lookahead:0.05")
         assert p["base"]["spec"] in {r["spec"] for r in limit["reference"]}
         assert p["base_events_ratio"] >= 1 - 1e-9   # the base is one of the reference points
         assert p["events_ratio"] > 0
-    assert "limit: events ratio to best" in text and "| λ | base |" in text
+    # paper-sim-all draws nothing after its reset: the causal rows are the clairvoyant ones
+    clair, causal = limit["points"][:2], limit["points"][2:]
+    for c, k in zip(clair, causal, strict=True):
+        assert k["same_as_clairvoyant"] and not c["same_as_clairvoyant"]
+        base = ":" + c["base"]["spec"]
+        assert k["spec"] == c["spec"].removesuffix(base) + ",futures=2" + base
+        assert k["events_ratio"] == c["events_ratio"]
+    assert "limits: events ratio to best" in text and "| limit | λ | base |" in text
+    assert "causal: = clairvoyant" in text
+
+
+def test_limit_rows_run_the_causal_limit_where_the_future_is_random():
+    from etc_envs.experiments.limit import limit_rows
+
+    sc = make_scenario("noisy-team", horizon=0.25)
+    rows = [{"scenario": sc.name, "family": "predictive", "spec": f"predictive:{d}",
+             "tuned_for": [1e-3] if d == 0.003 else [], "tune_error": 0.01, "tune_rate": 20.0,
+             "diverged_episodes": 0} for d in (0.001, 0.003, 0.01)]
+    lim = limit_rows(sc, rows, prices=(1e-3,), episodes=2, lookahead=0.02, futures=2)
+    clair, causal = lim["points"]
+    assert (clair["limit"], causal["limit"], lim["futures"]) == ("clairvoyant", "causal", 2)
+    assert causal["spec"] == "lookahead:0.02,futures=2:predictive:0.003"
+    assert not causal["same_as_clairvoyant"] and causal["label"].startswith("limit (causal)")
+    # the two decide differently here (one foresees the disturbances, one samples them)
+    assert causal["per_episode"]["events_per_agent_per_s"] != clair["per_episode"][
+        "events_per_agent_per_s"]
+    assert [p["limit"] for p in limit_rows(sc, rows, prices=(1e-3,), episodes=1,
+                                           lookahead=0.02, futures=0)["points"]] == [
+        "clairvoyant"]
 
 
 def test_interpolate_rate_reads_the_front_in_log_log():

@@ -32,6 +32,7 @@ from etc_envs.experiments.benchmark_tasks import (
 )
 from etc_envs.experiments.limit import (
     LIMIT_EPISODES,
+    LIMIT_FUTURES,
     LIMIT_HORIZON,
     LIMIT_LOOKAHEAD,
     LIMIT_PRICES,
@@ -61,7 +62,8 @@ def run_benchmark(scenarios: Sequence[Scenario], out_dir: str | Path, *,
                   policy_fields: Mapping[str, Mapping[str, Any]] | None = None,
                   limit: bool | None = None, limit_prices: Sequence[float] = LIMIT_PRICES,
                   limit_episodes: int = LIMIT_EPISODES, limit_horizon: float = LIMIT_HORIZON,
-                  limit_lookahead: float = LIMIT_LOOKAHEAD, progress: bool = False,
+                  limit_lookahead: float = LIMIT_LOOKAHEAD,
+                  limit_futures: int = LIMIT_FUTURES, progress: bool = False,
                   ray: bool = False,
                   tables: Sequence[str | os.PathLike[str]] | None = SHIPPED_TABLES
                   ) -> tuple[list[dict[str, Any]], Path]:
@@ -88,7 +90,7 @@ def run_benchmark(scenarios: Sequence[Scenario], out_dir: str | Path, *,
         tune_seed: seed of the tuning episodes.
         eval_seed: seed of the held-out episodes.
         quick: short grids, two refinement rounds, and a small limit (2 episodes of at
-            most 1 s, H at most 0.05 s).
+            most 1 s, H at most 0.05 s, at most 2 sampled futures).
         safety_threshold: the cap applied to the policies (not to the families).
         title: report title.
         notes: lines under the title.
@@ -103,6 +105,8 @@ def run_benchmark(scenarios: Sequence[Scenario], out_dir: str | Path, *,
         limit_episodes: held-out episodes the limit runs on (the first ones).
         limit_horizon: their length (s).
         limit_lookahead: the limit's lookahead ``H`` (s).
+        limit_futures: the causal limit's sampled futures ``K`` (0: the clairvoyant limit
+            only).
         progress: a progress bar per scenario (with ``ray``: a line per finished task and
             scenario).
         ray: run on Ray (default: here, in order).
@@ -122,12 +126,13 @@ def run_benchmark(scenarios: Sequence[Scenario], out_dir: str | Path, *,
                                 *(p["price"] for p in extra_points if p.get("price"))}))
     if quick:   # smoke tests: the limit on 2 episodes of at most 1 s, H at most 0.05 s
         limit_episodes, limit_horizon = min(limit_episodes, 2), min(limit_horizon, 1.0)
-        limit_lookahead = min(limit_lookahead, 0.05)
+        limit_lookahead, limit_futures = min(limit_lookahead, 0.05), min(limit_futures, 2)
     tune_kw = {"tune_episodes": tune_episodes, "eval_episodes": eval_episodes,
                "tune_seed": tune_seed, "eval_seed": eval_seed, "prices": tune_prices,
                "quick": quick, "tables": None if tables is None else tuple(tables)}
     limit_kw = {"run": limit, "prices": limit_prices, "episodes": limit_episodes,
-                "horizon": limit_horizon, "lookahead": limit_lookahead, "seed": eval_seed}
+                "horizon": limit_horizon, "lookahead": limit_lookahead,
+                "futures": limit_futures, "seed": eval_seed}
     policy_kw = {"episodes": eval_episodes, "seed": eval_seed,
                  "safety_threshold": safety_threshold}
     points: list[dict[str, Any]] = []

@@ -98,7 +98,7 @@ def tuned_rows(parts: Sequence[Sequence[dict[str, Any]]]) -> list[dict[str, Any]
 
 def limit_for(scenario: Scenario, tuned: Sequence[dict[str, Any]], *, run: bool | None,
               prices: Sequence[float], episodes: int, horizon: float, lookahead: float,
-              seed: int, progress: bool = False) -> dict[str, Any]:
+              futures: int, seed: int, progress: bool = False) -> dict[str, Any]:
     """The limit on ``scenario`` (:func:`~etc_envs.experiments.limit.limit_rows`), or why not.
 
     ``run``: ``True`` always, ``False`` never, ``None`` on teams of at most
@@ -107,7 +107,8 @@ def limit_for(scenario: Scenario, tuned: Sequence[dict[str, Any]], *, run: bool 
     agents = scenario.topology.n + 1
     if run or (run is None and agents <= LIMIT_MAX_AGENTS):
         return limit_rows(scenario, tuned, prices=prices, episodes=episodes, horizon=horizon,
-                          lookahead=lookahead, seed=seed, progress=progress)
+                          lookahead=lookahead, futures=futures, seed=seed,
+                          progress=progress)
     return {"scenario": scenario.name, "skipped": (
         f"not run: {agents} agents (the limit costs (n+2)·H/dt steps per step; "
         f"it runs on teams of at most {LIMIT_MAX_AGENTS} unless asked)")}

@@ -1,4 +1,4 @@
-"""The limit beside the best tuned rule: how much room a centralised, clairvoyant trigger finds.
+"""The limits beside the best tuned rule: how much room centralised triggers find.
 
 For each price λ, :func:`limit_rows` takes the best tuned family's J_λ-best point (chosen on
 the tuning seeds, as every tuned point is) as the base of ``lookahead:H,price=λ:BASE``
@@ -7,9 +7,16 @@ episodes, cut to ``horizon`` seconds (the limit costs ``(n+2)·H/dt`` simulated 
 step, so it runs on fewer and shorter episodes than the families). On exactly those
 episodes it re-evaluates every tuned family's held-out points (cheap, stacked), and
 reads the limit's events ratio to the best of those fronts at the limit's comm_error, with
-a 95 % paired bootstrap interval (:func:`etc_envs.experiments.pareto.compare_policy`). The
-result is a reference, never a competitor: the report draws it as "limit (centralised)" and
-never counts it as ``best``.
+a 95 % paired bootstrap interval (:func:`etc_envs.experiments.pareto.compare_policy`).
+
+Two limits: the *clairvoyant* one rolls out on the episode's own future (its disturbances,
+noise and losses: room no causal trigger can reach), the *causal* one on ``futures``
+sampled futures (``lookahead:H,price=λ,futures=K:BASE``). Where the scenario draws nothing
+after its reset (:attr:`~etc_envs.sim.params.SimParams.random_after_reset` is False) the
+sampled futures are the episode's own and the two decide alike (tested), so the causal
+rows are the clairvoyant ones, marked ``same_as_clairvoyant``, not a second run. The
+results are references, never competitors: the report draws them as "limit (clairvoyant)"
+and "limit (causal)" and never counts either as ``best``.
 """
 
 from __future__ import annotations
@@ -23,7 +30,7 @@ from etc_envs.experiments.tuning import EVAL_SEED, TUNED_FAMILIES, evaluate_spec
 from etc_envs.scenarios import Scenario
 
 __all__ = ["limit_rows", "LIMIT_PRICES", "LIMIT_EPISODES", "LIMIT_HORIZON", "LIMIT_LOOKAHEAD",
-           "LIMIT_MAX_AGENTS"]
+           "LIMIT_MAX_AGENTS", "LIMIT_FUTURES"]
 
 #: Prices λ at which the limit runs by default.
 LIMIT_PRICES: tuple[float, ...] = (1e-4, 1e-3)
@@ -35,6 +42,8 @@ LIMIT_HORIZON = 5.0
 LIMIT_LOOKAHEAD = 0.1
 #: Teams larger than this (leader included) are skipped by default: the cost grows as n².
 LIMIT_MAX_AGENTS = 21
+#: Sampled futures of the causal limit (each costs one clairvoyant limit).
+LIMIT_FUTURES = 4
 
 
 def _base_for(rows: Sequence[dict[str, Any]], price: float, length_scale: float
@@ -50,7 +59,8 @@ def _base_for(rows: Sequence[dict[str, Any]], price: float, length_scale: float
 def limit_rows(scenario: Scenario, family_rows: Sequence[dict[str, Any]], *,
                prices: Sequence[float] = LIMIT_PRICES, episodes: int = LIMIT_EPISODES,
                horizon: float = LIMIT_HORIZON, lookahead: float = LIMIT_LOOKAHEAD,
-               seed: int = EVAL_SEED, progress: bool = False) -> dict[str, Any]:
+               futures: int = LIMIT_FUTURES, seed: int = EVAL_SEED, progress: bool = False
+               ) -> dict[str, Any]:
     """Run the limit on ``scenario`` and compare it with the best tuned family, paired.
 
     Args:
@@ -61,14 +71,16 @@ def limit_rows(scenario: Scenario, family_rows: Sequence[dict[str, Any]], *,
         episodes: the first held-out episodes it runs on.
         horizon: their length (s).
         lookahead: ``H`` (s).
+        futures: ``K``, the causal limit's sampled futures (0: the clairvoyant limit only).
         seed: the held-out seed.
         progress: print a line per point.
 
     Returns:
-        ``{"scenario", "episodes", "horizon", "lookahead", "reference", "points",
+        ``{"scenario", "episodes", "horizon", "lookahead", "futures", "reference", "points",
         "seconds"}``: ``reference`` holds the families' rows on the limit's episodes
-        (``family`` as tuned), ``points`` one row per λ (``family="limit"``) with
-        ``base`` (the base spec and family), ``cpu_seconds``, ``events_ratio`` to the best
+        (``family`` as tuned), ``points`` one row per limit and λ (``family="limit"``,
+        ``limit``: ``"clairvoyant"`` or ``"causal"``, ``futures``, ``same_as_clairvoyant``)
+        with ``base`` (the base spec and family), ``cpu_seconds``, ``events_ratio`` to the best
         reference front at its comm_error with ``events_ratio_ci`` and ``events_where``, and
         the same for the base rule itself (``base_events_ratio``: 1 when the base is on the
         best front, more when another family's point dominates it on these episodes).
@@ -90,35 +102,49 @@ def limit_rows(scenario: Scenario, family_rows: Sequence[dict[str, Any]], *,
     reference = [point_row(short, family_of[s], s, st, seed=seed)
                  for s, st in zip(specs, stats, strict=True)]
     by_spec = {r["spec"]: r for r in reference}
-    points = []
-    runs = [(price, base, Lookahead(lookahead, parse_policy(base["spec"]), price=price))
-            for price in prices if (base := _base_for(family_rows, price, ell)) is not None]
-    # every λ's lookahead in one batch where their bases stack (one family): a small batch's
-    # step costs its overhead, so two points cost little more than one
-    c0 = time.process_time()
-    stats = evaluate_specs(short, [policy.spec for _, _, policy in runs], episodes=episodes,
-                           seed=seed) if runs else []
-    cpu = (time.process_time() - c0) / max(1, len(runs))
-    for (price, base, policy), st in zip(runs, stats, strict=True):
-        row = point_row(short, "limit", policy.spec, st, seed=seed,
-                        label=f"limit (centralised) λ={price:g}", price=float(price),
-                        base={"spec": base["spec"], "family": base["family"]},
-                        cpu_seconds=round(cpu, 1))
-        best = next((c for c in compare_policy(row, reference) if c["family"] == "best"),
-                    None)
-        if best is not None:
-            row.update(events_ratio=best["events_ratio"], events_ratio_ci=best[
-                "events_ratio_ci"], events_where=best["events_where"])
-        base_best = next((c for c in compare_policy(by_spec[base["spec"]], reference)
-                          if c["family"] == "best"), None)
-        if base_best is not None:
-            row["base_events_ratio"] = base_best["events_ratio"]
-        points.append(row)
-        if progress:
-            print(f"  limit on {scenario.name} at λ={price:g}: "
-                  f"{row['events_per_agent_per_s']:.3g} events/agent/s, comm_error "
-                  f"{row['comm_error']:.3g}, events ratio to best "
-                  f"{row.get('events_ratio', math.nan):.3g} ({cpu:.0f} s CPU)", flush=True)
+    bases = [(price, base) for price in prices
+             if (base := _base_for(family_rows, price, ell)) is not None]
+    kinds = [("clairvoyant", 0)] + ([("causal", int(futures))] if futures else [])
+    points: list[dict[str, Any]] = []
+    for kind, k in kinds:
+        if kind == "causal" and not short.params.random_after_reset:
+            # nothing is drawn after the reset: the sampled futures are the episode's own
+            points += [dict(p, limit=kind, futures=k, same_as_clairvoyant=True,
+                            label=p["label"].replace("(clairvoyant)", "(causal)"),
+                            spec=Lookahead(lookahead, parse_policy(p["base"]["spec"]),
+                                           price=p["price"], futures=k).spec)
+                       for p in points if p["limit"] == "clairvoyant"]
+            continue
+        runs = [(price, base, Lookahead(lookahead, parse_policy(base["spec"]), price=price,
+                                        futures=k)) for price, base in bases]
+        # every λ's lookahead in one batch where their bases stack (one family): a small
+        # batch's step costs its overhead, so two points cost little more than one
+        c0 = time.process_time()
+        stats = evaluate_specs(short, [policy.spec for _, _, policy in runs],
+                               episodes=episodes, seed=seed) if runs else []
+        cpu = (time.process_time() - c0) / max(1, len(runs))
+        for (price, base, policy), st in zip(runs, stats, strict=True):
+            row = point_row(short, "limit", policy.spec, st, seed=seed,
+                            label=f"limit ({kind}) λ={price:g}", price=float(price),
+                            base={"spec": base["spec"], "family": base["family"]},
+                            cpu_seconds=round(cpu, 1), limit=kind, futures=k,
+                            same_as_clairvoyant=False)
+            best = next((c for c in compare_policy(row, reference) if c["family"] == "best"),
+                        None)
+            if best is not None:
+                row.update(events_ratio=best["events_ratio"], events_ratio_ci=best[
+                    "events_ratio_ci"], events_where=best["events_where"])
+            base_best = next((c for c in compare_policy(by_spec[base["spec"]], reference)
+                              if c["family"] == "best"), None)
+            if base_best is not None:
+                row["base_events_ratio"] = base_best["events_ratio"]
+            points.append(row)
+            if progress:
+                print(f"  {kind} limit on {scenario.name} at λ={price:g}: "
+                      f"{row['events_per_agent_per_s']:.3g} events/agent/s, comm_error "
+                      f"{row['comm_error']:.3g}, events ratio to best "
+                      f"{row.get('events_ratio', math.nan):.3g} ({cpu:.0f} s CPU)", flush=True)
     return {"scenario": scenario.name, "episodes": int(episodes), "horizon": short.horizon,
-            "lookahead": float(lookahead), "reference": reference, "points": points,
+            "lookahead": float(lookahead), "futures": int(futures), "reference": reference,
+            "points": points,
             "seconds": round(time.time() - t0, 1)}

@@ -611,7 +611,8 @@ def _plot_fronts(points: Sequence[dict[str, Any]], scenarios: dict[str, Scenario
         if x == "limit":
             lim = limits.get(name) or {}
             shown = [*lim.get("reference", []),
-                     *({**p, "family": "limit (centralised)"} for p in lim.get("points", []))]
+                     *({**p, "family": f"limit ({p.get('limit', 'clairvoyant')})"}
+                       for p in lim.get("points", []))]
             key = EVENTS
         else:
             shown = [p for p in points if p["scenario"] == name and p["family"] != "always"
@@ -630,6 +631,23 @@ def _plot_fronts(points: Sequence[dict[str, Any]], scenarios: dict[str, Scenario
                 if x == "limit" else f"points above {box[3]:g} {sc.units} not shown")
         ax.set_title(f"{name} ({what})", fontsize=9)
     save_figure(fig, path)
+
+
+def _limit_cell(points: Sequence[dict[str, Any]]) -> str:
+    """The verdict's limit cell: per limit (clairvoyant, causal), each λ's events ratio."""
+    parts = []
+    for kind in ("clairvoyant", "causal"):
+        mine = [p for p in points if p.get("limit", "clairvoyant") == kind]
+        if not mine:
+            continue
+        if all(p.get("same_as_clairvoyant") for p in mine):
+            parts.append(f"{kind}: = clairvoyant (nothing random after the reset)")
+            continue
+        parts.append(f"{kind}: " + "; ".join(
+            f"λ={p['price']:g}: " + _ci(p.get("events_ratio", math.nan),
+                                        p.get("events_ratio_ci"), p.get("events_where", ""))
+            for p in mine))
+    return " / ".join(parts) or "n/a"
 
 
 def _verdict(name: str, table: Sequence[dict[str, Any]], rates: Sequence[float],
@@ -652,10 +670,7 @@ def _verdict(name: str, table: Sequence[dict[str, Any]], rates: Sequence[float],
     elif limit.get("skipped"):
         cells.append(limit["skipped"].split(" (")[0])
     else:
-        cells.append("; ".join(
-            f"λ={p['price']:g}: " + _ci(p.get("events_ratio", math.nan),
-                                        p.get("events_ratio_ci"), p.get("events_where", ""))
-            for p in limit["points"]) or "n/a")
+        cells.append(_limit_cell(limit["points"]))
     cells.append("; ".join(f"{label}: {ratio}" for label, ratio in policies) or "—")
     return "| " + " | ".join(cells) + " |"
 
@@ -746,13 +761,15 @@ def write_report(points: Sequence[dict[str, Any]], out_dir: str | Path,
     lines = [f"# {title}", "",
              "**Verdict.** Per scenario: the best tuned family at each rate (comm_error in "
              "the scenario's units, 95 % paired bootstrap interval over held-out episodes), "
-             "the limit's events ratio to the best (centralised and clairvoyant: a reference, "
-             "never a competitor; < 1 is the room left below the best rule, on the limit's "
-             "own episodes), and each policy's events ratio to the best at its own "
-             "comm_error (< 1: fewer events than the best analytic rule), with its payload "
-             "ratio (numbers sent) beside it. Axis: events per agent per second.", "",
+             "the limits' events ratios to the best (centralised references, never "
+             "competitors; < 1 is the room left below the best rule, on the limits' own "
+             "episodes: the clairvoyant limit foresees the episode's noise and losses, the "
+             "causal one rolls out on sampled futures), and each policy's events ratio to "
+             "the best at its own comm_error (< 1: fewer events than the best analytic "
+             "rule), with its payload ratio (numbers sent) beside it. Axis: events per "
+             "agent per second.", "",
              "| scenario | " + " | ".join(f"best at {r:g} /s" for r in rates)
-             + " | limit: events ratio to best | policies: events ratio to best |",
+             + " | limits: events ratio to best | policies: events ratio to best |",
              "|---|" + "---|" * len(rates) + "---|---|", *verdict, "", *notes, "",
              "Metric: `comm_error`, the time-averaged ‖X − X_ideal‖_F of the followers from "
              "the same team broadcasting at every check over ideal links (0 for `always`), "
@@ -857,15 +874,22 @@ def _scenario_section(name: str, sc: Scenario, pts: Sequence[dict[str, Any]],
     if limit and limit.get("skipped"):
         lines += [f"Limit: {limit['skipped']}.", ""]
     elif limit:
-        lines += [f"Limit (centralised, clairvoyant; `lookahead:{limit['lookahead']:g}` over "
-                  f"the best family's J_λ-best point) on the first {limit['episodes']} "
+        lines += [f"Limits (centralised; `lookahead:{limit['lookahead']:g}` over the best "
+                  f"family's J_λ-best point): clairvoyant (rolls out on the episode's own "
+                  f"future: its noise and losses) and causal (on "
+                  f"{limit.get('futures', 0)} sampled futures of every random draw, the same "
+                  f"for every candidate decision), on the first {limit['episodes']} "
                   f"held-out episodes, {limit['horizon']:g} s long, against every tuned "
-                  "family's front re-evaluated on those episodes; a reference, never `best`. "
+                  "family's front re-evaluated on those episodes; references, never `best`. "
+                  "Where nothing is random after the reset the causal limit is the "
+                  "clairvoyant one (the same decisions; not run twice). "
                   f"{limit['seconds']:.0f} s wall.", "",
-                  "| λ | base | events/agent/s | comm_error | events ratio to best | "
-                  "base's ratio to best | CPU s |", "|---|---|---|---|---|---|---|"]
+                  "| limit | λ | base | events/agent/s | comm_error | events ratio to best | "
+                  "base's ratio to best | CPU s |", "|---|---|---|---|---|---|---|---|"]
         for p in limit["points"]:
-            lines.append(f"| {p['price']:g} | {p['base']['spec']} | "
+            kind = p.get("limit", "clairvoyant")
+            kind += " (= clairvoyant)" if p.get("same_as_clairvoyant") else ""
+            lines.append(f"| {kind} | {p['price']:g} | {p['base']['spec']} | "
                          f"{p['events_per_agent_per_s']:.3g} | {p['comm_error']:.3g} | "
                          + _ci(p.get("events_ratio", math.nan), p.get("events_ratio_ci"),
                                p.get("events_where", "")) + " | "
