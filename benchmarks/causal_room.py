@@ -1,0 +1,112 @@
+"""Room a causal trigger could take: the best tuned rule, the causal and the clairvoyant limit.
+
+A script, not a test (issue 27, item 2). For each candidate task (a registered scenario, or
+``paper-sim-all`` with one option of the model changed) it tunes every family of
+``TUNED_FAMILIES`` now, evaluates them on held-out episodes and runs both limits
+(:mod:`etc_envs.experiments.limit`) on the first held-out episodes, then prints per task
+the best rule at 5, 10 and 20 events/agent/s and each limit's events ratio to the best
+front at its comm_error, with its 95 % paired interval. A causal ratio at most 0.75 is room
+a causal (but centralised) trigger reaches; a clairvoyant ratio alone is not.
+
+    python benchmarks/causal_room.py                        # the two leads of issue 27
+    python benchmarks/causal_room.py --task noisy-team --out /tmp/room
+    python benchmarks/causal_room.py --task "paper-sim-all:loss=0.3" --futures 8
+
+Each task writes a full benchmark report under ``--out/<task>/``. It takes long: about
+6 CPU-minutes of tuning and ``(1 + K)·2`` limit points of ~30 CPU-s each per task.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from etc_envs.experiments.benchmark import run_benchmark  # noqa: E402
+from etc_envs.experiments.tuning import TUNED_FAMILIES  # noqa: E402
+from etc_envs.scenarios import Scenario, make_scenario  # noqa: E402
+
+#: The two leads of issue 27 (a prototype's causal rollout found room on both).
+LEADS = ("paper-sim-all:position_noise=0.001", "paper-sim-all:loss=0.3")
+#: Options a task may change, and where they go.
+_LINK_OPTIONS = ("loss", "delay")
+_PARAM_OPTIONS = ("position_noise", "motion_noise")
+
+
+def task_scenario(task: str) -> Scenario:
+    """``NAME[:KEY=VALUE,...]``: a registered scenario with link or noise options changed.
+
+    Raises:
+        ValueError: an unknown option or a value that is not a number.
+    """
+    name, _, opts = task.partition(":")
+    sc = make_scenario(name)
+    links, params = {}, {}
+    for item in filter(None, (o.strip() for o in opts.split(","))):
+        key, eq, value = item.partition("=")
+        if not eq or key not in _LINK_OPTIONS + _PARAM_OPTIONS:
+            raise ValueError(f"bad option {item!r}: KEY=VALUE with KEY one of "
+                             f"{', '.join(_LINK_OPTIONS + _PARAM_OPTIONS)}")
+        target = links if key in _LINK_OPTIONS else params
+        target[key] = int(value) if key == "delay" else float(value)
+    if links:
+        sc = sc.with_links(**links)
+    if params:
+        sc = sc.with_params(**params)
+    return replace(sc, name=task.replace(":", "+").replace("=", "-").replace(",", "+"))
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run every task and print the table."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--task", action="append", default=[],
+                        help="NAME[:KEY=VALUE,...] (repeatable; default: the two leads)")
+    parser.add_argument("--out", default="causal_room", help="folder of the reports")
+    parser.add_argument("--episodes", type=int, default=32, help="held-out episodes")
+    parser.add_argument("--futures", type=int, default=4, help="the causal limit's K")
+    parser.add_argument("--limit-episodes", type=int, default=4)
+    parser.add_argument("--quick", action="store_true", help="short grids (a smoke run)")
+    parser.add_argument("--horizon", type=float, default=None, help="episode length (s)")
+    args = parser.parse_args(argv)
+    rows = []
+    for task in args.task or LEADS:
+        sc = task_scenario(task)
+        if args.horizon:
+            sc = sc.with_horizon(args.horizon)
+        t0, c0 = time.time(), time.process_time()
+        out = Path(args.out) / sc.name
+        run_benchmark([sc], out, families=TUNED_FAMILIES, eval_episodes=args.episodes,
+                      limit=True, limit_episodes=args.limit_episodes,
+                      limit_futures=args.futures, tables=None, progress=True,
+                      quick=args.quick,
+                      title=f"etc-envs: room on {task}")
+        summary = json.loads((out / "comparison.json").read_text())[sc.name]
+        best = next(r for r in summary["families"] if r["family"] == "best")
+        rows.append((task, best, summary["limit"]["points"],
+                     time.process_time() - c0, time.time() - t0))
+    print("\ntask | best rule at 5 / 10 / 20 events/agent/s | limit: λ: events ratio "
+          "[95 %] | CPU s | wall s")
+    for task, best, points, cpu, wall in rows:
+        at = " / ".join(f"{best.get(f'error_at_{r:g}', math.nan):.3g}" for r in (5, 10, 20))
+        lim = "; ".join(
+            f"{p['limit']}{' (= clairvoyant)' if p.get('same_as_clairvoyant') else ''} "
+            f"λ={p['price']:g}: {p.get('events_ratio', math.nan):.3g} "
+            f"{_ci(p.get('events_ratio_ci'))}" for p in points)
+        print(f"{task} | {at} | {lim} | {cpu:.0f} | {wall:.0f}")
+    return 0
+
+
+def _ci(ci: list[float] | None) -> str:
+    return "[n/a]" if ci is None else f"[{ci[0]:.3g}, {ci[1]:.3g}]"
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
