@@ -2,7 +2,8 @@
 
 A script, not a test (issue 27, item 2). For each candidate task (a registered scenario, or
 ``paper-sim-all`` with one option of the model changed) it tunes every family of
-``TUNED_FAMILIES`` now, evaluates them on held-out episodes and runs both limits
+``TUNED_FAMILIES`` (a registered scenario reads the shipped tables; a changed one is tuned
+now: its fingerprint differs), evaluates them on held-out episodes and runs both limits
 (:mod:`etc_envs.experiments.limit`) on the first held-out episodes, then prints per task
 the best rule at 5, 10 and 20 events/agent/s and each limit's events ratio to the best
 front at its comm_error, with its 95 % paired interval. A causal ratio at most 0.75 is room
@@ -85,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
         out = Path(args.out) / sc.name
         run_benchmark([sc], out, families=TUNED_FAMILIES, eval_episodes=args.episodes,
                       limit=True, limit_episodes=args.limit_episodes,
-                      limit_futures=args.futures, tables=None, progress=True,
+                      limit_futures=args.futures, progress=True,
                       quick=args.quick,
                       title=f"etc-envs: room on {task}")
         summary = json.loads((out / "comparison.json").read_text())[sc.name]
