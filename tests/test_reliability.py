@@ -287,6 +287,66 @@ def test_restore_rejects_what_is_not_its_snapshot():
         sim.restore(other.snapshot())
 
 
+def _relabelled_graph():
+    """paper-sim-all's graph with two followers' in-edges swapped: same n, same weights."""
+    from etc_envs.topology import Topology
+
+    top = make_scenario("paper-sim-all").topology
+    w = np.array(top.weights_csr.toarray())
+    w[[0, 1]] = w[[1, 0]]
+    np.fill_diagonal(w, 0.0)
+    return Topology(w, alpha=top.alpha, leader_access=top.leader_access)
+
+
+#: (what the other simulator is, how it is built from paper-sim-all, what the error names)
+OTHER_SIMULATORS = [
+    ("another scenario", lambda: make_scenario("stop-and-go", horizon=1.0), "reference"),
+    ("another graph of the same n", lambda: make_scenario(
+        "paper-sim-all", topology=_relabelled_graph(), horizon=1.0), "topology"),
+    ("no twin", lambda: make_scenario("paper-sim-all", horizon=1.0).with_params(twin=False),
+     "twin"),
+    ("sparse", lambda: make_scenario("paper-sim-all", horizon=1.0).with_params(
+        matrix="sparse"), "matrix"),
+    ("lossy links", lambda: make_scenario("paper-sim-all", horizon=1.0).with_links(loss=0.2),
+     "links"),
+    ("noise", lambda: make_scenario("paper-sim-all", horizon=1.0).with_params(
+        motion_noise=0.01), "noise"),
+    ("another horizon", lambda: make_scenario("paper-sim-all", horizon=2.0), "timing"),
+]
+
+
+@pytest.mark.parametrize(("what", "build", "named"), OTHER_SIMULATORS,
+                         ids=[w for w, _, _ in OTHER_SIMULATORS])
+def test_restore_refuses_a_snapshot_of_another_simulator(what, build, named):
+    # silently restoring would run a mixture of the two; a copy or a simulator built alike
+    # (the same scenario and batch, another seed) is the same simulator
+    sc = make_scenario("paper-sim-all", horizon=1.0).with_params(twin=True)
+    sim = sc.make_simulator(num_envs=2, seed=0)
+    snap = sim.snapshot()
+    copy.deepcopy(sim).restore(snap)
+    sc.make_simulator(num_envs=2, seed=7).restore(snap)
+    other_sc = build()
+    if what != "no twin":
+        other_sc = other_sc.with_params(twin=True)
+    other = other_sc.make_simulator(num_envs=2, seed=0)
+    other.step(np.ones((2, other.n + 1), dtype=bool))
+    before = other.snapshot()
+    with pytest.raises(ValueError, match=f"snapshot taken from another simulator.*{named}"):
+        other.restore(snap)
+    with pytest.raises(ValueError, match="another simulator"):
+        sim.restore(other.snapshot())
+    np.testing.assert_array_equal(other.x, before.state["_pos"][1:].transpose(1, 0, 2))
+    assert other.t[0] > 0   # refused before anything changed
+
+
+def test_restore_refuses_a_snapshot_of_another_scenarios_env():
+    env = gym.make("etc_envs/LeaderFollower-v0", scenario="stop-and-go", horizon=1.0)
+    env.reset(seed=0)
+    mine = make_scenario("paper-sim-all", horizon=1.0).make_simulator(num_envs=1, seed=0)
+    with pytest.raises(ValueError, match="another simulator"):
+        env.unwrapped.sim.restore(mine.snapshot())
+
+
 @pytest.mark.parametrize("name", ["paper-sim-partial", "noisy-team", "lossy-delayed"])
 def test_held_out_sets_are_nested(name):
     """Episode k of a seed is the same with 8 or 32 episodes, alone or stacked (CLI too)."""

@@ -47,6 +47,7 @@ ideal-communication twin (:mod:`etc_envs.sim.twin`), per-episode randomization
 from __future__ import annotations
 
 import copy
+import hashlib
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
@@ -84,6 +85,46 @@ _SETTINGS = frozenset({"horizon", "init_spread", "length_scale", "motion_noise",
                        "feedforward", "twin"})
 
 
+def _digest(*parts: Any) -> str:
+    """A short SHA-256 of ``parts`` (arrays by dtype, shape and bytes; the rest by ``repr``)."""
+    h = hashlib.sha256()
+    for part in parts:
+        if isinstance(part, np.ndarray):
+            data = np.ascontiguousarray(part)
+            h.update(f"{data.dtype}{data.shape}".encode())
+            h.update(data.tobytes())
+        else:
+            h.update(repr(part).encode())
+        h.update(b"|")
+    return h.hexdigest()[:12]
+
+
+def _identity(sim: Simulator, reference: Reference) -> dict[str, str]:
+    """What a snapshot of ``sim`` may only be restored into: one short string per aspect."""
+    p, top = sim.params, sim.topology
+    csr = top.weights_csr
+    ref = type(reference)
+    return {
+        "batch": f"{sim.num_envs} environments of {sim.n} robots, {sim.repeats} repeat(s)",
+        "topology": _digest(np.asarray(csr.indptr, dtype=np.int64),
+                            np.asarray(csr.indices, dtype=np.int64),
+                            np.asarray(csr.data, dtype=np.float64),
+                            np.asarray(top.leader_access, dtype=np.int8), float(top.alpha)),
+        "reference": f"{ref.__module__}.{ref.__qualname__}",
+        "threshold": repr(sim.threshold),
+        "links": repr(p.links),
+        "noise": f"position {p.position_noise!r}, motion {p.motion_noise!r}",
+        "timing": f"dt {p.dt!r}, horizon {p.horizon!r}",
+        "robot": repr(p.dynamics),
+        "twin": "with the ideal twin" if p.twin else "without the twin",
+        "matrix": "sparse" if sim.sparse else "dense",
+        "options": _digest(p.init_spread, p.length_scale, p.feedforward,
+                           sorted((p.randomize or {}).items()),
+                           np.zeros(0) if p.offsets is None else np.asarray(p.offsets),
+                           sim.safety_threshold),
+    }
+
+
 def _state(buffer: str, doc: str, key: Any = None) -> property:
     """A read/write property onto ``buffer`` (or ``buffer[key]``); writes go in place."""
     if key is None:
@@ -97,10 +138,13 @@ def _state(buffer: str, doc: str, key: Any = None) -> property:
 class Snapshot:
     """The state of a :class:`Simulator` at one moment (:meth:`Simulator.snapshot`).
 
-    Opaque: pass it to :meth:`Simulator.restore`; it shares no memory with the simulator.
+    Opaque: pass it to :meth:`Simulator.restore` of the simulator it was taken from (or of a
+    copy of it); it shares no memory with the simulator. ``source`` says what it was taken
+    from (:attr:`Simulator.identity`), so that a restore into another simulator is refused.
     """
 
     state: dict = field(repr=False)
+    source: dict = field(default_factory=dict, repr=False)
 
 
 @dataclass
@@ -198,6 +242,7 @@ class Simulator:
                       else None)
         #: the numba kernels run the step (:mod:`etc_envs.sim.fast`; numpy is the reference)
         self.fast = fast.covers(self)
+        self.identity = _identity(self, reference)
         self._make_views()
         self.reset()
 
@@ -271,22 +316,28 @@ class Simulator:
         every random generator. After ``restore(snap)`` the simulator steps on exactly as it
         did after ``snapshot()`` (bit for bit), however often it is restored.
         """
-        return Snapshot(copy.deepcopy(self.__getstate__()))
+        return Snapshot(copy.deepcopy(self.__getstate__()), dict(self.identity))
 
     def restore(self, snapshot: Snapshot) -> None:
         """Return to the state of ``snapshot`` (taken from this simulator or a copy of it).
 
         Raises:
             TypeError: ``snapshot`` is not a :class:`Snapshot`.
-            ValueError: it was taken from a simulator of another shape.
+            ValueError: it was taken from another simulator: another shape, topology,
+                reference, threshold, links, noise, timing, robot model, twin, matrix path
+                or options (the error names what differs). A simulator built alike (the
+                same scenario, the same batch) counts as the same.
         """
         if not isinstance(snapshot, Snapshot):
             raise TypeError(f"restore needs a Snapshot from Simulator.snapshot(), got "
                             f"{type(snapshot).__name__}")
-        shape = (snapshot.state["num_envs"], snapshot.state["n"])
-        if shape != (self.num_envs, self.n):
-            raise ValueError(f"snapshot of {shape[0]} environments of {shape[1]} robots, "
-                             f"but this simulator has {self.num_envs} of {self.n}")
+        differ = [k for k in self.identity if snapshot.source.get(k) != self.identity[k]]
+        if differ:
+            details = "; ".join(f"{k}: snapshot {snapshot.source.get(k, 'unknown')}, this "
+                                f"simulator {self.identity[k]}" for k in differ)
+            raise ValueError(f"snapshot taken from another simulator ({', '.join(differ)} "
+                             f"differ: {details}); restore a snapshot only into the "
+                             f"simulator it was taken from, or a copy of it")
         self.__setstate__(copy.deepcopy(snapshot.state))
 
     # ------------------------------------------------------------ state views
