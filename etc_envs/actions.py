@@ -129,7 +129,8 @@ class Action:
         """The ``(B, n+1)`` send mask of ``actions`` (already of that shape).
 
         Raises:
-            ValueError: binary actions other than 0/1, or non-numeric threshold actions.
+            ValueError: binary actions other than 0/1, or threshold actions that are not
+                finite numbers (NaN would otherwise compare as "hold").
         """
         a = np.asarray(actions)
         if not self.continuous:
@@ -141,5 +142,10 @@ class Action:
             return a.astype(bool)
         if a.dtype.kind not in "fiu":   # not bool, complex, strings or objects
             raise ValueError(f"threshold actions must be numbers, got dtype {a.dtype}")
+        if a.dtype.kind == "f" and not np.isfinite(a).all():   # NaN would compare as "hold"
+            bad = tuple(np.argwhere(~np.isfinite(a))[0].tolist())
+            where = f"environment {bad[0]}, agent {bad[-1]}" if a.ndim > 1 else f"agent {bad[-1]}"
+            raise ValueError(f"threshold actions must be finite numbers, got {float(a[bad])} "
+                             f"({where})")
         assert self.base is not None
         return self.base.send(sim, self.multipliers(a))

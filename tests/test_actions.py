@@ -285,3 +285,40 @@ def test_the_command_line_binds_a_base_rule_and_the_hold(tmp_path, capsys):
     assert got["events_total"] == want["events_total"]
     assert main(["evaluate", "--policy", "etc", "--base", "predictive:0.1", "--episodes", "1",
                  "--horizon", "0.1"]) == 2
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+@pytest.mark.parametrize("surface", ["send_mask", "gymnasium", "parallel", "vector"])
+def test_a_non_finite_threshold_action_is_an_error_not_a_hold(surface, bad):
+    # NaN compares false with everything, so a NaN threshold used to mean "hold"
+    import gymnasium as gym
+
+    import etc_envs  # noqa: F401 - registers the ids
+    from etc_envs.envs import LeaderFollowerVectorEnv, parallel_env
+
+    base, kw = BASES[0].rule(), dict(scenario="paper-sim-partial", horizon=0.2,
+                                     action="threshold", hold="first_order")
+    if surface == "send_mask":
+        task = _task(BASES[0], horizon=0.2)
+        sim = task.make_simulator(2)
+        step = lambda a: task.action.send_mask(sim, a)  # noqa: E731
+        shape = (2, sim.n + 1)
+    elif surface == "gymnasium":
+        env = gym.make("etc_envs/LeaderFollower-v0", base=base, **kw)
+        env.reset(seed=0)
+        step, shape = env.step, env.action_space.shape
+    elif surface == "vector":
+        env = LeaderFollowerVectorEnv(num_envs=2, base=base, **kw)
+        env.reset(seed=0)
+        step, shape = env.step, env.action_space.shape
+    else:
+        env = parallel_env(base=base, **kw)
+        env.reset(seed=0)
+        step = lambda a: env.step({ag: np.array([v], dtype=np.float32)  # noqa: E731
+                                   for ag, v in zip(env.agents, a.ravel(), strict=True)})
+        shape = (len(env.agents),)
+    actions = np.zeros(shape, dtype=np.float32)
+    step(actions)   # finite actions pass
+    actions.flat[1] = bad
+    with pytest.raises(ValueError, match="threshold actions must be finite"):
+        step(actions)
