@@ -51,6 +51,12 @@ def test_evaluate_reports_diverged_episodes_and_valid_json(name):
     else:
         assert res["diverged_episodes"] == 2
         assert res["ci95"]["comm_error"] is None
+        # one rule: a figure that is not a number is None and named in non_finite
+        raw = float(np.mean(res["per_episode"]["comm_error"]))
+        assert (res["comm_error"] is None) == (not np.isfinite(raw))
+        assert ("comm_error" in res["non_finite"]) == (not np.isfinite(raw))
+        assert all(res[k] is None for k in res["non_finite"]) and res["non_finite"]
+    assert all(v is None or not isinstance(v, float) or np.isfinite(v) for v in res.values())
     from etc_envs.cli import _dumps
 
     json.loads(_dumps(res))   # strict JSON (no NaN / Infinity)
@@ -123,8 +129,8 @@ def test_sb3_vecenv_ends_a_diverged_team_as_a_termination():
 
 @pytest.mark.parametrize("mask", [
     np.full((1, 11), 2), np.full((1, 11), -1), np.full((1, 11), 0.5), np.full((1, 11), np.nan),
-    np.ones((1, 11), dtype=complex), np.ones((1, 11)),   # even 1.0 floats: not a mask dtype
-], ids=["two", "minus-one", "half", "nan", "complex", "float-ones"])
+    np.ones((1, 11), dtype=complex), np.full((1, 11), np.inf), np.full((1, 11), "1"),
+], ids=["two", "minus-one", "half", "nan", "complex", "inf", "string"])
 def test_core_rejects_masks_that_are_not_0_1(mask):
     sim = make_scenario("paper-sim-all", horizon=0.1).make_simulator(1, seed=0)
     with pytest.raises(ValueError, match="send mask"):
@@ -134,9 +140,11 @@ def test_core_rejects_masks_that_are_not_0_1(mask):
 def test_core_accepts_bool_and_0_1_integers():
     sim = make_scenario("paper-sim-all", horizon=0.1).make_simulator(1, seed=0)
     for mask in (np.ones((1, 11), bool), np.ones((1, 11), np.int8), np.zeros((1, 11), np.uint8),
-                 np.eye(1, 11, dtype=np.int64)):
+                 np.eye(1, 11, dtype=np.int64), np.eye(1, 11, k=2, dtype=np.float32),
+                 np.zeros((1, 11))):   # 0.0 / 1.0 floats too: what a policy often outputs
         sim.step(mask)
-    assert sim.events.sum() == 11 + 11 + 0 + 1
+    assert sim.events.sum() == 11 + 11 + 0 + 1 + 1
+    assert sim.events[0, 0] == 3 and sim.events[0, 2] == 3
 
 
 def test_spec_max_episode_steps_is_the_horizon():

@@ -541,8 +541,11 @@ def test_evaluate_defaults_and_what_it_says_it_ran():
         return np.ones((sim.num_envs, sim.n + 1), dtype=bool)
 
     assert metrics.evaluate(scenario, plain, episodes=1)["policy"] == repr(plain)
-    with pytest.raises(ValueError, match="^episodes must be >= 1, got 0$"):
+    with pytest.raises(ValueError, match="^episodes must be an integer >= 1, got 0$"):
         metrics.evaluate(scenario, plain, episodes=0)
+    for not_a_count in (2.5, True, "2", None):   # int(2.5) would run 2, True 1
+        with pytest.raises(TypeError, match="episodes must be an integer"):
+            metrics.evaluate(scenario, plain, episodes=not_a_count)
 
 
 def test_return_is_the_team_reward_summed_over_the_episode():

@@ -9,6 +9,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -16,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from etc_envs.analysis import ExponentialThreshold
-from etc_envs.checks import check_memory
+from etc_envs.checks import check_memory, integer
 from etc_envs.experiments.stats import bootstrap_ci
 from etc_envs.reward import Reward
 from etc_envs.scenarios import Scenario
@@ -26,7 +27,7 @@ from etc_envs.sim.rng import episode_seeds
 __all__ = ["Rollout", "rollout", "summarize", "evaluate", "inter_event_times",
            "floats_per_broadcast",
            "pareto_mask", "interpolate_rate", "per_episode", "CI_KEYS", "rollout_stats",
-           "evaluate_many", "evaluate_each"]
+           "evaluate_many", "evaluate_each", "mark_non_finite"]
 
 Policy = Callable[[Simulator], np.ndarray]
 
@@ -289,12 +290,31 @@ def summarize(scenario: Scenario, ro: Rollout) -> dict[str, Any]:
     the core flagged (non-finite or ``‖δ‖ > DIVERGENCE_LIMIT``·ℓ). ``ci95`` holds 95 %
     bootstrap intervals over episodes of ``mean_disagreement``, ``comm_error`` and
     ``events_per_agent_per_s`` (``None`` for one episode; every entry is ``None`` when an
-    episode diverged), and ``per_episode`` the per-episode values they come from.
+    episode diverged), and ``per_episode`` the per-episode values they come from. A figure
+    that is not a finite number is ``None`` and named in ``non_finite``
+    (:func:`mark_non_finite`).
     """
     b, steps, n1 = ro.sent.shape
     horizon = ro.horizon
     with np.errstate(all="ignore"):   # diverged episodes: inf and NaN are expected here
-        return _summarize(scenario, ro, b, n1, horizon)
+        return mark_non_finite(_summarize(scenario, ro, b, n1, horizon))
+
+
+def mark_non_finite(result: dict[str, Any]) -> dict[str, Any]:
+    """The one rule for figures that are not numbers: ``None``, named in ``non_finite``.
+
+    Every top-level float of ``result`` that is NaN or infinite (a diverged episode's
+    ``comm_error``, say) becomes ``None`` and its key is listed, sorted, in
+    ``result["non_finite"]`` (``[]`` when every figure is finite); ``per_episode`` keeps the
+    raw values (NaN or ±inf where an episode diverged: they are arrays for the statistics),
+    and strict JSON writers turn those into ``null`` too.
+    """
+    bad = sorted(k for k, v in result.items()
+                 if isinstance(v, float) and not math.isfinite(v))
+    for key in bad:
+        result[key] = None
+    result["non_finite"] = bad
+    return result
 
 
 def _summarize(scenario: Scenario, ro: Rollout, b: int, n1: int, horizon: float
@@ -425,9 +445,7 @@ def evaluate_each(scenario: Scenario, policies: Sequence[Policy], *, episodes: i
         max_batch: most environments in one batch.
         progress: a progress bar per batch.
     """
-    if isinstance(episodes, bool) or int(episodes) < 1:
-        raise ValueError(f"episodes must be >= 1, got {episodes}")
-    episodes = int(episodes)
+    episodes = integer(episodes, "episodes", minimum=1)   # 2.5 or True is not a count
     prices = [0.01] * len(policies) if prices is None else [float(q) for q in prices]
     if len(prices) != len(policies):
         raise ValueError(f"{len(policies)} policies but {len(prices)} prices")

@@ -597,7 +597,8 @@ class Simulator:
         """Advance every environment by ``dt``.
 
         Args:
-            send: ``(B, n+1)`` send mask (column 0: the leader): bool, or integers 0/1.
+            send: ``(B, n+1)`` send mask (column 0: the leader): bool, or 0/1 as integers
+                or floats (exactly 0.0 or 1.0).
 
         Raises:
             ValueError: a mask of another shape, another dtype (float, complex) or other
@@ -756,9 +757,14 @@ def _check_mask(send: Any, shape: tuple[int, int]) -> np.ndarray:
         raise ValueError(f"send mask has shape {send.shape}, expected {shape}")
     kind = send.dtype.kind
     if kind != "b":
-        # only 0/1 integers are a mask: 2, -1, 0.5, NaN or complex are not broadcasts
-        if kind not in "iu":
-            raise ValueError(f"send mask must be bool or 0/1 integers, got dtype {send.dtype}")
+        # only 0/1 are a mask (as integers or exactly as floats, the way a policy's output
+        # often comes): 2, -1, 0.5, NaN or complex are not broadcasts
+        if kind not in "iuf":
+            raise ValueError(f"send mask must be bool or 0/1 numbers, got dtype {send.dtype}")
+        if kind == "f" and not ((send == 0) | (send == 1)).all():
+            bad = send[(send != 0) & (send != 1)].ravel()[0]
+            raise ValueError(f"send mask entries must be 0 (hold) or 1 (broadcast), got "
+                             f"{float(bad)}")
         if send.size and (send.min() < 0 or send.max() > 1):
             raise ValueError("send mask entries must be 0 (hold) or 1 (broadcast), got "
                              f"values in [{send.min()}, {send.max()}]")
