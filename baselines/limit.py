@@ -53,12 +53,15 @@ import numpy as np
 
 from etc_envs.sim.core import Simulator
 
-__all__ = ["Lookahead", "DEFAULT_LIMIT_PRICE", "MAX_FUTURES"]
+__all__ = ["Lookahead", "DEFAULT_LIMIT_PRICE", "MAX_FUTURES", "MAX_ROLLOUT_STEPS"]
 
 #: λ of ``lookahead:H:BASE`` without ``price=``.
 DEFAULT_LIMIT_PRICE = 1e-3
 #: The most sampled futures a causal limit takes (each costs one clairvoyant limit).
 MAX_FUTURES = 64
+#: The most simulated steps one episode of a lookahead may cost (:meth:`Lookahead.cost`;
+#: about an hour at the ~8,000 small-batch steps per second of a 2-core machine).
+MAX_ROLLOUT_STEPS = 30_000_000
 
 
 def _num(value: float) -> str:
@@ -78,6 +81,7 @@ class Lookahead:
     Raises:
         ValueError: a non-positive or non-finite ``H``, a negative λ, a negative or
             non-integer ``futures``, or a base that is itself a lookahead.
+        TypeError: a base that is not a trigger policy (a spec string, ``None``).
     """
 
     #: Lookaheads of one ``H`` over stackable bases of one class run as one batch
@@ -98,6 +102,9 @@ class Lookahead:
                              f"{MAX_FUTURES}, got {futures!r}")
         if isinstance(base, Lookahead):
             raise ValueError("lookahead's base must be a decentralised rule, not a lookahead")
+        if isinstance(base, str) or not callable(base):
+            raise TypeError(f"lookahead's base must be a trigger policy (e.g. "
+                            f"parse_policy('predictive:0.0025')), got {type(base).__name__}")
         self.horizon, self.base, self.price = float(horizon), base, float(price)
         self.futures = int(futures)
         self.hold = getattr(base, "hold", None)
@@ -140,8 +147,36 @@ class Lookahead:
         new.rollouts, new._at_send, new._sends = 0, None, None
         return new
 
+    def cost(self, sim: Simulator) -> int:
+        """Simulated steps (of the whole batch) one episode of ``sim`` costs.
+
+        ``(n+2)·H/dt`` rollout steps per step, per sampled future, over the episode's steps.
+        """
+        steps = max(1, round(self.horizon / sim.dt))
+        return (sim.n + 2) * steps * max(1, self.futures) * int(sim.num_steps)
+
     def reset(self, sim: Simulator) -> None:
-        """Reset the base rule (``reset(sim)`` when it has one) and the error records."""
+        """Reset the base rule (``reset(sim)`` when it has one) and the error records.
+
+        Raises:
+            ValueError: ``H`` is longer than the episode, or one episode would cost more
+                than :data:`MAX_ROLLOUT_STEPS` simulated steps (the estimate is in the
+                message, with what to shorten).
+        """
+        if self.horizon > sim.horizon + 1e-12:
+            raise ValueError(f"lookahead H = {_num(self.horizon)} s is longer than the episode "
+                             f"({_num(sim.horizon)} s); take H <= the horizon (the limit uses "
+                             f"0.1 s)")
+        cost = self.cost(sim)
+        if cost > MAX_ROLLOUT_STEPS:
+            raise ValueError(
+                f"lookahead H = {_num(self.horizon)} s would simulate {cost:.3g} steps for one "
+                f"episode of "
+                f"{sim.num_steps} steps ({sim.n + 1} agents, (n+2)·H/dt = "
+                f"{cost // int(sim.num_steps) // max(1, self.futures)} rollout steps per step"
+                f"{f', {self.futures} futures' if self.futures else ''}); at most "
+                f"{MAX_ROLLOUT_STEPS:.0e} are allowed (about an hour): shorten H, the horizon "
+                f"or the futures, or take a smaller team")
         if hasattr(self.base, "reset"):
             self.base.reset(sim)
         self._at_send = np.zeros((sim.num_envs, sim.n + 1))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -500,3 +501,24 @@ def test_random_after_reset_says_whether_an_episode_draws(variant):
             sim.step(np.ones((2, sim.n + 1), dtype=bool))
         drew = states != (sim.rng.bit_generator.state, sim.disturbance_rng.bit_generator.state)
         assert drew == sc.params.random_after_reset, (name, variant)
+
+
+def test_lookahead_refuses_an_h_beyond_the_episode_and_an_hour_of_rollouts():
+    from etc_envs.baselines.limit import MAX_ROLLOUT_STEPS
+
+    for base in ("etc", None, 3):
+        with pytest.raises(TypeError, match="base must be a trigger policy"):
+            Lookahead(0.1, base)
+
+    sc = make_scenario("paper-sim-all", horizon=0.2)
+    for spec in ("lookahead:1e9:etc", "lookahead:5:etc", "lookahead:0.25:etc"):
+        with pytest.raises(ValueError, match="longer than the episode"):
+            metrics.evaluate(sc, parse_policy(spec), episodes=1)
+    la = parse_policy("lookahead:0.1,futures=3:etc")
+    sim = sc.make_simulator(num_envs=1, seed=0, twin=True)
+    assert la.cost(sim) == (10 + 2) * 20 * 3 * 40   # (n+2)·H/dt·K per step, 40 steps
+    long = make_scenario("paper-sim-all", horizon=3000.0)
+    need = parse_policy("lookahead:0.1:etc").cost(long.make_simulator(num_envs=1, seed=0))
+    assert need > MAX_ROLLOUT_STEPS
+    with pytest.raises(ValueError, match=re.escape(f"would simulate {need:.3g} steps")):
+        metrics.evaluate(long, parse_policy("lookahead:0.1:etc"), episodes=1)
