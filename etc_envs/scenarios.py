@@ -587,8 +587,16 @@ def make_scenario(name: str, topology: Topology | None = None, horizon: float | 
             ``stop-and-go``: ``max_speed``; ``noisy-team``: ``sigma``).
 
     Raises:
+        TypeError: a name that is not a string, or a topology that is not a
+            :class:`~etc_envs.topology.Topology`.
         ValueError: unknown name or parameter.
     """
+    if not isinstance(name, str):
+        raise TypeError(f"scenario name must be a string, one of {', '.join(SCENARIO_NAMES)}; "
+                        f"got {type(name).__name__}")
+    if topology is not None and not isinstance(topology, Topology):
+        raise TypeError(f"topology must be a Topology (Topology.from_dict(...), "
+                        f"etc_envs.topology.io.load(path)), got {type(topology).__name__}")
     if name not in _FACTORIES:
         raise ValueError(f"unknown scenario {name!r}; choose one of {', '.join(SCENARIO_NAMES)}")
     known = [k for k in inspect.signature(_FACTORIES[name]).parameters]

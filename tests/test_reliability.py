@@ -373,3 +373,45 @@ def test_cli_evaluations_with_8_and_32_episodes_share_their_first_8(capsys):
                      "--json"]) == 0
         runs.append(json.loads(capsys.readouterr().out)["per_episode"]["comm_error"])
     assert runs[0] == runs[1][:8]
+
+
+# ------------------------------------------------------------ the Python API's own errors
+@pytest.mark.parametrize(("seed", "error", "match"), [
+    (1.5, TypeError, "seed must be None, a non-negative integer"),
+    ("3", TypeError, "got str"),
+    (-1, ValueError, "non-negative integer, got -1"),
+    ({"a": 1}, TypeError, "got dict"),
+    (True, TypeError, "got bool"),
+    ([None], TypeError, r"seed\[0\] must be a non-negative integer or a SeedSequence"),
+    (np.random.default_rng(0), TypeError, "got Generator"),
+    ([], ValueError, "empty list"),
+])
+def test_a_seed_that_is_not_one_is_our_error(seed, error, match):
+    sc = make_scenario("paper-sim-all", horizon=0.1)
+    with pytest.raises(error, match=match):
+        sc.make_simulator(num_envs=1, seed=seed)
+    sim = sc.make_simulator(num_envs=1, seed=0)
+    with pytest.raises(error, match=match):
+        sim.reset(seed=seed)
+
+
+def test_make_scenario_names_what_it_accepts():
+    with pytest.raises(TypeError, match="scenario name must be a string"):
+        make_scenario(["paper-sim-all"])
+    for topology in ("x", {"robots": 3}):
+        with pytest.raises(TypeError, match="topology must be a Topology"):
+            make_scenario("paper-sim-all", topology=topology)
+
+
+def test_a_batch_that_cannot_fit_is_refused_before_allocating(monkeypatch):
+    import etc_envs.checks
+
+    monkeypatch.setattr(etc_envs.checks, "machine_memory", lambda: 16 * 2**30)  # any machine
+    sc = make_scenario("paper-sim-all", horizon=0.1)
+    with pytest.raises(ValueError, match="100,000,000 environments of 11 agents needs about"):
+        sc.make_simulator(num_envs=10**8, seed=0)
+    with pytest.raises(ValueError, match="delay of 1000000000 steps is longer than the episode"):
+        sc.with_links(delay=10**9).make_simulator(num_envs=1, seed=0)
+    with pytest.raises(ValueError, match="5000-step link delay needs about"):
+        make_scenario("paper-sim-all").with_links(delay=5000).make_simulator(num_envs=10**4,
+                                                                          seed=0)

@@ -183,7 +183,7 @@ def _array_sizes(obj, seen=None):
 # neighbours hold has ‖e_i‖ = (t − t_i)‖z_i‖, so ‖e_i‖ > σ‖z_i‖ is t − t_i > σ, an exact tie
 # at σ = k·dt that rounding (different on the two paths) breaks either way.
 SPECS = ["etc", "periodic:0.05", "always", "relative:0.2937", "random:0.5",
-         "mixed:0.2937,0.01", "dynamic:0.3,0.5,2.0", "predictive:0.02", "lookahead:2:etc"]
+         "mixed:0.2937,0.01", "dynamic:0.3,0.5,2.0", "predictive:0.02", "lookahead:0.02:etc"]
 
 
 @pytest.mark.parametrize("spec", SPECS)

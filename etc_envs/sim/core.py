@@ -56,8 +56,8 @@ from typing import Any
 import numpy as np
 
 from etc_envs.analysis import ExponentialThreshold
+from etc_envs.checks import check_memory, integer, optional, real
 from etc_envs.checks import indices as check_indices
-from etc_envs.checks import integer, optional, real
 from etc_envs.sim import fast
 from etc_envs.sim.broadcasts import Broadcasts
 from etc_envs.sim.control import ControlLaw
@@ -747,6 +747,18 @@ def _check_batch(topology: Topology, reference: Reference, params: SimParams, nu
     if params.offsets is not None and params.offsets.shape != (n, 2):
         raise ValueError(f"offsets must have shape ({n}, 2), got {params.offsets.shape}")
     cap = optional(real, safety_threshold, "safety_threshold", minimum=0.0, open_min=True)
+    delay = params.links.delay
+    if delay > params.num_steps:
+        raise ValueError(f"a link delay of {delay} steps is longer than the episode "
+                         f"({params.num_steps} steps of dt = {params.dt:g} s)")
+    # a lower bound of what the batch allocates (a dozen (n+1, B, 2) state arrays, the link
+    # queues' (delay+1) slots per receiver copy: (n, n+1) dense, one per edge sparse),
+    # refused before numpy's allocator is asked
+    copies = (int(topology.weights_csr.nnz) + n if use_sparse(topology, params.matrix)
+              else n * (n + 1))
+    need = 8 * b * ((n + 1) * 2 * 12 + (delay + 1) * copies * 2 * (delay > 0))
+    check_memory(need, f"a simulator of {b:,} environments of {n + 1} agents"
+                 + (f" with a {delay}-step link delay" if delay else ""))
     return b, repeats, cap
 
 

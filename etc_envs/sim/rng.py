@@ -17,7 +17,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["RepeatedGenerator", "PerEnvGenerator", "Generators", "episode_seeds", "FUTURE_TAG"]
+__all__ = ["RepeatedGenerator", "PerEnvGenerator", "Generators", "episode_seeds", "FUTURE_TAG",
+           "check_seed"]
 
 #: The spawn-key entry that marks a sampled future's streams (:meth:`Generators.future`);
 #: episode seeds are spawned with small indices, so no episode draws from such a stream.
@@ -181,6 +182,42 @@ def _fresh(seed: Any) -> Any:
     return seed
 
 
+def _one_seed(value: Any) -> bool:
+    return (isinstance(value, np.random.SeedSequence)
+            or (isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+                and value >= 0))
+
+
+def check_seed(seed: Any, name: str = "seed") -> None:
+    """Refuse what is not a seed, with our error instead of numpy's.
+
+    A seed is ``None`` (fresh entropy), a non-negative integer (not a bool), a
+    ``numpy.random.SeedSequence``, or a non-empty list or tuple of those (one per episode;
+    no ``None`` in it). A ``Generator`` is not a seed: its stream would be shared.
+
+    Raises:
+        TypeError: another kind of value.
+        ValueError: a negative integer, or an empty list.
+    """
+    if seed is None or _one_seed(seed):
+        return
+    if isinstance(seed, (list, tuple)):
+        if not seed:
+            raise ValueError(f"{name} must not be an empty list")
+        for k, value in enumerate(seed):
+            if not _one_seed(value):
+                _refuse(value, f"{name}[{k}]", "a non-negative integer or a SeedSequence")
+        return
+    _refuse(seed, name, "None, a non-negative integer, a SeedSequence or a list of them (one "
+                        "per episode)")
+
+
+def _refuse(value: Any, name: str, accepts: str) -> None:
+    if isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"{name} must be a non-negative integer, got {value}")
+    raise TypeError(f"{name} must be {accepts}, got {type(value).__name__} {value!r:.60}")
+
+
 class Generators:
     """A simulator's generator and the motion-disturbance generator spawned from it.
 
@@ -200,6 +237,7 @@ class Generators:
     """
 
     def __init__(self, seed: Any, num_envs: int, repeats: int = 1) -> None:
+        check_seed(seed)
         if isinstance(seed, (list, tuple)):
             if len(seed) * repeats != num_envs:
                 raise ValueError(f"a list of seeds needs one per episode "
