@@ -65,6 +65,8 @@ _INF = "nan_to_num's default for ±inf is ±max float, which the clip to ±limit
 _BAR = "a progress bar only"
 _ALONE = "every policy runs alone instead of stacked: slower, the same per-episode numbers"
 _HOLD = "with_links(hold=None) keeps the scenario's hold"
+_EDGE = ("< -> <= (or > -> >=) at the 1e-12 tolerance in log space: differs only for an input "
+         "exactly at the bound ± 1e-12")
 EQUIVALENT: dict[str, str] = {
     "baselines.triggers.xǁTriggerPolicyǁ_stack__mutmut_13":
         "continue -> break: the only parameter that may be None (leader of relative, dynamic) "
@@ -156,6 +158,38 @@ EQUIVALENT: dict[str, str] = {
         "integers(n) is integers(0, n): the same draws from the same stream",
     "etc_envs.experiments.stats.x_stratified_iqm_ci__mutmut_37":
         "integers(n) is integers(0, n): the same draws from the same stream",
+    "etc_envs.experiments.stats.x_paired_resamples__mutmut_8":
+        "integers(n) is integers(0, n): the same draws from the same stream",
+    "etc_envs.experiments.stats.x_bootstrap_ci__mutmut_14":
+        "x == x[1] for x == x[0]: with two or more values both say 'all equal'",
+    "etc_envs.experiments.stats.x_bootstrap_ci__mutmut_1[68]":
+        "(x[1], x[0]) for (x[0], x[0]): the branch runs only when every value is x[0]",
+    "etc_envs.experiments.stats.x_bootstrap_ci__mutmut_[23][636]":
+        "scipy's vectorized=None/False/default: only how scipy calls np.mean (same draws)",
+    "etc_envs.experiments.stats.x_bootstrap_ci__mutmut_31":
+        "confidence_level dropped: scipy's default is 0.95, our CONFIDENCE",
+    "etc_envs.experiments.stats.x_bootstrap_ci__mutmut_35":
+        "method='PERCENTILE': scipy lower-cases the method",
+    "etc_envs.experiments.stats.x_percentile_interval__mutmut_[35]":
+        "dtype float -> default: its callers pass float arrays of bootstrap ratios",
+    # pareto.py: tolerance edges, zero-area edges, branches that run only when NaN
+    "etc_envs.experiments.pareto.xǁFrontǁrate_at__mutmut_1[59]": _EDGE,
+    "etc_envs.experiments.pareto.xǁFrontǁerror_at__mutmut_1[15]": _EDGE,
+    "etc_envs.experiments.pareto.x_hypervolume__mutmut_2[45]":
+        "< -> <= at the box's upper edge: a point there spans zero area either way",
+    "etc_envs.experiments.pareto.xǁFrontǁ__init____mutmut_23":
+        "pareto_mask on empty arrays is the empty mask the else branch builds",
+    "etc_envs.experiments.pareto.x__best__mutmut_2[03]":
+        "> -> >= in 'below': the branch runs only when the family's reading is NaN, i.e. "
+        "beyond its sweep by more than 1e-12, where the two comparisons agree",
+    "etc_envs.experiments.pareto.x__best__mutmut_36":
+        "bound >= best -> bound > best: differs only when a family's sweep bound equals the "
+        "least reading exactly (then the family's value is strictly below its bound: both "
+        "readings are defensible)",
+    "etc_envs.experiments.pareto.xǁ_Pairedǁ__init____mutmut_1":
+        "the default seed: every caller (compare_policy, j_table, seed_table) passes one",
+    "etc_envs.experiments.pareto.x_compare_policy__mutmut_69":
+        "continue -> break in the 'best' branch: 'best' is the loop's last item",
 }
 
 

@@ -439,6 +439,27 @@ def _error_at_oracle(front, rate):
                                    [math.log(e) for _, e in front]))
 
 
+def _best_oracle(fronts, *, error=None, rate=None):
+    """The least reading over ``fronts`` (lists of (rate, error)); NaN where a front beyond
+    its sweep, on the side that needs less, has a bound below that least (or none reads)."""
+    values, bounds = [], []
+    for front in fronts:
+        if not front:
+            continue
+        if error is not None:
+            v = _rate_at_oracle(front, error)
+            below, bound = error > max(e for _, e in front), min(r for r, _ in front)
+        else:
+            v = _error_at_oracle(front, rate)
+            below, bound = rate > max(r for r, _ in front), min(e for _, e in front)
+        if math.isfinite(v):
+            values.append(v)
+        elif below:
+            bounds.append(bound)
+    best = min(values) if values else math.nan
+    return math.nan if (not values or any(b < best for b in bounds)) else best
+
+
 def _central_95(samples):
     s = sorted(v for v in samples if math.isfinite(v))
     if not s or len(s) < 0.5 * len(samples):
@@ -504,6 +525,24 @@ def test_compare_policy_intervals_equal_a_paired_bootstrap_written_out(axis):
                 policy[axis] / _rate_at_oracle(whole, 0.008))
             assert row["error_ratio"] == pytest.approx(
                 0.008 / _error_at_oracle(whole, policy[axis]))
+        # the best row: per resample, the least of the tuned families' own readings, not a
+        # number where a family beyond its sweep could undercut it (its sparsest rate below
+        # the least, or, on the error axis, its least error below it)
+        tuned = [(m, name) for m, name in ((fam, "etc"), (other, "periodic"), ([bare], "mixed"))
+                 if name in rows]
+        ev, er = [], []
+        for k in range(idx.shape[0]):
+            fronts = [_front_oracle([means(p, axis)[k] for p in m],
+                                    [means(p, "comm_error")[k] for p in m]) for m, _ in tuned]
+            ev.append(r_p[k] / _best_oracle(fronts, error=e_p[k]))
+            er.append(e_p[k] / _best_oracle(fronts, rate=r_p[k]))
+        assert np.allclose(rows["best"]["events_ratio_samples"], ev, rtol=1e-9, equal_nan=True)
+        for key, samples in (("events_ratio_ci", ev), ("error_ratio_ci", er)):
+            want = _central_95(samples)
+            got = rows["best"][key]
+            assert got == (None if want is None else pytest.approx(want, rel=1e-9)), key
+        # the case must bite: on each axis most of the best row's samples are numbers
+        assert np.isfinite(er).mean() > 0.5
 
 
 def test_front_and_hypervolume_equal_brute_force_on_random_clouds():
@@ -577,3 +616,50 @@ def test_compare_policy_rows_name_their_point_and_mark_every_value_beyond_the_sw
     untuned = [dict(p, family="relative") for p in etc]
     assert "relative" not in TUNED_FAMILIES
     assert [r["family"] for r in compare_policy(policy, untuned)] == ["relative"]
+
+
+def test_front_reads_its_own_end_points_and_refuses_what_is_not_a_figure():
+    front = Front([10.0, 40.0, 2.5], [0.01, 0.0025, 0.04])
+    # the front's own end points are inside the sweep, on both axes
+    for rate, error in ((2.5, 0.04), (40.0, 0.0025)):
+        assert front.rate_at(error) == pytest.approx(rate, rel=1e-12)
+        assert front.error_at(rate) == pytest.approx(error, rel=1e-12)
+        assert front.where(error=error) == "" and front.where(rate=rate) == ""
+    # a one-point front is a point, not nothing
+    one = Front([10.0], [0.01])
+    assert one.rate_at(0.01) == pytest.approx(10.0) and one.error_at(10.0) == pytest.approx(0.01)
+    assert one.where(error=0.01) == "" and one.where(rate=10.0) == ""
+    assert Front([], []).where(error=0.01) == "no points"
+    # a figure that is not positive is no reading (not a log of zero)
+    for bad in (0.0, -1.0, math.nan):
+        assert math.isnan(front.rate_at(bad)) and math.isnan(front.error_at(bad))
+    # a null (a non-finite figure read back from JSON) is dropped like NaN
+    assert len(Front([10.0, 20.0], [None, 0.01])) == 1
+    assert len(Front([None, 20.0], [0.02, 0.01])) == 1
+
+
+def test_best_reads_a_single_point_and_undercuts_on_the_rate_axis():
+    from etc_envs.experiments.pareto import _best
+
+    assert _best({"etc": Front([10.0], [0.01])}, error=0.01)[0] == pytest.approx(10.0)
+    # at 20 events etc has 0.005; predictive's densest point (5 events, 0.001) already has
+    # less error, so at 20 it would have less still: the best is not a number
+    fronts = {"etc": Front([10.0, 40.0], [0.01, 0.0025]),
+              "predictive": Front([2.0, 5.0], [0.002, 0.001]),
+              "dynamic": Front([3.0, 6.0], [0.003, 0.002])}
+    value, where = _best(fronts, rate=20.0)
+    assert math.isnan(value)
+    assert where.count("; ") == 1 and where.startswith("dynamic") and "; predictive" in where
+    assert _best({"etc": fronts["etc"]}, rate=20.0) == (pytest.approx(0.005), "")
+
+
+def test_paired_points_must_share_their_episodes_and_may_hold_nulls():
+    from etc_envs.experiments.pareto import _Paired
+
+    a, b = _pt("etc", 10.0, 0.01), _pt("etc", 20.0, 0.005)
+    b["per_episode"]["comm_error"][2] = None   # a diverged episode, read back from JSON
+    paired = _Paired([a, b], seed=0)
+    assert np.isnan(paired.means(b, "comm_error")).any()
+    short = dict(a, per_episode={k: v[:3] for k, v in a["per_episode"].items()})
+    with pytest.raises(ValueError, match="must share their episodes"):
+        _Paired([a, short], seed=0)

@@ -224,3 +224,21 @@ def test_the_default_seeds_are_zero():
     x = per_seed[0]
     assert bootstrap_ci(x) == bootstrap_ci(x, seed=0)
     assert np.array_equal(paired_resamples(4), paired_resamples(4, seed=0))
+
+
+def test_bootstrap_ci_is_the_percentile_bootstrap_written_out():
+    # scipy's percentile bootstrap with an integer seed: a RandomState draws all the
+    # resamples at once, and the interval is the 2.5 / 97.5 % linear percentiles of their
+    # means; a constant sample is its own interval; a missing value (None) is no interval
+    from etc_envs.experiments.stats import bootstrap_ci
+
+    rng = np.random.default_rng(1)
+    for seed, n_resamples, size in ((0, 500, 9), (3, 2000, 5), (7, 1000, 2)):
+        x = rng.lognormal(size=size)
+        idx = np.random.RandomState(seed).randint(0, size, (n_resamples, size))
+        lo, hi = np.percentile(x[idx].mean(axis=1), [2.5, 97.5])
+        got = bootstrap_ci(list(x), seed=seed, n_resamples=n_resamples)
+        assert got == pytest.approx((lo, hi), rel=1e-12)
+    assert bootstrap_ci([2.5, 2.5, 2.5]) == (2.5, 2.5)
+    assert bootstrap_ci([1.0]) is None and bootstrap_ci([1.0, float("nan")]) is None
+    assert bootstrap_ci([1.0, None, 2.0]) is None   # a null read back from JSON
