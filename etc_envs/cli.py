@@ -727,6 +727,9 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
         label, eq, spec = item.partition("=")
         if not eq or label.startswith(("etc:", "mixed:")) or "," in label or ":" in label:
             label, spec = item, item
+        if not label.strip() or not spec.strip():
+            raise CLIError(f"argument --policy: expected [LABEL=]SPEC with a non-empty label and "
+                           f"spec, got {_q(item)}")
         if label in policies:
             raise CLIError(f"argument --policy: label {_q(label)} given twice")
         policies[label] = _policy(spec, args.trust_policy_file)  # validated before any work

@@ -415,3 +415,26 @@ def test_a_batch_that_cannot_fit_is_refused_before_allocating(monkeypatch):
     with pytest.raises(ValueError, match="5000-step link delay needs about"):
         make_scenario("paper-sim-all").with_links(delay=5000).make_simulator(num_envs=10**4,
                                                                           seed=0)
+
+
+def test_adapters_name_what_they_accept():
+    from etc_envs.envs.sb3_vec_env import TriggerVecEnv
+
+    for tasks in (3, None, [], [3]):
+        with pytest.raises(TypeError, match="tasks must be a TaskSpec, a Scenario"):
+            TriggerVecEnv(tasks)
+    env = parallel_env(scenario="paper-sim-all", horizon=0.1)
+    env.reset(seed=0)
+    for agent in ("bogus", 3, None):
+        with pytest.raises(ValueError, match="unknown agent .*'leader_0'"):
+            env.observation_space(agent)
+        with pytest.raises(ValueError, match="unknown agent"):
+            env.action_space(agent)
+    assert env.observation_space("robot_1") is env.observation_spaces["robot_1"]
+
+
+@pytest.mark.parametrize("item", ["=etc", "x=", " =etc"])
+def test_benchmark_refuses_an_empty_policy_label_or_spec(item, tmp_path, capsys):
+    assert main(["benchmark", "--out", str(tmp_path / "o"), "--policy", item, "--quick"]) == 2
+    assert "non-empty label and spec" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists() and not list(tmp_path.iterdir())

@@ -182,12 +182,27 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
         self.state_space = spaces.Box(-OBS_CLIP, OBS_CLIP, ((n + 1) * OBS_DIM,), np.float32)
 
     def observation_space(self, agent: str) -> spaces.Box:
-        """The observation space of ``agent`` (the same object on every call)."""
-        return self.observation_spaces[agent]
+        """The observation space of ``agent`` (the same object on every call).
+
+        Raises:
+            ValueError: ``agent`` is not one of :attr:`possible_agents`.
+        """
+        return self.observation_spaces[self._known(agent)]
 
     def action_space(self, agent: str) -> spaces.Space:
-        """The action space of ``agent`` (the same object on every call)."""
-        return self.action_spaces[agent]
+        """The action space of ``agent`` (the same object on every call).
+
+        Raises:
+            ValueError: ``agent`` is not one of :attr:`possible_agents`.
+        """
+        return self.action_spaces[self._known(agent)]
+
+    def _known(self, agent: Any) -> str:
+        if not isinstance(agent, str) or agent not in self.observation_spaces:
+            agents = self.possible_agents
+            raise ValueError(f"unknown agent {agent!r}; the agents are {agents[0]!r} … "
+                             f"{agents[-1]!r} ({len(agents)} of them)")
+        return agent
 
     def reset(self, seed: int | None = None, options: dict | None = None
               ) -> tuple[ObsDict, InfoDict]:

@@ -81,6 +81,10 @@ class TriggerVecEnv(VecEnv):
                  **task_kwargs: Any) -> None:
         if isinstance(tasks, (TaskSpec, Scenario, str)):
             tasks = [tasks]
+        if not isinstance(tasks, (list, tuple)) or not tasks or not all(
+                isinstance(t, (TaskSpec, Scenario, str)) for t in tasks):
+            raise TypeError(f"tasks must be a TaskSpec, a Scenario, a scenario name or a "
+                            f"non-empty list of them, got {tasks!r:.80}")
         self.tasks: list[TaskSpec] = []
         for t in tasks:
             if isinstance(t, TaskSpec) and task_kwargs:
