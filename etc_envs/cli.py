@@ -193,7 +193,7 @@ def _param(text: str) -> tuple[str, int | float]:
 # ------------------------------------------------------------------ parser
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``python -m etc_envs`` (errors raise :class:`CLIError`)."""
-    from etc_envs.experiments.limit import LIMIT_FUTURES
+    from etc_envs.experiments.limit import LIMIT_FUTURES, LIMIT_HORIZON
 
     parser = _Parser(prog=PROG, description="Event-triggered leader-follower environments.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
@@ -314,8 +314,9 @@ def build_parser() -> argparse.ArgumentParser:
                               "agents)")
     p_bench.add_argument("--limit-episodes", type=_positive_int, default=4, metavar="N",
                          help="held-out episodes the limit runs on (default: 4)")
-    p_bench.add_argument("--limit-horizon", type=_positive_float, default=5.0, metavar="S",
-                         help="their length in seconds (default: 5)")
+    p_bench.add_argument("--limit-horizon", type=_positive_float, default=None, metavar="S",
+                         help=f"their length in seconds (default: {LIMIT_HORIZON:g}, or the "
+                              "episode where shorter)")
     p_bench.add_argument("--limit-lookahead", type=_positive_float, default=0.1, metavar="S",
                          help="the limit's lookahead H in seconds (default: 0.1)")
     p_bench.add_argument("--limit-futures", type=_futures, default=LIMIT_FUTURES,
@@ -707,6 +708,7 @@ def _cmd_robustness(args: argparse.Namespace) -> int:
 
 def _cmd_benchmark(args: argparse.Namespace) -> int:
     from etc_envs.experiments.benchmark import run_benchmark
+    from etc_envs.experiments.limit import LIMIT_HORIZON
     from etc_envs.experiments.tuned import table_dirs
     from etc_envs.scenarios import COMMUNICATION_SCENARIOS
 
@@ -734,6 +736,15 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
             raise CLIError(f"argument --policy: label {_q(label)} given twice")
         policies[label] = _policy(spec, args.trust_policy_file)  # validated before any work
     scenarios = [make_scenario(name, horizon=args.horizon, **params) for name in names]
+    longest = max(sc.horizon for sc in scenarios)
+    if args.limit_horizon is not None and args.limit_horizon > longest:
+        raise CLIError(f"argument --limit-horizon: {args.limit_horizon:g} s is longer than "
+                       f"the episodes it cuts ({longest:g} s at most)")
+    limit_horizon = LIMIT_HORIZON if args.limit_horizon is None else args.limit_horizon
+    cut = min(limit_horizon, min(sc.horizon for sc in scenarios))
+    if args.limit != "off" and args.limit_lookahead > cut:
+        raise CLIError(f"argument --limit-lookahead: {args.limit_lookahead:g} s is longer than "
+                       f"the limit's episodes ({cut:g} s)")
     with _ray_session(args), _staged(out, "the benchmark") as tmp:
         points, report = run_benchmark(scenarios, tmp, policies=policies, families=families,
                                        tune_episodes=args.tune_episodes,
@@ -741,7 +752,7 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
                                        limit={"auto": None, "on": True,
                                               "off": False}[args.limit],
                                        limit_episodes=args.limit_episodes,
-                                       limit_horizon=args.limit_horizon,
+                                       limit_horizon=limit_horizon,
                                        limit_lookahead=args.limit_lookahead,
                                        limit_futures=args.limit_futures,
                                        progress=args.progress, ray=args.ray,

@@ -81,6 +81,10 @@ from etc_envs.topology import Topology, paper_experiment, paper_simulation, rand
 __all__ = ["Scenario", "SCENARIO_NAMES", "ROBOT_DEFAULTS", "make_scenario", "paper_threshold",
            "COMMUNICATION_SCENARIOS", "NOISY_TEAM_SIGMA", "MAX_STEPS", "describe"]
 
+#: The largest reference speed a scenario takes (units/s): beyond it positions over a long
+#: episode and the analysis's squared terms leave the floating-point range.
+MAX_SPEED = 1e6
+
 #: Realistic-robot defaults of :meth:`Scenario.with_robot`, in metres, seconds and radians.
 ROBOT_DEFAULTS: dict[str, float] = {"v_max": 0.2, "omega_max": 2.0, "lookahead": 0.05}
 #: Scenario units per metre.
@@ -125,8 +129,9 @@ class Scenario:
             raise ValueError(f"offsets must have shape ({self.topology.n}, 2), got "
                              f"{offsets.shape}")
         if self.speed_bound is not None:   # c_r of the analysis: a speed, so positive
+            # and bounded: positions grow as speed × horizon, and the analysis squares them
             real(self.speed_bound, f"{self.name} parameter max_speed", minimum=0.0,
-                 open_min=True)
+                 open_min=True, maximum=MAX_SPEED)
 
     # ------------------------------------------------ the settings, by their old names
     dt = property(lambda self: self.params.dt, doc="Trigger-check and control period (s).")

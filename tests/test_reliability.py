@@ -438,3 +438,18 @@ def test_benchmark_refuses_an_empty_policy_label_or_spec(item, tmp_path, capsys)
     assert main(["benchmark", "--out", str(tmp_path / "o"), "--policy", item, "--quick"]) == 2
     assert "non-empty label and spec" in capsys.readouterr().err
     assert not (tmp_path / "o").exists() and not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["info", "--scenario", "random-dag", "--param", "max_speed=1e308"], "in (0, 1e+06]"),
+    (["info", "--scenario", "stop-and-go", "--param", "max_speed=1e7"], "in (0, 1e+06]"),
+    (["benchmark", "--out", "OUT", "--scenario", "paper-sim-all", "--limit-horizon", "1e9"],
+     "--limit-horizon: 1e+09 s is longer than the episodes"),
+    (["benchmark", "--out", "OUT", "--scenario", "paper-sim-all", "--limit-horizon", "1",
+      "--limit-lookahead", "2"], "--limit-lookahead: 2 s is longer than the limit's"),
+])
+def test_absurd_settings_are_refused_not_accepted_silently(argv, message, tmp_path, capsys):
+    argv = [str(tmp_path / "o") if a == "OUT" else a for a in argv]
+    assert main(argv) == 2
+    assert message in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())   # nothing left behind
