@@ -29,7 +29,8 @@ from etc_envs.checks import real, short
 if TYPE_CHECKING:
     from etc_envs.sim.core import Simulator
 
-__all__ = ["ACTION_KINDS", "ActionKind", "ThresholdRule", "Action", "error_norm"]
+__all__ = ["ACTION_KINDS", "ActionKind", "ThresholdRule", "Action", "error_norm", "MIN_ACTION_RANGE",
+           "MAX_ACTION_RANGE"]
 
 ActionKind = Literal["binary", "threshold"]
 #: The action kinds, in the order the command line lists them.
@@ -42,6 +43,10 @@ def error_norm(sim: Simulator) -> np.ndarray:
     if cached is not None:
         return cached()
     return np.linalg.norm(sim.sampling_error(), axis=-1)
+
+
+#: The action range ``R`` allowed (the multiplier ``R^a`` spans ``[1/R, R]``).
+MIN_ACTION_RANGE, MAX_ACTION_RANGE = 1.01, 1e6
 
 
 @dataclass(frozen=True)
@@ -106,8 +111,11 @@ class Action:
     def __post_init__(self) -> None:
         if self.kind not in ACTION_KINDS:
             raise ValueError(f"action kind must be one of {ACTION_KINDS}, got {short(self.kind)}")
-        object.__setattr__(self, "range", real(self.range, "action range", minimum=1.0,
-                                               open_min=True))
+        # R^a spans [1/R, R]: below 1.01 the action moves the threshold by under 1 %, which
+        # is no action; above 1e6 the threshold leaves any scale the rule was tuned at
+        object.__setattr__(self, "range", real(self.range, "action range",
+                                               minimum=MIN_ACTION_RANGE,
+                                               maximum=MAX_ACTION_RANGE))
         if self.kind == "threshold" and not isinstance(self.base, ThresholdRule):
             raise ValueError("a threshold action needs a base rule (a ThresholdRule, e.g. "
                              "baselines.Predictive(delta).rule()), got "

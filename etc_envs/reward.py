@@ -69,7 +69,7 @@ def check_price(price: float) -> float:
         TypeError: ``price`` is not a real number.
         ValueError: ``price`` is negative, not finite or above :data:`MAX_PRICE`.
     """
-    return real(price, "price", minimum=0.0, maximum=MAX_PRICE)
+    return real(price, "price", minimum=0.0, maximum=MAX_PRICE) + 0.0   # -0.0 is 0.0
 
 
 @dataclass(frozen=True)

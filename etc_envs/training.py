@@ -292,9 +292,13 @@ class Config:
             if rule is None:
                 raise ValueError("--base must be predictive, mixed, best or a predictive / "
                                  f"mixed SPEC (a rule with a threshold), got {self.base!r}")
-        if not (math.isfinite(self.action_range) and self.action_range > 1):
-            raise ValueError(f"--action-range must be a finite number > 1, "
-                             f"got {self.action_range}")
+        from etc_envs.actions import MAX_ACTION_RANGE, MIN_ACTION_RANGE
+
+        if not (math.isfinite(self.action_range)
+                and MIN_ACTION_RANGE <= self.action_range <= MAX_ACTION_RANGE):
+            raise ValueError(f"--action-range must be a number in [{MIN_ACTION_RANGE:g}, "
+                             f"{MAX_ACTION_RANGE:g}] (R^a spans [1/R, R]; below 1.01 the "
+                             f"action has no effect), got {self.action_range!r}")
         if not (math.isfinite(self.action_std) and self.action_std > 0):
             raise ValueError(f"--action-std must be positive and finite, got {self.action_std}")
         if self.distribution not in (None, "random-dag"):

@@ -389,6 +389,8 @@ BAD_TRAIN = [
                                                         "paper-sim-all"],
     ["--distribution", "x"], ["--reward", "x"], ["--objective", "x"], ["--warm-start", "nope"],
     ["--warm-start", "missing.zip"], ["--teams", "x"], ["--gamma", "x"], ["--bogus"],
+    ["--action", "threshold", "--action-range", "1.0000000000000002"],
+    ["--action", "threshold", "--action-range", "1e7"], ["--lambdas", "0", "-0"],
 ]
 
 
