@@ -21,6 +21,7 @@ import os
 import pickle
 import re
 import zipfile
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -220,7 +221,25 @@ def read_policy_zip(path: str | Path) -> bytes:
     if total > MAX_UNZIPPED_BYTES:
         raise ValueError(f"{path}: the zip expands to {total / 2**20:.0f} MiB, more than the "
                          f"{MAX_UNZIPPED_BYTES // 2**20} MiB a policy zip may hold")
+    encrypted = [info.filename for info in members if info.flag_bits & 0x1]
+    if encrypted:
+        raise ValueError(f"{path}: zip member {encrypted[0][:60]!r} is encrypted; an SB3 model "
+                         "is not")
+    try:   # every member inflates with a method Python knows and its CRC matches
+        with zipfile.ZipFile(io.BytesIO(raw)) as archive:
+            bad = archive.testzip()
+    except _ZIP_ERRORS as exc:
+        raise ValueError(f"{path}: a zip member cannot be read ({type(exc).__name__}: {exc}); "
+                         "the file is damaged or not an SB3 model") from None
+    if bad is not None:
+        raise ValueError(f"{path}: zip member {bad[:60]!r} is damaged (its CRC does not match)")
     return raw
+
+
+#: What reading a member of a damaged or foreign zip may raise (an unknown compression
+#: method is NotImplementedError, an encrypted member RuntimeError, bad deflate data zlib.error).
+_ZIP_ERRORS = (zipfile.BadZipFile, zipfile.LargeZipFile, EOFError, OSError, NotImplementedError,
+               RuntimeError, zlib.error)
 
 
 def _read_data(raw: bytes, where: str) -> tuple[list[str], dict[str, Any]]:
@@ -231,7 +250,7 @@ def _read_data(raw: bytes, where: str) -> tuple[list[str], dict[str, Any]]:
             if "data" not in names:
                 raise ValueError(f"{where}: not an SB3 model (the zip has no 'data' entry)")
             text = archive.read("data")
-    except (zipfile.BadZipFile, zipfile.LargeZipFile, EOFError, OSError) as exc:
+    except _ZIP_ERRORS as exc:
         raise ValueError(f"{where}: not a readable zip archive ({exc}); the file is damaged "
                          "or not an SB3 model") from None
     return names, _json_object(text, f"{where}: the model's 'data' entry")
@@ -241,8 +260,10 @@ def _json_object(text: bytes, what: str) -> dict[str, Any]:
     """``text`` parsed as a JSON object; ``ValueError`` starting with ``what`` otherwise."""
     try:
         value = json.loads(text)
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ValueError(f"{what} is not JSON ({exc})") from None
+    except RecursionError:
+        raise ValueError(f"{what} is nested too deeply to be an SB3 model's") from None
+    except ValueError as exc:   # JSONDecodeError, bad UTF-8, an integer of 5,000 digits
+        raise ValueError(f"{what} is not JSON an SB3 model writes ({str(exc)[:120]})") from None
     if not isinstance(value, dict):
         raise ValueError(f"{what} is not a JSON object")
     return value
@@ -283,7 +304,7 @@ def _policy_kwargs(entry: object, where: str) -> dict[str, Any]:
     kwargs: dict[str, Any] = {}
     for key, value in items.items():
         if key in ("activation_fn", "optimizer_class", "features_extractor_class"):
-            if value not in classes:
+            if not isinstance(value, str) or value not in classes:
                 raise _Unsafe(f"{where}: policy_kwargs {key} is {value!r}, not a class this "
                               "loader knows")
             kwargs[key] = classes[value]
@@ -487,7 +508,7 @@ def _meta(raw: bytes, path: Path) -> dict[str, Any]:
             if POLICY_META not in archive.namelist():
                 return {}
             text = archive.read(POLICY_META)
-    except (zipfile.BadZipFile, OSError) as exc:
+    except _ZIP_ERRORS as exc:
         raise ValueError(f"{path}: not a readable zip archive ({exc})") from None
     meta = _json_object(text, f"{path}: {POLICY_META}")
     if meta.get("action", "binary") not in ("binary", "threshold"):

@@ -29,8 +29,8 @@ from etc_envs.checks import real, short
 if TYPE_CHECKING:
     from etc_envs.sim.core import Simulator
 
-__all__ = ["ACTION_KINDS", "ActionKind", "ThresholdRule", "Action", "error_norm", "MIN_ACTION_RANGE",
-           "MAX_ACTION_RANGE"]
+__all__ = ["ACTION_KINDS", "ActionKind", "ThresholdRule", "Action", "error_norm",
+           "MIN_ACTION_RANGE", "MAX_ACTION_RANGE"]
 
 ActionKind = Literal["binary", "threshold"]
 #: The action kinds, in the order the command line lists them.

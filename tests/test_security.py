@@ -559,3 +559,56 @@ def test_a_learned_policy_acts_exactly_as_sb3_predicts(zips, kind):
     assert np.array_equal(got, want) and got.dtype == want.dtype
     assert len(np.unique(got)) > 1   # the actions vary: a constant would prove nothing
     assert bool(policy._layers) == (kind in ("ppo", "a2c", "shipped"))   # DQN: predict()
+
+
+def _members(src: Path) -> dict[str, bytes]:
+    with zipfile.ZipFile(src) as archive:
+        return {name: archive.read(name) for name in archive.namelist()}
+
+
+def _hostile_zip(kind: str, dst: Path) -> Path:
+    """The shipped policy made hostile in one way (each was an internal error)."""
+    members = _members(PRETRAINED)
+    data = json.loads(members["data"])
+    if kind == "deep-json":
+        members["data"] = b'{"a": ' + b"[" * 100_000 + b"]" * 100_000 + b"}"
+    elif kind == "huge-int":
+        members["data"] = b'{"a": ' + b"9" * 5000 + b"}"
+    elif kind in ("dict-activation", "list-activation"):
+        pk = data.get("policy_kwargs") or {}
+        pk = dict(pk) if isinstance(pk, dict) else {}
+        pk["activation_fn"] = {"x": 1} if kind == "dict-activation" else [1, 2]
+        data["policy_kwargs"] = pk
+        members["data"] = json.dumps(data).encode()
+    with zipfile.ZipFile(dst, "w", zipfile.ZIP_DEFLATED) as archive:
+        for name, blob in members.items():
+            archive.writestr(name, blob)
+    raw = bytearray(dst.read_bytes())
+    if kind in ("unknown-compression", "encrypted"):
+        # patch the central directory entry of "data": method 99 (unknown) or flag bit 0
+        pos = 0
+        while (pos := raw.find(b"PK\x01\x02", pos)) != -1:
+            name_len = int.from_bytes(raw[pos + 28:pos + 30], "little")
+            if raw[pos + 46:pos + 46 + name_len] == b"data":
+                if kind == "encrypted":
+                    raw[pos + 8] |= 0x1
+                else:
+                    raw[pos + 10:pos + 12] = (99).to_bytes(2, "little")
+            pos += 4
+        dst.write_bytes(bytes(raw))
+    return dst
+
+
+@pytest.mark.parametrize("kind", ["deep-json", "huge-int", "dict-activation", "list-activation",
+                                  "unknown-compression", "encrypted"])
+def test_a_hostile_policy_zip_is_one_line_exit_2(kind, tmp_path, capsys):
+    path = _hostile_zip(kind, tmp_path / f"{kind}.zip")
+    from etc_envs.cli import main
+
+    rc = main(["evaluate", "--scenario", "paper-sim-all", "--policy", str(path),
+               "--episodes", "1", "--horizon", "0.05", "--json"])
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    assert "internal error" not in err and "Traceback" not in err and len(err.splitlines()) == 1
+    with pytest.raises(ValueError):
+        parse_policy(str(path))
