@@ -41,6 +41,11 @@ def check_output_dir(path: object, flag: str, *, must_exist: bool = False) -> Pa
     if not isinstance(path, str) or not path.strip():
         raise ValueError(f"{flag} must be a folder path, got {path!r}")
     target = Path(path).absolute()
+    limit = _name_max(target)
+    long = next((part for part in target.parts if len(os.fsencode(part)) > limit), None)
+    if long is not None:
+        raise ValueError(f"{flag}: the folder name {long[:40]!r}… has {len(long)} characters; "
+                         f"this file system takes at most {limit}")
     if target.exists():
         if not target.is_dir():
             raise ValueError(f"{flag} {path} is not a directory")
@@ -53,6 +58,22 @@ def check_output_dir(path: object, flag: str, *, must_exist: bool = False) -> Pa
     if not os.access(target, os.W_OK | os.X_OK):
         raise ValueError(f"{flag} {path}: {target} is not writable")
     return Path(path)
+
+
+def _name_max(path: Path) -> int:
+    """The longest file name (bytes) the file system of ``path``'s nearest ancestor takes."""
+    here = next((p for p in path.parents if _exists(p)), Path("/"))
+    try:
+        return int(os.pathconf(here, "PC_NAME_MAX"))
+    except (OSError, ValueError, AttributeError):
+        return 255
+
+
+def _exists(path: Path) -> bool:
+    try:
+        return path.exists()
+    except OSError:   # a name too long for the file system, say
+        return False
 
 
 def _sanitise_json(obj: Any) -> Any:

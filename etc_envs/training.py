@@ -1071,8 +1071,10 @@ def resume_config(cli: Config, given: set[str]) -> Config:
                          + ", ".join("--" + c.replace("_", "-") for c in changed))
     try:
         old = json.loads(saved.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ValueError(f"--resume: {saved} is not readable JSON ({exc})") from None
+    except RecursionError:
+        raise ValueError(f"--resume: {saved} is nested too deeply to be a run's config") from None
+    except (OSError, ValueError) as exc:   # bad UTF-8, bad JSON, a 5,000-digit integer
+        raise ValueError(f"--resume: {saved} is not readable JSON ({str(exc)[:120]})") from None
     if not isinstance(old, dict):
         raise ValueError(f"--resume: {saved} is not a JSON object")
     names = {f.name for f in dataclasses.fields(Config)}

@@ -391,6 +391,7 @@ BAD_TRAIN = [
     ["--warm-start", "missing.zip"], ["--teams", "x"], ["--gamma", "x"], ["--bogus"],
     ["--action", "threshold", "--action-range", "1.0000000000000002"],
     ["--action", "threshold", "--action-range", "1e7"], ["--lambdas", "0", "-0"],
+    ["--exp-name", "x" * 300],
 ]
 
 
@@ -612,3 +613,17 @@ def test_a_hostile_policy_zip_is_one_line_exit_2(kind, tmp_path, capsys):
     assert "internal error" not in err and "Traceback" not in err and len(err.splitlines()) == 1
     with pytest.raises(ValueError):
         parse_policy(str(path))
+
+
+def test_a_long_out_folder_and_a_deeply_nested_resume_config_are_one_line(tmp_path, capsys):
+    assert train.main(["--out", str(tmp_path / ("x" * 300)), "--smoke"]) == 2
+    assert "has 300 characters" in capsys.readouterr().err
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text("[" * 100_000 + "]" * 100_000)
+    assert train.main(["--resume", str(run)]) == 2
+    err = capsys.readouterr().err
+    assert "nested too deeply" in err and "Traceback" not in err
+    (run / "config.json").write_text('{"seed": ' + "9" * 5000 + "}")
+    assert train.main(["--resume", str(run)]) == 2
+    assert "not readable JSON" in capsys.readouterr().err
