@@ -70,6 +70,7 @@ def test_mp4_without_ffmpeg_is_value_error(tmp_path: Path,
     ["plot", "paper", "--out", "FILE", "--horizon-scale", "0.1"],  # out is a file
     ["plot", "paper", "--out", "DIR", "--horizon-scale", "-1"],
     ["plot", "paper", "--out", "DIR", "--horizon-scale", "nan"],
+    ["plot", "paper", "--out", "DIR", "--horizon-scale", "1e-9"],   # a one-step episode
     ["plot", "paper", "--out", "DIR", "--seed", "x"],
     ["plot", "paper"],
     ["plot"],
@@ -85,6 +86,7 @@ def test_plot_errors_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str],
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("etc-envs: error: ")
     assert not list(tmp_path.glob("d/*.png"))
+    assert not (tmp_path / "d").exists() or not list((tmp_path / "d").iterdir())
 
 
 def test_simulate_animation_runs_the_reported_episode_once(tmp_path, monkeypatch, capsys):

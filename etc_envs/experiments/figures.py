@@ -60,11 +60,20 @@ _PANEL_TITLES = {
 Policy = Callable[[Any], np.ndarray]
 
 
+#: The fewest steps a paper figure's episode may have (a shorter one shows nothing).
+MIN_FIGURE_STEPS = 10
+
+
 def _scaled(name: str, horizon_scale: float) -> Scenario:
     """The paper scenario ``name`` with its horizon multiplied by ``horizon_scale``."""
     scenario = make_scenario(name)
     if horizon_scale != 1.0:
-        horizon = max(scenario.horizon * horizon_scale, scenario.dt)
+        horizon = scenario.horizon * horizon_scale
+        if horizon < MIN_FIGURE_STEPS * scenario.dt:
+            least = MIN_FIGURE_STEPS * scenario.dt / scenario.horizon
+            raise ValueError(f"horizon scale {horizon_scale:g} gives {name} {horizon:.3g} s, "
+                             f"fewer than {MIN_FIGURE_STEPS} steps of dt = {scenario.dt:g} s; "
+                             f"take at least {least:.3g}")
         scenario = scenario.with_horizon(horizon)
     return scenario
 
