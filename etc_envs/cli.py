@@ -159,6 +159,9 @@ def _int_at_least(minimum: int, noun: str = "an integer",
     return parse
 
 
+#: ``evaluate --episodes`` from which the command says, before starting, that it takes long.
+LONG_EVALUATION = 100_000
+
 _positive_int = _int_at_least(1)
 
 
@@ -614,6 +617,11 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
     scenario = _with_links(_scenario(args), args)
     policy, scenario = _bound(_policy(args.policy, args.trust_policy_file), scenario, args)
+    if args.episodes >= LONG_EVALUATION and not args.progress:
+        # about 0.5 ms per episode to set up (its generators) before any step: say so
+        print(f"etc-envs: evaluating {args.episodes:,} episodes of {scenario.params.num_steps:,} "
+              f"steps at once: a while (about {args.episodes * 5e-4:.0f} s before the first "
+              "step here); --progress shows a bar", file=sys.stderr, flush=True)
     result = evaluate(scenario, policy, episodes=args.episodes, seed=args.seed,
                       price=args.price, safety_threshold=args.safety_threshold,
                       progress=args.progress)

@@ -453,3 +453,18 @@ def test_absurd_settings_are_refused_not_accepted_silently(argv, message, tmp_pa
     assert main(argv) == 2
     assert message in capsys.readouterr().err
     assert not list(tmp_path.iterdir())   # nothing left behind
+
+
+def test_a_long_evaluation_says_so_before_it_starts(monkeypatch, capsys):
+    import etc_envs.experiments.metrics as metrics
+
+    seen = {}
+    monkeypatch.setattr(metrics, "evaluate", lambda *a, **kw: seen.update(kw) or {"policy": "x"})
+    assert main(["evaluate", "--scenario", "paper-sim-all", "--policy", "etc",
+                 "--episodes", "1000000", "--horizon", "0.005", "--json"]) == 0
+    err = capsys.readouterr().err
+    assert "evaluating 1,000,000 episodes of 1 steps at once" in err and "--progress" in err
+    assert seen["episodes"] == 1_000_000
+    assert main(["evaluate", "--scenario", "paper-sim-all", "--policy", "etc",
+                 "--episodes", "10", "--horizon", "0.005", "--json"]) == 0
+    assert capsys.readouterr().err == ""
