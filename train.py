@@ -9,7 +9,7 @@ trigger and the other rule families, each tuned, and writes ``runs/<run-name>/``
 typed dataclass, ``tyro``).
 
 Examples:
-    python train.py                                  # default: ~25 min on an idle 2-core machine
+    python train.py                                  # default: ~9 min on an idle 2-core machine
     python train.py --smoke --out /tmp/runs           # a smoke run, about a minute
     python train.py --action binary --hold first-order   # broadcast decisions, not thresholds
     python train.py --lambdas 0.003 0.01 0.03         # a sweep of the communication price
@@ -25,7 +25,18 @@ locks its folder, and one with nothing left to train is left as it is.
 
 from __future__ import annotations
 
-from etc_envs.main_job import EVAL_SEED, Config, main, parse_args
+import signal
+import sys
+
+if __name__ == "__main__" and signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    # started with SIGINT ignored (a background job of a script): Ctrl-C stops it anyway,
+    # during the imports too (etc_envs.runs.interruptible does the same for every command)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+try:
+    from etc_envs.main_job import EVAL_SEED, Config, main, parse_args
+except KeyboardInterrupt:
+    print("train.py: interrupted", file=sys.stderr)
+    raise SystemExit(130) from None
 
 __all__ = ["Config", "EVAL_SEED", "main", "parse_args"]
 

@@ -929,6 +929,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         ``train`` and ``sweep`` return what :func:`etc_envs.main_job.main` and
         :func:`etc_envs.sweep.main` return.
     """
+    from etc_envs.runs import interruptible
+
+    interruptible()
     args_list = sys.argv[1:] if argv is None else list(argv)
     if args_list and args_list[0] in ("train", "sweep"):
         if args_list[0] == "train":

@@ -24,6 +24,7 @@ from pathlib import Path
 from etc_envs.runs import (
     ResumePoint,
     find_resume_point,
+    interruptible,
     lock_run_dir,
     unique_run_dir,
     write_json,
@@ -83,6 +84,7 @@ def main(argv: list[str] | None = None, prog: str = "train.py") -> int:
         argv: the arguments (``None``: ``sys.argv[1:]``).
         prog: the program name in messages (``train.py``, or ``etc-envs train``).
     """
+    interruptible()
     try:
         return _main(argv, prog)
     except KeyboardInterrupt:

@@ -13,19 +13,35 @@ import json
 import math
 import os
 import re
+import signal
 import sys
+import threading
 import zipfile
 from pathlib import Path
 from typing import IO, Any, NamedTuple
 
 import numpy as np
 
-__all__ = ["check_output_dir", "write_atomic", "write_json", "save_model_atomic",
+__all__ = ["interruptible", "check_output_dir", "write_atomic", "write_json", "save_model_atomic",
            "unique_run_dir", "lock_run_dir", "ResumePoint", "read_checkpoint",
            "find_resume_point", "AtomicCheckpoint", "rollout_progress_bar"]
 
 #: The lock file a running ``train.py`` holds in its run folder (:func:`lock_run_dir`).
 LOCK_NAME = ".lock"
+
+
+def interruptible() -> None:
+    """Make SIGINT (Ctrl-C, ``kill -INT``) interrupt this process, even if it started ignored.
+
+    A shell without job control starts a background command (``train.py &`` in a script)
+    with SIGINT ignored, and Python then never raises ``KeyboardInterrupt``: a run told to
+    stop went on to the end. The commands call this first, so SIGINT is always one line
+    ``PROG: interrupted`` and exit 130. Only the main thread may set handlers; elsewhere this
+    does nothing.
+    """
+    if (threading.current_thread() is threading.main_thread()
+            and signal.getsignal(signal.SIGINT) is signal.SIG_IGN):
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def check_output_dir(path: object, flag: str, *, must_exist: bool = False) -> Path:

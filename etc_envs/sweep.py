@@ -358,6 +358,9 @@ def main(argv: list[str] | None = None, prog: str = "sweep.py") -> int:
         0 on success, 1 when a trial failed (the report holds the others), 2 on a bad
         input or without Ray, 130 after Ctrl-C.
     """
+    from etc_envs.runs import interruptible
+
+    interruptible()
     try:
         return _main(argv, prog)
     except KeyboardInterrupt:

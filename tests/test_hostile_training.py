@@ -282,6 +282,26 @@ def test_ctrl_c_in_train_is_one_line_and_exit_130(tmp_path):
     assert not [p for p in run.rglob("*") if p.name.endswith(".tmp")]
 
 
+@pytest.mark.parametrize("after", [0.3, 2.5])   # in the imports, then in the input checks
+def test_ctrl_c_stops_train_even_when_started_with_sigint_ignored(tmp_path, after):
+    # what a shell without job control does to a background job (`train.py &` in a script):
+    # Python then never raised KeyboardInterrupt, and the run went on to the end
+    proc = subprocess.Popen([sys.executable, str(ROOT / "train.py"), "--smoke", "--out",
+                             str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, cwd=tmp_path,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    try:
+        time.sleep(after)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 130, err
+    assert err.strip().splitlines()[-1] == "train.py: interrupted", err
+
+
 def test_ctrl_c_in_sweep_is_one_line_and_exit_130(tmp_path, capsys, monkeypatch):
     pytest.importorskip("ray")
     import ray
