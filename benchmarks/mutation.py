@@ -160,6 +160,9 @@ EQUIVALENT: dict[str, str] = {
         "integers(n) is integers(0, n): the same draws from the same stream",
     "etc_envs.experiments.stats.x_paired_resamples__mutmut_8":
         "integers(n) is integers(0, n): the same draws from the same stream",
+    "etc_envs.experiments.stats.x_bootstrap_ci__mutmut_1[23]":
+        "the constant-sample shortcut skipped: scipy's percentile bootstrap of a constant "
+        "sample is (v, v) too (2,000 resamples later, with a DegenerateDataWarning)",
     "etc_envs.experiments.stats.x_bootstrap_ci__mutmut_14":
         "x == x[1] for x == x[0]: with two or more values both say 'all equal'",
     "etc_envs.experiments.stats.x_bootstrap_ci__mutmut_1[68]":
