@@ -617,7 +617,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
     scenario = _with_links(_scenario(args), args)
     policy, scenario = _bound(_policy(args.policy, args.trust_policy_file), scenario, args)
-    if args.episodes >= LONG_EVALUATION and not args.progress:
+    if args.episodes >= LONG_EVALUATION and not args.progress and _fits(scenario, args.episodes):
         # about 0.5 ms per episode to set up (its generators) before any step: say so
         print(f"etc-envs: evaluating {args.episodes:,} episodes of {scenario.params.num_steps:,} "
               f"steps at once: a while (about {args.episodes * 5e-4:.0f} s before the first "
@@ -630,6 +630,15 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     else:
         _print_table(f"evaluate {result['policy']} on {scenario.name}", _clean(result))
     return 0
+
+
+def _fits(scenario: Scenario, episodes: int) -> bool:
+    """Whether ``episodes`` of ``scenario`` fit in this machine's memory (else evaluate says)."""
+    from etc_envs.checks import machine_memory
+    from etc_envs.experiments.metrics import rollout_bytes
+
+    have = machine_memory()
+    return have is None or rollout_bytes(scenario, episodes) <= have
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:

@@ -30,12 +30,17 @@ def _diverging():
     """Scenarios the issue found to crash or go NaN silently."""
     return {
         "weights-1000": make_scenario("paper-sim-all", topology=HEAVY, horizon=2.0),
-        "max-speed-1e200": make_scenario("random-dag", max_speed=1e200, horizon=2.0),
         "noise-1e300": make_scenario("paper-sim-all", horizon=1.0).with_robot(
             control_period=0.005, position_noise=1e300),
         "randomized-weights-1e12": make_scenario(
             "random-dag", n=6, horizon=2.0, randomize={"weights": (1e11, 1e12)}),
     }
+
+
+def test_a_speed_that_would_overflow_is_refused_not_run():
+    # max_speed=1e200 used to run to NaN (it was one of the diverging cases below)
+    with pytest.raises(ValueError, match=r"max_speed must be finite and in \(0, 1e\+06\]"):
+        make_scenario("random-dag", max_speed=1e200, horizon=2.0)
 
 
 @pytest.mark.parametrize("name", list(_diverging()))
