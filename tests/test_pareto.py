@@ -311,7 +311,7 @@ def test_run_benchmark_end_to_end(tmp_path):
     for c, k in zip(clair, causal, strict=True):
         assert k["same_as_clairvoyant"] and not c["same_as_clairvoyant"]
         base = ":" + c["base"]["spec"]
-        assert k["spec"] == c["spec"].removesuffix(base) + ",futures=2" + base
+        assert k["spec"] == c["spec"].removesuffix(base) + ",futures=1" + base
         assert k["events_ratio"] == c["events_ratio"]
     assert "limits: events ratio to best" in text and "| limit | λ | base |" in text
     assert "causal: = clairvoyant" in text

@@ -102,7 +102,14 @@ def test_the_package_ships_a_table_for_every_registered_scenario():
             assert {q for p in record.points for q in p["best_for"]} <= set(DEFAULT_PRICES)
 
 
-@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
+#: Spot-checked in the fast tier (one scenario that draws nothing after its reset, one that
+#: does); every other shipped table in the system tier, which CI runs too.
+FAST_SPOT_CHECKS = ("paper-sim-all", "noisy-team")
+
+
+@pytest.mark.parametrize("path", [
+    pytest.param(p, id=p.stem, marks=() if p.stem in FAST_SPOT_CHECKS else pytest.mark.system)
+    for p in SHIPPED])
 def test_every_shipped_table_passes_its_spot_check(path):
     # the J_λ-best points of every family, evaluated again now: the code still simulates
     # what the table was tuned on

@@ -90,7 +90,7 @@ def run_benchmark(scenarios: Sequence[Scenario], out_dir: str | Path, *,
         tune_seed: seed of the tuning episodes.
         eval_seed: seed of the held-out episodes.
         quick: short grids, two refinement rounds, and a small limit (2 episodes of at
-            most 1 s, H at most 0.05 s, at most 2 sampled futures).
+            most 1 s, H at most 0.05 s, at most 1 sampled future).
         safety_threshold: the cap applied to the policies (not to the families).
         title: report title.
         notes: lines under the title.
@@ -126,7 +126,7 @@ def run_benchmark(scenarios: Sequence[Scenario], out_dir: str | Path, *,
                                 *(p["price"] for p in extra_points if p.get("price"))}))
     if quick:   # smoke tests: the limit on 2 episodes of at most 1 s, H at most 0.05 s
         limit_episodes, limit_horizon = min(limit_episodes, 2), min(limit_horizon, 1.0)
-        limit_lookahead, limit_futures = min(limit_lookahead, 0.05), min(limit_futures, 2)
+        limit_lookahead, limit_futures = min(limit_lookahead, 0.05), min(limit_futures, 1)
     tune_kw = {"tune_episodes": tune_episodes, "eval_episodes": eval_episodes,
                "tune_seed": tune_seed, "eval_seed": eval_seed, "prices": tune_prices,
                "quick": quick, "tables": None if tables is None else tuple(tables)}
