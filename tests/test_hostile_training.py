@@ -258,24 +258,32 @@ def test_warm_start_of_non_finite_weights_is_one_line(finished_run, tmp_path, ca
 
 
 # ------------------------------------------------------------------ 4. Ctrl-C
-def test_ctrl_c_in_train_is_one_line_and_exit_130(tmp_path):
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+def _interrupt_train(tmp_path, wait, **popen):
+    """Start ``train.py --smoke``, ``wait(proc)``, send SIGINT: ``(returncode, stderr)``."""
     proc = subprocess.Popen([sys.executable, str(ROOT / "train.py"), "--smoke", "--out",
                              str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, env=env, cwd=tmp_path)
+                            text=True, cwd=tmp_path, **popen)
     try:
-        assert proc.stdout is not None
-        for line in proc.stdout:   # training starts right after the run directory is made
-            if line.startswith("run directory:"):
-                break
-        time.sleep(1.0)
+        wait(proc)
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.communicate()
-    assert proc.returncode == 130, err
+    return proc.returncode, err
+
+
+def test_ctrl_c_in_train_is_one_line_and_exit_130(tmp_path):
+    def in_training(proc):
+        for line in proc.stdout:   # training starts right after the run directory is made
+            if line.startswith("run directory:"):
+                break
+        time.sleep(1.0)
+
+    rc, err = _interrupt_train(tmp_path, in_training,
+                               env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    assert rc == 130, err
     assert err.strip().splitlines() == ["train.py: interrupted"], err
     (run,) = tmp_path.iterdir()   # a resumable folder of whole files: no temporary ones
     assert (run / "config.json").is_file()
@@ -286,19 +294,9 @@ def test_ctrl_c_in_train_is_one_line_and_exit_130(tmp_path):
 def test_ctrl_c_stops_train_even_when_started_with_sigint_ignored(tmp_path, after):
     # what a shell without job control does to a background job (`train.py &` in a script):
     # Python then never raised KeyboardInterrupt, and the run went on to the end
-    proc = subprocess.Popen([sys.executable, str(ROOT / "train.py"), "--smoke", "--out",
-                             str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, cwd=tmp_path,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
-    try:
-        time.sleep(after)
-        proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
-    assert proc.returncode == 130, err
+    rc, err = _interrupt_train(tmp_path, lambda proc: time.sleep(after),
+                               preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    assert rc == 130, err
     assert err.strip().splitlines()[-1] == "train.py: interrupted", err
 
 
