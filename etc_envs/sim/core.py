@@ -51,6 +51,7 @@ import hashlib
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -242,7 +243,6 @@ class Simulator:
                       else None)
         #: the numba kernels run the step (:mod:`etc_envs.sim.fast`; numpy is the reference)
         self.fast = fast.covers(self)
-        self.identity = _identity(self, reference)
         self._make_views()
         self.reset()
 
@@ -265,6 +265,15 @@ class Simulator:
                    doc="The simulator's generator (resets, noise, losses, random triggers).")
     disturbance_rng = property(lambda self: self._gens.disturbance,
                                doc="The motion-disturbance generator (spawned from ``rng``).")
+    @cached_property
+    def identity(self) -> dict[str, str]:
+        """What a snapshot of this simulator may be restored into (one string per aspect).
+
+        Derived from the settings when first needed (a snapshot or a restore), not at
+        construction: most simulators are never snapshot.
+        """
+        return _identity(self, self.reference)
+
     reference = property(lambda self: self._leader.reference,
                          doc="The leader trajectory.")
 
