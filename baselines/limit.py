@@ -152,8 +152,11 @@ class Lookahead:
 
         ``(n+2)·H/dt`` rollout steps per step, per sampled future, over the episode's steps.
         """
-        steps = max(1, round(self.horizon / sim.dt))
-        return (sim.n + 2) * steps * max(1, self.futures) * int(sim.num_steps)
+        return (sim.n + 2) * self._steps(sim) * max(1, self.futures) * int(sim.num_steps)
+
+    def _steps(self, sim: Simulator) -> int:
+        """The window's checks: ``H / dt``, at least one."""
+        return max(1, round(self.horizon / sim.dt))
 
     def reset(self, sim: Simulator) -> None:
         """Reset the base rule (``reset(sim)`` when it has one) and the error records.
@@ -189,7 +192,7 @@ class Lookahead:
                              "the simulator with twin=True (evaluate does)")
         if self._sends is None or self._sends.shape != (sim.num_envs, sim.n + 1):
             self.reset(sim)
-        steps = max(1, round(self.horizon / sim.dt))
+        steps = self._steps(sim)
         err = np.array(sim.sampling_error_norm())
         decided = np.array(self.base(sim), dtype=bool)
         # the error at which each agent broadcasts, on average so far (the terminal cost's
