@@ -386,6 +386,10 @@ def build_parser() -> argparse.ArgumentParser:
     p_rob.add_argument("--seed", type=_seed, default=0, metavar="S", help="seed (default: 0)")
     p_rob.add_argument("--horizon", type=_positive_float, default=None, metavar="S",
                        help="episode length in seconds (default: each scenario's)")
+    p_rob.add_argument("--base", default=None, metavar="SPEC",
+                       help="base rule of the learned threshold policy on every scenario (e.g. "
+                            "predictive:0.002; default: the zip's rule for each scenario, and "
+                            "its cells are left out where it holds none)")
     p_rob.add_argument("--progress", action="store_true", help="show a progress bar")
     p_rob.add_argument("--json", action="store_true", help="print one JSON object")
     trust_arg(p_rob)
@@ -704,20 +708,33 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 
 
 def _cmd_robustness(args: argparse.Namespace) -> int:
-    from etc_envs.experiments.robustness import default_policies, robustness_rows, write_robustness
+    from etc_envs.experiments.robustness import (
+        default_policies,
+        missing_bases,
+        robustness_rows,
+        write_robustness,
+    )
 
     _check_dir(args.out, "the robustness report")
     names = args.scenario or ["paper-sim-all", "paper-sim-partial", "paper-experiment"]
     _check_names(names)
     for name in names:  # the horizon limit, before any simulation
         make_scenario(name, horizon=args.horizon)
-    rows = robustness_rows(names, default_policies(), episodes=args.episodes, seed=args.seed,
+    policies = default_policies()
+    skipped = missing_bases(names, policies, base=args.base,
+                            trust_policy_file=args.trust_policy_file)
+    for name, label in skipped:
+        print(f"etc-envs: note: {label} holds no base rule for {name}; its cells are left out "
+              "(give one with --base SPEC)", file=sys.stderr)
+    rows = robustness_rows(names, policies, episodes=args.episodes, seed=args.seed,
                            horizon=args.horizon, progress=args.progress,
-                           trust_policy_file=args.trust_policy_file)
+                           trust_policy_file=args.trust_policy_file, base=args.base,
+                           skip=skipped)
     with _staged(Path(args.out), "the robustness report") as tmp:
-        path = _moved(write_robustness(rows, tmp), tmp, Path(args.out))
+        path = _moved(write_robustness(rows, tmp, skipped), tmp, Path(args.out))
     if args.json:
-        print(_dumps({"report": str(path), "rows": rows}))
+        print(_dumps({"report": str(path), "rows": rows,
+                      "skipped": [{"scenario": s, "policy": p} for s, p in skipped]}))
     else:
         print(path.read_text())
     return 0

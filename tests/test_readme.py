@@ -34,6 +34,7 @@ PYTHON_BUDGETS = {
 CLI_BUDGETS = {
     "benchmark": ["--quick", "--episodes", "2", "--tune-episodes", "1", "--horizon", "1",
                   "--family", "etc"],
+    "robustness": ["--episodes", "1", "--horizon", "0.3"],
 }
 TIMEOUT = 300
 
