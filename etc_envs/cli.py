@@ -69,6 +69,7 @@ import json
 import math
 import os
 import sys
+import unicodedata
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from types import CodeType
@@ -108,9 +109,23 @@ def _q(text: str) -> str:
     return f"{text[:_MAX_ECHO - 20]!r}...({len(text):,} characters)"
 
 
+def _printable(text: str) -> str:
+    r"""``text`` with control and format characters written as escapes (``\x1b``, ``\u202e``).
+
+    A user's string (a topology's name, a file's path) printed raw could move the cursor,
+    retitle the terminal or reverse the text after it (ESC, OSC, bidi overrides).
+    """
+    return "".join(c.encode("unicode_escape").decode("ascii")
+                   if unicodedata.category(c)[0] == "C" and c not in "\n\t" else c
+                   for c in text)
+
+
 def _shorten(message: str, limit: int = MAX_MESSAGE) -> str:
-    """One line, at most about ``limit`` characters: the start and end around what is cut."""
-    message = " ".join(message.split())
+    """One line, at most about ``limit`` characters: the start and end around what is cut.
+
+    Control characters come out as escapes (:func:`_printable`).
+    """
+    message = _printable(" ".join(message.split()))
     if len(message) <= limit:
         return message
     cut = len(message) - (limit - 60)
@@ -499,21 +514,24 @@ def _fmt(value: Any) -> str:
 
 def _print_table(title: str, rows: dict[str, Any]) -> None:
     """Print ``rows`` as a two-column table (``rich`` when installed, else plain text)."""
+    title = _printable(title)
+    cells = {_printable(key): _printable(_fmt(value)) for key, value in rows.items()}
     try:
         from rich.console import Console
+        from rich.markup import escape
         from rich.table import Table
     except ImportError:
-        width = max(len(k) for k in rows)
+        width = max(len(k) for k in cells)
         print(title)
         print("-" * len(title))
-        for key, value in rows.items():
-            print(f"{key:<{width}}  {_fmt(value)}")
+        for key, value in cells.items():
+            print(f"{key:<{width}}  {value}")
         return
-    table = Table(title=title, show_header=False)
+    table = Table(title=escape(title), show_header=False)   # user strings are not markup
     table.add_column("key", style="bold")
     table.add_column("value")
-    for key, value in rows.items():
-        table.add_row(key, _fmt(value))
+    for key, value in cells.items():
+        table.add_row(escape(key), escape(value))
     Console().print(table)
 
 

@@ -599,3 +599,39 @@ def test_evaluate_runs_the_limit(capsys: pytest.CaptureFixture[str]) -> None:
     data = json.loads(capsys.readouterr().out)
     assert rc == 0 and data["policy"] == "lookahead:0.02,price=0.01:predictive:0.005"
     assert data["hold"] == "first_order" and data["floats_per_broadcast"] == 4
+
+
+# ---------------------------------------------------------- user strings printed escaped
+HOSTILE_NAME = "[/] \x1b]0;retitled\x07 [bold]x\u202e"
+
+
+def test_info_prints_a_topology_name_with_markup_and_escapes_as_text(tmp_path, capsys):
+    """Rich markup in a name is text, and ESC/OSC/bidi characters come out as escapes."""
+    topo = json.loads((Path(__file__).parents[1] / "etc_envs" / "data"
+                       / "example_topology.json").read_text())
+    topo["name"] = HOSTILE_NAME
+    path = tmp_path / "t.json"
+    path.write_text(json.dumps(topo))
+    assert main(["info", "--scenario", "paper-sim-all", "--topology", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "\x1b" not in out and "\x07" not in out and "\u202e" not in out
+    assert "[/] \\x1b]0;retitled\\x07 [bold]x\\u202e" in out
+
+
+def test_evaluate_table_title_with_a_markup_path(tmp_path, capsys):
+    folder = tmp_path / "a["
+    folder.mkdir()
+    zip_path = folder / "]b.zip"     # the path reads .../a[/]b.zip
+    zip_path.write_bytes((Path(__file__).parents[1] / "baselines" / "pretrained"
+                          / "ppo_trigger.zip").read_bytes())
+    assert main(["evaluate", "--scenario", "paper-sim-all", "--policy", str(zip_path),
+                 "--episodes", "1", "--horizon", "0.1"]) == 0
+    assert "a[/]b.zip" in capsys.readouterr().out
+
+
+def test_error_line_escapes_control_characters(capsys):
+    assert main(["evaluate", "--scenario", "paper-sim-all", "--policy",
+                 "/nonexistent/\x1b[2J\x1b]0;t\x07.zip"]) == 2
+    err = capsys.readouterr().err
+    assert "\x1b" not in err and "\x07" not in err and "\\x1b[2J" in err
+    assert len(err.strip().splitlines()) == 1
