@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
-from etc_envs.checks import real, short
+from etc_envs.checks import known_fields, real, short
 
 if TYPE_CHECKING:
     from etc_envs.sim.core import Simulator
@@ -49,6 +49,7 @@ def error_norm(sim: Simulator) -> np.ndarray:
 MIN_ACTION_RANGE, MAX_ACTION_RANGE = 1.01, 1e6
 
 
+@known_fields
 @dataclass(frozen=True)
 class ThresholdRule:
     """A send-on-delta rule: followers at ``‖e_i‖ ≥ σ‖z_i‖ + level``, the leader at its own.
@@ -94,6 +95,7 @@ class ThresholdRule:
         return error_norm(sim) >= self.thresholds(sim) * multipliers
 
 
+@known_fields
 @dataclass(frozen=True)
 class Action:
     """The action kind of a task and, for ``"threshold"``, its base rule and range.

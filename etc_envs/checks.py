@@ -8,6 +8,9 @@ show the value (shortened).
 
 from __future__ import annotations
 
+import dataclasses
+import difflib
+import functools
 import math
 import numbers
 import os
@@ -18,9 +21,35 @@ from typing import Any, TypeVar
 import numpy as np
 
 __all__ = ["real", "integer", "probability", "optional", "short", "is_real", "is_integer",
-           "read_regular_file", "machine_memory", "check_memory", "nbytes"]
+           "read_regular_file", "machine_memory", "check_memory", "nbytes", "known_fields"]
 
 T = TypeVar("T")
+C = TypeVar("C", bound=type)
+
+
+def known_fields(cls: C) -> C:
+    """Make a dataclass's constructor name its settings when given one it does not have.
+
+    ``SimParams(bogus=1)`` would raise Python's ``__init__() got an unexpected keyword
+    argument``; decorated (above ``@dataclass``), it raises a ``TypeError`` that names the
+    class, the unknown keyword, the closest setting and every setting it takes. Everything
+    else about ``__init__`` (its signature, its checks) is unchanged.
+    """
+    init = cls.__init__
+    names = [f.name for f in dataclasses.fields(cls) if f.init]
+
+    @functools.wraps(init)
+    def checked(self: Any, *args: Any, **kwargs: Any) -> None:
+        unknown = [key for key in kwargs if key not in names]
+        if unknown:
+            close = difflib.get_close_matches(unknown[0], names, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise TypeError(f"{cls.__name__} has no setting {short(unknown[0], 40)}{hint}; "
+                            f"it takes: {', '.join(names)}")
+        init(self, *args, **kwargs)
+
+    cls.__init__ = checked
+    return cls
 
 
 def is_real(value: Any) -> bool:

@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
-from etc_envs.checks import real
+from etc_envs.checks import known_fields, real
 from etc_envs.sim.core import DIVERGENCE_LIMIT
 
 if TYPE_CHECKING:
@@ -72,6 +72,7 @@ def check_price(price: float) -> float:
     return real(price, "price", minimum=0.0, maximum=MAX_PRICE) + 0.0   # -0.0 is 0.0
 
 
+@known_fields
 @dataclass(frozen=True)
 class Reward:
     """A step's reward: ``−(error/ℓ)·dt − λ·broadcasts`` (see the module docstring).

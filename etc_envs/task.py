@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from etc_envs.actions import Action, ActionKind, ThresholdRule
-from etc_envs.checks import is_integer, optional, real, short
+from etc_envs.checks import is_integer, known_fields, optional, real, short
 from etc_envs.reward import Objective, Reward, RewardMode
 from etc_envs.scenarios import Scenario, make_scenario
 from etc_envs.sim.core import Simulator
@@ -89,6 +89,7 @@ def build_scenario(scenario: str | Scenario, topology: Topology | None = None,
                         f"{scenario!r}: {exc}") from None
 
 
+@known_fields
 @dataclass(frozen=True)
 class TaskSpec:
     """A scenario, the reward, the safety cap and the action: what an adapter runs.

@@ -299,3 +299,35 @@ def test_the_training_progress_bar_ends_at_its_total():
     model.learn(100, callback=bar)                # SB3 runs 3 rollouts of 8 × 5 = 120
     assert model.num_timesteps == 120
     assert (bar.pbar.total, bar.pbar.n) == (120, 120)   # SB3's own bar: 120/100
+
+
+@pytest.mark.parametrize(("make", "cls", "hint"), [
+    (lambda: __import__("etc_envs.sim", fromlist=["SimParams"]).SimParams(
+        dt=0.01, horizon=1.0, bogus=1), "SimParams", ""),
+    (lambda: __import__("etc_envs.sim.links", fromlist=["LinkConfig"]).LinkConfig(lost=0.1),
+     "LinkConfig", "did you mean 'loss'?"),
+    (lambda: __import__("etc_envs.task", fromlist=["TaskSpec"]).TaskSpec(scenaro="x"),
+     "TaskSpec", "did you mean 'scenario'?"),
+    (lambda: __import__("etc_envs.reward", fromlist=["Reward"]).Reward(prise=1.0),
+     "Reward", "did you mean 'price'?"),
+    (lambda: __import__("etc_envs.actions", fromlist=["Action"]).Action(knd="threshold"),
+     "Action", "did you mean 'kind'?"),
+])
+def test_config_dataclasses_name_an_unknown_setting(make, cls, hint):
+    """Our TypeError names the class, the keyword, the closest setting and all it takes."""
+    with pytest.raises(TypeError, match=f"^{cls} has no setting") as info:
+        make()
+    assert hint in str(info.value) and "it takes: " in str(info.value)
+
+
+def test_known_fields_keeps_init_and_replace():
+    import dataclasses
+    import inspect
+
+    from etc_envs.sim import SimParams
+
+    assert list(inspect.signature(SimParams).parameters)[:2] == ["dt", "horizon"]
+    params = SimParams(dt=0.01, horizon=1.0)
+    assert dataclasses.replace(params, dt=0.02).dt == 0.02
+    with pytest.raises(TypeError, match="has no setting 'dtt'"):
+        dataclasses.replace(params, dtt=0.02)

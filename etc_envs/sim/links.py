@@ -37,6 +37,7 @@ from typing import Literal
 
 import numpy as np
 
+from etc_envs.checks import known_fields
 from etc_envs.topology import Topology
 
 __all__ = ["LinkConfig", "Links", "HoldMode", "DelayMode", "listening_edges", "edge_gains"]
@@ -45,6 +46,7 @@ HoldMode = Literal["zero", "first_order"]
 DelayMode = Literal["fixed", "random"]
 
 
+@known_fields
 @dataclass(frozen=True)
 class LinkConfig:
     """Link parameters shared by every link of a team.

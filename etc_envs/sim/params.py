@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from etc_envs.checks import real
+from etc_envs.checks import known_fields, real
 from etc_envs.sim.dynamics import Dynamics, SingleIntegrator
 from etc_envs.sim.links import LinkConfig
 from etc_envs.sim.randomization import check_randomize
@@ -24,6 +24,7 @@ __all__ = ["SimParams", "MAX_STEPS"]
 MAX_STEPS = 10_000_000
 
 
+@known_fields
 @dataclass(frozen=True, eq=False)
 class SimParams:
     """Timing, initial conditions, links, noise, robot model and options of a simulation.
