@@ -589,13 +589,14 @@ def _staged(out: Path, what: str) -> Iterator[Path]:
     removed and ``out`` is as it was (not created, if it did not exist).
     """
     import shutil
-    import tempfile
+
+    from etc_envs.runs import make_staging_dir
 
     out = Path(out)
     anchor = out.parent
     while not anchor.exists():
         anchor = anchor.parent
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name or 'out'}.", suffix=".tmp", dir=anchor))
+    tmp = make_staging_dir(anchor, out.name or "out")   # a killed run's stale ones go first
     try:
         yield tmp
         files = sorted(p for p in tmp.rglob("*") if p.is_file())

@@ -22,26 +22,60 @@ from typing import IO, Any, NamedTuple
 
 import numpy as np
 
-__all__ = ["interruptible", "check_output_dir", "write_atomic", "write_json", "save_model_atomic",
-           "unique_run_dir", "lock_run_dir", "ResumePoint", "read_checkpoint",
+__all__ = ["interruptible", "Terminated", "EXIT_TERMINATED", "check_output_dir", "write_atomic",
+           "write_json", "save_model_atomic", "unique_run_dir", "lock_run_dir",
+           "make_staging_dir", "remove_stale_staging", "ResumePoint", "read_checkpoint",
            "find_resume_point", "AtomicCheckpoint", "rollout_progress_bar"]
 
 #: The lock file a running ``train.py`` holds in its run folder (:func:`lock_run_dir`).
 LOCK_NAME = ".lock"
 
 
+#: Exit status after SIGTERM (128 + 15, what a shell reports for a process SIGTERM ended).
+EXIT_TERMINATED = 128 + int(signal.SIGTERM)
+
+
+class Terminated(SystemExit):
+    """SIGTERM, raised in the main thread by the handler :func:`interruptible` installs.
+
+    A :class:`SystemExit` (exit status :data:`EXIT_TERMINATED`), so it is no ``Exception``:
+    no ``except Exception`` takes it for an error, while every ``finally`` and context
+    manager on the way out runs, as for Ctrl-C (a staging folder is removed, a lock
+    released, Ray stopped).
+    """
+
+    def __init__(self) -> None:
+        super().__init__(EXIT_TERMINATED)
+
+
+def _on_sigterm(signum: int, frame: object) -> None:
+    """Raise :class:`Terminated`; a second SIGTERM (during the clean-up) ends the process."""
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    raise Terminated
+
+
 def interruptible() -> None:
-    """Make SIGINT (Ctrl-C, ``kill -INT``) interrupt this process, even if it started ignored.
+    """Make SIGINT and SIGTERM unwind this process cleanly, even if SIGINT started ignored.
 
     A shell without job control starts a background command (``train.py &`` in a script)
     with SIGINT ignored, and Python then never raises ``KeyboardInterrupt``: a run told to
     stop went on to the end. The commands call this first, so SIGINT is always one line
-    ``PROG: interrupted`` and exit 130. Only the main thread may set handlers; elsewhere this
-    does nothing.
+    ``PROG: interrupted`` and exit 130. SIGTERM (``kill PID``, a job scheduler, a container
+    stopping) would end the process at once, leaving the hidden staging folder of
+    ``benchmark`` or ``plot paper`` beside ``--out``; it now raises :class:`Terminated`,
+    which unwinds like Ctrl-C and exits with status :data:`EXIT_TERMINATED` (143). A SIGTERM
+    handler someone else installed (Ray's, a test runner's) and an ignored SIGTERM are left
+    as they are. SIGKILL cannot be caught: what it leaves is removed by the next run
+    (:func:`remove_stale_staging`; a run folder's ``.lock`` never blocks,
+    :func:`lock_run_dir`). Only the main thread may set handlers; elsewhere this does
+    nothing.
     """
-    if (threading.current_thread() is threading.main_thread()
-            and signal.getsignal(signal.SIGINT) is signal.SIG_IGN):
+    if threading.current_thread() is not threading.main_thread():
+        return
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
         signal.signal(signal.SIGINT, signal.default_int_handler)
+    if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
+        signal.signal(signal.SIGTERM, _on_sigterm)
 
 
 def check_output_dir(path: object, flag: str, *, must_exist: bool = False) -> Path:
@@ -185,7 +219,10 @@ def lock_run_dir(run_dir: Path) -> IO[bytes] | None:
     The lock is ``fcntl.flock`` on ``run_dir/.lock`` (created if missing, never removed:
     removing it would let a third process lock a new file while a second still holds the
     old one), taken without waiting; it ends when the file is closed or the process exits,
-    however it exits. Where ``fcntl`` does not exist (Windows) nothing is locked.
+    however it exits. A killed ``train.py`` (``kill -9``, the OOM killer, a lost machine's
+    process gone) leaves the ``.lock`` file but not the lock: the kernel drops the lock
+    with the process, so ``--resume`` of its folder works at once (only a live process
+    holding it blocks). Where ``fcntl`` does not exist (Windows) nothing is locked.
 
     Returns:
         The open lock file (keep a reference to it), or ``None`` without ``fcntl``.
@@ -203,9 +240,83 @@ def lock_run_dir(run_dir: Path) -> IO[bytes] | None:
         fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError:
         handle.close()
-        raise ValueError(f"{run_dir} is in use by another train.py (it holds "
-                         f"{run_dir / LOCK_NAME}); wait for that run to end") from None
+        raise ValueError(f"{run_dir} is in use by another train.py (a live process holds "
+                         f"the lock on {run_dir / LOCK_NAME}; a .lock left by a killed run "
+                         "does not block); wait for that run to end") from None
     return handle
+
+
+#: A staging folder's name: ``.<out-name>.<host>.<pid>.<random>.tmp`` (:func:`make_staging_dir`).
+_STAGING = re.compile(r"\.(?P<host>[A-Za-z0-9-]{1,63})\.(?P<pid>[0-9]{1,10})\.[a-z0-9_]{8}\.tmp")
+
+
+def _host() -> str:
+    """This machine's name as it goes into a staging folder's name (letters, digits, ``-``)."""
+    import socket
+
+    name = re.sub(r"[^A-Za-z0-9-]+", "-", socket.gethostname().split(".")[0])
+    return name.strip("-")[:63] or "host"
+
+
+def _alive(pid: int) -> bool:
+    """Whether a process ``pid`` exists on this machine (another user's counts as alive)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError, OSError):
+        return True
+    return True
+
+
+def remove_stale_staging(parent: Path, name: str) -> list[Path]:
+    """Remove the staging folders of ``name`` in ``parent`` whose process is gone.
+
+    A command killed with SIGKILL (or by the OOM killer) cannot clean up, and leaves its
+    staging folder (:func:`make_staging_dir`) beside ``--out``; the next one with that
+    ``--out`` calls this. A folder is removed only when its name says it was made on this
+    machine (the host in it) by a process that no longer exists: a live process's folder,
+    and another machine's on a shared file system, are never touched. (A reused process id
+    keeps a stale folder, never the other way round.)
+
+    Returns:
+        The folders removed.
+    """
+    import shutil
+
+    removed = []
+    head, host = f".{name}", _host()
+    try:
+        entries = list(os.scandir(parent))
+    except OSError:
+        return removed
+    for entry in entries:
+        match = _STAGING.fullmatch(entry.name[len(head):]) if entry.name.startswith(head) \
+            else None
+        if (match is None or match["host"] != host or int(match["pid"]) == os.getpid()
+                or _alive(int(match["pid"])) or not entry.is_dir(follow_symlinks=False)):
+            continue
+        shutil.rmtree(entry.path, ignore_errors=True)
+        removed.append(Path(entry.path))
+    return removed
+
+
+def make_staging_dir(parent: Path, name: str) -> Path:
+    """Create the hidden staging folder of an output folder ``name`` in ``parent``.
+
+    Its name, ``.<name>.<host>.<pid>.<random>.tmp``, says which process owns it, so stale
+    folders of killed processes are removed first (:func:`remove_stale_staging`). SIGTERM
+    and Ctrl-C unwind the caller's clean-up (:func:`interruptible`); only SIGKILL leaves one,
+    until the next run with that output folder.
+
+    Raises:
+        OSError: ``parent`` is not writable.
+    """
+    import tempfile
+
+    remove_stale_staging(parent, name)
+    return Path(tempfile.mkdtemp(prefix=f".{name}.{_host()}.{os.getpid()}.", suffix=".tmp",
+                                 dir=parent))
 
 
 class ResumePoint(NamedTuple):
