@@ -41,8 +41,11 @@ def built(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     src = base / "src"
     shutil.copytree(ROOT, src, ignore=_IGNORE)
     dist = base / "dist"
-    _run([sys.executable, "-c", "import sys; from setuptools import build_meta as b; "
-          "print(b.build_sdist(sys.argv[1]))", str(dist)], src)
+    # the sdist, and a wheel straight from the tree (its build log is where setuptools warns
+    # of shipped folders missing from `packages`); the wheel used below is the sdist's
+    log = _run([sys.executable, "-c", "import sys; from setuptools import build_meta as b; "
+                "print(b.build_sdist(sys.argv[1])); print(b.build_wheel(sys.argv[2]))",
+                str(dist), str(base / "tree-wheel")], src)
     (sdist,) = dist.glob("*.tar.gz")
     _run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q",
           "-w", str(dist), str(sdist)], base)
@@ -52,7 +55,15 @@ def built(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
           str(wheel)], base)
     elsewhere = base / "elsewhere"
     elsewhere.mkdir()
-    return {"sdist": sdist, "wheel": wheel, "target": target, "cwd": elsewhere, "base": base}
+    return {"sdist": sdist, "wheel": wheel, "target": target, "cwd": elsewhere, "base": base,
+            "log": log.stdout + log.stderr}
+
+
+@pytest.mark.system
+def test_the_build_lists_every_folder_it_ships(built):
+    """setuptools warns of shipped folders missing from ``packages`` (data it may drop)."""
+    assert "Package would be ignored" not in built["log"]
+    assert "is absent from the `packages` configuration" not in built["log"]
 
 
 def _installed_env(built: dict[str, Path], *extra: Path) -> dict[str, str]:
@@ -96,7 +107,7 @@ def test_the_sdist_carries_the_scripts_and_what_its_tests_need(built):
     for name in ("train.py", "sweep.py", "LICENSE", "CITATION.cff", "CHANGELOG.md", "README.md",
                  "tests/conftest.py", "tests/oracles.py", "tests/data/pinned_evaluate.json",
                  "baselines/pretrained/ppo_trigger.zip", "baselines/pretrained/pareto.png",
-                 "benchmarks/planted_bugs.py"):
+                 "benchmarks/planted_bugs.py", "benchmarks/scaling.png"):
         assert name in names, name
 
 
