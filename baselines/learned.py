@@ -28,8 +28,8 @@ from typing import Any
 import numpy as np
 from etc_envs.baselines.triggers import TriggerPolicy
 
-from etc_envs.actions import Action, ThresholdRule
-from etc_envs.checks import read_regular_file
+from etc_envs.actions import MAX_ACTION_RANGE, MIN_ACTION_RANGE, Action, ThresholdRule
+from etc_envs.checks import read_regular_file, short
 from etc_envs.observation import OBS_DIM, OBSERVATION_FEATURES, observe, observe_bases
 from etc_envs.sim.core import Simulator
 
@@ -157,8 +157,26 @@ def _space_name(entry: object) -> str:
     return f"{kind} of shape {tuple(shape)}" if isinstance(shape, list) else kind
 
 
-def _check_spaces(data: dict, where: str, continuous: bool = False) -> None:
-    """Observation ``Box`` ``(OBS_DIM,)``, action ``Discrete(2)`` or ``Box`` ``(1,)``."""
+_BOX = "<class 'gymnasium.spaces.box.Box'>"
+
+
+def _declared_action(data: dict) -> str:
+    """The action kind a model's readable action space declares.
+
+    ``"threshold"`` for a ``Box`` of shape ``(1,)`` (what ``TriggerVecEnv(action="threshold")``
+    trains on), ``"binary"`` for anything else (:func:`_check_spaces` then says what it is).
+    """
+    act = data.get("action_space")
+    if isinstance(act, dict) and act.get(":type:") == _BOX and act.get("_shape") == [1]:
+        return "threshold"
+    return "binary"
+
+
+def _check_spaces(data: dict, where: str, continuous: bool = False, said: str = "") -> None:
+    """Observation ``Box`` ``(OBS_DIM,)``, action ``Discrete(2)`` or ``Box`` ``(1,)``.
+
+    ``said`` ends the action-space message: where the expected action kind came from.
+    """
     obs, act = data.get("observation_space"), data.get("action_space")
     if not (isinstance(obs, dict) and isinstance(act, dict)):
         raise ValueError(f"{where}: the model stores no readable observation and action spaces")
@@ -169,13 +187,13 @@ def _check_spaces(data: dict, where: str, continuous: bool = False) -> None:
     if continuous:
         if act.get(":type:") != "<class 'gymnasium.spaces.box.Box'>" or act.get("_shape") != [1]:
             raise ValueError(f"{where}: model action space is {_space_name(act)}, expected a "
-                             "Box of shape (1,) (a threshold action)")
+                             f"Box of shape (1,) (a threshold action){said}")
         return
     start = act.get("start", 0)
     if (act.get(":type:") != "<class 'gymnasium.spaces.discrete.Discrete'>"
             or _int_field(act.get("n")) != 2 or _int_field(start) != 0):
         raise ValueError(f"{where}: model action space is {_space_name(act)}, expected "
-                         "Discrete(2) (hold / broadcast)")
+                         f"Discrete(2) (hold / broadcast){said}")
 
 
 def read_model_data(path: str | Path) -> dict[str, Any]:
@@ -204,7 +222,7 @@ def read_policy_zip(path: str | Path) -> bytes:
             not a regular file, too large, not a zip, or a member expands past the limits.
     """
     if not os.path.lexists(path):
-        raise ValueError(f"policy file not found: {path}; {_SHIPPED_HINT}")
+        raise ValueError(f"no such policy file: {path}; {_SHIPPED_HINT}")
     raw = read_regular_file(path, "policy file", MAX_POLICY_BYTES)
     try:
         with zipfile.ZipFile(io.BytesIO(raw)) as archive:
@@ -337,6 +355,10 @@ def _custom_objects(algo: str, data: dict, where: str, continuous: bool = False
         else:
             from stable_baselines3.common.policies import ActorCriticPolicy as policy_class
         objects["policy_class"] = policy_class
+    elif (module, name) in _POLICY_CLASSES.values():   # SB3's, but another algorithm's
+        raise ValueError(f"{where}: the model's data names the policy class {name} but its "
+                         f"other entries are {algo}'s, whose policy class is "
+                         f"{_POLICY_CLASSES[algo][1]}")
     else:
         raise _Unsafe(f"{where}: policy class {module}.{name} is not SB3's "
                       f"{'.'.join(_POLICY_CLASSES[algo])}")
@@ -367,6 +389,165 @@ def _custom_objects(algo: str, data: dict, where: str, continuous: bool = False
     return objects
 
 
+#: The schedules SB3 rebuilds on loading, when stored as plain JSON: what each may be.
+_SCHEDULE_RULES = {"learning_rate": ("a finite number >= 0", 0.0, True),
+                   "clip_range": ("a finite number > 0", 0.0, False),
+                   "clip_range_vf": ("null or a finite number > 0", 0.0, False)}
+
+
+def _check_schedules(data: dict, where: str) -> None:
+    """The training schedules stored as plain JSON are numbers SB3 and torch accept.
+
+    They are training settings: predicting never reads them, and their values cannot be
+    checked against the weights (the optimizer state's learning rate is overwritten by the
+    schedule at SB3's next update). A pickled schedule is read from its readable fields
+    (:func:`_schedule`; SB3's default where they hold no constant).
+
+    Raises:
+        ValueError: naming the field and what it accepts.
+    """
+    for key, (accepted, bound, closed) in _SCHEDULE_RULES.items():
+        if key not in data or _is_pickled(data[key]):
+            continue
+        value = data[key]
+        if value is None and key == "clip_range_vf":
+            continue
+        number = isinstance(value, (int, float)) and not isinstance(value, bool)
+        if not (number and math.isfinite(value) and (value >= bound if closed
+                                                     else value > bound)):
+            raise ValueError(f"{where}: the model's data field {key!r} is {short(value, 40)}; "
+                             f"SB3 accepts {accepted} or a schedule it pickled")
+
+
+def _net_arch(value: object, algo: str, where: str) -> tuple[list[int], list[int] | None]:
+    """The hidden-layer widths ``(actor or Q-network, critic)`` a ``net_arch`` declares.
+
+    SB3's defaults where it is absent: ``[64, 64]`` for both (the critic is ``None`` for DQN,
+    which has none).
+
+    Raises:
+        ValueError: ``value`` is not a ``net_arch`` SB3 builds an MLP from.
+    """
+    def widths(v: object) -> bool:
+        return isinstance(v, list) and all(
+            isinstance(x, int) and not isinstance(x, bool) and x > 0 for x in v)
+
+    critic = algo != "DQN"
+    if value is None:
+        return [64, 64], ([64, 64] if critic else None)
+    if critic and isinstance(value, list) and value and isinstance(value[0], dict):
+        value = value[0]   # SB3 1.x's [dict(pi=.., vf=..)], which SB3 2.x reads so
+    if widths(value):
+        return list(value), (list(value) if critic else None)   # type: ignore[arg-type]
+    if (critic and isinstance(value, dict) and set(value) <= {"pi", "vf"}
+            and all(widths(v) for v in value.values())):
+        return list(value.get("pi", [])), list(value.get("vf", []))
+    accepted = ("a list of layer widths" + (' or {"pi": [...], "vf": [...]}' if critic else ""))
+    raise ValueError(f"{where}: policy_kwargs net_arch is {short(value, 60)}; SB3 builds an MLP "
+                     f"from {accepted} (positive integers)")
+
+
+def _read_weights(raw: bytes, where: str) -> dict[str, Any]:
+    """The ``policy.pth`` state dict, read with ``torch.load(weights_only=True)``.
+
+    Raises:
+        ValueError: the zip has no ``policy.pth`` or it is not a dict of named tensors.
+        _Unsafe: it holds objects other than tensors.
+    """
+    import torch
+
+    try:
+        with zipfile.ZipFile(io.BytesIO(raw)) as archive:
+            if "policy.pth" not in archive.namelist():
+                raise ValueError(f"{where}: not an SB3 model (the zip has no policy.pth, the "
+                                 "policy's weights)")
+            blob = archive.read("policy.pth")
+    except _ZIP_ERRORS as exc:
+        raise ValueError(f"{where}: not a readable zip archive ({exc})") from None
+    try:
+        state = torch.load(io.BytesIO(blob), map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as exc:
+        first = " ".join(str(exc).split())[:160]
+        raise _Unsafe(f"{where}: the weights hold objects other than tensors ({first})") from None
+    except Exception as exc:  # noqa: BLE001 - torch raises many kinds on a damaged file
+        message = " ".join(str(exc).split())[:160]
+        raise ValueError(f"{where}: policy.pth is not a readable torch file "
+                         f"({type(exc).__name__}: {message})") from None
+    if not (isinstance(state, dict) and all(isinstance(k, str) and isinstance(v, torch.Tensor)
+                                            for k, v in state.items())):
+        raise ValueError(f"{where}: policy.pth is not a state dict of named tensors (what SB3 "
+                         "saves)")
+    return state
+
+
+def _check_weights(state: dict[str, Any], algo: str, kwargs: dict[str, Any], where: str,
+                   continuous: bool) -> None:
+    """The weights are those of the policy class, spaces and ``net_arch`` the data declares.
+
+    SB3's ``load_state_dict`` would refuse a mismatch too, but with torch's message about a
+    key; this names what the file claims and what its weights are. The data's spaces were
+    checked already (:func:`_check_spaces`): observations ``(OBS_DIM,)``, actions
+    ``Discrete(2)`` or a ``Box`` of shape ``(1,)``.
+
+    Raises:
+        ValueError: naming the mismatch.
+    """
+    declared = _POLICY_CLASSES[algo][1]
+    if any(k.startswith("q_net.") for k in state):
+        held = "DQNPolicy"
+    elif "action_net.weight" in state:
+        held = "ActorCriticPolicy"
+    else:
+        raise ValueError(f"{where}: policy.pth holds no SB3 MLP policy's weights (neither "
+                         "action_net.* nor q_net.*)")
+    if held != declared:
+        raise ValueError(f"{where}: the model's data declares {algo} with the policy class "
+                         f"{declared}, but policy.pth holds the weights of an SB3 {held}")
+
+    def linear(prefix: str) -> list[tuple[str, Any]]:
+        """The ``Linear`` weights of an ``nn.Sequential`` stored under ``prefix``, in order."""
+        found = {}
+        for key, value in state.items():
+            match = re.fullmatch(re.escape(prefix) + r"(\d+)\.weight", key)
+            if match:
+                found[int(match.group(1))] = (key, value)
+        return [found[i] for i in sorted(found)]
+
+    if held == "DQNPolicy":
+        layers = linear("q_net.q_net.")
+        if not layers:
+            raise ValueError(f"{where}: policy.pth holds no q_net.q_net.* layers")
+        actor, head, critic = layers[:-1], layers[-1], None
+    else:
+        actor, critic = linear("mlp_extractor.policy_net."), linear("mlp_extractor.value_net.")
+        head = ("action_net.weight", state["action_net.weight"])
+    bad = next((k for k, w in [*actor, head, *(critic or [])] if w.ndim != 2), None)
+    if bad is not None:
+        raise ValueError(f"{where}: policy.pth's {bad} is not a linear layer's weight matrix")
+    first_key, first = (actor or [head])[0]
+    if first.shape[1] != OBS_DIM:
+        raise ValueError(f"{where}: the model declares an observation space of shape "
+                         f"({OBS_DIM},) but policy.pth's first layer ({first_key}) takes "
+                         f"{first.shape[1]} inputs")
+    space = "a Box of shape (1,)" if continuous else "Discrete(2)"
+    outputs = 1 if continuous else 2
+    if head[1].shape[0] != outputs:
+        raise ValueError(f"{where}: the model declares the action space {space} but "
+                         f"policy.pth's action head ({head[0]}) has {head[1].shape[0]} outputs "
+                         f"(expected {outputs})")
+    if held == "ActorCriticPolicy" and ("log_std" in state) != continuous:
+        raise ValueError(f"{where}: the model declares the action space {space} but policy.pth "
+                         f"{'lacks' if continuous else 'holds'} a Gaussian's log_std (the "
+                         "weights of a Box action)")
+    arch, critic_arch = _net_arch(kwargs.get("net_arch"), algo, where)
+    for what, want, got in (("actor" if critic is not None else "Q-network", arch, actor),
+                            ("critic", critic_arch, critic)):
+        widths = [w.shape[0] for _, w in got or []]
+        if want is not None and widths != want:
+            raise ValueError(f"{where}: policy_kwargs net_arch declares the {what}'s hidden "
+                             f"layers {want}, but policy.pth's are {widths}")
+
+
 def _algorithm(data: dict, where: str) -> str:
     """The algorithm whose ``data`` keys cover the file's (the smallest set first)."""
     keys = set(data)
@@ -383,18 +564,24 @@ def _algorithm(data: dict, where: str) -> str:
     raise _Unsafe(f"{where}: the model's data mixes entries of different SB3 algorithms")
 
 
-def _load_safely(path: Path, raw: bytes, continuous: bool):  # noqa: ANN202 - SB3 algorithm
-    """Load without unpickling (see the module docstring)."""
+def _load_safely(path: Path, raw: bytes, names: list[str], data: dict[str, Any],
+                 continuous: bool, said: str = ""):  # noqa: ANN202 - SB3 algorithm
+    """Load without unpickling (see the module docstring).
+
+    ``names`` and ``data`` are the zip's members and its parsed ``data`` entry; ``said`` ends
+    an action-space message (where the expected action kind came from).
+    """
     import stable_baselines3 as sb3
 
     where = str(path)
-    names, data = _read_data(raw, where)
     extra = sorted(set(names) - _ZIP_MEMBERS)
     if extra:
         raise _Unsafe(f"{where}: the zip holds files SB3 does not write ({', '.join(extra)})")
     algo = _algorithm(data, where)
-    _check_spaces(data, where, continuous)
+    _check_spaces(data, where, continuous, said)
     objects = _custom_objects(algo, data, where, continuous)
+    _check_schedules(data, where)
+    _check_weights(_read_weights(raw, where), algo, objects["policy_kwargs"], where, continuous)
     # every pickled entry has a stand-in, so SB3's json_to_data unpickles nothing (checked
     # again here); the .pth entries are read with torch.load(weights_only=True)
     if any(_is_pickled(value) and key not in objects for key, value in data.items()):
@@ -429,8 +616,19 @@ def load_model(path: str | Path, *, trust: bool = False):  # noqa: ANN201 - SB3 
     Without ``trust`` nothing in the file is unpickled (see the module docstring): the model
     is rebuilt for prediction from the readable settings, SB3's policy class and this
     package's spaces; training-only settings stored only as pickles (schedules other than
-    constants, DQN's ``train_freq``) get SB3's defaults. ``trust=True`` uses SB3's own loader,
+    constants, DQN's ``train_freq``) get SB3's defaults. Before SB3 sees the file its weights
+    are checked against what its data declares: the policy class (an ``ActorCriticPolicy``'s
+    keys for PPO and A2C, a ``DQNPolicy``'s for DQN), the observation space (the first
+    layer's inputs), the action space (the action head's outputs, a Gaussian's ``log_std``
+    for a ``Box``) and ``policy_kwargs`` ``net_arch`` (the hidden layers' widths); schedules
+    stored as plain JSON must be numbers SB3 accepts. ``trust=True`` uses SB3's own loader,
     which runs any code stored in the file.
+
+    The action space expected is a ``Box`` of shape ``(1,)`` (a threshold action) where the
+    zip's :data:`POLICY_META` says ``"action": "threshold"``, else ``Discrete(2)``. A plain
+    ``model.save()`` of a ``TriggerVecEnv(action="threshold")`` model has no
+    :data:`POLICY_META`, so it is refused here (the message says so); :class:`LearnedTrigger`
+    (``--policy``) loads it as a threshold policy, which runs given a base rule.
 
     Args:
         path: the model zip.
@@ -443,22 +641,42 @@ def load_model(path: str | Path, *, trust: bool = False):  # noqa: ANN201 - SB3 
         ValueError: the file is missing, not a regular file, too large or a zip bomb
             (:func:`read_policy_zip`), not a loadable SB3 model or its weights are not all
             finite, its observation space is not a Box of shape ``(OBS_DIM,)`` or its
-            action space not ``Discrete(2)``, or
+            action space not the one expected (above), its weights are not those its data
+            declares, its :data:`POLICY_META` is malformed (:func:`read_policy_meta`), or
             (without ``trust``) it cannot be loaded without unpickling; that message names
             the opt-in.
     """
     return _load_with_meta(path, trust)[0]
 
 
-def _load_with_meta(path: str | Path, trust: bool):  # noqa: ANN202 - (SB3 algorithm, dict)
-    """:func:`load_model` and :func:`read_policy_meta` of one read of the file."""
+def _load_with_meta(path: str | Path, trust: bool, infer: bool = False
+                    ):  # noqa: ANN202 - (model, dict, bool)
+    """:func:`load_model` and :func:`read_policy_meta` of one read of the file.
+
+    ``infer``: where the :data:`POLICY_META` names no action kind, take the one the model's
+    action space declares (:func:`_declared_action`) rather than ``"binary"``.
+
+    Returns:
+        ``(model, meta, continuous)``: whether the policy's action is a threshold multiplier.
+    """
     path = Path(path)
     raw = read_policy_zip(path)
     meta = _meta(raw, path)
-    continuous = meta.get("action") == "threshold"
+    names, data = _read_data(raw, str(path))
+    # the action kind: the metadata's, else (infer) the one the model's action space declares
+    # (a plain model.save() of a TriggerVecEnv(action="threshold") model is a threshold policy)
+    continuous = meta.get("action", _declared_action(data) if infer else "binary") == "threshold"
+    if "action" in meta:
+        said = f" (its {POLICY_META} says action {meta['action']!r})"
+    elif _declared_action(data) == "threshold":   # (not infer)
+        said = (f"; a threshold policy's zip says so in an {POLICY_META} member (\"action\": "
+                "\"threshold\"; train.py writes it); without one, LearnedTrigger(path, "
+                "base=SPEC) or --policy with --base SPEC loads it as one")
+    else:
+        said = ""
     if not trust:
         try:
-            model = _load_safely(path, raw, continuous)
+            model = _load_safely(path, raw, names, data, continuous, said)
         except _Unsafe as exc:
             raise ValueError(f"{exc}; {TRUST_HINT}") from None
     else:
@@ -478,25 +696,30 @@ def _load_with_meta(path: str | Path, trust: bool):  # noqa: ANN202 - (SB3 algor
     if continuous:
         if not (isinstance(action, gym.spaces.Box) and action.shape == (1,)):
             raise ValueError(f"{path}: model action space is {action}, expected a Box of "
-                             "shape (1,) (a threshold action)")
+                             f"shape (1,) (a threshold action){said}")
     elif not (isinstance(action, gym.spaces.Discrete) and int(action.n) == 2
               and int(action.start) == 0):
         raise ValueError(f"{path}: model action space is {action}, expected Discrete(2) "
-                         "(hold / broadcast)")
-    return model, meta
+                         f"(hold / broadcast){said}")
+    return model, meta, continuous
 
 
 def read_policy_meta(path: str | Path) -> dict[str, Any]:
     """What a policy zip says besides its weights (``{}`` for a plain SB3 zip).
 
-    Keys written by ``train.py``: ``action`` (``"binary"`` / ``"threshold"``),
-    ``action_range``, ``hold`` (``"zero"`` / ``"first_order"``), ``price``, ``base_family``,
-    ``bases`` (``{scenario: SPEC}``: the base rule it was trained on per scenario) and
-    ``features`` (the observation table it saw).
+    Keys written by ``train.py``, each optional and checked here: ``action``
+    (``"binary"`` / ``"threshold"``), ``action_range`` (``R`` of the multiplier ``R^a``, a
+    number in ``[MIN_ACTION_RANGE, MAX_ACTION_RANGE]``), ``hold`` (``"zero"`` /
+    ``"first_order"``), ``price`` (λ, a number >= 0, or null), ``base_family``
+    (``"predictive"`` / ``"mixed"``, or null), ``bases`` (``{scenario: SPEC}``: the base rule
+    it was trained on per scenario, each a ``predictive`` or ``mixed`` SPEC) and ``features``
+    (the observation table it saw, a list of feature names). Other keys (``trained_on``,
+    ``selected``, notes) are records, not read.
 
     Raises:
         ValueError: the file is not a policy zip (:func:`read_policy_zip`), or its
-            :data:`POLICY_META` is not a JSON object of this version.
+            :data:`POLICY_META` is not a JSON object of this version; the message names the
+            field and what it accepts.
     """
     return _meta(read_policy_zip(path), Path(path))
 
@@ -511,15 +734,74 @@ def _meta(raw: bytes, path: Path) -> dict[str, Any]:
     except _ZIP_ERRORS as exc:
         raise ValueError(f"{path}: not a readable zip archive ({exc})") from None
     meta = _json_object(text, f"{path}: {POLICY_META}")
-    if meta.get("action", "binary") not in ("binary", "threshold"):
-        raise ValueError(f"{path}: unknown action kind {meta.get('action')!r}")
+    where = f"{path}: {POLICY_META}"
+
+    def refuse(key: str, accepted: str) -> ValueError:
+        return ValueError(f"{where} field {key!r} must be {accepted}, got "
+                          f"{short(meta[key], 60)}")
+
+    if "action" in meta and meta["action"] not in ("binary", "threshold"):
+        raise refuse("action", "'binary' or 'threshold' (unknown action kind)")
     if meta.get("hold") not in (None, "zero", "first_order"):
-        raise ValueError(f"{path}: unknown hold {meta.get('hold')!r}")
+        raise refuse("hold", "'zero', 'first_order' or null (unknown hold)")
     features = meta.get("features")
-    if features is not None and list(features) != list(OBSERVATION_FEATURES):
-        raise ValueError(f"{path}: trained on another observation table ({len(features)} "
-                         f"features; this version has {OBS_DIM})")
+    if features is not None:
+        if not (isinstance(features, list) and all(isinstance(f, str) for f in features)):
+            raise refuse("features", "a list of the observation's feature names")
+        if features != list(OBSERVATION_FEATURES):
+            raise ValueError(f"{path}: trained on another observation table ({len(features)} "
+                             f"features; this version has {OBS_DIM})")
+    if "action_range" in meta:
+        value = meta["action_range"]
+        if not (isinstance(value, (int, float)) and not isinstance(value, bool)
+                and MIN_ACTION_RANGE <= value <= MAX_ACTION_RANGE):   # (False for NaN)
+            raise refuse("action_range", f"a number in [{MIN_ACTION_RANGE:g}, "
+                                         f"{MAX_ACTION_RANGE:g}] (R: the multiplier R^a "
+                                         "spans [1/R, R])")
+    price = meta.get("price")
+    if price is not None and not (isinstance(price, (int, float)) and not isinstance(
+            price, bool) and math.isfinite(price) and price >= 0):
+        raise refuse("price", "a finite number >= 0 (λ) or null")
+    if meta.get("base_family") not in (None, *_BASE_FAMILIES):
+        raise refuse("base_family", "'predictive', 'mixed' or null")
+    if "bases" in meta:
+        _bases(meta["bases"], where)
     return meta
+
+
+#: The policy families that are a threshold action's base rule (those with a ``rule()``).
+_BASE_FAMILIES = ("predictive", "mixed")
+
+
+def _bases(value: object, where: str) -> dict[str, ThresholdRule]:
+    """The base rules of a :data:`POLICY_META` ``bases`` field ``{scenario: SPEC}``.
+
+    Only ``predictive`` and ``mixed`` SPECs are parsed (a rule with a threshold); any other
+    family is refused before parsing, so a SPEC here never names a file to load.
+
+    Raises:
+        ValueError: naming the field, the scenario and what it accepts.
+    """
+    from etc_envs.baselines.spec import parse_policy
+
+    accepted = ("an object {scenario: SPEC} of predictive:DELTA[,leader=C] or "
+                "mixed:SIGMA,C0[,leader=C] rules")
+    if not isinstance(value, dict):
+        raise ValueError(f"{where} field 'bases' must be {accepted}, got {short(value, 60)}")
+    rules = {}
+    for name, spec in value.items():
+        family = spec.partition(":")[0].strip() if isinstance(spec, str) else None
+        if family not in _BASE_FAMILIES:
+            raise ValueError(f"{where} field 'bases': scenario {short(name, 40)} has "
+                             f"{short(spec, 60)}, not a base rule; the field must be "
+                             f"{accepted} (etc, periodic, lookahead and the rest hold no "
+                             "threshold)")
+        try:
+            rules[name] = parse_policy(spec).rule()
+        except ValueError as exc:
+            raise ValueError(f"{where} field 'bases': scenario {short(name, 40)}: "
+                             f"{exc}") from None
+    return rules
 
 
 class LearnedTrigger(TriggerPolicy):
@@ -531,6 +813,13 @@ class LearnedTrigger(TriggerPolicy):
     the benchmark's own tuning of the zip's ``base_family`` at its λ (on tuning seeds). The
     zip also carries the hold the policy was trained on (:attr:`hold`), which
     :func:`etc_envs.experiments.metrics.evaluate` applies.
+
+    A threshold model saved by a plain ``model.save()`` (no :data:`POLICY_META`) is one too
+    (its action space is a ``Box`` of shape ``(1,)``): it holds no base rule, so it runs
+    only with ``base=`` (``--base``), on that rule's hold and the action range ``4``
+    (``TriggerVecEnv``'s default).
+
+    Its network runs on one torch thread (:meth:`act`).
 
     Args:
         path: a model zip trained on :class:`etc_envs.envs.sb3_vec_env.TriggerVecEnv`
@@ -551,18 +840,15 @@ class LearnedTrigger(TriggerPolicy):
 
     def __init__(self, path: str | Path, deterministic: bool = True, *,
                  trust: bool = False, base: Any = None) -> None:
-        self.model, self.meta = _load_with_meta(path, trust)
+        self.model, self.meta, self._continuous = _load_with_meta(path, trust, infer=True)
         self.deterministic = deterministic
         self.spec = str(path)
         self.hold = self.meta.get("hold")
         self.price = self.meta.get("price")
         self.base_family = self.meta.get("base_family")
         self.bases: dict[str, ThresholdRule] = {}
-        if self.meta.get("action") == "threshold":
-            from etc_envs.baselines.spec import parse_policy
-
-            self.bases = {name: parse_policy(spec).rule()
-                          for name, spec in dict(self.meta.get("bases", {})).items()}
+        if self._continuous and "bases" in self.meta:
+            self.bases = _bases(self.meta["bases"], f"{path}: {POLICY_META}")
         self.base = _as_rule(base)
         self._range = float(self.meta.get("action_range", 4.0))
         self._direct: bool | None = None   # act() runs the layers itself (set on first use)
@@ -570,8 +856,8 @@ class LearnedTrigger(TriggerPolicy):
 
     @property
     def continuous(self) -> bool:
-        """Whether the policy's action is a threshold multiplier."""
-        return self.meta.get("action") == "threshold"
+        """Whether the policy's action is a threshold multiplier (see :func:`load_model`)."""
+        return self._continuous
 
     def stack_key(self) -> tuple[Any, ...]:
         """What learned policies share to run as one batch: the link hold."""
@@ -597,6 +883,13 @@ class LearnedTrigger(TriggerPolicy):
             return self
         name = getattr(scenario, "name", str(scenario))
         rule = (_as_rule(base) or self.base or self.bases.get(name) or _as_rule(fallback))
+        if rule is None and not self.meta:
+            raise ValueError(
+                f"{self.spec} is a threshold policy (action space Box of shape (1,)) saved "
+                f"without an {POLICY_META} member (train.py writes it: action, bases "
+                "{scenario: SPEC}, action_range, hold), so it holds none for scenario "
+                f"{name!r}; give it a base rule: --base SPEC (e.g. --base predictive:0.002), "
+                "base=SPEC in Python")
         if rule is None:
             known = ", ".join(sorted(self.bases)) or "none"
             raise ValueError(
@@ -626,7 +919,13 @@ class LearnedTrigger(TriggerPolicy):
         ``train.py`` saves) the same layers run directly: SB3's ``predict`` costs ~0.5 ms of
         bookkeeping per call (switching the modules' training mode, building a distribution
         object), more than a small team's simulator step, and a policy is asked once per step.
+
+        Either way the network runs on one torch thread: each call sets
+        ``torch.set_num_threads(1)`` and restores the caller's count when it returns (a
+        64-unit MLP on a few hundred rows is slower on several threads).
         """
+        import torch
+
         policy = self.model.policy
         if self._direct is None:
             from stable_baselines3.common.policies import ActorCriticPolicy
@@ -634,13 +933,11 @@ class LearnedTrigger(TriggerPolicy):
             self._direct = (self.deterministic and type(policy) is ActorCriticPolicy
                             and not policy.squash_output and not policy.use_sde)
             policy.set_training_mode(False)
-        if not self._direct:
-            return np.asarray(self.model.predict(obs, deterministic=self.deterministic)[0])
-        import torch
-
         threads = torch.get_num_threads()
-        torch.set_num_threads(1)   # a 64-unit MLP on a few hundred rows: threads cost more
+        torch.set_num_threads(1)
         try:
+            if not self._direct:
+                return np.asarray(self.model.predict(obs, deterministic=self.deterministic)[0])
             return self._forward(policy, obs)
         finally:
             torch.set_num_threads(threads)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 
 from etc_envs.baselines.triggers import (
@@ -47,8 +48,8 @@ def _number(text: str, what: str) -> float:
     return value
 
 
-def parse_policy(spec: str, *, trust: bool = False) -> TriggerPolicy:
-    """Build a trigger policy from its SPEC string.
+def parse_policy(spec: str | os.PathLike[str], *, trust: bool = False) -> TriggerPolicy:
+    """Build a trigger policy from its SPEC string, or a model zip from its path.
 
     Args:
         spec: ``etc``, ``etc:c0=..,c1=..[,rate=..][,leader=C]``,
@@ -60,17 +61,30 @@ def parse_policy(spec: str, *, trust: bool = False) -> TriggerPolicy:
             :class:`etc_envs.baselines.limit.Lookahead`, over an analytic BASE; clairvoyant,
             or causal on ``K`` sampled futures), a path to a saved SB3 model (``.zip``), or
             ``pretrained`` / ``pretrained:NAME``, a model shipped with the package
-            (:func:`etc_envs.baselines.learned.pretrained_policies`).
+            (:func:`etc_envs.baselines.learned.pretrained_policies`). A path object
+            (:class:`pathlib.Path`, any ``os.PathLike``) is always a model zip's path,
+            whatever its suffix.
         trust: load a model zip with SB3's pickle loader, which runs any code stored in the
             file (see :func:`etc_envs.baselines.learned.load_model`); without it nothing is
             unpickled.
 
     Raises:
-        ValueError: the spec is malformed, or the model zip cannot be loaded (without
-            ``trust``: cannot be loaded without unpickling; the message names the opt-in);
-            the message says which part and why.
+        ValueError: the spec is malformed or not a string or path, the model zip does not
+            exist (``no such policy file: PATH``) or cannot be loaded (without ``trust``:
+            cannot be loaded without unpickling; the message names the opt-in); the message
+            says which part and why.
     """
-    if not isinstance(spec, str) or not spec.strip():
+    if isinstance(spec, os.PathLike):
+        path = os.fspath(spec)
+        if not isinstance(path, str):
+            raise ValueError(f"a policy file's path must be a str path, got {path!r:.80}")
+        from etc_envs.baselines.learned import LearnedTrigger
+
+        return LearnedTrigger(path, trust=trust)
+    if not isinstance(spec, str):
+        raise ValueError(f"a policy spec must be a string or a path, got "
+                         f"{type(spec).__name__} {spec!r:.60}; expected {POLICY_SPEC_HELP}")
+    if not spec.strip():
         raise ValueError(f"empty policy spec; expected {POLICY_SPEC_HELP}")
     spec = spec.strip()
     if spec == "lookahead" or spec.startswith("lookahead:"):

@@ -53,3 +53,33 @@ def rewrite_zip(src: Path, dst: Path | None = None, *,
         return out.getvalue()
     Path(dst).write_bytes(out.getvalue())
     return dst
+
+
+def with_meta(src: Path, dst: Path, meta: dict | None) -> Path:
+    """A copy of the model zip ``src`` whose ``etc_envs.json`` member is ``meta``.
+
+    Args:
+        src: the zip.
+        dst: where to write the copy.
+        meta: the member's JSON object (``None``: the copy has no such member).
+
+    Returns:
+        ``dst``.
+    """
+    out = io.BytesIO()
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(out, "w") as zout:
+        for name in zin.namelist():
+            if name != "etc_envs.json":
+                zout.writestr(name, zin.read(name))
+        if meta is not None:
+            zout.writestr("etc_envs.json", json.dumps(meta))
+    Path(dst).write_bytes(out.getvalue())
+    return dst
+
+
+def read_meta(src: Path) -> dict:
+    """The ``etc_envs.json`` member of the model zip ``src`` (``{}`` where it has none)."""
+    with zipfile.ZipFile(src) as archive:
+        if "etc_envs.json" not in archive.namelist():
+            return {}
+        return json.loads(archive.read("etc_envs.json"))
