@@ -72,6 +72,14 @@ def test_ray_benchmark_writes_the_serial_pareto_csv(tmp_path: Path, local_ray: A
     assert "Run as 10 Ray tasks on 2 CPUs" in (spread / "report.md").read_text()
 
 
+@pytest.mark.system
+def test_a_real_gcs_passes_the_protocol_check(local_ray: Any) -> None:
+    """The check ``--address HOST:PORT`` runs first lets a real Ray head's GCS through."""
+    from etc_envs.experiments.cluster import check_reachable
+
+    assert check_reachable(local_ray.get_runtime_context().gcs_address) is None
+
+
 def test_families_tuned_one_at_a_time_reassemble_in_the_serial_order() -> None:
     scenario = make_scenario("paper-sim-all", horizon=0.5)
     kw = {"tune_episodes": 1, "eval_episodes": 1, "quick": True}

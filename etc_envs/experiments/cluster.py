@@ -21,15 +21,19 @@ import logging
 import os
 import re
 import socket
+import ssl
 import sys
 import tempfile
+import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 __all__ = ["parse_address", "check_reachable", "start_ray", "RAY_HINT", "CONNECT_TIMEOUT_S"]
 
-#: Seconds to wait for a TCP connection to ``--address`` before refusing it.
+#: Seconds the whole check of ``--address`` may take (name lookup, TCP connection, TLS when
+#: ``RAY_USE_TLS`` is on, the HTTP/2 greeting) before it is refused.
 CONNECT_TIMEOUT_S = 5.0
 #: What to install when Ray is missing.
 RAY_HINT = 'needs Ray: pip install "etc-envs[ray]" (in a checkout: pip install ".[ray]")'
@@ -89,14 +93,21 @@ def parse_address(address: str | None) -> tuple[str, str | None, int | None]:
 
 
 def check_reachable(address: str | None) -> None:
-    """Refuse an ``--address`` whose cluster does not answer a TCP connection in time.
+    """Refuse an ``--address`` where nothing speaks Ray's protocol, within a bound.
+
+    A Ray head's GCS (``HOST:PORT``) and a Ray Client server (``ray://HOST:PORT``) both
+    speak gRPC, that is HTTP/2: the check opens a connection, sends HTTP/2's client greeting
+    and requires the server's SETTINGS frame back, all within :data:`CONNECT_TIMEOUT_S`
+    seconds (:func:`_grpc_refusal`). Ray's own join retries for minutes where a port
+    accepts the connection and then stays silent, answers something else or closes it.
 
     ``auto`` is resolved the way Ray resolves it (``RAY_ADDRESS``, then the cluster last
     started on this machine); a private local instance needs no check.
 
     Raises:
-        ValueError: a bad form (:func:`parse_address`), no cluster found, or its port refused
-            or did not answer within :data:`CONNECT_TIMEOUT_S` seconds.
+        ValueError: a bad form (:func:`parse_address`), no cluster found, or nothing at the
+            address answered gRPC's HTTP/2 within :data:`CONNECT_TIMEOUT_S` seconds (one line
+            naming the address and why).
     """
     kind, host, port = parse_address(address)
     if kind == "auto":
@@ -114,13 +125,138 @@ def check_reachable(address: str | None) -> None:
             return
     if host is None or port is None:
         return
+    timeout = CONNECT_TIMEOUT_S
+    reason = _grpc_refusal(host, port, timeout)
+    if reason is not None:
+        what = "Ray Client server" if kind == "client" else "Ray cluster"
+        raise ValueError(f"--address {address}: no {what} answers at {host}:{port} "
+                         f"within {timeout:g} s ({reason})")
+
+
+#: HTTP/2's client connection preface and an empty SETTINGS frame (RFC 9113, section 3.4).
+_H2_GREETING = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + bytes([0, 0, 0, 4, 0, 0, 0, 0, 0])
+
+
+def _resolve(host: str, port: int, deadline: float) -> list[tuple[Any, ...]]:
+    """``getaddrinfo`` for TCP, given up at ``deadline`` (it has no timeout of its own).
+
+    Raises:
+        OSError: the name is unknown, or its lookup did not end in time.
+    """
+    found: list[Any] = []
+
+    def look_up() -> None:
+        try:
+            found.append(socket.getaddrinfo(host, port, type=socket.SOCK_STREAM))
+        except OSError as exc:
+            found.append(exc)
+
+    worker = threading.Thread(target=look_up, daemon=True)
+    worker.start()
+    worker.join(max(deadline - time.monotonic(), 0.0))
+    if not found:
+        raise OSError(f"the lookup of {host} did not end")
+    if isinstance(found[0], OSError):
+        raise found[0]
+    return found[0]
+
+
+def _connect(host: str, port: int, deadline: float) -> socket.socket:
+    """A TCP connection to ``host:port`` (each address of the name in turn) by ``deadline``.
+
+    Raises:
+        OSError: the lookup failed, or no address accepted a connection in time.
+    """
+    error: OSError = OSError("no address")
+    for family, kind, proto, _, where in _resolve(host, port, deadline):
+        left = deadline - time.monotonic()
+        if left <= 0:
+            raise TimeoutError("timed out")
+        sock = socket.socket(family, kind, proto)
+        try:
+            sock.settimeout(left)
+            sock.connect(where)
+            return sock
+        except OSError as exc:
+            sock.close()
+            error = exc
+    raise error
+
+
+def _tls_context() -> ssl.SSLContext | None:
+    """The TLS a Ray client uses when ``RAY_USE_TLS`` is on (else ``None``).
+
+    Its certificate and key (``RAY_TLS_SERVER_CERT``, ``RAY_TLS_SERVER_KEY``) are offered,
+    since a Ray server asks for the client's; the server's is not verified (the check asks
+    only whether the server speaks gRPC; Ray's own connection verifies it).
+    """
+    if os.environ.get("RAY_USE_TLS", "0").lower() not in ("1", "true"):
+        return None
+    context = ssl.SSLContext(ssl.PROTOCOL_TLS_CLIENT)
+    context.check_hostname = False
+    context.verify_mode = ssl.CERT_NONE
+    context.set_alpn_protocols(["h2"])
+    cert, key = os.environ.get("RAY_TLS_SERVER_CERT"), os.environ.get("RAY_TLS_SERVER_KEY")
+    if cert and key:
+        context.load_cert_chain(cert, key)
+    return context
+
+
+def _grpc_refusal(host: str, port: int, timeout: float) -> str | None:
+    """Why ``host:port`` does not speak gRPC's HTTP/2 within ``timeout`` seconds, or ``None``.
+
+    The check: a TCP connection (TLS on top when ``RAY_USE_TLS`` is on), HTTP/2's client
+    greeting sent, and the server's first frame read back: a SETTINGS frame (type 0x4, no
+    ACK flag, stream 0, a length a multiple of 6), as RFC 9113 (section 3.4) requires of a
+    server and every gRPC server sends. The whole check ends by ``timeout``.
+
+    Args:
+        host: a host name or IP address (IPv6 without brackets).
+        port: the TCP port.
+        timeout: seconds for the whole check.
+
+    Returns:
+        ``None`` when the server answered with HTTP/2, else a few words saying what it did.
+    """
+    deadline = time.monotonic() + timeout
     try:
-        with socket.create_connection((host, port), timeout=CONNECT_TIMEOUT_S):
-            pass
+        context = _tls_context()
+    except OSError as exc:   # ssl.SSLError is one
+        return f"RAY_USE_TLS is on, but its certificate did not load: {exc}"
+    try:
+        sock = _connect(host, port, deadline)
     except OSError as exc:
-        reason = exc.strerror or str(exc) or type(exc).__name__
-        raise ValueError(f"--address {address}: no Ray cluster answers at {host}:{port} "
-                         f"within {CONNECT_TIMEOUT_S:g} s ({reason})") from None
+        return exc.strerror or str(exc) or type(exc).__name__
+    head = b""
+    try:
+        if context is not None:
+            sock.settimeout(max(deadline - time.monotonic(), 0.001))
+            sock = context.wrap_socket(sock, server_hostname=host)
+        sock.settimeout(max(deadline - time.monotonic(), 0.001))
+        sock.sendall(_H2_GREETING)
+        while len(head) < 9:   # a frame header: length (3), type, flags, stream (4)
+            sock.settimeout(max(deadline - time.monotonic(), 0.001))
+            chunk = sock.recv(9 - len(head))
+            if not chunk:
+                raise ConnectionResetError
+            head += chunk
+    except (ConnectionResetError, BrokenPipeError):
+        return ("it closed the connection without an answer" if not head else
+                f"it closed the connection after {head!r}")
+    except TimeoutError:
+        return ("it accepted the connection but sent nothing back" if not head else
+                f"it sent {head!r} and then nothing")
+    except ssl.SSLError as exc:
+        return f"TLS failed: {exc.reason or exc}"
+    except OSError as exc:
+        return f"the connection broke: {exc.strerror or exc}"
+    finally:
+        sock.close()
+    length, kind, flags = int.from_bytes(head[:3], "big"), head[3], head[4]
+    stream = int.from_bytes(head[5:9], "big") & 0x7FFFFFFF
+    if kind != 0x4 or flags & 0x1 or stream or length % 6:
+        return f"it answered, but not in gRPC's HTTP/2: {head!r}"
+    return None
 
 
 @contextlib.contextmanager
