@@ -230,6 +230,12 @@ def build_parser() -> argparse.ArgumentParser:
                             "alpha, max_speed, edge_prob, leader_prob)")
         p.add_argument("--json", action="store_true", help="print one JSON object")
 
+    def budget_arg(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--max-cpu-hours", type=_positive_float, default=None, metavar="H",
+                       help="refuse, before any work, a run whose estimated CPU time "
+                            "(printed on stderr when over a minute) exceeds H hours "
+                            "(default: no budget)")
+
     def trust_arg(p: argparse.ArgumentParser) -> None:
         p.add_argument("--trust-policy-file", action="store_true",
                        help="trust the policy model files given (passed on to parse_policy "
@@ -269,6 +275,7 @@ def build_parser() -> argparse.ArgumentParser:
     run_args(p_eval)
     p_eval.add_argument("--episodes", type=_positive_int, default=10, metavar="N",
                         help="number of episodes (default: 10)")
+    budget_arg(p_eval)
 
     p_sim = sub.add_parser("simulate", help="simulate one episode, optionally plot it")
     scenario_args(p_sim)
@@ -353,6 +360,7 @@ def build_parser() -> argparse.ArgumentParser:
                          help="with --ray: a running Ray cluster, auto, HOST:PORT or "
                               "ray://HOST:PORT (default: a local instance of this machine's "
                               "CPUs)")
+    budget_arg(p_bench)
     p_bench.add_argument("--num-cpus", type=_positive_int, default=None, metavar="N",
                          help="with --ray and no --address: CPUs of the local Ray instance "
                               "(default: this machine's)")
@@ -636,15 +644,21 @@ def _cmd_info(args: argparse.Namespace) -> int:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from etc_envs.experiments.benchmark import ESTIMATE_NOTICE_S
+    from etc_envs.experiments.cost import check_budget, describe, evaluate_cpu_s
     from etc_envs.experiments.metrics import evaluate
 
     scenario = _with_links(_scenario(args), args)
     policy, scenario = _bound(_policy(args.policy, args.trust_policy_file), scenario, args)
-    if args.episodes >= LONG_EVALUATION and not args.progress and _fits(scenario, args.episodes):
-        # about 0.5 ms per episode to set up (its generators) before any step: say so
+    cost = evaluate_cpu_s(scenario, args.episodes)
+    check_budget(cost, args.max_cpu_hours, "this evaluation")
+    if (cost > ESTIMATE_NOTICE_S or args.episodes >= LONG_EVALUATION) and _fits(
+            scenario, args.episodes):
+        # the set-up alone (about 0.5 ms per episode, its generators) comes before any step
         print(f"etc-envs: evaluating {args.episodes:,} episodes of {scenario.params.num_steps:,} "
-              f"steps at once: a while (about {args.episodes * 5e-4:.0f} s before the first "
-              "step here); --progress shows a bar", file=sys.stderr, flush=True)
+              f"steps: about {describe(cost)} for an analytic rule by this machine's measured "
+              f"rates (a learned policy takes longer)"
+              f"{'' if args.progress else '; --progress shows a bar'}", file=sys.stderr, flush=True)
     result = evaluate(scenario, policy, episodes=args.episodes, seed=args.seed,
                       price=args.price, safety_threshold=args.safety_threshold,
                       progress=args.progress)
@@ -809,7 +823,8 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
                                        limit_lookahead=args.limit_lookahead,
                                        limit_futures=args.limit_futures,
                                        progress=args.progress, ray=args.ray,
-                                       tables=None if args.retune else table_dirs(args.tables))
+                                       tables=None if args.retune else table_dirs(args.tables),
+                                       max_cpu_hours=args.max_cpu_hours)
     report = _moved(report, tmp, out)
     if args.json:
         summary = json.loads((out / "comparison.json").read_text())

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -30,6 +31,7 @@ from etc_envs.experiments.benchmark_tasks import (
     policy_points,
     run_on_ray,
 )
+from etc_envs.experiments.cost import benchmark_cpu_s, check_budget, describe
 from etc_envs.experiments.limit import (
     LIMIT_EPISODES,
     LIMIT_FUTURES,
@@ -38,6 +40,7 @@ from etc_envs.experiments.limit import (
     LIMIT_PRICES,
 )
 from etc_envs.experiments.pareto import write_report
+from etc_envs.experiments.tuned import TunerSettings
 from etc_envs.experiments.tuning import (
     DEFAULT_PRICES,
     EVAL_SEED,
@@ -49,6 +52,9 @@ from etc_envs.experiments.tuning import (
 from etc_envs.scenarios import Scenario
 
 __all__ = ["run_benchmark", "evaluate_policy_row"]
+
+#: Estimates above this many CPU seconds are printed even without ``progress``.
+ESTIMATE_NOTICE_S = 60.0
 
 
 def run_benchmark(scenarios: Sequence[Scenario], out_dir: str | Path, *,
@@ -65,7 +71,8 @@ def run_benchmark(scenarios: Sequence[Scenario], out_dir: str | Path, *,
                   limit_lookahead: float = LIMIT_LOOKAHEAD,
                   limit_futures: int = LIMIT_FUTURES, progress: bool = False,
                   ray: bool = False,
-                  tables: Sequence[str | os.PathLike[str]] | None = SHIPPED_TABLES
+                  tables: Sequence[str | os.PathLike[str]] | None = SHIPPED_TABLES,
+                  max_cpu_hours: float | None = None
                   ) -> tuple[list[dict[str, Any]], Path]:
     """Tune the families, evaluate the policies held out, write the report.
 
@@ -114,9 +121,15 @@ def run_benchmark(scenarios: Sequence[Scenario], out_dir: str | Path, *,
             are reused where they fit the scenario and the tuner's settings (default: the
             package's own); ``None``: every family is tuned now. The report says, per
             family, "shipped" or "tuned now".
+        max_cpu_hours: refuse, before any work, a benchmark whose estimated CPU time
+            (:func:`etc_envs.experiments.cost.benchmark_cpu_s`, printed on stderr when over a
+            minute or with ``progress``) exceeds this (``None``: no budget).
 
     Returns:
         ``(points, path of report.md)``.
+
+    Raises:
+        ValueError: the estimate exceeds ``max_cpu_hours``.
     """
     policies = dict(policies or {})
     prices = dict(prices or {})
@@ -135,6 +148,18 @@ def run_benchmark(scenarios: Sequence[Scenario], out_dir: str | Path, *,
                 "futures": limit_futures, "seed": eval_seed}
     policy_kw = {"episodes": eval_episodes, "seed": eval_seed,
                  "safety_threshold": safety_threshold}
+    cost = benchmark_cpu_s(
+        scenarios, families, settings=TunerSettings(tune_episodes, tune_seed, tune_prices, quick),
+        eval_episodes=eval_episodes, tables=tables, limit=limit,
+        limit_prices=len(limit_prices), limit_episodes=limit_episodes,
+        limit_horizon=limit_horizon, limit_lookahead=limit_lookahead,
+        limit_futures=limit_futures)
+    if progress or cost["total"] > ESTIMATE_NOTICE_S:
+        print(f"benchmark: about {describe(cost['total'])} by this machine's measured rates "
+              f"(tuning {describe(cost['tuning'])}, limit {describe(cost['limit'])}, held out "
+              f"{describe(cost['held_out'])}; an estimate, etc_envs.experiments.cost)",
+              file=sys.stderr, flush=True)
+    check_budget(cost["total"], max_cpu_hours, "the benchmark")
     points: list[dict[str, Any]] = []
     limits: dict[str, dict[str, Any]] = {}
     timing: dict[str, dict[str, float]] = {}
