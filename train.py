@@ -19,8 +19,11 @@ Examples:
 Exit status: 0; 2 after a bad input (one line ``train.py: error: ... (see --help)``, before
 any folder is made: budgets above 10^10 agent-steps, configurations whose estimated memory
 exceeds the machine's, resume points of another policy or past the budget are refused);
-130 after Ctrl-C (one line ``train.py: interrupted``; the run folder resumes). A resumed run
-locks its folder, and one with nothing left to train is left as it is.
+130 after Ctrl-C (one line ``train.py: interrupted``; the run folder resumes), 143 after
+SIGTERM (one line ``train.py: terminated``, the same clean stop). A resumed run locks its
+folder (the lock dies with its process: a killed run's ``.lock`` file never blocks a resume),
+and one with nothing left to train is left as it is. The first lines printed are the plan:
+each stage with its estimated CPU time (:func:`etc_envs.training.plan`).
 """
 
 from __future__ import annotations

@@ -22,7 +22,9 @@ import warnings
 from pathlib import Path
 
 from etc_envs.runs import (
+    EXIT_TERMINATED,
     ResumePoint,
+    Terminated,
     find_resume_point,
     interruptible,
     lock_run_dir,
@@ -36,6 +38,7 @@ from etc_envs.training import (
     explicit_fields,
     model_tag,
     parse_cli,
+    plan_lines,
     resume_config,
     run_complete,
     seed_everything,
@@ -60,6 +63,14 @@ def _error(prog: str, message: str) -> int:
     return 2
 
 
+def _steps(starts: dict[tuple[int, float], ResumePoint | None]) -> str:
+    """The agent-steps the resume points hold: ``N``, or ``N1-N2`` where they differ."""
+    steps = sorted({start.num_timesteps for start in starts.values() if start is not None})
+    if not steps:
+        return "0"
+    return f"{steps[0]}" if len(steps) == 1 else f"{steps[0]}-{steps[-1]}"
+
+
 def _start(cfg: Config) -> str:
     """How training starts, for the report."""
     if cfg.action == "threshold" and cfg.warm_start == "best":
@@ -76,9 +87,10 @@ def main(argv: list[str] | None = None, prog: str = "train.py") -> int:
     ``PROG: error: ...`` on stderr and exit status 2 (warnings raised while checking are
     shown only when the checks pass). Ctrl-C is one line ``PROG: interrupted`` and exit
     status 130 (every zip and JSON file is written atomically, so the run folder holds
-    only whole files and ``--resume`` continues it). The run folder is locked
-    (:func:`etc_envs.runs.lock_run_dir`) while the run lasts: a second ``--resume`` of it
-    is refused.
+    only whole files and ``--resume`` continues it); SIGTERM likewise, with one line
+    ``PROG: terminated`` and exit status 143 (:class:`etc_envs.runs.Terminated`). The run
+    folder is locked (:func:`etc_envs.runs.lock_run_dir`) while the run lasts: a second
+    ``--resume`` of it is refused, while a killed run's left ``.lock`` never blocks one.
 
     Args:
         argv: the arguments (``None``: ``sys.argv[1:]``).
@@ -90,6 +102,9 @@ def main(argv: list[str] | None = None, prog: str = "train.py") -> int:
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
         return 130
+    except Terminated:   # SIGTERM: unwound like Ctrl-C (the lock released, files whole)
+        print(f"{prog}: terminated", file=sys.stderr)
+        return EXIT_TERMINATED
 
 
 def _main(argv: list[str] | None, prog: str) -> int:
@@ -104,6 +119,7 @@ def _main(argv: list[str] | None, prog: str) -> int:
     for line in skipped:
         print(line, file=sys.stderr)
     try:
+        _print_plan(cfg, starts)
         return _train_and_report(cfg, runs, run_dir, starts)
     finally:
         if lock is not None:
@@ -119,6 +135,8 @@ def _prepare(argv: list[str] | None, prog: str) -> int | tuple:
     """
     try:
         cfg = parse_args(argv, prog)
+    except Terminated:
+        raise
     except SystemExit as exc:  # --help (0) or a one-line usage error (2), already printed
         return exc.code if isinstance(exc.code, int) else 2
     runs = [dataclasses.replace(cfg, seed=cfg.seed + k) for k in range(cfg.train_seeds)]
@@ -145,8 +163,9 @@ def _prepare(argv: list[str] | None, prog: str) -> int | tuple:
             if complete and (run_dir / "metrics.json").is_file():
                 if lock is not None:
                     lock.close()
-                print(f"run {run_dir} is complete: every model reached --total-timesteps "
-                      f"{cfg.total_timesteps}; nothing to train, its files are left as they "
+                print(f"run {run_dir} is complete at {_steps(starts)} agent-steps per model "
+                      f"(its budget: --total-timesteps {cfg.total_timesteps}, which PPO rounds "
+                      "up to whole rollouts); nothing to train, its files are left as they "
                       "are (a larger --total-timesteps trains further)")
                 return 0
         else:
@@ -168,6 +187,19 @@ def _prepare(argv: list[str] | None, prog: str) -> int | tuple:
             shutil.rmtree(fresh, ignore_errors=True)
         raise
     return cfg, runs, run_dir, starts, lock, skipped
+
+
+def _print_plan(cfg: Config, starts: dict[tuple[int, float], ResumePoint | None]) -> None:
+    """Print the stages ahead and their estimated CPU time (:func:`plan_lines`), first.
+
+    An estimate that fails (it reads the shipped tables) is one line, never the run's end.
+    """
+    trained = {key: start.num_timesteps for key, start in starts.items() if start is not None}
+    try:
+        lines = plan_lines(cfg, trained)
+    except Exception as exc:  # noqa: BLE001 - a display; the run goes on without it
+        lines = [f"plan: no estimate ({type(exc).__name__}: {' '.join(str(exc).split())[:120]})"]
+    print("\n".join(lines), flush=True)
 
 
 def _train_and_report(cfg: Config, runs: list[Config], run_dir: Path,

@@ -29,7 +29,7 @@ import zipfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, NamedTuple, TypeVar
 
 import numpy as np
 
@@ -38,6 +38,7 @@ from etc_envs.experiments.tuning import EVAL_SEED
 from etc_envs.runs import (
     AtomicCheckpoint,
     ResumePoint,
+    Terminated,
     check_output_dir,
     find_resume_point,
     read_checkpoint,
@@ -53,7 +54,7 @@ __all__ = ["Config", "EVAL_SEED", "MAX_SEED", "parse_cli", "explicit_fields",
            "model_tag", "train_one",
            "resume_config", "check_name", "check_horizon", "check_prices", "MAX_TIMESTEPS",
            "sub_envs", "estimate_memory", "machine_memory", "check_resume_point",
-           "run_complete"]
+           "run_complete", "plan", "plan_lines", "PlanStage"]
 
 T = TypeVar("T")
 
@@ -230,7 +231,8 @@ class Config:
     smoke: bool = False
     """a smoke run (under two minutes): 4096 agent-steps, one λ, one seed, the first training
     and evaluation scenario only, 5 s episodes, quick grids, 2 held-out episodes, no limit;
-    overrides those settings"""
+    overrides those settings (a --resume of a smoke run keeps its saved ones, so a larger
+    --total-timesteps trains further)"""
     out: str = "runs"
     """output directory; the run writes OUT/<run-name>/"""
     resume: str | None = None
@@ -269,7 +271,7 @@ class Config:
                                      f"{', '.join(SCENARIO_NAMES)}")
             if len(set(values)) != len(values):
                 raise ValueError(f"{flag} names a scenario twice")
-        if self.smoke:
+        if self.smoke and self.resume is None:   # a resume takes its saved config as it is
             self.total_timesteps, self.lambdas, self.train_seeds = 4096, self.lambdas[:1], 1
             self.scenarios, self.eval_scenarios = self.scenarios[:1], self.eval_scenarios[:1]
             self.horizon = 5.0 if self.horizon is None else min(self.horizon, 5.0)
@@ -423,6 +425,199 @@ def _check_memory(cfg: Config) -> None:
             "--n-steps (or more --n-minibatches)")
 
 
+# The plan's rates (:func:`plan`). Measured 2026-12-22 on the 2-core machine of the README's
+# timings, with other jobs running (load about 2), on the default Config unless said:
+#: Agent-steps of PPO per CPU-second, rollouts on the batched core and updates together
+#: (``train_one`` with ``--select last`` at 10k and 60k agent-steps: 50k more took 2.2 s).
+_PPO_AGENT_STEPS_PER_CPU_S = 22_000
+#: Agent-steps per CPU-second of a snapshot's tuning-seed episodes under ``--select tuning``
+#: (the same 60k run with ``--select tuning``: 14.4 s more for 3 snapshots × 8 episodes ×
+#: 2 scenarios of 66,000 agent-steps). Also taken, unmeasured, for a warm start's rollouts.
+_SNAPSHOT_AGENT_STEPS_PER_CPU_S = 230_000
+#: Held-out agent-steps per CPU-second: the part every batch of policies pays once, and each
+#: policy's own (``evaluate_each`` of 1, 3 and 9 policies on 32 episodes of paper-sim-all:
+#: 6.2 s, 11.6 s, 27.7 s, so 3.5 s + 2.7 s per policy).
+_HELD_OUT_BATCH_AGENT_STEPS_PER_CPU_S = 600_000
+_HELD_OUT_POLICY_AGENT_STEPS_PER_CPU_S = 780_000
+#: CPU seconds of the imports (torch, SB3) and of the report (tables, pareto.png): a smoke
+#: run took 21.4 s, of which metrics.json's times hold 18.3 s (training 5.6 s, benchmark 7 s).
+_START_CPU_S, _REPORT_CPU_S = 5.0, 6.0
+
+
+class PlanStage(NamedTuple):
+    """One stage of the main job with its estimated CPU time (:func:`plan`)."""
+
+    name: str
+    what: str
+    cpu_s: float
+
+
+def _episode_steps(scenario: Any) -> int:
+    """Agent-steps of one episode of ``scenario``: (robots + leader) × steps."""
+    return (scenario.topology.n + 1) * int(scenario.params.num_steps)
+
+
+def _names(names: Sequence[str]) -> str:
+    """``a, b`` or ``a, b ×6`` (a name that comes several times: random DAGs)."""
+    counts = dict.fromkeys(names, 0)
+    for name in names:
+        counts[name] += 1
+    return ", ".join(name if k == 1 else f"{name} ×{k}" for name, k in counts.items())
+
+
+def _plural(count: int, word: str, many: str | None = None) -> str:
+    return f"{count} {word if count == 1 else many or word + 's'}"
+
+
+def plan(cfg: Config, trained: Mapping[tuple[int, float], int] | None = None
+         ) -> list[PlanStage]:
+    """The stages of the main job for ``cfg`` and the CPU time each is estimated to take.
+
+    The estimate is the configuration's budgets (agent-steps, episodes, scenarios, policies,
+    whether a shipped tuned table fits) at rates measured once on a 2-core machine: the
+    training's and the learned policies' above, the benchmark's own estimate
+    (:func:`etc_envs.experiments.cost.benchmark_cpu_s`, which the benchmark prints again
+    when it starts) for its tuned rules, held-out fronts and limit. It is of order, not
+    exact: another CPU, a loaded machine or a scenario unlike the paper's moves it (the
+    default job: 8.4 min estimated, 544 s CPU measured). Nothing is built, run or tuned.
+
+    Args:
+        cfg: the configuration (a resumed run's: its saved one).
+        trained: agent-steps already trained per ``(seed, λ)`` (a resume); those models
+            train only the rest, and one at its budget is left as it is.
+    """
+    from etc_envs.experiments.cost import benchmark_cpu_s, tuning_cpu_s
+    from etc_envs.experiments.limit import (
+        LIMIT_EPISODES,
+        LIMIT_FUTURES,
+        LIMIT_HORIZON,
+        LIMIT_LOOKAHEAD,
+        LIMIT_MAX_AGENTS,
+        LIMIT_PRICES,
+    )
+    from etc_envs.experiments.tuned import TunerSettings, find_table
+    from etc_envs.experiments.tuning import DEFAULT_PRICES, FAMILIES, SHIPPED_TABLES, TUNE_SEED
+    from etc_envs.scenarios import make_scenario
+
+    trained = dict(trained or {})
+    train_scs = training_scenarios(cfg)
+    eval_scs = [make_scenario(name, horizon=cfg.horizon if cfg.smoke else None)
+                for name in cfg.eval_scenarios]
+    keys = [(cfg.seed + k, price) for k in range(cfg.train_seeds) for price in cfg.lambdas]
+    todo = [key for key in keys if trained.get(key, 0) < cfg.total_timesteps]
+    policies = _plural(len(keys), "policy", "policies")
+    stages = [PlanStage("start-up", "imports (torch, SB3), the simulators", _START_CPU_S)]
+
+    # the tuned rules: the base rule (or the teachers) on each training scenario
+    # (best_teacher's settings), then every family on each evaluation scenario (the
+    # benchmark's: the default λ and the policies' own)
+    wanted = set(cfg.lambdas)
+    bench = TunerSettings(cfg.tune_episodes, TUNE_SEED, tuple(sorted(
+        {*DEFAULT_PRICES, *wanted})), cfg.quick_eval)
+    quick = cfg.quick_eval   # run_benchmark's quick limit: 2 episodes of 1 s, H 0.05 s, K 1
+    cost = benchmark_cpu_s(
+        eval_scs, FAMILIES, settings=bench, eval_episodes=cfg.eval_episodes,
+        tables=SHIPPED_TABLES, limit=False if cfg.smoke else None,
+        limit_prices=len(LIMIT_PRICES),
+        limit_episodes=min(LIMIT_EPISODES, 2) if quick else LIMIT_EPISODES,
+        limit_horizon=min(LIMIT_HORIZON, 1.0) if quick else LIMIT_HORIZON,
+        limit_lookahead=min(LIMIT_LOOKAHEAD, 0.05) if quick else LIMIT_LOOKAHEAD,
+        limit_futures=min(LIMIT_FUTURES, 1) if quick else LIMIT_FUTURES)
+    fams: tuple[str, ...] = ()
+    if any(trained.get(key, 0) == 0 for key in todo):
+        if cfg.action == "threshold" and cfg.base in ("predictive", "mixed", "best"):
+            fams = BASE_FAMILIES if cfg.base == "best" else (cfg.base,)
+        elif cfg.action == "binary" and cfg.warm_start == "best":
+            fams = TEACHER_FAMILIES
+    base = TunerSettings(cfg.tune_episodes, TUNE_SEED, tuple(sorted(
+        DEFAULT_PRICES if wanted <= set(DEFAULT_PRICES) else wanted)), cfg.quick_eval)
+    tuned, what = cost["tuning"], []
+    role = "the teachers" if cfg.action == "binary" else "the base rule"
+    for label, scs, count, settings in ((role, train_scs, len(fams), base),
+                                        ("every family", eval_scs, len(FAMILIES) - 1, bench)):
+        shipped, searched = [], []   # FAMILIES less 'always', which has nothing to tune
+        for sc in scs if count else ():
+            if find_table(sc.fingerprint, settings, SHIPPED_TABLES)[0] is not None:
+                shipped.append(sc.name)
+                continue
+            searched.append(sc.name)
+            if label == role:   # the benchmark's searches are in cost["tuning"]
+                tuned += count / (len(FAMILIES) - 1) * tuning_cpu_s(
+                    sc, cfg.tune_episodes, quick=cfg.quick_eval)
+        if shipped:
+            what.append(f"{label} from the shipped tables on {_names(shipped)}")
+        if searched:
+            what.append(f"{label} searched now on {_names(searched)} (no shipped table fits)")
+    stages.append(PlanStage("tuned rules", "; ".join(what), tuned))
+
+    rollout = cfg.n_steps * sub_envs(cfg)
+    snapshot = cfg.tune_episodes * sum(_episode_steps(sc) for sc in train_scs)
+    ppo = shots = clone = 0.0
+    first: set[float] = set()
+    for seed, price in todo:
+        done = trained.get((seed, price), 0)
+        ppo += -(-(cfg.total_timesteps - done) // rollout) * rollout
+        if cfg.select == "tuning":   # the start once per λ (every seed starts alike)
+            shots += cfg.candidates + (done == 0 and price not in first)
+            first.add(price)
+        if done == 0 and cfg.action == "binary" and cfg.warm_start != "none":
+            clone += cfg.warm_start_rounds * cfg.warm_start_steps * sub_envs(cfg)
+    what = (f"{len(todo)} of {policies}" if len(todo) < len(keys) else policies)
+    what += (f" ({_plural(len(cfg.lambdas), 'λ', 'λ')} × {_plural(cfg.train_seeds, 'seed')}), "
+             f"{cfg.total_timesteps:,} agent-steps each on "
+             f"{cfg.distribution or ', '.join(cfg.scenarios)}")
+    if trained:
+        left = sum(cfg.total_timesteps - trained.get(key, 0) for key in todo)
+        what += f" ({left:,} left in all)"
+    if cfg.select == "tuning":
+        what += f", then their snapshots on {cfg.tune_episodes} tuning episodes"
+    stages.append(PlanStage("training", what, ppo / _PPO_AGENT_STEPS_PER_CPU_S
+                            + (shots * snapshot + clone) / _SNAPSHOT_AGENT_STEPS_PER_CPU_S))
+
+    learned = sum(cfg.eval_episodes * _episode_steps(sc) for sc in eval_scs) * (
+        1 / _HELD_OUT_BATCH_AGENT_STEPS_PER_CPU_S
+        + len(keys) / _HELD_OUT_POLICY_AGENT_STEPS_PER_CPU_S)
+    stages.append(PlanStage(
+        "evaluation", f"every tuned family and the {policies} on {cfg.eval_episodes} "
+        f"held-out episodes of {', '.join(cfg.eval_scenarios)}", cost["held_out"] + learned))
+    points = sum(len(LIMIT_PRICES) for sc in eval_scs
+                 if not cfg.smoke and sc.topology.n + 1 <= LIMIT_MAX_AGENTS)
+    if points:
+        stages.append(PlanStage("limit", f"{points} points ({len(LIMIT_PRICES)} λ on each "
+                                f"scenario of at most {LIMIT_MAX_AGENTS} agents)",
+                                cost["limit"]))
+    else:
+        stages.append(PlanStage("limit", "not run (--smoke)" if cfg.smoke else
+                                f"not run (teams above {LIMIT_MAX_AGENTS} agents)", 0.0))
+    stages.append(PlanStage("report", "report.md, pareto.csv, pareto.png", _REPORT_CPU_S))
+    return stages
+
+
+def _duration(seconds: float) -> str:
+    """``<1 s``, ``~12 s``, ``~3.4 min`` or ``~1.2 h``: an estimate, rounded."""
+    if seconds < 0.5:
+        return "<1 s"
+    if seconds < 90:
+        return f"~{max(1, round(seconds))} s"
+    if seconds < 90 * 60:
+        return f"~{seconds / 60:.1f} min"
+    return f"~{seconds / 3600:.1f} h"
+
+
+def plan_lines(cfg: Config, trained: Mapping[tuple[int, float], int] | None = None
+               ) -> list[str]:
+    """The plan of :func:`plan` as the lines the main job prints first."""
+    stages = plan(cfg, trained)
+    total = _duration(sum(st.cpu_s for st in stages))
+    width = max(len(total), *(len(_duration(st.cpu_s)) for st in stages))
+    lines = ["plan (estimated CPU time, rough: rates measured once on 2 cores, read ±30 %; "
+             "wall time about the same on an idle machine):"]
+    lines += [f"  {'-' if st.what.startswith('not run') else _duration(st.cpu_s):>{width}}  "
+              f"{st.name}: {st.what}" for st in stages]
+    lines.append(f"  {total:>{width}}  in all")
+    return lines
+
+
 def _typed(value: object, kind: str, flag: str) -> Any:
     """``value`` as the type named ``kind`` (bool, int, float, str), or ValueError."""
     if kind == "bool":
@@ -457,6 +652,8 @@ def parse_cli(cls: type[T], argv: list[str] | None, prog: str) -> T:
     try:
         with contextlib.redirect_stderr(buf), contextlib.redirect_stdout(buf):
             return tyro.cli(cls, args=argv, prog=prog, description=_summary(cls))
+    except Terminated:   # SIGTERM while parsing: no usage error
+        raise
     except SystemExit as exc:
         if exc.code in (0, None):
             sys.stdout.write(buf.getvalue())
@@ -755,10 +952,16 @@ def check_resume_point(cfg: Config, start: ResumePoint) -> None:
 
     rollout = cfg.n_steps * sub_envs(cfg)
     if start.num_timesteps > cfg.total_timesteps + rollout:
-        raise ValueError(f"--resume: {start.path} claims {start.num_timesteps} agent-steps, "
-                         f"more than this run's budget can reach (--total-timesteps "
-                         f"{cfg.total_timesteps} plus one rollout of {rollout}); a damaged or "
-                         "edited checkpoint, or a budget lowered below what was trained")
+        claim = (f"--resume: {start.path} claims {start.num_timesteps} agent-steps, more than "
+                 f"this run's budget can reach (--total-timesteps {cfg.total_timesteps} plus "
+                 f"one rollout of {rollout})")
+        if start.num_timesteps > MAX_TIMESTEPS + rollout:
+            raise ValueError(f"{claim}, and more than any budget can (at most {MAX_TIMESTEPS}):"
+                             " a damaged or edited checkpoint; nothing was changed")
+        raise ValueError(f"{claim}: a budget below what the run trained (it is complete at "
+                         f"{start.num_timesteps} agent-steps; --total-timesteps "
+                         f"{start.num_timesteps} leaves it as it is, a larger one trains "
+                         "further), or a damaged or edited checkpoint; nothing was changed")
     action = (gym.spaces.Box(-1.0, 1.0, (1,), np.float32) if cfg.action == "threshold"
               else gym.spaces.Discrete(2))
     policy = ActorCriticPolicy(agent_observation_space(), action, lambda _: cfg.learning_rate,

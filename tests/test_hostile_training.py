@@ -8,6 +8,7 @@ exit status 130; a resume never rewrites a finished run and never shares its fol
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import shutil
 import signal
@@ -300,6 +301,101 @@ def test_ctrl_c_stops_train_even_when_started_with_sigint_ignored(tmp_path, afte
     assert err.strip().splitlines()[-1] == "train.py: interrupted", err
 
 
+@pytest.mark.parametrize("after", [0.1, 0.2])   # importing etc_envs, numpy, torch
+def test_ctrl_c_while_train_starts_is_one_line(tmp_path, after):
+    rc, err = _interrupt_train(tmp_path, lambda proc: time.sleep(after))
+    assert rc == 130, err
+    assert err.strip().splitlines() == ["train.py: interrupted"], err
+
+
+def _interrupt_after_import(tmp_path, argv, module, delay):
+    """Start ``python ARGV`` with ``-X importtime``; SIGINT ``delay`` s after ``module`` loaded.
+
+    The import-time lines on stderr say how far the start-up is, whatever the machine's
+    load: the signal lands right after ``module`` (and everything it imports) finished.
+    Returns ``(returncode, stderr without the import-time lines)``.
+    """
+    env = {**os.environ, "PYTHONPROFILEIMPORTTIME": "1"}
+    proc = subprocess.Popen([sys.executable, *argv], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, cwd=tmp_path, env=env)
+    try:
+        for line in proc.stderr:
+            if line.startswith("import time:") and line.split("|")[-1].strip() == module:
+                break
+        else:
+            pytest.fail(f"{module} was never imported")
+        time.sleep(delay)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    return proc.returncode, "".join(line for line in err.splitlines(keepends=True)
+                                    if not line.startswith("import time:"))
+
+
+@pytest.mark.parametrize("delay", [0.1, 0.3])
+def test_ctrl_c_while_etc_envs_train_imports_the_main_job_is_one_line(tmp_path, delay):
+    # etc_envs.cli.main imports etc_envs.main_job (torch, SB3: a second) before its own
+    # Ctrl-C handling: a Ctrl-C there was a KeyboardInterrupt traceback
+    rc, err = _interrupt_after_import(tmp_path, ["-m", "etc_envs", "train", "--smoke"],
+                                      "etc_envs.cli", delay)
+    assert rc == 130, err
+    assert err.strip().splitlines() == ["etc-envs: interrupted"], err
+
+
+@pytest.mark.xfail(reason="python -m etc_envs imports etc_envs/__init__.py (numpy, gymnasium, "
+                          "the scenarios: half a second) before etc_envs/__main__.py runs; "
+                          "only a hook in __init__.py can reach a Ctrl-C there", strict=False)
+def test_ctrl_c_while_etc_envs_evaluate_starts_is_one_line(tmp_path):
+    rc, err = _interrupt_train_like(tmp_path, ["-m", "etc_envs", "evaluate", "--scenario",
+                                               "paper-sim-all", "--policy", "paper",
+                                               "--episodes", "1", "--seed", "0"], 0.2)
+    assert rc == 130, err
+    assert err.strip().splitlines() == ["etc-envs: interrupted"], err
+
+
+def _interrupt_train_like(tmp_path, argv, after):
+    """Start ``python ARGV``, send SIGINT ``after`` seconds later: ``(returncode, stderr)``."""
+    proc = subprocess.Popen([sys.executable, *argv], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+    try:
+        time.sleep(after)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    return proc.returncode, err
+
+
+def test_sigterm_in_train_is_one_line_and_exit_143(tmp_path):
+    def in_training(proc):
+        for line in proc.stdout:
+            if line.startswith("run directory:"):
+                break
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGTERM)   # kill PID, a scheduler, a container stopping
+
+    proc = subprocess.Popen([sys.executable, str(ROOT / "train.py"), "--smoke", "--out",
+                             str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, cwd=tmp_path, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        in_training(proc)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == runs.EXIT_TERMINATED, err
+    assert err.strip().splitlines() == ["train.py: terminated"], err
+    (run,) = tmp_path.iterdir()
+    assert not [p for p in run.rglob("*") if p.name.endswith(".tmp")]
+    runs.lock_run_dir(run).close()   # released
+
+
 def test_ctrl_c_in_sweep_is_one_line_and_exit_130(tmp_path, capsys, monkeypatch):
     pytest.importorskip("ray")
     import ray
@@ -340,6 +436,64 @@ def test_resume_of_a_finished_run_leaves_it_untouched(run, capsys, no_work):
     assert _tree(run) == before and model == run / "model_lambda0.01.zip"
 
 
+def _edit_config(run: Path, **fields) -> None:
+    path = run / "config.json"
+    runs.write_json(path, {**json.loads(path.read_text()), **fields})
+
+
+@pytest.mark.parametrize("smoke", [False, True])
+@pytest.mark.parametrize("budget", [10**15, -5, 0])
+def test_resume_of_a_config_with_an_absurd_budget_is_refused(run, capsys, no_work, smoke,
+                                                             budget):
+    # --smoke reset the saved budget to 4096 before it was checked: a config claiming 10^15
+    # (or -5) agent-steps ran as if it said 4096
+    _edit_config(run, total_timesteps=budget, smoke=smoke)
+    before = _tree(run)
+    assert train.main(["--resume", str(run)]) == 2
+    line = _one_line_error(capsys.readouterr(), "train.py")
+    assert f"{run / 'config.json'} is invalid: --total-timesteps must be" in line
+    assert f"got {budget}" in line and _tree(run) == before
+
+
+def test_resume_below_what_was_trained_says_complete_at_its_steps(run, capsys, no_work):
+    before = _tree(run)   # trained to 88; a budget of 40 lies within its last rollout
+    assert train.main(["--resume", str(run), "--total-timesteps", "40"]) == 0
+    out = capsys.readouterr().out
+    assert f"run {run} is complete at 88 agent-steps per model" in out
+    assert "--total-timesteps 40" in out and _tree(run) == before
+
+
+def test_resume_far_below_what_was_trained_is_refused_with_its_steps(run, capsys, no_work):
+    _only_model(run, _rewrite(run / "model_lambda0.01.zip",
+                              edit_data=lambda d: d.update(num_timesteps=500)))
+    before = _tree(run)
+    assert train.main(["--resume", str(run)]) == 2
+    line = _one_line_error(capsys.readouterr(), "train.py")
+    assert "claims 500 agent-steps" in line and "--total-timesteps 88 plus one rollout" in line
+    assert "it is complete at 500 agent-steps; --total-timesteps 500 leaves it as it is" in line
+    assert _tree(run) == before
+    assert train.main(["--resume", str(run), "--total-timesteps", "500"]) == 0   # as it says
+    assert f"run {run} is complete at 500 agent-steps per model" in capsys.readouterr().out
+
+
+def test_resume_of_a_smoke_run_takes_a_larger_budget(tmp_path):
+    # --smoke set total_timesteps to 4096 again on every Config built from the saved one: a
+    # --resume with --total-timesteps 8192 said "complete" at 4096
+    smoke = training.Config(smoke=True, out=str(tmp_path))
+    assert smoke.total_timesteps == 4096
+    runs.write_json(tmp_path / "config.json", dataclasses.asdict(smoke))
+    cli = training.Config(resume=str(tmp_path), total_timesteps=8192)
+    cfg = training.resume_config(cli, {"resume", "total_timesteps"})
+    assert cfg.smoke and cfg.total_timesteps == 8192
+    assert {k: v for k, v in dataclasses.asdict(cfg).items()
+            if k not in ("total_timesteps", "resume")} == \
+        {k: v for k, v in dataclasses.asdict(smoke).items() if k not in ("total_timesteps",
+                                                                         "resume")}
+    again = training.resume_config(dataclasses.replace(cli, total_timesteps=250_000),
+                                   {"resume"})   # no budget given: the saved 4096
+    assert again.total_timesteps == 4096 and dataclasses.replace(again).total_timesteps == 4096
+
+
 def test_two_resumes_of_one_folder_are_refused(run, capsys, no_work):
     import fcntl
 
@@ -352,6 +506,31 @@ def test_two_resumes_of_one_folder_are_refused(run, capsys, no_work):
     with pytest.raises(ValueError, match="in use"):
         runs.lock_run_dir(run)
     lock.close()
+
+
+def test_resume_after_kill_9_is_not_blocked_by_the_left_lock(tmp_path, capsys, no_work):
+    proc = subprocess.Popen([sys.executable, str(ROOT / "train.py"), "--smoke", "--out",
+                             str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, cwd=tmp_path, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        for line in proc.stdout:   # printed once the folder is made, locked and configured
+            if line.startswith("run directory:"):
+                break
+        (run,) = tmp_path.iterdir()
+        with pytest.raises(ValueError, match="in use"):   # the live run holds the lock
+            runs.lock_run_dir(run)
+        proc.send_signal(signal.SIGKILL)   # no clean-up of any kind
+        proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == -signal.SIGKILL
+    assert (run / runs.LOCK_NAME).is_file()   # the file stays; the lock went with the process
+    with pytest.raises(AssertionError, match="work started"):   # past every check, lock too
+        train.main(["--resume", str(run)])
+    captured = capsys.readouterr()
+    assert "in use" not in captured.err and f"run directory: {run}" in captured.out
 
 
 # ------------------------------------------------------------------ 6. warnings

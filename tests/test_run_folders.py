@@ -54,6 +54,7 @@ def _start_and_signal(folder: Path, argv: list[str], sig: int) -> tuple[int, str
 def test_sigterm_removes_the_staging_folder_and_leaves_out_as_it_was(tmp_path, argv):
     rc, err = _start_and_signal(tmp_path, argv, signal.SIGTERM)
     assert rc == runs.EXIT_TERMINATED, err
+    assert err.strip().splitlines()[-1:] == ["etc-envs: terminated"], err
     assert "Traceback" not in err, err
     assert sorted(p.name for p in tmp_path.iterdir()) == []   # no staging folder, no o/
 

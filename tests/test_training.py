@@ -162,6 +162,71 @@ def test_train_tiny_budget_end_to_end_and_resume(tmp_path, capsys):
     assert "cannot change --lambdas" in capsys.readouterr().err
 
 
+@pytest.mark.system
+def test_resume_of_a_smoke_run_trains_to_a_larger_budget(tmp_path, capsys):
+    # --smoke reset every Config built from the saved one to 4096 agent-steps: a resume with
+    # --total-timesteps 8192 said "complete" and trained nothing
+    from etc_envs.baselines.learned import read_policy_meta
+
+    def trained(path):
+        return max(r["steps"] for r in read_policy_meta(path)["selected"]["candidates"])
+
+    assert train.main(["--smoke", "--no-progress", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("plan (estimated CPU time") and "limit: not run (--smoke)" in out
+    (run,) = tmp_path.iterdir()
+    (model,) = run.glob("model_*.zip")
+    first = trained(model)
+    assert 4096 <= first < 8192
+    assert train.main(["--resume", str(run), "--total-timesteps", "8192", "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert "is complete" not in out and f"at {first} agent-steps" in out
+    assert trained(model) >= 8192
+    saved = json.loads((run / "config.json").read_text())
+    assert saved["smoke"] and saved["total_timesteps"] == 8192
+
+
+def test_the_plan_is_printed_first_with_an_estimate_per_stage(tmp_path, capsys, monkeypatch):
+    from etc_envs import main_job
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("work started")
+
+    monkeypatch.setattr(main_job, "train_one", refuse)
+    with pytest.raises(AssertionError, match="work started"):
+        train.main(["--out", str(tmp_path), "--no-progress"])   # README's first command
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].startswith("plan (estimated CPU time, rough: ")
+    stages = [line.split(":")[0].split()[-1] for line in lines[1:7]]
+    assert stages == ["start-up", "rules", "training", "evaluation", "limit", "report"]
+    assert all(line.lstrip()[0] in "~<" for line in lines[1:8]) and "in all" in lines[7]
+    assert lines[8].startswith("run directory: ")   # before the first stage's output
+    assert "9 policies (3 λ × 3 seeds), 250,000 agent-steps each" in lines[3]
+    assert lines[2].endswith("tuned rules: the base rule from the shipped tables on "
+                             "paper-sim-all, paper-sim-partial; every family from the shipped "
+                             "tables on paper-sim-all, paper-sim-partial")
+
+
+def test_plan_follows_the_budgets():
+    from etc_envs import training
+
+    def cpu(**kw):
+        return {st.name: st.cpu_s for st in training.plan(training.Config(**kw))}
+
+    default = cpu()
+    assert 0.7 * 544 < sum(default.values()) < 1.3 * 544   # the README's measured default
+    assert cpu(total_timesteps=500_000)["training"] > 1.3 * default["training"]
+    assert cpu(eval_episodes=64)["evaluation"] > 1.5 * default["evaluation"]
+    assert cpu(smoke=True)["limit"] == 0 and sum(cpu(smoke=True).values()) < 60
+    assert cpu(lambdas=(0.02,))["tuned rules"] > 10 * default["tuned rules"]   # no table fits
+    # a resume: a model at its budget trains nothing; the others only what is left
+    cfg = training.Config(train_seeds=1, lambdas=(0.001, 0.003))
+    half = {st.name: st for st in training.plan(cfg, {(1, 0.001): 250_000,
+                                                       (1, 0.003): 125_000})}
+    assert "1 of 2 policies" in half["training"].what and "125,000 left" in half["training"].what
+    assert half["training"].cpu_s < 0.5 * cpu(train_seeds=1, lambdas=(0.001, 0.003))["training"]
+
+
 def _policy_parameters(zip_path):
     import io
     import zipfile
