@@ -13,10 +13,22 @@ run without an install or an unpacked sdist).
 import importlib.abc
 import importlib.machinery
 import importlib.util
+import os
 import sys
 from pathlib import Path
 
-import gymnasium
+if sys.argv[:1] == ["-m"]:   # python -m etc_envs: runpy imports this before __main__.py
+
+    def _interrupted(kind, value, tb, _default=sys.excepthook):  # noqa: ANN001, ANN202
+        """Ctrl-C while the package imports: one line and exit 130, not a traceback."""
+        if issubclass(kind, KeyboardInterrupt):
+            print("etc-envs: interrupted", file=sys.stderr, flush=True)
+            os._exit(130)
+        _default(kind, value, tb)
+
+    sys.excepthook = _interrupted
+
+import gymnasium  # noqa: E402
 
 from etc_envs.scenarios import SCENARIO_NAMES, Scenario, make_scenario
 from etc_envs.topology import Topology

@@ -345,13 +345,13 @@ def test_ctrl_c_while_etc_envs_train_imports_the_main_job_is_one_line(tmp_path, 
     assert err.strip().splitlines() == ["etc-envs: interrupted"], err
 
 
-@pytest.mark.xfail(reason="python -m etc_envs imports etc_envs/__init__.py (numpy, gymnasium, "
-                          "the scenarios: half a second) before etc_envs/__main__.py runs; "
-                          "only a hook in __init__.py can reach a Ctrl-C there", strict=False)
-def test_ctrl_c_while_etc_envs_evaluate_starts_is_one_line(tmp_path):
+@pytest.mark.parametrize("after", [0.1, 0.2, 0.4])
+def test_ctrl_c_while_etc_envs_evaluate_starts_is_one_line(tmp_path, after):
+    """python -m etc_envs imports etc_envs/__init__.py (numpy, gymnasium, the scenarios: half
+    a second) before __main__.py runs; the hook there turns a Ctrl-C into one line."""
     rc, err = _interrupt_train_like(tmp_path, ["-m", "etc_envs", "evaluate", "--scenario",
                                                "paper-sim-all", "--policy", "paper",
-                                               "--episodes", "1", "--seed", "0"], 0.2)
+                                               "--episodes", "1", "--seed", "0"], after)
     assert rc == 130, err
     assert err.strip().splitlines() == ["etc-envs: interrupted"], err
 
