@@ -547,7 +547,11 @@ def test_ctrl_c_in_a_real_run() -> None:
         if proc.poll() is None:   # never leave the child running
             proc.kill()
             proc.communicate()
-    assert (proc.returncode, err, out) == (130, "etc-envs: interrupted\n", "")
+    # a run this long first says how long it would take (one line), then the interruption
+    lines = err.splitlines()
+    assert (proc.returncode, lines[-1], out) == (130, "etc-envs: interrupted", "")
+    assert all(line.startswith("etc-envs: evaluating 1 episodes") for line in lines[:-1])
+    assert len(lines) <= 2
 
 
 @pytest.mark.parametrize("argv", [

@@ -135,7 +135,8 @@ def test_sweep_unreachable_cluster_is_one_line_in_bounded_time(tmp_path, capsys,
     line = _assert_refused_before_any_work(sweep.main, "sweep.py", ["--address", address],
                                            tmp_path / "sweeps", capsys)
     assert time.monotonic() - t0 < sweep_mod.CONNECT_TIMEOUT_S + 10
-    assert f"--address {address}: no Ray cluster answers at 127.0.0.1:1" in line
+    what = "Ray Client server" if address.startswith("ray://") else "Ray cluster"
+    assert f"--address {address}: no {what} answers at 127.0.0.1:1" in line
 
 
 @pytest.mark.parametrize("argv", [["--cpus-per-trial", "1e9"],
