@@ -9,6 +9,7 @@ from pathlib import Path
 from etc_envs.baselines.triggers import (
     Always,
     DynamicTrigger,
+    FilteredPredictive,
     MixedThreshold,
     PaperETC,
     Periodic,
@@ -24,6 +25,7 @@ POLICY_SPEC_HELP = ("etc | etc:c0=..,c1=..[,rate=..][,leader=C] | "
                     "periodic:PERIOD_S[,leader=P] | always | relative:SIGMA[,leader=C] | "
                     "random:P | mixed:SIGMA,C0[,leader=C] | "
                     "dynamic:SIGMA,BETA,THETA[,leader=C] | predictive:DELTA[,leader=C] | "
+                    "filtered:DELTA,TAU[,hyst=H][,leader=C] | "
                     "lookahead:H[,price=L][,futures=K]:BASE | PATH.zip (a saved SB3 model) | "
                     "pretrained[:NAME] (a shipped model)")
 
@@ -55,7 +57,10 @@ def parse_policy(spec: str | os.PathLike[str], *, trust: bool = False) -> Trigge
         spec: ``etc``, ``etc:c0=..,c1=..[,rate=..][,leader=C]``,
             ``periodic:PERIOD_S[,leader=P]``, ``always``, ``relative:SIGMA[,leader=C]``,
             ``random:P``, ``mixed:SIGMA,C0[,leader=C]``,
-            ``dynamic:SIGMA,BETA,THETA[,leader=C]``, ``predictive:DELTA[,leader=C]``
+            ``dynamic:SIGMA,BETA,THETA[,leader=C]``, ``predictive:DELTA[,leader=C]``,
+            ``filtered:DELTA,TAU[,hyst=H][,leader=C]`` (predictive on a low-pass filtered
+            measurement of time constant TAU seconds, with hysteresis H,
+            :class:`~etc_envs.baselines.triggers.FilteredPredictive`)
             (``leader``: the leader's own threshold, or period),
             ``lookahead:H[,price=L][,futures=K]:BASE`` (the centralised limit,
             :class:`etc_envs.baselines.limit.Lookahead`, over an analytic BASE; clairvoyant,
@@ -112,6 +117,8 @@ def parse_policy(spec: str | os.PathLike[str], *, trust: bool = False) -> Trigge
                 raise ValueError(f"etc parameter {key!r} given twice")
             params[key] = _number(value, f"etc parameter {key}")
         return PaperETC(**params)
+    if kind == "filtered":
+        return _filtered(arg, spec)
     if kind == "always":
         if arg:
             raise ValueError(f"'always' takes no argument, got {spec!r}")
@@ -132,6 +139,25 @@ def parse_policy(spec: str | os.PathLike[str], *, trust: bool = False) -> Trigge
         values = [_number(v, f"{kind} {n}") for v, n in zip(items, names, strict=True)]
         return cls(*values, **keyword)
     raise ValueError(f"unknown policy {spec!r}; expected {POLICY_SPEC_HELP}")
+
+
+def _filtered(arg: str, spec: str) -> TriggerPolicy:
+    """``filtered:DELTA,TAU[,hyst=H][,leader=C]`` (``arg`` is what follows ``filtered:``)."""
+    usage = "filtered:<delta>,<tau (s)>[,hyst=H][,leader=C]"
+    items = [a.strip() for a in arg.split(",")] if arg else []
+    keyword: dict[str, float] = {}
+    while items and "=" in items[-1]:
+        key, _, value = (a.strip() for a in items.pop().partition("="))
+        if key not in ("hyst", "leader"):
+            raise ValueError(f"bad filtered parameter {key!r}; {usage}, got {spec!r}")
+        if key in keyword:
+            raise ValueError(f"filtered parameter {key!r} given twice; {usage}")
+        keyword[key] = _number(value, f"filtered {key}")
+    if len(items) != 2 or not all(items) or any("=" in item for item in items):
+        raise ValueError(f"'filtered' takes 2 parameters: {usage}, got {spec!r}")
+    delta, tau = (_number(v, f"filtered {n}") for v, n in zip(items, ("delta", "tau"),
+                                                               strict=True))
+    return FilteredPredictive(delta, tau, **keyword)
 
 
 def _lookahead(arg: str, spec: str) -> TriggerPolicy:

@@ -24,6 +24,10 @@ Sources of the rules (``z_i`` is robot i's local disagreement of broadcast value
 * :class:`Predictive`: send-on-delta with a linear predictor, Suh, "Send-on-delta sensor data
   transmission with a linear predictor", Sensors 7(4), 2007 (send-on-delta: Miśkowicz,
   Sensors 6(1), 2006).
+* :class:`FilteredPredictive`: the same send-on-delta on a first-order low-pass filtered
+  measurement, with an optional hysteresis band (a Schmitt trigger): the classical remedies
+  for a level crossing that fires on sensing noise (issue 27). Opt-in: it is not one of the
+  default tuned families.
 * :class:`Periodic` (time-triggered) and :class:`Always` are the classical references; in
   consensus, periodic sampling can beat level-triggered ETC (Meister et al., Nonlinear
   Analysis: Hybrid Systems, 2024; Antunes and Hespanha, 2023).
@@ -42,7 +46,8 @@ from etc_envs.analysis import ExponentialThreshold
 from etc_envs.sim.core import Simulator
 
 __all__ = ["TriggerPolicy", "PaperETC", "Periodic", "Always", "RelativeThreshold", "RandomSkip",
-           "MixedThreshold", "DynamicTrigger", "Predictive", "stack_policies"]
+           "MixedThreshold", "DynamicTrigger", "Predictive", "FilteredPredictive",
+           "stack_policies"]
 
 
 def _col(value: float | np.ndarray) -> float | np.ndarray:
@@ -449,6 +454,144 @@ class Predictive(TriggerPolicy):
         return send
 
     _array_params = ("delta", "leader_delta")
+
+
+class FilteredPredictive(TriggerPolicy):
+    """Predictive send-on-delta on a low-pass filtered position, with optional hysteresis.
+
+    :class:`Predictive` compares the receivers' prediction with what the robot *measures*,
+    ``‖x̂_i + v_i·(t − t_i) − x̃_i(t)‖ ≥ Δ``; with position noise (``x̃_i = x_i + N(0, σ²I)``,
+    drawn afresh every step, :mod:`etc_envs.sim.core`) that error carries the noise of
+    ``x̃_i``, so a small Δ fires on noise. This rule compares the prediction with a
+    first-order low-pass estimate ``a_i`` of the robot's own position instead, updated once
+    per check (before the decision) from the new measurement::
+
+        a_i ← ā_i + (dt/τ')·(x̃_i − ā_i),   ā_i = a_i + u_i·dt,   τ' = max(τ, dt)
+
+    ``u_i`` is the velocity the robot commanded over the step that just ended
+    (:attr:`~etc_envs.sim.core.Simulator.u`, its own control): the filter moves with the robot
+    and smooths only the noise, with the time constant τ. Without that prediction step
+    (``a_i ← a_i + (dt/τ')·(x̃_i − a_i)``) the estimate lags a moving robot by ``u_i·τ``,
+    which the rule reads as error: measured on ``paper-sim-all:position_noise=0.001`` that
+    form fired *more* than :class:`Predictive` at every Δ (e.g. 8.5 against 4.0
+    events/agent/s at Δ = 0.005, τ = 4·dt), so it is not offered. It is computed as
+    ``x̃_i + (1 − dt/τ')·(ā_i − x̃_i)``, so ``τ ≤ dt`` gives ``a_i = x̃_i`` exactly (the rule
+    is then :class:`Predictive` bit for bit); ``a_i`` starts at the first measurement of every
+    episode (a step count of 0, auto-resets included). The follower's error is
+    ``ε_i = ‖x̂_i + v_i·(t − t_i) − a_i‖``; everything in it is the robot's own (its
+    measurements, its control, its last message, its clock), never the true state ``x_i``.
+    A broadcast still sends the raw ``x̃_i`` (the simulator decides what a message carries,
+    the trigger only when), so right after one ``ε_i`` is ``‖x̃_i(t_k) − a_i(t_k)‖``, not 0.
+
+    **Hysteresis** ``H ∈ [0, 1)`` (a Schmitt trigger on ``ε_i``): an *armed* follower
+    broadcasts at ``ε_i ≥ Δ``. A broadcast disarms it (read from its own broadcast clock, so a
+    broadcast forced by a safety cap or chosen by a lookahead counts too); it re-arms at the
+    first check where ``ε_i ≤ Δ·(1 − H)``, and while disarmed it broadcasts only at
+    ``ε_i ≥ Δ·(1 + H)``. After a broadcast whose noisy sample leaves the error near Δ, the
+    plain rule fires again at once (chattering); this one waits for the band's upper edge, and
+    the error stays below ``Δ·(1 + H)`` whatever happens. ``H = 0`` is no hysteresis.
+
+    The leader measures ``x_L`` exactly (noise is only on the followers), so it keeps
+    :class:`Predictive`'s rule, ``‖e_L‖ ≥ leader`` (default Δ), unfiltered. Like
+    :class:`Predictive` the rule needs the first-order hold (:attr:`hold`). It cannot be
+    the base of a threshold action (:mod:`etc_envs.actions` scales a level against the raw
+    ``‖e_i‖``; the filter would need a state there), so it has no ``rule()``.
+
+    Args:
+        delta: Δ > 0 (scenario units).
+        tau: the filter's time constant τ ≥ 0 (s; at most ``dt``: no filter).
+        hyst: the hysteresis H, ``0 ≤ H < 1`` (0: none).
+        leader: the leader's own Δ (``None``: ``delta``).
+    """
+
+    hold = "first_order"
+
+    def __init__(self, delta: float, tau: float, hyst: float = 0.0,
+                 leader: float | None = None) -> None:
+        if not (np.isfinite(delta) and delta > 0):
+            raise ValueError(f"filtered delta must be a positive number, got {delta}")
+        if not (np.isfinite(tau) and tau >= 0):
+            raise ValueError(f"filtered tau must be a non-negative number of seconds, got {tau}")
+        if not (np.isfinite(hyst) and 0 <= hyst < 1):
+            raise ValueError(f"filtered hysteresis must lie in [0, 1), got {hyst}")
+        self.delta, self.tau, self.hyst = float(delta), float(tau), float(hyst)
+        self.leader = _check_leader(leader)
+        self.leader_delta = self.delta if self.leader is None else self.leader
+        self.spec = (f"filtered:{_num(delta)},{_num(tau)}"
+                     f"{f',hyst={_num(hyst)}' if self.hyst else ''}{_leader_spec(self.leader)}")
+        self._a: np.ndarray | None = None       # (B, n, 2) filtered positions a_i
+        self._armed: np.ndarray | None = None   # (B, n) armed (hysteresis)
+        self._seen: np.ndarray | None = None    # (B,) the step count a last took in
+
+    _array_params = ("delta", "leader_delta", "tau", "hyst")
+
+    @classmethod
+    def _stack(cls, policies: Sequence[TriggerPolicy], repeats: int) -> TriggerPolicy:
+        new = super()._stack(policies, repeats)
+        new._a = new._armed = new._seen = None  # type: ignore[attr-defined]
+        return new
+
+    def reset(self, sim: Simulator, indices: np.ndarray | None = None) -> None:  # noqa: D102
+        if self._a is None or self._a.shape != (sim.num_envs, sim.n, 2):
+            self._a = np.array(sim.x_measured, dtype=float)
+            self._armed = np.ones((sim.num_envs, sim.n), dtype=bool)
+            self._seen = np.array(sim.steps, copy=True)
+            return
+        rows = slice(None) if indices is None else indices
+        self._a[rows] = sim.x_measured[rows]
+        self._armed[rows] = True
+        self._seen[rows] = sim.steps[rows]
+
+    def filtered_position(self, sim: Simulator) -> np.ndarray:
+        """The filter ``a`` ``(B, n, 2)`` after this check's measurement (a live array).
+
+        It takes in each step's measurement once, however often it is asked at that step.
+        """
+        if self._a is None or self._a.shape != (sim.num_envs, sim.n, 2):
+            self.reset(sim)
+        a, y = self._a, sim.x_measured
+        fresh = sim.steps == 0
+        due = (sim.steps != self._seen) & ~fresh
+        if fresh.any():
+            a[fresh] = y[fresh]
+            self._armed[fresh] = True
+        if due.any():
+            keep = np.broadcast_to(1.0 - sim.dt / np.maximum(self.tau, sim.dt),
+                                   (sim.num_envs,))[due, None, None]
+            yd = y[due]
+            with np.errstate(all="ignore"):   # a diverged episode: inf − inf
+                ahead = a[due] + sim.u[due] * sim.dt   # where the robot's command took it
+                a[due] = np.where(keep == 0.0, yd, yd + keep * (ahead - yd))
+        self._seen[...] = sim.steps
+        return a
+
+    def filtered_error_norm(self, sim: Simulator) -> np.ndarray:
+        """The followers' ``ε_i = ‖x̂_i + v_i·(t − t_i) − a_i‖``, ``(B, n)``."""
+        a = self.filtered_position(sim)
+        # x̂ + v(t − t_i) − x̃ (the simulator's own), plus x̃ − a: exactly it when a = x̃
+        e = sim.sampling_error(copy=False)[:, 1:] + (sim.x_measured - a)
+        sq = e * e
+        return np.sqrt(sq[..., 0] + sq[..., 1])
+
+    def __call__(self, sim: Simulator) -> np.ndarray:  # noqa: D102
+        if sim.links.config.hold != "first_order":
+            raise ValueError("filtered send-on-delta needs the first-order hold: evaluate it "
+                             "on scenario.with_links(hold='first_order')")
+        eps = self.filtered_error_norm(sim)
+        err = _error_norm(sim)
+        send = np.empty_like(err, dtype=bool)
+        send[:, 0] = err[:, 0] >= self.leader_delta
+        delta = _col(self.delta)
+        if not np.any(self.hyst):
+            send[:, 1:] = eps >= delta
+            return send
+        armed, hyst = self._armed, _col(self.hyst)
+        # a broadcast at the previous check (the robot's own clock) disarms
+        since = np.rint((sim.t[:, None] - sim.last_event[:, 1:]) / sim.dt)
+        armed[(since == 1) & (sim.steps[:, None] > 0)] = False
+        armed |= eps <= delta * (1.0 - hyst)
+        send[:, 1:] = np.where(armed, eps >= delta, eps >= delta * (1.0 + hyst))
+        return send
 
 
 class RandomSkip(TriggerPolicy):

@@ -12,6 +12,14 @@ a causal (but centralised) trigger reaches; a clairvoyant ratio alone is not.
     python benchmarks/causal_room.py                        # the two leads of issue 27
     python benchmarks/causal_room.py --task noisy-team --out /tmp/room
     python benchmarks/causal_room.py --task "paper-sim-all:loss=0.3" --futures 8
+    python benchmarks/causal_room.py --task "paper-sim-all:position_noise=0.001" \
+        --families tuned,filtered --out /tmp/room_filtered
+
+``--families`` adds opt-in families (:data:`~etc_envs.experiments.tuning.
+ENGINEERED_FAMILIES`, e.g. ``filtered``): they are tuned with the rest, count in the best
+front and may give the limit its base (a room that a better rule takes is no room), and the
+table says beside each task what the best of the default families alone gives at the same
+rates (``without``).
 
 Each task writes a full benchmark report under ``--out/<task>/``. It takes long: about
 6 CPU-minutes of tuning and ``(1 + K)·2`` limit points of ~30 CPU-s each per task.
@@ -20,10 +28,12 @@ Each task writes a full benchmark report under ``--out/<task>/``. It takes long:
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import sys
 import time
+from collections.abc import Iterator, Sequence
 from dataclasses import replace
 from pathlib import Path
 
@@ -32,7 +42,11 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from etc_envs.experiments.benchmark import run_benchmark  # noqa: E402
-from etc_envs.experiments.tuning import TUNED_FAMILIES  # noqa: E402
+from etc_envs.experiments.tuning import (  # noqa: E402
+    ENGINEERED_FAMILIES,
+    FAMILIES,
+    TUNED_FAMILIES,
+)
 from etc_envs.scenarios import Scenario, make_scenario  # noqa: E402
 
 #: The two leads of issue 27 (a prototype's causal rollout found room on both).
@@ -65,6 +79,54 @@ def task_scenario(task: str) -> Scenario:
     return replace(sc, name=task.replace(":", "+").replace("=", "-").replace(",", "+"))
 
 
+def parse_families(text: str) -> tuple[str, ...]:
+    """``--families``: comma-separated names; ``tuned`` stands for every TUNED_FAMILIES member.
+
+    Raises:
+        ValueError: an unknown family, or none.
+    """
+    known = FAMILIES + ENGINEERED_FAMILIES
+    out: list[str] = []
+    for name in filter(None, (t.strip() for t in text.split(","))):
+        if name == "tuned":
+            out += TUNED_FAMILIES
+        elif name in known:
+            out.append(name)
+        else:
+            raise ValueError(f"unknown family {name!r}; choose from tuned, "
+                             f"{', '.join(known)}")
+    if not out:
+        raise ValueError("--families names no family")
+    return tuple(dict.fromkeys(out))
+
+
+@contextlib.contextmanager
+def best_over(families: Sequence[str]) -> Iterator[None]:
+    """Let the report's ``best`` front and the limit's base range over ``families`` too.
+
+    :mod:`etc_envs.experiments.pareto` and :mod:`etc_envs.experiments.limit` read the
+    module constant ``TUNED_FAMILIES``; this script widens it by the opt-in families asked for
+    (the default families are never dropped) while the block runs, and restores it after.
+    """
+    from etc_envs.experiments import limit, pareto
+
+    extra = tuple(f for f in families if f in ENGINEERED_FAMILIES)
+    saved = pareto.TUNED_FAMILIES, limit.TUNED_FAMILIES
+    pareto.TUNED_FAMILIES = limit.TUNED_FAMILIES = TUNED_FAMILIES + extra
+    try:
+        yield
+    finally:
+        pareto.TUNED_FAMILIES, limit.TUNED_FAMILIES = saved
+
+
+def best_of(summary: dict, families: Sequence[str], rate: float) -> float:
+    """The least comm_error at ``rate`` among ``families``' own fronts (NaN: none reads it)."""
+    values = [row.get(f"error_at_{rate:g}", math.nan) for row in summary["families"]
+              if row["family"] in families]
+    values = [v for v in values if v is not None and math.isfinite(v)]
+    return min(values) if values else math.nan
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run every task and print the table."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -76,7 +138,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--limit-episodes", type=int, default=4)
     parser.add_argument("--quick", action="store_true", help="short grids (a smoke run)")
     parser.add_argument("--horizon", type=float, default=None, help="episode length (s)")
+    parser.add_argument("--families", default="tuned",
+                        help="comma-separated families to tune ('tuned': "
+                             f"{','.join(TUNED_FAMILIES)}; opt-in: "
+                             f"{','.join(ENGINEERED_FAMILIES)}); default: tuned")
     args = parser.parse_args(argv)
+    try:
+        families = parse_families(args.families)
+    except ValueError as exc:
+        parser.error(str(exc))
+    extra = [f for f in families if f in ENGINEERED_FAMILIES]
     rows = []
     for task in args.task or LEADS:
         sc = task_scenario(task)
@@ -84,22 +155,29 @@ def main(argv: list[str] | None = None) -> int:
             sc = sc.with_horizon(args.horizon)
         t0, c0 = time.time(), time.process_time()
         out = Path(args.out) / sc.name
-        run_benchmark([sc], out, families=TUNED_FAMILIES, eval_episodes=args.episodes,
-                      limit=True, limit_episodes=args.limit_episodes,
-                      limit_futures=args.futures, progress=True,
-                      quick=args.quick,
-                      title=f"etc-envs: room on {task}")
+        with best_over(families):
+            run_benchmark([sc], out, families=families, eval_episodes=args.episodes,
+                          limit=True, limit_episodes=args.limit_episodes,
+                          limit_futures=args.futures, progress=True,
+                          quick=args.quick,
+                          title=f"etc-envs: room on {task}")
         summary = json.loads((out / "comparison.json").read_text())[sc.name]
         best = next(r for r in summary["families"] if r["family"] == "best")
-        rows.append((task, best, summary["limit"]["points"],
+        without = {r: best_of(summary, TUNED_FAMILIES, r) for r in (5, 10, 20)}
+        rows.append((task, best, without, summary["limit"]["points"],
                      time.process_time() - c0, time.time() - t0))
-    print("\ntask | best rule at 5 / 10 / 20 events/agent/s | limit: λ: events ratio "
-          "[95 %] | CPU s | wall s")
-    for task, best, points, cpu, wall in rows:
+    over = "+".join(["best", *extra])
+    print(f"\ntask | {over} at 5 / 10 / 20 events/agent/s"
+          f"{' (without ' + ','.join(extra) + ')' if extra else ''} | limit: λ: base: events "
+          "ratio [95 %] | CPU s | wall s")
+    for task, best, without, points, cpu, wall in rows:
         at = " / ".join(f"{best.get(f'error_at_{r:g}', math.nan):.3g}" for r in (5, 10, 20))
+        if extra:
+            at += " (" + " / ".join(f"{without[r]:.3g}" for r in (5, 10, 20)) + ")"
         lim = "; ".join(
             f"{p['limit']}{' (= clairvoyant)' if p.get('same_as_clairvoyant') else ''} "
-            f"λ={p['price']:g}: {p.get('events_ratio', math.nan):.3g} "
+            f"λ={p['price']:g}: {p.get('base', {}).get('family', '?')}: "
+            f"{p.get('events_ratio', math.nan):.3g} "
             f"{_ci(p.get('events_ratio_ci'))}" for p in points)
         print(f"{task} | {at} | {lim} | {cpu:.0f} | {wall:.0f}")
     return 0

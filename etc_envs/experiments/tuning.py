@@ -22,7 +22,9 @@ search's record, which :mod:`etc_envs.experiments.pareto` turns into fronts, int
 comparisons. Families (and their parameters): ``etc`` (c0, c1 as a multiple of c0, rate,
 leader), ``periodic`` (period, leader period), ``mixed`` (σ, c0, leader), ``dynamic`` (σ, β,
 θ, leader), ``predictive`` (Δ, leader; first-order hold), ``relative`` (σ, leader),
-``random`` (skip probability, a fixed grid); ``always`` is every family's limit.
+``random`` (skip probability, a fixed grid); ``always`` is every family's limit. Opt-in,
+outside :data:`FAMILIES` (so no default result changes): :data:`ENGINEERED_FAMILIES`,
+``filtered`` (Δ, the filter's τ in checks, hysteresis H, leader; first-order hold).
 """
 
 from __future__ import annotations
@@ -51,8 +53,9 @@ from etc_envs.experiments.tuned import (
 )
 from etc_envs.scenarios import Scenario
 
-__all__ = ["best_tuned", "FAMILIES", "TUNED_FAMILIES", "family_grid", "family_space", "Param",
-           "Space", "Search", "search_family", "front_shift", "tune_families", "point_row",
+__all__ = ["best_tuned", "FAMILIES", "TUNED_FAMILIES", "ENGINEERED_FAMILIES", "family_grid",
+           "family_space", "Param", "Space", "Search", "search_family", "front_shift",
+           "tune_families", "point_row",
            "evaluate_specs", "TUNE_SEED", "EVAL_SEED", "DEFAULT_PRICES", "family_record",
            "chosen_points", "tune_records", "SHIPPED_TABLES", "j_of_point",
            "write_tuned_table"]
@@ -62,6 +65,11 @@ FAMILIES: tuple[str, ...] = ("etc", "periodic", "mixed", "dynamic", "predictive"
                              "random")
 #: The analytic families a learned trigger is held to (the best of these per error level).
 TUNED_FAMILIES: tuple[str, ...] = ("etc", "periodic", "mixed", "dynamic", "predictive")
+#: Opt-in families, tuned only when asked for (``--family filtered``, ``causal_room.py
+#: --families``): the rules a control engineer would add against sensing noise (issue 27).
+#: Not in :data:`FAMILIES` or :data:`TUNED_FAMILIES`, so the default benchmark, the shipped
+#: tables and the ``best`` front stay as they are.
+ENGINEERED_FAMILIES: tuple[str, ...] = ("filtered",)
 #: Seeds of the tuning episodes (disjoint from training seeds and from EVAL_SEED's).
 TUNE_SEED = 2_000_000
 #: Seeds of the held-out evaluation episodes.
@@ -152,7 +160,8 @@ def family_space(scenario: Scenario, family: str) -> Space:
     rule's c0, predictive's Δ) are multiples of ``c0`` or ``a = c0 + c1`` (0.02 m on the
     simulation scenarios); periods are whole numbers of checks ``dt``. The leader's own
     threshold (``leader=C``) is a multiple of the followers' level (for ``periodic``: of
-    their period), searched jointly with the rest.
+    their period), searched jointly with the rest. ``filtered``'s time constant is a multiple
+    of ``dt`` from 1 (no filter).
 
     Raises:
         ValueError: unknown family.
@@ -191,6 +200,16 @@ def family_space(scenario: Scenario, family: str) -> Space:
                                     tuple(2.0 ** k for k in range(-12, 5, 2))), leader),
                      lambda v: (f"predictive:{_g(v['level'] * a)},"
                                 f"leader={_g(v['leader'] * v['level'] * a)}"))
+    if family == "filtered":
+        # predictive's axes, plus the filter's τ in checks (1: no filter, so the grid holds
+        # predictive's own points) and the hysteresis H (log scale: 2^-6 is next to none)
+        return Space(family, (Param("level", 2.0 ** -14, 2.0 ** 6,
+                                    tuple(2.0 ** k for k in range(-12, 5, 2))),
+                              Param("tau", 1.0, 256.0, (1.0, 4.0, 16.0, 64.0)),
+                              Param("hyst", 2.0 ** -6, 0.75, (2.0 ** -6, 0.25)), leader),
+                     lambda v: (f"filtered:{_g(v['level'] * a)},{_g(v['tau'] * dt)},"
+                                f"hyst={_g(v['hyst'])},"
+                                f"leader={_g(v['leader'] * v['level'] * a)}"))
     if family == "relative":
         return Space(family, (Param("sigma", 1e-4, 1.0, (0.001, 0.01, 0.1)),
                               Param("leader", 2.0 ** -6, 2.0 ** 5, (1 / 2, 2, 8))),
@@ -200,7 +219,8 @@ def family_space(scenario: Scenario, family: str) -> Space:
                      lambda v: f"random:{_g(v['p'])}", refine=False)
     if family == "always":
         return Space(family, (), lambda v: "always", refine=False)
-    raise ValueError(f"unknown family {family!r}; choose from {', '.join(FAMILIES)}")
+    raise ValueError(f"unknown family {family!r}; choose from "
+                     f"{', '.join(FAMILIES + ENGINEERED_FAMILIES)}")
 
 
 def family_grid(scenario: Scenario, family: str, quick: bool = False) -> list[str]:
