@@ -8,6 +8,7 @@ and exit status 143 once the command runs. (Python imports the package, ``etc_en
 before this file: Ctrl-C during that first half second is outside its reach.)
 """
 
+import os
 import signal
 import sys
 
@@ -18,8 +19,10 @@ try:
 
     code = main()
 except KeyboardInterrupt:   # in the imports (main() reports its own)
-    print("etc-envs: interrupted", file=sys.stderr)
-    raise SystemExit(130) from None
+    print("etc-envs: interrupted", file=sys.stderr, flush=True)
+    # out at once: a Ctrl-C inside a half-done import (torch's) can leave the interpreter's
+    # shutdown to re-raise SIGINT (exit -2 under load); nothing is written yet to clean up
+    os._exit(130)
 except SystemExit as exc:
     from etc_envs.runs import Terminated
 

@@ -622,13 +622,13 @@ def test_info_prints_a_topology_name_with_markup_and_escapes_as_text(tmp_path, c
     assert "[/] \\x1b]0;retitled\\x07 [bold]x\\u202e" in out
 
 
-def test_evaluate_table_title_with_a_markup_path(tmp_path, capsys):
+def test_evaluate_table_title_with_a_markup_path(tmp_path, capsys, monkeypatch):
     folder = tmp_path / "a["
     folder.mkdir()
-    zip_path = folder / "]b.zip"     # the path reads .../a[/]b.zip
-    zip_path.write_bytes((Path(__file__).parents[1] / "baselines" / "pretrained"
-                          / "ppo_trigger.zip").read_bytes())
-    assert main(["evaluate", "--scenario", "paper-sim-all", "--policy", str(zip_path),
+    (folder / "]b.zip").write_bytes((Path(__file__).parents[1] / "baselines" / "pretrained"
+                                     / "ppo_trigger.zip").read_bytes())
+    monkeypatch.chdir(tmp_path)    # a short relative path: the table does not wrap it
+    assert main(["evaluate", "--scenario", "paper-sim-all", "--policy", "a[/]b.zip",
                  "--episodes", "1", "--horizon", "0.1"]) == 0
     assert "a[/]b.zip" in capsys.readouterr().out
 

@@ -19,6 +19,7 @@ import warnings
 from pathlib import Path
 
 import pytest
+from processes import signalled
 from zips import rewrite_zip
 
 import sweep
@@ -260,20 +261,10 @@ def test_warm_start_of_non_finite_weights_is_one_line(finished_run, tmp_path, ca
 
 
 # ------------------------------------------------------------------ 4. Ctrl-C
-def _interrupt_train(tmp_path, wait, **popen):
-    """Start ``train.py --smoke``, ``wait(proc)``, send SIGINT: ``(returncode, stderr)``."""
-    proc = subprocess.Popen([sys.executable, str(ROOT / "train.py"), "--smoke", "--out",
-                             str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, cwd=tmp_path, **popen)
-    try:
-        wait(proc)
-        proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
-    return proc.returncode, err
+def _interrupt_train(tmp_path, wait, sig=signal.SIGINT, **popen):
+    """Start ``train.py --smoke``, ``wait(proc)``, send ``sig``: ``(returncode, stderr)``."""
+    return signalled([sys.executable, str(ROOT / "train.py"), "--smoke", "--out",
+                      str(tmp_path)], sig, wait, cwd=tmp_path, **popen)
 
 
 def test_ctrl_c_in_train_is_one_line_and_exit_130(tmp_path):
@@ -359,17 +350,8 @@ def test_ctrl_c_while_etc_envs_evaluate_starts_is_one_line(tmp_path, after):
 
 def _interrupt_train_like(tmp_path, argv, after):
     """Start ``python ARGV``, send SIGINT ``after`` seconds later: ``(returncode, stderr)``."""
-    proc = subprocess.Popen([sys.executable, *argv], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, cwd=tmp_path)
-    try:
-        time.sleep(after)
-        proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
-    return proc.returncode, err
+    return signalled([sys.executable, *argv], signal.SIGINT, lambda proc: time.sleep(after),
+                     cwd=tmp_path)
 
 
 def test_sigterm_in_train_is_one_line_and_exit_143(tmp_path):
@@ -378,19 +360,11 @@ def test_sigterm_in_train_is_one_line_and_exit_143(tmp_path):
             if line.startswith("run directory:"):
                 break
         time.sleep(1.0)
-        proc.send_signal(signal.SIGTERM)   # kill PID, a scheduler, a container stopping
 
-    proc = subprocess.Popen([sys.executable, str(ROOT / "train.py"), "--smoke", "--out",
-                             str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, cwd=tmp_path, env={**os.environ, "PYTHONUNBUFFERED": "1"})
-    try:
-        in_training(proc)
-        _, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
-    assert proc.returncode == runs.EXIT_TERMINATED, err
+    # SIGTERM: kill PID, a scheduler, a container stopping
+    rc, err = _interrupt_train(tmp_path, in_training, signal.SIGTERM,
+                               env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    assert rc == runs.EXIT_TERMINATED, err
     assert err.strip().splitlines() == ["train.py: terminated"], err
     (run,) = tmp_path.iterdir()
     assert not [p for p in run.rglob("*") if p.name.endswith(".tmp")]

@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 
 import pytest
+from processes import signalled
 
 from etc_envs import runs
 
@@ -31,9 +32,7 @@ def _staging(folder: Path) -> list[Path]:
 
 def _start_and_signal(folder: Path, argv: list[str], sig: int) -> tuple[int, str]:
     """Start ``python -m etc_envs ARGV`` in ``folder``; once its staging folder exists, ``sig``."""
-    proc = subprocess.Popen([sys.executable, "-m", "etc_envs", *argv], cwd=folder,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
+    def staged(proc: subprocess.Popen) -> None:
         deadline = time.monotonic() + 120
         while not _staging(folder):
             if proc.poll() is not None or time.monotonic() > deadline:
@@ -41,13 +40,8 @@ def _start_and_signal(folder: Path, argv: list[str], sig: int) -> tuple[int, str
             time.sleep(0.05)
         time.sleep(0.3)   # inside the work, past the folder's creation
         assert proc.poll() is None, "the command ended before it could be stopped"
-        proc.send_signal(sig)
-        _, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
-    return proc.returncode, err
+
+    return signalled([sys.executable, "-m", "etc_envs", *argv], sig, staged, cwd=folder)
 
 
 @pytest.mark.parametrize("argv", [QUICK_BENCHMARK, PAPER_FIGURES], ids=["benchmark", "paper"])
