@@ -8,6 +8,7 @@ without unpickling anything.
 
 from __future__ import annotations
 
+import _thread
 import io
 import json
 import math
@@ -54,6 +55,25 @@ def _on_sigterm(signum: int, frame: object) -> None:
     raise Terminated
 
 
+def _keep_interrupts(unraisable: Any) -> None:
+    """``sys.unraisablehook``: a Ctrl-C that landed where Python ignores exceptions, again.
+
+    A SIGINT whose ``KeyboardInterrupt`` is raised inside a weakref callback or a ``__del__``
+    (importlib's module-lock callback, while a module imports lazily) is printed as
+    "Exception ignored" and lost: the run went on to the end. It is raised again in the main
+    thread (:func:`_thread.interrupt_main`), where it unwinds; anything else goes to the
+    previous hook. It is raised from another thread, a moment later: raised here, inside the
+    hook, it would be ignored again.
+    """
+    if unraisable.exc_type is not None and issubclass(unraisable.exc_type, KeyboardInterrupt):
+        threading.Timer(0.01, _thread.interrupt_main).start()
+        return
+    _PREVIOUS_UNRAISABLE(unraisable)
+
+
+_PREVIOUS_UNRAISABLE = sys.unraisablehook
+
+
 def interruptible() -> None:
     """Make SIGINT and SIGTERM unwind this process cleanly, even if SIGINT started ignored.
 
@@ -67,11 +87,13 @@ def interruptible() -> None:
     handler someone else installed (Ray's, a test runner's) and an ignored SIGTERM are left
     as they are. SIGKILL cannot be caught: what it leaves is removed by the next run
     (:func:`remove_stale_staging`; a run folder's ``.lock`` never blocks,
-    :func:`lock_run_dir`). Only the main thread may set handlers; elsewhere this does
-    nothing.
+    :func:`lock_run_dir`). A Ctrl-C raised where Python ignores exceptions (a weakref
+    callback during an import) is raised again where it unwinds (:func:`_keep_interrupts`).
+    Only the main thread may set handlers; elsewhere this does nothing.
     """
     if threading.current_thread() is not threading.main_thread():
         return
+    sys.unraisablehook = _keep_interrupts   # a Ctrl-C Python would ignore is not lost
     if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
         signal.signal(signal.SIGINT, signal.default_int_handler)
     if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:

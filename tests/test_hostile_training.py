@@ -535,3 +535,31 @@ def test_warnings_never_precede_the_error_line(run, capsys, monkeypatch, no_work
         assert sweep.main(["--address", "127.0.0.1:1", "--out", str(run.parent / "s")]) == 2
     assert [str(w.message) for w in seen] == []
     _one_line_error(capsys.readouterr(), "sweep.py")
+
+
+_IGNORED_CTRL_C = """
+import sys, time, weakref
+from etc_envs.runs import interruptible
+if sys.argv[1] == "interruptible":
+    interruptible()
+class Held: pass
+def callback(ref):   # as importlib's module-lock callback when SIGINT lands in it
+    raise KeyboardInterrupt
+try:
+    held = Held(); ref = weakref.ref(held, callback); del held
+    for _ in range(2000):
+        time.sleep(0.001)
+    print("went on")
+except KeyboardInterrupt:
+    print("stopped")
+"""
+
+
+@pytest.mark.parametrize(("mode", "expected"), [("interruptible", "stopped"),
+                                                ("plain", "went on")])
+def test_a_ctrl_c_python_ignores_is_raised_again(tmp_path, mode, expected):
+    """A KeyboardInterrupt raised in a weakref callback is "Exception ignored" by Python (a
+    train.py run once went on to the end that way); after interruptible() it stops the run."""
+    proc = subprocess.run([sys.executable, "-c", _IGNORED_CTRL_C, mode], capture_output=True,
+                          text=True, cwd=ROOT, timeout=120, check=False)
+    assert proc.stdout.strip() == expected, proc.stderr[-2000:]

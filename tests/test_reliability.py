@@ -463,7 +463,7 @@ def test_a_long_evaluation_says_so_before_it_starts(monkeypatch, capsys):
     assert main(["evaluate", "--scenario", "paper-sim-all", "--policy", "etc",
                  "--episodes", "1000000", "--horizon", "0.005", "--json"]) == 0
     err = capsys.readouterr().err
-    assert "evaluating 1,000,000 episodes of 1 steps at once" in err and "--progress" in err
+    assert "evaluating 1,000,000 episodes of 1 steps: about" in err and "--progress" in err
     assert seen["episodes"] == 1_000_000
     assert main(["evaluate", "--scenario", "paper-sim-all", "--policy", "etc",
                  "--episodes", "10", "--horizon", "0.005", "--json"]) == 0
