@@ -29,7 +29,7 @@ import numpy as np
 from etc_envs.baselines.triggers import TriggerPolicy
 
 from etc_envs.actions import MAX_ACTION_RANGE, MIN_ACTION_RANGE, Action, ThresholdRule
-from etc_envs.checks import read_regular_file, short
+from etc_envs.checks import UsageError, read_regular_file, short
 from etc_envs.observation import OBS_DIM, OBSERVATION_FEATURES, observe, observe_bases
 from etc_envs.sim.core import Simulator
 
@@ -102,7 +102,7 @@ MAX_MEMBER_BYTES = 256 * 2**20
 MAX_UNZIPPED_BYTES = 512 * 2**20
 
 
-class _Unsafe(ValueError):
+class _Unsafe(UsageError):
     """The file needs SB3's pickle loader (the message names the opt-in)."""
 
 
@@ -179,20 +179,20 @@ def _check_spaces(data: dict, where: str, continuous: bool = False, said: str = 
     """
     obs, act = data.get("observation_space"), data.get("action_space")
     if not (isinstance(obs, dict) and isinstance(act, dict)):
-        raise ValueError(f"{where}: the model stores no readable observation and action spaces")
+        raise UsageError(f"{where}: the model stores no readable observation and action spaces")
     if (obs.get(":type:") != "<class 'gymnasium.spaces.box.Box'>"
             or obs.get("_shape") != [OBS_DIM]):
-        raise ValueError(f"{where}: model observation space is {_space_name(obs)}, expected a "
+        raise UsageError(f"{where}: model observation space is {_space_name(obs)}, expected a "
                          f"Box of shape ({OBS_DIM},) (the agents' local observations)")
     if continuous:
         if act.get(":type:") != "<class 'gymnasium.spaces.box.Box'>" or act.get("_shape") != [1]:
-            raise ValueError(f"{where}: model action space is {_space_name(act)}, expected a "
+            raise UsageError(f"{where}: model action space is {_space_name(act)}, expected a "
                              f"Box of shape (1,) (a threshold action){said}")
         return
     start = act.get("start", 0)
     if (act.get(":type:") != "<class 'gymnasium.spaces.discrete.Discrete'>"
             or _int_field(act.get("n")) != 2 or _int_field(start) != 0):
-        raise ValueError(f"{where}: model action space is {_space_name(act)}, expected "
+        raise UsageError(f"{where}: model action space is {_space_name(act)}, expected "
                          f"Discrete(2) (hold / broadcast){said}")
 
 
@@ -222,35 +222,35 @@ def read_policy_zip(path: str | Path) -> bytes:
             not a regular file, too large, not a zip, or a member expands past the limits.
     """
     if not os.path.lexists(path):
-        raise ValueError(f"no such policy file: {path}; {_SHIPPED_HINT}")
+        raise UsageError(f"no such policy file: {path}; {_SHIPPED_HINT}")
     raw = read_regular_file(path, "policy file", MAX_POLICY_BYTES)
     try:
         with zipfile.ZipFile(io.BytesIO(raw)) as archive:
             members = archive.infolist()
     except (zipfile.BadZipFile, zipfile.LargeZipFile, EOFError, OSError) as exc:
-        raise ValueError(f"{path}: not a readable zip archive ({exc}); the file is damaged "
+        raise UsageError(f"{path}: not a readable zip archive ({exc}); the file is damaged "
                          "or not an SB3 model") from None
     for info in members:
         if info.file_size > MAX_MEMBER_BYTES:
-            raise ValueError(f"{path}: zip member {info.filename[:60]!r} expands to "
+            raise UsageError(f"{path}: zip member {info.filename[:60]!r} expands to "
                              f"{info.file_size / 2**20:.0f} MiB, more than the "
                              f"{MAX_MEMBER_BYTES // 2**20} MiB a policy member may hold")
     total = sum(info.file_size for info in members)
     if total > MAX_UNZIPPED_BYTES:
-        raise ValueError(f"{path}: the zip expands to {total / 2**20:.0f} MiB, more than the "
+        raise UsageError(f"{path}: the zip expands to {total / 2**20:.0f} MiB, more than the "
                          f"{MAX_UNZIPPED_BYTES // 2**20} MiB a policy zip may hold")
     encrypted = [info.filename for info in members if info.flag_bits & 0x1]
     if encrypted:
-        raise ValueError(f"{path}: zip member {encrypted[0][:60]!r} is encrypted; an SB3 model "
+        raise UsageError(f"{path}: zip member {encrypted[0][:60]!r} is encrypted; an SB3 model "
                          "is not")
     try:   # every member inflates with a method Python knows and its CRC matches
         with zipfile.ZipFile(io.BytesIO(raw)) as archive:
             bad = archive.testzip()
     except _ZIP_ERRORS as exc:
-        raise ValueError(f"{path}: a zip member cannot be read ({type(exc).__name__}: {exc}); "
+        raise UsageError(f"{path}: a zip member cannot be read ({type(exc).__name__}: {exc}); "
                          "the file is damaged or not an SB3 model") from None
     if bad is not None:
-        raise ValueError(f"{path}: zip member {bad[:60]!r} is damaged (its CRC does not match)")
+        raise UsageError(f"{path}: zip member {bad[:60]!r} is damaged (its CRC does not match)")
     return raw
 
 
@@ -266,10 +266,10 @@ def _read_data(raw: bytes, where: str) -> tuple[list[str], dict[str, Any]]:
         with zipfile.ZipFile(io.BytesIO(raw)) as archive:
             names = archive.namelist()
             if "data" not in names:
-                raise ValueError(f"{where}: not an SB3 model (the zip has no 'data' entry)")
+                raise UsageError(f"{where}: not an SB3 model (the zip has no 'data' entry)")
             text = archive.read("data")
     except _ZIP_ERRORS as exc:
-        raise ValueError(f"{where}: not a readable zip archive ({exc}); the file is damaged "
+        raise UsageError(f"{where}: not a readable zip archive ({exc}); the file is damaged "
                          "or not an SB3 model") from None
     return names, _json_object(text, f"{where}: the model's 'data' entry")
 
@@ -279,11 +279,11 @@ def _json_object(text: bytes, what: str) -> dict[str, Any]:
     try:
         value = json.loads(text)
     except RecursionError:
-        raise ValueError(f"{what} is nested too deeply to be an SB3 model's") from None
+        raise UsageError(f"{what} is nested too deeply to be an SB3 model's") from None
     except ValueError as exc:   # JSONDecodeError, bad UTF-8, an integer of 5,000 digits
-        raise ValueError(f"{what} is not JSON an SB3 model writes ({str(exc)[:120]})") from None
+        raise UsageError(f"{what} is not JSON an SB3 model writes ({str(exc)[:120]})") from None
     if not isinstance(value, dict):
-        raise ValueError(f"{what} is not a JSON object")
+        raise UsageError(f"{what} is not a JSON object")
     return value
 
 
@@ -356,7 +356,7 @@ def _custom_objects(algo: str, data: dict, where: str, continuous: bool = False
             from stable_baselines3.common.policies import ActorCriticPolicy as policy_class
         objects["policy_class"] = policy_class
     elif (module, name) in _POLICY_CLASSES.values():   # SB3's, but another algorithm's
-        raise ValueError(f"{where}: the model's data names the policy class {name} but its "
+        raise UsageError(f"{where}: the model's data names the policy class {name} but its "
                          f"other entries are {algo}'s, whose policy class is "
                          f"{_POLICY_CLASSES[algo][1]}")
     else:
@@ -415,7 +415,7 @@ def _check_schedules(data: dict, where: str) -> None:
         number = isinstance(value, (int, float)) and not isinstance(value, bool)
         if not (number and math.isfinite(value) and (value >= bound if closed
                                                      else value > bound)):
-            raise ValueError(f"{where}: the model's data field {key!r} is {short(value, 40)}; "
+            raise UsageError(f"{where}: the model's data field {key!r} is {short(value, 40)}; "
                              f"SB3 accepts {accepted} or a schedule it pickled")
 
 
@@ -443,7 +443,7 @@ def _net_arch(value: object, algo: str, where: str) -> tuple[list[int], list[int
             and all(widths(v) for v in value.values())):
         return list(value.get("pi", [])), list(value.get("vf", []))
     accepted = ("a list of layer widths" + (' or {"pi": [...], "vf": [...]}' if critic else ""))
-    raise ValueError(f"{where}: policy_kwargs net_arch is {short(value, 60)}; SB3 builds an MLP "
+    raise UsageError(f"{where}: policy_kwargs net_arch is {short(value, 60)}; SB3 builds an MLP "
                      f"from {accepted} (positive integers)")
 
 
@@ -459,11 +459,11 @@ def _read_weights(raw: bytes, where: str) -> dict[str, Any]:
     try:
         with zipfile.ZipFile(io.BytesIO(raw)) as archive:
             if "policy.pth" not in archive.namelist():
-                raise ValueError(f"{where}: not an SB3 model (the zip has no policy.pth, the "
+                raise UsageError(f"{where}: not an SB3 model (the zip has no policy.pth, the "
                                  "policy's weights)")
             blob = archive.read("policy.pth")
     except _ZIP_ERRORS as exc:
-        raise ValueError(f"{where}: not a readable zip archive ({exc})") from None
+        raise UsageError(f"{where}: not a readable zip archive ({exc})") from None
     try:
         state = torch.load(io.BytesIO(blob), map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
@@ -471,11 +471,11 @@ def _read_weights(raw: bytes, where: str) -> dict[str, Any]:
         raise _Unsafe(f"{where}: the weights hold objects other than tensors ({first})") from None
     except Exception as exc:  # noqa: BLE001 - torch raises many kinds on a damaged file
         message = " ".join(str(exc).split())[:160]
-        raise ValueError(f"{where}: policy.pth is not a readable torch file "
+        raise UsageError(f"{where}: policy.pth is not a readable torch file "
                          f"({type(exc).__name__}: {message})") from None
     if not (isinstance(state, dict) and all(isinstance(k, str) and isinstance(v, torch.Tensor)
                                             for k, v in state.items())):
-        raise ValueError(f"{where}: policy.pth is not a state dict of named tensors (what SB3 "
+        raise UsageError(f"{where}: policy.pth is not a state dict of named tensors (what SB3 "
                          "saves)")
     return state
 
@@ -498,10 +498,10 @@ def _check_weights(state: dict[str, Any], algo: str, kwargs: dict[str, Any], whe
     elif "action_net.weight" in state:
         held = "ActorCriticPolicy"
     else:
-        raise ValueError(f"{where}: policy.pth holds no SB3 MLP policy's weights (neither "
+        raise UsageError(f"{where}: policy.pth holds no SB3 MLP policy's weights (neither "
                          "action_net.* nor q_net.*)")
     if held != declared:
-        raise ValueError(f"{where}: the model's data declares {algo} with the policy class "
+        raise UsageError(f"{where}: the model's data declares {algo} with the policy class "
                          f"{declared}, but policy.pth holds the weights of an SB3 {held}")
 
     def linear(prefix: str) -> list[tuple[str, Any]]:
@@ -516,27 +516,27 @@ def _check_weights(state: dict[str, Any], algo: str, kwargs: dict[str, Any], whe
     if held == "DQNPolicy":
         layers = linear("q_net.q_net.")
         if not layers:
-            raise ValueError(f"{where}: policy.pth holds no q_net.q_net.* layers")
+            raise UsageError(f"{where}: policy.pth holds no q_net.q_net.* layers")
         actor, head, critic = layers[:-1], layers[-1], None
     else:
         actor, critic = linear("mlp_extractor.policy_net."), linear("mlp_extractor.value_net.")
         head = ("action_net.weight", state["action_net.weight"])
     bad = next((k for k, w in [*actor, head, *(critic or [])] if w.ndim != 2), None)
     if bad is not None:
-        raise ValueError(f"{where}: policy.pth's {bad} is not a linear layer's weight matrix")
+        raise UsageError(f"{where}: policy.pth's {bad} is not a linear layer's weight matrix")
     first_key, first = (actor or [head])[0]
     if first.shape[1] != OBS_DIM:
-        raise ValueError(f"{where}: the model declares an observation space of shape "
+        raise UsageError(f"{where}: the model declares an observation space of shape "
                          f"({OBS_DIM},) but policy.pth's first layer ({first_key}) takes "
                          f"{first.shape[1]} inputs")
     space = "a Box of shape (1,)" if continuous else "Discrete(2)"
     outputs = 1 if continuous else 2
     if head[1].shape[0] != outputs:
-        raise ValueError(f"{where}: the model declares the action space {space} but "
+        raise UsageError(f"{where}: the model declares the action space {space} but "
                          f"policy.pth's action head ({head[0]}) has {head[1].shape[0]} outputs "
                          f"(expected {outputs})")
     if held == "ActorCriticPolicy" and ("log_std" in state) != continuous:
-        raise ValueError(f"{where}: the model declares the action space {space} but policy.pth "
+        raise UsageError(f"{where}: the model declares the action space {space} but policy.pth "
                          f"{'lacks' if continuous else 'holds'} a Gaussian's log_std (the "
                          "weights of a Box action)")
     arch, critic_arch = _net_arch(kwargs.get("net_arch"), algo, where)
@@ -544,7 +544,7 @@ def _check_weights(state: dict[str, Any], algo: str, kwargs: dict[str, Any], whe
                             ("critic", critic_arch, critic)):
         widths = [w.shape[0] for _, w in got or []]
         if want is not None and widths != want:
-            raise ValueError(f"{where}: policy_kwargs net_arch declares the {what}'s hidden "
+            raise UsageError(f"{where}: policy_kwargs net_arch declares the {what}'s hidden "
                              f"layers {want}, but policy.pth's are {widths}")
 
 
@@ -559,7 +559,7 @@ def _algorithm(data: dict, where: str) -> str:
         if keys <= _DATA_KEYS[algo]:
             missing = {"policy_class", "observation_space", "action_space"} - keys
             if missing:
-                raise ValueError(f"{where}: not an SB3 model (no {', '.join(sorted(missing))})")
+                raise UsageError(f"{where}: not an SB3 model (no {', '.join(sorted(missing))})")
             return algo
     raise _Unsafe(f"{where}: the model's data mixes entries of different SB3 algorithms")
 
@@ -593,7 +593,7 @@ def _load_safely(path: Path, raw: bytes, names: list[str], data: dict[str, Any],
         raise _Unsafe(f"{where}: the weights hold objects other than tensors ({first})") from None
     except Exception as exc:  # noqa: BLE001 - SB3 and torch raise many kinds on a bad file
         message = " ".join(str(exc).split())[:200]
-        raise ValueError(f"{where}: not a loadable SB3 {algo} model "
+        raise UsageError(f"{where}: not a loadable SB3 {algo} model "
                          f"({type(exc).__name__}: {message})") from None
 
 
@@ -607,7 +607,7 @@ def _load_trusted(path: Path, raw: bytes):  # noqa: ANN202 - an SB3 BaseAlgorith
             return getattr(sb3, name).load(io.BytesIO(raw), device="cpu")
         except Exception as exc:  # noqa: BLE001 - SB3 raises many kinds on a class mismatch
             errors.append(f"{name}: {type(exc).__name__}")
-    raise ValueError(f"{path} is not a loadable SB3 model ({'; '.join(errors)})")
+    raise UsageError(f"{path} is not a loadable SB3 model ({'; '.join(errors)})")
 
 
 def load_model(path: str | Path, *, trust: bool = False):  # noqa: ANN201 - SB3 BaseAlgorithm
@@ -678,28 +678,28 @@ def _load_with_meta(path: str | Path, trust: bool, infer: bool = False
         try:
             model = _load_safely(path, raw, names, data, continuous, said)
         except _Unsafe as exc:
-            raise ValueError(f"{exc}; {TRUST_HINT}") from None
+            raise UsageError(f"{exc}; {TRUST_HINT}") from None
     else:
         model = _load_trusted(path, raw)
     import gymnasium as gym
     import torch
 
     if not all(bool(torch.isfinite(p).all()) for p in model.policy.parameters()):
-        raise ValueError(f"{path}: the policy's weights hold NaN or infinite values (a "
+        raise UsageError(f"{path}: the policy's weights hold NaN or infinite values (a "
                          "diverged or damaged model)")
 
     shape = getattr(model.observation_space, "shape", None)
     if not isinstance(model.observation_space, gym.spaces.Box) or shape != (OBS_DIM,):
-        raise ValueError(f"{path}: model observation space is {model.observation_space}, "
+        raise UsageError(f"{path}: model observation space is {model.observation_space}, "
                          f"expected a Box of shape ({OBS_DIM},)")
     action = model.action_space
     if continuous:
         if not (isinstance(action, gym.spaces.Box) and action.shape == (1,)):
-            raise ValueError(f"{path}: model action space is {action}, expected a Box of "
+            raise UsageError(f"{path}: model action space is {action}, expected a Box of "
                              f"shape (1,) (a threshold action){said}")
     elif not (isinstance(action, gym.spaces.Discrete) and int(action.n) == 2
               and int(action.start) == 0):
-        raise ValueError(f"{path}: model action space is {action}, expected Discrete(2) "
+        raise UsageError(f"{path}: model action space is {action}, expected Discrete(2) "
                          f"(hold / broadcast){said}")
     return model, meta, continuous
 
@@ -732,12 +732,12 @@ def _meta(raw: bytes, path: Path) -> dict[str, Any]:
                 return {}
             text = archive.read(POLICY_META)
     except _ZIP_ERRORS as exc:
-        raise ValueError(f"{path}: not a readable zip archive ({exc})") from None
+        raise UsageError(f"{path}: not a readable zip archive ({exc})") from None
     meta = _json_object(text, f"{path}: {POLICY_META}")
     where = f"{path}: {POLICY_META}"
 
-    def refuse(key: str, accepted: str) -> ValueError:
-        return ValueError(f"{where} field {key!r} must be {accepted}, got "
+    def refuse(key: str, accepted: str) -> UsageError:
+        return UsageError(f"{where} field {key!r} must be {accepted}, got "
                           f"{short(meta[key], 60)}")
 
     if "action" in meta and meta["action"] not in ("binary", "threshold"):
@@ -749,7 +749,7 @@ def _meta(raw: bytes, path: Path) -> dict[str, Any]:
         if not (isinstance(features, list) and all(isinstance(f, str) for f in features)):
             raise refuse("features", "a list of the observation's feature names")
         if features != list(OBSERVATION_FEATURES):
-            raise ValueError(f"{path}: trained on another observation table ({len(features)} "
+            raise UsageError(f"{path}: trained on another observation table ({len(features)} "
                              f"features; this version has {OBS_DIM})")
     if "action_range" in meta:
         value = meta["action_range"]
@@ -787,19 +787,19 @@ def _bases(value: object, where: str) -> dict[str, ThresholdRule]:
     accepted = ("an object {scenario: SPEC} of predictive:DELTA[,leader=C] or "
                 "mixed:SIGMA,C0[,leader=C] rules")
     if not isinstance(value, dict):
-        raise ValueError(f"{where} field 'bases' must be {accepted}, got {short(value, 60)}")
+        raise UsageError(f"{where} field 'bases' must be {accepted}, got {short(value, 60)}")
     rules = {}
     for name, spec in value.items():
         family = spec.partition(":")[0].strip() if isinstance(spec, str) else None
         if family not in _BASE_FAMILIES:
-            raise ValueError(f"{where} field 'bases': scenario {short(name, 40)} has "
+            raise UsageError(f"{where} field 'bases': scenario {short(name, 40)} has "
                              f"{short(spec, 60)}, not a base rule; the field must be "
                              f"{accepted} (etc, periodic, lookahead and the rest hold no "
                              "threshold)")
         try:
             rules[name] = parse_policy(spec).rule()
         except ValueError as exc:
-            raise ValueError(f"{where} field 'bases': scenario {short(name, 40)}: "
+            raise UsageError(f"{where} field 'bases': scenario {short(name, 40)}: "
                              f"{exc}") from None
     return rules
 
@@ -884,7 +884,7 @@ class LearnedTrigger(TriggerPolicy):
         name = getattr(scenario, "name", str(scenario))
         rule = (_as_rule(base) or self.base or self.bases.get(name) or _as_rule(fallback))
         if rule is None and not self.meta:
-            raise ValueError(
+            raise UsageError(
                 f"{self.spec} is a threshold policy (action space Box of shape (1,)) saved "
                 f"without an {POLICY_META} member (train.py writes it: action, bases "
                 "{scenario: SPEC}, action_range, hold), so it holds none for scenario "
@@ -892,7 +892,7 @@ class LearnedTrigger(TriggerPolicy):
                 "base=SPEC in Python")
         if rule is None:
             known = ", ".join(sorted(self.bases)) or "none"
-            raise ValueError(
+            raise UsageError(
                 f"{self.spec} scales a base rule's threshold and holds none for scenario "
                 f"{name!r} (it holds rules for: {known}); give it a "
                 f"{self.base_family or 'predictive'} rule tuned for that scenario: --base SPEC "
@@ -904,7 +904,7 @@ class LearnedTrigger(TriggerPolicy):
 
     def __call__(self, sim: Simulator) -> np.ndarray:  # noqa: D102
         if self.continuous and self.base is None:
-            raise ValueError(f"{self.spec} needs a base rule: call for_scenario(scenario) first")
+            raise UsageError(f"{self.spec} needs a base rule: call for_scenario(scenario) first")
         obs = observe(sim, self.base).reshape(-1, OBS_DIM)
         action = self.act(obs).reshape(sim.num_envs, sim.n + 1)
         if not self.continuous:
@@ -1020,9 +1020,9 @@ class StackedLearned:
         self.members = list(policies)
         self.repeats = int(repeats)
         if len({p.hold for p in self.members}) != 1:
-            raise ValueError("stacked learned policies need one hold")
+            raise UsageError("stacked learned policies need one hold")
         if any(p.continuous and p.base is None for p in self.members):
-            raise ValueError("a threshold policy needs its base rule bound before stacking")
+            raise UsageError("a threshold policy needs its base rule bound before stacking")
         self.hold = self.members[0].hold
         self.spec = "stack[" + "; ".join(p.spec for p in self.members) + "]"
         # blocks that share what their observations and send masks depend on
@@ -1034,7 +1034,7 @@ class StackedLearned:
     def __call__(self, sim: Simulator) -> np.ndarray:  # noqa: D102
         b, n1 = sim.num_envs, sim.n + 1
         if b != self.repeats * len(self.members):
-            raise ValueError(f"a stack of {len(self.members)} policies x {self.repeats} "
+            raise UsageError(f"a stack of {len(self.members)} policies x {self.repeats} "
                              f"episodes needs {self.repeats * len(self.members)} "
                              f"environments, got {b}")
         out = np.zeros((b, n1), dtype=bool)
@@ -1064,7 +1064,7 @@ def _as_rule(base: Any) -> ThresholdRule | None:
 
         base = parse_policy(base)
     if not hasattr(base, "rule"):
-        raise ValueError(f"a base rule must be predictive or mixed (a rule with a threshold), "
+        raise UsageError(f"a base rule must be predictive or mixed (a rule with a threshold), "
                          f"got {getattr(base, 'spec', base)!r}")
     return base.rule()
 
@@ -1101,11 +1101,11 @@ def pretrained_path(name: str = "ppo_trigger") -> Path:
     """
     shipped = pretrained_policies()
     if name not in shipped:
-        raise ValueError(f"no shipped policy named {name[:60]!r}; the names are: "
+        raise UsageError(f"no shipped policy named {name[:60]!r}; the names are: "
                          f"{', '.join(shipped) or 'none (the package ships no models)'}")
     shape = read_model_data(shipped[name]).get("observation_space", {}).get("_shape")
     if isinstance(shape, list) and shape != [OBS_DIM]:
-        raise ValueError(f"shipped policy {name!r} was trained by an earlier release on "
+        raise UsageError(f"shipped policy {name!r} was trained by an earlier release on "
                          f"{shape[0]} observation features (this version has {OBS_DIM}); it "
                          "is kept as the record of its report (pretrained/front/README.md) "
                          "and cannot run here; --policy pretrained runs on this version")

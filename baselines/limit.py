@@ -51,6 +51,7 @@ from typing import Any
 
 import numpy as np
 
+from etc_envs.checks import UsageError
 from etc_envs.sim.core import Simulator
 
 __all__ = ["Lookahead", "DEFAULT_LIMIT_PRICE", "MAX_FUTURES", "MAX_ROLLOUT_STEPS"]
@@ -92,16 +93,16 @@ class Lookahead:
     def __init__(self, horizon: float, base: Any, price: float = DEFAULT_LIMIT_PRICE,
                  futures: int = 0) -> None:
         if not (isinstance(horizon, (int, float)) and math.isfinite(horizon) and horizon > 0):
-            raise ValueError(f"lookahead horizon must be a positive number of seconds, "
+            raise UsageError(f"lookahead horizon must be a positive number of seconds, "
                              f"got {horizon!r}")
         if not (isinstance(price, (int, float)) and math.isfinite(price) and price >= 0):
-            raise ValueError(f"lookahead price must be a non-negative number, got {price!r}")
+            raise UsageError(f"lookahead price must be a non-negative number, got {price!r}")
         if (isinstance(futures, bool) or not isinstance(futures, (int, np.integer))
                 or not 0 <= futures <= MAX_FUTURES):
-            raise ValueError(f"lookahead futures must be an integer from 0 (clairvoyant) to "
+            raise UsageError(f"lookahead futures must be an integer from 0 (clairvoyant) to "
                              f"{MAX_FUTURES}, got {futures!r}")
         if isinstance(base, Lookahead):
-            raise ValueError("lookahead's base must be a decentralised rule, not a lookahead")
+            raise UsageError("lookahead's base must be a decentralised rule, not a lookahead")
         if isinstance(base, str) or not callable(base):
             raise TypeError(f"lookahead's base must be a trigger policy (e.g. "
                             f"parse_policy('predictive:0.0025')), got {type(base).__name__}")
@@ -167,12 +168,12 @@ class Lookahead:
                 message, with what to shorten).
         """
         if self.horizon > sim.horizon + 1e-12:
-            raise ValueError(f"lookahead H = {_num(self.horizon)} s is longer than the episode "
+            raise UsageError(f"lookahead H = {_num(self.horizon)} s is longer than the episode "
                              f"({_num(sim.horizon)} s); take H <= the horizon (the limit uses "
                              f"0.1 s)")
         cost = self.cost(sim)
         if cost > MAX_ROLLOUT_STEPS:
-            raise ValueError(
+            raise UsageError(
                 f"lookahead H = {_num(self.horizon)} s would simulate {cost:.3g} steps for one "
                 f"episode of "
                 f"{sim.num_steps} steps ({sim.n + 1} agents, (n+2)·H/dt = "
@@ -188,7 +189,7 @@ class Lookahead:
     def __call__(self, sim: Simulator) -> np.ndarray:
         """The send mask ``(B, n+1)`` of this check; ``sim`` is left as it was."""
         if not getattr(sim, "twin", False):
-            raise ValueError("lookahead needs the ideal-communication twin (comm_error): build "
+            raise UsageError("lookahead needs the ideal-communication twin (comm_error): build "
                              "the simulator with twin=True (evaluate does)")
         if self._sends is None or self._sends.shape != (sim.num_envs, sim.n + 1):
             self.reset(sim)

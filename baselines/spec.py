@@ -19,6 +19,8 @@ from etc_envs.baselines.triggers import (
     TriggerPolicy,
 )
 
+from etc_envs.checks import UsageError
+
 __all__ = ["parse_policy", "POLICY_SPEC_HELP"]
 
 POLICY_SPEC_HELP = ("etc | etc:c0=..,c1=..[,rate=..][,leader=C] | "
@@ -44,9 +46,9 @@ def _number(text: str, what: str) -> float:
     try:
         value = float(text)
     except ValueError:
-        raise ValueError(f"{what} must be a number, got {text!r}") from None
+        raise UsageError(f"{what} must be a number, got {text!r}") from None
     if not math.isfinite(value):
-        raise ValueError(f"{what} must be finite, got {text!r}")
+        raise UsageError(f"{what} must be finite, got {text!r}")
     return value
 
 
@@ -82,15 +84,15 @@ def parse_policy(spec: str | os.PathLike[str], *, trust: bool = False) -> Trigge
     if isinstance(spec, os.PathLike):
         path = os.fspath(spec)
         if not isinstance(path, str):
-            raise ValueError(f"a policy file's path must be a str path, got {path!r:.80}")
+            raise UsageError(f"a policy file's path must be a str path, got {path!r:.80}")
         from etc_envs.baselines.learned import LearnedTrigger
 
         return LearnedTrigger(path, trust=trust)
     if not isinstance(spec, str):
-        raise ValueError(f"a policy spec must be a string or a path, got "
+        raise UsageError(f"a policy spec must be a string or a path, got "
                          f"{type(spec).__name__} {spec!r:.60}; expected {POLICY_SPEC_HELP}")
     if not spec.strip():
-        raise ValueError(f"empty policy spec; expected {POLICY_SPEC_HELP}")
+        raise UsageError(f"empty policy spec; expected {POLICY_SPEC_HELP}")
     spec = spec.strip()
     if spec == "lookahead" or spec.startswith("lookahead:"):
         return _lookahead(spec.partition(":")[2], spec)
@@ -111,34 +113,34 @@ def parse_policy(spec: str | os.PathLike[str], *, trust: bool = False) -> Trigge
         for item in filter(None, (s.strip() for s in arg.split(","))):
             key, eq, value = item.partition("=")
             if not eq or key not in ("c0", "c1", "rate", "leader"):
-                raise ValueError(f"bad etc parameter {item!r}; expected c0=.., c1=.., rate=.. "
+                raise UsageError(f"bad etc parameter {item!r}; expected c0=.., c1=.., rate=.. "
                                  "or leader=..")
             if key in params:
-                raise ValueError(f"etc parameter {key!r} given twice")
+                raise UsageError(f"etc parameter {key!r} given twice")
             params[key] = _number(value, f"etc parameter {key}")
         return PaperETC(**params)
     if kind == "filtered":
         return _filtered(arg, spec)
     if kind == "always":
         if arg:
-            raise ValueError(f"'always' takes no argument, got {spec!r}")
+            raise UsageError(f"'always' takes no argument, got {spec!r}")
         return Always()
     if kind in _POSITIONAL:
         cls, names, leader_ok = _POSITIONAL[kind]
         usage = f"{kind}:" + ",".join(f"<{n}>" for n in names) + (
             "[,leader=C]" if leader_ok else "")
         if not arg:
-            raise ValueError(f"{kind!r} needs an argument: {usage}")
+            raise UsageError(f"{kind!r} needs an argument: {usage}")
         items = [a.strip() for a in arg.split(",")]
         keyword = {}
         if leader_ok and items and items[-1].startswith("leader="):
             keyword["leader"] = _number(items.pop()[len("leader="):], f"{kind} leader")
         if len(items) != len(names) or not all(items):
-            raise ValueError(f"{kind!r} takes {len(names)} parameter"
+            raise UsageError(f"{kind!r} takes {len(names)} parameter"
                              f"{'s' if len(names) > 1 else ''}: {usage}, got {spec!r}")
         values = [_number(v, f"{kind} {n}") for v, n in zip(items, names, strict=True)]
         return cls(*values, **keyword)
-    raise ValueError(f"unknown policy {spec!r}; expected {POLICY_SPEC_HELP}")
+    raise UsageError(f"unknown policy {spec!r}; expected {POLICY_SPEC_HELP}")
 
 
 def _filtered(arg: str, spec: str) -> TriggerPolicy:
@@ -149,12 +151,12 @@ def _filtered(arg: str, spec: str) -> TriggerPolicy:
     while items and "=" in items[-1]:
         key, _, value = (a.strip() for a in items.pop().partition("="))
         if key not in ("hyst", "leader"):
-            raise ValueError(f"bad filtered parameter {key!r}; {usage}, got {spec!r}")
+            raise UsageError(f"bad filtered parameter {key!r}; {usage}, got {spec!r}")
         if key in keyword:
-            raise ValueError(f"filtered parameter {key!r} given twice; {usage}")
+            raise UsageError(f"filtered parameter {key!r} given twice; {usage}")
         keyword[key] = _number(value, f"filtered {key}")
     if len(items) != 2 or not all(items) or any("=" in item for item in items):
-        raise ValueError(f"'filtered' takes 2 parameters: {usage}, got {spec!r}")
+        raise UsageError(f"'filtered' takes 2 parameters: {usage}, got {spec!r}")
     delta, tau = (_number(v, f"filtered {n}") for v, n in zip(items, ("delta", "tau"),
                                                                strict=True))
     return FilteredPredictive(delta, tau, **keyword)
@@ -169,7 +171,7 @@ def _lookahead(arg: str, spec: str) -> TriggerPolicy:
              "episode's own)")
     head, colon, base = arg.partition(":")
     if not colon or not head.strip() or not base.strip():
-        raise ValueError(f"{usage}; got {spec!r}")
+        raise UsageError(f"{usage}; got {spec!r}")
     items = [a.strip() for a in head.split(",")]
     horizon = _number(items[0], "lookahead horizon H")
     price, futures, seen = DEFAULT_LIMIT_PRICE, 0, set()
@@ -178,16 +180,16 @@ def _lookahead(arg: str, spec: str) -> TriggerPolicy:
             item = "futures=0"
         key, eq, value = (a.strip() for a in item.partition("="))
         if not eq or key not in ("price", "futures"):
-            raise ValueError(f"bad lookahead parameter {item!r}; {usage}")
+            raise UsageError(f"bad lookahead parameter {item!r}; {usage}")
         if key in seen:
-            raise ValueError(f"lookahead parameter {key!r} given twice; {usage}")
+            raise UsageError(f"lookahead parameter {key!r} given twice; {usage}")
         seen.add(key)
         if key == "price":
             price = _number(value, "lookahead price")
         else:
             futures = _count(value, "lookahead futures", usage)
     if base.strip().endswith(".zip") or base.strip().startswith("lookahead"):
-        raise ValueError(f"lookahead's BASE must be an analytic rule, got {base!r}")
+        raise UsageError(f"lookahead's BASE must be an analytic rule, got {base!r}")
     return Lookahead(horizon, parse_policy(base), price=price,  # type: ignore[return-value]
                      futures=futures)
 
@@ -195,6 +197,6 @@ def _lookahead(arg: str, spec: str) -> TriggerPolicy:
 def _count(value: str, what: str, usage: str) -> int:
     """A non-negative integer written as digits (``3``, not ``3.0`` or ``1e1``)."""
     if not value.isdigit() or not value.isascii():
-        raise ValueError(f"{what} must be a whole number (0, 1, 2, ...), got {value!r}; "
+        raise UsageError(f"{what} must be a whole number (0, 1, 2, ...), got {value!r}; "
                          f"{usage}")
     return int(value)

@@ -43,6 +43,7 @@ import numpy as np
 from etc_envs.actions import ThresholdRule
 from etc_envs.actions import error_norm as _error_norm
 from etc_envs.analysis import ExponentialThreshold
+from etc_envs.checks import UsageError
 from etc_envs.sim.core import Simulator
 
 __all__ = ["TriggerPolicy", "PaperETC", "Periodic", "Always", "RelativeThreshold", "RandomSkip",
@@ -95,7 +96,7 @@ class TriggerPolicy:
             if all(v is None for v in values):
                 continue
             if any(v is None for v in values):
-                raise ValueError(f"cannot stack {cls.__name__} policies where only some "
+                raise UsageError(f"cannot stack {cls.__name__} policies where only some "
                                  f"leave {name} to the scenario")
             setattr(new, name, np.repeat(np.asarray(values, dtype=float), repeats))
         new.spec = "stack[" + "; ".join(p.spec for p in policies) + "]"
@@ -115,14 +116,14 @@ def stack_policies(policies: Sequence[TriggerPolicy], repeats: int) -> TriggerPo
             (learned policies).
     """
     if not policies:
-        raise ValueError("nothing to stack")
+        raise UsageError("nothing to stack")
     cls = type(policies[0])
     if any(type(p) is not cls for p in policies):
-        raise ValueError("stack_policies needs policies of one class")
+        raise UsageError("stack_policies needs policies of one class")
     try:
         return cls._stack(policies, int(repeats))
     except TypeError as exc:
-        raise ValueError(str(exc)) from None
+        raise UsageError(str(exc)) from None
 
 
 class PaperETC(TriggerPolicy):
@@ -145,7 +146,7 @@ class PaperETC(TriggerPolicy):
         self.params = {"c0": c0, "c1": c1, "rate": rate}
         for key, value in self.params.items():
             if value is not None and not (np.isfinite(value) and value >= 0):
-                raise ValueError(f"etc parameter {key} must be a non-negative number, got {value}")
+                raise UsageError(f"etc parameter {key} must be a non-negative number, got {value}")
         self.leader = _check_leader(leader)
         given = ",".join(f"{k}={_num(v)}" for k, v in self.params.items() if v is not None)
         if self.leader is not None:
@@ -223,7 +224,7 @@ class Periodic(TriggerPolicy):
 
     def __init__(self, period: float, leader: float | None = None) -> None:
         if not (np.isfinite(period) and period > 0):
-            raise ValueError(f"period must be a positive number of seconds, got {period}")
+            raise UsageError(f"period must be a positive number of seconds, got {period}")
         self.period = float(period)
         self.leader = _check_leader(leader, "leader period")
         self.leader_period = self.period if self.leader is None else self.leader
@@ -265,7 +266,7 @@ def _check_leader(leader: float | None, what: str = "leader threshold") -> float
     if leader is None:
         return None
     if not (np.isfinite(leader) and leader > 0):
-        raise ValueError(f"{what} must be a positive number, got {leader}")
+        raise UsageError(f"{what} must be a positive number, got {leader}")
     return float(leader)
 
 
@@ -287,7 +288,7 @@ class RelativeThreshold(TriggerPolicy):
 
     def __init__(self, sigma: float, leader: float | None = None) -> None:
         if not (np.isfinite(sigma) and sigma > 0):
-            raise ValueError(f"sigma must be a positive number, got {sigma}")
+            raise UsageError(f"sigma must be a positive number, got {sigma}")
         self.sigma = float(sigma)
         self.leader = _check_leader(leader)
         self.spec = f"relative:{_num(sigma)}{_leader_spec(self.leader)}"
@@ -319,9 +320,9 @@ class MixedThreshold(TriggerPolicy):
 
     def __init__(self, sigma: float, c0: float, leader: float | None = None) -> None:
         if not (np.isfinite(sigma) and sigma >= 0):
-            raise ValueError(f"mixed sigma must be a non-negative number, got {sigma}")
+            raise UsageError(f"mixed sigma must be a non-negative number, got {sigma}")
         if not (np.isfinite(c0) and c0 > 0):
-            raise ValueError(f"mixed c0 must be a positive number, got {c0}")
+            raise UsageError(f"mixed c0 must be a positive number, got {c0}")
         self.sigma, self.c0 = float(sigma), float(c0)
         self.leader = _check_leader(leader)
         self.leader_c0 = self.c0 if self.leader is None else self.leader
@@ -365,7 +366,7 @@ class DynamicTrigger(TriggerPolicy):
                  leader: float | None = None) -> None:
         for name, value in (("sigma", sigma), ("beta", beta), ("theta", theta)):
             if not (np.isfinite(value) and value > 0):
-                raise ValueError(f"dynamic {name} must be a positive number, got {value}")
+                raise UsageError(f"dynamic {name} must be a positive number, got {value}")
         self.sigma, self.beta, self.theta = float(sigma), float(beta), float(theta)
         self.leader = _check_leader(leader)
         self.spec = (f"dynamic:{_num(sigma)},{_num(beta)},{_num(theta)}"
@@ -434,7 +435,7 @@ class Predictive(TriggerPolicy):
 
     def __init__(self, delta: float, leader: float | None = None) -> None:
         if not (np.isfinite(delta) and delta > 0):
-            raise ValueError(f"predictive delta must be a positive number, got {delta}")
+            raise UsageError(f"predictive delta must be a positive number, got {delta}")
         self.delta = float(delta)
         self.leader = _check_leader(leader)
         self.leader_delta = self.delta if self.leader is None else self.leader
@@ -446,7 +447,7 @@ class Predictive(TriggerPolicy):
 
     def __call__(self, sim: Simulator) -> np.ndarray:  # noqa: D102
         if sim.links.config.hold != "first_order":
-            raise ValueError("predictive send-on-delta needs the first-order hold: evaluate it "
+            raise UsageError("predictive send-on-delta needs the first-order hold: evaluate it "
                              "on scenario.with_links(hold='first_order')")
         err = _error_norm(sim)
         send = err >= _col(self.delta)
@@ -509,11 +510,11 @@ class FilteredPredictive(TriggerPolicy):
     def __init__(self, delta: float, tau: float, hyst: float = 0.0,
                  leader: float | None = None) -> None:
         if not (np.isfinite(delta) and delta > 0):
-            raise ValueError(f"filtered delta must be a positive number, got {delta}")
+            raise UsageError(f"filtered delta must be a positive number, got {delta}")
         if not (np.isfinite(tau) and tau >= 0):
-            raise ValueError(f"filtered tau must be a non-negative number of seconds, got {tau}")
+            raise UsageError(f"filtered tau must be a non-negative number of seconds, got {tau}")
         if not (np.isfinite(hyst) and 0 <= hyst < 1):
-            raise ValueError(f"filtered hysteresis must lie in [0, 1), got {hyst}")
+            raise UsageError(f"filtered hysteresis must lie in [0, 1), got {hyst}")
         self.delta, self.tau, self.hyst = float(delta), float(tau), float(hyst)
         self.leader = _check_leader(leader)
         self.leader_delta = self.delta if self.leader is None else self.leader
@@ -575,7 +576,7 @@ class FilteredPredictive(TriggerPolicy):
 
     def __call__(self, sim: Simulator) -> np.ndarray:  # noqa: D102
         if sim.links.config.hold != "first_order":
-            raise ValueError("filtered send-on-delta needs the first-order hold: evaluate it "
+            raise UsageError("filtered send-on-delta needs the first-order hold: evaluate it "
                              "on scenario.with_links(hold='first_order')")
         eps = self.filtered_error_norm(sim)
         err = _error_norm(sim)
@@ -605,7 +606,7 @@ class RandomSkip(TriggerPolicy):
 
     def __init__(self, p: float) -> None:
         if not (np.isfinite(p) and 0 <= p < 1):
-            raise ValueError(f"skip probability must lie in [0, 1), got {p}")
+            raise UsageError(f"skip probability must lie in [0, 1), got {p}")
         self.p = float(p)
         self.spec = f"random:{_num(p)}"
 

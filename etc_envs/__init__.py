@@ -10,14 +10,12 @@ in a checkout they are the repository's top-level ``baselines/`` folder, which p
 run without an install or an unpacked sdist).
 """
 
-import importlib.abc
-import importlib.machinery
-import importlib.util
 import os
 import sys
-from pathlib import Path
 
-if sys.argv[:1] == ["-m"]:   # python -m etc_envs: runpy imports this before __main__.py
+# first of all (os and sys are loaded before any script): python -m etc_envs imports this
+# package before __main__.py, and a Ctrl-C here is one line and exit 130, not a traceback
+if sys.argv[:1] == ["-m"]:
 
     def _interrupted(kind, value, tb, _default=sys.excepthook):  # noqa: ANN001, ANN202
         """Ctrl-C while the package imports: one line and exit 130, not a traceback."""
@@ -27,6 +25,11 @@ if sys.argv[:1] == ["-m"]:   # python -m etc_envs: runpy imports this before __m
         _default(kind, value, tb)
 
     sys.excepthook = _interrupted
+
+import importlib.abc  # noqa: E402
+import importlib.machinery  # noqa: E402
+import importlib.util  # noqa: E402
+from pathlib import Path  # noqa: E402
 
 import gymnasium  # noqa: E402
 

@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
-from etc_envs.checks import known_fields, real, short
+from etc_envs.checks import UsageError, known_fields, real, short
 
 if TYPE_CHECKING:
     from etc_envs.sim.core import Simulator
@@ -76,7 +76,7 @@ class ThresholdRule:
                                                 open_min=True))
         object.__setattr__(self, "sigma", real(self.sigma, "sigma", minimum=0.0))
         if self.hold not in (None, "zero", "first_order"):
-            raise ValueError(f"hold must be None, 'zero' or 'first_order', got {self.hold!r}")
+            raise UsageError(f"hold must be None, 'zero' or 'first_order', got {self.hold!r}")
 
     def thresholds(self, sim: Simulator) -> np.ndarray:
         """Each agent's threshold now, ``(B, n+1)`` (the leader in column 0)."""
@@ -112,18 +112,18 @@ class Action:
 
     def __post_init__(self) -> None:
         if self.kind not in ACTION_KINDS:
-            raise ValueError(f"action kind must be one of {ACTION_KINDS}, got {short(self.kind)}")
+            raise UsageError(f"action kind must be one of {ACTION_KINDS}, got {short(self.kind)}")
         # R^a spans [1/R, R]: below 1.01 the action moves the threshold by under 1 %, which
         # is no action; above 1e6 the threshold leaves any scale the rule was tuned at
         object.__setattr__(self, "range", real(self.range, "action range",
                                                minimum=MIN_ACTION_RANGE,
                                                maximum=MAX_ACTION_RANGE))
         if self.kind == "threshold" and not isinstance(self.base, ThresholdRule):
-            raise ValueError("a threshold action needs a base rule (a ThresholdRule, e.g. "
+            raise UsageError("a threshold action needs a base rule (a ThresholdRule, e.g. "
                              "baselines.Predictive(delta).rule()), got "
                              f"{short(self.base)}")
         if self.kind == "binary" and self.base is not None:
-            raise ValueError("a binary action takes no base rule")
+            raise UsageError("a binary action takes no base rule")
 
     @property
     def continuous(self) -> bool:
@@ -145,17 +145,17 @@ class Action:
         a = np.asarray(actions)
         if not self.continuous:
             if a.dtype.kind not in "biuf":   # 1+0j == 1, "1" is not a number
-                raise ValueError(f"actions must be 0 (hold) or 1 (broadcast) as integers, got "
+                raise UsageError(f"actions must be 0 (hold) or 1 (broadcast) as integers, got "
                                  f"dtype {a.dtype}")
             if not ((a == 0) | (a == 1)).all():  # np.isin costs ~50 µs on 11 entries
-                raise ValueError("actions must be 0 (hold) or 1 (broadcast)")
+                raise UsageError("actions must be 0 (hold) or 1 (broadcast)")
             return a.astype(bool)
         if a.dtype.kind not in "fiu":   # not bool, complex, strings or objects
-            raise ValueError(f"threshold actions must be numbers, got dtype {a.dtype}")
+            raise UsageError(f"threshold actions must be numbers, got dtype {a.dtype}")
         if a.dtype.kind == "f" and not np.isfinite(a).all():   # NaN would compare as "hold"
             bad = tuple(np.argwhere(~np.isfinite(a))[0].tolist())
             where = f"environment {bad[0]}, agent {bad[-1]}" if a.ndim > 1 else f"agent {bad[-1]}"
-            raise ValueError(f"threshold actions must be finite numbers, got {float(a[bad])} "
+            raise UsageError(f"threshold actions must be finite numbers, got {float(a[bad])} "
                              f"({where})")
         assert self.base is not None
         return self.base.send(sim, self.multipliers(a))

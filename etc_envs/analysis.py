@@ -47,6 +47,8 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike
 
+from etc_envs.checks import UsageError
+
 if TYPE_CHECKING:  # pragma: no cover - typing only, avoids a runtime dependency
     from etc_envs.topology import Topology
 
@@ -89,21 +91,21 @@ def _square(M: ArrayLike, name: str = "matrix") -> Any:
     if sp.issparse(M):
         shape = tuple(M.shape)
         if len(shape) != 2 or shape[0] != shape[1]:
-            raise ValueError(f"{name} must be a square 2-D matrix, got shape {shape}")
+            raise UsageError(f"{name} must be a square 2-D matrix, got shape {shape}")
         if shape[0] <= DENSE_MAX:
             M = M.toarray()
         else:
             csr = sp.csr_matrix(M, dtype=float, copy=True)
             csr.sum_duplicates()
             if not np.all(np.isfinite(csr.data)):
-                raise ValueError(f"{name} must have finite entries")
+                raise UsageError(f"{name} must have finite entries")
             csr.eliminate_zeros()
             return csr
     arr = np.asarray(M, dtype=float)
     if arr.ndim != 2 or arr.shape[0] != arr.shape[1]:
-        raise ValueError(f"{name} must be a square 2-D matrix, got shape {arr.shape}")
+        raise UsageError(f"{name} must be a square 2-D matrix, got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must have finite entries")
+        raise UsageError(f"{name} must have finite entries")
     return arr
 
 
@@ -111,7 +113,7 @@ def _negative_mu(mu: float) -> float:
     """Return ``|mu|`` after checking that ``mu`` is a finite negative number."""
     mu = float(mu)
     if not math.isfinite(mu) or mu >= 0.0:
-        raise ValueError(
+        raise UsageError(
             f"mu must be a finite negative log norm (got {mu}); mu >= 0 gives no bound"
         )
     return -mu
@@ -313,7 +315,7 @@ def euler_stability(H: ArrayLike, dt: float) -> EulerStability:
     """
     dt = float(dt)
     if not (math.isfinite(dt) and dt > 0.0):
-        raise ValueError(f"dt must be positive and finite, got {dt}")
+        raise UsageError(f"dt must be positive and finite, got {dt}")
     lam = spectrum(H)
     re = lam.real
     mod2 = re * re + lam.imag * lam.imag
@@ -337,7 +339,7 @@ def system_matrix(H: ArrayLike, dim: int = 2) -> np.ndarray:
 
     """
     if int(dim) != dim or dim < 1:
-        raise ValueError(f"dim must be a positive integer, got {dim}")
+        raise UsageError(f"dim must be a positive integer, got {dim}")
     h = _square(H, "H")
     if not isinstance(h, np.ndarray):
         import scipy.sparse as sp
@@ -358,7 +360,7 @@ def _norm_kind(norm: NormName | int | float) -> str:
             return "2"
         if norm == np.inf:
             return "inf"
-    raise ValueError(f"norm must be one of '1', '2', 'inf', 1, 2, np.inf; got {norm!r}")
+    raise UsageError(f"norm must be one of '1', '2', 'inf', 1, 2, np.inf; got {norm!r}")
 
 
 def log_norm(A: ArrayLike, norm: NormName | int | float = "2") -> float:
@@ -406,12 +408,12 @@ def _lift_weights(d: ArrayLike, size: int) -> np.ndarray:
     """Return positive weights of length ``size``, lifting per-robot weights if needed."""
     w = np.asarray(d, dtype=float).ravel()
     if w.size == 0 or not np.all(np.isfinite(w)) or np.any(w <= 0):
-        raise ValueError("weights d must be finite and strictly positive")
+        raise UsageError("weights d must be finite and strictly positive")
     if w.size == size:
         return w
     if size % w.size == 0:
         return np.kron(w, np.ones(size // w.size))
-    raise ValueError(f"weights of length {w.size} do not fit a matrix of size {size}")
+    raise UsageError(f"weights of length {w.size} do not fit a matrix of size {size}")
 
 
 def weighted_log_norm(A: ArrayLike, d: ArrayLike) -> float:
@@ -541,13 +543,13 @@ def certificate(H: ArrayLike, *, reachable: bool | None = None) -> Certificate:
         return Certificate("2", mu2, 1.0, _readonly(np.ones(n)))
     if not is_nonsingular_m_matrix(h):
         if reachable:
-            raise ValueError(
+            raise UsageError(
                 "H = L + alpha*M is not a nonsingular M-matrix to working precision although "
                 "the leader reaches every robot: alpha or some edge weights are negligible next "
                 "to the others (relative size below about 1e-12); no stability certificate "
                 "exists at this precision"
             )
-        raise ValueError(
+        raise UsageError(
             "H is not a nonsingular M-matrix (is every robot reachable from the leader?); "
             "no stability certificate exists"
         )
@@ -555,12 +557,12 @@ def certificate(H: ArrayLike, *, reachable: bool | None = None) -> Certificate:
     x = _solve(h, ones)
     y = _solve(h.T, ones)
     if np.any(x <= 0) or np.any(y <= 0):  # pragma: no cover - numerically ill-conditioned H
-        raise ValueError("H is not a nonsingular M-matrix to working precision")
+        raise UsageError("H is not a nonsingular M-matrix to working precision")
     d = y / x
     d = d / np.min(d)
     mu = weighted_log_norm(-h, d)
     if not mu < 0.0:  # pragma: no cover - guaranteed by the theory up to rounding
-        raise ValueError(f"diagonal certificate failed numerically (mu = {mu})")
+        raise UsageError(f"diagonal certificate failed numerically (mu = {mu})")
     factor = math.sqrt(float(np.max(d) / np.min(d)))
     return Certificate("diagonal", mu, factor, _readonly(d))
 
@@ -592,7 +594,7 @@ def gain_K(H: ArrayLike, leader_access: ArrayLike, alpha: float) -> float:
     n = h.shape[0]
     m = np.asarray(leader_access, dtype=float).ravel()
     if m.size != n:
-        raise ValueError(f"leader_access must have length {n}, got {m.size}")
+        raise UsageError(f"leader_access must have length {n}, got {m.size}")
     return _gain(n, norm_A(h), m, alpha)
 
 
@@ -625,18 +627,18 @@ class ExponentialThreshold:
             try:
                 value = float(value)
             except (TypeError, ValueError):
-                raise ValueError(f"{name} must be a real number, got {value!r}") from None
+                raise UsageError(f"{name} must be a real number, got {value!r}") from None
             if not math.isfinite(value):
-                raise ValueError(f"{name} must be finite, got {value}")
+                raise UsageError(f"{name} must be finite, got {value}")
             if value < 0.0:
-                raise ValueError(f"{name} must be >= 0, got {value}")
+                raise UsageError(f"{name} must be >= 0, got {value}")
             object.__setattr__(self, name, value)
         if self.c0 + self.c1 <= 0.0:
-            raise ValueError("c0 + c1 must be > 0 (the threshold g must be positive)")
+            raise UsageError("c0 + c1 must be > 0 (the threshold g must be positive)")
         if not math.isfinite(self.c0 + self.c1):
-            raise ValueError(f"c0 + c1 must be finite, got {self.c0} + {self.c1}")
+            raise UsageError(f"c0 + c1 must be finite, got {self.c0} + {self.c1}")
         if self.c0 <= 0.0 and self.rate > 0.0:
-            raise ValueError(
+            raise UsageError(
                 "c0 must be > 0 when rate > 0 (g must stay bounded below by a positive number)"
             )
 
@@ -678,21 +680,21 @@ def reference_speed_bound(
     """
     horizon = float(horizon)
     if not math.isfinite(horizon) or horizon < 0.0:
-        raise ValueError(f"horizon must be finite and >= 0, got {horizon}")
+        raise UsageError(f"horizon must be finite and >= 0, got {horizon}")
     if int(num_samples) < 2:
-        raise ValueError(f"num_samples must be >= 2, got {num_samples}")
+        raise UsageError(f"num_samples must be >= 2, got {num_samples}")
     t = np.linspace(0.0, horizon, int(num_samples))
     with np.errstate(over="ignore", invalid="ignore"):
         v = np.asarray(velocity(t), dtype=float)
         if v.ndim == 1:
             v = v[:, None]
         if v.shape[0] != t.size:
-            raise ValueError(
+            raise UsageError(
                 f"velocity(t) must have shape (T, p) with T = {t.size}, got {v.shape}")
         speed = np.linalg.norm(v, axis=-1)
     if not np.isfinite(speed).all():
         first = _first_overflow(velocity, horizon, int(num_samples))
-        raise ValueError(f"the reference speed overflows (is not finite) from t = {first:.6g} s "
+        raise UsageError(f"the reference speed overflows (is not finite) from t = {first:.6g} s "
                          f"on; use a horizon shorter than that (got {horizon:g} s)")
     return float(np.max(speed))
 
@@ -851,11 +853,11 @@ def valid_bound(
     """
     lam = _negative_mu(mu)
     if not (math.isfinite(overshoot) and overshoot >= 0.0):
-        raise ValueError(f"overshoot must be finite and >= 0, got {overshoot}")
+        raise UsageError(f"overshoot must be finite and >= 0, got {overshoot}")
     if not (math.isfinite(dt) and dt >= 0.0):
-        raise ValueError(f"dt must be finite and >= 0, got {dt}")
+        raise UsageError(f"dt must be finite and >= 0, got {dt}")
     if not (math.isfinite(factor) and factor > 0.0):
-        raise ValueError(f"factor must be finite and > 0, got {factor}")
+        raise UsageError(f"factor must be finite and > 0, got {factor}")
     tt = np.asarray(t, dtype=float)
     a = threshold.rate
     c0 = threshold.c0 + float(overshoot)
@@ -965,11 +967,11 @@ def analyze(
         H = H()
     h = _square(H, "pinned_laplacian")
     if h.shape[0] != n:
-        raise ValueError(f"pinned_laplacian has shape {h.shape}, expected ({n}, {n})")
+        raise UsageError(f"pinned_laplacian has shape {h.shape}, expected ({n}, {n})")
     alpha = float(topology.alpha)
     m = np.asarray(topology.leader_access, dtype=float).ravel()
     if m.size != n:
-        raise ValueError(f"leader_access must have length {n}, got {m.size}")
+        raise UsageError(f"leader_access must have length {n}, got {m.size}")
     neg_h = -h  # the log norms of A = -(H kron I_2) are those of -H
     mu2 = cert.mu if cert is not None and cert.norm == "2" else log_norm(neg_h, "2")
     nA = norm_A(h)

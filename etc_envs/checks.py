@@ -20,11 +20,22 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-__all__ = ["real", "integer", "probability", "optional", "short", "is_real", "is_integer",
-           "read_regular_file", "machine_memory", "check_memory", "nbytes", "known_fields"]
+__all__ = ["UsageError", "real", "integer", "probability", "optional", "short", "is_real",
+           "is_integer", "read_regular_file", "machine_memory", "check_memory", "nbytes",
+           "known_fields"]
 
 T = TypeVar("T")
 C = TypeVar("C", bound=type)
+
+
+class UsageError(ValueError):
+    """A bad input, refused by this package's own checks (a ``ValueError``).
+
+    Every validation in ``etc_envs`` and ``etc_envs.baselines`` raises it (or a subclass), so
+    the command line tells a user's mistake (one line ``etc-envs: error: ...``, exit 2) from
+    a bug by its type alone: any other exception, a ``ValueError`` of numpy or a builtin
+    among them, is an internal error. Python callers catch it as the ``ValueError`` it is.
+    """
 
 
 def known_fields(cls: C) -> C:
@@ -103,10 +114,10 @@ def real(value: Any, name: str, *, minimum: float | None = None,
     bounded = minimum is not None or maximum is not None
     where = f" in {_interval(minimum, maximum, open_min, open_max)}" if bounded else ""
     if finite and not math.isfinite(x):
-        raise ValueError(f"{name} must be finite{where}, got {short(value)}")
+        raise UsageError(f"{name} must be finite{where}, got {short(value)}")
     if math.isnan(x) or (minimum is not None and (x < minimum or (open_min and x == minimum))) \
             or (maximum is not None and (x > maximum or (open_max and x == maximum))):
-        raise ValueError(f"{name} must be finite and{where}, got {short(value)}"
+        raise UsageError(f"{name} must be finite and{where}, got {short(value)}"
                          if finite else f"{name} must lie{where}, got {short(value)}")
     return x
 
@@ -125,7 +136,7 @@ def integer(value: Any, name: str, *, minimum: int | None = None,
     if (minimum is not None and k < minimum) or (maximum is not None and k > maximum):
         lo = "" if minimum is None else f">= {minimum}"
         hi = "" if maximum is None else f"<= {maximum}"
-        raise ValueError(f"{name} must be an integer {' and '.join(p for p in (lo, hi) if p)}, "
+        raise UsageError(f"{name} must be an integer {' and '.join(p for p in (lo, hi) if p)}, "
                          f"got {k}")
     return k
 
@@ -144,7 +155,7 @@ def indices(value: Any, size: int, name: str = "env indices") -> np.ndarray:
     """``value`` (an int or an array of ints) as a 1-D int64 array of indices into ``size``."""
     idx = np.atleast_1d(np.asarray(value, dtype=np.int64))
     if idx.size and (idx.min() < 0 or idx.max() >= size):
-        raise ValueError(f"{name} must lie in 0..{size - 1}, got {short(idx)}")
+        raise UsageError(f"{name} must lie in 0..{size - 1}, got {short(idx)}")
     return idx
 
 
@@ -179,23 +190,23 @@ def read_regular_file(path: str | os.PathLike[str], what: str, max_bytes: int) -
     try:
         fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
     except FileNotFoundError:
-        raise ValueError(f"{what} not found: {shown}") from None
+        raise UsageError(f"{what} not found: {shown}") from None
     except OSError as exc:
-        raise ValueError(f"cannot read {what} {shown}: {exc.strerror or exc}") from None
+        raise UsageError(f"cannot read {what} {shown}: {exc.strerror or exc}") from None
     info = os.fstat(fd)
     if not stat.S_ISREG(info.st_mode):
         os.close(fd)
-        raise ValueError(f"{what} {shown} is {_kind_of_file(info.st_mode)}, not a regular file")
+        raise UsageError(f"{what} {shown} is {_kind_of_file(info.st_mode)}, not a regular file")
     with os.fdopen(fd, "rb") as fh:
         if info.st_size > max_bytes:
-            raise ValueError(f"{what} {shown} is larger than {_size(max_bytes)}, the limit on "
+            raise UsageError(f"{what} {shown} is larger than {_size(max_bytes)}, the limit on "
                              f"{what}s")
         try:
             raw = fh.read(max_bytes + 1)
         except OSError as exc:
-            raise ValueError(f"cannot read {what} {shown}: {exc.strerror or exc}") from None
+            raise UsageError(f"cannot read {what} {shown}: {exc.strerror or exc}") from None
     if len(raw) > max_bytes:   # grew while being read
-        raise ValueError(f"{what} {shown} is larger than {_size(max_bytes)}, the limit on "
+        raise UsageError(f"{what} {shown} is larger than {_size(max_bytes)}, the limit on "
                          f"{what}s")
     return raw
 
@@ -237,7 +248,7 @@ def check_memory(need: int, what: str) -> None:
     """
     have = machine_memory()
     if have is not None and need > have:
-        raise ValueError(f"{what} needs about {_gib(need)} of memory, more than this "
+        raise UsageError(f"{what} needs about {_gib(need)} of memory, more than this "
                          f"machine's {_gib(have)}; ask for less")
 
 

@@ -46,14 +46,14 @@ before any work starts: the scenario, its horizon (one limit for every command,
 (``--out``, ``--plot``, ``--animation``). Messages longer than :data:`MAX_MESSAGE` characters
 are shortened (the input they echo is cut in the middle).
 
-**User error or internal error.** The rule: a user error is a :class:`CLIError` (argparse and
-the checks here), an ``OSError`` (a file that cannot be read or written), or a ``ValueError``
-raised by a ``raise`` statement in the code of ``etc_envs`` or ``etc_envs.baselines`` (their
-validation). Any other exception, among them a ``ValueError`` raised inside numpy, scipy or
-another library, or by a builtin our code called without checking its input first, is an
-internal error: one line ``etc-envs: internal error: <type>: <message> ...`` and exit status
-1 (``ETC_ENVS_TRACEBACK=1`` prints the traceback too). Ctrl-C prints ``etc-envs: interrupted``
-and exits with status 130.
+**User error or internal error.** The rule: a user error is a
+:class:`etc_envs.checks.UsageError` (raised by every validation of ``etc_envs`` and
+``etc_envs.baselines``; :class:`CLIError`, argparse and the checks here, is one) or an
+``OSError`` (a file that cannot be read or written). Any other exception, among them a
+``ValueError`` raised inside numpy, scipy or another library, or by a builtin our code called
+without checking its input first, is an internal error: one line ``etc-envs: internal error:
+<type>: <message> ...`` and exit status 1 (``ETC_ENVS_TRACEBACK=1`` prints the traceback
+too). Ctrl-C prints ``etc-envs: interrupted`` and exits with status 130.
 
 Commands that load a policy (``evaluate``, ``simulate``, ``plot episode``, ``benchmark``,
 ``robustness``) take ``--trust-policy-file``: it is passed on as
@@ -64,7 +64,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import dis
 import json
 import math
 import os
@@ -72,9 +71,9 @@ import sys
 import unicodedata
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from types import CodeType
 from typing import Any, NoReturn
 
+from etc_envs.checks import UsageError
 from etc_envs.scenarios import SCENARIO_NAMES, Scenario, make_scenario
 from etc_envs.topology import Topology
 
@@ -90,8 +89,8 @@ MAX_MESSAGE = 400
 _MAX_ECHO = 60
 
 
-class CLIError(Exception):
-    """A user error: reported as one line on stderr with exit status 2."""
+class CLIError(UsageError):
+    """A user error found by the command line's own checks: one line on stderr, exit 2."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -558,7 +557,7 @@ def _bound(policy: Any, scenario: Any, args: argparse.Namespace) -> tuple[Any, A
     """
     base = getattr(args, "base", None)
     if base is not None and not getattr(policy, "continuous", False):
-        raise ValueError("--base applies to a learned threshold policy (a PATH.zip trained "
+        raise UsageError("--base applies to a learned threshold policy (a PATH.zip trained "
                          "with --action threshold)")
     bind = getattr(policy, "for_scenario", None)
     if bind is None:
@@ -936,45 +935,15 @@ _COMMANDS = {"info": _cmd_info, "evaluate": _cmd_evaluate, "simulate": _cmd_simu
              "tune": _cmd_tune}
 
 
-# etc_envs, and etc_envs.baselines: inside it in a wheel, the repository's top-level baselines/
-# folder in a checkout (pyproject's package-dir)
-_HERE = Path(__file__).resolve().parent
-_PACKAGES = (_HERE, _HERE.parent / "baselines")
-_RAISE_OPS = frozenset({"RAISE_VARARGS"})
-
-
-def _raised_by_statement(code: CodeType, offset: int) -> bool:
-    """Whether the instruction at ``offset`` of ``code`` is a ``raise`` statement."""
-    for ins in dis.get_instructions(code):
-        if ins.offset == offset:
-            return ins.opname in _RAISE_OPS
-    return False
-
-
 def is_user_error(exc: BaseException) -> bool:
     """The CLI's rule for a user error (see the module docstring).
 
-    A :class:`CLIError` or ``OSError``, or a ``ValueError`` whose innermost traceback frame
-    is in ``etc_envs`` (``etc_envs.baselines`` included) and stopped at a ``raise``
-    statement there (so not one raised inside numpy, scipy or a builtin that code called).
+    A :class:`etc_envs.checks.UsageError` (every validation of ``etc_envs`` and
+    ``etc_envs.baselines`` raises one; :class:`CLIError` is one) or an ``OSError`` (a file that
+    cannot be read or written). Anything else, a ``ValueError`` of numpy or a builtin among
+    them, is an internal error.
     """
-    if isinstance(exc, (CLIError, OSError)):
-        return True
-    if not isinstance(exc, ValueError):
-        return False
-    tb = exc.__traceback__
-    if tb is None:
-        return False
-    while tb.tb_next is not None:
-        tb = tb.tb_next
-    code = tb.tb_frame.f_code
-    try:
-        path = Path(code.co_filename).resolve()
-    except (OSError, ValueError):  # pragma: no cover - an odd file name
-        return False
-    if not any(path.is_relative_to(pkg) for pkg in _PACKAGES):
-        return False
-    return _raised_by_statement(code, tb.tb_lasti)
+    return isinstance(exc, (UsageError, OSError))
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -20,6 +20,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import LineCollection, PolyCollection
 from matplotlib.figure import Figure
 
+from etc_envs.checks import UsageError
 from etc_envs.sim.core import Simulator
 
 __all__ = ["Renderer", "render_frame"]
@@ -63,7 +64,7 @@ class Renderer:
 
     def __init__(self, width: int = 400, height: int = 400, fps: float = 30.0) -> None:
         if int(width) < 16 or int(height) < 16:
-            raise ValueError(f"frame must be at least 16x16 pixels, got {width}x{height}")
+            raise UsageError(f"frame must be at least 16x16 pixels, got {width}x{height}")
         self.width, self.height, self.fps = int(width), int(height), float(fps)
         dpi = 100.0
         self.figure = Figure(figsize=(self.width / dpi, self.height / dpi), dpi=dpi)
@@ -107,7 +108,7 @@ class Renderer:
         b, n = sim.num_envs, sim.n
         k = int(env_index)
         if not 0 <= k < b:
-            raise ValueError(f"env_index must lie in 0..{b - 1}, got {env_index}")
+            raise UsageError(f"env_index must lie in 0..{b - 1}, got {env_index}")
         robots = sim.positions()[k]
         leader = sim.leader_position()[k]
         view = self._set_view(np.vstack([robots, leader[None]]), sim.init_spread)
@@ -144,7 +145,7 @@ class Renderer:
             mask = np.asarray(flash, dtype=bool)
             mask = mask[k] if mask.ndim == 2 else mask
             if mask.shape != (n + 1,):
-                raise ValueError(f"flash has shape {np.shape(flash)}, expected ({n + 1},) "
+                raise UsageError(f"flash has shape {np.shape(flash)}, expected ({n + 1},) "
                                  f"or ({b}, {n + 1})")
             points = np.vstack([leader[None], robots])[mask]
             self._flash.set_data(points[:, 0], points[:, 1])

@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
-from etc_envs.checks import known_fields, real
+from etc_envs.checks import UsageError, known_fields, real
 from etc_envs.sim.core import DIVERGENCE_LIMIT
 
 if TYPE_CHECKING:
@@ -51,14 +51,14 @@ MAX_PRICE = 1e6
 def check_reward_mode(mode: str) -> RewardMode:
     """``mode`` unchanged if it is ``"team"`` or ``"local"``, else ``ValueError``."""
     if mode not in ("team", "local"):
-        raise ValueError(f"reward must be 'team' or 'local', got {mode!r}")
+        raise UsageError(f"reward must be 'team' or 'local', got {mode!r}")
     return mode  # type: ignore[return-value]
 
 
 def check_objective(objective: str) -> Objective:
     """``objective`` unchanged if it is one of :data:`OBJECTIVES`, else ``ValueError``."""
     if objective not in OBJECTIVES:
-        raise ValueError(f"objective must be one of {', '.join(OBJECTIVES)}, got {objective!r}")
+        raise UsageError(f"objective must be one of {', '.join(OBJECTIVES)}, got {objective!r}")
     return objective  # type: ignore[return-value]
 
 

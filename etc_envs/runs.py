@@ -23,6 +23,8 @@ from typing import IO, Any, NamedTuple
 
 import numpy as np
 
+from etc_envs.checks import UsageError
+
 __all__ = ["interruptible", "Terminated", "EXIT_TERMINATED", "check_output_dir", "write_atomic",
            "write_json", "save_model_atomic", "unique_run_dir", "lock_run_dir",
            "make_staging_dir", "remove_stale_staging", "ResumePoint", "read_checkpoint",
@@ -111,24 +113,24 @@ def check_output_dir(path: object, flag: str, *, must_exist: bool = False) -> Pa
             ``must_exist``, or is not writable.
     """
     if not isinstance(path, str) or not path.strip():
-        raise ValueError(f"{flag} must be a folder path, got {path!r}")
+        raise UsageError(f"{flag} must be a folder path, got {path!r}")
     target = Path(path).absolute()
     limit = _name_max(target)
     long = next((part for part in target.parts if len(os.fsencode(part)) > limit), None)
     if long is not None:
-        raise ValueError(f"{flag}: the folder name {long[:40]!r}… has {len(long)} characters; "
+        raise UsageError(f"{flag}: the folder name {long[:40]!r}… has {len(long)} characters; "
                          f"this file system takes at most {limit}")
     if target.exists():
         if not target.is_dir():
-            raise ValueError(f"{flag} {path} is not a directory")
+            raise UsageError(f"{flag} {path} is not a directory")
     elif must_exist:
-        raise ValueError(f"{flag} {path}: no such directory")
+        raise UsageError(f"{flag} {path}: no such directory")
     else:
         target = next(p for p in target.parents if p.exists())
         if not target.is_dir():
-            raise ValueError(f"{flag} {path} cannot be created: {target} is not a directory")
+            raise UsageError(f"{flag} {path} cannot be created: {target} is not a directory")
     if not os.access(target, os.W_OK | os.X_OK):
-        raise ValueError(f"{flag} {path}: {target} is not writable")
+        raise UsageError(f"{flag} {path}: {target} is not writable")
     return Path(path)
 
 
@@ -223,7 +225,7 @@ def unique_run_dir(out: Path, name: str) -> Path:
         OSError: the folder cannot be created.
     """
     if not (re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._+-]*", name) and len(name) <= 240):
-        raise ValueError(f"run name {name!r} is not a plain folder name")
+        raise UsageError(f"run name {name!r} is not a plain folder name")
     out.mkdir(parents=True, exist_ok=True)
     for k in range(1, 10_000):
         path = out / (name if k == 1 else f"{name}-{k}")
@@ -262,7 +264,7 @@ def lock_run_dir(run_dir: Path) -> IO[bytes] | None:
         fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError:
         handle.close()
-        raise ValueError(f"{run_dir} is in use by another train.py (a live process holds "
+        raise UsageError(f"{run_dir} is in use by another train.py (a live process holds "
                          f"the lock on {run_dir / LOCK_NAME}; a .lock left by a killed run "
                          "does not block); wait for that run to end") from None
     return handle
@@ -369,7 +371,7 @@ def read_checkpoint(path: Path) -> ResumePoint:
     updates = data.get("_n_updates", 0)
     for name, value in (("num_timesteps", steps), ("_n_updates", updates)):
         if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-            raise ValueError(f"{path}: {name} is {value!r}, not a count")
+            raise UsageError(f"{path}: {name} is {value!r}, not a count")
     params = {}
     try:
         with zipfile.ZipFile(path) as archive:
@@ -378,14 +380,14 @@ def read_checkpoint(path: Path) -> ResumePoint:
                     params[name] = torch.load(io.BytesIO(fh.read()), map_location="cpu",
                                               weights_only=True)
     except KeyError as exc:
-        raise ValueError(f"{path}: incomplete model zip ({exc})") from None
+        raise UsageError(f"{path}: incomplete model zip ({exc})") from None
     except Exception as exc:  # noqa: BLE001 - zipfile, zlib and torch raise many kinds
         message = " ".join(str(exc).split())[:160]
-        raise ValueError(f"{path}: unreadable weights ({type(exc).__name__}: {message})") \
+        raise UsageError(f"{path}: unreadable weights ({type(exc).__name__}: {message})") \
             from None
     bad = _non_finite(params)
     if bad:
-        raise ValueError(f"{path}: {bad} holds NaN or infinite values (a diverged or damaged "
+        raise UsageError(f"{path}: {bad} holds NaN or infinite values (a diverged or damaged "
                          "model)")
     return ResumePoint(path, steps, updates, params)
 
@@ -438,7 +440,7 @@ def find_resume_point(run_dir: Path, tag: str, *,
             bad.append((path, exc))
     if not good:
         if bad:
-            raise ValueError(f"--resume: none of the {len(bad)} saved models of {tag} in "
+            raise UsageError(f"--resume: none of the {len(bad)} saved models of {tag} in "
                              f"{run_dir} loads; the first: {bad[0][1]}")
         return None
     for path, exc in bad:   # a usable one remains: the run goes on, the others are named

@@ -64,7 +64,7 @@ import numpy as np
 
 from etc_envs import analysis
 from etc_envs.analysis import ExponentialThreshold, StabilityReport
-from etc_envs.checks import nbytes, real
+from etc_envs.checks import UsageError, nbytes, real
 from etc_envs.sim.core import Simulator
 from etc_envs.sim.dynamics import DifferentialDrive, Unicycle
 from etc_envs.sim.links import DelayMode, HoldMode
@@ -126,7 +126,7 @@ class Scenario:
             raise TypeError(f"params must be SimParams, got {type(self.params).__name__}")
         offsets = self.params.offsets
         if offsets is not None and offsets.shape != (self.topology.n, 2):
-            raise ValueError(f"offsets must have shape ({self.topology.n}, 2), got "
+            raise UsageError(f"offsets must have shape ({self.topology.n}, 2), got "
                              f"{offsets.shape}")
         if self.speed_bound is not None:   # c_r of the analysis: a speed, so positive
             # and bounded: positions grow as speed × horizon, and the analysis squares them
@@ -259,7 +259,7 @@ class Scenario:
     def with_topology(self, topology: Topology) -> Scenario:
         """The same scenario on another graph (α and leader links come with the graph)."""
         if topology.n != self.topology.n and self.params.offsets is not None:
-            raise ValueError(f"scenario {self.name!r} has formation offsets for "
+            raise UsageError(f"scenario {self.name!r} has formation offsets for "
                              f"{self.topology.n} robots; the topology has {topology.n}")
         return replace(self, topology=topology)
 
@@ -443,7 +443,7 @@ def describe(value: Any) -> Any:
 def paper_threshold(c0: float, c1: float, mu: float) -> ExponentialThreshold:
     """``g(t) = c0 + c1·exp(μ t)`` as an :class:`ExponentialThreshold` (needs ``μ < 0``)."""
     if not mu < 0:
-        raise ValueError(f"the paper trigger needs a negative log norm, got mu={mu}")
+        raise UsageError(f"the paper trigger needs a negative log norm, got mu={mu}")
     return ExponentialThreshold(c0=c0, c1=c1, rate=-mu)
 
 
@@ -492,11 +492,11 @@ def _check_dag_parameters(scenario: str, n: object, topology_seed: object, low: 
     """``n`` and ``topology_seed`` of a random-DAG scenario: integers, ``low <= n <= high``."""
     for name, value in (("n", n), ("topology_seed", topology_seed)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-            raise ValueError(f"{scenario} parameter {name} must be an integer, got {value!r}")
+            raise UsageError(f"{scenario} parameter {name} must be an integer, got {value!r}")
     if not low <= n <= high:  # type: ignore[operator]
-        raise ValueError(f"{scenario} needs {low} <= n <= {high} robots, got {n}")
+        raise UsageError(f"{scenario} needs {low} <= n <= {high} robots, got {n}")
     if topology_seed < 0:  # type: ignore[operator]
-        raise ValueError(f"{scenario} parameter topology_seed must be >= 0, got {topology_seed}")
+        raise UsageError(f"{scenario} parameter topology_seed must be >= 0, got {topology_seed}")
 
 
 def _random_dag(n: int = 6, topology_seed: int = 0, alpha: float = 2.0,
@@ -603,16 +603,16 @@ def make_scenario(name: str, topology: Topology | None = None, horizon: float | 
         raise TypeError(f"topology must be a Topology (Topology.from_dict(...), "
                         f"etc_envs.topology.io.load(path)), got {type(topology).__name__}")
     if name not in _FACTORIES:
-        raise ValueError(f"unknown scenario {name!r}; choose one of {', '.join(SCENARIO_NAMES)}")
+        raise UsageError(f"unknown scenario {name!r}; choose one of {', '.join(SCENARIO_NAMES)}")
     known = [k for k in inspect.signature(_FACTORIES[name]).parameters]
     unknown = sorted(set(kwargs) - set(known))
     if unknown:
         takes = f"takes {', '.join(known)}" if known else "takes no parameters"
-        raise ValueError(f"scenario {name!r} {takes}; got {', '.join(unknown)}")
+        raise UsageError(f"scenario {name!r} {takes}; got {', '.join(unknown)}")
     try:
         scenario = _FACTORIES[name](**kwargs)
     except TypeError as exc:
-        raise ValueError(f"bad parameters for scenario {name!r}: {exc}") from None
+        raise UsageError(f"bad parameters for scenario {name!r}: {exc}") from None
     if topology is not None:
         scenario = scenario.with_topology(topology)
     if horizon is not None:

@@ -40,6 +40,7 @@ from typing import Annotated, Any
 
 import tyro
 
+from etc_envs.checks import UsageError
 from etc_envs.experiments.cluster import (  # the Ray address rules, shared with benchmark
     _EXCLUDES,
     _ROOT,
@@ -111,25 +112,25 @@ class SweepConfig:
             ValueError: one line naming the flag and what is wrong with it.
         """
         if not isinstance(self.base, Config):
-            raise ValueError(f"base must be a Config, got {type(self.base).__name__}")
+            raise UsageError(f"base must be a Config, got {type(self.base).__name__}")
         if not self.seeds:
-            raise ValueError("--seeds needs at least one seed")
+            raise UsageError("--seeds needs at least one seed")
         for seed in self.seeds:
             if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= MAX_SEED:
-                raise ValueError(f"--seeds must be integers in [0, {MAX_SEED}], got {seed!r}")
+                raise UsageError(f"--seeds must be integers in [0, {MAX_SEED}], got {seed!r}")
         if len(set(self.seeds)) != len(self.seeds):
-            raise ValueError("--seeds has a value twice")
+            raise UsageError("--seeds has a value twice")
         if self.num_cpus is not None and self.num_cpus < 1:
-            raise ValueError(f"--num-cpus must be >= 1, got {self.num_cpus}")
+            raise UsageError(f"--num-cpus must be >= 1, got {self.num_cpus}")
         if not (math.isfinite(self.cpus_per_trial) and self.cpus_per_trial > 0):
-            raise ValueError(f"--cpus-per-trial must be positive and finite, "
+            raise UsageError(f"--cpus-per-trial must be positive and finite, "
                              f"got {self.cpus_per_trial}")
         if self.base.resume is not None:
-            raise ValueError("--resume continues one train.py run; a sweep cannot be resumed "
+            raise UsageError("--resume continues one train.py run; a sweep cannot be resumed "
                              "(run the sweep again, or resume a trial's folder with train.py)")
         kind, _, _ = parse_address(self.address)
         if kind == "local" and self.cpus_per_trial > _local_cpus(self.num_cpus):
-            raise ValueError(f"--cpus-per-trial {self.cpus_per_trial:g} is more than the "
+            raise UsageError(f"--cpus-per-trial {self.cpus_per_trial:g} is more than the "
                              f"{_local_cpus(self.num_cpus)} CPUs of the local Ray instance "
                              "(--num-cpus, default this machine's): no trial could start")
         check_horizon(self.eval_horizon, list(self.base.eval_scenarios), "--eval-horizon")
@@ -405,13 +406,13 @@ def _prepare(cfg: SweepConfig, prog: str) -> tuple[int | None, bool]:
     try:
         cpus = float(ray.cluster_resources().get("CPU", 0))
         if cfg.cpus_per_trial > cpus:
-            raise ValueError(f"--cpus-per-trial {cfg.cpus_per_trial:g} is more than the "
+            raise UsageError(f"--cpus-per-trial {cfg.cpus_per_trial:g} is more than the "
                              f"{cpus:g} CPUs of the Ray cluster: no trial could start")
         for folder in folders:
             try:
                 folder.mkdir(parents=True, exist_ok=True)
             except OSError as exc:
-                raise ValueError(f"cannot create {folder}: {exc}") from None
+                raise UsageError(f"cannot create {folder}: {exc}") from None
     except ValueError as exc:
         if owns_ray:
             ray.shutdown()

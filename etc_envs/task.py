@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from etc_envs.actions import Action, ActionKind, ThresholdRule
-from etc_envs.checks import is_integer, known_fields, optional, real, short
+from etc_envs.checks import UsageError, is_integer, known_fields, optional, real, short
 from etc_envs.reward import Objective, Reward, RewardMode
 from etc_envs.scenarios import Scenario, make_scenario
 from etc_envs.sim.core import Simulator
@@ -39,9 +39,9 @@ def check_seed(seed: Any) -> int | None:
     if seed is None:
         return None
     if not is_integer(seed):
-        raise ValueError(f"seed must be an integer or None, got {short(seed)}")
+        raise UsageError(f"seed must be an integer or None, got {short(seed)}")
     if seed < 0:
-        raise ValueError(f"seed must be >= 0, got {seed}")
+        raise UsageError(f"seed must be >= 0, got {seed}")
     return int(seed)
 
 
@@ -70,14 +70,14 @@ def build_scenario(scenario: str | Scenario, topology: Topology | None = None,
                         f"got {short(scenario_kwargs)}")
     if isinstance(scenario, Scenario):
         if scenario_kwargs:
-            raise ValueError("scenario_kwargs only apply to a scenario given by name, "
+            raise UsageError("scenario_kwargs only apply to a scenario given by name, "
                              f"got {short(dict(scenario_kwargs))} with Scenario "
                              f"{scenario.name!r}")
         if topology is not None:
             scenario = scenario.with_topology(topology)
         return scenario if horizon is None else scenario.with_horizon(horizon)
     if not isinstance(scenario, str):
-        raise ValueError(f"scenario must be a name or a Scenario, got {type(scenario).__name__}")
+        raise UsageError(f"scenario must be a name or a Scenario, got {type(scenario).__name__}")
     try:
         return make_scenario(scenario, topology=topology, horizon=horizon,
                              **dict(scenario_kwargs or {}))
@@ -126,7 +126,7 @@ class TaskSpec:
             hold = self.action.base.hold
         hold = self.scenario.hold if hold is None else hold
         if hold not in ("zero", "first_order"):
-            raise ValueError(f"hold must be 'zero' or 'first_order', got {short(hold)}")
+            raise UsageError(f"hold must be 'zero' or 'first_order', got {short(hold)}")
         if hold != self.scenario.hold:
             object.__setattr__(self, "scenario", self.scenario.with_links(hold=hold))
         object.__setattr__(self, "hold", hold)

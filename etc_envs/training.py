@@ -33,7 +33,7 @@ from typing import Any, NamedTuple, TypeVar
 
 import numpy as np
 
-from etc_envs.checks import is_integer, is_real, machine_memory
+from etc_envs.checks import UsageError, is_integer, is_real, machine_memory
 from etc_envs.experiments.tuning import EVAL_SEED
 from etc_envs.runs import (
     AtomicCheckpoint,
@@ -87,7 +87,7 @@ def check_name(name: object, flag: str) -> str:
         ValueError: the name could leave its output folder or is not a plain folder name.
     """
     if not isinstance(name, str) or not NAME_PATTERN.fullmatch(name):
-        raise ValueError(f"{flag} must be 1-120 letters, digits, '.', '_', '+' or '-', starting "
+        raise UsageError(f"{flag} must be 1-120 letters, digits, '.', '_', '+' or '-', starting "
                          f"with a letter or digit (it names a folder), got {name!r}")
     return name
 
@@ -107,7 +107,7 @@ def check_horizon(horizon: float | None, scenarios: list, flag: str) -> None:
     if horizon is None:
         return
     if not (math.isfinite(horizon) and horizon > 0):
-        raise ValueError(f"{flag} must be a positive finite number of seconds, got {horizon}")
+        raise UsageError(f"{flag} must be a positive finite number of seconds, got {horizon}")
     from etc_envs.scenarios import make_scenario
 
     for scenario in scenarios:
@@ -117,7 +117,7 @@ def check_horizon(horizon: float | None, scenarios: list, flag: str) -> None:
                   else scenario).with_horizon(horizon)
             sc.c_r  # noqa: B018 - the reference's speed bound; raises where it overflows
         except ValueError as exc:
-            raise ValueError(f"{flag} {horizon:g} does not fit scenario {name}: {exc}") from None
+            raise UsageError(f"{flag} {horizon:g} does not fit scenario {name}: {exc}") from None
 
 
 def check_prices(prices: object, flag: str) -> tuple[float, ...]:
@@ -129,16 +129,16 @@ def check_prices(prices: object, flag: str) -> tuple[float, ...]:
     from etc_envs.reward import check_price
 
     if not isinstance(prices, (list, tuple)) or not prices:
-        raise ValueError(f"{flag} needs at least one value, got {prices!r}")
+        raise UsageError(f"{flag} needs at least one value, got {prices!r}")
     out = []
     for price in prices:
         try:
             out.append(check_price(price))
         except (TypeError, ValueError) as exc:
-            raise ValueError(f"{flag}: {exc}") from None
+            raise UsageError(f"{flag}: {exc}") from None
     tags = [f"{p:g}" for p in out]
     if len(set(tags)) != len(tags):
-        raise ValueError(f"{flag} has a value twice (as printed with %g: {', '.join(tags)})")
+        raise UsageError(f"{flag} has a value twice (as printed with %g: {', '.join(tags)})")
     return tuple(out)
 
 
@@ -254,9 +254,9 @@ class Config:
         self._check_types()
         check_name(self.exp_name, "--exp-name")
         if not 0 <= self.seed <= MAX_SEED:
-            raise ValueError(f"--seed must be in [0, {MAX_SEED}], got {self.seed}")
+            raise UsageError(f"--seed must be in [0, {MAX_SEED}], got {self.seed}")
         if self.train_seeds > 1 and self.seed + self.train_seeds - 1 > MAX_SEED:
-            raise ValueError(f"--seed + --train-seeds - 1 must be at most {MAX_SEED}")
+            raise UsageError(f"--seed + --train-seeds - 1 must be at most {MAX_SEED}")
         from etc_envs.reward import check_objective, check_reward_mode
         from etc_envs.scenarios import SCENARIO_NAMES
 
@@ -264,13 +264,13 @@ class Config:
             flag = "--" + name.replace("_", "-")
             values = getattr(self, name)
             if not values:
-                raise ValueError(f"{flag} needs at least one scenario")
+                raise UsageError(f"{flag} needs at least one scenario")
             for value in values:
                 if value not in SCENARIO_NAMES:
-                    raise ValueError(f"{flag}: unknown scenario {value!r}; choose from "
+                    raise UsageError(f"{flag}: unknown scenario {value!r}; choose from "
                                      f"{', '.join(SCENARIO_NAMES)}")
             if len(set(values)) != len(values):
-                raise ValueError(f"{flag} names a scenario twice")
+                raise UsageError(f"{flag} names a scenario twice")
         if self.smoke and self.resume is None:   # a resume takes its saved config as it is
             self.total_timesteps, self.lambdas, self.train_seeds = 4096, self.lambdas[:1], 1
             self.scenarios, self.eval_scenarios = self.scenarios[:1], self.eval_scenarios[:1]
@@ -279,61 +279,61 @@ class Config:
             self.warm_start_steps, self.warm_start_rounds = min(self.warm_start_steps, 200), 1
             self.checkpoint_freq = min(self.checkpoint_freq, self.total_timesteps)
         if self.select not in ("tuning", "last"):
-            raise ValueError(f"--select must be 'tuning' or 'last', got {self.select!r}")
+            raise UsageError(f"--select must be 'tuning' or 'last', got {self.select!r}")
         if self.action not in ("threshold", "binary"):
-            raise ValueError(f"--action must be 'threshold' or 'binary', got {self.action!r}")
+            raise UsageError(f"--action must be 'threshold' or 'binary', got {self.action!r}")
         if self.hold is not None and self.hold not in HOLDS:
-            raise ValueError(f"--hold must be 'zero-order' or 'first-order', got {self.hold!r}")
+            raise UsageError(f"--hold must be 'zero-order' or 'first-order', got {self.hold!r}")
         if self.base not in ("predictive", "mixed", "best"):
             from etc_envs.baselines.spec import parse_policy
 
             try:
                 rule = getattr(parse_policy(self.base), "rule", None)
             except ValueError as exc:
-                raise ValueError(f"--base: {exc}") from None
+                raise UsageError(f"--base: {exc}") from None
             if rule is None:
-                raise ValueError("--base must be predictive, mixed, best or a predictive / "
+                raise UsageError("--base must be predictive, mixed, best or a predictive / "
                                  f"mixed SPEC (a rule with a threshold), got {self.base!r}")
         from etc_envs.actions import MAX_ACTION_RANGE, MIN_ACTION_RANGE
 
         if not (math.isfinite(self.action_range)
                 and MIN_ACTION_RANGE <= self.action_range <= MAX_ACTION_RANGE):
-            raise ValueError(f"--action-range must be a number in [{MIN_ACTION_RANGE:g}, "
+            raise UsageError(f"--action-range must be a number in [{MIN_ACTION_RANGE:g}, "
                              f"{MAX_ACTION_RANGE:g}] (R^a spans [1/R, R]; below 1.01 the "
                              f"action has no effect), got {self.action_range!r}")
         if not (math.isfinite(self.action_std) and self.action_std > 0):
-            raise ValueError(f"--action-std must be positive and finite, got {self.action_std}")
+            raise UsageError(f"--action-std must be positive and finite, got {self.action_std}")
         if self.distribution not in (None, "random-dag"):
-            raise ValueError("--distribution must be 'random-dag' (or omitted), "
+            raise UsageError("--distribution must be 'random-dag' (or omitted), "
                              f"got {self.distribution!r}")
         self.lambdas = check_prices(self.lambdas, "--lambdas")
         for name, check in (("reward", check_reward_mode), ("objective", check_objective)):
             try:
                 check(getattr(self, name))
             except ValueError as exc:
-                raise ValueError(f"--{name}: {exc}") from None
+                raise UsageError(f"--{name}: {exc}") from None
         for name in ("total_timesteps", "teams", "n_steps", "n_minibatches", "n_epochs",
                      "warm_start_steps", "warm_start_rounds", "eval_episodes", "tune_episodes",
                      "checkpoint_freq", "train_seeds", "candidates"):
             if getattr(self, name) < 1:
-                raise ValueError(f"--{name.replace('_', '-')} must be >= 1, "
+                raise UsageError(f"--{name.replace('_', '-')} must be >= 1, "
                                  f"got {getattr(self, name)}")
         if self.total_timesteps > MAX_TIMESTEPS:
-            raise ValueError(f"--total-timesteps must be at most {MAX_TIMESTEPS} (10^10 "
+            raise UsageError(f"--total-timesteps must be at most {MAX_TIMESTEPS} (10^10 "
                              "agent-steps, days of training; a larger budget cannot finish), "
                              f"got {self.total_timesteps}")
         if not (math.isfinite(self.learning_rate) and self.learning_rate > 0):
-            raise ValueError(f"--learning-rate must be positive and finite, "
+            raise UsageError(f"--learning-rate must be positive and finite, "
                              f"got {self.learning_rate}")
         for name in ("gamma", "gae_lambda"):
             value = getattr(self, name)
             if not 0 < value <= 1:  # NaN fails too
-                raise ValueError(f"--{name.replace('_', '-')} must be in (0, 1], got {value}")
+                raise UsageError(f"--{name.replace('_', '-')} must be in (0, 1], got {value}")
         if not (math.isfinite(self.ent_coef) and self.ent_coef >= 0):
-            raise ValueError(f"--ent-coef must be finite and >= 0, got {self.ent_coef}")
+            raise UsageError(f"--ent-coef must be finite and >= 0, got {self.ent_coef}")
         if self.safety_threshold is not None and not (
                 math.isfinite(self.safety_threshold) and self.safety_threshold > 0):
-            raise ValueError("--safety-threshold must be positive and finite (or None), "
+            raise UsageError("--safety-threshold must be positive and finite (or None), "
                              f"got {self.safety_threshold}")
         check_horizon(self.horizon, training_scenarios(self, horizon=None), "--horizon")
         if self.warm_start not in ("none", "best"):
@@ -342,7 +342,7 @@ class Config:
             try:
                 parse_policy(self.warm_start, trust=self.trust_policy_file)
             except ValueError as exc:
-                raise ValueError(f"--warm-start: {exc}") from None
+                raise UsageError(f"--warm-start: {exc}") from None
         if self.resume is not None:
             check_output_dir(self.resume, "--resume", must_exist=True)
         else:  # a resumed run writes into its own folder; its saved --out is not used
@@ -358,7 +358,7 @@ class Config:
                 continue
             if kind.startswith("tuple"):
                 if not isinstance(value, (tuple, list)):
-                    raise ValueError(f"{flag} must be a list, got {value!r}")
+                    raise UsageError(f"{flag} must be a list, got {value!r}")
                 item = "float" if "float" in kind else "str"
                 value = tuple(_typed(v, item, flag) for v in value)
             else:
@@ -418,7 +418,7 @@ def _check_memory(cfg: Config) -> None:
     need, have = estimate_memory(cfg), machine_memory()
     if have is not None and need > have:
         gib = 1024**3
-        raise ValueError(
+        raise UsageError(
             f"--teams {cfg.teams} with --n-steps {cfg.n_steps} ({sub_envs(cfg)} sub-envs) "
             f"needs about {need / gib:.3g} GiB for the rollout buffer and the simulators, more "
             f"than this machine's {have / gib:.3g} GiB of memory; use fewer --teams or "
@@ -632,7 +632,7 @@ def _typed(value: object, kind: str, flag: str) -> Any:
         ok = isinstance(value, str)
     if not ok:
         what = {"bool": "true or false", "int": "an integer", "float": "a number"}
-        raise ValueError(f"{flag} must be {what.get(kind, 'a string')}, got {value!r}")
+        raise UsageError(f"{flag} must be {what.get(kind, 'a string')}, got {value!r}")
     return value
 
 
@@ -885,7 +885,7 @@ def best_teacher(scenario: Any, price: float, *, episodes: int = 8, quick: bool 
         for lam in wanted:
             points = [p for rec in records for p, _, _ in chosen_points(rec, wanted, 16)]
             if not points:
-                raise ValueError(f"no tuned point of {fams} on {scenario.name}")
+                raise UsageError(f"no tuned point of {fams} on {scenario.name}")
             best = min(points, key=lambda p, lam=lam: j_of_point(p, lam, ell))
             _TEACHERS[(scene, lam, int(episodes), bool(quick), fams)] = str(best["spec"])
     return _TEACHERS[key]
@@ -956,9 +956,9 @@ def check_resume_point(cfg: Config, start: ResumePoint) -> None:
                  f"this run's budget can reach (--total-timesteps {cfg.total_timesteps} plus "
                  f"one rollout of {rollout})")
         if start.num_timesteps > MAX_TIMESTEPS + rollout:
-            raise ValueError(f"{claim}, and more than any budget can (at most {MAX_TIMESTEPS}):"
+            raise UsageError(f"{claim}, and more than any budget can (at most {MAX_TIMESTEPS}):"
                              " a damaged or edited checkpoint; nothing was changed")
-        raise ValueError(f"{claim}: a budget below what the run trained (it is complete at "
+        raise UsageError(f"{claim}: a budget below what the run trained (it is complete at "
                          f"{start.num_timesteps} agent-steps; --total-timesteps "
                          f"{start.num_timesteps} leaves it as it is, a larger one trains "
                          "further), or a damaged or edited checkpoint; nothing was changed")
@@ -969,24 +969,24 @@ def check_resume_point(cfg: Config, start: ResumePoint) -> None:
     where = f"--resume: {start.path} does not fit this run's policy"
     weights, expected = start.params.get("policy"), policy.state_dict()
     if not isinstance(weights, dict):
-        raise ValueError(f"{where}: its policy weights are not a state dict")
+        raise UsageError(f"{where}: its policy weights are not a state dict")
     for name in sorted(set(expected) | set(weights)):
         if name not in weights:
-            raise ValueError(f"{where}: it lacks the weight {name}")
+            raise UsageError(f"{where}: it lacks the weight {name}")
         if name not in expected:
-            raise ValueError(f"{where}: it has a weight {name} this policy does not")
+            raise UsageError(f"{where}: it has a weight {name} this policy does not")
         if _shape(weights[name]) != _shape(expected[name]):
-            raise ValueError(f"{where}: weight {name} has shape {_shape(weights[name])}, this "
+            raise UsageError(f"{where}: weight {name} has shape {_shape(weights[name])}, this "
                              f"run's policy {_shape(expected[name])} (another architecture)")
     try:
         policy.optimizer.load_state_dict(start.params.get("policy.optimizer"))
     except Exception as exc:  # noqa: BLE001 - torch raises many kinds on a foreign state
         message = " ".join(str(exc).split())[:160]
-        raise ValueError(f"{where}: its optimizer state does not ({message})") from None
+        raise UsageError(f"{where}: its optimizer state does not ({message})") from None
     for param, state in policy.optimizer.state.items():
         for key, value in state.items():
             if key != "step" and _shape(value) != _shape(param):
-                raise ValueError(f"{where}: optimizer state {key} has shape {_shape(value)} "
+                raise UsageError(f"{where}: optimizer state {key} has shape {_shape(value)} "
                                  f"for a weight of shape {_shape(param)}")
 
 
@@ -1096,7 +1096,7 @@ def train_one(cfg: Config, price: float, run_dir: Path,
             model.set_parameters(start.params, exact_match=True, device="cpu")
         except (RuntimeError, ValueError, KeyError) as exc:
             message = " ".join(str(exc).split())[:200]
-            raise ValueError(f"{start.path} does not fit this run's policy ({message})") \
+            raise UsageError(f"{start.path} does not fit this run's policy ({message})") \
                 from None
         model.num_timesteps = start.num_timesteps
         model._n_updates = start.n_updates
@@ -1267,32 +1267,32 @@ def resume_config(cli: Config, given: set[str]) -> Config:
     run_dir = Path(str(cli.resume))
     saved = run_dir / "config.json"
     if not saved.is_file():
-        raise ValueError(f"--resume: no config.json in {run_dir}")
+        raise UsageError(f"--resume: no config.json in {run_dir}")
     changed = sorted(given - RESUME_OVERRIDES)
     if changed:
-        raise ValueError("--resume continues the saved config; it cannot change "
+        raise UsageError("--resume continues the saved config; it cannot change "
                          + ", ".join("--" + c.replace("_", "-") for c in changed))
     try:
         old = json.loads(saved.read_text(encoding="utf-8"))
     except RecursionError:
-        raise ValueError(f"--resume: {saved} is nested too deeply to be a run's config") from None
+        raise UsageError(f"--resume: {saved} is nested too deeply to be a run's config") from None
     except (OSError, ValueError) as exc:   # bad UTF-8, bad JSON, a 5,000-digit integer
-        raise ValueError(f"--resume: {saved} is not readable JSON ({str(exc)[:120]})") from None
+        raise UsageError(f"--resume: {saved} is not readable JSON ({str(exc)[:120]})") from None
     if not isinstance(old, dict):
-        raise ValueError(f"--resume: {saved} is not a JSON object")
+        raise UsageError(f"--resume: {saved} is not a JSON object")
     names = {f.name for f in dataclasses.fields(Config)}
     unknown = sorted(set(old) - names)
     missing = sorted(names - set(old) - RESUME_OPTIONAL - set(RESUME_LEGACY))
     if unknown:
-        raise ValueError(f"--resume: {saved} has unknown fields: {', '.join(unknown)}")
+        raise UsageError(f"--resume: {saved} has unknown fields: {', '.join(unknown)}")
     if missing:
-        raise ValueError(f"--resume: {saved} is incomplete, it lacks {', '.join(missing)}")
+        raise UsageError(f"--resume: {saved} is incomplete, it lacks {', '.join(missing)}")
     keep = {k: getattr(cli, k) for k in given & RESUME_OVERRIDES}
     keep["trust_policy_file"] = cli.trust_policy_file  # never from the saved file
     legacy = {k: v for k, v in RESUME_LEGACY.items() if k not in old}
     try:
         return Config(**{**legacy, **old, **keep, "resume": cli.resume})
     except ValueError as exc:
-        raise ValueError(f"--resume: {saved} is invalid: {exc}") from None
+        raise UsageError(f"--resume: {saved} is invalid: {exc}") from None
 
 

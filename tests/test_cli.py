@@ -481,15 +481,34 @@ def test_internal_error_says_so(capsys: pytest.CaptureFixture[str],
 
 
 def test_validated_errors_are_user_errors() -> None:
+    from etc_envs.checks import UsageError
     from etc_envs.cli import is_user_error
     from etc_envs.scenarios import make_scenario
 
-    with pytest.raises(ValueError) as info:
+    with pytest.raises(UsageError) as info:   # still a ValueError for Python callers
         make_scenario("nope")
-    assert is_user_error(info.value)
+    assert isinstance(info.value, ValueError) and is_user_error(info.value)
     with pytest.raises(ValueError) as info:
         int("x")  # a builtin's ValueError, not raised by a validation in etc_envs
     assert not is_user_error(info.value)
+
+
+def test_the_package_raises_usage_errors_not_bare_value_errors() -> None:
+    """The CLI tells a user's mistake from a bug by type: a validation raising a plain
+    ValueError would print as an internal error. Every ValueError the package raises or
+    builds (``raise ValueError``, ``ValueError(...)`` returned for a later raise) is one."""
+    import ast
+
+    root = Path(__file__).resolve().parents[1]
+    bare = []
+    for path in [*(root / "etc_envs").rglob("*.py"), *(root / "baselines").rglob("*.py")]:
+        for node in ast.walk(ast.parse(path.read_text())):
+            target = node.exc if isinstance(node, ast.Raise) else node
+            target = target.func if isinstance(target, ast.Call) else target
+            if isinstance(node, (ast.Raise, ast.Call)) and isinstance(target, ast.Name) \
+                    and target.id == "ValueError":
+                bare.append(f"{path.relative_to(root)}:{node.lineno}")
+    assert bare == []
 
 
 def test_ctrl_c_is_one_line(capsys: pytest.CaptureFixture[str],

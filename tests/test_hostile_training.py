@@ -337,21 +337,17 @@ def test_ctrl_c_while_etc_envs_train_imports_the_main_job_is_one_line(tmp_path, 
     assert err.strip().splitlines() == ["etc-envs: interrupted"], err
 
 
-@pytest.mark.parametrize("after", [0.1, 0.2, 0.4])
-def test_ctrl_c_while_etc_envs_evaluate_starts_is_one_line(tmp_path, after):
+@pytest.mark.parametrize("module", ["numpy", "gymnasium", "etc_envs.topology"])
+def test_ctrl_c_while_etc_envs_evaluate_starts_is_one_line(tmp_path, module):
     """python -m etc_envs imports etc_envs/__init__.py (numpy, gymnasium, the scenarios: half
-    a second) before __main__.py runs; the hook there turns a Ctrl-C into one line."""
-    rc, err = _interrupt_train_like(tmp_path, ["-m", "etc_envs", "evaluate", "--scenario",
-                                               "paper-sim-all", "--policy", "paper",
-                                               "--episodes", "1", "--seed", "0"], after)
+    a second) before __main__.py runs; the hook there turns a Ctrl-C into one line. The
+    signal lands right after ``module`` loaded, inside that import, however loaded the
+    machine is."""
+    rc, err = _interrupt_after_import(tmp_path, ["-m", "etc_envs", "evaluate", "--scenario",
+                                                 "paper-sim-all", "--policy", "paper",
+                                                 "--episodes", "1", "--seed", "0"], module, 0.0)
     assert rc == 130, err
     assert err.strip().splitlines() == ["etc-envs: interrupted"], err
-
-
-def _interrupt_train_like(tmp_path, argv, after):
-    """Start ``python ARGV``, send SIGINT ``after`` seconds later: ``(returncode, stderr)``."""
-    return signalled([sys.executable, *argv], signal.SIGINT, lambda proc: time.sleep(after),
-                     cwd=tmp_path)
 
 
 def test_sigterm_in_train_is_one_line_and_exit_143(tmp_path):

@@ -9,6 +9,7 @@ import numpy as np
 from gymnasium import spaces
 
 from etc_envs.actions import Action
+from etc_envs.checks import UsageError
 from etc_envs.observation import OBS_CLIP, OBS_DIM, observe
 from etc_envs.render import Renderer
 from etc_envs.scenarios import Scenario
@@ -24,7 +25,7 @@ def binary_actions(actions: Any, shape: tuple[int, ...]) -> np.ndarray:
     """Send mask from 0/1 actions of ``shape``; ``ValueError`` for another shape or value."""
     send = np.asarray(actions)
     if send.shape != shape:
-        raise ValueError(f"actions have shape {send.shape}, expected {shape}")
+        raise UsageError(f"actions have shape {send.shape}, expected {shape}")
     return Action().send_mask(None, send)  # type: ignore[arg-type] - binary needs no sim
 
 
@@ -37,7 +38,7 @@ def send_mask(task: TaskSpec, sim: Simulator, actions: Any,
     """
     a = np.asarray(actions)
     if a.shape != shape:
-        raise ValueError(f"actions have shape {a.shape}, expected {shape}")
+        raise UsageError(f"actions have shape {a.shape}, expected {shape}")
     return task.action.send_mask(sim, a.reshape(sim.num_envs, sim.n + 1))
 
 
@@ -58,7 +59,7 @@ def team_action_space(action: Action, n_agents: int) -> spaces.Space:
 def check_render_mode(render_mode: str | None) -> str | None:
     """``render_mode`` unchanged; raises ``ValueError`` unless ``None`` or in RENDER_MODES."""
     if render_mode is not None and render_mode not in RENDER_MODES:
-        raise ValueError(f"render_mode must be None or one of {RENDER_MODES}, got {render_mode!r}")
+        raise UsageError(f"render_mode must be None or one of {RENDER_MODES}, got {render_mode!r}")
     return render_mode
 
 

@@ -12,7 +12,7 @@ from gymnasium.envs.registration import EnvSpec
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
-from etc_envs.checks import integer, optional
+from etc_envs.checks import UsageError, integer, optional
 from etc_envs.envs._common import (
     RENDER_FPS,
     RENDER_MODES,
@@ -109,7 +109,7 @@ class LeaderFollowerEnv(CoreAdapter, gymnasium.Env):
                  **task_kwargs: Any) -> None:
         self._init_core(1, task, task_kwargs, render_mode)
         if self.task.reward.mode != "team":
-            raise ValueError("the Gymnasium env has one agent: its reward mode is 'team'")
+            raise UsageError("the Gymnasium env has one agent: its reward mode is 'team'")
         self.action_space = team_action_space(self.task.action, self.sim.n + 1)
         self.observation_space = team_observation_space(self.sim.n + 1)
         self._over = True
@@ -244,17 +244,17 @@ class LeaderFollowerVectorEnv(CoreAdapter, gymnasium.vector.VectorEnv):
             self.max_episode_steps = optional(integer, max_episode_steps, "max_episode_steps",
                                               minimum=1)
         except TypeError as exc:
-            raise ValueError(str(exc)) from None
+            raise UsageError(str(exc)) from None
         try:
             self.autoreset_mode = AutoresetMode(autoreset_mode)
         except ValueError:
             choices = ", ".join(repr(m.value) for m in AutoresetMode)
-            raise ValueError(f"autoreset_mode must be one of {choices}, got "
+            raise UsageError(f"autoreset_mode must be one of {choices}, got "
                              f"{autoreset_mode!r}") from None
         self.metadata = {**type(self).metadata, "autoreset_mode": self.autoreset_mode}
         self._init_core(num_envs, task, task_kwargs, render_mode)
         if self.task.reward.mode != "team":
-            raise ValueError("the Gymnasium env has one agent per team: its reward mode is "
+            raise UsageError("the Gymnasium env has one agent per team: its reward mode is "
                              "'team'")
         self.num_envs = self.sim.num_envs
         self.single_action_space = team_action_space(self.task.action, self.sim.n + 1)
@@ -308,7 +308,7 @@ class LeaderFollowerVectorEnv(CoreAdapter, gymnasium.vector.VectorEnv):
             return [None] * self.num_envs
         if isinstance(seed, (list, tuple)):
             if len(seed) != self.num_envs:
-                raise ValueError(f"seed list has {len(seed)} entries, expected {self.num_envs}")
+                raise UsageError(f"seed list has {len(seed)} entries, expected {self.num_envs}")
             for s in seed:
                 check_seed(s)
             return [None if s is None else int(s) for s in seed]
@@ -319,15 +319,15 @@ class LeaderFollowerVectorEnv(CoreAdapter, gymnasium.vector.VectorEnv):
         options = dict(options or {})
         mask = options.pop("reset_mask", None)
         if options:
-            raise ValueError(f"unknown reset options {sorted(options)}; only 'reset_mask'")
+            raise UsageError(f"unknown reset options {sorted(options)}; only 'reset_mask'")
         if mask is None:
             return np.ones(self.num_envs, dtype=bool)
         if not isinstance(mask, np.ndarray) or mask.dtype != np.bool_ \
                 or mask.shape != (self.num_envs,):
-            raise ValueError(f"options['reset_mask'] must be a bool array of shape "
+            raise UsageError(f"options['reset_mask'] must be a bool array of shape "
                              f"({self.num_envs},), got {mask!r}")
         if not mask.any():
-            raise ValueError("options['reset_mask'] must select at least one environment")
+            raise UsageError("options['reset_mask'] must select at least one environment")
         return mask
 
     def step(self, actions: np.ndarray

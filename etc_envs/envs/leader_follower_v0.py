@@ -10,7 +10,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 from pettingzoo.utils import conversions, wrappers
 
-from etc_envs.checks import integer, optional
+from etc_envs.checks import UsageError, integer, optional
 from etc_envs.envs._common import (
     RENDER_FPS,
     RENDER_MODES,
@@ -200,7 +200,7 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
     def _known(self, agent: Any) -> str:
         if not isinstance(agent, str) or agent not in self.observation_spaces:
             agents = self.possible_agents
-            raise ValueError(f"unknown agent {agent!r}; the agents are {agents[0]!r} … "
+            raise UsageError(f"unknown agent {agent!r}; the agents are {agents[0]!r} … "
                              f"{agents[-1]!r} ({len(agents)} of them)")
         return agent
 
@@ -251,13 +251,13 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
         if values is None or len(actions) != len(values):
             missing = [a for a in self.agents if a not in actions]
             unknown = [a for a in actions if a not in self.agents]
-            raise ValueError(f"actions must cover exactly the live agents: missing {missing}, "
+            raise UsageError(f"actions must cover exactly the live agents: missing {missing}, "
                              f"unknown {unknown}")
         if self.task.action.continuous:
             # not cast to float here: the action's send_mask refuses complex or text dtypes
             values = [np.asarray(v).reshape(-1) for v in values]
             if any(v.shape != (1,) for v in values):
-                raise ValueError("threshold actions are one number per agent")
+                raise UsageError("threshold actions are one number per agent")
             send = send_mask(self.task, self.sim, np.concatenate(values)[None],
                              (1, len(self.possible_agents)))
             return self._advance(send)

@@ -22,7 +22,7 @@ from stable_baselines3.common.vec_env.base_vec_env import (
     VecEnvStepReturn,
 )
 
-from etc_envs.checks import integer
+from etc_envs.checks import UsageError, integer
 from etc_envs.envs._common import agent_action_space, agent_observation_space
 from etc_envs.observation import OBS_DIM, observe
 from etc_envs.scenarios import Scenario
@@ -93,21 +93,21 @@ class TriggerVecEnv(VecEnv):
             self.tasks.append(t if isinstance(t, TaskSpec)
                               else spec_from(None, {"scenario": t, **task_kwargs}))
         if not self.tasks:
-            raise ValueError("TriggerVecEnv needs at least one task")
+            raise UsageError("TriggerVecEnv needs at least one task")
         rewards = {t.reward for t in self.tasks}
         if len(rewards) > 1:
-            raise ValueError(f"every task of one TriggerVecEnv shares its reward, got {rewards}")
+            raise UsageError(f"every task of one TriggerVecEnv shares its reward, got {rewards}")
         kinds = {(t.action.kind, t.action.range) for t in self.tasks}
         if len(kinds) > 1:
-            raise ValueError("every task of one TriggerVecEnv shares its action kind and "
+            raise UsageError("every task of one TriggerVecEnv shares its action kind and "
                              f"range, got {sorted(kinds)}")
         try:
             teams = integer(teams, "teams", minimum=1)
         except TypeError as exc:
-            raise ValueError(str(exc)) from None
+            raise UsageError(str(exc)) from None
         seed = check_seed(seed)
         if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+            raise UsageError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.render_mode = render_mode
         self.reward = self.tasks[0].reward
         self._renderer = None
@@ -161,7 +161,7 @@ class TriggerVecEnv(VecEnv):
     def step_async(self, actions: np.ndarray) -> None:  # noqa: D102
         actions = np.asarray(actions)
         if actions.size != self.num_envs:
-            raise ValueError(f"actions have shape {actions.shape}, expected ({self.num_envs},)")
+            raise UsageError(f"actions have shape {actions.shape}, expected ({self.num_envs},)")
         self._actions = actions.reshape(-1)
 
     def step_wait(self) -> VecEnvStepReturn:  # noqa: D102
@@ -180,7 +180,7 @@ class TriggerVecEnv(VecEnv):
         """
         send = np.asarray(send, dtype=bool).reshape(-1)
         if send.size != self.num_envs:
-            raise ValueError(f"send mask has {send.size} entries, expected {self.num_envs}")
+            raise UsageError(f"send mask has {send.size} entries, expected {self.num_envs}")
         return self._advance([send[int(self._bounds[k]):int(self._bounds[k + 1])]
                               .reshape(sim.num_envs, sim.n + 1)
                               for k, sim in enumerate(self.sims)])
@@ -252,10 +252,10 @@ class TriggerVecEnv(VecEnv):
                 :class:`SubEnv`.
         """
         if sorted(self._get_indices(indices)) != list(range(self.num_envs)):
-            raise ValueError("TriggerVecEnv's attributes are shared by all sub-envs: set them "
+            raise UsageError("TriggerVecEnv's attributes are shared by all sub-envs: set them "
                              "for every index")
         if attr_name in ("task", "team", "agent", "scenario"):
-            raise ValueError(f"{attr_name!r} is fixed per sub-env")
+            raise UsageError(f"{attr_name!r} is fixed per sub-env")
         setattr(self, attr_name, value)
 
     def env_method(self, method_name: str, *method_args: Any, indices: VecEnvIndices = None,
@@ -341,7 +341,7 @@ def evaluate_teams(model: Any, env: TriggerVecEnv, n_eval_episodes: int = 10,
     try:
         n_eval_episodes = integer(n_eval_episodes, "n_eval_episodes", minimum=1)
     except TypeError as exc:
-        raise ValueError(str(exc)) from None
+        raise UsageError(str(exc)) from None
     team_of, first = [], []
     for k, sim in enumerate(env.sims):
         base, n1 = int(env._bounds[k]), sim.n + 1

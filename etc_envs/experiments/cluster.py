@@ -30,6 +30,8 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from etc_envs.checks import UsageError
+
 __all__ = ["parse_address", "check_reachable", "start_ray", "RAY_HINT", "CONNECT_TIMEOUT_S"]
 
 #: Seconds the whole check of ``--address`` may take (name lookup, TCP connection, TLS when
@@ -57,7 +59,7 @@ def _check_host(host: str) -> None:
     labels = host.split(".")
     if not (len(host) <= 253 and all(_HOST_LABEL.fullmatch(label) for label in labels)
             and not labels[-1].isdigit()):
-        raise ValueError(host)
+        raise UsageError(host)
 
 
 def parse_address(address: str | None) -> tuple[str, str | None, int | None]:
@@ -85,10 +87,10 @@ def parse_address(address: str | None) -> tuple[str, str | None, int | None]:
     host, sep, port = rest.rpartition(":")
     try:
         if not sep or not host or not port.isdigit() or not 1 <= int(port) <= 65535:
-            raise ValueError(rest)
+            raise UsageError(rest)
         _check_host(host)
     except ValueError:
-        raise ValueError(f"{forms}, got {address!r}") from None
+        raise UsageError(f"{forms}, got {address!r}") from None
     return kind, host.strip("[]"), int(port)
 
 
@@ -116,7 +118,7 @@ def check_reachable(address: str | None) -> None:
 
             found = get_ray_address_from_environment("auto", None)
         except ConnectionError as exc:
-            raise ValueError(f"--address auto: {exc}") from None
+            raise UsageError(f"--address auto: {exc}") from None
         except Exception:  # noqa: BLE001 - Ray's internals moved: ray.init reports instead
             return
         try:
@@ -129,7 +131,7 @@ def check_reachable(address: str | None) -> None:
     reason = _grpc_refusal(host, port, timeout)
     if reason is not None:
         what = "Ray Client server" if kind == "client" else "Ray cluster"
-        raise ValueError(f"--address {address}: no {what} answers at {host}:{port} "
+        raise UsageError(f"--address {address}: no {what} answers at {host}:{port} "
                          f"within {timeout:g} s ({reason})")
 
 
@@ -335,5 +337,5 @@ def start_ray(address: str | None = None, num_cpus: int | None = None) -> None:
         ray.shutdown()
         where = f"--address {address}" if joins else "the local Ray instance"
         message = " ".join(str(exc).split())[:300]
-        raise ValueError(f"{where}: Ray did not start ({type(exc).__name__}: {message})"
+        raise UsageError(f"{where}: Ray did not start ({type(exc).__name__}: {message})"
                          ) from None

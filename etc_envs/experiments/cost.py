@@ -23,6 +23,7 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
+from etc_envs.checks import UsageError
 from etc_envs.experiments.tuned import SHIPPED_DIR, TunerSettings
 from etc_envs.scenarios import Scenario, make_scenario
 
@@ -143,6 +144,6 @@ def check_budget(seconds: float, max_cpu_hours: float | None, what: str) -> None
         ValueError: the estimate exceeds the budget (one line with both figures).
     """
     if max_cpu_hours is not None and seconds > max_cpu_hours * 3600:
-        raise ValueError(f"{what} would take about {describe(seconds)} by this machine's "
+        raise UsageError(f"{what} would take about {describe(seconds)} by this machine's "
                          f"measured rates, beyond --max-cpu-hours {max_cpu_hours:g}; raise it "
                          "or cut the work (fewer episodes or scenarios, a shorter horizon)")

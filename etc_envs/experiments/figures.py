@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from etc_envs.checks import UsageError
 from etc_envs.experiments.metrics import Rollout, rollout, valid_bound_curves
 from etc_envs.experiments.plots import (
     check_parent_dir,
@@ -71,7 +72,7 @@ def _scaled(name: str, horizon_scale: float) -> Scenario:
         horizon = scenario.horizon * horizon_scale
         if horizon < MIN_FIGURE_STEPS * scenario.dt:
             least = MIN_FIGURE_STEPS * scenario.dt / scenario.horizon
-            raise ValueError(f"horizon scale {horizon_scale:g} gives {name} {horizon:.3g} s, "
+            raise UsageError(f"horizon scale {horizon_scale:g} gives {name} {horizon:.3g} s, "
                              f"fewer than {MIN_FIGURE_STEPS} steps of dt = {scenario.dt:g} s; "
                              f"take at least {least:.3g}")
         scenario = scenario.with_horizon(horizon)
@@ -86,14 +87,14 @@ def _check_out_dir(out_dir: str | os.PathLike[str]) -> Path:
     """
     p = Path(out_dir)
     if p.exists() and not p.is_dir():
-        raise ValueError(f"cannot write figures to {os.fspath(out_dir)}: not a directory")
+        raise UsageError(f"cannot write figures to {os.fspath(out_dir)}: not a directory")
     try:
         p.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise ValueError(f"cannot write figures to {os.fspath(out_dir)}: "
+        raise UsageError(f"cannot write figures to {os.fspath(out_dir)}: "
                          f"{exc.strerror or exc}") from None
     if not os.access(p, os.W_OK):
-        raise ValueError(f"cannot write figures to {os.fspath(out_dir)}: not writable")
+        raise UsageError(f"cannot write figures to {os.fspath(out_dir)}: not writable")
     return p
 
 
@@ -145,10 +146,10 @@ def paper_figures(out_dir: str | os.PathLike[str], seed: int = 0,
     from etc_envs.baselines import PaperETC
 
     if isinstance(seed, bool) or int(seed) != seed or seed < 0:
-        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+        raise UsageError(f"seed must be a non-negative integer, got {seed!r}")
     scale = float(horizon_scale)
     if not (math.isfinite(scale) and scale > 0):
-        raise ValueError(f"horizon scale must be a positive finite number, got {horizon_scale!r}")
+        raise UsageError(f"horizon scale must be a positive finite number, got {horizon_scale!r}")
     scenarios = {name: _scaled(name, scale) for name in PAPER_SCENARIOS}   # checks the horizon
     out = _check_out_dir(out_dir)   # the folder only once every input is known to be good
     rollouts: dict[str, Rollout] = {}
@@ -207,17 +208,17 @@ def check_animation_path(path: str | os.PathLike[str]) -> tuple[Path, str]:
     p = Path(path)
     fmt = p.suffix.lstrip(".").lower()
     if fmt not in ANIMATION_FORMATS:
-        raise ValueError(f"cannot write animation {os.fspath(path)}: unsupported format "
+        raise UsageError(f"cannot write animation {os.fspath(path)}: unsupported format "
                          f"{fmt or '(none)'!r}; use .gif or .mp4")
     if fmt == "mp4":
         try:
             import imageio_ffmpeg  # noqa: F401
         except ImportError:
-            raise ValueError(f"cannot write animation {os.fspath(path)}: MP4 needs "
+            raise UsageError(f"cannot write animation {os.fspath(path)}: MP4 needs "
                              "imageio-ffmpeg; install it (pip install imageio-ffmpeg) "
                              "or write a .gif") from None
     if p.is_dir():
-        raise ValueError(f"cannot write animation {os.fspath(path)}: it is a directory")
+        raise UsageError(f"cannot write animation {os.fspath(path)}: it is a directory")
     check_parent_dir(p, f"cannot write animation {os.fspath(path)}")
     return p, fmt
 
@@ -242,7 +243,7 @@ class FrameRecorder:
         from etc_envs.render import Renderer
 
         if int(fps) < 1 or int(max_frames) < 1:
-            raise ValueError(f"fps and max_frames must be >= 1, got {fps} and {max_frames}")
+            raise UsageError(f"fps and max_frames must be >= 1, got {fps} and {max_frames}")
         self.fps = int(fps)
         self.renderer = Renderer(width, height, fps=self.fps)
         self.keep = set(_frame_steps(int(num_steps), int(max_frames)).tolist())
@@ -262,7 +263,7 @@ class FrameRecorder:
         """
         p, fmt = check_animation_path(path)
         if not self.frames:
-            raise ValueError("no frames recorded: run an episode with this recorder first")
+            raise UsageError("no frames recorded: run an episode with this recorder first")
         try:
             p.parent.mkdir(parents=True, exist_ok=True)
             if fmt == "gif":
@@ -282,7 +283,7 @@ class FrameRecorder:
                     writer.send(np.ascontiguousarray(f).tobytes())
                 writer.close()
         except OSError as exc:
-            raise ValueError(f"cannot write animation {os.fspath(path)}: {exc}") from None
+            raise UsageError(f"cannot write animation {os.fspath(path)}: {exc}") from None
         return p
 
 

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from etc_envs.analysis import ExponentialThreshold
-from etc_envs.checks import check_memory, integer
+from etc_envs.checks import UsageError, check_memory, integer
 from etc_envs.experiments.stats import bootstrap_ci
 from etc_envs.reward import Reward
 from etc_envs.scenarios import Scenario
@@ -164,7 +164,7 @@ def rollout(sim: Simulator, policy: Policy, *, price: float = 0.01,
     steps, b, n1 = sim.num_steps, sim.num_envs, sim.n + 1
     prices = [float(price)] if block_prices is None else [float(q) for q in block_prices]
     if not prices or b % len(prices):
-        raise ValueError(f"{b} episodes are not {len(prices)} equal blocks")
+        raise UsageError(f"{b} episodes are not {len(prices)} equal blocks")
     rewards = {q: Reward(price=q) for q in prices}   # validates λ
     size = b // len(prices)
     rows_of = {q: np.repeat(np.array(prices) == q, size) for q in rewards}
@@ -448,7 +448,7 @@ def evaluate_each(scenario: Scenario, policies: Sequence[Policy], *, episodes: i
     episodes = integer(episodes, "episodes", minimum=1)   # 2.5 or True is not a count
     prices = [0.01] * len(policies) if prices is None else [float(q) for q in prices]
     if len(prices) != len(policies):
-        raise ValueError(f"{len(policies)} policies but {len(prices)} prices")
+        raise UsageError(f"{len(policies)} policies but {len(prices)} prices")
     bound = [bind_policy(pol, scenario) for pol in policies]
     out: list[dict[str, Any] | None] = [None] * len(bound)
     seeds: list[np.random.SeedSequence] | None = None   # drawn once a memory check passed

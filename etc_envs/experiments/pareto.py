@@ -40,6 +40,7 @@ from typing import Any
 
 import numpy as np
 
+from etc_envs.checks import UsageError
 from etc_envs.experiments.metrics import pareto_mask
 from etc_envs.experiments.stats import paired_resamples, percentile_interval
 from etc_envs.experiments.tuning import TUNED_FAMILIES, point_row
@@ -184,7 +185,7 @@ class _Paired:
     def __init__(self, points: Sequence[dict[str, Any]], seed: int = 0) -> None:
         sizes = {len(p["per_episode"]["comm_error"]) for p in points}
         if len(sizes) != 1:
-            raise ValueError(f"points of one scenario must share their episodes, got {sizes}")
+            raise UsageError(f"points of one scenario must share their episodes, got {sizes}")
         self.idx = paired_resamples(sizes.pop(), seed=seed)
 
     def means(self, point: dict[str, Any], key: str) -> np.ndarray:

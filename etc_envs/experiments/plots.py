@@ -22,6 +22,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.ticker import NullFormatter
 
+from etc_envs.checks import UsageError
 from etc_envs.experiments.metrics import inter_event_times, pareto_mask, valid_bound_curves
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
@@ -111,18 +112,18 @@ def plot_trajectories(ax: Axes, positions: np.ndarray, leader: np.ndarray | None
     """
     pos = np.asarray(positions, dtype=float)
     if pos.ndim != 3 or pos.shape[-1] != 2:
-        raise ValueError(f"positions must have shape (T+1, n, 2), got {pos.shape}")
+        raise UsageError(f"positions must have shape (T+1, n, 2), got {pos.shape}")
     n = pos.shape[1]
     lead = None if leader is None else np.asarray(leader, dtype=float)
     if lead is not None:
         if lead.shape != (pos.shape[0], 2):
-            raise ValueError(f"leader must have shape ({pos.shape[0]}, 2), got {lead.shape}")
+            raise UsageError(f"leader must have shape ({pos.shape[0]}, 2), got {lead.shape}")
         ax.plot(lead[:, 0], lead[:, 1], "k--", lw=1.5, label="reference (leader)")
         ax.plot(lead[0, 0], lead[0, 1], "ko", ms=5)
     if offsets is not None:
         off = np.asarray(offsets, dtype=float)
         if lead is None or off.shape != (n, 2):
-            raise ValueError(f"offsets need a leader path and shape ({n}, 2), got {off.shape}")
+            raise UsageError(f"offsets need a leader path and shape ({n}, 2), got {off.shape}")
     for i in range(n):
         color = f"C{i % 10}"
         if offsets is not None:
@@ -153,7 +154,7 @@ def plot_event_raster(ax: Axes, sent: np.ndarray, dt: float) -> Axes:
     """
     mask = np.asarray(sent, dtype=bool)
     if mask.ndim != 2:
-        raise ValueError(f"sent must have shape (T, n+1), got {mask.shape}")
+        raise UsageError(f"sent must have shape (T, n+1), got {mask.shape}")
     times = [np.flatnonzero(col) * float(dt) for col in mask.T]
     ax.eventplot(times, lineoffsets=np.arange(mask.shape[1]), linelengths=0.8, linewidths=0.6,
                  colors=["k"] + [f"C{i % 10}" for i in range(mask.shape[1] - 1)])
@@ -229,7 +230,7 @@ def plot_pareto(ax: Axes, points: Sequence[Mapping[str, Any]], *,
         try:
             x, y = float(p[x_key]), float(p[y_key])
         except (KeyError, TypeError, ValueError) as exc:
-            raise ValueError(f"Pareto point {dict(p)!r} lacks a numeric {exc}") from None
+            raise UsageError(f"Pareto point {dict(p)!r} lacks a numeric {exc}") from None
         if np.isfinite(x) and np.isfinite(y) and x > 0 and y > 0:
             families.setdefault(str(p.get(family_key, "?")), []).append(p)
     for k, (family, members) in enumerate(families.items()):
@@ -294,9 +295,9 @@ def simulation_figure(scenario: Scenario, rollout: Rollout, policy_name: str,
         ValueError: the rollout has no positions or ``episode`` is out of range.
     """
     if rollout.positions is None:
-        raise ValueError("the rollout has no positions; record it with record_positions=True")
+        raise UsageError("the rollout has no positions; record it with record_positions=True")
     if not 0 <= episode < rollout.disagreement.shape[0]:
-        raise ValueError(f"episode {episode} out of range 0..{rollout.disagreement.shape[0] - 1}")
+        raise UsageError(f"episode {episode} out of range 0..{rollout.disagreement.shape[0] - 1}")
     paper, valid = valid_bound_curves(scenario, rollout)
     fig = new_figure(figsize=(12.0, 7.5), layout="constrained")
     grid = fig.add_gridspec(2, 2, height_ratios=[3.0, 1.2])
@@ -324,10 +325,10 @@ def check_figure_path(path: str | os.PathLike[str]) -> None:
     fmt = p.suffix.lstrip(".").lower()
     supported = FigureCanvasAgg.get_supported_filetypes()
     if fmt not in supported:
-        raise ValueError(f"cannot write figure {os.fspath(path)}: unsupported format "
+        raise UsageError(f"cannot write figure {os.fspath(path)}: unsupported format "
                          f"{fmt or '(none)'!r}; use one of {', '.join(sorted(supported))}")
     if p.is_dir():
-        raise ValueError(f"cannot write figure {os.fspath(path)}: it is a directory")
+        raise UsageError(f"cannot write figure {os.fspath(path)}: it is a directory")
     check_parent_dir(p, f"cannot write figure {os.fspath(path)}")
 
 
@@ -347,9 +348,9 @@ def check_parent_dir(path: str | os.PathLike[str], prefix: str) -> None:
     for parent in Path(path).absolute().parents:
         if parent.exists():
             if not parent.is_dir():
-                raise ValueError(f"{prefix}: {parent} is not a directory")
+                raise UsageError(f"{prefix}: {parent} is not a directory")
             if not os.access(parent, os.W_OK | os.X_OK):
-                raise ValueError(f"{prefix}: {parent} is not writable")
+                raise UsageError(f"{prefix}: {parent} is not writable")
             return
 
 
@@ -371,9 +372,9 @@ def check_output_dir(path: str | os.PathLike[str], what: str = "output") -> Path
     prefix = f"cannot write {what} to {os.fspath(path)}"
     if p.exists():
         if not p.is_dir():
-            raise ValueError(f"{prefix}: it exists and is not a folder")
+            raise UsageError(f"{prefix}: it exists and is not a folder")
         if not os.access(p, os.W_OK | os.X_OK):
-            raise ValueError(f"{prefix}: not writable")
+            raise UsageError(f"{prefix}: not writable")
         return p
     check_parent_dir(p, prefix)
     return p
@@ -396,5 +397,5 @@ def save_figure(fig: Figure, path: str | os.PathLike[str], dpi: int = 120) -> Pa
             FigureCanvasAgg(fig)
         fig.savefig(p, dpi=dpi)
     except (OSError, ValueError) as exc:
-        raise ValueError(f"cannot write figure {os.fspath(path)}: {exc}") from None
+        raise UsageError(f"cannot write figure {os.fspath(path)}: {exc}") from None
     return p

@@ -20,6 +20,8 @@ from collections.abc import Callable, Sequence
 import numpy as np
 from scipy import stats as _stats
 
+from etc_envs.checks import UsageError
+
 __all__ = ["bootstrap_ci", "paired_resamples", "percentile_interval", "iqm",
            "stratified_iqm_ci", "N_RESAMPLES", "CONFIDENCE"]
 
@@ -49,7 +51,7 @@ def bootstrap_ci(values: Sequence[float] | np.ndarray, *, seed: int = 0,
 def paired_resamples(n: int, *, seed: int = 0, n_resamples: int = N_RESAMPLES) -> np.ndarray:
     """Indices ``(n_resamples, n)`` of paired bootstrap resamples of ``n`` episodes."""
     if n < 1:
-        raise ValueError(f"need at least one episode, got {n}")
+        raise UsageError(f"need at least one episode, got {n}")
     return np.random.default_rng(seed).integers(0, n, size=(n_resamples, n))
 
 
@@ -103,7 +105,7 @@ def stratified_iqm_ci(per_seed: Sequence[np.ndarray],
     """
     arrays = [np.asarray(a, dtype=float).ravel() for a in per_seed]
     if not arrays:
-        raise ValueError("need at least one training seed")
+        raise UsageError("need at least one training seed")
     stat = statistic or (lambda xs: iqm([x.mean() for x in xs]))
     point = float(stat(arrays))
     if len(arrays) < 2:

@@ -35,6 +35,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from etc_envs.checks import UsageError
+
 __all__ = ["TunerSettings", "FamilyRecord", "TunedTable", "SHIPPED_DIR", "SHIPPED",
            "TABLE_FORMAT", "find_table", "write_table", "read_table", "table_dirs"]
 
@@ -102,7 +104,7 @@ class TunerSettings:
                        tolerance=float(data["tolerance"]),
                        refine_points=_int(data["refine_points"]))
         except (KeyError, TypeError, ValueError) as exc:
-            raise ValueError(f"bad tuner settings ({exc})") from None
+            raise UsageError(f"bad tuner settings ({exc})") from None
 
 
 def _int(value: Any) -> int:
@@ -157,7 +159,7 @@ class FamilyRecord:
             return cls(family, points, _int(data["grid_size"]), _int(data["grid_diverged"]),
                        dict(data["search"]))
         except (KeyError, TypeError, ValueError) as exc:
-            raise ValueError(f"bad record of family {family!r} ({exc})") from None
+            raise UsageError(f"bad record of family {family!r} ({exc})") from None
 
 
 @dataclass
@@ -203,12 +205,12 @@ def read_table(path: str | os.PathLike[str]) -> TunedTable:
     path = Path(path)
     try:
         if path.stat().st_size > MAX_TABLE_BYTES:
-            raise ValueError(f"{path} is larger than {MAX_TABLE_BYTES} bytes")
+            raise UsageError(f"{path} is larger than {MAX_TABLE_BYTES} bytes")
         data = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
-        raise ValueError(f"{path} is not a readable tuned table ({exc})") from None
+        raise UsageError(f"{path} is not a readable tuned table ({exc})") from None
     if not isinstance(data, dict) or data.get("format") != TABLE_FORMAT:
-        raise ValueError(f"{path} is not a tuned table of format {TABLE_FORMAT}")
+        raise UsageError(f"{path} is not a tuned table of format {TABLE_FORMAT}")
     try:
         families = data["families"]
         if not isinstance(families, dict):
@@ -220,7 +222,7 @@ def read_table(path: str | os.PathLike[str]) -> TunedTable:
                                     for f, r in families.items()},
                           written=dict(data.get("written") or {}), path=path)
     except (KeyError, TypeError, ValueError) as exc:
-        raise ValueError(f"{path} is not a valid tuned table ({exc})") from None
+        raise UsageError(f"{path} is not a valid tuned table ({exc})") from None
 
 
 def _cached(path: Path) -> TunedTable | None:

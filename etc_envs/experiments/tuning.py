@@ -42,6 +42,7 @@ from typing import Any
 import numpy as np
 
 from etc_envs.baselines.spec import parse_policy
+from etc_envs.checks import UsageError
 from etc_envs.experiments.metrics import evaluate_many, pareto_mask
 from etc_envs.experiments.stats import bootstrap_ci
 from etc_envs.experiments.tuned import (
@@ -219,7 +220,7 @@ def family_space(scenario: Scenario, family: str) -> Space:
                      lambda v: f"random:{_g(v['p'])}", refine=False)
     if family == "always":
         return Space(family, (), lambda v: "always", refine=False)
-    raise ValueError(f"unknown family {family!r}; choose from "
+    raise UsageError(f"unknown family {family!r}; choose from "
                      f"{', '.join(FAMILIES + ENGINEERED_FAMILIES)}")
 
 
@@ -465,7 +466,7 @@ def best_tuned(rows: Sequence[dict[str, Any]], families: Iterable[str], price: f
     families = set(families)
     rows = [r for r in rows if r["family"] in families and "tune_error" in r]
     if not rows:
-        raise ValueError(f"no tuned row of {sorted(families)}")
+        raise UsageError(f"no tuned row of {sorted(families)}")
     return min(rows, key=lambda r: j_of_point(r, price, length_scale))
 
 
@@ -705,7 +706,7 @@ def write_tuned_table(scenario: Scenario, families: Iterable[str] = FAMILIES, *,
     from etc_envs.scenarios import SCENARIO_NAMES, make_scenario
 
     if scenario.fingerprint is None:
-        raise ValueError(f"scenario {scenario.name!r} cannot be fingerprinted (a reference or "
+        raise UsageError(f"scenario {scenario.name!r} cannot be fingerprinted (a reference or "
                          "robot factory that is not a module-level class or function), so no "
                          "table can be written for it")
     settings = settings or TunerSettings(tune_episodes=8, tune_seed=TUNE_SEED,

@@ -63,6 +63,7 @@ from typing import Any
 
 from gymnasium import spaces
 
+from etc_envs.checks import UsageError
 from etc_envs.envs import leader_follower_v0
 
 
@@ -128,7 +129,7 @@ def _split_config(config: Mapping[str, Any]) -> tuple[str, dict[str, Any]]:
     env_kwargs = dict(copy.deepcopy(dict(config)))
     group_map = env_kwargs.pop("group_map", DEFAULT_CONFIG["group_map"])
     if group_map not in GROUP_MAPS:
-        raise ValueError(f"group_map must be one of {GROUP_MAPS}, got {group_map!r}")
+        raise UsageError(f"group_map must be one of {GROUP_MAPS}, got {group_map!r}")
     return group_map, env_kwargs
 
 
@@ -334,7 +335,7 @@ def make_experiment(algorithm: str = "mappo", *, scenario: str = "paper-experime
     """
     _require_benchmarl()
     if algorithm not in algorithm_config_registry:
-        raise ValueError(f"algorithm must be one of {sorted(algorithm_config_registry)}, "
+        raise UsageError(f"algorithm must be one of {sorted(algorithm_config_registry)}, "
                          f"got {algorithm!r}")
     kwargs = {"scenario": scenario, **(env_kwargs or {})}
     if horizon is not None:
@@ -363,7 +364,7 @@ def make_experiment(algorithm: str = "mappo", *, scenario: str = "paper-experime
     }
     for name, value in settings.items():
         if not hasattr(config, name):
-            raise ValueError(f"ExperimentConfig has no field {name!r}")
+            raise UsageError(f"ExperimentConfig has no field {name!r}")
         setattr(config, name, value)
 
     model = MlpConfig(num_cells=list(hidden), layer_class=torch.nn.Linear,

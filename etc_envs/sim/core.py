@@ -57,7 +57,7 @@ from typing import Any
 import numpy as np
 
 from etc_envs.analysis import ExponentialThreshold
-from etc_envs.checks import check_memory, integer, optional, real
+from etc_envs.checks import UsageError, check_memory, integer, optional, real
 from etc_envs.checks import indices as check_indices
 from etc_envs.sim import fast
 from etc_envs.sim.broadcasts import Broadcasts
@@ -344,7 +344,7 @@ class Simulator:
         if differ:
             details = "; ".join(f"{k}: snapshot {snapshot.source.get(k, 'unknown')}, this "
                                 f"simulator {self.identity[k]}" for k in differ)
-            raise ValueError(f"snapshot taken from another simulator ({', '.join(differ)} "
+            raise UsageError(f"snapshot taken from another simulator ({', '.join(differ)} "
                              f"differ: {details}); restore a snapshot only into the "
                              f"simulator it was taken from, or a copy of it")
         self.__setstate__(copy.deepcopy(snapshot.state))
@@ -372,7 +372,7 @@ class Simulator:
         if not self.sparse:
             return _read_only(self.law.H)
         if self.law.H is None:
-            raise ValueError("on the sparse path randomized weights are per edge: read "
+            raise UsageError("on the sparse path randomized weights are per edge: read "
                              "sim.law.edge_gains (E, B) with sim.law.graph")
         return self.law.H.copy()
 
@@ -748,17 +748,17 @@ def _check_batch(topology: Topology, reference: Reference, params: SimParams, nu
     b = integer(num_envs, "num_envs", minimum=1)
     repeats = integer(repeats, "repeats", minimum=1)
     if b % repeats:
-        raise ValueError(f"repeats must divide num_envs={b}, got {repeats}")
+        raise UsageError(f"repeats must divide num_envs={b}, got {repeats}")
     batch = getattr(reference, "batch_size", None)
     if batch is not None and batch != b:
-        raise ValueError(f"batched reference has batch_size {batch}, expected {b}")
+        raise UsageError(f"batched reference has batch_size {batch}, expected {b}")
     n = topology.n
     if params.offsets is not None and params.offsets.shape != (n, 2):
-        raise ValueError(f"offsets must have shape ({n}, 2), got {params.offsets.shape}")
+        raise UsageError(f"offsets must have shape ({n}, 2), got {params.offsets.shape}")
     cap = optional(real, safety_threshold, "safety_threshold", minimum=0.0, open_min=True)
     delay = params.links.delay
     if delay > params.num_steps:
-        raise ValueError(f"a link delay of {delay} steps is longer than the episode "
+        raise UsageError(f"a link delay of {delay} steps is longer than the episode "
                          f"({params.num_steps} steps of dt = {params.dt:g} s)")
     # a lower bound of what the batch allocates (a dozen (n+1, B, 2) state arrays, the link
     # queues' (delay+1) slots per receiver copy: (n, n+1) dense, one per edge sparse),
@@ -775,19 +775,19 @@ def _check_mask(send: Any, shape: tuple[int, int]) -> np.ndarray:
     """A copy of ``send`` as bool; ``ValueError`` unless it is a ``shape`` bool/0-1 mask."""
     send = np.asarray(send)
     if send.shape != shape:
-        raise ValueError(f"send mask has shape {send.shape}, expected {shape}")
+        raise UsageError(f"send mask has shape {send.shape}, expected {shape}")
     kind = send.dtype.kind
     if kind != "b":
         # only 0/1 are a mask (as integers or exactly as floats, the way a policy's output
         # often comes): 2, -1, 0.5, NaN or complex are not broadcasts
         if kind not in "iuf":
-            raise ValueError(f"send mask must be bool or 0/1 numbers, got dtype {send.dtype}")
+            raise UsageError(f"send mask must be bool or 0/1 numbers, got dtype {send.dtype}")
         if kind == "f" and not ((send == 0) | (send == 1)).all():
             bad = send[(send != 0) & (send != 1)].ravel()[0]
-            raise ValueError(f"send mask entries must be 0 (hold) or 1 (broadcast), got "
+            raise UsageError(f"send mask entries must be 0 (hold) or 1 (broadcast), got "
                              f"{float(bad)}")
         if send.size and (send.min() < 0 or send.max() > 1):
-            raise ValueError("send mask entries must be 0 (hold) or 1 (broadcast), got "
+            raise UsageError("send mask entries must be 0 (hold) or 1 (broadcast), got "
                              f"values in [{send.min()}, {send.max()}]")
     return send.astype(bool)
 

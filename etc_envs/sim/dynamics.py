@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from etc_envs.checks import UsageError
+
 __all__ = ["Dynamics", "SingleIntegrator", "Unicycle", "DifferentialDrive", "make_dynamics"]
 
 
@@ -86,12 +88,12 @@ class Unicycle(Dynamics):
     def __init__(self, lookahead: float = 0.1, v_max: float | None = None,
                  omega_max: float | None = None, substeps: int = 4) -> None:
         if not (np.isfinite(lookahead) and lookahead > 0):
-            raise ValueError(f"lookahead must be positive and finite, got {lookahead}")
+            raise UsageError(f"lookahead must be positive and finite, got {lookahead}")
         for name, lim in (("v_max", v_max), ("omega_max", omega_max)):
             if lim is not None and not (np.isfinite(lim) and lim > 0):
-                raise ValueError(f"{name} must be positive and finite or None, got {lim}")
+                raise UsageError(f"{name} must be positive and finite or None, got {lim}")
         if int(substeps) < 1:
-            raise ValueError(f"substeps must be >= 1, got {substeps}")
+            raise UsageError(f"substeps must be >= 1, got {substeps}")
         self.lookahead = float(lookahead)
         self.v_max = v_max
         self.omega_max = omega_max
@@ -159,7 +161,7 @@ class DifferentialDrive(Unicycle):
         super().__init__(lookahead=lookahead, v_max=v_max, omega_max=omega_max,
                          substeps=substeps)
         if not (np.isfinite(lag) and lag >= 0):
-            raise ValueError(f"lag must be non-negative and finite, got {lag}")
+            raise UsageError(f"lag must be non-negative and finite, got {lag}")
         self.lag = float(lag)
         self.speeds = np.zeros((0, 0, 2))
 
@@ -198,8 +200,8 @@ def make_dynamics(name: str, **kwargs: object) -> Dynamics:
                                         "unicycle": Unicycle,
                                         "differential_drive": DifferentialDrive}
     if name not in table:
-        raise ValueError(f"unknown dynamics {name!r}; choose one of {sorted(table)}")
+        raise UsageError(f"unknown dynamics {name!r}; choose one of {sorted(table)}")
     try:
         return table[name](**kwargs)  # type: ignore[arg-type]
     except TypeError as exc:
-        raise ValueError(f"bad arguments for dynamics {name!r}: {exc}") from None
+        raise UsageError(f"bad arguments for dynamics {name!r}: {exc}") from None

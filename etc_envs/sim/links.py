@@ -37,7 +37,7 @@ from typing import Literal
 
 import numpy as np
 
-from etc_envs.checks import known_fields
+from etc_envs.checks import UsageError, known_fields
 from etc_envs.topology import Topology
 
 __all__ = ["LinkConfig", "Links", "HoldMode", "DelayMode", "listening_edges", "edge_gains"]
@@ -69,20 +69,20 @@ class LinkConfig:
         try:
             loss = float(self.loss)
         except (TypeError, ValueError):
-            raise ValueError(f"loss must be a number in [0, 1), got {self.loss!r}") from None
+            raise UsageError(f"loss must be a number in [0, 1), got {self.loss!r}") from None
         if not (np.isfinite(loss) and 0.0 <= loss < 1.0):
-            raise ValueError(f"loss must lie in [0, 1), got {self.loss!r}")
+            raise UsageError(f"loss must lie in [0, 1), got {self.loss!r}")
         whole = isinstance(self.delay, (int, np.integer)) or (
             isinstance(self.delay, (float, np.floating)) and float(self.delay).is_integer())
         if isinstance(self.delay, bool) or not whole:
-            raise ValueError(f"delay must be an integer number of steps, got {self.delay!r}")
+            raise UsageError(f"delay must be an integer number of steps, got {self.delay!r}")
         delay = int(self.delay)
         if delay < 0:
-            raise ValueError(f"delay must be >= 0 steps, got {self.delay!r}")
+            raise UsageError(f"delay must be >= 0 steps, got {self.delay!r}")
         if self.delay_mode not in ("fixed", "random"):
-            raise ValueError(f"delay_mode must be 'fixed' or 'random', got {self.delay_mode!r}")
+            raise UsageError(f"delay_mode must be 'fixed' or 'random', got {self.delay_mode!r}")
         if self.hold not in ("zero", "first_order"):
-            raise ValueError(f"hold must be 'zero' or 'first_order', got {self.hold!r}")
+            raise UsageError(f"hold must be 'zero' or 'first_order', got {self.hold!r}")
         object.__setattr__(self, "loss", loss)
         object.__setattr__(self, "delay", delay)
 
@@ -176,9 +176,9 @@ class Links:
         """
         loss = np.asarray(loss, dtype=float)
         if not np.all((loss >= 0.0) & (loss < 1.0)):
-            raise ValueError(f"loss must lie in [0, 1), got {loss}")
+            raise UsageError(f"loss must lie in [0, 1), got {loss}")
         if not self.copies and loss.any():
-            raise ValueError("these links were built ideal; build them with lossy=True")
+            raise UsageError("these links were built ideal; build them with lossy=True")
         self.loss[indices] = loss
 
     def reset(self, indices: np.ndarray, values: np.ndarray, velocities: np.ndarray,

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from etc_envs.checks import known_fields, real
+from etc_envs.checks import UsageError, known_fields, real
 from etc_envs.sim.dynamics import Dynamics, SingleIntegrator
 from etc_envs.sim.links import LinkConfig
 from etc_envs.sim.randomization import check_randomize
@@ -67,10 +67,10 @@ class SimParams:
         dt = real(self.dt, "dt", minimum=0.0, open_min=True)
         horizon = real(self.horizon, "horizon")
         if horizon < dt:
-            raise ValueError(f"horizon must be finite and at least dt={dt}, got {horizon}")
+            raise UsageError(f"horizon must be finite and at least dt={dt}, got {horizon}")
         steps = horizon / dt
         if steps > MAX_STEPS + 0.5:   # refused before anything is allocated
-            raise ValueError(f"horizon {horizon:g} s is {steps:.4g} steps of dt={dt:g} s; at "
+            raise UsageError(f"horizon {horizon:g} s is {steps:.4g} steps of dt={dt:g} s; at "
                              f"most {MAX_STEPS:,} steps ({MAX_STEPS * dt:g} s) are allowed")
         fields = {"dt": dt, "horizon": horizon,
                   "init_spread": real(self.init_spread, "init_spread", minimum=0.0),
@@ -85,12 +85,12 @@ class SimParams:
         if self.offsets is not None:
             offsets = np.array(self.offsets, dtype=float)
             if offsets.ndim != 2 or offsets.shape[1] != 2 or not np.isfinite(offsets).all():
-                raise ValueError(f"offsets must be a finite (n, 2) array, got shape "
+                raise UsageError(f"offsets must be a finite (n, 2) array, got shape "
                                  f"{offsets.shape}")
             offsets.flags.writeable = False
             fields["offsets"] = offsets
         if self.matrix not in ("auto", "dense", "sparse"):
-            raise ValueError(f"matrix must be 'auto', 'dense' or 'sparse', got {self.matrix!r}")
+            raise UsageError(f"matrix must be 'auto', 'dense' or 'sparse', got {self.matrix!r}")
         if not callable(self.dynamics):
             raise TypeError("dynamics must be a factory () -> Dynamics")
         for key, value in fields.items():

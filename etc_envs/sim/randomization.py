@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from etc_envs.checks import short
+from etc_envs.checks import UsageError, short
 
 __all__ = ["initial_states", "RANDOMIZE_KEYS", "check_randomize", "Draws", "draw", "apply_draws"]
 
@@ -38,18 +38,18 @@ def check_randomize(randomize: Mapping[str, tuple[float, float]] | None
     out: dict[str, tuple[float, float]] = {}
     for key, bounds in dict(randomize or {}).items():
         if key not in RANDOMIZE_KEYS:
-            raise ValueError(f"unknown randomize key {short(key)}; choose from "
+            raise UsageError(f"unknown randomize key {short(key)}; choose from "
                              f"{sorted(RANDOMIZE_KEYS)}")
         try:
             lo, hi = (float(v) for v in bounds)
         except (TypeError, ValueError):
-            raise ValueError(f"randomize[{key!r}] must be (low, high), got {short(bounds)}"
+            raise UsageError(f"randomize[{key!r}] must be (low, high), got {short(bounds)}"
                              ) from None
         floor, ceil = RANDOMIZE_KEYS[key]
         ok = np.isfinite(lo) and np.isfinite(hi) and floor <= lo <= hi
         ok = ok and (hi < ceil) and not (key == "weights" and lo <= 0)
         if not ok:
-            raise ValueError(f"randomize[{key!r}] must satisfy {floor} <= low <= high < {ceil}"
+            raise UsageError(f"randomize[{key!r}] must satisfy {floor} <= low <= high < {ceil}"
                              f"{' and low > 0' if key == 'weights' else ''}, got {short(bounds)}")
         out[key] = (lo, hi)
     return out

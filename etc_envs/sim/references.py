@@ -17,6 +17,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
+from etc_envs.checks import UsageError
+
 __all__ = [
     "Reference",
     "PaperSimulationReference",
@@ -174,9 +176,9 @@ class Line(Reference):
 def _check_batch_and_speed(batch_size: int, max_speed: float) -> None:
     """The checks every seeded batched reference shares."""
     if int(batch_size) < 1:
-        raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        raise UsageError(f"batch_size must be >= 1, got {batch_size}")
     if not (np.isfinite(max_speed) and max_speed > 0):
-        raise ValueError(f"max_speed must be positive and finite, got {max_speed}")
+        raise UsageError(f"max_speed must be positive and finite, got {max_speed}")
 
 
 @dataclass
@@ -208,9 +210,9 @@ class RandomSmoothReference(Reference):
     def __post_init__(self) -> None:
         _check_batch_and_speed(self.batch_size, self.max_speed)
         if int(self.num_components) < 1:
-            raise ValueError(f"num_components must be >= 1, got {self.num_components}")
+            raise UsageError(f"num_components must be >= 1, got {self.num_components}")
         if not (np.isfinite(self.max_frequency) and self.max_frequency > 0):
-            raise ValueError(f"max_frequency must be positive and finite, got {self.max_frequency}")
+            raise UsageError(f"max_frequency must be positive and finite, got {self.max_frequency}")
         b, k = int(self.batch_size), int(self.num_components)
         self._amp = np.zeros((b, 2, k))
         self._freq = np.ones((b, 2, k))
@@ -235,7 +237,7 @@ class RandomSmoothReference(Reference):
 
     def _params(self, t: np.ndarray) -> tuple[np.ndarray, ...]:
         if t.ndim == 0 or t.shape[0] != self.batch_size:
-            raise ValueError(
+            raise UsageError(
                 f"batched reference expects times with leading axis {self.batch_size}, "
                 f"got shape {t.shape}")
         extra = (1,) * (t.ndim - 1)
@@ -334,13 +336,13 @@ class StopAndGo(Reference):
     def __post_init__(self) -> None:
         _check_batch_and_speed(self.batch_size, self.max_speed)
         if int(self.num_segments) < 1:
-            raise ValueError(f"num_segments must be >= 1, got {self.num_segments}")
+            raise UsageError(f"num_segments must be >= 1, got {self.num_segments}")
         if not (np.isfinite(self.min_duration) and np.isfinite(self.max_duration)
                 and 0 < self.min_duration <= self.max_duration):
-            raise ValueError("durations must satisfy 0 < min_duration <= max_duration, got "
+            raise UsageError("durations must satisfy 0 < min_duration <= max_duration, got "
                              f"{self.min_duration}, {self.max_duration}")
         if not 0 <= self.stop_prob <= 1:
-            raise ValueError(f"stop_prob must lie in [0, 1], got {self.stop_prob}")
+            raise UsageError(f"stop_prob must lie in [0, 1], got {self.stop_prob}")
         b, k = int(self.batch_size), int(self.num_segments)
         self._start = np.zeros((b, k + 1))   # segment start times; last: the period
         self._vel = np.zeros((b, k, 2))
@@ -366,7 +368,7 @@ class StopAndGo(Reference):
     def _locate(self, t: np.ndarray) -> tuple[np.ndarray, ...]:
         """Row index, cycle count, segment index and time into it for every ``t``."""
         if t.ndim == 0 or t.shape[0] != self.batch_size:
-            raise ValueError(
+            raise UsageError(
                 f"batched reference expects times with leading axis {self.batch_size}, "
                 f"got shape {t.shape}")
         rows = np.broadcast_to(
@@ -413,11 +415,11 @@ def make_reference(name: str, **kwargs: object) -> Reference:
         ValueError: unknown name or keyword.
     """
     if name not in _REFERENCES:
-        raise ValueError(f"unknown reference {name!r}; choose one of {sorted(_REFERENCES)}")
+        raise UsageError(f"unknown reference {name!r}; choose one of {sorted(_REFERENCES)}")
     try:
         return _REFERENCES[name](**kwargs)  # type: ignore[arg-type]
     except TypeError as exc:
-        raise ValueError(f"bad arguments for reference {name!r}: {exc}") from None
+        raise UsageError(f"bad arguments for reference {name!r}: {exc}") from None
 
 
 class ReferenceTable:

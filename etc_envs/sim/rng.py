@@ -17,6 +17,8 @@ from typing import Any
 
 import numpy as np
 
+from etc_envs.checks import UsageError
+
 __all__ = ["RepeatedGenerator", "PerEnvGenerator", "Generators", "episode_seeds", "FUTURE_TAG",
            "check_seed"]
 
@@ -36,9 +38,9 @@ def episode_seeds(seed: int, episodes: int) -> list[np.random.SeedSequence]:
         ValueError: a negative seed or fewer than one episode.
     """
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+        raise UsageError(f"seed must be a non-negative integer, got {seed!r}")
     if int(episodes) < 1:
-        raise ValueError(f"episodes must be >= 1, got {episodes}")
+        raise UsageError(f"episodes must be >= 1, got {episodes}")
     return np.random.SeedSequence(int(seed)).spawn(int(episodes))
 
 
@@ -54,13 +56,13 @@ class RepeatedGenerator:
 
     def __init__(self, generator: np.random.Generator, repeats: int, batch: int) -> None:
         if batch % repeats:
-            raise ValueError(f"a batch of {batch} is not {repeats} equal copies")
+            raise UsageError(f"a batch of {batch} is not {repeats} equal copies")
         self.generator, self.repeats, self.batch = generator, int(repeats), int(batch)
 
     def _tiled(self, draw, size, *args, **kwargs) -> np.ndarray:  # noqa: ANN001
         shape = (size,) if isinstance(size, (int, np.integer)) else tuple(size)
         if not shape or shape[0] != self.batch:
-            raise ValueError(f"a repeated batch draws with leading axis {self.batch}, got "
+            raise UsageError(f"a repeated batch draws with leading axis {self.batch}, got "
                              f"size {shape} (partial resets are not paired)")
         one = draw(*args, size=(self.batch // self.repeats,) + shape[1:], **kwargs)
         return np.tile(one, (self.repeats,) + (1,) * (len(shape) - 1))
@@ -113,7 +115,7 @@ class PerEnvGenerator:
     def _draw(self, method: str, size, *args) -> np.ndarray:  # noqa: ANN001
         shape = (size,) if isinstance(size, (int, np.integer)) else tuple(size)
         if not shape or shape[0] != len(self.generators):
-            raise ValueError(f"per-environment draws need leading axis "
+            raise UsageError(f"per-environment draws need leading axis "
                              f"{len(self.generators)}, got size {shape}")
         return np.concatenate([getattr(g, method)(*args, size=(1,) + shape[1:])
                                for g in self.generators], axis=0)
@@ -203,7 +205,7 @@ def check_seed(seed: Any, name: str = "seed") -> None:
         return
     if isinstance(seed, (list, tuple)):
         if not seed:
-            raise ValueError(f"{name} must not be an empty list")
+            raise UsageError(f"{name} must not be an empty list")
         for k, value in enumerate(seed):
             if not _one_seed(value):
                 _refuse(value, f"{name}[{k}]", "a non-negative integer or a SeedSequence")
@@ -214,7 +216,7 @@ def check_seed(seed: Any, name: str = "seed") -> None:
 
 def _refuse(value: Any, name: str, accepts: str) -> None:
     if isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_)):
-        raise ValueError(f"{name} must be a non-negative integer, got {value}")
+        raise UsageError(f"{name} must be a non-negative integer, got {value}")
     raise TypeError(f"{name} must be {accepts}, got {type(value).__name__} {value!r:.60}")
 
 
@@ -240,7 +242,7 @@ class Generators:
         check_seed(seed)
         if isinstance(seed, (list, tuple)):
             if len(seed) * repeats != num_envs:
-                raise ValueError(f"a list of seeds needs one per episode "
+                raise UsageError(f"a list of seeds needs one per episode "
                                  f"({num_envs // repeats}), got {len(seed)}")
             gens = [np.random.default_rng(_fresh(s)) for s in seed]
             inner: Any = PerEnvGenerator(gens)
@@ -306,7 +308,7 @@ class Generators:
             ValueError: the generators are not per environment (seed with a list first).
         """
         if not isinstance(self.main, PerEnvGenerator):
-            raise ValueError("reseed needs per-environment generators: reset(seed=[...]) "
+            raise UsageError("reseed needs per-environment generators: reset(seed=[...]) "
                              "first")
         gen = np.random.default_rng(seed)
         self.main.generators[index] = gen

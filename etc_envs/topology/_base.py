@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from etc_envs.checks import is_integer, is_real
+from etc_envs.checks import UsageError, is_integer, is_real
 
 #: Largest follower count the readers and generators accept. A topology is stored sparse, so
 #: no dense (n, n) matrix is needed (at this size one would take 2 GiB); the limit keeps the
@@ -83,16 +83,16 @@ def _check_alpha(alpha: Any) -> float:
         shown = _fmt(alpha) if _is_real(alpha) else repr(alpha)
         if len(shown) > 40:
             shown = f"{shown[:37]}..."
-        raise ValueError(f"alpha must be a positive finite number, got {shown}")
+        raise UsageError(f"alpha must be a positive finite number, got {shown}")
     if float(alpha) > MAX_GAIN:
-        raise ValueError(f"alpha must be at most {MAX_GAIN:g}, got {_fmt(float(alpha))}")
+        raise UsageError(f"alpha must be at most {MAX_GAIN:g}, got {_fmt(float(alpha))}")
     return float(alpha)
 
 
 def _robot_id(x: Any, what: str) -> int:
     """Return ``x`` as an int robot id, or raise naming ``what`` if it is not an integer."""
     if not _is_int(x):
-        raise ValueError(f"{what}: robot ids must be integers, got {_short(x)}")
+        raise UsageError(f"{what}: robot ids must be integers, got {_short(x)}")
     return int(x)
 
 
@@ -104,14 +104,14 @@ def _links_to_access(links: Iterable[Any], n: int) -> np.ndarray:
 
     """
     if isinstance(links, (str, bytes)) or not isinstance(links, Iterable):
-        raise ValueError(f"leader links must be a list of robot ids, got {_short(links)}")
+        raise UsageError(f"leader links must be a list of robot ids, got {_short(links)}")
     access = np.zeros(n, dtype=float)
     for raw in links:
         i = _robot_id(raw, f"leader link {_short(raw)}")
         if not 1 <= i <= n:
-            raise ValueError(f"leader link {_fmt(i)} names robot {_fmt(i)}, but robots are "
+            raise UsageError(f"leader link {_fmt(i)} names robot {_fmt(i)}, but robots are "
                              f"numbered 1..{n}")
         if access[i - 1]:
-            raise ValueError(f"duplicate leader link {i}")
+            raise UsageError(f"duplicate leader link {i}")
         access[i - 1] = 1.0
     return access

@@ -23,7 +23,7 @@ import networkx as nx
 import numpy as np
 import scipy.sparse as sp
 
-from etc_envs.checks import read_regular_file
+from etc_envs.checks import UsageError, read_regular_file
 from etc_envs.topology._base import (
     MAX_GAIN,
     MAX_ROBOTS,
@@ -85,16 +85,16 @@ def _listed_weight(raw: Any, label: str) -> float:
         ValueError: naming the edge (``label``) and what is wrong with its weight.
     """
     if not _is_real(raw):
-        raise ValueError(f"{label} has non-numeric weight {_short(raw)}")
+        raise UsageError(f"{label} has non-numeric weight {_short(raw)}")
     w = _to_float(raw)
     if not math.isfinite(w):
-        raise ValueError(f"{label} has non-finite weight {w}")
+        raise UsageError(f"{label} has non-finite weight {w}")
     if w < 0:
-        raise ValueError(f"{label} has negative weight {_fmt(w)}")
+        raise UsageError(f"{label} has negative weight {_fmt(w)}")
     if w == 0:
-        raise ValueError(f"{label} has weight 0; list only positive weights")
+        raise UsageError(f"{label} has weight 0; list only positive weights")
     if w > MAX_GAIN:
-        raise ValueError(f"{label} has weight {_fmt(w)} above the largest allowed {MAX_GAIN:g}")
+        raise UsageError(f"{label} has weight {_fmt(w)} above the largest allowed {MAX_GAIN:g}")
     return w
 
 
@@ -106,7 +106,7 @@ def _edges_to_weights(edges: Iterable[Any], n: int) -> sp.csr_array:
 
     """
     if isinstance(edges, (str, bytes, Mapping)) or not isinstance(edges, Iterable):
-        raise ValueError(
+        raise UsageError(
             f"edges must be a list of [from, to, weight] triples, got {_short(edges)}")
     rows: list[int] = []
     cols: list[int] = []
@@ -114,9 +114,9 @@ def _edges_to_weights(edges: Iterable[Any], n: int) -> sp.csr_array:
     seen: set[tuple[int, int]] = set()
     for edge in edges:
         if isinstance(edge, (str, bytes, Mapping)) or not isinstance(edge, Sequence):
-            raise ValueError(f"edge {_short(edge)} must be a [from, to, weight] triple")
+            raise UsageError(f"edge {_short(edge)} must be a [from, to, weight] triple")
         if len(edge) != 3:
-            raise ValueError(
+            raise UsageError(
                 f"edge {_short(list(edge))} must be a [from, to, weight] triple, "
                 f"got {len(edge)} items"
             )
@@ -126,13 +126,13 @@ def _edges_to_weights(edges: Iterable[Any], n: int) -> sp.csr_array:
         label = f"edge {_fmt(src)}->{_fmt(dst)}"
         for robot in (src, dst):
             if not 1 <= robot <= n:
-                raise ValueError(f"{label} names robot {_fmt(robot)}, but robots are numbered "
+                raise UsageError(f"{label} names robot {_fmt(robot)}, but robots are numbered "
                                  f"1..{n}")
         if src == dst:
-            raise ValueError(f"self-loop on robot {src}")
+            raise UsageError(f"self-loop on robot {src}")
         w = _listed_weight(raw_w, label)
         if (src, dst) in seen:
-            raise ValueError(f"duplicate {label}")
+            raise UsageError(f"duplicate {label}")
         seen.add((src, dst))
         rows.append(dst - 1)
         cols.append(src - 1)
@@ -173,37 +173,37 @@ def parse_dict(d: Mapping[str, Any]) -> Args:
 
     """
     if not isinstance(d, Mapping):
-        raise ValueError(f"topology JSON must be an object, got {type(d).__name__}")
+        raise UsageError(f"topology JSON must be an object, got {type(d).__name__}")
     for key in _JSON_KEYS:
         if key not in d:
-            raise ValueError(f"topology JSON is missing key {_short(key)}")
+            raise UsageError(f"topology JSON is missing key {_short(key)}")
     unknown = [k for k in d if k not in _JSON_KEYS + _JSON_OPTIONAL_KEYS]
     if unknown:
         names = ", ".join(_short(k) for k in unknown[:5])
         more = f" and {len(unknown) - 5} more" if len(unknown) > 5 else ""
-        raise ValueError(f"topology JSON has unknown key(s) {names}{more}")
+        raise UsageError(f"topology JSON has unknown key(s) {names}{more}")
     robots = d["robots"]
     if not _is_int(robots):
-        raise ValueError(
+        raise UsageError(
             f"topology JSON key 'robots' must be an integer, got {_short(robots)}")
     n = int(robots)
     if n == 0:
-        raise ValueError("topology has no robots (robots is 0)")
+        raise UsageError("topology has no robots (robots is 0)")
     if n < 0:
-        raise ValueError(f"topology JSON key 'robots' must be positive, got {_fmt(n)}")
+        raise UsageError(f"topology JSON key 'robots' must be positive, got {_fmt(n)}")
     if n > MAX_ROBOTS:
-        raise ValueError(
+        raise UsageError(
             f"topology JSON key 'robots' must be at most {MAX_ROBOTS}, got {_fmt(n)}")
     edges = d["edges"]
     if not isinstance(edges, list | tuple):
-        raise ValueError(f"topology JSON key 'edges' must be a list, got {_short(edges)}")
+        raise UsageError(f"topology JSON key 'edges' must be a list, got {_short(edges)}")
     links = d["leader_links"]
     if not isinstance(links, list | tuple):
-        raise ValueError(
+        raise UsageError(
             f"topology JSON key 'leader_links' must be a list, got {_short(links)}")
     name = d.get("name", "custom")
     if not isinstance(name, str):
-        raise ValueError(f"topology JSON key 'name' must be a string, got {_short(name)}")
+        raise UsageError(f"topology JSON key 'name' must be a string, got {_short(name)}")
     weights = _edges_to_weights(edges, n)
     access = _links_to_access(links, n)
     alpha = _check_alpha(d["alpha"])
@@ -234,12 +234,12 @@ def parse_json(text: str) -> Args:
     try:
         data = json.loads(text, object_pairs_hook=_unique_keys)
     except _DuplicateKey as exc:
-        raise ValueError(f"invalid topology JSON: key {_short(exc.args[0])} given twice "
+        raise UsageError(f"invalid topology JSON: key {_short(exc.args[0])} given twice "
                          "in one object") from None
     except (ValueError, TypeError) as exc:  # JSONDecodeError, int digits limit, bad type
-        raise ValueError(f"invalid topology JSON: {exc}") from None
+        raise UsageError(f"invalid topology JSON: {exc}") from None
     except RecursionError:
-        raise ValueError("invalid topology JSON: nested too deeply") from None
+        raise UsageError("invalid topology JSON: nested too deeply") from None
     return parse_dict(data)
 
 
@@ -279,12 +279,12 @@ def load(path: str | os.PathLike[str], cls: Callable[..., _T]) -> _T:
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise ValueError(f"cannot read topology file {shown}: not UTF-8 text ({exc.reason} "
+        raise UsageError(f"cannot read topology file {shown}: not UTF-8 text ({exc.reason} "
                          f"at byte {exc.start})") from None
     try:
         return cls(*parse_json(text))
     except ValueError as exc:
-        raise ValueError(f"{shown}: {exc}") from None
+        raise UsageError(f"{shown}: {exc}") from None
 
 
 def to_networkx(topology: TopologyLike) -> nx.DiGraph:
@@ -330,17 +330,17 @@ def parse_networkx(
 
     """
     if not isinstance(G, nx.DiGraph) or G.is_multigraph():
-        raise ValueError(f"graph must be a networkx DiGraph, got {type(G).__name__}")
+        raise UsageError(f"graph must be a networkx DiGraph, got {type(G).__name__}")
     for node in G.nodes:
         if not _is_int(node):
-            raise ValueError(f"node {_short(node)}: robot ids must be integers")
+            raise UsageError(f"node {_short(node)}: robot ids must be integers")
     followers = sorted(int(v) for v in G.nodes if int(v) != 0)
     n = len(followers)
     if n == 0:
-        raise ValueError("topology has no robots (graph has no follower nodes)")
+        raise UsageError("topology has no robots (graph has no follower nodes)")
     if followers != list(range(1, n + 1)):
         missing = sorted(set(range(1, n + 1)) - set(followers))
-        raise ValueError(
+        raise UsageError(
             f"follower nodes must be the integers 1..n, got {followers} (missing {missing})"
         )
 
@@ -354,9 +354,9 @@ def parse_networkx(
     for u, v, data in G.edges(data=True):
         u, v = int(u), int(v)
         if u == v:
-            raise ValueError(f"self-loop on robot {u}")
+            raise UsageError(f"self-loop on robot {u}")
         if v == 0:
-            raise ValueError(f"edge {u}->0 points into the leader (node 0); remove it")
+            raise UsageError(f"edge {u}->0 points into the leader (node 0); remove it")
         w = edge_weight(u, v, data)
         if u == 0:
             leader_weights[v] = w
@@ -372,13 +372,13 @@ def parse_networkx(
         elif leader_weights:
             distinct = sorted(set(leader_weights.values()))
             if len(distinct) > 1:
-                raise ValueError(
+                raise UsageError(
                     f"leader edges have different weights {distinct}; a topology has one "
                     "leader gain, pass alpha= or set G.graph['alpha']"
                 )
             alpha = distinct[0]
         else:
-            raise ValueError(
+            raise UsageError(
                 "alpha is unknown: pass alpha=, set G.graph['alpha'] or add leader edges "
                 "from node 0"
             )

@@ -27,6 +27,7 @@ import networkx as nx
 import numpy as np
 import scipy.sparse as sp
 
+from etc_envs.checks import UsageError
 from etc_envs.topology import _codec
 from etc_envs.topology._base import (
     MAX_GAIN,
@@ -147,17 +148,17 @@ def _sparse_weights(weights: Any) -> sp.csr_array:
     """
     shape = tuple(int(s) for s in weights.shape)
     if len(shape) != 2:
-        raise ValueError(f"weights must be a 2-D (n, n) array, got shape {shape}")
+        raise UsageError(f"weights must be a 2-D (n, n) array, got shape {shape}")
     if shape[0] != shape[1]:
-        raise ValueError(f"weights must be square (n, n), got shape {shape}")
+        raise UsageError(f"weights must be square (n, n), got shape {shape}")
     n = shape[0]
     if n == 0:
-        raise ValueError("topology has no robots (empty graph)")
+        raise UsageError("topology has no robots (empty graph)")
     try:
         coo = sp.coo_array(weights)
         data = np.asarray(coo.data, dtype=np.float64)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"weights must be a numeric (n, n) array: {exc}") from None
+        raise UsageError(f"weights must be a numeric (n, n) array: {exc}") from None
     csr = sp.csr_array((data, (coo.row, coo.col)), shape=(n, n))  # sums duplicates
     csr.sum_duplicates()
     csr.sort_indices()
@@ -168,18 +169,18 @@ def _sparse_weights(weights: Any) -> sp.csr_array:
     bad = ~np.isfinite(data)
     if bad.any():
         i, j, v = _first_bad(bad, rows, cols, data)
-        raise ValueError(f"edge {j + 1}->{i + 1} has non-finite weight {v}")
+        raise UsageError(f"edge {j + 1}->{i + 1} has non-finite weight {v}")
     neg = data < 0
     if neg.any():
         i, j, v = _first_bad(neg, rows, cols, data)
-        raise ValueError(f"edge {j + 1}->{i + 1} has negative weight {_fmt(v)}")
+        raise UsageError(f"edge {j + 1}->{i + 1} has negative weight {_fmt(v)}")
     diag = rows == cols
     if diag.any():
-        raise ValueError(f"self-loop on robot {int(rows[np.flatnonzero(diag)[0]]) + 1}")
+        raise UsageError(f"self-loop on robot {int(rows[np.flatnonzero(diag)[0]]) + 1}")
     big = data > MAX_GAIN
     if big.any():
         i, j, v = _first_bad(big, rows, cols, data)
-        raise ValueError(f"edge {j + 1}->{i + 1} has weight {_fmt(v)} above "
+        raise UsageError(f"edge {j + 1}->{i + 1} has weight {_fmt(v)} above "
                          f"the largest allowed {MAX_GAIN:g}")
     return _csr(n, csr.indptr, cols, data)
 
@@ -195,29 +196,29 @@ def _dense_weights(weights: Any) -> np.ndarray:
     try:
         w = np.array(weights, dtype=np.float64)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"weights must be a numeric (n, n) array: {exc}") from None
+        raise UsageError(f"weights must be a numeric (n, n) array: {exc}") from None
     if w.ndim != 2:
-        raise ValueError(f"weights must be a 2-D (n, n) array, got shape {w.shape}")
+        raise UsageError(f"weights must be a 2-D (n, n) array, got shape {w.shape}")
     if w.shape[0] != w.shape[1]:
-        raise ValueError(f"weights must be square (n, n), got shape {w.shape}")
+        raise UsageError(f"weights must be square (n, n), got shape {w.shape}")
     n = w.shape[0]
     if n == 0:
-        raise ValueError("topology has no robots (empty graph)")
+        raise UsageError("topology has no robots (empty graph)")
     bad = ~np.isfinite(w)
     if bad.any():
         i, j = np.argwhere(bad)[0]
-        raise ValueError(f"edge {j + 1}->{i + 1} has non-finite weight {w[i, j]}")
+        raise UsageError(f"edge {j + 1}->{i + 1} has non-finite weight {w[i, j]}")
     neg = w < 0
     if neg.any():
         i, j = np.argwhere(neg)[0]
-        raise ValueError(f"edge {j + 1}->{i + 1} has negative weight {_fmt(float(w[i, j]))}")
+        raise UsageError(f"edge {j + 1}->{i + 1} has negative weight {_fmt(float(w[i, j]))}")
     diag = np.flatnonzero(np.diag(w) != 0)
     if diag.size:
-        raise ValueError(f"self-loop on robot {diag[0] + 1}")
+        raise UsageError(f"self-loop on robot {diag[0] + 1}")
     big = w > MAX_GAIN
     if big.any():
         i, j = np.argwhere(big)[0]
-        raise ValueError(f"edge {j + 1}->{i + 1} has weight {_fmt(float(w[i, j]))} above "
+        raise UsageError(f"edge {j + 1}->{i + 1} has weight {_fmt(float(w[i, j]))} above "
                          f"the largest allowed {MAX_GAIN:g}")
     w += 0.0  # -0.0 -> +0.0: equal matrices have equal bytes
     w.setflags(write=False)  # ``w`` is this object's own copy (np.array copies)
@@ -283,20 +284,20 @@ class Topology:
         try:
             m = np.array(leader_access, dtype=np.float64)
         except (TypeError, ValueError) as exc:
-            raise ValueError(f"leader_access must be a 0/1 array: {exc}") from None
+            raise UsageError(f"leader_access must be a 0/1 array: {exc}") from None
         if m.shape != (n,):
-            raise ValueError(
+            raise UsageError(
                 f"leader_access must have length n={n} (one entry per robot), got shape {m.shape}"
             )
         if not np.all((m == 0) | (m == 1)):
-            raise ValueError(f"leader_access must contain only 0/1 values, got {m.tolist()}")
+            raise UsageError(f"leader_access must contain only 0/1 values, got {m.tolist()}")
 
         a = _check_alpha(alpha)
         if not isinstance(name, str):
-            raise ValueError(f"name must be a string, got {_short(name)}")
+            raise UsageError(f"name must be a string, got {_short(name)}")
 
         if not m.any():
-            raise ValueError("no robot hears the leader; at least one leader link is required")
+            raise UsageError("no robot hears the leader; at least one leader link is required")
         if csr is None:
             csr = _dense_to_csr(dense)
         _check_reached(csr, m)
@@ -470,7 +471,7 @@ class Topology:
         """
         access = _links_to_access(links, self.n)
         if not access.any():
-            raise ValueError("no robot hears the leader; at least one leader link is required")
+            raise UsageError("no robot hears the leader; at least one leader link is required")
         _check_reached(self._csr, access)
         return Topology._trusted(self._csr, self._dense, _readonly(access), self._alpha,
                                  self._name)
@@ -570,7 +571,7 @@ def _check_reached(csr: sp.csr_array, access: np.ndarray) -> None:
     if not reached.all():
         missing = ", ".join(str(i + 1) for i in np.flatnonzero(~reached))
         noun = "robot" if (~reached).sum() == 1 else "robots"
-        raise ValueError(f"{noun} {missing} cannot be reached from the leader")
+        raise UsageError(f"{noun} {missing} cannot be reached from the leader")
 
 
 def _pinned_csr(w: sp.csr_array, pin: np.ndarray) -> sp.csr_array:

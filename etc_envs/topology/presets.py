@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
+from etc_envs.checks import UsageError
 from etc_envs.topology._base import MAX_ROBOTS, _is_int, _is_real, _links_to_access, _short
 from etc_envs.topology._codec import _edges_to_weights
 from etc_envs.topology.graph import Topology, _acyclic
@@ -97,7 +98,7 @@ def paper_simulation(
             links = PAPER_SIMULATION_PARTIAL_LINKS
             default_alpha, name = 5.0, "paper-sim-partial"
         else:
-            raise ValueError(
+            raise UsageError(
                 f"leader_links must be 'all', 'partial' or a list of robot ids, "
                 f"got {_short(leader_links)}"
             )
@@ -126,23 +127,23 @@ def _rng(seed: int | np.random.Generator | None) -> np.random.Generator:
     if isinstance(seed, np.random.Generator):
         return seed
     if seed is not None and not _is_int(seed):
-        raise ValueError(f"seed must be an int, a numpy Generator or None, got {_short(seed)}")
+        raise UsageError(f"seed must be an int, a numpy Generator or None, got {_short(seed)}")
     return np.random.default_rng(seed)
 
 
 def _check_n(n: Any) -> int:
     """Validate a robot count."""
     if not _is_int(n) or int(n) < 1:
-        raise ValueError(f"n must be an integer >= 1, got {_short(n)}")
+        raise UsageError(f"n must be an integer >= 1, got {_short(n)}")
     if int(n) > MAX_ROBOTS:
-        raise ValueError(f"n must be at most {MAX_ROBOTS}, got {_short(n)}")
+        raise UsageError(f"n must be at most {MAX_ROBOTS}, got {_short(n)}")
     return int(n)
 
 
 def _check_prob(p: Any, what: str) -> float:
     """Validate a probability in [0, 1]."""
     if not _is_real(p) or not 0.0 <= float(p) <= 1.0:
-        raise ValueError(f"{what} must be a probability in [0, 1], got {_short(p)}")
+        raise UsageError(f"{what} must be a probability in [0, 1], got {_short(p)}")
     return float(p)
 
 
@@ -151,13 +152,13 @@ def _check_weight_range(weight_range: Any) -> tuple[float, float]:
     try:
         lo, hi = weight_range
     except (TypeError, ValueError):
-        raise ValueError(
+        raise UsageError(
             f"weight_range must be a (low, high) pair, got {_short(weight_range)}") from None
     if not (_is_real(lo) and _is_real(hi)):
-        raise ValueError(f"weight_range must hold two numbers, got {_short(weight_range)}")
+        raise UsageError(f"weight_range must hold two numbers, got {_short(weight_range)}")
     lo, hi = float(lo), float(hi)
     if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo <= hi):
-        raise ValueError(
+        raise UsageError(
             f"weight_range must satisfy 0 < low <= high < inf, got {_short(weight_range)}")
     return lo, hi
 
