@@ -399,3 +399,21 @@ def test_the_old_experiment_module_paths_are_gone(name):
         importlib.import_module(f"etc_envs.{name}")
     assert importlib.import_module(f"etc_envs.experiments.{name}").__name__ == \
         f"etc_envs.experiments.{name}"
+
+
+def test_every_module_is_in_an_import_linter_layer():
+    """A module outside the layers contract is checked by nothing (main_job was)."""
+    from pathlib import Path
+
+    tomllib = pytest.importorskip("tomllib")   # Python 3.11+
+    root = Path(__file__).resolve().parents[1]
+    config = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["importlinter"]
+    layered = {name.strip() for contract in config["contracts"]
+               if contract["type"] == "layers" and "containers" not in contract
+               for layer in contract["layers"] for name in layer.split("|")}
+    package = root / "etc_envs"
+    modules = {f"etc_envs.{p.stem}" for p in package.glob("*.py")
+               if p.stem not in ("__init__", "__main__")}
+    modules |= {f"etc_envs.{p.parent.name}" for p in package.glob("*/__init__.py")}
+    modules.add("etc_envs.baselines")
+    assert sorted(modules - layered) == []
