@@ -32,6 +32,7 @@ from etc_envs.actions import MAX_ACTION_RANGE, MIN_ACTION_RANGE, Action, Thresho
 from etc_envs.checks import UsageError, read_regular_file, short
 from etc_envs.observation import OBS_DIM, OBSERVATION_FEATURES, observe, observe_bases
 from etc_envs.sim.core import Simulator
+from etc_envs.sim.links import Hold
 
 __all__ = ["LearnedTrigger", "load_model", "read_model_data", "read_policy_meta", "PRETRAINED",
            "pretrained_config", "pretrained_policies", "pretrained_path", "read_policy_zip",
@@ -742,8 +743,8 @@ def _meta(raw: bytes, path: Path) -> dict[str, Any]:
 
     if "action" in meta and meta["action"] not in ("binary", "threshold"):
         raise refuse("action", "'binary' or 'threshold' (unknown action kind)")
-    if meta.get("hold") not in (None, "zero", "first_order"):
-        raise refuse("hold", "'zero', 'first_order' or null (unknown hold)")
+    if meta.get("hold") is not None:
+        meta["hold"] = Hold.parse(meta["hold"], f"{where} field 'hold' (or null)").value
     features = meta.get("features")
     if features is not None:
         if not (isinstance(features, list) and all(isinstance(f, str) for f in features)):

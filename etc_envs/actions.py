@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 
 from etc_envs.checks import UsageError, known_fields, real, short
+from etc_envs.sim.links import Hold
 
 if TYPE_CHECKING:
     from etc_envs.sim.core import Simulator
@@ -75,8 +76,8 @@ class ThresholdRule:
             object.__setattr__(self, name, real(getattr(self, name), name, minimum=0.0,
                                                 open_min=True))
         object.__setattr__(self, "sigma", real(self.sigma, "sigma", minimum=0.0))
-        if self.hold not in (None, "zero", "first_order"):
-            raise UsageError(f"hold must be None, 'zero' or 'first_order', got {self.hold!r}")
+        if self.hold is not None:
+            object.__setattr__(self, "hold", Hold.parse(self.hold, "hold (or None)").value)
 
     def thresholds(self, sim: Simulator) -> np.ndarray:
         """Each agent's threshold now, ``(B, n+1)`` (the leader in column 0)."""

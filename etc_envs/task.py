@@ -25,6 +25,7 @@ from etc_envs.checks import UsageError, is_integer, known_fields, optional, real
 from etc_envs.reward import Objective, Reward, RewardMode
 from etc_envs.scenarios import Scenario, make_scenario
 from etc_envs.sim.core import Simulator
+from etc_envs.sim.links import Hold
 from etc_envs.topology import Topology
 
 __all__ = ["TaskSpec", "core_seed", "check_seed", "build_scenario"]
@@ -124,9 +125,7 @@ class TaskSpec:
         hold = self.hold
         if hold is None and self.action.base is not None:
             hold = self.action.base.hold
-        hold = self.scenario.hold if hold is None else hold
-        if hold not in ("zero", "first_order"):
-            raise UsageError(f"hold must be 'zero' or 'first_order', got {short(hold)}")
+        hold = Hold.parse(self.scenario.hold if hold is None else hold).value
         if hold != self.scenario.hold:
             object.__setattr__(self, "scenario", self.scenario.with_links(hold=hold))
         object.__setattr__(self, "hold", hold)

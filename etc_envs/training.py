@@ -46,10 +46,11 @@ from etc_envs.runs import (
     save_model_atomic,
     write_atomic,
 )
+from etc_envs.sim.links import Hold
 
 __all__ = ["Config", "EVAL_SEED", "MAX_SEED", "parse_cli", "explicit_fields",
            "seed_everything", "training_scenarios", "warm_start", "best_teacher",
-           "TEACHER_FAMILIES", "BASE_FAMILIES", "HOLDS", "remember_teachers", "known_teachers",
+           "TEACHER_FAMILIES", "BASE_FAMILIES", "remember_teachers", "known_teachers",
            "build_model", "task_specs", "base_spec", "policy_meta", "select_candidate",
            "model_tag", "train_one",
            "resume_config", "check_name", "check_horizon", "check_prices", "MAX_TIMESTEPS",
@@ -68,8 +69,6 @@ RESUME_OPTIONAL = frozenset({"trust_policy_file", "train_seeds", "warm_start_rou
 RESUME_LEGACY: dict[str, Any] = {"action": "binary", "hold": None, "base": "predictive",
                                  "action_range": 4.0, "action_std": 0.1, "smoke": False,
                                  "sde": False, "select": "last", "candidates": 2}
-#: ``--hold`` values and the link hold each names.
-HOLDS = {"zero-order": "zero", "first-order": "first_order"}
 #: Largest seed (NumPy's legacy seeding takes 32 bits).
 MAX_SEED = 2**32 - 1
 #: Largest ``--total-timesteps``: 10^10 agent-steps per λ and seed. The batched core trains
@@ -282,8 +281,8 @@ class Config:
             raise UsageError(f"--select must be 'tuning' or 'last', got {self.select!r}")
         if self.action not in ("threshold", "binary"):
             raise UsageError(f"--action must be 'threshold' or 'binary', got {self.action!r}")
-        if self.hold is not None and self.hold not in HOLDS:
-            raise UsageError(f"--hold must be 'zero-order' or 'first-order', got {self.hold!r}")
+        if self.hold is not None:   # kept as given (config.json); Hold.parse names the hold
+            Hold.parse(self.hold, "--hold")
         if self.base not in ("predictive", "mixed", "best"):
             from etc_envs.baselines.spec import parse_policy
 
@@ -999,7 +998,7 @@ def task_specs(cfg: Config, price: float, scenarios: Sequence[Any]) -> list[Any]
     from etc_envs.baselines.spec import parse_policy
     from etc_envs.task import TaskSpec
 
-    hold = HOLDS.get(str(cfg.hold)) if cfg.hold else None
+    hold = Hold.parse(cfg.hold).value if cfg.hold else None
     out = []
     for sc in scenarios:
         base = None

@@ -211,7 +211,7 @@ def test_the_shipped_and_trained_models_still_load(models):
     ("action_range", float("nan"), "field 'action_range' must be a number"),
     ("price", "abc", "field 'price' must be a finite number >= 0"),
     ("base_family", "etc", "field 'base_family' must be 'predictive', 'mixed' or null"),
-    ("hold", 3, "field 'hold' must be 'zero', 'first_order' or null"),
+    ("hold", 3, "field 'hold' (or null) must be one of 'zero', 'first_order', "),
     ("action", ["x"], "field 'action' must be 'binary' or 'threshold'"),
 ])
 def test_a_malformed_etc_envs_json_field_is_one_line_naming_it(field, value, words, tmp_path,

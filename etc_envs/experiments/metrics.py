@@ -27,7 +27,7 @@ from etc_envs.sim.rng import episode_seeds
 __all__ = ["Rollout", "rollout", "summarize", "evaluate", "inter_event_times",
            "floats_per_broadcast",
            "pareto_mask", "interpolate_rate", "per_episode", "CI_KEYS", "rollout_stats",
-           "evaluate_many", "evaluate_each", "mark_non_finite"]
+           "evaluate_many", "evaluate_each", "mark_non_finite", "bind"]
 
 Policy = Callable[[Simulator], np.ndarray]
 
@@ -449,13 +449,13 @@ def evaluate_each(scenario: Scenario, policies: Sequence[Policy], *, episodes: i
     prices = [0.01] * len(policies) if prices is None else [float(q) for q in prices]
     if len(prices) != len(policies):
         raise UsageError(f"{len(policies)} policies but {len(prices)} prices")
-    bound = [bind_policy(pol, scenario) for pol in policies]
+    pairs = [bind(pol, scenario) for pol in policies]
+    bound = [pol for pol, _ in pairs]
     out: list[dict[str, Any] | None] = [None] * len(bound)
     seeds: list[np.random.SeedSequence] | None = None   # drawn once a memory check passed
     for key, chunk in _stacked_jobs(bound, episodes, max_batch):
         pols = [bound[k] for k in chunk]
-        hold = getattr(pols[0], "hold", None)
-        sc = scenario.with_links(hold=hold) if hold and scenario.hold != hold else scenario
+        sc = pairs[chunk[0]][1]   # a batch's policies share one hold (its group key)
         check_memory(rollout_bytes(sc, len(chunk) * episodes),
                      f"evaluating {episodes} episodes of {scenario.name} at once"
                      + (f" for each of {len(chunk)} policies" if len(chunk) > 1 else ""))
@@ -526,6 +526,23 @@ def bind_policy(policy: Policy, scenario: Scenario) -> Policy:
     return policy if bind is None else bind(scenario)
 
 
+def bind(policy: Policy, scenario: Scenario, *, base: Any = None
+         ) -> tuple[Policy, Scenario]:
+    """``(bind_policy(policy, scenario), scenario on that policy's hold)``.
+
+    A learned policy carries the hold it was trained on (a threshold policy its base rule's):
+    the scenario comes back on that hold (``with_links(hold=...)``) where it differs, else as
+    it is, as does a policy with no hold of its own. ``base`` (a learned threshold policy's
+    ``--base``) is the rule bound in place of the policy's own.
+    """
+    policy = (bind_policy(policy, scenario) if base is None
+              else policy.for_scenario(scenario, base=base))  # type: ignore[attr-defined]
+    hold = getattr(policy, "hold", None)
+    if hold and scenario.hold != hold:
+        scenario = scenario.with_links(hold=hold)
+    return policy, scenario
+
+
 def rollout_stats(sim: Simulator, policy: Policy, *, progress: bool = False
                   ) -> dict[str, np.ndarray]:
     """Run a reset simulator to the horizon keeping only per-episode figures, each ``(B,)``.
@@ -586,7 +603,8 @@ def evaluate_many(scenario: Scenario, policies: list, *, episodes: int, seed: in
     check_memory(scenario.batch_bytes(largest, twin=True),
                  f"evaluating {episodes} episodes of {scenario.name} per policy")
     out: list[dict[str, np.ndarray] | None] = [None] * len(policies)
-    policies = [bind_policy(pol, scenario) for pol in policies]
+    pairs = [bind(pol, scenario) for pol in policies]
+    policies = [pol for pol, _ in pairs]
     seeds = episode_seeds(seed, episodes)
     jobs: Iterable[tuple[tuple[Any, ...], list[int]]] = _stacked_jobs(policies, episodes,
                                                                        max_batch)
@@ -596,8 +614,7 @@ def evaluate_many(scenario: Scenario, policies: list, *, episodes: int, seed: in
         jobs = tqdm(jobs, desc=f"policies on {scenario.name}", unit="batch", leave=False)
     for key, chunk in jobs:
         pols = [policies[k] for k in chunk]
-        hold = getattr(pols[0], "hold", None)
-        sc = scenario.with_links(hold=hold) if hold and scenario.hold != hold else scenario
+        sc = pairs[chunk[0]][1]   # a batch's policies share one hold (its group key)
         if key[0] == "single":
             policy, repeats = pols[0], 1
         else:

@@ -33,15 +33,53 @@ delay, :attr:`Links.copies`); otherwise every receiver holds the sender's broadc
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from enum import Enum
+from typing import Any, Literal
 
 import numpy as np
 
-from etc_envs.checks import UsageError, known_fields
+from etc_envs.checks import UsageError, known_fields, short
 from etc_envs.topology import Topology
 
-__all__ = ["LinkConfig", "Links", "HoldMode", "DelayMode", "listening_edges", "edge_gains"]
+__all__ = ["LinkConfig", "Links", "Hold", "HoldMode", "DelayMode", "listening_edges",
+           "edge_gains"]
 
+
+class Hold(str, Enum):
+    """What a receiver does with a sender's last message: the link hold.
+
+    ``ZERO`` (``"zero"``, the paper): receivers hold the last value. ``FIRST_ORDER``
+    (``"first_order"``, an extension): receivers extrapolate with the sent velocity. A str
+    enum, so ``Hold.FIRST_ORDER == "first_order"``; write :attr:`value` where a str is stored.
+    """
+
+    ZERO = "zero"
+    FIRST_ORDER = "first_order"
+
+    @classmethod
+    def parse(cls, value: Any, what: str = "hold") -> Hold:
+        """The hold ``value`` names (a Hold, or one of its spellings).
+
+        Accepted: a :class:`Hold`, ``"zero"`` / ``"first_order"``, or the command-line
+        spellings ``"zero-order"`` / ``"first-order"``.
+
+        Raises:
+            UsageError: any other value (the message names ``what`` and the accepted values).
+        """
+        if isinstance(value, cls):
+            return value
+        if isinstance(value, str):
+            hold = _HOLD_SPELLINGS.get(value)
+            if hold is not None:
+                return hold
+        raise UsageError(f"{what} must be one of {', '.join(map(repr, _HOLD_SPELLINGS))}, "
+                         f"got {short(value)}")
+
+
+#: Every spelling :meth:`Hold.parse` accepts, and the hold it names.
+_HOLD_SPELLINGS: dict[str, Hold] = {"zero": Hold.ZERO, "first_order": Hold.FIRST_ORDER,
+                                    "zero-order": Hold.ZERO, "first-order": Hold.FIRST_ORDER}
+#: The hold's values (kept for compatibility: :class:`Hold` is the type).
 HoldMode = Literal["zero", "first_order"]
 DelayMode = Literal["fixed", "random"]
 
@@ -81,8 +119,8 @@ class LinkConfig:
             raise UsageError(f"delay must be >= 0 steps, got {self.delay!r}")
         if self.delay_mode not in ("fixed", "random"):
             raise UsageError(f"delay_mode must be 'fixed' or 'random', got {self.delay_mode!r}")
-        if self.hold not in ("zero", "first_order"):
-            raise UsageError(f"hold must be 'zero' or 'first_order', got {self.hold!r}")
+        # the plain str: the scenario's definition (its fingerprint) and repr hash it
+        object.__setattr__(self, "hold", Hold.parse(self.hold).value)
         object.__setattr__(self, "loss", loss)
         object.__setattr__(self, "delay", delay)
 
