@@ -28,12 +28,11 @@ Each task writes a full benchmark report under ``--out/<task>/``. It takes long:
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import math
 import sys
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 
@@ -100,25 +99,6 @@ def parse_families(text: str) -> tuple[str, ...]:
     return tuple(dict.fromkeys(out))
 
 
-@contextlib.contextmanager
-def best_over(families: Sequence[str]) -> Iterator[None]:
-    """Let the report's ``best`` front and the limit's base range over ``families`` too.
-
-    :mod:`etc_envs.experiments.pareto` and :mod:`etc_envs.experiments.limit` read the
-    module constant ``TUNED_FAMILIES``; this script widens it by the opt-in families asked for
-    (the default families are never dropped) while the block runs, and restores it after.
-    """
-    from etc_envs.experiments import limit, pareto
-
-    extra = tuple(f for f in families if f in ENGINEERED_FAMILIES)
-    saved = pareto.TUNED_FAMILIES, limit.TUNED_FAMILIES
-    pareto.TUNED_FAMILIES = limit.TUNED_FAMILIES = TUNED_FAMILIES + extra
-    try:
-        yield
-    finally:
-        pareto.TUNED_FAMILIES, limit.TUNED_FAMILIES = saved
-
-
 def best_of(summary: dict, families: Sequence[str], rate: float) -> float:
     """The least comm_error at ``rate`` among ``families``' own fronts (NaN: none reads it)."""
     values = [row.get(f"error_at_{rate:g}", math.nan) for row in summary["families"]
@@ -155,12 +135,12 @@ def main(argv: list[str] | None = None) -> int:
             sc = sc.with_horizon(args.horizon)
         t0, c0 = time.time(), time.process_time()
         out = Path(args.out) / sc.name
-        with best_over(families):
-            run_benchmark([sc], out, families=families, eval_episodes=args.episodes,
-                          limit=True, limit_episodes=args.limit_episodes,
-                          limit_futures=args.futures, progress=True,
-                          quick=args.quick,
-                          title=f"etc-envs: room on {task}")
+        # the best front and the limit's base range over the opt-in families tuned here too
+        # (tuning.BEST_FAMILIES)
+        run_benchmark([sc], out, families=families, eval_episodes=args.episodes,
+                      limit=True, limit_episodes=args.limit_episodes,
+                      limit_futures=args.futures, progress=True, quick=args.quick,
+                      title=f"etc-envs: room on {task}")
         summary = json.loads((out / "comparison.json").read_text())[sc.name]
         best = next(r for r in summary["families"] if r["family"] == "best")
         without = {r: best_of(summary, TUNED_FAMILIES, r) for r in (5, 10, 20)}

@@ -75,7 +75,6 @@ from typing import Any, NoReturn
 
 from etc_envs.checks import UsageError
 from etc_envs.scenarios import SCENARIO_NAMES, Scenario, make_scenario
-from etc_envs.sim.links import Hold
 from etc_envs.topology import Topology
 
 __all__ = ["main", "build_parser", "CLIError", "info_dict"]
@@ -263,7 +262,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="message delay in steps (random mode: the largest) (default: 0)")
         p.add_argument("--delay-mode", choices=("fixed", "random"), default=None,
                        help="fixed delay, or uniform in 0..K per message (default: fixed)")
-        p.add_argument("--hold", choices=[h.value for h in Hold], default=None,
+        p.add_argument("--hold", choices=("zero", "first_order"), default=None,
                        help="receivers hold the last value (zero, the paper) or extrapolate "
                             "with the sent velocity (first_order, an extension)")
 
@@ -329,7 +328,8 @@ def build_parser() -> argparse.ArgumentParser:
                          help="episodes per grid point on the tuning seeds (default: 8)")
     p_bench.add_argument("--family", action="append", default=None, metavar="NAME",
                          help="trigger family to tune, repeatable (default: all of etc, "
-                              "periodic, mixed, dynamic, predictive, relative, random)")
+                              "periodic, mixed, dynamic, predictive, relative, random; opt-in: "
+                              "filtered)")
     p_bench.add_argument("--horizon", type=_positive_float, default=None, metavar="S",
                          help="episode length in seconds (default: each scenario's)")
     p_bench.add_argument("--quick", action="store_true",
@@ -560,11 +560,14 @@ def _bound(policy: Any, scenario: Any, args: argparse.Namespace) -> tuple[Any, A
     if base is not None and not getattr(policy, "continuous", False):
         raise UsageError("--base applies to a learned threshold policy (a PATH.zip trained "
                          "with --action threshold)")
-    if getattr(policy, "for_scenario", None) is None:   # an analytic rule runs where it is put
+    bind = getattr(policy, "for_scenario", None)
+    if bind is None:
         return policy, scenario
-    from etc_envs.experiments.metrics import bind
-
-    return bind(policy, scenario, base=base)
+    policy = bind(scenario) if base is None else bind(scenario, base=base)
+    hold = getattr(policy, "hold", None)
+    if hold and scenario.hold != hold:
+        scenario = scenario.with_links(hold=hold)
+    return policy, scenario
 
 
 def _check_figure(path: str) -> None:
@@ -843,11 +846,12 @@ def _params(pairs: Sequence[tuple[str, int | float]]) -> dict[str, int | float]:
 
 def _families(names: Sequence[str] | None) -> list[str]:
     """``--family`` values (default: every family), each checked."""
-    from etc_envs.experiments.tuning import FAMILIES
+    from etc_envs.experiments.tuning import ENGINEERED_FAMILIES, FAMILIES
 
+    known = FAMILIES + ENGINEERED_FAMILIES
     for fam in names or ():
-        if fam not in FAMILIES:
-            raise CLIError(f"unknown family {_q(fam)}; choose from {', '.join(FAMILIES)}")
+        if fam not in known:
+            raise CLIError(f"unknown family {_q(fam)}; choose from {', '.join(known)}")
     return list(names or FAMILIES)
 
 

@@ -663,3 +663,30 @@ def test_paired_points_must_share_their_episodes_and_may_hold_nulls():
     short = dict(a, per_episode={k: v[:3] for k, v in a["per_episode"].items()})
     with pytest.raises(ValueError, match="must share their episodes"):
         _Paired([a, short], seed=0)
+
+
+def test_best_ranges_over_an_engineered_family_where_it_was_tuned():
+    """A better rule is the best rule (issue 27): the opt-in 'filtered' family, when tuned,
+    counts in `best` and in the limit's base; absent, the best is the tuned families'."""
+    from etc_envs.experiments import limit, pareto
+    from etc_envs.experiments.tuning import BEST_FAMILIES, ENGINEERED_FAMILIES, TUNED_FAMILIES
+
+    assert set(TUNED_FAMILIES) | set(ENGINEERED_FAMILIES) <= set(BEST_FAMILIES)
+    assert pareto.BEST_FAMILIES is BEST_FAMILIES and limit.BEST_FAMILIES is BEST_FAMILIES
+    fronts = {"predictive": Front([2.0, 8.0, 32.0], [4e-3, 2e-3, 1e-3]),
+              "filtered": Front([2.0, 8.0, 32.0], [2e-3, 1e-3, 5e-4])}
+    assert pareto._best(fronts, rate=8.0)[0] == pytest.approx(1e-3)
+    assert pareto._best({"predictive": fronts["predictive"]}, rate=8.0)[0] == \
+        pytest.approx(2e-3)
+    rows = [{"family": fam, "spec": f"{fam}:x", "tuned_for": [1e-3], "tune_error": e,
+             "tune_rate": r} for fam, front in fronts.items()
+            for r, e in zip(front.rates, front.errors, strict=True)]
+    assert limit._base_for(rows, 1e-3, 1.0)["family"] == "filtered"
+
+
+def test_benchmark_accepts_the_opt_in_family_and_names_it(tmp_path, capsys):
+    from etc_envs.cli import _families, main
+
+    assert _families(["predictive", "filtered"]) == ["predictive", "filtered"]
+    assert main(["benchmark", "--out", str(tmp_path / "b"), "--family", "nope"]) == 2
+    assert "filtered" in capsys.readouterr().err

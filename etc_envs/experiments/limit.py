@@ -27,7 +27,7 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
-from etc_envs.experiments.tuning import EVAL_SEED, TUNED_FAMILIES, evaluate_specs, point_row
+from etc_envs.experiments.tuning import BEST_FAMILIES, EVAL_SEED, evaluate_specs, point_row
 from etc_envs.scenarios import Scenario
 
 __all__ = ["limit_rows", "LIMIT_PRICES", "LIMIT_EPISODES", "LIMIT_HORIZON", "LIMIT_LOOKAHEAD",
@@ -50,7 +50,7 @@ LIMIT_FUTURES = 4
 def _base_for(rows: Sequence[dict[str, Any]], price: float, length_scale: float
               ) -> dict[str, Any] | None:
     """The tuned families' J_λ-best point for ``price``, judged on the tuning seeds."""
-    tuned = [r for r in rows if r["family"] in TUNED_FAMILIES and not r.get("diverged_episodes")
+    tuned = [r for r in rows if r["family"] in BEST_FAMILIES and not r.get("diverged_episodes")
              and any(math.isclose(price, q) for q in r.get("tuned_for") or [])]
     if not tuned:
         return None
@@ -95,7 +95,7 @@ def limit_rows(scenario: Scenario, family_rows: Sequence[dict[str, Any]], *,
     ell = scenario.length_scale
     # every tuned family's held-out points (its front and its λ-best points, the bases
     # among them): the report's fronts are made of the same rows
-    front = [r for r in family_rows if r["family"] in TUNED_FAMILIES
+    front = [r for r in family_rows if r["family"] in BEST_FAMILIES
              and not r.get("diverged_episodes")]
     specs = list(dict.fromkeys(r["spec"] for r in front))
     family_of = {r["spec"]: r["family"] for r in front}

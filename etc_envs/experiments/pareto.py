@@ -23,7 +23,7 @@ points, interpolated linearly in log-log):
 A point outside a front's range is **beyond the sweep** (denser than the family's densest
 point or sparser than its sparsest): reported as such, never as a number, and never
 counted as meeting a target. ``best`` is, at every error level (or rate), the best of the
-:data:`~etc_envs.experiments.tuning.TUNED_FAMILIES` on its own front (no number when a family beyond
+:data:`~etc_envs.experiments.tuning.BEST_FAMILIES` on its own front (no number when a family beyond
 its sweep could be better still).
 Each front's **hypervolume** is the share of a fixed log-log box, ``rate ∈ [0.5, 1/dt]``,
 ``comm_error ∈ [1e-4·ℓ, ℓ]``, that it dominates (larger is better).
@@ -43,7 +43,7 @@ import numpy as np
 from etc_envs.checks import UsageError
 from etc_envs.experiments.metrics import pareto_mask
 from etc_envs.experiments.stats import paired_resamples, percentile_interval
-from etc_envs.experiments.tuning import TUNED_FAMILIES, point_row
+from etc_envs.experiments.tuning import BEST_FAMILIES, point_row
 from etc_envs.scenarios import Scenario
 
 __all__ = ["Front", "hypervolume", "hv_box", "policy_row", "compare_policy", "family_table",
@@ -216,14 +216,14 @@ def _best(fronts: dict[str, Front], *, error: float | None = None,
           rate: float | None = None) -> tuple[float, str]:
     """The best tuned family's value at ``error`` (its rate) or at ``rate`` (its error).
 
-    The minimum over :data:`~etc_envs.experiments.tuning.TUNED_FAMILIES` of each family's own
+    The minimum over :data:`~etc_envs.experiments.tuning.BEST_FAMILIES` of each family's own
     interpolated value (families are not interpolated with each other: between two
     families' points no rule exists). A family beyond its sweep bounds its value from one
     side: if a bound could undercut the minimum, the best is not a number (``where`` says
     which family and why); if no family has a value, neither has the best.
     """
     values, notes = [], []
-    for fam in TUNED_FAMILIES:
+    for fam in BEST_FAMILIES:
         front = fronts.get(fam)
         if front is None or len(front) == 0:
             continue
@@ -298,7 +298,7 @@ def compare_policy(point: dict[str, Any], points: Sequence[dict[str, Any]], *,
     rows = []
     for fam in [*fams, "best"]:
         if fam == "best":
-            if not any(f in fams for f in TUNED_FAMILIES):
+            if not any(f in fams for f in BEST_FAMILIES):
                 continue
             f_rate, ev_where = _best(fronts, error=err_p)
             f_err, er_where = _best(fronts, rate=rate_p)
@@ -475,7 +475,7 @@ def family_table(points: Sequence[dict[str, Any]], box: tuple[float, float, floa
                                 if math.isfinite(row[key]) else None)
             row[f"where_{r:g}"] = front.where(rate=r)
         rows.append(row)
-    tuned = [f for f in TUNED_FAMILIES if f in fronts]
+    tuned = [f for f in BEST_FAMILIES if f in fronts]
     if tuned:
         n = len(next(iter(boot.values())))
 
@@ -499,7 +499,7 @@ def family_table(points: Sequence[dict[str, Any]], box: tuple[float, float, floa
 
 
 def winners(table: Sequence[dict[str, Any]], rates: Sequence[float] = REPORT_RATES,
-            families: Sequence[str] = TUNED_FAMILIES + ("relative", "random")
+            families: Sequence[str] = BEST_FAMILIES + ("relative", "random")
             ) -> dict[str, str]:
     """The family with the lowest ``comm_error`` at each rate (``"none"`` if none reaches).
 
@@ -662,7 +662,7 @@ def _verdict(name: str, table: Sequence[dict[str, Any]], rates: Sequence[float],
         if best is None:
             cells.append("n/a")
             continue
-        who = [f for f in TUNED_FAMILIES if f in by_family
+        who = [f for f in BEST_FAMILIES if f in by_family
                and math.isclose(by_family[f][key], best[key], rel_tol=1e-12)]
         value = _ci(best[key], best[key + "_ci"], best[f"where_{r:g}"])
         cells.append(f"{who[0]} {value}" if who and not best[f"where_{r:g}"] else value)
@@ -783,7 +783,8 @@ def write_report(points: Sequence[dict[str, Any]], out_dir: str | Path,
              "policy shares. Intervals: 95 % paired bootstrap over held-out episodes. "
              "'beyond the sweep' marks a value outside a family's swept range: it is never a "
              "number and never meets a target. `best` is, at each level, the best of the "
-             f"tuned families ({', '.join(TUNED_FAMILIES)}), each on its own front; it is "
+             f"tuned families ({', '.join(BEST_FAMILIES)}, where tuned), each on its own "
+             "front; it is "
              "not a number when a family beyond its sweep could be better still. Every row "
              "with its per-episode values is in `pareto.csv` and `points.json`.", "",
              *sections]

@@ -54,7 +54,8 @@ from etc_envs.experiments.tuned import (
 )
 from etc_envs.scenarios import Scenario
 
-__all__ = ["best_tuned", "FAMILIES", "TUNED_FAMILIES", "ENGINEERED_FAMILIES", "family_grid",
+__all__ = ["best_tuned", "FAMILIES", "TUNED_FAMILIES", "ENGINEERED_FAMILIES", "BEST_FAMILIES",
+           "family_grid",
            "family_space", "Param", "Space", "Search", "search_family", "front_shift",
            "tune_families", "point_row",
            "evaluate_specs", "TUNE_SEED", "EVAL_SEED", "DEFAULT_PRICES", "family_record",
@@ -68,9 +69,13 @@ FAMILIES: tuple[str, ...] = ("etc", "periodic", "mixed", "dynamic", "predictive"
 TUNED_FAMILIES: tuple[str, ...] = ("etc", "periodic", "mixed", "dynamic", "predictive")
 #: Opt-in families, tuned only when asked for (``--family filtered``, ``causal_room.py
 #: --families``): the rules a control engineer would add against sensing noise (issue 27).
-#: Not in :data:`FAMILIES` or :data:`TUNED_FAMILIES`, so the default benchmark, the shipped
-#: tables and the ``best`` front stay as they are.
+#: Not in :data:`FAMILIES` or :data:`TUNED_FAMILIES`, so the default benchmark and the shipped
+#: tables stay as they are; where one is tuned, the ``best`` front ranges over it too
+#: (:data:`BEST_FAMILIES`).
 ENGINEERED_FAMILIES: tuple[str, ...] = ("filtered",)
+#: The families the ``best`` rule (the report's, the limit's base) is the best of: the tuned
+#: ones, and every engineered one a run tuned (absent families are skipped).
+BEST_FAMILIES: tuple[str, ...] = TUNED_FAMILIES + ENGINEERED_FAMILIES
 #: Seeds of the tuning episodes (disjoint from training seeds and from EVAL_SEED's).
 TUNE_SEED = 2_000_000
 #: Seeds of the held-out evaluation episodes.
