@@ -75,6 +75,7 @@ from typing import Any, NoReturn
 
 from etc_envs.checks import UsageError
 from etc_envs.scenarios import SCENARIO_NAMES, Scenario, make_scenario
+from etc_envs.sim.links import Hold
 from etc_envs.topology import Topology
 
 __all__ = ["main", "build_parser", "CLIError", "info_dict"]
@@ -262,7 +263,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="message delay in steps (random mode: the largest) (default: 0)")
         p.add_argument("--delay-mode", choices=("fixed", "random"), default=None,
                        help="fixed delay, or uniform in 0..K per message (default: fixed)")
-        p.add_argument("--hold", choices=("zero", "first_order"), default=None,
+        p.add_argument("--hold", choices=[h.value for h in Hold], default=None,
                        help="receivers hold the last value (zero, the paper) or extrapolate "
                             "with the sent velocity (first_order, an extension)")
 
@@ -560,14 +561,11 @@ def _bound(policy: Any, scenario: Any, args: argparse.Namespace) -> tuple[Any, A
     if base is not None and not getattr(policy, "continuous", False):
         raise UsageError("--base applies to a learned threshold policy (a PATH.zip trained "
                          "with --action threshold)")
-    bind = getattr(policy, "for_scenario", None)
-    if bind is None:
+    if getattr(policy, "for_scenario", None) is None:   # an analytic rule runs where it is put
         return policy, scenario
-    policy = bind(scenario) if base is None else bind(scenario, base=base)
-    hold = getattr(policy, "hold", None)
-    if hold and scenario.hold != hold:
-        scenario = scenario.with_links(hold=hold)
-    return policy, scenario
+    from etc_envs.experiments.metrics import bind
+
+    return bind(policy, scenario, base=base)
 
 
 def _check_figure(path: str) -> None:
