@@ -269,8 +269,5 @@ def test_causal_room_families_option():
     assert room.parse_families("tuned,filtered") == (*TUNED_FAMILIES, "filtered")
     with pytest.raises(ValueError, match="unknown family"):
         room.parse_families("tuned,nope")
-    from etc_envs.experiments import limit, pareto
-
-    with room.best_over(("predictive", "filtered")):
-        assert pareto.TUNED_FAMILIES == limit.TUNED_FAMILIES == (*TUNED_FAMILIES, "filtered")
-    assert pareto.TUNED_FAMILIES == limit.TUNED_FAMILIES == TUNED_FAMILIES
+    # the best front counts the opt-in families a run tuned without any patching
+    # (tuning.BEST_FAMILIES; tests/test_pareto.py)
