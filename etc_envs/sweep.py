@@ -289,7 +289,9 @@ def _init_ray(cfg: SweepConfig) -> None:
         # local workers find etc_envs where this process found it (installed or a checkout)
         path = os.pathsep.join(p for p in (str(_ROOT), os.environ.get("PYTHONPATH")) if p)
         runtime_env = {"env_vars": {"PYTHONPATH": path, "OMP_NUM_THREADS": "1"}}
-        ray.init(address=cfg.address, num_cpus=cfg.num_cpus, runtime_env=runtime_env,
+        # "local", never None: with None, Ray joins the cluster `ray start` last recorded on
+        # this machine (/tmp/ray/ray_current_cluster, stale or not) and refuses num_cpus
+        ray.init(address="local", num_cpus=cfg.num_cpus, runtime_env=runtime_env,
                  object_store_memory=200 * 1024 ** 2, **quiet)
 
 

@@ -107,3 +107,17 @@ def test_teachers_chosen_once_reach_the_trials():
     finally:
         training._TEACHERS.clear()
         training._TEACHERS.update(saved)
+
+
+@pytest.mark.parametrize("address", [None, "local"])
+def test_a_local_sweep_never_joins_a_cluster_ray_start_left(monkeypatch, address):
+    """With ``address=None`` Ray joins the cluster named in /tmp/ray/ray_current_cluster (left
+    by any ``ray start``, stale or not) and refuses ``num_cpus``: the CI of a machine where a
+    head had once run failed that way. A local sweep asks for a private instance."""
+    ray = pytest.importorskip("ray")
+    from etc_envs import sweep as sweep_mod
+
+    seen = {}
+    monkeypatch.setattr(ray, "init", lambda **kw: seen.update(kw))
+    sweep_mod._init_ray(sweep_mod.SweepConfig(address=address, num_cpus=2))
+    assert seen["address"] == "local" and seen["num_cpus"] == 2
