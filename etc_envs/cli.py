@@ -916,9 +916,10 @@ def _ray_session(args: argparse.Namespace) -> Iterator[None]:
 
     owns = not ray.is_initialized()   # else a caller's own Ray (tests, a notebook), as it is
     try:
-        check_reachable(args.address)
-        if owns:
+        if owns:   # start_ray checks the address itself before it joins
             start_ray(args.address, args.num_cpus)
+        else:
+            check_reachable(args.address)
     except ValueError as exc:
         raise CLIError(str(exc)) from None
     if not owns:
