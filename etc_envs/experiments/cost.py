@@ -18,13 +18,12 @@ noisy-team and large-dag, 16–512 episodes; the limit's from ``python train.py`
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Sequence
 from typing import Any
 
 from etc_envs.checks import UsageError
-from etc_envs.experiments.tuned import SHIPPED_DIR, TunerSettings
+from etc_envs.experiments.tuned import TunerSettings, shipped_table
 from etc_envs.scenarios import Scenario, make_scenario
 
 __all__ = ["STEP_S", "AGENT_STEP_S", "EPISODE_SETUP_S", "ROLLOUT_STEP_S", "evaluate_cpu_s",
@@ -52,13 +51,10 @@ def evaluate_cpu_s(scenario: Scenario, episodes: int) -> float:
 
 def _recorded(name: str) -> tuple[float, int] | None:
     """(``written.cpu_s``, its tuning episodes) of the shipped table named ``name``."""
-    path = SHIPPED_DIR / f"{name}.json"
-    if not path.is_file():
-        return None
+    table = shipped_table(name)
     try:
-        data = json.loads(path.read_text())
-        return float(data["written"]["cpu_s"]), int(data["tuner"]["tune_episodes"])
-    except (ValueError, KeyError, TypeError):
+        return float(table.written["cpu_s"]), table.settings.tune_episodes
+    except (AttributeError, KeyError, TypeError, ValueError):   # no table, or no record
         return None
 
 

@@ -38,7 +38,8 @@ from typing import Any
 from etc_envs.checks import UsageError
 
 __all__ = ["TunerSettings", "FamilyRecord", "TunedTable", "SHIPPED_DIR", "SHIPPED",
-           "TABLE_FORMAT", "find_table", "write_table", "read_table", "table_dirs"]
+           "TABLE_FORMAT", "find_table", "write_table", "read_table", "table_dirs",
+           "shipped_table"]
 
 #: The folder of the package's own tables (``etc_envs/data/tuned``).
 SHIPPED_DIR = Path(__file__).resolve().parents[1] / "data" / "tuned"
@@ -238,6 +239,15 @@ def _cached(path: Path) -> TunedTable | None:
         except ValueError:
             _CACHE[key] = None
     return _CACHE[key]
+
+
+def shipped_table(name: str) -> TunedTable | None:
+    """The package's own table file ``<name>.json`` (read once; ``None``: none or invalid).
+
+    By file name, whatever scenario it now fits: for what its tuning recorded (``written``),
+    never for its figures (:func:`find_table` matches those by fingerprint).
+    """
+    return _cached(SHIPPED_DIR / f"{name}.json")
 
 
 def find_table(fingerprint: str | None, settings: TunerSettings,
