@@ -493,6 +493,7 @@ def plan(cfg: Config, trained: Mapping[tuple[int, float], int] | None = None
         LIMIT_LOOKAHEAD,
         LIMIT_MAX_AGENTS,
         LIMIT_PRICES,
+        quick_limit,
     )
     from etc_envs.experiments.tuned import TunerSettings, find_table
     from etc_envs.experiments.tuning import DEFAULT_PRICES, FAMILIES, SHIPPED_TABLES, TUNE_SEED
@@ -513,15 +514,13 @@ def plan(cfg: Config, trained: Mapping[tuple[int, float], int] | None = None
     wanted = set(cfg.lambdas)
     bench = TunerSettings(cfg.tune_episodes, TUNE_SEED, tuple(sorted(
         {*DEFAULT_PRICES, *wanted})), cfg.quick_eval)
-    quick = cfg.quick_eval   # run_benchmark's quick limit: 2 episodes of 1 s, H 0.05 s, K 1
+    limit = (LIMIT_EPISODES, LIMIT_HORIZON, LIMIT_LOOKAHEAD, LIMIT_FUTURES)
+    episodes, horizon, lookahead, futures = quick_limit(*limit) if cfg.quick_eval else limit
     cost = benchmark_cpu_s(
         eval_scs, FAMILIES, settings=bench, eval_episodes=cfg.eval_episodes,
         tables=SHIPPED_TABLES, limit=False if cfg.smoke else None,
-        limit_prices=len(LIMIT_PRICES),
-        limit_episodes=min(LIMIT_EPISODES, 2) if quick else LIMIT_EPISODES,
-        limit_horizon=min(LIMIT_HORIZON, 1.0) if quick else LIMIT_HORIZON,
-        limit_lookahead=min(LIMIT_LOOKAHEAD, 0.05) if quick else LIMIT_LOOKAHEAD,
-        limit_futures=min(LIMIT_FUTURES, 1) if quick else LIMIT_FUTURES)
+        limit_prices=len(LIMIT_PRICES), limit_episodes=episodes, limit_horizon=horizon,
+        limit_lookahead=lookahead, limit_futures=futures)
     fams: tuple[str, ...] = ()
     if any(trained.get(key, 0) == 0 for key in todo):
         if cfg.action == "threshold" and cfg.base in ("predictive", "mixed", "best"):

@@ -38,6 +38,7 @@ from etc_envs.experiments.limit import (
     LIMIT_HORIZON,
     LIMIT_LOOKAHEAD,
     LIMIT_PRICES,
+    quick_limit,
 )
 from etc_envs.experiments.pareto import write_report
 from etc_envs.experiments.tuned import TunerSettings
@@ -137,9 +138,9 @@ def run_benchmark(scenarios: Sequence[Scenario], out_dir: str | Path, *,
     # the families are also tuned for every policy's own λ (its J_λ table)
     tune_prices = tuple(sorted({*DEFAULT_PRICES, *prices.values(),
                                 *(p["price"] for p in extra_points if p.get("price"))}))
-    if quick:   # smoke tests: the limit on 2 episodes of at most 1 s, H at most 0.05 s
-        limit_episodes, limit_horizon = min(limit_episodes, 2), min(limit_horizon, 1.0)
-        limit_lookahead, limit_futures = min(limit_lookahead, 0.05), min(limit_futures, 1)
+    if quick:   # smoke tests: a small limit
+        limit_episodes, limit_horizon, limit_lookahead, limit_futures = quick_limit(
+            limit_episodes, limit_horizon, limit_lookahead, limit_futures)
     tune_kw = {"tune_episodes": tune_episodes, "eval_episodes": eval_episodes,
                "tune_seed": tune_seed, "eval_seed": eval_seed, "prices": tune_prices,
                "quick": quick, "tables": None if tables is None else tuple(tables)}

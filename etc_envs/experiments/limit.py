@@ -31,7 +31,7 @@ from etc_envs.experiments.tuning import BEST_FAMILIES, EVAL_SEED, evaluate_specs
 from etc_envs.scenarios import Scenario
 
 __all__ = ["limit_rows", "LIMIT_PRICES", "LIMIT_EPISODES", "LIMIT_HORIZON", "LIMIT_LOOKAHEAD",
-           "LIMIT_MAX_AGENTS", "LIMIT_FUTURES"]
+           "LIMIT_MAX_AGENTS", "LIMIT_FUTURES", "quick_limit"]
 
 #: Prices λ at which the limit runs by default.
 LIMIT_PRICES: tuple[float, ...] = (1e-4, 1e-3)
@@ -45,6 +45,15 @@ LIMIT_LOOKAHEAD = 0.1
 LIMIT_MAX_AGENTS = 21
 #: Sampled futures of the causal limit (each costs one clairvoyant limit).
 LIMIT_FUTURES = 4
+
+
+def quick_limit(episodes: int, horizon: float, lookahead: float, futures: int
+                ) -> tuple[int, float, float, int]:
+    """The limit's ``(episodes, horizon, lookahead, futures)`` cut for a quick run.
+
+    Smoke tests: at most 2 episodes of 1 s, ``H`` at most 0.05 s and 1 sampled future.
+    """
+    return min(episodes, 2), min(horizon, 1.0), min(lookahead, 0.05), min(futures, 1)
 
 
 def _base_for(rows: Sequence[dict[str, Any]], price: float, length_scale: float
