@@ -21,11 +21,10 @@ from etc_envs.baselines.learned import (
 )
 from etc_envs.baselines.spec import parse_policy
 from etc_envs.baselines.triggers import Predictive
-from zips import read_meta, rewrite_zip, with_meta
+from zips import read_meta, rewrite_zip, tiny_ppo, with_meta
 
 from etc_envs import make_scenario
 from etc_envs.cli import main
-from etc_envs.envs.sb3_vec_env import TriggerVecEnv
 from etc_envs.observation import OBS_DIM
 
 OPT_IN = "--trust-policy-file"
@@ -51,18 +50,13 @@ def models(tmp_path_factory):
     """A binary PPO (net_arch [16, 16]), a DQN, and a threshold PPO saved by plain ``save()``."""
     import warnings
 
-    from stable_baselines3 import DQN, PPO
+    from stable_baselines3 import DQN
 
     out = tmp_path_factory.mktemp("models")
-    env = TriggerVecEnv([make_scenario("paper-sim-all", horizon=0.1)], teams=1, seed=0)
-    ppo = PPO("MlpPolicy", env, n_steps=8, batch_size=88, seed=0, device="cpu",
-              policy_kwargs={"net_arch": [16, 16]})
+    ppo = tiny_ppo()
     ppo.save(out / "ppo.zip")
-    DQN("MlpPolicy", env, buffer_size=100, seed=0, device="cpu").save(out / "dqn.zip")
-    threshold_env = TriggerVecEnv([make_scenario("paper-sim-all", horizon=0.1)], teams=1,
-                                  seed=0, action="threshold", base=Predictive(0.002).rule())
-    threshold = PPO("MlpPolicy", threshold_env, n_steps=8, batch_size=88, seed=0,
-                    device="cpu", policy_kwargs={"net_arch": [16, 16]})
+    DQN("MlpPolicy", ppo.get_env(), buffer_size=100, seed=0, device="cpu").save(out / "dqn.zip")
+    threshold = tiny_ppo(action="threshold", base=Predictive(0.002).rule())
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         threshold.learn(total_timesteps=64)

@@ -18,12 +18,11 @@ import numpy as np
 import pytest
 from etc_envs.baselines.learned import PRETRAINED, LearnedTrigger, load_model
 from etc_envs.baselines.spec import parse_policy
-from zips import rewrite_zip
+from zips import rewrite_zip, tiny_ppo
 
 import sweep
 import train
-from etc_envs import make_scenario, runs, training
-from etc_envs.envs.sb3_vec_env import TriggerVecEnv
+from etc_envs import runs, training
 from etc_envs.observation import OBS_DIM
 
 OPT_IN = "--trust-policy-file"
@@ -87,9 +86,8 @@ def zips(tmp_path_factory):
     from stable_baselines3 import A2C, DQN, PPO
 
     out = tmp_path_factory.mktemp("zips")
-    env = TriggerVecEnv([make_scenario("paper-sim-all", horizon=0.1)], teams=1, seed=0)
-    ppo = PPO("MlpPolicy", env, n_steps=8, batch_size=88, seed=0, device="cpu",
-              policy_kwargs={"net_arch": [16, 16]})
+    ppo = tiny_ppo()
+    env = ppo.get_env()
     ppo.learn(88)  # parameters away from their initial values
     return {
         "ppo": _save(ppo, out / "ppo.zip"),

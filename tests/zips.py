@@ -83,3 +83,18 @@ def read_meta(src: Path) -> dict:
         if "etc_envs.json" not in archive.namelist():
             return {}
         return json.loads(archive.read("etc_envs.json"))
+
+
+def tiny_ppo(**env_kw: Any) -> Any:
+    """An untrained PPO (net_arch [16, 16], seed 0) on a 0.1 s paper-sim-all ``TriggerVecEnv``.
+
+    ``env_kw`` go to the env (``action="threshold"`` with its ``base``, say).
+    """
+    from stable_baselines3 import PPO
+
+    from etc_envs.envs.sb3_vec_env import TriggerVecEnv
+    from etc_envs.scenarios import make_scenario
+
+    env = TriggerVecEnv([make_scenario("paper-sim-all", horizon=0.1)], teams=1, seed=0, **env_kw)
+    return PPO("MlpPolicy", env, n_steps=8, batch_size=88, seed=0, device="cpu",
+               policy_kwargs={"net_arch": [16, 16]})
