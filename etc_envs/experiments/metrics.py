@@ -517,26 +517,22 @@ def _stacked_jobs(policies: Sequence[Policy], episodes: int, max_batch: int
             for start in range(0, len(members), per_chunk)]
 
 
-def bind_policy(policy: Policy, scenario: Scenario) -> Policy:
-    """``policy.for_scenario(scenario)`` where it has one, else ``policy``.
-
-    A learned threshold policy binds its base rule for the scenario that way.
-    """
-    bind = getattr(policy, "for_scenario", None)
-    return policy if bind is None else bind(scenario)
-
-
 def bind(policy: Policy, scenario: Scenario, *, base: Any = None
          ) -> tuple[Policy, Scenario]:
-    """``(bind_policy(policy, scenario), scenario on that policy's hold)``.
+    """``(policy.for_scenario(scenario), scenario on that policy's hold)``.
 
-    A learned policy carries the hold it was trained on (a threshold policy its base rule's):
-    the scenario comes back on that hold (``with_links(hold=...)``) where it differs, else as
-    it is, as does a policy with no hold of its own. ``base`` (a learned threshold policy's
-    ``--base``) is the rule bound in place of the policy's own.
+    A learned threshold policy binds its base rule for the scenario (``base``, a learned
+    threshold policy's ``--base``, in place of its own); a policy without ``for_scenario``
+    comes back as it is (a ``base`` for it is a ``TypeError``). A learned policy carries the
+    hold it was trained on (a threshold policy its base rule's): the scenario comes back on
+    that hold (``with_links(hold=...)``) where it differs, else as it is, as does a policy
+    with no hold of its own.
     """
-    policy = (bind_policy(policy, scenario) if base is None
-              else policy.for_scenario(scenario, base=base))  # type: ignore[attr-defined]
+    for_scenario = getattr(policy, "for_scenario", None)
+    if for_scenario is None and base is not None:
+        raise TypeError(f"base applies to a learned threshold policy, not {policy!r}")
+    if for_scenario is not None:
+        policy = for_scenario(scenario) if base is None else for_scenario(scenario, base=base)
     hold = getattr(policy, "hold", None)
     if hold and scenario.hold != hold:
         scenario = scenario.with_links(hold=hold)
