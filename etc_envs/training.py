@@ -7,8 +7,8 @@
   are the command line of both scripts (:func:`parse_cli`, on tyro).
 - :func:`train_one` trains (or resumes) the shared PPO policy for one price λ (a threshold
   action on a tuned base rule, :func:`task_specs`, or a binary one after an optional
-  behaviour-cloning :func:`warm_start`), then keeps the snapshot with the least J_λ on the
-  tuning seeds (:func:`select_candidate`).
+  behaviour-cloning :func:`warm_start`), then keeps the start unless a snapshot has a
+  significant paired J_λ gain over it on the tuning seeds (:func:`select_candidate`).
 - :func:`seed_everything` is the one seeding block; held-out evaluation uses
   :data:`EVAL_SEED` (the benchmark's).
 
@@ -52,6 +52,7 @@ __all__ = ["Config", "EVAL_SEED", "MAX_SEED", "parse_cli", "explicit_fields",
            "seed_everything", "training_scenarios", "warm_start", "best_teacher",
            "TEACHER_FAMILIES", "BASE_FAMILIES", "remember_teachers", "known_teachers",
            "build_model", "task_specs", "base_spec", "policy_meta", "select_candidate",
+           "choose_snapshot", "paired_gain", "snapshot_line", "SELECTION_RULE",
            "model_tag", "train_one",
            "resume_config", "check_name", "check_horizon", "check_prices", "MAX_TIMESTEPS",
            "sub_envs", "estimate_memory", "machine_memory", "check_resume_point",
@@ -200,9 +201,10 @@ class Config:
     action_std: float = 0.1
     """initial standard deviation of the threshold action's Gaussian head (PPO explores with it)"""
     select: str = "tuning"
-    """which policy a run keeps: 'tuning' (of the start and --candidates snapshots taken during
-    training, the one with the least J_λ on the tuning seeds; the held-out seeds are never
-    read) or 'last' (the final weights)"""
+    """which policy a run keeps: 'tuning' (the start, for a threshold action the base rule,
+    unless one of the --candidates snapshots taken during training has a significant paired
+    J_λ gain over it on the tuning seeds, 95 % interval below 0: then the least J_λ of those;
+    the held-out seeds are never read) or 'last' (the final weights)"""
     candidates: int = 2
     """snapshots taken during training for --select tuning (besides the start; the last is the
     final weights)"""
@@ -1051,9 +1053,11 @@ def train_one(cfg: Config, price: float, run_dir: Path,
               start: ResumePoint | None | object = _KEEP) -> Path:
     """Train (or continue) the policy for one communication price; returns its zip.
 
-    With ``cfg.select == "tuning"`` the returned zip is the snapshot (the start included)
-    with the least ``J_λ`` on the tuning seeds (:func:`select_candidate`); every snapshot
-    stays in ``run_dir/candidates/<tag>/``.
+    With ``cfg.select == "tuning"`` the returned zip is the snapshot :func:`select_candidate`
+    keeps: the start, unless a snapshot's paired ``J_λ`` gain over it on the tuning seeds is
+    significant (95 % interval below 0); one line per snapshot (steps, ``J_λ``, ``dJ`` and its
+    interval) is printed, and the zip's ``selected`` metadata holds the table and the
+    reason. Every snapshot stays in ``run_dir/candidates/<tag>/``.
 
     A resumed model is rebuilt from the configuration (the same hyperparameters as a fresh
     run) and takes the saved weights, optimizer state and step counters; nothing in the saved
@@ -1144,9 +1148,10 @@ def train_one(cfg: Config, price: float, run_dir: Path,
             path.unlink()
     save_model_atomic(model, cand_dir / f"{tag}_{model.num_timesteps}_steps.zip", meta=meta)
     chosen, table = select_candidate(cfg, price, sorted(cand_dir.glob(f"{tag}_*_steps.zip")))
-    print(f"{tag}: kept the policy at {chosen['steps']} agent-steps (least J_λ on the tuning "
-          f"seeds: {chosen['J']:.5g}; " + ", ".join(f"{r['steps']}: {r['J']:.5g}"
-                                                     for r in table) + ")")
+    for row in table:
+        print(snapshot_line(tag, row))
+    print(f"{tag}: kept the policy at {chosen['steps']} agent-steps (J_λ {chosen['J']:.5g} on "
+          f"the tuning seeds; {chosen['reason']})")
     from etc_envs.baselines.learned import POLICY_META
 
     raw = io.BytesIO(Path(chosen["path"]).read_bytes())
@@ -1156,8 +1161,9 @@ def train_one(cfg: Config, price: float, run_dir: Path,
             if item != POLICY_META:
                 dst.writestr(item, src.read(item))
         dst.writestr(POLICY_META, json.dumps(
-            {**meta, "selected": {"steps": chosen["steps"], "rule": "least J_λ on the tuning "
-                                  "seeds", "candidates": table}}, indent=1, sort_keys=True))
+            {**meta, "selected": {"steps": chosen["steps"], "rule": SELECTION_RULE,
+                                  "reason": chosen["reason"], "candidates": table}},
+            indent=1, sort_keys=True))
     write_atomic(model_path, out.getvalue())
     return model_path
 
@@ -1184,7 +1190,8 @@ def _snapshot_steps(path: Path) -> int:
 
 #: Tuning-seed figures ``(stopped, comm_error, rate)`` of start snapshots already evaluated
 #: in this process (:func:`_start_key`): every training seed of one λ starts at the same rule.
-_STARTS: dict[tuple[Any, ...], tuple[bool, float, float]] = {}
+#: ``comm_error`` and ``rate`` are per-episode arrays (the paired differences need them).
+_STARTS: dict[tuple[Any, ...], tuple[bool, np.ndarray, np.ndarray]] = {}
 
 
 def _start_key(policy: Any, scenario: Any, episodes: int, seed: int) -> tuple[Any, ...] | None:
@@ -1204,24 +1211,105 @@ def _start_key(policy: Any, scenario: Any, episodes: int, seed: int) -> tuple[An
             int(episodes), int(seed))
 
 
-def select_candidate(cfg: Config, price: float, paths: Sequence[Path]
-                     ) -> tuple[dict[str, Any], list[dict[str, Any]]]:
-    """The snapshot with the least ``J_λ`` on the tuning seeds, over the training scenarios.
+#: The ``rule`` of a kept zip's ``selected`` metadata (:func:`choose_snapshot`).
+SELECTION_RULE = ("the start (the reference) unless a snapshot's paired J_λ gain over it on "
+                  "the tuning seeds is significant (95 % paired bootstrap interval below 0); "
+                  "then the least J_λ among those")
 
-    Each snapshot runs ``cfg.tune_episodes`` episodes of the tuning seed on every training
-    scenario; ``J_λ = comm_error/ℓ + λ·rate`` is averaged over the scenarios. A snapshot
-    that fails (no broadcast on an episode, or comm_error beyond ℓ) is never kept unless all
-    do. The held-out seeds are never read.
+
+def paired_gain(j: Sequence[float] | np.ndarray, reference: Sequence[float] | np.ndarray
+                ) -> tuple[float, tuple[float, float] | None]:
+    """The mean paired difference ``j − reference`` and its 95 % paired bootstrap interval.
+
+    ``j[e]`` and ``reference[e]`` are one policy's and the reference's ``J_λ`` on the same
+    episode ``e`` (common random numbers), so each episode's difference is one unit and the
+    interval is :func:`etc_envs.experiments.stats.bootstrap_ci` of the differences (the
+    paired bootstrap: both are resampled with the same episodes).
 
     Returns:
-        ``(chosen, table)``: rows with ``path``, ``steps``, ``J`` and ``failed``.
+        ``(mean, (low, high))``; the interval is ``None`` for fewer than two episodes or a
+        non-finite difference (a diverged episode), and the mean NaN where it is not finite.
+    """
+    from etc_envs.experiments.stats import bootstrap_ci
+
+    diff = np.asarray(j, dtype=float).ravel() - np.asarray(reference, dtype=float).ravel()
+    with np.errstate(all="ignore"):
+        mean = float(np.mean(diff)) if diff.size else math.nan
+    return (mean if math.isfinite(mean) else math.nan), bootstrap_ci(diff)
+
+
+def choose_snapshot(rows: Sequence[Mapping[str, Any]], reference: int = 0
+                    ) -> tuple[int, str]:
+    """Which snapshot a ``--select tuning`` run keeps, and why (a pure function of the table).
+
+    ``rows[reference]`` is the reference (the start; see :func:`select_candidate`); every
+    row has ``J`` (mean ``J_λ`` on the tuning episodes), ``dJ_high`` (the upper end of the
+    95 % paired interval of its ``J`` minus the reference's, ``None`` where there is none)
+    and ``failed``. A snapshot other than the reference is kept only when its gain is
+    significant, ``dJ_high < 0``, and it did not fail; among those, the least ``J``. Else
+    the reference is kept. A failed reference gives way to the non-failed snapshot with the
+    least ``J`` (no gain over a failed rule needs proof); when every snapshot failed, the
+    least ``J`` of all is kept (a policy must be saved; the reason says so).
+
+    Returns:
+        ``(index into rows, reason)``.
+
+    Raises:
+        UsageError: no rows, or ``reference`` is not an index of them.
+    """
+    if not rows:
+        raise UsageError("choose_snapshot needs at least one snapshot")
+    if not 0 <= reference < len(rows):
+        raise UsageError(f"reference must index the {len(rows)} snapshots, got {reference}")
+
+    def least(indices: Sequence[int]) -> int:
+        return min(indices, key=lambda k: (not math.isfinite(rows[k]["J"]), rows[k]["J"], k))
+
+    ok = [k for k, r in enumerate(rows) if not r["failed"]]
+    if not ok:
+        return least(range(len(rows))), "every snapshot failed; the least J_λ on the tuning seeds"
+    if rows[reference]["failed"]:
+        return least(ok), ("the reference failed; the least J_λ on the tuning seeds among the "
+                           "snapshots that did not")
+    gains = [k for k in ok if k != reference and rows[k]["dJ_high"] is not None
+             and rows[k]["dJ_high"] < 0]
+    if not gains:
+        return reference, ("the reference: no snapshot's paired J_λ gain on the tuning seeds "
+                           "is significant (95 % interval below 0)")
+    return least(gains), ("the least J_λ on the tuning seeds among the snapshots with a "
+                          "significant paired gain over the reference (95 % interval below 0)")
+
+
+def select_candidate(cfg: Config, price: float, paths: Sequence[Path]
+                     ) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """The snapshot to keep: a significant paired ``J_λ`` gain on the tuning seeds, or the start.
+
+    Each snapshot runs ``cfg.tune_episodes`` episodes of the tuning seed on every training
+    scenario, the same episodes for every snapshot (common random numbers). An episode's
+    ``J_λ = comm_error/ℓ + λ·rate`` is averaged over the scenarios (episode ``e`` of every
+    scenario is one paired unit), ``J`` is its mean over the episodes, and ``dJ`` the mean
+    paired difference to the *reference* with a 95 % paired bootstrap interval
+    (:func:`paired_gain`). The reference is the snapshot with the fewest agent-steps: the
+    start (0 steps) whenever the run saved one, i.e. for a threshold action the base rule
+    itself (its untrained mean head acts 0), for a binary action the policy PPO started
+    from (the behaviour-cloned teacher, or the untrained policy with ``--warm-start none``).
+    A resumed run whose start snapshot is gone compares with its earliest snapshot. The
+    choice is :func:`choose_snapshot`: a snapshot is kept instead of the reference only
+    when the upper end of its interval is below 0; a snapshot that fails (no broadcast on
+    an episode, or comm_error beyond ℓ) is never kept unless all do. The held-out seeds are
+    never read.
+
+    Returns:
+        ``(chosen, table)``: rows sorted by steps with ``path`` (chosen only), ``steps``,
+        ``J``, ``dJ``, ``dJ_low``, ``dJ_high`` (``None`` where undefined), ``failed`` and
+        ``reference``; ``chosen`` also has ``reason``.
     """
     from etc_envs.baselines.learned import LearnedTrigger
     from etc_envs.experiments.metrics import evaluate_many
     from etc_envs.experiments.tuning import TUNE_SEED
 
     policies = [LearnedTrigger(path) for path in paths]
-    js: list[list[float]] = [[] for _ in paths]
+    js: list[list[np.ndarray]] = [[] for _ in paths]   # per snapshot: per scenario, episodes
     failed = [False] * len(paths)
     for sc in training_scenarios(cfg):   # every snapshot on the same episodes, as one batch
         bound = [p.for_scenario(sc) for p in policies]
@@ -1229,26 +1317,45 @@ def select_candidate(cfg: Config, price: float, paths: Sequence[Path]
         first = {key: keys.index(key) for key in keys if key is not None}
         todo = [k for k, key in enumerate(keys)
                 if key is None or (key not in _STARTS and first[key] == k)]
-        figures: dict[int, tuple[bool, float, float]] = {}
+        figures: dict[int, tuple[bool, np.ndarray, np.ndarray]] = {}
         for k, stats in zip(todo, evaluate_many(sc, [bound[k] for k in todo],
                                                 episodes=cfg.tune_episodes, seed=TUNE_SEED),
                             strict=True):
-            rate, error = stats["events_per_agent_per_s"], stats["comm_error"]
-            figures[k] = (bool((rate <= 0).any()), float(np.mean(error)), float(np.mean(rate)))
+            rate = np.asarray(stats["events_per_agent_per_s"], dtype=float).ravel()
+            error = np.asarray(stats["comm_error"], dtype=float).ravel()
+            figures[k] = (bool((rate <= 0).any()), error, rate)
             if keys[k] is not None:
                 _STARTS[keys[k]] = figures[k]
         for k, key in enumerate(keys):
             stopped, error, rate = figures[k] if key is None else _STARTS[key]
-            failed[k] |= stopped or not error <= sc.length_scale
+            failed[k] |= stopped or not float(np.mean(error)) <= sc.length_scale
             js[k].append(error / sc.length_scale + price * rate)
+    per_episode = [np.mean(np.stack(j), axis=0) for j in js]
+    order = sorted(range(len(paths)), key=lambda k: _snapshot_steps(paths[k]))
+    ref = order[0]
     table = []
-    for path, j, fail in zip(paths, js, failed, strict=True):
-        table.append({"path": str(path), "steps": _snapshot_steps(path),
-                      "J": float(np.mean(j)), "failed": fail})
-    table.sort(key=lambda r: r["steps"])
-    pool = [r for r in table if not r["failed"]] or table
-    chosen = min(pool, key=lambda r: r["J"])
+    for k in order:
+        d_mean, interval = paired_gain(per_episode[k], per_episode[ref])
+        table.append({"path": str(paths[k]), "steps": _snapshot_steps(paths[k]),
+                      "J": float(np.mean(per_episode[k])),
+                      "dJ": None if math.isnan(d_mean) else d_mean,
+                      "dJ_low": None if interval is None else interval[0],
+                      "dJ_high": None if interval is None else interval[1],
+                      "failed": failed[k], "reference": k == ref})
+    index, reason = choose_snapshot(table, reference=0)
+    chosen = {**table[index], "reason": reason}
     return chosen, [{k: v for k, v in r.items() if k != "path"} for r in table]
+
+
+def snapshot_line(tag: str, row: Mapping[str, Any]) -> str:
+    """One snapshot of :func:`select_candidate`'s table as the line ``train_one`` prints."""
+    head = f"{tag}: snapshot at {row['steps']} agent-steps: J_λ {row['J']:.5g}"
+    if row.get("reference"):
+        return head + " (the reference)" + (", failed" if row["failed"] else "")
+    d, lo, hi = row["dJ"], row["dJ_low"], row["dJ_high"]
+    diff = "n/a" if d is None else f"{d:+.3g}"
+    interval = "no interval" if lo is None or hi is None else f"[{lo:+.3g}, {hi:+.3g}]"
+    return head + f", dJ {diff} {interval}" + (", failed" if row["failed"] else "")
 
 
 def resume_config(cli: Config, given: set[str]) -> Config:
