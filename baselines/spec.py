@@ -4,42 +4,24 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Callable
 from pathlib import Path
 
-from etc_envs.baselines.triggers import (
-    Always,
-    DynamicTrigger,
-    FilteredPredictive,
-    MixedThreshold,
-    PaperETC,
-    Periodic,
-    Predictive,
-    RandomSkip,
-    RelativeThreshold,
-    TriggerPolicy,
-)
+from etc_envs.baselines import families
+from etc_envs.baselines.families import Family
+from etc_envs.baselines.triggers import Always, PaperETC, TriggerPolicy
 
 from etc_envs.checks import UsageError
 
 __all__ = ["parse_policy", "POLICY_SPEC_HELP"]
 
-POLICY_SPEC_HELP = ("etc | etc:c0=..,c1=..[,rate=..][,leader=C] | "
-                    "periodic:PERIOD_S[,leader=P] | always | relative:SIGMA[,leader=C] | "
-                    "random:P | mixed:SIGMA,C0[,leader=C] | "
-                    "dynamic:SIGMA,BETA,THETA[,leader=C] | predictive:DELTA[,leader=C] | "
-                    "filtered:DELTA,TAU[,hyst=H][,leader=C] | "
-                    "lookahead:H[,price=L][,futures=K]:BASE | PATH.zip (a saved SB3 model) | "
-                    "pretrained[:NAME] (a shipped model)")
-
-#: Positional parameters of the comma-separated families, and whether ``leader=C`` is allowed.
-_POSITIONAL: dict[str, tuple[type[TriggerPolicy], tuple[str, ...], bool]] = {
-    "periodic": (Periodic, ("period (s)",), True),
-    "relative": (RelativeThreshold, ("sigma",), True),
-    "random": (RandomSkip, ("skip probability",), False),
-    "mixed": (MixedThreshold, ("sigma", "c0"), True),
-    "dynamic": (DynamicTrigger, ("sigma", "beta", "theta"), True),
-    "predictive": (Predictive, ("delta",), True),
-}
+#: The grammar of a policy SPEC: every registered family's
+#: (:data:`etc_envs.baselines.families.REGISTRY`, in its order), then the lookahead, model
+#: zips and the shipped models.
+POLICY_SPEC_HELP = " | ".join([*(f.help for f in families.REGISTRY),
+                               "lookahead:H[,price=L][,futures=K]:BASE",
+                               "PATH.zip (a saved SB3 model)",
+                               "pretrained[:NAME] (a shipped model)"])
 
 
 def _number(text: str, what: str) -> float:
@@ -108,58 +90,63 @@ def parse_policy(spec: str | os.PathLike[str], *, trust: bool = False) -> Trigge
 
         return LearnedTrigger(spec, trust=trust)
     kind, _, arg = spec.partition(":")
-    if kind == "etc":
-        params: dict[str, float] = {}
-        for item in filter(None, (s.strip() for s in arg.split(","))):
-            key, eq, value = item.partition("=")
-            if not eq or key not in ("c0", "c1", "rate", "leader"):
-                raise UsageError(f"bad etc parameter {item!r}; expected c0=.., c1=.., rate=.. "
-                                 "or leader=..")
-            if key in params:
-                raise UsageError(f"etc parameter {key!r} given twice")
-            params[key] = _number(value, f"etc parameter {key}")
-        return PaperETC(**params)
-    if kind == "filtered":
-        return _filtered(arg, spec)
-    if kind == "always":
-        if arg:
-            raise UsageError(f"'always' takes no argument, got {spec!r}")
-        return Always()
-    if kind in _POSITIONAL:
-        cls, names, leader_ok = _POSITIONAL[kind]
-        usage = f"{kind}:" + ",".join(f"<{n}>" for n in names) + (
-            "[,leader=C]" if leader_ok else "")
-        if not arg:
-            raise UsageError(f"{kind!r} needs an argument: {usage}")
-        items = [a.strip() for a in arg.split(",")]
-        keyword = {}
-        if leader_ok and items and items[-1].startswith("leader="):
-            keyword["leader"] = _number(items.pop()[len("leader="):], f"{kind} leader")
-        if len(items) != len(names) or not all(items):
-            raise UsageError(f"{kind!r} takes {len(names)} parameter"
-                             f"{'s' if len(names) > 1 else ''}: {usage}, got {spec!r}")
-        values = [_number(v, f"{kind} {n}") for v, n in zip(items, names, strict=True)]
-        return cls(*values, **keyword)
-    raise UsageError(f"unknown policy {spec!r}; expected {POLICY_SPEC_HELP}")
+    try:
+        family = families.get(kind)
+    except UsageError:
+        raise UsageError(f"unknown policy {spec!r}; expected {POLICY_SPEC_HELP}") from None
+    return _OWN_GRAMMAR.get(kind, _registered)(family, arg, spec)
 
 
-def _filtered(arg: str, spec: str) -> TriggerPolicy:
-    """``filtered:DELTA,TAU[,hyst=H][,leader=C]`` (``arg`` is what follows ``filtered:``)."""
-    usage = "filtered:<delta>,<tau (s)>[,hyst=H][,leader=C]"
+def _etc(family: Family, arg: str, spec: str) -> TriggerPolicy:
+    """``etc[:c0=..,c1=..][,rate=..][,leader=C]`` (``arg`` is what follows ``etc:``)."""
+    params: dict[str, float] = {}
+    for item in filter(None, (s.strip() for s in arg.split(","))):
+        key, eq, value = item.partition("=")
+        if not eq or key not in ("c0", "c1", "rate", "leader"):
+            raise UsageError(f"bad etc parameter {item!r}; expected c0=.., c1=.., rate=.. "
+                             "or leader=..")
+        if key in params:
+            raise UsageError(f"etc parameter {key!r} given twice")
+        params[key] = _number(value, f"etc parameter {key}")
+    return PaperETC(**params)
+
+
+def _always(family: Family, arg: str, spec: str) -> TriggerPolicy:
+    """``always``, which takes no argument."""
+    if arg:
+        raise UsageError(f"'always' takes no argument, got {spec!r}")
+    return Always()
+
+
+def _registered(family: Family, arg: str, spec: str) -> TriggerPolicy:
+    """A family of the default grammar, ``NAME:P1,...[,OPT=V]...[,leader=C]``.
+
+    The positional parameters come first, in order; then keyword options and ``leader=``,
+    in any order, each at most once (:class:`etc_envs.baselines.families.Family`).
+    """
+    kind, names, usage = family.name, family.labels or family.params, family.usage
+    takes = f"takes {len(names)} parameter{'s' if len(names) != 1 else ''}: {usage}"
+    if not arg and names:
+        raise UsageError(f"{kind!r} needs an argument: it {takes}")
+    count = f"{kind!r} {takes}, got {spec!r}"
     items = [a.strip() for a in arg.split(",")] if arg else []
     keyword: dict[str, float] = {}
     while items and "=" in items[-1]:
         key, _, value = (a.strip() for a in items.pop().partition("="))
-        if key not in ("hyst", "leader"):
-            raise UsageError(f"bad filtered parameter {key!r}; {usage}, got {spec!r}")
+        if key not in family.keywords:
+            raise UsageError(f"bad {kind} parameter {key!r}: {count}")
         if key in keyword:
-            raise UsageError(f"filtered parameter {key!r} given twice; {usage}")
-        keyword[key] = _number(value, f"filtered {key}")
-    if len(items) != 2 or not all(items) or any("=" in item for item in items):
-        raise UsageError(f"'filtered' takes 2 parameters: {usage}, got {spec!r}")
-    delta, tau = (_number(v, f"filtered {n}") for v, n in zip(items, ("delta", "tau"),
-                                                               strict=True))
-    return FilteredPredictive(delta, tau, **keyword)
+            raise UsageError(f"{kind} parameter {key!r} given twice: {count}")
+        keyword[key] = _number(value, f"{kind} {key}")
+    if len(items) != len(names) or not all(items) or any("=" in item for item in items):
+        raise UsageError(count)
+    values = [_number(v, f"{kind} {n}") for v, n in zip(items, names, strict=True)]
+    return family.cls(*values, **keyword)
+
+
+#: The families spec.py parses with a grammar of their own (the rest: :func:`_registered`).
+_OWN_GRAMMAR: dict[str, Callable[[Family, str, str], TriggerPolicy]] = {
+    "etc": _etc, "always": _always}
 
 
 def _lookahead(arg: str, spec: str) -> TriggerPolicy:

@@ -30,6 +30,7 @@ outside :data:`FAMILIES` (so no default result changes): :data:`ENGINEERED_FAMIL
 from __future__ import annotations
 
 import dataclasses
+import functools
 import itertools
 import math
 import os
@@ -41,6 +42,7 @@ from typing import Any
 
 import numpy as np
 
+from etc_envs.baselines import families
 from etc_envs.baselines.spec import parse_policy
 from etc_envs.checks import UsageError
 from etc_envs.experiments.metrics import evaluate_many, pareto_mask
@@ -62,17 +64,17 @@ __all__ = ["best_tuned", "FAMILIES", "TUNED_FAMILIES", "ENGINEERED_FAMILIES", "B
            "chosen_points", "tune_records", "SHIPPED_TABLES", "j_of_point",
            "write_tuned_table"]
 
-#: Every swept family, in report order.
-FAMILIES: tuple[str, ...] = ("etc", "periodic", "mixed", "dynamic", "predictive", "relative",
-                             "random")
+#: Every swept family, in report order: the tuned ones, then the references
+#: (:func:`etc_envs.baselines.families.sweep`; each family's flags are in its registry entry).
+FAMILIES: tuple[str, ...] = families.sweep()
 #: The analytic families a learned trigger is held to (the best of these per error level).
-TUNED_FAMILIES: tuple[str, ...] = ("etc", "periodic", "mixed", "dynamic", "predictive")
+TUNED_FAMILIES: tuple[str, ...] = families.names(tuned=True)
 #: Opt-in families, tuned only when asked for (``--family filtered``, ``causal_room.py
 #: --families``): the rules a control engineer would add against sensing noise (issue 27).
 #: Not in :data:`FAMILIES` or :data:`TUNED_FAMILIES`, so the default benchmark and the shipped
 #: tables stay as they are; where one is tuned, the ``best`` front ranges over it too
 #: (:data:`BEST_FAMILIES`).
-ENGINEERED_FAMILIES: tuple[str, ...] = ("filtered",)
+ENGINEERED_FAMILIES: tuple[str, ...] = families.names(engineered=True)
 #: The families the ``best`` rule (the report's, the limit's base) is the best of: the tuned
 #: ones, and every engineered one a run tuned (absent families are skipped).
 BEST_FAMILIES: tuple[str, ...] = TUNED_FAMILIES + ENGINEERED_FAMILIES
@@ -82,10 +84,6 @@ TUNE_SEED = 2_000_000
 EVAL_SEED = 1_000_000
 #: Prices λ at which every family's J_λ-optimal point is tuned by default.
 DEFAULT_PRICES: tuple[float, ...] = (1e-4, 3e-4, 1e-3, 3e-3, 1e-2)
-
-
-def _g(value: float) -> str:
-    return f"{value:.6g}"
 
 
 @dataclass(frozen=True)
@@ -160,73 +158,29 @@ class Space:
 
 
 def family_space(scenario: Scenario, family: str) -> Space:
-    """The search space of ``family`` on ``scenario``.
+    """The search space of ``family`` on ``scenario``: its registry entry's, on its scales.
 
-    Absolute parameters are scaled by the scenario's threshold: levels (``etc``'s c0, the mixed
-    rule's c0, predictive's Δ) are multiples of ``c0`` or ``a = c0 + c1`` (0.02 m on the
-    simulation scenarios); periods are whole numbers of checks ``dt``. The leader's own
-    threshold (``leader=C``) is a multiple of the followers' level (for ``periodic``: of
-    their period), searched jointly with the rest. ``filtered``'s time constant is a multiple
-    of ``dt`` from 1 (no filter).
+    The axes and the spec of a point are the family's
+    :attr:`~etc_envs.baselines.families.Family.space`
+    (:data:`etc_envs.baselines.families.REGISTRY`), read with the scenario's
+    :class:`~etc_envs.baselines.families.Scales`: absolute parameters are scaled by the
+    scenario's threshold: levels (``etc``'s c0, the mixed rule's c0, predictive's Δ) are
+    multiples of ``c0`` or ``a = c0 + c1`` (0.02 m on the simulation scenarios); periods are
+    whole numbers of checks ``dt``. The leader's own threshold (``leader=C``) is a multiple of
+    the followers' level (for ``periodic``: of their period), searched jointly with the rest.
+    ``filtered``'s time constant is a multiple of ``dt`` from 1 (no filter).
 
     Raises:
-        ValueError: unknown family.
+        ValueError: unknown family (or one without a search space).
     """
-    c0, c1, rate = scenario.c0, scenario.c1, scenario.threshold.rate
-    a, dt = c0 + c1, scenario.dt
-    leader = Param("leader", 2.0 ** -8, 4.0, (1 / 16, 1 / 4, 1.0))
-    if family == "etc":
-        return Space(family, (Param("level", 2.0 ** -6, 2.0 ** 6, (1 / 8, 1 / 2, 2, 8)),
-                              Param("mix", 2.0 ** -6, 2.0 ** 4, (2.0 ** -6, 1 / 4, 1, 4)),
-                              Param("rate", 1 / 16, 16.0, (1 / 4, 1, 4)), leader),
-                     lambda v: (f"etc:c0={_g(v['level'] * c0)},"
-                                f"c1={_g(v['level'] * v['mix'] * c1)},"
-                                f"rate={_g(v['rate'] * rate)},"
-                                f"leader={_g(v['leader'] * v['level'] * c0)}"))
-    if family == "periodic":
-        return Space(family, (Param("steps", 1, 512, (2, 4, 8, 16, 32, 64), integer=True),
-                              Param("leader", 2.0 ** -6, 1.0, (1 / 8, 1 / 2, 1.0))),
-                     lambda v: (f"periodic:{_g(v['steps'] * dt)},"
-                                f"leader={_g(max(1, round(v['leader'] * v['steps'])) * dt)}"))
-    if family == "mixed":
-        return Space(family, (Param("sigma", 1e-4, 1.0, (1e-3, 0.01, 0.1)),
-                              Param("level", 2.0 ** -8, 2.0 ** 4, (1 / 16, 1 / 4, 1, 4)),
-                              leader),
-                     lambda v: (f"mixed:{_g(v['sigma'])},{_g(v['level'] * a)},"
-                                f"leader={_g(v['leader'] * v['level'] * a)}"))
-    if family == "dynamic":
-        return Space(family, (Param("sigma", 1e-6, 0.1, (1e-4, 1e-2)),
-                              Param("beta", 0.1, 100.0, (1.0, 10.0)),
-                              Param("theta", 0.1, 100.0, (1.0, 10.0)),
-                              Param("leader", 2.0 ** -6, 2.0 ** 5, (1 / 2, 2, 8))),
-                     lambda v: (f"dynamic:{_g(v['sigma'])},{_g(v['beta'])},{_g(v['theta'])},"
-                                f"leader={_g(v['leader'] * a)}"))
-    if family == "predictive":
-        return Space(family, (Param("level", 2.0 ** -14, 2.0 ** 6,
-                                    tuple(2.0 ** k for k in range(-12, 5, 2))), leader),
-                     lambda v: (f"predictive:{_g(v['level'] * a)},"
-                                f"leader={_g(v['leader'] * v['level'] * a)}"))
-    if family == "filtered":
-        # predictive's axes, plus the filter's τ in checks (1: no filter, so the grid holds
-        # predictive's own points) and the hysteresis H (log scale: 2^-6 is next to none)
-        return Space(family, (Param("level", 2.0 ** -14, 2.0 ** 6,
-                                    tuple(2.0 ** k for k in range(-12, 5, 2))),
-                              Param("tau", 1.0, 256.0, (1.0, 4.0, 16.0, 64.0)),
-                              Param("hyst", 2.0 ** -6, 0.75, (2.0 ** -6, 0.25)), leader),
-                     lambda v: (f"filtered:{_g(v['level'] * a)},{_g(v['tau'] * dt)},"
-                                f"hyst={_g(v['hyst'])},"
-                                f"leader={_g(v['leader'] * v['level'] * a)}"))
-    if family == "relative":
-        return Space(family, (Param("sigma", 1e-4, 1.0, (0.001, 0.01, 0.1)),
-                              Param("leader", 2.0 ** -6, 2.0 ** 5, (1 / 2, 2, 8))),
-                     lambda v: f"relative:{_g(v['sigma'])},leader={_g(v['leader'] * a)}")
-    if family == "random":
-        return Space(family, (Param("p", 0.5, 0.98, (0.5, 0.8, 0.9, 0.95, 0.98)),),
-                     lambda v: f"random:{_g(v['p'])}", refine=False)
-    if family == "always":
-        return Space(family, (), lambda v: "always", refine=False)
-    raise UsageError(f"unknown family {family!r}; choose from "
-                     f"{', '.join(FAMILIES + ENGINEERED_FAMILIES)}")
+    space = families.get(family).space if family in families.names() else None
+    if space is None:   # not a family, or one the tuner cannot search
+        raise UsageError(f"unknown family {family!r}; choose from "
+                         f"{', '.join(FAMILIES + ENGINEERED_FAMILIES)}")
+    scales = families.Scales(scenario.c0, scenario.c1, scenario.threshold.rate, scenario.dt)
+    return Space(family, tuple(Param(a.name, a.lo, a.hi, a.start, a.integer)
+                               for a in space.axes),
+                 functools.partial(space.build, scales), space.refine)
 
 
 def family_grid(scenario: Scenario, family: str, quick: bool = False) -> list[str]:
