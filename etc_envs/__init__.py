@@ -1,8 +1,15 @@
 """etc-envs: event-triggered communication environments for leader-follower robot teams.
 
 Importing the package registers the Gymnasium ids in the ``etc_envs/`` namespace, so both
-``gym.make("etc_envs/LeaderFollower-v0")`` after ``import etc_envs`` and
-``gym.make("etc_envs:etc_envs/LeaderFollower-v0")`` without it work.
+``gym.make("etc_envs/LeaderFollower-v0")`` after ``import etc_envs`` (Gymnasium imported before
+or after it) and ``gym.make("etc_envs:etc_envs/LeaderFollower-v0")`` without it work.
+
+The root is light: it imports neither Gymnasium nor the simulator, so ``import
+etc_envs.analysis`` or ``import etc_envs.topology`` loads only numpy, scipy and networkx.
+``Scenario``, ``make_scenario``, ``SCENARIO_NAMES`` and ``Topology`` load on first use (a
+module ``__getattr__``), and the ids are registered at once if Gymnasium is already imported,
+else the moment it is (a one-shot ``sys.meta_path`` finder wraps Gymnasium's loader; the entry
+points are strings, so registering loads no env).
 
 The trigger policies are :mod:`etc_envs.baselines`. A wheel installs them inside the package;
 in a checkout they are the repository's top-level ``baselines/`` folder, which pyproject's
@@ -26,19 +33,42 @@ if sys.argv[:1] == ["-m"]:
 
     sys.excepthook = _interrupted
 
+import importlib  # noqa: E402
 import importlib.abc  # noqa: E402
 import importlib.machinery  # noqa: E402
 import importlib.util  # noqa: E402
+import types  # noqa: E402
+from collections.abc import Sequence  # noqa: E402
 from pathlib import Path  # noqa: E402
+from typing import TYPE_CHECKING, Any  # noqa: E402
 
-import gymnasium  # noqa: E402
-
-from etc_envs.scenarios import SCENARIO_NAMES, Scenario, make_scenario
-from etc_envs.topology import Topology
+if TYPE_CHECKING:
+    from etc_envs.scenarios import SCENARIO_NAMES, Scenario, make_scenario
+    from etc_envs.topology import Topology
 
 __version__ = "0.1.0"
-__all__ = ["Topology", "Scenario", "make_scenario", "SCENARIO_NAMES", "__version__"]
+__all__ = ["Topology", "Scenario", "make_scenario", "SCENARIO_NAMES"]
 
+# the names of __all__, each loaded from its module the first time it is asked for (PEP 562),
+# so that `import etc_envs.analysis` or `etc_envs.topology` loads neither the simulator nor
+# Gymnasium
+_LAZY = {"Scenario": "etc_envs.scenarios", "make_scenario": "etc_envs.scenarios",
+         "SCENARIO_NAMES": "etc_envs.scenarios", "Topology": "etc_envs.topology"}
+
+
+def __getattr__(name: str) -> Any:  # noqa: ANN401 (whatever the name is bound to)
+    """``etc_envs.Scenario`` and the other names of ``__all__``, imported on first use."""
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value   # once: later look-ups do not come here
+    return value
+
+
+def __dir__() -> list[str]:
+    """The module's names, the lazy ones of ``__all__`` included."""
+    return sorted({*globals(), *_LAZY})
 
 
 class _CheckoutBaselines(importlib.abc.MetaPathFinder):
@@ -70,11 +100,85 @@ def _map_checkout_baselines() -> None:
 
 _map_checkout_baselines()
 
-# Gymnasium ids; guarded so a re-import (or importlib.reload) does not register twice. The env
-# truncates itself at the scenario horizon, so no max_episode_steps / TimeLimit is set.
-if "etc_envs/LeaderFollower-v0" not in gymnasium.registry:
-    gymnasium.register(
-        id="etc_envs/LeaderFollower-v0",
+# ------------------------------------------------------------------ Gymnasium ids
+_GYM_ID = "etc_envs/LeaderFollower-v0"
+
+
+def _register_gym_ids() -> None:
+    """Register the Gymnasium ids in the ``etc_envs/`` namespace, once.
+
+    Guarded, so a re-import (or :func:`importlib.reload`) does not register twice (Gymnasium
+    would warn). The env truncates itself at the scenario horizon, so no
+    ``max_episode_steps`` / ``TimeLimit`` is set. The entry points are strings: the envs
+    themselves load at the first ``gym.make``.
+    """
+    # here, not at the top: only called once Gymnasium is imported (the root must not load it)
+    from gymnasium.envs.registration import register, registry
+
+    if _GYM_ID in registry:
+        return
+    register(
+        id=_GYM_ID,
         entry_point="etc_envs.envs.gym_env:LeaderFollowerEnv",
         vector_entry_point="etc_envs.envs.gym_env:LeaderFollowerVectorEnv",
     )
+
+
+class _ThenRegister:
+    """Gymnasium's own loader, registering our ids as soon as Gymnasium has loaded."""
+
+    def __init__(self, loader: importlib.abc.Loader) -> None:
+        self.loader = loader
+
+    def create_module(self, spec: importlib.machinery.ModuleSpec) -> types.ModuleType | None:
+        """Gymnasium's loader's module."""
+        return self.loader.create_module(spec)
+
+    def exec_module(self, module: types.ModuleType) -> None:
+        """Run Gymnasium's ``__init__``, give the module its own loader back, register."""
+        self.loader.exec_module(module)
+        module.__loader__ = self.loader
+        if module.__spec__ is not None:
+            module.__spec__.loader = self.loader
+        _drop_gymnasium_hooks()
+        _register_gym_ids()
+
+    def __getattr__(self, name: str) -> Any:  # noqa: ANN401 (the loader's own attributes)
+        return getattr(self.loader, name)
+
+
+class _RegisterOnGymnasium(importlib.abc.MetaPathFinder):
+    """Finds ``gymnasium`` as the other finders would, with a loader that then registers."""
+
+    def find_spec(self, fullname: str, path: Sequence[str] | None = None,
+                  target: types.ModuleType | None = None) -> importlib.machinery.ModuleSpec | None:
+        """Gymnasium's spec from the finders after this one, its loader wrapped."""
+        if fullname != "gymnasium":
+            return None
+        # the import system is iterating over sys.meta_path now: leave the list as it is
+        for finder in list(sys.meta_path):
+            if type(finder).__name__ == "_RegisterOnGymnasium" or not hasattr(finder, "find_spec"):
+                continue
+            spec = finder.find_spec(fullname, path, target)
+            if spec is not None:
+                if spec.loader is not None and hasattr(spec.loader, "exec_module"):
+                    spec.loader = _ThenRegister(spec.loader)
+                return spec
+        return None
+
+
+def _drop_gymnasium_hooks() -> None:
+    """Take every :class:`_RegisterOnGymnasium` out of ``sys.meta_path`` (a reload's too)."""
+    sys.meta_path[:] = [f for f in sys.meta_path
+                        if type(f).__name__ != "_RegisterOnGymnasium"]
+
+
+# Gymnasium loaded already (``gym.make("etc_envs:...")`` imports this package): register now.
+# Not yet: register the moment it is, so that ``import etc_envs; import gymnasium`` finds the
+# ids too, and a process that never imports Gymnasium (``import etc_envs.analysis``) never
+# pays for it.
+_drop_gymnasium_hooks()
+if "gymnasium" in sys.modules:
+    _register_gym_ids()
+else:
+    sys.meta_path.insert(0, _RegisterOnGymnasium())

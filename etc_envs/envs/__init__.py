@@ -7,8 +7,12 @@
   (``gymnasium.make("etc_envs/LeaderFollower-v0")``).
 - :class:`LeaderFollowerVectorEnv`: its batched twin over one core
   (``gymnasium.make_vec(..., vectorization_mode="vector_entry_point")``).
+
+Importing this package registers the Gymnasium ids too (Gymnasium is loaded by now), whether
+or not the root's hook on Gymnasium's import ran (:mod:`etc_envs`).
 """
 
+from etc_envs import _register_gym_ids
 from etc_envs.envs.gym_env import LeaderFollowerEnv, LeaderFollowerVectorEnv
 from etc_envs.envs.leader_follower_v0 import (
     LeaderFollowerParallelEnv,
@@ -19,3 +23,5 @@ from etc_envs.envs.leader_follower_v0 import (
 
 __all__ = ["LeaderFollowerParallelEnv", "parallel_env", "raw_env", "env",
            "LeaderFollowerEnv", "LeaderFollowerVectorEnv"]
+
+_register_gym_ids()
