@@ -392,3 +392,55 @@ def test_start_snapshots_of_one_rule_are_evaluated_once_and_score_as_alone(tmp_p
         monkeypatch.setattr(training, "_STARTS", {})
         (alone,) = training.select_candidate(cfg, price, [path])[1]
         assert alone["J"] == row["J"] and alone["failed"] == row["failed"]
+
+
+def test_dagger_runs_with_the_causal_limit_as_teacher(tmp_path, monkeypatch):
+    """warm_start with the causal limit ``lookahead:H,futures=K:BASE`` as teacher (issue 27
+    item 3): its rollouts run on K sampled futures of each sub-env's simulator, its labels
+    are not its base's, and every check leaves the simulator on the episode's own future
+    (the teacher-driven round replays bit for bit from its labels alone)."""
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    from etc_envs import training
+    from etc_envs.sim.core import Simulator
+
+    sc = make_scenario("paper-sim-all", horizon=0.3).with_params(position_noise=0.001)
+    cfg = training.Config(scenarios=("paper-sim-all",), horizon=0.3, teams=1,
+                          base="predictive:0.002,leader=0.002", out=str(tmp_path))
+    price = 1e-4
+    (task,) = training.task_specs(cfg, price, [sc])
+    causal = "lookahead:0.02,price=0.0001,futures=2:predictive:0.002,leader=0.002"
+
+    def fit(spec):
+        env = TriggerVecEnv([task], teams=2, seed=3)
+        model = training.build_model(cfg, VecMonitor(env), tmp_path)
+        taken = []
+        real_step = env.step_masks
+
+        def recording(send):
+            taken.append((np.asarray(send, dtype=bool).copy(), real_step(send)[0].copy()))
+            return taken[-1][1], None, None, None
+
+        monkeypatch.setattr(env, "step_masks", recording)
+        out = training.warm_start(model, env, spec, steps=20, seed=0, rounds=2)
+        return out, taken
+
+    futures = []
+    real_future = Simulator.sample_future
+    monkeypatch.setattr(Simulator, "sample_future",
+                        lambda self, k: (futures.append(k), real_future(self, k))[1])
+    result, taken = fit(causal)
+    assert set(futures) == {0, 1}   # the rollouts ran on the K = 2 sampled futures
+    assert len(taken) == 20         # round 1: the teacher's own masks; round 2: the student
+    assert set(result) == {"accuracy", "send_fraction", "predicted_send_fraction"}
+    assert 0.5 <= result["accuracy"] <= 1 and 0 < result["send_fraction"] < 1
+    futures.clear()
+    base_result, _ = fit("predictive:0.002,leader=0.002")
+    assert not futures
+    assert base_result["send_fraction"] != result["send_fraction"]   # the limit decided
+    # the teacher's checks restored every generator: its masks alone replay round 1 (PPO
+    # seeded the env with cfg.seed)
+    replay = TriggerVecEnv([task], teams=2, seed=cfg.seed)
+    replay.reset()
+    for send, obs in taken:
+        np.testing.assert_array_equal(replay.step_masks(send)[0], obs)
