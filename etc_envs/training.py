@@ -25,8 +25,9 @@ import math
 import random
 import re
 import sys
+import time
 import zipfile
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple, TypeVar
@@ -735,7 +736,8 @@ def training_scenarios(cfg: Config, horizon: float | None | object = _KEEP) -> l
 
 def warm_start(model, env, spec: str | list[str], steps: int, seed: int,  # noqa: ANN001
                epochs: int = 20, batch: int = 4096, *, rounds: int = 1,
-               trust: bool = False) -> dict[str, float]:
+               trust: bool = False,
+               log: Callable[[str], None] | None = None) -> dict[str, float]:
     """Behaviour-clone an analytic trigger into ``model``'s policy (DAgger after round 1).
 
     Round 1 runs the teacher (a policy SPEC such as ``etc`` or ``mixed:0.01,0.02``, or one
@@ -748,6 +750,21 @@ def warm_start(model, env, spec: str | list[str], steps: int, seed: int,  # noqa
     it fires at 1), so the policy can represent it; the other rules are close to functions of
     it. ``trust`` is passed to :func:`etc_envs.baselines.spec.parse_policy` (a model zip as
     teacher).
+
+    The teacher may be a limit (:class:`etc_envs.baselines.limit.Lookahead`): the
+    clairvoyant ``lookahead:H[,price=λ]:BASE`` or the causal
+    ``lookahead:H[,price=λ],futures=K:BASE``, called on each sub-env's simulator (it needs
+    the twin, which the default ``fidelity`` objective builds), which it snapshots and
+    restores around its rollouts, so the episodes go on as if it had not looked
+    (``tests/test_training.py``). Give it ``price=`` the run's λ (its default is 1e-3). It
+    costs ``(n+2)·H/dt`` simulated steps per step (``K`` times that when causal), about
+    0.1-0.2 CPU-s per step on ``paper-sim-all`` with H = 0.1 s, nearly whatever the number
+    of teams. Its record of the error each agent broadcasts at (its terminal cost) follows
+    its own labels, also in the rounds the student acts, and runs on across the env's
+    automatic resets.
+
+    ``log``, when given, gets one line after each round (its samples, the fit's accuracy
+    on all data so far and on the round's own states, and the CPU seconds it took).
 
     Returns:
         ``accuracy`` (on all data), ``send_fraction`` (the teacher's) and
@@ -785,6 +802,7 @@ def warm_start(model, env, spec: str | list[str], steps: int, seed: int,  # noqa
         cut = torch.log(x[:, column].clamp_min(1e-6)) / log_range
         return torch.special.ndtr((cut - dist.mean[:, 0]) / 0.25)
 
+    clock = time.process_time()
     for round_ in range(max(1, int(rounds))):
         obs = env.reset()
         for pol, sim in zip(teachers, env.sims, strict=True):
@@ -811,6 +829,14 @@ def warm_start(model, env, spec: str | list[str], steps: int, seed: int,  # noqa
                 optim.zero_grad()
                 loss.backward()
                 optim.step()
+        if log is not None:
+            with torch.no_grad():
+                hit = (send_probability(x) >= 0.5) == y.bool()
+            mine = hit[-steps * len(obs):]   # the states this round visited
+            log(f"round {round_ + 1}/{max(1, int(rounds))} "
+                f"({'teacher' if round_ == 0 else 'student'} acts): {len(x)} samples, "
+                f"accuracy {float(hit.float().mean()):.4f} (this round's states "
+                f"{float(mine.float().mean()):.4f}), {time.process_time() - clock:.0f} CPU-s")
     with torch.no_grad():
         pred = send_probability(x) >= 0.5
     return {"accuracy": float((pred == y.bool()).float().mean()),

@@ -422,7 +422,12 @@ def test_dagger_runs_with_the_causal_limit_as_teacher(tmp_path, monkeypatch):
             return taken[-1][1], None, None, None
 
         monkeypatch.setattr(env, "step_masks", recording)
-        out = training.warm_start(model, env, spec, steps=20, seed=0, rounds=2)
+        lines = []
+        out = training.warm_start(model, env, spec, steps=20, seed=0, rounds=2,
+                                  log=lines.append)
+        assert [line.split(":")[0] for line in lines] == ["round 1/2 (teacher acts)",
+                                                          "round 2/2 (student acts)"]
+        assert "880 samples" in lines[1]   # 2 rounds × 20 steps × 22 sub-envs
         return out, taken
 
     futures = []
