@@ -12,6 +12,7 @@ a causal (but centralised) trigger reaches; a clairvoyant ratio alone is not.
     python benchmarks/causal_room.py                        # the two leads of issue 27
     python benchmarks/causal_room.py --task noisy-team --out /tmp/room
     python benchmarks/causal_room.py --task "paper-sim-all:loss=0.3" --futures 8
+    python benchmarks/causal_room.py --task "paper-sim-all:capacity=2" --out /tmp/room/cap2
     python benchmarks/causal_room.py --task "paper-sim-all:position_noise=0.001" \
         --families tuned,filtered --out /tmp/room_filtered
 
@@ -50,8 +51,12 @@ from etc_envs.scenarios import Scenario, make_scenario  # noqa: E402
 
 #: The two leads of issue 27 (a prototype's causal rollout found room on both).
 LEADS = ("paper-sim-all:position_noise=0.001", "paper-sim-all:loss=0.3")
-#: Options a task may change, and where they go.
-_LINK_OPTIONS = ("loss", "delay")
+#: Options a task may change, and where they go (``capacity`` and ``contention``: the shared
+#: channel of :mod:`etc_envs.sim.channel`, e.g. ``paper-sim-all:capacity=2,contention=queue``).
+_LINK_OPTIONS = ("loss", "delay", "capacity", "contention")
+#: Link options that are integers, and those that are words; the rest are numbers.
+_INT_OPTIONS = ("delay", "capacity")
+_WORD_OPTIONS = ("contention",)
 _PARAM_OPTIONS = ("position_noise", "motion_noise")
 
 
@@ -70,7 +75,10 @@ def task_scenario(task: str) -> Scenario:
             raise ValueError(f"bad option {item!r}: KEY=VALUE with KEY one of "
                              f"{', '.join(_LINK_OPTIONS + _PARAM_OPTIONS)}")
         target = links if key in _LINK_OPTIONS else params
-        target[key] = int(value) if key == "delay" else float(value)
+        if key in _WORD_OPTIONS:
+            target[key] = value.strip()
+        else:
+            target[key] = int(value) if key in _INT_OPTIONS else float(value)
     if links:
         sc = sc.with_links(**links)
     if params:
@@ -151,16 +159,21 @@ def main(argv: list[str] | None = None) -> int:
           f"{' (without ' + ','.join(extra) + ')' if extra else ''} | limit: λ: base: events "
           "ratio [95 %] | CPU s | wall s")
     for task, best, without, points, cpu, wall in rows:
-        at = " / ".join(f"{best.get(f'error_at_{r:g}', math.nan):.3g}" for r in (5, 10, 20))
+        at = " / ".join(f"{_num(best.get(f'error_at_{r:g}')):.3g}" for r in (5, 10, 20))
         if extra:
             at += " (" + " / ".join(f"{without[r]:.3g}" for r in (5, 10, 20)) + ")"
         lim = "; ".join(
             f"{p['limit']}{' (= clairvoyant)' if p.get('same_as_clairvoyant') else ''} "
             f"λ={p['price']:g}: {p.get('base', {}).get('family', '?')}: "
-            f"{p.get('events_ratio', math.nan):.3g} "
+            f"{_num(p.get('events_ratio')):.3g} "
             f"{_ci(p.get('events_ratio_ci'))}" for p in points)
         print(f"{task} | {at} | {lim} | {cpu:.0f} | {wall:.0f}")
     return 0
+
+
+def _num(value: float | None) -> float:
+    """A value of the report (``None``: no value, e.g. a rate the front does not reach)."""
+    return math.nan if value is None else float(value)
 
 
 def _ci(ci: list[float] | None) -> str:

@@ -281,7 +281,8 @@ class Scenario:
         return self.with_params(horizon=horizon)   # SimParams checks dt and MAX_STEPS
 
     def with_links(self, loss: float | None = None, delay: int | None = None,
-                   delay_mode: DelayMode | None = None, hold: HoldMode | None = None
+                   delay_mode: DelayMode | None = None, hold: HoldMode | None = None,
+                   capacity: int | None = None, contention: str | None = None
                    ) -> Scenario:
         """The same scenario with other link parameters (``None`` keeps the current value).
 
@@ -290,11 +291,18 @@ class Scenario:
             delay: delay in steps, an int ``≥ 0``.
             delay_mode: ``"fixed"`` or ``"random"`` (uniform in ``0..delay``).
             hold: ``"zero"`` or ``"first_order"`` (extension beyond the paper).
+            capacity: broadcasts per step the team's shared channel carries, an int ``≥ 1``
+                (extension, :mod:`etc_envs.sim.channel`; to remove one,
+                ``with_params(links=replace(links, capacity=None))``).
+            contention: ``"collide"`` (slotted ALOHA: every broadcast of a step over
+                capacity is lost) or ``"queue"`` (``capacity`` get through, oldest waiting
+                first); needs a capacity.
 
         Raises:
-            ValueError: a parameter out of range.
+            ValueError: a parameter out of range (a :class:`~etc_envs.checks.UsageError`).
         """
-        changes = {"loss": loss, "delay": delay, "delay_mode": delay_mode, "hold": hold}
+        changes = {"loss": loss, "delay": delay, "delay_mode": delay_mode, "hold": hold,
+                   "capacity": capacity, "contention": contention}
         links = replace(self.params.links,
                         **{k: v for k, v in changes.items() if v is not None})
         return self.with_params(links=links)

@@ -26,6 +26,11 @@ counted at the sender, messages per (broadcast, listening edge). A first-order h
 (receivers extrapolate with the sent velocity) on links that deliver every message at once is
 the same for every receiver and uses the shared broadcast values.
 
+**Shared channel** (:mod:`etc_envs.sim.channel`). With ``LinkConfig.capacity = C`` at most
+``C`` broadcasts per step get through per team (collisions or a queue beyond); a lost one
+counts as an event at its sender, as a lost message does, and :attr:`Simulator.collided`
+tells the sender (snapshots carry it).
+
 **Position noise.** With ``position_noise = σ > 0`` each follower measures its own position
 as ``x̃_i = x_i + N(0, σ² I)``, drawn afresh after every step; its sampling error is
 ``x̂_i − x̃_i`` and a broadcast sends ``x̃_i``. Disagreement metrics use the true ``x``.
@@ -381,6 +386,11 @@ class Simulator:
                          "the sparse path per edge, (E,) or (E, B) (``sim.law.graph``).")
     has_broadcast = property(lambda self: _read_only(self.broadcasts.has_event),
                              doc="Agents that broadcast since reset, (B, n+1) (read-only).")
+    collided = property(
+        lambda self: _read_only(self.links.channel.collided),
+        doc="Whether each agent's last broadcast was lost to the shared channel (a "
+            "collision, or a lost turn of the queue: ``LinkConfig.capacity``), (B, n+1) "
+            "(read-only; False after a reset, and always without a binding capacity).")
     last_event = property(lambda self: self.broadcasts.last_event,
                           doc="Time of each agent's last broadcast, (B, n+1).")
     broadcast_velocity = property(lambda self: self.broadcasts.velocity,

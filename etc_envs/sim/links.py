@@ -25,6 +25,12 @@ uses ``x̂_j + v_j·(t − t_j)`` in place of ``x̂_j``, and the sender's own sa
 measured against the same extrapolation, so a robot moving at constant speed need not
 broadcast. The paper's analysis covers only ``hold="zero"``.
 
+**Shared channel (an extension beyond the paper).** With ``capacity=C`` the team's agents
+share one channel that carries at most ``C`` broadcasts per step (:mod:`etc_envs.sim.channel`):
+when more agents broadcast, ``contention="collide"`` loses all of that step's broadcasts on
+every edge and ``"queue"`` lets ``C`` through (oldest waiting first) and loses the rest. The
+channel acts before the per-message loss and delay; its lost messages count as dropped.
+
 All randomness comes from the generator passed to :meth:`Links.transmit` (the simulator's
 single generator). Per-receiver copies are kept only when receivers can disagree (loss or
 delay, :attr:`Links.copies`); otherwise every receiver holds the sender's broadcast itself.
@@ -39,6 +45,7 @@ from typing import Any, Literal
 import numpy as np
 
 from etc_envs.checks import UsageError, known_fields, short
+from etc_envs.sim.channel import Channel, Contention, ContentionMode, check_capacity
 from etc_envs.topology import Topology
 
 __all__ = ["LinkConfig", "Links", "Hold", "HoldMode", "DelayMode", "listening_edges",
@@ -96,12 +103,23 @@ class LinkConfig:
         delay_mode: ``"fixed"`` or ``"random"`` (uniform in ``0..delay`` per message).
         hold: ``"zero"`` (the paper: receivers hold the last value) or ``"first_order"``
             (extension: receivers extrapolate with the sent velocity).
+        capacity: broadcasts per step the team's shared channel carries (an extension,
+            :mod:`etc_envs.sim.channel`), an int ``≥ 1``, or ``None`` (unlimited: the paper).
+        contention: what happens when more agents broadcast in a step than ``capacity``:
+            ``"collide"`` (slotted ALOHA: all of that step's broadcasts are lost) or
+            ``"queue"`` (``capacity`` get through, oldest waiting first; the rest are lost).
+            Only with a capacity.
+
+    The repr names ``capacity`` and ``contention`` only when a capacity is set, so links
+    without a channel print (and identify snapshots) as before the option existed.
     """
 
     loss: float = 0.0
     delay: int = 0
     delay_mode: DelayMode = "fixed"
     hold: HoldMode = "zero"
+    capacity: int | None = None
+    contention: ContentionMode = "collide"
 
     def __post_init__(self) -> None:
         try:
@@ -123,11 +141,26 @@ class LinkConfig:
         object.__setattr__(self, "hold", Hold.parse(self.hold).value)
         object.__setattr__(self, "loss", loss)
         object.__setattr__(self, "delay", delay)
+        capacity = check_capacity(self.capacity)
+        contention = Contention.parse(self.contention).value
+        if capacity is None and contention != Contention.COLLIDE:
+            raise UsageError(f"contention={contention!r} needs a channel capacity "
+                             "(capacity=C broadcasts per step)")
+        object.__setattr__(self, "capacity", capacity)
+        object.__setattr__(self, "contention", contention)
+
+    def __repr__(self) -> str:
+        text = (f"LinkConfig(loss={self.loss!r}, delay={self.delay!r}, "
+                f"delay_mode={self.delay_mode!r}, hold={self.hold!r}")
+        if self.capacity is not None:
+            text += f", capacity={self.capacity!r}, contention={self.contention!r}"
+        return text + ")"
 
     @property
     def ideal(self) -> bool:
-        """True for the paper's links: no loss, no delay, zero-order hold."""
-        return self.loss == 0.0 and self.delay == 0 and self.hold == "zero"
+        """True for the paper's links: no loss, no delay, zero-order hold, no shared channel."""
+        return (self.loss == 0.0 and self.delay == 0 and self.hold == "zero"
+                and self.capacity is None)
 
 
 def listening_edges(topology: Topology) -> np.ndarray:
@@ -168,6 +201,8 @@ class Links:
         ignored: cumulative messages that arrived older than the copy held, ``(B,)``.
         estimate: the senders' leader-velocity estimates of those copies, same shape as
             ``value`` (``None`` unless ``estimates``).
+        channel: the shared channel (:class:`~etc_envs.sim.channel.Channel`): who got
+            through, :attr:`collided` feedback, collisions.
     """
 
     def __init__(self, config: LinkConfig, topology: Topology, num_envs: int,
@@ -175,11 +210,15 @@ class Links:
         self.config = config
         # fixed for the simulator's life
         self.active = not config.ideal or lossy
-        #: receivers can hold different copies of a sender (loss or delay): only then does
-        #: the simulator keep per-receiver copies up to date (``transmit``). A first-order
-        #: hold on links that deliver every message at once is the same for every receiver,
-        #: and the simulator extrapolates the shared broadcast values instead.
-        self.copies = config.loss > 0 or config.delay > 0 or lossy
+        #: the team's shared channel (:mod:`etc_envs.sim.channel`); it binds only with a
+        #: capacity below the n + 1 agents
+        self.channel = Channel(config.capacity, config.contention, topology.n + 1, num_envs)
+        #: receivers can hold different copies of a sender (loss, delay or a channel that
+        #: binds): only then does the simulator keep per-receiver copies up to date
+        #: (``transmit``). A first-order hold on links that deliver every message at once is
+        #: the same for every receiver, and the simulator extrapolates the shared broadcast
+        #: values instead.
+        self.copies = config.loss > 0 or config.delay > 0 or lossy or self.channel.binds
         self.gains = edge_gains(topology)
         self.edges = self.gains > 0
         #: listening edges per sender ``(n+1,)``: messages one broadcast of agent j costs.
@@ -230,6 +269,7 @@ class Links:
             estimates: every agent's leader-velocity estimate ``(m, n+1, 2)`` (when the
                 links carry estimates).
         """
+        self.channel.reset(indices)
         if not self.copies:
             return
         if self.estimate is not None and estimates is not None:
@@ -259,6 +299,11 @@ class Links:
         np.copyto(self.velocity, velocities[:, None], where=now[..., None])
         queued = self._stamp == steps[:, None, None, None]            # still in flight
         np.copyto(self._velocity, velocities[:, None, None], where=queued[..., None])
+
+    @property
+    def collided(self) -> np.ndarray:
+        """Whether each agent's last broadcast was lost to the shared channel, ``(B, n+1)``."""
+        return self.channel.collided
 
     def ideal_counts(self, send: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(sent, dropped, delivered)`` of broadcasts ``send`` ``(B, n+1)`` on ideal links.
@@ -291,12 +336,15 @@ class Links:
         b = send.shape[0]
         out = send[:, None, :] & self.edges  # (B, n, n+1): one message per listening edge
         sent = out.sum(axis=(1, 2))
+        dropped = np.zeros(b, dtype=np.int64)
+        if self.channel.binds:   # broadcasts lost to the shared channel, on every edge
+            jammed = (send & ~self.channel.admit(send, steps))[:, None, :] & self.edges
+            out &= ~jammed
+            dropped += jammed.sum(axis=(1, 2))
         if self.loss.any():
             lost = out & (rng.random(out.shape) < self.loss[:, None, None])
             out &= ~lost
-            dropped = lost.sum(axis=(1, 2))
-        else:
-            dropped = np.zeros(b, dtype=np.int64)
+            dropped += lost.sum(axis=(1, 2))
         slots = cfg.delay + 1
         bi, ii, jj = np.nonzero(out)
         delay: np.ndarray | int = cfg.delay

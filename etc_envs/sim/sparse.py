@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
+from etc_envs.sim.channel import Channel
 from etc_envs.sim.control import ControlLaw
 from etc_envs.sim.feedforward import LeaderVelocityEstimates
 from etc_envs.sim.links import LinkConfig, Links
@@ -187,7 +188,8 @@ class EdgeLinks(Links):
                  lossy: bool = False, estimates: bool = False) -> None:
         self.config, self.graph = config, graph
         self.active = not config.ideal or lossy
-        self.copies = config.loss > 0 or config.delay > 0 or lossy
+        self.channel = Channel(config.capacity, config.contention, graph.n + 1, num_envs)
+        self.copies = config.loss > 0 or config.delay > 0 or lossy or self.channel.binds
         self.listeners = graph.listeners
         b = int(num_envs)
         e = graph.num_edges if self.copies else 0   # ideal links keep no copies
@@ -214,6 +216,7 @@ class EdgeLinks(Links):
     def reset(self, indices: np.ndarray, values: np.ndarray, velocities: np.ndarray,
               estimates: np.ndarray | None = None) -> None:
         """The reset broadcast at ``t = 0`` (see ``Links.reset``)."""
+        self.channel.reset(indices)
         if not self.copies:
             return
         if self.estimate is not None and estimates is not None:
@@ -247,18 +250,22 @@ class EdgeLinks(Links):
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Send this step's broadcasts and deliver the messages due now (``Links.transmit``).
 
-        Loss and random delays draw one number per (environment, edge).
+        The shared channel (a capacity) acts first, per team, as on the dense path; loss and
+        random delays draw one number per (environment, edge).
         """
         cfg, senders = self.config, self.graph.senders
         b = send.shape[0]
         out = send[:, senders].T            # (E, B): one message per listening edge
         sent = out.sum(axis=0)
+        dropped = np.zeros(b, dtype=np.int64)
+        if self.channel.binds:   # broadcasts lost to the shared channel, on every edge
+            jammed = (send & ~self.channel.admit(send, steps))[:, senders].T
+            out &= ~jammed
+            dropped += jammed.sum(axis=0)
         if self.loss.any():
             lost = out & (rng.random((b, len(senders))).T < self.loss[None, :])
             out &= ~lost
-            dropped = lost.sum(axis=0)
-        else:
-            dropped = np.zeros(b, dtype=np.int64)
+            dropped += lost.sum(axis=0)
         slots = cfg.delay + 1
         ee, bb = np.nonzero(out)
         delay: np.ndarray | int = cfg.delay

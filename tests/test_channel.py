@@ -1,0 +1,263 @@
+"""Tests for the shared channel (etc_envs.sim.channel): LinkConfig.capacity and contention."""
+
+from __future__ import annotations
+
+import copy
+import pickle
+
+import numpy as np
+import pytest
+from etc_envs.baselines import PaperETC
+
+from etc_envs.analysis import ExponentialThreshold
+from etc_envs.checks import UsageError
+from etc_envs.scenarios import make_scenario
+from etc_envs.sim.channel import Channel, Contention
+from etc_envs.sim.core import Simulator
+from etc_envs.sim.links import LinkConfig
+from etc_envs.sim.params import SimParams
+from etc_envs.sim.references import Circle
+from etc_envs.topology import random_digraph
+
+STATE_KEYS = ("t", "steps", "x", "x_hat", "leader_hat", "u", "last_event", "events",
+              "min_inter_event", "disagreement_integral", "max_follower_speed",
+              "messages_sent", "messages_dropped", "messages_delivered")
+
+
+def small_sim(num_envs: int = 2, seed: int = 0, matrix: str = "auto", **links) -> Simulator:
+    topo = random_digraph(5, seed=4, alpha=1.7, edge_prob=0.4)
+    thr = ExponentialThreshold(c0=0.02, c1=0.05, rate=0.8)
+    params = SimParams(dt=0.01, horizon=1.0, links=LinkConfig(**links), matrix=matrix)
+    return Simulator(topo, Circle(radius=1.0, angular_speed=0.5), thr, params,
+                     num_envs=num_envs, seed=seed)
+
+
+def run(sim: Simulator, policy, steps: int | None = None) -> list:
+    return [sim.step(policy(sim)) for _ in range(sim.num_steps if steps is None else steps)]
+
+
+def mask(sim: Simulator, *agents: int) -> np.ndarray:
+    send = np.zeros((sim.num_envs, sim.n + 1), dtype=bool)
+    send[:, list(agents)] = True
+    return send
+
+
+def copies_of(sim: Simulator, sender: int) -> np.ndarray:
+    """Every receiver's copy of ``sender``'s state on its listening edges, ``(B, k, 2)``."""
+    rows = np.flatnonzero(sim.links.edges[:, sender])
+    assert rows.size, "the sender needs a listener"
+    return sim.links.value[:, rows, sender].copy()
+
+
+# ------------------------------------------------------------------ the neutral value
+
+
+@pytest.mark.parametrize("extra", [{}, {"loss": 0.2}, {"delay": 2, "delay_mode": "random"},
+                                   {"hold": "first_order"}])
+@pytest.mark.parametrize("capacity", [None, 6, 7, 100])
+def test_a_capacity_that_cannot_bind_gives_todays_results_bit_for_bit(extra, capacity):
+    # 6 agents (5 followers and the leader): a capacity of 6 or more never binds
+    a = small_sim(seed=3, **extra)
+    b = small_sim(seed=3, capacity=capacity, **extra)
+    assert not b.links.channel.binds
+    assert b.links.copies == a.links.copies and b.fast == a.fast
+    policy = PaperETC()
+    for ra, rb in zip(run(a, policy), run(b, policy), strict=True):
+        np.testing.assert_array_equal(ra.sent, rb.sent)
+        np.testing.assert_array_equal(ra.disagreement, rb.disagreement)
+        np.testing.assert_array_equal(ra.messages_dropped, rb.messages_dropped)
+    for key in STATE_KEYS:
+        np.testing.assert_array_equal(getattr(a, key), getattr(b, key), err_msg=key)
+    assert not b.collided.any()
+
+
+def test_the_option_at_its_default_keeps_the_repr_fingerprint_and_snapshot_identity():
+    assert repr(LinkConfig()) == ("LinkConfig(loss=0.0, delay=0, delay_mode='fixed', "
+                                  "hold='zero')")
+    sc = make_scenario("paper-sim-all")
+    # the shipped tuned table of paper-sim-all is keyed by this fingerprint
+    assert sc.fingerprint == "4e670cb75e6c69a1f240b2eb243b0c4891774f4fe1a4dbad7b26a61f35f6b2ad"
+    assert sc.with_links(loss=0.0).fingerprint == sc.fingerprint
+    capped = sc.with_links(capacity=2)
+    assert capped.fingerprint != sc.fingerprint
+    assert capped.with_links(contention="queue").fingerprint != capped.fingerprint
+    assert "capacity=2, contention='collide'" in repr(capped.params.links)
+    assert not capped.params.links.ideal and sc.params.links.ideal
+
+
+def test_with_links_keeps_the_channel_through_other_changes():
+    sc = make_scenario("paper-sim-all").with_links(capacity=3, contention="queue")
+    foh = sc.with_links(hold="first_order", loss=0.1)
+    assert (foh.params.links.capacity, foh.params.links.contention) == (3, "queue")
+    assert foh.params.links.hold == "first_order" and foh.params.links.loss == 0.1
+
+
+# ---------------------------------------------------------------- collide semantics
+
+
+@pytest.mark.parametrize("matrix", ["dense", "sparse"])
+def test_collide_three_senders_over_capacity_two_reach_nobody(matrix):
+    sim = small_sim(capacity=2, matrix=matrix)
+    assert sim.links.copies and not sim.fast and sim.sparse == (matrix == "sparse")
+    before = sim.links.value.copy()
+    res = sim.step(mask(sim, 1, 2, 3))
+    # nobody's message arrived: every receiver holds the copies it held
+    np.testing.assert_array_equal(sim.links.value, before)
+    np.testing.assert_array_equal(res.messages_delivered, 0)
+    np.testing.assert_array_equal(res.messages_dropped, res.messages_sent)
+    assert (res.messages_sent > 0).all()
+    # the events still count at the senders, which know of the collision
+    np.testing.assert_array_equal(sim.events, mask(sim, 1, 2, 3).astype(sim.events.dtype))
+    np.testing.assert_array_equal(sim.collided, mask(sim, 1, 2, 3))
+    np.testing.assert_array_equal(sim.links.channel.collisions, 3)
+
+
+@pytest.mark.parametrize("matrix", ["dense", "sparse"])
+def test_collide_two_senders_within_capacity_both_arrive(matrix):
+    sim = small_sim(capacity=2, matrix=matrix)
+    sim.step(mask(sim, 1, 2, 3))                 # a collision first: the flags are set
+    res = sim.step(mask(sim, 2, 5))
+    np.testing.assert_array_equal(res.messages_dropped, 0)
+    np.testing.assert_array_equal(res.messages_delivered, res.messages_sent)
+    if matrix == "dense":
+        for j in (2, 5):   # every listener holds the sender's broadcast value
+            held = copies_of(sim, j)
+            np.testing.assert_array_equal(held, np.broadcast_to(
+                sim.x_hat[:, j - 1][:, None], held.shape))
+    # agent 2's last broadcast got through now; agents 1 and 3 still collided last
+    np.testing.assert_array_equal(sim.collided, mask(sim, 1, 3))
+
+
+def test_collide_matches_between_the_dense_and_the_sparse_path():
+    a, b = small_sim(capacity=2, matrix="dense"), small_sim(capacity=2, matrix="sparse")
+    policy = PaperETC()
+    for ra, rb in zip(run(a, policy), run(b, policy), strict=True):
+        np.testing.assert_array_equal(ra.sent, rb.sent)
+        np.testing.assert_array_equal(ra.messages_dropped, rb.messages_dropped)
+        np.testing.assert_allclose(ra.disagreement, rb.disagreement, rtol=1e-12)
+    np.testing.assert_array_equal(a.collided, b.collided)
+    assert a.links.channel.collisions.sum() > 0   # the channel did bind on this run
+
+
+def test_a_binding_channel_costs_the_paper_trigger_accuracy():
+    free, capped = small_sim(seed=1), small_sim(seed=1, capacity=1)
+    policy = PaperETC()
+    run(free, policy)
+    run(capped, policy)
+    assert capped.links.channel.collisions.sum() > 0
+    assert capped.messages_dropped.sum() > 0 and free.messages_dropped.sum() == 0
+    assert capped.disagreement_integral.mean() > free.disagreement_integral.mean()
+
+
+# ------------------------------------------------------------------ queue semantics
+
+
+def test_queue_lets_capacity_through_oldest_waiting_first_then_round_robin():
+    sim = small_sim(num_envs=1, capacity=2, contention="queue")
+    # step 0: nobody has got through yet; ties go round robin from agent (0 + step) = 0,
+    # so agents 1 and 2 win over 3
+    res = sim.step(mask(sim, 1, 2, 3))
+    np.testing.assert_array_equal(sim.collided[0], mask(sim, 3)[0])
+    lost = sim.links.listeners[3]
+    np.testing.assert_array_equal(res.messages_dropped, lost)
+    np.testing.assert_array_equal(res.messages_delivered, res.messages_sent - lost)
+    held = copies_of(sim, 3)
+    before = held.copy()
+    # step 1: agent 3 has waited longest (never through), then 1 and 2 tie (step 0): the
+    # round robin starts at agent 1 now, so 1 goes through and 2 loses its turn
+    sim.step(mask(sim, 1, 2, 3))
+    np.testing.assert_array_equal(sim.collided[0], mask(sim, 2)[0])
+    assert not np.array_equal(copies_of(sim, 3), before)
+    np.testing.assert_array_equal(copies_of(sim, 3), np.broadcast_to(
+        sim.x_hat[:, 2][:, None], held.shape))
+    np.testing.assert_array_equal(sim.links.channel.through[0, 1:4], [1, 0, 1])
+
+
+def test_queue_never_loses_within_capacity_and_is_deterministic():
+    a = small_sim(seed=5, capacity=2, contention="queue")
+    b = small_sim(seed=5, capacity=2, contention="queue")
+    policy = PaperETC()
+    for ra, rb in zip(run(a, policy), run(b, policy), strict=True):
+        np.testing.assert_array_equal(ra.messages_dropped, rb.messages_dropped)
+        over = ra.sent.sum(axis=1) > 2
+        assert (ra.messages_dropped[~over] == 0).all()
+        assert (ra.messages_delivered[over] > 0).all()   # 2 of them got through
+    np.testing.assert_array_equal(a.x, b.x)
+
+
+def test_channel_admit_by_hand():
+    ch = Channel(2, "queue", 4, 2)
+    send = np.array([[1, 1, 1, 0], [1, 0, 1, 0]], dtype=bool)
+    passed = ch.admit(send, np.array([0, 0]))
+    np.testing.assert_array_equal(passed, [[1, 1, 0, 0], [1, 0, 1, 0]])
+    np.testing.assert_array_equal(ch.collided, [[0, 0, 1, 0], [0, 0, 0, 0]])
+    col = Channel(2, Contention.COLLIDE, 4, 2)
+    passed = col.admit(send, np.array([0, 0]))
+    np.testing.assert_array_equal(passed, [[0, 0, 0, 0], [1, 0, 1, 0]])
+    np.testing.assert_array_equal(col.collisions, [3, 0])
+
+
+# ------------------------------------------------------------ feedback in the state
+
+
+def test_snapshot_restore_and_copies_carry_collided():
+    sim = small_sim(capacity=2)
+    sim.step(mask(sim, 1, 2, 3))
+    snap = sim.snapshot()
+    flags = sim.collided.copy()
+    assert flags.any()
+    sim.step(mask(sim, 1, 2))          # 1 and 2 get through: their flags clear
+    assert not np.array_equal(sim.collided, flags)
+    sim.restore(snap)
+    np.testing.assert_array_equal(sim.collided, flags)
+    for other in (copy.deepcopy(sim), pickle.loads(pickle.dumps(sim))):
+        np.testing.assert_array_equal(other.collided, flags)
+        other.step(mask(other, 1, 2))
+        np.testing.assert_array_equal(sim.collided, flags)   # shares nothing
+    sim.reset()
+    assert not sim.collided.any()
+    with pytest.raises(ValueError):
+        sim.collided[0, 0] = True      # read-only
+
+
+def test_a_snapshot_is_refused_by_a_simulator_with_another_channel():
+    snap = small_sim(capacity=2).snapshot()
+    with pytest.raises(UsageError, match="links"):
+        small_sim(capacity=3).restore(snap)
+    with pytest.raises(UsageError, match="links"):
+        small_sim(capacity=2, contention="queue").restore(snap)
+
+
+def test_restored_run_continues_bit_for_bit_on_a_binding_channel():
+    sim = small_sim(capacity=1, contention="queue", loss=0.1)
+    policy = PaperETC()
+    run(sim, policy, 30)
+    snap = sim.snapshot()
+    first = [r.messages_dropped for r in run(sim, policy, 30)]
+    x = sim.x.copy()
+    sim.restore(snap)
+    again = [r.messages_dropped for r in run(sim, policy, 30)]
+    np.testing.assert_array_equal(first, again)
+    np.testing.assert_array_equal(sim.x, x)
+
+
+# ---------------------------------------------------------------------- bad values
+
+
+@pytest.mark.parametrize("kwargs", [{"capacity": 0}, {"capacity": -1}, {"capacity": 1.5},
+                                    {"capacity": True}, {"capacity": "2"},
+                                    {"capacity": 2, "contention": "drop"},
+                                    {"capacity": 2, "contention": None},
+                                    {"contention": "queue"}])
+def test_bad_channel_values_are_usage_errors(kwargs):
+    with pytest.raises(UsageError):
+        LinkConfig(**kwargs)
+
+
+def test_bad_channel_values_through_with_links():
+    sc = make_scenario("paper-sim-all")
+    with pytest.raises(UsageError, match="capacity"):
+        sc.with_links(capacity=0)
+    with pytest.raises(UsageError, match="needs a channel capacity"):
+        sc.with_links(contention="queue")
+    assert sc.with_links(capacity=2.0).params.links.capacity == 2
