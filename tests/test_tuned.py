@@ -119,12 +119,20 @@ def test_every_shipped_table_passes_its_spot_check(path):
         assert _spot_check(scenario, record, DEFAULT) is None, family
 
 
+def _rounded(point: dict) -> dict:
+    """A tuning point with its float figures to 9 significant digits."""
+    return {k: float(f"{v:.9g}") if isinstance(v, float) else v for k, v in point.items()}
+
+
 def test_a_fresh_search_derives_the_shipped_table():
     scenario = make_scenario("paper-sim-all")
     table, _ = find_table(scenario.fingerprint, DEFAULT, tuned.table_dirs())
     shipped = table.families["periodic"]
     (now,) = tune_records(scenario, ["periodic"], DEFAULT, tables=None)
-    assert now.points == shipped.points and now.grid_size == shipped.grid_size
+    # the same points, specs and flags; the figures to 1e-9 (numpy and BLAS builds differ in
+    # the last bits of a mean: 0.0003885249799689639 against ...96903984 on numpy 2.4.6)
+    assert [_rounded(p) for p in now.points] == [_rounded(p) for p in shipped.points]
+    assert now.grid_size == shipped.grid_size
     # a smaller search (quick: half the grid, two rounds) finds no λ's J_λ-best point better
     # than the shipped one's by more than the tuner's own tolerance: the J_λ-best points are
     # what the table serves (train.py's bases, the benchmark's best rule). The fronts
