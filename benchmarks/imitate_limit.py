@@ -63,7 +63,7 @@ def _row(name: str, f: dict, base: dict | None) -> str:
             f"rate {f['rate']:.3f} events/agent/s")
     if base is not None:
         same = base["j"][:f["j"].size]   # the base rule on the same (first) episodes
-        d, ci = training.paired_gain(f["j"], same)
+        d, ci = training.paired_gain(f["j"], same, minimum=2)   # a teacher's few episodes
         rel = d / float(np.mean(same))
         where = "n/a" if ci is None else f"[{ci[0]:+.3g}, {ci[1]:+.3g}]"
         line += f"  dJ vs base {d:+.3g} {where} ({rel:+.1%})"

@@ -54,6 +54,7 @@ __all__ = ["Config", "EVAL_SEED", "MAX_SEED", "parse_cli", "explicit_fields",
            "TEACHER_FAMILIES", "BASE_FAMILIES", "remember_teachers", "known_teachers",
            "build_model", "task_specs", "base_spec", "policy_meta", "select_candidate",
            "choose_snapshot", "paired_gain", "snapshot_line", "SELECTION_RULE",
+           "MIN_PAIRED_EPISODES",
            "model_tag", "train_one",
            "resume_config", "check_name", "check_horizon", "check_prices", "MAX_TIMESTEPS",
            "sub_envs", "estimate_memory", "machine_memory", "check_resume_point",
@@ -205,7 +206,8 @@ class Config:
     """which policy a run keeps: 'tuning' (the start, for a threshold action the base rule,
     unless one of the --candidates snapshots taken during training has a significant paired
     J_λ gain over it on the tuning seeds, 95 % interval below 0: then the least J_λ of those;
-    the held-out seeds are never read) or 'last' (the final weights)"""
+    below 8 --tune-episodes no gain is significant; the held-out seeds are never read) or
+    'last' (the final weights)"""
     candidates: int = 2
     """snapshots taken during training for --select tuning (besides the start; the last is the
     final weights)"""
@@ -1243,7 +1245,16 @@ SELECTION_RULE = ("the start (the reference) unless a snapshot's paired J_λ gai
                   "then the least J_λ among those")
 
 
-def paired_gain(j: Sequence[float] | np.ndarray, reference: Sequence[float] | np.ndarray
+#: The fewest paired tuning episodes from which :func:`paired_gain` gives an interval (so
+#: that ``--select tuning`` can keep a trained snapshot). The percentile bootstrap is too
+#: narrow on few episodes: on pure noise (normal paired differences, 300 draws each) its
+#: upper end fell below 0 for 25 % of 2 episodes, 14 % of 3, 11 % of 4, 9 % of 8 and 3 % of 16
+#: (2.5 % is nominal); below 8, the default ``--tune-episodes``, the start is kept.
+MIN_PAIRED_EPISODES = 8
+
+
+def paired_gain(j: Sequence[float] | np.ndarray, reference: Sequence[float] | np.ndarray, *,
+                minimum: int = MIN_PAIRED_EPISODES
                 ) -> tuple[float, tuple[float, float] | None]:
     """The mean paired difference ``j − reference`` and its 95 % paired bootstrap interval.
 
@@ -1252,16 +1263,24 @@ def paired_gain(j: Sequence[float] | np.ndarray, reference: Sequence[float] | np
     interval is :func:`etc_envs.experiments.stats.bootstrap_ci` of the differences (the
     paired bootstrap: both are resampled with the same episodes).
 
+    Args:
+        j: the policy's ``J_λ`` per episode.
+        reference: the reference's, on the same episodes.
+        minimum: the fewest episodes that give an interval (at least 2; default
+            :data:`MIN_PAIRED_EPISODES`).
+
     Returns:
-        ``(mean, (low, high))``; the interval is ``None`` for fewer than two episodes or a
-        non-finite difference (a diverged episode), and the mean NaN where it is not finite.
+        ``(mean, (low, high))``; the interval is ``None`` for fewer than ``minimum`` episodes
+        or a non-finite difference (a diverged episode), and the mean NaN where it is not
+        finite.
     """
     from etc_envs.experiments.stats import bootstrap_ci
 
     diff = np.asarray(j, dtype=float).ravel() - np.asarray(reference, dtype=float).ravel()
     with np.errstate(all="ignore"):
         mean = float(np.mean(diff)) if diff.size else math.nan
-    return (mean if math.isfinite(mean) else math.nan), bootstrap_ci(diff)
+    interval = bootstrap_ci(diff) if diff.size >= max(2, int(minimum)) else None
+    return (mean if math.isfinite(mean) else math.nan), interval
 
 
 def choose_snapshot(rows: Sequence[Mapping[str, Any]], reference: int = 0
@@ -1321,9 +1340,10 @@ def select_candidate(cfg: Config, price: float, paths: Sequence[Path]
     from (the behaviour-cloned teacher, or the untrained policy with ``--warm-start none``).
     A resumed run whose start snapshot is gone compares with its earliest snapshot. The
     choice is :func:`choose_snapshot`: a snapshot is kept instead of the reference only
-    when the upper end of its interval is below 0; a snapshot that fails (no broadcast on
-    an episode, or comm_error beyond ℓ) is never kept unless all do. The held-out seeds are
-    never read.
+    when the upper end of its interval is below 0 (no interval below
+    :data:`MIN_PAIRED_EPISODES` tuning episodes: the start is kept); a snapshot that fails
+    (no broadcast on an episode, or comm_error beyond ℓ) is never kept unless all do. The
+    held-out seeds are never read.
 
     Returns:
         ``(chosen, table)``: rows sorted by steps with ``path`` (chosen only), ``steps``,

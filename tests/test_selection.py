@@ -84,6 +84,17 @@ def test_a_snapshot_without_an_interval_is_never_a_significant_gain():
         training.choose_snapshot(rows, reference=2)
 
 
+def test_too_few_paired_episodes_give_no_interval_and_keep_the_start():
+    """Below MIN_PAIRED_EPISODES the percentile bootstrap is too narrow (on 2 episodes it
+    calls pure noise a gain a quarter of the time): no interval, the start is kept."""
+    few = training.MIN_PAIRED_EPISODES - 1
+    start = _episodes()[:few]
+    rows = _rows(start, start * 0.9)
+    assert rows[1]["dJ"] < 0 and rows[1]["dJ_high"] is None
+    assert training.choose_snapshot(rows)[0] == 0
+    assert training.paired_gain(start * 0.9, start, minimum=2)[1][1] < 0
+
+
 def test_paired_gain_is_the_bootstrap_of_the_differences():
     from etc_envs.experiments.stats import bootstrap_ci
 
@@ -114,7 +125,7 @@ def test_select_candidate_reports_paired_differences_against_the_start(tmp_path,
     from etc_envs.envs.sb3_vec_env import TriggerVecEnv
     from etc_envs.runs import save_model_atomic
 
-    cfg = training.Config(scenarios=("paper-sim-all",), horizon=1.0, tune_episodes=4,
+    cfg = training.Config(scenarios=("paper-sim-all",), horizon=0.5, tune_episodes=8,
                           base="predictive:0.002,leader=0.002", teams=1, out=str(tmp_path))
     price, paths = 1e-3, []
     tasks = training.task_specs(cfg, price, training.training_scenarios(cfg))
