@@ -7,10 +7,13 @@ import pickle
 
 import numpy as np
 import pytest
-from etc_envs.baselines import PaperETC
+from etc_envs.baselines import PaperETC, Predictive
+from etc_envs.baselines.channel_rules import PredictiveBackoff
+from etc_envs.baselines.triggers import stack_policies
 
 from etc_envs.analysis import ExponentialThreshold
 from etc_envs.checks import UsageError
+from etc_envs.experiments import metrics
 from etc_envs.scenarios import make_scenario
 from etc_envs.sim.channel import Channel, Contention
 from etc_envs.sim.core import Simulator
@@ -261,3 +264,58 @@ def test_bad_channel_values_through_with_links():
     with pytest.raises(UsageError, match="needs a channel capacity"):
         sc.with_links(contention="queue")
     assert sc.with_links(capacity=2.0).params.links.capacity == 2
+
+
+# ------------------------------------------------- a rule that uses the feedback
+
+
+def test_backoff_rule_is_predictive_where_the_channel_loses_nothing():
+    a = small_sim(seed=2, hold="first_order")
+    b = small_sim(seed=2, hold="first_order", capacity=6)   # 6 agents: never binds
+    p, q = Predictive(0.002), PredictiveBackoff(0.002, 3)
+    for ra, rb in zip(run(a, p), run(b, q), strict=True):
+        np.testing.assert_array_equal(ra.sent, rb.sent)
+    assert q.spec == "backoff:0.002,3"
+
+
+def test_backoff_rule_retransmits_once_after_its_own_backoff():
+    sim = small_sim(num_envs=1, hold="first_order", capacity=2)
+    rule = PredictiveBackoff(1e9, 4)          # Δ never reached: only retransmissions
+    sim.step(mask(sim, 1, 2, 3))              # step 0: a collision of agents 1, 2 and 3
+    fired = {}
+    for k in range(1, 8):                     # hold, and ask the rule at every check
+        decided = rule(sim)
+        for j in np.flatnonzero(decided[0]):
+            fired.setdefault(int(j), []).append(k)
+        sim.step(never(sim))
+    # agent j backs off 1 + ((j + 0) mod 4) checks after step 0
+    assert fired == {1: [2], 2: [3], 3: [4]}
+
+
+def test_backoff_rule_recovers_part_of_what_collisions_cost():
+    # measured (4 episodes of 10 s): predictive 6.5 events/agent/s at comm_error 2.75e-3,
+    # with the backoff (W = 11 = n + 1) 7.1 at 1.61e-3; on ideal links it is ~3e-4
+    sc = make_scenario("paper-sim-all").with_horizon(10.0).with_links(capacity=2)
+    plain = metrics.evaluate(sc, Predictive(0.00125), episodes=4, seed=7)
+    backoff = metrics.evaluate(sc, PredictiveBackoff(0.00125, 11), episodes=4, seed=7)
+    assert plain["messages_dropped"] > 0
+    assert backoff["comm_error"] < 0.7 * plain["comm_error"]
+    assert backoff["events_per_agent_per_s"] < 1.2 * plain["events_per_agent_per_s"]
+
+
+def test_backoff_rule_stacks_and_refuses_bad_windows():
+    rules = [PredictiveBackoff(0.001, 2), PredictiveBackoff(0.003, 7, leader=0.002)]
+    stacked = stack_policies(rules, 2)
+    sim = small_sim(num_envs=4, hold="first_order", capacity=2)
+    for _ in range(40):
+        got = stacked(sim)
+        for k, rule in enumerate(rules):
+            np.testing.assert_array_equal(got[2 * k:2 * k + 2], rule(sim)[2 * k:2 * k + 2])
+        sim.step(got)
+    for bad in (0, -2, 1.5, True):
+        with pytest.raises(UsageError, match="window"):
+            PredictiveBackoff(0.001, bad)
+
+
+def never(sim: Simulator) -> np.ndarray:
+    return np.zeros((sim.num_envs, sim.n + 1), dtype=bool)

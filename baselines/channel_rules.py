@@ -1,0 +1,76 @@
+"""Trigger rules for a shared channel (:mod:`etc_envs.sim.channel`): retransmit after a collision.
+
+On a channel of capacity ``C`` (``LinkConfig.capacity``) a broadcast can be lost to a
+collision (``contention="collide"``) or to a lost turn of the queue (``"queue"``). The sender
+has taken ``x̂_i ← x_i`` all the same, so :class:`~etc_envs.baselines.triggers.Predictive`'s
+error ``‖x̂_i + v_i·(t − t_i) − x_i‖`` restarts from 0 and the rule holds, while every receiver
+still extrapolates the broadcast before: the robot is not heard until its error grows to Δ
+again. :class:`PredictiveBackoff` uses the channel's feedback
+(:attr:`~etc_envs.sim.core.Simulator.collided`) to broadcast again, after a backoff that
+spreads the colliding senders over a window of ``W`` checks (slotted ALOHA with a
+deterministic, per-agent backoff: two agents that collided in the same step never retry in
+the same step when ``W ≥ n + 1``).
+
+Not registered in :mod:`etc_envs.baselines.families` (no spec string parses to it yet): build
+it directly. With ``W`` at any value it is :class:`Predictive` exactly on a channel that never
+loses a broadcast (``collided`` stays False).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+from etc_envs.baselines.triggers import Predictive, _col, _leader_spec, _num
+
+from etc_envs.checks import UsageError
+
+if TYPE_CHECKING:
+    from etc_envs.sim.core import Simulator
+
+__all__ = ["PredictiveBackoff"]
+
+
+class PredictiveBackoff(Predictive):
+    """Predictive send-on-delta that retransmits a broadcast the shared channel lost.
+
+    Agent ``i`` broadcasts when :class:`~etc_envs.baselines.triggers.Predictive` does
+    (``‖e_i‖ ≥ Δ`` under the first-order hold), or when its last broadcast, made at step
+    ``k``, was lost to the channel (``sim.collided[:, i]``) and this is step
+    ``k + 1 + ((i + k) mod W)``: it backs off ``1..W`` checks, by its index and the step it
+    collided at (so the order rotates from one collision to the next and no agent is always
+    last). A retransmission that collides again backs off again from its own step. Everything
+    it reads is the robot's own: its error, its broadcast clock (``sim.last_event``) and the
+    channel's feedback on its own broadcast. ``W = 1`` retries at the next check.
+
+    Args:
+        delta: Δ > 0 (scenario units).
+        window: the backoff window ``W`` in checks, an integer ``≥ 1``.
+        leader: the leader's own Δ (``None``: ``delta``).
+    """
+
+    def __init__(self, delta: float, window: int, leader: float | None = None) -> None:
+        super().__init__(delta, leader)
+        whole = isinstance(window, (int, np.integer)) or (
+            isinstance(window, (float, np.floating)) and float(window).is_integer())
+        if isinstance(window, (bool, np.bool_)) or not whole or window < 1:
+            raise UsageError(f"backoff window must be an integer number of checks >= 1, "
+                             f"got {window!r}")
+        self.window = int(window)
+        self.spec = f"backoff:{_num(delta)},{self.window}{_leader_spec(self.leader)}"
+
+    _array_params = ("delta", "leader_delta", "window")
+
+    def __call__(self, sim: Simulator) -> np.ndarray:  # noqa: D102
+        send = super().__call__(sim)
+        collided = getattr(sim, "collided", None)
+        if collided is None or not collided.any():
+            return send
+        dt = sim.dt
+        last = np.rint(sim.last_event / dt)                  # (B, n+1) step of the last try
+        since = np.rint(sim.t[:, None] / dt) - last          # checks since it
+        agents = np.arange(sim.n + 1)[None, :]
+        window = _col(self.window)
+        backoff = 1 + np.mod(agents + last, window)
+        send |= collided & (since == backoff)
+        return send
