@@ -40,8 +40,9 @@ def enabled() -> bool:
 def covers(sim: Any) -> bool:
     """Whether the kernels cover ``sim``'s configuration (checked once, at construction).
 
-    Dense path, single integrators, ideal links with a zero-order hold, no feed-forward and
-    one ``H`` for the batch (no randomized weights). Position noise is checked per step.
+    Dense path, single integrators, ideal links with a zero-order hold (no loss, no delay and
+    no shared channel that binds: ``links.copies`` is False), no feed-forward and one ``H``
+    for the batch (no randomized weights). Position noise is checked per step.
     """
     return (not sim.sparse and not sim.links.copies and not sim.first_order
             and sim._ff is None and getattr(sim.law, "_neg_H", None) is not None
