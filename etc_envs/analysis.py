@@ -1032,6 +1032,7 @@ def _all_reachable(topology: Any) -> bool | None:
     access = getattr(topology, "leader_access", None)
     if weights is None or access is None:
         return None
+    # here: the topology package loads networkx, which the analysis's numbers do not need
     from etc_envs.topology import reachable_from_leader
 
     try:

@@ -73,10 +73,37 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
-from etc_envs.checks import UsageError
-from etc_envs.scenarios import SCENARIO_NAMES, Scenario, make_scenario
+from etc_envs.baselines.limit import MAX_FUTURES
+from etc_envs.baselines.spec import POLICY_SPEC_HELP
+from etc_envs.checks import UsageError, machine_memory
+from etc_envs.experiments.cluster import RAY_HINT, check_reachable, parse_address, start_ray
+from etc_envs.experiments.cost import check_budget, describe, evaluate_cpu_s
+from etc_envs.experiments.limit import LIMIT_FUTURES, LIMIT_HORIZON
+from etc_envs.experiments.metrics import bind, rollout, rollout_bytes, summarize
+from etc_envs.experiments.robustness import (
+    default_policies,
+    missing_bases,
+    robustness_rows,
+    write_robustness,
+)
+from etc_envs.experiments.tuned import SHIPPED_DIR, TunerSettings, table_dirs
+from etc_envs.experiments.tuning import (
+    DEFAULT_PRICES,
+    ENGINEERED_FAMILIES,
+    FAMILIES,
+    TUNE_SEED,
+    write_tuned_table,
+)
+from etc_envs.runs import interruptible, make_staging_dir
+from etc_envs.scenarios import COMMUNICATION_SCENARIOS, SCENARIO_NAMES, Scenario, make_scenario
 from etc_envs.sim.links import Hold
 from etc_envs.topology import Topology
+
+# Imported where they are used, not above: the plots and figures (matplotlib, half a second),
+# the benchmark (its Ray task layer, pareto and tqdm), the train and sweep entry points (tyro,
+# stable-baselines3) load only for the commands that need them, so `--help` and `info` start
+# without them; parse_policy and metrics.evaluate are looked up at each call (tests replace
+# them on their modules).
 
 __all__ = ["main", "build_parser", "CLIError", "info_dict"]
 
@@ -181,8 +208,6 @@ _positive_int = _int_at_least(1)
 
 
 def _futures(text: str) -> int:
-    from etc_envs.baselines.limit import MAX_FUTURES
-
     value = _int_at_least(0, "a whole number of futures")(text)
     if value > MAX_FUTURES:
         raise argparse.ArgumentTypeError(f"expected at most {MAX_FUTURES} futures (each costs "
@@ -211,8 +236,6 @@ def _param(text: str) -> tuple[str, int | float]:
 # ------------------------------------------------------------------ parser
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``python -m etc_envs`` (errors raise :class:`CLIError`)."""
-    from etc_envs.experiments.limit import LIMIT_FUTURES, LIMIT_HORIZON
-
     parser = _Parser(prog=PROG, description="Event-triggered leader-follower environments.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
@@ -242,8 +265,6 @@ def build_parser() -> argparse.ArgumentParser:
                             "as trust=True); only for files from a source you trust")
 
     def run_args(p: argparse.ArgumentParser, default_seed: int = 0) -> None:
-        from etc_envs.baselines.spec import POLICY_SPEC_HELP
-
         p.add_argument("--policy", default="etc", metavar="SPEC",
                        help=f"trigger policy: {POLICY_SPEC_HELP} (default: etc)")
         trust_arg(p)
@@ -300,8 +321,6 @@ def build_parser() -> argparse.ArgumentParser:
 
     p_episode = plot_sub.add_parser("episode", help="an animation of one episode")
     scenario_args(p_episode)
-    from etc_envs.baselines.spec import POLICY_SPEC_HELP
-
     p_episode.add_argument("--policy", default="etc", metavar="SPEC",
                            help=f"trigger policy: {POLICY_SPEC_HELP} (default: etc)")
     p_episode.add_argument("--seed", type=_seed, default=0, metavar="S",
@@ -545,7 +564,7 @@ def _print_table(title: str, rows: dict[str, Any]) -> None:
 
 
 def _policy(spec: str, trust: bool = False) -> Any:
-    from etc_envs.baselines.spec import parse_policy
+    from etc_envs.baselines.spec import parse_policy  # at each call: tests replace it
 
     # trust= only when asked: works with parse_policy before and after it has the keyword
     return parse_policy(spec, trust=True) if trust else parse_policy(spec)
@@ -563,7 +582,6 @@ def _bound(policy: Any, scenario: Any, args: argparse.Namespace) -> tuple[Any, A
                          "with --action threshold)")
     if getattr(policy, "for_scenario", None) is None:   # an analytic rule runs where it is put
         return policy, scenario
-    from etc_envs.experiments.metrics import bind
 
     return bind(policy, scenario, base=base)
 
@@ -595,8 +613,6 @@ def _staged(out: Path, what: str) -> Iterator[Path]:
     removed and ``out`` is as it was (not created, if it did not exist).
     """
     import shutil
-
-    from etc_envs.runs import make_staging_dir
 
     out = Path(out)
     anchor = out.parent
@@ -642,8 +658,8 @@ def _cmd_info(args: argparse.Namespace) -> int:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
+    # the benchmark module only for the commands that run it; evaluate looked up at each call
     from etc_envs.experiments.benchmark import ESTIMATE_NOTICE_S
-    from etc_envs.experiments.cost import check_budget, describe, evaluate_cpu_s
     from etc_envs.experiments.metrics import evaluate
 
     scenario = _with_links(_scenario(args), args)
@@ -669,16 +685,11 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
 def _fits(scenario: Scenario, episodes: int) -> bool:
     """Whether ``episodes`` of ``scenario`` fit in this machine's memory (else evaluate says)."""
-    from etc_envs.checks import machine_memory
-    from etc_envs.experiments.metrics import rollout_bytes
-
     have = machine_memory()
     return have is None or rollout_bytes(scenario, episodes) <= have
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    from etc_envs.experiments.metrics import rollout, summarize
-
     if args.plot:
         _check_figure(args.plot)
     if args.animation:
@@ -739,13 +750,6 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 
 
 def _cmd_robustness(args: argparse.Namespace) -> int:
-    from etc_envs.experiments.robustness import (
-        default_policies,
-        missing_bases,
-        robustness_rows,
-        write_robustness,
-    )
-
     _check_dir(args.out, "the robustness report")
     names = args.scenario or ["paper-sim-all", "paper-sim-partial", "paper-experiment"]
     _check_names(names)
@@ -772,10 +776,7 @@ def _cmd_robustness(args: argparse.Namespace) -> int:
 
 
 def _cmd_benchmark(args: argparse.Namespace) -> int:
-    from etc_envs.experiments.benchmark import run_benchmark
-    from etc_envs.experiments.limit import LIMIT_HORIZON
-    from etc_envs.experiments.tuned import table_dirs
-    from etc_envs.scenarios import COMMUNICATION_SCENARIOS
+    from etc_envs.experiments.benchmark import run_benchmark  # see the note on the imports
 
     out = Path(args.out)
     if out.exists() and not out.is_dir():
@@ -844,8 +845,6 @@ def _params(pairs: Sequence[tuple[str, int | float]]) -> dict[str, int | float]:
 
 def _families(names: Sequence[str] | None) -> list[str]:
     """``--family`` values (default: every family), each checked."""
-    from etc_envs.experiments.tuning import ENGINEERED_FAMILIES, FAMILIES
-
     known = FAMILIES + ENGINEERED_FAMILIES
     for fam in names or ():
         if fam not in known:
@@ -854,9 +853,6 @@ def _families(names: Sequence[str] | None) -> list[str]:
 
 
 def _cmd_tune(args: argparse.Namespace) -> int:
-    from etc_envs.experiments.tuned import SHIPPED_DIR, TunerSettings
-    from etc_envs.experiments.tuning import DEFAULT_PRICES, TUNE_SEED, write_tuned_table
-
     names = args.scenario or list(SCENARIO_NAMES)
     _check_names(names)
     families = _families(args.family)
@@ -883,8 +879,6 @@ def _cmd_tune(args: argparse.Namespace) -> int:
 
 def _check_ray_flags(args: argparse.Namespace) -> None:
     """``benchmark``'s Ray flags: each needs ``--ray``, a valid address form, Ray installed."""
-    from etc_envs.experiments.cluster import RAY_HINT, parse_address
-
     if not args.ray:
         for flag, value in (("--address", args.address), ("--num-cpus", args.num_cpus)):
             if value is not None:
@@ -911,8 +905,6 @@ def _ray_session(args: argparse.Namespace) -> Iterator[None]:
         yield
         return
     import ray
-
-    from etc_envs.experiments.cluster import check_reachable, start_ray
 
     owns = not ray.is_initialized()   # else a caller's own Ray (tests, a notebook), as it is
     try:
@@ -959,8 +951,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         ``train`` and ``sweep`` return what :func:`etc_envs.main_job.main` and
         :func:`etc_envs.sweep.main` return.
     """
-    from etc_envs.runs import interruptible
-
     interruptible()
     args_list = sys.argv[1:] if argv is None else list(argv)
     if args_list and args_list[0] in ("train", "sweep"):

@@ -31,6 +31,7 @@ from etc_envs.runs import (
     unique_run_dir,
     write_json,
 )
+from etc_envs.scenarios import make_scenario
 from etc_envs.training import (
     EVAL_SEED,
     Config,
@@ -206,8 +207,7 @@ def _train_and_report(cfg: Config, runs: list[Config], run_dir: Path,
                       starts: dict[tuple[int, float], ResumePoint | None]) -> int:
     """Train every (seed, λ), evaluate, write the report (the checks have passed)."""
     print(f"run directory: {run_dir}")
-    from etc_envs.experiments.benchmark import run_benchmark
-    from etc_envs.scenarios import make_scenario
+    from etc_envs.experiments.benchmark import run_benchmark  # at each call: tests replace it
 
     t0 = time.time()
     models: dict[tuple[int, float], Path] = {}

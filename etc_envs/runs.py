@@ -23,6 +23,7 @@ from typing import IO, Any, NamedTuple
 
 import numpy as np
 
+from etc_envs.baselines.learned import POLICY_META, read_model_data
 from etc_envs.checks import UsageError
 
 __all__ = ["interruptible", "Terminated", "EXIT_TERMINATED", "check_output_dir", "write_atomic",
@@ -207,8 +208,6 @@ def save_model_atomic(model: Any, path: Path, meta: dict[str, Any] | None = None
     buffer = io.BytesIO()
     model.save(buffer)
     if meta is not None:
-        from etc_envs.baselines.learned import POLICY_META
-
         with zipfile.ZipFile(buffer, "a", compression=zipfile.ZIP_DEFLATED) as archive:
             archive.writestr(POLICY_META, json.dumps(meta, indent=1, sort_keys=True))
     write_atomic(path, buffer.getvalue())
@@ -363,8 +362,6 @@ def read_checkpoint(path: Path) -> ResumePoint:
             weights that are not plain tensors, or a tensor with NaN or infinite values).
     """
     import torch
-
-    from etc_envs.baselines.learned import read_model_data
 
     data = read_model_data(path)
     steps = data.get("num_timesteps")

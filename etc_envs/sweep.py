@@ -40,7 +40,9 @@ from typing import Annotated, Any
 
 import tyro
 
+from etc_envs.baselines.learned import LearnedTrigger
 from etc_envs.checks import UsageError
+from etc_envs.experiments.benchmark import evaluate_policy_row
 from etc_envs.experiments.cluster import (  # the Ray address rules, shared with benchmark
     _EXCLUDES,
     _ROOT,
@@ -49,7 +51,8 @@ from etc_envs.experiments.cluster import (  # the Ray address rules, shared with
     check_reachable,
     parse_address,
 )
-from etc_envs.runs import check_output_dir, write_json
+from etc_envs.runs import check_output_dir, interruptible, write_json
+from etc_envs.scenarios import make_scenario
 from etc_envs.training import (
     EVAL_SEED,
     MAX_SEED,
@@ -200,9 +203,6 @@ def run_trial(config: dict[str, Any]) -> dict[str, Any]:
     t0 = time.time()
     import numpy as np
 
-    from etc_envs.experiments.benchmark import evaluate_policy_row
-    from etc_envs.scenarios import make_scenario
-
     lam, seed, scenario = float(config["lam"]), int(config["seed"]), str(config["scenario"])
     cfg = trial_config(Config(**config["base"]), lam, seed, scenario, config["trials_dir"])
     remember_teachers(config.get("teachers") or {})
@@ -213,8 +213,6 @@ def run_trial(config: dict[str, Any]) -> dict[str, Any]:
     train_s = time.time() - t0
     label = trial_label(lam, seed, scenario, bool(config["multi_scenario"]))
     points = []
-    from etc_envs.baselines.learned import LearnedTrigger
-
     policy = LearnedTrigger(model)
     for name in cfg.eval_scenarios:
         sc = make_scenario(name, horizon=config["eval_horizon"])
@@ -238,8 +236,6 @@ def _teachers(cfg: SweepConfig) -> dict[str, str]:
     The teachers of ``--warm-start best`` (binary), or the base rules of a threshold action
     on every training and evaluation scenario.
     """
-    from etc_envs.scenarios import make_scenario
-
     if cfg.base.action == "threshold":
         for scenario in dict.fromkeys((*cfg.base.scenarios, *cfg.base.eval_scenarios)):
             sc = make_scenario(scenario, horizon=cfg.base.horizon)
@@ -361,8 +357,6 @@ def main(argv: list[str] | None = None, prog: str = "sweep.py") -> int:
         0 on success, 1 when a trial failed (the report holds the others), 2 on a bad
         input or without Ray, 130 after Ctrl-C.
     """
-    from etc_envs.runs import interruptible
-
     interruptible()
     try:
         return _main(argv, prog)
@@ -457,8 +451,7 @@ def _main(argv: list[str] | None, prog: str) -> int:
     import torch
 
     torch.set_num_threads(1)
-    from etc_envs.experiments.benchmark import run_benchmark
-    from etc_envs.scenarios import make_scenario
+    from etc_envs.experiments.benchmark import run_benchmark  # at each call: tests replace it
 
     ok = [t for t in trials if t["status"] == "ok"]
     where = f"the Ray cluster at {cfg.address}" if cfg.address else "a local Ray instance"

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from gymnasium import spaces
@@ -11,10 +11,12 @@ from gymnasium import spaces
 from etc_envs.actions import Action
 from etc_envs.checks import UsageError
 from etc_envs.observation import OBS_CLIP, OBS_DIM, observe
-from etc_envs.render import Renderer
 from etc_envs.scenarios import Scenario
 from etc_envs.sim.core import MESSAGE_KEYS, Simulator, StepResult
 from etc_envs.task import TaskSpec, core_seed, spec_from
+
+if TYPE_CHECKING:
+    from etc_envs.render import Renderer
 
 RENDER_MODES = ["human", "rgb_array"]
 RENDER_FPS = 30
@@ -172,6 +174,9 @@ class CoreAdapter:
         if self.render_mode is None:
             return None
         if self._renderer is None:
+            # here: matplotlib loads only for an env that renders (every adapter's render)
+            from etc_envs.render import Renderer
+
             self._renderer = Renderer(fps=RENDER_FPS)
         frame = self._renderer.render(self.sim, flash=self._last_sent)
         if self.render_mode == "human":

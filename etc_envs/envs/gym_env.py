@@ -403,7 +403,7 @@ class LeaderFollowerVectorEnv(CoreAdapter, gymnasium.vector.VectorEnv):
             super().render()
             return None
         if self._renderer is None:
-            from etc_envs.render import Renderer
+            from etc_envs.render import Renderer  # matplotlib: only when rendering
 
             self._renderer = Renderer(fps=RENDER_FPS)
         return tuple(self._renderer.render(self.sim, i, flash=self._last_sent)

@@ -302,7 +302,7 @@ class TriggerVecEnv(VecEnv):
 
     def _team_frame(self, k: int, team: int) -> np.ndarray:
         if self._renderer is None:
-            from etc_envs.render import Renderer
+            from etc_envs.render import Renderer  # matplotlib: only when rendering
 
             self._renderer = Renderer()
         return self._renderer.render(self.sims[k], team)

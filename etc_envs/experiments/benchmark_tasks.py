@@ -41,6 +41,7 @@ from typing import Any
 
 import numpy as np
 
+from etc_envs.baselines.spec import parse_policy
 from etc_envs.experiments.cluster import start_ray
 from etc_envs.experiments.limit import LIMIT_MAX_AGENTS, limit_rows
 from etc_envs.experiments.metrics import evaluate, evaluate_each
@@ -62,8 +63,6 @@ def evaluate_policy_row(scenario: Scenario, policy: Any, *, label: str, episodes
     ``threshold_respected`` and ``forced_events`` (the safety cap's broadcasts).
     """
     if isinstance(policy, str):
-        from etc_envs.baselines.spec import parse_policy
-
         policy = parse_policy(policy)
     res = evaluate(scenario, policy, episodes=episodes, seed=seed, price=price or 0.0,
                    safety_threshold=safety_threshold, progress=progress)
@@ -126,8 +125,6 @@ def policy_points(scenario: Scenario, policies: Mapping[str, Any],
     a base rule for ``scenario`` in its zip gets the scenario's tuned rule of its base family
     at its λ (:func:`_base_fallback`).
     """
-    from etc_envs.baselines.spec import parse_policy
-
     labels, bound = list(policies), []
     for label in labels:
         policy = policies[label]

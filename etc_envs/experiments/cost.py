@@ -23,7 +23,9 @@ from collections.abc import Sequence
 from typing import Any
 
 from etc_envs.checks import UsageError
-from etc_envs.experiments.tuned import TunerSettings, shipped_table
+from etc_envs.experiments.limit import LIMIT_MAX_AGENTS
+from etc_envs.experiments.tuned import TunerSettings, find_table, shipped_table
+from etc_envs.experiments.tuning import FAMILIES
 from etc_envs.scenarios import Scenario, make_scenario
 
 __all__ = ["STEP_S", "AGENT_STEP_S", "EPISODE_SETUP_S", "ROLLOUT_STEP_S", "evaluate_cpu_s",
@@ -101,10 +103,6 @@ def benchmark_cpu_s(scenarios: Sequence[Scenario], families: Sequence[str], *,
     teams of at most :data:`etc_envs.experiments.limit.LIMIT_MAX_AGENTS` agents, with a causal
     point beside each clairvoyant one where the scenario draws after its reset.
     """
-    from etc_envs.experiments.limit import LIMIT_MAX_AGENTS
-    from etc_envs.experiments.tuned import find_table
-    from etc_envs.experiments.tuning import FAMILIES
-
     fams = [f for f in dict.fromkeys(families) if f != "always"]
     tuning = limit_s = held = 0.0
     for sc in scenarios:

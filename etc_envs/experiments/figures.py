@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from etc_envs.baselines import PaperETC
 from etc_envs.checks import UsageError
 from etc_envs.experiments.metrics import Rollout, rollout, valid_bound_curves
 from etc_envs.experiments.plots import (
@@ -31,6 +32,7 @@ from etc_envs.experiments.plots import (
     plot_trajectories,
     save_figure,
 )
+from etc_envs.render import Renderer
 from etc_envs.scenarios import Scenario, make_scenario
 from etc_envs.sim.core import Simulator, StepResult
 
@@ -143,8 +145,6 @@ def paper_figures(out_dir: str | os.PathLike[str], seed: int = 0,
     Raises:
         ValueError: bad ``seed`` or ``horizon_scale``, or ``out_dir`` cannot take figures.
     """
-    from etc_envs.baselines import PaperETC
-
     if isinstance(seed, bool) or int(seed) != seed or seed < 0:
         raise UsageError(f"seed must be a non-negative integer, got {seed!r}")
     scale = float(horizon_scale)
@@ -240,8 +240,6 @@ class FrameRecorder:
 
     def __init__(self, num_steps: int, fps: int = 20, max_frames: int = 200, *,
                  width: int = 400, height: int = 400) -> None:
-        from etc_envs.render import Renderer
-
         if int(fps) < 1 or int(max_frames) < 1:
             raise UsageError(f"fps and max_frames must be >= 1, got {fps} and {max_frames}")
         self.fps = int(fps)

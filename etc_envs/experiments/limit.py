@@ -27,6 +27,9 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
+from etc_envs.baselines.limit import Lookahead
+from etc_envs.baselines.spec import parse_policy
+from etc_envs.experiments.pareto import compare_policy
 from etc_envs.experiments.tuning import BEST_FAMILIES, EVAL_SEED, evaluate_specs, point_row
 from etc_envs.scenarios import Scenario
 
@@ -95,10 +98,6 @@ def limit_rows(scenario: Scenario, family_rows: Sequence[dict[str, Any]], *,
         the same for the base rule itself (``base_events_ratio``: 1 when the base is on the
         best front, more when another family's point dominates it on these episodes).
     """
-    from etc_envs.baselines.limit import Lookahead
-    from etc_envs.baselines.spec import parse_policy
-    from etc_envs.experiments.pareto import compare_policy
-
     t0 = time.time()
     short = scenario.with_horizon(min(float(horizon), scenario.horizon))
     ell = scenario.length_scale

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from etc_envs.analysis import ExponentialThreshold
+from etc_envs.baselines.triggers import stack_policies
 from etc_envs.checks import UsageError, check_memory, integer
 from etc_envs.experiments.stats import bootstrap_ci
 from etc_envs.reward import Reward
@@ -464,8 +465,6 @@ def evaluate_each(scenario: Scenario, policies: Sequence[Policy], *, episodes: i
         if key[0] == "single":
             policy, repeats = pols[0], 1
         else:
-            from etc_envs.baselines.triggers import stack_policies
-
             policy, repeats = stack_policies(pols, episodes), len(pols)
         sim = sc.make_simulator(num_envs=repeats * episodes, seed=seeds,
                                 safety_threshold=safety_threshold, twin=True, repeats=repeats)
@@ -592,8 +591,6 @@ def evaluate_many(scenario: Scenario, policies: list, *, episodes: int, seed: in
     Returns:
         One :func:`rollout_stats` dict per policy, in the order given.
     """
-    from etc_envs.baselines.triggers import stack_policies
-
     episodes = int(episodes)
     largest = max(episodes, min(max_batch, len(policies) * episodes))   # envs in one batch
     check_memory(scenario.batch_bytes(largest, twin=True),

@@ -42,7 +42,13 @@ import numpy as np
 
 from etc_envs.checks import UsageError
 from etc_envs.experiments.metrics import pareto_mask
-from etc_envs.experiments.stats import paired_resamples, percentile_interval
+from etc_envs.experiments.stats import (
+    N_RESAMPLES,
+    iqm,
+    paired_resamples,
+    percentile_interval,
+    stratified_iqm_ci,
+)
 from etc_envs.experiments.tuning import BEST_FAMILIES, point_row
 from etc_envs.scenarios import Scenario
 
@@ -385,8 +391,6 @@ def seed_table(points: Sequence[dict[str, Any]], scenarios: dict[str, Scenario],
     not a number (beyond a family's sweep) makes the group's ratio not a number, with the
     reason in ``where``. ``tables``: the report's shared comparisons (built here if ``None``).
     """
-    from etc_envs.experiments.stats import N_RESAMPLES, iqm, stratified_iqm_ci
-
     tables = tables or _PolicyTables(points, scenarios, seed)
 
     groups: dict[tuple[str, float, str], list[dict[str, Any]]] = {}
@@ -596,6 +600,7 @@ def _plot_fronts(points: Sequence[dict[str, Any]], scenarios: dict[str, Scenario
     With ``x = "limit"`` it draws each scenario's limit points over the families' fronts
     re-evaluated on the limit's own episodes.
     """
+    # here: matplotlib (half a second) loads only when a figure is drawn
     from matplotlib.figure import Figure
 
     from etc_envs.experiments.plots import plot_pareto, save_figure

@@ -15,6 +15,7 @@ from collections.abc import Collection, Sequence
 from pathlib import Path
 from typing import Any
 
+from etc_envs.baselines.learned import PRETRAINED, pretrained_config
 from etc_envs.baselines.spec import parse_policy
 from etc_envs.experiments.metrics import evaluate
 from etc_envs.scenarios import make_scenario
@@ -31,8 +32,6 @@ def default_policies(periodic: float = 0.05) -> dict[str, tuple[str, float | Non
     The periodic period defaults to 50 ms: longer periods make the sampled loop unstable on
     the paper's simulation graphs even without faults (README, "Reproducing the paper").
     """
-    from etc_envs.baselines.learned import PRETRAINED, pretrained_config
-
     policies: dict[str, tuple[str, float | None]] = {
         "etc": ("etc", None), f"periodic:{periodic:g}": (f"periodic:{periodic:g}", None)}
     if PRETRAINED.is_file():
@@ -124,6 +123,7 @@ def write_robustness(rows: Sequence[dict[str, Any]], out_dir: str | Path,
     ``skipped`` (scenario, label) pairs are named under their scenario's table as left out
     for want of a base rule.
     """
+    # here: matplotlib (half a second) loads only when a figure is drawn
     from matplotlib.figure import Figure
 
     from etc_envs.experiments.plots import save_figure
