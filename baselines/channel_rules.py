@@ -11,9 +11,15 @@ spreads the colliding senders over a window of ``W`` checks (slotted ALOHA with 
 deterministic, per-agent backoff: two agents that collided in the same step never retry in
 the same step when ``W ≥ n + 1``).
 
-Not registered in :mod:`etc_envs.baselines.families` (no spec string parses to it yet): build
-it directly. With ``W`` at any value it is :class:`Predictive` exactly on a channel that never
-loses a broadcast (``collided`` stays False).
+:class:`SlottedPredictive` avoids collisions instead (time-division access, TDMA): agent
+``j`` may broadcast only at the checks ``k`` with ``(k − j) mod P = 0``, and does when
+:class:`Predictive` would; with ``P ≥ ⌈(n+1)/C⌉`` no more than ``C`` agents share a slot, so
+the channel never binds.
+
+Neither is registered in :mod:`etc_envs.baselines.families` (no spec string parses to them
+yet): build them directly. With ``W`` at any value :class:`PredictiveBackoff` is
+:class:`Predictive` exactly on a channel that never loses a broadcast (``collided`` stays
+False); :class:`SlottedPredictive` with ``P = 1`` is :class:`Predictive` everywhere.
 """
 
 from __future__ import annotations
@@ -28,7 +34,7 @@ from etc_envs.checks import UsageError
 if TYPE_CHECKING:
     from etc_envs.sim.core import Simulator
 
-__all__ = ["PredictiveBackoff"]
+__all__ = ["PredictiveBackoff", "SlottedPredictive"]
 
 
 class PredictiveBackoff(Predictive):
@@ -74,3 +80,38 @@ class PredictiveBackoff(Predictive):
         backoff = 1 + np.mod(agents + last, window)
         send |= collided & (since == backoff)
         return send
+
+
+class SlottedPredictive(Predictive):
+    """Predictive send-on-delta in the agent's own time slot (TDMA on the shared channel).
+
+    Agent ``j`` broadcasts at check ``k`` when ``(k − j) mod P = 0`` and ``‖e_j‖ ≥ Δ``
+    (:class:`~etc_envs.baselines.triggers.Predictive`'s error, first-order hold); between its
+    slots it holds, however large its error. The slots need only the team's common clock
+    (the step count). At most ``⌈(n+1)/P⌉`` agents share a slot, so on a channel of capacity
+    ``C`` with ``P ≥ ⌈(n+1)/C⌉`` no broadcast is lost to it. Each agent broadcasts at most
+    ``1/(P·dt)`` times per second.
+
+    Args:
+        delta: Δ > 0 (scenario units).
+        period: the slot period ``P`` in checks, an integer ``≥ 1`` (1: :class:`Predictive`).
+        leader: the leader's own Δ (``None``: ``delta``).
+    """
+
+    def __init__(self, delta: float, period: int, leader: float | None = None) -> None:
+        super().__init__(delta, leader)
+        whole = isinstance(period, (int, np.integer)) or (
+            isinstance(period, (float, np.floating)) and float(period).is_integer())
+        if isinstance(period, (bool, np.bool_)) or not whole or period < 1:
+            raise UsageError(f"slot period must be an integer number of checks >= 1, "
+                             f"got {period!r}")
+        self.period = int(period)
+        self.spec = f"slotted:{_num(delta)},{self.period}{_leader_spec(self.leader)}"
+
+    _array_params = ("delta", "leader_delta", "period")
+
+    def __call__(self, sim: Simulator) -> np.ndarray:  # noqa: D102
+        send = super().__call__(sim)
+        agents = np.arange(sim.n + 1)[None, :]
+        mine = np.mod(sim.steps[:, None] - agents, _col(self.period)) == 0
+        return send & mine

@@ -8,7 +8,7 @@ import pickle
 import numpy as np
 import pytest
 from etc_envs.baselines import PaperETC, Predictive
-from etc_envs.baselines.channel_rules import PredictiveBackoff
+from etc_envs.baselines.channel_rules import PredictiveBackoff, SlottedPredictive
 from etc_envs.baselines.triggers import stack_policies
 
 from etc_envs.analysis import ExponentialThreshold
@@ -315,6 +315,42 @@ def test_backoff_rule_stacks_and_refuses_bad_windows():
     for bad in (0, -2, 1.5, True):
         with pytest.raises(UsageError, match="window"):
             PredictiveBackoff(0.001, bad)
+
+
+def test_slotted_rule_with_one_slot_is_predictive():
+    a, b = small_sim(seed=2, hold="first_order"), small_sim(seed=2, hold="first_order")
+    for ra, rb in zip(run(a, Predictive(0.002)), run(b, SlottedPredictive(0.002, 1)),
+                      strict=True):
+        np.testing.assert_array_equal(ra.sent, rb.sent)
+
+
+@pytest.mark.parametrize("capacity, period", [(1, 6), (2, 3), (3, 2)])
+def test_slotted_rule_never_loses_a_broadcast_to_the_channel(capacity, period):
+    # 6 agents: a period of ceil(6 / C) slots holds at most C agents per check
+    sim = small_sim(hold="first_order", capacity=capacity)
+    rule = SlottedPredictive(1e-6, period)
+    results = run(sim, rule)
+    assert sum(r.sent.sum() for r in results) > 0
+    assert max(r.sent.sum(axis=1).max() for r in results) <= capacity
+    assert sim.links.channel.collisions.sum() == 0 and sim.messages_dropped.sum() == 0
+    sent = np.array([r.sent for r in results])          # (steps, B, n+1)
+    steps = np.arange(len(results))[:, None]
+    for j in range(sim.n + 1):   # agent j only in its own slots
+        assert not sent[:, :, j][(steps[:, 0] - j) % period != 0].any()
+
+
+def test_slotted_rule_refuses_bad_periods_and_stacks():
+    for bad in (0, 2.5, False):
+        with pytest.raises(UsageError, match="period"):
+            SlottedPredictive(0.001, bad)
+    rules = [SlottedPredictive(0.001, 2), SlottedPredictive(0.0005, 3)]
+    stacked = stack_policies(rules, 1)
+    sim = small_sim(num_envs=2, hold="first_order", capacity=2)
+    for _ in range(30):
+        got = stacked(sim)
+        for k, rule in enumerate(rules):
+            np.testing.assert_array_equal(got[k], rule(sim)[k])
+        sim.step(got)
 
 
 def never(sim: Simulator) -> np.ndarray:
