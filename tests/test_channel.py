@@ -355,3 +355,24 @@ def test_slotted_rule_refuses_bad_periods_and_stacks():
 
 def never(sim: Simulator) -> np.ndarray:
     return np.zeros((sim.num_envs, sim.n + 1), dtype=bool)
+
+
+def test_causal_room_takes_the_channel_options():
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "causal_room.py"
+    spec = importlib.util.spec_from_file_location("causal_room_channel_test", path)
+    room = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = room
+    spec.loader.exec_module(room)
+    sc = room.task_scenario("paper-sim-all:capacity=2,contention=queue")
+    assert (sc.params.links.capacity, sc.params.links.contention) == (2, "queue")
+    assert sc.name == "paper-sim-all+capacity-2+contention-queue"
+    assert room.task_scenario("paper-sim-all:capacity=1").params.links.contention == "collide"
+    with pytest.raises(UsageError, match="contention"):
+        room.task_scenario("paper-sim-all:capacity=2,contention=drop")
+    with pytest.raises(ValueError):
+        room.task_scenario("paper-sim-all:capacity=two")
+    assert room._num(None) != room._num(None)   # a missing value prints as nan
