@@ -376,3 +376,25 @@ def test_causal_room_takes_the_channel_options():
     with pytest.raises(ValueError):
         room.task_scenario("paper-sim-all:capacity=two")
     assert room._num(None) != room._num(None)   # a missing value prints as nan
+
+
+def test_the_lookahead_leaves_the_channel_state_as_it_found_it():
+    from etc_envs.baselines.limit import Lookahead
+
+    topo = random_digraph(5, seed=4, alpha=1.7, edge_prob=0.4)
+    thr = ExponentialThreshold(c0=0.02, c1=0.05, rate=0.8)
+    params = SimParams(dt=0.01, horizon=1.0, twin=True,
+                       links=LinkConfig(capacity=2, hold="first_order"))
+    sims = [Simulator(topo, Circle(radius=1.0, angular_speed=0.5), thr, params, num_envs=2,
+                      seed=9) for _ in range(2)]
+    for sim in sims:
+        sim.step(mask(sim, 1, 2, 3))
+    look = Lookahead(0.05, PredictiveBackoff(0.001, 6))
+    decided = look(sims[0])             # rolls out futures on snapshots and restores
+    assert look.rollouts > 0
+    np.testing.assert_array_equal(sims[0].collided, sims[1].collided)
+    assert sims[0].collided.any()
+    for sim in sims:
+        sim.step(decided)
+    np.testing.assert_array_equal(sims[0].collided, sims[1].collided)
+    np.testing.assert_array_equal(sims[0].x, sims[1].x)
