@@ -77,32 +77,19 @@ from etc_envs.baselines.limit import MAX_FUTURES
 from etc_envs.baselines.spec import POLICY_SPEC_HELP
 from etc_envs.checks import UsageError, machine_memory
 from etc_envs.experiments.cluster import RAY_HINT, check_reachable, parse_address, start_ray
-from etc_envs.experiments.cost import check_budget, describe, evaluate_cpu_s
-from etc_envs.experiments.limit import LIMIT_FUTURES, LIMIT_HORIZON
-from etc_envs.experiments.metrics import bind, rollout, rollout_bytes, summarize
-from etc_envs.experiments.robustness import (
-    default_policies,
-    missing_bases,
-    robustness_rows,
-    write_robustness,
-)
 from etc_envs.experiments.tuned import SHIPPED_DIR, TunerSettings, table_dirs
-from etc_envs.experiments.tuning import (
-    DEFAULT_PRICES,
-    ENGINEERED_FAMILIES,
-    FAMILIES,
-    TUNE_SEED,
-    write_tuned_table,
-)
 from etc_envs.runs import interruptible, make_staging_dir
 from etc_envs.scenarios import COMMUNICATION_SCENARIOS, SCENARIO_NAMES, Scenario, make_scenario
 from etc_envs.sim.links import Hold
 from etc_envs.topology import Topology
 
-# Imported where they are used, not above: the plots and figures (matplotlib, half a second),
-# the benchmark (its Ray task layer, pareto and tqdm), the train and sweep entry points (tyro,
-# stable-baselines3) load only for the commands that need them, so `--help` and `info` start
-# without them; parse_policy and metrics.evaluate are looked up at each call (tests replace
+# Imported where they are used, not above: the experiments' numbers (limit, metrics, cost,
+# tuning, robustness: scipy.stats, a third of a second) load when the parser is built or the
+# command runs, so `etc-envs train` and `sweep` reach their entry points, which load them
+# themselves, before that (tests/test_hostile_training.py times a Ctrl-C in that import); the
+# plots and figures (matplotlib, half a second), the benchmark (its Ray task layer, pareto and
+# tqdm), the train and sweep entry points (tyro, stable-baselines3) load only for the commands
+# that need them; parse_policy and metrics.evaluate are looked up at each call (tests replace
 # them on their modules).
 
 __all__ = ["main", "build_parser", "CLIError", "info_dict"]
@@ -236,6 +223,8 @@ def _param(text: str) -> tuple[str, int | float]:
 # ------------------------------------------------------------------ parser
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``python -m etc_envs`` (errors raise :class:`CLIError`)."""
+    from etc_envs.experiments.limit import LIMIT_FUTURES, LIMIT_HORIZON  # see the imports' note
+
     parser = _Parser(prog=PROG, description="Event-triggered leader-follower environments.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
@@ -582,6 +571,7 @@ def _bound(policy: Any, scenario: Any, args: argparse.Namespace) -> tuple[Any, A
                          "with --action threshold)")
     if getattr(policy, "for_scenario", None) is None:   # an analytic rule runs where it is put
         return policy, scenario
+    from etc_envs.experiments.metrics import bind
 
     return bind(policy, scenario, base=base)
 
@@ -660,6 +650,7 @@ def _cmd_info(args: argparse.Namespace) -> int:
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     # the benchmark module only for the commands that run it; evaluate looked up at each call
     from etc_envs.experiments.benchmark import ESTIMATE_NOTICE_S
+    from etc_envs.experiments.cost import check_budget, describe, evaluate_cpu_s
     from etc_envs.experiments.metrics import evaluate
 
     scenario = _with_links(_scenario(args), args)
@@ -685,11 +676,15 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
 def _fits(scenario: Scenario, episodes: int) -> bool:
     """Whether ``episodes`` of ``scenario`` fit in this machine's memory (else evaluate says)."""
+    from etc_envs.experiments.metrics import rollout_bytes
+
     have = machine_memory()
     return have is None or rollout_bytes(scenario, episodes) <= have
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
+    from etc_envs.experiments.metrics import rollout, summarize
+
     if args.plot:
         _check_figure(args.plot)
     if args.animation:
@@ -750,6 +745,13 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 
 
 def _cmd_robustness(args: argparse.Namespace) -> int:
+    from etc_envs.experiments.robustness import (
+        default_policies,
+        missing_bases,
+        robustness_rows,
+        write_robustness,
+    )
+
     _check_dir(args.out, "the robustness report")
     names = args.scenario or ["paper-sim-all", "paper-sim-partial", "paper-experiment"]
     _check_names(names)
@@ -777,6 +779,7 @@ def _cmd_robustness(args: argparse.Namespace) -> int:
 
 def _cmd_benchmark(args: argparse.Namespace) -> int:
     from etc_envs.experiments.benchmark import run_benchmark  # see the note on the imports
+    from etc_envs.experiments.limit import LIMIT_HORIZON
 
     out = Path(args.out)
     if out.exists() and not out.is_dir():
@@ -845,6 +848,8 @@ def _params(pairs: Sequence[tuple[str, int | float]]) -> dict[str, int | float]:
 
 def _families(names: Sequence[str] | None) -> list[str]:
     """``--family`` values (default: every family), each checked."""
+    from etc_envs.experiments.tuning import ENGINEERED_FAMILIES, FAMILIES
+
     known = FAMILIES + ENGINEERED_FAMILIES
     for fam in names or ():
         if fam not in known:
@@ -853,6 +858,8 @@ def _families(names: Sequence[str] | None) -> list[str]:
 
 
 def _cmd_tune(args: argparse.Namespace) -> int:
+    from etc_envs.experiments.tuning import DEFAULT_PRICES, TUNE_SEED, write_tuned_table
+
     names = args.scenario or list(SCENARIO_NAMES)
     _check_names(names)
     families = _families(args.family)
