@@ -122,3 +122,25 @@ def test_envs_package_registers_even_without_the_hook():
             "import etc_envs.envs\n"
             + GYM_MAKE.format(id="etc_envs/LeaderFollower-v0"))
     assert _python(code) == "ok"
+
+
+def test_envs_load_matplotlib_only_to_render():
+    # every adapter's frame is drawn by etc_envs.render (matplotlib, a sixth of a second to
+    # import): an env that never renders, a training worker's, does not load it
+    code = ("import sys\nimport gymnasium as gym\nimport etc_envs.envs\n"
+            "e = gym.make('etc_envs/LeaderFollower-v0', scenario='paper-sim-all', horizon=0.05,\n"
+            "             render_mode='rgb_array')\n"
+            "e.reset(seed=0)\n"
+            "assert 'matplotlib' not in sys.modules and 'etc_envs.render' not in sys.modules\n"
+            "assert e.render().shape == (400, 400, 3)\n"
+            "assert 'etc_envs.render' in sys.modules\n"
+            "print('ok')\n")
+    assert _python(code) == "ok"
+
+
+def test_cli_help_loads_no_rl_or_plotting_library():
+    code = ("import sys\nfrom etc_envs.cli import main\n"
+            "try:\n    main(['--help'])\nexcept SystemExit as exc:\n    assert exc.code == 0\n"
+            "print(sorted(m for m in ('gymnasium', 'pettingzoo', 'torch', 'stable_baselines3',\n"
+            "                         'matplotlib', 'ray', 'tyro') if m in sys.modules))\n")
+    assert _python(code).splitlines()[-1] == "[]"
