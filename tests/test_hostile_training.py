@@ -329,7 +329,7 @@ def _interrupt_after_import(tmp_path, argv, module, delay):
 
 @pytest.mark.parametrize("delay", [0.1, 0.3])
 def test_ctrl_c_while_etc_envs_train_imports_the_main_job_is_one_line(tmp_path, delay):
-    # etc_envs.cli.main imports etc_envs.main_job (torch, SB3: a second) before its own
+    # etc_envs.cli.main imports etc_envs.main_job (tyro and the training module) before its own
     # Ctrl-C handling: a Ctrl-C there was a KeyboardInterrupt traceback
     rc, err = _interrupt_after_import(tmp_path, ["-m", "etc_envs", "train", "--smoke"],
                                       "etc_envs.cli", delay)
@@ -337,12 +337,12 @@ def test_ctrl_c_while_etc_envs_train_imports_the_main_job_is_one_line(tmp_path, 
     assert err.strip().splitlines() == ["etc-envs: interrupted"], err
 
 
-@pytest.mark.parametrize("module", ["numpy", "gymnasium", "etc_envs.topology"])
+@pytest.mark.parametrize("module", ["numpy", "etc_envs.scenarios", "etc_envs.topology"])
 def test_ctrl_c_while_etc_envs_evaluate_starts_is_one_line(tmp_path, module):
-    """python -m etc_envs imports etc_envs/__init__.py (numpy, gymnasium, the scenarios: half
-    a second) before __main__.py runs; the hook there turns a Ctrl-C into one line. The
-    signal lands right after ``module`` loaded, inside that import, however loaded the
-    machine is."""
+    """python -m etc_envs imports etc_envs/__init__.py, then the CLI (numpy, the scenarios,
+    the topology: half a second) before its own Ctrl-C handling runs; the hook there turns
+    a Ctrl-C into one line. The signal lands right after ``module`` loaded, inside that
+    import, however loaded the machine is."""
     rc, err = _interrupt_after_import(tmp_path, ["-m", "etc_envs", "evaluate", "--scenario",
                                                  "paper-sim-all", "--policy", "paper",
                                                  "--episodes", "1", "--seed", "0"], module, 0.0)
