@@ -11,6 +11,7 @@ name                   robots    α      T (s)   what
 ``stop-and-go``        10        2.5    30      paper-sim-all graph, stop-and-go leader
 ``noisy-team``         10        2.5    30      paper-sim-all + Wiener motion disturbances
 ``large-dag``          100       2.0    20      seeded sparse random rooted DAG, deep
+``noisy-sensing``      10        2.5    30      paper-sim-all + 1 mm position noise
 =====================  ========  =====  ======  ====================================
 
 **Scenarios where communication matters.** On the paper's own scenarios about 98 % of
@@ -33,6 +34,14 @@ deviation from ideal communication (``comm_error``, see
   in-degree about 2, 5 % hear the leader), random smooth reference at up to 0.4 m/s,
   dt = 10 ms. The graph is built sparse (no (n, n) matrix; a second at n = 10,000) and its
   analysis runs on the sparse ``H`` above :data:`etc_envs.analysis.DENSE_MAX` robots.
+
+**Scenarios with room for a causal trigger.** ``noisy-sensing``: paper-sim-all where every
+follower measures its own position with Gaussian noise of σ = 1 mm per axis (a camera or
+UWB fix; ``SimParams.position_noise``). Send-on-delta then fires on noise: the measured error
+crosses a small threshold on a noise spike, not on motion. A filtered rule (``filtered``,
+:class:`~etc_envs.baselines.triggers.FilteredPredictive`) takes part of that room; the
+causal limit, which rolls out on sampled futures only, still needs about half the best rule's
+events at λ = 1e-4 (README, "Room a causal trigger can take").
 
 The paper's trigger is ``g(t) = c0 + c1·exp(μ(A)·t)``. The scenarios compute ``μ`` from the
 graph (``μ₂`` when negative, else the diagonal certificate's μ), so ``g`` decays at the rate
@@ -549,6 +558,16 @@ def _noisy_team(sigma: float = NOISY_TEAM_SIGMA) -> Scenario:
                                f"σ_w={sigma:g} m/√s")
 
 
+#: σ of the ``noisy-sensing`` scenario's position measurements (m per axis).
+NOISY_SENSING_SIGMA = 0.001
+
+
+def _noisy_sensing(sigma: float = NOISY_SENSING_SIGMA) -> Scenario:
+    return replace(_paper_sim("all").with_params(position_noise=sigma), name="noisy-sensing",
+                   description=f"paper-sim-all with position measurement noise, "
+                               f"σ={sigma:g} m")
+
+
 def _large_dag(n: int = 100, topology_seed: int = 0, alpha: float = 2.0,
                max_speed: float = 0.4, edge_prob: float | None = None,
                leader_prob: float = 0.05) -> Scenario:
@@ -576,10 +595,14 @@ _FACTORIES: dict[str, Callable[..., Scenario]] = {
     "stop-and-go": _stop_and_go,
     "noisy-team": _noisy_team,
     "large-dag": _large_dag,
+    "noisy-sensing": _noisy_sensing,
 }
 #: The scenarios built so that communication, not the control law's lag, dominates.
 COMMUNICATION_SCENARIOS: tuple[str, ...] = ("paper-sim-all-ff", "stop-and-go", "noisy-team",
                                             "large-dag")
+#: The scenarios where the causal limit leaves room below the best tuned rule (README, "Room
+#: a causal trigger can take"); their shipped tables include the engineered families.
+ROOM_SCENARIOS: tuple[str, ...] = ("noisy-sensing",)
 #: Names accepted by :func:`make_scenario`.
 SCENARIO_NAMES: tuple[str, ...] = tuple(_FACTORIES)
 
@@ -597,7 +620,8 @@ def make_scenario(name: str, topology: Topology | None = None, horizon: float | 
             "loss": (0.0, 0.3), "noise": (0.0, 0.01)}`` (drawn at each reset, seeded).
         **kwargs: scenario parameters (``random-dag`` and ``large-dag``: ``n``,
             ``topology_seed``, ``alpha``, ``max_speed``, ``edge_prob``, ``leader_prob``;
-            ``stop-and-go``: ``max_speed``; ``noisy-team``: ``sigma``).
+            ``stop-and-go``: ``max_speed``; ``noisy-team`` and ``noisy-sensing``:
+            ``sigma``).
 
     Raises:
         TypeError: a name that is not a string, or a topology that is not a

@@ -32,6 +32,12 @@ FINGERPRINTS = {
         'f7dfc3a89c570a766f90ef85ee8456078e3f758981f4fb06b85d55d0da0210f9',
     'large-dag|zero':
         '0e1af37f433e56f8243f1566b8d6814bd79f2338b51e373d3d358b4228d221fa',
+    'noisy-sensing':
+        '1d798ce442e431f1f293fde5420565d0efa8b5362ec9f95e62a83344f882821a',
+    'noisy-sensing|first_order':
+        '7426bf87789586c352cdff80144f66b98bb87df4c7009acc6cd051f3890b9ace',
+    'noisy-sensing|zero':
+        '1d798ce442e431f1f293fde5420565d0efa8b5362ec9f95e62a83344f882821a',
     'noisy-team':
         '693930ada5ea46a11c7bfe6dec5ea94dfab60b775db610e522b0f690a637d8c0',
     'noisy-team|first_order':
