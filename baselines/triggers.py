@@ -26,7 +26,7 @@ Sources of the rules (``z_i`` is robot i's local disagreement of broadcast value
   Sensors 6(1), 2006).
 * :class:`FilteredPredictive`: the same send-on-delta on a first-order low-pass filtered
   measurement, with an optional hysteresis band (a Schmitt trigger): the classical remedies
-  for a level crossing that fires on sensing noise (issue 27). Opt-in: it is not one of the
+  for a level crossing that fires on sensing noise. Opt-in: it is not one of the
   default tuned families.
 * :class:`Periodic` (time-triggered) and :class:`Always` are the classical references; in
   consensus, periodic sampling can beat level-triggered ETC (Meister et al., Nonlinear
@@ -416,7 +416,7 @@ class Predictive(TriggerPolicy):
     :func:`etc_envs.experiments.metrics.evaluate` switches the scenario's links to it. A message
     then carries 4 numbers, not 2 (``payload_per_agent_per_s`` weighs them).
 
-    Changed (issue 15): the message used to carry the control of the step that had just ended,
+    Changed: the message used to carry the control of the step that had just ended,
     stale at once, so a robot whose control changed when it broadcast was off by
     ``Δu·dt`` one step later and broadcast again: a rate floor Δ did not control (~6.2
     events/agent/s on ``paper-sim-all`` at any Δ ≥ 0.04 m). It now carries the control

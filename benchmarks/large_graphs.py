@@ -49,7 +49,7 @@ def main(argv: list[str] | None = None) -> int:
         with contextlib.redirect_stdout(io.StringIO()):
             out[f"info_chain_{MAX_ROBOTS}"] = _timed(lambda: cli_main(
                 ["info", "--scenario", "paper-sim-all", "--topology", str(path), "--json"]))
-            # issue 18: the 10,000-robot DAG, built and analysed sparse (target: 60 s wall)
+            # the 10,000-robot DAG, built and analysed sparse (target: 60 s wall)
             out["info_large_dag_10000"] = _timed(lambda: cli_main(
                 ["info", "--scenario", "large-dag", "--param", "n=10000", "--json"]))
     if args.json:

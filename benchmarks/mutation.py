@@ -45,7 +45,7 @@ SCOPE = (
     "baselines.triggers.xǁPaperETCǁ_stack__*",
     "baselines.triggers.xǁPaperETCǁ_stacked_threshold__*",
     "baselines.triggers.xǁDynamicTriggerǁ_stack__*",
-    # the statistics layer and pareto.py's front and interval code (issue 26)
+    # the statistics layer and pareto.py's front and interval code
     "etc_envs.experiments.stats.*",
     "etc_envs.experiments.pareto.xǁFrontǁ*",
     "etc_envs.experiments.pareto.x_hypervolume__*",

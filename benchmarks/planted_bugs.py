@@ -68,8 +68,8 @@ BUGS: dict[str, tuple[str, str, str]] = {
 }
 
 #: name -> (file, original text, planted text, the tests that must catch it): bugs in what
-#: issue 15 added (first-order hold, nested episodes, the tuner's front shift, the limit)
-#: and, from issue 26, in the statistics layer.
+#: the first-order hold, the nested episodes, the tuner's front shift, the limit, and the
+#: statistics layer.
 TARGETED: dict[str, tuple[str, str, str, list[str]]] = {
     "foh-stale-velocity": (
         "etc_envs/sim/core.py",
@@ -122,7 +122,7 @@ TARGETED: dict[str, tuple[str, str, str, list[str]]] = {
         "    if not row[\"comm_error\"] <= ell:   # NaN fails too",
         "    if False:",
         ["tests/test_pareto.py"]),
-    # the statistics layer (issue 26): every reported interval goes through it
+    # the statistics layer: every reported interval goes through it
     "interval-at-90": (
         "etc_envs/experiments/stats.py",
         "    alpha = (1 - CONFIDENCE) / 2",

@@ -395,7 +395,7 @@ def run(quick: bool, budget: float | None = None) -> dict:
     else:
         notes.append("vmas not installed: vmas measurement omitted.")
     out["peak_rss_mb"] = peak_rss_core(4096)
-    # swarm targets (issue 18): core + twin, paper trigger every step, large-dag graphs
+    # swarm targets: core + twin, paper trigger every step, large-dag graphs
     swarm = {"n1000_b64": core_in_subprocess(1000, 64, twin=True, steps=20, budget=budget),
              "n10000_b8": core_in_subprocess(10000, 8, twin=True, steps=20, budget=budget)}
     out["swarm"] = swarm

@@ -25,7 +25,7 @@ receivers' extrapolation error).
 | 16    | newest_message_age          | steps since an in-neighbour last sent           | 0…10    |
 | 17    | neighbour_rate              | in-neighbours' broadcasts per step so far       | 0…1     |
 
-Features 12–17 (issue 16) tell an agent where it sits in the network and how fresh what it
+Features 12–17 tell an agent where it sits in the network and how fresh what it
 holds is; 0–11 are the first release's. ``c_i(t)`` is the base rule's threshold of a
 threshold action (:mod:`etc_envs.actions`). Ages are in steps / 100 (the leader, which hears
 nobody, gets 0); the rate is a mean over the agent's in-neighbours. The message ages count

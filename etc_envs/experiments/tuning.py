@@ -70,7 +70,7 @@ FAMILIES: tuple[str, ...] = families.sweep()
 #: The analytic families a learned trigger is held to (the best of these per error level).
 TUNED_FAMILIES: tuple[str, ...] = families.names(tuned=True)
 #: Opt-in families, tuned only when asked for (``--family filtered``, ``causal_room.py
-#: --families``): the rules a control engineer would add against sensing noise (issue 27).
+#: --families``): the rules a control engineer would add against sensing noise.
 #: Not in :data:`FAMILIES` or :data:`TUNED_FAMILIES`, so the default benchmark and the shipped
 #: tables stay as they are; where one is tuned, the ``best`` front ranges over it too
 #: (:data:`BEST_FAMILIES`).
