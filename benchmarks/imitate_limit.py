@@ -125,7 +125,8 @@ def main(argv: list[str] | None = None) -> int:
         path = work / f"student_{name}.zip"
         save_model_atomic(model, path, meta=training.policy_meta(cfg, price, tasks))
         students[name] = LearnedTrigger(path)
-        _say(f"  agreement {fits[name]['accuracy']:.4f}; sends "
+        _say(f"  agreement {fits[name]['accuracy']:.4f} (the base rule's "
+             f"{fits[name]['base_accuracy']:.4f}); sends "
              f"{fits[name]['predicted_send_fraction']:.4f} of the checks "
              f"(teacher {fits[name]['send_fraction']:.4f})")
     _say(f"held-out: the base rule and both students on {args.episodes} episodes")
@@ -147,8 +148,10 @@ def main(argv: list[str] | None = None) -> int:
         print(_row(name, f, None if name == "base rule" else rows["base rule"]))
     for name, fit in fits.items():
         print(f"agreement with the {name} teacher (DAgger data, {args.rounds} rounds): "
-              f"{fit['accuracy']:.4f}; student sends {fit['predicted_send_fraction']:.4f} "
-              f"of the checks, teacher {fit['send_fraction']:.4f}")
+              f"{fit['accuracy']:.4f} (the base rule's on the same states "
+              f"{fit['base_accuracy']:.4f}); student sends "
+              f"{fit['predicted_send_fraction']:.4f} of the checks, teacher "
+              f"{fit['send_fraction']:.4f}")
     if any(not math.isfinite(f["J"]) for f in rows.values()):
         print("note: a non-finite J_λ (a diverged episode)")
     _say(f"done (work folder {work})")

@@ -766,11 +766,14 @@ def warm_start(model, env, spec: str | list[str], steps: int, seed: int,  # noqa
     automatic resets.
 
     ``log``, when given, gets one line after each round (its samples, the fit's accuracy
-    on all data so far and on the round's own states, and the CPU seconds it took).
+    on all data so far and on the round's own states, the base rule's there, the teacher's
+    send fraction there, and the CPU seconds so far).
 
     Returns:
-        ``accuracy`` (on all data), ``send_fraction`` (the teacher's) and
-        ``predicted_send_fraction`` (the student's, on the same states).
+        ``accuracy`` (on all data), ``send_fraction`` (the teacher's),
+        ``predicted_send_fraction`` (the student's, on the same states) and, for a threshold
+        action, ``base_accuracy``: the base rule's (action 0's) agreement with the teacher on
+        the same states, what ``accuracy`` must beat to mean the student learnt anything.
     """
     import torch
 
@@ -805,6 +808,10 @@ def warm_start(model, env, spec: str | list[str], steps: int, seed: int,  # noqa
         return torch.special.ndtr((cut - dist.mean[:, 0]) / 0.25)
 
     clock = time.process_time()
+    def base_agrees(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        """How often the base rule (action 0: send iff ``‖e‖ ≥ c``) agrees with the labels."""
+        return ((x[:, column] >= 1.0) == y.bool()).float().mean()
+
     for round_ in range(max(1, int(rounds))):
         obs = env.reset()
         for pol, sim in zip(teachers, env.sims, strict=True):
@@ -834,16 +841,22 @@ def warm_start(model, env, spec: str | list[str], steps: int, seed: int,  # noqa
         if log is not None:
             with torch.no_grad():
                 hit = (send_probability(x) >= 0.5) == y.bool()
-            mine = hit[-steps * len(obs):]   # the states this round visited
+            mine = slice(len(x) - steps * len(obs), None)   # the states this round visited
+            base = (f", the base rule's {float(base_agrees(x[mine], y[mine])):.4f}"
+                    if continuous else "")
             log(f"round {round_ + 1}/{max(1, int(rounds))} "
                 f"({'teacher' if round_ == 0 else 'student'} acts): {len(x)} samples, "
-                f"accuracy {float(hit.float().mean()):.4f} (this round's states "
-                f"{float(mine.float().mean()):.4f}), {time.process_time() - clock:.0f} CPU-s")
+                f"accuracy {float(hit.float().mean()):.4f}; on this round's states "
+                f"{float(hit[mine].float().mean()):.4f}{base}, the teacher sends "
+                f"{float(y[mine].mean()):.4f}; {time.process_time() - clock:.0f} CPU-s")
     with torch.no_grad():
         pred = send_probability(x) >= 0.5
-    return {"accuracy": float((pred == y.bool()).float().mean()),
-            "send_fraction": float(y.mean()),
-            "predicted_send_fraction": float(pred.float().mean())}
+    out = {"accuracy": float((pred == y.bool()).float().mean()),
+           "send_fraction": float(y.mean()),
+           "predicted_send_fraction": float(pred.float().mean())}
+    if continuous:
+        out["base_accuracy"] = float(base_agrees(x, y))
+    return out
 
 
 #: Families a ``--warm-start best`` teacher comes from: the zero-order-hold rules (the

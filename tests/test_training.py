@@ -437,12 +437,15 @@ def test_dagger_runs_with_the_causal_limit_as_teacher(tmp_path, monkeypatch):
     result, taken = fit(causal)
     assert set(futures) == {0, 1}   # the rollouts ran on the K = 2 sampled futures
     assert len(taken) == 20         # round 1: the teacher's own masks; round 2: the student
-    assert set(result) == {"accuracy", "send_fraction", "predicted_send_fraction"}
+    assert set(result) == {"accuracy", "send_fraction", "predicted_send_fraction",
+                           "base_accuracy"}
     assert 0.5 <= result["accuracy"] <= 1 and 0 < result["send_fraction"] < 1
+    assert result["base_accuracy"] < 1   # the limit does not decide as its base does
     futures.clear()
     base_result, _ = fit("predictive:0.002,leader=0.002")
     assert not futures
     assert base_result["send_fraction"] != result["send_fraction"]   # the limit decided
+    assert base_result["base_accuracy"] == 1.0   # the base rule is action 0 exactly
     # the teacher's checks restored every generator: its masks alone replay round 1 (PPO
     # seeded the env with cfg.seed)
     replay = TriggerVecEnv([task], teams=2, seed=cfg.seed)
