@@ -4,6 +4,9 @@ Each check returns the value converted (``float`` / ``int``) or raises: ``TypeEr
 the value is not of the kind asked for (``bool`` is never a number here, and a float is
 never an integer), ``ValueError`` when it is out of range. Messages name the argument and
 show the value (shortened).
+
+Also the package's one JSON writer (:func:`jsonable`, :func:`json_text`, :func:`write_json`):
+it sits here, in the lowest layer, so that every command and every layer may use it.
 """
 
 from __future__ import annotations
@@ -11,18 +14,20 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import functools
+import json
 import math
 import numbers
 import os
 import stat
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, TypeVar
 
 import numpy as np
 
 __all__ = ["UsageError", "real", "integer", "probability", "optional", "short", "is_real",
            "is_integer", "read_regular_file", "machine_memory", "check_memory", "nbytes",
-           "known_fields"]
+           "known_fields", "NONFINITE", "jsonable", "json_text", "write_atomic", "write_json"]
 
 T = TypeVar("T")
 C = TypeVar("C", bound=type)
@@ -281,3 +286,110 @@ def nbytes(obj: Any, depth: int = 4) -> int:
         return sum(walk(v, level + 1) for v in items)
 
     return walk(obj, 0)
+
+
+# ------------------------------------------------------------------ JSON out
+#: What :func:`jsonable` and :func:`json_text` do with a non-finite float: ``"null"`` writes
+#: ``null`` (strict JSON), ``"error"`` refuses it (a ``ValueError`` of :mod:`json`, nothing is
+#: written), ``"keep"`` writes ``NaN`` / ``Infinity`` (Python's JSON, not strict).
+NONFINITE = ("null", "error", "keep")
+
+
+def jsonable(value: Any, *, nonfinite: str = "null",
+             default: Callable[[Any], Any] | None = None) -> Any:
+    """``value`` as plain JSON data: dicts, lists, text, numbers, booleans and None.
+
+    The one conversion every JSON file and ``--json`` output of the package goes through:
+    mappings get ``str`` keys, lists and tuples become lists, NumPy arrays nested lists,
+    NumPy scalars (and any 0-d object with ``item()``) Python numbers, paths text, and a
+    non-finite float what ``nonfinite`` says (:data:`NONFINITE`).
+
+    Args:
+        value: the data.
+        nonfinite: ``"null"`` (a non-finite float becomes None), ``"error"`` or ``"keep"``
+            (left as it is, for :func:`json_text` to refuse or write).
+        default: how to convert any other object (``str``, say); None: a ``TypeError``.
+
+    Raises:
+        TypeError: an object of another kind and no ``default``.
+        UsageError: ``nonfinite`` is not one of :data:`NONFINITE`.
+    """
+    if nonfinite not in NONFINITE:
+        raise UsageError(f"nonfinite must be one of {', '.join(NONFINITE)}, got {short(nonfinite)}")
+    return _jsonable(value, nonfinite == "null", default)
+
+
+def _jsonable(value: Any, null: bool, default: Callable[[Any], Any] | None) -> Any:
+    if value is None or isinstance(value, str):
+        return value
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v, null, default) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v, null, default) for v in value]
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, numbers.Integral):   # int, NumPy integers
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        value = float(value)
+        return None if null and not math.isfinite(value) else value
+    if isinstance(value, np.ndarray):
+        return _jsonable(value.tolist(), null, default)
+    if isinstance(value, os.PathLike):
+        return os.fspath(value)
+    if getattr(value, "ndim", None) == 0 and callable(getattr(value, "item", None)):
+        return _jsonable(value.item(), null, default)
+    if default is not None:
+        return default(value)
+    raise TypeError(f"Object of type {type(value).__name__} is not JSON serializable")
+
+
+def json_text(obj: Any, *, indent: int | None = None, sort_keys: bool = False,
+              nonfinite: str = "null", default: Callable[[Any], Any] | None = None) -> str:
+    """``obj`` as JSON text, through :func:`jsonable` (the package's one JSON writer).
+
+    Args:
+        obj: the data.
+        indent: ``json.dumps`` indentation; None for one line.
+        sort_keys: sort every object's keys.
+        nonfinite: see :data:`NONFINITE`; only ``"keep"`` writes text that is not strict JSON.
+        default: see :func:`jsonable`.
+
+    Raises:
+        ValueError: a non-finite float with ``nonfinite="error"`` (:mod:`json`'s own error).
+        TypeError: an object :func:`jsonable` cannot convert.
+    """
+    return json.dumps(jsonable(obj, nonfinite=nonfinite, default=default), indent=indent,
+                      sort_keys=sort_keys, allow_nan=nonfinite == "keep")
+
+
+def write_atomic(path: Path, data: bytes) -> None:
+    """Write ``path`` through a temporary file in its folder and a rename (never half-written).
+
+    Raises:
+        OSError: the folder is not writable (the temporary file is removed).
+    """
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def write_json(path: str | os.PathLike[str], obj: Any, *, indent: int | None = 2,
+               sort_keys: bool = False, nonfinite: str = "null",
+               default: Callable[[Any], Any] | None = None) -> None:
+    """Write :func:`json_text` of ``obj`` to ``path`` atomically (:func:`write_atomic`).
+
+    Raises:
+        ValueError: a non-finite float with ``nonfinite="error"`` (nothing is written).
+        TypeError: an object :func:`jsonable` cannot convert (nothing is written).
+        OSError: the folder is not writable.
+    """
+    text = json_text(obj, indent=indent, sort_keys=sort_keys, nonfinite=nonfinite,
+                     default=default)
+    write_atomic(Path(path), text.encode())

@@ -75,7 +75,7 @@ from typing import Any, NoReturn
 
 from etc_envs.baselines.limit import MAX_FUTURES
 from etc_envs.baselines.spec import POLICY_SPEC_HELP
-from etc_envs.checks import UsageError, machine_memory
+from etc_envs.checks import UsageError, json_text, jsonable, machine_memory
 from etc_envs.experiments.cluster import RAY_HINT, check_reachable, parse_address, start_ray
 from etc_envs.experiments.tuned import SHIPPED_DIR, TunerSettings, table_dirs
 from etc_envs.runs import interruptible, make_staging_dir
@@ -430,20 +430,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 # ------------------------------------------------------------------ helpers
 def _clean(value: Any) -> Any:
-    """Recursively turn numpy scalars into Python numbers and non-finite floats into None."""
-    if isinstance(value, dict):
-        return {str(k): _clean(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_clean(v) for v in value]
-    if hasattr(value, "item") and callable(value.item) and getattr(value, "ndim", 1) == 0:
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
+    """``value`` as plain JSON data, non-finite floats as None (:func:`checks.jsonable`)."""
+    return jsonable(value)
 
 
 def _dumps(obj: dict[str, Any]) -> str:
-    return json.dumps(_clean(obj), allow_nan=False)
+    """One line of strict JSON (:func:`checks.json_text`), what every ``--json`` prints."""
+    return json_text(obj)
 
 
 def _scenario(args: argparse.Namespace) -> Scenario:

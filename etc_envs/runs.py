@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import _thread
 import io
-import json
-import math
 import os
 import re
 import signal
@@ -21,10 +19,9 @@ import zipfile
 from pathlib import Path
 from typing import IO, Any, NamedTuple
 
-import numpy as np
-
+from etc_envs import checks
 from etc_envs.baselines.learned import POLICY_META, read_model_data
-from etc_envs.checks import UsageError
+from etc_envs.checks import UsageError, json_text, write_atomic
 
 __all__ = ["interruptible", "Terminated", "EXIT_TERMINATED", "check_output_dir", "write_atomic",
            "write_json", "save_model_atomic", "unique_run_dir", "lock_run_dir",
@@ -151,49 +148,18 @@ def _exists(path: Path) -> bool:
         return False
 
 
-def _sanitise_json(obj: Any) -> Any:
-    """``obj`` as strict JSON: NumPy scalars as numbers, non-finite as null, others as text."""
-    if isinstance(obj, dict):
-        return {str(k): _sanitise_json(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_sanitise_json(v) for v in obj]
-    if isinstance(obj, Path):
-        return str(obj)
-    if isinstance(obj, (bool, np.bool_)):
-        return bool(obj)
-    if isinstance(obj, (int, np.integer)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        return float(obj) if math.isfinite(obj) else None
-    return obj if obj is None or isinstance(obj, str) else str(obj)
-
-
-def write_atomic(path: Path, data: bytes) -> None:
-    """Write ``path`` through a temporary file in its folder and a rename (never half-written).
-
-    Raises:
-        OSError: the folder is not writable (the temporary file is removed).
-    """
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
 def write_json(path: Path, obj: Any, *, sanitise: bool = False, indent: int = 2) -> None:
-    """Write strict JSON atomically (``allow_nan=False``; ``sanitise``: non-finite as null).
+    """Write strict JSON atomically (:func:`etc_envs.checks.write_json`).
+
+    NumPy values become numbers and paths text; ``sanitise``: a non-finite float is written
+    as null and any other object as its text, else both are refused.
 
     Raises:
         ValueError: ``obj`` holds a non-finite number and ``sanitise`` is off.
+        TypeError: ``obj`` holds an object JSON has no form for and ``sanitise`` is off.
     """
-    text = json.dumps(_sanitise_json(obj) if sanitise else obj, indent=indent,
-                      allow_nan=False)
-    write_atomic(path, text.encode())
+    checks.write_json(path, obj, indent=indent, nonfinite="null" if sanitise else "error",
+                      default=str if sanitise else None)
 
 
 def save_model_atomic(model: Any, path: Path, meta: dict[str, Any] | None = None) -> None:
@@ -209,7 +175,8 @@ def save_model_atomic(model: Any, path: Path, meta: dict[str, Any] | None = None
     model.save(buffer)
     if meta is not None:
         with zipfile.ZipFile(buffer, "a", compression=zipfile.ZIP_DEFLATED) as archive:
-            archive.writestr(POLICY_META, json.dumps(meta, indent=1, sort_keys=True))
+            archive.writestr(POLICY_META, json_text(meta, indent=1, sort_keys=True,
+                                                    nonfinite="error"))
     write_atomic(path, buffer.getvalue())
 
 

@@ -41,7 +41,7 @@ from typing import Annotated, Any
 import tyro
 
 from etc_envs.baselines.learned import LearnedTrigger
-from etc_envs.checks import UsageError
+from etc_envs.checks import UsageError, json_text
 from etc_envs.experiments.benchmark import evaluate_policy_row
 from etc_envs.experiments.cluster import (  # the Ray address rules, shared with benchmark
     _EXCLUDES,
@@ -223,7 +223,7 @@ def run_trial(config: dict[str, Any]) -> dict[str, Any]:
                                     seed=EVAL_SEED, price=lam,
                                     safety_threshold=cfg.safety_threshold)
         points.append({**point, "lambda": lam, "train_seed": seed, "train_scenario": scenario})
-    return {"points_json": json.dumps(points),
+    return {"points_json": json_text(points, nonfinite="keep"),
             "mean_disagreement": float(np.mean([p["mean_disagreement"] for p in points])),
             "events_per_agent_per_s": float(np.mean([p["events_per_agent_per_s"]
                                                      for p in points])),

@@ -14,7 +14,6 @@ and ``limit.json`` (the limit's points and the families re-evaluated on its epis
 
 from __future__ import annotations
 
-import json
 import os
 import sys
 import time
@@ -22,9 +21,9 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 from tqdm.auto import tqdm
 
+from etc_envs.checks import write_json
 from etc_envs.experiments.benchmark_tasks import (
     evaluate_policy_row,
     limit_for,
@@ -207,8 +206,9 @@ def run_benchmark(scenarios: Sequence[Scenario], out_dir: str | Path, *,
     out.mkdir(parents=True, exist_ok=True)
     report = write_report(points, out, {s.name: s for s in scenarios}, title=title,
                           notes=lines, prices=tune_prices, limits=limits, timing=timing)
-    (out / "points.json").write_text(json.dumps(points, indent=0, default=_default))
-    (out / "limit.json").write_text(json.dumps(limits, indent=0, default=_default))
+    # nonfinite="keep": a diverged episode's per-episode NaN stays a number for a reader
+    write_json(out / "points.json", points, indent=0, nonfinite="keep")
+    write_json(out / "limit.json", limits, indent=0, nonfinite="keep")
     return points, report
 
 
@@ -228,9 +228,3 @@ def _sources(points: Sequence[dict[str, Any]]) -> str:
     return ("Tuned rules (shipped: the package's tuned tables, "
             "`python -m etc_envs tune`; tuned now: searched in this run): "
             + (" | ".join(parts) if parts else "none") + ".")
-
-
-def _default(value: Any) -> Any:
-    if isinstance(value, np.generic):
-        return value.item()
-    raise TypeError(f"not JSON serializable: {type(value).__name__}")

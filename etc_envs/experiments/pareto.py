@@ -32,7 +32,6 @@ Each front's **hypervolume** is the share of a fixed log-log box, ``rate ∈ [0.
 from __future__ import annotations
 
 import csv
-import json
 import math
 from collections.abc import Iterable, Sequence
 from pathlib import Path
@@ -40,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from etc_envs.checks import UsageError
+from etc_envs.checks import UsageError, write_json
 from etc_envs.experiments.metrics import pareto_mask
 from etc_envs.experiments.stats import (
     N_RESAMPLES,
@@ -800,7 +799,7 @@ def write_report(points: Sequence[dict[str, Any]], out_dir: str | Path,
               "![fronts against payload](pareto_payload.png)", ""]
     if (out / "limit.png").exists() and any(lim.get("points") for lim in limits.values()):
         lines += ["![the limit on its episodes](limit.png)", ""]
-    (out / "comparison.json").write_text(json.dumps(_jsonable(summary), indent=1))
+    write_json(out / "comparison.json", summary, indent=1)
     path = out / "report.md"
     path.write_text("\n".join(lines))
     return path
@@ -987,15 +986,3 @@ def _seed_section(seeds: Sequence[dict[str, Any]]) -> list[str]:
             "; ".join(f"**seed {seed}: {why}**" for seed, why in r["failed"].items())
             or "0"]) + " |")
     return [*lines, ""]
-
-
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, np.generic):
-        return _jsonable(value.item())
-    return value
