@@ -28,6 +28,7 @@ from etc_envs.sim.rng import episode_seeds
 __all__ = ["Rollout", "rollout", "summarize", "evaluate", "inter_event_times",
            "floats_per_broadcast",
            "pareto_mask", "interpolate_rate", "per_episode", "CI_KEYS", "rollout_stats",
+           "trapezoid_area", "time_average",
            "evaluate_many", "evaluate_each", "mark_non_finite", "bind"]
 
 Policy = Callable[[Simulator], np.ndarray]
@@ -372,6 +373,27 @@ def _summarize(scenario: Scenario, ro: Rollout, b: int, n1: int, horizon: float
 CI_KEYS = ("mean_disagreement", "comm_error", "events_per_agent_per_s")
 
 
+def trapezoid_area(prev: Any, now: Any, dt: Any) -> Any:
+    """The trapezoid rule's area over one step, ``dt·(prev + now)/2`` (arrays broadcast).
+
+    The one integrator of the time averages (``mean_disagreement``, ``comm_error``,
+    ``ideal_disagreement``): :func:`per_episode` sums it over a stored trajectory
+    (:func:`time_average`) and :func:`rollout_stats` adds it up as the steps come, so the
+    two agree to the order of the floating-point sums. Written as ``numpy.trapezoid``
+    writes it (``d·(y₁ + y₀)/2``), so a sum of it over ``np.diff(t)`` is that function's
+    result to the bit.
+    """
+    return dt * (now + prev) / 2.0
+
+
+def time_average(values: np.ndarray, t: np.ndarray, horizon: float) -> np.ndarray:
+    """``(1/T)·∫ values dt`` per row of a ``(B, K+1)`` trajectory sampled at ``t`` ``(K+1,)``.
+
+    The sum over the steps of :func:`trapezoid_area` (``numpy.trapezoid`` to the bit).
+    """
+    return trapezoid_area(values[:, :-1], values[:, 1:], np.diff(t)).sum(axis=1) / horizon
+
+
 def per_episode(ro: Rollout) -> dict[str, np.ndarray]:
     """Per-episode figures of a rollout, each ``(B,)``.
 
@@ -385,12 +407,12 @@ def per_episode(ro: Rollout) -> dict[str, np.ndarray]:
     """
     horizon = ro.horizon
     b, _, n1 = ro.sent.shape
-    out = {"mean_disagreement": np.trapezoid(ro.disagreement, ro.t, axis=1) / horizon,
+    out = {"mean_disagreement": time_average(ro.disagreement, ro.t, horizon),
            "events_per_agent_per_s": ro.sent.sum(axis=(1, 2)) / (n1 * horizon)}
     out["payload_per_agent_per_s"] = out["events_per_agent_per_s"] * ro.floats_per_broadcast
     if ro.comm_error is not None and ro.ideal_disagreement is not None:
-        out["comm_error"] = np.trapezoid(ro.comm_error, ro.t, axis=1) / horizon
-        out["ideal_disagreement"] = np.trapezoid(ro.ideal_disagreement, ro.t, axis=1) / horizon
+        out["comm_error"] = time_average(ro.comm_error, ro.t, horizon)
+        out["ideal_disagreement"] = time_average(ro.ideal_disagreement, ro.t, horizon)
         out["excess_disagreement"] = out["mean_disagreement"] - out["ideal_disagreement"]
     out["forced_events"] = ro.forced.sum(axis=(1, 2))
     if ro.diverged is not None:
@@ -564,7 +586,7 @@ def rollout_stats(sim: Simulator, policy: Policy, *, progress: bool = False
             now["comm_error"] = result.comm_error
             now["ideal_disagreement"] = result.ideal_disagreement
         for key, value in now.items():
-            acc[key] += 0.5 * (last[key] + value) * dt
+            acc[key] += trapezoid_area(last[key], value, dt)
             last[key] = value.copy()
     out = {key: value / horizon for key, value in acc.items()}
     out["events_per_agent_per_s"] = events / (n1 * horizon)

@@ -32,8 +32,12 @@ class EpisodeStats:
         messages_sent: radio messages (broadcast × listening edge), ``(B,)``.
         messages_dropped: messages lost on the links, ``(B,)``.
         messages_delivered: messages delivered (late ones included), ``(B,)``.
-        comm_error_integral: ``∫‖X − X_ideal‖_F dt`` (twin only), ``(B,)``.
-        ideal_disagreement_integral: ``∫‖δ_ideal‖_F dt`` (twin only), ``(B,)``.
+        comm_error_integral: ``∫‖X − X_ideal‖_F dt`` (twin only; right-endpoint sums),
+            ``(B,)``. Not what ``evaluate`` reports: its ``comm_error`` is the trapezoid rule
+            of :mod:`etc_envs.experiments.metrics` (``trapezoid_area``); nothing in the
+            package reads this one or ``ideal_disagreement_integral``.
+        ideal_disagreement_integral: ``∫‖δ_ideal‖_F dt`` (twin only; right-endpoint sums),
+            ``(B,)``.
         diverged: flagged as diverged (sticky until reset), ``(B,)`` bool.
     """
 
