@@ -19,8 +19,8 @@ from etc_envs.experiments.pareto import (
     hypervolume,
     j_table,
     winners,
-    write_report,
 )
+from etc_envs.experiments.report import write_report
 from etc_envs.experiments.tuning import (
     FAMILIES,
     TUNE_SEED,

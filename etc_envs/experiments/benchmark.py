@@ -5,7 +5,7 @@ runs :func:`run_benchmark`: for every scenario it tunes every trigger family
 (:func:`etc_envs.experiments.tuning.tune_families`), evaluates the given policies on the
 same held-out episodes (with :func:`etc_envs.experiments.metrics.evaluate`, so bound
 violations and forced broadcasts are counted as well), and writes the report of
-:func:`etc_envs.experiments.pareto.write_report` (``report.md``, ``pareto.csv``,
+:func:`etc_envs.experiments.report.write_report` (``report.md``, ``pareto.csv``,
 ``pareto.png``, ``pareto_payload.png``, ``limit.png``, ``comparison.json``) plus
 ``points.json`` (every row with its per-episode values, enough to recompute any interval)
 and ``limit.json`` (the limit's points and the families re-evaluated on its episodes).
@@ -39,7 +39,7 @@ from etc_envs.experiments.limit import (
     LIMIT_PRICES,
     quick_limit,
 )
-from etc_envs.experiments.pareto import write_report
+from etc_envs.experiments.report import write_report
 from etc_envs.experiments.tuned import TunerSettings
 from etc_envs.experiments.tuning import (
     DEFAULT_PRICES,
