@@ -1,6 +1,6 @@
 """Can a learned trigger imitate the limit? DAgger from the clairvoyant and the causal limit.
 
-A script, not a test (issue 27, item 3). On ``paper-sim-all`` with ``position_noise=0.001``
+A script, not a test. On ``paper-sim-all`` with ``position_noise=0.001``
 (:func:`benchmarks.causal_room.task_scenario`), where the causal limit leaves room at
 λ = 1e-4 (README: 0.298× the re-tuned predictive rule's events), it
 
@@ -17,8 +17,11 @@ A script, not a test (issue 27, item 3). On ``paper-sim-all`` with ``position_no
    bootstrap interval; with ``--teacher-episodes`` also each teacher itself on the first
    held-out episodes (the room there is to take).
 
-    python benchmarks/imitate_limit.py                     # ~12 CPU-minutes
-    python benchmarks/imitate_limit.py --steps 200 --rounds 2 --teacher-episodes 0  # quick
+    python benchmarks/imitate_limit.py       # 1238 CPU-s measured (37 min wall, loaded)
+    python benchmarks/imitate_limit.py --steps 250 --rounds 2 --teacher-episodes 0  # 164 s
+
+Most of it is the causal teacher (0.13 CPU-s per step on 8 teams, 4× the clairvoyant's)
+and the refits on all DAgger data so far (they grow with every round).
 
 Episodes are cut to ``--horizon`` seconds (5, as the limit's figures in the README), so
 that a round of ``--steps`` 1000 covers whole episodes.

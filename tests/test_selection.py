@@ -1,4 +1,4 @@
-"""--select tuning (issue 27 item 5): a snapshot replaces the start only on a significant
+"""--select tuning: a snapshot replaces the start only on a significant
 paired J_λ gain on the tuning episodes; the decision is the pure ``choose_snapshot``."""
 
 from __future__ import annotations

@@ -395,8 +395,8 @@ def test_start_snapshots_of_one_rule_are_evaluated_once_and_score_as_alone(tmp_p
 
 
 def test_dagger_runs_with_the_causal_limit_as_teacher(tmp_path, monkeypatch):
-    """warm_start with the causal limit ``lookahead:H,futures=K:BASE`` as teacher (issue 27
-    item 3): its rollouts run on K sampled futures of each sub-env's simulator, its labels
+    """warm_start with the causal limit ``lookahead:H,futures=K:BASE`` as teacher: its
+    rollouts run on K sampled futures of each sub-env's simulator, its labels
     are not its base's, and every check leaves the simulator on the episode's own future
     (the teacher-driven round replays bit for bit from its labels alone)."""
     from stable_baselines3.common.vec_env import VecMonitor
