@@ -65,6 +65,6 @@ def test_every_json_output_goes_through_the_one_writer():
     writers = sorted(str(p.relative_to(root)) for p in root.rglob("*.py")
                      if "json.dumps(" in p.read_text(encoding="utf-8"))
     # scenarios (a fingerprint's canonical text), training (a policy zip's member) and the
-    # topology codec (its file format) are outside this change; see the issue
+    # topology codec (its file format) and the tuned tables still call json.dumps themselves
     assert [w for w in writers if w not in ("checks.py", "scenarios.py", "training.py",
                                             "topology/_codec.py", "experiments/tuned.py")] == []

@@ -1,4 +1,4 @@
-"""pareto.py is the front maths; report.py writes the files (issue 28, typed results)."""
+"""pareto.py is the front maths; report.py writes the files."""
 
 from __future__ import annotations
 
