@@ -64,7 +64,7 @@ def test_every_json_output_goes_through_the_one_writer():
     root = Path(checks.__file__).resolve().parent
     writers = sorted(str(p.relative_to(root)) for p in root.rglob("*.py")
                      if "json.dumps(" in p.read_text(encoding="utf-8"))
-    # scenarios (a fingerprint's canonical text), training (a policy zip's member) and the
-    # topology codec (its file format) and the tuned tables still call json.dumps themselves
+    # still calling json.dumps themselves, outside this change: scenarios (a fingerprint's
+    # canonical text), training (a policy zip's member), the topology codec, the tuned tables
     assert [w for w in writers if w not in ("checks.py", "scenarios.py", "training.py",
                                             "topology/_codec.py", "experiments/tuned.py")] == []
