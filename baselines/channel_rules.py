@@ -16,8 +16,9 @@ the same step when ``W ≥ n + 1``).
 :class:`Predictive` would; with ``P ≥ ⌈(n+1)/C⌉`` no more than ``C`` agents share a slot, so
 the channel never binds.
 
-Neither is registered in :mod:`etc_envs.baselines.families` (no spec string parses to them
-yet): build them directly. With ``W`` at any value :class:`PredictiveBackoff` is
+Both are opt-in engineered families of :mod:`etc_envs.baselines.families`
+(``slotted:DELTA,P[,leader=C]``, ``backoff:DELTA,W[,leader=C]``); neither is a threshold
+action's base rule (``rule`` is ``None``). With ``W`` at any value :class:`PredictiveBackoff` is
 :class:`Predictive` exactly on a channel that never loses a broadcast (``collided`` stays
 False); :class:`SlottedPredictive` with ``P = 1`` is :class:`Predictive` everywhere.
 """
@@ -66,6 +67,8 @@ class PredictiveBackoff(Predictive):
         self.spec = f"backoff:{_num(delta)},{self.window}{_leader_spec(self.leader)}"
 
     _array_params = ("delta", "leader_delta", "window")
+    #: Not a threshold action's base rule: Predictive's threshold alone drops the backoff.
+    rule = None
 
     def __call__(self, sim: Simulator) -> np.ndarray:  # noqa: D102
         send = super().__call__(sim)
@@ -109,6 +112,8 @@ class SlottedPredictive(Predictive):
         self.spec = f"slotted:{_num(delta)},{self.period}{_leader_spec(self.leader)}"
 
     _array_params = ("delta", "leader_delta", "period")
+    #: Not a threshold action's base rule: Predictive's threshold alone drops the slots.
+    rule = None
 
     def __call__(self, sim: Simulator) -> np.ndarray:  # noqa: D102
         send = super().__call__(sim)

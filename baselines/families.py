@@ -29,6 +29,7 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
+from etc_envs.baselines.channel_rules import PredictiveBackoff, SlottedPredictive
 from etc_envs.baselines.triggers import (
     Always,
     DynamicTrigger,
@@ -223,6 +224,16 @@ def _filtered(s: Scales, v: Mapping[str, float]) -> str:
             f"leader={_g(v['leader'] * v['level'] * s.a)}")
 
 
+def _slotted(s: Scales, v: Mapping[str, float]) -> str:
+    return (f"slotted:{_g(v['level'] * s.a)},{int(round(v['period']))},"
+            f"leader={_g(v['leader'] * v['level'] * s.a)}")
+
+
+def _backoff(s: Scales, v: Mapping[str, float]) -> str:
+    return (f"backoff:{_g(v['level'] * s.a)},{int(round(v['window']))},"
+            f"leader={_g(v['leader'] * v['level'] * s.a)}")
+
+
 def _relative(s: Scales, v: Mapping[str, float]) -> str:
     return f"relative:{_g(v['sigma'])},leader={_g(v['leader'] * s.a)}"
 
@@ -279,6 +290,17 @@ REGISTRY: tuple[Family, ...] = (
            space=SearchSpace((_DELTA, Axis("tau", 1.0, 256.0, (1.0, 4.0, 16.0, 64.0)),
                               Axis("hyst", 2.0 ** -6, 0.75, (2.0 ** -6, 0.25)), _LEADER),
                              _filtered)),
+    # the shared channel's rules (etc_envs.sim.channel): predictive in the agent's own TDMA
+    # slot of period P checks (P >= ceil((n+1)/C) never collides; 1 is predictive), and
+    # predictive that retransmits a lost broadcast after a backoff of 1..W checks
+    Family("slotted", SlottedPredictive, ("delta", "period"), metavars=("DELTA", "P"),
+           hold=Hold.FIRST_ORDER, engineered=True,
+           space=SearchSpace((_DELTA, Axis("period", 1, 64, (1, 6, 11, 22), integer=True),
+                              _LEADER), _slotted)),
+    Family("backoff", PredictiveBackoff, ("delta", "window"), metavars=("DELTA", "W"),
+           hold=Hold.FIRST_ORDER, engineered=True,
+           space=SearchSpace((_DELTA, Axis("window", 1, 64, (4, 11, 32), integer=True),
+                              _LEADER), _backoff)),
 )
 
 _BY_NAME: dict[str, Family] = {f.name: f for f in REGISTRY}

@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from etc_envs.baselines import families
 from etc_envs.baselines.triggers import TriggerPolicy
 
 from etc_envs.actions import MAX_ACTION_RANGE, MIN_ACTION_RANGE, Action, ThresholdRule
@@ -771,7 +772,7 @@ def _meta(raw: bytes, path: Path) -> dict[str, Any]:
 
 
 #: The policy families that are a threshold action's base rule (those with a ``rule()``).
-_BASE_FAMILIES = ("predictive", "mixed")
+_BASE_FAMILIES = families.names(base=True)
 
 
 def _bases(value: object, where: str) -> dict[str, ThresholdRule]:
@@ -1064,7 +1065,7 @@ def _as_rule(base: Any) -> ThresholdRule | None:
         from etc_envs.baselines.spec import parse_policy
 
         base = parse_policy(base)
-    if not hasattr(base, "rule"):
+    if not callable(getattr(base, "rule", None)):
         raise UsageError(f"a base rule must be predictive or mixed (a rule with a threshold), "
                          f"got {getattr(base, 'spec', base)!r}")
     return base.rule()

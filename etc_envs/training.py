@@ -34,6 +34,7 @@ from typing import Any, NamedTuple, TypeVar
 
 import numpy as np
 
+from etc_envs.baselines import families
 from etc_envs.checks import UsageError, is_integer, is_real, machine_memory
 from etc_envs.experiments.tuning import EVAL_SEED
 from etc_envs.runs import (
@@ -861,9 +862,9 @@ def warm_start(model, env, spec: str | list[str], steps: int, seed: int,  # noqa
 
 #: Families a ``--warm-start best`` teacher comes from: the zero-order-hold rules (the
 #: learned policy broadcasts positions only; ``predictive`` needs the first-order hold).
-TEACHER_FAMILIES: tuple[str, ...] = ("etc", "periodic", "mixed", "dynamic")
+TEACHER_FAMILIES: tuple[str, ...] = families.names(teacher=True)
 #: Families a threshold action's base rule comes from (the rules with a threshold to scale).
-BASE_FAMILIES: tuple[str, ...] = ("predictive", "mixed")
+BASE_FAMILIES: tuple[str, ...] = families.names(base=True)
 #: Rules chosen so far, by ``(scenario fingerprint, λ, tuning episodes, quick, families)``.
 _TEACHERS: dict[tuple[str, float, int, bool, str], str] = {}
 
