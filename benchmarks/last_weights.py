@@ -16,7 +16,7 @@ from pathlib import Path
 
 from etc_envs import make_scenario
 from etc_envs.experiments.benchmark import evaluate_policy_row
-from etc_envs.experiments.pareto import write_report
+from etc_envs.experiments.report import write_report
 from etc_envs.experiments.tuning import EVAL_SEED
 
 

@@ -401,7 +401,8 @@ def _run_rows(sim, policy, steps):
 def test_a_partially_reset_environment_and_its_twin_restart_as_a_fresh_episode(name):
     """Reset one environment mid-episode (as a vector env's autoreset does): it and its twin
     then run exactly as a fresh one-environment simulator with the same seed, while the other
-    environment runs on untouched; the episode integrals are the right-endpoint sums."""
+    environment runs on untouched; the restarted row's time averages (the figures
+    ``evaluate`` reports, over the samples from the reset on) are the fresh run's."""
     scenario = PARTIAL_RESET_VARIANTS[name]()
     policy = parse_policy("etc")
     steps = scenario.params.num_steps // 2
@@ -410,10 +411,13 @@ def test_a_partially_reset_environment_and_its_twin_restart_as_a_fresh_episode(n
     before = _run_rows(sim, policy, 7)
     sim.reseed(1, 99)
     sim.reset(indices=np.array([1]))
-    assert sim.comm_error()[1] == 0.0 and sim.comm_error_integral[1] == 0.0
+    comm0, ideal0, dis0 = sim.comm_error(), sim.ideal_disagreement(), sim.disagreement()
+    assert comm0[1] == 0.0 and ideal0[1] == dis0[1]   # the twin restarted with the row
+    assert comm0[0] > 0                               # ... and only with that row
     after = _run_rows(sim, policy, steps)
     fresh = scenario.make_simulator(num_envs=1, twin=True)
     fresh.reset(seed=[99])
+    fresh_comm0, fresh_ideal0 = fresh.comm_error()[0], fresh.ideal_disagreement()[0]
     alone = _run_rows(fresh, policy, steps)
     untouched = scenario.make_simulator(num_envs=1, twin=True)
     untouched.reset(seed=[10])
@@ -424,13 +428,18 @@ def test_a_partially_reset_environment_and_its_twin_restart_as_a_fresh_episode(n
     for k, (got, want) in enumerate(zip(before + after, whole, strict=True)):
         for a, b in zip(got, want, strict=True):
             np.testing.assert_allclose(a[0], b[0], rtol=1e-12, atol=1e-14, err_msg=f"step {k}")
-    comm = np.array([c for c, *_ in alone])[:, 0]
-    assert comm.max() > 0
-    dt = scenario.dt
-    np.testing.assert_allclose(sim.comm_error_integral[1], comm.sum() * dt, rtol=1e-12)
-    ideal = np.array([d for _, d, *_ in alone])[:, 0]
-    np.testing.assert_allclose(sim.ideal_disagreement_integral[1], ideal.sum() * dt,
-                               rtol=1e-12)
+    t = scenario.dt * np.arange(steps + 1)
+
+    def averages(rows, row, comm_start, ideal_start):
+        comm = np.r_[comm_start, [c[row] for c, *_ in rows]]
+        ideal = np.r_[ideal_start, [d[row] for _, d, *_ in rows]]
+        return (metrics.time_average(comm[None], t, t[-1])[0],
+                metrics.time_average(ideal[None], t, t[-1])[0])
+
+    got = averages(after, 1, comm0[1], ideal0[1])
+    want = averages(alone, 0, fresh_comm0, fresh_ideal0)
+    assert got[0] > 0
+    np.testing.assert_allclose(got, want, rtol=1e-12)
 
 
 def test_evaluate_many_mixes_families_and_runs_other_policies_alone():

@@ -253,7 +253,7 @@ def _record(sim, policy, steps):
         out.append([r.sent, r.forced, r.disagreement, r.messages_sent, r.messages_dropped,
                     r.messages_delivered, r.comm_error, r.ideal_disagreement, sim.x.copy(),
                     sim.x_hat.copy(), sim.x_ideal.copy(), sim.events.copy(),
-                    sim.comm_error_integral.copy(), sim.t.copy()])
+                    sim.disagreement_integral.copy(), sim.t.copy()])
     return out
 
 

@@ -44,7 +44,8 @@ def test_always_has_zero_comm_error_on_ideal_links(name):
     results = _run(sim, "always")
     assert all(np.array_equal(r.comm_error, np.zeros(3)) for r in results)
     assert all(np.array_equal(r.ideal_disagreement, r.disagreement) for r in results)
-    assert np.array_equal(sim.comm_error_integral, np.zeros(3))
+    assert np.array_equal(sim.comm_error(), np.zeros(3))
+    assert np.array_equal(sim.x_ideal, sim.x)
 
 
 @pytest.mark.parametrize("name", list(_variants()))
@@ -52,12 +53,15 @@ def test_twin_is_an_always_run_from_the_same_seed(name):
     """The twin of an ETC run is, step for step, what a separate 'always' run gives."""
     scenario = _variants()[name]
     sim = scenario.make_simulator(3, seed=9, twin=True)
-    ideal = np.array([r.ideal_disagreement for r in _run(sim, "etc")])
+    results = _run(sim, "etc")
+    ideal = np.array([r.ideal_disagreement for r in results])
     ref = scenario.make_simulator(3, seed=9)
     always = np.array([r.disagreement for r in _run(ref, "always")])
     np.testing.assert_allclose(ideal, always, rtol=1e-12, atol=1e-14)
     np.testing.assert_allclose(sim.x_ideal, ref.x, rtol=1e-12, atol=1e-14)
-    assert sim.comm_error_integral.min() > 0
+    # ETC held somewhere in every episode: its positions left the twin's at some step
+    comm = np.array([r.comm_error for r in results])
+    assert comm.max(axis=0).min() > 0
 
 
 @pytest.mark.parametrize("name", list(_variants()))

@@ -667,7 +667,7 @@ class Simulator:
         ideal = comm = None
         if self._twin is not None:
             ideal, comm = self.ideal_disagreement(), self.comm_error()
-            self._any_diverged |= stats.record_twin(ideal, comm, self.dt, limit)
+            self._any_diverged |= stats.flag_divergence(ideal, limit)
         if forced is None:
             forced = np.zeros(send.shape, dtype=bool)
         return StepResult(sent=send, forced=forced, disagreement=dis,
@@ -730,10 +730,8 @@ class Simulator:
             ideal = np.sqrt(np.einsum("bij,bij->b", d_twin, d_twin))
             comm = np.sqrt(np.einsum("ibk,ibk->b", d_comm, d_comm))
         limit = DIVERGENCE_LIMIT * self.params.length_scale
-        if k.settle(dis, twin is not None, dis if ideal is None else ideal,
-                    dis if comm is None else comm, dt, limit, stats.disagreement_integral,
-                    stats.ideal_disagreement_integral, stats.comm_error_integral,
-                    stats.diverged):
+        if k.settle(dis, twin is not None, dis if ideal is None else ideal, dt, limit,
+                    stats.disagreement_integral, stats.diverged):
             self._any_diverged = True
         return StepResult(sent=send, forced=forced, disagreement=dis,
                           truncated=self.steps >= self.num_steps, messages_sent=counts,

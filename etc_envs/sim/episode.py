@@ -1,9 +1,9 @@
 """Per-environment statistics of the running episodes (:class:`EpisodeStats`).
 
 The simulator records what happened since each environment's reset here: broadcasts,
-forced broadcasts, the shortest inter-event times, the integrals of ``‖δ‖`` (and, with the
-ideal-communication twin, of ``comm_error`` and the twin's ``‖δ‖``), the largest follower
-speed and hold ratio, radio messages and the divergence flag. Every array has the batch as
+forced broadcasts, the shortest inter-event times, the integral of ``‖δ‖``, the largest
+follower speed and hold ratio, radio messages and the divergence flag (of the main run or,
+with the ideal-communication twin, of the twin). Every array has the batch as
 its first axis; :meth:`EpisodeStats.reset` clears the rows of environments that restart.
 """
 
@@ -26,18 +26,14 @@ class EpisodeStats:
         min_inter_event: shortest time between two broadcasts of an agent, ``(B, n+1)``
             (``inf`` until it broadcast twice; the reset broadcast does not count).
         disagreement_integral: ``∫‖δ‖_F dt`` (right-endpoint sums), ``(B,)``.
+            Not what ``evaluate`` reports: its ``mean_disagreement`` is the trapezoid rule of
+            :mod:`etc_envs.experiments.metrics` (``time_average``).
         initial_disagreement: ``‖δ(0)‖_F``, ``(B,)``.
         max_follower_speed: largest commanded follower speed, ``(B,)``.
         max_hold_ratio: largest ``‖e_i‖/g(t)`` of an agent that held, ``(B,)``.
         messages_sent: radio messages (broadcast × listening edge), ``(B,)``.
         messages_dropped: messages lost on the links, ``(B,)``.
         messages_delivered: messages delivered (late ones included), ``(B,)``.
-        comm_error_integral: ``∫‖X − X_ideal‖_F dt`` (twin only; right-endpoint sums),
-            ``(B,)``. Not what ``evaluate`` reports: its ``comm_error`` is the trapezoid rule
-            of :mod:`etc_envs.experiments.metrics` (``trapezoid_area``); nothing in the
-            package reads this one or ``ideal_disagreement_integral``.
-        ideal_disagreement_integral: ``∫‖δ_ideal‖_F dt`` (twin only; right-endpoint sums),
-            ``(B,)``.
         diverged: flagged as diverged (sticky until reset), ``(B,)`` bool.
     """
 
@@ -51,8 +47,6 @@ class EpisodeStats:
     messages_sent: np.ndarray
     messages_dropped: np.ndarray
     messages_delivered: np.ndarray
-    comm_error_integral: np.ndarray
-    ideal_disagreement_integral: np.ndarray
     diverged: np.ndarray
 
     @classmethod
@@ -148,13 +142,3 @@ class EpisodeStats:
             return False
         self.diverged |= ~ok
         return True
-
-    def record_twin(self, ideal: np.ndarray, comm: np.ndarray, dt: float, limit: float) -> bool:
-        """Integrate the twin's ``‖δ_ideal‖`` and ``comm_error`` over a step; flag divergence.
-
-        Returns:
-            Whether any environment's twin diverged now.
-        """
-        self.ideal_disagreement_integral += ideal * dt
-        self.comm_error_integral += comm * dt
-        return self.flag_divergence(ideal, limit)

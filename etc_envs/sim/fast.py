@@ -189,9 +189,8 @@ def _advance(u, alpha_m, all_rows, xh, pos, max_speed, twin, twin_u, twin_pos, d
     return True
 
 
-def _settle(dis, twin, ideal, comm, dt, limit, integral, ideal_integral, comm_integral,
-           diverged):  # pragma: no cover (compiled)
-    """Integrals and divergence flags; whether any environment was flagged now."""
+def _settle(dis, twin, ideal, dt, limit, integral, diverged):  # pragma: no cover (compiled)
+    """``∫‖δ‖ dt`` and the divergence flags (of the twin too); whether any was flagged now."""
     flagged = False
     for k in range(dis.shape[0]):
         integral[k] = integral[k] + dis[k] * dt
@@ -200,8 +199,6 @@ def _settle(dis, twin, ideal, comm, dt, limit, integral, ideal_integral, comm_in
             flagged = True
     if twin:
         for k in range(dis.shape[0]):
-            ideal_integral[k] = ideal_integral[k] + ideal[k] * dt
-            comm_integral[k] = comm_integral[k] + comm[k] * dt
             if not ideal[k] <= limit:
                 diverged[k] = True
                 flagged = True
