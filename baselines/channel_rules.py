@@ -38,6 +38,19 @@ if TYPE_CHECKING:
 __all__ = ["PredictiveBackoff", "SlottedPredictive"]
 
 
+def _checks(value: object, what: str) -> int:
+    """A whole number of checks ``>= 1`` (an int, or a float that is one).
+
+    Raises:
+        UsageError: anything else, naming ``what``.
+    """
+    whole = isinstance(value, (int, np.integer)) or (
+        isinstance(value, (float, np.floating)) and float(value).is_integer())
+    if isinstance(value, (bool, np.bool_)) or not whole or value < 1:   # type: ignore[operator]
+        raise UsageError(f"{what} must be an integer number of checks >= 1, got {value!r}")
+    return int(value)   # type: ignore[call-overload]
+
+
 class PredictiveBackoff(Predictive):
     """Predictive send-on-delta that retransmits a broadcast the shared channel lost.
 
@@ -58,12 +71,7 @@ class PredictiveBackoff(Predictive):
 
     def __init__(self, delta: float, window: int, leader: float | None = None) -> None:
         super().__init__(delta, leader)
-        whole = isinstance(window, (int, np.integer)) or (
-            isinstance(window, (float, np.floating)) and float(window).is_integer())
-        if isinstance(window, (bool, np.bool_)) or not whole or window < 1:
-            raise UsageError(f"backoff window must be an integer number of checks >= 1, "
-                             f"got {window!r}")
-        self.window = int(window)
+        self.window = _checks(window, "backoff window")
         self.spec = f"backoff:{_num(delta)},{self.window}{_leader_spec(self.leader)}"
 
     _array_params = ("delta", "leader_delta", "window")
@@ -103,12 +111,7 @@ class SlottedPredictive(Predictive):
 
     def __init__(self, delta: float, period: int, leader: float | None = None) -> None:
         super().__init__(delta, leader)
-        whole = isinstance(period, (int, np.integer)) or (
-            isinstance(period, (float, np.floating)) and float(period).is_integer())
-        if isinstance(period, (bool, np.bool_)) or not whole or period < 1:
-            raise UsageError(f"slot period must be an integer number of checks >= 1, "
-                             f"got {period!r}")
-        self.period = int(period)
+        self.period = _checks(period, "slot period")
         self.spec = f"slotted:{_num(delta)},{self.period}{_leader_spec(self.leader)}"
 
     _array_params = ("delta", "leader_delta", "period")

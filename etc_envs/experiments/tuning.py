@@ -87,21 +87,12 @@ DEFAULT_PRICES: tuple[float, ...] = (1e-4, 3e-4, 1e-3, 3e-3, 1e-2)
 
 
 @dataclass(frozen=True)
-class Param:
-    """One tuned parameter of a family, searched in log2 coordinates.
+class Param(families.Axis):
+    """One tuned parameter: the registry's axis with the tuner's steps in log2 coordinates.
 
-    Attributes:
-        name: its name (a key of :meth:`Space.spec`'s values).
-        lo, hi: its bounds (positive; in the scale the family's spec builder multiplies).
-        start: the values of the initial grid.
-        integer: round to whole numbers (periods in checks ``dt``).
+    The fields (name, bounds, initial grid, integer or not) are those of
+    :class:`~etc_envs.baselines.families.Axis`.
     """
-
-    name: str
-    lo: float
-    hi: float
-    start: tuple[float, ...]
-    integer: bool = False
 
     def clip(self, log2: float) -> float:
         """The value at ``log2`` coordinates, clipped to the bounds (and rounded)."""
