@@ -29,7 +29,7 @@ import numpy as np
 from etc_envs.baselines import families
 from etc_envs.baselines.triggers import TriggerPolicy
 
-from etc_envs.actions import MAX_ACTION_RANGE, MIN_ACTION_RANGE, Action, ThresholdRule
+from etc_envs.actions import MAX_ACTION_RANGE, MIN_ACTION_RANGE, Action, ActionKind, ThresholdRule
 from etc_envs.checks import UsageError, read_regular_file, short
 from etc_envs.observation import OBS_DIM, OBSERVATION_FEATURES, observe, observe_bases
 from etc_envs.sim.core import Simulator
@@ -742,8 +742,8 @@ def _meta(raw: bytes, path: Path) -> dict[str, Any]:
         return UsageError(f"{where} field {key!r} must be {accepted}, got "
                           f"{short(meta[key], 60)}")
 
-    if "action" in meta and meta["action"] not in ("binary", "threshold"):
-        raise refuse("action", "'binary' or 'threshold' (unknown action kind)")
+    if "action" in meta:
+        meta["action"] = ActionKind.parse(meta["action"], f"{where} field 'action'").value
     if meta.get("hold") is not None:
         meta["hold"] = Hold.parse(meta["hold"], f"{where} field 'hold' (or null)").value
     features = meta.get("features")

@@ -20,7 +20,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Literal
+from enum import Enum
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -33,9 +34,43 @@ if TYPE_CHECKING:
 __all__ = ["ACTION_KINDS", "ActionKind", "ThresholdRule", "Action", "error_norm",
            "MIN_ACTION_RANGE", "MAX_ACTION_RANGE"]
 
-ActionKind = Literal["binary", "threshold"]
-#: The action kinds, in the order the command line lists them.
-ACTION_KINDS: tuple[str, ...] = ("binary", "threshold")
+
+
+class ActionKind(str, Enum):
+    """What an agent's action means (:class:`Action`): the action kind of a task.
+
+    ``BINARY`` (``"binary"``, the default): 0 holds, 1 broadcasts. ``THRESHOLD``
+    (``"threshold"``): a multiplier ``R^a`` on a base rule's threshold. A str enum, so
+    ``ActionKind.THRESHOLD == "threshold"``; settings store :attr:`value`.
+    """
+
+    BINARY = "binary"
+    THRESHOLD = "threshold"
+
+    @classmethod
+    def values(cls) -> tuple[str, ...]:
+        """The kinds' strings, in the order the command line lists them."""
+        return tuple(m.value for m in cls)
+
+    @classmethod
+    def parse(cls, value: Any, what: str = "action kind") -> ActionKind:
+        """The action kind ``value`` names (an ActionKind, ``"binary"`` or ``"threshold"``).
+
+        Raises:
+            UsageError: any other value (the message names ``what`` and the accepted values).
+        """
+        if isinstance(value, cls):
+            return value
+        if isinstance(value, str):
+            for member in cls:
+                if value == member.value:
+                    return member
+        raise UsageError(f"{what} must be {' or '.join(map(repr, cls.values()))}, "
+                         f"got {short(value)}")
+
+
+#: The action kinds' strings (kept for compatibility: :class:`ActionKind` is the type).
+ACTION_KINDS: tuple[str, ...] = ActionKind.values()
 
 
 def error_norm(sim: Simulator) -> np.ndarray:
@@ -102,34 +137,34 @@ class Action:
     """The action kind of a task and, for ``"threshold"``, its base rule and range.
 
     Attributes:
-        kind: ``"binary"`` or ``"threshold"``.
+        kind: ``"binary"`` or ``"threshold"`` (an :class:`ActionKind`, stored as its str).
         base: the :class:`ThresholdRule` a threshold action scales (required for it).
         range: ``R > 1``: the multiplier ``R^a`` spans ``[1/R, R]``.
     """
 
-    kind: ActionKind = "binary"
+    kind: str = ActionKind.BINARY.value
     base: ThresholdRule | None = None
     range: float = 4.0
 
     def __post_init__(self) -> None:
-        if self.kind not in ACTION_KINDS:
-            raise UsageError(f"action kind must be one of {ACTION_KINDS}, got {short(self.kind)}")
+        # the plain str: a task's repr and the policy zip's metadata hold it
+        object.__setattr__(self, "kind", ActionKind.parse(self.kind).value)
         # R^a spans [1/R, R]: below 1.01 the action moves the threshold by under 1 %, which
         # is no action; above 1e6 the threshold leaves any scale the rule was tuned at
         object.__setattr__(self, "range", real(self.range, "action range",
                                                minimum=MIN_ACTION_RANGE,
                                                maximum=MAX_ACTION_RANGE))
-        if self.kind == "threshold" and not isinstance(self.base, ThresholdRule):
+        if self.kind == ActionKind.THRESHOLD and not isinstance(self.base, ThresholdRule):
             raise UsageError("a threshold action needs a base rule (a ThresholdRule, e.g. "
                              "baselines.Predictive(delta).rule()), got "
                              f"{short(self.base)}")
-        if self.kind == "binary" and self.base is not None:
+        if self.kind == ActionKind.BINARY and self.base is not None:
             raise UsageError("a binary action takes no base rule")
 
     @property
     def continuous(self) -> bool:
         """Whether actions are real numbers (``"threshold"``)."""
-        return self.kind == "threshold"
+        return self.kind == "threshold"   # the stored str (read every step)
 
     def multipliers(self, actions: np.ndarray) -> np.ndarray:
         """``R^a`` for actions clipped to ``[−1, 1]`` (NaN counts as 0: the base rule)."""

@@ -140,7 +140,7 @@ class TaskSpec:
                     topology: Topology | None = None, horizon: float | None = None,
                     scenario_kwargs: Mapping[str, Any] | None = None, price: float = 0.01,
                     reward: RewardMode = "team", objective: Objective = "tracking",
-                    safety_threshold: float | None = None, action: ActionKind = "binary",
+                    safety_threshold: float | None = None, action: ActionKind | str = "binary",
                     base: ThresholdRule | None = None, action_range: float = 4.0,
                     hold: str | None = None) -> TaskSpec:
         """A spec from the adapters' keyword arguments (``reward`` is the mode).

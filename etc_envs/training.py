@@ -30,10 +30,11 @@ import zipfile
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, NamedTuple, TypeVar
+from typing import Any, Literal, NamedTuple, TypeVar
 
 import numpy as np
 
+from etc_envs.actions import ActionKind
 from etc_envs.baselines import families
 from etc_envs.checks import UsageError, is_integer, is_real, machine_memory
 from etc_envs.experiments.tuning import EVAL_SEED
@@ -62,6 +63,11 @@ __all__ = ["Config", "EVAL_SEED", "MAX_SEED", "parse_cli", "explicit_fields",
            "run_complete", "plan", "plan_lines", "PlanStage"]
 
 T = TypeVar("T")
+
+# The command line's choices, read from the enums: tyro lists them in --help and refuses
+# others; Config.__post_init__ parses them again (a saved config.json, a Config in code).
+# The fields store the plain str.
+ActionChoice = Literal[ActionKind.values()]  # type: ignore[valid-type]
 
 #: Config fields a ``--resume`` may change (the budget to reach, output verbosity; the trust
 #: opt-in always comes from the command line, never from a saved config).
@@ -192,7 +198,7 @@ class Config:
     """GAE λ"""
     ent_coef: float = 0.0
     """entropy bonus"""
-    action: str = "threshold"
+    action: ActionChoice = "threshold"
     """'threshold': each agent's action scales the threshold of the base rule (--base) by
     R^a, a in [-1, 1] (action 0 is the base rule exactly); 'binary': broadcast or hold"""
     base: str = "predictive"
@@ -285,8 +291,7 @@ class Config:
             self.checkpoint_freq = min(self.checkpoint_freq, self.total_timesteps)
         if self.select not in ("tuning", "last"):
             raise UsageError(f"--select must be 'tuning' or 'last', got {self.select!r}")
-        if self.action not in ("threshold", "binary"):
-            raise UsageError(f"--action must be 'threshold' or 'binary', got {self.action!r}")
+        self.action = ActionKind.parse(self.action, "--action").value
         if self.hold is not None:   # kept as given (config.json); Hold.parse names the hold
             Hold.parse(self.hold, "--hold")
         if self.base not in ("predictive", "mixed", "best"):

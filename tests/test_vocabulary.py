@@ -1,0 +1,131 @@
+"""One vocabulary: every closed set of strings is a ``(str, Enum)`` with one ``parse``.
+
+Issue 28 item 1: the action kind, the link delay mode, the reward mode and the objective (as
+the link hold and the channel's contention before them) are each defined once, next to the
+code that gives them meaning; argparse and tyro read their values, and no other module
+compares against the set of their strings (an AST scan of the package, below).
+"""
+
+from __future__ import annotations
+
+import ast
+import typing
+from enum import Enum
+from pathlib import Path
+
+import pytest
+
+from etc_envs.actions import ACTION_KINDS, Action, ActionKind
+from etc_envs.checks import UsageError
+from etc_envs.sim.channel import Contention
+from etc_envs.sim.links import Hold
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: Each enum, the ``what`` its parse names by default, and its own module (the only one
+#: that may spell out its values together).
+VOCABULARY: list[tuple[type[Enum], str, str]] = [
+    (ActionKind, "action kind", "etc_envs/actions.py"),
+    (Hold, "hold", "etc_envs/sim/links.py"),
+    (Contention, "contention", "etc_envs/sim/channel.py"),
+]
+
+
+def values(enum: type[Enum]) -> tuple[str, ...]:
+    """The enum's strings, in definition order."""
+    return tuple(m.value for m in enum)
+
+
+def _ids(entry: tuple[type[Enum], str, str]) -> str:
+    return entry[0].__name__
+
+
+@pytest.mark.parametrize("entry", VOCABULARY, ids=_ids)
+def test_parse_takes_every_value_and_member(entry):
+    enum, _, _ = entry
+    if hasattr(enum, "values"):   # the enums the command line lists
+        assert enum.values() == values(enum)
+    assert len(values(enum)) >= 2
+    for member in enum:
+        assert enum.parse(member.value) is member
+        assert enum.parse(member) is member
+        assert member == member.value   # a str enum: comparisons with stored strs hold
+
+
+@pytest.mark.parametrize("entry", VOCABULARY, ids=_ids)
+@pytest.mark.parametrize("bad", ["x", "", None, 1, ["binary"], "BINARY", " team"])
+def test_parse_refuses_others_with_one_message_naming_the_values(entry, bad):
+    enum, what, _ = entry
+    with pytest.raises(UsageError) as info:
+        enum.parse(bad)
+    message = str(info.value)
+    assert message.startswith(f"{what} must be ") and "\n" not in message
+    for value in values(enum):
+        assert value in message
+    with pytest.raises(UsageError, match="^--flag must be "):
+        enum.parse(bad, "--flag")
+
+
+def test_action_stores_the_plain_str_and_the_old_names_still_work():
+    action = Action(ActionKind.BINARY)
+    assert type(action.kind) is str and action.kind == "binary"
+    assert repr(action) == repr(Action("binary"))
+    assert ACTION_KINDS == ("binary", "threshold") == ActionKind.values()
+    with pytest.raises(UsageError, match="^action kind must be 'binary' or 'threshold', "
+                                         "got 'x'$"):
+        Action("x")
+
+
+def test_train_config_takes_its_choices_from_the_enums():
+    from etc_envs.training import Config
+
+    hints = typing.get_type_hints(Config)
+    assert typing.get_args(hints["action"]) == ActionKind.values()
+
+
+# ------------------------------------------------------------------ one place per value set
+def _package_files() -> list[Path]:
+    return sorted([*ROOT.glob("etc_envs/**/*.py"), *ROOT.glob("baselines/**/*.py")])
+
+
+def literal_sets(source: str) -> list[tuple[int, frozenset[str]]]:
+    """Every tuple, list or set display of two or more string constants: (line, strings)."""
+    found = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, (ast.Tuple, ast.List, ast.Set)) and len(node.elts) >= 2:
+            if all(isinstance(e, ast.Constant) and isinstance(e.value, str) for e in node.elts):
+                found.append((node.lineno, frozenset(e.value for e in node.elts)))
+    return sorted(found, key=lambda item: item[0])
+
+
+def spelled_out_sets(files: list[Path]) -> list[str]:
+    """``path:line`` of every literal set of an enum's values outside the enum's module.
+
+    A set of two or more of one enum's strings (and nothing else) is a check of that
+    vocabulary (``x in ("binary", "threshold")``, ``choices=("fixed", "random")``, a
+    second ``KINDS = (...)``): it belongs in the enum's parse.
+    """
+    bad = []
+    for path in files:
+        rel = path.relative_to(ROOT).as_posix()
+        for line, strings in literal_sets(path.read_text(encoding="utf-8")):
+            for enum, _, home in VOCABULARY:
+                if rel != home and strings <= set(values(enum)):
+                    bad.append(f"{rel}:{line} spells out {enum.__name__} {sorted(strings)}")
+    return bad
+
+
+def test_no_module_but_the_enums_own_spells_out_a_value_set():
+    assert spelled_out_sets(_package_files()) == []
+
+
+def test_the_scan_finds_a_planted_check(tmp_path, monkeypatch):
+    monkeypatch.setattr(f"{__name__}.ROOT", tmp_path)
+    planted = tmp_path / "etc_envs" / "planted.py"
+    planted.parent.mkdir()
+    lines = [f"ok = {values(enum)!r}" for enum, _, _ in VOCABULARY]
+    planted.write_text("\n".join(["def f(x):", "    return x in ('threshold', 'binary')",
+                                  *lines]) + "\n")
+    found = spelled_out_sets([planted])
+    assert found[0] == "etc_envs/planted.py:2 spells out ActionKind ['binary', 'threshold']"
+    assert len(found) == 1 + len(VOCABULARY)
