@@ -26,11 +26,12 @@ rewards stay finite. ``excess`` and ``fidelity`` need the twin
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Literal
+from enum import Enum
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from etc_envs.checks import UsageError, known_fields, real
+from etc_envs.checks import UsageError, known_fields, real, short
 from etc_envs.sim.core import DIVERGENCE_LIMIT
 
 if TYPE_CHECKING:
@@ -39,27 +40,89 @@ if TYPE_CHECKING:
 __all__ = ["Reward", "RewardMode", "Objective", "OBJECTIVES", "MAX_PRICE", "check_price",
            "check_objective", "check_reward_mode"]
 
-RewardMode = Literal["team", "local"]
-#: What the error term of the reward measures.
-Objective = Literal["tracking", "excess", "fidelity"]
-OBJECTIVES: tuple[str, ...] = ("tracking", "excess", "fidelity")
+
+
+class RewardMode(str, Enum):
+    """Who a step's reward is for: the team, or each agent.
+
+    ``TEAM`` (``"team"``): shared by every agent. ``LOCAL`` (``"local"``): each agent's own
+    error and own broadcasts. A str enum; settings store :attr:`value`.
+    """
+
+    TEAM = "team"
+    LOCAL = "local"
+
+    @classmethod
+    def values(cls) -> tuple[str, ...]:
+        """The modes' strings, in the order the command line lists them."""
+        return tuple(m.value for m in cls)
+
+    @classmethod
+    def parse(cls, value: Any, what: str = "reward") -> RewardMode:
+        """The reward mode ``value`` names (a RewardMode, ``"team"`` or ``"local"``).
+
+        Raises:
+            UsageError: any other value (the message names ``what`` and the accepted values).
+        """
+        if isinstance(value, cls):
+            return value
+        if isinstance(value, str):
+            for member in cls:
+                if value == member.value:
+                    return member
+        raise UsageError(f"{what} must be {' or '.join(map(repr, cls.values()))}, "
+                         f"got {short(value)}")
+
+
+class Objective(str, Enum):
+    """What the error term of the reward measures (see the module docstring).
+
+    ``TRACKING`` (``"tracking"``): ``‖δ‖_F``. ``EXCESS`` (``"excess"``):
+    ``‖δ‖_F − ‖δ_ideal‖_F``. ``FIDELITY`` (``"fidelity"``): ``‖X − X_ideal‖_F``. A str enum;
+    settings store :attr:`value`.
+    """
+
+    TRACKING = "tracking"
+    EXCESS = "excess"
+    FIDELITY = "fidelity"
+
+    @classmethod
+    def values(cls) -> tuple[str, ...]:
+        """The objectives' strings, in the order the command line lists them."""
+        return tuple(m.value for m in cls)
+
+    @classmethod
+    def parse(cls, value: Any, what: str = "objective") -> Objective:
+        """The objective ``value`` names (an Objective or one of :meth:`values`).
+
+        Raises:
+            UsageError: any other value (the message names ``what`` and the accepted values).
+        """
+        if isinstance(value, cls):
+            return value
+        if isinstance(value, str):
+            for member in cls:
+                if value == member.value:
+                    return member
+        raise UsageError(f"{what} must be one of {', '.join(cls.values())}, "
+                         f"got {short(value)}")
+
+
+#: The objectives' strings (kept for compatibility: :class:`Objective` is the type).
+OBJECTIVES: tuple[str, ...] = Objective.values()
 #: Largest accepted broadcast price λ: a bound on the reward scale, so returns of long
 #: episodes stay in a range where float32 buffers (SB3) and summaries keep their precision.
 MAX_PRICE = 1e6
 
 
-def check_reward_mode(mode: str) -> RewardMode:
-    """``mode`` unchanged if it is ``"team"`` or ``"local"``, else ``ValueError``."""
-    if mode not in ("team", "local"):
-        raise UsageError(f"reward must be 'team' or 'local', got {mode!r}")
-    return mode  # type: ignore[return-value]
+def check_reward_mode(mode: Any) -> str:
+    """``mode`` as its plain str (kept for compatibility: :meth:`RewardMode.parse`)."""
+    return RewardMode.parse(mode).value
 
 
-def check_objective(objective: str) -> Objective:
-    """``objective`` unchanged if it is one of :data:`OBJECTIVES`, else ``ValueError``."""
-    if objective not in OBJECTIVES:
-        raise UsageError(f"objective must be one of {', '.join(OBJECTIVES)}, got {objective!r}")
-    return objective  # type: ignore[return-value]
+def check_objective(objective: Any) -> str:
+    """``objective`` as its plain str (kept for compatibility: :meth:`Objective.parse`)."""
+    return Objective.parse(objective).value
 
 
 def check_price(price: float) -> float:
@@ -79,23 +142,26 @@ class Reward:
 
     Attributes:
         price: λ ≥ 0, the price of one broadcast.
-        objective: ``"tracking"``, ``"excess"`` or ``"fidelity"``.
-        mode: ``"team"`` (shared) or ``"local"`` (own error and own broadcasts).
+        objective: ``"tracking"``, ``"excess"`` or ``"fidelity"`` (an :class:`Objective`,
+            stored as its str).
+        mode: ``"team"`` (shared) or ``"local"`` (own error and own broadcasts; a
+            :class:`RewardMode`, stored as its str).
     """
 
     price: float = 0.01
-    objective: Objective = "tracking"
-    mode: RewardMode = "team"
+    objective: str = Objective.TRACKING.value
+    mode: str = RewardMode.TEAM.value
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "price", check_price(self.price))
-        check_objective(self.objective)
-        check_reward_mode(self.mode)
+        # the plain str: a task's repr and the environments' metadata hold it
+        object.__setattr__(self, "objective", Objective.parse(self.objective).value)
+        object.__setattr__(self, "mode", RewardMode.parse(self.mode).value)
 
     @property
     def needs_twin(self) -> bool:
         """Whether the error term needs the ideal-communication twin."""
-        return self.objective != "tracking"
+        return self.objective != "tracking"   # the stored str (read every step)
 
     def compute(self, sim: Simulator, result: StepResult) -> np.ndarray:
         """Per-agent rewards ``(B, n+1)`` of the step that produced ``result``.
@@ -109,7 +175,7 @@ class Reward:
         params = sim.params
         scale = params.dt / params.length_scale
         price = self.price
-        if self.mode == "team":
+        if self.mode == "team":   # the stored str (an enum compare costs ~50 ns a step)
             if self.objective == "tracking":
                 err = result.disagreement
             elif self.objective == "excess":

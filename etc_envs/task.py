@@ -139,7 +139,7 @@ class TaskSpec:
     def from_kwargs(cls, scenario: str | Scenario = "paper-sim-partial", *,
                     topology: Topology | None = None, horizon: float | None = None,
                     scenario_kwargs: Mapping[str, Any] | None = None, price: float = 0.01,
-                    reward: RewardMode = "team", objective: Objective = "tracking",
+                    reward: RewardMode | str = "team", objective: Objective | str = "tracking",
                     safety_threshold: float | None = None, action: ActionKind | str = "binary",
                     base: ThresholdRule | None = None, action_range: float = 4.0,
                     hold: str | None = None) -> TaskSpec:

@@ -38,6 +38,7 @@ from etc_envs.actions import ActionKind
 from etc_envs.baselines import families
 from etc_envs.checks import UsageError, is_integer, is_real, machine_memory
 from etc_envs.experiments.tuning import EVAL_SEED
+from etc_envs.reward import Objective, RewardMode
 from etc_envs.runs import (
     AtomicCheckpoint,
     ResumePoint,
@@ -68,6 +69,8 @@ T = TypeVar("T")
 # others; Config.__post_init__ parses them again (a saved config.json, a Config in code).
 # The fields store the plain str.
 ActionChoice = Literal[ActionKind.values()]  # type: ignore[valid-type]
+RewardChoice = Literal[RewardMode.values()]  # type: ignore[valid-type]
+ObjectiveChoice = Literal[Objective.values()]  # type: ignore[valid-type]
 
 #: Config fields a ``--resume`` may change (the budget to reach, output verbosity; the trust
 #: opt-in always comes from the command line, never from a saved config).
@@ -174,9 +177,9 @@ class Config:
     """communication prices λ (one policy per value and training seed)"""
     train_seeds: int = 3
     """training seeds per λ: seed, seed+1, ... (the report gives IQMs over them)"""
-    reward: str = "team"
+    reward: RewardChoice = "team"
     """reward form: 'team' (shared) or 'local' (own disagreement and own broadcasts)"""
-    objective: str = "fidelity"
+    objective: ObjectiveChoice = "fidelity"
     """reward's error term: 'tracking' ‖δ‖, 'excess' ‖δ‖−‖δ_ideal‖ or 'fidelity' ‖X−X_ideal‖"""
     teams: int = 4
     """parallel teams per training scenario (each robot of each team is one SB3 sub-env)"""
@@ -268,7 +271,6 @@ class Config:
             raise UsageError(f"--seed must be in [0, {MAX_SEED}], got {self.seed}")
         if self.train_seeds > 1 and self.seed + self.train_seeds - 1 > MAX_SEED:
             raise UsageError(f"--seed + --train-seeds - 1 must be at most {MAX_SEED}")
-        from etc_envs.reward import check_objective, check_reward_mode
         from etc_envs.scenarios import SCENARIO_NAMES
 
         for name in ("scenarios", "eval_scenarios"):
@@ -317,11 +319,8 @@ class Config:
             raise UsageError("--distribution must be 'random-dag' (or omitted), "
                              f"got {self.distribution!r}")
         self.lambdas = check_prices(self.lambdas, "--lambdas")
-        for name, check in (("reward", check_reward_mode), ("objective", check_objective)):
-            try:
-                check(getattr(self, name))
-            except ValueError as exc:
-                raise UsageError(f"--{name}: {exc}") from None
+        self.reward = RewardMode.parse(self.reward, "--reward").value
+        self.objective = Objective.parse(self.objective, "--objective").value
         for name in ("total_timesteps", "teams", "n_steps", "n_minibatches", "n_epochs",
                      "warm_start_steps", "warm_start_rounds", "eval_episodes", "tune_episodes",
                      "checkpoint_freq", "train_seeds", "candidates"):

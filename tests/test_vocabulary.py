@@ -17,6 +17,7 @@ import pytest
 
 from etc_envs.actions import ACTION_KINDS, Action, ActionKind
 from etc_envs.checks import UsageError
+from etc_envs.reward import OBJECTIVES, Objective, Reward, RewardMode, check_objective
 from etc_envs.sim.channel import Contention
 from etc_envs.sim.links import Hold
 
@@ -26,6 +27,8 @@ ROOT = Path(__file__).resolve().parents[1]
 #: that may spell out its values together).
 VOCABULARY: list[tuple[type[Enum], str, str]] = [
     (ActionKind, "action kind", "etc_envs/actions.py"),
+    (RewardMode, "reward", "etc_envs/reward.py"),
+    (Objective, "objective", "etc_envs/reward.py"),
     (Hold, "hold", "etc_envs/sim/links.py"),
     (Contention, "contention", "etc_envs/sim/channel.py"),
 ]
@@ -76,11 +79,27 @@ def test_action_stores_the_plain_str_and_the_old_names_still_work():
         Action("x")
 
 
+def test_reward_stores_plain_strs_and_the_old_names_still_work():
+    reward = Reward(objective=Objective.EXCESS, mode=RewardMode.LOCAL)
+    assert type(reward.objective) is str and type(reward.mode) is str
+    assert repr(reward) == repr(Reward(objective="excess", mode="local"))
+    assert OBJECTIVES == ("tracking", "excess", "fidelity") == Objective.values()
+    assert check_objective(Objective.FIDELITY) == "fidelity"
+    assert type(check_objective("tracking")) is str
+    with pytest.raises(UsageError, match="^objective must be one of tracking, excess, "
+                                         "fidelity, got 'x'$"):
+        check_objective("x")
+    with pytest.raises(UsageError, match="^reward must be 'team' or 'local', got 'x'$"):
+        Reward(mode="x")
+
+
 def test_train_config_takes_its_choices_from_the_enums():
     from etc_envs.training import Config
 
     hints = typing.get_type_hints(Config)
-    assert typing.get_args(hints["action"]) == ActionKind.values()
+    for name, enum in (("action", ActionKind), ("reward", RewardMode),
+                       ("objective", Objective)):
+        assert typing.get_args(hints[name]) == enum.values()
 
 
 # ------------------------------------------------------------------ one place per value set

@@ -23,6 +23,7 @@ from etc_envs.envs._common import (
     team_action_space,
     team_observation_space,
 )
+from etc_envs.reward import RewardMode
 from etc_envs.sim.core import StepResult
 from etc_envs.task import TaskSpec, check_seed, core_seed
 
@@ -108,7 +109,7 @@ class LeaderFollowerEnv(CoreAdapter, gymnasium.Env):
     def __init__(self, task: TaskSpec | None = None, *, render_mode: str | None = None,
                  **task_kwargs: Any) -> None:
         self._init_core(1, task, task_kwargs, render_mode)
-        if self.task.reward.mode != "team":
+        if self.task.reward.mode != RewardMode.TEAM:
             raise UsageError("the Gymnasium env has one agent: its reward mode is 'team'")
         self.action_space = team_action_space(self.task.action, self.sim.n + 1)
         self.observation_space = team_observation_space(self.sim.n + 1)
@@ -253,7 +254,7 @@ class LeaderFollowerVectorEnv(CoreAdapter, gymnasium.vector.VectorEnv):
                              f"{autoreset_mode!r}") from None
         self.metadata = {**type(self).metadata, "autoreset_mode": self.autoreset_mode}
         self._init_core(num_envs, task, task_kwargs, render_mode)
-        if self.task.reward.mode != "team":
+        if self.task.reward.mode != RewardMode.TEAM:
             raise UsageError("the Gymnasium env has one agent per team: its reward mode is "
                              "'team'")
         self.num_envs = self.sim.num_envs

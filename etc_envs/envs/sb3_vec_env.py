@@ -25,6 +25,7 @@ from stable_baselines3.common.vec_env.base_vec_env import (
 from etc_envs.checks import UsageError, integer
 from etc_envs.envs._common import agent_action_space, agent_observation_space
 from etc_envs.observation import OBS_DIM, observe
+from etc_envs.reward import RewardMode
 from etc_envs.scenarios import Scenario
 from etc_envs.sim.core import Simulator
 from etc_envs.task import TaskSpec, check_seed, core_seed, spec_from
@@ -350,7 +351,7 @@ def evaluate_teams(model: Any, env: TriggerVecEnv, n_eval_episodes: int = 10,
         first.extend(base + np.arange(sim.num_envs) * n1)
     team = np.concatenate(team_of)
     n_teams = len(first)
-    local = env.reward_mode == "local"
+    local = env.reward_mode == RewardMode.LOCAL
     targets = np.array([(n_eval_episodes + i) // n_teams for i in range(n_teams)])
     counts = np.zeros(n_teams, dtype=int)
     current = np.zeros(n_teams)
