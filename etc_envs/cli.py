@@ -80,7 +80,7 @@ from etc_envs.experiments.cluster import RAY_HINT, check_reachable, parse_addres
 from etc_envs.experiments.tuned import SHIPPED_DIR, TunerSettings, table_dirs
 from etc_envs.runs import interruptible, make_staging_dir
 from etc_envs.scenarios import COMMUNICATION_SCENARIOS, SCENARIO_NAMES, Scenario, make_scenario
-from etc_envs.sim.links import Hold
+from etc_envs.sim.links import DelayMode, Hold
 from etc_envs.topology import Topology
 
 # Imported where they are used, not above: the experiments' numbers (limit, metrics, cost,
@@ -271,7 +271,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="packet loss probability per message, in [0, 1) (default: 0)")
         p.add_argument("--delay", type=_nonnegative_int, default=None, metavar="K",
                        help="message delay in steps (random mode: the largest) (default: 0)")
-        p.add_argument("--delay-mode", choices=("fixed", "random"), default=None,
+        p.add_argument("--delay-mode", choices=DelayMode.values(), default=None,
                        help="fixed delay, or uniform in 0..K per message (default: fixed)")
         p.add_argument("--hold", choices=[h.value for h in Hold], default=None,
                        help="receivers hold the last value (zero, the paper) or extrapolate "

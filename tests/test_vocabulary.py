@@ -19,7 +19,7 @@ from etc_envs.actions import ACTION_KINDS, Action, ActionKind
 from etc_envs.checks import UsageError
 from etc_envs.reward import OBJECTIVES, Objective, Reward, RewardMode, check_objective
 from etc_envs.sim.channel import Contention
-from etc_envs.sim.links import Hold
+from etc_envs.sim.links import DelayMode, Hold, LinkConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -29,6 +29,7 @@ VOCABULARY: list[tuple[type[Enum], str, str]] = [
     (ActionKind, "action kind", "etc_envs/actions.py"),
     (RewardMode, "reward", "etc_envs/reward.py"),
     (Objective, "objective", "etc_envs/reward.py"),
+    (DelayMode, "delay_mode", "etc_envs/sim/links.py"),
     (Hold, "hold", "etc_envs/sim/links.py"),
     (Contention, "contention", "etc_envs/sim/channel.py"),
 ]
@@ -91,6 +92,24 @@ def test_reward_stores_plain_strs_and_the_old_names_still_work():
         check_objective("x")
     with pytest.raises(UsageError, match="^reward must be 'team' or 'local', got 'x'$"):
         Reward(mode="x")
+
+
+def test_link_config_stores_the_plain_delay_mode():
+    links = LinkConfig(delay=2, delay_mode=DelayMode.RANDOM)
+    assert type(links.delay_mode) is str and links.delay_mode == "random"
+    assert repr(links) == repr(LinkConfig(delay=2, delay_mode="random"))
+    with pytest.raises(UsageError, match="^delay_mode must be 'fixed' or 'random', got 'x'$"):
+        LinkConfig(delay_mode="x")
+
+
+def test_the_command_line_takes_its_delay_modes_from_the_enum():
+    from etc_envs.cli import build_parser
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.choices and "evaluate" in a.choices)
+    option = next(a for a in sub.choices["evaluate"]._actions
+                  if "--delay-mode" in a.option_strings)
+    assert tuple(option.choices) == DelayMode.values()
 
 
 def test_train_config_takes_its_choices_from_the_enums():

@@ -88,7 +88,39 @@ _HOLD_SPELLINGS: dict[str, Hold] = {"zero": Hold.ZERO, "first_order": Hold.FIRST
                                     "zero-order": Hold.ZERO, "first-order": Hold.FIRST_ORDER}
 #: The hold's values (kept for compatibility: :class:`Hold` is the type).
 HoldMode = Literal["zero", "first_order"]
-DelayMode = Literal["fixed", "random"]
+
+
+class DelayMode(str, Enum):
+    """How a message's delay is drawn: the link delay mode.
+
+    ``FIXED`` (``"fixed"``): every message takes ``delay`` steps. ``RANDOM`` (``"random"``):
+    each message takes a delay drawn uniformly from ``0..delay``. A str enum; settings store
+    :attr:`value`.
+    """
+
+    FIXED = "fixed"
+    RANDOM = "random"
+
+    @classmethod
+    def values(cls) -> tuple[str, ...]:
+        """The modes' strings, in the order the command line lists them."""
+        return tuple(m.value for m in cls)
+
+    @classmethod
+    def parse(cls, value: Any, what: str = "delay_mode") -> DelayMode:
+        """The delay mode ``value`` names (a DelayMode, ``"fixed"`` or ``"random"``).
+
+        Raises:
+            UsageError: any other value (the message names ``what`` and the accepted values).
+        """
+        if isinstance(value, cls):
+            return value
+        if isinstance(value, str):
+            for member in cls:
+                if value == member.value:
+                    return member
+        raise UsageError(f"{what} must be {' or '.join(map(repr, cls.values()))}, "
+                         f"got {short(value)}")
 
 
 @known_fields
@@ -100,7 +132,8 @@ class LinkConfig:
         loss: probability that one message (one broadcast on one listening edge) is lost,
             in ``[0, 1)``.
         delay: delay in steps (``fixed``) or the largest delay (``random``), an int ``≥ 0``.
-        delay_mode: ``"fixed"`` or ``"random"`` (uniform in ``0..delay`` per message).
+        delay_mode: ``"fixed"`` or ``"random"`` (uniform in ``0..delay`` per message; a
+            :class:`DelayMode`, stored as its str).
         hold: ``"zero"`` (the paper: receivers hold the last value) or ``"first_order"``
             (extension: receivers extrapolate with the sent velocity).
         capacity: broadcasts per step the team's shared channel carries (an extension,
@@ -116,7 +149,7 @@ class LinkConfig:
 
     loss: float = 0.0
     delay: int = 0
-    delay_mode: DelayMode = "fixed"
+    delay_mode: str = DelayMode.FIXED.value
     hold: HoldMode = "zero"
     capacity: int | None = None
     contention: ContentionMode = "collide"
@@ -135,8 +168,7 @@ class LinkConfig:
         delay = int(self.delay)
         if delay < 0:
             raise UsageError(f"delay must be >= 0 steps, got {self.delay!r}")
-        if self.delay_mode not in ("fixed", "random"):
-            raise UsageError(f"delay_mode must be 'fixed' or 'random', got {self.delay_mode!r}")
+        object.__setattr__(self, "delay_mode", DelayMode.parse(self.delay_mode).value)
         # the plain str: the scenario's definition (its fingerprint) and repr hash it
         object.__setattr__(self, "hold", Hold.parse(self.hold).value)
         object.__setattr__(self, "loss", loss)
