@@ -25,9 +25,13 @@ def trajectory(scenario, seed: int = 0, steps: int = 60, policy=None) -> np.ndar
 def test_paper_scenarios_keep_the_idealised_robot_by_default(name: str) -> None:
     sc = make_scenario(name)
     sim = sc.make_simulator()
+    assert type(sim.dynamics) in (SingleIntegrator, Unicycle)
+    if name == "noisy-sensing":   # its one change: the followers measure with 1 mm of noise
+        assert sc.position_noise == 0.001 and (sim.position_noise == 0.001).all()
+        assert sim.x_measured is not sim.x
+        return
     assert sc.position_noise == 0.0 and not sim.position_noise.any()
     assert sim.x_measured is sim.x
-    assert type(sim.dynamics) in (SingleIntegrator, Unicycle)
 
 
 def test_with_robot_sets_the_control_period_and_unit_scaled_defaults() -> None:
