@@ -12,6 +12,7 @@ name                   robots    α      T (s)   what
 ``noisy-team``         10        2.5    30      paper-sim-all + Wiener motion disturbances
 ``large-dag``          100       2.0    20      seeded sparse random rooted DAG, deep
 ``noisy-sensing``      10        2.5    30      paper-sim-all + 1 mm position noise
+``lossy-team``         10        2.5    30      paper-sim-all + 30 % packet loss per link
 =====================  ========  =====  ======  ====================================
 
 **Scenarios where communication matters.** On the paper's own scenarios about 98 % of
@@ -41,7 +42,12 @@ UWB fix; ``SimParams.position_noise``). Send-on-delta then fires on noise: the m
 crosses a small threshold on a noise spike, not on motion. A filtered rule (``filtered``,
 :class:`~etc_envs.baselines.triggers.FilteredPredictive`) takes part of that room; the
 causal limit, which rolls out on sampled futures only, still needs about half the best rule's
-events at λ = 1e-4 (README, "Room a causal trigger can take").
+events at λ = 1e-4 (README, "What the benchmark measures"). ``lossy-team``: paper-sim-all
+where every message (one broadcast on one listening edge) is lost with probability 0.3,
+independently; the senders are not told (a broadcast radio has no acknowledgements), so the
+receivers' copies drift apart and no local rule knows which of them missed. The causal limit,
+which sees the whole team (the receivers' copies included), needs about two thirds of the best
+rule's events at λ = 1e-4: room that needs the team's state or delivery feedback.
 
 The paper's trigger is ``g(t) = c0 + c1·exp(μ(A)·t)``. The scenarios compute ``μ`` from the
 graph (``μ₂`` when negative, else the diagonal certificate's μ), so ``g`` decays at the rate
@@ -568,6 +574,15 @@ def _noisy_sensing(sigma: float = NOISY_SENSING_SIGMA) -> Scenario:
                                f"σ={sigma:g} m")
 
 
+#: The ``lossy-team`` scenario's probability that one message is lost.
+LOSSY_TEAM_LOSS = 0.3
+
+
+def _lossy_team(loss: float = LOSSY_TEAM_LOSS) -> Scenario:
+    return replace(_paper_sim("all").with_links(loss=loss), name="lossy-team",
+                   description=f"paper-sim-all with packet loss {loss:g} per message")
+
+
 def _large_dag(n: int = 100, topology_seed: int = 0, alpha: float = 2.0,
                max_speed: float = 0.4, edge_prob: float | None = None,
                leader_prob: float = 0.05) -> Scenario:
@@ -596,13 +611,14 @@ _FACTORIES: dict[str, Callable[..., Scenario]] = {
     "noisy-team": _noisy_team,
     "large-dag": _large_dag,
     "noisy-sensing": _noisy_sensing,
+    "lossy-team": _lossy_team,
 }
 #: The scenarios built so that communication, not the control law's lag, dominates.
 COMMUNICATION_SCENARIOS: tuple[str, ...] = ("paper-sim-all-ff", "stop-and-go", "noisy-team",
                                             "large-dag")
 #: The scenarios where the causal limit leaves room below the best tuned rule (README, "Room
 #: a causal trigger can take"); their shipped tables include the engineered families.
-ROOM_SCENARIOS: tuple[str, ...] = ("noisy-sensing",)
+ROOM_SCENARIOS: tuple[str, ...] = ("noisy-sensing", "lossy-team")
 #: Names accepted by :func:`make_scenario`.
 SCENARIO_NAMES: tuple[str, ...] = tuple(_FACTORIES)
 
@@ -621,7 +637,7 @@ def make_scenario(name: str, topology: Topology | None = None, horizon: float | 
         **kwargs: scenario parameters (``random-dag`` and ``large-dag``: ``n``,
             ``topology_seed``, ``alpha``, ``max_speed``, ``edge_prob``, ``leader_prob``;
             ``stop-and-go``: ``max_speed``; ``noisy-team`` and ``noisy-sensing``:
-            ``sigma``).
+            ``sigma``; ``lossy-team``: ``loss``).
 
     Raises:
         TypeError: a name that is not a string, or a topology that is not a

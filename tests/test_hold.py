@@ -32,6 +32,12 @@ FINGERPRINTS = {
         'f7dfc3a89c570a766f90ef85ee8456078e3f758981f4fb06b85d55d0da0210f9',
     'large-dag|zero':
         '0e1af37f433e56f8243f1566b8d6814bd79f2338b51e373d3d358b4228d221fa',
+    'lossy-team':
+        '9d345d176b45c976472270d2361c8618e04e0815cfa4763b983391195c105c6a',
+    'lossy-team|first_order':
+        'cd16b854b0df728b15c68dc6fa578bf76159409341153b74f88a0f7012bb81c4',
+    'lossy-team|zero':
+        '9d345d176b45c976472270d2361c8618e04e0815cfa4763b983391195c105c6a',
     'noisy-sensing':
         '1d798ce442e431f1f293fde5420565d0efa8b5362ec9f95e62a83344f882821a',
     'noisy-sensing|first_order':
