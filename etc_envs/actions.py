@@ -20,12 +20,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from enum import Enum
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from etc_envs.checks import UsageError, known_fields, real, short
+from etc_envs.checks import Choice, UsageError, known_fields, real, short
 from etc_envs.sim.links import Hold
 
 if TYPE_CHECKING:
@@ -36,7 +35,7 @@ __all__ = ["ACTION_KINDS", "ActionKind", "ThresholdRule", "Action", "error_norm"
 
 
 
-class ActionKind(str, Enum):
+class ActionKind(Choice):
     """What an agent's action means (:class:`Action`): the action kind of a task.
 
     ``BINARY`` (``"binary"``, the default): 0 holds, 1 broadcasts. ``THRESHOLD``
@@ -48,25 +47,13 @@ class ActionKind(str, Enum):
     THRESHOLD = "threshold"
 
     @classmethod
-    def values(cls) -> tuple[str, ...]:
-        """The kinds' strings, in the order the command line lists them."""
-        return tuple(m.value for m in cls)
-
-    @classmethod
     def parse(cls, value: Any, what: str = "action kind") -> ActionKind:
         """The action kind ``value`` names (an ActionKind, ``"binary"`` or ``"threshold"``).
 
         Raises:
             UsageError: any other value (the message names ``what`` and the accepted values).
         """
-        if isinstance(value, cls):
-            return value
-        if isinstance(value, str):
-            for member in cls:
-                if value == member.value:
-                    return member
-        raise UsageError(f"{what} must be {' or '.join(map(repr, cls.values()))}, "
-                         f"got {short(value)}")
+        return cls.lookup(value, what)
 
 
 #: The action kinds' strings (kept for compatibility: :class:`ActionKind` is the type).

@@ -19,7 +19,8 @@ import math
 import numbers
 import os
 import stat
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
+from enum import Enum
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -27,7 +28,8 @@ import numpy as np
 
 __all__ = ["UsageError", "real", "integer", "probability", "optional", "short", "is_real",
            "is_integer", "read_regular_file", "machine_memory", "check_memory", "nbytes",
-           "known_fields", "NONFINITE", "jsonable", "json_text", "write_atomic", "write_json"]
+           "known_fields", "Choice", "NONFINITE", "jsonable", "json_text", "write_atomic",
+           "write_json"]
 
 T = TypeVar("T")
 C = TypeVar("C", bound=type)
@@ -41,6 +43,42 @@ class UsageError(ValueError):
     a bug by its type alone: any other exception, a ``ValueError`` of numpy or a builtin
     among them, is an internal error. Python callers catch it as the ``ValueError`` it is.
     """
+
+
+class Choice(str, Enum):
+    """A closed set of setting values as a ``str`` enum (the base of ``Hold``, ``DelayMode``...).
+
+    A member compares equal to its string (``Hold.FIRST_ORDER == "first_order"``); settings
+    store :attr:`value`, so fingerprints and JSON hold plain strings. Each subclass lists its
+    members and a ``parse(value, what=...)`` that calls :meth:`lookup` with its own default
+    ``what``; a subclass with more spellings than values overrides :meth:`spellings`.
+    """
+
+    @classmethod
+    def values(cls) -> tuple[str, ...]:
+        """The members' strings, in the order the command line lists them."""
+        return tuple(m.value for m in cls)
+
+    @classmethod
+    def spellings(cls) -> Mapping[str, Choice]:
+        """Every string :meth:`lookup` accepts, and the member it names (the values)."""
+        return {m.value: m for m in cls}
+
+    @classmethod
+    def lookup(cls, value: Any, what: str) -> Any:  # noqa: ANN401 (the subclass's member)
+        """The member ``value`` names: a member, or one of :meth:`spellings`.
+
+        Raises:
+            UsageError: any other value; the message names ``what`` and every spelling.
+        """
+        if isinstance(value, cls):
+            return value
+        spellings = cls.spellings()
+        if isinstance(value, str) and value in spellings:
+            return spellings[value]
+        names = [repr(name) for name in spellings]
+        accepted = " or ".join(names) if len(names) == 2 else "one of " + ", ".join(names)
+        raise UsageError(f"{what} must be {accepted}, got {short(value)}")
 
 
 def known_fields(cls: C) -> C:

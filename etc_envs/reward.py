@@ -26,12 +26,11 @@ rewards stay finite. ``excess`` and ``fidelity`` need the twin
 from __future__ import annotations
 
 from dataclasses import dataclass
-from enum import Enum
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from etc_envs.checks import UsageError, known_fields, real, short
+from etc_envs.checks import Choice, known_fields, real
 from etc_envs.sim.core import DIVERGENCE_LIMIT
 
 if TYPE_CHECKING:
@@ -42,7 +41,7 @@ __all__ = ["Reward", "RewardMode", "Objective", "OBJECTIVES", "MAX_PRICE", "chec
 
 
 
-class RewardMode(str, Enum):
+class RewardMode(Choice):
     """Who a step's reward is for: the team, or each agent.
 
     ``TEAM`` (``"team"``): shared by every agent. ``LOCAL`` (``"local"``): each agent's own
@@ -53,28 +52,16 @@ class RewardMode(str, Enum):
     LOCAL = "local"
 
     @classmethod
-    def values(cls) -> tuple[str, ...]:
-        """The modes' strings, in the order the command line lists them."""
-        return tuple(m.value for m in cls)
-
-    @classmethod
     def parse(cls, value: Any, what: str = "reward") -> RewardMode:
         """The reward mode ``value`` names (a RewardMode, ``"team"`` or ``"local"``).
 
         Raises:
             UsageError: any other value (the message names ``what`` and the accepted values).
         """
-        if isinstance(value, cls):
-            return value
-        if isinstance(value, str):
-            for member in cls:
-                if value == member.value:
-                    return member
-        raise UsageError(f"{what} must be {' or '.join(map(repr, cls.values()))}, "
-                         f"got {short(value)}")
+        return cls.lookup(value, what)
 
 
-class Objective(str, Enum):
+class Objective(Choice):
     """What the error term of the reward measures (see the module docstring).
 
     ``TRACKING`` (``"tracking"``): ``‖δ‖_F``. ``EXCESS`` (``"excess"``):
@@ -87,25 +74,13 @@ class Objective(str, Enum):
     FIDELITY = "fidelity"
 
     @classmethod
-    def values(cls) -> tuple[str, ...]:
-        """The objectives' strings, in the order the command line lists them."""
-        return tuple(m.value for m in cls)
-
-    @classmethod
     def parse(cls, value: Any, what: str = "objective") -> Objective:
         """The objective ``value`` names (an Objective or one of :meth:`values`).
 
         Raises:
             UsageError: any other value (the message names ``what`` and the accepted values).
         """
-        if isinstance(value, cls):
-            return value
-        if isinstance(value, str):
-            for member in cls:
-                if value == member.value:
-                    return member
-        raise UsageError(f"{what} must be one of {', '.join(cls.values())}, "
-                         f"got {short(value)}")
+        return cls.lookup(value, what)
 
 
 #: The objectives' strings (kept for compatibility: :class:`Objective` is the type).

@@ -529,8 +529,8 @@ def test_reward_settings_are_checked_with_messages_that_name_them():
     for bad in (-1e-9, np.nextafter(MAX_PRICE, np.inf), float("nan")):
         with pytest.raises(ValueError, match="^price must be"):
             Reward(price=bad)
-    with pytest.raises(ValueError,
-                       match="^objective must be one of tracking, excess, fidelity, got 'x'$"):
+    with pytest.raises(ValueError, match="^objective must be one of 'tracking', 'excess', "
+                                         "'fidelity', got 'x'$"):
         Reward(objective="x")
     with pytest.raises(ValueError, match="^reward must be 'team' or 'local', got 'x'$"):
         Reward(mode="x")

@@ -87,8 +87,8 @@ def test_reward_stores_plain_strs_and_the_old_names_still_work():
     assert OBJECTIVES == ("tracking", "excess", "fidelity") == Objective.values()
     assert check_objective(Objective.FIDELITY) == "fidelity"
     assert type(check_objective("tracking")) is str
-    with pytest.raises(UsageError, match="^objective must be one of tracking, excess, "
-                                         "fidelity, got 'x'$"):
+    with pytest.raises(UsageError, match="^objective must be one of 'tracking', 'excess', "
+                                         "'fidelity', got 'x'$"):
         check_objective("x")
     with pytest.raises(UsageError, match="^reward must be 'team' or 'local', got 'x'$"):
         Reward(mode="x")

@@ -33,17 +33,16 @@ A capacity of ``n + 1`` or more never binds: such links behave exactly as withou
 
 from __future__ import annotations
 
-from enum import Enum
 from typing import Any, Literal
 
 import numpy as np
 
-from etc_envs.checks import UsageError, short
+from etc_envs.checks import Choice, UsageError, short
 
 __all__ = ["Channel", "Contention", "ContentionMode", "check_capacity"]
 
 
-class Contention(str, Enum):
+class Contention(Choice):
     """What a shared channel does with more broadcasts than its capacity in one step.
 
     ``COLLIDE`` (``"collide"``, slotted ALOHA): every broadcast of that step is lost.
@@ -61,14 +60,7 @@ class Contention(str, Enum):
         Raises:
             UsageError: any other value (the message names ``what`` and the accepted values).
         """
-        if isinstance(value, cls):
-            return value
-        if isinstance(value, str):
-            for member in cls:
-                if value == member.value:
-                    return member
-        raise UsageError(f"{what} must be one of {', '.join(repr(m.value) for m in cls)}, "
-                         f"got {short(value)}")
+        return cls.lookup(value, what)
 
 
 #: The contention rule's values.

@@ -38,13 +38,13 @@ delay, :attr:`Links.copies`); otherwise every receiver holds the sender's broadc
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
-from enum import Enum
 from typing import Any, Literal
 
 import numpy as np
 
-from etc_envs.checks import UsageError, known_fields, short
+from etc_envs.checks import Choice, UsageError, known_fields
 from etc_envs.sim.channel import Channel, Contention, ContentionMode, check_capacity
 from etc_envs.topology import Topology
 
@@ -52,7 +52,7 @@ __all__ = ["LinkConfig", "Links", "Hold", "HoldMode", "DelayMode", "listening_ed
            "edge_gains"]
 
 
-class Hold(str, Enum):
+class Hold(Choice):
     """What a receiver does with a sender's last message: the link hold.
 
     ``ZERO`` (``"zero"``, the paper): receivers hold the last value. ``FIRST_ORDER``
@@ -73,14 +73,12 @@ class Hold(str, Enum):
         Raises:
             UsageError: any other value (the message names ``what`` and the accepted values).
         """
-        if isinstance(value, cls):
-            return value
-        if isinstance(value, str):
-            hold = _HOLD_SPELLINGS.get(value)
-            if hold is not None:
-                return hold
-        raise UsageError(f"{what} must be one of {', '.join(map(repr, _HOLD_SPELLINGS))}, "
-                         f"got {short(value)}")
+        return cls.lookup(value, what)
+
+    @classmethod
+    def spellings(cls) -> Mapping[str, Hold]:
+        """The values and the command-line spellings ``zero-order`` / ``first-order``."""
+        return _HOLD_SPELLINGS
 
 
 #: Every spelling :meth:`Hold.parse` accepts, and the hold it names.
@@ -90,7 +88,7 @@ _HOLD_SPELLINGS: dict[str, Hold] = {"zero": Hold.ZERO, "first_order": Hold.FIRST
 HoldMode = Literal["zero", "first_order"]
 
 
-class DelayMode(str, Enum):
+class DelayMode(Choice):
     """How a message's delay is drawn: the link delay mode.
 
     ``FIXED`` (``"fixed"``): every message takes ``delay`` steps. ``RANDOM`` (``"random"``):
@@ -102,25 +100,13 @@ class DelayMode(str, Enum):
     RANDOM = "random"
 
     @classmethod
-    def values(cls) -> tuple[str, ...]:
-        """The modes' strings, in the order the command line lists them."""
-        return tuple(m.value for m in cls)
-
-    @classmethod
     def parse(cls, value: Any, what: str = "delay_mode") -> DelayMode:
         """The delay mode ``value`` names (a DelayMode, ``"fixed"`` or ``"random"``).
 
         Raises:
             UsageError: any other value (the message names ``what`` and the accepted values).
         """
-        if isinstance(value, cls):
-            return value
-        if isinstance(value, str):
-            for member in cls:
-                if value == member.value:
-                    return member
-        raise UsageError(f"{what} must be {' or '.join(map(repr, cls.values()))}, "
-                         f"got {short(value)}")
+        return cls.lookup(value, what)
 
 
 @known_fields
