@@ -137,10 +137,10 @@ EQUIVALENT: dict[str, str] = {
         "a policy that runs alone on 2 repeated copies: rows of the first copy are the same",
     "etc_envs.experiments.metrics.x_inter_event_times__mutmut_[57]":
         "masks are bool (or 0/1), flatnonzero finds the same entries",
-    "etc_envs.experiments.metrics.x_interpolate_rate__mutmut_1[2468]":
+    "etc_envs.experiments.fronts.x_interpolate_rate__mutmut_1[2468]":
         "dtype float -> default: the fronts are float arrays",
-    "etc_envs.experiments.metrics.x_interpolate_rate__mutmut_[24]3": "float('NAN') is NaN",
-    "etc_envs.experiments.metrics.x_pareto_mask__mutmut_[3579]":
+    "etc_envs.experiments.fronts.x_interpolate_rate__mutmut_[24]3": "float('NAN') is NaN",
+    "etc_envs.experiments.fronts.x_pareto_mask__mutmut_[3579]":
         "dtype float -> default: the fronts are float arrays",
     "etc_envs.experiments.metrics.x_rollout_stats__mutmut_1": _BAR,
     "etc_envs.experiments.metrics.x_rollout_stats__mutmut_38": _BAR,

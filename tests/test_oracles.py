@@ -22,7 +22,7 @@ import pytest
 from etc_envs.baselines.spec import parse_policy
 from oracles import ORACLE_KEYS, oracle
 
-from etc_envs.experiments import metrics
+from etc_envs.experiments import fronts, metrics
 from etc_envs.scenarios import NOISY_TEAM_SIGMA, make_scenario
 from etc_envs.sim.rng import episode_seeds
 
@@ -468,9 +468,9 @@ def test_pareto_mask_keeps_only_non_dominated_points():
     rate = np.array([1.0, 2.0, 2.0, 3.0, 0.5])
     error = np.array([0.1, 0.1, 0.05, 0.05, 0.2])
     # (2, 0.1) is dominated by (1, 0.1): equal error, lower rate; (3, 0.05) by (2, 0.05)
-    np.testing.assert_array_equal(metrics.pareto_mask(rate, error),
+    np.testing.assert_array_equal(fronts.pareto_mask(rate, error),
                                   [True, False, True, False, True])
-    np.testing.assert_array_equal(metrics.pareto_mask(np.ones(2), np.ones(2)), [True, True])
+    np.testing.assert_array_equal(fronts.pareto_mask(np.ones(2), np.ones(2)), [True, True])
 
 
 # ------------------------------------------------------------------ payload axis

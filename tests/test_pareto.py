@@ -338,7 +338,7 @@ def test_limit_rows_run_the_causal_limit_where_the_future_is_random():
 
 
 def test_interpolate_rate_reads_the_front_in_log_log():
-    from etc_envs.experiments.metrics import interpolate_rate
+    from etc_envs.experiments.fronts import interpolate_rate
 
     rate = np.array([1.0, 10.0, 100.0, 20.0, 0.0])
     error = np.array([0.1, 0.01, 0.001, 0.05, 0.5])   # (20, 0.05) is dominated; rate 0 dropped

@@ -3,7 +3,8 @@
 :func:`rollout` runs ``B`` episodes at once and records ``‖δ(t)‖``, the send masks and
 (optionally) positions; :func:`summarize` turns a rollout into the JSON of
 ``python -m etc_envs evaluate`` (its keys are a public contract); :func:`evaluate` does both.
-:func:`pareto_mask` and :func:`interpolate_rate` read Pareto fronts.
+:func:`pareto_mask` and :func:`interpolate_rate` (which read Pareto fronts) now live in
+:mod:`etc_envs.experiments.fronts`; the names here stay for compatibility.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import numpy as np
 from etc_envs.analysis import ExponentialThreshold
 from etc_envs.baselines.triggers import stack_policies
 from etc_envs.checks import UsageError, check_memory, integer
+from etc_envs.experiments.fronts import interpolate_rate, pareto_mask
 from etc_envs.experiments.stats import bootstrap_ci
 from etc_envs.reward import Reward
 from etc_envs.scenarios import Scenario
@@ -642,38 +644,3 @@ def evaluate_many(scenario: Scenario, policies: list, *, episodes: int, seed: in
             rows = slice(j * episodes, (j + 1) * episodes)
             out[k] = {name: values[rows] for name, values in stats.items()}
     return out  # type: ignore[return-value]
-
-
-def pareto_mask(rate: np.ndarray, disagreement: np.ndarray) -> np.ndarray:
-    """Non-dominated points when both the event rate and the disagreement are to be minimised.
-
-    Point ``i`` is dominated when some point is no worse in both and better in one (a NaN
-    compares false: it neither dominates nor is dominated). Compared in blocks of rows, all
-    pairs at once: a report's bootstrap builds fronts hundreds of thousands of times.
-    """
-    rate, dis = np.asarray(rate, float).ravel(), np.asarray(disagreement, float).ravel()
-    keep = np.ones(rate.shape, dtype=bool)
-    block = max(1, 2**20 // max(rate.size, 1))   # rows per block: ~1M pairs at a time
-    for lo in range(0, rate.size, block):
-        r, d = rate[lo:lo + block, None], dis[lo:lo + block, None]
-        dominated = (rate <= r) & (dis <= d) & ((rate < r) | (dis < d))
-        keep[lo:lo + block] = ~dominated.any(axis=1)
-    return keep
-
-
-def interpolate_rate(rate: np.ndarray, disagreement: np.ndarray, target: float) -> float:
-    """Event rate a family needs to reach ``target`` disagreement, read off its Pareto front.
-
-    Interpolates linearly in log-log coordinates between the front's points; returns NaN when
-    ``target`` lies outside the front's disagreement range.
-    """
-    mask = pareto_mask(rate, disagreement) & (np.asarray(rate) > 0)
-    r, d = np.asarray(rate, float)[mask], np.asarray(disagreement, float)[mask]
-    if r.size == 0:
-        return float("nan")
-    order = np.argsort(d)
-    ld, lr = np.log(d[order]), np.log(r[order])
-    lt = np.log(target)
-    if lt < ld[0] - 1e-12 or lt > ld[-1] + 1e-12:
-        return float("nan")
-    return float(np.exp(np.interp(lt, ld, lr)))

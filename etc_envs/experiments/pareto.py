@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 
 from etc_envs.checks import UsageError
-from etc_envs.experiments.metrics import pareto_mask
+from etc_envs.experiments.fronts import pareto_mask
 from etc_envs.experiments.stats import (
     N_RESAMPLES,
     iqm,

@@ -23,7 +23,8 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import NullFormatter
 
 from etc_envs.checks import UsageError
-from etc_envs.experiments.metrics import inter_event_times, pareto_mask, valid_bound_curves
+from etc_envs.experiments.fronts import pareto_mask
+from etc_envs.experiments.metrics import inter_event_times, valid_bound_curves
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from etc_envs.experiments.metrics import Rollout

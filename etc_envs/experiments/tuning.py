@@ -45,7 +45,8 @@ import numpy as np
 from etc_envs.baselines import families
 from etc_envs.baselines.spec import parse_policy
 from etc_envs.checks import UsageError
-from etc_envs.experiments.metrics import evaluate_many, pareto_mask
+from etc_envs.experiments.fronts import pareto_mask
+from etc_envs.experiments.metrics import evaluate_many
 from etc_envs.experiments.stats import bootstrap_ci
 from etc_envs.experiments.tuned import (
     SHIPPED,
