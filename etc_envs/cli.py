@@ -115,7 +115,7 @@ class _Parser(argparse.ArgumentParser):
         raise CLIError(" ".join(str(message).split()))
 
 
-def _q(text: str) -> str:
+def _quoted(text: str) -> str:
     """``repr(text)`` for a message, cut to about :data:`_MAX_ECHO` characters."""
     text = str(text)
     if len(text) <= _MAX_ECHO:
@@ -151,23 +151,23 @@ def _finite_float(text: str) -> float:
     try:
         value = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {_q(text)}") from None
+        raise argparse.ArgumentTypeError(f"expected a number, got {_quoted(text)}") from None
     if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"expected a finite number, got {_q(text)}")
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {_quoted(text)}")
     return value
 
 
 def _positive_float(text: str) -> float:
     value = _finite_float(text)
     if value <= 0:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {_q(text)}")
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {_quoted(text)}")
     return value
 
 
 def _nonnegative_float(text: str) -> float:
     value = _finite_float(text)
     if value < 0:
-        raise argparse.ArgumentTypeError(f"expected a non-negative number, got {_q(text)}")
+        raise argparse.ArgumentTypeError(f"expected a non-negative number, got {_quoted(text)}")
     return value
 
 
@@ -180,9 +180,9 @@ def _int_at_least(minimum: int, noun: str = "an integer",
         try:
             value = int(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"expected {noun}, got {_q(text)}") from None
+            raise argparse.ArgumentTypeError(f"expected {noun}, got {_quoted(text)}") from None
         if value < minimum:
-            raise argparse.ArgumentTypeError(f"expected {bound}, got {_q(text)}")
+            raise argparse.ArgumentTypeError(f"expected {bound}, got {_quoted(text)}")
         return value
 
     return parse
@@ -198,7 +198,7 @@ def _futures(text: str) -> int:
     value = _int_at_least(0, "a whole number of futures")(text)
     if value > MAX_FUTURES:
         raise argparse.ArgumentTypeError(f"expected at most {MAX_FUTURES} futures (each costs "
-                                         f"one clairvoyant limit), got {_q(text)}")
+                                         f"one clairvoyant limit), got {_quoted(text)}")
     return value
 _nonnegative_int = _int_at_least(0)
 _seed = _int_at_least(0, "an integer seed", "a non-negative seed")
@@ -208,7 +208,7 @@ def _param(text: str) -> tuple[str, int | float]:
     key, eq, raw = text.partition("=")
     key = key.strip()
     if not eq or not key:
-        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {_q(text)}")
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {_quoted(text)}")
     try:
         value: int | float = int(raw)
     except ValueError:
@@ -216,7 +216,7 @@ def _param(text: str) -> tuple[str, int | float]:
             value = _finite_float(raw)
         except argparse.ArgumentTypeError:
             raise argparse.ArgumentTypeError(
-                f"value of {_q(key)} must be a number, got {_q(raw)}") from None
+                f"value of {_quoted(key)} must be a number, got {_quoted(raw)}") from None
     return key, value
 
 
@@ -443,10 +443,10 @@ def _scenario(args: argparse.Namespace) -> Scenario:
     params: dict[str, int | float] = {}
     for key, value in args.param:
         if key in params:
-            raise CLIError(f"argument --param: {_q(key)} given twice")
+            raise CLIError(f"argument --param: {_quoted(key)} given twice")
         params[key] = value
     if args.scenario not in SCENARIO_NAMES:  # before reading any topology file
-        raise CLIError(f"unknown scenario {_q(args.scenario)}; choose one of "
+        raise CLIError(f"unknown scenario {_quoted(args.scenario)}; choose one of "
                        f"{', '.join(SCENARIO_NAMES)}")
     topology = Topology.load(args.topology) if args.topology is not None else None
     return make_scenario(args.scenario, topology=topology, horizon=args.horizon, **params)
@@ -455,7 +455,7 @@ def _scenario(args: argparse.Namespace) -> Scenario:
 def _check_names(names: Sequence[str]) -> None:
     for name in names:
         if name not in SCENARIO_NAMES:
-            raise CLIError(f"unknown scenario {_q(name)}; choose one of "
+            raise CLIError(f"unknown scenario {_quoted(name)}; choose one of "
                            f"{', '.join(SCENARIO_NAMES)}")
 
 
@@ -510,22 +510,22 @@ def _dt_warning(data: dict[str, Any]) -> str | None:
             "continuous-time loop, not about what is simulated")
 
 
-def _fmt(value: Any) -> str:
+def _info_value(value: Any) -> str:
     if value is None:
         return "n/a"
     if isinstance(value, float):
         return f"{value:.6g}"
     if isinstance(value, dict):
-        return ", ".join(f"{k}={_fmt(v)}" for k, v in value.items() if k != "weights")
+        return ", ".join(f"{k}={_info_value(v)}" for k, v in value.items() if k != "weights")
     if isinstance(value, list):
-        return "[" + ", ".join(_fmt(v) for v in value) + "]"
+        return "[" + ", ".join(_info_value(v) for v in value) + "]"
     return str(value)
 
 
 def _print_table(title: str, rows: dict[str, Any]) -> None:
     """Print ``rows`` as a two-column table (``rich`` when installed, else plain text)."""
     title = _printable(title)
-    cells = {_printable(key): _printable(_fmt(value)) for key, value in rows.items()}
+    cells = {_printable(key): _printable(_info_value(value)) for key, value in rows.items()}
     try:
         from rich.console import Console
         from rich.markup import escape
@@ -785,7 +785,7 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
     families = _families(args.family)
     for folder in args.tables:
         if not Path(folder).is_dir():
-            raise CLIError(f"argument --tables: {_q(folder)} is not a folder")
+            raise CLIError(f"argument --tables: {_quoted(folder)} is not a folder")
     policies = {}
     for item in args.policy:
         label, eq, spec = item.partition("=")
@@ -793,9 +793,9 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
             label, spec = item, item
         if not label.strip() or not spec.strip():
             raise CLIError(f"argument --policy: expected [LABEL=]SPEC with a non-empty label and "
-                           f"spec, got {_q(item)}")
+                           f"spec, got {_quoted(item)}")
         if label in policies:
-            raise CLIError(f"argument --policy: label {_q(label)} given twice")
+            raise CLIError(f"argument --policy: label {_quoted(label)} given twice")
         policies[label] = _policy(spec, args.trust_policy_file)  # validated before any work
     scenarios = [make_scenario(name, horizon=args.horizon, **params) for name in names]
     longest = max(sc.horizon for sc in scenarios)
@@ -834,7 +834,7 @@ def _params(pairs: Sequence[tuple[str, int | float]]) -> dict[str, int | float]:
     params: dict[str, int | float] = {}
     for key, value in pairs:
         if key in params:
-            raise CLIError(f"argument --param: {_q(key)} given twice")
+            raise CLIError(f"argument --param: {_quoted(key)} given twice")
         params[key] = value
     return params
 
@@ -846,7 +846,7 @@ def _families(names: Sequence[str] | None) -> list[str]:
     known = FAMILIES + ENGINEERED_FAMILIES
     for fam in names or ():
         if fam not in known:
-            raise CLIError(f"unknown family {_q(fam)}; choose from {', '.join(known)}")
+            raise CLIError(f"unknown family {_quoted(fam)}; choose from {', '.join(known)}")
     return list(names or FAMILIES)
 
 

@@ -41,7 +41,7 @@ CSV_FIELDS = ("scenario", "family", "spec", "label", "events_per_agent_per_s",
               "tune_rate", "tune_error")
 
 
-def _fmt(x: Any, digits: int = 4) -> str:
+def _figure(x: Any, digits: int = 4) -> str:
     if x is None:
         return "n/a"
     if isinstance(x, float):
@@ -225,13 +225,13 @@ def write_report(points: Sequence[dict[str, Any]], out_dir: str | Path,
                                      _ci(r["events_ratio_vs_best"], r["events_ratio_vs_best_ci"],
                                          "" if math.isfinite(r["events_ratio_vs_best"])
                                          else "not a number")
-                                     + f" (payload {_fmt(r['payload_ratio_vs_best'], 3)})"
+                                     + f" (payload {_figure(r['payload_ratio_vs_best'], 3)})"
                                      + failed))
         else:
             for p in (q for q in pts if q["family"] == "learned"):
                 best = next((c for c in tables.compare(p) if c["family"] == "best"), None)
                 failed = f" **FAILED** ({p['failed']})" if p.get("failed") else ""
-                payload = _fmt(tables.payload_ratio(p)[0], 3)
+                payload = _figure(tables.payload_ratio(p)[0], 3)
                 policy_cells.append((p["label"], ("n/a" if best is None else _ci(
                     best["events_ratio"], best["events_ratio_ci"], best["events_where"]))
                     + f" (payload {payload})" + failed))
@@ -298,7 +298,7 @@ def _scenario_section(name: str, sc: Scenario, pts: Sequence[dict[str, Any]],
     grid_div = {p["family"]: p.get("grid_diverged", 0) for p in fam_points}
     lines = [f"## {name}", "",
              f"{pts[0]['episodes']} held-out episodes (seed {pts[0]['seed']}); "
-             f"`always`: mean ‖δ‖ {_fmt(always['mean_disagreement']) if always else 'n/a'}"
+             f"`always`: mean ‖δ‖ {_figure(always['mean_disagreement']) if always else 'n/a'}"
              f" {sc.units}; diverged held-out episodes: {diverged}; diverged points on the "
              "tuning seeds (never chosen): "
              + ", ".join(f"{f} {n}" for f, n in grid_div.items() if f != "always") + ".",
@@ -375,7 +375,7 @@ def _scenario_section(name: str, sc: Scenario, pts: Sequence[dict[str, Any]],
                          f"{p['events_per_agent_per_s']:.3g} | {p['comm_error']:.3g} | "
                          + _ci(p.get("events_ratio", math.nan), p.get("events_ratio_ci"),
                                p.get("events_where", "")) + " | "
-                         + _fmt(p.get("base_events_ratio"), 3) + f" | {p['cpu_seconds']:.0f} |")
+                         + _figure(p.get("base_events_ratio"), 3) + f" | {p['cpu_seconds']:.0f} |")
         lines.append("")
     table_json = [{k: v for k, v in row.items() if k != "_front"} for row in table]
     payload_json = [{k: v for k, v in row.items() if k != "_front"} for row in payload_table]
@@ -404,10 +404,10 @@ def _scenario_section(name: str, sc: Scenario, pts: Sequence[dict[str, Any]],
             "comm_error at this rate | comm_error ratio |", "|---|---|---|---|---|"]
         for c in comp:
             policy_lines.append("| " + " | ".join([
-                c["family"], _fmt(c["family_rate"]) if not c["events_where"]
+                c["family"], _figure(c["family_rate"]) if not c["events_where"]
                 else c["events_where"],
                 _ci(c["events_ratio"], c["events_ratio_ci"], c["events_where"]),
-                _fmt(c["family_error"]) if not c["error_where"] else c["error_where"],
+                _figure(c["family_error"]) if not c["error_where"] else c["error_where"],
                 _ci(c["error_ratio"], c["error_ratio_ci"], c["error_where"])]) + " |")
         own = [p["price"]] if p.get("price") is not None else list(prices)
         js = {}
@@ -456,8 +456,8 @@ def _seed_section(seeds: Sequence[dict[str, Any]]) -> list[str]:
                                                       r["comm_error_iqm_ci"]),
             _ci(r["events_ratio_vs_best"], r["events_ratio_vs_best_ci"],
                 "" if math.isfinite(r["events_ratio_vs_best"]) else "not a number"),
-            ", ".join(_fmt(x, 3) for x in r["per_seed_ratio"]) + where,
-            _fmt(r["payload_ratio_vs_best"], 3),
+            ", ".join(_figure(x, 3) for x in r["per_seed_ratio"]) + where,
+            _figure(r["payload_ratio_vs_best"], 3),
             ", ".join(f"{k}/{r['j_entries']}" for k in r["j_ranks"]),
             "; ".join(f"**seed {seed}: {why}**" for seed, why in r["failed"].items())
             or "0"]) + " |")
