@@ -658,3 +658,23 @@ def test_error_line_escapes_control_characters(capsys):
     err = capsys.readouterr().err
     assert "\x1b" not in err and "\x07" not in err and "\\x1b[2J" in err
     assert len(err.strip().splitlines()) == 1
+
+
+#: Every top-level key of ``evaluate --json`` (a public contract: adding or removing one is a
+#: deliberate change, recorded in the CHANGELOG).
+EVALUATE_JSON_KEYS = {
+    "bound_violations", "ci95", "comm_error", "delay", "delay_mode", "diverged_episodes", "dt",
+    "episodes", "events_per_agent", "events_per_agent_per_s", "events_total",
+    "excess_disagreement", "final_disagreement", "finite", "floats_per_broadcast",
+    "forced_events", "hold", "horizon", "ideal_disagreement", "loss", "mean_disagreement",
+    "messages_delivered", "messages_dropped", "messages_sent", "min_inter_event_time",
+    "n_followers", "non_finite", "payload_per_agent_per_s", "per_episode", "policy", "price",
+    "return", "scenario", "seed", "threshold_respected", "units"}
+
+
+@pytest.mark.parametrize("extra", [[], ["--loss", "0.2", "--delay", "1"]])
+def test_evaluate_json_has_exactly_the_contract_keys(capsys: pytest.CaptureFixture[str],
+                                                     extra: list[str]) -> None:
+    data = run_json(capsys, "evaluate", "--scenario", "paper-sim-all", "--policy", "etc",
+                    "--episodes", "2", "--horizon", "0.5", "--json", *extra)
+    assert set(data) == EVALUATE_JSON_KEYS
