@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from etc_envs.baselines.triggers import Predictive, _col, _leader_spec, _num
 
-from etc_envs.checks import UsageError
+from etc_envs.checks import UsageError, is_whole
 
 if TYPE_CHECKING:
     from etc_envs.sim.core import Simulator
@@ -44,9 +44,7 @@ def _checks(value: object, what: str) -> int:
     Raises:
         UsageError: anything else, naming ``what``.
     """
-    whole = isinstance(value, (int, np.integer)) or (
-        isinstance(value, (float, np.floating)) and float(value).is_integer())
-    if isinstance(value, (bool, np.bool_)) or not whole or value < 1:   # type: ignore[operator]
+    if not is_whole(value) or value < 1:   # type: ignore[operator]
         raise UsageError(f"{what} must be an integer number of checks >= 1, got {value!r}")
     return int(value)   # type: ignore[call-overload]
 

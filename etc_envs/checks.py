@@ -27,8 +27,8 @@ from typing import Any, TypeVar
 import numpy as np
 
 __all__ = ["UsageError", "real", "integer", "probability", "optional", "short", "is_real",
-           "is_integer", "read_regular_file", "machine_memory", "check_memory", "nbytes",
-           "known_fields", "Choice", "NONFINITE", "jsonable", "json_text", "write_atomic",
+           "is_integer", "is_whole", "read_regular_file", "machine_memory", "check_memory",
+           "nbytes", "known_fields", "Choice", "NONFINITE", "jsonable", "json_text", "write_atomic",
            "write_json"]
 
 T = TypeVar("T")
@@ -114,6 +114,14 @@ def is_real(value: Any) -> bool:
 def is_integer(value: Any) -> bool:
     """True for integers (Python and NumPy), False for bools and everything else."""
     return isinstance(value, numbers.Integral) and not isinstance(value, (bool, np.bool_))
+
+
+def is_whole(value: Any) -> bool:
+    """True for an integer (Python or NumPy) or a float that is one (``2.0``); not a bool."""
+    if isinstance(value, (bool, np.bool_)):
+        return False
+    return isinstance(value, (int, np.integer)) or (
+        isinstance(value, (float, np.floating)) and float(value).is_integer())
 
 
 def short(value: Any, limit: int = 80) -> str:

@@ -37,7 +37,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from etc_envs.checks import Choice, UsageError, short
+from etc_envs.checks import Choice, UsageError, is_whole, short
 
 __all__ = ["Channel", "Contention", "ContentionMode", "check_capacity"]
 
@@ -77,9 +77,7 @@ def check_capacity(value: Any) -> int | None:
     """
     if value is None:
         return None
-    whole = isinstance(value, (int, np.integer)) or (
-        isinstance(value, (float, np.floating)) and float(value).is_integer())
-    if isinstance(value, (bool, np.bool_)) or not whole:
+    if not is_whole(value):
         raise UsageError(f"capacity must be None or an integer number of broadcasts per "
                          f"step, got {short(value)}")
     if int(value) < 1:

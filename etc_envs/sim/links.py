@@ -44,7 +44,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from etc_envs.checks import Choice, UsageError, known_fields
+from etc_envs.checks import Choice, UsageError, is_whole, known_fields
 from etc_envs.sim.channel import Channel, Contention, ContentionMode, check_capacity
 from etc_envs.topology import Topology
 
@@ -147,9 +147,7 @@ class LinkConfig:
             raise UsageError(f"loss must be a number in [0, 1), got {self.loss!r}") from None
         if not (np.isfinite(loss) and 0.0 <= loss < 1.0):
             raise UsageError(f"loss must lie in [0, 1), got {self.loss!r}")
-        whole = isinstance(self.delay, (int, np.integer)) or (
-            isinstance(self.delay, (float, np.floating)) and float(self.delay).is_integer())
-        if isinstance(self.delay, bool) or not whole:
+        if not is_whole(self.delay):
             raise UsageError(f"delay must be an integer number of steps, got {self.delay!r}")
         delay = int(self.delay)
         if delay < 0:
@@ -317,11 +315,6 @@ class Links:
         np.copyto(self.velocity, velocities[:, None], where=now[..., None])
         queued = self._stamp == steps[:, None, None, None]            # still in flight
         np.copyto(self._velocity, velocities[:, None, None], where=queued[..., None])
-
-    @property
-    def collided(self) -> np.ndarray:
-        """Whether each agent's last broadcast was lost to the shared channel, ``(B, n+1)``."""
-        return self.channel.collided
 
     def ideal_counts(self, send: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(sent, dropped, delivered)`` of broadcasts ``send`` ``(B, n+1)`` on ideal links.
