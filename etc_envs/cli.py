@@ -429,16 +429,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 # ------------------------------------------------------------------ helpers
-def _clean(value: Any) -> Any:
-    """``value`` as plain JSON data, non-finite floats as None (:func:`checks.jsonable`)."""
-    return jsonable(value)
-
-
-def _dumps(obj: dict[str, Any]) -> str:
-    """One line of strict JSON (:func:`checks.json_text`), what every ``--json`` prints."""
-    return json_text(obj)
-
-
 def _scenario(args: argparse.Namespace) -> Scenario:
     params: dict[str, int | float] = {}
     for key, value in args.param:
@@ -496,7 +486,7 @@ def info_dict(scenario: Scenario) -> dict[str, Any]:
         "leader_links": topo.leader_links,
         "edges": len(topo.edges),
     })
-    return _clean(out)
+    return jsonable(out)
 
 
 def _dt_warning(data: dict[str, Any]) -> str | None:
@@ -631,7 +621,7 @@ def _moved(path: Path, tmp: Path, out: Path) -> Path:
 def _cmd_info(args: argparse.Namespace) -> int:
     data = info_dict(_scenario(args))
     if args.json:
-        print(_dumps(data))
+        print(json_text(data))
     else:
         _print_table(f"scenario {data['scenario']}", data)
         warning = _dt_warning(data)
@@ -661,9 +651,9 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
                       price=args.price, safety_threshold=args.safety_threshold,
                       progress=args.progress)
     if args.json:
-        print(_dumps(result))
+        print(json_text(result))
     else:
-        _print_table(f"evaluate {result['policy']} on {scenario.name}", _clean(result))
+        _print_table(f"evaluate {result['policy']} on {scenario.name}", jsonable(result))
     return 0
 
 
@@ -705,9 +695,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         recorder.save(args.animation)
         result["animation"] = str(args.animation)
     if args.json:
-        print(_dumps(result))
+        print(json_text(result))
     else:
-        _print_table(f"simulate {result['policy']} on {scenario.name}", _clean(result))
+        _print_table(f"simulate {result['policy']} on {scenario.name}", jsonable(result))
     return 0
 
 
@@ -721,7 +711,7 @@ def _cmd_plot(args: argparse.Namespace) -> int:
                                             horizon_scale=args.horizon_scale)
         files = [str(_moved(p, tmp, Path(args.out))) for p in written]
         if args.json:
-            print(_dumps({"files": files}))
+            print(json_text({"files": files}))
         else:
             print("\n".join(files))
         return 0
@@ -731,7 +721,7 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     path = figures.save_episode_animation(scenario, policy, args.out, seed=args.seed,
                                           fps=args.fps, max_frames=args.max_frames)
     if args.json:
-        print(_dumps({"scenario": scenario.name, "animation": str(path)}))
+        print(json_text({"scenario": scenario.name, "animation": str(path)}))
     else:
         print(path)
     return 0
@@ -763,7 +753,7 @@ def _cmd_robustness(args: argparse.Namespace) -> int:
     with _staged(Path(args.out), "the robustness report") as tmp:
         path = _moved(write_robustness(rows, tmp, skipped), tmp, Path(args.out))
     if args.json:
-        print(_dumps({"report": str(path), "rows": rows,
+        print(json_text({"report": str(path), "rows": rows,
                       "skipped": [{"scenario": s, "policy": p} for s, p in skipped]}))
     else:
         print(path.read_text())
@@ -823,7 +813,7 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
     report = _moved(report, tmp, out)
     if args.json:
         summary = json.loads((out / "comparison.json").read_text())
-        print(_dumps({"report": str(report), "summary": summary}))
+        print(json_text({"report": str(report), "summary": summary}))
     else:
         print(report)
     return 0
@@ -873,7 +863,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         if not args.json:
             print(f"{scenario.name}: {path}")
     if args.json:
-        print(_dumps({"tables": written}))
+        print(json_text({"tables": written}))
     return 0
 
 

@@ -62,9 +62,9 @@ def test_evaluate_reports_diverged_episodes_and_valid_json(name):
         assert ("comm_error" in res["non_finite"]) == (not np.isfinite(raw))
         assert all(res[k] is None for k in res["non_finite"]) and res["non_finite"]
     assert all(v is None or not isinstance(v, float) or np.isfinite(v) for v in res.values())
-    from etc_envs.cli import _dumps
+    from etc_envs.checks import json_text
 
-    json.loads(_dumps(res))   # strict JSON (no NaN / Infinity)
+    json.loads(json_text(res))   # strict JSON (no NaN / Infinity)
 
 
 def test_cli_evaluate_of_a_diverging_run_exits_0_with_json(capsys, tmp_path):
