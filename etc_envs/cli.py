@@ -929,6 +929,22 @@ def is_user_error(exc: BaseException) -> bool:
     return isinstance(exc, (UsageError, OSError))
 
 
+def _from_ctrl_c(exc: BaseException) -> bool:
+    """Whether ``exc`` was raised because of a Ctrl-C (a ``KeyboardInterrupt`` in its chain).
+
+    A SIGINT that lands while a C extension initialises (scipy's HiGHS, say) surfaces as that
+    module's ``ImportError: initialization failed``, caused by the ``KeyboardInterrupt``.
+    """
+    seen: set[int] = set()
+    cause: BaseException | None = exc
+    while cause is not None and id(cause) not in seen:
+        if isinstance(cause, KeyboardInterrupt):
+            return True
+        seen.add(id(cause))
+        cause = cause.__cause__ or cause.__context__
+    return False
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line interface.
 
@@ -944,10 +960,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     interruptible()
     args_list = sys.argv[1:] if argv is None else list(argv)
     if args_list and args_list[0] in ("train", "sweep"):
-        if args_list[0] == "train":
-            from etc_envs.main_job import main as job
-        else:
-            from etc_envs.sweep import main as job
+        try:
+            if args_list[0] == "train":
+                from etc_envs.main_job import main as job
+            else:
+                from etc_envs.sweep import main as job
+        except Exception as exc:
+            if not _from_ctrl_c(exc):
+                raise
+            print(f"{PROG}: interrupted", file=sys.stderr)
+            return EXIT_INTERRUPTED
         return job(args_list[1:], prog=f"{PROG} {args_list[0]}")
     try:
         args = build_parser().parse_args(args_list)
@@ -959,6 +981,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"{PROG}: error: {_shorten(f'out of memory: {exc}')}", file=sys.stderr)
         return EXIT_USAGE
     except Exception as exc:  # noqa: BLE001 - sorted into user and internal errors below
+        if _from_ctrl_c(exc):
+            print(f"{PROG}: interrupted", file=sys.stderr)
+            return EXIT_INTERRUPTED
         if is_user_error(exc):
             print(f"{PROG}: error: {_shorten(str(exc)) or type(exc).__name__}", file=sys.stderr)
             return EXIT_USAGE

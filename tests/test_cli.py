@@ -678,3 +678,20 @@ def test_evaluate_json_has_exactly_the_contract_keys(capsys: pytest.CaptureFixtu
     data = run_json(capsys, "evaluate", "--scenario", "paper-sim-all", "--policy", "etc",
                     "--episodes", "2", "--horizon", "0.5", "--json", *extra)
     assert set(data) == EVALUATE_JSON_KEYS
+
+
+def test_an_error_caused_by_ctrl_c_is_the_interrupt(monkeypatch: pytest.MonkeyPatch,
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    # a SIGINT inside a C extension's initialisation surfaces as its ImportError, caused by
+    # the KeyboardInterrupt: exit 130 and one line, not an internal error
+    from etc_envs import cli
+
+    def interrupted_import(args: object) -> int:
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as ctrl_c:
+            raise ImportError("initialization failed") from ctrl_c
+
+    monkeypatch.setitem(cli._COMMANDS, "info", interrupted_import)
+    assert main(["info", "--scenario", "paper-sim-all"]) == 130
+    assert capsys.readouterr().err.strip().splitlines() == ["etc-envs: interrupted"]
