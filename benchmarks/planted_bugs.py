@@ -46,19 +46,19 @@ BUGS: dict[str, tuple[str, str, str]] = {
         "kick *= self.params.motion_noise * np.sqrt(self.dt)",
         "kick *= 0.0 * self.params.motion_noise * np.sqrt(self.dt)"),
     "stack-wrong-order": (
-        "baselines/triggers.py",
+        "etc_envs/baselines/triggers.py",
         "values = [getattr(p, name) for p in policies]",
         "values = [getattr(p, name) for p in policies][::-1]"),
     "stack-rows-tiled": (
-        "baselines/triggers.py",
+        "etc_envs/baselines/triggers.py",
         "setattr(new, name, np.repeat(np.asarray(values, dtype=float), repeats))",
         "setattr(new, name, np.tile(np.asarray(values, dtype=float), repeats))"),
     "stack-etc-strict": (
-        "baselines/triggers.py",
+        "etc_envs/baselines/triggers.py",
         "send = err >= self._stacked_threshold(sim)[:, None]",
         "send = err > self._stacked_threshold(sim)[:, None]"),
     "stack-etc-wrong-order": (
-        "baselines/triggers.py",
+        "etc_envs/baselines/triggers.py",
         "new._stacked = [dict(p.params) for p in policies]",
         "new._stacked = [dict(p.params) for p in policies][::-1]"),
     "evaluate-many-rows": (
@@ -98,7 +98,7 @@ TARGETED: dict[str, tuple[str, str, str, list[str]]] = {
         "return float(np.max(by_error))",
         ["tests/test_pareto.py"]),
     "limit-not-restored": (
-        "baselines/limit.py",
+        "etc_envs/baselines/limit.py",
         "        finally:\n            sim.restore(snap)",
         "        finally:\n            pass",
         ["tests/test_baselines.py"]),

@@ -11,10 +11,9 @@ module ``__getattr__``), and the ids are registered at once if Gymnasium is alre
 else the moment it is (a one-shot ``sys.meta_path`` finder wraps Gymnasium's loader; the entry
 points are strings, so registering loads no env).
 
-The trigger policies are :mod:`etc_envs.baselines`. A wheel installs them inside the package;
-in a checkout they are the repository's top-level ``baselines/`` folder, which pyproject's
-``package-dir`` maps to that name (and :func:`_map_checkout_baselines` below, for a checkout
-run without an install or an unpacked sdist).
+The trigger policies are :mod:`etc_envs.baselines`, an ordinary subpackage
+(``etc_envs/baselines/``); the repository's top-level ``baselines`` is a symbolic link to it,
+for a reader of the repository, and is not an import name.
 """
 
 import os
@@ -36,10 +35,8 @@ if sys.argv[:1] == ["-m"]:
 import importlib  # noqa: E402
 import importlib.abc  # noqa: E402
 import importlib.machinery  # noqa: E402
-import importlib.util  # noqa: E402
 import types  # noqa: E402
 from collections.abc import Sequence  # noqa: E402
-from pathlib import Path  # noqa: E402
 from typing import TYPE_CHECKING, Any  # noqa: E402
 
 if TYPE_CHECKING:
@@ -70,35 +67,6 @@ def __dir__() -> list[str]:
     """The module's names, the lazy ones of ``__all__`` included."""
     return sorted({*globals(), *_LAZY})
 
-
-class _CheckoutBaselines(importlib.abc.MetaPathFinder):
-    """Finds ``etc_envs.baselines`` in a checkout's top-level ``baselines/`` folder."""
-
-    def __init__(self, folder: Path) -> None:
-        self.folder = folder
-
-    def find_spec(self, fullname: str, path: object = None,
-                  target: object = None) -> importlib.machinery.ModuleSpec | None:
-        """The spec of ``etc_envs.baselines`` (its submodules follow its ``__path__``)."""
-        if fullname != "etc_envs.baselines":
-            return None
-        return importlib.util.spec_from_file_location(
-            fullname, self.folder / "__init__.py", submodule_search_locations=[str(self.folder)])
-
-
-def _map_checkout_baselines() -> None:
-    """In a checkout (no ``etc_envs/baselines/``), map the name to ``../baselines/``."""
-    here = Path(__file__).resolve().parent
-    folder = here.parent / "baselines"
-    if (here / "baselines").is_dir() or not (folder / "__init__.py").is_file():
-        return
-    # first: before an editable install's finder, which maps the name to the folder of the
-    # checkout it was installed from, not necessarily the one this etc_envs was loaded from
-    sys.meta_path[:] = [f for f in sys.meta_path if type(f).__name__ != "_CheckoutBaselines"]
-    sys.meta_path.insert(0, _CheckoutBaselines(folder))
-
-
-_map_checkout_baselines()
 
 # ------------------------------------------------------------------ Gymnasium ids
 _GYM_ID = "etc_envs/LeaderFollower-v0"

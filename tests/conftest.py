@@ -8,7 +8,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
-    # `pytest` from a checkout (no `pip install -e .`) still finds etc_envs and baselines
+    # `pytest` from a checkout (no `pip install -e .`) still finds etc_envs
     sys.path.insert(0, str(ROOT))
 
 # One thread per test process: `pytest -n auto` gives every core a worker, and BLAS's or

@@ -501,7 +501,7 @@ def test_the_package_raises_usage_errors_not_bare_value_errors() -> None:
 
     root = Path(__file__).resolve().parents[1]
     bare = []
-    for path in [*(root / "etc_envs").rglob("*.py"), *(root / "baselines").rglob("*.py")]:
+    for path in (root / "etc_envs").rglob("*.py"):
         for node in ast.walk(ast.parse(path.read_text())):
             target = node.exc if isinstance(node, ast.Raise) else node
             target = target.func if isinstance(target, ast.Call) else target
@@ -644,8 +644,8 @@ def test_info_prints_a_topology_name_with_markup_and_escapes_as_text(tmp_path, c
 def test_evaluate_table_title_with_a_markup_path(tmp_path, capsys, monkeypatch):
     folder = tmp_path / "a["
     folder.mkdir()
-    (folder / "]b.zip").write_bytes((Path(__file__).parents[1] / "baselines" / "pretrained"
-                                     / "ppo_trigger.zip").read_bytes())
+    shipped = Path(__file__).parents[1] / "etc_envs" / "baselines" / "pretrained"
+    (folder / "]b.zip").write_bytes((shipped / "ppo_trigger.zip").read_bytes())
     monkeypatch.chdir(tmp_path)    # a short relative path: the table does not wrap it
     assert main(["evaluate", "--scenario", "paper-sim-all", "--policy", "a[/]b.zip",
                  "--episodes", "1", "--horizon", "0.1"]) == 0

@@ -10,10 +10,10 @@ from __future__ import annotations
 import json
 
 import pytest
-from etc_envs.baselines import PaperETC, Predictive
-from etc_envs.baselines.learned import LearnedTrigger
 
 from etc_envs.actions import ThresholdRule
+from etc_envs.baselines import PaperETC, Predictive
+from etc_envs.baselines.learned import LearnedTrigger
 from etc_envs.checks import UsageError
 from etc_envs.experiments.metrics import bind
 from etc_envs.scenarios import SCENARIO_NAMES, make_scenario
@@ -21,7 +21,7 @@ from etc_envs.sim.links import Hold, HoldMode, LinkConfig
 from etc_envs.task import TaskSpec
 from etc_envs.training import Config
 
-PRETRAINED = "baselines/pretrained/ppo_trigger.zip"
+PRETRAINED = "etc_envs/baselines/pretrained/ppo_trigger.zip"
 
 #: Every registered scenario's fingerprint (as it is, and on each hold), computed with the
 #: code before ``Hold`` existed: the hold reaches the definition as the same plain str.

@@ -17,12 +17,12 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
-from etc_envs.baselines import learned
-from etc_envs.baselines.learned import PRETRAINED, load_model, pretrained_policies
-from etc_envs.baselines.spec import parse_policy
 from zips import rewrite_zip
 
 import etc_envs  # noqa: F401  (registers the ids)
+from etc_envs.baselines import learned
+from etc_envs.baselines.learned import PRETRAINED, load_model, pretrained_policies
+from etc_envs.baselines.spec import parse_policy
 from etc_envs.cli import main
 from etc_envs.envs import leader_follower_v0
 from etc_envs.envs.sb3_vec_env import TriggerVecEnv, evaluate_teams
@@ -137,7 +137,7 @@ def test_named_pretrained_policies_load_from_any_directory(tmp_path, monkeypatch
         parse_policy("pretrained:nope")
     # the checkout's path from elsewhere: where the shipped ones are, and how to name them
     rc = main(["evaluate", "--scenario", "paper-sim-all", "--episodes", "1", "--policy",
-               "baselines/pretrained/ppo_trigger.zip"])
+               "etc_envs/baselines/pretrained/ppo_trigger.zip"])
     line = _one_line_error(capsys, rc)
     assert "--policy pretrained" in line and str(PRETRAINED.parent) in line
 
@@ -273,19 +273,19 @@ def test_help_names_the_installed_command_and_train_and_sweep(capsys):
     assert capsys.readouterr().err.startswith("etc-envs train: error: ")
 
 
-def test_import_baselines_from_a_checkout_warns_and_is_the_same_module():
-    code = ("import warnings; warnings.simplefilter('error', DeprecationWarning)\n"
-            "try:\n    import baselines\nexcept DeprecationWarning as w:\n    print(w)\n"
-            "warnings.simplefilter('ignore')\n"
-            "import baselines, baselines.learned, etc_envs.baselines.learned as new\n"
-            "print(baselines.learned is new, baselines.PaperETC is new.__dict__.get("
-            "'PaperETC', baselines.PaperETC))")
+def test_import_baselines_from_the_checkout_root_is_refused_in_one_line():
+    # the top-level `baselines` is a link to etc_envs/baselines/, for a reader: importing it as
+    # a package would give a second copy of every class, so it says which name to use
+    assert (ROOT / "baselines").is_symlink()
+    assert (ROOT / "baselines").resolve() == (ROOT / "etc_envs" / "baselines").resolve()
+    code = ("try:\n    import baselines\nexcept ImportError as e:\n    print(e)\n"
+            "import sys; print('baselines' in sys.modules, 'etc_envs.baselines' in sys.modules)")
     proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
                           text=True, check=False)
     assert proc.returncode == 0, proc.stderr
     lines = proc.stdout.splitlines()
     assert "use `import etc_envs.baselines`" in lines[0]
-    assert lines[1] == "True True"
+    assert lines[1] == "False False"   # refused before it imported anything of ours
 
 
 def test_the_training_progress_bar_ends_at_its_total():

@@ -106,7 +106,8 @@ def test_the_sdist_carries_the_scripts_and_what_its_tests_need(built):
         names = {name.split("/", 1)[1] for name in tar.getnames() if "/" in name}
     for name in ("train.py", "sweep.py", "LICENSE", "CITATION.cff", "CHANGELOG.md", "README.md",
                  "tests/conftest.py", "tests/oracles.py", "tests/data/pinned_evaluate.json",
-                 "baselines/pretrained/ppo_trigger.zip", "baselines/pretrained/pareto.png",
+                 "etc_envs/baselines/pretrained/ppo_trigger.zip",
+                 "etc_envs/baselines/pretrained/pareto.png",
                  "benchmarks/planted_bugs.py", "benchmarks/scaling.png"):
         assert name in names, name
 
@@ -161,7 +162,8 @@ def test_the_unpacked_sdist_runs_its_tests(built, tmp_path):
     env["MPLBACKEND"] = "Agg"
     where = _run([sys.executable, "-c", "import etc_envs.baselines as b; print(b.__file__)"],
                  src, env).stdout.strip()
-    assert Path(where) == src / "baselines" / "__init__.py"   # the sdist's, not the checkout's
+    # the sdist's, not the checkout's
+    assert Path(where) == src / "etc_envs" / "baselines" / "__init__.py"
     collected = _run([sys.executable, "-m", "pytest", "--collect-only", "-q", "-p",
                       "no:randomly", "-p", "no:cacheprovider"], src, env).stdout
     assert "error" not in collected.lower().split("\n")[-2], collected[-2000:]

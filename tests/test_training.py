@@ -9,17 +9,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from etc_envs.baselines.learned import LearnedTrigger
 
 import train
 from etc_envs import make_scenario
+from etc_envs.baselines.learned import LearnedTrigger
 from etc_envs.envs import leader_follower_v0
 from etc_envs.envs.sb3_vec_env import TriggerVecEnv
 from etc_envs.experiments.metrics import evaluate
 from etc_envs.observation import OBS_DIM
 
 ROOT = Path(__file__).resolve().parents[1]
-PRETRAINED = ROOT / "baselines" / "pretrained" / "ppo_trigger.zip"
+PRETRAINED = ROOT / "etc_envs" / "baselines" / "pretrained" / "ppo_trigger.zip"
 
 
 

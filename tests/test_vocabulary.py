@@ -123,7 +123,7 @@ def test_train_config_takes_its_choices_from_the_enums():
 
 # ------------------------------------------------------------------ one place per value set
 def _package_files() -> list[Path]:
-    return sorted([*ROOT.glob("etc_envs/**/*.py"), *ROOT.glob("baselines/**/*.py")])
+    return sorted(ROOT.glob("etc_envs/**/*.py"))
 
 
 def literal_sets(source: str) -> list[tuple[int, frozenset[str]]]:

@@ -44,7 +44,7 @@ _HOST_LABEL = re.compile(r"[A-Za-z0-9](?:[A-Za-z0-9-]{0,61}[A-Za-z0-9])?")
 #: The folder that holds ``etc_envs`` (a checkout, or site-packages).
 _ROOT = Path(__file__).resolve().parents[2]
 #: Checkout paths never shipped to cluster workers.
-_EXCLUDES = [".venv/", ".git/", "runs/", "sweeps/", "**/__pycache__/", "*.egg-info/",
+_EXCLUDES = [".venv/", ".git/", "/baselines", "runs/", "sweeps/", "**/__pycache__/", "*.egg-info/",
              ".pytest_cache/", ".ruff_cache/", ".hypothesis/"]
 
 
@@ -298,7 +298,7 @@ def _runtime_env(joins: bool) -> dict[str, Any]:
     if not joins:
         path = os.pathsep.join(p for p in (str(_ROOT), os.environ.get("PYTHONPATH")) if p)
         env["env_vars"]["PYTHONPATH"] = path
-    elif (_ROOT / "pyproject.toml").is_file() and (_ROOT / "baselines").is_dir():
+    elif (_ROOT / "pyproject.toml").is_file():
         env.update(working_dir=str(_ROOT), excludes=_EXCLUDES)
     return env
 

@@ -26,10 +26,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from etc_envs.baselines import families
-from etc_envs.baselines.triggers import TriggerPolicy
 
 from etc_envs.actions import MAX_ACTION_RANGE, MIN_ACTION_RANGE, Action, ActionKind, ThresholdRule
+from etc_envs.baselines import families
+from etc_envs.baselines.triggers import TriggerPolicy
 from etc_envs.checks import UsageError, read_regular_file, short
 from etc_envs.observation import OBS_DIM, OBSERVATION_FEATURES, observe, observe_bases
 from etc_envs.sim.core import Simulator

@@ -10,7 +10,6 @@ from pathlib import Path
 from etc_envs.baselines import families
 from etc_envs.baselines.families import Family
 from etc_envs.baselines.triggers import Always, PaperETC, TriggerPolicy
-
 from etc_envs.checks import UsageError
 
 __all__ = ["parse_policy", "POLICY_SPEC_HELP"]

@@ -28,8 +28,8 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 import numpy as np
-from etc_envs.baselines.triggers import Predictive, _col, _leader_spec, _num
 
+from etc_envs.baselines.triggers import Predictive, _col, _leader_spec, _num
 from etc_envs.checks import UsageError, is_whole
 
 if TYPE_CHECKING:

@@ -42,7 +42,6 @@ from etc_envs.baselines.triggers import (
     RelativeThreshold,
     TriggerPolicy,
 )
-
 from etc_envs.checks import UsageError
 from etc_envs.sim.links import Hold
 

@@ -9,14 +9,14 @@ SB3 model (``.zip``). The rules' sources are cited in :mod:`etc_envs.baselines.t
 every analytic family (its class, grammar, hold, lists and search space) has one entry in
 :mod:`etc_envs.baselines.families`.
 
-Import it as ``etc_envs.baselines``: a wheel installs no top-level ``baselines`` (that name is
-OpenAI's package). ``import baselines`` from a checkout still works for this release, with a
-``DeprecationWarning``, and gives the same module objects.
+Import it as ``etc_envs.baselines``: there is no top-level ``baselines`` (that name is OpenAI's
+package). The repository's top-level ``baselines`` is a symbolic link to this folder, for a
+reader; ``import baselines`` run from the repository's root is refused with one line.
 """
 
-import importlib
-import sys
-import warnings
+if __name__ == "baselines":   # the link at the repository's root, imported as a package
+    raise ImportError("there is no top-level `baselines` package (the repository's baselines/ is "
+                      "a link to etc_envs/baselines/): use `import etc_envs.baselines`")
 
 from etc_envs.baselines.limit import Lookahead
 from etc_envs.baselines.spec import parse_policy
@@ -35,11 +35,3 @@ from etc_envs.baselines.triggers import (
 __all__ = ["parse_policy", "TriggerPolicy", "PaperETC", "Periodic", "Always",
            "RelativeThreshold", "RandomSkip", "MixedThreshold", "DynamicTrigger", "Predictive",
            "Lookahead"]
-
-if __name__ == "baselines":   # the old top-level name, imported from a checkout
-    warnings.warn("`import baselines` is deprecated and will stop working in the next release; "
-                  "use `import etc_envs.baselines`", DeprecationWarning, stacklevel=2)
-    # one set of module objects under both names (isinstance keeps working across them)
-    for _name in ("limit", "spec", "triggers", "learned", "families"):
-        sys.modules[f"baselines.{_name}"] = importlib.import_module(f"etc_envs.baselines.{_name}")
-    sys.modules["baselines"] = importlib.import_module("etc_envs.baselines")
