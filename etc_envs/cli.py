@@ -23,7 +23,7 @@ Subcommands (JSON keys are a public contract: ARCHITECTURE.md, "Public contracts
 * ``benchmark --out DIR [--scenario NAME ...] [--policy [LABEL=]SPEC ...] [--episodes N]
   [--limit auto|on|off] [--limit-episodes N] [--limit-horizon S] [--limit-lookahead S]
   [--limit-futures K]
-  [--tune-episodes N] [--family NAME ...] [--param KEY=VALUE ...] [--quick]
+  [--tune-episodes N] [--family NAME ...] [--scenario-arg KEY=VALUE ...] [--quick]
   [--ray [--address ADDR] [--num-cpus N]]``: every trigger family tuned on training seeds,
   the policies compared with them on ``comm_error`` held out
   (:mod:`etc_envs.experiments.benchmark`); ``--ray`` spreads the work over Ray tasks, with
@@ -31,7 +31,7 @@ Subcommands (JSON keys are a public contract: ARCHITECTURE.md, "Public contracts
   By default every family whose scenario has a shipped tuned table
   (:mod:`etc_envs.experiments.tuned`) takes its search from there; ``--retune`` searches
   now, ``--tables DIR`` reads tables from DIR first.
-* ``tune [--scenario NAME ...] [--param KEY=VALUE ...] [--horizon S] [--family NAME ...]
+* ``tune [--scenario NAME ...] [--scenario-arg KEY=VALUE ...] [--horizon S] [--family NAME ...]
   [--tune-episodes N] [--out DIR]``: every family tuned now, written as one tuned table per
   scenario (default: the package's own folder, ``etc_envs/data/tuned``).
 * ``train [FLAGS]`` and ``sweep [FLAGS]``: the main job and a Ray Tune sweep, exactly
@@ -73,7 +73,7 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
-from etc_envs.baselines.limit import MAX_FUTURES
+from etc_envs.baselines.lookahead import MAX_FUTURES
 from etc_envs.baselines.spec import POLICY_SPEC_HELP
 from etc_envs.checks import UsageError, json_text, jsonable, machine_memory
 from etc_envs.experiments.cluster import RAY_HINT, check_reachable, parse_address, start_ray
@@ -102,6 +102,9 @@ EXIT_INTERRUPTED = 130
 MAX_MESSAGE = 400
 #: Longest echo of one input value inside a message.
 _MAX_ECHO = 60
+#: The flag of a scenario builder's arguments (``n=1000`` for ``large-dag``), not of
+#: ``SimParams``; ``--param`` is its old name, still accepted.
+_SCENARIO_ARG = ("--scenario-arg", "--param")
 
 
 class CLIError(UsageError):
@@ -236,10 +239,11 @@ def build_parser() -> argparse.ArgumentParser:
                        help="topology JSON replacing the scenario's graph, alpha, leader links")
         p.add_argument("--horizon", type=_finite_float, metavar="S",
                        help="episode length in seconds (at least the scenario's dt)")
-        p.add_argument("--param", type=_param, action="append", default=[],
-                       metavar="KEY=VALUE",
-                       help="scenario parameter, repeatable (random-dag: n, topology_seed, "
-                            "alpha, max_speed, edge_prob, leader_prob)")
+        p.add_argument(*_SCENARIO_ARG, type=_param, action="append", default=[],
+                       dest="param", metavar="KEY=VALUE",
+                       help="an argument of the scenario's builder, repeatable (random-dag: n, "
+                            "topology_seed, alpha, max_speed, edge_prob, leader_prob); "
+                            "--param is its old name")
         p.add_argument("--json", action="store_true", help="print one JSON object")
 
     def budget_arg(p: argparse.ArgumentParser) -> None:
@@ -357,11 +361,11 @@ def build_parser() -> argparse.ArgumentParser:
                          metavar="K",
                          help=f"sampled futures of the causal limit (default: {LIMIT_FUTURES}; "
                               "0: the clairvoyant limit only)")
-    p_bench.add_argument("--param", type=_param, action="append", default=[],
-                         metavar="KEY=VALUE",
-                         help="scenario parameter of every --scenario, repeatable (random-dag "
-                              "and large-dag: n, topology_seed, alpha, max_speed, edge_prob, "
-                              "leader_prob)")
+    p_bench.add_argument(*_SCENARIO_ARG, type=_param, action="append", default=[],
+                         dest="param", metavar="KEY=VALUE",
+                         help="an argument of every --scenario's builder, repeatable "
+                              "(random-dag and large-dag: n, topology_seed, alpha, max_speed, "
+                              "edge_prob, leader_prob); --param is its old name")
     p_bench.add_argument("--ray", action="store_true",
                          help="spread scenario x family tuning, the limit and the policies "
                               "over Ray tasks (the ray extra); pareto.csv is the serial run's")
@@ -388,8 +392,9 @@ def build_parser() -> argparse.ArgumentParser:
         "tune", help="tune every trigger family and write the tuned tables others reuse")
     p_tune.add_argument("--scenario", action="append", default=None, metavar="NAME",
                         help="scenario, repeatable (default: every registered scenario)")
-    p_tune.add_argument("--param", type=_param, action="append", default=[],
-                        metavar="KEY=VALUE", help="scenario parameter of every --scenario")
+    p_tune.add_argument(*_SCENARIO_ARG, type=_param, action="append", default=[],
+                        dest="param", metavar="KEY=VALUE",
+                        help="an argument of every --scenario's builder (--param: its old name)")
     p_tune.add_argument("--horizon", type=_positive_float, default=None, metavar="S",
                         help="episode length in seconds (default: each scenario's)")
     p_tune.add_argument("--family", action="append", default=None, metavar="NAME",
@@ -430,11 +435,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 # ------------------------------------------------------------------ helpers
 def _scenario(args: argparse.Namespace) -> Scenario:
-    params: dict[str, int | float] = {}
-    for key, value in args.param:
-        if key in params:
-            raise CLIError(f"argument --param: {_quoted(key)} given twice")
-        params[key] = value
+    params = _params(args.param)
     if args.scenario not in SCENARIO_NAMES:  # before reading any topology file
         raise CLIError(f"unknown scenario {_quoted(args.scenario)}; choose one of "
                        f"{', '.join(SCENARIO_NAMES)}")
@@ -820,11 +821,11 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
 
 
 def _params(pairs: Sequence[tuple[str, int | float]]) -> dict[str, int | float]:
-    """``--param KEY=VALUE`` pairs as a dict (a key given twice is an error)."""
+    """``--scenario-arg KEY=VALUE`` pairs as a dict (a key given twice is an error)."""
     params: dict[str, int | float] = {}
     for key, value in pairs:
         if key in params:
-            raise CLIError(f"argument --param: {_quoted(key)} given twice")
+            raise CLIError(f"argument --scenario-arg: {_quoted(key)} given twice")
         params[key] = value
     return params
 

@@ -758,7 +758,7 @@ def warm_start(model, env, spec: str | list[str], steps: int, seed: int,  # noqa
     it. ``trust`` is passed to :func:`etc_envs.baselines.spec.parse_policy` (a model zip as
     teacher).
 
-    The teacher may be a limit (:class:`etc_envs.baselines.limit.Lookahead`): the
+    The teacher may be a limit (:class:`etc_envs.baselines.lookahead.Lookahead`): the
     clairvoyant ``lookahead:H[,price=λ]:BASE`` or the causal
     ``lookahead:H[,price=λ],futures=K:BASE``, called on each sub-env's simulator (it needs
     the twin, which the default ``fidelity`` objective builds), which it snapshots and

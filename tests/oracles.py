@@ -8,8 +8,8 @@ an ``always`` run on ideal links from the same seed) with arithmetic written out
 from __future__ import annotations
 
 import numpy as np
-from etc_envs.baselines.spec import parse_policy
 
+from etc_envs.baselines.spec import parse_policy
 from etc_envs.sim.rng import episode_seeds
 
 ORACLE_KEYS = ("mean_disagreement", "ideal_disagreement", "excess_disagreement", "comm_error")

@@ -8,11 +8,11 @@ import math
 
 import numpy as np
 import pytest
-from etc_envs.baselines import MixedThreshold, Predictive
-from etc_envs.baselines.learned import LearnedTrigger, read_policy_meta
 
 from etc_envs import make_scenario
 from etc_envs.actions import Action, ThresholdRule
+from etc_envs.baselines import MixedThreshold, Predictive
+from etc_envs.baselines.learned import LearnedTrigger, read_policy_meta
 from etc_envs.envs import leader_follower_v0
 from etc_envs.envs.gym_env import LeaderFollowerEnv, LeaderFollowerVectorEnv
 from etc_envs.envs.sb3_vec_env import TriggerVecEnv

@@ -556,7 +556,7 @@ def test_large_graph_path_agrees_with_dense(monkeypatch, make):
 
 
 def test_large_chain_analysis_matches_dense():
-    # its time is measured by benchmarks/large_graphs.py (a script, not an assertion)
+    # its time is measured by studies/large_graphs.py (a script, not an assertion)
     H = _chain(1200, seed=3)  # above DENSE_MAX; dense is still affordable for the check
     cert = certificate(H)
     mu2, nA = log_norm(-H), norm_A(H)

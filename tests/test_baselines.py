@@ -7,6 +7,7 @@ import re
 
 import numpy as np
 import pytest
+
 from etc_envs.baselines import (
     Always,
     DynamicTrigger,
@@ -19,7 +20,6 @@ from etc_envs.baselines import (
     RelativeThreshold,
     parse_policy,
 )
-
 from etc_envs.experiments import metrics
 from etc_envs.scenarios import make_scenario
 
@@ -504,7 +504,7 @@ def test_random_after_reset_says_whether_an_episode_draws(variant):
 
 
 def test_lookahead_refuses_an_h_beyond_the_episode_and_an_hour_of_rollouts():
-    from etc_envs.baselines.limit import MAX_ROLLOUT_STEPS
+    from etc_envs.baselines.lookahead import MAX_ROLLOUT_STEPS
 
     for base in ("etc", None, 3):
         with pytest.raises(TypeError, match="base must be a trigger policy"):

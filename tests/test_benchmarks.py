@@ -1,4 +1,4 @@
-"""Smoke test of benchmarks/throughput.py: keys present, numbers positive and finite."""
+"""Smoke test of studies/throughput.py: keys present, numbers positive and finite."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-SCRIPT = ROOT / "benchmarks" / "throughput.py"
+SCRIPT = ROOT / "studies" / "throughput.py"
 
 BATCH_KEYS = ("1", "64", "1024", "4096")
 SCALAR_KEYS = ("parallel_env_steps_per_s", "sb3_vecenv_agent_steps_per_s",

@@ -7,11 +7,11 @@ import pickle
 
 import numpy as np
 import pytest
+
+from etc_envs.analysis import ExponentialThreshold
 from etc_envs.baselines import PaperETC, Predictive
 from etc_envs.baselines.channel_rules import PredictiveBackoff, SlottedPredictive
 from etc_envs.baselines.triggers import stack_policies
-
-from etc_envs.analysis import ExponentialThreshold
 from etc_envs.checks import UsageError
 from etc_envs.experiments import metrics
 from etc_envs.scenarios import make_scenario
@@ -362,7 +362,7 @@ def test_causal_room_takes_the_channel_options():
     import sys
     from pathlib import Path
 
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "causal_room.py"
+    path = Path(__file__).resolve().parents[1] / "studies" / "causal_room.py"
     spec = importlib.util.spec_from_file_location("causal_room_channel_test", path)
     room = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = room
@@ -379,7 +379,7 @@ def test_causal_room_takes_the_channel_options():
 
 
 def test_the_lookahead_leaves_the_channel_state_as_it_found_it():
-    from etc_envs.baselines.limit import Lookahead
+    from etc_envs.baselines.lookahead import Lookahead
 
     topo = random_digraph(5, seed=4, alpha=1.7, edge_prob=0.4)
     thr = ExponentialThreshold(c0=0.02, c1=0.05, rate=0.8)

@@ -613,7 +613,7 @@ def test_info_on_the_largest_chain(capsys: pytest.CaptureFixture[str], tmp_path:
     assert data["n_followers"] == MAX_ROBOTS and data["edges"] == MAX_ROBOTS - 1
     assert data["certificate"]["mu"] < 0 and data["dt_stable"] is True
     # its time (it took more than 300 s with dense O(n^3) linear algebra) is measured by
-    # benchmarks/large_graphs.py, not asserted here: a loaded machine is no failure
+    # studies/large_graphs.py, not asserted here: a loaded machine is no failure
 
 
 def test_evaluate_runs_the_limit(capsys: pytest.CaptureFixture[str]) -> None:

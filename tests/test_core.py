@@ -6,9 +6,9 @@ import re
 
 import numpy as np
 import pytest
-from etc_envs.baselines import Always, PaperETC, Periodic, RandomSkip
 
 from etc_envs.analysis import ExponentialThreshold
+from etc_envs.baselines import Always, PaperETC, Periodic, RandomSkip
 from etc_envs.experiments import metrics
 from etc_envs.observation import OBS_CLIP, OBS_DIM, OBSERVATION_FEATURES, observe
 from etc_envs.reward import Reward

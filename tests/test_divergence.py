@@ -11,8 +11,8 @@ import warnings
 import gymnasium as gym
 import numpy as np
 import pytest
-from etc_envs.baselines.spec import parse_policy
 
+from etc_envs.baselines.spec import parse_policy
 from etc_envs.cli import main
 from etc_envs.envs.gym_env import LeaderFollowerEnv, LeaderFollowerVectorEnv
 from etc_envs.envs.leader_follower_v0 import parallel_env

@@ -12,11 +12,11 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
-from etc_envs.baselines import PaperETC
 from gymnasium.utils.env_checker import check_env, data_equivalence
 from pettingzoo.test import api_test, parallel_api_test
 
 import etc_envs
+from etc_envs.baselines import PaperETC
 from etc_envs.envs import (
     LeaderFollowerEnv,
     LeaderFollowerParallelEnv,
@@ -208,9 +208,8 @@ def test_every_docstring_example_in_the_package_runs():
     import importlib
     import pkgutil
 
-    import etc_envs.baselines as baselines
-
     import etc_envs
+    import etc_envs.baselines as baselines
 
     finder = doctest.DocTestFinder()
     runner = doctest.DocTestRunner(optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)

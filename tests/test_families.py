@@ -6,11 +6,11 @@ import dataclasses
 
 import numpy as np
 import pytest
+
 from etc_envs.baselines import families, spec
 from etc_envs.baselines.families import REGISTRY, Axis, Family, SearchSpace
 from etc_envs.baselines.spec import POLICY_SPEC_HELP, parse_policy
 from etc_envs.baselines.triggers import Predictive, TriggerPolicy, stack_policies
-
 from etc_envs.experiments import tuning
 from etc_envs.scenarios import make_scenario
 from etc_envs.sim.links import Hold

@@ -11,8 +11,8 @@ import copy
 
 import numpy as np
 import pytest
-from etc_envs.baselines.triggers import PaperETC
 
+from etc_envs.baselines.triggers import PaperETC
 from etc_envs.envs.leader_follower_v0 import parallel_env
 from etc_envs.observation import observe
 from etc_envs.scenarios import make_scenario

@@ -7,9 +7,9 @@ import sys
 from pathlib import Path
 
 import pytest
-from etc_envs.baselines import PaperETC
 from PIL import Image
 
+from etc_envs.baselines import PaperETC
 from etc_envs.cli import main
 from etc_envs.experiments.figures import PAPER_FIGURES, save_episode_animation
 from etc_envs.scenarios import make_scenario

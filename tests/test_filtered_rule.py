@@ -9,9 +9,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from etc_envs.baselines.spec import parse_policy
 from etc_envs.baselines.triggers import FilteredPredictive, Predictive, stack_policies
-
 from etc_envs.experiments import metrics
 from etc_envs.experiments.tuning import (
     ENGINEERED_FAMILIES,
@@ -255,7 +255,7 @@ def test_family_is_opt_in_and_has_a_search_space():
 
 
 def _causal_room():
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "causal_room.py"
+    path = Path(__file__).resolve().parents[1] / "studies" / "causal_room.py"
     spec = importlib.util.spec_from_file_location("causal_room_under_test", path)
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module

@@ -17,13 +17,13 @@ import warnings
 import gymnasium as gym
 import numpy as np
 import pytest
-from etc_envs.baselines.spec import parse_policy
-from etc_envs.baselines.triggers import PaperETC, TriggerPolicy
 from hypothesis import HealthCheck, given, note, settings
 from hypothesis import strategies as st
 
 import etc_envs  # noqa: F401 - registers the Gymnasium ids
 from etc_envs import analysis
+from etc_envs.baselines.spec import parse_policy
+from etc_envs.baselines.triggers import PaperETC, TriggerPolicy
 from etc_envs.cli import main
 from etc_envs.envs import LeaderFollowerVectorEnv, env, parallel_env, raw_env
 from etc_envs.observation import observe

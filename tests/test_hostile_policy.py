@@ -13,6 +13,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from zips import read_meta, rewrite_zip, tiny_ppo, with_meta
+
+from etc_envs import make_scenario
 from etc_envs.baselines.learned import (
     PRETRAINED,
     LearnedTrigger,
@@ -21,9 +24,6 @@ from etc_envs.baselines.learned import (
 )
 from etc_envs.baselines.spec import parse_policy
 from etc_envs.baselines.triggers import Predictive
-from zips import read_meta, rewrite_zip, tiny_ppo, with_meta
-
-from etc_envs import make_scenario
 from etc_envs.cli import main
 from etc_envs.observation import OBS_DIM
 

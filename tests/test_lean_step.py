@@ -14,8 +14,8 @@ import copy
 
 import numpy as np
 import pytest
-from etc_envs.baselines.triggers import Predictive
 
+from etc_envs.baselines.triggers import Predictive
 from etc_envs.envs import parallel_env
 from etc_envs.observation import OBS_CLIP, OBS_DIM, graph_features, observe
 from etc_envs.reward import _capped

@@ -6,9 +6,9 @@ import json
 
 import numpy as np
 import pytest
-from etc_envs.baselines import Always, PaperETC, Predictive
 
 from etc_envs.analysis import ExponentialThreshold
+from etc_envs.baselines import Always, PaperETC, Predictive
 from etc_envs.cli import main
 from etc_envs.envs import parallel_env
 from etc_envs.envs.gym_env import LeaderFollowerVectorEnv

@@ -13,8 +13,8 @@ import sys
 
 import numpy as np
 import pytest
-from etc_envs.baselines.triggers import PaperETC
 
+from etc_envs.baselines.triggers import PaperETC
 from etc_envs.scenarios import make_scenario
 
 STEPS = int(os.environ.get("ETC_MEMORY_STEPS", "100000"))

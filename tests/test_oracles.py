@@ -19,9 +19,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from etc_envs.baselines.spec import parse_policy
 from oracles import ORACLE_KEYS, oracle
 
+from etc_envs.baselines.spec import parse_policy
 from etc_envs.experiments import fronts, metrics
 from etc_envs.scenarios import NOISY_TEAM_SIGMA, make_scenario
 from etc_envs.sim.rng import episode_seeds

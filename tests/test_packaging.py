@@ -108,7 +108,7 @@ def test_the_sdist_carries_the_scripts_and_what_its_tests_need(built):
                  "tests/conftest.py", "tests/oracles.py", "tests/data/pinned_evaluate.json",
                  "etc_envs/baselines/pretrained/ppo_trigger.zip",
                  "etc_envs/baselines/pretrained/pareto.png",
-                 "benchmarks/planted_bugs.py", "benchmarks/scaling.png"):
+                 "studies/planted_bugs.py", "studies/scaling.png"):
         assert name in names, name
 
 

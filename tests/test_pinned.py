@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from etc_envs.baselines.spec import parse_policy
 
+from etc_envs.baselines.spec import parse_policy
 from etc_envs.experiments.metrics import evaluate
 from etc_envs.scenarios import make_scenario
 

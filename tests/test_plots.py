@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from etc_envs.baselines import parse_policy
 
+from etc_envs.baselines import parse_policy
 from etc_envs.experiments import plots
 from etc_envs.experiments.metrics import rollout
 from etc_envs.scenarios import make_scenario

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from etc_envs.baselines import PaperETC
 from hypothesis import HealthCheck, given, note, settings
 from hypothesis import strategies as st
 from oracles import ORACLE_KEYS, oracle
 from scipy.linalg import expm
 
 from etc_envs import analysis
+from etc_envs.baselines import PaperETC
 from etc_envs.experiments import metrics
 from etc_envs.scenarios import make_scenario
 from etc_envs.topology import random_dag, random_digraph

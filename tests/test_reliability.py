@@ -21,11 +21,11 @@ import warnings
 import gymnasium as gym
 import numpy as np
 import pytest
-from etc_envs.baselines.spec import parse_policy
-from etc_envs.baselines.triggers import RandomSkip
 
 import etc_envs  # noqa: F401 - registers the Gymnasium ids
 from etc_envs import analysis
+from etc_envs.baselines.spec import parse_policy
+from etc_envs.baselines.triggers import RandomSkip
 from etc_envs.cli import main
 from etc_envs.envs import parallel_env
 from etc_envs.observation import observe

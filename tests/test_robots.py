@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from etc_envs.baselines import Always, PaperETC
 
+from etc_envs.baselines import Always, PaperETC
 from etc_envs.observation import observe
 from etc_envs.scenarios import ROBOT_DEFAULTS, SCENARIO_NAMES, make_scenario
 from etc_envs.sim.dynamics import DifferentialDrive, SingleIntegrator, Unicycle, make_dynamics

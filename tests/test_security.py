@@ -16,13 +16,13 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
-from etc_envs.baselines.learned import PRETRAINED, LearnedTrigger, load_model
-from etc_envs.baselines.spec import parse_policy
 from zips import rewrite_zip, tiny_ppo
 
 import sweep
 import train
 from etc_envs import runs, training
+from etc_envs.baselines.learned import PRETRAINED, LearnedTrigger, load_model
+from etc_envs.baselines.spec import parse_policy
 from etc_envs.observation import OBS_DIM
 
 OPT_IN = "--trust-policy-file"

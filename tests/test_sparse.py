@@ -11,8 +11,8 @@ import copy
 
 import numpy as np
 import pytest
-from etc_envs.baselines.triggers import PaperETC
 
+from etc_envs.baselines.triggers import PaperETC
 from etc_envs.scenarios import make_scenario
 from etc_envs.sim import LinkConfig
 from etc_envs.sim.sparse import SPARSE_MAX_DENSITY, SPARSE_MIN_N, use_sparse
@@ -189,7 +189,6 @@ SPECS = ["etc", "periodic:0.05", "always", "relative:0.2937", "random:0.5",
 @pytest.mark.parametrize("spec", SPECS)
 def test_every_baseline_gives_the_same_evaluation_on_both_paths(spec):
     from etc_envs.baselines.spec import parse_policy
-
     from etc_envs.experiments.metrics import evaluate
 
     # the limit plans by snapshots and trial rollouts every step: a short episode

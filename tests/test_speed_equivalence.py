@@ -14,8 +14,8 @@ import copy
 
 import numpy as np
 import pytest
-from etc_envs.baselines.triggers import PaperETC, RelativeThreshold
 
+from etc_envs.baselines.triggers import PaperETC, RelativeThreshold
 from etc_envs.scenarios import make_scenario
 from etc_envs.sim.references import RandomSmoothReference
 

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
-from etc_envs.baselines import parse_policy
 
+from etc_envs.baselines import parse_policy
 from etc_envs.experiments import metrics
 from etc_envs.scenarios import make_scenario
 

@@ -6,8 +6,8 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from etc_envs.baselines.spec import parse_policy
 
+from etc_envs.baselines.spec import parse_policy
 from etc_envs.envs.leader_follower_v0 import parallel_env
 from etc_envs.envs.sb3_vec_env import TriggerVecEnv
 from etc_envs.experiments.metrics import evaluate

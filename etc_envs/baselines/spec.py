@@ -46,7 +46,7 @@ def parse_policy(spec: str | os.PathLike[str], *, trust: bool = False) -> Trigge
             :class:`~etc_envs.baselines.triggers.FilteredPredictive`)
             (``leader``: the leader's own threshold, or period),
             ``lookahead:H[,price=L][,futures=K]:BASE`` (the centralised limit,
-            :class:`etc_envs.baselines.limit.Lookahead`, over an analytic BASE; clairvoyant,
+            :class:`etc_envs.baselines.lookahead.Lookahead`, over an analytic BASE; clairvoyant,
             or causal on ``K`` sampled futures), a path to a saved SB3 model (``.zip``), or
             ``pretrained`` / ``pretrained:NAME``, a model shipped with the package
             (:func:`etc_envs.baselines.learned.pretrained_policies`). A path object
@@ -150,7 +150,7 @@ _OWN_GRAMMAR: dict[str, Callable[[Family, str, str], TriggerPolicy]] = {
 
 def _lookahead(arg: str, spec: str) -> TriggerPolicy:
     """``lookahead:H[,price=L]:BASE`` (``arg`` is what follows ``lookahead:``)."""
-    from etc_envs.baselines.limit import DEFAULT_LIMIT_PRICE, Lookahead
+    from etc_envs.baselines.lookahead import DEFAULT_LIMIT_PRICE, Lookahead
 
     usage = ("lookahead:H[,price=L][,futures=K]:BASE, e.g. lookahead:0.3:predictive:0.0025 "
              "(futures=K: the causal limit on K sampled futures; 0 or 'clairvoyant': the "

@@ -81,7 +81,7 @@ def limit_cpu_s(scenario: Scenario, *, points: int, episodes: int, horizon: floa
     """CPU seconds of ``points`` lookahead points with ``futures`` sampled futures each.
 
     A point simulates ``(n+2)·H/dt`` rollout steps per step and sampled future (one for the
-    clairvoyant limit, ``futures = 0``; :meth:`etc_envs.baselines.limit.Lookahead.cost`)
+    clairvoyant limit, ``futures = 0``; :meth:`etc_envs.baselines.lookahead.Lookahead.cost`)
     over its episodes' steps; the rate is the limit's on its default 4 episodes.
     """
     dt = scenario.dt

@@ -2,7 +2,7 @@
 
 For each price λ, :func:`limit_rows` takes the best tuned family's J_λ-best point (chosen on
 the tuning seeds, as every tuned point is) as the base of ``lookahead:H,price=λ:BASE``
-(:class:`etc_envs.baselines.limit.Lookahead`) and runs it on the first ``episodes`` held-out
+(:class:`etc_envs.baselines.lookahead.Lookahead`) and runs it on the first ``episodes`` held-out
 episodes, cut to ``horizon`` seconds (the limit costs ``(n+2)·H/dt`` simulated steps per
 step, so it runs on fewer and shorter episodes than the families). On exactly those
 episodes it re-evaluates every tuned family's held-out points (cheap, stacked), and
@@ -27,7 +27,7 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
-from etc_envs.baselines.limit import Lookahead
+from etc_envs.baselines.lookahead import Lookahead
 from etc_envs.baselines.spec import parse_policy
 from etc_envs.experiments.pareto import compare_policy
 from etc_envs.experiments.tuning import BEST_FAMILIES, EVAL_SEED, evaluate_specs, point_row

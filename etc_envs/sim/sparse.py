@@ -53,7 +53,7 @@ def use_sparse(topology: Topology, matrix: str) -> bool:
 
     ``"auto"`` picks it for ``n ≥ SPARSE_MIN_N`` followers with a density ``nnz / n²`` of at
     most ``SPARSE_MAX_DENSITY`` (where the CSR product beats the dense one; see
-    ``benchmarks/README.md``).
+    ``studies/README.md``).
     """
     if matrix != "auto":
         return matrix == "sparse"

@@ -10,9 +10,9 @@ module: killed / (mutants − equivalent), where a mutant with no test reaching 
 survivor, and lists the survivors.
 
     pip install -e ".[test,mutation]"
-    python benchmarks/mutation.py                      # run (resumes), then report
-    python benchmarks/mutation.py --report-only        # report what has been run
-    python benchmarks/mutation.py "etc_envs.sim.twin*"     # only these mutants (mutmut globs)
+    python studies/mutation.py                      # run (resumes), then report
+    python studies/mutation.py --report-only        # report what has been run
+    python studies/mutation.py "etc_envs.sim.twin*"     # only these mutants (mutmut globs)
 
 It takes long: a killed mutant costs seconds, a surviving one its function's every covering
 test (about 54 s for the rollout's ~80 tests), ~1,400 mutants in scope. mutmut keeps its

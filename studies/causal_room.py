@@ -9,11 +9,11 @@ the best rule at 5, 10 and 20 events/agent/s and each limit's events ratio to th
 front at its comm_error, with its 95 % paired interval. A causal ratio at most 0.75 is room
 a causal (but centralised) trigger reaches; a clairvoyant ratio alone is not.
 
-    python benchmarks/causal_room.py                        # the two leads of issue 27
-    python benchmarks/causal_room.py --task noisy-team --out /tmp/room
-    python benchmarks/causal_room.py --task "paper-sim-all:loss=0.3" --futures 8
-    python benchmarks/causal_room.py --task "paper-sim-all:capacity=2" --out /tmp/room/cap2
-    python benchmarks/causal_room.py --task "paper-sim-all:position_noise=0.001" \
+    python studies/causal_room.py                        # the two leads of issue 27
+    python studies/causal_room.py --task noisy-team --out /tmp/room
+    python studies/causal_room.py --task "paper-sim-all:loss=0.3" --futures 8
+    python studies/causal_room.py --task "paper-sim-all:capacity=2" --out /tmp/room/cap2
+    python studies/causal_room.py --task "paper-sim-all:position_noise=0.001" \
         --families tuned,filtered --out /tmp/room_filtered
 
 ``--families`` adds opt-in families (:data:`~etc_envs.experiments.tuning.

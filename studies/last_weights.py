@@ -1,6 +1,6 @@
 """Report a train.py run's *last* PPO weights beside its tuned families (not the kept ones).
 
-``python benchmarks/last_weights.py RUN_DIR [EPISODES]`` evaluates, for every (λ, seed) of a
+``python studies/last_weights.py RUN_DIR [EPISODES]`` evaluates, for every (λ, seed) of a
 run made with ``--select tuning``, its most-trained snapshot in ``RUN_DIR/candidates/`` on the
 run's held-out episodes (default 32, the run's own count), adds the rows to the run's
 ``points.json`` families and writes ``RUN_DIR/last_weights/report.md``: what PPO itself made of

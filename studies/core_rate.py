@@ -4,7 +4,7 @@ Compares two revisions back to back without installing either::
 
     git worktree add /tmp/etc_base 03ac12f
     for i in 1 2 3; do
-        for root in /tmp/etc_base .; do python benchmarks/core_rate.py $root --twin; done
+        for root in /tmp/etc_base .; do python studies/core_rate.py $root --twin; done
     done
 
 An editable install's import finder is dropped first, so it does not shadow ``ROOT``. Prints
@@ -21,9 +21,8 @@ sys.path.insert(0, root)
 sys.meta_path[:] = [f for f in sys.meta_path if "editable" not in type(f).__module__.lower()]
 twin = "--twin" in sys.argv[2:]
 
-from etc_envs.baselines.triggers import PaperETC  # noqa: E402
-
 import etc_envs  # noqa: E402
+from etc_envs.baselines.triggers import PaperETC  # noqa: E402
 from etc_envs.scenarios import make_scenario  # noqa: E402
 
 if not etc_envs.__file__.startswith(root):

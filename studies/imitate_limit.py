@@ -1,7 +1,7 @@
 """Can a learned trigger imitate the limit? DAgger from the clairvoyant and the causal limit.
 
 A script, not a test. On ``paper-sim-all`` with ``position_noise=0.001``
-(:func:`benchmarks.causal_room.task_scenario`), where the causal limit leaves room at
+(:func:`studies.causal_room.task_scenario`), where the causal limit leaves room at
 λ = 1e-4 (README: 0.298× the re-tuned predictive rule's events), it
 
 1. tunes (or reads) the best base rule at λ (:func:`etc_envs.training.base_spec`, on the
@@ -17,8 +17,8 @@ A script, not a test. On ``paper-sim-all`` with ``position_noise=0.001``
    bootstrap interval; with ``--teacher-episodes`` also each teacher itself on the first
    held-out episodes (the room there is to take).
 
-    python benchmarks/imitate_limit.py       # 1238 CPU-s measured (37 min wall, loaded)
-    python benchmarks/imitate_limit.py --steps 250 --rounds 2 --teacher-episodes 0  # 164 s
+    python studies/imitate_limit.py       # 1238 CPU-s measured (37 min wall, loaded)
+    python studies/imitate_limit.py --steps 250 --rounds 2 --teacher-episodes 0  # 164 s
 
 Most of it is the causal teacher (0.13 CPU-s per step on 8 teams, 4× the clairvoyant's)
 and the refits on all DAgger data so far (they grow with every round).
@@ -42,8 +42,8 @@ if str(ROOT) not in sys.path:
 
 import numpy as np  # noqa: E402
 
-from benchmarks.causal_room import task_scenario  # noqa: E402
 from etc_envs import training  # noqa: E402
+from studies.causal_room import task_scenario  # noqa: E402
 
 TASK = "paper-sim-all:position_noise=0.001"
 
@@ -93,10 +93,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=1)
     args = parser.parse_args(argv)
 
-    from etc_envs.baselines.learned import LearnedTrigger
-    from etc_envs.baselines.spec import parse_policy
     from stable_baselines3.common.vec_env import VecMonitor
 
+    from etc_envs.baselines.learned import LearnedTrigger
+    from etc_envs.baselines.spec import parse_policy
     from etc_envs.envs.sb3_vec_env import TriggerVecEnv
     from etc_envs.experiments.metrics import evaluate_many
     from etc_envs.runs import save_model_atomic

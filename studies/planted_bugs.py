@@ -5,9 +5,9 @@ tracked files); the copy's tests then run against the copy's code (``tests/conft
 puts the copy first on ``sys.path``). A bug is *caught* when the tests fail. Prints one line
 per bug and a summary; exits 1 if any bug survives.
 
-    python benchmarks/planted_bugs.py            # every bug, tests/test_oracles.py
-    python benchmarks/planted_bugs.py --list
-    python benchmarks/planted_bugs.py --only comm-x2 --tests tests/test_twin.py
+    python studies/planted_bugs.py            # every bug, tests/test_oracles.py
+    python studies/planted_bugs.py --list
+    python studies/planted_bugs.py --only comm-x2 --tests tests/test_twin.py
 """
 
 from __future__ import annotations
@@ -98,7 +98,7 @@ TARGETED: dict[str, tuple[str, str, str, list[str]]] = {
         "return float(np.max(by_error))",
         ["tests/test_pareto.py"]),
     "limit-not-restored": (
-        "etc_envs/baselines/limit.py",
+        "etc_envs/baselines/lookahead.py",
         "        finally:\n            sim.restore(snap)",
         "        finally:\n            pass",
         ["tests/test_baselines.py"]),

@@ -5,7 +5,7 @@ test_info_on_the_largest_chain``, ``tests/test_analysis.py::
 test_large_chain_analysis_matches_dense``); how long it takes depends on the machine's load,
 so it is measured here:
 
-    python benchmarks/large_graphs.py [--json]
+    python studies/large_graphs.py [--json]
 
 Prints CPU and wall seconds of ``certificate + log_norm + norm_A`` on a 1,200-robot chain
 (above the dense limit) and of ``python -m etc_envs info`` on the largest chain the topology
@@ -51,7 +51,7 @@ def main(argv: list[str] | None = None) -> int:
                 ["info", "--scenario", "paper-sim-all", "--topology", str(path), "--json"]))
             # the 10,000-robot DAG, built and analysed sparse (target: 60 s wall)
             out["info_large_dag_10000"] = _timed(lambda: cli_main(
-                ["info", "--scenario", "large-dag", "--param", "n=10000", "--json"]))
+                ["info", "--scenario", "large-dag", "--scenario-arg", "n=10000", "--json"]))
     if args.json:
         print(json.dumps({k: {"cpu_s": c, "wall_s": w} for k, (c, w) in out.items()}))
     else:

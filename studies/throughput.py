@@ -2,12 +2,12 @@
 
 Usage::
 
-    python benchmarks/throughput.py            # readable table, >= 2 s per measurement
-    python benchmarks/throughput.py --quick    # >= 0.5 s per measurement, under a minute
-    python benchmarks/throughput.py --json     # one JSON object on stdout
-    python benchmarks/throughput.py --scaling benchmarks/scaling.png   # n = 10 ... 10,000
+    python studies/throughput.py            # readable table, >= 2 s per measurement
+    python studies/throughput.py --quick    # >= 0.5 s per measurement, under a minute
+    python studies/throughput.py --json     # one JSON object on stdout
+    python studies/throughput.py --scaling studies/scaling.png   # n = 10 ... 10,000
 
-See benchmarks/README.md for what each number means and the project's targets.
+See studies/README.md for what each number means and the project's targets.
 """
 
 from __future__ import annotations
@@ -31,7 +31,6 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))  # run from a checkout without an install
 
 from etc_envs.baselines.triggers import PaperETC  # noqa: E402
-
 from etc_envs.scenarios import make_scenario  # noqa: E402
 
 N = 10
