@@ -150,9 +150,9 @@ def test_topology_override(capsys: pytest.CaptureFixture[str], tmp_path: Path) -
 
 
 def test_random_dag_params(capsys: pytest.CaptureFixture[str]) -> None:
-    data = run_json(capsys, "info", "--scenario", "random-dag", "--param", "n=9",
-                    "--param", "topology_seed=2", "--json")
-    assert data["n_followers"] == 9
+    data = run_json(capsys, "info", "--scenario", "random-dag", "--scenario-arg", "n=9",
+                    "--param", "topology_seed=2", "--json")   # the old name still works
+    assert data["n_followers"] == 9 and "seed=2" in data["description"]
 
 
 def test_simulate_plot(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
@@ -214,7 +214,7 @@ BAD_ARGS = {
     "no-command": [],
     "missing-topology": ["info", "--scenario", "paper-sim-all", "--topology",
                          "/nonexistent/topo.json"],
-    "bad-param": ["info", "--scenario", "random-dag", "--param", "wings=3"],
+    "bad-param": ["info", "--scenario", "random-dag", "--scenario-arg", "wings=3"],
     "plot-format": ["simulate", "--scenario", "paper-experiment", "--horizon", "0.1",
                     "--plot", "out.nosuchformat"],
     "mixed-one-arg": [*EVAL, "--policy", "mixed:0.1"],
@@ -258,19 +258,19 @@ BAD_ARGS = {
     "plot-episode-out-format": ["plot", "episode", "--scenario", "paper-experiment",
                                 "--horizon", "0.1", "--out", "/tmp/x.txt"],
     # repeated --param, huge inputs echoed, a negligible alpha
-    "param-twice": ["info", "--scenario", "random-dag", "--param", "n=3", "--param", "n=4"],
-    "param-twice-alpha": ["evaluate", "--scenario", "random-dag", "--param", "alpha=1",
-                          "--param", "alpha=2", "--horizon", "0.1"],
+    "param-twice": ["info", "--scenario", "random-dag", "--scenario-arg", "n=3", "--scenario-arg", "n=4"],
+    "param-twice-alpha": ["evaluate", "--scenario", "random-dag", "--scenario-arg", "alpha=1",
+                          "--scenario-arg", "alpha=2", "--horizon", "0.1"],
     "huge-scenario-name": ["info", "--scenario", "x" * 5_000_000],
     "huge-policy-spec": [*EVAL, "--policy", "periodic:" + "1" * 5_000_000],
-    "huge-param-key": ["info", "--scenario", "random-dag", "--param", "y" * 5_000_000 + "=1"],
-    "huge-param-value": ["info", "--scenario", "random-dag", "--param", "n=" + "z" * 5_000_000],
+    "huge-param-key": ["info", "--scenario", "random-dag", "--scenario-arg", "y" * 5_000_000 + "=1"],
+    "huge-param-value": ["info", "--scenario", "random-dag", "--scenario-arg", "n=" + "z" * 5_000_000],
     "huge-horizon-text": ["info", "--scenario", "paper-sim-all", "--horizon", "9" * 5_000_000],
     "huge-topology-path": ["info", "--scenario", "paper-sim-all", "--topology",
                            "/nonexistent/" + "p" * 5_000_000],
     "robustness-huge-scenario": ["robustness", "--out", "/tmp/etc_envs_rob_bad", "--scenario",
                                  "s" * 5_000_000],
-    "alpha-negligible": ["info", "--scenario", "random-dag", "--param", "alpha=1e-300"],
+    "alpha-negligible": ["info", "--scenario", "random-dag", "--scenario-arg", "alpha=1e-300"],
     "lookahead-negative": [*EVAL, "--policy", "lookahead:-1:etc"],
     "lookahead-no-base": [*EVAL, "--policy", "lookahead:0.3"],
     "lookahead-bad-price": [*EVAL, "--policy", "lookahead:0.3,price=-1:etc"],
@@ -353,7 +353,7 @@ def test_subprocess_info_and_simulate(tmp_path: Path) -> None:
 
 # ------------------------------------------------------------------ issue 9
 def test_alpha_negligible_is_not_called_unreachable(capsys: pytest.CaptureFixture[str]) -> None:
-    rc = main(["info", "--scenario", "random-dag", "--param", "alpha=1e-300"])
+    rc = main(["info", "--scenario", "random-dag", "--scenario-arg", "alpha=1e-300"])
     err = capsys.readouterr().err
     assert_one_line_error(rc, err)
     assert "reachable?" not in err and "leader reaches every robot" in err

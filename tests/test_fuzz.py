@@ -179,7 +179,7 @@ SCENARIO_FLAGS = {
                                      "1e9", "1e300"]),
     "--topology": (["good.json"], ["bad.json", "junk.json", "missing.json", "", ".",
                                    "dup.json", "digits.json", "good.json/x.json"]),
-    "--param": (["n=3", "n=2", "alpha=1.5", "max_speed=0.2", "edge_prob=0.5"],
+    "--scenario-arg": (["n=3", "n=2", "alpha=1.5", "max_speed=0.2", "edge_prob=0.5"],
                 ["n=0", "n=x", "alpha=1e308", "alpha=-1", "bogus=1", "=", "topology_seed=-1",
                  "max_speed=1e308", "edge_prob=2", "n=1e999", "n=99999999999999999999",
                  "alpha=1e-300"]),

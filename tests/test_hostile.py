@@ -164,9 +164,9 @@ def test_the_memory_estimate_scales_with_the_batch():
 # ------------------------------------------------------------------ scenario parameters
 @pytest.mark.parametrize("value", ["-1", "0"])
 def test_info_refuses_a_non_positive_max_speed(capsys, value):
-    rc = main(["info", "--scenario", "random-dag", "--param", f"max_speed={value}"])
+    rc = main(["info", "--scenario", "random-dag", "--scenario-arg", f"max_speed={value}"])
     assert "max_speed must be finite and in (0, 1e+06]" in _one_line_error(capsys, rc)
-    rc = main(["info", "--scenario", "paper-sim-all", "--param", "max_speed=1"])
+    rc = main(["info", "--scenario", "paper-sim-all", "--scenario-arg", "max_speed=1"])
     assert "takes no parameters" in _one_line_error(capsys, rc)
 
 

@@ -441,8 +441,8 @@ def test_benchmark_refuses_an_empty_policy_label_or_spec(item, tmp_path, capsys)
 
 
 @pytest.mark.parametrize(("argv", "message"), [
-    (["info", "--scenario", "random-dag", "--param", "max_speed=1e308"], "in (0, 1e+06]"),
-    (["info", "--scenario", "stop-and-go", "--param", "max_speed=1e7"], "in (0, 1e+06]"),
+    (["info", "--scenario", "random-dag", "--scenario-arg", "max_speed=1e308"], "in (0, 1e+06]"),
+    (["info", "--scenario", "stop-and-go", "--scenario-arg", "max_speed=1e7"], "in (0, 1e+06]"),
     (["benchmark", "--out", "OUT", "--scenario", "paper-sim-all", "--limit-horizon", "1e9"],
      "--limit-horizon: 1e+09 s is longer than the episodes"),
     (["benchmark", "--out", "OUT", "--scenario", "paper-sim-all", "--limit-horizon", "1",
