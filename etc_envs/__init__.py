@@ -23,7 +23,12 @@ import sys
 # package before __main__.py, and a Ctrl-C here is one line and exit 130, not a traceback
 if sys.argv[:1] == ["-m"]:
 
-    def _interrupted(kind, value, tb, _default=sys.excepthook):  # noqa: ANN001, ANN202
+    def _interrupted(
+        kind: type[BaseException],
+        value: BaseException,
+        tb: "types.TracebackType | None",  # types and Callable: imported below, for mypy only
+        _default: "Callable[..., object]" = sys.excepthook,
+    ) -> None:
         """Ctrl-C while the package imports: one line and exit 130, not a traceback."""
         if issubclass(kind, KeyboardInterrupt):
             print("etc-envs: interrupted", file=sys.stderr, flush=True)
@@ -36,8 +41,8 @@ import importlib  # noqa: E402
 import importlib.abc  # noqa: E402
 import importlib.machinery  # noqa: E402
 import types  # noqa: E402
-from collections.abc import Sequence  # noqa: E402
-from typing import TYPE_CHECKING, Any  # noqa: E402
+from collections.abc import Callable, Sequence  # noqa: E402
+from typing import TYPE_CHECKING, Any, cast  # noqa: E402
 
 if TYPE_CHECKING:
     from etc_envs.scenarios import SCENARIO_NAMES, Scenario, make_scenario
@@ -130,7 +135,8 @@ class _RegisterOnGymnasium(importlib.abc.MetaPathFinder):
             spec = finder.find_spec(fullname, path, target)
             if spec is not None:
                 if spec.loader is not None and hasattr(spec.loader, "exec_module"):
-                    spec.loader = _ThenRegister(spec.loader)
+                    # a loader by duck typing (it forwards every other attribute)
+                    spec.loader = cast(importlib.abc.Loader, _ThenRegister(spec.loader))
                 return spec
         return None
 

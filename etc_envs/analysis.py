@@ -89,11 +89,12 @@ def _square(M: ArrayLike, name: str = "matrix") -> Any:
     import scipy.sparse as sp
 
     if sp.issparse(M):
-        shape = tuple(M.shape)
+        sparse: Any = M  # a scipy.sparse matrix (scipy ships no types: Any to mypy)
+        shape = tuple(sparse.shape)
         if len(shape) != 2 or shape[0] != shape[1]:
             raise UsageError(f"{name} must be a square 2-D matrix, got shape {shape}")
         if shape[0] <= DENSE_MAX:
-            M = M.toarray()
+            M = sparse.toarray()
         else:
             csr = sp.csr_matrix(M, dtype=float, copy=True)
             csr.sum_duplicates()
@@ -462,7 +463,9 @@ def is_nonsingular_m_matrix(H: ArrayLike, tol: float = 1e-12) -> bool:
     """
     import scipy.sparse as sp
 
-    if sp.issparse(H) and H.ndim == 2 and H.shape[0] == H.shape[1] and H.shape[0] > DENSE_MAX:
+    sparse: Any = H if sp.issparse(H) else None  # scipy ships no types: Any to mypy
+    if (sparse is not None and sparse.ndim == 2 and sparse.shape[0] == sparse.shape[1]
+            and sparse.shape[0] > DENSE_MAX):
         try:
             hs = _square(H, "H")
         except ValueError:
@@ -473,7 +476,7 @@ def is_nonsingular_m_matrix(H: ArrayLike, tol: float = 1e-12) -> bool:
         if np.any((coo.row != coo.col) & (coo.data > tol * scale)):
             return False
         return bool(np.min(spectrum(hs).real) > tol * scale)
-    h = H.toarray() if sp.issparse(H) else np.asarray(H, dtype=float)
+    h = sparse.toarray() if sparse is not None else np.asarray(H, dtype=float)
     if h.ndim != 2 or h.shape[0] != h.shape[1] or h.size == 0 or not np.all(np.isfinite(h)):
         return False
     scale = max(1.0, float(np.max(h)), float(-np.min(h)))  # max(1, max|H|), no temporaries

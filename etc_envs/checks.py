@@ -89,7 +89,8 @@ def known_fields(cls: C) -> C:
     class, the unknown keyword, the closest setting and every setting it takes. Everything
     else about ``__init__`` (its signature, its checks) is unchanged.
     """
-    init = cls.__init__
+    # cls is a class, not an instance: mypy's "unsound" note on __init__ does not apply
+    init = cls.__init__  # type: ignore[misc]
     names = [f.name for f in dataclasses.fields(cls) if f.init]
 
     @functools.wraps(init)
@@ -102,7 +103,7 @@ def known_fields(cls: C) -> C:
                             f"it takes: {', '.join(names)}")
         init(self, *args, **kwargs)
 
-    cls.__init__ = checked
+    cls.__init__ = checked  # type: ignore[misc]  # (the same: cls is the class itself)
     return cls
 
 
@@ -368,7 +369,7 @@ def jsonable(value: Any, *, nonfinite: str = "null",
 def _jsonable(value: Any, null: bool, default: Callable[[Any], Any] | None) -> Any:
     if value is None or isinstance(value, str):
         return value
-    if isinstance(value, dict):
+    if isinstance(value, Mapping):   # a dict, or a read-only mapping (an EvalResult)
         return {str(k): _jsonable(v, null, default) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
         return [_jsonable(v, null, default) for v in value]

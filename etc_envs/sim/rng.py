@@ -13,9 +13,11 @@ dynamics and the triggers use (``uniform``, ``random``, ``standard_normal``, ``i
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Callable, Sequence
+from typing import Any, cast
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from etc_envs.checks import UsageError
 
@@ -25,6 +27,9 @@ __all__ = ["RepeatedGenerator", "PerEnvGenerator", "Generators", "episode_seeds"
 #: The spawn-key entry that marks a sampled future's streams (:meth:`Generators.future`);
 #: episode seeds are spawned with small indices, so no episode draws from such a stream.
 FUTURE_TAG = 0x66757475   # "futu"
+
+#: A draw's ``size``, as numpy takes it (but a draw here is batched: ``None`` fails).
+Size = int | Sequence[int] | None
 
 
 def episode_seeds(seed: int, episodes: int) -> list[np.random.SeedSequence]:
@@ -59,7 +64,8 @@ class RepeatedGenerator:
             raise UsageError(f"a batch of {batch} is not {repeats} equal copies")
         self.generator, self.repeats, self.batch = generator, int(repeats), int(batch)
 
-    def _tiled(self, draw, size, *args, **kwargs) -> np.ndarray:  # noqa: ANN001
+    def _tiled(self, draw: Callable[..., np.ndarray], size: Any, *args: Any,
+               **kwargs: Any) -> np.ndarray:
         shape = (size,) if isinstance(size, (int, np.integer)) else tuple(size)
         if not shape or shape[0] != self.batch:
             raise UsageError(f"a repeated batch draws with leading axis {self.batch}, got "
@@ -67,19 +73,21 @@ class RepeatedGenerator:
         one = draw(*args, size=(self.batch // self.repeats,) + shape[1:], **kwargs)
         return np.tile(one, (self.repeats,) + (1,) * (len(shape) - 1))
 
-    def uniform(self, low=0.0, high=1.0, size=None) -> np.ndarray:  # noqa: ANN001, D102
+    def uniform(self, low: ArrayLike = 0.0, high: ArrayLike = 1.0,  # noqa: D102
+                size: Size = None) -> np.ndarray:
         return self._tiled(self.generator.uniform, size, low, high)
 
-    def random(self, size=None) -> np.ndarray:  # noqa: ANN001, D102
+    def random(self, size: Size = None) -> np.ndarray:  # noqa: D102
         return self._tiled(self.generator.random, size)
 
-    def standard_normal(self, size=None) -> np.ndarray:  # noqa: ANN001, D102
+    def standard_normal(self, size: Size = None) -> np.ndarray:  # noqa: D102
         return self._tiled(self.generator.standard_normal, size)
 
-    def integers(self, low, high=None, size=None) -> np.ndarray:  # noqa: ANN001, D102
+    def integers(self, low: ArrayLike, high: ArrayLike | None = None,  # noqa: D102
+                 size: Size = None) -> np.ndarray:
         return self._tiled(self.generator.integers, size, low, high)
 
-    def choice(self, a, size=None) -> np.ndarray:  # noqa: ANN001, D102
+    def choice(self, a: ArrayLike, size: Size = None) -> np.ndarray:  # noqa: D102
         return self._tiled(self.generator.choice, size, a)
 
     def spawn(self, n: int) -> list[RepeatedGenerator]:  # noqa: D102
@@ -112,7 +120,7 @@ class PerEnvGenerator:
         """The generators of environments ``rows`` (the same objects: their streams advance)."""
         return PerEnvGenerator([self.generators[int(i)] for i in rows])
 
-    def _draw(self, method: str, size, *args) -> np.ndarray:  # noqa: ANN001
+    def _draw(self, method: str, size: Any, *args: Any) -> np.ndarray:
         shape = (size,) if isinstance(size, (int, np.integer)) else tuple(size)
         if not shape or shape[0] != len(self.generators):
             raise UsageError(f"per-environment draws need leading axis "
@@ -120,19 +128,21 @@ class PerEnvGenerator:
         return np.concatenate([getattr(g, method)(*args, size=(1,) + shape[1:])
                                for g in self.generators], axis=0)
 
-    def uniform(self, low=0.0, high=1.0, size=None) -> np.ndarray:  # noqa: ANN001, D102
+    def uniform(self, low: ArrayLike = 0.0, high: ArrayLike = 1.0,  # noqa: D102
+                size: Size = None) -> np.ndarray:
         return self._draw("uniform", size, low, high)
 
-    def random(self, size=None) -> np.ndarray:  # noqa: ANN001, D102
+    def random(self, size: Size = None) -> np.ndarray:  # noqa: D102
         return self._draw("random", size)
 
-    def standard_normal(self, size=None) -> np.ndarray:  # noqa: ANN001, D102
+    def standard_normal(self, size: Size = None) -> np.ndarray:  # noqa: D102
         return self._draw("standard_normal", size)
 
-    def integers(self, low, high=None, size=None) -> np.ndarray:  # noqa: ANN001, D102
+    def integers(self, low: ArrayLike, high: ArrayLike | None = None,  # noqa: D102
+                 size: Size = None) -> np.ndarray:
         return self._draw("integers", size, low, high)
 
-    def choice(self, a, size=None) -> np.ndarray:  # noqa: ANN001, D102
+    def choice(self, a: ArrayLike, size: Size = None) -> np.ndarray:  # noqa: D102
         return self._draw("choice", size, a)
 
     def spawn(self, n: int) -> list[PerEnvGenerator]:  # noqa: D102
@@ -185,9 +195,9 @@ def _fresh(seed: Any) -> Any:
 
 
 def _one_seed(value: Any) -> bool:
-    return (isinstance(value, np.random.SeedSequence)
-            or (isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
-                and value >= 0))
+    return bool(isinstance(value, np.random.SeedSequence)
+                or (isinstance(value, (int, np.integer))
+                    and not isinstance(value, (bool, np.bool_)) and value >= 0))
 
 
 def check_seed(seed: Any, name: str = "seed") -> None:
@@ -312,6 +322,7 @@ class Generators:
                              "first")
         gen = np.random.default_rng(seed)
         self.main.generators[index] = gen
-        self.disturbance.generators[index] = gen.spawn(1)[0]
+        # spawned from a PerEnvGenerator main, so one too
+        cast(PerEnvGenerator, self.disturbance).generators[index] = gen.spawn(1)[0]
         self.keys = list(self.keys)   # (a copy: snapshots share the old list)
         self.keys[index] = gen.bit_generator.seed_seq
