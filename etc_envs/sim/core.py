@@ -57,7 +57,7 @@ import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
 from functools import cached_property
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -206,6 +206,8 @@ class Simulator:
         lossy, per_env = "loss" in self.randomize, "weights" in self.randomize
         #: the sparse path (CSR ``H``, per-edge links and weights, :mod:`etc_envs.sim.sparse`)
         self.sparse = use_sparse(topology, params.matrix)
+        self.links: Links
+        self.law: ControlLaw
         if self.sparse:
             graph = EdgeGraph(topology)
             self.links = EdgeLinks(params.links, graph, b, lossy=lossy,
@@ -452,12 +454,13 @@ class Simulator:
             # may take its results (their u, and their feed-forward estimates: the others'
             # would move to the leader's velocity one step early)
             u = np.empty_like(self._u)
-            held = None if self._ff is None else self._ff.est.copy()
+            ff = self._ff
+            held = None if ff is None else ff.est.copy()
             self._control_into(u)
             self._u[:, idx] = u[:, idx]
-            if held is not None:
-                held[:, idx] = self._ff.est[:, idx]
-                self._ff.est = held
+            if ff is not None and held is not None:
+                held[:, idx] = ff.est[:, idx]
+                ff.est = held
         if self.first_order:   # the reset broadcast carries the velocity applied from t = 0
             self.broadcasts.carry_reset_velocity(idx, self.u, self._leader_velocity_now())
         if self._twin is not None:
@@ -701,11 +704,12 @@ class Simulator:
                     self.links.listeners, counts, stats.messages_sent,
                     stats.messages_delivered)
         law, twin = self.law, self._twin
-        np.matmul(law._neg_H, self._xh_flat, out=self._u.reshape(n, -1))
+        neg_h = cast(np.ndarray, law._neg_H)   # one dense H: fast.covers checked it
+        np.matmul(neg_h, self._xh_flat, out=self._u.reshape(n, -1))
         all_rows = 2 * len(law._lead_rows) > n
         if twin is not None:
             twin.pos[0] = xl
-            np.matmul(law._neg_H, twin.pos[1:].reshape(n, -1), out=twin.u.reshape(n, -1))
+            np.matmul(neg_h, twin.pos[1:].reshape(n, -1), out=twin.u.reshape(n, -1))
             twin_pos, twin_u = twin.pos, twin.u
         else:
             twin_pos, twin_u = self._pos, self._u
@@ -717,8 +721,9 @@ class Simulator:
                 twin is not None, twin_u, twin_pos, dt, kick is not self._work_n, kick,
                 self.t, self.steps)
         table = self._leader.table
-        if not (self._leader.table_ok and k.advance(*args, True, table.times, table.position,
-                                                    xl_next, d_main, d_twin, d_comm)):
+        if not (self._leader.table_ok and table is not None   # (table_ok: there is a table)
+                and k.advance(*args, True, table.times, table.position, xl_next, d_main,
+                              d_twin, d_comm)):
             # x_L(t + dt) off the table: from the reference, as _leader_now reads it
             xl_next[...] = self._leader.at(0, self.t + dt, self.steps + 1)
             k.advance(*args, False, self.t, self._pos, xl_next, d_main, d_twin, d_comm)

@@ -13,10 +13,15 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from etc_envs.checks import UsageError, short
+
+if TYPE_CHECKING:   # for the annotations only (no import at run time)
+    from etc_envs.sim.control import ControlLaw
+    from etc_envs.sim.links import Links
 
 __all__ = ["initial_states", "RANDOMIZE_KEYS", "check_randomize", "Draws", "draw", "apply_draws"]
 
@@ -72,7 +77,7 @@ class Draws:
 
 
 def draw(randomize: Mapping[str, tuple[float, float]], edges: np.ndarray, m: int,
-         rng) -> Draws:  # noqa: ANN001 - a Generator or one of etc_envs.sim.rng's
+         rng: Any) -> Draws:  # rng: a Generator or one of etc_envs.sim.rng's
     """Draw the randomized parameters of ``m`` environments.
 
     ``edges``: where the weights live, ``(n, n)`` bool on the dense path (weights ``(m, n,
@@ -89,7 +94,7 @@ def draw(randomize: Mapping[str, tuple[float, float]], edges: np.ndarray, m: int
     return out
 
 
-def initial_states(centers: np.ndarray, n: int, spread: float, rng) -> np.ndarray:  # noqa: ANN001
+def initial_states(centers: np.ndarray, n: int, spread: float, rng: Any) -> np.ndarray:
     """``n`` points uniform in the disc of radius ``spread`` around each of ``centers`` ``(m, 2)``.
 
     Returns:
@@ -102,8 +107,8 @@ def initial_states(centers: np.ndarray, n: int, spread: float, rng) -> np.ndarra
                                           axis=-1)
 
 
-def apply_draws(randomize: Mapping[str, tuple[float, float]], idx: np.ndarray, rng,  # noqa: ANN001
-                law, links, position_noise: np.ndarray) -> None:  # noqa: ANN001
+def apply_draws(randomize: Mapping[str, tuple[float, float]], idx: np.ndarray, rng: Any,
+                law: ControlLaw, links: Links, position_noise: np.ndarray) -> None:
     """Draw the parameters of environments ``idx`` from ``rng`` and apply them.
 
     Args:

@@ -197,7 +197,7 @@ class RandomSmoothReference(Reference):
         seed: seed for the first draw (``resample`` takes the caller's generator).
     """
 
-    batch_size: int = 1  # type: ignore[assignment]
+    batch_size: int = 1
     max_speed: float = 0.4
     num_components: int = 3
     max_frequency: float = 0.5
@@ -321,7 +321,7 @@ class StopAndGo(Reference):
         seed: seed for the first draw (``resample`` takes the caller's generator).
     """
 
-    batch_size: int = 1  # type: ignore[assignment]
+    batch_size: int = 1
     max_speed: float = 0.4
     num_segments: int = 32
     min_duration: float = 1.0
@@ -417,7 +417,7 @@ def make_reference(name: str, **kwargs: object) -> Reference:
     if name not in _REFERENCES:
         raise UsageError(f"unknown reference {name!r}; choose one of {sorted(_REFERENCES)}")
     try:
-        return _REFERENCES[name](**kwargs)  # type: ignore[arg-type]
+        return _REFERENCES[name](**kwargs)
     except TypeError as exc:
         raise UsageError(f"bad arguments for reference {name!r}: {exc}") from None
 
@@ -513,10 +513,11 @@ class LeaderSignal:
 
     def at(self, kind: int, t: np.ndarray, steps: np.ndarray) -> np.ndarray:
         """``x_L(t)`` (``kind`` 0) or ``ẋ_L(t)`` (1), ``(B, 2)``, at step ``steps``, time ``t``."""
-        rows = self.table.rows(t, steps) if self.table_ok else None
-        if rows is not None:
-            table = self.table.position if kind == 0 else self.table.velocity
-            return table[rows, self._env_range]
+        if self.table_ok and self.table is not None:   # (table_ok: there is a table)
+            rows = self.table.rows(t, steps)
+            if rows is not None:
+                table = self.table.position if kind == 0 else self.table.velocity
+                return table[rows, self._env_range]
         fn = self.reference.position if kind == 0 else self.reference.velocity
         if self.reference.batch_size is None and t.size > 1 and t[0] == t.min() == t.max():
             return fn(t[:1])   # a shared reference at one time: evaluated once (elementwise)
