@@ -11,6 +11,7 @@ feed-forward it adds the leader-velocity estimates (:mod:`etc_envs.sim.feedforwa
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import cast
 
 import numpy as np
 
@@ -121,7 +122,9 @@ class ControlLaw:
             return
         self._on_copies(out, xh, extrapolation, t)
         if self.ff is not None:   # each receiver averages its own copies of the estimates
-            self.ff.est = self.ff.from_copies(self.links.estimate, leader_velocity())
+            # (links built with estimates: feed-forward gives both or neither)
+            copies = cast(np.ndarray, self.links.estimate)
+            self.ff.est = self.ff.from_copies(copies, leader_velocity())
             np.add(out, self.ff.est, out=out)
 
     def _on_copies(self, out: np.ndarray, xh: np.ndarray, extrapolation: np.ndarray | None,

@@ -83,7 +83,8 @@ class Unicycle(Dynamics):
             update is exact; with saturation the heading is integrated with explicit Euler.
     """
 
-    state_attributes = ("headings",)
+    state_attributes: tuple[str, ...] = ("headings",)
+    headings: np.ndarray   # (an array from the constructor on)
 
     def __init__(self, lookahead: float = 0.1, v_max: float | None = None,
                  omega_max: float | None = None, substeps: int = 4) -> None:
@@ -202,6 +203,6 @@ def make_dynamics(name: str, **kwargs: object) -> Dynamics:
     if name not in table:
         raise UsageError(f"unknown dynamics {name!r}; choose one of {sorted(table)}")
     try:
-        return table[name](**kwargs)  # type: ignore[arg-type]
+        return table[name](**kwargs)
     except TypeError as exc:
         raise UsageError(f"bad arguments for dynamics {name!r}: {exc}") from None

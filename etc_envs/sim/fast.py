@@ -29,6 +29,9 @@ ENV_VAR = "ETC_ENVS_NUMBA"
 
 _KERNELS: SimpleNamespace | None = None
 
+#: The kernels' array arguments (numba ignores the annotations: it types each call's arguments).
+Array = np.ndarray
+
 
 def enabled() -> bool:
     """Whether the kernels may be used: numba is importable and ``ETC_ENVS_NUMBA != 0``."""
@@ -81,7 +84,8 @@ def _npmin(a: float, b: float) -> float:   # np.minimum: NaN wins
     return a if (a < b or a != a) else b
 
 
-def _error_norm(xh, meas, e, err):  # pragma: no cover (compiled)
+def _error_norm(xh: Array, meas: Array, e: Array,
+                err: Array) -> None:  # pragma: no cover (compiled)
     """``e = x̂ − x̃`` (agent-major) and ``‖e_i‖`` ``(B, n+1)``."""
     n1, b = xh.shape[0], xh.shape[1]
     for j in range(n1):
@@ -93,9 +97,11 @@ def _error_norm(xh, meas, e, err):  # pragma: no cover (compiled)
             err[k, j] = np.sqrt(e0 * e0 + e1 * e1)
 
 
-def _broadcast(send, forced, use_cap, cap, err, xh, meas, t, last_event, has_event,
-              min_gap, events, forced_events, g, max_hold, listeners, sent,
-              cum_sent, cum_delivered):  # pragma: no cover (compiled)
+def _broadcast(send: Array, forced: Array, use_cap: bool, cap: float, err: Array, xh: Array,
+               meas: Array, t: Array, last_event: Array, has_event: Array, min_gap: Array,
+               events: Array, forced_events: Array, g: Array, max_hold: Array,
+               listeners: Array, sent: Array, cum_sent: Array,
+               cum_delivered: Array) -> None:  # pragma: no cover (compiled)
     """Safety cap, ``x̂ ← x̃`` for the senders, events, gaps, hold ratio, messages."""
     b, n1 = send.shape
     for k in range(b):
@@ -126,7 +132,8 @@ def _broadcast(send, forced, use_cap, cap, err, xh, meas, t, last_event, has_eve
         cum_delivered[k] += count
 
 
-def _lead_into(u, alpha_m, all_rows, x0):  # pragma: no cover (compiled)
+def _lead_into(u: Array, alpha_m: Array, all_rows: bool,
+               x0: Array) -> None:  # pragma: no cover (compiled)
     """``u_i += α m_i x̂_L`` (every row, or the rows that hear the leader)."""
     n, b = u.shape[0], u.shape[1]
     for i in range(n):
@@ -137,9 +144,11 @@ def _lead_into(u, alpha_m, all_rows, x0):  # pragma: no cover (compiled)
                 u[i, k, 1] = u[i, k, 1] + a * x0[k, 1]
 
 
-def _advance(u, alpha_m, all_rows, xh, pos, max_speed, twin, twin_u, twin_pos, dt,
-             has_kick, kick, t, steps, use_table, times, table, xl_next, d_main, d_twin,
-             d_comm):  # pragma: no cover (compiled)
+def _advance(u: Array, alpha_m: Array, all_rows: bool, xh: Array, pos: Array,
+             max_speed: Array, twin: bool, twin_u: Array, twin_pos: Array, dt: float,
+             has_kick: bool, kick: Array, t: Array, steps: Array, use_table: bool,
+             times: Array, table: Array, xl_next: Array, d_main: Array, d_twin: Array,
+             d_comm: Array) -> bool:  # pragma: no cover (compiled)
     """Leader terms, top speed, the twin's and the team's moves, ``t``, ``δ`` buffers.
 
     With ``use_table`` ``x_L(t + dt)`` comes from the reference table (``times``, ``table``)
@@ -189,7 +198,8 @@ def _advance(u, alpha_m, all_rows, xh, pos, max_speed, twin, twin_u, twin_pos, d
     return True
 
 
-def _settle(dis, twin, ideal, dt, limit, integral, diverged):  # pragma: no cover (compiled)
+def _settle(dis: Array, twin: bool, ideal: Array, dt: float, limit: float, integral: Array,
+            diverged: Array) -> bool:  # pragma: no cover (compiled)
     """``∫‖δ‖ dt`` and the divergence flags (of the twin too); whether any was flagged now."""
     flagged = False
     for k in range(dis.shape[0]):
@@ -205,9 +215,10 @@ def _settle(dis, twin, ideal, dt, limit, integral, diverged):  # pragma: no cove
     return flagged
 
 
-def _observe(e, g, sup, t, last_event, dt100, dt, vl, u, horizon, in_w, rate, template,
-            oldest_fill, newest_fill, newest_cap, diverged, clip, out
-            ):  # pragma: no cover (compiled)
+def _observe(e: Array, g: Array, sup: float, t: Array, last_event: Array, dt100: float,
+             dt: float, vl: Array, u: Array, horizon: float, in_w: Array, rate: Array,
+             template: Array, oldest_fill: Array, newest_fill: Array, newest_cap: Array,
+             diverged: bool, clip: float, out: Array) -> None:  # pragma: no cover (compiled)
     """:func:`etc_envs.observation.observe` without a base rule, into float32 ``out``."""
     n1, b = e.shape[0], e.shape[1]
     dim = template.shape[1]

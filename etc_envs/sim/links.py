@@ -257,8 +257,9 @@ class Links:
         self._time = np.zeros((b, slots, n, m))
         self._stamp = np.full((b, slots, n, m), -1, dtype=np.int64)
         self._count = np.zeros((b, slots, n, m), dtype=np.int64)
-        self.estimate = np.zeros((b, n, m, 2)) if estimates else None
-        self._estimate = np.zeros((b, slots, n, m, 2)) if estimates else None
+        self.estimate: np.ndarray | None = np.zeros((b, n, m, 2)) if estimates else None
+        self._estimate: np.ndarray | None = (np.zeros((b, slots, n, m, 2)) if estimates
+                                             else None)
 
     def set_loss(self, indices: np.ndarray, loss: np.ndarray) -> None:
         """Set the loss probability of environments ``indices`` (each in ``[0, 1)``).
@@ -400,12 +401,32 @@ class Links:
         if self.config.hold == "first_order":
             np.copyto(self.velocity, self._velocity[due], where=fresh[..., None])
         np.copyto(self.sent_time, self._time[due], where=fresh)
-        if self.estimate is not None:
+        if self.estimate is not None and self._estimate is not None:   # (both, or neither)
             np.copyto(self.estimate, self._estimate[due], where=fresh[..., None])
         np.copyto(self.stamp, self._stamp[due], where=fresh)
         self._count[due] = 0
         self._stamp[due] = -1
         return delivered
+
+    def delivery(self, last_step: np.ndarray) -> np.ndarray:
+        """Per sender, the share of its listening edges its last broadcast was not lost on.
+
+        Read-only (it draws nothing). ``last_step[b, j]`` ``(B, n+1)`` is the step index of
+        sender ``j``'s last broadcast (``-1``: the reset broadcast); one of its messages
+        counts when the copy held on the edge carries that stamp or it is still in flight.
+        ``(B, n+1)`` floats; 1 for a sender nobody listens to, and 1 everywhere on links
+        that keep no copies (they lose nothing).
+        """
+        out = np.ones(last_step.shape)
+        if not self.copies:
+            return out
+        sent = last_step[:, None, :]                                         # (B, 1, n+1)
+        got = self.stamp == sent                                             # (B, n, n+1)
+        if self.config.delay > 0:
+            got |= ((self._stamp == sent[:, None]) & (self._count > 0)).any(axis=1)
+        got &= self.edges
+        np.divide(got.sum(axis=1), self.listeners, out=out, where=self.listeners > 0)
+        return out
 
     def received(self, t: np.ndarray) -> np.ndarray:
         """What each receiver uses for each sender now, ``(B, n, n+1, 2)``.

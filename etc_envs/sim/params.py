@@ -72,6 +72,7 @@ class SimParams:
         if steps > MAX_STEPS + 0.5:   # refused before anything is allocated
             raise UsageError(f"horizon {horizon:g} s is {steps:.4g} steps of dt={dt:g} s; at "
                              f"most {MAX_STEPS:,} steps ({MAX_STEPS * dt:g} s) are allowed")
+        fields: dict[str, Any]   # (the checked values, of several types)
         fields = {"dt": dt, "horizon": horizon,
                   "init_spread": real(self.init_spread, "init_spread", minimum=0.0),
                   "length_scale": real(self.length_scale, "length_scale", minimum=0.0,

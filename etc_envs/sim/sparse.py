@@ -277,6 +277,25 @@ class EdgeLinks(Links):
         delivered = self._deliver((slice(None), np.arange(b), steps % slots), axis=0)
         return sent, dropped, delivered
 
+    def delivery(self, last_step: np.ndarray) -> np.ndarray:
+        """Per sender, the share of its listening edges its last broadcast was not lost on.
+
+        ``Links.delivery`` on per-edge arrays: ``(B, n+1)``, read-only.
+        """
+        out = np.ones(last_step.shape)
+        if not self.copies:
+            return out
+        senders = self.graph.senders
+        sent = last_step[:, senders].T                                       # (E, B)
+        got = self.stamp == sent
+        if self.config.delay > 0:
+            got |= ((self._stamp == sent[..., None]) & (self._count > 0)).any(axis=2)
+        reach = np.zeros(last_step.shape[::-1])                              # (n+1, B)
+        np.add.at(reach, senders, got)
+        listeners = self.listeners[None, :]
+        np.divide(reach.T, listeners, out=out, where=listeners > 0)
+        return out
+
     def received(self, t: np.ndarray) -> np.ndarray:
         """What each receiver uses for each sender now, per edge ``(E, B, 2)``."""
         if self.config.hold == "zero":
@@ -305,6 +324,7 @@ class SparseControlLaw(ControlLaw):
                  feedforward: bool, graph: EdgeGraph) -> None:
         b, n = int(num_envs), topology.n
         self.n, self.links, self.graph = n, links, graph
+        self.H: Any   # the shared CSR H (scipy: Any to mypy), or None with per-edge gains
         in_weight = graph.H.diagonal()
         self.edge_gains: np.ndarray | None = None
         if per_env:
