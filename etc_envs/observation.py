@@ -33,22 +33,43 @@ from the senders' last broadcasts (what every receiver holds on ideal links; wit
 delay a receiver may hold an older copy).
 
 A diverged team (``sim.diverged``) still gets finite observations (NaN → 0, ±inf → ±10).
+
+**Channel feedback (opt-in, ``observation="feedback"``).** :class:`Observation` ``FEEDBACK``
+appends three features after the table above (``OBS_DIM + 3`` in all; the default
+observation is unchanged, bit for bit):
+
+| Index | Feature                        | Meaning                                      | Range |
+|-------|--------------------------------|----------------------------------------------|-------|
+| 18    | delivery_fraction              | its last broadcast's listeners not lost      | 0…1   |
+| 19    | collided_last_step             | it broadcast last step; the channel lost it  | 0, 1  |
+| 20    | neighbour_broadcasts_last_step | its in-neighbours that broadcast last step   | 0…1   |
+
+Feature 18 is the link layer's acknowledgement: the messages of the agent's last broadcast
+(the reset broadcast at ``t = 0`` included) that were not dropped (by loss or the shared
+channel), delivered or still in flight, over its listening edges (1 for an agent nobody
+listens to, and always 1 on links that lose nothing). Feature 19 reads
+``Simulator.collided`` (:mod:`etc_envs.sim.channel`) for the agents that broadcast in the
+step just simulated. Feature 20 is a mean over the agent's in-neighbours (the leader, which
+hears nobody, gets 0). All three read what the simulator records and draw nothing.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from functools import lru_cache
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+from etc_envs.checks import Choice
 
 if TYPE_CHECKING:
     from etc_envs.actions import ThresholdRule
     from etc_envs.sim.core import Simulator
     from etc_envs.topology import Topology
 
-__all__ = ["OBSERVATION_FEATURES", "OBS_DIM", "OBS_CLIP", "observe", "observe_bases"]
+__all__ = ["OBSERVATION_FEATURES", "OBS_DIM", "OBS_CLIP", "FEEDBACK_FEATURES", "Observation",
+           "observation_features", "obs_dim", "feedback_features", "observe", "observe_bases"]
 
 #: Names of the per-agent observation features, in order (the table above).
 OBSERVATION_FEATURES: tuple[str, ...] = (
@@ -74,6 +95,45 @@ OBSERVATION_FEATURES: tuple[str, ...] = (
 OBS_DIM = len(OBSERVATION_FEATURES)
 #: Observations are clipped to ``[-OBS_CLIP, OBS_CLIP]``.
 OBS_CLIP = 10.0
+#: The channel-feedback features ``observation="feedback"`` appends (the module's table).
+FEEDBACK_FEATURES: tuple[str, ...] = (
+    "delivery_fraction",               # share of its last broadcast's listening edges not lost
+    "collided_last_step",              # broadcast last step and lost to the shared channel
+    "neighbour_broadcasts_last_step",  # share of its in-neighbours that broadcast last step
+)
+
+
+class Observation(Choice):
+    """Which observation table the agents get.
+
+    ``DEFAULT`` (``"default"``): the ``OBS_DIM`` features of :data:`OBSERVATION_FEATURES`.
+    ``FEEDBACK`` (``"feedback"``): those and :data:`FEEDBACK_FEATURES` (channel feedback).
+    A str enum; settings store :attr:`value`.
+    """
+
+    DEFAULT = "default"
+    FEEDBACK = "feedback"
+
+    @classmethod
+    def parse(cls, value: Any, what: str = "observation") -> Observation:
+        """The observation ``value`` names (an Observation, ``"default"`` or ``"feedback"``).
+
+        Raises:
+            UsageError: any other value (the message names ``what`` and the accepted values).
+        """
+        return cls.lookup(value, what)
+
+
+def observation_features(observation: str = "default") -> tuple[str, ...]:
+    """The feature names of ``observation`` (an :class:`Observation` or its value), in order."""
+    if Observation.parse(observation) == Observation.FEEDBACK:
+        return OBSERVATION_FEATURES + FEEDBACK_FEATURES
+    return OBSERVATION_FEATURES
+
+
+def obs_dim(observation: str = "default") -> int:
+    """Features per agent of ``observation``: ``OBS_DIM``, or ``OBS_DIM + 3`` with feedback."""
+    return len(observation_features(observation))
 
 
 @lru_cache(maxsize=64)
@@ -143,13 +203,18 @@ def _static_features(topology: Topology) -> tuple[np.ndarray, ...]:
     return out
 
 
-def observe(sim: Simulator, base: ThresholdRule | None = None) -> np.ndarray:
+def observe(sim: Simulator, base: ThresholdRule | None = None,
+            observation: str = "default") -> np.ndarray:
     """Every agent's local observation, ``(B, n+1, OBS_DIM)`` float32 (the module's table).
 
     Args:
         sim: the simulator.
         base: the base rule of a threshold action (feature 12 divides by its thresholds).
+        observation: ``"default"``, or ``"feedback"``: the channel feedback appended
+            (:data:`FEEDBACK_FEATURES`), ``(B, n+1, OBS_DIM + 3)``.
     """
+    if observation != "default" and Observation.parse(observation) == Observation.FEEDBACK:
+        return _with_feedback(sim, observe(sim, base))
     if base is None and getattr(sim, "fast", False):
         template, oldest_fill, newest_fill, newest_cap, listens_t, count = _static_features(
             sim.topology)
@@ -159,13 +224,16 @@ def observe(sim: Simulator, base: ThresholdRule | None = None) -> np.ndarray:
     return _finish(sim, obs, gc, base)
 
 
-def observe_bases(sim: Simulator, bases: Sequence[ThresholdRule | None]) -> list[np.ndarray]:
-    """``[observe(sim, base) for base in bases]``, the features they share computed once.
+def observe_bases(sim: Simulator, bases: Sequence[ThresholdRule | None],
+                  observation: str = "default") -> list[np.ndarray]:
+    """``[observe(sim, base, observation) for base in bases]``, shared features computed once.
 
     Only feature 12 depends on the base rule; the result is bit for bit each
     :func:`observe` call's (the same operations on the same values), at about one call's
     cost plus a copy per further base (stacked learned policies on several bases).
     """
+    if observation != "default" and Observation.parse(observation) == Observation.FEEDBACK:
+        return [_with_feedback(sim, obs) for obs in observe_bases(sim, bases)]
     if len(bases) == 1:
         return [observe(sim, bases[0])]
     obs, gc = _features(sim)
@@ -215,6 +283,31 @@ def _features(sim: Simulator) -> tuple[np.ndarray, np.ndarray]:
     rate = stats.events / np.maximum(sim.steps, 1)[:, None]                 # (B, n+1)
     np.divide(rate @ listens_t, count, out=obs[..., 17])
     return obs, gc
+
+
+def feedback_features(sim: Simulator) -> np.ndarray:
+    """The channel-feedback features 18-20 (the module's table), ``(B, n+1, 3)`` float32.
+
+    Read-only: they come from what the simulator records (each broadcast's time, its
+    messages' stamps through ``sim.links.delivery``, ``sim.collided``) and draw nothing.
+    """
+    b, n1 = sim.num_envs, sim.n + 1
+    _, _, _, _, listens_t, count = _static_features(sim.topology)
+    # each agent's last broadcast as a step index (times are sums of dt: rounding recovers
+    # it exactly); -1 for the reset broadcast, the message stamps' convention
+    last = np.where(sim.has_broadcast, np.rint(sim.broadcasts.last_event / sim.dt), -1.0)
+    last = last.astype(np.int64)
+    out = np.empty((b, n1, 3))
+    out[..., 0] = sim.links.delivery(last)
+    recent = sim.has_broadcast & (last == (sim.steps - 1)[:, None])   # in the last step
+    np.logical_and(recent, sim.collided, out=out[..., 1], casting="unsafe")
+    np.divide(recent.astype(float) @ listens_t, count, out=out[..., 2])
+    return out.astype(np.float32)
+
+
+def _with_feedback(sim: Simulator, obs: np.ndarray) -> np.ndarray:
+    """``obs`` ``(B, n+1, OBS_DIM)`` with :func:`feedback_features` appended."""
+    return np.concatenate([obs, feedback_features(sim)], axis=-1)
 
 
 def _finish(sim: Simulator, obs: np.ndarray, gc: np.ndarray, base: ThresholdRule | None

@@ -22,6 +22,7 @@ import numpy as np
 
 from etc_envs.actions import Action, ActionKind, ThresholdRule
 from etc_envs.checks import UsageError, is_integer, known_fields, optional, real, short
+from etc_envs.observation import Observation, obs_dim
 from etc_envs.reward import Objective, Reward, RewardMode
 from etc_envs.scenarios import Scenario, make_scenario
 from etc_envs.sim.core import Simulator
@@ -103,6 +104,9 @@ class TaskSpec:
             decision (default) or a multiplier on a base rule's threshold.
         hold: ``"zero"`` or ``"first_order"``: the link hold the task runs on (``None``: the
             base rule's hold for a threshold action, else the scenario's own).
+        observation: ``"default"`` (the ``OBS_DIM`` features) or ``"feedback"`` (channel
+            feedback appended, :mod:`etc_envs.observation`; an
+            :class:`~etc_envs.observation.Observation`, stored as its str).
     """
 
     scenario: Scenario
@@ -110,6 +114,7 @@ class TaskSpec:
     safety_threshold: float | None = None
     action: Action = field(default_factory=Action)
     hold: str | None = None
+    observation: str = Observation.DEFAULT.value
 
     def __post_init__(self) -> None:
         if not isinstance(self.scenario, Scenario):
@@ -129,6 +134,12 @@ class TaskSpec:
         if hold != self.scenario.hold:
             object.__setattr__(self, "scenario", self.scenario.with_links(hold=hold))
         object.__setattr__(self, "hold", hold)
+        object.__setattr__(self, "observation", Observation.parse(self.observation).value)
+
+    @property
+    def obs_dim(self) -> int:
+        """Features per agent of the task's observation (``OBS_DIM``, ``+ 3`` with feedback)."""
+        return obs_dim(self.observation)
 
     @property
     def base(self) -> ThresholdRule | None:
@@ -142,7 +153,7 @@ class TaskSpec:
                     reward: RewardMode | str = "team", objective: Objective | str = "tracking",
                     safety_threshold: float | None = None, action: ActionKind | str = "binary",
                     base: ThresholdRule | None = None, action_range: float = 4.0,
-                    hold: str | None = None) -> TaskSpec:
+                    hold: str | None = None, observation: str = "default") -> TaskSpec:
         """A spec from the adapters' keyword arguments (``reward`` is the mode).
 
         Args:
@@ -158,10 +169,11 @@ class TaskSpec:
             base: the threshold action's base rule.
             action_range: ``R``: a threshold action's multiplier spans ``[1/R, R]``.
             hold: ``"zero"`` or ``"first_order"`` (``None``: see :class:`TaskSpec`).
+            observation: ``"default"`` or ``"feedback"`` (see :class:`TaskSpec`).
         """
         return cls(build_scenario(scenario, topology, horizon, scenario_kwargs),
                    Reward(price=price, objective=objective, mode=reward), safety_threshold,
-                   Action(action, base, action_range), hold)
+                   Action(action, base, action_range), hold, observation)
 
     def make_simulator(self, num_envs: int = 1, seed: int | None = None) -> Simulator:
         """The batched core of this task (with the twin when the reward needs it)."""

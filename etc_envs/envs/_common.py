@@ -65,14 +65,17 @@ def check_render_mode(render_mode: str | None) -> str | None:
     return render_mode
 
 
-def agent_observation_space() -> spaces.Box:
-    """One agent's observation: the core's ``OBS_DIM`` local features, clipped to ±OBS_CLIP."""
-    return spaces.Box(-OBS_CLIP, OBS_CLIP, (OBS_DIM,), np.float32)
+def agent_observation_space(dim: int = OBS_DIM) -> spaces.Box:
+    """One agent's observation: the core's ``OBS_DIM`` local features, clipped to ±OBS_CLIP.
+
+    ``dim``: the features per agent (``TaskSpec.obs_dim``: ``OBS_DIM + 3`` with feedback).
+    """
+    return spaces.Box(-OBS_CLIP, OBS_CLIP, (dim,), np.float32)
 
 
-def team_observation_space(n_agents: int) -> spaces.Box:
-    """Every agent's observation stacked, ``(n_agents, OBS_DIM)``."""
-    return spaces.Box(-OBS_CLIP, OBS_CLIP, (n_agents, OBS_DIM), np.float32)
+def team_observation_space(n_agents: int, dim: int = OBS_DIM) -> spaces.Box:
+    """Every agent's observation stacked, ``(n_agents, dim)`` (``dim``: ``OBS_DIM``)."""
+    return spaces.Box(-OBS_CLIP, OBS_CLIP, (n_agents, dim), np.float32)
 
 
 def step_info(sim: Simulator, result: StepResult | None) -> dict[str, np.ndarray]:
@@ -153,7 +156,7 @@ class CoreAdapter:
 
     def _observe(self) -> np.ndarray:
         """Every team's observations, ``(B, n+1, OBS_DIM)`` (with the task's base rule)."""
-        return observe(self.sim, self.task.base)
+        return observe(self.sim, self.task.base, self.task.observation)
 
     def _reset_core(self, seed: int | None) -> None:
         """Reset every team of the core: ``seed`` through :func:`etc_envs.task.core_seed`."""

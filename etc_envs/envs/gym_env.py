@@ -112,7 +112,7 @@ class LeaderFollowerEnv(CoreAdapter, gymnasium.Env):
         if self.task.reward.mode != RewardMode.TEAM:
             raise UsageError("the Gymnasium env has one agent: its reward mode is 'team'")
         self.action_space = team_action_space(self.task.action, self.sim.n + 1)
-        self.observation_space = team_observation_space(self.sim.n + 1)
+        self.observation_space = team_observation_space(self.sim.n + 1, self.task.obs_dim)
         self._over = True
 
     @property
@@ -259,7 +259,7 @@ class LeaderFollowerVectorEnv(CoreAdapter, gymnasium.vector.VectorEnv):
                              "'team'")
         self.num_envs = self.sim.num_envs
         self.single_action_space = team_action_space(self.task.action, self.sim.n + 1)
-        self.single_observation_space = team_observation_space(self.sim.n + 1)
+        self.single_observation_space = team_observation_space(self.sim.n + 1, self.task.obs_dim)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self._ended = np.zeros(self.num_envs, dtype=bool)  # ended at the last step

@@ -20,7 +20,7 @@ from etc_envs.envs._common import (
     binary_actions,
     send_mask,
 )
-from etc_envs.observation import OBS_CLIP, OBS_DIM
+from etc_envs.observation import OBS_CLIP
 from etc_envs.sim.core import MESSAGE_KEYS, StepResult
 from etc_envs.task import TaskSpec, check_seed
 
@@ -175,11 +175,13 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
         n = self.sim.n
         self.possible_agents = ["leader_0"] + [f"robot_{i}" for i in range(1, n + 1)]
         self.agents: list[str] = []
-        self.observation_spaces = {a: agent_observation_space() for a in self.possible_agents}
+        self.observation_spaces = {a: agent_observation_space(self.task.obs_dim)
+                                   for a in self.possible_agents}
         self.action_spaces = {a: agent_action_space(self.task.action)
                               for a in self.possible_agents}
         #: Global state for centralised critics: every agent's observation, flattened.
-        self.state_space = spaces.Box(-OBS_CLIP, OBS_CLIP, ((n + 1) * OBS_DIM,), np.float32)
+        self.state_space = spaces.Box(-OBS_CLIP, OBS_CLIP, ((n + 1) * self.task.obs_dim,),
+                                      np.float32)
 
     def observation_space(self, agent: str) -> spaces.Box:
         """The observation space of ``agent`` (the same object on every call).

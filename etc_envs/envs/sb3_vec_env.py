@@ -24,7 +24,7 @@ from stable_baselines3.common.vec_env.base_vec_env import (
 
 from etc_envs.checks import UsageError, integer
 from etc_envs.envs._common import agent_action_space, agent_observation_space
-from etc_envs.observation import OBS_DIM, observe
+from etc_envs.observation import observe
 from etc_envs.reward import RewardMode
 from etc_envs.scenarios import Scenario
 from etc_envs.sim.core import Simulator
@@ -98,6 +98,9 @@ class TriggerVecEnv(VecEnv):
         rewards = {t.reward for t in self.tasks}
         if len(rewards) > 1:
             raise UsageError(f"every task of one TriggerVecEnv shares its reward, got {rewards}")
+        if len({t.observation for t in self.tasks}) > 1:
+            raise UsageError("every task of one TriggerVecEnv shares its observation, got "
+                             f"{sorted({t.observation for t in self.tasks})}")
         kinds = {(t.action.kind, t.action.range) for t in self.tasks}
         if len(kinds) > 1:
             raise UsageError("every task of one TriggerVecEnv shares its action kind and "
@@ -115,7 +118,8 @@ class TriggerVecEnv(VecEnv):
         self.sims: list[Simulator] = [t.make_simulator(num_envs=teams) for t in self.tasks]
         sizes = [sim.num_envs * (sim.n + 1) for sim in self.sims]
         self._bounds = np.concatenate([[0], np.cumsum(sizes)])
-        super().__init__(int(self._bounds[-1]), agent_observation_space(),
+        self._dim = self.tasks[0].obs_dim
+        super().__init__(int(self._bounds[-1]), agent_observation_space(self._dim),
                          agent_action_space(self.tasks[0].action))
         if seed is not None:   # (SB3's seed(None) would draw from NumPy's global generator)
             self.seed(seed)
@@ -188,7 +192,7 @@ class TriggerVecEnv(VecEnv):
 
     def _advance(self, sends: list[np.ndarray]) -> VecEnvStepReturn:
         """Step every simulator with its ``(B, n+1)`` send mask; SB3's step return."""
-        obs = np.empty((self.num_envs, OBS_DIM), dtype=np.float32)
+        obs = np.empty((self.num_envs, self._dim), dtype=np.float32)
         rewards = np.empty(self.num_envs, dtype=np.float32)
         dones = np.zeros(self.num_envs, dtype=bool)
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
@@ -198,7 +202,7 @@ class TriggerVecEnv(VecEnv):
             task = self.tasks[k]
             result = sim.step(sends[k])
             rewards[lo:hi] = self.reward.compute(sim, result).ravel()
-            block = observe(sim, task.base).reshape(-1, OBS_DIM)
+            block = observe(sim, task.base, task.observation).reshape(-1, self._dim)
             finished = np.flatnonzero(result.truncated | result.diverged)
             if finished.size:
                 rows = (finished[:, None] * n1 + np.arange(n1)).ravel()
@@ -211,7 +215,7 @@ class TriggerVecEnv(VecEnv):
                     if diverged:
                         infos[lo + r]["diverged"] = True
                 sim.reset(indices=finished)
-                block = observe(sim, task.base).reshape(-1, OBS_DIM)
+                block = observe(sim, task.base, task.observation).reshape(-1, self._dim)
             obs[lo:hi] = block
             forced = np.flatnonzero(result.forced.ravel())
             for r in forced:
@@ -309,7 +313,7 @@ class TriggerVecEnv(VecEnv):
         return self._renderer.render(self.sims[k], team)
 
     def _observe(self) -> np.ndarray:
-        return np.concatenate([observe(sim, task.base).reshape(-1, OBS_DIM)
+        return np.concatenate([observe(sim, task.base, task.observation).reshape(-1, self._dim)
                                for sim, task in zip(self.sims, self.tasks, strict=True)])
 
 
