@@ -257,8 +257,9 @@ class Links:
         self._time = np.zeros((b, slots, n, m))
         self._stamp = np.full((b, slots, n, m), -1, dtype=np.int64)
         self._count = np.zeros((b, slots, n, m), dtype=np.int64)
-        self.estimate = np.zeros((b, n, m, 2)) if estimates else None
-        self._estimate = np.zeros((b, slots, n, m, 2)) if estimates else None
+        self.estimate: np.ndarray | None = np.zeros((b, n, m, 2)) if estimates else None
+        self._estimate: np.ndarray | None = (np.zeros((b, slots, n, m, 2)) if estimates
+                                             else None)
 
     def set_loss(self, indices: np.ndarray, loss: np.ndarray) -> None:
         """Set the loss probability of environments ``indices`` (each in ``[0, 1)``).
@@ -400,7 +401,7 @@ class Links:
         if self.config.hold == "first_order":
             np.copyto(self.velocity, self._velocity[due], where=fresh[..., None])
         np.copyto(self.sent_time, self._time[due], where=fresh)
-        if self.estimate is not None:
+        if self.estimate is not None and self._estimate is not None:   # (both, or neither)
             np.copyto(self.estimate, self._estimate[due], where=fresh[..., None])
         np.copyto(self.stamp, self._stamp[due], where=fresh)
         self._count[due] = 0

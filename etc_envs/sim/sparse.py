@@ -324,6 +324,7 @@ class SparseControlLaw(ControlLaw):
                  feedforward: bool, graph: EdgeGraph) -> None:
         b, n = int(num_envs), topology.n
         self.n, self.links, self.graph = n, links, graph
+        self.H: Any   # the shared CSR H (scipy: Any to mypy), or None with per-edge gains
         in_weight = graph.H.diagonal()
         self.edge_gains: np.ndarray | None = None
         if per_env:
