@@ -26,7 +26,7 @@ rewards stay finite. ``excess`` and ``fidelity`` need the twin
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
@@ -155,8 +155,8 @@ class Reward:
                 err = result.disagreement
             elif self.objective == "excess":
                 err = result.disagreement - result.ideal_disagreement
-            else:
-                err = result.comm_error
+            else:   # fidelity needs the twin (needs_twin): the step has comm_error
+                err = cast(np.ndarray, result.comm_error)
             n1 = sim.n + 1
             # the agents' mean as np.mean computes it (sum, then divide), without its
             # overhead; the sum of 0/1 floats is the (exact) count of senders

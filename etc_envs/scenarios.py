@@ -78,7 +78,7 @@ from typing import Any
 import numpy as np
 
 from etc_envs import analysis
-from etc_envs.analysis import ExponentialThreshold, StabilityReport
+from etc_envs.analysis import EulerStability, ExponentialThreshold, StabilityReport
 from etc_envs.checks import UsageError, nbytes, real
 from etc_envs.sim.core import Simulator
 from etc_envs.sim.dynamics import DifferentialDrive, Unicycle
@@ -240,7 +240,7 @@ class Scenario:
         """μ, ‖A‖, K, c_r, ε, τ and the certificate for this scenario."""
         return analysis.analyze(self.topology, self.threshold, self.c_r, cert=self.certificate)
 
-    def euler_stability(self) -> analysis.EulerStability:
+    def euler_stability(self) -> EulerStability:   # (in the class, analysis is the method)
         """Forward-Euler stability of the always-broadcasting loop at this scenario's ``dt``."""
         return analysis.euler_stability(analysis.pinned_matrix(self.topology), self.dt)
 
@@ -316,8 +316,8 @@ class Scenario:
         Raises:
             ValueError: a parameter out of range (a :class:`~etc_envs.checks.UsageError`).
         """
-        changes = {"loss": loss, "delay": delay, "delay_mode": delay_mode, "hold": hold,
-                   "capacity": capacity, "contention": contention}
+        changes: dict[str, Any] = {"loss": loss, "delay": delay, "delay_mode": delay_mode,
+                                   "hold": hold, "capacity": capacity, "contention": contention}
         links = replace(self.params.links,
                         **{k: v for k, v in changes.items() if v is not None})
         return self.with_params(links=links)
@@ -359,6 +359,7 @@ class Scenario:
         control_period = real(control_period, "control_period", minimum=0.0, open_min=True,
                               maximum=self.horizon)
         scale = _UNIT_SCALE.get(self.units, 1.0)
+        params: dict[str, Any]   # (the robot's settings, of several types)
         params = {"lookahead": ROBOT_DEFAULTS["lookahead"] * scale if lookahead is None
                   else lookahead,
                   "v_max": ROBOT_DEFAULTS["v_max"] * scale if v_max is None else v_max,

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -26,7 +26,7 @@ from etc_envs.observation import Observation, obs_dim
 from etc_envs.reward import Objective, Reward, RewardMode
 from etc_envs.scenarios import Scenario, make_scenario
 from etc_envs.sim.core import Simulator
-from etc_envs.sim.links import Hold
+from etc_envs.sim.links import Hold, HoldMode
 from etc_envs.topology import Topology
 
 __all__ = ["TaskSpec", "core_seed", "check_seed", "build_scenario"]
@@ -132,7 +132,9 @@ class TaskSpec:
             hold = self.action.base.hold
         hold = Hold.parse(self.scenario.hold if hold is None else hold).value
         if hold != self.scenario.hold:
-            object.__setattr__(self, "scenario", self.scenario.with_links(hold=hold))
+            # (a Hold's value is one of the HoldMode names)
+            scenario = self.scenario.with_links(hold=cast(HoldMode, hold))
+            object.__setattr__(self, "scenario", scenario)
         object.__setattr__(self, "hold", hold)
         object.__setattr__(self, "observation", Observation.parse(self.observation).value)
 

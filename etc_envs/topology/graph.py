@@ -298,7 +298,7 @@ class Topology:
 
         if not m.any():
             raise UsageError("no robot hears the leader; at least one leader link is required")
-        if csr is None:
+        if csr is None and dense is not None:   # (one of the two is set)
             csr = _dense_to_csr(dense)
         _check_reached(csr, m)
         self._set(csr, dense, _readonly(m + 0.0), a, name)

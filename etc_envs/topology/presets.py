@@ -244,12 +244,12 @@ class _Builder:
         """Add edge ``src -> dst`` (dst listens to src) with a random weight."""
         self.edges[dst, src] = self.draw()
 
-    def hear_leader(self, first: int, others: Sequence[int], prob: float) -> None:
+    def hear_leader(self, first: int, others: Sequence[int] | np.ndarray, prob: float) -> None:
         """``first`` hears the leader; each of ``others`` with probability ``prob``."""
         self.access[first] = 1.0
-        others = np.asarray(others, dtype=np.int64)
+        rest = np.asarray(others, dtype=np.int64)
         # one double per robot, in order: the stream of one ``rng.random()`` call per robot
-        self.access[others[self.rng.random(len(others)) < prob]] = 1.0
+        self.access[rest[self.rng.random(len(rest)) < prob]] = 1.0
 
     def add_rows(self, dst: int, srcs: np.ndarray, raw: np.ndarray) -> None:
         """Add edges ``srcs -> dst`` with weights ``low + (high - low) * raw``.
