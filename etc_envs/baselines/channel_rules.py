@@ -72,9 +72,9 @@ class PredictiveBackoff(Predictive):
         self.window = _checks(window, "backoff window")
         self.spec = f"backoff:{_num(delta)},{self.window}{_leader_spec(self.leader)}"
 
-    _array_params = ("delta", "leader_delta", "window")
+    _array_params: tuple[str, ...] = ("delta", "leader_delta", "window")
     #: Not a threshold action's base rule: Predictive's threshold alone drops the backoff.
-    rule = None
+    rule = None  # type: ignore[assignment]  # (the method masked: callable(rule) is False)
 
     def __call__(self, sim: Simulator) -> np.ndarray:  # noqa: D102
         send = super().__call__(sim)
@@ -112,9 +112,9 @@ class SlottedPredictive(Predictive):
         self.period = _checks(period, "slot period")
         self.spec = f"slotted:{_num(delta)},{self.period}{_leader_spec(self.leader)}"
 
-    _array_params = ("delta", "leader_delta", "period")
+    _array_params: tuple[str, ...] = ("delta", "leader_delta", "period")
     #: Not a threshold action's base rule: Predictive's threshold alone drops the slots.
-    rule = None
+    rule = None  # type: ignore[assignment]  # (the method masked: callable(rule) is False)
 
     def __call__(self, sim: Simulator) -> np.ndarray:  # noqa: D102
         send = super().__call__(sim)

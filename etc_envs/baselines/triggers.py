@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Sequence
+from typing import Any, cast
 
 import numpy as np
 
@@ -152,7 +153,9 @@ class PaperETC(TriggerPolicy):
         if self.leader is not None:
             given = ",".join(filter(None, [given, f"leader={_num(self.leader)}"]))
         self.spec = f"etc:{given}" if given else "etc"
-        self._cache: tuple[ExponentialThreshold, ExponentialThreshold] | None = None
+        # (the scenario's threshold, and this policy's: an ExponentialThreshold, or a stacked
+        # policy's per-environment (c0, c1, rate) arrays)
+        self._cache: tuple[ExponentialThreshold, Any] | None = None
         # validate now; a parameter left to the scenario is probed with 1 (scenario rates are
         # always > 0, so c0 = 0 with the scenario's rate is rejected here as it would be later)
         probe = {k: 1.0 if v is None else v for k, v in self.params.items()}
@@ -173,11 +176,12 @@ class PaperETC(TriggerPolicy):
 
     @classmethod
     def _stack(cls, policies: Sequence[TriggerPolicy], repeats: int) -> TriggerPolicy:
-        new = copy.copy(policies[0])
-        new._stacked = [dict(p.params) for p in policies]  # type: ignore[attr-defined]
+        etcs = cast("Sequence[PaperETC]", policies)   # (stack_policies: all of this class)
+        new = copy.copy(etcs[0])
+        new._stacked = [dict(p.params) for p in etcs]
         new._repeats = repeats
         new._cache = None
-        leaders = [p.leader for p in policies]  # type: ignore[attr-defined]
+        leaders = [p.leader for p in etcs]
         new._stacked_leader = None if all(v is None for v in leaders) else np.repeat(
             np.array([np.nan if v is None else v for v in leaders], dtype=float), repeats)
         new.spec = "stack[" + "; ".join(p.spec for p in policies) + "]"
@@ -195,8 +199,8 @@ class PaperETC(TriggerPolicy):
             for fields in self._stacked or []:  # each set must be a valid threshold
                 ExponentialThreshold(**{k: getattr(base, k) if v is None else v
                                         for k, v in fields.items()})
-            self._cache = (base, tuple(arrays))  # type: ignore[assignment]
-        c0, c1, rate = self._cache[1]  # type: ignore[misc]
+            self._cache = (base, tuple(arrays))
+        c0, c1, rate = self._cache[1]
         with np.errstate(over="ignore"):
             return c0 + c1 * np.exp(-rate * sim.t)
 
@@ -387,7 +391,7 @@ class DynamicTrigger(TriggerPolicy):
     def __call__(self, sim: Simulator) -> np.ndarray:  # noqa: D102
         if self.eta is None or self.eta.shape != (sim.num_envs, sim.n):
             self.reset(sim)
-        eta = self.eta
+        eta = cast(np.ndarray, self.eta)   # (reset made it)
         eta[sim.steps == 0] = 0.0
         err = _error_norm(sim)
         z = sim.local_disagreement()
@@ -454,7 +458,7 @@ class Predictive(TriggerPolicy):
         send[:, 0] = err[:, 0] >= self.leader_delta
         return send
 
-    _array_params = ("delta", "leader_delta")
+    _array_params: tuple[str, ...] = ("delta", "leader_delta")
 
 
 class FilteredPredictive(TriggerPolicy):
@@ -533,7 +537,8 @@ class FilteredPredictive(TriggerPolicy):
         return new
 
     def reset(self, sim: Simulator, indices: np.ndarray | None = None) -> None:  # noqa: D102
-        if self._a is None or self._a.shape != (sim.num_envs, sim.n, 2):
+        if (self._a is None or self._armed is None or self._seen is None   # (all, or none)
+                or self._a.shape != (sim.num_envs, sim.n, 2)):
             self._a = np.array(sim.x_measured, dtype=float)
             self._armed = np.ones((sim.num_envs, sim.n), dtype=bool)
             self._seen = np.array(sim.steps, copy=True)
@@ -550,12 +555,15 @@ class FilteredPredictive(TriggerPolicy):
         """
         if self._a is None or self._a.shape != (sim.num_envs, sim.n, 2):
             self.reset(sim)
-        a, y = self._a, sim.x_measured
+        # (reset made all three)
+        a, armed, seen = (cast(np.ndarray, self._a), cast(np.ndarray, self._armed),
+                          cast(np.ndarray, self._seen))
+        y = sim.x_measured
         fresh = sim.steps == 0
-        due = (sim.steps != self._seen) & ~fresh
+        due = (sim.steps != seen) & ~fresh
         if fresh.any():
             a[fresh] = y[fresh]
-            self._armed[fresh] = True
+            armed[fresh] = True
         if due.any():
             keep = np.broadcast_to(1.0 - sim.dt / np.maximum(self.tau, sim.dt),
                                    (sim.num_envs,))[due, None, None]
@@ -563,7 +571,7 @@ class FilteredPredictive(TriggerPolicy):
             with np.errstate(all="ignore"):   # a diverged episode: inf − inf
                 ahead = a[due] + sim.u[due] * sim.dt   # where the robot's command took it
                 a[due] = np.where(keep == 0.0, yd, yd + keep * (ahead - yd))
-        self._seen[...] = sim.steps
+        seen[...] = sim.steps
         return a
 
     def filtered_error_norm(self, sim: Simulator) -> np.ndarray:
@@ -586,7 +594,8 @@ class FilteredPredictive(TriggerPolicy):
         if not np.any(self.hyst):
             send[:, 1:] = eps >= delta
             return send
-        armed, hyst = self._armed, _col(self.hyst)
+        # (filtered_error_norm made the filter's state)
+        armed, hyst = cast(np.ndarray, self._armed), _col(self.hyst)
         # a broadcast at the previous check (the robot's own clock) disarms
         since = np.rint((sim.t[:, None] - sim.last_event[:, 1:]) / sim.dt)
         armed[(since == 1) & (sim.steps[:, None] > 0)] = False
