@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, cast
+from typing import Any, cast, overload
 
 import numpy as np
 
@@ -47,6 +47,10 @@ def check_seed(seed: Any) -> int | None:
     return int(seed)
 
 
+@overload
+def core_seed(seed: int) -> int: ...
+@overload
+def core_seed(seed: None) -> None: ...
 def core_seed(seed: int | None) -> int | None:
     """The core seed of an adapter reset with ``seed`` (the module's one seeding rule)."""
     seed = check_seed(seed)

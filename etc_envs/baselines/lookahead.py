@@ -47,7 +47,7 @@ from __future__ import annotations
 
 import copy
 import math
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -198,7 +198,8 @@ class Lookahead:
         decided = np.array(self.base(sim), dtype=bool)
         # the error at which each agent broadcasts, on average so far (the terminal cost's
         # scale); 0 (no terminal cost) for an agent that has not broadcast yet
-        level = np.where(self._sends > 0, self._at_send / np.maximum(self._sends, 1), np.inf)
+        sends, at_send = cast(np.ndarray, self._sends), cast(np.ndarray, self._at_send)  # (reset)
+        level = np.where(sends > 0, at_send / np.maximum(sends, 1), np.inf)
         snap, base_now = sim.snapshot(), copy.deepcopy(self.base)
         try:
             cost = self._cost(sim, snap, base_now, decided, steps, level)

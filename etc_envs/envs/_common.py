@@ -28,7 +28,7 @@ def binary_actions(actions: Any, shape: tuple[int, ...]) -> np.ndarray:
     send = np.asarray(actions)
     if send.shape != shape:
         raise UsageError(f"actions have shape {send.shape}, expected {shape}")
-    return Action().send_mask(None, send)  # type: ignore[arg-type] - binary needs no sim
+    return Action().send_mask(None, send)  # type: ignore[arg-type]  # binary needs no sim
 
 
 def send_mask(task: TaskSpec, sim: Simulator, actions: Any,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, cast
 
 import gymnasium
 import numpy as np
@@ -156,7 +156,8 @@ class LeaderFollowerEnv(CoreAdapter, gymnasium.Env):
         Raises:
             RuntimeError: the episode is over (or was never started): call :meth:`reset`.
         """
-        send = send_mask(self.task, self.sim, action, self.action_space.shape)
+        shape = cast("tuple[int, ...]", self.action_space.shape)   # (a Box or MultiBinary's)
+        send = send_mask(self.task, self.sim, action, shape)
         if self._over:
             raise RuntimeError("the episode is over: call reset() before step()")
         result = self.sim.step(send)
@@ -281,7 +282,7 @@ class LeaderFollowerVectorEnv(CoreAdapter, gymnasium.vector.VectorEnv):
         seeds = self._seed_list(seed)
         mask = self._reset_mask(options)
         if seed is not None and not isinstance(seed, (list, tuple)):
-            super().reset(seed=int(seed))   # the vector env's own np_random
+            super().reset(seed=int(cast(int, seed)))   # the vector env's own np_random
         rows = np.flatnonzero(mask)
         if not self._per_env_seeded:
             # the first reset gives every sub-env its own generator (fresh entropy if unseeded)
@@ -314,7 +315,7 @@ class LeaderFollowerVectorEnv(CoreAdapter, gymnasium.vector.VectorEnv):
                 check_seed(s)
             return [None if s is None else int(s) for s in seed]
         check_seed(seed)
-        return [int(seed) + i for i in range(self.num_envs)]
+        return [int(cast(int, seed)) + i for i in range(self.num_envs)]
 
     def _reset_mask(self, options: dict[str, Any] | None) -> np.ndarray:
         options = dict(options or {})
@@ -344,7 +345,8 @@ class LeaderFollowerVectorEnv(CoreAdapter, gymnasium.vector.VectorEnv):
         Raises:
             RuntimeError: with ``DISABLED`` autoreset, an ended environment was not reset.
         """
-        send = send_mask(self.task, self.sim, actions, self.action_space.shape)
+        shape = cast("tuple[int, ...]", self.action_space.shape)   # (a Box or MultiBinary's)
+        send = send_mask(self.task, self.sim, actions, shape)
         mode = self.autoreset_mode
         pending = np.flatnonzero(self._ended)
         if mode == AutoresetMode.DISABLED and pending.size:
@@ -395,7 +397,7 @@ class LeaderFollowerVectorEnv(CoreAdapter, gymnasium.vector.VectorEnv):
         info.update({f"_{key}": np.ones(self.num_envs, dtype=bool) for key in list(info)})
         return info
 
-    def render(self) -> tuple[np.ndarray, ...] | None:
+    def render(self) -> tuple[np.ndarray, ...] | None:  # type: ignore[override]  # VectorEnv's
         """One frame per sub-env in ``rgb_array`` mode (Gymnasium's ``VectorEnv`` convention).
 
         ``human`` mode shows environment 0 and returns ``None``.

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from gymnasium import spaces
@@ -320,7 +320,8 @@ class LeaderFollowerParallelEnv(CoreAdapter, ParallelEnv):
         if sim.params.twin:
             if result is not None and result.comm_error is not None:
                 # the step computed them on the state the infos describe
-                comm, ideal = result.comm_error, result.ideal_disagreement
+                # (a twin's step sets both)
+                comm, ideal = result.comm_error, cast(np.ndarray, result.ideal_disagreement)
             else:
                 comm, ideal = sim.comm_error(), sim.ideal_disagreement()
             common["comm_error"] = float(comm[0])

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
@@ -29,6 +29,9 @@ from etc_envs.reward import RewardMode
 from etc_envs.scenarios import Scenario
 from etc_envs.sim.core import Simulator
 from etc_envs.task import TaskSpec, check_seed, core_seed, spec_from
+
+if TYPE_CHECKING:   # matplotlib: loaded only when rendering
+    from etc_envs.render import Renderer
 
 __all__ = ["TriggerVecEnv", "SubEnv", "evaluate_teams"]
 
@@ -114,7 +117,7 @@ class TriggerVecEnv(VecEnv):
             raise UsageError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.render_mode = render_mode
         self.reward = self.tasks[0].reward
-        self._renderer = None
+        self._renderer: Renderer | None = None
         self.sims: list[Simulator] = [t.make_simulator(num_envs=teams) for t in self.tasks]
         sizes = [sim.num_envs * (sim.n + 1) for sim in self.sims]
         self._bounds = np.concatenate([[0], np.cumsum(sizes)])
@@ -347,7 +350,8 @@ def evaluate_teams(model: Any, env: TriggerVecEnv, n_eval_episodes: int = 10,
         n_eval_episodes = integer(n_eval_episodes, "n_eval_episodes", minimum=1)
     except TypeError as exc:
         raise UsageError(str(exc)) from None
-    team_of, first = [], []
+    team_of: list[np.ndarray] = []
+    first: list[int] = []
     for k, sim in enumerate(env.sims):
         base, n1 = int(env._bounds[k]), sim.n + 1
         offset = len(first)

@@ -164,7 +164,7 @@ class StepResult:
     messages_sent: np.ndarray       # (B,) int: one per (broadcast, listening edge)
     messages_dropped: np.ndarray    # (B,) int: lost on the link
     messages_delivered: np.ndarray  # (B,) int: arrived this step (late ones included)
-    diverged: np.ndarray | None = None           # (B,) bool: flagged as diverged (sticky)
+    diverged: np.ndarray      # (B,) bool: flagged as diverged (sticky)
     ideal_disagreement: np.ndarray | None = None  # (B,) the twin's ‖δ_ideal‖_F (twin only)
     comm_error: np.ndarray | None = None          # (B,) ‖X − X_ideal‖_F (twin only)
 
