@@ -255,6 +255,16 @@ class Config:
     """agent-steps between checkpoints"""
     progress: bool = True
     """show progress bars"""
+    algo: str = "ppo"
+    """'ppo' (SB3's PPO, an MLP policy) or 'recurrent-ppo' (sb3-contrib's RecurrentPPO with
+    MlpLstmPolicy: each agent's policy carries an LSTM state through its episode; threshold
+    action with --warm-start best or none)"""
+    lstm_hidden_size: int = 64
+    """hidden units of --algo recurrent-ppo's LSTM"""
+    observation: str = "default"
+    """the agents' observation: 'default' or 'feedback' (channel feedback appended: the share
+    of the last broadcast's listeners reached, collided last step, in-neighbours' broadcasts
+    last step; etc_envs.observation)"""
     trust_policy_file: bool = False
     """load a --warm-start PATH.zip with SB3's pickle loader, which runs code stored in the file
     (only for files you trust; never taken from a saved config on --resume)"""
@@ -291,6 +301,21 @@ class Config:
             self.quick_eval, self.eval_episodes, self.tune_episodes = True, 2, 2
             self.warm_start_steps, self.warm_start_rounds = min(self.warm_start_steps, 200), 1
             self.checkpoint_freq = min(self.checkpoint_freq, self.total_timesteps)
+        if self.algo not in ("ppo", "recurrent-ppo"):
+            raise UsageError(f"--algo must be 'ppo' or 'recurrent-ppo', got {self.algo!r}")
+        from etc_envs.observation import Observation
+
+        self.observation = Observation.parse(self.observation, "--observation").value
+        if self.algo == "recurrent-ppo":
+            if self.lstm_hidden_size < 1:
+                raise UsageError(f"--lstm-hidden-size must be >= 1, got {self.lstm_hidden_size}")
+            if self.warm_start not in ("none", "best") or ActionKind.parse(
+                    self.action, "--action") != "threshold":
+                raise UsageError("--algo recurrent-ppo trains a threshold action (--action "
+                                 "threshold) from its base rule (--warm-start best or none); "
+                                 "behaviour cloning into an LSTM is not supported")
+            if self.sde:
+                raise UsageError("--algo recurrent-ppo does not take --sde")
         if self.select not in ("tuning", "last"):
             raise UsageError(f"--select must be 'tuning' or 'last', got {self.select!r}")
         self.action = ActionKind.parse(self.action, "--action").value
@@ -763,7 +788,7 @@ def warm_start(model, env, spec: str | list[str], steps: int, seed: int,  # noqa
     ``lookahead:H[,price=λ],futures=K:BASE``, called on each sub-env's simulator (it needs
     the twin, which the default ``fidelity`` objective builds), which it snapshots and
     restores around its rollouts, so the episodes go on as if it had not looked
-    (``tests/test_training.py``). Give it ``price=`` the run's λ (its default is 1e-3). It
+    (``tests/training/test_training.py``). Give it ``price=`` the run's λ (its default is 1e-3). It
     costs ``(n+2)·H/dt`` simulated steps per step (``K`` times that when causal), about
     0.1-0.2 CPU-s per step on ``paper-sim-all`` with H = 0.1 s, nearly whatever the number
     of teams. Its record of the error each agent broadcasts at (its terminal cost) follows
@@ -946,10 +971,16 @@ def build_model(cfg: Config, env, run_dir: Path):  # noqa: ANN001, ANN201 - SB3 
     (~10⁵ transitions per update here), and it is what the binary policies use, so the two
     action kinds differ in the action only.
     """
-    from stable_baselines3 import PPO
-
     batch_size = max(1, cfg.n_steps * env.num_envs // cfg.n_minibatches)
-    model = PPO("MlpPolicy", env, n_steps=cfg.n_steps, batch_size=batch_size,
+    if cfg.algo == "recurrent-ppo":
+        from sb3_contrib import RecurrentPPO as algorithm
+
+        policy = "MlpLstmPolicy"
+    else:
+        from stable_baselines3 import PPO as algorithm
+
+        policy = "MlpPolicy"
+    model = algorithm(policy, env, n_steps=cfg.n_steps, batch_size=batch_size,
                 n_epochs=cfg.n_epochs, learning_rate=cfg.learning_rate, gamma=cfg.gamma,
                 gae_lambda=cfg.gae_lambda, ent_coef=cfg.ent_coef, seed=cfg.seed,
                 use_sde=_uses_sde(cfg), sde_sample_freq=-1, policy_kwargs=_policy_kwargs(cfg),
@@ -966,6 +997,8 @@ def build_model(cfg: Config, env, run_dir: Path):  # noqa: ANN001, ANN201 - SB3 
 def _policy_kwargs(cfg: Config) -> dict[str, Any]:
     """The ``policy_kwargs`` of :func:`build_model` (what a resume point must fit)."""
     kwargs: dict[str, Any] = {"net_arch": [64, 64]}
+    if cfg.algo == "recurrent-ppo":
+        kwargs["lstm_hidden_size"] = cfg.lstm_hidden_size
     if cfg.action == "threshold":
         kwargs["log_std_init"] = math.log(cfg.action_std)
     return kwargs
@@ -995,6 +1028,12 @@ def check_resume_point(cfg: Config, start: ResumePoint) -> None:
     from stable_baselines3.common.policies import ActorCriticPolicy
 
     from etc_envs.envs._common import agent_observation_space
+    from etc_envs.observation import obs_dim
+
+    if cfg.algo == "recurrent-ppo":
+        from sb3_contrib.common.recurrent.policies import (
+            RecurrentActorCriticPolicy as ActorCriticPolicy,
+        )
 
     rollout = cfg.n_steps * sub_envs(cfg)
     if start.num_timesteps > cfg.total_timesteps + rollout:
@@ -1010,7 +1049,8 @@ def check_resume_point(cfg: Config, start: ResumePoint) -> None:
                          "further), or a damaged or edited checkpoint; nothing was changed")
     action = (gym.spaces.Box(-1.0, 1.0, (1,), np.float32) if cfg.action == "threshold"
               else gym.spaces.Discrete(2))
-    policy = ActorCriticPolicy(agent_observation_space(), action, lambda _: cfg.learning_rate,
+    policy = ActorCriticPolicy(agent_observation_space(obs_dim(cfg.observation)), action,
+                               lambda _: cfg.learning_rate,
                                use_sde=_uses_sde(cfg), **_policy_kwargs(cfg))
     where = f"--resume: {start.path} does not fit this run's policy"
     weights, expected = start.params.get("policy"), policy.state_dict()
@@ -1056,7 +1096,8 @@ def task_specs(cfg: Config, price: float, scenarios: Sequence[Any]) -> list[Any]
             objective=cfg.objective,  # type: ignore[arg-type]
             safety_threshold=cfg.safety_threshold, action=cfg.action,  # type: ignore[arg-type]
             base=base, action_range=cfg.action_range,
-            hold=hold if hold is not None else (None if base else "zero")))
+            hold=hold if hold is not None else (None if base else "zero"),
+            observation=cfg.observation))
     return out
 
 
@@ -1074,10 +1115,10 @@ def policy_meta(cfg: Config, price: float, tasks: Sequence[Any]) -> dict[str, An
 
     :func:`etc_envs.baselines.read_policy_meta` reads it back.
     """
-    from etc_envs.observation import OBSERVATION_FEATURES
+    from etc_envs.observation import observation_features
 
     meta: dict[str, Any] = {"action": cfg.action, "hold": tasks[0].hold, "price": price,
-                            "features": list(OBSERVATION_FEATURES),
+                            "features": list(observation_features(cfg.observation)),
                             "trained_on": [t.scenario.name for t in tasks]}
     if cfg.action == "threshold":
         meta.update(action_range=cfg.action_range,

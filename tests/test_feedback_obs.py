@@ -117,7 +117,7 @@ def test_tasks_of_one_vec_env_share_their_observation():
         TriggerVecEnv([a, b], teams=1)
 
 
-# ------------------------------------------------------------------ each feature on a hand-built case
+# ------------------------------------------------------------ each feature, a hand-built case
 
 
 @pytest.mark.parametrize("matrix", ["dense", "sparse"])

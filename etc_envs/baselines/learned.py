@@ -31,7 +31,14 @@ from etc_envs.actions import MAX_ACTION_RANGE, MIN_ACTION_RANGE, Action, ActionK
 from etc_envs.baselines import families
 from etc_envs.baselines.triggers import TriggerPolicy
 from etc_envs.checks import UsageError, read_regular_file, short
-from etc_envs.observation import OBS_DIM, OBSERVATION_FEATURES, observe, observe_bases
+from etc_envs.observation import (
+    OBS_DIM,
+    OBSERVATION_FEATURES,
+    obs_dim,
+    observation_features,
+    observe,
+    observe_bases,
+)
 from etc_envs.sim.core import Simulator
 from etc_envs.sim.links import Hold
 
@@ -40,7 +47,7 @@ __all__ = ["LearnedTrigger", "load_model", "read_model_data", "read_policy_meta"
            "TRUST_HINT", "POLICY_META", "MAX_POLICY_BYTES", "MAX_MEMBER_BYTES",
            "MAX_UNZIPPED_BYTES"]
 
-_ALGORITHMS = ("PPO", "A2C", "DQN")
+_ALGORITHMS = ("PPO", "A2C", "DQN", "RecurrentPPO")
 
 #: How the opt-in is named in errors about files that cannot be loaded without unpickling.
 TRUST_HINT = ("if you trust the file, load it with --trust-policy-file (trust=True in Python), "
@@ -81,7 +88,13 @@ _POLICY_CLASSES = {
     "A2C": ("stable_baselines3.common.policies", "ActorCriticPolicy"),
     "PPO": ("stable_baselines3.common.policies", "ActorCriticPolicy"),
     "DQN": ("stable_baselines3.dqn.policies", "DQNPolicy"),
+    "RecurrentPPO": ("sb3_contrib.common.recurrent.policies", "RecurrentActorCriticPolicy"),
 }
+#: sb3-contrib's RecurrentPPO writes PPO's ``data`` keys (its LSTM states are not saved).
+_DATA_KEYS["RecurrentPPO"] = _DATA_KEYS["PPO"]
+#: The LSTM's keyword arguments, accepted from a RecurrentPPO file only.
+_LSTM_KWARGS = frozenset({"lstm_hidden_size", "n_lstm_layers", "shared_lstm",
+                          "enable_critic_lstm", "lstm_kwargs"})
 #: Pickled entries that only hold run-time state: SB3 rebuilds them (or needs none to predict).
 _STATE_KEYS = frozenset({"_last_obs", "_last_episode_starts", "_last_original_obs",
                          "ep_info_buffer", "ep_success_buffer", "exploration_schedule",
@@ -174,18 +187,20 @@ def _declared_action(data: dict) -> str:
     return "binary"
 
 
-def _check_spaces(data: dict, where: str, continuous: bool = False, said: str = "") -> None:
-    """Observation ``Box`` ``(OBS_DIM,)``, action ``Discrete(2)`` or ``Box`` ``(1,)``.
+def _check_spaces(data: dict, where: str, continuous: bool = False, said: str = "",
+                  dim: int = OBS_DIM) -> None:
+    """Observation ``Box`` ``(dim,)``, action ``Discrete(2)`` or ``Box`` ``(1,)``.
 
-    ``said`` ends the action-space message: where the expected action kind came from.
+    ``said`` ends the action-space message: where the expected action kind came from;
+    ``dim``: the features per agent (``OBS_DIM``, ``OBS_DIM + 3`` with channel feedback).
     """
     obs, act = data.get("observation_space"), data.get("action_space")
     if not (isinstance(obs, dict) and isinstance(act, dict)):
         raise UsageError(f"{where}: the model stores no readable observation and action spaces")
     if (obs.get(":type:") != "<class 'gymnasium.spaces.box.Box'>"
-            or obs.get("_shape") != [OBS_DIM]):
+            or obs.get("_shape") != [dim]):
         raise UsageError(f"{where}: model observation space is {_space_name(obs)}, expected a "
-                         f"Box of shape ({OBS_DIM},) (the agents' local observations)")
+                         f"Box of shape ({dim},) (the agents' local observations)")
     if continuous:
         if act.get(":type:") != "<class 'gymnasium.spaces.box.Box'>" or act.get("_shape") != [1]:
             raise UsageError(f"{where}: model action space is {_space_name(act)}, expected a "
@@ -309,14 +324,17 @@ def _schedule(entry: object, default: float | None) -> float | None:
     return default
 
 
-def _policy_kwargs(entry: object, where: str) -> dict[str, Any]:
-    """The policy's keyword arguments from plain JSON or a pickle's readable fields."""
+def _policy_kwargs(entry: object, where: str, recurrent: bool = False) -> dict[str, Any]:
+    """The policy's keyword arguments from plain JSON or a pickle's readable fields.
+
+    ``recurrent``: a RecurrentPPO file, whose LSTM settings are accepted too.
+    """
     if entry is None:
         return {}
     if not isinstance(entry, dict):
         raise _Unsafe(f"{where}: unreadable policy_kwargs {entry!r}")
     items = {k: v for k, v in entry.items() if not k.startswith(":")}
-    unknown = sorted(set(items) - _POLICY_KWARGS)
+    unknown = sorted(set(items) - _POLICY_KWARGS - (_LSTM_KWARGS if recurrent else set()))
     if unknown:
         raise _Unsafe(f"{where}: policy_kwargs has entries this loader does not know "
                       f"({', '.join(unknown)})")
@@ -328,7 +346,7 @@ def _policy_kwargs(entry: object, where: str) -> dict[str, Any]:
                 raise _Unsafe(f"{where}: policy_kwargs {key} is {value!r}, not a class this "
                               "loader knows")
             kwargs[key] = classes[value]
-        elif key in ("optimizer_kwargs", "features_extractor_kwargs"):
+        elif key in ("optimizer_kwargs", "features_extractor_kwargs", "lstm_kwargs"):
             if not isinstance(value, dict):
                 raise _Unsafe(f"{where}: policy_kwargs {key} is {value!r}, not plain JSON")
             kwargs[key] = value
@@ -337,22 +355,26 @@ def _policy_kwargs(entry: object, where: str) -> dict[str, Any]:
     return kwargs
 
 
-def _custom_objects(algo: str, data: dict, where: str, continuous: bool = False
-                    ) -> dict[str, Any]:
+def _custom_objects(algo: str, data: dict, where: str, continuous: bool = False,
+                    dim: int = OBS_DIM) -> dict[str, Any]:
     """Stand-ins from this module for every pickled entry of ``data`` (or ``_Unsafe``)."""
     import gymnasium as gym
 
     from etc_envs.envs._common import agent_observation_space
 
     objects: dict[str, Any] = {
-        "observation_space": agent_observation_space(),
+        "observation_space": agent_observation_space(dim),
         "action_space": (gym.spaces.Box(-1.0, 1.0, (1,), np.float32) if continuous
                          else gym.spaces.Discrete(2)),
     }
     entry = data.get("policy_class")
     module, name = _class_name(entry) if _is_pickled(entry) else (None, entry)
-    if (module, name) == _POLICY_CLASSES[algo] or entry == "MlpPolicy":
-        if algo == "DQN":
+    if (module, name) == _POLICY_CLASSES[algo] or entry in ("MlpPolicy", "MlpLstmPolicy"):
+        if algo == "RecurrentPPO":
+            from sb3_contrib.common.recurrent.policies import (
+                RecurrentActorCriticPolicy as policy_class,
+            )
+        elif algo == "DQN":
             from stable_baselines3.dqn.policies import DQNPolicy as policy_class
         else:
             from stable_baselines3.common.policies import ActorCriticPolicy as policy_class
@@ -364,7 +386,8 @@ def _custom_objects(algo: str, data: dict, where: str, continuous: bool = False
     else:
         raise _Unsafe(f"{where}: policy class {module}.{name} is not SB3's "
                       f"{'.'.join(_POLICY_CLASSES[algo])}")
-    objects["policy_kwargs"] = _policy_kwargs(data.get("policy_kwargs"), where)
+    objects["policy_kwargs"] = _policy_kwargs(data.get("policy_kwargs"), where,
+                                              recurrent=algo == "RecurrentPPO")
     for key, default in _SCHEDULE_DEFAULTS.items():
         if _is_pickled(data.get(key)):
             objects[key] = _schedule(data[key], None)
@@ -377,6 +400,9 @@ def _custom_objects(algo: str, data: dict, where: str, continuous: bool = False
         if _is_pickled(entry):
             expected = ("stable_baselines3.common.buffers",
                         "RolloutBuffer" if key.startswith("rollout") else "ReplayBuffer")
+            if algo == "RecurrentPPO" and _class_name(entry) == (
+                    "sb3_contrib.common.recurrent.buffers", "RecurrentRolloutBuffer"):
+                expected = _class_name(entry)
             if _class_name(entry) != expected:
                 raise _Unsafe(f"{where}: {key} is not SB3's {'.'.join(expected)}")
             objects[key] = None  # SB3 then builds its default buffer, that class
@@ -483,7 +509,7 @@ def _read_weights(raw: bytes, where: str) -> dict[str, Any]:
 
 
 def _check_weights(state: dict[str, Any], algo: str, kwargs: dict[str, Any], where: str,
-                   continuous: bool) -> None:
+                   continuous: bool, dim: int = OBS_DIM) -> None:
     """The weights are those of the policy class, spaces and ``net_arch`` the data declares.
 
     SB3's ``load_state_dict`` would refuse a mismatch too, but with torch's message about a
@@ -497,6 +523,8 @@ def _check_weights(state: dict[str, Any], algo: str, kwargs: dict[str, Any], whe
     declared = _POLICY_CLASSES[algo][1]
     if any(k.startswith("q_net.") for k in state):
         held = "DQNPolicy"
+    elif "lstm_actor.weight_ih_l0" in state and "action_net.weight" in state:
+        held = "RecurrentActorCriticPolicy"
     elif "action_net.weight" in state:
         held = "ActorCriticPolicy"
     else:
@@ -527,17 +555,19 @@ def _check_weights(state: dict[str, Any], algo: str, kwargs: dict[str, Any], whe
     if bad is not None:
         raise UsageError(f"{where}: policy.pth's {bad} is not a linear layer's weight matrix")
     first_key, first = (actor or [head])[0]
-    if first.shape[1] != OBS_DIM:
+    if held == "RecurrentActorCriticPolicy":   # the observation enters the actor's LSTM
+        first_key, first = "lstm_actor.weight_ih_l0", state["lstm_actor.weight_ih_l0"]
+    if first.ndim != 2 or first.shape[1] != dim:
         raise UsageError(f"{where}: the model declares an observation space of shape "
-                         f"({OBS_DIM},) but policy.pth's first layer ({first_key}) takes "
-                         f"{first.shape[1]} inputs")
+                         f"({dim},) but policy.pth's first layer ({first_key}) takes "
+                         f"{first.shape[1] if first.ndim == 2 else '?'} inputs")
     space = "a Box of shape (1,)" if continuous else "Discrete(2)"
     outputs = 1 if continuous else 2
     if head[1].shape[0] != outputs:
         raise UsageError(f"{where}: the model declares the action space {space} but "
                          f"policy.pth's action head ({head[0]}) has {head[1].shape[0]} outputs "
                          f"(expected {outputs})")
-    if held == "ActorCriticPolicy" and ("log_std" in state) != continuous:
+    if held != "DQNPolicy" and ("log_std" in state) != continuous:
         raise UsageError(f"{where}: the model declares the action space {space} but policy.pth "
                          f"{'lacks' if continuous else 'holds'} a Gaussian's log_std (the "
                          "weights of a Box action)")
@@ -562,34 +592,40 @@ def _algorithm(data: dict, where: str) -> str:
             missing = {"policy_class", "observation_space", "action_space"} - keys
             if missing:
                 raise UsageError(f"{where}: not an SB3 model (no {', '.join(sorted(missing))})")
+            entry = data.get("policy_class")
+            named = _class_name(entry) if _is_pickled(entry) else (None, entry)
+            if algo == "PPO" and (named == _POLICY_CLASSES["RecurrentPPO"]
+                                  or entry == "MlpLstmPolicy"):
+                return "RecurrentPPO"   # sb3-contrib's, on PPO's data keys
             return algo
     raise _Unsafe(f"{where}: the model's data mixes entries of different SB3 algorithms")
 
 
 def _load_safely(path: Path, raw: bytes, names: list[str], data: dict[str, Any],
-                 continuous: bool, said: str = ""):  # noqa: ANN202 - SB3 algorithm
+                 continuous: bool, said: str = "",
+                 dim: int = OBS_DIM):  # noqa: ANN202 - SB3 algorithm
     """Load without unpickling (see the module docstring).
 
     ``names`` and ``data`` are the zip's members and its parsed ``data`` entry; ``said`` ends
     an action-space message (where the expected action kind came from).
     """
-    import stable_baselines3 as sb3
-
     where = str(path)
     extra = sorted(set(names) - _ZIP_MEMBERS)
     if extra:
         raise _Unsafe(f"{where}: the zip holds files SB3 does not write ({', '.join(extra)})")
     algo = _algorithm(data, where)
-    _check_spaces(data, where, continuous, said)
-    objects = _custom_objects(algo, data, where, continuous)
+    _check_spaces(data, where, continuous, said, dim)
+    objects = _custom_objects(algo, data, where, continuous, dim)
     _check_schedules(data, where)
-    _check_weights(_read_weights(raw, where), algo, objects["policy_kwargs"], where, continuous)
+    _check_weights(_read_weights(raw, where), algo, objects["policy_kwargs"], where, continuous,
+                   dim)
     # every pickled entry has a stand-in, so SB3's json_to_data unpickles nothing (checked
     # again here); the .pth entries are read with torch.load(weights_only=True)
     if any(_is_pickled(value) and key not in objects for key, value in data.items()):
         raise _Unsafe(f"{where}: an entry is stored only as a pickle")
     try:
-        return getattr(sb3, algo).load(io.BytesIO(raw), device="cpu", custom_objects=objects)
+        return _algorithm_class(algo).load(io.BytesIO(raw), device="cpu",
+                                           custom_objects=objects)
     except pickle.UnpicklingError as exc:
         first = " ".join(str(exc).split())[:160]
         raise _Unsafe(f"{where}: the weights hold objects other than tensors ({first})") from None
@@ -599,14 +635,26 @@ def _load_safely(path: Path, raw: bytes, names: list[str], data: dict[str, Any],
                          f"({type(exc).__name__}: {message})") from None
 
 
-def _load_trusted(path: Path, raw: bytes):  # noqa: ANN202 - an SB3 BaseAlgorithm
-    """SB3's own loader (unpickles the file), trying PPO, A2C and DQN in turn."""
+def _algorithm_class(algo: str) -> Any:
+    """SB3's class of ``algo`` (sb3-contrib's for ``RecurrentPPO``)."""
+    if algo == "RecurrentPPO":
+        try:
+            from sb3_contrib import RecurrentPPO
+        except ImportError:
+            raise UsageError("a RecurrentPPO policy needs sb3-contrib (pip install "
+                             "'etc-envs[train]')") from None
+        return RecurrentPPO
     import stable_baselines3 as sb3
 
+    return getattr(sb3, algo)
+
+
+def _load_trusted(path: Path, raw: bytes):  # noqa: ANN202 - an SB3 BaseAlgorithm
+    """SB3's own loader (unpickles the file), trying PPO, A2C, DQN and RecurrentPPO in turn."""
     errors = []
     for name in _ALGORITHMS:
         try:
-            return getattr(sb3, name).load(io.BytesIO(raw), device="cpu")
+            return _algorithm_class(name).load(io.BytesIO(raw), device="cpu")
         except Exception as exc:  # noqa: BLE001 - SB3 raises many kinds on a class mismatch
             errors.append(f"{name}: {type(exc).__name__}")
     raise UsageError(f"{path} is not a loadable SB3 model ({'; '.join(errors)})")
@@ -676,9 +724,10 @@ def _load_with_meta(path: str | Path, trust: bool, infer: bool = False
                 "base=SPEC) or --policy with --base SPEC loads it as one")
     else:
         said = ""
+    dim = obs_dim(meta.get("observation", "default"))
     if not trust:
         try:
-            model = _load_safely(path, raw, names, data, continuous, said)
+            model = _load_safely(path, raw, names, data, continuous, said, dim)
         except _Unsafe as exc:
             raise UsageError(f"{exc}; {TRUST_HINT}") from None
     else:
@@ -691,9 +740,9 @@ def _load_with_meta(path: str | Path, trust: bool, infer: bool = False
                          "diverged or damaged model)")
 
     shape = getattr(model.observation_space, "shape", None)
-    if not isinstance(model.observation_space, gym.spaces.Box) or shape != (OBS_DIM,):
+    if not isinstance(model.observation_space, gym.spaces.Box) or shape != (dim,):
         raise UsageError(f"{path}: model observation space is {model.observation_space}, "
-                         f"expected a Box of shape ({OBS_DIM},)")
+                         f"expected a Box of shape ({dim},)")
     action = model.action_space
     if continuous:
         if not (isinstance(action, gym.spaces.Box) and action.shape == (1,)):
@@ -750,9 +799,12 @@ def _meta(raw: bytes, path: Path) -> dict[str, Any]:
     if features is not None:
         if not (isinstance(features, list) and all(isinstance(f, str) for f in features)):
             raise refuse("features", "a list of the observation's feature names")
-        if features != list(OBSERVATION_FEATURES):
+        if features == list(observation_features("feedback")):
+            meta["observation"] = "feedback"   # the table with channel feedback appended
+        elif features != list(OBSERVATION_FEATURES):
             raise UsageError(f"{path}: trained on another observation table ({len(features)} "
-                             f"features; this version has {OBS_DIM})")
+                             f"features; this version has {OBS_DIM}, or {obs_dim('feedback')} "
+                             "with channel feedback)")
     if "action_range" in meta:
         value = meta["action_range"]
         if not (isinstance(value, (int, float)) and not isinstance(value, bool)
@@ -853,6 +905,13 @@ class LearnedTrigger(TriggerPolicy):
             self.bases = _bases(self.meta["bases"], f"{path}: {POLICY_META}")
         self.base = _as_rule(base)
         self._range = float(self.meta.get("action_range", 4.0))
+        #: the observation table it was trained on (``"feedback"``: channel feedback appended)
+        self.observation = self.meta.get("observation", "default")
+        self._dim = obs_dim(self.observation)
+        #: a recurrent policy (sb3-contrib's RecurrentPPO): :meth:`act` carries its LSTM
+        #: state from call to call and resets it where an episode starts
+        self.recurrent = hasattr(self.model.policy, "lstm_actor")
+        self._state: Any = None
         self._direct: bool | None = None   # act() runs the layers itself (set on first use)
         self._layers: list[tuple[Any, Any, Any]] | None = None   # (see _plain_layers)
 
@@ -907,14 +966,19 @@ class LearnedTrigger(TriggerPolicy):
     def __call__(self, sim: Simulator) -> np.ndarray:  # noqa: D102
         if self.continuous and self.base is None:
             raise UsageError(f"{self.spec} needs a base rule: call for_scenario(scenario) first")
-        obs = observe(sim, self.base).reshape(-1, OBS_DIM)
-        action = self.act(obs).reshape(sim.num_envs, sim.n + 1)
+        obs = observe(sim, self.base, self.observation).reshape(-1, self._dim)
+        action = self.act(obs, episode_starts(sim)).reshape(sim.num_envs, sim.n + 1)
         if not self.continuous:
             return action.astype(bool)
         return Action("threshold", self.base, self._range).send_mask(sim, action)
 
-    def act(self, obs: np.ndarray) -> np.ndarray:
+    def act(self, obs: np.ndarray, starts: np.ndarray | None = None) -> np.ndarray:
         """The policy's actions for a batch of observations ``(N, OBS_DIM)``.
+
+        A recurrent policy keeps one LSTM state per row from call to call; ``starts``
+        ``(N,)`` bool marks the rows whose episode starts now (their state is reset first;
+        :func:`episode_starts` of a simulator). It is reset whole when the number of rows
+        changes, and with ``starts=None`` every row starts afresh.
 
         Exactly ``model.predict(obs, deterministic=self.deterministic)[0]``. For the
         deterministic action of an actor-critic MLP (PPO's and A2C's ``MlpPolicy``, what
@@ -938,11 +1002,28 @@ class LearnedTrigger(TriggerPolicy):
         threads = torch.get_num_threads()
         torch.set_num_threads(1)
         try:
+            if self.recurrent:
+                return self._act_recurrent(obs, starts)
             if not self._direct:
                 return np.asarray(self.model.predict(obs, deterministic=self.deterministic)[0])
             return self._forward(policy, obs)
         finally:
             torch.set_num_threads(threads)
+
+    def _act_recurrent(self, obs: np.ndarray, starts: np.ndarray | None) -> np.ndarray:
+        """:meth:`act` of a recurrent policy: its LSTM state carried, reset at starts."""
+        rows = len(obs)
+        if starts is None or self._state is None or self._state[0].shape[1] != rows:
+            starts = np.ones(rows, dtype=bool)
+            self._state = None
+        action, self._state = self.model.predict(obs, state=self._state,
+                                                 episode_start=np.asarray(starts, dtype=bool),
+                                                 deterministic=self.deterministic)
+        return np.asarray(action)
+
+    def reset(self, sim: Any = None) -> None:
+        """Forget a recurrent policy's LSTM state (the next call starts every row afresh)."""
+        self._state = None
 
     def _forward(self, policy: Any, obs: np.ndarray) -> np.ndarray:
         """The actor's deterministic action, layer by layer (see :meth:`act`)."""
@@ -1002,6 +1083,14 @@ def _plain_layers(policy: Any) -> list[tuple[Any, Any, Any]]:
     return [*layers, (policy.action_net.weight, policy.action_net.bias, None)]
 
 
+def episode_starts(sim: Simulator) -> np.ndarray:
+    """``(B·(n+1),)`` bool, row ``b·(n+1) + i``: the rows whose episode starts now.
+
+    A team at step 0 (just reset) starts; a recurrent policy resets its LSTM state there.
+    """
+    return np.repeat(sim.steps == 0, sim.n + 1)
+
+
 class StackedLearned:
     """Learned policies of one hold on one batch (``evaluate_many`` builds it).
 
@@ -1030,7 +1119,8 @@ class StackedLearned:
         # blocks that share what their observations and send masks depend on
         self._groups: dict[tuple[Any, ...], list[int]] = {}
         for k, p in enumerate(self.members):
-            key = (p.base, p.continuous, p._range if p.continuous else None)   # by value
+            key = (p.base, p.continuous, p._range if p.continuous else None,   # by value
+                   p.observation)
             self._groups.setdefault(key, []).append(k)
 
     def __call__(self, sim: Simulator) -> np.ndarray:  # noqa: D102
@@ -1041,13 +1131,20 @@ class StackedLearned:
                              f"environments, got {b}")
         out = np.zeros((b, n1), dtype=bool)
         groups = list(self._groups.values())
-        observations = observe_bases(sim, [self.members[ks[0]].base for ks in groups])
+        observations: list[np.ndarray] = [np.empty(0)] * len(groups)
+        for table in dict.fromkeys(self.members[ks[0]].observation for ks in groups):
+            mine = [g for g, ks in enumerate(groups) if self.members[ks[0]].observation == table]
+            for g, obs in zip(mine, observe_bases(sim, [self.members[groups[g][0]].base
+                                                        for g in mine], table), strict=True):
+                observations[g] = obs
+        starts = np.repeat(sim.steps == 0, n1).reshape(b, n1)
         for ks, obs in zip(groups, observations, strict=True):
             first = self.members[ks[0]]
             actions = np.zeros((b, n1))
             for k in ks:
                 rows = slice(k * self.repeats, (k + 1) * self.repeats)
-                act = self.members[k].act(obs[rows].reshape(-1, OBS_DIM))
+                act = self.members[k].act(obs[rows].reshape(-1, self.members[k]._dim),
+                                          starts[rows].ravel())
                 actions[rows] = np.asarray(act).reshape(self.repeats, n1)
             mask = (Action("threshold", first.base, first._range).send_mask(sim, actions)
                     if first.continuous else actions.astype(bool))
