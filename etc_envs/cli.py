@@ -86,7 +86,7 @@ from etc_envs.topology import Topology
 # Imported where they are used, not above: the experiments' numbers (limit, metrics, cost,
 # tuning, robustness: scipy.stats, a third of a second) load when the parser is built or the
 # command runs, so `etc-envs train` and `sweep` reach their entry points, which load them
-# themselves, before that (tests/test_hostile_training.py times a Ctrl-C in that import); the
+# themselves, before that (tests/contracts/test_hostile_training.py times Ctrl-C there); the
 # plots and figures (matplotlib, half a second), the benchmark (its Ray task layer, pareto and
 # tqdm), the train and sweep entry points (tyro, stable-baselines3) load only for the commands
 # that need them; parse_policy and metrics.evaluate are looked up at each call (tests replace
@@ -651,7 +651,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     result = evaluate(scenario, policy, episodes=args.episodes, seed=args.seed,
                       price=args.price, safety_threshold=args.safety_threshold,
                       progress=args.progress)
-    if args.json:
+    if args.json:   # an EvalResult: a mapping of its JSON
         print(json_text(result))
     else:
         _print_table(f"evaluate {result['policy']} on {scenario.name}", jsonable(result))
@@ -667,7 +667,7 @@ def _fits(scenario: Scenario, episodes: int) -> bool:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    from etc_envs.experiments.metrics import rollout, summarize
+    from etc_envs.experiments.metrics import EvalResult, rollout
 
     if args.plot:
         _check_figure(args.plot)
@@ -684,9 +684,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         recorder = FrameRecorder(sim.num_steps)
     ro = rollout(sim, policy, price=args.price, record_positions=bool(args.plot),
                  progress=args.progress, on_step=recorder)
-    result = summarize(scenario, ro)
-    result["seed"] = args.seed
-    result["policy"] = getattr(policy, "spec", args.policy)
+    result = EvalResult.from_rollout(scenario, ro, seed=args.seed,
+                                     policy=getattr(policy, "spec", args.policy)).to_json()
     if args.plot:
         from etc_envs.experiments.plots import save_figure, simulation_figure
 

@@ -1,8 +1,9 @@
 """Rollouts of a trigger policy on the batched core, and the figures computed from them.
 
 :func:`rollout` runs ``B`` episodes at once and records ``‖δ(t)‖``, the send masks and
-(optionally) positions; :func:`summarize` turns a rollout into the JSON of
-``python -m etc_envs evaluate`` (its keys are a public contract); :func:`evaluate` does both.
+(optionally) positions; :meth:`EvalResult.from_rollout` turns a rollout into the figures of
+``python -m etc_envs evaluate`` (:meth:`EvalResult.to_json` is its JSON, whose keys are a
+public contract); :func:`evaluate` does both.
 :func:`pareto_mask` and :func:`interpolate_rate` (which read Pareto fronts) now live in
 :mod:`etc_envs.experiments.fronts`; the names here stay for compatibility.
 """
@@ -10,8 +11,9 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -27,11 +29,11 @@ from etc_envs.scenarios import Scenario
 from etc_envs.sim.core import MESSAGE_KEYS, Simulator, StepResult
 from etc_envs.sim.rng import episode_seeds
 
-__all__ = ["Rollout", "rollout", "summarize", "evaluate", "inter_event_times",
+__all__ = ["Rollout", "EvalResult", "rollout", "summarize", "evaluate", "inter_event_times",
            "floats_per_broadcast",
            "pareto_mask", "interpolate_rate", "per_episode", "CI_KEYS", "rollout_stats",
            "trapezoid_area", "time_average",
-           "evaluate_many", "evaluate_each", "mark_non_finite", "bind"]
+           "evaluate_many", "evaluate_each", "bind"]
 
 Policy = Callable[[Simulator], np.ndarray]
 
@@ -269,8 +271,15 @@ def valid_bound_curves(scenario: Scenario, ro: Rollout,
     return np.asarray(paper), np.asarray(valid)
 
 
-def summarize(scenario: Scenario, ro: Rollout) -> dict[str, Any]:
-    """The ``evaluate`` JSON for a rollout (the contract keys, plus extras).
+@dataclass(frozen=True)
+class EvalResult(Mapping[str, Any]):
+    """The figures of one policy's evaluation: what ``python -m etc_envs evaluate`` reports.
+
+    Built by one function, :meth:`from_rollout`; :meth:`to_json` is the ``evaluate --json``
+    object (its keys are a public contract, pinned by a test). It is also a read-only
+    mapping of those keys (``result["comm_error"]``, ``dict(result)``), so code written
+    against the JSON reads it unchanged; attribute access is typed (``result.comm_error``;
+    ``return`` is :attr:`return_`).
 
     ``mean_disagreement`` is the time average of ``‖δ(t)‖_F`` averaged over episodes;
     ``events_per_agent_per_s`` counts all broadcasts, leader included, over ``(n+1)·T`` per
@@ -286,43 +295,138 @@ def summarize(scenario: Scenario, ro: Rollout) -> dict[str, Any]:
     them); the bound assumes ideal links, so it is not a theorem with loss or delay (``loss``,
     ``delay``).
 
-    With the ideal-communication twin (``evaluate`` always runs it): ``comm_error`` is the
-    time average of ``‖X(t) − X_ideal(t)‖_F`` (0 for ``always`` on ideal links; the metric
-    the benchmark compares triggers on), ``ideal_disagreement`` the twin's mean ``‖δ‖`` and
-    ``excess_disagreement`` the paired difference ``mean_disagreement −
-    ideal_disagreement``, each averaged over episodes. ``diverged_episodes`` counts episodes
-    the core flagged (non-finite or ``‖δ‖ > DIVERGENCE_LIMIT``·ℓ). ``ci95`` holds 95 %
-    bootstrap intervals over episodes of ``mean_disagreement``, ``comm_error`` and
-    ``events_per_agent_per_s`` (``None`` for one episode; every entry is ``None`` when an
-    episode diverged), and ``per_episode`` the per-episode values they come from. A figure
-    that is not a finite number is ``None`` and named in ``non_finite``
-    (:func:`mark_non_finite`).
+    With the ideal-communication twin (``evaluate`` always runs it): ``comm_error`` is the time
+    average of ``‖X(t) − X_ideal(t)‖_F`` (0 for ``always`` on ideal links; the metric the
+    benchmark compares triggers on), ``ideal_disagreement`` the twin's mean ``‖δ‖`` and
+    ``excess_disagreement`` the paired difference ``mean_disagreement − ideal_disagreement``,
+    each averaged over episodes (``None``, and left out of the JSON, without the twin:
+    :attr:`twin` says whether it ran). ``diverged_episodes`` counts episodes the core flagged
+    (non-finite or ``‖δ‖ > DIVERGENCE_LIMIT``·ℓ). ``ci95`` holds 95 % bootstrap intervals over
+    episodes of ``mean_disagreement``, ``comm_error`` and ``events_per_agent_per_s`` (``None``
+    for one episode; every entry is ``None`` when an episode diverged), and ``per_episode`` the
+    per-episode values they come from (:func:`per_episode`, the one integrator). A top-level
+    figure that is not a finite number is ``None`` and named in ``non_finite``; ``per_episode``
+    keeps the raw values (NaN or ±inf where an episode diverged), which strict JSON writers turn
+    into ``null``. ``safety_bound_violations`` and ``safety_threshold`` exist only for a run
+    under a safety cap, ``seed`` and ``policy`` only where the caller gave them.
     """
-    b, steps, n1 = ro.sent.shape
+
+    scenario: str
+    episodes: int
+    horizon: float
+    dt: float
+    units: str
+    n_followers: int
+    mean_disagreement: float | None
+    final_disagreement: float | None
+    events_total: int
+    events_per_agent_per_s: float | None
+    payload_per_agent_per_s: float | None
+    floats_per_broadcast: int
+    events_per_agent: list[int]
+    forced_events: int
+    min_inter_event_time: float | None
+    bound_violations: int
+    return_: float | None
+    price: float | None
+    threshold_respected: bool
+    finite: bool
+    messages_sent: int | None
+    messages_dropped: int | None
+    messages_delivered: int | None
+    loss: float | None
+    delay: int
+    delay_mode: str
+    hold: str
+    comm_error: float | None
+    excess_disagreement: float | None
+    ideal_disagreement: float | None
+    diverged_episodes: int | None
+    ci95: dict[str, Any] | None
+    per_episode: dict[str, list[float]]
+    non_finite: list[str]
+    #: whether the ideal-communication twin ran (else its three figures are not in the JSON)
+    twin: bool = True
+    safety_bound_violations: int | None = None
+    safety_threshold: float | None = None
+    seed: int | None = None
+    policy: str | None = None
+
+    @classmethod
+    def from_rollout(cls, scenario: Scenario, ro: Rollout, *, policy: str | None = None,
+                     seed: int | None = None, safety_threshold: float | None = None
+                     ) -> EvalResult:
+        """The one builder: a rollout's figures (with the twin's, where it ran).
+
+        Args:
+            scenario: the scenario the rollout ran (its links, units and bounds).
+            ro: the rollout.
+            policy: the policy's spec, reported as ``policy``.
+            seed: the episodes' seed, reported as ``seed``.
+            safety_threshold: the broadcast cap the rollout ran under: the result then also
+                has ``safety_bound_violations``, the samples where ``‖δ‖`` exceeds the valid
+                bound of the paper's theorem with ``g ≡ safety_threshold`` (a theorem for
+                every policy under the cap, on ideal links), and ``safety_threshold``.
+        """
+        with np.errstate(all="ignore"):   # diverged episodes: inf and NaN are expected here
+            values = _figures(scenario, ro)
+            if safety_threshold is not None:
+                # the cap makes the theorem's hypothesis hold with g ≡ X for ANY policy: at
+                # every check an agent with ‖e_i‖ ≥ X broadcasts; the valid bound's overshoot
+                # covers a step
+                cap = ExponentialThreshold(float(safety_threshold), 0.0, 0.0)
+                _, valid = valid_bound_curves(scenario, ro, threshold=cap)
+                values["safety_bound_violations"] = int(
+                    (ro.disagreement > valid * (1 + 1e-9)).sum())
+                values["safety_threshold"] = float(safety_threshold)
+        # the one rule for figures that are not numbers: None, named in non_finite
+        bad = sorted(k for k, v in values.items() if isinstance(v, float) and not math.isfinite(v))
+        values.update(dict.fromkeys(bad, None), non_finite=bad,
+                      seed=None if seed is None else int(seed), policy=policy)
+        return cls(**values)
+
+    def to_json(self) -> dict[str, Any]:
+        """The ``evaluate --json`` object: every contract key, in the order it is written."""
+        return dict(self._json)
+
+    @functools.cached_property
+    def _json(self) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if f.name == "twin" or (f.name in _TWIN and not self.twin) or (
+                    value is None and f.name in _ONLY_WHEN_SET):
+                continue
+            out[_JSON_NAMES.get(f.name, f.name)] = value
+        return out
+
+    def __getitem__(self, key: str) -> Any:  # noqa: ANN401 (the JSON value of that key)
+        return self._json[key]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._json)
+
+    def __len__(self) -> int:
+        return len(self._json)
+
+
+#: Field names that are not their JSON key (``return`` is a Python keyword).
+_JSON_NAMES = {"return_": "return"}
+#: The twin's figures: in the JSON where the twin ran (``None`` there if not finite).
+_TWIN = ("comm_error", "excess_disagreement", "ideal_disagreement")
+#: Keys the JSON has only where they were computed or given (the cap's, the caller's).
+_ONLY_WHEN_SET = frozenset({"safety_bound_violations", "safety_threshold", "seed", "policy"})
+
+
+def summarize(scenario: Scenario, ro: Rollout) -> EvalResult:
+    """The figures of a rollout, as :meth:`EvalResult.from_rollout` builds them."""
+    return EvalResult.from_rollout(scenario, ro)
+
+
+def _figures(scenario: Scenario, ro: Rollout) -> dict[str, Any]:
+    """The rollout's figures, by :class:`EvalResult` field (before the non-finite rule)."""
+    b, _, n1 = ro.sent.shape
     horizon = ro.horizon
-    with np.errstate(all="ignore"):   # diverged episodes: inf and NaN are expected here
-        return mark_non_finite(_summarize(scenario, ro, b, n1, horizon))
-
-
-def mark_non_finite(result: dict[str, Any]) -> dict[str, Any]:
-    """The one rule for figures that are not numbers: ``None``, named in ``non_finite``.
-
-    Every top-level float of ``result`` that is NaN or infinite (a diverged episode's
-    ``comm_error``, say) becomes ``None`` and its key is listed, sorted, in
-    ``result["non_finite"]`` (``[]`` when every figure is finite); ``per_episode`` keeps the
-    raw values (NaN or ±inf where an episode diverged: they are arrays for the statistics),
-    and strict JSON writers turn those into ``null`` too.
-    """
-    bad = sorted(k for k, v in result.items()
-                 if isinstance(v, float) and not math.isfinite(v))
-    for key in bad:
-        result[key] = None
-    result["non_finite"] = bad
-    return result
-
-
-def _summarize(scenario: Scenario, ro: Rollout, b: int, n1: int, horizon: float
-               ) -> dict[str, Any]:
     per = per_episode(ro)
     mean_dis = per["mean_disagreement"]
     events = ro.sent.sum(axis=(0, 1))
@@ -330,10 +434,9 @@ def _summarize(scenario: Scenario, ro: Rollout, b: int, n1: int, horizon: float
     _, valid = valid_bound_curves(scenario, ro)
     violations = int((ro.disagreement > valid * (1 + 1e-9)).sum())
     finite = np.isfinite(ro.disagreement).all()
-    twin = {}
-    if "comm_error" in per:
-        twin = {key: float(per[key].mean()) for key in
-                ("comm_error", "excess_disagreement", "ideal_disagreement")}
+    twin: dict[str, Any] = {**dict.fromkeys(_TWIN), "twin": "comm_error" in per}
+    if twin["twin"]:
+        twin.update({key: float(per[key].mean()) for key in _TWIN})
     diverged = ro.diverged is not None and bool(ro.diverged.any())
     ci95 = None if b < 2 else {key: None if diverged else bootstrap_ci(per[key])
                                for key in CI_KEYS if key in per}
@@ -355,7 +458,7 @@ def _summarize(scenario: Scenario, ro: Rollout, b: int, n1: int, horizon: float
         "forced_events": int(ro.forced.sum()),
         "min_inter_event_time": min_iet if np.isfinite(min_iet) else None,
         "bound_violations": violations,
-        "return": float(ro.returns.mean()),
+        "return_": float(ro.returns.mean()),
         "price": ro.price,
         "threshold_respected": bool((ro.max_hold_ratio < 1.0).all()),
         "finite": bool(finite),
@@ -364,10 +467,11 @@ def _summarize(scenario: Scenario, ro: Rollout, b: int, n1: int, horizon: float
         "delay": scenario.delay,
         "delay_mode": scenario.delay_mode,
         "hold": scenario.hold,
-        **twin,
+        **{key: twin[key] for key in _TWIN},
         "diverged_episodes": None if ro.diverged is None else int(ro.diverged.sum()),
         "ci95": ci95,
         "per_episode": per_json,
+        "twin": twin["twin"],
     }
 
 
@@ -424,7 +528,7 @@ def per_episode(ro: Rollout) -> dict[str, np.ndarray]:
 
 def evaluate(scenario: Scenario, policy: Policy, *, episodes: int = 10, seed: int = 0,
              price: float = 0.01, safety_threshold: float | None = None,
-             progress: bool = False) -> dict[str, Any]:
+             progress: bool = False) -> EvalResult:
     """Evaluate a trigger policy on ``episodes`` seeded episodes, all run as one batch.
 
     Args:
@@ -450,7 +554,7 @@ def evaluate(scenario: Scenario, policy: Policy, *, episodes: int = 10, seed: in
 def evaluate_each(scenario: Scenario, policies: Sequence[Policy], *, episodes: int = 10,
                   seed: int = 0, prices: Sequence[float] | None = None,
                   safety_threshold: float | None = None, max_batch: int = 2048,
-                  progress: bool = False) -> list[dict[str, Any]]:
+                  progress: bool = False) -> list[EvalResult]:
     """:func:`evaluate` of each policy on the same episodes, the stackable ones as one batch.
 
     Policies that stack (every analytic family, learned policies of one hold, lookaheads of
@@ -476,7 +580,7 @@ def evaluate_each(scenario: Scenario, policies: Sequence[Policy], *, episodes: i
         raise UsageError(f"{len(policies)} policies but {len(prices)} prices")
     pairs = [bind(pol, scenario) for pol in policies]
     bound = [pol for pol, _ in pairs]
-    out: list[dict[str, Any] | None] = [None] * len(bound)
+    out: list[EvalResult | None] = [None] * len(bound)
     seeds: list[np.random.SeedSequence] | None = None   # drawn once a memory check passed
     for key, chunk in _stacked_jobs(bound, episodes, max_batch):
         pols = [bound[k] for k in chunk]
@@ -496,26 +600,10 @@ def evaluate_each(scenario: Scenario, policies: Sequence[Policy], *, episodes: i
                      block_prices=[prices[k] for k in chunk] if repeats > 1 else None)
         for j, k in enumerate(chunk):
             block = ro if repeats == 1 else ro.block(j, episodes, prices[k])
-            out[k] = _result(sc, block, bound[k], seed, safety_threshold)
+            out[k] = EvalResult.from_rollout(
+                sc, block, policy=getattr(bound[k], "spec", repr(bound[k])), seed=seed,
+                safety_threshold=safety_threshold)
     return out  # type: ignore[return-value]
-
-
-def _result(scenario: Scenario, ro: Rollout, policy: Policy, seed: int,
-            safety_threshold: float | None) -> dict[str, Any]:
-    """The :func:`evaluate` JSON of one policy's rollout."""
-    result = summarize(scenario, ro)
-    if safety_threshold is not None:
-        # the cap makes the theorem's hypothesis hold with g ≡ X for ANY policy: at every check
-        # an agent with ‖e_i‖ ≥ X broadcasts; the valid bound's overshoot covers a step
-        cap = ExponentialThreshold(float(safety_threshold), 0.0, 0.0)
-        with np.errstate(all="ignore"):
-            _, valid = valid_bound_curves(scenario, ro, threshold=cap)
-            result["safety_bound_violations"] = int(
-                (ro.disagreement > valid * (1 + 1e-9)).sum())
-        result["safety_threshold"] = float(safety_threshold)
-    result["seed"] = int(seed)
-    result["policy"] = getattr(policy, "spec", repr(policy))
-    return result
 
 
 def _stacked_jobs(policies: Sequence[Policy], episodes: int, max_batch: int
