@@ -244,7 +244,7 @@ def observe_bases(sim: Simulator, bases: Sequence[ThresholdRule | None],
 def _features(sim: Simulator) -> tuple[np.ndarray, np.ndarray]:
     """The float64 features of :func:`observe` but feature 12 (unclipped), and ``g[:, None]``."""
     # Each feature is computed with the same floating-point operations as the plain
-    # per-column formulas (tests/test_lean_step.py keeps them as the reference), written
+    # per-column formulas (tests/envs/test_lean_step.py keeps them as the reference), written
     # into one buffer with ``out=`` and with the graph's constant features from a template:
     # a small batch's cost is the number of numpy calls.
     b, n1 = sim.num_envs, sim.n + 1

@@ -1,7 +1,7 @@
 """Time the stability analysis on large graphs (a script that prints figures, not a test).
 
-The tests check that the sparse analysis of large chains is right (``tests/test_cli.py::
-test_info_on_the_largest_chain``, ``tests/test_analysis.py::
+The tests check that the sparse analysis of large chains is right (``tests/cli/test_cli.py::
+test_info_on_the_largest_chain``, ``tests/analysis/test_analysis.py::
 test_large_chain_analysis_matches_dense``); how long it takes depends on the machine's load,
 so it is measured here:
 

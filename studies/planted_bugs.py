@@ -5,9 +5,9 @@ tracked files); the copy's tests then run against the copy's code (``tests/conft
 puts the copy first on ``sys.path``). A bug is *caught* when the tests fail. Prints one line
 per bug and a summary; exits 1 if any bug survives.
 
-    python studies/planted_bugs.py            # every bug, tests/test_oracles.py
+    python studies/planted_bugs.py            # every bug, tests/experiments/test_oracles.py
     python studies/planted_bugs.py --list
-    python studies/planted_bugs.py --only comm-x2 --tests tests/test_twin.py
+    python studies/planted_bugs.py --only comm-x2 --tests tests/sim/test_twin.py
 """
 
 from __future__ import annotations
@@ -76,73 +76,73 @@ TARGETED: dict[str, tuple[str, str, str, list[str]]] = {
         "            self.broadcasts.carry_velocity(send, self.u, self._leader_velocity_now(),\n"
         "                                           self.steps)",
         "            pass",
-        ["tests/test_links.py"]),
+        ["tests/sim/test_links.py"]),
     "foh-queued-velocity": (
         "etc_envs/sim/links.py",
         "np.copyto(self._velocity, velocities[:, None, None], where=queued[..., None])",
         "pass",
-        ["tests/test_links.py"]),
+        ["tests/sim/test_links.py"]),
     "episodes-not-nested": (
         "etc_envs/experiments/metrics.py",
         "if seeds is None:\n            seeds = episode_seeds(seed, episodes)",
         "if seeds is None:\n            seeds = seed",
-        ["tests/test_reliability.py"]),
+        ["tests/sim/test_reliability.py"]),
     "seed-sequence-shared": (
         "etc_envs/sim/rng.py",
         "np.random.default_rng(_fresh(s))",
         "np.random.default_rng(s)",
-        ["tests/test_reliability.py"]),
+        ["tests/sim/test_reliability.py"]),
     "front-shift-error-only": (
         "etc_envs/experiments/tuning.py",
         "return float(np.max(np.minimum(by_error, by_rate)))",
         "return float(np.max(by_error))",
-        ["tests/test_pareto.py"]),
+        ["tests/experiments/test_pareto.py"]),
     "limit-not-restored": (
         "etc_envs/baselines/lookahead.py",
         "        finally:\n            sim.restore(snap)",
         "        finally:\n            pass",
-        ["tests/test_baselines.py"]),
+        ["tests/baselines/test_triggers.py"]),
     "threshold-range-ignored": (
         "etc_envs/actions.py",
         "return np.exp(np.clip(a, -1.0, 1.0) * math.log(self.range))",
         "return np.exp(np.clip(a, -1.0, 1.0))",
-        ["tests/test_actions.py"]),
+        ["tests/task/test_actions.py"]),
     "threshold-leader-level": (
         "etc_envs/actions.py",
         "        out[:, 0] = self.leader\n",
         "        out[:, 0] = self.level\n",
-        ["tests/test_actions.py"]),
+        ["tests/task/test_actions.py"]),
     "base-ratio-on-g": (
         "etc_envs/observation.py",
         "np.divide(np.multiply(obs[..., 0], gc), base.thresholds(sim), out=obs[..., 12])",
         "np.copyto(obs[..., 12], obs[..., 0])",
-        ["tests/test_actions.py"]),
+        ["tests/task/test_actions.py"]),
     "failed-ignores-drift": (
         "etc_envs/experiments/pareto.py",
         "    if not row[\"comm_error\"] <= ell:   # NaN fails too",
         "    if False:",
-        ["tests/test_pareto.py"]),
+        ["tests/experiments/test_pareto.py"]),
     # the statistics layer: every reported interval goes through it
     "interval-at-90": (
         "etc_envs/experiments/stats.py",
         "    alpha = (1 - CONFIDENCE) / 2",
         "    alpha = (1 - 0.90) / 2",
-        ["tests/test_stats.py"]),
+        ["tests/experiments/test_stats.py"]),
     "iqm-cuts-a-fifth": (
         "etc_envs/experiments/stats.py",
         "    low = int(0.25 * x.size)",
         "    low = int(0.2 * x.size)",
-        ["tests/test_stats.py"]),
+        ["tests/experiments/test_stats.py"]),
     "stratified-seeds-only": (
         "etc_envs/experiments/stats.py",
         "drawn = [arrays[k][rng.integers(0, arrays[k].size, size=arrays[k].size)]",
         "drawn = [arrays[k][np.arange(arrays[k].size)]",
-        ["tests/test_stats.py"]),
+        ["tests/experiments/test_stats.py"]),
     "bootstrap-ci-level": (
         "etc_envs/experiments/stats.py",
         "confidence_level=CONFIDENCE,",
         "confidence_level=0.9,",
-        ["tests/test_stats.py"]),
+        ["tests/experiments/test_stats.py"]),
 }
 BUGS.update({name: bug[:3] for name, bug in TARGETED.items()})
 
@@ -181,8 +181,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--only", nargs="*", choices=sorted(BUGS), help="bugs to plant")
     parser.add_argument("--tests", nargs="*", default=None,
-                        help="test files or node ids to run (default: tests/test_oracles.py, "
-                             "or the bug's own tests for the targeted ones)")
+                        help="test files or node ids to run (default: "
+                             "tests/experiments/test_oracles.py, or the bug's own tests for the "
+                             "targeted ones)")
     parser.add_argument("--timeout", type=float, default=1800.0, help="per bug (s)")
     parser.add_argument("--list", action="store_true", help="list the bugs and exit")
     args = parser.parse_args(argv)
@@ -193,7 +194,7 @@ def main(argv: list[str] | None = None) -> int:
     survived = []
     for name in args.only or list(BUGS):
         tests = args.tests if args.tests is not None else (
-            TARGETED[name][3] if name in TARGETED else ["tests/test_oracles.py"])
+            TARGETED[name][3] if name in TARGETED else ["tests/experiments/test_oracles.py"])
         caught, seconds, last = plant(name, tests, args.timeout)
         print(f"{name:24s} {'caught' if caught else 'SURVIVED':9s} {seconds:6.1f} s  {last}",
               flush=True)

@@ -452,7 +452,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--budget", type=float, default=None, metavar="S",
                         help="seconds per measurement instead (a smoke run of the script: "
-                             "tests/test_benchmarks.py takes 0.05; its figures are then noise)")
+                             "tests/contracts/test_throughput_script.py takes 0.05; its "
+                             "figures are then noise)")
     parser.add_argument("--scaling", metavar="PNG", type=Path,
                         help="only the scaling measurement (n = 10 ... 10,000, dense and "
                              "sparse): write its figure to PNG and print its JSON")

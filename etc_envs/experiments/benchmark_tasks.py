@@ -24,7 +24,8 @@ family, ``eval_seed`` for the limit and the policies): no seed depends on a task
 on which worker runs it. :func:`tuned_rows` puts a scenario's family rows back in the order
 ``tune_families(scenario, families)`` returns them, and the results are gathered in the
 serial order (scenarios as given; per scenario the tuned rows, the policies, the extra
-points), so ``pareto.csv`` is byte for byte the serial run's (``tests/test_benchmark_ray.py``).
+points), so ``pareto.csv`` is byte for byte the serial run's
+(``tests/experiments/test_benchmark_ray.py``).
 Only times differ: in ``report.md`` a scenario's times are the sums of its tasks' times.
 
 Ray is imported inside :func:`run_on_ray` only (the optional ``ray`` extra). It uses the Ray

@@ -14,7 +14,7 @@ noise and losses: room no causal trigger can reach), the *causal* one on ``futur
 sampled futures (``lookahead:H,price=λ,futures=K:BASE``). Where the scenario draws nothing
 after its reset (:attr:`~etc_envs.sim.params.SimParams.random_after_reset` is False) the
 sampled futures are the episode's own and the two decide alike
-(``tests/test_baselines.py::test_causal_limit_is_the_clairvoyant_one_without_randomness``),
+(``tests/baselines/test_triggers.py::test_causal_limit_is_the_clairvoyant_one_without_randomness``),
 so the causal rows are the clairvoyant ones, marked ``same_as_clairvoyant``, not a second run. The
 results are references, never competitors: the report draws them as "limit (clairvoyant)"
 and "limit (causal)" and never counts either as ``best``.

@@ -110,7 +110,7 @@ class SimParams:
         episode runs (a per-episode ``randomize`` range of loss or noise too); the initial
         state, the reference and randomized weights are drawn at the reset. Without such
         draws an episode's future is a function of its state (a random trigger aside), so a
-        causal rollout's sampled futures are its own: ``tests/test_baselines.py`` checks
+        causal rollout's sampled futures are its own: ``tests/baselines/test_triggers.py`` checks
         that the two limits then decide alike, and that such a simulator never draws.
         """
         rnd = dict(self.randomize or {})

@@ -13,7 +13,7 @@ quantities live on the team's *listening edges* (``E = nnz(W) + #leader links``)
 
 :class:`~etc_envs.sim.core.Simulator` picks this path from the graph's density
 (``SimParams.matrix = "auto"``, :func:`use_sparse`) or as forced (``"sparse"`` / ``"dense"``).
-Both paths give the same trajectories to rounding (``tests/test_sparse.py`` checks 1e-12) on
+Both paths give the same trajectories to rounding (``tests/sim/test_sparse.py`` checks 1e-12) on
 every setting that draws no random numbers per edge. Two settings do: randomized weights and
 packet loss (and random delays) draw one number per *edge* here and one per *matrix entry*
 (``(n, n)`` or ``(n, n+1)``) on the dense path, so with those on the two paths see different

@@ -5,10 +5,10 @@ from __future__ import annotations
 import dataclasses
 import importlib.util
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
+from paths import ROOT
 
 from etc_envs.baselines.spec import parse_policy
 from etc_envs.baselines.triggers import FilteredPredictive, Predictive, stack_policies
@@ -255,7 +255,7 @@ def test_family_is_opt_in_and_has_a_search_space():
 
 
 def _causal_room():
-    path = Path(__file__).resolve().parents[1] / "studies" / "causal_room.py"
+    path = ROOT / "studies" / "causal_room.py"
     spec = importlib.util.spec_from_file_location("causal_room_under_test", path)
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module
@@ -270,4 +270,4 @@ def test_causal_room_families_option():
     with pytest.raises(ValueError, match="unknown family"):
         room.parse_families("tuned,nope")
     # the best front counts the opt-in families a run tuned without any patching
-    # (tuning.BEST_FAMILIES; tests/test_pareto.py)
+    # (tuning.BEST_FAMILIES; tests/experiments/test_pareto.py)

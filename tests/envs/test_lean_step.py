@@ -260,7 +260,7 @@ def reference_disagreement(sim, pos):
 @pytest.mark.parametrize("safety", [None, 0.012])
 def test_one_team_core_matches_the_plain_formulas(safety):
     """At B = 1 the core's shortcuts (no transposition, no divmod) change no bit."""
-    from test_speed_equivalence import PlainCore
+    from tests.sim.test_speed_equivalence import PlainCore
 
     sc = make_scenario("random-dag", n=10, topology_seed=0)
     sim = sc.make_simulator(num_envs=1, seed=3, safety_threshold=safety, twin=True)

@@ -11,11 +11,10 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
+from paths import ROOT as REPO
 
-REPO = Path(__file__).resolve().parents[1]
 HEAVY = ("gymnasium", "torch", "etc_envs.sim.core", "etc_envs.scenarios", "pettingzoo",
          "matplotlib")
 

@@ -19,6 +19,7 @@ import warnings
 from pathlib import Path
 
 import pytest
+from paths import ROOT
 from processes import signalled
 from zips import rewrite_zip
 
@@ -26,8 +27,6 @@ import sweep
 import train
 from etc_envs import main_job, runs, training
 from etc_envs import sweep as sweep_mod
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 # ------------------------------------------------------------------ helpers

@@ -7,6 +7,7 @@ import pickle
 
 import numpy as np
 import pytest
+from paths import ROOT
 
 from etc_envs.analysis import ExponentialThreshold
 from etc_envs.baselines import PaperETC, Predictive
@@ -360,9 +361,8 @@ def never(sim: Simulator) -> np.ndarray:
 def test_causal_room_takes_the_channel_options():
     import importlib.util
     import sys
-    from pathlib import Path
 
-    path = Path(__file__).resolve().parents[1] / "studies" / "causal_room.py"
+    path = ROOT / "studies" / "causal_room.py"
     spec = importlib.util.spec_from_file_location("causal_room_channel_test", path)
     room = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = room

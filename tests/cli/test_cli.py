@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from paths import ROOT
 
 from etc_envs.cli import main
 from etc_envs.scenarios import SCENARIO_NAMES
@@ -20,7 +21,6 @@ INFO_KEYS = {"n_followers", "alpha", "mu", "norm_A", "K", "c_r", "epsilon", "tau
 EVAL_KEYS = {"mean_disagreement", "final_disagreement", "events_total",
              "events_per_agent_per_s", "min_inter_event_time", "bound_violations", "return"}
 PAPER_MU = {"paper-sim-all": -1.0245, "paper-sim-partial": -0.1092, "paper-experiment": -0.7723}
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def run_json(capsys: pytest.CaptureFixture[str], *argv: str) -> dict:
@@ -258,13 +258,16 @@ BAD_ARGS = {
     "plot-episode-out-format": ["plot", "episode", "--scenario", "paper-experiment",
                                 "--horizon", "0.1", "--out", "/tmp/x.txt"],
     # repeated --param, huge inputs echoed, a negligible alpha
-    "param-twice": ["info", "--scenario", "random-dag", "--scenario-arg", "n=3", "--scenario-arg", "n=4"],
+    "param-twice": ["info", "--scenario", "random-dag", "--scenario-arg", "n=3",
+                    "--scenario-arg", "n=4"],
     "param-twice-alpha": ["evaluate", "--scenario", "random-dag", "--scenario-arg", "alpha=1",
                           "--scenario-arg", "alpha=2", "--horizon", "0.1"],
     "huge-scenario-name": ["info", "--scenario", "x" * 5_000_000],
     "huge-policy-spec": [*EVAL, "--policy", "periodic:" + "1" * 5_000_000],
-    "huge-param-key": ["info", "--scenario", "random-dag", "--scenario-arg", "y" * 5_000_000 + "=1"],
-    "huge-param-value": ["info", "--scenario", "random-dag", "--scenario-arg", "n=" + "z" * 5_000_000],
+    "huge-param-key": ["info", "--scenario", "random-dag",
+                       "--scenario-arg", "y" * 5_000_000 + "=1"],
+    "huge-param-value": ["info", "--scenario", "random-dag",
+                         "--scenario-arg", "n=" + "z" * 5_000_000],
     "huge-horizon-text": ["info", "--scenario", "paper-sim-all", "--horizon", "9" * 5_000_000],
     "huge-topology-path": ["info", "--scenario", "paper-sim-all", "--topology",
                            "/nonexistent/" + "p" * 5_000_000],
@@ -499,7 +502,7 @@ def test_the_package_raises_usage_errors_not_bare_value_errors() -> None:
     builds (``raise ValueError``, ``ValueError(...)`` returned for a later raise) is one."""
     import ast
 
-    root = Path(__file__).resolve().parents[1]
+    root = ROOT
     bare = []
     for path in (root / "etc_envs").rglob("*.py"):
         for node in ast.walk(ast.parse(path.read_text())):
@@ -630,7 +633,7 @@ HOSTILE_NAME = "[/] \x1b]0;retitled\x07 [bold]x\u202e"
 
 def test_info_prints_a_topology_name_with_markup_and_escapes_as_text(tmp_path, capsys):
     """Rich markup in a name is text, and ESC/OSC/bidi characters come out as escapes."""
-    topo = json.loads((Path(__file__).parents[1] / "etc_envs" / "data"
+    topo = json.loads((ROOT / "etc_envs" / "data"
                        / "example_topology.json").read_text())
     topo["name"] = HOSTILE_NAME
     path = tmp_path / "t.json"
@@ -644,7 +647,7 @@ def test_info_prints_a_topology_name_with_markup_and_escapes_as_text(tmp_path, c
 def test_evaluate_table_title_with_a_markup_path(tmp_path, capsys, monkeypatch):
     folder = tmp_path / "a["
     folder.mkdir()
-    shipped = Path(__file__).parents[1] / "etc_envs" / "baselines" / "pretrained"
+    shipped = ROOT / "etc_envs" / "baselines" / "pretrained"
     (folder / "]b.zip").write_bytes((shipped / "ppo_trigger.zip").read_bytes())
     monkeypatch.chdir(tmp_path)    # a short relative path: the table does not wrap it
     assert main(["evaluate", "--scenario", "paper-sim-all", "--policy", "a[/]b.zip",

@@ -17,6 +17,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
+from paths import ROOT
 from zips import rewrite_zip
 
 import etc_envs  # noqa: F401  (registers the ids)
@@ -28,7 +29,6 @@ from etc_envs.envs import leader_follower_v0
 from etc_envs.envs.sb3_vec_env import TriggerVecEnv, evaluate_teams
 from etc_envs.scenarios import make_scenario
 
-ROOT = Path(__file__).resolve().parents[1]
 ID = "etc_envs/LeaderFollower-v0"
 
 

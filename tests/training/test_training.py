@@ -5,10 +5,10 @@ from __future__ import annotations
 import csv
 import json
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
+from paths import ROOT
 
 import train
 from etc_envs import make_scenario
@@ -18,7 +18,6 @@ from etc_envs.envs.sb3_vec_env import TriggerVecEnv
 from etc_envs.experiments.metrics import evaluate
 from etc_envs.observation import OBS_DIM
 
-ROOT = Path(__file__).resolve().parents[1]
 PRETRAINED = ROOT / "etc_envs" / "baselines" / "pretrained" / "ppo_trigger.zip"
 
 

@@ -8,14 +8,13 @@ carries the velocity applied from the broadcast on. Every later change must leav
 unchanged (to 1e-9 relative: the same machine gives them bit for bit,
 another CPU may round the last bits differently). Regenerate them only for a change that is
 *meant* to change behaviour, and say so in the commit:
-``python -m tests.test_pinned --regenerate``.
+``python -m tests.contracts.test_pinned --regenerate``.
 """
 
 from __future__ import annotations
 
 import json
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -24,7 +23,11 @@ from etc_envs.baselines.spec import parse_policy
 from etc_envs.experiments.metrics import evaluate
 from etc_envs.scenarios import make_scenario
 
-DATA = Path(__file__).with_name("data") / "pinned_evaluate.json"
+# qualified, not `from paths import`: `python -m tests.contracts.test_pinned --regenerate` runs
+# this file without the conftest that puts tests/ on sys.path
+from tests.paths import DATA as DATA_DIR
+
+DATA = DATA_DIR / "pinned_evaluate.json"
 #: keys of the evaluate JSON compared (every one that existed at 227a3d2 and is numeric)
 KEYS = ("mean_disagreement", "final_disagreement", "events_total", "events_per_agent_per_s",
         "events_per_agent", "forced_events", "min_inter_event_time", "bound_violations",

@@ -7,12 +7,12 @@ import os
 import re
 import subprocess
 import sys
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env, data_equivalence
+from paths import ROOT as REPO
 from pettingzoo.test import api_test, parallel_api_test
 
 import etc_envs
@@ -29,7 +29,6 @@ from etc_envs.observation import OBS_DIM, OBSERVATION_FEATURES
 from etc_envs.scenarios import SCENARIO_NAMES, make_scenario
 from etc_envs.task import core_seed
 
-REPO = Path(__file__).resolve().parents[1]
 GYM_IDS = sorted(i for i in gym.registry if i.startswith("etc_envs/"))
 # 20 steps of the coarsest scenario dt (0.01 s), 40 of the paper simulation's (0.005 s)
 HORIZON = 0.2

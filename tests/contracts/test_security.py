@@ -26,7 +26,6 @@ from etc_envs.baselines.spec import parse_policy
 from etc_envs.observation import OBS_DIM
 
 OPT_IN = "--trust-policy-file"
-ROOT = Path(__file__).resolve().parents[1]
 
 
 

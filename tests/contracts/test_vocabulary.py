@@ -14,14 +14,13 @@ from enum import Enum
 from pathlib import Path
 
 import pytest
+from paths import ROOT
 
 from etc_envs.actions import ACTION_KINDS, Action, ActionKind
 from etc_envs.checks import UsageError
 from etc_envs.reward import OBJECTIVES, Objective, Reward, RewardMode, check_objective
 from etc_envs.sim.channel import Contention
 from etc_envs.sim.links import DelayMode, Hold, LinkConfig
-
-ROOT = Path(__file__).resolve().parents[1]
 
 #: Each enum, the ``what`` its parse names by default, and its own module (the only one
 #: that may spell out its values together).

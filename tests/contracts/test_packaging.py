@@ -19,8 +19,8 @@ import zipfile
 from pathlib import Path
 
 import pytest
+from paths import ROOT
 
-ROOT = Path(__file__).resolve().parents[1]
 _IGNORE = shutil.ignore_patterns(".git", "runs", "build", "dist", "*.egg-info", "__pycache__",
                                  ".pytest_cache", ".ruff_cache", ".hypothesis", "mutants",
                                  ".venv", "*.pyc")
@@ -106,6 +106,8 @@ def test_the_sdist_carries_the_scripts_and_what_its_tests_need(built):
         names = {name.split("/", 1)[1] for name in tar.getnames() if "/" in name}
     for name in ("train.py", "sweep.py", "LICENSE", "CITATION.cff", "CHANGELOG.md", "README.md",
                  "tests/conftest.py", "tests/oracles.py", "tests/data/pinned_evaluate.json",
+                 "tests/__init__.py", "tests/paths.py", "tests/sim/__init__.py",
+                 "tests/sim/test_core.py",
                  "etc_envs/baselines/pretrained/ppo_trigger.zip",
                  "etc_envs/baselines/pretrained/pareto.png",
                  "studies/planted_bugs.py", "studies/scaling.png"):
@@ -167,10 +169,15 @@ def test_the_unpacked_sdist_runs_its_tests(built, tmp_path):
     collected = _run([sys.executable, "-m", "pytest", "--collect-only", "-q", "-p",
                       "no:randomly", "-p", "no:cacheprovider"], src, env).stdout
     assert "error" not in collected.lower().split("\n")[-2], collected[-2000:]
-    assert "tests/test_training.py::" in collected and "tests/test_security.py::" in collected
+    assert "tests/training/test_training.py::" in collected
+    assert "tests/contracts/test_security.py::" in collected
+    # every layer's tests (the folders of tests/contracts/test_layout.py)
+    for folder in ("sim", "topology", "task", "envs", "baselines", "experiments", "training",
+                   "contracts", "cli", "analysis"):
+        assert f"tests/{folder}/test_" in collected, folder
     ran = _run([sys.executable, "-m", "pytest", "-q", "-p", "no:randomly", "-p",
-                "no:cacheprovider", "tests/test_topology.py", "tests/test_baselines.py"],
-               src, env).stdout
+                "no:cacheprovider", "tests/topology/test_topology.py",
+                "tests/baselines/test_triggers.py"], src, env).stdout
     assert re.search(r"^\d+ passed", ran.splitlines()[-1]), ran[-500:]   # rc 0: none failed
 
 

@@ -10,8 +10,6 @@ import pytest
 from etc_envs.analysis import ExponentialThreshold
 from etc_envs.baselines import Always, PaperETC, Periodic, RandomSkip
 from etc_envs.experiments import metrics
-from etc_envs.observation import OBS_CLIP, OBS_DIM, OBSERVATION_FEATURES, observe
-from etc_envs.reward import Reward
 from etc_envs.scenarios import make_scenario
 from etc_envs.sim.core import Simulator
 from etc_envs.sim.links import LinkConfig
@@ -52,34 +50,7 @@ def state(sim):
              "initial_disagreement", "max_follower_speed")}
 
 
-# --------------------------------------------------------------------------- observation
-
-
-def test_observe_shape_dtype_and_values():
-    sim = small_sim()
-    assert OBS_DIM == len(OBSERVATION_FEATURES) == 18
-    rng = np.random.default_rng(0)
-    for _ in range(5):
-        sim.step(rng.uniform(size=(3, 6)) < 0.3)
-    # big errors on some agents so that the clip is exercised
-    sim.x_hat[0, 2] += 5.0
-    obs = observe(sim)
-    assert obs.shape == (3, 6, OBS_DIM) and obs.dtype == np.float32
-    assert np.all(np.abs(obs) <= OBS_CLIP)
-    g = 0.02 + 0.05 * np.exp(-0.8 * sim.t)  # (B,)
-    e = np.concatenate([(sim.leader_hat - sim.leader_position())[:, None], sim.x_hat - sim.x],
-                       axis=1)
-    ratio = np.linalg.norm(e, axis=-1) / g[:, None]
-    assert ratio[0, 3] > OBS_CLIP and obs[0, 3, 0] == pytest.approx(OBS_CLIP)
-    np.testing.assert_allclose(obs[..., 0], np.minimum(ratio, OBS_CLIP), rtol=1e-5)
-    np.testing.assert_allclose(obs[..., 3], np.broadcast_to((g / 0.07)[:, None], (3, 6)),
-                               rtol=1e-6)
-    topo = sim.topology
-    np.testing.assert_array_equal(obs[0, :, 8], np.concatenate([[1.0], topo.leader_access]))
-    np.testing.assert_array_equal(obs[0, :, 9], [1, 0, 0, 0, 0, 0])
-    np.testing.assert_allclose(obs[:, :, 10], 0.05)
-    h = pinned_laplacian_from_edges(topo)
-    np.testing.assert_allclose(obs[1, 1:, 11], np.diag(h) / 10, rtol=1e-6)
+# --------------------------------------------------------------------------- the step
 
 
 def test_step_rejects_wrong_mask_shape():
@@ -340,80 +311,3 @@ def test_safety_threshold_does_not_double_count_policy_sends():
     metrics.rollout(sim, Always())
     assert sim.forced_events.sum() == 0
     np.testing.assert_array_equal(sim.events, sim.num_steps)
-
-
-# --------------------------------------------------------------------------- rewards
-
-
-@pytest.mark.parametrize("name", ["paper-sim-partial", "paper-experiment"])
-def test_team_return_identity(name):
-    price = 0.3
-    sc = make_scenario(name, horizon=1.0)
-    sim = sc.make_simulator(num_envs=2, seed=2)
-    ro = metrics.rollout(sim, PaperETC(), price=price)
-    n1 = sc.topology.n + 1
-    events = ro.sent.sum(axis=(1, 2))
-    integral = ro.disagreement[:, 1:].sum(axis=1) * sc.dt
-    expected = -integral / sc.length_scale - price * events / n1
-    np.testing.assert_allclose(ro.returns, expected, rtol=1e-12)
-    np.testing.assert_allclose(ro.returns,
-                               -sim.disagreement_integral / sc.length_scale
-                               - price * sim.events.sum(axis=1) / n1, rtol=1e-12)
-    assert events.min() > 0
-
-
-def test_team_reward_is_shared_and_local_reward_values():
-    sim = small_sim(length_scale=2.0)
-    rng = np.random.default_rng(3)
-    for _ in range(4):
-        sim.step(rng.uniform(size=(3, 6)) < 0.5)
-    mask = rng.uniform(size=(3, 6)) < 0.5
-    res = sim.step(mask)
-    team = Reward(0.2, mode="team").compute(sim, res)
-    assert team.shape == (3, 6)
-    expected_team = -(res.disagreement * sim.dt / 2.0 + 0.2 * mask.sum(axis=1) / 6)
-    np.testing.assert_allclose(team, np.repeat(expected_team[:, None], 6, axis=1), rtol=1e-12)
-    local = Reward(0.2, mode="local").compute(sim, res)
-    assert local.shape == (3, 6)
-    xl = sim.leader_position()
-    per = np.array([[np.hypot(*(sim.x[b, i] - xl[b])) for i in range(5)] for b in range(3)])
-    per *= sim.dt / 2.0
-    hears = np.array(sim.topology.leader_links) - 1
-    np.testing.assert_allclose(local[:, 1:], -(per + 0.2 * mask[:, 1:]), rtol=1e-12)
-    np.testing.assert_allclose(local[:, 0], -(per[:, hears].mean(axis=1) + 0.2 * mask[:, 0]),
-                               rtol=1e-12)
-    with pytest.raises(ValueError, match="team"):
-        Reward(0.2, mode="global").compute(sim, res)
-
-
-@pytest.mark.parametrize("name", ["metrics", "pareto", "robustness", "figures", "tuning",
-                                  "benchmark", "stats", "plots"])
-def test_the_old_experiment_module_paths_are_gone(name):
-    # deprecated (a DeprecationWarning) for one release, then removed (CHANGELOG.md); the
-    # modules are etc_envs.experiments.*
-    import importlib
-    import sys
-
-    sys.modules.pop(f"etc_envs.{name}", None)
-    with pytest.raises(ModuleNotFoundError):
-        importlib.import_module(f"etc_envs.{name}")
-    assert importlib.import_module(f"etc_envs.experiments.{name}").__name__ == \
-        f"etc_envs.experiments.{name}"
-
-
-def test_every_module_is_in_an_import_linter_layer():
-    """A module outside the layers contract is checked by nothing (main_job was)."""
-    from pathlib import Path
-
-    tomllib = pytest.importorskip("tomllib")   # Python 3.11+
-    root = Path(__file__).resolve().parents[1]
-    config = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["importlinter"]
-    layered = {name.strip() for contract in config["contracts"]
-               if contract["type"] == "layers" and "containers" not in contract
-               for layer in contract["layers"] for name in layer.split("|")}
-    package = root / "etc_envs"
-    modules = {f"etc_envs.{p.stem}" for p in package.glob("*.py")
-               if p.stem not in ("__init__", "__main__")}
-    modules |= {f"etc_envs.{p.parent.name}" for p in package.glob("*/__init__.py")}
-    modules.add("etc_envs.baselines")
-    assert sorted(modules - layered) == []

@@ -1,0 +1,1 @@
+"""The test suite: one folder per layer of the package (ARCHITECTURE.md, "Tests")."""

@@ -1,0 +1,1 @@
+"""Tests of etc_envs/analysis.py (log norms, certificates, bounds)."""

@@ -1,0 +1,1 @@
+"""Tests of the command line (etc_envs/cli.py): commands, exit statuses, staging folders."""

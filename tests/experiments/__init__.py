@@ -1,0 +1,1 @@
+"""Tests of etc_envs/experiments/: evaluation, stats, fronts, tuning, report, benchmark, plots."""

@@ -1,0 +1,1 @@
+"""Tests of the task: actions.py, observation.py, reward.py, task.py, scenarios.py."""

@@ -1,0 +1,1 @@
+"""Tests of etc_envs/topology/ (graphs, io, presets, sparse-built topologies)."""

@@ -1,0 +1,1 @@
+"""Tests of training: etc_envs/training.py, sweep.py, runs.py."""
