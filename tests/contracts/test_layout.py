@@ -23,8 +23,7 @@ FOLDERS = ("sim", "topology", "task", "envs", "baselines", "experiments", "train
 HELPERS = {"__init__.py", "conftest.py", "paths.py", "oracles.py", "processes.py", "zips.py"}
 #: test files other work added at the top while the suite moved (issue 28, item 7), as fnmatch
 #: patterns: each is to move into its layer's folder, and its pattern then leaves this tuple
-NOT_YET_MOVED = ("test_feedback_obs.py", "test_eval_result.py", "test_typecheck.py",
-                 "test_recurrent*.py", "test_channel_obs*.py")
+NOT_YET_MOVED: tuple[str, ...] = ()
 
 
 def _not_yet_moved(name: str) -> bool:
@@ -83,7 +82,8 @@ def test_the_check_finds_a_test_file_left_at_the_top(tmp_path):
 
 #: the files that name test files or test ids (the README too, once its paths are the new
 #: ones); CHANGELOG.md keeps the old names as history
-NAMING = ("ARCHITECTURE.md", "MANIFEST.in", ".ci/run", ".ci/benchmarl", "studies/*.py",
+NAMING = ("README.md", "pyproject.toml", "ARCHITECTURE.md", "MANIFEST.in", ".ci/run",
+          ".ci/benchmarl", "studies/*.py",
           "studies/*.md", "etc_envs/**/*.py", "tests/**/*.py")
 _NAMED = re.compile(r"\btests/([\w/]+\.py)(?:::\s*(\w+))?")
 

@@ -451,3 +451,32 @@ def test_dagger_runs_with_the_causal_limit_as_teacher(tmp_path, monkeypatch):
     replay.reset()
     for send, obs in taken:
         np.testing.assert_array_equal(replay.step_masks(send)[0], obs)
+
+
+def test_no_limit_skips_the_limit_and_says_so(tmp_path):
+    from etc_envs.experiments.benchmark_tasks import limit_for
+    from etc_envs.training import Config, plan_lines
+
+    cfg = Config(scenarios=("noisy-sensing",), eval_scenarios=("noisy-sensing",),
+                 lambdas=(1e-4,), train_seeds=1, out=str(tmp_path))
+    assert any(" limit: " in line and "points" in line for line in plan_lines(cfg))
+    lines = plan_lines(Config(**{**vars(cfg), "limit": False}))
+    (limit,) = [line for line in lines if " limit: " in line]
+    assert limit.strip().startswith("-") and "not run (--no-limit)" in limit
+    # the report says why: not asked for, never "N agents" on a team the limit would run on
+    skipped = limit_for(make_scenario("noisy-sensing"), [], run=False, prices=(1e-4,),
+                        episodes=1, horizon=1.0, lookahead=0.1, futures=0, seed=0)
+    assert "not asked for" in skipped["skipped"] and "agents" not in skipped["skipped"]
+
+
+def test_a_config_saved_before_the_recurrent_feedback_and_limit_fields_resumes(tmp_path):
+    from etc_envs.training import Config, resume_config
+
+    run = tmp_path / "run"
+    run.mkdir()
+    saved = {k: v for k, v in vars(Config(out=str(tmp_path))).items()
+             if k not in ("algo", "lstm_hidden_size", "observation", "limit")}
+    (run / "config.json").write_text(json.dumps(saved))
+    cfg = resume_config(Config(resume=str(run)), {"resume"})
+    assert (cfg.algo, cfg.lstm_hidden_size, cfg.observation, cfg.limit) == (
+        "ppo", 64, "default", True)
