@@ -240,7 +240,7 @@ def _train_and_report(cfg: Config, runs: list[Config], run_dir: Path,
         tune_episodes=cfg.tune_episodes, eval_episodes=cfg.eval_episodes,
         quick=cfg.quick_eval, safety_threshold=cfg.safety_threshold,
         title=f"etc-envs training report: {run_dir.name}", notes=notes,
-        limit=False if cfg.smoke else None, progress=cfg.progress)
+        limit=False if cfg.smoke or not cfg.limit else None, progress=cfg.progress)
     wall = time.time() - t0
     write_json(run_dir / "metrics.json",
                {"points": points, "train_seconds": train_s, "wall_seconds": wall,

@@ -81,7 +81,11 @@ RESUME_OPTIONAL = frozenset({"trust_policy_file", "train_seeds", "warm_start_rou
 #: threshold action; runs saved before it trained binary policies on the zero-order hold).
 RESUME_LEGACY: dict[str, Any] = {"action": "binary", "hold": None, "base": "predictive",
                                  "action_range": 4.0, "action_std": 0.1, "smoke": False,
-                                 "sde": False, "select": "last", "candidates": 2}
+                                 "sde": False, "select": "last", "candidates": 2,
+                                 # runs saved before the recurrent policy, the feedback
+                                 # observation and --no-limit: PPO, default, the limit drawn
+                                 "algo": "ppo", "lstm_hidden_size": 64, "observation": "default",
+                                 "limit": True}
 #: Largest seed (NumPy's legacy seeding takes 32 bits).
 MAX_SEED = 2**32 - 1
 #: Largest ``--total-timesteps``: 10^10 agent-steps per λ and seed. The batched core trains
@@ -242,6 +246,10 @@ class Config:
     """episodes per grid point when the analytic families are tuned (tuning seeds)"""
     quick_eval: bool = False
     """tune short baseline grids only (for smoke tests)"""
+    limit: bool = True
+    """draw the limit beside the best rule in the report; --no-limit skips its rollouts
+    (minutes of CPU: 6 of a 7-minute run of 50,000 agent-steps), for runs whose limit was
+    measured once already (studies/causal_room.py)"""
     smoke: bool = False
     """a smoke run (under two minutes): 4096 agent-steps, one λ, one seed, the first training
     and evaluation scenario only, 5 s episodes, quick grids, 2 held-out episodes, no limit;
@@ -553,7 +561,7 @@ def plan(cfg: Config, trained: Mapping[tuple[int, float], int] | None = None
     episodes, horizon, lookahead, futures = quick_limit(*limit) if cfg.quick_eval else limit
     cost = benchmark_cpu_s(
         eval_scs, FAMILIES, settings=bench, eval_episodes=cfg.eval_episodes,
-        tables=SHIPPED_TABLES, limit=False if cfg.smoke else None,
+        tables=SHIPPED_TABLES, limit=False if cfg.smoke or not cfg.limit else None,
         limit_prices=len(LIMIT_PRICES), limit_episodes=episodes, limit_horizon=horizon,
         limit_lookahead=lookahead, limit_futures=futures)
     fams: tuple[str, ...] = ()
@@ -614,14 +622,15 @@ def plan(cfg: Config, trained: Mapping[tuple[int, float], int] | None = None
         "evaluation", f"every tuned family and the {policies} on {cfg.eval_episodes} "
         f"held-out episodes of {', '.join(cfg.eval_scenarios)}", cost["held_out"] + learned))
     points = sum(len(LIMIT_PRICES) for sc in eval_scs
-                 if not cfg.smoke and sc.topology.n + 1 <= LIMIT_MAX_AGENTS)
+                 if not cfg.smoke and cfg.limit and sc.topology.n + 1 <= LIMIT_MAX_AGENTS)
     if points:
         stages.append(PlanStage("limit", f"{points} points ({len(LIMIT_PRICES)} λ on each "
                                 f"scenario of at most {LIMIT_MAX_AGENTS} agents)",
                                 cost["limit"]))
     else:
-        stages.append(PlanStage("limit", "not run (--smoke)" if cfg.smoke else
-                                f"not run (teams above {LIMIT_MAX_AGENTS} agents)", 0.0))
+        why = ("--smoke" if cfg.smoke else "--no-limit" if not cfg.limit
+               else f"teams above {LIMIT_MAX_AGENTS} agents")
+        stages.append(PlanStage("limit", f"not run ({why})", 0.0))
     stages.append(PlanStage("report", "report.md, pareto.csv, pareto.png", _REPORT_CPU_S))
     return stages
 

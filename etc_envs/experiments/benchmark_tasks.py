@@ -109,6 +109,9 @@ def limit_for(scenario: Scenario, tuned: Sequence[dict[str, Any]], *, run: bool 
         return limit_rows(scenario, tuned, prices=prices, episodes=episodes, horizon=horizon,
                           lookahead=lookahead, futures=futures, seed=seed,
                           progress=progress)
+    if run is False:
+        return {"scenario": scenario.name, "skipped": "not run: not asked for (limit=False: "
+                "a smoke run, or train.py --no-limit)"}
     return {"scenario": scenario.name, "skipped": (
         f"not run: {agents} agents (the limit costs (n+2)·H/dt steps per step; "
         f"it runs on teams of at most {LIMIT_MAX_AGENTS} unless asked)")}
