@@ -1,37 +1,58 @@
-"""Learners with the information the room needs (issue 27, item 4): a driver, not yet a result.
+"""Learners with the information the room needs: do they take any of the causal room?
 
-Trains, on ``noisy-sensing`` at λ = 1e-4 (``--scenario``, ``--price`` to change), the three
-learners on the residual threshold action (the base rule from the tuner, ``--base best``):
+A script, not a test (issue 27, item 4). On ``noisy-sensing`` at λ = 1e-4 (``--scenario``,
+``--price``), where the causal limit needs 0.537× the best rule's events (``--room``;
+``studies/causal_room.py --task noisy-sensing --families tuned,filtered`` measured it), it
+trains three learners on the residual threshold action over the tuner's base rule
+(``train.py --action threshold --base best``):
 
 * ``ppo``: PPO on the default observation;
-* ``ppo+feedback``: PPO on ``--observation feedback`` (channel feedback appended);
+* ``ppo+feedback``: PPO on ``--observation feedback`` (the channel's feedback appended);
 * ``recurrent+feedback``: sb3-contrib's RecurrentPPO (``--algo recurrent-ppo``) on it;
 
-each with ``--train-seeds`` seeds and ``--total-timesteps`` agent-steps, through ``train.py``
-(its paired selection on the tuning seeds and its held-out evaluation against the base rule).
-It prints, per learner, the CPU time of its run and the lines ``train.py`` prints about the
-policy it kept and its held-out comparison; the verdict line says how many learners kept a
-policy other than their start (the base rule). Usage::
+each with ``--train-seeds`` seeds of ``--total-timesteps`` agent-steps (``--no-limit``: the
+limit is measured once already). Then one benchmark on ``--episodes`` held-out episodes puts
+every seed's *kept* policy (the paired selection's choice on the tuning seeds, which may be
+the start, the base rule itself) and its *last* snapshot (what the training reached, kept or
+not) beside every tuned family **and** ``filtered`` (the best rule here), and reads each
+one's events ratio to the best front at its comm_error, with its 95 % paired interval.
 
-    python studies/learners_room.py --total-timesteps 200000 --train-seeds 2 --out /tmp/room
+It prints the verdict first: per learner, the IQM over seeds of the kept and of the last
+snapshots' ratios (with a 95 % bootstrap interval over the seeds), and the share of the room
+``(1 − ratio) / (1 − room)`` they take; then each seed's lines. Usage::
 
-Not measured yet (see the report of the helper that wrote it): the figures need a budget of
-CPU hours, which the session that wrote this did not have.
+    python studies/learners_room.py --total-timesteps 250000 --train-seeds 5 --out /tmp/room
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import re
 import resource
 import subprocess
 import sys
+import time
 from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from etc_envs.experiments.benchmark import run_benchmark  # noqa: E402
+from etc_envs.experiments.stats import iqm, percentile_interval  # noqa: E402
+from etc_envs.experiments.tuning import FAMILIES  # noqa: E402
+from etc_envs.scenarios import make_scenario  # noqa: E402
 
 LEARNERS = {
     "ppo": [],
     "ppo+feedback": ["--observation", "feedback"],
     "recurrent+feedback": ["--algo", "recurrent-ppo", "--observation", "feedback"],
 }
+#: The causal limit's events ratio to the best rule on noisy-sensing at λ = 1e-4.
+ROOM = 0.537
 
 
 def children_cpu() -> float:
@@ -40,46 +61,113 @@ def children_cpu() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
+def train(name: str, args: argparse.Namespace) -> dict:
+    """One learner's ``train.py`` run: its folder, CPU time and its selection's lines."""
+    cmd = [sys.executable, str(ROOT / "train.py"), "--exp-name", name.replace("+", "_"),
+           "--scenarios", args.scenario, "--eval-scenarios", args.scenario,
+           "--lambdas", str(args.price), "--train-seeds", str(args.train_seeds),
+           "--total-timesteps", str(args.total_timesteps), "--action", "threshold",
+           "--base", "best", "--eval-episodes", "2", "--no-limit",
+           "--out", str(Path(args.out) / name), "--no-progress", *LEARNERS[name]]
+    before = children_cpu()
+    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    cpu = children_cpu() - before
+    if proc.returncode:
+        raise SystemExit(f"{name}: train.py exited {proc.returncode}:\n{proc.stderr[-2000:]}")
+    run_dir = Path(re.search(r"^run directory: (.+)$", proc.stdout, re.M).group(1))
+    kept = re.findall(r"kept the policy at (\d+) agent-steps", proc.stdout)
+    return {"dir": run_dir, "cpu": cpu, "stdout": proc.stdout, "kept_steps": kept}
+
+
+def policies_of(name: str, run: dict, price: float, seeds: int) -> dict[str, str]:
+    """Label -> zip of every seed's kept policy and last snapshot."""
+    out = {}
+    for k in range(seeds):
+        tag = f"lambda{price:g}" if seeds == 1 else f"lambda{price:g}_seed{1 + k}"
+        out[f"{name} seed{1 + k} kept"] = str(run["dir"] / f"model_{tag}.zip")
+        snaps = sorted((run["dir"] / "candidates" / tag).glob("*_steps.zip"),
+                       key=lambda p: int(p.stem.split("_")[-2]))
+        out[f"{name} seed{1 + k} last"] = str(snaps[-1])
+    return out
+
+
+def ratio_to_best(summary: dict, label: str) -> tuple[float, list[float] | None, str]:
+    """A policy's events ratio to the best front at its comm_error, its interval, where."""
+    row = next(r for r in summary["policies"][label]["compare"] if r["family"] == "best")
+    ratio = row["events_ratio"]
+    return (float("nan") if ratio is None else ratio), row.get("events_ratio_ci"), \
+        row.get("events_where", "")
+
+
+def seed_iqm(values: list[float], seed: int = 0) -> tuple[float, tuple[float, float] | None]:
+    """IQM over training seeds and a 95 % bootstrap interval resampling the seeds."""
+    x = np.asarray(values, dtype=float)
+    if x.size < 2 or not np.isfinite(x).all():
+        return iqm(x), None
+    rng = np.random.default_rng(seed)
+    draws = np.array([iqm(x[rng.integers(0, x.size, x.size)]) for _ in range(4000)])
+    return iqm(x), percentile_interval(draws)
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Run every learner; print the verdict first, then each learner's lines."""
+    """Train every learner, evaluate them beside the best rule, print the verdict first."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="noisy-sensing")
     ap.add_argument("--price", type=float, default=1e-4)
-    ap.add_argument("--total-timesteps", type=int, default=100_000)
-    ap.add_argument("--train-seeds", type=int, default=1)
-    ap.add_argument("--eval-episodes", type=int, default=32)
+    ap.add_argument("--room", type=float, default=ROOM,
+                    help="the causal limit's events ratio to the best rule (default: %(default)s)")
+    ap.add_argument("--total-timesteps", type=int, default=250_000)
+    ap.add_argument("--train-seeds", type=int, default=5)
+    ap.add_argument("--episodes", type=int, default=32, help="held-out episodes")
     ap.add_argument("--out", default="runs/learners_room")
     ap.add_argument("--learners", nargs="*", default=list(LEARNERS), choices=list(LEARNERS))
     args = ap.parse_args(argv)
-    train = Path(__file__).resolve().parents[1] / "train.py"
-    rows = []
+    t0, c0 = time.time(), time.process_time()
+    runs, policies = {}, {}
     for name in args.learners:
-        cmd = [sys.executable, str(train), "--exp-name", name.replace("+", "_"),
-               "--scenarios", args.scenario, "--eval-scenarios", args.scenario,
-               "--lambdas", str(args.price), "--train-seeds", str(args.train_seeds),
-               "--total-timesteps", str(args.total_timesteps), "--action", "threshold",
-               "--base", "best", "--eval-episodes", str(args.eval_episodes),
-               "--out", str(Path(args.out) / name), "--no-progress", *LEARNERS[name]]
-        before = children_cpu()
-        proc = subprocess.run(cmd, capture_output=True, text=True)
-        cpu = children_cpu() - before
-        kept = [line for line in proc.stdout.splitlines() if "kept the policy" in line]
-        moved = [line for line in kept if " at 0 agent-steps " not in line]
-        rows.append((name, proc.returncode, cpu, kept, moved, proc.stdout, proc.stderr))
-    moved_any = [r[0] for r in rows if r[4]]
-    print(f"verdict: {len(moved_any)} of {len(rows)} learners kept a policy other than the "
-          f"base rule on the tuning seeds ({', '.join(moved_any) or 'none'}); held-out "
-          "figures below, per learner")
-    for name, rc, cpu, kept, _, out, err in rows:
-        print(f"\n== {name}: exit {rc}, {cpu:.0f} CPU-s")
-        for line in kept:
-            print("  " + line)
-        tail = [line for line in out.splitlines() if "J_" in line or "ratio" in line][-12:]
-        for line in tail:
-            print("  " + line)
-        if rc:
-            print("  " + "\n  ".join(err.strip().splitlines()[-5:]))
-    return 0 if all(r[1] == 0 for r in rows) else 1
+        runs[name] = train(name, args)
+        policies.update(policies_of(name, runs[name], args.price, args.train_seeds))
+        print(f"{name}: trained in {runs[name]['cpu']:.0f} CPU-s ({runs[name]['dir']})",
+              file=sys.stderr, flush=True)
+    sc = make_scenario(args.scenario)
+    out = Path(args.out) / "benchmark"
+    run_benchmark([sc], out, policies=policies, prices=dict.fromkeys(policies, args.price),
+                  families=(*FAMILIES, "filtered"), eval_episodes=args.episodes, limit=False,
+                  title=f"etc-envs: learners on {args.scenario} at λ={args.price:g}")
+    summary = json.loads((out / "comparison.json").read_text())[sc.name]
+    eval_cpu = time.process_time() - c0
+    lines, verdict = [], []
+    for name in args.learners:
+        per = {kind: [ratio_to_best(summary, f"{name} seed{1 + k} {kind}")
+                      for k in range(args.train_seeds)] for kind in ("kept", "last")}
+        parts = []
+        for kind in ("kept", "last"):
+            point, ci = seed_iqm([r for r, _, _ in per[kind]])
+            share = (1 - point) / (1 - args.room)
+            ci_text = "" if ci is None else f" [{ci[0]:.3g}, {ci[1]:.3g}]"
+            parts.append(f"{kind} {point:.3g}×{ci_text} (share of the room {share:+.0%})")
+        moved = sum(steps != "0" for steps in runs[name]["kept_steps"])
+        verdict.append(f"  {name}: {'; '.join(parts)}; selection kept a trained snapshot in "
+                       f"{moved} of {args.train_seeds} seeds; {runs[name]['cpu']:.0f} CPU-s")
+        for k in range(args.train_seeds):
+            for kind in ("kept", "last"):
+                r, ci, where = per[kind][k]
+                ci_text = "" if ci is None else f" [{ci[0]:.3g}, {ci[1]:.3g}]"
+                lines.append(f"  {name} seed{1 + k} {kind}: {r:.3g}×{ci_text} {where}".rstrip())
+        lines += ["  " + line for line in runs[name]["stdout"].splitlines()
+                  if "snapshot at" in line or "kept the policy" in line]
+    best = next(r for r in summary["families"] if r["family"] == "best")
+    at = " / ".join(f"{best.get(f'error_at_{r}') or float('nan'):.3g}" for r in (5, 10, 20))
+    print(f"verdict: on {args.scenario} at λ={args.price:g}, events ratio to the best rule "
+          f"(tuned families + filtered; {at} at 5 / 10 / 20 events/agent/s) at equal "
+          f"comm_error, IQM over {args.train_seeds} seeds; the causal limit is "
+          f"{args.room}× (share 100 %):")
+    print("\n".join(verdict))
+    print(f"\nper seed (95 % paired interval over {args.episodes} held-out episodes):")
+    print("\n".join(lines))
+    print(f"\nCPU: training {sum(r['cpu'] for r in runs.values()):.0f} s (children), "
+          f"benchmark {eval_cpu:.0f} s; wall {time.time() - t0:.0f} s; report: {out}/report.md")
+    return 0
 
 
 if __name__ == "__main__":
