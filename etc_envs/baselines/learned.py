@@ -23,7 +23,7 @@ import re
 import zipfile
 import zlib
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeGuard, cast
 
 import numpy as np
 
@@ -41,6 +41,9 @@ from etc_envs.observation import (
 )
 from etc_envs.sim.core import Simulator
 from etc_envs.sim.links import Hold
+
+if TYPE_CHECKING:   # SB3 loads only when a model does
+    from stable_baselines3.common.base_class import BaseAlgorithm
 
 __all__ = ["LearnedTrigger", "load_model", "read_model_data", "read_policy_meta", "PRETRAINED",
            "pretrained_config", "pretrained_policies", "pretrained_path", "read_policy_zip",
@@ -139,11 +142,11 @@ def _known_classes() -> dict[str, type]:
     return {str(cls): cls for cls in classes}
 
 
-def _is_pickled(value: object) -> bool:
+def _is_pickled(value: object) -> TypeGuard[dict[str, Any]]:
     return isinstance(value, dict) and ":serialized:" in value
 
 
-def _class_name(entry: dict) -> tuple[object, object]:
+def _class_name(entry: dict[str, Any]) -> tuple[object, object]:
     """``(module, name)`` of a pickled class from the readable fields SB3 stores beside it."""
     match = re.match(r"<function (\w+)\.__init__ at ", str(entry.get("__init__", "")))
     return entry.get("__module__"), match.group(1) if match else None
@@ -370,14 +373,19 @@ def _custom_objects(algo: str, data: dict, where: str, continuous: bool = False,
     entry = data.get("policy_class")
     module, name = _class_name(entry) if _is_pickled(entry) else (None, entry)
     if (module, name) == _POLICY_CLASSES[algo] or entry in ("MlpPolicy", "MlpLstmPolicy"):
+        policy_class: type
         if algo == "RecurrentPPO":
-            from sb3_contrib.common.recurrent.policies import (
-                RecurrentActorCriticPolicy as policy_class,
-            )
+            from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
+
+            policy_class = RecurrentActorCriticPolicy
         elif algo == "DQN":
-            from stable_baselines3.dqn.policies import DQNPolicy as policy_class
+            from stable_baselines3.dqn.policies import DQNPolicy
+
+            policy_class = DQNPolicy
         else:
-            from stable_baselines3.common.policies import ActorCriticPolicy as policy_class
+            from stable_baselines3.common.policies import ActorCriticPolicy
+
+            policy_class = ActorCriticPolicy
         objects["policy_class"] = policy_class
     elif (module, name) in _POLICY_CLASSES.values():   # SB3's, but another algorithm's
         raise UsageError(f"{where}: the model's data names the policy class {name} but its "
@@ -398,11 +406,12 @@ def _custom_objects(algo: str, data: dict, where: str, continuous: bool = False,
     for key in ("rollout_buffer_class", "replay_buffer_class"):
         entry = data.get(key)
         if _is_pickled(entry):
-            expected = ("stable_baselines3.common.buffers",
-                        "RolloutBuffer" if key.startswith("rollout") else "ReplayBuffer")
-            if algo == "RecurrentPPO" and _class_name(entry) == (
-                    "sb3_contrib.common.recurrent.buffers", "RecurrentRolloutBuffer"):
-                expected = _class_name(entry)
+            expected: tuple[str, str] = (
+                "stable_baselines3.common.buffers",
+                "RolloutBuffer" if key.startswith("rollout") else "ReplayBuffer")
+            recurrent = ("sb3_contrib.common.recurrent.buffers", "RecurrentRolloutBuffer")
+            if algo == "RecurrentPPO" and _class_name(entry) == recurrent:
+                expected = recurrent
             if _class_name(entry) != expected:
                 raise _Unsafe(f"{where}: {key} is not SB3's {'.'.join(expected)}")
             objects[key] = None  # SB3 then builds its default buffer, that class
@@ -456,7 +465,7 @@ def _net_arch(value: object, algo: str, where: str) -> tuple[list[int], list[int
     Raises:
         ValueError: ``value`` is not a ``net_arch`` SB3 builds an MLP from.
     """
-    def widths(v: object) -> bool:
+    def widths(v: object) -> TypeGuard[list[int]]:
         return isinstance(v, list) and all(
             isinstance(x, int) and not isinstance(x, bool) and x > 0 for x in v)
 
@@ -466,7 +475,7 @@ def _net_arch(value: object, algo: str, where: str) -> tuple[list[int], list[int
     if critic and isinstance(value, list) and value and isinstance(value[0], dict):
         value = value[0]   # SB3 1.x's [dict(pi=.., vf=..)], which SB3 2.x reads so
     if widths(value):
-        return list(value), (list(value) if critic else None)   # type: ignore[arg-type]
+        return list(value), (list(value) if critic else None)
     if (critic and isinstance(value, dict) and set(value) <= {"pi", "vf"}
             and all(widths(v) for v in value.values())):
         return list(value.get("pi", [])), list(value.get("vf", []))
@@ -603,7 +612,7 @@ def _algorithm(data: dict, where: str) -> str:
 
 def _load_safely(path: Path, raw: bytes, names: list[str], data: dict[str, Any],
                  continuous: bool, said: str = "",
-                 dim: int = OBS_DIM):  # noqa: ANN202 - SB3 algorithm
+                 dim: int = OBS_DIM) -> BaseAlgorithm:
     """Load without unpickling (see the module docstring).
 
     ``names`` and ``data`` are the zip's members and its parsed ``data`` entry; ``said`` ends
@@ -649,7 +658,7 @@ def _algorithm_class(algo: str) -> Any:
     return getattr(sb3, algo)
 
 
-def _load_trusted(path: Path, raw: bytes):  # noqa: ANN202 - an SB3 BaseAlgorithm
+def _load_trusted(path: Path, raw: bytes) -> BaseAlgorithm:
     """SB3's own loader (unpickles the file), trying PPO, A2C, DQN and RecurrentPPO in turn."""
     errors = []
     for name in _ALGORITHMS:
@@ -660,7 +669,7 @@ def _load_trusted(path: Path, raw: bytes):  # noqa: ANN202 - an SB3 BaseAlgorith
     raise UsageError(f"{path} is not a loadable SB3 model ({'; '.join(errors)})")
 
 
-def load_model(path: str | Path, *, trust: bool = False):  # noqa: ANN201 - SB3 BaseAlgorithm
+def load_model(path: str | Path, *, trust: bool = False) -> BaseAlgorithm:
     """Load an SB3 PPO, A2C or DQN model zip trained on the agents' local observations.
 
     Without ``trust`` nothing in the file is unpickled (see the module docstring): the model
@@ -700,7 +709,7 @@ def load_model(path: str | Path, *, trust: bool = False):  # noqa: ANN201 - SB3 
 
 
 def _load_with_meta(path: str | Path, trust: bool, infer: bool = False
-                    ):  # noqa: ANN202 - (model, dict, bool)
+                    ) -> tuple[BaseAlgorithm, dict[str, Any], bool]:
     """:func:`load_model` and :func:`read_policy_meta` of one read of the file.
 
     ``infer``: where the :data:`POLICY_META` names no action kind, take the one the model's
@@ -851,7 +860,8 @@ def _bases(value: object, where: str) -> dict[str, ThresholdRule]:
                              f"{accepted} (etc, periodic, lookahead and the rest hold no "
                              "threshold)")
         try:
-            rules[name] = parse_policy(spec).rule()
+            # a base family's class has rule() (families: base=True), checked just above
+            rules[name] = cast(Any, parse_policy(spec)).rule()
         except ValueError as exc:
             raise UsageError(f"{where} field 'bases': scenario {short(name, 40)}: "
                              f"{exc}") from None
@@ -925,7 +935,8 @@ class LearnedTrigger(TriggerPolicy):
         return (LearnedTrigger, self.hold)
 
     @classmethod
-    def _stack(cls, policies: Any, repeats: int) -> StackedLearned:
+    def _stack(cls, policies: Any, repeats: int  # type: ignore[override]
+               ) -> StackedLearned:   # a callable over the members' models, no TriggerPolicy
         """One policy applying ``policies[k]`` (bound to the scenario) to rows ``k·repeats …``."""
         return StackedLearned(policies, repeats)
 
@@ -1021,8 +1032,14 @@ class LearnedTrigger(TriggerPolicy):
                                                  deterministic=self.deterministic)
         return np.asarray(action)
 
-    def reset(self, sim: Any = None) -> None:
-        """Forget a recurrent policy's LSTM state (the next call starts every row afresh)."""
+    def reset(self, sim: Any = None, indices: np.ndarray | None = None) -> None:
+        """Forget a recurrent policy's LSTM state (the next call starts every row afresh).
+
+        ``indices`` (the batch rows a partial reset restarts) is accepted for the policy
+        interface; the whole state is forgotten either way (rows whose episode goes on then
+        start their memory afresh too; each row's own episode start, ``sim.steps == 0``,
+        resets it in :meth:`act` as well).
+        """
         self._state = None
 
     def _forward(self, policy: Any, obs: np.ndarray) -> np.ndarray:
