@@ -52,16 +52,12 @@ from etc_envs.runs import (
 )
 from etc_envs.sim.links import Hold
 
+# what a user calls (the rest stays importable, for the tests and the entry points)
 __all__ = ["Config", "EVAL_SEED", "MAX_SEED", "parse_cli", "explicit_fields",
-           "seed_everything", "training_scenarios", "warm_start", "best_teacher",
-           "TEACHER_FAMILIES", "BASE_FAMILIES", "remember_teachers", "known_teachers",
-           "build_model", "task_specs", "base_spec", "policy_meta", "select_candidate",
-           "choose_snapshot", "paired_gain", "snapshot_line", "SELECTION_RULE",
-           "MIN_PAIRED_EPISODES",
-           "model_tag", "train_one",
-           "resume_config", "check_name", "check_horizon", "check_prices", "MAX_TIMESTEPS",
-           "sub_envs", "estimate_memory", "machine_memory", "check_resume_point",
-           "run_complete", "plan", "plan_lines", "PlanStage"]
+           "seed_everything", "warm_start", "best_teacher", "remember_teachers",
+           "known_teachers", "build_model", "task_specs", "base_spec", "policy_meta",
+           "choose_snapshot", "paired_gain", "model_tag", "train_one", "resume_config",
+           "check_resume_point", "run_complete", "machine_memory", "plan", "plan_lines"]
 
 T = TypeVar("T")
 
@@ -77,8 +73,8 @@ ObjectiveChoice = Literal[Objective.values()]  # type: ignore[valid-type]
 RESUME_OVERRIDES = frozenset({"total_timesteps", "progress", "resume", "trust_policy_file"})
 #: Config fields a saved ``config.json`` may lack (added after runs were saved without them).
 RESUME_OPTIONAL = frozenset({"trust_policy_file", "train_seeds", "warm_start_rounds"})
-#: What a saved ``config.json`` from before a field existed meant by it (issue 16 added the
-#: threshold action; runs saved before it trained binary policies on the zero-order hold).
+#: What a saved ``config.json`` from before a field existed meant by it (runs saved before the
+#: threshold action trained binary policies on the zero-order hold).
 RESUME_LEGACY: dict[str, Any] = {"action": "binary", "hold": None, "base": "predictive",
                                  "action_range": 4.0, "action_std": 0.1, "smoke": False,
                                  "sde": False, "select": "last", "candidates": 2,

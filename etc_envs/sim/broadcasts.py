@@ -81,7 +81,7 @@ class Broadcasts:
         velocity it applies from ``t_j`` on: the follower's control computed right after the
         step's broadcasts and deliveries (``u``), the leader's ``ẋ_L(t_j)``. The control at
         ``t_j`` does not depend on it (a fresh message is extrapolated over zero time), so it
-        is written into the step's messages after the control is known. (Before issue 15 a message
+        is written into the step's messages after the control is known. (Before, a message
         carried the control of the step that had just ended, stale at once: the predictive
         trigger then fired one step after every broadcast whose control changed, a rate floor
         its Δ did not control.)

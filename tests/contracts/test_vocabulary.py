@@ -9,6 +9,7 @@ compares against the set of their strings (an AST scan of the package, below).
 from __future__ import annotations
 
 import ast
+import re
 import typing
 from enum import Enum
 from pathlib import Path
@@ -166,3 +167,27 @@ def test_the_scan_finds_a_planted_check(tmp_path, monkeypatch):
     found = spelled_out_sets([planted])
     assert found[0] == "etc_envs/planted.py:2 spells out ActionKind ['binary', 'threshold']"
     assert len(found) == 1 + len(VOCABULARY)
+
+
+# ------------------------------------------------------------------ no issue numbers in code
+_ISSUE = re.compile(r"\b(?:issues?|item) (?:#?\d+)\b", re.IGNORECASE)
+
+
+def issue_numbers(paths) -> list[str]:
+    """``path:line`` of each issue (or item) number in the package's code and comments."""
+    return [f"{path.relative_to(ROOT)}:{k}" for path in paths
+            for k, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1)
+            if _ISSUE.search(line)]
+
+
+def test_the_package_names_no_issue_numbers():
+    # they belong in CHANGELOG.md: the code says what it does, not which ticket asked
+    assert issue_numbers(_package_files()) == []
+
+
+def test_the_issue_scan_finds_a_planted_number(tmp_path, monkeypatch):
+    monkeypatch.setattr(f"{__name__}.ROOT", tmp_path)
+    planted = tmp_path / "etc_envs" / "planted.py"
+    planted.parent.mkdir()
+    planted.write_text("x = 1  # fixed for issue 15\ny = 2  # item 3 of the plan\nz = 3\n")
+    assert issue_numbers([planted]) == ["etc_envs/planted.py:1", "etc_envs/planted.py:2"]
