@@ -1,6 +1,6 @@
 """Learners with the information the room needs: do they take any of the causal room?
 
-A script, not a test (issue 27, item 4). On ``noisy-sensing`` at λ = 1e-4 (``--scenario``,
+A script, not a test. On ``noisy-sensing`` at λ = 1e-4 (``--scenario``,
 ``--price``), where the causal limit needs 0.537× the best rule's events (``--room``;
 ``studies/causal_room.py --task noisy-sensing --families tuned,filtered`` measured it), it
 trains three learners on the residual threshold action over the tuner's base rule
@@ -15,7 +15,10 @@ limit is measured once already). Then one benchmark on ``--episodes`` held-out e
 every seed's *kept* policy (the paired selection's choice on the tuning seeds, which may be
 the start, the base rule itself) and its *last* snapshot (what the training reached, kept or
 not) beside every tuned family **and** ``filtered`` (the best rule here), and reads each
-one's events ratio to the best front at its comm_error, with its 95 % paired interval.
+one's events ratio to the best front at its comm_error, with its 95 % paired interval, and
+to the front of its base rule's family (``--base-family``): a learned point can sit nearer
+the best front than its start only by moving along its own family's front (where the best
+rule's lead is smaller), and the second ratio tells that from a better trigger.
 
 It prints the verdict first: per learner, the IQM over seeds of the kept and of the last
 snapshots' ratios (with a 95 % bootstrap interval over the seeds), and the share of the room
@@ -91,9 +94,10 @@ def policies_of(name: str, run: dict, price: float, seeds: int) -> dict[str, str
     return out
 
 
-def ratio_to_best(summary: dict, label: str) -> tuple[float, list[float] | None, str]:
-    """A policy's events ratio to the best front at its comm_error, its interval, where."""
-    row = next(r for r in summary["policies"][label]["compare"] if r["family"] == "best")
+def ratio_to_best(summary: dict, label: str, family: str = "best"
+                  ) -> tuple[float, list[float] | None, str]:
+    """A policy's events ratio to a front (``best``: all families') at its comm_error."""
+    row = next(r for r in summary["policies"][label]["compare"] if r["family"] == family)
     ratio = row["events_ratio"]
     return (float("nan") if ratio is None else ratio), row.get("events_ratio_ci"), \
         row.get("events_where", "")
@@ -116,6 +120,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--price", type=float, default=1e-4)
     ap.add_argument("--room", type=float, default=ROOM,
                     help="the causal limit's events ratio to the best rule (default: %(default)s)")
+    ap.add_argument("--base-family", default="predictive",
+                    help="the family of the base rule the learners scale (default: %(default)s)")
     ap.add_argument("--total-timesteps", type=int, default=250_000)
     ap.add_argument("--train-seeds", type=int, default=5)
     ap.add_argument("--episodes", type=int, default=32, help="held-out episodes")
@@ -140,20 +146,28 @@ def main(argv: list[str] | None = None) -> int:
     for name in args.learners:
         per = {kind: [ratio_to_best(summary, f"{name} seed{1 + k} {kind}")
                       for k in range(args.train_seeds)] for kind in ("kept", "last")}
+        own = {kind: [ratio_to_best(summary, f"{name} seed{1 + k} {kind}", args.base_family)
+                      for k in range(args.train_seeds)] for kind in ("kept", "last")}
         parts = []
         for kind in ("kept", "last"):
             point, ci = seed_iqm([r for r, _, _ in per[kind]])
+            base, base_ci = seed_iqm([r for r, _, _ in own[kind]])
             share = (1 - point) / (1 - args.room)
             ci_text = "" if ci is None else f" [{ci[0]:.3g}, {ci[1]:.3g}]"
-            parts.append(f"{kind} {point:.3g}×{ci_text} (share of the room {share:+.0%})")
+            base_text = "" if base_ci is None else f" [{base_ci[0]:.3g}, {base_ci[1]:.3g}]"
+            parts.append(f"{kind} {point:.3g}×{ci_text} (share of the room {share:+.0%}; "
+                         f"{base:.3g}×{base_text} of its base family's front)")
         moved = sum(steps != "0" for steps in runs[name]["kept_steps"])
         verdict.append(f"  {name}: {'; '.join(parts)}; selection kept a trained snapshot in "
                        f"{moved} of {args.train_seeds} seeds; {runs[name]['cpu']:.0f} CPU-s")
         for k in range(args.train_seeds):
             for kind in ("kept", "last"):
                 r, ci, where = per[kind][k]
+                b, b_ci, _ = own[kind][k]
                 ci_text = "" if ci is None else f" [{ci[0]:.3g}, {ci[1]:.3g}]"
-                lines.append(f"  {name} seed{1 + k} {kind}: {r:.3g}×{ci_text} {where}".rstrip())
+                b_text = "" if b_ci is None else f" [{b_ci[0]:.3g}, {b_ci[1]:.3g}]"
+                lines.append(f"  {name} seed{1 + k} {kind}: {r:.3g}×{ci_text} of the best, "
+                             f"{b:.3g}×{b_text} of {args.base_family} {where}".rstrip())
         lines += ["  " + line for line in runs[name]["stdout"].splitlines()
                   if "snapshot at" in line or "kept the policy" in line]
     best = next(r for r in summary["families"] if r["family"] == "best")
