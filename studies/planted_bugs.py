@@ -38,9 +38,9 @@ BUGS: dict[str, tuple[str, str, str]] = {
         "violations = 0"),
     "safety-violations-0": (
         "etc_envs/experiments/metrics.py",
-        'result["safety_bound_violations"] = int(\n'
-        "                (ro.disagreement > valid * (1 + 1e-9)).sum())",
-        'result["safety_bound_violations"] = 0'),
+        'values["safety_bound_violations"] = int(\n'
+        "                    (ro.disagreement > valid * (1 + 1e-9)).sum())",
+        'values["safety_bound_violations"] = 0'),
     "disturbances-zeroed": (
         "etc_envs/sim/core.py",
         "kick *= self.params.motion_noise * np.sqrt(self.dt)",
@@ -59,8 +59,8 @@ BUGS: dict[str, tuple[str, str, str]] = {
         "send = err > self._stacked_threshold(sim)[:, None]"),
     "stack-etc-wrong-order": (
         "etc_envs/baselines/triggers.py",
-        "new._stacked = [dict(p.params) for p in policies]",
-        "new._stacked = [dict(p.params) for p in policies][::-1]"),
+        "new._stacked = [dict(p.params) for p in etcs]",
+        "new._stacked = [dict(p.params) for p in etcs][::-1]"),
     "evaluate-many-rows": (
         "etc_envs/experiments/metrics.py",
         "out[k] = {name: values[rows] for name, values in stats.items()}",
