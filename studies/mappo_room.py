@@ -31,6 +31,10 @@ of the base rule's ``J_λ``, and the events and comm_error of both. A policy tha
 communicating on some episode (0 events), or whose comm_error exceeds ℓ, fails whatever its
 ``J_λ``.
 
+A seed whose folder under ``--out`` holds ``policy.pt`` and ``train.json`` (a run with
+``--train-only``, one process a seed: several trainings in one process ran ~5× slower a
+frame from the second on) is loaded, not trained again.
+
 It prints the verdict first, then each seed's lines, the training curve (the csv logger's
 episode returns, read back), and CPU/wall times of training and evaluation. Usage::
 
@@ -209,6 +213,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--controls", type=float, nargs="*",
                     default=[-0.2, -0.1, -0.05, 0.05, 0.1, 0.2],
                     help="constant actions evaluated as rules (the base family's front)")
+    ap.add_argument("--train-only", action="store_true",
+                    help="train (and save) the seeds, evaluate nothing; a later run with the "
+                         "same --out reuses each seed's saved policy.pt and train.json")
     ap.add_argument("--threads", type=int, default=1, help="torch threads")
     ap.add_argument("--out", default="/tmp/mappo-room")
     args = ap.parse_args(argv)
@@ -235,14 +242,23 @@ def main(argv: list[str] | None = None) -> int:
         critic_in = exp.losses[SHARED_GROUP].critic_network.in_keys
         assert critic_in == ["state"], critic_in   # the centralised critic, on the state
         start_at_base(exp, args.init_std)
-        print(f"seed {seed}: training {args.frames} frames ...", file=sys.stderr, flush=True)
-        cpu, wall = cpu_seconds(), time.time()
-        exp.run()
-        cpu, wall = cpu_seconds() - cpu, time.time() - wall
-        torch.save(exp.policy.state_dict(), out / f"seed{seed}" / "policy.pt")
-        runs.append({"seed": seed, "exp": exp, "cpu": cpu, "wall": wall,
-                     "frames": exp.total_frames, "iters": exp.n_iters_performed,
-                     "curve": training_curve(out / f"seed{seed}")})
+        folder = out / f"seed{seed}"
+        saved, record = folder / "policy.pt", folder / "train.json"
+        if saved.is_file() and record.is_file():   # trained before (--train-only): reuse it
+            exp.policy.load_state_dict(torch.load(saved))
+            done = json.loads(record.read_text())
+        else:
+            print(f"seed {seed}: training {args.frames} frames ...", file=sys.stderr,
+                  flush=True)
+            cpu, wall = cpu_seconds(), time.time()
+            exp.run()
+            done = {"cpu": cpu_seconds() - cpu, "wall": time.time() - wall,
+                    "frames": exp.total_frames, "iters": exp.n_iters_performed}
+            torch.save(exp.policy.state_dict(), saved)
+            record.write_text(json.dumps(done))
+        runs.append({"seed": seed, "exp": exp, **done, "curve": training_curve(folder)})
+    if args.train_only:
+        return 0
 
     print("evaluating ...", file=sys.stderr, flush=True)
     actors = [ActorTrigger(r["exp"].policy, task, f"mappo seed {r['seed']}") for r in runs]
