@@ -80,6 +80,7 @@ from etc_envs.experiments.cluster import RAY_HINT, check_reachable, parse_addres
 from etc_envs.experiments.tuned import SHIPPED_DIR, TunerSettings, table_dirs
 from etc_envs.runs import interruptible, make_staging_dir
 from etc_envs.scenarios import COMMUNICATION_SCENARIOS, SCENARIO_NAMES, Scenario, make_scenario
+from etc_envs.sim.channel import Contention
 from etc_envs.sim.links import DelayMode, Hold
 from etc_envs.topology import Topology
 
@@ -280,6 +281,13 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--hold", choices=[h.value for h in Hold], default=None,
                        help="receivers hold the last value (zero, the paper) or extrapolate "
                             "with the sent velocity (first_order, an extension)")
+        p.add_argument("--capacity", type=_positive_int, default=None, metavar="C",
+                       help="a shared channel carrying at most C broadcasts per step over the "
+                            "team (an extension; default: none, every broadcast goes out)")
+        p.add_argument("--contention", choices=Contention.values(), default=None,
+                       help="what the shared channel does with more than C broadcasts in a "
+                            "step: collide (slotted ALOHA: all of them lost) or queue (C get "
+                            "through, oldest first); needs --capacity (default: collide)")
 
     p_info = sub.add_parser("info", help="stability analysis of a scenario")
     scenario_args(p_info)
@@ -457,8 +465,12 @@ def _with_links(scenario: Scenario, args: argparse.Namespace) -> Scenario:
         # no message would ever arrive, and the delay buffer would be sized by it
         raise CLIError(f"argument --delay: {args.delay} steps is longer than the episode "
                        f"({steps} steps of {scenario.dt:g} s)")
+    if args.contention is not None and args.capacity is None \
+            and scenario.params.links.capacity is None:
+        raise CLIError("argument --contention: needs --capacity (a channel to contend for)")
     return scenario.with_links(loss=args.loss, delay=args.delay, delay_mode=args.delay_mode,
-                               hold=args.hold)
+                               hold=args.hold, capacity=args.capacity,
+                               contention=args.contention)
 
 
 def info_dict(scenario: Scenario) -> dict[str, Any]:

@@ -293,7 +293,8 @@ class EvalResult(Mapping[str, Any]):
     look at ``finite`` and ``final_disagreement``. ``messages_sent``/``_dropped``/``_delivered``
     total the radio messages over all episodes (``None`` for a rollout that did not record
     them); the bound assumes ideal links, so it is not a theorem with loss or delay (``loss``,
-    ``delay``).
+    ``delay``). ``capacity`` and ``contention`` describe the shared channel (both ``None``
+    without one, the paper's broadcast medium).
 
     With the ideal-communication twin (``evaluate`` always runs it): ``comm_error`` is the time
     average of ``‖X(t) − X_ideal(t)‖_F`` (0 for ``always`` on ideal links; the metric the
@@ -338,6 +339,8 @@ class EvalResult(Mapping[str, Any]):
     delay: int
     delay_mode: str
     hold: str
+    capacity: int | None
+    contention: str | None
     comm_error: float | None
     excess_disagreement: float | None
     ideal_disagreement: float | None
@@ -467,6 +470,9 @@ def _figures(scenario: Scenario, ro: Rollout) -> dict[str, Any]:
         "delay": scenario.delay,
         "delay_mode": scenario.delay_mode,
         "hold": scenario.hold,
+        "capacity": scenario.params.links.capacity,
+        "contention": (None if scenario.params.links.capacity is None
+                       else str(scenario.params.links.contention)),
         **{key: twin[key] for key in _TWIN},
         "diverged_episodes": None if ro.diverged is None else int(ro.diverged.sum()),
         "ci95": ci95,

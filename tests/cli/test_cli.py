@@ -666,7 +666,8 @@ def test_error_line_escapes_control_characters(capsys):
 #: Every top-level key of ``evaluate --json`` (a public contract: adding or removing one is a
 #: deliberate change, recorded in the CHANGELOG).
 EVALUATE_JSON_KEYS = {
-    "bound_violations", "ci95", "comm_error", "delay", "delay_mode", "diverged_episodes", "dt",
+    "bound_violations", "capacity", "ci95", "comm_error", "contention", "delay", "delay_mode",
+    "diverged_episodes", "dt",
     "episodes", "events_per_agent", "events_per_agent_per_s", "events_total",
     "excess_disagreement", "final_disagreement", "finite", "floats_per_broadcast",
     "forced_events", "hold", "horizon", "ideal_disagreement", "loss", "mean_disagreement",
@@ -675,12 +676,34 @@ EVALUATE_JSON_KEYS = {
     "return", "scenario", "seed", "threshold_respected", "units"}
 
 
-@pytest.mark.parametrize("extra", [[], ["--loss", "0.2", "--delay", "1"]])
+@pytest.mark.parametrize("extra", [[], ["--loss", "0.2", "--delay", "1"], ["--capacity", "2"]])
 def test_evaluate_json_has_exactly_the_contract_keys(capsys: pytest.CaptureFixture[str],
                                                      extra: list[str]) -> None:
     data = run_json(capsys, "evaluate", "--scenario", "paper-sim-all", "--policy", "etc",
                     "--episodes", "2", "--horizon", "0.5", "--json", *extra)
     assert set(data) == EVALUATE_JSON_KEYS
+
+
+def test_the_shared_channel_flags_reach_the_simulator(capsys: pytest.CaptureFixture[str]
+                                                      ) -> None:
+    base = ["evaluate", "--scenario", "paper-sim-all", "--policy", "always", "--episodes", "1",
+            "--horizon", "0.2", "--json"]
+    plain = run_json(capsys, *base)
+    assert (plain["capacity"], plain["contention"], plain["messages_dropped"]) == (None, None, 0)
+    # every agent broadcasts every step: over a channel of 1 they all collide, and a queue
+    # lets exactly one broadcast a step through
+    collide = run_json(capsys, *base, "--capacity", "1")
+    assert (collide["capacity"], collide["contention"]) == (1, "collide")
+    assert collide["messages_delivered"] == 0 < collide["messages_dropped"]
+    queue = run_json(capsys, *base, "--capacity", "1", "--contention", "queue")
+    assert queue["contention"] == "queue" and 0 < queue["messages_delivered"]
+    assert queue["messages_delivered"] < plain["messages_delivered"]
+    for bad, words in ((["--contention", "queue"], "needs --capacity"),
+                       (["--capacity", "0"], "expected an integer >= 1"),
+                       (["--capacity", "1", "--contention", "drop"], "invalid choice")):
+        assert main(base[:-1] + bad) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and words in err, err
 
 
 def test_an_error_caused_by_ctrl_c_is_the_interrupt(monkeypatch: pytest.MonkeyPatch,
