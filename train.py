@@ -31,15 +31,34 @@ from __future__ import annotations
 import signal
 import sys
 
-if __name__ == "__main__" and signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
-    # started with SIGINT ignored (a background job of a script): Ctrl-C stops it anyway,
-    # during the imports too (etc_envs.runs.interruptible does the same for every command)
-    signal.signal(signal.SIGINT, signal.default_int_handler)
+_SIGINTS: list[int] = []
+
+
+def _on_sigint(signum: int, frame: object) -> None:
+    """Ctrl-C during the imports: remembered, then raised as ``KeyboardInterrupt``.
+
+    Remembered because a C extension that initialises while it lands may swallow the
+    exception it raises (the run then went on to the end); the check after the imports
+    still stops it.
+    """
+    _SIGINTS.append(signum)
+    raise KeyboardInterrupt
+
+
+if __name__ == "__main__":
+    # also when started with SIGINT ignored (a background job of a script): Ctrl-C stops it
+    # anyway (etc_envs.runs.interruptible does the same for every command)
+    signal.signal(signal.SIGINT, _on_sigint)
 try:
     from etc_envs.main_job import EVAL_SEED, Config, main, parse_args
 except KeyboardInterrupt:
     print("train.py: interrupted", file=sys.stderr)
     raise SystemExit(130) from None
+if __name__ == "__main__":
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    if _SIGINTS:   # a Ctrl-C in the imports whose KeyboardInterrupt an extension swallowed
+        print("train.py: interrupted", file=sys.stderr)
+        raise SystemExit(130)
 
 __all__ = ["Config", "EVAL_SEED", "main", "parse_args"]
 

@@ -558,3 +558,36 @@ def test_a_ctrl_c_python_ignores_is_raised_again(tmp_path, mode, expected):
     proc = subprocess.run([sys.executable, "-c", _IGNORED_CTRL_C, mode], capture_output=True,
                           text=True, cwd=ROOT, timeout=120, check=False)
     assert proc.stdout.strip() == expected, proc.stderr[-2000:]
+
+
+_SWALLOWING_IMPORT = """
+import importlib.abc, runpy, sys, time
+
+class Swallow(importlib.abc.MetaPathFinder):
+    # what a C extension did while it initialised: the Ctrl-C's KeyboardInterrupt, swallowed
+    def find_spec(self, name, path=None, target=None):
+        if name == "etc_envs.main_job":
+            sys.meta_path.remove(self)
+            try:   # the line inside: a Ctrl-C right after it is swallowed too
+                print("importing", flush=True)
+                time.sleep(10)
+            except KeyboardInterrupt:
+                pass
+        return None
+
+sys.meta_path.insert(0, Swallow())
+sys.argv = [sys.argv[1], "--smoke", "--out", sys.argv[2]]
+runpy.run_path(sys.argv[0], run_name="__main__")
+"""
+
+
+def test_a_ctrl_c_an_import_swallowed_still_stops_train(tmp_path):
+    def in_the_import(proc):
+        assert proc.stdout.readline().strip() == "importing"
+
+    rc, err = signalled([sys.executable, "-c", _SWALLOWING_IMPORT, str(ROOT / "train.py"),
+                         str(tmp_path / "runs")], signal.SIGINT, in_the_import, cwd=tmp_path,
+                        timeout=30)
+    assert rc == 130, err
+    assert err.strip().splitlines() == ["train.py: interrupted"], err
+    assert not (tmp_path / "runs").exists()   # stopped before any work
