@@ -36,8 +36,15 @@ import numpy as np
 
 from etc_envs.actions import ActionKind
 from etc_envs.baselines import families
-from etc_envs.checks import UsageError, is_integer, is_real, machine_memory
+from etc_envs.checks import Choice, UsageError, is_integer, is_real, machine_memory
 from etc_envs.experiments.tuning import EVAL_SEED
+from etc_envs.observation import (
+    OBS_DIM,
+    OBSERVATION_FEATURES,
+    Observation,
+    obs_dim,
+    observation_features,
+)
 from etc_envs.reward import Objective, RewardMode
 from etc_envs.runs import (
     AtomicCheckpoint,
@@ -61,12 +68,36 @@ __all__ = ["Config", "EVAL_SEED", "MAX_SEED", "parse_cli", "explicit_fields",
 
 T = TypeVar("T")
 
+
+class Algorithm(Choice):
+    """The learning algorithm of a run (``train.py --algo``).
+
+    ``PPO`` (``"ppo"``): SB3's PPO with an MLP policy. ``RECURRENT_PPO``
+    (``"recurrent-ppo"``): sb3-contrib's RecurrentPPO with ``MlpLstmPolicy``. A str enum;
+    :class:`Config` stores :attr:`value`.
+    """
+
+    PPO = "ppo"
+    RECURRENT_PPO = "recurrent-ppo"
+
+    @classmethod
+    def parse(cls, value: Any, what: str = "algo") -> Algorithm:
+        """The algorithm ``value`` names (an Algorithm, ``"ppo"`` or ``"recurrent-ppo"``).
+
+        Raises:
+            UsageError: any other value (the message names ``what`` and the accepted values).
+        """
+        return cls.lookup(value, what)
+
+
 # The command line's choices, read from the enums: tyro lists them in --help and refuses
 # others; Config.__post_init__ parses them again (a saved config.json, a Config in code).
 # The fields store the plain str.
 ActionChoice = Literal[ActionKind.values()]  # type: ignore[valid-type]
 RewardChoice = Literal[RewardMode.values()]  # type: ignore[valid-type]
 ObjectiveChoice = Literal[Objective.values()]  # type: ignore[valid-type]
+AlgorithmChoice = Literal[Algorithm.values()]  # type: ignore[valid-type]
+ObservationChoice = Literal[Observation.values()]  # type: ignore[valid-type]
 
 #: Config fields a ``--resume`` may change (the budget to reach, output verbosity; the trust
 #: opt-in always comes from the command line, never from a saved config).
@@ -259,13 +290,13 @@ class Config:
     """agent-steps between checkpoints"""
     progress: bool = True
     """show progress bars"""
-    algo: str = "ppo"
+    algo: AlgorithmChoice = "ppo"
     """'ppo' (SB3's PPO, an MLP policy) or 'recurrent-ppo' (sb3-contrib's RecurrentPPO with
     MlpLstmPolicy: each agent's policy carries an LSTM state through its episode; threshold
     action with --warm-start best or none)"""
     lstm_hidden_size: int = 64
     """hidden units of --algo recurrent-ppo's LSTM"""
-    observation: str = "default"
+    observation: ObservationChoice = "default"
     """the agents' observation: 'default' or 'feedback' (channel feedback appended: the share
     of the last broadcast's listeners reached, collided last step, in-neighbours' broadcasts
     last step; etc_envs.observation)"""
@@ -305,12 +336,9 @@ class Config:
             self.quick_eval, self.eval_episodes, self.tune_episodes = True, 2, 2
             self.warm_start_steps, self.warm_start_rounds = min(self.warm_start_steps, 200), 1
             self.checkpoint_freq = min(self.checkpoint_freq, self.total_timesteps)
-        if self.algo not in ("ppo", "recurrent-ppo"):
-            raise UsageError(f"--algo must be 'ppo' or 'recurrent-ppo', got {self.algo!r}")
-        from etc_envs.observation import Observation
-
+        self.algo = Algorithm.parse(self.algo, "--algo").value
         self.observation = Observation.parse(self.observation, "--observation").value
-        if self.algo == "recurrent-ppo":
+        if self.algo == Algorithm.RECURRENT_PPO:
             if self.lstm_hidden_size < 1:
                 raise UsageError(f"--lstm-hidden-size must be >= 1, got {self.lstm_hidden_size}")
             if self.warm_start not in ("none", "best") or ActionKind.parse(
@@ -439,8 +467,6 @@ def estimate_memory(cfg: Config) -> int:
       (the collected arrays, their concatenation, its tensor);
     - 256 MiB for the interpreter, NumPy, torch and SB3.
     """
-    from etc_envs.observation import OBS_DIM
-
     envs = sub_envs(cfg)
     samples = cfg.n_steps * envs
     total = _BASE_BYTES + envs * _SUB_ENV_BYTES
@@ -819,8 +845,6 @@ def warm_start(model, env, spec: str | list[str], steps: int, seed: int,  # noqa
     policy = model.policy
     continuous = env.tasks[0].action.continuous
     if continuous:   # the teacher's decision is send iff a ≤ log(‖e‖/c)/log R
-        from etc_envs.observation import OBSERVATION_FEATURES
-
         column = OBSERVATION_FEATURES.index("error_over_base")
         log_range = math.log(env.tasks[0].action.range)
     optim = torch.optim.Adam(policy.parameters(), lr=1e-3)
@@ -977,7 +1001,7 @@ def build_model(cfg: Config, env, run_dir: Path):  # noqa: ANN001, ANN201 - SB3 
     action kinds differ in the action only.
     """
     batch_size = max(1, cfg.n_steps * env.num_envs // cfg.n_minibatches)
-    if cfg.algo == "recurrent-ppo":
+    if cfg.algo == Algorithm.RECURRENT_PPO:
         from sb3_contrib import RecurrentPPO as algorithm
 
         policy = "MlpLstmPolicy"
@@ -1002,7 +1026,7 @@ def build_model(cfg: Config, env, run_dir: Path):  # noqa: ANN001, ANN201 - SB3 
 def _policy_kwargs(cfg: Config) -> dict[str, Any]:
     """The ``policy_kwargs`` of :func:`build_model` (what a resume point must fit)."""
     kwargs: dict[str, Any] = {"net_arch": [64, 64]}
-    if cfg.algo == "recurrent-ppo":
+    if cfg.algo == Algorithm.RECURRENT_PPO:
         kwargs["lstm_hidden_size"] = cfg.lstm_hidden_size
     if cfg.action == "threshold":
         kwargs["log_std_init"] = math.log(cfg.action_std)
@@ -1033,9 +1057,8 @@ def check_resume_point(cfg: Config, start: ResumePoint) -> None:
     from stable_baselines3.common.policies import ActorCriticPolicy
 
     from etc_envs.envs._common import agent_observation_space
-    from etc_envs.observation import obs_dim
 
-    if cfg.algo == "recurrent-ppo":
+    if cfg.algo == Algorithm.RECURRENT_PPO:
         from sb3_contrib.common.recurrent.policies import (
             RecurrentActorCriticPolicy as ActorCriticPolicy,
         )
@@ -1120,8 +1143,6 @@ def policy_meta(cfg: Config, price: float, tasks: Sequence[Any]) -> dict[str, An
 
     :func:`etc_envs.baselines.read_policy_meta` reads it back.
     """
-    from etc_envs.observation import observation_features
-
     meta: dict[str, Any] = {"action": cfg.action, "hold": tasks[0].hold, "price": price,
                             "features": list(observation_features(cfg.observation)),
                             "trained_on": [t.scenario.name for t in tasks]}

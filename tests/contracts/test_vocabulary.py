@@ -19,9 +19,11 @@ from paths import ROOT
 
 from etc_envs.actions import ACTION_KINDS, Action, ActionKind
 from etc_envs.checks import UsageError
+from etc_envs.observation import Observation
 from etc_envs.reward import OBJECTIVES, Objective, Reward, RewardMode, check_objective
 from etc_envs.sim.channel import Contention
 from etc_envs.sim.links import DelayMode, Hold, LinkConfig
+from etc_envs.training import Algorithm
 
 #: Each enum, the ``what`` its parse names by default, and its own module (the only one
 #: that may spell out its values together).
@@ -32,6 +34,8 @@ VOCABULARY: list[tuple[type[Enum], str, str]] = [
     (DelayMode, "delay_mode", "etc_envs/sim/links.py"),
     (Hold, "hold", "etc_envs/sim/links.py"),
     (Contention, "contention", "etc_envs/sim/channel.py"),
+    (Observation, "observation", "etc_envs/observation.py"),
+    (Algorithm, "algo", "etc_envs/training.py"),
 ]
 
 
