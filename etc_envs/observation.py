@@ -214,7 +214,7 @@ def observe(sim: Simulator, base: ThresholdRule | None = None,
             (:data:`FEEDBACK_FEATURES`), ``(B, n+1, OBS_DIM + 3)``.
     """
     if observation != "default" and Observation.parse(observation) == Observation.FEEDBACK:
-        return _with_feedback(sim, observe(sim, base))
+        return np.concatenate([observe(sim, base), feedback_features(sim)], axis=-1)
     if base is None and getattr(sim, "fast", False):
         template, oldest_fill, newest_fill, newest_cap, listens_t, count = _static_features(
             sim.topology)
@@ -233,7 +233,8 @@ def observe_bases(sim: Simulator, bases: Sequence[ThresholdRule | None],
     cost plus a copy per further base (stacked learned policies on several bases).
     """
     if observation != "default" and Observation.parse(observation) == Observation.FEEDBACK:
-        return [_with_feedback(sim, obs) for obs in observe_bases(sim, bases)]
+        feedback = feedback_features(sim)   # the same for every base: computed once
+        return [np.concatenate([obs, feedback], axis=-1) for obs in observe_bases(sim, bases)]
     if len(bases) == 1:
         return [observe(sim, bases[0])]
     obs, gc = _features(sim)
@@ -303,11 +304,6 @@ def feedback_features(sim: Simulator) -> np.ndarray:
     np.logical_and(recent, sim.collided, out=out[..., 1], casting="unsafe")
     np.divide(recent.astype(float) @ listens_t, count, out=out[..., 2])
     return out.astype(np.float32)
-
-
-def _with_feedback(sim: Simulator, obs: np.ndarray) -> np.ndarray:
-    """``obs`` ``(B, n+1, OBS_DIM)`` with :func:`feedback_features` appended."""
-    return np.concatenate([obs, feedback_features(sim)], axis=-1)
 
 
 def _finish(sim: Simulator, obs: np.ndarray, gc: np.ndarray, base: ThresholdRule | None

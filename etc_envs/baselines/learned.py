@@ -1154,7 +1154,7 @@ class StackedLearned:
             for g, obs in zip(mine, observe_bases(sim, [self.members[groups[g][0]].base
                                                         for g in mine], table), strict=True):
                 observations[g] = obs
-        starts = np.repeat(sim.steps == 0, n1).reshape(b, n1)
+        starts = episode_starts(sim).reshape(b, n1)
         for ks, obs in zip(groups, observations, strict=True):
             first = self.members[ks[0]]
             actions = np.zeros((b, n1))
