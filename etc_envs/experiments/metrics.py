@@ -437,9 +437,7 @@ def _figures(scenario: Scenario, ro: Rollout) -> dict[str, Any]:
     _, valid = valid_bound_curves(scenario, ro)
     violations = int((ro.disagreement > valid * (1 + 1e-9)).sum())
     finite = np.isfinite(ro.disagreement).all()
-    twin: dict[str, Any] = {**dict.fromkeys(_TWIN), "twin": "comm_error" in per}
-    if twin["twin"]:
-        twin.update({key: float(per[key].mean()) for key in _TWIN})
+    has_twin = "comm_error" in per
     diverged = ro.diverged is not None and bool(ro.diverged.any())
     ci95 = None if b < 2 else {key: None if diverged else bootstrap_ci(per[key])
                                for key in CI_KEYS if key in per}
@@ -473,11 +471,11 @@ def _figures(scenario: Scenario, ro: Rollout) -> dict[str, Any]:
         "capacity": scenario.params.links.capacity,
         "contention": (None if scenario.params.links.capacity is None
                        else str(scenario.params.links.contention)),
-        **{key: twin[key] for key in _TWIN},
+        **{key: float(per[key].mean()) if has_twin else None for key in _TWIN},
         "diverged_episodes": None if ro.diverged is None else int(ro.diverged.sum()),
         "ci95": ci95,
         "per_episode": per_json,
-        "twin": twin["twin"],
+        "twin": has_twin,
     }
 
 
