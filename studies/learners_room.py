@@ -45,7 +45,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from etc_envs.experiments.benchmark import run_benchmark  # noqa: E402
-from etc_envs.experiments.stats import iqm, percentile_interval  # noqa: E402
+from etc_envs.experiments.stats import iqm, stratified_iqm_ci  # noqa: E402
 from etc_envs.experiments.tuning import FAMILIES  # noqa: E402
 from etc_envs.scenarios import make_scenario  # noqa: E402
 
@@ -103,14 +103,16 @@ def ratio_to_best(summary: dict, label: str, family: str = "best"
         row.get("events_where", "")
 
 
-def seed_iqm(values: list[float], seed: int = 0) -> tuple[float, tuple[float, float] | None]:
-    """IQM over training seeds and a 95 % bootstrap interval resampling the seeds."""
+def seed_iqm(values: list[float]) -> tuple[float, tuple[float, float] | None]:
+    """IQM over training seeds and its 95 % bootstrap interval, resampling the seeds.
+
+    One number per seed, so :func:`~etc_envs.experiments.stats.stratified_iqm_ci`'s
+    resampling within a seed leaves it as it is: the interval is the seeds' bootstrap.
+    """
     x = np.asarray(values, dtype=float)
     if x.size < 2 or not np.isfinite(x).all():
         return iqm(x), None
-    rng = np.random.default_rng(seed)
-    draws = np.array([iqm(x[rng.integers(0, x.size, x.size)]) for _ in range(4000)])
-    return iqm(x), percentile_interval(draws)
+    return stratified_iqm_ci([np.array([v]) for v in x])
 
 
 def main(argv: list[str] | None = None) -> int:
