@@ -290,17 +290,15 @@ def feedback_features(sim: Simulator) -> np.ndarray:
     """The channel-feedback features 18-20 (the module's table), ``(B, n+1, 3)`` float32.
 
     Read-only: they come from what the simulator records (each broadcast's time, its
-    messages' stamps through ``sim.links.delivery``, ``sim.collided``) and draw nothing.
+    messages' stamps through ``sim.delivery``, ``sim.collided``) and draw nothing.
     """
     b, n1 = sim.num_envs, sim.n + 1
     _, _, _, _, listens_t, count = _static_features(sim.topology)
-    # each agent's last broadcast as a step index (times are sums of dt: rounding recovers
-    # it exactly); -1 for the reset broadcast, the message stamps' convention
-    last = np.where(sim.has_broadcast, np.rint(sim.broadcasts.last_event / sim.dt), -1.0)
-    last = last.astype(np.int64)
     out = np.empty((b, n1, 3))
-    out[..., 0] = sim.links.delivery(last)
-    recent = sim.has_broadcast & (last == (sim.steps - 1)[:, None])   # in the last step
+    out[..., 0] = sim.delivery
+    # broadcast in the step just simulated (times are sums of dt: rounding recovers steps)
+    last = np.rint(sim.broadcasts.last_event / sim.dt)
+    recent = sim.has_broadcast & (last == (sim.steps - 1)[:, None])
     np.logical_and(recent, sim.collided, out=out[..., 1], casting="unsafe")
     np.divide(recent.astype(float) @ listens_t, count, out=out[..., 2])
     return out.astype(np.float32)

@@ -297,8 +297,9 @@ class Scenario:
 
     def with_links(self, loss: float | None = None, delay: int | None = None,
                    delay_mode: DelayMode | None = None, hold: HoldMode | None = None,
-                   capacity: int | None = None, contention: str | None = None
-                   ) -> Scenario:
+                   capacity: int | None = None, contention: str | None = None,
+                   burst_enter: float | None = None, burst_exit: float | None = None,
+                   burst_loss: float | None = None) -> Scenario:
         """The same scenario with other link parameters (``None`` keeps the current value).
 
         Args:
@@ -312,12 +313,19 @@ class Scenario:
             contention: ``"collide"`` (slotted ALOHA: every broadcast of a step over
                 capacity is lost) or ``"queue"`` (``capacity`` get through, oldest waiting
                 first); needs a capacity.
+            burst_enter: bursty (Gilbert–Elliott) links: the probability per step that a
+                good link turns bad (``0``: memoryless loss, the paper's special case).
+            burst_exit: the probability per step that a bad link turns good again.
+            burst_loss: the probability that a message on a bad link is lost (``loss`` is
+                the good links').
 
         Raises:
             ValueError: a parameter out of range (a :class:`~etc_envs.checks.UsageError`).
         """
         changes: dict[str, Any] = {"loss": loss, "delay": delay, "delay_mode": delay_mode,
-                                   "hold": hold, "capacity": capacity, "contention": contention}
+                                   "hold": hold, "capacity": capacity, "contention": contention,
+                                   "burst_enter": burst_enter, "burst_exit": burst_exit,
+                                   "burst_loss": burst_loss}
         links = replace(self.params.links,
                         **{k: v for k, v in changes.items() if v is not None})
         return self.with_params(links=links)

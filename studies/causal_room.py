@@ -53,7 +53,8 @@ from etc_envs.scenarios import Scenario, make_scenario  # noqa: E402
 LEADS = ("paper-sim-all:position_noise=0.001", "paper-sim-all:loss=0.3")
 #: Options a task may change, and where they go (``capacity`` and ``contention``: the shared
 #: channel of :mod:`etc_envs.sim.channel`, e.g. ``paper-sim-all:capacity=2,contention=queue``).
-_LINK_OPTIONS = ("loss", "delay", "capacity", "contention")
+_LINK_OPTIONS = ("loss", "delay", "capacity", "contention", "burst_enter", "burst_exit",
+                 "burst_loss")
 #: Link options that are integers, and those that are words; the rest are numbers.
 _INT_OPTIONS = ("delay", "capacity")
 _WORD_OPTIONS = ("contention",)

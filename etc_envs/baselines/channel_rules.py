@@ -1,4 +1,4 @@
-"""Trigger rules for a shared channel (:mod:`etc_envs.sim.channel`): retransmit after a collision.
+"""Trigger rules for imperfect channels: retransmit after a collision or a loss, or take turns.
 
 On a channel of capacity ``C`` (``LinkConfig.capacity``) a broadcast can be lost to a
 collision (``contention="collide"``) or to a lost turn of the queue (``"queue"``). The sender
@@ -16,11 +16,19 @@ the same step when ``W ≥ n + 1``).
 :class:`Predictive` would; with ``P ≥ ⌈(n+1)/C⌉`` no more than ``C`` agents share a slot, so
 the channel never binds.
 
-Both are opt-in engineered families of :mod:`etc_envs.baselines.families`
-(``slotted:DELTA,P[,leader=C]``, ``backoff:DELTA,W[,leader=C]``); neither is a threshold
-action's base rule (``rule`` is ``None``). With ``W`` at any value :class:`PredictiveBackoff` is
+:class:`PredictiveResend` is the link layer's automatic repeat request (ARQ) for lossy and
+bursty links (``LinkConfig.loss``, ``burst_enter``): it reads the acknowledgement
+(:attr:`~etc_envs.sim.core.Simulator.delivery`, the share of its last broadcast's listeners
+that got it) and broadcasts again ``R`` checks later while fewer than a share ``Q`` did. On a
+bursty link waiting pays: a retry sent at once falls in the same bad spell.
+
+All three are opt-in engineered families of :mod:`etc_envs.baselines.families`
+(``slotted:DELTA,P[,leader=C]``, ``backoff:DELTA,W[,leader=C]``,
+``resend:DELTA,R[,share=Q][,leader=C]``); none is a threshold action's base rule (``rule``
+is ``None``). With ``W`` at any value :class:`PredictiveBackoff` is
 :class:`Predictive` exactly on a channel that never loses a broadcast (``collided`` stays
-False); :class:`SlottedPredictive` with ``P = 1`` is :class:`Predictive` everywhere.
+False); :class:`SlottedPredictive` with ``P = 1`` is :class:`Predictive` everywhere, and
+:class:`PredictiveResend` is :class:`Predictive` on links that lose nothing.
 """
 
 from __future__ import annotations
@@ -35,7 +43,7 @@ from etc_envs.checks import UsageError, is_whole
 if TYPE_CHECKING:
     from etc_envs.sim.core import Simulator
 
-__all__ = ["PredictiveBackoff", "SlottedPredictive"]
+__all__ = ["PredictiveBackoff", "PredictiveResend", "SlottedPredictive"]
 
 
 def _checks(value: object, what: str) -> int:
@@ -121,3 +129,48 @@ class SlottedPredictive(Predictive):
         agents = np.arange(sim.n + 1)[None, :]
         mine = np.mod(sim.steps[:, None] - agents, _col(self.period)) == 0
         return send & mine
+
+
+class PredictiveResend(Predictive):
+    """Predictive send-on-delta that retransmits a broadcast the links lost (ARQ).
+
+    Agent ``i`` broadcasts when :class:`~etc_envs.baselines.triggers.Predictive` does
+    (``‖e_i‖ ≥ Δ`` under the first-order hold), or when fewer than a share ``Q`` of its last
+    broadcast's listeners got it (``sim.delivery[:, i] < Q``) and ``R`` checks have passed
+    since that broadcast. A retry that is lost again waits ``R`` checks again from its own
+    step; a retry resets the error as any broadcast does. Everything it reads is the robot's
+    own: its error, its broadcast clock and the acknowledgements of its own broadcast.
+    ``R = 1`` retries at the next check; ``Q = 1`` retries whenever one listener missed it.
+
+    Args:
+        delta: Δ > 0 (scenario units).
+        wait: the checks ``R`` between a lost broadcast and its retry, an integer ``≥ 1``.
+        share: retry while less than this share of the listeners got the last broadcast, in
+            ``(0, 1]``.
+        leader: the leader's own Δ (``None``: ``delta``).
+    """
+
+    def __init__(self, delta: float, wait: int, share: float = 1.0,
+                 leader: float | None = None) -> None:
+        super().__init__(delta, leader)
+        self.wait = _checks(wait, "resend wait")
+        if not (isinstance(share, (int, float, np.floating)) and 0.0 < float(share) <= 1.0):
+            raise UsageError(f"resend share must be a number in (0, 1], got {share!r}")
+        self.share = float(share)
+        share_spec = "" if self.share == 1.0 else f",share={_num(self.share)}"
+        self.spec = f"resend:{_num(delta)},{self.wait}{share_spec}{_leader_spec(self.leader)}"
+
+    _array_params: tuple[str, ...] = ("delta", "leader_delta", "wait", "share")
+    #: Not a threshold action's base rule: Predictive's threshold alone drops the retries.
+    rule = None  # type: ignore[assignment]  # (the method masked: callable(rule) is False)
+
+    def __call__(self, sim: Simulator) -> np.ndarray:  # noqa: D102
+        send = super().__call__(sim)
+        if not sim.links.copies:   # links that lose nothing: every delivery is whole
+            return send
+        missed = sim.delivery < _col(self.share)
+        if not missed.any():
+            return send
+        since = np.rint((sim.t[:, None] - sim.last_event) / sim.dt)   # checks since it
+        send |= missed & (since >= _col(self.wait))
+        return send

@@ -29,7 +29,7 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
-from etc_envs.baselines.channel_rules import PredictiveBackoff, SlottedPredictive
+from etc_envs.baselines.channel_rules import PredictiveBackoff, PredictiveResend, SlottedPredictive
 from etc_envs.baselines.triggers import (
     Always,
     DynamicTrigger,
@@ -233,6 +233,11 @@ def _backoff(s: Scales, v: Mapping[str, float]) -> str:
             f"leader={_g(v['leader'] * v['level'] * s.a)}")
 
 
+def _resend(s: Scales, v: Mapping[str, float]) -> str:
+    return (f"resend:{_g(v['level'] * s.a)},{int(round(v['wait']))},share={_g(v['share'])},"
+            f"leader={_g(v['leader'] * v['level'] * s.a)}")
+
+
 def _relative(s: Scales, v: Mapping[str, float]) -> str:
     return f"relative:{_g(v['sigma'])},leader={_g(v['leader'] * s.a)}"
 
@@ -300,6 +305,12 @@ REGISTRY: tuple[Family, ...] = (
            hold=Hold.FIRST_ORDER, engineered=True,
            space=SearchSpace((_DELTA, Axis("window", 1, 64, (4, 11, 32), integer=True),
                               _LEADER), _backoff)),
+    # predictive with the link layer's repeat request: a broadcast fewer than a share Q of
+    # its listeners acknowledged is sent again R checks later (lossy and bursty links)
+    Family("resend", PredictiveResend, ("delta", "wait"), options=(("share", "Q"),),
+           metavars=("DELTA", "R"), hold=Hold.FIRST_ORDER, engineered=True,
+           space=SearchSpace((_DELTA, Axis("wait", 1, 256, (1, 8, 64), integer=True),
+                              Axis("share", 2.0 ** -4, 1.0, (0.5, 1.0)), _LEADER), _resend)),
 )
 
 _BY_NAME: dict[str, Family] = {f.name: f for f in REGISTRY}

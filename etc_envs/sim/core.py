@@ -395,6 +395,23 @@ class Simulator:
             "(read-only; False after a reset, and always without a binding capacity).")
     last_event = property(lambda self: self.broadcasts.last_event,
                           doc="Time of each agent's last broadcast, (B, n+1).")
+
+    @property
+    def delivery(self) -> np.ndarray:
+        """Per agent, the share of its last broadcast's listening edges that did not lose it.
+
+        The link layer's acknowledgement, ``(B, n+1)`` floats in ``[0, 1]``: the messages of
+        each agent's last broadcast (the reset broadcast at ``t = 0`` included) not dropped by
+        loss, a bad spell of a bursty link or the shared channel (delivered or still in
+        flight), over its listening edges; 1 for an agent nobody listens to and on links
+        that lose nothing. Read-only: it draws nothing (:meth:`Links.delivery
+        <etc_envs.sim.links.Links.delivery>`).
+        """
+        # each last broadcast as a step index (times are sums of dt: rounding recovers it
+        # exactly); -1 for the reset broadcast, the message stamps' convention
+        last = np.where(self.broadcasts.has_event,
+                        np.rint(self.broadcasts.last_event / self.dt), -1.0)
+        return self.links.delivery(last.astype(np.int64))
     broadcast_velocity = property(lambda self: self.broadcasts.velocity,
                                   doc="Velocity each last broadcast carried, (B, n+1, 2).")
     agent_major_positions = property(lambda self: _read_only(self._pos),

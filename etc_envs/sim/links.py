@@ -31,6 +31,17 @@ when more agents broadcast, ``contention="collide"`` loses all of that step's br
 every edge and ``"queue"`` lets ``C`` through (oldest waiting first) and loses the rest. The
 channel acts before the per-message loss and delay; its lost messages count as dropped.
 
+**Bursty links (an extension beyond the paper).** With ``burst_enter > 0`` every listening
+edge carries a Gilbert–Elliott channel: a two-state Markov chain, *good* or *bad*, that moves
+once per step before that step's messages are sent (good → bad with probability
+``burst_enter``, bad → good with ``burst_exit``). A message on a good edge is lost with
+probability ``loss``, on a bad one with ``burst_loss`` (default 1: a fade). Every edge starts
+good at each reset. Bad spells last ``1/burst_exit`` steps on average and a fraction
+``π_bad = burst_enter/(burst_enter + burst_exit)`` of the time, so the mean loss is
+``(1 − π_bad)·loss + π_bad·burst_loss``; losses come in bursts, and a sender told of its last
+delivery (``Simulator.delivery``) learns something about the next one. ``burst_enter = 0`` (the
+default) is the paper's memoryless loss, bit for bit: the chain draws nothing.
+
 All randomness comes from the generator passed to :meth:`Links.transmit` (the simulator's
 single generator). Per-receiver copies are kept only when receivers can disagree (loss or
 delay, :attr:`Links.copies`); otherwise every receiver holds the sender's broadcast itself.
@@ -38,7 +49,7 @@ delay, :attr:`Links.copies`); otherwise every receiver holds the sender's broadc
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -129,8 +140,17 @@ class LinkConfig:
             ``"queue"`` (``capacity`` get through, oldest waiting first; the rest are lost).
             Only with a capacity.
 
-    The repr names ``capacity`` and ``contention`` only when a capacity is set, so links
-    without a channel print (and identify snapshots) as before the option existed.
+        burst_enter: bursty links (Gilbert–Elliott, an extension): the probability per step
+            that a good listening edge turns bad, in ``[0, 1)``; ``0`` (the default): no
+            bursts, the paper's memoryless loss.
+        burst_exit: the probability per step that a bad edge turns good again, in ``(0, 1]``
+            (mean bad spell ``1/burst_exit`` steps). Only with ``burst_enter > 0``.
+        burst_loss: the probability that a message on a bad edge is lost, in ``(0, 1]``
+            (``loss`` is the good edges'). Only with ``burst_enter > 0``.
+
+    The repr names ``capacity`` and ``contention`` only when a capacity is set, and the
+    ``burst_*`` fields only with bursts, so links without them print (and identify
+    snapshots and shipped tables) as before those options existed.
     """
 
     loss: float = 0.0
@@ -139,14 +159,12 @@ class LinkConfig:
     hold: HoldMode = "zero"
     capacity: int | None = None
     contention: ContentionMode = "collide"
+    burst_enter: float = 0.0
+    burst_exit: float = 1.0
+    burst_loss: float = 1.0
 
     def __post_init__(self) -> None:
-        try:
-            loss = float(self.loss)
-        except (TypeError, ValueError):
-            raise UsageError(f"loss must be a number in [0, 1), got {self.loss!r}") from None
-        if not (np.isfinite(loss) and 0.0 <= loss < 1.0):
-            raise UsageError(f"loss must lie in [0, 1), got {self.loss!r}")
+        loss = _probability(self.loss, "loss", "[0, 1)", lambda p: 0 <= p < 1)
         if not is_whole(self.delay):
             raise UsageError(f"delay must be an integer number of steps, got {self.delay!r}")
         delay = int(self.delay)
@@ -164,19 +182,56 @@ class LinkConfig:
                              "(capacity=C broadcasts per step)")
         object.__setattr__(self, "capacity", capacity)
         object.__setattr__(self, "contention", contention)
+        enter = _probability(self.burst_enter, "burst_enter", "[0, 1)", lambda p: 0 <= p < 1)
+        leave = _probability(self.burst_exit, "burst_exit", "(0, 1]", lambda p: 0 < p <= 1)
+        fade = _probability(self.burst_loss, "burst_loss", "(0, 1]", lambda p: 0 < p <= 1)
+        if enter == 0.0 and (leave, fade) != (1.0, 1.0):
+            raise UsageError("burst_exit and burst_loss describe bursty links: they need "
+                             "burst_enter > 0 (the probability per step that a link turns bad)")
+        object.__setattr__(self, "burst_enter", enter)
+        object.__setattr__(self, "burst_exit", leave)
+        object.__setattr__(self, "burst_loss", fade)
 
     def __repr__(self) -> str:
         text = (f"LinkConfig(loss={self.loss!r}, delay={self.delay!r}, "
                 f"delay_mode={self.delay_mode!r}, hold={self.hold!r}")
         if self.capacity is not None:
             text += f", capacity={self.capacity!r}, contention={self.contention!r}"
+        if self.bursty:
+            text += (f", burst_enter={self.burst_enter!r}, burst_exit={self.burst_exit!r}, "
+                     f"burst_loss={self.burst_loss!r}")
         return text + ")"
+
+    @property
+    def bursty(self) -> bool:
+        """True when the links are Gilbert–Elliott channels (``burst_enter > 0``)."""
+        return self.burst_enter > 0.0
+
+    @property
+    def mean_loss(self) -> float:
+        """The long-run share of messages lost: ``loss``, or the Gilbert–Elliott mean."""
+        if not self.bursty:
+            return self.loss
+        bad = self.burst_enter / (self.burst_enter + self.burst_exit)
+        return (1.0 - bad) * self.loss + bad * self.burst_loss
 
     @property
     def ideal(self) -> bool:
         """True for the paper's links: no loss, no delay, zero-order hold, no shared channel."""
         return (self.loss == 0.0 and self.delay == 0 and self.hold == "zero"
-                and self.capacity is None)
+                and self.capacity is None and not self.bursty)
+
+
+def _probability(value: Any, what: str, interval: str, inside: Callable[[float], bool]
+                 ) -> float:
+    """``value`` as a float that ``inside`` accepts, or a one-line error naming ``what``."""
+    try:
+        p = float(value)
+    except (TypeError, ValueError):
+        raise UsageError(f"{what} must be a number in {interval}, got {value!r}") from None
+    if not (np.isfinite(p) and inside(p)):
+        raise UsageError(f"{what} must lie in {interval}, got {value!r}")
+    return p
 
 
 def listening_edges(topology: Topology) -> np.ndarray:
@@ -219,6 +274,8 @@ class Links:
             ``value`` (``None`` unless ``estimates``).
         channel: the shared channel (:class:`~etc_envs.sim.channel.Channel`): who got
             through, :attr:`collided` feedback, collisions.
+        bad: the Gilbert–Elliott state of every listening edge, ``(B, n, n+1)`` bool (True:
+            bad); empty unless the links are bursty.
     """
 
     def __init__(self, config: LinkConfig, topology: Topology, num_envs: int,
@@ -234,7 +291,8 @@ class Links:
         #: (``transmit``). A first-order hold on links that deliver every message at once is
         #: the same for every receiver, and the simulator extrapolates the shared broadcast
         #: values instead.
-        self.copies = config.loss > 0 or config.delay > 0 or lossy or self.channel.binds
+        self.copies = (config.loss > 0 or config.delay > 0 or lossy or self.channel.binds
+                       or config.bursty)
         self.gains = edge_gains(topology)
         self.edges = self.gains > 0
         #: listening edges per sender ``(n+1,)``: messages one broadcast of agent j costs.
@@ -250,6 +308,7 @@ class Links:
         self.sent_time = np.zeros((b, n, m))
         self.stamp = np.full((b, n, m), -1, dtype=np.int64)
         self.ignored = np.zeros(b, dtype=np.int64)
+        self.bad = np.zeros((b, n, m) if config.bursty else (b, 0, 0), dtype=bool)
         # ring buffer of messages in flight, slot = arrival step mod (delay + 1); at most one
         # (the newest) message per slot and edge is kept, ``_count`` keeps the tally
         self._value = np.zeros((b, slots, n, m, 2))
@@ -296,6 +355,7 @@ class Links:
         self.sent_time[indices] = 0.0
         self.stamp[indices] = -1
         self.ignored[indices] = 0
+        self.bad[indices] = False
         self._stamp[indices] = -1
         self._count[indices] = 0
 
@@ -353,7 +413,12 @@ class Links:
             jammed = (send & ~self.channel.admit(send, steps))[:, None, :] & self.edges
             out &= ~jammed
             dropped += jammed.sum(axis=(1, 2))
-        if self.loss.any():
+        if cfg.bursty:
+            loss = self._fade(rng.random(out.shape), self.loss[:, None, None])
+            lost = out & (rng.random(out.shape) < loss)
+            out &= ~lost
+            dropped += lost.sum(axis=(1, 2))
+        elif self.loss.any():
             lost = out & (rng.random(out.shape) < self.loss[:, None, None])
             out &= ~lost
             dropped += lost.sum(axis=(1, 2))
@@ -366,6 +431,18 @@ class Links:
         self._enqueue((bi, slot, ii, jj), bi, jj, values, velocities, t, steps, estimates)
         delivered = self._deliver((np.arange(b), steps % slots), axis=(1, 2))
         return sent, dropped, delivered
+
+    def _fade(self, draw: np.ndarray, loss: np.ndarray) -> np.ndarray:
+        """Move every edge's Gilbert–Elliott chain one step on ``draw``; each edge's loss now.
+
+        ``draw`` holds one uniform number per edge, in :attr:`bad`'s shape: a good edge turns
+        bad when it is below ``burst_enter``, a bad one good when it is below ``burst_exit``.
+        Returns the loss probability of a message on each edge (``loss`` on good edges,
+        ``burst_loss`` on bad ones), broadcast against ``loss``.
+        """
+        cfg = self.config
+        np.copyto(self.bad, np.where(self.bad, draw >= cfg.burst_exit, draw < cfg.burst_enter))
+        return np.where(self.bad, cfg.burst_loss, loss)
 
     def _enqueue(self, where: tuple, env: np.ndarray, sender: np.ndarray, values: np.ndarray,
                  velocities: np.ndarray, t: np.ndarray, steps: np.ndarray,

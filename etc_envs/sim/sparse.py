@@ -189,7 +189,8 @@ class EdgeLinks(Links):
         self.config, self.graph = config, graph
         self.active = not config.ideal or lossy
         self.channel = Channel(config.capacity, config.contention, graph.n + 1, num_envs)
-        self.copies = config.loss > 0 or config.delay > 0 or lossy or self.channel.binds
+        self.copies = (config.loss > 0 or config.delay > 0 or lossy or self.channel.binds
+                       or config.bursty)
         self.listeners = graph.listeners
         b = int(num_envs)
         e = graph.num_edges if self.copies else 0   # ideal links keep no copies
@@ -200,6 +201,7 @@ class EdgeLinks(Links):
         self.sent_time = np.zeros((e, b))
         self.stamp = np.full((e, b), -1, dtype=np.int64)
         self.ignored = np.zeros(b, dtype=np.int64)
+        self.bad = np.zeros((e, b) if config.bursty else (0, b), dtype=bool)   # per edge
         # messages in flight, slot = arrival step mod (delay + 1), the newest per slot and edge
         self._value = np.zeros((e, b, slots, 2))
         self._velocity = np.zeros((e, b, slots, 2))
@@ -226,6 +228,7 @@ class EdgeLinks(Links):
         self.sent_time[:, indices] = 0.0
         self.stamp[:, indices] = -1
         self.ignored[indices] = 0
+        self.bad[:, indices] = False
         self._stamp[:, indices] = -1
         self._count[:, indices] = 0
 
@@ -250,8 +253,8 @@ class EdgeLinks(Links):
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Send this step's broadcasts and deliver the messages due now (``Links.transmit``).
 
-        The shared channel (a capacity) acts first, per team, as on the dense path; loss and
-        random delays draw one number per (environment, edge).
+        The shared channel (a capacity) acts first, per team, as on the dense path; loss,
+        the bursty links' chains and random delays draw one number per (environment, edge).
         """
         cfg, senders = self.config, self.graph.senders
         b = send.shape[0]
@@ -262,7 +265,12 @@ class EdgeLinks(Links):
             jammed = (send & ~self.channel.admit(send, steps))[:, senders].T
             out &= ~jammed
             dropped += jammed.sum(axis=0)
-        if self.loss.any():
+        if cfg.bursty:   # the chains move on (E, B) draws; the dense path's order of draws
+            loss = self._fade(rng.random((b, len(senders))).T, self.loss[None, :])
+            lost = out & (rng.random((b, len(senders))).T < loss)
+            out &= ~lost
+            dropped += lost.sum(axis=0)
+        elif self.loss.any():
             lost = out & (rng.random((b, len(senders))).T < self.loss[None, :])
             out &= ~lost
             dropped += lost.sum(axis=0)

@@ -48,7 +48,8 @@ def test_the_help_is_the_public_contract_byte_for_byte():
         "relative:SIGMA[,leader=C] | random:P | mixed:SIGMA,C0[,leader=C] | "
         "dynamic:SIGMA,BETA,THETA[,leader=C] | predictive:DELTA[,leader=C] | "
         "filtered:DELTA,TAU[,hyst=H][,leader=C] | slotted:DELTA,P[,leader=C] | "
-        "backoff:DELTA,W[,leader=C] | lookahead:H[,price=L][,futures=K]:BASE | "
+        "backoff:DELTA,W[,leader=C] | resend:DELTA,R[,share=Q][,leader=C] | "
+        "lookahead:H[,price=L][,futures=K]:BASE | "
         "PATH.zip (a saved SB3 model) | pretrained[:NAME] (a shipped model)")
     for family in REGISTRY:
         assert family.help in POLICY_SPEC_HELP
@@ -59,7 +60,7 @@ def test_the_tuner_lists_are_the_registry_flags_and_keep_their_order():
     assert tuning.FAMILIES == ("etc", "periodic", "mixed", "dynamic", "predictive",
                                "relative", "random")
     assert tuning.TUNED_FAMILIES == ("etc", "periodic", "mixed", "dynamic", "predictive")
-    assert tuning.ENGINEERED_FAMILIES == ("filtered", "slotted", "backoff")
+    assert tuning.ENGINEERED_FAMILIES == ("filtered", "slotted", "backoff", "resend")
     assert tuning.BEST_FAMILIES == tuning.TUNED_FAMILIES + tuning.ENGINEERED_FAMILIES
     assert families.names(teacher=True) == ("etc", "periodic", "mixed", "dynamic")
     assert set(families.names(base=True)) == {"predictive", "mixed"}

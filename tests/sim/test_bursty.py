@@ -1,0 +1,182 @@
+"""Tests for bursty links (etc_envs.sim.links): Gilbert–Elliott channels per listening edge."""
+
+from __future__ import annotations
+
+import copy
+import pickle
+
+import numpy as np
+import pytest
+
+from etc_envs.analysis import ExponentialThreshold
+from etc_envs.baselines import Always, PaperETC
+from etc_envs.checks import UsageError
+from etc_envs.scenarios import make_scenario
+from etc_envs.sim.core import Simulator
+from etc_envs.sim.links import LinkConfig
+from etc_envs.sim.params import SimParams
+from etc_envs.sim.references import Circle
+from etc_envs.topology import random_digraph
+
+STATE_KEYS = ("t", "steps", "x", "x_hat", "leader_hat", "u", "last_event", "events",
+              "messages_sent", "messages_dropped", "messages_delivered")
+
+
+def small_sim(num_envs: int = 4, seed: int = 0, matrix: str = "auto", horizon: float = 1.0,
+              **links) -> Simulator:
+    topo = random_digraph(5, seed=4, alpha=1.7, edge_prob=0.4)
+    thr = ExponentialThreshold(c0=0.02, c1=0.05, rate=0.8)
+    params = SimParams(dt=0.01, horizon=horizon, links=LinkConfig(**links), matrix=matrix)
+    return Simulator(topo, Circle(radius=1.0, angular_speed=0.5), thr, params,
+                     num_envs=num_envs, seed=seed)
+
+
+def losses_per_edge(sim: Simulator, steps: int) -> np.ndarray:
+    """Every agent broadcasts every step; ``(steps, B, edges)``: was the edge's message lost."""
+    edges = sim.links.edges if not sim.sparse else None
+    out = []
+    for _ in range(steps):
+        sim.step(np.ones((sim.num_envs, sim.n + 1), dtype=bool))
+        stamp = sim.links.stamp   # a delivered message carries this step's stamp
+        got = stamp == (sim.steps - 1)[:, None, None] if edges is not None else \
+            stamp == (sim.steps - 1)[None, :]
+        out.append(~got[:, edges] if edges is not None else ~got.T)
+    return np.array(out)
+
+
+# ------------------------------------------------------------------ the neutral value
+
+
+def test_no_bursts_is_the_default_and_keeps_the_repr_and_fingerprints():
+    assert LinkConfig(loss=0.3) == LinkConfig(loss=0.3, burst_enter=0.0, burst_exit=1.0,
+                                              burst_loss=1.0)
+    assert repr(LinkConfig(loss=0.3)) == ("LinkConfig(loss=0.3, delay=0, delay_mode='fixed', "
+                                          "hold='zero')")
+    assert not LinkConfig(loss=0.3).bursty and LinkConfig().ideal
+    sc = make_scenario("lossy-team")
+    assert sc.with_links(burst_enter=0.0).fingerprint == sc.fingerprint
+    bursty = sc.with_links(burst_enter=0.01, burst_exit=0.05)
+    assert bursty.fingerprint != sc.fingerprint
+    assert "burst_enter=0.01, burst_exit=0.05, burst_loss=1.0" in repr(bursty.params.links)
+    assert not LinkConfig(burst_enter=0.01).ideal
+
+
+@pytest.mark.parametrize("matrix", ["dense", "sparse"])
+def test_a_chain_that_never_turns_bad_loses_nothing(matrix):
+    # burst_enter 1e-300 takes the bursty path (it draws) but no edge ever turns bad
+    a = small_sim(matrix=matrix)
+    b = small_sim(matrix=matrix, burst_enter=1e-300)
+    assert b.links.copies and not b.fast
+    policy = PaperETC()
+    for _ in range(a.num_steps):
+        ra, rb = a.step(policy(a)), b.step(policy(b))
+        np.testing.assert_array_equal(ra.sent, rb.sent)
+        np.testing.assert_allclose(ra.disagreement, rb.disagreement, rtol=1e-12)
+        np.testing.assert_array_equal(rb.messages_dropped, 0)
+    assert not b.links.bad.any()
+
+
+# ------------------------------------------------------------------ the chain
+
+
+@pytest.mark.parametrize("matrix", ["dense", "sparse"])
+def test_the_long_run_loss_is_the_chains_mean_within_4_sigma(matrix):
+    enter, leave = 0.1, 0.3
+    cfg = LinkConfig(burst_enter=enter, burst_exit=leave)
+    sim = small_sim(num_envs=8, seed=5, matrix=matrix, horizon=6.0, burst_enter=enter,
+                    burst_exit=leave)
+    lost = losses_per_edge(sim, 600)[100:]      # past the start (every edge starts good)
+    rate = lost.mean()
+    rho = 1 - enter - leave                     # the chain's lag-one correlation
+    pi = cfg.mean_loss
+    assert pi == pytest.approx(0.25)
+    sigma = np.sqrt(pi * (1 - pi) / lost.size * (1 + rho) / (1 - rho))
+    assert abs(rate - pi) < 4 * sigma, (rate, pi, sigma)
+
+
+def test_losses_come_in_bursts_of_the_configured_mean_length():
+    leave = 0.2
+    sim = small_sim(num_envs=8, seed=2, horizon=8.0, burst_enter=0.05, burst_exit=leave)
+    lost = losses_per_edge(sim, 800).reshape(800, -1)
+    # lag-one correlation of one edge's losses: 1 − enter − exit for the chain, 0 memoryless
+    x = lost[:-1].astype(float).ravel(), lost[1:].astype(float).ravel()
+    assert np.corrcoef(*x)[0, 1] == pytest.approx(1 - 0.05 - leave, abs=0.05)
+    # bad spells (runs of losses) last 1/exit steps on average
+    padded = np.vstack([np.zeros((1, lost.shape[1]), bool), lost,
+                        np.zeros((1, lost.shape[1]), bool)]).astype(int)
+    starts = (np.diff(padded, axis=0) == 1).sum()
+    assert lost.sum() / starts == pytest.approx(1 / leave, rel=0.1)
+    memoryless = losses_per_edge(small_sim(num_envs=8, seed=2, horizon=8.0, loss=0.2),
+                                 800).reshape(800, -1).astype(float)
+    assert abs(np.corrcoef(memoryless[:-1].ravel(), memoryless[1:].ravel())[0, 1]) < 0.03
+
+
+def test_good_edges_keep_their_own_loss_and_bad_ones_burst_loss():
+    sim = small_sim(num_envs=8, seed=1, horizon=6.0, loss=0.1, burst_enter=0.05,
+                    burst_exit=0.05, burst_loss=0.6)
+    bad, lost = [], []
+    edges = sim.links.edges
+    for _ in range(600):
+        sim.step(np.ones((sim.num_envs, sim.n + 1), dtype=bool))
+        bad.append(sim.links.bad[:, edges].copy())   # the state the step's messages met
+        lost.append(sim.links.stamp[:, edges] != sim.steps[:, None] - 1)
+    bad, lost = np.array(bad), np.array(lost)
+    assert lost[~bad].mean() == pytest.approx(0.1, abs=0.015)
+    assert lost[bad].mean() == pytest.approx(0.6, abs=0.03)
+
+
+def test_every_edge_starts_good_at_reset_and_the_state_is_in_snapshots():
+    sim = small_sim(burst_enter=0.3, burst_exit=0.1)
+    policy = PaperETC()
+    for _ in range(30):
+        sim.step(policy(sim))
+    assert sim.links.bad.any()
+    snap = sim.snapshot()
+    first = [sim.step(policy(sim)).messages_dropped for _ in range(30)]
+    state, x = sim.links.bad.copy(), sim.x.copy()
+    sim.restore(snap)
+    again = [sim.step(policy(sim)).messages_dropped for _ in range(30)]
+    np.testing.assert_array_equal(first, again)
+    np.testing.assert_array_equal(sim.links.bad, state)
+    np.testing.assert_array_equal(sim.x, x)
+    for other in (copy.deepcopy(sim), pickle.loads(pickle.dumps(sim))):
+        np.testing.assert_array_equal(other.links.bad, state)
+    sim.reset(seed=1)
+    assert not sim.links.bad.any()
+
+
+def test_a_snapshot_is_refused_by_a_simulator_with_other_bursts():
+    snap = small_sim(burst_enter=0.1, burst_exit=0.2).snapshot()
+    with pytest.raises(UsageError, match="links"):
+        small_sim(burst_enter=0.1, burst_exit=0.3).restore(snap)
+
+
+def test_delivery_tells_the_sender_which_share_of_its_listeners_got_it():
+    sim = small_sim(num_envs=2, burst_enter=0.5, burst_exit=0.1)
+    np.testing.assert_array_equal(sim.delivery, 1.0)   # the reset broadcast reached everyone
+    for _ in range(20):
+        sim.step(Always()(sim))
+        got = sim.links.stamp == (sim.steps - 1)[:, None, None]
+        listeners = sim.links.edges.sum(axis=0)
+        share = (got & sim.links.edges).sum(axis=1) / np.maximum(listeners, 1)
+        share[:, listeners == 0] = 1.0
+        np.testing.assert_allclose(sim.delivery, share)
+    assert (sim.delivery < 1).any()
+    sim.delivery[...] = 0.0                  # a fresh array each time: the state is untouched
+    assert (sim.delivery > 0).any()
+
+
+# ------------------------------------------------------------------ validation
+
+
+@pytest.mark.parametrize("kwargs", [
+    {"burst_enter": -0.1}, {"burst_enter": 1.0}, {"burst_enter": float("nan")},
+    {"burst_enter": "x"}, {"burst_enter": 0.1, "burst_exit": 0.0},
+    {"burst_enter": 0.1, "burst_exit": 1.5}, {"burst_enter": 0.1, "burst_loss": 0.0},
+    {"burst_enter": 0.1, "burst_loss": 2.0}, {"burst_exit": 0.5}, {"burst_loss": 0.5}])
+def test_bad_burst_parameters_are_one_line_errors(kwargs):
+    with pytest.raises(UsageError) as err:
+        LinkConfig(**kwargs)
+    assert "\n" not in str(err.value) and "burst" in str(err.value)
+    with pytest.raises(UsageError):
+        make_scenario("paper-sim-all").with_links(**kwargs)
