@@ -13,6 +13,7 @@ name                   robots    α      T (s)   what
 ``large-dag``          100       2.0    20      seeded sparse random rooted DAG, deep
 ``noisy-sensing``      10        2.5    30      paper-sim-all + 1 mm position noise
 ``lossy-team``         10        2.5    30      paper-sim-all + 30 % packet loss per link
+``bursty-team``        10        2.5    30      paper-sim-all + bursty (Gilbert–Elliott) links
 =====================  ========  =====  ======  ====================================
 
 **Scenarios where communication matters.** On the paper's own scenarios about 98 % of
@@ -48,6 +49,12 @@ independently; the senders are not told (a broadcast radio has no acknowledgemen
 receivers' copies drift apart and no local rule knows which of them missed. The causal limit,
 which sees the whole team (the receivers' copies included), needs about two thirds of the best
 rule's events at λ = 1e-4: room that needs the team's state or delivery feedback.
+``bursty-team``: paper-sim-all where every listening edge is a Gilbert–Elliott channel
+(:mod:`etc_envs.sim.links`): bad spells of 0.2 s on average, a quarter of the time, in which
+every message on the edge is lost; good edges lose nothing. Losses come in bursts, so a
+sender told of its last delivery (``Simulator.delivery``) knows something about the next
+one, and a broadcast into a bad spell does harm: the sender's own copy moves on, its
+receivers' do not.
 
 The paper's trigger is ``g(t) = c0 + c1·exp(μ(A)·t)``. The scenarios compute ``μ`` from the
 graph (``μ₂`` when negative, else the diagonal certificate's μ), so ``g`` decays at the rate
@@ -592,6 +599,29 @@ def _lossy_team(loss: float = LOSSY_TEAM_LOSS) -> Scenario:
                    description=f"paper-sim-all with packet loss {loss:g} per message")
 
 
+#: The ``bursty-team`` scenario's mean bad spell of a link (s) and its share of the time.
+BURSTY_TEAM_SPELL, BURSTY_TEAM_BAD = 0.2, 0.25
+
+
+def _bursty_team(spell: float = BURSTY_TEAM_SPELL, bad: float = BURSTY_TEAM_BAD) -> Scenario:
+    base = _paper_sim("all")
+    dt = base.params.dt
+    if not (isinstance(spell, (int, float)) and np.isfinite(spell) and spell >= dt):
+        raise UsageError(f"bursty-team spell must be a mean bad spell in seconds >= dt = {dt:g}, "
+                         f"got {spell!r}")
+    if not (isinstance(bad, (int, float)) and 0 < bad < 1):
+        raise UsageError(f"bursty-team bad must be the share of time a link is bad, in (0, 1), "
+                         f"got {bad!r}")
+    leave = dt / spell                       # bad → good per step: spells of spell/dt steps
+    enter = leave * bad / (1 - bad)          # good → bad: bad a share `bad` of the time
+    if enter >= 1:
+        raise UsageError(f"bursty-team bad={bad!r} with spell={spell!r} s needs a link to turn "
+                         "bad more than once per step; take a longer spell or a smaller share")
+    return replace(base.with_links(burst_enter=enter, burst_exit=leave), name="bursty-team",
+                   description=f"paper-sim-all with bursty links: bad spells of {spell:g} s, "
+                               f"{bad:g} of the time, lose every message")
+
+
 def _large_dag(n: int = 100, topology_seed: int = 0, alpha: float = 2.0,
                max_speed: float = 0.4, edge_prob: float | None = None,
                leader_prob: float = 0.05) -> Scenario:
@@ -621,6 +651,7 @@ _FACTORIES: dict[str, Callable[..., Scenario]] = {
     "large-dag": _large_dag,
     "noisy-sensing": _noisy_sensing,
     "lossy-team": _lossy_team,
+    "bursty-team": _bursty_team,
 }
 #: The scenarios built so that communication, not the control law's lag, dominates.
 COMMUNICATION_SCENARIOS: tuple[str, ...] = ("paper-sim-all-ff", "stop-and-go", "noisy-team",
@@ -646,7 +677,7 @@ def make_scenario(name: str, topology: Topology | None = None, horizon: float | 
         **kwargs: scenario parameters (``random-dag`` and ``large-dag``: ``n``,
             ``topology_seed``, ``alpha``, ``max_speed``, ``edge_prob``, ``leader_prob``;
             ``stop-and-go``: ``max_speed``; ``noisy-team`` and ``noisy-sensing``:
-            ``sigma``; ``lossy-team``: ``loss``).
+            ``sigma``; ``lossy-team``: ``loss``; ``bursty-team``: ``spell``, ``bad``).
 
     Raises:
         TypeError: a name that is not a string, or a topology that is not a

@@ -106,7 +106,8 @@ class SimParams:
     def random_after_reset(self) -> bool:
         """Whether an episode draws random numbers after its reset.
 
-        Measurement noise, motion disturbances, packet losses and random delays draw as the
+        Measurement noise, motion disturbances, packet losses (bursty links' chains included)
+        and random delays draw as the
         episode runs (a per-episode ``randomize`` range of loss or noise too); the initial
         state, the reference and randomized weights are drawn at the reset. Without such
         draws an episode's future is a function of its state (a random trigger aside), so a
@@ -115,6 +116,7 @@ class SimParams:
         """
         rnd = dict(self.randomize or {})
         return bool(self.position_noise > 0 or self.motion_noise > 0 or self.links.loss > 0
+                    or self.links.bursty
                     or (self.links.delay_mode == "random" and self.links.delay > 0)
                     or rnd.get("loss", (0.0, 0.0))[1] > 0
                     or rnd.get("noise", (0.0, 0.0))[1] > 0)

@@ -430,10 +430,12 @@ def test_causal_limit_is_the_clairvoyant_one_without_randomness():
     np.testing.assert_array_equal(clair, causal)
 
 
-def test_causal_limit_never_sees_the_episodes_own_future():
-    # noisy-team's Wiener disturbances: a decision of the causal limit is the same whatever
-    # the episode's next draws are; the clairvoyant limit's is not (it foresees them)
-    sc = make_scenario("noisy-team", horizon=0.3)
+@pytest.mark.parametrize("name", ["noisy-team", "bursty-team"])
+def test_causal_limit_never_sees_the_episodes_own_future(name):
+    # noisy-team's Wiener disturbances, bursty-team's link chains and losses: a decision of
+    # the causal limit is the same whatever the episode's next draws are; the clairvoyant
+    # limit's is not (it foresees them)
+    sc = make_scenario(name, horizon=0.3)
     spec = "lookahead:0.05,price=1e-4{}:predictive:0.003"
     own, other = _decisions(sc, spec.format(",futures=2"), 16, perturb=True)
     np.testing.assert_array_equal(own, other)
@@ -481,7 +483,7 @@ def test_lookahead_trades_broadcasts_against_error_by_its_price():
 
 
 @pytest.mark.parametrize("variant", ["plain", "loss", "position_noise", "random_delay",
-                                     "randomize_loss", "randomize_weights"])
+                                     "randomize_loss", "randomize_weights", "bursty"])
 def test_random_after_reset_says_whether_an_episode_draws(variant):
     # the limit report runs the causal limit only where this is True (elsewhere it is the
     # clairvoyant one, by the test above): every registered scenario, with each source
@@ -494,6 +496,7 @@ def test_random_after_reset_says_whether_an_episode_draws(variant):
               "random_delay": sc.with_links(delay=2, delay_mode="random"),
               "randomize_loss": sc.with_params(randomize={"loss": (0.0, 0.2)}),
               "randomize_weights": sc.with_params(randomize={"weights": (0.5, 2.0)}),
+              "bursty": sc.with_links(burst_enter=0.1, burst_exit=0.2),
               }[variant]
         sim = sc.make_simulator(num_envs=2, seed=1)
         states = (sim.rng.bit_generator.state, sim.disturbance_rng.bit_generator.state)

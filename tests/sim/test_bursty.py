@@ -180,3 +180,35 @@ def test_bad_burst_parameters_are_one_line_errors(kwargs):
     assert "\n" not in str(err.value) and "burst" in str(err.value)
     with pytest.raises(UsageError):
         make_scenario("paper-sim-all").with_links(**kwargs)
+
+
+# ------------------------------------------------------------------ the scenario
+
+
+def test_bursty_team_is_paper_sim_all_with_spells_of_its_arguments():
+    sc = make_scenario("bursty-team")
+    links, dt = sc.params.links, sc.params.dt
+    assert links.bursty and links.loss == 0.0 and links.burst_loss == 1.0
+    assert 1 / links.burst_exit * dt == pytest.approx(0.2)       # mean bad spell (s)
+    assert links.mean_loss == pytest.approx(0.25)                # bad a quarter of the time
+    assert sc.params.random_after_reset
+    paper = make_scenario("paper-sim-all")
+    assert sc.topology == paper.topology and sc.params.horizon == paper.params.horizon
+    other = make_scenario("bursty-team", spell=0.5, bad=0.1)
+    assert other.params.links.burst_exit * 0.5 == pytest.approx(dt)
+    assert other.params.links.mean_loss == pytest.approx(0.1)
+    assert other.fingerprint != sc.fingerprint
+
+
+@pytest.mark.parametrize("arg", ["spell=0.001", "spell=nan", "bad=0", "bad=1", "bad=x",
+                                 "spell=0.005,bad=0.99"])
+def test_bad_bursty_team_arguments_are_one_line_exit_2(arg, capsys):
+    from etc_envs.cli import main
+
+    argv = ["evaluate", "--scenario", "bursty-team", "--episodes", "1", "--horizon", "0.1"]
+    for item in arg.split(","):
+        argv += ["--scenario-arg", item]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    name = arg.split(",")[-1].split("=")[0]
+    assert len(err.splitlines()) == 1 and ("bursty-team" in err or f"'{name}'" in err), err

@@ -24,8 +24,15 @@ from etc_envs.training import Config
 PRETRAINED = "etc_envs/baselines/pretrained/ppo_trigger.zip"
 
 #: Every registered scenario's fingerprint (as it is, and on each hold), computed with the
-#: code before ``Hold`` existed: the hold reaches the definition as the same plain str.
+#: code before ``Hold`` existed: the hold reaches the definition as the same plain str
+#: (``bursty-team``'s, registered later, with the code that added it).
 FINGERPRINTS = {
+    'bursty-team':
+        'a5c66afe5331ca0eace85f3363a854f733c08876bf81ecae61868b11e3738d53',
+    'bursty-team|first_order':
+        'a6935a7659f5078cf47936bd8ca68487d416c804e4a731f1f17283872339e265',
+    'bursty-team|zero':
+        'a5c66afe5331ca0eace85f3363a854f733c08876bf81ecae61868b11e3738d53',
     'large-dag':
         '0e1af37f433e56f8243f1566b8d6814bd79f2338b51e373d3d358b4228d221fa',
     'large-dag|first_order':
