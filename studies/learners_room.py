@@ -14,7 +14,8 @@ each with ``--train-seeds`` seeds of ``--total-timesteps`` agent-steps (``--no-l
 limit is measured once already). Then one benchmark on ``--episodes`` held-out episodes puts
 every seed's *kept* policy (the paired selection's choice on the tuning seeds, which may be
 the start, the base rule itself) and its *last* snapshot (what the training reached, kept or
-not) beside every tuned family **and** ``filtered`` (the best rule here), and reads each
+not) beside every tuned family **and** the engineered ones of ``--extra-families``
+(``filtered``, the best rule here; ``resend`` on ``bursty-team``), and reads each
 one's events ratio to the best front at its comm_error, with its 95 % paired interval, and
 to the front of its base rule's family (``--base-family``): a learned point can sit nearer
 the best front than its start only by moving along its own family's front (where the best
@@ -25,6 +26,7 @@ snapshots' ratios (with a 95 % bootstrap interval over the seeds), and the share
 ``(1 − ratio) / (1 − room)`` they take; then each seed's lines. Usage::
 
     python studies/learners_room.py --total-timesteps 250000 --train-seeds 5 --out /tmp/room
+    python studies/learners_room.py --scenario bursty-team --room R --extra-families resend
 """
 
 from __future__ import annotations
@@ -46,7 +48,7 @@ if str(ROOT) not in sys.path:
 
 from etc_envs.experiments.benchmark import run_benchmark  # noqa: E402
 from etc_envs.experiments.stats import iqm, stratified_iqm_ci  # noqa: E402
-from etc_envs.experiments.tuning import FAMILIES  # noqa: E402
+from etc_envs.experiments.tuning import ENGINEERED_FAMILIES, FAMILIES  # noqa: E402
 from etc_envs.scenarios import make_scenario  # noqa: E402
 
 LEARNERS = {
@@ -129,6 +131,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--episodes", type=int, default=32, help="held-out episodes")
     ap.add_argument("--out", default="runs/learners_room")
     ap.add_argument("--learners", nargs="*", default=list(LEARNERS), choices=list(LEARNERS))
+    ap.add_argument("--extra-families", nargs="*", default=["filtered"],
+                    choices=list(ENGINEERED_FAMILIES),
+                    help="engineered families the best rule ranges over beside the default "
+                         "ones (default: filtered, the best rule on noisy-sensing; resend on "
+                         "bursty-team)")
     args = ap.parse_args(argv)
     t0, c0 = time.time(), time.process_time()
     runs, policies = {}, {}
@@ -140,7 +147,8 @@ def main(argv: list[str] | None = None) -> int:
     sc = make_scenario(args.scenario)
     out = Path(args.out) / "benchmark"
     run_benchmark([sc], out, policies=policies, prices=dict.fromkeys(policies, args.price),
-                  families=(*FAMILIES, "filtered"), eval_episodes=args.episodes, limit=False,
+                  families=(*FAMILIES, *args.extra_families), eval_episodes=args.episodes,
+                  limit=False,
                   title=f"etc-envs: learners on {args.scenario} at λ={args.price:g}")
     summary = json.loads((out / "comparison.json").read_text())[sc.name]
     eval_cpu = time.process_time() - c0
@@ -175,7 +183,8 @@ def main(argv: list[str] | None = None) -> int:
     best = next(r for r in summary["families"] if r["family"] == "best")
     at = " / ".join(f"{best.get(f'error_at_{r}') or float('nan'):.3g}" for r in (5, 10, 20))
     print(f"verdict: on {args.scenario} at λ={args.price:g}, events ratio to the best rule "
-          f"(tuned families + filtered; {at} at 5 / 10 / 20 events/agent/s) at equal "
+          f"(tuned families + {', '.join(args.extra_families) or 'nothing'}; {at} at "
+          f"5 / 10 / 20 events/agent/s) at equal "
           f"comm_error, IQM over {args.train_seeds} seeds; the causal limit is "
           f"{args.room}× (share 100 %):")
     print("\n".join(verdict))
