@@ -606,12 +606,10 @@ BURSTY_TEAM_SPELL, BURSTY_TEAM_BAD = 0.2, 0.25
 def _bursty_team(spell: float = BURSTY_TEAM_SPELL, bad: float = BURSTY_TEAM_BAD) -> Scenario:
     base = _paper_sim("all")
     dt = base.params.dt
-    if not (isinstance(spell, (int, float)) and np.isfinite(spell) and spell >= dt):
-        raise UsageError(f"bursty-team spell must be a mean bad spell in seconds >= dt = {dt:g}, "
-                         f"got {spell!r}")
-    if not (isinstance(bad, (int, float)) and 0 < bad < 1):
-        raise UsageError(f"bursty-team bad must be the share of time a link is bad, in (0, 1), "
-                         f"got {bad!r}")
+    spell = real(spell, f"bursty-team spell (the mean bad spell, s; at least dt = {dt:g})",
+                 minimum=dt)
+    bad = real(bad, "bursty-team bad (the share of time a link is bad)", minimum=0.0,
+               maximum=1.0, open_min=True, open_max=True)
     leave = dt / spell                       # bad → good per step: spells of spell/dt steps
     enter = leave * bad / (1 - bad)          # good → bad: bad a share `bad` of the time
     if enter >= 1:

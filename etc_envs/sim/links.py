@@ -49,13 +49,13 @@ delay, :attr:`Links.copies`); otherwise every receiver holds the sender's broadc
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
 
-from etc_envs.checks import Choice, UsageError, is_whole, known_fields
+from etc_envs.checks import Choice, UsageError, is_whole, known_fields, real
 from etc_envs.sim.channel import Channel, Contention, ContentionMode, check_capacity
 from etc_envs.topology import Topology
 
@@ -164,7 +164,12 @@ class LinkConfig:
     burst_loss: float = 1.0
 
     def __post_init__(self) -> None:
-        loss = _probability(self.loss, "loss", "[0, 1)", lambda p: 0 <= p < 1)
+        try:
+            loss = float(self.loss)
+        except (TypeError, ValueError):
+            raise UsageError(f"loss must be a number in [0, 1), got {self.loss!r}") from None
+        if not (np.isfinite(loss) and 0.0 <= loss < 1.0):
+            raise UsageError(f"loss must lie in [0, 1), got {self.loss!r}")
         if not is_whole(self.delay):
             raise UsageError(f"delay must be an integer number of steps, got {self.delay!r}")
         delay = int(self.delay)
@@ -182,9 +187,9 @@ class LinkConfig:
                              "(capacity=C broadcasts per step)")
         object.__setattr__(self, "capacity", capacity)
         object.__setattr__(self, "contention", contention)
-        enter = _probability(self.burst_enter, "burst_enter", "[0, 1)", lambda p: 0 <= p < 1)
-        leave = _probability(self.burst_exit, "burst_exit", "(0, 1]", lambda p: 0 < p <= 1)
-        fade = _probability(self.burst_loss, "burst_loss", "(0, 1]", lambda p: 0 < p <= 1)
+        enter = real(self.burst_enter, "burst_enter", minimum=0.0, maximum=1.0, open_max=True)
+        leave = real(self.burst_exit, "burst_exit", minimum=0.0, maximum=1.0, open_min=True)
+        fade = real(self.burst_loss, "burst_loss", minimum=0.0, maximum=1.0, open_min=True)
         if enter == 0.0 and (leave, fade) != (1.0, 1.0):
             raise UsageError("burst_exit and burst_loss describe bursty links: they need "
                              "burst_enter > 0 (the probability per step that a link turns bad)")
@@ -220,18 +225,6 @@ class LinkConfig:
         """True for the paper's links: no loss, no delay, zero-order hold, no shared channel."""
         return (self.loss == 0.0 and self.delay == 0 and self.hold == "zero"
                 and self.capacity is None and not self.bursty)
-
-
-def _probability(value: Any, what: str, interval: str, inside: Callable[[float], bool]
-                 ) -> float:
-    """``value`` as a float that ``inside`` accepts, or a one-line error naming ``what``."""
-    try:
-        p = float(value)
-    except (TypeError, ValueError):
-        raise UsageError(f"{what} must be a number in {interval}, got {value!r}") from None
-    if not (np.isfinite(p) and inside(p)):
-        raise UsageError(f"{what} must lie in {interval}, got {value!r}")
-    return p
 
 
 def listening_edges(topology: Topology) -> np.ndarray:
