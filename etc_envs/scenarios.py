@@ -45,16 +45,21 @@ crosses a small threshold on a noise spike, not on motion. A filtered rule (``fi
 causal limit, which rolls out on sampled futures only, still needs about half the best rule's
 events at λ = 1e-4 (README, "What the benchmark measures"). ``lossy-team``: paper-sim-all
 where every message (one broadcast on one listening edge) is lost with probability 0.3,
-independently; the senders are not told (a broadcast radio has no acknowledgements), so the
-receivers' copies drift apart and no local rule knows which of them missed. The causal limit,
-which sees the whole team (the receivers' copies included), needs about two thirds of the best
-rule's events at λ = 1e-4: room that needs the team's state or delivery feedback.
+independently. Against the rules without acknowledgements the causal limit, which sees the
+whole team (the receivers' copies included), needs about two thirds of the best rule's events
+at λ = 1e-4; a sender told of its deliveries (``Simulator.delivery``) retransmits what was lost
+(``resend``, :class:`~etc_envs.baselines.channel_rules.PredictiveResend`), and against that
+rule the causal limit has no room left: a better rule took it, so ``lossy-team`` is no
+longer in :data:`ROOM_SCENARIOS`.
 ``bursty-team``: paper-sim-all where every listening edge is a Gilbert–Elliott channel
 (:mod:`etc_envs.sim.links`): bad spells of 0.2 s on average, a quarter of the time, in which
 every message on the edge is lost; good edges lose nothing. Losses come in bursts, so a
 sender told of its last delivery (``Simulator.delivery``) knows something about the next
 one, and a broadcast into a bad spell does harm: the sender's own copy moves on, its
-receivers' do not.
+receivers' do not. Against the best rule (``resend``) the causal limit, which knows every
+link's present state but not its future, needs 0.57× of its events at λ = 1e-3 and reaches a
+comm_error at λ = 1e-4 that no rule reaches at any rate (README, "What the benchmark
+measures").
 
 The paper's trigger is ``g(t) = c0 + c1·exp(μ(A)·t)``. The scenarios compute ``μ`` from the
 graph (``μ₂`` when negative, else the diagonal certificate's μ), so ``g`` decays at the rate
@@ -656,7 +661,7 @@ COMMUNICATION_SCENARIOS: tuple[str, ...] = ("paper-sim-all-ff", "stop-and-go", "
                                             "large-dag")
 #: The scenarios where the causal limit leaves room below the best tuned rule (README, "Room
 #: a causal trigger can take"); their shipped tables include the engineered families.
-ROOM_SCENARIOS: tuple[str, ...] = ("noisy-sensing", "lossy-team")
+ROOM_SCENARIOS: tuple[str, ...] = ("noisy-sensing", "bursty-team")
 #: Names accepted by :func:`make_scenario`.
 SCENARIO_NAMES: tuple[str, ...] = tuple(_FACTORIES)
 
