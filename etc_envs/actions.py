@@ -13,25 +13,27 @@ Two action kinds, one per :class:`~etc_envs.task.TaskSpec`:
 The base rule is a :class:`ThresholdRule`: ``‖e_i‖ ≥ σ‖z_i‖ + c`` for followers and
 ``‖e_L‖ ≥ c_L`` for the leader, which covers ``predictive:Δ[,leader=C]`` (σ = 0, on the
 first-order hold) and ``mixed:σ,c0[,leader=C]`` (:meth:`etc_envs.baselines.Predictive.rule`,
-:meth:`etc_envs.baselines.MixedThreshold.rule`).
+:meth:`etc_envs.baselines.MixedThreshold.rule`); with a repeat request (``wait``, ``share``:
+:func:`retries_due`) it is ``resend:Δ,R[,share=Q]``, whose retries the action leaves as they
+are (it scales the threshold only).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from etc_envs.checks import Choice, UsageError, known_fields, real, short
+from etc_envs.checks import Choice, UsageError, integer, known_fields, real, short
 from etc_envs.sim.links import Hold
 
 if TYPE_CHECKING:
     from etc_envs.sim.core import Simulator
 
 __all__ = ["ACTION_KINDS", "ActionKind", "ThresholdRule", "Action", "error_norm",
-           "MIN_ACTION_RANGE", "MAX_ACTION_RANGE"]
+           "retries_due", "MIN_ACTION_RANGE", "MAX_ACTION_RANGE"]
 
 
 
@@ -68,6 +70,24 @@ def error_norm(sim: Simulator) -> np.ndarray:
     return np.linalg.norm(sim.sampling_error(), axis=-1)
 
 
+def retries_due(sim: Simulator, wait: Any, share: Any) -> np.ndarray:
+    """The agents whose repeat request is due now, ``(B, n+1)`` bool.
+
+    An agent retries when fewer than a share ``share`` of its last broadcast's listeners got
+    it (``sim.delivery < share``) and ``wait`` checks have passed since that broadcast.
+    ``wait`` and ``share`` are numbers or per-environment columns ``(B, 1)``. On links that
+    lose nothing no retry is ever due (and nothing is read).
+    """
+    due = np.zeros((sim.num_envs, sim.n + 1), dtype=bool)
+    if not sim.links.copies:
+        return due
+    missed = sim.delivery < share
+    if missed.any():
+        since = np.rint((sim.t[:, None] - sim.last_event) / sim.dt)   # checks since it
+        np.logical_and(missed, since >= wait, out=due)
+    return due
+
+
 #: The action range ``R`` allowed (the multiplier ``R^a`` spans ``[1/R, R]``).
 MIN_ACTION_RANGE, MAX_ACTION_RANGE = 1.01, 1e6
 
@@ -85,6 +105,10 @@ class ThresholdRule:
         sigma: the followers' relative part σ ≥ 0 (``z_i`` their local disagreement).
         hold: the link hold the rule was tuned on (``"first_order"`` for ``predictive``).
         spec: the policy SPEC the rule came from (for reports).
+        wait: a repeat request (``resend``): an agent also broadcasts ``wait`` checks after
+            a broadcast fewer than a share ``share`` of its listeners got
+            (:func:`retries_due`); ``None``: none. Not in the repr: ``spec`` names it.
+        share: the repeat request's share, in ``(0, 1]``.
     """
 
     level: float
@@ -92,6 +116,8 @@ class ThresholdRule:
     sigma: float = 0.0
     hold: str | None = None
     spec: str = ""
+    wait: int | None = field(default=None, repr=False)
+    share: float = field(default=1.0, repr=False)
 
     def __post_init__(self) -> None:
         for name in ("level", "leader"):
@@ -100,6 +126,10 @@ class ThresholdRule:
         object.__setattr__(self, "sigma", real(self.sigma, "sigma", minimum=0.0))
         if self.hold is not None:
             object.__setattr__(self, "hold", Hold.parse(self.hold, "hold (or None)").value)
+        if self.wait is not None:
+            object.__setattr__(self, "wait", integer(self.wait, "wait", minimum=1))
+        object.__setattr__(self, "share", real(self.share, "share", minimum=0.0, maximum=1.0,
+                                               open_min=True))
 
     def thresholds(self, sim: Simulator) -> np.ndarray:
         """Each agent's threshold now, ``(B, n+1)`` (the leader in column 0)."""
@@ -114,8 +144,14 @@ class ThresholdRule:
         return out
 
     def send(self, sim: Simulator, multipliers: np.ndarray | float = 1.0) -> np.ndarray:
-        """The rule's send mask with each threshold scaled by ``multipliers`` (``(B, n+1)``)."""
-        return error_norm(sim) >= self.thresholds(sim) * multipliers
+        """The rule's send mask with each threshold scaled by ``multipliers`` (``(B, n+1)``).
+
+        With a repeat request the due retries are added, whatever the multipliers.
+        """
+        send = error_norm(sim) >= self.thresholds(sim) * multipliers
+        if self.wait is not None:
+            send |= retries_due(sim, self.wait, self.share)
+        return send
 
 
 @known_fields

@@ -24,8 +24,9 @@ bursty link waiting pays: a retry sent at once falls in the same bad spell.
 
 All three are opt-in engineered families of :mod:`etc_envs.baselines.families`
 (``slotted:DELTA,P[,leader=C]``, ``backoff:DELTA,W[,leader=C]``,
-``resend:DELTA,R[,share=Q][,leader=C]``); none is a threshold action's base rule (``rule``
-is ``None``). With ``W`` at any value :class:`PredictiveBackoff` is
+``resend:DELTA,R[,share=Q][,leader=C]``); ``slotted`` and ``backoff`` are not a threshold
+action's base rule (``rule`` is ``None``), ``resend`` is (the action scales its threshold and
+leaves its retries). With ``W`` at any value :class:`PredictiveBackoff` is
 :class:`Predictive` exactly on a channel that never loses a broadcast (``collided`` stays
 False); :class:`SlottedPredictive` with ``P = 1`` is :class:`Predictive` everywhere, and
 :class:`PredictiveResend` is :class:`Predictive` on links that lose nothing.
@@ -37,6 +38,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from etc_envs.actions import ThresholdRule, retries_due
 from etc_envs.baselines.triggers import Predictive, _col, _leader_spec, _num
 from etc_envs.checks import UsageError, is_whole
 
@@ -161,16 +163,17 @@ class PredictiveResend(Predictive):
         self.spec = f"resend:{_num(delta)},{self.wait}{share_spec}{_leader_spec(self.leader)}"
 
     _array_params: tuple[str, ...] = ("delta", "leader_delta", "wait", "share")
-    #: Not a threshold action's base rule: Predictive's threshold alone drops the retries.
-    rule = None  # type: ignore[assignment]  # (the method masked: callable(rule) is False)
+
+    def rule(self) -> ThresholdRule:
+        """The rule as the base of a threshold action: predictive's threshold and the retries.
+
+        The action scales the threshold; the retries stay the rule's
+        (:meth:`ThresholdRule.send <etc_envs.actions.ThresholdRule.send>`).
+        """
+        return ThresholdRule(self.delta, self.leader_delta, 0.0, self.hold, self.spec,
+                             wait=self.wait, share=self.share)
 
     def __call__(self, sim: Simulator) -> np.ndarray:  # noqa: D102
         send = super().__call__(sim)
-        if not sim.links.copies:   # links that lose nothing: every delivery is whole
-            return send
-        missed = sim.delivery < _col(self.share)
-        if not missed.any():
-            return send
-        since = np.rint((sim.t[:, None] - sim.last_event) / sim.dt)   # checks since it
-        send |= missed & (since >= _col(self.wait))
+        send |= retries_due(sim, _col(self.wait), _col(self.share))
         return send

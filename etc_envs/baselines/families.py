@@ -308,7 +308,7 @@ REGISTRY: tuple[Family, ...] = (
     # predictive with the link layer's repeat request: a broadcast fewer than a share Q of
     # its listeners acknowledged is sent again R checks later (lossy and bursty links)
     Family("resend", PredictiveResend, ("delta", "wait"), options=(("share", "Q"),),
-           metavars=("DELTA", "R"), hold=Hold.FIRST_ORDER, engineered=True,
+           metavars=("DELTA", "R"), hold=Hold.FIRST_ORDER, engineered=True, base=True,
            space=SearchSpace((_DELTA, Axis("wait", 1, 256, (1, 8, 64), integer=True),
                               Axis("share", 2.0 ** -4, 1.0, (0.5, 1.0)), _LEADER), _resend)),
 )

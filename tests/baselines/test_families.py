@@ -63,7 +63,7 @@ def test_the_tuner_lists_are_the_registry_flags_and_keep_their_order():
     assert tuning.ENGINEERED_FAMILIES == ("filtered", "slotted", "backoff", "resend")
     assert tuning.BEST_FAMILIES == tuning.TUNED_FAMILIES + tuning.ENGINEERED_FAMILIES
     assert families.names(teacher=True) == ("etc", "periodic", "mixed", "dynamic")
-    assert set(families.names(base=True)) == {"predictive", "mixed"}
+    assert set(families.names(base=True)) == {"predictive", "mixed", "resend"}
     assert families.sweep() == tuning.FAMILIES
     with pytest.raises(ValueError, match="flags"):
         families.names(bogus=True)

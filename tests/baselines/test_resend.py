@@ -88,3 +88,21 @@ def test_stacked_rows_decide_as_each_rule_alone():
         for row, rule in enumerate(rules):
             np.testing.assert_array_equal(send[row], rule(sim)[row])
         sim.step(send)
+
+
+def test_as_a_threshold_actions_base_action_0_is_the_rule_and_retries_stay():
+    from etc_envs.actions import Action, retries_due
+
+    rule = PredictiveResend(0.01, 3, share=0.8, leader=0.004)
+    action = Action(kind="threshold", base=rule.rule(), range=4.0)
+    sim = small_sim(num_envs=3, seed=4, loss=0.2, burst_enter=0.2, burst_exit=0.3)
+    high = np.ones((3, sim.n + 1))            # the largest threshold: 4× the rule's
+    retried = 0
+    for _ in range(sim.num_steps):
+        send = rule(sim)
+        np.testing.assert_array_equal(action.send_mask(sim, np.zeros((3, sim.n + 1))), send)
+        due = retries_due(sim, 3, 0.8)
+        assert (action.send_mask(sim, high)[due]).all()   # the action scales the threshold only
+        retried += int(due.sum())
+        sim.step(send)
+    assert retried > 10
