@@ -222,7 +222,7 @@ class LinkConfig:
 
     @property
     def ideal(self) -> bool:
-        """True for the paper's links: no loss, no delay, zero-order hold, no shared channel."""
+        """True for the paper's links: no loss or bursts, no delay, zero-order hold, no channel."""
         return (self.loss == 0.0 and self.delay == 0 and self.hold == "zero"
                 and self.capacity is None and not self.bursty)
 
