@@ -26,7 +26,8 @@ snapshots' ratios (with a 95 % bootstrap interval over the seeds), and the share
 ``(1 − ratio) / (1 − room)`` they take; then each seed's lines. Usage::
 
     python studies/learners_room.py --total-timesteps 250000 --train-seeds 5 --out /tmp/room
-    python studies/learners_room.py --scenario bursty-team --room R --extra-families resend
+    python studies/learners_room.py --scenario bursty-team --price 1e-3 --room 0.573 \
+        --extra-families resend --base-family resend
 """
 
 from __future__ import annotations
