@@ -62,6 +62,22 @@ def test_no_bursts_is_the_default_and_keeps_the_repr_and_fingerprints():
 
 
 @pytest.mark.parametrize("matrix", ["dense", "sparse"])
+@pytest.mark.parametrize("extra", [{}, {"loss": 0.3}, {"delay": 2, "delay_mode": "random"}])
+def test_the_neutral_value_gives_todays_results_bit_for_bit(matrix, extra):
+    a = small_sim(matrix=matrix, **extra)
+    b = small_sim(matrix=matrix, burst_enter=0.0, burst_exit=1.0, burst_loss=1.0, **extra)
+    assert b.links.bad.size == 0 and b.fast == a.fast
+    policy = PaperETC()
+    for _ in range(a.num_steps):
+        ra, rb = a.step(policy(a)), b.step(policy(b))
+        np.testing.assert_array_equal(ra.sent, rb.sent)
+        np.testing.assert_array_equal(ra.disagreement, rb.disagreement)
+        np.testing.assert_array_equal(ra.messages_dropped, rb.messages_dropped)
+    for key in STATE_KEYS:
+        np.testing.assert_array_equal(getattr(a, key), getattr(b, key), err_msg=key)
+
+
+@pytest.mark.parametrize("matrix", ["dense", "sparse"])
 def test_a_chain_that_never_turns_bad_loses_nothing(matrix):
     # burst_enter 1e-300 takes the bursty path (it draws) but no edge ever turns bad
     a = small_sim(matrix=matrix)
