@@ -166,8 +166,7 @@ def main(argv: list[str] | None = None) -> int:
         lim = "; ".join(
             f"{p['limit']}{' (= clairvoyant)' if p.get('same_as_clairvoyant') else ''} "
             f"λ={p['price']:g}: {p.get('base', {}).get('family', '?')}: "
-            f"{_num(p.get('events_ratio')):.3g} "
-            f"{_ci(p.get('events_ratio_ci'))}" for p in points)
+            f"{_ratio(p)}" for p in points)
         print(f"{task} | {at} | {lim} | {cpu:.0f} | {wall:.0f}")
     return 0
 
@@ -179,6 +178,16 @@ def _num(value: float | None) -> float:
 
 def _ci(ci: list[float] | None) -> str:
     return "[n/a]" if ci is None else f"[{ci[0]:.3g}, {ci[1]:.3g}]"
+
+
+def _ratio(point: dict) -> str:
+    """A limit point's events ratio with its interval, or why it has none (beyond the sweep)."""
+    ratio = _num(point.get("events_ratio"))
+    if not math.isfinite(ratio):
+        where = point.get("events_where") or "no ratio"
+        return f"{where} ({point['events_per_agent_per_s']:.3g} events/agent/s, comm_error " \
+               f"{point['comm_error']:.3g})"
+    return f"{ratio:.3g} {_ci(point.get('events_ratio_ci'))}"
 
 
 if __name__ == "__main__":

@@ -149,10 +149,13 @@ def limit_rows(scenario: Scenario, family_rows: Sequence[dict[str, Any]], *,
                 row["base_events_ratio"] = base_best["events_ratio"]
             points.append(row)
             if progress:
+                ratio = row.get("events_ratio")
+                said = (f"{ratio:.3g}" if ratio is not None and math.isfinite(ratio)
+                        else row.get("events_where") or "n/a")   # e.g. beyond the sweep
                 print(f"  {kind} limit on {scenario.name} at λ={price:g}: "
                       f"{row['events_per_agent_per_s']:.3g} events/agent/s, comm_error "
-                      f"{row['comm_error']:.3g}, events ratio to best "
-                      f"{row.get('events_ratio', math.nan):.3g} ({cpu:.0f} s CPU)", flush=True)
+                      f"{row['comm_error']:.3g}, events ratio to best {said} "
+                      f"({cpu:.0f} s CPU)", flush=True)
     return {"scenario": scenario.name, "episodes": int(episodes), "horizon": short.horizon,
             "lookahead": float(lookahead), "futures": int(futures), "reference": reference,
             "points": points,
