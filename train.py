@@ -51,7 +51,11 @@ if __name__ == "__main__":
     signal.signal(signal.SIGINT, _on_sigint)
 try:
     from etc_envs.main_job import EVAL_SEED, Config, main, parse_args
-except KeyboardInterrupt:
+except (KeyboardInterrupt, ImportError) as exc:
+    # a Ctrl-C that lands while a C extension initialises can surface as its ImportError
+    # (numpy's "PyCapsule_Import could not import module ..."): an interrupt all the same
+    if isinstance(exc, ImportError) and not _SIGINTS:
+        raise
     print("train.py: interrupted", file=sys.stderr)
     raise SystemExit(130) from None
 if __name__ == "__main__":

@@ -572,22 +572,25 @@ class Swallow(importlib.abc.MetaPathFinder):
                 print("importing", flush=True)
                 time.sleep(10)
             except KeyboardInterrupt:
-                pass
+                if HOW == "import-error":   # numpy's PyCapsule_Import did this
+                    raise ImportError('PyCapsule_Import could not import module "datetime"')
         return None
 
 sys.meta_path.insert(0, Swallow())
+HOW = sys.argv[3]
 sys.argv = [sys.argv[1], "--smoke", "--out", sys.argv[2]]
 runpy.run_path(sys.argv[0], run_name="__main__")
 """
 
 
-def test_a_ctrl_c_an_import_swallowed_still_stops_train(tmp_path):
+@pytest.mark.parametrize("how", ["swallowed", "import-error"])
+def test_a_ctrl_c_an_import_swallowed_still_stops_train(tmp_path, how):
     def in_the_import(proc):
         assert proc.stdout.readline().strip() == "importing"
 
     rc, err = signalled([sys.executable, "-c", _SWALLOWING_IMPORT, str(ROOT / "train.py"),
-                         str(tmp_path / "runs")], signal.SIGINT, in_the_import, cwd=tmp_path,
-                        timeout=30)
+                         str(tmp_path / "runs"), how], signal.SIGINT, in_the_import,
+                        cwd=tmp_path, timeout=30)
     assert rc == 130, err
     assert err.strip().splitlines() == ["train.py: interrupted"], err
     assert not (tmp_path / "runs").exists()   # stopped before any work
