@@ -406,13 +406,11 @@ class Links:
             jammed = (send & ~self.channel.admit(send, steps))[:, None, :] & self.edges
             out &= ~jammed
             dropped += jammed.sum(axis=(1, 2))
-        if cfg.bursty:
-            loss = self._fade(rng.random(out.shape), self.loss[:, None, None])
+        if cfg.bursty or self.loss.any():
+            loss = self.loss[:, None, None]
+            if cfg.bursty:   # the chains move first, on a draw of their own
+                loss = self._fade(rng.random(out.shape), loss)
             lost = out & (rng.random(out.shape) < loss)
-            out &= ~lost
-            dropped += lost.sum(axis=(1, 2))
-        elif self.loss.any():
-            lost = out & (rng.random(out.shape) < self.loss[:, None, None])
             out &= ~lost
             dropped += lost.sum(axis=(1, 2))
         slots = cfg.delay + 1

@@ -265,13 +265,11 @@ class EdgeLinks(Links):
             jammed = (send & ~self.channel.admit(send, steps))[:, senders].T
             out &= ~jammed
             dropped += jammed.sum(axis=0)
-        if cfg.bursty:   # the chains move on (E, B) draws; the dense path's order of draws
-            loss = self._fade(rng.random((b, len(senders))).T, self.loss[None, :])
+        if cfg.bursty or self.loss.any():
+            loss = self.loss[None, :]
+            if cfg.bursty:   # the chains move first, on (E, B) draws: the dense path's order
+                loss = self._fade(rng.random((b, len(senders))).T, loss)
             lost = out & (rng.random((b, len(senders))).T < loss)
-            out &= ~lost
-            dropped += lost.sum(axis=0)
-        elif self.loss.any():
-            lost = out & (rng.random((b, len(senders))).T < self.loss[None, :])
             out &= ~lost
             dropped += lost.sum(axis=0)
         slots = cfg.delay + 1
