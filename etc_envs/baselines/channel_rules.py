@@ -40,7 +40,7 @@ import numpy as np
 
 from etc_envs.actions import ThresholdRule, retries_due
 from etc_envs.baselines.triggers import Predictive, _col, _leader_spec, _num
-from etc_envs.checks import UsageError, is_whole
+from etc_envs.checks import UsageError, is_whole, real
 
 if TYPE_CHECKING:
     from etc_envs.sim.core import Simulator
@@ -156,9 +156,7 @@ class PredictiveResend(Predictive):
                  leader: float | None = None) -> None:
         super().__init__(delta, leader)
         self.wait = _checks(wait, "resend wait")
-        if not (isinstance(share, (int, float, np.floating)) and 0.0 < float(share) <= 1.0):
-            raise UsageError(f"resend share must be a number in (0, 1], got {share!r}")
-        self.share = float(share)
+        self.share = real(share, "resend share", minimum=0.0, maximum=1.0, open_min=True)
         share_spec = "" if self.share == 1.0 else f",share={_num(self.share)}"
         self.spec = f"resend:{_num(delta)},{self.wait}{share_spec}{_leader_spec(self.leader)}"
 
