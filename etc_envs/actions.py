@@ -83,7 +83,7 @@ def retries_due(sim: Simulator, wait: Any, share: Any) -> np.ndarray:
         return due
     missed = sim.delivery < share
     if missed.any():
-        since = np.rint((sim.t[:, None] - sim.last_event) / sim.dt)   # checks since it
+        since = sim.steps[:, None] - sim.last_event_step   # checks since that broadcast
         np.logical_and(missed, since >= wait, out=due)
     return due
 

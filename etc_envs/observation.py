@@ -296,9 +296,8 @@ def feedback_features(sim: Simulator) -> np.ndarray:
     _, _, _, _, listens_t, count = _static_features(sim.topology)
     out = np.empty((b, n1, 3))
     out[..., 0] = sim.delivery
-    # broadcast in the step just simulated (times are sums of dt: rounding recovers steps)
-    last = np.rint(sim.broadcasts.last_event / sim.dt)
-    recent = sim.has_broadcast & (last == (sim.steps - 1)[:, None])
+    # broadcast in the step just simulated
+    recent = sim.has_broadcast & (sim.last_event_step == (sim.steps - 1)[:, None])
     np.logical_and(recent, sim.collided, out=out[..., 1], casting="unsafe")
     np.divide(recent.astype(float) @ listens_t, count, out=out[..., 2])
     return out.astype(np.float32)

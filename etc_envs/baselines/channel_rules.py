@@ -91,9 +91,8 @@ class PredictiveBackoff(Predictive):
         collided = getattr(sim, "collided", None)
         if collided is None or not collided.any():
             return send
-        dt = sim.dt
-        last = np.rint(sim.last_event / dt)                  # (B, n+1) step of the last try
-        since = np.rint(sim.t[:, None] / dt) - last          # checks since it
+        last = sim.last_event_step                           # (B, n+1) step of the last try
+        since = sim.steps[:, None] - last                    # checks since it
         agents = np.arange(sim.n + 1)[None, :]
         window = _col(self.window)
         backoff = 1 + np.mod(agents + last, window)

@@ -397,6 +397,15 @@ class Simulator:
                           doc="Time of each agent's last broadcast, (B, n+1).")
 
     @property
+    def last_event_step(self) -> np.ndarray:
+        """The step index of each agent's last broadcast, ``(B, n+1)`` int (0: the reset's).
+
+        Times are sums of ``dt``, so rounding ``last_event / dt`` recovers the step exactly;
+        ``steps[:, None] - last_event_step`` is the checks since it.
+        """
+        return np.rint(self.broadcasts.last_event / self.dt).astype(np.int64)
+
+    @property
     def delivery(self) -> np.ndarray:
         """Per agent, the share of its last broadcast's listening edges that did not lose it.
 
@@ -407,11 +416,9 @@ class Simulator:
         that lose nothing. Read-only: it draws nothing (:meth:`Links.delivery
         <etc_envs.sim.links.Links.delivery>`).
         """
-        # each last broadcast as a step index (times are sums of dt: rounding recovers it
-        # exactly); -1 for the reset broadcast, the message stamps' convention
-        last = np.where(self.broadcasts.has_event,
-                        np.rint(self.broadcasts.last_event / self.dt), -1.0)
-        return self.links.delivery(last.astype(np.int64))
+        # -1 for the reset broadcast: the message stamps' convention
+        return self.links.delivery(np.where(self.broadcasts.has_event,
+                                            self.last_event_step, -1))
     broadcast_velocity = property(lambda self: self.broadcasts.velocity,
                                   doc="Velocity each last broadcast carried, (B, n+1, 2).")
     agent_major_positions = property(lambda self: _read_only(self._pos),
