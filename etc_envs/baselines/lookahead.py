@@ -37,10 +37,21 @@ futures (their mean). What it still knows that a decentralised trigger does not 
 whole team's state now, and the leader's planned trajectory (drawn at reset, as the
 episode's reference). It costs ``K`` times the clairvoyant limit.
 
+**Links known from acknowledgements.** On bursty links (a Gilbert–Elliott chain per edge,
+:class:`~etc_envs.sim.links.LinkConfig`) the causal limit still starts every rollout from the
+links' true present state, good or bad, which no sender sees.
+``lookahead:H,futures=K,links=acks:BASE`` starts each sampled future instead from a draw of
+every edge's state from its sender's belief: the chain's forward filter on that sender's
+acknowledgements (:meth:`~etc_envs.sim.links.Links.bad_belief`: the chain's drift between
+broadcasts, Bayes' rule on each broadcast's per-listener acknowledgement), the same draw for
+every candidate decision. The gap between the two causal limits is room that only the
+links' true state gives; what a local trigger with acknowledgements could reach lies below
+the ``acks`` limit (it still knows the team's positions).
+
 It is a *reference*, not a competitor: it needs every agent's state at every check (it is
 centralised), and it costs ``(n+2)·H/dt`` simulated steps per step (``K`` times that when
-causal). The benchmark draws its fronts as "limit (clairvoyant)" and "limit (causal)" and
-never calls either ``best``.
+causal). The benchmark draws its fronts as "limit (clairvoyant)", "limit (causal)" and, on
+bursty links, "limit (acks)", and never calls one ``best``.
 """
 
 from __future__ import annotations
@@ -54,10 +65,14 @@ import numpy as np
 from etc_envs.checks import UsageError
 from etc_envs.sim.core import Simulator
 
-__all__ = ["Lookahead", "DEFAULT_LIMIT_PRICE", "MAX_FUTURES", "MAX_ROLLOUT_STEPS"]
+__all__ = ["Lookahead", "DEFAULT_LIMIT_PRICE", "LINK_KNOWLEDGE", "MAX_FUTURES",
+           "MAX_ROLLOUT_STEPS"]
 
 #: λ of ``lookahead:H:BASE`` without ``price=``.
 DEFAULT_LIMIT_PRICE = 1e-3
+#: What a lookahead's rollouts know of the links' present state (``links=``): the truth, or
+#: what the senders' acknowledgements tell (bursty links only).
+LINK_KNOWLEDGE = ("true", "acks")
 #: The most sampled futures a causal limit takes (each costs one clairvoyant limit).
 MAX_FUTURES = 64
 #: The most simulated steps one episode of a lookahead may cost (:meth:`Lookahead.cost`;
@@ -78,10 +93,14 @@ class Lookahead:
         price: λ of the cost ``J`` (≥ 0).
         futures: ``0``: roll out on the episode's own future (clairvoyant); ``K ≥ 1``: on
             ``K`` sampled futures (causal, common random numbers across the candidates).
+        links: ``"true"``: the rollouts start from the links' true state; ``"acks"`` (causal
+            only, on bursty links): from a draw of it from the senders' acknowledgements.
 
     Raises:
         ValueError: a non-positive or non-finite ``H``, a negative λ, a negative or
-            non-integer ``futures``, or a base that is itself a lookahead.
+            non-integer ``futures``, ``links`` neither ``"true"`` nor ``"acks"`` (or
+            ``"acks"`` with the clairvoyant ``futures=0``), or a base that is itself a
+            lookahead.
         TypeError: a base that is not a trigger policy (a spec string, ``None``).
     """
 
@@ -91,7 +110,7 @@ class Lookahead:
     stackable = True
 
     def __init__(self, horizon: float, base: Any, price: float = DEFAULT_LIMIT_PRICE,
-                 futures: int = 0) -> None:
+                 futures: int = 0, links: str = "true") -> None:
         if not (isinstance(horizon, (int, float)) and math.isfinite(horizon) and horizon > 0):
             raise UsageError(f"lookahead horizon must be a positive number of seconds, "
                              f"got {horizon!r}")
@@ -101,28 +120,39 @@ class Lookahead:
                 or not 0 <= futures <= MAX_FUTURES):
             raise UsageError(f"lookahead futures must be an integer from 0 (clairvoyant) to "
                              f"{MAX_FUTURES}, got {futures!r}")
+        if links not in LINK_KNOWLEDGE:
+            raise UsageError(f"lookahead links must be one of {', '.join(LINK_KNOWLEDGE)} "
+                             f"(acks: bursty links known from acknowledgements), got {links!r}")
+        if links == "acks" and not futures:
+            raise UsageError("lookahead links=acks needs sampled futures (futures=K, K >= 1): "
+                             "the clairvoyant limit rolls out on the links' own future")
         if isinstance(base, Lookahead):
             raise UsageError("lookahead's base must be a decentralised rule, not a lookahead")
         if isinstance(base, str) or not callable(base):
             raise TypeError(f"lookahead's base must be a trigger policy (e.g. "
                             f"parse_policy('predictive:0.0025')), got {type(base).__name__}")
         self.horizon, self.base, self.price = float(horizon), base, float(price)
-        self.futures = int(futures)
+        self.futures, self.links = int(futures), str(links)
         self.hold = getattr(base, "hold", None)
         price_spec = "" if self.price == DEFAULT_LIMIT_PRICE else f",price={_num(self.price)}"
         futures_spec = f",futures={self.futures}" if self.futures else ""
-        self.spec = (f"lookahead:{_num(self.horizon)}{price_spec}{futures_spec}:"
+        links_spec = ",links=acks" if self.links == "acks" else ""
+        self.spec = (f"lookahead:{_num(self.horizon)}{price_spec}{futures_spec}{links_spec}:"
                      f"{getattr(base, 'spec', base)}")
         self.rollouts = 0
         self._at_send: np.ndarray | None = None   # per episode and agent, set by reset
         self._sends: np.ndarray | None = None
+        # links=acks: each edge's probability of bad as its sender knows it, and the step
+        # count it is up to date with (set by reset)
+        self._belief: np.ndarray | None = None
+        self._seen: np.ndarray | None = None
 
     def __repr__(self) -> str:
         return f"Lookahead({self.spec!r})"
 
     def stack_key(self) -> tuple[Any, ...]:
-        """What lookaheads must share to run as one batch: ``H``, ``K`` and the base's class."""
-        return (Lookahead, self.hold, self.horizon, self.futures, type(self.base),
+        """What lookaheads must share to run as one batch: ``H``, ``K``, ``links``, the base."""
+        return (Lookahead, self.hold, self.horizon, self.futures, self.links, type(self.base),
                 getattr(self.base, "stackable", False))
 
     @classmethod
@@ -146,6 +176,7 @@ class Lookahead:
         new.price = np.repeat(np.array([p.price for p in policies], dtype=float), repeats)
         new.spec = "stack[" + "; ".join(p.spec for p in policies) + "]"
         new.rollouts, new._at_send, new._sends = 0, None, None
+        new._belief = new._seen = None
         return new
 
     def cost(self, sim: Simulator) -> int:
@@ -163,9 +194,10 @@ class Lookahead:
         """Reset the base rule (``reset(sim)`` when it has one) and the error records.
 
         Raises:
-            ValueError: ``H`` is longer than the episode, or one episode would cost more
+            ValueError: ``H`` is longer than the episode, one episode would cost more
                 than :data:`MAX_ROLLOUT_STEPS` simulated steps (the estimate is in the
-                message, with what to shorten).
+                message, with what to shorten), or ``links=acks`` on links that are not
+                bursty or have a binding shared channel.
         """
         if self.horizon > sim.horizon + 1e-12:
             raise UsageError(f"lookahead H = {_num(self.horizon)} s is longer than the episode "
@@ -181,10 +213,38 @@ class Lookahead:
                 f"{f', {self.futures} futures' if self.futures else ''}); at most "
                 f"{MAX_ROLLOUT_STEPS:.0e} are allowed (about an hour): shorten H, the horizon "
                 f"or the futures, or take a smaller team")
+        if self.links == "acks":
+            if not sim.links.config.bursty:
+                raise UsageError("lookahead links=acks needs bursty links (burst_enter > 0): "
+                                 "on these links no state is hidden from the senders")
+            if sim.links.channel.binds:
+                raise UsageError("lookahead links=acks does not model a binding shared "
+                                 "channel (its lost turns would read as fades); drop the "
+                                 "capacity or links=acks")
+            self._belief = np.zeros(sim.links.bad.shape)   # every edge starts good
+            self._seen = np.array(sim.steps, dtype=np.int64)
         if hasattr(self.base, "reset"):
             self.base.reset(sim)
         self._at_send = np.zeros((sim.num_envs, sim.n + 1))
         self._sends = np.zeros((sim.num_envs, sim.n + 1))
+
+    def _update_belief(self, sim: Simulator) -> None:
+        """``links=acks``: bring each edge's belief up to this step.
+
+        The last broadcasts' acknowledgements included; an episode reset since then starts
+        its edges good again.
+        """
+        links, belief = sim.links, cast(np.ndarray, self._belief)   # (reset)
+        steps = np.array(sim.steps, dtype=np.int64)
+        restarted = steps < cast(np.ndarray, self._seen)
+        belief = np.where(links.per_edge(restarted), 0.0, belief)
+        seen = np.where(restarted, 0, cast(np.ndarray, self._seen))
+        # the broadcasts of the last step, each conditioned on once (a second call in one step
+        # only keeps the belief)
+        sent = (np.array(sim.has_broadcast) & (sim.last_event_step == steps[:, None] - 1)
+                & (steps > seen)[:, None])
+        self._belief = links.bad_belief(belief, steps - seen, sent, sim.acknowledgements)
+        self._seen = steps
 
     def __call__(self, sim: Simulator) -> np.ndarray:
         """The send mask ``(B, n+1)`` of this check; ``sim`` is left as it was."""
@@ -193,6 +253,8 @@ class Lookahead:
                              "the simulator with twin=True (evaluate does)")
         if self._sends is None or self._sends.shape != (sim.num_envs, sim.n + 1):
             self.reset(sim)
+        if self.links == "acks":
+            self._update_belief(sim)
         steps = self._steps(sim)
         err = np.array(sim.sampling_error_norm())
         decided = np.array(self.base(sim), dtype=bool)
@@ -235,6 +297,8 @@ class Lookahead:
         sim.restore(snap)
         if future is not None:
             sim.sample_future(future)
+            if self.links == "acks":   # the links' present as the senders know it
+                sim.links.draw_bad(cast(np.ndarray, self._belief), sim.rng)
         base = copy.deepcopy(base)
         cost = np.zeros(sim.num_envs)
         scale = sim.dt / sim.length_scale

@@ -18,7 +18,7 @@ __all__ = ["parse_policy", "POLICY_SPEC_HELP"]
 #: (:data:`etc_envs.baselines.families.REGISTRY`, in its order), then the lookahead, model
 #: zips and the shipped models.
 POLICY_SPEC_HELP = " | ".join([*(f.help for f in families.REGISTRY),
-                               "lookahead:H[,price=L][,futures=K]:BASE",
+                               "lookahead:H[,price=L][,futures=K][,links=acks]:BASE",
                                "PATH.zip (a saved SB3 model)",
                                "pretrained[:NAME] (a shipped model)"])
 
@@ -45,9 +45,10 @@ def parse_policy(spec: str | os.PathLike[str], *, trust: bool = False) -> Trigge
             measurement of time constant TAU seconds, with hysteresis H,
             :class:`~etc_envs.baselines.triggers.FilteredPredictive`)
             (``leader``: the leader's own threshold, or period),
-            ``lookahead:H[,price=L][,futures=K]:BASE`` (the centralised limit,
+            ``lookahead:H[,price=L][,futures=K][,links=acks]:BASE`` (the centralised limit,
             :class:`etc_envs.baselines.lookahead.Lookahead`, over an analytic BASE; clairvoyant,
-            or causal on ``K`` sampled futures), a path to a saved SB3 model (``.zip``), or
+            or causal on ``K`` sampled futures; ``links=acks``: knowing bursty links' state
+            only from acknowledgements), a path to a saved SB3 model (``.zip``), or
             ``pretrained`` / ``pretrained:NAME``, a model shipped with the package
             (:func:`etc_envs.baselines.learned.pretrained_policies`). A path object
             (:class:`pathlib.Path`, any ``os.PathLike``) is always a model zip's path,
@@ -152,32 +153,35 @@ def _lookahead(arg: str, spec: str) -> TriggerPolicy:
     """``lookahead:H[,price=L]:BASE`` (``arg`` is what follows ``lookahead:``)."""
     from etc_envs.baselines.lookahead import DEFAULT_LIMIT_PRICE, Lookahead
 
-    usage = ("lookahead:H[,price=L][,futures=K]:BASE, e.g. lookahead:0.3:predictive:0.0025 "
-             "(futures=K: the causal limit on K sampled futures; 0 or 'clairvoyant': the "
-             "episode's own)")
+    usage = ("lookahead:H[,price=L][,futures=K][,links=acks]:BASE, e.g. "
+             "lookahead:0.3:predictive:0.0025 (futures=K: the causal limit on K sampled "
+             "futures; 0 or 'clairvoyant': the episode's own; links=acks: bursty links' "
+             "present state known only from the senders' acknowledgements)")
     head, colon, base = arg.partition(":")
     if not colon or not head.strip() or not base.strip():
         raise UsageError(f"{usage}; got {spec!r}")
     items = [a.strip() for a in head.split(",")]
     horizon = _number(items[0], "lookahead horizon H")
-    price, futures, seen = DEFAULT_LIMIT_PRICE, 0, set()
+    price, futures, links, seen = DEFAULT_LIMIT_PRICE, 0, "true", set()
     for item in items[1:]:
         if item == "clairvoyant":
             item = "futures=0"
         key, eq, value = (a.strip() for a in item.partition("="))
-        if not eq or key not in ("price", "futures"):
+        if not eq or key not in ("price", "futures", "links"):
             raise UsageError(f"bad lookahead parameter {item!r}; {usage}")
         if key in seen:
             raise UsageError(f"lookahead parameter {key!r} given twice; {usage}")
         seen.add(key)
         if key == "price":
             price = _number(value, "lookahead price")
+        elif key == "links":
+            links = value
         else:
             futures = _count(value, "lookahead futures", usage)
     if base.strip().endswith(".zip") or base.strip().startswith("lookahead"):
         raise UsageError(f"lookahead's BASE must be an analytic rule, got {base!r}")
     return Lookahead(horizon, parse_policy(base), price=price,  # type: ignore[return-value]
-                     futures=futures)
+                     futures=futures, links=links)
 
 
 def _count(value: str, what: str, usage: str) -> int:

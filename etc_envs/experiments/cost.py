@@ -23,7 +23,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from etc_envs.checks import UsageError
-from etc_envs.experiments.limit import LIMIT_MAX_AGENTS
+from etc_envs.experiments.limit import LIMIT_MAX_AGENTS, limit_kinds
 from etc_envs.experiments.tuned import TunerSettings, find_table, shipped_table
 from etc_envs.experiments.tuning import FAMILIES
 from etc_envs.scenarios import Scenario, make_scenario
@@ -101,7 +101,8 @@ def benchmark_cpu_s(scenarios: Sequence[Scenario], families: Sequence[str], *,
     Tuning counts the families no table in ``tables`` fits (``None``: every one), each its
     share of :func:`tuning_cpu_s`; the limit runs where ``limit`` is on, or (``None``) on
     teams of at most :data:`etc_envs.experiments.limit.LIMIT_MAX_AGENTS` agents, with a causal
-    point beside each clairvoyant one where the scenario draws after its reset.
+    point beside each clairvoyant one where the scenario draws after its reset (and an
+    ``acks`` one on bursty links: :func:`etc_envs.experiments.limit.limit_kinds`).
     """
     fams = [f for f in dict.fromkeys(families) if f != "always"]
     tuning = limit_s = held = 0.0
@@ -112,9 +113,9 @@ def benchmark_cpu_s(scenarios: Sequence[Scenario], families: Sequence[str], *,
         tuning += share * tuning_cpu_s(sc, settings.tune_episodes, quick=settings.quick)
         held += len(fams) * evaluate_cpu_s(sc, _HELD_OUT_POINTS * eval_episodes)
         runs = limit if limit is not None else sc.topology.n + 1 <= LIMIT_MAX_AGENTS
-        if runs:   # the clairvoyant points, and the causal ones where draws follow the reset
-            kinds = [0] + ([limit_futures] if limit_futures and sc.params.random_after_reset
-                           else [])
+        if runs:   # the clairvoyant points, the causal ones where draws follow the reset
+            kinds = [k for kind, k, _ in limit_kinds(sc, limit_futures)
+                     if kind != "causal" or sc.params.random_after_reset]
             limit_s += sum(limit_cpu_s(sc, points=limit_prices, episodes=limit_episodes,
                                        horizon=limit_horizon, lookahead=limit_lookahead,
                                        futures=k) for k in kinds)

@@ -15,9 +15,13 @@ sampled futures (``lookahead:H,price=λ,futures=K:BASE``). Where the scenario dr
 after its reset (:attr:`~etc_envs.sim.params.SimParams.random_after_reset` is False) the
 sampled futures are the episode's own and the two decide alike
 (``tests/baselines/test_triggers.py::test_causal_limit_is_the_clairvoyant_one_without_randomness``),
-so the causal rows are the clairvoyant ones, marked ``same_as_clairvoyant``, not a second run. The
-results are references, never competitors: the report draws them as "limit (clairvoyant)"
-and "limit (causal)" and never counts either as ``best``.
+so the causal rows are the clairvoyant ones, marked ``same_as_clairvoyant``, not a second run.
+On bursty links a third limit runs beside them, ``acks``
+(``lookahead:H,price=λ,futures=K,links=acks:BASE``): causal, and starting each future from
+the links' state as the senders' acknowledgements tell it instead of the true one (no sender
+sees whether a link is in a bad spell now). The results are references, never competitors:
+the report draws them as "limit (clairvoyant)", "limit (causal)" and "limit (acks)" and
+never counts one as ``best``.
 """
 
 from __future__ import annotations
@@ -34,7 +38,7 @@ from etc_envs.experiments.tuning import BEST_FAMILIES, EVAL_SEED, evaluate_specs
 from etc_envs.scenarios import Scenario
 
 __all__ = ["limit_rows", "LIMIT_PRICES", "LIMIT_EPISODES", "LIMIT_HORIZON", "LIMIT_LOOKAHEAD",
-           "LIMIT_MAX_AGENTS", "LIMIT_FUTURES", "quick_limit"]
+           "LIMIT_MAX_AGENTS", "LIMIT_FUTURES", "limit_kinds", "quick_limit"]
 
 #: Prices λ at which the limit runs by default.
 LIMIT_PRICES: tuple[float, ...] = (1e-4, 1e-3)
@@ -57,6 +61,23 @@ def quick_limit(episodes: int, horizon: float, lookahead: float, futures: int
     Smoke tests: at most 2 episodes of 1 s, ``H`` at most 0.05 s and 1 sampled future.
     """
     return min(episodes, 2), min(horizon, 1.0), min(lookahead, 0.05), min(futures, 1)
+
+
+def limit_kinds(scenario: Scenario, futures: int) -> list[tuple[str, int, str]]:
+    """The limits run on ``scenario``: ``(kind, futures, links)`` each.
+
+    The clairvoyant one always; with ``futures`` ≥ 1 the causal one; and on bursty links
+    without a binding shared channel the ``acks`` one (causal, its links' present known
+    from acknowledgements: :class:`~etc_envs.baselines.lookahead.Lookahead`'s ``links``).
+    """
+    kinds = [("clairvoyant", 0, "true")]
+    if futures:
+        kinds.append(("causal", int(futures), "true"))
+        cfg = scenario.params.links
+        binds = cfg.capacity is not None and cfg.capacity < scenario.topology.n + 1
+        if cfg.bursty and not binds:
+            kinds.append(("acks", int(futures), "acks"))
+    return kinds
 
 
 def _base_for(rows: Sequence[dict[str, Any]], price: float, length_scale: float
@@ -92,7 +113,8 @@ def limit_rows(scenario: Scenario, family_rows: Sequence[dict[str, Any]], *,
         ``{"scenario", "episodes", "horizon", "lookahead", "futures", "reference", "points",
         "seconds"}``: ``reference`` holds the families' rows on the limit's episodes
         (``family`` as tuned), ``points`` one row per limit and λ (``family="limit"``,
-        ``limit``: ``"clairvoyant"`` or ``"causal"``, ``futures``, ``same_as_clairvoyant``)
+        ``limit``: ``"clairvoyant"``, ``"causal"`` or ``"acks"`` (:func:`limit_kinds`),
+        ``futures``, ``same_as_clairvoyant``)
         with ``base`` (the base spec and family), ``cpu_seconds``, ``events_ratio`` to the best
         reference front at its comm_error with ``events_ratio_ci`` and ``events_where``, and
         the same for the base rule itself (``base_events_ratio``: 1 when the base is on the
@@ -113,9 +135,8 @@ def limit_rows(scenario: Scenario, family_rows: Sequence[dict[str, Any]], *,
     by_spec = {r["spec"]: r for r in reference}
     bases = [(price, base) for price in prices
              if (base := _base_for(family_rows, price, ell)) is not None]
-    kinds = [("clairvoyant", 0)] + ([("causal", int(futures))] if futures else [])
     points: list[dict[str, Any]] = []
-    for kind, k in kinds:
+    for kind, k, links in limit_kinds(short, futures):
         if kind == "causal" and not short.params.random_after_reset:
             # nothing is drawn after the reset: the sampled futures are the episode's own
             points += [dict(p, limit=kind, futures=k, same_as_clairvoyant=True,
@@ -125,7 +146,7 @@ def limit_rows(scenario: Scenario, family_rows: Sequence[dict[str, Any]], *,
                        for p in points if p["limit"] == "clairvoyant"]
             continue
         runs = [(price, base, Lookahead(lookahead, parse_policy(base["spec"]), price=price,
-                                        futures=k)) for price, base in bases]
+                                        futures=k, links=links)) for price, base in bases]
         # every λ's lookahead in one batch where their bases stack (one family): a small
         # batch's step costs its overhead, so two points cost little more than one
         c0 = time.process_time()

@@ -115,9 +115,9 @@ def _plot_fronts(points: Sequence[dict[str, Any]], scenarios: dict[str, Scenario
 
 
 def _limit_cell(points: Sequence[dict[str, Any]]) -> str:
-    """The verdict's limit cell: per limit (clairvoyant, causal), each λ's events ratio."""
+    """The verdict's limit cell: per limit (clairvoyant, causal, acks), each λ's events ratio."""
     parts = []
-    for kind in ("clairvoyant", "causal"):
+    for kind in ("clairvoyant", "causal", "acks"):
         mine = [p for p in points if p.get("limit", "clairvoyant") == kind]
         if not mine:
             continue
@@ -365,6 +365,11 @@ def _scenario_section(name: str, sc: Scenario, pts: Sequence[dict[str, Any]],
                   "family's front re-evaluated on those episodes; references, never `best`. "
                   "Where nothing is random after the reset the causal limit is the "
                   "clairvoyant one (the same decisions; not run twice). "
+                  + ("On bursty links the acks limit is the causal one starting each future "
+                     "from the links' state as the senders' acknowledgements tell it, not "
+                     "the true one. " if any(p.get("limit") == "acks" for p in limit["points"])
+                     else "")
+                  +
                   f"{limit['seconds']:.0f} s wall.", "",
                   "| limit | λ | base | events/agent/s | comm_error | events ratio to best | "
                   "base's ratio to best | CPU s |", "|---|---|---|---|---|---|---|---|"]

@@ -416,9 +416,28 @@ class Simulator:
         that lose nothing. Read-only: it draws nothing (:meth:`Links.delivery
         <etc_envs.sim.links.Links.delivery>`).
         """
-        # -1 for the reset broadcast: the message stamps' convention
-        return self.links.delivery(np.where(self.broadcasts.has_event,
-                                            self.last_event_step, -1))
+        return self.links.delivery(self._last_stamp())
+
+    @property
+    def acknowledgements(self) -> np.ndarray:
+        """Per listening edge, whether its sender's last broadcast was not lost on it.
+
+        The per-listener acknowledgements whose share is :attr:`delivery`, in the layout of
+        ``links.bad`` (``(B, n, n+1)`` bool, False off the listening edges; per edge,
+        ``(E, B)``, on the sparse path). Only on links that keep copies (lossy, delayed,
+        bursty or a binding channel): elsewhere nothing is lost. Read-only: it draws nothing.
+
+        Raises:
+            ValueError: the links keep no copies.
+        """
+        if not self.links.copies:
+            raise UsageError("these links lose nothing and keep no per-listener copies: "
+                             "every broadcast is acknowledged (see delivery)")
+        return self.links.acknowledged(self._last_stamp())
+
+    def _last_stamp(self) -> np.ndarray:
+        """Each agent's last broadcast's message stamp, ``(B, n+1)`` (-1: the reset's)."""
+        return np.where(self.broadcasts.has_event, self.last_event_step, -1)
     broadcast_velocity = property(lambda self: self.broadcasts.velocity,
                                   doc="Velocity each last broadcast carried, (B, n+1, 2).")
     agent_major_positions = property(lambda self: _read_only(self._pos),

@@ -399,7 +399,7 @@ class Links:
         """
         cfg = self.config
         b = send.shape[0]
-        out = send[:, None, :] & self.edges  # (B, n, n+1): one message per listening edge
+        out = self.outgoing(send)  # (B, n, n+1): one message per listening edge
         sent = out.sum(axis=(1, 2))
         dropped = np.zeros(b, dtype=np.int64)
         if self.channel.binds:   # broadcasts lost to the shared channel, on every edge
@@ -407,10 +407,10 @@ class Links:
             out &= ~jammed
             dropped += jammed.sum(axis=(1, 2))
         if cfg.bursty or self.loss.any():
-            loss = self.loss[:, None, None]
+            loss = self.per_edge(self.loss)
             if cfg.bursty:   # the chains move first, on a draw of their own
-                loss = self._fade(rng.random(out.shape), loss)
-            lost = out & (rng.random(out.shape) < loss)
+                loss = self._fade(self.uniform(rng), loss)
+            lost = out & (self.uniform(rng) < loss)
             out &= ~lost
             dropped += lost.sum(axis=(1, 2))
         slots = cfg.delay + 1
@@ -488,13 +488,75 @@ class Links:
         out = np.ones(last_step.shape)
         if not self.copies:
             return out
+        got = self.acknowledged(last_step)
+        np.divide(got.sum(axis=1), self.listeners, out=out, where=self.listeners > 0)
+        return out
+
+    def outgoing(self, send: np.ndarray) -> np.ndarray:
+        """The listening edges whose sender broadcasts in ``send`` ``(B, n+1)``.
+
+        In :attr:`bad`'s layout (here ``(B, n, n+1)``).
+        """
+        return send[:, None, :] & self.edges
+
+    def per_edge(self, values: np.ndarray) -> np.ndarray:
+        """Per-environment ``values`` ``(B,)`` shaped to broadcast against :attr:`bad`."""
+        return values[:, None, None]
+
+    def uniform(self, rng: Any) -> np.ndarray:
+        """One uniform draw per edge of every environment, in :attr:`bad`'s layout.
+
+        Drawn environment-major (``rng`` may be a per-environment generator), as every draw
+        of :meth:`transmit` is. Only on links that keep copies.
+        """
+        return rng.random(self.stamp.shape)
+
+    def draw_bad(self, belief: np.ndarray, rng: Any) -> None:
+        """Set every edge's chain state to a draw from ``belief`` (its probability of bad).
+
+        A causal rollout's present as the senders know it (``lookahead:...,links=acks``,
+        with :meth:`bad_belief`), instead of the links' true state.
+        """
+        np.copyto(self.bad, self.uniform(rng) < belief)
+
+    def acknowledged(self, last_step: np.ndarray) -> np.ndarray:
+        """Per listening edge, whether its sender's last broadcast was not lost on it.
+
+        The per-listener acknowledgement behind :meth:`delivery`, in :attr:`bad`'s layout
+        (here ``(B, n, n+1)`` bool, False off the listening edges); ``last_step`` as there.
+        Only on links that keep copies.
+        """
         sent = last_step[:, None, :]                                         # (B, 1, n+1)
         got = self.stamp == sent                                             # (B, n, n+1)
         if self.config.delay > 0:
             got |= ((self._stamp == sent[:, None]) & (self._count > 0)).any(axis=1)
-        got &= self.edges
-        np.divide(got.sum(axis=1), self.listeners, out=out, where=self.listeners > 0)
-        return out
+        return got & self.edges
+
+    def bad_belief(self, belief: np.ndarray, moves: np.ndarray, send: np.ndarray,
+                   acked: np.ndarray) -> np.ndarray:
+        """One update of each edge's probability of being bad, from its sender's view.
+
+        The Gilbert–Elliott chain's forward filter: ``belief`` (in :attr:`bad`'s layout)
+        moves ``moves`` ``(B,)`` steps of the chain (towards ``π_bad``), then, on the edges
+        whose sender broadcast at the last of them (``send`` ``(B, n+1)``), it is
+        conditioned on the acknowledgement ``acked`` (:meth:`acknowledged`): Bayes' rule with
+        the loss ``burst_loss`` of a bad edge and ``loss`` of a good one. This is all a
+        sender learns of its links: a message lost to a binding shared channel would read
+        as a fade, so the channel is not modelled here.
+
+        Returns:
+            The new belief, floats in ``[0, 1]`` in :attr:`bad`'s layout.
+        """
+        cfg = self.config
+        stay = 1.0 - cfg.burst_enter - cfg.burst_exit     # the chain's second eigenvalue
+        pi = cfg.burst_enter / (cfg.burst_enter + cfg.burst_exit)
+        prior = pi + (belief - pi) * self.per_edge(stay ** np.asarray(moves, dtype=float))
+        lose_good = self.per_edge(self.loss)
+        like_bad = np.where(acked, 1.0 - cfg.burst_loss, cfg.burst_loss)
+        like_good = np.where(acked, 1.0 - lose_good, lose_good)
+        with np.errstate(invalid="ignore", divide="ignore"):   # 0/0 only where nothing was
+            post = prior * like_bad / (prior * like_bad + (1.0 - prior) * like_good)   # sent
+        return np.where(self.outgoing(send), post, prior)
 
     def received(self, t: np.ndarray) -> np.ndarray:
         """What each receiver uses for each sender now, ``(B, n, n+1, 2)``.

@@ -258,7 +258,7 @@ class EdgeLinks(Links):
         """
         cfg, senders = self.config, self.graph.senders
         b = send.shape[0]
-        out = send[:, senders].T            # (E, B): one message per listening edge
+        out = self.outgoing(send)           # (E, B): one message per listening edge
         sent = out.sum(axis=0)
         dropped = np.zeros(b, dtype=np.int64)
         if self.channel.binds:   # broadcasts lost to the shared channel, on every edge
@@ -266,10 +266,10 @@ class EdgeLinks(Links):
             out &= ~jammed
             dropped += jammed.sum(axis=0)
         if cfg.bursty or self.loss.any():
-            loss = self.loss[None, :]
+            loss = self.per_edge(self.loss)
             if cfg.bursty:   # the chains move first, on (E, B) draws: the dense path's order
-                loss = self._fade(rng.random((b, len(senders))).T, loss)
-            lost = out & (rng.random((b, len(senders))).T < loss)
+                loss = self._fade(self.uniform(rng), loss)
+            lost = out & (self.uniform(rng) < loss)
             out &= ~lost
             dropped += lost.sum(axis=0)
         slots = cfg.delay + 1
@@ -291,16 +291,31 @@ class EdgeLinks(Links):
         out = np.ones(last_step.shape)
         if not self.copies:
             return out
-        senders = self.graph.senders
-        sent = last_step[:, senders].T                                       # (E, B)
-        got = self.stamp == sent
-        if self.config.delay > 0:
-            got |= ((self._stamp == sent[..., None]) & (self._count > 0)).any(axis=2)
         reach = np.zeros(last_step.shape[::-1])                              # (n+1, B)
-        np.add.at(reach, senders, got)
+        np.add.at(reach, self.graph.senders, self.acknowledged(last_step))
         listeners = self.listeners[None, :]
         np.divide(reach.T, listeners, out=out, where=listeners > 0)
         return out
+
+    def outgoing(self, send: np.ndarray) -> np.ndarray:
+        """The listening edges whose sender broadcasts in ``send`` ``(B, n+1)``, ``(E, B)``."""
+        return send[:, self.graph.senders].T
+
+    def per_edge(self, values: np.ndarray) -> np.ndarray:
+        """Per-environment ``values`` ``(B,)`` shaped to broadcast against ``(E, B)``."""
+        return values[None, :]
+
+    def uniform(self, rng: Any) -> np.ndarray:
+        """One uniform draw per (edge, environment), ``(E, B)``, drawn environment-major."""
+        return rng.random(self.stamp.shape[::-1]).T
+
+    def acknowledged(self, last_step: np.ndarray) -> np.ndarray:
+        """Per edge, whether its sender's last broadcast was not lost on it, ``(E, B)``."""
+        sent = last_step[:, self.graph.senders].T                            # (E, B)
+        got = self.stamp == sent
+        if self.config.delay > 0:
+            got |= ((self._stamp == sent[..., None]) & (self._count > 0)).any(axis=2)
+        return got
 
     def received(self, t: np.ndarray) -> np.ndarray:
         """What each receiver uses for each sender now, per edge ``(E, B, 2)``."""

@@ -60,6 +60,10 @@ GOOD_SPECS = [
      {"futures": 2, "price": 0.01, "spec": "lookahead:0.1,price=0.01,futures=2:etc"}),
     ("lookahead:0.1,clairvoyant:etc", Lookahead, {"futures": 0, "spec": "lookahead:0.1:etc"}),
     ("lookahead:0.1,futures=0:etc", Lookahead, {"futures": 0, "spec": "lookahead:0.1:etc"}),
+    ("lookahead:0.1,links=acks,futures=2:etc", Lookahead,
+     {"futures": 2, "links": "acks", "spec": "lookahead:0.1,futures=2,links=acks:etc"}),
+    ("lookahead:0.1,futures=2,links=true:etc", Lookahead,
+     {"links": "true", "spec": "lookahead:0.1,futures=2:etc"}),
 ]
 
 
@@ -144,6 +148,9 @@ BAD_SPECS = {
     "lookahead:0.3,futures=1,futures=2:etc": "given twice",
     "lookahead:0.3,price=1,price=2:etc": "given twice",
     "lookahead:0.3,clairvoyant,futures=2:etc": "given twice",
+    "lookahead:0.3,futures=2,links=belief:etc": "links must be one of true, acks",
+    "lookahead:0.3,links=acks:etc": "links=acks needs sampled futures",
+    "lookahead:0.3,futures=2,links=acks,links=true:etc": "given twice",
     "lookahead:0.3:lookahead:0.1:etc": "analytic rule",
     "lookahead:0.3:model.zip": "analytic rule",
     "lookahead:0.3:foo": "unknown policy",
@@ -441,6 +448,72 @@ def test_causal_limit_never_sees_the_episodes_own_future(name):
     np.testing.assert_array_equal(own, other)
     own, other = _decisions(sc, spec.format(""), 16, perturb=True)
     assert (own != other).any()
+
+
+def _flipped_links(sc, spec, steps, seed=3):
+    """The lookahead's send masks on ``steps`` checks, and on a copy at each check whose
+    links' present state (good or bad, which no sender sees) is flipped on every edge."""
+    import copy
+
+    sim = sc.with_links(hold="first_order").make_simulator(num_envs=2, seed=seed, twin=True)
+    la = parse_policy(spec)
+    la.reset(sim)
+    own, other = [], []
+    for _ in range(steps):
+        twin_sim, twin_la = copy.deepcopy(sim), copy.deepcopy(la)
+        np.logical_not(twin_sim.links.bad, out=twin_sim.links.bad)
+        other.append(twin_la(twin_sim))
+        send = la(sim)
+        own.append(send)
+        sim.step(send)
+    return np.array(own), np.array(other)
+
+
+def test_the_acks_limit_never_sees_the_links_present_state():
+    # links=acks: the rollouts start from the senders' belief, so the links' true present
+    # state cannot change a decision; the causal limit on the true state does see it
+    sc = make_scenario("bursty-team", horizon=0.3)
+    spec = "lookahead:0.05,price=1e-4,futures=2{}:resend:0.002,8,share=0.8"
+    own, other = _flipped_links(sc, spec.format(",links=acks"), 16)
+    assert own.sum() > 0
+    np.testing.assert_array_equal(own, other)
+    own, other = _flipped_links(sc, spec.format(""), 16)
+    assert (own != other).any()
+
+
+def test_the_acks_limit_knows_an_edge_exactly_after_a_broadcast_on_it():
+    # bursty-team loses nothing on a good edge and everything on a bad one: right after a
+    # broadcast, its acknowledgements tell each edge's state exactly, and the limit's belief
+    # is that state; on the other edges it lies strictly between 0 and 1 once they drift
+    sc = make_scenario("bursty-team", horizon=0.4).with_links(hold="first_order")
+    sim = sc.make_simulator(num_envs=2, seed=5, twin=True)
+    la = parse_policy("lookahead:0.02,price=1e-4,futures=1,links=acks:predictive:0.002")
+    la.reset(sim)
+    exact = drifting = 0
+    for _ in range(60):
+        sim.step(la(sim))
+        la._update_belief(sim)           # what the next check starts from
+        sent = sim.links.outgoing(sim.last_event_step == sim.steps[:, None] - 1)
+        sent &= sim.links.outgoing(np.array(sim.has_broadcast))
+        np.testing.assert_array_equal(la._belief[sent], sim.links.bad[sent])
+        exact += sent.sum()
+        rest = sim.links.edges[None] & ~sent
+        drifting += ((la._belief[rest] > 0) & (la._belief[rest] < 1)).sum()
+    assert exact > 0 and drifting > 0
+
+
+@pytest.mark.parametrize(("scenario", "match"), [
+    ("noisy-team", "needs bursty links"),
+    ("bursty-team:capacity", "binding shared channel"),
+])
+def test_the_acks_limit_refuses_links_it_does_not_model(scenario, match):
+    name, _, option = scenario.partition(":")
+    sc = make_scenario(name, horizon=0.2)
+    if option:
+        sc = sc.with_links(capacity=2)
+    with pytest.raises(ValueError, match=match):
+        metrics.evaluate(sc, parse_policy("lookahead:0.05,futures=1,links=acks:etc"),
+                         episodes=1)
 
 
 def test_sampled_futures_are_fresh_repeatable_and_per_episode():

@@ -70,6 +70,9 @@ def test_benchmark_estimate_counts_the_limit_where_it_runs():
     assert _bench("noisy-team", limit_futures=1)["limit"] == pytest.approx(2 * clairvoyant)
     # paper-sim-all draws nothing after its reset: no causal points whatever K is
     assert smooth["limit"] == pytest.approx(_bench("paper-sim-all", limit_futures=0)["limit"])
+    # bursty links: the acks limit beside the causal one, K futures each
+    bursty = _bench("bursty-team", limit_futures=0)["limit"]
+    assert _bench("bursty-team")["limit"] == pytest.approx(9 * bursty)
 
 
 def test_check_budget_and_describe():

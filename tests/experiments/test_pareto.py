@@ -337,6 +337,30 @@ def test_limit_rows_run_the_causal_limit_where_the_future_is_random():
         "clairvoyant"]
 
 
+def test_limit_rows_add_the_acks_limit_on_bursty_links():
+    from etc_envs.experiments.limit import limit_kinds, limit_rows
+
+    bursty = make_scenario("bursty-team", horizon=0.25)
+    assert limit_kinds(bursty, 2) == [("clairvoyant", 0, "true"), ("causal", 2, "true"),
+                                      ("acks", 2, "acks")]
+    assert limit_kinds(bursty, 0) == [("clairvoyant", 0, "true")]
+    # a binding shared channel: lost turns would read as fades, so no acks limit
+    assert [k for k, _, _ in limit_kinds(bursty.with_links(capacity=2), 2)] == [
+        "clairvoyant", "causal"]
+    assert [k for k, _, _ in limit_kinds(bursty.with_links(capacity=11), 2)][-1] == "acks"
+    assert [k for k, _, _ in limit_kinds(make_scenario("noisy-team"), 2)] == [
+        "clairvoyant", "causal"]
+    rows = [{"scenario": bursty.name, "family": "predictive", "spec": f"predictive:{d}",
+             "tuned_for": [1e-3] if d == 0.003 else [], "tune_error": 0.01, "tune_rate": 20.0,
+             "diverged_episodes": 0} for d in (0.001, 0.003, 0.01)]
+    lim = limit_rows(bursty, rows, prices=(1e-3,), episodes=2, lookahead=0.02, futures=1)
+    assert [p["limit"] for p in lim["points"]] == ["clairvoyant", "causal", "acks"]
+    acks = lim["points"][2]
+    assert acks["spec"] == "lookahead:0.02,futures=1,links=acks:predictive:0.003"
+    assert acks["label"].startswith("limit (acks)") and not acks["same_as_clairvoyant"]
+    assert "events_ratio" in acks and acks["events_per_agent_per_s"] > 0
+
+
 def test_interpolate_rate_reads_the_front_in_log_log():
     from etc_envs.experiments.fronts import interpolate_rate
 

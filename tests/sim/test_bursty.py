@@ -182,6 +182,73 @@ def test_delivery_tells_the_sender_which_share_of_its_listeners_got_it():
     assert (sim.delivery > 0).any()
 
 
+@pytest.mark.parametrize("matrix", ["dense", "sparse"])
+def test_acknowledgements_are_per_listener_and_their_share_is_delivery(matrix):
+    sim = small_sim(num_envs=2, matrix=matrix, burst_enter=0.5, burst_exit=0.1)
+    for _ in range(10):
+        sim.step(Always()(sim))
+        acked = sim.acknowledgements
+        assert acked.shape == sim.links.bad.shape
+        # every agent sent this step: a listener acknowledges exactly when the edge was good
+        if matrix == "dense":
+            edges = sim.links.edges
+            np.testing.assert_array_equal(acked, ~sim.links.bad & edges)
+            share = acked.sum(axis=1) / np.maximum(edges.sum(axis=0), 1)
+            share[:, edges.sum(axis=0) == 0] = 1.0
+        else:
+            np.testing.assert_array_equal(acked, ~sim.links.bad)
+            reach = np.zeros((sim.n + 1, sim.num_envs))
+            np.add.at(reach, sim.links.graph.senders, acked)
+            listeners = sim.links.listeners
+            share = np.where(listeners > 0, reach.T / np.maximum(listeners, 1), 1.0)
+        np.testing.assert_allclose(sim.delivery, share)
+    with pytest.raises(UsageError, match="keep no per-listener copies"):
+        _ = small_sim().acknowledgements
+
+
+def _belief_run(sim: Simulator, steps: int, p_send: float, seed: int
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Random broadcasts; per step, every listening edge's filtered belief and true state."""
+    rng = np.random.default_rng(seed)
+    belief = np.zeros(sim.links.bad.shape)
+    seen = np.zeros(sim.num_envs, dtype=np.int64)
+    beliefs, truth = [], []
+    mask = sim.links.edges if not sim.sparse else slice(None)
+    for k in range(steps):
+        sim.step(rng.random((sim.num_envs, sim.n + 1)) < p_send)
+        if k % 3 == 2:   # filter every third step: several chain moves between updates
+            sent = sim.has_broadcast & (sim.last_event_step == sim.steps[:, None] - 1)
+            belief = sim.links.bad_belief(belief, sim.steps - seen, sent, sim.acknowledgements)
+            seen = sim.steps.copy()
+            beliefs.append(np.array(belief[:, mask] if not sim.sparse else belief))
+            truth.append(np.array(sim.links.bad[:, mask] if not sim.sparse else sim.links.bad))
+    return np.array(beliefs).ravel(), np.array(truth).ravel()
+
+
+@pytest.mark.parametrize("matrix", ["dense", "sparse"])
+@pytest.mark.parametrize(("links", "skill"), [({}, 0.7), ({"loss": 0.2, "burst_loss": 0.7},
+                                                          0.95)])
+def test_the_acknowledgement_filter_is_calibrated(matrix, links, skill):
+    # among the edges the filter gives probability p of being bad, a share p is bad: in
+    # each of five bins within 4 binomial sigma; and it knows more than the chain's mean
+    # (its Brier score is below the stationary guess's: measured 0.58-0.60 of it with exact
+    # acknowledgements, 0.89-0.90 with noisy ones)
+    sim = small_sim(num_envs=8, matrix=matrix, horizon=100.0, burst_enter=0.05,
+                    burst_exit=0.1, **links)
+    belief, bad = _belief_run(sim, 600, p_send=0.3, seed=1)
+    edges = np.linspace(0, 1, 6)
+    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+        inside = (belief >= lo) & ((belief < hi) | (hi == 1.0))
+        if inside.sum() < 200:
+            continue
+        p = belief[inside].mean()
+        sigma = np.sqrt(p * (1 - p) / inside.sum())
+        assert abs(bad[inside].mean() - p) < 4 * sigma + 1e-9, (lo, hi)
+    pi = 0.05 / 0.15
+    brier, prior = np.mean((belief - bad) ** 2), np.mean((pi - bad) ** 2)
+    assert brier < skill * prior
+
+
 # ------------------------------------------------------------------ validation
 
 
