@@ -181,13 +181,20 @@ def _ci(ci: list[float] | None) -> str:
 
 
 def _ratio(point: dict) -> str:
-    """A limit point's events ratio with its interval, or why it has none (beyond the sweep)."""
+    """A limit point's events ratio with its interval, or why it has none (beyond the sweep),
+    and its comm_error ratio to the best front at its rate (the well-conditioned reading
+    where that front is flat)."""
     ratio = _num(point.get("events_ratio"))
     if not math.isfinite(ratio):
         where = point.get("events_where") or "no ratio"
-        return f"{where} ({point['events_per_agent_per_s']:.3g} events/agent/s, comm_error " \
+        said = f"{where} ({point['events_per_agent_per_s']:.3g} events/agent/s, comm_error " \
                f"{point['comm_error']:.3g})"
-    return f"{ratio:.3g} {_ci(point.get('events_ratio_ci'))}"
+    else:
+        said = f"{ratio:.3g} {_ci(point.get('events_ratio_ci'))}"
+    error = _num(point.get("error_ratio"))
+    if math.isfinite(error):
+        said += f", comm_error {error:.3g}× {_ci(point.get('error_ratio_ci'))} at its rate"
+    return said
 
 
 if __name__ == "__main__":

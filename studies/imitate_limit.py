@@ -20,6 +20,15 @@ A script, not a test. On ``paper-sim-all`` with ``position_noise=0.001``
     python studies/imitate_limit.py       # 1238 CPU-s measured (37 min wall, loaded)
     python studies/imitate_limit.py --steps 250 --rounds 2 --teacher-episodes 0  # 164 s
 
+``--task`` takes another task (:func:`studies.causal_room.task_scenario`), ``--teachers``
+the limits to imitate (``acks``: the causal limit knowing bursty links only from the
+acknowledgements, ``links=acks``), ``--observation feedback`` the channel-feedback
+observation; on ``bursty-team`` the base is best given as the best rule's SPEC (``resend``
+is an engineered family, which ``--base best`` does not tune)::
+
+    python studies/imitate_limit.py --task bursty-team --teachers causal,acks \
+        --observation feedback --base resend:0.000883883,8,share=0.840896,leader=2.76214e-05
+
 Most of it is the causal teacher (0.13 CPU-s per step on 8 teams, 4× the clairvoyant's)
 and the refits on all DAgger data so far (they grow with every round).
 
@@ -46,6 +55,8 @@ from etc_envs import training  # noqa: E402
 from studies.causal_room import task_scenario  # noqa: E402
 
 TASK = "paper-sim-all:position_noise=0.001"
+#: The limits a student may imitate: what each adds to ``lookahead:H,price=λ`` (``k``: K).
+TEACHERS = {"clairvoyant": "", "causal": ",futures={k}", "acks": ",futures={k},links=acks"}
 
 
 def _say(text: str) -> None:
@@ -91,7 +102,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--teacher-episodes", type=int, default=4,
                         help="held-out episodes each teacher itself runs (0: none)")
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--task", default=TASK, help=f"the task (default {TASK})")
+    parser.add_argument("--teachers", default="clairvoyant,causal",
+                        help=f"comma-separated limits from {','.join(TEACHERS)} "
+                             "(default: clairvoyant,causal)")
+    parser.add_argument("--observation", default="default", choices=("default", "feedback"),
+                        help="the students' observation")
     args = parser.parse_args(argv)
+    chosen = [t.strip() for t in args.teachers.split(",") if t.strip()]
+    if not chosen or any(t not in TEACHERS for t in chosen):
+        parser.error(f"--teachers: comma-separated names from {', '.join(TEACHERS)}, got "
+                     f"{args.teachers!r}")
 
     from stable_baselines3.common.vec_env import VecMonitor
 
@@ -102,20 +123,21 @@ def main(argv: list[str] | None = None) -> int:
     from etc_envs.runs import save_model_atomic
 
     price = args.price
-    sc = task_scenario(TASK).with_horizon(args.horizon)
+    sc = task_scenario(args.task).with_horizon(args.horizon)
     ell = sc.length_scale
     work = Path(tempfile.mkdtemp(prefix="imitate_limit_"))
     cfg = training.Config(scenarios=("paper-sim-all",), eval_scenarios=("paper-sim-all",),
                           lambdas=(price,), base=args.base, seed=args.seed, teams=args.teams,
-                          horizon=args.horizon, progress=False, out=str(work))
+                          horizon=args.horizon, progress=False, out=str(work),
+                          observation=args.observation)
     _say(f"{sc.name}, {args.horizon:g} s episodes, λ = {price:g}: tuning the base rule "
          f"({args.base}) on the tuning seeds")
     base = training.base_spec(cfg, sc, price)
     tasks = training.task_specs(cfg, price, [sc])
     _say(f"base rule: {base}")
-    teachers = {"clairvoyant": f"lookahead:{args.lookahead:g},price={price:g}:{base}",
-                "causal": f"lookahead:{args.lookahead:g},price={price:g},"
-                          f"futures={args.futures}:{base}"}
+    head = f"lookahead:{args.lookahead:g},price={price:g}"
+    teachers = {name: f"{head}{TEACHERS[name].format(k=args.futures)}:{base}"
+                for name in chosen}
     students, fits = {}, {}
     for name, spec in teachers.items():
         _say(f"DAgger from the {name} limit {spec}: {args.rounds} rounds of {args.steps} "
@@ -132,7 +154,7 @@ def main(argv: list[str] | None = None) -> int:
              f"{fits[name]['base_accuracy']:.4f}); sends "
              f"{fits[name]['predicted_send_fraction']:.4f} of the checks "
              f"(teacher {fits[name]['send_fraction']:.4f})")
-    _say(f"held-out: the base rule and both students on {args.episodes} episodes")
+    _say(f"held-out: the base rule and the students on {args.episodes} episodes")
     stats = evaluate_many(sc, [parse_policy(base), *students.values()],
                           episodes=args.episodes, seed=training.EVAL_SEED)
     rows = {"base rule": figures(stats[0], price, ell)}

@@ -116,7 +116,9 @@ def limit_rows(scenario: Scenario, family_rows: Sequence[dict[str, Any]], *,
         ``limit``: ``"clairvoyant"``, ``"causal"`` or ``"acks"`` (:func:`limit_kinds`),
         ``futures``, ``same_as_clairvoyant``)
         with ``base`` (the base spec and family), ``cpu_seconds``, ``events_ratio`` to the best
-        reference front at its comm_error with ``events_ratio_ci`` and ``events_where``, and
+        reference front at its comm_error with ``events_ratio_ci`` and ``events_where``, its
+        ``error_ratio`` to that front at its rate with ``error_ratio_ci`` and ``error_where``,
+        and
         the same for the base rule itself (``base_events_ratio``: 1 when the base is on the
         best front, more when another family's point dominates it on these episodes).
     """
@@ -161,9 +163,11 @@ def limit_rows(scenario: Scenario, family_rows: Sequence[dict[str, Any]], *,
                             same_as_clairvoyant=False)
             best = next((c for c in compare_policy(row, reference) if c["family"] == "best"),
                         None)
-            if best is not None:
-                row.update(events_ratio=best["events_ratio"], events_ratio_ci=best[
-                    "events_ratio_ci"], events_where=best["events_where"])
+            if best is not None:   # both directions: where the best front is flat (a floor)
+                # its events ratio is ill-conditioned or beyond the sweep, its error ratio not
+                row.update({k: best[k] for k in ("events_ratio", "events_ratio_ci",
+                                                 "events_where", "error_ratio",
+                                                 "error_ratio_ci", "error_where")})
             base_best = next((c for c in compare_policy(by_spec[base["spec"]], reference)
                               if c["family"] == "best"), None)
             if base_best is not None:

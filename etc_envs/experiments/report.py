@@ -59,6 +59,11 @@ def _ci(value: float, ci: Sequence[float] | None, where: str = "") -> str:
     return f"{value:.3g} [{ci[0]:.3g}, {ci[1]:.3g}]"
 
 
+def _figure_or_nan(value: float | None) -> float:
+    """A report figure that may be missing (``None``, as JSON keeps a NaN): NaN then."""
+    return math.nan if value is None else float(value)
+
+
 def _csv_row(p: dict[str, Any]) -> dict[str, Any]:
     ci = p.get("ci95") or {}
     ev, ce = ci.get("events_per_agent_per_s"), ci.get("comm_error")
@@ -124,11 +129,19 @@ def _limit_cell(points: Sequence[dict[str, Any]]) -> str:
         if all(p.get("same_as_clairvoyant") for p in mine):
             parts.append(f"{kind}: = clairvoyant (nothing random after the reset)")
             continue
-        parts.append(f"{kind}: " + "; ".join(
-            f"λ={p['price']:g}: " + _ci(p.get("events_ratio", math.nan),
-                                        p.get("events_ratio_ci"), p.get("events_where", ""))
-            for p in mine))
+        parts.append(f"{kind}: " + "; ".join(f"λ={p['price']:g}: " + _limit_ratio(p)
+                                             for p in mine))
     return " / ".join(parts) or "n/a"
+
+
+def _limit_ratio(point: dict[str, Any]) -> str:
+    """A limit point's events ratio; beyond the sweep, its comm_error ratio at its rate too."""
+    said = _ci(point.get("events_ratio", math.nan), point.get("events_ratio_ci"),
+               point.get("events_where", ""))
+    error = _figure_or_nan(point.get("error_ratio"))
+    if point.get("events_where") and math.isfinite(error):
+        said += " (comm_error " + _ci(error, point.get("error_ratio_ci")) + "× at its rate)"
+    return said
 
 
 def _verdict(name: str, table: Sequence[dict[str, Any]], rates: Sequence[float],
@@ -372,7 +385,8 @@ def _scenario_section(name: str, sc: Scenario, pts: Sequence[dict[str, Any]],
                   +
                   f"{limit['seconds']:.0f} s wall.", "",
                   "| limit | λ | base | events/agent/s | comm_error | events ratio to best | "
-                  "base's ratio to best | CPU s |", "|---|---|---|---|---|---|---|---|"]
+                  "comm_error ratio to best at its rate | base's ratio to best | CPU s |",
+                  "|---|---|---|---|---|---|---|---|---|"]
         for p in limit["points"]:
             kind = p.get("limit", "clairvoyant")
             kind += " (= clairvoyant)" if p.get("same_as_clairvoyant") else ""
@@ -380,6 +394,8 @@ def _scenario_section(name: str, sc: Scenario, pts: Sequence[dict[str, Any]],
                          f"{p['events_per_agent_per_s']:.3g} | {p['comm_error']:.3g} | "
                          + _ci(p.get("events_ratio", math.nan), p.get("events_ratio_ci"),
                                p.get("events_where", "")) + " | "
+                         + _ci(_figure_or_nan(p.get("error_ratio")), p.get("error_ratio_ci"),
+                               p.get("error_where", "")) + " | "
                          + _figure(p.get("base_events_ratio"), 3) + f" | {p['cpu_seconds']:.0f} |")
         lines.append("")
     table_json = [{k: v for k, v in row.items() if k != "_front"} for row in table]

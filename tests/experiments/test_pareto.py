@@ -359,6 +359,11 @@ def test_limit_rows_add_the_acks_limit_on_bursty_links():
     assert acks["spec"] == "lookahead:0.02,futures=1,links=acks:predictive:0.003"
     assert acks["label"].startswith("limit (acks)") and not acks["same_as_clairvoyant"]
     assert "events_ratio" in acks and acks["events_per_agent_per_s"] > 0
+    # both readings of every limit point: at equal comm_error and at equal rate
+    for p in lim["points"]:
+        assert {"error_ratio", "error_ratio_ci", "error_where"} <= set(p)
+        if p["error_ratio"] is not None and math.isfinite(p["error_ratio"]):
+            assert p["error_ratio"] > 0
 
 
 def test_interpolate_rate_reads_the_front_in_log_log():
@@ -714,3 +719,20 @@ def test_benchmark_accepts_the_opt_in_family_and_names_it(tmp_path, capsys):
     assert _families(["predictive", "filtered"]) == ["predictive", "filtered"]
     assert main(["benchmark", "--out", str(tmp_path / "b"), "--family", "nope"]) == 2
     assert "filtered" in capsys.readouterr().err
+
+
+def test_the_verdict_reads_a_limit_beyond_the_sweep_at_equal_rate():
+    # a limit below the best front's floor has no events ratio; the verdict then gives its
+    # comm_error ratio at its rate, the well-conditioned reading there
+    from etc_envs.experiments.report import _limit_cell
+
+    beyond = {"limit": "acks", "price": 1e-4, "events_ratio": math.nan,
+              "events_where": "beyond the sweep", "error_ratio": 0.9,
+              "error_ratio_ci": [0.85, 0.95], "error_where": ""}
+    inside = {"limit": "causal", "price": 1e-3, "events_ratio": 0.57,
+              "events_ratio_ci": [0.2, 0.7], "events_where": "", "error_ratio": 0.8,
+              "error_ratio_ci": [0.7, 0.9], "error_where": ""}
+    cell = _limit_cell([inside, beyond])
+    assert "acks: λ=0.0001: beyond the sweep (comm_error 0.9 [0.85, 0.95]× at its rate)" in cell
+    assert "causal: λ=0.001: 0.57 [0.2, 0.7] /" in cell and "0.8 [" not in cell
+    assert "comm_error" not in _limit_cell([dict(beyond, error_ratio=None)])
