@@ -403,13 +403,26 @@ def test_lookahead_leaves_the_simulator_as_it_found_it():
     assert la.rollouts == 20 * (sims[0].n + 2)
 
 
-def _decisions(sc, spec, steps, perturb=None, seed=3):
-    """The lookahead's send masks on ``steps`` checks of one run; with ``perturb``, each
-    decision is also taken on a copy of the simulator whose own future draws were replaced
-    (its generators' streams, the episodes' seed sequences kept), and both are returned."""
-    import copy
-
+def _new_draws(sim, k):
+    """Replace the simulator's own future draws (its generators' streams; the episodes'
+    seed sequences kept)."""
     from etc_envs.sim.rng import Generators
+
+    keys = sim._gens.keys
+    sim._gens = Generators(1000 + k, sim.num_envs)
+    sim._gens.keys = keys
+
+
+def _flip_links(sim, k):
+    """Flip the links' present state (good or bad, which no sender sees) on every edge."""
+    np.logical_not(sim.links.bad, out=sim.links.bad)
+
+
+def _decisions(sc, spec, steps, perturb=None, seed=3):
+    """The lookahead's send masks on ``steps`` checks of one run; with ``perturb(sim, k)``,
+    each decision is also taken on a copy of the simulator that ``perturb`` changed at check
+    ``k``, and both are returned."""
+    import copy
 
     sim = sc.with_links(hold="first_order").make_simulator(num_envs=2, seed=seed, twin=True)
     la = parse_policy(spec)
@@ -418,9 +431,7 @@ def _decisions(sc, spec, steps, perturb=None, seed=3):
     for k in range(steps):
         if perturb:
             twin_sim, twin_la = copy.deepcopy(sim), copy.deepcopy(la)
-            keys = twin_sim._gens.keys
-            twin_sim._gens = Generators(1000 + k, sim.num_envs)
-            twin_sim._gens.keys = keys
+            perturb(twin_sim, k)
             other.append(twin_la(twin_sim))
         send = la(sim)
         own.append(send)
@@ -444,29 +455,10 @@ def test_causal_limit_never_sees_the_episodes_own_future(name):
     # limit's is not (it foresees them)
     sc = make_scenario(name, horizon=0.3)
     spec = "lookahead:0.05,price=1e-4{}:predictive:0.003"
-    own, other = _decisions(sc, spec.format(",futures=2"), 16, perturb=True)
+    own, other = _decisions(sc, spec.format(",futures=2"), 16, perturb=_new_draws)
     np.testing.assert_array_equal(own, other)
-    own, other = _decisions(sc, spec.format(""), 16, perturb=True)
+    own, other = _decisions(sc, spec.format(""), 16, perturb=_new_draws)
     assert (own != other).any()
-
-
-def _flipped_links(sc, spec, steps, seed=3):
-    """The lookahead's send masks on ``steps`` checks, and on a copy at each check whose
-    links' present state (good or bad, which no sender sees) is flipped on every edge."""
-    import copy
-
-    sim = sc.with_links(hold="first_order").make_simulator(num_envs=2, seed=seed, twin=True)
-    la = parse_policy(spec)
-    la.reset(sim)
-    own, other = [], []
-    for _ in range(steps):
-        twin_sim, twin_la = copy.deepcopy(sim), copy.deepcopy(la)
-        np.logical_not(twin_sim.links.bad, out=twin_sim.links.bad)
-        other.append(twin_la(twin_sim))
-        send = la(sim)
-        own.append(send)
-        sim.step(send)
-    return np.array(own), np.array(other)
 
 
 def test_the_acks_limit_never_sees_the_links_present_state():
@@ -474,10 +466,10 @@ def test_the_acks_limit_never_sees_the_links_present_state():
     # state cannot change a decision; the causal limit on the true state does see it
     sc = make_scenario("bursty-team", horizon=0.3)
     spec = "lookahead:0.05,price=1e-4,futures=2{}:resend:0.002,8,share=0.8"
-    own, other = _flipped_links(sc, spec.format(",links=acks"), 16)
+    own, other = _decisions(sc, spec.format(",links=acks"), 16, perturb=_flip_links)
     assert own.sum() > 0
     np.testing.assert_array_equal(own, other)
-    own, other = _flipped_links(sc, spec.format(""), 16)
+    own, other = _decisions(sc, spec.format(""), 16, perturb=_flip_links)
     assert (own != other).any()
 
 
