@@ -28,6 +28,11 @@ snapshots' ratios (with a 95 % bootstrap interval over the seeds), and the share
     python studies/learners_room.py --total-timesteps 250000 --train-seeds 5 --out /tmp/room
     python studies/learners_room.py --scenario bursty-team --price 1e-3 --room 0.573 \
         --extra-families resend --base-family resend
+
+``--room-error E`` also reads every point at equal rate (its comm_error ratio to the best
+front at its rate) against a limit's comm_error ratio ``E``: on a front that is flat
+(``bursty-team`` below 0.0185, where no rule gets at any rate) the events ratio is beyond
+the sweep or ill-conditioned, and this reading is the one to trust.
 """
 
 from __future__ import annotations
@@ -97,13 +102,17 @@ def policies_of(name: str, run: dict, price: float, seeds: int) -> dict[str, str
     return out
 
 
-def ratio_to_best(summary: dict, label: str, family: str = "best"
+def ratio_to_best(summary: dict, label: str, family: str = "best", reading: str = "events"
                   ) -> tuple[float, list[float] | None, str]:
-    """A policy's events ratio to a front (``best``: all families') at its comm_error."""
+    """A policy's ratio to a front (``best``: all families').
+
+    ``reading="events"``: its events ratio at its comm_error; ``"error"``: its comm_error
+    ratio at its rate (the well-conditioned reading where the front is flat).
+    """
     row = next(r for r in summary["policies"][label]["compare"] if r["family"] == family)
-    ratio = row["events_ratio"]
-    return (float("nan") if ratio is None else ratio), row.get("events_ratio_ci"), \
-        row.get("events_where", "")
+    ratio = row[f"{reading}_ratio"]
+    return (float("nan") if ratio is None else ratio), row.get(f"{reading}_ratio_ci"), \
+        row.get(f"{reading}_where", "")
 
 
 def seed_iqm(values: list[float]) -> tuple[float, tuple[float, float] | None]:
@@ -124,7 +133,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenario", default="noisy-sensing")
     ap.add_argument("--price", type=float, default=1e-4)
     ap.add_argument("--room", type=float, default=ROOM,
-                    help="the causal limit's events ratio to the best rule (default: %(default)s)")
+                    help="the causal limit's events ratio to the best rule (default: "
+                         "%(default)s; nan where it is beyond the sweep)")
+    ap.add_argument("--room-error", type=float, default=None,
+                    help="a limit's comm_error ratio to the best rule at its rate: the verdict "
+                         "then also reads every learner at equal rate, with its share of this "
+                         "room (on bursty-team, whose best front is flat)")
     ap.add_argument("--base-family", default="predictive",
                     help="the family of the base rule the learners scale (default: %(default)s)")
     ap.add_argument("--total-timesteps", type=int, default=250_000)
@@ -163,11 +177,22 @@ def main(argv: list[str] | None = None) -> int:
         for kind in ("kept", "last"):
             point, ci = seed_iqm([r for r, _, _ in per[kind]])
             base, base_ci = seed_iqm([r for r, _, _ in own[kind]])
-            share = (1 - point) / (1 - args.room)
+            share = (1 - point) / (1 - args.room)   # nan without an events room
             ci_text = "" if ci is None else f" [{ci[0]:.3g}, {ci[1]:.3g}]"
             base_text = "" if base_ci is None else f" [{base_ci[0]:.3g}, {base_ci[1]:.3g}]"
-            parts.append(f"{kind} {point:.3g}×{ci_text} (share of the room {share:+.0%}; "
+            share_text = f"share of the room {share:+.0%}" if np.isfinite(share) else \
+                "no events room given"
+            parts.append(f"{kind} {point:.3g}×{ci_text} ({share_text}; "
                          f"{base:.3g}×{base_text} of its base family's front)")
+        if args.room_error is not None:   # the same points read at equal rate
+            for kind in ("kept", "last"):
+                point, ci = seed_iqm([ratio_to_best(summary, f"{name} seed{1 + k} {kind}",
+                                                    reading="error")[0]
+                                      for k in range(args.train_seeds)])
+                share = (1 - point) / (1 - args.room_error)
+                ci_text = "" if ci is None else f" [{ci[0]:.3g}, {ci[1]:.3g}]"
+                parts.append(f"{kind} comm_error {point:.3g}×{ci_text} at equal rate (share "
+                             f"of that room {share:+.0%})")
         moved = sum(steps != "0" for steps in runs[name]["kept_steps"])
         verdict.append(f"  {name}: {'; '.join(parts)}; selection kept a trained snapshot in "
                        f"{moved} of {args.train_seeds} seeds; {runs[name]['cpu']:.0f} CPU-s")
@@ -187,7 +212,9 @@ def main(argv: list[str] | None = None) -> int:
           f"(tuned families + {', '.join(args.extra_families) or 'nothing'}; {at} at "
           f"5 / 10 / 20 events/agent/s) at equal "
           f"comm_error, IQM over {args.train_seeds} seeds; the causal limit is "
-          f"{args.room}× (share 100 %):")
+          f"{args.room}× (share 100 %)"
+          + ("" if args.room_error is None else f"; at equal rate its comm_error is "
+             f"{args.room_error}× the best rule's") + ":")
     print("\n".join(verdict))
     print(f"\nper seed (95 % paired interval over {args.episodes} held-out episodes):")
     print("\n".join(lines))
