@@ -59,7 +59,9 @@ one, and a broadcast into a bad spell does harm: the sender's own copy moves on,
 receivers' do not. Against the best rule (``resend``) the causal limit, which knows every
 link's present state but not its future, needs 0.57× of its events at λ = 1e-3 and reaches a
 comm_error at λ = 1e-4 that no rule reaches at any rate (README, "What the benchmark
-measures").
+measures"). Most of that room is reachable from the senders' acknowledgements: the ``acks``
+limit, which knows the links' present state only from them, has 0.84× the best rule's
+comm_error at its rate at λ = 1e-4 (the causal limit 0.80×; 8 held-out episodes).
 
 The paper's trigger is ``g(t) = c0 + c1·exp(μ(A)·t)``. The scenarios compute ``μ`` from the
 graph (``μ₂`` when negative, else the diagonal certificate's μ), so ``g`` decays at the rate
