@@ -211,8 +211,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"verdict: on {args.scenario} at λ={args.price:g}, events ratio to the best rule "
           f"(tuned families + {', '.join(args.extra_families) or 'nothing'}; {at} at "
           f"5 / 10 / 20 events/agent/s) at equal "
-          f"comm_error, IQM over {args.train_seeds} seeds; the causal limit is "
-          f"{args.room}× (share 100 %)"
+          f"comm_error, IQM over {args.train_seeds} seeds; "
+          + (f"the causal limit is {args.room}× (share 100 %)" if np.isfinite(args.room)
+             else "no events room given (beyond the sweep)")
           + ("" if args.room_error is None else f"; at equal rate its comm_error is "
              f"{args.room_error}× the best rule's") + ":")
     print("\n".join(verdict))
