@@ -85,7 +85,7 @@ def _num(value: float) -> str:
 
 
 class Lookahead:
-    """``lookahead:H[,price=λ][,futures=K]:BASE``: one-agent-at-a-time rollout of ``BASE``.
+    """``lookahead:H[,price=λ][,futures=K][,links=acks]:BASE``: one-agent-at-a-time rollout.
 
     Args:
         horizon: the lookahead ``H`` (s), at least one check.

@@ -49,7 +49,7 @@ def test_the_help_is_the_public_contract_byte_for_byte():
         "dynamic:SIGMA,BETA,THETA[,leader=C] | predictive:DELTA[,leader=C] | "
         "filtered:DELTA,TAU[,hyst=H][,leader=C] | slotted:DELTA,P[,leader=C] | "
         "backoff:DELTA,W[,leader=C] | resend:DELTA,R[,share=Q][,leader=C] | "
-        "lookahead:H[,price=L][,futures=K]:BASE | "
+        "lookahead:H[,price=L][,futures=K][,links=acks]:BASE | "
         "PATH.zip (a saved SB3 model) | pretrained[:NAME] (a shipped model)")
     for family in REGISTRY:
         assert family.help in POLICY_SPEC_HELP
