@@ -45,8 +45,9 @@ every edge's state from its sender's belief: the chain's forward filter on that 
 acknowledgements (:meth:`~etc_envs.sim.links.Links.bad_belief`: the chain's drift between
 broadcasts, Bayes' rule on each broadcast's per-listener acknowledgement), the same draw for
 every candidate decision. The gap between the two causal limits is room that only the
-links' true state gives; what a local trigger with acknowledgements could reach lies below
-the ``acks`` limit (it still knows the team's positions).
+links' true state gives. The ``acks`` limit is the reference for what acknowledgements allow:
+it still knows the team's positions, which a local trigger does not, and like every
+rollout it is a good policy, not a proven optimum.
 
 It is a *reference*, not a competitor: it needs every agent's state at every check (it is
 centralised), and it costs ``(n+2)·H/dt`` simulated steps per step (``K`` times that when
