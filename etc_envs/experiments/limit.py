@@ -36,6 +36,7 @@ from etc_envs.baselines.spec import parse_policy
 from etc_envs.experiments.pareto import compare_policy
 from etc_envs.experiments.tuning import BEST_FAMILIES, EVAL_SEED, evaluate_specs, point_row
 from etc_envs.scenarios import Scenario
+from etc_envs.sim.channel import binds
 
 __all__ = ["limit_rows", "LIMIT_PRICES", "LIMIT_EPISODES", "LIMIT_HORIZON", "LIMIT_LOOKAHEAD",
            "LIMIT_MAX_AGENTS", "LIMIT_FUTURES", "limit_kinds", "quick_limit"]
@@ -74,8 +75,7 @@ def limit_kinds(scenario: Scenario, futures: int) -> list[tuple[str, int, str]]:
     if futures:
         kinds.append(("causal", int(futures), "true"))
         cfg = scenario.params.links
-        binds = cfg.capacity is not None and cfg.capacity < scenario.topology.n + 1
-        if cfg.bursty and not binds:
+        if cfg.bursty and not binds(cfg.capacity, scenario.topology.n + 1):
             kinds.append(("acks", int(futures), "acks"))
     return kinds
 

@@ -39,7 +39,7 @@ import numpy as np
 
 from etc_envs.checks import Choice, UsageError, is_whole, short
 
-__all__ = ["Channel", "Contention", "ContentionMode", "check_capacity"]
+__all__ = ["Channel", "Contention", "ContentionMode", "binds", "check_capacity"]
 
 
 class Contention(Choice):
@@ -86,6 +86,11 @@ def check_capacity(value: Any) -> int | None:
     return int(value)
 
 
+def binds(capacity: int | None, agents: int) -> bool:
+    """Whether a capacity can ever bind on a team of ``agents`` (``capacity < agents``)."""
+    return capacity is not None and capacity < agents
+
+
 class Channel:
     """The shared channel of ``B`` teams of ``agents`` agents: who gets through each step.
 
@@ -108,7 +113,7 @@ class Channel:
         self.capacity = capacity
         self.contention = Contention.parse(contention).value
         self.agents = int(agents)
-        self.binds = capacity is not None and capacity < self.agents
+        self.binds = binds(capacity, self.agents)
         b = int(num_envs)
         self.collided = np.zeros((b, self.agents), dtype=bool)
         self.through = np.full((b, self.agents), -1, dtype=np.int64)
