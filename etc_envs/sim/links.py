@@ -403,7 +403,7 @@ class Links:
         sent = out.sum(axis=(1, 2))
         dropped = np.zeros(b, dtype=np.int64)
         if self.channel.binds:   # broadcasts lost to the shared channel, on every edge
-            jammed = (send & ~self.channel.admit(send, steps))[:, None, :] & self.edges
+            jammed = self.outgoing(send & ~self.channel.admit(send, steps))
             out &= ~jammed
             dropped += jammed.sum(axis=(1, 2))
         if cfg.bursty or self.loss.any():

@@ -262,7 +262,7 @@ class EdgeLinks(Links):
         sent = out.sum(axis=0)
         dropped = np.zeros(b, dtype=np.int64)
         if self.channel.binds:   # broadcasts lost to the shared channel, on every edge
-            jammed = (send & ~self.channel.admit(send, steps))[:, senders].T
+            jammed = self.outgoing(send & ~self.channel.admit(send, steps))
             out &= ~jammed
             dropped += jammed.sum(axis=0)
         if cfg.bursty or self.loss.any():
