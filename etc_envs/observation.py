@@ -296,8 +296,7 @@ def feedback_features(sim: Simulator) -> np.ndarray:
     _, _, _, _, listens_t, count = _static_features(sim.topology)
     out = np.empty((b, n1, 3))
     out[..., 0] = sim.delivery
-    # broadcast in the step just simulated
-    recent = sim.has_broadcast & (sim.last_event_step == (sim.steps - 1)[:, None])
+    recent = sim.sent_last_step
     np.logical_and(recent, sim.collided, out=out[..., 1], casting="unsafe")
     np.divide(recent.astype(float) @ listens_t, count, out=out[..., 2])
     return out.astype(np.float32)

@@ -242,8 +242,7 @@ class Lookahead:
         seen = np.where(restarted, 0, cast(np.ndarray, self._seen))
         # the broadcasts of the last step, each conditioned on once (a second call in one step
         # only keeps the belief)
-        sent = (np.array(sim.has_broadcast) & (sim.last_event_step == steps[:, None] - 1)
-                & (steps > seen)[:, None])
+        sent = sim.sent_last_step & (steps > seen)[:, None]
         self._belief = links.bad_belief(belief, steps - seen, sent, sim.acknowledgements)
         self._seen = steps
 

@@ -406,6 +406,14 @@ class Simulator:
         return np.rint(self.broadcasts.last_event / self.dt).astype(np.int64)
 
     @property
+    def sent_last_step(self) -> np.ndarray:
+        """The agents that broadcast in the step just simulated, ``(B, n+1)`` bool.
+
+        The reset broadcast does not count: False everywhere before the first step.
+        """
+        return self.broadcasts.has_event & (self.last_event_step == self.steps[:, None] - 1)
+
+    @property
     def delivery(self) -> np.ndarray:
         """Per agent, the share of its last broadcast's listening edges that did not lose it.
 

@@ -485,8 +485,7 @@ def test_the_acks_limit_knows_an_edge_exactly_after_a_broadcast_on_it():
     for _ in range(60):
         sim.step(la(sim))
         la._update_belief(sim)           # what the next check starts from
-        sent = sim.links.outgoing(sim.last_event_step == sim.steps[:, None] - 1)
-        sent &= sim.links.outgoing(np.array(sim.has_broadcast))
+        sent = sim.links.outgoing(sim.sent_last_step)
         np.testing.assert_array_equal(la._belief[sent], sim.links.bad[sent])
         exact += sent.sum()
         rest = sim.links.edges[None] & ~sent

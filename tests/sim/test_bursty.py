@@ -217,7 +217,7 @@ def _belief_run(sim: Simulator, steps: int, p_send: float, seed: int
     for k in range(steps):
         sim.step(rng.random((sim.num_envs, sim.n + 1)) < p_send)
         if k % 3 == 2:   # filter every third step: several chain moves between updates
-            sent = sim.has_broadcast & (sim.last_event_step == sim.steps[:, None] - 1)
+            sent = sim.sent_last_step
             belief = sim.links.bad_belief(belief, sim.steps - seen, sent, sim.acknowledgements)
             seen = sim.steps.copy()
             beliefs.append(np.array(belief[:, mask] if not sim.sparse else belief))
