@@ -49,19 +49,14 @@ def _figure(x: Any, digits: int = 4) -> str:
     return str(x)
 
 
-def _ci(value: float, ci: Sequence[float] | None, where: str = "") -> str:
+def _ci(value: float | None, ci: Sequence[float] | None, where: str = "") -> str:
     if where:
         return where
-    if not math.isfinite(value):
+    if value is None or not math.isfinite(value):   # None: a figure JSON kept as null
         return "n/a"
     if ci is None:
         return f"{value:.3g}"
     return f"{value:.3g} [{ci[0]:.3g}, {ci[1]:.3g}]"
-
-
-def _figure_or_nan(value: float | None) -> float:
-    """A report figure that may be missing (``None``, as JSON keeps a NaN): NaN then."""
-    return math.nan if value is None else float(value)
 
 
 def _csv_row(p: dict[str, Any]) -> dict[str, Any]:
@@ -138,8 +133,8 @@ def _limit_ratio(point: dict[str, Any]) -> str:
     """A limit point's events ratio; beyond the sweep, its comm_error ratio at its rate too."""
     said = _ci(point.get("events_ratio", math.nan), point.get("events_ratio_ci"),
                point.get("events_where", ""))
-    error = _figure_or_nan(point.get("error_ratio"))
-    if point.get("events_where") and math.isfinite(error):
+    error = point.get("error_ratio")
+    if point.get("events_where") and error is not None and math.isfinite(error):
         said += " (comm_error " + _ci(error, point.get("error_ratio_ci")) + "× at its rate)"
     return said
 
@@ -394,7 +389,7 @@ def _scenario_section(name: str, sc: Scenario, pts: Sequence[dict[str, Any]],
                          f"{p['events_per_agent_per_s']:.3g} | {p['comm_error']:.3g} | "
                          + _ci(p.get("events_ratio", math.nan), p.get("events_ratio_ci"),
                                p.get("events_where", "")) + " | "
-                         + _ci(_figure_or_nan(p.get("error_ratio")), p.get("error_ratio_ci"),
+                         + _ci(p.get("error_ratio"), p.get("error_ratio_ci"),
                                p.get("error_where", "")) + " | "
                          + _figure(p.get("base_events_ratio"), 3) + f" | {p['cpu_seconds']:.0f} |")
         lines.append("")
