@@ -115,6 +115,11 @@ def ratio_to_best(summary: dict, label: str, family: str = "best", reading: str 
         row.get(f"{reading}_where", "")
 
 
+def _bracket(ci: list[float] | tuple[float, float] | None) -> str:
+    """`` [lo, hi]`` of an interval, or nothing without one."""
+    return "" if ci is None else f" [{ci[0]:.3g}, {ci[1]:.3g}]"
+
+
 def seed_iqm(values: list[float]) -> tuple[float, tuple[float, float] | None]:
     """IQM over training seeds and its 95 % bootstrap interval, resampling the seeds.
 
@@ -178,8 +183,8 @@ def main(argv: list[str] | None = None) -> int:
             point, ci = seed_iqm([r for r, _, _ in per[kind]])
             base, base_ci = seed_iqm([r for r, _, _ in own[kind]])
             share = (1 - point) / (1 - args.room)   # nan without an events room
-            ci_text = "" if ci is None else f" [{ci[0]:.3g}, {ci[1]:.3g}]"
-            base_text = "" if base_ci is None else f" [{base_ci[0]:.3g}, {base_ci[1]:.3g}]"
+            ci_text = _bracket(ci)
+            base_text = _bracket(base_ci)
             share_text = f"share of the room {share:+.0%}" if np.isfinite(share) else \
                 "no events room given"
             parts.append(f"{kind} {point:.3g}×{ci_text} ({share_text}; "
@@ -190,7 +195,7 @@ def main(argv: list[str] | None = None) -> int:
                                                     reading="error")[0]
                                       for k in range(args.train_seeds)])
                 share = (1 - point) / (1 - args.room_error)
-                ci_text = "" if ci is None else f" [{ci[0]:.3g}, {ci[1]:.3g}]"
+                ci_text = _bracket(ci)
                 parts.append(f"{kind} comm_error {point:.3g}×{ci_text} at equal rate (share "
                              f"of that room {share:+.0%})")
         moved = sum(steps != "0" for steps in runs[name]["kept_steps"])
@@ -200,8 +205,8 @@ def main(argv: list[str] | None = None) -> int:
             for kind in ("kept", "last"):
                 r, ci, where = per[kind][k]
                 b, b_ci, _ = own[kind][k]
-                ci_text = "" if ci is None else f" [{ci[0]:.3g}, {ci[1]:.3g}]"
-                b_text = "" if b_ci is None else f" [{b_ci[0]:.3g}, {b_ci[1]:.3g}]"
+                ci_text = _bracket(ci)
+                b_text = _bracket(b_ci)
                 lines.append(f"  {name} seed{1 + k} {kind}: {r:.3g}×{ci_text} of the best, "
                              f"{b:.3g}×{b_text} of {args.base_family} {where}".rstrip())
         lines += ["  " + line for line in runs[name]["stdout"].splitlines()
