@@ -22,14 +22,21 @@ bursty links (``LinkConfig.loss``, ``burst_enter``): it reads the acknowledgemen
 that got it) and broadcasts again ``R`` checks later while fewer than a share ``Q`` did. On a
 bursty link waiting pays: a retry sent at once falls in the same bad spell.
 
-All three are opt-in engineered families of :mod:`etc_envs.baselines.families`
+:class:`HeardPredictive` gates that retry on what it would fix: it retries ``R`` checks after
+a lost broadcast only once the copy its worst-informed listener holds is off by ``ρ·Δ``
+(:meth:`~etc_envs.sim.core.Simulator.listener_error`, known from the per-listener
+acknowledgements), so a stale copy that has drifted little is not refreshed yet.
+
+All four are opt-in engineered families of :mod:`etc_envs.baselines.families`
 (``slotted:DELTA,P[,leader=C]``, ``backoff:DELTA,W[,leader=C]``,
-``resend:DELTA,R[,share=Q][,leader=C]``); ``slotted`` and ``backoff`` are not a threshold
-action's base rule (``rule`` is ``None``), ``resend`` is (the action scales its threshold and
-leaves its retries). With ``W`` at any value :class:`PredictiveBackoff` is
+``resend:DELTA,R[,share=Q][,leader=C]``, ``heard:DELTA,R[,retry=RHO][,leader=C]``);
+``slotted``, ``backoff`` and ``heard`` are not a threshold action's base rule (``rule`` is
+``None``), ``resend`` is (the action scales its threshold and leaves its retries).
+With ``W`` at any value :class:`PredictiveBackoff` is
 :class:`Predictive` exactly on a channel that never loses a broadcast (``collided`` stays
 False); :class:`SlottedPredictive` with ``P = 1`` is :class:`Predictive` everywhere, and
-:class:`PredictiveResend` is :class:`Predictive` on links that lose nothing.
+:class:`PredictiveResend` and :class:`HeardPredictive` are :class:`Predictive` on links that
+lose nothing.
 """
 
 from __future__ import annotations
@@ -45,7 +52,7 @@ from etc_envs.checks import UsageError, is_whole, real
 if TYPE_CHECKING:
     from etc_envs.sim.core import Simulator
 
-__all__ = ["PredictiveBackoff", "PredictiveResend", "SlottedPredictive"]
+__all__ = ["HeardPredictive", "PredictiveBackoff", "PredictiveResend", "SlottedPredictive"]
 
 
 def _checks(value: object, what: str) -> int:
@@ -173,4 +180,53 @@ class PredictiveResend(Predictive):
     def __call__(self, sim: Simulator) -> np.ndarray:  # noqa: D102
         send = super().__call__(sim)
         send |= retries_due(sim, _col(self.wait), _col(self.share))
+        return send
+
+
+class HeardPredictive(Predictive):
+    """Predictive send-on-delta whose repeat request waits for what its listeners miss.
+
+    :class:`PredictiveResend` retries ``R`` checks after a lost broadcast whatever has
+    happened since. This rule retries when that is worth a message: agent ``i`` broadcasts
+    when :class:`~etc_envs.baselines.triggers.Predictive` does (``‖e_i‖ ≥ Δ``), or when some
+    listener missed its last broadcast (``sim.delivery[:, i] < 1``), ``R`` checks have passed
+    since it, and the error its worst-informed listener sees
+    (:meth:`~etc_envs.sim.core.Simulator.listener_error`, from the copies its
+    acknowledgements say each listener holds) is at least ``ρ·Δ``. So a stale copy that has
+    drifted far is refreshed at ``R``, one that has not waits until it has, and ``R`` keeps
+    the retries out of the rest of a bad spell. Everything it reads is the robot's own: its
+    measurement, its broadcast clock and its per-listener acknowledgements. ``ρ → 0`` is
+    ``resend:Δ,R`` (``share=1``) on every link; on links that lose nothing it is
+    :class:`Predictive`.
+
+    Args:
+        delta: Δ > 0 (scenario units).
+        wait: the checks ``R`` after a broadcast before its retry may go, an integer ``≥ 1``.
+        retry: ``ρ > 0``, the worst listener's error that makes a retry worth it, in units of
+            the agent's own Δ (the leader's for the leader).
+        leader: the leader's own Δ (``None``: ``delta``).
+    """
+
+    def __init__(self, delta: float, wait: int, retry: float = 1.0,
+                 leader: float | None = None) -> None:
+        super().__init__(delta, leader)
+        self.wait = _checks(wait, "heard wait")
+        self.retry = real(retry, "heard retry", minimum=0.0, open_min=True)
+        retry_spec = "" if self.retry == 1.0 else f",retry={_num(self.retry)}"
+        self.spec = f"heard:{_num(delta)},{self.wait}{retry_spec}{_leader_spec(self.leader)}"
+
+    _array_params: tuple[str, ...] = ("delta", "leader_delta", "wait", "retry")
+    #: Not a threshold action's base rule: Predictive's threshold alone drops the retries.
+    rule = None  # type: ignore[assignment]  # (the method masked: callable(rule) is False)
+
+    def __call__(self, sim: Simulator) -> np.ndarray:  # noqa: D102
+        send = super().__call__(sim)
+        if not sim.links.copies:
+            return send
+        due = retries_due(sim, _col(self.wait), 1.0)
+        if due.any():
+            level = np.empty(send.shape)
+            level[:] = _col(self.delta)
+            level[:, 0] = self.leader_delta
+            send |= due & (sim.listener_error() >= level * _col(self.retry))
         return send

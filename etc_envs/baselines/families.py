@@ -29,7 +29,12 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
-from etc_envs.baselines.channel_rules import PredictiveBackoff, PredictiveResend, SlottedPredictive
+from etc_envs.baselines.channel_rules import (
+    HeardPredictive,
+    PredictiveBackoff,
+    PredictiveResend,
+    SlottedPredictive,
+)
 from etc_envs.baselines.triggers import (
     Always,
     DynamicTrigger,
@@ -238,6 +243,11 @@ def _resend(s: Scales, v: Mapping[str, float]) -> str:
             f"leader={_g(v['leader'] * v['level'] * s.a)}")
 
 
+def _heard(s: Scales, v: Mapping[str, float]) -> str:
+    return (f"heard:{_g(v['level'] * s.a)},{int(round(v['wait']))},retry={_g(v['retry'])},"
+            f"leader={_g(v['leader'] * v['level'] * s.a)}")
+
+
 def _relative(s: Scales, v: Mapping[str, float]) -> str:
     return f"relative:{_g(v['sigma'])},leader={_g(v['leader'] * s.a)}"
 
@@ -311,6 +321,13 @@ REGISTRY: tuple[Family, ...] = (
            metavars=("DELTA", "R"), hold=Hold.FIRST_ORDER, engineered=True, base=True,
            space=SearchSpace((_DELTA, Axis("wait", 1, 256, (1, 8, 64), integer=True),
                               Axis("share", 2.0 ** -4, 1.0, (0.5, 1.0)), _LEADER), _resend)),
+    # the repeat request gated on the stale copy: retry R checks after a lost broadcast once
+    # the worst listener's error is rho times delta (rho -> 0 is resend with share 1)
+    Family("heard", HeardPredictive, ("delta", "wait"), options=(("retry", "RHO"),),
+           metavars=("DELTA", "R"), hold=Hold.FIRST_ORDER, engineered=True,
+           space=SearchSpace((_DELTA, Axis("wait", 1, 256, (2, 8), integer=True),
+                              Axis("retry", 2.0 ** -4, 16.0, (0.5, 1.0, 2.0)), _LEADER),
+                             _heard)),
 )
 
 _BY_NAME: dict[str, Family] = {f.name: f for f in REGISTRY}

@@ -443,6 +443,23 @@ class Simulator:
                              "every broadcast is acknowledged (see delivery)")
         return self.links.acknowledged(self._last_stamp())
 
+    def listener_error(self) -> np.ndarray:
+        """Per agent, its error as its worst-informed listener sees it, ``(B, n+1)``.
+
+        ``max(‖e_i‖, max_j ‖x̂_ji(t) − x̃_i(t)‖)`` over agent ``i``'s listening edges ``j``,
+        ``x̂_ji(t)`` the copy of ``i`` that listener ``j`` holds (extrapolated under the
+        first-order hold) and ``x̃_i`` what ``i`` measures of itself. Where every listener
+        holds the agent's last broadcast it is the own error ``‖e_i‖`` (to rounding); after a
+        lost broadcast it stays as large as the stale copy makes it, while ``‖e_i‖`` restarts
+        from 0. A sender knows it from its per-listener acknowledgements (which of its messages
+        each listener holds). On links that lose nothing it is ``‖e_i‖``. Read-only.
+        """
+        own = self.sampling_error_norm()        # also puts x_L(t) in row 0 of the measured
+        if not self.links.copies:
+            return own.copy()
+        heard = self.links.listener_error(self._meas.transpose(1, 0, 2), self.t)
+        return np.maximum(own, heard)
+
     def _last_stamp(self) -> np.ndarray:
         """Each agent's last broadcast's message stamp, ``(B, n+1)`` (-1: the reset's)."""
         return np.where(self.broadcasts.has_event, self.last_event_step, -1)

@@ -558,6 +558,20 @@ class Links:
             post = prior * like_bad / (prior * like_bad + (1.0 - prior) * like_good)   # sent
         return np.where(self.outgoing(send), post, prior)
 
+    def listener_error(self, measured: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """Per sender, how far its worst-informed listener's copy is from it, ``(B, n+1)``.
+
+        ``max_j ‖received_ji(t) − measured_i‖`` over sender ``i``'s listening edges (0 for a
+        sender nobody listens to): the error its listeners see, which its per-listener
+        acknowledgements tell it (which of its messages each one holds). Read-only.
+
+        Args:
+            measured: each sender's own measured state, ``(B, n+1, 2)`` (column 0: the leader).
+            t: each environment's time ``(B,)``.
+        """
+        off = np.linalg.norm(self.received(t) - measured[:, None], axis=-1)   # (B, n, n+1)
+        return np.where(self.edges, off, 0.0).max(axis=1)
+
     def received(self, t: np.ndarray) -> np.ndarray:
         """What each receiver uses for each sender now, ``(B, n, n+1, 2)``.
 

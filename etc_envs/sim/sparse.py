@@ -317,6 +317,14 @@ class EdgeLinks(Links):
             got |= ((self._stamp == sent[..., None]) & (self._count > 0)).any(axis=2)
         return got
 
+    def listener_error(self, measured: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """Per sender, its worst-informed listener's error, ``(B, n+1)`` (see the dense links)."""
+        off = np.linalg.norm(self.received(t) - measured[:, self.graph.senders].transpose(1, 0, 2),
+                             axis=-1)                                            # (E, B)
+        out = np.zeros((measured.shape[1], measured.shape[0]))
+        np.maximum.at(out, self.graph.senders, off)
+        return out.T
+
     def received(self, t: np.ndarray) -> np.ndarray:
         """What each receiver uses for each sender now, per edge ``(E, B, 2)``."""
         if self.config.hold == "zero":

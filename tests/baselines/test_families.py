@@ -49,6 +49,7 @@ def test_the_help_is_the_public_contract_byte_for_byte():
         "dynamic:SIGMA,BETA,THETA[,leader=C] | predictive:DELTA[,leader=C] | "
         "filtered:DELTA,TAU[,hyst=H][,leader=C] | slotted:DELTA,P[,leader=C] | "
         "backoff:DELTA,W[,leader=C] | resend:DELTA,R[,share=Q][,leader=C] | "
+        "heard:DELTA,R[,retry=RHO][,leader=C] | "
         "lookahead:H[,price=L][,futures=K][,links=acks]:BASE | "
         "PATH.zip (a saved SB3 model) | pretrained[:NAME] (a shipped model)")
     for family in REGISTRY:
@@ -60,7 +61,8 @@ def test_the_tuner_lists_are_the_registry_flags_and_keep_their_order():
     assert tuning.FAMILIES == ("etc", "periodic", "mixed", "dynamic", "predictive",
                                "relative", "random")
     assert tuning.TUNED_FAMILIES == ("etc", "periodic", "mixed", "dynamic", "predictive")
-    assert tuning.ENGINEERED_FAMILIES == ("filtered", "slotted", "backoff", "resend")
+    assert tuning.ENGINEERED_FAMILIES == ("filtered", "slotted", "backoff", "resend",
+                                           "heard")
     assert tuning.BEST_FAMILIES == tuning.TUNED_FAMILIES + tuning.ENGINEERED_FAMILIES
     assert families.names(teacher=True) == ("etc", "periodic", "mixed", "dynamic")
     assert set(families.names(base=True)) == {"predictive", "mixed", "resend"}
