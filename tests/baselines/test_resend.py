@@ -30,10 +30,16 @@ def small_sim(num_envs: int = 3, seed: int = 0, matrix: str = "auto", noise: flo
                      num_envs=num_envs, seed=seed)
 
 
+BURSTY = {"burst_enter": 0.2, "burst_exit": 0.2, "loss": 0.1}
+RULES = {"resend": lambda: PredictiveResend(0.01, 1, leader=0.004),
+         "heard": lambda: HeardPredictive(0.01, 1, 0.5, leader=0.004)}
+
+
+@pytest.mark.parametrize("name", RULES)
 @pytest.mark.parametrize("links", [{}, {"delay": 2}])
-def test_on_links_that_lose_nothing_it_is_predictive_bit_for_bit(links):
+def test_on_links_that_lose_nothing_it_is_predictive_bit_for_bit(links, name):
     a, b = small_sim(**links), small_sim(**links)
-    base, rule = Predictive(0.01, leader=0.004), PredictiveResend(0.01, 1, leader=0.004)
+    base, rule = Predictive(0.01, leader=0.004), RULES[name]()
     for _ in range(a.num_steps):
         sa, sb = base(a), rule(b)
         np.testing.assert_array_equal(sa, sb)
@@ -68,24 +74,41 @@ def test_a_retry_sent_at_once_meets_the_same_bad_spell():
     assert at_once["events_per_agent_per_s"] > 2 * later["events_per_agent_per_s"]
 
 
-def test_the_spec_round_trips_and_bad_ones_are_one_line():
-    rule = parse_policy("resend:0.003,8,share=0.5,leader=0.001")
-    assert isinstance(rule, PredictiveResend)
-    assert (rule.delta, rule.wait, rule.share, rule.leader) == (0.003, 8, 0.5, 0.001)
-    assert parse_policy(rule.spec).spec == rule.spec == "resend:0.003,8,share=0.5,leader=0.001"
-    assert parse_policy("resend:0.003,8").spec == "resend:0.003,8"
-    for bad in ("resend:0.003,0", "resend:0.003,1.5", "resend:0.003,2,share=0",
-                "resend:0.003,2,share=1.5", "resend:-1,2", "resend:0.003"):
+SPECS = {
+    "resend": ("resend:0.003,8,share=0.5,leader=0.001", PredictiveResend,
+               {"wait": 8, "share": 0.5}, "resend:0.003,8,share=0.5,leader=0.001",
+               ("resend:0.003,2,share=0", "resend:0.003,2,share=1.5")),
+    "heard": ("heard:0.003,8,retry=2,leader=0.001", HeardPredictive,
+              {"wait": 8, "retry": 2.0}, "heard:0.003,8,retry=2.0,leader=0.001",
+              ("heard:0.003,2,retry=0", "heard:0.003,2,retry=-1")),
+}
+
+
+@pytest.mark.parametrize("name", SPECS)
+def test_the_spec_round_trips_and_bad_ones_are_one_line(name):
+    spec, cls, values, written, bad_options = SPECS[name]
+    rule = parse_policy(spec)
+    assert isinstance(rule, cls)
+    assert (rule.delta, rule.leader) == (0.003, 0.001)
+    assert {k: getattr(rule, k) for k in values} == values
+    assert parse_policy(rule.spec).spec == rule.spec == written
+    assert parse_policy(f"{name}:0.003,8").spec == f"{name}:0.003,8"
+    for bad in (f"{name}:0.003,0", f"{name}:0.003,1.5", f"{name}:-1,2", f"{name}:0.003",
+                *bad_options):
         with pytest.raises(UsageError) as err:
             parse_policy(bad)
         assert "\n" not in str(err.value)
 
 
-def test_stacked_rows_decide_as_each_rule_alone():
-    specs = ["resend:0.01,1", "resend:0.02,4,share=0.5", "resend:0.005,2,leader=0.001"]
+@pytest.mark.parametrize(("specs", "links"), [
+    (["resend:0.01,1", "resend:0.02,4,share=0.5", "resend:0.005,2,leader=0.001"],
+     {"loss": 0.3}),
+    (["heard:0.01,1", "heard:0.02,4,retry=2", "heard:0.005,2,retry=0.5,leader=0.001"], BURSTY),
+])
+def test_stacked_rows_decide_as_each_rule_alone(specs, links):
     rules = [parse_policy(s) for s in specs]
     stacked = stack_policies(rules, 1)
-    sim = small_sim(num_envs=3, seed=1, loss=0.3)
+    sim = small_sim(num_envs=3, seed=1, **links)
     for _ in range(60):
         send = stacked(sim)
         for row, rule in enumerate(rules):
@@ -112,9 +135,6 @@ def test_as_a_threshold_actions_base_action_0_is_the_rule_and_retries_stay():
 
 
 # ----------------------------------------------- heard: the retry gated on the stale copy
-
-BURSTY = {"burst_enter": 0.2, "burst_exit": 0.2, "loss": 0.1}
-
 
 def _listener_error_by_hand(sim: Simulator) -> np.ndarray:
     """Per sender, the worst listener's ‖copy − measured‖, edge by edge from the links' state."""
@@ -158,18 +178,6 @@ def test_listener_error_is_the_own_error_on_links_that_keep_no_copies():
         np.testing.assert_array_equal(sim.listener_error(), sim.sampling_error_norm())
 
 
-@pytest.mark.parametrize("links", [{}, {"delay": 2}])
-def test_heard_on_links_that_lose_nothing_is_predictive_bit_for_bit(links):
-    a, b = small_sim(**links), small_sim(**links)
-    base, rule = Predictive(0.01, leader=0.004), HeardPredictive(0.01, 1, 0.5, leader=0.004)
-    for _ in range(a.num_steps):
-        sa, sb = base(a), rule(b)
-        np.testing.assert_array_equal(sa, sb)
-        a.step(sa)
-        b.step(sb)
-    np.testing.assert_array_equal(a.x, b.x)
-
-
 @pytest.mark.parametrize("matrix", ["dense", "sparse"])
 def test_heard_with_a_vanishing_retry_level_is_resend_with_share_1(matrix):
     a, b = small_sim(seed=3, matrix=matrix, **BURSTY), small_sim(seed=3, matrix=matrix, **BURSTY)
@@ -186,6 +194,8 @@ def test_heard_with_a_vanishing_retry_level_is_resend_with_share_1(matrix):
 
 @pytest.mark.parametrize(("wait", "retry"), [(1, 1.0), (3, 2.0), (2, 0.5)])
 def test_heard_retries_after_r_checks_when_the_worst_listener_is_off_by_rho_delta(wait, retry):
+    # and it is not a threshold action's base rule: the action's threshold would drop the gate
+    assert HeardPredictive(0.01, wait, retry).rule is None
     sim = small_sim(num_envs=4, seed=2, **BURSTY)
     rule, base = HeardPredictive(0.01, wait, retry, leader=0.004), Predictive(0.01, leader=0.004)
     level = np.full((sim.num_envs, sim.n + 1), 0.01)
@@ -203,29 +213,3 @@ def test_heard_retries_after_r_checks_when_the_worst_listener_is_off_by_rho_delt
     assert retries > 20
     if retry > 1:
         assert skipped > 0    # a stale copy not yet off by rho*delta waits
-
-
-def test_heard_spec_round_trips_and_bad_ones_are_one_line():
-    rule = parse_policy("heard:0.003,8,retry=2,leader=0.001")
-    assert isinstance(rule, HeardPredictive)
-    assert (rule.delta, rule.wait, rule.retry, rule.leader) == (0.003, 8, 2.0, 0.001)
-    assert parse_policy(rule.spec).spec == rule.spec == "heard:0.003,8,retry=2.0,leader=0.001"
-    assert parse_policy("heard:0.003,8").spec == "heard:0.003,8"
-    assert rule.rule is None      # not a threshold action's base: the gate would be lost
-    for bad in ("heard:0.003,0", "heard:0.003,1.5", "heard:0.003,2,retry=0",
-                "heard:0.003,2,retry=-1", "heard:-1,2", "heard:0.003"):
-        with pytest.raises(UsageError) as err:
-            parse_policy(bad)
-        assert "\n" not in str(err.value)
-
-
-def test_heard_stacked_rows_decide_as_each_rule_alone():
-    specs = ["heard:0.01,1", "heard:0.02,4,retry=2", "heard:0.005,2,retry=0.5,leader=0.001"]
-    rules = [parse_policy(s) for s in specs]
-    stacked = stack_policies(rules, 1)
-    sim = small_sim(num_envs=3, seed=1, **BURSTY)
-    for _ in range(60):
-        send = stacked(sim)
-        for row, rule in enumerate(rules):
-            np.testing.assert_array_equal(send[row], rule(sim)[row])
-        sim.step(send)
