@@ -61,7 +61,10 @@ link's present state but not its future, needs 0.57× of its events at λ = 1e-3
 comm_error at λ = 1e-4 that no rule reaches at any rate (README, "What the benchmark
 measures"). Most of that room is reachable from the senders' acknowledgements: the ``acks``
 limit, which knows the links' present state only from them, has 0.84× the best rule's
-comm_error at its rate at λ = 1e-4 (the causal limit 0.80×; 8 held-out episodes).
+comm_error at its rate at λ = 1e-4 (the causal limit 0.80×; 8 held-out episodes). A repeat
+request that waits until the stale copy matters (``heard``,
+:class:`~etc_envs.baselines.channel_rules.HeardPredictive`) is about 1 % better than
+``resend`` and takes about 3 % of that room.
 
 The paper's trigger is ``g(t) = c0 + c1·exp(μ(A)·t)``. The scenarios compute ``μ`` from the
 graph (``μ₂`` when negative, else the diagonal certificate's μ), so ``g`` decays at the rate
