@@ -39,6 +39,11 @@ It prints the verdict first, then each seed's lines, the training curve (the csv
 episode returns, read back), and CPU/wall times of training and evaluation. Usage::
 
     /tmp/bmvenv/bin/python studies/mappo_room.py --frames 60000 --seeds 0 1 2 --out /tmp/mappo
+
+On ``bursty-team`` the base is the best rule there, ``resend`` (``--base``), and
+``--observation feedback`` gives the actors (and so the critic's state) the channel's
+feedback, the acknowledgements of their last broadcast among it; ``--room`` is the limit's
+ratio the verdict quotes.
 """
 
 from __future__ import annotations
@@ -165,19 +170,28 @@ def training_curve(folder: Path) -> list[tuple[int, float]]:
     return sorted(rows)
 
 
+#: Per family, the SPEC items a threshold action does not scale (by position or key):
+#: ``resend``'s wait ``R`` and share ``Q`` are its retries, which the action leaves.
+UNSCALED = {"resend": {1, "share"}}
+
+
 def scaled_spec(spec: str, factor: float) -> str:
-    """A ``predictive``/``mixed``-style SPEC with every number scaled by ``factor``.
+    """A ``predictive``/``mixed``/``resend`` SPEC with its thresholds scaled by ``factor``.
 
     A constant threshold action ``a`` multiplies every agent's threshold by ``R^a``; for a
     base rule whose threshold is linear in its numbers (``predictive:C,leader=C_L``) that is
-    the rule with its numbers scaled (checked against the zero action's figures by
-    :func:`main` only for ``a = 0``).
+    the rule with those numbers scaled, and every other item (:data:`UNSCALED`) kept
+    (checked against the constant action's figures by ``tests/envs/test_mappo_room.py``).
     """
     family, _, rest = spec.partition(":")
+    keep = UNSCALED.get(family, set())
     parts = []
-    for item in rest.split(","):
+    for index, item in enumerate(rest.split(",")):
         key, eq, value = item.rpartition("=")
-        parts.append(f"{key}{eq}{float(value) * factor:.9g}")
+        if index in keep or key in keep:
+            parts.append(item)
+        else:
+            parts.append(f"{key}{eq}{float(value) * factor:.9g}")
     return f"{family}:{','.join(parts)}"
 
 
@@ -196,6 +210,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenario", default="noisy-sensing")
     ap.add_argument("--price", type=float, default=1e-4)
     ap.add_argument("--base", default=BASE, help="the threshold action's base rule (a SPEC)")
+    ap.add_argument("--observation", default="default", choices=("default", "feedback"),
+                    help="the agents' observation (feedback: the channel's, appended)")
+    ap.add_argument("--room", type=float, default=ROOM,
+                    help="the causal limit's events ratio to the best rule, for the verdict")
     ap.add_argument("--objective", default="fidelity",
                     help="the reward's error term (tracking, excess, fidelity)")
     ap.add_argument("--frames", type=int, default=60_000, help="team steps per seed")
@@ -227,7 +245,7 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     rule = parse_policy(args.base).rule()
     env_kwargs = {"action": "threshold", "base": rule, "price": args.price,
-                  "objective": args.objective}
+                  "objective": args.objective, "observation": args.observation}
     task = TaskSpec.from_kwargs(args.scenario, **env_kwargs)
     ell = task.scenario.length_scale
 
@@ -318,7 +336,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  the base family's own front (constant action a on these episodes, chosen on "
               f"them): best a = {a:+g}, ΔJ_λ {d:+.4g} {interval(ci)}, events/agent/s "
               f"{np.mean(f['rate']):.4g}, comm_error {np.mean(f['comm_error']):.4g}")
-    print(f"  the room: the causal limit needs {ROOM}× the best rule's events at this λ; "
+    print(f"  the room: the causal limit needs {args.room}× the best rule's events at this λ; "
           "a trigger taking it would show fewer events at no more comm_error")
     print()
     print(f"J_λ = comm_error/ℓ + λ·events_per_agent_per_s per episode (ℓ = {ell:g}); the reward "

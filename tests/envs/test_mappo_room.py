@@ -69,8 +69,14 @@ def test_the_actor_starts_at_the_base_rule(tmp_path):
     assert not any(bool(p.detach()[: p.shape[0] // 2].abs().sum()) for p in last)
 
 
-def test_a_scaled_spec_is_the_constant_action():
-    task = _task()
+@pytest.mark.parametrize(("scenario", "base"), [
+    ("noisy-sensing", mappo_room.BASE),
+    ("bursty-team", "resend:0.000883883,8,share=0.840896,leader=2.76214e-05"),
+])
+def test_a_scaled_spec_is_the_constant_action(scenario, base):
+    task = TaskSpec.from_kwargs(scenario, horizon=HORIZON, action="threshold",
+                                base=parse_policy(base).rule(), price=1e-4,
+                                objective="fidelity")
 
     class Constant:
         def __init__(self, a: float) -> None:
@@ -80,7 +86,7 @@ def test_a_scaled_spec_is_the_constant_action():
             return task.action.send_mask(sim, np.full((sim.num_envs, sim.n + 1), self.a))
 
     for a in (0.1, -0.2):
-        spec = mappo_room.scaled_spec(mappo_room.BASE, task.action.range ** a)
+        spec = mappo_room.scaled_spec(base, task.action.range ** a)
         got, want = evaluate_many(task.scenario, [parse_policy(spec), Constant(a)],
                                   episodes=2, seed=5)
         for key in ("events_per_agent_per_s", "comm_error"):
