@@ -336,8 +336,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  the base family's own front (constant action a on these episodes, chosen on "
               f"them): best a = {a:+g}, ΔJ_λ {d:+.4g} {interval(ci)}, events/agent/s "
               f"{np.mean(f['rate']):.4g}, comm_error {np.mean(f['comm_error']):.4g}")
-    print(f"  the room: the causal limit needs {args.room}× the best rule's events at this λ; "
-          "a trigger taking it would show fewer events at no more comm_error")
+    if not math.isnan(args.room):   # --room nan: no events ratio (a flat front, bursty-team)
+        print(f"  the room: the causal limit needs {args.room}× the best rule's events at this "
+              "λ; a trigger taking it would show fewer events at no more comm_error")
     print()
     print(f"J_λ = comm_error/ℓ + λ·events_per_agent_per_s per episode (ℓ = {ell:g}); the reward "
           f"trained on: team, objective {args.objective!r} (−return/T ≈ that J_λ for fidelity)")
