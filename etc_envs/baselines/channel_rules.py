@@ -224,9 +224,9 @@ class HeardPredictive(Predictive):
         if not sim.links.copies:
             return send
         due = retries_due(sim, _col(self.wait), 1.0)
-        if due.any():
-            level = np.empty(send.shape)
-            level[:] = _col(self.delta)
-            level[:, 0] = self.leader_delta
-            send |= due & (sim.listener_error() >= level * _col(self.retry))
+        if due.any():   # the retry level in Predictive's own form: followers, then the leader
+            heard, retry = sim.listener_error(), _col(self.retry)
+            worth = heard >= _col(self.delta) * retry
+            worth[:, 0] = heard[:, 0] >= self.leader_delta * self.retry
+            send |= due & worth
         return send
